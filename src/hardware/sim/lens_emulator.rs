@@ -1,0 +1,762 @@
+//! A Lens Driver 4 emulator with an EL-10-30-like lens, speaking the real protocol over a
+//! pseudo-terminal, so the driver's serial code path is what tests and the simulated rig
+//! exercise.
+//!
+//! The emulated lens settles to a new power with a first-order response (time constant
+//! ~3.3 ms: within 1 % after ~15 ms), heats with drive current (its power drifts with
+//! temperature in current mode; the firmware compensates in focal-power mode), and faults
+//! can be injected: a dropped reply, a corrupted byte, a slow reply, unsolicited garbage,
+//! a disconnect (the port disappears until [`LensEmulator::reconnect`]).
+//!
+//! Firmware behaviour the documents leave open is modelled as follows: a bad CRC is
+//! answered with `E`+1 (or `N\r\n` with `legacy_nack`), even for commands that otherwise
+//! have no reply; an unknown prefix is answered with `E`+3 and the rest of the input is
+//! discarded; an incomplete command is discarded after 50 ms of silence.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serialport::{SerialPort, TTYPort};
+
+use crate::hardware::optotune::protocol::{
+    CurrentScale, FirmwareType, Mode, READY, Reply, Status, celsius_to_raw, crc16_arc,
+    encode_reply, raw_to_celsius,
+};
+use crate::hardware::optotune::protocol::Command;
+
+/// Result of looking at the start of the emulator's input buffer.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Parsed {
+    /// A complete, CRC-valid command and the number of bytes it took.
+    Command(Command, usize),
+    /// A complete frame of a known command whose CRC is wrong.
+    BadCrc(usize),
+    /// The bytes so far could start a known command.
+    Incomplete,
+    /// No known command starts like this.
+    Unknown,
+}
+
+type Builder = fn(&[u8]) -> Command;
+
+/// Every prefix the emulator understands, with the full frame length (CRC included).
+const COMMANDS: &[(&[u8], usize, Builder)] = &[
+    (b"Start", 5, |_| Command::Handshake),
+    (b"H", 3, |_| Command::FirmwareType),
+    (b"F", 3, |_| Command::FirmwareBranch),
+    (b"J", 3, |_| Command::PartNumber),
+    (b"V", 3, |_| Command::FirmwareVersion),
+    (b"X", 3, |_| Command::SerialNumber),
+    (b"IR", 12, |_| Command::DeviceId),
+    (b"Aw", 6, |f| Command::SetCurrent(be_i16(f, 2))),
+    (b"Ar", 6, |_| Command::GetCurrent),
+    (b"CrMA", 8, |_| Command::GetMaxCurrent),
+    (b"CrUA", 8, |_| Command::GetUpperCurrentLimit),
+    (b"CrLA", 8, |_| Command::GetLowerCurrentLimit),
+    (b"TCA", 5, |_| Command::Temperature),
+    (b"TA", 4, |_| Command::TemperatureLegacy),
+    (b"Sr", 4, |_| Command::Status),
+    (b"MwDA", 6, |_| Command::SetMode(Mode::Current)),
+    (b"MwSA", 6, |_| Command::SetMode(Mode::Sinusoidal)),
+    (b"MwTA", 6, |_| Command::SetMode(Mode::Triangular)),
+    (b"MwQA", 6, |_| Command::SetMode(Mode::Rectangular)),
+    (b"MwCA", 6, |_| Command::SetMode(Mode::FocalPower)),
+    (b"MwAA", 6, |_| Command::SetMode(Mode::Analog)),
+    (b"MMA", 5, |_| Command::GetMode),
+    (b"PwTA", 10, |f| Command::SetTemperatureLimits {
+        upper: be_i16(f, 4),
+        lower: be_i16(f, 6),
+    }),
+    (b"PwDA", 10, |f| Command::SetFocalPower(be_i16(f, 4))),
+    (b"PrDA", 10, |_| Command::GetFocalPower),
+];
+
+fn be_i16(frame: &[u8], at: usize) -> i16 {
+    i16::from_be_bytes([frame[at], frame[at + 1]])
+}
+
+/// Recognises the command at the start of `input`.
+pub fn parse_command(input: &[u8]) -> Parsed {
+    let mut could_start = false;
+    for &(prefix, len, build) in COMMANDS {
+        if input.starts_with(prefix) {
+            if input.len() < len {
+                return Parsed::Incomplete;
+            }
+            let frame = &input[..len];
+            // The handshake is the one command without a CRC.
+            if prefix != b"Start" && crc16_arc(frame) != 0 {
+                return Parsed::BadCrc(len);
+            }
+            return Parsed::Command(build(frame), len);
+        }
+        could_start |= prefix.starts_with(input);
+    }
+    if could_start || input.is_empty() {
+        Parsed::Incomplete
+    } else {
+        Parsed::Unknown
+    }
+}
+
+/// Encodes a reply exactly as the driver would send it.
+pub fn encode_reply_for(reply: &Reply) -> Vec<u8> {
+    let mut payload: Vec<u8> = Vec::with_capacity(12);
+    let mut put = |prefix: &[u8], data: &[&[u8]]| {
+        payload.extend_from_slice(prefix);
+        for d in data {
+            payload.extend_from_slice(d);
+        }
+    };
+    match reply {
+        Reply::None => return Vec::new(),
+        Reply::Ready => return READY.to_vec(),
+        Reply::FirmwareType(t) => put(b"H", &[&[t.0]]),
+        Reply::FirmwareBranch(b) => put(b"F", &[&[*b]]),
+        Reply::PartNumber(p) => put(b"J", &[p]),
+        Reply::FirmwareVersion {
+            major,
+            minor,
+            build,
+            revision,
+        } => put(
+            b"V",
+            &[&[*major, *minor], &build.to_be_bytes(), &revision.to_be_bytes()],
+        ),
+        Reply::DeviceId(id) => put(b"IR", &[id]),
+        Reply::SerialNumber(sn) => put(b"X", &[sn]),
+        Reply::Current(c) => put(b"A", &[&c.to_be_bytes()]),
+        Reply::MaxCurrent(c) => put(b"CMA", &[&c.to_be_bytes()]),
+        Reply::UpperCurrentLimit(c) => put(b"CUA", &[&c.to_be_bytes()]),
+        Reply::LowerCurrentLimit(c) => put(b"CLA", &[&c.to_be_bytes()]),
+        Reply::Temperature(t) => put(b"TCA", &[&t.to_be_bytes()]),
+        Reply::TemperatureLegacy { status, raw } => put(b"TA", &[&[*status], &raw.to_be_bytes()]),
+        Reply::Status(Status(s)) => put(b"S", &[&[s[3], s[2], s[1], s[0]]]),
+        Reply::ModeSet { mode, range } => match range {
+            Some((status, max, min)) => put(
+                &[b'M', mode.letter(), b'A'],
+                &[&[status.0[0]], &max.to_be_bytes(), &min.to_be_bytes()],
+            ),
+            None => put(&[b'M', mode.letter(), b'A'], &[]),
+        },
+        Reply::Mode(m) => put(b"MMA", &[&[*m]]),
+        Reply::TemperatureLimits {
+            status,
+            max_code,
+            min_code,
+        } => put(
+            b"PT",
+            &[&[status.0[0]], &max_code.to_be_bytes(), &min_code.to_be_bytes()],
+        ),
+        Reply::FocalPower(p) => put(b"PD", &[&p.to_be_bytes()]),
+    }
+    encode_reply(&payload)
+}
+
+/// The emulated lens's optics: power as a function of drive current and temperature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LensModel {
+    /// Power at 0 mA and the reference temperature.
+    pub power_at_zero_d: f64,
+    /// Linear slope of power with current.
+    pub d_per_ma: f64,
+    /// Cubic term, so the curve is mildly non-linear as measured lenses are.
+    pub d_per_ma3: f64,
+    /// Power rises with temperature (about +0.04 D/°C for an EL-10-30).
+    pub d_per_c: f64,
+    pub reference_c: f64,
+    /// First-order settling time constant after a change of drive.
+    pub settle_tau: Duration,
+}
+
+impl LensModel {
+    pub fn power_d(&self, current_ma: f64, temperature_c: f64) -> f64 {
+        self.power_at_zero_d
+            + self.d_per_ma * current_ma
+            + self.d_per_ma3 * current_ma.powi(3)
+            + self.d_per_c * (temperature_c - self.reference_c)
+    }
+
+    /// Current that gives `power_d` at `temperature_c` (Newton on the monotonic cubic).
+    pub fn current_for_power_ma(&self, power_d: f64, temperature_c: f64) -> f64 {
+        let mut current_ma = (power_d - self.power_d(0.0, temperature_c)) / self.d_per_ma;
+        for _ in 0..20 {
+            let slope = self.d_per_ma + 3.0 * self.d_per_ma3 * current_ma * current_ma;
+            let step = (self.power_d(current_ma, temperature_c) - power_d) / slope;
+            current_ma -= step;
+            if step.abs() < 1e-9 {
+                break;
+            }
+        }
+        current_ma
+    }
+}
+
+/// Everything that shapes the emulated driver and lens.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmulatorConfig {
+    pub firmware_type: u8,
+    pub firmware_version: (u8, u8, u16, u16),
+    pub firmware_branch: u8,
+    pub part_number: [u8; 3],
+    pub device_id: [u8; 8],
+    pub serial_number: [u8; 8],
+    /// `CrMA`: output current at code 4095, in mA × 100.
+    pub max_current_raw: i16,
+    /// Software current limits as 12-bit codes.
+    pub upper_limit_code: i16,
+    pub lower_limit_code: i16,
+    pub has_temperature_sensor: bool,
+    /// Answer a bad CRC with the older `N\r\n` instead of `E`+1.
+    pub legacy_nack: bool,
+    pub lens: LensModel,
+    pub ambient_c: f64,
+    /// Steady-state heating per mA² of drive.
+    pub heating_c_per_ma2: f64,
+    pub thermal_tau: Duration,
+    /// Time between the end of a command and the start of its reply (USB turnaround).
+    pub reply_latency: Duration,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        EmulatorConfig {
+            firmware_type: b'A',
+            firmware_version: (1, 8, 3055, 2),
+            firmware_branch: 0,
+            part_number: [0x05, 0x83, 0x12],
+            device_id: *b"EMU00001",
+            serial_number: *b"AQAA1234",
+            max_current_raw: 29284,
+            upper_limit_code: 4095,
+            lower_limit_code: -4095,
+            has_temperature_sensor: true,
+            legacy_nack: false,
+            // A bipolar EL-10-30 measured from −210 to +240 mA spans about −11 to +12 D.
+            lens: LensModel {
+                power_at_zero_d: 0.0,
+                d_per_ma: 0.05,
+                d_per_ma3: -5.0e-8,
+                d_per_c: 0.04,
+                reference_c: 30.0,
+                settle_tau: Duration::from_micros(3300),
+            },
+            ambient_c: 28.0,
+            heating_c_per_ma2: 1.0e-4,
+            thermal_tau: Duration::from_secs(120),
+            reply_latency: Duration::from_micros(500),
+        }
+    }
+}
+
+/// A one-shot fault, applied to the next reply (or at once for `Disconnect`/`Garbage`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Fault {
+    DropNextReply,
+    /// Flip bits in one byte of the next reply (the index is taken modulo its length).
+    CorruptNextReply {
+        byte: usize,
+    },
+    SlowNextReply(Duration),
+    /// Bytes the emulator sends unasked, as a line glitch would.
+    Garbage(Vec<u8>),
+    /// The port disappears (as when the USB cable is pulled) until `reconnect`.
+    Disconnect,
+}
+
+/// What the lens is doing at one instant, for tests and the simulated subject.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LensState {
+    /// Optical power the eye sees now, including settling.
+    pub power_d: f64,
+    pub current_ma: f64,
+    pub temperature_c: f64,
+    pub mode_number: u8,
+    pub connected: bool,
+}
+
+enum Control {
+    Inject(Fault),
+    Reconnect(Sender<std::io::Result<PathBuf>>),
+    Shutdown,
+}
+
+struct Lens {
+    config: EmulatorConfig,
+    scale: CurrentScale,
+    mode: Mode,
+    current_code: i16,
+    focal_code: i16,
+    temperature_limits: Option<(f64, f64)>,
+    /// Settling: power at the last change and when it happened.
+    settle_from_d: f64,
+    changed_at: Instant,
+    /// Thermal state: temperature at the last change of drive and when.
+    thermal_from_c: f64,
+    thermal_changed_at: Instant,
+    connected: bool,
+}
+
+impl Lens {
+    fn new(config: EmulatorConfig) -> Self {
+        let now = Instant::now();
+        let ambient = config.ambient_c;
+        let power = config.lens.power_d(0.0, ambient);
+        Lens {
+            scale: CurrentScale::from_raw(config.max_current_raw),
+            config,
+            mode: Mode::Current,
+            current_code: 0,
+            focal_code: 0,
+            temperature_limits: None,
+            settle_from_d: power,
+            changed_at: now,
+            thermal_from_c: ambient,
+            thermal_changed_at: now,
+            connected: true,
+        }
+    }
+
+    fn firmware(&self) -> FirmwareType {
+        FirmwareType(self.config.firmware_type)
+    }
+
+    fn current_ma(&self, temperature_c: f64) -> f64 {
+        match self.mode {
+            Mode::FocalPower => {
+                let target = self.clamp_focal(self.firmware().code_to_power(self.focal_code));
+                self.config.lens.current_for_power_ma(target, temperature_c)
+            }
+            _ => self.scale.code_to_ma(self.current_code),
+        }
+    }
+
+    fn temperature_c(&self, now: Instant) -> f64 {
+        let steady = self.config.ambient_c
+            + self.config.heating_c_per_ma2 * self.scale.code_to_ma(self.current_code).powi(2);
+        let elapsed = now.duration_since(self.thermal_changed_at).as_secs_f64();
+        let decay = (-elapsed / self.config.thermal_tau.as_secs_f64()).exp();
+        steady + (self.thermal_from_c - steady) * decay
+    }
+
+    /// Power the lens settles to with the present drive.
+    fn target_power_d(&self, now: Instant) -> f64 {
+        let temperature = self.temperature_c(now);
+        self.config
+            .lens
+            .power_d(self.current_ma(temperature), temperature)
+    }
+
+    fn power_d(&self, now: Instant) -> f64 {
+        let target = self.target_power_d(now);
+        let elapsed = now.duration_since(self.changed_at).as_secs_f64();
+        let decay = (-elapsed / self.config.lens.settle_tau.as_secs_f64()).exp();
+        target + (self.settle_from_d - target) * decay
+    }
+
+    /// Call before changing the drive, so settling and heating start from where they are.
+    fn begin_change(&mut self, now: Instant) {
+        self.settle_from_d = self.power_d(now);
+        self.changed_at = now;
+        self.thermal_from_c = self.temperature_c(now);
+        self.thermal_changed_at = now;
+    }
+
+    /// Guaranteed focal-power range for the temperature limits (or the sensor's range).
+    fn focal_range_d(&self) -> (f64, f64) {
+        let (upper_c, lower_c) = self.temperature_limits.unwrap_or((60.0, 10.0));
+        let max_ma = self.scale.code_to_ma(self.config.upper_limit_code);
+        let min_ma = self.scale.code_to_ma(self.config.lower_limit_code);
+        (
+            self.config.lens.power_d(min_ma, upper_c),
+            self.config.lens.power_d(max_ma, lower_c),
+        )
+    }
+
+    fn clamp_focal(&self, power_d: f64) -> f64 {
+        let (min, max) = self.focal_range_d();
+        power_d.clamp(min, max)
+    }
+
+    fn status(&self, now: Instant) -> Status {
+        let mut byte1 = 0u8;
+        if !self.config.has_temperature_sensor {
+            byte1 |= 0b10;
+        }
+        if self.temperature_limits.is_none() {
+            byte1 |= 0b100;
+        }
+        if self.mode == Mode::FocalPower {
+            let wanted = self.firmware().code_to_power(self.focal_code);
+            if (wanted - self.clamp_focal(wanted)).abs() > 1e-9 {
+                byte1 |= 0b1000;
+            }
+        }
+        if let Some((upper, lower)) = self.temperature_limits {
+            let t = self.temperature_c(now);
+            if t > upper || t < lower {
+                byte1 |= 0b1000_0000;
+            }
+        }
+        Status::from_byte1(byte1)
+    }
+
+    fn range_codes(&self) -> (i16, i16) {
+        let (min, max) = self.focal_range_d();
+        let fw = self.firmware();
+        let code = |p: f64| fw.power_to_code(p).unwrap_or(if p > 0.0 { i16::MAX } else { i16::MIN });
+        (code(max), code(min))
+    }
+
+    /// Executes one command; returns the reply to send (empty for none).
+    fn execute(&mut self, command: Command, now: Instant) -> Vec<u8> {
+        let c = &self.config;
+        let reply = match command {
+            Command::Handshake => {
+                self.begin_change(now);
+                self.current_code = 0;
+                Reply::Ready
+            }
+            Command::FirmwareType => Reply::FirmwareType(FirmwareType(c.firmware_type)),
+            Command::FirmwareBranch => Reply::FirmwareBranch(c.firmware_branch),
+            Command::PartNumber => Reply::PartNumber(c.part_number),
+            Command::FirmwareVersion => {
+                let (major, minor, build, revision) = c.firmware_version;
+                Reply::FirmwareVersion {
+                    major,
+                    minor,
+                    build,
+                    revision,
+                }
+            }
+            Command::DeviceId => Reply::DeviceId(c.device_id),
+            Command::SerialNumber => Reply::SerialNumber(c.serial_number),
+            Command::SetCurrent(code) => {
+                // The firmware clamps to ±4095 and then to the software limits.
+                let code = code.clamp(-4095, 4095).clamp(c.lower_limit_code, c.upper_limit_code);
+                self.begin_change(now);
+                self.current_code = code;
+                Reply::None
+            }
+            Command::GetCurrent => Reply::Current(match self.mode {
+                Mode::FocalPower => {
+                    let t = self.temperature_c(now);
+                    self.scale.ma_to_code(self.current_ma(t)).unwrap_or(0)
+                }
+                _ => self.current_code,
+            }),
+            Command::GetMaxCurrent => Reply::MaxCurrent(c.max_current_raw),
+            Command::GetUpperCurrentLimit => Reply::UpperCurrentLimit(c.upper_limit_code),
+            Command::GetLowerCurrentLimit => Reply::LowerCurrentLimit(c.lower_limit_code),
+            Command::Temperature => Reply::Temperature(if c.has_temperature_sensor {
+                celsius_to_raw(self.temperature_c(now)).unwrap_or(i16::MAX)
+            } else {
+                crate::hardware::optotune::protocol::NO_SENSOR_RAW
+            }),
+            Command::TemperatureLegacy => Reply::TemperatureLegacy {
+                status: if c.has_temperature_sensor { 0 } else { 0xFF },
+                raw: celsius_to_raw(self.temperature_c(now)).unwrap_or(i16::MAX),
+            },
+            Command::Status => Reply::Status(self.status(now)),
+            Command::SetMode(mode) => {
+                if mode == Mode::FocalPower && !c.has_temperature_sensor {
+                    return encode_reply(&[b'E', 4]);
+                }
+                self.begin_change(now);
+                if self.mode == Mode::FocalPower && mode != Mode::FocalPower {
+                    // Leaving focal-power mode keeps the current the firmware was driving.
+                    let t = self.temperature_c(now);
+                    self.current_code = self.scale.ma_to_code(self.current_ma(t)).unwrap_or(0);
+                }
+                self.mode = mode;
+                let range = (mode == Mode::FocalPower).then(|| {
+                    let (max, min) = self.range_codes();
+                    (self.status(now), max, min)
+                });
+                Reply::ModeSet { mode, range }
+            }
+            Command::GetMode => Reply::Mode(self.mode.number()),
+            Command::SetTemperatureLimits { upper, lower } => {
+                self.temperature_limits = Some((raw_to_celsius(upper), raw_to_celsius(lower)));
+                let (max_code, min_code) = self.range_codes();
+                Reply::TemperatureLimits {
+                    status: self.status(now),
+                    max_code,
+                    min_code,
+                }
+            }
+            Command::SetFocalPower(code) => {
+                self.begin_change(now);
+                // Stored in every mode, acted on only in focal-power mode.
+                self.focal_code = code;
+                Reply::None
+            }
+            Command::GetFocalPower => Reply::FocalPower(self.focal_code),
+        };
+        encode_reply_for(&reply)
+    }
+
+    fn error_reply(&self, id: u8) -> Vec<u8> {
+        if id == 1 && self.config.legacy_nack {
+            b"N\r\n".to_vec()
+        } else {
+            encode_reply(&[b'E', id])
+        }
+    }
+}
+
+/// A running emulator: a thread serving one end of a pseudo-terminal.
+pub struct LensEmulator {
+    lens: Arc<Mutex<Lens>>,
+    control: Sender<Control>,
+    thread: Option<JoinHandle<()>>,
+    link: PathBuf,
+    _link_dir: Option<TempLinkDir>,
+}
+
+/// A private directory for the port's symlink when the caller gave no path.
+struct TempLinkDir(PathBuf);
+
+impl Drop for TempLinkDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn new_pty(link: &Path) -> std::io::Result<(TTYPort, TTYPort)> {
+    let (mut master, mut slave) = TTYPort::pair().map_err(std::io::Error::other)?;
+    // Others (the driver under test) open the slave by its path.
+    slave.set_exclusive(false).map_err(std::io::Error::other)?;
+    master
+        .set_timeout(Duration::from_millis(2))
+        .map_err(std::io::Error::other)?;
+    let slave_path = slave
+        .name()
+        .ok_or_else(|| std::io::Error::other("pseudo-terminal has no name"))?;
+    let _ = std::fs::remove_file(link);
+    std::os::unix::fs::symlink(slave_path, link)?;
+    Ok((master, slave))
+}
+
+impl LensEmulator {
+    /// Starts an emulator whose port appears at a fresh temporary path.
+    pub fn spawn(config: EmulatorConfig) -> std::io::Result<Self> {
+        static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("accom-lens-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let link = dir.join("lens");
+        let mut emulator = Self::spawn_at(config, &link)?;
+        emulator._link_dir = Some(TempLinkDir(dir));
+        Ok(emulator)
+    }
+
+    /// Starts an emulator whose port appears as a symlink at `link` (like a stable
+    /// `/dev/serial/by-id/...` name that survives re-plugging).
+    pub fn spawn_at(config: EmulatorConfig, link: &Path) -> std::io::Result<Self> {
+        let ports = new_pty(link)?;
+        let lens = Arc::new(Mutex::new(Lens::new(config)));
+        let (control, receiver) = mpsc::channel();
+        let thread_lens = Arc::clone(&lens);
+        let thread_link = link.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("lens-emulator".into())
+            .spawn(move || serve(thread_lens, receiver, Some(ports), thread_link))?;
+        Ok(LensEmulator {
+            lens,
+            control,
+            thread: Some(thread),
+            link: link.to_path_buf(),
+            _link_dir: None,
+        })
+    }
+
+    /// The path a driver opens (a symlink to the current pseudo-terminal).
+    pub fn port_path(&self) -> &Path {
+        &self.link
+    }
+
+    pub fn inject(&self, fault: Fault) {
+        let _ = self.control.send(Control::Inject(fault));
+    }
+
+    /// Brings the port back after a `Disconnect`, at the same path.
+    pub fn reconnect(&self) -> std::io::Result<PathBuf> {
+        let (reply, answer) = mpsc::channel();
+        self.control
+            .send(Control::Reconnect(reply))
+            .map_err(|_| std::io::Error::other("emulator thread has stopped"))?;
+        answer
+            .recv_timeout(Duration::from_secs(5))
+            .map_err(|_| std::io::Error::other("emulator did not answer"))?
+    }
+
+    pub fn state(&self) -> LensState {
+        let lens = self.lens.lock().unwrap_or_else(|p| p.into_inner());
+        let now = Instant::now();
+        let temperature_c = lens.temperature_c(now);
+        LensState {
+            power_d: lens.power_d(now),
+            current_ma: lens.current_ma(temperature_c),
+            temperature_c,
+            mode_number: lens.mode.number(),
+            connected: lens.connected,
+        }
+    }
+
+    /// Time constant of the lens's settling, for callers that schedule around it.
+    pub fn settle_tau(&self) -> Duration {
+        let lens = self.lens.lock().unwrap_or_else(|p| p.into_inner());
+        lens.config.lens.settle_tau
+    }
+}
+
+impl Drop for LensEmulator {
+    fn drop(&mut self) {
+        let _ = self.control.send(Control::Shutdown);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+        let _ = std::fs::remove_file(&self.link);
+    }
+}
+
+/// Pending one-shot faults for the next reply.
+#[derive(Default)]
+struct ReplyFaults {
+    drop: bool,
+    corrupt: Option<usize>,
+    slow: Option<Duration>,
+}
+
+fn serve(
+    lens: Arc<Mutex<Lens>>,
+    control: Receiver<Control>,
+    mut ports: Option<(TTYPort, TTYPort)>,
+    link: PathBuf,
+) {
+    let mut input: Vec<u8> = Vec::new();
+    let mut last_input = Instant::now();
+    let mut faults = ReplyFaults::default();
+    let mut chunk = [0u8; 256];
+    loop {
+        // Control messages first, so a fault applies to the next command.
+        loop {
+            let message = if ports.is_some() {
+                match control.try_recv() {
+                    Ok(m) => m,
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => return,
+                }
+            } else {
+                match control.recv_timeout(Duration::from_millis(50)) {
+                    Ok(m) => m,
+                    Err(RecvTimeoutError::Timeout) => break,
+                    Err(RecvTimeoutError::Disconnected) => return,
+                }
+            };
+            match message {
+                Control::Shutdown => return,
+                Control::Inject(Fault::DropNextReply) => faults.drop = true,
+                Control::Inject(Fault::CorruptNextReply { byte }) => faults.corrupt = Some(byte),
+                Control::Inject(Fault::SlowNextReply(delay)) => faults.slow = Some(delay),
+                Control::Inject(Fault::Garbage(bytes)) => {
+                    if let Some((master, _)) = ports.as_mut() {
+                        let _ = master.write_all(&bytes);
+                    }
+                }
+                Control::Inject(Fault::Disconnect) => {
+                    ports = None;
+                    input.clear();
+                    let _ = std::fs::remove_file(&link);
+                    lock(&lens).connected = false;
+                }
+                Control::Reconnect(answer) => {
+                    let result = new_pty(&link).map(|p| {
+                        ports = Some(p);
+                        lock(&lens).connected = true;
+                        link.clone()
+                    });
+                    let _ = answer.send(result);
+                }
+            }
+        }
+        let Some((master, _slave)) = ports.as_mut() else {
+            continue;
+        };
+        match master.read(&mut chunk) {
+            Ok(n) if n > 0 => {
+                input.extend_from_slice(&chunk[..n]);
+                last_input = Instant::now();
+            }
+            _ => {
+                if !input.is_empty() && last_input.elapsed() > Duration::from_millis(50) {
+                    input.clear();
+                }
+            }
+        }
+        while !input.is_empty() {
+            let (reply, consumed) = {
+                let mut lens = lock(&lens);
+                match parse_command(&input) {
+                    Parsed::Incomplete => break,
+                    Parsed::Command(command, len) => (lens.execute(command, Instant::now()), len),
+                    Parsed::BadCrc(len) => (lens.error_reply(1), len),
+                    Parsed::Unknown => (lens.error_reply(3), input.len()),
+                }
+            };
+            input.drain(..consumed);
+            if reply.is_empty() {
+                continue;
+            }
+            send_reply(master, reply, &mut faults, &lens);
+        }
+    }
+}
+
+fn send_reply(master: &mut TTYPort, mut reply: Vec<u8>, faults: &mut ReplyFaults, lens: &Mutex<Lens>) {
+    let faults = std::mem::take(faults);
+    if faults.drop {
+        return;
+    }
+    if let Some(byte) = faults.corrupt {
+        let i = byte % reply.len();
+        reply[i] ^= 0x5A;
+    }
+    let latency = lock(lens).config.reply_latency;
+    std::thread::sleep(faults.slow.unwrap_or(latency));
+    let _ = master.write_all(&reply);
+    let _ = master.flush();
+}
+
+fn lock(lens: &Mutex<Lens>) -> std::sync::MutexGuard<'_, Lens> {
+    lens.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parser_recognises_partial_unknown_and_bad_crc() {
+        assert_eq!(parse_command(b"T"), Parsed::Incomplete);
+        assert_eq!(parse_command(b"Mw"), Parsed::Incomplete);
+        assert_eq!(parse_command(b"\x0A"), Parsed::Unknown);
+        let mut frame = Command::GetCurrent.encode();
+        frame[4] ^= 1;
+        assert_eq!(parse_command(&frame), Parsed::BadCrc(6));
+    }
+
+    #[test]
+    fn lens_model_inverts() {
+        let model = EmulatorConfig::default().lens;
+        for power in [-8.0, -1.0, 0.0, 2.5, 9.0] {
+            let current = model.current_for_power_ma(power, 35.0);
+            assert!((model.power_d(current, 35.0) - power).abs() < 1e-6);
+        }
+    }
+}
