@@ -132,7 +132,7 @@ fn open_port(path: &str, timeout: Duration) -> Result<Box<dyn SerialPort>, Devic
                     "permission denied on {path}; add your user to the `dialout` group \
                      (`sudo usermod -aG dialout $USER`, then log in again)"
                 )
-            } else if lower.contains("busy") {
+            } else if lower.contains("busy") || lower.contains("exclusive lock") {
                 format!("{path} is busy: another program has it open; close it and try again")
             } else {
                 format!("cannot open {path}: {text}")

@@ -256,12 +256,16 @@ impl Default for EmulatorConfig {
 /// A one-shot fault, applied to the next reply (or at once for `Disconnect`/`Garbage`).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Fault {
+    /// Drop the next reply; injected n times, the next n replies are dropped.
     DropNextReply,
     /// Flip bits in one byte of the next reply (the index is taken modulo its length).
     CorruptNextReply {
         byte: usize,
     },
     SlowNextReply(Duration),
+    /// The next command arrives with a damaged byte (the driver answers with a CRC error,
+    /// even to commands that otherwise have no reply).
+    CorruptNextCommand,
     /// Bytes the emulator sends unasked, as a line glitch would.
     Garbage(Vec<u8>),
     /// The port disappears (as when the USB cable is pulled) until `reconnect`.
@@ -527,10 +531,10 @@ impl Drop for TempLinkDir {
     }
 }
 
-fn new_pty(link: &Path) -> std::io::Result<(TTYPort, TTYPort)> {
-    let (mut master, mut slave) = TTYPort::pair().map_err(std::io::Error::other)?;
-    // Others (the driver under test) open the slave by its path.
-    slave.set_exclusive(false).map_err(std::io::Error::other)?;
+/// A new pseudo-terminal with its slave's path linked at `link`. Only the master is kept:
+/// the client opens the slave by path (with its exclusive lock, as on a real port).
+fn new_pty(link: &Path) -> std::io::Result<TTYPort> {
+    let (mut master, slave) = TTYPort::pair().map_err(std::io::Error::other)?;
     master
         .set_timeout(Duration::from_millis(2))
         .map_err(std::io::Error::other)?;
@@ -539,7 +543,7 @@ fn new_pty(link: &Path) -> std::io::Result<(TTYPort, TTYPort)> {
         .ok_or_else(|| std::io::Error::other("pseudo-terminal has no name"))?;
     let _ = std::fs::remove_file(link);
     std::os::unix::fs::symlink(slave_path, link)?;
-    Ok((master, slave))
+    Ok(master)
 }
 
 impl LensEmulator {
@@ -628,101 +632,159 @@ impl Drop for LensEmulator {
 /// Pending one-shot faults for the next reply.
 #[derive(Default)]
 struct ReplyFaults {
-    drop: bool,
+    /// How many of the next replies to drop.
+    drop: u32,
     corrupt: Option<usize>,
     slow: Option<Duration>,
+    corrupt_command: bool,
+}
+
+/// The emulator thread's state.
+struct Server {
+    lens: Arc<Mutex<Lens>>,
+    control: Receiver<Control>,
+    master: Option<TTYPort>,
+    link: PathBuf,
+    input: Vec<u8>,
+    faults: ReplyFaults,
+}
+
+/// Whether the server keeps running after handling control messages.
+enum Flow {
+    Continue,
+    Stop,
 }
 
 fn serve(
     lens: Arc<Mutex<Lens>>,
     control: Receiver<Control>,
-    mut ports: Option<(TTYPort, TTYPort)>,
+    master: Option<TTYPort>,
     link: PathBuf,
 ) {
-    let mut input: Vec<u8> = Vec::new();
+    let mut server = Server {
+        lens,
+        control,
+        master,
+        link,
+        input: Vec::new(),
+        faults: ReplyFaults::default(),
+    };
     let mut last_input = Instant::now();
-    let mut faults = ReplyFaults::default();
     let mut chunk = [0u8; 256];
     loop {
-        // Control messages first, so a fault applies to the next command.
+        if let Flow::Stop = server.handle_controls() {
+            return;
+        }
+        let Some(master) = server.master.as_mut() else {
+            continue;
+        };
+        match master.read(&mut chunk) {
+            Ok(n) if n > 0 => {
+                server.input.extend_from_slice(&chunk[..n]);
+                last_input = Instant::now();
+            }
+            Err(e) if e.kind() != std::io::ErrorKind::TimedOut => {
+                // No client has the port open (the master reads EIO): wait for one.
+                server.input.clear();
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            _ => {
+                if !server.input.is_empty() && last_input.elapsed() > Duration::from_millis(50) {
+                    server.input.clear();
+                }
+            }
+        }
+        // A fault injected before a command was written must apply to that command.
+        if let Flow::Stop = server.handle_controls() {
+            return;
+        }
+        server.answer_input();
+    }
+}
+
+impl Server {
+    fn handle_controls(&mut self) -> Flow {
         loop {
-            let message = if ports.is_some() {
-                match control.try_recv() {
+            let message = if self.master.is_some() {
+                match self.control.try_recv() {
                     Ok(m) => m,
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => return,
+                    Err(mpsc::TryRecvError::Empty) => return Flow::Continue,
+                    Err(mpsc::TryRecvError::Disconnected) => return Flow::Stop,
                 }
             } else {
-                match control.recv_timeout(Duration::from_millis(50)) {
+                match self.control.recv_timeout(Duration::from_millis(50)) {
                     Ok(m) => m,
-                    Err(RecvTimeoutError::Timeout) => break,
-                    Err(RecvTimeoutError::Disconnected) => return,
+                    Err(RecvTimeoutError::Timeout) => return Flow::Continue,
+                    Err(RecvTimeoutError::Disconnected) => return Flow::Stop,
                 }
             };
             match message {
-                Control::Shutdown => return,
-                Control::Inject(Fault::DropNextReply) => faults.drop = true,
-                Control::Inject(Fault::CorruptNextReply { byte }) => faults.corrupt = Some(byte),
-                Control::Inject(Fault::SlowNextReply(delay)) => faults.slow = Some(delay),
+                Control::Shutdown => return Flow::Stop,
+                Control::Inject(Fault::DropNextReply) => self.faults.drop += 1,
+                Control::Inject(Fault::CorruptNextReply { byte }) => {
+                    self.faults.corrupt = Some(byte)
+                }
+                Control::Inject(Fault::SlowNextReply(delay)) => self.faults.slow = Some(delay),
+                Control::Inject(Fault::CorruptNextCommand) => self.faults.corrupt_command = true,
                 Control::Inject(Fault::Garbage(bytes)) => {
-                    if let Some((master, _)) = ports.as_mut() {
+                    if let Some(master) = self.master.as_mut() {
                         let _ = master.write_all(&bytes);
                     }
                 }
                 Control::Inject(Fault::Disconnect) => {
-                    ports = None;
-                    input.clear();
-                    let _ = std::fs::remove_file(&link);
-                    lock(&lens).connected = false;
+                    self.master = None;
+                    self.input.clear();
+                    let _ = std::fs::remove_file(&self.link);
+                    lock(&self.lens).connected = false;
                 }
                 Control::Reconnect(answer) => {
-                    let result = new_pty(&link).map(|p| {
-                        ports = Some(p);
-                        lock(&lens).connected = true;
-                        link.clone()
+                    let result = new_pty(&self.link).map(|master| {
+                        self.master = Some(master);
+                        lock(&self.lens).connected = true;
+                        self.link.clone()
                     });
                     let _ = answer.send(result);
                 }
             }
         }
-        let Some((master, _slave)) = ports.as_mut() else {
-            continue;
-        };
-        match master.read(&mut chunk) {
-            Ok(n) if n > 0 => {
-                input.extend_from_slice(&chunk[..n]);
-                last_input = Instant::now();
-            }
-            _ => {
-                if !input.is_empty() && last_input.elapsed() > Duration::from_millis(50) {
-                    input.clear();
-                }
-            }
-        }
-        while !input.is_empty() {
+    }
+
+    /// Executes every complete command in the input and sends the replies.
+    fn answer_input(&mut self) {
+        while !self.input.is_empty() {
             let (reply, consumed) = {
-                let mut lens = lock(&lens);
-                match parse_command(&input) {
+                let mut lens = lock(&self.lens);
+                match parse_command(&self.input) {
                     Parsed::Incomplete => break,
+                    Parsed::Command(_, len) if self.faults.corrupt_command => {
+                        self.faults.corrupt_command = false;
+                        (lens.error_reply(1), len)
+                    }
                     Parsed::Command(command, len) => (lens.execute(command, Instant::now()), len),
                     Parsed::BadCrc(len) => (lens.error_reply(1), len),
-                    Parsed::Unknown => (lens.error_reply(3), input.len()),
+                    Parsed::Unknown => (lens.error_reply(3), self.input.len()),
                 }
             };
-            input.drain(..consumed);
-            if reply.is_empty() {
-                continue;
+            self.input.drain(..consumed);
+            if let (false, Some(master)) = (reply.is_empty(), self.master.as_mut()) {
+                send_reply(master, reply, &mut self.faults, &self.lens);
             }
-            send_reply(master, reply, &mut faults, &lens);
         }
     }
 }
 
 fn send_reply(master: &mut TTYPort, mut reply: Vec<u8>, faults: &mut ReplyFaults, lens: &Mutex<Lens>) {
-    let faults = std::mem::take(faults);
-    if faults.drop {
+    if faults.drop > 0 {
+        faults.drop -= 1;
         return;
     }
+    let faults = std::mem::replace(
+        faults,
+        ReplyFaults {
+            corrupt_command: faults.corrupt_command,
+            ..ReplyFaults::default()
+        },
+    );
     if let Some(byte) = faults.corrupt {
         let i = byte % reply.len();
         reply[i] ^= 0x5A;
