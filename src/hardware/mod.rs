@@ -5,6 +5,7 @@
 //! knowing which device failed.
 
 pub mod optotune;
+pub mod rig;
 
 pub mod sim;
 

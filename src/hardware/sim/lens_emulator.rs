@@ -236,10 +236,11 @@ impl Default for EmulatorConfig {
             lower_limit_code: -4095,
             has_temperature_sensor: true,
             legacy_nack: false,
-            // A bipolar EL-10-30 measured from −210 to +240 mA spans about −11 to +12 D.
+            // A bipolar EL-10-30 measured from −210 to +240 mA spans about −11 to +12 D;
+            // this one reaches about ±14 D over its guaranteed range.
             lens: LensModel {
                 power_at_zero_d: 0.0,
-                d_per_ma: 0.05,
+                d_per_ma: 0.055,
                 d_per_ma3: -5.0e-8,
                 d_per_c: 0.04,
                 reference_c: 30.0,

@@ -1,0 +1,95 @@
+//! Command-line front end: one file per subcommand; arguments and printing only.
+
+mod lens;
+mod sim_lens;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use clap::{Parser, Subcommand};
+
+use accom::hardware::{DeviceError, DeviceErrorKind};
+use accom::hardware::rig::RigError;
+
+#[derive(Debug, Parser)]
+#[command(name = "accom", version, about = "Lab controller for accommodation studies")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Talk to the Optotune Lens Driver 4 (or its emulator).
+    Lens(lens::LensArgs),
+    /// Run the Lens Driver 4 emulator on a pseudo-terminal until Ctrl-C.
+    SimLens(sim_lens::SimLensArgs),
+}
+
+/// A failed command: its message and exit code.
+pub struct CliError {
+    pub code: i32,
+    pub message: String,
+}
+
+impl CliError {
+    pub fn bad_input(message: impl Into<String>) -> Self {
+        CliError {
+            code: 2,
+            message: message.into(),
+        }
+    }
+
+    pub fn failed(message: impl Into<String>) -> Self {
+        CliError {
+            code: 1,
+            message: message.into(),
+        }
+    }
+}
+
+impl From<DeviceError> for CliError {
+    fn from(error: DeviceError) -> Self {
+        // A value outside the device's range is bad input; the rest is the work failing.
+        let code = if error.kind() == DeviceErrorKind::OutOfRange { 2 } else { 1 };
+        CliError {
+            code,
+            message: error.to_string(),
+        }
+    }
+}
+
+impl From<RigError> for CliError {
+    fn from(error: RigError) -> Self {
+        match error {
+            RigError::Device(e) => e.into(),
+            other => CliError::bad_input(other.to_string()),
+        }
+    }
+}
+
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Lens(args) => lens::run(args),
+        Command::SimLens(args) => sim_lens::run(args),
+    }
+}
+
+/// Logs to stderr; `ACCOM_LOG=debug` shows every lens exchange.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("ACCOM_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Ctrl-C sets a flag instead of killing the process, so commands can leave devices safe.
+pub fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let handler_flag = Arc::clone(&flag);
+    // Only one handler per process; a second install (never done here) would fail.
+    let _ = ctrlc::set_handler(move || handler_flag.store(true, Ordering::SeqCst));
+    flag
+}

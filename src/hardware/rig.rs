@@ -1,0 +1,716 @@
+//! Rig descriptions (`hardware/*.toml`): the optical chain from the screen to the eye and
+//! how the tunable lens is driven, so a session asks for "stimulus at 2.1 D" and the rig
+//! computes the lens command.
+//!
+//! Paraxial thin-lens model. Distances are measured from the eye's entrance pupil toward
+//! the screen. A stimulus at demand `A` dioptres needs `A` dioptres of accommodation: the
+//! light reaching the eye has vergence `−A` (so a positive demand is nearer, as in the
+//! study's `delta_d`).
+
+use std::borrow::BorrowMut;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::hardware::optotune::{DriveReading, DriverConfig, Optotune};
+use crate::hardware::{DeviceError, FocusLens};
+
+/// What went wrong with a rig file or a request to the rig, and where.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    #[error("cannot read rig file {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("rig file {}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("rig file {}, line {line}, field `{field}`: {problem}", path.display())]
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        field: String,
+        problem: String,
+    },
+    #[error(
+        "{what} needs the stimulus at {demand_d:.2} D, but this rig reaches {min_d:.2} to \
+         {max_d:.2} D; change the protocol's distances or the rig's fixed lenses"
+    )]
+    Unreachable {
+        what: String,
+        demand_d: f64,
+        min_d: f64,
+        max_d: f64,
+    },
+    #[error(
+        "tunable lens power {power_d:.3} D is outside the current→power curve \
+         ({min_d:.3} to {max_d:.3} D at {temperature_c:.1} °C); measure the curve over a wider range"
+    )]
+    OffCurve {
+        power_d: f64,
+        min_d: f64,
+        max_d: f64,
+        temperature_c: f64,
+    },
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+}
+
+// ---- raw file format ------------------------------------------------------------------
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRig {
+    name: String,
+    #[serde(default)]
+    description: String,
+    lens: RawLens,
+    optics: RawOptics,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLens {
+    /// Serial port path, or `"sim"` for the Lens Driver 4 emulator.
+    port: String,
+    #[serde(default = "default_timeout_ms")]
+    timeout_ms: Spanned<f64>,
+    /// `"focal-power"` (the driver's own calibrated mode) or `"current-curve"`.
+    drive: Spanned<String>,
+    /// Upper and lower temperature limits for focal-power mode, °C.
+    #[serde(default = "default_temperature_limits")]
+    temperature_limits_c: Spanned<[f64; 2]>,
+    curve: Option<Spanned<RawCurve>>,
+}
+
+fn default_timeout_ms() -> Spanned<f64> {
+    Spanned::new(0..0, 200.0)
+}
+
+fn default_temperature_limits() -> Spanned<[f64; 2]> {
+    Spanned::new(0..0, [45.0, 15.0])
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCurve {
+    /// Temperature at which `points` were measured.
+    reference_c: f64,
+    /// Change of power with lens temperature at a fixed current (D/°C).
+    d_per_c: f64,
+    /// `[current_ma, power_d]` pairs, measured.
+    points: Spanned<Vec<[f64; 2]>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOptics {
+    screen_distance_m: Spanned<f64>,
+    tunable_distance_m: Spanned<f64>,
+    /// Usable range of the tunable lens's own power (min, max), D.
+    tunable_range_d: Spanned<[f64; 2]>,
+    #[serde(default)]
+    fixed_lens: Vec<RawFixedLens>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFixedLens {
+    power_d: Spanned<f64>,
+    distance_m: Spanned<f64>,
+}
+
+// ---- validated types ------------------------------------------------------------------
+
+/// A validated rig.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    pub name: String,
+    pub description: String,
+    pub lens: LensSettings,
+    pub chain: OpticalChain,
+}
+
+/// Where the lens driver is and how the tunable lens is driven.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LensSettings {
+    pub port: LensPort,
+    pub driver: DriverConfig,
+    pub drive: LensDrive,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum LensPort {
+    Serial(String),
+    /// The Lens Driver 4 emulator over a pseudo-terminal.
+    Simulated,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum LensDrive {
+    /// The driver's focal-power mode (lens EEPROM calibration, temperature compensated).
+    FocalPower,
+    /// Current mode through a measured current→power curve.
+    CurrentCurve(CurrentCurve),
+}
+
+/// A measured current→power curve with a temperature coefficient.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurrentCurve {
+    /// (current_ma, power_d), increasing in current and strictly monotonic in power.
+    points: Vec<(f64, f64)>,
+    reference_c: f64,
+    d_per_c: f64,
+}
+
+impl CurrentCurve {
+    /// Builds a curve; points must be finite, increasing in current, monotonic in power.
+    pub fn new(points: Vec<(f64, f64)>, reference_c: f64, d_per_c: f64) -> Result<Self, String> {
+        if points.len() < 2 {
+            return Err("needs at least two [current_ma, power_d] points".into());
+        }
+        if points.iter().any(|(i, p)| !i.is_finite() || !p.is_finite()) {
+            return Err("every point must be a finite number".into());
+        }
+        if !reference_c.is_finite() || !d_per_c.is_finite() {
+            return Err("reference_c and d_per_c must be finite".into());
+        }
+        if points.windows(2).any(|w| w[1].0 <= w[0].0) {
+            return Err("currents must increase from point to point".into());
+        }
+        let rising = points[1].1 > points[0].1;
+        if points
+            .windows(2)
+            .any(|w| (w[1].1 > w[0].1) != rising || w[1].1 == w[0].1)
+        {
+            return Err(
+                "power must change monotonically with current (one current per power)".into(),
+            );
+        }
+        Ok(CurrentCurve {
+            points,
+            reference_c,
+            d_per_c,
+        })
+    }
+
+    /// Power at a current and lens temperature (linear between measured points).
+    pub fn power_d(&self, current_ma: f64, temperature_c: f64) -> f64 {
+        interpolate(&self.points, current_ma) + self.d_per_c * (temperature_c - self.reference_c)
+    }
+
+    /// Current that gives `power_d` at `temperature_c`.
+    pub fn current_ma(&self, power_d: f64, temperature_c: f64) -> Result<f64, RigError> {
+        let at_reference = power_d - self.d_per_c * (temperature_c - self.reference_c);
+        let swapped: Vec<(f64, f64)> = if self.points[1].1 > self.points[0].1 {
+            self.points.iter().map(|&(i, p)| (p, i)).collect()
+        } else {
+            self.points.iter().rev().map(|&(i, p)| (p, i)).collect()
+        };
+        let (lo, hi) = (swapped[0].0, swapped[swapped.len() - 1].0);
+        if !(lo..=hi).contains(&at_reference) {
+            let shift = self.d_per_c * (temperature_c - self.reference_c);
+            return Err(RigError::OffCurve {
+                power_d,
+                min_d: lo + shift,
+                max_d: hi + shift,
+                temperature_c,
+            });
+        }
+        Ok(interpolate(&swapped, at_reference))
+    }
+}
+
+/// Piecewise-linear interpolation in a table sorted by x, extrapolating the end segments.
+fn interpolate(table: &[(f64, f64)], x: f64) -> f64 {
+    let i = table
+        .windows(2)
+        .position(|w| x <= w[1].0)
+        .unwrap_or(table.len() - 2);
+    let ((x0, y0), (x1, y1)) = (table[i], table[i + 1]);
+    y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+}
+
+/// Thin lenses between the screen and the eye.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpticalChain {
+    pub screen_distance_m: f64,
+    pub tunable_distance_m: f64,
+    /// Usable tunable-lens power (min, max).
+    pub tunable_range_d: (f64, f64),
+    /// (power_d, distance_m) of each fixed lens.
+    pub fixed_lenses: Vec<(f64, f64)>,
+}
+
+/// One element of the chain during a trace.
+struct Element {
+    distance_m: f64,
+    power_d: f64,
+}
+
+impl OpticalChain {
+    /// Elements ordered from the screen toward the eye, with the tunable lens at `power_d`.
+    fn elements(&self, tunable_power_d: f64) -> Vec<Element> {
+        let mut elements: Vec<Element> = self
+            .fixed_lenses
+            .iter()
+            .map(|&(power_d, distance_m)| Element {
+                distance_m,
+                power_d,
+            })
+            .collect();
+        elements.push(Element {
+            distance_m: self.tunable_distance_m,
+            power_d: tunable_power_d,
+        });
+        elements.sort_by(|a, b| b.distance_m.total_cmp(&a.distance_m));
+        elements
+    }
+
+    /// Ray-transfer (ABCD) matrix from the screen to the eye's entrance pupil.
+    fn system_matrix(&self, tunable_power_d: f64) -> [[f64; 2]; 2] {
+        let multiply = |a: [[f64; 2]; 2], b: [[f64; 2]; 2]| {
+            [
+                [
+                    a[0][0] * b[0][0] + a[0][1] * b[1][0],
+                    a[0][0] * b[0][1] + a[0][1] * b[1][1],
+                ],
+                [
+                    a[1][0] * b[0][0] + a[1][1] * b[1][0],
+                    a[1][0] * b[0][1] + a[1][1] * b[1][1],
+                ],
+            ]
+        };
+        let travel = |d: f64| [[1.0, d], [0.0, 1.0]];
+        let lens = |p: f64| [[1.0, 0.0], [-p, 1.0]];
+        let mut m = [[1.0, 0.0], [0.0, 1.0]];
+        let mut position_m = self.screen_distance_m;
+        for element in self.elements(tunable_power_d) {
+            m = multiply(travel(position_m - element.distance_m), m);
+            m = multiply(lens(element.power_d), m);
+            position_m = element.distance_m;
+        }
+        multiply(travel(position_m), m)
+    }
+
+    /// Accommodative demand (D) of the screen seen through the chain.
+    ///
+    /// A ray leaving a screen point at angle `u` reaches the eye at height `B·u` and angle
+    /// `D·u`, as if it came from `B/D` metres in front of the eye: the demand is `D/B`.
+    pub fn demand_d(&self, tunable_power_d: f64) -> f64 {
+        let m = self.system_matrix(tunable_power_d);
+        m[1][1] / m[0][1]
+    }
+
+    /// Angular magnification of the screen through the chain, relative to the naked eye.
+    /// A chief ray through the pupil centre leaves the screen at angle −y·A/B and reaches
+    /// the eye at −y/B (det = 1), so the screen subtends `screen_distance / B` times more.
+    pub fn magnification(&self, tunable_power_d: f64) -> f64 {
+        self.screen_distance_m / self.system_matrix(tunable_power_d)[0][1]
+    }
+
+    /// The demands the rig can present (min, max).
+    pub fn reachable_range_d(&self) -> (f64, f64) {
+        let (lo, hi) = self.tunable_range_d;
+        let (a, b) = (self.demand_d(lo), self.demand_d(hi));
+        (a.min(b), a.max(b))
+    }
+
+    /// Tunable-lens power that puts the stimulus at `demand_d`, or why it cannot be done.
+    /// `what` names the request (e.g. the trial) in the error.
+    pub fn tunable_power_for(&self, what: &str, demand_d: f64) -> Result<f64, RigError> {
+        let (min_d, max_d) = self.reachable_range_d();
+        if !demand_d.is_finite() || demand_d < min_d - 1e-9 || demand_d > max_d + 1e-9 {
+            return Err(RigError::Unreachable {
+                what: what.to_string(),
+                demand_d,
+                min_d,
+                max_d,
+            });
+        }
+        // Demand is monotonic in tunable power over the range (checked at validation).
+        let (mut lo, mut hi) = self.tunable_range_d;
+        let rising = self.demand_d(hi) > self.demand_d(lo);
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if (self.demand_d(mid) < demand_d) == rising {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Ok(0.5 * (lo + hi))
+    }
+
+    /// Checks a list of requests (e.g. every trial of a protocol) before anything runs.
+    pub fn check_reachable<'a>(
+        &self,
+        requests: impl IntoIterator<Item = (&'a str, f64)>,
+    ) -> Result<(), RigError> {
+        for (what, demand_d) in requests {
+            self.tunable_power_for(what, demand_d)?;
+        }
+        Ok(())
+    }
+}
+
+// ---- loading and validation -----------------------------------------------------------
+
+/// Byte offset → 1-based line number.
+fn line_at(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+struct Checker<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Checker<'_> {
+    fn invalid(&self, span: std::ops::Range<usize>, field: &str, problem: String) -> RigError {
+        RigError::Invalid {
+            path: self.path.to_path_buf(),
+            line: line_at(self.text, span.start),
+            field: field.to_string(),
+            problem,
+        }
+    }
+
+    fn positive(&self, value: &Spanned<f64>, field: &str, unit: &str) -> Result<f64, RigError> {
+        let v = *value.get_ref();
+        if !(v.is_finite() && v > 0.0) {
+            return Err(self.invalid(
+                value.span(),
+                field,
+                format!("must be a positive number of {unit}, got {v}"),
+            ));
+        }
+        Ok(v)
+    }
+}
+
+impl Rig {
+    /// Reads and validates a rig file.
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| RigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Rig::parse(path, &text)
+    }
+
+    /// Parses and validates rig text; `path` is used in messages.
+    pub fn parse(path: &Path, text: &str) -> Result<Rig, RigError> {
+        let raw: RawRig = toml::from_str(text).map_err(|e| RigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let check = Checker { path, text };
+        let lens = Self::validate_lens(&check, &raw.lens)?;
+        let chain = Self::validate_optics(&check, &raw.optics)?;
+        Ok(Rig {
+            name: raw.name,
+            description: raw.description,
+            lens,
+            chain,
+        })
+    }
+
+    fn validate_lens(check: &Checker<'_>, raw: &RawLens) -> Result<LensSettings, RigError> {
+        let timeout_ms = check.positive(&raw.timeout_ms, "lens.timeout_ms", "milliseconds")?;
+        if timeout_ms > 10_000.0 {
+            return Err(check.invalid(
+                raw.timeout_ms.span(),
+                "lens.timeout_ms",
+                format!("{timeout_ms} ms is longer than any driver needs; use at most 10000"),
+            ));
+        }
+        let [upper_c, lower_c] = *raw.temperature_limits_c.get_ref();
+        if !(upper_c.abs() <= 120.0 && lower_c.abs() <= 120.0 && upper_c > lower_c) {
+            return Err(check.invalid(
+                raw.temperature_limits_c.span(),
+                "lens.temperature_limits_c",
+                format!(
+                    "must be [upper, lower] within ±120 °C with upper > lower, got \
+                     [{upper_c}, {lower_c}]"
+                ),
+            ));
+        }
+        let drive = match raw.drive.get_ref().as_str() {
+            "focal-power" => LensDrive::FocalPower,
+            "current-curve" => {
+                let Some(curve) = &raw.curve else {
+                    return Err(check.invalid(
+                        raw.drive.span(),
+                        "lens.drive",
+                        "\"current-curve\" needs a [lens.curve] table with the measured points"
+                            .into(),
+                    ));
+                };
+                let c = curve.get_ref();
+                let points = c.points.get_ref().iter().map(|p| (p[0], p[1])).collect();
+                LensDrive::CurrentCurve(
+                    CurrentCurve::new(points, c.reference_c, c.d_per_c)
+                        .map_err(|problem| check.invalid(c.points.span(), "lens.curve.points", problem))?,
+                )
+            }
+            other => {
+                return Err(check.invalid(
+                    raw.drive.span(),
+                    "lens.drive",
+                    format!("unknown drive {other:?}; use \"focal-power\" or \"current-curve\""),
+                ));
+            }
+        };
+        let port = match raw.port.as_str() {
+            "sim" => LensPort::Simulated,
+            path => LensPort::Serial(path.to_string()),
+        };
+        Ok(LensSettings {
+            port,
+            driver: DriverConfig {
+                timeout: std::time::Duration::from_secs_f64(timeout_ms / 1000.0),
+                temperature_limits_c: (upper_c, lower_c),
+                ..DriverConfig::default()
+            },
+            drive,
+        })
+    }
+
+    fn validate_optics(check: &Checker<'_>, raw: &RawOptics) -> Result<OpticalChain, RigError> {
+        let screen_m = check.positive(&raw.screen_distance_m, "optics.screen_distance_m", "metres")?;
+        let tunable_m = *raw.tunable_distance_m.get_ref();
+        let mut fixed = Vec::new();
+        let mut positions = vec![(tunable_m, raw.tunable_distance_m.span(), "optics.tunable_distance_m")];
+        for lens in &raw.fixed_lens {
+            let power = *lens.power_d.get_ref();
+            if !power.is_finite() {
+                return Err(check.invalid(
+                    lens.power_d.span(),
+                    "optics.fixed_lens.power_d",
+                    "must be a finite number of dioptres".into(),
+                ));
+            }
+            let distance = *lens.distance_m.get_ref();
+            positions.push((distance, lens.distance_m.span(), "optics.fixed_lens.distance_m"));
+            fixed.push((power, distance));
+        }
+        for (distance, span, field) in positions {
+            if !(distance.is_finite() && distance >= 0.0 && distance < screen_m) {
+                return Err(check.invalid(
+                    span,
+                    field,
+                    format!(
+                        "must be between the eye (0 m) and the screen ({screen_m} m), got {distance}"
+                    ),
+                ));
+            }
+        }
+        let [min_d, max_d] = *raw.tunable_range_d.get_ref();
+        if !(min_d.is_finite() && max_d.is_finite() && min_d < max_d) {
+            return Err(check.invalid(
+                raw.tunable_range_d.span(),
+                "optics.tunable_range_d",
+                format!("must be [min, max] with min < max, got [{min_d}, {max_d}]"),
+            ));
+        }
+        let chain = OpticalChain {
+            screen_distance_m: screen_m,
+            tunable_distance_m: tunable_m,
+            tunable_range_d: (min_d, max_d),
+            fixed_lenses: fixed,
+        };
+        // The demand must be a finite, monotonic function of the tunable power, or no
+        // single lens command corresponds to a requested distance.
+        let samples: Vec<f64> = (0..=400)
+            .map(|i| chain.demand_d(min_d + (max_d - min_d) * f64::from(i) / 400.0))
+            .collect();
+        let monotonic = samples.windows(2).all(|w| w[1] < w[0]) || samples.windows(2).all(|w| w[1] > w[0]);
+        if samples.iter().any(|d| !d.is_finite()) || !monotonic {
+            return Err(check.invalid(
+                raw.tunable_range_d.span(),
+                "optics.tunable_range_d",
+                "within this range the chain forms an image at a lens or the eye (the demand \
+                 jumps through infinity); narrow the range or move the lenses"
+                    .into(),
+            ));
+        }
+        Ok(chain)
+    }
+}
+
+// ---- the lens as the session uses it --------------------------------------------------
+
+/// What the rig did to put a stimulus at a distance, for the journal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LensSetting {
+    pub demand_d: f64,
+    pub tunable_power_d: f64,
+    pub reading: DriveReading,
+    pub temperature_c: Option<f64>,
+    pub magnification: f64,
+}
+
+/// The Optotune driver with the rig's calibration: speaks in stimulus distances. Holds
+/// the driver owned (a session) or borrowed (a one-off command).
+pub struct CalibratedLens<D: BorrowMut<Optotune> = Optotune> {
+    driver: D,
+    drive: LensDrive,
+    chain: OpticalChain,
+}
+
+impl<D: BorrowMut<Optotune>> CalibratedLens<D> {
+    pub fn new(driver: D, drive: LensDrive, chain: OpticalChain) -> Self {
+        CalibratedLens {
+            driver,
+            drive,
+            chain,
+        }
+    }
+
+    pub fn driver(&mut self) -> &mut Optotune {
+        self.driver.borrow_mut()
+    }
+
+    pub fn chain(&self) -> &OpticalChain {
+        &self.chain
+    }
+
+    /// Puts the stimulus at `demand_d` dioptres; `what` names the request in errors.
+    pub fn set_stimulus_d(&mut self, what: &str, demand_d: f64) -> Result<LensSetting, RigError> {
+        let tunable_power_d = self.chain.tunable_power_for(what, demand_d)?;
+        let (reading, temperature_c) = self.drive_tunable(tunable_power_d)?;
+        Ok(LensSetting {
+            demand_d,
+            tunable_power_d,
+            reading,
+            temperature_c,
+            magnification: self.chain.magnification(tunable_power_d),
+        })
+    }
+
+    fn drive_tunable(&mut self, power_d: f64) -> Result<(DriveReading, Option<f64>), RigError> {
+        match &self.drive {
+            LensDrive::FocalPower => Ok((self.driver.borrow_mut().set_focal_power_d(power_d)?, None)),
+            LensDrive::CurrentCurve(curve) => {
+                let driver = self.driver.borrow_mut();
+                let temperature_c = driver.lens_temperature_c()?;
+                let at_c = temperature_c.unwrap_or(curve.reference_c);
+                let current_ma = curve.current_ma(power_d, at_c)?;
+                let mut reading = driver.set_current_ma(current_ma)?;
+                reading.power_d = Some(curve.power_d(reading.current_ma, at_c));
+                Ok((reading, temperature_c))
+            }
+        }
+    }
+}
+
+impl<D: BorrowMut<Optotune>> FocusLens for CalibratedLens<D> {
+    fn set_power_d(&mut self, power_d: f64) -> Result<f64, DeviceError> {
+        match self.drive_tunable(power_d) {
+            Ok((reading, _)) => Ok(reading.power_d.unwrap_or(power_d)),
+            Err(RigError::Device(e)) => Err(e),
+            Err(other) => Err(DeviceError::OutOfRange {
+                device: "tunable lens".into(),
+                attempted: other.to_string(),
+                value: power_d,
+                min: self.chain.tunable_range_d.0,
+                max: self.chain.tunable_range_d.1,
+                unit: "D",
+            }),
+        }
+    }
+
+    fn temperature_c(&mut self) -> Result<Option<f64>, DeviceError> {
+        self.driver().lens_temperature_c()
+    }
+
+    fn go_safe(&mut self) -> Result<(), DeviceError> {
+        self.driver().go_to_safe_state()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chain_at_eye(screen_m: f64, fixed: f64) -> OpticalChain {
+        OpticalChain {
+            screen_distance_m: screen_m,
+            tunable_distance_m: 0.0,
+            tunable_range_d: (-5.0, 15.0),
+            fixed_lenses: vec![(fixed, 0.0)],
+        }
+    }
+
+    #[test]
+    fn lenses_at_the_eye_add_their_powers() {
+        // Screen at 1 m, lenses at the eye: demand = 1/s − (P_fixed + P_tunable).
+        let chain = chain_at_eye(1.0, -10.0);
+        assert!((chain.demand_d(0.0) - 11.0).abs() < 1e-12);
+        assert!((chain.demand_d(10.5) - 0.5).abs() < 1e-12);
+        assert!((chain.magnification(0.0) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn vergence_propagates_over_distance() {
+        // A +5 D lens 0.1 m in front of the eye, screen at 1 m: the screen's vergence at the
+        // lens is −1/0.9, after it 5 − 1.111 = 3.889 D, converging to a point 0.2571 m
+        // beyond the lens, i.e. 0.1571 m behind the eye: demand −1/0.1571 = −6.364 D.
+        let chain = OpticalChain {
+            screen_distance_m: 1.0,
+            tunable_distance_m: 0.1,
+            tunable_range_d: (0.0, 6.0),
+            fixed_lenses: vec![],
+        };
+        let v = 5.0 - 1.0 / 0.9;
+        let expected = -v / (1.0 - 0.1 * v);
+        assert!((chain.demand_d(5.0) - expected).abs() < 1e-9);
+        // Spectacle magnification of a thin lens at distance h: 1/(1 − h·P) over the
+        // distance-corrected view; with the screen at finite distance it is s/B.
+        let m = chain.magnification(5.0);
+        let b = (1.0 - 0.1 * 5.0) * 0.9 + 0.1;
+        assert!((m - 1.0 / b).abs() < 1e-9);
+    }
+
+    #[test]
+    fn tunable_power_inverts_demand() {
+        let chain = OpticalChain {
+            screen_distance_m: 1.2,
+            tunable_distance_m: 0.015,
+            tunable_range_d: (-2.0, 14.0),
+            fixed_lenses: vec![(-10.0, 0.03)],
+        };
+        let (min, max) = chain.reachable_range_d();
+        for demand in [min, -1.0, 0.0, 1.5, 2.9, max] {
+            let p = chain.tunable_power_for("test", demand).unwrap();
+            assert!((chain.demand_d(p) - demand).abs() < 1e-9, "{demand}");
+        }
+    }
+
+    #[test]
+    fn unreachable_demand_names_the_request_and_the_range() {
+        let chain = chain_at_eye(1.0, -10.0);
+        let err = chain
+            .check_reachable([("trial 3", 1.0), ("trial 17 (real-change +1.4 D)", 30.0)])
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("trial 17 (real-change +1.4 D)"), "{text}");
+        assert!(text.contains("30.00 D") && text.contains("-4.00 to 16.00 D"), "{text}");
+    }
+
+    #[test]
+    fn current_curve_interpolates_and_inverts_with_temperature() {
+        let curve = CurrentCurve::new(vec![(0.0, 0.0), (100.0, 5.0), (200.0, 9.0)], 30.0, 0.04)
+            .unwrap();
+        assert!((curve.power_d(50.0, 30.0) - 2.5).abs() < 1e-12);
+        assert!((curve.power_d(150.0, 40.0) - 7.4).abs() < 1e-12);
+        let i = curve.current_ma(7.4, 40.0).unwrap();
+        assert!((i - 150.0).abs() < 1e-9);
+        assert!(matches!(curve.current_ma(12.0, 30.0), Err(RigError::OffCurve { .. })));
+        assert!(CurrentCurve::new(vec![(0.0, 0.0), (10.0, 1.0), (20.0, 0.5)], 30.0, 0.0).is_err());
+        assert!(CurrentCurve::new(vec![(0.0, 0.0)], 30.0, 0.0).is_err());
+        assert!(CurrentCurve::new(vec![(0.0, 0.0), (0.0, 1.0)], 30.0, 0.0).is_err());
+    }
+}
