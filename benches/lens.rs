@@ -14,8 +14,8 @@ fn setup(reply_latency: Duration) -> (LensEmulator, Optotune) {
         ..EmulatorConfig::default()
     })
     .expect("emulator");
-    let driver = Optotune::open(emu.port_path().to_str().unwrap(), DriverConfig::default())
-        .expect("driver");
+    let driver =
+        Optotune::open(emu.port_path().to_str().unwrap(), DriverConfig::default()).expect("driver");
     (emu, driver)
 }
 
@@ -45,7 +45,10 @@ fn percentiles(label: &str, reply_latency: Duration) {
 fn bench(c: &mut Criterion) {
     percentiles("emulator latency 0", Duration::ZERO);
     percentiles("emulator latency 0.5 ms", Duration::from_micros(500));
-    for (name, latency) in [("latency-0", Duration::ZERO), ("latency-0.5ms", Duration::from_micros(500))] {
+    for (name, latency) in [
+        ("latency-0", Duration::ZERO),
+        ("latency-0.5ms", Duration::from_micros(500)),
+    ] {
         let (_emu, mut driver) = setup(latency);
         let mut i = 0u32;
         c.bench_function(&format!("verified_set/{name}"), |b| {

@@ -25,7 +25,10 @@ impl Emulator {
             .unwrap();
         let started = Instant::now();
         while !link.exists() {
-            assert!(started.elapsed() < Duration::from_secs(10), "emulator did not start");
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "emulator did not start"
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
         Emulator {
@@ -70,7 +73,14 @@ fn info_get_set_and_safe() {
     let out = lens(&emu.link, &["info"]);
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
-    for field in ["firmware type", "lens serial       AQAA1234", "max current       292.84 mA", "mode", "temperature", "status"] {
+    for field in [
+        "firmware type",
+        "lens serial       AQAA1234",
+        "max current       292.84 mA",
+        "mode",
+        "temperature",
+        "status",
+    ] {
         assert!(stdout.contains(field), "{field} missing in\n{stdout}");
     }
     let out = lens(&emu.link, &["set-power", "-2.5"]);
@@ -99,7 +109,10 @@ fn rig_speaks_in_stimulus_distances_and_refuses_unreachable_ones() {
     assert!(stdout.contains("stimulus at 1.500 D"), "{stdout}");
     let (stdout, _) = text(&lens(&emu.link, &["--rig", &rig, "get"]));
     // Focal power is sent in steps of 1/200 D, so the distance is within 0.005 D.
-    let line = stdout.lines().find(|l| l.starts_with("stimulus at")).unwrap();
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("stimulus at"))
+        .unwrap();
     let demand: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
     assert!((demand - 1.5).abs() < 0.005, "{stdout}");
     let out = lens(&emu.link, &["--rig", &rig, "set-power", "12"]);
@@ -130,5 +143,9 @@ fn a_port_that_is_not_an_optotune_driver_is_named_as_such() {
     drop(slave);
     let out = lens(Path::new(&path), &["info"]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(text(&out).1.contains("does not answer like an Optotune"), "{}", text(&out).1);
+    assert!(
+        text(&out).1.contains("does not answer like an Optotune"),
+        "{}",
+        text(&out).1
+    );
 }

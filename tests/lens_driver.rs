@@ -51,7 +51,11 @@ fn every_command_works_against_the_emulator() {
     // The lens settles to the power within ~15 ms.
     std::thread::sleep(Duration::from_millis(20));
     let state = emu.state();
-    assert!((state.power_d - 3.25).abs() < 0.02, "lens at {}", state.power_d);
+    assert!(
+        (state.power_d - 3.25).abs() < 0.02,
+        "lens at {}",
+        state.power_d
+    );
     driver.go_to_safe_state().unwrap();
     assert_eq!(driver.current_ma().unwrap(), 0.0);
     assert_eq!(emu.state().mode_number, 1);
@@ -99,7 +103,10 @@ fn dropped_reply_is_a_timeout_within_the_deadline_and_retried_once() {
     assert_eq!(err.kind(), DeviceErrorKind::Timeout, "{err}");
     let timeout = DriverConfig::default().timeout;
     assert!(elapsed >= timeout, "gave up after {elapsed:?}");
-    assert!(elapsed < 3 * timeout + Duration::from_millis(100), "took {elapsed:?}");
+    assert!(
+        elapsed < 3 * timeout + Duration::from_millis(100),
+        "took {elapsed:?}"
+    );
     // And the driver is usable afterwards.
     assert_eq!(driver.current_ma().unwrap(), 0.0);
 }
@@ -204,7 +211,11 @@ fn disconnect_while_waiting_for_a_reply_is_no_device_before_the_deadline() {
         driver.lens_temperature_c().unwrap_err()
     });
     assert_eq!(err.kind(), DeviceErrorKind::NoDevice, "{err}");
-    assert!(started.elapsed() < DriverConfig::default().timeout, "{:?}", started.elapsed());
+    assert!(
+        started.elapsed() < DriverConfig::default().timeout,
+        "{:?}",
+        started.elapsed()
+    );
     emu.reconnect().unwrap();
     assert!(driver.lens_temperature_c().unwrap().is_some());
 }
@@ -251,7 +262,9 @@ fn leave_as_is_keeps_the_power_after_drop() {
 fn every_exchange_reaches_the_hook() {
     let emu = emulator();
     let mut driver = open(&emu);
-    let log: Arc<Mutex<Vec<(String, usize, Option<String>)>>> = Arc::default();
+    /// Command name, reply length, error.
+    type Logged = (String, usize, Option<String>);
+    let log: Arc<Mutex<Vec<Logged>>> = Arc::default();
     let sink = Arc::clone(&log);
     driver.set_exchange_hook(Box::new(move |x| {
         sink.lock()
@@ -281,7 +294,10 @@ fn not_an_optotune_driver_is_said_so() {
         Ok(_) => panic!("opened a port with no driver behind it"),
         Err(e) => e,
     };
-    assert!(err.to_string().contains("does not answer like an Optotune"), "{err}");
+    assert!(
+        err.to_string().contains("does not answer like an Optotune"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -76,7 +76,12 @@ pub fn run(args: LensArgs) -> Result<(), CliError> {
         driver.go_to_safe_state()?;
         return Err(CliError::failed("interrupted: the lens is at 0 mA"));
     }
-    if result.is_err() && matches!(args.action, LensAction::SetPower { .. } | LensAction::SetCurrent { .. }) {
+    if result.is_err()
+        && matches!(
+            args.action,
+            LensAction::SetPower { .. } | LensAction::SetCurrent { .. }
+        )
+    {
         // A failed set leaves the lens in an unknown state: make it safe if it answers.
         let _ = driver.go_to_safe_state();
     }
@@ -88,7 +93,10 @@ fn act(driver: &mut Optotune, rig: Option<&Rig>, action: &LensAction) -> Result<
         LensAction::Info => {
             let info = driver.info().clone();
             println!("firmware type     {}", info.firmware_type);
-            println!("firmware version  {} (branch {})", info.firmware_version, info.firmware_branch);
+            println!(
+                "firmware version  {} (branch {})",
+                info.firmware_version, info.firmware_branch
+            );
             println!("part number       {}", info.part_number);
             println!("device id         {}", info.device_id);
             println!("lens serial       {}", info.lens_serial);
@@ -103,7 +111,11 @@ fn act(driver: &mut Optotune, rig: Option<&Rig>, action: &LensAction) -> Result<
             let flags = status.flags();
             println!(
                 "status            {}",
-                if flags.is_empty() { "ok".to_string() } else { flags.join("; ") }
+                if flags.is_empty() {
+                    "ok".to_string()
+                } else {
+                    flags.join("; ")
+                }
             );
         }
         LensAction::Get => {
@@ -134,7 +146,10 @@ fn act(driver: &mut Optotune, rig: Option<&Rig>, action: &LensAction) -> Result<
             }
             None => {
                 let reading = driver.set_focal_power_d(*power_d)?;
-                println!("focal power {:.3} D (verified)", reading.power_d.unwrap_or(*power_d));
+                println!(
+                    "focal power {:.3} D (verified)",
+                    reading.power_d.unwrap_or(*power_d)
+                );
             }
         },
         LensAction::SetCurrent { current_ma } => {

@@ -8,11 +8,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Parser, Subcommand};
 
-use accom::hardware::{DeviceError, DeviceErrorKind};
 use accom::hardware::rig::RigError;
+use accom::hardware::{DeviceError, DeviceErrorKind};
 
 #[derive(Debug, Parser)]
-#[command(name = "accom", version, about = "Lab controller for accommodation studies")]
+#[command(
+    name = "accom",
+    version,
+    about = "Lab controller for accommodation studies"
+)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -51,7 +55,11 @@ impl CliError {
 impl From<DeviceError> for CliError {
     fn from(error: DeviceError) -> Self {
         // A value outside the device's range is bad input; the rest is the work failing.
-        let code = if error.kind() == DeviceErrorKind::OutOfRange { 2 } else { 1 };
+        let code = if error.kind() == DeviceErrorKind::OutOfRange {
+            2
+        } else {
+            1
+        };
         CliError {
             code,
             message: error.to_string(),

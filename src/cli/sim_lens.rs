@@ -43,8 +43,14 @@ pub fn run(args: SimLensArgs) -> Result<(), CliError> {
             args.link.display()
         ))
     })?;
-    println!("Lens Driver 4 emulator on {}", emulator.port_path().display());
-    println!("try: accom lens --port {} info   (Ctrl-C stops)", emulator.port_path().display());
+    println!(
+        "Lens Driver 4 emulator on {}",
+        emulator.port_path().display()
+    );
+    println!(
+        "try: accom lens --port {} info   (Ctrl-C stops)",
+        emulator.port_path().display()
+    );
     while !interrupted.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -451,8 +451,9 @@ impl Rig {
                 let c = curve.get_ref();
                 let points = c.points.get_ref().iter().map(|p| (p[0], p[1])).collect();
                 LensDrive::CurrentCurve(
-                    CurrentCurve::new(points, c.reference_c, c.d_per_c)
-                        .map_err(|problem| check.invalid(c.points.span(), "lens.curve.points", problem))?,
+                    CurrentCurve::new(points, c.reference_c, c.d_per_c).map_err(|problem| {
+                        check.invalid(c.points.span(), "lens.curve.points", problem)
+                    })?,
                 )
             }
             other => {
@@ -479,10 +480,15 @@ impl Rig {
     }
 
     fn validate_optics(check: &Checker<'_>, raw: &RawOptics) -> Result<OpticalChain, RigError> {
-        let screen_m = check.positive(&raw.screen_distance_m, "optics.screen_distance_m", "metres")?;
+        let screen_m =
+            check.positive(&raw.screen_distance_m, "optics.screen_distance_m", "metres")?;
         let tunable_m = *raw.tunable_distance_m.get_ref();
         let mut fixed = Vec::new();
-        let mut positions = vec![(tunable_m, raw.tunable_distance_m.span(), "optics.tunable_distance_m")];
+        let mut positions = vec![(
+            tunable_m,
+            raw.tunable_distance_m.span(),
+            "optics.tunable_distance_m",
+        )];
         for lens in &raw.fixed_lens {
             let power = *lens.power_d.get_ref();
             if !power.is_finite() {
@@ -493,7 +499,11 @@ impl Rig {
                 ));
             }
             let distance = *lens.distance_m.get_ref();
-            positions.push((distance, lens.distance_m.span(), "optics.fixed_lens.distance_m"));
+            positions.push((
+                distance,
+                lens.distance_m.span(),
+                "optics.fixed_lens.distance_m",
+            ));
             fixed.push((power, distance));
         }
         for (distance, span, field) in positions {
@@ -526,7 +536,8 @@ impl Rig {
         let samples: Vec<f64> = (0..=400)
             .map(|i| chain.demand_d(min_d + (max_d - min_d) * f64::from(i) / 400.0))
             .collect();
-        let monotonic = samples.windows(2).all(|w| w[1] < w[0]) || samples.windows(2).all(|w| w[1] > w[0]);
+        let monotonic =
+            samples.windows(2).all(|w| w[1] < w[0]) || samples.windows(2).all(|w| w[1] > w[0]);
         if samples.iter().any(|d| !d.is_finite()) || !monotonic {
             return Err(check.invalid(
                 raw.tunable_range_d.span(),
@@ -592,7 +603,9 @@ impl<D: BorrowMut<Optotune>> CalibratedLens<D> {
 
     fn drive_tunable(&mut self, power_d: f64) -> Result<(DriveReading, Option<f64>), RigError> {
         match &self.drive {
-            LensDrive::FocalPower => Ok((self.driver.borrow_mut().set_focal_power_d(power_d)?, None)),
+            LensDrive::FocalPower => {
+                Ok((self.driver.borrow_mut().set_focal_power_d(power_d)?, None))
+            }
             LensDrive::CurrentCurve(curve) => {
                 let driver = self.driver.borrow_mut();
                 let temperature_c = driver.lens_temperature_c()?;
@@ -697,18 +710,24 @@ mod tests {
             .unwrap_err();
         let text = err.to_string();
         assert!(text.contains("trial 17 (real-change +1.4 D)"), "{text}");
-        assert!(text.contains("30.00 D") && text.contains("-4.00 to 16.00 D"), "{text}");
+        assert!(
+            text.contains("30.00 D") && text.contains("-4.00 to 16.00 D"),
+            "{text}"
+        );
     }
 
     #[test]
     fn current_curve_interpolates_and_inverts_with_temperature() {
-        let curve = CurrentCurve::new(vec![(0.0, 0.0), (100.0, 5.0), (200.0, 9.0)], 30.0, 0.04)
-            .unwrap();
+        let curve =
+            CurrentCurve::new(vec![(0.0, 0.0), (100.0, 5.0), (200.0, 9.0)], 30.0, 0.04).unwrap();
         assert!((curve.power_d(50.0, 30.0) - 2.5).abs() < 1e-12);
         assert!((curve.power_d(150.0, 40.0) - 7.4).abs() < 1e-12);
         let i = curve.current_ma(7.4, 40.0).unwrap();
         assert!((i - 150.0).abs() < 1e-9);
-        assert!(matches!(curve.current_ma(12.0, 30.0), Err(RigError::OffCurve { .. })));
+        assert!(matches!(
+            curve.current_ma(12.0, 30.0),
+            Err(RigError::OffCurve { .. })
+        ));
         assert!(CurrentCurve::new(vec![(0.0, 0.0), (10.0, 1.0), (20.0, 0.5)], 30.0, 0.0).is_err());
         assert!(CurrentCurve::new(vec![(0.0, 0.0)], 30.0, 0.0).is_err());
         assert!(CurrentCurve::new(vec![(0.0, 0.0), (0.0, 1.0)], 30.0, 0.0).is_err());

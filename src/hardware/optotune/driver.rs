@@ -323,7 +323,12 @@ impl Optotune {
     }
 
     /// One try: drain, write, read the fixed-length reply under the deadline, decode.
-    fn attempt(&mut self, command: Command, attempt: u8, started: Instant) -> Result<Reply, Failure> {
+    fn attempt(
+        &mut self,
+        command: Command,
+        attempt: u8,
+        started: Instant,
+    ) -> Result<Reply, Failure> {
         let deadline = started + self.config.timeout;
         let sent = command.encode();
         let mut reply = Vec::new();
@@ -429,11 +434,20 @@ impl Optotune {
                 self.mode = Some(mode);
                 Ok(range)
             }
-            other => Err(self.protocol_error(&format!("setting {mode} mode"), format!("{other:?}"))),
+            other => {
+                Err(self.protocol_error(&format!("setting {mode} mode"), format!("{other:?}")))
+            }
         }
     }
 
-    fn out_of_range(&self, attempted: String, value: f64, min: f64, max: f64, unit: &'static str) -> DeviceError {
+    fn out_of_range(
+        &self,
+        attempted: String,
+        value: f64,
+        min: f64,
+        max: f64,
+        unit: &'static str,
+    ) -> DeviceError {
         DeviceError::OutOfRange {
             device: DEVICE.into(),
             attempted,
@@ -458,9 +472,12 @@ impl Optotune {
         if self.mode != Some(Mode::Current) {
             self.set_mode(Mode::Current)?;
         }
-        self.verified_set(&attempted, Command::SetCurrent(code), Command::GetCurrent, |r| {
-            matches!(r, Reply::Current(c) if *c == code)
-        })?;
+        self.verified_set(
+            &attempted,
+            Command::SetCurrent(code),
+            Command::GetCurrent,
+            |r| matches!(r, Reply::Current(c) if *c == code),
+        )?;
         Ok(DriveReading {
             current_ma: self.scale.code_to_ma(code),
             power_d: None,
@@ -558,9 +575,12 @@ impl Optotune {
         let code = fw
             .power_to_code(power_d)
             .map_err(|e| self.protocol_error(&attempted, e.to_string()))?;
-        self.verified_set(&attempted, Command::SetFocalPower(code), Command::GetFocalPower, |r| {
-            matches!(r, Reply::FocalPower(c) if *c == code)
-        })?;
+        self.verified_set(
+            &attempted,
+            Command::SetFocalPower(code),
+            Command::GetFocalPower,
+            |r| matches!(r, Reply::FocalPower(c) if *c == code),
+        )?;
         Ok(DriveReading {
             current_ma: f64::NAN,
             power_d: Some(fw.code_to_power(code)),
@@ -609,9 +629,12 @@ impl Optotune {
         if self.mode != Some(Mode::Current) {
             self.set_mode(Mode::Current)?;
         }
-        self.verified_set("going to the safe state (0 mA)", Command::SetCurrent(0), Command::GetCurrent, |r| {
-            matches!(r, Reply::Current(0))
-        })
+        self.verified_set(
+            "going to the safe state (0 mA)",
+            Command::SetCurrent(0),
+            Command::GetCurrent,
+            |r| matches!(r, Reply::Current(0)),
+        )
     }
 }
 

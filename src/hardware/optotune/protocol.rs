@@ -284,7 +284,10 @@ pub enum Command {
     SetMode(Mode),
     GetMode,
     /// `PwTA`: temperature limits in 1/16 °C, upper then lower.
-    SetTemperatureLimits { upper: i16, lower: i16 },
+    SetTemperatureLimits {
+        upper: i16,
+        lower: i16,
+    },
     /// `PwDA` + focal-power code; the driver sends no reply.
     SetFocalPower(i16),
     GetFocalPower,
@@ -485,13 +488,8 @@ impl Command {
             Command::Status => Reply::Status(Status([data[3], data[2], data[1], data[0]])),
             Command::SetMode(mode) => Reply::ModeSet {
                 mode: *mode,
-                range: (*mode == Mode::FocalPower).then(|| {
-                    (
-                        Status::from_byte1(data[0]),
-                        i16_at(1),
-                        i16_at(3),
-                    )
-                }),
+                range: (*mode == Mode::FocalPower)
+                    .then(|| (Status::from_byte1(data[0]), i16_at(1), i16_at(3))),
             },
             Command::GetMode => Reply::Mode(data[0]),
             Command::SetTemperatureLimits { .. } => Reply::TemperatureLimits {
@@ -669,7 +667,10 @@ mod tests {
             assert_eq!(&frame[n - 2..], &crc, "{}", cmd.name());
         }
         assert_eq!(Command::Handshake.encode(), b"Start");
-        assert_eq!(Command::SetCurrent(-2).encode()[..4], [b'A', b'w', 0xFF, 0xFE]);
+        assert_eq!(
+            Command::SetCurrent(-2).encode()[..4],
+            [b'A', b'w', 0xFF, 0xFE]
+        );
     }
 
     #[test]
@@ -713,7 +714,10 @@ mod tests {
     fn reply_with_line_end_bytes_in_data_and_crc_parses() {
         // Current code 0x0A0D: both data bytes are line-end characters.
         let reply = encode_reply(&[b'A', 0x0A, 0x0D]);
-        assert_eq!(Command::GetCurrent.decode(&reply), Ok(Reply::Current(0x0A0D)));
+        assert_eq!(
+            Command::GetCurrent.decode(&reply),
+            Ok(Reply::Current(0x0A0D))
+        );
         // Search for a current whose reply CRC itself contains 0x0A or 0x0D.
         let code = (0..i16::MAX)
             .find(|c| {

@@ -22,11 +22,11 @@ use std::time::{Duration, Instant};
 
 use serialport::{SerialPort, TTYPort};
 
+use crate::hardware::optotune::protocol::Command;
 use crate::hardware::optotune::protocol::{
     CurrentScale, FirmwareType, Mode, READY, Reply, Status, celsius_to_raw, crc16_arc,
     encode_reply, raw_to_celsius,
 };
-use crate::hardware::optotune::protocol::Command;
 
 /// Result of looking at the start of the emulator's input buffer.
 #[derive(Debug, Clone, PartialEq)]
@@ -125,7 +125,11 @@ pub fn encode_reply_for(reply: &Reply) -> Vec<u8> {
             revision,
         } => put(
             b"V",
-            &[&[*major, *minor], &build.to_be_bytes(), &revision.to_be_bytes()],
+            &[
+                &[*major, *minor],
+                &build.to_be_bytes(),
+                &revision.to_be_bytes(),
+            ],
         ),
         Reply::DeviceId(id) => put(b"IR", &[id]),
         Reply::SerialNumber(sn) => put(b"X", &[sn]),
@@ -150,7 +154,11 @@ pub fn encode_reply_for(reply: &Reply) -> Vec<u8> {
             min_code,
         } => put(
             b"PT",
-            &[&[status.0[0]], &max_code.to_be_bytes(), &min_code.to_be_bytes()],
+            &[
+                &[status.0[0]],
+                &max_code.to_be_bytes(),
+                &min_code.to_be_bytes(),
+            ],
         ),
         Reply::FocalPower(p) => put(b"PD", &[&p.to_be_bytes()]),
     }
@@ -413,7 +421,10 @@ impl Lens {
     fn range_codes(&self) -> (i16, i16) {
         let (min, max) = self.focal_range_d();
         let fw = self.firmware();
-        let code = |p: f64| fw.power_to_code(p).unwrap_or(if p > 0.0 { i16::MAX } else { i16::MIN });
+        let code = |p: f64| {
+            fw.power_to_code(p)
+                .unwrap_or(if p > 0.0 { i16::MAX } else { i16::MIN })
+        };
         (code(max), code(min))
     }
 
@@ -442,7 +453,9 @@ impl Lens {
             Command::SerialNumber => Reply::SerialNumber(c.serial_number),
             Command::SetCurrent(code) => {
                 // The firmware clamps to ±4095 and then to the software limits.
-                let code = code.clamp(-4095, 4095).clamp(c.lower_limit_code, c.upper_limit_code);
+                let code = code
+                    .clamp(-4095, 4095)
+                    .clamp(c.lower_limit_code, c.upper_limit_code);
                 self.begin_change(now);
                 self.current_code = code;
                 Reply::None
@@ -774,7 +787,12 @@ impl Server {
     }
 }
 
-fn send_reply(master: &mut TTYPort, mut reply: Vec<u8>, faults: &mut ReplyFaults, lens: &Mutex<Lens>) {
+fn send_reply(
+    master: &mut TTYPort,
+    mut reply: Vec<u8>,
+    faults: &mut ReplyFaults,
+    lens: &Mutex<Lens>,
+) {
     if faults.drop > 0 {
         faults.drop -= 1;
         return;

@@ -1,0 +1,188 @@
+//! Rig files: the shipped ones load, and bad ones are refused with file, line and field.
+
+use std::path::Path;
+
+use accom::hardware::rig::{LensDrive, LensPort, Rig, RigError};
+
+fn shipped(name: &str) -> Rig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("hardware")
+        .join(name);
+    Rig::load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn study_rig_reaches_the_published_range() {
+    let rig = shipped("study-rig.toml");
+    let (min, max) = rig.chain.reachable_range_d();
+    assert!(
+        (min + 3.8).abs() < 0.005 && (max - 10.2).abs() < 0.005,
+        "{min} {max}"
+    );
+    assert_eq!(rig.lens.drive, LensDrive::FocalPower);
+    // The study's fixation at 1.5 D and its largest change, +1.4 D, are reachable.
+    rig.chain
+        .check_reachable([("fixation", 1.5), ("+1.4 D", 2.9), ("-1.4 D", 0.1)])
+        .unwrap();
+    // 12 D is not, and the message names the request and the range.
+    let err = rig
+        .chain
+        .check_reachable([("trial 17 (real-change)", 12.0)])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("trial 17 (real-change)") && err.contains("-3.80 to 10.20 D"),
+        "{err}"
+    );
+}
+
+#[test]
+fn sim_rig_uses_the_emulator_with_the_same_optics() {
+    let sim = shipped("sim-rig.toml");
+    let study = shipped("study-rig.toml");
+    assert_eq!(sim.lens.port, LensPort::Simulated);
+    assert_eq!(sim.chain, study.chain);
+}
+
+#[test]
+fn magnification_changes_with_lens_power() {
+    let rig = shipped("study-rig.toml");
+    let near = rig.chain.tunable_power_for("near", 2.9).unwrap();
+    let far = rig.chain.tunable_power_for("far", 0.1).unwrap();
+    let (m_near, m_far) = (rig.chain.magnification(near), rig.chain.magnification(far));
+    // A weaker tunable lens (nearer stimulus) leaves the −10 D lens to minify more.
+    assert!(m_near < m_far, "{m_near} {m_far}");
+    assert!((m_far / m_near - 1.0).abs() < 0.1);
+}
+
+const GOOD: &str = r#"
+name = "bench"
+
+[lens]
+port = "/dev/ttyACM0"
+drive = "current-curve"
+
+[lens.curve]
+reference_c = 30.0
+d_per_c = 0.04
+points = [[0.0, 0.0], [100.0, 5.0], [200.0, 9.5]]
+
+[optics]
+screen_distance_m = 1.0
+tunable_distance_m = 0.015
+tunable_range_d = [0.0, 9.0]
+"#;
+
+fn parse(text: &str) -> Result<Rig, RigError> {
+    Rig::parse(Path::new("hardware/bench.toml"), text)
+}
+
+fn error(text: &str) -> String {
+    parse(text).unwrap_err().to_string()
+}
+
+#[test]
+fn current_curve_rig_parses() {
+    let rig = parse(GOOD).unwrap();
+    assert!(matches!(rig.lens.drive, LensDrive::CurrentCurve(_)));
+}
+
+#[test]
+fn unknown_field_names_file_line_and_field() {
+    let text = GOOD.replace("screen_distance_m = 1.0", "screen_distanse_m = 1.0");
+    let e = error(&text);
+    assert!(
+        e.contains("hardware/bench.toml")
+            && e.contains("line 14")
+            && e.contains("screen_distanse_m"),
+        "{e}"
+    );
+}
+
+#[test]
+fn wrong_type_is_refused() {
+    let e = error(&GOOD.replace("screen_distance_m = 1.0", "screen_distance_m = \"far\""));
+    assert!(e.contains("line 14") && e.contains("invalid type"), "{e}");
+}
+
+#[test]
+fn negative_distance_names_line_and_field() {
+    let e = error(&GOOD.replace("tunable_distance_m = 0.015", "tunable_distance_m = -0.015"));
+    assert!(
+        e.contains("line 15") && e.contains("optics.tunable_distance_m"),
+        "{e}"
+    );
+}
+
+#[test]
+fn lens_behind_the_screen_is_refused() {
+    let e = error(&format!(
+        "{GOOD}\n[[optics.fixed_lens]]\npower_d = -10.0\ndistance_m = 2.0\n"
+    ));
+    assert!(
+        e.contains("optics.fixed_lens.distance_m") && e.contains("line 20"),
+        "{e}"
+    );
+}
+
+#[test]
+fn non_monotonic_curve_is_refused() {
+    let e = error(&GOOD.replace("[200.0, 9.5]", "[200.0, 4.0]"));
+    assert!(
+        e.contains("lens.curve.points") && e.contains("line 11") && e.contains("monotonically"),
+        "{e}"
+    );
+}
+
+#[test]
+fn current_curve_without_points_is_refused() {
+    let text: String = GOOD
+        .lines()
+        .filter(|l| {
+            !l.contains("reference_c")
+                && !l.contains("d_per_c")
+                && !l.contains("points")
+                && !l.contains("[lens.curve]")
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let e = error(&text);
+    assert!(
+        e.contains("lens.drive") && e.contains("[lens.curve]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_drive_and_bad_limits_and_timeouts_are_refused() {
+    let e = error(&GOOD.replace("\"current-curve\"", "\"magic\""));
+    assert!(e.contains("unknown drive") && e.contains("line 6"), "{e}");
+    let e = error(&GOOD.replace("drive = ", "temperature_limits_c = [10.0, 40.0]\ndrive = "));
+    assert!(
+        e.contains("lens.temperature_limits_c") && e.contains("upper > lower"),
+        "{e}"
+    );
+    let e = error(&GOOD.replace("drive = ", "timeout_ms = 0\ndrive = "));
+    assert!(e.contains("lens.timeout_ms"), "{e}");
+    let e = error(&GOOD.replace("drive = ", "timeout_ms = 0.0\ndrive = "));
+    assert!(e.contains("lens.timeout_ms") && e.contains("line 6"), "{e}");
+}
+
+#[test]
+fn range_through_an_image_at_the_eye_is_refused() {
+    // A +70 D tunable lens 15 mm before the eye focuses the screen at the eye itself.
+    let e = error(&GOOD.replace(
+        "tunable_range_d = [0.0, 9.0]",
+        "tunable_range_d = [0.0, 80.0]",
+    ));
+    assert!(
+        e.contains("optics.tunable_range_d") && e.contains("infinity"),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_file_is_a_read_error() {
+    let e = Rig::load(Path::new("/nonexistent/rig.toml")).unwrap_err();
+    assert!(matches!(e, RigError::Read { .. }));
+}
