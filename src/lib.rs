@@ -1,1 +1,8 @@
+//! accom: a lab controller for accommodation studies.
+//!
+//! Dependency direction: `session → {render, hardware, extract, analysis} → optics`;
+//! nothing in the library prints or exits, and nothing in `optics` does I/O.
+
+pub mod fft;
 pub mod hardware;
+pub mod optics;

@@ -1,0 +1,316 @@
+//! Two-dimensional FFTs on row-major arrays, planned once and run in parallel.
+//!
+//! [`RealFft2`] transforms a real `h × w` image to its half spectrum, stored *transposed*:
+//! `spectrum[kx * h + ky]` for `kx in 0..w/2+1`, `ky in 0..h`. Pointwise products of
+//! spectra don't care about the layout, and skipping the transpose back saves a pass.
+//! [`Fft2`] is the complex transform in the ordinary layout, for PSF computation.
+//! Both are unnormalised forward and inverse; callers divide by `h·w` where needed.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftNum, FftPlanner};
+
+/// Below this many elements the work is done on one thread.
+const PARALLEL_MIN: usize = 1 << 14;
+
+/// Blocked transpose of a `rows × cols` row-major matrix into `out` (`cols × rows`).
+pub fn transpose<T: Copy + Send + Sync>(input: &[T], rows: usize, cols: usize, out: &mut [T]) {
+    const BLOCK: usize = 32;
+    assert_eq!(input.len(), rows * cols);
+    assert_eq!(out.len(), rows * cols);
+    let body = |(block_col, out_chunk): (usize, &mut [T])| {
+        // out rows [block_col*BLOCK, ..) correspond to input columns.
+        let c0 = block_col * BLOCK;
+        let c_count = out_chunk.len() / rows;
+        for r0 in (0..rows).step_by(BLOCK) {
+            let r1 = (r0 + BLOCK).min(rows);
+            for dc in 0..c_count {
+                let c = c0 + dc;
+                for r in r0..r1 {
+                    out_chunk[dc * rows + r] = input[r * cols + c];
+                }
+            }
+        }
+    };
+    if rows * cols >= PARALLEL_MIN {
+        out.par_chunks_mut(BLOCK * rows).enumerate().for_each(body);
+    } else {
+        out.chunks_mut(BLOCK * rows).enumerate().for_each(body);
+    }
+}
+
+/// Complex 2-D FFT of an `h × w` row-major array, in place.
+pub struct Fft2<T: FftNum> {
+    h: usize,
+    w: usize,
+    rows_fwd: Arc<dyn Fft<T>>,
+    rows_inv: Arc<dyn Fft<T>>,
+    cols_fwd: Arc<dyn Fft<T>>,
+    cols_inv: Arc<dyn Fft<T>>,
+}
+
+impl<T: FftNum> Fft2<T> {
+    pub fn new(h: usize, w: usize) -> Self {
+        let mut planner = FftPlanner::new();
+        Fft2 {
+            h,
+            w,
+            rows_fwd: planner.plan_fft_forward(w),
+            rows_inv: planner.plan_fft_inverse(w),
+            cols_fwd: planner.plan_fft_forward(h),
+            cols_inv: planner.plan_fft_inverse(h),
+        }
+    }
+
+    pub fn forward(&self, data: &mut [Complex<T>]) {
+        self.run(data, &self.rows_fwd, &self.cols_fwd);
+    }
+
+    pub fn inverse(&self, data: &mut [Complex<T>]) {
+        self.run(data, &self.rows_inv, &self.cols_inv);
+    }
+
+    fn run(&self, data: &mut [Complex<T>], rows: &Arc<dyn Fft<T>>, cols: &Arc<dyn Fft<T>>) {
+        let (h, w) = (self.h, self.w);
+        assert_eq!(data.len(), h * w);
+        batch_fft(data, w, rows);
+        let mut t = vec![Complex::new(T::zero(), T::zero()); h * w];
+        transpose(data, h, w, &mut t);
+        batch_fft(&mut t, h, cols);
+        transpose(&t, w, h, data);
+    }
+}
+
+/// Runs `fft` on every `len`-long chunk of `data`, in parallel for large inputs.
+fn batch_fft<T: FftNum>(data: &mut [Complex<T>], len: usize, fft: &Arc<dyn Fft<T>>) {
+    let scratch_len = fft.get_inplace_scratch_len();
+    let zero = Complex::new(T::zero(), T::zero());
+    if data.len() >= PARALLEL_MIN {
+        data.par_chunks_mut(len).for_each_init(
+            || vec![zero; scratch_len],
+            |scratch, row| fft.process_with_scratch(row, scratch),
+        );
+    } else {
+        let mut scratch = vec![zero; scratch_len];
+        for row in data.chunks_mut(len) {
+            fft.process_with_scratch(row, &mut scratch);
+        }
+    }
+}
+
+/// Real-to-complex 2-D FFT of an `h × w` image, spectrum in transposed half layout.
+pub struct RealFft2<T: FftNum> {
+    pub h: usize,
+    pub w: usize,
+    r2c: Arc<dyn RealToComplex<T>>,
+    c2r: Arc<dyn ComplexToReal<T>>,
+    cols_fwd: Arc<dyn Fft<T>>,
+    cols_inv: Arc<dyn Fft<T>>,
+}
+
+impl<T: FftNum> RealFft2<T> {
+    pub fn new(h: usize, w: usize) -> Self {
+        let mut real = RealFftPlanner::<T>::new();
+        let mut complex = FftPlanner::<T>::new();
+        RealFft2 {
+            h,
+            w,
+            r2c: real.plan_fft_forward(w),
+            c2r: real.plan_fft_inverse(w),
+            cols_fwd: complex.plan_fft_forward(h),
+            cols_inv: complex.plan_fft_inverse(h),
+        }
+    }
+
+    /// Number of complex values in a spectrum.
+    pub fn spectrum_len(&self) -> usize {
+        (self.w / 2 + 1) * self.h
+    }
+
+    /// Half width of the spectrum (`w/2 + 1`).
+    pub fn half_w(&self) -> usize {
+        self.w / 2 + 1
+    }
+
+    /// Forward transform of `image` (`h × w`) into `spectrum` (transposed half layout).
+    pub fn forward(&self, image: &[T], spectrum: &mut [Complex<T>]) {
+        let (h, w, hw) = (self.h, self.w, self.half_w());
+        assert_eq!(image.len(), h * w);
+        assert_eq!(spectrum.len(), hw * h);
+        let zero = Complex::new(T::zero(), T::zero());
+        let mut rows = vec![zero; h * hw];
+        let r2c = &self.r2c;
+        let body = |(input, scratch): (&mut Vec<T>, &mut Vec<Complex<T>>),
+                    (src, dst): (&[T], &mut [Complex<T>])| {
+            input.copy_from_slice(src);
+            r2c.process_with_scratch(input, dst, scratch)
+                .expect("lengths are planned");
+        };
+        if image.len() >= PARALLEL_MIN {
+            image
+                .par_chunks(w)
+                .zip(rows.par_chunks_mut(hw))
+                .for_each_init(
+                    || (vec![T::zero(); w], r2c.make_scratch_vec()),
+                    |(a, b), x| body((a, b), x),
+                );
+        } else {
+            let mut state = (vec![T::zero(); w], r2c.make_scratch_vec());
+            for x in image.chunks(w).zip(rows.chunks_mut(hw)) {
+                body((&mut state.0, &mut state.1), x);
+            }
+        }
+        transpose(&rows, h, hw, spectrum);
+        batch_fft(spectrum, h, &self.cols_fwd);
+    }
+
+    /// Inverse transform (unnormalised: the result is `h·w` times the image).
+    /// `spectrum` is used as scratch and left modified.
+    pub fn inverse(&self, spectrum: &mut [Complex<T>], image: &mut [T]) {
+        let (h, w, hw) = (self.h, self.w, self.half_w());
+        assert_eq!(image.len(), h * w);
+        batch_fft(spectrum, h, &self.cols_inv);
+        let zero = Complex::new(T::zero(), T::zero());
+        let mut rows = vec![zero; h * hw];
+        transpose(spectrum, hw, h, &mut rows);
+        let c2r = &self.c2r;
+        let w_even = w % 2 == 0;
+        let body = |scratch: &mut Vec<Complex<T>>, (src, dst): (&mut [Complex<T>], &mut [T])| {
+            // The DC term (and Nyquist for even widths) of a real row's spectrum is real;
+            // rounding leaves tiny imaginary parts that realfft rejects.
+            src[0].im = T::zero();
+            if w_even {
+                src[hw - 1].im = T::zero();
+            }
+            c2r.process_with_scratch(src, dst, scratch)
+                .expect("lengths are planned");
+        };
+        if image.len() >= PARALLEL_MIN {
+            rows.par_chunks_mut(hw)
+                .zip(image.par_chunks_mut(w))
+                .for_each_init(|| c2r.make_scratch_vec(), |s, x| body(s, x));
+        } else {
+            let mut scratch = c2r.make_scratch_vec();
+            for x in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
+                body(&mut scratch, x);
+            }
+        }
+    }
+}
+
+/// Smallest n' ≥ n whose only prime factors are 2, 3 and 5 (fast FFT sizes).
+pub fn fast_size(n: usize) -> usize {
+    let mut m = n.max(1);
+    loop {
+        let mut r = m;
+        for p in [2, 3, 5] {
+            while r % p == 0 {
+                r /= p;
+            }
+        }
+        if r == 1 {
+            return m;
+        }
+        m += 1;
+    }
+}
+
+/// Naive 2-D DFT, the reference the fast paths are tested against.
+pub fn naive_dft2(data: &[Complex<f64>], h: usize, w: usize, inverse: bool) -> Vec<Complex<f64>> {
+    let sign = if inverse { 1.0 } else { -1.0 };
+    let mut out = vec![Complex::new(0.0, 0.0); h * w];
+    for ky in 0..h {
+        for kx in 0..w {
+            let mut acc = Complex::new(0.0, 0.0);
+            for y in 0..h {
+                for x in 0..w {
+                    let phase = sign
+                        * 2.0
+                        * std::f64::consts::PI
+                        * ((ky * y) as f64 / h as f64 + (kx * x) as f64 / w as f64);
+                    acc += data[y * w + x] * Complex::new(phase.cos(), phase.sin());
+                }
+            }
+            out[ky * w + kx] = acc;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+            })
+            .collect()
+    }
+
+    #[test]
+    fn complex_fft_matches_naive_dft_on_odd_and_prime_sizes() {
+        for (h, w) in [(1, 7), (5, 7), (13, 11), (8, 12), (3, 1)] {
+            let re = pseudo_random(h * w, 1);
+            let im = pseudo_random(h * w, 2);
+            let data: Vec<Complex<f64>> = re
+                .iter()
+                .zip(&im)
+                .map(|(&r, &i)| Complex::new(r, i))
+                .collect();
+            let expected = naive_dft2(&data, h, w, false);
+            let mut fast = data.clone();
+            Fft2::new(h, w).forward(&mut fast);
+            for (a, b) in fast.iter().zip(&expected) {
+                assert!((a - b).norm() < 1e-10, "{h}x{w}");
+            }
+            Fft2::new(h, w).inverse(&mut fast);
+            for (a, b) in fast.iter().zip(&data) {
+                assert!((a / (h * w) as f64 - b).norm() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn real_fft_matches_naive_dft_and_round_trips() {
+        for (h, w) in [(1, 65), (7, 9), (11, 13), (6, 10), (200, 130)] {
+            let image = pseudo_random(h * w, 3);
+            let plan = RealFft2::<f64>::new(h, w);
+            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+            plan.forward(&image, &mut spectrum);
+            if h * w < 2000 {
+                let data: Vec<Complex<f64>> = image.iter().map(|&v| Complex::new(v, 0.0)).collect();
+                let expected = naive_dft2(&data, h, w, false);
+                for kx in 0..plan.half_w() {
+                    for ky in 0..h {
+                        let a = spectrum[kx * h + ky];
+                        let b = expected[ky * w + kx];
+                        assert!((a - b).norm() < 1e-10, "{h}x{w} at {ky},{kx}");
+                    }
+                }
+            }
+            let mut back = vec![0.0; h * w];
+            plan.inverse(&mut spectrum, &mut back);
+            for (a, b) in back.iter().zip(&image) {
+                assert!((a / (h * w) as f64 - b).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn fast_sizes() {
+        assert_eq!(fast_size(1), 1);
+        assert_eq!(fast_size(7), 8);
+        assert_eq!(fast_size(1080), 1080);
+        assert_eq!(fast_size(1081), 1125);
+        assert_eq!(fast_size(1921), 1944);
+    }
+}
