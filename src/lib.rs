@@ -6,3 +6,4 @@
 pub mod fft;
 pub mod hardware;
 pub mod optics;
+pub mod render;

@@ -1,0 +1,267 @@
+//! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (DESIGN §7), with circular or
+//! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
+
+use rustfft::num_complex::Complex;
+
+use super::plane::{Filter, Plane};
+use crate::fft::{RealFft2, fast_size};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Boundary {
+    /// Indices wrap.
+    Circular,
+    /// `D[i−m]` is taken at the nearest edge pixel.
+    Replicate,
+}
+
+/// Direct convolution, the slow reference.
+pub fn convolve_direct(plane: &Plane, filter: &Filter, boundary: Boundary) -> Plane {
+    let (cr, cc) = filter.centre();
+    Plane::from_fn(plane.h, plane.w, |r, c| {
+        let mut acc = 0.0f64;
+        for kr in 0..filter.h {
+            for kc in 0..filter.w {
+                let (mr, mc) = (kr as isize - cr as isize, kc as isize - cc as isize);
+                let (sr, sc) = (r as isize - mr, c as isize - mc);
+                let v = match boundary {
+                    Boundary::Circular => plane.at_wrapped(sr, sc),
+                    Boundary::Replicate => plane.at_clamped(sr, sc),
+                };
+                acc += filter.at(kr, kc) * f64::from(v);
+            }
+        }
+        acc as f32
+    })
+}
+
+/// FFT convolution with one filter on images of one size, planned once.
+pub struct Convolver {
+    pub h: usize,
+    pub w: usize,
+    pub boundary: Boundary,
+    /// Padded (FFT) size and the top/left padding.
+    big_h: usize,
+    big_w: usize,
+    top: usize,
+    left: usize,
+    plan: RealFft2<f32>,
+    /// Transfer function of the filter on the FFT grid (transposed half layout).
+    otf: Vec<Complex<f32>>,
+}
+
+impl Convolver {
+    pub fn new(h: usize, w: usize, filter: &Filter, boundary: Boundary) -> Convolver {
+        let (rr, rc) = filter.reach();
+        let (big_h, big_w, top, left) = match boundary {
+            Boundary::Circular => (h, w, 0, 0),
+            Boundary::Replicate => (fast_size(h + 2 * rr), fast_size(w + 2 * rc), rr, rc),
+        };
+        let plan = RealFft2::<f32>::new(big_h, big_w);
+        let otf = transfer_function(&plan, filter);
+        Convolver {
+            h,
+            w,
+            boundary,
+            big_h,
+            big_w,
+            top,
+            left,
+            plan,
+            otf,
+        }
+    }
+
+    pub fn plan(&self) -> &RealFft2<f32> {
+        &self.plan
+    }
+
+    pub fn otf(&self) -> &[Complex<f32>] {
+        &self.otf
+    }
+
+    /// The image on the FFT grid: itself (circular) or replicate-padded.
+    fn expand(&self, plane: &Plane) -> Vec<f32> {
+        match self.boundary {
+            Boundary::Circular => plane.data.clone(),
+            Boundary::Replicate => {
+                let mut out = Vec::with_capacity(self.big_h * self.big_w);
+                for r in 0..self.big_h {
+                    let sr = r as isize - self.top as isize;
+                    for c in 0..self.big_w {
+                        out.push(plane.at_clamped(sr, c as isize - self.left as isize));
+                    }
+                }
+                out
+            }
+        }
+    }
+
+    fn crop(&self, big: &[f32], scale: f32) -> Plane {
+        let mut data = Vec::with_capacity(self.h * self.w);
+        for r in 0..self.h {
+            let row = (r + self.top) * self.big_w + self.left;
+            data.extend(big[row..row + self.w].iter().map(|v| v * scale));
+        }
+        Plane {
+            h: self.h,
+            w: self.w,
+            data,
+        }
+    }
+
+    fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
+        let mut spectrum = vec![Complex::new(0.0, 0.0); self.plan.spectrum_len()];
+        self.plan.forward(big, &mut spectrum);
+        for (s, k) in spectrum.iter_mut().zip(&self.otf) {
+            *s *= if conjugate { k.conj() } else { *k };
+        }
+        let mut out = vec![0.0; big.len()];
+        self.plan.inverse(&mut spectrum, &mut out);
+        out
+    }
+
+    fn scale(&self) -> f32 {
+        1.0 / (self.big_h * self.big_w) as f32
+    }
+
+    /// `k ∗ D`.
+    pub fn apply(&self, plane: &Plane) -> Plane {
+        let out = self.filter_big(&self.expand(plane), false);
+        self.crop(&out, self.scale())
+    }
+
+    /// The adjoint of [`Convolver::apply`] (correlation, then the transpose of padding).
+    pub fn adjoint(&self, plane: &Plane) -> Plane {
+        match self.boundary {
+            Boundary::Circular => {
+                let out = self.filter_big(&plane.data, true);
+                self.crop(&out, self.scale())
+            }
+            Boundary::Replicate => {
+                let mut big = vec![0.0; self.big_h * self.big_w];
+                for r in 0..self.h {
+                    let row = (r + self.top) * self.big_w + self.left;
+                    big[row..row + self.w]
+                        .copy_from_slice(&plane.data[r * self.w..(r + 1) * self.w]);
+                }
+                let out = self.filter_big(&big, true);
+                // Padding copied edge pixels outward; its transpose sums them back.
+                let mut acc = vec![0.0f32; self.h * self.w];
+                let scale = self.scale();
+                for r in 0..self.big_h {
+                    let sr =
+                        (r as isize - self.top as isize).clamp(0, self.h as isize - 1) as usize;
+                    for c in 0..self.big_w {
+                        let sc = (c as isize - self.left as isize).clamp(0, self.w as isize - 1)
+                            as usize;
+                        acc[sr * self.w + sc] += out[r * self.big_w + c] * scale;
+                    }
+                }
+                Plane {
+                    h: self.h,
+                    w: self.w,
+                    data: acc,
+                }
+            }
+        }
+    }
+}
+
+/// The filter's transfer function on `plan`'s grid: `k[c+m]` placed at index `m` (wrapped).
+pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f32>> {
+    let (big_h, big_w) = (plan.h, plan.w);
+    let (cr, cc) = filter.centre();
+    let mut embedded = vec![0.0f32; big_h * big_w];
+    for kr in 0..filter.h {
+        let r = (kr as isize - cr as isize).rem_euclid(big_h as isize) as usize;
+        for kc in 0..filter.w {
+            let c = (kc as isize - cc as isize).rem_euclid(big_w as isize) as usize;
+            // Kernels larger than the grid wrap onto themselves, as circular convolution does.
+            embedded[r * big_w + c] += filter.at(kr, kc) as f32;
+        }
+    }
+    let mut otf = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+    plan.forward(&embedded, &mut otf);
+    otf
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn noise(h: usize, w: usize, seed: u64) -> Plane {
+        let mut s = seed;
+        Plane::from_fn(h, w, |_, _| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32) / ((1u64 << 24) as f32)
+        })
+    }
+
+    fn asymmetric_filter() -> Filter {
+        Filter {
+            h: 3,
+            w: 5,
+            data: vec![
+                0.0, 0.1, 0.0, 0.0, 0.0, //
+                0.05, 0.3, 0.1, 0.0, 0.2, //
+                0.0, 0.0, 0.15, 0.1, 0.0,
+            ],
+        }
+    }
+
+    #[test]
+    fn fft_matches_direct_for_both_boundaries_and_odd_prime_sizes() {
+        let filter = asymmetric_filter();
+        for (h, w) in [(1, 13), (7, 11), (13, 17), (16, 9)] {
+            let plane = noise(h, w, 7);
+            for boundary in [Boundary::Circular, Boundary::Replicate] {
+                let direct = convolve_direct(&plane, &filter, boundary);
+                let fast = Convolver::new(h, w, &filter, boundary).apply(&plane);
+                assert!(direct.rms_diff(&fast) < 1e-6, "{h}x{w} {boundary:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn convolution_is_not_correlation() {
+        // A kernel with its weight right of centre shifts the image right.
+        let filter = Filter {
+            h: 1,
+            w: 3,
+            data: vec![0.0, 0.0, 1.0],
+        };
+        let plane = Plane::from_fn(1, 5, |_, c| c as f32);
+        let out = convolve_direct(&plane, &filter, Boundary::Circular);
+        assert_eq!(out.data, vec![4.0, 0.0, 1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn adjoint_satisfies_the_inner_product_identity() {
+        let filter = asymmetric_filter();
+        for boundary in [Boundary::Circular, Boundary::Replicate] {
+            let conv = Convolver::new(9, 14, &filter, boundary);
+            let x = noise(9, 14, 1);
+            let y = noise(9, 14, 2);
+            let kx = conv.apply(&x);
+            let kty = conv.adjoint(&y);
+            let lhs: f64 = kx
+                .data
+                .iter()
+                .zip(&y.data)
+                .map(|(a, b)| f64::from(a * b))
+                .sum();
+            let rhs: f64 = x
+                .data
+                .iter()
+                .zip(&kty.data)
+                .map(|(a, b)| f64::from(a * b))
+                .sum();
+            assert!(
+                (lhs - rhs).abs() < 1e-4 * lhs.abs(),
+                "{boundary:?}: {lhs} vs {rhs}"
+            );
+        }
+    }
+}

@@ -1,0 +1,31 @@
+//! Stimulus synthesis: scenes, the forward model, inverse solvers, methods, stimulus sets.
+
+pub mod admm;
+pub mod conv;
+pub mod objective;
+pub mod plane;
+pub mod reference;
+pub mod tikhonov;
+pub mod tv;
+
+#[cfg(test)]
+mod solver_tests;
+
+/// What went wrong while rendering, and what to do about it.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("the {what} contains a NaN or infinite value at index {index}; fix the input")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("kernels must have odd sides (centre at (size−1)/2), got {h}×{w}")]
+    KernelShape { h: usize, w: usize },
+    #[error("the image is empty")]
+    EmptyImage,
+    #[error("{name} = {value} is not allowed: it must be {need}")]
+    Parameter {
+        name: &'static str,
+        value: f64,
+        need: &'static str,
+    },
+    #[error(transparent)]
+    Optics(#[from] crate::optics::OpticsError),
+}

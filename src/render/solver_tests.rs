@@ -1,0 +1,333 @@
+//! The fast solvers against the slow reference, and the hard cases by name.
+
+use super::admm::{AdmmOptions, admm};
+use super::conv::{Boundary, convolve_direct};
+use super::objective::Problem;
+use super::plane::{Filter, Plane};
+use super::reference::reference_solve;
+use super::tikhonov::{Prior, tikhonov};
+use super::tv::TvKind;
+use crate::optics::pillbox::disk;
+
+fn texture(h: usize, w: usize, seed: u64) -> Plane {
+    let mut s = seed;
+    Plane::from_fn(h, w, |r, c| {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let noise = ((s >> 40) as f32) / ((1u64 << 24) as f32);
+        0.6 * noise
+            + 0.2
+            + if (r / 4 + c / 5) % 2 == 0 {
+                0.15
+            } else {
+                -0.15
+            }
+    })
+}
+
+fn asymmetric() -> Filter {
+    let data = vec![
+        0.02, 0.10, 0.03, 0.00, 0.01, //
+        0.05, 0.20, 0.15, 0.08, 0.02, //
+        0.00, 0.09, 0.12, 0.10, 0.03,
+    ];
+    let s: f64 = data.iter().sum();
+    Filter {
+        h: 3,
+        w: 5,
+        data: data.into_iter().map(|v| v / s).collect(),
+    }
+}
+
+fn problem(target: Plane, filter: Filter, boundary: Boundary, tv: TvKind, psi: f64) -> Problem {
+    Problem {
+        target,
+        filter,
+        boundary,
+        tv,
+        psi,
+    }
+}
+
+/// Target: the texture blurred by a wider kernel than the screen's, as a defocused scene.
+fn blurred_target(h: usize, w: usize, boundary: Boundary) -> Plane {
+    convolve_direct(&texture(h, w, 3), &Filter::from(&disk(2.2)), boundary)
+}
+
+fn gap(fast: f64, reference: f64) -> f64 {
+    (fast - reference) / reference.abs().max(1e-12)
+}
+
+#[test]
+fn admm_reaches_the_reference_optimum_for_both_boundaries_and_tv_kinds() {
+    for boundary in [Boundary::Circular, Boundary::Replicate] {
+        for tv in [TvKind::Anisotropic, TvKind::Isotropic] {
+            let p = problem(
+                blurred_target(12, 13, boundary),
+                asymmetric(),
+                boundary,
+                tv,
+                0.01,
+            );
+            let conv = p.convolver();
+            let reference = p.objective(&reference_solve(&p, 40_000), &conv);
+            let options = AdmmOptions {
+                rho: 0.1,
+                max_iterations: 5000,
+                eps_abs: 1e-8,
+                eps_rel: 1e-7,
+                ..AdmmOptions::default()
+            };
+            let report = admm(&p, &options, None);
+            let g = gap(report.objective, reference);
+            assert!(
+                g.abs() < 2e-3,
+                "{boundary:?} {tv:?}: admm {} vs reference {reference} (gap {g})",
+                report.objective
+            );
+        }
+    }
+}
+
+#[test]
+fn asymmetric_kernel_distinguishes_convolution_from_correlation() {
+    // Solving with the mirrored kernel must give a clearly worse objective.
+    let boundary = Boundary::Circular;
+    let p = problem(
+        blurred_target(12, 13, boundary),
+        asymmetric(),
+        boundary,
+        TvKind::Anisotropic,
+        0.01,
+    );
+    let mirrored = Filter {
+        data: asymmetric().data.iter().rev().cloned().collect(),
+        ..asymmetric()
+    };
+    let wrong = problem(
+        p.target.clone(),
+        mirrored,
+        boundary,
+        TvKind::Anisotropic,
+        0.01,
+    );
+    let options = AdmmOptions {
+        max_iterations: 2000,
+        ..AdmmOptions::default()
+    };
+    let conv = p.convolver();
+    let right_obj = p.objective(&admm(&p, &options, None).display, &conv);
+    let wrong_obj = p.objective(&admm(&wrong, &options, None).display, &conv);
+    assert!(wrong_obj > 1.5 * right_obj, "{wrong_obj} vs {right_obj}");
+}
+
+#[test]
+fn zero_defocus_delta_kernel_returns_the_target() {
+    let target = texture(9, 11, 5).clipped();
+    let p = problem(
+        target.clone(),
+        Filter::delta(),
+        Boundary::Circular,
+        TvKind::Isotropic,
+        0.0,
+    );
+    let report = admm(
+        &p,
+        &AdmmOptions {
+            max_iterations: 500,
+            ..AdmmOptions::default()
+        },
+        None,
+    );
+    assert!(report.display.rms_diff(&target) < 1e-4);
+    let t = tikhonov(
+        &target,
+        &Filter::delta(),
+        Boundary::Circular,
+        Prior::Identity,
+        0.0,
+    );
+    assert!(t.rms_diff(&target) < 1e-5);
+}
+
+#[test]
+fn pillbox_with_spectral_zeros_is_stable() {
+    // A disk's transfer function has zeros; Tikhonov with λ = 0 must not divide by them,
+    // and ADMM must stay finite and in the box.
+    let filter = Filter::from(&disk(3.0));
+    let target = blurred_target(31, 29, Boundary::Circular);
+    for lambda in [0.0, 1e-3] {
+        let t = tikhonov(
+            &target,
+            &filter,
+            Boundary::Circular,
+            Prior::Identity,
+            lambda,
+        );
+        assert!(
+            t.data
+                .iter()
+                .all(|v| v.is_finite() && (0.0..=1.0).contains(v))
+        );
+    }
+    let p = problem(target, filter, Boundary::Circular, TvKind::Isotropic, 0.01);
+    let report = admm(&p, &AdmmOptions::default(), None);
+    assert!(
+        report
+            .display
+            .data
+            .iter()
+            .all(|v| v.is_finite() && (0.0..=1.0).contains(v))
+    );
+    assert!(report.objective.is_finite());
+}
+
+#[test]
+fn saturated_flat_and_out_of_range_targets() {
+    let filter = Filter::from(&disk(2.0));
+    for (name, value) in [
+        ("white", 1.0f32),
+        ("black", 0.0),
+        ("above 1", 1.3),
+        ("below 0", -0.2),
+    ] {
+        let target = Plane::filled(10, 12, value);
+        let p = problem(
+            target,
+            filter.clone(),
+            Boundary::Replicate,
+            TvKind::Anisotropic,
+            0.01,
+        );
+        let report = admm(&p, &AdmmOptions::default(), None);
+        let expected = value.clamp(0.0, 1.0);
+        for v in &report.display.data {
+            assert!((v - expected).abs() < 1e-3, "{name}: {v}");
+        }
+    }
+}
+
+#[test]
+fn huge_defocus_kernel_larger_than_the_image() {
+    // A kernel wider than the image (circular wraps it; replicate pads past it).
+    let filter = Filter::from(&disk(9.0));
+    let target = blurred_target(7, 11, Boundary::Replicate);
+    for boundary in [Boundary::Circular, Boundary::Replicate] {
+        let p = problem(
+            target.clone(),
+            filter.clone(),
+            boundary,
+            TvKind::Isotropic,
+            0.01,
+        );
+        let report = admm(&p, &AdmmOptions::default(), None);
+        assert!(report.objective.is_finite(), "{boundary:?}");
+    }
+}
+
+#[test]
+fn non_finite_input_is_an_error() {
+    let mut target = texture(5, 5, 1);
+    target.data[7] = f32::NAN;
+    let p = problem(
+        target,
+        Filter::delta(),
+        Boundary::Circular,
+        TvKind::Isotropic,
+        0.1,
+    );
+    assert!(p.validate().is_err());
+    let mut p2 = problem(
+        texture(5, 5, 1),
+        Filter::delta(),
+        Boundary::Circular,
+        TvKind::Isotropic,
+        0.1,
+    );
+    p2.filter.data[0] = f64::INFINITY;
+    assert!(p2.validate().is_err());
+    p2.filter = Filter {
+        h: 2,
+        w: 1,
+        data: vec![0.5, 0.5],
+    };
+    assert!(p2.validate().is_err());
+}
+
+#[test]
+fn one_dimensional_prime_length_signal() {
+    let target = Plane::from_fn(1, 61, |_, c| if c < 30 { 0.1 } else { 0.9 });
+    let filter = Filter {
+        h: 1,
+        w: 5,
+        data: vec![0.1, 0.2, 0.4, 0.2, 0.1],
+    };
+    let blurred = convolve_direct(&target, &filter, Boundary::Replicate);
+    let p = problem(
+        blurred,
+        filter,
+        Boundary::Replicate,
+        TvKind::Anisotropic,
+        0.001,
+    );
+    let conv = p.convolver();
+    let reference = p.objective(&reference_solve(&p, 40_000), &conv);
+    let report = admm(
+        &p,
+        &AdmmOptions {
+            max_iterations: 5000,
+            eps_abs: 1e-9,
+            eps_rel: 1e-8,
+            ..AdmmOptions::default()
+        },
+        None,
+    );
+    assert!(
+        gap(report.objective, reference).abs() < 5e-3
+            || (report.objective - reference).abs() < 1e-6,
+        "{} vs {reference}",
+        report.objective
+    );
+}
+
+#[test]
+fn adaptive_rho_and_relaxation_reach_the_same_optimum() {
+    let boundary = Boundary::Circular;
+    let p = problem(
+        blurred_target(16, 16, boundary),
+        asymmetric(),
+        boundary,
+        TvKind::Isotropic,
+        0.01,
+    );
+    let plain = admm(
+        &p,
+        &AdmmOptions {
+            max_iterations: 4000,
+            eps_abs: 1e-8,
+            eps_rel: 1e-7,
+            ..AdmmOptions::default()
+        },
+        None,
+    );
+    let tuned = admm(
+        &p,
+        &AdmmOptions {
+            max_iterations: 4000,
+            eps_abs: 1e-8,
+            eps_rel: 1e-7,
+            adaptive_rho: true,
+            relaxation: 1.6,
+            rho: 0.001,
+            ..AdmmOptions::default()
+        },
+        None,
+    );
+    assert!(
+        gap(tuned.objective, plain.objective).abs() < 2e-3,
+        "{} vs {}",
+        tuned.objective,
+        plain.objective
+    );
+}

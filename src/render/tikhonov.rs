@@ -1,0 +1,74 @@
+//! Tikhonov closed form `argmin ||k ∗ D − I||² + λ||Γ D||²`, then clipped to 0..1.
+//! Circular: exact. Replicate: solved on a replicate-padded grid and cropped (the padding
+//! makes the periodic solution behave like the replicate one near the edges).
+
+use rustfft::num_complex::Complex;
+
+use super::conv::{Boundary, transfer_function};
+use super::plane::{Filter, Plane};
+use crate::fft::{RealFft2, fast_size};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Prior {
+    Identity,
+    Gradient,
+}
+
+/// `|Γ|²` of the forward-difference gradient at each frequency of the transposed half layout.
+pub fn gradient_symbol(plan: &RealFft2<f32>) -> Vec<f32> {
+    let (h, w) = (plan.h, plan.w);
+    let mut out = Vec::with_capacity(plan.spectrum_len());
+    for kx in 0..plan.half_w() {
+        let sx = 2.0 - 2.0 * (2.0 * std::f64::consts::PI * kx as f64 / w as f64).cos();
+        for ky in 0..h {
+            let sy = 2.0 - 2.0 * (2.0 * std::f64::consts::PI * ky as f64 / h as f64).cos();
+            out.push((sx + sy) as f32);
+        }
+    }
+    out
+}
+
+/// Solves and clips. `lambda` = 0 with a kernel that has spectral zeros leaves those
+/// frequencies at 0 rather than dividing by zero.
+pub fn tikhonov(
+    target: &Plane,
+    filter: &Filter,
+    boundary: Boundary,
+    prior: Prior,
+    lambda: f64,
+) -> Plane {
+    let (h, w) = (target.h, target.w);
+    let (rr, rc) = filter.reach();
+    let (big_h, big_w, top, left) = match boundary {
+        Boundary::Circular => (h, w, 0, 0),
+        Boundary::Replicate => (fast_size(h + 2 * rr), fast_size(w + 2 * rc), rr, rc),
+    };
+    let plan = RealFft2::<f32>::new(big_h, big_w);
+    let otf = transfer_function(&plan, filter);
+    let mut big = Vec::with_capacity(big_h * big_w);
+    for r in 0..big_h {
+        for c in 0..big_w {
+            big.push(target.at_clamped(r as isize - top as isize, c as isize - left as isize));
+        }
+    }
+    let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+    plan.forward(&big, &mut spectrum);
+    let symbol = match prior {
+        Prior::Identity => vec![1.0; plan.spectrum_len()],
+        Prior::Gradient => gradient_symbol(&plan),
+    };
+    let lambda = lambda as f32;
+    for ((s, k), g) in spectrum.iter_mut().zip(&otf).zip(&symbol) {
+        let denominator = k.norm_sqr() + lambda * g;
+        *s = if denominator > 1e-12 {
+            k.conj() * *s / denominator
+        } else {
+            Complex::new(0.0, 0.0)
+        };
+    }
+    plan.inverse(&mut spectrum, &mut big);
+    let scale = 1.0 / (big_h * big_w) as f32;
+    Plane::from_fn(h, w, |r, c| {
+        (big[(r + top) * big_w + c + left] * scale).clamp(0.0, 1.0)
+    })
+}
