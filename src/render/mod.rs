@@ -2,9 +2,12 @@
 
 pub mod admm;
 pub mod conv;
+pub mod methods;
+pub mod npy;
 pub mod objective;
 pub mod plane;
 pub mod reference;
+pub mod scene;
 pub mod tikhonov;
 pub mod tv;
 

@@ -1,0 +1,486 @@
+//! Rendering methods and the forward model per colour primary.
+//!
+//! The eye is focused on the screen at the reference primary. For a surface at `delta_d`
+//! the natural retinal image of primary p is `k(delta_d + LCA_p − LCA_ref) ∗ T_p`; looking
+//! at the screen the eye adds `k(LCA_p − LCA_ref)` to whatever the display shows.
+//! - Conventional (defocus only): the display shows `k(delta_d) ∗ T`, the same blur in
+//!   every primary, as graphics renders blur.
+//! - ChromaBlur (defocus + LCA): the display image is solved so that its retinal image
+//!   matches the natural one.
+//! - Reverse ChromaBlur: as ChromaBlur with the LCA term inverted.
+//! - Real Change: the unblurred texture (the lens does the change).
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::RenderError;
+use super::admm::{AdmmOptions, SolveReport, admm};
+use super::conv::{Boundary, Convolver};
+use super::objective::Problem;
+use super::plane::{Filter, Plane, Rgb};
+use super::tikhonov::{Prior, tikhonov};
+use super::tv::TvKind;
+use crate::optics::psf::{PsfRequest, Spectrum, wave_psf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    Conventional,
+    Chromablur,
+    Reverse,
+    RealChange,
+}
+
+impl Method {
+    /// Scale of the LCA term in the target: 1 natural, −1 reversed, 0 none.
+    pub fn lca_scale(self) -> f64 {
+        match self {
+            Method::Conventional | Method::RealChange => 0.0,
+            Method::Chromablur => 1.0,
+            Method::Reverse => -1.0,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Conventional => "conventional",
+            Method::Chromablur => "chromablur",
+            Method::Reverse => "reverse",
+            Method::RealChange => "real-change",
+        }
+    }
+}
+
+/// A display and an eye, as far as the optics of a stimulus need them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Viewing {
+    pub pitch_arcmin: f64,
+    pub pupil_mm: f64,
+    /// R, G, B.
+    pub primaries: [Spectrum; 3],
+    /// The wavelength the eye is focused at (the reference primary's mean wavelength).
+    pub reference_nm: f64,
+}
+
+pub const PRIMARY_NAMES: [&str; 3] = ["R", "G", "B"];
+
+impl Viewing {
+    /// PSF of primary `p` for defocus `delta_d` with LCA scaled by `lca_scale`.
+    pub fn kernel(
+        &self,
+        p: usize,
+        delta_d: f64,
+        lca_scale: f64,
+        pitch_arcmin: f64,
+    ) -> Result<Filter, RenderError> {
+        let request = PsfRequest::primary(
+            self.pupil_mm,
+            delta_d,
+            &self.primaries[p],
+            self.reference_nm,
+            lca_scale,
+            pitch_arcmin,
+            None,
+        )?;
+        Ok(Filter::from(&wave_psf(&request)?))
+    }
+
+    /// What the eye adds when looking at the screen: its own LCA only.
+    pub fn screen_kernel(&self, p: usize, pitch_arcmin: f64) -> Result<Filter, RenderError> {
+        self.kernel(p, 0.0, 1.0, pitch_arcmin)
+    }
+}
+
+/// How to solve the inverse problem.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Solver {
+    Tikhonov {
+        prior: Prior,
+        lambda: f64,
+    },
+    Admm {
+        psi: f64,
+        tv: TvKind,
+        options: AdmmOptions,
+        /// Start from the Tikhonov solution (gradient prior, λ = ψ).
+        warm_start: bool,
+    },
+    /// The paper's 2-D wave-optics method: show the texture blurred by the PSF of an
+    /// induced defocus, the one whose retinal image best matches the target.
+    WaveSearch,
+}
+
+/// One primary's result.
+#[derive(Debug, Clone)]
+pub struct PrimaryResult {
+    pub display: Plane,
+    /// RMS of (retinal image of the display − the method's target).
+    pub rms_vs_target: f64,
+    /// RMS of (retinal image of the display − the natural retinal image).
+    pub rms_vs_natural: f64,
+    pub objective: f64,
+    pub iterations: usize,
+    pub seconds: f64,
+    /// Induced defocus found by the wave-optics search.
+    pub induced_defocus_d: Option<f64>,
+}
+
+/// Everything `render` needs besides the texture.
+#[derive(Debug, Clone)]
+pub struct RenderRequest {
+    pub method: Method,
+    pub delta_d: f64,
+    pub solver: Solver,
+    pub boundary: Boundary,
+    /// Simulated pixel size in native pixels (1 = native).
+    pub pixel_block: usize,
+    /// ψ and TV kind used to score any display image (the §7 objective).
+    pub psi: f64,
+    pub tv: TvKind,
+}
+
+/// Renders one stimulus: per primary, the display image and its quality figures.
+pub fn render(
+    texture: &Rgb,
+    viewing: &Viewing,
+    request: &RenderRequest,
+) -> Result<[PrimaryResult; 3], RenderError> {
+    for plane in &texture.planes {
+        if let Some(index) = plane.first_non_finite() {
+            return Err(RenderError::NonFinite {
+                what: "texture",
+                index,
+            });
+        }
+    }
+    if request.pixel_block == 0 {
+        return Err(RenderError::Parameter {
+            name: "pixel_block",
+            value: 0.0,
+            need: "a whole number ≥ 1",
+        });
+    }
+    let results: Vec<Result<PrimaryResult, RenderError>> = (0..3)
+        .into_par_iter()
+        .map(|p| render_primary(&texture.planes[p], p, viewing, request))
+        .collect();
+    let mut out = Vec::with_capacity(3);
+    for r in results {
+        out.push(r?);
+    }
+    Ok(out.try_into().expect("three primaries"))
+}
+
+fn render_primary(
+    texture: &Plane,
+    p: usize,
+    viewing: &Viewing,
+    request: &RenderRequest,
+) -> Result<PrimaryResult, RenderError> {
+    let started = Instant::now();
+    let native = viewing.pitch_arcmin;
+    let screen = viewing.screen_kernel(p, native)?;
+    let natural_kernel = viewing.kernel(p, request.delta_d, 1.0, native)?;
+    let boundary = request.boundary;
+    let natural = Convolver::new(texture.h, texture.w, &natural_kernel, boundary).apply(texture);
+    let target = if request.method == Method::Chromablur {
+        natural.clone()
+    } else {
+        let k = viewing.kernel(p, request.delta_d, request.method.lca_scale(), native)?;
+        Convolver::new(texture.h, texture.w, &k, boundary).apply(texture)
+    };
+    let (display, objective_hint, iterations, induced) = match request.method {
+        Method::RealChange => (texture.clipped(), None, 0, None),
+        Method::Conventional => (target.clipped(), None, 0, None),
+        Method::Chromablur | Method::Reverse => {
+            if request.pixel_block > 1 {
+                let block = request.pixel_block;
+                let coarse_target = block_average(&target, block);
+                let coarse_screen = viewing.screen_kernel(p, native * block as f64)?;
+                let (d, obj, it, ind) = solve(
+                    &coarse_target,
+                    &coarse_screen,
+                    texture,
+                    viewing,
+                    p,
+                    request,
+                    native * block as f64,
+                )?;
+                (replicate_up(&d, block, texture.h, texture.w), obj, it, ind)
+            } else {
+                let (d, obj, it, ind) =
+                    solve(&target, &screen, texture, viewing, p, request, native)?;
+                (d, obj, it, ind)
+            }
+        }
+    };
+    let screen_conv = Convolver::new(texture.h, texture.w, &screen, boundary);
+    let retinal = screen_conv.apply(&display);
+    let problem = Problem {
+        target: target.clone(),
+        filter: screen,
+        boundary,
+        tv: request.tv,
+        psi: request.psi,
+    };
+    let objective = objective_hint
+        .filter(|_| request.pixel_block == 1)
+        .unwrap_or_else(|| problem.objective(&display, &screen_conv));
+    Ok(PrimaryResult {
+        rms_vs_target: retinal.rms_diff(&target),
+        rms_vs_natural: retinal.rms_diff(&natural),
+        display,
+        objective,
+        iterations,
+        seconds: started.elapsed().as_secs_f64(),
+        induced_defocus_d: induced,
+    })
+}
+
+type Solved = (Plane, Option<f64>, usize, Option<f64>);
+
+fn solve(
+    target: &Plane,
+    screen: &Filter,
+    texture: &Plane,
+    viewing: &Viewing,
+    p: usize,
+    request: &RenderRequest,
+    pitch: f64,
+) -> Result<Solved, RenderError> {
+    let problem = Problem {
+        target: target.clone(),
+        filter: screen.clone(),
+        boundary: request.boundary,
+        tv: request.tv,
+        psi: request.psi,
+    };
+    problem.validate()?;
+    Ok(match &request.solver {
+        Solver::Tikhonov { prior, lambda } => (
+            tikhonov(target, screen, request.boundary, *prior, *lambda),
+            None,
+            0,
+            None,
+        ),
+        Solver::Admm {
+            psi,
+            tv,
+            options,
+            warm_start,
+        } => {
+            let problem = Problem {
+                psi: *psi,
+                tv: *tv,
+                ..problem
+            };
+            let start = warm_start.then(|| {
+                tikhonov(
+                    target,
+                    screen,
+                    request.boundary,
+                    Prior::Gradient,
+                    psi.max(1e-4),
+                )
+            });
+            let report: SolveReport = admm(&problem, options, start.as_ref());
+            let objective = (*psi == request.psi && *tv == request.tv).then_some(report.objective);
+            (report.display, objective, report.iterations, None)
+        }
+        Solver::WaveSearch => {
+            let texture = if request.pixel_block > 1 {
+                block_average(texture, request.pixel_block)
+            } else {
+                texture.clone()
+            };
+            let (display, induced) = wave_search(
+                &texture,
+                target,
+                screen,
+                viewing,
+                p,
+                request.boundary,
+                pitch,
+            )?;
+            (display, None, 0, Some(induced))
+        }
+    })
+}
+
+/// Side of the central crop on which the induced defocus is searched (the texture is
+/// stationary, so the best defocus does not depend on where it is measured).
+const SEARCH_CROP: usize = 256;
+
+/// The paper's wave-optics method: per primary, `D = k(d_ind) ∗ T` with the `d_ind` whose
+/// retinal image `k_screen ∗ D` is closest to the target (grid, then golden section).
+fn wave_search(
+    texture: &Plane,
+    target: &Plane,
+    screen: &Filter,
+    viewing: &Viewing,
+    p: usize,
+    boundary: Boundary,
+    pitch: f64,
+) -> Result<(Plane, f64), RenderError> {
+    let crop = |plane: &Plane| -> Plane {
+        let (ch, cw) = (plane.h.min(SEARCH_CROP), plane.w.min(SEARCH_CROP));
+        let (r0, c0) = ((plane.h - ch) / 2, (plane.w - cw) / 2);
+        Plane::from_fn(ch, cw, |r, c| plane.at(r + r0, c + c0))
+    };
+    let (t_small, target_small) = (crop(texture), crop(target));
+    let screen_small = Convolver::new(t_small.h, t_small.w, screen, boundary);
+    let error = |d: f64| -> Result<f64, RenderError> {
+        let k = viewing.kernel(p, d, 0.0, pitch)?;
+        let shown = Convolver::new(t_small.h, t_small.w, &k, boundary).apply(&t_small);
+        Ok(screen_small.apply(&shown).rms_diff(&target_small))
+    };
+    // Coarse grid over ±3 D, then golden section around the best point.
+    let grid: Vec<f64> = (-30..=30).map(|i| f64::from(i) * 0.1).collect();
+    let errors: Vec<f64> = grid
+        .par_iter()
+        .map(|&d| error(d))
+        .collect::<Result<_, _>>()?;
+    let best = (0..grid.len())
+        .min_by(|&a, &b| errors[a].total_cmp(&errors[b]))
+        .expect("grid");
+    let (mut lo, mut hi) = (grid[best] - 0.1, grid[best] + 0.1);
+    let phi = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut a, mut b) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
+    let (mut fa, mut fb) = (error(a)?, error(b)?);
+    while hi - lo > 0.005 {
+        if fa < fb {
+            hi = b;
+            b = a;
+            fb = fa;
+            a = hi - phi * (hi - lo);
+            fa = error(a)?;
+        } else {
+            lo = a;
+            a = b;
+            fa = fb;
+            b = lo + phi * (hi - lo);
+            fb = error(b)?;
+        }
+    }
+    let induced = 0.5 * (lo + hi);
+    let k = viewing.kernel(p, induced, 0.0, pitch)?;
+    let display = Convolver::new(texture.h, texture.w, &k, boundary)
+        .apply(texture)
+        .clipped();
+    Ok((display, induced))
+}
+
+/// Mean over `block × block` tiles (the last tiles may be partial).
+pub fn block_average(plane: &Plane, block: usize) -> Plane {
+    let (h, w) = (plane.h.div_ceil(block), plane.w.div_ceil(block));
+    Plane::from_fn(h, w, |r, c| {
+        let mut sum = 0.0f64;
+        let mut n = 0usize;
+        for rr in r * block..((r + 1) * block).min(plane.h) {
+            for cc in c * block..((c + 1) * block).min(plane.w) {
+                sum += f64::from(plane.at(rr, cc));
+                n += 1;
+            }
+        }
+        (sum / n as f64) as f32
+    })
+}
+
+/// Each coarse pixel shown as a `block × block` tile, cropped to `h × w`.
+pub fn replicate_up(coarse: &Plane, block: usize, h: usize, w: usize) -> Plane {
+    Plane::from_fn(h, w, |r, c| coarse.at(r / block, c / block))
+}
+
+/// Simulated pixels of `block` native pixels (the resolution experiment).
+pub fn pixelate(plane: &Plane, block: usize) -> Plane {
+    replicate_up(&block_average(plane, block), block, plane.h, plane.w)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::scene::noise_texture;
+
+    fn viewing() -> Viewing {
+        Viewing {
+            pitch_arcmin: 1.1,
+            pupil_mm: 6.0,
+            primaries: [
+                Spectrum::line(620.0).unwrap(),
+                Spectrum::line(530.0).unwrap(),
+                Spectrum::line(455.0).unwrap(),
+            ],
+            reference_nm: 530.0,
+        }
+    }
+
+    fn texture() -> Rgb {
+        let t = noise_texture(48, 64, 3, 1.0, 0.5, 0.2);
+        Rgb {
+            planes: [t.clone(), t.clone(), t],
+        }
+    }
+
+    fn request(method: Method, solver: Solver) -> RenderRequest {
+        RenderRequest {
+            method,
+            delta_d: 1.0,
+            solver,
+            boundary: Boundary::Circular,
+            pixel_block: 1,
+            psi: 0.001,
+            tv: TvKind::Isotropic,
+        }
+    }
+
+    fn admm_solver() -> Solver {
+        Solver::Admm {
+            psi: 0.001,
+            tv: TvKind::Isotropic,
+            options: AdmmOptions {
+                max_iterations: 200,
+                ..AdmmOptions::default()
+            },
+            warm_start: true,
+        }
+    }
+
+    #[test]
+    fn chromablur_matches_the_natural_retinal_image_better_than_conventional() {
+        let (t, v) = (texture(), viewing());
+        let chroma = render(&t, &v, &request(Method::Chromablur, admm_solver())).unwrap();
+        let conventional = render(&t, &v, &request(Method::Conventional, admm_solver())).unwrap();
+        for p in [0, 2] {
+            assert!(
+                chroma[p].rms_vs_natural < 0.5 * conventional[p].rms_vs_natural,
+                "{}: chromablur {} conventional {}",
+                PRIMARY_NAMES[p],
+                chroma[p].rms_vs_natural,
+                conventional[p].rms_vs_natural
+            );
+        }
+    }
+
+    #[test]
+    fn real_change_shows_the_texture_and_pixelation_makes_blocks() {
+        let (t, v) = (texture(), viewing());
+        let real = render(&t, &v, &request(Method::RealChange, admm_solver())).unwrap();
+        assert_eq!(real[1].display, t.planes[1].clipped());
+        let p = pixelate(&t.planes[0], 4);
+        assert_eq!(p.at(0, 0), p.at(3, 3));
+        let mut r = request(Method::Chromablur, admm_solver());
+        r.pixel_block = 4;
+        let blocky = render(&t, &v, &r).unwrap();
+        assert_eq!(blocky[2].display.at(4, 4), blocky[2].display.at(7, 7));
+    }
+
+    #[test]
+    fn wave_search_finds_a_sensible_induced_defocus() {
+        let (t, v) = (texture(), viewing());
+        let out = render(&t, &v, &request(Method::Chromablur, Solver::WaveSearch)).unwrap();
+        // Green (reference) sees no screen LCA: the induced defocus is the scene's ±1 D.
+        let green = out[1].induced_defocus_d.unwrap();
+        assert!((green.abs() - 1.0).abs() < 0.15, "green induced {green}");
+    }
+}

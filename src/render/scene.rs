@@ -1,0 +1,199 @@
+//! Scenes: procedural 1/f noise textures from a seed, a step edge, user images; and
+//! 16-bit linear PNG output.
+
+use std::path::{Path, PathBuf};
+
+use rustfft::num_complex::Complex;
+
+use super::plane::{Plane, Rgb};
+use crate::fft::RealFft2;
+
+/// A small, fixed PRNG (SplitMix64), so textures are the same on every machine and
+/// release regardless of what a crate's generator does.
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+/// A periodic noise texture with amplitude spectrum `1/f^slope` (slope 1: natural-image
+/// statistics), mean `mean` and RMS contrast `rms`, clipped to 0..1. Periodic, so the
+/// circular boundary is exact for it.
+pub fn noise_texture(h: usize, w: usize, seed: u64, slope: f64, mean: f64, rms: f64) -> Plane {
+    let mut rng = SplitMix64::new(seed);
+    let white: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
+    let plan = RealFft2::<f32>::new(h, w);
+    let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+    plan.forward(&white, &mut spectrum);
+    for kx in 0..plan.half_w() {
+        let fx = kx as f64 / w as f64;
+        for ky in 0..h {
+            let fy = (if ky > h / 2 {
+                ky as f64 - h as f64
+            } else {
+                ky as f64
+            }) / h as f64;
+            let f = (fx * fx + fy * fy).sqrt();
+            let gain = if f == 0.0 { 0.0 } else { f.powf(-slope) };
+            spectrum[kx * h + ky] *= gain as f32;
+        }
+    }
+    let mut out = vec![0.0f32; h * w];
+    plan.inverse(&mut spectrum, &mut out);
+    let n = out.len() as f64;
+    let sd = (out.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>() / n)
+        .sqrt()
+        .max(1e-30);
+    Plane {
+        h,
+        w,
+        data: out
+            .iter()
+            .map(|v| (mean + rms * f64::from(*v) / sd).clamp(0.0, 1.0) as f32)
+            .collect(),
+    }
+}
+
+/// A 1-D step edge of `n` samples: `low` on the left half, `high` on the right.
+pub fn step_edge(n: usize, low: f32, high: f32) -> Plane {
+    Plane::from_fn(1, n, |_, c| if c < n / 2 { low } else { high })
+}
+
+/// What went wrong reading or writing an image file.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    #[error("cannot read image {}: {message}", path.display())]
+    Read { path: PathBuf, message: String },
+    #[error("cannot write image {}: {message}", path.display())]
+    Write { path: PathBuf, message: String },
+}
+
+fn srgb_to_linear(v: f32) -> f32 {
+    if v <= 0.04045 {
+        v / 12.92
+    } else {
+        ((v + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Reads a PNG as linear RGB. 8-bit images are taken as sRGB-encoded (as photographs and
+/// textures usually are) and decoded; 16-bit images as linear (as `stimuli build` writes).
+pub fn load_png(path: &Path) -> Result<Rgb, ImageError> {
+    let img = image::open(path).map_err(|e| ImageError::Read {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let sixteen = matches!(
+        img.color(),
+        image::ColorType::L16
+            | image::ColorType::La16
+            | image::ColorType::Rgb16
+            | image::ColorType::Rgba16
+    );
+    let rgb = img.to_rgb32f();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let mut planes = [
+        Plane::filled(h, w, 0.0),
+        Plane::filled(h, w, 0.0),
+        Plane::filled(h, w, 0.0),
+    ];
+    for (i, px) in rgb.pixels().enumerate() {
+        for (c, plane) in planes.iter_mut().enumerate() {
+            plane.data[i] = if sixteen {
+                px.0[c]
+            } else {
+                srgb_to_linear(px.0[c])
+            };
+        }
+    }
+    Ok(Rgb { planes })
+}
+
+/// Writes a 16-bit linear RGB PNG (values clipped to 0..1), atomically.
+pub fn save_png16(path: &Path, image: &Rgb) -> Result<(), ImageError> {
+    let (h, w) = (image.h(), image.w());
+    let mut buffer = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::new(w as u32, h as u32);
+    for (i, px) in buffer.pixels_mut().enumerate() {
+        for c in 0..3 {
+            px.0[c] = (image.planes[c].data[i].clamp(0.0, 1.0) * 65535.0).round() as u16;
+        }
+    }
+    let tmp = path.with_extension("png.partial");
+    let result = buffer
+        .save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| e.to_string())
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+    result.map_err(|message| ImageError::Write {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn texture_is_reproducible_and_has_the_asked_statistics() {
+        let a = noise_texture(64, 96, 7, 1.0, 0.5, 0.15);
+        let b = noise_texture(64, 96, 7, 1.0, 0.5, 0.15);
+        let c = noise_texture(64, 96, 8, 1.0, 0.5, 0.15);
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        let n = a.data.len() as f64;
+        let mean = a.data.iter().map(|v| f64::from(*v)).sum::<f64>() / n;
+        let rms = (a
+            .data
+            .iter()
+            .map(|v| (f64::from(*v) - mean).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        assert!((mean - 0.5).abs() < 0.01, "{mean}");
+        assert!((rms - 0.15).abs() < 0.01, "{rms}");
+    }
+
+    #[test]
+    fn png16_round_trips_linear_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.png");
+        let plane = Plane::from_fn(5, 7, |r, c| (r * 7 + c) as f32 / 34.0);
+        let rgb = Rgb {
+            planes: [plane.clone(), plane.clone(), plane.clone()],
+        };
+        save_png16(&p, &rgb).unwrap();
+        let back = load_png(&p).unwrap();
+        assert!(back.planes[1].rms_diff(&plane) < 1e-5);
+    }
+
+    #[test]
+    fn corrupt_png_is_an_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bad.png");
+        std::fs::write(&p, b"not a png").unwrap();
+        let e = load_png(&p).unwrap_err().to_string();
+        assert!(e.contains("bad.png"), "{e}");
+    }
+}
