@@ -6,4 +6,5 @@
 pub mod fft;
 pub mod hardware;
 pub mod optics;
+pub mod plot;
 pub mod render;

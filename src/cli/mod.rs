@@ -1,7 +1,11 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
 mod lens;
+mod psf;
+mod render;
 mod sim_lens;
+mod solve;
+mod stimuli;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,6 +32,44 @@ enum Command {
     Lens(lens::LensArgs),
     /// Run the Lens Driver 4 emulator on a pseudo-terminal until Ctrl-C.
     SimLens(sim_lens::SimLensArgs),
+    /// A pixel-integrated wave-optics PSF as .npy.
+    Psf(psf::PsfArgs),
+    /// Solve min Σ((k∗D)−I)² + ψ·TV(D), 0 ≤ D ≤ 1, on .npy arrays; prints the objective.
+    Solve(solve::SolveArgs),
+    /// Render one stimulus from an image.
+    Render(render::RenderArgs),
+    /// Build stimulus sets, or the stimulus report.
+    Stimuli(stimuli::StimuliArgs),
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum BoundaryArg {
+    Circular,
+    Replicate,
+}
+
+impl From<BoundaryArg> for accom::render::conv::Boundary {
+    fn from(b: BoundaryArg) -> Self {
+        match b {
+            BoundaryArg::Circular => accom::render::conv::Boundary::Circular,
+            BoundaryArg::Replicate => accom::render::conv::Boundary::Replicate,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum TvArg {
+    Anisotropic,
+    Isotropic,
+}
+
+impl From<TvArg> for accom::render::tv::TvKind {
+    fn from(t: TvArg) -> Self {
+        match t {
+            TvArg::Anisotropic => accom::render::tv::TvKind::Anisotropic,
+            TvArg::Isotropic => accom::render::tv::TvKind::Isotropic,
+        }
+    }
 }
 
 /// A failed command: its message and exit code.
@@ -80,6 +122,10 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Lens(args) => lens::run(args),
         Command::SimLens(args) => sim_lens::run(args),
+        Command::Psf(args) => psf::run(args),
+        Command::Solve(args) => solve::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Stimuli(args) => stimuli::run(args),
     }
 }
 

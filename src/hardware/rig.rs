@@ -15,6 +15,7 @@ use toml::Spanned;
 
 use crate::hardware::optotune::{DriveReading, DriverConfig, Optotune};
 use crate::hardware::{DeviceError, FocusLens};
+use crate::optics::Spectrum;
 
 /// What went wrong with a rig file or a request to the rig, and where.
 #[derive(Debug, thiserror::Error)]
@@ -67,6 +68,43 @@ struct RawRig {
     description: String,
     lens: RawLens,
     optics: RawOptics,
+    display: Option<RawDisplay>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDisplay {
+    width_px: Spanned<usize>,
+    height_px: Spanned<usize>,
+    pitch_arcmin: Spanned<f64>,
+    /// The primary the eye focuses at ("R", "G" or "B").
+    #[serde(default = "default_reference")]
+    reference_primary: Spanned<String>,
+    primaries: RawPrimaries,
+}
+
+fn default_reference() -> Spanned<String> {
+    Spanned::new(0..0, "G".to_string())
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(non_snake_case)]
+struct RawPrimaries {
+    R: Spanned<RawSpectrum>,
+    G: Spanned<RawSpectrum>,
+    B: Spanned<RawSpectrum>,
+}
+
+/// One wavelength, a Gaussian line, or measured samples.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpectrum {
+    wavelength_nm: Option<f64>,
+    peak_nm: Option<f64>,
+    fwhm_nm: Option<f64>,
+    /// `[[nm, weight], ...]`, e.g. spectroradiometer readings.
+    samples: Option<Vec<[f64; 2]>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -130,7 +168,23 @@ pub struct Rig {
     pub description: String,
     pub lens: LensSettings,
     pub chain: OpticalChain,
+    pub display: Option<DisplaySpec>,
 }
+
+/// The display as the stimulus optics need it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DisplaySpec {
+    pub width_px: usize,
+    pub height_px: usize,
+    pub pitch_arcmin: f64,
+    /// R, G, B.
+    pub primaries: [Spectrum; 3],
+    /// Index of the primary the eye focuses at.
+    pub reference_primary: usize,
+}
+
+/// Sampling step of Gaussian primaries.
+const SPECTRUM_STEP_NM: f64 = 5.0;
 
 /// Where the lens driver is and how the tunable lens is driven.
 #[derive(Debug, Clone, PartialEq)]
@@ -409,11 +463,77 @@ impl Rig {
         let check = Checker { path, text };
         let lens = Self::validate_lens(&check, &raw.lens)?;
         let chain = Self::validate_optics(&check, &raw.optics)?;
+        let display = raw
+            .display
+            .as_ref()
+            .map(|d| Self::validate_display(&check, d))
+            .transpose()?;
         Ok(Rig {
             name: raw.name,
             description: raw.description,
             lens,
             chain,
+            display,
+        })
+    }
+
+    fn validate_display(check: &Checker<'_>, raw: &RawDisplay) -> Result<DisplaySpec, RigError> {
+        for (value, field) in [
+            (&raw.width_px, "display.width_px"),
+            (&raw.height_px, "display.height_px"),
+        ] {
+            if !(1..=16384).contains(value.get_ref()) {
+                return Err(check.invalid(
+                    value.span(),
+                    field,
+                    format!("must be 1 to 16384 pixels, got {}", value.get_ref()),
+                ));
+            }
+        }
+        let pitch = check.positive(&raw.pitch_arcmin, "display.pitch_arcmin", "arcmin")?;
+        let reference_primary = match raw.reference_primary.get_ref().as_str() {
+            "R" => 0,
+            "G" => 1,
+            "B" => 2,
+            other => {
+                return Err(check.invalid(
+                    raw.reference_primary.span(),
+                    "display.reference_primary",
+                    format!("must be \"R\", \"G\" or \"B\", got {other:?}"),
+                ));
+            }
+        };
+        let spectrum = |raw: &Spanned<RawSpectrum>, name: &str| -> Result<Spectrum, RigError> {
+            let field = format!("display.primaries.{name}");
+            let s = raw.get_ref();
+            let result = match (s.wavelength_nm, s.peak_nm, s.fwhm_nm, &s.samples) {
+                (Some(nm), None, None, None) => Spectrum::line(nm),
+                (None, Some(peak), Some(fwhm), None) => {
+                    Spectrum::gaussian(peak, fwhm, (fwhm / 5.0).max(SPECTRUM_STEP_NM))
+                }
+                (None, None, None, Some(samples)) => {
+                    Spectrum::new(samples.iter().map(|p| (p[0], p[1])).collect())
+                }
+                _ => {
+                    return Err(check.invalid(
+                        raw.span(),
+                        &field,
+                        "give exactly one of: wavelength_nm; peak_nm and fwhm_nm; samples".into(),
+                    ));
+                }
+            };
+            result.map_err(|e| check.invalid(raw.span(), &field, e.to_string()))
+        };
+        Ok(DisplaySpec {
+            width_px: *raw.width_px.get_ref(),
+            height_px: *raw.height_px.get_ref(),
+            pitch_arcmin: pitch,
+            primaries: [
+                spectrum(&raw.primaries.R, "R")?,
+                spectrum(&raw.primaries.G, "G")?,
+                spectrum(&raw.primaries.B, "B")?,
+            ],
+            reference_primary,
         })
     }
 

@@ -103,12 +103,12 @@ impl Spectrum {
         Spectrum::new(vec![(wavelength_nm, 1.0)])
     }
 
-    /// A Gaussian emission line sampled every `step_nm` out to ±2 FWHM.
+    /// A Gaussian emission line sampled every `step_nm` out to ±1.5 FWHM (99.8 % of it).
     pub fn gaussian(peak_nm: f64, fwhm_nm: f64, step_nm: f64) -> Result<Spectrum, OpticsError> {
         positive("fwhm_nm", fwhm_nm)?;
         positive("step_nm", step_nm)?;
         let sigma = fwhm_nm / (8.0 * 2f64.ln()).sqrt();
-        let n = (2.0 * fwhm_nm / step_nm).ceil() as i64;
+        let n = (1.5 * fwhm_nm / step_nm).ceil() as i64;
         Spectrum::new(
             (-n..=n)
                 .map(|i| {

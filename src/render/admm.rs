@@ -16,6 +16,8 @@ use super::conv::{Boundary, Convolver, transfer_function};
 use super::objective::Problem;
 use super::plane::Plane;
 use super::tikhonov::gradient_symbol;
+use rayon::prelude::*;
+
 use super::tv::{TvKind, gradient, gradient_adjoint};
 use crate::fft::RealFft2;
 
@@ -64,7 +66,6 @@ pub struct SolveReport {
 
 const BALANCE_MU: f64 = 10.0;
 const BALANCE_TAU: f64 = 2.0;
-const BALANCE_EVERY: usize = 5;
 
 /// The D-update, planned once per problem.
 enum Update {
@@ -214,7 +215,13 @@ fn conjugate_gradients(
             break;
         }
         let ap = apply_normal(conv, rho, &p);
-        let alpha = (rz / dot(&p.data, &ap)) as f32;
+        let curvature = dot(&p.data, &ap);
+        // The system is positive definite; a zero or negative curvature means the
+        // residual has vanished to rounding, and dividing by it would give NaN.
+        if !(curvature > 1e-30 && rz > 1e-30) {
+            break;
+        }
+        let alpha = (rz / curvature) as f32;
         for i in 0..x.data.len() {
             x.data[i] += alpha * p.data[i];
             r[i] -= alpha * ap[i];
@@ -229,102 +236,243 @@ fn conjugate_gradients(
     }
 }
 
-fn norm(values: &[f32]) -> f64 {
-    dot(values, values).sqrt()
+/// Per-pixel ADMM state, interleaved so one row-parallel pass updates it all.
+#[derive(Debug, Clone, Copy, Default)]
+struct Cell {
+    z1x: f32,
+    z1y: f32,
+    u1x: f32,
+    u1y: f32,
+    z2: f32,
+    u2: f32,
+}
+
+/// Residuals are checked (and ρ balanced) every this many iterations: the check costs
+/// an extra pass over the image.
+const CHECK_EVERY: usize = 5;
+
+/// Sums of squares gathered in the z-update pass on check iterations.
+#[derive(Debug, Clone, Copy, Default)]
+struct Sums {
+    primal: f64,
+    ax: f64,
+    z: f64,
+}
+
+impl std::ops::Add for Sums {
+    type Output = Sums;
+    fn add(self, o: Sums) -> Sums {
+        Sums {
+            primal: self.primal + o.primal,
+            ax: self.ax + o.ax,
+            z: self.z + o.z,
+        }
+    }
+}
+
+/// The grid's size and boundary, as the row kernels need them.
+#[derive(Clone, Copy)]
+struct Shape {
+    h: usize,
+    w: usize,
+    circular: bool,
+}
+
+/// Three fields on the grid: `(px, py, q)`.
+type Fields<'a> = (&'a [f32], &'a [f32], &'a [f32]);
+
+/// `out = q + ∇ᵀ(px, py)` for row `r`, branch-free in the interior. Differences past the
+/// last pixel are zero for replicate boundaries, so `px`, `py` are zero there and the
+/// `−px[i]`, `−py[i]` terms need no mask; only the wrap terms depend on the boundary.
+fn grad_t_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): Fields<'_>) {
+    let Shape { h, w, circular } = shape;
+    let row = r * w..(r + 1) * w;
+    let (pxr, pyr, qr) = (&px[row.clone()], &py[row.clone()], &q[row]);
+    let up: Option<&[f32]> = if r > 0 {
+        Some(&py[(r - 1) * w..r * w])
+    } else if circular {
+        Some(&py[(h - 1) * w..h * w])
+    } else {
+        None
+    };
+    for c in 0..w {
+        out[c] = qr[c] - pxr[c] - pyr[c];
+    }
+    for c in 1..w {
+        out[c] += pxr[c - 1];
+    }
+    if circular {
+        out[0] += pxr[w - 1];
+    }
+    if let Some(up) = up {
+        for c in 0..w {
+            out[c] += up[c];
+        }
+    }
+}
+
+/// Forward differences of row `r` of `x` into `gx`, `gy`.
+fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usize) {
+    let Shape { h, w, circular } = shape;
+    let row = &x[r * w..(r + 1) * w];
+    for c in 0..w - 1 {
+        gx[c] = row[c + 1] - row[c];
+    }
+    gx[w - 1] = if circular { row[0] - row[w - 1] } else { 0.0 };
+    let below: Option<&[f32]> = if r + 1 < h {
+        Some(&x[(r + 1) * w..(r + 2) * w])
+    } else if circular {
+        Some(&x[..w])
+    } else {
+        None
+    };
+    match below {
+        Some(b) => {
+            for c in 0..w {
+                gy[c] = b[c] - row[c];
+            }
+        }
+        None => gy.iter_mut().for_each(|g| *g = 0.0),
+    }
 }
 
 /// Solves one channel. `start` is the warm start (e.g. Tikhonov), else the clipped target.
 pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> SolveReport {
     let started = Instant::now();
     let (h, w) = (problem.target.h, problem.target.w);
-    let n = h * w;
+    let circular = problem.boundary == Boundary::Circular;
+    let shape = Shape { h, w, circular };
     let update = Update::new(problem);
     let conv = problem.convolver();
     let mut x = start.cloned().unwrap_or_else(|| problem.target.clipped());
-    let (mut z1x, mut z1y) = gradient(&x, problem.boundary);
-    let mut z2 = x.clone();
-    let mut u1x = vec![0.0f32; n];
-    let mut u1y = vec![0.0f32; n];
-    let mut u2 = vec![0.0f32; n];
+    let (gx0, gy0) = gradient(&x, problem.boundary);
+    let mut cells: Vec<Cell> = (0..h * w)
+        .map(|i| Cell {
+            z1x: gx0[i],
+            z1y: gy0[i],
+            z2: x.data[i],
+            ..Cell::default()
+        })
+        .collect();
+    // z − u, kept by the z-pass for the next D-update's right-hand side.
+    let mut px = gx0;
+    let mut py = gy0;
+    let mut q = x.data.clone();
+    // Changes of z on check iterations, for the dual residual.
+    let mut dz = vec![[0.0f32; 3]; h * w];
+    let mut v = Plane::filled(h, w, 0.0);
     let mut rho = options.rho as f32;
     let alpha = options.relaxation as f32;
-    let threshold = |rho: f32| (problem.psi as f32) / rho;
+    let psi = problem.psi as f32;
+    let tv = problem.tv;
     let mut history = Vec::new();
-    let mut report_residuals = (f64::INFINITY, f64::INFINITY);
+    let mut residuals = (f64::INFINITY, f64::INFINITY);
     let mut converged = false;
     let mut iterations = 0;
     for iteration in 1..=options.max_iterations {
         iterations = iteration;
-        // D-update.
-        let vx: Vec<f32> = z1x.iter().zip(&u1x).map(|(z, u)| z - u).collect();
-        let vy: Vec<f32> = z1y.iter().zip(&u1y).map(|(z, u)| z - u).collect();
-        let mut v = gradient_adjoint(&vx, &vy, h, w, problem.boundary);
-        for i in 0..n {
-            v.data[i] += z2.data[i] - u2[i];
-        }
+        let check = iteration % CHECK_EVERY == 0 || iteration == options.max_iterations;
+        // v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
+        v.data
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(r, out)| grad_t_row(out, shape, r, (&px, &py, &q)));
         update.solve(&v, rho, &mut x);
-        // z-updates on the relaxed point.
-        let (gx, gy) = gradient(&x, problem.boundary);
-        let (old_z1x, old_z1y, old_z2) = (z1x.clone(), z1y.clone(), z2.data.clone());
-        let t = threshold(rho);
-        for i in 0..n {
-            let ax = alpha * gx[i] + (1.0 - alpha) * old_z1x[i];
-            let ay = alpha * gy[i] + (1.0 - alpha) * old_z1y[i];
-            let (px, py) = (ax + u1x[i], ay + u1y[i]);
-            let (sx, sy) = match problem.tv {
-                TvKind::Anisotropic => (soft(px, t), soft(py, t)),
-                TvKind::Isotropic => {
-                    let m = (px * px + py * py).sqrt();
-                    let k = if m > t { 1.0 - t / m } else { 0.0 };
-                    (k * px, k * py)
+        // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
+        let t = psi / rho;
+        let xs = &x.data;
+        let sums = cells
+            .par_chunks_mut(w)
+            .zip(px.par_chunks_mut(w))
+            .zip(py.par_chunks_mut(w))
+            .zip(q.par_chunks_mut(w))
+            .zip(dz.par_chunks_mut(w))
+            .enumerate()
+            .map(|(r, ((((row, px_row), py_row), q_row), dz_row))| {
+                let mut gx = vec![0.0f32; w];
+                let mut gy = vec![0.0f32; w];
+                gradient_row(&mut gx, &mut gy, xs, shape, r);
+                let x_row = &xs[r * w..(r + 1) * w];
+                let mut sums = Sums::default();
+                for c in 0..w {
+                    let (xi, gxi, gyi) = (x_row[c], gx[c], gy[c]);
+                    let old = row[c];
+                    let ax = alpha * gxi + (1.0 - alpha) * old.z1x;
+                    let ay = alpha * gyi + (1.0 - alpha) * old.z1y;
+                    let (sx_in, sy_in) = (ax + old.u1x, ay + old.u1y);
+                    let (sx, sy) = match tv {
+                        TvKind::Anisotropic => (soft(sx_in, t), soft(sy_in, t)),
+                        TvKind::Isotropic => {
+                            let m = (sx_in * sx_in + sy_in * sy_in).sqrt();
+                            let k = if m > t { 1.0 - t / m } else { 0.0 };
+                            (k * sx_in, k * sy_in)
+                        }
+                    };
+                    let a2 = alpha * xi + (1.0 - alpha) * old.z2;
+                    let z2 = (a2 + old.u2).clamp(0.0, 1.0);
+                    let cell = Cell {
+                        z1x: sx,
+                        z1y: sy,
+                        u1x: old.u1x + ax - sx,
+                        u1y: old.u1y + ay - sy,
+                        z2,
+                        u2: old.u2 + a2 - z2,
+                    };
+                    row[c] = cell;
+                    px_row[c] = cell.z1x - cell.u1x;
+                    py_row[c] = cell.z1y - cell.u1y;
+                    q_row[c] = cell.z2 - cell.u2;
+                    if check {
+                        dz_row[c] = [sx - old.z1x, sy - old.z1y, z2 - old.z2];
+                        let sq = |v: f32| f64::from(v) * f64::from(v);
+                        sums.primal += sq(gxi - sx) + sq(gyi - sy) + sq(xi - z2);
+                        sums.ax += sq(gxi) + sq(gyi) + sq(xi);
+                        sums.z += sq(sx) + sq(sy) + sq(z2);
+                    }
                 }
-            };
-            z1x[i] = sx;
-            z1y[i] = sy;
-            u1x[i] += ax - sx;
-            u1y[i] += ay - sy;
-            let a2 = alpha * x.data[i] + (1.0 - alpha) * old_z2[i];
-            z2.data[i] = (a2 + u2[i]).clamp(0.0, 1.0);
-            u2[i] += a2 - z2.data[i];
-        }
-        // Residuals (Boyd §3.3): primal ||(∇x − z₁, x − z₂)||, dual ρ||∇ᵀΔz₁ + Δz₂||.
-        let mut primal = 0.0f64;
-        for i in 0..n {
-            primal += f64::from(gx[i] - z1x[i]).powi(2)
-                + f64::from(gy[i] - z1y[i]).powi(2)
-                + f64::from(x.data[i] - z2.data[i]).powi(2);
-        }
-        let dzx: Vec<f32> = z1x.iter().zip(&old_z1x).map(|(a, b)| a - b).collect();
-        let dzy: Vec<f32> = z1y.iter().zip(&old_z1y).map(|(a, b)| a - b).collect();
-        let mut dual_vec = gradient_adjoint(&dzx, &dzy, h, w, problem.boundary);
-        for i in 0..n {
-            dual_vec.data[i] += z2.data[i] - old_z2[i];
-        }
-        let primal = primal.sqrt();
-        let dual = f64::from(rho) * norm(&dual_vec.data);
-        let ax_norm = (norm(&gx).powi(2) + norm(&gy).powi(2) + norm(&x.data).powi(2)).sqrt();
-        let z_norm = (norm(&z1x).powi(2) + norm(&z1y).powi(2) + norm(&z2.data).powi(2)).sqrt();
-        let u_back = gradient_adjoint(&u1x, &u1y, h, w, problem.boundary);
-        let u_norm = u_back
-            .data
-            .iter()
-            .zip(&u2)
-            .map(|(a, b)| f64::from(a + b).powi(2))
-            .sum::<f64>()
-            .sqrt()
-            * f64::from(rho);
-        let eps_primal =
-            (3.0 * n as f64).sqrt() * options.eps_abs + options.eps_rel * ax_norm.max(z_norm);
-        let eps_dual = (n as f64).sqrt() * options.eps_abs + options.eps_rel * u_norm;
-        report_residuals = (primal, dual);
+                sums
+            })
+            .reduce(Sums::default, |a, b| a + b);
         if options.record_objective {
             history.push(problem.objective(&x.clipped(), &conv));
         }
+        if !check {
+            continue;
+        }
+        // Dual residual ρ||∇ᵀΔz₁ + Δz₂|| and the scale ρ||∇ᵀu₁ + u₂|| (Boyd §3.3).
+        let (dzx, dzy, dz2): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+            dz.iter().map(|d| d[0]).collect(),
+            dz.iter().map(|d| d[1]).collect(),
+            dz.iter().map(|d| d[2]).collect(),
+        );
+        let (ux, uy, u2): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+            cells.iter().map(|c| c.u1x).collect(),
+            cells.iter().map(|c| c.u1y).collect(),
+            cells.iter().map(|c| c.u2).collect(),
+        );
+        let (dual_sq, u_sq) = (0..h)
+            .into_par_iter()
+            .map(|r| {
+                let mut d_row = vec![0.0f32; w];
+                let mut u_row = vec![0.0f32; w];
+                grad_t_row(&mut d_row, shape, r, (&dzx, &dzy, &dz2));
+                grad_t_row(&mut u_row, shape, r, (&ux, &uy, &u2));
+                let sq = |s: &[f32]| s.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>();
+                (sq(&d_row), sq(&u_row))
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let n = (h * w) as f64;
+        let primal = sums.primal.sqrt();
+        let dual = f64::from(rho) * dual_sq.sqrt();
+        let eps_primal = (3.0 * n).sqrt() * options.eps_abs
+            + options.eps_rel * sums.ax.sqrt().max(sums.z.sqrt());
+        let eps_dual = n.sqrt() * options.eps_abs + options.eps_rel * f64::from(rho) * u_sq.sqrt();
+        residuals = (primal, dual);
         if primal < eps_primal && dual < eps_dual {
             converged = true;
             break;
         }
-        if options.adaptive_rho && iteration % BALANCE_EVERY == 0 {
+        if options.adaptive_rho {
             let factor = if primal > BALANCE_MU * dual {
                 BALANCE_TAU
             } else if dual > BALANCE_MU * primal {
@@ -334,12 +482,21 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
             };
             if factor != 1.0 {
                 rho *= factor as f32;
-                // Scaled duals u = y/ρ change inversely with ρ.
+                // Scaled duals u = y/ρ change inversely with ρ; z − u changes with them.
                 let inv = 1.0 / factor as f32;
-                u1x.iter_mut()
-                    .chain(u1y.iter_mut())
-                    .chain(u2.iter_mut())
-                    .for_each(|u| *u *= inv);
+                cells
+                    .par_iter_mut()
+                    .zip(px.par_iter_mut())
+                    .zip(py.par_iter_mut())
+                    .zip(q.par_iter_mut())
+                    .for_each(|(((c, px), py), q)| {
+                        c.u1x *= inv;
+                        c.u1y *= inv;
+                        c.u2 *= inv;
+                        *px = c.z1x - c.u1x;
+                        *py = c.z1y - c.u1y;
+                        *q = c.z2 - c.u2;
+                    });
             }
         }
     }
@@ -351,8 +508,8 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
         objective,
         iterations,
         converged,
-        primal_residual: report_residuals.0,
-        dual_residual: report_residuals.1,
+        primal_residual: residuals.0,
+        dual_residual: residuals.1,
         final_rho: f64::from(rho),
         seconds: started.elapsed().as_secs_f64(),
         objective_history: history,

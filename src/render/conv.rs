@@ -84,14 +84,7 @@ impl Convolver {
         match self.boundary {
             Boundary::Circular => plane.data.clone(),
             Boundary::Replicate => {
-                let mut out = Vec::with_capacity(self.big_h * self.big_w);
-                for r in 0..self.big_h {
-                    let sr = r as isize - self.top as isize;
-                    for c in 0..self.big_w {
-                        out.push(plane.at_clamped(sr, c as isize - self.left as isize));
-                    }
-                }
-                out
+                replicate_pad(plane, self.big_h, self.big_w, self.top, self.left)
             }
         }
     }
@@ -165,6 +158,27 @@ impl Convolver {
             }
         }
     }
+}
+
+/// `plane` placed at (`top`, `left`) in a `big_h × big_w` grid, edges replicated outward.
+pub fn replicate_pad(
+    plane: &Plane,
+    big_h: usize,
+    big_w: usize,
+    top: usize,
+    left: usize,
+) -> Vec<f32> {
+    let mut out = Vec::with_capacity(big_h * big_w);
+    for r in 0..big_h {
+        let sr = (r as isize - top as isize).clamp(0, plane.h as isize - 1) as usize;
+        let row = &plane.data[sr * plane.w..(sr + 1) * plane.w];
+        let (first, last) = (row[0], row[plane.w - 1]);
+        let right = big_w - left - plane.w;
+        out.extend(std::iter::repeat_n(first, left));
+        out.extend_from_slice(row);
+        out.extend(std::iter::repeat_n(last, right));
+    }
+    out
 }
 
 /// The filter's transfer function on `plan`'s grid: `k[c+m]` placed at index `m` (wrapped).

@@ -10,6 +10,8 @@
 //! - Reverse ChromaBlur: as ChromaBlur with the LCA term inverted.
 //! - Real Change: the unblurred texture (the lens does the change).
 
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -53,7 +55,7 @@ impl Method {
 }
 
 /// A display and an eye, as far as the optics of a stimulus need them.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Viewing {
     pub pitch_arcmin: f64,
     pub pupil_mm: f64,
@@ -61,11 +63,38 @@ pub struct Viewing {
     pub primaries: [Spectrum; 3],
     /// The wavelength the eye is focused at (the reference primary's mean wavelength).
     pub reference_nm: f64,
+    /// Kernels already computed, shared by clones: a stimulus set asks for the same
+    /// screen and defocus kernels many times.
+    cache: Arc<Mutex<HashMap<[u64; 4], Filter>>>,
+}
+
+impl PartialEq for Viewing {
+    fn eq(&self, other: &Self) -> bool {
+        self.pitch_arcmin == other.pitch_arcmin
+            && self.pupil_mm == other.pupil_mm
+            && self.primaries == other.primaries
+            && self.reference_nm == other.reference_nm
+    }
 }
 
 pub const PRIMARY_NAMES: [&str; 3] = ["R", "G", "B"];
 
 impl Viewing {
+    pub fn new(
+        pitch_arcmin: f64,
+        pupil_mm: f64,
+        primaries: [Spectrum; 3],
+        reference_nm: f64,
+    ) -> Viewing {
+        Viewing {
+            pitch_arcmin,
+            pupil_mm,
+            primaries,
+            reference_nm,
+            cache: Arc::default(),
+        }
+    }
+
     /// PSF of primary `p` for defocus `delta_d` with LCA scaled by `lca_scale`.
     pub fn kernel(
         &self,
@@ -74,6 +103,20 @@ impl Viewing {
         lca_scale: f64,
         pitch_arcmin: f64,
     ) -> Result<Filter, RenderError> {
+        let key = [
+            p as u64,
+            delta_d.to_bits(),
+            lca_scale.to_bits(),
+            pitch_arcmin.to_bits(),
+        ];
+        if let Some(k) = self
+            .cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+        {
+            return Ok(k.clone());
+        }
         let request = PsfRequest::primary(
             self.pupil_mm,
             delta_d,
@@ -83,7 +126,12 @@ impl Viewing {
             pitch_arcmin,
             None,
         )?;
-        Ok(Filter::from(&wave_psf(&request)?))
+        let kernel = Filter::from(&wave_psf(&request)?);
+        self.cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(key, kernel.clone());
+        Ok(kernel)
     }
 
     /// What the eye adds when looking at the screen: its own LCA only.
@@ -403,16 +451,16 @@ mod tests {
     use crate::render::scene::noise_texture;
 
     fn viewing() -> Viewing {
-        Viewing {
-            pitch_arcmin: 1.1,
-            pupil_mm: 6.0,
-            primaries: [
+        Viewing::new(
+            1.1,
+            6.0,
+            [
                 Spectrum::line(620.0).unwrap(),
                 Spectrum::line(530.0).unwrap(),
                 Spectrum::line(455.0).unwrap(),
             ],
-            reference_nm: 530.0,
-        }
+            530.0,
+        )
     }
 
     fn texture() -> Rgb {

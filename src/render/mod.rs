@@ -7,7 +7,9 @@ pub mod npy;
 pub mod objective;
 pub mod plane;
 pub mod reference;
+pub mod report;
 pub mod scene;
+pub mod stimulus_set;
 pub mod tikhonov;
 pub mod tv;
 

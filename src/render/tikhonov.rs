@@ -17,13 +17,15 @@ pub enum Prior {
 /// `|Γ|²` of the forward-difference gradient at each frequency of the transposed half layout.
 pub fn gradient_symbol(plan: &RealFft2<f32>) -> Vec<f32> {
     let (h, w) = (plan.h, plan.w);
+    let axis = |n: usize, count: usize| -> Vec<f32> {
+        (0..count)
+            .map(|k| (2.0 - 2.0 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos()) as f32)
+            .collect()
+    };
+    let (sx, sy) = (axis(w, plan.half_w()), axis(h, h));
     let mut out = Vec::with_capacity(plan.spectrum_len());
-    for kx in 0..plan.half_w() {
-        let sx = 2.0 - 2.0 * (2.0 * std::f64::consts::PI * kx as f64 / w as f64).cos();
-        for ky in 0..h {
-            let sy = 2.0 - 2.0 * (2.0 * std::f64::consts::PI * ky as f64 / h as f64).cos();
-            out.push((sx + sy) as f32);
-        }
+    for x in &sx {
+        out.extend(sy.iter().map(|y| x + y));
     }
     out
 }
@@ -45,12 +47,10 @@ pub fn tikhonov(
     };
     let plan = RealFft2::<f32>::new(big_h, big_w);
     let otf = transfer_function(&plan, filter);
-    let mut big = Vec::with_capacity(big_h * big_w);
-    for r in 0..big_h {
-        for c in 0..big_w {
-            big.push(target.at_clamped(r as isize - top as isize, c as isize - left as isize));
-        }
-    }
+    let mut big = match boundary {
+        Boundary::Circular => target.data.clone(),
+        Boundary::Replicate => super::conv::replicate_pad(target, big_h, big_w, top, left),
+    };
     let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
     plan.forward(&big, &mut spectrum);
     let symbol = match prior {

@@ -1,0 +1,126 @@
+//! `accom render`: one stimulus from an image, written as a 16-bit linear PNG.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+use accom::hardware::rig::Rig;
+use accom::render::admm::AdmmOptions;
+use accom::render::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
+use accom::render::plane::Rgb;
+use accom::render::scene::{load_png, save_png16};
+use accom::render::stimulus_set::{DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO};
+use accom::render::tikhonov::Prior;
+
+use super::{BoundaryArg, CliError, TvArg};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum MethodArg {
+    Conventional,
+    Chromablur,
+    Reverse,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SolverArg {
+    Admm,
+    Tikhonov,
+    WaveSearch,
+}
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// PNG (8-bit: sRGB, decoded to linear; 16-bit: linear).
+    #[arg(long)]
+    image: PathBuf,
+    #[arg(long, value_enum)]
+    method: MethodArg,
+    /// Simulated distance change; positive is nearer.
+    #[arg(long, allow_negative_numbers = true)]
+    delta_d: f64,
+    /// Rig file with a [display] section (default: hardware/study-rig.toml).
+    #[arg(long, default_value = "hardware/study-rig.toml")]
+    rig: PathBuf,
+    #[arg(long, default_value_t = 6.0)]
+    pupil_mm: f64,
+    #[arg(long, value_enum, default_value_t = SolverArg::Admm)]
+    solver: SolverArg,
+    #[arg(long, default_value_t = DEFAULT_PSI)]
+    psi: f64,
+    #[arg(long, default_value_t = DEFAULT_RHO)]
+    rho: f64,
+    #[arg(long, default_value_t = DEFAULT_ITERATIONS)]
+    iters: usize,
+    #[arg(long, value_enum, default_value_t = BoundaryArg::Replicate)]
+    boundary: BoundaryArg,
+    #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
+    tv: TvArg,
+    /// Simulated pixel size in native pixels.
+    #[arg(long, default_value_t = 1)]
+    pixel_block: usize,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: RenderArgs) -> Result<(), CliError> {
+    let rig = Rig::load(&args.rig)?;
+    let display = rig.display.ok_or_else(|| {
+        CliError::bad_input(format!(
+            "{} has no [display] section; add one (see README)",
+            args.rig.display()
+        ))
+    })?;
+    let texture = load_png(&args.image).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let viewing = Viewing::new(
+        display.pitch_arcmin,
+        args.pupil_mm,
+        display.primaries.clone(),
+        display.primaries[display.reference_primary].mean_nm(),
+    );
+    let tv = args.tv.into();
+    let solver = match args.solver {
+        SolverArg::Tikhonov => Solver::Tikhonov {
+            prior: Prior::Gradient,
+            lambda: args.psi,
+        },
+        SolverArg::WaveSearch => Solver::WaveSearch,
+        SolverArg::Admm => Solver::Admm {
+            psi: args.psi,
+            tv,
+            options: AdmmOptions {
+                rho: args.rho,
+                max_iterations: args.iters,
+                adaptive_rho: true,
+                relaxation: 1.6,
+                ..AdmmOptions::default()
+            },
+            warm_start: true,
+        },
+    };
+    let request = RenderRequest {
+        method: match args.method {
+            MethodArg::Conventional => Method::Conventional,
+            MethodArg::Chromablur => Method::Chromablur,
+            MethodArg::Reverse => Method::Reverse,
+        },
+        delta_d: args.delta_d,
+        solver,
+        boundary: args.boundary.into(),
+        pixel_block: args.pixel_block,
+        psi: args.psi,
+        tv,
+    };
+    let results =
+        render(&texture, &viewing, &request).map_err(|e| CliError::bad_input(e.to_string()))?;
+    for (r, name) in results.iter().zip(PRIMARY_NAMES) {
+        println!(
+            "{name}: retinal RMS vs target {:.5}, vs natural {:.5}, objective {:.5}, {} iterations, {:.2} s",
+            r.rms_vs_target, r.rms_vs_natural, r.objective, r.iterations, r.seconds
+        );
+    }
+    let [r, g, b] = results.map(|r| r.display);
+    save_png16(&args.out, &Rgb { planes: [r, g, b] })
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,125 @@
+//! `accom solve`: the inverse problem of DESIGN §7 on `.npy` arrays; prints the objective.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+use accom::render::admm::{AdmmOptions, admm};
+use accom::render::npy::{Array2, read_npy, write_npy};
+use accom::render::objective::Problem;
+use accom::render::plane::{Filter, Plane};
+use accom::render::stimulus_set::{DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO};
+use accom::render::tikhonov::{Prior, tikhonov};
+
+use super::{BoundaryArg, CliError, TvArg};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SolveMethod {
+    Admm,
+    Tikhonov,
+}
+
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    /// Target retinal image (1-D or 2-D).
+    #[arg(long)]
+    target: PathBuf,
+    /// Kernel with odd sides, centred at (size−1)/2.
+    #[arg(long)]
+    kernel: PathBuf,
+    /// TV weight ψ (Tikhonov: the weight of its gradient prior).
+    #[arg(long, default_value_t = DEFAULT_PSI)]
+    psi: f64,
+    #[arg(long, default_value_t = DEFAULT_RHO)]
+    rho: f64,
+    /// Iteration cap; ADMM also stops earlier when its residuals are small.
+    #[arg(long, default_value_t = DEFAULT_ITERATIONS)]
+    iters: usize,
+    #[arg(long, value_enum, default_value_t = SolveMethod::Admm)]
+    method: SolveMethod,
+    #[arg(long, value_enum, default_value_t = BoundaryArg::Circular)]
+    boundary: BoundaryArg,
+    #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
+    tv: TvArg,
+    /// Adapt ρ by residual balancing.
+    #[arg(long)]
+    adaptive_rho: bool,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: SolveArgs) -> Result<(), CliError> {
+    let target = read_npy(&args.target).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let kernel = read_npy(&args.kernel).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let problem = Problem {
+        target: Plane {
+            h: target.rows,
+            w: target.cols,
+            data: target.data.iter().map(|&v| v as f32).collect(),
+        },
+        filter: Filter {
+            h: kernel.rows,
+            w: kernel.cols,
+            data: kernel.data.clone(),
+        },
+        boundary: args.boundary.into(),
+        tv: args.tv.into(),
+        psi: args.psi,
+    };
+    problem
+        .validate()
+        .map_err(|e| CliError::bad_input(e.to_string()))?;
+    if !(args.rho.is_finite() && args.rho > 0.0) || args.iters == 0 {
+        return Err(CliError::bad_input("--rho must be > 0 and --iters ≥ 1"));
+    }
+    let (display, summary) = match args.method {
+        SolveMethod::Tikhonov => {
+            let d = tikhonov(
+                &problem.target,
+                &problem.filter,
+                problem.boundary,
+                Prior::Gradient,
+                args.psi,
+            );
+            (d, "tikhonov (gradient prior), clipped".to_string())
+        }
+        SolveMethod::Admm => {
+            let options = AdmmOptions {
+                rho: args.rho,
+                max_iterations: args.iters,
+                adaptive_rho: args.adaptive_rho,
+                ..AdmmOptions::default()
+            };
+            let r = admm(&problem, &options, None);
+            let summary = format!(
+                "admm: {} iterations ({}), primal residual {:.3e}, dual residual {:.3e}, {:.3} s",
+                r.iterations,
+                if r.converged {
+                    "converged"
+                } else {
+                    "iteration cap"
+                },
+                r.primal_residual,
+                r.dual_residual,
+                r.seconds
+            );
+            (r.display, summary)
+        }
+    };
+    let conv = problem.convolver();
+    let (data, tv) = problem.terms(&display, &conv);
+    write_npy(
+        &args.out,
+        &Array2 {
+            rows: display.h,
+            cols: display.w,
+            data: display.data.iter().map(|&v| f64::from(v)).collect(),
+            one_dimensional: target.one_dimensional,
+        },
+    )
+    .map_err(|e| CliError::failed(e.to_string()))?;
+    eprintln!("{summary}; data term {data:.9}, TV {tv:.9}");
+    // The objective alone on stdout, for scripts.
+    println!("{:.12e}", data + args.psi * tv);
+    Ok(())
+}

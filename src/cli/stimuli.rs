@@ -1,0 +1,253 @@
+//! `accom stimuli build SPEC.toml [--out DIR]` and `accom stimuli report [--out DIR]`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use accom::hardware::rig::Rig;
+use accom::plot::{Panel, Series, line_panels};
+use accom::render::methods::{Method, Viewing};
+use accom::render::report::{self, EdgeRow};
+use accom::render::stimulus_set::{DEFAULT_PSI, Progress, StimulusSpec, build};
+
+use super::CliError;
+
+#[derive(Debug, Args)]
+pub struct StimuliArgs {
+    #[command(subcommand)]
+    action: StimuliAction,
+}
+
+#[derive(Debug, Subcommand)]
+enum StimuliAction {
+    /// Build (or bring up to date) a stimulus set: 16-bit linear PNGs and manifest.json.
+    Build {
+        spec: PathBuf,
+        /// Output directory (default: stimuli/<set name>/ beside the spec).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Fig. 5 of the study (edge error against defocus) and the solvers' speed against error.
+    Report {
+        #[arg(long, default_value = "stimuli/report")]
+        out: PathBuf,
+        /// Rig whose display and primaries to use.
+        #[arg(long, default_value = "hardware/study-rig.toml")]
+        rig: PathBuf,
+        #[arg(long, default_value_t = 6.0)]
+        pupil_mm: f64,
+        /// Size of the textured plane of the speed table (the study's: 1920x1080).
+        #[arg(long, default_value = "1920x1080")]
+        size: String,
+        /// Iterations of the long run that defines the converged objective.
+        #[arg(long, default_value_t = 1000)]
+        converged_iterations: usize,
+        /// Step of the edge-error defocus grid from −2 to +2 D (the study's: 0.1).
+        #[arg(long, default_value_t = 0.1)]
+        defocus_step: f64,
+        /// Only the edge-error figure.
+        #[arg(long)]
+        skip_speed: bool,
+    },
+}
+
+pub fn run(args: StimuliArgs) -> Result<(), CliError> {
+    match args.action {
+        StimuliAction::Build { spec, out } => run_build(&spec, out),
+        StimuliAction::Report {
+            out,
+            rig,
+            pupil_mm,
+            size,
+            converged_iterations,
+            defocus_step,
+            skip_speed,
+        } => run_report(
+            &out,
+            &rig,
+            pupil_mm,
+            &size,
+            converged_iterations,
+            defocus_step,
+            skip_speed,
+        ),
+    }
+}
+
+fn run_build(spec_path: &Path, out: Option<PathBuf>) -> Result<(), CliError> {
+    let spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let out = out.unwrap_or_else(|| {
+        spec_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(&spec.name)
+    });
+    let bar = Mutex::new(None::<ProgressBar>);
+    let progress = |p: Progress| {
+        let mut bar = bar.lock().unwrap_or_else(|e| e.into_inner());
+        match p {
+            Progress::Planned { total, up_to_date } => {
+                let b = ProgressBar::new((total - up_to_date) as u64);
+                b.set_style(
+                    ProgressStyle::with_template(
+                        "{bar:40} {pos}/{len} images, {elapsed} ({eta} left) {msg}",
+                    )
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+                );
+                if up_to_date > 0 {
+                    b.println(format!("{up_to_date} of {total} images are up to date"));
+                }
+                *bar = Some(b);
+            }
+            Progress::Finished { id, seconds } => {
+                if let Some(b) = bar.as_ref() {
+                    b.set_message(format!("{id} ({seconds:.1} s)"));
+                    b.inc(1);
+                }
+            }
+        }
+    };
+    let summary = build(&spec, &out, &progress).map_err(|e| CliError::failed(e.to_string()))?;
+    if let Some(b) = bar.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        b.finish_and_clear();
+    }
+    println!(
+        "{}: built {} images, {} up to date, in {:.1} s; manifest {}",
+        out.display(),
+        summary.built.len(),
+        summary.up_to_date.len(),
+        summary.seconds,
+        out.join("manifest.json").display()
+    );
+    Ok(())
+}
+
+fn parse_size(text: &str) -> Result<(usize, usize), CliError> {
+    let (w, h) = text.split_once('x').ok_or_else(|| {
+        CliError::bad_input(format!("--size must look like 1920x1080, got {text:?}"))
+    })?;
+    match (w.parse::<usize>(), h.parse::<usize>()) {
+        (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
+        _ => Err(CliError::bad_input(format!(
+            "--size must look like 1920x1080, got {text:?}"
+        ))),
+    }
+}
+
+fn write(path: &Path, text: &str) -> Result<(), CliError> {
+    std::fs::write(path, text)
+        .map_err(|e| CliError::failed(format!("cannot write {}: {e}", path.display())))
+}
+
+fn run_report(
+    out: &Path,
+    rig_path: &Path,
+    pupil_mm: f64,
+    size: &str,
+    converged_iterations: usize,
+    defocus_step: f64,
+    skip_speed: bool,
+) -> Result<(), CliError> {
+    let (w, h) = parse_size(size)?;
+    if !(defocus_step > 0.0 && defocus_step <= 2.0) {
+        return Err(CliError::bad_input("--defocus-step must be in (0, 2] D"));
+    }
+    let steps = (2.0 / defocus_step).round() as i32;
+    let rig = Rig::load(rig_path)?;
+    let display = rig.display.ok_or_else(|| {
+        CliError::bad_input(format!("{} has no [display] section", rig_path.display()))
+    })?;
+    let viewing = Viewing::new(
+        display.pitch_arcmin,
+        pupil_mm,
+        display.primaries.clone(),
+        display.primaries[display.reference_primary].mean_nm(),
+    );
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", out.display())))?;
+    let spinner = ProgressBar::new_spinner();
+    spinner.set_message("edge error against defocus (Fig. 5)");
+    spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+    let defocus: Vec<f64> = (-steps..=steps)
+        .map(|i| f64::from(i) * 2.0 / f64::from(steps))
+        .collect();
+    let rows = report::edge_error(&viewing, &defocus, DEFAULT_PSI, 3000)
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    write(&out.join("edge_error.csv"), &report::edge_error_csv(&rows))?;
+    plot_edge_error(&out.join("edge_error.png"), &rows)?;
+    for problem in report::check_fig5_shape(&rows) {
+        spinner.println(format!("warning: {problem}"));
+    }
+    if !skip_speed {
+        spinner.set_message(format!("speed against error on a {w}×{h} textured plane"));
+        let speed = report::speed_table(
+            &viewing,
+            h,
+            w,
+            &[1.4, -1.4],
+            DEFAULT_PSI,
+            converged_iterations,
+        )
+        .map_err(|e| CliError::failed(e.to_string()))?;
+        write(&out.join("speed_error.csv"), &report::speed_csv(&speed))?;
+        write(
+            &out.join("speed_error.md"),
+            &report::speed_markdown(&speed, h, w, DEFAULT_PSI),
+        )?;
+    }
+    spinner.finish_and_clear();
+    println!("wrote {}", out.display());
+    for name in [
+        "edge_error.csv",
+        "edge_error.png",
+        "speed_error.csv",
+        "speed_error.md",
+    ] {
+        if out.join(name).exists() {
+            println!("  {name}");
+        }
+    }
+    Ok(())
+}
+
+fn plot_edge_error(path: &Path, rows: &[EdgeRow]) -> Result<(), CliError> {
+    let colours = [
+        plotters::style::RGBColor(200, 30, 30),
+        plotters::style::RGBColor(30, 140, 40),
+        plotters::style::RGBColor(30, 60, 200),
+    ];
+    let y_max = rows.iter().map(|r| r.rms_error).fold(0.0, f64::max) * 1.1;
+    let panels: Vec<Panel> = [Method::Conventional, Method::Chromablur]
+        .iter()
+        .map(|&method| Panel {
+            title: match method {
+                Method::Conventional => "Conventional (defocus only)".into(),
+                _ => "ChromaBlur (defocus + LCA)".into(),
+            },
+            series: ["R", "G", "B"]
+                .iter()
+                .zip(colours)
+                .map(|(p, colour)| Series {
+                    label: format!("{p} primary"),
+                    points: rows
+                        .iter()
+                        .filter(|r| r.method == method && r.primary == *p)
+                        .map(|r| (r.defocus_d, r.rms_error))
+                        .collect(),
+                    colour,
+                    dashed: false,
+                })
+                .collect(),
+        })
+        .collect();
+    line_panels(
+        path,
+        &panels,
+        "defocus (D), positive nearer",
+        "RMS retinal error (0..1)",
+        y_max.max(1e-3),
+    )
+    .map_err(|e| CliError::failed(e.to_string()))
+}

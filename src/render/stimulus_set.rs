@@ -1,0 +1,763 @@
+//! Stimulus sets: `stimuli/*.toml` specs → 16-bit linear PNGs and `manifest.json`.
+//!
+//! Each image has a key: the hash of everything that determines it (display, eye,
+//! scene and its input file, solver, method, distance, pixel size, algorithm version).
+//! A rebuild skips images whose key and file hash are unchanged. Images are built in
+//! parallel; the manifest is rewritten atomically after each image, so an interrupted
+//! build keeps what it finished.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use toml::Spanned;
+
+use super::RenderError;
+use super::admm::AdmmOptions;
+use super::conv::Boundary;
+use super::methods::{
+    Method, PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render,
+};
+use super::plane::Rgb;
+use super::scene::{ImageError, load_png, noise_texture, save_png16};
+use super::tikhonov::Prior;
+use super::tv::TvKind;
+use crate::hardware::rig::{DisplaySpec, Rig, RigError};
+
+/// Bumped whenever a change to the optics or solvers changes the images.
+pub const ALGORITHM_VERSION: u32 = 1;
+
+/// Solver defaults, chosen by measurement (see docs/stimulus-solver.md).
+pub const DEFAULT_PSI: f64 = 1e-3;
+pub const DEFAULT_RHO: f64 = 1.0;
+pub const DEFAULT_ITERATIONS: usize = 100;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StimulusError {
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("stimulus spec {}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("stimulus spec {}, line {line}, field `{field}`: {problem}", path.display())]
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        field: String,
+        problem: String,
+    },
+    #[error("the rig {} has no [display] section; stimuli need the display's pitch and primaries", path.display())]
+    NoDisplay { path: PathBuf },
+    #[error(transparent)]
+    Rig(#[from] RigError),
+    #[error("image {id}: {source}")]
+    Render { id: String, source: RenderError },
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("manifest {} is unreadable ({message}); delete it to rebuild everything", path.display())]
+    Manifest { path: PathBuf, message: String },
+}
+
+// ---- raw spec -------------------------------------------------------------------------
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    name: Spanned<String>,
+    /// Rig file, relative to the spec file.
+    rig: Spanned<String>,
+    pupil_mm: Spanned<f64>,
+    #[serde(default)]
+    boundary: Option<Spanned<String>>,
+    scene: RawScene,
+    #[serde(default)]
+    solver: RawSolver,
+    group: Vec<RawGroup>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScene {
+    kind: Spanned<String>,
+    seed: Option<u64>,
+    mean: Option<f64>,
+    rms_contrast: Option<f64>,
+    slope: Option<f64>,
+    /// For `kind = "image"`: a PNG the size of the display, relative to the spec.
+    image: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSolver {
+    method: Option<Spanned<String>>,
+    psi: Option<Spanned<f64>>,
+    rho: Option<Spanned<f64>>,
+    iterations: Option<Spanned<usize>>,
+    tv: Option<Spanned<String>>,
+    warm_start: Option<bool>,
+    adaptive_rho: Option<bool>,
+    relaxation: Option<Spanned<f64>>,
+    lambda: Option<Spanned<f64>>,
+    prior: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGroup {
+    name: String,
+    methods: Vec<Spanned<String>>,
+    deltas_d: Spanned<Vec<f64>>,
+    /// Also build the unblurred image (fixation, and the Real Change stimulus).
+    #[serde(default)]
+    fixation: bool,
+    /// Simulated pixel sizes in native pixels (the resolution experiment).
+    pixel_blocks: Option<Spanned<Vec<usize>>>,
+}
+
+// ---- validated spec -------------------------------------------------------------------
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum Scene {
+    Texture {
+        seed: u64,
+        mean: f64,
+        rms_contrast: f64,
+        slope: f64,
+    },
+    Image {
+        path: PathBuf,
+        sha256: String,
+    },
+}
+
+/// One image to build.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    pub id: String,
+    pub method: Method,
+    pub delta_d: f64,
+    pub pixel_block: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct StimulusSpec {
+    pub name: String,
+    pub spec_path: PathBuf,
+    pub spec_sha256: String,
+    pub rig_path: PathBuf,
+    pub rig_sha256: String,
+    pub display: DisplaySpec,
+    pub pupil_mm: f64,
+    pub boundary: Boundary,
+    pub scene: Scene,
+    pub solver: Solver,
+    pub psi: f64,
+    pub tv: TvKind,
+    pub jobs: Vec<Job>,
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// The id of an image: `fixation`, `chromablur_+1.4D`, `chromablur_-1.0D_px8`.
+pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
+    if method == Method::RealChange {
+        return "fixation".into();
+    }
+    let mut id = format!("{}_{:+.1}D", method.name(), delta_d);
+    if pixel_block > 1 {
+        id.push_str(&format!("_px{pixel_block}"));
+    }
+    id
+}
+
+fn line_at(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+impl StimulusSpec {
+    pub fn load(path: &Path) -> Result<StimulusSpec, StimulusError> {
+        let text = std::fs::read_to_string(path).map_err(|source| StimulusError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let raw: RawSpec = toml::from_str(&text).map_err(|e| StimulusError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let invalid =
+            |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
+                path: path.to_path_buf(),
+                line: line_at(&text, span.start),
+                field: field.to_string(),
+                problem,
+            };
+        let base = path.parent().unwrap_or(Path::new("."));
+        let rig_path = base.join(raw.rig.get_ref());
+        let rig_text = std::fs::read(&rig_path).map_err(|source| StimulusError::Read {
+            path: rig_path.clone(),
+            source,
+        })?;
+        let rig = Rig::load(&rig_path)?;
+        let display = rig
+            .display
+            .clone()
+            .ok_or_else(|| StimulusError::NoDisplay {
+                path: rig_path.clone(),
+            })?;
+        let pupil_mm = *raw.pupil_mm.get_ref();
+        if !(pupil_mm.is_finite() && (0.5..=10.0).contains(&pupil_mm)) {
+            return Err(invalid(
+                raw.pupil_mm.span(),
+                "pupil_mm",
+                format!("must be 0.5 to 10 mm, got {pupil_mm}"),
+            ));
+        }
+        let boundary = match raw
+            .boundary
+            .as_ref()
+            .map(|b| (b.get_ref().as_str(), b.span()))
+        {
+            None | Some(("circular", _)) => Boundary::Circular,
+            Some(("replicate", _)) => Boundary::Replicate,
+            Some((other, span)) => {
+                return Err(invalid(
+                    span,
+                    "boundary",
+                    format!("must be \"circular\" or \"replicate\", got {other:?}"),
+                ));
+            }
+        };
+        let scene = match raw.scene.kind.get_ref().as_str() {
+            "texture" => Scene::Texture {
+                seed: raw.scene.seed.unwrap_or(1),
+                mean: raw.scene.mean.unwrap_or(0.5),
+                rms_contrast: raw.scene.rms_contrast.unwrap_or(0.2),
+                slope: raw.scene.slope.unwrap_or(1.0),
+            },
+            "image" => {
+                let Some(image) = &raw.scene.image else {
+                    return Err(invalid(
+                        raw.scene.kind.span(),
+                        "scene.image",
+                        "kind = \"image\" needs image = \"path.png\"".into(),
+                    ));
+                };
+                let image_path = base.join(image.get_ref());
+                let bytes = std::fs::read(&image_path).map_err(|source| StimulusError::Read {
+                    path: image_path.clone(),
+                    source,
+                })?;
+                Scene::Image {
+                    path: image_path,
+                    sha256: sha256_hex(&bytes),
+                }
+            }
+            other => {
+                return Err(invalid(
+                    raw.scene.kind.span(),
+                    "scene.kind",
+                    format!("must be \"texture\" or \"image\", got {other:?}"),
+                ));
+            }
+        };
+        let (solver, psi, tv) = validate_solver(&raw.solver, &invalid)?;
+        let mut jobs: Vec<Job> = Vec::new();
+        let mut push = |job: Job| {
+            if !jobs.iter().any(|j| j.id == job.id) {
+                jobs.push(job);
+            }
+        };
+        for group in &raw.group {
+            if group.fixation {
+                push(Job {
+                    id: image_id(Method::RealChange, 0.0, 1),
+                    method: Method::RealChange,
+                    delta_d: 0.0,
+                    pixel_block: 1,
+                });
+            }
+            let blocks = match &group.pixel_blocks {
+                None => vec![1],
+                Some(b)
+                    if !b.get_ref().is_empty()
+                        && b.get_ref().iter().all(|v| (1..=64).contains(v)) =>
+                {
+                    b.get_ref().clone()
+                }
+                Some(b) => {
+                    return Err(invalid(
+                        b.span(),
+                        "group.pixel_blocks",
+                        "pixel sizes must be 1 to 64 native pixels".into(),
+                    ));
+                }
+            };
+            for &delta in group.deltas_d.get_ref() {
+                if !(delta.is_finite() && delta.abs() <= 4.0) {
+                    return Err(invalid(
+                        group.deltas_d.span(),
+                        "group.deltas_d",
+                        format!("{delta} D is outside ±4 D"),
+                    ));
+                }
+            }
+            for m in &group.methods {
+                let method = match m.get_ref().as_str() {
+                    "conventional" => Method::Conventional,
+                    "chromablur" => Method::Chromablur,
+                    "reverse" => Method::Reverse,
+                    "real-change" => Method::RealChange,
+                    other => {
+                        return Err(invalid(
+                            m.span(),
+                            "group.methods",
+                            format!(
+                                "unknown method {other:?} in group {:?}; use conventional, chromablur, reverse or real-change",
+                                group.name
+                            ),
+                        ));
+                    }
+                };
+                for &delta_d in group.deltas_d.get_ref() {
+                    for &pixel_block in &blocks {
+                        push(Job {
+                            id: image_id(method, delta_d, pixel_block),
+                            method,
+                            delta_d,
+                            pixel_block,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(StimulusSpec {
+            name: raw.name.into_inner(),
+            spec_path: path.to_path_buf(),
+            spec_sha256: sha256_hex(text.as_bytes()),
+            rig_path,
+            rig_sha256: sha256_hex(&rig_text),
+            display,
+            pupil_mm,
+            boundary,
+            scene,
+            solver,
+            psi,
+            tv,
+            jobs,
+        })
+    }
+
+    pub fn viewing(&self) -> Viewing {
+        Viewing::new(
+            self.display.pitch_arcmin,
+            self.pupil_mm,
+            self.display.primaries.clone(),
+            self.display.primaries[self.display.reference_primary].mean_nm(),
+        )
+    }
+
+    /// The scene as an RGB texture of the display's size.
+    pub fn texture(&self) -> Result<Rgb, StimulusError> {
+        let (h, w) = (self.display.height_px, self.display.width_px);
+        match &self.scene {
+            Scene::Texture {
+                seed,
+                mean,
+                rms_contrast,
+                slope,
+            } => {
+                let t = noise_texture(h, w, *seed, *slope, *mean, *rms_contrast);
+                Ok(Rgb {
+                    planes: [t.clone(), t.clone(), t],
+                })
+            }
+            Scene::Image { path, .. } => {
+                let image = load_png(path)?;
+                if image.h() != h || image.w() != w {
+                    return Err(StimulusError::Image(ImageError::Read {
+                        path: path.clone(),
+                        message: format!(
+                            "it is {}×{}, the display is {w}×{h}; resize it to the display",
+                            image.w(),
+                            image.h()
+                        ),
+                    }));
+                }
+                Ok(image)
+            }
+        }
+    }
+
+    fn key(&self, job: &Job) -> String {
+        let description = serde_json::json!({
+            "algorithm_version": ALGORITHM_VERSION,
+            "display": format!("{:?}", self.display),
+            "pupil_mm": self.pupil_mm,
+            "boundary": format!("{:?}", self.boundary),
+            "scene": self.scene,
+            "solver": format!("{:?}", self.solver),
+            "psi": self.psi,
+            "tv": format!("{:?}", self.tv),
+            "method": job.method,
+            "delta_d": job.delta_d,
+            "pixel_block": job.pixel_block,
+        });
+        sha256_hex(description.to_string().as_bytes())
+    }
+
+    fn request(&self, job: &Job) -> RenderRequest {
+        RenderRequest {
+            method: job.method,
+            delta_d: job.delta_d,
+            solver: self.solver.clone(),
+            boundary: self.boundary,
+            pixel_block: job.pixel_block,
+            psi: self.psi,
+            tv: self.tv,
+        }
+    }
+}
+
+type Invalid<'a> = dyn Fn(std::ops::Range<usize>, &str, String) -> StimulusError + 'a;
+
+fn validate_solver(
+    raw: &RawSolver,
+    invalid: &Invalid<'_>,
+) -> Result<(Solver, f64, TvKind), StimulusError> {
+    let number = |v: &Option<Spanned<f64>>,
+                  field: &str,
+                  default: f64,
+                  min: f64|
+     -> Result<f64, StimulusError> {
+        match v {
+            None => Ok(default),
+            Some(s) if s.get_ref().is_finite() && *s.get_ref() >= min => Ok(*s.get_ref()),
+            Some(s) => Err(invalid(
+                s.span(),
+                field,
+                format!("must be a finite number ≥ {min}, got {}", s.get_ref()),
+            )),
+        }
+    };
+    let psi = number(&raw.psi, "solver.psi", DEFAULT_PSI, 0.0)?;
+    let tv = match raw.tv.as_ref().map(|t| (t.get_ref().as_str(), t.span())) {
+        None | Some(("isotropic", _)) => TvKind::Isotropic,
+        Some(("anisotropic", _)) => TvKind::Anisotropic,
+        Some((other, span)) => {
+            return Err(invalid(
+                span,
+                "solver.tv",
+                format!("must be \"isotropic\" or \"anisotropic\", got {other:?}"),
+            ));
+        }
+    };
+    let method = raw
+        .method
+        .as_ref()
+        .map(|m| (m.get_ref().as_str(), m.span()));
+    let solver = match method {
+        None | Some(("admm", _)) => {
+            let iterations = match &raw.iterations {
+                None => DEFAULT_ITERATIONS,
+                Some(i) if *i.get_ref() >= 1 => *i.get_ref(),
+                Some(i) => {
+                    return Err(invalid(
+                        i.span(),
+                        "solver.iterations",
+                        "must be at least 1".into(),
+                    ));
+                }
+            };
+            let relaxation = number(&raw.relaxation, "solver.relaxation", 1.0, 1.0)?;
+            if relaxation > 1.95 {
+                let span = raw.relaxation.as_ref().map(|r| r.span()).unwrap_or(0..0);
+                return Err(invalid(
+                    span,
+                    "solver.relaxation",
+                    "over-relaxation must be in [1, 1.95]".into(),
+                ));
+            }
+            let rho = number(&raw.rho, "solver.rho", DEFAULT_RHO, 1e-12)?;
+            Solver::Admm {
+                psi,
+                tv,
+                options: AdmmOptions {
+                    rho,
+                    max_iterations: iterations,
+                    adaptive_rho: raw.adaptive_rho.unwrap_or(false),
+                    relaxation,
+                    ..AdmmOptions::default()
+                },
+                warm_start: raw.warm_start.unwrap_or(true),
+            }
+        }
+        Some(("tikhonov", _)) => Solver::Tikhonov {
+            lambda: number(&raw.lambda, "solver.lambda", psi, 0.0)?,
+            prior: match raw.prior.as_ref().map(|p| (p.get_ref().as_str(), p.span())) {
+                None | Some(("gradient", _)) => Prior::Gradient,
+                Some(("identity", _)) => Prior::Identity,
+                Some((other, span)) => {
+                    return Err(invalid(
+                        span,
+                        "solver.prior",
+                        format!("must be \"gradient\" or \"identity\", got {other:?}"),
+                    ));
+                }
+            },
+        },
+        Some(("wave-search", _)) => Solver::WaveSearch,
+        Some((other, span)) => {
+            return Err(invalid(
+                span,
+                "solver.method",
+                format!("must be \"admm\", \"tikhonov\" or \"wave-search\", got {other:?}"),
+            ));
+        }
+    };
+    Ok((solver, psi, tv))
+}
+
+// ---- manifest -------------------------------------------------------------------------
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PrimaryStats {
+    pub primary: String,
+    pub objective: f64,
+    pub rms_vs_target: f64,
+    pub rms_vs_natural: f64,
+    pub iterations: usize,
+    pub seconds: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub induced_defocus_d: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ManifestImage {
+    pub id: String,
+    pub file: String,
+    pub method: Method,
+    pub delta_d: f64,
+    pub pixel_block: usize,
+    pub key: String,
+    pub png_sha256: String,
+    pub seconds: f64,
+    pub primaries: Vec<PrimaryStats>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub set: String,
+    pub accom_version: String,
+    pub algorithm_version: u32,
+    pub spec: String,
+    pub spec_sha256: String,
+    pub rig: String,
+    pub rig_sha256: String,
+    /// Every parameter, as resolved.
+    pub parameters: serde_json::Value,
+    pub images: BTreeMap<String, ManifestImage>,
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
+        match std::fs::read_to_string(path) {
+            Ok(text) => {
+                serde_json::from_str(&text)
+                    .map(Some)
+                    .map_err(|e| StimulusError::Manifest {
+                        path: path.to_path_buf(),
+                        message: e.to_string(),
+                    })
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(StimulusError::Read {
+                path: path.to_path_buf(),
+                source,
+            }),
+        }
+    }
+
+    fn save(&self, path: &Path) -> Result<(), StimulusError> {
+        let text = serde_json::to_string_pretty(self).expect("manifest serialises");
+        let tmp = path.with_extension("json.partial");
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .map_err(|source| StimulusError::Write {
+                path: path.to_path_buf(),
+                source,
+            })
+    }
+}
+
+/// Progress of a build, for a progress bar.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    Planned { total: usize, up_to_date: usize },
+    Finished { id: String, seconds: f64 },
+}
+
+#[derive(Debug, Clone)]
+pub struct BuildSummary {
+    pub out_dir: PathBuf,
+    pub built: Vec<String>,
+    pub up_to_date: Vec<String>,
+    pub seconds: f64,
+}
+
+fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
+    results
+        .iter()
+        .zip(PRIMARY_NAMES)
+        .map(|(r, name)| PrimaryStats {
+            primary: name.to_string(),
+            objective: r.objective,
+            rms_vs_target: r.rms_vs_target,
+            rms_vs_natural: r.rms_vs_natural,
+            iterations: r.iterations,
+            seconds: r.seconds,
+            induced_defocus_d: r.induced_defocus_d,
+        })
+        .collect()
+}
+
+/// Builds what is missing or out of date into `out_dir` (default `stimuli/<name>/`).
+pub fn build(
+    spec: &StimulusSpec,
+    out_dir: &Path,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<BuildSummary, StimulusError> {
+    let started = Instant::now();
+    std::fs::create_dir_all(out_dir).map_err(|source| StimulusError::Write {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    let manifest_path = out_dir.join("manifest.json");
+    let old = Manifest::load(&manifest_path)?;
+    let mut manifest = Manifest {
+        set: spec.name.clone(),
+        accom_version: env!("CARGO_PKG_VERSION").to_string(),
+        algorithm_version: ALGORITHM_VERSION,
+        spec: spec.spec_path.display().to_string(),
+        spec_sha256: spec.spec_sha256.clone(),
+        rig: spec.rig_path.display().to_string(),
+        rig_sha256: spec.rig_sha256.clone(),
+        parameters: serde_json::json!({
+            "display": format!("{:?}", spec.display),
+            "pupil_mm": spec.pupil_mm,
+            "boundary": format!("{:?}", spec.boundary),
+            "scene": spec.scene,
+            "solver": format!("{:?}", spec.solver),
+            "psi": spec.psi,
+            "tv": format!("{:?}", spec.tv),
+        }),
+        images: BTreeMap::new(),
+    };
+    let mut todo = Vec::new();
+    let mut up_to_date = Vec::new();
+    for job in &spec.jobs {
+        let key = spec.key(job);
+        let cached = old
+            .as_ref()
+            .and_then(|m| m.images.get(&job.id))
+            .filter(|img| {
+                img.key == key
+                    && std::fs::read(out_dir.join(&img.file))
+                        .map(|bytes| sha256_hex(&bytes) == img.png_sha256)
+                        .unwrap_or(false)
+            });
+        match cached {
+            Some(img) => {
+                manifest.images.insert(job.id.clone(), img.clone());
+                up_to_date.push(job.id.clone());
+            }
+            None => todo.push((job.clone(), key)),
+        }
+    }
+    progress(Progress::Planned {
+        total: spec.jobs.len(),
+        up_to_date: up_to_date.len(),
+    });
+    let built = if todo.is_empty() {
+        Vec::new()
+    } else {
+        let texture = spec.texture()?;
+        let viewing = spec.viewing();
+        let shared = Mutex::new(manifest);
+        let results: Vec<Result<String, StimulusError>> = todo
+            .par_iter()
+            .map(|(job, key)| {
+                let image_started = Instant::now();
+                let results = render(&texture, &viewing, &spec.request(job)).map_err(|source| {
+                    StimulusError::Render {
+                        id: job.id.clone(),
+                        source,
+                    }
+                })?;
+                let file = format!("{}.png", job.id);
+                let path = out_dir.join(&file);
+                let [r, g, b] = results.clone().map(|r| r.display);
+                save_png16(&path, &Rgb { planes: [r, g, b] })?;
+                let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
+                    path: path.clone(),
+                    source,
+                })?;
+                let seconds = image_started.elapsed().as_secs_f64();
+                let entry = ManifestImage {
+                    id: job.id.clone(),
+                    file,
+                    method: job.method,
+                    delta_d: job.delta_d,
+                    pixel_block: job.pixel_block,
+                    key: key.clone(),
+                    png_sha256: sha256_hex(&bytes),
+                    seconds,
+                    primaries: primary_stats(&results),
+                };
+                let mut m = shared.lock().unwrap_or_else(|p| p.into_inner());
+                m.images.insert(job.id.clone(), entry);
+                m.save(&manifest_path)?;
+                drop(m);
+                progress(Progress::Finished {
+                    id: job.id.clone(),
+                    seconds,
+                });
+                Ok(job.id.clone())
+            })
+            .collect();
+        manifest = shared.into_inner().unwrap_or_else(|p| p.into_inner());
+        let mut built = Vec::new();
+        for r in results {
+            built.push(r?);
+        }
+        built
+    };
+    manifest.save(&manifest_path)?;
+    Ok(BuildSummary {
+        out_dir: out_dir.to_path_buf(),
+        built,
+        up_to_date,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Reads a built image back as planes (for presentation and tests).
+pub fn load_image(out_dir: &Path, image: &ManifestImage) -> Result<Rgb, StimulusError> {
+    Ok(load_png(&out_dir.join(&image.file))?)
+}
