@@ -9,7 +9,9 @@ use accom::render::admm::AdmmOptions;
 use accom::render::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
-use accom::render::stimulus_set::{DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO};
+use accom::render::stimulus_set::{
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO,
+};
 use accom::render::tikhonov::Prior;
 
 use super::{BoundaryArg, CliError, TvArg};
@@ -91,10 +93,10 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
                 rho: args.rho,
                 max_iterations: args.iters,
                 adaptive_rho: true,
-                relaxation: 1.6,
+                relaxation: DEFAULT_RELAXATION,
                 ..AdmmOptions::default()
             },
-            warm_start: true,
+            warm_start: false,
         },
     };
     let request = RenderRequest {

@@ -8,7 +8,9 @@ use accom::render::admm::{AdmmOptions, admm};
 use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::objective::Problem;
 use accom::render::plane::{Filter, Plane};
-use accom::render::stimulus_set::{DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO};
+use accom::render::stimulus_set::{
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO,
+};
 use accom::render::tikhonov::{Prior, tikhonov};
 
 use super::{BoundaryArg, CliError, TvArg};
@@ -41,7 +43,7 @@ pub struct SolveArgs {
     boundary: BoundaryArg,
     #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
     tv: TvArg,
-    /// Adapt ρ by residual balancing.
+    /// Adapt ρ by residual balancing (with over-relaxation α = 1.6), as stimulus sets do.
     #[arg(long)]
     adaptive_rho: bool,
     #[arg(long)]
@@ -88,6 +90,11 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
                 rho: args.rho,
                 max_iterations: args.iters,
                 adaptive_rho: args.adaptive_rho,
+                relaxation: if args.adaptive_rho {
+                    DEFAULT_RELAXATION
+                } else {
+                    1.0
+                },
                 ..AdmmOptions::default()
             };
             let r = admm(&problem, &options, None);

@@ -12,6 +12,7 @@ use super::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewing, rend
 use super::objective::Problem;
 use super::plane::{Filter, Rgb};
 use super::scene::{noise_texture, step_edge};
+use super::stimulus_set::{DEFAULT_RELAXATION, DEFAULT_RHO};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 
@@ -138,10 +139,11 @@ pub struct SpeedRow {
 /// The solver variants of the table.
 fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
     let admm_variant =
-        |iterations: usize, warm: bool, adaptive: bool, relaxation: f64| Solver::Admm {
+        |iterations: usize, rho: f64, adaptive: bool, relaxation: f64| Solver::Admm {
             psi,
             tv,
             options: AdmmOptions {
+                rho,
                 max_iterations: iterations,
                 eps_abs: 0.0,
                 eps_rel: 0.0,
@@ -149,7 +151,7 @@ fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
                 relaxation,
                 ..AdmmOptions::default()
             },
-            warm_start: warm,
+            warm_start: false,
         };
     let mut out = vec![(
         "tikhonov (gradient prior)".to_string(),
@@ -160,12 +162,12 @@ fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
     )];
     for iterations in [10, 25, 50, 100, 200] {
         out.push((
-            format!("admm {iterations} it, cold, ρ=1"),
-            admm_variant(iterations, false, false, 1.0),
+            format!("admm {iterations} it, ρ=1"),
+            admm_variant(iterations, 1.0, false, 1.0),
         ));
         out.push((
-            format!("admm {iterations} it, warm, adaptive ρ, α=1.6"),
-            admm_variant(iterations, true, true, 1.6),
+            format!("admm {iterations} it, ρ=0.01, adaptive ρ, α=1.6 (default)"),
+            admm_variant(iterations, DEFAULT_RHO, true, DEFAULT_RELAXATION),
         ));
     }
     out.push(("wave-optics search".to_string(), Solver::WaveSearch));
@@ -214,14 +216,15 @@ pub fn speed_table(
                 psi,
                 tv,
                 options: AdmmOptions {
+                    rho: DEFAULT_RHO,
                     max_iterations: converged_iterations,
                     eps_abs: 0.0,
                     eps_rel: 0.0,
                     adaptive_rho: true,
-                    relaxation: 1.6,
+                    relaxation: DEFAULT_RELAXATION,
                     ..AdmmOptions::default()
                 },
-                warm_start: true,
+                warm_start: false,
             }),
         )?;
         let best: f64 = reference.iter().map(|r| r.objective).sum();

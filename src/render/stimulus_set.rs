@@ -33,8 +33,9 @@ pub const ALGORITHM_VERSION: u32 = 1;
 
 /// Solver defaults, chosen by measurement (see docs/stimulus-solver.md).
 pub const DEFAULT_PSI: f64 = 1e-3;
-pub const DEFAULT_RHO: f64 = 1.0;
+pub const DEFAULT_RHO: f64 = 0.01;
 pub const DEFAULT_ITERATIONS: usize = 100;
+pub const DEFAULT_RELAXATION: f64 = 1.6;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StimulusError {
@@ -485,7 +486,12 @@ fn validate_solver(
                     ));
                 }
             };
-            let relaxation = number(&raw.relaxation, "solver.relaxation", 1.0, 1.0)?;
+            let relaxation = number(
+                &raw.relaxation,
+                "solver.relaxation",
+                DEFAULT_RELAXATION,
+                1.0,
+            )?;
             if relaxation > 1.95 {
                 let span = raw.relaxation.as_ref().map(|r| r.span()).unwrap_or(0..0);
                 return Err(invalid(
@@ -501,11 +507,11 @@ fn validate_solver(
                 options: AdmmOptions {
                     rho,
                     max_iterations: iterations,
-                    adaptive_rho: raw.adaptive_rho.unwrap_or(false),
+                    adaptive_rho: raw.adaptive_rho.unwrap_or(true),
                     relaxation,
                     ..AdmmOptions::default()
                 },
-                warm_start: raw.warm_start.unwrap_or(true),
+                warm_start: raw.warm_start.unwrap_or(false),
             }
         }
         Some(("tikhonov", _)) => Solver::Tikhonov {
