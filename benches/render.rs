@@ -4,7 +4,6 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rayon::prelude::*;
 
-use accom::optics::Spectrum;
 use accom::render::admm::{AdmmOptions, admm};
 use accom::render::conv::{Boundary, Convolver};
 use accom::render::methods::Viewing;
@@ -22,16 +21,7 @@ struct Channel {
 fn channels() -> Vec<Channel> {
     let (h, w) = (1080, 1920);
     let texture = noise_texture(h, w, 1, 1.0, 0.5, 0.2);
-    let viewing = Viewing::new(
-        1.1,
-        6.0,
-        [
-            Spectrum::line(620.0).unwrap(),
-            Spectrum::line(530.0).unwrap(),
-            Spectrum::line(455.0).unwrap(),
-        ],
-        530.0,
-    );
+    let viewing = Viewing::line_primaries(1.1, 6.0, [620.0, 530.0, 455.0], 1).unwrap();
     (0..3)
         .map(|p| {
             let natural = viewing.kernel(p, 1.4, 1.0, 1.1).unwrap();
@@ -72,12 +62,7 @@ fn bench(c: &mut Criterion) {
                     tv: TvKind::Isotropic,
                     psi: 1e-3,
                 };
-                let options = AdmmOptions {
-                    max_iterations: 100,
-                    eps_abs: 0.0,
-                    eps_rel: 0.0,
-                    ..AdmmOptions::default()
-                };
+                let options = AdmmOptions::fixed(100, 0.01, true, 1.6);
                 admm(&problem, &options, None);
             })
         })

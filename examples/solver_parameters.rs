@@ -3,7 +3,6 @@
 //! displaying the target; a ρ sweep; a ψ sweep by retinal error. Prints markdown tables.
 //! Run: `cargo run --release --example solver_parameters`.
 
-use accom::optics::Spectrum;
 use accom::render::admm::{AdmmOptions, admm};
 use accom::render::conv::{Boundary, Convolver};
 use accom::render::methods::Viewing;
@@ -14,16 +13,7 @@ use accom::render::tv::TvKind;
 
 fn main() {
     let n = 256;
-    let viewing = Viewing::new(
-        1.1,
-        6.0,
-        [
-            Spectrum::line(620.0).unwrap(),
-            Spectrum::line(530.0).unwrap(),
-            Spectrum::line(455.0).unwrap(),
-        ],
-        530.0,
-    );
+    let viewing = Viewing::line_primaries(1.1, 6.0, [620.0, 530.0, 455.0], 1).unwrap();
     let blue = 2;
     let texture = noise_texture(n, n, 5, 1.0, 0.5, 0.2);
     let natural_k = viewing.kernel(blue, 1.4, 1.0, 1.1).unwrap();
@@ -37,14 +27,8 @@ fn main() {
         tv: TvKind::Isotropic,
         psi,
     };
-    let options = |rho: f64, iterations: usize, adaptive: bool, relaxation: f64| AdmmOptions {
-        rho,
-        max_iterations: iterations,
-        eps_abs: 0.0,
-        eps_rel: 0.0,
-        adaptive_rho: adaptive,
-        relaxation,
-        ..AdmmOptions::default()
+    let options = |rho: f64, iterations: usize, adaptive: bool, relaxation: f64| {
+        AdmmOptions::fixed(iterations, rho, adaptive, relaxation)
     };
     let conv = problem(1.0).convolver();
 

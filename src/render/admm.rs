@@ -50,6 +50,21 @@ impl Default for AdmmOptions {
     }
 }
 
+impl AdmmOptions {
+    /// Exactly `iterations` iterations (no early stop), for timing and comparisons.
+    pub fn fixed(iterations: usize, rho: f64, adaptive_rho: bool, relaxation: f64) -> Self {
+        AdmmOptions {
+            rho,
+            max_iterations: iterations,
+            eps_abs: 0.0,
+            eps_rel: 0.0,
+            adaptive_rho,
+            relaxation,
+            record_objective: false,
+        }
+    }
+}
+
 /// What a solve produced and how it went.
 #[derive(Debug, Clone)]
 pub struct SolveReport {

@@ -51,11 +51,7 @@ pub struct Convolver {
 
 impl Convolver {
     pub fn new(h: usize, w: usize, filter: &Filter, boundary: Boundary) -> Convolver {
-        let (rr, rc) = filter.reach();
-        let (big_h, big_w, top, left) = match boundary {
-            Boundary::Circular => (h, w, 0, 0),
-            Boundary::Replicate => (fast_size(h + 2 * rr), fast_size(w + 2 * rc), rr, rc),
-        };
+        let (big_h, big_w, top, left) = fft_grid(h, w, filter, boundary);
         let plan = RealFft2::<f32>::new(big_h, big_w);
         let otf = transfer_function(&plan, filter);
         Convolver {
@@ -157,6 +153,21 @@ impl Convolver {
                 }
             }
         }
+    }
+}
+
+/// The FFT grid for an `h × w` image: itself (circular), or padded by the kernel's reach
+/// on each side to a fast size (replicate). Returns (grid h, grid w, top, left).
+pub fn fft_grid(
+    h: usize,
+    w: usize,
+    filter: &Filter,
+    boundary: Boundary,
+) -> (usize, usize, usize, usize) {
+    let (rr, rc) = filter.reach();
+    match boundary {
+        Boundary::Circular => (h, w, 0, 0),
+        Boundary::Replicate => (fast_size(h + 2 * rr), fast_size(w + 2 * rc), rr, rc),
     }
 }
 

@@ -95,6 +95,23 @@ impl Viewing {
         }
     }
 
+    /// Narrowband primaries at single wavelengths (R, G, B), the eye focused at primary
+    /// `reference`.
+    pub fn line_primaries(
+        pitch_arcmin: f64,
+        pupil_mm: f64,
+        wavelengths_nm: [f64; 3],
+        reference: usize,
+    ) -> Result<Viewing, RenderError> {
+        let [r, g, b] = wavelengths_nm;
+        Ok(Viewing::new(
+            pitch_arcmin,
+            pupil_mm,
+            [Spectrum::line(r)?, Spectrum::line(g)?, Spectrum::line(b)?],
+            wavelengths_nm[reference],
+        ))
+    }
+
     /// PSF of primary `p` for defocus `delta_d` with LCA scaled by `lca_scale`.
     pub fn kernel(
         &self,
@@ -451,16 +468,7 @@ mod tests {
     use crate::render::scene::noise_texture;
 
     fn viewing() -> Viewing {
-        Viewing::new(
-            1.1,
-            6.0,
-            [
-                Spectrum::line(620.0).unwrap(),
-                Spectrum::line(530.0).unwrap(),
-                Spectrum::line(455.0).unwrap(),
-            ],
-            530.0,
-        )
+        Viewing::line_primaries(1.1, 6.0, [620.0, 530.0, 455.0], 1).unwrap()
     }
 
     fn texture() -> Rgb {

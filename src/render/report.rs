@@ -142,15 +142,7 @@ fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
         |iterations: usize, rho: f64, adaptive: bool, relaxation: f64| Solver::Admm {
             psi,
             tv,
-            options: AdmmOptions {
-                rho,
-                max_iterations: iterations,
-                eps_abs: 0.0,
-                eps_rel: 0.0,
-                adaptive_rho: adaptive,
-                relaxation,
-                ..AdmmOptions::default()
-            },
+            options: AdmmOptions::fixed(iterations, rho, adaptive, relaxation),
             warm_start: false,
         };
     let mut out = vec![(
@@ -215,15 +207,12 @@ pub fn speed_table(
             &request(Solver::Admm {
                 psi,
                 tv,
-                options: AdmmOptions {
-                    rho: DEFAULT_RHO,
-                    max_iterations: converged_iterations,
-                    eps_abs: 0.0,
-                    eps_rel: 0.0,
-                    adaptive_rho: true,
-                    relaxation: DEFAULT_RELAXATION,
-                    ..AdmmOptions::default()
-                },
+                options: AdmmOptions::fixed(
+                    converged_iterations,
+                    DEFAULT_RHO,
+                    true,
+                    DEFAULT_RELAXATION,
+                ),
                 warm_start: false,
             }),
         )?;

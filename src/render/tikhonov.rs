@@ -6,7 +6,7 @@ use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, transfer_function};
 use super::plane::{Filter, Plane};
-use crate::fft::{RealFft2, fast_size};
+use crate::fft::RealFft2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Prior {
@@ -40,11 +40,7 @@ pub fn tikhonov(
     lambda: f64,
 ) -> Plane {
     let (h, w) = (target.h, target.w);
-    let (rr, rc) = filter.reach();
-    let (big_h, big_w, top, left) = match boundary {
-        Boundary::Circular => (h, w, 0, 0),
-        Boundary::Replicate => (fast_size(h + 2 * rr), fast_size(w + 2 * rc), rr, rc),
-    };
+    let (big_h, big_w, top, left) = super::conv::fft_grid(h, w, filter, boundary);
     let plan = RealFft2::<f32>::new(big_h, big_w);
     let otf = transfer_function(&plan, filter);
     let mut big = match boundary {

@@ -12,6 +12,33 @@ pub enum TvKind {
     Isotropic,
 }
 
+/// Indices of the right and lower neighbours of `(r, c)` whose differences exist.
+fn neighbours(
+    r: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    boundary: Boundary,
+) -> (Option<usize>, Option<usize>) {
+    let circular = boundary == Boundary::Circular;
+    let i = r * w + c;
+    let right = if c + 1 < w {
+        Some(i + 1)
+    } else if circular {
+        Some(r * w)
+    } else {
+        None
+    };
+    let down = if r + 1 < h {
+        Some(i + w)
+    } else if circular {
+        Some(c)
+    } else {
+        None
+    };
+    (right, down)
+}
+
 /// (dx, dy) forward differences.
 pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
     let (h, w) = (x.h, x.w);
@@ -20,20 +47,7 @@ pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
     for r in 0..h {
         for c in 0..w {
             let i = r * w + c;
-            let right = if c + 1 < w {
-                Some(i + 1)
-            } else if boundary == Boundary::Circular {
-                Some(r * w)
-            } else {
-                None
-            };
-            let down = if r + 1 < h {
-                Some(i + w)
-            } else if boundary == Boundary::Circular {
-                Some(c)
-            } else {
-                None
-            };
+            let (right, down) = neighbours(r, c, h, w, boundary);
             if let Some(j) = right {
                 dx[i] = x.data[j] - x.data[i];
             }
@@ -51,20 +65,7 @@ pub fn gradient_adjoint(px: &[f32], py: &[f32], h: usize, w: usize, boundary: Bo
     for r in 0..h {
         for c in 0..w {
             let i = r * w + c;
-            let right = if c + 1 < w {
-                Some(i + 1)
-            } else if boundary == Boundary::Circular {
-                Some(r * w)
-            } else {
-                None
-            };
-            let down = if r + 1 < h {
-                Some(i + w)
-            } else if boundary == Boundary::Circular {
-                Some(c)
-            } else {
-                None
-            };
+            let (right, down) = neighbours(r, c, h, w, boundary);
             // dx[i] = x[j] − x[i]: contributes +px[i] to j and −px[i] to i.
             if let Some(j) = right {
                 out[j] += px[i];
