@@ -411,8 +411,8 @@ impl OpticalChain {
 
 // ---- loading and validation -----------------------------------------------------------
 
-/// Byte offset → 1-based line number.
-fn line_at(text: &str, offset: usize) -> usize {
+/// Byte offset → 1-based line number (for errors that name the line of a TOML field).
+pub(crate) fn line_at(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].matches('\n').count() + 1
 }
 

@@ -48,30 +48,6 @@ impl Kernel {
             self.data.iter_mut().for_each(|v| *v /= sum);
         }
     }
-
-    /// Sum over rows: the line-spread function, for 1-D signals such as a step edge.
-    pub fn line_spread(&self) -> Vec<f64> {
-        (0..self.size)
-            .map(|col| (0..self.size).map(|row| self.at(row, col)).sum())
-            .collect()
-    }
-
-    /// Pads with zeros (or crops, keeping the centre) to an odd `size`.
-    pub fn resized(&self, size: usize) -> Kernel {
-        let mut data = vec![0.0; size * size];
-        let (c_old, c_new) = (self.centre() as isize, (size / 2) as isize);
-        for r in 0..self.size {
-            for c in 0..self.size {
-                let (nr, nc) = (r as isize - c_old + c_new, c as isize - c_old + c_new);
-                if (0..size as isize).contains(&nr) && (0..size as isize).contains(&nc) {
-                    data[nr as usize * size + nc as usize] = self.at(r, c);
-                }
-            }
-        }
-        let mut k = Kernel { size, data };
-        k.normalise();
-        k
-    }
 }
 
 /// The spectrum of a display primary: wavelengths with relative weights.

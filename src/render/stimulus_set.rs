@@ -26,7 +26,7 @@ use super::plane::Rgb;
 use super::scene::{ImageError, load_png, noise_texture, save_png16};
 use super::tikhonov::Prior;
 use super::tv::TvKind;
-use crate::hardware::rig::{DisplaySpec, Rig, RigError};
+use crate::hardware::rig::{DisplaySpec, Rig, RigError, line_at};
 
 /// Bumped whenever a change to the optics or solvers changes the images.
 pub const ALGORITHM_VERSION: u32 = 1;
@@ -186,10 +186,6 @@ pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
         id.push_str(&format!("_px{pixel_block}"));
     }
     id
-}
-
-fn line_at(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].matches('\n').count() + 1
 }
 
 impl StimulusSpec {
@@ -761,9 +757,4 @@ pub fn build(
         up_to_date,
         seconds: started.elapsed().as_secs_f64(),
     })
-}
-
-/// Reads a built image back as planes (for presentation and tests).
-pub fn load_image(out_dir: &Path, image: &ManifestImage) -> Result<Rgb, StimulusError> {
-    Ok(load_png(&out_dir.join(&image.file))?)
 }

@@ -625,12 +625,6 @@ impl LensEmulator {
             connected: lens.connected,
         }
     }
-
-    /// Time constant of the lens's settling, for callers that schedule around it.
-    pub fn settle_tau(&self) -> Duration {
-        let lens = self.lens.lock().unwrap_or_else(|p| p.into_inner());
-        lens.config.lens.settle_tau
-    }
 }
 
 impl Drop for LensEmulator {
