@@ -1,8 +1,11 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
+mod calibrate;
+mod extract;
 mod lens;
 mod psf;
 mod render;
+mod sim_frames;
 mod sim_lens;
 mod solve;
 mod stimuli;
@@ -40,6 +43,12 @@ enum Command {
     Render(render::RenderArgs),
     /// Build stimulus sets, or the stimulus report.
     Stimuli(stimuli::StimuliArgs),
+    /// Per-frame pupil and refraction from autorefractor frames or video → FRAMES.csv.
+    Extract(extract::ExtractArgs),
+    /// Fit ring size → refraction and pixels → mm from frames with known values.
+    Calibrate(calibrate::CalibrateArgs),
+    /// Write a clip of the simulated autorefractor, with ground truth.
+    SimFrames(sim_frames::SimFramesArgs),
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -126,6 +135,9 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Solve(args) => solve::run(args),
         Command::Render(args) => render::run(args),
         Command::Stimuli(args) => stimuli::run(args),
+        Command::Extract(args) => extract::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
+        Command::SimFrames(args) => sim_frames::run(args),
     }
 }
 
@@ -146,4 +158,16 @@ pub fn interrupt_flag() -> Arc<AtomicBool> {
     // Only one handler per process; a second install (never done here) would fail.
     let _ = ctrlc::set_handler(move || handler_flag.store(true, Ordering::SeqCst));
     flag
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+pub fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {unit}, {{elapsed}} ({{per_sec}}, {{eta}} left)"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
 }

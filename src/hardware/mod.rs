@@ -4,6 +4,7 @@
 //! same for all devices, so a session can decide what to do (retry, stop safely) without
 //! knowing which device failed.
 
+pub mod camera;
 pub mod optotune;
 pub mod rig;
 

@@ -1,5 +1,8 @@
 //! Simulated twins of the rig's devices, used by the simulated rig and the tests.
 
+pub mod autorefractor;
+pub mod eye_clip;
 pub mod lens_emulator;
 
+pub use autorefractor::{Appearance, AutorefractorSim, EyeState, Instrument};
 pub use lens_emulator::{EmulatorConfig, Fault, LensEmulator, LensModel, LensState};

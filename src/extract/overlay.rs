@@ -1,0 +1,58 @@
+//! Overlay images: the frame with the fitted pupil (green) and ring (red, or orange when
+//! the frame is rejected) drawn on it, so a person can check the extractor by eye. The
+//! verdict is in the file name (`000123_blink.png`).
+
+use std::path::Path;
+
+use super::ellipse::Ellipse;
+use super::pipeline::FrameRecord;
+use crate::hardware::camera::GrayFrame;
+
+fn draw_ellipse(img: &mut image::RgbImage, e: &Ellipse, aspect: f64, colour: [u8; 3]) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let n = ((e.semi_major * 8.0) as usize).clamp(64, 4000);
+    let (c, s) = (e.angle_rad.cos(), e.angle_rad.sin());
+    for k in 0..n {
+        let t = k as f64 * std::f64::consts::TAU / n as f64;
+        let (u, v) = (e.semi_major * t.cos(), e.semi_minor * t.sin());
+        let (x, y) = ((e.cx + u * c - v * s) / aspect, e.cy + u * s + v * c);
+        let (xi, yi) = (x as i64, y as i64);
+        if xi >= 0 && yi >= 0 && xi < w && yi < h {
+            img.put_pixel(xi as u32, yi as u32, image::Rgb(colour));
+        }
+    }
+    for d in -3i64..=3 {
+        for (x, y) in [((e.cx / aspect) as i64 + d, e.cy as i64), ((e.cx / aspect) as i64, e.cy as i64 + d)] {
+            if x >= 0 && y >= 0 && x < w && y < h {
+                img.put_pixel(x as u32, y as u32, image::Rgb(colour));
+            }
+        }
+    }
+}
+
+/// Writes the overlay of one frame into `dir` as `{frame:06}_{reason}.png`.
+pub fn write_overlay(dir: &Path, frame: &GrayFrame, record: &FrameRecord, aspect: f64) -> Result<(), image::ImageError> {
+    let unit = frame.to_unit_f32();
+    let mut img = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
+        let v = (unit[y as usize * frame.width + x as usize] * 255.0) as u8;
+        image::Rgb([v, v, v])
+    });
+    if let Some(d) = record.detection {
+        if let Some(p) = d.pupil {
+            draw_ellipse(&mut img, &p.ellipse, aspect, [40, 220, 60]);
+            if let Some(y) = p.lid_margin_y {
+                let yi = y as u32;
+                for x in 0..img.width() {
+                    if yi < img.height() && x % 4 < 2 {
+                        img.put_pixel(x, yi, image::Rgb([60, 120, 255]));
+                    }
+                }
+            }
+        }
+        if let Some(r) = d.ring {
+            let colour = if record.valid() { [255, 40, 40] } else { [255, 160, 0] };
+            draw_ellipse(&mut img, &r.ellipse, aspect, colour);
+        }
+    }
+    img.save(dir.join(format!("{:06}_{}.png", record.frame, record.reason.as_str())))
+}

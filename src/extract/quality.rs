@@ -1,0 +1,226 @@
+//! Temporal rules: what one frame cannot show. A pupil centre that jumps from the previous
+//! frame (saccade), frames within a guard margin of a blink, and refraction or pupil size
+//! far from the running median of the neighbouring valid frames.
+
+use super::Reason;
+
+/// Thresholds of the temporal rules.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QualityOptions {
+    /// Frames within this time of a blink are rejected (`blink_margin`).
+    pub blink_margin_s: f64,
+    /// A pupil centre moving more than this since the previous frame is a saccade.
+    pub saccade_mm: f64,
+    /// Rejection threshold against the running median of refraction.
+    pub outlier_d: f64,
+    /// Rejection threshold against the running median of pupil diameter.
+    pub outlier_mm: f64,
+    /// Half-width of the running median window.
+    pub median_half_window_s: f64,
+}
+
+impl Default for QualityOptions {
+    fn default() -> Self {
+        QualityOptions {
+            blink_margin_s: 0.1,
+            saccade_mm: 0.12,
+            outlier_d: 0.5,
+            outlier_mm: 0.4,
+            median_half_window_s: 0.25,
+        }
+    }
+}
+
+/// One frame as the temporal rules see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TemporalInput {
+    pub t_s: f64,
+    pub reason: Reason,
+    /// Pupil centre in mm (square pixels over the pupil scale), when a pupil was found.
+    pub centre_mm: Option<(f64, f64)>,
+    pub refraction_d: Option<f64>,
+    pub pupil_mm: Option<f64>,
+    /// The upper lid reaches into the pupil.
+    pub lid_in_pupil: bool,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Applies the temporal rules to frames in time order; returns the final reasons. A frame
+/// keeps the first reason it was given.
+pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> {
+    let mut reasons: Vec<Reason> = frames.iter().map(|f| f.reason).collect();
+    let frame_gap_s = {
+        let mut dts: Vec<f64> = frames.windows(2).map(|w| w[1].t_s - w[0].t_s).filter(|d| *d > 0.0).collect();
+        if dts.is_empty() { 1.0 / 30.0 } else { dts.sort_by(f64::total_cmp); dts[dts.len() / 2] }
+    };
+    // Saccades: a centre jump from the previous frame (consecutive frames only).
+    for i in 1..frames.len() {
+        let (a, b) = (&frames[i - 1], &frames[i]);
+        if b.t_s - a.t_s > 1.5 * frame_gap_s {
+            continue;
+        }
+        if let (Some(p), Some(q)) = (a.centre_mm, b.centre_mm)
+            && (p.0 - q.0).hypot(p.1 - q.1) > options.saccade_mm
+            && reasons[i] == Reason::Ok
+        {
+            reasons[i] = Reason::Saccade;
+        }
+    }
+    // A blink lasts as long as the lid reaches into the pupil: grow each run of blink
+    // frames over the neighbouring frames where the lid still covers part of the pupil or
+    // the ring cannot be measured (the lid closing and opening).
+    for i in 0..frames.len() {
+        if reasons[i] != Reason::Blink {
+            continue;
+        }
+        for range in [
+            Box::new((0..i).rev()) as Box<dyn Iterator<Item = usize>>,
+            Box::new(i + 1..frames.len()),
+        ] {
+            for j in range {
+                let lid_or_unmeasurable =
+                    frames[j].lid_in_pupil || matches!(reasons[j], Reason::Lid | Reason::PoorFit | Reason::NoRing);
+                if reasons[j] == Reason::Blink || !lid_or_unmeasurable {
+                    break;
+                }
+                reasons[j] = Reason::Blink;
+            }
+        }
+    }
+    // Guard margins around blinks.
+    let blink_times: Vec<f64> = frames
+        .iter()
+        .zip(&reasons)
+        .filter(|(_, r)| **r == Reason::Blink)
+        .map(|(f, _)| f.t_s)
+        .collect();
+    if !blink_times.is_empty() {
+        let mut k = 0;
+        for (f, r) in frames.iter().zip(reasons.iter_mut()) {
+            while k + 1 < blink_times.len() && blink_times[k + 1] <= f.t_s {
+                k += 1;
+            }
+            let near = [blink_times.get(k), blink_times.get(k + 1)]
+                .into_iter()
+                .flatten()
+                .any(|t| (t - f.t_s).abs() <= options.blink_margin_s + 1e-9);
+            if near && *r == Reason::Ok {
+                *r = Reason::BlinkMargin;
+            }
+        }
+    }
+    // Outliers against the running median of the still-valid neighbours.
+    let valid: Vec<usize> = (0..frames.len()).filter(|i| reasons[*i] == Reason::Ok).collect();
+    let mut outliers = Vec::new();
+    let (mut lo, mut hi) = (0, 0);
+    for &i in &valid {
+        let t = frames[i].t_s;
+        while frames[valid[lo]].t_s < t - options.median_half_window_s {
+            lo += 1;
+        }
+        while hi + 1 < valid.len() && frames[valid[hi + 1]].t_s <= t + options.median_half_window_s {
+            hi += 1;
+        }
+        let window = &valid[lo..=hi.max(lo)];
+        if window.len() < 5 {
+            continue;
+        }
+        let check = |get: fn(&TemporalInput) -> Option<f64>, limit: f64| {
+            let own = get(&frames[i])?;
+            let values: Vec<f64> = window.iter().filter_map(|j| get(&frames[*j])).collect();
+            (values.len() >= 5).then(|| (own - median(values)).abs() > limit)
+        };
+        if check(|f| f.refraction_d, options.outlier_d) == Some(true)
+            || check(|f| f.pupil_mm, options.outlier_mm) == Some(true)
+        {
+            outliers.push(i);
+        }
+    }
+    for i in outliers {
+        reasons[i] = Reason::Outlier;
+    }
+    reasons
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn steady(n: usize) -> Vec<TemporalInput> {
+        (0..n)
+            .map(|i| TemporalInput {
+                t_s: i as f64 / 30.0,
+                reason: Reason::Ok,
+                centre_mm: Some((0.0, 0.0)),
+                refraction_d: Some(-1.0),
+                pupil_mm: Some(5.0),
+                lid_in_pupil: false,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn blink_margins_cover_three_frames_each_side_at_30_hz() {
+        let mut f = steady(40);
+        for i in 15..20 {
+            f[i].reason = Reason::Blink;
+            f[i].centre_mm = None;
+        }
+        let r = apply(&f, &QualityOptions::default());
+        assert_eq!(r[11], Reason::Ok);
+        for i in [12, 13, 14, 20, 21, 22] {
+            assert_eq!(r[i], Reason::BlinkMargin, "frame {i}");
+        }
+        assert_eq!(r[23], Reason::Ok);
+    }
+
+    #[test]
+    fn a_blink_extends_over_frames_where_the_lid_still_covers_the_pupil() {
+        let mut f = steady(40);
+        f[15].reason = Reason::Blink;
+        for i in [13, 14, 16, 17, 18] {
+            f[i].lid_in_pupil = true;
+        }
+        f[30].lid_in_pupil = true; // a lid droop far from any blink is no blink
+        let r = apply(&f, &QualityOptions::default());
+        for i in 13..=18 {
+            assert_eq!(r[i], Reason::Blink, "frame {i}");
+        }
+        assert_eq!(r[19], Reason::BlinkMargin);
+        assert_eq!(r[21], Reason::BlinkMargin);
+        assert_eq!(r[22], Reason::Ok);
+        assert_eq!(r[30], Reason::Ok);
+    }
+
+    #[test]
+    fn a_centre_jump_is_a_saccade_and_the_new_position_is_fine() {
+        let mut f = steady(30);
+        for x in f.iter_mut().skip(10) {
+            x.centre_mm = Some((0.5, 0.0));
+        }
+        let r = apply(&f, &QualityOptions::default());
+        assert_eq!(r[10], Reason::Saccade);
+        assert!(r[9].is_valid() && r[11].is_valid());
+    }
+
+    #[test]
+    fn a_single_refraction_spike_is_an_outlier_but_a_step_is_not() {
+        let mut f = steady(60);
+        f[20].refraction_d = Some(0.2);
+        for x in f.iter_mut().skip(40) {
+            x.refraction_d = Some(-2.0);
+        }
+        let r = apply(&f, &QualityOptions::default());
+        assert_eq!(r[20], Reason::Outlier);
+        assert!(r.iter().enumerate().all(|(i, r)| i == 20 || r.is_valid()), "{r:?}");
+    }
+}

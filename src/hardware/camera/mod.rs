@@ -1,0 +1,110 @@
+//! Frame sources for the autorefractor's video: image directories, video files through
+//! ffmpeg, live V4L2 capture (feature `v4l2`), and the recorder that writes a session's
+//! `frames/` directory.
+//!
+//! Every source yields [`Frame`]s with a sequence number and a capture time, so gaps in
+//! the sequence are counted as dropped frames.
+
+pub mod image_dir;
+pub mod recorder;
+pub mod video;
+
+use std::path::PathBuf;
+
+use super::DeviceError;
+
+/// A grey image as captured: 8 or 16 bits per pixel, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayFrame {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Pixels,
+}
+
+/// The samples of a [`GrayFrame`], at the depth they were captured with.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Pixels {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+impl GrayFrame {
+    /// Intensities on a 0..1 scale (full scale of the bit depth), row-major.
+    pub fn to_unit_f32(&self) -> Vec<f32> {
+        match &self.pixels {
+            Pixels::U8(p) => p.iter().map(|v| f32::from(*v) / 255.0).collect(),
+            Pixels::U16(p) => p.iter().map(|v| f32::from(*v) / 65535.0).collect(),
+        }
+    }
+
+    /// An 8-bit frame from 0..1 intensities (clipped, rounded).
+    pub fn from_unit_f32(width: usize, height: usize, unit: &[f32]) -> Self {
+        assert_eq!(unit.len(), width * height, "frame size mismatch");
+        GrayFrame {
+            width,
+            height,
+            pixels: Pixels::U8(
+                unit.iter()
+                    .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
+                    .collect(),
+            ),
+        }
+    }
+
+    pub fn bit_depth(&self) -> u8 {
+        match self.pixels {
+            Pixels::U8(_) => 8,
+            Pixels::U16(_) => 16,
+        }
+    }
+}
+
+/// One captured frame: its place in the capture sequence and its time on the session clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Counts every frame the device produced, so a gap means frames were dropped.
+    pub sequence: u64,
+    /// Capture time on the session's monotonic clock, in ns.
+    pub t_ns: u64,
+    pub image: GrayFrame,
+}
+
+/// Anything that yields frames one after the other: `Ok(None)` at the end of a finite
+/// source. An error concerns one frame; sources that can go on after it (a corrupt file
+/// in a directory) do so on the next call.
+pub trait FrameSource {
+    fn next_frame(&mut self) -> Result<Option<Frame>, DeviceError>;
+}
+
+/// What went wrong with frame files, indexes or video import.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FrameError {
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot write {}: {source}; check the disk space and permissions", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: not a readable image ({problem}); re-export the frame as PNG, PGM or TIFF", path.display())]
+    Decode { path: PathBuf, problem: String },
+    #[error("{}: no frames (PNG, PGM or TIFF files) in this directory", path.display())]
+    Empty { path: PathBuf },
+    #[error("{}:{line}: {problem}", path.display())]
+    Index {
+        path: PathBuf,
+        line: usize,
+        problem: String,
+    },
+    #[error(
+        "{program} is not on PATH; install ffmpeg (Debian: apt-get install ffmpeg) or convert \
+         the video to a directory of PNG frames"
+    )]
+    FfmpegMissing { program: &'static str },
+    #[error("{}: {problem}", path.display())]
+    Video { path: PathBuf, problem: String },
+}

@@ -1,0 +1,670 @@
+//! The simulated autorefractor: renders the instrument's infrared view of the anterior eye
+//! from an eye state, as the digitised video of a Grand Seiko WV-500 class instrument
+//! looks (`../shared/reference/autorefractor.md` §2).
+//!
+//! A frame holds an IR-bright textured iris with a dark pupillary ruff, a pupil that is
+//! dark but not black (with an LED crescent), the measurement-ring reflex inside the pupil
+//! (not centred on it; elliptical with astigmatism; with gaps and a faint fixed-size
+//! ghost), corneal glints, lids and lashes, the burned-in OSD (crosshair, brackets,
+//! text), vignetting and an optional field stop, defocus blur, noise and line jitter, and
+//! interlace combing when the eye moves between the two fields. Everything about the look
+//! is drawn from a seed ([`Appearance`]), so an extractor tuned on some seeds can be
+//! tested on others, and on wider ranges ([`Appearance::extended`]).
+//!
+//! Geometry is computed in square pixels; with a non-square pixel aspect (720×480 NTSC
+//! captures are 10:11) pixel column `x` lies at `x · pixel_aspect` square pixels.
+
+use crate::hardware::camera::GrayFrame;
+use crate::render::scene::SplitMix64;
+
+/// The instrument: capture format and the true ring and pupil scales (what calibration
+/// has to find).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Instrument {
+    pub width: usize,
+    pub height: usize,
+    /// Width of a pixel over its height (10/11 for 720×480 NTSC, 1 for 640×480).
+    pub pixel_aspect: f64,
+    /// Square pixels per mm at the eye.
+    pub px_per_mm: f64,
+    /// Ring diameter (square px) at zero refraction.
+    pub ring_intercept_px: f64,
+    /// Ring diameter change per dioptre of refraction (square px / D).
+    pub ring_slope_px_per_d: f64,
+}
+
+impl Instrument {
+    /// A 640×480 square-pixel capture at 38 px/mm, ring 62 px at 0 D, 5 px per D.
+    pub fn vga() -> Self {
+        Instrument {
+            width: 640,
+            height: 480,
+            pixel_aspect: 1.0,
+            px_per_mm: 38.0,
+            ring_intercept_px: 62.0,
+            ring_slope_px_per_d: 5.0,
+        }
+    }
+
+    /// A 720×480 NTSC (Rec. 601) capture, 10:11 pixels, otherwise as [`Instrument::vga`].
+    pub fn ntsc() -> Self {
+        Instrument {
+            width: 720,
+            height: 480,
+            pixel_aspect: 10.0 / 11.0,
+            ..Self::vga()
+        }
+    }
+
+    /// Ring diameter (square px) for a refraction in one meridian.
+    pub fn ring_diameter_px(&self, refraction_d: f64) -> f64 {
+        self.ring_intercept_px + self.ring_slope_px_per_d * refraction_d
+    }
+}
+
+/// The eye at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EyeState {
+    pub pupil_mm: f64,
+    /// Refraction, minus-cylinder form: sphere, cylinder (≤ 0), axis in degrees
+    /// counter-clockwise from image right (0..180).
+    pub sphere_d: f64,
+    pub cylinder_d: f64,
+    pub axis_deg: f64,
+    /// Pupil position relative to the aligned position, mm (image right, image down).
+    pub gaze_x_mm: f64,
+    pub gaze_y_mm: f64,
+    /// Upper lid: 0 open, 1 closed (touching the lower lid).
+    pub lid_closure: f64,
+    /// Movement of the eye between the two fields of the frame, mm (combing).
+    pub field_shift_x_mm: f64,
+    pub field_shift_y_mm: f64,
+}
+
+impl EyeState {
+    /// An open, aligned, still eye with a 5 mm pupil and the given spherical refraction.
+    pub fn steady(refraction_d: f64) -> Self {
+        EyeState {
+            pupil_mm: 5.0,
+            sphere_d: refraction_d,
+            cylinder_d: 0.0,
+            axis_deg: 0.0,
+            gaze_x_mm: 0.0,
+            gaze_y_mm: 0.0,
+            lid_closure: 0.0,
+            field_shift_x_mm: 0.0,
+            field_shift_y_mm: 0.0,
+        }
+    }
+
+    /// Spherical equivalent M = sphere + cylinder / 2.
+    pub fn refraction_d(&self) -> f64 {
+        self.sphere_d + self.cylinder_d / 2.0
+    }
+}
+
+/// How one simulated instrument and eye look; drawn from a seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Appearance {
+    pub iris_level: f64,
+    pub iris_texture: f64,
+    pub sclera_level: f64,
+    pub skin_level: f64,
+    pub pupil_level: f64,
+    /// Brightness added by the LED crescent on one side of the pupil.
+    pub crescent: f64,
+    pub crescent_angle_rad: f64,
+    /// Width of the pupil's edge transition, px.
+    pub pupil_edge_px: f64,
+    pub ruff_depth: f64,
+    pub pupil_ellipticity: f64,
+    pub ring_level: f64,
+    pub ring_sigma_px: f64,
+    /// Depth of the angular modulation (gaps) of the ring, 0..1.
+    pub ring_gaps: f64,
+    pub ring_offset_x_mm: f64,
+    pub ring_offset_y_mm: f64,
+    pub ghost_level: f64,
+    pub ghost_diameter_px: f64,
+    pub glints: usize,
+    pub glint_radius_px: f64,
+    pub iris_radius_mm: f64,
+    pub upper_lid_mm: f64,
+    pub lower_lid_mm: f64,
+    pub lashes: usize,
+    pub misalign_x_mm: f64,
+    pub misalign_y_mm: f64,
+    pub vignetting: f64,
+    pub field_stop: bool,
+    pub blur_px: f64,
+    pub noise: f64,
+    pub line_jitter: f64,
+    pub overlay: bool,
+    pub seed: u64,
+}
+
+fn lerp(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.uniform()
+}
+
+impl Appearance {
+    /// The range the extractor's tests and defaults were tuned on.
+    pub fn nominal(seed: u64) -> Self {
+        Self::draw(seed, false)
+    }
+
+    /// Wider ranges than [`Appearance::nominal`]: dimmer and thinner rings, more noise and
+    /// blur, brighter pupils, lower iris contrast. For checking the extractor on video it
+    /// was not tuned on.
+    pub fn extended(seed: u64) -> Self {
+        Self::draw(seed, true)
+    }
+
+    fn draw(seed: u64, wide: bool) -> Self {
+        let mut rng = SplitMix64::new(seed ^ 0xA11C_E0F5);
+        let r = &mut rng;
+        let (w, n) = (wide, !wide);
+        let pick = |r: &mut SplitMix64, nominal: (f64, f64), extended: (f64, f64)| {
+            if n {
+                lerp(r, nominal.0, nominal.1)
+            } else {
+                lerp(r, extended.0, extended.1)
+            }
+        };
+        let iris_level = pick(r, (0.45, 0.7), (0.32, 0.8));
+        Appearance {
+            iris_level,
+            iris_texture: pick(r, (0.1, 0.3), (0.05, 0.45)),
+            sclera_level: pick(r, (0.7, 0.9), (0.55, 0.95)),
+            skin_level: pick(r, (0.55, 0.85), (0.4, 0.95)),
+            pupil_level: pick(r, (0.06, 0.18), (0.03, 0.26)),
+            crescent: pick(r, (0.0, 0.06), (0.0, 0.1)),
+            crescent_angle_rad: lerp(r, 0.0, std::f64::consts::TAU),
+            pupil_edge_px: pick(r, (0.8, 2.0), (0.5, 3.5)),
+            ruff_depth: pick(r, (0.0, 0.15), (0.0, 0.25)),
+            pupil_ellipticity: pick(r, (0.0, 0.03), (0.0, 0.06)),
+            ring_level: pick(r, (0.35, 0.7), (0.2, 0.8)),
+            ring_sigma_px: pick(r, (1.2, 2.2), (0.8, 3.0)),
+            ring_gaps: pick(r, (0.0, 0.4), (0.0, 0.7)),
+            ring_offset_x_mm: pick(r, (-0.25, 0.25), (-0.4, 0.4)),
+            ring_offset_y_mm: pick(r, (-0.25, 0.25), (-0.4, 0.4)),
+            ghost_level: pick(r, (0.0, 0.06), (0.0, 0.12)),
+            ghost_diameter_px: pick(r, (20.0, 40.0), (15.0, 45.0)),
+            glints: (lerp(r, 1.0, if w { 6.0 } else { 4.0 })) as usize,
+            glint_radius_px: pick(r, (2.0, 4.0), (1.5, 6.0)),
+            iris_radius_mm: lerp(r, 5.6, 6.2),
+            upper_lid_mm: pick(r, (4.0, 5.5), (3.3, 5.8)),
+            lower_lid_mm: lerp(r, 4.8, 6.0),
+            lashes: (lerp(r, 0.0, if w { 40.0 } else { 25.0 })) as usize,
+            misalign_x_mm: pick(r, (-0.8, 0.8), (-1.5, 1.5)),
+            misalign_y_mm: pick(r, (-0.6, 0.6), (-1.2, 1.2)),
+            vignetting: pick(r, (0.0, 0.4), (0.0, 0.6)),
+            field_stop: r.uniform() < 0.3,
+            blur_px: pick(r, (0.3, 1.0), (0.0, 1.8)),
+            noise: pick(r, (0.005, 0.02), (0.003, 0.04)),
+            line_jitter: pick(r, (0.0, 0.01), (0.0, 0.025)),
+            overlay: r.uniform() < 0.8,
+            seed,
+        }
+    }
+}
+
+/// What a frame shows, in square pixels (for tests of the geometry).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameTruth {
+    pub pupil_x_px: f64,
+    pub pupil_y_px: f64,
+    pub pupil_diameter_px: f64,
+    pub ring_x_px: f64,
+    pub ring_y_px: f64,
+    /// Ring diameters along the axis meridian and perpendicular to it.
+    pub ring_axis_diameter_px: f64,
+    pub ring_cross_diameter_px: f64,
+}
+
+/// Renders frames for one instrument and eye appearance.
+pub struct AutorefractorSim {
+    pub instrument: Instrument,
+    pub appearance: Appearance,
+    /// Square-pixel width of the frame.
+    width_sq: f64,
+    /// Eye-centred iris and sclera texture, `tex_size`² square pixels.
+    eye_texture: Vec<f32>,
+    tex_size: usize,
+    skin_texture: Vec<f32>,
+    /// Per-pixel gain: vignetting and field stop.
+    shading: Vec<f32>,
+    /// OSD: 0 none, 1 white, 2 black.
+    overlay: Vec<u8>,
+    /// Glint offsets from the pupil centre (mm).
+    glints_mm: Vec<(f64, f64)>,
+    /// Lashes: (position along the lid as a fraction of the iris radius, length mm, slant).
+    lashes: Vec<(f64, f64, f64)>,
+    /// Ring brightness modulation: harmonics (cos, sin) of orders 1..=3.
+    ring_harmonics: [(f64, f64); 3],
+}
+
+/// Smooth 2-D value noise on a grid of `cell` px (static textures).
+fn value_noise(w: usize, h: usize, cell: f64, rng: &mut SplitMix64) -> Vec<f32> {
+    let gw = (w as f64 / cell).ceil() as usize + 2;
+    let gh = (h as f64 / cell).ceil() as usize + 2;
+    let grid: Vec<f64> = (0..gw * gh).map(|_| rng.uniform() * 2.0 - 1.0).collect();
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        let gy = y as f64 / cell;
+        let (iy, fy) = (gy as usize, gy.fract());
+        let sy = fy * fy * (3.0 - 2.0 * fy);
+        for x in 0..w {
+            let gx = x as f64 / cell;
+            let (ix, fx) = (gx as usize, gx.fract());
+            let sx = fx * fx * (3.0 - 2.0 * fx);
+            let g = |i: usize, j: usize| grid[(iy + j) * gw + ix + i];
+            let top = g(0, 0) + (g(1, 0) - g(0, 0)) * sx;
+            let bottom = g(0, 1) + (g(1, 1) - g(0, 1)) * sx;
+            out[y * w + x] = (top + (bottom - top) * sy) as f32;
+        }
+    }
+    out
+}
+
+/// A 5×7 pseudo-glyph block (the OSD's text), drawn into `overlay`.
+fn draw_text(overlay: &mut [u8], w: usize, h: usize, x0: usize, y0: usize, chars: usize, rng: &mut SplitMix64) {
+    for c in 0..chars {
+        let bits = rng.next_u64();
+        for gy in 0..7 {
+            for gx in 0..5 {
+                if (bits >> (gy * 5 + gx)) & 1 == 1 {
+                    for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                        let (x, y) = (x0 + c * 12 + gx * 2 + dx, y0 + gy * 2 + dy);
+                        if x < w && y < h {
+                            overlay[y * w + x] = 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn gaussian_blur(image: &mut [f32], w: usize, h: usize, sigma_x: f64, sigma_y: f64) {
+    let kernel = |sigma: f64| -> Vec<f32> {
+        if sigma < 0.05 {
+            return vec![1.0];
+        }
+        let r = (3.0 * sigma).ceil() as i64;
+        let k: Vec<f64> = (-r..=r)
+            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let s: f64 = k.iter().sum();
+        k.iter().map(|v| (v / s) as f32).collect()
+    };
+    let (kx, ky) = (kernel(sigma_x), kernel(sigma_y));
+    let mut tmp = vec![0.0f32; w * h];
+    let rx = (kx.len() / 2) as i64;
+    for y in 0..h {
+        let row = &image[y * w..(y + 1) * w];
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (i, k) in kx.iter().enumerate() {
+                let xi = (x as i64 + i as i64 - rx).clamp(0, w as i64 - 1) as usize;
+                acc += k * row[xi];
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let ry = (ky.len() / 2) as i64;
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (i, k) in ky.iter().enumerate() {
+                let yi = (y as i64 + i as i64 - ry).clamp(0, h as i64 - 1) as usize;
+                acc += k * tmp[yi * w + x];
+            }
+            image[y * w + x] = acc;
+        }
+    }
+}
+
+impl AutorefractorSim {
+    pub fn new(instrument: Instrument, appearance: Appearance) -> Self {
+        let (w, h) = (instrument.width, instrument.height);
+        let mut rng = SplitMix64::new(appearance.seed ^ 0x5EED_1A15);
+        let ppm = instrument.px_per_mm;
+        let width_sq = w as f64 * instrument.pixel_aspect;
+        // Iris: radial fibres (angular noise stretched along the radius), a collarette,
+        // crypts; sclera beyond the limbus.
+        let iris_r = appearance.iris_radius_mm * ppm;
+        let tex_size = (2.0 * iris_r).ceil() as usize + 8;
+        let fibres_a = value_noise(720, 24, 6.0, &mut rng);
+        let fibres_b = value_noise(360, 24, 4.0, &mut rng);
+        let crypts = value_noise(tex_size, tex_size, 14.0, &mut rng);
+        let sclera = value_noise(tex_size, tex_size, 40.0, &mut rng);
+        let collarette_mm = lerp(&mut rng, 2.6, 3.6);
+        let c = tex_size as f64 / 2.0;
+        let mut eye_texture = vec![0.0f32; tex_size * tex_size];
+        for ty in 0..tex_size {
+            for tx in 0..tex_size {
+                let (dx, dy) = (tx as f64 + 0.5 - c, ty as f64 + 0.5 - c);
+                let r = (dx * dx + dy * dy).sqrt();
+                let i = ty * tex_size + tx;
+                let limbus = ((r - iris_r) / 3.0).clamp(-1.0, 1.0) * 0.5 + 0.5;
+                let theta = dy.atan2(dx) + std::f64::consts::PI;
+                let ring_row = ((r / iris_r) * 23.0).min(23.0) as usize;
+                let fa = fibres_a[ring_row * 720 + ((theta / std::f64::consts::TAU * 719.0) as usize)];
+                let fb = fibres_b[ring_row * 360 + ((theta / std::f64::consts::TAU * 359.0) as usize)];
+                let collarette = (-((r / ppm - collarette_mm) / 0.25).powi(2)).exp();
+                let iris = appearance.iris_level
+                    * (1.0 + appearance.iris_texture * (0.7 * f64::from(fa) + 0.5 * f64::from(fb)))
+                    * (1.0 - 0.25 * collarette)
+                    * (1.0 + 0.35 * appearance.iris_texture * f64::from(crypts[i]))
+                    * (1.0 - 0.25 * (r / iris_r).powi(4));
+                let sclera_v = appearance.sclera_level * (1.0 + 0.05 * f64::from(sclera[i]));
+                eye_texture[i] = (iris * (1.0 - limbus) + sclera_v * limbus) as f32;
+            }
+        }
+        let skin = value_noise(w, h, 25.0, &mut rng);
+        let skin_texture = skin
+            .iter()
+            .map(|v| (appearance.skin_level * (1.0 + 0.08 * f64::from(*v))) as f32)
+            .collect();
+        let half_diag = (width_sq * width_sq + (h * h) as f64).sqrt() / 2.0;
+        let stop_r = lerp(&mut rng, 0.8, 1.0) * half_diag;
+        let mut shading = vec![1.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let dx = (x as f64 + 0.5) * instrument.pixel_aspect - width_sq / 2.0;
+                let dy = y as f64 + 0.5 - h as f64 / 2.0;
+                let r = (dx * dx + dy * dy).sqrt();
+                let mut g = 1.0 - appearance.vignetting * (r / half_diag).powi(2);
+                if appearance.field_stop {
+                    g *= (((stop_r - r) / 2.0).clamp(-1.0, 1.0) * 0.5 + 0.5) * 0.97 + 0.03;
+                }
+                shading[y * w + x] = g as f32;
+            }
+        }
+        let mut overlay = vec![0u8; w * h];
+        if appearance.overlay {
+            let (cx, cy) = (w / 2, h / 2);
+            let gap = (lerp(&mut rng, 0.0, 1.0) * 60.0) as usize;
+            let arm = (lerp(&mut rng, 0.3, 1.0) * h as f64 / 2.0) as usize;
+            for d in gap..arm {
+                for (x, y) in [(cx + d, cy), (cx.saturating_sub(d), cy)] {
+                    overlay[y * w + x.min(w - 1)] = 1;
+                }
+                for (x, y) in [(cx, cy + d), (cx, cy.saturating_sub(d))] {
+                    overlay[y.min(h - 1) * w + x] = 1;
+                }
+            }
+            // Alignment brackets at the corners of a central box.
+            let bx = (lerp(&mut rng, 0.25, 0.4) * w as f64) as usize;
+            let by = (lerp(&mut rng, 0.25, 0.4) * h as f64) as usize;
+            for (sx, sy) in [(-1i64, -1i64), (1, -1), (-1, 1), (1, 1)] {
+                let x0 = (cx as i64 + sx * bx as i64).clamp(0, w as i64 - 1);
+                let y0 = (cy as i64 + sy * by as i64).clamp(0, h as i64 - 1);
+                for d in 0..25i64 {
+                    let xa = (x0 - sx * d).clamp(0, w as i64 - 1) as usize;
+                    let ya = (y0 - sy * d).clamp(0, h as i64 - 1) as usize;
+                    overlay[y0 as usize * w + xa] = 1;
+                    overlay[ya * w + x0 as usize] = 1;
+                }
+            }
+            draw_text(&mut overlay, w, h, 16, 12, 6, &mut rng);
+            draw_text(&mut overlay, w, h, w.saturating_sub(110), h.saturating_sub(28), 8, &mut rng);
+            if rng.uniform() < 0.5 {
+                let black: Vec<usize> = (0..w * h).filter(|i| overlay[*i] == 1 && (i % w) < w / 4).collect();
+                for i in black {
+                    overlay[i] = 2;
+                }
+            }
+        }
+        let glints_mm = (0..appearance.glints)
+            .map(|_| {
+                let a = lerp(&mut rng, 0.0, std::f64::consts::TAU);
+                let r = lerp(&mut rng, 0.3, 3.2);
+                (r * a.cos(), r * a.sin())
+            })
+            .collect();
+        let lashes = (0..appearance.lashes)
+            .map(|_| {
+                (
+                    lerp(&mut rng, -1.1, 1.1),
+                    lerp(&mut rng, 0.4, 2.0),
+                    lerp(&mut rng, -0.5, 0.5),
+                )
+            })
+            .collect();
+        let ring_harmonics = [0; 3].map(|_| {
+            let a = lerp(&mut rng, 0.0, std::f64::consts::TAU);
+            let amp = appearance.ring_gaps * lerp(&mut rng, 0.2, 0.6);
+            (amp * a.cos(), amp * a.sin())
+        });
+        AutorefractorSim {
+            instrument,
+            appearance,
+            width_sq,
+            eye_texture,
+            tex_size,
+            skin_texture,
+            shading,
+            overlay,
+            glints_mm,
+            lashes,
+            ring_harmonics,
+        }
+    }
+
+    fn pupil_centre_sq(&self, eye: &EyeState) -> (f64, f64) {
+        let (a, ppm) = (&self.appearance, self.instrument.px_per_mm);
+        (
+            self.width_sq / 2.0 + (a.misalign_x_mm + eye.gaze_x_mm) * ppm,
+            self.instrument.height as f64 / 2.0 + (a.misalign_y_mm + eye.gaze_y_mm) * ppm,
+        )
+    }
+
+    /// The frame's geometry in square pixels (first field).
+    pub fn truth(&self, eye: &EyeState) -> FrameTruth {
+        let (px, py) = self.pupil_centre_sq(eye);
+        let ppm = self.instrument.px_per_mm;
+        let inst = &self.instrument;
+        FrameTruth {
+            pupil_x_px: px,
+            pupil_y_px: py,
+            pupil_diameter_px: eye.pupil_mm * ppm,
+            ring_x_px: px + self.appearance.ring_offset_x_mm * ppm,
+            ring_y_px: py + self.appearance.ring_offset_y_mm * ppm,
+            ring_axis_diameter_px: inst.ring_diameter_px(eye.sphere_d),
+            ring_cross_diameter_px: inst.ring_diameter_px(eye.sphere_d + eye.cylinder_d),
+        }
+    }
+
+    /// Renders one 8-bit frame; `noise_seed` makes the noise of each frame different.
+    pub fn render(&self, eye: &EyeState, noise_seed: u64) -> GrayFrame {
+        let unit = self.render_unit(eye, noise_seed);
+        GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, &unit)
+    }
+
+    /// Renders one frame as 0..1 intensities.
+    pub fn render_unit(&self, eye: &EyeState, noise_seed: u64) -> Vec<f32> {
+        let inst = &self.instrument;
+        let a = &self.appearance;
+        let (w, h) = (inst.width, inst.height);
+        let ppm = inst.px_per_mm;
+        let par = inst.pixel_aspect;
+        let truth = self.truth(eye);
+        let pupil_r = truth.pupil_diameter_px / 2.0;
+        // Ring ellipse: semi-axes along the cylinder axis (u) and across it (v).
+        let (ring_u, ring_v) = (
+            (truth.ring_axis_diameter_px / 2.0).max(1.0),
+            (truth.ring_cross_diameter_px / 2.0).max(1.0),
+        );
+        let axis = eye.axis_deg.to_radians();
+        // Image y points down: an axis counter-clockwise on screen is (cos, −sin).
+        let (ca, sa) = (axis.cos(), -axis.sin());
+        let ring_sigma = a.ring_sigma_px;
+        let ghost_r = a.ghost_diameter_px / 2.0;
+        let iris_r = a.iris_radius_mm * ppm;
+        let (cr_c, cr_s) = (a.crescent_angle_rad.cos(), a.crescent_angle_rad.sin());
+        let tex_c = self.tex_size as f64 / 2.0;
+        let mut out = vec![0.0f32; w * h];
+        for y in 0..h {
+            let field = y % 2 == 1;
+            let (sx, sy) = if field {
+                (eye.field_shift_x_mm * ppm, eye.field_shift_y_mm * ppm)
+            } else {
+                (0.0, 0.0)
+            };
+            let (pcx, pcy) = (truth.pupil_x_px + sx, truth.pupil_y_px + sy);
+            let (rcx, rcy) = (truth.ring_x_px + sx, truth.ring_y_px + sy);
+            let yy = y as f64 + 0.5;
+            let upper_open = pcy - a.upper_lid_mm * ppm;
+            let lower = pcy + a.lower_lid_mm * ppm;
+            let upper_base = upper_open + (lower - upper_open) * eye.lid_closure.clamp(0.0, 1.0);
+            for x in 0..w {
+                let xx = (x as f64 + 0.5) * par;
+                let i = y * w + x;
+                let (dx, dy) = (xx - pcx, yy - pcy);
+                let across = (dx / iris_r).powi(2);
+                let lid_top = upper_base + 0.35 * iris_r * across * (1.0 - eye.lid_closure);
+                let lid_bottom = lower - 0.25 * iris_r * across;
+                let skin = self.skin_texture[i];
+                let value = if yy < lid_top || yy > lid_bottom {
+                    // Lid margin shading: darker right at the margin.
+                    let margin = (yy - lid_top).abs().min((yy - lid_bottom).abs());
+                    f64::from(skin) * (1.0 - 0.25 * (-margin / 4.0).exp())
+                } else {
+                    let tx = (dx + tex_c) as isize;
+                    let ty = (dy + tex_c) as isize;
+                    let base = if tx >= 0
+                        && ty >= 0
+                        && (tx as usize) < self.tex_size
+                        && (ty as usize) < self.tex_size
+                    {
+                        f64::from(self.eye_texture[ty as usize * self.tex_size + tx as usize])
+                    } else {
+                        a.sclera_level
+                    };
+                    // Axes r·√(1+e) and r/√(1+e): their mean is the pupil diameter.
+                    let stretch = (1.0 + a.pupil_ellipticity).sqrt();
+                    let (pdx, pdy) = (dx / stretch, dy * stretch);
+                    let d = (pdx * pdx + pdy * pdy).sqrt();
+                    if d > pupil_r + 6.0 * a.pupil_edge_px + 6.0 {
+                        base
+                    } else {
+                        let t = ((d - pupil_r) / a.pupil_edge_px).clamp(-0.5, 0.5) + 0.5;
+                        let ruff = if d > pupil_r {
+                            a.ruff_depth * (-((d - pupil_r) / 2.5).powi(2)).exp()
+                        } else {
+                            0.0
+                        };
+                        let outside = base * (1.0 - ruff);
+                        let along = if d > 0.0 { (dx * cr_c + dy * cr_s) / pupil_r } else { 0.0 };
+                        let mut inside = a.pupil_level * (1.0 + 0.1 * f64::from(skin - 0.7))
+                            + a.crescent * along.max(0.0).powi(2);
+                        let (rx, ry) = (xx - rcx, yy - rcy);
+                        let (u, v) = (rx * ca + ry * sa, -rx * sa + ry * ca);
+                        let rho = ((u / ring_u).powi(2) + (v / ring_v).powi(2)).sqrt();
+                        let r = (rx * rx + ry * ry).sqrt();
+                        if rho > 0.0 {
+                            let dist = (rho - 1.0) * r / rho;
+                            if dist.abs() < 4.0 * ring_sigma {
+                                let (c1, s1) = (rx / r.max(1e-9), ry / r.max(1e-9));
+                                let (c2, s2) = (c1 * c1 - s1 * s1, 2.0 * c1 * s1);
+                                let (c3, s3) = (c2 * c1 - s2 * s1, s2 * c1 + c2 * s1);
+                                let hm = &self.ring_harmonics;
+                                let gaps = (1.0
+                                    + hm[0].0 * c1
+                                    + hm[0].1 * s1
+                                    + hm[1].0 * c2
+                                    + hm[1].1 * s2
+                                    + hm[2].0 * c3
+                                    + hm[2].1 * s3)
+                                    .clamp(0.1, 1.5);
+                                inside += a.ring_level
+                                    * gaps
+                                    * (-dist * dist / (2.0 * ring_sigma * ring_sigma)).exp();
+                            }
+                            let ghost = r - ghost_r;
+                            if ghost.abs() < 4.0 {
+                                inside += a.ghost_level * (-ghost * ghost / 2.0).exp();
+                            }
+                        }
+                        inside * (1.0 - t) + outside * t
+                    }
+                };
+                out[i] = value as f32;
+            }
+        }
+        self.draw_glints(&mut out, &truth, eye);
+        self.draw_lashes(&mut out, &truth, eye);
+        for (v, g) in out.iter_mut().zip(&self.shading) {
+            *v *= g;
+        }
+        gaussian_blur(&mut out, w, h, a.blur_px / par, a.blur_px);
+        for (v, o) in out.iter_mut().zip(&self.overlay) {
+            match o {
+                1 => *v = 0.97,
+                2 => *v = 0.03,
+                _ => {}
+            }
+        }
+        let mut rng = SplitMix64::new(noise_seed ^ a.seed.rotate_left(17));
+        for y in 0..h {
+            let jitter = a.line_jitter * (rng.uniform() * 2.0 - 1.0);
+            for v in &mut out[y * w..(y + 1) * w] {
+                // Sum of four uniforms: close to Gaussian, much cheaper than Box–Muller.
+                let bits = rng.next_u64();
+                let sum: f64 = (0..4).map(|k| ((bits >> (16 * k)) & 0xFFFF) as f64).sum();
+                let normal = (sum / 65535.0 - 2.0) * 1.732;
+                *v = (f64::from(*v) + jitter + a.noise * normal) as f32;
+            }
+        }
+        out
+    }
+
+    fn draw_glints(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState) {
+        let (w, h) = (self.instrument.width, self.instrument.height);
+        let (ppm, par) = (self.instrument.px_per_mm, self.instrument.pixel_aspect);
+        let r = self.appearance.glint_radius_px;
+        for (gx, gy) in &self.glints_mm {
+            // Corneal reflections move about half as far as the pupil when the eye turns.
+            let cx = truth.pupil_x_px + (gx - 0.5 * eye.gaze_x_mm) * ppm;
+            let cy = truth.pupil_y_px + (gy - 0.5 * eye.gaze_y_mm) * ppm;
+            let reach = 3.0 * r;
+            let (x0, x1) = (((cx - reach) / par).max(0.0) as usize, (((cx + reach) / par) as usize + 1).min(w));
+            let (y0, y1) = ((cy - reach).max(0.0) as usize, ((cy + reach) as usize + 1).min(h));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let (dx, dy) = ((x as f64 + 0.5) * par - cx, y as f64 + 0.5 - cy);
+                    let g = (-(dx * dx + dy * dy) / (2.0 * r * r)).exp() * 1.6;
+                    let v = &mut out[y * w + x];
+                    *v = v.max(g.min(1.0) as f32);
+                }
+            }
+        }
+    }
+
+    fn draw_lashes(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState) {
+        let (w, h) = (self.instrument.width, self.instrument.height);
+        let (ppm, par) = (self.instrument.px_per_mm, self.instrument.pixel_aspect);
+        let a = &self.appearance;
+        let iris_r = a.iris_radius_mm * ppm;
+        let upper_open = truth.pupil_y_px - a.upper_lid_mm * ppm;
+        let lower = truth.pupil_y_px + a.lower_lid_mm * ppm;
+        let base = upper_open + (lower - upper_open) * eye.lid_closure.clamp(0.0, 1.0);
+        for (along, length_mm, slant) in &self.lashes {
+            let x_root = truth.pupil_x_px + along * iris_r;
+            let y_root = base + 0.35 * iris_r * along * along * (1.0 - eye.lid_closure);
+            let len = length_mm * ppm;
+            let steps = (len * 2.0) as usize;
+            for s in 0..steps {
+                let t = s as f64 / 2.0;
+                let (x, y) = (x_root + slant * t, y_root + t);
+                let (xi, yi) = ((x / par) as isize, y as isize);
+                if xi >= 0 && yi >= 0 && (xi as usize) < w && (yi as usize) < h {
+                    let v = &mut out[yi as usize * w + xi as usize];
+                    *v *= 0.35;
+                }
+            }
+        }
+    }
+}
