@@ -312,13 +312,21 @@ fn gaussian_blur(image: &mut [f32], w: usize, h: usize, sigma_x: f64, sigma_y: f
             tmp[y * w + x] = acc;
         }
     }
+    // Vertically within each field: the two fields are exposed at different moments, so
+    // the optics blur each one on its own and never mixes them (that would hide combing).
     let ry = (ky.len() / 2) as i64;
     for y in 0..h {
+        let parity = (y % 2) as i64;
         for x in 0..w {
             let mut acc = 0.0;
             for (i, k) in ky.iter().enumerate() {
-                let yi = (y as i64 + i as i64 - ry).clamp(0, h as i64 - 1) as usize;
-                acc += k * tmp[yi * w + x];
+                let mut yi = y as i64 + 2 * (i as i64 - ry);
+                if yi < 0 {
+                    yi = parity;
+                } else if yi >= h as i64 {
+                    yi = h as i64 - 2 + (h as i64 - 1 - parity) % 2;
+                }
+                acc += k * tmp[yi as usize * w + x];
             }
             image[y * w + x] = acc;
         }
@@ -599,7 +607,7 @@ impl AutorefractorSim {
         for (v, g) in out.iter_mut().zip(&self.shading) {
             *v *= g;
         }
-        gaussian_blur(&mut out, w, h, a.blur_px / par, a.blur_px);
+        gaussian_blur(&mut out, w, h, a.blur_px / par, a.blur_px / 2.0);
         for (v, o) in out.iter_mut().zip(&self.overlay) {
             match o {
                 1 => *v = 0.97,

@@ -1,0 +1,282 @@
+//! The extractor on rendered frames with known truth, its verdicts on blinks, lids, combing
+//! and saccades, accuracy on a calibrated clip, and bad input (corrupt files, bad
+//! calibration, missing ffmpeg).
+
+use std::path::Path;
+use std::process::Command;
+
+use accom::extract::Reason;
+use accom::extract::calibration::{Calibration, TruthRow, fit_calibration};
+use accom::extract::detect::{DetectorOptions, FrameView, detect};
+use accom::extract::evaluate::{FrameTruthRow, evaluate};
+use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_reason};
+use accom::hardware::camera::GrayFrame;
+use accom::hardware::camera::recorder::encode_png;
+use accom::hardware::sim::eye_clip::{ClipOptions, RefractionProgram, script_clip};
+use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
+
+const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
+
+fn verdict(sim: &AutorefractorSim, eye: &EyeState) -> Reason {
+    let frame = sim.render(eye, 5);
+    let opts = DetectorOptions::default();
+    let d = detect(&FrameView::new(&frame, sim.instrument.pixel_aspect, None), &opts);
+    single_frame_reason(&d, &opts)
+}
+
+#[test]
+fn pupil_and_ring_match_the_rendered_truth_in_square_and_ntsc_pixels() {
+    for (instrument, seeds) in [(Instrument::vga(), 0..4u64), (Instrument::ntsc(), 10..13)] {
+        for seed in seeds {
+            let sim = AutorefractorSim::new(instrument.clone(), Appearance::nominal(seed));
+            let eye = EyeState {
+                pupil_mm: 4.0 + 0.5 * seed as f64 % 3.0,
+                sphere_d: -1.0,
+                cylinder_d: -0.75,
+                axis_deg: 30.0,
+                ..EyeState::steady(0.0)
+            };
+            let truth = sim.truth(&eye);
+            let frame = sim.render(&eye, seed);
+            let d = detect(&FrameView::new(&frame, instrument.pixel_aspect, None), &DetectorOptions::default());
+            let pupil = d.pupil.expect("pupil found").ellipse;
+            let ring = d.ring.expect("ring found").ellipse;
+            let label = format!("{}x{} seed {seed}", instrument.width, instrument.height);
+            assert!((pupil.mean_diameter() - truth.pupil_diameter_px).abs() < 1.0, "{label}: pupil {pupil:?} vs {truth:?}");
+            assert!((pupil.cx - truth.pupil_x_px).abs() < 1.0 && (pupil.cy - truth.pupil_y_px).abs() < 1.0, "{label}");
+            let ring_mean = (truth.ring_axis_diameter_px + truth.ring_cross_diameter_px) / 2.0;
+            // 0.25 px of ring diameter is 0.05 D at 5 px/D.
+            assert!((ring.mean_diameter() - ring_mean).abs() < 0.25, "{label}: ring {ring:?} vs {truth:?}");
+            assert!((ring.cx - truth.ring_x_px).abs() < 0.3 && (ring.cy - truth.ring_y_px).abs() < 0.3, "{label}");
+            // Astigmatism: the axis meridian has the larger ring (minus cylinder, slope > 0).
+            let cal = Calibration {
+                ring_intercept_px: instrument.ring_intercept_px,
+                ring_slope_px_per_d: instrument.ring_slope_px_per_d,
+                px_per_mm: instrument.px_per_mm,
+                pixel_aspect: None,
+            };
+            let r = cal.refraction(&ring);
+            assert!((r.cylinder_d + 0.75).abs() < 0.15, "{label}: {r:?}");
+            let axis_error = ((r.axis_deg - 30.0 + 90.0).rem_euclid(180.0) - 90.0).abs();
+            assert!(axis_error < 8.0, "{label}: {r:?}");
+        }
+    }
+}
+
+#[test]
+fn closed_lid_is_a_blink_and_a_lid_over_the_ring_is_a_lid() {
+    for seed in 0..3 {
+        let a = Appearance::nominal(seed);
+        let sim = AutorefractorSim::new(Instrument::vga(), a.clone());
+        let closed = EyeState { lid_closure: 1.0, ..EyeState::steady(-0.5) };
+        assert_eq!(verdict(&sim, &closed), Reason::Blink, "seed {seed}");
+        // Lid margin 0.3 mm below the pupil centre: it cuts the ring.
+        let closure = (0.3 + a.upper_lid_mm) / (a.upper_lid_mm + a.lower_lid_mm);
+        let half = EyeState { lid_closure: closure, ..EyeState::steady(-0.5) };
+        let r = verdict(&sim, &half);
+        assert!(matches!(r, Reason::Lid | Reason::Blink | Reason::PoorFit | Reason::NoRing), "seed {seed}: {r:?}");
+        assert_eq!(verdict(&sim, &EyeState::steady(-0.5)), Reason::Ok, "seed {seed}");
+    }
+}
+
+#[test]
+fn eye_moving_between_fields_is_combing() {
+    for seed in 0..3 {
+        let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(seed));
+        let moving = EyeState { field_shift_x_mm: 0.2, field_shift_y_mm: 0.05, ..EyeState::steady(-0.5) };
+        assert_eq!(verdict(&sim, &moving), Reason::Combing, "seed {seed}");
+    }
+}
+
+fn render(sim: &AutorefractorSim, clip: &[accom::hardware::sim::eye_clip::ClipFrame]) -> Vec<(f64, GrayFrame)> {
+    clip.iter().enumerate().map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64))).collect()
+}
+
+#[test]
+fn calibrated_clip_meets_the_accuracy_goals() {
+    for seed in [2u64, 5] {
+        let appearance = Appearance::nominal(seed);
+        let instrument = Instrument { px_per_mm: 35.0, ring_intercept_px: 58.0, ring_slope_px_per_d: 4.5, ..Instrument::vga() };
+        let sim = AutorefractorSim::new(instrument, appearance.clone());
+        let levels_d = vec![-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0];
+        let program = RefractionProgram::TrialLenses { levels_d, seconds_per_level: 0.5 };
+        let cal_clip = script_clip(&ClipOptions { frames: 105, program, ..ClipOptions::trial_lenses(seed) }, &appearance);
+        let raw = extract_frames(&render(&sim, &cal_clip), &ExtractOptions::default());
+        let truth: Vec<TruthRow> = cal_clip
+            .iter()
+            .enumerate()
+            .map(|(i, f)| TruthRow { frame: i, refraction_d: Some(f.eye.refraction_d()), pupil_mm: Some(f.eye.pupil_mm) })
+            .collect();
+        let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
+        let fit = fit_calibration(&measures, &truth, 1.0).unwrap();
+        assert!((fit.calibration.ring_slope_px_per_d - 4.5).abs() < 0.05, "{fit:?}");
+        assert!((fit.calibration.px_per_mm - 35.0).abs() < 0.3, "{fit:?}");
+        assert!(fit.warnings.is_empty(), "{:?}", fit.warnings);
+
+        let clip = script_clip(&ClipOptions::accommodation(450, seed + 100), &appearance);
+        let options = ExtractOptions { calibration: Some(fit.calibration), ..ExtractOptions::default() };
+        let records = extract_frames(&render(&sim, &clip), &options);
+        let truth: Vec<FrameTruthRow> = clip
+            .iter()
+            .enumerate()
+            .map(|(i, f)| FrameTruthRow { frame: i, refraction_d: f.eye.refraction_d(), pupil_mm: f.eye.pupil_mm, blink: f.blink, good: f.good })
+            .collect();
+        let acc = evaluate(&records, &truth);
+        assert!(acc.blink_frames > 0, "the clip should contain blinks: {acc:?}");
+        assert!(acc.refraction_rms_d <= 0.05, "{acc:?}");
+        assert!(acc.pupil_rms_mm <= 0.05, "{acc:?}");
+        assert!(acc.blink_rejected_fraction >= 0.99, "{acc:?}");
+        assert!(acc.good_rejected_fraction <= 0.03, "{acc:?}");
+    }
+}
+
+fn write_frames(dir: &Path, n: usize) {
+    std::fs::create_dir_all(dir).unwrap();
+    let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(4));
+    for i in 0..n {
+        let png = encode_png(&sim.render(&EyeState::steady(-1.0), i as u64)).unwrap();
+        std::fs::write(dir.join(format!("f{i:03}.png")), png).unwrap();
+    }
+}
+
+#[test]
+fn corrupt_empty_and_truncated_files_are_named_and_the_rest_is_measured() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("frames");
+    write_frames(&dir, 6);
+    std::fs::write(dir.join("f001.png"), b"").unwrap();
+    let good = std::fs::read(dir.join("f002.png")).unwrap();
+    std::fs::write(dir.join("f003.png"), &good[..good.len() / 3]).unwrap();
+    std::fs::write(dir.join("f004.png"), b"not an image at all").unwrap();
+    let out = tmp.path().join("FRAMES.csv");
+    let run = Command::new(ACCOM)
+        .args(["extract", "--frames"])
+        .arg(&dir)
+        .args(["--fps", "30", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    for name in ["f001.png", "f003.png", "f004.png"] {
+        assert!(stderr.contains(name), "{name} not named in: {stderr}");
+    }
+    let csv = std::fs::read_to_string(&out).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 6);
+    assert!(csv.starts_with("frame,t_s,pupil_mm,refraction_d,valid,"));
+    for (i, row) in rows.iter().enumerate() {
+        let bad = [1, 3, 4].contains(&i);
+        assert_eq!(row[5], if bad { "unreadable" } else { "ok" }, "row {i}: {row:?}");
+        assert_eq!(row[1], format!("{:.6}", i as f64 / 30.0));
+    }
+}
+
+#[test]
+fn bad_calibration_files_name_file_line_and_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("cal.toml");
+    let cases = [
+        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 0.0\n[pupil]\npx_per_mm = 38.0\n", "slope_px_per_d", 3),
+        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\n[pupil]\npx_per_mm = -3.0\n", "pupil.px_per_mm", 5),
+        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\nbogus = 1\n[pupil]\npx_per_mm = 38.0\n", "bogus", 4),
+    ];
+    for (text, field, line) in cases {
+        std::fs::write(&path, text).unwrap();
+        let err = Calibration::load(&path).unwrap_err().to_string();
+        assert!(err.contains(field), "{err}");
+        assert!(err.contains(&format!(":{line}")) || err.contains(&format!("line {line}")), "{err}");
+    }
+    let run = Command::new(ACCOM)
+        .args(["extract", "--frames", "/nonexistent", "--out", "/tmp/x.csv", "--calibration"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(2));
+}
+
+#[test]
+fn video_through_ffmpeg_and_a_clear_error_without_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(6));
+    let mut raw = Vec::new();
+    for i in 0..5 {
+        if let accom::hardware::camera::Pixels::U8(p) = sim.render(&EyeState::steady(-1.0), i).pixels {
+            raw.extend_from_slice(&p);
+        }
+    }
+    let raw_path = tmp.path().join("video.raw");
+    std::fs::write(&raw_path, &raw).unwrap();
+    let video = tmp.path().join("clip.avi");
+    std::fs::write(&video, b"stand-in").unwrap();
+    // Stand-ins for ffprobe and ffmpeg that speak their command-line protocol.
+    let bin = tmp.path().join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let script = |name: &str, body: String| {
+        use std::os::unix::fs::PermissionsExt;
+        let p = bin.join(name);
+        std::fs::write(&p, body).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    };
+    script("ffprobe", "#!/bin/sh\necho width=640\necho height=480\necho r_frame_rate=30000/1001\n".into());
+    script("ffmpeg", format!("#!/bin/sh\ncat '{}'\n", raw_path.display()));
+    let out = tmp.path().join("FRAMES.csv");
+    let run = Command::new(ACCOM)
+        .env("PATH", format!("{}:/usr/bin:/bin", bin.display()))
+        .args(["extract", "--video"])
+        .arg(&video)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let csv = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(csv.lines().count(), 6, "{csv}");
+    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    assert_eq!(last[1], format!("{:.6}", 4.0 * 1001.0 / 30000.0));
+    assert_eq!(last[5], "ok");
+
+    let empty = tmp.path().join("empty-bin");
+    std::fs::create_dir_all(&empty).unwrap();
+    let run = Command::new(ACCOM)
+        .env("PATH", &empty)
+        .args(["extract", "--video"])
+        .arg(&video)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("ffprobe is not on PATH") && stderr.contains("apt-get install ffmpeg"), "{stderr}");
+}
+
+#[test]
+fn calibrate_and_extract_commands_end_to_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cal_dir = tmp.path().join("cal");
+    let run = |args: &[&str]| {
+        let out = Command::new(ACCOM).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    run(&["sim-frames", "--out", &p(&cal_dir), "--trial-lenses", "--seed", "7"]);
+    let cal = tmp.path().join("cal.toml");
+    let report = run(&["calibrate", "--frames", &p(&cal_dir), "--truth", &p(&cal_dir.join("truth.csv")), "--out", &p(&cal)]);
+    assert!(report.contains("residual RMS"), "{report}");
+    let c = Calibration::load(&cal).unwrap();
+    assert!((c.ring_slope_px_per_d - 5.0).abs() < 0.05 && (c.px_per_mm - 38.0).abs() < 0.3, "{c:?}");
+    let clip = tmp.path().join("clip");
+    run(&["sim-frames", "--out", &p(&clip), "--frames", "60", "--seed", "7", "--ntsc"]);
+    let overlays = tmp.path().join("overlays");
+    let out = tmp.path().join("frames.csv");
+    run(&["extract", "--frames", &p(&clip), "--out", &p(&out), "--overlay", &p(&overlays), "--overlay-every", "20"]);
+    assert_eq!(std::fs::read_dir(&overlays).unwrap().count(), 3);
+    let csv = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(csv.lines().count(), 61);
+    // Without a calibration the mm and D columns are empty, the verdicts are not.
+    let first: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!((first[2], first[3]), ("", ""));
+    assert!(Reason::parse(first[5]).is_some());
+}
