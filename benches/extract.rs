@@ -22,10 +22,34 @@ use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 fn settings() -> Vec<(&'static str, DetectorOptions)> {
     let d = DetectorOptions::default();
     vec![
-        ("rays 60/45, ransac 40", DetectorOptions { ring_rays: 60, pupil_rays: 45, ransac_iterations: 40, ..d.clone() }),
-        ("rays 90/60, ransac 60", DetectorOptions { ring_rays: 90, pupil_rays: 60, ransac_iterations: 60, ..d.clone() }),
+        (
+            "rays 60/45, ransac 40",
+            DetectorOptions {
+                ring_rays: 60,
+                pupil_rays: 45,
+                ransac_iterations: 40,
+                ..d.clone()
+            },
+        ),
+        (
+            "rays 90/60, ransac 60",
+            DetectorOptions {
+                ring_rays: 90,
+                pupil_rays: 60,
+                ransac_iterations: 60,
+                ..d.clone()
+            },
+        ),
         ("default: rays 120/90, ransac 60", d.clone()),
-        ("rays 240/180, ransac 160", DetectorOptions { ring_rays: 240, pupil_rays: 180, ransac_iterations: 160, ..d }),
+        (
+            "rays 240/180, ransac 160",
+            DetectorOptions {
+                ring_rays: 240,
+                pupil_rays: 180,
+                ransac_iterations: 160,
+                ..d
+            },
+        ),
     ]
 }
 
@@ -40,39 +64,68 @@ fn clip(seed: u64, frames: usize) -> Clip {
     let appearance = Appearance::nominal(seed);
     let sim = AutorefractorSim::new(Instrument::vga(), appearance.clone());
     let cal = script_clip(&ClipOptions::trial_lenses(seed), &appearance);
-    let acc = script_clip(&ClipOptions::accommodation(frames, seed + 1000), &appearance);
+    let acc = script_clip(
+        &ClipOptions::accommodation(frames, seed + 1000),
+        &appearance,
+    );
     Clip {
-        calibration: cal.iter().enumerate().map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64))).collect(),
+        calibration: cal
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
+            .collect(),
         calibration_truth: cal
             .iter()
             .enumerate()
-            .map(|(i, f)| TruthRow { frame: i, refraction_d: Some(f.eye.refraction_d()), pupil_mm: Some(f.eye.pupil_mm) })
+            .map(|(i, f)| TruthRow {
+                frame: i,
+                refraction_d: Some(f.eye.refraction_d()),
+                pupil_mm: Some(f.eye.pupil_mm),
+            })
             .collect(),
-        frames: acc.iter().enumerate().map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64))).collect(),
+        frames: acc
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
+            .collect(),
         truth: acc
             .iter()
             .enumerate()
-            .map(|(i, f)| FrameTruthRow { frame: i, refraction_d: f.eye.refraction_d(), pupil_mm: f.eye.pupil_mm, blink: f.blink, good: f.good })
+            .map(|(i, f)| FrameTruthRow {
+                frame: i,
+                refraction_d: f.eye.refraction_d(),
+                pupil_mm: f.eye.pupil_mm,
+                blink: f.blink,
+                good: f.good,
+            })
             .collect(),
     }
 }
 
 fn table(seeds: u64, frames: usize) {
     let clips: Vec<Clip> = (0..seeds).map(|s| clip(s, frames)).collect();
-    println!("| setting | refraction RMS (D) | pupil RMS (mm) | good frames rejected | frames/s, one core |");
+    println!(
+        "| setting | refraction RMS (D) | pupil RMS (mm) | good frames rejected | frames/s, one core |"
+    );
     println!("|---|---|---|---|---|");
     for (name, detector) in settings() {
         let (mut ref2, mut pupil2, mut good, mut good_rej, mut n) = (0.0, 0.0, 0usize, 0.0, 0usize);
         let (mut detected, mut seconds) = (0usize, 0.0);
         for c in &clips {
-            let base = ExtractOptions { detector: detector.clone(), ..ExtractOptions::default() };
+            let base = ExtractOptions {
+                detector: detector.clone(),
+                ..ExtractOptions::default()
+            };
             let raw = extract_frames(&c.calibration, &base);
             let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
             let Ok(fit) = fit_calibration(&measures, &c.calibration_truth, 1.0) else {
                 println!("| {name} | calibration failed | | | |");
                 continue;
             };
-            let options = ExtractOptions { calibration: Some(fit.calibration), ..base };
+            let options = ExtractOptions {
+                calibration: Some(fit.calibration),
+                ..base
+            };
             let acc = evaluate(&extract_frames(&c.frames, &options), &c.truth);
             ref2 += acc.refraction_rms_d.powi(2);
             pupil2 += acc.pupil_rms_mm.powi(2);
@@ -98,24 +151,32 @@ fn table(seeds: u64, frames: usize) {
 }
 
 fn bench(c: &mut Criterion) {
-    for (label, instrument) in [("640x480", Instrument::vga()), ("720x480", Instrument::ntsc())] {
+    for (label, instrument) in [
+        ("640x480", Instrument::vga()),
+        ("720x480", Instrument::ntsc()),
+    ] {
         let sim = AutorefractorSim::new(instrument.clone(), Appearance::nominal(3));
         let frame = sim.render(&EyeState::steady(-1.0), 1);
         let aspect = instrument.pixel_aspect;
         let mut group = c.benchmark_group(format!("detect_{label}"));
         for (name, detector) in settings() {
-            group.bench_function(name, |b| b.iter(|| detect(&FrameView::new(&frame, aspect, None), &detector)));
+            group.bench_function(name, |b| {
+                b.iter(|| detect(&FrameView::new(&frame, aspect, None), &detector))
+            });
         }
         group.finish();
     }
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(3));
-    let png = accom::hardware::camera::recorder::encode_png(&sim.render(&EyeState::steady(-1.0), 1)).unwrap();
+    let png =
+        accom::hardware::camera::recorder::encode_png(&sim.render(&EyeState::steady(-1.0), 1))
+            .unwrap();
     c.bench_function("decode_png_640x480", |b| {
         b.iter(|| image::load_from_memory_with_format(&png, image::ImageFormat::Png).unwrap())
     });
-    c.bench_function("render_sim_frame_640x480", |b| b.iter(|| sim.render(&EyeState::steady(-1.0), 7)));
+    c.bench_function("render_sim_frame_640x480", |b| {
+        b.iter(|| sim.render(&EyeState::steady(-1.0), 7))
+    });
 }
-
 
 fn main() {
     let benching = std::env::args().any(|a| a == "--bench");
@@ -123,7 +184,11 @@ fn main() {
     let mode = std::env::var("EXTRACT_TABLE").unwrap_or_default();
     if mode != "skip" {
         // Under `cargo test` (no --bench) a one-seed, short table keeps the check cheap.
-        if benching { table(3, 300) } else { table(1, 60) }
+        if benching {
+            table(3, 300)
+        } else {
+            table(1, 60)
+        }
     }
     if mode == "only" {
         return;

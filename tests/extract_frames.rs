@@ -20,7 +20,10 @@ const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 fn verdict(sim: &AutorefractorSim, eye: &EyeState) -> Reason {
     let frame = sim.render(eye, 5);
     let opts = DetectorOptions::default();
-    let d = detect(&FrameView::new(&frame, sim.instrument.pixel_aspect, None), &opts);
+    let d = detect(
+        &FrameView::new(&frame, sim.instrument.pixel_aspect, None),
+        &opts,
+    );
     single_frame_reason(&d, &opts)
 }
 
@@ -38,16 +41,32 @@ fn pupil_and_ring_match_the_rendered_truth_in_square_and_ntsc_pixels() {
             };
             let truth = sim.truth(&eye);
             let frame = sim.render(&eye, seed);
-            let d = detect(&FrameView::new(&frame, instrument.pixel_aspect, None), &DetectorOptions::default());
+            let d = detect(
+                &FrameView::new(&frame, instrument.pixel_aspect, None),
+                &DetectorOptions::default(),
+            );
             let pupil = d.pupil.expect("pupil found").ellipse;
             let ring = d.ring.expect("ring found").ellipse;
             let label = format!("{}x{} seed {seed}", instrument.width, instrument.height);
-            assert!((pupil.mean_diameter() - truth.pupil_diameter_px).abs() < 1.0, "{label}: pupil {pupil:?} vs {truth:?}");
-            assert!((pupil.cx - truth.pupil_x_px).abs() < 1.0 && (pupil.cy - truth.pupil_y_px).abs() < 1.0, "{label}");
+            assert!(
+                (pupil.mean_diameter() - truth.pupil_diameter_px).abs() < 1.0,
+                "{label}: pupil {pupil:?} vs {truth:?}"
+            );
+            assert!(
+                (pupil.cx - truth.pupil_x_px).abs() < 1.0
+                    && (pupil.cy - truth.pupil_y_px).abs() < 1.0,
+                "{label}"
+            );
             let ring_mean = (truth.ring_axis_diameter_px + truth.ring_cross_diameter_px) / 2.0;
             // 0.25 px of ring diameter is 0.05 D at 5 px/D.
-            assert!((ring.mean_diameter() - ring_mean).abs() < 0.25, "{label}: ring {ring:?} vs {truth:?}");
-            assert!((ring.cx - truth.ring_x_px).abs() < 0.3 && (ring.cy - truth.ring_y_px).abs() < 0.3, "{label}");
+            assert!(
+                (ring.mean_diameter() - ring_mean).abs() < 0.25,
+                "{label}: ring {ring:?} vs {truth:?}"
+            );
+            assert!(
+                (ring.cx - truth.ring_x_px).abs() < 0.3 && (ring.cy - truth.ring_y_px).abs() < 0.3,
+                "{label}"
+            );
             // Astigmatism: the axis meridian has the larger ring (minus cylinder, slope > 0).
             let cal = Calibration {
                 ring_intercept_px: instrument.ring_intercept_px,
@@ -68,14 +87,30 @@ fn closed_lid_is_a_blink_and_a_lid_over_the_ring_is_a_lid() {
     for seed in 0..3 {
         let a = Appearance::nominal(seed);
         let sim = AutorefractorSim::new(Instrument::vga(), a.clone());
-        let closed = EyeState { lid_closure: 1.0, ..EyeState::steady(-0.5) };
+        let closed = EyeState {
+            lid_closure: 1.0,
+            ..EyeState::steady(-0.5)
+        };
         assert_eq!(verdict(&sim, &closed), Reason::Blink, "seed {seed}");
         // Lid margin 0.3 mm below the pupil centre: it cuts the ring.
         let closure = (0.3 + a.upper_lid_mm) / (a.upper_lid_mm + a.lower_lid_mm);
-        let half = EyeState { lid_closure: closure, ..EyeState::steady(-0.5) };
+        let half = EyeState {
+            lid_closure: closure,
+            ..EyeState::steady(-0.5)
+        };
         let r = verdict(&sim, &half);
-        assert!(matches!(r, Reason::Lid | Reason::Blink | Reason::PoorFit | Reason::NoRing), "seed {seed}: {r:?}");
-        assert_eq!(verdict(&sim, &EyeState::steady(-0.5)), Reason::Ok, "seed {seed}");
+        assert!(
+            matches!(
+                r,
+                Reason::Lid | Reason::Blink | Reason::PoorFit | Reason::NoRing
+            ),
+            "seed {seed}: {r:?}"
+        );
+        assert_eq!(
+            verdict(&sim, &EyeState::steady(-0.5)),
+            Reason::Ok,
+            "seed {seed}"
+        );
     }
 }
 
@@ -83,46 +118,90 @@ fn closed_lid_is_a_blink_and_a_lid_over_the_ring_is_a_lid() {
 fn eye_moving_between_fields_is_combing() {
     for seed in 0..3 {
         let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(seed));
-        let moving = EyeState { field_shift_x_mm: 0.2, field_shift_y_mm: 0.05, ..EyeState::steady(-0.5) };
+        let moving = EyeState {
+            field_shift_x_mm: 0.2,
+            field_shift_y_mm: 0.05,
+            ..EyeState::steady(-0.5)
+        };
         assert_eq!(verdict(&sim, &moving), Reason::Combing, "seed {seed}");
     }
 }
 
-fn render(sim: &AutorefractorSim, clip: &[accom::hardware::sim::eye_clip::ClipFrame]) -> Vec<(f64, GrayFrame)> {
-    clip.iter().enumerate().map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64))).collect()
+fn render(
+    sim: &AutorefractorSim,
+    clip: &[accom::hardware::sim::eye_clip::ClipFrame],
+) -> Vec<(f64, GrayFrame)> {
+    clip.iter()
+        .enumerate()
+        .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
+        .collect()
 }
 
 #[test]
 fn calibrated_clip_meets_the_accuracy_goals() {
     for seed in [2u64, 5] {
         let appearance = Appearance::nominal(seed);
-        let instrument = Instrument { px_per_mm: 35.0, ring_intercept_px: 58.0, ring_slope_px_per_d: 4.5, ..Instrument::vga() };
+        let instrument = Instrument {
+            px_per_mm: 35.0,
+            ring_intercept_px: 58.0,
+            ring_slope_px_per_d: 4.5,
+            ..Instrument::vga()
+        };
         let sim = AutorefractorSim::new(instrument, appearance.clone());
         let levels_d = vec![-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0];
-        let program = RefractionProgram::TrialLenses { levels_d, seconds_per_level: 0.5 };
-        let cal_clip = script_clip(&ClipOptions { frames: 105, program, ..ClipOptions::trial_lenses(seed) }, &appearance);
+        let program = RefractionProgram::TrialLenses {
+            levels_d,
+            seconds_per_level: 0.5,
+        };
+        let cal_clip = script_clip(
+            &ClipOptions {
+                frames: 105,
+                program,
+                ..ClipOptions::trial_lenses(seed)
+            },
+            &appearance,
+        );
         let raw = extract_frames(&render(&sim, &cal_clip), &ExtractOptions::default());
         let truth: Vec<TruthRow> = cal_clip
             .iter()
             .enumerate()
-            .map(|(i, f)| TruthRow { frame: i, refraction_d: Some(f.eye.refraction_d()), pupil_mm: Some(f.eye.pupil_mm) })
+            .map(|(i, f)| TruthRow {
+                frame: i,
+                refraction_d: Some(f.eye.refraction_d()),
+                pupil_mm: Some(f.eye.pupil_mm),
+            })
             .collect();
         let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
         let fit = fit_calibration(&measures, &truth, 1.0).unwrap();
-        assert!((fit.calibration.ring_slope_px_per_d - 4.5).abs() < 0.05, "{fit:?}");
+        assert!(
+            (fit.calibration.ring_slope_px_per_d - 4.5).abs() < 0.05,
+            "{fit:?}"
+        );
         assert!((fit.calibration.px_per_mm - 35.0).abs() < 0.3, "{fit:?}");
         assert!(fit.warnings.is_empty(), "{:?}", fit.warnings);
 
         let clip = script_clip(&ClipOptions::accommodation(450, seed + 100), &appearance);
-        let options = ExtractOptions { calibration: Some(fit.calibration), ..ExtractOptions::default() };
+        let options = ExtractOptions {
+            calibration: Some(fit.calibration),
+            ..ExtractOptions::default()
+        };
         let records = extract_frames(&render(&sim, &clip), &options);
         let truth: Vec<FrameTruthRow> = clip
             .iter()
             .enumerate()
-            .map(|(i, f)| FrameTruthRow { frame: i, refraction_d: f.eye.refraction_d(), pupil_mm: f.eye.pupil_mm, blink: f.blink, good: f.good })
+            .map(|(i, f)| FrameTruthRow {
+                frame: i,
+                refraction_d: f.eye.refraction_d(),
+                pupil_mm: f.eye.pupil_mm,
+                blink: f.blink,
+                good: f.good,
+            })
             .collect();
         let acc = evaluate(&records, &truth);
-        assert!(acc.blink_frames > 0, "the clip should contain blinks: {acc:?}");
+        assert!(
+            acc.blink_frames > 0,
+            "the clip should contain blinks: {acc:?}"
+        );
         assert!(acc.refraction_rms_d <= 0.05, "{acc:?}");
         assert!(acc.pupil_rms_mm <= 0.05, "{acc:?}");
         assert!(acc.blink_rejected_fraction >= 0.99, "{acc:?}");
@@ -162,12 +241,20 @@ fn corrupt_empty_and_truncated_files_are_named_and_the_rest_is_measured() {
         assert!(stderr.contains(name), "{name} not named in: {stderr}");
     }
     let csv = std::fs::read_to_string(&out).unwrap();
-    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
     assert_eq!(rows.len(), 6);
     assert!(csv.starts_with("frame,t_s,pupil_mm,refraction_d,valid,"));
     for (i, row) in rows.iter().enumerate() {
         let bad = [1, 3, 4].contains(&i);
-        assert_eq!(row[5], if bad { "unreadable" } else { "ok" }, "row {i}: {row:?}");
+        assert_eq!(
+            row[5],
+            if bad { "unreadable" } else { "ok" },
+            "row {i}: {row:?}"
+        );
         assert_eq!(row[1], format!("{:.6}", i as f64 / 30.0));
     }
 }
@@ -177,18 +264,40 @@ fn bad_calibration_files_name_file_line_and_field() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("cal.toml");
     let cases = [
-        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 0.0\n[pupil]\npx_per_mm = 38.0\n", "slope_px_per_d", 3),
-        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\n[pupil]\npx_per_mm = -3.0\n", "pupil.px_per_mm", 5),
-        ("[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\nbogus = 1\n[pupil]\npx_per_mm = 38.0\n", "bogus", 4),
+        (
+            "[ring]\nintercept_px = 60.0\nslope_px_per_d = 0.0\n[pupil]\npx_per_mm = 38.0\n",
+            "slope_px_per_d",
+            3,
+        ),
+        (
+            "[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\n[pupil]\npx_per_mm = -3.0\n",
+            "pupil.px_per_mm",
+            5,
+        ),
+        (
+            "[ring]\nintercept_px = 60.0\nslope_px_per_d = 5.0\nbogus = 1\n[pupil]\npx_per_mm = 38.0\n",
+            "bogus",
+            4,
+        ),
     ];
     for (text, field, line) in cases {
         std::fs::write(&path, text).unwrap();
         let err = Calibration::load(&path).unwrap_err().to_string();
         assert!(err.contains(field), "{err}");
-        assert!(err.contains(&format!(":{line}")) || err.contains(&format!("line {line}")), "{err}");
+        assert!(
+            err.contains(&format!(":{line}")) || err.contains(&format!("line {line}")),
+            "{err}"
+        );
     }
     let run = Command::new(ACCOM)
-        .args(["extract", "--frames", "/nonexistent", "--out", "/tmp/x.csv", "--calibration"])
+        .args([
+            "extract",
+            "--frames",
+            "/nonexistent",
+            "--out",
+            "/tmp/x.csv",
+            "--calibration",
+        ])
         .arg(&path)
         .output()
         .unwrap();
@@ -201,7 +310,9 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(6));
     let mut raw = Vec::new();
     for i in 0..5 {
-        if let accom::hardware::camera::Pixels::U8(p) = sim.render(&EyeState::steady(-1.0), i).pixels {
+        if let accom::hardware::camera::Pixels::U8(p) =
+            sim.render(&EyeState::steady(-1.0), i).pixels
+        {
             raw.extend_from_slice(&p);
         }
     }
@@ -218,8 +329,14 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
         std::fs::write(&p, body).unwrap();
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
     };
-    script("ffprobe", "#!/bin/sh\necho width=640\necho height=480\necho r_frame_rate=30000/1001\n".into());
-    script("ffmpeg", format!("#!/bin/sh\ncat '{}'\n", raw_path.display()));
+    script(
+        "ffprobe",
+        "#!/bin/sh\necho width=640\necho height=480\necho r_frame_rate=30000/1001\n".into(),
+    );
+    script(
+        "ffmpeg",
+        format!("#!/bin/sh\ncat '{}'\n", raw_path.display()),
+    );
     let out = tmp.path().join("FRAMES.csv");
     let run = Command::new(ACCOM)
         .env("PATH", format!("{}:/usr/bin:/bin", bin.display()))
@@ -229,7 +346,11 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let csv = std::fs::read_to_string(&out).unwrap();
     assert_eq!(csv.lines().count(), 6, "{csv}");
     let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
@@ -248,7 +369,10 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(run.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("ffprobe is not on PATH") && stderr.contains("apt-get install ffmpeg"), "{stderr}");
+    assert!(
+        stderr.contains("ffprobe is not on PATH") && stderr.contains("apt-get install ffmpeg"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -257,21 +381,62 @@ fn calibrate_and_extract_commands_end_to_end() {
     let cal_dir = tmp.path().join("cal");
     let run = |args: &[&str]| {
         let out = Command::new(ACCOM).args(args).output().unwrap();
-        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
     let p = |x: &Path| x.to_str().unwrap().to_string();
-    run(&["sim-frames", "--out", &p(&cal_dir), "--trial-lenses", "--seed", "7"]);
+    run(&[
+        "sim-frames",
+        "--out",
+        &p(&cal_dir),
+        "--trial-lenses",
+        "--seed",
+        "7",
+    ]);
     let cal = tmp.path().join("cal.toml");
-    let report = run(&["calibrate", "--frames", &p(&cal_dir), "--truth", &p(&cal_dir.join("truth.csv")), "--out", &p(&cal)]);
+    let report = run(&[
+        "calibrate",
+        "--frames",
+        &p(&cal_dir),
+        "--truth",
+        &p(&cal_dir.join("truth.csv")),
+        "--out",
+        &p(&cal),
+    ]);
     assert!(report.contains("residual RMS"), "{report}");
     let c = Calibration::load(&cal).unwrap();
-    assert!((c.ring_slope_px_per_d - 5.0).abs() < 0.05 && (c.px_per_mm - 38.0).abs() < 0.3, "{c:?}");
+    assert!(
+        (c.ring_slope_px_per_d - 5.0).abs() < 0.05 && (c.px_per_mm - 38.0).abs() < 0.3,
+        "{c:?}"
+    );
     let clip = tmp.path().join("clip");
-    run(&["sim-frames", "--out", &p(&clip), "--frames", "60", "--seed", "7", "--ntsc"]);
+    run(&[
+        "sim-frames",
+        "--out",
+        &p(&clip),
+        "--frames",
+        "60",
+        "--seed",
+        "7",
+        "--ntsc",
+    ]);
     let overlays = tmp.path().join("overlays");
     let out = tmp.path().join("frames.csv");
-    run(&["extract", "--frames", &p(&clip), "--out", &p(&out), "--overlay", &p(&overlays), "--overlay-every", "20"]);
+    run(&[
+        "extract",
+        "--frames",
+        &p(&clip),
+        "--out",
+        &p(&out),
+        "--overlay",
+        &p(&overlays),
+        "--overlay-every",
+        "20",
+    ]);
     assert_eq!(std::fs::read_dir(&overlays).unwrap().count(), 3);
     let csv = std::fs::read_to_string(&out).unwrap();
     assert_eq!(csv.lines().count(), 61);

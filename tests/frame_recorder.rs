@@ -21,7 +21,9 @@ fn frame(sim: &AutorefractorSim, sequence: u64) -> Frame {
 #[test]
 #[ignore = "child process of recording_killed_mid_write_is_read_back"]
 fn recorder_child() {
-    let Ok(dir) = std::env::var("ACCOM_RECORDER_CHILD") else { return };
+    let Ok(dir) = std::env::var("ACCOM_RECORDER_CHILD") else {
+        return;
+    };
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(1));
     let recorder = FrameRecorder::create(Path::new(&dir), RecorderOptions::default()).unwrap();
     for seq in 0.. {
@@ -60,7 +62,13 @@ fn recording_killed_mid_write_is_read_back() {
         assert!((e.t_s - i as f64 * 0.033366667).abs() < 1e-6);
         frames.load(i).unwrap();
     }
-    assert!(std::fs::read_dir(&dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
+    assert!(
+        std::fs::read_dir(&dir).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .ends_with(".tmp"))
+    );
 }
 
 #[test]
@@ -73,13 +81,20 @@ fn half_written_index_and_temporary_files_are_recovered_and_recording_continues(
         recorder.push(frame(&sim, seq)).unwrap();
     }
     let stats = recorder.finish().unwrap();
-    assert_eq!((stats.written, stats.dropped, stats.frames_on_disk), (10, 0, 10));
+    assert_eq!(
+        (stats.written, stats.dropped, stats.frames_on_disk),
+        (10, 0, 10)
+    );
     // What a crash can leave: a frame in flight, an index row cut short.
     std::fs::write(dir.join(".000000010_0000000333666670.png.tmp"), b"partial").unwrap();
     let index = dir.join("timestamps.csv");
     let text = std::fs::read_to_string(&index).unwrap();
     std::fs::write(&index, &text[..text.len() - 7]).unwrap();
-    assert_eq!(read_timestamps(&index).unwrap().len(), 9, "the cut row is ignored");
+    assert_eq!(
+        read_timestamps(&index).unwrap().len(),
+        9,
+        "the cut row is ignored"
+    );
     // Reading copes (the 10th frame takes its time from its name) ...
     let mut frames = ImageDir::open(&dir, None).unwrap();
     assert_eq!(frames.len(), 10);
@@ -100,7 +115,11 @@ fn half_written_index_and_temporary_files_are_recovered_and_recording_continues(
     assert_eq!(times.len(), 13);
     let frames = ImageDir::open(&dir, None).unwrap();
     let sequences: Vec<u64> = frames.entries().iter().map(|e| e.sequence).collect();
-    assert_eq!(sequences, [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 13, 14], "the gap shows two dropped frames");
+    assert_eq!(
+        sequences,
+        [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 13, 14],
+        "the gap shows two dropped frames"
+    );
     assert!(!dir.join(".000000010_0000000333666670.png.tmp").exists());
 }
 
@@ -109,7 +128,11 @@ fn a_full_queue_drops_and_counts_instead_of_blocking() {
     let tmp = tempfile::tempdir().unwrap();
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(3));
     let f = frame(&sim, 0);
-    let recorder = FrameRecorder::create(&tmp.path().join("frames"), RecorderOptions { queue_frames: 1 }).unwrap();
+    let recorder = FrameRecorder::create(
+        &tmp.path().join("frames"),
+        RecorderOptions { queue_frames: 1 },
+    )
+    .unwrap();
     let started = Instant::now();
     let mut dropped = 0;
     for seq in 0..200 {
@@ -119,7 +142,10 @@ fn a_full_queue_drops_and_counts_instead_of_blocking() {
             dropped += 1;
         }
     }
-    assert!(started.elapsed() < Duration::from_secs(5), "push must not wait for the disk");
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "push must not wait for the disk"
+    );
     let stats = recorder.finish().unwrap();
     assert_eq!(stats.dropped, dropped);
     assert_eq!(stats.written + stats.dropped, 200);

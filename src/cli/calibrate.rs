@@ -32,8 +32,12 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
     let frames = ImageDir::open(&args.frames, args.fps.or(Some(30.0)))
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let truth = read_truth(&args.truth).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let first = frames.load(0).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let aspect = args.pixel_aspect.unwrap_or_else(|| pixel_aspect_for(first.width, first.height));
+    let first = frames
+        .load(0)
+        .map_err(|e| CliError::bad_input(e.to_string()))?;
+    let aspect = args
+        .pixel_aspect
+        .unwrap_or_else(|| pixel_aspect_for(first.width, first.height));
     let options = ExtractOptions {
         pixel_aspect: Some(aspect),
         ..ExtractOptions::default()
@@ -45,8 +49,10 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
         eprintln!("error: {e}");
     }
     let measures: Vec<_> = extraction.records.iter().map(|r| r.raw_measure()).collect();
-    let fit = fit_calibration(&measures, &truth, aspect).map_err(|e| CliError::failed(e.to_string()))?;
-    fit.save(&args.out).map_err(|e| CliError::failed(e.to_string()))?;
+    let fit =
+        fit_calibration(&measures, &truth, aspect).map_err(|e| CliError::failed(e.to_string()))?;
+    fit.save(&args.out)
+        .map_err(|e| CliError::failed(e.to_string()))?;
     let c = &fit.calibration;
     eprintln!(
         "ring diameter = {:.3} px + {:.4} px/D × refraction, from {} frames over {:+.2}..{:+.2} D; \

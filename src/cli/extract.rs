@@ -6,7 +6,8 @@ use std::time::Instant;
 use accom::extract::calibration::Calibration;
 use accom::extract::overlay::write_overlay;
 use accom::extract::pipeline::{
-    ExtractOptions, Extraction, extract_dir, extract_video, frames_csv, reason_counts, write_atomically,
+    ExtractOptions, Extraction, extract_dir, extract_video, frames_csv, reason_counts,
+    write_atomically,
 };
 use accom::extract::{ExtractError, pixel_aspect_for};
 use accom::hardware::camera::image_dir::ImageDir;
@@ -59,16 +60,27 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     if let Some(f) = args.fps
         && !(f.is_finite() && f > 0.0)
     {
-        return Err(CliError::bad_input(format!("--fps must be a positive number, got {f}")));
+        return Err(CliError::bad_input(format!(
+            "--fps must be a positive number, got {f}"
+        )));
     }
     if let Some(a) = args.pixel_aspect
         && !(a.is_finite() && a > 0.0)
     {
-        return Err(CliError::bad_input(format!("--pixel-aspect must be a positive number, got {a}")));
+        return Err(CliError::bad_input(format!(
+            "--pixel-aspect must be a positive number, got {a}"
+        )));
     }
-    let calibration = args.calibration.as_deref().map(Calibration::load).transpose().map_err(bad)?;
+    let calibration = args
+        .calibration
+        .as_deref()
+        .map(Calibration::load)
+        .transpose()
+        .map_err(bad)?;
     if calibration.is_none() {
-        eprintln!("warning: no --calibration: pupil_mm and refraction_d are left empty (run `accom calibrate` first)");
+        eprintln!(
+            "warning: no --calibration: pupil_mm and refraction_d are left empty (run `accom calibrate` first)"
+        );
     }
     let options = ExtractOptions {
         calibration,
@@ -78,10 +90,14 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     };
     let started = Instant::now();
     let (extraction, frames_dir, out) = if let Some(video) = &args.video {
-        let out = args.out.clone().ok_or_else(|| CliError::bad_input("--out FRAMES.csv is needed with --video"))?;
+        let out = args
+            .out
+            .clone()
+            .ok_or_else(|| CliError::bad_input("--out FRAMES.csv is needed with --video"))?;
         let mut file = VideoFile::open(video, args.fps).map_err(|e| bad(e.into()))?;
         let bar = count_bar(0, "frames");
-        let extraction = extract_video(&mut file, &options, &|n| bar.set_position(n as u64)).map_err(bad)?;
+        let extraction =
+            extract_video(&mut file, &options, &|n| bar.set_position(n as u64)).map_err(bad)?;
         bar.finish_and_clear();
         (extraction, None, out)
     } else {
@@ -108,7 +124,13 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     let seconds = started.elapsed().as_secs_f64();
     write_atomically(&out, frames_csv(&extraction.records).as_bytes()).map_err(bad)?;
     if let (Some(dir), Some(frames)) = (&args.overlay, &frames_dir) {
-        write_overlays(dir, frames, &extraction, &options, args.overlay_every.max(1))?;
+        write_overlays(
+            dir,
+            frames,
+            &extraction,
+            &options,
+            args.overlay_every.max(1),
+        )?;
     }
     report(&extraction, &out, seconds);
     if extraction.unreadable.is_empty() {
@@ -121,9 +143,16 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     }
 }
 
-fn write_overlays(dir: &Path, frames: &ImageDir, extraction: &Extraction, options: &ExtractOptions, every: usize) -> Result<(), CliError> {
+fn write_overlays(
+    dir: &Path,
+    frames: &ImageDir,
+    extraction: &Extraction,
+    options: &ExtractOptions,
+    every: usize,
+) -> Result<(), CliError> {
     use rayon::prelude::*;
-    std::fs::create_dir_all(dir).map_err(|e| CliError::failed(format!("cannot create {}: {e}", dir.display())))?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", dir.display())))?;
     let bar = count_bar(extraction.records.len().div_ceil(every) as u64, "overlays");
     extraction
         .records
@@ -138,8 +167,12 @@ fn write_overlays(dir: &Path, frames: &ImageDir, extraction: &Extraction, option
                 .or(options.calibration.and_then(|c| c.pixel_aspect))
                 .unwrap_or_else(|| pixel_aspect_for(frame.width, frame.height));
             bar.inc(1);
-            write_overlay(dir, &frame, record, aspect)
-                .map_err(|e| CliError::failed(format!("cannot write an overlay into {}: {e}", dir.display())))
+            write_overlay(dir, &frame, record, aspect).map_err(|e| {
+                CliError::failed(format!(
+                    "cannot write an overlay into {}: {e}",
+                    dir.display()
+                ))
+            })
         })?;
     bar.finish_and_clear();
     Ok(())

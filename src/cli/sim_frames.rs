@@ -33,7 +33,11 @@ pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
     if args.frames == 0 {
         return Err(CliError::bad_input("--frames must be at least 1"));
     }
-    let instrument = if args.ntsc { Instrument::ntsc() } else { Instrument::vga() };
+    let instrument = if args.ntsc {
+        Instrument::ntsc()
+    } else {
+        Instrument::vga()
+    };
     let appearance = if args.extended {
         Appearance::extended(args.seed)
     } else {
@@ -47,7 +51,8 @@ pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
     };
     let clip = script_clip(&options, &appearance);
     let bar = count_bar(clip.len() as u64, "frames");
-    write_clip(&args.out, &sim, &clip, &|n| bar.set_position(n as u64)).map_err(|e| CliError::failed(e.to_string()))?;
+    write_clip(&args.out, &sim, &clip, &|n| bar.set_position(n as u64))
+        .map_err(|e| CliError::failed(e.to_string()))?;
     bar.finish_and_clear();
     eprintln!(
         "{} frames of a simulated WV-500 view ({}×{}); ground truth in truth.csv",

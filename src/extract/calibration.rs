@@ -53,7 +53,11 @@ impl Calibration {
         let (sphere, cyl, axis_image) = if r_major >= r_minor {
             (r_major, r_minor - r_major, ring.angle_rad)
         } else {
-            (r_minor, r_major - r_minor, ring.angle_rad + std::f64::consts::FRAC_PI_2)
+            (
+                r_minor,
+                r_major - r_minor,
+                ring.angle_rad + std::f64::consts::FRAC_PI_2,
+            )
         };
         Refraction {
             m_d: (r_major + r_minor) / 2.0,
@@ -177,15 +181,26 @@ pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines
         .next()
-        .ok_or_else(|| invalid(1, "frame", "missing: the file is empty (need a `frame,refraction_d,pupil_mm` header)".into()))?
+        .ok_or_else(|| {
+            invalid(
+                1,
+                "frame",
+                "missing: the file is empty (need a `frame,refraction_d,pupil_mm` header)".into(),
+            )
+        })?
         .split(',')
         .map(str::trim)
         .collect();
     let col = |name: &str| header.iter().position(|h| *h == name);
-    let frame_col = col("frame").ok_or_else(|| invalid(1, "frame", "column is missing from the header".into()))?;
+    let frame_col = col("frame")
+        .ok_or_else(|| invalid(1, "frame", "column is missing from the header".into()))?;
     let (ref_col, pupil_col) = (col("refraction_d"), col("pupil_mm"));
     if ref_col.is_none() && pupil_col.is_none() {
-        return Err(invalid(1, "refraction_d", "and `pupil_mm` are both missing: nothing to calibrate".into()));
+        return Err(invalid(
+            1,
+            "refraction_d",
+            "and `pupil_mm` are both missing: nothing to calibrate".into(),
+        ));
     }
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -283,8 +298,9 @@ fn least_squares(x: &[f64], y: &[f64], degree: usize) -> Option<Vec<f64>> {
         b.swap(col, piv);
         for row in col + 1..k {
             let f = a[row][col] / a[col][col];
-            for c in col..k {
-                a[row][c] -= f * a[col][c];
+            let pivot_row = a[col].clone();
+            for (x, p) in a[row].iter_mut().zip(&pivot_row).skip(col) {
+                *x -= f * p;
             }
             b[row] -= f * b[col];
         }
@@ -308,7 +324,9 @@ pub fn fit_calibration(
     let (mut ring_x, mut ring_y, mut pupil_mm, mut pupil_px) = (vec![], vec![], vec![], vec![]);
     let mut rejected = 0;
     for t in truth {
-        let Some(m) = by_frame.get(&t.frame) else { continue };
+        let Some(m) = by_frame.get(&t.frame) else {
+            continue;
+        };
         if !m.reason.is_valid() {
             rejected += 1;
             continue;
@@ -324,7 +342,7 @@ pub fn fit_calibration(
     }
     let lo = ring_x.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = ring_x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if ring_x.len() < 4 || !(hi - lo >= 0.5) {
+    if ring_x.len() < 4 || (hi - lo).is_nan() || hi - lo < 0.5 {
         return Err(ExtractError::NotEnough {
             what: "ring calibration".into(),
             problem: format!(
@@ -341,25 +359,35 @@ pub fn fit_calibration(
     })?;
     let (intercept, slope) = (lin[0], lin[1]);
     let predict = |d: f64| (d - intercept) / slope;
-    let residuals: Vec<f64> = ring_x.iter().zip(&ring_y).map(|(x, y)| predict(*y) - x).collect();
+    let residuals: Vec<f64> = ring_x
+        .iter()
+        .zip(&ring_y)
+        .map(|(x, y)| predict(*y) - x)
+        .collect();
     let ring_rms_d = (residuals.iter().map(|r| r * r).sum::<f64>() / residuals.len() as f64).sqrt();
     let ring_max_residual_d = residuals.iter().fold(0.0f64, |m, r| m.max(r.abs()));
     let nonlinearity_d = least_squares(&ring_x, &ring_y, 2).map_or(0.0, |q| {
         (0..=50)
             .map(|i| lo + (hi - lo) * i as f64 / 50.0)
-            .map(|x| ((q[0] + q[1] * x + q[2] * x * x) - (intercept + slope * x)).abs() / slope.abs())
+            .map(|x| {
+                ((q[0] + q[1] * x + q[2] * x * x) - (intercept + slope * x)).abs() / slope.abs()
+            })
             .fold(0.0, f64::max)
     });
     let mut levels: BTreeMap<i64, Vec<(f64, f64)>> = BTreeMap::new();
     for (x, y) in ring_x.iter().zip(&ring_y) {
-        levels.entry((x * 1000.0).round() as i64).or_default().push((*x, *y));
+        levels
+            .entry((x * 1000.0).round() as i64)
+            .or_default()
+            .push((*x, *y));
     }
     let levels: Vec<LevelStat> = levels
         .values()
         .map(|v| {
             let n = v.len() as f64;
             let mean = v.iter().map(|p| p.1).sum::<f64>() / n;
-            let sd = (v.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+            let sd =
+                (v.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
             LevelStat {
                 refraction_d: v[0].0,
                 frames: v.len(),
@@ -384,7 +412,11 @@ pub fn fit_calibration(
         ));
     }
     let px_per_mm = if pupil_mm.len() >= 2 {
-        pupil_px.iter().zip(&pupil_mm).map(|(p, m)| p * m).sum::<f64>()
+        pupil_px
+            .iter()
+            .zip(&pupil_mm)
+            .map(|(p, m)| p * m)
+            .sum::<f64>()
             / pupil_mm.iter().map(|m| m * m).sum::<f64>()
     } else {
         warnings.push(
@@ -430,7 +462,9 @@ impl CalibrationFit {
     /// statistics in a `[fit]` table for the record.
     pub fn to_toml(&self) -> String {
         let c = &self.calibration;
-        let mut s = String::from("# accom calibrate: ring diameter (square px) = intercept_px + slope_px_per_d × refraction (D)\n");
+        let mut s = String::from(
+            "# accom calibrate: ring diameter (square px) = intercept_px + slope_px_per_d × refraction (D)\n",
+        );
         s.push_str(&format!(
             "[ring]\nintercept_px = {:.6}\nslope_px_per_d = {:.6}\n\n[pupil]\npx_per_mm = {:.6}\n\n[capture]\npixel_aspect = {:.9}\n\n",
             c.ring_intercept_px,

@@ -198,7 +198,13 @@ struct Coarse {
 }
 
 /// Where rays from `centre` first rise above `threshold` for `run_px` in a row.
-fn threshold_edges(view: &FrameView, centre: Point, threshold: f32, max_r: f64, run_px: f64) -> Vec<Point> {
+fn threshold_edges(
+    view: &FrameView,
+    centre: Point,
+    threshold: f32,
+    max_r: f64,
+    run_px: f64,
+) -> Vec<Point> {
     let mut points = Vec::new();
     for k in 0..32 {
         let t = k as f64 * std::f64::consts::TAU / 32.0;
@@ -228,7 +234,10 @@ fn threshold_edges(view: &FrameView, centre: Point, threshold: f32, max_r: f64, 
 
 fn robust_circle(points: &[Point]) -> Option<Circle> {
     let first = fit_circle_algebraic(points)?;
-    let mut d: Vec<f32> = points.iter().map(|p| first.distance(*p).abs() as f32).collect();
+    let mut d: Vec<f32> = points
+        .iter()
+        .map(|p| first.distance(*p).abs() as f32)
+        .collect();
     let limit = (3.0 * 1.4826 * f64::from(median(&mut d))).max(2.0);
     let kept: Vec<Point> = points
         .iter()
@@ -250,7 +259,11 @@ fn coarse_pupil(view: &FrameView, opts: &DetectorOptions) -> Option<Coarse> {
         let (r1, r3) = ((j * CELL + 1) * view.width, (j * CELL + 3) * view.width);
         for (i, g) in grid[j * gw..(j + 1) * gw].iter_mut().enumerate() {
             let x = i * CELL;
-            *g = (view.at(r1 + x + 1) + view.at(r1 + x + 3) + view.at(r3 + x + 1) + view.at(r3 + x + 3)) / 4.0;
+            *g = (view.at(r1 + x + 1)
+                + view.at(r1 + x + 3)
+                + view.at(r3 + x + 1)
+                + view.at(r3 + x + 3))
+                / 4.0;
         }
     }
     let (i0, i1, j0, j1) = (gw / 10, gw - gw / 10, gh / 10, gh - gh / 10);
@@ -298,7 +311,13 @@ fn coarse_pupil(view: &FrameView, opts: &DetectorOptions) -> Option<Coarse> {
     );
     let max_r = opts.max_pupil_px / 2.0 + 20.0;
     let run = 8.0;
-    let first = threshold_edges(view, seed, pupil_level + 0.5 * (global - pupil_level), max_r, run);
+    let first = threshold_edges(
+        view,
+        seed,
+        pupil_level + 0.5 * (global - pupil_level),
+        max_r,
+        run,
+    );
     if first.len() < 12 {
         return None;
     }
@@ -315,20 +334,27 @@ fn coarse_pupil(view: &FrameView, opts: &DetectorOptions) -> Option<Coarse> {
         }
     }
     let iris_level = median(&mut iris);
-    if !(iris_level - pupil_level > 0.04) {
+    if iris_level.is_nan() || iris_level - pupil_level <= 0.04 {
         return None;
     }
-    let second = threshold_edges(view, (c1.cx, c1.cy), (pupil_level + iris_level) / 2.0, max_r, run);
+    let second = threshold_edges(
+        view,
+        (c1.cx, c1.cy),
+        (pupil_level + iris_level) / 2.0,
+        max_r,
+        run,
+    );
     let circle = if second.len() >= 12 {
         robust_circle(&second).unwrap_or(c1)
     } else {
         c1
     };
-    (circle.r * 2.0 >= opts.min_pupil_px * 0.7 && circle.r * 2.0 <= opts.max_pupil_px * 1.2).then_some(Coarse {
-        circle,
-        pupil_level,
-        iris_level,
-    })
+    (circle.r * 2.0 >= opts.min_pupil_px * 0.7 && circle.r * 2.0 <= opts.max_pupil_px * 1.2)
+        .then_some(Coarse {
+            circle,
+            pupil_level,
+            iris_level,
+        })
 }
 
 /// The vertex of the least-squares parabola through `(x, y)` samples, if it is a maximum.
@@ -349,7 +375,8 @@ fn parabola_peak(xs: &[f64], ys: &[f64]) -> Option<f64> {
     let m = [[s4, s3, s2], [s3, s2, 0.0], [s2, 0.0, n]];
     let rhs = [sxxy, sxy, sy];
     let det = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     };
     let d = det(m);
@@ -396,14 +423,21 @@ fn smooth3(p: &[f32]) -> Vec<f32> {
 }
 
 /// Samples along a ray at `radii`; missing samples (outside, masked) become `fill`.
-fn profile(view: &FrameView, centre: Point, u: Point, radii: impl Iterator<Item = f64>, fill: f32) -> (Vec<f32>, usize) {
+fn profile(
+    view: &FrameView,
+    centre: Point,
+    u: Point,
+    radii: impl Iterator<Item = f64>,
+    fill: f32,
+) -> (Vec<f32>, usize) {
     let mut missing = 0;
     let p = radii
         .map(|r| {
-            view.sample(centre.0 + r * u.0, centre.1 + r * u.1).unwrap_or_else(|| {
-                missing += 1;
-                fill
-            })
+            view.sample(centre.0 + r * u.0, centre.1 + r * u.1)
+                .unwrap_or_else(|| {
+                    missing += 1;
+                    fill
+                })
         })
         .collect();
     (p, missing)
@@ -434,7 +468,13 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
     for k in 0..n_coarse {
         let t = k as f64 * std::f64::consts::TAU / n_coarse as f64;
         let u = (t.cos(), t.sin());
-        let (raw, _) = profile(view, (c.cx, c.cy), u, (0..count).map(|i| r_lo + i as f64 * step), coarse.pupil_level);
+        let (raw, _) = profile(
+            view,
+            (c.cx, c.cy),
+            u,
+            (0..count).map(|i| r_lo + i as f64 * step),
+            coarse.pupil_level,
+        );
         let s = smooth3(&raw);
         let min = coarse.pupil_level + 0.12 * contrast;
         let cands = local_maxima(&s, min, 3)
@@ -445,8 +485,13 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
                 let xs: Vec<f64> = (lo..hi).map(|j| r_lo + j as f64 * step).collect();
                 let ys: Vec<f64> = (lo..hi).map(|j| f64::from(raw[j])).collect();
                 let r0 = r_lo + i as f64 * step;
-                let r = parabola_peak(&xs, &ys).filter(|r| (r - r0).abs() <= 1.5).unwrap_or(r0);
-                ((c.cx + r * u.0, c.cy + r * u.1), f64::from(v - coarse.pupil_level))
+                let r = parabola_peak(&xs, &ys)
+                    .filter(|r| (r - r0).abs() <= 1.5)
+                    .unwrap_or(r0);
+                (
+                    (c.cx + r * u.0, c.cy + r * u.1),
+                    f64::from(v - coarse.pupil_level),
+                )
             })
             .collect();
         rays.push(cands);
@@ -474,12 +519,19 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
         let u = (t.cos(), t.sin());
         let re = first.radius_towards(u.0, u.1);
         let lo = re - 4.0;
-        let (raw, missing) = profile(view, (first.cx, first.cy), u, (0..=32).map(|i| lo + i as f64 * fine), f32::NAN);
+        let (raw, missing) = profile(
+            view,
+            (first.cx, first.cy),
+            u,
+            (0..=32).map(|i| lo + i as f64 * fine),
+            f32::NAN,
+        );
         if missing > 0 {
             continue;
         }
         let s = smooth3(&raw);
-        let Some(&(i, _)) = local_maxima(&s, coarse.pupil_level + 0.07 * contrast, 1).first() else {
+        let Some(&(i, _)) = local_maxima(&s, coarse.pupil_level + 0.07 * contrast, 1).first()
+        else {
             continue;
         };
         let (a, b) = (i.saturating_sub(6), (i + 7).min(raw.len()));
@@ -506,7 +558,12 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
     })
 }
 
-fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: Option<&RingFit>) -> Option<PupilFit> {
+fn find_pupil(
+    view: &FrameView,
+    opts: &DetectorOptions,
+    coarse: &Coarse,
+    ring: Option<&RingFit>,
+) -> Option<PupilFit> {
     let c = coarse.circle;
     let n = opts.pupil_rays;
     let step = 1.0;
@@ -514,7 +571,12 @@ fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: O
     // The ring is masked as the annulus between its axes, widened by 5 px (squared radii).
     let ring_band = ring.map(|g| {
         let e = g.ellipse;
-        (e.cx, e.cy, (e.semi_minor - 5.0).max(0.0).powi(2), (e.semi_major + 5.0).powi(2))
+        (
+            e.cx,
+            e.cy,
+            (e.semi_minor - 5.0).max(0.0).powi(2),
+            (e.semi_major + 5.0).powi(2),
+        )
     });
     let count = ((r_hi - r_lo) / step) as usize;
     let contrast = coarse.iris_level - coarse.pupil_level;
@@ -564,7 +626,11 @@ fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: O
             .map(|(i, g)| {
                 let (a, b, cc) = (grad[i - 1], grad[i], grad[i + 1]);
                 let den = a - 2.0 * b + cc;
-                let off = if den < 0.0 { (0.5 * (a - cc) / den).clamp(-1.0, 1.0) } else { 0.0 };
+                let off = if den < 0.0 {
+                    (0.5 * (a - cc) / den).clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
                 let r = r_lo + (i as f64 + f64::from(off)) * step;
                 ((c.cx + r * u.0, c.cy + r * u.1), f64::from(g))
             })
@@ -588,18 +654,21 @@ fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: O
     }
     let refined = refine_circle(&points, fit_circle_algebraic(&points)?);
     let mut ellipse = Ellipse::from_circle(refined);
-    let mut inliers = points.iter().filter(|p| refined.distance(**p).abs() <= 1.5).count();
+    let mut inliers = points
+        .iter()
+        .filter(|p| refined.distance(**p).abs() <= 1.5)
+        .count();
     let angles: Vec<f64> = points
         .iter()
         .map(|p| (p.1 - refined.cy).atan2(p.0 - refined.cx) + std::f64::consts::PI)
         .collect();
-    if points.len() as f64 >= 0.6 * n as f64 && max_gap_deg(angles) <= 90.0 {
-        if let Some(fit) = trimmed_ellipse(&points, 3.0, 0.5)
-            && fit.model.semi_minor / fit.model.semi_major > 0.85
-        {
-            ellipse = fit.model;
-            inliers = fit.inlier_count();
-        }
+    if points.len() as f64 >= 0.6 * n as f64
+        && max_gap_deg(angles) <= 90.0
+        && let Some(fit) = trimmed_ellipse(&points, 3.0, 0.5)
+        && fit.model.semi_minor / fit.model.semi_major > 0.85
+    {
+        ellipse = fit.model;
+        inliers = fit.inlier_count();
     }
     // A pupil is dark inside and bright just outside; a closed lid's texture is neither.
     let ring_e = ring.map(|g| g.ellipse);
@@ -617,14 +686,18 @@ fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: O
             }
         }
         for f in [1.12, 1.25] {
-            if let Some(v) = view.sample(ellipse.cx + (f * r + 3.0) * u.0, ellipse.cy + (f * r + 3.0) * u.1) {
+            if let Some(v) = view.sample(
+                ellipse.cx + (f * r + 3.0) * u.0,
+                ellipse.cy + (f * r + 3.0) * u.1,
+            ) {
                 outside.push(v);
             }
         }
     }
     let dark_inside = median(&mut inside);
     let bright_outside = median(&mut outside);
-    if !(bright_outside - dark_inside >= (0.5 * contrast).max(0.05)) {
+    let separation = bright_outside - dark_inside;
+    if separation.is_nan() || separation < (0.5 * contrast).max(0.05) {
         return None;
     }
     // Upward rays without a pupil edge: the lid covers them; their strongest edge is its margin.
@@ -647,11 +720,17 @@ fn find_pupil(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse, ring: O
         .filter(|&y| {
             let mut above: Vec<f32> = (-3..=3)
                 .filter_map(|k| {
-                    let (x, ya) = (ellipse.cx + f64::from(k) * 0.2 * ellipse.semi_major, y - 5.0);
-                    (ellipse.radial_distance((x, ya)) < -3.0).then(|| view.sample(x, ya)).flatten()
+                    let (x, ya) = (
+                        ellipse.cx + f64::from(k) * 0.2 * ellipse.semi_major,
+                        y - 5.0,
+                    );
+                    (ellipse.radial_distance((x, ya)) < -3.0)
+                        .then(|| view.sample(x, ya))
+                        .flatten()
                 })
                 .collect();
-            above.len() >= 3 && median(&mut above) > dark_inside + 0.5 * (bright_outside - dark_inside)
+            above.len() >= 3
+                && median(&mut above) > dark_inside + 0.5 * (bright_outside - dark_inside)
         });
     Some(PupilFit {
         ellipse,

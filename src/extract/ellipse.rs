@@ -189,7 +189,7 @@ pub fn fit_ellipse_direct(points: &[Point]) -> Option<Ellipse> {
         .sum::<f64>()
         / n)
         .sqrt();
-    if !(scale > 1e-9) {
+    if scale.is_nan() || scale <= 1e-9 {
         return None;
     }
     let mut s1 = [[0.0f64; 3]; 3];
@@ -430,7 +430,11 @@ pub type RayCandidates = Vec<(Point, f64)>;
 /// Chooses, among several candidate samples per ray, the circle that the most (strength-
 /// weighted) rays agree with within `tolerance_px`, by three-point RANSAC over the rays'
 /// strongest candidates. Deterministic: the sampling sequence is fixed.
-pub fn ransac_circle(rays: &[RayCandidates], tolerance_px: f64, iterations: usize) -> Option<Circle> {
+pub fn ransac_circle(
+    rays: &[RayCandidates],
+    tolerance_px: f64,
+    iterations: usize,
+) -> Option<Circle> {
     let strongest: Vec<(usize, Point)> = rays
         .iter()
         .enumerate()
@@ -480,7 +484,11 @@ pub fn ransac_circle(rays: &[RayCandidates], tolerance_px: f64, iterations: usiz
         }
         // Half the hypotheses from the strongest candidates, half from any candidate.
         let pool = if it % 2 == 0 { &strongest } else { &all };
-        let (a, b, c) = (pool[next(pool.len())], pool[next(pool.len())], pool[next(pool.len())]);
+        let (a, b, c) = (
+            pool[next(pool.len())],
+            pool[next(pool.len())],
+            pool[next(pool.len())],
+        );
         if a.0 == b.0 || b.0 == c.0 || a.0 == c.0 {
             continue;
         }
@@ -500,7 +508,14 @@ mod tests {
     use super::*;
     use crate::render::scene::SplitMix64;
 
-    fn ellipse_points(e: &Ellipse, n: usize, from: f64, to: f64, noise: f64, seed: u64) -> Vec<Point> {
+    fn ellipse_points(
+        e: &Ellipse,
+        n: usize,
+        from: f64,
+        to: f64,
+        noise: f64,
+        seed: u64,
+    ) -> Vec<Point> {
         let mut rng = SplitMix64::new(seed);
         let (c, s) = (e.angle_rad.cos(), e.angle_rad.sin());
         (0..n)
@@ -529,7 +544,15 @@ mod tests {
             semi_minor: 29.5,
             angle_rad: 0.7,
         };
-        let fit = fit_ellipse_direct(&ellipse_points(&truth, 60, 0.0, 6.283, 0.0, 1)).unwrap();
+        let fit = fit_ellipse_direct(&ellipse_points(
+            &truth,
+            60,
+            0.0,
+            std::f64::consts::TAU,
+            0.0,
+            1,
+        ))
+        .unwrap();
         assert!((fit.cx - truth.cx).abs() < 1e-6 && (fit.cy - truth.cy).abs() < 1e-6);
         assert!((fit.semi_major - truth.semi_major).abs() < 1e-6);
         assert!((fit.semi_minor - truth.semi_minor).abs() < 1e-6);
@@ -546,9 +569,12 @@ mod tests {
             angle_rad: 2.0,
         };
         for seed in 0..10 {
-            let pts = ellipse_points(&truth, 120, 0.0, 6.283, 0.2, seed);
+            let pts = ellipse_points(&truth, 120, 0.0, std::f64::consts::TAU, 0.2, seed);
             let fit = fit_ellipse_direct(&pts).unwrap();
-            assert!((fit.mean_diameter() - truth.mean_diameter()).abs() < 0.05, "{fit:?}");
+            assert!(
+                (fit.mean_diameter() - truth.mean_diameter()).abs() < 0.05,
+                "{fit:?}"
+            );
             assert!(angle_diff(fit.angle_rad, truth.angle_rad) < 0.1);
         }
     }
@@ -569,7 +595,11 @@ mod tests {
             pts.push((50.0 + 30.0 * rng.normal(), 60.0 + 30.0 * rng.normal()));
         }
         let fit = trimmed_ellipse(&pts, 3.0, 0.5).unwrap();
-        assert!((fit.model.mean_diameter() - truth.mean_diameter()).abs() < 0.3, "{:?}", fit.model);
+        assert!(
+            (fit.model.mean_diameter() - truth.mean_diameter()).abs() < 0.3,
+            "{:?}",
+            fit.model
+        );
         assert!(fit.inliers[..100].iter().filter(|k| **k).count() >= 95);
     }
 
@@ -586,8 +616,12 @@ mod tests {
 
     #[test]
     fn circle_fits_agree_with_truth() {
-        let truth = Ellipse::from_circle(Circle { cx: 10.0, cy: -4.0, r: 95.0 });
-        let pts = ellipse_points(&truth, 90, 0.0, 6.283, 0.3, 5);
+        let truth = Ellipse::from_circle(Circle {
+            cx: 10.0,
+            cy: -4.0,
+            r: 95.0,
+        });
+        let pts = ellipse_points(&truth, 90, 0.0, std::f64::consts::TAU, 0.3, 5);
         let algebraic = fit_circle_algebraic(&pts).unwrap();
         let geometric = refine_circle(&pts, algebraic);
         assert!((geometric.r - 95.0).abs() < 0.1, "{geometric:?}");
@@ -612,6 +646,9 @@ mod tests {
             })
             .collect();
         let c = ransac_circle(&rays, 2.0, 200).unwrap();
-        assert!((c.r - 30.0).abs() < 0.5 && c.cx.abs() < 0.5 && c.cy.abs() < 0.5, "{c:?}");
+        assert!(
+            (c.r - 30.0).abs() < 0.5 && c.cx.abs() < 0.5 && c.cy.abs() < 0.5,
+            "{c:?}"
+        );
     }
 }

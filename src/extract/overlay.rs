@@ -22,7 +22,10 @@ fn draw_ellipse(img: &mut image::RgbImage, e: &Ellipse, aspect: f64, colour: [u8
         }
     }
     for d in -3i64..=3 {
-        for (x, y) in [((e.cx / aspect) as i64 + d, e.cy as i64), ((e.cx / aspect) as i64, e.cy as i64 + d)] {
+        for (x, y) in [
+            ((e.cx / aspect) as i64 + d, e.cy as i64),
+            ((e.cx / aspect) as i64, e.cy as i64 + d),
+        ] {
             if x >= 0 && y >= 0 && x < w && y < h {
                 img.put_pixel(x as u32, y as u32, image::Rgb(colour));
             }
@@ -31,7 +34,12 @@ fn draw_ellipse(img: &mut image::RgbImage, e: &Ellipse, aspect: f64, colour: [u8
 }
 
 /// Writes the overlay of one frame into `dir` as `{frame:06}_{reason}.png`.
-pub fn write_overlay(dir: &Path, frame: &GrayFrame, record: &FrameRecord, aspect: f64) -> Result<(), image::ImageError> {
+pub fn write_overlay(
+    dir: &Path,
+    frame: &GrayFrame,
+    record: &FrameRecord,
+    aspect: f64,
+) -> Result<(), image::ImageError> {
     let unit = frame.to_unit_f32();
     let mut img = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
         let v = (unit[y as usize * frame.width + x as usize] * 255.0) as u8;
@@ -50,9 +58,17 @@ pub fn write_overlay(dir: &Path, frame: &GrayFrame, record: &FrameRecord, aspect
             }
         }
         if let Some(r) = d.ring {
-            let colour = if record.valid() { [255, 40, 40] } else { [255, 160, 0] };
+            let colour = if record.valid() {
+                [255, 40, 40]
+            } else {
+                [255, 160, 0]
+            };
             draw_ellipse(&mut img, &r.ellipse, aspect, colour);
         }
     }
-    img.save(dir.join(format!("{:06}_{}.png", record.frame, record.reason.as_str())))
+    img.save(dir.join(format!(
+        "{:06}_{}.png",
+        record.frame,
+        record.reason.as_str()
+    )))
 }

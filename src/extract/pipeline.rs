@@ -66,12 +66,22 @@ impl FrameRecord {
 pub fn single_frame_reason(d: &Detection, options: &DetectorOptions) -> Reason {
     let Some(pupil) = d.pupil else {
         // A clear ring means the eye is open: the pupil edge alone failed.
-        let clear_ring = d.ring.is_some_and(|r| r.inlier_fraction >= 0.7 && r.rms_px <= 0.2);
-        return if clear_ring { Reason::PoorFit } else { Reason::Blink };
+        let clear_ring = d
+            .ring
+            .is_some_and(|r| r.inlier_fraction >= 0.7 && r.rms_px <= 0.2);
+        return if clear_ring {
+            Reason::PoorFit
+        } else {
+            Reason::Blink
+        };
     };
     let lid_cuts = |top_y: f64| pupil.lid_margin_y.is_some_and(|y| y > top_y - 2.0);
     let Some(ring) = d.ring else {
-        return if lid_cuts(pupil.ellipse.cy) { Reason::Lid } else { Reason::NoRing };
+        return if lid_cuts(pupil.ellipse.cy) {
+            Reason::Lid
+        } else {
+            Reason::NoRing
+        };
     };
     let e = &ring.ellipse;
     if lid_cuts(e.cy - e.semi_major) {
@@ -122,8 +132,12 @@ pub fn measure_frame(
         frame,
         t_s,
         file,
-        pupil_mm: cal.zip(detection.pupil).map(|(c, p)| c.pupil_mm(p.ellipse.mean_diameter())),
-        refraction: cal.zip(detection.ring).map(|(c, r)| c.refraction(&r.ellipse)),
+        pupil_mm: cal
+            .zip(detection.pupil)
+            .map(|(c, p)| c.pupil_mm(p.ellipse.mean_diameter())),
+        refraction: cal
+            .zip(detection.ring)
+            .map(|(c, r)| c.refraction(&r.ellipse)),
         detection: Some(detection),
         reason,
     }
@@ -175,7 +189,9 @@ pub struct Extraction {
 }
 
 fn name_of(path: &Path) -> String {
-    path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// Up to 25 frames spread over the clip, for the static-overlay mask.
@@ -185,11 +201,18 @@ fn overlay_sample(n: usize) -> Vec<usize> {
 }
 
 /// Extracts every frame of a directory; `progress` is called with the count of frames done.
-pub fn extract_dir(dir: &ImageDir, options: &ExtractOptions, progress: &(dyn Fn(usize) + Sync)) -> Extraction {
+pub fn extract_dir(
+    dir: &ImageDir,
+    options: &ExtractOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Extraction {
     let sample: Vec<GrayFrame> = if options.no_overlay_mask {
         Vec::new()
     } else {
-        overlay_sample(dir.len()).into_iter().filter_map(|i| dir.load(i).ok()).collect()
+        overlay_sample(dir.len())
+            .into_iter()
+            .filter_map(|i| dir.load(i).ok())
+            .collect()
     };
     let mask = static_overlay_mask(&sample);
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -198,7 +221,14 @@ pub fn extract_dir(dir: &ImageDir, options: &ExtractOptions, progress: &(dyn Fn(
         .map(|i| {
             let entry = &dir.entries()[i];
             let loaded = dir.load(i);
-            let record = measure_frame(i, entry.t_s, name_of(&entry.path), loaded.as_ref(), options, mask.as_deref());
+            let record = measure_frame(
+                i,
+                entry.t_s,
+                name_of(&entry.path),
+                loaded.as_ref(),
+                options,
+                mask.as_deref(),
+            );
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             (record, loaded.err())
         })
@@ -224,20 +254,29 @@ pub fn extract_frames(frames: &[(f64, GrayFrame)], options: &ExtractOptions) -> 
     let mask = if options.no_overlay_mask {
         None
     } else {
-        let sample: Vec<GrayFrame> = overlay_sample(frames.len()).into_iter().map(|i| frames[i].1.clone()).collect();
+        let sample: Vec<GrayFrame> = overlay_sample(frames.len())
+            .into_iter()
+            .map(|i| frames[i].1.clone())
+            .collect();
         static_overlay_mask(&sample)
     };
     let mut records: Vec<FrameRecord> = frames
         .par_iter()
         .enumerate()
-        .map(|(i, (t_s, image))| measure_frame(i, *t_s, String::new(), Ok(image), options, mask.as_deref()))
+        .map(|(i, (t_s, image))| {
+            measure_frame(i, *t_s, String::new(), Ok(image), options, mask.as_deref())
+        })
         .collect();
     finish_records(&mut records, options);
     records
 }
 
 /// Extracts every frame of a video (decoded by ffmpeg), 256 frames at a time in parallel.
-pub fn extract_video(video: &mut VideoFile, options: &ExtractOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<Extraction, ExtractError> {
+pub fn extract_video(
+    video: &mut VideoFile,
+    options: &ExtractOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Extraction, ExtractError> {
     let mut records = Vec::new();
     let mut mask: Option<Vec<bool>> = None;
     let mut first_chunk = true;
@@ -253,7 +292,10 @@ pub fn extract_video(video: &mut VideoFile, options: &ExtractOptions, progress: 
             break;
         }
         if first_chunk && !options.no_overlay_mask {
-            let sample: Vec<GrayFrame> = overlay_sample(chunk.len()).into_iter().map(|i| chunk[i].1.clone()).collect();
+            let sample: Vec<GrayFrame> = overlay_sample(chunk.len())
+                .into_iter()
+                .map(|i| chunk[i].1.clone())
+                .collect();
             mask = static_overlay_mask(&sample);
         }
         first_chunk = false;
@@ -263,7 +305,14 @@ pub fn extract_video(video: &mut VideoFile, options: &ExtractOptions, progress: 
             .par_iter()
             .enumerate()
             .map(|(k, (t_s, image))| {
-                let r = measure_frame(base + k, *t_s, String::new(), Ok(image), options, mask.as_deref());
+                let r = measure_frame(
+                    base + k,
+                    *t_s,
+                    String::new(),
+                    Ok(image),
+                    options,
+                    mask.as_deref(),
+                );
                 progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
                 r
             })
@@ -284,7 +333,8 @@ pupil_x_px,pupil_y_px,pupil_diameter_px,ring_x_px,ring_y_px,ring_major_px,ring_m
 ring_rms_px,combing,file";
 
 fn opt(v: Option<f64>, digits: usize) -> String {
-    v.filter(|x| x.is_finite()).map_or(String::new(), |x| format!("{x:.digits$}"))
+    v.filter(|x| x.is_finite())
+        .map_or(String::new(), |x| format!("{x:.digits$}"))
 }
 
 /// FRAMES.csv text. Pixel columns are square pixels (x scaled by the pixel aspect).
@@ -333,7 +383,10 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(write)?;
     }
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp: PathBuf = path.with_file_name(format!(".{name}.tmp"));
     let mut file = std::fs::File::create(&tmp).map_err(write)?;
     file.write_all(bytes).map_err(write)?;

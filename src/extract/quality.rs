@@ -59,8 +59,17 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> {
     let mut reasons: Vec<Reason> = frames.iter().map(|f| f.reason).collect();
     let frame_gap_s = {
-        let mut dts: Vec<f64> = frames.windows(2).map(|w| w[1].t_s - w[0].t_s).filter(|d| *d > 0.0).collect();
-        if dts.is_empty() { 1.0 / 30.0 } else { dts.sort_by(f64::total_cmp); dts[dts.len() / 2] }
+        let mut dts: Vec<f64> = frames
+            .windows(2)
+            .map(|w| w[1].t_s - w[0].t_s)
+            .filter(|d| *d > 0.0)
+            .collect();
+        if dts.is_empty() {
+            1.0 / 30.0
+        } else {
+            dts.sort_by(f64::total_cmp);
+            dts[dts.len() / 2]
+        }
     };
     // Saccades: a centre jump from the previous frame (consecutive frames only).
     for i in 1..frames.len() {
@@ -87,8 +96,8 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
             Box::new(i + 1..frames.len()),
         ] {
             for j in range {
-                let lid_or_unmeasurable =
-                    frames[j].lid_in_pupil || matches!(reasons[j], Reason::Lid | Reason::PoorFit | Reason::NoRing);
+                let lid_or_unmeasurable = frames[j].lid_in_pupil
+                    || matches!(reasons[j], Reason::Lid | Reason::PoorFit | Reason::NoRing);
                 if reasons[j] == Reason::Blink || !lid_or_unmeasurable {
                     break;
                 }
@@ -119,7 +128,9 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
         }
     }
     // Outliers against the running median of the still-valid neighbours.
-    let valid: Vec<usize> = (0..frames.len()).filter(|i| reasons[*i] == Reason::Ok).collect();
+    let valid: Vec<usize> = (0..frames.len())
+        .filter(|i| reasons[*i] == Reason::Ok)
+        .collect();
     let mut outliers = Vec::new();
     let (mut lo, mut hi) = (0, 0);
     for &i in &valid {
@@ -127,7 +138,8 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
         while frames[valid[lo]].t_s < t - options.median_half_window_s {
             lo += 1;
         }
-        while hi + 1 < valid.len() && frames[valid[hi + 1]].t_s <= t + options.median_half_window_s {
+        while hi + 1 < valid.len() && frames[valid[hi + 1]].t_s <= t + options.median_half_window_s
+        {
             hi += 1;
         }
         let window = &valid[lo..=hi.max(lo)];
@@ -171,9 +183,9 @@ mod tests {
     #[test]
     fn blink_margins_cover_three_frames_each_side_at_30_hz() {
         let mut f = steady(40);
-        for i in 15..20 {
-            f[i].reason = Reason::Blink;
-            f[i].centre_mm = None;
+        for x in &mut f[15..20] {
+            x.reason = Reason::Blink;
+            x.centre_mm = None;
         }
         let r = apply(&f, &QualityOptions::default());
         assert_eq!(r[11], Reason::Ok);
@@ -192,9 +204,7 @@ mod tests {
         }
         f[30].lid_in_pupil = true; // a lid droop far from any blink is no blink
         let r = apply(&f, &QualityOptions::default());
-        for i in 13..=18 {
-            assert_eq!(r[i], Reason::Blink, "frame {i}");
-        }
+        assert!(r[13..=18].iter().all(|x| *x == Reason::Blink), "{r:?}");
         assert_eq!(r[19], Reason::BlinkMargin);
         assert_eq!(r[21], Reason::BlinkMargin);
         assert_eq!(r[22], Reason::Ok);
@@ -221,6 +231,9 @@ mod tests {
         }
         let r = apply(&f, &QualityOptions::default());
         assert_eq!(r[20], Reason::Outlier);
-        assert!(r.iter().enumerate().all(|(i, r)| i == 20 || r.is_valid()), "{r:?}");
+        assert!(
+            r.iter().enumerate().all(|(i, r)| i == 20 || r.is_valid()),
+            "{r:?}"
+        );
     }
 }

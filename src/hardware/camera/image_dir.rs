@@ -130,7 +130,11 @@ impl ImageDir {
         }
         let from_names: Vec<Option<(u64, u64)>> = files
             .iter()
-            .map(|p| p.file_name().and_then(|n| n.to_str()).and_then(parse_recorder_name))
+            .map(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .and_then(parse_recorder_name)
+            })
             .collect();
         let index_path = dir.join(TIMESTAMPS_FILE);
         let listed = if index_path.exists() && fps.is_none() {

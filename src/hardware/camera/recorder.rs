@@ -277,7 +277,12 @@ impl FrameRecorder {
             let _ = worker.join();
         }
         synced?;
-        if let Some(e) = self.failure.lock().unwrap_or_else(|p| p.into_inner()).take() {
+        if let Some(e) = self
+            .failure
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take()
+        {
             return Err(e);
         }
         Ok(self.stats())

@@ -67,7 +67,11 @@ fn run_probe(path: &Path) -> Result<(usize, usize, f64), FrameError> {
         .map_err(|_| video_error("ffprobe height is not a number".into()))?;
     let rate = value("r_frame_rate")?;
     let fps = match rate.split_once('/') {
-        Some((n, d)) => n.parse::<f64>().ok().zip(d.parse::<f64>().ok()).map(|(n, d)| n / d),
+        Some((n, d)) => n
+            .parse::<f64>()
+            .ok()
+            .zip(d.parse::<f64>().ok())
+            .map(|(n, d)| n / d),
         None => rate.parse().ok(),
     }
     .filter(|f| f.is_finite() && *f > 0.0)

@@ -268,7 +268,15 @@ fn value_noise(w: usize, h: usize, cell: f64, rng: &mut SplitMix64) -> Vec<f32> 
 }
 
 /// A 5×7 pseudo-glyph block (the OSD's text), drawn into `overlay`.
-fn draw_text(overlay: &mut [u8], w: usize, h: usize, x0: usize, y0: usize, chars: usize, rng: &mut SplitMix64) {
+fn draw_text(
+    overlay: &mut [u8],
+    w: usize,
+    h: usize,
+    x0: usize,
+    y0: usize,
+    chars: usize,
+    rng: &mut SplitMix64,
+) {
     for c in 0..chars {
         let bits = rng.next_u64();
         for gy in 0..7 {
@@ -358,8 +366,10 @@ impl AutorefractorSim {
                 let limbus = ((r - iris_r) / 3.0).clamp(-1.0, 1.0) * 0.5 + 0.5;
                 let theta = dy.atan2(dx) + std::f64::consts::PI;
                 let ring_row = ((r / iris_r) * 23.0).min(23.0) as usize;
-                let fa = fibres_a[ring_row * 720 + ((theta / std::f64::consts::TAU * 719.0) as usize)];
-                let fb = fibres_b[ring_row * 360 + ((theta / std::f64::consts::TAU * 359.0) as usize)];
+                let fa =
+                    fibres_a[ring_row * 720 + ((theta / std::f64::consts::TAU * 719.0) as usize)];
+                let fb =
+                    fibres_b[ring_row * 360 + ((theta / std::f64::consts::TAU * 359.0) as usize)];
                 let collarette = (-((r / ppm - collarette_mm) / 0.25).powi(2)).exp();
                 let iris = appearance.iris_level
                     * (1.0 + appearance.iris_texture * (0.7 * f64::from(fa) + 0.5 * f64::from(fb)))
@@ -417,9 +427,19 @@ impl AutorefractorSim {
                 }
             }
             draw_text(&mut overlay, w, h, 16, 12, 6, &mut rng);
-            draw_text(&mut overlay, w, h, w.saturating_sub(110), h.saturating_sub(28), 8, &mut rng);
+            draw_text(
+                &mut overlay,
+                w,
+                h,
+                w.saturating_sub(110),
+                h.saturating_sub(28),
+                8,
+                &mut rng,
+            );
             if rng.uniform() < 0.5 {
-                let black: Vec<usize> = (0..w * h).filter(|i| overlay[*i] == 1 && (i % w) < w / 4).collect();
+                let black: Vec<usize> = (0..w * h)
+                    .filter(|i| overlay[*i] == 1 && (i % w) < w / 4)
+                    .collect();
                 for i in black {
                     overlay[i] = 2;
                 }
@@ -565,7 +585,11 @@ impl AutorefractorSim {
                             0.0
                         };
                         let outside = base * (1.0 - ruff);
-                        let along = if d > 0.0 { (dx * cr_c + dy * cr_s) / pupil_r } else { 0.0 };
+                        let along = if d > 0.0 {
+                            (dx * cr_c + dy * cr_s) / pupil_r
+                        } else {
+                            0.0
+                        };
                         let mut inside = a.pupil_level * (1.0 + 0.1 * f64::from(skin - 0.7))
                             + a.crescent * along.max(0.0).powi(2);
                         let (rx, ry) = (xx - rcx, yy - rcy);
@@ -638,8 +662,14 @@ impl AutorefractorSim {
             let cx = truth.pupil_x_px + (gx - 0.5 * eye.gaze_x_mm) * ppm;
             let cy = truth.pupil_y_px + (gy - 0.5 * eye.gaze_y_mm) * ppm;
             let reach = 3.0 * r;
-            let (x0, x1) = (((cx - reach) / par).max(0.0) as usize, (((cx + reach) / par) as usize + 1).min(w));
-            let (y0, y1) = ((cy - reach).max(0.0) as usize, ((cy + reach) as usize + 1).min(h));
+            let (x0, x1) = (
+                ((cx - reach) / par).max(0.0) as usize,
+                (((cx + reach) / par) as usize + 1).min(w),
+            );
+            let (y0, y1) = (
+                (cy - reach).max(0.0) as usize,
+                ((cy + reach) as usize + 1).min(h),
+            );
             for y in y0..y1 {
                 for x in x0..x1 {
                     let (dx, dy) = ((x as f64 + 0.5) * par - cx, y as f64 + 0.5 - cy);

@@ -10,6 +10,8 @@
 
 use std::path::Path;
 
+use std::f64::consts::TAU;
+
 use rayon::prelude::*;
 
 use super::autorefractor::{Appearance, AutorefractorSim, EyeState};
@@ -118,7 +120,10 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
     let mut refraction = vec![0.0; n];
     let mut pupil = vec![5.0; n];
     match &options.program {
-        RefractionProgram::TrialLenses { levels_d, seconds_per_level } => {
+        RefractionProgram::TrialLenses {
+            levels_d,
+            seconds_per_level,
+        } => {
             let per = (seconds_per_level * options.fps).round().max(1.0) as usize;
             let sizes: Vec<f64> = levels_d.iter().map(|_| 3.5 + 3.5 * rng.uniform()).collect();
             for i in 0..n {
@@ -129,7 +134,7 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
         }
         RefractionProgram::Accommodation { far_d } => {
             let base_pupil = 4.8 + 1.6 * rng.uniform();
-            let (lf_phase, hf_phase) = (rng.uniform() * 6.283, rng.uniform() * 6.283);
+            let (lf_phase, hf_phase) = (rng.uniform() * TAU, rng.uniform() * TAU);
             let (lf_hz, hf_hz) = (0.2 + 0.3 * rng.uniform(), 1.2 + 0.9 * rng.uniform());
             let mut target = 0.0;
             let mut next_change = 0.5;
@@ -153,11 +158,11 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
                 }
                 let tau = 0.3;
                 response += (0.85 * demand - response) * (1.0 - (-dt / tau).exp());
-                let fluct = 0.06 * (6.283 * lf_hz * t + lf_phase).sin()
-                    + 0.03 * (6.283 * hf_hz * t + hf_phase).sin()
+                let fluct = 0.06 * (TAU * lf_hz * t + lf_phase).sin()
+                    + 0.03 * (TAU * hf_hz * t + hf_phase).sin()
                     + 0.01 * rng.normal();
                 refraction[i] = far_d - response + fluct;
-                pupil[i] = (base_pupil - 0.4 * response + 0.12 * (6.283 * 0.25 * t).sin()).max(3.2);
+                pupil[i] = (base_pupil - 0.4 * response + 0.12 * (TAU * 0.25 * t).sin()).max(3.2);
             }
             let _ = target;
         }
@@ -184,7 +189,10 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
     while i < n {
         if rng.uniform() < options.saccades_per_min / 60.0 * dt {
             let (tx, ty) = loop {
-                let (x, y) = ((rng.uniform() * 2.0 - 1.0) * 1.0, (rng.uniform() * 2.0 - 1.0) * 0.6);
+                let (x, y) = (
+                    (rng.uniform() * 2.0 - 1.0) * 1.0,
+                    (rng.uniform() * 2.0 - 1.0) * 0.6,
+                );
                 if (x - gx).hypot(y - gy) > 0.25 {
                     break (x, y);
                 }
@@ -217,7 +225,9 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             let cover = 0.25 + 0.3 * rng.uniform();
             for k in 0..len.min(n - i) {
                 let f = &mut frames[i + k];
-                let ramp = ((k as f64 + 1.0) / 3.0).min(((len - k) as f64) / 3.0).min(1.0);
+                let ramp = ((k as f64 + 1.0) / 3.0)
+                    .min(((len - k) as f64) / 3.0)
+                    .min(1.0);
                 let r = f.eye.pupil_mm / 2.0;
                 let margin = -r + 2.0 * r * cover;
                 let target = closure_for_margin(appearance, margin);
@@ -253,7 +263,10 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
         }
         i += 1;
     }
-    let events: Vec<bool> = frames.iter().map(|f| f.blink || f.saccade || f.lid).collect();
+    let events: Vec<bool> = frames
+        .iter()
+        .map(|f| f.blink || f.saccade || f.lid)
+        .collect();
     for (i, f) in frames.iter_mut().enumerate() {
         let (lo, hi) = (i.saturating_sub(5), (i + 6).min(n));
         f.good = !events[lo..hi].iter().any(|e| *e);
@@ -263,8 +276,7 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
 
 /// Header of the simulated clip's `truth.csv`. Its first columns are TRUTH.csv's, so it
 /// can be given to `accom calibrate` directly.
-pub const TRUTH_HEADER: &str =
-    "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid,good,lid_closure,gaze_x_mm,gaze_y_mm";
+pub const TRUTH_HEADER: &str = "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid,good,lid_closure,gaze_x_mm,gaze_y_mm";
 
 /// Renders and writes a clip: `frame_NNNNNN.png`, `timestamps.csv` and `truth.csv`.
 /// `progress` is called with the count of frames written.
@@ -283,7 +295,8 @@ pub fn write_clip(
     clip.par_iter().enumerate().try_for_each(|(i, f)| {
         let image = sim.render(&f.eye, i as u64);
         let path = dir.join(format!("frame_{i:06}.png"));
-        let png = encode_png(&image).map_err(|e| write(&path, std::io::Error::other(e.to_string())))?;
+        let png =
+            encode_png(&image).map_err(|e| write(&path, std::io::Error::other(e.to_string())))?;
         std::fs::write(&path, png).map_err(|e| write(&path, e))?;
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
         Ok(())
