@@ -102,13 +102,17 @@ fn clip(seed: u64, frames: usize) -> Clip {
     }
 }
 
-fn table(seeds: u64, frames: usize) {
+fn table(seeds: u64, frames: usize, all_settings: bool) {
     let clips: Vec<Clip> = (0..seeds).map(|s| clip(s, frames)).collect();
     println!(
         "| setting | refraction RMS (D) | pupil RMS (mm) | good frames rejected | frames/s, one core |"
     );
     println!("|---|---|---|---|---|");
-    for (name, detector) in settings() {
+    let chosen: Vec<_> = settings()
+        .into_iter()
+        .filter(|(n, _)| all_settings || n.starts_with("default"))
+        .collect();
+    for (name, detector) in chosen {
         let (mut ref2, mut pupil2, mut good, mut good_rej, mut n) = (0.0, 0.0, 0usize, 0.0, 0usize);
         let (mut detected, mut seconds) = (0usize, 0.0);
         for c in &clips {
@@ -183,11 +187,11 @@ fn main() {
     // EXTRACT_TABLE=only prints just the table, EXTRACT_TABLE=skip just times.
     let mode = std::env::var("EXTRACT_TABLE").unwrap_or_default();
     if mode != "skip" {
-        // Under `cargo test` (no --bench) a one-seed, short table keeps the check cheap.
+        // Under `cargo test` (no --bench) one setting on one short clip keeps the check cheap.
         if benching {
-            table(3, 300)
+            table(3, 300, true)
         } else {
-            table(1, 60)
+            table(1, 30, false)
         }
     }
     if mode == "only" {
