@@ -196,10 +196,6 @@ impl ImageDir {
         })
     }
 
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     pub fn entries(&self) -> &[FrameEntry] {
         &self.entries
     }

@@ -50,13 +50,6 @@ impl GrayFrame {
             ),
         }
     }
-
-    pub fn bit_depth(&self) -> u8 {
-        match self.pixels {
-            Pixels::U8(_) => 8,
-            Pixels::U16(_) => 16,
-        }
-    }
 }
 
 /// One captured frame: its place in the capture sequence and its time on the session clock.
