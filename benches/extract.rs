@@ -13,7 +13,7 @@ use criterion::Criterion;
 
 use accom::extract::calibration::{TruthRow, fit_calibration};
 use accom::extract::detect::{DetectorOptions, FrameView, detect};
-use accom::extract::evaluate::{FrameTruthRow, evaluate};
+use accom::extract::evaluate::{FrameTruthRow, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::sim::eye_clip::{ClipOptions, script_clip};
@@ -88,17 +88,7 @@ fn clip(seed: u64, frames: usize) -> Clip {
             .enumerate()
             .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
             .collect(),
-        truth: acc
-            .iter()
-            .enumerate()
-            .map(|(i, f)| FrameTruthRow {
-                frame: i,
-                refraction_d: f.eye.refraction_d(),
-                pupil_mm: f.eye.pupil_mm,
-                blink: f.blink,
-                good: f.good,
-            })
-            .collect(),
+        truth: clip_truth(&acc),
     }
 }
 

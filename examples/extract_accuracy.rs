@@ -5,7 +5,7 @@
 //! cargo run --release --example extract_accuracy -- [--extended] [--ntsc] [--seeds A..B] [--frames N]
 
 use accom::extract::calibration::{TruthRow, fit_calibration};
-use accom::extract::evaluate::{FrameTruthRow, evaluate};
+use accom::extract::evaluate::{clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::sim::eye_clip::{ClipFrame, ClipOptions, script_clip};
@@ -93,17 +93,7 @@ fn main() {
             ..ExtractOptions::default()
         };
         let records = extract_frames(&clip_frames, &options);
-        let truth: Vec<FrameTruthRow> = clip
-            .iter()
-            .enumerate()
-            .map(|(i, f)| FrameTruthRow {
-                frame: i,
-                refraction_d: f.eye.refraction_d(),
-                pupil_mm: f.eye.pupil_mm,
-                blink: f.blink,
-                good: f.good,
-            })
-            .collect();
+        let truth = clip_truth(&clip);
         let acc = evaluate(&records, &truth);
         if std::env::var("VERBOSE").is_ok() {
             for (r, t) in records.iter().zip(&clip) {

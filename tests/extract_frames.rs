@@ -8,7 +8,7 @@ use std::process::Command;
 use accom::extract::Reason;
 use accom::extract::calibration::{Calibration, TruthRow, fit_calibration};
 use accom::extract::detect::{DetectorOptions, FrameView, detect};
-use accom::extract::evaluate::{FrameTruthRow, evaluate};
+use accom::extract::evaluate::{clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_reason};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::encode_png;
@@ -186,17 +186,7 @@ fn calibrated_clip_meets_the_accuracy_goals() {
             ..ExtractOptions::default()
         };
         let records = extract_frames(&render(&sim, &clip), &options);
-        let truth: Vec<FrameTruthRow> = clip
-            .iter()
-            .enumerate()
-            .map(|(i, f)| FrameTruthRow {
-                frame: i,
-                refraction_d: f.eye.refraction_d(),
-                pupil_mm: f.eye.pupil_mm,
-                blink: f.blink,
-                good: f.good,
-            })
-            .collect();
+        let truth = clip_truth(&clip);
         let acc = evaluate(&records, &truth);
         assert!(
             acc.blink_frames > 0,

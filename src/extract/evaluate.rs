@@ -78,3 +78,17 @@ pub fn evaluate(records: &[FrameRecord], truth: &[FrameTruthRow]) -> Accuracy {
     acc.good_rejected_fraction = good_rej as f64 / acc.good_frames.max(1) as f64;
     acc
 }
+
+/// The evaluation truth of a scripted (simulated) clip, frame by frame.
+pub fn clip_truth(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> Vec<FrameTruthRow> {
+    clip.iter()
+        .enumerate()
+        .map(|(i, f)| FrameTruthRow {
+            frame: i,
+            refraction_d: f.eye.refraction_d(),
+            pupil_mm: f.eye.pupil_mm,
+            blink: f.blink,
+            good: f.good,
+        })
+        .collect()
+}
