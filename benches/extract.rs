@@ -13,7 +13,7 @@ use criterion::Criterion;
 
 use accom::extract::calibration::{TruthRow, fit_calibration};
 use accom::extract::detect::{DetectorOptions, FrameView, detect};
-use accom::extract::evaluate::{FrameTruthRow, clip_truth, evaluate};
+use accom::extract::evaluate::{FrameTruthRow, calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::sim::eye_clip::{ClipOptions, script_clip};
@@ -74,15 +74,7 @@ fn clip(seed: u64, frames: usize) -> Clip {
             .enumerate()
             .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
             .collect(),
-        calibration_truth: cal
-            .iter()
-            .enumerate()
-            .map(|(i, f)| TruthRow {
-                frame: i,
-                refraction_d: Some(f.eye.refraction_d()),
-                pupil_mm: Some(f.eye.pupil_mm),
-            })
-            .collect(),
+        calibration_truth: calibration_truth(&cal),
         frames: acc
             .iter()
             .enumerate()

@@ -4,8 +4,8 @@
 //!
 //! cargo run --release --example extract_accuracy -- [--extended] [--ntsc] [--seeds A..B] [--frames N]
 
-use accom::extract::calibration::{TruthRow, fit_calibration};
-use accom::extract::evaluate::{clip_truth, evaluate};
+use accom::extract::calibration::fit_calibration;
+use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::sim::eye_clip::{ClipFrame, ClipOptions, script_clip};
@@ -65,15 +65,7 @@ fn main() {
         let cal_clip = script_clip(&ClipOptions::trial_lenses(seed), &appearance);
         let cal_frames = render(&sim, &cal_clip);
         let raw = extract_frames(&cal_frames, &ExtractOptions::default());
-        let truth: Vec<TruthRow> = cal_clip
-            .iter()
-            .enumerate()
-            .map(|(i, f)| TruthRow {
-                frame: i,
-                refraction_d: Some(f.eye.refraction_d()),
-                pupil_mm: Some(f.eye.pupil_mm),
-            })
-            .collect();
+        let truth = calibration_truth(&cal_clip);
         let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
         let aspect = accom::extract::pixel_aspect_for(instrument.width, instrument.height);
         let fit = match fit_calibration(&measures, &truth, aspect) {

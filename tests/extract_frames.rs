@@ -6,9 +6,9 @@ use std::path::Path;
 use std::process::Command;
 
 use accom::extract::Reason;
-use accom::extract::calibration::{Calibration, TruthRow, fit_calibration};
+use accom::extract::calibration::{Calibration, fit_calibration};
 use accom::extract::detect::{DetectorOptions, FrameView, detect};
-use accom::extract::evaluate::{clip_truth, evaluate};
+use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_reason};
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::encode_png;
@@ -162,15 +162,7 @@ fn calibrated_clip_meets_the_accuracy_goals() {
             &appearance,
         );
         let raw = extract_frames(&render(&sim, &cal_clip), &ExtractOptions::default());
-        let truth: Vec<TruthRow> = cal_clip
-            .iter()
-            .enumerate()
-            .map(|(i, f)| TruthRow {
-                frame: i,
-                refraction_d: Some(f.eye.refraction_d()),
-                pupil_mm: Some(f.eye.pupil_mm),
-            })
-            .collect();
+        let truth = calibration_truth(&cal_clip);
         let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
         let fit = fit_calibration(&measures, &truth, 1.0).unwrap();
         assert!(

@@ -3,13 +3,13 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use accom::extract::ExtractError;
 use accom::extract::calibration::Calibration;
 use accom::extract::overlay::write_overlay;
 use accom::extract::pipeline::{
-    ExtractOptions, Extraction, extract_dir, extract_video, frames_csv, reason_counts,
+    ExtractOptions, Extraction, aspect_for, extract_dir, extract_video, frames_csv, reason_counts,
     write_atomically,
 };
-use accom::extract::{ExtractError, pixel_aspect_for};
 use accom::hardware::camera::image_dir::ImageDir;
 use accom::hardware::camera::video::VideoFile;
 
@@ -162,12 +162,8 @@ fn write_overlays(
             let Ok(frame) = frames.load(record.frame) else {
                 return Ok(());
             };
-            let aspect = options
-                .pixel_aspect
-                .or(options.calibration.and_then(|c| c.pixel_aspect))
-                .unwrap_or_else(|| pixel_aspect_for(frame.width, frame.height));
             bar.inc(1);
-            write_overlay(dir, &frame, record, aspect).map_err(|e| {
+            write_overlay(dir, &frame, record, aspect_for(options, &frame)).map_err(|e| {
                 CliError::failed(format!(
                     "cannot write an overlay into {}: {e}",
                     dir.display()

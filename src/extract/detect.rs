@@ -16,7 +16,7 @@
 
 use super::ellipse::{
     Circle, Ellipse, Point, RayCandidates, fit_circle_algebraic, ransac_circle, refine_circle,
-    trimmed_ellipse,
+    strongest_on_circle, trimmed_ellipse,
 };
 use crate::hardware::camera::{GrayFrame, Pixels};
 
@@ -497,15 +497,9 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
         rays.push(cands);
     }
     let circle = ransac_circle(&rays, 3.0, opts.ransac_iterations)?;
-    let points: Vec<Point> = rays
-        .iter()
-        .filter_map(|cands| {
-            cands
-                .iter()
-                .filter(|(p, _)| circle.distance(*p).abs() <= 3.0)
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(p, _)| *p)
-        })
+    let points: Vec<Point> = strongest_on_circle(&rays, &circle, 3.0)
+        .into_iter()
+        .flatten()
         .collect();
     if points.len() < (0.35 * n_coarse as f64) as usize {
         return None;
@@ -638,16 +632,7 @@ fn find_pupil(
         rays.push(cands);
     }
     let circle = ransac_circle(&rays, 2.0, opts.ransac_iterations)?;
-    let chosen: Vec<Option<Point>> = rays
-        .iter()
-        .map(|cands| {
-            cands
-                .iter()
-                .filter(|(p, _)| circle.distance(*p).abs() <= 2.0)
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(p, _)| *p)
-        })
-        .collect();
+    let chosen = strongest_on_circle(&rays, &circle, 2.0);
     let points: Vec<Point> = chosen.iter().flatten().copied().collect();
     if points.len() < (0.5 * n as f64) as usize {
         return None;

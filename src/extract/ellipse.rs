@@ -427,6 +427,23 @@ pub fn trimmed_ellipse(points: &[Point], k: f64, floor_px: f64) -> Option<Trimme
 /// Candidate samples of one ray: `(point, strength)` pairs; at most one per ray is used.
 pub type RayCandidates = Vec<(Point, f64)>;
 
+/// Per ray, its strongest candidate within `tolerance_px` of `circle`, if any.
+pub fn strongest_on_circle(
+    rays: &[RayCandidates],
+    circle: &Circle,
+    tolerance_px: f64,
+) -> Vec<Option<Point>> {
+    rays.iter()
+        .map(|cands| {
+            cands
+                .iter()
+                .filter(|(p, _)| circle.distance(*p).abs() <= tolerance_px)
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(p, _)| *p)
+        })
+        .collect()
+}
+
 /// Chooses, among several candidate samples per ray, the circle that the most (strength-
 /// weighted) rays agree with within `tolerance_px`, by three-point RANSAC over the rays'
 /// strongest candidates. Deterministic: the sampling sequence is fixed.

@@ -143,7 +143,8 @@ pub fn measure_frame(
     }
 }
 
-fn aspect_for(options: &ExtractOptions, image: &GrayFrame) -> f64 {
+/// The pixel aspect used for a frame: the option, else the calibration's, else the format's.
+pub fn aspect_for(options: &ExtractOptions, image: &GrayFrame) -> f64 {
     options
         .pixel_aspect
         .or(options.calibration.and_then(|c| c.pixel_aspect))
