@@ -9,3 +9,4 @@ pub mod hardware;
 pub mod optics;
 pub mod plot;
 pub mod render;
+pub mod session;

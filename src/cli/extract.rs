@@ -71,8 +71,19 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
             "--pixel-aspect must be a positive number, got {a}"
         )));
     }
-    let calibration = args
-        .calibration
+    let calibration_path = match (&args.calibration, &args.session) {
+        (Some(path), _) => Some(path.clone()),
+        (None, Some(session)) => {
+            let rig_calibration = accom::session::store::session_calibration(session)
+                .map_err(|e| CliError::bad_input(e.to_string()))?;
+            if let Some(path) = &rig_calibration {
+                eprintln!("calibration: {} (the session's rig)", path.display());
+            }
+            rig_calibration
+        }
+        (None, None) => None,
+    };
+    let calibration = calibration_path
         .as_deref()
         .map(Calibration::load)
         .transpose()

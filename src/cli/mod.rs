@@ -5,6 +5,7 @@ mod extract;
 mod lens;
 mod psf;
 mod render;
+mod run;
 mod sim_frames;
 mod sim_lens;
 mod solve;
@@ -43,6 +44,8 @@ enum Command {
     Render(render::RenderArgs),
     /// Build stimulus sets, or the stimulus report.
     Stimuli(stimuli::StimuliArgs),
+    /// Run a session: a protocol on a rig (or the simulated rig), or resume one.
+    Run(run::RunArgs),
     /// Per-frame pupil and refraction from autorefractor frames or video → FRAMES.csv.
     Extract(extract::ExtractArgs),
     /// Fit ring size → refraction and pixels → mm from frames with known values.
@@ -135,6 +138,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Solve(args) => solve::run(args),
         Command::Render(args) => render::run(args),
         Command::Stimuli(args) => stimuli::run(args),
+        Command::Run(args) => run::run(args),
         Command::Extract(args) => extract::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),

@@ -69,6 +69,32 @@ struct RawRig {
     lens: RawLens,
     optics: RawOptics,
     display: Option<RawDisplay>,
+    camera: Option<RawCamera>,
+    /// The simulated subject (only the simulated rig has one).
+    subject: Option<crate::hardware::sim::subject::RawSubject>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    /// `"sim"` (the simulated autorefractor) or a V4L2 device such as `/dev/video0`.
+    source: Spanned<String>,
+    #[serde(default = "default_fps")]
+    fps: Spanned<f64>,
+    /// Capture format of the simulated autorefractor: `"vga"` (640×480) or `"ntsc"` (720×480).
+    #[serde(default)]
+    format: Option<Spanned<String>>,
+    /// Seed of the simulated eye's appearance.
+    #[serde(default)]
+    appearance_seed: u64,
+    /// `accom calibrate` output for this camera, relative to the rig file; `accom extract`
+    /// uses it for sessions recorded on this rig.
+    #[serde(default)]
+    calibration: Option<String>,
+}
+
+fn default_fps() -> Spanned<f64> {
+    Spanned::new(0..0, 30.0)
 }
 
 #[derive(Debug, Deserialize)]
@@ -80,7 +106,14 @@ struct RawDisplay {
     /// The primary the eye focuses at ("R", "G" or "B").
     #[serde(default = "default_reference")]
     reference_primary: Spanned<String>,
+    /// Refresh rate: a shown image becomes visible at the next refresh.
+    #[serde(default = "default_refresh_hz")]
+    refresh_hz: Spanned<f64>,
     primaries: RawPrimaries,
+}
+
+fn default_refresh_hz() -> Spanned<f64> {
+    Spanned::new(0..0, 60.0)
 }
 
 fn default_reference() -> Spanned<String> {
@@ -119,7 +152,16 @@ struct RawLens {
     /// Upper and lower temperature limits for focal-power mode, °C.
     #[serde(default = "default_temperature_limits")]
     temperature_limits_c: Spanned<[f64; 2]>,
+    /// Time the lens needs to settle after a step; a session sends a lens change this much
+    /// before the stimulus onset it belongs to.
+    #[serde(default = "default_settle_ms")]
+    settle_ms: Spanned<f64>,
     curve: Option<Spanned<RawCurve>>,
+}
+
+fn default_settle_ms() -> Spanned<f64> {
+    // The EL-10-30 settles in about 15 ms after a step (reference/optotune §6); margin.
+    Spanned::new(0..0, 25.0)
 }
 
 fn default_timeout_ms() -> Spanned<f64> {
@@ -169,6 +211,28 @@ pub struct Rig {
     pub lens: LensSettings,
     pub chain: OpticalChain,
     pub display: Option<DisplaySpec>,
+    pub camera: Option<CameraSettings>,
+    pub subject: Option<crate::hardware::sim::subject::SubjectParams>,
+}
+
+/// Where the autorefractor's frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSettings {
+    pub source: CameraSource,
+    pub fps: f64,
+    /// The camera's calibration file (resolved against the rig file's directory).
+    pub calibration: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum CameraSource {
+    /// A V4L2 capture device.
+    Device(String),
+    /// The simulated autorefractor filming the simulated subject.
+    Simulated {
+        instrument: crate::hardware::sim::autorefractor::Instrument,
+        appearance_seed: u64,
+    },
 }
 
 /// The display as the stimulus optics need it.
@@ -181,6 +245,7 @@ pub struct DisplaySpec {
     pub primaries: [Spectrum; 3],
     /// Index of the primary the eye focuses at.
     pub reference_primary: usize,
+    pub refresh_hz: f64,
 }
 
 /// Sampling step of Gaussian primaries.
@@ -192,6 +257,7 @@ pub struct LensSettings {
     pub port: LensPort,
     pub driver: DriverConfig,
     pub drive: LensDrive,
+    pub settle_ms: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -416,13 +482,18 @@ pub(crate) fn line_at(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].matches('\n').count() + 1
 }
 
-struct Checker<'a> {
-    path: &'a Path,
-    text: &'a str,
+pub(crate) struct Checker<'a> {
+    pub(crate) path: &'a Path,
+    pub(crate) text: &'a str,
 }
 
 impl Checker<'_> {
-    fn invalid(&self, span: std::ops::Range<usize>, field: &str, problem: String) -> RigError {
+    pub(crate) fn invalid(
+        &self,
+        span: std::ops::Range<usize>,
+        field: &str,
+        problem: String,
+    ) -> RigError {
         RigError::Invalid {
             path: self.path.to_path_buf(),
             line: line_at(self.text, span.start),
@@ -431,7 +502,12 @@ impl Checker<'_> {
         }
     }
 
-    fn positive(&self, value: &Spanned<f64>, field: &str, unit: &str) -> Result<f64, RigError> {
+    pub(crate) fn positive(
+        &self,
+        value: &Spanned<f64>,
+        field: &str,
+        unit: &str,
+    ) -> Result<f64, RigError> {
         let v = *value.get_ref();
         if !(v.is_finite() && v > 0.0) {
             return Err(self.invalid(
@@ -468,12 +544,77 @@ impl Rig {
             .as_ref()
             .map(|d| Self::validate_display(&check, d))
             .transpose()?;
+        let camera = raw
+            .camera
+            .as_ref()
+            .map(|c| Self::validate_camera(&check, c))
+            .transpose()?;
+        let subject = raw
+            .subject
+            .as_ref()
+            .map(|s| s.validate(&check))
+            .transpose()?;
         Ok(Rig {
             name: raw.name,
             description: raw.description,
             lens,
             chain,
             display,
+            camera,
+            subject,
+        })
+    }
+
+    fn validate_camera(check: &Checker<'_>, raw: &RawCamera) -> Result<CameraSettings, RigError> {
+        let fps = check.positive(&raw.fps, "camera.fps", "frames per second")?;
+        if fps > 1000.0 {
+            return Err(check.invalid(
+                raw.fps.span(),
+                "camera.fps",
+                format!("{fps} frames/s is beyond any autorefractor camera; use at most 1000"),
+            ));
+        }
+        use crate::hardware::sim::autorefractor::Instrument;
+        let source = match raw.source.get_ref().as_str() {
+            "sim" => {
+                let instrument = match raw
+                    .format
+                    .as_ref()
+                    .map(|f| (f.get_ref().as_str(), f.span()))
+                {
+                    None | Some(("vga", _)) => Instrument::vga(),
+                    Some(("ntsc", _)) => Instrument::ntsc(),
+                    Some((other, span)) => {
+                        return Err(check.invalid(
+                            span,
+                            "camera.format",
+                            format!("must be \"vga\" or \"ntsc\", got {other:?}"),
+                        ));
+                    }
+                };
+                CameraSource::Simulated {
+                    instrument,
+                    appearance_seed: raw.appearance_seed,
+                }
+            }
+            device => {
+                if let Some(format) = &raw.format {
+                    return Err(check.invalid(
+                        format.span(),
+                        "camera.format",
+                        "only the simulated camera (source = \"sim\") takes a format; a \
+                         device delivers its own"
+                            .into(),
+                    ));
+                }
+                CameraSource::Device(device.to_string())
+            }
+        };
+        let base = check.path.parent().unwrap_or(Path::new("."));
+        Ok(CameraSettings {
+            source,
+            fps,
+            calibration: raw.calibration.as_ref().map(|c| base.join(c)),
         })
     }
 
@@ -491,6 +632,7 @@ impl Rig {
             }
         }
         let pitch = check.positive(&raw.pitch_arcmin, "display.pitch_arcmin", "arcmin")?;
+        let refresh_hz = check.positive(&raw.refresh_hz, "display.refresh_hz", "hertz")?;
         let reference_primary = match raw.reference_primary.get_ref().as_str() {
             "R" => 0,
             "G" => 1,
@@ -534,6 +676,7 @@ impl Rig {
                 spectrum(&raw.primaries.B, "B")?,
             ],
             reference_primary,
+            refresh_hz,
         })
     }
 
@@ -544,6 +687,14 @@ impl Rig {
                 raw.timeout_ms.span(),
                 "lens.timeout_ms",
                 format!("{timeout_ms} ms is longer than any driver needs; use at most 10000"),
+            ));
+        }
+        let settle_ms = check.positive(&raw.settle_ms, "lens.settle_ms", "milliseconds")?;
+        if settle_ms > 1000.0 {
+            return Err(check.invalid(
+                raw.settle_ms.span(),
+                "lens.settle_ms",
+                format!("{settle_ms} ms: a tunable lens settles in tens of ms; use at most 1000"),
             ));
         }
         let [upper_c, lower_c] = *raw.temperature_limits_c.get_ref();
@@ -596,6 +747,7 @@ impl Rig {
                 ..DriverConfig::default()
             },
             drive,
+            settle_ms,
         })
     }
 

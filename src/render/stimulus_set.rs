@@ -79,6 +79,10 @@ struct RawSpec {
     /// Rig file, relative to the spec file.
     rig: Spanned<String>,
     pupil_mm: Spanned<f64>,
+    /// Render at this size instead of the rig display's (a small set to try things out;
+    /// a presenter centres it on the mean grey).
+    #[serde(default)]
+    size_px: Option<Spanned<[usize; 2]>>,
     #[serde(default)]
     boundary: Option<Spanned<String>>,
     scene: RawScene,
@@ -212,12 +216,27 @@ impl StimulusSpec {
             source,
         })?;
         let rig = Rig::load(&rig_path)?;
-        let display = rig
+        let mut display = rig
             .display
             .clone()
             .ok_or_else(|| StimulusError::NoDisplay {
                 path: rig_path.clone(),
             })?;
+        if let Some(size) = &raw.size_px {
+            let [w, h] = *size.get_ref();
+            if !((16..=display.width_px).contains(&w) && (16..=display.height_px).contains(&h)) {
+                return Err(invalid(
+                    size.span(),
+                    "size_px",
+                    format!(
+                        "must be [width, height] from 16 up to the display's {}×{}, got [{w}, {h}]",
+                        display.width_px, display.height_px
+                    ),
+                ));
+            }
+            display.width_px = w;
+            display.height_px = h;
+        }
         let pupil_mm = *raw.pupil_mm.get_ref();
         if !(pupil_mm.is_finite() && (0.5..=10.0).contains(&pupil_mm)) {
             return Err(invalid(

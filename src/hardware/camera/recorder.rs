@@ -248,6 +248,14 @@ impl FrameRecorder {
         }
     }
 
+    /// Queues a frame, waiting for room: a simulated camera on a virtual clock waits for
+    /// the disk instead of losing frames.
+    pub fn push_wait(&self, frame: Frame) -> Result<(), FrameError> {
+        let tx = self.tx.as_ref().expect("sender lives until finish");
+        tx.send(Message::Frame(frame))
+            .map_err(|_| self.stopped_error())
+    }
+
     /// Waits until every queued frame is on disk and the index is synced (call it at trial
     /// boundaries).
     pub fn sync(&self) -> Result<(), FrameError> {

@@ -234,8 +234,11 @@ pub struct AutorefractorSim {
     skin_texture: Vec<f32>,
     /// Per-pixel gain: vignetting and field stop.
     shading: Vec<f32>,
-    /// OSD: 0 none, 1 white, 2 black.
-    overlay: Vec<u8>,
+    /// OSD as a blend, per pixel: value = scene · keep + set (keep 0 under the OSD).
+    overlay_keep: Vec<f32>,
+    overlay_set: Vec<f32>,
+    /// Sensor noise, (2·width) × (2·height), standard deviation `appearance.noise`.
+    noise_field: Vec<f32>,
     /// Glint offsets from the pupil centre (mm).
     glints_mm: Vec<(f64, f64)>,
     /// Lashes: (position along the lid as a fraction of the iris radius, length mm, slant).
@@ -294,12 +297,51 @@ fn draw_text(
     }
 }
 
+/// Columns `x0..x1`, rows `y0..y1`.
+type Window = (usize, usize, usize, usize);
+
+/// What makes two frames share everything outside the pupil: gaze, lids, field shift.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CacheKey([u64; 5]);
+
+impl CacheKey {
+    pub fn of(eye: &EyeState) -> Self {
+        CacheKey(
+            [
+                eye.gaze_x_mm,
+                eye.gaze_y_mm,
+                eye.lid_closure,
+                eye.field_shift_x_mm,
+                eye.field_shift_y_mm,
+            ]
+            .map(f64::to_bits),
+        )
+    }
+}
+
+/// A frame's pre-blur and blurred images, shared by frames with the same [`CacheKey`].
+pub struct RenderCache {
+    pub key: CacheKey,
+    window: Window,
+    pre: Vec<f32>,
+    blurred: Vec<f32>,
+}
+
+/// Half-width of the blur kernel for `sigma` (see `gaussian_blur`).
+fn blur_radius(sigma: f64) -> usize {
+    if sigma < 0.05 {
+        0
+    } else {
+        (3.0 * sigma).ceil() as usize
+    }
+}
+
 fn gaussian_blur(image: &mut [f32], w: usize, h: usize, sigma_x: f64, sigma_y: f64) {
     let kernel = |sigma: f64| -> Vec<f32> {
-        if sigma < 0.05 {
+        let r = blur_radius(sigma) as i64;
+        if r == 0 {
             return vec![1.0];
         }
-        let r = (3.0 * sigma).ceil() as i64;
         let k: Vec<f64> = (-r..=r)
             .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
             .collect();
@@ -307,17 +349,21 @@ fn gaussian_blur(image: &mut [f32], w: usize, h: usize, sigma_x: f64, sigma_y: f
         k.iter().map(|v| (v / s) as f32).collect()
     };
     let (kx, ky) = (kernel(sigma_x), kernel(sigma_y));
+    // Horizontally on an edge-replicated copy of each row; taps in the outer loop so the
+    // inner one runs along the row.
+    let rx = kx.len() / 2;
     let mut tmp = vec![0.0f32; w * h];
-    let rx = (kx.len() / 2) as i64;
+    let mut padded = vec![0.0f32; w + 2 * rx];
     for y in 0..h {
         let row = &image[y * w..(y + 1) * w];
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (i, k) in kx.iter().enumerate() {
-                let xi = (x as i64 + i as i64 - rx).clamp(0, w as i64 - 1) as usize;
-                acc += k * row[xi];
+        for (j, p) in padded.iter_mut().enumerate() {
+            *p = row[j.saturating_sub(rx).min(w - 1)];
+        }
+        let out = &mut tmp[y * w..(y + 1) * w];
+        for (i, k) in kx.iter().enumerate() {
+            for (o, p) in out.iter_mut().zip(&padded[i..i + w]) {
+                *o += k * p;
             }
-            tmp[y * w + x] = acc;
         }
     }
     // Vertically within each field: the two fields are exposed at different moments, so
@@ -325,18 +371,19 @@ fn gaussian_blur(image: &mut [f32], w: usize, h: usize, sigma_x: f64, sigma_y: f
     let ry = (ky.len() / 2) as i64;
     for y in 0..h {
         let parity = (y % 2) as i64;
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (i, k) in ky.iter().enumerate() {
-                let mut yi = y as i64 + 2 * (i as i64 - ry);
-                if yi < 0 {
-                    yi = parity;
-                } else if yi >= h as i64 {
-                    yi = h as i64 - 2 + (h as i64 - 1 - parity) % 2;
-                }
-                acc += k * tmp[yi as usize * w + x];
+        let out = &mut image[y * w..(y + 1) * w];
+        out.fill(0.0);
+        for (i, k) in ky.iter().enumerate() {
+            let mut yi = y as i64 + 2 * (i as i64 - ry);
+            if yi < 0 {
+                yi = parity;
+            } else if yi >= h as i64 {
+                yi = h as i64 - 2 + (h as i64 - 1 - parity) % 2;
             }
-            image[y * w + x] = acc;
+            let src = &tmp[yi as usize * w..(yi as usize + 1) * w];
+            for (o, v) in out.iter_mut().zip(src) {
+                *o += k * v;
+            }
         }
     }
 }
@@ -466,6 +513,26 @@ impl AutorefractorSim {
             let amp = appearance.ring_gaps * lerp(&mut rng, 0.2, 0.6);
             (amp * a.cos(), amp * a.sin())
         });
+        // Sum of four 16-bit uniforms: close to Gaussian, much cheaper than Box–Muller.
+        let noise_field = (0..4 * w * h)
+            .map(|_| {
+                let bits = rng.next_u64();
+                let sum: f64 = (0..4).map(|k| ((bits >> (16 * k)) & 0xFFFF) as f64).sum();
+                ((sum / 65535.0 - 2.0) * 1.732 * appearance.noise) as f32
+            })
+            .collect();
+        let overlay_keep = overlay
+            .iter()
+            .map(|o| if *o == 0 { 1.0 } else { 0.0 })
+            .collect();
+        let overlay_set = overlay
+            .iter()
+            .map(|o| match o {
+                1 => 0.97,
+                2 => 0.03,
+                _ => 0.0,
+            })
+            .collect();
         AutorefractorSim {
             instrument,
             appearance,
@@ -474,7 +541,9 @@ impl AutorefractorSim {
             tex_size,
             skin_texture,
             shading,
-            overlay,
+            overlay_keep,
+            overlay_set,
+            noise_field,
             glints_mm,
             lashes,
             ring_harmonics,
@@ -507,12 +576,18 @@ impl AutorefractorSim {
 
     /// Renders one 8-bit frame; `noise_seed` makes the noise of each frame different.
     pub fn render(&self, eye: &EyeState, noise_seed: u64) -> GrayFrame {
-        let unit = self.render_unit(eye, noise_seed);
-        GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, &unit)
+        self.quantized(self.blurred(eye), noise_seed)
     }
 
-    /// Renders one frame as 0..1 intensities.
-    pub fn render_unit(&self, eye: &EyeState, noise_seed: u64) -> Vec<f32> {
+    /// Finishes a blurred frame into 8 bits.
+    fn quantized(&self, mut blurred: Vec<f32>, noise_seed: u64) -> GrayFrame {
+        self.finish_frame(&mut blurred, noise_seed);
+        GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, &blurred)
+    }
+
+    /// The scene before glints, lashes, shading and blur, for rows `y0..y1` and columns
+    /// `x0..x1` of `out` (a full frame).
+    fn raster(&self, eye: &EyeState, out: &mut [f32], (x0, x1, y0, y1): Window) {
         let inst = &self.instrument;
         let a = &self.appearance;
         let (w, h) = (inst.width, inst.height);
@@ -533,8 +608,9 @@ impl AutorefractorSim {
         let iris_r = a.iris_radius_mm * ppm;
         let (cr_c, cr_s) = (a.crescent_angle_rad.cos(), a.crescent_angle_rad.sin());
         let tex_c = self.tex_size as f64 / 2.0;
-        let mut out = vec![0.0f32; w * h];
-        for y in 0..h {
+        debug_assert_eq!(out.len(), w * h);
+        let _ = h;
+        for y in y0..y1 {
             let field = y % 2 == 1;
             let (sx, sy) = if field {
                 (eye.field_shift_x_mm * ppm, eye.field_shift_y_mm * ppm)
@@ -547,7 +623,7 @@ impl AutorefractorSim {
             let upper_open = pcy - a.upper_lid_mm * ppm;
             let lower = pcy + a.lower_lid_mm * ppm;
             let upper_base = upper_open + (lower - upper_open) * eye.lid_closure.clamp(0.0, 1.0);
-            for x in 0..w {
+            for x in x0..x1 {
                 let xx = (x as f64 + 0.5) * par;
                 let i = y * w + x;
                 let (dx, dy) = (xx - pcx, yy - pcy);
@@ -626,34 +702,168 @@ impl AutorefractorSim {
                 out[i] = value as f32;
             }
         }
-        self.draw_glints(&mut out, &truth, eye);
-        self.draw_lashes(&mut out, &truth, eye);
-        for (v, g) in out.iter_mut().zip(&self.shading) {
-            *v *= g;
-        }
-        gaussian_blur(&mut out, w, h, a.blur_px / par, a.blur_px / 2.0);
-        for (v, o) in out.iter_mut().zip(&self.overlay) {
-            match o {
-                1 => *v = 0.97,
-                2 => *v = 0.03,
-                _ => {}
+    }
+    /// The pre-blur frame: the scene with glints, lashes and shading, in a window.
+    fn pre_blur(&self, eye: &EyeState, out: &mut [f32], window: Window) {
+        let truth = self.truth(eye);
+        self.raster(eye, out, window);
+        self.draw_glints(out, &truth, eye, window);
+        self.draw_lashes(out, &truth, eye, window);
+        let w = self.instrument.width;
+        let (x0, x1, y0, y1) = window;
+        for y in y0..y1 {
+            for x in x0..x1 {
+                out[y * w + x] *= self.shading[y * w + x];
             }
         }
+    }
+
+    fn blur_sigmas(&self) -> (f64, f64) {
+        let a = &self.appearance;
+        (a.blur_px / self.instrument.pixel_aspect, a.blur_px / 2.0)
+    }
+
+    /// Overlay and sensor noise, in place on the blurred frame. The noise is a window of
+    /// a precomputed field twice the frame's size, at an offset drawn per frame, plus a
+    /// line jitter per row: per-pixel statistics as fresh draws, at a fraction of the cost.
+    fn finish_frame(&self, out: &mut [f32], noise_seed: u64) {
+        let a = &self.appearance;
+        let (w, h) = (self.instrument.width, self.instrument.height);
         let mut rng = SplitMix64::new(noise_seed ^ a.seed.rotate_left(17));
+        let (ox, oy) = (
+            (rng.next_u64() % w as u64) as usize,
+            (rng.next_u64() % h as u64) as usize,
+        );
         for y in 0..h {
-            let jitter = a.line_jitter * (rng.uniform() * 2.0 - 1.0);
-            for v in &mut out[y * w..(y + 1) * w] {
-                // Sum of four uniforms: close to Gaussian, much cheaper than Box–Muller.
-                let bits = rng.next_u64();
-                let sum: f64 = (0..4).map(|k| ((bits >> (16 * k)) & 0xFFFF) as f64).sum();
-                let normal = (sum / 65535.0 - 2.0) * 1.732;
-                *v = (f64::from(*v) + jitter + a.noise * normal) as f32;
+            let jitter = (a.line_jitter * (rng.uniform() * 2.0 - 1.0)) as f32;
+            let row = y * w..(y + 1) * w;
+            let start = (oy + y) * 2 * w + ox;
+            let noise = &self.noise_field[start..start + w];
+            let (keep, set) = (
+                &self.overlay_keep[row.clone()],
+                &self.overlay_set[row.clone()],
+            );
+            for (((v, n), k), s) in out[row].iter_mut().zip(noise).zip(keep).zip(set) {
+                *v = *v * k + s + n + jitter;
+            }
+        }
+    }
+
+    fn full_window(&self) -> Window {
+        (0, self.instrument.width, 0, self.instrument.height)
+    }
+
+    /// Renders one frame as 0..1 intensities: every pixel, the reference path.
+    pub fn render_unit(&self, eye: &EyeState, noise_seed: u64) -> Vec<f32> {
+        let mut out = self.blurred(eye);
+        self.finish_frame(&mut out, noise_seed);
+        out
+    }
+
+    /// The frame before overlay and noise, every pixel drawn.
+    fn blurred(&self, eye: &EyeState) -> Vec<f32> {
+        let (w, h) = (self.instrument.width, self.instrument.height);
+        let mut out = vec![0.0f32; w * h];
+        self.pre_blur(eye, &mut out, self.full_window());
+        let (sx, sy) = self.blur_sigmas();
+        gaussian_blur(&mut out, w, h, sx, sy);
+        out
+    }
+
+    /// The pixels a change of pupil size and refraction can touch: a box around the pupil
+    /// (the only place the scene depends on them), before blur.
+    fn pupil_window(&self, eye: &EyeState) -> Window {
+        let a = &self.appearance;
+        let truth = self.truth(eye);
+        let stretch = (1.0 + a.pupil_ellipticity).sqrt();
+        let reach = (truth.pupil_diameter_px / 2.0 + 6.0 * a.pupil_edge_px + 6.0)
+            * stretch.max(1.0 / stretch)
+            + eye.field_shift_x_mm.hypot(eye.field_shift_y_mm) * self.instrument.px_per_mm
+            + 2.0;
+        let par = self.instrument.pixel_aspect;
+        let (w, h) = (self.instrument.width as f64, self.instrument.height as f64);
+        let x0 = ((truth.pupil_x_px - reach) / par).floor().clamp(0.0, w) as usize;
+        let x1 = ((truth.pupil_x_px + reach) / par).ceil().clamp(0.0, w) as usize;
+        let y0 = (truth.pupil_y_px - reach).floor().clamp(0.0, h) as usize;
+        let y1 = (truth.pupil_y_px + reach).ceil().clamp(0.0, h) as usize;
+        (x0, x1, y0, y1)
+    }
+
+    /// Precomputes what frames of the same gaze, lids and field shift share.
+    pub fn cache_for(&self, eye: &EyeState) -> RenderCache {
+        let (w, h) = (self.instrument.width, self.instrument.height);
+        let mut pre = vec![0.0f32; w * h];
+        self.pre_blur(eye, &mut pre, self.full_window());
+        let mut blurred = pre.clone();
+        let (sx, sy) = self.blur_sigmas();
+        gaussian_blur(&mut blurred, w, h, sx, sy);
+        RenderCache {
+            key: CacheKey::of(eye),
+            window: self.pupil_window(eye),
+            pre,
+            blurred,
+        }
+    }
+
+    /// Renders one frame like [`Self::render_unit`], but when the eye has the cache's
+    /// gaze, lids and field shift only the pupil's neighbourhood is drawn and blurred
+    /// again (blur is linear: the frame is the cached blurred frame plus the blurred
+    /// change). Agrees with the reference path to float rounding.
+    pub fn render_unit_cached(
+        &self,
+        cache: &RenderCache,
+        eye: &EyeState,
+        noise_seed: u64,
+    ) -> Vec<f32> {
+        let mut out = self.blurred_cached(cache, eye);
+        self.finish_frame(&mut out, noise_seed);
+        out
+    }
+
+    /// [`Self::render_unit_cached`] as an 8-bit frame.
+    pub fn render_cached(&self, cache: &RenderCache, eye: &EyeState, noise_seed: u64) -> GrayFrame {
+        self.quantized(self.blurred_cached(cache, eye), noise_seed)
+    }
+
+    fn blurred_cached(&self, cache: &RenderCache, eye: &EyeState) -> Vec<f32> {
+        if cache.key != CacheKey::of(eye) {
+            return self.blurred(eye);
+        }
+        let (w, h) = (self.instrument.width, self.instrument.height);
+        let (a, b) = (cache.window, self.pupil_window(eye));
+        let window = (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3));
+        let mut pre = cache.pre.clone();
+        self.pre_blur(eye, &mut pre, window);
+        // The change, on a sub-image padded by the blur's reach (vertical taps step two
+        // rows, within a field) and starting on an even row so fields keep their parity.
+        let (sx, sy) = self.blur_sigmas();
+        let (rx, ry) = (blur_radius(sx), 2 * blur_radius(sy) + 2);
+        let x0 = window.0.saturating_sub(rx);
+        let x1 = (window.1 + rx).min(w);
+        let y0 = window.2.saturating_sub(ry) & !1;
+        let y1 = (window.3 + ry).min(h);
+        let (sw, sh) = (x1 - x0, y1 - y0);
+        let mut change = vec![0.0f32; sw * sh];
+        for y in window.2..window.3 {
+            for x in window.0..window.1 {
+                change[(y - y0) * sw + (x - x0)] = pre[y * w + x] - cache.pre[y * w + x];
+            }
+        }
+        // At the frame's edges the sub-image edge is the frame's, and both clamp alike;
+        // elsewhere the change is zero beyond the window, so clamping adds nothing.
+        if sh >= 2 {
+            gaussian_blur(&mut change, sw, sh, sx, sy);
+        }
+        let mut out = cache.blurred.clone();
+        for y in y0..y1 {
+            for x in x0..x1 {
+                out[y * w + x] += change[(y - y0) * sw + (x - x0)];
             }
         }
         out
     }
 
-    fn draw_glints(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState) {
+    fn draw_glints(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState, window: Window) {
         let (w, h) = (self.instrument.width, self.instrument.height);
         let (ppm, par) = (self.instrument.px_per_mm, self.instrument.pixel_aspect);
         let r = self.appearance.glint_radius_px;
@@ -663,12 +873,12 @@ impl AutorefractorSim {
             let cy = truth.pupil_y_px + (gy - 0.5 * eye.gaze_y_mm) * ppm;
             let reach = 3.0 * r;
             let (x0, x1) = (
-                ((cx - reach) / par).max(0.0) as usize,
-                (((cx + reach) / par) as usize + 1).min(w),
+                (((cx - reach) / par).max(0.0) as usize).max(window.0),
+                ((((cx + reach) / par).max(0.0) as usize + 1).min(w)).min(window.1),
             );
             let (y0, y1) = (
-                (cy - reach).max(0.0) as usize,
-                ((cy + reach) as usize + 1).min(h),
+                ((cy - reach).max(0.0) as usize).max(window.2),
+                (((cy + reach).max(0.0) as usize + 1).min(h)).min(window.3),
             );
             for y in y0..y1 {
                 for x in x0..x1 {
@@ -681,7 +891,7 @@ impl AutorefractorSim {
         }
     }
 
-    fn draw_lashes(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState) {
+    fn draw_lashes(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState, window: Window) {
         let (w, h) = (self.instrument.width, self.instrument.height);
         let (ppm, par) = (self.instrument.px_per_mm, self.instrument.pixel_aspect);
         let a = &self.appearance;
@@ -698,11 +908,88 @@ impl AutorefractorSim {
                 let t = s as f64 / 2.0;
                 let (x, y) = (x_root + slant * t, y_root + t);
                 let (xi, yi) = ((x / par) as isize, y as isize);
-                if xi >= 0 && yi >= 0 && (xi as usize) < w && (yi as usize) < h {
+                let inside = |v: isize, lo: usize, hi: usize| v >= lo as isize && v < hi as isize;
+                if inside(xi, window.0, window.1.min(w)) && inside(yi, window.2, window.3.min(h)) {
                     let v = &mut out[yi as usize * w + xi as usize];
                     *v *= 0.35;
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn max_difference(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn the_cached_path_draws_what_the_reference_path_draws() {
+        for (instrument, appearance) in [
+            (Instrument::vga(), Appearance::nominal(3)),
+            (Instrument::ntsc(), Appearance::extended(11)),
+            (Instrument::vga(), Appearance::extended(5)),
+        ] {
+            let sim = AutorefractorSim::new(instrument, appearance);
+            let base = EyeState {
+                gaze_x_mm: 0.3,
+                gaze_y_mm: -0.2,
+                ..EyeState::steady(-1.0)
+            };
+            let cache = sim.cache_for(&base);
+            for (pupil_mm, refraction_d) in [(5.0, -1.0), (2.0, 1.5), (7.5, -4.0), (4.2, 0.0)] {
+                let eye = EyeState {
+                    pupil_mm,
+                    sphere_d: refraction_d,
+                    cylinder_d: -0.5,
+                    axis_deg: 30.0,
+                    ..base
+                };
+                let reference = sim.render_unit(&eye, 9);
+                let cached = sim.render_unit_cached(&cache, &eye, 9);
+                let diff = max_difference(&reference, &cached);
+                assert!(
+                    diff < 1e-4,
+                    "pupil {pupil_mm} refraction {refraction_d}: {diff}"
+                );
+            }
+            // Another gaze or a blink cannot use the cache; the fallback is the reference.
+            let blink = EyeState {
+                lid_closure: 0.6,
+                ..base
+            };
+            assert_eq!(
+                sim.render_unit_cached(&cache, &blink, 4),
+                sim.render_unit(&blink, 4)
+            );
+        }
+    }
+
+    #[test]
+    fn a_pupil_at_the_frame_edge_is_still_drawn_alike() {
+        let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(2));
+        let base = EyeState {
+            gaze_x_mm: -7.5,
+            gaze_y_mm: 5.5,
+            field_shift_x_mm: 0.2,
+            ..EyeState::steady(0.5)
+        };
+        let cache = sim.cache_for(&base);
+        let eye = EyeState {
+            pupil_mm: 6.5,
+            sphere_d: -2.0,
+            ..base
+        };
+        let diff = max_difference(
+            &sim.render_unit(&eye, 1),
+            &sim.render_unit_cached(&cache, &eye, 1),
+        );
+        assert!(diff < 1e-4, "{diff}");
     }
 }

@@ -97,8 +97,20 @@ pub struct ClipFrame {
 }
 
 /// Where the upper lid's margin is (mm below the pupil centre; negative is above).
-fn lid_margin_mm(a: &Appearance, closure: f64) -> f64 {
+pub fn lid_margin_mm(a: &Appearance, closure: f64) -> f64 {
     -a.upper_lid_mm + (a.upper_lid_mm + a.lower_lid_mm) * closure
+}
+
+/// Lid closure at `phase` (0..1) of a blink: closes in 30 % of it, stays closed 20 %,
+/// opens in 50 %.
+pub fn blink_closure(phase: f64) -> f64 {
+    if phase < 0.3 {
+        phase / 0.3
+    } else if phase < 0.5 {
+        1.0
+    } else {
+        1.0 - (phase - 0.5) / 0.5
+    }
 }
 
 /// The closure that puts the lid margin at `margin_mm` below the pupil centre.
@@ -239,21 +251,14 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
         }
         i += 1;
     }
-    // Blinks: close in 30 % of the duration, stay closed 20 %, open in 50 %.
+    // Blinks.
     let mut i = 0;
     while i < n {
         if rng.uniform() < options.blinks_per_min / 60.0 * dt {
             let dur = 0.15 + 0.25 * rng.uniform();
             let len = (dur * options.fps).ceil() as usize;
             for k in 0..len.min(n - i) {
-                let p = k as f64 * dt / dur;
-                let closure = if p < 0.3 {
-                    p / 0.3
-                } else if p < 0.5 {
-                    1.0
-                } else {
-                    1.0 - (p - 0.5) / 0.5
-                };
+                let closure = blink_closure(k as f64 * dt / dur);
                 let f = &mut frames[i + k];
                 f.eye.lid_closure = f.eye.lid_closure.max(closure);
                 f.blink = lid_margin_mm(appearance, f.eye.lid_closure) > -f.eye.pupil_mm / 2.0;

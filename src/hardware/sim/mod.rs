@@ -3,6 +3,7 @@
 pub mod autorefractor;
 pub mod eye_clip;
 pub mod lens_emulator;
+pub mod subject;
 
 pub use autorefractor::{Appearance, AutorefractorSim, EyeState, Instrument};
 pub use lens_emulator::{EmulatorConfig, Fault, LensEmulator, LensModel, LensState};

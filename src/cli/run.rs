@@ -1,0 +1,166 @@
+//! `accom run PROTOCOL.toml (--sim | --rig FILE) --subject ID [--out DIR] [--seed N]`
+//! and `accom run --resume SESSION_DIR [--force]`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use accom::hardware::sim::Fault;
+use accom::session::SessionError;
+use accom::session::runner::Outcome;
+use accom::session::sim_rig::ScheduledFault;
+use accom::session::start::{RunOptions, SessionReport, prepare, resume, start};
+
+use super::CliError;
+
+/// The simulated rig `--sim` uses.
+const SIM_RIG: &str = "hardware/sim-rig.toml";
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The protocol (protocols/*.toml).
+    #[arg(required_unless_present = "resume", conflicts_with = "resume")]
+    protocol: Option<PathBuf>,
+    /// Run on the simulated rig (hardware/sim-rig.toml): lens emulator, headless
+    /// presenter, simulated autorefractor and subject, on a virtual clock.
+    #[arg(long, conflicts_with = "rig")]
+    sim: bool,
+    /// The rig file.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Subject id (names the session's parent directory).
+    #[arg(long, required_unless_present = "resume")]
+    subject: Option<String>,
+    /// Where sessions go: OUT/<subject>/<start>_<protocol>/.
+    #[arg(long, default_value = "sessions")]
+    out: PathBuf,
+    /// Seed of the trial order (default: the protocol's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Continue a session at its first trial not completed.
+    #[arg(long, value_name = "SESSION_DIR")]
+    resume: Option<PathBuf>,
+    /// Resume although the protocol, rig or stimuli changed since the session started.
+    #[arg(long, requires = "resume")]
+    force: bool,
+    /// Simulated clock speed in × real time (default: as fast as possible).
+    #[arg(long, value_name = "X")]
+    sim_speed: Option<f64>,
+    /// Inject a lens fault at a session time: `lens-timeout@SECONDS` (the driver stops
+    /// answering for a while) or `lens-disconnect@SECONDS`. For drills and tests.
+    #[arg(long, value_name = "FAULT@S")]
+    sim_fault: Vec<String>,
+    /// Do not write the simulated subject's hidden state beside the session.
+    #[arg(long)]
+    no_sim_truth: bool,
+}
+
+fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
+    let bad = || {
+        CliError::bad_input(format!(
+            "--sim-fault {spec:?}: use lens-timeout@SECONDS or lens-disconnect@SECONDS"
+        ))
+    };
+    let (kind, at) = spec.split_once('@').ok_or_else(bad)?;
+    let at_s: f64 = at.parse().map_err(|_| bad())?;
+    if !(at_s.is_finite() && at_s >= 0.0) {
+        return Err(bad());
+    }
+    let (fault, times) = match kind {
+        // More dropped replies than the driver's retries of one set and its read-back.
+        "lens-timeout" => (Fault::DropNextReply, 8),
+        "lens-disconnect" => (Fault::Disconnect, 1),
+        _ => return Err(bad()),
+    };
+    Ok(ScheduledFault {
+        at_ns: (at_s * 1e9) as u64,
+        fault,
+        times,
+    })
+}
+
+fn session_error(e: SessionError) -> CliError {
+    if e.is_bad_input() {
+        CliError::bad_input(e.to_string())
+    } else {
+        CliError::failed(e.to_string())
+    }
+}
+
+pub fn run(args: RunArgs) -> Result<(), CliError> {
+    if let Some(speed) = args.sim_speed
+        && !(speed.is_finite() && speed > 0.0)
+    {
+        return Err(CliError::bad_input("--sim-speed must be a positive factor"));
+    }
+    let faults = args
+        .sim_fault
+        .iter()
+        .map(|s| parse_fault(s))
+        .collect::<Result<Vec<_>, _>>()?;
+    let bar = super::count_bar(0, "trials");
+    let progress_bar = bar.clone();
+    let options = RunOptions {
+        sim_speed: args.sim_speed,
+        faults,
+        sim_truth: !args.no_sim_truth,
+        interrupt: super::interrupt_flag(),
+        progress: Box::new(move |done, total| {
+            progress_bar.set_length(total as u64);
+            progress_bar.set_position(done as u64);
+        }),
+    };
+    let report = if let Some(dir) = &args.resume {
+        eprintln!("resuming {}", dir.display());
+        resume(dir, args.force, options).map_err(session_error)?
+    } else {
+        let protocol = args.protocol.as_ref().expect("clap requires it");
+        let rig = match (&args.rig, args.sim) {
+            (Some(rig), _) => rig.clone(),
+            (None, true) => PathBuf::from(SIM_RIG),
+            (None, false) => return Err(CliError::bad_input("say which rig: --sim or --rig FILE")),
+        };
+        if !rig.exists() {
+            return Err(CliError::bad_input(format!(
+                "rig file {} not found; run from the repository root or pass --rig FILE",
+                rig.display()
+            )));
+        }
+        let subject = args.subject.as_deref().expect("clap requires it");
+        let prepared = prepare(protocol, &rig, args.seed).map_err(session_error)?;
+        bar.set_length(prepared.schedule.len() as u64);
+        eprintln!(
+            "{}: {} trials, about {:.0} s of session time; subject {subject}",
+            prepared.protocol.name,
+            prepared.schedule.len(),
+            prepared.schedule.len() as f64 * prepared.protocol.timing.trial_s()
+        );
+        start(prepared, subject, args.seed, &args.out, options).map_err(session_error)?
+    };
+    bar.finish_and_clear();
+    print_report(&report)
+}
+
+fn print_report(r: &SessionReport) -> Result<(), CliError> {
+    let summary = format!(
+        "{}/{} trials complete, {} frames on disk; {:.1} s of session time in {:.1} s",
+        r.trials_complete, r.trials_total, r.frames_on_disk, r.session_s, r.wall_s
+    );
+    match &r.outcome {
+        Outcome::Complete { .. } => {
+            println!("{}", r.dir.display());
+            eprintln!("session complete: {summary}");
+            eprintln!("next: accom extract {}", r.dir.display());
+            Ok(())
+        }
+        Outcome::Incomplete { reason, .. } => {
+            println!("{}", r.dir.display());
+            Err(CliError::failed(format!(
+                "session {} is incomplete: {reason}; {summary}; the lens is in its safe state. \
+                 Continue with: accom run --resume {}",
+                r.dir.display(),
+                r.dir.display()
+            )))
+        }
+    }
+}

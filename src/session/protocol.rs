@@ -1,0 +1,527 @@
+//! Protocols (`protocols/*.toml`): conditions, distances, repeats, phase durations, the
+//! stimulus set, randomization, breaks and seed. Parsed into raw serde structs with
+//! `deny_unknown_fields`, then validated on their own ([`Protocol::parse`]) and against a
+//! rig and a stimulus manifest ([`Protocol::check_against`]); every error names the file,
+//! the line and the field.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::SessionError;
+use crate::hardware::rig::{Rig, RigError};
+use crate::render::methods::Method;
+use crate::render::stimulus_set::{Manifest, image_id};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProtocol {
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    /// Stimulus-set spec, relative to the protocol file; its images are looked up in
+    /// `<spec dir>/<set name>/manifest.json` (where `accom stimuli build` puts them).
+    stimuli: Spanned<String>,
+    seed: Spanned<i64>,
+    /// Distance of the fixation plane (and of every rendered stimulus), D.
+    fixation_d: Spanned<f64>,
+    /// The number of trials the conditions must add up to.
+    trials: Option<Spanned<i64>>,
+    timing: RawTiming,
+    #[serde(default)]
+    randomization: Option<RawRandomization>,
+    #[serde(default)]
+    breaks: Option<RawBreaks>,
+    condition: Spanned<Vec<RawCondition>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTiming {
+    fixation_s: Spanned<f64>,
+    stimulus_s: Spanned<f64>,
+    blank_s: Spanned<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRandomization {
+    /// `full`, `blocked` or `counterbalanced`.
+    order: Spanned<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBreaks {
+    every_trials: Option<Spanned<i64>>,
+    #[serde(default)]
+    between_blocks: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCondition {
+    name: Spanned<String>,
+    /// `real-change` (the lens moves the screen) or `rendered` (the image carries the blur).
+    kind: Spanned<String>,
+    method: Option<Spanned<String>>,
+    deltas_d: Spanned<Vec<f64>>,
+    repeats: Spanned<i64>,
+    /// Simulated pixel size in native pixels (the resolution experiment).
+    pixel_block: Option<Spanned<i64>>,
+}
+
+/// Durations of the phases of a trial.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timing {
+    pub fixation_s: f64,
+    pub stimulus_s: f64,
+    pub blank_s: f64,
+}
+
+impl Timing {
+    pub fn trial_s(&self) -> f64 {
+        self.fixation_s + self.stimulus_s + self.blank_s
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Every trial shuffled together.
+    Full,
+    /// One block per condition, in protocol order, shuffled within.
+    Blocked,
+    /// One block per condition, blocks in a row of a balanced Latin square chosen by the
+    /// seed (give each subject a different seed), shuffled within.
+    Counterbalanced,
+}
+
+impl Order {
+    pub fn name(self) -> &'static str {
+        match self {
+            Order::Full => "full",
+            Order::Blocked => "blocked",
+            Order::Counterbalanced => "counterbalanced",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ConditionKind {
+    RealChange,
+    Rendered { method: Method, pixel_block: usize },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Condition {
+    pub name: String,
+    pub kind: ConditionKind,
+    pub deltas_d: Vec<f64>,
+    pub repeats: usize,
+    /// Line of `deltas_d`, for errors found against the rig or the stimuli.
+    deltas_line: usize,
+}
+
+impl Condition {
+    /// Stimulus image shown in the stimulus phase at `delta_d`.
+    pub fn stimulus_id(&self, delta_d: f64) -> String {
+        match self.kind {
+            ConditionKind::RealChange => FIXATION_IMAGE.to_string(),
+            ConditionKind::Rendered {
+                method,
+                pixel_block,
+            } => image_id(method, delta_d, pixel_block),
+        }
+    }
+
+    pub fn method(&self) -> Option<Method> {
+        match self.kind {
+            ConditionKind::RealChange => None,
+            ConditionKind::Rendered { method, .. } => Some(method),
+        }
+    }
+
+    /// Stimulus distance (what the lens puts the screen at) in the stimulus phase.
+    pub fn stimulus_demand_d(&self, fixation_d: f64, delta_d: f64) -> f64 {
+        match self.kind {
+            ConditionKind::RealChange => fixation_d + delta_d,
+            ConditionKind::Rendered { .. } => fixation_d,
+        }
+    }
+}
+
+/// The image of the fixation plane (also the Real Change stimulus).
+pub const FIXATION_IMAGE: &str = "fixation";
+
+/// A validated protocol.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Protocol {
+    pub name: String,
+    pub description: String,
+    pub path: PathBuf,
+    /// The file's text, stored in the session for provenance and resume.
+    pub text: String,
+    pub stimuli_spec: PathBuf,
+    pub seed: u64,
+    pub fixation_d: f64,
+    pub timing: Timing,
+    pub order: Order,
+    pub break_every: Option<usize>,
+    pub break_between_blocks: bool,
+    pub conditions: Vec<Condition>,
+    pub trials: usize,
+    fixation_line: usize,
+    stimuli_line: usize,
+}
+
+struct Fields<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Fields<'_> {
+    fn line(&self, span: std::ops::Range<usize>) -> usize {
+        crate::hardware::rig::line_at(self.text, span.start)
+    }
+
+    fn invalid(&self, span: std::ops::Range<usize>, field: &str, problem: String) -> SessionError {
+        SessionError::Invalid {
+            path: self.path.to_path_buf(),
+            line: self.line(span),
+            field: field.to_string(),
+            problem,
+        }
+    }
+
+    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError> {
+        let s = *v.get_ref();
+        if !(s.is_finite() && s > 0.0 && s <= 600.0) {
+            return Err(self.invalid(
+                v.span(),
+                field,
+                format!("must be a duration of more than 0 and at most 600 s, got {s}"),
+            ));
+        }
+        Ok(s)
+    }
+
+    fn count(&self, v: &Spanned<i64>, field: &str, max: i64) -> Result<usize, SessionError> {
+        let n = *v.get_ref();
+        if !(1..=max).contains(&n) {
+            return Err(self.invalid(v.span(), field, format!("must be 1 to {max}, got {n}")));
+        }
+        Ok(n as usize)
+    }
+}
+
+impl Protocol {
+    pub fn load(path: &Path) -> Result<Protocol, SessionError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Protocol::parse(path, &text)
+    }
+
+    /// Parses and validates a protocol's text; `path` names it in errors and anchors the
+    /// stimulus-set path.
+    pub fn parse(path: &Path, text: &str) -> Result<Protocol, SessionError> {
+        let raw: RawProtocol = toml::from_str(text).map_err(|e| SessionError::Parse {
+            path: path.to_path_buf(),
+            line: e
+                .span()
+                .map(|s| crate::hardware::rig::line_at(text, s.start)),
+            message: e.message().to_string(),
+        })?;
+        let f = Fields { path, text };
+        let name = raw.name.get_ref().trim().to_string();
+        if name.is_empty() || name.contains(['/', '\\']) {
+            return Err(f.invalid(
+                raw.name.span(),
+                "name",
+                "must be a non-empty name without slashes (it names session directories)".into(),
+            ));
+        }
+        let seed = *raw.seed.get_ref();
+        if seed < 0 {
+            return Err(f.invalid(
+                raw.seed.span(),
+                "seed",
+                format!("must be 0 or more, got {seed}"),
+            ));
+        }
+        let fixation_d = *raw.fixation_d.get_ref();
+        if !(fixation_d.is_finite() && (-10.0..=20.0).contains(&fixation_d)) {
+            return Err(f.invalid(
+                raw.fixation_d.span(),
+                "fixation_d",
+                format!("must be a distance of −10 to 20 D, got {fixation_d}"),
+            ));
+        }
+        let timing = Timing {
+            fixation_s: f.duration(&raw.timing.fixation_s, "timing.fixation_s")?,
+            stimulus_s: f.duration(&raw.timing.stimulus_s, "timing.stimulus_s")?,
+            blank_s: f.duration(&raw.timing.blank_s, "timing.blank_s")?,
+        };
+        let order = match raw
+            .randomization
+            .as_ref()
+            .map(|r| (r.order.get_ref().as_str(), r.order.span()))
+        {
+            None | Some(("full", _)) => Order::Full,
+            Some(("blocked", _)) => Order::Blocked,
+            Some(("counterbalanced", _)) => Order::Counterbalanced,
+            Some((other, span)) => {
+                return Err(f.invalid(
+                    span,
+                    "randomization.order",
+                    format!("must be \"full\", \"blocked\" or \"counterbalanced\", got {other:?}"),
+                ));
+            }
+        };
+        let mut conditions: Vec<Condition> = Vec::new();
+        if raw.condition.get_ref().is_empty() {
+            return Err(f.invalid(
+                raw.condition.span(),
+                "condition",
+                "needs at least one [[condition]]".into(),
+            ));
+        }
+        for c in raw.condition.get_ref() {
+            let cname = c.name.get_ref().trim().to_string();
+            if cname.is_empty() || conditions.iter().any(|o| o.name == cname) {
+                return Err(f.invalid(
+                    c.name.span(),
+                    "condition.name",
+                    format!("must be a unique, non-empty name; {cname:?} is not"),
+                ));
+            }
+            let pixel_block = match &c.pixel_block {
+                None => 1,
+                Some(b) => f.count(b, "condition.pixel_block", 64)?,
+            };
+            let kind = match (c.kind.get_ref().as_str(), &c.method) {
+                ("real-change", None) if pixel_block == 1 => ConditionKind::RealChange,
+                ("real-change", Some(m)) => {
+                    return Err(f.invalid(
+                        m.span(),
+                        "condition.method",
+                        "a real-change condition moves the lens and shows the unblurred plane; \
+                         it takes no method"
+                            .into(),
+                    ));
+                }
+                ("real-change", None) => {
+                    return Err(f.invalid(
+                        c.kind.span(),
+                        "condition.pixel_block",
+                        "a real-change condition shows native pixels; pixel_block is for rendered ones".into(),
+                    ));
+                }
+                ("rendered", Some(m)) => {
+                    let method = match m.get_ref().as_str() {
+                        "conventional" => Method::Conventional,
+                        "chromablur" => Method::Chromablur,
+                        "reverse" => Method::Reverse,
+                        other => {
+                            return Err(f.invalid(
+                                m.span(),
+                                "condition.method",
+                                format!("must be \"conventional\", \"chromablur\" or \"reverse\", got {other:?}"),
+                            ));
+                        }
+                    };
+                    ConditionKind::Rendered {
+                        method,
+                        pixel_block,
+                    }
+                }
+                ("rendered", None) => {
+                    return Err(f.invalid(
+                        c.kind.span(),
+                        "condition.method",
+                        "a rendered condition needs method = \"conventional\", \"chromablur\" or \"reverse\"".into(),
+                    ));
+                }
+                (other, _) => {
+                    return Err(f.invalid(
+                        c.kind.span(),
+                        "condition.kind",
+                        format!("must be \"real-change\" or \"rendered\", got {other:?}"),
+                    ));
+                }
+            };
+            let deltas = c.deltas_d.get_ref();
+            if deltas.is_empty() {
+                return Err(f.invalid(
+                    c.deltas_d.span(),
+                    "condition.deltas_d",
+                    "needs at least one change of distance".into(),
+                ));
+            }
+            for (i, d) in deltas.iter().enumerate() {
+                if !(d.is_finite() && d.abs() <= 10.0) {
+                    return Err(f.invalid(
+                        c.deltas_d.span(),
+                        "condition.deltas_d",
+                        format!("must be changes of −10 to 10 D, got {d}"),
+                    ));
+                }
+                if deltas[..i].iter().any(|o| (o - d).abs() < 1e-9) {
+                    return Err(f.invalid(
+                        c.deltas_d.span(),
+                        "condition.deltas_d",
+                        format!("lists {d} D twice; use repeats for more trials"),
+                    ));
+                }
+            }
+            conditions.push(Condition {
+                name: cname,
+                kind,
+                deltas_d: deltas.clone(),
+                repeats: f.count(&c.repeats, "condition.repeats", 10_000)?,
+                deltas_line: f.line(c.deltas_d.span()),
+            });
+        }
+        let trials: usize = conditions
+            .iter()
+            .map(|c| c.deltas_d.len() * c.repeats)
+            .sum();
+        if let Some(expected) = &raw.trials
+            && *expected.get_ref() != trials as i64
+        {
+            let parts: Vec<String> = conditions
+                .iter()
+                .map(|c| format!("{} {}×{}", c.name, c.deltas_d.len(), c.repeats))
+                .collect();
+            return Err(f.invalid(
+                expected.span(),
+                "trials",
+                format!(
+                    "says {} trials, but the conditions add up to {trials} ({})",
+                    expected.get_ref(),
+                    parts.join(" + ")
+                ),
+            ));
+        }
+        if order == Order::Counterbalanced && conditions.len() < 2 {
+            return Err(f.invalid(
+                raw.condition.span(),
+                "randomization.order",
+                "counterbalancing orders the blocks of two or more conditions".into(),
+            ));
+        }
+        let (break_every, break_between_blocks) = match &raw.breaks {
+            None => (None, false),
+            Some(b) => (
+                b.every_trials
+                    .as_ref()
+                    .map(|n| f.count(n, "breaks.every_trials", 100_000))
+                    .transpose()?,
+                b.between_blocks,
+            ),
+        };
+        if break_between_blocks && order == Order::Full {
+            return Err(SessionError::Invalid {
+                path: path.to_path_buf(),
+                line: f.line(raw.randomization.as_ref().map_or(0..0, |r| r.order.span())),
+                field: "breaks.between_blocks".into(),
+                problem: "a fully shuffled order has no blocks; use order = \"blocked\" or \"counterbalanced\"".into(),
+            });
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        Ok(Protocol {
+            name,
+            description: raw.description,
+            path: path.to_path_buf(),
+            text: text.to_string(),
+            stimuli_spec: base.join(raw.stimuli.get_ref()),
+            seed: seed as u64,
+            fixation_d,
+            timing,
+            order,
+            break_every,
+            break_between_blocks,
+            conditions,
+            trials,
+            fixation_line: f.line(raw.fixation_d.span()),
+            stimuli_line: f.line(raw.stimuli.span()),
+        })
+    }
+
+    /// Where `accom stimuli build` puts this protocol's stimulus set.
+    pub fn manifest_path(&self) -> Result<PathBuf, SessionError> {
+        let spec =
+            crate::render::stimulus_set::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
+                SessionError::Invalid {
+                    path: self.path.clone(),
+                    line: self.stimuli_line,
+                    field: "stimuli".into(),
+                    problem: e.to_string(),
+                }
+            })?;
+        let dir = self.stimuli_spec.parent().unwrap_or(Path::new("."));
+        Ok(dir.join(&spec.name).join("manifest.json"))
+    }
+
+    /// Checks what needs the rig and the stimuli: every lens power reachable, every image
+    /// in the manifest.
+    pub fn check_against(&self, rig: &Rig, manifest: &Manifest) -> Result<(), SessionError> {
+        let invalid = |line: usize, field: &str, problem: String| SessionError::Invalid {
+            path: self.path.clone(),
+            line,
+            field: field.to_string(),
+            problem,
+        };
+        let unreachable = |line, field: &str, e: RigError| {
+            invalid(line, field, format!("{e} (rig {})", rig.name))
+        };
+        rig.chain
+            .tunable_power_for("the fixation distance", self.fixation_d)
+            .map_err(|e| unreachable(self.fixation_line, "fixation_d", e))?;
+        let missing = |id: &str, line, field: &str| {
+            invalid(
+                line,
+                field,
+                format!(
+                    "needs image {id:?}, which stimulus set {:?} does not have; add it to {} and run \
+                     `accom stimuli build {}`",
+                    manifest.set,
+                    self.stimuli_spec.display(),
+                    self.stimuli_spec.display()
+                ),
+            )
+        };
+        if !manifest.images.contains_key(FIXATION_IMAGE) {
+            return Err(missing(FIXATION_IMAGE, self.stimuli_line, "stimuli"));
+        }
+        for c in &self.conditions {
+            for &delta_d in &c.deltas_d {
+                let what = format!("condition {} at {delta_d:+} D", c.name);
+                rig.chain
+                    .tunable_power_for(&what, c.stimulus_demand_d(self.fixation_d, delta_d))
+                    .map_err(|e| unreachable(c.deltas_line, "condition.deltas_d", e))?;
+                let id = c.stimulus_id(delta_d);
+                if !manifest.images.contains_key(&id) {
+                    return Err(missing(&id, c.deltas_line, "condition.deltas_d"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Images the session shows (the fixation image first).
+    pub fn images(&self) -> Vec<String> {
+        let mut ids = vec![FIXATION_IMAGE.to_string()];
+        for c in &self.conditions {
+            for &d in &c.deltas_d {
+                let id = c.stimulus_id(d);
+                if !ids.contains(&id) {
+                    ids.push(id);
+                }
+            }
+        }
+        ids
+    }
+}

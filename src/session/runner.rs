@@ -1,0 +1,402 @@
+//! The timeline: one loop on one clock drives the lens, the presenter and frame capture.
+//!
+//! Each trial: the fixation image at the fixation distance; at stimulus onset the
+//! stimulus (a rendered image, or for Real Change the lens moving the plane, its command
+//! sent `lead` before onset so the lens has settled when the onset flips); then a grey
+//! blank, during which the lens returns to the fixation distance. Frames are captured
+//! throughout. The journal gets every phase onset (requested and visible times), every
+//! lens set (commanded, done, settled) and every frame drop, and is synced at each trial
+//! boundary. Ctrl-C or a device error puts the lens in its safe state, journals why, and
+//! ends the session as incomplete.
+
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use super::SessionError;
+use super::clock::Clock;
+use super::journal::{Event, Journal};
+use super::protocol::{FIXATION_IMAGE, Timing};
+use super::schedule::Trial;
+use crate::hardware::display::{Presenter, Screen};
+use crate::hardware::{DeviceError, FocusLens};
+
+/// A frame the camera or the recorder lost.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameDrop {
+    pub t_ns: u64,
+    pub sequence: u64,
+    pub reason: String,
+}
+
+/// Frame capture as the runner sees it: the camera records on its own; the runner lets
+/// it catch up to a time (a simulated camera renders up to it) and collects drops.
+pub trait Capture {
+    /// Captures every frame before `t_ns`; returns frames lost since the last call.
+    fn advance_to(&mut self, t_ns: u64) -> Result<Vec<FrameDrop>, DeviceError>;
+
+    /// Waits until captured frames are on disk; returns how many are.
+    fn sync(&mut self) -> Result<u64, DeviceError> {
+        Ok(0)
+    }
+}
+
+/// The subject's response key at breaks.
+pub trait Keys {
+    /// Whether the key has been pressed (polled during a break).
+    fn pressed(&mut self, now_ns: u64) -> bool;
+}
+
+/// The devices a session drives.
+pub struct Devices<'a> {
+    pub lens: &'a mut dyn FocusLens,
+    pub presenter: &'a mut dyn Presenter,
+    pub capture: &'a mut dyn Capture,
+    pub keys: &'a mut dyn Keys,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    Complete {
+        trials_run: usize,
+    },
+    Incomplete {
+        trials_run: usize,
+        reason: String,
+        interrupted: bool,
+    },
+}
+
+/// Why the timeline stopped early.
+enum Stop {
+    Interrupted,
+    Device(DeviceError),
+    Journal(SessionError),
+}
+
+impl From<SessionError> for Stop {
+    fn from(e: SessionError) -> Self {
+        Stop::Journal(e)
+    }
+}
+
+impl From<DeviceError> for Stop {
+    fn from(e: DeviceError) -> Self {
+        Stop::Device(e)
+    }
+}
+
+/// Runs trials on a timeline.
+pub struct Runner<'a> {
+    pub journal: Arc<Mutex<Journal>>,
+    pub clock: Arc<dyn Clock>,
+    pub devices: Devices<'a>,
+    pub timing: Timing,
+    /// How long before onset a Real Change lens command is sent (the lens's settle time).
+    pub lens_settle_ns: u64,
+    pub interrupt: Arc<AtomicBool>,
+    /// The lens power last set, to skip needless commands.
+    lens_power_d: Option<f64>,
+    on_trial_end: Option<Box<dyn FnMut(usize) + 'a>>,
+}
+
+/// Grey screen before the first trial of a run.
+const SETUP_NS: u64 = 1_000_000_000;
+
+fn s_to_ns(s: f64) -> u64 {
+    (s * 1e9).round() as u64
+}
+
+impl<'a> Runner<'a> {
+    pub fn new(
+        journal: Arc<Mutex<Journal>>,
+        clock: Arc<dyn Clock>,
+        devices: Devices<'a>,
+        timing: Timing,
+        lens_settle_ns: u64,
+        interrupt: Arc<AtomicBool>,
+    ) -> Self {
+        Runner {
+            journal,
+            clock,
+            devices,
+            timing,
+            lens_settle_ns,
+            interrupt,
+            lens_power_d: None,
+            on_trial_end: None,
+        }
+    }
+
+    /// Called with the count of trials this run has completed, after each one.
+    pub fn on_trial_end(&mut self, callback: Box<dyn FnMut(usize) + 'a>) {
+        self.on_trial_end = Some(callback);
+    }
+
+    fn log(&self, event: Event) -> Result<(), SessionError> {
+        self.journal
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .write(&event)
+    }
+
+    fn sync_journal(&self) -> Result<(), SessionError> {
+        self.journal
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .sync()
+    }
+
+    fn now(&self) -> u64 {
+        self.clock.now_ns()
+    }
+
+    /// Lets time pass until `t_ns`, capturing frames, journaling drops, watching Ctrl-C.
+    fn wait_until(&mut self, t_ns: u64) -> Result<(), Stop> {
+        loop {
+            if self.interrupt.load(Ordering::SeqCst) {
+                return Err(Stop::Interrupted);
+            }
+            let now = self.now();
+            if now >= t_ns {
+                break;
+            }
+            let step = t_ns.min(now.saturating_add(self.clock.poll_interval_ns()));
+            let drops = self.devices.capture.advance_to(step)?;
+            for d in drops {
+                self.log(
+                    Event::new(d.t_ns, "frame_drop")
+                        .with("sequence", d.sequence)
+                        .with("reason", d.reason),
+                )?;
+            }
+            self.clock.sleep_until(step);
+        }
+        Ok(())
+    }
+
+    fn set_lens(&mut self, trial: Option<usize>, power_d: f64, purpose: &str) -> Result<u64, Stop> {
+        if self
+            .lens_power_d
+            .is_some_and(|p| (p - power_d).abs() < 1e-9)
+        {
+            return Ok(self.now());
+        }
+        let commanded_ns = self.now();
+        let readback_d = self.devices.lens.set_power_d(power_d)?;
+        let done_ns = self.now();
+        let settled_ns = done_ns + self.lens_settle_ns;
+        self.lens_power_d = Some(power_d);
+        let mut event = Event::new(commanded_ns, "lens_set");
+        if let Some(trial) = trial {
+            event = event.trial(trial);
+        }
+        self.log(
+            event
+                .with("purpose", purpose)
+                .with("power_d", power_d)
+                .with("readback_d", readback_d)
+                .with("commanded_ns", commanded_ns)
+                .with("done_ns", done_ns)
+                .with("settled_ns", settled_ns),
+        )?;
+        Ok(settled_ns)
+    }
+
+    fn show(
+        &mut self,
+        trial: usize,
+        phase: &str,
+        screen: Screen<'_>,
+        at_ns: u64,
+    ) -> Result<u64, Stop> {
+        let visible_ns = self.devices.presenter.show(screen, at_ns)?;
+        self.log(
+            Event::new(visible_ns, "phase_onset")
+                .trial(trial)
+                .with("phase", phase)
+                .with("screen", screen.describe())
+                .with("requested_ns", at_ns)
+                .with("visible_ns", visible_ns),
+        )?;
+        Ok(visible_ns)
+    }
+
+    fn run_trial(&mut self, t: &Trial, attempt: usize) -> Result<(), Stop> {
+        let start_ns = self.now();
+        self.log(
+            Event::new(start_ns, "trial_start")
+                .trial(t.trial)
+                .with("condition", t.condition.clone())
+                .with("method", t.method.map(|m| m.name()))
+                .with("delta_d", t.delta_d)
+                .with("stimulus", t.stimulus.clone())
+                .with("lens_power_d", t.lens_power_d)
+                .with("attempt", attempt),
+        )?;
+        // Fixation: the plane at the fixation distance (the lens is normally there from
+        // the previous blank).
+        self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
+        let fixation_ns =
+            self.show(t.trial, "fixation", Screen::Image(FIXATION_IMAGE), start_ns)?;
+        let onset_ns = fixation_ns + s_to_ns(self.timing.fixation_s);
+        let real_change = (t.lens_power_d - t.fixation_lens_power_d).abs() > 1e-9;
+        let mut settled_ns = None;
+        if real_change {
+            self.wait_until(onset_ns.saturating_sub(self.lens_settle_ns))?;
+            settled_ns = Some(self.set_lens(Some(t.trial), t.lens_power_d, "stimulus")?);
+        }
+        self.wait_until(onset_ns)?;
+        let visible_ns = self.show(t.trial, "stimulus", Screen::Image(&t.stimulus), onset_ns)?;
+        if let Some(settled) = settled_ns.filter(|s| *s > visible_ns) {
+            self.log(Event::new(visible_ns, "warning").trial(t.trial).with(
+                "message",
+                format!(
+                    "the lens settled {:.1} ms after stimulus onset",
+                    (settled - visible_ns) as f64 / 1e6
+                ),
+            ))?;
+        }
+        let blank_at = visible_ns + s_to_ns(self.timing.stimulus_s);
+        self.wait_until(blank_at)?;
+        let blank_ns = self.show(t.trial, "blank", Screen::Blank, blank_at)?;
+        if real_change {
+            self.set_lens(Some(t.trial), t.fixation_lens_power_d, "blank")?;
+        }
+        let end_ns = blank_ns + s_to_ns(self.timing.blank_s);
+        self.wait_until(end_ns)?;
+        let frames_on_disk = self.devices.capture.sync()?;
+        self.log(
+            Event::new(self.now(), "trial_end")
+                .trial(t.trial)
+                .with("stimulus_onset_ns", visible_ns)
+                .with("frames_on_disk", frames_on_disk),
+        )?;
+        self.sync_journal()?;
+        Ok(())
+    }
+
+    fn take_break(&mut self, after_trial: usize) -> Result<(), Stop> {
+        let at = self.now();
+        self.show(after_trial, "break", Screen::Break, at)?;
+        self.log(Event::new(self.now(), "break_start").trial(after_trial))?;
+        self.sync_journal()?;
+        while !self.devices.keys.pressed(self.now()) {
+            let next = self.now() + 100_000_000;
+            self.wait_until(next)?;
+        }
+        self.log(Event::new(self.now(), "break_end").trial(after_trial))?;
+        Ok(())
+    }
+
+    /// Runs `schedule` from the first trial not in `completed`; trials in `cut_off` were
+    /// started before and are run again (and journaled as attempts > 1).
+    pub fn run(
+        &mut self,
+        schedule: &[Trial],
+        completed: &BTreeSet<usize>,
+        attempts_before: &std::collections::BTreeMap<usize, usize>,
+    ) -> Result<Outcome, SessionError> {
+        let mut trials_run = 0;
+        let mut current: Option<usize> = None;
+        let result = (|| -> Result<(), Stop> {
+            // Before the first trial: the lens at the fixation distance, a grey screen,
+            // and a second for both to settle.
+            if let Some(first) = schedule.iter().find(|t| !completed.contains(&t.trial)) {
+                self.set_lens(None, first.fixation_lens_power_d, "setup")?;
+                let now = self.now();
+                let visible_ns = self.devices.presenter.show(Screen::Blank, now)?;
+                self.log(
+                    Event::new(visible_ns, "phase_onset")
+                        .with("phase", "setup")
+                        .with("screen", "blank"),
+                )?;
+                self.wait_until(visible_ns + SETUP_NS)?;
+            }
+            for t in schedule.iter().filter(|t| !completed.contains(&t.trial)) {
+                current = Some(t.trial);
+                let attempt = attempts_before.get(&t.trial).copied().unwrap_or(0) + 1;
+                if attempt > 1 {
+                    self.log(
+                        Event::new(self.now(), "trial_rerun")
+                            .trial(t.trial)
+                            .with("attempt", attempt)
+                            .with(
+                                "message",
+                                "this trial was cut off before it ended; it runs again",
+                            ),
+                    )?;
+                }
+                self.run_trial(t, attempt)?;
+                current = None;
+                trials_run += 1;
+                if let Some(callback) = self.on_trial_end.as_mut() {
+                    callback(trials_run);
+                }
+                if t.break_after {
+                    self.take_break(t.trial)?;
+                }
+            }
+            Ok(())
+        })();
+        let (status, reason, interrupted) = match result {
+            Ok(()) => ("complete", None, false),
+            Err(Stop::Interrupted) => {
+                ("incomplete", Some("interrupted (Ctrl-C)".to_string()), true)
+            }
+            Err(Stop::Device(e)) => ("incomplete", Some(format!("device error: {e}")), false),
+            Err(Stop::Journal(e)) => {
+                // The journal itself failed: still make the lens safe, then report.
+                let _ = self.devices.lens.go_safe();
+                return Err(e);
+            }
+        };
+        if let (Some(trial), Some(reason)) = (current, &reason) {
+            self.log(
+                Event::new(self.now(), "trial_aborted")
+                    .trial(trial)
+                    .with("reason", reason.clone()),
+            )?;
+        }
+        if let Some(reason) = &reason
+            && !interrupted
+        {
+            self.log(Event::new(self.now(), "error").with("message", reason.clone()))?;
+        }
+        // Safe state, retried: a lens that missed one reply may answer the next.
+        let mut safe = Err(String::new());
+        for attempt in 1..=3 {
+            match self.devices.lens.go_safe() {
+                Ok(()) => {
+                    safe = Ok(attempt);
+                    break;
+                }
+                Err(e) => safe = Err(e.to_string()),
+            }
+        }
+        self.log(match &safe {
+            Ok(attempts) => Event::new(self.now(), "lens_safe").with("attempts", *attempts),
+            Err(e) => Event::new(self.now(), "error")
+                .with("message", format!("the lens could not be made safe: {e}")),
+        })?;
+        let _ = self.devices.capture.sync();
+        let mut end = Event::new(self.now(), "session_end")
+            .with("status", status)
+            .with("trials_run", trials_run)
+            .with("lens_safe", safe.is_ok());
+        if let Some(reason) = &reason {
+            end = end.with("reason", reason.clone());
+        }
+        self.log(end)?;
+        self.sync_journal()?;
+        Ok(match reason {
+            None => Outcome::Complete { trials_run },
+            Some(reason) => Outcome::Incomplete {
+                trials_run,
+                reason,
+                interrupted,
+            },
+        })
+    }
+}

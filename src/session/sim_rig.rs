@@ -1,0 +1,385 @@
+//! The simulated rig's session devices: the lens (the Lens Driver 4 emulator over a
+//! pseudo-terminal, reached through the real driver), a headless presenter, and the
+//! simulated autorefractor filming the simulated subject, all on a virtual clock.
+//!
+//! The subject learns what it sees from the devices, as a real subject would: the lens
+//! power the driver read back (→ the screen's distance through the optical chain) and the
+//! image the presenter flipped to (→ the cue its manifest entry describes). Its hidden
+//! state reaches the session directory only as rendered frames; a copy may be written
+//! beside the directory as ground truth for tests.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
+
+use super::clock::Clock;
+use super::runner::{Capture, FrameDrop, Keys};
+use crate::hardware::camera::recorder::{FrameRecorder, RecorderOptions, rebuild_index};
+use crate::hardware::camera::{Frame, GrayFrame};
+use crate::hardware::display::Screen;
+use crate::hardware::rig::OpticalChain;
+use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
+use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
+use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
+use crate::hardware::{DeviceError, FocusLens};
+
+/// A change in what the subject sees.
+#[derive(Debug, Clone, PartialEq)]
+enum Change {
+    LensPower(f64),
+    Screen(Option<String>),
+}
+
+/// What the devices did, in time order, for the simulated subject to see.
+#[derive(Default)]
+pub struct World {
+    changes: Vec<(u64, Change)>,
+}
+
+pub type SharedWorld = Arc<Mutex<World>>;
+
+fn lock(world: &SharedWorld) -> std::sync::MutexGuard<'_, World> {
+    world.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Records what the presenter showed.
+pub fn screen_observer(world: SharedWorld) -> crate::hardware::display::ShowObserver {
+    Box::new(move |t_ns, screen| {
+        let image = match screen {
+            Screen::Image(id) => Some((*id).to_string()),
+            Screen::Blank | Screen::Break => None,
+        };
+        lock(&world).changes.push((t_ns, Change::Screen(image)));
+    })
+}
+
+/// A fault to inject into the emulated lens driver once the session clock reaches `at_ns`.
+#[derive(Debug, Clone)]
+pub struct ScheduledFault {
+    pub at_ns: u64,
+    pub fault: Fault,
+    pub times: usize,
+}
+
+/// The lens as the simulated subject sees it: every successful set is recorded in the
+/// world at its time on the session clock.
+pub struct ObservedLens<L: FocusLens> {
+    pub inner: L,
+    clock: Arc<dyn Clock>,
+    world: SharedWorld,
+    emulator: Arc<LensEmulator>,
+    faults: Vec<ScheduledFault>,
+}
+
+impl<L: FocusLens> ObservedLens<L> {
+    pub fn new(
+        inner: L,
+        clock: Arc<dyn Clock>,
+        world: SharedWorld,
+        emulator: Arc<LensEmulator>,
+        faults: Vec<ScheduledFault>,
+    ) -> Self {
+        ObservedLens {
+            inner,
+            clock,
+            world,
+            emulator,
+            faults,
+        }
+    }
+
+    fn inject_due_faults(&mut self) {
+        let now = self.clock.now_ns();
+        let (due, later): (Vec<_>, Vec<_>) = self.faults.drain(..).partition(|f| f.at_ns <= now);
+        self.faults = later;
+        for f in due {
+            for _ in 0..f.times {
+                self.emulator.inject(f.fault.clone());
+            }
+        }
+    }
+}
+
+impl<L: FocusLens> FocusLens for ObservedLens<L> {
+    fn set_power_d(&mut self, power_d: f64) -> Result<f64, DeviceError> {
+        self.inject_due_faults();
+        let readback = self.inner.set_power_d(power_d)?;
+        lock(&self.world)
+            .changes
+            .push((self.clock.now_ns(), Change::LensPower(readback)));
+        Ok(readback)
+    }
+
+    fn temperature_c(&mut self) -> Result<Option<f64>, DeviceError> {
+        self.inner.temperature_c()
+    }
+
+    fn go_safe(&mut self) -> Result<(), DeviceError> {
+        self.inner.go_safe()
+    }
+}
+
+/// The simulated subject presses the key after resting for `rest_ns`.
+pub struct SimKeys {
+    pub rest_ns: u64,
+    since: Option<u64>,
+}
+
+impl SimKeys {
+    pub fn new(rest_ns: u64) -> Self {
+        SimKeys {
+            rest_ns,
+            since: None,
+        }
+    }
+}
+
+impl Keys for SimKeys {
+    fn pressed(&mut self, now_ns: u64) -> bool {
+        let since = *self.since.get_or_insert(now_ns);
+        if now_ns >= since + self.rest_ns {
+            self.since = None;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Frames rendered together before they go to the recorder.
+const RENDER_CHUNK: usize = 8;
+
+/// Header of the ground-truth file written beside a simulated session.
+pub const SIM_TRUTH_HEADER: &str =
+    "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
+
+/// The simulated autorefractor: renders the subject at the camera's frame times and
+/// records the frames as the real recorder would.
+pub struct SimCapture {
+    subject: SimSubject,
+    camera: AutorefractorSim,
+    chain: OpticalChain,
+    cues: BTreeMap<String, ImageCue>,
+    recorder: Option<FrameRecorder>,
+    period_ns: f64,
+    fps: f64,
+    /// Frame times are `origin_ns + k · period` for frame k of this run.
+    origin_ns: u64,
+    next_k: u64,
+    next_sequence: u64,
+    world: SharedWorld,
+    applied: usize,
+    lens_power_d: Option<f64>,
+    screen: Option<String>,
+    noise_seed: u64,
+    truth: Option<std::io::BufWriter<std::fs::File>>,
+    /// What frames of the current gaze share (rebuilt after a saccade).
+    cache: Option<RenderCache>,
+}
+
+impl SimCapture {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        subject: SimSubject,
+        camera: AutorefractorSim,
+        chain: OpticalChain,
+        cues: BTreeMap<String, ImageCue>,
+        frames_dir: &Path,
+        fps: f64,
+        origin_ns: u64,
+        world: SharedWorld,
+        noise_seed: u64,
+        truth_path: Option<&Path>,
+    ) -> Result<Self, DeviceError> {
+        let failed = |e: String| DeviceError::NoDevice {
+            device: "simulated autorefractor".into(),
+            attempted: format!("recording into {}", frames_dir.display()),
+            reason: e,
+        };
+        // Continue the sequence of an earlier run (resume).
+        let next_sequence = rebuild_index(frames_dir)
+            .map_err(|e| failed(e.to_string()))?
+            .iter()
+            .map(|e| e.sequence + 1)
+            .max()
+            .unwrap_or(0);
+        let recorder = FrameRecorder::create(frames_dir, RecorderOptions::default())
+            .map_err(|e| failed(e.to_string()))?;
+        let truth = match truth_path {
+            None => None,
+            Some(path) => {
+                let fresh = !path.exists();
+                let mut file = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(path)
+                    .map_err(|e| failed(format!("{}: {e}", path.display())))?;
+                if fresh {
+                    writeln!(file, "{SIM_TRUTH_HEADER}").map_err(|e| failed(e.to_string()))?;
+                }
+                Some(std::io::BufWriter::new(file))
+            }
+        };
+        Ok(SimCapture {
+            subject,
+            camera,
+            chain,
+            cues,
+            recorder: Some(recorder),
+            period_ns: 1e9 / fps,
+            fps,
+            origin_ns,
+            next_k: 0,
+            next_sequence,
+            world,
+            applied: 0,
+            lens_power_d: None,
+            screen: None,
+            noise_seed,
+            truth,
+            cache: None,
+        })
+    }
+
+    fn frame_time_ns(&self, k: u64) -> u64 {
+        self.origin_ns + (k as f64 * self.period_ns).round() as u64
+    }
+
+    /// Tells the subject about device changes up to `t_ns`.
+    fn apply_changes(&mut self, changes: &[(u64, Change)], t_ns: u64) {
+        while let Some((at, change)) = changes.get(self.applied) {
+            if *at > t_ns {
+                break;
+            }
+            match change {
+                Change::LensPower(p) => self.lens_power_d = Some(*p),
+                Change::Screen(s) => self.screen = s.clone(),
+            }
+            let sight = match (&self.screen, self.lens_power_d) {
+                (Some(id), Some(power)) => match self.cues.get(id) {
+                    Some(cue) => Sight::Image {
+                        screen_demand_d: self.chain.demand_d(power),
+                        cue: *cue,
+                    },
+                    None => Sight::Blank,
+                },
+                _ => Sight::Blank,
+            };
+            self.subject.see(*at as f64 * 1e-9, &sight);
+            self.applied += 1;
+        }
+    }
+
+    fn recorder(&self) -> &FrameRecorder {
+        self.recorder.as_ref().expect("recorder lives until finish")
+    }
+
+    fn recorder_error(&self, e: impl std::fmt::Display) -> DeviceError {
+        DeviceError::NoDevice {
+            device: "frame recorder".into(),
+            attempted: "writing frames".into(),
+            reason: e.to_string(),
+        }
+    }
+
+    /// Writes what is queued and stops the recorder.
+    pub fn finish(&mut self) -> Result<u64, DeviceError> {
+        if let Some(truth) = self.truth.as_mut() {
+            truth.flush().map_err(|e| DeviceError::NoDevice {
+                device: "simulated autorefractor".into(),
+                attempted: "writing the ground truth".into(),
+                reason: e.to_string(),
+            })?;
+        }
+        match self.recorder.take() {
+            Some(r) => r
+                .finish()
+                .map(|s| s.frames_on_disk)
+                .map_err(|e| self.recorder_error(e)),
+            None => Ok(0),
+        }
+    }
+}
+
+impl Capture for SimCapture {
+    fn advance_to(&mut self, t_ns: u64) -> Result<Vec<FrameDrop>, DeviceError> {
+        let changes = std::mem::take(&mut lock(&self.world).changes);
+        // Changes are appended in time order; keep the unapplied tail for later calls.
+        let mut batch = Vec::new();
+        let mut all = changes;
+        while self.frame_time_ns(self.next_k) < t_ns {
+            let frame_ns = self.frame_time_ns(self.next_k);
+            self.apply_changes(&all, frame_ns);
+            let f = self.subject.frame_at(frame_ns as f64 * 1e-9, self.fps);
+            batch.push((self.next_sequence, frame_ns, f));
+            self.next_k += 1;
+            self.next_sequence += 1;
+        }
+        all.drain(..self.applied);
+        self.applied = 0;
+        {
+            let mut world = lock(&self.world);
+            all.append(&mut world.changes);
+            world.changes = all;
+        }
+        let stale = self
+            .cache
+            .as_ref()
+            .is_none_or(|c| batch.iter().all(|(_, _, f)| CacheKey::of(&f.eye) != c.key));
+        if stale
+            && let Some((_, _, f)) = batch
+                .iter()
+                .find(|(_, _, f)| !f.blink && !f.saccade && f.eye.lid_closure == 0.0)
+        {
+            self.cache = Some(self.camera.cache_for(&f.eye));
+        }
+        // Render in small parallel chunks and hand each to the recorder at once, so its
+        // encoder works while the next chunk renders.
+        for chunk in batch.chunks(RENDER_CHUNK) {
+            let camera = &self.camera;
+            let seed = self.noise_seed;
+            let cache = self.cache.as_ref();
+            let images: Vec<GrayFrame> = chunk
+                .par_iter()
+                .map(|(sequence, _, f)| {
+                    let noise_seed = seed ^ sequence.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                    match cache {
+                        Some(c) => camera.render_cached(c, &f.eye, noise_seed),
+                        None => camera.render(&f.eye, noise_seed),
+                    }
+                })
+                .collect();
+            for ((sequence, t_ns, f), image) in chunk.iter().zip(images) {
+                if let Some(truth) = self.truth.as_mut() {
+                    writeln!(
+                        truth,
+                        "{sequence},{:.6},{:.5},{:.4},{:.5},{},{}",
+                        *t_ns as f64 * 1e-9,
+                        f.eye.refraction_d(),
+                        f.eye.pupil_mm,
+                        f.accommodation_d,
+                        u8::from(f.blink),
+                        u8::from(f.saccade)
+                    )
+                    .map_err(|e| self.recorder_error(e))?;
+                }
+                self.recorder()
+                    .push_wait(Frame {
+                        sequence: *sequence,
+                        t_ns: *t_ns,
+                        image,
+                    })
+                    .map_err(|e| self.recorder_error(e))?;
+            }
+        }
+        Ok(Vec::new())
+    }
+
+    fn sync(&mut self) -> Result<u64, DeviceError> {
+        self.recorder().sync().map_err(|e| self.recorder_error(e))?;
+        Ok(self.recorder().stats().frames_on_disk)
+    }
+}

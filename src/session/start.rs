@@ -1,0 +1,517 @@
+//! Starting and resuming sessions: validate everything, create the directory, assemble
+//! the devices, run the timeline, report.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use super::clock::{Clock, VirtualClock};
+use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
+use super::protocol::Protocol;
+use super::runner::{Devices, Outcome, Runner};
+use super::schedule::{self, Trial};
+use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
+use super::store::{
+    ACCOM_VERSION, GIT_REVISION, RunRecord, SessionInfo, StoredFile, create_session_dir, host_name,
+    utc_now,
+};
+use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
+use crate::hardware::display::{HeadlessPresenter, StimulusImage};
+use crate::hardware::optotune::{LensExchange, Optotune};
+use crate::hardware::rig::{CalibratedLens, CameraSource, LensPort, Rig};
+use crate::hardware::sim::subject::{ImageCue, SimSubject};
+use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::render::stimulus_set::Manifest;
+
+/// Everything a session needs, validated, before anything is written.
+pub struct Prepared {
+    pub protocol: Protocol,
+    pub rig: Rig,
+    pub rig_file: StoredFile,
+    pub manifest: Manifest,
+    pub manifest_path: PathBuf,
+    pub schedule: Vec<Trial>,
+}
+
+/// Loads and cross-checks a protocol, a rig and the protocol's stimulus set, and draws
+/// the schedule.
+pub fn prepare(
+    protocol_path: &Path,
+    rig_path: &Path,
+    seed: Option<u64>,
+) -> Result<Prepared, SessionError> {
+    let protocol = Protocol::load(protocol_path)?;
+    let rig = Rig::load(rig_path)?;
+    let rig_file = StoredFile::read(rig_path)?;
+    let manifest_path = protocol.manifest_path()?;
+    let manifest = load_manifest(&protocol, &manifest_path)?;
+    protocol.check_against(&rig, &manifest)?;
+    let schedule = schedule::draw(&protocol, &rig.chain, seed.unwrap_or(protocol.seed))?;
+    Ok(Prepared {
+        protocol,
+        rig,
+        rig_file,
+        manifest,
+        manifest_path,
+        schedule,
+    })
+}
+
+fn load_manifest(protocol: &Protocol, path: &Path) -> Result<Manifest, SessionError> {
+    Manifest::load(path)?.ok_or_else(|| SessionError::StimuliNotBuilt {
+        set: path
+            .parent()
+            .and_then(|p| p.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        manifest: path.to_path_buf(),
+        spec: protocol.stimuli_spec.clone(),
+    })
+}
+
+/// How to run.
+pub struct RunOptions {
+    /// Simulated clock speed (× real time); `None` runs as fast as the machine can.
+    pub sim_speed: Option<f64>,
+    /// Faults to inject into the emulated lens driver (tests and drills).
+    pub faults: Vec<ScheduledFault>,
+    /// Write the simulated subject's hidden state beside the session (ground truth).
+    pub sim_truth: bool,
+    pub interrupt: Arc<AtomicBool>,
+    /// Called after each trial with (trials complete, trials in the schedule).
+    pub progress: Box<dyn Fn(usize, usize)>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct SessionReport {
+    pub dir: PathBuf,
+    pub outcome: Outcome,
+    pub trials_total: usize,
+    pub trials_complete: usize,
+    pub frames_on_disk: u64,
+    /// Session-clock time this run covered.
+    pub session_s: f64,
+    pub wall_s: f64,
+}
+
+fn valid_subject(subject: &str) -> Result<(), SessionError> {
+    if subject.is_empty()
+        || subject.len() > 64
+        || !subject
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        || subject.starts_with('.')
+    {
+        return Err(SessionError::Unsupported(format!(
+            "subject id {subject:?} must be 1–64 letters, digits, '-', '_' or '.' (it names a directory)"
+        )));
+    }
+    Ok(())
+}
+
+/// Starts a new session under `out/<subject>/<start>_<protocol>/` and runs it.
+pub fn start(
+    prepared: Prepared,
+    subject: &str,
+    seed: Option<u64>,
+    out: &Path,
+    options: RunOptions,
+) -> Result<SessionReport, SessionError> {
+    valid_subject(subject)?;
+    let Prepared {
+        protocol,
+        rig,
+        rig_file,
+        manifest,
+        manifest_path,
+        schedule,
+    } = prepared;
+    let rig_parts = check_rig(&rig)?;
+    let (stamp, started_utc) = utc_now();
+    let seed = seed.unwrap_or(protocol.seed);
+    let info = SessionInfo {
+        subject: subject.to_string(),
+        protocol_name: protocol.name.clone(),
+        seed,
+        clock: "virtual".into(),
+        simulated: true,
+        frames_fps: rig_parts.fps,
+        protocol: StoredFile::read(&protocol.path)?,
+        rig: rig_file,
+        stimulus_spec: StoredFile::read(&protocol.stimuli_spec)?,
+        stimulus_manifest: StoredFile::read(&manifest_path)?,
+        runs: vec![RunRecord {
+            started_utc,
+            host: host_name(),
+            accom_version: ACCOM_VERSION.into(),
+            git_revision: GIT_REVISION.into(),
+            first_trial: 1,
+            clock_start_ns: 0,
+            forced: false,
+        }],
+    };
+    let parent = out.join(subject);
+    std::fs::create_dir_all(&parent).map_err(|source| SessionError::Io {
+        path: parent.clone(),
+        source,
+    })?;
+    let dir = create_session_dir(
+        &parent,
+        &format!("{stamp}_{}", protocol.name),
+        &info,
+        &schedule::to_csv(&schedule),
+    )?;
+    let journal = Journal::append_to(&dir.join(EVENTS_JSONL))?.0;
+    let first = Event::new(0, "session_start")
+        .with("subject", subject)
+        .with("protocol", protocol.name.clone())
+        .with("seed", seed)
+        .with("trials", schedule.len())
+        .with("simulated", true)
+        .with("accom_version", ACCOM_VERSION)
+        .with("git_revision", GIT_REVISION);
+    let context = RunContext {
+        dir,
+        protocol,
+        rig,
+        manifest,
+        manifest_dir: manifest_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .to_path_buf(),
+        schedule,
+        subject_seed: seed ^ fnv1a(subject),
+        run_index: 0,
+        clock_start_ns: 0,
+        completed: Default::default(),
+        attempts: BTreeMap::new(),
+    };
+    run_context(context, journal, first, options)
+}
+
+/// Resumes a session at its first trial not completed.
+pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
+    let mut info = SessionInfo::load(dir)?;
+    let changed: Vec<(&str, &StoredFile)> = [
+        ("the protocol", &info.protocol),
+        ("the rig file", &info.rig),
+        ("the stimulus spec", &info.stimulus_spec),
+        ("the stimulus set", &info.stimulus_manifest),
+    ]
+    .into_iter()
+    .filter(|(_, f)| !f.unchanged())
+    .collect();
+    if let Some((what, file)) = changed.first()
+        && !force
+    {
+        return Err(SessionError::Changed {
+            what: what.to_string(),
+            path: PathBuf::from(&file.path),
+        });
+    }
+    let changed_names: Vec<String> = changed.iter().map(|(w, _)| w.to_string()).collect();
+    let (protocol, rig, manifest) = if force {
+        let protocol = Protocol::load(Path::new(&info.protocol.path))?;
+        let rig = Rig::load(Path::new(&info.rig.path))?;
+        let manifest = load_manifest(&protocol, Path::new(&info.stimulus_manifest.path))?;
+        protocol.check_against(&rig, &manifest)?;
+        (protocol, rig, manifest)
+    } else {
+        let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
+        let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
+        let manifest: Manifest =
+            serde_json::from_str(&info.stimulus_manifest.text).map_err(|e| {
+                SessionError::Parse {
+                    path: dir.join(super::SESSION_TOML),
+                    line: None,
+                    message: format!("stored stimulus manifest: {e}"),
+                }
+            })?;
+        (protocol, rig, manifest)
+    };
+    check_rig(&rig)?;
+    let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
+    let (journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
+    let completed = completed_trials(&events);
+    if schedule.iter().all(|t| completed.contains(&t.trial)) {
+        return Err(SessionError::AlreadyComplete {
+            dir: dir.to_path_buf(),
+        });
+    }
+    let previous = events
+        .iter()
+        .rev()
+        .find(|e| e["kind"] == "session_end")
+        .and_then(|e| e["reason"].as_str().map(str::to_string))
+        .unwrap_or_else(|| {
+            "the process ended without closing the session (killed or crashed)".into()
+        });
+    // Continue the clock a second after the journal's last event.
+    let clock_start_ns = last_t_ns(&events) + 1_000_000_000;
+    let first_trial = schedule
+        .iter()
+        .find(|t| !completed.contains(&t.trial))
+        .map_or(1, |t| t.trial);
+    let (_, started_utc) = utc_now();
+    info.runs.push(RunRecord {
+        started_utc,
+        host: host_name(),
+        accom_version: ACCOM_VERSION.into(),
+        git_revision: GIT_REVISION.into(),
+        first_trial,
+        clock_start_ns,
+        forced: force && !changed.is_empty(),
+    });
+    info.save(dir)?;
+    let first = Event::new(clock_start_ns, "session_resume")
+        .with("first_trial", first_trial)
+        .with("trials_complete", completed.len())
+        .with("previous_end", previous)
+        .with("forced", force)
+        .with("changed", changed_names);
+    let manifest_dir = PathBuf::from(&info.stimulus_manifest.path)
+        .parent()
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let context = RunContext {
+        dir: dir.to_path_buf(),
+        protocol,
+        rig,
+        manifest,
+        manifest_dir,
+        schedule,
+        subject_seed: info.seed
+            ^ fnv1a(&info.subject)
+            ^ (info.runs.len() as u64).wrapping_mul(0x9E37_79B9),
+        run_index: info.runs.len() - 1,
+        clock_start_ns,
+        completed,
+        attempts: trial_attempts(&events),
+    };
+    run_context(context, journal, first, options)
+}
+
+struct RunContext {
+    dir: PathBuf,
+    protocol: Protocol,
+    rig: Rig,
+    manifest: Manifest,
+    manifest_dir: PathBuf,
+    schedule: Vec<Trial>,
+    subject_seed: u64,
+    run_index: usize,
+    clock_start_ns: u64,
+    completed: std::collections::BTreeSet<usize>,
+    attempts: BTreeMap<usize, usize>,
+}
+
+/// The parts of a rig a session can drive today.
+struct RigParts {
+    fps: f64,
+}
+
+fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
+    let camera = rig.camera.as_ref().ok_or_else(|| {
+        SessionError::Unsupported(format!(
+            "rig {:?} has no [camera] table; add one (source = \"sim\" or a device)",
+            rig.name
+        ))
+    })?;
+    match (&rig.lens.port, &camera.source, &rig.subject) {
+        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => {
+            Ok(RigParts { fps: camera.fps })
+        }
+        (_, CameraSource::Simulated { .. }, None) => Err(SessionError::Unsupported(format!(
+            "rig {:?} films a simulated eye but has no [subject] table to simulate",
+            rig.name
+        ))),
+        (_, CameraSource::Device(device), _) => Err(SessionError::Unsupported(format!(
+            "rig {:?} captures from {device}, but live V4L2 capture is not in this build yet (issue 4); \
+             run the simulated rig (--sim) or record with the instrument's software and use `accom extract --frames`",
+            rig.name
+        ))),
+        (LensPort::Serial(port), CameraSource::Simulated { .. }, Some(_)) => {
+            Err(SessionError::Unsupported(format!(
+                "rig {:?} mixes a real lens ({port}) with a simulated camera and subject; use port = \"sim\"",
+                rig.name
+            )))
+        }
+    }
+}
+
+/// FNV-1a, to turn a subject id into a seed.
+fn fnv1a(text: &str) -> u64 {
+    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
+    let hex = |b: &[u8]| b.iter().map(|v| format!("{v:02x}")).collect::<String>();
+    let now = clock.now_ns();
+    let command = Event::new(now, "lens_command")
+        .with("command", x.command)
+        .with("sent", hex(x.sent))
+        .with("attempt", x.attempt)
+        .with("drained", x.drained);
+    let mut reply = Event::new(now, "lens_reply")
+        .with("command", x.command)
+        .with("reply", hex(x.reply))
+        .with("round_trip_us", x.round_trip.as_micros() as u64);
+    if let Some(error) = &x.error {
+        reply = reply.with("error", error.clone());
+    }
+    [command, reply]
+}
+
+fn run_context(
+    ctx: RunContext,
+    journal: Journal,
+    first: Event,
+    options: RunOptions,
+) -> Result<SessionReport, SessionError> {
+    let wall = Instant::now();
+    let journal = Arc::new(Mutex::new(journal));
+    let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
+    log(first)?;
+    let clock = Arc::new(VirtualClock::starting_at(
+        ctx.clock_start_ns,
+        options.sim_speed,
+    ));
+    let dyn_clock: Arc<dyn Clock> = clock.clone();
+    let world = Arc::new(Mutex::new(World::default()));
+    let rig = &ctx.rig;
+    let (instrument, appearance_seed, fps) = match &rig.camera {
+        Some(c) => match &c.source {
+            CameraSource::Simulated {
+                instrument,
+                appearance_seed,
+            } => (instrument.clone(), *appearance_seed, c.fps),
+            CameraSource::Device(_) => unreachable!("checked by check_rig"),
+        },
+        None => unreachable!("checked by check_rig"),
+    };
+    let subject_params = rig.subject.clone().expect("checked by check_rig");
+    let pitch_arcmin = rig.display.as_ref().map_or(1.1, |d| d.pitch_arcmin);
+    let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
+
+    // Presenter: every image the protocol shows, verified against the manifest.
+    let images: Vec<StimulusImage> = ctx
+        .protocol
+        .images()
+        .iter()
+        .filter_map(|id| ctx.manifest.images.get(id))
+        .map(|img| StimulusImage {
+            id: img.id.clone(),
+            path: ctx.manifest_dir.join(&img.file),
+            png_sha256: img.png_sha256.clone(),
+        })
+        .collect();
+    let mut presenter = HeadlessPresenter::new(&images, refresh_hz)?;
+    presenter.observe(screen_observer(world.clone()));
+    let cues: BTreeMap<String, ImageCue> = ctx
+        .manifest
+        .images
+        .values()
+        .map(|img| {
+            (
+                img.id.clone(),
+                ImageCue {
+                    method: img.method,
+                    delta_d: img.delta_d,
+                    pixel_arcmin: img.pixel_block as f64 * pitch_arcmin,
+                },
+            )
+        })
+        .collect();
+
+    // Lens: the emulator on a pseudo-terminal, driven through the real driver.
+    let emulator = Arc::new(
+        LensEmulator::spawn(EmulatorConfig::default()).map_err(|source| SessionError::Io {
+            path: PathBuf::from("lens emulator pseudo-terminal"),
+            source,
+        })?,
+    );
+    let mut driver = Optotune::open(
+        &emulator.port_path().display().to_string(),
+        rig.lens.driver.clone(),
+    )?;
+    {
+        let (journal, clock) = (journal.clone(), dyn_clock.clone());
+        driver.set_exchange_hook(Box::new(move |x| {
+            let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+            for e in exchange_event(clock.as_ref(), x) {
+                // A failing journal shows at the runner's next write, which stops the session.
+                let _ = j.write(&e);
+            }
+        }));
+    }
+    let mut lens = ObservedLens::new(
+        CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone()),
+        dyn_clock.clone(),
+        world.clone(),
+        emulator.clone(),
+        options.faults,
+    );
+
+    // Camera: the simulated autorefractor filming the simulated subject.
+    let appearance = Appearance::nominal(appearance_seed);
+    let subject = SimSubject::new(subject_params.clone(), appearance.clone(), ctx.subject_seed);
+    let truth_path = ctx.dir.file_name().map(|n| {
+        ctx.dir
+            .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
+    });
+    let mut capture = SimCapture::new(
+        subject,
+        AutorefractorSim::new(instrument, appearance),
+        rig.chain.clone(),
+        cues,
+        &ctx.dir.join(FRAMES_DIR),
+        fps,
+        ctx.clock_start_ns,
+        world,
+        ctx.subject_seed ^ ctx.run_index as u64,
+        if options.sim_truth {
+            truth_path.as_deref()
+        } else {
+            None
+        },
+    )?;
+    let mut keys = SimKeys::new((subject_params.break_rest_s * 1e9) as u64);
+    let total = ctx.schedule.len();
+    let already = ctx.completed.len();
+    let progress = options.progress;
+    let outcome = {
+        let mut runner = Runner::new(
+            journal.clone(),
+            dyn_clock.clone(),
+            Devices {
+                lens: &mut lens,
+                presenter: &mut presenter,
+                capture: &mut capture,
+                keys: &mut keys,
+            },
+            ctx.protocol.timing,
+            (rig.lens.settle_ms * 1e6) as u64,
+            options.interrupt,
+        );
+        runner.on_trial_end(Box::new(move |done| progress(already + done, total)));
+        runner.run(&ctx.schedule, &ctx.completed, &ctx.attempts)?
+    };
+    let frames_on_disk = capture.finish()?;
+    let trials_run = match &outcome {
+        Outcome::Complete { trials_run } | Outcome::Incomplete { trials_run, .. } => *trials_run,
+    };
+    Ok(SessionReport {
+        dir: ctx.dir,
+        outcome,
+        trials_total: total,
+        trials_complete: already + trials_run,
+        frames_on_disk,
+        session_s: (clock.now_ns() - ctx.clock_start_ns) as f64 * 1e-9,
+        wall_s: wall.elapsed().as_secs_f64(),
+    })
+}

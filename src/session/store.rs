@@ -1,0 +1,215 @@
+//! The session directory: creation (complete, under a temporary name, then renamed into
+//! place), `session.toml` provenance, and what a resume needs to know.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::{SCHEDULE_CSV, SESSION_TOML, SessionError};
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// A file as the session used it: where it was, its hash, and its contents.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoredFile {
+    pub path: String,
+    pub sha256: String,
+    pub text: String,
+}
+
+impl StoredFile {
+    pub fn read(path: &Path) -> Result<Self, SessionError> {
+        let bytes = std::fs::read(path).map_err(|source| SessionError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // Absolute, so a resume from another directory finds the file again.
+        let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        Ok(StoredFile {
+            path: path.display().to_string(),
+            sha256: sha256_hex(&bytes),
+            text: String::from_utf8_lossy(&bytes).into_owned(),
+        })
+    }
+
+    /// Whether the file at its path still has the stored contents.
+    pub fn unchanged(&self) -> bool {
+        std::fs::read(&self.path).is_ok_and(|bytes| sha256_hex(&bytes) == self.sha256)
+    }
+}
+
+/// One start or resume of the session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunRecord {
+    pub started_utc: String,
+    pub host: String,
+    pub accom_version: String,
+    pub git_revision: String,
+    /// First trial this run started with.
+    pub first_trial: usize,
+    /// Session-clock time this run started at (a resume continues after the journal).
+    pub clock_start_ns: u64,
+    /// Resumed with --force although the protocol, rig or stimuli had changed.
+    pub forced: bool,
+}
+
+/// `session.toml`: provenance of the session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionInfo {
+    pub subject: String,
+    pub protocol_name: String,
+    pub seed: u64,
+    /// `virtual` (simulated rig) or `monotonic`.
+    pub clock: String,
+    pub simulated: bool,
+    pub frames_fps: f64,
+    pub protocol: StoredFile,
+    pub rig: StoredFile,
+    pub stimulus_spec: StoredFile,
+    pub stimulus_manifest: StoredFile,
+    pub runs: Vec<RunRecord>,
+}
+
+impl SessionInfo {
+    pub fn load(dir: &Path) -> Result<Self, SessionError> {
+        let path = dir.join(SESSION_TOML);
+        let text = std::fs::read_to_string(&path).map_err(|source| SessionError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|e| SessionError::Parse {
+            line: e
+                .span()
+                .map(|s| crate::hardware::rig::line_at(&text, s.start)),
+            path,
+            message: e.message().to_string(),
+        })
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<(), SessionError> {
+        let text = toml::to_string(self).map_err(|e| SessionError::Unsupported(e.to_string()))?;
+        write_atomically(&dir.join(SESSION_TOML), text.as_bytes())
+    }
+}
+
+/// The calibration file of the camera a session was recorded with (from the rig stored
+/// in its `session.toml`), if the rig names one.
+pub fn session_calibration(dir: &Path) -> Result<Option<PathBuf>, SessionError> {
+    let info = SessionInfo::load(dir)?;
+    let rig = crate::hardware::rig::Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
+    Ok(rig.camera.and_then(|c| c.calibration))
+}
+
+/// Writes a file under a temporary name, syncs it and renames it into place.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SessionError> {
+    let io = |source| SessionError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let tmp = path.with_extension("partial");
+    let mut file = std::fs::File::create(&tmp).map_err(io)?;
+    std::io::Write::write_all(&mut file, bytes).map_err(io)?;
+    file.sync_all().map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Creates `parent/<name>` holding `session.toml`, `schedule.csv`, an empty journal and
+/// `frames/`, all at once: they are written into `<name>.partial` and renamed.
+pub fn create_session_dir(
+    parent: &Path,
+    name: &str,
+    info: &SessionInfo,
+    schedule_csv: &str,
+) -> Result<PathBuf, SessionError> {
+    let dir = parent.join(name);
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| SessionError::Io { path, source }
+    };
+    if dir.exists() {
+        return Err(SessionError::Io {
+            path: dir.clone(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "a session directory of that name exists; it is never overwritten",
+            ),
+        });
+    }
+    let partial = parent.join(format!("{name}.partial"));
+    if partial.exists() {
+        // Left by a crash before the rename: it never held a trial.
+        std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
+    }
+    std::fs::create_dir_all(partial.join(super::FRAMES_DIR)).map_err(io(&partial))?;
+    info.save(&partial)?;
+    write_atomically(&partial.join(SCHEDULE_CSV), schedule_csv.as_bytes())?;
+    super::journal::Journal::create(&partial.join(super::EVENTS_JSONL))?;
+    std::fs::rename(&partial, &dir).map_err(io(&dir))?;
+    if let Ok(d) = std::fs::File::open(parent) {
+        let _ = d.sync_all();
+    }
+    Ok(dir)
+}
+
+/// The machine's name, for provenance.
+pub fn host_name() -> String {
+    ["/proc/sys/kernel/hostname", "/etc/hostname"]
+        .iter()
+        .find_map(|p| std::fs::read_to_string(p).ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Now in UTC: (`20261214T232530Z` for names, `2026-12-14T23:25:30Z` for records).
+pub fn utc_now() -> (String, String) {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    utc_from_unix(secs)
+}
+
+fn utc_from_unix(secs: u64) -> (String, String) {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let (h, m, s) = (rem / 3600, rem % 3600 / 60, rem % 60);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let mo = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(mo <= 2);
+    (
+        format!("{y:04}{mo:02}{d:02}T{h:02}{m:02}{s:02}Z"),
+        format!("{y:04}-{mo:02}-{d:02}T{h:02}:{m:02}:{s:02}Z"),
+    )
+}
+
+pub const GIT_REVISION: &str = env!("ACCOM_GIT_REVISION");
+pub const ACCOM_VERSION: &str = env!("CARGO_PKG_VERSION");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_dates_are_civil_dates() {
+        assert_eq!(utc_from_unix(0).1, "1970-01-01T00:00:00Z");
+        assert_eq!(utc_from_unix(951_782_400).1, "2000-02-29T00:00:00Z");
+        assert_eq!(utc_from_unix(1_797_290_730).0, "20261214T232530Z");
+    }
+}
