@@ -67,8 +67,9 @@ fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
         return Err(bad());
     }
     let (fault, times) = match kind {
-        // More dropped replies than the driver's retries of one set and its read-back.
-        "lens-timeout" => (Fault::DropNextReply, 8),
+        // As many dropped replies as the driver's retries of one verified set: the set
+        // fails, the line recovers, and the session must end with the lens safe.
+        "lens-timeout" => (Fault::DropNextReply, 4),
         "lens-disconnect" => (Fault::Disconnect, 1),
         _ => return Err(bad()),
     };
@@ -153,11 +154,18 @@ fn print_report(r: &SessionReport) -> Result<(), CliError> {
             eprintln!("next: accom extract {}", r.dir.display());
             Ok(())
         }
-        Outcome::Incomplete { reason, .. } => {
+        Outcome::Incomplete {
+            reason, lens_safe, ..
+        } => {
             println!("{}", r.dir.display());
+            let lens = if *lens_safe {
+                "the lens is in its safe state"
+            } else {
+                "THE LENS COULD NOT BE MADE SAFE: switch the lens driver off"
+            };
             Err(CliError::failed(format!(
-                "session {} is incomplete: {reason}; {summary}; the lens is in its safe state. \
-                 Continue with: accom run --resume {}",
+                "session {} is incomplete: {reason}; {summary}; {lens}. Continue with: accom \
+                 run --resume {}",
                 r.dir.display(),
                 r.dir.display()
             )))

@@ -65,6 +65,7 @@ pub enum Outcome {
         trials_run: usize,
         reason: String,
         interrupted: bool,
+        lens_safe: bool,
     },
 }
 
@@ -212,8 +213,10 @@ impl<'a> Runner<'a> {
         at_ns: u64,
     ) -> Result<u64, Stop> {
         let visible_ns = self.devices.presenter.show(screen, at_ns)?;
+        // Journal time is when it was written (so the journal stays in time order); the
+        // flip's own time is `visible_ns`.
         self.log(
-            Event::new(visible_ns, "phase_onset")
+            Event::new(self.now(), "phase_onset")
                 .trial(trial)
                 .with("phase", phase)
                 .with("screen", screen.describe())
@@ -396,6 +399,7 @@ impl<'a> Runner<'a> {
                 trials_run,
                 reason,
                 interrupted,
+                lens_safe: safe.is_ok(),
             },
         })
     }

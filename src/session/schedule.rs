@@ -266,9 +266,7 @@ mod tests {
 
     #[test]
     fn the_shuffle_depends_only_on_the_chacha_stream() {
-        // The realized order for seed 42 is pinned: if this changes, stored schedules
-        // would no longer match a fresh draw (they are read back, never redrawn, but a
-        // new session with the same seed must give the same order on every release).
+        // Same seed, same permutation (tests/protocol_schedule.rs pins a realized order).
         let mut rng = ChaCha8Rng::seed_from_u64(42);
         let mut items: Vec<usize> = (0..10).collect();
         shuffle(&mut items, &mut rng);

@@ -17,8 +17,9 @@ use rayon::prelude::*;
 
 use super::clock::Clock;
 use super::runner::{Capture, FrameDrop, Keys};
-use crate::hardware::camera::recorder::{FrameRecorder, RecorderOptions, rebuild_index};
-use crate::hardware::camera::{Frame, GrayFrame};
+use crate::hardware::camera::recorder::{
+    FrameRecorder, RecorderOptions, encode_png, rebuild_index,
+};
 use crate::hardware::display::Screen;
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
@@ -150,7 +151,7 @@ impl Keys for SimKeys {
 }
 
 /// Frames rendered together before they go to the recorder.
-const RENDER_CHUNK: usize = 8;
+const RENDER_CHUNK: usize = 32;
 
 /// Header of the ground-truth file written beside a simulated session.
 pub const SIM_TRUTH_HEADER: &str =
@@ -342,14 +343,15 @@ impl Capture for SimCapture {
             let camera = &self.camera;
             let seed = self.noise_seed;
             let cache = self.cache.as_ref();
-            let images: Vec<GrayFrame> = chunk
+            let images: Vec<Result<Vec<u8>, String>> = chunk
                 .par_iter()
                 .map(|(sequence, _, f)| {
                     let noise_seed = seed ^ sequence.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                    match cache {
+                    let image = match cache {
                         Some(c) => camera.render_cached(c, &f.eye, noise_seed),
                         None => camera.render(&f.eye, noise_seed),
-                    }
+                    };
+                    encode_png(&image).map_err(|e| e.to_string())
                 })
                 .collect();
             for ((sequence, t_ns, f), image) in chunk.iter().zip(images) {
@@ -366,12 +368,9 @@ impl Capture for SimCapture {
                     )
                     .map_err(|e| self.recorder_error(e))?;
                 }
+                let png = image.map_err(|e| self.recorder_error(e))?;
                 self.recorder()
-                    .push_wait(Frame {
-                        sequence: *sequence,
-                        t_ns: *t_ns,
-                        image,
-                    })
+                    .push_encoded_wait(*sequence, *t_ns, png)
                     .map_err(|e| self.recorder_error(e))?;
             }
         }

@@ -150,8 +150,18 @@ pub enum Pushed {
     Dropped,
 }
 
+/// A frame to write: still to be encoded, or already encoded by the caller.
+enum Queued {
+    Image(Frame),
+    Png {
+        sequence: u64,
+        t_ns: u64,
+        png: Vec<u8>,
+    },
+}
+
 enum Message {
-    Frame(Frame),
+    Frame(Queued),
     Sync(std::sync::mpsc::Sender<()>),
 }
 
@@ -238,7 +248,7 @@ impl FrameRecorder {
     /// Queues a frame without blocking; a full queue drops it (counted in the stats).
     pub fn push(&self, frame: Frame) -> Result<Pushed, FrameError> {
         let tx = self.tx.as_ref().expect("sender lives until finish");
-        match tx.try_send(Message::Frame(frame)) {
+        match tx.try_send(Message::Frame(Queued::Image(frame))) {
             Ok(()) => Ok(Pushed::Queued),
             Err(TrySendError::Full(_)) => {
                 self.counters.dropped.fetch_add(1, Ordering::SeqCst);
@@ -252,8 +262,26 @@ impl FrameRecorder {
     /// the disk instead of losing frames.
     pub fn push_wait(&self, frame: Frame) -> Result<(), FrameError> {
         let tx = self.tx.as_ref().expect("sender lives until finish");
-        tx.send(Message::Frame(frame))
+        tx.send(Message::Frame(Queued::Image(frame)))
             .map_err(|_| self.stopped_error())
+    }
+
+    /// Like [`Self::push_wait`] for a frame the caller already encoded with
+    /// [`encode_png`] (a simulated camera encodes where it renders, while the frame is
+    /// in cache).
+    pub fn push_encoded_wait(
+        &self,
+        sequence: u64,
+        t_ns: u64,
+        png: Vec<u8>,
+    ) -> Result<(), FrameError> {
+        let tx = self.tx.as_ref().expect("sender lives until finish");
+        tx.send(Message::Frame(Queued::Png {
+            sequence,
+            t_ns,
+            png,
+        }))
+        .map_err(|_| self.stopped_error())
     }
 
     /// Waits until every queued frame is on disk and the index is synced (call it at trial
@@ -344,10 +372,28 @@ impl Writer {
         Ok(())
     }
 
-    fn write_batch(&mut self, batch: &[Frame]) -> Result<(), FrameError> {
-        let encoded: Vec<_> = batch.par_iter().map(|f| encode_png(&f.image)).collect();
-        for (frame, png) in batch.iter().zip(encoded) {
-            let name = recorder_file_name(frame.sequence, frame.t_ns);
+    fn write_batch(&mut self, batch: &[Queued]) -> Result<(), FrameError> {
+        let encoded: Vec<_> = batch
+            .par_iter()
+            .map(|q| match q {
+                Queued::Image(f) => (
+                    f.sequence,
+                    f.t_ns,
+                    encode_png(&f.image).map(std::borrow::Cow::Owned),
+                ),
+                Queued::Png {
+                    sequence,
+                    t_ns,
+                    png,
+                } => (
+                    *sequence,
+                    *t_ns,
+                    Ok(std::borrow::Cow::Borrowed(png.as_slice())),
+                ),
+            })
+            .collect();
+        for (sequence, t_ns, png) in encoded {
+            let name = recorder_file_name(sequence, t_ns);
             let path = self.dir.join(&name);
             let write = |source| FrameError::Write {
                 path: path.clone(),
@@ -358,11 +404,7 @@ impl Writer {
             std::fs::write(&tmp, &png).map_err(write)?;
             std::fs::rename(&tmp, &path).map_err(write)?;
             let position = self.counters.on_disk.load(Ordering::SeqCst);
-            let line = format!(
-                "{position},{:.9},{},{name}\n",
-                frame.t_ns as f64 * 1e-9,
-                frame.sequence
-            );
+            let line = format!("{position},{:.9},{},{name}\n", t_ns as f64 * 1e-9, sequence);
             self.index
                 .write_all(line.as_bytes())
                 .map_err(|source| FrameError::Write {

@@ -47,6 +47,8 @@ pub struct RawSubject {
     blinks_per_min: Spanned<f64>,
     blink_s: Spanned<[f64; 2]>,
     saccades_per_min: Spanned<f64>,
+    /// Time constant of the drift toward the tonic level in a uniform field.
+    blank_tau_s: Spanned<f64>,
     /// How long the subject rests at a break before pressing the key.
     break_rest_s: Spanned<f64>,
 }
@@ -86,6 +88,7 @@ pub struct SubjectParams {
     pub blinks_per_min: f64,
     pub blink_s: (f64, f64),
     pub saccades_per_min: f64,
+    pub blank_tau_s: f64,
     pub break_rest_s: f64,
 }
 
@@ -174,6 +177,7 @@ impl RawSubject {
                 120.0,
                 "per minute",
             )?,
+            blank_tau_s: within(&self.blank_tau_s, "blank_tau_s", 0.01, 100.0, "s")?,
             break_rest_s: within(&self.break_rest_s, "break_rest_s", 0.0, 3600.0, "s")?,
         })
     }
@@ -457,6 +461,7 @@ mod tests {
             blinks_per_min: 0.0,
             blink_s: (0.15, 0.4),
             saccades_per_min: 0.0,
+            blank_tau_s: 5.0,
             break_rest_s: 10.0,
         }
     }

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# The main job on the simulated rig: build the demo stimuli, run protocols/demo.toml
+# (12 trials) through the lens emulator, headless presenter and simulated
+# autorefractor, then extract pupil and refraction from every recorded frame.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --quiet
+accom=./target/release/accom
+"$accom" stimuli build stimuli/demo.toml
+session=$("$accom" run protocols/demo.toml --sim --subject demo)
+"$accom" extract "$session"
+echo
+echo "session:      $session"
+echo "journal:      $session/events.jsonl"
+echo "per frame:    $session/derived/frames.csv"
+echo "ground truth: $session.sim-truth.csv (the simulated subject; not part of the session)"

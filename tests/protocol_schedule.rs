@@ -1,0 +1,376 @@
+//! Protocol validation messages and schedule properties (counts per cell, seeds).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use accom::hardware::rig::Rig;
+use accom::render::methods::Method;
+use accom::render::stimulus_set::{Manifest, ManifestImage, image_id};
+use accom::session::SessionError;
+use accom::session::protocol::{Order, Protocol};
+use accom::session::schedule::{draw, read_csv, to_csv};
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+fn sim_rig() -> Rig {
+    Rig::load(&repo("hardware/sim-rig.toml")).unwrap()
+}
+
+const BASE: &str = r#"name = "t"
+stimuli = "../stimuli/demo.toml"
+seed = 3
+fixation_d = 1.5
+trials = 4
+
+[timing]
+fixation_s = 0.5
+stimulus_s = 3.0
+blank_s = 1.5
+
+[[condition]]
+name = "real-change"
+kind = "real-change"
+deltas_d = [-1.0, 1.0]
+repeats = 1
+
+[[condition]]
+name = "defocus-plus-lca"
+kind = "rendered"
+method = "chromablur"
+deltas_d = [-1.0, 1.0]
+repeats = 1
+"#;
+
+fn parse(text: &str) -> Result<Protocol, SessionError> {
+    Protocol::parse(&repo("protocols/t.toml"), text)
+}
+
+fn error_of(text: &str) -> String {
+    parse(text)
+        .expect_err("the protocol must be refused")
+        .to_string()
+}
+
+/// A manifest listing these images (only ids matter for validation).
+fn manifest(ids: &[String]) -> Manifest {
+    let images = ids
+        .iter()
+        .map(|id| {
+            (
+                id.clone(),
+                ManifestImage {
+                    id: id.clone(),
+                    file: format!("{id}.png"),
+                    method: Method::Chromablur,
+                    delta_d: 0.0,
+                    pixel_block: 1,
+                    key: String::new(),
+                    png_sha256: String::new(),
+                    seconds: 0.0,
+                    primaries: Vec::new(),
+                },
+            )
+        })
+        .collect::<BTreeMap<_, _>>();
+    Manifest {
+        set: "demo".into(),
+        accom_version: "test".into(),
+        algorithm_version: 1,
+        spec: String::new(),
+        spec_sha256: String::new(),
+        rig: String::new(),
+        rig_sha256: String::new(),
+        parameters: serde_json::Value::Null,
+        images,
+    }
+}
+
+#[test]
+fn the_base_protocol_is_valid() {
+    let p = parse(BASE).unwrap();
+    assert_eq!(p.trials, 4);
+    assert_eq!(p.order, Order::Full);
+    let ids = p.images();
+    assert_eq!(
+        ids,
+        vec!["fixation", "chromablur_-1.0D", "chromablur_+1.0D"]
+    );
+    p.check_against(&sim_rig(), &manifest(&ids)).unwrap();
+}
+
+#[test]
+fn an_unknown_field_names_its_line() {
+    let e = error_of(&BASE.replace("seed = 3\n", "seed = 3\nsede = 4\n"));
+    assert!(
+        e.contains("t.toml") && e.contains("line 4") && e.contains("sede"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_wrong_type_names_its_line() {
+    let e = error_of(&BASE.replace(
+        "repeats = 1\n\n[[condition]]",
+        "repeats = \"one\"\n\n[[condition]]",
+    ));
+    assert!(e.contains("t.toml") && e.contains("line 16"), "{e}");
+    assert!(e.contains("integer") || e.contains("i64"), "{e}");
+}
+
+#[test]
+fn a_negative_duration_is_refused_with_its_field() {
+    let e = error_of(&BASE.replace("blank_s = 1.5", "blank_s = -1.5"));
+    assert!(
+        e.contains("line 10") && e.contains("`timing.blank_s`") && e.contains("-1.5"),
+        "{e}"
+    );
+    let e = error_of(&BASE.replace("stimulus_s = 3.0", "stimulus_s = 0.0"));
+    assert!(e.contains("`timing.stimulus_s`"), "{e}");
+}
+
+#[test]
+fn counts_that_do_not_add_up_are_refused_with_the_sum() {
+    let e = error_of(&BASE.replace("trials = 4", "trials = 5"));
+    assert!(e.contains("line 5") && e.contains("`trials`"), "{e}");
+    assert!(
+        e.contains("add up to 4") && e.contains("real-change 2×1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_unreachable_lens_power_is_refused_against_the_rig() {
+    // The simulated rig reaches −3.8 to +10.2 D: a real change to 1.5 + 9.5 = 11 D is not.
+    let p = parse(&BASE.replace(
+        "deltas_d = [-1.0, 1.0]\nrepeats = 1\n\n[[condition]]",
+        "deltas_d = [-1.0, 9.5]\nrepeats = 1\n\n[[condition]]",
+    ))
+    .unwrap();
+    let e = p
+        .check_against(&sim_rig(), &manifest(&p.images()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 15") && e.contains("`condition.deltas_d`"),
+        "{e}"
+    );
+    assert!(
+        e.contains("11.00 D") && e.contains("-3.80 to 10.20 D"),
+        "{e}"
+    );
+    // So is a fixation distance beyond the rig.
+    let p = parse(&BASE.replace("fixation_d = 1.5", "fixation_d = 12.0")).unwrap();
+    let e = p
+        .check_against(&sim_rig(), &manifest(&p.images()))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 4") && e.contains("`fixation_d`"), "{e}");
+}
+
+#[test]
+fn a_missing_stimulus_names_the_image_and_the_build_command() {
+    let p = parse(BASE).unwrap();
+    let mut ids = p.images();
+    ids.retain(|id| id != "chromablur_+1.0D");
+    let e = p
+        .check_against(&sim_rig(), &manifest(&ids))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 22") && e.contains("\"chromablur_+1.0D\""),
+        "{e}"
+    );
+    assert!(e.contains("accom stimuli build"), "{e}");
+}
+
+#[test]
+fn inconsistent_conditions_are_refused() {
+    let e = error_of(&BASE.replace(
+        "kind = \"real-change\"\n",
+        "kind = \"real-change\"\nmethod = \"chromablur\"\n",
+    ));
+    assert!(
+        e.contains("`condition.method`") && e.contains("takes no method"),
+        "{e}"
+    );
+    let e = error_of(&BASE.replace("method = \"chromablur\"\n", ""));
+    assert!(e.contains("`condition.method`"), "{e}");
+    let e = error_of(&BASE.replace("name = \"defocus-plus-lca\"", "name = \"real-change\""));
+    assert!(
+        e.contains("`condition.name`") && e.contains("unique"),
+        "{e}"
+    );
+    let e = error_of(&BASE.replace(
+        "deltas_d = [-1.0, 1.0]\nrepeats = 1\n\n[[condition]]",
+        "deltas_d = [1.0, 1.0]\nrepeats = 1\n\n[[condition]]",
+    ));
+    assert!(e.contains("twice"), "{e}");
+    let e = error_of(&format!("{BASE}\n[breaks]\nbetween_blocks = true\n"));
+    assert!(e.contains("`breaks.between_blocks`"), "{e}");
+}
+
+fn study() -> Protocol {
+    Protocol::load(&repo("protocols/chromablur-accommodation.toml")).unwrap()
+}
+
+#[test]
+fn the_study_schedule_has_every_cell_its_number_of_times() {
+    let p = study();
+    let rig = sim_rig();
+    let trials = draw(&p, &rig.chain, p.seed).unwrap();
+    assert_eq!(trials.len(), 252);
+    let mut cells: BTreeMap<(String, String), usize> = BTreeMap::new();
+    for t in &trials {
+        *cells
+            .entry((t.condition.clone(), format!("{:+.1}", t.delta_d)))
+            .or_default() += 1;
+    }
+    assert_eq!(cells.len(), 18);
+    for ((condition, _), n) in &cells {
+        let expected = match condition.as_str() {
+            "real-change" => 24,
+            "defocus-only" => 6,
+            "defocus-plus-lca" => 12,
+            other => panic!("unexpected condition {other}"),
+        };
+        assert_eq!(*n, expected, "{condition}");
+    }
+    let by_condition = |name: &str| trials.iter().filter(|t| t.condition == name).count();
+    assert_eq!(
+        (
+            by_condition("real-change"),
+            by_condition("defocus-only"),
+            by_condition("defocus-plus-lca")
+        ),
+        (144, 36, 72)
+    );
+    // Trials are numbered 1..=252, breaks after 63, 126 and 189.
+    assert!(trials.iter().enumerate().all(|(i, t)| t.trial == i + 1));
+    let breaks: Vec<usize> = trials
+        .iter()
+        .filter(|t| t.break_after)
+        .map(|t| t.trial)
+        .collect();
+    assert_eq!(breaks, vec![63, 126, 189]);
+    // Real Change moves the lens; rendered trials keep it at the fixation power.
+    for t in &trials {
+        let moved = (t.lens_power_d - t.fixation_lens_power_d).abs() > 1e-9;
+        assert_eq!(moved, t.method.is_none(), "trial {}", t.trial);
+        assert_eq!(
+            t.stimulus,
+            match t.method {
+                None => "fixation".to_string(),
+                Some(m) => image_id(m, t.delta_d, 1),
+            }
+        );
+        assert!((rig.chain.demand_d(t.lens_power_d) - t.stimulus_demand_d).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn a_seed_gives_the_same_order_every_time_and_another_seed_another() {
+    let p = study();
+    let chain = sim_rig().chain;
+    let a = draw(&p, &chain, 2017).unwrap();
+    let b = draw(&p, &chain, 2017).unwrap();
+    let c = draw(&p, &chain, 2018).unwrap();
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+    // The order is stored, and reads back exactly.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("schedule.csv");
+    std::fs::write(&path, to_csv(&a)).unwrap();
+    let back = read_csv(&path).unwrap();
+    assert_eq!(back.len(), a.len());
+    for (x, y) in a.iter().zip(&back) {
+        assert_eq!(
+            (x.trial, &x.condition, x.method, x.delta_d, &x.stimulus),
+            (y.trial, &y.condition, y.method, y.delta_d, &y.stimulus)
+        );
+        assert!((x.lens_power_d - y.lens_power_d).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn the_realized_order_is_pinned_across_releases() {
+    // New sessions with the same seed must get the same order on every machine and
+    // release; this pins the first trials of the study's order for its seed.
+    let p = study();
+    let trials = draw(&p, &sim_rig().chain, p.seed).unwrap();
+    let first: Vec<String> = trials
+        .iter()
+        .take(6)
+        .map(|t| format!("{} {:+.1}", t.condition, t.delta_d))
+        .collect();
+    assert_eq!(first, PINNED_STUDY_ORDER);
+}
+
+/// The study's first six trials for its seed 2017, as first drawn (2026-12-15).
+const PINNED_STUDY_ORDER: [&str; 6] = [
+    "defocus-plus-lca +1.4",
+    "real-change -1.0",
+    "defocus-plus-lca -1.0",
+    "real-change -1.4",
+    "real-change +1.4",
+    "defocus-plus-lca +0.6",
+];
+
+#[test]
+fn blocked_and_counterbalanced_orders_keep_conditions_together() {
+    let p = Protocol::load(&repo("protocols/resolution.toml")).unwrap();
+    assert_eq!(p.order, Order::Counterbalanced);
+    let chain = sim_rig().chain;
+    let block_orders: Vec<Vec<String>> = (0..6)
+        .map(|seed| {
+            let trials = draw(&p, &chain, seed).unwrap();
+            assert_eq!(trials.len(), 72);
+            let mut order: Vec<String> = Vec::new();
+            for t in &trials {
+                if order.last() != Some(&t.condition) {
+                    order.push(t.condition.clone());
+                }
+            }
+            // Each condition's 12 trials form one block, with a break after it.
+            assert_eq!(order.len(), 6, "{order:?}");
+            let breaks: Vec<usize> = trials
+                .iter()
+                .filter(|t| t.break_after)
+                .map(|t| t.trial)
+                .collect();
+            assert_eq!(breaks, vec![12, 24, 36, 48, 60]);
+            order
+        })
+        .collect();
+    // Every condition comes first for exactly one of six seeds (a Latin square).
+    let mut firsts: Vec<&String> = block_orders.iter().map(|o| &o[0]).collect();
+    firsts.sort();
+    firsts.dedup();
+    assert_eq!(firsts.len(), 6);
+}
+
+#[test]
+fn the_shipped_protocols_are_valid() {
+    for name in [
+        "demo",
+        "chromablur-accommodation",
+        "persistence-10s",
+        "resolution",
+    ] {
+        let p = Protocol::load(&repo(&format!("protocols/{name}.toml")))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let m = manifest(&p.images());
+        p.check_against(&sim_rig(), &m)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        p.check_against(&Rig::load(&repo("hardware/study-rig.toml")).unwrap(), &m)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    assert_eq!(
+        Protocol::load(&repo("protocols/persistence-10s.toml"))
+            .unwrap()
+            .timing
+            .stimulus_s,
+        10.0
+    );
+}

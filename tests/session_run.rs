@@ -1,0 +1,463 @@
+//! `accom run` end to end on the simulated rig: a complete session, kill and resume, a
+//! lens fault, refusal to resume after a change. Each test builds a tiny stimulus set.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn accom() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_accom"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn run_ok(c: &mut Command) -> Output {
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        c,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
+struct Lab {
+    dir: tempfile::TempDir,
+}
+
+impl Lab {
+    fn new(repeats: usize, stimulus_s: f64) -> Lab {
+        Lab::with_fixation(repeats, 0.5, stimulus_s)
+    }
+
+    fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
+        let dir = tempfile::tempdir().unwrap();
+        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+        std::fs::write(
+            dir.path().join("tiny.toml"),
+            format!(
+                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
+                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
+                 deltas_d = [-1.0, 1.0]\nfixation = true\n",
+                rig.display()
+            ),
+        )
+        .unwrap();
+        run_ok(
+            accom()
+                .args(["stimuli", "build"])
+                .arg(dir.path().join("tiny.toml")),
+        );
+        let trials = 6 * repeats;
+        std::fs::write(
+            dir.path().join("protocol.toml"),
+            format!(
+                "name = \"tiny\"\nstimuli = \"tiny.toml\"\nseed = 9\nfixation_d = 1.5\ntrials = {trials}\n\n\
+                 [timing]\nfixation_s = {fixation_s}\nstimulus_s = {stimulus_s}\nblank_s = 0.5\n\n[breaks]\nevery_trials = 4\n\n\
+                 [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
+                 [[condition]]\nname = \"defocus-plus-lca\"\nkind = \"rendered\"\nmethod = \"chromablur\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
+                 [[condition]]\nname = \"defocus-only\"\nkind = \"rendered\"\nmethod = \"conventional\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n"
+            ),
+        )
+        .unwrap();
+        Lab { dir }
+    }
+
+    fn protocol(&self) -> PathBuf {
+        self.dir.path().join("protocol.toml")
+    }
+
+    fn sessions(&self) -> PathBuf {
+        self.dir.path().join("sessions")
+    }
+
+    fn run(&self, extra: &[&str]) -> Command {
+        let mut c = accom();
+        c.arg("run")
+            .arg(self.protocol())
+            .args(["--sim", "--subject", "s1", "--out"])
+            .arg(self.sessions())
+            .args(extra);
+        c
+    }
+
+    fn session_dir(&self) -> PathBuf {
+        let parent = self.sessions().join("s1");
+        let dirs: Vec<PathBuf> = std::fs::read_dir(&parent)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_dir())
+            .collect();
+        assert_eq!(dirs.len(), 1, "{dirs:?}");
+        dirs[0].clone()
+    }
+}
+
+fn journal(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad journal line {l:?}: {e}")))
+        .collect()
+}
+
+fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    events.iter().filter(|e| e["kind"] == kind).collect()
+}
+
+fn schedule_trials(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("schedule.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1
+}
+
+/// Every scheduled trial ended exactly once; the journal's clock never runs backwards.
+fn assert_each_trial_once(dir: &Path) -> Vec<Value> {
+    let events = journal(dir);
+    let mut ends: BTreeMap<u64, usize> = BTreeMap::new();
+    for e in of_kind(&events, "trial_end") {
+        *ends.entry(e["trial"].as_u64().unwrap()).or_default() += 1;
+    }
+    let n = schedule_trials(dir) as u64;
+    assert_eq!(
+        ends.keys().copied().collect::<Vec<_>>(),
+        (1..=n).collect::<Vec<_>>()
+    );
+    assert!(ends.values().all(|c| *c == 1), "{ends:?}");
+    let t: Vec<u64> = events.iter().map(|e| e["t_ns"].as_u64().unwrap()).collect();
+    assert!(
+        t.windows(2).all(|w| w[1] >= w[0]),
+        "journal time went backwards"
+    );
+    events
+}
+
+fn frame_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir.join("frames"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "png")
+        })
+        .count()
+}
+
+#[test]
+fn a_simulated_session_runs_and_extraction_sees_the_responses() {
+    // A 1 s fixation, so the pre-stimulus baseline is steady.
+    let lab = Lab::with_fixation(1, 1.0, 3.0);
+    let out = run_ok(&mut lab.run(&[]));
+    let dir = lab.session_dir();
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        dir.display().to_string()
+    );
+    let events = assert_each_trial_once(&dir);
+    let end = of_kind(&events, "session_end");
+    assert_eq!(end.len(), 1);
+    assert_eq!(end[0]["status"], "complete");
+    assert_eq!(end[0]["lens_safe"], true);
+    assert_eq!(
+        of_kind(&events, "break_start").len(),
+        1,
+        "a break after trial 4"
+    );
+    // Every lens command has its reply; Real Change onsets come after the lens settled.
+    assert_eq!(
+        of_kind(&events, "lens_command").len(),
+        of_kind(&events, "lens_reply").len()
+    );
+    assert!(
+        of_kind(&events, "warning").is_empty(),
+        "{:?}",
+        of_kind(&events, "warning")
+    );
+    let info = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    for key in [
+        "subject = \"s1\"",
+        "seed = 9",
+        "[protocol]",
+        "[rig]",
+        "[stimulus_manifest]",
+        "git_revision",
+        "host",
+    ] {
+        assert!(info.contains(key), "session.toml lacks {key}");
+    }
+    // 30 Hz frames for the whole session, all on disk and indexed.
+    let last_t_s = events.last().unwrap()["t_ns"].as_u64().unwrap() as f64 * 1e-9;
+    let frames = frame_files(&dir);
+    assert!(
+        (frames as f64 - last_t_s * 30.0).abs() < 3.0,
+        "{frames} frames for {last_t_s} s"
+    );
+    let index = std::fs::read_to_string(dir.join("frames/timestamps.csv")).unwrap();
+    assert_eq!(index.lines().count(), frames + 1);
+    // Only what a real session holds is inside; the hidden state is beside it.
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        ["events.jsonl", "frames", "schedule.csv", "session.toml"]
+    );
+    let truth_path = dir.with_file_name(format!(
+        "{}.sim-truth.csv",
+        dir.file_name().unwrap().to_string_lossy()
+    ));
+    assert!(truth_path.exists());
+
+    // Extraction (with the rig's calibration) recovers the refraction the subject had.
+    run_ok(accom().arg("extract").arg(&dir));
+    let frames_csv = std::fs::read_to_string(dir.join("derived/frames.csv")).unwrap();
+    let truth_csv = std::fs::read_to_string(&truth_path).unwrap();
+    let measured: Vec<Vec<&str>> = frames_csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let truth: Vec<Vec<&str>> = truth_csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(measured.len(), truth.len());
+    let errors: Vec<f64> = measured
+        .iter()
+        .zip(&truth)
+        .filter(|(m, _)| m[4] == "1")
+        .map(|(m, t)| m[3].parse::<f64>().unwrap() - t[2].parse::<f64>().unwrap())
+        .collect();
+    let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    assert!(
+        errors.len() as f64 > 0.8 * measured.len() as f64,
+        "{} valid of {}",
+        errors.len(),
+        measured.len()
+    );
+    assert!(rms < 0.05, "refraction RMS {rms} D");
+
+    // A nearer Real Change stimulus makes the measured refraction more negative by about
+    // the gain (0.8 D per D); Defocus Only barely moves it.
+    let onset = |condition: &str, delta: f64| -> f64 {
+        let trial = std::fs::read_to_string(dir.join("schedule.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .find(|c| c[1] == condition && (c[3].parse::<f64>().unwrap() - delta).abs() < 1e-9)
+            .unwrap()[0]
+            .parse::<u64>()
+            .unwrap();
+        of_kind(&events, "trial_end")
+            .into_iter()
+            .find(|e| e["trial"] == trial)
+            .unwrap()["stimulus_onset_ns"]
+            .as_u64()
+            .unwrap() as f64
+            * 1e-9
+    };
+    let mean_refraction = |from_s: f64, to_s: f64| -> f64 {
+        let v: Vec<f64> = measured
+            .iter()
+            .filter(|m| m[4] == "1")
+            .filter(|m| (from_s..to_s).contains(&m[1].parse::<f64>().unwrap()))
+            .map(|m| m[3].parse::<f64>().unwrap())
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let response = |condition: &str, delta: f64| {
+        let t = onset(condition, delta);
+        mean_refraction(t - 0.4, t) - mean_refraction(t + 2.0, t + 3.0)
+    };
+    let real = response("real-change", 1.0);
+    let chroma = response("defocus-plus-lca", 1.0);
+    let conventional = response("defocus-only", 1.0);
+    eprintln!("refraction RMS {rms:.4} D over {} valid frames; responses to +1 D: real change {real:.3} D, defocus plus LCA {chroma:.3} D, defocus only {conventional:.3} D", errors.len());
+    assert!((0.5..1.1).contains(&real), "real change response {real} D");
+    assert!(
+        chroma > 0.4 && chroma < real + 0.2,
+        "defocus plus LCA response {chroma} D"
+    );
+    assert!(
+        conventional.abs() < 0.3,
+        "defocus only response {conventional} D"
+    );
+}
+
+#[test]
+fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
+    let lab = Lab::new(2, 1.0);
+    // Paced at 6× real time, so there is time to kill it mid-session.
+    let mut child = lab
+        .run(&["--sim-speed", "6"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let dir = loop {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "the session never got going"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        let Ok(entries) = std::fs::read_dir(lab.sessions().join("s1")) else {
+            continue;
+        };
+        let dirs: Vec<PathBuf> = entries
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_dir() && !p.to_string_lossy().ends_with(".partial"))
+            .collect();
+        if let Some(d) = dirs.first()
+            && std::fs::read_to_string(d.join("events.jsonl"))
+                .is_ok_and(|t| t.matches("\"trial_end\"").count() >= 3)
+        {
+            break d.clone();
+        }
+    };
+    // Mid-trial, if the timing allows: wait until a trial has started but not ended.
+    std::thread::sleep(Duration::from_millis(150));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before = journal(&dir);
+    let ended_before = of_kind(&before, "trial_end").len();
+    assert!(
+        ended_before < schedule_trials(&dir),
+        "killed too late: the session had finished"
+    );
+    assert!(of_kind(&before, "session_end").is_empty());
+
+    let out = accom()
+        .args(["run", "--resume"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let events = assert_each_trial_once(&dir);
+    assert_eq!(of_kind(&events, "session_resume").len(), 1);
+    assert_eq!(
+        of_kind(&events, "session_end").last().unwrap()["status"],
+        "complete"
+    );
+    // A trial cut off mid-way ran again, journaled as a second attempt.
+    let starts = of_kind(&events, "trial_start");
+    let reruns: Vec<&&Value> = starts.iter().filter(|e| e["attempt"] == 2).collect();
+    assert_eq!(starts.len(), schedule_trials(&dir) + reruns.len());
+    for r in &reruns {
+        assert!(
+            of_kind(&before, "trial_start")
+                .iter()
+                .any(|e| e["trial"] == r["trial"])
+        );
+    }
+    // Frames continue: indexed once each, sequence numbers increasing.
+    let index = std::fs::read_to_string(dir.join("frames/timestamps.csv")).unwrap();
+    let sequences: Vec<u64> = index
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(sequences.len(), frame_files(&dir));
+    assert!(sequences.windows(2).all(|w| w[1] > w[0]));
+    // A complete session is not resumed again.
+    let again = accom()
+        .args(["run", "--resume"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already complete"));
+}
+
+#[test]
+fn a_lens_fault_ends_the_session_cleanly_and_it_can_be_resumed() {
+    let lab = Lab::new(1, 1.0);
+    let out = lab
+        .run(&["--sim-fault", "lens-timeout@4.0"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("incomplete") && stderr.contains("--resume"),
+        "{stderr}"
+    );
+    let dir = lab.session_dir();
+    let events = journal(&dir);
+    let end = of_kind(&events, "session_end");
+    assert_eq!(end.len(), 1);
+    assert_eq!(end[0]["status"], "incomplete");
+    assert!(
+        end[0]["reason"].as_str().unwrap().contains("device error"),
+        "{}",
+        end[0]
+    );
+    assert_eq!(end[0]["lens_safe"], true, "the lens must be left safe");
+    assert_eq!(of_kind(&events, "trial_aborted").len(), 1);
+    // The driver's failed exchanges are in the journal.
+    assert!(
+        of_kind(&events, "lens_reply")
+            .iter()
+            .any(|e| e.get("error").is_some())
+    );
+
+    // Changing the protocol refuses a resume; --force runs the rest anyway.
+    let protocol = std::fs::read_to_string(lab.protocol()).unwrap();
+    std::fs::write(lab.protocol(), format!("{protocol}\n# edited\n")).unwrap();
+    let refused = accom()
+        .args(["run", "--resume"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("changed"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    run_ok(accom().args(["run", "--force", "--resume"]).arg(&dir));
+    let events = assert_each_trial_once(&dir);
+    let resume = of_kind(&events, "session_resume");
+    assert_eq!(resume[0]["forced"], true);
+    assert_eq!(resume[0]["changed"][0], "the protocol");
+}
+
+#[test]
+fn bad_input_exits_2_before_anything_is_written() {
+    let lab = Lab::new(1, 1.0);
+    let text = std::fs::read_to_string(lab.protocol()).unwrap();
+    std::fs::write(
+        lab.protocol(),
+        text.replace("blank_s = 0.5", "blank_s = -0.5"),
+    )
+    .unwrap();
+    let out = lab.run(&[]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("`timing.blank_s`"));
+    assert!(
+        !lab.sessions().exists(),
+        "nothing may be written for bad input"
+    );
+}
