@@ -162,6 +162,21 @@ fn bench(c: &mut Criterion) {
     c.bench_function("render_sim_frame_640x480", |b| {
         b.iter(|| sim.render(&EyeState::steady(-1.0), 7))
     });
+    // The simulated rig's path: gaze and lids as the cached frame, new pupil and refraction.
+    let cache = sim.cache_for(&EyeState::steady(-1.0));
+    let eye = EyeState {
+        pupil_mm: 4.6,
+        ..EyeState::steady(-1.7)
+    };
+    c.bench_function("render_sim_frame_640x480_cached", |b| {
+        b.iter(|| sim.render_cached(&cache, &eye, 7))
+    });
+    c.bench_function("render_sim_frame_640x480_cached_and_encode_png", |b| {
+        b.iter(|| {
+            accom::hardware::camera::recorder::encode_png(&sim.render_cached(&cache, &eye, 7))
+                .unwrap()
+        })
+    });
 }
 
 fn main() {

@@ -285,7 +285,10 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     let real = response("real-change", 1.0);
     let chroma = response("defocus-plus-lca", 1.0);
     let conventional = response("defocus-only", 1.0);
-    eprintln!("refraction RMS {rms:.4} D over {} valid frames; responses to +1 D: real change {real:.3} D, defocus plus LCA {chroma:.3} D, defocus only {conventional:.3} D", errors.len());
+    eprintln!(
+        "refraction RMS {rms:.4} D over {} valid frames; responses to +1 D: real change {real:.3} D, defocus plus LCA {chroma:.3} D, defocus only {conventional:.3} D",
+        errors.len()
+    );
     assert!((0.5..1.1).contains(&real), "real change response {real} D");
     assert!(
         chroma > 0.4 && chroma < real + 0.2,
@@ -460,4 +463,55 @@ fn bad_input_exits_2_before_anything_is_written() {
         !lab.sessions().exists(),
         "nothing may be written for bad input"
     );
+}
+
+#[test]
+fn ctrl_c_ends_the_session_with_the_lens_safe() {
+    let lab = Lab::new(2, 1.0);
+    let mut child = lab
+        .run(&["--sim-speed", "6"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let dir = loop {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "the session never got going"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        let Ok(entries) = std::fs::read_dir(lab.sessions().join("s1")) else {
+            continue;
+        };
+        let found = entries
+            .map(|e| e.unwrap().path())
+            .find(|p| p.is_dir() && !p.to_string_lossy().ends_with(".partial"));
+        if let Some(d) = found
+            && std::fs::read_to_string(d.join("events.jsonl"))
+                .is_ok_and(|t| t.contains("\"trial_end\""))
+        {
+            break d;
+        }
+    };
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
+    let events = journal(&dir);
+    let end = of_kind(&events, "session_end");
+    assert_eq!(end.len(), 1);
+    assert_eq!(end[0]["status"], "incomplete");
+    assert_eq!(end[0]["reason"], "interrupted (Ctrl-C)");
+    assert_eq!(end[0]["lens_safe"], true);
+    assert_eq!(of_kind(&events, "lens_safe").len(), 1);
 }

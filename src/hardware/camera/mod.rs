@@ -45,7 +45,7 @@ impl GrayFrame {
             height,
             pixels: Pixels::U8(
                 unit.iter()
-                    .map(|v| (v.max(0.0).min(1.0) * 255.0 + 0.5) as i32 as u8)
+                    .map(|v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as i32 as u8)
                     .collect(),
             ),
         }
