@@ -3,8 +3,10 @@
 use std::process::Command;
 
 fn main() {
+    // Rerun on a commit or checkout (not on every `git add`, which would rebuild the
+    // crate each time); "-dirty" reflects the working tree when the build script ran.
     println!("cargo:rerun-if-changed=.git/HEAD");
-    println!("cargo:rerun-if-changed=.git/index");
+    println!("cargo:rerun-if-changed=.git/refs/heads");
     let run = |args: &[&str]| {
         Command::new("git")
             .args(args)
