@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the simulated rig: build the demo stimuli, run protocols/demo.toml
 # (12 trials) through the lens emulator, headless presenter and simulated
-# autorefractor, then extract pupil and refraction from every recorded frame.
+# autorefractor, extract pupil and refraction from every recorded frame, and export
+# per-trial traces, summaries and plots.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
@@ -9,8 +10,11 @@ accom=./target/release/accom
 "$accom" stimuli build stimuli/demo.toml
 session=$("$accom" run protocols/demo.toml --sim --subject demo)
 "$accom" extract "$session"
+"$accom" export "$session" >/dev/null
 echo
 echo "session:      $session"
 echo "journal:      $session/events.jsonl"
 echo "per frame:    $session/derived/frames.csv"
+echo "traces:       $session/derived/traces.csv, trials.csv, summary.csv, median_traces.csv"
+echo "plots:        $session/derived/plots/"
 echo "ground truth: $session.sim-truth.csv (the simulated subject; not part of the session)"

@@ -3,6 +3,7 @@
 //! Dependency direction: `session → {render, hardware, extract, analysis} → optics`;
 //! nothing in the library prints or exits, and nothing in `optics` does I/O.
 
+pub mod analysis;
 pub mod extract;
 pub mod fft;
 pub mod hardware;

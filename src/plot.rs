@@ -14,12 +14,28 @@ pub struct PlotError {
     pub message: String,
 }
 
-/// One curve.
+/// One curve, with an optional band (x, low, high) drawn shaded behind it.
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
     pub colour: RGBColor,
     pub dashed: bool,
+    pub band: Vec<(f64, f64, f64)>,
+    /// Thin, unlabelled (one of many individual traces).
+    pub thin: bool,
+}
+
+impl Series {
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>, colour: RGBColor) -> Self {
+        Series {
+            label: label.into(),
+            points,
+            colour,
+            dashed: false,
+            band: Vec::new(),
+            thin: false,
+        }
+    }
 }
 
 /// A panel of a figure.
@@ -44,9 +60,30 @@ pub fn line_panels(
     y_label: &str,
     y_max: f64,
 ) -> Result<(), PlotError> {
+    grid_panels(
+        path,
+        panels,
+        panels.len().max(1),
+        x_label,
+        y_label,
+        (0.0, y_max),
+    )
+}
+
+/// Draws panels in rows of `columns`, all on the same axes, and writes a PNG.
+pub fn grid_panels(
+    path: &Path,
+    panels: &[Panel],
+    columns: usize,
+    x_label: &str,
+    y_label: &str,
+    y_range: (f64, f64),
+) -> Result<(), PlotError> {
     register_fonts();
-    let (panel_w, height) = (520u32, 440u32);
-    let width = panel_w * panels.len().max(1) as u32;
+    let columns = columns.max(1);
+    let rows = panels.len().div_ceil(columns).max(1);
+    let (panel_w, panel_h) = (520u32, 440u32);
+    let (width, height) = (panel_w * columns as u32, panel_h * rows as u32);
     let mut buffer = vec![255u8; (width * height * 3) as usize];
     let error = |e: String| PlotError {
         path: path.to_path_buf(),
@@ -55,20 +92,25 @@ pub fn line_panels(
     {
         let root = BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| error(e.to_string()))?;
-        let areas = root.split_evenly((1, panels.len().max(1)));
+        let areas = root.split_evenly((rows, columns));
         let x_range = panels
             .iter()
             .flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0)))
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
                 (a.min(x), b.max(x))
             });
+        let x_range = if x_range.0 < x_range.1 {
+            x_range
+        } else {
+            (0.0, 1.0)
+        };
         for (area, panel) in areas.iter().zip(panels) {
             let mut chart = ChartBuilder::on(area)
                 .caption(&panel.title, ("sans-serif", 22))
                 .margin(12)
                 .x_label_area_size(44)
                 .y_label_area_size(60)
-                .build_cartesian_2d(x_range.0..x_range.1, 0.0..y_max)
+                .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)
                 .map_err(|e| error(e.to_string()))?;
             chart
                 .configure_mesh()
@@ -77,29 +119,48 @@ pub fn line_panels(
                 .label_style(("sans-serif", 15))
                 .draw()
                 .map_err(|e| error(e.to_string()))?;
+            let mut labelled = false;
             for s in &panel.series {
-                let style = ShapeStyle::from(&s.colour).stroke_width(2);
-                if s.dashed {
+                if !s.band.is_empty() {
+                    let outline: Vec<(f64, f64)> = s
+                        .band
+                        .iter()
+                        .map(|b| (b.0, b.2))
+                        .chain(s.band.iter().rev().map(|b| (b.0, b.1)))
+                        .collect();
+                    chart
+                        .draw_series(std::iter::once(Polygon::new(
+                            outline,
+                            s.colour.mix(0.2).filled(),
+                        )))
+                        .map_err(|e| error(e.to_string()))?;
+                }
+                let style = ShapeStyle::from(&s.colour).stroke_width(if s.thin { 1 } else { 2 });
+                let drawn = if s.dashed {
                     chart
                         .draw_series(DashedLineSeries::new(s.points.iter().cloned(), 8, 5, style))
                         .map_err(|e| error(e.to_string()))?
-                        .label(&s.label)
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
                 } else {
                     chart
                         .draw_series(LineSeries::new(s.points.iter().cloned(), style))
                         .map_err(|e| error(e.to_string()))?
+                };
+                if !s.thin && !s.label.is_empty() {
+                    labelled = true;
+                    drawn
                         .label(&s.label)
                         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
                 }
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 15))
-                .draw()
-                .map_err(|e| error(e.to_string()))?;
+            if labelled {
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .label_font(("sans-serif", 15))
+                    .draw()
+                    .map_err(|e| error(e.to_string()))?;
+            }
         }
         root.present().map_err(|e| error(e.to_string()))?;
     }

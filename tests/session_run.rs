@@ -468,7 +468,7 @@ fn bad_input_exits_2_before_anything_is_written() {
 #[test]
 fn ctrl_c_ends_the_session_with_the_lens_safe() {
     let lab = Lab::new(2, 1.0);
-    let mut child = lab
+    let child = lab
         .run(&["--sim-speed", "6"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -1,6 +1,7 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
 mod calibrate;
+mod export;
 mod extract;
 mod lens;
 mod psf;
@@ -46,6 +47,8 @@ enum Command {
     Stimuli(stimuli::StimuliArgs),
     /// Run a session: a protocol on a rig (or the simulated rig), or resume one.
     Run(run::RunArgs),
+    /// Per-trial traces, summaries and plots from extracted sessions.
+    Export(export::ExportArgs),
     /// Per-frame pupil and refraction from autorefractor frames or video → FRAMES.csv.
     Extract(extract::ExtractArgs),
     /// Fit ring size → refraction and pixels → mm from frames with known values.
@@ -139,6 +142,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Render(args) => render::run(args),
         Command::Stimuli(args) => stimuli::run(args),
         Command::Run(args) => run::run(args),
+        Command::Export(args) => export::run(args),
         Command::Extract(args) => extract::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),

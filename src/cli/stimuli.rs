@@ -229,15 +229,15 @@ fn plot_edge_error(path: &Path, rows: &[EdgeRow]) -> Result<(), CliError> {
             series: ["R", "G", "B"]
                 .iter()
                 .zip(colours)
-                .map(|(p, colour)| Series {
-                    label: format!("{p} primary"),
-                    points: rows
-                        .iter()
-                        .filter(|r| r.method == method && r.primary == *p)
-                        .map(|r| (r.defocus_d, r.rms_error))
-                        .collect(),
-                    colour,
-                    dashed: false,
+                .map(|(p, colour)| {
+                    Series::line(
+                        format!("{p} primary"),
+                        rows.iter()
+                            .filter(|r| r.method == method && r.primary == *p)
+                            .map(|r| (r.defocus_d, r.rms_error))
+                            .collect(),
+                        colour,
+                    )
                 })
                 .collect(),
         })

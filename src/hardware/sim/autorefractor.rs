@@ -608,6 +608,8 @@ impl AutorefractorSim {
         let iris_r = a.iris_radius_mm * ppm;
         let (cr_c, cr_s) = (a.crescent_angle_rad.cos(), a.crescent_angle_rad.sin());
         let tex_c = self.tex_size as f64 / 2.0;
+        // Axes r·√(1+e) and r/√(1+e): their mean is the pupil diameter.
+        let stretch = (1.0 + a.pupil_ellipticity).sqrt();
         debug_assert_eq!(out.len(), w * h);
         let _ = h;
         for y in y0..y1 {
@@ -647,8 +649,6 @@ impl AutorefractorSim {
                     } else {
                         a.sclera_level
                     };
-                    // Axes r·√(1+e) and r/√(1+e): their mean is the pupil diameter.
-                    let stretch = (1.0 + a.pupil_ellipticity).sqrt();
                     let (pdx, pdy) = (dx / stretch, dy * stretch);
                     let d = (pdx * pdx + pdy * pdy).sqrt();
                     if d > pupil_r + 6.0 * a.pupil_edge_px + 6.0 {
@@ -815,25 +815,50 @@ impl AutorefractorSim {
         eye: &EyeState,
         noise_seed: u64,
     ) -> Vec<f32> {
-        let mut out = self.blurred_cached(cache, eye);
+        let mut out = Vec::new();
+        self.blurred_cached(cache, eye, &mut out);
         self.finish_frame(&mut out, noise_seed);
         out
     }
 
     /// [`Self::render_unit_cached`] as an 8-bit frame.
     pub fn render_cached(&self, cache: &RenderCache, eye: &EyeState, noise_seed: u64) -> GrayFrame {
-        self.quantized(self.blurred_cached(cache, eye), noise_seed)
+        // A frame buffer reused per thread (no megabyte allocation per frame).
+        thread_local! {
+            static FRAME: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        FRAME.with_borrow_mut(|out| {
+            self.blurred_cached(cache, eye, out);
+            self.finish_frame(out, noise_seed);
+            GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, out)
+        })
     }
 
-    fn blurred_cached(&self, cache: &RenderCache, eye: &EyeState) -> Vec<f32> {
+    /// The blurred frame (before overlay and noise) into `out`.
+    fn blurred_cached(&self, cache: &RenderCache, eye: &EyeState, out: &mut Vec<f32>) {
         if cache.key != CacheKey::of(eye) {
-            return self.blurred(eye);
+            *out = self.blurred(eye);
+            return;
         }
         let (w, h) = (self.instrument.width, self.instrument.height);
         let (a, b) = (cache.window, self.pupil_window(eye));
         let window = (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3));
-        let mut pre = cache.pre.clone();
-        self.pre_blur(eye, &mut pre, window);
+        // Only the window of the pre-blur frame is drawn and read: a reused scratch frame
+        // needs no copy of the cached one.
+        thread_local! {
+            static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        SCRATCH.with_borrow_mut(|pre| {
+            pre.resize(w * h, 0.0);
+            self.pre_blur(eye, pre, window);
+            self.blurred_change(cache, pre, window, out);
+        });
+    }
+
+    /// The cached blurred frame plus the blurred change of the pre-blur frame `pre`
+    /// (valid inside `window`).
+    fn blurred_change(&self, cache: &RenderCache, pre: &[f32], window: Window, out: &mut Vec<f32>) {
+        let (w, h) = (self.instrument.width, self.instrument.height);
         // The change, on a sub-image padded by the blur's reach (vertical taps step two
         // rows, within a field) and starting on an even row so fields keep their parity.
         let (sx, sy) = self.blur_sigmas();
@@ -854,13 +879,13 @@ impl AutorefractorSim {
         if sh >= 2 {
             gaussian_blur(&mut change, sw, sh, sx, sy);
         }
-        let mut out = cache.blurred.clone();
+        out.clear();
+        out.extend_from_slice(&cache.blurred);
         for y in y0..y1 {
             for x in x0..x1 {
                 out[y * w + x] += change[(y - y0) * sw + (x - x0)];
             }
         }
-        out
     }
 
     fn draw_glints(&self, out: &mut [f32], truth: &FrameTruth, eye: &EyeState, window: Window) {

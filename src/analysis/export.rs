@@ -1,0 +1,831 @@
+//! `accom export`: per-trial traces aligned to stimulus onset (`traces.csv`, DESIGN §6),
+//! per-trial responses (`trials.csv`), per-cell summaries (`summary.csv`) and median
+//! traces (`median_traces.csv`), and plots.
+//!
+//! Times come from the journal (each completed trial's stimulus onset, as flipped) and
+//! from the frames' capture times (`derived/frames.csv`, written by `accom extract`), both
+//! on the session clock. Accommodation is `baseline − refraction`, the baseline being the
+//! mean valid refraction in the last `baseline_s` before onset, so a nearer stimulus gives
+//! a positive response.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use super::AnalysisError;
+use crate::plot::{Panel, Series, grid_panels};
+use crate::session::journal::read_journal;
+use crate::session::protocol::{Protocol, Timing};
+use crate::session::schedule::{Trial, read_csv};
+use crate::session::store::SessionInfo;
+use crate::session::{EVENTS_JSONL, SCHEDULE_CSV};
+
+/// Windows and smoothing of the export.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExportOptions {
+    /// Baseline: the last this-many seconds before stimulus onset.
+    pub baseline_s: f64,
+    /// Response window after onset, seconds.
+    pub response_window_s: (f64, f64),
+    /// Running-median window applied to each trace before the median across trials.
+    pub smoothing_s: f64,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        ExportOptions {
+            baseline_s: 0.5,
+            response_window_s: (0.5, 3.0),
+            smoothing_s: 0.5,
+        }
+    }
+}
+
+impl ExportOptions {
+    pub fn validate(&self) -> Result<(), AnalysisError> {
+        let (a, b) = self.response_window_s;
+        if !(self.baseline_s.is_finite() && self.baseline_s > 0.0) {
+            return Err(AnalysisError::Options(format!(
+                "the baseline window must be a positive number of seconds, got {}",
+                self.baseline_s
+            )));
+        }
+        if !(a.is_finite() && b.is_finite() && a < b) {
+            return Err(AnalysisError::Options(format!(
+                "the response window must be FROM,TO seconds with FROM < TO, got {a},{b}"
+            )));
+        }
+        if !(self.smoothing_s.is_finite() && self.smoothing_s >= 0.0) {
+            return Err(AnalysisError::Options(format!(
+                "the smoothing window must be 0 or more seconds, got {}",
+                self.smoothing_s
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// One row of `derived/frames.csv` (its binding first five columns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameSample {
+    pub t_s: f64,
+    pub pupil_mm: Option<f64>,
+    pub refraction_d: Option<f64>,
+    pub valid: bool,
+}
+
+/// Reads the first five columns of a FRAMES.csv.
+pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameSample>, AnalysisError> {
+    let text = std::fs::read_to_string(path).map_err(|source| AnalysisError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let bad = |line: usize, problem: String| AnalysisError::Bad {
+        path: path.to_path_buf(),
+        line,
+        problem,
+    };
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    if !header.starts_with("frame,t_s,pupil_mm,refraction_d,valid") {
+        return Err(bad(
+            1,
+            "the header must start with frame,t_s,pupil_mm,refraction_d,valid".into(),
+        ));
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let n = i + 2;
+        let cols: Vec<&str> = line.splitn(6, ',').collect();
+        if cols.len() < 5 {
+            return Err(bad(
+                n,
+                format!("has {} columns, expected at least 5", cols.len()),
+            ));
+        }
+        let optional = |k: usize| -> Result<Option<f64>, AnalysisError> {
+            match cols[k] {
+                "" => Ok(None),
+                v => v
+                    .parse()
+                    .map(Some)
+                    .map_err(|_| bad(n, format!("column {} is not a number: {v:?}", k + 1))),
+            }
+        };
+        let t_s = optional(1)?.ok_or_else(|| bad(n, "t_s is empty".into()))?;
+        rows.push(FrameSample {
+            t_s,
+            pupil_mm: optional(2)?,
+            refraction_d: optional(3)?,
+            valid: cols[4] == "1",
+        });
+    }
+    if rows.windows(2).any(|w| w[1].t_s < w[0].t_s) {
+        return Err(bad(1, "frame times must not decrease".into()));
+    }
+    Ok(rows)
+}
+
+/// One sample of a trial's trace.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceSample {
+    /// Relative to stimulus onset.
+    pub t_s: f64,
+    pub accommodation_d: Option<f64>,
+    pub pupil_mm: Option<f64>,
+    pub valid: bool,
+}
+
+/// A completed trial, aligned and summarised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialTrace {
+    pub trial: Trial,
+    /// Stimulus onset on the session clock.
+    pub onset_s: f64,
+    pub baseline_d: Option<f64>,
+    pub samples: Vec<TraceSample>,
+    pub valid_fraction: f64,
+    pub response_d: Option<f64>,
+    pub gain: Option<f64>,
+}
+
+/// A session, ready to export.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionTraces {
+    pub subject: String,
+    pub session: String,
+    pub protocol: String,
+    pub timing: Timing,
+    pub fps: f64,
+    pub trials: Vec<TrialTrace>,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Aligns one trial's frames to its onset.
+pub fn trace_trial(
+    trial: &Trial,
+    onset_s: f64,
+    frames: &[FrameSample],
+    timing: &Timing,
+    options: &ExportOptions,
+) -> TrialTrace {
+    let from = onset_s - timing.fixation_s;
+    let to = onset_s + timing.stimulus_s + timing.blank_s;
+    let start = frames.partition_point(|f| f.t_s < from);
+    let end = frames.partition_point(|f| f.t_s < to);
+    let window = &frames[start..end];
+    let refraction = |f: &FrameSample| f.refraction_d.filter(|_| f.valid);
+    let baseline_d = mean(
+        window
+            .iter()
+            .filter(|f| f.t_s >= onset_s - options.baseline_s && f.t_s < onset_s)
+            .filter_map(refraction),
+    );
+    let samples: Vec<TraceSample> = window
+        .iter()
+        .map(|f| {
+            let accommodation_d = baseline_d.zip(refraction(f)).map(|(b, m)| b - m);
+            TraceSample {
+                t_s: f.t_s - onset_s,
+                accommodation_d,
+                pupil_mm: f.pupil_mm,
+                valid: accommodation_d.is_some(),
+            }
+        })
+        .collect();
+    let valid_fraction = if samples.is_empty() {
+        0.0
+    } else {
+        samples.iter().filter(|s| s.valid).count() as f64 / samples.len() as f64
+    };
+    let (w0, w1) = options.response_window_s;
+    let response_d = mean(
+        samples
+            .iter()
+            .filter(|s| s.t_s >= w0 && s.t_s < w1)
+            .filter_map(|s| s.accommodation_d),
+    );
+    let gain = response_d
+        .filter(|_| trial.delta_d.abs() > 1e-9)
+        .map(|r| r / trial.delta_d);
+    TrialTrace {
+        trial: trial.clone(),
+        onset_s,
+        baseline_d,
+        samples,
+        valid_fraction,
+        response_d,
+        gain,
+    }
+}
+
+/// Reads a session's schedule, journal, provenance and extracted frames.
+pub fn load_session(dir: &Path, options: &ExportOptions) -> Result<SessionTraces, AnalysisError> {
+    let info = SessionInfo::load(dir)?;
+    let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
+    let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let events = read_journal(&dir.join(EVENTS_JSONL))?;
+    let frames_path = dir.join("derived").join("frames.csv");
+    if !frames_path.exists() {
+        return Err(AnalysisError::NotExtracted {
+            path: frames_path,
+            session: dir.to_path_buf(),
+        });
+    }
+    let frames = read_frames_csv(&frames_path)?;
+    // The last complete attempt of each trial (a re-run trial ended once).
+    let mut onsets: BTreeMap<usize, f64> = BTreeMap::new();
+    for e in events.iter().filter(|e| e["kind"] == "trial_end") {
+        if let (Some(trial), Some(onset)) = (e["trial"].as_u64(), e["stimulus_onset_ns"].as_u64()) {
+            onsets.insert(trial as usize, onset as f64 * 1e-9);
+        }
+    }
+    let trials = schedule
+        .iter()
+        .filter_map(|t| {
+            onsets
+                .get(&t.trial)
+                .map(|&onset| trace_trial(t, onset, &frames, &protocol.timing, options))
+        })
+        .collect();
+    Ok(SessionTraces {
+        subject: info.subject,
+        session: dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        protocol: info.protocol_name,
+        timing: protocol.timing,
+        fps: info.frames_fps,
+        trials,
+    })
+}
+
+fn opt(v: Option<f64>, decimals: usize) -> String {
+    v.map(|x| format!("{x:.decimals$}")).unwrap_or_default()
+}
+
+/// Header of `traces.csv` (binding, DESIGN §6).
+pub const TRACES_HEADER: &str =
+    "subject,session,trial,condition,delta_d,t_s,accommodation_d,pupil_mm,valid";
+
+pub fn traces_csv(sessions: &[SessionTraces]) -> String {
+    let mut out = String::from(TRACES_HEADER);
+    out.push('\n');
+    for s in sessions {
+        for t in &s.trials {
+            for x in &t.samples {
+                out.push_str(&format!(
+                    "{},{},{},{},{},{:.4},{},{},{}\n",
+                    s.subject,
+                    s.session,
+                    t.trial.trial,
+                    t.trial.condition,
+                    t.trial.delta_d,
+                    x.t_s,
+                    opt(x.accommodation_d, 4),
+                    opt(x.pupil_mm, 3),
+                    u8::from(x.valid)
+                ));
+            }
+        }
+    }
+    out
+}
+
+pub const TRIALS_HEADER: &str = "subject,session,trial,condition,method,delta_d,stimulus,lens_power_d,block,onset_s,baseline_refraction_d,valid_fraction,response_d,gain";
+
+pub fn trials_csv(sessions: &[SessionTraces]) -> String {
+    let mut out = String::from(TRIALS_HEADER);
+    out.push('\n');
+    for s in sessions {
+        for t in &s.trials {
+            let tr = &t.trial;
+            out.push_str(&format!(
+                "{},{},{},{},{},{},{},{:.6},{},{:.6},{},{:.3},{},{}\n",
+                s.subject,
+                s.session,
+                tr.trial,
+                tr.condition,
+                tr.method.map_or("", |m| m.name()),
+                tr.delta_d,
+                tr.stimulus,
+                tr.lens_power_d,
+                tr.block,
+                t.onset_s,
+                opt(t.baseline_d, 4),
+                t.valid_fraction,
+                opt(t.response_d, 4),
+                opt(t.gain, 4)
+            ));
+        }
+    }
+    out
+}
+
+fn median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    Some(if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    })
+}
+
+/// A trace on the cell's time base: `t_k = −fixation + k / fps`, each point the nearest
+/// valid sample within half a frame, then a centred running median over `smoothing_s`.
+fn resample(trace: &TrialTrace, times: &[f64], fps: f64, smoothing_s: f64) -> Vec<Option<f64>> {
+    let half = 0.5 / fps;
+    let mut j = 0;
+    let raw: Vec<Option<f64>> = times
+        .iter()
+        .map(|&t| {
+            while j + 1 < trace.samples.len() && trace.samples[j + 1].t_s <= t {
+                j += 1;
+            }
+            [j, j + 1]
+                .iter()
+                .filter_map(|&k| trace.samples.get(k))
+                .filter(|s| (s.t_s - t).abs() <= half)
+                .min_by(|a, b| (a.t_s - t).abs().total_cmp(&(b.t_s - t).abs()))
+                .and_then(|s| s.accommodation_d)
+        })
+        .collect();
+    let reach = (smoothing_s * fps / 2.0).round() as usize;
+    (0..raw.len())
+        .map(|k| {
+            raw[k]?;
+            let lo = k.saturating_sub(reach);
+            let hi = (k + reach + 1).min(raw.len());
+            let mut window: Vec<f64> = raw[lo..hi].iter().flatten().copied().collect();
+            median(&mut window)
+        })
+        .collect()
+}
+
+/// Per subject × protocol × condition × change: responses and the median trace.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellSummary {
+    pub subject: String,
+    pub protocol: String,
+    pub condition: String,
+    pub delta_d: f64,
+    pub trials: usize,
+    pub mean_response_d: Option<f64>,
+    pub sd_response_d: Option<f64>,
+    pub median_response_d: Option<f64>,
+    pub gain: Option<f64>,
+    pub times_s: Vec<f64>,
+    pub median_d: Vec<Option<f64>>,
+    pub mad_d: Vec<Option<f64>>,
+    /// Each trial's resampled, smoothed trace (for the individual-trace plots).
+    pub smoothed: Vec<Vec<Option<f64>>>,
+    pub stimulus_s: f64,
+}
+
+pub fn summarize(sessions: &[SessionTraces], options: &ExportOptions) -> Vec<CellSummary> {
+    type Key = (String, String, String, i64);
+    let mut cells: BTreeMap<Key, (Vec<&TrialTrace>, Timing, f64)> = BTreeMap::new();
+    for s in sessions {
+        for t in &s.trials {
+            let key = (
+                s.subject.clone(),
+                s.protocol.clone(),
+                t.trial.condition.clone(),
+                (t.trial.delta_d * 1e6).round() as i64,
+            );
+            cells
+                .entry(key)
+                .or_insert_with(|| (Vec::new(), s.timing, s.fps))
+                .0
+                .push(t);
+        }
+    }
+    cells
+        .into_iter()
+        .map(
+            |((subject, protocol, condition, _), (trials, timing, fps))| {
+                let delta_d = trials[0].trial.delta_d;
+                let n = ((timing.trial_s()) * fps).floor() as usize;
+                let times_s: Vec<f64> = (0..n)
+                    .map(|k| -timing.fixation_s + k as f64 / fps)
+                    .collect();
+                let smoothed: Vec<Vec<Option<f64>>> = trials
+                    .iter()
+                    .map(|t| resample(t, &times_s, fps, options.smoothing_s))
+                    .collect();
+                let mut median_d = Vec::with_capacity(n);
+                let mut mad_d = Vec::with_capacity(n);
+                for k in 0..n {
+                    let mut at: Vec<f64> = smoothed.iter().filter_map(|s| s[k]).collect();
+                    let m = median(&mut at);
+                    median_d.push(m);
+                    mad_d.push(m.and_then(|m| {
+                        let mut dev: Vec<f64> = at.iter().map(|v| (v - m).abs()).collect();
+                        median(&mut dev)
+                    }));
+                }
+                let mut responses: Vec<f64> = trials.iter().filter_map(|t| t.response_d).collect();
+                let mean_response_d = mean(responses.iter().copied());
+                let sd_response_d = mean_response_d.filter(|_| responses.len() > 1).map(|m| {
+                    (responses.iter().map(|r| (r - m).powi(2)).sum::<f64>()
+                        / (responses.len() - 1) as f64)
+                        .sqrt()
+                });
+                let median_response_d = median(&mut responses);
+                CellSummary {
+                    gain: mean_response_d
+                        .filter(|_| delta_d.abs() > 1e-9)
+                        .map(|m| m / delta_d),
+                    subject,
+                    protocol,
+                    condition,
+                    delta_d,
+                    trials: trials.len(),
+                    mean_response_d,
+                    sd_response_d,
+                    median_response_d,
+                    times_s,
+                    median_d,
+                    mad_d,
+                    smoothed,
+                    stimulus_s: timing.stimulus_s,
+                }
+            },
+        )
+        .collect()
+}
+
+pub const SUMMARY_HEADER: &str = "subject,protocol,condition,delta_d,trials,mean_response_d,sd_response_d,median_response_d,gain";
+
+pub fn summary_csv(cells: &[CellSummary]) -> String {
+    let mut out = String::from(SUMMARY_HEADER);
+    out.push('\n');
+    for c in cells {
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{}\n",
+            c.subject,
+            c.protocol,
+            c.condition,
+            c.delta_d,
+            c.trials,
+            opt(c.mean_response_d, 4),
+            opt(c.sd_response_d, 4),
+            opt(c.median_response_d, 4),
+            opt(c.gain, 4)
+        ));
+    }
+    out
+}
+
+pub const MEDIAN_TRACES_HEADER: &str =
+    "subject,protocol,condition,delta_d,t_s,median_accommodation_d,mad_d,trials";
+
+pub fn median_traces_csv(cells: &[CellSummary]) -> String {
+    let mut out = String::from(MEDIAN_TRACES_HEADER);
+    out.push('\n');
+    for c in cells {
+        for (k, t) in c.times_s.iter().enumerate() {
+            let n = c.smoothed.iter().filter(|s| s[k].is_some()).count();
+            out.push_str(&format!(
+                "{},{},{},{},{:.4},{},{},{n}\n",
+                c.subject,
+                c.protocol,
+                c.condition,
+                c.delta_d,
+                t,
+                opt(c.median_d[k], 4),
+                opt(c.mad_d[k], 4)
+            ));
+        }
+    }
+    out
+}
+
+/// Column order of the study's figures; other conditions follow by name.
+fn condition_rank(name: &str) -> (usize, String) {
+    let rank = ["real-change", "defocus-only", "defocus-plus-lca"]
+        .iter()
+        .position(|c| *c == name)
+        .unwrap_or(3);
+    (rank, name.to_string())
+}
+
+fn title_of(condition: &str) -> String {
+    match condition {
+        "real-change" => "Real Change".into(),
+        "defocus-only" => "Defocus Only".into(),
+        "defocus-plus-lca" => "Defocus plus LCA".into(),
+        other => other.to_string(),
+    }
+}
+
+fn colour_of(condition: &str) -> plotters::style::RGBColor {
+    match condition {
+        "real-change" => plotters::style::RGBColor(20, 20, 20),
+        "defocus-only" => plotters::style::RGBColor(200, 60, 40),
+        "defocus-plus-lca" => plotters::style::RGBColor(30, 100, 200),
+        _ => plotters::style::RGBColor(40, 150, 70),
+    }
+}
+
+/// The study's Fig. 9 layout (rows: changes, nearest first; columns: conditions) for one
+/// subject and protocol: the median trace with its MAD band, or (`individual`) every
+/// trial's smoothed trace with the median, and the stimulus step dashed.
+pub fn plot_grid(
+    path: &Path,
+    cells: &[&CellSummary],
+    individual: bool,
+) -> Result<(), AnalysisError> {
+    let mut conditions: Vec<&str> = cells.iter().map(|c| c.condition.as_str()).collect();
+    conditions.sort_by_key(|c| condition_rank(c));
+    conditions.dedup();
+    let mut deltas: Vec<f64> = cells.iter().map(|c| c.delta_d).collect();
+    deltas.sort_by(|a, b| b.total_cmp(a));
+    deltas.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+    let mut panels = Vec::new();
+    let mut y_lo: f64 = -0.5;
+    let mut y_hi: f64 = 0.5;
+    for &delta in &deltas {
+        for &condition in &conditions {
+            let cell = cells
+                .iter()
+                .find(|c| c.condition == condition && (c.delta_d - delta).abs() < 1e-9);
+            let mut series = Vec::new();
+            if let Some(c) = cell {
+                let colour = colour_of(condition);
+                let points = |values: &[Option<f64>]| -> Vec<(f64, f64)> {
+                    c.times_s
+                        .iter()
+                        .zip(values)
+                        .filter_map(|(t, v)| v.map(|v| (*t, v)))
+                        .collect()
+                };
+                if individual {
+                    for s in &c.smoothed {
+                        let mut line =
+                            Series::line("", points(s), plotters::style::RGBColor(150, 150, 150));
+                        line.thin = true;
+                        series.push(line);
+                    }
+                }
+                let mut median = Series::line(
+                    format!("median of {}", c.trials),
+                    points(&c.median_d),
+                    colour,
+                );
+                if !individual {
+                    median.band = c
+                        .times_s
+                        .iter()
+                        .zip(c.median_d.iter().zip(&c.mad_d))
+                        .filter_map(|(t, (m, d))| m.zip(*d).map(|(m, d)| (*t, m - d, m + d)))
+                        .collect();
+                }
+                for (_, lo, hi) in &median.band {
+                    y_lo = y_lo.min(*lo);
+                    y_hi = y_hi.max(*hi);
+                }
+                for s in series.iter().chain(std::iter::once(&median)) {
+                    for (_, v) in &s.points {
+                        y_lo = y_lo.min(*v);
+                        y_hi = y_hi.max(*v);
+                    }
+                }
+                series.push(median);
+                let (t0, t1) = (c.times_s[0], *c.times_s.last().unwrap_or(&0.0));
+                let mut stimulus = Series::line(
+                    "stimulus",
+                    vec![
+                        (t0, 0.0),
+                        (0.0, 0.0),
+                        (0.0, delta),
+                        (c.stimulus_s, delta),
+                        (c.stimulus_s, 0.0),
+                        (t1, 0.0),
+                    ],
+                    plotters::style::RGBColor(120, 120, 120),
+                );
+                stimulus.dashed = true;
+                series.push(stimulus);
+            }
+            y_lo = y_lo.min(delta.min(0.0) - 0.2);
+            y_hi = y_hi.max(delta.max(0.0) + 0.2);
+            panels.push(Panel {
+                title: format!("{} {:+.1} D", title_of(condition), delta),
+                series,
+            });
+        }
+    }
+    grid_panels(
+        path,
+        &panels,
+        conditions.len(),
+        "time from stimulus onset (s)",
+        "accommodation (D), nearer positive",
+        (y_lo, y_hi),
+    )?;
+    Ok(())
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone)]
+pub struct ExportReport {
+    pub files: Vec<PathBuf>,
+    pub sessions: usize,
+    pub trials: usize,
+    pub samples: usize,
+}
+
+fn write(path: &Path, text: &str) -> Result<PathBuf, AnalysisError> {
+    crate::session::store::write_atomically(path, text.as_bytes())?;
+    Ok(path.to_path_buf())
+}
+
+/// Exports sessions into `out`: the four CSV files and, per subject and protocol, the
+/// median-trace and individual-trace grids in `out/plots/`.
+pub fn export(
+    dirs: &[PathBuf],
+    out: &Path,
+    options: &ExportOptions,
+) -> Result<ExportReport, AnalysisError> {
+    options.validate()?;
+    let sessions = dirs
+        .iter()
+        .map(|d| load_session(d, options))
+        .collect::<Result<Vec<_>, _>>()?;
+    let plots = out.join("plots");
+    std::fs::create_dir_all(&plots).map_err(|source| AnalysisError::Io {
+        path: plots.clone(),
+        source,
+    })?;
+    let cells = summarize(&sessions, options);
+    let mut files = vec![
+        write(&out.join("traces.csv"), &traces_csv(&sessions))?,
+        write(&out.join("trials.csv"), &trials_csv(&sessions))?,
+        write(&out.join("summary.csv"), &summary_csv(&cells))?,
+        write(&out.join("median_traces.csv"), &median_traces_csv(&cells))?,
+    ];
+    let mut groups: BTreeMap<(String, String), Vec<&CellSummary>> = BTreeMap::new();
+    for c in &cells {
+        groups
+            .entry((c.subject.clone(), c.protocol.clone()))
+            .or_default()
+            .push(c);
+    }
+    for ((subject, protocol), group) in groups {
+        for (suffix, individual) in [("median", false), ("trials", true)] {
+            let path = plots.join(format!("{subject}_{protocol}_{suffix}.png"));
+            plot_grid(&path, &group, individual)?;
+            files.push(path);
+        }
+    }
+    Ok(ExportReport {
+        files,
+        sessions: sessions.len(),
+        trials: sessions.iter().map(|s| s.trials.len()).sum(),
+        samples: sessions
+            .iter()
+            .flat_map(|s| &s.trials)
+            .map(|t| t.samples.len())
+            .sum(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(delta_d: f64) -> Trial {
+        Trial {
+            trial: 1,
+            condition: "real-change".into(),
+            method: None,
+            delta_d,
+            stimulus: "fixation".into(),
+            lens_power_d: 7.0,
+            stimulus_demand_d: 2.5,
+            fixation_lens_power_d: 8.0,
+            block: 1,
+            repeat: 1,
+            break_after: false,
+        }
+    }
+
+    const TIMING: Timing = Timing {
+        fixation_s: 1.0,
+        stimulus_s: 3.0,
+        blank_s: 1.0,
+    };
+
+    /// Frames at 30 Hz of an eye at −0.5 D that accommodates `step` D at `onset + 0.4`.
+    fn frames(onset_s: f64, step: f64) -> Vec<FrameSample> {
+        (0..300)
+            .map(|k| {
+                let t_s = k as f64 / 30.0;
+                let responded = t_s >= onset_s + 0.4 && t_s < onset_s + 3.0;
+                FrameSample {
+                    t_s,
+                    pupil_mm: Some(5.0),
+                    refraction_d: Some(-0.5 - if responded { step } else { 0.0 }),
+                    valid: k % 10 != 3,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_nearer_stimulus_gives_a_positive_response_of_known_size() {
+        let t = trace_trial(
+            &trial(1.0),
+            2.0,
+            &frames(2.0, 0.8),
+            &TIMING,
+            &ExportOptions::default(),
+        );
+        assert!((t.baseline_d.unwrap() + 0.5).abs() < 1e-12);
+        // The window 0.5–3 s lies inside the response (which starts at 0.4 s).
+        assert!(
+            (t.response_d.unwrap() - 0.8).abs() < 1e-9,
+            "{:?}",
+            t.response_d
+        );
+        assert!((t.gain.unwrap() - 0.8).abs() < 1e-9);
+        assert!(
+            (t.valid_fraction - 0.9).abs() < 0.02,
+            "{}",
+            t.valid_fraction
+        );
+        assert!((t.samples[0].t_s + 1.0).abs() < 1.0 / 30.0);
+        assert!(
+            t.samples
+                .iter()
+                .filter(|s| !s.valid)
+                .all(|s| s.accommodation_d.is_none())
+        );
+        // A farther stimulus that relaxes accommodation gives a negative response.
+        let far = trace_trial(
+            &trial(-1.0),
+            2.0,
+            &frames(2.0, -0.8),
+            &TIMING,
+            &ExportOptions::default(),
+        );
+        assert!((far.response_d.unwrap() + 0.8).abs() < 1e-9);
+        assert!((far.gain.unwrap() - 0.8).abs() < 1e-9);
+    }
+
+    #[test]
+    fn no_valid_baseline_leaves_the_trial_without_a_response() {
+        let mut f = frames(2.0, 0.8);
+        for s in f.iter_mut().filter(|s| s.t_s >= 1.5 && s.t_s < 2.0) {
+            s.valid = false;
+        }
+        let t = trace_trial(&trial(1.0), 2.0, &f, &TIMING, &ExportOptions::default());
+        assert_eq!(t.baseline_d, None);
+        assert_eq!(t.response_d, None);
+        assert_eq!(t.valid_fraction, 0.0);
+    }
+
+    #[test]
+    fn the_median_trace_of_known_trials_has_known_values() {
+        let options = ExportOptions::default();
+        let trials: Vec<TrialTrace> = [0.6, 0.8, 1.0]
+            .iter()
+            .map(|&step| trace_trial(&trial(1.0), 2.0, &frames(2.0, step), &TIMING, &options))
+            .collect();
+        let session = SessionTraces {
+            subject: "s".into(),
+            session: "x".into(),
+            protocol: "p".into(),
+            timing: TIMING,
+            fps: 30.0,
+            trials,
+        };
+        let cells = summarize(&[session], &options);
+        assert_eq!(cells.len(), 1);
+        let c = &cells[0];
+        assert_eq!(c.trials, 3);
+        assert!((c.mean_response_d.unwrap() - 0.8).abs() < 1e-9);
+        assert!((c.sd_response_d.unwrap() - 0.2).abs() < 1e-9);
+        assert!((c.median_response_d.unwrap() - 0.8).abs() < 1e-9);
+        // Mid-response the median across trials is the middle trial, the MAD 0.2.
+        let k = c
+            .times_s
+            .iter()
+            .position(|t| (*t - 1.5).abs() < 1e-9)
+            .unwrap();
+        assert!((c.median_d[k].unwrap() - 0.8).abs() < 1e-9);
+        assert!((c.mad_d[k].unwrap() - 0.2).abs() < 1e-9);
+        // Before onset the median is the baseline's zero.
+        assert!(c.median_d[5].unwrap().abs() < 1e-9);
+        assert_eq!(c.times_s.len(), 150);
+    }
+}
