@@ -6,6 +6,7 @@ mod extract;
 mod lens;
 mod psf;
 mod render;
+mod replay;
 mod run;
 mod sim_frames;
 mod sim_lens;
@@ -47,6 +48,8 @@ enum Command {
     Stimuli(stimuli::StimuliArgs),
     /// Run a session: a protocol on a rig (or the simulated rig), or resume one.
     Run(run::RunArgs),
+    /// Check a recorded session against a rig: schedule, flips and lens sets.
+    Replay(replay::ReplayArgs),
     /// Per-trial traces, summaries and plots from extracted sessions.
     Export(export::ExportArgs),
     /// Per-frame pupil and refraction from autorefractor frames or video → FRAMES.csv.
@@ -143,6 +146,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Stimuli(args) => stimuli::run(args),
         Command::Run(args) => run::run(args),
         Command::Export(args) => export::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Extract(args) => extract::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),

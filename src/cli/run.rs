@@ -14,7 +14,7 @@ use accom::session::start::{RunOptions, SessionReport, prepare, resume, start};
 use super::CliError;
 
 /// The simulated rig `--sim` uses.
-const SIM_RIG: &str = "hardware/sim-rig.toml";
+pub const SIM_RIG: &str = "hardware/sim-rig.toml";
 
 #[derive(Debug, Args)]
 pub struct RunArgs {

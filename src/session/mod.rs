@@ -9,6 +9,7 @@
 pub mod clock;
 pub mod journal;
 pub mod protocol;
+pub mod replay;
 pub mod runner;
 pub mod schedule;
 pub mod sim_rig;

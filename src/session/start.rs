@@ -222,14 +222,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     } else {
         let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
         let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
-        let manifest: Manifest =
-            serde_json::from_str(&info.stimulus_manifest.text).map_err(|e| {
-                SessionError::Parse {
-                    path: dir.join(super::SESSION_TOML),
-                    line: None,
-                    message: format!("stored stimulus manifest: {e}"),
-                }
-            })?;
+        let manifest = info.stored_manifest(dir)?;
         (protocol, rig, manifest)
     };
     check_rig(&rig)?;
@@ -367,6 +360,53 @@ fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
     [command, reply]
 }
 
+/// A headless presenter with every image the protocol shows, checked against the manifest.
+pub(crate) fn headless_presenter(
+    protocol: &Protocol,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+    refresh_hz: f64,
+) -> Result<HeadlessPresenter, SessionError> {
+    let images: Vec<StimulusImage> = protocol
+        .images()
+        .iter()
+        .filter_map(|id| manifest.images.get(id))
+        .map(|img| StimulusImage {
+            id: img.id.clone(),
+            path: manifest_dir.join(&img.file),
+            png_sha256: img.png_sha256.clone(),
+        })
+        .collect();
+    Ok(HeadlessPresenter::new(&images, refresh_hz)?)
+}
+
+/// The Lens Driver 4 emulator on a pseudo-terminal.
+pub(crate) fn spawn_emulator() -> Result<LensEmulator, SessionError> {
+    LensEmulator::spawn(EmulatorConfig::default()).map_err(|source| SessionError::Io {
+        path: PathBuf::from("lens emulator pseudo-terminal"),
+        source,
+    })
+}
+
+/// Opens the lens driver at `port` with every exchange journaled.
+pub(crate) fn open_driver(
+    port: &str,
+    rig: &Rig,
+    journal: &Arc<Mutex<Journal>>,
+    clock: &Arc<dyn Clock>,
+) -> Result<Optotune, SessionError> {
+    let mut driver = Optotune::open(port, rig.lens.driver.clone())?;
+    let (journal, clock) = (journal.clone(), clock.clone());
+    driver.set_exchange_hook(Box::new(move |x| {
+        let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        for e in exchange_event(clock.as_ref(), x) {
+            // A failing journal shows at the next write by the runner, which stops.
+            let _ = j.write(&e);
+        }
+    }));
+    Ok(driver)
+}
+
 fn run_context(
     ctx: RunContext,
     journal: Journal,
@@ -399,18 +439,8 @@ fn run_context(
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
 
     // Presenter: every image the protocol shows, verified against the manifest.
-    let images: Vec<StimulusImage> = ctx
-        .protocol
-        .images()
-        .iter()
-        .filter_map(|id| ctx.manifest.images.get(id))
-        .map(|img| StimulusImage {
-            id: img.id.clone(),
-            path: ctx.manifest_dir.join(&img.file),
-            png_sha256: img.png_sha256.clone(),
-        })
-        .collect();
-    let mut presenter = HeadlessPresenter::new(&images, refresh_hz)?;
+    let mut presenter =
+        headless_presenter(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir, refresh_hz)?;
     presenter.observe(screen_observer(world.clone()));
     let cues: BTreeMap<String, ImageCue> = ctx
         .manifest
@@ -429,26 +459,13 @@ fn run_context(
         .collect();
 
     // Lens: the emulator on a pseudo-terminal, driven through the real driver.
-    let emulator = Arc::new(
-        LensEmulator::spawn(EmulatorConfig::default()).map_err(|source| SessionError::Io {
-            path: PathBuf::from("lens emulator pseudo-terminal"),
-            source,
-        })?,
-    );
-    let mut driver = Optotune::open(
+    let emulator = Arc::new(spawn_emulator()?);
+    let driver = open_driver(
         &emulator.port_path().display().to_string(),
-        rig.lens.driver.clone(),
+        rig,
+        &journal,
+        &dyn_clock,
     )?;
-    {
-        let (journal, clock) = (journal.clone(), dyn_clock.clone());
-        driver.set_exchange_hook(Box::new(move |x| {
-            let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
-            for e in exchange_event(clock.as_ref(), x) {
-                // A failing journal shows at the runner's next write, which stops the session.
-                let _ = j.write(&e);
-            }
-        }));
-    }
     let mut lens = ObservedLens::new(
         CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone()),
         dyn_clock.clone(),

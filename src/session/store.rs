@@ -95,6 +95,18 @@ impl SessionInfo {
         })
     }
 
+    /// The stimulus manifest as the session started with it.
+    pub fn stored_manifest(
+        &self,
+        dir: &Path,
+    ) -> Result<crate::render::stimulus_set::Manifest, SessionError> {
+        serde_json::from_str(&self.stimulus_manifest.text).map_err(|e| SessionError::Parse {
+            path: dir.join(SESSION_TOML),
+            line: None,
+            message: format!("stored stimulus manifest: {e}"),
+        })
+    }
+
     pub fn save(&self, dir: &Path) -> Result<(), SessionError> {
         let text = toml::to_string(self).map_err(|e| SessionError::Unsupported(e.to_string()))?;
         write_atomically(&dir.join(SESSION_TOML), text.as_bytes())

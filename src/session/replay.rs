@@ -1,0 +1,362 @@
+//! `accom replay`: check a recorded session against a rig.
+//!
+//! 1. The schedule is drawn again from the stored protocol, rig and seed and compared with
+//!    `schedule.csv`.
+//! 2. The recorded timeline — every screen flip and every lens set, at its recorded time —
+//!    is driven on the given rig (the simulated one on a virtual clock, or a real lens in
+//!    real time with a headless presenter), into a new journal, and each event is compared
+//!    with the recording: flip-time deviation, read-back lens power, errors.
+//!
+//! Results go to `SESSION/derived/replay-<UTC>/`: `events.jsonl`, `replay.csv` (one row per
+//! event) and `report.md`.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use super::clock::{Clock, MonotonicClock, VirtualClock};
+use super::journal::{Event, Journal, read_journal};
+use super::protocol::Protocol;
+use super::schedule::{draw, read_csv};
+use super::start::{headless_presenter, open_driver, spawn_emulator};
+use super::store::{SessionInfo, utc_now, write_atomically};
+use super::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
+use crate::hardware::FocusLens;
+use crate::hardware::display::{Presenter, Screen};
+use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
+
+/// Read-back powers further apart than this are a mismatch (the driver's resolution is
+/// 1/200 D).
+const READBACK_TOLERANCE_D: f64 = 0.01;
+
+/// One replayed event and how it compared.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayedEvent {
+    pub t_ns: u64,
+    pub kind: &'static str,
+    pub trial: Option<u64>,
+    pub what: String,
+    /// Flip time (presenter) or read-back power (lens), recorded and replayed.
+    pub recorded: f64,
+    pub replayed: Option<f64>,
+    pub mismatch: Option<String>,
+}
+
+/// What a replay found.
+#[derive(Debug, Clone)]
+pub struct ReplayReport {
+    pub out_dir: PathBuf,
+    pub schedule_trials: usize,
+    pub schedule_mismatches: Vec<String>,
+    pub events: Vec<ReplayedEvent>,
+    /// Largest |replayed − recorded| flip time, ms.
+    pub max_flip_deviation_ms: f64,
+    pub interrupted: bool,
+}
+
+impl ReplayReport {
+    pub fn mismatches(&self) -> usize {
+        self.schedule_mismatches.len() + self.events.iter().filter(|e| e.mismatch.is_some()).count()
+    }
+}
+
+/// Compares a fresh draw of the schedule with the stored one.
+fn check_schedule(dir: &Path, info: &SessionInfo) -> Result<(usize, Vec<String>), SessionError> {
+    let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
+    let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
+    let drawn = draw(&protocol, &rig.chain, info.seed)?;
+    let stored = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let mut problems = Vec::new();
+    if drawn.len() != stored.len() {
+        problems.push(format!(
+            "the protocol gives {} trials, schedule.csv has {}",
+            drawn.len(),
+            stored.len()
+        ));
+    }
+    for (d, s) in drawn.iter().zip(&stored) {
+        let same = d.condition == s.condition
+            && d.method == s.method
+            && (d.delta_d - s.delta_d).abs() < 1e-9
+            && d.stimulus == s.stimulus
+            && (d.lens_power_d - s.lens_power_d).abs() < 1e-5
+            && d.break_after == s.break_after;
+        if !same {
+            problems.push(format!(
+                "trial {}: drawn {} {:+} D ({}), stored {} {:+} D ({})",
+                d.trial, d.condition, d.delta_d, d.stimulus, s.condition, s.delta_d, s.stimulus
+            ));
+        }
+    }
+    Ok((stored.len(), problems))
+}
+
+enum Action {
+    Show {
+        screen: String,
+        requested_ns: u64,
+        visible_ns: u64,
+    },
+    Lens {
+        power_d: f64,
+        readback_d: f64,
+        purpose: String,
+    },
+}
+
+/// Replays `dir` on the rig in `rig_path`.
+pub fn replay(
+    dir: &Path,
+    rig_path: &Path,
+    interrupt: Arc<AtomicBool>,
+) -> Result<ReplayReport, SessionError> {
+    let info = SessionInfo::load(dir)?;
+    let (schedule_trials, schedule_mismatches) = check_schedule(dir, &info)?;
+    let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
+    let manifest = info.stored_manifest(dir)?;
+    let manifest_dir = Path::new(&info.stimulus_manifest.path)
+        .parent()
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let rig = Rig::load(rig_path)?;
+    let recorded = read_journal(&dir.join(EVENTS_JSONL))?;
+    let mut actions: Vec<(u64, Option<u64>, Action)> = Vec::new();
+    for e in &recorded {
+        let trial = e["trial"].as_u64();
+        match e["kind"].as_str() {
+            Some("phase_onset") => {
+                let requested_ns = e["requested_ns"]
+                    .as_u64()
+                    .or_else(|| e["t_ns"].as_u64())
+                    .unwrap_or(0);
+                actions.push((
+                    requested_ns,
+                    trial,
+                    Action::Show {
+                        screen: e["screen"].as_str().unwrap_or("blank").to_string(),
+                        requested_ns,
+                        visible_ns: e["visible_ns"].as_u64().unwrap_or(requested_ns),
+                    },
+                ));
+            }
+            Some("lens_set") => actions.push((
+                e["commanded_ns"].as_u64().unwrap_or(0),
+                trial,
+                Action::Lens {
+                    power_d: e["power_d"].as_f64().unwrap_or(f64::NAN),
+                    readback_d: e["readback_d"].as_f64().unwrap_or(f64::NAN),
+                    purpose: e["purpose"].as_str().unwrap_or("").to_string(),
+                },
+            )),
+            _ => {}
+        }
+    }
+    // A resumed session's clock restarts after a gap; replay follows the recorded times.
+    actions.sort_by_key(|a| a.0);
+
+    let (stamp, _) = utc_now();
+    let out_dir = dir.join("derived").join(format!("replay-{stamp}"));
+    std::fs::create_dir_all(&out_dir).map_err(|source| SessionError::Io {
+        path: out_dir.clone(),
+        source,
+    })?;
+    let journal = Arc::new(Mutex::new(Journal::create(&out_dir.join(EVENTS_JSONL))?));
+    let start_ns = actions.first().map_or(0, |a| a.0);
+    let simulated = rig.lens.port == LensPort::Simulated;
+    let clock: Arc<dyn Clock> = if simulated {
+        Arc::new(VirtualClock::starting_at(start_ns, None))
+    } else {
+        Arc::new(MonotonicClock::starting_at(start_ns))
+    };
+    let emulator = if simulated {
+        Some(spawn_emulator()?)
+    } else {
+        None
+    };
+    let port = match (&emulator, &rig.lens.port) {
+        (Some(e), _) => e.port_path().display().to_string(),
+        (None, LensPort::Serial(p)) => p.clone(),
+        (None, LensPort::Simulated) => unreachable!("the simulated lens has an emulator"),
+    };
+    let driver = open_driver(&port, &rig, &journal, &clock)?;
+    let mut lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
+    let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
+    let mut presenter = headless_presenter(&protocol, &manifest, &manifest_dir, refresh_hz)?;
+    let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
+    log(Event::new(start_ns, "replay_start")
+        .with("session", dir.display().to_string())
+        .with("rig", rig_path.display().to_string())
+        .with("events", actions.len()))?;
+
+    let mut events = Vec::new();
+    let mut interrupted = false;
+    for (t_ns, trial, action) in &actions {
+        if interrupt.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        clock.sleep_until(*t_ns);
+        let mut event = match action {
+            Action::Show {
+                screen,
+                requested_ns,
+                visible_ns,
+            } => {
+                let shown = match screen.as_str() {
+                    "blank" => Screen::Blank,
+                    "break" => Screen::Break,
+                    id => Screen::Image(id),
+                };
+                let result = presenter.show(shown, *requested_ns);
+                let (replayed, mismatch) = match result {
+                    Ok(v) => (Some(v as f64), None),
+                    Err(e) => (None, Some(e.to_string())),
+                };
+                ReplayedEvent {
+                    t_ns: *t_ns,
+                    kind: "phase_onset",
+                    trial: *trial,
+                    what: screen.clone(),
+                    recorded: *visible_ns as f64,
+                    replayed,
+                    mismatch,
+                }
+            }
+            Action::Lens {
+                power_d,
+                readback_d,
+                purpose,
+            } => {
+                let (replayed, mismatch) = match lens.set_power_d(*power_d) {
+                    Ok(r) if (r - readback_d).abs() <= READBACK_TOLERANCE_D => (Some(r), None),
+                    Ok(r) => (
+                        Some(r),
+                        Some(format!("read back {r:.3} D, recorded {readback_d:.3} D")),
+                    ),
+                    Err(e) => (None, Some(e.to_string())),
+                };
+                ReplayedEvent {
+                    t_ns: *t_ns,
+                    kind: "lens_set",
+                    trial: *trial,
+                    what: format!("{purpose} {power_d:.4} D"),
+                    recorded: *readback_d,
+                    replayed,
+                    mismatch,
+                }
+            }
+        };
+        // A flip on a different refresh is a timing deviation, not a mismatch by itself.
+        if event.kind == "phase_onset"
+            && let Some(r) = event.replayed
+            && event.mismatch.is_none()
+            && (r - event.recorded).abs() > 1e9 / refresh_hz
+        {
+            event.mismatch = Some(format!(
+                "flipped {:.1} ms from the recording",
+                (r - event.recorded) / 1e6
+            ));
+        }
+        let mut e = Event::new(clock.now_ns(), &format!("replay_{}", event.kind))
+            .with("what", event.what.clone())
+            .with("recorded", event.recorded);
+        if let Some(t) = event.trial {
+            e = e.with("trial", t);
+        }
+        if let Some(r) = event.replayed {
+            e = e.with("replayed", r);
+        }
+        if let Some(m) = &event.mismatch {
+            e = e.with("mismatch", m.clone());
+        }
+        log(e)?;
+        events.push(event);
+    }
+    let safe = lens.go_safe().is_ok();
+    log(Event::new(clock.now_ns(), "replay_end")
+        .with("lens_safe", safe)
+        .with("interrupted", interrupted))?;
+    journal.lock().unwrap_or_else(|p| p.into_inner()).sync()?;
+    let max_flip_deviation_ms = events
+        .iter()
+        .filter(|e| e.kind == "phase_onset")
+        .filter_map(|e| e.replayed.map(|r| (r - e.recorded).abs() / 1e6))
+        .fold(0.0, f64::max);
+    let report = ReplayReport {
+        out_dir,
+        schedule_trials,
+        schedule_mismatches,
+        events,
+        max_flip_deviation_ms,
+        interrupted,
+    };
+    write_outputs(&report, dir, rig_path)?;
+    Ok(report)
+}
+
+fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), SessionError> {
+    let mut csv = String::from("t_ns,kind,trial,what,recorded,replayed,mismatch\n");
+    for e in &r.events {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            e.t_ns,
+            e.kind,
+            e.trial.map(|t| t.to_string()).unwrap_or_default(),
+            e.what,
+            e.recorded,
+            e.replayed.map(|v| v.to_string()).unwrap_or_default(),
+            e.mismatch.as_deref().unwrap_or("").replace(',', ";")
+        ));
+    }
+    write_atomically(&r.out_dir.join("replay.csv"), csv.as_bytes())?;
+    let count = |kind: &str| r.events.iter().filter(|e| e.kind == kind).count();
+    let bad = |kind: &str| {
+        r.events
+            .iter()
+            .filter(|e| e.kind == kind && e.mismatch.is_some())
+            .count()
+    };
+    let mut md = format!(
+        "# Replay of {}\n\nRig: {}\n\n| check | events | mismatches |\n| --- | --- | --- |\n\
+         | schedule drawn again from the stored protocol, rig and seed | {} trials | {} |\n\
+         | screen flips | {} | {} |\n| lens sets (read-back within {READBACK_TOLERANCE_D} D) | {} | {} |\n\n\
+         Largest flip-time deviation: {:.3} ms.{}\n",
+        session.display(),
+        rig.display(),
+        r.schedule_trials,
+        r.schedule_mismatches.len(),
+        count("phase_onset"),
+        bad("phase_onset"),
+        count("lens_set"),
+        bad("lens_set"),
+        r.max_flip_deviation_ms,
+        if r.interrupted {
+            "\n\n**Interrupted before the end.**"
+        } else {
+            ""
+        }
+    );
+    let listed: Vec<String> = r
+        .schedule_mismatches
+        .iter()
+        .cloned()
+        .chain(r.events.iter().filter_map(|e| {
+            e.mismatch.as_ref().map(|m| {
+                format!(
+                    "t = {:.3} s, {} {}: {m}",
+                    e.t_ns as f64 * 1e-9,
+                    e.kind,
+                    e.what
+                )
+            })
+        }))
+        .take(50)
+        .collect();
+    if !listed.is_empty() {
+        md.push_str("\n## Mismatches (first 50)\n\n");
+        for line in listed {
+            md.push_str(&format!("- {line}\n"));
+        }
+    }
+    write_atomically(&r.out_dir.join("report.md"), md.as_bytes())
+}
