@@ -152,6 +152,30 @@ fn frame_files(dir: &Path) -> usize {
         .count()
 }
 
+/// Waits until the lab's running session has journaled `n` trial ends; returns its dir.
+fn wait_for_trial_ends(lab: &Lab, n: usize) -> PathBuf {
+    let started = Instant::now();
+    loop {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "the session never got going"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        let Ok(entries) = std::fs::read_dir(lab.sessions().join("s1")) else {
+            continue;
+        };
+        let found = entries
+            .map(|e| e.unwrap().path())
+            .find(|p| p.is_dir() && !p.to_string_lossy().ends_with(".partial"));
+        if let Some(d) = found
+            && std::fs::read_to_string(d.join("events.jsonl"))
+                .is_ok_and(|t| t.matches("\"trial_end\"").count() >= n)
+        {
+            return d;
+        }
+    }
+}
+
 #[test]
 fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     // A 1 s fixation, so the pre-stimulus baseline is steady.
@@ -310,27 +334,7 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let started = Instant::now();
-    let dir = loop {
-        assert!(
-            started.elapsed() < Duration::from_secs(120),
-            "the session never got going"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-        let Ok(entries) = std::fs::read_dir(lab.sessions().join("s1")) else {
-            continue;
-        };
-        let dirs: Vec<PathBuf> = entries
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.is_dir() && !p.to_string_lossy().ends_with(".partial"))
-            .collect();
-        if let Some(d) = dirs.first()
-            && std::fs::read_to_string(d.join("events.jsonl"))
-                .is_ok_and(|t| t.matches("\"trial_end\"").count() >= 3)
-        {
-            break d.clone();
-        }
-    };
+    let dir = wait_for_trial_ends(&lab, 3);
     // Mid-trial, if the timing allows: wait until a trial has started but not ended.
     std::thread::sleep(Duration::from_millis(150));
     child.kill().unwrap(); // SIGKILL
@@ -474,26 +478,7 @@ fn ctrl_c_ends_the_session_with_the_lens_safe() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let started = Instant::now();
-    let dir = loop {
-        assert!(
-            started.elapsed() < Duration::from_secs(120),
-            "the session never got going"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-        let Ok(entries) = std::fs::read_dir(lab.sessions().join("s1")) else {
-            continue;
-        };
-        let found = entries
-            .map(|e| e.unwrap().path())
-            .find(|p| p.is_dir() && !p.to_string_lossy().ends_with(".partial"));
-        if let Some(d) = found
-            && std::fs::read_to_string(d.join("events.jsonl"))
-                .is_ok_and(|t| t.contains("\"trial_end\""))
-        {
-            break d;
-        }
-    };
+    let dir = wait_for_trial_ends(&lab, 1);
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
