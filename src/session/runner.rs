@@ -167,7 +167,9 @@ impl<'a> Runner<'a> {
             let drops = self.devices.capture.advance_to(step)?;
             for d in drops {
                 self.log(
-                    Event::new(d.t_ns, "frame_drop")
+                    // Journal time is when it was written; the frame's own time is a field.
+                    Event::new(self.now(), "frame_drop")
+                        .with("frame_t_ns", d.t_ns)
                         .with("sequence", d.sequence)
                         .with("reason", d.reason),
                 )?;
