@@ -4,6 +4,7 @@
 //! nothing in the library prints or exits, and nothing in `optics` does I/O.
 
 pub mod analysis;
+pub mod atomic_file;
 pub mod extract;
 pub mod fft;
 pub mod hardware;

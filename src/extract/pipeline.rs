@@ -1,8 +1,7 @@
 //! Extraction over a clip: per-frame detection in parallel (rayon), the single-frame
 //! verdict, calibration, the temporal rules, and FRAMES.csv.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use rayon::prelude::*;
 
@@ -377,22 +376,10 @@ pub fn frames_csv(records: &[FrameRecord]) -> String {
 
 /// Writes a file so that readers see the old or the new content, never half of it.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
-    let write = |source| ExtractError::Write {
+    crate::atomic_file::write(path, bytes).map_err(|source| ExtractError::Write {
         path: path.to_path_buf(),
         source,
-    };
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(write)?;
-    }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp: PathBuf = path.with_file_name(format!(".{name}.tmp"));
-    let mut file = std::fs::File::create(&tmp).map_err(write)?;
-    file.write_all(bytes).map_err(write)?;
-    file.sync_all().map_err(write)?;
-    std::fs::rename(&tmp, path).map_err(write)
+    })
 }
 
 /// Counts of each reason.

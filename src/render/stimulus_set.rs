@@ -173,7 +173,8 @@ pub struct StimulusSpec {
     pub jobs: Vec<Job>,
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
+/// Lower-case hex SHA-256 (manifests, session provenance, image checks).
+pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes)
         .iter()
         .map(|b| format!("{b:02x}"))

@@ -172,7 +172,8 @@ pub struct SimCapture {
     next_k: u64,
     next_sequence: u64,
     world: SharedWorld,
-    applied: usize,
+    /// Device changes not yet shown to the subject.
+    pending: std::collections::VecDeque<(u64, Change)>,
     lens_power_d: Option<f64>,
     screen: Option<String>,
     noise_seed: u64,
@@ -236,7 +237,7 @@ impl SimCapture {
             next_k: 0,
             next_sequence,
             world,
-            applied: 0,
+            pending: Default::default(),
             lens_power_d: None,
             screen: None,
             noise_seed,
@@ -250,14 +251,14 @@ impl SimCapture {
     }
 
     /// Tells the subject about device changes up to `t_ns`.
-    fn apply_changes(&mut self, changes: &[(u64, Change)], t_ns: u64) {
-        while let Some((at, change)) = changes.get(self.applied) {
-            if *at > t_ns {
+    fn apply_changes(&mut self, t_ns: u64) {
+        while self.pending.front().is_some_and(|(at, _)| *at <= t_ns) {
+            let Some((at, change)) = self.pending.pop_front() else {
                 break;
-            }
+            };
             match change {
-                Change::LensPower(p) => self.lens_power_d = Some(*p),
-                Change::Screen(s) => self.screen = s.clone(),
+                Change::LensPower(p) => self.lens_power_d = Some(p),
+                Change::Screen(s) => self.screen = s,
             }
             let sight = match (&self.screen, self.lens_power_d) {
                 (Some(id), Some(power)) => match self.cues.get(id) {
@@ -269,8 +270,7 @@ impl SimCapture {
                 },
                 _ => Sight::Blank,
             };
-            self.subject.see(*at as f64 * 1e-9, &sight);
-            self.applied += 1;
+            self.subject.see(at as f64 * 1e-9, &sight);
         }
     }
 
@@ -307,24 +307,16 @@ impl SimCapture {
 
 impl Capture for SimCapture {
     fn advance_to(&mut self, t_ns: u64) -> Result<Vec<FrameDrop>, DeviceError> {
-        let changes = std::mem::take(&mut lock(&self.world).changes);
-        // Changes are appended in time order; keep the unapplied tail for later calls.
+        // Devices record changes in time order; those after the last frame wait.
+        self.pending.extend(lock(&self.world).changes.drain(..));
         let mut batch = Vec::new();
-        let mut all = changes;
         while self.frame_time_ns(self.next_k) < t_ns {
             let frame_ns = self.frame_time_ns(self.next_k);
-            self.apply_changes(&all, frame_ns);
+            self.apply_changes(frame_ns);
             let f = self.subject.frame_at(frame_ns as f64 * 1e-9, self.fps);
             batch.push((self.next_sequence, frame_ns, f));
             self.next_k += 1;
             self.next_sequence += 1;
-        }
-        all.drain(..self.applied);
-        self.applied = 0;
-        {
-            let mut world = lock(&self.world);
-            all.append(&mut world.changes);
-            world.changes = all;
         }
         let stale = self
             .cache

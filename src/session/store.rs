@@ -3,17 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::render::stimulus_set::sha256_hex;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use super::{SCHEDULE_CSV, SESSION_TOML, SessionError};
-
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
 
 /// A file as the session used it: where it was, its hash, and its contents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,15 +116,10 @@ pub fn session_calibration(dir: &Path) -> Result<Option<PathBuf>, SessionError> 
 
 /// Writes a file under a temporary name, syncs it and renames it into place.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SessionError> {
-    let io = |source| SessionError::Io {
+    crate::atomic_file::write(path, bytes).map_err(|source| SessionError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let tmp = path.with_extension("partial");
-    let mut file = std::fs::File::create(&tmp).map_err(io)?;
-    std::io::Write::write_all(&mut file, bytes).map_err(io)?;
-    file.sync_all().map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
 
 /// Creates `parent/<name>` holding `session.toml`, `schedule.csv`, an empty journal and

@@ -5,8 +5,6 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use sha2::{Digest, Sha256};
-
 use crate::hardware::DeviceError;
 
 /// What the screen shows.
@@ -68,10 +66,7 @@ impl HeadlessPresenter {
         let mut loaded = BTreeMap::new();
         for image in images {
             let bytes = std::fs::read(&image.path).map_err(|e| failed(image, e.to_string()))?;
-            let digest: String = Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
+            let digest = crate::render::stimulus_set::sha256_hex(&bytes);
             if digest != image.png_sha256 {
                 return Err(failed(
                     image,
