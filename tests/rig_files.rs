@@ -248,3 +248,44 @@ fn display_transfer_function_is_a_gamma_or_a_measured_table() {
     let e = error(&with_display("gamma = [2.2, 2.2, 2.2]\nlut = \"lut.csv\""));
     assert!(e.contains("not both"), "{e}");
 }
+
+#[test]
+fn a_window_needs_a_transfer_function_and_only_a_window_takes_a_monitor() {
+    use accom::hardware::rig::{MonitorChoice, PresenterKind};
+    let presenter = |extra: &str| parse(&with_display(extra)).map(|r| r.display.unwrap().presenter);
+    assert_eq!(presenter("").unwrap(), PresenterKind::Headless);
+    assert_eq!(
+        presenter("gamma = [2.2, 2.2, 2.2]\npresenter = \"window\"\nmonitor = \"HDMI-1\"\nphotodiode_px = 40")
+            .unwrap(),
+        PresenterKind::Window {
+            monitor: MonitorChoice::Name("HDMI-1".into()),
+            photodiode_px: Some(40)
+        }
+    );
+    assert_eq!(
+        presenter("gamma = [2.2, 2.2, 2.2]\npresenter = \"window\"\nmonitor = 1").unwrap(),
+        PresenterKind::Window {
+            monitor: MonitorChoice::Index(1),
+            photodiode_px: None
+        }
+    );
+    let e = error(&with_display("presenter = \"window\""));
+    assert!(
+        e.contains("line 22") && e.contains("display.presenter") && e.contains("accom display lut"),
+        "{e}"
+    );
+    let e = error(&with_display("monitor = 0"));
+    assert!(
+        e.contains("display.monitor") && e.contains("only a window"),
+        "{e}"
+    );
+    let e = error(&with_display(
+        "gamma = [2.2, 2.2, 2.2]\npresenter = \"window\"\nphotodiode_px = 2000",
+    ));
+    assert!(
+        e.contains("display.photodiode_px") && e.contains("0 to 512"),
+        "{e}"
+    );
+    let e = error(&with_display("presenter = \"projector\""));
+    assert!(e.contains("\"headless\" or \"window\""), "{e}");
+}

@@ -114,7 +114,23 @@ struct RawDisplay {
     gamma: Option<Spanned<Vec<f64>>>,
     /// ... or a measured table (`code,R,G,B`), relative to the rig file.
     lut: Option<Spanned<String>>,
+    /// "headless" (nothing on screen: the simulated rig) or "window" (full screen).
+    #[serde(default)]
+    presenter: Option<Spanned<String>>,
+    /// The window's monitor: an index in the X server's list or its RandR name.
+    #[serde(default)]
+    monitor: Option<Spanned<RawMonitor>>,
+    /// Side of the photodiode patch in the top-left corner, pixels (0 or absent: none).
+    #[serde(default)]
+    photodiode_px: Option<Spanned<usize>>,
     primaries: RawPrimaries,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum RawMonitor {
+    Index(usize),
+    Name(String),
 }
 
 fn default_refresh_hz() -> Spanned<f64> {
@@ -254,6 +270,29 @@ pub struct DisplaySpec {
     /// How linear levels become codes; `None` until the display is calibrated (the
     /// simulated rig's headless presenter does not need it, a window does).
     pub encoding: Option<DisplayEncoding>,
+    pub presenter: PresenterKind,
+}
+
+/// What shows the stimuli.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PresenterKind {
+    /// Nothing on screen: flips on a refresh grid of the session clock (simulated rig).
+    Headless,
+    /// A full-screen window on a monitor.
+    Window {
+        monitor: MonitorChoice,
+        /// Side of the photodiode patch, pixels.
+        photodiode_px: Option<usize>,
+    },
+}
+
+/// Which monitor a window goes on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MonitorChoice {
+    /// The X server's primary monitor (or its first).
+    Primary,
+    Index(usize),
+    Name(String),
 }
 
 /// Sampling step of Gaussian primaries.
@@ -436,6 +475,12 @@ impl OpticalChain {
     /// the eye at −y/B (det = 1), so the screen subtends `screen_distance / B` times more.
     pub fn magnification(&self, tunable_power_d: f64) -> f64 {
         self.screen_distance_m / self.system_matrix(tunable_power_d)[0][1]
+    }
+
+    /// How much to magnify an image shown at tunable power `to_d` so that its retinal size
+    /// is what it was at `from_d` (Real Change trials).
+    pub fn retinal_size_scale(&self, from_d: f64, to_d: f64) -> f64 {
+        self.magnification(from_d) / self.magnification(to_d)
     }
 
     /// The demands the rig can present (min, max).
@@ -707,8 +752,10 @@ impl Rig {
             }
             (None, None) => None,
         };
+        let presenter = Self::validate_presenter(check, raw, encoding.is_some())?;
         Ok(DisplaySpec {
             encoding,
+            presenter,
             width_px: *raw.width_px.get_ref(),
             height_px: *raw.height_px.get_ref(),
             pitch_arcmin: pitch,
@@ -720,6 +767,73 @@ impl Rig {
             reference_primary,
             refresh_hz,
         })
+    }
+
+    fn validate_presenter(
+        check: &Checker<'_>,
+        raw: &RawDisplay,
+        calibrated: bool,
+    ) -> Result<PresenterKind, RigError> {
+        let window_only = |span: std::ops::Range<usize>, field: &str| {
+            check.invalid(
+                span,
+                field,
+                "only a window (display.presenter = \"window\") has a monitor and a photodiode patch"
+                    .into(),
+            )
+        };
+        match raw
+            .presenter
+            .as_ref()
+            .map(|p| (p.span(), p.get_ref().as_str()))
+        {
+            None | Some((_, "headless")) => {
+                if let Some(m) = &raw.monitor {
+                    return Err(window_only(m.span(), "display.monitor"));
+                }
+                if let Some(p) = &raw.photodiode_px {
+                    return Err(window_only(p.span(), "display.photodiode_px"));
+                }
+                Ok(PresenterKind::Headless)
+            }
+            Some((span, "window")) => {
+                if !calibrated {
+                    return Err(check.invalid(
+                        span,
+                        "display.presenter",
+                        "a window shows linear-light stimuli through the display's transfer \
+                         function: give display.gamma = [R, G, B] or display.lut = \"TABLE.csv\" \
+                         (`accom display lut` measures one)"
+                            .into(),
+                    ));
+                }
+                let photodiode_px = match &raw.photodiode_px {
+                    Some(p) if *p.get_ref() > 512 => {
+                        return Err(check.invalid(
+                            p.span(),
+                            "display.photodiode_px",
+                            format!("must be 0 to 512 pixels, got {}", p.get_ref()),
+                        ));
+                    }
+                    Some(p) if *p.get_ref() > 0 => Some(*p.get_ref()),
+                    _ => None,
+                };
+                let monitor = match raw.monitor.as_ref().map(|m| m.get_ref()) {
+                    None => MonitorChoice::Primary,
+                    Some(RawMonitor::Index(i)) => MonitorChoice::Index(*i),
+                    Some(RawMonitor::Name(name)) => MonitorChoice::Name(name.clone()),
+                };
+                Ok(PresenterKind::Window {
+                    monitor,
+                    photodiode_px,
+                })
+            }
+            Some((span, other)) => Err(check.invalid(
+                span,
+                "display.presenter",
+                format!("must be \"headless\" or \"window\", got {other:?}"),
+            )),
+        }
     }
 
     fn validate_lens(check: &Checker<'_>, raw: &RawLens) -> Result<LensSettings, RigError> {

@@ -194,6 +194,28 @@ impl DisplayEncoding {
     }
 }
 
+/// A measured table as `DisplayEncoding::parse_table` reads it: one row per code with
+/// the reading of each primary alone.
+pub fn table_csv(codes: &[u8], readings: &[[f64; 3]]) -> String {
+    let mut out = String::from(
+        "# Photometer readings of each primary alone at each code (accom display lut)\ncode,R,G,B\n",
+    );
+    for (code, [r, g, b]) in codes.iter().zip(readings) {
+        out.push_str(&format!("{code},{r},{g},{b}\n"));
+    }
+    out
+}
+
+impl DisplayEncoding {
+    /// The measured curves, if this encoding is a table.
+    pub fn curves(&self) -> Option<&[MeasuredCurve; 3]> {
+        match self {
+            DisplayEncoding::Measured(curves) => Some(curves),
+            DisplayEncoding::Gamma(_) => None,
+        }
+    }
+}
+
 /// Fits a gamma per primary to photometer readings by least squares in log–log space
 /// over the readings above black (the summary `accom display lut` prints beside the table).
 pub fn fit_gamma(curve: &MeasuredCurve) -> Option<f64> {

@@ -14,6 +14,38 @@ pub struct LinearImage {
 }
 
 impl LinearImage {
+    /// A decoded stimulus (16-bit PNGs are linear light, as the stimulus set writes them).
+    pub fn from_dynamic(image: &image::DynamicImage) -> Self {
+        let rgb = image.to_rgb16();
+        LinearImage {
+            width: rgb.width() as usize,
+            height: rgb.height() as usize,
+            rgb: rgb.pixels().map(|p| p.0).collect(),
+        }
+    }
+
+    /// An image whose pixel at (x, y) is `level(x, y)`, linear 0..1 per primary.
+    pub fn from_fn(width: usize, height: usize, level: impl Fn(usize, usize) -> [f64; 3]) -> Self {
+        let to16 = |v: f64| (v.clamp(0.0, 1.0) * 65535.0).round() as u16;
+        LinearImage {
+            width,
+            height,
+            rgb: (0..width * height)
+                .map(|i| level(i % width, i / width).map(to16))
+                .collect(),
+        }
+    }
+
+    /// Mean linear level over all pixels and primaries (0..1).
+    pub fn mean_level(&self) -> f64 {
+        let sum: f64 = self
+            .rgb
+            .iter()
+            .map(|p| p.iter().map(|&v| f64::from(v)).sum::<f64>())
+            .sum();
+        sum / (self.rgb.len().max(1) as f64 * 3.0 * 65535.0)
+    }
+
     /// Bilinear sample at a continuous pixel position (pixel centres at integers), or
     /// `None` outside the image.
     fn sample(&self, x: f64, y: f64) -> Option<[f64; 3]> {
@@ -71,13 +103,19 @@ impl FrameComposer {
         }
     }
 
-    fn encode(&self, linear16: [f64; 3]) -> u32 {
+    /// The frame pixel for a 16-bit linear RGB value.
+    pub fn encode(&self, linear16: [f64; 3]) -> u32 {
         pack(std::array::from_fn(|k| {
             self.tables[k][linear16[k].round().clamp(0.0, 65535.0) as usize]
         }))
     }
 
-    fn draw_patch(&self, frame: &mut [u32], patch_on: bool) {
+    pub fn has_patch(&self) -> bool {
+        self.photodiode_px.is_some()
+    }
+
+    /// Draws the photodiode patch (white when on, black when off), if the rig has one.
+    pub fn draw_patch(&self, frame: &mut [u32], patch_on: bool) {
         if let Some(side) = self.photodiode_px {
             let colour = if patch_on { 0x00FF_FFFF } else { 0 };
             for row in frame.chunks_mut(self.width).take(side.min(self.height)) {
