@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
 /// What went wrong drawing or saving a plot.
@@ -62,6 +63,30 @@ fn register_fonts() {
         // The font is compiled in; registration fails only on malformed data.
         let _ = register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
     });
+}
+
+/// Coverage (0 = none, 255 = full) of `lines` of text drawn centred in a `width` ×
+/// `height` field at `size_px`, row-major: a mask for messages on the stimulus screen.
+pub fn text_coverage(width: usize, height: usize, lines: &[&str], size_px: f64) -> Vec<u8> {
+    register_fonts();
+    let mut rgb = vec![0u8; width * height * 3];
+    {
+        let root =
+            BitMapBackend::with_buffer(&mut rgb, (width as u32, height as u32)).into_drawing_area();
+        let style = TextStyle::from(("sans-serif", size_px).into_font())
+            .color(&WHITE)
+            .pos(Pos::new(HPos::Center, VPos::Center));
+        let line_px = size_px * 1.4;
+        let top = height as f64 / 2.0 - line_px * (lines.len() as f64 - 1.0) / 2.0;
+        for (i, line) in lines.iter().enumerate() {
+            let y = (top + i as f64 * line_px).round() as i32;
+            // Drawing into a buffer fails only for a text the font cannot shape; the
+            // screen then shows no message, not a broken one.
+            let _ = root.draw_text(line, &style, ((width / 2) as i32, y));
+        }
+        let _ = root.present();
+    }
+    rgb.chunks(3).map(|p| p[0]).collect()
 }
 
 /// Draws panels side by side with shared axis labels and writes a PNG.

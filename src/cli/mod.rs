@@ -1,6 +1,8 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
 mod calibrate;
+#[cfg(feature = "window")]
+mod display;
 mod export;
 mod extract;
 mod lens;
@@ -58,6 +60,9 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Write a clip of the simulated autorefractor, with ground truth.
     SimFrames(sim_frames::SimFramesArgs),
+    /// Check and calibrate the stimulus display: monitors, test patterns, LUT.
+    #[cfg(feature = "window")]
+    Display(display::DisplayArgs),
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -150,6 +155,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Extract(args) => extract::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),
+        #[cfg(feature = "window")]
+        Command::Display(args) => display::run(args),
     }
 }
 

@@ -18,7 +18,8 @@ use super::clock::Clock;
 use super::journal::{Event, Journal};
 use super::protocol::{FIXATION_IMAGE, Timing};
 use super::schedule::Trial;
-use crate::hardware::display::{Presenter, Screen};
+pub use crate::hardware::display::Keys;
+use crate::hardware::display::{Awaiting, KeyPress, Presenter, Screen, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::{DeviceError, FocusLens};
 
@@ -40,12 +41,6 @@ pub trait Capture {
     fn sync(&mut self) -> Result<u64, DeviceError> {
         Ok(0)
     }
-}
-
-/// The subject's response key at breaks.
-pub trait Keys {
-    /// Whether the key has been pressed (polled during a break).
-    fn pressed(&mut self, now_ns: u64) -> bool;
 }
 
 /// The devices a session drives.
@@ -73,6 +68,8 @@ pub enum Outcome {
 /// Why the timeline stopped early.
 enum Stop {
     Interrupted,
+    /// The abort key.
+    Aborted,
     Device(DeviceError),
     Journal(SessionError),
 }
@@ -103,6 +100,10 @@ pub struct Runner<'a> {
     on_trial_end: Option<Box<dyn FnMut(usize) + 'a>>,
     /// For retinal-size compensation (`None`: images shown as rendered).
     chain: Option<OpticalChain>,
+    /// The key the session waits for, and the first such press since it began waiting.
+    awaiting: Awaiting,
+    answer: Option<KeyPress>,
+    before_end: Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>>,
 }
 
 /// Grey screen before the first trial of a run.
@@ -131,6 +132,9 @@ impl<'a> Runner<'a> {
             lens_power_d: None,
             on_trial_end: None,
             chain: None,
+            awaiting: Awaiting::Nothing,
+            answer: None,
+            before_end: None,
         }
     }
 
@@ -138,6 +142,11 @@ impl<'a> Runner<'a> {
     /// ratio of the chain's magnification at the fixation power to that at the trial's.
     pub fn compensate_retinal_size(&mut self, chain: OpticalChain) {
         self.chain = Some(chain);
+    }
+
+    /// Events to journal just before `session_end` (given the time), e.g. display timing.
+    pub fn before_end(&mut self, events: Box<dyn FnMut(u64) -> Vec<Event> + 'a>) {
+        self.before_end = Some(events);
     }
 
     /// Called with the count of trials this run has completed, after each one.
@@ -163,12 +172,38 @@ impl<'a> Runner<'a> {
         self.clock.now_ns()
     }
 
-    /// Lets time pass until `t_ns`, capturing frames, journaling drops, watching Ctrl-C.
+    /// Journals every key pressed since the last poll; the abort key stops the session,
+    /// and the first press of the awaited kind becomes the answer.
+    fn poll_keys(&mut self) -> Result<(), Stop> {
+        while let Some(press) = self.devices.keys.poll(self.now(), self.awaiting) {
+            self.log(
+                Event::new(self.now(), "key")
+                    .with("key", press.key.name())
+                    .with("pressed_ns", press.t_ns),
+            )?;
+            let wanted = match self.awaiting {
+                Awaiting::Nothing => false,
+                Awaiting::Continue => press.key == SubjectKey::Continue,
+                Awaiting::Choice => matches!(press.key, SubjectKey::First | SubjectKey::Second),
+            };
+            if press.key == SubjectKey::Abort {
+                return Err(Stop::Aborted);
+            }
+            if wanted && self.answer.is_none() {
+                self.answer = Some(press);
+            }
+        }
+        Ok(())
+    }
+
+    /// Lets time pass until `t_ns`, capturing frames, journaling drops, watching Ctrl-C
+    /// and the keys.
     fn wait_until(&mut self, t_ns: u64) -> Result<(), Stop> {
         loop {
             if self.interrupt.load(Ordering::SeqCst) {
                 return Err(Stop::Interrupted);
             }
+            self.poll_keys()?;
             let now = self.now();
             if now >= t_ns {
                 break;
@@ -274,7 +309,7 @@ impl<'a> Runner<'a> {
         // the inverse keeps its retinal size what it was at the fixation power.
         let scale = match &self.chain {
             Some(chain) if real_change => {
-                chain.magnification(t.fixation_lens_power_d) / chain.magnification(t.lens_power_d)
+                chain.retinal_size_scale(t.fixation_lens_power_d, t.lens_power_d)
             }
             _ => 1.0,
         };
@@ -316,11 +351,19 @@ impl<'a> Runner<'a> {
         self.show(after_trial, "break", Screen::Break, at)?;
         self.log(Event::new(self.now(), "break_start").trial(after_trial))?;
         self.sync_journal()?;
-        while !self.devices.keys.pressed(self.now()) {
+        self.awaiting = Awaiting::Continue;
+        self.answer = None;
+        while self.answer.is_none() {
             let next = self.now() + 100_000_000;
             self.wait_until(next)?;
         }
-        self.log(Event::new(self.now(), "break_end").trial(after_trial))?;
+        self.awaiting = Awaiting::Nothing;
+        let pressed_ns = self.answer.take().map(|p| p.t_ns);
+        self.log(
+            Event::new(self.now(), "break_end")
+                .trial(after_trial)
+                .with("pressed_ns", pressed_ns),
+        )?;
         Ok(())
     }
 
@@ -379,6 +422,11 @@ impl<'a> Runner<'a> {
             Err(Stop::Interrupted) => {
                 ("incomplete", Some("interrupted (Ctrl-C)".to_string()), true)
             }
+            Err(Stop::Aborted) => (
+                "incomplete",
+                Some("aborted with the Escape key".to_string()),
+                true,
+            ),
             Err(Stop::Device(e)) => ("incomplete", Some(format!("device error: {e}")), false),
             Err(Stop::Journal(e)) => {
                 // The journal itself failed: still make the lens safe, then report.
@@ -415,6 +463,12 @@ impl<'a> Runner<'a> {
                 .with("message", format!("the lens could not be made safe: {e}")),
         })?;
         let _ = self.devices.capture.sync();
+        if let Some(before_end) = self.before_end.as_mut() {
+            let now = self.clock.now_ns();
+            for event in before_end(now) {
+                self.log(event)?;
+            }
+        }
         let mut end = Event::new(self.now(), "session_end")
             .with("status", status)
             .with("trials_run", trials_run)

@@ -21,6 +21,7 @@ use crate::hardware::camera::recorder::{
     FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
 use crate::hardware::display::Screen;
+use crate::hardware::display::{Awaiting, KeyPress, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
 use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
@@ -139,14 +140,18 @@ impl SimKeys {
 }
 
 impl Keys for SimKeys {
-    fn pressed(&mut self, now_ns: u64) -> bool {
-        let since = *self.since.get_or_insert(now_ns);
-        if now_ns >= since + self.rest_ns {
-            self.since = None;
-            true
-        } else {
-            false
+    fn poll(&mut self, now_ns: u64, awaiting: Awaiting) -> Option<KeyPress> {
+        if awaiting != Awaiting::Continue {
+            return None;
         }
+        let since = *self.since.get_or_insert(now_ns);
+        (now_ns >= since + self.rest_ns).then(|| {
+            self.since = None;
+            KeyPress {
+                t_ns: now_ns,
+                key: SubjectKey::Continue,
+            }
+        })
     }
 }
 

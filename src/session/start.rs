@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::clock::{Clock, VirtualClock};
+use super::clock::{Clock, MonotonicClock, VirtualClock};
 use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use super::protocol::Protocol;
 use super::runner::{Devices, Outcome, Runner};
@@ -18,9 +18,16 @@ use super::store::{
     utc_now,
 };
 use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
-use crate::hardware::display::{HeadlessPresenter, StimulusImage};
+use crate::hardware::display::{
+    HeadlessPresenter, Keys, ObservedPresenter, Presenter, StimulusImage,
+};
+#[cfg(feature = "window")]
+use crate::hardware::display::{
+    frame::FrameComposer,
+    window::{LateHook, WindowKeys, WindowPresenter, WindowSettings},
+};
 use crate::hardware::optotune::{LensExchange, Optotune};
-use crate::hardware::rig::{CalibratedLens, CameraSource, LensPort, Rig};
+use crate::hardware::rig::{CalibratedLens, CameraSource, LensPort, PresenterKind, Rig};
 use crate::hardware::sim::subject::{ImageCue, SimSubject};
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
 use crate::render::stimulus_set::Manifest;
@@ -136,7 +143,7 @@ pub fn start(
         subject: subject.to_string(),
         protocol_name: protocol.name.clone(),
         seed,
-        clock: "virtual".into(),
+        clock: clock_name(rig_parts.window).into(),
         simulated: true,
         frames_fps: rig_parts.fps,
         protocol: StoredFile::read(&protocol.path)?,
@@ -304,6 +311,8 @@ struct RunContext {
 /// The parts of a rig a session can drive today.
 struct RigParts {
     fps: f64,
+    /// A real window (and so the machine's clock) instead of the headless presenter.
+    window: bool,
 }
 
 fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
@@ -314,9 +323,13 @@ fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
         ))
     })?;
     match (&rig.lens.port, &camera.source, &rig.subject) {
-        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => {
-            Ok(RigParts { fps: camera.fps })
-        }
+        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => Ok(RigParts {
+            fps: camera.fps,
+            window: matches!(
+                rig.display.as_ref().map(|d| &d.presenter),
+                Some(PresenterKind::Window { .. })
+            ),
+        }),
         (_, CameraSource::Simulated { .. }, None) => Err(SessionError::Unsupported(format!(
             "rig {:?} films a simulated eye but has no [subject] table to simulate",
             rig.name
@@ -333,6 +346,11 @@ fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
             )))
         }
     }
+}
+
+/// The session clock: a window shows stimuli in real time.
+fn clock_name(window: bool) -> &'static str {
+    if window { "monotonic" } else { "virtual" }
 }
 
 /// FNV-1a, to turn a subject id into a seed.
@@ -360,14 +378,149 @@ fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
     [command, reply]
 }
 
-/// A headless presenter with every image the protocol shows, checked against the manifest.
-pub(crate) fn headless_presenter(
+/// What shows a session's stimuli and reads its keys.
+enum SessionDisplay {
+    Headless(ObservedPresenter<HeadlessPresenter>, SimKeys),
+    #[cfg(feature = "window")]
+    Window(Box<ObservedPresenter<WindowPresenter>>, WindowKeys),
+}
+
+impl SessionDisplay {
+    /// Opens the rig's window with every screen the schedule shows composed.
+    #[cfg(feature = "window")]
+    fn window(
+        ctx: &RunContext,
+        journal: &Arc<Mutex<Journal>>,
+        clock: &Arc<dyn Clock>,
+        world: super::sim_rig::SharedWorld,
+    ) -> Result<SessionDisplay, SessionError> {
+        let display = ctx
+            .rig
+            .display
+            .as_ref()
+            .expect("a window rig has a display");
+        let PresenterKind::Window {
+            monitor,
+            photodiode_px,
+        } = &display.presenter
+        else {
+            unreachable!("checked by check_rig")
+        };
+        let encoding = display
+            .encoding
+            .as_ref()
+            .expect("a window rig has a transfer function (checked when the rig loads)");
+        let settings = WindowSettings {
+            monitor: monitor.clone(),
+            width_px: display.width_px,
+            height_px: display.height_px,
+            refresh_hz: display.refresh_hz,
+            title: format!("accom {}", ctx.protocol.name),
+        };
+        let scales: Vec<(String, f64)> = ctx
+            .schedule
+            .iter()
+            .map(|t| {
+                (
+                    t.stimulus.clone(),
+                    ctx.rig
+                        .chain
+                        .retinal_size_scale(t.fixation_lens_power_d, t.lens_power_d),
+                )
+            })
+            .collect();
+        let (late_journal, late_clock) = (journal.clone(), clock.clone());
+        let late_hook: LateHook = Box::new(move |late| {
+            let event = Event::new(late_clock.now_ns(), "frame_late")
+                .with("tick_ns", late.t_ns)
+                .with("interval_ms", late.interval_ns as f64 * 1e-6);
+            // A failing journal shows at the runner's next write, which stops.
+            let _ = late_journal
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .write(&event);
+        });
+        let (presenter, keys) = WindowPresenter::open(
+            &settings,
+            |background| {
+                FrameComposer::new(
+                    display.width_px,
+                    display.height_px,
+                    encoding,
+                    background,
+                    *photodiode_px,
+                )
+            },
+            &stimulus_images(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir),
+            &scales,
+            clock.clone(),
+            Some(late_hook),
+        )?;
+        Ok(SessionDisplay::Window(
+            Box::new(ObservedPresenter::new(presenter, screen_observer(world))),
+            keys,
+        ))
+    }
+
+    #[cfg(not(feature = "window"))]
+    fn window(
+        _: &RunContext,
+        _: &Arc<Mutex<Journal>>,
+        _: &Arc<dyn Clock>,
+        _: super::sim_rig::SharedWorld,
+    ) -> Result<SessionDisplay, SessionError> {
+        Err(SessionError::Unsupported(
+            "this accom was built without the `window` feature; rebuild with default \
+             features to show stimuli in a window"
+                .into(),
+        ))
+    }
+
+    fn parts(&mut self) -> (&mut dyn Presenter, &mut dyn Keys) {
+        match self {
+            SessionDisplay::Headless(p, k) => (p, k),
+            #[cfg(feature = "window")]
+            SessionDisplay::Window(p, k) => (p.as_mut(), k),
+        }
+    }
+
+    /// For a window, the frame-interval statistics journaled at the session's end.
+    fn timing_events<'a>(&self) -> Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>> {
+        match self {
+            SessionDisplay::Headless(..) => None,
+            #[cfg(feature = "window")]
+            SessionDisplay::Window(p, _) => {
+                let stats = p.inner.window().shared_stats();
+                let monitor = p.inner.window().monitor.name.clone();
+                Some(Box::new(move |now| {
+                    let s = stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                    vec![
+                        Event::new(now, "display_timing")
+                            .with("monitor", monitor.clone())
+                            .with("flips", s.flips)
+                            .with("intervals", s.intervals)
+                            .with("late", s.late)
+                            .with("period_ms", s.period_ms)
+                            .with("mean_ms", s.mean_ms)
+                            .with("sd_ms", s.sd_ms)
+                            .with("min_ms", s.min_ms)
+                            .with("max_ms", s.max_ms)
+                            .with("blit_mean_ms", s.blit_mean_ms)
+                            .with("blit_max_ms", s.blit_max_ms),
+                    ]
+                }))
+            }
+        }
+    }
+}
+
+/// Every image the protocol shows, with the digest the manifest recorded.
+fn stimulus_images(
     protocol: &Protocol,
     manifest: &Manifest,
     manifest_dir: &Path,
-    refresh_hz: f64,
-) -> Result<HeadlessPresenter, SessionError> {
-    let images: Vec<StimulusImage> = protocol
+) -> Vec<StimulusImage> {
+    protocol
         .images()
         .iter()
         .filter_map(|id| manifest.images.get(id))
@@ -376,8 +529,20 @@ pub(crate) fn headless_presenter(
             path: manifest_dir.join(&img.file),
             png_sha256: img.png_sha256.clone(),
         })
-        .collect();
-    Ok(HeadlessPresenter::new(&images, refresh_hz)?)
+        .collect()
+}
+
+/// A headless presenter with every image the protocol shows, checked against the manifest.
+pub(crate) fn headless_presenter(
+    protocol: &Protocol,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+    refresh_hz: f64,
+) -> Result<HeadlessPresenter, SessionError> {
+    Ok(HeadlessPresenter::new(
+        &stimulus_images(protocol, manifest, manifest_dir),
+        refresh_hz,
+    )?)
 }
 
 /// The Lens Driver 4 emulator on a pseudo-terminal.
@@ -414,16 +579,25 @@ fn run_context(
     options: RunOptions,
 ) -> Result<SessionReport, SessionError> {
     let wall = Instant::now();
+    let rig = &ctx.rig;
+    let window = check_rig(rig)?.window;
+    if window && options.sim_speed.is_some() {
+        return Err(SessionError::Unsupported(
+            "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
+        ));
+    }
     let journal = Arc::new(Mutex::new(journal));
     let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
     log(first)?;
-    let clock = Arc::new(VirtualClock::starting_at(
-        ctx.clock_start_ns,
-        options.sim_speed,
-    ));
-    let dyn_clock: Arc<dyn Clock> = clock.clone();
+    let dyn_clock: Arc<dyn Clock> = if window {
+        Arc::new(MonotonicClock::starting_at(ctx.clock_start_ns))
+    } else {
+        Arc::new(VirtualClock::starting_at(
+            ctx.clock_start_ns,
+            options.sim_speed,
+        ))
+    };
     let world = Arc::new(Mutex::new(World::default()));
-    let rig = &ctx.rig;
     let (instrument, appearance_seed, fps) = match &rig.camera {
         Some(c) => match &c.source {
             CameraSource::Simulated {
@@ -439,9 +613,17 @@ fn run_context(
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
 
     // Presenter: every image the protocol shows, verified against the manifest.
-    let mut presenter =
-        headless_presenter(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir, refresh_hz)?;
-    presenter.observe(screen_observer(world.clone()));
+    let mut display = if window {
+        SessionDisplay::window(&ctx, &journal, &dyn_clock, world.clone())?
+    } else {
+        SessionDisplay::Headless(
+            ObservedPresenter::new(
+                headless_presenter(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir, refresh_hz)?,
+                screen_observer(world.clone()),
+            ),
+            SimKeys::new((subject_params.break_rest_s * 1e9) as u64),
+        )
+    };
     let cues: BTreeMap<String, ImageCue> = ctx
         .manifest
         .images
@@ -497,19 +679,20 @@ fn run_context(
             None
         },
     )?;
-    let mut keys = SimKeys::new((subject_params.break_rest_s * 1e9) as u64);
     let total = ctx.schedule.len();
     let already = ctx.completed.len();
     let progress = options.progress;
+    let display_timing = display.timing_events();
     let outcome = {
+        let (presenter, keys) = display.parts();
         let mut runner = Runner::new(
             journal.clone(),
             dyn_clock.clone(),
             Devices {
                 lens: &mut lens,
-                presenter: &mut presenter,
+                presenter,
                 capture: &mut capture,
-                keys: &mut keys,
+                keys,
             },
             ctx.protocol.timing,
             (rig.lens.settle_ms * 1e6) as u64,
@@ -517,8 +700,12 @@ fn run_context(
         );
         runner.on_trial_end(Box::new(move |done| progress(already + done, total)));
         runner.compensate_retinal_size(rig.chain.clone());
+        if let Some(events) = display_timing {
+            runner.before_end(events);
+        }
         runner.run(&ctx.schedule, &ctx.completed, &ctx.attempts)?
     };
+    drop(display);
     let frames_on_disk = capture.finish()?;
     let trials_run = match &outcome {
         Outcome::Complete { trials_run } | Outcome::Incomplete { trials_run, .. } => *trials_run,
@@ -529,7 +716,7 @@ fn run_context(
         trials_total: total,
         trials_complete: already + trials_run,
         frames_on_disk,
-        session_s: (clock.now_ns() - ctx.clock_start_ns) as f64 * 1e-9,
+        session_s: (dyn_clock.now_ns() - ctx.clock_start_ns) as f64 * 1e-9,
         wall_s: wall.elapsed().as_secs_f64(),
     })
 }

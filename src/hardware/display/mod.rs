@@ -1,9 +1,13 @@
-//! Presenters: what puts stimuli on the screen (the full-screen window is still to come);
-//! the headless presenter here serves the simulated rig and the tests. A presenter loads
-//! every image before the session starts, so showing one costs nothing but the flip.
+//! Presenters: what puts stimuli on the screen. The full-screen window (`window`, cargo
+//! feature `window`) shows them through the display's transfer function; the headless
+//! presenter here serves the simulated rig and the tests. A presenter loads every image
+//! before the session starts, so showing one costs nothing but the flip.
 
 pub mod encoding;
 pub mod frame;
+pub mod patterns;
+#[cfg(feature = "window")]
+pub mod window;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -55,39 +59,110 @@ pub struct StimulusImage {
     pub png_sha256: String,
 }
 
+impl StimulusImage {
+    /// Reads the file, checks it is the one the manifest recorded, and decodes it; any
+    /// failure is a `NoDevice` error of `device` naming the image.
+    pub fn load_verified(&self, device: &str) -> Result<image::DynamicImage, DeviceError> {
+        let failed = |problem: String| DeviceError::NoDevice {
+            device: device.into(),
+            attempted: format!("preloading {} ({})", self.id, self.path.display()),
+            reason: problem,
+        };
+        let bytes = std::fs::read(&self.path).map_err(|e| failed(e.to_string()))?;
+        if crate::render::stimulus_set::sha256_hex(&bytes) != self.png_sha256 {
+            return Err(failed(
+                "the file is not the one the manifest recorded; rebuild the stimulus set".into(),
+            ));
+        }
+        image::load_from_memory(&bytes).map_err(|e| failed(e.to_string()))
+    }
+}
+
+/// A key the subject (or the experimenter) pressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SubjectKey {
+    /// Space or Enter: go on after a break.
+    Continue,
+    /// Escape: end the session now (the lens goes safe, the session can be resumed).
+    Abort,
+    /// Left arrow or 1: the first of two alternatives.
+    First,
+    /// Right arrow or 2: the second.
+    Second,
+}
+
+impl SubjectKey {
+    pub fn name(self) -> &'static str {
+        match self {
+            SubjectKey::Continue => "continue",
+            SubjectKey::Abort => "abort",
+            SubjectKey::First => "first",
+            SubjectKey::Second => "second",
+        }
+    }
+}
+
+/// A key press and when it was seen on the session clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct KeyPress {
+    pub t_ns: u64,
+    pub key: SubjectKey,
+}
+
+/// What the session is waiting for (a simulated subject answers only when asked).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Awaiting {
+    /// Nothing: only an abort matters.
+    Nothing,
+    /// The key that ends a break.
+    Continue,
+    /// An answer to a two-alternative forced choice.
+    Choice,
+}
+
+/// The subject's and experimenter's keys.
+pub trait Keys {
+    /// The next key pressed since the last call, if any.
+    fn poll(&mut self, now_ns: u64, awaiting: Awaiting) -> Option<KeyPress>;
+}
+
 /// Called with each screen and the time it became visible (the simulated subject watches).
 pub type ShowObserver = Box<dyn FnMut(u64, &Screen<'_>) + Send>;
 
-/// A presenter without a window: checks and decodes every image up front, flips on a
-/// refresh grid, and remembers what it showed.
+/// A presenter whose every flip is also reported to an observer.
+pub struct ObservedPresenter<P> {
+    pub inner: P,
+    observer: ShowObserver,
+}
+
+impl<P: Presenter> ObservedPresenter<P> {
+    pub fn new(inner: P, observer: ShowObserver) -> Self {
+        ObservedPresenter { inner, observer }
+    }
+}
+
+impl<P: Presenter> Presenter for ObservedPresenter<P> {
+    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<u64, DeviceError> {
+        let visible_ns = self.inner.show(screen, at_ns)?;
+        (self.observer)(visible_ns, &screen);
+        Ok(visible_ns)
+    }
+}
+
+/// A presenter without a window: checks and decodes every image up front and flips on a
+/// refresh grid of the session clock.
 pub struct HeadlessPresenter {
     period_ns: u64,
     images: BTreeMap<String, (usize, usize)>,
-    observer: Option<ShowObserver>,
 }
 
 impl HeadlessPresenter {
     /// Loads and verifies every image; a missing, changed or unreadable file is an error
     /// before anything is shown.
     pub fn new(images: &[StimulusImage], refresh_hz: f64) -> Result<Self, DeviceError> {
-        let failed = |what: &StimulusImage, problem: String| DeviceError::NoDevice {
-            device: "headless presenter".into(),
-            attempted: format!("preloading {} ({})", what.id, what.path.display()),
-            reason: problem,
-        };
         let mut loaded = BTreeMap::new();
         for image in images {
-            let bytes = std::fs::read(&image.path).map_err(|e| failed(image, e.to_string()))?;
-            let digest = crate::render::stimulus_set::sha256_hex(&bytes);
-            if digest != image.png_sha256 {
-                return Err(failed(
-                    image,
-                    "the file is not the one the manifest recorded; rebuild the stimulus set"
-                        .into(),
-                ));
-            }
-            let decoded =
-                image::load_from_memory(&bytes).map_err(|e| failed(image, e.to_string()))?;
+            let decoded = image.load_verified("headless presenter")?;
             loaded.insert(
                 image.id.clone(),
                 (decoded.width() as usize, decoded.height() as usize),
@@ -96,12 +171,7 @@ impl HeadlessPresenter {
         Ok(HeadlessPresenter {
             period_ns: (1e9 / refresh_hz).round() as u64,
             images: loaded,
-            observer: None,
         })
-    }
-
-    pub fn observe(&mut self, observer: ShowObserver) {
-        self.observer = Some(observer);
     }
 
     /// Width and height of a preloaded image.
@@ -121,10 +191,6 @@ impl Presenter for HeadlessPresenter {
                 problem: "it was not preloaded (not in the protocol's image list)".into(),
             });
         }
-        let visible_ns = at_ns.div_ceil(self.period_ns) * self.period_ns;
-        if let Some(observer) = self.observer.as_mut() {
-            observer(visible_ns, &screen);
-        }
-        Ok(visible_ns)
+        Ok(at_ns.div_ceil(self.period_ns) * self.period_ns)
     }
 }

@@ -1,0 +1,304 @@
+//! `accom display monitors`, `accom display test --rig FILE` and
+//! `accom display lut --rig FILE`: check and calibrate the stimulus display.
+
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use clap::{Args, Subcommand};
+
+use accom::hardware::display::encoding::{DisplayEncoding, fit_gamma, table_csv};
+use accom::hardware::display::frame::FrameComposer;
+use accom::hardware::display::patterns::{Pattern, lut_codes};
+use accom::hardware::display::window::{
+    FlipStats, StimulusWindow, WindowKeys, WindowSettings, monitors,
+};
+use accom::hardware::display::{Awaiting, Keys, SubjectKey};
+use accom::hardware::rig::{DisplaySpec, MonitorChoice, PresenterKind, Rig};
+use accom::session::clock::{Clock, MonotonicClock};
+
+use super::CliError;
+
+#[derive(Debug, Args)]
+pub struct DisplayArgs {
+    #[command(subcommand)]
+    action: DisplayAction,
+}
+
+#[derive(Debug, Subcommand)]
+enum DisplayAction {
+    /// List the X server's monitors (index, name, position, size).
+    Monitors,
+    /// Show test patterns through the rig's transfer function (grey steps per primary, a
+    /// grating at the Nyquist frequency beside 50 % grey, the photodiode patch toggling
+    /// every second) and print the frame-interval statistics. Space: next pattern;
+    /// Escape: stop.
+    Test {
+        #[arg(long)]
+        rig: PathBuf,
+        /// Seconds per pattern.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Only this pattern: steps or grating.
+        #[arg(long)]
+        pattern: Option<String>,
+        /// Steps per primary in the steps pattern.
+        #[arg(long, default_value_t = 8)]
+        steps: usize,
+        /// Side of the photodiode patch (default: the rig's, else 64).
+        #[arg(long)]
+        patch_px: Option<usize>,
+    },
+    /// Show full-field levels one by one (each primary alone at each code) and record
+    /// the photometer readings typed in; write the table and fit a gamma per primary.
+    Lut {
+        #[arg(long)]
+        rig: PathBuf,
+        /// Codes measured per primary, evenly from 0 to 255.
+        #[arg(long, default_value_t = 17)]
+        levels: usize,
+        /// The table to write (default: display-lut.csv beside the rig file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+pub fn run(args: DisplayArgs) -> Result<(), CliError> {
+    match args.action {
+        DisplayAction::Monitors => {
+            for (i, m) in monitors()?.iter().enumerate() {
+                println!(
+                    "{i}\t{}\t{}×{}+{}+{}{}",
+                    m.name,
+                    m.width_px,
+                    m.height_px,
+                    m.x,
+                    m.y,
+                    if m.primary { "\tprimary" } else { "" }
+                );
+            }
+            Ok(())
+        }
+        DisplayAction::Test {
+            rig,
+            seconds,
+            pattern,
+            steps,
+            patch_px,
+        } => test(&rig, seconds, pattern.as_deref(), steps, patch_px),
+        DisplayAction::Lut { rig, levels, out } => lut(&rig, levels, out),
+    }
+}
+
+fn display_of(rig_path: &Path) -> Result<(DisplaySpec, MonitorChoice, Option<usize>), CliError> {
+    let rig = Rig::load(rig_path)?;
+    let display = rig.display.ok_or_else(|| {
+        CliError::bad_input(format!(
+            "{} has no [display] table; add the display's size, pitch and primaries",
+            rig_path.display()
+        ))
+    })?;
+    let (monitor, patch) = match &display.presenter {
+        PresenterKind::Window {
+            monitor,
+            photodiode_px,
+        } => (monitor.clone(), *photodiode_px),
+        PresenterKind::Headless => (MonitorChoice::Primary, None),
+    };
+    Ok((display, monitor, patch))
+}
+
+fn open(
+    display: &DisplaySpec,
+    monitor: MonitorChoice,
+    first: Vec<u32>,
+    clock: Arc<dyn Clock>,
+) -> Result<(StimulusWindow, WindowKeys), CliError> {
+    let settings = WindowSettings {
+        monitor,
+        width_px: display.width_px,
+        height_px: display.height_px,
+        refresh_hz: display.refresh_hz,
+        title: "accom display".into(),
+    };
+    Ok(StimulusWindow::open(
+        &settings,
+        clock,
+        Arc::new(first),
+        None,
+    )?)
+}
+
+fn print_stats(s: &FlipStats) {
+    println!(
+        "frame intervals: {} ticks, mean {:.3} ms, SD {:.3} ms, min {:.3} ms, max {:.3} ms \
+         (refresh period {:.3} ms); {} late (> 1.5 periods); {} flips, blit mean {:.3} ms, \
+         max {:.3} ms",
+        s.intervals,
+        s.mean_ms,
+        s.sd_ms,
+        s.min_ms,
+        s.max_ms,
+        s.period_ms,
+        s.late,
+        s.flips,
+        s.blit_mean_ms,
+        s.blit_max_ms
+    );
+}
+
+fn test(
+    rig_path: &Path,
+    seconds: f64,
+    only: Option<&str>,
+    steps: usize,
+    patch_px: Option<usize>,
+) -> Result<(), CliError> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(CliError::bad_input("--seconds must be a positive number"));
+    }
+    if !(2..=256).contains(&steps) {
+        return Err(CliError::bad_input("--steps must be 2 to 256"));
+    }
+    let patterns = match only {
+        None => Pattern::ALL.to_vec(),
+        Some(name) => vec![Pattern::parse(name).ok_or_else(|| {
+            CliError::bad_input(format!("--pattern {name:?}: use steps or grating"))
+        })?],
+    };
+    let (display, monitor, rig_patch) = display_of(rig_path)?;
+    let encoding = display.encoding.clone().ok_or_else(|| {
+        CliError::bad_input(format!(
+            "{}: the display has no transfer function; give display.gamma or display.lut \
+             (`accom display lut --rig {}` measures one)",
+            rig_path.display(),
+            rig_path.display()
+        ))
+    })?;
+    let composer = FrameComposer::new(
+        display.width_px,
+        display.height_px,
+        &encoding,
+        0.5,
+        Some(patch_px.or(rig_patch).unwrap_or(64)),
+    );
+    let frames: Vec<(Pattern, Vec<u32>)> = patterns
+        .iter()
+        .map(|p| {
+            let image = p.image(display.width_px, display.height_px, steps);
+            (*p, composer.compose(&image, 1.0, false))
+        })
+        .collect();
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
+    let (mut window, mut keys) = open(&display, monitor, frames[0].1.clone(), clock.clone())?;
+    eprintln!(
+        "on monitor {} ({}×{}); space: next pattern, escape: stop",
+        window.monitor.name, display.width_px, display.height_px
+    );
+    let interrupt = super::interrupt_flag();
+    'patterns: for (pattern, frame) in &frames {
+        eprintln!("pattern {}", pattern.name());
+        let start = clock.now_ns();
+        let end = start + (seconds * 1e9) as u64;
+        let mut second = 0u64;
+        while clock.now_ns() < end {
+            // The patch toggles every second, so a sensor sees a 0.5 Hz square wave.
+            let mut shown = frame.clone();
+            composer.draw_patch(&mut shown, second % 2 == 1);
+            let at = start + second * 1_000_000_000;
+            window.present(Arc::new(shown), at)?;
+            second += 1;
+            let next = (start + second * 1_000_000_000).min(end);
+            while clock.now_ns() < next {
+                if interrupt.load(std::sync::atomic::Ordering::SeqCst) {
+                    break 'patterns;
+                }
+                match keys.poll(clock.now_ns(), Awaiting::Continue).map(|k| k.key) {
+                    Some(SubjectKey::Abort) => break 'patterns,
+                    Some(SubjectKey::Continue) => continue 'patterns,
+                    _ => clock.sleep_until(clock.now_ns() + 10_000_000),
+                }
+            }
+        }
+    }
+    print_stats(&window.close());
+    Ok(())
+}
+
+fn lut(rig_path: &Path, levels: usize, out: Option<PathBuf>) -> Result<(), CliError> {
+    if !(2..=256).contains(&levels) {
+        return Err(CliError::bad_input("--levels must be 2 to 256"));
+    }
+    let (display, monitor, _) = display_of(rig_path)?;
+    let out = out.unwrap_or_else(|| {
+        rig_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join("display-lut.csv")
+    });
+    let n = display.width_px * display.height_px;
+    // Raw codes: the table measures the display itself, with no encoding in between.
+    let field = |primary: usize, code: u8| vec![u32::from(code) << (8 * (2 - primary)); n];
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
+    let (mut window, _keys) = open(&display, monitor, field(0, 0), clock.clone())?;
+    let codes = lut_codes(levels);
+    eprintln!(
+        "{} codes × 3 primaries on monitor {}: type the photometer's reading (any unit) \
+         after each prompt and press Enter",
+        codes.len(),
+        window.monitor.name
+    );
+    let stdin = std::io::stdin();
+    let mut lines = stdin.lock().lines();
+    let mut readings = Vec::with_capacity(codes.len());
+    for &code in &codes {
+        let mut row = [0.0; 3];
+        for (primary, name) in ["R", "G", "B"].iter().enumerate() {
+            window.present(Arc::new(field(primary, code)), clock.now_ns())?;
+            row[primary] = loop {
+                eprint!("{name} at code {code}: ");
+                let line = lines.next().ok_or_else(|| {
+                    CliError::failed(format!(
+                        "input ended before every level was read; nothing written to {}",
+                        out.display()
+                    ))
+                })?;
+                let line = line.map_err(|e| CliError::failed(format!("reading stdin: {e}")))?;
+                match line.trim().parse::<f64>() {
+                    Ok(v) if v.is_finite() && v >= 0.0 => break v,
+                    _ => eprintln!("  {:?} is not a reading; type a number ≥ 0", line.trim()),
+                }
+            };
+        }
+        readings.push(row);
+    }
+    let stats = window.close();
+    let text = table_csv(&codes, &readings);
+    // Refuse a table the rig could not load (readings that do not rise with the code).
+    let encoding = DisplayEncoding::parse_table(&out, &text)
+        .map_err(|e| CliError::failed(format!("{e}; nothing written")))?;
+    accom::atomic_file::write(&out, text.as_bytes())
+        .map_err(|e| CliError::failed(format!("writing {}: {e}", out.display())))?;
+    println!("{}", out.display());
+    let curves = encoding
+        .curves()
+        .expect("a parsed table is measured curves");
+    let gammas: Vec<String> = curves
+        .iter()
+        .zip(["R", "G", "B"])
+        .map(|(c, name)| match fit_gamma(c) {
+            Some(g) => format!("{name} {g:.3}"),
+            None => format!("{name} (no fit)"),
+        })
+        .collect();
+    println!("fitted gamma: {}", gammas.join(", "));
+    eprintln!(
+        "use it: in {}'s [display] table, put lut = \"{}\" (and remove gamma)",
+        rig_path.display(),
+        out.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    );
+    print_stats(&stats);
+    Ok(())
+}

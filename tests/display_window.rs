@@ -1,0 +1,549 @@
+//! The stimulus window under Xvfb: what reaches the screen is the gamma-encoded stimulus,
+//! flips are timed and journaled, keys sent with xdotool reach the session, and the LUT
+//! procedure records typed readings. Each test starts its own X server; they need
+//! `xvfb x11-apps imagemagick xdotool` (scripts/test.sh and .ci/run install them).
+#![cfg(feature = "window")]
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use accom::hardware::display::encoding::DisplayEncoding;
+use accom::hardware::display::patterns::{step_level, steps_cell};
+use serde_json::Value;
+
+const WIDTH: usize = 320;
+const HEIGHT: usize = 240;
+const GAMMA: [f64; 3] = [2.2, 2.0, 2.4];
+const PATCH_PX: usize = 16;
+const INSTALL: &str = "apt-get install xvfb x11-apps imagemagick xdotool (scripts/test.sh does)";
+
+/// An Xvfb server on a free display number, killed on drop.
+struct Xvfb {
+    child: Child,
+    display: String,
+}
+
+impl Xvfb {
+    fn start() -> Xvfb {
+        // Xvfb picks a free display itself and writes its number once it accepts
+        // connections (tests run in parallel; choosing a number here would race).
+        let mut child = Command::new("Xvfb")
+            .args([
+                "-displayfd",
+                "1",
+                "-screen",
+                "0",
+                &format!("{WIDTH}x{HEIGHT}x24"),
+            ])
+            .args(["-nolisten", "tcp"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start Xvfb ({e}): {INSTALL}"));
+        let mut line = String::new();
+        std::io::BufRead::read_line(
+            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+            &mut line,
+        )
+        .unwrap();
+        let n: u32 = line
+            .trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("Xvfb did not start (it wrote {line:?})"));
+        Xvfb {
+            child,
+            display: format!(":{n}"),
+        }
+    }
+
+    fn command(&self, program: &str) -> Command {
+        let mut c = Command::new(program);
+        c.env("DISPLAY", &self.display);
+        c
+    }
+
+    fn accom(&self) -> Command {
+        let mut c = self.command(env!("CARGO_BIN_EXE_accom"));
+        c.current_dir(env!("CARGO_MANIFEST_DIR"));
+        c
+    }
+
+    /// The whole screen as RGB.
+    fn screenshot(&self) -> Vec<[u8; 3]> {
+        let xwd = self
+            .command("xwd")
+            .args(["-root", "-silent"])
+            .output()
+            .unwrap_or_else(|e| panic!("xwd ({e}): {INSTALL}"));
+        assert!(xwd.status.success(), "xwd failed");
+        // Debian's ImageMagick by its full path (another `convert` may come first on PATH).
+        let mut convert = Command::new("/usr/bin/convert")
+            .args(["xwd:-", "ppm:-"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("convert ({e}): {INSTALL}"));
+        convert
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(&xwd.stdout)
+            .unwrap();
+        let ppm = convert.wait_with_output().unwrap();
+        assert!(ppm.status.success(), "convert failed");
+        let image = image::load_from_memory(&ppm.stdout).unwrap().to_rgb8();
+        assert_eq!(
+            (image.width() as usize, image.height() as usize),
+            (WIDTH, HEIGHT)
+        );
+        image.pixels().map(|p| p.0).collect()
+    }
+
+    /// Screenshots until `ready` holds (the window has opened and shows what it should).
+    fn screenshot_when(&self, ready: impl Fn(&[[u8; 3]]) -> bool) -> Vec<[u8; 3]> {
+        let start = Instant::now();
+        loop {
+            let shot = self.screenshot();
+            if ready(&shot) || start.elapsed() > Duration::from_secs(20) {
+                return shot;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn key(&self, key: &str) {
+        let out = self
+            .command("xdotool")
+            .args(["key", key])
+            .output()
+            .unwrap_or_else(|e| panic!("xdotool ({e}): {INSTALL}"));
+        assert!(out.status.success(), "xdotool key {key} failed");
+    }
+}
+
+impl Drop for Xvfb {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn encoding() -> DisplayEncoding {
+    DisplayEncoding::gamma(GAMMA).unwrap()
+}
+
+/// The simulated rig, but with a window of the Xvfb screen's size.
+fn window_rig(dir: &Path) -> PathBuf {
+    let sim = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml"),
+    )
+    .unwrap();
+    let text = sim
+        .replace("width_px = 1920", &format!("width_px = {WIDTH}"))
+        .replace("height_px = 1080", &format!("height_px = {HEIGHT}"))
+        .replace(
+            "gamma = [2.2, 2.2, 2.2]",
+            &format!(
+                "gamma = [{}, {}, {}]\npresenter = \"window\"\nmonitor = 0\nphotodiode_px = {PATCH_PX}",
+                GAMMA[0], GAMMA[1], GAMMA[2]
+            ),
+        )
+        .replace(
+            "calibration = \"sim-autorefractor-calibration.toml\"",
+            "",
+        );
+    assert!(text.contains("presenter = \"window\""));
+    let path = dir.join("window-rig.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn finished(child: Child) -> Output {
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "accom failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+#[test]
+fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let steps = 8;
+    let child = x
+        .accom()
+        .args(["display", "test", "--pattern", "steps", "--seconds", "3"])
+        .args(["--steps", &steps.to_string(), "--rig"])
+        .arg(&rig)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let enc = encoding();
+    let expected = |px: usize, py: usize| {
+        let (band, k) = steps_cell(px, py, WIDTH, HEIGHT, steps);
+        let v = step_level(k, steps);
+        let level = match band {
+            0 => [v, 0.0, 0.0],
+            1 => [0.0, v, 0.0],
+            2 => [0.0, 0.0, v],
+            _ => [v; 3],
+        };
+        [0, 1, 2].map(|p| enc.code_for(p, level[p]))
+    };
+    let shot =
+        x.screenshot_when(|s| s[HEIGHT / 2 * WIDTH + WIDTH - 1] == expected(WIDTH - 1, HEIGHT / 2));
+    let mut checked = 0;
+    for py in (0..HEIGHT).step_by(7) {
+        for px in (0..WIDTH).step_by(5) {
+            if px < PATCH_PX && py < PATCH_PX {
+                let v = shot[py * WIDTH + px];
+                assert!(v == [0; 3] || v == [255; 3], "patch pixel {v:?}");
+                continue;
+            }
+            assert_eq!(
+                shot[py * WIDTH + px],
+                expected(px, py),
+                "pixel ({px}, {py})"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 2000);
+    // The encoding is not the identity: a mid step is brighter than its linear level.
+    let (_, k) = steps_cell(100, 10, WIDTH, HEIGHT, steps);
+    assert!(f64::from(shot[10 * WIDTH + 100][0]) > 255.0 * step_level(k, steps) + 40.0);
+    let out = finished(child);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let ticks: u64 = stdout
+        .split("frame intervals: ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no frame-interval statistics in {stdout}"));
+    // 3 s at 60 Hz, give or take the window's start.
+    assert!((150..=200).contains(&ticks), "{stdout}");
+    assert!(
+        stdout.contains("late") && stdout.contains("mean"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let child = x
+        .accom()
+        .args([
+            "display",
+            "test",
+            "--pattern",
+            "grating",
+            "--seconds",
+            "2",
+            "--rig",
+        ])
+        .arg(&rig)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let enc = encoding();
+    let grey = [0, 1, 2].map(|p| enc.code_for(p, 0.5));
+    // Half grey through γ 2.2, 2.0 and 2.4.
+    assert_eq!(grey, [186, 180, 191]);
+    let shot = x.screenshot_when(|s| s[100 * WIDTH + 300] == grey);
+    for py in PATCH_PX..HEIGHT {
+        for px in 0..WIDTH {
+            let v = shot[py * WIDTH + px];
+            let want = if px >= WIDTH / 2 {
+                grey
+            } else if py < HEIGHT / 2 {
+                [if px % 2 == 1 { 255 } else { 0 }; 3]
+            } else {
+                [if py % 2 == 1 { 255 } else { 0 }; 3]
+            };
+            assert_eq!(v, want, "pixel ({px}, {py})");
+        }
+    }
+    finished(child);
+}
+
+fn journal(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// A tiny stimulus set and protocol for the window rig: 6 trials, a break after 3.
+fn tiny_lab(dir: &Path, rig: &Path) -> PathBuf {
+    std::fs::write(
+        dir.join("tiny.toml"),
+        format!(
+            "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
+             [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
+             deltas_d = [-1.0, 1.0]\nfixation = true\n",
+            rig.display()
+        ),
+    )
+    .unwrap();
+    let built = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .args(["stimuli", "build"])
+        .arg(dir.join("tiny.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        built.status.success(),
+        "{}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    let protocol = dir.join("protocol.toml");
+    std::fs::write(
+        &protocol,
+        "name = \"tiny\"\nstimuli = \"tiny.toml\"\nseed = 9\nfixation_d = 1.5\ntrials = 6\n\n\
+         [timing]\nfixation_s = 0.5\nstimulus_s = 0.5\nblank_s = 0.5\n\n[breaks]\nevery_trials = 3\n\n\
+         [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n\n\
+         [[condition]]\nname = \"defocus-plus-lca\"\nkind = \"rendered\"\nmethod = \"chromablur\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n\n\
+         [[condition]]\nname = \"defocus-only\"\nkind = \"rendered\"\nmethod = \"conventional\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n",
+    )
+    .unwrap();
+    protocol
+}
+
+fn session_dir(sessions: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(sessions.join("s1"))
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.is_dir())
+}
+
+/// Waits until the session's journal has an event of `kind`.
+fn wait_for(child: &mut Child, sessions: &Path, kind: &str) -> PathBuf {
+    let start = Instant::now();
+    loop {
+        if let Ok(Some(status)) = child.try_wait() {
+            let mut stderr = String::new();
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+            panic!("accom ended ({status}) before a {kind} event: {stderr}");
+        }
+        if let Some(dir) = session_dir(sessions)
+            && journal(&dir).iter().any(|e| e["kind"] == kind)
+        {
+            return dir;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no {kind} event within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let protocol = tiny_lab(dir.path(), &rig);
+    let sessions = dir.path().join("sessions");
+    let mut child = x
+        .accom()
+        .arg("run")
+        .arg(&protocol)
+        .arg("--rig")
+        .arg(&rig)
+        .args(["--subject", "s1", "--out"])
+        .arg(&sessions)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = wait_for(&mut child, &sessions, "break_start");
+    // The break screen: the stimuli's mean grey, encoded, around the message.
+    let shot = x.screenshot();
+    let corner = shot[(HEIGHT - 2) * WIDTH + WIDTH - 2];
+    let enc = encoding();
+    let decoded: Vec<f64> = (0..3)
+        .map(|p| enc.level_at(p, f64::from(corner[p])))
+        .collect();
+    // One grey: every primary decodes to the same linear level (within a code's step).
+    assert!(
+        (decoded[0] - decoded[1]).abs() < 0.01 && (decoded[1] - decoded[2]).abs() < 0.01,
+        "{corner:?} decodes to {decoded:?}"
+    );
+    // The message is drawn: some pixels are brighter than the grey.
+    assert!(shot.iter().filter(|p| p[1] > corner[1] + 20).count() > 50);
+    // The session waits for the subject (the simulated rig would press after 15 s).
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(!journal(&session).iter().any(|e| e["kind"] == "break_end"));
+    x.key("space");
+    let out = finished(child);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("6/6 trials complete"));
+    let events = journal(&session);
+    let key = events
+        .iter()
+        .find(|e| e["kind"] == "key")
+        .expect("a key event");
+    assert_eq!(key["key"], "continue");
+    let break_end = events.iter().find(|e| e["kind"] == "break_end").unwrap();
+    assert_eq!(break_end["pressed_ns"], key["pressed_ns"]);
+    // Flips: one per phase, in order, each at or after its request and soon after it.
+    let onsets: Vec<&Value> = events
+        .iter()
+        .filter(|e| e["kind"] == "phase_onset" && e.get("requested_ns").is_some())
+        .collect();
+    assert_eq!(onsets.len(), 6 * 3 + 1);
+    let visible: Vec<u64> = onsets
+        .iter()
+        .map(|e| e["visible_ns"].as_u64().unwrap())
+        .collect();
+    assert!(visible.windows(2).all(|w| w[1] > w[0]), "{visible:?}");
+    for e in &onsets {
+        let lag_ms = (e["visible_ns"].as_u64().unwrap() as f64
+            - e["requested_ns"].as_u64().unwrap() as f64)
+            * 1e-6;
+        assert!(
+            (0.0..100.0).contains(&lag_ms),
+            "flip {lag_ms} ms after its request: {e}"
+        );
+    }
+    // Real Change stimuli are magnified for constant retinal size.
+    assert!(
+        onsets
+            .iter()
+            .filter(|e| e["phase"] == "stimulus")
+            .any(|e| (e["retinal_scale"].as_f64().unwrap() - 1.0).abs() > 0.005)
+    );
+    let timing = events
+        .iter()
+        .find(|e| e["kind"] == "display_timing")
+        .expect("frame statistics journaled");
+    // Every phase, and the grey screen before the first trial.
+    assert_eq!(timing["flips"].as_u64(), Some(onsets.len() as u64 + 1));
+    assert!(timing["intervals"].as_u64().unwrap() > 300, "{timing}");
+    assert!(
+        (timing["mean_ms"].as_f64().unwrap() - 1000.0 / 60.0).abs() < 2.0,
+        "{timing}"
+    );
+    let info = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    assert!(info.contains("clock = \"monotonic\""), "{info}");
+}
+
+#[test]
+fn escape_ends_the_session_with_the_lens_safe() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let protocol = tiny_lab(dir.path(), &rig);
+    let sessions = dir.path().join("sessions");
+    let mut child = x
+        .accom()
+        .arg("run")
+        .arg(&protocol)
+        .arg("--rig")
+        .arg(&rig)
+        .args(["--subject", "s1", "--out"])
+        .arg(&sessions)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = wait_for(&mut child, &sessions, "trial_end");
+    x.key("Escape");
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("aborted with the Escape key") && stderr.contains("--resume"),
+        "{stderr}"
+    );
+    let events = journal(&session);
+    let end = events.iter().find(|e| e["kind"] == "session_end").unwrap();
+    assert_eq!(end["status"], "incomplete");
+    assert_eq!(end["lens_safe"], true);
+    assert!(
+        events
+            .iter()
+            .any(|e| e["kind"] == "key" && e["key"] == "abort")
+    );
+}
+
+#[test]
+fn the_lut_procedure_records_typed_readings_and_fits_the_gamma() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let table = dir.path().join("lut.csv");
+    let mut child = x
+        .accom()
+        .args(["display", "lut", "--levels", "5", "--rig"])
+        .arg(&rig)
+        .arg("--out")
+        .arg(&table)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // A display of γ 2.2, 2.0, 2.4 with a black level, as a photometer reads it (cd/m²);
+    // one typo, which is asked again.
+    let mut input = String::from("oops\n");
+    for code in [0u32, 64, 128, 191, 255] {
+        for (p, peak) in [30.0, 90.0, 12.0].iter().enumerate() {
+            let reading = 0.4 + peak * (f64::from(code) / 255.0).powf(GAMMA[p]);
+            input.push_str(&format!("{reading:.6}\n"));
+        }
+    }
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = finished(child);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("fitted gamma: R 2.200, G 2.000, B 2.400"),
+        "{stdout}"
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a reading"));
+    let loaded = DisplayEncoding::load_table(&table).unwrap();
+    for (p, gamma) in GAMMA.iter().enumerate() {
+        for code in [0.0, 64.0, 128.0, 255.0] {
+            let want = (code / 255.0f64).powf(*gamma);
+            assert!((loaded.level_at(p, code) - want).abs() < 1e-6);
+        }
+    }
+    // Input that ends early writes nothing.
+    let partial = dir.path().join("partial.csv");
+    let mut child = x
+        .accom()
+        .args(["display", "lut", "--levels", "3", "--rig"])
+        .arg(&rig)
+        .arg("--out")
+        .arg(&partial)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(b"0.4\n0.4\n")
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(!partial.exists());
+}
