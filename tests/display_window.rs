@@ -386,17 +386,20 @@ fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
     // The session waits for the subject (the simulated rig would press after 15 s).
     std::thread::sleep(Duration::from_millis(500));
     assert!(!journal(&session).iter().any(|e| e["kind"] == "break_end"));
+    // The choice keys reach the session (journaled; they do not end a break).
+    x.key("Left");
+    x.key("2");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(!journal(&session).iter().any(|e| e["kind"] == "break_end"));
     x.key("space");
     let out = finished(child);
     assert!(String::from_utf8_lossy(&out.stderr).contains("6/6 trials complete"));
     let events = journal(&session);
-    let key = events
-        .iter()
-        .find(|e| e["kind"] == "key")
-        .expect("a key event");
-    assert_eq!(key["key"], "continue");
+    let keys: Vec<&Value> = events.iter().filter(|e| e["kind"] == "key").collect();
+    let names: Vec<&str> = keys.iter().map(|e| e["key"].as_str().unwrap()).collect();
+    assert_eq!(names, ["first", "second", "continue"]);
     let break_end = events.iter().find(|e| e["kind"] == "break_end").unwrap();
-    assert_eq!(break_end["pressed_ns"], key["pressed_ns"]);
+    assert_eq!(break_end["pressed_ns"], keys[2]["pressed_ns"]);
     // Flips: one per phase, in order, each at or after its request and soon after it.
     let onsets: Vec<&Value> = events
         .iter()
