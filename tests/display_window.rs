@@ -101,14 +101,28 @@ impl Xvfb {
         image.pixels().map(|p| p.0).collect()
     }
 
-    /// Screenshots until `ready` holds (the window has opened and shows what it should).
-    fn screenshot_when(&self, ready: impl Fn(&[[u8; 3]]) -> bool) -> Vec<[u8; 3]> {
+    /// Screenshots until `ready` holds (the window has opened and shows what it should);
+    /// fails if `child` ends first or nothing shows within 60 s.
+    fn screenshot_when(
+        &self,
+        child: &mut Child,
+        ready: impl Fn(&[[u8; 3]]) -> bool,
+    ) -> Vec<[u8; 3]> {
         let start = Instant::now();
         loop {
             let shot = self.screenshot();
-            if ready(&shot) || start.elapsed() > Duration::from_secs(20) {
+            if ready(&shot) {
                 return shot;
             }
+            if let Ok(Some(status)) = child.try_wait() {
+                let mut stderr = String::new();
+                std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+                panic!("accom ended ({status}) before the window showed: {stderr}");
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "the window did not show the expected pixels within 60 s"
+            );
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -176,9 +190,10 @@ fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
     let dir = tempfile::tempdir().unwrap();
     let rig = window_rig(dir.path());
     let steps = 8;
-    let child = x
+    // Shown until Escape (a loaded machine may take seconds to start the window).
+    let mut child = x
         .accom()
-        .args(["display", "test", "--pattern", "steps", "--seconds", "3"])
+        .args(["display", "test", "--pattern", "steps", "--seconds", "300"])
         .args(["--steps", &steps.to_string(), "--rig"])
         .arg(&rig)
         .stdout(Stdio::piped())
@@ -197,8 +212,9 @@ fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
         };
         [0, 1, 2].map(|p| enc.code_for(p, level[p]))
     };
-    let shot =
-        x.screenshot_when(|s| s[HEIGHT / 2 * WIDTH + WIDTH - 1] == expected(WIDTH - 1, HEIGHT / 2));
+    let shot = x.screenshot_when(&mut child, |s| {
+        s[HEIGHT / 2 * WIDTH + WIDTH - 1] == expected(WIDTH - 1, HEIGHT / 2)
+    });
     let mut checked = 0;
     for py in (0..HEIGHT).step_by(7) {
         for px in (0..WIDTH).step_by(5) {
@@ -219,20 +235,22 @@ fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
     // The encoding is not the identity: a mid step is brighter than its linear level.
     let (_, k) = steps_cell(100, 10, WIDTH, HEIGHT, steps);
     assert!(f64::from(shot[10 * WIDTH + 100][0]) > 255.0 * step_level(k, steps) + 40.0);
+    // Escape stops the test; the statistics follow.
+    std::thread::sleep(Duration::from_millis(500));
+    x.key("Escape");
     let out = finished(child);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    let ticks: u64 = stdout
-        .split("frame intervals: ")
-        .nth(1)
-        .and_then(|s| s.split(' ').next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no frame-interval statistics in {stdout}"));
-    // 3 s at 60 Hz, give or take the window's start.
-    assert!((150..=200).contains(&ticks), "{stdout}");
-    assert!(
-        stdout.contains("late") && stdout.contains("mean"),
-        "{stdout}"
-    );
+    let field = |after: &str| -> f64 {
+        stdout
+            .split(after)
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no {after:?} in {stdout}"))
+    };
+    assert!(field("frame intervals: ") >= 30.0, "{stdout}");
+    assert!((field(", mean ") - 1000.0 / 60.0).abs() < 2.0, "{stdout}");
+    assert!(stdout.contains("late (> 1.5 periods)"), "{stdout}");
 }
 
 #[test]
@@ -240,7 +258,7 @@ fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
     let x = Xvfb::start();
     let dir = tempfile::tempdir().unwrap();
     let rig = window_rig(dir.path());
-    let child = x
+    let mut child = x
         .accom()
         .args([
             "display",
@@ -248,7 +266,7 @@ fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
             "--pattern",
             "grating",
             "--seconds",
-            "2",
+            "300",
             "--rig",
         ])
         .arg(&rig)
@@ -260,7 +278,7 @@ fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
     let grey = [0, 1, 2].map(|p| enc.code_for(p, 0.5));
     // Half grey through γ 2.2, 2.0 and 2.4.
     assert_eq!(grey, [186, 180, 191]);
-    let shot = x.screenshot_when(|s| s[100 * WIDTH + 300] == grey);
+    let shot = x.screenshot_when(&mut child, |s| s[100 * WIDTH + 300] == grey);
     for py in PATCH_PX..HEIGHT {
         for px in 0..WIDTH {
             let v = shot[py * WIDTH + px];
@@ -274,6 +292,7 @@ fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
             assert_eq!(v, want, "pixel ({px}, {py})");
         }
     }
+    x.key("Escape");
     finished(child);
 }
 

@@ -25,6 +25,9 @@ use crate::session::clock::Clock;
 
 const DEVICE: &str = "stimulus window";
 
+/// Tries at connecting to the X server before an error.
+const OPEN_ATTEMPTS: usize = 8;
+
 /// A monitor of the X server (RandR).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Monitor {
@@ -65,7 +68,14 @@ pub fn monitors() -> Result<Vec<Monitor>, DeviceError> {
     // SAFETY: a private connection, used and closed here; every pointer X returns is
     // checked for null and freed with the matching X call.
     unsafe {
-        let display = (xlib.XOpenDisplay)(std::ptr::null());
+        let mut display = (xlib.XOpenDisplay)(std::ptr::null());
+        for _ in 1..OPEN_ATTEMPTS {
+            if !display.is_null() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(250));
+            display = (xlib.XOpenDisplay)(std::ptr::null());
+        }
         if display.is_null() {
             return Err(no_display(
                 attempted,
@@ -344,11 +354,18 @@ impl StimulusWindow {
                     topmost: true,
                     ..minifb::WindowOptions::default()
                 };
-                let mut window = match minifb::Window::new(&title, w, h, options) {
-                    Ok(window) => window,
-                    Err(e) => {
-                        let _ = opened_tx.send(Err(e.to_string()));
-                        return;
+                // A busy X server can refuse a connection for a moment (seen under Xvfb on
+                // a loaded machine): try a few times before giving up.
+                let mut attempt = 0;
+                let mut window = loop {
+                    attempt += 1;
+                    match minifb::Window::new(&title, w, h, options) {
+                        Ok(window) => break window,
+                        Err(e) if attempt >= OPEN_ATTEMPTS => {
+                            let _ = opened_tx.send(Err(format!("{e} ({attempt} attempts)")));
+                            return;
+                        }
+                        Err(_) => std::thread::sleep(Duration::from_millis(250)),
                     }
                 };
                 window.set_position(position.0 as isize, position.1 as isize);
