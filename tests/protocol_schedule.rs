@@ -66,6 +66,8 @@ fn manifest(ids: &[String]) -> Manifest {
                     method: Method::Chromablur,
                     delta_d: 0.0,
                     pixel_block: 1,
+                    focus_d: None,
+                    contrast: 1.0,
                     key: String::new(),
                     png_sha256: String::new(),
                     seconds: 0.0,

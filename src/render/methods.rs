@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use super::RenderError;
 use super::admm::{AdmmOptions, SolveReport, admm};
 use super::conv::{Boundary, Convolver};
+use super::layered::{Layer, layered_blur};
 use super::objective::Problem;
 use super::plane::{Filter, Plane, Rgb};
 use super::tikhonov::{Prior, tikhonov};
@@ -230,11 +231,7 @@ pub fn render(
         .into_par_iter()
         .map(|p| render_primary(&texture.planes[p], p, viewing, request))
         .collect();
-    let mut out = Vec::with_capacity(3);
-    for r in results {
-        out.push(r?);
-    }
-    Ok(out.try_into().expect("three primaries"))
+    three(results)
 }
 
 fn render_primary(
@@ -244,17 +241,85 @@ fn render_primary(
     request: &RenderRequest,
 ) -> Result<PrimaryResult, RenderError> {
     let started = Instant::now();
-    let native = viewing.pitch_arcmin;
-    let screen = viewing.screen_kernel(p, native)?;
-    let natural_kernel = viewing.kernel(p, request.delta_d, 1.0, native)?;
-    let boundary = request.boundary;
-    let natural = Convolver::new(texture.h, texture.w, &natural_kernel, boundary).apply(texture);
+    let blur = |lca_scale: f64| -> Result<Plane, RenderError> {
+        let k = viewing.kernel(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
+        Ok(Convolver::new(texture.h, texture.w, &k, request.boundary).apply(texture))
+    };
+    let natural = blur(1.0)?;
     let target = if request.method == Method::Chromablur {
         natural.clone()
     } else {
-        let k = viewing.kernel(p, request.delta_d, request.method.lca_scale(), native)?;
-        Convolver::new(texture.h, texture.w, &k, boundary).apply(texture)
+        blur(request.method.lca_scale())?
     };
+    finish_primary(texture, natural, target, p, viewing, request, started)
+}
+
+/// Renders a scene with depth: `image` (all in focus) seen through depth `layers`, the eye
+/// focused at `focus_d` (where the lens puts the screen). Per primary, the natural retinal
+/// image and the method's target are the layered blur with that primary's kernels
+/// (`request.delta_d` is not used); the display image is then found as for a plane.
+pub fn render_layered(
+    image: &Rgb,
+    layers: &[Layer],
+    focus_d: f64,
+    viewing: &Viewing,
+    request: &RenderRequest,
+) -> Result<[PrimaryResult; 3], RenderError> {
+    for plane in &image.planes {
+        if let Some(index) = plane.first_non_finite() {
+            return Err(RenderError::NonFinite {
+                what: "scene image",
+                index,
+            });
+        }
+    }
+    let results: Vec<Result<PrimaryResult, RenderError>> = (0..3)
+        .into_par_iter()
+        .map(|p| {
+            let started = Instant::now();
+            let texture = &image.planes[p];
+            let blur = |lca_scale: f64| {
+                layered_blur(
+                    texture,
+                    layers,
+                    |depth_d| viewing.kernel(p, depth_d - focus_d, lca_scale, viewing.pitch_arcmin),
+                    request.boundary,
+                )
+            };
+            let natural = blur(1.0)?;
+            let target = if request.method == Method::Chromablur {
+                natural.clone()
+            } else {
+                blur(request.method.lca_scale())?
+            };
+            finish_primary(texture, natural, target, p, viewing, request, started)
+        })
+        .collect();
+    three(results)
+}
+
+/// The three primaries' results, or the first error.
+fn three(
+    results: Vec<Result<PrimaryResult, RenderError>>,
+) -> Result<[PrimaryResult; 3], RenderError> {
+    let out = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    Ok(out.try_into().expect("three primaries"))
+}
+
+/// The display image for a primary's target, and its quality figures. `texture` is the
+/// scene in focus (Real Change shows it; the wave-optics search blurs it).
+fn finish_primary(
+    texture: &Plane,
+    natural: Plane,
+    target: Plane,
+    p: usize,
+    viewing: &Viewing,
+    request: &RenderRequest,
+    started: Instant,
+) -> Result<PrimaryResult, RenderError> {
+    let native = viewing.pitch_arcmin;
+    let screen = viewing.screen_kernel(p, native)?;
+    let boundary = request.boundary;
     let (display, objective_hint, iterations, induced) = match request.method {
         Method::RealChange => (texture.clipped(), None, 0, None),
         Method::Conventional => (target.clipped(), None, 0, None),

@@ -2,6 +2,7 @@
 
 pub mod admm;
 pub mod conv;
+pub mod layered;
 pub mod methods;
 pub mod npy;
 pub mod objective;

@@ -19,10 +19,12 @@ use toml::Spanned;
 use super::RenderError;
 use super::admm::AdmmOptions;
 use super::conv::Boundary;
+use super::layered::{Layer, layers};
 use super::methods::{
-    Method, PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render,
+    Method, PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render, render_layered,
 };
-use super::plane::Rgb;
+use super::npy::read_npy;
+use super::plane::{Plane, Rgb};
 use super::scene::{ImageError, load_png, noise_texture, save_png16};
 use super::tikhonov::Prior;
 use super::tv::TvKind;
@@ -99,8 +101,14 @@ struct RawScene {
     mean: Option<f64>,
     rms_contrast: Option<f64>,
     slope: Option<f64>,
-    /// For `kind = "image"`: a PNG the size of the display, relative to the spec.
+    /// For `kind = "image"` and `"rgbd"`: a PNG the size of the display, relative to the spec.
     image: Option<Spanned<String>>,
+    /// For `kind = "rgbd"`: the depth map (`.npy`, one value per pixel), relative to the spec.
+    depth: Option<Spanned<String>>,
+    /// "dioptres" (default) or "metres".
+    depth_unit: Option<Spanned<String>>,
+    /// Width of a depth layer, dioptres (default 0.05).
+    layer_step_d: Option<Spanned<f64>>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -123,7 +131,16 @@ struct RawSolver {
 struct RawGroup {
     name: String,
     methods: Vec<Spanned<String>>,
-    deltas_d: Spanned<Vec<f64>>,
+    /// A plane scene: its distances from the screen.
+    #[serde(default)]
+    deltas_d: Option<Spanned<Vec<f64>>>,
+    /// A scene with depth: where the eye is focused (the lens puts the screen there), D.
+    #[serde(default)]
+    focus_d: Option<Spanned<Vec<f64>>>,
+    /// Contrast versions about the scene's mean (1 = as given; the perceived-depth
+    /// timeline shows a low-contrast scene between full-contrast stimuli).
+    #[serde(default)]
+    contrasts: Option<Spanned<Vec<f64>>>,
     /// Also build the unblurred image (fixation, and the Real Change stimulus).
     #[serde(default)]
     fixation: bool,
@@ -145,6 +162,15 @@ pub enum Scene {
         path: PathBuf,
         sha256: String,
     },
+    /// An image in focus everywhere and its depth map (dioptres from the eye).
+    Rgbd {
+        path: PathBuf,
+        sha256: String,
+        depth: PathBuf,
+        depth_sha256: String,
+        depth_in_metres: bool,
+        layer_step_d: f64,
+    },
 }
 
 /// One image to build.
@@ -154,6 +180,10 @@ pub struct Job {
     pub method: Method,
     pub delta_d: f64,
     pub pixel_block: usize,
+    /// A scene with depth: where the eye is focused.
+    pub focus_d: Option<f64>,
+    /// Contrast about the scene's mean (1 = as given).
+    pub contrast: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -191,6 +221,25 @@ pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
         id.push_str(&format!("_px{pixel_block}"));
     }
     id
+}
+
+/// The id of an image of a scene with depth, focused at `focus_d`, at `contrast`:
+/// `chromablur_at2.00D`, `fixation_at0.50D_c0.25`.
+pub fn depth_image_id(method: Method, focus_d: f64, contrast: f64) -> String {
+    let name = if method == Method::RealChange {
+        "fixation"
+    } else {
+        method.name()
+    };
+    with_contrast(format!("{name}_at{focus_d:.2}D"), contrast)
+}
+
+fn with_contrast(id: String, contrast: f64) -> String {
+    if (contrast - 1.0).abs() < 1e-12 {
+        id
+    } else {
+        format!("{id}_c{contrast:.2}")
+    }
 }
 
 impl StimulusSpec {
@@ -286,14 +335,67 @@ impl StimulusSpec {
                     sha256: sha256_hex(&bytes),
                 }
             }
+            "rgbd" => {
+                let file = |field: &str, value: &Option<Spanned<String>>| {
+                    let value = value.as_ref().ok_or_else(|| {
+                        invalid(
+                            raw.scene.kind.span(),
+                            field,
+                            format!("kind = \"rgbd\" needs {field} (a file, relative to the spec)"),
+                        )
+                    })?;
+                    let path = base.join(value.get_ref());
+                    let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
+                        path: path.clone(),
+                        source,
+                    })?;
+                    Ok::<_, StimulusError>((path, sha256_hex(&bytes)))
+                };
+                let (path, sha256) = file("scene.image", &raw.scene.image)?;
+                let (depth, depth_sha256) = file("scene.depth", &raw.scene.depth)?;
+                let depth_in_metres = match raw.scene.depth_unit.as_ref() {
+                    None => false,
+                    Some(u) if u.get_ref() == "dioptres" => false,
+                    Some(u) if u.get_ref() == "metres" => true,
+                    Some(u) => {
+                        return Err(invalid(
+                            u.span(),
+                            "scene.depth_unit",
+                            format!("must be \"dioptres\" or \"metres\", got {:?}", u.get_ref()),
+                        ));
+                    }
+                };
+                let layer_step_d = match &raw.scene.layer_step_d {
+                    None => 0.05,
+                    Some(v) if v.get_ref().is_finite() && (0.001..=1.0).contains(v.get_ref()) => {
+                        *v.get_ref()
+                    }
+                    Some(v) => {
+                        return Err(invalid(
+                            v.span(),
+                            "scene.layer_step_d",
+                            format!("must be 0.001 to 1 D, got {}", v.get_ref()),
+                        ));
+                    }
+                };
+                Scene::Rgbd {
+                    path,
+                    sha256,
+                    depth,
+                    depth_sha256,
+                    depth_in_metres,
+                    layer_step_d,
+                }
+            }
             other => {
                 return Err(invalid(
                     raw.scene.kind.span(),
                     "scene.kind",
-                    format!("must be \"texture\" or \"image\", got {other:?}"),
+                    format!("must be \"texture\", \"image\" or \"rgbd\", got {other:?}"),
                 ));
             }
         };
+        let with_depth = matches!(scene, Scene::Rgbd { .. });
         let (solver, psi, tv) = validate_solver(&raw.solver, &invalid)?;
         let mut jobs: Vec<Job> = Vec::new();
         let mut push = |job: Job| {
@@ -302,13 +404,108 @@ impl StimulusSpec {
             }
         };
         for group in &raw.group {
+            let contrasts = match &group.contrasts {
+                None => vec![1.0],
+                Some(c)
+                    if !c.get_ref().is_empty()
+                        && c.get_ref()
+                            .iter()
+                            .all(|v| v.is_finite() && *v > 0.0 && *v <= 1.0) =>
+                {
+                    c.get_ref().clone()
+                }
+                Some(c) => {
+                    return Err(invalid(
+                        c.span(),
+                        "group.contrasts",
+                        "contrasts must be above 0 and at most 1 (1 = the scene as given)".into(),
+                    ));
+                }
+            };
+            // A plane scene is placed at distances from the screen; a scene with depth
+            // is seen with the eye focused at distances.
+            let (places, focus) = match (with_depth, &group.deltas_d, &group.focus_d) {
+                (false, Some(deltas), None) => (deltas, false),
+                (true, None, Some(focus)) => (focus, true),
+                (false, _, Some(f)) => {
+                    return Err(invalid(
+                        f.span(),
+                        "group.focus_d",
+                        "focus_d is for scenes with depth (kind = \"rgbd\"); a plane scene takes deltas_d".into(),
+                    ));
+                }
+                (true, Some(d), _) => {
+                    return Err(invalid(
+                        d.span(),
+                        "group.deltas_d",
+                        "a scene with depth (kind = \"rgbd\") takes focus_d, the distances the eye is focused at".into(),
+                    ));
+                }
+                (_, None, None) => {
+                    return Err(invalid(
+                        raw.scene.kind.span(),
+                        "group.deltas_d",
+                        format!(
+                            "group {:?} needs {}",
+                            group.name,
+                            if with_depth { "focus_d" } else { "deltas_d" }
+                        ),
+                    ));
+                }
+            };
+            for &d in places.get_ref() {
+                let ok = if focus {
+                    d.is_finite() && (0.0..=10.0).contains(&d)
+                } else {
+                    d.is_finite() && d.abs() <= 4.0
+                };
+                if !ok {
+                    return Err(invalid(
+                        places.span(),
+                        if focus {
+                            "group.focus_d"
+                        } else {
+                            "group.deltas_d"
+                        },
+                        if focus {
+                            format!("{d} D is outside 0 to 10 D")
+                        } else {
+                            format!("{d} D is outside ±4 D")
+                        },
+                    ));
+                }
+            }
+            let job = |method: Method, d: f64, pixel_block: usize, contrast: f64| {
+                if focus {
+                    Job {
+                        id: depth_image_id(method, d, contrast),
+                        method,
+                        delta_d: 0.0,
+                        pixel_block,
+                        focus_d: Some(d),
+                        contrast,
+                    }
+                } else {
+                    Job {
+                        id: with_contrast(image_id(method, d, pixel_block), contrast),
+                        method,
+                        delta_d: if method == Method::RealChange { 0.0 } else { d },
+                        pixel_block,
+                        focus_d: None,
+                        contrast,
+                    }
+                }
+            };
             if group.fixation {
-                push(Job {
-                    id: image_id(Method::RealChange, 0.0, 1),
-                    method: Method::RealChange,
-                    delta_d: 0.0,
-                    pixel_block: 1,
-                });
+                for &contrast in &contrasts {
+                    if focus {
+                        for &d in places.get_ref() {
+                            push(job(Method::RealChange, d, 1, contrast));
+                        }
+                    } else {
+                        push(job(Method::RealChange, 0.0, 1, contrast));
+                    }
+                }
             }
             let blocks = match &group.pixel_blocks {
                 None => vec![1],
@@ -326,15 +523,6 @@ impl StimulusSpec {
                     ));
                 }
             };
-            for &delta in group.deltas_d.get_ref() {
-                if !(delta.is_finite() && delta.abs() <= 4.0) {
-                    return Err(invalid(
-                        group.deltas_d.span(),
-                        "group.deltas_d",
-                        format!("{delta} D is outside ±4 D"),
-                    ));
-                }
-            }
             for m in &group.methods {
                 let method = match m.get_ref().as_str() {
                     "conventional" => Method::Conventional,
@@ -352,14 +540,11 @@ impl StimulusSpec {
                         ));
                     }
                 };
-                for &delta_d in group.deltas_d.get_ref() {
+                for &d in places.get_ref() {
                     for &pixel_block in &blocks {
-                        push(Job {
-                            id: image_id(method, delta_d, pixel_block),
-                            method,
-                            delta_d,
-                            pixel_block,
-                        });
+                        for &contrast in &contrasts {
+                            push(job(method, d, pixel_block, contrast));
+                        }
                     }
                 }
             }
@@ -405,7 +590,7 @@ impl StimulusSpec {
                     planes: [t.clone(), t.clone(), t],
                 })
             }
-            Scene::Image { path, .. } => {
+            Scene::Image { path, .. } | Scene::Rgbd { path, .. } => {
                 let image = load_png(path)?;
                 if image.h() != h || image.w() != w {
                     return Err(StimulusError::Image(ImageError::Read {
@@ -422,8 +607,56 @@ impl StimulusSpec {
         }
     }
 
+    /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
+    pub fn depth_layers(&self) -> Result<Option<Vec<Layer>>, StimulusError> {
+        let Scene::Rgbd {
+            depth,
+            depth_in_metres,
+            layer_step_d,
+            ..
+        } = &self.scene
+        else {
+            return Ok(None);
+        };
+        let bad = |message: String| {
+            StimulusError::Image(ImageError::Read {
+                path: depth.clone(),
+                message,
+            })
+        };
+        let array = read_npy(depth).map_err(|e| bad(e.to_string()))?;
+        let (h, w) = (self.display.height_px, self.display.width_px);
+        if (array.rows, array.cols) != (h, w) || array.one_dimensional {
+            return Err(bad(format!(
+                "the depth map is {}×{} (rows × columns), the display is {h}×{w}",
+                array.rows, array.cols
+            )));
+        }
+        let mut values = Vec::with_capacity(h * w);
+        for (i, &v) in array.data.iter().enumerate() {
+            let dioptres = if *depth_in_metres { 1.0 / v } else { v };
+            if !(dioptres.is_finite() && (0.0..=20.0).contains(&dioptres)) {
+                return Err(bad(format!(
+                    "pixel {i} (row {}, column {}) is {v} {}: depths must be 0 to 20 D \
+                     (from 5 cm to infinity)",
+                    i / w,
+                    i % w,
+                    if *depth_in_metres { "m" } else { "D" }
+                )));
+            }
+            values.push(dioptres as f32);
+        }
+        let plane = Plane { h, w, data: values };
+        layers(&plane, *layer_step_d)
+            .map(Some)
+            .map_err(|source| StimulusError::Render {
+                id: "scene depth".into(),
+                source,
+            })
+    }
+
     fn key(&self, job: &Job) -> String {
-        let description = serde_json::json!({
+        let mut description = serde_json::json!({
             "algorithm_version": ALGORITHM_VERSION,
             "display": format!("{:?}", self.display),
             "pupil_mm": self.pupil_mm,
@@ -436,6 +669,13 @@ impl StimulusSpec {
             "delta_d": job.delta_d,
             "pixel_block": job.pixel_block,
         });
+        // Only where they apply, so plane images built before keep their keys.
+        if let Some(focus_d) = job.focus_d {
+            description["focus_d"] = focus_d.into();
+        }
+        if (job.contrast - 1.0).abs() > 1e-12 {
+            description["contrast"] = job.contrast.into();
+        }
         sha256_hex(description.to_string().as_bytes())
     }
 
@@ -577,6 +817,11 @@ pub struct ManifestImage {
     pub method: Method,
     pub delta_d: f64,
     pub pixel_block: usize,
+    /// A scene with depth: where the eye is focused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus_d: Option<f64>,
+    #[serde(default = "full_contrast", skip_serializing_if = "is_full_contrast")]
+    pub contrast: f64,
     pub key: String,
     pub png_sha256: String,
     pub seconds: f64,
@@ -625,6 +870,30 @@ impl Manifest {
                 path: path.to_path_buf(),
                 source,
             })
+    }
+}
+
+fn full_contrast() -> f64 {
+    1.0
+}
+
+fn is_full_contrast(c: &f64) -> bool {
+    (c - 1.0).abs() < 1e-12
+}
+
+/// The scene with its contrast about each primary's mean scaled by `contrast`.
+fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
+    if is_full_contrast(&contrast) {
+        return scene.clone();
+    }
+    Rgb {
+        planes: scene.planes.clone().map(|plane| {
+            let mean = plane.data.iter().map(|&v| f64::from(v)).sum::<f64>()
+                / plane.data.len().max(1) as f64;
+            Plane::from_fn(plane.h, plane.w, |r, c| {
+                (mean + contrast * (f64::from(plane.at(r, c)) - mean)) as f32
+            })
+        }),
     }
 }
 
@@ -720,17 +989,24 @@ pub fn build(
         Vec::new()
     } else {
         let texture = spec.texture()?;
+        let depth_layers = spec.depth_layers()?;
         let viewing = spec.viewing();
         let shared = Mutex::new(manifest);
         let results: Vec<Result<String, StimulusError>> = todo
             .par_iter()
             .map(|(job, key)| {
                 let image_started = Instant::now();
-                let results = render(&texture, &viewing, &spec.request(job)).map_err(|source| {
-                    StimulusError::Render {
-                        id: job.id.clone(),
-                        source,
+                let scene = with_scene_contrast(&texture, job.contrast);
+                let request = spec.request(job);
+                let results = match (&depth_layers, job.focus_d) {
+                    (Some(layers), Some(focus_d)) => {
+                        render_layered(&scene, layers, focus_d, &viewing, &request)
                     }
+                    _ => render(&scene, &viewing, &request),
+                }
+                .map_err(|source| StimulusError::Render {
+                    id: job.id.clone(),
+                    source,
                 })?;
                 let file = format!("{}.png", job.id);
                 let path = out_dir.join(&file);
@@ -747,6 +1023,8 @@ pub fn build(
                     method: job.method,
                     delta_d: job.delta_d,
                     pixel_block: job.pixel_block,
+                    focus_d: job.focus_d,
+                    contrast: job.contrast,
                     key: key.clone(),
                     png_sha256: sha256_hex(&bytes),
                     seconds,

@@ -1,0 +1,354 @@
+//! Scenes with depth: an image and a depth map → the retinal image per primary, by depth
+//! layers blurred and composited back to front ("over", premultiplied by coverage).
+//!
+//! Each layer (pixels within one depth bin) is blurred with the kernel of its defocus
+//! relative to where the eye is focused; its coverage is blurred alike, and nearer layers
+//! cover farther ones by their blurred coverage. A flat depth map is one layer and gives
+//! exactly the single-plane convolution. The known error is at occlusion edges, where the
+//! depth jumps: an image with a depth map does not know what the near surface hides, so a
+//! blurred far surface is missing the light that comes from behind the near edge, and a
+//! blurred near edge spreads over a background that layering can only dim, not reveal.
+//! [`pupil_sampled`] is the reference that knows the whole scene (each layer complete):
+//! the average of pinhole views through points of the pupil, composited front to back.
+
+use super::RenderError;
+use super::conv::{Boundary, Convolver};
+use super::plane::{Filter, Plane};
+use crate::optics::RAD_PER_ARCMIN;
+
+/// A depth layer: its representative depth (dioptres from the eye) and its coverage (0..1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layer {
+    pub depth_d: f64,
+    pub coverage: Plane,
+}
+
+/// Splits a depth map (dioptres, larger = nearer) into layers `step_d` wide, far to near;
+/// each pixel belongs to the layer whose centre is nearest its depth.
+pub fn layers(depth_d: &Plane, step_d: f64) -> Result<Vec<Layer>, RenderError> {
+    if !(step_d.is_finite() && step_d > 0.0) {
+        return Err(RenderError::Parameter {
+            name: "layer step (D)",
+            value: step_d,
+            need: "a positive number of dioptres",
+        });
+    }
+    if let Some(index) = depth_d.first_non_finite() {
+        return Err(RenderError::NonFinite {
+            what: "depth map",
+            index,
+        });
+    }
+    let bin = |d: f32| (f64::from(d) / step_d).round() as i64;
+    let mut bins: Vec<i64> = depth_d.data.iter().map(|&d| bin(d)).collect();
+    bins.sort_unstable();
+    bins.dedup();
+    Ok(bins
+        .into_iter()
+        .map(|b| Layer {
+            depth_d: b as f64 * step_d,
+            coverage: Plane::from_fn(depth_d.h, depth_d.w, |r, c| {
+                f32::from(u8::from(bin(depth_d.at(r, c)) == b))
+            }),
+        })
+        .collect())
+}
+
+/// The retinal image of `image` seen through `layers` (far to near), each blurred with
+/// `kernel(layer depth)`: premultiplied colour and coverage blurred, composited over what
+/// is behind, and normalised by the total coverage (so a flat scene is exactly `k ∗ image`).
+pub fn layered_blur(
+    image: &Plane,
+    layers: &[Layer],
+    mut kernel: impl FnMut(f64) -> Result<Filter, RenderError>,
+    boundary: Boundary,
+) -> Result<Plane, RenderError> {
+    let (h, w) = (image.h, image.w);
+    let mut colour = Plane::filled(h, w, 0.0);
+    let mut alpha = Plane::filled(h, w, 0.0);
+    for layer in layers {
+        let filter = kernel(layer.depth_d)?;
+        let conv = Convolver::new(h, w, &filter, boundary);
+        let premultiplied = Plane::from_fn(h, w, |r, c| image.at(r, c) * layer.coverage.at(r, c));
+        let blurred = conv.apply(&premultiplied);
+        let cover = conv.apply(&layer.coverage);
+        for i in 0..h * w {
+            let a = cover.data[i].clamp(0.0, 1.0);
+            colour.data[i] = blurred.data[i] + (1.0 - a) * colour.data[i];
+            alpha.data[i] = a + (1.0 - a) * alpha.data[i];
+        }
+    }
+    Ok(Plane::from_fn(h, w, |r, c| {
+        let a = alpha.at(r, c);
+        if a > 1e-6 { colour.at(r, c) / a } else { 0.0 }
+    }))
+}
+
+/// A complete layer of a scene: what it looks like everywhere (also behind nearer layers),
+/// where it is opaque, and its defocus relative to the eye's focus (dioptres, + nearer).
+pub struct SceneLayer<'a> {
+    pub image: &'a Plane,
+    pub coverage: &'a Plane,
+    pub defocus_d: f64,
+}
+
+/// The geometric-optics retinal image of a layered scene: the mean over `samples` × `samples`
+/// grid points inside a pupil of `pupil_mm` of the pinhole view through each, in which a layer
+/// at defocus Δ appears shifted by (pupil position × Δ) radians and nearer layers (given
+/// near to far) cover farther ones. Slow; the reference the layered model is measured by.
+pub fn pupil_sampled(
+    layers_near_to_far: &[SceneLayer<'_>],
+    pupil_mm: f64,
+    pitch_arcmin: f64,
+    samples: usize,
+) -> Plane {
+    let first = &layers_near_to_far[0].image;
+    let (h, w) = (first.h, first.w);
+    let radius_m = pupil_mm * 1e-3 / 2.0;
+    let pitch_rad = pitch_arcmin * RAD_PER_ARCMIN;
+    let mut sum = Plane::filled(h, w, 0.0);
+    let mut views = 0usize;
+    let n = samples.max(1);
+    for i in 0..n {
+        for j in 0..n {
+            let (ux, uy) = (
+                ((i as f64 + 0.5) / n as f64 * 2.0 - 1.0) * radius_m,
+                ((j as f64 + 0.5) / n as f64 * 2.0 - 1.0) * radius_m,
+            );
+            if ux * ux + uy * uy > radius_m * radius_m {
+                continue;
+            }
+            views += 1;
+            for r in 0..h {
+                for c in 0..w {
+                    let (mut acc, mut covered) = (0.0f64, 0.0f64);
+                    for layer in layers_near_to_far {
+                        let (dx, dy) = (
+                            ux * layer.defocus_d / pitch_rad,
+                            uy * layer.defocus_d / pitch_rad,
+                        );
+                        let (x, y) = (c as f64 - dx, r as f64 - dy);
+                        let a = bilinear(layer.coverage, x, y);
+                        acc += (1.0 - covered) * a * bilinear(layer.image, x, y);
+                        covered += (1.0 - covered) * a;
+                        if covered >= 1.0 - 1e-9 {
+                            break;
+                        }
+                    }
+                    sum.data[r * w + c] += acc as f32;
+                }
+            }
+        }
+    }
+    let views = views.max(1) as f32;
+    for v in &mut sum.data {
+        *v /= views;
+    }
+    sum
+}
+
+/// Bilinear sample with edge replication.
+fn bilinear(plane: &Plane, x: f64, y: f64) -> f64 {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let at = |yy: f64, xx: f64| f64::from(plane.at_clamped(yy as isize, xx as isize));
+    let top = at(y0, x0) * (1.0 - fx) + at(y0, x0 + 1.0) * fx;
+    let bottom = at(y0 + 1.0, x0) * (1.0 - fx) + at(y0 + 1.0, x0 + 1.0) * fx;
+    top * (1.0 - fy) + bottom * fy
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::optics::pillbox::pillbox;
+    use crate::render::scene::noise_texture;
+
+    const PUPIL_MM: f64 = 4.0;
+    const PITCH: f64 = 1.1;
+
+    fn geometric(delta_d: f64) -> Result<Filter, RenderError> {
+        Ok(Filter::from(&pillbox(PUPIL_MM, delta_d, PITCH)?))
+    }
+
+    /// Blur radius in pixels of a pillbox at `delta_d`.
+    fn radius_px(delta_d: f64) -> f64 {
+        PUPIL_MM * 1e-3 * delta_d.abs() / 2.0 / (PITCH * RAD_PER_ARCMIN)
+    }
+
+    #[test]
+    fn a_flat_depth_map_is_the_single_plane_convolution() {
+        // Odd and prime sizes, defocus 0 (delta kernel) and a large one.
+        let image = noise_texture(37, 53, 3, 1.0, 0.5, 0.2);
+        for depth in [1.5f32, 3.0] {
+            let depth_map = Plane::filled(37, 53, depth);
+            let layers = layers(&depth_map, 0.1).unwrap();
+            assert_eq!(layers.len(), 1);
+            for boundary in [Boundary::Circular, Boundary::Replicate] {
+                let focus = 1.5;
+                let out =
+                    layered_blur(&image, &layers, |d| geometric(d - focus), boundary).unwrap();
+                let single = Convolver::new(
+                    37,
+                    53,
+                    &geometric(f64::from(depth) - focus).unwrap(),
+                    boundary,
+                )
+                .apply(&image);
+                assert!(out.rms_diff(&single) < 1e-6, "{}", out.rms_diff(&single));
+            }
+        }
+    }
+
+    #[test]
+    fn bad_depth_maps_are_refused() {
+        let mut depth = Plane::filled(8, 8, 1.0);
+        depth.data[9] = f32::NAN;
+        assert!(matches!(
+            layers(&depth, 0.1),
+            Err(RenderError::NonFinite { index: 9, .. })
+        ));
+        assert!(layers(&Plane::filled(4, 4, 1.0), 0.0).is_err());
+    }
+
+    /// A near surface (left of column `edge`) in front of a far one; both complete.
+    struct TwoPlanes {
+        near: Plane,
+        far: Plane,
+        near_cover: Plane,
+        depth: Plane,
+        visible: Plane,
+    }
+
+    fn two_planes(h: usize, w: usize, edge: usize, near_d: f32, far_d: f32) -> TwoPlanes {
+        let near = noise_texture(h, w, 11, 1.0, 0.6, 0.2);
+        let far = noise_texture(h, w, 12, 1.0, 0.4, 0.2);
+        let near_cover = Plane::from_fn(h, w, |_, c| f32::from(u8::from(c < edge)));
+        let depth = Plane::from_fn(h, w, |_, c| if c < edge { near_d } else { far_d });
+        let visible = Plane::from_fn(h, w, |r, c| {
+            if c < edge {
+                near.at(r, c)
+            } else {
+                far.at(r, c)
+            }
+        });
+        TwoPlanes {
+            near,
+            far,
+            near_cover,
+            depth,
+            visible,
+        }
+    }
+
+    /// RMS of `a − b` over columns where `keep(column)`.
+    fn rms_where(a: &Plane, b: &Plane, keep: impl Fn(usize) -> bool) -> f64 {
+        let (mut s, mut n) = (0.0, 0usize);
+        for r in 0..a.h {
+            for c in (0..a.w).filter(|c| keep(*c)) {
+                s += (f64::from(a.at(r, c)) - f64::from(b.at(r, c))).powi(2);
+                n += 1;
+            }
+        }
+        (s / n.max(1) as f64).sqrt()
+    }
+
+    #[test]
+    fn a_focused_near_surface_covers_a_blurred_far_one() {
+        let (h, w, edge) = (40, 96, 48);
+        let focus = 2.0;
+        let s = two_planes(h, w, edge, 2.0, 0.5);
+        let layered = layered_blur(
+            &s.visible,
+            &layers(&s.depth, 0.1).unwrap(),
+            |d| geometric(d - focus),
+            Boundary::Replicate,
+        )
+        .unwrap();
+        let far_blur = radius_px(0.5 - focus).ceil() as usize;
+        // The near surface is in focus and opaque: exactly itself left of the edge.
+        assert!(rms_where(&layered, &s.near, |c| c < edge) < 1e-6);
+        // Right of the edge, farther than the blur radius: the far surface blurred.
+        let far_blurred =
+            Convolver::new(h, w, &geometric(0.5 - focus).unwrap(), Boundary::Replicate)
+                .apply(&s.far);
+        assert!(rms_where(&layered, &far_blurred, |c| c > edge + far_blur) < 1e-5);
+        // Against the reference that knows the far surface behind the near one.
+        let full = Plane::filled(h, w, 1.0);
+        let reference = pupil_sampled(
+            &[
+                SceneLayer {
+                    image: &s.near,
+                    coverage: &s.near_cover,
+                    defocus_d: 0.0,
+                },
+                SceneLayer {
+                    image: &s.far,
+                    coverage: &full,
+                    defocus_d: 0.5 - focus,
+                },
+            ],
+            PUPIL_MM,
+            PITCH,
+            24,
+        );
+        let away = rms_where(&layered, &reference, |c| {
+            c < edge || c > edge + far_blur + 1
+        });
+        let at_edge = rms_where(&layered, &reference, |c| {
+            (edge..=edge + far_blur).contains(&c)
+        });
+        // Measured: 0.0007 away (the reference's pupil sampling), 0.021 at the edge (the
+        // far light from behind the near edge, which an image with a depth map lacks).
+        assert!(away < 0.002, "away from the edge {away}");
+        assert!((0.005..0.05).contains(&at_edge), "at the edge {at_edge}");
+    }
+
+    #[test]
+    fn a_blurred_near_edge_spreads_over_the_far_surface() {
+        let (h, w, edge) = (40, 96, 48);
+        let focus = 0.5;
+        let s = two_planes(h, w, edge, 2.0, 0.5);
+        let layered = layered_blur(
+            &s.visible,
+            &layers(&s.depth, 0.1).unwrap(),
+            |d| geometric(d - focus),
+            Boundary::Replicate,
+        )
+        .unwrap();
+        let near_blur = radius_px(2.0 - focus).ceil() as usize;
+        // The far surface is in focus: itself beyond the near surface's blur.
+        assert!(rms_where(&layered, &s.far, |c| c > edge + near_blur) < 1e-6);
+        // The near edge's blur reaches past the edge, so the image differs from the sharp
+        // far surface there.
+        assert!(
+            rms_where(&layered, &s.far, |c| (edge..edge + near_blur / 2)
+                .contains(&c))
+                > 0.02
+        );
+        let full = Plane::filled(h, w, 1.0);
+        let reference = pupil_sampled(
+            &[
+                SceneLayer {
+                    image: &s.near,
+                    coverage: &s.near_cover,
+                    defocus_d: 2.0 - focus,
+                },
+                SceneLayer {
+                    image: &s.far,
+                    coverage: &full,
+                    defocus_d: 0.0,
+                },
+            ],
+            PUPIL_MM,
+            PITCH,
+            24,
+        );
+        let band = |c: usize| c + near_blur >= edge && c <= edge + near_blur;
+        let away = rms_where(&layered, &reference, |c| !band(c) && c + 2 * near_blur < w);
+        let at_edge = rms_where(&layered, &reference, band);
+        // Measured: 0.0007 away, 0.024 at the edge (the hidden far surface the blurred
+        // near edge should reveal).
+        assert!(away < 0.002, "away from the edge {away}");
+        assert!((0.005..0.06).contains(&at_edge), "at the edge {at_edge}");
+    }
+}
