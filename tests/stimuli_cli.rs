@@ -483,3 +483,86 @@ fn an_rgbd_scene_blurs_what_is_out_of_focus_and_refuses_bad_depth() {
         "{stderr}"
     );
 }
+
+#[test]
+fn target_retinal_images_from_another_renderer_give_the_same_stimulus_as_the_plane() {
+    use accom::render::conv::Convolver;
+    use accom::render::stimulus_set::StimulusSpec;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    small_rig(d);
+    std::fs::create_dir_all(d.join("stimuli/renders")).unwrap();
+    rgbd_inputs(d, |_| 2.0);
+    let plane_spec = RGBD_SPEC
+        .replace("name = \"scene\"", "name = \"plane\"")
+        .replace("kind = \"rgbd\"", "kind = \"image\"")
+        .replace("depth = \"depth.npy\"\n", "")
+        .replace(
+            "focus_d = [1.0]\ncontrasts = [1.0, 0.25]",
+            "deltas_d = [1.0]",
+        );
+    std::fs::write(d.join("stimuli/plane.toml"), &plane_spec).unwrap();
+    ok(&accom(&["stimuli", "build", "stimuli/plane.toml"], d));
+    // "Another renderer": the natural retinal image of the plane 1 D in front, per primary
+    // at the rig's wavelengths, saved as float .npy.
+    let spec = StimulusSpec::load(&d.join("stimuli/plane.toml")).unwrap();
+    let viewing = spec.viewing();
+    let scene = accom::render::scene::load_png(&d.join("stimuli/scene.png")).unwrap();
+    let mut lines = vec![format!(
+        "wavelengths_nm = [{:.3}, {:.3}, {:.3}]\n\n[[target]]\nmethod = \"chromablur\"\nfocus_d = 1.0",
+        spec.display.primaries[0].mean_nm(),
+        spec.display.primaries[1].mean_nm(),
+        spec.display.primaries[2].mean_nm()
+    )];
+    for (p, name) in ["R", "G", "B"].iter().enumerate() {
+        let kernel = viewing.kernel(p, 1.0, 1.0, viewing.pitch_arcmin).unwrap();
+        let natural = Convolver::new(64, 96, &kernel, spec.boundary).apply(&scene.planes[p]);
+        write_npy(
+            &d.join(format!("stimuli/renders/{name}.npy")),
+            &Array2 {
+                rows: 64,
+                cols: 96,
+                data: natural.data.iter().map(|&v| f64::from(v)).collect(),
+                one_dimensional: false,
+            },
+        )
+        .unwrap();
+        lines.push(format!("{name} = \"{name}.npy\""));
+    }
+    std::fs::write(
+        d.join("stimuli/renders/targets.toml"),
+        lines.join("\n") + "\n",
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("stimuli/retinal.toml"),
+        "name = \"retinal\"\nrig = \"../hardware/rig.toml\"\npupil_mm = 4.0\n\n[scene]\nkind = \"retinal\"\n\
+         targets = \"renders/targets.toml\"\n\n[solver]\nmethod = \"tikhonov\"\n",
+    )
+    .unwrap();
+    let stdout = ok(&accom(&["stimuli", "build", "stimuli/retinal.toml"], d));
+    assert!(stdout.contains("built 1 images"), "{stdout}");
+    let a = pixels(&d.join("stimuli/retinal/chromablur_at1.00D.png"));
+    let b = pixels(&d.join("stimuli/plane/chromablur_+1.0D.png"));
+    let worst = a.iter().zip(&b).map(|(x, y)| x.abs_diff(*y)).max().unwrap();
+    assert!(worst <= 2, "{worst} codes");
+    // Renders at other wavelengths than the rig's primaries are refused.
+    let targets = std::fs::read_to_string(d.join("stimuli/renders/targets.toml")).unwrap();
+    let bad = format!(
+        "wavelengths_nm = [700.0, {:.3}, {:.3}]",
+        spec.display.primaries[1].mean_nm(),
+        spec.display.primaries[2].mean_nm()
+    );
+    let first_line_end = targets.find('\n').unwrap();
+    std::fs::write(
+        d.join("stimuli/renders/targets.toml"),
+        format!("{bad}{}", &targets[first_line_end..]),
+    )
+    .unwrap();
+    let out = accom(&["stimuli", "build", "stimuli/retinal.toml"], d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("wavelengths_nm") && stderr.contains("700 nm"),
+        "{stderr}"
+    );
+}

@@ -298,6 +298,38 @@ pub fn render_layered(
     three(results)
 }
 
+/// Renders target retinal images made elsewhere (one per primary): the target is both the
+/// method's and the natural one, and the display image is found as for a plane (shown as
+/// is for Conventional and Real Change, solved for ChromaBlur and Reverse).
+pub fn render_targets(
+    targets: &Rgb,
+    viewing: &Viewing,
+    request: &RenderRequest,
+) -> Result<[PrimaryResult; 3], RenderError> {
+    let results = (0..3)
+        .into_par_iter()
+        .map(|p| {
+            let target = &targets.planes[p];
+            if let Some(index) = target.first_non_finite() {
+                return Err(RenderError::NonFinite {
+                    what: "target retinal image",
+                    index,
+                });
+            }
+            finish_primary(
+                target,
+                target.clone(),
+                target.clone(),
+                p,
+                viewing,
+                request,
+                Instant::now(),
+            )
+        })
+        .collect();
+    three(results)
+}
+
 /// The three primaries' results, or the first error.
 fn three(
     results: Vec<Result<PrimaryResult, RenderError>>,

@@ -22,6 +22,7 @@ use super::conv::Boundary;
 use super::layered::{Layer, layers};
 use super::methods::{
     Method, PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render, render_layered,
+    render_targets,
 };
 use super::npy::read_npy;
 use super::plane::{Plane, Rgb};
@@ -90,6 +91,8 @@ struct RawSpec {
     scene: RawScene,
     #[serde(default)]
     solver: RawSolver,
+    /// What to build (a scene of target retinal images lists its targets instead).
+    #[serde(default)]
     group: Vec<RawGroup>,
 }
 
@@ -109,6 +112,32 @@ struct RawScene {
     depth_unit: Option<Spanned<String>>,
     /// Width of a depth layer, dioptres (default 0.05).
     layer_step_d: Option<Spanned<f64>>,
+    /// For `kind = "retinal"`: the sidecar listing target retinal images rendered elsewhere.
+    targets: Option<Spanned<String>>,
+}
+
+/// The sidecar of target retinal images rendered elsewhere (one wavelength per primary).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTargets {
+    /// The wavelength each primary was rendered at: [R, G, B], nm.
+    wavelengths_nm: Spanned<[f64; 3]>,
+    target: Vec<RawTarget>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(non_snake_case)]
+struct RawTarget {
+    /// What the render holds: "chromablur" (the eye's LCA), "conventional" (no LCA),
+    /// "reverse" (LCA reversed) or "real-change" (all in focus, shown as is).
+    method: Spanned<String>,
+    focus_d: Spanned<f64>,
+    #[serde(default)]
+    contrast: Option<f64>,
+    R: Spanned<String>,
+    G: Spanned<String>,
+    B: Spanned<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -162,6 +191,12 @@ pub enum Scene {
         path: PathBuf,
         sha256: String,
     },
+    /// Target retinal images rendered elsewhere, one job each.
+    Retinal {
+        sidecar: PathBuf,
+        sha256: String,
+        targets: Vec<RetinalTarget>,
+    },
     /// An image in focus everywhere and its depth map (dioptres from the eye).
     Rgbd {
         path: PathBuf,
@@ -171,6 +206,18 @@ pub enum Scene {
         depth_in_metres: bool,
         layer_step_d: f64,
     },
+}
+
+/// A target retinal image per primary, rendered elsewhere.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RetinalTarget {
+    pub id: String,
+    pub method: Method,
+    pub focus_d: f64,
+    pub contrast: f64,
+    /// R, G, B, and their SHA-256.
+    pub files: [PathBuf; 3],
+    pub sha256: [String; 3],
 }
 
 /// One image to build.
@@ -387,17 +434,51 @@ impl StimulusSpec {
                     layer_step_d,
                 }
             }
+            "retinal" => {
+                let Some(targets) = &raw.scene.targets else {
+                    return Err(invalid(
+                        raw.scene.kind.span(),
+                        "scene.targets",
+                        "kind = \"retinal\" needs targets = \"TARGETS.toml\" (the sidecar)".into(),
+                    ));
+                };
+                if let Some(g) = raw.group.first() {
+                    return Err(invalid(
+                        g.deltas_d
+                            .as_ref()
+                            .or(g.focus_d.as_ref())
+                            .map_or(raw.scene.kind.span(), |d| d.span()),
+                        "group",
+                        "a scene of target retinal images builds one image per target in its \
+                         sidecar; remove the [[group]] tables"
+                            .into(),
+                    ));
+                }
+                load_targets(&base.join(targets.get_ref()), &display)?
+            }
             other => {
                 return Err(invalid(
                     raw.scene.kind.span(),
                     "scene.kind",
-                    format!("must be \"texture\", \"image\" or \"rgbd\", got {other:?}"),
+                    format!(
+                        "must be \"texture\", \"image\", \"rgbd\" or \"retinal\", got {other:?}"
+                    ),
                 ));
             }
         };
         let with_depth = matches!(scene, Scene::Rgbd { .. });
         let (solver, psi, tv) = validate_solver(&raw.solver, &invalid)?;
         let mut jobs: Vec<Job> = Vec::new();
+        if let Scene::Retinal { targets, .. } = &scene {
+            jobs.extend(targets.iter().map(|t| Job {
+                id: t.id.clone(),
+                method: t.method,
+                delta_d: 0.0,
+                pixel_block: 1,
+                focus_d: Some(t.focus_d),
+                contrast: t.contrast,
+            }));
+        }
         let mut push = |job: Job| {
             if !jobs.iter().any(|j| j.id == job.id) {
                 jobs.push(job);
@@ -589,6 +670,10 @@ impl StimulusSpec {
                 Ok(Rgb {
                     planes: [t.clone(), t.clone(), t],
                 })
+            }
+            Scene::Retinal { targets, .. } => {
+                // Each job loads its own target; the first one stands for the scene.
+                load_target(&targets[0], h, w)
             }
             Scene::Image { path, .. } | Scene::Rgbd { path, .. } => {
                 let image = load_png(path)?;
@@ -873,6 +958,155 @@ impl Manifest {
     }
 }
 
+/// Reads a sidecar of target retinal images and checks its wavelengths against the rig's
+/// primaries (the inverse step uses the rig's; a render at other wavelengths has other LCA).
+fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusError> {
+    let text = std::fs::read_to_string(path).map_err(|source| StimulusError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let raw: RawTargets = toml::from_str(&text).map_err(|e| StimulusError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let invalid =
+        |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
+            path: path.to_path_buf(),
+            line: line_at(&text, span.start),
+            field: field.to_string(),
+            problem,
+        };
+    for (k, nm) in raw.wavelengths_nm.get_ref().iter().enumerate() {
+        let rig_nm = display.primaries[k].mean_nm();
+        if !(nm.is_finite() && (nm - rig_nm).abs() <= 10.0) {
+            return Err(invalid(
+                raw.wavelengths_nm.span(),
+                "wavelengths_nm",
+                format!(
+                    "{} was rendered at {nm} nm but the rig's {} primary is at {rig_nm:.1} nm; \
+                     render at the rig's wavelengths (within 10 nm)",
+                    PRIMARY_NAMES[k], PRIMARY_NAMES[k]
+                ),
+            ));
+        }
+    }
+    if raw.target.is_empty() {
+        return Err(invalid(
+            0..0,
+            "target",
+            "needs at least one [[target]]".into(),
+        ));
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut targets: Vec<RetinalTarget> = Vec::new();
+    for t in &raw.target {
+        let method = match t.method.get_ref().as_str() {
+            "conventional" => Method::Conventional,
+            "chromablur" => Method::Chromablur,
+            "reverse" => Method::Reverse,
+            "real-change" => Method::RealChange,
+            other => {
+                return Err(invalid(
+                    t.method.span(),
+                    "target.method",
+                    format!(
+                        "must be conventional, chromablur, reverse or real-change, got {other:?}"
+                    ),
+                ));
+            }
+        };
+        let focus_d = *t.focus_d.get_ref();
+        if !(focus_d.is_finite() && (0.0..=10.0).contains(&focus_d)) {
+            return Err(invalid(
+                t.focus_d.span(),
+                "target.focus_d",
+                format!("{focus_d} D is outside 0 to 10 D"),
+            ));
+        }
+        let contrast = t.contrast.unwrap_or(1.0);
+        let id = depth_image_id(method, focus_d, contrast);
+        if targets.iter().any(|o| o.id == id) {
+            return Err(invalid(
+                t.method.span(),
+                "target",
+                format!("two targets are {id}; each method, focus and contrast once"),
+            ));
+        }
+        let mut files: [PathBuf; 3] = Default::default();
+        let mut sha256: [String; 3] = Default::default();
+        for (k, file) in [&t.R, &t.G, &t.B].into_iter().enumerate() {
+            files[k] = base.join(file.get_ref());
+            let bytes = std::fs::read(&files[k]).map_err(|source| StimulusError::Read {
+                path: files[k].clone(),
+                source,
+            })?;
+            sha256[k] = sha256_hex(&bytes);
+        }
+        targets.push(RetinalTarget {
+            id,
+            method,
+            focus_d,
+            contrast,
+            files,
+            sha256,
+        });
+    }
+    Ok(Scene::Retinal {
+        sidecar: path.to_path_buf(),
+        sha256: sha256_hex(text.as_bytes()),
+        targets,
+    })
+}
+
+/// One target's three primaries, each linear light at the display's size: `.npy`
+/// (floats), 16-bit PNG or TIFF, or 32-bit float TIFF.
+fn load_target(target: &RetinalTarget, h: usize, w: usize) -> Result<Rgb, StimulusError> {
+    let mut planes: Vec<Plane> = Vec::with_capacity(3);
+    for path in &target.files {
+        let bad = |message: String| {
+            StimulusError::Image(ImageError::Read {
+                path: path.clone(),
+                message,
+            })
+        };
+        let is_npy = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("npy"));
+        let (rows, cols, data): (usize, usize, Vec<f32>) = if is_npy {
+            let a = read_npy(path).map_err(|e| bad(e.to_string()))?;
+            (a.rows, a.cols, a.data.iter().map(|&v| v as f32).collect())
+        } else {
+            let image = image::open(path).map_err(|e| bad(e.to_string()))?;
+            use image::ColorType::*;
+            match image.color() {
+                L16 | La16 | Rgb16 | Rgba16 | Rgb32F | Rgba32F => {}
+                other => {
+                    return Err(bad(format!(
+                        "it is {other:?}; a target must be linear light in 16-bit integers or \
+                         32-bit floats (8-bit images are display-encoded)"
+                    )));
+                }
+            }
+            let grey = image.to_luma32f();
+            (
+                grey.height() as usize,
+                grey.width() as usize,
+                grey.into_raw(),
+            )
+        };
+        if (rows, cols) != (h, w) {
+            return Err(bad(format!("it is {cols}×{rows}, the display is {w}×{h}")));
+        }
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(bad(format!("pixel {i} is not a finite number")));
+        }
+        planes.push(Plane { h, w, data });
+    }
+    Ok(Rgb {
+        planes: planes.try_into().expect("three primaries"),
+    })
+}
+
 fn full_contrast() -> f64 {
     1.0
 }
@@ -996,13 +1230,29 @@ pub fn build(
             .par_iter()
             .map(|(job, key)| {
                 let image_started = Instant::now();
-                let scene = with_scene_contrast(&texture, job.contrast);
                 let request = spec.request(job);
-                let results = match (&depth_layers, job.focus_d) {
-                    (Some(layers), Some(focus_d)) => {
-                        render_layered(&scene, layers, focus_d, &viewing, &request)
+                let results = match (&spec.scene, &depth_layers, job.focus_d) {
+                    (Scene::Retinal { targets, .. }, _, _) => {
+                        let target = targets
+                            .iter()
+                            .find(|t| t.id == job.id)
+                            .expect("a job per target");
+                        let planes =
+                            load_target(target, spec.display.height_px, spec.display.width_px)?;
+                        render_targets(&planes, &viewing, &request)
                     }
-                    _ => render(&scene, &viewing, &request),
+                    (_, Some(layers), Some(focus_d)) => render_layered(
+                        &with_scene_contrast(&texture, job.contrast),
+                        layers,
+                        focus_d,
+                        &viewing,
+                        &request,
+                    ),
+                    _ => render(
+                        &with_scene_contrast(&texture, job.contrast),
+                        &viewing,
+                        &request,
+                    ),
                 }
                 .map_err(|source| StimulusError::Render {
                     id: job.id.clone(),
