@@ -272,3 +272,101 @@ pub fn grid_panels(
         .save(path)
         .map_err(|e| error(e.to_string()))
 }
+
+/// One bar: its label under the axis, its value, an error bar (low, high), and whether it
+/// is marked (an asterisk above it, e.g. a significant test).
+pub struct Bar {
+    pub label: String,
+    pub value: f64,
+    pub low: f64,
+    pub high: f64,
+    pub marked: bool,
+}
+
+/// A bar chart with error bars and an optional dashed reference level, written as a PNG.
+pub fn bar_chart(
+    path: &Path,
+    title: &str,
+    bars: &[Bar],
+    y_label: &str,
+    y_range: (f64, f64),
+    reference: Option<f64>,
+) -> Result<(), PlotError> {
+    register_fonts();
+    let (width, height) = ((200 * bars.len().max(2)) as u32 + 120, 480u32);
+    let mut buffer = vec![255u8; (width * height * 3) as usize];
+    let error = |e: String| PlotError {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| error(e.to_string()))?;
+        let n = bars.len().max(1) as f64;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(64)
+            .build_cartesian_2d(-0.5..n - 0.5, y_range.0..y_range.1)
+            .map_err(|e| error(e.to_string()))?;
+        let label_of = |v: &f64| {
+            let i = v.round();
+            if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < bars.len() {
+                bars[i as usize].label.clone()
+            } else {
+                String::new()
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(bars.len().max(1))
+            .x_label_formatter(&label_of)
+            .y_desc(y_label)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| error(e.to_string()))?;
+        let colour = RGBColor(70, 110, 170);
+        for (i, bar) in bars.iter().enumerate() {
+            let x = i as f64;
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.3, y_range.0), (x + 0.3, bar.value)],
+                    colour.mix(0.8).filled(),
+                )))
+                .map_err(|e| error(e.to_string()))?;
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x, bar.low), (x, bar.high)],
+                    ShapeStyle::from(&BLACK).stroke_width(2),
+                )))
+                .map_err(|e| error(e.to_string()))?;
+            if bar.marked {
+                let y = bar.high + (y_range.1 - y_range.0) * 0.04;
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        "*",
+                        (x - 0.03, y),
+                        ("sans-serif", 28).into_font(),
+                    )))
+                    .map_err(|e| error(e.to_string()))?;
+            }
+        }
+        if let Some(level) = reference {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(-0.5, level), (n - 0.5, level)],
+                    8,
+                    5,
+                    ShapeStyle::from(&BLACK).stroke_width(1),
+                ))
+                .map_err(|e| error(e.to_string()))?;
+        }
+        root.present().map_err(|e| error(e.to_string()))?;
+    }
+    image::RgbImage::from_raw(width, height, buffer)
+        .ok_or_else(|| error("buffer size mismatch".into()))?
+        .save(path)
+        .map_err(|e| error(e.to_string()))
+}

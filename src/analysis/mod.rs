@@ -1,6 +1,7 @@
 //! Analysis of recorded sessions: per-trial accommodation traces aligned to stimulus
 //! onset, per-trial responses, per-condition median traces and summaries, plots.
 
+pub mod choices;
 pub mod export;
 pub mod report;
 pub mod stats;
