@@ -376,3 +376,49 @@ fn the_shipped_protocols_are_valid() {
         10.0
     );
 }
+
+#[test]
+fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times() {
+    let protocol = Protocol::load(&repo("protocols/perceived-depth.toml")).unwrap();
+    assert_eq!(protocol.trials, 120);
+    let comparison = protocol.comparison.clone().expect("a comparison protocol");
+    assert_eq!(comparison.focus_d, [0.5, 1.25, 2.0, 2.75, 3.5]);
+    // Its stimulus set names every image the protocol shows.
+    let spec = accom::render::stimulus_set::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
+    let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
+    assert_eq!(ids.len(), 30);
+    for image in protocol.images() {
+        assert!(
+            ids.contains(&image.as_str()),
+            "{image} is not built by the set"
+        );
+    }
+    let layers = spec.depth_layers().unwrap().expect("a scene with depth");
+    assert!(layers.len() > 50, "{} layers", layers.len());
+    let schedule = draw(&protocol, &sim_rig().chain, protocol.seed).unwrap();
+    assert_eq!(schedule.len(), 120);
+    let mut cells = std::collections::BTreeMap::new();
+    for t in &schedule {
+        let shown = t.comparison.as_ref().unwrap();
+        *cells
+            .entry((
+                format!("{:.2}", t.stimulus_demand_d),
+                t.stimulus.clone(),
+                shown.second.clone(),
+            ))
+            .or_insert(0) += 1;
+        // Fixation ball and stimuli at one focus distance: the lens does not move.
+        assert_eq!(t.lens_power_d, t.fixation_lens_power_d);
+        assert!(shown.first_low.ends_with("_c0.25") && shown.second_low.ends_with("_c0.25"));
+    }
+    // 5 distances × 3 pairs × 2 orders, 4 times each.
+    assert_eq!(cells.len(), 30);
+    assert!(cells.values().all(|&n| n == 4), "{cells:?}");
+    assert_eq!(schedule.iter().filter(|t| t.break_after).count(), 2);
+    // The stored schedule reads back the same.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("schedule.csv");
+    std::fs::write(&path, to_csv(&schedule)).unwrap();
+    // (lens powers are stored to a millionth of a dioptre)
+    assert!(to_csv(&read_csv(&path).unwrap()) == to_csv(&schedule));
+}

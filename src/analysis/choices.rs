@@ -3,10 +3,13 @@
 //! deep, with an exact one-tailed binomial test against 50 % — overall and at each focus
 //! distance — as CSV, markdown and a bar plot laid out like the study's Fig. 13.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use super::AnalysisError;
 use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
+use crate::session::store::{SessionInfo, write_atomically};
+use crate::session::{EVENTS_JSONL, SCHEDULE_CSV};
 
 /// One answer: which pairing (its members in the protocol's order), at which distance,
 /// and whether the pairing's first member was chosen (whatever order they were shown in).
@@ -81,6 +84,141 @@ pub fn summarise(choices: &[Choice]) -> Vec<PairingResult> {
         );
     }
     out
+}
+
+/// Whether a session ran a comparison protocol (its schedule has the second stimulus).
+pub fn is_comparison_session(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join(SCHEDULE_CSV)).is_ok_and(|s| {
+        s.lines()
+            .next()
+            .is_some_and(|h| h.contains("second_stimulus"))
+    })
+}
+
+/// One answered trial as the journal has it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnsweredTrial {
+    pub subject: String,
+    pub protocol: String,
+    pub trial: u64,
+    pub choice: Choice,
+    pub first_shown: String,
+    pub second_shown: String,
+    pub chosen_method: String,
+    pub response_s: f64,
+}
+
+/// The answers a session's journal holds (`choice` events; a trial run twice counts its
+/// last answer).
+pub fn read_answers(dir: &Path) -> Result<Vec<AnsweredTrial>, AnalysisError> {
+    let info = SessionInfo::load(dir)?;
+    let events = crate::session::journal::read_journal(&dir.join(EVENTS_JSONL))?;
+    let mut answers: Vec<AnsweredTrial> = Vec::new();
+    for (line, e) in events.iter().enumerate() {
+        if e["kind"] != "choice" {
+            continue;
+        }
+        let bad = |problem: &str| AnalysisError::Bad {
+            path: dir.join(EVENTS_JSONL),
+            line: line + 1,
+            problem: problem.to_string(),
+        };
+        let text = |k: &str| e[k].as_str().map(str::to_string).ok_or_else(|| bad(k));
+        let pairing = text("pairing")?;
+        let (first, second) = pairing
+            .split_once("-vs-")
+            .ok_or_else(|| bad("the pairing is not FIRST-vs-SECOND"))?;
+        let chosen_method = text("chosen_method")?;
+        let answer = AnsweredTrial {
+            subject: info.subject.clone(),
+            protocol: info.protocol_name.clone(),
+            trial: e["trial"].as_u64().ok_or_else(|| bad("trial"))?,
+            choice: Choice {
+                first: first.to_string(),
+                second: second.to_string(),
+                focus_d: e["focus_d"].as_f64().ok_or_else(|| bad("focus_d"))?,
+                chose_first: chosen_method == first,
+            },
+            first_shown: text("first_method")?,
+            second_shown: text("second_method")?,
+            chosen_method,
+            response_s: e["response_s"].as_f64().unwrap_or(f64::NAN),
+        };
+        answers.retain(|a| a.trial != answer.trial);
+        answers.push(answer);
+    }
+    answers.sort_by_key(|a| a.trial);
+    Ok(answers)
+}
+
+pub const ANSWERS_HEADER: &str = "subject,protocol,trial,pairing,focus_d,first_shown,second_shown,chosen_method,chose_pairing_first,response_s";
+
+/// Exports comparison sessions: every answer (`choices.csv`), per pairing and distance
+/// (`depth_choices.csv`, `depth_choices.md`) and the bar plot per subject and protocol
+/// (`plots/<subject>_<protocol>_choices.png`), plus all subjects together when several.
+pub fn export_choices(dirs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>, AnalysisError> {
+    let mut answers = Vec::new();
+    for dir in dirs {
+        answers.extend(read_answers(dir)?);
+    }
+    let plots = out.join("plots");
+    std::fs::create_dir_all(&plots).map_err(|source| AnalysisError::Io {
+        path: plots.clone(),
+        source,
+    })?;
+    let write = |path: PathBuf, text: &str| -> Result<PathBuf, AnalysisError> {
+        write_atomically(&path, text.as_bytes())?;
+        Ok(path)
+    };
+    let mut rows = format!("{ANSWERS_HEADER}\n");
+    for a in &answers {
+        rows.push_str(&format!(
+            "{},{},{},{}-vs-{},{},{},{},{},{},{:.3}\n",
+            a.subject,
+            a.protocol,
+            a.trial,
+            a.choice.first,
+            a.choice.second,
+            a.choice.focus_d,
+            a.first_shown,
+            a.second_shown,
+            a.chosen_method,
+            u8::from(a.choice.chose_first),
+            a.response_s
+        ));
+    }
+    let all: Vec<Choice> = answers.iter().map(|a| a.choice.clone()).collect();
+    let results = summarise(&all);
+    let mut files = vec![
+        write(out.join("choices.csv"), &rows)?,
+        write(out.join("depth_choices.csv"), &choices_csv(&results))?,
+        write(
+            out.join("depth_choices.md"),
+            &choices_markdown("Perceived depth: forced choices", &results),
+        )?,
+    ];
+    let mut groups: Vec<(String, String)> = answers
+        .iter()
+        .map(|a| (a.subject.clone(), a.protocol.clone()))
+        .collect();
+    groups.sort();
+    groups.dedup();
+    for (subject, protocol) in &groups {
+        let mine: Vec<Choice> = answers
+            .iter()
+            .filter(|a| &a.subject == subject && &a.protocol == protocol)
+            .map(|a| a.choice.clone())
+            .collect();
+        let path = plots.join(format!("{subject}_{protocol}_choices.png"));
+        plot_choices(&path, &format!("{subject}: {protocol}"), &summarise(&mine))?;
+        files.push(path);
+    }
+    if groups.len() > 1 {
+        let path = plots.join("all_choices.png");
+        plot_choices(&path, "all subjects", &results)?;
+        files.push(path);
+    }
+    Ok(files)
 }
 
 pub const CHOICES_HEADER: &str =

@@ -968,6 +968,7 @@ mod tests {
             block: 1,
             repeat: 1,
             break_after: false,
+            comparison: None,
         }
     }
 
@@ -975,6 +976,7 @@ mod tests {
         fixation_s: 1.0,
         stimulus_s: 3.0,
         blank_s: 1.0,
+        pair: None,
     };
 
     /// Frames at 30 Hz of an eye at −0.5 D that accommodates `step` D at `onset + 0.4`.

@@ -83,6 +83,26 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
             ));
         }
     };
+    // Forced-choice sessions have answers, not accommodation traces.
+    let comparisons = args
+        .sessions
+        .iter()
+        .filter(|d| accom::analysis::choices::is_comparison_session(d))
+        .count();
+    if comparisons > 0 {
+        if comparisons < args.sessions.len() {
+            return Err(CliError::bad_input(
+                "some sessions ran a forced-choice protocol and some did not; export them separately",
+            ));
+        }
+        let files = accom::analysis::choices::export_choices(&args.sessions, &out)
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        for file in &files {
+            println!("{}", file.display());
+        }
+        eprintln!("{} forced-choice sessions exported", args.sessions.len());
+        return Ok(());
+    }
     let sources = match &args.reanalyse {
         None => args
             .sessions

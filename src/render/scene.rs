@@ -197,3 +197,53 @@ mod tests {
         assert!(e.contains("bad.png"), "{e}");
     }
 }
+
+/// A built-in scene with depth for the perceived-depth experiment: a chessboard floor
+/// receding from `near_d` (bottom row) to `far_d` (top row), its squares `square_m` wide
+/// and drawn in perspective (lateral size shrinks with distance), and a red ball of
+/// `ball_radius_px` at the centre, at `ball_d`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Chessboard {
+    pub near_d: f64,
+    pub far_d: f64,
+    pub ball_d: f64,
+    pub square_m: f64,
+    pub ball_radius_px: f64,
+}
+
+impl Chessboard {
+    /// The image (linear light, in focus everywhere) and the depth map in dioptres.
+    pub fn render(&self, h: usize, w: usize, pitch_arcmin: f64) -> (Rgb, Plane) {
+        let pitch_rad = pitch_arcmin * crate::optics::RAD_PER_ARCMIN;
+        let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
+        let radius = self.ball_radius_px;
+        let in_ball = |r: usize, c: usize| {
+            let (dy, dx) = (r as f64 - cy, c as f64 - cx);
+            dx * dx + dy * dy <= radius * radius
+        };
+        let row_d =
+            |r: usize| self.far_d + (self.near_d - self.far_d) * r as f64 / (h.max(2) - 1) as f64;
+        let depth = Plane::from_fn(h, w, |r, c| {
+            (if in_ball(r, c) { self.ball_d } else { row_d(r) }) as f32
+        });
+        let colour = |r: usize, c: usize, k: usize| -> f32 {
+            if in_ball(r, c) {
+                // Lit from the upper left: a little shading gives the ball its roundness.
+                let (dy, dx) = (r as f64 - cy, c as f64 - cx);
+                let shade = (1.0 - 0.35 * ((dx + dy) / radius / 2.0 + 0.5)).clamp(0.4, 1.0);
+                return ([0.85, 0.12, 0.08][k] * shade) as f32;
+            }
+            let z_m = 1.0 / row_d(r).max(1e-6);
+            let x_m = (c as f64 - cx) * pitch_rad * z_m;
+            let dark = ((x_m / self.square_m).floor() as i64
+                + (z_m / self.square_m).floor() as i64)
+                .rem_euclid(2)
+                == 1;
+            if dark { 0.08 } else { 0.75 }
+        };
+        let image = Rgb {
+            planes: std::array::from_fn(|k| Plane::from_fn(h, w, |r, c| colour(r, c, k))),
+        };
+        (image, depth)
+    }
+}

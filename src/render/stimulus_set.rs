@@ -26,7 +26,7 @@ use super::methods::{
 };
 use super::npy::read_npy;
 use super::plane::{Plane, Rgb};
-use super::scene::{ImageError, load_png, noise_texture, save_png16};
+use super::scene::{Chessboard, ImageError, load_png, noise_texture, save_png16};
 use super::tikhonov::Prior;
 use super::tv::TvKind;
 use crate::hardware::rig::{DisplaySpec, Rig, RigError, line_at};
@@ -114,6 +114,12 @@ struct RawScene {
     layer_step_d: Option<Spanned<f64>>,
     /// For `kind = "retinal"`: the sidecar listing target retinal images rendered elsewhere.
     targets: Option<Spanned<String>>,
+    /// For `kind = "chessboard"`: the floor's nearest and farthest rows, the ball, D.
+    near_d: Option<f64>,
+    far_d: Option<f64>,
+    ball_d: Option<f64>,
+    square_m: Option<f64>,
+    ball_radius_px: Option<f64>,
 }
 
 /// The sidecar of target retinal images rendered elsewhere (one wavelength per primary).
@@ -196,6 +202,11 @@ pub enum Scene {
         sidecar: PathBuf,
         sha256: String,
         targets: Vec<RetinalTarget>,
+    },
+    /// The built-in chessboard with a ball (a scene with depth).
+    Chessboard {
+        board: Chessboard,
+        layer_step_d: f64,
     },
     /// An image in focus everywhere and its depth map (dioptres from the eye).
     Rgbd {
@@ -412,25 +423,46 @@ impl StimulusSpec {
                         ));
                     }
                 };
-                let layer_step_d = match &raw.scene.layer_step_d {
-                    None => 0.05,
-                    Some(v) if v.get_ref().is_finite() && (0.001..=1.0).contains(v.get_ref()) => {
-                        *v.get_ref()
-                    }
-                    Some(v) => {
-                        return Err(invalid(
-                            v.span(),
-                            "scene.layer_step_d",
-                            format!("must be 0.001 to 1 D, got {}", v.get_ref()),
-                        ));
-                    }
-                };
+                let layer_step_d = layer_step(&raw.scene, &invalid)?;
                 Scene::Rgbd {
                     path,
                     sha256,
                     depth,
                     depth_sha256,
                     depth_in_metres,
+                    layer_step_d,
+                }
+            }
+            "chessboard" => {
+                let layer_step_d = layer_step(&raw.scene, &invalid)?;
+                let sc = &raw.scene;
+                let board = Chessboard {
+                    near_d: sc.near_d.unwrap_or(3.5),
+                    far_d: sc.far_d.unwrap_or(0.5),
+                    ball_d: sc.ball_d.unwrap_or(2.0),
+                    square_m: sc.square_m.unwrap_or(0.05),
+                    ball_radius_px: sc.ball_radius_px.unwrap_or(display.height_px as f64 / 12.0),
+                };
+                let in_range = |d: f64| d.is_finite() && (0.0..=20.0).contains(&d);
+                if !(in_range(board.near_d)
+                    && in_range(board.far_d)
+                    && in_range(board.ball_d)
+                    && board.near_d > board.far_d
+                    && board.square_m.is_finite()
+                    && board.square_m > 0.0
+                    && board.ball_radius_px.is_finite()
+                    && board.ball_radius_px >= 0.0)
+                {
+                    return Err(invalid(
+                        raw.scene.kind.span(),
+                        "scene",
+                        "a chessboard needs 0 ≤ far_d < near_d ≤ 20 D, ball_d within 0 to 20 D, \
+                         square_m > 0 and ball_radius_px ≥ 0"
+                            .into(),
+                    ));
+                }
+                Scene::Chessboard {
+                    board,
                     layer_step_d,
                 }
             }
@@ -461,12 +493,12 @@ impl StimulusSpec {
                     raw.scene.kind.span(),
                     "scene.kind",
                     format!(
-                        "must be \"texture\", \"image\", \"rgbd\" or \"retinal\", got {other:?}"
+                        "must be \"texture\", \"image\", \"rgbd\", \"chessboard\" or \"retinal\", got {other:?}"
                     ),
                 ));
             }
         };
-        let with_depth = matches!(scene, Scene::Rgbd { .. });
+        let with_depth = matches!(scene, Scene::Rgbd { .. } | Scene::Chessboard { .. });
         let (solver, psi, tv) = validate_solver(&raw.solver, &invalid)?;
         let mut jobs: Vec<Job> = Vec::new();
         if let Scene::Retinal { targets, .. } = &scene {
@@ -671,6 +703,7 @@ impl StimulusSpec {
                     planes: [t.clone(), t.clone(), t],
                 })
             }
+            Scene::Chessboard { board, .. } => Ok(board.render(h, w, self.display.pitch_arcmin).0),
             Scene::Retinal { targets, .. } => {
                 // Each job loads its own target; the first one stands for the scene.
                 load_target(&targets[0], h, w)
@@ -694,6 +727,25 @@ impl StimulusSpec {
 
     /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
     pub fn depth_layers(&self) -> Result<Option<Vec<Layer>>, StimulusError> {
+        let layered = |plane: &Plane, step: f64| {
+            layers(plane, step)
+                .map(Some)
+                .map_err(|source| StimulusError::Render {
+                    id: "scene depth".into(),
+                    source,
+                })
+        };
+        if let Scene::Chessboard {
+            board,
+            layer_step_d,
+        } = &self.scene
+        {
+            let (h, w) = (self.display.height_px, self.display.width_px);
+            return layered(
+                &board.render(h, w, self.display.pitch_arcmin).1,
+                *layer_step_d,
+            );
+        }
         let Scene::Rgbd {
             depth,
             depth_in_metres,
@@ -732,12 +784,7 @@ impl StimulusSpec {
             values.push(dioptres as f32);
         }
         let plane = Plane { h, w, data: values };
-        layers(&plane, *layer_step_d)
-            .map(Some)
-            .map_err(|source| StimulusError::Render {
-                id: "scene depth".into(),
-                source,
-            })
+        layered(&plane, *layer_step_d)
     }
 
     fn key(&self, job: &Job) -> String {
@@ -955,6 +1002,21 @@ impl Manifest {
                 path: path.to_path_buf(),
                 source,
             })
+    }
+}
+
+/// The width of a scene's depth layers (default 0.05 D).
+fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusError> {
+    match &raw.layer_step_d {
+        None => Ok(0.05),
+        Some(v) if v.get_ref().is_finite() && (0.001..=1.0).contains(v.get_ref()) => {
+            Ok(*v.get_ref())
+        }
+        Some(v) => Err(invalid(
+            v.span(),
+            "scene.layer_step_d",
+            format!("must be 0.001 to 1 D, got {}", v.get_ref()),
+        )),
     }
 }
 

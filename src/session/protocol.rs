@@ -12,7 +12,7 @@ use toml::Spanned;
 use super::SessionError;
 use crate::hardware::rig::{Rig, RigError};
 use crate::render::methods::Method;
-use crate::render::stimulus_set::{Manifest, image_id};
+use crate::render::stimulus_set::{Manifest, depth_image_id, image_id};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -78,12 +78,95 @@ pub struct Timing {
     pub fixation_s: f64,
     pub stimulus_s: f64,
     pub blank_s: f64,
+    /// A comparison protocol's phases (then the three above sum them up).
+    pub pair: Option<PairTiming>,
 }
 
 impl Timing {
     pub fn trial_s(&self) -> f64 {
         self.fixation_s + self.stimulus_s + self.blank_s
     }
+}
+
+/// Phases of a comparison trial: the fixation ball with the low-contrast scene, the first
+/// stimulus, low contrast, the second stimulus, low contrast; then the question.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairTiming {
+    pub ball_s: f64,
+    pub first_s: f64,
+    pub gap_s: f64,
+    pub second_s: f64,
+    pub after_s: f64,
+}
+
+/// A two-alternative forced-choice protocol (the perceived-depth experiment): at each
+/// focus distance (the lens puts the screen, and the fixation ball, there) each pairing of
+/// methods, in both orders, `repeats` times.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    pub focus_d: Vec<f64>,
+    pub pairs: Vec<(Method, Method)>,
+    pub both_orders: bool,
+    pub repeats: usize,
+    /// Contrast of the scene between stimuli (an image version of the stimulus set).
+    pub low_contrast: f64,
+    /// Shown on the answer screen.
+    pub question: String,
+    focus_line: usize,
+}
+
+impl Comparison {
+    /// The pairing's name: `chromablur-vs-conventional` (members in the protocol's order).
+    pub fn pairing_name(pair: (Method, Method)) -> String {
+        format!("{}-vs-{}", pair.0.name(), pair.1.name())
+    }
+
+    /// The image of `method` at `focus_d`, at full or the low contrast.
+    pub fn image(&self, method: Method, focus_d: f64, low: bool) -> String {
+        depth_image_id(method, focus_d, if low { self.low_contrast } else { 1.0 })
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawComparisonProtocol {
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    stimuli: Spanned<String>,
+    seed: Spanned<i64>,
+    trials: Option<Spanned<i64>>,
+    timing: RawPairTiming,
+    #[serde(default)]
+    breaks: Option<RawBreaks>,
+    comparison: RawComparison,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPairTiming {
+    ball_s: Spanned<f64>,
+    first_s: Spanned<f64>,
+    gap_s: Spanned<f64>,
+    second_s: Spanned<f64>,
+    after_s: Spanned<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawComparison {
+    focus_d: Spanned<Vec<f64>>,
+    pairs: Spanned<Vec<[String; 2]>>,
+    #[serde(default = "both_orders")]
+    both_orders: bool,
+    repeats: Spanned<i64>,
+    low_contrast: Spanned<f64>,
+    #[serde(default)]
+    question: Option<String>,
+}
+
+fn both_orders() -> bool {
+    true
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -170,6 +253,8 @@ pub struct Protocol {
     pub break_every: Option<usize>,
     pub break_between_blocks: bool,
     pub conditions: Vec<Condition>,
+    /// A two-alternative forced-choice protocol instead of conditions.
+    pub comparison: Option<Comparison>,
     pub trials: usize,
     fixation_line: usize,
     stimuli_line: usize,
@@ -206,6 +291,39 @@ impl Fields<'_> {
         Ok(s)
     }
 
+    fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError> {
+        let name = raw.get_ref().trim().to_string();
+        if name.is_empty() || name.contains(['/', '\\']) {
+            return Err(self.invalid(
+                raw.span(),
+                "name",
+                "must be a non-empty name without slashes (it names session directories)".into(),
+            ));
+        }
+        Ok(name)
+    }
+
+    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError> {
+        let seed = *raw.get_ref();
+        if seed < 0 {
+            return Err(self.invalid(raw.span(), "seed", format!("must be 0 or more, got {seed}")));
+        }
+        Ok(seed as u64)
+    }
+
+    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), SessionError> {
+        Ok(match raw {
+            None => (None, false),
+            Some(b) => (
+                b.every_trials
+                    .as_ref()
+                    .map(|n| self.count(n, "breaks.every_trials", 100_000))
+                    .transpose()?,
+                b.between_blocks,
+            ),
+        })
+    }
+
     fn count(&self, v: &Spanned<i64>, field: &str, max: i64) -> Result<usize, SessionError> {
         let n = *v.get_ref();
         if !(1..=max).contains(&n) {
@@ -227,30 +345,21 @@ impl Protocol {
     /// Parses and validates a protocol's text; `path` names it in errors and anchors the
     /// stimulus-set path.
     pub fn parse(path: &Path, text: &str) -> Result<Protocol, SessionError> {
-        let raw: RawProtocol = toml::from_str(text).map_err(|e| SessionError::Parse {
+        let parse_error = |e: toml::de::Error| SessionError::Parse {
             path: path.to_path_buf(),
             line: e
                 .span()
                 .map(|s| crate::hardware::rig::line_at(text, s.start)),
             message: e.message().to_string(),
-        })?;
+        };
+        if toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("comparison")) {
+            let raw: RawComparisonProtocol = toml::from_str(text).map_err(parse_error)?;
+            return Protocol::comparison(path, text, raw);
+        }
+        let raw: RawProtocol = toml::from_str(text).map_err(parse_error)?;
         let f = Fields { path, text };
-        let name = raw.name.get_ref().trim().to_string();
-        if name.is_empty() || name.contains(['/', '\\']) {
-            return Err(f.invalid(
-                raw.name.span(),
-                "name",
-                "must be a non-empty name without slashes (it names session directories)".into(),
-            ));
-        }
-        let seed = *raw.seed.get_ref();
-        if seed < 0 {
-            return Err(f.invalid(
-                raw.seed.span(),
-                "seed",
-                format!("must be 0 or more, got {seed}"),
-            ));
-        }
+        let name = f.name(&raw.name)?;
+        let seed = f.seed(&raw.seed)?;
         let fixation_d = *raw.fixation_d.get_ref();
         if !(fixation_d.is_finite() && (-10.0..=20.0).contains(&fixation_d)) {
             return Err(f.invalid(
@@ -263,6 +372,7 @@ impl Protocol {
             fixation_s: f.duration(&raw.timing.fixation_s, "timing.fixation_s")?,
             stimulus_s: f.duration(&raw.timing.stimulus_s, "timing.stimulus_s")?,
             blank_s: f.duration(&raw.timing.blank_s, "timing.blank_s")?,
+            pair: None,
         };
         let order = match raw
             .randomization
@@ -412,16 +522,7 @@ impl Protocol {
                 "counterbalancing orders the blocks of two or more conditions".into(),
             ));
         }
-        let (break_every, break_between_blocks) = match &raw.breaks {
-            None => (None, false),
-            Some(b) => (
-                b.every_trials
-                    .as_ref()
-                    .map(|n| f.count(n, "breaks.every_trials", 100_000))
-                    .transpose()?,
-                b.between_blocks,
-            ),
-        };
+        let (break_every, break_between_blocks) = f.breaks(&raw.breaks)?;
         if break_between_blocks && order == Order::Full {
             return Err(SessionError::Invalid {
                 path: path.to_path_buf(),
@@ -437,15 +538,154 @@ impl Protocol {
             path: path.to_path_buf(),
             text: text.to_string(),
             stimuli_spec: base.join(raw.stimuli.get_ref()),
-            seed: seed as u64,
+            seed,
             fixation_d,
             timing,
             order,
             break_every,
             break_between_blocks,
             conditions,
+            comparison: None,
             trials,
             fixation_line: f.line(raw.fixation_d.span()),
+            stimuli_line: f.line(raw.stimuli.span()),
+        })
+    }
+
+    fn comparison(
+        path: &Path,
+        text: &str,
+        raw: RawComparisonProtocol,
+    ) -> Result<Protocol, SessionError> {
+        let f = Fields { path, text };
+        let name = f.name(&raw.name)?;
+        let seed = f.seed(&raw.seed)?;
+        let t = &raw.timing;
+        let pair = PairTiming {
+            ball_s: f.duration(&t.ball_s, "timing.ball_s")?,
+            first_s: f.duration(&t.first_s, "timing.first_s")?,
+            gap_s: f.duration(&t.gap_s, "timing.gap_s")?,
+            second_s: f.duration(&t.second_s, "timing.second_s")?,
+            after_s: f.duration(&t.after_s, "timing.after_s")?,
+        };
+        let c = &raw.comparison;
+        let focus = c.focus_d.get_ref();
+        if focus.is_empty()
+            || focus
+                .iter()
+                .any(|d| !(d.is_finite() && (0.0..=10.0).contains(d)))
+        {
+            return Err(f.invalid(
+                c.focus_d.span(),
+                "comparison.focus_d",
+                "needs one or more distances of 0 to 10 D".into(),
+            ));
+        }
+        let method = |m: &str| match m {
+            "conventional" => Some(Method::Conventional),
+            "chromablur" => Some(Method::Chromablur),
+            "reverse" => Some(Method::Reverse),
+            _ => None,
+        };
+        let mut pairs = Vec::new();
+        for [a, b] in c.pairs.get_ref() {
+            let pair = match (method(a), method(b)) {
+                (Some(x), Some(y)) if x != y => (x, y),
+                _ => {
+                    return Err(f.invalid(
+                        c.pairs.span(),
+                        "comparison.pairs",
+                        format!(
+                            "[{a:?}, {b:?}] must be two different methods of conventional, \
+                             chromablur and reverse"
+                        ),
+                    ));
+                }
+            };
+            if pairs.iter().any(|&(x, y)| (x, y) == pair || (y, x) == pair) {
+                return Err(f.invalid(
+                    c.pairs.span(),
+                    "comparison.pairs",
+                    format!("lists {a} and {b} twice"),
+                ));
+            }
+            pairs.push(pair);
+        }
+        if pairs.is_empty() {
+            return Err(f.invalid(
+                c.pairs.span(),
+                "comparison.pairs",
+                "needs at least one pair".into(),
+            ));
+        }
+        let low_contrast = *c.low_contrast.get_ref();
+        if !(low_contrast.is_finite() && low_contrast > 0.0 && low_contrast < 1.0) {
+            return Err(f.invalid(
+                c.low_contrast.span(),
+                "comparison.low_contrast",
+                format!("must be above 0 and below 1, got {low_contrast}"),
+            ));
+        }
+        let repeats = f.count(&c.repeats, "comparison.repeats", 10_000)?;
+        let orders = if c.both_orders { 2 } else { 1 };
+        let trials = focus.len() * pairs.len() * orders * repeats;
+        if let Some(expected) = &raw.trials
+            && *expected.get_ref() != trials as i64
+        {
+            return Err(f.invalid(
+                expected.span(),
+                "trials",
+                format!(
+                    "says {} trials, but {} distances × {} pairs × {orders} orders × {repeats} \
+                     repeats are {trials}",
+                    expected.get_ref(),
+                    focus.len(),
+                    pairs.len()
+                ),
+            ));
+        }
+        let (break_every, break_between_blocks) = f.breaks(&raw.breaks)?;
+        if break_between_blocks {
+            return Err(f.invalid(
+                c.focus_d.span(),
+                "breaks.between_blocks",
+                "a comparison protocol is one shuffled block".into(),
+            ));
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        Ok(Protocol {
+            name,
+            description: raw.description,
+            path: path.to_path_buf(),
+            text: text.to_string(),
+            stimuli_spec: base.join(raw.stimuli.get_ref()),
+            seed,
+            fixation_d: focus[0],
+            timing: Timing {
+                fixation_s: pair.ball_s,
+                stimulus_s: pair.first_s + pair.gap_s + pair.second_s,
+                blank_s: pair.after_s,
+                pair: Some(pair),
+            },
+            order: Order::Full,
+            break_every,
+            break_between_blocks,
+            conditions: Vec::new(),
+            comparison: Some(Comparison {
+                focus_d: focus.clone(),
+                pairs,
+                both_orders: c.both_orders,
+                repeats,
+                low_contrast,
+                question: c.question.clone().unwrap_or_else(|| {
+                    "Which looked more realistically 3-D? Left arrow: the first. Right arrow: \
+                     the second."
+                        .into()
+                }),
+                focus_line: f.line(c.focus_d.span()),
+            }),
+            trials,
+            fixation_line: f.line(c.focus_d.span()),
             stimuli_line: f.line(raw.stimuli.span()),
         })
     }
@@ -477,6 +717,32 @@ impl Protocol {
         let unreachable = |line, field: &str, e: RigError| {
             invalid(line, field, format!("{e} (rig {})", rig.name))
         };
+        if let Some(c) = &self.comparison {
+            for &d in &c.focus_d {
+                rig.chain
+                    .tunable_power_for(&format!("the focus distance {d} D"), d)
+                    .map_err(|e| unreachable(c.focus_line, "comparison.focus_d", e))?;
+            }
+            if let Some(id) = self
+                .images()
+                .into_iter()
+                .find(|id| !manifest.images.contains_key(id))
+            {
+                return Err(invalid(
+                    c.focus_line,
+                    "comparison",
+                    format!(
+                        "needs image {id:?}, which stimulus set {:?} does not have; give its \
+                         scene with depth every method at every focus_d, with contrasts = [1.0, \
+                         {}], and run `accom stimuli build {}`",
+                        manifest.set,
+                        c.low_contrast,
+                        self.stimuli_spec.display()
+                    ),
+                ));
+            }
+            return Ok(());
+        }
         rig.chain
             .tunable_power_for("the fixation distance", self.fixation_d)
             .map_err(|e| unreachable(self.fixation_line, "fixation_d", e))?;
@@ -513,6 +779,22 @@ impl Protocol {
 
     /// Images the session shows (the fixation image first).
     pub fn images(&self) -> Vec<String> {
+        if let Some(c) = &self.comparison {
+            let mut ids = Vec::new();
+            for &d in &c.focus_d {
+                for &(a, b) in &c.pairs {
+                    for m in [a, b] {
+                        for low in [false, true] {
+                            let id = c.image(m, d, low);
+                            if !ids.contains(&id) {
+                                ids.push(id);
+                            }
+                        }
+                    }
+                }
+            }
+            return ids;
+        }
         let mut ids = vec![FIXATION_IMAGE.to_string()];
         for c in &self.conditions {
             for &d in &c.deltas_d {

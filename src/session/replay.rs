@@ -216,6 +216,7 @@ pub fn replay(
                 let shown = match screen.as_str() {
                     "blank" => Screen::Blank,
                     "break" => Screen::Break,
+                    "choice" => Screen::Choice,
                     id => Screen::Image { id, scale: *scale },
                 };
                 let result = presenter.show(shown, *requested_ns);

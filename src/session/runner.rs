@@ -16,12 +16,13 @@ use std::sync::{Arc, Mutex};
 use super::SessionError;
 use super::clock::Clock;
 use super::journal::{Event, Journal};
-use super::protocol::{FIXATION_IMAGE, Timing};
-use super::schedule::Trial;
+use super::protocol::{FIXATION_IMAGE, PairTiming, Timing};
+use super::schedule::{Shown, Trial};
 pub use crate::hardware::display::Keys;
-use crate::hardware::display::{Awaiting, KeyPress, Presenter, Screen, SubjectKey};
+use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, Presenter, Screen, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::{DeviceError, FocusLens};
+use crate::render::methods::Method;
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]
@@ -280,7 +281,132 @@ impl<'a> Runner<'a> {
         Ok(visible_ns)
     }
 
+    /// Waits until `at_ns`, then shows `screen` for phase `phase`.
+    fn phase(
+        &mut self,
+        trial: usize,
+        phase: &str,
+        screen: Screen<'_>,
+        at_ns: u64,
+    ) -> Result<u64, Stop> {
+        self.wait_until(at_ns)?;
+        self.show(trial, phase, screen, at_ns)
+    }
+
+    /// Waits for a key of the awaited kind (the abort key stops the session).
+    fn answer(&mut self, awaiting: Awaiting) -> Result<KeyPress, Stop> {
+        self.awaiting = awaiting;
+        self.answer = None;
+        let answered = loop {
+            if let Some(press) = self.answer.take() {
+                break press;
+            }
+            let next = self.now() + 50_000_000;
+            self.wait_until(next)?;
+        };
+        self.awaiting = Awaiting::Nothing;
+        Ok(answered)
+    }
+
+    /// A comparison trial: the fixation ball with the low-contrast scene, the first
+    /// stimulus, low contrast, the second, low contrast, then the question until a choice
+    /// key. The lens holds the focus distance throughout.
+    fn run_comparison(
+        &mut self,
+        t: &Trial,
+        shown: &Shown,
+        pair: PairTiming,
+        attempt: usize,
+    ) -> Result<(), Stop> {
+        let start_ns = self.now();
+        self.log(
+            Event::new(start_ns, "trial_start")
+                .trial(t.trial)
+                .with("condition", t.condition.clone())
+                .with("method", t.method.map(|m| m.name()))
+                .with("second_method", shown.second_method.name())
+                .with("focus_d", t.stimulus_demand_d)
+                .with("stimulus", t.stimulus.clone())
+                .with("second_stimulus", shown.second.clone())
+                .with("lens_power_d", t.lens_power_d)
+                .with("attempt", attempt),
+        )?;
+        self.set_lens(Some(t.trial), t.lens_power_d, "focus")?;
+        let ball = self.show(t.trial, "ball", Screen::image(&shown.first_low), start_ns)?;
+        let first = self.phase(
+            t.trial,
+            "first",
+            Screen::image(&t.stimulus),
+            ball + s_to_ns(pair.ball_s),
+        )?;
+        let gap = self.phase(
+            t.trial,
+            "gap",
+            Screen::image(&shown.second_low),
+            first + s_to_ns(pair.first_s),
+        )?;
+        let second = self.phase(
+            t.trial,
+            "second",
+            Screen::image(&shown.second),
+            gap + s_to_ns(pair.gap_s),
+        )?;
+        let after = self.phase(
+            t.trial,
+            "after",
+            Screen::image(&shown.second_low),
+            second + s_to_ns(pair.second_s),
+        )?;
+        let first_method = t.method.unwrap_or(Method::Conventional);
+        self.devices.keys.ask(&ChoiceAsked {
+            first: first_method,
+            second: shown.second_method,
+            focus_d: t.stimulus_demand_d,
+        });
+        let question = self.phase(
+            t.trial,
+            "choice",
+            Screen::Choice,
+            after + s_to_ns(pair.after_s),
+        )?;
+        let press = self.answer(Awaiting::Choice)?;
+        let (chosen, method) = if press.key == SubjectKey::First {
+            ("first", first_method)
+        } else {
+            ("second", shown.second_method)
+        };
+        self.log(
+            Event::new(self.now(), "choice")
+                .trial(t.trial)
+                .with("pairing", t.condition.clone())
+                .with("focus_d", t.stimulus_demand_d)
+                .with("first_method", first_method.name())
+                .with("second_method", shown.second_method.name())
+                .with("chosen", chosen)
+                .with("chosen_method", method.name())
+                .with("pressed_ns", press.t_ns)
+                .with(
+                    "response_s",
+                    press.t_ns.saturating_sub(question) as f64 * 1e-9,
+                ),
+        )?;
+        let blank_ns = self.show(t.trial, "blank", Screen::Blank, self.now())?;
+        let frames_on_disk = self.devices.capture.sync()?;
+        self.log(
+            Event::new(self.now(), "trial_end")
+                .trial(t.trial)
+                .with("stimulus_onset_ns", first)
+                .with("blank_ns", blank_ns)
+                .with("frames_on_disk", frames_on_disk),
+        )?;
+        self.sync_journal()?;
+        Ok(())
+    }
+
     fn run_trial(&mut self, t: &Trial, attempt: usize) -> Result<(), Stop> {
+        if let (Some(shown), Some(pair)) = (&t.comparison, self.timing.pair) {
+            return self.run_comparison(t, shown, pair, attempt);
+        }
         let start_ns = self.now();
         self.log(
             Event::new(start_ns, "trial_start")
@@ -351,14 +477,7 @@ impl<'a> Runner<'a> {
         self.show(after_trial, "break", Screen::Break, at)?;
         self.log(Event::new(self.now(), "break_start").trial(after_trial))?;
         self.sync_journal()?;
-        self.awaiting = Awaiting::Continue;
-        self.answer = None;
-        while self.answer.is_none() {
-            let next = self.now() + 100_000_000;
-            self.wait_until(next)?;
-        }
-        self.awaiting = Awaiting::Nothing;
-        let pressed_ns = self.answer.take().map(|p| p.t_ns);
+        let pressed_ns = self.answer(Awaiting::Continue)?.t_ns;
         self.log(
             Event::new(self.now(), "break_end")
                 .trial(after_trial)

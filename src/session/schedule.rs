@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
 use super::SessionError;
-use super::protocol::{Order, Protocol};
+use super::protocol::{Comparison, Order, Protocol};
 use crate::hardware::rig::OpticalChain;
 use crate::render::methods::Method;
 
@@ -34,10 +34,26 @@ pub struct Trial {
     pub repeat: usize,
     /// The subject gets a break after this trial.
     pub break_after: bool,
+    /// A comparison trial: what else it shows (`stimulus` is the first stimulus).
+    pub comparison: Option<Shown>,
+}
+
+/// The other images of a comparison trial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shown {
+    pub second: String,
+    /// The low-contrast scene before and after the first stimulus, and after the second.
+    pub first_low: String,
+    pub second_low: String,
+    /// The method of the second stimulus.
+    pub second_method: Method,
 }
 
 /// Header of `schedule.csv`; the first six columns are binding (DESIGN §6).
 pub const SCHEDULE_HEADER: &str = "trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after";
+
+/// A comparison protocol's schedule adds the second stimulus and the low-contrast scenes.
+pub const COMPARISON_COLUMNS: &str = "second_method,second_stimulus,first_low,second_low";
 
 /// Uniform integer in `0..n` from 64 random bits (multiply-shift; the tiny bias is fixed
 /// and identical everywhere, which is what reproducibility needs).
@@ -76,6 +92,9 @@ pub fn draw(
     seed: u64,
 ) -> Result<Vec<Trial>, SessionError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    if let Some(c) = &protocol.comparison {
+        return draw_comparison(protocol, c, chain, &mut rng);
+    }
     // Cells in protocol order: (condition index, delta, repeat).
     let per_condition: Vec<Vec<(usize, f64, usize)>> = protocol
         .conditions
@@ -141,19 +160,81 @@ pub fn draw(
                 block: bi + 1,
                 repeat,
                 break_after,
+                comparison: None,
             });
         }
     }
     Ok(trials)
 }
 
+/// Every focus × pairing × order × repeat, shuffled together.
+fn draw_comparison(
+    protocol: &Protocol,
+    c: &Comparison,
+    chain: &OpticalChain,
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<Trial>, SessionError> {
+    let mut cells = Vec::new();
+    for &focus_d in &c.focus_d {
+        for &pair in &c.pairs {
+            let orders: &[bool] = if c.both_orders {
+                &[false, true]
+            } else {
+                &[false]
+            };
+            for &swapped in orders {
+                for repeat in 1..=c.repeats {
+                    cells.push((focus_d, pair, swapped, repeat));
+                }
+            }
+        }
+    }
+    shuffle(&mut cells, rng);
+    let total = cells.len();
+    cells
+        .into_iter()
+        .enumerate()
+        .map(|(i, (focus_d, pair, swapped, repeat))| {
+            let n = i + 1;
+            let lens_power_d = chain
+                .tunable_power_for(&format!("trial {n}"), focus_d)
+                .map_err(SessionError::Rig)?;
+            let (first, second) = if swapped { (pair.1, pair.0) } else { pair };
+            Ok(Trial {
+                trial: n,
+                condition: Comparison::pairing_name(pair),
+                method: Some(first),
+                delta_d: 0.0,
+                stimulus: c.image(first, focus_d, false),
+                lens_power_d,
+                stimulus_demand_d: focus_d,
+                fixation_lens_power_d: lens_power_d,
+                block: 1,
+                repeat,
+                break_after: n < total && protocol.break_every.is_some_and(|every| n % every == 0),
+                comparison: Some(Shown {
+                    second: c.image(second, focus_d, false),
+                    first_low: c.image(first, focus_d, true),
+                    second_low: c.image(second, focus_d, true),
+                    second_method: second,
+                }),
+            })
+        })
+        .collect()
+}
+
 /// `schedule.csv` text.
 pub fn to_csv(trials: &[Trial]) -> String {
+    let comparison = trials.iter().any(|t| t.comparison.is_some());
     let mut out = String::from(SCHEDULE_HEADER);
+    if comparison {
+        out.push(',');
+        out.push_str(COMPARISON_COLUMNS);
+    }
     out.push('\n');
     for t in trials {
         out.push_str(&format!(
-            "{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{}\n",
+            "{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{}",
             t.trial,
             t.condition,
             t.method.map_or("", Method::name),
@@ -166,6 +247,18 @@ pub fn to_csv(trials: &[Trial]) -> String {
             t.repeat,
             u8::from(t.break_after)
         ));
+        if let Some(shown) = &t.comparison {
+            out.push_str(&format!(
+                ",{},{},{},{}",
+                shown.second_method.name(),
+                shown.second,
+                shown.first_low,
+                shown.second_low
+            ));
+        } else if comparison {
+            out.push_str(",,,,");
+        }
+        out.push('\n');
     }
     out
 }
@@ -183,15 +276,21 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
         problem,
     };
     let mut lines = text.lines();
-    if lines.next() != Some(SCHEDULE_HEADER) {
-        return Err(bad(1, format!("the header must be {SCHEDULE_HEADER}")));
-    }
+    let comparison_header = format!("{SCHEDULE_HEADER},{COMPARISON_COLUMNS}");
+    let columns = match lines.next() {
+        Some(h) if h == SCHEDULE_HEADER => 11,
+        Some(h) if h == comparison_header => 15,
+        _ => return Err(bad(1, format!("the header must be {SCHEDULE_HEADER}"))),
+    };
     let mut trials = Vec::new();
     for (i, line) in lines.enumerate() {
         let n = i + 2;
         let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() != 11 {
-            return Err(bad(n, format!("has {} columns, expected 11", cols.len())));
+        if cols.len() != columns {
+            return Err(bad(
+                n,
+                format!("has {} columns, expected {columns}", cols.len()),
+            ));
         }
         let num = |k: usize| -> Result<f64, SessionError> {
             cols[k].parse::<f64>().map_err(|_| {
@@ -206,12 +305,23 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
                 .parse::<usize>()
                 .map_err(|_| bad(n, format!("column {} is not a count: {:?}", k + 1, cols[k])))
         };
-        let method = match cols[2] {
-            "" => None,
-            "conventional" => Some(Method::Conventional),
-            "chromablur" => Some(Method::Chromablur),
-            "reverse" => Some(Method::Reverse),
-            other => return Err(bad(n, format!("unknown method {other:?}"))),
+        let method_of = |name: &str| match name {
+            "" => Ok(None),
+            "conventional" => Ok(Some(Method::Conventional)),
+            "chromablur" => Ok(Some(Method::Chromablur)),
+            "reverse" => Ok(Some(Method::Reverse)),
+            other => Err(bad(n, format!("unknown method {other:?}"))),
+        };
+        let method = method_of(cols[2])?;
+        let comparison = match (columns, cols.get(11).copied()) {
+            (15, Some(second)) if !second.is_empty() => Some(Shown {
+                second_method: method_of(second)?
+                    .ok_or_else(|| bad(n, "no second method".into()))?,
+                second: cols[12].to_string(),
+                first_low: cols[13].to_string(),
+                second_low: cols[14].to_string(),
+            }),
+            _ => None,
         };
         let trial = int(0)?;
         if trial != trials.len() + 1 {
@@ -229,6 +339,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
             block: int(8)?,
             repeat: int(9)?,
             break_after: int(10)? == 1,
+            comparison,
         });
     }
     Ok(trials)

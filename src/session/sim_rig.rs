@@ -21,12 +21,15 @@ use crate::hardware::camera::recorder::{
     FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
 use crate::hardware::display::Screen;
-use crate::hardware::display::{Awaiting, KeyPress, SubjectKey};
+use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
+use crate::hardware::sim::subject::SubjectParams;
 use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
+use crate::render::methods::Method;
+use crate::render::scene::SplitMix64;
 
 /// A change in what the subject sees.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,7 +55,7 @@ pub fn screen_observer(world: SharedWorld) -> crate::hardware::display::ShowObse
     Box::new(move |t_ns, screen| {
         let image = match screen {
             Screen::Image { id, .. } => Some((*id).to_string()),
-            Screen::Blank | Screen::Break => None,
+            Screen::Blank | Screen::Break | Screen::Choice => None,
         };
         lock(&world).changes.push((t_ns, Change::Screen(image)));
     })
@@ -124,34 +127,86 @@ impl<L: FocusLens> FocusLens for ObservedLens<L> {
     }
 }
 
-/// The simulated subject presses the key after resting for `rest_ns`.
+/// The simulated subject's keys: it presses the continue key after resting `rest_ns` at a
+/// break, and answers a choice after `choice_ns`, preferring methods by their strengths
+/// (Bradley–Terry: A over B with probability s_A / (s_A + s_B)).
 pub struct SimKeys {
     pub rest_ns: u64,
-    since: Option<u64>,
+    /// What it has been asked for, and since when.
+    since: Option<(Awaiting, u64)>,
+    /// When it last answered (a second poll at that instant is not a new question).
+    answered_ns: Option<u64>,
+    choice_ns: u64,
+    /// Strength of conventional, chromablur, reverse.
+    strengths: [f64; 3],
+    asked: Option<ChoiceAsked>,
+    rng: SplitMix64,
 }
 
 impl SimKeys {
-    pub fn new(rest_ns: u64) -> Self {
+    pub fn new(params: &SubjectParams, seed: u64) -> Self {
         SimKeys {
-            rest_ns,
+            rest_ns: (params.break_rest_s * 1e9) as u64,
             since: None,
+            answered_ns: None,
+            choice_ns: (params.choice_s * 1e9) as u64,
+            strengths: params.depth_strength,
+            asked: None,
+            rng: SplitMix64::new(seed),
+        }
+    }
+
+    fn strength(&self, method: Method) -> f64 {
+        match method {
+            Method::Conventional | Method::RealChange => self.strengths[0],
+            Method::Chromablur => self.strengths[1],
+            Method::Reverse => self.strengths[2],
         }
     }
 }
 
 impl Keys for SimKeys {
     fn poll(&mut self, now_ns: u64, awaiting: Awaiting) -> Option<KeyPress> {
-        if awaiting != Awaiting::Continue {
+        let wait_ns = match awaiting {
+            Awaiting::Nothing => {
+                self.since = None;
+                return None;
+            }
+            Awaiting::Continue => self.rest_ns,
+            Awaiting::Choice => self.choice_ns,
+        };
+        if self.answered_ns == Some(now_ns) {
             return None;
         }
-        let since = *self.since.get_or_insert(now_ns);
-        (now_ns >= since + self.rest_ns).then(|| {
-            self.since = None;
-            KeyPress {
-                t_ns: now_ns,
-                key: SubjectKey::Continue,
+        let since = match self.since {
+            Some((asked, t)) if asked == awaiting => t,
+            _ => {
+                self.since = Some((awaiting, now_ns));
+                now_ns
             }
-        })
+        };
+        if now_ns < since + wait_ns {
+            return None;
+        }
+        self.since = None;
+        self.answered_ns = Some(now_ns);
+        let key = match (awaiting, self.asked.take()) {
+            (Awaiting::Choice, Some(asked)) => {
+                let (a, b) = (self.strength(asked.first), self.strength(asked.second));
+                if self.rng.uniform() < a / (a + b) {
+                    SubjectKey::First
+                } else {
+                    SubjectKey::Second
+                }
+            }
+            (Awaiting::Choice, None) => SubjectKey::First,
+            _ => SubjectKey::Continue,
+        };
+        Some(KeyPress { t_ns: now_ns, key })
+    }
+
+    fn ask(&mut self, choice: &ChoiceAsked) {
+        self.asked = Some(*choice);
     }
 }
 

@@ -440,8 +440,16 @@ impl SessionDisplay {
                 .unwrap_or_else(|p| p.into_inner())
                 .write(&event);
         });
+        let question = ctx
+            .protocol
+            .comparison
+            .as_ref()
+            .map_or("Left arrow: the first. Right arrow: the second.", |c| {
+                c.question.as_str()
+            });
         let (presenter, keys) = WindowPresenter::open(
             &settings,
+            question,
             |background| {
                 FrameComposer::new(
                     display.width_px,
@@ -621,7 +629,7 @@ fn run_context(
                 headless_presenter(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir, refresh_hz)?,
                 screen_observer(world.clone()),
             ),
-            SimKeys::new((subject_params.break_rest_s * 1e9) as u64),
+            SimKeys::new(&subject_params, ctx.subject_seed ^ 0x5eed_c401),
         )
     };
     let cues: BTreeMap<String, ImageCue> = ctx

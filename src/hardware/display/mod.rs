@@ -24,6 +24,8 @@ pub enum Screen<'a> {
     Blank,
     /// The break screen (grey with a message, waiting for the subject's key).
     Break,
+    /// The question of a two-alternative forced choice (grey with the question).
+    Choice,
 }
 
 impl<'a> Screen<'a> {
@@ -40,6 +42,7 @@ impl<'a> Screen<'a> {
             Screen::Image { id, .. } => (*id).to_string(),
             Screen::Blank => "blank".into(),
             Screen::Break => "break".into(),
+            Screen::Choice => "choice".into(),
         }
     }
 }
@@ -120,10 +123,22 @@ pub enum Awaiting {
     Choice,
 }
 
+/// What a two-alternative question compares: the two methods, in the order shown.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChoiceAsked {
+    pub first: crate::render::methods::Method,
+    pub second: crate::render::methods::Method,
+    pub focus_d: f64,
+}
+
 /// The subject's and experimenter's keys.
 pub trait Keys {
     /// The next key pressed since the last call, if any.
     fn poll(&mut self, now_ns: u64, awaiting: Awaiting) -> Option<KeyPress>;
+
+    /// Told what the next choice compares (a simulated subject answers from it; a person
+    /// looks at the screen).
+    fn ask(&mut self, _choice: &ChoiceAsked) {}
 }
 
 /// Called with each screen and the time it became visible (the simulated subject watches).

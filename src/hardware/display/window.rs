@@ -557,6 +557,7 @@ pub struct WindowPresenter {
     frames: HashMap<(String, u64), Arc<Vec<u32>>>,
     blank: Arc<Vec<u32>>,
     break_screen: Arc<Vec<u32>>,
+    choice_screen: Arc<Vec<u32>>,
     patch_on: bool,
 }
 
@@ -568,9 +569,10 @@ fn scale_key(scale: f64) -> u64 {
 impl WindowPresenter {
     /// Decodes and verifies every image, composes each at every scale in `scales`
     /// (`(image id, magnification)` pairs the schedule will ask for), and opens the window
-    /// on a blank screen at the images' mean level.
+    /// on a blank screen at the images' mean level. `question` is the forced-choice screen's.
     pub fn open(
         settings: &WindowSettings,
+        question: &str,
         composer_for: impl FnOnce(f64) -> FrameComposer,
         images: &[StimulusImage],
         scales: &[(String, f64)],
@@ -608,6 +610,7 @@ impl WindowPresenter {
             background,
             &["Break", "Press the space bar when you are ready to go on"],
         ));
+        let choice_screen = Arc::new(message_frame(&composer, background, &[question]));
         let (window, keys) = StimulusWindow::open(settings, clock, blank.clone(), late_hook)?;
         Ok((
             WindowPresenter {
@@ -617,6 +620,7 @@ impl WindowPresenter {
                 frames,
                 blank,
                 break_screen,
+                choice_screen,
                 patch_on: false,
             },
             keys,
@@ -673,6 +677,7 @@ impl Presenter for WindowPresenter {
             }
             Screen::Blank => self.blank.clone(),
             Screen::Break => self.break_screen.clone(),
+            Screen::Choice => self.choice_screen.clone(),
         };
         // The photodiode patch toggles at every onset.
         self.patch_on = !self.patch_on;

@@ -51,6 +51,17 @@ pub struct RawSubject {
     blank_tau_s: Spanned<f64>,
     /// How long the subject rests at a break before pressing the key.
     break_rest_s: Spanned<f64>,
+    /// In a forced choice, how strongly each method looks realistically deep (Bradley–Terry
+    /// strengths; default equal: answers at chance).
+    #[serde(default)]
+    depth_preference: Option<RawCueWeights>,
+    /// How long the subject takes to answer a choice.
+    #[serde(default = "default_choice_s")]
+    choice_s: Spanned<f64>,
+}
+
+fn default_choice_s() -> Spanned<f64> {
+    Spanned::new(0..0, 0.8)
 }
 
 fn zero() -> Spanned<f64> {
@@ -90,6 +101,9 @@ pub struct SubjectParams {
     pub saccades_per_min: f64,
     pub blank_tau_s: f64,
     pub break_rest_s: f64,
+    /// Forced-choice strengths of conventional, chromablur and reverse.
+    pub depth_strength: [f64; 3],
+    pub choice_s: f64,
 }
 
 impl RawSubject {
@@ -179,6 +193,27 @@ impl RawSubject {
             )?,
             blank_tau_s: within(&self.blank_tau_s, "blank_tau_s", 0.01, 100.0, "s")?,
             break_rest_s: within(&self.break_rest_s, "break_rest_s", 0.0, 3600.0, "s")?,
+            depth_strength: match &self.depth_preference {
+                None => [1.0; 3],
+                Some(p) => [
+                    within(
+                        &p.conventional,
+                        "depth_preference.conventional",
+                        0.01,
+                        100.0,
+                        "",
+                    )?,
+                    within(
+                        &p.chromablur,
+                        "depth_preference.chromablur",
+                        0.01,
+                        100.0,
+                        "",
+                    )?,
+                    within(&p.reverse, "depth_preference.reverse", 0.01, 100.0, "")?,
+                ],
+            },
+            choice_s: within(&self.choice_s, "choice_s", 0.0, 60.0, "s")?,
         })
     }
 }
@@ -463,6 +498,8 @@ mod tests {
             saccades_per_min: 0.0,
             blank_tau_s: 5.0,
             break_rest_s: 10.0,
+            depth_strength: [1.0; 3],
+            choice_s: 0.8,
         }
     }
 
