@@ -198,6 +198,9 @@ mod tests {
     }
 }
 
+/// Samples per pixel side of the chessboard's squares.
+const SUPERSAMPLES: usize = 4;
+
 /// A built-in scene with depth for the perceived-depth experiment: a chessboard floor
 /// receding from `near_d` (bottom row) to `far_d` (top row), its squares `square_m` wide
 /// and drawn in perspective (lateral size shrinks with distance), and a red ball of
@@ -233,13 +236,25 @@ impl Chessboard {
                 let shade = (1.0 - 0.35 * ((dx + dy) / radius / 2.0 + 0.5)).clamp(0.4, 1.0);
                 return ([0.85, 0.12, 0.08][k] * shade) as f32;
             }
-            let z_m = 1.0 / row_d(r).max(1e-6);
-            let x_m = (c as f64 - cx) * pitch_rad * z_m;
-            let dark = ((x_m / self.square_m).floor() as i64
-                + (z_m / self.square_m).floor() as i64)
-                .rem_euclid(2)
-                == 1;
-            if dark { 0.08 } else { 0.75 }
+            // Averaged over 4 × 4 points of the pixel: toward the horizon many squares fall
+            // in one pixel, and they should blend to grey, not alias.
+            let mut sum = 0.0;
+            for i in 0..SUPERSAMPLES {
+                for j in 0..SUPERSAMPLES {
+                    let rr = r as f64 - 0.5 + (i as f64 + 0.5) / SUPERSAMPLES as f64;
+                    let cc = c as f64 - 0.5 + (j as f64 + 0.5) / SUPERSAMPLES as f64;
+                    let d = self.far_d
+                        + (self.near_d - self.far_d) * rr.max(0.0) / (h.max(2) - 1) as f64;
+                    let z_m = 1.0 / d.max(1e-6);
+                    let x_m = (cc - cx) * pitch_rad * z_m;
+                    let dark = ((x_m / self.square_m).floor() as i64
+                        + (z_m / self.square_m).floor() as i64)
+                        .rem_euclid(2)
+                        == 1;
+                    sum += if dark { 0.08 } else { 0.75 };
+                }
+            }
+            (sum / (SUPERSAMPLES * SUPERSAMPLES) as f64) as f32
         };
         let image = Rgb {
             planes: std::array::from_fn(|k| Plane::from_fn(h, w, |r, c| colour(r, c, k))),

@@ -440,7 +440,7 @@ impl StimulusSpec {
                     near_d: sc.near_d.unwrap_or(3.5),
                     far_d: sc.far_d.unwrap_or(0.5),
                     ball_d: sc.ball_d.unwrap_or(2.0),
-                    square_m: sc.square_m.unwrap_or(0.05),
+                    square_m: sc.square_m.unwrap_or(0.01),
                     ball_radius_px: sc.ball_radius_px.unwrap_or(display.height_px as f64 / 12.0),
                 };
                 let in_range = |d: f64| d.is_finite() && (0.0..=20.0).contains(&d);
