@@ -45,6 +45,18 @@ impl Method {
         }
     }
 
+    /// The method named as in specs, protocols and schedules.
+    pub fn parse(name: &str) -> Option<Method> {
+        [
+            Method::Conventional,
+            Method::Chromablur,
+            Method::Reverse,
+            Method::RealChange,
+        ]
+        .into_iter()
+        .find(|m| m.name() == name)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Method::Conventional => "conventional",

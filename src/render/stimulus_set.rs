@@ -302,14 +302,7 @@ fn with_contrast(id: String, contrast: f64) -> String {
 
 impl StimulusSpec {
     pub fn load(path: &Path) -> Result<StimulusSpec, StimulusError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StimulusError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let raw: RawSpec = toml::from_str(&text).map_err(|e| StimulusError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let (text, raw): (String, RawSpec) = read_toml(path)?;
         let invalid =
             |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
                 path: path.to_path_buf(),
@@ -637,22 +630,17 @@ impl StimulusSpec {
                 }
             };
             for m in &group.methods {
-                let method = match m.get_ref().as_str() {
-                    "conventional" => Method::Conventional,
-                    "chromablur" => Method::Chromablur,
-                    "reverse" => Method::Reverse,
-                    "real-change" => Method::RealChange,
-                    other => {
-                        return Err(invalid(
-                            m.span(),
-                            "group.methods",
-                            format!(
-                                "unknown method {other:?} in group {:?}; use conventional, chromablur, reverse or real-change",
-                                group.name
-                            ),
-                        ));
-                    }
-                };
+                let method = Method::parse(m.get_ref()).ok_or_else(|| {
+                    invalid(
+                        m.span(),
+                        "group.methods",
+                        format!(
+                            "unknown method {:?} in group {:?}; use conventional, chromablur, reverse or real-change",
+                            m.get_ref(),
+                            group.name
+                        ),
+                    )
+                })?;
                 for &d in places.get_ref() {
                     for &pixel_block in &blocks {
                         for &contrast in &contrasts {
@@ -1020,17 +1008,23 @@ fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusErro
     }
 }
 
-/// Reads a sidecar of target retinal images and checks its wavelengths against the rig's
-/// primaries (the inverse step uses the rig's; a render at other wavelengths has other LCA).
-fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusError> {
+/// A TOML file's text and its parse.
+fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<(String, T), StimulusError> {
     let text = std::fs::read_to_string(path).map_err(|source| StimulusError::Read {
         path: path.to_path_buf(),
         source,
     })?;
-    let raw: RawTargets = toml::from_str(&text).map_err(|e| StimulusError::Parse {
+    let raw = toml::from_str(&text).map_err(|e| StimulusError::Parse {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
+    Ok((text, raw))
+}
+
+/// Reads a sidecar of target retinal images and checks its wavelengths against the rig's
+/// primaries (the inverse step uses the rig's; a render at other wavelengths has other LCA).
+fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusError> {
+    let (text, raw): (String, RawTargets) = read_toml(path)?;
     let invalid =
         |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
             path: path.to_path_buf(),
@@ -1062,21 +1056,16 @@ fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusErr
     let base = path.parent().unwrap_or(Path::new("."));
     let mut targets: Vec<RetinalTarget> = Vec::new();
     for t in &raw.target {
-        let method = match t.method.get_ref().as_str() {
-            "conventional" => Method::Conventional,
-            "chromablur" => Method::Chromablur,
-            "reverse" => Method::Reverse,
-            "real-change" => Method::RealChange,
-            other => {
-                return Err(invalid(
-                    t.method.span(),
-                    "target.method",
-                    format!(
-                        "must be conventional, chromablur, reverse or real-change, got {other:?}"
-                    ),
-                ));
-            }
-        };
+        let method = Method::parse(t.method.get_ref()).ok_or_else(|| {
+            invalid(
+                t.method.span(),
+                "target.method",
+                format!(
+                    "must be conventional, chromablur, reverse or real-change, got {:?}",
+                    t.method.get_ref()
+                ),
+            )
+        })?;
         let focus_d = *t.focus_d.get_ref();
         if !(focus_d.is_finite() && (0.0..=10.0).contains(&focus_d)) {
             return Err(invalid(

@@ -581,12 +581,8 @@ impl Protocol {
                 "needs one or more distances of 0 to 10 D".into(),
             ));
         }
-        let method = |m: &str| match m {
-            "conventional" => Some(Method::Conventional),
-            "chromablur" => Some(Method::Chromablur),
-            "reverse" => Some(Method::Reverse),
-            _ => None,
-        };
+        // The rendered methods (Real Change moves the lens; it is not rendered).
+        let method = |m: &str| Method::parse(m).filter(|m| *m != Method::RealChange);
         let mut pairs = Vec::new();
         for [a, b] in c.pairs.get_ref() {
             let pair = match (method(a), method(b)) {

@@ -307,10 +307,10 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
         };
         let method_of = |name: &str| match name {
             "" => Ok(None),
-            "conventional" => Ok(Some(Method::Conventional)),
-            "chromablur" => Ok(Some(Method::Chromablur)),
-            "reverse" => Ok(Some(Method::Reverse)),
-            other => Err(bad(n, format!("unknown method {other:?}"))),
+            other => Method::parse(other)
+                .filter(|m| *m != Method::RealChange)
+                .map(Some)
+                .ok_or_else(|| bad(n, format!("unknown method {other:?}"))),
         };
         let method = method_of(cols[2])?;
         let comparison = match (columns, cols.get(11).copied()) {
