@@ -1,50 +1,13 @@
 //! `accom lens` against `accom sim-lens`, two processes talking over a pseudo-terminal,
 //! exactly as the command would talk to a real driver.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::{Command, Output};
 
 const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 
-struct Emulator {
-    child: Child,
-    link: PathBuf,
-    _dir: tempfile::TempDir,
-}
-
-impl Emulator {
-    fn start() -> Emulator {
-        let dir = tempfile::tempdir().unwrap();
-        let link = dir.path().join("lens");
-        let child = Command::new(ACCOM)
-            .args(["sim-lens", "--link"])
-            .arg(&link)
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap();
-        let started = Instant::now();
-        while !link.exists() {
-            assert!(
-                started.elapsed() < Duration::from_secs(10),
-                "emulator did not start"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        Emulator {
-            child,
-            link,
-            _dir: dir,
-        }
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+mod common;
+use common::Emulator;
 
 fn lens(port: &Path, args: &[&str]) -> Output {
     Command::new(ACCOM)

@@ -13,6 +13,8 @@ use accom::hardware::display::encoding::DisplayEncoding;
 use accom::hardware::display::patterns::{step_level, steps_cell};
 use serde_json::Value;
 
+mod common;
+
 const WIDTH: usize = 320;
 const HEIGHT: usize = 240;
 const GAMMA: [f64; 3] = [2.2, 2.0, 2.4];
@@ -368,6 +370,21 @@ fn wait_for(child: &mut Child, sessions: &Path, kind: &str) -> PathBuf {
     }
 }
 
+/// `accom run PROTOCOL --rig RIG --subject s1 --out SESSIONS` on the X server.
+fn start_session(x: &Xvfb, protocol: &Path, rig: &Path, sessions: &Path) -> Child {
+    x.accom()
+        .arg("run")
+        .arg(protocol)
+        .arg("--rig")
+        .arg(rig)
+        .args(["--subject", "s1", "--out"])
+        .arg(sessions)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
     let x = Xvfb::start();
@@ -375,18 +392,7 @@ fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
     let rig = window_rig(dir.path());
     let protocol = tiny_lab(dir.path(), &rig);
     let sessions = dir.path().join("sessions");
-    let mut child = x
-        .accom()
-        .arg("run")
-        .arg(&protocol)
-        .arg("--rig")
-        .arg(&rig)
-        .args(["--subject", "s1", "--out"])
-        .arg(&sessions)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = start_session(&x, &protocol, &rig, &sessions);
     let session = wait_for(&mut child, &sessions, "break_start");
     // The break screen: the stimuli's mean grey, encoded, around the message.
     let shot = x.screenshot();
@@ -468,18 +474,7 @@ fn escape_ends_the_session_with_the_lens_safe() {
     let rig = window_rig(dir.path());
     let protocol = tiny_lab(dir.path(), &rig);
     let sessions = dir.path().join("sessions");
-    let mut child = x
-        .accom()
-        .arg("run")
-        .arg(&protocol)
-        .arg("--rig")
-        .arg(&rig)
-        .args(["--subject", "s1", "--out"])
-        .arg(&sessions)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = start_session(&x, &protocol, &rig, &sessions);
     let session = wait_for(&mut child, &sessions, "trial_end");
     x.key("Escape");
     let out = child.wait_with_output().unwrap();
@@ -498,6 +493,191 @@ fn escape_ends_the_session_with_the_lens_safe() {
             .iter()
             .any(|e| e["kind"] == "key" && e["key"] == "abort")
     );
+}
+
+/// The window rig made real: the lens on a serial port (the emulator as its own process,
+/// on a pseudo-terminal), the camera a recorded clip played live, no simulated subject.
+fn real_rig(dir: &Path, lens_port: &Path, clip: &Path) -> PathBuf {
+    let window = std::fs::read_to_string(window_rig(dir)).unwrap();
+    let before_subject = &window[..window.find("\n[subject]").unwrap()];
+    let text = before_subject
+        .replace(
+            "port = \"sim\"",
+            &format!("port = \"{}\"", lens_port.display()),
+        )
+        .replace(
+            "source = \"sim\"",
+            &format!("source = \"clip\"\nclip = \"{}\"", clip.display()),
+        )
+        .replace("format = \"vga\"", "")
+        .replace("appearance_seed = 3", "");
+    let path = dir.join("real-rig.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
+    let x = Xvfb::start();
+    let lens = common::Emulator::start();
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("clip");
+    let made = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .args(["sim-frames", "--frames", "45", "--out"])
+        .arg(&clip)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let rig = real_rig(dir.path(), &lens.link, &clip);
+    let protocol = tiny_lab(dir.path(), &rig);
+    let sessions = dir.path().join("sessions");
+    let mut child = start_session(&x, &protocol, &rig, &sessions);
+    let session = wait_for(&mut child, &sessions, "break_start");
+    x.key("space");
+    let out = finished(child);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("6/6 trials complete"));
+    let info = std::fs::read_to_string(session.join("session.toml")).unwrap();
+    assert!(
+        info.contains("simulated = false") && info.contains("clock = \"monotonic\""),
+        "{info}"
+    );
+    let events = journal(&session);
+    assert_eq!(events[0]["simulated"], false);
+    let open = events.iter().find(|e| e["kind"] == "camera_open").unwrap();
+    assert!(
+        open["device"].as_str().unwrap().starts_with("clip "),
+        "{open}"
+    );
+    // The lens was driven over the serial port: sets with their exchanges.
+    // Fixation, then to and back for each of the two Real Change trials.
+    assert_eq!(events.iter().filter(|e| e["kind"] == "lens_set").count(), 5);
+    assert!(events.iter().any(|e| e["kind"] == "lens_command"));
+    assert!(
+        !events.iter().any(|e| e["kind"] == "frame_drop"),
+        "no frame lost"
+    );
+    // Frames cover the whole session at the camera's rate, on the session clock.
+    let frames =
+        accom::hardware::camera::image_dir::ImageDir::open(&session.join("frames"), None).unwrap();
+    let entries = frames.entries();
+    let t = |kind: &str| -> Vec<f64> {
+        events
+            .iter()
+            .filter(|e| e["kind"] == kind)
+            .map(|e| e["t_ns"].as_f64().unwrap() * 1e-9)
+            .collect()
+    };
+    let (start, end) = (t("trial_start")[0], *t("trial_end").last().unwrap());
+    let (first, last) = (entries[0].t_s, entries.last().unwrap().t_s);
+    assert!(
+        first < start && last > end - 0.1,
+        "frames {first}–{last} s, trials {start}–{end} s"
+    );
+    let expected = (last - first) * 30.0 + 1.0;
+    assert!(
+        (entries.len() as f64 - expected).abs() <= 1.0,
+        "{} frames for {expected}",
+        entries.len()
+    );
+    for pair in entries.windows(2) {
+        assert_eq!(pair[1].sequence, pair[0].sequence + 1);
+        assert!(((pair[1].t_s - pair[0].t_s) * 1e3 - 1e3 / 30.0).abs() < 0.01);
+    }
+    // The recorded frames extract like any session's.
+    let frames_csv = dir.path().join("FRAMES.csv");
+    let extracted = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .arg("extract")
+        .arg(&session)
+        .arg("--calibration")
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("hardware/sim-autorefractor-calibration.toml"),
+        )
+        .arg("--out")
+        .arg(&frames_csv)
+        .output()
+        .unwrap();
+    assert!(
+        extracted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&extracted.stderr)
+    );
+    let rows = std::fs::read_to_string(&frames_csv)
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert_eq!(rows, entries.len());
+}
+
+#[test]
+fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("clip");
+    let accom = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_accom"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let made = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .args(["sim-frames", "--frames", "10", "--out"])
+        .arg(&clip)
+        .output()
+        .unwrap();
+    assert!(made.status.success());
+    let lens_port = dir.path().join("no-such-port");
+    let rig = real_rig(dir.path(), &lens_port, &clip);
+    let kept = dir.path().join("kept");
+    let out = accom(&[
+        "camera",
+        "test",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--seconds",
+        "1.5",
+        "--out",
+        kept.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("(30.000 frames/s)") && stdout.contains("dropped: 0"),
+        "{stdout}"
+    );
+    let n = accom::hardware::camera::image_dir::ImageDir::open(&kept, None)
+        .unwrap()
+        .len();
+    assert!((44..=47).contains(&n), "{n} frames in 1.5 s");
+    // The same rig with the headless presenter cannot run a session.
+    let headless = std::fs::read_to_string(&rig)
+        .unwrap()
+        .replace("presenter = \"window\"", "")
+        .replace("monitor = 0", "")
+        .replace(&format!("photodiode_px = {PATCH_PX}"), "");
+    let headless_rig = dir.path().join("headless.toml");
+    std::fs::write(&headless_rig, headless).unwrap();
+    let protocol = tiny_lab(dir.path(), &headless_rig);
+    let out = accom(&[
+        "run",
+        protocol.to_str().unwrap(),
+        "--rig",
+        headless_rig.to_str().unwrap(),
+        "--subject",
+        "s1",
+        "--out",
+        dir.path().join("s").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("presenter = \"window\""));
 }
 
 #[test]

@@ -289,3 +289,78 @@ fn a_window_needs_a_transfer_function_and_only_a_window_takes_a_monitor() {
     let e = error(&with_display("presenter = \"projector\""));
     assert!(e.contains("\"headless\" or \"window\""), "{e}");
 }
+
+#[test]
+fn the_study_rig_asks_its_capture_card_for_ntsc_luma() {
+    use accom::hardware::camera::live::{CaptureRequest, PixelLayout};
+    use accom::hardware::rig::CameraSource;
+    let camera = shipped("study-rig.toml").camera.unwrap();
+    assert_eq!(
+        camera.source,
+        CameraSource::Device {
+            path: "/dev/video0".into(),
+            request: CaptureRequest {
+                width_px: Some(720),
+                height_px: Some(480),
+                layout: Some(PixelLayout::Yuyv),
+                fps: Some(30.0),
+            },
+        }
+    );
+}
+
+#[test]
+fn camera_fields_belong_to_their_source() {
+    let camera = |body: &str| format!("{GOOD}\n[camera]\n{body}\n");
+    let clip = parse(&camera("source = \"clip\"\nclip = \"frames\"")).unwrap();
+    assert_eq!(
+        clip.camera.unwrap().source,
+        accom::hardware::rig::CameraSource::Clip {
+            dir: Path::new("hardware/frames").to_path_buf()
+        }
+    );
+    for (body, field, says) in [
+        ("source = \"clip\"", "camera.clip", "clip = \"DIR\""),
+        (
+            "source = \"/dev/video0\"\npixel_format = \"MJPG\"",
+            "camera.pixel_format",
+            "GREY",
+        ),
+        (
+            "source = \"/dev/video0\"\npixel_format = \"YUYVX\"",
+            "camera.pixel_format",
+            "UYVY",
+        ),
+        (
+            "source = \"/dev/video0\"\nwidth_px = 4",
+            "camera.width_px",
+            "16 to 8192",
+        ),
+        (
+            "source = \"sim\"\nwidth_px = 720",
+            "camera.width_px",
+            "capture device",
+        ),
+        (
+            "source = \"clip\"\nclip = \"f\"\npixel_format = \"GREY\"",
+            "camera.pixel_format",
+            "capture device",
+        ),
+        (
+            "source = \"/dev/video0\"\nclip = \"f\"",
+            "camera.clip",
+            "needs source = \"clip\"",
+        ),
+        (
+            "source = \"/dev/video0\"\nformat = \"vga\"",
+            "camera.format",
+            "only the simulated camera",
+        ),
+    ] {
+        let e = error(&camera(body));
+        assert!(
+            e.contains(field) && e.contains(says) && e.contains("line"),
+            "{body}: {e}"
+        );
+    }
+}

@@ -1,6 +1,7 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
 mod calibrate;
+mod camera;
 #[cfg(feature = "window")]
 mod display;
 mod export;
@@ -60,6 +61,8 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Write a clip of the simulated autorefractor, with ground truth.
     SimFrames(sim_frames::SimFramesArgs),
+    /// Find the capture device and check that it records at its rate without drops.
+    Camera(camera::CameraArgs),
     /// Check and calibrate the stimulus display: monitors, test patterns, LUT.
     #[cfg(feature = "window")]
     Display(display::DisplayArgs),
@@ -155,6 +158,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Extract(args) => extract::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),
+        Command::Camera(args) => camera::run(args),
         #[cfg(feature = "window")]
         Command::Display(args) => display::run(args),
     }

@@ -80,7 +80,7 @@ fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
     })
 }
 
-fn session_error(e: SessionError) -> CliError {
+pub(super) fn session_error(e: SessionError) -> CliError {
     if e.is_bad_input() {
         CliError::bad_input(e.to_string())
     } else {

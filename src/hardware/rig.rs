@@ -78,8 +78,20 @@ struct RawRig {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawCamera {
-    /// `"sim"` (the simulated autorefractor) or a V4L2 device such as `/dev/video0`.
+    /// `"sim"` (the simulated autorefractor), `"clip"` (recorded frames played as a live
+    /// camera) or a V4L2 device such as `/dev/video0`.
     source: Spanned<String>,
+    /// With `source = "clip"`: the directory of frames, relative to the rig file.
+    #[serde(default)]
+    clip: Option<Spanned<String>>,
+    /// A device's capture size (default: what the driver is set to).
+    #[serde(default)]
+    width_px: Option<Spanned<usize>>,
+    #[serde(default)]
+    height_px: Option<Spanned<usize>>,
+    /// A device's pixel format: `"GREY"`, `"Y16"`, `"YUYV"` or `"UYVY"`.
+    #[serde(default)]
+    pixel_format: Option<Spanned<String>>,
     #[serde(default = "default_fps")]
     fps: Spanned<f64>,
     /// Capture format of the simulated autorefractor: `"vga"` (640×480) or `"ntsc"` (720×480).
@@ -248,7 +260,13 @@ pub struct CameraSettings {
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraSource {
     /// A V4L2 capture device.
-    Device(String),
+    Device {
+        path: PathBuf,
+        request: crate::hardware::camera::live::CaptureRequest,
+    },
+    /// Recorded frames played as a live camera at the camera's rate (a rehearsal of the
+    /// rig without the autorefractor).
+    Clip { dir: PathBuf },
     /// The simulated autorefractor filming the simulated subject.
     Simulated {
         instrument: crate::hardware::sim::autorefractor::Instrument,
@@ -628,6 +646,7 @@ impl Rig {
             ));
         }
         use crate::hardware::sim::autorefractor::Instrument;
+        let base = check.path.parent().unwrap_or(Path::new("."));
         let source = match raw.source.get_ref().as_str() {
             "sim" => {
                 let instrument = match raw
@@ -650,24 +669,119 @@ impl Rig {
                     appearance_seed: raw.appearance_seed,
                 }
             }
-            device => {
-                if let Some(format) = &raw.format {
+            "clip" => match &raw.clip {
+                Some(dir) => CameraSource::Clip {
+                    dir: base.join(dir.get_ref()),
+                },
+                None => {
                     return Err(check.invalid(
-                        format.span(),
-                        "camera.format",
-                        "only the simulated camera (source = \"sim\") takes a format; a \
-                         device delivers its own"
+                        raw.source.span(),
+                        "camera.clip",
+                        "source = \"clip\" plays recorded frames; name their directory with \
+                         clip = \"DIR\""
                             .into(),
                     ));
                 }
-                CameraSource::Device(device.to_string())
-            }
+            },
+            device => CameraSource::Device {
+                path: PathBuf::from(device),
+                request: Self::capture_request(check, raw, fps)?,
+            },
         };
-        let base = check.path.parent().unwrap_or(Path::new("."));
+        let sim = matches!(source, CameraSource::Simulated { .. });
+        let device = matches!(source, CameraSource::Device { .. });
+        let misplaced = [
+            (
+                raw.format.as_ref().map(|f| f.span()).filter(|_| !sim),
+                "camera.format",
+                "only the simulated camera (source = \"sim\") takes a format; a device delivers its own",
+            ),
+            (
+                raw.clip
+                    .as_ref()
+                    .map(|f| f.span())
+                    .filter(|_| !matches!(source, CameraSource::Clip { .. })),
+                "camera.clip",
+                "a clip directory needs source = \"clip\"",
+            ),
+            (
+                raw.width_px.as_ref().map(|f| f.span()).filter(|_| !device),
+                "camera.width_px",
+                "only a capture device (source = \"/dev/videoN\") takes a size",
+            ),
+            (
+                raw.height_px.as_ref().map(|f| f.span()).filter(|_| !device),
+                "camera.height_px",
+                "only a capture device (source = \"/dev/videoN\") takes a size",
+            ),
+            (
+                raw.pixel_format
+                    .as_ref()
+                    .map(|f| f.span())
+                    .filter(|_| !device),
+                "camera.pixel_format",
+                "only a capture device (source = \"/dev/videoN\") takes a pixel format",
+            ),
+        ];
+        if let Some((Some(span), field, problem)) = misplaced.into_iter().find(|m| m.0.is_some()) {
+            return Err(check.invalid(span, field, problem.into()));
+        }
         Ok(CameraSettings {
             source,
             fps,
             calibration: raw.calibration.as_ref().map(|c| base.join(c)),
+        })
+    }
+
+    fn capture_request(
+        check: &Checker<'_>,
+        raw: &RawCamera,
+        fps: f64,
+    ) -> Result<crate::hardware::camera::live::CaptureRequest, RigError> {
+        use crate::hardware::camera::live::{CaptureRequest, PixelLayout};
+        let mut size = [None, None];
+        for (slot, value, field) in [
+            (0, &raw.width_px, "camera.width_px"),
+            (1, &raw.height_px, "camera.height_px"),
+        ] {
+            if let Some(v) = value {
+                if !(16..=8192).contains(v.get_ref()) {
+                    return Err(check.invalid(
+                        v.span(),
+                        field,
+                        format!("must be 16 to 8192 pixels, got {}", v.get_ref()),
+                    ));
+                }
+                size[slot] = Some(*v.get_ref());
+            }
+        }
+        let layout = match &raw.pixel_format {
+            None => None,
+            Some(code) => {
+                let mut padded = [b' '; 4];
+                let bytes = code.get_ref().as_bytes();
+                padded[..bytes.len().min(4)].copy_from_slice(&bytes[..bytes.len().min(4)]);
+                match PixelLayout::from_fourcc(&padded).filter(|_| bytes.len() <= 4) {
+                    Some(layout) => Some(layout),
+                    None => {
+                        return Err(check.invalid(
+                            code.span(),
+                            "camera.pixel_format",
+                            format!(
+                                "must be \"GREY\", \"Y16\", \"YUYV\" or \"UYVY\" (formats \
+                                 with a grey image), got {:?}",
+                                code.get_ref()
+                            ),
+                        ));
+                    }
+                }
+            }
+        };
+        Ok(CaptureRequest {
+            width_px: size[0],
+            height_px: size[1],
+            layout,
+            fps: Some(fps),
         })
     }
 

@@ -16,19 +16,36 @@ pub trait Clock: Send + Sync {
     fn is_virtual(&self) -> bool {
         false
     }
+    /// A `CLOCK_MONOTONIC` time (a V4L2 frame's timestamp) on this clock, if it runs on
+    /// the machine's monotonic clock.
+    fn session_ns_of_host(&self, _host_ns: u64) -> Option<u64> {
+        None
+    }
 }
 
-/// The machine's monotonic clock, starting at `offset_ns` (a resumed session continues
-/// after the time its journal reached).
+/// The machine's monotonic clock (`CLOCK_MONOTONIC`, the clock V4L2 drivers stamp
+/// frames with), starting at `offset_ns` (a resumed session continues after the time its
+/// journal reached).
 pub struct MonotonicClock {
-    start: Instant,
+    host_start_ns: u64,
     offset_ns: u64,
+}
+
+/// `CLOCK_MONOTONIC` now, in ns.
+pub fn host_monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 impl MonotonicClock {
     pub fn starting_at(offset_ns: u64) -> Self {
         MonotonicClock {
-            start: Instant::now(),
+            host_start_ns: host_monotonic_ns(),
             offset_ns,
         }
     }
@@ -36,7 +53,12 @@ impl MonotonicClock {
 
 impl Clock for MonotonicClock {
     fn now_ns(&self) -> u64 {
-        self.offset_ns + self.start.elapsed().as_nanos() as u64
+        self.offset_ns + host_monotonic_ns().saturating_sub(self.host_start_ns)
+    }
+
+    fn session_ns_of_host(&self, host_ns: u64) -> Option<u64> {
+        // A frame stamped before the session began is put at its start.
+        Some(self.offset_ns + host_ns.saturating_sub(self.host_start_ns))
     }
 
     fn sleep_until(&self, t_ns: u64) {

@@ -8,6 +8,7 @@
 
 pub mod clock;
 pub mod journal;
+pub mod live_rig;
 pub mod protocol;
 pub mod replay;
 pub mod runner;

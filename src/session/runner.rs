@@ -42,6 +42,11 @@ pub trait Capture {
     fn sync(&mut self) -> Result<u64, DeviceError> {
         Ok(0)
     }
+
+    /// Stops capturing once every frame is on disk; returns how many are.
+    fn finish(&mut self) -> Result<u64, DeviceError> {
+        self.sync()
+    }
 }
 
 /// The devices a session drives.

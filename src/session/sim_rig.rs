@@ -347,7 +347,7 @@ impl SimCapture {
     }
 
     /// Writes what is queued and stops the recorder.
-    pub fn finish(&mut self) -> Result<u64, DeviceError> {
+    fn finish_recording(&mut self) -> Result<u64, DeviceError> {
         if let Some(truth) = self.truth.as_mut() {
             truth.flush().map_err(|e| DeviceError::NoDevice {
                 device: "simulated autorefractor".into(),
@@ -427,6 +427,10 @@ impl Capture for SimCapture {
             }
         }
         Ok(Vec::new())
+    }
+
+    fn finish(&mut self) -> Result<u64, DeviceError> {
+        self.finish_recording()
     }
 
     fn sync(&mut self) -> Result<u64, DeviceError> {

@@ -9,7 +9,9 @@ use std::time::Instant;
 
 use super::clock::{Clock, MonotonicClock, VirtualClock};
 use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
+use super::live_rig::{LiveCapture, open_grabber};
 use super::protocol::Protocol;
+use super::runner::Capture;
 use super::runner::{Devices, Outcome, Runner};
 use super::schedule::{self, Trial};
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
@@ -18,8 +20,9 @@ use super::store::{
     utc_now,
 };
 use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
+use crate::hardware::FocusLens;
 use crate::hardware::display::{
-    HeadlessPresenter, Keys, ObservedPresenter, Presenter, StimulusImage,
+    HeadlessPresenter, Keys, ObservedPresenter, Presenter, ShowObserver, StimulusImage,
 };
 #[cfg(feature = "window")]
 use crate::hardware::display::{
@@ -144,7 +147,7 @@ pub fn start(
         protocol_name: protocol.name.clone(),
         seed,
         clock: clock_name(rig_parts.window).into(),
-        simulated: true,
+        simulated: !rig_parts.real,
         frames_fps: rig_parts.fps,
         protocol: StoredFile::read(&protocol.path)?,
         rig: rig_file,
@@ -177,7 +180,7 @@ pub fn start(
         .with("protocol", protocol.name.clone())
         .with("seed", seed)
         .with("trials", schedule.len())
-        .with("simulated", true)
+        .with("simulated", !rig_parts.real)
         .with("accom_version", ACCOM_VERSION)
         .with("git_revision", GIT_REVISION);
     let context = RunContext {
@@ -308,11 +311,13 @@ struct RunContext {
     attempts: BTreeMap<usize, usize>,
 }
 
-/// The parts of a rig a session can drive today.
+/// The parts of a rig a session drives.
 struct RigParts {
     fps: f64,
     /// A real window (and so the machine's clock) instead of the headless presenter.
     window: bool,
+    /// A real lens and camera (no simulated subject).
+    real: bool,
 }
 
 fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
@@ -322,28 +327,53 @@ fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
             rig.name
         ))
     })?;
+    let window = matches!(
+        rig.display.as_ref().map(|d| &d.presenter),
+        Some(PresenterKind::Window { .. })
+    );
+    let parts = |real| RigParts {
+        fps: camera.fps,
+        window,
+        real,
+    };
+    let name = &rig.name;
     match (&rig.lens.port, &camera.source, &rig.subject) {
-        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => Ok(RigParts {
-            fps: camera.fps,
-            window: matches!(
-                rig.display.as_ref().map(|d| &d.presenter),
-                Some(PresenterKind::Window { .. })
-            ),
-        }),
+        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => Ok(parts(false)),
         (_, CameraSource::Simulated { .. }, None) => Err(SessionError::Unsupported(format!(
-            "rig {:?} films a simulated eye but has no [subject] table to simulate",
-            rig.name
-        ))),
-        (_, CameraSource::Device(device), _) => Err(SessionError::Unsupported(format!(
-            "rig {:?} captures from {device}, but live V4L2 capture is not in this build yet (issue 4); \
-             run the simulated rig (--sim) or record with the instrument's software and use `accom extract --frames`",
-            rig.name
+            "rig {name:?} films a simulated eye but has no [subject] table to simulate"
         ))),
         (LensPort::Serial(port), CameraSource::Simulated { .. }, Some(_)) => {
             Err(SessionError::Unsupported(format!(
-                "rig {:?} mixes a real lens ({port}) with a simulated camera and subject; use port = \"sim\"",
-                rig.name
+                "rig {name:?} mixes a real lens ({port}) with a simulated camera and subject; use port = \"sim\""
             )))
+        }
+        (LensPort::Simulated, CameraSource::Device { .. } | CameraSource::Clip { .. }, _) => {
+            Err(SessionError::Unsupported(format!(
+                "rig {name:?} films a real eye but drives the simulated lens; set [lens] port to the Lens Driver's serial port"
+            )))
+        }
+        (LensPort::Serial(_), CameraSource::Device { .. } | CameraSource::Clip { .. }, Some(_)) => {
+            Err(SessionError::Unsupported(format!(
+                "rig {name:?} has a real lens and camera and a [subject] table; the simulated subject only watches simulated devices, remove the table"
+            )))
+        }
+        (LensPort::Serial(_), CameraSource::Device { .. } | CameraSource::Clip { .. }, None) => {
+            if !window {
+                return Err(SessionError::Unsupported(format!(
+                    "rig {name:?} has a real lens and camera but no stimulus window; set [display] presenter = \"window\""
+                )));
+            }
+            if let CameraSource::Device { .. } = camera.source
+                && !cfg!(feature = "v4l2")
+            {
+                return Err(SessionError::Unsupported(
+                    "this accom was built without the `v4l2` feature; rebuild with \
+                     `cargo build --release --features v4l2` (needs apt package libclang1-14) \
+                     to capture from a camera"
+                        .into(),
+                ));
+            }
+            Ok(parts(true))
         }
     }
 }
@@ -392,7 +422,7 @@ impl SessionDisplay {
         ctx: &RunContext,
         journal: &Arc<Mutex<Journal>>,
         clock: &Arc<dyn Clock>,
-        world: super::sim_rig::SharedWorld,
+        observer: ShowObserver,
     ) -> Result<SessionDisplay, SessionError> {
         let display = ctx
             .rig
@@ -465,7 +495,7 @@ impl SessionDisplay {
             Some(late_hook),
         )?;
         Ok(SessionDisplay::Window(
-            Box::new(ObservedPresenter::new(presenter, screen_observer(world))),
+            Box::new(ObservedPresenter::new(presenter, observer)),
             keys,
         ))
     }
@@ -475,7 +505,7 @@ impl SessionDisplay {
         _: &RunContext,
         _: &Arc<Mutex<Journal>>,
         _: &Arc<dyn Clock>,
-        _: super::sim_rig::SharedWorld,
+        _: ShowObserver,
     ) -> Result<SessionDisplay, SessionError> {
         Err(SessionError::Unsupported(
             "this accom was built without the `window` feature; rebuild with default \
@@ -580,49 +610,36 @@ pub(crate) fn open_driver(
     Ok(driver)
 }
 
-fn run_context(
-    ctx: RunContext,
-    journal: Journal,
-    first: Event,
-    options: RunOptions,
-) -> Result<SessionReport, SessionError> {
-    let wall = Instant::now();
+/// The lens, display and camera of a session.
+type SessionDevices = (SessionDisplay, Box<dyn FocusLens>, Box<dyn Capture>);
+
+/// The simulated rig: the Lens Driver 4 emulator through the real driver, the simulated
+/// subject watching the presenter, the simulated autorefractor filming it.
+fn simulated_devices(
+    ctx: &RunContext,
+    journal: &Arc<Mutex<Journal>>,
+    dyn_clock: &Arc<dyn Clock>,
+    fps: f64,
+    window: bool,
+    options: &RunOptions,
+) -> Result<SessionDevices, SessionError> {
     let rig = &ctx.rig;
-    let window = check_rig(rig)?.window;
-    if window && options.sim_speed.is_some() {
-        return Err(SessionError::Unsupported(
-            "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
-        ));
-    }
-    let journal = Arc::new(Mutex::new(journal));
-    let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
-    log(first)?;
-    let dyn_clock: Arc<dyn Clock> = if window {
-        Arc::new(MonotonicClock::starting_at(ctx.clock_start_ns))
-    } else {
-        Arc::new(VirtualClock::starting_at(
-            ctx.clock_start_ns,
-            options.sim_speed,
-        ))
-    };
     let world = Arc::new(Mutex::new(World::default()));
-    let (instrument, appearance_seed, fps) = match &rig.camera {
-        Some(c) => match &c.source {
-            CameraSource::Simulated {
-                instrument,
-                appearance_seed,
-            } => (instrument.clone(), *appearance_seed, c.fps),
-            CameraSource::Device(_) => unreachable!("checked by check_rig"),
-        },
-        None => unreachable!("checked by check_rig"),
+    let Some(CameraSource::Simulated {
+        instrument,
+        appearance_seed,
+    }) = rig.camera.as_ref().map(|c| &c.source)
+    else {
+        unreachable!("checked by check_rig")
     };
+    let (instrument, appearance_seed) = (instrument.clone(), *appearance_seed);
     let subject_params = rig.subject.clone().expect("checked by check_rig");
     let pitch_arcmin = rig.display.as_ref().map_or(1.1, |d| d.pitch_arcmin);
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
 
     // Presenter: every image the protocol shows, verified against the manifest.
-    let mut display = if window {
-        SessionDisplay::window(&ctx, &journal, &dyn_clock, world.clone())?
+    let display = if window {
+        SessionDisplay::window(ctx, journal, dyn_clock, screen_observer(world.clone()))?
     } else {
         SessionDisplay::Headless(
             ObservedPresenter::new(
@@ -653,15 +670,15 @@ fn run_context(
     let driver = open_driver(
         &emulator.port_path().display().to_string(),
         rig,
-        &journal,
-        &dyn_clock,
+        journal,
+        dyn_clock,
     )?;
-    let mut lens = ObservedLens::new(
+    let lens = ObservedLens::new(
         CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone()),
         dyn_clock.clone(),
         world.clone(),
         emulator.clone(),
-        options.faults,
+        options.faults.clone(),
     );
 
     // Camera: the simulated autorefractor filming the simulated subject.
@@ -671,7 +688,7 @@ fn run_context(
         ctx.dir
             .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
     });
-    let mut capture = SimCapture::new(
+    let capture = SimCapture::new(
         subject,
         AutorefractorSim::new(instrument, appearance),
         rig.chain.clone(),
@@ -687,6 +704,73 @@ fn run_context(
             None
         },
     )?;
+    Ok((display, Box::new(lens), Box::new(capture)))
+}
+
+/// A real rig: the Lens Driver 4 on its serial port, the stimulus window, and the
+/// camera captured live on the machine's clock.
+fn real_devices(
+    ctx: &RunContext,
+    journal: &Arc<Mutex<Journal>>,
+    dyn_clock: &Arc<dyn Clock>,
+) -> Result<SessionDevices, SessionError> {
+    let rig = &ctx.rig;
+    let LensPort::Serial(port) = &rig.lens.port else {
+        unreachable!("checked by check_rig")
+    };
+    let camera = rig.camera.as_ref().expect("checked by check_rig");
+    let (grabber, device, opened) = open_grabber(&camera.source, camera.fps)?;
+    let mut event = Event::new(dyn_clock.now_ns(), "camera_open").with("device", device.clone());
+    for (key, value) in opened {
+        event = event.with(key, value);
+    }
+    journal
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .write(&event)?;
+    let capture = LiveCapture::start(
+        grabber,
+        &device,
+        &ctx.dir.join(FRAMES_DIR),
+        dyn_clock.clone(),
+    )?;
+    let display = SessionDisplay::window(ctx, journal, dyn_clock, Box::new(|_, _| {}))?;
+    let driver = open_driver(port, rig, journal, dyn_clock)?;
+    let lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
+    Ok((display, Box::new(lens), Box::new(capture)))
+}
+
+fn run_context(
+    ctx: RunContext,
+    journal: Journal,
+    first: Event,
+    options: RunOptions,
+) -> Result<SessionReport, SessionError> {
+    let wall = Instant::now();
+    let rig = &ctx.rig;
+    let parts = check_rig(rig)?;
+    let window = parts.window;
+    if window && options.sim_speed.is_some() {
+        return Err(SessionError::Unsupported(
+            "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
+        ));
+    }
+    let journal = Arc::new(Mutex::new(journal));
+    let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
+    log(first)?;
+    let dyn_clock: Arc<dyn Clock> = if window {
+        Arc::new(MonotonicClock::starting_at(ctx.clock_start_ns))
+    } else {
+        Arc::new(VirtualClock::starting_at(
+            ctx.clock_start_ns,
+            options.sim_speed,
+        ))
+    };
+    let (mut display, mut lens, mut capture) = if parts.real {
+        real_devices(&ctx, &journal, &dyn_clock)?
+    } else {
+        simulated_devices(&ctx, &journal, &dyn_clock, parts.fps, window, &options)?
+    };
     let total = ctx.schedule.len();
     let already = ctx.completed.len();
     let progress = options.progress;
@@ -697,9 +781,9 @@ fn run_context(
             journal.clone(),
             dyn_clock.clone(),
             Devices {
-                lens: &mut lens,
+                lens: lens.as_mut(),
                 presenter,
-                capture: &mut capture,
+                capture: capture.as_mut(),
                 keys,
             },
             ctx.protocol.timing,

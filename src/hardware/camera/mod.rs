@@ -6,7 +6,10 @@
 //! the sequence are counted as dropped frames.
 
 pub mod image_dir;
+pub mod live;
 pub mod recorder;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
 pub mod video;
 
 use std::path::PathBuf;

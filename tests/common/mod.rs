@@ -1,0 +1,46 @@
+//! Helpers shared by the integration tests.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `accom sim-lens` on a pseudo-terminal, killed on drop: a Lens Driver 4 to talk to
+/// exactly as to hardware.
+pub struct Emulator {
+    child: Child,
+    pub link: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl Emulator {
+    pub fn start() -> Emulator {
+        let dir = tempfile::tempdir().unwrap();
+        let link = dir.path().join("lens");
+        let child = Command::new(env!("CARGO_BIN_EXE_accom"))
+            .args(["sim-lens", "--link"])
+            .arg(&link)
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        while !link.exists() {
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "emulator did not start"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Emulator {
+            child,
+            link,
+            _dir: dir,
+        }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
