@@ -16,6 +16,7 @@ use accom::extract::detect::{DetectorOptions, FrameView, detect};
 use accom::extract::evaluate::{FrameTruthRow, calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::hardware::camera::GrayFrame;
+use accom::hardware::camera::recorder::FrameCompression;
 use accom::hardware::sim::eye_clip::{ClipOptions, script_clip};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 
@@ -153,9 +154,11 @@ fn bench(c: &mut Criterion) {
         group.finish();
     }
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(3));
-    let png =
-        accom::hardware::camera::recorder::encode_png(&sim.render(&EyeState::steady(-1.0), 1))
-            .unwrap();
+    let png = accom::hardware::camera::recorder::encode_png(
+        &sim.render(&EyeState::steady(-1.0), 1),
+        FrameCompression::Fast,
+    )
+    .unwrap();
     c.bench_function("decode_png_640x480", |b| {
         b.iter(|| image::load_from_memory_with_format(&png, image::ImageFormat::Png).unwrap())
     });
@@ -173,8 +176,11 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("render_sim_frame_640x480_cached_and_encode_png", |b| {
         b.iter(|| {
-            accom::hardware::camera::recorder::encode_png(&sim.render_cached(&cache, &eye, 7))
-                .unwrap()
+            accom::hardware::camera::recorder::encode_png(
+                &sim.render_cached(&cache, &eye, 7),
+                FrameCompression::Fast,
+            )
+            .unwrap()
         })
     });
 }

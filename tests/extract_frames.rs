@@ -11,7 +11,7 @@ use accom::extract::detect::{DetectorOptions, FrameView, detect};
 use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_reason};
 use accom::hardware::camera::GrayFrame;
-use accom::hardware::camera::recorder::encode_png;
+use accom::hardware::camera::recorder::{FrameCompression, encode_png};
 use accom::hardware::sim::eye_clip::{ClipOptions, RefractionProgram, script_clip};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 
@@ -195,7 +195,11 @@ fn write_frames(dir: &Path, n: usize) {
     std::fs::create_dir_all(dir).unwrap();
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(4));
     for i in 0..n {
-        let png = encode_png(&sim.render(&EyeState::steady(-1.0), i as u64)).unwrap();
+        let png = encode_png(
+            &sim.render(&EyeState::steady(-1.0), i as u64),
+            FrameCompression::Fast,
+        )
+        .unwrap();
         std::fs::write(dir.join(format!("f{i:03}.png")), png).unwrap();
     }
 }

@@ -130,7 +130,10 @@ fn a_full_queue_drops_and_counts_instead_of_blocking() {
     let f = frame(&sim, 0);
     let recorder = FrameRecorder::create(
         &tmp.path().join("frames"),
-        RecorderOptions { queue_frames: 1 },
+        RecorderOptions {
+            queue_frames: 1,
+            ..RecorderOptions::default()
+        },
     )
     .unwrap();
     let started = Instant::now();

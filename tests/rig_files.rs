@@ -312,7 +312,14 @@ fn the_study_rig_asks_its_capture_card_for_ntsc_luma() {
 #[test]
 fn camera_fields_belong_to_their_source() {
     let camera = |body: &str| format!("{GOOD}\n[camera]\n{body}\n");
-    let clip = parse(&camera("source = \"clip\"\nclip = \"frames\"")).unwrap();
+    let clip = parse(&camera(
+        "source = \"clip\"\nclip = \"frames\"\nframe_compression = \"none\"",
+    ))
+    .unwrap();
+    assert_eq!(
+        clip.camera.as_ref().unwrap().compression,
+        accom::hardware::camera::recorder::FrameCompression::Stored
+    );
     assert_eq!(
         clip.camera.unwrap().source,
         accom::hardware::rig::CameraSource::Clip {

@@ -98,9 +98,15 @@ fn test(rig_path: &std::path::Path, seconds: f64, out: Option<PathBuf>) -> Resul
     }
     let bar = indicatif::ProgressBar::new((seconds * 10.0) as u64);
     let interrupt = super::interrupt_flag();
-    let report = rehearse(grabber, &device, &dir, seconds, &interrupt, &mut |s| {
-        bar.set_position((s * 10.0) as u64)
-    })
+    let report = rehearse(
+        grabber,
+        &device,
+        &dir,
+        camera.compression,
+        seconds,
+        &interrupt,
+        &mut |s| bar.set_position((s * 10.0) as u64),
+    )
     .map_err(super::run::session_error);
     bar.finish_and_clear();
     if !keep {

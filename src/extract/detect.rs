@@ -174,21 +174,25 @@ fn median(values: &mut [f32]) -> f32 {
     *values.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// Median of 0..1 values to 1/1024 (the coarse grid has thousands of cells).
-fn histogram_median(values: &[f32]) -> f32 {
-    let mut bins = [0u32; 1024];
+/// Full scale of a coarse-grid cell: four 8-bit samples.
+const GRID_FULL: u16 = 4 * 255;
+
+/// Median of coarse-grid sums, by histogram (the grid has thousands of cells).
+fn grid_median(values: impl Iterator<Item = u16>) -> u16 {
+    let mut bins = [0u32; GRID_FULL as usize + 1];
+    let mut n = 0u32;
     for v in values {
-        bins[(v.clamp(0.0, 1.0) * 1023.0) as usize] += 1;
+        bins[usize::from(v.min(GRID_FULL))] += 1;
+        n += 1;
     }
-    let half = values.len() as u32 / 2;
     let mut seen = 0;
     for (i, b) in bins.iter().enumerate() {
         seen += b;
-        if seen > half {
-            return (i as f32 + 0.5) / 1023.0;
+        if seen > n / 2 {
+            return i as u16;
         }
     }
-    1.0
+    GRID_FULL
 }
 
 struct Coarse {
@@ -253,55 +257,66 @@ fn coarse_pupil(view: &FrameView, opts: &DetectorOptions) -> Option<Coarse> {
     if gw < 8 || gh < 8 {
         return None;
     }
-    // Four pixels per 4×4 cell are enough for a coarse search.
-    let mut grid = vec![0.0f32; gw * gh];
+    // Four pixels per 4×4 cell are enough for a coarse search; summed in 8-bit units
+    // (0..=1020), so window sums are exact integers.
+    let mut grid = vec![0u16; gw * gh];
+    let w = view.width;
     for j in 0..gh {
-        let (r1, r3) = ((j * CELL + 1) * view.width, (j * CELL + 3) * view.width);
-        for (i, g) in grid[j * gw..(j + 1) * gw].iter_mut().enumerate() {
-            let x = i * CELL;
-            *g = (view.at(r1 + x + 1)
-                + view.at(r1 + x + 3)
-                + view.at(r3 + x + 1)
-                + view.at(r3 + x + 3))
-                / 4.0;
+        let (r1, r3) = ((j * CELL + 1) * w, (j * CELL + 3) * w);
+        let cells = grid[j * gw..(j + 1) * gw].iter_mut().enumerate();
+        match view.pixels {
+            Pixels::U8(p) => {
+                for (i, g) in cells {
+                    let x = i * CELL;
+                    *g = u16::from(p[r1 + x + 1])
+                        + u16::from(p[r1 + x + 3])
+                        + u16::from(p[r3 + x + 1])
+                        + u16::from(p[r3 + x + 3]);
+                }
+            }
+            Pixels::U16(p) => {
+                for (i, g) in cells {
+                    let x = i * CELL;
+                    *g = (p[r1 + x + 1] >> 8)
+                        + (p[r1 + x + 3] >> 8)
+                        + (p[r3 + x + 1] >> 8)
+                        + (p[r3 + x + 3] >> 8);
+                }
+            }
         }
     }
+    let level = |sum: u16| f32::from(sum) / GRID_FULL as f32;
     let (i0, i1, j0, j1) = (gw / 10, gw - gw / 10, gh / 10, gh - gh / 10);
-    let central: Vec<f32> = (j0..j1)
-        .flat_map(|j| (i0..i1).map(move |i| (i, j)))
-        .map(|(i, j)| grid[j * gw + i])
-        .collect();
-    let global = histogram_median(&central);
+    let global = level(grid_median(
+        (j0..j1).flat_map(|j| grid[j * gw + i0..j * gw + i1].iter().copied()),
+    ));
     // Window about 60 % of the smallest pupil searched for.
     let sy = ((0.6 * opts.min_pupil_px / CELL as f64).round() as usize).max(2);
     let sx = ((sy as f64 / view.pixel_aspect).round() as usize).max(2);
-    let mut integral = vec![0.0f64; (gw + 1) * (gh + 1)];
+    let stride = gw + 1;
+    let mut integral = vec![0u32; stride * (gh + 1)];
     for j in 0..gh {
-        let mut row = 0.0;
+        let mut row = 0u32;
         for i in 0..gw {
-            row += f64::from(grid[j * gw + i]);
-            integral[(j + 1) * (gw + 1) + i + 1] = integral[j * (gw + 1) + i + 1] + row;
+            row += u32::from(grid[j * gw + i]);
+            integral[(j + 1) * stride + i + 1] = integral[j * stride + i + 1] + row;
         }
     }
-    let window = |i: usize, j: usize| {
-        let at = |i: usize, j: usize| integral[j * (gw + 1) + i];
-        at(i + sx, j + sy) - at(i, j + sy) - at(i + sx, j) + at(i, j)
-    };
-    let mut best: Option<(f64, usize, usize)> = None;
+    let mut best: Option<(u32, usize, usize)> = None;
     for j in j0..j1.saturating_sub(sy) {
+        let (top, bottom) = (&integral[j * stride..], &integral[(j + sy) * stride..]);
         for i in i0..i1.saturating_sub(sx) {
-            let s = window(i, j);
+            let s = bottom[i + sx] + top[i] - bottom[i] - top[i + sx];
             if best.is_none_or(|(b, _, _)| s < b) {
                 best = Some((s, i, j));
             }
         }
     }
     let (_, bi, bj) = best?;
-    let mut cells: Vec<f32> = (bj..bj + sy)
-        .flat_map(|j| (bi..bi + sx).map(move |i| (i, j)))
-        .map(|(i, j)| grid[j * gw + i])
-        .collect();
-    let pupil_level = median(&mut cells);
+    let pupil_level =
+        level(grid_median((bj..bj + sy).flat_map(|j| {
+            grid[j * gw + bi..j * gw + bi + sx].iter().copied()
+        })));
     if global - pupil_level < 0.06 {
         return None;
     }
@@ -357,21 +372,23 @@ fn coarse_pupil(view: &FrameView, opts: &DetectorOptions) -> Option<Coarse> {
         })
 }
 
-/// The vertex of the least-squares parabola through `(x, y)` samples, if it is a maximum.
-fn parabola_peak(xs: &[f64], ys: &[f64]) -> Option<f64> {
-    let n = xs.len() as f64;
-    let mx = xs.iter().sum::<f64>() / n;
+/// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
+/// is a maximum.
+fn parabola_peak(x0: f64, step: f64, ys: &[f32]) -> Option<f64> {
+    let n = ys.len() as f64;
+    let mid = (n - 1.0) / 2.0;
     let (mut s2, mut s3, mut s4, mut sy, mut sxy, mut sxxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for (x, y) in xs.iter().zip(ys) {
-        let u = x - mx;
-        s2 += u * u;
-        s3 += u * u * u;
-        s4 += u * u * u * u;
+    for (j, y) in ys.iter().enumerate() {
+        let (u, y) = (j as f64 - mid, f64::from(*y));
+        let u2 = u * u;
+        s2 += u2;
+        s3 += u2 * u;
+        s4 += u2 * u2;
         sy += y;
         sxy += u * y;
-        sxxy += u * u * y;
+        sxxy += u2 * y;
     }
-    // y = a u² + b u + c
+    // y = a u² + b u + c, u in steps from the window's middle.
     let m = [[s4, s3, s2], [s3, s2, 0.0], [s2, 0.0, n]];
     let rhs = [sxxy, sxy, sy];
     let det = |m: [[f64; 3]; 3]| {
@@ -391,7 +408,7 @@ fn parabola_peak(xs: &[f64], ys: &[f64]) -> Option<f64> {
         det(c) / d
     };
     let (a, b) = (col(0), col(1));
-    (a < 0.0).then(|| mx - b / (2.0 * a))
+    (a < 0.0).then(|| x0 + (mid - b / (2.0 * a)) * step)
 }
 
 /// Up to `keep` local maxima of `values` (index, value), strongest first, above `min`.
@@ -412,35 +429,39 @@ fn local_maxima(values: &[f32], min: f32, keep: usize) -> Vec<(usize, f32)> {
     peaks
 }
 
-fn smooth3(p: &[f32]) -> Vec<f32> {
-    (0..p.len())
-        .map(|k| {
-            let a = p[k.saturating_sub(1)];
-            let c = p[(k + 1).min(p.len() - 1)];
-            (a + 2.0 * p[k] + c) / 4.0
-        })
-        .collect()
+/// `out` = `p` smoothed with [1 2 1]/4 (ends repeated).
+fn smooth3(p: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend((0..p.len()).map(|k| {
+        let a = p[k.saturating_sub(1)];
+        let c = p[(k + 1).min(p.len() - 1)];
+        (a + 2.0 * p[k] + c) / 4.0
+    }));
 }
 
-/// Samples along a ray at `radii`; missing samples (outside, masked) become `fill`.
+/// `out` = samples along a ray at `r0 + i·step`, `count` of them; missing samples
+/// (outside, masked) become `fill`. Returns how many were missing.
 fn profile(
     view: &FrameView,
     centre: Point,
     u: Point,
-    radii: impl Iterator<Item = f64>,
+    (r0, step, count): (f64, f64, usize),
     fill: f32,
-) -> (Vec<f32>, usize) {
+    out: &mut Vec<f32>,
+) -> usize {
+    out.clear();
     let mut missing = 0;
-    let p = radii
-        .map(|r| {
+    for i in 0..count {
+        let r = r0 + i as f64 * step;
+        out.push(
             view.sample(centre.0 + r * u.0, centre.1 + r * u.1)
                 .unwrap_or_else(|| {
                     missing += 1;
                     fill
-                })
-        })
-        .collect();
-    (p, missing)
+                }),
+        );
+    }
+    missing
 }
 
 fn max_gap_deg(mut angles: Vec<f64>) -> f64 {
@@ -465,27 +486,27 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
     let r_lo = 0.08 * c.r;
     let count = ((0.92 * c.r - r_lo) / step) as usize;
     let mut rays: Vec<RayCandidates> = Vec::with_capacity(n_coarse);
+    let (mut raw, mut s) = (Vec::new(), Vec::new());
     for k in 0..n_coarse {
         let t = k as f64 * std::f64::consts::TAU / n_coarse as f64;
         let u = (t.cos(), t.sin());
-        let (raw, _) = profile(
+        profile(
             view,
             (c.cx, c.cy),
             u,
-            (0..count).map(|i| r_lo + i as f64 * step),
+            (r_lo, step, count),
             coarse.pupil_level,
+            &mut raw,
         );
-        let s = smooth3(&raw);
+        smooth3(&raw, &mut s);
         let min = coarse.pupil_level + 0.12 * contrast;
         let cands = local_maxima(&s, min, 3)
             .into_iter()
             .map(|(i, v)| {
                 let lo = i.saturating_sub(3);
                 let hi = (i + 4).min(raw.len());
-                let xs: Vec<f64> = (lo..hi).map(|j| r_lo + j as f64 * step).collect();
-                let ys: Vec<f64> = (lo..hi).map(|j| f64::from(raw[j])).collect();
                 let r0 = r_lo + i as f64 * step;
-                let r = parabola_peak(&xs, &ys)
+                let r = parabola_peak(r_lo + lo as f64 * step, step, &raw[lo..hi])
                     .filter(|r| (r - r0).abs() <= 1.5)
                     .unwrap_or(r0);
                 (
@@ -513,26 +534,27 @@ fn find_ring(view: &FrameView, opts: &DetectorOptions, coarse: &Coarse) -> Optio
         let u = (t.cos(), t.sin());
         let re = first.radius_towards(u.0, u.1);
         let lo = re - 4.0;
-        let (raw, missing) = profile(
+        let missing = profile(
             view,
             (first.cx, first.cy),
             u,
-            (0..=32).map(|i| lo + i as f64 * fine),
+            (lo, fine, 33),
             f32::NAN,
+            &mut raw,
         );
         if missing > 0 {
             continue;
         }
-        let s = smooth3(&raw);
+        smooth3(&raw, &mut s);
         let Some(&(i, _)) = local_maxima(&s, coarse.pupil_level + 0.07 * contrast, 1).first()
         else {
             continue;
         };
         let (a, b) = (i.saturating_sub(6), (i + 7).min(raw.len()));
-        let xs: Vec<f64> = (a..b).map(|j| lo + j as f64 * fine).collect();
-        let ys: Vec<f64> = (a..b).map(|j| f64::from(raw[j])).collect();
         let r0 = lo + i as f64 * fine;
-        if let Some(r) = parabola_peak(&xs, &ys).filter(|r| (r - r0).abs() <= 1.0) {
+        if let Some(r) =
+            parabola_peak(lo + a as f64 * fine, fine, &raw[a..b]).filter(|r| (r - r0).abs() <= 1.0)
+        {
             fine_points.push((first.cx + r * u.0, first.cy + r * u.1));
         }
     }
@@ -576,11 +598,16 @@ fn find_pupil(
     let contrast = coarse.iris_level - coarse.pupil_level;
     let mut rays: Vec<RayCandidates> = Vec::with_capacity(n);
     let mut directions = Vec::with_capacity(n);
+    let (mut raw, mut s, mut grad) = (
+        Vec::with_capacity(count),
+        Vec::with_capacity(count),
+        Vec::with_capacity(count),
+    );
     for k in 0..n {
         let t = k as f64 * std::f64::consts::TAU / n as f64;
         let u = (t.cos(), t.sin());
         directions.push(u);
-        let mut raw = Vec::with_capacity(count);
+        raw.clear();
         for i in 0..count {
             let r = r_lo + i as f64 * step;
             let p = (c.cx + r * u.0, c.cy + r * u.1);
@@ -604,17 +631,16 @@ fn find_pupil(
                 last = *v;
             }
         }
-        let s: Vec<f32> = smooth3(&raw);
+        smooth3(&raw, &mut s);
         // Central difference over ±2 px: pupil edges are soft (defocus, capture blur).
-        let grad: Vec<f32> = (0..s.len())
-            .map(|i| {
-                if i < 2 || i + 2 >= s.len() {
-                    0.0
-                } else {
-                    (s[i + 2] + s[i + 1] - s[i - 1] - s[i - 2]) / (6.0 * step as f32)
-                }
-            })
-            .collect();
+        grad.clear();
+        grad.extend((0..s.len()).map(|i| {
+            if i < 2 || i + 2 >= s.len() {
+                0.0
+            } else {
+                (s[i + 2] + s[i + 1] - s[i - 1] - s[i - 2]) / (6.0 * step as f32)
+            }
+        }));
         let cands = local_maxima(&grad, 0.02 * contrast.max(0.05), 4)
             .into_iter()
             .map(|(i, g)| {
@@ -732,7 +758,9 @@ fn combing_index(view: &FrameView, roi: &Circle) -> f64 {
     let y0 = ((roi.cy - roi.r).max(2.0)) as usize;
     let y1 = ((roi.cy + roi.r) as usize).min(view.height.saturating_sub(3));
     let (mut cross, mut same) = (0.0f64, 0.0f64);
-    for y in y0..y1 {
+    // Every other row (one field) against both fields' neighbours: the ratio is the same,
+    // at half the cost.
+    for y in (y0..y1).step_by(2) {
         for x in (x0..x1).step_by(2) {
             let v = view.pixel(x, y);
             let edge = (view.pixel(x + 1, y) - view.pixel(x - 1, y)).abs();

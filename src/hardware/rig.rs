@@ -92,6 +92,10 @@ struct RawCamera {
     /// A device's pixel format: `"GREY"`, `"Y16"`, `"YUYV"` or `"UYVY"`.
     #[serde(default)]
     pixel_format: Option<Spanned<String>>,
+    /// How recorded frames are stored: `"fast"` (deflate, default) or `"none"` (stored
+    /// PNG: about 1.8× the disk, extraction about twice as fast).
+    #[serde(default)]
+    frame_compression: Option<Spanned<String>>,
     #[serde(default = "default_fps")]
     fps: Spanned<f64>,
     /// Capture format of the simulated autorefractor: `"vga"` (640×480) or `"ntsc"` (720×480).
@@ -255,6 +259,8 @@ pub struct CameraSettings {
     pub fps: f64,
     /// The camera's calibration file (resolved against the rig file's directory).
     pub calibration: Option<PathBuf>,
+    /// How the session's recorder stores frames.
+    pub compression: crate::hardware::camera::recorder::FrameCompression,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -726,9 +732,26 @@ impl Rig {
         if let Some((Some(span), field, problem)) = misplaced.into_iter().find(|m| m.0.is_some()) {
             return Err(check.invalid(span, field, problem.into()));
         }
+        use crate::hardware::camera::recorder::FrameCompression;
+        let compression = match raw
+            .frame_compression
+            .as_ref()
+            .map(|c| (c.get_ref().as_str(), c.span()))
+        {
+            None | Some(("fast", _)) => FrameCompression::Fast,
+            Some(("none", _)) => FrameCompression::Stored,
+            Some((other, span)) => {
+                return Err(check.invalid(
+                    span,
+                    "camera.frame_compression",
+                    format!("must be \"fast\" or \"none\", got {other:?}"),
+                ));
+            }
+        };
         Ok(CameraSettings {
             source,
             fps,
+            compression,
             calibration: raw.calibration.as_ref().map(|c| base.join(c)),
         })
     }

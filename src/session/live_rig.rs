@@ -14,7 +14,9 @@ use super::runner::{Capture, FrameDrop};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
 use crate::hardware::camera::live::{ClipGrabber, Grabber};
-use crate::hardware::camera::recorder::{FrameRecorder, Pushed, RecorderOptions, rebuild_index};
+use crate::hardware::camera::recorder::{
+    FrameCompression, FrameRecorder, Pushed, RecorderOptions, rebuild_index,
+};
 use crate::hardware::rig::CameraSource;
 
 /// What the capture thread tells the session.
@@ -63,6 +65,7 @@ impl LiveCapture {
         device: &str,
         frames_dir: &Path,
         clock: Arc<dyn Clock>,
+        compression: FrameCompression,
     ) -> Result<Self, DeviceError> {
         let failed = |reason: String| DeviceError::NoDevice {
             device: "frame recorder".into(),
@@ -77,8 +80,14 @@ impl LiveCapture {
             .max()
             .unwrap_or(0);
         let recorder = Arc::new(
-            FrameRecorder::create(frames_dir, RecorderOptions::default())
-                .map_err(|e| failed(e.to_string()))?,
+            FrameRecorder::create(
+                frames_dir,
+                RecorderOptions {
+                    compression,
+                    ..RecorderOptions::default()
+                },
+            )
+            .map_err(|e| failed(e.to_string()))?,
         );
         let shared = Arc::new(Mutex::new(Shared::default()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -314,12 +323,13 @@ pub fn rehearse(
     grabber: Box<dyn Grabber>,
     device: &str,
     frames_dir: &Path,
+    compression: FrameCompression,
     seconds: f64,
     interrupt: &AtomicBool,
     progress: &mut dyn FnMut(f64),
 ) -> Result<CaptureReport, SessionError> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
-    let mut capture = LiveCapture::start(grabber, device, frames_dir, clock.clone())?;
+    let mut capture = LiveCapture::start(grabber, device, frames_dir, clock.clone(), compression)?;
     let end_ns = (seconds * 1e9) as u64;
     while clock.now_ns() < end_ns && !interrupt.load(Ordering::SeqCst) {
         capture.advance_to(end_ns)?;
@@ -441,6 +451,7 @@ mod tests {
             "scripted",
             dir.path(),
             clock.clone(),
+            FrameCompression::Fast,
         )
         .unwrap();
         let mut drops = run_for(&mut capture, clock.as_ref(), 150);
@@ -483,13 +494,19 @@ mod tests {
             "a",
             dir.path(),
             clock.clone(),
+            FrameCompression::Fast,
         )
         .unwrap();
         run_for(&mut first, clock.as_ref(), 40);
         let n1 = first.finish().unwrap();
-        let mut second =
-            LiveCapture::start(scripted(vec![], true, None), "b", dir.path(), clock.clone())
-                .unwrap();
+        let mut second = LiveCapture::start(
+            scripted(vec![], true, None),
+            "b",
+            dir.path(),
+            clock.clone(),
+            FrameCompression::Fast,
+        )
+        .unwrap();
         run_for(&mut second, clock.as_ref(), 40);
         let n2 = second.finish().unwrap();
         assert!(n2 > n1);
@@ -517,6 +534,7 @@ mod tests {
             "stalled",
             dir.path(),
             clock.clone(),
+            FrameCompression::Fast,
         )
         .unwrap();
         let end = clock.now_ns() + 500_000_000;

@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use super::clock::Clock;
 use super::runner::{Capture, FrameDrop, Keys};
 use crate::hardware::camera::recorder::{
-    FrameRecorder, RecorderOptions, encode_png, rebuild_index,
+    FrameCompression, FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
@@ -240,6 +240,7 @@ pub struct SimCapture {
     truth: Option<std::io::BufWriter<std::fs::File>>,
     /// What frames of the current gaze share (rebuilt after a saccade).
     cache: Option<RenderCache>,
+    compression: FrameCompression,
 }
 
 impl SimCapture {
@@ -255,6 +256,7 @@ impl SimCapture {
         world: SharedWorld,
         noise_seed: u64,
         truth_path: Option<&Path>,
+        compression: FrameCompression,
     ) -> Result<Self, DeviceError> {
         let failed = |e: String| DeviceError::NoDevice {
             device: "simulated autorefractor".into(),
@@ -268,8 +270,12 @@ impl SimCapture {
             .map(|e| e.sequence + 1)
             .max()
             .unwrap_or(0);
-        let recorder = FrameRecorder::create(frames_dir, RecorderOptions::default())
-            .map_err(|e| failed(e.to_string()))?;
+        let options = RecorderOptions {
+            compression,
+            ..RecorderOptions::default()
+        };
+        let recorder =
+            FrameRecorder::create(frames_dir, options).map_err(|e| failed(e.to_string()))?;
         let truth = match truth_path {
             None => None,
             Some(path) => {
@@ -303,6 +309,7 @@ impl SimCapture {
             noise_seed,
             truth,
             cache: None,
+            compression,
         })
     }
 
@@ -395,6 +402,7 @@ impl Capture for SimCapture {
             let camera = &self.camera;
             let seed = self.noise_seed;
             let cache = self.cache.as_ref();
+            let compression = self.compression;
             let images: Vec<Result<Vec<u8>, String>> = chunk
                 .par_iter()
                 .map(|(sequence, _, f)| {
@@ -403,7 +411,7 @@ impl Capture for SimCapture {
                         Some(c) => camera.render_cached(c, &f.eye, noise_seed),
                         None => camera.render(&f.eye, noise_seed),
                     };
-                    encode_png(&image).map_err(|e| e.to_string())
+                    encode_png(&image, compression).map_err(|e| e.to_string())
                 })
                 .collect();
             for ((sequence, t_ns, f), image) in chunk.iter().zip(images) {

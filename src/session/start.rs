@@ -703,6 +703,10 @@ fn simulated_devices(
         } else {
             None
         },
+        rig.camera
+            .as_ref()
+            .map(|c| c.compression)
+            .unwrap_or_default(),
     )?;
     Ok((display, Box::new(lens), Box::new(capture)))
 }
@@ -733,6 +737,7 @@ fn real_devices(
         &device,
         &ctx.dir.join(FRAMES_DIR),
         dyn_clock.clone(),
+        camera.compression,
     )?;
     let display = SessionDisplay::window(ctx, journal, dyn_clock, Box::new(|_, _| {}))?;
     let driver = open_driver(port, rig, journal, dyn_clock)?;

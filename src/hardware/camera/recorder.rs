@@ -41,11 +41,29 @@ pub fn parse_recorder_name(name: &str) -> Option<(u64, u64)> {
     Some((seq.parse().ok()?, t.parse().ok()?))
 }
 
-/// Encodes a frame as PNG with the fast deflate setting (the recorder must keep up with
-/// 30 Hz while a session runs; see docs/extraction.md for the size it costs).
-pub fn encode_png(image: &GrayFrame) -> Result<Vec<u8>, image::ImageError> {
+/// How recorded frames are stored: both are PNG any viewer opens.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum FrameCompression {
+    /// The fast deflate setting: about 57 % of the raw size, 0.6 ms to decode 640×480.
+    #[default]
+    Fast,
+    /// Stored (deflate without compression): the raw size plus headers, decoded at memory
+    /// speed (0.03 ms), for extraction as fast as the detector.
+    Stored,
+}
+
+/// Encodes a frame as PNG (the recorder must keep up with 30 Hz while a session runs; see
+/// docs/extraction.md for the size each setting costs).
+pub fn encode_png(
+    image: &GrayFrame,
+    compression: FrameCompression,
+) -> Result<Vec<u8>, image::ImageError> {
     let mut out = Vec::with_capacity(image.width * image.height / 2);
-    let encoder = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub);
+    let (level, filter) = match compression {
+        FrameCompression::Fast => (CompressionType::Fast, FilterType::Sub),
+        FrameCompression::Stored => (CompressionType::Uncompressed, FilterType::NoFilter),
+    };
+    let encoder = PngEncoder::new_with_quality(&mut out, level, filter);
     let (w, h) = (image.width as u32, image.height as u32);
     match &image.pixels {
         Pixels::U8(p) => encoder.write_image(p, w, h, image::ExtendedColorType::L8)?,
@@ -121,11 +139,15 @@ fn sync_dir(dir: &Path) -> Result<(), FrameError> {
 pub struct RecorderOptions {
     /// Frames that may wait for the disk before new ones are dropped (90 = 3 s at 30 Hz).
     pub queue_frames: usize,
+    pub compression: FrameCompression,
 }
 
 impl Default for RecorderOptions {
     fn default() -> Self {
-        RecorderOptions { queue_frames: 90 }
+        RecorderOptions {
+            queue_frames: 90,
+            compression: FrameCompression::Fast,
+        }
     }
 }
 
@@ -215,6 +237,7 @@ impl FrameRecorder {
                         index,
                         index_path,
                         counters,
+                        compression: options.compression,
                     };
                     if let Err(e) = writer.run(rx) {
                         *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
@@ -340,6 +363,7 @@ struct Writer {
     index: File,
     index_path: PathBuf,
     counters: Arc<Counters>,
+    compression: FrameCompression,
 }
 
 impl Writer {
@@ -379,7 +403,7 @@ impl Writer {
                 Queued::Image(f) => (
                     f.sequence,
                     f.t_ns,
-                    encode_png(&f.image).map(std::borrow::Cow::Owned),
+                    encode_png(&f.image, self.compression).map(std::borrow::Cow::Owned),
                 ),
                 Queued::Png {
                     sequence,

@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use super::autorefractor::{Appearance, AutorefractorSim, EyeState};
 use crate::hardware::camera::FrameError;
 use crate::hardware::camera::image_dir::TIMESTAMPS_FILE;
-use crate::hardware::camera::recorder::encode_png;
+use crate::hardware::camera::recorder::{FrameCompression, encode_png};
 use crate::render::scene::SplitMix64;
 
 /// What the refraction does over the clip.
@@ -300,8 +300,8 @@ pub fn write_clip(
     clip.par_iter().enumerate().try_for_each(|(i, f)| {
         let image = sim.render(&f.eye, i as u64);
         let path = dir.join(format!("frame_{i:06}.png"));
-        let png =
-            encode_png(&image).map_err(|e| write(&path, std::io::Error::other(e.to_string())))?;
+        let png = encode_png(&image, FrameCompression::Fast)
+            .map_err(|e| write(&path, std::io::Error::other(e.to_string())))?;
         std::fs::write(&path, png).map_err(|e| write(&path, e))?;
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
         Ok(())
