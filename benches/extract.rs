@@ -154,14 +154,16 @@ fn bench(c: &mut Criterion) {
         group.finish();
     }
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(3));
-    let png = accom::hardware::camera::recorder::encode_png(
-        &sim.render(&EyeState::steady(-1.0), 1),
-        FrameCompression::Fast,
-    )
-    .unwrap();
-    c.bench_function("decode_png_640x480", |b| {
-        b.iter(|| image::load_from_memory_with_format(&png, image::ImageFormat::Png).unwrap())
-    });
+    let frame = sim.render(&EyeState::steady(-1.0), 1);
+    for (name, compression) in [
+        ("decode_png_fast_640x480", FrameCompression::Fast),
+        ("decode_png_stored_640x480", FrameCompression::Stored),
+    ] {
+        let png = accom::hardware::camera::recorder::encode_png(&frame, compression).unwrap();
+        c.bench_function(name, |b| {
+            b.iter(|| image::load_from_memory_with_format(&png, image::ImageFormat::Png).unwrap())
+        });
+    }
     c.bench_function("render_sim_frame_640x480", |b| {
         b.iter(|| sim.render(&EyeState::steady(-1.0), 7))
     });

@@ -58,7 +58,8 @@ pub struct FrameView<'a> {
 }
 
 impl<'a> FrameView<'a> {
-    /// `mask` marks pixels to ignore (static OSD), row-major like the frame.
+    /// `mask` marks where a bilinear sample is refused (static OSD: [`static_overlay_mask`]),
+    /// row-major like the frame: `mask[i]` covers the 2×2 block whose top-left pixel is `i`.
     pub fn new(frame: &'a GrayFrame, pixel_aspect: f64, mask: Option<&'a [bool]>) -> Self {
         FrameView {
             width: frame.width,
@@ -98,9 +99,7 @@ impl<'a> FrameView<'a> {
         }
         let i = y0 * self.width + x0;
         let w = self.width;
-        if let Some(m) = self.mask
-            && (m[i] || m[i + 1] || m[i + w] || m[i + w + 1])
-        {
+        if self.mask.is_some_and(|m| m[i]) {
             return None;
         }
         let (fx, fy) = ((xr - x0 as f64) as f32, (yr - y0 as f64) as f32);
@@ -798,7 +797,9 @@ pub fn detect(view: &FrameView, opts: &DetectorOptions) -> Detection {
 }
 
 /// Pixels that are near-white (OSD text, reticle) or near-black in every one of `frames`:
-/// burned-in overlay that must not be taken for the ring or the pupil. Dilated by a pixel.
+/// burned-in overlay that must not be taken for the ring or the pupil. Dilated by a pixel,
+/// then marked where a bilinear sample's 2×2 block touches it, so [`FrameView::sample`]
+/// looks up one flag instead of four.
 pub fn static_overlay_mask(frames: &[GrayFrame]) -> Option<Vec<bool>> {
     let first = frames.first()?;
     let (w, h) = (first.width, first.height);
@@ -829,5 +830,12 @@ pub fn static_overlay_mask(frames: &[GrayFrame]) -> Option<Vec<bool>> {
             }
         }
     }
-    Some(mask)
+    let block = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let (x1, y1) = ((x + 1).min(w - 1), (y + 1).min(h - 1));
+            mask[i] || mask[y * w + x1] || mask[y1 * w + x] || mask[y1 * w + x1]
+        })
+        .collect();
+    Some(block)
 }
