@@ -32,16 +32,16 @@ fn settings() -> Vec<(&'static str, DetectorOptions)> {
                 ..d.clone()
             },
         ),
+        ("default: rays 90/60, ransac 60", d.clone()),
         (
-            "rays 90/60, ransac 60",
+            "rays 120/90, ransac 60",
             DetectorOptions {
-                ring_rays: 90,
-                pupil_rays: 60,
+                ring_rays: 120,
+                pupil_rays: 90,
                 ransac_iterations: 60,
                 ..d.clone()
             },
         ),
-        ("default: rays 120/90, ransac 60", d.clone()),
         (
             "rays 240/180, ransac 160",
             DetectorOptions {

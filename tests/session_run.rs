@@ -654,11 +654,16 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     // Reanalysis with another calibration: half the ring slope doubles every response;
     // the session's own per-frame file is left as it was.
     let original_frames = std::fs::read(sessions[0].join("derived/frames.csv")).unwrap();
-    let calibration = std::fs::read_to_string(
+    let original = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-autorefractor-calibration.toml"),
     )
-    .unwrap()
-    .replace("slope_px_per_d = 5.001657", "slope_px_per_d = 2.5008285");
+    .unwrap();
+    let slope_line = original
+        .lines()
+        .find(|l| l.starts_with("slope_px_per_d = "))
+        .unwrap();
+    let slope: f64 = slope_line["slope_px_per_d = ".len()..].parse().unwrap();
+    let calibration = original.replace(slope_line, &format!("slope_px_per_d = {}", slope / 2.0));
     let half_slope = lab.dir.path().join("half-slope.toml");
     std::fs::write(&half_slope, calibration).unwrap();
     let reanalysis = run_ok(

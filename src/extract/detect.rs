@@ -3,12 +3,12 @@
 //! 1. **Coarse pupil**: the darkest window of a 4× subsampled grid away from the frame's
 //!    border (vignetting and field stops are darker than any pupil), then 32 rays that stop
 //!    where the intensity rises above half-way to the iris for longer than the ring is wide.
-//! 2. **Ring**: 120 rays from the coarse centre; per ray up to three bright ridges
+//! 2. **Ring**: 90 rays (`ring_rays`) from the coarse centre; per ray up to three bright ridges
 //!    (sub-pixel by a quadratic fit), a three-point RANSAC circle to choose among them (OSD
 //!    lines, glints and ghost rings do not lie on one circle with the ring), a trimmed
 //!    direct ellipse fit, then a second pass of rays from the fitted centre, sampled at
 //!    0.25 px across the ridge, refitted.
-//! 3. **Pupil**: 90 rays; the ring is masked out; per ray up to three dark-to-bright steps
+//! 3. **Pupil**: 60 rays (`pupil_rays`); the ring is masked out; per ray up to three dark-to-bright steps
 //!    (gradient maxima); RANSAC circle, geometric refinement, an ellipse when the arc is long
 //!    enough. Rays towards the upper lid that find no pupil edge locate the lid margin.
 //! 4. **Combing**: at strong edges around the pupil, the mismatch between a row and its
@@ -37,8 +37,8 @@ pub struct DetectorOptions {
 impl Default for DetectorOptions {
     fn default() -> Self {
         DetectorOptions {
-            ring_rays: 120,
-            pupil_rays: 90,
+            ring_rays: 90,
+            pupil_rays: 60,
             min_pupil_px: 50.0,
             max_pupil_px: 400.0,
             ransac_iterations: 60,

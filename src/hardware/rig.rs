@@ -92,8 +92,9 @@ struct RawCamera {
     /// A device's pixel format: `"GREY"`, `"Y16"`, `"YUYV"` or `"UYVY"`.
     #[serde(default)]
     pixel_format: Option<Spanned<String>>,
-    /// How recorded frames are stored: `"fast"` (deflate, default) or `"none"` (stored
-    /// PNG: about 1.8× the disk, extraction about twice as fast).
+    /// How recorded frames are stored: `"none"` (stored PNG, the default: extraction at
+    /// the detector's speed) or `"fast"` (deflate: about 57 % of the disk, extraction
+    /// about 1.7× slower).
     #[serde(default)]
     frame_compression: Option<Spanned<String>>,
     #[serde(default = "default_fps")]
@@ -738,8 +739,8 @@ impl Rig {
             .as_ref()
             .map(|c| (c.get_ref().as_str(), c.span()))
         {
-            None | Some(("fast", _)) => FrameCompression::Fast,
-            Some(("none", _)) => FrameCompression::Stored,
+            None | Some(("none", _)) => FrameCompression::Stored,
+            Some(("fast", _)) => FrameCompression::Fast,
             Some((other, span)) => {
                 return Err(check.invalid(
                     span,

@@ -44,11 +44,12 @@ pub fn parse_recorder_name(name: &str) -> Option<(u64, u64)> {
 /// How recorded frames are stored: both are PNG any viewer opens.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum FrameCompression {
-    /// The fast deflate setting: about 57 % of the raw size, 0.6 ms to decode 640×480.
-    #[default]
+    /// The fast deflate setting: about 57 % of the raw size, but decoding a 640×480 frame
+    /// (0.6–0.8 ms) costs more than measuring it.
     Fast,
     /// Stored (deflate without compression): the raw size plus headers, decoded at memory
-    /// speed (0.03 ms), for extraction as fast as the detector.
+    /// speed (0.05 ms), so extraction runs as fast as the detector.
+    #[default]
     Stored,
 }
 
@@ -146,7 +147,7 @@ impl Default for RecorderOptions {
     fn default() -> Self {
         RecorderOptions {
             queue_frames: 90,
-            compression: FrameCompression::Fast,
+            compression: FrameCompression::default(),
         }
     }
 }
