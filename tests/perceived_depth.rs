@@ -4,28 +4,12 @@
 //! tests and the Fig. 13 plot, and replayed.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use accom::render::npy::{Array2, write_npy};
 use serde_json::Value;
 
-fn accom(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_accom"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+mod common;
+use common::{accom_in as accom, ok};
 
 const W: usize = 96;
 const H: usize = 64;

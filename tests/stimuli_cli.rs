@@ -2,29 +2,16 @@
 //! small display so the tests stay quick.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::stimulus_set::Manifest;
 
-const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
+mod common;
+use common::ok;
 
 fn accom(args: &[&str], dir: &Path) -> Output {
-    Command::new(ACCOM)
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    common::accom_in(dir, args)
 }
 
 /// A rig like the study's with a 96×64 display.
