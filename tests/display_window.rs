@@ -14,6 +14,7 @@ use accom::hardware::display::patterns::{step_level, steps_cell};
 use serde_json::Value;
 
 mod common;
+use common::{accom_in, ok};
 
 const WIDTH: usize = 320;
 const HEIGHT: usize = 240;
@@ -516,22 +517,28 @@ fn real_rig(dir: &Path, lens_port: &Path, clip: &Path) -> PathBuf {
     path
 }
 
+/// A clip of `frames` simulated autorefractor frames in `dir/clip`.
+fn sim_clip(dir: &Path, frames: usize) -> PathBuf {
+    let clip = dir.join("clip");
+    ok(&accom_in(
+        dir,
+        &[
+            "sim-frames",
+            "--frames",
+            &frames.to_string(),
+            "--out",
+            clip.to_str().unwrap(),
+        ],
+    ));
+    clip
+}
+
 #[test]
 fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
     let x = Xvfb::start();
     let lens = common::Emulator::start();
     let dir = tempfile::tempdir().unwrap();
-    let clip = dir.path().join("clip");
-    let made = Command::new(env!("CARGO_BIN_EXE_accom"))
-        .args(["sim-frames", "--frames", "45", "--out"])
-        .arg(&clip)
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    let clip = sim_clip(dir.path(), 45);
     let rig = real_rig(dir.path(), &lens.link, &clip);
     let protocol = tiny_lab(dir.path(), &rig);
     let sessions = dir.path().join("sessions");
@@ -589,23 +596,19 @@ fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
     }
     // The recorded frames extract like any session's.
     let frames_csv = dir.path().join("FRAMES.csv");
-    let extracted = Command::new(env!("CARGO_BIN_EXE_accom"))
-        .arg("extract")
-        .arg(&session)
-        .arg("--calibration")
-        .arg(
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("hardware/sim-autorefractor-calibration.toml"),
-        )
-        .arg("--out")
-        .arg(&frames_csv)
-        .output()
-        .unwrap();
-    assert!(
-        extracted.status.success(),
-        "{}",
-        String::from_utf8_lossy(&extracted.stderr)
-    );
+    let calibration =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-autorefractor-calibration.toml");
+    ok(&accom_in(
+        dir.path(),
+        &[
+            "extract",
+            session.to_str().unwrap(),
+            "--calibration",
+            calibration.to_str().unwrap(),
+            "--out",
+            frames_csv.to_str().unwrap(),
+        ],
+    ));
     let rows = std::fs::read_to_string(&frames_csv)
         .unwrap()
         .lines()
@@ -617,19 +620,8 @@ fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
 #[test]
 fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let clip = dir.path().join("clip");
-    let accom = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_accom"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
-    let made = Command::new(env!("CARGO_BIN_EXE_accom"))
-        .args(["sim-frames", "--frames", "10", "--out"])
-        .arg(&clip)
-        .output()
-        .unwrap();
-    assert!(made.status.success());
+    let clip = sim_clip(dir.path(), 10);
+    let accom = |args: &[&str]| accom_in(dir.path(), args);
     let lens_port = dir.path().join("no-such-port");
     let rig = real_rig(dir.path(), &lens_port, &clip);
     let kept = dir.path().join("kept");

@@ -11,8 +11,7 @@ use super::clock::{Clock, MonotonicClock, VirtualClock};
 use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use super::live_rig::{LiveCapture, open_grabber};
 use super::protocol::Protocol;
-use super::runner::Capture;
-use super::runner::{Devices, Outcome, Runner};
+use super::runner::{Capture, Devices, Outcome, Runner};
 use super::schedule::{self, Trial};
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
 use super::store::{
