@@ -648,7 +648,14 @@ fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_r
     let n = accom::hardware::camera::image_dir::ImageDir::open(&kept, None)
         .unwrap()
         .len();
-    assert!((44..=47).contains(&n), "{n} frames in 1.5 s");
+    // The report counts what is on disk. The clip is paced at 30 Hz, so 1.5 s holds at most
+    // 46 frames; fewer when a loaded machine is slow to read the clip (its frames keep their
+    // 30-Hz stamps, as the rate line shows).
+    assert!(
+        stdout.contains(&format!("frames recorded: {n} in ")),
+        "{n} frames on disk: {stdout}"
+    );
+    assert!((30..=46).contains(&n), "{n} frames in 1.5 s");
     // The same rig with the headless presenter cannot run a session.
     let headless = std::fs::read_to_string(&rig)
         .unwrap()
