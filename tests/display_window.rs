@@ -563,6 +563,8 @@ fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
     // Fixation, then to and back for each of the two Real Change trials.
     assert_eq!(events.iter().filter(|e| e["kind"] == "lens_set").count(), 5);
     assert!(events.iter().any(|e| e["kind"] == "lens_command"));
+    // The runner made the lens safe before the end; closing the port repeats nothing.
+    assert_eq!(events.last().unwrap()["kind"], "session_end");
     assert!(
         !events.iter().any(|e| e["kind"] == "frame_drop"),
         "no frame lost"

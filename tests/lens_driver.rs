@@ -248,6 +248,36 @@ fn dropping_the_driver_leaves_the_lens_safe() {
 }
 
 #[test]
+fn a_lens_made_safe_is_not_driven_again_on_drop_until_it_is_set() {
+    let emu = emulator();
+    let exchanges: Arc<Mutex<Vec<String>>> = Arc::default();
+    let sink = Arc::clone(&exchanges);
+    {
+        let mut driver = open(&emu);
+        driver.set_exchange_hook(Box::new(move |x| {
+            sink.lock().unwrap().push(x.command.to_string())
+        }));
+        driver.set_focal_power_d(4.0).unwrap();
+        driver.go_to_safe_state().unwrap();
+        let after_safe = exchanges.lock().unwrap().len();
+        driver.set_current_ma(30.0).unwrap();
+        driver.go_to_safe_state().unwrap();
+        assert!(exchanges.lock().unwrap().len() > after_safe);
+        let before_drop = exchanges.lock().unwrap().len();
+        drop(driver);
+        assert_eq!(exchanges.lock().unwrap().len(), before_drop);
+    }
+    assert_eq!(emu.state().current_ma, 0.0);
+    // Driven after being made safe: the drop makes it safe again.
+    {
+        let mut driver = open(&emu);
+        driver.go_to_safe_state().unwrap();
+        driver.set_current_ma(30.0).unwrap();
+    }
+    assert_eq!(emu.state().current_ma, 0.0);
+}
+
+#[test]
 fn leave_as_is_keeps_the_power_after_drop() {
     let emu = emulator();
     {

@@ -323,19 +323,11 @@ impl<'a> Runner<'a> {
         pair: PairTiming,
         attempt: usize,
     ) -> Result<(), Stop> {
-        let start_ns = self.now();
-        self.log(
-            Event::new(start_ns, "trial_start")
-                .trial(t.trial)
-                .with("condition", t.condition.clone())
-                .with("method", t.method.map(|m| m.name()))
-                .with("second_method", shown.second_method.name())
+        let start_ns = self.start_trial(t, attempt, |e| {
+            e.with("second_method", shown.second_method.name())
                 .with("focus_d", t.stimulus_demand_d)
-                .with("stimulus", t.stimulus.clone())
                 .with("second_stimulus", shown.second.clone())
-                .with("lens_power_d", t.lens_power_d)
-                .with("attempt", attempt),
-        )?;
+        })?;
         self.set_lens(Some(t.trial), t.lens_power_d, "focus")?;
         let ball = self.show(t.trial, "ball", Screen::image(&shown.first_low), start_ns)?;
         let first = self.phase(
@@ -396,14 +388,45 @@ impl<'a> Runner<'a> {
                 ),
         )?;
         let blank_ns = self.show(t.trial, "blank", Screen::Blank, self.now())?;
-        let frames_on_disk = self.devices.capture.sync()?;
-        self.log(
-            Event::new(self.now(), "trial_end")
+        self.end_trial(t.trial, first, |e| e.with("blank_ns", blank_ns))
+    }
+
+    /// Journals `trial_start` with what every trial has and what `extra` adds; returns
+    /// its time.
+    fn start_trial(
+        &mut self,
+        t: &Trial,
+        attempt: usize,
+        extra: impl FnOnce(Event) -> Event,
+    ) -> Result<u64, Stop> {
+        let start_ns = self.now();
+        self.log(extra(
+            Event::new(start_ns, "trial_start")
                 .trial(t.trial)
-                .with("stimulus_onset_ns", first)
-                .with("blank_ns", blank_ns)
+                .with("condition", t.condition.clone())
+                .with("method", t.method.map(|m| m.name()))
+                .with("stimulus", t.stimulus.clone())
+                .with("lens_power_d", t.lens_power_d)
+                .with("attempt", attempt),
+        ))?;
+        Ok(start_ns)
+    }
+
+    /// Waits for the frames so far to be on disk, journals `trial_end` and makes the
+    /// journal durable: a crash after this point keeps the trial.
+    fn end_trial(
+        &mut self,
+        trial: usize,
+        stimulus_onset_ns: u64,
+        extra: impl FnOnce(Event) -> Event,
+    ) -> Result<(), Stop> {
+        let frames_on_disk = self.devices.capture.sync()?;
+        self.log(extra(
+            Event::new(self.now(), "trial_end")
+                .trial(trial)
+                .with("stimulus_onset_ns", stimulus_onset_ns)
                 .with("frames_on_disk", frames_on_disk),
-        )?;
+        ))?;
         self.sync_journal()?;
         Ok(())
     }
@@ -412,17 +435,7 @@ impl<'a> Runner<'a> {
         if let (Some(shown), Some(pair)) = (&t.comparison, self.timing.pair) {
             return self.run_comparison(t, shown, pair, attempt);
         }
-        let start_ns = self.now();
-        self.log(
-            Event::new(start_ns, "trial_start")
-                .trial(t.trial)
-                .with("condition", t.condition.clone())
-                .with("method", t.method.map(|m| m.name()))
-                .with("delta_d", t.delta_d)
-                .with("stimulus", t.stimulus.clone())
-                .with("lens_power_d", t.lens_power_d)
-                .with("attempt", attempt),
-        )?;
+        let start_ns = self.start_trial(t, attempt, |e| e.with("delta_d", t.delta_d))?;
         // Fixation: the plane at the fixation distance (the lens is normally there from
         // the previous blank).
         self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
@@ -466,15 +479,7 @@ impl<'a> Runner<'a> {
         }
         let end_ns = blank_ns + s_to_ns(self.timing.blank_s);
         self.wait_until(end_ns)?;
-        let frames_on_disk = self.devices.capture.sync()?;
-        self.log(
-            Event::new(self.now(), "trial_end")
-                .trial(t.trial)
-                .with("stimulus_onset_ns", visible_ns)
-                .with("frames_on_disk", frames_on_disk),
-        )?;
-        self.sync_journal()?;
-        Ok(())
+        self.end_trial(t.trial, visible_ns, |e| e)
     }
 
     fn take_break(&mut self, after_trial: usize) -> Result<(), Stop> {

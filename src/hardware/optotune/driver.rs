@@ -4,8 +4,9 @@
 //! is drained before each command; reads that are safe to repeat are retried once after
 //! the line has gone quiet; every set is verified by reading it back; every exchange is
 //! reported to an optional hook (the session journal) and to `tracing`. When the driver
-//! is dropped the lens goes to 0 mA if the port still answers, unless the caller asked
-//! to leave it as it is ([`Optotune::leave_as_is_on_drop`]).
+//! is dropped the lens goes to 0 mA if the port still answers, unless it was last put
+//! there already or the caller asked to leave it as it is
+//! ([`Optotune::leave_as_is_on_drop`]).
 
 use std::io::{Read, Write};
 use std::time::{Duration, Instant};
@@ -98,6 +99,9 @@ pub struct Optotune {
     focal_range_d: Option<(f64, f64)>,
     hook: Option<ExchangeHook>,
     safe_on_drop: bool,
+    /// The last drive was a verified safe state: dropping need not repeat it (and put
+    /// exchanges in a session journal after its end).
+    known_safe: bool,
 }
 
 /// What a single attempt failed with, before it becomes a [`DeviceError`].
@@ -189,6 +193,7 @@ impl Optotune {
             hook: None,
             // Nothing has been driven yet; identification must not touch the lens.
             safe_on_drop: false,
+            known_safe: false,
         };
         driver.identify()?;
         driver.safe_on_drop = true;
@@ -461,6 +466,7 @@ impl Optotune {
     /// Drives a DC current (current mode), verified by reading it back.
     pub fn set_current_ma(&mut self, current_ma: f64) -> Result<DriveReading, DeviceError> {
         let attempted = format!("setting {current_ma} mA");
+        self.known_safe = false;
         let (min, max) = (self.info.lower_limit_ma, self.info.upper_limit_ma);
         if !(min - 1e-9..=max + 1e-9).contains(&current_ma) {
             return Err(self.out_of_range(attempted, current_ma, min, max, "mA"));
@@ -564,6 +570,7 @@ impl Optotune {
     /// Sets the focal power (focal-power mode, entered if needed), verified by read-back.
     pub fn set_focal_power_d(&mut self, power_d: f64) -> Result<DriveReading, DeviceError> {
         let attempted = format!("setting focal power {power_d} D");
+        self.known_safe = false;
         let (min, max) = match (self.mode, self.focal_range_d) {
             (Some(Mode::FocalPower), Some(range)) => range,
             _ => self.enter_focal_power_mode()?,
@@ -634,7 +641,9 @@ impl Optotune {
             Command::SetCurrent(0),
             Command::GetCurrent,
             |r| matches!(r, Reply::Current(0)),
-        )
+        )?;
+        self.known_safe = true;
+        Ok(())
     }
 }
 
@@ -656,7 +665,7 @@ impl FocusLens for Optotune {
 
 impl Drop for Optotune {
     fn drop(&mut self) {
-        if self.safe_on_drop && self.port.is_some() {
+        if self.safe_on_drop && !self.known_safe && self.port.is_some() {
             if let Err(e) = self.go_to_safe_state() {
                 tracing::warn!(error = %e, "could not put the lens in its safe state");
             }
