@@ -294,6 +294,7 @@ pub fn open_grabber(
                     "pixel_format",
                     String::from_utf8_lossy(&f.layout.fourcc()).trim().into(),
                 ),
+                ("field_order", f.field_order.clone().into()),
                 ("fps", f.fps.into()),
             ];
             Ok((Box::new(grabber), path.display().to_string(), facts))

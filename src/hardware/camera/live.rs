@@ -55,6 +55,31 @@ pub enum PixelLayout {
     Uyvy,
 }
 
+/// How a buffer holds the two fields of an interlaced frame (V4L2's `field`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FieldStorage {
+    /// Rows in picture order: progressive, or both fields woven into one frame.
+    #[default]
+    Woven,
+    /// The top field's rows (picture rows 0, 2, 4, …), then the bottom field's.
+    TopThenBottom,
+    /// The bottom field's rows (picture rows 1, 3, 5, …), then the top field's.
+    BottomThenTop,
+}
+
+impl FieldStorage {
+    /// The buffer row that holds picture row `y` of a frame `height` rows high.
+    fn buffer_row(self, y: usize, height: usize) -> usize {
+        let (top_rows, bottom_rows) = (height.div_ceil(2), height / 2);
+        match (self, y % 2) {
+            (FieldStorage::Woven, _) => y,
+            (FieldStorage::TopThenBottom, 0) | (FieldStorage::BottomThenTop, 1) => y / 2,
+            (FieldStorage::TopThenBottom, _) => top_rows + y / 2,
+            (FieldStorage::BottomThenTop, _) => bottom_rows + y / 2,
+        }
+    }
+}
+
 impl PixelLayout {
     /// The layout of a V4L2 four-character code, if accom can take grey from it.
     pub fn from_fourcc(code: &[u8; 4]) -> Option<Self> {
@@ -84,12 +109,14 @@ impl PixelLayout {
     }
 
     /// The grey image in a captured buffer of `stride` bytes per row (`stride` 0: rows
-    /// packed). The autorefractor's video is monochrome, so luma is the image.
+    /// packed), its rows put in picture order from the way `fields` are stored. The
+    /// autorefractor's video is monochrome, so luma is the image.
     pub fn to_gray(
         self,
         width: usize,
         height: usize,
         stride: usize,
+        fields: FieldStorage,
         data: &[u8],
     ) -> Result<GrayFrame, String> {
         let row_bytes = width * self.bytes_per_pixel();
@@ -106,7 +133,10 @@ impl PixelLayout {
                 data.len()
             ));
         }
-        let rows = (0..height).map(|y| &data[y * stride..y * stride + row_bytes]);
+        let rows = (0..height).map(|y| {
+            let start = fields.buffer_row(y, height) * stride;
+            &data[start..start + row_bytes]
+        });
         let pixels = match self {
             PixelLayout::Grey => Pixels::U8(rows.flatten().copied().collect()),
             PixelLayout::Y16 => Pixels::U16(
@@ -244,30 +274,78 @@ mod tests {
     fn luma_from_every_layout_with_padded_rows() {
         // 3×2 (odd width), rows padded to a stride beyond the pixels.
         let grey = [1u8, 2, 3, 0, 0, 4, 5, 6, 0, 0];
-        let f = PixelLayout::Grey.to_gray(3, 2, 5, &grey).unwrap();
+        let f = PixelLayout::Grey
+            .to_gray(3, 2, 5, FieldStorage::Woven, &grey)
+            .unwrap();
         assert_eq!(f.pixels, Pixels::U8(vec![1, 2, 3, 4, 5, 6]));
         let yuyv = [1u8, 9, 2, 8, 3, 9, 0, 0, 4, 9, 5, 8, 6, 9, 0, 0];
-        let f = PixelLayout::Yuyv.to_gray(3, 2, 8, &yuyv).unwrap();
+        let f = PixelLayout::Yuyv
+            .to_gray(3, 2, 8, FieldStorage::Woven, &yuyv)
+            .unwrap();
         assert_eq!(f.pixels, Pixels::U8(vec![1, 2, 3, 4, 5, 6]));
         let uyvy = [9u8, 1, 8, 2, 9, 3, 9, 4, 8, 5, 9, 6];
-        let f = PixelLayout::Uyvy.to_gray(3, 2, 0, &uyvy).unwrap();
+        let f = PixelLayout::Uyvy
+            .to_gray(3, 2, 0, FieldStorage::Woven, &uyvy)
+            .unwrap();
         assert_eq!(f.pixels, Pixels::U8(vec![1, 2, 3, 4, 5, 6]));
         let y16 = [0x01u8, 0x02, 0xff, 0xff, 0x00, 0x80, 0x34, 0x12];
-        let f = PixelLayout::Y16.to_gray(2, 2, 4, &y16).unwrap();
+        let f = PixelLayout::Y16
+            .to_gray(2, 2, 4, FieldStorage::Woven, &y16)
+            .unwrap();
         assert_eq!(f.pixels, Pixels::U16(vec![0x0201, 0xffff, 0x8000, 0x1234]));
+    }
+
+    #[test]
+    fn fields_stored_one_after_the_other_are_woven_into_picture_order() {
+        // Picture rows r0..r4 (odd height: the top field has one row more).
+        let picture: Vec<u8> = (0..5).collect();
+        let top_then_bottom = [0u8, 2, 4, 1, 3];
+        let bottom_then_top = [1u8, 3, 0, 2, 4];
+        for (fields, buffer) in [
+            (FieldStorage::Woven, &picture[..]),
+            (FieldStorage::TopThenBottom, &top_then_bottom[..]),
+            (FieldStorage::BottomThenTop, &bottom_then_top[..]),
+        ] {
+            let f = PixelLayout::Grey.to_gray(1, 5, 1, fields, buffer).unwrap();
+            assert_eq!(f.pixels, Pixels::U8(picture.clone()), "{fields:?}");
+        }
+        // 720×480 YUYV with padded rows: every buffer row lands once.
+        let (w, h, stride) = (720, 480, 1536);
+        let mut buffer = vec![0u8; stride * h];
+        for row in 0..h {
+            buffer[row * stride] = (row % 251) as u8;
+        }
+        let f = PixelLayout::Yuyv
+            .to_gray(w, h, stride, FieldStorage::TopThenBottom, &buffer)
+            .unwrap();
+        let Pixels::U8(px) = f.pixels else { panic!() };
+        for y in 0..h {
+            let row = if y % 2 == 0 { y / 2 } else { h / 2 + y / 2 };
+            assert_eq!(px[y * w], (row % 251) as u8, "picture row {y}");
+        }
     }
 
     #[test]
     fn short_buffers_and_narrow_strides_are_refused() {
         let e = PixelLayout::Yuyv
-            .to_gray(720, 480, 1440, &[0; 1000])
+            .to_gray(720, 480, 1440, FieldStorage::Woven, &[0; 1000])
             .unwrap_err();
         assert!(e.contains("691200 bytes"), "{e}");
-        let e = PixelLayout::Grey.to_gray(4, 2, 3, &[0; 8]).unwrap_err();
+        let e = PixelLayout::Grey
+            .to_gray(4, 2, 3, FieldStorage::Woven, &[0; 8])
+            .unwrap_err();
         assert!(e.contains("less than 4 pixels"), "{e}");
-        assert!(PixelLayout::Grey.to_gray(0, 2, 0, &[]).is_err());
+        assert!(
+            PixelLayout::Grey
+                .to_gray(0, 2, 0, FieldStorage::Woven, &[])
+                .is_err()
+        );
         // The last row needs only its pixels, not a full stride.
-        assert!(PixelLayout::Grey.to_gray(2, 2, 4, &[0; 6]).is_ok());
+        assert!(
+            PixelLayout::Grey
+                .to_gray(2, 2, 4, FieldStorage::Woven, &[0; 6])
+                .is_ok()
+        );
     }
 
     #[test]

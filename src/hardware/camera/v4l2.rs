@@ -7,12 +7,13 @@ use std::path::Path;
 use std::time::Duration;
 
 use v4l::buffer::{Flags, Type};
+use v4l::format::FieldOrder;
 use v4l::io::mmap::Stream;
 use v4l::io::traits::CaptureStream;
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
-use super::live::{CaptureRequest, Grabbed, Grabber, PixelLayout, SequenceExtender};
+use super::live::{CaptureRequest, FieldStorage, Grabbed, Grabber, PixelLayout, SequenceExtender};
 use crate::hardware::DeviceError;
 
 /// The format the device agreed to.
@@ -24,6 +25,9 @@ pub struct DeviceFormat {
     pub height_px: usize,
     pub stride: usize,
     pub layout: PixelLayout,
+    /// V4L2's name for the field order, e.g. "interlaced" or "progressive".
+    pub field_order: String,
+    pub fields: FieldStorage,
     /// The frame interval the driver reports, as frames per second (0 if it reports none).
     pub fps: f64,
 }
@@ -83,6 +87,13 @@ impl V4l2Grabber {
         if let Some(layout) = request.layout {
             format.fourcc = FourCC::new(&layout.fourcc());
         }
+        // A card set to hand over one field per buffer is asked for whole frames.
+        if matches!(
+            format.field_order,
+            FieldOrder::Alternate | FieldOrder::Top | FieldOrder::Bottom
+        ) {
+            format.field_order = FieldOrder::Interlaced;
+        }
         let agreed = device
             .set_format(&format)
             .map_err(|e| io_error(&name, "setting the capture format", e))?;
@@ -96,6 +107,23 @@ impl V4l2Grabber {
                 String::from_utf8_lossy(&code)
             ),
         })?;
+        let fields = match agreed.field_order {
+            FieldOrder::SequentialTB => FieldStorage::TopThenBottom,
+            FieldOrder::SequentialBT => FieldStorage::BottomThenTop,
+            FieldOrder::Alternate | FieldOrder::Top | FieldOrder::Bottom => {
+                return Err(DeviceError::Protocol {
+                    device: name.clone(),
+                    attempted: "setting the capture format".into(),
+                    problem: format!(
+                        "the device delivers one field per buffer ({}) and refused whole \
+                         frames; accom records frames: set the card to interlaced or \
+                         progressive frames (`v4l2-ctl -d {name} --set-fmt-video=field=interlaced`)",
+                        agreed.field_order
+                    ),
+                });
+            }
+            _ => FieldStorage::Woven,
+        };
         let mismatch = |what: &str, asked: usize, got: u32| DeviceError::OutOfRange {
             device: name.clone(),
             attempted: format!("setting the capture {what}"),
@@ -141,6 +169,8 @@ impl V4l2Grabber {
                 height_px: agreed.height as usize,
                 stride: agreed.stride as usize,
                 layout,
+                field_order: agreed.field_order.to_string(),
+                fields,
                 fps,
             },
             sequence: SequenceExtender::default(),
@@ -173,7 +203,7 @@ impl Grabber for V4l2Grabber {
             let f = &self.format;
             let image = f
                 .layout
-                .to_gray(f.width_px, f.height_px, f.stride, &data[..used])
+                .to_gray(f.width_px, f.height_px, f.stride, f.fields, &data[..used])
                 .map_err(|problem| DeviceError::Protocol {
                     device: self.device_name.clone(),
                     attempted: format!("reading frame {}", meta.sequence),
