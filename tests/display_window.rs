@@ -681,6 +681,38 @@ fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_r
     assert!(String::from_utf8_lossy(&out.stderr).contains("presenter = \"window\""));
 }
 
+/// Without a capture card (as here and in CI) the V4L2 path is met at its door: a node
+/// that is not there is named, with the command that lists the real ones.
+#[cfg(feature = "v4l2")]
+#[test]
+fn a_camera_device_that_is_not_there_is_named_with_how_to_find_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("unused-clip");
+    let rig = real_rig(dir.path(), &dir.path().join("no-such-port"), &clip);
+    let text = std::fs::read_to_string(&rig).unwrap().replace(
+        &format!("source = \"clip\"\nclip = \"{}\"", clip.display()),
+        "source = \"/dev/video-absent\"\npixel_format = \"YUYV\"",
+    );
+    std::fs::write(&rig, text).unwrap();
+    let out = accom_in(
+        dir.path(),
+        &[
+            "camera",
+            "test",
+            "--rig",
+            rig.to_str().unwrap(),
+            "--seconds",
+            "1",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("/dev/video-absent") && stderr.contains("v4l2-ctl --list-devices"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn the_lut_procedure_records_typed_readings_and_fits_the_gamma() {
     let x = Xvfb::start();

@@ -58,7 +58,7 @@ fn io_error(device: &str, attempted: &str, e: std::io::Error) -> DeviceError {
         device: device.into(),
         attempted: attempted.into(),
         reason: format!(
-            "{e}; check that the capture card is plugged in, that PATH is its /dev/video node \
+            "{e}; check that the capture card is plugged in, that this is its /dev/video node \
              (`v4l2-ctl --list-devices`) and that no other program is using it"
         ),
     }
