@@ -497,8 +497,9 @@ fn escape_ends_the_session_with_the_lens_safe() {
 }
 
 /// The window rig made real: the lens on a serial port (the emulator as its own process,
-/// on a pseudo-terminal), the camera a recorded clip played live, no simulated subject.
-fn real_rig(dir: &Path, lens_port: &Path, clip: &Path) -> PathBuf {
+/// on a pseudo-terminal), the camera's source given by `camera` (its `[camera]` lines, e.g.
+/// [`clip_camera`]), no simulated subject.
+fn real_rig(dir: &Path, lens_port: &Path, camera: &str) -> PathBuf {
     let window = std::fs::read_to_string(window_rig(dir)).unwrap();
     let before_subject = &window[..window.find("\n[subject]").unwrap()];
     let text = before_subject
@@ -506,15 +507,17 @@ fn real_rig(dir: &Path, lens_port: &Path, clip: &Path) -> PathBuf {
             "port = \"sim\"",
             &format!("port = \"{}\"", lens_port.display()),
         )
-        .replace(
-            "source = \"sim\"",
-            &format!("source = \"clip\"\nclip = \"{}\"", clip.display()),
-        )
+        .replace("source = \"sim\"", camera)
         .replace("format = \"vga\"", "")
         .replace("appearance_seed = 3", "");
     let path = dir.join("real-rig.toml");
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// The `[camera]` lines that play `clip` as a live camera.
+fn clip_camera(clip: &Path) -> String {
+    format!("source = \"clip\"\nclip = \"{}\"", clip.display())
 }
 
 /// A clip of `frames` simulated autorefractor frames in `dir/clip`.
@@ -539,7 +542,7 @@ fn a_real_rig_session_drives_the_serial_lens_and_records_the_camera_live() {
     let lens = common::Emulator::start();
     let dir = tempfile::tempdir().unwrap();
     let clip = sim_clip(dir.path(), 45);
-    let rig = real_rig(dir.path(), &lens.link, &clip);
+    let rig = real_rig(dir.path(), &lens.link, &clip_camera(&clip));
     let protocol = tiny_lab(dir.path(), &rig);
     let sessions = dir.path().join("sessions");
     let mut child = start_session(&x, &protocol, &rig, &sessions);
@@ -625,7 +628,7 @@ fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_r
     let clip = sim_clip(dir.path(), 10);
     let accom = |args: &[&str]| accom_in(dir.path(), args);
     let lens_port = dir.path().join("no-such-port");
-    let rig = real_rig(dir.path(), &lens_port, &clip);
+    let rig = real_rig(dir.path(), &lens_port, &clip_camera(&clip));
     let kept = dir.path().join("kept");
     let out = accom(&[
         "camera",
@@ -687,13 +690,11 @@ fn the_camera_test_reports_the_clip_cameras_rate_and_a_rig_without_a_window_is_r
 #[test]
 fn a_camera_device_that_is_not_there_is_named_with_how_to_find_it() {
     let dir = tempfile::tempdir().unwrap();
-    let clip = dir.path().join("unused-clip");
-    let rig = real_rig(dir.path(), &dir.path().join("no-such-port"), &clip);
-    let text = std::fs::read_to_string(&rig).unwrap().replace(
-        &format!("source = \"clip\"\nclip = \"{}\"", clip.display()),
+    let rig = real_rig(
+        dir.path(),
+        &dir.path().join("no-such-port"),
         "source = \"/dev/video-absent\"\npixel_format = \"YUYV\"",
     );
-    std::fs::write(&rig, text).unwrap();
     let out = accom_in(
         dir.path(),
         &[
