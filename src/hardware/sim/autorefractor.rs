@@ -14,6 +14,8 @@
 //! Geometry is computed in square pixels; with a non-square pixel aspect (720×480 NTSC
 //! captures are 10:11) pixel column `x` lies at `x · pixel_aspect` square pixels.
 
+use super::capture_effects::CaptureEffects;
+use super::osd::{OsdLayout, draw_text};
 use crate::hardware::camera::GrayFrame;
 use crate::render::scene::SplitMix64;
 
@@ -140,6 +142,23 @@ pub struct Appearance {
     pub noise: f64,
     pub line_jitter: f64,
     pub overlay: bool,
+    /// Level of the OSD's light marks (0..1).
+    pub osd_level: f64,
+    /// Bright beads along the ring (0: none) and how deep the dark between them is (0..1).
+    pub ring_beads: usize,
+    pub bead_depth: f64,
+    /// The ring blurs by this many px (standard deviation) per dioptre from `ring_focus_d`.
+    pub ring_defocus_sigma_px_per_d: f64,
+    pub ring_focus_d: f64,
+    /// Fundus glow: light added at the pupil's centre, falling to nothing at its edge.
+    pub fundus_glow: f64,
+    /// One of the glints sits near the ring's centre (the alignment reflex).
+    pub glint_near_centre: bool,
+    /// What the video chain does after the camera.
+    pub capture: CaptureEffects,
+    /// Seed of what belongs to the instrument, not the eye: OSD layout, LED glints, the
+    /// field stop. Subjects of one instrument share it.
+    pub instrument_seed: u64,
     pub seed: u64,
 }
 
@@ -204,6 +223,15 @@ impl Appearance {
             noise: pick(r, (0.005, 0.02), (0.003, 0.04)),
             line_jitter: pick(r, (0.0, 0.01), (0.0, 0.025)),
             overlay: r.uniform() < 0.8,
+            osd_level: 0.97,
+            ring_beads: 0,
+            bead_depth: 0.0,
+            ring_defocus_sigma_px_per_d: 0.0,
+            ring_focus_d: 0.0,
+            fundus_glow: 0.0,
+            glint_near_centre: false,
+            capture: CaptureEffects::none(),
+            instrument_seed: seed,
             seed,
         }
     }
@@ -237,6 +265,8 @@ pub struct AutorefractorSim {
     /// OSD as a blend, per pixel: value = scene · keep + set (keep 0 under the OSD).
     overlay_keep: Vec<f32>,
     overlay_set: Vec<f32>,
+    /// The OSD's layout (for the time code drawn per frame), when there is an OSD.
+    osd: Option<OsdLayout>,
     /// Sensor noise, (2·width) × (2·height), standard deviation `appearance.noise`.
     noise_field: Vec<f32>,
     /// Glint offsets from the pupil centre (mm).
@@ -268,33 +298,6 @@ fn value_noise(w: usize, h: usize, cell: f64, rng: &mut SplitMix64) -> Vec<f32> 
         }
     }
     out
-}
-
-/// A 5×7 pseudo-glyph block (the OSD's text), drawn into `overlay`.
-fn draw_text(
-    overlay: &mut [u8],
-    w: usize,
-    h: usize,
-    x0: usize,
-    y0: usize,
-    chars: usize,
-    rng: &mut SplitMix64,
-) {
-    for c in 0..chars {
-        let bits = rng.next_u64();
-        for gy in 0..7 {
-            for gx in 0..5 {
-                if (bits >> (gy * 5 + gx)) & 1 == 1 {
-                    for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                        let (x, y) = (x0 + c * 12 + gx * 2 + dx, y0 + gy * 2 + dy);
-                        if x < w && y < h {
-                            overlay[y * w + x] = 1;
-                        }
-                    }
-                }
-            }
-        }
-    }
 }
 
 /// Columns `x0..x1`, rows `y0..y1`.
@@ -432,8 +435,10 @@ impl AutorefractorSim {
             .iter()
             .map(|v| (appearance.skin_level * (1.0 + 0.08 * f64::from(*v))) as f32)
             .collect();
+        // What belongs to the instrument comes from its own seed.
+        let mut irng = SplitMix64::new(appearance.instrument_seed ^ 0x1257_0F5D);
         let half_diag = (width_sq * width_sq + (h * h) as f64).sqrt() / 2.0;
-        let stop_r = lerp(&mut rng, 0.8, 1.0) * half_diag;
+        let stop_r = lerp(&mut irng, 0.8, 1.0) * half_diag;
         let mut shading = vec![1.0f32; w * h];
         for y in 0..h {
             for x in 0..w {
@@ -447,55 +452,24 @@ impl AutorefractorSim {
                 shading[y * w + x] = g as f32;
             }
         }
-        let mut overlay = vec![0u8; w * h];
-        if appearance.overlay {
-            let (cx, cy) = (w / 2, h / 2);
-            let gap = (lerp(&mut rng, 0.0, 1.0) * 60.0) as usize;
-            let arm = (lerp(&mut rng, 0.3, 1.0) * h as f64 / 2.0) as usize;
-            for d in gap..arm {
-                for (x, y) in [(cx + d, cy), (cx.saturating_sub(d), cy)] {
-                    overlay[y * w + x.min(w - 1)] = 1;
-                }
-                for (x, y) in [(cx, cy + d), (cx, cy.saturating_sub(d))] {
-                    overlay[y.min(h - 1) * w + x] = 1;
-                }
-            }
-            // Alignment brackets at the corners of a central box.
-            let bx = (lerp(&mut rng, 0.25, 0.4) * w as f64) as usize;
-            let by = (lerp(&mut rng, 0.25, 0.4) * h as f64) as usize;
-            for (sx, sy) in [(-1i64, -1i64), (1, -1), (-1, 1), (1, 1)] {
-                let x0 = (cx as i64 + sx * bx as i64).clamp(0, w as i64 - 1);
-                let y0 = (cy as i64 + sy * by as i64).clamp(0, h as i64 - 1);
-                for d in 0..25i64 {
-                    let xa = (x0 - sx * d).clamp(0, w as i64 - 1) as usize;
-                    let ya = (y0 - sy * d).clamp(0, h as i64 - 1) as usize;
-                    overlay[y0 as usize * w + xa] = 1;
-                    overlay[ya * w + x0 as usize] = 1;
-                }
-            }
-            draw_text(&mut overlay, w, h, 16, 12, 6, &mut rng);
-            draw_text(
-                &mut overlay,
-                w,
-                h,
-                w.saturating_sub(110),
-                h.saturating_sub(28),
-                8,
-                &mut rng,
-            );
-            if rng.uniform() < 0.5 {
-                let black: Vec<usize> = (0..w * h)
-                    .filter(|i| overlay[*i] == 1 && (i % w) < w / 4)
-                    .collect();
-                for i in black {
-                    overlay[i] = 2;
-                }
+        let osd = appearance.overlay.then(|| OsdLayout::draw(w, h, &mut irng));
+        let mut overlay = osd
+            .as_ref()
+            .map_or_else(|| vec![0u8; w * h], |o| o.static_marks(w, h));
+        if let Some(o) = &osd {
+            for (m, r) in overlay.iter_mut().zip(o.readings_marks(w, h, &mut rng)) {
+                *m = (*m).max(r);
             }
         }
+        // The LEDs are the instrument's; their reflections sit where its geometry puts them.
         let glints_mm = (0..appearance.glints)
-            .map(|_| {
-                let a = lerp(&mut rng, 0.0, std::f64::consts::TAU);
-                let r = lerp(&mut rng, 0.3, 3.2);
+            .map(|k| {
+                let a = lerp(&mut irng, 0.0, std::f64::consts::TAU);
+                let r = if k == 0 && appearance.glint_near_centre {
+                    lerp(&mut irng, 0.0, 0.25)
+                } else {
+                    lerp(&mut irng, 0.3, 3.2)
+                };
                 (r * a.cos(), r * a.sin())
             })
             .collect();
@@ -528,7 +502,7 @@ impl AutorefractorSim {
         let overlay_set = overlay
             .iter()
             .map(|o| match o {
-                1 => 0.97,
+                1 => appearance.osd_level as f32,
                 2 => 0.03,
                 _ => 0.0,
             })
@@ -543,6 +517,7 @@ impl AutorefractorSim {
             shading,
             overlay_keep,
             overlay_set,
+            osd,
             noise_field,
             glints_mm,
             lashes,
@@ -574,14 +549,14 @@ impl AutorefractorSim {
         }
     }
 
-    /// Renders one 8-bit frame; `noise_seed` makes the noise of each frame different.
-    pub fn render(&self, eye: &EyeState, noise_seed: u64) -> GrayFrame {
-        self.quantized(self.blurred(eye), noise_seed)
+    /// Renders one 8-bit frame; `frame_index` numbers the frame (its noise, gain flicker and time code).
+    pub fn render(&self, eye: &EyeState, frame_index: u64) -> GrayFrame {
+        self.quantized(self.blurred(eye), frame_index)
     }
 
     /// Finishes a blurred frame into 8 bits.
-    fn quantized(&self, mut blurred: Vec<f32>, noise_seed: u64) -> GrayFrame {
-        self.finish_frame(&mut blurred, noise_seed);
+    fn quantized(&self, mut blurred: Vec<f32>, frame_index: u64) -> GrayFrame {
+        self.finish_frame(&mut blurred, frame_index);
         GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, &blurred)
     }
 
@@ -603,7 +578,8 @@ impl AutorefractorSim {
         let axis = eye.axis_deg.to_radians();
         // Image y points down: an axis counter-clockwise on screen is (cos, −sin).
         let (ca, sa) = (axis.cos(), -axis.sin());
-        let ring_sigma = a.ring_sigma_px;
+        let ring_sigma = a.ring_sigma_px
+            + a.ring_defocus_sigma_px_per_d * (eye.refraction_d() - a.ring_focus_d).abs();
         let ghost_r = a.ghost_diameter_px / 2.0;
         let iris_r = a.iris_radius_mm * ppm;
         let (cr_c, cr_s) = (a.crescent_angle_rad.cos(), a.crescent_angle_rad.sin());
@@ -667,7 +643,8 @@ impl AutorefractorSim {
                             0.0
                         };
                         let mut inside = a.pupil_level * (1.0 + 0.1 * f64::from(skin - 0.7))
-                            + a.crescent * along.max(0.0).powi(2);
+                            + a.crescent * along.max(0.0).powi(2)
+                            + a.fundus_glow * (1.0 - (d / pupil_r).powi(2)).max(0.0);
                         let (rx, ry) = (xx - rcx, yy - rcy);
                         let (u, v) = (rx * ca + ry * sa, -rx * sa + ry * ca);
                         let rho = ((u / ring_u).powi(2) + (v / ring_v).powi(2)).sqrt();
@@ -687,7 +664,18 @@ impl AutorefractorSim {
                                     + hm[2].0 * c3
                                     + hm[2].1 * s3)
                                     .clamp(0.1, 1.5);
+                                let beads = if a.ring_beads > 0 {
+                                    // cos(N·θ) by the Chebyshev recurrence on cos θ.
+                                    let (mut t0, mut t1) = (1.0, c1);
+                                    for _ in 1..a.ring_beads {
+                                        (t0, t1) = (t1, 2.0 * c1 * t1 - t0);
+                                    }
+                                    1.0 - a.bead_depth * 0.5 * (1.0 - t1)
+                                } else {
+                                    1.0
+                                };
                                 inside += a.ring_level
+                                    * beads
                                     * gaps
                                     * (-dist * dist / (2.0 * ring_sigma * ring_sigma)).exp();
                             }
@@ -723,17 +711,20 @@ impl AutorefractorSim {
         (a.blur_px / self.instrument.pixel_aspect, a.blur_px / 2.0)
     }
 
-    /// Overlay and sensor noise, in place on the blurred frame. The noise is a window of
-    /// a precomputed field twice the frame's size, at an offset drawn per frame, plus a
-    /// line jitter per row: per-pixel statistics as fresh draws, at a fraction of the cost.
-    fn finish_frame(&self, out: &mut [f32], noise_seed: u64) {
+    /// Gain, overlay, time code, sensor noise and the capture chain, in place on the blurred
+    /// frame; `frame` numbers the frame (its noise, flicker and time code). The noise is a
+    /// window of a precomputed field twice the frame's size, at an offset drawn per frame,
+    /// plus a line jitter per row: per-pixel statistics as fresh draws, at a fraction of
+    /// the cost.
+    fn finish_frame(&self, out: &mut [f32], frame: u64) {
         let a = &self.appearance;
         let (w, h) = (self.instrument.width, self.instrument.height);
-        let mut rng = SplitMix64::new(noise_seed ^ a.seed.rotate_left(17));
+        let mut rng = SplitMix64::new(frame ^ a.seed.rotate_left(17));
         let (ox, oy) = (
             (rng.next_u64() % w as u64) as usize,
             (rng.next_u64() % h as u64) as usize,
         );
+        let (gain, offset) = a.capture.gain(&mut rng);
         for y in 0..h {
             let jitter = (a.line_jitter * (rng.uniform() * 2.0 - 1.0)) as f32;
             let row = y * w..(y + 1) * w;
@@ -744,9 +735,21 @@ impl AutorefractorSim {
                 &self.overlay_set[row.clone()],
             );
             for (((v, n), k), s) in out[row].iter_mut().zip(noise).zip(keep).zip(set) {
-                *v = *v * k + s + n + jitter;
+                *v = (*v * gain + offset) * k + s + n + jitter;
             }
         }
+        if let Some(text) = self.osd.as_ref().and_then(|o| o.timecode_text(frame)) {
+            let layout = self.osd.as_ref().map_or(2, |o| o.scale);
+            let at = self.osd.as_ref().map_or((0, 0), |o| o.timecode_at(w, h));
+            let mut marks = vec![0u8; w * h];
+            draw_text(&mut marks, w, h, at, layout, &text);
+            for (v, m) in out.iter_mut().zip(&marks) {
+                if *m == 1 {
+                    *v = a.osd_level as f32;
+                }
+            }
+        }
+        a.capture.after_capture(out, w, h, &mut rng);
     }
 
     fn full_window(&self) -> Window {
@@ -754,9 +757,9 @@ impl AutorefractorSim {
     }
 
     /// Renders one frame as 0..1 intensities: every pixel, the reference path.
-    pub fn render_unit(&self, eye: &EyeState, noise_seed: u64) -> Vec<f32> {
+    pub fn render_unit(&self, eye: &EyeState, frame_index: u64) -> Vec<f32> {
         let mut out = self.blurred(eye);
-        self.finish_frame(&mut out, noise_seed);
+        self.finish_frame(&mut out, frame_index);
         out
     }
 
@@ -813,23 +816,28 @@ impl AutorefractorSim {
         &self,
         cache: &RenderCache,
         eye: &EyeState,
-        noise_seed: u64,
+        frame_index: u64,
     ) -> Vec<f32> {
         let mut out = Vec::new();
         self.blurred_cached(cache, eye, &mut out);
-        self.finish_frame(&mut out, noise_seed);
+        self.finish_frame(&mut out, frame_index);
         out
     }
 
     /// [`Self::render_unit_cached`] as an 8-bit frame.
-    pub fn render_cached(&self, cache: &RenderCache, eye: &EyeState, noise_seed: u64) -> GrayFrame {
+    pub fn render_cached(
+        &self,
+        cache: &RenderCache,
+        eye: &EyeState,
+        frame_index: u64,
+    ) -> GrayFrame {
         // A frame buffer reused per thread (no megabyte allocation per frame).
         thread_local! {
             static FRAME: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
         }
         FRAME.with_borrow_mut(|out| {
             self.blurred_cached(cache, eye, out);
-            self.finish_frame(out, noise_seed);
+            self.finish_frame(out, frame_index);
             GrayFrame::from_unit_f32(self.instrument.width, self.instrument.height, out)
         })
     }

@@ -46,6 +46,9 @@ pub struct ClipOptions {
     pub lid_droops_per_min: f64,
     /// Give the eye a constant astigmatism (−0.25 to −1 D, random axis).
     pub astigmatism: bool,
+    /// Pupil sizes drawn: the artificial pupils of a trial-lens clip, the subject's resting
+    /// pupil of an accommodation clip (it then constricts with accommodation), mm.
+    pub pupil_range_mm: (f64, f64),
 }
 
 impl ClipOptions {
@@ -60,6 +63,7 @@ impl ClipOptions {
             saccades_per_min: 20.0,
             lid_droops_per_min: 3.0,
             astigmatism: true,
+            pupil_range_mm: (4.8, 6.4),
         }
     }
 
@@ -77,6 +81,7 @@ impl ClipOptions {
             saccades_per_min: 0.0,
             lid_droops_per_min: 0.0,
             astigmatism: false,
+            pupil_range_mm: (3.5, 7.0),
         }
     }
 }
@@ -137,7 +142,11 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             seconds_per_level,
         } => {
             let per = (seconds_per_level * options.fps).round().max(1.0) as usize;
-            let sizes: Vec<f64> = levels_d.iter().map(|_| 3.5 + 3.5 * rng.uniform()).collect();
+            let (lo, hi) = options.pupil_range_mm;
+            let sizes: Vec<f64> = levels_d
+                .iter()
+                .map(|_| lo + (hi - lo) * rng.uniform())
+                .collect();
             for i in 0..n {
                 let level = (i / per).min(levels_d.len().saturating_sub(1));
                 refraction[i] = levels_d.get(level).copied().unwrap_or(0.0);
@@ -145,7 +154,8 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             }
         }
         RefractionProgram::Accommodation { far_d } => {
-            let base_pupil = 4.8 + 1.6 * rng.uniform();
+            let (lo, hi) = options.pupil_range_mm;
+            let base_pupil = lo + (hi - lo) * rng.uniform();
             let (lf_phase, hf_phase) = (rng.uniform() * TAU, rng.uniform() * TAU);
             let (lf_hz, hf_hz) = (0.2 + 0.3 * rng.uniform(), 1.2 + 0.9 * rng.uniform());
             let mut target = 0.0;
@@ -174,7 +184,8 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
                     + 0.03 * (TAU * hf_hz * t + hf_phase).sin()
                     + 0.01 * rng.normal();
                 refraction[i] = far_d - response + fluct;
-                pupil[i] = (base_pupil - 0.4 * response + 0.12 * (TAU * 0.25 * t).sin()).max(3.2);
+                pupil[i] =
+                    (base_pupil - 0.4 * response + 0.12 * (TAU * 0.25 * t).sin()).max(lo.min(3.2));
             }
             let _ = target;
         }
