@@ -1,13 +1,15 @@
-//! `accom calibrate`: ring size → refraction and pixels → mm from frames with known values.
+//! `accom calibrate`: learn an instrument and fit ring size → refraction and pixels → mm
+//! from a recording with known values.
 
 use std::path::PathBuf;
 
-use accom::extract::calibration::{fit_calibration, read_truth};
-use accom::extract::pipeline::{ExtractOptions, extract_dir};
-use accom::extract::pixel_aspect_for;
+use accom::extract::ExtractError;
+use accom::extract::calibrate::{calibrate, load_clip};
+use accom::extract::calibration::read_truth;
+use accom::extract::explain::{ReportFrames, explain, write_report};
 use accom::hardware::camera::image_dir::ImageDir;
 
-use super::{CliError, count_bar};
+use super::CliError;
 
 #[derive(Debug, clap::Args)]
 pub struct CalibrateArgs {
@@ -20,42 +22,114 @@ pub struct CalibrateArgs {
     /// Calibration TOML to write (what `accom extract --calibration` reads).
     #[arg(long)]
     out: PathBuf,
-    /// Frame rate when the directory has no timestamps.csv.
+    /// Frame rate when the directory has no timestamps.csv (stored in the calibration).
     #[arg(long)]
     fps: Option<f64>,
-    /// Pixel width over height (default 10/11 for 720×480 captures, else 1).
+    /// Pixel width over height; checked against the rings across the trial lenses (default:
+    /// estimated from them when precise, else 10/11 for 720×480 and 1 otherwise).
     #[arg(long)]
     pixel_aspect: Option<f64>,
+    /// Write a report of why frames were rejected, with example overlays, into this directory.
+    #[arg(long)]
+    explain: Option<PathBuf>,
+}
+
+fn bad(e: ExtractError) -> CliError {
+    match e {
+        ExtractError::Write { .. } | ExtractError::NotEnough { .. } => {
+            CliError::failed(e.to_string())
+        }
+        other => CliError::bad_input(other.to_string()),
+    }
 }
 
 pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
-    let frames = ImageDir::open(&args.frames, args.fps.or(Some(30.0)))
-        .map_err(|e| CliError::bad_input(e.to_string()))?;
-    let truth = read_truth(&args.truth).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let first = frames
-        .load(0)
-        .map_err(|e| CliError::bad_input(e.to_string()))?;
-    let aspect = args
-        .pixel_aspect
-        .unwrap_or_else(|| pixel_aspect_for(first.width, first.height));
-    let options = ExtractOptions {
-        pixel_aspect: Some(aspect),
-        ..ExtractOptions::default()
-    };
-    let bar = count_bar(frames.len() as u64, "frames");
-    let extraction = extract_dir(&frames, &options, &|n| bar.set_position(n as u64));
-    bar.finish_and_clear();
-    for (_, e) in &extraction.unreadable {
-        eprintln!("error: {e}");
+    if let Some(f) = args.fps
+        && !(f.is_finite() && (1.0..=1000.0).contains(&f))
+    {
+        return Err(CliError::bad_input(format!(
+            "--fps must be a number from 1 to 1000, got {f}"
+        )));
     }
-    let measures: Vec<_> = extraction.records.iter().map(|r| r.raw_measure()).collect();
-    let fit =
-        fit_calibration(&measures, &truth, aspect).map_err(|e| CliError::failed(e.to_string()))?;
-    fit.save(&args.out)
-        .map_err(|e| CliError::failed(e.to_string()))?;
+    if let Some(a) = args.pixel_aspect
+        && !(a.is_finite() && (0.5..=2.0).contains(&a))
+    {
+        return Err(CliError::bad_input(format!(
+            "--pixel-aspect must be a number from 0.5 to 2, got {a}"
+        )));
+    }
+    let fps = args.fps.unwrap_or(30.0);
+    let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;
+    let truth = read_truth(&args.truth).map_err(bad)?;
+    eprintln!("reading {} frames…", dir.len());
+    let frames = load_clip(&dir).map_err(bad)?;
+    eprintln!("calibrating…");
+    let outcome = match calibrate(&frames, &truth, args.pixel_aspect, Some(fps)) {
+        Ok(o) => o,
+        Err(e @ ExtractError::NotEnough { .. }) => {
+            // Say why: what became of the frames TRUTH.csv lists.
+            let records = accom::extract::pipeline::extract_frames(
+                &frames,
+                &accom::extract::pipeline::ExtractOptions {
+                    pixel_aspect: args.pixel_aspect,
+                    ..Default::default()
+                },
+            );
+            let listed: Vec<_> = truth
+                .iter()
+                .filter_map(|t| records.get(t.frame).cloned())
+                .collect();
+            let why = explain(&listed, 6);
+            if let Some(report_dir) = &args.explain {
+                let aspect = args.pixel_aspect.unwrap_or_else(|| {
+                    accom::extract::pixel_aspect_for(frames[0].1.width, frames[0].1.height)
+                });
+                let load = |i: usize| frames.get(i).map(|f| f.1.clone());
+                let report = write_report(
+                    report_dir,
+                    "accom calibrate: why frames were not usable",
+                    &explain(&records, 6),
+                    &[],
+                    &ReportFrames {
+                        records: &records,
+                        aspect,
+                        load: &load,
+                        overlay: None,
+                    },
+                )
+                .map_err(bad)?;
+                eprintln!("report: {}", report.display());
+            }
+            return Err(CliError::failed(format!(
+                "{e}\nof the {} frames in {}: {}{}",
+                listed.len(),
+                args.truth.display(),
+                why.summary(),
+                if args.explain.is_none() {
+                    "\n(`--explain DIR` writes overlays of these frames and a report)"
+                } else {
+                    ""
+                }
+            )));
+        }
+        Err(e) => return Err(bad(e)),
+    };
+    let fit = &outcome.fit;
+    fit.save(&args.out).map_err(bad)?;
     let c = &fit.calibration;
+    let a = &outcome.aspect;
     eprintln!(
-        "ring diameter = {:.3} px + {:.4} px/D × refraction, from {} frames over {:+.2}..{:+.2} D; \
+        "pixel aspect {:.4} ({}){}{}",
+        a.used,
+        a.source.as_str(),
+        a.from_rings.map_or(String::new(), |(r, se)| format!(
+            "; the rings imply {r:.4} ± {se:.4}"
+        )),
+        a.from_pupils
+            .map_or(String::new(), |p| format!("; round pupils at {p:.4}"))
+    );
+    eprintln!(
+        "ring diameter = {:.3} px {:+.4} px/D × refraction, from {} frames over {:+.2}..{:+.2} D; \
          residual RMS {:.4} D (max {:.4} D); non-linearity {:.3} D",
         c.ring_intercept_px,
         c.ring_slope_px_per_d,
@@ -77,8 +151,49 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
         "pupil: {:.3} px/mm from {} frames (RMS {:.4} mm); {} frames rejected by the extractor",
         c.px_per_mm, fit.pupil_frames, fit.pupil_rms_mm, fit.rejected_frames
     );
-    for w in &fit.warnings {
+    if let Some(i) = &c.instrument {
+        eprintln!(
+            "instrument: pupils searched {:.0}–{:.0} px, rings {:.0}–{:.0} px (ridge {:.3} above the pupil){}{}; \
+             overlay {} px",
+            i.pupil_search_diameter_px.0,
+            i.pupil_search_diameter_px.1,
+            i.ring_search_diameter_px.0,
+            i.ring_search_diameter_px.1,
+            i.ring_prominence,
+            i.ghost_ring_diameter_px
+                .map_or(String::new(), |g| format!("; ghost ring {g:.1} px")),
+            i.field_stop.map_or(String::new(), |f| format!(
+                "; field stop r {:.0} px at ({:.0}, {:.0})",
+                f.r, f.cx, f.cy
+            )),
+            i.overlay.as_ref().map_or(0, |o| o.count())
+        );
+    }
+    let why = explain(&outcome.records, 6);
+    eprintln!("verdicts: {}", why.summary());
+    for w in outcome.warnings.iter().chain(&fit.warnings) {
         eprintln!("warning: {w}");
+    }
+    if let Some(report_dir) = &args.explain {
+        let load = |i: usize| frames.get(i).map(|f| f.1.clone());
+        let report = write_report(
+            report_dir,
+            "accom calibrate: verdicts on the calibration recording",
+            &why,
+            &[],
+            &ReportFrames {
+                records: &outcome.records,
+                aspect: a.used,
+                load: &load,
+                overlay: fit
+                    .calibration
+                    .instrument
+                    .as_ref()
+                    .and_then(|i| i.overlay.as_ref()),
+            },
+        )
+        .map_err(bad)?;
+        eprintln!("report: {}", report.display());
     }
     println!("{}", args.out.display());
     Ok(())

@@ -144,10 +144,7 @@ fn reextract(
     let copy = std::fs::read(calibration_path)
         .map_err(|e| failed(&format!("{}: {e}", calibration_path.display())))?;
     write_atomically(&dir.join("calibration.toml"), &copy).map_err(|e| failed(&e))?;
-    let options = ExtractOptions {
-        calibration: Some(calibration),
-        ..ExtractOptions::default()
-    };
+    let options = ExtractOptions::calibrated(calibration);
     sessions
         .iter()
         .enumerate()

@@ -5,11 +5,14 @@ use std::time::Instant;
 
 use accom::extract::ExtractError;
 use accom::extract::calibration::Calibration;
-use accom::extract::overlay::write_overlay;
+use accom::extract::explain::{ReportFrames, explain, write_report};
+use accom::extract::instrument::ClipAppearance;
+use accom::extract::overlay::{overlay_name, write_overlay};
 use accom::extract::pipeline::{
-    ExtractOptions, Extraction, aspect_for, extract_dir, extract_video, frames_csv, reason_counts,
+    ExtractOptions, Extraction, aspect_for, extract_dir, extract_video, frames_csv, overlay_sample,
     write_atomically,
 };
+use accom::hardware::camera::FrameError;
 use accom::hardware::camera::image_dir::ImageDir;
 use accom::hardware::camera::video::VideoFile;
 
@@ -25,7 +28,8 @@ pub struct ExtractArgs {
     /// A video file, decoded with ffmpeg (must be on PATH).
     #[arg(long, conflicts_with = "session")]
     video: Option<PathBuf>,
-    /// Frame rate for the times when there is no timestamps.csv (t_s = frame / F).
+    /// Frame rate for the times when there is no timestamps.csv (t_s = frame / F; default:
+    /// the calibration's frame rate).
     #[arg(long)]
     fps: Option<f64>,
     /// Calibration TOML from `accom calibrate`; without it pupil_mm and refraction_d stay empty.
@@ -40,6 +44,10 @@ pub struct ExtractArgs {
     /// Write every Nth overlay only.
     #[arg(long, default_value_t = 1)]
     overlay_every: usize,
+    /// Write a report of why frames were rejected (counts per stage and verdict, example
+    /// overlays of each verdict, what differs from the calibration) into this directory.
+    #[arg(long)]
+    explain: Option<PathBuf>,
     /// Pixel width over height (default: from the calibration, else 10/11 for 720×480).
     #[arg(long)]
     pixel_aspect: Option<f64>,
@@ -56,19 +64,42 @@ fn bad(e: ExtractError) -> CliError {
     }
 }
 
+/// Opens a frame directory; without timestamps or `--fps`, the calibration's frame rate.
+fn open_dir(
+    dir: &Path,
+    fps: Option<f64>,
+    calibration: Option<&Calibration>,
+) -> Result<ImageDir, CliError> {
+    match ImageDir::open(dir, fps) {
+        Err(FrameError::Index { .. }) if fps.is_none() => {
+            let rate = calibration
+                .and_then(|c| c.capture)
+                .and_then(|c| c.frame_rate_hz);
+            match rate {
+                Some(r) => {
+                    eprintln!("no timestamps.csv: frames at the calibration's {r} frames/s");
+                    ImageDir::open(dir, Some(r)).map_err(|e| bad(e.into()))
+                }
+                None => ImageDir::open(dir, fps).map_err(|e| bad(e.into())),
+            }
+        }
+        other => other.map_err(|e| bad(e.into())),
+    }
+}
+
 pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     if let Some(f) = args.fps
-        && !(f.is_finite() && f > 0.0)
+        && !(f.is_finite() && (1.0..=1000.0).contains(&f))
     {
         return Err(CliError::bad_input(format!(
-            "--fps must be a positive number, got {f}"
+            "--fps must be a number from 1 to 1000, got {f}"
         )));
     }
     if let Some(a) = args.pixel_aspect
-        && !(a.is_finite() && a > 0.0)
+        && !(a.is_finite() && (0.5..=2.0).contains(&a))
     {
         return Err(CliError::bad_input(format!(
-            "--pixel-aspect must be a positive number, got {a}"
+            "--pixel-aspect must be a number from 0.5 to 2, got {a}"
         )));
     }
     let calibration_path = match (&args.calibration, &args.session) {
@@ -90,15 +121,16 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
         .map_err(bad)?;
     if calibration.is_none() {
         eprintln!(
-            "warning: no --calibration: pupil_mm and refraction_d are left empty (run `accom calibrate` first)"
+            "warning: no --calibration: pupil_mm and refraction_d are left empty and every pupil \
+             and ring size is searched (run `accom calibrate` first)"
         );
     }
-    let options = ExtractOptions {
-        calibration,
-        pixel_aspect: args.pixel_aspect,
-        no_overlay_mask: args.no_overlay_mask,
-        ..ExtractOptions::default()
+    let mut options = match calibration.clone() {
+        Some(c) => ExtractOptions::calibrated(c),
+        None => ExtractOptions::default(),
     };
+    options.pixel_aspect = args.pixel_aspect;
+    options.no_overlay_mask = args.no_overlay_mask;
     let started = Instant::now();
     let (extraction, frames_dir, out) = if let Some(video) = &args.video {
         let out = args
@@ -126,7 +158,8 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
             .clone()
             .or(default_out)
             .ok_or_else(|| CliError::bad_input("--out FRAMES.csv is needed with --frames"))?;
-        let frames = ImageDir::open(&dir, args.fps).map_err(|e| bad(e.into()))?;
+        let frames = open_dir(&dir, args.fps, calibration.as_ref())?;
+        check_size(&frames, calibration.as_ref(), calibration_path.as_deref())?;
         let bar = count_bar(frames.len() as u64, "frames");
         let extraction = extract_dir(&frames, &options, &|n| bar.set_position(n as u64));
         bar.finish_and_clear();
@@ -143,15 +176,125 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
             args.overlay_every.max(1),
         )?;
     }
+    let notes = appearance_notes(&extraction, frames_dir.as_ref(), &options);
     report(&extraction, &out, seconds);
-    if extraction.unreadable.is_empty() {
-        Ok(())
-    } else {
-        Err(CliError::failed(format!(
+    for n in &notes {
+        eprintln!("warning: {n}");
+    }
+    if let Some(dir) = &args.explain {
+        let why = explain(&extraction.records, 6);
+        let aspect = frames_dir
+            .as_ref()
+            .and_then(|f| f.load(0).ok())
+            .map_or(1.0, |f| aspect_for(&options, &f));
+        let load = |i: usize| frames_dir.as_ref().and_then(|f| f.load(i).ok());
+        let path = write_report(
+            dir,
+            "accom extract: what became of each frame",
+            &why,
+            &notes,
+            &ReportFrames {
+                records: &extraction.records,
+                aspect,
+                load: &load,
+                overlay: extraction.overlay.as_ref(),
+            },
+        )
+        .map_err(bad)?;
+        eprintln!("report: {}", path.display());
+    }
+    let mixed: Vec<String> = extraction
+        .records
+        .iter()
+        .filter(|r| r.verdict.detail.code() == "frame_size_differs")
+        .take(3)
+        .map(|r| {
+            format!(
+                "frame {} ({}): {}",
+                r.frame,
+                r.file,
+                r.verdict.detail.describe()
+            )
+        })
+        .collect();
+    if !mixed.is_empty() {
+        return Err(CliError::bad_input(format!(
+            "the clip holds frames of another size, marked `unreadable`: {}",
+            mixed.join("; ")
+        )));
+    }
+    if !extraction.unreadable.is_empty() {
+        return Err(CliError::failed(format!(
             "{} frames could not be read (listed above); FRAMES.csv marks them `unreadable`",
             extraction.unreadable.len()
-        )))
+        )));
     }
+    let readable = extraction.records.len() - extraction.unreadable.len();
+    let with_pupil = extraction
+        .records
+        .iter()
+        .filter(|r| r.detection.is_some_and(|d| d.pupil.is_some()))
+        .count();
+    if readable > 0 && with_pupil == 0 {
+        return Err(CliError::failed(format!(
+            "no pupil in any of the {readable} frames (FRAMES.csv marks them `blink`): is this \
+             autorefractor video of an open eye, from the instrument calibrated? \
+             `--explain DIR` shows what was searched"
+        )));
+    }
+    Ok(())
+}
+
+/// A clip of another size than the calibration's frames is another instrument or capture.
+fn check_size(
+    frames: &ImageDir,
+    calibration: Option<&Calibration>,
+    path: Option<&Path>,
+) -> Result<(), CliError> {
+    let (Some(c), Some(path)) = (calibration.and_then(|c| c.capture), path) else {
+        return Ok(());
+    };
+    let first = frames.load(0).map_err(|e| bad(e.into()))?;
+    if (first.width, first.height) != (c.width_px, c.height_px) {
+        return Err(bad(ExtractError::NotCalibratedSize {
+            path: frames.entries()[0].path.clone(),
+            size: (first.width, first.height),
+            calibration: path.to_path_buf(),
+            calibrated: (c.width_px, c.height_px),
+        }));
+    }
+    Ok(())
+}
+
+/// What differs between the clip and the calibration's instrument.
+fn appearance_notes(
+    extraction: &Extraction,
+    frames: Option<&ImageDir>,
+    options: &ExtractOptions,
+) -> Vec<String> {
+    let (Some(model), Some(frames)) = (
+        options
+            .calibration
+            .as_ref()
+            .and_then(|c| c.instrument.as_ref()),
+        frames,
+    ) else {
+        return Vec::new();
+    };
+    let sample: Vec<_> = overlay_sample(frames.len())
+        .into_iter()
+        .filter_map(|i| frames.load(i).ok())
+        .collect();
+    let Some(first) = sample.first() else {
+        return Vec::new();
+    };
+    let detections: Vec<_> = extraction
+        .records
+        .iter()
+        .filter_map(|r| r.detection)
+        .collect();
+    let clip = ClipAppearance::of(&detections, &sample, aspect_for(options, first), model);
+    model.compare(&clip)
 }
 
 fn write_overlays(
@@ -174,7 +317,8 @@ fn write_overlays(
                 return Ok(());
             };
             bar.inc(1);
-            write_overlay(dir, &frame, record, aspect_for(options, &frame)).map_err(|e| {
+            let path = dir.join(overlay_name(record));
+            write_overlay(&path, &frame, record, aspect_for(options, &frame)).map_err(|e| {
                 CliError::failed(format!(
                     "cannot write an overlay into {}: {e}",
                     dir.display()
@@ -195,12 +339,8 @@ fn report(extraction: &Extraction, out: &Path, seconds: f64) {
         "{n} frames in {seconds:.1} s ({:.0} frames/s): {valid} valid ({:.1} %); static overlay mask {} px",
         n as f64 / seconds.max(1e-9),
         100.0 * valid as f64 / n.max(1) as f64,
-        extraction.masked_pixels
+        extraction.masked_pixels()
     );
-    let counts: Vec<String> = reason_counts(&extraction.records)
-        .into_iter()
-        .map(|(r, c)| format!("{} {c}", r.as_str()))
-        .collect();
-    eprintln!("verdicts: {}", counts.join(", "));
+    eprintln!("verdicts: {}", explain(&extraction.records, 0).summary());
     println!("{}", out.display());
 }

@@ -1,29 +1,75 @@
 //! Ring size → refraction and pixels → mm: the calibration TOML that `accom extract` reads,
 //! and the fit that `accom calibrate` makes from frames with known values (TRUTH.csv).
 //!
-//! Model (`../shared/reference/autorefractor.md` §3): the ring's diameter in a meridian is
-//! linear in that meridian's refraction, `d = intercept + slope · R`, in square pixels; the
-//! mean diameter (sum of the semi-axes) then gives the spherical equivalent M. Pupil
-//! diameter is `px_per_mm` times its size in mm.
+//! Model (`docs/extraction.md`): the ring's diameter in a meridian is linear in that
+//! meridian's refraction, `d = intercept + slope · R`, in square pixels (the slope's sign is
+//! the instrument's: rings grow or shrink with refraction); the mean diameter (sum of the
+//! semi-axes) then gives the spherical equivalent M. Pupil diameter is `px_per_mm` times
+//! its size in mm. The file also carries the capture format and what calibration learned
+//! of the instrument's picture ([`InstrumentModel`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use toml::Spanned;
 
-use super::ellipse::Ellipse;
+use super::ellipse::{Circle, Ellipse};
+use super::instrument::InstrumentModel;
+use super::overlay_mask::OverlayMask;
 use super::{ExtractError, Reason};
 use crate::hardware::rig::line_at;
 
-/// A validated calibration.
+/// How the calibration's pixel aspect was decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AspectSource {
+    /// From the frame size (720×480 → 10:11).
+    FrameSize,
+    /// Given by the user (`--pixel-aspect`).
+    Given,
+    /// Estimated from the roundness of the recording's pupils.
+    Estimated,
+}
+
+impl AspectSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AspectSource::FrameSize => "frame size",
+            AspectSource::Given => "given",
+            AspectSource::Estimated => "estimated",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        [
+            AspectSource::FrameSize,
+            AspectSource::Given,
+            AspectSource::Estimated,
+        ]
+        .into_iter()
+        .find(|a| a.as_str() == s)
+    }
+}
+
+/// The capture format the calibration was made with.
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Capture {
+    pub width_px: usize,
+    pub height_px: usize,
+    pub aspect_source: AspectSource,
+    pub frame_rate_hz: Option<f64>,
+}
+
+/// A validated calibration.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     pub ring_intercept_px: f64,
     pub ring_slope_px_per_d: f64,
     pub px_per_mm: f64,
     /// The capture's pixel aspect the calibration was made with (None: from the frame size).
     pub pixel_aspect: Option<f64>,
+    pub capture: Option<Capture>,
+    pub instrument: Option<InstrumentModel>,
 }
 
 /// Refraction from a ring ellipse, minus-cylinder form.
@@ -45,6 +91,8 @@ impl Calibration {
         ring_slope_px_per_d: 5.0,
         px_per_mm: 38.0,
         pixel_aspect: None,
+        capture: None,
+        instrument: None,
     };
 
     pub fn refraction(&self, ring: &Ellipse) -> Refraction {
@@ -72,12 +120,20 @@ impl Calibration {
         diameter_px / self.px_per_mm
     }
 
-    /// Reads and validates a calibration TOML.
+    /// Reads and validates a calibration TOML (at most 16 MiB).
     pub fn load(path: &Path) -> Result<Calibration, ExtractError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ExtractError::Read {
+        let read = |source| ExtractError::Read {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let meta = std::fs::metadata(path).map_err(read)?;
+        if !meta.is_file() || meta.len() > 16 << 20 {
+            return Err(ExtractError::Parse {
+                path: path.to_path_buf(),
+                message: "not a calibration file (must be a regular file of at most 16 MiB)".into(),
+            });
+        }
+        let text = std::fs::read_to_string(path).map_err(read)?;
         Self::parse(path, &text)
     }
 
@@ -86,43 +142,244 @@ impl Calibration {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let invalid = |value: &Spanned<f64>, field: &str, problem: &str| ExtractError::Invalid {
-            path: path.to_path_buf(),
-            line: line_at(text, value.span().start),
-            field: field.to_string(),
-            problem: format!("{problem}, got {}", value.get_ref()),
-        };
-        let finite = |v: &Spanned<f64>, field: &str| {
-            if v.get_ref().is_finite() {
-                Ok(*v.get_ref())
-            } else {
-                Err(invalid(v, field, "must be a finite number"))
-            }
-        };
-        let positive = |v: &Spanned<f64>, field: &str| {
-            if v.get_ref().is_finite() && *v.get_ref() > 0.0 {
-                Ok(*v.get_ref())
-            } else {
-                Err(invalid(v, field, "must be a positive number"))
-            }
-        };
-        let slope = finite(&raw.ring.slope_px_per_d, "ring.slope_px_per_d")?;
+        let fields = Fields { path, text };
+        let slope = fields.number(&raw.ring.slope_px_per_d, "ring.slope_px_per_d", -1e4, 1e4)?;
         if slope.abs() < 0.1 {
-            return Err(invalid(
-                &raw.ring.slope_px_per_d,
+            return Err(fields.invalid(
+                raw.ring.slope_px_per_d.span().start,
                 "ring.slope_px_per_d",
-                "is too small to measure refraction with (|slope| ≥ 0.1 px/D); recalibrate over a wider range",
+                format!(
+                    "is too small to measure refraction with (|slope| ≥ 0.1 px/D), got {slope}; \
+                     recalibrate over a wider range"
+                ),
             ));
         }
+        let capture = raw.capture.as_ref();
+        let pixel_aspect = capture
+            .map(|c| fields.number(&c.pixel_aspect, "capture.pixel_aspect", 0.5, 2.0))
+            .transpose()?;
+        let capture = match capture {
+            Some(c) => match (&c.width_px, &c.height_px) {
+                (Some(w), Some(h)) => Some(Capture {
+                    width_px: fields.whole(w, "capture.width_px", 16, 8192)?,
+                    height_px: fields.whole(h, "capture.height_px", 16, 8192)?,
+                    aspect_source: match &c.pixel_aspect_source {
+                        None => AspectSource::FrameSize,
+                        Some(s) => AspectSource::parse(s.get_ref()).ok_or_else(|| {
+                            fields.invalid(
+                                s.span().start,
+                                "capture.pixel_aspect_source",
+                                format!(
+                                    "must be \"frame size\", \"given\" or \"estimated\", got {:?}",
+                                    s.get_ref()
+                                ),
+                            )
+                        })?,
+                    },
+                    frame_rate_hz: c
+                        .frame_rate_hz
+                        .as_ref()
+                        .map(|f| fields.number(f, "capture.frame_rate_hz", 1.0, 1000.0))
+                        .transpose()?,
+                }),
+                (None, None) => None,
+                (Some(s), None) | (None, Some(s)) => {
+                    return Err(fields.invalid(
+                        s.span().start,
+                        "capture",
+                        "needs both width_px and height_px, or neither".into(),
+                    ));
+                }
+            },
+            None => None,
+        };
+        let instrument = raw
+            .instrument
+            .as_ref()
+            .map(|i| fields.instrument(i, capture.as_ref()))
+            .transpose()?;
         Ok(Calibration {
-            ring_intercept_px: positive(&raw.ring.intercept_px, "ring.intercept_px")?,
+            ring_intercept_px: fields.number(
+                &raw.ring.intercept_px,
+                "ring.intercept_px",
+                0.0,
+                1e5,
+            )?,
             ring_slope_px_per_d: slope,
-            px_per_mm: positive(&raw.pupil.px_per_mm, "pupil.px_per_mm")?,
-            pixel_aspect: raw
-                .capture
+            px_per_mm: fields.number(&raw.pupil.px_per_mm, "pupil.px_per_mm", 1.0, 1e4)?,
+            pixel_aspect,
+            capture,
+            instrument,
+        })
+    }
+}
+
+/// Field checks of one calibration file: each error names file, line and field, and the
+/// range allowed.
+struct Fields<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Fields<'_> {
+    fn invalid(&self, at: usize, field: &str, problem: String) -> ExtractError {
+        ExtractError::Invalid {
+            path: self.path.to_path_buf(),
+            line: line_at(self.text, at),
+            field: field.to_string(),
+            problem,
+        }
+    }
+
+    fn number(&self, v: &Spanned<f64>, field: &str, lo: f64, hi: f64) -> Result<f64, ExtractError> {
+        let x = *v.get_ref();
+        if x.is_finite() && (lo..=hi).contains(&x) {
+            Ok(x)
+        } else {
+            Err(self.invalid(
+                v.span().start,
+                field,
+                format!("must be a number from {lo} to {hi}, got {x}"),
+            ))
+        }
+    }
+
+    fn whole(
+        &self,
+        v: &Spanned<i64>,
+        field: &str,
+        lo: i64,
+        hi: i64,
+    ) -> Result<usize, ExtractError> {
+        let x = *v.get_ref();
+        if (lo..=hi).contains(&x) {
+            Ok(x as usize)
+        } else {
+            Err(self.invalid(
+                v.span().start,
+                field,
+                format!("must be a whole number from {lo} to {hi}, got {x}"),
+            ))
+        }
+    }
+
+    fn range(
+        &self,
+        v: &Spanned<[f64; 2]>,
+        field: &str,
+        hi: f64,
+    ) -> Result<(f64, f64), ExtractError> {
+        let [a, b] = *v.get_ref();
+        if a.is_finite() && b.is_finite() && 0.0 < a && a < b && b <= hi {
+            Ok((a, b))
+        } else {
+            Err(self.invalid(
+                v.span().start,
+                field,
+                format!("must be [low, high] with 0 < low < high ≤ {hi}, got [{a}, {b}]"),
+            ))
+        }
+    }
+
+    fn instrument(
+        &self,
+        raw: &RawInstrument,
+        capture: Option<&Capture>,
+    ) -> Result<InstrumentModel, ExtractError> {
+        let Some(capture) = capture else {
+            return Err(self.invalid(
+                raw.pupil_search_diameter_px.span().start,
+                "instrument",
+                "needs the [capture] table's width_px and height_px (the frames it was learned on)"
+                    .into(),
+            ));
+        };
+        let size = capture.width_px.max(capture.height_px) as f64 * 2.0;
+        let active = *raw.active_area_px.get_ref();
+        let (w, h) = (capture.width_px, capture.height_px);
+        if !(active[0] < active[1] && active[1] <= w && active[2] < active[3] && active[3] <= h) {
+            return Err(self.invalid(
+                raw.active_area_px.span().start,
+                "instrument.active_area_px",
+                format!(
+                    "must be [x0, x1, y0, y1] within the {w}×{h} frame with x0 < x1 and y0 < y1, got {active:?}"
+                ),
+            ));
+        }
+        let field_stop = raw
+            .field_stop_px
+            .as_ref()
+            .map(|f| {
+                let [cx, cy, r] = *f.get_ref();
+                if [cx, cy, r].iter().all(|v| v.is_finite()) && r > 0.0 && r <= size {
+                    Ok(Circle { cx, cy, r })
+                } else {
+                    Err(self.invalid(
+                        f.span().start,
+                        "instrument.field_stop_px",
+                        format!(
+                            "must be [cx, cy, r] with 0 < r ≤ {size}, got {:?}",
+                            f.get_ref()
+                        ),
+                    ))
+                }
+            })
+            .transpose()?;
+        let overlay = raw
+            .overlay_rows
+            .as_ref()
+            .map(|rows| {
+                let texts: Vec<String> = rows.get_ref().clone();
+                OverlayMask::from_rows(w, h, &texts).map_err(|problem| {
+                    self.invalid(rows.span().start, "instrument.overlay_rows", problem)
+                })
+            })
+            .transpose()?;
+        Ok(InstrumentModel {
+            pupil_search_diameter_px: self.range(
+                &raw.pupil_search_diameter_px,
+                "instrument.pupil_search_diameter_px",
+                size,
+            )?,
+            pupil_min_score: self.number(
+                &raw.pupil_min_score,
+                "instrument.pupil_min_score",
+                0.001,
+                1.0,
+            )?,
+            ring_search_diameter_px: self.range(
+                &raw.ring_search_diameter_px,
+                "instrument.ring_search_diameter_px",
+                size,
+            )?,
+            ring_max_offset_px: self.number(
+                &raw.ring_max_offset_px,
+                "instrument.ring_max_offset_px",
+                0.0,
+                size,
+            )?,
+            ring_prominence: self.number(
+                &raw.ring_prominence,
+                "instrument.ring_prominence",
+                0.0001,
+                1.0,
+            )?,
+            ring_scatter_limit_px: self.number(
+                &raw.ring_scatter_limit_px,
+                "instrument.ring_scatter_limit_px",
+                0.01,
+                50.0,
+            )?,
+            ghost_ring_diameter_px: raw
+                .ghost_ring_diameter_px
                 .as_ref()
-                .map(|c| positive(&c.pixel_aspect, "capture.pixel_aspect"))
+                .map(|g| self.number(g, "instrument.ghost_ring_diameter_px", 1.0, size))
                 .transpose()?,
+            pupil_level: self.number(&raw.pupil_level, "instrument.pupil_level", 0.0, 1.0)?,
+            iris_level: self.number(&raw.iris_level, "instrument.iris_level", 0.0, 1.0)?,
+            active_area_px: (active[0], active[1], active[2], active[3]),
+            field_stop,
+            overlay,
         })
     }
 }
@@ -133,6 +390,7 @@ struct RawCalibration {
     ring: RawRing,
     pupil: RawPupil,
     capture: Option<RawCapture>,
+    instrument: Option<RawInstrument>,
     /// The fit's statistics, written for the record and not needed to extract.
     #[serde(rename = "fit")]
     _fit: Option<toml::Table>,
@@ -155,6 +413,27 @@ struct RawPupil {
 #[serde(deny_unknown_fields)]
 struct RawCapture {
     pixel_aspect: Spanned<f64>,
+    pixel_aspect_source: Option<Spanned<String>>,
+    width_px: Option<Spanned<i64>>,
+    height_px: Option<Spanned<i64>>,
+    frame_rate_hz: Option<Spanned<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInstrument {
+    pupil_search_diameter_px: Spanned<[f64; 2]>,
+    pupil_min_score: Spanned<f64>,
+    ring_search_diameter_px: Spanned<[f64; 2]>,
+    ring_max_offset_px: Spanned<f64>,
+    ring_prominence: Spanned<f64>,
+    ring_scatter_limit_px: Spanned<f64>,
+    ghost_ring_diameter_px: Option<Spanned<f64>>,
+    pupil_level: Spanned<f64>,
+    iris_level: Spanned<f64>,
+    active_area_px: Spanned<[usize; 4]>,
+    field_stop_px: Option<Spanned<[f64; 3]>>,
+    overlay_rows: Option<Spanned<Vec<String>>>,
 }
 
 /// One row of TRUTH.csv: known refraction and/or pupil size of a frame.
@@ -165,69 +444,103 @@ pub struct TruthRow {
     pub pupil_mm: Option<f64>,
 }
 
-/// Reads TRUTH.csv (`frame,refraction_d,pupil_mm`, either value may be empty; more
-/// columns are ignored).
+#[derive(Debug, Deserialize)]
+struct RawTruthRow {
+    frame: String,
+    #[serde(default)]
+    refraction_d: Option<String>,
+    #[serde(default)]
+    pupil_mm: Option<String>,
+}
+
+/// Most rows a TRUTH.csv may have (a day of 60 Hz video).
+const MAX_TRUTH_ROWS: usize = 6_000_000;
+
+/// Reads TRUTH.csv (`frame,refraction_d,pupil_mm`, either value may be empty; other
+/// columns are ignored by name; quoting, a byte-order mark and CRLF are fine).
 pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ExtractError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
     let invalid = |line: usize, field: &str, problem: String| ExtractError::Invalid {
         path: path.to_path_buf(),
         line,
         field: field.to_string(),
         problem,
     };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| {
-            invalid(
-                1,
-                "frame",
-                "missing: the file is empty (need a `frame,refraction_d,pupil_mm` header)".into(),
-            )
-        })?
-        .split(',')
-        .map(str::trim)
-        .collect();
-    let col = |name: &str| header.iter().position(|h| *h == name);
-    let frame_col = col("frame")
-        .ok_or_else(|| invalid(1, "frame", "column is missing from the header".into()))?;
-    let (ref_col, pupil_col) = (col("refraction_d"), col("pupil_mm"));
-    if ref_col.is_none() && pupil_col.is_none() {
+    let file = std::fs::File::open(path).map_err(|source| ExtractError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(file);
+    let headers = reader
+        .headers()
+        .map_err(|e| invalid(1, "frame", format!("cannot read the header: {e}")))?
+        .clone();
+    let has = |name: &str| {
+        headers
+            .iter()
+            .any(|h| h.trim_start_matches('\u{feff}') == name)
+    };
+    if !has("frame") {
+        return Err(invalid(
+            1,
+            "frame",
+            "column is missing from the header (need `frame,refraction_d,pupil_mm`)".into(),
+        ));
+    }
+    if !has("refraction_d") && !has("pupil_mm") {
         return Err(invalid(
             1,
             "refraction_d",
             "and `pupil_mm` are both missing: nothing to calibrate".into(),
         ));
     }
+    // A byte-order mark stays on the first header unless it is taken off.
+    let cleaned: csv::StringRecord = headers
+        .iter()
+        .map(|h| h.trim_start_matches('\u{feff}'))
+        .collect();
+    reader.set_headers(cleaned);
     let mut rows = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let line_no = i + 2;
-        if line.trim().is_empty() {
-            continue;
+    for (i, record) in reader.deserialize::<RawTruthRow>().enumerate() {
+        let line = i + 2;
+        let raw = record.map_err(|e| invalid(line, "frame", format!("unreadable row: {e}")))?;
+        if rows.len() >= MAX_TRUTH_ROWS {
+            return Err(invalid(
+                line,
+                "frame",
+                format!("more than {MAX_TRUTH_ROWS} rows; is this a TRUTH.csv?"),
+            ));
         }
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        let frame = fields
-            .get(frame_col)
-            .and_then(|f| f.parse::<usize>().ok())
-            .ok_or_else(|| invalid(line_no, "frame", "is not a whole number".into()))?;
-        let value = |c: Option<usize>, name: &str| -> Result<Option<f64>, ExtractError> {
-            match c.and_then(|c| fields.get(c)).filter(|f| !f.is_empty()) {
-                None => Ok(None),
-                Some(f) => f
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .map(Some)
-                    .ok_or_else(|| invalid(line_no, name, format!("`{f}` is not a number"))),
-            }
+        let frame = raw.frame.parse::<usize>().map_err(|_| {
+            invalid(
+                line,
+                "frame",
+                format!("`{}` is not a whole number", raw.frame),
+            )
+        })?;
+        let value = |v: &Option<String>, name: &str, lo: f64, hi: f64| match v
+            .as_deref()
+            .filter(|s| !s.is_empty())
+        {
+            None => Ok(None),
+            Some(s) => s
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && (lo..=hi).contains(x))
+                .map(Some)
+                .ok_or_else(|| {
+                    invalid(
+                        line,
+                        name,
+                        format!("`{s}` is not a number from {lo} to {hi}"),
+                    )
+                }),
         };
         rows.push(TruthRow {
             frame,
-            refraction_d: value(ref_col, "refraction_d")?,
-            pupil_mm: value(pupil_col, "pupil_mm")?,
+            refraction_d: value(&raw.refraction_d, "refraction_d", -40.0, 40.0)?,
+            pupil_mm: value(&raw.pupil_mm, "pupil_mm", 0.1, 20.0)?,
         });
     }
     Ok(rows)
@@ -243,7 +556,7 @@ pub struct RawMeasure {
 }
 
 /// Statistics of one known refraction level.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LevelStat {
     pub refraction_d: f64,
     pub frames: usize,
@@ -258,6 +571,8 @@ pub struct LevelStat {
 pub struct CalibrationFit {
     pub calibration: Calibration,
     pub ring_frames: usize,
+    /// Frames whose ring was far off the line (a wrong detection), left out of the fit.
+    pub ring_outliers: usize,
     pub ring_rms_d: f64,
     pub ring_max_residual_d: f64,
     pub range_d: (f64, f64),
@@ -271,7 +586,7 @@ pub struct CalibrationFit {
 }
 
 fn least_squares(x: &[f64], y: &[f64], degree: usize) -> Option<Vec<f64>> {
-    // Normal equations on centred x (degree ≤ 2).
+    // Normal equations (degree ≤ 2).
     let n = x.len();
     let k = degree + 1;
     if n < k + 1 {
@@ -313,6 +628,53 @@ fn least_squares(x: &[f64], y: &[f64], degree: usize) -> Option<Vec<f64>> {
     Some(coef)
 }
 
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The ring line fitted with frames far off it (wrong detections) left out: residuals
+/// beyond 4 robust standard deviations (at least 1.5 px) are dropped and the line refitted.
+fn robust_line(x: &[f64], y: &[f64]) -> Option<(f64, f64, Vec<bool>)> {
+    let mut keep = vec![true; x.len()];
+    let mut line = least_squares(x, y, 1)?;
+    for _ in 0..4 {
+        let residuals: Vec<f64> = x
+            .iter()
+            .zip(y)
+            .map(|(xi, yi)| yi - (line[0] + line[1] * xi))
+            .collect();
+        let mad = median(
+            residuals
+                .iter()
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(r, _)| r.abs())
+                .collect(),
+        );
+        let limit = (4.0 * 1.4826 * mad).max(1.5);
+        let next: Vec<bool> = residuals.iter().map(|r| r.abs() <= limit).collect();
+        let (kx, ky): (Vec<f64>, Vec<f64>) = x
+            .iter()
+            .zip(y)
+            .zip(&next)
+            .filter(|(_, k)| **k)
+            .map(|((a, b), _)| (*a, *b))
+            .unzip();
+        let refit = least_squares(&kx, &ky, 1)?;
+        let changed = next != keep;
+        keep = next;
+        line = refit;
+        if !changed {
+            break;
+        }
+    }
+    Some((line[0], line[1], keep))
+}
+
 /// Fits the calibration from measured frames and their known values. Frames the extractor
 /// rejected are left out and counted.
 pub fn fit_calibration(
@@ -340,24 +702,42 @@ pub fn fit_calibration(
             pupil_px.push(px);
         }
     }
-    let lo = ring_x.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = ring_x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if ring_x.len() < 4 || (hi - lo).is_nan() || hi - lo < 0.5 {
-        return Err(ExtractError::NotEnough {
-            what: "ring calibration".into(),
-            problem: format!(
-                "{} usable frames spanning {:.2} D; record at least 4 good frames over ≥ 0.5 D \
-                 (trial lenses over about −4 to +2 D)",
-                ring_x.len(),
-                if ring_x.is_empty() { 0.0 } else { hi - lo }
-            ),
-        });
-    }
-    let lin = least_squares(&ring_x, &ring_y, 1).ok_or_else(|| ExtractError::NotEnough {
+    let span = |x: &[f64]| {
+        let lo = x.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (lo, hi)
+    };
+    let (lo, hi) = span(&ring_x);
+    let not_enough = |n: usize, spread: f64| ExtractError::NotEnough {
         what: "ring calibration".into(),
-        problem: "the known refractions do not vary".into(),
-    })?;
-    let (intercept, slope) = (lin[0], lin[1]);
+        problem: format!(
+            "{n} usable frames spanning {spread:.2} D; record at least 4 good frames over ≥ 0.5 D \
+             (trial lenses over about −4 to +2 D)"
+        ),
+    };
+    if ring_x.len() < 4 || (hi - lo).is_nan() || hi - lo < 0.5 {
+        return Err(not_enough(
+            ring_x.len(),
+            if ring_x.is_empty() { 0.0 } else { hi - lo },
+        ));
+    }
+    let (intercept, slope, keep) =
+        robust_line(&ring_x, &ring_y).ok_or_else(|| ExtractError::NotEnough {
+            what: "ring calibration".into(),
+            problem: "the known refractions do not vary".into(),
+        })?;
+    let ring_outliers = keep.iter().filter(|k| !**k).count();
+    let (ring_x, ring_y): (Vec<f64>, Vec<f64>) = ring_x
+        .iter()
+        .zip(&ring_y)
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|((a, b), _)| (*a, *b))
+        .unzip();
+    let (lo, hi) = span(&ring_x);
+    if ring_x.len() < 4 || hi - lo < 0.5 {
+        return Err(not_enough(ring_x.len(), hi - lo));
+    }
     let predict = |d: f64| (d - intercept) / slope;
     let residuals: Vec<f64> = ring_x
         .iter()
@@ -376,8 +756,9 @@ pub fn fit_calibration(
     });
     let mut levels: BTreeMap<i64, Vec<(f64, f64)>> = BTreeMap::new();
     for (x, y) in ring_x.iter().zip(&ring_y) {
+        // Levels to the nearest 0.25 D: a subject's readings vary about a trial lens.
         levels
-            .entry((x * 1000.0).round() as i64)
+            .entry((x * 4.0).round() as i64)
             .or_default()
             .push((*x, *y));
     }
@@ -386,18 +767,25 @@ pub fn fit_calibration(
         .map(|v| {
             let n = v.len() as f64;
             let mean = v.iter().map(|p| p.1).sum::<f64>() / n;
+            let mean_x = v.iter().map(|p| p.0).sum::<f64>() / n;
             let sd =
                 (v.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
             LevelStat {
-                refraction_d: v[0].0,
+                refraction_d: mean_x,
                 frames: v.len(),
                 mean_diameter_px: mean,
                 sd_diameter_px: sd,
-                residual_d: predict(mean) - v[0].0,
+                residual_d: predict(mean) - mean_x,
             }
         })
         .collect();
     let mut warnings = Vec::new();
+    if ring_outliers > 0 {
+        warnings.push(format!(
+            "{ring_outliers} frames' rings were far off the fitted line and left out (wrong \
+             detections; `accom calibrate --explain DIR` shows them)"
+        ));
+    }
     if nonlinearity_d > 0.1 {
         warnings.push(format!(
             "ring size is not linear in refraction: a quadratic departs from the line by {nonlinearity_d:.2} D \
@@ -412,12 +800,15 @@ pub fn fit_calibration(
         ));
     }
     let px_per_mm = if pupil_mm.len() >= 2 {
-        pupil_px
+        // Through the origin, with frames far off the median ratio left out.
+        let ratio = median(pupil_px.iter().zip(&pupil_mm).map(|(p, m)| p / m).collect());
+        let (kp, km): (Vec<f64>, Vec<f64>) = pupil_px
             .iter()
             .zip(&pupil_mm)
-            .map(|(p, m)| p * m)
-            .sum::<f64>()
-            / pupil_mm.iter().map(|m| m * m).sum::<f64>()
+            .filter(|(p, m)| (*p / *m / ratio - 1.0).abs() < 0.1)
+            .map(|(p, m)| (*p, *m))
+            .unzip();
+        kp.iter().zip(&km).map(|(p, m)| p * m).sum::<f64>() / km.iter().map(|m| m * m).sum::<f64>()
     } else {
         warnings.push(
             "no frames with a known pupil size: px_per_mm kept at the nominal 38 px/mm; calibrate \
@@ -443,8 +834,11 @@ pub fn fit_calibration(
             ring_slope_px_per_d: slope,
             px_per_mm,
             pixel_aspect: Some(pixel_aspect),
+            capture: None,
+            instrument: None,
         },
         ring_frames: ring_x.len(),
+        ring_outliers,
         ring_rms_d,
         ring_max_residual_d,
         range_d: (lo, hi),
@@ -457,6 +851,10 @@ pub fn fit_calibration(
     })
 }
 
+fn pair(v: (f64, f64)) -> String {
+    format!("[{:.3}, {:.3}]", v.0, v.1)
+}
+
 impl CalibrationFit {
     /// The calibration TOML (what `accom extract --calibration` reads), with the fit's
     /// statistics in a `[fit]` table for the record.
@@ -466,15 +864,65 @@ impl CalibrationFit {
             "# accom calibrate: ring diameter (square px) = intercept_px + slope_px_per_d × refraction (D)\n",
         );
         s.push_str(&format!(
-            "[ring]\nintercept_px = {:.6}\nslope_px_per_d = {:.6}\n\n[pupil]\npx_per_mm = {:.6}\n\n[capture]\npixel_aspect = {:.9}\n\n",
+            "[ring]\nintercept_px = {:.6}\nslope_px_per_d = {:.6}\n\n[pupil]\npx_per_mm = {:.6}\n\n[capture]\npixel_aspect = {:.9}\n",
             c.ring_intercept_px,
             c.ring_slope_px_per_d,
             c.px_per_mm,
             c.pixel_aspect.unwrap_or(1.0)
         ));
+        if let Some(cap) = &c.capture {
+            s.push_str(&format!(
+                "pixel_aspect_source = \"{}\"\nwidth_px = {}\nheight_px = {}\n",
+                cap.aspect_source.as_str(),
+                cap.width_px,
+                cap.height_px
+            ));
+            if let Some(f) = cap.frame_rate_hz {
+                s.push_str(&format!("frame_rate_hz = {f:.6}\n"));
+            }
+        }
+        if let Some(i) = &c.instrument {
+            s.push_str(
+                "\n# What calibration learned of this instrument's picture (square px, levels 0..1);\n\
+                 # `accom extract` searches these sizes and says when a clip looks different.\n[instrument]\n",
+            );
+            s.push_str(&format!(
+                "pupil_search_diameter_px = {}\npupil_min_score = {:.4}\nring_search_diameter_px = {}\n\
+                 ring_max_offset_px = {:.3}\nring_prominence = {:.4}\nring_scatter_limit_px = {:.3}\n",
+                pair(i.pupil_search_diameter_px),
+                i.pupil_min_score,
+                pair(i.ring_search_diameter_px),
+                i.ring_max_offset_px,
+                i.ring_prominence,
+                i.ring_scatter_limit_px
+            ));
+            if let Some(g) = i.ghost_ring_diameter_px {
+                s.push_str(&format!("ghost_ring_diameter_px = {g:.3}\n"));
+            }
+            s.push_str(&format!(
+                "pupil_level = {:.4}\niris_level = {:.4}\nactive_area_px = [{}, {}, {}, {}]\n",
+                i.pupil_level,
+                i.iris_level,
+                i.active_area_px.0,
+                i.active_area_px.1,
+                i.active_area_px.2,
+                i.active_area_px.3
+            ));
+            if let Some(f) = i.field_stop {
+                s.push_str(&format!(
+                    "field_stop_px = [{:.2}, {:.2}, {:.2}]\n",
+                    f.cx, f.cy, f.r
+                ));
+            }
+            if let Some(o) = &i.overlay {
+                let rows: Vec<String> = o.to_rows().iter().map(|r| format!("  \"{r}\",")).collect();
+                s.push_str(&format!("overlay_rows = [\n{}\n]\n", rows.join("\n")));
+            }
+        }
         s.push_str(&format!(
-            "[fit]\nring_frames = {}\nring_rms_d = {:.4}\nring_max_residual_d = {:.4}\nrange_d = [{:.3}, {:.3}]\nnonlinearity_d = {:.4}\npupil_frames = {}\npupil_rms_mm = {}\nrejected_frames = {}\n",
+            "\n[fit]\nring_frames = {}\nring_outliers = {}\nring_rms_d = {:.4}\nring_max_residual_d = {:.4}\nrange_d = [{:.3}, {:.3}]\nnonlinearity_d = {:.4}\npupil_frames = {}\npupil_rms_mm = {}\nrejected_frames = {}\n",
             self.ring_frames,
+            self.ring_outliers,
             self.ring_rms_d,
             self.ring_max_residual_d,
             self.range_d.0,
@@ -488,6 +936,11 @@ impl CalibrationFit {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), ExtractError> {
-        crate::extract::pipeline::write_atomically(path, self.to_toml().as_bytes())
+        crate::atomic_file::write(path, self.to_toml().as_bytes()).map_err(|source| {
+            ExtractError::Write {
+                path: path.to_path_buf(),
+                source,
+            }
+        })
     }
 }

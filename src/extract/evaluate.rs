@@ -11,6 +11,8 @@ pub struct FrameTruthRow {
     pub pupil_mm: f64,
     /// The lid is closing, closed or opening.
     pub blink: bool,
+    /// The eye is moving.
+    pub saccade: bool,
     /// No blink, saccade, lid droop or combing within `guard` frames.
     pub good: bool,
 }
@@ -30,6 +32,9 @@ pub struct Accuracy {
     pub good_rejected_fraction: f64,
     /// Kept frames that are blink frames (should be none).
     pub blink_kept: usize,
+    pub saccade_frames: usize,
+    /// Kept frames that are saccade frames (should be none).
+    pub saccade_kept: usize,
 }
 
 /// Compares records with the truth, frame by frame.
@@ -51,6 +56,10 @@ pub fn evaluate(records: &[FrameRecord], truth: &[FrameTruthRow]) -> Accuracy {
             } else {
                 blink_rej += 1;
             }
+        }
+        if t.saccade {
+            acc.saccade_frames += 1;
+            acc.saccade_kept += usize::from(r.valid());
         }
         if t.good {
             acc.good_frames += 1;
@@ -88,6 +97,7 @@ pub fn clip_truth(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> Vec<Fra
             refraction_d: f.eye.refraction_d(),
             pupil_mm: f.eye.pupil_mm,
             blink: f.blink,
+            saccade: f.saccade,
             good: f.good,
         })
         .collect()
@@ -104,5 +114,93 @@ pub fn calibration_truth(
             refraction_d: Some(f.eye.refraction_d()),
             pupil_mm: Some(f.eye.pupil_mm),
         })
+        .collect()
+}
+
+/// One simulated instrument tried the way a lab would meet a new one: calibrated on its
+/// own trial-lens recording, then used on other subjects.
+#[derive(Debug)]
+pub struct InstrumentTrial {
+    pub instrument: crate::hardware::sim::family::SimInstrument,
+    pub calibrated: super::calibrate::Calibrated,
+    /// One entry per subject, in order.
+    pub subjects: Vec<Accuracy>,
+}
+
+/// A simulated clip as a lab would have it: frames with their times.
+pub struct RenderedClip<'a> {
+    /// `cal` or `subjectK`.
+    pub name: String,
+    pub sim: &'a crate::hardware::sim::AutorefractorSim,
+    pub clip: &'a [crate::hardware::sim::eye_clip::ClipFrame],
+}
+
+/// Draws instrument `seed` of the simulated family, calibrates it on its trial-lens
+/// recording (as `accom calibrate` does) and extracts `subjects` other subjects'
+/// `frames`-frame clips with that calibration. `on_clip` sees every clip (to write it).
+pub fn trial_instrument(
+    seed: u64,
+    frames: usize,
+    subjects: u64,
+    on_clip: &mut dyn FnMut(&RenderedClip),
+) -> Result<InstrumentTrial, super::ExtractError> {
+    use crate::hardware::sim::AutorefractorSim;
+    use crate::hardware::sim::eye_clip::script_clip;
+    use crate::hardware::sim::family::SimInstrument;
+    let family = SimInstrument::draw(seed);
+    let cal_eye = family.subject(seed * 1000 + 1);
+    let cal_sim = AutorefractorSim::new(family.instrument.clone(), cal_eye.clone());
+    let cal_clip = script_clip(&family.calibration_clip(seed * 1000 + 2), &cal_eye);
+    on_clip(&RenderedClip {
+        name: "cal".into(),
+        sim: &cal_sim,
+        clip: &cal_clip,
+    });
+    let calibrated = super::calibrate::calibrate(
+        &render(&cal_sim, &cal_clip),
+        &calibration_truth(&cal_clip),
+        None,
+        Some(cal_clip_fps(&cal_clip)),
+    )?;
+    let options = super::pipeline::ExtractOptions::calibrated(calibrated.fit.calibration.clone());
+    let mut accuracies = Vec::new();
+    for k in 0..subjects {
+        let subject_seed = seed * 1000 + 10 + k;
+        let eye = family.subject(subject_seed);
+        let sim = AutorefractorSim::new(family.instrument.clone(), eye.clone());
+        let clip = script_clip(&family.subject_clip(frames, subject_seed), &eye);
+        on_clip(&RenderedClip {
+            name: format!("subject{k}"),
+            sim: &sim,
+            clip: &clip,
+        });
+        let records = super::pipeline::extract_frames(&render(&sim, &clip), &options);
+        accuracies.push(evaluate(&records, &clip_truth(&clip)));
+    }
+    Ok(InstrumentTrial {
+        instrument: family,
+        calibrated,
+        subjects: accuracies,
+    })
+}
+
+/// The clip's frame rate from its times (the family's clips run at 30 Hz).
+fn cal_clip_fps(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> f64 {
+    match (clip.first(), clip.last()) {
+        (Some(a), Some(b)) if clip.len() > 1 && b.t_s > a.t_s => {
+            (clip.len() - 1) as f64 / (b.t_s - a.t_s)
+        }
+        _ => 30.0,
+    }
+}
+
+fn render(
+    sim: &crate::hardware::sim::AutorefractorSim,
+    clip: &[crate::hardware::sim::eye_clip::ClipFrame],
+) -> Vec<(f64, crate::hardware::camera::GrayFrame)> {
+    use rayon::prelude::*;
+    clip.par_iter()
+        .enumerate()
+        .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
         .collect()
 }

@@ -6,13 +6,20 @@
 //! what one frame cannot show (saccades, blink margins, outliers). [`pipeline`] runs it
 //! over a directory or a video in parallel and writes FRAMES.csv (DESIGN §6).
 
+pub mod calibrate;
 pub mod calibration;
 pub mod detect;
 pub mod ellipse;
 pub mod evaluate;
+pub mod explain;
+pub mod instrument;
 pub mod overlay;
+pub mod overlay_mask;
 pub mod pipeline;
+pub mod pupil;
 pub mod quality;
+pub mod ring;
+pub mod view;
 
 use std::path::PathBuf;
 
@@ -80,6 +87,159 @@ impl Reason {
     }
 }
 
+/// Why a frame got its [`Reason`]: a short code (FRAMES.csv's `detail` column) and a
+/// sentence for people (`accom extract --explain`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Detail {
+    None,
+    /// No pupil was found (the reason is `blink`).
+    NoPupil(pupil::PupilFailure),
+    /// The pupil was found, the ring not (`no_ring`).
+    NoRing(ring::RingFailure),
+    /// The upper lid's margin is below the ring's top (`lid`).
+    LidOverRing,
+    /// No ring, and the lid covers the upper half of the pupil (`lid`).
+    LidOverPupil,
+    /// The two fields differ (`combing`).
+    Combed {
+        index: f64,
+        limit: f64,
+    },
+    /// The ring reaches the pupil's edge, so the pupil clips it (`poor_fit`).
+    RingClipped {
+        clearance_px: f64,
+    },
+    /// The ring's points scatter about the fit (`poor_fit`).
+    RingScatter {
+        rms_px: f64,
+        limit_px: f64,
+    },
+    /// Too few of the fine rays found the ring (`poor_fit`).
+    RingSupport {
+        fraction: f64,
+    },
+    /// A long arc of the ring is missing (`poor_fit`).
+    RingGap {
+        degrees: f64,
+    },
+    /// The ring is far from round (`poor_fit`).
+    RingShape {
+        axis_ratio: f64,
+    },
+    /// The eye's centre moved since the previous frame (`saccade`).
+    CentreJump {
+        mm: f64,
+    },
+    /// The lid is still in the pupil next to a blink (`blink`).
+    BlinkSpread,
+    /// Within the guard margin of a blink (`blink_margin`).
+    NearBlink,
+    /// Far from the running median of the neighbours (`outlier`).
+    RefractionOutlier {
+        d: f64,
+    },
+    PupilOutlier {
+        mm: f64,
+    },
+    /// The file could not be read (`unreadable`).
+    Unreadable,
+    /// The frame's size differs from the clip's first frame (`unreadable`).
+    OtherSize {
+        width: usize,
+        height: usize,
+    },
+}
+
+impl Detail {
+    pub fn code(&self) -> &'static str {
+        match self {
+            Detail::None => "",
+            Detail::NoPupil(f) => f.code(),
+            Detail::NoRing(f) => f.code(),
+            Detail::LidOverRing => "lid_over_ring",
+            Detail::LidOverPupil => "lid_over_pupil",
+            Detail::Combed { .. } => "fields_differ",
+            Detail::RingClipped { .. } => "ring_clipped_by_pupil",
+            Detail::RingScatter { .. } => "ring_points_scatter",
+            Detail::RingSupport { .. } => "ring_seen_on_few_rays",
+            Detail::RingGap { .. } => "ring_arc_missing",
+            Detail::RingShape { .. } => "ring_not_round",
+            Detail::CentreJump { .. } => "centre_jump",
+            Detail::BlinkSpread => "lid_next_to_blink",
+            Detail::NearBlink => "within_blink_margin",
+            Detail::RefractionOutlier { .. } => "refraction_off_running_median",
+            Detail::PupilOutlier { .. } => "pupil_off_running_median",
+            Detail::Unreadable => "unreadable_file",
+            Detail::OtherSize { .. } => "frame_size_differs",
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Detail::None => "measured".into(),
+            Detail::NoPupil(f) => f.describe(),
+            Detail::NoRing(f) => f.describe(),
+            Detail::LidOverRing => "the upper lid's margin is below the top of the ring".into(),
+            Detail::LidOverPupil => "the upper lid covers the pupil and no ring shows".into(),
+            Detail::Combed { index, limit } => {
+                format!("the two fields differ (combing index {index:.2} > {limit:.2})")
+            }
+            Detail::RingClipped { clearance_px } => format!(
+                "the ring reaches the pupil's edge (clearance {clearance_px:.1} px), so its size is clipped"
+            ),
+            Detail::RingScatter { rms_px, limit_px } => {
+                format!(
+                    "the ring's points scatter {rms_px:.2} px about the fit (limit {limit_px:.2})"
+                )
+            }
+            Detail::RingSupport { fraction } => {
+                format!("only {:.0} % of the rays found the ring", 100.0 * fraction)
+            }
+            Detail::RingGap { degrees } => format!("{degrees:.0}° of the ring are missing"),
+            Detail::RingShape { axis_ratio } => {
+                format!("the ring's axes differ too much (ratio {axis_ratio:.2})")
+            }
+            Detail::CentreJump { mm } => {
+                format!("the eye moved {mm:.2} mm since the previous frame")
+            }
+            Detail::BlinkSpread => "the lid is still in the pupil next to a blink".into(),
+            Detail::NearBlink => "within the guard margin of a blink".into(),
+            Detail::RefractionOutlier { d } => {
+                format!("refraction {d:+.2} D from the running median of its neighbours")
+            }
+            Detail::PupilOutlier { mm } => {
+                format!("pupil {mm:+.2} mm from the running median of its neighbours")
+            }
+            Detail::Unreadable => "the file could not be read".into(),
+            Detail::OtherSize { width, height } => {
+                format!("the frame is {width}×{height}, unlike the clip's first frame")
+            }
+        }
+    }
+}
+
+/// A frame's verdict: the reason and what led to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    pub reason: Reason,
+    pub detail: Detail,
+}
+
+impl Verdict {
+    pub const OK: Verdict = Verdict {
+        reason: Reason::Ok,
+        detail: Detail::None,
+    };
+
+    pub fn new(reason: Reason, detail: Detail) -> Self {
+        Verdict { reason, detail }
+    }
+
+    pub fn is_valid(&self) -> bool {
+        self.reason.is_valid()
+    }
+}
+
 /// What went wrong while extracting or calibrating.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -107,6 +267,26 @@ pub enum ExtractError {
     },
     #[error("{what}: {problem}")]
     NotEnough { what: String, problem: String },
+    #[error(
+        "{}: the frame is {}×{} but the clip's first frame is {}×{}; a clip must hold frames of one size",
+        path.display(), size.0, size.1, first.0, first.1
+    )]
+    MixedSizes {
+        path: PathBuf,
+        size: (usize, usize),
+        first: (usize, usize),
+    },
+    #[error(
+        "{}: the frames are {}×{} but {} was calibrated on {}×{} frames; calibrate this instrument \
+            (accom calibrate) with a recording of this size",
+        path.display(), size.0, size.1, calibration.display(), calibrated.0, calibrated.1
+    )]
+    NotCalibratedSize {
+        path: PathBuf,
+        size: (usize, usize),
+        calibration: PathBuf,
+        calibrated: (usize, usize),
+    },
 }
 
 /// Pixel aspect (width / height) of a capture format: 10:11 for NTSC Rec. 601 frames

@@ -1,6 +1,6 @@
-//! Overlay images: the frame with the fitted pupil (green) and ring (red, or orange when
-//! the frame is rejected) drawn on it, so a person can check the extractor by eye. The
-//! verdict is in the file name (`000123_blink.png`).
+//! Overlay images: the frame with the pupil candidate (yellow), the fitted pupil (green),
+//! the ring (red, or orange when the frame is rejected) and the lid margin (blue dashes)
+//! drawn on it, so a person can check the extractor by eye.
 
 use std::path::Path;
 
@@ -33,9 +33,27 @@ fn draw_ellipse(img: &mut image::RgbImage, e: &Ellipse, aspect: f64, colour: [u8
     }
 }
 
-/// Writes the overlay of one frame into `dir` as `{frame:06}_{reason}.png`.
+/// Writes the overlay of one frame to `path` (PNG).
+/// `frame` with the pixels of `mask` in magenta, for a report.
+pub fn write_mask_overlay(
+    path: &Path,
+    frame: &GrayFrame,
+    mask: &super::overlay_mask::OverlayMask,
+) -> Result<(), image::ImageError> {
+    let unit = frame.to_unit_f32();
+    let img = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
+        if mask.contains(x as usize, y as usize) {
+            image::Rgb([255, 0, 255])
+        } else {
+            let v = (unit[y as usize * frame.width + x as usize] * 255.0) as u8;
+            image::Rgb([v, v, v])
+        }
+    });
+    img.save(path)
+}
+
 pub fn write_overlay(
-    dir: &Path,
+    path: &Path,
     frame: &GrayFrame,
     record: &FrameRecord,
     aspect: f64,
@@ -46,6 +64,14 @@ pub fn write_overlay(
         image::Rgb([v, v, v])
     });
     if let Some(d) = record.detection {
+        if let Some(c) = d.candidate {
+            draw_ellipse(
+                &mut img,
+                &Ellipse::from_circle(c.circle),
+                aspect,
+                [230, 210, 40],
+            );
+        }
         if let Some(p) = d.pupil {
             draw_ellipse(&mut img, &p.ellipse, aspect, [40, 220, 60]);
             if let Some(y) = p.lid_margin_y {
@@ -66,9 +92,10 @@ pub fn write_overlay(
             draw_ellipse(&mut img, &r.ellipse, aspect, colour);
         }
     }
-    img.save(dir.join(format!(
-        "{:06}_{}.png",
-        record.frame,
-        record.reason.as_str()
-    )))
+    img.save(path)
+}
+
+/// The overlay's file name inside an overlay directory: `NNNNNN_REASON.png`.
+pub fn overlay_name(record: &FrameRecord) -> String {
+    format!("{:06}_{}.png", record.frame, record.reason().as_str())
 }

@@ -6,9 +6,12 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::calibration::{Calibration, RawMeasure, Refraction};
-use super::detect::{Detection, DetectorOptions, FrameView, detect, static_overlay_mask};
+use super::detect::{Detection, DetectorOptions, detect_tracked};
+use super::overlay_mask::OverlayMask;
+use super::pupil::PupilFit;
 use super::quality::{QualityOptions, TemporalInput, apply};
-use super::{ExtractError, Reason, pixel_aspect_for};
+use super::view::FrameView;
+use super::{Detail, ExtractError, Reason, Verdict, pixel_aspect_for};
 use crate::hardware::camera::image_dir::ImageDir;
 use crate::hardware::camera::video::VideoFile;
 use crate::hardware::camera::{FrameError, GrayFrame};
@@ -26,6 +29,21 @@ pub struct ExtractOptions {
     pub no_overlay_mask: bool,
 }
 
+impl ExtractOptions {
+    /// The options for a calibrated clip: the detector searches what the calibration
+    /// learned of the instrument.
+    pub fn calibrated(calibration: Calibration) -> Self {
+        ExtractOptions {
+            detector: DetectorOptions {
+                prior: calibration.instrument.as_ref().map(|i| i.search_prior()),
+                ..DetectorOptions::default()
+            },
+            calibration: Some(calibration),
+            ..ExtractOptions::default()
+        }
+    }
+}
+
 /// One frame's result: the FRAMES.csv row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRecord {
@@ -33,14 +51,18 @@ pub struct FrameRecord {
     pub t_s: f64,
     pub file: String,
     pub detection: Option<Detection>,
-    pub reason: Reason,
+    pub verdict: Verdict,
     pub pupil_mm: Option<f64>,
     pub refraction: Option<Refraction>,
 }
 
 impl FrameRecord {
     pub fn valid(&self) -> bool {
-        self.reason.is_valid()
+        self.verdict.is_valid()
+    }
+
+    pub fn reason(&self) -> Reason {
+        self.verdict.reason
     }
 
     pub fn ring_diameter_px(&self) -> Option<f64> {
@@ -54,55 +76,96 @@ impl FrameRecord {
     pub fn raw_measure(&self) -> RawMeasure {
         RawMeasure {
             frame: self.frame,
-            reason: self.reason,
+            reason: self.verdict.reason,
             ring_diameter_px: self.ring_diameter_px(),
             pupil_diameter_px: self.pupil_diameter_px(),
         }
     }
 }
 
+/// The ring fit's scatter allowed without a learned instrument: a third of a pixel, more
+/// for wide (blurred) ridges, whose peaks are less sharp.
+fn default_ring_scatter_limit_px(width_px: f64) -> f64 {
+    0.3 + 0.15 * width_px
+}
+
 /// The verdict one frame allows on its own.
-pub fn single_frame_reason(d: &Detection, options: &DetectorOptions) -> Reason {
+pub fn single_frame_verdict(d: &Detection, options: &ExtractOptions) -> Verdict {
     let Some(pupil) = d.pupil else {
-        // A clear ring means the eye is open: the pupil edge alone failed.
-        let clear_ring = d
-            .ring
-            .is_some_and(|r| r.inlier_fraction >= 0.7 && r.rms_px <= 0.2);
-        return if clear_ring {
-            Reason::PoorFit
-        } else {
-            Reason::Blink
-        };
+        let failure = d
+            .pupil_failure
+            .unwrap_or(super::pupil::PupilFailure::NoCandidate { best_score: 0.0 });
+        return Verdict::new(Reason::Blink, Detail::NoPupil(failure));
     };
     let lid_cuts = |top_y: f64| pupil.lid_margin_y.is_some_and(|y| y > top_y - 2.0);
     let Some(ring) = d.ring else {
-        return if lid_cuts(pupil.ellipse.cy) {
-            Reason::Lid
-        } else {
-            Reason::NoRing
-        };
+        if lid_cuts(pupil.ellipse.cy) {
+            return Verdict::new(Reason::Lid, Detail::LidOverPupil);
+        }
+        let failure = d.ring_failure.unwrap_or(super::ring::RingFailure::NoRidge);
+        return Verdict::new(Reason::NoRing, Detail::NoRing(failure));
     };
     let e = &ring.ellipse;
     if lid_cuts(e.cy - e.semi_major) {
-        return Reason::Lid;
+        return Verdict::new(Reason::Lid, Detail::LidOverRing);
     }
-    if d.combing > options.comb_threshold {
-        return Reason::Combing;
+    let comb_limit = options.detector.comb_threshold;
+    if d.combing > comb_limit {
+        return Verdict::new(
+            Reason::Combing,
+            Detail::Combed {
+                index: d.combing,
+                limit: comb_limit,
+            },
+        );
     }
     // The ring must lie inside the pupil, or its size is clipped.
     let offset = (e.cx - pupil.ellipse.cx).hypot(e.cy - pupil.ellipse.cy);
-    if offset + e.semi_major + 1.0 > pupil.ellipse.semi_minor
-        || ring.rms_px > 0.3
-        || ring.inlier_fraction < 0.5
-        || e.semi_minor < 0.8 * e.semi_major
-        || ring.max_gap_deg > 150.0
-    {
-        return Reason::PoorFit;
+    let clearance = pupil.ellipse.semi_minor - (offset + e.semi_major);
+    let scatter_limit = options
+        .calibration
+        .as_ref()
+        .and_then(|c| c.instrument.as_ref())
+        .map_or_else(
+            || default_ring_scatter_limit_px(ring.width_px),
+            |i| i.ring_scatter_limit_px,
+        );
+    let poor = |detail| Verdict::new(Reason::PoorFit, detail);
+    if clearance < 1.0 {
+        return poor(Detail::RingClipped {
+            clearance_px: clearance,
+        });
     }
-    Reason::Ok
+    if ring.rms_px > scatter_limit {
+        return poor(Detail::RingScatter {
+            rms_px: ring.rms_px,
+            limit_px: scatter_limit,
+        });
+    }
+    if ring.inlier_fraction < 0.5 {
+        return poor(Detail::RingSupport {
+            fraction: ring.inlier_fraction,
+        });
+    }
+    if ring.max_gap_deg > 150.0 {
+        return poor(Detail::RingGap {
+            degrees: ring.max_gap_deg,
+        });
+    }
+    let axis_ratio = e.semi_minor / e.semi_major;
+    if axis_ratio < 0.7 {
+        return poor(Detail::RingShape { axis_ratio });
+    }
+    Verdict::OK
 }
 
-/// Detects, judges and calibrates one frame (the temporal rules come later).
+/// Frames measured one after the other, each from the pupil of the frame before (see
+/// [`detect_tracked`]); chunks of this many are measured in parallel, so a result does not
+/// depend on how many threads there are.
+pub const TRACKING_CHUNK: usize = 32;
+
+/// Detects, judges and calibrates one frame (the temporal rules come later); `previous`
+/// is the pupil of the frame before, when it had one.
 pub fn measure_frame(
     frame: usize,
     t_s: f64,
@@ -110,6 +173,7 @@ pub fn measure_frame(
     image: Result<&GrayFrame, &FrameError>,
     options: &ExtractOptions,
     mask: Option<&[bool]>,
+    previous: Option<&PupilFit>,
 ) -> FrameRecord {
     let Ok(image) = image else {
         return FrameRecord {
@@ -117,16 +181,16 @@ pub fn measure_frame(
             t_s,
             file,
             detection: None,
-            reason: Reason::Unreadable,
+            verdict: Verdict::new(Reason::Unreadable, Detail::Unreadable),
             pupil_mm: None,
             refraction: None,
         };
     };
     let aspect = aspect_for(options, image);
     let view = FrameView::new(image, aspect, mask);
-    let detection = detect(&view, &options.detector);
-    let reason = single_frame_reason(&detection, &options.detector);
-    let cal = options.calibration;
+    let detection = detect_tracked(&view, &options.detector, previous);
+    let verdict = single_frame_verdict(&detection, options);
+    let cal = options.calibration.as_ref();
     FrameRecord {
         frame,
         t_s,
@@ -138,7 +202,7 @@ pub fn measure_frame(
             .zip(detection.ring)
             .map(|(c, r)| c.refraction(&r.ellipse)),
         detection: Some(detection),
-        reason,
+        verdict,
     }
 }
 
@@ -146,20 +210,20 @@ pub fn measure_frame(
 pub fn aspect_for(options: &ExtractOptions, image: &GrayFrame) -> f64 {
     options
         .pixel_aspect
-        .or(options.calibration.and_then(|c| c.pixel_aspect))
+        .or(options.calibration.as_ref().and_then(|c| c.pixel_aspect))
         .unwrap_or_else(|| pixel_aspect_for(image.width, image.height))
 }
 
 /// Applies the temporal rules to records in frame order.
 pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
-    let scale = options.calibration.unwrap_or(Calibration::NOMINAL);
+    let scale = options.calibration.clone().unwrap_or(Calibration::NOMINAL);
     let inputs: Vec<TemporalInput> = records
         .iter()
         .map(|r| {
             let pupil = r.detection.and_then(|d| d.pupil);
             TemporalInput {
                 t_s: r.t_s,
-                reason: r.reason,
+                verdict: r.verdict,
                 // The ring's centre is the more precise position when there is one.
                 centre_mm: r
                     .detection
@@ -174,8 +238,8 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
             }
         })
         .collect();
-    for (record, reason) in records.iter_mut().zip(apply(&inputs, &options.quality)) {
-        record.reason = reason;
+    for (record, verdict) in records.iter_mut().zip(apply(&inputs, &options.quality)) {
+        record.verdict = verdict;
     }
 }
 
@@ -184,8 +248,15 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
 pub struct Extraction {
     pub records: Vec<FrameRecord>,
     pub unreadable: Vec<(usize, FrameError)>,
+    /// The overlay masked (the calibration's and the clip's).
+    pub overlay: Option<OverlayMask>,
+}
+
+impl Extraction {
     /// Pixels masked as static OSD.
-    pub masked_pixels: usize,
+    pub fn masked_pixels(&self) -> usize {
+        self.overlay.as_ref().map_or(0, OverlayMask::count)
+    }
 }
 
 fn name_of(path: &Path) -> String {
@@ -195,9 +266,63 @@ fn name_of(path: &Path) -> String {
 }
 
 /// Up to 25 frames spread over the clip, for the static-overlay mask.
-fn overlay_sample(n: usize) -> Vec<usize> {
+pub fn overlay_sample(n: usize) -> Vec<usize> {
     let k = n.min(25);
     (0..k).map(|i| i * n / k.max(1)).collect()
+}
+
+/// The overlay to mask: what this clip's frames show, with the calibration's (the
+/// instrument's) where this clip is bright and still too, unless masking is off. The
+/// calibration's is not taken whole: a still model eye's glints and lashes look like
+/// overlay there, and are elsewhere in a subject's clip.
+pub fn overlay_for(sample: &[GrayFrame], options: &ExtractOptions) -> Option<OverlayMask> {
+    if options.no_overlay_mask {
+        return None;
+    }
+    let learned = OverlayMask::learn(sample).map(|mut m| {
+        clear_rings(&mut m, sample, options);
+        m
+    });
+    let known = options
+        .calibration
+        .as_ref()
+        .and_then(|c| c.instrument.as_ref())
+        .and_then(|i| i.overlay.as_ref())
+        .zip(OverlayMask::bright_and_still(sample))
+        .map(|(k, still)| k.intersection(&still));
+    match (known, learned) {
+        (Some(k), Some(l)) => Some(k.union(&l)),
+        (k, l) => k.or(l),
+    }
+}
+
+/// Clears a learned overlay along the rings of up to three sampled frames: a still eye's
+/// ring is bright and constant like the overlay, and masked it could not be measured. (A
+/// reticle line crossing the ring stays masked elsewhere; where it crosses, the ring's
+/// fine rays that meet its brightness are left out, see `ring`.)
+fn clear_rings(mask: &mut OverlayMask, sample: &[GrayFrame], options: &ExtractOptions) {
+    let step = (sample.len() / 3).max(1);
+    let rings: Vec<(super::ellipse::Ellipse, f64)> = sample
+        .iter()
+        .step_by(step)
+        .take(3)
+        .filter_map(|f| {
+            let view = FrameView::new(f, aspect_for(options, f), None);
+            super::detect::detect(&view, &options.detector)
+                .ring
+                .map(|r| (r.ellipse, 2.5 * r.width_px + 3.0))
+        })
+        .collect();
+    if rings.is_empty() {
+        return;
+    }
+    let aspect = sample.first().map_or(1.0, |f| aspect_for(options, f));
+    mask.clear_where(&|x, y| {
+        let p = ((x as f64 + 0.5) * aspect, y as f64 + 0.5);
+        rings
+            .iter()
+            .any(|(e, reach)| e.radial_distance(p).abs() <= *reach)
+    });
 }
 
 /// Extracts every frame of a directory; `progress` is called with the count of frames done.
@@ -206,31 +331,49 @@ pub fn extract_dir(
     options: &ExtractOptions,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Extraction {
-    let sample: Vec<GrayFrame> = if options.no_overlay_mask {
-        Vec::new()
-    } else {
-        overlay_sample(dir.len())
-            .into_iter()
-            .filter_map(|i| dir.load(i).ok())
-            .collect()
-    };
-    let mask = static_overlay_mask(&sample);
+    let sample: Vec<GrayFrame> = overlay_sample(dir.len())
+        .into_iter()
+        .filter_map(|i| dir.load(i).ok())
+        .collect();
+    let overlay = overlay_for(&sample, options);
+    let blocks = overlay.as_ref().map(OverlayMask::blocks);
+    let size = sample.first().map(|f| (f.width, f.height));
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(FrameRecord, Option<FrameError>)> = (0..dir.len())
+    let results: Vec<(FrameRecord, Option<FrameError>)> = (0..dir.len().div_ceil(TRACKING_CHUNK))
         .into_par_iter()
-        .map(|i| {
-            let entry = &dir.entries()[i];
-            let loaded = dir.load(i);
-            let record = measure_frame(
-                i,
-                entry.t_s,
-                name_of(&entry.path),
-                loaded.as_ref(),
-                options,
-                mask.as_deref(),
-            );
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-            (record, loaded.err())
+        .flat_map_iter(|chunk| {
+            let mut previous: Option<PupilFit> = None;
+            let frames = chunk * TRACKING_CHUNK..((chunk + 1) * TRACKING_CHUNK).min(dir.len());
+            let (blocks, done) = (&blocks, &done);
+            frames.map(move |i| {
+                let entry = &dir.entries()[i];
+                let loaded = dir.load(i);
+                let mut record = measure_frame(
+                    i,
+                    entry.t_s,
+                    name_of(&entry.path),
+                    loaded.as_ref(),
+                    options,
+                    blocks.as_deref(),
+                    previous.as_ref(),
+                );
+                if let (Ok(f), Some(first)) = (&loaded, size)
+                    && (f.width, f.height) != first
+                {
+                    record.verdict = Verdict::new(
+                        Reason::Unreadable,
+                        Detail::OtherSize {
+                            width: f.width,
+                            height: f.height,
+                        },
+                    );
+                    record.pupil_mm = None;
+                    record.refraction = None;
+                }
+                previous = record.detection.and_then(|d| d.pupil);
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                (record, loaded.err())
+            })
         })
         .collect();
     let mut unreadable = Vec::new();
@@ -245,28 +388,52 @@ pub fn extract_dir(
     Extraction {
         records,
         unreadable,
-        masked_pixels: mask.map_or(0, |m| m.iter().filter(|v| **v).count()),
+        overlay,
     }
+}
+
+/// Measures frames held in memory, [`TRACKING_CHUNK`] at a time in parallel; `base` is
+/// the first frame's index.
+fn measure_in_chunks(
+    frames: &[(f64, GrayFrame)],
+    base: usize,
+    options: &ExtractOptions,
+    blocks: Option<&[bool]>,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<FrameRecord> {
+    let done = std::sync::atomic::AtomicUsize::new(base);
+    frames
+        .par_chunks(TRACKING_CHUNK)
+        .enumerate()
+        .flat_map_iter(|(c, chunk)| {
+            let mut previous: Option<PupilFit> = None;
+            let done = &done;
+            chunk.iter().enumerate().map(move |(k, (t_s, image))| {
+                let record = measure_frame(
+                    base + c * TRACKING_CHUNK + k,
+                    *t_s,
+                    String::new(),
+                    Ok(image),
+                    options,
+                    blocks,
+                    previous.as_ref(),
+                );
+                previous = record.detection.and_then(|d| d.pupil);
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                record
+            })
+        })
+        .collect()
 }
 
 /// Extracts frames held in memory (`(t_s, frame)` in order), e.g. rendered by the simulator.
 pub fn extract_frames(frames: &[(f64, GrayFrame)], options: &ExtractOptions) -> Vec<FrameRecord> {
-    let mask = if options.no_overlay_mask {
-        None
-    } else {
-        let sample: Vec<GrayFrame> = overlay_sample(frames.len())
-            .into_iter()
-            .map(|i| frames[i].1.clone())
-            .collect();
-        static_overlay_mask(&sample)
-    };
-    let mut records: Vec<FrameRecord> = frames
-        .par_iter()
-        .enumerate()
-        .map(|(i, (t_s, image))| {
-            measure_frame(i, *t_s, String::new(), Ok(image), options, mask.as_deref())
-        })
+    let sample: Vec<GrayFrame> = overlay_sample(frames.len())
+        .into_iter()
+        .map(|i| frames[i].1.clone())
         .collect();
+    let blocks = overlay_for(&sample, options).map(|m| m.blocks());
+    let mut records = measure_in_chunks(frames, 0, options, blocks.as_deref(), &|_| {});
     finish_records(&mut records, options);
     records
 }
@@ -278,7 +445,8 @@ pub fn extract_video(
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Extraction, ExtractError> {
     let mut records = Vec::new();
-    let mut mask: Option<Vec<bool>> = None;
+    let mut overlay: Option<OverlayMask> = None;
+    let mut blocks: Option<Vec<bool>> = None;
     let mut first_chunk = true;
     loop {
         let mut chunk = Vec::with_capacity(256);
@@ -291,87 +459,94 @@ pub fn extract_video(
         if chunk.is_empty() {
             break;
         }
-        if first_chunk && !options.no_overlay_mask {
+        if first_chunk {
             let sample: Vec<GrayFrame> = overlay_sample(chunk.len())
                 .into_iter()
                 .map(|i| chunk[i].1.clone())
                 .collect();
-            mask = static_overlay_mask(&sample);
+            overlay = overlay_for(&sample, options);
+            blocks = overlay.as_ref().map(OverlayMask::blocks);
         }
         first_chunk = false;
         let base = records.len();
-        let done = std::sync::atomic::AtomicUsize::new(base);
-        let mut part: Vec<FrameRecord> = chunk
-            .par_iter()
-            .enumerate()
-            .map(|(k, (t_s, image))| {
-                let r = measure_frame(
-                    base + k,
-                    *t_s,
-                    String::new(),
-                    Ok(image),
-                    options,
-                    mask.as_deref(),
-                );
-                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-                r
-            })
-            .collect();
+        let mut part = measure_in_chunks(&chunk, base, options, blocks.as_deref(), progress);
         records.append(&mut part);
     }
     finish_records(&mut records, options);
     Ok(Extraction {
         records,
         unreadable: Vec::new(),
-        masked_pixels: mask.map_or(0, |m| m.iter().filter(|v| **v).count()),
+        overlay,
     })
 }
 
-/// The FRAMES.csv header (DESIGN §6: the first five columns are binding).
-pub const FRAMES_HEADER: &str = "frame,t_s,pupil_mm,refraction_d,valid,reason,sphere_d,cylinder_d,axis_deg,\
-pupil_x_px,pupil_y_px,pupil_diameter_px,ring_x_px,ring_y_px,ring_major_px,ring_minor_px,ring_angle_deg,\
-ring_rms_px,combing,file";
+/// One FRAMES.csv row (DESIGN §6: the first five columns are binding). Pixel columns are
+/// square pixels (x scaled by the pixel aspect).
+#[derive(Debug, serde::Serialize)]
+struct FramesRow<'a> {
+    frame: usize,
+    t_s: String,
+    pupil_mm: String,
+    refraction_d: String,
+    valid: u8,
+    reason: &'static str,
+    sphere_d: String,
+    cylinder_d: String,
+    axis_deg: String,
+    pupil_x_px: String,
+    pupil_y_px: String,
+    pupil_diameter_px: String,
+    ring_x_px: String,
+    ring_y_px: String,
+    ring_major_px: String,
+    ring_minor_px: String,
+    ring_angle_deg: String,
+    ring_rms_px: String,
+    combing: String,
+    file: &'a str,
+    detail: &'static str,
+}
 
 fn opt(v: Option<f64>, digits: usize) -> String {
     v.filter(|x| x.is_finite())
         .map_or(String::new(), |x| format!("{x:.digits$}"))
 }
 
-/// FRAMES.csv text. Pixel columns are square pixels (x scaled by the pixel aspect).
+/// FRAMES.csv text.
 pub fn frames_csv(records: &[FrameRecord]) -> String {
-    let mut s = String::with_capacity(records.len() * 160 + 256);
-    s.push_str(FRAMES_HEADER);
-    s.push('\n');
+    let mut writer = csv::Writer::from_writer(Vec::with_capacity(records.len() * 180 + 256));
     for r in records {
         let pupil = r.detection.and_then(|d| d.pupil).map(|p| p.ellipse);
         let ring = r.detection.and_then(|d| d.ring);
         let re = r.refraction;
-        let fields = [
-            r.frame.to_string(),
-            format!("{:.6}", r.t_s),
-            opt(r.pupil_mm, 4),
-            opt(re.map(|x| x.m_d), 4),
-            u8::from(r.valid()).to_string(),
-            r.reason.as_str().to_string(),
-            opt(re.map(|x| x.sphere_d), 4),
-            opt(re.map(|x| x.cylinder_d), 4),
-            opt(re.map(|x| x.axis_deg), 1),
-            opt(pupil.map(|p| p.cx), 3),
-            opt(pupil.map(|p| p.cy), 3),
-            opt(pupil.map(|p| p.mean_diameter()), 3),
-            opt(ring.map(|g| g.ellipse.cx), 3),
-            opt(ring.map(|g| g.ellipse.cy), 3),
-            opt(ring.map(|g| 2.0 * g.ellipse.semi_major), 3),
-            opt(ring.map(|g| 2.0 * g.ellipse.semi_minor), 3),
-            opt(ring.map(|g| g.ellipse.angle_rad.to_degrees()), 1),
-            opt(ring.map(|g| g.rms_px), 3),
-            opt(r.detection.map(|d| d.combing), 3),
-            r.file.clone(),
-        ];
-        s.push_str(&fields.join(","));
-        s.push('\n');
+        let row = FramesRow {
+            frame: r.frame,
+            t_s: format!("{:.6}", r.t_s),
+            pupil_mm: opt(r.pupil_mm, 4),
+            refraction_d: opt(re.map(|x| x.m_d), 4),
+            valid: u8::from(r.valid()),
+            reason: r.verdict.reason.as_str(),
+            sphere_d: opt(re.map(|x| x.sphere_d), 4),
+            cylinder_d: opt(re.map(|x| x.cylinder_d), 4),
+            axis_deg: opt(re.map(|x| x.axis_deg), 1),
+            pupil_x_px: opt(pupil.map(|p| p.cx), 3),
+            pupil_y_px: opt(pupil.map(|p| p.cy), 3),
+            pupil_diameter_px: opt(pupil.map(|p| p.mean_diameter()), 3),
+            ring_x_px: opt(ring.map(|g| g.ellipse.cx), 3),
+            ring_y_px: opt(ring.map(|g| g.ellipse.cy), 3),
+            ring_major_px: opt(ring.map(|g| 2.0 * g.ellipse.semi_major), 3),
+            ring_minor_px: opt(ring.map(|g| 2.0 * g.ellipse.semi_minor), 3),
+            ring_angle_deg: opt(ring.map(|g| g.ellipse.angle_rad.to_degrees()), 1),
+            ring_rms_px: opt(ring.map(|g| g.rms_px), 3),
+            combing: opt(r.detection.map(|d| d.combing), 3),
+            file: &r.file,
+            detail: r.verdict.detail.code(),
+        };
+        // Writing into memory cannot fail.
+        let _ = writer.serialize(row);
     }
-    s
+    let bytes = writer.into_inner().unwrap_or_default();
+    String::from_utf8(bytes).unwrap_or_default()
 }
 
 /// Writes a file so that readers see the old or the new content, never half of it.
@@ -386,7 +561,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
 pub fn reason_counts(records: &[FrameRecord]) -> Vec<(Reason, usize)> {
     Reason::ALL
         .into_iter()
-        .map(|r| (r, records.iter().filter(|x| x.reason == r).count()))
+        .map(|r| (r, records.iter().filter(|x| x.verdict.reason == r).count()))
         .filter(|(_, n)| *n > 0)
         .collect()
 }

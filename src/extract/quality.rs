@@ -2,7 +2,7 @@
 //! frame (saccade), frames within a guard margin of a blink, and refraction or pupil size
 //! far from the running median of the neighbouring valid frames.
 
-use super::Reason;
+use super::{Detail, Reason, Verdict};
 
 /// Thresholds of the temporal rules.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,7 +22,7 @@ pub struct QualityOptions {
 impl Default for QualityOptions {
     fn default() -> Self {
         QualityOptions {
-            blink_margin_s: 0.1,
+            blink_margin_s: 0.05,
             saccade_mm: 0.12,
             outlier_d: 0.5,
             outlier_mm: 0.4,
@@ -35,7 +35,7 @@ impl Default for QualityOptions {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TemporalInput {
     pub t_s: f64,
-    pub reason: Reason,
+    pub verdict: Verdict,
     /// Pupil centre in mm (square pixels over the pupil scale), when a pupil was found.
     pub centre_mm: Option<(f64, f64)>,
     pub refraction_d: Option<f64>,
@@ -54,10 +54,10 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Applies the temporal rules to frames in time order; returns the final reasons. A frame
+/// Applies the temporal rules to frames in time order; returns the final verdicts. A frame
 /// keeps the first reason it was given.
-pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> {
-    let mut reasons: Vec<Reason> = frames.iter().map(|f| f.reason).collect();
+pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict> {
+    let mut verdicts: Vec<Verdict> = frames.iter().map(|f| f.verdict).collect();
     let frame_gap_s = {
         let mut dts: Vec<f64> = frames
             .windows(2)
@@ -79,42 +79,45 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
         }
         if let (Some(p), Some(q)) = (a.centre_mm, b.centre_mm)
             && (p.0 - q.0).hypot(p.1 - q.1) > options.saccade_mm
-            && reasons[i] == Reason::Ok
+            && verdicts[i].reason == Reason::Ok
         {
-            reasons[i] = Reason::Saccade;
+            let mm = (p.0 - q.0).hypot(p.1 - q.1);
+            verdicts[i] = Verdict::new(Reason::Saccade, Detail::CentreJump { mm });
         }
     }
     // A blink lasts as long as the lid reaches into the pupil: grow each run of blink
-    // frames over the neighbouring frames where the lid still covers part of the pupil or
-    // the ring cannot be measured (the lid closing and opening).
+    // frames over the neighbouring frames where the lid still covers part of the pupil,
+    // and over up to three where the ring cannot be measured (the lid closing and opening
+    // before its margin shows); not further, or a clipped ring would pass for a blink.
     for i in 0..frames.len() {
-        if reasons[i] != Reason::Blink {
+        if verdicts[i].reason != Reason::Blink || verdicts[i].detail == Detail::BlinkSpread {
             continue;
         }
         for range in [
             Box::new((0..i).rev()) as Box<dyn Iterator<Item = usize>>,
             Box::new(i + 1..frames.len()),
         ] {
-            for j in range {
-                let lid_or_unmeasurable = frames[j].lid_in_pupil
-                    || matches!(reasons[j], Reason::Lid | Reason::PoorFit | Reason::NoRing);
-                if reasons[j] == Reason::Blink || !lid_or_unmeasurable {
+            for (step, j) in range.enumerate() {
+                let lid = frames[j].lid_in_pupil || verdicts[j].reason == Reason::Lid;
+                let unmeasurable =
+                    step < 3 && matches!(verdicts[j].reason, Reason::PoorFit | Reason::NoRing);
+                if verdicts[j].reason == Reason::Blink || !(lid || unmeasurable) {
                     break;
                 }
-                reasons[j] = Reason::Blink;
+                verdicts[j] = Verdict::new(Reason::Blink, Detail::BlinkSpread);
             }
         }
     }
     // Guard margins around blinks.
     let blink_times: Vec<f64> = frames
         .iter()
-        .zip(&reasons)
-        .filter(|(_, r)| **r == Reason::Blink)
+        .zip(&verdicts)
+        .filter(|(_, v)| v.reason == Reason::Blink)
         .map(|(f, _)| f.t_s)
         .collect();
     if !blink_times.is_empty() {
         let mut k = 0;
-        for (f, r) in frames.iter().zip(reasons.iter_mut()) {
+        for (f, v) in frames.iter().zip(verdicts.iter_mut()) {
             while k + 1 < blink_times.len() && blink_times[k + 1] <= f.t_s {
                 k += 1;
             }
@@ -122,14 +125,14 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
                 .into_iter()
                 .flatten()
                 .any(|t| (t - f.t_s).abs() <= options.blink_margin_s + 1e-9);
-            if near && *r == Reason::Ok {
-                *r = Reason::BlinkMargin;
+            if near && v.reason == Reason::Ok {
+                *v = Verdict::new(Reason::BlinkMargin, Detail::NearBlink);
             }
         }
     }
     // Outliers against the running median of the still-valid neighbours.
     let valid: Vec<usize> = (0..frames.len())
-        .filter(|i| reasons[*i] == Reason::Ok)
+        .filter(|i| verdicts[*i].reason == Reason::Ok)
         .collect();
     let mut outliers = Vec::new();
     let (mut lo, mut hi) = (0, 0);
@@ -146,21 +149,26 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Reason> 
         if window.len() < 5 {
             continue;
         }
+        // The frame's distance from the median of its window, when it is beyond `limit`.
         let check = |get: fn(&TemporalInput) -> Option<f64>, limit: f64| {
             let own = get(&frames[i])?;
             let values: Vec<f64> = window.iter().filter_map(|j| get(&frames[*j])).collect();
-            (values.len() >= 5).then(|| (own - median(values)).abs() > limit)
+            if values.len() < 5 {
+                return None;
+            }
+            let off = own - median(values);
+            (off.abs() > limit).then_some(off)
         };
-        if check(|f| f.refraction_d, options.outlier_d) == Some(true)
-            || check(|f| f.pupil_mm, options.outlier_mm) == Some(true)
-        {
-            outliers.push(i);
+        if let Some(d) = check(|f| f.refraction_d, options.outlier_d) {
+            outliers.push((i, Detail::RefractionOutlier { d }));
+        } else if let Some(mm) = check(|f| f.pupil_mm, options.outlier_mm) {
+            outliers.push((i, Detail::PupilOutlier { mm }));
         }
     }
-    for i in outliers {
-        reasons[i] = Reason::Outlier;
+    for (i, detail) in outliers {
+        verdicts[i] = Verdict::new(Reason::Outlier, detail);
     }
-    reasons
+    verdicts
 }
 
 #[cfg(test)]
@@ -171,7 +179,7 @@ mod tests {
         (0..n)
             .map(|i| TemporalInput {
                 t_s: i as f64 / 30.0,
-                reason: Reason::Ok,
+                verdict: Verdict::OK,
                 centre_mm: Some((0.0, 0.0)),
                 refraction_d: Some(-1.0),
                 pupil_mm: Some(5.0),
@@ -181,33 +189,39 @@ mod tests {
     }
 
     #[test]
-    fn blink_margins_cover_three_frames_each_side_at_30_hz() {
+    fn blink_margins_cover_one_frame_each_side_at_30_hz() {
         let mut f = steady(40);
         for x in &mut f[15..20] {
-            x.reason = Reason::Blink;
+            x.verdict = Verdict::new(Reason::Blink, Detail::None);
             x.centre_mm = None;
         }
-        let r = apply(&f, &QualityOptions::default());
-        assert_eq!(r[11], Reason::Ok);
-        for i in [12, 13, 14, 20, 21, 22] {
+        let r: Vec<Reason> = apply(&f, &QualityOptions::default())
+            .iter()
+            .map(|v| v.reason)
+            .collect();
+        assert_eq!(r[13], Reason::Ok);
+        for i in [14, 20] {
             assert_eq!(r[i], Reason::BlinkMargin, "frame {i}");
         }
-        assert_eq!(r[23], Reason::Ok);
+        assert_eq!(r[21], Reason::Ok);
     }
 
     #[test]
     fn a_blink_extends_over_frames_where_the_lid_still_covers_the_pupil() {
         let mut f = steady(40);
-        f[15].reason = Reason::Blink;
+        f[15].verdict = Verdict::new(Reason::Blink, Detail::None);
         for i in [13, 14, 16, 17, 18] {
             f[i].lid_in_pupil = true;
         }
         f[30].lid_in_pupil = true; // a lid droop far from any blink is no blink
-        let r = apply(&f, &QualityOptions::default());
+        let r: Vec<Reason> = apply(&f, &QualityOptions::default())
+            .iter()
+            .map(|v| v.reason)
+            .collect();
         assert!(r[13..=18].iter().all(|x| *x == Reason::Blink), "{r:?}");
+        assert_eq!(r[12], Reason::BlinkMargin);
         assert_eq!(r[19], Reason::BlinkMargin);
-        assert_eq!(r[21], Reason::BlinkMargin);
-        assert_eq!(r[22], Reason::Ok);
+        assert_eq!(r[20], Reason::Ok);
         assert_eq!(r[30], Reason::Ok);
     }
 
@@ -217,7 +231,10 @@ mod tests {
         for x in f.iter_mut().skip(10) {
             x.centre_mm = Some((0.5, 0.0));
         }
-        let r = apply(&f, &QualityOptions::default());
+        let r: Vec<Reason> = apply(&f, &QualityOptions::default())
+            .iter()
+            .map(|v| v.reason)
+            .collect();
         assert_eq!(r[10], Reason::Saccade);
         assert!(r[9].is_valid() && r[11].is_valid());
     }
@@ -229,7 +246,10 @@ mod tests {
         for x in f.iter_mut().skip(40) {
             x.refraction_d = Some(-2.0);
         }
-        let r = apply(&f, &QualityOptions::default());
+        let r: Vec<Reason> = apply(&f, &QualityOptions::default())
+            .iter()
+            .map(|v| v.reason)
+            .collect();
         assert_eq!(r[20], Reason::Outlier);
         assert!(
             r.iter().enumerate().all(|(i, r)| i == 20 || r.is_valid()),
