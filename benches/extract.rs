@@ -1,24 +1,28 @@
-//! Extractor speed per frame (640×480 and 720×480) for its main knobs, and the speed-vs-error
-//! table. Run: `cargo bench --bench extract` (the table is printed before the timings;
-//! `EXTRACT_TABLE=only cargo bench --bench extract` prints just the table,
-//! `EXTRACT_TABLE=skip` just the timings).
+//! Extractor speed per frame and the speed-vs-error table. Run: `cargo bench --bench extract`
+//! (the table is printed before the timings; `EXTRACT_TABLE=only cargo bench --bench extract`
+//! prints just the table, `EXTRACT_TABLE=skip` just the timings).
 //!
-//! The table measures each setting on simulated clips (three seeds, calibrated on a trial-lens
-//! clip, 300 accommodation frames each): refraction RMS error, pupil RMS error, good frames
-//! rejected, and single-thread frames per second (detection only, frames in memory).
+//! Frames come from simulated instruments the extractor was not tuned on
+//! (`hardware::sim::family`), each calibrated on its own trial-lens clip as `accom calibrate`
+//! does. Timings are per frame of what extraction does: detection from the previous frame's
+//! pupil (`detect_tracked`, the usual case) and the full search (a clip's first frame, and
+//! after a blink or a failed fit).
 
 use std::time::Instant;
 
 use criterion::Criterion;
 
-use accom::extract::calibration::{TruthRow, fit_calibration};
-use accom::extract::detect::{DetectorOptions, FrameView, detect};
-use accom::extract::evaluate::{FrameTruthRow, calibration_truth, clip_truth, evaluate};
+use accom::extract::calibrate::calibrate;
+use accom::extract::detect::{DetectorOptions, detect, detect_tracked};
+use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
+use accom::extract::pupil::PupilFit;
+use accom::extract::view::FrameView;
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::FrameCompression;
-use accom::hardware::sim::eye_clip::{ClipOptions, script_clip};
-use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
+use accom::hardware::sim::eye_clip::{ClipFrame, script_clip};
+use accom::hardware::sim::family::SimInstrument;
+use accom::hardware::sim::{AutorefractorSim, EyeState};
 
 fn settings() -> Vec<(&'static str, DetectorOptions)> {
     let d = DetectorOptions::default();
@@ -54,39 +58,63 @@ fn settings() -> Vec<(&'static str, DetectorOptions)> {
     ]
 }
 
-struct Clip {
-    calibration: Vec<(f64, GrayFrame)>,
-    calibration_truth: Vec<TruthRow>,
-    frames: Vec<(f64, GrayFrame)>,
-    truth: Vec<FrameTruthRow>,
+fn render(sim: &AutorefractorSim, clip: &[ClipFrame]) -> Vec<(f64, GrayFrame)> {
+    use rayon::prelude::*;
+    clip.par_iter()
+        .enumerate()
+        .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
+        .collect()
 }
 
-fn clip(seed: u64, frames: usize) -> Clip {
-    let appearance = Appearance::nominal(seed);
-    let sim = AutorefractorSim::new(Instrument::vga(), appearance.clone());
-    let cal = script_clip(&ClipOptions::trial_lenses(seed), &appearance);
-    let acc = script_clip(
-        &ClipOptions::accommodation(frames, seed + 1000),
-        &appearance,
-    );
-    Clip {
-        calibration: cal
-            .iter()
-            .enumerate()
-            .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
-            .collect(),
-        calibration_truth: calibration_truth(&cal),
-        frames: acc
-            .iter()
-            .enumerate()
-            .map(|(i, f)| (f.t_s, sim.render(&f.eye, i as u64)))
-            .collect(),
-        truth: clip_truth(&acc),
+/// One simulated instrument calibrated on its trial-lens clip, and a subject clip on it.
+struct Case {
+    options: ExtractOptions,
+    aspect: f64,
+    frames: Vec<(f64, GrayFrame)>,
+    clip: Vec<ClipFrame>,
+}
+
+fn case(seed: u64, frames: usize) -> Option<Case> {
+    let family = SimInstrument::draw(seed);
+    let eye = family.subject(seed * 1000 + 1);
+    let sim = AutorefractorSim::new(family.instrument.clone(), eye.clone());
+    let cal = script_clip(&family.calibration_clip(seed * 1000 + 2), &eye);
+    let fit = calibrate(
+        &render(&sim, &cal),
+        &calibration_truth(&cal),
+        None,
+        Some(30.0),
+    )
+    .ok()?
+    .fit;
+    let subject = family.subject(seed * 1000 + 10);
+    let sim = AutorefractorSim::new(family.instrument.clone(), subject.clone());
+    let clip = script_clip(&family.subject_clip(frames, seed * 1000 + 10), &subject);
+    Some(Case {
+        aspect: fit.calibration.pixel_aspect.unwrap_or(1.0),
+        options: ExtractOptions::calibrated(fit.calibration),
+        frames: render(&sim, &clip),
+        clip,
+    })
+}
+
+/// Detection over a clip the way extraction runs it on one core: each frame from the
+/// previous frame's pupil.
+fn detect_clip(frames: &[(f64, GrayFrame)], aspect: f64, detector: &DetectorOptions) {
+    let mut previous: Option<PupilFit> = None;
+    for (_, f) in frames {
+        let d = detect_tracked(
+            &FrameView::new(f, aspect, None),
+            detector,
+            previous.as_ref(),
+        );
+        previous = d.pupil;
+        std::hint::black_box(d);
     }
 }
 
 fn table(seeds: u64, frames: usize, all_settings: bool) {
-    let clips: Vec<Clip> = (0..seeds).map(|s| clip(s, frames)).collect();
+    let cases: Vec<Case> = (0..seeds).filter_map(|s| case(s, frames)).collect();
     println!(
         "| setting | refraction RMS (D) | pupil RMS (mm) | good frames rejected | frames/s, one core |"
     );
@@ -96,37 +124,27 @@ fn table(seeds: u64, frames: usize, all_settings: bool) {
         .filter(|(n, _)| all_settings || n.starts_with("default"))
         .collect();
     for (name, detector) in chosen {
-        let (mut ref2, mut pupil2, mut good, mut good_rej, mut n) = (0.0, 0.0, 0usize, 0.0, 0usize);
+        let (mut ref2, mut pupil2, mut good, mut good_rej) = (0.0, 0.0, 0usize, 0.0);
         let (mut detected, mut seconds) = (0usize, 0.0);
-        for c in &clips {
-            let base = ExtractOptions {
-                detector: detector.clone(),
-                ..ExtractOptions::default()
-            };
-            let raw = extract_frames(&c.calibration, &base);
-            let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
-            let Ok(fit) = fit_calibration(&measures, &c.calibration_truth, 1.0) else {
-                println!("| {name} | calibration failed | | | |");
-                continue;
-            };
+        for c in &cases {
             let options = ExtractOptions {
-                calibration: Some(fit.calibration),
-                ..base
+                detector: DetectorOptions {
+                    prior: c.options.detector.prior,
+                    ..detector.clone()
+                },
+                ..c.options.clone()
             };
-            let acc = evaluate(&extract_frames(&c.frames, &options), &c.truth);
+            let acc = evaluate(&extract_frames(&c.frames, &options), &clip_truth(&c.clip));
             ref2 += acc.refraction_rms_d.powi(2);
             pupil2 += acc.pupil_rms_mm.powi(2);
             good += acc.good_frames;
             good_rej += acc.good_rejected_fraction * acc.good_frames as f64;
-            n += 1;
             let started = Instant::now();
-            for (_, f) in &c.frames {
-                std::hint::black_box(detect(&FrameView::new(f, 1.0, None), &detector));
-            }
+            detect_clip(&c.frames, c.aspect, &options.detector);
             seconds += started.elapsed().as_secs_f64();
             detected += c.frames.len();
         }
-        let n = n.max(1) as f64;
+        let n = cases.len().max(1) as f64;
         println!(
             "| {name} | {:.4} | {:.4} | {:.2} % | {:.0} |",
             (ref2 / n).sqrt(),
@@ -138,22 +156,25 @@ fn table(seeds: u64, frames: usize, all_settings: bool) {
 }
 
 fn bench(c: &mut Criterion) {
-    for (label, instrument) in [
-        ("640x480", Instrument::vga()),
-        ("720x480", Instrument::ntsc()),
-    ] {
-        let sim = AutorefractorSim::new(instrument.clone(), Appearance::nominal(3));
-        let frame = sim.render(&EyeState::steady(-1.0), 1);
-        let aspect = instrument.pixel_aspect;
-        let mut group = c.benchmark_group(format!("detect_{label}"));
-        for (name, detector) in settings() {
-            group.bench_function(name, |b| {
-                b.iter(|| detect(&FrameView::new(&frame, aspect, None), &detector))
-            });
-        }
+    // A 640×480 and a 720×480 instrument of the family (seeds 3 and 1).
+    for (label, seed) in [("640x480", 3), ("720x480", 1)] {
+        let Some(case) = case(seed, 120) else {
+            continue;
+        };
+        let detector = case.options.detector.clone();
+        let mut group = c.benchmark_group(format!("extract_{label}"));
+        group.throughput(criterion::Throughput::Elements(case.frames.len() as u64));
+        group.bench_function("tracked_clip_of_120_frames", |b| {
+            b.iter(|| detect_clip(&case.frames, case.aspect, &detector))
+        });
         group.finish();
+        let frame = &case.frames[10].1;
+        c.bench_function(&format!("extract_{label}/full_search_one_frame"), |b| {
+            b.iter(|| detect(&FrameView::new(frame, case.aspect, None), &detector))
+        });
     }
-    let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(3));
+    let family = SimInstrument::draw(3);
+    let sim = AutorefractorSim::new(family.instrument.clone(), family.subject(3));
     let frame = sim.render(&EyeState::steady(-1.0), 1);
     for (name, compression) in [
         ("decode_png_fast_640x480", FrameCompression::Fast),
@@ -194,7 +215,7 @@ fn main() {
     if mode != "skip" {
         // Under `cargo test` (no --bench) one setting on one short clip keeps the check cheap.
         if benching {
-            table(3, 300, true)
+            table(6, 300, true)
         } else {
             table(1, 30, false)
         }

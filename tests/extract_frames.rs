@@ -6,10 +6,12 @@ use std::path::Path;
 use std::process::Command;
 
 use accom::extract::Reason;
-use accom::extract::calibration::{Calibration, fit_calibration};
-use accom::extract::detect::{DetectorOptions, FrameView, detect};
+use accom::extract::calibrate::calibrate;
+use accom::extract::calibration::Calibration;
+use accom::extract::detect::detect;
 use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
-use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_reason};
+use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_verdict};
+use accom::extract::view::FrameView;
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::{FrameCompression, encode_png};
 use accom::hardware::sim::eye_clip::{ClipOptions, RefractionProgram, script_clip};
@@ -19,12 +21,12 @@ const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 
 fn verdict(sim: &AutorefractorSim, eye: &EyeState) -> Reason {
     let frame = sim.render(eye, 5);
-    let opts = DetectorOptions::default();
+    let opts = ExtractOptions::default();
     let d = detect(
         &FrameView::new(&frame, sim.instrument.pixel_aspect, None),
-        &opts,
+        &opts.detector,
     );
-    single_frame_reason(&d, &opts)
+    single_frame_verdict(&d, &opts).reason
 }
 
 #[test]
@@ -43,7 +45,7 @@ fn pupil_and_ring_match_the_rendered_truth_in_square_and_ntsc_pixels() {
             let frame = sim.render(&eye, seed);
             let d = detect(
                 &FrameView::new(&frame, instrument.pixel_aspect, None),
-                &DetectorOptions::default(),
+                &ExtractOptions::default().detector,
             );
             let pupil = d.pupil.expect("pupil found").ellipse;
             let ring = d.ring.expect("ring found").ellipse;
@@ -73,6 +75,8 @@ fn pupil_and_ring_match_the_rendered_truth_in_square_and_ntsc_pixels() {
                 ring_slope_px_per_d: instrument.ring_slope_px_per_d,
                 px_per_mm: instrument.px_per_mm,
                 pixel_aspect: None,
+                capture: None,
+                instrument: None,
             };
             let r = cal.refraction(&ring);
             assert!((r.cylinder_d + 0.75).abs() < 0.15, "{label}: {r:?}");
@@ -161,10 +165,14 @@ fn calibrated_clip_meets_the_accuracy_goals() {
             },
             &appearance,
         );
-        let raw = extract_frames(&render(&sim, &cal_clip), &ExtractOptions::default());
-        let truth = calibration_truth(&cal_clip);
-        let measures: Vec<_> = raw.iter().map(|r| r.raw_measure()).collect();
-        let fit = fit_calibration(&measures, &truth, 1.0).unwrap();
+        let fit = calibrate(
+            &render(&sim, &cal_clip),
+            &calibration_truth(&cal_clip),
+            None,
+            Some(30.0),
+        )
+        .unwrap()
+        .fit;
         assert!(
             (fit.calibration.ring_slope_px_per_d - 4.5).abs() < 0.05,
             "{fit:?}"
@@ -173,10 +181,7 @@ fn calibrated_clip_meets_the_accuracy_goals() {
         assert!(fit.warnings.is_empty(), "{:?}", fit.warnings);
 
         let clip = script_clip(&ClipOptions::accommodation(450, seed + 100), &appearance);
-        let options = ExtractOptions {
-            calibration: Some(fit.calibration),
-            ..ExtractOptions::default()
-        };
+        let options = ExtractOptions::calibrated(fit.calibration);
         let records = extract_frames(&render(&sim, &clip), &options);
         let truth = clip_truth(&clip);
         let acc = evaluate(&records, &truth);
