@@ -112,6 +112,11 @@ pub fn score_disc(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<Candidate>
 /// counted as no contrast: at `1.3 r` they leave the frame well before the pupil does (a
 /// large pupil near an edge), and [`score_disc`] judges the seed at the edge itself.
 fn rough_score(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<Candidate> {
+    rough_score_inside(sums, cx, cy, r, rough_inside(sums, cx, cy, r)?)
+}
+
+/// The inside level of [`rough_score`].
+fn rough_inside(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<f32> {
     let mut inner = [
         sums.square(cx, cy, 0.2 * r)?,
         f32::MAX,
@@ -125,7 +130,11 @@ fn rough_score(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<Candidate> {
         }
     }
     inner.sort_by(f32::total_cmp);
-    let inside = inner[1].min(inner[0] + 0.5);
+    Some(inner[1].min(inner[0] + 0.5))
+}
+
+/// [`rough_score`] with its inside level already measured.
+fn rough_score_inside(sums: &BoxSums, cx: f64, cy: f64, r: f64, inside: f32) -> Option<Candidate> {
     let mut outside = [0f32; SECTORS];
     let mut present = 0;
     for (ux, uy) in DIRECTIONS {
@@ -175,15 +184,33 @@ pub fn candidates(sums: &BoxSums, range: &SearchRange, keep: usize) -> Vec<Candi
         let nx = ((w_sq / step) as usize).max(1);
         let ny = ((h_sq / step) as usize).max(1);
         let at = |i: usize, j: usize| ((i as f64 + 0.5) * step, (j as f64 + 0.5) * step);
+        // The inside first: a pupil's is darker than most of the frame at its own scale,
+        // so the surround is only measured where the inside is below the median.
         grid.clear();
         grid.extend(
             (0..ny)
                 .flat_map(|j| (0..nx).map(move |i| (i, j)))
                 .map(|(i, j)| {
                     let (x, y) = at(i, j);
-                    rough_score(sums, x, y, r).map_or(f32::MIN, |c| c.score)
+                    rough_inside(sums, x, y, r).unwrap_or(f32::MAX)
                 }),
         );
+        let typical = {
+            let mut sorted: Vec<f32> = grid.iter().copied().filter(|v| *v < f32::MAX).collect();
+            if sorted.is_empty() {
+                continue;
+            }
+            let mid = sorted.len() / 2;
+            *sorted.select_nth_unstable_by(mid, f32::total_cmp).1
+        };
+        for (k, v) in grid.iter_mut().enumerate() {
+            let (x, y) = at(k % nx, k / nx);
+            *v = if *v <= typical {
+                rough_score_inside(sums, x, y, r, *v).map_or(f32::MIN, |c| c.score)
+            } else {
+                f32::MIN
+            };
+        }
         // Seeds: local maxima of the rough score with any contrast at all (the climb
         // finds the centre, and the full score then decides).
         for j in 0..ny {
