@@ -31,7 +31,7 @@ fn main() {
         .unwrap_or(2);
     let write = value("--write").map(std::path::PathBuf::from);
     println!(
-        "instrument,subject,frames,kept,refraction_rms_d,pupil_rms_mm,blink_frames,blink_kept,saccade_frames,saccade_kept,good_frames,good_rejected,cal_rms_d,description"
+        "instrument,subject,frames,kept,refraction_rms_d,pupil_rms_mm,blink_frames,blink_kept,saccade_frames,saccade_kept,good_frames,good_rejected,cal_rms_d,aspect_used,description"
     );
     let mut all: Vec<Accuracy> = Vec::new();
     let mut failed = 0;
@@ -49,14 +49,14 @@ fn main() {
         let trial = match trial_instrument(seed, frames, subjects, &mut save) {
             Ok(t) => t,
             Err(e) => {
-                println!("{seed},,,,,,,,,,,,,calibration failed: {e}");
+                println!("{seed},,,,,,,,,,,,,,calibration failed: {e}");
                 failed += 1;
                 continue;
             }
         };
         for (k, acc) in trial.subjects.iter().enumerate() {
             println!(
-                "{seed},{k},{},{},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{}",
+                "{seed},{k},{},{},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4} ({}),{}",
                 acc.frames,
                 acc.kept,
                 acc.refraction_rms_d,
@@ -68,6 +68,8 @@ fn main() {
                 acc.good_frames,
                 acc.good_rejected_fraction,
                 trial.calibrated.fit.ring_rms_d,
+                trial.calibrated.aspect.used,
+                trial.calibrated.aspect.source.as_str(),
                 trial.instrument.describe()
             );
             all.push(*acc);

@@ -27,7 +27,7 @@ pub enum AspectSource {
     FrameSize,
     /// Given by the user (`--pixel-aspect`).
     Given,
-    /// Estimated from the roundness of the recording's pupils.
+    /// Estimated from the rings across the trial lenses.
     Estimated,
 }
 
