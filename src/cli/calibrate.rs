@@ -44,20 +44,7 @@ fn bad(e: ExtractError) -> CliError {
 }
 
 pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
-    if let Some(f) = args.fps
-        && !(f.is_finite() && (1.0..=1000.0).contains(&f))
-    {
-        return Err(CliError::bad_input(format!(
-            "--fps must be a number from 1 to 1000, got {f}"
-        )));
-    }
-    if let Some(a) = args.pixel_aspect
-        && !(a.is_finite() && (0.5..=2.0).contains(&a))
-    {
-        return Err(CliError::bad_input(format!(
-            "--pixel-aspect must be a number from 0.5 to 2, got {a}"
-        )));
-    }
+    super::check_clip_options(args.fps, args.pixel_aspect)?;
     let fps = args.fps.unwrap_or(30.0);
     let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;
     let truth = read_truth(&args.truth).map_err(bad)?;

@@ -165,6 +165,26 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
 }
 
 /// Logs to stderr; `ACCOM_LOG=debug` shows every lens exchange.
+/// The frame-rate and pixel-aspect options that `calibrate` and `extract` share, checked
+/// before anything is read.
+pub fn check_clip_options(fps: Option<f64>, pixel_aspect: Option<f64>) -> Result<(), CliError> {
+    if let Some(f) = fps
+        && !(f.is_finite() && (1.0..=1000.0).contains(&f))
+    {
+        return Err(CliError::bad_input(format!(
+            "--fps must be a number from 1 to 1000, got {f}"
+        )));
+    }
+    if let Some(a) = pixel_aspect
+        && !(a.is_finite() && (0.5..=2.0).contains(&a))
+    {
+        return Err(CliError::bad_input(format!(
+            "--pixel-aspect must be a number from 0.5 to 2, got {a}"
+        )));
+    }
+    Ok(())
+}
+
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("ACCOM_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));

@@ -944,3 +944,45 @@ impl CalibrationFit {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What `accom calibrate` writes, `accom extract` reads back the same (to the printed
+    /// precision): the scales, the capture and the whole learned instrument with its mask.
+    #[test]
+    fn calibration_with_an_instrument_round_trips_through_its_toml() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/hardware/sim-autorefractor-calibration.toml"
+        ));
+        let read = Calibration::load(path).unwrap();
+        let instrument = read.instrument.clone().expect("the file has [instrument]");
+        assert!(instrument.overlay.as_ref().is_some_and(|m| m.count() > 100));
+        let fit = CalibrationFit {
+            calibration: read.clone(),
+            ring_frames: 10,
+            ring_outliers: 0,
+            ring_rms_d: 0.01,
+            ring_max_residual_d: 0.02,
+            range_d: (-4.0, 2.0),
+            nonlinearity_d: 0.001,
+            levels: Vec::new(),
+            pupil_frames: 10,
+            pupil_rms_mm: 0.001,
+            rejected_frames: 0,
+            warnings: Vec::new(),
+        };
+        let again = Calibration::parse(path, &fit.to_toml()).unwrap();
+        assert_eq!(again.capture, read.capture);
+        assert_eq!(again.instrument, read.instrument);
+        assert!((again.ring_slope_px_per_d - read.ring_slope_px_per_d).abs() < 1e-6);
+        // A value out of its range is named with its line.
+        let bad = fit
+            .to_toml()
+            .replace("pupil_min_score = ", "pupil_min_score = 7");
+        let err = Calibration::parse(path, &bad).unwrap_err().to_string();
+        assert!(err.contains("instrument.pupil_min_score"), "{err}");
+    }
+}

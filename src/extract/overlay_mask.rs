@@ -114,6 +114,15 @@ impl OverlayMask {
 
     /// The pixels of both masks (same size), or `self` unchanged when the sizes differ.
     pub fn intersection(&self, other: &OverlayMask) -> OverlayMask {
+        self.combine(other, |a, b| a && b)
+    }
+
+    /// Both masks' pixels (same size), or `self` unchanged when the sizes differ.
+    pub fn union(&self, other: &OverlayMask) -> OverlayMask {
+        self.combine(other, |a, b| a || b)
+    }
+
+    fn combine(&self, other: &OverlayMask, op: fn(bool, bool) -> bool) -> OverlayMask {
         if other.width != self.width || other.height != self.height {
             return self.clone();
         }
@@ -124,7 +133,7 @@ impl OverlayMask {
                 .pixels
                 .iter()
                 .zip(&other.pixels)
-                .map(|(a, b)| *a && *b)
+                .map(|(a, b)| op(*a, *b))
                 .collect(),
         }
     }
@@ -146,23 +155,6 @@ impl OverlayMask {
 
     pub fn contains(&self, x: usize, y: usize) -> bool {
         x < self.width && y < self.height && self.pixels[y * self.width + x]
-    }
-
-    /// Both masks' pixels (same size), or `self` unchanged when the sizes differ.
-    pub fn union(&self, other: &OverlayMask) -> OverlayMask {
-        if other.width != self.width || other.height != self.height {
-            return self.clone();
-        }
-        OverlayMask {
-            width: self.width,
-            height: self.height,
-            pixels: self
-                .pixels
-                .iter()
-                .zip(&other.pixels)
-                .map(|(a, b)| *a || *b)
-                .collect(),
-        }
     }
 
     /// Fraction of `self`'s pixels that `other` also has (1 when `self` is empty).

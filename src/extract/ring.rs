@@ -330,16 +330,7 @@ pub fn find_ring(
     };
     if is_ghost(&circle) {
         // The ghost is the best circle: look for the ring among the other ridges.
-        let rest: Vec<RayCandidates> = rays
-            .iter()
-            .map(|cands| {
-                cands
-                    .iter()
-                    .filter(|(q, _)| circle.distance(*q).abs() > tolerance)
-                    .copied()
-                    .collect()
-            })
-            .collect();
+        let rest = off_circle(&rays, &circle, tolerance);
         match ransac_circle(&rest, tolerance, search.ransac_iterations) {
             Some(other) if !is_ghost(&other) && agreeing(&other, &rest) >= needed => {
                 circle = other;
@@ -349,16 +340,7 @@ pub fn find_ring(
         }
     }
     let other_circle_diameter_px = if prior.is_none() {
-        let rest: Vec<RayCandidates> = rays
-            .iter()
-            .map(|cands| {
-                cands
-                    .iter()
-                    .filter(|(q, _)| circle.distance(*q).abs() > tolerance)
-                    .copied()
-                    .collect()
-            })
-            .collect();
+        let rest = off_circle(&rays, &circle, tolerance);
         // Half the rays: a circle of stray ridges is no ring.
         ransac_circle(&rest, tolerance, search.ransac_iterations)
             .filter(|o| agreeing(o, &rest) >= n_coarse / 2)
@@ -469,4 +451,17 @@ pub fn find_ring(
         width_px,
         other_circle_diameter_px,
     })
+}
+
+/// Each ray's ridges that are not on `circle`.
+fn off_circle(rays: &[RayCandidates], circle: &Circle, tolerance: f64) -> Vec<RayCandidates> {
+    rays.iter()
+        .map(|cands| {
+            cands
+                .iter()
+                .filter(|(q, _)| circle.distance(*q).abs() > tolerance)
+                .copied()
+                .collect()
+        })
+        .collect()
 }
