@@ -39,8 +39,8 @@ fn unseen_simulated_instruments_meet_the_accuracy_goals_after_calibration() {
         assert!(a.refraction_rms_d <= 0.10, "{label}");
         assert!(a.pupil_rms_mm <= 0.15, "{label}");
         // One clip in these seeds (111: a faint pupil in a dark, textured iris) loses a
-        // quarter of its good frames; docs/extraction.md lists it.
-        assert!(a.good_rejected_fraction <= 0.30, "{label}");
+        // tenth of its good frames; docs/extraction.md lists it.
+        assert!(a.good_rejected_fraction <= 0.15, "{label}");
         assert_eq!(a.saccade_kept, 0, "{label}");
         assert!(a.kept * 2 >= a.frames, "{label}");
     }

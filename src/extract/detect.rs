@@ -112,8 +112,9 @@ fn tracked_fit_holds(fit: &PupilFit, previous: &PupilFit) -> bool {
 
 /// Measures one frame, first around `previous` (the pupil of the frame before, when there
 /// was one): the pupil moves little between frames, and a fit that holds there saves the
-/// full candidate search. A fit that does not hold falls back to the full search, so the
-/// result does not depend on the previous frame being right.
+/// full candidate search. A fit that does not hold falls back to the full search, and is
+/// used only when that finds no pupil: a wrong previous frame cannot mislead a frame the
+/// full search can measure.
 pub fn detect_tracked(
     view: &FrameView,
     opts: &DetectorOptions,
@@ -141,19 +142,28 @@ pub fn detect_tracked(
             Reach::Previous,
         )
         .ok()
-        .filter(|fit| tracked_fit_holds(fit, p))
-        .map(|fit| (candidate, fit))
+        .map(|fit| (candidate, fit, tracked_fit_holds(&fit, p)))
     });
+    let from_tracked = |(candidate, pupil, _): (Candidate, PupilFit, bool)| Detection {
+        pupil: Some(pupil),
+        ring: None,
+        combing: 1.0,
+        candidate: Some(candidate),
+        pupil_failure: None,
+        ring_failure: None,
+    };
     let mut detection = match tracked {
-        Some((candidate, pupil)) => Detection {
-            pupil: Some(pupil),
-            ring: None,
-            combing: 1.0,
-            candidate: Some(candidate),
-            pupil_failure: None,
-            ring_failure: None,
-        },
-        None => search_pupil(view, opts, &range),
+        Some(t) if t.2 => from_tracked(t),
+        _ => {
+            let searched = search_pupil(view, opts, &range);
+            // A fit around the previous pupil that passed every check of a pupil but not
+            // the tracking's (lashes over the edge, a lid, a size change) still beats
+            // nothing when the full search finds no pupil.
+            match tracked {
+                Some(t) if searched.pupil.is_none() => from_tracked(t),
+                _ => searched,
+            }
+        }
     };
     let Some(pupil) = detection.pupil else {
         return detection;
