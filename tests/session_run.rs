@@ -254,7 +254,8 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     );
     let index = std::fs::read_to_string(dir.join("frames/timestamps.csv")).unwrap();
     assert_eq!(index.lines().count(), frames + 1);
-    // Only what a real session holds is inside; the hidden state is beside it.
+    // Only what a real session holds is inside (its lock file included); the hidden state
+    // is beside it.
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -262,7 +263,13 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     names.sort();
     assert_eq!(
         names,
-        ["events.jsonl", "frames", "schedule.csv", "session.toml"]
+        [
+            "events.jsonl",
+            "frames",
+            "schedule.csv",
+            "session.lock",
+            "session.toml"
+        ]
     );
     let truth_path = dir.with_file_name(format!(
         "{}.sim-truth.csv",
@@ -418,6 +425,33 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
         .unwrap();
     assert_eq!(again.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&again.stderr).contains("already complete"));
+}
+
+#[test]
+fn a_second_writer_is_refused_while_the_first_runs() {
+    let lab = Lab::new(2, 1.0);
+    let mut child = lab
+        .run(&["--sim-speed", "4"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let dir = wait_for_trial_ends(&lab, 1);
+    let holder = format!("pid {}", child.id());
+    for args in [&["run", "--resume"][..], &["extract"], &["export"]] {
+        let out = accom().args(args).arg(&dir).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {text}");
+        assert!(
+            text.contains("in use by another accom") && text.contains(&holder),
+            "{args:?}: {text}"
+        );
+    }
+    assert!(child.wait().unwrap().success());
+    // The lock went with its holder: the finished session extracts and exports.
+    run_ok(accom().arg("extract").arg(&dir));
+    run_ok(accom().arg("export").arg(&dir));
+    assert_each_trial_once(&dir);
 }
 
 #[test]

@@ -83,6 +83,15 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
             ));
         }
     };
+    // A session still being run or extracted would be exported half-written. (A directory
+    // that is no session gets export's own message, and no lock file.)
+    let _locks = args
+        .sessions
+        .iter()
+        .filter(|d| d.join(accom::session::SESSION_TOML).is_file())
+        .map(|d| accom::session::lock::SessionLock::acquire(d, "export"))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| CliError::failed(e.to_string()))?;
     // Forced-choice sessions have answers, not accommodation traces.
     let comparisons = args
         .sessions

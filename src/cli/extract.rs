@@ -118,6 +118,16 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     };
     options.pixel_aspect = args.pixel_aspect;
     options.no_overlay_mask = args.no_overlay_mask;
+    // Extracting a session writes into it: not while a run or another command does.
+    let _lock = match (&args.session, &args.frames, &args.video) {
+        (Some(session), None, None) if session.join(accom::session::SESSION_TOML).is_file() => {
+            Some(
+                accom::session::lock::SessionLock::acquire(session, "extract")
+                    .map_err(|e| CliError::failed(e.to_string()))?,
+            )
+        }
+        _ => None,
+    };
     let started = Instant::now();
     let (extraction, frames_dir, out) = if let Some(video) = &args.video {
         let out = args

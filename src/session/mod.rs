@@ -9,6 +9,7 @@
 pub mod clock;
 pub mod journal;
 pub mod live_rig;
+pub mod lock;
 pub mod protocol;
 pub mod replay;
 pub mod runner;
@@ -84,6 +85,12 @@ pub enum SessionError {
     Frames(#[from] FrameError),
     #[error("the rig cannot run a session: {0}")]
     Unsupported(String),
+    #[error(
+        "session {} is in use by another accom ({holder}); wait for it to finish, or stop \
+         it, then try again",
+        dir.display()
+    )]
+    Locked { dir: PathBuf, holder: String },
 }
 
 impl SessionError {

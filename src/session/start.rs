@@ -173,6 +173,8 @@ pub fn start(
         &info,
         &schedule::to_csv(&schedule),
     )?;
+    // Held until the run ends: a resume of this session meanwhile is refused.
+    let _lock = super::lock::SessionLock::acquire(&dir, "run")?;
     let journal = Journal::append_to(&dir.join(EVENTS_JSONL))?.0;
     let first = Event::new(0, "session_start")
         .with("subject", subject)
@@ -203,6 +205,8 @@ pub fn start(
 
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
+    // Before anything is read: another run of this session may still be writing it.
+    let _lock = super::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
     let changed: Vec<(&str, &StoredFile)> = [
         ("the protocol", &info.protocol),

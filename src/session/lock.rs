@@ -1,0 +1,86 @@
+//! One writer per session: an exclusive `flock` on `SESSION/session.lock`, held for as
+//! long as the [`SessionLock`] lives. The kernel releases it when the holder exits in any
+//! way (kill -9 included), so a stale lock file never blocks a resume; the file's text
+//! names the holder (pid, host, start time) for the one refused.
+
+use std::fs::File;
+use std::io::{Read, Seek, Write};
+use std::os::fd::AsRawFd;
+use std::path::{Path, PathBuf};
+
+use super::SessionError;
+
+/// The lock file inside a session directory.
+pub const LOCK_FILE: &str = "session.lock";
+
+/// Holds a session's write lock until dropped.
+#[derive(Debug)]
+pub struct SessionLock {
+    _file: File,
+    pub path: PathBuf,
+}
+
+impl SessionLock {
+    /// Takes the session's lock for `what` (the command, for the holder line), or says who
+    /// holds it.
+    pub fn acquire(dir: &Path, what: &str) -> Result<SessionLock, SessionError> {
+        let path = dir.join(LOCK_FILE);
+        let io = |source| SessionError::Io {
+            path: path.clone(),
+            source,
+        };
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io)?;
+        // SAFETY: flock on a descriptor this function owns; no memory is passed.
+        let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        if taken != 0 {
+            let error = std::io::Error::last_os_error();
+            if error.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                return Err(SessionError::Locked {
+                    dir: dir.to_path_buf(),
+                    holder: holder.trim().to_string(),
+                });
+            }
+            return Err(io(error));
+        }
+        let (_, started_utc) = super::store::utc_now();
+        let line = format!(
+            "pid {} on {} since {started_utc}: accom {what}\n",
+            std::process::id(),
+            super::store::host_name()
+        );
+        file.set_len(0).map_err(io)?;
+        file.rewind().map_err(io)?;
+        file.write_all(line.as_bytes()).map_err(io)?;
+        file.sync_data().map_err(io)?;
+        Ok(SessionLock { _file: file, path })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_writer_is_refused_with_the_holder_and_the_lock_dies_with_its_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = SessionLock::acquire(dir.path(), "run --resume").unwrap();
+        let refused = SessionLock::acquire(dir.path(), "export").unwrap_err();
+        let text = refused.to_string();
+        assert!(
+            text.contains(&format!("pid {}", std::process::id())) && text.contains("run --resume"),
+            "{text}"
+        );
+        drop(first);
+        // The file stays; the lock went with its holder.
+        assert!(dir.path().join(LOCK_FILE).exists());
+        SessionLock::acquire(dir.path(), "export").unwrap();
+    }
+}
