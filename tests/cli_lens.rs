@@ -112,3 +112,22 @@ fn a_port_that_is_not_an_optotune_driver_is_named_as_such() {
         text(&out).1
     );
 }
+
+#[test]
+fn the_emulator_refuses_a_link_path_that_holds_someone_elses_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("notes.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    let out = Command::new(ACCOM)
+        .args(["sim-lens", "--link"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
+    assert!(
+        text(&out).1.contains("not an emulator's link"),
+        "{}",
+        text(&out).1
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+}

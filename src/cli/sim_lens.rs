@@ -38,10 +38,12 @@ pub fn run(args: SimLensArgs) -> Result<(), CliError> {
     };
     let interrupted = super::interrupt_flag();
     let emulator = LensEmulator::spawn_at(config, &args.link).map_err(|e| {
-        CliError::failed(format!(
-            "cannot start the emulator at {}: {e}",
-            args.link.display()
-        ))
+        let message = format!("cannot start the emulator at {}: {e}", args.link.display());
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            CliError::bad_input(message)
+        } else {
+            CliError::failed(message)
+        }
     })?;
     println!(
         "Lens Driver 4 emulator on {}",

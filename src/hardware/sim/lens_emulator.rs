@@ -575,7 +575,24 @@ impl LensEmulator {
 
     /// Starts an emulator whose port appears as a symlink at `link` (like a stable
     /// `/dev/serial/by-id/...` name that survives re-plugging).
+    /// A path that holds anything but a symlink into `/dev/pts` (an earlier emulator's) is
+    /// refused with `AlreadyExists`: it is someone's file, and would be replaced and then
+    /// removed on exit.
     pub fn spawn_at(config: EmulatorConfig, link: &Path) -> std::io::Result<Self> {
+        if let Ok(meta) = std::fs::symlink_metadata(link) {
+            let emulator_link = meta.file_type().is_symlink()
+                && std::fs::read_link(link).is_ok_and(|t| t.starts_with("/dev/pts"));
+            if !emulator_link {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::AlreadyExists,
+                    format!(
+                        "{} exists and is not an emulator's link to a pseudo-terminal; \
+                         choose a path that does not exist",
+                        link.display()
+                    ),
+                ));
+            }
+        }
         let ports = new_pty(link)?;
         let lens = Arc::new(Mutex::new(Lens::new(config)));
         let (control, receiver) = mpsc::channel();
