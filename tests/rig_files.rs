@@ -371,3 +371,23 @@ fn camera_fields_belong_to_their_source() {
         );
     }
 }
+
+#[test]
+fn device_rates_outside_what_a_device_can_do_are_refused_with_their_range() {
+    let rig = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/hardware/study-rig.toml"
+    ))
+    .unwrap();
+    let refresh = rig.replace(
+        "pitch_arcmin = 1.1",
+        "pitch_arcmin = 1.1\nrefresh_hz = 1e12",
+    );
+    let e = error(&refresh);
+    assert!(
+        e.contains("display.refresh_hz") && e.contains("20 to 500 hertz"),
+        "{e}"
+    );
+    let pitch = rig.replace("pitch_arcmin = 1.1", "pitch_arcmin = 1e-9");
+    assert!(error(&pitch).contains("display.pitch_arcmin"));
+}

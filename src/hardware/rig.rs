@@ -596,6 +596,26 @@ impl Checker<'_> {
         }
         Ok(v)
     }
+
+    /// A number of `unit` in `lo..=hi` (what a device can be), checked before anything is
+    /// built from it.
+    pub(crate) fn within(
+        &self,
+        value: &Spanned<f64>,
+        field: &str,
+        unit: &str,
+        (lo, hi): (f64, f64),
+    ) -> Result<f64, RigError> {
+        let v = *value.get_ref();
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(self.invalid(
+                value.span(),
+                field,
+                format!("must be {lo} to {hi} {unit}, got {v}"),
+            ));
+        }
+        Ok(v)
+    }
 }
 
 impl Rig {
@@ -644,7 +664,7 @@ impl Rig {
     }
 
     fn validate_camera(check: &Checker<'_>, raw: &RawCamera) -> Result<CameraSettings, RigError> {
-        let fps = check.positive(&raw.fps, "camera.fps", "frames per second")?;
+        let fps = check.within(&raw.fps, "camera.fps", "frames per second", (1.0, 1000.0))?;
         if fps > 1000.0 {
             return Err(check.invalid(
                 raw.fps.span(),
@@ -822,8 +842,18 @@ impl Rig {
                 ));
             }
         }
-        let pitch = check.positive(&raw.pitch_arcmin, "display.pitch_arcmin", "arcmin")?;
-        let refresh_hz = check.positive(&raw.refresh_hz, "display.refresh_hz", "hertz")?;
+        let pitch = check.within(
+            &raw.pitch_arcmin,
+            "display.pitch_arcmin",
+            "arcmin",
+            (0.05, 60.0),
+        )?;
+        let refresh_hz = check.within(
+            &raw.refresh_hz,
+            "display.refresh_hz",
+            "hertz",
+            (20.0, 500.0),
+        )?;
         let reference_primary = match raw.reference_primary.get_ref().as_str() {
             "R" => 0,
             "G" => 1,
