@@ -7,6 +7,9 @@
 //! semi-axes) then gives the spherical equivalent M. Pupil diameter is `px_per_mm` times
 //! its size in mm. The file also carries the capture format and what calibration learned
 //! of the instrument's picture ([`InstrumentModel`]).
+//!
+//! One file: the file format (parse with ranges, write) and the fit that produces it change
+//! together; splitting them would split every field across two places.
 
 use std::collections::BTreeMap;
 use std::path::Path;

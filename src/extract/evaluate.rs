@@ -150,7 +150,8 @@ pub fn trial_instrument(
     let family = SimInstrument::draw(seed);
     let cal_eye = family.subject(seed * 1000 + 1);
     let cal_sim = AutorefractorSim::new(family.instrument.clone(), cal_eye.clone());
-    let cal_clip = script_clip(&family.calibration_clip(seed * 1000 + 2), &cal_eye);
+    let cal_options = family.calibration_clip(seed * 1000 + 2);
+    let cal_clip = script_clip(&cal_options, &cal_eye);
     on_clip(&RenderedClip {
         name: "cal".into(),
         sim: &cal_sim,
@@ -160,7 +161,7 @@ pub fn trial_instrument(
         &render(&cal_sim, &cal_clip),
         &calibration_truth(&cal_clip),
         None,
-        Some(cal_clip_fps(&cal_clip)),
+        Some(cal_options.fps),
     )?;
     let options = super::pipeline::ExtractOptions::calibrated(calibrated.fit.calibration.clone());
     let mut accuracies = Vec::new();
@@ -182,16 +183,6 @@ pub fn trial_instrument(
         calibrated,
         subjects: accuracies,
     })
-}
-
-/// The clip's frame rate from its times (the family's clips run at 30 Hz).
-fn cal_clip_fps(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> f64 {
-    match (clip.first(), clip.last()) {
-        (Some(a), Some(b)) if clip.len() > 1 && b.t_s > a.t_s => {
-            (clip.len() - 1) as f64 / (b.t_s - a.t_s)
-        }
-        _ => 30.0,
-    }
 }
 
 fn render(

@@ -8,16 +8,19 @@
 //! are brighter than the centre (a dark pupil inside a larger disc is not that disc's
 //! interior). Field stops, black borders and letterboxing are dark but have dark on some
 //! side too, so they score low whatever their darkness, and nothing assumes the pupil is
-//! the darkest place or near the middle. Centres are tried where a wide box mean of the
-//! centre is a local minimum on a grid a fifth of the radius apart, per radius; they are
-//! ranked by a rough score that tolerates an off-centre seed, and the best few refined by
-//! hill climbing on the full score.
+//! the darkest place or near the middle. Seeds are the local maxima, on a grid a fifth of
+//! the radius apart per radius, of a rough score that tolerates an off-centre seed; they
+//! are refined by hill climbing on the full score, and each candidate also offers the
+//! darkest disc inside it (a pupil inside a dark iris).
 //!
 //! **Edge fit.** Rays from the candidate's centre; per ray up to four dark-to-bright steps
 //! (gradient maxima) that lead to a brighter plateau, so the inner flank of the bright
 //! measurement ring (a step up followed by a fall) is no pupil edge. A three-point RANSAC
 //! circle chooses among them, then a geometric refinement and an ellipse when the arc is
 //! long enough. Upward rays without an edge on the circle locate the upper lid's margin.
+//!
+//! One file past 800 lines because candidates and the edge fit share the disc model and
+//! its levels (the fit's checks restate the candidate's inside/outside test at the edge).
 
 use super::ellipse::{
     Circle, Ellipse, Point, RayCandidates, fit_circle_algebraic, ransac_circle, refine_circle,

@@ -5,6 +5,9 @@
 //! A rebuild skips images whose key and file hash are unchanged. Images are built in
 //! parallel; the manifest is rewritten atomically after each image, so an interrupted
 //! build keeps what it finished.
+//!
+//! One file past 800 lines: spec parsing, keys, the build loop and the manifest are one
+//! contract (a key covers exactly what the spec and build read), so they change together.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

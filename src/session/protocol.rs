@@ -3,6 +3,9 @@
 //! `deny_unknown_fields`, then validated on their own ([`Protocol::parse`]) and against a
 //! rig and a stimulus manifest ([`Protocol::check_against`]); every error names the file,
 //! the line and the field.
+//!
+//! One file past 800 lines: the raw serde structs, their validation and the checks
+//! against a rig and a stimulus manifest are one schema, and change together.
 
 use std::path::{Path, PathBuf};
 

@@ -1,5 +1,8 @@
 //! Starting and resuming sessions: validate everything, create the directory, assemble
 //! the devices, run the timeline, report.
+//!
+//! One file past 800 lines: start and resume share validation, device assembly and the
+//! run loop's set-up; keeping them together keeps a resume from drifting from a start.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

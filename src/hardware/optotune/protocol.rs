@@ -5,6 +5,9 @@
 //! CRC over the payload. Replies are framed by their fixed length, never by line ends:
 //! payload and CRC bytes may be 0x0A or 0x0D. Facts and sources:
 //! `shared/reference/optotune-lens-driver-4.md`.
+//!
+//! One file past 800 lines: every command's encoding and its reply's decoding, with the
+//! tests that pin each to the reference; they are one wire format.
 
 use std::fmt;
 

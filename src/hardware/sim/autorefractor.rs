@@ -13,6 +13,10 @@
 //!
 //! Geometry is computed in square pixels; with a non-square pixel aspect (720×480 NTSC
 //! captures are 10:11) pixel column `x` lies at `x · pixel_aspect` square pixels.
+//!
+//! One file past 800 lines: the appearance and the renderer that draws it are one model of
+//! the picture (every field is read by one drawing step); the instrument family's
+//! randomiser, the OSD and the capture effects live beside it.
 
 use super::capture_effects::CaptureEffects;
 use super::osd::{OsdLayout, draw_text};

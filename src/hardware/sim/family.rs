@@ -136,29 +136,7 @@ impl SimInstrument {
         let has_ghost = r.uniform() < 0.5;
         let beaded = r.uniform() < 0.3;
         let look = Appearance {
-            // Subject fields: placeholders, redrawn by `subject`.
-            iris_level: 0.5,
-            iris_texture: 0.2,
-            sclera_level: 0.8,
-            skin_level: 0.7,
-            pupil_level: 0.1,
-            crescent: 0.0,
-            crescent_angle_rad: 0.0,
-            pupil_edge_px: 1.0,
-            ruff_depth: 0.0,
-            pupil_ellipticity: 0.0,
-            ring_level: 0.5,
-            ring_offset_x_mm: 0.0,
-            ring_offset_y_mm: 0.0,
-            iris_radius_mm: 5.9,
-            upper_lid_mm: 5.0,
-            lower_lid_mm: 5.5,
-            lashes: 0,
-            misalign_x_mm: 0.0,
-            misalign_y_mm: 0.0,
-            fundus_glow: 0.0,
-            seed: seed ^ 0x5B1E_C700,
-            // The instrument's.
+            // The instrument's; `subject` draws the eye's fields over these.
             ring_sigma_px: lerp(r, 0.8, 2.4) * scale.sqrt(),
             ring_gaps: lerp(r, 0.0, 0.6),
             ghost_level: if has_ghost { lerp(r, 0.02, 0.07) } else { 0.0 },
@@ -183,6 +161,7 @@ impl SimInstrument {
             ring_focus_d: lerp(r, -1.0, 1.0),
             capture,
             instrument_seed: seed,
+            ..Appearance::nominal(seed)
         };
         SimInstrument {
             seed,

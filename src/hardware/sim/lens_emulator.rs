@@ -12,6 +12,9 @@
 //! answered with `E`+1 (or `N\r\n` with `legacy_nack`), even for commands that otherwise
 //! have no reply; an unknown prefix is answered with `E`+3 and the rest of the input is
 //! discarded; an incomplete command is discarded after 50 ms of silence.
+//!
+//! One file past 800 lines: the emulated lens, the firmware's command handling and the
+//! pseudo-terminal server are one device as a driver sees it.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
