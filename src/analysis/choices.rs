@@ -156,9 +156,27 @@ pub const ANSWERS_HEADER: &str = "subject,protocol,trial,pairing,focus_d,first_s
 /// Exports comparison sessions: every answer (`choices.csv`), per pairing and distance
 /// (`depth_choices.csv`, `depth_choices.md`) and the bar plot per subject and protocol
 /// (`plots/<subject>_<protocol>_choices.png`), plus all subjects together when several.
-pub fn export_choices(dirs: &[PathBuf], out: &Path) -> Result<Vec<PathBuf>, AnalysisError> {
+/// A session that is not whole is refused unless `allow_incomplete`.
+pub fn export_choices(
+    dirs: &[PathBuf],
+    out: &Path,
+    allow_incomplete: bool,
+) -> Result<Vec<PathBuf>, AnalysisError> {
     let mut answers = Vec::new();
     for dir in dirs {
+        let (_, problems) = crate::session::integrity::check_session(dir)?;
+        if !problems.is_empty() && !allow_incomplete {
+            return Err(crate::session::SessionError::from(
+                crate::session::integrity::Incomplete {
+                    dir: dir.clone(),
+                    problems,
+                    hint: "resume it (`accom run --resume DIR`) if trials are missing, or \
+                           export what is there with --allow-incomplete"
+                        .into(),
+                },
+            )
+            .into());
+        }
         answers.extend(read_answers(dir)?);
     }
     let plots = out.join("plots");

@@ -15,11 +15,10 @@ use super::AnalysisError;
 use super::report::{Measure, analyse, anova_csv, pairwise_csv, statistics_markdown};
 use crate::hardware::rig::Rig;
 use crate::plot::{Panel, Series, XScale, grid_panels};
-use crate::session::journal::read_journal;
 use crate::session::protocol::{ConditionKind, Protocol, Timing};
 use crate::session::schedule::{Trial, read_csv};
 use crate::session::store::SessionInfo;
-use crate::session::{EVENTS_JSONL, SCHEDULE_CSV};
+use crate::session::{SCHEDULE_CSV, SessionError};
 
 /// Windows and smoothing of the export.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +31,9 @@ pub struct ExportOptions {
     pub smoothing_s: f64,
     /// What the statistics analyse per trial.
     pub measure: Measure,
+    /// Export a session that is not whole (trials missing, a damaged journal or frame
+    /// index) instead of refusing it; what was left out is in the report.
+    pub allow_incomplete: bool,
 }
 
 impl Default for ExportOptions {
@@ -40,6 +42,7 @@ impl Default for ExportOptions {
             baseline_s: 0.5,
             response_window_s: (0.5, 3.0),
             smoothing_s: 0.5,
+            allow_incomplete: false,
             measure: Measure::Gain,
         }
     }
@@ -78,54 +81,50 @@ pub struct FrameSample {
     pub valid: bool,
 }
 
-/// Reads the first five columns of a FRAMES.csv.
+/// Reads the columns of a FRAMES.csv that export uses (by name; others are ignored).
 pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameSample>, AnalysisError> {
-    let text = std::fs::read_to_string(path).map_err(|source| AnalysisError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(
+        |source| AnalysisError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
     let bad = |line: usize, problem: String| AnalysisError::Bad {
         path: path.to_path_buf(),
         line,
         problem,
     };
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
-    if !header.starts_with("frame,t_s,pupil_mm,refraction_d,valid") {
-        return Err(bad(
-            1,
-            "the header must start with frame,t_s,pupil_mm,refraction_d,valid".into(),
-        ));
+    #[derive(serde::Deserialize)]
+    struct Row {
+        t_s: f64,
+        pupil_mm: Option<f64>,
+        refraction_d: Option<f64>,
+        valid: u8,
     }
-    let mut rows = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let n = i + 2;
-        let cols: Vec<&str> = line.splitn(6, ',').collect();
-        if cols.len() < 5 {
+    let parsed = crate::table::read_rows::<Row>(
+        path,
+        &text,
+        &["frame", "t_s", "pupil_mm", "refraction_d", "valid"],
+    )
+    .map_err(|e| bad(e.line, e.problem))?;
+    let mut rows: Vec<FrameSample> = Vec::with_capacity(parsed.len());
+    for crate::table::Row { line, value } in parsed {
+        if !value.t_s.is_finite() || rows.last().is_some_and(|p| value.t_s < p.t_s) {
             return Err(bad(
-                n,
-                format!("has {} columns, expected at least 5", cols.len()),
+                line,
+                format!(
+                    "frame time {} s is not finite or before the previous row's (frame times \
+                     must not decrease)",
+                    value.t_s
+                ),
             ));
         }
-        let optional = |k: usize| -> Result<Option<f64>, AnalysisError> {
-            match cols[k] {
-                "" => Ok(None),
-                v => v
-                    .parse()
-                    .map(Some)
-                    .map_err(|_| bad(n, format!("column {} is not a number: {v:?}", k + 1))),
-            }
-        };
-        let t_s = optional(1)?.ok_or_else(|| bad(n, "t_s is empty".into()))?;
         rows.push(FrameSample {
-            t_s,
-            pupil_mm: optional(2)?,
-            refraction_d: optional(3)?,
-            valid: cols[4] == "1",
+            t_s: value.t_s,
+            pupil_mm: value.pupil_mm.filter(|v| v.is_finite()),
+            refraction_d: value.refraction_d.filter(|v| v.is_finite()),
+            valid: value.valid == 1,
         });
-    }
-    if rows.windows(2).any(|w| w[1].t_s < w[0].t_s) {
-        return Err(bad(1, "frame times must not decrease".into()));
     }
     Ok(rows)
 }
@@ -165,6 +164,8 @@ pub struct SessionTraces {
     /// Simulated pixel size of each rendered condition, arcmin (pixel block × the rig's
     /// display pitch); the resolution experiment's x axis.
     pub pixel_arcmin: BTreeMap<String, f64>,
+    /// What is wrong with the session (exported with `allow_incomplete`).
+    pub problems: Vec<String>,
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
@@ -256,7 +257,18 @@ pub fn load_session(
     let info = SessionInfo::load(dir)?;
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
-    let events = read_journal(&dir.join(EVENTS_JSONL))?;
+    let (scan, problems) = crate::session::integrity::check_session(dir)?;
+    if !problems.is_empty() && !options.allow_incomplete {
+        return Err(SessionError::from(crate::session::integrity::Incomplete {
+            dir: dir.to_path_buf(),
+            problems,
+            hint: "resume it (`accom run --resume DIR`) if trials are missing, or export \
+                   what is there with --allow-incomplete"
+                .into(),
+        })
+        .into());
+    }
+    let events = scan.values();
     let frames_path = &source.frames_csv;
     if !frames_path.exists() {
         return Err(AnalysisError::NotExtracted {
@@ -295,6 +307,7 @@ pub fn load_session(
         })
         .collect();
     Ok(SessionTraces {
+        problems: problems.iter().map(|p| p.to_string()).collect(),
         pixel_arcmin,
         subject: info.subject,
         session: dir
@@ -859,6 +872,9 @@ pub fn plot_resolution(
 #[derive(Debug, Clone)]
 pub struct ExportReport {
     pub files: Vec<PathBuf>,
+    /// Per session with problems (exported with `allow_incomplete`): its directory name
+    /// and what is wrong with it.
+    pub incomplete: Vec<(String, Vec<String>)>,
     pub sessions: usize,
     pub trials: usize,
     pub samples: usize,
@@ -941,6 +957,11 @@ pub fn export(
     }
     Ok(ExportReport {
         files,
+        incomplete: sessions
+            .iter()
+            .filter(|s| !s.problems.is_empty())
+            .map(|s| (s.session.clone(), s.problems.clone()))
+            .collect(),
         sessions: sessions.len(),
         trials: sessions.iter().map(|s| s.trials.len()).sum(),
         samples: sessions
@@ -1063,6 +1084,7 @@ mod tests {
             fps: 30.0,
             trials,
             pixel_arcmin: BTreeMap::new(),
+            problems: Vec::new(),
         };
         let cells = summarize(&[session], &options);
         assert_eq!(cells.len(), 1);

@@ -578,6 +578,7 @@ mod tests {
                     fps: 30.0,
                     trials,
                     pixel_arcmin: Default::default(),
+                    problems: Vec::new(),
                 }
             })
             .collect()

@@ -40,6 +40,11 @@ pub struct ExportArgs {
     /// OUT/reanalysis/, OUT defaulting to SESSION/derived/reanalysis-<UTC>/ for one session.
     #[arg(long, value_name = "CALIBRATION.toml")]
     reanalyse: Option<PathBuf>,
+    /// Export sessions that are not whole (trials missing after a kill that was never
+    /// resumed, a damaged journal or frame index) instead of refusing them; what was left
+    /// out is printed.
+    #[arg(long)]
+    allow_incomplete: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -70,6 +75,7 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
             MeasureArg::Gain => Measure::Gain,
             MeasureArg::Response => Measure::Response,
         },
+        allow_incomplete: args.allow_incomplete,
     };
     let out = match (&args.out, args.sessions.as_slice()) {
         (Some(out), _) => out.clone(),
@@ -104,8 +110,14 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
                 "some sessions ran a forced-choice protocol and some did not; export them separately",
             ));
         }
-        let files = accom::analysis::choices::export_choices(&args.sessions, &out)
-            .map_err(|e| CliError::failed(e.to_string()))?;
+        let files =
+            accom::analysis::choices::export_choices(&args.sessions, &out, args.allow_incomplete)
+                .map_err(|e| match e {
+                AnalysisError::Io { .. } | AnalysisError::Plot(_) => {
+                    CliError::failed(e.to_string())
+                }
+                _ => CliError::bad_input(e.to_string()),
+            })?;
         for file in &files {
             println!("{}", file.display());
         }
@@ -127,6 +139,12 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
     })?;
     for file in &report.files {
         println!("{}", file.display());
+    }
+    for (session, problems) in &report.incomplete {
+        eprintln!("warning: {session} exported incomplete; left out or suspect:");
+        for p in problems {
+            eprintln!("  {p}");
+        }
     }
     eprintln!(
         "{} sessions, {} trials, {} samples in {:.2} s",

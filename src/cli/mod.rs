@@ -98,6 +98,26 @@ impl From<TvArg> for accom::render::tv::TvKind {
     }
 }
 
+/// A clap parser for a number in `[lo, hi]`: anything else (NaN included) is refused with
+/// the range, exit code 2, before the command starts.
+pub fn within(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
+    move |text| match text.trim().parse::<f64>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("must be a number from {lo} to {hi}")),
+    }
+}
+
+/// A clap parser for a whole number in `[lo, hi]`.
+pub fn count_within(
+    lo: usize,
+    hi: usize,
+) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync {
+    move |text| match text.trim().parse::<usize>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("must be a whole number from {lo} to {hi}")),
+    }
+}
+
 /// A failed command: its message and exit code.
 pub struct CliError {
     pub code: i32,

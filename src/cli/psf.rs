@@ -4,24 +4,32 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use accom::optics::psf::{
+    MAX_DEFOCUS_D, MAX_FIELD, MAX_PITCH_ARCMIN, MAX_PUPIL_MM, MIN_PITCH_ARCMIN, MIN_PUPIL_MM,
+};
 use accom::optics::{PsfRequest, wave_psf};
 use accom::render::npy::{Array2, write_npy};
 
-use super::CliError;
+use super::{CliError, count_within, within};
 
+/// The ranges are the library's ([`accom::optics::psf`]), so `accom psf` and a stimulus set
+/// refuse the same requests.
 #[derive(Debug, Args)]
 pub struct PsfArgs {
-    #[arg(long, allow_negative_numbers = true)]
+    /// Pupil diameter.
+    #[arg(long, allow_negative_numbers = true, value_parser = within(MIN_PUPIL_MM, MAX_PUPIL_MM))]
     pupil_mm: f64,
-    #[arg(long, allow_negative_numbers = true)]
+    /// Defocus; positive is the eye focused beyond the image.
+    #[arg(long, allow_negative_numbers = true, value_parser = within(-MAX_DEFOCUS_D, MAX_DEFOCUS_D))]
     defocus_d: f64,
-    #[arg(long)]
+    /// Wavelength (the eye's LCA formula holds over 380–780 nm).
+    #[arg(long, value_parser = within(380.0, 780.0))]
     wavelength_nm: f64,
     /// Display pixel pitch; the PSF is integrated over each pixel.
-    #[arg(long)]
+    #[arg(long, value_parser = within(MIN_PITCH_ARCMIN, MAX_PITCH_ARCMIN))]
     pitch_arcmin: f64,
     /// Odd kernel size in pixels (default: large enough for the blur and its tails).
-    #[arg(long)]
+    #[arg(long, value_parser = count_within(1, MAX_FIELD - 1))]
     size: Option<usize>,
     #[arg(long)]
     out: PathBuf,

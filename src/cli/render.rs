@@ -10,11 +10,12 @@ use accom::render::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewi
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
 use accom::render::stimulus_set::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO,
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
+    RHO_RANGE,
 };
 use accom::render::tikhonov::Prior;
 
-use super::{BoundaryArg, CliError, TvArg};
+use super::{BoundaryArg, CliError, TvArg, count_within, within};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum MethodArg {
@@ -38,27 +39,27 @@ pub struct RenderArgs {
     #[arg(long, value_enum)]
     method: MethodArg,
     /// Simulated distance change; positive is nearer.
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, value_parser = within(-10.0, 10.0))]
     delta_d: f64,
     /// Rig file with a [display] section (default: hardware/study-rig.toml).
     #[arg(long, default_value = "hardware/study-rig.toml")]
     rig: PathBuf,
-    #[arg(long, default_value_t = 6.0)]
+    #[arg(long, default_value_t = 6.0, value_parser = within(1.0, 10.0))]
     pupil_mm: f64,
     #[arg(long, value_enum, default_value_t = SolverArg::Admm)]
     solver: SolverArg,
-    #[arg(long, default_value_t = DEFAULT_PSI)]
+    #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
     psi: f64,
-    #[arg(long, default_value_t = DEFAULT_RHO)]
+    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
     rho: f64,
-    #[arg(long, default_value_t = DEFAULT_ITERATIONS)]
+    #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
     iters: usize,
     #[arg(long, value_enum, default_value_t = BoundaryArg::Replicate)]
     boundary: BoundaryArg,
     #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
     tv: TvArg,
     /// Simulated pixel size in native pixels.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = count_within(1, 64))]
     pixel_block: usize,
     #[arg(long)]
     out: PathBuf,

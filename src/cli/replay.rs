@@ -18,6 +18,10 @@ pub struct ReplayArgs {
     /// Replay on this rig: its lens in real time, with a headless presenter.
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// Replay a session that is not whole (trials missing, a damaged journal or frame
+    /// index) instead of refusing it; each problem counts as a mismatch.
+    #[arg(long)]
+    allow_incomplete: bool,
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), CliError> {
@@ -25,7 +29,22 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
         .rig
         .clone()
         .unwrap_or_else(|| PathBuf::from(super::run::SIM_RIG));
-    let report = replay(&args.session, &rig, super::interrupt_flag()).map_err(|e| {
+    // The replay writes into SESSION/derived: one writer at a time.
+    let _lock = if args.session.join(accom::session::SESSION_TOML).is_file() {
+        Some(
+            accom::session::lock::SessionLock::acquire(&args.session, "replay")
+                .map_err(|e| CliError::failed(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let report = replay(
+        &args.session,
+        &rig,
+        args.allow_incomplete,
+        super::interrupt_flag(),
+    )
+    .map_err(|e| {
         if e.is_bad_input() {
             CliError::bad_input(e.to_string())
         } else {

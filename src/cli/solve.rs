@@ -9,11 +9,12 @@ use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::objective::Problem;
 use accom::render::plane::{Filter, Plane};
 use accom::render::stimulus_set::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO,
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
+    RHO_RANGE,
 };
 use accom::render::tikhonov::{Prior, tikhonov};
 
-use super::{BoundaryArg, CliError, TvArg};
+use super::{BoundaryArg, CliError, TvArg, count_within, within};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum SolveMethod {
@@ -30,12 +31,13 @@ pub struct SolveArgs {
     #[arg(long)]
     kernel: PathBuf,
     /// TV weight ψ (Tikhonov: the weight of its gradient prior).
-    #[arg(long, default_value_t = DEFAULT_PSI)]
+    #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
     psi: f64,
-    #[arg(long, default_value_t = DEFAULT_RHO)]
+    /// ADMM penalty ρ.
+    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
     rho: f64,
     /// Iteration cap; ADMM also stops earlier when its residuals are small.
-    #[arg(long, default_value_t = DEFAULT_ITERATIONS)]
+    #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
     iters: usize,
     #[arg(long, value_enum, default_value_t = SolveMethod::Admm)]
     method: SolveMethod,
@@ -71,9 +73,6 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     problem
         .validate()
         .map_err(|e| CliError::bad_input(e.to_string()))?;
-    if !(args.rho.is_finite() && args.rho > 0.0) || args.iters == 0 {
-        return Err(CliError::bad_input("--rho must be > 0 and --iters ≥ 1"));
-    }
     let (display, summary) = match args.method {
         SolveMethod::Tikhonov => {
             let d = tikhonov(
@@ -113,6 +112,14 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             (r.display, summary)
         }
     };
+    // Never written as a result: a display image that is not finite everywhere.
+    if let Some(i) = display.data.iter().position(|v| !v.is_finite()) {
+        return Err(CliError::failed(format!(
+            "the solver diverged (pixel {i} is {}); {summary}. Nothing was written; try a \
+             smaller --rho or --adaptive-rho",
+            display.data[i]
+        )));
+    }
     let conv = problem.convolver();
     let (data, tv) = problem.terms(&display, &conv);
     write_npy(

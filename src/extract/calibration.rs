@@ -125,18 +125,12 @@ impl Calibration {
 
     /// Reads and validates a calibration TOML (at most 16 MiB).
     pub fn load(path: &Path) -> Result<Calibration, ExtractError> {
-        let read = |source| ExtractError::Read {
-            path: path.to_path_buf(),
-            source,
-        };
-        let meta = std::fs::metadata(path).map_err(read)?;
-        if !meta.is_file() || meta.len() > 16 << 20 {
-            return Err(ExtractError::Parse {
+        // The overlay mask makes a calibration larger than other configuration files.
+        let text =
+            crate::input_file::read_text(path, 16 << 20).map_err(|source| ExtractError::Read {
                 path: path.to_path_buf(),
-                message: "not a calibration file (must be a regular file of at most 16 MiB)".into(),
-            });
-        }
-        let text = std::fs::read_to_string(path).map_err(read)?;
+                source,
+            })?;
         Self::parse(path, &text)
     }
 

@@ -25,7 +25,7 @@ pub enum OpticsError {
     NotPositive { what: &'static str, value: f64 },
     #[error("{what} must be finite, got {value}")]
     NotFinite { what: &'static str, value: f64 },
-    #[error("kernel size must be odd and at least 1, got {0}")]
+    #[error("kernel size must be odd, 1 to 4095, got {0}")]
     KernelSize(usize),
     #[error(
         "the PSF would need a {needed}×{needed} FFT (defocus {defocus_d} D at {pupil_mm} mm \
@@ -41,6 +41,27 @@ pub enum OpticsError {
     },
     #[error("a spectrum needs at least one wavelength with a positive weight")]
     EmptySpectrum,
+    #[error("{what} must be {lo} to {hi}, got {value}")]
+    OutOfRange {
+        what: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+    },
+}
+
+/// `value` if it lies in `[lo, hi]` (NaN does not).
+pub(crate) fn within(what: &'static str, value: f64, lo: f64, hi: f64) -> Result<f64, OpticsError> {
+    if (lo..=hi).contains(&value) {
+        Ok(value)
+    } else {
+        Err(OpticsError::OutOfRange {
+            what,
+            value,
+            lo,
+            hi,
+        })
+    }
 }
 
 pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, OpticsError> {

@@ -11,11 +11,19 @@
 
 use rustfft::num_complex::Complex;
 
-use super::{OpticsError, RAD_PER_ARCMIN, finite, lca_d, positive};
+use super::{OpticsError, RAD_PER_ARCMIN, lca_d, positive, within};
 use crate::fft::{Fft2, fast_size};
 
 /// Largest FFT side the PSF code will use before refusing.
 pub const MAX_FIELD: usize = 4096;
+/// The pupils a PSF is computed for (the eye's range, with margin).
+pub const MIN_PUPIL_MM: f64 = 0.1;
+pub const MAX_PUPIL_MM: f64 = 12.0;
+/// Display pixel pitches (as the rig file allows).
+pub const MIN_PITCH_ARCMIN: f64 = 0.05;
+pub const MAX_PITCH_ARCMIN: f64 = 60.0;
+/// Defocus beyond this is no accommodation stimulus.
+pub const MAX_DEFOCUS_D: f64 = 50.0;
 
 /// An odd-sized square kernel, centred at `(size/2, size/2)`, summing to 1.
 #[derive(Debug, Clone, PartialEq)]
@@ -195,18 +203,36 @@ fn blur_extent_rad(pupil_mm: f64, defocus_d: f64, wavelength_nm: f64) -> f64 {
 
 /// Computes the pixel-integrated PSF.
 pub fn wave_psf(request: &PsfRequest) -> Result<Kernel, OpticsError> {
-    positive("pupil_mm", request.pupil_mm)?;
-    positive("pitch_arcmin", request.pitch_arcmin)?;
+    // Ranges first: a kernel's size follows from them, and is allocated below.
+    within("pupil_mm", request.pupil_mm, MIN_PUPIL_MM, MAX_PUPIL_MM)?;
+    within(
+        "pitch_arcmin",
+        request.pitch_arcmin,
+        MIN_PITCH_ARCMIN,
+        MAX_PITCH_ARCMIN,
+    )?;
     if request.components.is_empty() {
         return Err(OpticsError::EmptySpectrum);
     }
     for c in &request.components {
         lca_d(c.wavelength_nm)?;
-        finite("defocus_d", c.defocus_d)?;
+        within("defocus_d", c.defocus_d, -MAX_DEFOCUS_D, MAX_DEFOCUS_D)?;
     }
-    let size = request.size.unwrap_or_else(|| request.default_size());
-    if size % 2 == 0 || size == 0 {
+    if let Some(size) = request.size
+        && (size % 2 == 0 || size >= MAX_FIELD)
+    {
         return Err(OpticsError::KernelSize(size));
+    }
+    // A default size too large for the field is refused here as a too-large PSF.
+    let size = request.size.unwrap_or_else(|| request.default_size());
+    for c in &request.components {
+        fine_grid(
+            request.pupil_mm,
+            c.defocus_d,
+            c.wavelength_nm,
+            request.pitch_arcmin,
+            size,
+        )?;
     }
     let mut total = vec![0.0; size * size];
     for c in &request.components {
@@ -535,9 +561,22 @@ mod tests {
         assert!(wave_psf(&PsfRequest::monochromatic(6.0, 1.0, 200.0, 1.1, None)).is_err());
         assert!(wave_psf(&PsfRequest::monochromatic(6.0, 1.0, 530.0, 1.1, Some(8))).is_err());
         assert!(matches!(
-            wave_psf(&PsfRequest::monochromatic(6.0, 200.0, 455.0, 0.1, None)),
+            wave_psf(&PsfRequest::monochromatic(6.0, 40.0, 455.0, 0.1, None)),
             Err(OpticsError::TooLarge { .. })
         ));
+        // Out of range before anything is sized or allocated.
+        for (pupil_mm, defocus_d, pitch_arcmin, size) in [
+            (6.0, 1e6, 1.0, None),
+            (6.0, 1.0, 1e-6, None),
+            (0.01, 1.0, 1.0, None),
+            (6.0, 1.0, 1.0, Some(100_001)),
+        ] {
+            let request = PsfRequest::monochromatic(pupil_mm, defocus_d, 550.0, pitch_arcmin, size);
+            assert!(matches!(
+                wave_psf(&request),
+                Err(OpticsError::OutOfRange { .. } | OpticsError::KernelSize(_))
+            ));
+        }
         assert!(Spectrum::new(vec![(530.0, 0.0)]).is_err());
     }
 }

@@ -41,6 +41,11 @@ pub const ALGORITHM_VERSION: u32 = 1;
 pub const DEFAULT_PSI: f64 = 1e-3;
 pub const DEFAULT_RHO: f64 = 0.01;
 pub const DEFAULT_ITERATIONS: usize = 100;
+/// Ranges of the solver's parameters, for specs and the command line alike: beyond them
+/// the f32 arithmetic overflows (ρ = 1e100 gives NaN) or the work never ends.
+pub const PSI_RANGE: (f64, f64) = (0.0, 1e4);
+pub const RHO_RANGE: (f64, f64) = (1e-6, 1e6);
+pub const MAX_ITERATIONS: usize = 1_000_000;
 pub const DEFAULT_RELAXATION: f64 = 1.6;
 
 #[derive(Debug, thiserror::Error)]
@@ -104,9 +109,9 @@ struct RawSpec {
 struct RawScene {
     kind: Spanned<String>,
     seed: Option<u64>,
-    mean: Option<f64>,
-    rms_contrast: Option<f64>,
-    slope: Option<f64>,
+    mean: Option<Spanned<f64>>,
+    rms_contrast: Option<Spanned<f64>>,
+    slope: Option<Spanned<f64>>,
     /// For `kind = "image"` and `"rgbd"`: a PNG the size of the display, relative to the spec.
     image: Option<Spanned<String>>,
     /// For `kind = "rgbd"`: the depth map (`.npy`, one value per pixel), relative to the spec.
@@ -364,12 +369,28 @@ impl StimulusSpec {
                 ));
             }
         };
+        // A texture's grey levels are display values in [0, 1]: a mean outside it builds
+        // images of nothing but black or white.
+        let texture = |v: &Option<Spanned<f64>>, field: &str, default: f64, (lo, hi)| match v {
+            None => Ok(default),
+            Some(s) if (lo..=hi).contains(s.get_ref()) => Ok(*s.get_ref()),
+            Some(s) => Err(invalid(
+                s.span(),
+                field,
+                format!("must be {lo} to {hi}, got {}", s.get_ref()),
+            )),
+        };
         let scene = match raw.scene.kind.get_ref().as_str() {
             "texture" => Scene::Texture {
                 seed: raw.scene.seed.unwrap_or(1),
-                mean: raw.scene.mean.unwrap_or(0.5),
-                rms_contrast: raw.scene.rms_contrast.unwrap_or(0.2),
-                slope: raw.scene.slope.unwrap_or(1.0),
+                mean: texture(&raw.scene.mean, "scene.mean", 0.5, (0.05, 0.95))?,
+                rms_contrast: texture(
+                    &raw.scene.rms_contrast,
+                    "scene.rms_contrast",
+                    0.2,
+                    (0.0, 1.0),
+                )?,
+                slope: texture(&raw.scene.slope, "scene.slope", 1.0, (0.0, 4.0))?,
             },
             "image" => {
                 let Some(image) = &raw.scene.image else {
@@ -380,10 +401,12 @@ impl StimulusSpec {
                     ));
                 };
                 let image_path = base.join(image.get_ref());
-                let bytes = std::fs::read(&image_path).map_err(|source| StimulusError::Read {
-                    path: image_path.clone(),
-                    source,
-                })?;
+                let bytes =
+                    crate::input_file::read(&image_path, crate::input_file::TABLE_CAP_BYTES)
+                        .map_err(|source| StimulusError::Read {
+                            path: image_path.clone(),
+                            source,
+                        })?;
                 Scene::Image {
                     path: image_path,
                     sha256: sha256_hex(&bytes),
@@ -821,22 +844,25 @@ fn validate_solver(
     raw: &RawSolver,
     invalid: &Invalid<'_>,
 ) -> Result<(Solver, f64, TvKind), StimulusError> {
-    let number = |v: &Option<Spanned<f64>>,
+    let ranged = |v: &Option<Spanned<f64>>,
                   field: &str,
                   default: f64,
-                  min: f64|
+                  (min, max): (f64, f64)|
      -> Result<f64, StimulusError> {
         match v {
             None => Ok(default),
-            Some(s) if s.get_ref().is_finite() && *s.get_ref() >= min => Ok(*s.get_ref()),
+            Some(s) if (min..=max).contains(s.get_ref()) => Ok(*s.get_ref()),
             Some(s) => Err(invalid(
                 s.span(),
                 field,
-                format!("must be a finite number ≥ {min}, got {}", s.get_ref()),
+                format!("must be {min} to {max}, got {}", s.get_ref()),
             )),
         }
     };
-    let psi = number(&raw.psi, "solver.psi", DEFAULT_PSI, 0.0)?;
+    let number = |v: &Option<Spanned<f64>>, field: &str, default: f64, min: f64| {
+        ranged(v, field, default, (min, f64::MAX))
+    };
+    let psi = ranged(&raw.psi, "solver.psi", DEFAULT_PSI, PSI_RANGE)?;
     let tv = match raw.tv.as_ref().map(|t| (t.get_ref().as_str(), t.span())) {
         None | Some(("isotropic", _)) => TvKind::Isotropic,
         Some(("anisotropic", _)) => TvKind::Anisotropic,
@@ -856,12 +882,12 @@ fn validate_solver(
         None | Some(("admm", _)) => {
             let iterations = match &raw.iterations {
                 None => DEFAULT_ITERATIONS,
-                Some(i) if *i.get_ref() >= 1 => *i.get_ref(),
+                Some(i) if (1..=MAX_ITERATIONS).contains(i.get_ref()) => *i.get_ref(),
                 Some(i) => {
                     return Err(invalid(
                         i.span(),
                         "solver.iterations",
-                        "must be at least 1".into(),
+                        format!("must be 1 to {MAX_ITERATIONS}"),
                     ));
                 }
             };
@@ -879,7 +905,7 @@ fn validate_solver(
                     "over-relaxation must be in [1, 1.95]".into(),
                 ));
             }
-            let rho = number(&raw.rho, "solver.rho", DEFAULT_RHO, 1e-12)?;
+            let rho = ranged(&raw.rho, "solver.rho", DEFAULT_RHO, RHO_RANGE)?;
             Solver::Admm {
                 psi,
                 tv,
@@ -967,7 +993,7 @@ pub struct Manifest {
 
 impl Manifest {
     pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
-        match std::fs::read_to_string(path) {
+        match crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES) {
             Ok(text) => {
                 serde_json::from_str(&text)
                     .map(Some)
@@ -1013,10 +1039,12 @@ fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusErro
 
 /// A TOML file's text and its parse.
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<(String, T), StimulusError> {
-    let text = std::fs::read_to_string(path).map_err(|source| StimulusError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES).map_err(
+        |source| StimulusError::Read {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
     let raw = toml::from_str(&text).map_err(|e| StimulusError::Parse {
         path: path.to_path_buf(),
         message: e.to_string(),

@@ -2,8 +2,10 @@
 //!
 //! Each event is one JSON object on one line, written with a single `write` so a killed
 //! process leaves at most one partial last line, which [`read_journal`] ignores and
-//! [`Journal::append_to`] cuts off before appending. The file is synced (`fsync`) at
-//! every trial boundary.
+//! [`Journal::append_to`] cuts off before appending. Every event carries `seq`, its
+//! position in the journal from 0 (`session_start`), so a reader can tell a gap, a
+//! duplicate or a journal that does not begin at the start (see
+//! [`super::integrity`]). The file is synced (`fsync`) at every trial boundary.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -36,8 +38,11 @@ impl Event {
         self
     }
 
-    pub fn line(&self) -> String {
-        let mut line = Value::Object(self.fields.clone()).to_string();
+    /// The event as the journal's line `seq`.
+    fn line(&self, seq: u64) -> String {
+        let mut fields = self.fields.clone();
+        fields.insert("seq".into(), seq.into());
+        let mut line = Value::Object(fields).to_string();
         line.push('\n');
         line
     }
@@ -73,7 +78,8 @@ impl Journal {
     }
 
     /// Opens an existing journal for appending, first cutting off a partial last line
-    /// (the one a killed process may have left). Returns the journal and the events.
+    /// (the one a killed process may have left). Returns the journal and the events; new
+    /// events continue the sequence after the last one.
     pub fn append_to(path: &Path) -> Result<(Self, Vec<Value>), SessionError> {
         let mut file = OpenOptions::new()
             .read(true)
@@ -88,11 +94,16 @@ impl Journal {
         }
         file.seek(SeekFrom::End(0)).map_err(io_error(path))?;
         let events = parse_lines(path, &bytes[..complete])?;
+        let next_seq = events
+            .iter()
+            .filter_map(|e| e["seq"].as_u64())
+            .max()
+            .map_or(0, |s| s + 1);
         Ok((
             Journal {
                 file,
                 path: path.to_path_buf(),
-                events: events.len() as u64,
+                events: next_seq,
             },
             events,
         ))
@@ -100,7 +111,7 @@ impl Journal {
 
     pub fn write(&mut self, event: &Event) -> Result<(), SessionError> {
         self.file
-            .write_all(event.line().as_bytes())
+            .write_all(event.line(self.events).as_bytes())
             .map_err(io_error(&self.path))?;
         self.events += 1;
         Ok(())
@@ -111,9 +122,22 @@ impl Journal {
         self.file.sync_data().map_err(io_error(&self.path))
     }
 
+    /// Events in the journal (the next event's `seq`).
     pub fn events_written(&self) -> u64 {
         self.events
     }
+}
+
+/// One journal line as an event, or what is wrong with it.
+pub(crate) fn parse_event(line: &str) -> Result<Value, String> {
+    let value: Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    if value.get("t_ns").and_then(Value::as_u64).is_none()
+        || value.get("kind").and_then(Value::as_str).is_none()
+        || value.get("seq").and_then(Value::as_u64).is_none()
+    {
+        return Err("an event needs `t_ns` and `seq` (integers) and `kind` (a string)".into());
+    }
+    Ok(value)
 }
 
 fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Value>, SessionError> {
@@ -122,21 +146,11 @@ fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Value>, SessionError> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, line)| {
-            let value: Value = serde_json::from_str(line).map_err(|e| SessionError::Journal {
+            parse_event(line).map_err(|problem| SessionError::Journal {
                 path: path.to_path_buf(),
                 line: i + 1,
-                problem: e.to_string(),
-            })?;
-            if value.get("t_ns").and_then(Value::as_u64).is_none()
-                || value.get("kind").and_then(Value::as_str).is_none()
-            {
-                return Err(SessionError::Journal {
-                    path: path.to_path_buf(),
-                    line: i + 1,
-                    problem: "an event needs `t_ns` (integer) and `kind` (string)".into(),
-                });
-            }
-            Ok(value)
+                problem,
+            })
         })
         .collect()
 }
@@ -192,7 +206,8 @@ mod tests {
         j.write(&Event::new(3, "trial_end").trial(1)).unwrap();
         drop(j);
         let mut f = OpenOptions::new().append(true).open(&path).unwrap();
-        f.write_all(b"{\"t_ns\":4,\"kind\":\"tri").unwrap();
+        f.write_all(b"{\"seq\":3,\"t_ns\":4,\"kind\":\"tri")
+            .unwrap();
         drop(f);
         let events = read_journal(&path).unwrap();
         assert_eq!(events.len(), 3);
@@ -205,7 +220,10 @@ mod tests {
         j.write(&Event::new(5, "session_resume")).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text.lines().count(), 4);
-        assert!(text.ends_with("\"session_resume\",\"t_ns\":5}\n"), "{text}");
+        assert!(
+            text.ends_with("\"session_resume\",\"seq\":3,\"t_ns\":5}\n"),
+            "{text}"
+        );
         assert_eq!(last_t_ns(&read_journal(&path).unwrap()), 5);
     }
 
@@ -215,7 +233,7 @@ mod tests {
         let path = dir.path().join("events.jsonl");
         std::fs::write(
             &path,
-            "{\"t_ns\":1,\"kind\":\"a\"}\nnot json\n{\"t_ns\":2,\"kind\":\"b\"}\n",
+            "{\"seq\":0,\"t_ns\":1,\"kind\":\"a\"}\nnot json\n{\"seq\":1,\"t_ns\":2,\"kind\":\"b\"}\n",
         )
         .unwrap();
         let err = read_journal(&path).unwrap_err().to_string();

@@ -7,6 +7,7 @@
 //! to, so whatever crashes it stays readable and resumable.
 
 pub mod clock;
+pub mod integrity;
 pub mod journal;
 pub mod live_rig;
 pub mod lock;
@@ -91,6 +92,8 @@ pub enum SessionError {
         dir.display()
     )]
     Locked { dir: PathBuf, holder: String },
+    #[error("{0}")]
+    Incomplete(#[from] integrity::Incomplete),
 }
 
 impl SessionError {
@@ -111,6 +114,7 @@ impl SessionError {
                 )
                 | SessionError::Stimuli(_)
                 | SessionError::Unsupported(_)
+                | SessionError::Incomplete(_)
         )
     }
 }

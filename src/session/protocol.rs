@@ -296,13 +296,7 @@ impl Fields<'_> {
 
     fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError> {
         let name = raw.get_ref().trim().to_string();
-        if name.is_empty() || name.contains(['/', '\\']) {
-            return Err(self.invalid(
-                raw.span(),
-                "name",
-                "must be a non-empty name without slashes (it names session directories)".into(),
-            ));
-        }
+        check_name(&name).map_err(|problem| self.invalid(raw.span(), "name", problem))?;
         Ok(name)
     }
 
@@ -336,12 +330,27 @@ impl Fields<'_> {
     }
 }
 
+/// A name that becomes part of a directory or file name and a value in every table
+/// (protocols, conditions, stimulus ids): 1–64 ASCII letters, digits, `-`, `_`, `.` or
+/// `+`, not starting with `.`. Checked where protocols and schedules are read.
+pub fn check_name(name: &str) -> Result<(), String> {
+    let allowed = |c: char| c.is_ascii_alphanumeric() || "-_.+".contains(c);
+    if name.is_empty() || name.len() > 64 || name.starts_with('.') || !name.chars().all(allowed) {
+        return Err(format!(
+            "{name:?} must be 1–64 letters, digits, '-', '_', '.' or '+', not starting with '.' \
+             (it names files and fills table columns)"
+        ));
+    }
+    Ok(())
+}
+
 impl Protocol {
     pub fn load(path: &Path) -> Result<Protocol, SessionError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES)
+            .map_err(|source| SessionError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         Protocol::parse(path, &text)
     }
 
@@ -403,11 +412,13 @@ impl Protocol {
         }
         for c in raw.condition.get_ref() {
             let cname = c.name.get_ref().trim().to_string();
-            if cname.is_empty() || conditions.iter().any(|o| o.name == cname) {
+            check_name(&cname)
+                .map_err(|problem| f.invalid(c.name.span(), "condition.name", problem))?;
+            if conditions.iter().any(|o| o.name == cname) {
                 return Err(f.invalid(
                     c.name.span(),
                     "condition.name",
-                    format!("must be a unique, non-empty name; {cname:?} is not"),
+                    format!("must be unique; {cname:?} is used twice"),
                 ));
             }
             let pixel_block = match &c.pixel_block {

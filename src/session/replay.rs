@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use super::clock::{Clock, MonotonicClock, VirtualClock};
-use super::journal::{Event, Journal, read_journal};
+use super::journal::{Event, Journal};
 use super::protocol::Protocol;
 use super::schedule::{draw, read_csv};
 use super::start::{headless_presenter, open_driver, spawn_emulator};
@@ -107,13 +107,27 @@ enum Action {
 }
 
 /// Replays `dir` on the rig in `rig_path`.
+/// A session that is not whole is refused unless `allow_incomplete`, and then each of its
+/// problems counts as a mismatch.
 pub fn replay(
     dir: &Path,
     rig_path: &Path,
+    allow_incomplete: bool,
     interrupt: Arc<AtomicBool>,
 ) -> Result<ReplayReport, SessionError> {
     let info = SessionInfo::load(dir)?;
-    let (schedule_trials, schedule_mismatches) = check_schedule(dir, &info)?;
+    let (scan, problems) = super::integrity::check_session(dir)?;
+    if !problems.is_empty() && !allow_incomplete {
+        return Err(super::integrity::Incomplete {
+            dir: dir.to_path_buf(),
+            problems,
+            hint: "replay it anyway with --allow-incomplete (each problem counts as a mismatch)"
+                .into(),
+        }
+        .into());
+    }
+    let (schedule_trials, mut schedule_mismatches) = check_schedule(dir, &info)?;
+    schedule_mismatches.extend(problems.iter().map(|p| p.to_string()));
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let manifest = info.stored_manifest(dir)?;
     let manifest_dir = Path::new(&info.stimulus_manifest.path)
@@ -121,7 +135,7 @@ pub fn replay(
         .unwrap_or(Path::new("."))
         .to_path_buf();
     let rig = Rig::load(rig_path)?;
-    let recorded = read_journal(&dir.join(EVENTS_JSONL))?;
+    let recorded = scan.values();
     let mut actions: Vec<(u64, Option<u64>, Action)> = Vec::new();
     for e in &recorded {
         let trial = e["trial"].as_u64();

@@ -52,9 +52,6 @@ pub struct Shown {
 /// Header of `schedule.csv`; the first six columns are binding (DESIGN §6).
 pub const SCHEDULE_HEADER: &str = "trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after";
 
-/// A comparison protocol's schedule adds the second stimulus and the low-contrast scenes.
-pub const COMPARISON_COLUMNS: &str = "second_method,second_stimulus,first_low,second_low";
-
 /// Uniform integer in `0..n` from 64 random bits (multiply-shift; the tiny bias is fixed
 /// and identical everywhere, which is what reproducibility needs).
 fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
@@ -223,122 +220,124 @@ fn draw_comparison(
         .collect()
 }
 
+/// A `schedule.csv` row as written and read (the comparison columns only in a comparison
+/// protocol's schedule).
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct ScheduleRow {
+    trial: usize,
+    condition: String,
+    method: String,
+    delta_d: f64,
+    stimulus: String,
+    lens_power_d: String,
+    stimulus_demand_d: String,
+    fixation_lens_power_d: String,
+    block: usize,
+    repeat: usize,
+    break_after: u8,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    second_method: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    second_stimulus: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    first_low: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    second_low: Option<String>,
+}
+
 /// `schedule.csv` text.
 pub fn to_csv(trials: &[Trial]) -> String {
     let comparison = trials.iter().any(|t| t.comparison.is_some());
-    let mut out = String::from(SCHEDULE_HEADER);
-    if comparison {
-        out.push(',');
-        out.push_str(COMPARISON_COLUMNS);
-    }
-    out.push('\n');
-    for t in trials {
-        out.push_str(&format!(
-            "{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{}",
-            t.trial,
-            t.condition,
-            t.method.map_or("", Method::name),
-            t.delta_d,
-            t.stimulus,
-            t.lens_power_d,
-            t.stimulus_demand_d,
-            t.fixation_lens_power_d,
-            t.block,
-            t.repeat,
-            u8::from(t.break_after)
-        ));
-        if let Some(shown) = &t.comparison {
-            out.push_str(&format!(
-                ",{},{},{},{}",
-                shown.second_method.name(),
-                shown.second,
-                shown.first_low,
-                shown.second_low
-            ));
-        } else if comparison {
-            out.push_str(",,,,");
+    let text = |v: Option<&str>| comparison.then(|| v.unwrap_or_default().to_string());
+    crate::table::write_rows(trials.iter().map(|t| {
+        let shown = t.comparison.as_ref();
+        ScheduleRow {
+            trial: t.trial,
+            condition: t.condition.clone(),
+            method: t.method.map_or("", Method::name).into(),
+            delta_d: t.delta_d,
+            stimulus: t.stimulus.clone(),
+            lens_power_d: format!("{:.6}", t.lens_power_d),
+            stimulus_demand_d: format!("{:.6}", t.stimulus_demand_d),
+            fixation_lens_power_d: format!("{:.6}", t.fixation_lens_power_d),
+            block: t.block,
+            repeat: t.repeat,
+            break_after: u8::from(t.break_after),
+            second_method: text(shown.map(|s| s.second_method.name())),
+            second_stimulus: text(shown.map(|s| s.second.as_str())),
+            first_low: text(shown.map(|s| s.first_low.as_str())),
+            second_low: text(shown.map(|s| s.second_low.as_str())),
         }
-        out.push('\n');
-    }
-    out
+    }))
 }
 
 /// Reads `schedule.csv` back (what a resumed session runs).
 pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SessionError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let bad = |line: usize, problem: String| SessionError::Invalid {
+    let text = crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(
+        |source| SessionError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
+    let bad = |line: usize, field: &str, problem: String| SessionError::Invalid {
         path: path.to_path_buf(),
         line,
-        field: "schedule".into(),
+        field: field.into(),
         problem,
     };
-    let mut lines = text.lines();
-    let comparison_header = format!("{SCHEDULE_HEADER},{COMPARISON_COLUMNS}");
-    let columns = match lines.next() {
-        Some(h) if h == SCHEDULE_HEADER => 11,
-        Some(h) if h == comparison_header => 15,
-        _ => return Err(bad(1, format!("the header must be {SCHEDULE_HEADER}"))),
-    };
-    let mut trials = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let n = i + 2;
-        let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() != columns {
-            return Err(bad(
-                n,
-                format!("has {} columns, expected {columns}", cols.len()),
-            ));
-        }
-        let num = |k: usize| -> Result<f64, SessionError> {
-            cols[k].parse::<f64>().map_err(|_| {
-                bad(
-                    n,
-                    format!("column {} is not a number: {:?}", k + 1, cols[k]),
-                )
-            })
+    let required: Vec<&str> = SCHEDULE_HEADER.split(',').collect();
+    let rows = crate::table::read_rows::<ScheduleRow>(path, &text, &required)
+        .map_err(|e| bad(e.line, "schedule", e.problem))?;
+    let mut trials = Vec::with_capacity(rows.len());
+    for crate::table::Row { line, value: r } in rows {
+        let num = |field: &str, v: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(line, field, format!("{v:?} is not a number")))
         };
-        let int = |k: usize| -> Result<usize, SessionError> {
-            cols[k]
-                .parse::<usize>()
-                .map_err(|_| bad(n, format!("column {} is not a count: {:?}", k + 1, cols[k])))
-        };
-        let method_of = |name: &str| match name {
+        let method_of = |field: &str, name: &str| match name {
             "" => Ok(None),
             other => Method::parse(other)
                 .filter(|m| *m != Method::RealChange)
                 .map(Some)
-                .ok_or_else(|| bad(n, format!("unknown method {other:?}"))),
+                .ok_or_else(|| bad(line, field, format!("unknown method {other:?}"))),
         };
-        let method = method_of(cols[2])?;
-        let comparison = match (columns, cols.get(11).copied()) {
-            (15, Some(second)) if !second.is_empty() => Some(Shown {
-                second_method: method_of(second)?
-                    .ok_or_else(|| bad(n, "no second method".into()))?,
-                second: cols[12].to_string(),
-                first_low: cols[13].to_string(),
-                second_low: cols[14].to_string(),
+        for (field, name) in [("condition", &r.condition), ("stimulus", &r.stimulus)] {
+            super::protocol::check_name(name).map_err(|p| bad(line, field, p))?;
+        }
+        let comparison = match r.second_method.as_deref() {
+            Some(second) if !second.is_empty() => Some(Shown {
+                second_method: method_of("second_method", second)?
+                    .ok_or_else(|| bad(line, "second_method", "no second method".into()))?,
+                second: r.second_stimulus.unwrap_or_default(),
+                first_low: r.first_low.unwrap_or_default(),
+                second_low: r.second_low.unwrap_or_default(),
             }),
             _ => None,
         };
-        let trial = int(0)?;
-        if trial != trials.len() + 1 {
-            return Err(bad(n, format!("trial {trial} is out of order")));
+        if r.trial != trials.len() + 1 {
+            return Err(bad(
+                line,
+                "trial",
+                format!("trial {} is out of order", r.trial),
+            ));
+        }
+        if !r.delta_d.is_finite() {
+            return Err(bad(line, "delta_d", "is not finite".into()));
         }
         trials.push(Trial {
-            trial,
-            condition: cols[1].to_string(),
-            method,
-            delta_d: num(3)?,
-            stimulus: cols[4].to_string(),
-            lens_power_d: num(5)?,
-            stimulus_demand_d: num(6)?,
-            fixation_lens_power_d: num(7)?,
-            block: int(8)?,
-            repeat: int(9)?,
-            break_after: int(10)? == 1,
+            trial: r.trial,
+            method: method_of("method", &r.method)?,
+            condition: r.condition,
+            delta_d: r.delta_d,
+            stimulus: r.stimulus,
+            lens_power_d: num("lens_power_d", &r.lens_power_d)?,
+            stimulus_demand_d: num("stimulus_demand_d", &r.stimulus_demand_d)?,
+            fixation_lens_power_d: num("fixation_lens_power_d", &r.fixation_lens_power_d)?,
+            block: r.block,
+            repeat: r.repeat,
+            break_after: r.break_after == 1,
             comparison,
         });
     }

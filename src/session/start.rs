@@ -23,6 +23,8 @@ use super::store::{
 };
 use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::hardware::FocusLens;
+use crate::hardware::camera::image_dir::FrameEntry;
+use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::display::{
     HeadlessPresenter, Keys, ObservedPresenter, Presenter, ShowObserver, StimulusImage,
 };
@@ -203,7 +205,24 @@ pub fn start(
         completed: Default::default(),
         attempts: BTreeMap::new(),
     };
-    run_context(context, journal, first, options)
+    let dir = context.dir.clone();
+    let result = run_context(context, journal, first, options);
+    if result.is_err() {
+        discard_if_unstarted(&dir);
+    }
+    result
+}
+
+/// Removes a new session's directory when its start failed before any trial began (the
+/// devices could not be opened, say): it holds nothing but its inputs, and left behind it
+/// would look like a session. The error itself reaches the user.
+fn discard_if_unstarted(dir: &Path) {
+    let started = super::journal::read_journal(&dir.join(EVENTS_JSONL))
+        .map(|events| events.iter().any(|e| e["kind"] == "trial_start"))
+        .unwrap_or(true);
+    if !started {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }
 
 /// Resumes a session at its first trial not completed.
@@ -243,7 +262,26 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     };
     check_rig(&rig)?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
-    let (journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
+    // A resume repairs what a kill leaves, never damage: a journal with a gap, a
+    // duplicate or no start, a stray frame file.
+    let damage: Vec<_> = super::integrity::scan_journal(&dir.join(EVENTS_JSONL))?
+        .problems
+        .into_iter()
+        .chain(super::integrity::check_frames(&dir.join(FRAMES_DIR))?)
+        .filter(|p| !p.after_kill)
+        .collect();
+    if !damage.is_empty() {
+        return Err(super::integrity::Incomplete {
+            dir: dir.to_path_buf(),
+            problems: damage,
+            hint: "a resume would build on it; restore the session from a backup, or export \
+                   what is there with `accom export --allow-incomplete`"
+                .into(),
+        }
+        .into());
+    }
+    super::store::remove_temporary_files(dir);
+    let (mut journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
     let completed = completed_trials(&events);
     if schedule.iter().all(|t| completed.contains(&t.trial)) {
         return Err(SessionError::AlreadyComplete {
@@ -258,8 +296,28 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .unwrap_or_else(|| {
             "the process ended without closing the session (killed or crashed)".into()
         });
-    // Continue the clock a second after the journal's last event.
-    let clock_start_ns = last_t_ns(&events) + 1_000_000_000;
+    // The clock continues a second after the last datum recorded anywhere: the camera
+    // may have written frames after the journal's last event.
+    let frames = rebuild_index(&dir.join(FRAMES_DIR))?;
+    let journal_end_ns = last_t_ns(&events);
+    let frame_ns = |f: &FrameEntry| (f.t_s * 1e9).round() as u64;
+    let last_frame_ns = frames.iter().map(frame_ns).max().unwrap_or(0);
+    let clock_start_ns = journal_end_ns.max(last_frame_ns) + 1_000_000_000;
+    let after: Vec<&FrameEntry> = frames
+        .iter()
+        .filter(|f| frame_ns(f) > journal_end_ns)
+        .collect();
+    let mut interruption = Event::new(clock_start_ns, "interruption")
+        .with("journal_end_ns", journal_end_ns)
+        .with("last_frame_ns", last_frame_ns)
+        .with("frames_after_journal", after.len())
+        .with("previous_end", previous.clone());
+    if let (Some(first), Some(last)) = (after.first(), after.last()) {
+        interruption = interruption
+            .with("first_sequence_after_journal", first.sequence)
+            .with("last_sequence_after_journal", last.sequence);
+    }
+    journal.write(&interruption)?;
     let first_trial = schedule
         .iter()
         .find(|t| !completed.contains(&t.trial))

@@ -19,10 +19,12 @@ pub struct StoredFile {
 
 impl StoredFile {
     pub fn read(path: &Path) -> Result<Self, SessionError> {
-        let bytes = std::fs::read(path).map_err(|source| SessionError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = crate::input_file::read(path, crate::input_file::TABLE_CAP_BYTES).map_err(
+            |source| SessionError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        )?;
         // Absolute, so a resume from another directory finds the file again.
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(StoredFile {
@@ -75,10 +77,11 @@ pub struct SessionInfo {
 impl SessionInfo {
     pub fn load(dir: &Path) -> Result<Self, SessionError> {
         let path = dir.join(SESSION_TOML);
-        let text = std::fs::read_to_string(&path).map_err(|source| SessionError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let text = crate::input_file::read_text(&path, crate::input_file::TABLE_CAP_BYTES)
+            .map_err(|source| SessionError::Io {
+                path: path.clone(),
+                source,
+            })?;
         toml::from_str(&text).map_err(|e| SessionError::Parse {
             line: e
                 .span()
@@ -144,6 +147,7 @@ pub fn create_session_dir(
             ),
         });
     }
+    remove_stale_partials(parent);
     let partial = parent.join(format!("{name}.partial"));
     if partial.exists() {
         // Left by a crash before the rename: it never held a trial.
@@ -158,6 +162,41 @@ pub fn create_session_dir(
         let _ = d.sync_all();
     }
     Ok(dir)
+}
+
+/// Removes `*.partial` directories under `parent` older than a minute: a start killed
+/// before its rename left them, and they never held a trial. (A younger one may be
+/// another start's, still being written.)
+fn remove_stale_partials(parent: &Path) {
+    let Ok(entries) = std::fs::read_dir(parent) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let stale = entry
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age.as_secs() > 60);
+        if stale && entry.file_name().to_string_lossy().ends_with(".partial") {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
+}
+
+/// Removes what a killed writer of `dir` left half-written: hidden `.NAME.tmp` files of
+/// atomic writes (call it holding the session's lock).
+pub fn remove_temporary_files(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with('.') && name.ends_with(".tmp") {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
 }
 
 /// The machine's name, for provenance.

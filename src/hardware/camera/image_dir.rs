@@ -57,64 +57,68 @@ pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
     Ok(files)
 }
 
-/// Rows of a `timestamps.csv`: `t_s` by position. A last line without its newline (the
-/// recorder was killed while writing it) is ignored.
-pub fn read_timestamps(path: &Path) -> Result<Vec<f64>, FrameError> {
-    let text = std::fs::read_to_string(path).map_err(|source| FrameError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+/// One row of a `timestamps.csv`: the frame's position and time, and, in directories the
+/// recorder wrote, its sequence number and file name.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+pub struct IndexRow {
+    pub frame: usize,
+    pub t_s: f64,
+    #[serde(default)]
+    pub sequence: Option<u64>,
+    #[serde(default)]
+    pub file: Option<String>,
+    /// The row's line in the file (the header is line 1).
+    #[serde(skip)]
+    pub line: usize,
+}
+
+/// The rows of a `timestamps.csv`, in order, checked: frames numbered 0, 1, 2, … and
+/// finite times. A last line without its newline (the recorder was killed while writing
+/// it) is ignored.
+pub fn read_index(path: &Path) -> Result<Vec<IndexRow>, FrameError> {
+    let text =
+        crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(|e| {
+            FrameError::Index {
+                path: path.to_path_buf(),
+                line: 0,
+                problem: e.to_string(),
+            }
+        })?;
     let index_error = |line: usize, problem: String| FrameError::Index {
         path: path.to_path_buf(),
         line,
         problem,
     };
-    let complete = match text.rfind('\n') {
-        Some(end) => &text[..end],
-        None => "",
-    };
-    let mut lines = complete.lines().enumerate();
-    let header: Vec<&str> = match lines.next() {
-        Some((_, h)) => h.split(',').map(str::trim).collect(),
-        None => return Ok(Vec::new()),
-    };
-    let column = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| index_error(1, format!("missing column `{name}` (need `frame,t_s`)")))
-    };
-    let (frame_col, t_col) = (column("frame")?, column("t_s")?);
-    let mut times = Vec::new();
-    for (i, line) in lines {
-        let line_no = i + 1;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        let get = |col: usize, name: &str| {
-            fields
-                .get(col)
-                .ok_or_else(|| index_error(line_no, format!("no `{name}` value")))
-        };
-        let frame: usize = get(frame_col, "frame")?
-            .parse()
-            .map_err(|_| index_error(line_no, "`frame` is not a whole number".into()))?;
-        if frame != times.len() {
+    let rows = crate::table::read_rows::<IndexRow>(
+        path,
+        crate::table::complete_lines(&text),
+        &["frame", "t_s"],
+    )
+    .map_err(|e| index_error(e.line, e.problem))?;
+    let mut out = Vec::with_capacity(rows.len());
+    for crate::table::Row { line, mut value } in rows {
+        if value.frame != out.len() {
             return Err(index_error(
-                line_no,
-                format!("frame {frame} where frame {} was expected", times.len()),
+                line,
+                format!(
+                    "frame {} where frame {} was expected",
+                    value.frame,
+                    out.len()
+                ),
             ));
         }
-        let t_s: f64 = get(t_col, "t_s")?
-            .parse()
-            .map_err(|_| index_error(line_no, "`t_s` is not a number".into()))?;
-        if !t_s.is_finite() {
-            return Err(index_error(line_no, "`t_s` is not finite".into()));
+        if !value.t_s.is_finite() {
+            return Err(index_error(line, "`t_s` is not finite".into()));
         }
-        times.push(t_s);
+        value.line = line;
+        out.push(value);
     }
-    Ok(times)
+    Ok(out)
+}
+
+/// The times of a `timestamps.csv` by position (see [`read_index`]).
+pub fn read_timestamps(path: &Path) -> Result<Vec<f64>, FrameError> {
+    Ok(read_index(path)?.into_iter().map(|r| r.t_s).collect())
 }
 
 impl ImageDir {
@@ -137,58 +141,16 @@ impl ImageDir {
             })
             .collect();
         let index_path = dir.join(TIMESTAMPS_FILE);
-        let listed = if index_path.exists() && fps.is_none() {
-            read_timestamps(&index_path)?
+        let rows = if index_path.exists() && fps.is_none() {
+            read_index(&index_path)?
         } else {
             Vec::new()
         };
-        if listed.len() > files.len() {
-            return Err(FrameError::Index {
-                path: index_path,
-                line: files.len() + 2,
-                problem: format!(
-                    "{} rows but only {} frame files: frames are missing from the directory",
-                    listed.len(),
-                    files.len()
-                ),
-            });
-        }
-        let mut entries = Vec::with_capacity(files.len());
-        for (i, path) in files.into_iter().enumerate() {
-            let named = from_names[i];
-            let sequence = named.map_or(i as u64, |(seq, _)| seq);
-            let t_s = if let Some(t) = listed.get(i) {
-                *t
-            } else if let Some(f) = fps {
-                i as f64 / f
-            } else if let Some((_, t_ns)) = named {
-                t_ns as f64 * 1e-9
-            } else {
-                let problem = if listed.is_empty() {
-                    format!(
-                        "no {TIMESTAMPS_FILE} and the file names carry no times; \
-                         pass --fps F (t_s = frame / F)"
-                    )
-                } else {
-                    format!(
-                        "{TIMESTAMPS_FILE} has {} rows for {} frames; add the missing rows or \
-                         pass --fps F",
-                        listed.len(),
-                        from_names.len()
-                    )
-                };
-                return Err(FrameError::Index {
-                    path: index_path,
-                    line: listed.len() + 2,
-                    problem,
-                });
-            };
-            entries.push(FrameEntry {
-                path,
-                t_s,
-                sequence,
-            });
-        }
+        let entries = if !rows.is_empty() && rows.iter().all(|r| r.file.is_some()) {
+            by_name(&index_path, &rows, files, &from_names)?
+        } else {
+            by_position(&index_path, &rows, files, &from_names, fps)?
+        };
         Ok(ImageDir {
             dir: dir.to_path_buf(),
             entries,
@@ -246,6 +208,128 @@ pub fn load_gray(path: &Path) -> Result<GrayFrame, FrameError> {
         height,
         pixels,
     })
+}
+
+/// Entries of an index that names each frame's file (the recorder's): a row whose file is
+/// missing, or a file without a row (other than frames the recorder wrote after its last
+/// row, which take their time from their names), is an error naming it.
+fn by_name(
+    index_path: &Path,
+    rows: &[IndexRow],
+    files: Vec<PathBuf>,
+    from_names: &[Option<(u64, u64)>],
+) -> Result<Vec<FrameEntry>, FrameError> {
+    let position: std::collections::HashMap<&str, usize> = files
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| Some((p.file_name()?.to_str()?, i)))
+        .collect();
+    let mut listed = vec![false; files.len()];
+    let mut entries = Vec::with_capacity(files.len());
+    for row in rows {
+        let name = row.file.as_deref().unwrap_or_default();
+        let Some(&i) = position.get(name) else {
+            return Err(FrameError::Index {
+                path: index_path.to_path_buf(),
+                line: row.line,
+                problem: format!(
+                    "names {name:?}, which is not in the directory (a frame file was removed \
+                     or renamed)"
+                ),
+            });
+        };
+        if std::mem::replace(&mut listed[i], true) {
+            return Err(FrameError::Index {
+                path: index_path.to_path_buf(),
+                line: row.line,
+                problem: format!("names {name:?} a second time"),
+            });
+        }
+        entries.push(FrameEntry {
+            path: files[i].clone(),
+            t_s: row.t_s,
+            sequence: row
+                .sequence
+                .or(from_names[i].map(|n| n.0))
+                .unwrap_or(i as u64),
+        });
+    }
+    let last_sequence = entries.last().map_or(0, |e| e.sequence);
+    for (i, path) in files.into_iter().enumerate().filter(|(i, _)| !listed[*i]) {
+        match from_names[i] {
+            Some((sequence, t_ns)) if sequence > last_sequence => entries.push(FrameEntry {
+                path,
+                t_s: t_ns as f64 * 1e-9,
+                sequence,
+            }),
+            _ => {
+                return Err(FrameError::Unindexed {
+                    path,
+                    index: index_path.to_path_buf(),
+                });
+            }
+        }
+    }
+    Ok(entries)
+}
+
+/// Entries of an index of times only (`frame,t_s`): row k is the k-th file in name
+/// order; files past its end take their time from their names or from `fps`.
+fn by_position(
+    index_path: &Path,
+    rows: &[IndexRow],
+    files: Vec<PathBuf>,
+    from_names: &[Option<(u64, u64)>],
+    fps: Option<f64>,
+) -> Result<Vec<FrameEntry>, FrameError> {
+    if rows.len() > files.len() {
+        return Err(FrameError::Index {
+            path: index_path.to_path_buf(),
+            line: rows[files.len()].line,
+            problem: format!(
+                "{} rows but only {} frame files: frames are missing from the directory",
+                rows.len(),
+                files.len()
+            ),
+        });
+    }
+    let mut entries = Vec::with_capacity(files.len());
+    for (i, path) in files.into_iter().enumerate() {
+        let named = from_names[i];
+        let sequence = named.map_or(i as u64, |(seq, _)| seq);
+        let t_s = if let Some(row) = rows.get(i) {
+            row.t_s
+        } else if let Some(f) = fps {
+            i as f64 / f
+        } else if let Some((_, t_ns)) = named {
+            t_ns as f64 * 1e-9
+        } else {
+            let problem = if rows.is_empty() {
+                format!(
+                    "no {TIMESTAMPS_FILE} and the file names carry no times; \
+                     pass --fps F (t_s = frame / F)"
+                )
+            } else {
+                format!(
+                    "{TIMESTAMPS_FILE} has {} rows for {} frames; add the missing rows or \
+                     pass --fps F",
+                    rows.len(),
+                    from_names.len()
+                )
+            };
+            return Err(FrameError::Index {
+                path: index_path.to_path_buf(),
+                line: rows.len() + 2,
+                problem,
+            });
+        };
+        entries.push(FrameEntry {
+            path,
+            t_s,
+            sequence,
+        });
+    }
+    Ok(entries)
 }
 
 impl FrameSource for ImageDir {

@@ -97,6 +97,13 @@ pub enum FrameError {
         problem: String,
     },
     #[error(
+        "{}: a frame file with no row in {} (a stray copy?); move it out of the frames \
+         directory",
+        path.display(),
+        index.display()
+    )]
+    Unindexed { path: PathBuf, index: PathBuf },
+    #[error(
         "{program} is not on PATH; install ffmpeg (Debian: apt-get install ffmpeg) or convert \
          the video to a directory of PNG frames"
     )]

@@ -22,6 +22,28 @@ use rayon::prelude::*;
 use super::image_dir::{FrameEntry, TIMESTAMPS_FILE, list_frame_files};
 use super::{Frame, FrameError, GrayFrame, Pixels};
 
+/// A `timestamps.csv` row as the recorder writes it (read back as
+/// [`super::image_dir::IndexRow`]).
+#[derive(serde::Serialize)]
+struct IndexRecord<'a> {
+    frame: u64,
+    /// Seconds to the nanosecond.
+    t_s: String,
+    sequence: u64,
+    file: &'a str,
+}
+
+impl<'a> IndexRecord<'a> {
+    fn new(frame: u64, t_ns: u64, sequence: u64, file: &'a str) -> Self {
+        IndexRecord {
+            frame,
+            t_s: format!("{:.9}", t_ns as f64 * 1e-9),
+            sequence,
+            file,
+        }
+    }
+}
+
 const INDEX_HEADER: &str = "frame,t_s,sequence,file\n";
 /// Frames encoded together on the worker (in parallel) when the queue has backed up.
 const MAX_BATCH: usize = 16;
@@ -104,11 +126,15 @@ pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
                       can only be rebuilt for directories the recorder wrote"
                 .into(),
         })?;
-        let t_s = t_ns as f64 * 1e-9;
-        text.push_str(&format!("{frame},{t_s:.9},{sequence},{name}\n"));
+        text.push_str(&crate::table::record_line(&IndexRecord::new(
+            frame as u64,
+            t_ns,
+            sequence,
+            name,
+        )));
         entries.push(FrameEntry {
             path,
-            t_s,
+            t_s: t_ns as f64 * 1e-9,
             sequence,
         });
     }
@@ -429,7 +455,8 @@ impl Writer {
             std::fs::write(&tmp, &png).map_err(write)?;
             std::fs::rename(&tmp, &path).map_err(write)?;
             let position = self.counters.on_disk.load(Ordering::SeqCst);
-            let line = format!("{position},{:.9},{},{name}\n", t_ns as f64 * 1e-9, sequence);
+            let line =
+                crate::table::record_line(&IndexRecord::new(position, t_ns, sequence, &name));
             self.index
                 .write_all(line.as_bytes())
                 .map_err(|source| FrameError::Write {

@@ -106,10 +106,11 @@ impl DisplayEncoding {
     /// Reads a measured table: a header `code,R,G,B`, then one row per measured code with
     /// the photometer's reading of each primary alone (any unit; `#` starts a comment).
     pub fn load_table(path: &Path) -> Result<Self, EncodingError> {
-        let text = std::fs::read_to_string(path).map_err(|e| EncodingError::File {
-            path: path.to_path_buf(),
-            problem: e.to_string(),
-        })?;
+        let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES)
+            .map_err(|e| EncodingError::File {
+                path: path.to_path_buf(),
+                problem: e.to_string(),
+            })?;
         Self::parse_table(path, &text)
     }
 
@@ -118,32 +119,30 @@ impl DisplayEncoding {
             path: path.to_path_buf(),
             problem: format!("line {line}: {problem}"),
         };
-        let mut rows = text
+        // `#` starts a comment anywhere on a line; the lines stay, so rows keep their
+        // line numbers.
+        let cleaned: String = text
             .lines()
-            .enumerate()
-            .map(|(i, l)| (i + 1, l.split('#').next().unwrap_or("").trim()))
-            .filter(|(_, l)| !l.is_empty());
-        match rows.next() {
-            Some((_, header)) if header.replace(' ', "") == "code,R,G,B" => {}
-            Some((line, header)) => {
-                return Err(bad(
-                    line,
-                    format!("expected the header code,R,G,B, got {header}"),
-                ));
-            }
-            None => return Err(bad(1, "empty; expected the header code,R,G,B".into())),
+            .map(|l| l.split('#').next().unwrap_or("").trim())
+            .collect::<Vec<_>>()
+            .join("\n");
+        if cleaned.trim().is_empty() {
+            return Err(bad(1, "empty; expected the header code,R,G,B".into()));
         }
+        #[derive(serde::Deserialize)]
+        #[allow(non_snake_case)]
+        struct Row {
+            code: f64,
+            R: f64,
+            G: f64,
+            B: f64,
+        }
+        let rows = crate::table::read_rows::<Row>(path, &cleaned, &["code", "R", "G", "B"])
+            .map_err(|e| bad(e.line, e.problem))?;
         let mut columns: [Vec<(f64, f64)>; 3] = Default::default();
-        for (line, row) in rows {
-            let fields: Vec<f64> = row
-                .split(',')
-                .map(|f| f.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| bad(line, format!("expected four numbers, got {row}")))?;
-            let [code, r, g, b] = fields[..] else {
-                return Err(bad(line, format!("expected four numbers, got {row}")));
-            };
-            for (column, level) in columns.iter_mut().zip([r, g, b]) {
+        for row in rows {
+            let Row { code, R, G, B } = row.value;
+            for (column, level) in columns.iter_mut().zip([R, G, B]) {
                 column.push((code, level));
             }
         }
@@ -295,7 +294,7 @@ mod tests {
                 .unwrap_err()
                 .to_string()
         };
-        assert!(error("code,R,G\n0,1,1\n").contains("expected the header code,R,G,B"));
+        assert!(error("code,R,G\n0,1,1\n").contains("missing column `B`"));
         assert!(error("code,R,G,B\n0,1,1,1\n255,x,2,2\n").contains("line 3"));
         assert!(error("code,R,G,B\n0,1,1,1\n255,0.5,2,2\n").contains("R curve readings must rise"));
         assert!(error("code,R,G,B\n0,1,1,1\n").contains("at least two"));

@@ -563,11 +563,37 @@ fn new_pty(link: &Path) -> std::io::Result<TTYPort> {
     Ok(master)
 }
 
+/// Removes `accom-lens-PID-N` directories under `tmp` whose process no longer runs.
+fn remove_stale_link_dirs(tmp: &Path) {
+    let Ok(entries) = std::fs::read_dir(tmp) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("accom-lens-"))
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|pid| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let running = Path::new("/proc").join(pid.to_string()).exists();
+        if !running && entry.file_type().is_ok_and(|t| t.is_dir()) {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
+}
+
 impl LensEmulator {
-    /// Starts an emulator whose port appears at a fresh temporary path.
+    /// Starts an emulator whose port appears at a fresh temporary path (first removing
+    /// the temporary directories of emulators whose process is gone: a killed run).
     pub fn spawn(config: EmulatorConfig) -> std::io::Result<Self> {
         static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        if n == 0 {
+            remove_stale_link_dirs(&std::env::temp_dir());
+        }
         let dir = std::env::temp_dir().join(format!("accom-lens-{}-{n}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
         let link = dir.join("lens");

@@ -1,0 +1,463 @@
+//! Is a session whole? The journal's lines, its sequence numbers and its trials against
+//! the schedule, and the frame files against their index, each problem with its file and
+//! line.
+//!
+//! Some problems are what a killed run leaves and `accom run --resume` repairs (a partial
+//! last line, trials not yet run, frames written after the index's last row); the rest are
+//! damage that no resume can undo (a gap or a duplicate in the journal, a journal that
+//! does not begin with `session_start`, a stray or a missing frame file). Resume refuses
+//! damage; export and replay refuse both unless told `--allow-incomplete`.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+use super::journal::parse_event;
+use super::schedule::read_csv;
+use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
+use crate::hardware::camera::image_dir::{TIMESTAMPS_FILE, list_frame_files, read_index};
+use crate::hardware::camera::recorder::parse_recorder_name;
+
+/// One thing wrong with a session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    pub path: PathBuf,
+    /// The line in `path` (1-based), when the problem is on one.
+    pub line: Option<usize>,
+    pub what: String,
+    /// What a killed run leaves and a resume repairs (rather than damage).
+    pub after_kill: bool,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.path.display())?;
+        if let Some(line) = self.line {
+            write!(f, ", line {line}")?;
+        }
+        write!(f, ": {}", self.what)
+    }
+}
+
+/// The events of a journal that could be read (each with its line) and what is wrong.
+#[derive(Debug, Clone, Default)]
+pub struct JournalScan {
+    pub events: Vec<(usize, Value)>,
+    pub problems: Vec<Problem>,
+}
+
+impl JournalScan {
+    pub fn values(&self) -> Vec<Value> {
+        self.events.iter().map(|(_, e)| e.clone()).collect()
+    }
+}
+
+/// Reads `events.jsonl` line by line: unparseable lines, a partial last line, gaps and
+/// duplicates in `seq`, a first event other than `session_start` and time running
+/// backwards are problems; events with a duplicate `seq` are left out of the events.
+pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
+    let bytes =
+        crate::input_file::read(path, crate::input_file::TABLE_CAP_BYTES).map_err(|source| {
+            SessionError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?;
+    let problem = |line: usize, what: String, after_kill: bool| Problem {
+        path: path.to_path_buf(),
+        line: Some(line),
+        what,
+        after_kill,
+    };
+    let mut scan = JournalScan::default();
+    let complete = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
+    let lines: Vec<&[u8]> = bytes[..complete]
+        .split(|b| *b == b'\n')
+        .take(bytes[..complete].iter().filter(|b| **b == b'\n').count())
+        .collect();
+    if complete < bytes.len() {
+        scan.problems.push(problem(
+            lines.len() + 1,
+            "a partial last line (the writer was killed while writing it)".into(),
+            true,
+        ));
+    }
+    let mut seen: HashMap<u64, usize> = HashMap::new();
+    let mut expected = 0u64;
+    let mut last_t_ns = 0u64;
+    for (i, raw) in lines.iter().enumerate() {
+        let line = i + 1;
+        let Ok(text) = std::str::from_utf8(raw) else {
+            scan.problems
+                .push(problem(line, "not UTF-8 text".into(), false));
+            continue;
+        };
+        if text.trim().is_empty() {
+            continue;
+        }
+        let event = match parse_event(text) {
+            Ok(e) => e,
+            Err(e) => {
+                scan.problems
+                    .push(problem(line, format!("unparseable event: {e}"), false));
+                continue;
+            }
+        };
+        let seq = event["seq"].as_u64().unwrap_or_default();
+        if let Some(first) = seen.get(&seq) {
+            scan.problems.push(problem(
+                line,
+                format!("event seq {seq} again (first on line {first}): a duplicate"),
+                false,
+            ));
+            continue;
+        }
+        if seq > expected {
+            scan.problems.push(problem(
+                line,
+                format!(
+                    "event seq {seq} where {expected} was next: {} events are missing",
+                    seq - expected
+                ),
+                false,
+            ));
+        } else if seq < expected {
+            scan.problems.push(problem(
+                line,
+                format!("event seq {seq} after seq {}: out of order", expected - 1),
+                false,
+            ));
+        }
+        if scan.events.is_empty() && (seq != 0 || event["kind"] != "session_start") {
+            scan.problems.push(problem(
+                line,
+                format!(
+                    "the journal begins with {} (seq {seq}), not session_start: its start is lost",
+                    event["kind"]
+                ),
+                false,
+            ));
+        }
+        let t_ns = event["t_ns"].as_u64().unwrap_or_default();
+        if t_ns < last_t_ns {
+            scan.problems.push(problem(
+                line,
+                format!("time {t_ns} ns is before the previous event's {last_t_ns} ns"),
+                false,
+            ));
+        }
+        last_t_ns = last_t_ns.max(t_ns);
+        seen.insert(seq, line);
+        expected = expected.max(seq + 1);
+        scan.events.push((line, event));
+    }
+    if scan.events.is_empty() {
+        scan.problems.push(Problem {
+            path: path.to_path_buf(),
+            line: None,
+            what: "no events: the journal is empty, so the session's start is lost".into(),
+            after_kill: false,
+        });
+    }
+    Ok(scan)
+}
+
+/// Trials of the schedule against the journal: trials without `trial_end` (what a resume
+/// runs), and `trial_end` of trials not in the schedule or ended twice.
+fn check_trials(path: &Path, schedule_trials: usize, scan: &JournalScan) -> Vec<Problem> {
+    let mut problems = Vec::new();
+    let mut ended: BTreeMap<usize, usize> = BTreeMap::new();
+    for (line, e) in scan.events.iter().filter(|(_, e)| e["kind"] == "trial_end") {
+        let Some(trial) = e["trial"].as_u64().map(|t| t as usize) else {
+            continue;
+        };
+        let what = if !(1..=schedule_trials).contains(&trial) {
+            format!(
+                "trial_end of trial {trial}, which the schedule ({schedule_trials} trials) does not have"
+            )
+        } else if let Some(first) = ended.get(&trial) {
+            format!("trial {trial} ends a second time (first on line {first})")
+        } else {
+            ended.insert(trial, *line);
+            continue;
+        };
+        problems.push(Problem {
+            path: path.to_path_buf(),
+            line: Some(*line),
+            what,
+            after_kill: false,
+        });
+    }
+    let missing: Vec<usize> = (1..=schedule_trials)
+        .filter(|t| !ended.contains_key(t))
+        .collect();
+    if !missing.is_empty() {
+        problems.push(Problem {
+            path: path.to_path_buf(),
+            line: None,
+            what: format!(
+                "{} of {schedule_trials} scheduled trials have no trial_end: {}",
+                missing.len(),
+                ranges(&missing)
+            ),
+            after_kill: true,
+        });
+    }
+    problems
+}
+
+/// `1–3, 7, 9–12`.
+fn ranges(values: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < values.len() {
+        let mut j = i;
+        while j + 1 < values.len() && values[j + 1] == values[j] + 1 {
+            j += 1;
+        }
+        out.push(if i == j {
+            values[i].to_string()
+        } else {
+            format!("{}–{}", values[i], values[j])
+        });
+        i = j + 1;
+    }
+    out.join(", ")
+}
+
+/// The frame files of a recorded `frames/` against `timestamps.csv`.
+pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, SessionError> {
+    let index_path = frames_dir.join(TIMESTAMPS_FILE);
+    let files = list_frame_files(frames_dir)?;
+    if !index_path.exists() {
+        return Ok(if files.is_empty() {
+            Vec::new()
+        } else {
+            vec![Problem {
+                path: index_path,
+                line: None,
+                what: format!("missing, with {} frame files beside it", files.len()),
+                after_kill: true,
+            }]
+        });
+    }
+    let rows = match read_index(&index_path) {
+        Ok(rows) => rows,
+        Err(e) => {
+            return Ok(vec![Problem {
+                path: index_path,
+                line: None,
+                what: e.to_string(),
+                after_kill: false,
+            }]);
+        }
+    };
+    let mut problems = Vec::new();
+    let names: BTreeSet<String> = files
+        .iter()
+        .filter_map(|p| Some(p.file_name()?.to_str()?.to_string()))
+        .collect();
+    let mut indexed = BTreeSet::new();
+    let mut last_t_s = f64::NEG_INFINITY;
+    for row in &rows {
+        let mut problem = |what: String| {
+            problems.push(Problem {
+                path: index_path.clone(),
+                line: Some(row.line),
+                what,
+                after_kill: false,
+            })
+        };
+        match &row.file {
+            Some(name) if !names.contains(name) => problem(format!(
+                "names {name:?}, which is not in {}",
+                frames_dir.display()
+            )),
+            Some(name) if !indexed.insert(name.clone()) => {
+                problem(format!("names {name:?} a second time"))
+            }
+            _ => {}
+        }
+        if row.t_s < last_t_s {
+            problem(format!(
+                "time {} s is before the previous row's {last_t_s} s",
+                row.t_s
+            ));
+        }
+        last_t_s = last_t_s.max(row.t_s);
+    }
+    if rows.iter().all(|r| r.file.is_some()) {
+        let last_sequence = rows.iter().filter_map(|r| r.sequence).max();
+        for name in names.iter().filter(|n| !indexed.contains(*n)) {
+            // Written after the index's last row by a killed recorder: rebuilt on resume.
+            let after_last = parse_recorder_name(name)
+                .is_some_and(|(seq, _)| last_sequence.is_none_or(|last| seq > last));
+            problems.push(Problem {
+                path: frames_dir.join(name),
+                line: None,
+                what: if after_last {
+                    "a frame written after the index's last row (a killed run)".into()
+                } else {
+                    format!("a frame file with no row in {TIMESTAMPS_FILE} (a stray copy?)")
+                },
+                after_kill: after_last,
+            });
+        }
+    } else if rows.len() != files.len() {
+        problems.push(Problem {
+            path: index_path.clone(),
+            line: None,
+            what: format!("{} rows for {} frame files", rows.len(), files.len()),
+            after_kill: false,
+        });
+    }
+    Ok(problems)
+}
+
+/// Everything wrong with the session in `dir` (empty: the session is whole).
+pub fn check_session(dir: &Path) -> Result<(JournalScan, Vec<Problem>), SessionError> {
+    let journal_path = dir.join(EVENTS_JSONL);
+    let scan = scan_journal(&journal_path)?;
+    let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let mut problems = scan.problems.clone();
+    problems.extend(check_trials(&journal_path, schedule.len(), &scan));
+    problems.extend(check_frames(&dir.join(FRAMES_DIR))?);
+    Ok((scan, problems))
+}
+
+/// Problems listed in a message before the rest are counted.
+const LISTED: usize = 8;
+
+/// The first problems, one per line, and how many more there are.
+fn listing(problems: &[Problem]) -> String {
+    let mut lines: Vec<String> = problems
+        .iter()
+        .take(LISTED)
+        .map(Problem::to_string)
+        .collect();
+    if problems.len() > LISTED {
+        lines.push(format!("… and {} more", problems.len() - LISTED));
+    }
+    lines.join("\n  ")
+}
+
+/// A session that is not whole, for the command that refuses it.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "session {} is incomplete or damaged:\n  {}\n{hint}",
+    dir.display(),
+    listing(problems)
+)]
+pub struct Incomplete {
+    pub dir: PathBuf,
+    pub problems: Vec<Problem>,
+    pub hint: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn journal(lines: &[&str]) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(EVENTS_JSONL);
+        std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+        (dir, path)
+    }
+
+    const START: &str = r#"{"seq":0,"t_ns":0,"kind":"session_start"}"#;
+    const A: &str = r#"{"seq":1,"t_ns":5,"kind":"trial_start","trial":1}"#;
+    const B: &str = r#"{"seq":2,"t_ns":9,"kind":"trial_end","trial":1}"#;
+
+    #[test]
+    fn a_whole_journal_has_no_problems() {
+        let (_d, path) = journal(&[START, A, B]);
+        let scan = scan_journal(&path).unwrap();
+        assert!(scan.problems.is_empty(), "{:?}", scan.problems);
+        assert_eq!(scan.events.len(), 3);
+        assert!(check_trials(&path, 1, &scan).is_empty());
+    }
+
+    #[test]
+    fn gaps_duplicates_garbage_and_a_lost_start_are_named_by_line() {
+        let (_d, path) = journal(&[START, B]);
+        let p = scan_journal(&path).unwrap().problems;
+        assert_eq!((p.len(), p[0].line), (1, Some(2)), "{p:?}");
+        assert!(p[0].what.contains("1 events are missing"));
+
+        let (_d, path) = journal(&[START, A, B, START, A, B]);
+        let scan = scan_journal(&path).unwrap();
+        assert_eq!(scan.problems.len(), 3);
+        assert_eq!(scan.problems[0].line, Some(4));
+        assert!(scan.problems[0].what.contains("duplicate"));
+        assert_eq!(scan.events.len(), 3, "duplicates are left out");
+
+        let (_d, path) = journal(&[START, "{\"seq\":1,\"t_ns\"", B]);
+        let p = scan_journal(&path).unwrap().problems;
+        assert_eq!(p[0].line, Some(2));
+        assert!(p[0].what.contains("unparseable"));
+        assert!(!p[0].after_kill);
+
+        let (_d, path) = journal(&[A, B]);
+        let p = scan_journal(&path).unwrap().problems;
+        assert!(p.iter().any(|p| p.what.contains("not session_start")));
+
+        let dir = tempfile::tempdir().unwrap();
+        let empty = dir.path().join(EVENTS_JSONL);
+        std::fs::write(&empty, "").unwrap();
+        let p = scan_journal(&empty).unwrap().problems;
+        assert!(p[0].what.contains("empty"), "{p:?}");
+    }
+
+    #[test]
+    fn a_partial_last_line_and_missing_trials_are_what_a_kill_leaves() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(EVENTS_JSONL);
+        std::fs::write(&path, format!("{START}\n{A}\n{{\"seq\":2,\"t_")).unwrap();
+        let scan = scan_journal(&path).unwrap();
+        assert_eq!(scan.problems.len(), 1);
+        assert!(scan.problems[0].after_kill);
+        assert_eq!(scan.problems[0].line, Some(3));
+        let trials = check_trials(&path, 4, &scan);
+        assert_eq!(trials.len(), 1);
+        assert!(
+            trials[0]
+                .what
+                .contains("4 of 4 scheduled trials have no trial_end: 1–4")
+        );
+        assert!(trials[0].after_kill);
+        assert_eq!(ranges(&[1, 2, 3, 7, 9, 10]), "1–3, 7, 9–10");
+    }
+
+    #[test]
+    fn a_stray_frame_file_and_a_missing_one_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = dir.path();
+        for name in [
+            "000000000_0000000000000000.png",
+            "000000001_0000000033000000.png",
+        ] {
+            std::fs::write(frames.join(name), b"png").unwrap();
+        }
+        std::fs::write(
+            frames.join(TIMESTAMPS_FILE),
+            "frame,t_s,sequence,file\n0,0.0,0,000000000_0000000000000000.png\n\
+             1,0.033,1,000000001_0000000033000000.png\n",
+        )
+        .unwrap();
+        assert!(check_frames(frames).unwrap().is_empty());
+        std::fs::write(frames.join("000000000_0000000000000000 copy.png"), b"png").unwrap();
+        let p = check_frames(frames).unwrap();
+        assert_eq!(p.len(), 1);
+        assert!(p[0].what.contains("stray"), "{p:?}");
+        assert!(!p[0].after_kill);
+        std::fs::remove_file(frames.join("000000001_0000000033000000.png")).unwrap();
+        let p = check_frames(frames).unwrap();
+        assert!(
+            p.iter()
+                .any(|p| p.line == Some(3) && p.what.contains("not in"))
+        );
+    }
+}
