@@ -745,3 +745,105 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     let report_path = PathBuf::from(String::from_utf8_lossy(&replay.stdout).trim());
     assert!(report_path.exists());
 }
+
+/// A copy of a finished, extracted session with `damage` done to it.
+fn damaged_copy(dir: &Path, name: &str, damage: impl FnOnce(&Path)) -> PathBuf {
+    let copy = dir.parent().unwrap().join(name);
+    let status = Command::new("cp")
+        .arg("-r")
+        .arg(dir)
+        .arg(&copy)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    damage(&copy);
+    copy
+}
+
+#[test]
+fn damaged_sessions_are_refused_with_file_and_line_until_told_otherwise() {
+    let lab = Lab::new(1, 1.0);
+    run_ok(&mut lab.run(&[]));
+    let dir = lab.session_dir();
+    run_ok(accom().arg("extract").arg(&dir));
+    let journal_text = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    let lines = journal_text.lines().count();
+    let cases: Vec<(&str, PathBuf, String)> = vec![
+        (
+            "emptied",
+            damaged_copy(&dir, "emptied", |d| {
+                std::fs::write(d.join("events.jsonl"), "").unwrap()
+            }),
+            "events.jsonl: no events: the journal is empty".into(),
+        ),
+        (
+            "doubled",
+            damaged_copy(&dir, "doubled", |d| {
+                std::fs::write(d.join("events.jsonl"), journal_text.repeat(2)).unwrap()
+            }),
+            format!(
+                "events.jsonl, line {}: event seq 0 again (first on line 1)",
+                lines + 1
+            ),
+        ),
+        (
+            "a stray frame",
+            damaged_copy(&dir, "stray", |d| {
+                let frames = d.join("frames");
+                let first = std::fs::read_dir(&frames)
+                    .unwrap()
+                    .map(|e| e.unwrap().path())
+                    .filter(|p| p.extension().is_some_and(|x| x == "png"))
+                    .min()
+                    .unwrap();
+                let stray = first.with_file_name(format!(
+                    "{} copy.png",
+                    first.file_stem().unwrap().to_string_lossy()
+                ));
+                std::fs::copy(&first, stray).unwrap();
+            }),
+            "copy.png: a frame file with no row in timestamps.csv".into(),
+        ),
+    ];
+    for (what, copy, expected) in &cases {
+        for args in [&["export"][..], &["run", "--resume"], &["replay", "--sim"]] {
+            let out = accom().args(args).arg(copy).output().unwrap();
+            let text = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{what}, {args:?}: {text}");
+            assert!(text.contains(expected.as_str()), "{what}, {args:?}: {text}");
+        }
+    }
+    // Half a journal: the trials it lost are named, and with --allow-incomplete the rest
+    // exports and the replay counts what is missing as mismatches.
+    let half = damaged_copy(&dir, "half", |d| {
+        std::fs::write(
+            d.join("events.jsonl"),
+            &journal_text[..journal_text.len() / 2],
+        )
+        .unwrap()
+    });
+    let out = accom().arg("export").arg(&half).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{text}");
+    assert!(text.contains("partial last line"), "{text}");
+    assert!(
+        text.contains("scheduled trials have no trial_end"),
+        "{text}"
+    );
+    let out = run_ok(accom().args(["export", "--allow-incomplete"]).arg(&half));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("exported incomplete"), "{text}");
+    let mut reader = csv::Reader::from_path(half.join("derived/trials.csv")).unwrap();
+    let exported = reader.records().count();
+    assert!((1..6).contains(&exported), "{exported} of 6 trials");
+    let out = accom()
+        .args(["replay", "--sim", "--allow-incomplete"])
+        .arg(&half)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(!text.contains(" 0 mismatches"), "{text}");
+    // The session itself is whole.
+    run_ok(accom().arg("export").arg(&dir));
+}

@@ -243,20 +243,22 @@ pub const CHOICES_HEADER: &str =
     "first,second,focus_d,n,chose_first,percent_first,p_first_preferred_one_tailed";
 
 pub fn choices_csv(results: &[PairingResult]) -> String {
-    let mut out = format!("{CHOICES_HEADER}\n");
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for r in results {
-        out.push_str(&format!(
-            "{},{},{},{},{},{:.2},{:.6}\n",
-            r.first,
-            r.second,
-            r.focus_d.map_or("all".to_string(), |d| format!("{d}")),
-            r.n,
-            r.chose_first,
-            r.percent_first,
-            r.p_first_preferred
-        ));
+        rows.push(vec![
+            r.first.to_string(),
+            r.second.to_string(),
+            r.focus_d
+                .map_or("all".to_string(), |d| format!("{d}"))
+                .to_string(),
+            r.n.to_string(),
+            r.chose_first.to_string(),
+            format!("{:.2}", r.percent_first),
+            format!("{:.6}", r.p_first_preferred),
+        ]);
     }
-    out
+    let header: Vec<&str> = CHOICES_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 pub fn choices_markdown(title: &str, results: &[PairingResult]) -> String {

@@ -333,57 +333,55 @@ pub const TRACES_HEADER: &str =
     "subject,session,trial,condition,delta_d,t_s,accommodation_d,pupil_mm,valid";
 
 pub fn traces_csv(sessions: &[SessionTraces]) -> String {
-    let mut out = String::from(TRACES_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for s in sessions {
         for t in &s.trials {
             for x in &t.samples {
-                out.push_str(&format!(
-                    "{},{},{},{},{},{:.4},{},{},{}\n",
-                    s.subject,
-                    s.session,
-                    t.trial.trial,
-                    t.trial.condition,
-                    t.trial.delta_d,
-                    x.t_s,
-                    opt(x.accommodation_d, 4),
-                    opt(x.pupil_mm, 3),
-                    u8::from(x.valid)
-                ));
+                rows.push(vec![
+                    s.subject.to_string(),
+                    s.session.to_string(),
+                    t.trial.trial.to_string(),
+                    t.trial.condition.to_string(),
+                    t.trial.delta_d.to_string(),
+                    format!("{:.4}", x.t_s),
+                    opt(x.accommodation_d, 4).to_string(),
+                    opt(x.pupil_mm, 3).to_string(),
+                    u8::from(x.valid).to_string(),
+                ]);
             }
         }
     }
-    out
+    let header: Vec<&str> = TRACES_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 pub const TRIALS_HEADER: &str = "subject,session,trial,condition,method,delta_d,stimulus,lens_power_d,block,onset_s,baseline_refraction_d,valid_fraction,response_d,gain";
 
 pub fn trials_csv(sessions: &[SessionTraces]) -> String {
-    let mut out = String::from(TRIALS_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for s in sessions {
         for t in &s.trials {
             let tr = &t.trial;
-            out.push_str(&format!(
-                "{},{},{},{},{},{},{},{:.6},{},{:.6},{},{:.3},{},{}\n",
-                s.subject,
-                s.session,
-                tr.trial,
-                tr.condition,
-                tr.method.map_or("", |m| m.name()),
-                tr.delta_d,
-                tr.stimulus,
-                tr.lens_power_d,
-                tr.block,
-                t.onset_s,
-                opt(t.baseline_d, 4),
-                t.valid_fraction,
-                opt(t.response_d, 4),
-                opt(t.gain, 4)
-            ));
+            rows.push(vec![
+                s.subject.to_string(),
+                s.session.to_string(),
+                tr.trial.to_string(),
+                tr.condition.to_string(),
+                tr.method.map_or("", |m| m.name()).to_string(),
+                tr.delta_d.to_string(),
+                tr.stimulus.to_string(),
+                format!("{:.6}", tr.lens_power_d),
+                tr.block.to_string(),
+                format!("{:.6}", t.onset_s),
+                opt(t.baseline_d, 4).to_string(),
+                format!("{:.3}", t.valid_fraction),
+                opt(t.response_d, 4).to_string(),
+                opt(t.gain, 4).to_string(),
+            ]);
         }
     }
-    out
+    let header: Vec<&str> = TRIALS_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 fn median(values: &mut [f64]) -> Option<f64> {
@@ -529,47 +527,46 @@ pub fn summarize(sessions: &[SessionTraces], options: &ExportOptions) -> Vec<Cel
 pub const SUMMARY_HEADER: &str = "subject,protocol,condition,delta_d,trials,mean_response_d,sd_response_d,median_response_d,gain";
 
 pub fn summary_csv(cells: &[CellSummary]) -> String {
-    let mut out = String::from(SUMMARY_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for c in cells {
-        out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
-            c.subject,
-            c.protocol,
-            c.condition,
-            c.delta_d,
-            c.trials,
-            opt(c.mean_response_d, 4),
-            opt(c.sd_response_d, 4),
-            opt(c.median_response_d, 4),
-            opt(c.gain, 4)
-        ));
+        rows.push(vec![
+            c.subject.to_string(),
+            c.protocol.to_string(),
+            c.condition.to_string(),
+            c.delta_d.to_string(),
+            c.trials.to_string(),
+            opt(c.mean_response_d, 4).to_string(),
+            opt(c.sd_response_d, 4).to_string(),
+            opt(c.median_response_d, 4).to_string(),
+            opt(c.gain, 4).to_string(),
+        ]);
     }
-    out
+    let header: Vec<&str> = SUMMARY_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 pub const MEDIAN_TRACES_HEADER: &str =
     "subject,protocol,condition,delta_d,t_s,median_accommodation_d,mad_d,trials";
 
 pub fn median_traces_csv(cells: &[CellSummary]) -> String {
-    let mut out = String::from(MEDIAN_TRACES_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for c in cells {
         for (k, t) in c.times_s.iter().enumerate() {
             let n = c.smoothed.iter().filter(|s| s[k].is_some()).count();
-            out.push_str(&format!(
-                "{},{},{},{},{:.4},{},{},{n}\n",
-                c.subject,
-                c.protocol,
-                c.condition,
-                c.delta_d,
-                t,
-                opt(c.median_d[k], 4),
-                opt(c.mad_d[k], 4)
-            ));
+            rows.push(vec![
+                c.subject.to_string(),
+                c.protocol.to_string(),
+                c.condition.to_string(),
+                c.delta_d.to_string(),
+                format!("{:.4}", t),
+                opt(c.median_d[k], 4).to_string(),
+                opt(c.mad_d[k], 4).to_string(),
+                n.to_string(),
+            ]);
         }
     }
-    out
+    let header: Vec<&str> = MEDIAN_TRACES_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 /// Column order of the study's figures; other conditions follow by name.

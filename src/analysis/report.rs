@@ -323,65 +323,67 @@ pub const ANOVA_HEADER: &str =
     "protocol,model,measure,term,df,ss,ms,f,p,error_term,df_error,epsilon_gg,p_gg";
 
 pub fn anova_csv(all: &[ProtocolStatistics]) -> String {
-    let mut out = String::from(ANOVA_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for s in all {
         for analysis in [&s.factorial, &s.repeated].into_iter().flatten() {
             for r in &analysis.rows {
-                out.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                    s.protocol,
-                    analysis.model,
-                    s.measure.name(),
-                    r.term,
-                    r.df,
-                    opt(Some(r.ss), 6),
-                    opt(Some(r.ms), 6),
-                    opt(r.f, 4),
-                    r.p.map(p_value).unwrap_or_default(),
-                    r.error_term.clone().unwrap_or_default(),
-                    opt(r.df_error, 0),
-                    opt(r.epsilon_gg, 4),
-                    r.p_gg.map(p_value).unwrap_or_default(),
-                ));
+                rows.push(vec![
+                    s.protocol.to_string(),
+                    analysis.model.to_string(),
+                    s.measure.name().to_string(),
+                    r.term.to_string(),
+                    r.df.to_string(),
+                    opt(Some(r.ss), 6).to_string(),
+                    opt(Some(r.ms), 6).to_string(),
+                    opt(r.f, 4).to_string(),
+                    r.p.map(p_value).unwrap_or_default().to_string(),
+                    r.error_term.clone().unwrap_or_default().to_string(),
+                    opt(r.df_error, 0).to_string(),
+                    opt(r.epsilon_gg, 4).to_string(),
+                    r.p_gg.map(p_value).unwrap_or_default().to_string(),
+                ]);
             }
         }
     }
-    out
+    let header: Vec<&str> = ANOVA_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 pub const PAIRWISE_HEADER: &str = "protocol,model,measure,delta_d,condition_a,condition_b,mean_a,mean_b,difference,se,t,df,p,p_bonferroni,comparisons";
 
 pub fn pairwise_csv(all: &[ProtocolStatistics]) -> String {
-    let mut out = String::from(PAIRWISE_HEADER);
-    out.push('\n');
+    let mut rows: Vec<Vec<String>> = Vec::new();
     for s in all {
         for analysis in [&s.factorial, &s.repeated].into_iter().flatten() {
             for family in &analysis.families {
                 for c in &family.comparisons {
-                    out.push_str(&format!(
-                        "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.3},{},{},{},{}\n",
-                        s.protocol,
-                        analysis.model,
-                        s.measure.name(),
-                        family.delta_d.map(|d| d.to_string()).unwrap_or_default(),
-                        c.a,
-                        c.b,
-                        c.mean_a,
-                        c.mean_b,
-                        c.difference(),
-                        c.se,
-                        c.t,
-                        opt(Some(c.df), 0),
-                        p_value(c.p),
-                        p_value(c.p_bonferroni),
-                        c.comparisons
-                    ));
+                    rows.push(vec![
+                        s.protocol.to_string(),
+                        analysis.model.to_string(),
+                        s.measure.name().to_string(),
+                        family
+                            .delta_d
+                            .map(|d| d.to_string())
+                            .unwrap_or_default()
+                            .to_string(),
+                        c.a.to_string(),
+                        c.b.to_string(),
+                        format!("{:.4}", c.mean_a),
+                        format!("{:.4}", c.mean_b),
+                        format!("{:.4}", c.difference()),
+                        format!("{:.4}", c.se),
+                        format!("{:.3}", c.t),
+                        opt(Some(c.df), 0).to_string(),
+                        p_value(c.p).to_string(),
+                        p_value(c.p_bonferroni).to_string(),
+                        c.comparisons.to_string(),
+                    ]);
                 }
             }
         }
     }
-    out
+    let header: Vec<&str> = PAIRWISE_HEADER.split(',').collect();
+    crate::table::write_records(&header, rows)
 }
 
 fn markdown_anova(out: &mut String, analysis: &Analysis) {

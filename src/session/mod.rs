@@ -99,6 +99,15 @@ pub enum SessionError {
 impl SessionError {
     /// Bad input (a file, an argument) as opposed to the work failing.
     pub fn is_bad_input(&self) -> bool {
+        // A device, pipe, oversized or non-text file given as an input.
+        if let SessionError::Io { source, .. } = self
+            && matches!(
+                source.kind(),
+                std::io::ErrorKind::InvalidInput | std::io::ErrorKind::InvalidData
+            )
+        {
+            return true;
+        }
         matches!(
             self,
             SessionError::Parse { .. }

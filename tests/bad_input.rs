@@ -1,0 +1,199 @@
+//! Bad input of every kind gets a clear message naming what is wrong and the range it must
+//! lie in, exit code 2, and nothing created: devices as input files, numbers outside their
+//! ranges on the command line and in files, names that would break a table.
+
+use std::path::Path;
+use std::process::Command;
+
+fn accom() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_accom"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+/// Runs `args`, expects exit code 2 and `expected` in the message; returns the message.
+fn refused(args: &[&str], expected: &str) -> String {
+    let out = accom().args(args).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {text}");
+    assert!(text.contains(expected), "{args:?}: {text}");
+    assert!(!text.contains("panicked"), "{args:?}: {text}");
+    text
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn a_device_is_no_protocol_rig_or_spec() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sessions");
+    let device = "not a regular file";
+    refused(
+        &[
+            "run",
+            "/dev/zero",
+            "--sim",
+            "--subject",
+            "s",
+            "--out",
+            path(&out),
+        ],
+        device,
+    );
+    refused(
+        &[
+            "run",
+            "protocols/demo.toml",
+            "--rig",
+            "/dev/zero",
+            "--subject",
+            "s",
+            "--out",
+            path(&out),
+        ],
+        device,
+    );
+    refused(&["stimuli", "build", "/dev/zero"], device);
+    assert!(!out.exists(), "nothing may be created");
+}
+
+#[test]
+fn numbers_outside_their_ranges_are_refused_with_the_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.npy");
+    let psf = |extra: &[&str]| {
+        let mut args = vec!["psf", "--wavelength-nm", "550", "--out", path(&out)];
+        for (flag, value) in [
+            ("--pupil-mm", "4"),
+            ("--defocus-d", "1"),
+            ("--pitch-arcmin", "1"),
+        ] {
+            if !extra.contains(&flag) {
+                args.extend([flag, value]);
+            }
+        }
+        args.extend(extra);
+        args.into_iter().map(str::to_string).collect::<Vec<_>>()
+    };
+    for (extra, range) in [
+        (&["--size", "100001"][..], "1 to 4095"),
+        (&["--defocus-d", "1e6"], "-50 to 50"),
+        (&["--pitch-arcmin", "1e-6"], "0.05 to 60"),
+        (&["--pupil-mm", "NaN"], "0.1 to 12"),
+    ] {
+        let args = psf(extra);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        refused(&args, range);
+    }
+    // The PSF's own refusal when the request is in range but too large to sample.
+    refused(
+        &[
+            "psf",
+            "--pupil-mm",
+            "12",
+            "--wavelength-nm",
+            "380",
+            "--defocus-d",
+            "50",
+            "--pitch-arcmin",
+            "0.05",
+            "--out",
+            path(&out),
+        ],
+        "FFT",
+    );
+    let image = dir.path().join("in.png");
+    image::GrayImage::new(8, 8).save(&image).unwrap();
+    refused(
+        &[
+            "render",
+            "--image",
+            path(&image),
+            "--method",
+            "chromablur",
+            "--delta-d",
+            "1e6",
+            "--out",
+            path(&out),
+        ],
+        "from -10 to 10",
+    );
+    // `--psi=-1`: clap reads a lone `-1` as a flag.
+    for (option, range) in [
+        ("--rho=1e100", "from 0.000001 to 1000000"),
+        ("--psi=-1", "from 0 to 10000"),
+        ("--iters=0", "from 1 to 1000000"),
+    ] {
+        refused(
+            &[
+                "solve",
+                "--target",
+                "t.npy",
+                "--kernel",
+                "k.npy",
+                option,
+                "--out",
+                path(&out),
+            ],
+            range,
+        );
+    }
+    assert!(!out.exists(), "nothing may be written");
+}
+
+#[test]
+fn a_spec_whose_mean_grey_is_not_a_grey_is_refused_at_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+    let spec = dir.path().join("dark.toml");
+    std::fs::write(
+        &spec,
+        format!(
+            "name = \"dark\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\n\
+             kind = \"texture\"\nmean = -3.0\n\n[[group]]\nname = \"g\"\nmethods = [\"chromablur\"]\n\
+             deltas_d = [1.0]\n",
+            rig.display()
+        ),
+    )
+    .unwrap();
+    let text = refused(&["stimuli", "build", path(&spec)], "`scene.mean`");
+    assert!(
+        text.contains("line 8") && text.contains("0.05 to 0.95"),
+        "{text}"
+    );
+    assert!(!dir.path().join("dark").exists());
+}
+
+#[test]
+fn a_condition_name_that_would_break_a_table_is_refused_where_it_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let original =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("protocols/demo.toml"))
+            .unwrap();
+    let spec = Path::new(env!("CARGO_MANIFEST_DIR")).join("stimuli/demo.toml");
+    let protocol = dir.path().join("named.toml");
+    std::fs::write(
+        &protocol,
+        original
+            .replace("../stimuli/demo.toml", spec.to_str().unwrap())
+            .replacen("name = \"real-change\"", "name = 'real change, \"RC\"'", 1),
+    )
+    .unwrap();
+    let out = dir.path().join("sessions");
+    let text = refused(
+        &[
+            "run",
+            path(&protocol),
+            "--sim",
+            "--subject",
+            "s",
+            "--out",
+            path(&out),
+        ],
+        "`condition.name`",
+    );
+    assert!(text.contains("named.toml, line"), "{text}");
+    assert!(!out.exists());
+}
