@@ -71,8 +71,19 @@ fn last_event(dir: &Path) -> Option<Value> {
 fn last_frame_ns(dir: &Path) -> Option<u64> {
     let text = tail(&dir.join("frames/timestamps.csv"), 512);
     let complete = &text[..text.rfind('\n')?];
-    let name = complete.rsplit('\n').next()?.rsplit(',').next()?;
-    name.strip_suffix(".png")?.split_once('_')?.1.parse().ok()
+    let line = complete.rsplit('\n').next()?;
+    let row = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .from_reader(line.as_bytes())
+        .records()
+        .next()?
+        .ok()?;
+    row.get(3)?
+        .strip_suffix(".png")?
+        .split_once('_')?
+        .1
+        .parse()
+        .ok()
 }
 
 fn trial_ends(dir: &Path) -> usize {

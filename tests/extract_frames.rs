@@ -2,6 +2,8 @@
 //! and saccades, accuracy on a calibrated clip, and bad input (corrupt files, bad
 //! calibration, missing ffmpeg).
 
+mod common;
+use common::csv_fields;
 use std::path::Path;
 use std::process::Command;
 
@@ -232,11 +234,7 @@ fn corrupt_empty_and_truncated_files_are_named_and_the_rest_is_measured() {
         assert!(stderr.contains(name), "{name} not named in: {stderr}");
     }
     let csv = std::fs::read_to_string(&out).unwrap();
-    let rows: Vec<Vec<&str>> = csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
+    let rows: Vec<Vec<String>> = csv.lines().skip(1).map(csv_fields).collect();
     assert_eq!(rows.len(), 6);
     assert!(csv.starts_with("frame,t_s,pupil_mm,refraction_d,valid,"));
     for (i, row) in rows.iter().enumerate() {
@@ -344,7 +342,7 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
     );
     let csv = std::fs::read_to_string(&out).unwrap();
     assert_eq!(csv.lines().count(), 6, "{csv}");
-    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    let last = csv_fields(csv.lines().last().unwrap());
     assert_eq!(last[1], format!("{:.6}", 4.0 * 1001.0 / 30000.0));
     assert_eq!(last[5], "ok");
 
@@ -432,7 +430,7 @@ fn calibrate_and_extract_commands_end_to_end() {
     let csv = std::fs::read_to_string(&out).unwrap();
     assert_eq!(csv.lines().count(), 61);
     // Without a calibration the mm and D columns are empty, the verdicts are not.
-    let first: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
-    assert_eq!((first[2], first[3]), ("", ""));
-    assert!(Reason::parse(first[5]).is_some());
+    let first = csv_fields(csv.lines().nth(1).unwrap());
+    assert_eq!((first[2].as_str(), first[3].as_str()), ("", ""));
+    assert!(Reason::parse(&first[5]).is_some());
 }

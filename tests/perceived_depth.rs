@@ -9,7 +9,7 @@ use accom::render::npy::{Array2, write_npy};
 use serde_json::Value;
 
 mod common;
-use common::{accom_in as accom, ok};
+use common::{accom_in as accom, csv_fields, ok};
 
 const W: usize = 96;
 const H: usize = 64;
@@ -199,7 +199,7 @@ fn the_forced_choice_protocol_runs_exports_and_replays() {
             .lines()
             .find(|l| l.starts_with(pairing) && l.contains(",all,"))
             .unwrap_or_else(|| panic!("{summary}"));
-        let f: Vec<&str> = row.split(',').collect();
+        let f = csv_fields(row);
         (
             f[3].parse().unwrap(),
             f[4].parse().unwrap(),

@@ -1,6 +1,8 @@
 //! `accom run` end to end on the simulated rig: a complete session, kill and resume, a
 //! lens fault, refusal to resume after a change. Each test builds a tiny stimulus set.
 
+mod common;
+use common::csv_fields;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -214,7 +216,7 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     .unwrap();
     let schedule = std::fs::read_to_string(dir.join("schedule.csv")).unwrap();
     for row in schedule.lines().skip(1) {
-        let f: Vec<&str> = row.split(',').collect();
+        let f = csv_fields(row);
         let onset = of_kind(&events, "phase_onset")
             .into_iter()
             .find(|e| e["phase"] == "stimulus" && e["trial"].as_u64() == f[0].parse().ok())
@@ -281,16 +283,8 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
     run_ok(accom().arg("extract").arg(&dir));
     let frames_csv = std::fs::read_to_string(dir.join("derived/frames.csv")).unwrap();
     let truth_csv = std::fs::read_to_string(&truth_path).unwrap();
-    let measured: Vec<Vec<&str>> = frames_csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
-    let truth: Vec<Vec<&str>> = truth_csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
+    let measured: Vec<Vec<String>> = frames_csv.lines().skip(1).map(csv_fields).collect();
+    let truth: Vec<Vec<String>> = truth_csv.lines().skip(1).map(csv_fields).collect();
     assert_eq!(measured.len(), truth.len());
     let errors: Vec<f64> = measured
         .iter()
@@ -314,7 +308,7 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
             .unwrap()
             .lines()
             .skip(1)
-            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .map(csv_fields)
             .find(|c| c[1] == condition && (c[3].parse::<f64>().unwrap() - delta).abs() < 1e-9)
             .unwrap()[0]
             .parse::<u64>()
@@ -413,7 +407,7 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
     let sequences: Vec<u64> = index
         .lines()
         .skip(1)
-        .map(|l| l.split(',').nth(2).unwrap().parse().unwrap())
+        .map(|l| csv_fields(l)[2].parse().unwrap())
         .collect();
     assert_eq!(sequences.len(), frame_files(&dir));
     assert!(sequences.windows(2).all(|w| w[1] > w[0]));
@@ -617,14 +611,14 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     // Sign convention: a nearer Real Change gives a positive response, a farther one a
     // negative response, for both subjects.
     let trials = read("trials.csv");
-    let header: Vec<&str> = trials.lines().next().unwrap().split(',').collect();
+    let header = csv_fields(trials.lines().next().unwrap());
     let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let mut responses: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
     for line in trials.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
+        let f = csv_fields(line);
         if let Ok(r) = f[column("response_d")].parse::<f64>() {
             responses
-                .entry((f[column("condition")].into(), f[column("delta_d")].into()))
+                .entry((f[column("condition")].clone(), f[column("delta_d")].clone()))
                 .or_default()
                 .push(r);
         }
@@ -652,7 +646,7 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     let row = |model: &str, term: &str| -> Vec<String> {
         anova
             .lines()
-            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .map(csv_fields)
             .find(|f| f[1] == model && f[3] == term)
             .unwrap_or_else(|| panic!("no {model} {term} in\n{anova}"))
     };
@@ -671,7 +665,7 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
         .lines()
         .find(|l| l.starts_with("tiny,factorial,gain,,real-change,defocus-only,"))
         .unwrap();
-    let f: Vec<&str> = rc_do.split(',').collect();
+    let f = csv_fields(rc_do);
     assert!(f[13].parse::<f64>().unwrap() < 0.05, "{rc_do}");
     assert_eq!(f[14], "3");
     let report = read("statistics.md");
@@ -728,7 +722,7 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
         text.lines()
             .skip(1)
             .filter(|l| l.contains(",s1,") || l.starts_with("s1,"))
-            .filter_map(|l| l.split(',').nth(column("response_d"))?.parse().ok())
+            .filter_map(|l| csv_fields(l).get(column("response_d"))?.parse().ok())
             .collect()
     };
     let before = responses_of(&trials);

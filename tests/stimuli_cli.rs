@@ -8,7 +8,7 @@ use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::stimulus_set::Manifest;
 
 mod common;
-use common::ok;
+use common::{csv_fields, ok};
 
 fn accom(args: &[&str], dir: &Path) -> Output {
     common::accom_in(dir, args)
@@ -258,7 +258,7 @@ fn report_writes_fig5_with_the_study_shape_and_a_speed_table() {
     assert_eq!(lines.next(), Some("method,primary,defocus_d,rms_error"));
     let rows: Vec<(String, String, f64, f64)> = lines
         .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
+            let f = csv_fields(l);
             (
                 f[0].to_string(),
                 f[1].to_string(),

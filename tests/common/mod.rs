@@ -65,3 +65,14 @@ pub fn ok(out: &Output) -> String {
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// The fields of one CSV line, read with the `csv` crate (quotes and all).
+pub fn csv_fields(line: &str) -> Vec<String> {
+    csv::ReaderBuilder::new()
+        .has_headers(false)
+        .from_reader(line.as_bytes())
+        .records()
+        .next()
+        .map(|r| r.unwrap().iter().map(str::to_string).collect())
+        .unwrap_or_default()
+}
