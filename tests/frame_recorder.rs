@@ -154,3 +154,35 @@ fn a_full_queue_drops_and_counts_instead_of_blocking() {
     assert_eq!(stats.written + stats.dropped, 200);
     assert!(dropped > 0);
 }
+
+#[test]
+fn a_timestamps_csv_written_by_another_tool_is_read_by_column_name() {
+    // What Python's csv module writes with QUOTE_ALL and its default CRLF line ends, after
+    // a spreadsheet added a byte-order mark and a column of its own.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(1));
+    for k in 0..3u64 {
+        let image = frame(&sim, k).image;
+        let png =
+            accom::hardware::camera::recorder::encode_png(&image, Default::default()).unwrap();
+        std::fs::write(dir.join(format!("eye_{k:03}.png")), png).unwrap();
+    }
+    std::fs::write(
+        dir.join("timestamps.csv"),
+        "\u{feff}\"note\",\"frame\",\"t_s\"\r\n\"start, eyes open\",\"0\",\"0.5\"\r\n\
+         \"\",\"1\",\"0.5333\"\r\n\"said \"\"blink\"\"\",\"2\",\"0.5667\"\r\n",
+    )
+    .unwrap();
+    let frames = ImageDir::open(dir, None).unwrap();
+    let times: Vec<f64> = frames.entries().iter().map(|e| e.t_s).collect();
+    assert_eq!(times, [0.5, 0.5333, 0.5667]);
+    // A row with a bad time is named by its line.
+    std::fs::write(
+        dir.join("timestamps.csv"),
+        "frame,t_s\r\n0,0.5\r\n1,soon\r\n2,0.6\r\n",
+    )
+    .unwrap();
+    let err = ImageDir::open(dir, None).unwrap_err().to_string();
+    assert!(err.contains(":3:") && err.contains("`t_s`"), "{err}");
+}

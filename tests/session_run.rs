@@ -841,3 +841,25 @@ fn damaged_sessions_are_refused_with_file_and_line_until_told_otherwise() {
     // The session itself is whole.
     run_ok(accom().arg("export").arg(&dir));
 }
+
+#[test]
+fn a_start_that_fails_before_its_first_trial_leaves_nothing_behind() {
+    let lab = Lab::new(1, 1.0);
+    let out = lab
+        .run(&["--sim-fault", "lens-disconnect@0"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("could not start") && text.contains("was removed"),
+        "{text}"
+    );
+    assert!(
+        std::fs::read_dir(lab.sessions())
+            .map(|mut d| d.next().is_none())
+            .unwrap_or(true),
+        "a failed start left {:?}",
+        std::fs::read_dir(lab.sessions()).map(|d| d.count())
+    );
+}

@@ -157,12 +157,19 @@ fn print_report(r: &SessionReport) -> Result<(), CliError> {
         Outcome::Incomplete {
             reason, lens_safe, ..
         } => {
-            println!("{}", r.dir.display());
             let lens = if *lens_safe {
                 "the lens is in its safe state"
             } else {
                 "THE LENS COULD NOT BE MADE SAFE: switch the lens driver off"
             };
+            if r.discarded {
+                return Err(CliError::failed(format!(
+                    "the session could not start: {reason}; {lens}. Nothing was recorded, so \
+                     {} was removed; fix the cause and run the same command again",
+                    r.dir.display()
+                )));
+            }
+            println!("{}", r.dir.display());
             Err(CliError::failed(format!(
                 "session {} is incomplete: {reason}; {summary}; {lens}. Continue with: accom \
                  run --resume {}",

@@ -321,19 +321,22 @@ pub fn replay(
 }
 
 fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), SessionError> {
-    let mut csv = String::from("t_ns,kind,trial,what,recorded,replayed,mismatch\n");
-    for e in &r.events {
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{}\n",
-            e.t_ns,
-            e.kind,
-            e.trial.map(|t| t.to_string()).unwrap_or_default(),
-            e.what,
-            e.recorded,
-            e.replayed.map(|v| v.to_string()).unwrap_or_default(),
-            e.mismatch.as_deref().unwrap_or("").replace(',', ";")
-        ));
-    }
+    let csv = crate::table::write_records(
+        &[
+            "t_ns", "kind", "trial", "what", "recorded", "replayed", "mismatch",
+        ],
+        r.events.iter().map(|e| {
+            [
+                e.t_ns.to_string(),
+                e.kind.to_string(),
+                e.trial.map(|t| t.to_string()).unwrap_or_default(),
+                e.what.clone(),
+                e.recorded.to_string(),
+                e.replayed.map(|v| v.to_string()).unwrap_or_default(),
+                e.mismatch.clone().unwrap_or_default(),
+            ]
+        }),
+    );
     write_atomically(&r.out_dir.join("replay.csv"), csv.as_bytes())?;
     let count = |kind: &str| r.events.iter().filter(|e| e.kind == kind).count();
     let bad = |kind: &str| {

@@ -109,6 +109,8 @@ pub struct SessionReport {
     /// Session-clock time this run covered.
     pub session_s: f64,
     pub wall_s: f64,
+    /// A new session that ended before its first trial: its directory was removed.
+    pub discarded: bool,
 }
 
 fn valid_subject(subject: &str) -> Result<(), SessionError> {
@@ -206,23 +208,41 @@ pub fn start(
         attempts: BTreeMap::new(),
     };
     let dir = context.dir.clone();
-    let result = run_context(context, journal, first, options);
-    if result.is_err() {
-        discard_if_unstarted(&dir);
+    match run_context(context, journal, first, options) {
+        Err(e) => {
+            discard_if_unstarted(&dir);
+            Err(e)
+        }
+        Ok(mut report) => {
+            if matches!(report.outcome, Outcome::Incomplete { .. }) {
+                report.discarded = discard_if_unstarted(&dir);
+            }
+            Ok(report)
+        }
     }
-    result
 }
 
-/// Removes a new session's directory when its start failed before any trial began (the
-/// devices could not be opened, say): it holds nothing but its inputs, and left behind it
-/// would look like a session. The error itself reaches the user.
-fn discard_if_unstarted(dir: &Path) {
+/// Removes a new session's directory (and the simulated subject's truth beside it) when
+/// its start failed before any trial began (a device failed as it was opened, say): it
+/// holds nothing but its inputs, and left behind it would look like a session. Returns
+/// whether it did; the reason reaches the user.
+fn discard_if_unstarted(dir: &Path) -> bool {
     let started = super::journal::read_journal(&dir.join(EVENTS_JSONL))
         .map(|events| events.iter().any(|e| e["kind"] == "trial_start"))
         .unwrap_or(true);
-    if !started {
-        let _ = std::fs::remove_dir_all(dir);
+    if started {
+        return false;
     }
+    if let Some(name) = dir.file_name() {
+        let truth = dir.with_file_name(format!("{}.sim-truth.csv", name.to_string_lossy()));
+        let _ = std::fs::remove_file(truth);
+    }
+    let removed = std::fs::remove_dir_all(dir).is_ok();
+    // The subject's directory too, if this session was all it held.
+    if let Some(parent) = dir.parent() {
+        let _ = std::fs::remove_dir(parent);
+    }
+    removed
 }
 
 /// Resumes a session at its first trial not completed.
@@ -879,5 +899,6 @@ fn run_context(
         frames_on_disk,
         session_s: (dyn_clock.now_ns() - ctx.clock_start_ns) as f64 * 1e-9,
         wall_s: wall.elapsed().as_secs_f64(),
+        discarded: false,
     })
 }
