@@ -320,10 +320,11 @@ impl StimulusSpec {
             };
         let base = path.parent().unwrap_or(Path::new("."));
         let rig_path = base.join(raw.rig.get_ref());
-        let rig_text = std::fs::read(&rig_path).map_err(|source| StimulusError::Read {
-            path: rig_path.clone(),
-            source,
-        })?;
+        let rig_text = crate::input_file::read(&rig_path, crate::input_file::CONFIG_CAP_BYTES)
+            .map_err(|source| StimulusError::Read {
+                path: rig_path.clone(),
+                source,
+            })?;
         let rig = Rig::load(&rig_path)?;
         let mut display = rig
             .display
@@ -371,14 +372,8 @@ impl StimulusSpec {
         };
         // A texture's grey levels are display values in [0, 1]: a mean outside it builds
         // images of nothing but black or white.
-        let texture = |v: &Option<Spanned<f64>>, field: &str, default: f64, (lo, hi)| match v {
-            None => Ok(default),
-            Some(s) if (lo..=hi).contains(s.get_ref()) => Ok(*s.get_ref()),
-            Some(s) => Err(invalid(
-                s.span(),
-                field,
-                format!("must be {lo} to {hi}, got {}", s.get_ref()),
-            )),
+        let texture = |v: &Option<Spanned<f64>>, field: &str, default: f64, range| {
+            ranged(&invalid, v, field, default, range)
         };
         let scene = match raw.scene.kind.get_ref().as_str() {
             "texture" => Scene::Texture {
@@ -840,24 +835,31 @@ impl StimulusSpec {
 
 type Invalid<'a> = dyn Fn(std::ops::Range<usize>, &str, String) -> StimulusError + 'a;
 
+/// An optional number of a spec: `default` when absent, else within `[lo, hi]`.
+fn ranged(
+    invalid: &Invalid<'_>,
+    v: &Option<Spanned<f64>>,
+    field: &str,
+    default: f64,
+    (lo, hi): (f64, f64),
+) -> Result<f64, StimulusError> {
+    match v {
+        None => Ok(default),
+        Some(s) if (lo..=hi).contains(s.get_ref()) => Ok(*s.get_ref()),
+        Some(s) => Err(invalid(
+            s.span(),
+            field,
+            format!("must be {lo} to {hi}, got {}", s.get_ref()),
+        )),
+    }
+}
+
 fn validate_solver(
     raw: &RawSolver,
     invalid: &Invalid<'_>,
 ) -> Result<(Solver, f64, TvKind), StimulusError> {
-    let ranged = |v: &Option<Spanned<f64>>,
-                  field: &str,
-                  default: f64,
-                  (min, max): (f64, f64)|
-     -> Result<f64, StimulusError> {
-        match v {
-            None => Ok(default),
-            Some(s) if (min..=max).contains(s.get_ref()) => Ok(*s.get_ref()),
-            Some(s) => Err(invalid(
-                s.span(),
-                field,
-                format!("must be {min} to {max}, got {}", s.get_ref()),
-            )),
-        }
+    let ranged = |v: &Option<Spanned<f64>>, field: &str, default: f64, range: (f64, f64)| {
+        ranged(invalid, v, field, default, range)
     };
     let number = |v: &Option<Spanned<f64>>, field: &str, default: f64, min: f64| {
         ranged(v, field, default, (min, f64::MAX))
