@@ -188,23 +188,24 @@ pub fn export_choices(
         write_atomically(&path, text.as_bytes())?;
         Ok(path)
     };
-    let mut rows = format!("{ANSWERS_HEADER}\n");
-    for a in &answers {
-        rows.push_str(&format!(
-            "{},{},{},{}-vs-{},{},{},{},{},{},{:.3}\n",
-            a.subject,
-            a.protocol,
-            a.trial,
-            a.choice.first,
-            a.choice.second,
-            a.choice.focus_d,
-            a.first_shown,
-            a.second_shown,
-            a.chosen_method,
-            u8::from(a.choice.chose_first),
-            a.response_s
-        ));
-    }
+    let header: Vec<&str> = ANSWERS_HEADER.split(',').collect();
+    let rows = crate::table::write_records(
+        &header,
+        answers.iter().map(|a| {
+            [
+                a.subject.clone(),
+                a.protocol.clone(),
+                a.trial.to_string(),
+                format!("{}-vs-{}", a.choice.first, a.choice.second),
+                a.choice.focus_d.to_string(),
+                a.first_shown.clone(),
+                a.second_shown.clone(),
+                a.chosen_method.clone(),
+                u8::from(a.choice.chose_first).to_string(),
+                format!("{:.3}", a.response_s),
+            ]
+        }),
+    );
     let all: Vec<Choice> = answers.iter().map(|a| a.choice.clone()).collect();
     let results = summarise(&all);
     let mut files = vec![

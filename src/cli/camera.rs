@@ -25,7 +25,7 @@ enum CameraAction {
     Test {
         #[arg(long)]
         rig: PathBuf,
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = super::within(0.1, 3600.0))]
         seconds: f64,
         /// Keep the frames here (default: a temporary directory, removed afterwards).
         #[arg(long)]

@@ -37,16 +37,16 @@ enum DisplayAction {
         #[arg(long)]
         rig: PathBuf,
         /// Seconds per pattern.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = super::within(0.1, 3600.0))]
         seconds: f64,
         /// Only this pattern: steps or grating.
         #[arg(long)]
         pattern: Option<String>,
         /// Steps per primary in the steps pattern.
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 8, value_parser = super::count_within(2, 256))]
         steps: usize,
         /// Side of the photodiode patch (default: the rig's, else 64).
-        #[arg(long)]
+        #[arg(long, value_parser = super::count_within(1, 2000))]
         patch_px: Option<usize>,
     },
     /// Show full-field levels one by one (each primary alone at each code) and record
@@ -55,7 +55,7 @@ enum DisplayAction {
         #[arg(long)]
         rig: PathBuf,
         /// Codes measured per primary, evenly from 0 to 255.
-        #[arg(long, default_value_t = 17)]
+        #[arg(long, default_value_t = 17, value_parser = super::count_within(2, 256))]
         levels: usize,
         /// The table to write (default: display-lut.csv beside the rig file).
         #[arg(long)]

@@ -23,13 +23,13 @@ pub struct ExportArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Baseline: the last S seconds before stimulus onset.
-    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    #[arg(long, default_value_t = 0.5, value_name = "S", value_parser = super::within(0.01, 60.0))]
     baseline_s: f64,
     /// Response window after onset, FROM,TO seconds.
     #[arg(long, default_value = "0.5,3.0", value_name = "FROM,TO")]
     response_window_s: String,
     /// Running-median window of each trace before the median across trials, seconds.
-    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    #[arg(long, default_value_t = 0.5, value_name = "S", value_parser = super::within(0.0, 10.0))]
     smoothing_s: f64,
     /// What the ANOVA and pairwise comparisons analyse per trial: `gain` (response over the
     /// window / change, one scale for near and far) or `response` (dioptres, signed).

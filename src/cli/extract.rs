@@ -42,7 +42,7 @@ pub struct ExtractArgs {
     #[arg(long)]
     overlay: Option<PathBuf>,
     /// Write every Nth overlay only.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::count_within(1, 1_000_000))]
     overlay_every: usize,
     /// Write a report of why frames were rejected (counts per stage and verdict, example
     /// overlays of each verdict, what differs from the calibration) into this directory.

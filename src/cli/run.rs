@@ -44,7 +44,7 @@ pub struct RunArgs {
     #[arg(long, requires = "resume")]
     force: bool,
     /// Simulated clock speed in × real time (default: as fast as possible).
-    #[arg(long, value_name = "X")]
+    #[arg(long, value_name = "X", value_parser = super::within(0.01, 1000.0))]
     sim_speed: Option<f64>,
     /// Inject a lens fault at a session time: `lens-timeout@SECONDS` (the driver stops
     /// answering for a while) or `lens-disconnect@SECONDS`. For drills and tests.

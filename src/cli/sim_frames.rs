@@ -13,7 +13,7 @@ pub struct SimFramesArgs {
     #[arg(long)]
     out: PathBuf,
     /// Number of frames (30 per second). Ignored for --trial-lenses.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = super::count_within(1, 1_000_000))]
     frames: usize,
     /// Seed of the eye's and instrument's appearance and of the behaviour.
     #[arg(long, default_value_t = 1)]

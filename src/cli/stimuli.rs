@@ -36,16 +36,16 @@ enum StimuliAction {
         /// Rig whose display and primaries to use.
         #[arg(long, default_value = "hardware/study-rig.toml")]
         rig: PathBuf,
-        #[arg(long, default_value_t = 6.0)]
+        #[arg(long, default_value_t = 6.0, value_parser = super::within(1.0, 10.0))]
         pupil_mm: f64,
         /// Size of the textured plane of the speed table (the study's: 1920x1080).
         #[arg(long, default_value = "1920x1080")]
         size: String,
         /// Iterations of the long run that defines the converged objective.
-        #[arg(long, default_value_t = 1000)]
+        #[arg(long, default_value_t = 1000, value_parser = super::count_within(1, 1_000_000))]
         converged_iterations: usize,
         /// Step of the edge-error defocus grid from −2 to +2 D (the study's: 0.1).
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = 0.1, value_parser = super::within(0.01, 1.0))]
         defocus_step: f64,
         /// Only the edge-error figure.
         #[arg(long)]

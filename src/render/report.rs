@@ -109,17 +109,17 @@ pub fn edge_error(
 
 /// `edge_error.csv` text (DESIGN §6 columns).
 pub fn edge_error_csv(rows: &[EdgeRow]) -> String {
-    let mut out = String::from("method,primary,defocus_d,rms_error\n");
-    for r in rows {
-        out.push_str(&format!(
-            "{},{},{:.2},{:.6}\n",
-            r.method.name(),
-            r.primary,
-            r.defocus_d,
-            r.rms_error
-        ));
-    }
-    out
+    crate::table::write_records(
+        &["method", "primary", "defocus_d", "rms_error"],
+        rows.iter().map(|r| {
+            [
+                r.method.name().to_string(),
+                r.primary.to_string(),
+                format!("{:.2}", r.defocus_d),
+                format!("{:.6}", r.rms_error),
+            ]
+        }),
+    )
 }
 
 /// One row of the speed-against-error table.
@@ -244,14 +244,26 @@ pub fn speed_table(
 }
 
 pub fn speed_csv(rows: &[SpeedRow]) -> String {
-    let mut out = String::from("delta_d,solver,seconds,objective,gap,retinal_rms\n");
-    for r in rows {
-        out.push_str(&format!(
-            "{:+.1},\"{}\",{:.3},{:.6},{:.6},{:.6}\n",
-            r.delta_d, r.solver, r.seconds, r.objective, r.gap, r.retinal_rms
-        ));
-    }
-    out
+    crate::table::write_records(
+        &[
+            "delta_d",
+            "solver",
+            "seconds",
+            "objective",
+            "gap",
+            "retinal_rms",
+        ],
+        rows.iter().map(|r| {
+            [
+                format!("{:+.1}", r.delta_d),
+                r.solver.to_string(),
+                format!("{:.3}", r.seconds),
+                format!("{:.6}", r.objective),
+                format!("{:.6}", r.gap),
+                format!("{:.6}", r.retinal_rms),
+            ]
+        }),
+    )
 }
 
 pub fn speed_markdown(rows: &[SpeedRow], h: usize, w: usize, psi: f64) -> String {

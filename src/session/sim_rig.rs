@@ -416,17 +416,18 @@ impl Capture for SimCapture {
                 .collect();
             for ((sequence, t_ns, f), image) in chunk.iter().zip(images) {
                 if let Some(truth) = self.truth.as_mut() {
-                    writeln!(
-                        truth,
-                        "{sequence},{:.6},{:.5},{:.4},{:.5},{},{}",
-                        *t_ns as f64 * 1e-9,
-                        f.eye.refraction_d(),
-                        f.eye.pupil_mm,
-                        f.accommodation_d,
-                        u8::from(f.blink),
-                        u8::from(f.saccade)
-                    )
-                    .map_err(|e| self.recorder_error(e))?;
+                    let row = [
+                        sequence.to_string(),
+                        format!("{:.6}", *t_ns as f64 * 1e-9),
+                        format!("{:.5}", f.eye.refraction_d()),
+                        format!("{:.4}", f.eye.pupil_mm),
+                        format!("{:.5}", f.accommodation_d),
+                        u8::from(f.blink).to_string(),
+                        u8::from(f.saccade).to_string(),
+                    ];
+                    truth
+                        .write_all(crate::table::record_line(&row).as_bytes())
+                        .map_err(|e| self.recorder_error(e))?;
                 }
                 let png = image.map_err(|e| self.recorder_error(e))?;
                 self.recorder()

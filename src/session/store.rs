@@ -82,13 +82,25 @@ impl SessionInfo {
                 path: path.clone(),
                 source,
             })?;
-        toml::from_str(&text).map_err(|e| SessionError::Parse {
+        let info: SessionInfo = toml::from_str(&text).map_err(|e| SessionError::Parse {
             line: e
                 .span()
                 .map(|s| crate::hardware::rig::line_at(&text, s.start)),
-            path,
+            path: path.clone(),
             message: e.message().to_string(),
-        })
+        })?;
+        // The subject and protocol name fill table columns and name files on export.
+        for (field, name) in [
+            ("subject", &info.subject),
+            ("protocol_name", &info.protocol_name),
+        ] {
+            super::protocol::check_name(name).map_err(|problem| SessionError::Parse {
+                path: path.clone(),
+                line: None,
+                message: format!("`{field}`: {problem}"),
+            })?;
+        }
+        Ok(info)
     }
 
     /// The stimulus manifest as the session started with it.

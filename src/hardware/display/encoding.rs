@@ -196,13 +196,18 @@ impl DisplayEncoding {
 /// A measured table as `DisplayEncoding::parse_table` reads it: one row per code with
 /// the reading of each primary alone.
 pub fn table_csv(codes: &[u8], readings: &[[f64; 3]]) -> String {
-    let mut out = String::from(
-        "# Photometer readings of each primary alone at each code (accom display lut)\ncode,R,G,B\n",
-    );
-    for (code, [r, g, b]) in codes.iter().zip(readings) {
-        out.push_str(&format!("{code},{r},{g},{b}\n"));
-    }
-    out
+    let rows = codes.iter().zip(readings).map(|(code, [r, g, b])| {
+        [
+            code.to_string(),
+            r.to_string(),
+            g.to_string(),
+            b.to_string(),
+        ]
+    });
+    format!(
+        "# Photometer readings of each primary alone at each code (accom display lut)\n{}",
+        crate::table::write_records(&["code", "R", "G", "B"], rows)
+    )
 }
 
 impl DisplayEncoding {

@@ -317,28 +317,31 @@ pub fn write_clip(
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
         Ok(())
     })?;
-    let mut times = String::from("frame,t_s\n");
-    let mut truth = format!("{TRUTH_HEADER}\n");
+    let mut times = Vec::with_capacity(clip.len());
+    let mut truth = Vec::with_capacity(clip.len());
     for (i, f) in clip.iter().enumerate() {
-        times.push_str(&format!("{i},{:.6}\n", f.t_s));
+        times.push([i.to_string(), format!("{:.6}", f.t_s)]);
         let e = &f.eye;
-        truth.push_str(&format!(
-            "{i},{:.5},{:.5},{:.6},{:.5},{:.5},{:.2},{},{},{},{},{:.4},{:.4},{:.4}\n",
-            e.refraction_d(),
-            e.pupil_mm,
-            f.t_s,
-            e.sphere_d,
-            e.cylinder_d,
-            e.axis_deg,
-            u8::from(f.blink),
-            u8::from(f.saccade),
-            u8::from(f.lid),
-            u8::from(f.good),
-            e.lid_closure,
-            e.gaze_x_mm,
-            e.gaze_y_mm
-        ));
+        truth.push([
+            i.to_string(),
+            format!("{:.5}", e.refraction_d()),
+            format!("{:.5}", e.pupil_mm),
+            format!("{:.6}", f.t_s),
+            format!("{:.5}", e.sphere_d),
+            format!("{:.5}", e.cylinder_d),
+            format!("{:.2}", e.axis_deg),
+            u8::from(f.blink).to_string(),
+            u8::from(f.saccade).to_string(),
+            u8::from(f.lid).to_string(),
+            u8::from(f.good).to_string(),
+            format!("{:.4}", e.lid_closure),
+            format!("{:.4}", e.gaze_x_mm),
+            format!("{:.4}", e.gaze_y_mm),
+        ]);
     }
+    let times = crate::table::write_records(&["frame", "t_s"], times);
+    let truth_header: Vec<&str> = TRUTH_HEADER.split(',').collect();
+    let truth = crate::table::write_records(&truth_header, truth);
     let tpath = dir.join(TIMESTAMPS_FILE);
     std::fs::write(&tpath, times).map_err(|e| write(&tpath, e))?;
     let truth_path = dir.join("truth.csv");
