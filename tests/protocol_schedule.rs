@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use accom::hardware::rig::Rig;
-use accom::render::methods::Method;
+use accom::optics::method::Method;
 use accom::render::stimulus_set::{Manifest, ManifestImage, image_id};
 use accom::session::SessionError;
 use accom::session::protocol::{Order, Protocol};

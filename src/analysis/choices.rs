@@ -189,7 +189,7 @@ pub fn export_choices(
         Ok(path)
     };
     let header: Vec<&str> = ANSWERS_HEADER.split(',').collect();
-    let rows = crate::table::write_records(
+    let rows = crate::base::table::write_records(
         &header,
         answers.iter().map(|a| {
             [
@@ -259,7 +259,7 @@ pub fn choices_csv(results: &[PairingResult]) -> String {
         ]);
     }
     let header: Vec<&str> = CHOICES_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 pub fn choices_markdown(title: &str, results: &[PairingResult]) -> String {

@@ -83,12 +83,11 @@ pub struct FrameSample {
 
 /// Reads the columns of a FRAMES.csv that export uses (by name; others are ignored).
 pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameSample>, AnalysisError> {
-    let text = crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(
-        |source| AnalysisError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-    )?;
+    let text = crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES)
+        .map_err(|source| AnalysisError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let bad = |line: usize, problem: String| AnalysisError::Bad {
         path: path.to_path_buf(),
         line,
@@ -101,14 +100,14 @@ pub fn read_frames_csv(path: &Path) -> Result<Vec<FrameSample>, AnalysisError> {
         refraction_d: Option<f64>,
         valid: u8,
     }
-    let parsed = crate::table::read_rows::<Row>(
+    let parsed = crate::base::table::read_rows::<Row>(
         path,
         &text,
         &["frame", "t_s", "pupil_mm", "refraction_d", "valid"],
     )
     .map_err(|e| bad(e.line, e.problem))?;
     let mut rows: Vec<FrameSample> = Vec::with_capacity(parsed.len());
-    for crate::table::Row { line, value } in parsed {
+    for crate::base::table::Row { line, value } in parsed {
         if !value.t_s.is_finite() || rows.last().is_some_and(|p| value.t_s < p.t_s) {
             return Err(bad(
                 line,
@@ -352,7 +351,7 @@ pub fn traces_csv(sessions: &[SessionTraces]) -> String {
         }
     }
     let header: Vec<&str> = TRACES_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 pub const TRIALS_HEADER: &str = "subject,session,trial,condition,method,delta_d,stimulus,lens_power_d,block,onset_s,baseline_refraction_d,valid_fraction,response_d,gain";
@@ -381,7 +380,7 @@ pub fn trials_csv(sessions: &[SessionTraces]) -> String {
         }
     }
     let header: Vec<&str> = TRIALS_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 fn median(values: &mut [f64]) -> Option<f64> {
@@ -542,7 +541,7 @@ pub fn summary_csv(cells: &[CellSummary]) -> String {
         ]);
     }
     let header: Vec<&str> = SUMMARY_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 pub const MEDIAN_TRACES_HEADER: &str =
@@ -566,7 +565,7 @@ pub fn median_traces_csv(cells: &[CellSummary]) -> String {
         }
     }
     let header: Vec<&str> = MEDIAN_TRACES_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 /// Column order of the study's figures; other conditions follow by name.

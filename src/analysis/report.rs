@@ -346,7 +346,7 @@ pub fn anova_csv(all: &[ProtocolStatistics]) -> String {
         }
     }
     let header: Vec<&str> = ANOVA_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 pub const PAIRWISE_HEADER: &str = "protocol,model,measure,delta_d,condition_a,condition_b,mean_a,mean_b,difference,se,t,df,p,p_bonferroni,comparisons";
@@ -383,7 +383,7 @@ pub fn pairwise_csv(all: &[ProtocolStatistics]) -> String {
         }
     }
     let header: Vec<&str> = PAIRWISE_HEADER.split(',').collect();
-    crate::table::write_records(&header, rows)
+    crate::base::table::write_records(&header, rows)
 }
 
 fn markdown_anova(out: &mut String, analysis: &Analysis) {

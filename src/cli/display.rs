@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use clap::{Args, Subcommand};
 
+use accom::hardware::clock::{Clock, MonotonicClock};
 use accom::hardware::display::encoding::{DisplayEncoding, fit_gamma, table_csv};
 use accom::hardware::display::frame::FrameComposer;
 use accom::hardware::display::patterns::{Pattern, lut_codes};
@@ -15,7 +16,6 @@ use accom::hardware::display::window::{
 };
 use accom::hardware::display::{Awaiting, Keys, SubjectKey};
 use accom::hardware::rig::{DisplaySpec, MonitorChoice, PresenterKind, Rig};
-use accom::session::clock::{Clock, MonotonicClock};
 
 use super::CliError;
 
@@ -277,7 +277,7 @@ fn lut(rig_path: &Path, levels: usize, out: Option<PathBuf>) -> Result<(), CliEr
     // Refuse a table the rig could not load (readings that do not rise with the code).
     let encoding = DisplayEncoding::parse_table(&out, &text)
         .map_err(|e| CliError::failed(format!("{e}; nothing written")))?;
-    accom::atomic_file::write(&out, text.as_bytes())
+    accom::base::atomic_file::write(&out, text.as_bytes())
         .map_err(|e| CliError::failed(format!("writing {}: {e}", out.display())))?;
     println!("{}", out.display());
     let curves = encoding

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use accom::hardware::rig::Rig;
+use accom::optics::method::Method;
 use accom::render::admm::AdmmOptions;
-use accom::render::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
+use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
 use accom::render::stimulus_set::{

@@ -7,8 +7,9 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use accom::hardware::rig::Rig;
+use accom::optics::method::Method;
 use accom::plot::{Panel, Series, line_panels};
-use accom::render::methods::{Method, Viewing};
+use accom::render::methods::Viewing;
 use accom::render::report::{self, EdgeRow};
 use accom::render::stimulus_set::{DEFAULT_PSI, Progress, StimulusSpec, build};
 

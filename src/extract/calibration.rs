@@ -126,11 +126,12 @@ impl Calibration {
     /// Reads and validates a calibration TOML (at most 16 MiB).
     pub fn load(path: &Path) -> Result<Calibration, ExtractError> {
         // The overlay mask makes a calibration larger than other configuration files.
-        let text =
-            crate::input_file::read_text(path, 16 << 20).map_err(|source| ExtractError::Read {
+        let text = crate::base::input_file::read_text(path, 16 << 20).map_err(|source| {
+            ExtractError::Read {
                 path: path.to_path_buf(),
                 source,
-            })?;
+            }
+        })?;
         Self::parse(path, &text)
     }
 
@@ -933,7 +934,7 @@ impl CalibrationFit {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), ExtractError> {
-        crate::atomic_file::write(path, self.to_toml().as_bytes()).map_err(|source| {
+        crate::base::atomic_file::write(path, self.to_toml().as_bytes()).map_err(|source| {
             ExtractError::Write {
                 path: path.to_path_buf(),
                 source,

@@ -523,7 +523,7 @@ pub fn ransac_circle(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::scene::SplitMix64;
+    use crate::base::rng::SplitMix64;
 
     fn ellipse_points(
         e: &Ellipse,

@@ -280,6 +280,7 @@ pub fn write_report(
         ));
     }
     let report = dir.join("report.md");
-    crate::atomic_file::write(&report, text.as_bytes()).map_err(|e| write_error(&report, e))?;
+    crate::base::atomic_file::write(&report, text.as_bytes())
+        .map_err(|e| write_error(&report, e))?;
     Ok(report)
 }

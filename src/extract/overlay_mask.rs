@@ -359,8 +359,8 @@ fn dilate(mask: &[bool], w: usize, h: usize) -> Vec<bool> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::base::rng::SplitMix64;
     use crate::hardware::camera::Pixels;
-    use crate::render::scene::SplitMix64;
 
     /// Frames of moving grey texture with a white cross and a fixed round glint.
     fn frames() -> Vec<GrayFrame> {

@@ -551,7 +551,7 @@ pub fn frames_csv(records: &[FrameRecord]) -> String {
 
 /// Writes a file so that readers see the old or the new content, never half of it.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
-    crate::atomic_file::write(path, bytes).map_err(|source| ExtractError::Write {
+    crate::base::atomic_file::write(path, bytes).map_err(|source| ExtractError::Write {
         path: path.to_path_buf(),
         source,
     })

@@ -5,6 +5,7 @@
 //! knowing which device failed.
 
 pub mod camera;
+pub mod clock;
 pub mod display;
 pub mod optotune;
 pub mod rig;

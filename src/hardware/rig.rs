@@ -621,11 +621,12 @@ impl Checker<'_> {
 impl Rig {
     /// Reads and validates a rig file.
     pub fn load(path: &Path) -> Result<Rig, RigError> {
-        let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES)
-            .map_err(|source| RigError::Read {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let text =
+            crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
+                .map_err(|source| RigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
         Rig::parse(path, &text)
     }
 

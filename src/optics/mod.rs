@@ -4,6 +4,7 @@
 //! arcmin for angles on the display.
 
 pub mod lca;
+pub mod method;
 pub mod pillbox;
 pub mod psf;
 

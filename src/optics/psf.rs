@@ -12,7 +12,7 @@
 use rustfft::num_complex::Complex;
 
 use super::{OpticsError, RAD_PER_ARCMIN, lca_d, positive, within};
-use crate::fft::{Fft2, fast_size};
+use crate::base::fft::{Fft2, fast_size};
 
 /// Largest FFT side the PSF code will use before refusing.
 pub const MAX_FIELD: usize = 4096;

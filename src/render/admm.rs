@@ -19,7 +19,7 @@ use super::tikhonov::gradient_symbol;
 use rayon::prelude::*;
 
 use super::tv::{TvKind, gradient, gradient_adjoint};
-use crate::fft::RealFft2;
+use crate::base::fft::RealFft2;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {

@@ -4,7 +4,7 @@
 use rustfft::num_complex::Complex;
 
 use super::plane::{Filter, Plane};
-use crate::fft::{RealFft2, fast_size};
+use crate::base::fft::{RealFft2, fast_size};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Boundary {

@@ -8,13 +8,14 @@ use rayon::prelude::*;
 use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, Convolver};
-use super::methods::{Method, PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
+use super::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use super::objective::Problem;
 use super::plane::{Filter, Rgb};
 use super::scene::{noise_texture, step_edge};
 use super::stimulus_set::{DEFAULT_RELAXATION, DEFAULT_RHO};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
+use crate::optics::method::Method;
 
 /// One row of `edge_error.csv`.
 #[derive(Debug, Clone, PartialEq)]
@@ -109,7 +110,7 @@ pub fn edge_error(
 
 /// `edge_error.csv` text (DESIGN §6 columns).
 pub fn edge_error_csv(rows: &[EdgeRow]) -> String {
-    crate::table::write_records(
+    crate::base::table::write_records(
         &["method", "primary", "defocus_d", "rms_error"],
         rows.iter().map(|r| {
             [
@@ -244,7 +245,7 @@ pub fn speed_table(
 }
 
 pub fn speed_csv(rows: &[SpeedRow]) -> String {
-    crate::table::write_records(
+    crate::base::table::write_records(
         &[
             "delta_d",
             "solver",

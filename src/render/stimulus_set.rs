@@ -14,9 +14,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
+use crate::base::hash::sha256_hex;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use toml::Spanned;
 
 use super::RenderError;
@@ -24,7 +24,7 @@ use super::admm::AdmmOptions;
 use super::conv::Boundary;
 use super::layered::{Layer, layers};
 use super::methods::{
-    Method, PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render, render_layered,
+    PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render, render_layered,
     render_targets,
 };
 use super::npy::read_npy;
@@ -33,6 +33,7 @@ use super::scene::{Chessboard, ImageError, load_png, noise_texture, save_png16};
 use super::tikhonov::Prior;
 use super::tv::TvKind;
 use crate::hardware::rig::{DisplaySpec, Rig, RigError, line_at};
+use crate::optics::method::Method;
 
 /// Bumped whenever a change to the optics or solvers changes the images.
 pub const ALGORITHM_VERSION: u32 = 1;
@@ -269,14 +270,6 @@ pub struct StimulusSpec {
     pub jobs: Vec<Job>,
 }
 
-/// Lower-case hex SHA-256 (manifests, session provenance, image checks).
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
-
 /// The id of an image: `fixation`, `chromablur_+1.4D`, `chromablur_-1.0D_px8`.
 pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
     if method == Method::RealChange {
@@ -320,11 +313,12 @@ impl StimulusSpec {
             };
         let base = path.parent().unwrap_or(Path::new("."));
         let rig_path = base.join(raw.rig.get_ref());
-        let rig_text = crate::input_file::read(&rig_path, crate::input_file::CONFIG_CAP_BYTES)
-            .map_err(|source| StimulusError::Read {
-                path: rig_path.clone(),
-                source,
-            })?;
+        let rig_text =
+            crate::base::input_file::read(&rig_path, crate::base::input_file::CONFIG_CAP_BYTES)
+                .map_err(|source| StimulusError::Read {
+                    path: rig_path.clone(),
+                    source,
+                })?;
         let rig = Rig::load(&rig_path)?;
         let mut display = rig
             .display
@@ -396,12 +390,14 @@ impl StimulusSpec {
                     ));
                 };
                 let image_path = base.join(image.get_ref());
-                let bytes =
-                    crate::input_file::read(&image_path, crate::input_file::TABLE_CAP_BYTES)
-                        .map_err(|source| StimulusError::Read {
-                            path: image_path.clone(),
-                            source,
-                        })?;
+                let bytes = crate::base::input_file::read(
+                    &image_path,
+                    crate::base::input_file::TABLE_CAP_BYTES,
+                )
+                .map_err(|source| StimulusError::Read {
+                    path: image_path.clone(),
+                    source,
+                })?;
                 Scene::Image {
                     path: image_path,
                     sha256: sha256_hex(&bytes),
@@ -995,7 +991,7 @@ pub struct Manifest {
 
 impl Manifest {
     pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
-        match crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES) {
+        match crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES) {
             Ok(text) => {
                 serde_json::from_str(&text)
                     .map(Some)
@@ -1041,12 +1037,11 @@ fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusErro
 
 /// A TOML file's text and its parse.
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<(String, T), StimulusError> {
-    let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES).map_err(
-        |source| StimulusError::Read {
+    let text = crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
+        .map_err(|source| StimulusError::Read {
             path: path.to_path_buf(),
             source,
-        },
-    )?;
+        })?;
     let raw = toml::from_str(&text).map_err(|e| StimulusError::Parse {
         path: path.to_path_buf(),
         message: e.to_string(),

@@ -6,7 +6,7 @@ use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, transfer_function};
 use super::plane::{Filter, Plane};
-use crate::fft::RealFft2;
+use crate::base::fft::RealFft2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Prior {

@@ -58,12 +58,10 @@ impl JournalScan {
 /// duplicates in `seq`, a first event other than `session_start` and time running
 /// backwards are problems; events with a duplicate `seq` are left out of the events.
 pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
-    let bytes =
-        crate::input_file::read(path, crate::input_file::TABLE_CAP_BYTES).map_err(|source| {
-            SessionError::Io {
-                path: path.to_path_buf(),
-                source,
-            }
+    let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
+        .map_err(|source| SessionError::Io {
+            path: path.to_path_buf(),
+            source,
         })?;
     let problem = |line: usize, what: String, after_kill: bool| Problem {
         path: path.to_path_buf(),

@@ -9,7 +9,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use super::SessionError;
-use super::clock::{Clock, MonotonicClock, host_monotonic_ns};
 use super::runner::{Capture, FrameDrop};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
@@ -17,6 +16,7 @@ use crate::hardware::camera::live::{ClipGrabber, Grabber};
 use crate::hardware::camera::recorder::{
     FrameCompression, FrameRecorder, Pushed, RecorderOptions, rebuild_index,
 };
+use crate::hardware::clock::{Clock, MonotonicClock, host_monotonic_ns};
 use crate::hardware::rig::CameraSource;
 
 /// What the capture thread tells the session.

@@ -6,7 +6,6 @@
 //! is created complete under a temporary name and renamed into place, then only appended
 //! to, so whatever crashes it stays readable and resumable.
 
-pub mod clock;
 pub mod integrity;
 pub mod journal;
 pub mod live_rig;

@@ -14,7 +14,7 @@ use toml::Spanned;
 
 use super::SessionError;
 use crate::hardware::rig::{Rig, RigError};
-use crate::render::methods::Method;
+use crate::optics::method::Method;
 use crate::render::stimulus_set::{Manifest, depth_image_id, image_id};
 
 #[derive(Debug, Deserialize)]
@@ -346,11 +346,12 @@ pub fn check_name(name: &str) -> Result<(), String> {
 
 impl Protocol {
     pub fn load(path: &Path) -> Result<Protocol, SessionError> {
-        let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES)
-            .map_err(|source| SessionError::Io {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let text =
+            crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
+                .map_err(|source| SessionError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
         Protocol::parse(path, &text)
     }
 

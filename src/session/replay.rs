@@ -14,7 +14,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::clock::{Clock, MonotonicClock, VirtualClock};
 use super::journal::{Event, Journal};
 use super::protocol::Protocol;
 use super::schedule::{draw, read_csv};
@@ -22,6 +21,7 @@ use super::start::{headless_presenter, open_driver, spawn_emulator};
 use super::store::{SessionInfo, utc_now, write_atomically};
 use super::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
 use crate::hardware::FocusLens;
+use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
 use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
 
@@ -321,7 +321,7 @@ pub fn replay(
 }
 
 fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), SessionError> {
-    let csv = crate::table::write_records(
+    let csv = crate::base::table::write_records(
         &[
             "t_ns", "kind", "trial", "what", "recorded", "replayed", "mismatch",
         ],

@@ -14,15 +14,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use super::SessionError;
-use super::clock::Clock;
 use super::journal::{Event, Journal};
 use super::protocol::{FIXATION_IMAGE, PairTiming, Timing};
 use super::schedule::{Shown, Trial};
+use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, Presenter, Screen, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::{DeviceError, FocusLens};
-use crate::render::methods::Method;
+use crate::optics::method::Method;
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]

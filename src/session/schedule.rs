@@ -10,7 +10,7 @@ use rand_core::{RngCore, SeedableRng};
 use super::SessionError;
 use super::protocol::{Comparison, Order, Protocol};
 use crate::hardware::rig::OpticalChain;
-use crate::render::methods::Method;
+use crate::optics::method::Method;
 
 /// One trial as scheduled.
 #[derive(Debug, Clone, PartialEq)]
@@ -249,7 +249,7 @@ struct ScheduleRow {
 pub fn to_csv(trials: &[Trial]) -> String {
     let comparison = trials.iter().any(|t| t.comparison.is_some());
     let text = |v: Option<&str>| comparison.then(|| v.unwrap_or_default().to_string());
-    crate::table::write_rows(trials.iter().map(|t| {
+    crate::base::table::write_rows(trials.iter().map(|t| {
         let shown = t.comparison.as_ref();
         ScheduleRow {
             trial: t.trial,
@@ -273,12 +273,11 @@ pub fn to_csv(trials: &[Trial]) -> String {
 
 /// Reads `schedule.csv` back (what a resumed session runs).
 pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
-    let text = crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(
-        |source| SessionError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-    )?;
+    let text = crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES)
+        .map_err(|source| SessionError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let bad = |line: usize, field: &str, problem: String| SessionError::Invalid {
         path: path.to_path_buf(),
         line,
@@ -286,10 +285,10 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
         problem,
     };
     let required: Vec<&str> = SCHEDULE_HEADER.split(',').collect();
-    let rows = crate::table::read_rows::<ScheduleRow>(path, &text, &required)
+    let rows = crate::base::table::read_rows::<ScheduleRow>(path, &text, &required)
         .map_err(|e| bad(e.line, "schedule", e.problem))?;
     let mut trials = Vec::with_capacity(rows.len());
-    for crate::table::Row { line, value: r } in rows {
+    for crate::base::table::Row { line, value: r } in rows {
         let num = |field: &str, v: &str| {
             v.parse::<f64>()
                 .ok()

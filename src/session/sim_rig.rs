@@ -15,11 +15,12 @@ use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
 
-use super::clock::Clock;
 use super::runner::{Capture, FrameDrop, Keys};
+use crate::base::rng::SplitMix64;
 use crate::hardware::camera::recorder::{
     FrameCompression, FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
+use crate::hardware::clock::Clock;
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::OpticalChain;
@@ -28,8 +29,7 @@ use crate::hardware::sim::subject::SubjectParams;
 use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
-use crate::render::methods::Method;
-use crate::render::scene::SplitMix64;
+use crate::optics::method::Method;
 
 /// A change in what the subject sees.
 #[derive(Debug, Clone, PartialEq)]
@@ -426,7 +426,7 @@ impl Capture for SimCapture {
                         u8::from(f.saccade).to_string(),
                     ];
                     truth
-                        .write_all(crate::table::record_line(&row).as_bytes())
+                        .write_all(crate::base::table::record_line(&row).as_bytes())
                         .map_err(|e| self.recorder_error(e))?;
                 }
                 let png = image.map_err(|e| self.recorder_error(e))?;

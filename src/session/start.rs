@@ -10,7 +10,6 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::clock::{Clock, MonotonicClock, VirtualClock};
 use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use super::live_rig::{LiveCapture, open_grabber};
 use super::protocol::Protocol;
@@ -25,6 +24,7 @@ use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::hardware::FocusLens;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
+use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{
     HeadlessPresenter, Keys, ObservedPresenter, Presenter, ShowObserver, StimulusImage,
 };

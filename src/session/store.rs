@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::render::stimulus_set::sha256_hex;
+use crate::base::hash::sha256_hex;
 use serde::{Deserialize, Serialize};
 
 use super::{SCHEDULE_CSV, SESSION_TOML, SessionError};
@@ -19,12 +19,11 @@ pub struct StoredFile {
 
 impl StoredFile {
     pub fn read(path: &Path) -> Result<Self, SessionError> {
-        let bytes = crate::input_file::read(path, crate::input_file::TABLE_CAP_BYTES).map_err(
-            |source| SessionError::Io {
-                path: path.to_path_buf(),
-                source,
-            },
-        )?;
+        let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
+            .map_err(|source| SessionError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         // Absolute, so a resume from another directory finds the file again.
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(StoredFile {
@@ -77,11 +76,12 @@ pub struct SessionInfo {
 impl SessionInfo {
     pub fn load(dir: &Path) -> Result<Self, SessionError> {
         let path = dir.join(SESSION_TOML);
-        let text = crate::input_file::read_text(&path, crate::input_file::TABLE_CAP_BYTES)
-            .map_err(|source| SessionError::Io {
-                path: path.clone(),
-                source,
-            })?;
+        let text =
+            crate::base::input_file::read_text(&path, crate::base::input_file::TABLE_CAP_BYTES)
+                .map_err(|source| SessionError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
         let info: SessionInfo = toml::from_str(&text).map_err(|e| SessionError::Parse {
             line: e
                 .span()
@@ -131,7 +131,7 @@ pub fn session_calibration(dir: &Path) -> Result<Option<PathBuf>, SessionError> 
 
 /// Writes a file under a temporary name, syncs it and renames it into place.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SessionError> {
-    crate::atomic_file::write(path, bytes).map_err(|source| SessionError::Io {
+    crate::base::atomic_file::write(path, bytes).map_err(|source| SessionError::Io {
         path: path.to_path_buf(),
         source,
     })

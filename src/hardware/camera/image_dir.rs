@@ -76,27 +76,25 @@ pub struct IndexRow {
 /// finite times. A last line without its newline (the recorder was killed while writing
 /// it) is ignored.
 pub fn read_index(path: &Path) -> Result<Vec<IndexRow>, FrameError> {
-    let text =
-        crate::input_file::read_text(path, crate::input_file::TABLE_CAP_BYTES).map_err(|e| {
-            FrameError::Index {
-                path: path.to_path_buf(),
-                line: 0,
-                problem: e.to_string(),
-            }
-        })?;
+    let text = crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES)
+        .map_err(|e| FrameError::Index {
+        path: path.to_path_buf(),
+        line: 0,
+        problem: e.to_string(),
+    })?;
     let index_error = |line: usize, problem: String| FrameError::Index {
         path: path.to_path_buf(),
         line,
         problem,
     };
-    let rows = crate::table::read_rows::<IndexRow>(
+    let rows = crate::base::table::read_rows::<IndexRow>(
         path,
-        crate::table::complete_lines(&text),
+        crate::base::table::complete_lines(&text),
         &["frame", "t_s"],
     )
     .map_err(|e| index_error(e.line, e.problem))?;
     let mut out = Vec::with_capacity(rows.len());
-    for crate::table::Row { line, mut value } in rows {
+    for crate::base::table::Row { line, mut value } in rows {
         if value.frame != out.len() {
             return Err(index_error(
                 line,

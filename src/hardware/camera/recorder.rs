@@ -126,7 +126,7 @@ pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
                       can only be rebuilt for directories the recorder wrote"
                 .into(),
         })?;
-        text.push_str(&crate::table::record_line(&IndexRecord::new(
+        text.push_str(&crate::base::table::record_line(&IndexRecord::new(
             frame as u64,
             t_ns,
             sequence,
@@ -456,7 +456,7 @@ impl Writer {
             std::fs::rename(&tmp, &path).map_err(write)?;
             let position = self.counters.on_disk.load(Ordering::SeqCst);
             let line =
-                crate::table::record_line(&IndexRecord::new(position, t_ns, sequence, &name));
+                crate::base::table::record_line(&IndexRecord::new(position, t_ns, sequence, &name));
             self.index
                 .write_all(line.as_bytes())
                 .map_err(|source| FrameError::Write {

@@ -106,11 +106,12 @@ impl DisplayEncoding {
     /// Reads a measured table: a header `code,R,G,B`, then one row per measured code with
     /// the photometer's reading of each primary alone (any unit; `#` starts a comment).
     pub fn load_table(path: &Path) -> Result<Self, EncodingError> {
-        let text = crate::input_file::read_text(path, crate::input_file::CONFIG_CAP_BYTES)
-            .map_err(|e| EncodingError::File {
-                path: path.to_path_buf(),
-                problem: e.to_string(),
-            })?;
+        let text =
+            crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
+                .map_err(|e| EncodingError::File {
+                    path: path.to_path_buf(),
+                    problem: e.to_string(),
+                })?;
         Self::parse_table(path, &text)
     }
 
@@ -137,7 +138,7 @@ impl DisplayEncoding {
             G: f64,
             B: f64,
         }
-        let rows = crate::table::read_rows::<Row>(path, &cleaned, &["code", "R", "G", "B"])
+        let rows = crate::base::table::read_rows::<Row>(path, &cleaned, &["code", "R", "G", "B"])
             .map_err(|e| bad(e.line, e.problem))?;
         let mut columns: [Vec<(f64, f64)>; 3] = Default::default();
         for row in rows {
@@ -206,7 +207,7 @@ pub fn table_csv(codes: &[u8], readings: &[[f64; 3]]) -> String {
     });
     format!(
         "# Photometer readings of each primary alone at each code (accom display lut)\n{}",
-        crate::table::write_records(&["code", "R", "G", "B"], rows)
+        crate::base::table::write_records(&["code", "R", "G", "B"], rows)
     )
 }
 

@@ -72,7 +72,7 @@ impl StimulusImage {
             reason: problem,
         };
         let bytes = std::fs::read(&self.path).map_err(|e| failed(e.to_string()))?;
-        if crate::render::stimulus_set::sha256_hex(&bytes) != self.png_sha256 {
+        if crate::base::hash::sha256_hex(&bytes) != self.png_sha256 {
             return Err(failed(
                 "the file is not the one the manifest recorded; rebuild the stimulus set".into(),
             ));
@@ -126,8 +126,8 @@ pub enum Awaiting {
 /// What a two-alternative question compares: the two methods, in the order shown.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChoiceAsked {
-    pub first: crate::render::methods::Method,
-    pub second: crate::render::methods::Method,
+    pub first: crate::optics::method::Method,
+    pub second: crate::optics::method::Method,
     pub focus_d: f64,
 }
 

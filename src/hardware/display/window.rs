@@ -20,8 +20,8 @@ use std::time::Duration;
 use super::frame::{FrameComposer, LinearImage};
 use super::{Awaiting, KeyPress, Keys, Presenter, Screen, StimulusImage, SubjectKey};
 use crate::hardware::DeviceError;
+use crate::hardware::clock::Clock;
 use crate::hardware::rig::MonitorChoice;
-use crate::session::clock::Clock;
 
 const DEVICE: &str = "stimulus window";
 

@@ -20,8 +20,8 @@
 
 use super::capture_effects::CaptureEffects;
 use super::osd::{OsdLayout, draw_text};
+use crate::base::rng::SplitMix64;
 use crate::hardware::camera::GrayFrame;
-use crate::render::scene::SplitMix64;
 
 /// The instrument: capture format and the true ring and pupil scales (what calibration
 /// has to find).

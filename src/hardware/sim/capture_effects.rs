@@ -3,7 +3,7 @@
 //! sideways, the capture card's black borders and letterbox bars, and block-transform
 //! compression (8×8 DCT with a JPEG-style quantiser) as a DV/MPEG recording leaves it.
 
-use crate::render::scene::SplitMix64;
+use crate::base::rng::SplitMix64;
 
 /// The capture chain of one instrument.
 #[derive(Debug, Clone, PartialEq)]

@@ -15,10 +15,10 @@ use std::f64::consts::TAU;
 use rayon::prelude::*;
 
 use super::autorefractor::{Appearance, AutorefractorSim, EyeState};
+use crate::base::rng::SplitMix64;
 use crate::hardware::camera::FrameError;
 use crate::hardware::camera::image_dir::TIMESTAMPS_FILE;
 use crate::hardware::camera::recorder::{FrameCompression, encode_png};
-use crate::render::scene::SplitMix64;
 
 /// What the refraction does over the clip.
 #[derive(Debug, Clone, PartialEq)]
@@ -339,9 +339,9 @@ pub fn write_clip(
             format!("{:.4}", e.gaze_y_mm),
         ]);
     }
-    let times = crate::table::write_records(&["frame", "t_s"], times);
+    let times = crate::base::table::write_records(&["frame", "t_s"], times);
     let truth_header: Vec<&str> = TRUTH_HEADER.split(',').collect();
-    let truth = crate::table::write_records(&truth_header, truth);
+    let truth = crate::base::table::write_records(&truth_header, truth);
     let tpath = dir.join(TIMESTAMPS_FILE);
     std::fs::write(&tpath, times).map_err(|e| write(&tpath, e))?;
     let truth_path = dir.join("truth.csv");

@@ -15,7 +15,7 @@
 use super::autorefractor::{Appearance, Instrument};
 use super::capture_effects::CaptureEffects;
 use super::eye_clip::{ClipOptions, RefractionProgram};
-use crate::render::scene::SplitMix64;
+use crate::base::rng::SplitMix64;
 
 /// One simulated instrument: what a subject's appearance inherits from it.
 #[derive(Debug, Clone, PartialEq)]

@@ -3,7 +3,7 @@
 //! (the last two change, so they are drawn per frame or per subject, not learned as a
 //! static overlay). Drawn as marks: 0 nothing, 1 the OSD's light level, 2 black (outline).
 
-use crate::render::scene::SplitMix64;
+use crate::base::rng::SplitMix64;
 
 /// 5×7 glyphs, one row a byte (bit 4 is the leftmost column).
 fn glyph(c: char) -> [u8; 7] {

@@ -16,9 +16,9 @@ use toml::Spanned;
 
 use super::autorefractor::{Appearance, EyeState};
 use super::eye_clip::{blink_closure, lid_margin_mm};
+use crate::base::rng::SplitMix64;
 use crate::hardware::rig::{Checker, RigError};
-use crate::render::methods::Method;
-use crate::render::scene::SplitMix64;
+use crate::optics::method::Method;
 
 // ---- parameters (the rig file's [subject] table) --------------------------------------
 
