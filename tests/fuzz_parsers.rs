@@ -233,7 +233,7 @@ fn session_tables_and_journals_never_panic() {
     let frames_csv =
         b"frame,t_s,pupil_mm,refraction_d,valid,reason\n0,0.0,5.1,-1.2,1,\n1,0.033,,,0,blink\n";
     fuzz_file(frames_csv, "frames.csv", |p| {
-        let _ = accom::analysis::export::read_frames_csv(p);
+        let _ = accom::analysis::traces::read_frames_csv(p);
     });
 }
 

@@ -5,6 +5,7 @@ pub mod choices;
 pub mod export;
 pub mod report;
 pub mod stats;
+pub mod traces;
 
 use std::path::PathBuf;
 

@@ -6,30 +6,11 @@
 
 use std::collections::BTreeMap;
 
-use super::export::{SessionTraces, condition_rank, opt, title_of};
 use super::stats::{
     AnovaRow, Comparison, Factor, Observation, factorial_anova, marginal_comparisons,
     paired_comparisons, repeated_measures_anova, sample_mean_sd,
 };
-
-/// What each trial contributes to the statistics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Measure {
-    /// Mean response over the window divided by the change (dimensionless): conditions
-    /// are compared on one scale for near and far changes.
-    Gain,
-    /// Mean response over the window, dioptres, signed (nearer positive).
-    Response,
-}
-
-impl Measure {
-    pub fn name(self) -> &'static str {
-        match self {
-            Measure::Gain => "gain",
-            Measure::Response => "response_d",
-        }
-    }
-}
+use super::traces::{Measure, SessionTraces, condition_rank, opt, title_of};
 
 /// Comparisons of the conditions, overall or at one change.
 #[derive(Debug, Clone, PartialEq)]
@@ -521,7 +502,7 @@ pub fn statistics_markdown(all: &[ProtocolStatistics]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::analysis::export::TrialTrace;
+    use crate::analysis::traces::TrialTrace;
     use crate::session::protocol::Timing;
     use crate::session::schedule::Trial;
 

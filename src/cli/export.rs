@@ -6,8 +6,9 @@ use std::time::Instant;
 use clap::Args;
 
 use accom::analysis::AnalysisError;
-use accom::analysis::export::{ExportOptions, SessionSource, export};
-use accom::analysis::report::Measure;
+use accom::analysis::export::{SessionSource, export};
+use accom::analysis::traces::ExportOptions;
+use accom::analysis::traces::Measure;
 use accom::extract::calibration::Calibration;
 use accom::extract::pipeline::{ExtractOptions, extract_dir, frames_csv, write_atomically};
 use accom::hardware::camera::image_dir::ImageDir;

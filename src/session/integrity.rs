@@ -17,8 +17,9 @@ use serde_json::Value;
 use super::journal::parse_event;
 use super::schedule::read_csv;
 use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
-use crate::hardware::camera::image_dir::{TIMESTAMPS_FILE, list_frame_files, read_index};
-use crate::hardware::camera::recorder::parse_recorder_name;
+use crate::hardware::camera::image_dir::{
+    TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, read_index,
+};
 
 /// One thing wrong with a session.
 #[derive(Debug, Clone, PartialEq)]

@@ -5,11 +5,25 @@
 
 use std::path::{Path, PathBuf};
 
-use super::recorder::parse_recorder_name;
 use super::{Frame, FrameError, FrameSource, GrayFrame, Pixels};
 use crate::hardware::DeviceError;
 
 pub const TIMESTAMPS_FILE: &str = "timestamps.csv";
+
+/// The recorder's file name for a frame.
+pub fn recorder_file_name(sequence: u64, t_ns: u64) -> String {
+    format!("{sequence:09}_{t_ns:016}.png")
+}
+
+/// `(sequence, t_ns)` from a recorder file name, or `None` for any other name.
+pub fn parse_recorder_name(name: &str) -> Option<(u64, u64)> {
+    let stem = name.strip_suffix(".png")?;
+    let (seq, t) = stem.split_once('_')?;
+    if seq.len() != 9 || t.len() != 16 {
+        return None;
+    }
+    Some((seq.parse().ok()?, t.parse().ok()?))
+}
 
 /// One frame file and its capture time.
 #[derive(Debug, Clone, PartialEq)]

@@ -19,7 +19,9 @@ use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use rayon::prelude::*;
 
-use super::image_dir::{FrameEntry, TIMESTAMPS_FILE, list_frame_files};
+use super::image_dir::{
+    FrameEntry, TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, recorder_file_name,
+};
 use super::{Frame, FrameError, GrayFrame, Pixels};
 
 /// A `timestamps.csv` row as the recorder writes it (read back as
@@ -47,21 +49,6 @@ impl<'a> IndexRecord<'a> {
 const INDEX_HEADER: &str = "frame,t_s,sequence,file\n";
 /// Frames encoded together on the worker (in parallel) when the queue has backed up.
 const MAX_BATCH: usize = 16;
-
-/// The recorder's file name for a frame.
-pub fn recorder_file_name(sequence: u64, t_ns: u64) -> String {
-    format!("{sequence:09}_{t_ns:016}.png")
-}
-
-/// `(sequence, t_ns)` from a recorder file name, or `None` for any other name.
-pub fn parse_recorder_name(name: &str) -> Option<(u64, u64)> {
-    let stem = name.strip_suffix(".png")?;
-    let (seq, t) = stem.split_once('_')?;
-    if seq.len() != 9 || t.len() != 16 {
-        return None;
-    }
-    Some((seq.parse().ok()?, t.parse().ok()?))
-}
 
 /// How recorded frames are stored: both are PNG any viewer opens.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
