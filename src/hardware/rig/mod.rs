@@ -6,6 +6,18 @@
 //! the screen. A stimulus at demand `A` dioptres needs `A` dioptres of accommodation: the
 //! light reaching the eye has vergence `−A` (so a positive demand is nearer, as in the
 //! study's `delta_d`).
+//!
+//! Still four jobs in one file (the schema and validation of every section but
+//! `[subject]`, the optical chain, the current curve and `CalibratedLens`); splitting them
+//! is the architecture issue's next step. The errors (`error.rs`), the field checks
+//! (`fields.rs`) and the `[subject]` section (`subject.rs`) are apart.
+
+mod error;
+mod fields;
+pub mod subject;
+
+pub use error::RigError;
+pub(crate) use fields::{Checker, line_at};
 
 use std::borrow::BorrowMut;
 use std::path::{Path, PathBuf};
@@ -17,47 +29,6 @@ use crate::hardware::display::encoding::DisplayEncoding;
 use crate::hardware::optotune::{DriveReading, DriverConfig, Optotune};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::Spectrum;
-
-/// What went wrong with a rig file or a request to the rig, and where.
-#[derive(Debug, thiserror::Error)]
-pub enum RigError {
-    #[error("cannot read rig file {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("rig file {}: {message}", path.display())]
-    Parse { path: PathBuf, message: String },
-    #[error("rig file {}, line {line}, field `{field}`: {problem}", path.display())]
-    Invalid {
-        path: PathBuf,
-        line: usize,
-        field: String,
-        problem: String,
-    },
-    #[error(
-        "{what} needs the stimulus at {demand_d:.2} D, but this rig reaches {min_d:.2} to \
-         {max_d:.2} D; change the protocol's distances or the rig's fixed lenses"
-    )]
-    Unreachable {
-        what: String,
-        demand_d: f64,
-        min_d: f64,
-        max_d: f64,
-    },
-    #[error(
-        "tunable lens power {power_d:.3} D is outside the current→power curve \
-         ({min_d:.3} to {max_d:.3} D at {temperature_c:.1} °C); measure the curve over a wider range"
-    )]
-    OffCurve {
-        power_d: f64,
-        min_d: f64,
-        max_d: f64,
-        temperature_c: f64,
-    },
-    #[error(transparent)]
-    Device(#[from] DeviceError),
-}
 
 // ---- raw file format ------------------------------------------------------------------
 
@@ -72,7 +43,7 @@ struct RawRig {
     display: Option<RawDisplay>,
     camera: Option<RawCamera>,
     /// The simulated subject (only the simulated rig has one).
-    subject: Option<crate::hardware::sim::subject::RawSubject>,
+    subject: Option<subject::RawSubject>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -250,7 +221,7 @@ pub struct Rig {
     pub chain: OpticalChain,
     pub display: Option<DisplaySpec>,
     pub camera: Option<CameraSettings>,
-    pub subject: Option<crate::hardware::sim::subject::SubjectParams>,
+    pub subject: Option<subject::SubjectParams>,
 }
 
 /// Where the autorefractor's frames come from.
@@ -554,69 +525,6 @@ impl OpticalChain {
 }
 
 // ---- loading and validation -----------------------------------------------------------
-
-/// Byte offset → 1-based line number (for errors that name the line of a TOML field).
-pub(crate) fn line_at(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].matches('\n').count() + 1
-}
-
-pub(crate) struct Checker<'a> {
-    pub(crate) path: &'a Path,
-    pub(crate) text: &'a str,
-}
-
-impl Checker<'_> {
-    pub(crate) fn invalid(
-        &self,
-        span: std::ops::Range<usize>,
-        field: &str,
-        problem: String,
-    ) -> RigError {
-        RigError::Invalid {
-            path: self.path.to_path_buf(),
-            line: line_at(self.text, span.start),
-            field: field.to_string(),
-            problem,
-        }
-    }
-
-    pub(crate) fn positive(
-        &self,
-        value: &Spanned<f64>,
-        field: &str,
-        unit: &str,
-    ) -> Result<f64, RigError> {
-        let v = *value.get_ref();
-        if !(v.is_finite() && v > 0.0) {
-            return Err(self.invalid(
-                value.span(),
-                field,
-                format!("must be a positive number of {unit}, got {v}"),
-            ));
-        }
-        Ok(v)
-    }
-
-    /// A number of `unit` in `lo..=hi` (what a device can be), checked before anything is
-    /// built from it.
-    pub(crate) fn within(
-        &self,
-        value: &Spanned<f64>,
-        field: &str,
-        unit: &str,
-        (lo, hi): (f64, f64),
-    ) -> Result<f64, RigError> {
-        let v = *value.get_ref();
-        if !(v.is_finite() && (lo..=hi).contains(&v)) {
-            return Err(self.invalid(
-                value.span(),
-                field,
-                format!("must be {lo} to {hi} {unit}, got {v}"),
-            ));
-        }
-        Ok(v)
-    }
-}
 
 impl Rig {
     /// Reads and validates a rig file.

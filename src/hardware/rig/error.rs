@@ -1,0 +1,46 @@
+//! What goes wrong with a rig file or a request to the rig.
+
+use std::path::PathBuf;
+
+use crate::hardware::DeviceError;
+
+/// What went wrong with a rig file or a request to the rig, and where.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    #[error("cannot read rig file {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("rig file {}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("rig file {}, line {line}, field `{field}`: {problem}", path.display())]
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        field: String,
+        problem: String,
+    },
+    #[error(
+        "{what} needs the stimulus at {demand_d:.2} D, but this rig reaches {min_d:.2} to \
+         {max_d:.2} D; change the protocol's distances or the rig's fixed lenses"
+    )]
+    Unreachable {
+        what: String,
+        demand_d: f64,
+        min_d: f64,
+        max_d: f64,
+    },
+    #[error(
+        "tunable lens power {power_d:.3} D is outside the current→power curve \
+         ({min_d:.3} to {max_d:.3} D at {temperature_c:.1} °C); measure the curve over a wider range"
+    )]
+    OffCurve {
+        power_d: f64,
+        min_d: f64,
+        max_d: f64,
+        temperature_c: f64,
+    },
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+}

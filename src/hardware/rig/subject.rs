@@ -1,0 +1,202 @@
+//! The rig file's `[subject]` section: the simulated subject's parameters, validated.
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::{Checker, RigError};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSubject {
+    refraction_d: Spanned<f64>,
+    #[serde(default = "zero")]
+    cylinder_d: Spanned<f64>,
+    #[serde(default = "zero")]
+    axis_deg: Spanned<f64>,
+    tonic_d: Spanned<f64>,
+    gain: Spanned<f64>,
+    latency_s: Spanned<[f64; 2]>,
+    tau_s: Spanned<[f64; 2]>,
+    /// Weight of a rendered image's simulated change, per method.
+    cue_weight: RawCueWeights,
+    /// Simulated pixel size (arcmin) at which a rendered cue has half its weight.
+    cue_half_pixel_arcmin: Spanned<f64>,
+    microfluctuation_rms_d: Spanned<f64>,
+    /// Growth of the microfluctuation RMS per dioptre of accommodation.
+    microfluctuation_per_d: Spanned<f64>,
+    pupil_mm: Spanned<f64>,
+    pupil_mm_per_d: Spanned<f64>,
+    hippus_mm: Spanned<f64>,
+    blinks_per_min: Spanned<f64>,
+    blink_s: Spanned<[f64; 2]>,
+    saccades_per_min: Spanned<f64>,
+    /// Time constant of the drift toward the tonic level in a uniform field.
+    blank_tau_s: Spanned<f64>,
+    /// How long the subject rests at a break before pressing the key.
+    break_rest_s: Spanned<f64>,
+    /// In a forced choice, how strongly each method looks realistically deep (Bradley–Terry
+    /// strengths; default equal: answers at chance).
+    #[serde(default)]
+    depth_preference: Option<RawCueWeights>,
+    /// How long the subject takes to answer a choice.
+    #[serde(default = "default_choice_s")]
+    choice_s: Spanned<f64>,
+}
+
+fn default_choice_s() -> Spanned<f64> {
+    Spanned::new(0..0, 0.8)
+}
+
+fn zero() -> Spanned<f64> {
+    Spanned::new(0..0, 0.0)
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCueWeights {
+    conventional: Spanned<f64>,
+    chromablur: Spanned<f64>,
+    reverse: Spanned<f64>,
+}
+
+/// A validated simulated subject.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SubjectParams {
+    /// Spherical equivalent at zero accommodation.
+    pub refraction_d: f64,
+    pub cylinder_d: f64,
+    pub axis_deg: f64,
+    pub tonic_d: f64,
+    pub gain: f64,
+    pub latency_s: (f64, f64),
+    pub tau_s: (f64, f64),
+    pub cue_weight_conventional: f64,
+    pub cue_weight_chromablur: f64,
+    pub cue_weight_reverse: f64,
+    pub cue_half_pixel_arcmin: f64,
+    pub microfluctuation_rms_d: f64,
+    pub microfluctuation_per_d: f64,
+    pub pupil_mm: f64,
+    pub pupil_mm_per_d: f64,
+    pub hippus_mm: f64,
+    pub blinks_per_min: f64,
+    pub blink_s: (f64, f64),
+    pub saccades_per_min: f64,
+    pub blank_tau_s: f64,
+    pub break_rest_s: f64,
+    /// Forced-choice strengths of conventional, chromablur and reverse.
+    pub depth_strength: [f64; 3],
+    pub choice_s: f64,
+}
+
+impl RawSubject {
+    pub(crate) fn validate(&self, check: &Checker<'_>) -> Result<SubjectParams, RigError> {
+        let within = |v: &Spanned<f64>, field: &str, lo: f64, hi: f64, unit: &str| {
+            let x = *v.get_ref();
+            if x.is_finite() && (lo..=hi).contains(&x) {
+                Ok(x)
+            } else {
+                Err(check.invalid(
+                    v.span(),
+                    &format!("subject.{field}"),
+                    format!("must be {lo} to {hi} {unit}, got {x}"),
+                ))
+            }
+        };
+        let range = |v: &Spanned<[f64; 2]>, field: &str, lo: f64, hi: f64| {
+            let [a, b] = *v.get_ref();
+            if a.is_finite() && b.is_finite() && lo <= a && a <= b && b <= hi {
+                Ok((a, b))
+            } else {
+                Err(check.invalid(
+                    v.span(),
+                    &format!("subject.{field}"),
+                    format!(
+                        "must be [min, max] seconds with {lo} ≤ min ≤ max ≤ {hi}, got [{a}, {b}]"
+                    ),
+                ))
+            }
+        };
+        let w = &self.cue_weight;
+        Ok(SubjectParams {
+            refraction_d: within(&self.refraction_d, "refraction_d", -10.0, 10.0, "D")?,
+            cylinder_d: within(&self.cylinder_d, "cylinder_d", -4.0, 0.0, "D")?,
+            axis_deg: within(&self.axis_deg, "axis_deg", 0.0, 180.0, "degrees")?,
+            tonic_d: within(&self.tonic_d, "tonic_d", 0.0, 3.0, "D")?,
+            gain: within(&self.gain, "gain", 0.0, 1.5, "")?,
+            latency_s: range(&self.latency_s, "latency_s", 0.0, 2.0)?,
+            tau_s: range(&self.tau_s, "tau_s", 0.01, 3.0)?,
+            cue_weight_conventional: within(
+                &w.conventional,
+                "cue_weight.conventional",
+                -1.5,
+                1.5,
+                "",
+            )?,
+            cue_weight_chromablur: within(&w.chromablur, "cue_weight.chromablur", -1.5, 1.5, "")?,
+            cue_weight_reverse: within(&w.reverse, "cue_weight.reverse", -1.5, 1.5, "")?,
+            cue_half_pixel_arcmin: within(
+                &self.cue_half_pixel_arcmin,
+                "cue_half_pixel_arcmin",
+                0.1,
+                1000.0,
+                "arcmin",
+            )?,
+            microfluctuation_rms_d: within(
+                &self.microfluctuation_rms_d,
+                "microfluctuation_rms_d",
+                0.0,
+                1.0,
+                "D",
+            )?,
+            microfluctuation_per_d: within(
+                &self.microfluctuation_per_d,
+                "microfluctuation_per_d",
+                0.0,
+                0.5,
+                "D per D",
+            )?,
+            pupil_mm: within(&self.pupil_mm, "pupil_mm", 2.0, 8.0, "mm")?,
+            pupil_mm_per_d: within(&self.pupil_mm_per_d, "pupil_mm_per_d", -1.5, 0.0, "mm/D")?,
+            hippus_mm: within(&self.hippus_mm, "hippus_mm", 0.0, 1.0, "mm")?,
+            blinks_per_min: within(
+                &self.blinks_per_min,
+                "blinks_per_min",
+                0.0,
+                60.0,
+                "per minute",
+            )?,
+            blink_s: range(&self.blink_s, "blink_s", 0.05, 1.5)?,
+            saccades_per_min: within(
+                &self.saccades_per_min,
+                "saccades_per_min",
+                0.0,
+                120.0,
+                "per minute",
+            )?,
+            blank_tau_s: within(&self.blank_tau_s, "blank_tau_s", 0.01, 100.0, "s")?,
+            break_rest_s: within(&self.break_rest_s, "break_rest_s", 0.0, 3600.0, "s")?,
+            depth_strength: match &self.depth_preference {
+                None => [1.0; 3],
+                Some(p) => [
+                    within(
+                        &p.conventional,
+                        "depth_preference.conventional",
+                        0.01,
+                        100.0,
+                        "",
+                    )?,
+                    within(
+                        &p.chromablur,
+                        "depth_preference.chromablur",
+                        0.01,
+                        100.0,
+                        "",
+                    )?,
+                    within(&p.reverse, "depth_preference.reverse", 0.01, 100.0, "")?,
+                ],
+            },
+            choice_s: within(&self.choice_s, "choice_s", 0.0, 60.0, "s")?,
+        })
+    }
+}
