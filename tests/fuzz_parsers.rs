@@ -13,6 +13,9 @@ use proptest::prelude::*;
 
 use accom::hardware::optotune::protocol::Command as LensCommand;
 
+mod common;
+use common::{accom_in, ok};
+
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
 }
@@ -180,16 +183,10 @@ fn recorded_session() -> &'static Path {
         .get_or_init(|| {
             let dir = tempfile::tempdir().unwrap();
             let frames = dir.path().join("frames");
-            let out = std::process::Command::new(env!("CARGO_BIN_EXE_accom"))
-                .args(["sim-frames", "--frames", "40", "--out"])
-                .arg(&frames)
-                .output()
-                .unwrap();
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            ok(&accom_in(
+                dir.path(),
+                &["sim-frames", "--frames", "40", "--out", "frames"],
+            ));
             (dir, frames)
         })
         .1
