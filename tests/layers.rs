@@ -1,0 +1,195 @@
+//! The import picture of `src/` (docs/architecture.md): no circle between files, and each
+//! layer imports only the layers below it. Read from the `crate::`/`super::` paths in each
+//! file (comments and test modules left out), so a new upward import fails here.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+/// Module path (`hardware::rig::fields`) → source text without comments and tests.
+fn modules() -> BTreeMap<String, String> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.clone()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            if path.extension().is_none_or(|e| e != "rs") {
+                continue;
+            }
+            let rel = path.strip_prefix(&root).unwrap().with_extension("");
+            let mut parts: Vec<String> = rel
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            if parts.last().is_some_and(|p| p == "mod") {
+                parts.pop();
+            }
+            if parts == ["lib"] || parts == ["main"] || parts.first().is_some_and(|p| p == "cli") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let text = text.split("#[cfg(test)]\nmod tests").next().unwrap();
+            let code: String = text
+                .lines()
+                .filter(|l| !l.trim_start().starts_with("//"))
+                .collect::<Vec<_>>()
+                .join("\n");
+            out.insert(parts.join("::"), code);
+        }
+    }
+    out
+}
+
+/// The module a `crate::…`/`super::…` path names, as the longest known prefix.
+fn resolve(modules: &BTreeMap<String, String>, from: &str, path: &[&str]) -> Option<String> {
+    let (mut base, rest): (Vec<&str>, &[&str]) = match path.first()? {
+        &"crate" => (Vec::new(), &path[1..]),
+        &"super" => {
+            let mut base: Vec<&str> = from.split("::").collect();
+            let mut rest = path;
+            while rest.first() == Some(&"super") {
+                base.pop();
+                rest = &rest[1..];
+            }
+            (base, rest)
+        }
+        _ => return None,
+    };
+    let start = base.len();
+    base.extend(rest);
+    let k = (start..=base.len())
+        .rev()
+        .find(|k| modules.contains_key(&base[..*k].join("::")))?;
+    let module = base[..k].join("::");
+    // An item a folder's mod.rs re-exports (`pub use child::Item`) is the child's.
+    if let Some(item) = base.get(k) {
+        for line in modules[&module]
+            .lines()
+            .filter(|l| l.contains("use ") && l.contains(item))
+        {
+            let after = line.split("use ").nth(1).unwrap_or("");
+            let child = after.split("::").next().unwrap_or("");
+            let inner = format!("{module}::{child}");
+            if !child.is_empty() && modules.contains_key(&inner) {
+                return Some(inner);
+            }
+        }
+    }
+    Some(module)
+}
+
+/// Which modules each module imports (itself and its parents left out).
+fn edges(modules: &BTreeMap<String, String>) -> BTreeMap<String, BTreeSet<String>> {
+    let word = |c: char| c.is_alphanumeric() || c == '_';
+    let mut graph = BTreeMap::new();
+    for (name, code) in modules {
+        let mut to = BTreeSet::new();
+        let mut add = |path: Vec<&str>| {
+            if let Some(t) = resolve(modules, name, &path)
+                && t != *name
+                && !name.starts_with(&format!("{t}::"))
+            {
+                to.insert(t);
+            }
+        };
+        for (i, _) in code
+            .match_indices("crate::")
+            .chain(code.match_indices("super::"))
+        {
+            if i > 0 && code[..i].ends_with(word) {
+                continue;
+            }
+            let tail = &code[i..];
+            let end = tail
+                .find(|c: char| !(word(c) || c == ':'))
+                .unwrap_or(tail.len());
+            let path: Vec<&str> = tail[..end].split("::").filter(|s| !s.is_empty()).collect();
+            // `use super::x::{a, b}`: each item may be a module of its own.
+            if tail[end..].starts_with('{') {
+                let group = &tail[end + 1..tail.find('}').unwrap_or(tail.len())];
+                for item in group.split(',') {
+                    let item = item.trim().split([' ', ':']).next().unwrap_or("");
+                    if !item.is_empty() && item != "self" {
+                        let mut p = path.clone();
+                        p.push(item);
+                        add(p);
+                    }
+                }
+            }
+            add(path);
+        }
+        // `use child::…` inside a folder's mod.rs names its own child.
+        for (i, _) in code.match_indices("use ") {
+            let tail = &code[i + 4..];
+            let first = &tail[..tail.find(|c: char| !word(c)).unwrap_or(tail.len())];
+            let child = format!("{name}::{first}");
+            if !first.is_empty()
+                && tail[first.len()..].starts_with("::")
+                && modules.contains_key(&child)
+            {
+                to.insert(child);
+            }
+        }
+        graph.insert(name.clone(), to);
+    }
+    graph
+}
+
+/// The layer of a module: its top-level folder, ranked from the bottom.
+fn rank(module: &str) -> usize {
+    match module.split("::").next().unwrap() {
+        "base" => 0,
+        "optics" | "plot" => 1,
+        "hardware" => 2,
+        "render" | "extract" => 3,
+        "analysis" => 4,
+        "session" => 5,
+        other => panic!("no layer for {other}"),
+    }
+}
+
+#[test]
+fn no_file_imports_a_file_that_imports_it_back() {
+    let modules = modules();
+    let graph = edges(&modules);
+    // A circle exists if some module reaches itself.
+    for start in graph.keys() {
+        let mut seen = BTreeSet::new();
+        let mut todo: Vec<&String> = graph[start].iter().collect();
+        while let Some(m) = todo.pop() {
+            assert!(m != start, "{start} is in an import circle");
+            if seen.insert(m) {
+                todo.extend(graph.get(m).into_iter().flatten());
+            }
+        }
+    }
+}
+
+#[test]
+fn layers_import_only_layers_below_them() {
+    let modules = modules();
+    assert!(
+        modules.contains_key("hardware::rig::fields"),
+        "the walk found the tree"
+    );
+    let mut upward = Vec::new();
+    for (from, to) in edges(&modules) {
+        for t in to {
+            let same_layer = from.split("::").next() == t.split("::").next();
+            // Known, and the architecture issue's next step: analysis reads the session
+            // record (store, journal, schedule, protocol, integrity) from `session`.
+            let known = from.starts_with("analysis") && t.starts_with("session");
+            if !same_layer && rank(&t) >= rank(&from) && !known {
+                upward.push(format!("{from} → {t}"));
+            }
+        }
+    }
+    assert!(
+        upward.is_empty(),
+        "imports that do not point down: {upward:#?}"
+    );
+}
