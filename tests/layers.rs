@@ -46,9 +46,9 @@ fn modules() -> BTreeMap<String, String> {
 
 /// The module a `crate::…`/`super::…` path names, as the longest known prefix.
 fn resolve(modules: &BTreeMap<String, String>, from: &str, path: &[&str]) -> Option<String> {
-    let (mut base, rest): (Vec<&str>, &[&str]) = match path.first()? {
-        &"crate" => (Vec::new(), &path[1..]),
-        &"super" => {
+    let (mut base, rest): (Vec<&str>, &[&str]) = match *path.first()? {
+        "crate" => (Vec::new(), &path[1..]),
+        "super" => {
             let mut base: Vec<&str> = from.split("::").collect();
             let mut rest = path;
             while rest.first() == Some(&"super") {
