@@ -9,7 +9,7 @@ use super::AnalysisError;
 use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
 use crate::session::store::{SessionInfo, write_atomically};
-use crate::session::{EVENTS_JSONL, SCHEDULE_CSV};
+use crate::session::{EVENTS_JSONL, SCHEDULE_CSV, integrity};
 
 /// One answer: which pairing (its members in the protocol's order), at which distance,
 /// and whether the pairing's first member was chosen (whatever order they were shown in).
@@ -164,19 +164,10 @@ pub fn export_choices(
 ) -> Result<Vec<PathBuf>, AnalysisError> {
     let mut answers = Vec::new();
     for dir in dirs {
-        let (_, problems) = crate::session::integrity::check_session(dir)?;
-        if !problems.is_empty() && !allow_incomplete {
-            return Err(crate::session::SessionError::from(
-                crate::session::integrity::Incomplete {
-                    dir: dir.clone(),
-                    problems,
-                    hint: "resume it (`accom run --resume DIR`) if trials are missing, or \
-                           export what is there with --allow-incomplete"
-                        .into(),
-                },
-            )
-            .into());
-        }
+        let trials = crate::session::schedule::read_csv(&dir.join(SCHEDULE_CSV))?.len();
+        let (_, problems) = integrity::check_session(dir, trials)?;
+        integrity::accept(dir, problems, allow_incomplete, super::export::EXPORT_HINT)
+            .map_err(crate::session::SessionError::from)?;
         answers.extend(read_answers(dir)?);
     }
     let plots = out.join("plots");

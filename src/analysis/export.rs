@@ -22,7 +22,7 @@ use crate::plot::{Panel, Series, XScale, grid_panels};
 use crate::session::protocol::{ConditionKind, Protocol, Timing};
 use crate::session::schedule::read_csv;
 use crate::session::store::SessionInfo;
-use crate::session::{SCHEDULE_CSV, SessionError};
+use crate::session::{SCHEDULE_CSV, SessionError, integrity};
 
 /// A session to export and the per-frame measurements to use.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,6 +41,10 @@ impl SessionSource {
     }
 }
 
+/// What to do with a session export refuses as not whole.
+pub(crate) const EXPORT_HINT: &str = "resume it (`accom run --resume DIR`) if trials are \
+    missing, or export what is there with --allow-incomplete";
+
 /// Reads a session's schedule, journal, provenance and per-frame measurements.
 pub fn load_session(
     source: &SessionSource,
@@ -50,17 +54,9 @@ pub fn load_session(
     let info = SessionInfo::load(dir)?;
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
-    let (scan, problems) = crate::session::integrity::check_session(dir)?;
-    if !problems.is_empty() && !options.allow_incomplete {
-        return Err(SessionError::from(crate::session::integrity::Incomplete {
-            dir: dir.to_path_buf(),
-            problems,
-            hint: "resume it (`accom run --resume DIR`) if trials are missing, or export \
-                   what is there with --allow-incomplete"
-                .into(),
-        })
-        .into());
-    }
+    let (scan, problems) = integrity::check_session(dir, schedule.len())?;
+    let problems = integrity::accept(dir, problems, options.allow_incomplete, EXPORT_HINT)
+        .map_err(SessionError::from)?;
     let events = scan.values();
     let frames_path = &source.frames_csv;
     if !frames_path.exists() {
@@ -130,8 +126,8 @@ pub fn traces_csv(sessions: &[SessionTraces]) -> String {
                     t.trial.condition.to_string(),
                     t.trial.delta_d.to_string(),
                     format!("{:.4}", x.t_s),
-                    opt(x.accommodation_d, 4).to_string(),
-                    opt(x.pupil_mm, 3).to_string(),
+                    opt(x.accommodation_d, 4),
+                    opt(x.pupil_mm, 3),
                     u8::from(x.valid).to_string(),
                 ]);
             }
@@ -159,10 +155,10 @@ pub fn trials_csv(sessions: &[SessionTraces]) -> String {
                 format!("{:.6}", tr.lens_power_d),
                 tr.block.to_string(),
                 format!("{:.6}", t.onset_s),
-                opt(t.baseline_d, 4).to_string(),
+                opt(t.baseline_d, 4),
                 format!("{:.3}", t.valid_fraction),
-                opt(t.response_d, 4).to_string(),
-                opt(t.gain, 4).to_string(),
+                opt(t.response_d, 4),
+                opt(t.gain, 4),
             ]);
         }
     }
@@ -321,10 +317,10 @@ pub fn summary_csv(cells: &[CellSummary]) -> String {
             c.condition.to_string(),
             c.delta_d.to_string(),
             c.trials.to_string(),
-            opt(c.mean_response_d, 4).to_string(),
-            opt(c.sd_response_d, 4).to_string(),
-            opt(c.median_response_d, 4).to_string(),
-            opt(c.gain, 4).to_string(),
+            opt(c.mean_response_d, 4),
+            opt(c.sd_response_d, 4),
+            opt(c.median_response_d, 4),
+            opt(c.gain, 4),
         ]);
     }
     let header: Vec<&str> = SUMMARY_HEADER.split(',').collect();
@@ -345,8 +341,8 @@ pub fn median_traces_csv(cells: &[CellSummary]) -> String {
                 c.condition.to_string(),
                 c.delta_d.to_string(),
                 format!("{:.4}", t),
-                opt(c.median_d[k], 4).to_string(),
-                opt(c.mad_d[k], 4).to_string(),
+                opt(c.median_d[k], 4),
+                opt(c.mad_d[k], 4),
                 n.to_string(),
             ]);
         }

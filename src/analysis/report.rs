@@ -314,13 +314,13 @@ pub fn anova_csv(all: &[ProtocolStatistics]) -> String {
                     s.measure.name().to_string(),
                     r.term.to_string(),
                     r.df.to_string(),
-                    opt(Some(r.ss), 6).to_string(),
-                    opt(Some(r.ms), 6).to_string(),
-                    opt(r.f, 4).to_string(),
+                    opt(Some(r.ss), 6),
+                    opt(Some(r.ms), 6),
+                    opt(r.f, 4),
                     r.p.map(p_value).unwrap_or_default().to_string(),
                     r.error_term.clone().unwrap_or_default().to_string(),
-                    opt(r.df_error, 0).to_string(),
-                    opt(r.epsilon_gg, 4).to_string(),
+                    opt(r.df_error, 0),
+                    opt(r.epsilon_gg, 4),
                     r.p_gg.map(p_value).unwrap_or_default().to_string(),
                 ]);
             }
@@ -354,9 +354,9 @@ pub fn pairwise_csv(all: &[ProtocolStatistics]) -> String {
                         format!("{:.4}", c.difference()),
                         format!("{:.4}", c.se),
                         format!("{:.3}", c.t),
-                        opt(Some(c.df), 0).to_string(),
-                        p_value(c.p).to_string(),
-                        p_value(c.p_bonferroni).to_string(),
+                        opt(Some(c.df), 0),
+                        p_value(c.p),
+                        p_value(c.p_bonferroni),
                         c.comparisons.to_string(),
                     ]);
                 }

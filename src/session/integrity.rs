@@ -15,8 +15,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 
 use super::journal::parse_event;
-use super::schedule::read_csv;
-use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
+use super::{EVENTS_JSONL, FRAMES_DIR, SessionError};
 use crate::hardware::camera::image_dir::{
     TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, read_index,
 };
@@ -73,9 +72,8 @@ pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
     let mut scan = JournalScan::default();
     let complete = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
     let lines: Vec<&[u8]> = bytes[..complete]
-        .split(|b| *b == b'\n')
-        .take(bytes[..complete].iter().filter(|b| **b == b'\n').count())
-        .collect();
+        .strip_suffix(b"\n")
+        .map_or(Vec::new(), |body| body.split(|b| *b == b'\n').collect());
     if complete < bytes.len() {
         scan.problems.push(problem(
             lines.len() + 1,
@@ -315,15 +313,36 @@ pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, SessionError> {
     Ok(problems)
 }
 
-/// Everything wrong with the session in `dir` (empty: the session is whole).
-pub fn check_session(dir: &Path) -> Result<(JournalScan, Vec<Problem>), SessionError> {
+/// Everything wrong with the session in `dir`, whose schedule has `schedule_trials`
+/// trials (empty: the session is whole).
+pub fn check_session(
+    dir: &Path,
+    schedule_trials: usize,
+) -> Result<(JournalScan, Vec<Problem>), SessionError> {
     let journal_path = dir.join(EVENTS_JSONL);
     let scan = scan_journal(&journal_path)?;
-    let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
     let mut problems = scan.problems.clone();
-    problems.extend(check_trials(&journal_path, schedule.len(), &scan));
+    problems.extend(check_trials(&journal_path, schedule_trials, &scan));
     problems.extend(check_frames(&dir.join(FRAMES_DIR))?);
     Ok((scan, problems))
+}
+
+/// What a reader of a session that is not whole answers: the problems back when it was
+/// told to `allow` them (to report what it left out), else the refusal with `hint`.
+pub fn accept(
+    dir: &Path,
+    problems: Vec<Problem>,
+    allow: bool,
+    hint: &str,
+) -> Result<Vec<Problem>, Incomplete> {
+    if problems.is_empty() || allow {
+        return Ok(problems);
+    }
+    Err(Incomplete {
+        dir: dir.to_path_buf(),
+        problems,
+        hint: hint.into(),
+    })
 }
 
 /// Problems listed in a message before the rest are counted.

@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex};
 
 use super::journal::{Event, Journal};
 use super::protocol::Protocol;
-use super::schedule::{draw, read_csv};
+use super::schedule::{Trial, draw, read_csv};
 use super::start::{headless_presenter, open_driver, spawn_emulator};
 use super::store::{SessionInfo, utc_now, write_atomically};
 use super::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
@@ -61,11 +61,10 @@ impl ReplayReport {
 }
 
 /// Compares a fresh draw of the schedule with the stored one.
-fn check_schedule(dir: &Path, info: &SessionInfo) -> Result<(usize, Vec<String>), SessionError> {
+fn check_schedule(info: &SessionInfo, stored: &[Trial]) -> Result<Vec<String>, SessionError> {
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
     let drawn = draw(&protocol, &rig.chain, info.seed)?;
-    let stored = read_csv(&dir.join(SCHEDULE_CSV))?;
     let mut problems = Vec::new();
     if drawn.len() != stored.len() {
         problems.push(format!(
@@ -74,7 +73,7 @@ fn check_schedule(dir: &Path, info: &SessionInfo) -> Result<(usize, Vec<String>)
             stored.len()
         ));
     }
-    for (d, s) in drawn.iter().zip(&stored) {
+    for (d, s) in drawn.iter().zip(stored) {
         let same = d.condition == s.condition
             && d.method == s.method
             && (d.delta_d - s.delta_d).abs() < 1e-9
@@ -88,7 +87,7 @@ fn check_schedule(dir: &Path, info: &SessionInfo) -> Result<(usize, Vec<String>)
             ));
         }
     }
-    Ok((stored.len(), problems))
+    Ok(problems)
 }
 
 enum Action {
@@ -116,17 +115,16 @@ pub fn replay(
     interrupt: Arc<AtomicBool>,
 ) -> Result<ReplayReport, SessionError> {
     let info = SessionInfo::load(dir)?;
-    let (scan, problems) = super::integrity::check_session(dir)?;
-    if !problems.is_empty() && !allow_incomplete {
-        return Err(super::integrity::Incomplete {
-            dir: dir.to_path_buf(),
-            problems,
-            hint: "replay it anyway with --allow-incomplete (each problem counts as a mismatch)"
-                .into(),
-        }
-        .into());
-    }
-    let (schedule_trials, mut schedule_mismatches) = check_schedule(dir, &info)?;
+    let stored = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let (scan, problems) = super::integrity::check_session(dir, stored.len())?;
+    let problems = super::integrity::accept(
+        dir,
+        problems,
+        allow_incomplete,
+        "replay it anyway with --allow-incomplete (each problem counts as a mismatch)",
+    )?;
+    let schedule_trials = stored.len();
+    let mut schedule_mismatches = check_schedule(&info, &stored)?;
     schedule_mismatches.extend(problems.iter().map(|p| p.to_string()));
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let manifest = info.stored_manifest(dir)?;

@@ -290,17 +290,15 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .chain(super::integrity::check_frames(&dir.join(FRAMES_DIR))?)
         .filter(|p| !p.after_kill)
         .collect();
-    if !damage.is_empty() {
-        return Err(super::integrity::Incomplete {
-            dir: dir.to_path_buf(),
-            problems: damage,
-            hint: "a resume would build on it; restore the session from a backup, or export \
-                   what is there with `accom export --allow-incomplete`"
-                .into(),
-        }
-        .into());
-    }
-    super::store::remove_temporary_files(dir);
+    super::integrity::accept(
+        dir,
+        damage,
+        false,
+        "a resume would build on it; restore the session from a backup, or export what is \
+         there with `accom export --allow-incomplete`",
+    )?;
+    // Half-written files a killed run left (the lock is held: nobody else writes).
+    let _ = crate::base::atomic_file::remove_temporaries(dir);
     let (mut journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
     let completed = completed_trials(&events);
     if schedule.iter().all(|t| completed.contains(&t.trial)) {

@@ -196,21 +196,6 @@ fn remove_stale_partials(parent: &Path) {
     }
 }
 
-/// Removes what a killed writer of `dir` left half-written: hidden `.NAME.tmp` files of
-/// atomic writes (call it holding the session's lock).
-pub fn remove_temporary_files(dir: &Path) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        if name.starts_with('.') && name.ends_with(".tmp") {
-            let _ = std::fs::remove_file(entry.path());
-        }
-    }
-}
-
 /// The machine's name, for provenance.
 pub fn host_name() -> String {
     ["/proc/sys/kernel/hostname", "/etc/hostname"]

@@ -88,20 +88,10 @@ pub fn encode_png(
 /// Restores `timestamps.csv` from the frame files' names (after a crash, or to check a
 /// copied directory), deleting half-written temporary files. Returns the entries in order.
 pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
-    let read = |source| FrameError::Read {
+    crate::base::atomic_file::remove_temporaries(dir).map_err(|source| FrameError::Write {
         path: dir.to_path_buf(),
         source,
-    };
-    for entry in std::fs::read_dir(dir).map_err(read)? {
-        let path = entry.map_err(read)?.path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with('.') && name.ends_with(".tmp") {
-            std::fs::remove_file(&path).map_err(|source| FrameError::Write {
-                path: path.clone(),
-                source,
-            })?;
-        }
-    }
+    })?;
     let mut entries = Vec::new();
     let mut text = String::from(INDEX_HEADER);
     for (frame, path) in list_frame_files(dir)?.into_iter().enumerate() {
@@ -126,15 +116,12 @@ pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
         });
     }
     let index = dir.join(TIMESTAMPS_FILE);
-    let tmp = dir.join(format!(".{TIMESTAMPS_FILE}.tmp"));
-    let write = |source| FrameError::Write {
-        path: index.clone(),
-        source,
-    };
-    let mut file = File::create(&tmp).map_err(write)?;
-    file.write_all(text.as_bytes()).map_err(write)?;
-    file.sync_all().map_err(write)?;
-    std::fs::rename(&tmp, &index).map_err(write)?;
+    crate::base::atomic_file::write(&index, text.as_bytes()).map_err(|source| {
+        FrameError::Write {
+            path: index.clone(),
+            source,
+        }
+    })?;
     sync_dir(dir)?;
     Ok(entries)
 }
