@@ -1,8 +1,9 @@
 //! accom: a lab controller for accommodation studies.
 //!
-//! Dependency direction: `session → {render, hardware, extract, analysis} → optics →
-//! base`; `hardware` imports neither `session` nor `render`. Nothing in the library prints
-//! or exits, and nothing in `optics` or `base` knows about accom's other layers.
+//! The folders are layers and imports only point down (docs/architecture.md, checked by
+//! `tests/layers.rs`): `session → analysis → record → {render, extract} → hardware →
+//! optics → base`. Nothing in the library prints or exits, and nothing in `optics` or
+//! `base` knows about accom's other layers.
 
 pub mod analysis;
 pub mod base;
@@ -10,5 +11,6 @@ pub mod extract;
 pub mod hardware;
 pub mod optics;
 pub mod plot;
+pub mod record;
 pub mod render;
 pub mod session;

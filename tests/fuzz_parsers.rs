@@ -135,7 +135,7 @@ fn protocols_never_panic() {
         let path = repo(name);
         let seed = std::fs::read(&path).unwrap();
         fuzz(&seed, |b| {
-            let _ = accom::session::protocol::Protocol::parse(&path, &text(b));
+            let _ = accom::record::protocol::Protocol::parse(&path, &text(b));
         });
     }
 }
@@ -218,14 +218,14 @@ fn session_tables_and_journals_never_panic() {
                     {\"seq\":1,\"t_ns\":5,\"kind\":\"trial_start\",\"trial\":1}\n\
                     {\"seq\":2,\"t_ns\":9,\"kind\":\"trial_end\",\"trial\":1,\"stimulus_onset_ns\":7}\n";
     fuzz_file(journal, "events.jsonl", |p| {
-        let _ = accom::session::integrity::scan_journal(p);
-        let _ = accom::session::journal::read_journal(p);
+        let _ = accom::record::integrity::scan_journal(p);
+        let _ = accom::record::journal::read_journal(p);
     });
     let schedule = b"trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after\n\
                      1,real-change,,1,fixation,8.396189,2.500000,7.396189,1,1,0\n\
                      2,defocus-plus-lca,chromablur,-1,chromablur_-1.0D,7.396189,1.500000,7.396189,1,1,1\n";
     fuzz_file(schedule, "schedule.csv", |p| {
-        let _ = accom::session::schedule::read_csv(p);
+        let _ = accom::record::schedule::read_csv(p);
     });
     let frames_csv =
         b"frame,t_s,pupil_mm,refraction_d,valid,reason\n0,0.0,5.1,-1.2,1,\n1,0.033,,,0,blink\n";

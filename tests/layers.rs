@@ -146,8 +146,9 @@ fn rank(module: &str) -> usize {
         "optics" | "plot" => 1,
         "hardware" => 2,
         "render" | "extract" => 3,
-        "analysis" => 4,
-        "session" => 5,
+        "record" => 4,
+        "analysis" => 5,
+        "session" => 6,
         other => panic!("no layer for {other}"),
     }
 }
@@ -180,10 +181,7 @@ fn layers_import_only_layers_below_them() {
     for (from, to) in edges(&modules) {
         for t in to {
             let same_layer = from.split("::").next() == t.split("::").next();
-            // Known, and the architecture issue's next step: analysis reads the session
-            // record (store, journal, schedule, protocol, integrity) from `session`.
-            let known = from.starts_with("analysis") && t.starts_with("session");
-            if !same_layer && rank(&t) >= rank(&from) && !known {
+            if !same_layer && rank(&t) >= rank(&from) {
                 upward.push(format!("{from} → {t}"));
             }
         }

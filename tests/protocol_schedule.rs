@@ -5,10 +5,10 @@ use std::path::{Path, PathBuf};
 
 use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
+use accom::record::SessionError;
+use accom::record::protocol::{Order, Protocol};
+use accom::record::schedule::{draw, read_csv, to_csv};
 use accom::render::stimulus_set::{Manifest, ManifestImage, image_id};
-use accom::session::SessionError;
-use accom::session::protocol::{Order, Protocol};
-use accom::session::schedule::{draw, read_csv, to_csv};
 
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use super::AnalysisError;
 use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
-use crate::session::store::{SessionInfo, write_atomically};
-use crate::session::{EVENTS_JSONL, SCHEDULE_CSV, integrity};
+use crate::record::store::{SessionInfo, write_atomically};
+use crate::record::{EVENTS_JSONL, SCHEDULE_CSV, integrity};
 
 /// One answer: which pairing (its members in the protocol's order), at which distance,
 /// and whether the pairing's first member was chosen (whatever order they were shown in).
@@ -112,7 +112,7 @@ pub struct AnsweredTrial {
 /// last answer).
 pub fn read_answers(dir: &Path) -> Result<Vec<AnsweredTrial>, AnalysisError> {
     let info = SessionInfo::load(dir)?;
-    let events = crate::session::journal::read_journal(&dir.join(EVENTS_JSONL))?;
+    let events = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))?;
     let mut answers: Vec<AnsweredTrial> = Vec::new();
     for (line, e) in events.iter().enumerate() {
         if e["kind"] != "choice" {
@@ -164,10 +164,10 @@ pub fn export_choices(
 ) -> Result<Vec<PathBuf>, AnalysisError> {
     let mut answers = Vec::new();
     for dir in dirs {
-        let trials = crate::session::schedule::read_csv(&dir.join(SCHEDULE_CSV))?.len();
+        let trials = crate::record::schedule::read_csv(&dir.join(SCHEDULE_CSV))?.len();
         let (_, problems) = integrity::check_session(dir, trials)?;
         integrity::accept(dir, problems, allow_incomplete, super::export::EXPORT_HINT)
-            .map_err(crate::session::SessionError::from)?;
+            .map_err(crate::record::SessionError::from)?;
         answers.extend(read_answers(dir)?);
     }
     let plots = out.join("plots");

@@ -19,10 +19,10 @@ use super::traces::{
 };
 use crate::hardware::rig::Rig;
 use crate::plot::{Panel, Series, XScale, grid_panels};
-use crate::session::protocol::{ConditionKind, Protocol, Timing};
-use crate::session::schedule::read_csv;
-use crate::session::store::SessionInfo;
-use crate::session::{SCHEDULE_CSV, SessionError, integrity};
+use crate::record::protocol::{ConditionKind, Protocol, Timing};
+use crate::record::schedule::read_csv;
+use crate::record::store::SessionInfo;
+use crate::record::{SCHEDULE_CSV, SessionError, integrity};
 
 /// A session to export and the per-frame measurements to use.
 #[derive(Debug, Clone, PartialEq)]
@@ -642,7 +642,7 @@ pub struct ExportReport {
 }
 
 fn write(path: &Path, text: &str) -> Result<PathBuf, AnalysisError> {
-    crate::session::store::write_atomically(path, text.as_bytes())?;
+    crate::record::store::write_atomically(path, text.as_bytes())?;
     Ok(path.to_path_buf())
 }
 
@@ -737,7 +737,7 @@ pub fn export(
 mod tests {
     use super::*;
     use crate::analysis::traces::FrameSample;
-    use crate::session::schedule::Trial;
+    use crate::record::schedule::Trial;
 
     fn trial(delta_d: f64) -> Trial {
         Trial {

@@ -10,7 +10,7 @@ pub mod traces;
 use std::path::PathBuf;
 
 use crate::plot::PlotError;
-use crate::session::SessionError;
+use crate::record::SessionError;
 
 /// What went wrong reading or exporting a session, and what to do about it.
 #[derive(Debug, thiserror::Error)]

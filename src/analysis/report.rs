@@ -503,8 +503,8 @@ pub fn statistics_markdown(all: &[ProtocolStatistics]) -> String {
 mod tests {
     use super::*;
     use crate::analysis::traces::TrialTrace;
-    use crate::session::protocol::Timing;
-    use crate::session::schedule::Trial;
+    use crate::record::protocol::Timing;
+    use crate::record::schedule::Trial;
 
     /// Sessions of `subjects` whose trials respond with known gains per condition, plus a
     /// subject offset and a deterministic ±0.05 wobble; one trial lacks a response.

@@ -5,8 +5,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::AnalysisError;
-use crate::session::protocol::Timing;
-use crate::session::schedule::Trial;
+use crate::record::protocol::Timing;
+use crate::record::schedule::Trial;
 
 /// What each trial contributes to the statistics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

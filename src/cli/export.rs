@@ -82,7 +82,7 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
         (Some(out), _) => out.clone(),
         (None, [one]) if args.reanalyse.is_some() => one
             .join("derived")
-            .join(format!("reanalysis-{}", accom::session::store::utc_now().0)),
+            .join(format!("reanalysis-{}", accom::record::store::utc_now().0)),
         (None, [one]) => one.join("derived"),
         (None, _) => {
             return Err(CliError::bad_input(
@@ -95,8 +95,8 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
     let _locks = args
         .sessions
         .iter()
-        .filter(|d| d.join(accom::session::SESSION_TOML).is_file())
-        .map(|d| accom::session::lock::SessionLock::acquire(d, "export"))
+        .filter(|d| d.join(accom::record::SESSION_TOML).is_file())
+        .map(|d| accom::record::lock::SessionLock::acquire(d, "export"))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| CliError::failed(e.to_string()))?;
     // Forced-choice sessions have answers, not accommodation traces.

@@ -92,7 +92,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     let calibration_path = match (&args.calibration, &args.session) {
         (Some(path), _) => Some(path.clone()),
         (None, Some(session)) => {
-            let rig_calibration = accom::session::store::session_calibration(session)
+            let rig_calibration = accom::record::store::session_calibration(session)
                 .map_err(|e| CliError::bad_input(e.to_string()))?;
             if let Some(path) = &rig_calibration {
                 eprintln!("calibration: {} (the session's rig)", path.display());
@@ -120,12 +120,10 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     options.no_overlay_mask = args.no_overlay_mask;
     // Extracting a session writes into it: not while a run or another command does.
     let _lock = match (&args.session, &args.frames, &args.video) {
-        (Some(session), None, None) if session.join(accom::session::SESSION_TOML).is_file() => {
-            Some(
-                accom::session::lock::SessionLock::acquire(session, "extract")
-                    .map_err(|e| CliError::failed(e.to_string()))?,
-            )
-        }
+        (Some(session), None, None) if session.join(accom::record::SESSION_TOML).is_file() => Some(
+            accom::record::lock::SessionLock::acquire(session, "extract")
+                .map_err(|e| CliError::failed(e.to_string()))?,
+        ),
         _ => None,
     };
     let started = Instant::now();

@@ -30,9 +30,9 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(super::run::SIM_RIG));
     // The replay writes into SESSION/derived: one writer at a time.
-    let _lock = if args.session.join(accom::session::SESSION_TOML).is_file() {
+    let _lock = if args.session.join(accom::record::SESSION_TOML).is_file() {
         Some(
-            accom::session::lock::SessionLock::acquire(&args.session, "replay")
+            accom::record::lock::SessionLock::acquire(&args.session, "replay")
                 .map_err(|e| CliError::failed(e.to_string()))?,
         )
     } else {

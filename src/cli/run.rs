@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use accom::hardware::sim::Fault;
-use accom::session::SessionError;
+use accom::record::SessionError;
 use accom::session::runner::Outcome;
 use accom::session::sim_rig::ScheduledFault;
 use accom::session::start::{RunOptions, SessionReport, prepare, resume, start};

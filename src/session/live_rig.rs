@@ -8,7 +8,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use super::SessionError;
 use super::runner::{Capture, FrameDrop};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
@@ -18,6 +17,7 @@ use crate::hardware::camera::recorder::{
 };
 use crate::hardware::clock::{Clock, MonotonicClock, host_monotonic_ns};
 use crate::hardware::rig::CameraSource;
+use crate::record::SessionError;
 
 /// What the capture thread tells the session.
 #[derive(Default)]

@@ -14,16 +14,16 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::journal::{Event, Journal};
-use super::protocol::Protocol;
-use super::schedule::{Trial, draw, read_csv};
 use super::start::{headless_presenter, open_driver, spawn_emulator};
-use super::store::{SessionInfo, utc_now, write_atomically};
-use super::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
 use crate::hardware::FocusLens;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
 use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
+use crate::record::journal::{Event, Journal};
+use crate::record::protocol::Protocol;
+use crate::record::schedule::{Trial, draw, read_csv};
+use crate::record::store::{SessionInfo, utc_now, write_atomically};
+use crate::record::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
 
 /// Read-back powers further apart than this are a mismatch (the driver's resolution is
 /// 1/200 D).
@@ -116,8 +116,8 @@ pub fn replay(
 ) -> Result<ReplayReport, SessionError> {
     let info = SessionInfo::load(dir)?;
     let stored = read_csv(&dir.join(SCHEDULE_CSV))?;
-    let (scan, problems) = super::integrity::check_session(dir, stored.len())?;
-    let problems = super::integrity::accept(
+    let (scan, problems) = crate::record::integrity::check_session(dir, stored.len())?;
+    let problems = crate::record::integrity::accept(
         dir,
         problems,
         allow_incomplete,

@@ -13,16 +13,16 @@ use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::SessionError;
-use super::journal::{Event, Journal};
-use super::protocol::{FIXATION_IMAGE, PairTiming, Timing};
-use super::schedule::{Shown, Trial};
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, Presenter, Screen, SubjectKey};
 use crate::hardware::rig::OpticalChain;
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::method::Method;
+use crate::record::SessionError;
+use crate::record::journal::{Event, Journal};
+use crate::record::protocol::{FIXATION_IMAGE, PairTiming, Timing};
+use crate::record::schedule::{Shown, Trial};
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]

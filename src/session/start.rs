@@ -10,17 +10,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use super::live_rig::{LiveCapture, open_grabber};
-use super::protocol::Protocol;
 use super::runner::{Capture, Devices, Outcome, Runner};
-use super::schedule::{self, Trial};
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
-use super::store::{
-    ACCOM_VERSION, GIT_REVISION, RunRecord, SessionInfo, StoredFile, create_session_dir, host_name,
-    utc_now,
-};
-use super::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::hardware::FocusLens;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
@@ -37,6 +29,14 @@ use crate::hardware::optotune::{LensExchange, Optotune};
 use crate::hardware::rig::{CalibratedLens, CameraSource, LensPort, PresenterKind, Rig};
 use crate::hardware::sim::subject::{ImageCue, SimSubject};
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
+use crate::record::protocol::Protocol;
+use crate::record::schedule::{self, Trial};
+use crate::record::store::{
+    ACCOM_VERSION, GIT_REVISION, RunRecord, SessionInfo, StoredFile, create_session_dir, host_name,
+    utc_now,
+};
+use crate::record::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::render::stimulus_set::Manifest;
 
 /// Everything a session needs, validated, before anything is written.
@@ -181,7 +181,7 @@ pub fn start(
         &schedule::to_csv(&schedule),
     )?;
     // Held until the run ends: a resume of this session meanwhile is refused.
-    let _lock = super::lock::SessionLock::acquire(&dir, "run")?;
+    let _lock = crate::record::lock::SessionLock::acquire(&dir, "run")?;
     let journal = Journal::append_to(&dir.join(EVENTS_JSONL))?.0;
     let first = Event::new(0, "session_start")
         .with("subject", subject)
@@ -227,7 +227,7 @@ pub fn start(
 /// holds nothing but its inputs, and left behind it would look like a session. Returns
 /// whether it did; the reason reaches the user.
 fn discard_if_unstarted(dir: &Path) -> bool {
-    let started = super::journal::read_journal(&dir.join(EVENTS_JSONL))
+    let started = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))
         .map(|events| events.iter().any(|e| e["kind"] == "trial_start"))
         .unwrap_or(true);
     if started {
@@ -248,7 +248,7 @@ fn discard_if_unstarted(dir: &Path) -> bool {
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
     // Before anything is read: another run of this session may still be writing it.
-    let _lock = super::lock::SessionLock::acquire(dir, "run --resume")?;
+    let _lock = crate::record::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
     let changed: Vec<(&str, &StoredFile)> = [
         ("the protocol", &info.protocol),
@@ -284,13 +284,15 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a stray frame file.
-    let damage: Vec<_> = super::integrity::scan_journal(&dir.join(EVENTS_JSONL))?
+    let damage: Vec<_> = crate::record::integrity::scan_journal(&dir.join(EVENTS_JSONL))?
         .problems
         .into_iter()
-        .chain(super::integrity::check_frames(&dir.join(FRAMES_DIR))?)
+        .chain(crate::record::integrity::check_frames(
+            &dir.join(FRAMES_DIR),
+        )?)
         .filter(|p| !p.after_kill)
         .collect();
-    super::integrity::accept(
+    crate::record::integrity::accept(
         dir,
         damage,
         false,

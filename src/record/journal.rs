@@ -4,7 +4,7 @@
 //! process leaves at most one partial last line, which [`read_journal`] ignores and
 //! [`Journal::append_to`] cuts off before appending. Every event carries `seq`, its
 //! position in the journal from 0 (`session_start`), so a reader can tell a gap, a
-//! duplicate or a journal that does not begin at the start (`session::integrity`
+//! duplicate or a journal that does not begin at the start (`record::integrity`
 //! checks them). The file is synced (`fsync`) at every trial boundary.
 
 use std::fs::{File, OpenOptions};

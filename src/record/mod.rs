@@ -1,0 +1,126 @@
+//! A session's record: what a session directory holds and what analysis reads from it —
+//! the protocol (parsed and resolved), the randomized schedule, the journal, the
+//! provenance file (`store`), the whole-session checks (`integrity`) and the one-writer
+//! lock. It sits below both `analysis` (which reads a record) and `session` (which writes
+//! one), so neither imports the other.
+//!
+//! A session directory holds `session.toml` (provenance), `schedule.csv` (written before
+//! trial 1), `events.jsonl` (the journal) and `frames/` (the autorefractor's frames). It
+//! is created complete under a temporary name and renamed into place, then only appended
+//! to, so whatever crashes it stays readable and resumable (docs/design.md §6).
+
+pub mod integrity;
+pub mod journal;
+pub mod lock;
+pub mod protocol;
+pub mod schedule;
+pub mod store;
+
+use std::path::PathBuf;
+
+use crate::hardware::DeviceError;
+use crate::hardware::camera::FrameError;
+use crate::hardware::rig::RigError;
+use crate::render::stimulus_set::StimulusError;
+
+pub const SESSION_TOML: &str = "session.toml";
+pub const SCHEDULE_CSV: &str = "schedule.csv";
+pub const EVENTS_JSONL: &str = "events.jsonl";
+pub const FRAMES_DIR: &str = "frames";
+
+/// What went wrong with a session, and what to do about it.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}{}: {message}", path.display(), line.map(|l| format!(", line {l}")).unwrap_or_default())]
+    Parse {
+        path: PathBuf,
+        line: Option<usize>,
+        message: String,
+    },
+    #[error("{}, line {line}, field `{field}`: {problem}", path.display())]
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        field: String,
+        problem: String,
+    },
+    #[error("journal {}, line {line}: {problem}", path.display())]
+    Journal {
+        path: PathBuf,
+        line: usize,
+        problem: String,
+    },
+    #[error(
+        "stimulus set {set:?} is not built ({} is missing); run `accom stimuli build {}`",
+        manifest.display(),
+        spec.display()
+    )]
+    StimuliNotBuilt {
+        set: String,
+        manifest: PathBuf,
+        spec: PathBuf,
+    },
+    #[error(
+        "{what} changed since the session started ({}); resume with --force to run the \
+         remaining trials with the new version (the change is journaled)",
+        path.display()
+    )]
+    Changed { what: String, path: PathBuf },
+    #[error("session {} is already complete; nothing to resume", dir.display())]
+    AlreadyComplete { dir: PathBuf },
+    #[error("{0}")]
+    Rig(#[from] RigError),
+    #[error("{0}")]
+    Stimuli(#[from] StimulusError),
+    #[error("{0}")]
+    Device(#[from] DeviceError),
+    #[error("{0}")]
+    Frames(#[from] FrameError),
+    #[error("the rig cannot run a session: {0}")]
+    Unsupported(String),
+    #[error(
+        "session {} is in use by another accom ({holder}); wait for it to finish, or stop \
+         it, then try again",
+        dir.display()
+    )]
+    Locked { dir: PathBuf, holder: String },
+    #[error("{0}")]
+    Incomplete(#[from] integrity::Incomplete),
+}
+
+impl SessionError {
+    /// Bad input (a file, an argument) as opposed to the work failing.
+    pub fn is_bad_input(&self) -> bool {
+        // A device, pipe, oversized or non-text file given as an input.
+        if let SessionError::Io { source, .. } = self
+            && matches!(
+                source.kind(),
+                std::io::ErrorKind::InvalidInput | std::io::ErrorKind::InvalidData
+            )
+        {
+            return true;
+        }
+        matches!(
+            self,
+            SessionError::Parse { .. }
+                | SessionError::Invalid { .. }
+                | SessionError::StimuliNotBuilt { .. }
+                | SessionError::Changed { .. }
+                | SessionError::AlreadyComplete { .. }
+                | SessionError::Rig(
+                    RigError::Read { .. }
+                        | RigError::Parse { .. }
+                        | RigError::Invalid { .. }
+                        | RigError::Unreachable { .. }
+                )
+                | SessionError::Stimuli(_)
+                | SessionError::Unsupported(_)
+                | SessionError::Incomplete(_)
+        )
+    }
+}
