@@ -1,4 +1,4 @@
-//! `accom export`: per-trial traces aligned to stimulus onset (`traces.csv`, DESIGN §6),
+//! `accom export`: per-trial traces aligned to stimulus onset (`traces.csv`, docs/design.md §6),
 //! per-trial responses (`trials.csv`), per-cell summaries (`summary.csv`) and median
 //! traces (`median_traces.csv`), the statistics (`report`), and plots.
 //!
@@ -110,7 +110,7 @@ pub fn load_session(
     })
 }
 
-/// Header of `traces.csv` (binding, DESIGN §6).
+/// Header of `traces.csv` (binding, docs/design.md §6).
 pub const TRACES_HEADER: &str =
     "subject,session,trial,condition,delta_d,t_s,accommodation_d,pupil_mm,valid";
 

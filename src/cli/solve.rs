@@ -1,4 +1,4 @@
-//! `accom solve`: the inverse problem of DESIGN §7 on `.npy` arrays; prints the objective.
+//! `accom solve`: the inverse problem of docs/design.md §7 on `.npy` arrays; prints the objective.
 
 use std::path::PathBuf;
 

@@ -4,7 +4,7 @@
 //! calibration turns ring size into refraction and pixels into mm ([`calibration`]), a
 //! verdict per frame names why a frame is rejected, and temporal rules ([`quality`]) catch
 //! what one frame cannot show (saccades, blink margins, outliers). [`pipeline`] runs it
-//! over a directory or a video in parallel and writes FRAMES.csv (DESIGN §6).
+//! over a directory or a video in parallel and writes FRAMES.csv (docs/design.md §6).
 
 pub mod calibrate;
 pub mod calibration;

@@ -480,7 +480,7 @@ pub fn extract_video(
     })
 }
 
-/// One FRAMES.csv row (DESIGN §6: the first five columns are binding). Pixel columns are
+/// One FRAMES.csv row (docs/design.md §6: the first five columns are binding). Pixel columns are
 /// square pixels (x scaled by the pixel aspect).
 #[derive(Debug, serde::Serialize)]
 struct FramesRow<'a> {

@@ -12,7 +12,7 @@ pub fn lca_d(wavelength_nm: f64) -> Result<f64, OpticsError> {
 }
 
 /// Defocus seen at `wavelength_nm` for a surface at `delta_d` (positive nearer) with the
-/// eye focused on the screen at `reference_nm` (DESIGN §3):
+/// eye focused on the screen at `reference_nm` (docs/design.md §3):
 /// `d = delta_d + LCA(λ) − LCA(λ_ref)`.
 pub fn primary_defocus_d(
     delta_d: f64,

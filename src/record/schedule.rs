@@ -49,7 +49,7 @@ pub struct Shown {
     pub second_method: Method,
 }
 
-/// Header of `schedule.csv`; the first six columns are binding (DESIGN §6).
+/// Header of `schedule.csv`; the first six columns are binding (docs/design.md §6).
 pub const SCHEDULE_HEADER: &str = "trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after";
 
 /// Uniform integer in `0..n` from 64 random bits (multiply-shift; the tiny bias is fixed

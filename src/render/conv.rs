@@ -1,4 +1,4 @@
-//! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (DESIGN §7), with circular or
+//! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (docs/design.md §7), with circular or
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
 use rustfft::num_complex::Complex;

@@ -1,4 +1,4 @@
-//! NumPy `.npy` files (DESIGN §6): little-endian f64 or f32, C order, 1-D or 2-D.
+//! NumPy `.npy` files (docs/design.md §6): little-endian f64 or f32, C order, 1-D or 2-D.
 //! A 1-D array is read as one row.
 
 use std::io::Write;

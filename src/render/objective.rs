@@ -1,4 +1,4 @@
-//! The inverse problem `f(D) = Σ((k ∗ D) − I)² + ψ·TV(D)`, `0 ≤ D ≤ 1` (DESIGN §7).
+//! The inverse problem `f(D) = Σ((k ∗ D) − I)² + ψ·TV(D)`, `0 ≤ D ≤ 1` (docs/design.md §7).
 
 use super::RenderError;
 use super::conv::{Boundary, Convolver};

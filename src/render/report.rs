@@ -108,7 +108,7 @@ pub fn edge_error(
     Ok(out)
 }
 
-/// `edge_error.csv` text (DESIGN §6 columns).
+/// `edge_error.csv` text (docs/design.md §6 columns).
 pub fn edge_error_csv(rows: &[EdgeRow]) -> String {
     crate::base::table::write_records(
         &["method", "primary", "defocus_d", "rms_error"],

@@ -1,4 +1,4 @@
-//! Forward differences and total variation (DESIGN §7).
+//! Forward differences and total variation (docs/design.md §7).
 //!
 //! Circular: differences wrap. Replicate: no difference past the last pixel (it is 0).
 //! Anisotropic TV is `Σ |dx| + |dy|`, isotropic `Σ sqrt(dx² + dy²)`.

@@ -1,4 +1,4 @@
-//! A directory of frame images (DESIGN §6): PNG, PGM or TIFF, 8- or 16-bit grey, sorted by
+//! A directory of frame images (docs/design.md §6): PNG, PGM or TIFF, 8- or 16-bit grey, sorted by
 //! name; `frame` is the 0-based position in that order. Capture times come from
 //! `timestamps.csv` (`frame,t_s`, more columns allowed), from the recorder's file names,
 //! or from a frame rate.

@@ -189,7 +189,7 @@ impl SequenceExtender {
     }
 }
 
-/// Plays recorded frames (a directory DESIGN §6 describes, e.g. a session's `frames/`)
+/// Plays recorded frames (a directory docs/design.md §6 describes, e.g. a session's `frames/`)
 /// as a live camera at `fps`, looping at the end. Frame numbers continue over loops, and
 /// a gap in the recording's own sequence shows as a gap here.
 pub struct ClipGrabber {
