@@ -174,7 +174,7 @@ fn no_file_imports_a_file_that_imports_it_back() {
 fn layers_import_only_layers_below_them() {
     let modules = modules();
     assert!(
-        modules.contains_key("hardware::rig::fields"),
+        modules.contains_key("base::fields"),
         "the walk found the tree"
     );
     let mut upward = Vec::new();

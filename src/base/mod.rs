@@ -1,9 +1,10 @@
 //! The base layer: helpers every other layer may use and that use nothing of accom's —
-//! FFT plans, atomic file writes, input files with limits, CSV tables, content hashes and
+//! FFT plans, atomic file writes, input files with limits, config-file field checks, CSV tables, content hashes and
 //! the seeded generator.
 
 pub mod atomic_file;
 pub mod fft;
+pub mod fields;
 pub mod hash;
 pub mod input_file;
 pub mod rng;

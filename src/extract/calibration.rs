@@ -21,7 +21,7 @@ use super::ellipse::{Circle, Ellipse};
 use super::instrument::InstrumentModel;
 use super::overlay_mask::OverlayMask;
 use super::{ExtractError, Reason};
-use crate::hardware::rig::line_at;
+use crate::base::fields::FieldError;
 
 /// How the calibration's pixel aspect was decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -140,11 +140,16 @@ impl Calibration {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let fields = Fields { path, text };
-        let slope = fields.number(&raw.ring.slope_px_per_d, "ring.slope_px_per_d", -1e4, 1e4)?;
+        let fields = Fields::new(path, text);
+        let slope = fields.within(
+            &raw.ring.slope_px_per_d,
+            "ring.slope_px_per_d",
+            "",
+            (-1e4, 1e4),
+        )?;
         if slope.abs() < 0.1 {
             return Err(fields.invalid(
-                raw.ring.slope_px_per_d.span().start,
+                raw.ring.slope_px_per_d.span(),
                 "ring.slope_px_per_d",
                 format!(
                     "is too small to measure refraction with (|slope| ≥ 0.1 px/D), got {slope}; \
@@ -154,18 +159,18 @@ impl Calibration {
         }
         let capture = raw.capture.as_ref();
         let pixel_aspect = capture
-            .map(|c| fields.number(&c.pixel_aspect, "capture.pixel_aspect", 0.5, 2.0))
+            .map(|c| fields.within(&c.pixel_aspect, "capture.pixel_aspect", "", (0.5, 2.0)))
             .transpose()?;
         let capture = match capture {
             Some(c) => match (&c.width_px, &c.height_px) {
                 (Some(w), Some(h)) => Some(Capture {
-                    width_px: fields.whole(w, "capture.width_px", 16, 8192)?,
-                    height_px: fields.whole(h, "capture.height_px", 16, 8192)?,
+                    width_px: fields.count(w, "capture.width_px", (16, 8192))?,
+                    height_px: fields.count(h, "capture.height_px", (16, 8192))?,
                     aspect_source: match &c.pixel_aspect_source {
                         None => AspectSource::FrameSize,
                         Some(s) => AspectSource::parse(s.get_ref()).ok_or_else(|| {
                             fields.invalid(
-                                s.span().start,
+                                s.span(),
                                 "capture.pixel_aspect_source",
                                 format!(
                                     "must be \"frame size\", \"given\" or \"estimated\", got {:?}",
@@ -177,13 +182,13 @@ impl Calibration {
                     frame_rate_hz: c
                         .frame_rate_hz
                         .as_ref()
-                        .map(|f| fields.number(f, "capture.frame_rate_hz", 1.0, 1000.0))
+                        .map(|f| fields.within(f, "capture.frame_rate_hz", "", (1.0, 1000.0)))
                         .transpose()?,
                 }),
                 (None, None) => None,
                 (Some(s), None) | (None, Some(s)) => {
                     return Err(fields.invalid(
-                        s.span().start,
+                        s.span(),
                         "capture",
                         "needs both width_px and height_px, or neither".into(),
                     ));
@@ -197,14 +202,14 @@ impl Calibration {
             .map(|i| fields.instrument(i, capture.as_ref()))
             .transpose()?;
         Ok(Calibration {
-            ring_intercept_px: fields.number(
+            ring_intercept_px: fields.within(
                 &raw.ring.intercept_px,
                 "ring.intercept_px",
-                0.0,
-                1e5,
+                "",
+                (0.0, 1e5),
             )?,
             ring_slope_px_per_d: slope,
-            px_per_mm: fields.number(&raw.pupil.px_per_mm, "pupil.px_per_mm", 1.0, 1e4)?,
+            px_per_mm: fields.within(&raw.pupil.px_per_mm, "pupil.px_per_mm", "", (1.0, 1e4))?,
             pixel_aspect,
             capture,
             instrument,
@@ -214,53 +219,24 @@ impl Calibration {
 
 /// Field checks of one calibration file: each error names file, line and field, and the
 /// range allowed.
-struct Fields<'a> {
-    path: &'a Path,
-    text: &'a str,
+type Fields<'a> = crate::base::fields::Fields<'a, ExtractError>;
+
+/// The calibration file's own kinds of field (on top of the shared range checks).
+trait CalibrationFields {
+    fn range(
+        &self,
+        v: &Spanned<[f64; 2]>,
+        field: &str,
+        hi: f64,
+    ) -> Result<(f64, f64), ExtractError>;
+    fn instrument(
+        &self,
+        raw: &RawInstrument,
+        capture: Option<&Capture>,
+    ) -> Result<InstrumentModel, ExtractError>;
 }
 
-impl Fields<'_> {
-    fn invalid(&self, at: usize, field: &str, problem: String) -> ExtractError {
-        ExtractError::Invalid {
-            path: self.path.to_path_buf(),
-            line: line_at(self.text, at),
-            field: field.to_string(),
-            problem,
-        }
-    }
-
-    fn number(&self, v: &Spanned<f64>, field: &str, lo: f64, hi: f64) -> Result<f64, ExtractError> {
-        let x = *v.get_ref();
-        if x.is_finite() && (lo..=hi).contains(&x) {
-            Ok(x)
-        } else {
-            Err(self.invalid(
-                v.span().start,
-                field,
-                format!("must be a number from {lo} to {hi}, got {x}"),
-            ))
-        }
-    }
-
-    fn whole(
-        &self,
-        v: &Spanned<i64>,
-        field: &str,
-        lo: i64,
-        hi: i64,
-    ) -> Result<usize, ExtractError> {
-        let x = *v.get_ref();
-        if (lo..=hi).contains(&x) {
-            Ok(x as usize)
-        } else {
-            Err(self.invalid(
-                v.span().start,
-                field,
-                format!("must be a whole number from {lo} to {hi}, got {x}"),
-            ))
-        }
-    }
-
+impl CalibrationFields for Fields<'_> {
     fn range(
         &self,
         v: &Spanned<[f64; 2]>,
@@ -272,7 +248,7 @@ impl Fields<'_> {
             Ok((a, b))
         } else {
             Err(self.invalid(
-                v.span().start,
+                v.span(),
                 field,
                 format!("must be [low, high] with 0 < low < high ≤ {hi}, got [{a}, {b}]"),
             ))
@@ -286,7 +262,7 @@ impl Fields<'_> {
     ) -> Result<InstrumentModel, ExtractError> {
         let Some(capture) = capture else {
             return Err(self.invalid(
-                raw.pupil_search_diameter_px.span().start,
+                raw.pupil_search_diameter_px.span(),
                 "instrument",
                 "needs the [capture] table's width_px and height_px (the frames it was learned on)"
                     .into(),
@@ -297,7 +273,7 @@ impl Fields<'_> {
         let (w, h) = (capture.width_px, capture.height_px);
         if !(active[0] < active[1] && active[1] <= w && active[2] < active[3] && active[3] <= h) {
             return Err(self.invalid(
-                raw.active_area_px.span().start,
+                raw.active_area_px.span(),
                 "instrument.active_area_px",
                 format!(
                     "must be [x0, x1, y0, y1] within the {w}×{h} frame with x0 < x1 and y0 < y1, got {active:?}"
@@ -313,7 +289,7 @@ impl Fields<'_> {
                     Ok(Circle { cx, cy, r })
                 } else {
                     Err(self.invalid(
-                        f.span().start,
+                        f.span(),
                         "instrument.field_stop_px",
                         format!(
                             "must be [cx, cy, r] with 0 < r ≤ {size}, got {:?}",
@@ -329,7 +305,7 @@ impl Fields<'_> {
             .map(|rows| {
                 let texts: Vec<String> = rows.get_ref().clone();
                 OverlayMask::from_rows(w, h, &texts).map_err(|problem| {
-                    self.invalid(rows.span().start, "instrument.overlay_rows", problem)
+                    self.invalid(rows.span(), "instrument.overlay_rows", problem)
                 })
             })
             .transpose()?;
@@ -339,42 +315,42 @@ impl Fields<'_> {
                 "instrument.pupil_search_diameter_px",
                 size,
             )?,
-            pupil_min_score: self.number(
+            pupil_min_score: self.within(
                 &raw.pupil_min_score,
                 "instrument.pupil_min_score",
-                0.001,
-                1.0,
+                "",
+                (0.001, 1.0),
             )?,
             ring_search_diameter_px: self.range(
                 &raw.ring_search_diameter_px,
                 "instrument.ring_search_diameter_px",
                 size,
             )?,
-            ring_max_offset_px: self.number(
+            ring_max_offset_px: self.within(
                 &raw.ring_max_offset_px,
                 "instrument.ring_max_offset_px",
-                0.0,
-                size,
+                "",
+                (0.0, size),
             )?,
-            ring_prominence: self.number(
+            ring_prominence: self.within(
                 &raw.ring_prominence,
                 "instrument.ring_prominence",
-                0.0001,
-                1.0,
+                "",
+                (0.0001, 1.0),
             )?,
-            ring_scatter_limit_px: self.number(
+            ring_scatter_limit_px: self.within(
                 &raw.ring_scatter_limit_px,
                 "instrument.ring_scatter_limit_px",
-                0.01,
-                50.0,
+                "",
+                (0.01, 50.0),
             )?,
             ghost_ring_diameter_px: raw
                 .ghost_ring_diameter_px
                 .as_ref()
-                .map(|g| self.number(g, "instrument.ghost_ring_diameter_px", 1.0, size))
+                .map(|g| self.within(g, "instrument.ghost_ring_diameter_px", "", (1.0, size)))
                 .transpose()?,
-            pupil_level: self.number(&raw.pupil_level, "instrument.pupil_level", 0.0, 1.0)?,
-            iris_level: self.number(&raw.iris_level, "instrument.iris_level", 0.0, 1.0)?,
+            pupil_level: self.within(&raw.pupil_level, "instrument.pupil_level", "", (0.0, 1.0))?,
+            iris_level: self.within(&raw.iris_level, "instrument.iris_level", "", (0.0, 1.0))?,
             active_area_px: (active[0], active[1], active[2], active[3]),
             field_stop,
             overlay,
@@ -457,11 +433,8 @@ const MAX_TRUTH_ROWS: usize = 6_000_000;
 /// Reads TRUTH.csv (`frame,refraction_d,pupil_mm`, either value may be empty; other
 /// columns are ignored by name; quoting, a byte-order mark and CRLF are fine).
 pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
-    let invalid = |line: usize, field: &str, problem: String| ExtractError::Invalid {
-        path: path.to_path_buf(),
-        line,
-        field: field.to_string(),
-        problem,
+    let invalid = |line: usize, field: &str, problem: String| {
+        ExtractError::Invalid(FieldError::at(path, line, field, problem))
     };
     let file = std::fs::File::open(path).map_err(|source| ExtractError::Read {
         path: path.to_path_buf(),

@@ -258,13 +258,8 @@ pub enum ExtractError {
     },
     #[error("{}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
-    #[error("{}:{line}: `{field}` {problem}", path.display())]
-    Invalid {
-        path: PathBuf,
-        line: usize,
-        field: String,
-        problem: String,
-    },
+    #[error(transparent)]
+    Invalid(#[from] crate::base::fields::FieldError),
     #[error("{what}: {problem}")]
     NotEnough { what: String, problem: String },
     #[error(

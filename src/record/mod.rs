@@ -18,6 +18,7 @@ pub mod store;
 
 use std::path::PathBuf;
 
+use crate::base::fields::FieldError;
 use crate::hardware::DeviceError;
 use crate::hardware::camera::FrameError;
 use crate::hardware::rig::RigError;
@@ -42,13 +43,8 @@ pub enum SessionError {
         line: Option<usize>,
         message: String,
     },
-    #[error("{}, line {line}, field `{field}`: {problem}", path.display())]
-    Invalid {
-        path: PathBuf,
-        line: usize,
-        field: String,
-        problem: String,
-    },
+    #[error(transparent)]
+    Invalid(#[from] FieldError),
     #[error("journal {}, line {line}: {problem}", path.display())]
     Journal {
         path: PathBuf,
@@ -108,14 +104,14 @@ impl SessionError {
         matches!(
             self,
             SessionError::Parse { .. }
-                | SessionError::Invalid { .. }
+                | SessionError::Invalid(_)
                 | SessionError::StimuliNotBuilt { .. }
                 | SessionError::Changed { .. }
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse { .. }
-                        | RigError::Invalid { .. }
+                        | RigError::Invalid(_)
                         | RigError::Unreachable { .. }
                 )
                 | SessionError::Stimuli(_)

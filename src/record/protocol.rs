@@ -13,6 +13,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::SessionError;
+use crate::base::fields::FieldError;
 use crate::hardware::rig::{Rig, RigError};
 use crate::optics::method::Method;
 use crate::render::stimulus_set::{Manifest, depth_image_id, image_id};
@@ -263,25 +264,17 @@ pub struct Protocol {
     stimuli_line: usize,
 }
 
-struct Fields<'a> {
-    path: &'a Path,
-    text: &'a str,
+type Fields<'a> = crate::base::fields::Fields<'a, SessionError>;
+
+/// The protocol's own kinds of field (on top of the shared range checks).
+trait ProtocolFields {
+    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError>;
+    fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError>;
+    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError>;
+    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), SessionError>;
 }
 
-impl Fields<'_> {
-    fn line(&self, span: std::ops::Range<usize>) -> usize {
-        crate::hardware::rig::line_at(self.text, span.start)
-    }
-
-    fn invalid(&self, span: std::ops::Range<usize>, field: &str, problem: String) -> SessionError {
-        SessionError::Invalid {
-            path: self.path.to_path_buf(),
-            line: self.line(span),
-            field: field.to_string(),
-            problem,
-        }
-    }
-
+impl ProtocolFields for Fields<'_> {
     fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError> {
         let s = *v.get_ref();
         if !(s.is_finite() && s > 0.0 && s <= 600.0) {
@@ -314,19 +307,11 @@ impl Fields<'_> {
             Some(b) => (
                 b.every_trials
                     .as_ref()
-                    .map(|n| self.count(n, "breaks.every_trials", 100_000))
+                    .map(|n| self.count(n, "breaks.every_trials", (1, 100_000)))
                     .transpose()?,
                 b.between_blocks,
             ),
         })
-    }
-
-    fn count(&self, v: &Spanned<i64>, field: &str, max: i64) -> Result<usize, SessionError> {
-        let n = *v.get_ref();
-        if !(1..=max).contains(&n) {
-            return Err(self.invalid(v.span(), field, format!("must be 1 to {max}, got {n}")));
-        }
-        Ok(n as usize)
     }
 }
 
@@ -362,7 +347,7 @@ impl Protocol {
             path: path.to_path_buf(),
             line: e
                 .span()
-                .map(|s| crate::hardware::rig::line_at(text, s.start)),
+                .map(|s| crate::base::fields::line_at(text, s.start)),
             message: e.message().to_string(),
         };
         if toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("comparison")) {
@@ -370,7 +355,7 @@ impl Protocol {
             return Protocol::comparison(path, text, raw);
         }
         let raw: RawProtocol = toml::from_str(text).map_err(parse_error)?;
-        let f = Fields { path, text };
+        let f = Fields::new(path, text);
         let name = f.name(&raw.name)?;
         let seed = f.seed(&raw.seed)?;
         let fixation_d = *raw.fixation_d.get_ref();
@@ -424,7 +409,7 @@ impl Protocol {
             }
             let pixel_block = match &c.pixel_block {
                 None => 1,
-                Some(b) => f.count(b, "condition.pixel_block", 64)?,
+                Some(b) => f.count(b, "condition.pixel_block", (1, 64))?,
             };
             let kind = match (c.kind.get_ref().as_str(), &c.method) {
                 ("real-change", None) if pixel_block == 1 => ConditionKind::RealChange,
@@ -505,7 +490,7 @@ impl Protocol {
                 name: cname,
                 kind,
                 deltas_d: deltas.clone(),
-                repeats: f.count(&c.repeats, "condition.repeats", 10_000)?,
+                repeats: f.count(&c.repeats, "condition.repeats", (1, 10_000))?,
                 deltas_line: f.line(c.deltas_d.span()),
             });
         }
@@ -539,12 +524,12 @@ impl Protocol {
         }
         let (break_every, break_between_blocks) = f.breaks(&raw.breaks)?;
         if break_between_blocks && order == Order::Full {
-            return Err(SessionError::Invalid {
-                path: path.to_path_buf(),
-                line: f.line(raw.randomization.as_ref().map_or(0..0, |r| r.order.span())),
-                field: "breaks.between_blocks".into(),
-                problem: "a fully shuffled order has no blocks; use order = \"blocked\" or \"counterbalanced\"".into(),
-            });
+            return Err(f.invalid(
+                raw.randomization.as_ref().map_or(0..0, |r| r.order.span()),
+                "breaks.between_blocks",
+                "a fully shuffled order has no blocks; use order = \"blocked\" or \"counterbalanced\""
+                    .into(),
+            ));
         }
         let base = path.parent().unwrap_or(Path::new("."));
         Ok(Protocol {
@@ -572,7 +557,7 @@ impl Protocol {
         text: &str,
         raw: RawComparisonProtocol,
     ) -> Result<Protocol, SessionError> {
-        let f = Fields { path, text };
+        let f = Fields::new(path, text);
         let name = f.name(&raw.name)?;
         let seed = f.seed(&raw.seed)?;
         let t = &raw.timing;
@@ -637,7 +622,7 @@ impl Protocol {
                 format!("must be above 0 and below 1, got {low_contrast}"),
             ));
         }
-        let repeats = f.count(&c.repeats, "comparison.repeats", 10_000)?;
+        let repeats = f.count(&c.repeats, "comparison.repeats", (1, 10_000))?;
         let orders = if c.both_orders { 2 } else { 1 };
         let trials = focus.len() * pairs.len() * orders * repeats;
         if let Some(expected) = &raw.trials
@@ -705,12 +690,12 @@ impl Protocol {
     pub fn manifest_path(&self) -> Result<PathBuf, SessionError> {
         let spec =
             crate::render::stimulus_set::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
-                SessionError::Invalid {
-                    path: self.path.clone(),
-                    line: self.stimuli_line,
-                    field: "stimuli".into(),
-                    problem: e.to_string(),
-                }
+                SessionError::Invalid(FieldError::at(
+                    &self.path,
+                    self.stimuli_line,
+                    "stimuli",
+                    e.to_string(),
+                ))
             })?;
         let dir = self.stimuli_spec.parent().unwrap_or(Path::new("."));
         Ok(dir.join(&spec.name).join("manifest.json"))
@@ -719,11 +704,8 @@ impl Protocol {
     /// Checks what needs the rig and the stimuli: every lens power reachable, every image
     /// in the manifest.
     pub fn check_against(&self, rig: &Rig, manifest: &Manifest) -> Result<(), SessionError> {
-        let invalid = |line: usize, field: &str, problem: String| SessionError::Invalid {
-            path: self.path.clone(),
-            line,
-            field: field.to_string(),
-            problem,
+        let invalid = |line: usize, field: &str, problem: String| {
+            SessionError::Invalid(FieldError::at(&self.path, line, field, problem))
         };
         let unreachable = |line, field: &str, e: RigError| {
             invalid(line, field, format!("{e} (rig {})", rig.name))

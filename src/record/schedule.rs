@@ -9,6 +9,7 @@ use rand_core::{RngCore, SeedableRng};
 
 use super::SessionError;
 use super::protocol::{Comparison, Order, Protocol};
+use crate::base::fields::FieldError;
 use crate::hardware::rig::OpticalChain;
 use crate::optics::method::Method;
 
@@ -278,11 +279,8 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let bad = |line: usize, field: &str, problem: String| SessionError::Invalid {
-        path: path.to_path_buf(),
-        line,
-        field: field.into(),
-        problem,
+    let bad = |line: usize, field: &str, problem: String| {
+        SessionError::Invalid(FieldError::at(path, line, field, problem))
     };
     let required: Vec<&str> = SCHEDULE_HEADER.split(',').collect();
     let rows = crate::base::table::read_rows::<ScheduleRow>(path, &text, &required)

@@ -85,7 +85,7 @@ impl SessionInfo {
         let info: SessionInfo = toml::from_str(&text).map_err(|e| SessionError::Parse {
             line: e
                 .span()
-                .map(|s| crate::hardware::rig::line_at(&text, s.start)),
+                .map(|s| crate::base::fields::line_at(&text, s.start)),
             path: path.clone(),
             message: e.message().to_string(),
         })?;

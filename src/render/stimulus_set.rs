@@ -32,7 +32,8 @@ use super::plane::{Plane, Rgb};
 use super::scene::{Chessboard, ImageError, load_png, noise_texture, save_png16};
 use super::tikhonov::Prior;
 use super::tv::TvKind;
-use crate::hardware::rig::{DisplaySpec, Rig, RigError, line_at};
+use crate::base::fields::{FieldError, Fields};
+use crate::hardware::rig::{DisplaySpec, Rig, RigError};
 use crate::optics::method::Method;
 
 /// Bumped whenever a change to the optics or solvers changes the images.
@@ -58,13 +59,8 @@ pub enum StimulusError {
     },
     #[error("stimulus spec {}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
-    #[error("stimulus spec {}, line {line}, field `{field}`: {problem}", path.display())]
-    Invalid {
-        path: PathBuf,
-        line: usize,
-        field: String,
-        problem: String,
-    },
+    #[error("stimulus spec {0}")]
+    Invalid(#[from] FieldError),
     #[error("the rig {} has no [display] section; stimuli need the display's pitch and primaries", path.display())]
     NoDisplay { path: PathBuf },
     #[error(transparent)]
@@ -304,13 +300,8 @@ fn with_contrast(id: String, contrast: f64) -> String {
 impl StimulusSpec {
     pub fn load(path: &Path) -> Result<StimulusSpec, StimulusError> {
         let (text, raw): (String, RawSpec) = read_toml(path)?;
-        let invalid =
-            |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
-                path: path.to_path_buf(),
-                line: line_at(&text, span.start),
-                field: field.to_string(),
-                problem,
-            };
+        let fields = Fields::<StimulusError>::new(path, &text);
+        let invalid = |span, field: &str, problem| fields.invalid(span, field, problem);
         let base = path.parent().unwrap_or(Path::new("."));
         let rig_path = base.join(raw.rig.get_ref());
         let rig_text =
@@ -1053,13 +1044,8 @@ fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<(String, T),
 /// primaries (the inverse step uses the rig's; a render at other wavelengths has other LCA).
 fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusError> {
     let (text, raw): (String, RawTargets) = read_toml(path)?;
-    let invalid =
-        |span: std::ops::Range<usize>, field: &str, problem: String| StimulusError::Invalid {
-            path: path.to_path_buf(),
-            line: line_at(&text, span.start),
-            field: field.to_string(),
-            problem,
-        };
+    let fields = Fields::<StimulusError>::new(path, &text);
+    let invalid = |span, field: &str, problem| fields.invalid(span, field, problem);
     for (k, nm) in raw.wavelengths_nm.get_ref().iter().enumerate() {
         let rig_nm = display.primaries[k].mean_nm();
         if !(nm.is_finite() && (nm - rig_nm).abs() <= 10.0) {

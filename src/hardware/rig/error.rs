@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::base::fields::FieldError;
 use crate::hardware::DeviceError;
 
 /// What went wrong with a rig file or a request to the rig, and where.
@@ -14,13 +15,8 @@ pub enum RigError {
     },
     #[error("rig file {}: {message}", path.display())]
     Parse { path: PathBuf, message: String },
-    #[error("rig file {}, line {line}, field `{field}`: {problem}", path.display())]
-    Invalid {
-        path: PathBuf,
-        line: usize,
-        field: String,
-        problem: String,
-    },
+    #[error("rig file {0}")]
+    Invalid(#[from] FieldError),
     #[error(
         "{what} needs the stimulus at {demand_d:.2} D, but this rig reaches {min_d:.2} to \
          {max_d:.2} D; change the protocol's distances or the rig's fixed lenses"

@@ -13,11 +13,12 @@
 //! (`fields.rs`) and the `[subject]` section (`subject.rs`) are apart.
 
 mod error;
-mod fields;
 pub mod subject;
 
 pub use error::RigError;
-pub(crate) use fields::{Checker, line_at};
+
+/// The rig file's field checks (shared with every config file's reader).
+pub(crate) type Checker<'a> = crate::base::fields::Fields<'a, RigError>;
 
 use std::borrow::BorrowMut;
 use std::path::{Path, PathBuf};
@@ -544,7 +545,7 @@ impl Rig {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let check = Checker { path, text };
+        let check = Checker::new(path, text);
         let lens = Self::validate_lens(&check, &raw.lens)?;
         let chain = Self::validate_optics(&check, &raw.optics)?;
         let display = raw
@@ -583,7 +584,7 @@ impl Rig {
             ));
         }
         use crate::hardware::sim::autorefractor::Instrument;
-        let base = check.path.parent().unwrap_or(Path::new("."));
+        let base = check.path().parent().unwrap_or(Path::new("."));
         let source = match raw.source.get_ref().as_str() {
             "sim" => {
                 let instrument = match raw
@@ -822,7 +823,7 @@ impl Rig {
                 )
             }
             (None, Some(lut)) => {
-                let base = check.path.parent().unwrap_or(Path::new("."));
+                let base = check.path().parent().unwrap_or(Path::new("."));
                 Some(
                     DisplayEncoding::load_table(&base.join(lut.get_ref()))
                         .map_err(|e| check.invalid(lut.span(), "display.lut", e.to_string()))?,
