@@ -166,17 +166,9 @@ pub fn trials_csv(sessions: &[SessionTraces]) -> String {
     crate::base::table::write_records(&header, rows)
 }
 
+/// The median, or none of no values.
 fn median(values: &mut [f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    Some(if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        0.5 * (values[n / 2 - 1] + values[n / 2])
-    })
+    (!values.is_empty()).then(|| crate::base::robust::median(values))
 }
 
 /// A trace on the cell's time base: `t_k = −fixation + k / fps`, each point the nearest

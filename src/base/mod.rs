@@ -8,4 +8,5 @@ pub mod fields;
 pub mod hash;
 pub mod input_file;
 pub mod rng;
+pub mod robust;
 pub mod table;

@@ -18,6 +18,7 @@ use super::instrument::{InstrumentModel, LearnFrame, Scales};
 use super::pipeline::{ExtractOptions, FrameRecord, extract_frames, overlay_sample};
 use super::quality::QualityOptions;
 use super::{ExtractError, pixel_aspect_for};
+use crate::base::robust::high_median;
 use crate::hardware::camera::GrayFrame;
 use crate::hardware::camera::image_dir::ImageDir;
 
@@ -64,11 +65,6 @@ pub fn load_clip(dir: &ImageDir) -> Result<Vec<(f64, GrayFrame)>, ExtractError> 
     Ok(frames)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Extents of an ellipse along image x and y (full widths).
 fn extents(e: &super::ellipse::Ellipse) -> (f64, f64) {
     let (a, b, t) = (e.semi_major, e.semi_minor, e.angle_rad);
@@ -86,7 +82,7 @@ fn aspect_from_pupils(records: &[FrameRecord], assumed: f64) -> Option<(f64, usi
         .iter()
         .filter_map(|r| r.detection?.pupil?.height_over_width)
         .collect();
-    (ratios.len() >= 5).then(|| (assumed * median(ratios.clone()), ratios.len()))
+    (ratios.len() >= 5).then(|| (assumed * high_median(&mut ratios.clone()), ratios.len()))
 }
 
 /// The aspect from the ring across trial lenses: a lens changes the ring's extent along

@@ -22,6 +22,7 @@ use super::instrument::InstrumentModel;
 use super::overlay_mask::OverlayMask;
 use super::{ExtractError, Reason};
 use crate::base::fields::FieldError;
+use crate::base::robust::high_median;
 
 /// How the calibration's pixel aspect was decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -599,14 +600,6 @@ fn least_squares(x: &[f64], y: &[f64], degree: usize) -> Option<Vec<f64>> {
     Some(coef)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// The ring line fitted with frames far off it (wrong detections) left out: residuals
 /// beyond 4 robust standard deviations (at least 1.5 px) are dropped and the line refitted.
 fn robust_line(x: &[f64], y: &[f64]) -> Option<(f64, f64, Vec<bool>)> {
@@ -618,13 +611,13 @@ fn robust_line(x: &[f64], y: &[f64]) -> Option<(f64, f64, Vec<bool>)> {
             .zip(y)
             .map(|(xi, yi)| yi - (line[0] + line[1] * xi))
             .collect();
-        let mad = median(
-            residuals
+        let mad = high_median(
+            &mut residuals
                 .iter()
                 .zip(&keep)
                 .filter(|(_, k)| **k)
                 .map(|(r, _)| r.abs())
-                .collect(),
+                .collect::<Vec<f64>>(),
         );
         let limit = (4.0 * 1.4826 * mad).max(1.5);
         let next: Vec<bool> = residuals.iter().map(|r| r.abs() <= limit).collect();
@@ -772,7 +765,13 @@ pub fn fit_calibration(
     }
     let px_per_mm = if pupil_mm.len() >= 2 {
         // Through the origin, with frames far off the median ratio left out.
-        let ratio = median(pupil_px.iter().zip(&pupil_mm).map(|(p, m)| p / m).collect());
+        let ratio = high_median(
+            &mut pupil_px
+                .iter()
+                .zip(&pupil_mm)
+                .map(|(p, m)| p / m)
+                .collect::<Vec<f64>>(),
+        );
         let (kp, km): (Vec<f64>, Vec<f64>) = pupil_px
             .iter()
             .zip(&pupil_mm)

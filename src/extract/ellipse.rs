@@ -3,6 +3,8 @@
 //! a geometric refinement of the circle, a three-point RANSAC circle for choosing among
 //! candidate samples, and iterative trimming for the final fits.
 
+use crate::base::robust::median;
+
 /// `(x, y)` in square pixels.
 pub type Point = (f64, f64);
 
@@ -366,19 +368,6 @@ pub struct Trimmed<M> {
 impl<M> Trimmed<M> {
     pub fn inlier_count(&self) -> usize {
         self.inliers.iter().filter(|k| **k).count()
-    }
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        (values[n / 2 - 1] + values[n / 2]) / 2.0
     }
 }
 

@@ -13,6 +13,7 @@ use super::detect::{Detection, SearchPrior};
 use super::ellipse::{Circle, RayCandidates, ransac_circle, strongest_on_circle};
 use super::overlay_mask::OverlayMask;
 use super::ring::RingPrior;
+use crate::base::robust::median;
 use crate::hardware::camera::GrayFrame;
 
 /// The learned appearance of one instrument (sizes in square pixels, levels 0..1).
@@ -50,19 +51,6 @@ pub struct Scales {
     pub pixel_aspect: f64,
     pub px_per_mm: Option<f64>,
     pub ring_slope_px_per_d: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// Pupil diameters a subject can have, mm (constricted to dilated, with margin).
@@ -114,11 +102,11 @@ impl InstrumentModel {
                 .min(frame_limit)
                 .max(pupil_search.0.max(16.0) + 4.0),
         );
-        let scores: Vec<f64> = valid
+        let mut scores: Vec<f64> = valid
             .iter()
             .filter_map(|d| d.candidate.map(|c| f64::from(c.score)))
             .collect();
-        let pupil_min_score = (0.25 * median(scores)).clamp(0.02, 0.08);
+        let pupil_min_score = (0.25 * median(&mut scores)).clamp(0.02, 0.08);
         let ring_d: Vec<f64> = rings.iter().map(|r| r.ellipse.mean_diameter()).collect();
         let (rd_lo, rd_hi) = min_max(&ring_d);
         let widen = |d: f64| (scales.ring_slope_px_per_d.abs() * RING_MARGIN_D).max(0.15 * d);
@@ -133,10 +121,10 @@ impl InstrumentModel {
         let (_, offset_max) = min_max(&offsets);
         let ring_max_offset_px = (2.0 * offset_max + 3.0)
             .max(scales.px_per_mm.map_or(0.0, |ppm| 0.4 * ppm))
-            .max(0.2 * median(ring_d.clone()));
-        let ring_prominence = median(rings.iter().map(|r| r.prominence).collect());
-        let rms = median(rings.iter().map(|r| r.rms_px).collect());
-        let width = median(rings.iter().map(|r| r.width_px).collect());
+            .max(0.2 * median(&mut ring_d.clone()));
+        let ring_prominence = median(&mut rings.iter().map(|r| r.prominence).collect::<Vec<f64>>());
+        let rms = median(&mut rings.iter().map(|r| r.rms_px).collect::<Vec<f64>>());
+        let width = median(&mut rings.iter().map(|r| r.width_px).collect::<Vec<f64>>());
         let ring_scatter_limit_px = (3.0 * rms).max(0.3 + 0.15 * width);
         let (active_area_px, field_stop) = active_area(sample, scales.pixel_aspect);
         Some(InstrumentModel {
@@ -147,8 +135,8 @@ impl InstrumentModel {
             ring_prominence,
             ring_scatter_limit_px,
             ghost_ring_diameter_px: ghost_ring(frames),
-            pupil_level: median(pupils.iter().map(|p| p.pupil_level).collect()),
-            iris_level: median(pupils.iter().map(|p| p.iris_level).collect()),
+            pupil_level: median(&mut pupils.iter().map(|p| p.pupil_level).collect::<Vec<f64>>()),
+            iris_level: median(&mut pupils.iter().map(|p| p.iris_level).collect::<Vec<f64>>()),
             active_area_px,
             field_stop,
             overlay: OverlayMask::learn(sample).filter(|m| m.count() > 0),
@@ -294,7 +282,7 @@ fn ghost_ring(frames: &[LearnFrame]) -> Option<f64> {
         {
             best = Some((
                 near.len(),
-                median(near.iter().map(|(e, _, _)| *e).collect()),
+                median(&mut near.iter().map(|(e, _, _)| *e).collect::<Vec<f64>>()),
             ));
         }
     }
@@ -324,9 +312,7 @@ fn active_area(
             *b = b.max(v);
         }
     }
-    let mut sorted = brightest.clone();
-    sorted.sort_by(f32::total_cmp);
-    let typical = sorted[sorted.len() / 2];
+    let typical = crate::base::robust::high_median(&mut brightest.clone());
     // Black is well below the typical level of the picture in every frame.
     let threshold = (0.35 * typical).max(0.04);
     let active = |x: usize, y: usize| brightest[y * w + x] > threshold;
@@ -439,8 +425,8 @@ impl ClipAppearance {
                     d < lo || d > hi
                 })
                 .count(),
-            pupil_level: median(pupils.iter().map(|p| p.pupil_level).collect()),
-            iris_level: median(pupils.iter().map(|p| p.iris_level).collect()),
+            pupil_level: median(&mut pupils.iter().map(|p| p.pupil_level).collect::<Vec<f64>>()),
+            iris_level: median(&mut pupils.iter().map(|p| p.iris_level).collect::<Vec<f64>>()),
             common_failure: common.map(|(_, s)| s),
             overlay: OverlayMask::learn(sample),
             field_stop: active_area(sample, pixel_aspect).1,

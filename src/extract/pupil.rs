@@ -27,6 +27,7 @@ use super::ellipse::{
     strongest_on_circle, trimmed_ellipse,
 };
 use super::view::{BoxSums, FrameView};
+use crate::base::robust::high_median;
 
 /// One candidate disc, square pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -455,14 +456,6 @@ impl PupilFailure {
     }
 }
 
-fn median(values: &mut [f32]) -> f32 {
-    if values.is_empty() {
-        return f32::NAN;
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f32::total_cmp).1
-}
-
 /// Up to `keep` local maxima of `values` (index, value), strongest first, above `min`.
 pub(super) fn local_maxima(values: &[f32], min: f32, keep: usize) -> Vec<(usize, f32)> {
     let mut peaks: Vec<(usize, f32)> = (1..values.len().saturating_sub(1))
@@ -731,19 +724,19 @@ pub fn fit_pupil(
             beyond.extend(at(f * r + 3.0));
         }
     }
-    let dark_inside = median(&mut inside);
-    let bright_outside = median(&mut outside);
+    let dark_inside = high_median(&mut inside);
+    let bright_outside = high_median(&mut outside);
     let separation = f64::from(bright_outside - dark_inside);
     if separation.is_nan() || separation < f64::from(0.4 * contrast).max(0.02) {
         return Err(PupilFailure::NotDark { separation });
     }
     // A real pupil's rim is as dark as its centre to within glow, crescent and noise.
-    let rim_level = median(&mut rim);
-    let rise = f64::from(rim_level - median(&mut central));
+    let rim_level = high_median(&mut rim);
+    let rise = f64::from(rim_level - high_median(&mut central));
     if rise > (0.25 * separation).max(0.06) {
         return Err(PupilFailure::DarkerInside { rise });
     }
-    let beyond_level = median(&mut beyond);
+    let beyond_level = high_median(&mut beyond);
     if f64::from(beyond_level - dark_inside) < 0.35 * separation {
         return Err(PupilFailure::DarkBeyond {
             beyond: f64::from(beyond_level - dark_inside),
@@ -839,7 +832,7 @@ fn lid_margin(
     if margin.len() < 3 {
         return None;
     }
-    let y = f64::from(median(&mut margin));
+    let y = f64::from(high_median(&mut margin));
     let mut above: Vec<f32> = (-3..=3)
         .filter_map(|k| {
             let (x, ya) = (
@@ -851,6 +844,7 @@ fn lid_margin(
                 .flatten()
         })
         .collect();
-    (above.len() >= 3 && median(&mut above) > dark_inside + 0.5 * (bright_outside - dark_inside))
+    (above.len() >= 3
+        && high_median(&mut above) > dark_inside + 0.5 * (bright_outside - dark_inside))
         .then_some(y)
 }

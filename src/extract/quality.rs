@@ -3,6 +3,7 @@
 //! far from the running median of the neighbouring valid frames.
 
 use super::{Detail, Reason, Verdict};
+use crate::base::robust::median;
 
 /// Thresholds of the temporal rules.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,16 +45,6 @@ pub struct TemporalInput {
     pub lid_in_pupil: bool,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 /// Applies the temporal rules to frames in time order; returns the final verdicts. A frame
 /// keeps the first reason it was given.
 pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict> {
@@ -67,8 +58,7 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
         if dts.is_empty() {
             1.0 / 30.0
         } else {
-            dts.sort_by(f64::total_cmp);
-            dts[dts.len() / 2]
+            crate::base::robust::high_median(&mut dts)
         }
     };
     // Saccades: a centre jump from the previous frame (consecutive frames only).
@@ -152,11 +142,11 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
         // The frame's distance from the median of its window, when it is beyond `limit`.
         let check = |get: fn(&TemporalInput) -> Option<f64>, limit: f64| {
             let own = get(&frames[i])?;
-            let values: Vec<f64> = window.iter().filter_map(|j| get(&frames[*j])).collect();
+            let mut values: Vec<f64> = window.iter().filter_map(|j| get(&frames[*j])).collect();
             if values.len() < 5 {
                 return None;
             }
-            let off = own - median(values);
+            let off = own - median(&mut values);
             (off.abs() > limit).then_some(off)
         };
         if let Some(d) = check(|f| f.refraction_d, options.outlier_d) {

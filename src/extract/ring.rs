@@ -20,6 +20,7 @@ use super::ellipse::{
 };
 use super::pupil::{PupilFit, local_maxima, max_gap_deg, smooth3, unit_rays};
 use super::view::FrameView;
+use crate::base::robust::high_median;
 
 /// What is known of the ring before looking (from the instrument's calibration).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,14 +94,6 @@ pub struct RingSearch {
     /// Rays of the fine pass (the coarse pass uses half, at least 24).
     pub rays: usize,
     pub ransac_iterations: usize,
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
@@ -287,7 +280,7 @@ pub fn find_ring(
         .iter()
         .filter_map(|l| l.iter().copied().reduce(f32::max).map(f64::from))
         .collect();
-    let typical = median(&mut brightest);
+    let typical = high_median(&mut brightest);
     let glint_level =
         (pupil.pupil_level + 2.5 * (typical - pupil.pupil_level)).max(typical + 0.1) as f32;
     for (cands, levels) in rays.iter_mut().zip(&peak_levels) {
@@ -304,7 +297,7 @@ pub fn find_ring(
         .iter()
         .filter_map(|c| c.iter().map(|(_, s)| *s).reduce(f64::max))
         .collect();
-    let cap = 2.0 * median(&mut best_per_ray);
+    let cap = 2.0 * high_median(&mut best_per_ray);
     for cands in &mut rays {
         for (_, s) in cands.iter_mut() {
             *s = s.min(cap);
@@ -366,10 +359,10 @@ pub fn find_ring(
                 .reduce(f64::max)
         })
         .collect();
-    let prominence = median(&mut prominences);
+    let prominence = high_median(&mut prominences);
     let width_px = {
         let mut w = widths;
-        median(&mut w).clamp(0.5, 0.25 * mean_r)
+        high_median(&mut w).clamp(0.5, 0.25 * mean_r)
     };
     let first = trimmed_ellipse(&points, 3.0, 0.4)
         .ok_or(RingFailure::FitFailed)?
