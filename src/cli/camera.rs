@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 
-use accom::hardware::rig::{CameraSource, Rig};
-use accom::session::live_rig::{open_grabber, rehearse};
+use accom::hardware::rig::Rig;
+use accom::session::live_rig::{CameraPlan, open_grabber, rehearse};
 
 use super::CliError;
 
@@ -71,12 +71,12 @@ fn test(rig_path: &std::path::Path, seconds: f64, out: Option<PathBuf>) -> Resul
         .camera
         .as_ref()
         .ok_or_else(|| CliError::bad_input(format!("{}: no [camera] table", rig_path.display())))?;
-    if let CameraSource::Simulated { .. } = camera.source {
+    let CameraPlan::Live(live) = CameraPlan::of(&camera.source) else {
         return Err(CliError::bad_input(format!(
             "{}: the camera is simulated (source = \"sim\"); `camera test` checks a device or a clip",
             rig_path.display()
         )));
-    }
+    };
     let keep = out.is_some();
     let dir = match out {
         Some(dir) => {
@@ -91,7 +91,7 @@ fn test(rig_path: &std::path::Path, seconds: f64, out: Option<PathBuf>) -> Resul
         None => std::env::temp_dir().join(format!("accom-camera-test-{}", std::process::id())),
     };
     let (grabber, device, facts) =
-        open_grabber(&camera.source, camera.fps).map_err(super::run::session_error)?;
+        open_grabber(&live, camera.fps).map_err(super::run::session_error)?;
     eprintln!("recording {device} for {seconds} s into {}", dir.display());
     for (key, value) in &facts {
         eprintln!("  {key}: {value}");

@@ -3,7 +3,7 @@
 //! waiting for the disk. Gaps in the device's count and frames the recorder could not
 //! take are collected as drops, which the runner journals as `frame_drop`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -11,12 +11,13 @@ use std::thread::JoinHandle;
 use super::runner::{Capture, FrameDrop};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
-use crate::hardware::camera::live::{ClipGrabber, Grabber};
+use crate::hardware::camera::live::{CaptureRequest, ClipGrabber, Grabber};
 use crate::hardware::camera::recorder::{
     FrameCompression, FrameRecorder, Pushed, RecorderOptions, rebuild_index,
 };
 use crate::hardware::clock::{Clock, MonotonicClock, host_monotonic_ns};
 use crate::hardware::rig::CameraSource;
+use crate::hardware::sim::autorefractor::Instrument;
 use crate::record::SessionError;
 
 /// What the capture thread tells the session.
@@ -260,13 +261,75 @@ impl Drop for LiveCapture {
 /// What a live camera said about itself when opened, for the journal.
 type CameraFacts = Vec<(&'static str, serde_json::Value)>;
 
+/// A camera captured live (not the simulated autorefractor).
+#[derive(Debug, Clone, PartialEq)]
+pub enum LiveCamera {
+    /// A V4L2 capture device.
+    Device {
+        path: PathBuf,
+        request: CaptureRequest,
+    },
+    /// Recorded frames played at the camera's rate.
+    Clip { dir: PathBuf },
+}
+
+/// A rig's camera: live, or the simulated autorefractor.
+pub enum CameraPlan<'a> {
+    Live(LiveCamera),
+    Simulated {
+        instrument: &'a Instrument,
+        appearance_seed: u64,
+    },
+}
+
+impl<'a> CameraPlan<'a> {
+    pub fn of(source: &'a CameraSource) -> Self {
+        match source {
+            CameraSource::Device { path, request } => CameraPlan::Live(LiveCamera::Device {
+                path: path.clone(),
+                request: request.clone(),
+            }),
+            CameraSource::Clip { dir } => CameraPlan::Live(LiveCamera::Clip { dir: dir.clone() }),
+            CameraSource::Simulated {
+                instrument,
+                appearance_seed,
+            } => CameraPlan::Simulated {
+                instrument,
+                appearance_seed: *appearance_seed,
+            },
+        }
+    }
+}
+
+impl LiveCamera {
+    /// A V4L2 camera needs the `v4l2` feature.
+    pub fn check_built_in(&self) -> Result<(), SessionError> {
+        if let LiveCamera::Device { .. } = self
+            && !cfg!(feature = "v4l2")
+        {
+            return Err(v4l2_not_built_in());
+        }
+        Ok(())
+    }
+}
+
+/// Why this build cannot capture from a V4L2 device, and what to do.
+fn v4l2_not_built_in() -> SessionError {
+    SessionError::Unsupported(
+        "this accom was built without the `v4l2` feature; rebuild with \
+         `cargo build --release --features v4l2` (needs apt package libclang1-14) \
+         to capture from a camera"
+            .into(),
+    )
+}
+
 /// Opens the rig's live camera: a V4L2 device, or a clip played as one.
 pub fn open_grabber(
-    source: &CameraSource,
+    camera: &LiveCamera,
     fps: f64,
 ) -> Result<(Box<dyn Grabber>, String, CameraFacts), SessionError> {
-    match source {
-        CameraSource::Clip { dir } => {
+    match camera {
+        LiveCamera::Clip { dir } => {
             let grabber = ClipGrabber::open(dir, fps, host_monotonic_ns)?;
             Ok((
                 Box::new(grabber),
@@ -275,7 +338,7 @@ pub fn open_grabber(
             ))
         }
         #[cfg(feature = "v4l2")]
-        CameraSource::Device { path, request } => {
+        LiveCamera::Device { path, request } => {
             let grabber = crate::hardware::camera::v4l2::V4l2Grabber::open(path, request)?;
             let f = grabber.format().clone();
             if f.fps > 0.0 && (f.fps - fps).abs() > 0.01 * fps {
@@ -300,8 +363,7 @@ pub fn open_grabber(
             Ok((Box::new(grabber), path.display().to_string(), facts))
         }
         #[cfg(not(feature = "v4l2"))]
-        CameraSource::Device { .. } => unreachable!("checked by check_rig"),
-        CameraSource::Simulated { .. } => unreachable!("a simulated camera is not live"),
+        LiveCamera::Device { .. } => Err(v4l2_not_built_in()),
     }
 }
 

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::start::{headless_presenter, open_driver, spawn_emulator};
+use super::devices::{headless_presenter, open_driver, spawn_emulator};
 use crate::hardware::FocusLens;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
@@ -184,21 +184,20 @@ pub fn replay(
     })?;
     let journal = Arc::new(Mutex::new(Journal::create(&out_dir.join(EVENTS_JSONL))?));
     let start_ns = actions.first().map_or(0, |a| a.0);
-    let simulated = rig.lens.port == LensPort::Simulated;
-    let clock: Arc<dyn Clock> = if simulated {
-        Arc::new(VirtualClock::starting_at(start_ns, None))
-    } else {
-        Arc::new(MonotonicClock::starting_at(start_ns))
-    };
-    let emulator = if simulated {
-        Some(spawn_emulator()?)
-    } else {
-        None
-    };
-    let port = match (&emulator, &rig.lens.port) {
-        (Some(e), _) => e.port_path().display().to_string(),
-        (None, LensPort::Serial(p)) => p.clone(),
-        (None, LensPort::Simulated) => unreachable!("the simulated lens has an emulator"),
+    // The simulated lens is the emulator, on the virtual clock; a real one on its port in
+    // real time. The emulator lives until the replay ends.
+    let (clock, _emulator, port): (Arc<dyn Clock>, _, String) = match &rig.lens.port {
+        LensPort::Simulated => {
+            let emulator = spawn_emulator()?;
+            let port = emulator.port_path().display().to_string();
+            let clock = Arc::new(VirtualClock::starting_at(start_ns, None));
+            (clock, Some(emulator), port)
+        }
+        LensPort::Serial(p) => (
+            Arc::new(MonotonicClock::starting_at(start_ns)),
+            None,
+            p.clone(),
+        ),
     };
     let driver = open_driver(&port, &rig, &journal, &clock)?;
     let mut lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());

@@ -1,8 +1,9 @@
 //! Starting and resuming sessions: validate everything, create the directory, assemble
 //! the devices, run the timeline, report.
 //!
-//! One file past 800 lines: start and resume share validation, device assembly and the
-//! run loop's set-up; keeping them together keeps a resume from drifting from a start.
+//! Start and resume share validation and the run loop's set-up; keeping them together
+//! keeps a resume from drifting from a start. The devices are planned and built in
+//! `devices`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -10,25 +11,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::live_rig::{LiveCapture, open_grabber};
-use super::runner::{Capture, Devices, Outcome, Runner};
-use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
-use crate::hardware::FocusLens;
+use super::devices::{self, DeviceInputs, SessionPlan};
+use super::runner::{Devices, Outcome, Runner};
+use super::sim_rig::ScheduledFault;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
-use crate::hardware::display::{
-    HeadlessPresenter, Keys, ObservedPresenter, Presenter, ShowObserver, StimulusImage,
-};
-#[cfg(feature = "window")]
-use crate::hardware::display::{
-    frame::FrameComposer,
-    window::{LateHook, WindowKeys, WindowPresenter, WindowSettings},
-};
-use crate::hardware::optotune::{LensExchange, Optotune};
-use crate::hardware::rig::{CalibratedLens, CameraSource, LensPort, PresenterKind, Rig};
-use crate::hardware::sim::subject::{ImageCue, SimSubject};
-use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::hardware::rig::Rig;
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{self, Trial};
@@ -145,16 +134,16 @@ pub fn start(
         manifest_path,
         schedule,
     } = prepared;
-    let rig_parts = check_rig(&rig)?;
+    let plan = SessionPlan::of(&rig)?;
     let (stamp, started_utc) = utc_now();
     let seed = seed.unwrap_or(protocol.seed);
     let info = SessionInfo {
         subject: subject.to_string(),
         protocol_name: protocol.name.clone(),
         seed,
-        clock: clock_name(rig_parts.window).into(),
-        simulated: !rig_parts.real,
-        frames_fps: rig_parts.fps,
+        clock: clock_name(plan.window()).into(),
+        simulated: !plan.real(),
+        frames_fps: plan.fps,
         protocol: StoredFile::read(&protocol.path)?,
         rig: rig_file,
         stimulus_spec: StoredFile::read(&protocol.stimuli_spec)?,
@@ -188,7 +177,7 @@ pub fn start(
         .with("protocol", protocol.name.clone())
         .with("seed", seed)
         .with("trials", schedule.len())
-        .with("simulated", !rig_parts.real)
+        .with("simulated", !plan.real())
         .with("accom_version", ACCOM_VERSION)
         .with("git_revision", GIT_REVISION);
     let context = RunContext {
@@ -280,7 +269,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         let manifest = info.stored_manifest(dir)?;
         (protocol, rig, manifest)
     };
-    check_rig(&rig)?;
+    SessionPlan::of(&rig)?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a stray frame file.
@@ -395,73 +384,6 @@ struct RunContext {
     attempts: BTreeMap<usize, usize>,
 }
 
-/// The parts of a rig a session drives.
-struct RigParts {
-    fps: f64,
-    /// A real window (and so the machine's clock) instead of the headless presenter.
-    window: bool,
-    /// A real lens and camera (no simulated subject).
-    real: bool,
-}
-
-fn check_rig(rig: &Rig) -> Result<RigParts, SessionError> {
-    let camera = rig.camera.as_ref().ok_or_else(|| {
-        SessionError::Unsupported(format!(
-            "rig {:?} has no [camera] table; add one (source = \"sim\" or a device)",
-            rig.name
-        ))
-    })?;
-    let window = matches!(
-        rig.display.as_ref().map(|d| &d.presenter),
-        Some(PresenterKind::Window { .. })
-    );
-    let parts = |real| RigParts {
-        fps: camera.fps,
-        window,
-        real,
-    };
-    let name = &rig.name;
-    match (&rig.lens.port, &camera.source, &rig.subject) {
-        (LensPort::Simulated, CameraSource::Simulated { .. }, Some(_)) => Ok(parts(false)),
-        (_, CameraSource::Simulated { .. }, None) => Err(SessionError::Unsupported(format!(
-            "rig {name:?} films a simulated eye but has no [subject] table to simulate"
-        ))),
-        (LensPort::Serial(port), CameraSource::Simulated { .. }, Some(_)) => {
-            Err(SessionError::Unsupported(format!(
-                "rig {name:?} mixes a real lens ({port}) with a simulated camera and subject; use port = \"sim\""
-            )))
-        }
-        (LensPort::Simulated, CameraSource::Device { .. } | CameraSource::Clip { .. }, _) => {
-            Err(SessionError::Unsupported(format!(
-                "rig {name:?} films a real eye but drives the simulated lens; set [lens] port to the Lens Driver's serial port"
-            )))
-        }
-        (LensPort::Serial(_), CameraSource::Device { .. } | CameraSource::Clip { .. }, Some(_)) => {
-            Err(SessionError::Unsupported(format!(
-                "rig {name:?} has a real lens and camera and a [subject] table; the simulated subject only watches simulated devices, remove the table"
-            )))
-        }
-        (LensPort::Serial(_), CameraSource::Device { .. } | CameraSource::Clip { .. }, None) => {
-            if !window {
-                return Err(SessionError::Unsupported(format!(
-                    "rig {name:?} has a real lens and camera but no stimulus window; set [display] presenter = \"window\""
-                )));
-            }
-            if let CameraSource::Device { .. } = camera.source
-                && !cfg!(feature = "v4l2")
-            {
-                return Err(SessionError::Unsupported(
-                    "this accom was built without the `v4l2` feature; rebuild with \
-                     `cargo build --release --features v4l2` (needs apt package libclang1-14) \
-                     to capture from a camera"
-                        .into(),
-                ));
-            }
-            Ok(parts(true))
-        }
-    }
-}
-
 /// The session clock: a window shows stimuli in real time.
 fn clock_name(window: bool) -> &'static str {
     if window { "monotonic" } else { "virtual" }
@@ -474,361 +396,6 @@ fn fnv1a(text: &str) -> u64 {
     })
 }
 
-fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
-    let hex = |b: &[u8]| b.iter().map(|v| format!("{v:02x}")).collect::<String>();
-    let now = clock.now_ns();
-    let command = Event::new(now, "lens_command")
-        .with("command", x.command)
-        .with("sent", hex(x.sent))
-        .with("attempt", x.attempt)
-        .with("drained", x.drained);
-    let mut reply = Event::new(now, "lens_reply")
-        .with("command", x.command)
-        .with("reply", hex(x.reply))
-        .with("round_trip_us", x.round_trip.as_micros() as u64);
-    if let Some(error) = &x.error {
-        reply = reply.with("error", error.clone());
-    }
-    [command, reply]
-}
-
-/// What shows a session's stimuli and reads its keys.
-enum SessionDisplay {
-    Headless(ObservedPresenter<HeadlessPresenter>, SimKeys),
-    #[cfg(feature = "window")]
-    Window(Box<ObservedPresenter<WindowPresenter>>, WindowKeys),
-}
-
-impl SessionDisplay {
-    /// Opens the rig's window with every screen the schedule shows composed.
-    #[cfg(feature = "window")]
-    fn window(
-        ctx: &RunContext,
-        journal: &Arc<Mutex<Journal>>,
-        clock: &Arc<dyn Clock>,
-        observer: ShowObserver,
-    ) -> Result<SessionDisplay, SessionError> {
-        let display = ctx
-            .rig
-            .display
-            .as_ref()
-            .expect("a window rig has a display");
-        let PresenterKind::Window {
-            monitor,
-            photodiode_px,
-        } = &display.presenter
-        else {
-            unreachable!("checked by check_rig")
-        };
-        let encoding = display
-            .encoding
-            .as_ref()
-            .expect("a window rig has a transfer function (checked when the rig loads)");
-        let settings = WindowSettings {
-            monitor: monitor.clone(),
-            width_px: display.width_px,
-            height_px: display.height_px,
-            refresh_hz: display.refresh_hz,
-            title: format!("accom {}", ctx.protocol.name),
-        };
-        let scales: Vec<(String, f64)> = ctx
-            .schedule
-            .iter()
-            .map(|t| {
-                (
-                    t.stimulus.clone(),
-                    ctx.rig
-                        .chain
-                        .retinal_size_scale(t.fixation_lens_power_d, t.lens_power_d),
-                )
-            })
-            .collect();
-        let (late_journal, late_clock) = (journal.clone(), clock.clone());
-        let late_hook: LateHook = Box::new(move |late| {
-            let event = Event::new(late_clock.now_ns(), "frame_late")
-                .with("tick_ns", late.t_ns)
-                .with("interval_ms", late.interval_ns as f64 * 1e-6);
-            // A failing journal shows at the runner's next write, which stops.
-            let _ = late_journal
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .write(&event);
-        });
-        let question = ctx
-            .protocol
-            .comparison
-            .as_ref()
-            .map_or("Left arrow: the first. Right arrow: the second.", |c| {
-                c.question.as_str()
-            });
-        let (presenter, keys) = WindowPresenter::open(
-            &settings,
-            question,
-            |background| {
-                FrameComposer::new(
-                    display.width_px,
-                    display.height_px,
-                    encoding,
-                    background,
-                    *photodiode_px,
-                )
-            },
-            &stimulus_images(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir),
-            &scales,
-            clock.clone(),
-            Some(late_hook),
-        )?;
-        Ok(SessionDisplay::Window(
-            Box::new(ObservedPresenter::new(presenter, observer)),
-            keys,
-        ))
-    }
-
-    #[cfg(not(feature = "window"))]
-    fn window(
-        _: &RunContext,
-        _: &Arc<Mutex<Journal>>,
-        _: &Arc<dyn Clock>,
-        _: ShowObserver,
-    ) -> Result<SessionDisplay, SessionError> {
-        Err(SessionError::Unsupported(
-            "this accom was built without the `window` feature; rebuild with default \
-             features to show stimuli in a window"
-                .into(),
-        ))
-    }
-
-    fn parts(&mut self) -> (&mut dyn Presenter, &mut dyn Keys) {
-        match self {
-            SessionDisplay::Headless(p, k) => (p, k),
-            #[cfg(feature = "window")]
-            SessionDisplay::Window(p, k) => (p.as_mut(), k),
-        }
-    }
-
-    /// For a window, the frame-interval statistics journaled at the session's end.
-    fn timing_events<'a>(&self) -> Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>> {
-        match self {
-            SessionDisplay::Headless(..) => None,
-            #[cfg(feature = "window")]
-            SessionDisplay::Window(p, _) => {
-                let stats = p.inner.window().shared_stats();
-                let monitor = p.inner.window().monitor.name.clone();
-                Some(Box::new(move |now| {
-                    let s = stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                    vec![
-                        Event::new(now, "display_timing")
-                            .with("monitor", monitor.clone())
-                            .with("flips", s.flips)
-                            .with("intervals", s.intervals)
-                            .with("late", s.late)
-                            .with("period_ms", s.period_ms)
-                            .with("mean_ms", s.mean_ms)
-                            .with("sd_ms", s.sd_ms)
-                            .with("min_ms", s.min_ms)
-                            .with("max_ms", s.max_ms)
-                            .with("blit_mean_ms", s.blit_mean_ms)
-                            .with("blit_max_ms", s.blit_max_ms),
-                    ]
-                }))
-            }
-        }
-    }
-}
-
-/// Every image the protocol shows, with the digest the manifest recorded.
-fn stimulus_images(
-    protocol: &Protocol,
-    manifest: &Manifest,
-    manifest_dir: &Path,
-) -> Vec<StimulusImage> {
-    protocol
-        .images()
-        .iter()
-        .filter_map(|id| manifest.images.get(id))
-        .map(|img| StimulusImage {
-            id: img.id.clone(),
-            path: manifest_dir.join(&img.file),
-            png_sha256: img.png_sha256.clone(),
-        })
-        .collect()
-}
-
-/// A headless presenter with every image the protocol shows, checked against the manifest.
-pub(crate) fn headless_presenter(
-    protocol: &Protocol,
-    manifest: &Manifest,
-    manifest_dir: &Path,
-    refresh_hz: f64,
-) -> Result<HeadlessPresenter, SessionError> {
-    Ok(HeadlessPresenter::new(
-        &stimulus_images(protocol, manifest, manifest_dir),
-        refresh_hz,
-    )?)
-}
-
-/// The Lens Driver 4 emulator on a pseudo-terminal.
-pub(crate) fn spawn_emulator() -> Result<LensEmulator, SessionError> {
-    LensEmulator::spawn(EmulatorConfig::default()).map_err(|source| SessionError::Io {
-        path: PathBuf::from("lens emulator pseudo-terminal"),
-        source,
-    })
-}
-
-/// Opens the lens driver at `port` with every exchange journaled.
-pub(crate) fn open_driver(
-    port: &str,
-    rig: &Rig,
-    journal: &Arc<Mutex<Journal>>,
-    clock: &Arc<dyn Clock>,
-) -> Result<Optotune, SessionError> {
-    let mut driver = Optotune::open(port, rig.lens.driver.clone())?;
-    let (journal, clock) = (journal.clone(), clock.clone());
-    driver.set_exchange_hook(Box::new(move |x| {
-        let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
-        for e in exchange_event(clock.as_ref(), x) {
-            // A failing journal shows at the next write by the runner, which stops.
-            let _ = j.write(&e);
-        }
-    }));
-    Ok(driver)
-}
-
-/// The lens, display and camera of a session.
-type SessionDevices = (SessionDisplay, Box<dyn FocusLens>, Box<dyn Capture>);
-
-/// The simulated rig: the Lens Driver 4 emulator through the real driver, the simulated
-/// subject watching the presenter, the simulated autorefractor filming it.
-fn simulated_devices(
-    ctx: &RunContext,
-    journal: &Arc<Mutex<Journal>>,
-    dyn_clock: &Arc<dyn Clock>,
-    fps: f64,
-    window: bool,
-    options: &RunOptions,
-) -> Result<SessionDevices, SessionError> {
-    let rig = &ctx.rig;
-    let world = Arc::new(Mutex::new(World::default()));
-    let Some(CameraSource::Simulated {
-        instrument,
-        appearance_seed,
-    }) = rig.camera.as_ref().map(|c| &c.source)
-    else {
-        unreachable!("checked by check_rig")
-    };
-    let (instrument, appearance_seed) = (instrument.clone(), *appearance_seed);
-    let subject_params = rig.subject.clone().expect("checked by check_rig");
-    let pitch_arcmin = rig.display.as_ref().map_or(1.1, |d| d.pitch_arcmin);
-    let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
-
-    // Presenter: every image the protocol shows, verified against the manifest.
-    let display = if window {
-        SessionDisplay::window(ctx, journal, dyn_clock, screen_observer(world.clone()))?
-    } else {
-        SessionDisplay::Headless(
-            ObservedPresenter::new(
-                headless_presenter(&ctx.protocol, &ctx.manifest, &ctx.manifest_dir, refresh_hz)?,
-                screen_observer(world.clone()),
-            ),
-            SimKeys::new(&subject_params, ctx.subject_seed ^ 0x5eed_c401),
-        )
-    };
-    let cues: BTreeMap<String, ImageCue> = ctx
-        .manifest
-        .images
-        .values()
-        .map(|img| {
-            (
-                img.id.clone(),
-                ImageCue {
-                    method: img.method,
-                    delta_d: img.delta_d,
-                    pixel_arcmin: img.pixel_block as f64 * pitch_arcmin,
-                },
-            )
-        })
-        .collect();
-
-    // Lens: the emulator on a pseudo-terminal, driven through the real driver.
-    let emulator = Arc::new(spawn_emulator()?);
-    let driver = open_driver(
-        &emulator.port_path().display().to_string(),
-        rig,
-        journal,
-        dyn_clock,
-    )?;
-    let lens = ObservedLens::new(
-        CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone()),
-        dyn_clock.clone(),
-        world.clone(),
-        emulator.clone(),
-        options.faults.clone(),
-    );
-
-    // Camera: the simulated autorefractor filming the simulated subject.
-    let appearance = Appearance::nominal(appearance_seed);
-    let subject = SimSubject::new(subject_params.clone(), appearance.clone(), ctx.subject_seed);
-    let truth_path = ctx.dir.file_name().map(|n| {
-        ctx.dir
-            .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
-    });
-    let capture = SimCapture::new(
-        subject,
-        AutorefractorSim::new(instrument, appearance),
-        rig.chain.clone(),
-        cues,
-        &ctx.dir.join(FRAMES_DIR),
-        fps,
-        ctx.clock_start_ns,
-        world,
-        ctx.subject_seed ^ ctx.run_index as u64,
-        if options.sim_truth {
-            truth_path.as_deref()
-        } else {
-            None
-        },
-        rig.camera
-            .as_ref()
-            .map(|c| c.compression)
-            .unwrap_or_default(),
-    )?;
-    Ok((display, Box::new(lens), Box::new(capture)))
-}
-
-/// A real rig: the Lens Driver 4 on its serial port, the stimulus window, and the
-/// camera captured live on the machine's clock.
-fn real_devices(
-    ctx: &RunContext,
-    journal: &Arc<Mutex<Journal>>,
-    dyn_clock: &Arc<dyn Clock>,
-) -> Result<SessionDevices, SessionError> {
-    let rig = &ctx.rig;
-    let LensPort::Serial(port) = &rig.lens.port else {
-        unreachable!("checked by check_rig")
-    };
-    let camera = rig.camera.as_ref().expect("checked by check_rig");
-    let (grabber, device, opened) = open_grabber(&camera.source, camera.fps)?;
-    let mut event = Event::new(dyn_clock.now_ns(), "camera_open").with("device", device.clone());
-    for (key, value) in opened {
-        event = event.with(key, value);
-    }
-    journal
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .write(&event)?;
-    let capture = LiveCapture::start(
-        grabber,
-        &device,
-        &ctx.dir.join(FRAMES_DIR),
-        dyn_clock.clone(),
-        camera.compression,
-    )?;
-    let display = SessionDisplay::window(ctx, journal, dyn_clock, Box::new(|_, _| {}))?;
-    let driver = open_driver(port, rig, journal, dyn_clock)?;
-    let lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
-    Ok((display, Box::new(lens), Box::new(capture)))
-}
-
 fn run_context(
     ctx: RunContext,
     journal: Journal,
@@ -837,8 +404,8 @@ fn run_context(
 ) -> Result<SessionReport, SessionError> {
     let wall = Instant::now();
     let rig = &ctx.rig;
-    let parts = check_rig(rig)?;
-    let window = parts.window;
+    let plan = SessionPlan::of(rig)?;
+    let window = plan.window();
     if window && options.sim_speed.is_some() {
         return Err(SessionError::Unsupported(
             "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
@@ -855,11 +422,21 @@ fn run_context(
             options.sim_speed,
         ))
     };
-    let (mut display, mut lens, mut capture) = if parts.real {
-        real_devices(&ctx, &journal, &dyn_clock)?
-    } else {
-        simulated_devices(&ctx, &journal, &dyn_clock, parts.fps, window, &options)?
+    let inputs = DeviceInputs {
+        dir: &ctx.dir,
+        protocol: &ctx.protocol,
+        rig,
+        manifest: &ctx.manifest,
+        manifest_dir: &ctx.manifest_dir,
+        schedule: &ctx.schedule,
+        subject_seed: ctx.subject_seed,
+        run_index: ctx.run_index,
+        clock_start_ns: ctx.clock_start_ns,
+        faults: &options.faults,
+        sim_truth: options.sim_truth,
     };
+    let (mut display, mut lens, mut capture) =
+        devices::build(&plan, &inputs, &journal, &dyn_clock)?;
     let total = ctx.schedule.len();
     let already = ctx.completed.len();
     let progress = options.progress;

@@ -1,0 +1,586 @@
+//! The devices of a session: the typed plan decided once from the rig (the simulated rig
+//! or the real one, with the window when there is one), and the building of each plan's
+//! lens, display and camera. Building needs no second look at the rig's options: what
+//! the plan holds is what the devices are made from.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use super::live_rig::{CameraPlan, LiveCamera, LiveCapture, open_grabber};
+use super::runner::Capture;
+use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
+use crate::hardware::FocusLens;
+use crate::hardware::camera::recorder::FrameCompression;
+use crate::hardware::clock::Clock;
+use crate::hardware::display::encoding::DisplayEncoding;
+use crate::hardware::display::{
+    HeadlessPresenter, Keys, ObservedPresenter, Presenter, ShowObserver, StimulusImage,
+};
+#[cfg(feature = "window")]
+use crate::hardware::display::{
+    frame::FrameComposer,
+    window::{LateHook, WindowKeys, WindowPresenter, WindowSettings},
+};
+use crate::hardware::optotune::{LensExchange, Optotune};
+use crate::hardware::rig::subject::SubjectParams;
+use crate::hardware::rig::{
+    CalibratedLens, DisplaySpec, LensPort, MonitorChoice, PresenterKind, Rig,
+};
+use crate::hardware::sim::autorefractor::Instrument;
+use crate::hardware::sim::subject::{ImageCue, SimSubject};
+use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::record::journal::{Event, Journal};
+use crate::record::protocol::Protocol;
+use crate::record::schedule::Trial;
+use crate::record::{FRAMES_DIR, SessionError};
+use crate::render::stimulus_set::Manifest;
+
+/// A stimulus window: where it goes and how images are encoded for it.
+// Read by the window presenter, which the `window` feature builds.
+#[cfg_attr(not(feature = "window"), allow(dead_code))]
+pub(crate) struct WindowPlan {
+    pub display: DisplaySpec,
+    pub monitor: MonitorChoice,
+    pub photodiode_px: Option<usize>,
+    pub encoding: DisplayEncoding,
+}
+
+/// Which devices a session drives, decided once from the rig.
+pub(crate) enum DevicePlan {
+    /// The emulated lens, the simulated subject watching the presenter (headless, or a
+    /// window for a demonstration), the simulated autorefractor filming it.
+    Simulated {
+        instrument: Instrument,
+        appearance_seed: u64,
+        subject: SubjectParams,
+        window: Option<WindowPlan>,
+    },
+    /// The Lens Driver 4 on its serial port, a live camera, the stimulus window.
+    Real {
+        port: String,
+        camera: LiveCamera,
+        window: WindowPlan,
+    },
+}
+
+/// The plan and what every plan shares: the camera's rate and how frames are stored.
+pub(crate) struct SessionPlan {
+    pub devices: DevicePlan,
+    pub fps: f64,
+    pub compression: FrameCompression,
+}
+
+impl SessionPlan {
+    /// A real window (and so the machine's clock) instead of the headless presenter.
+    pub fn window(&self) -> bool {
+        match &self.devices {
+            DevicePlan::Simulated { window, .. } => window.is_some(),
+            DevicePlan::Real { .. } => true,
+        }
+    }
+
+    /// A real lens and camera (no simulated subject).
+    pub fn real(&self) -> bool {
+        matches!(self.devices, DevicePlan::Real { .. })
+    }
+
+    /// The plan for `rig`, or why a session cannot run on it.
+    pub fn of(rig: &Rig) -> Result<SessionPlan, SessionError> {
+        let camera = rig.camera.as_ref().ok_or_else(|| {
+            SessionError::Unsupported(format!(
+                "rig {:?} has no [camera] table; add one (source = \"sim\" or a device)",
+                rig.name
+            ))
+        })?;
+        let window = window_plan(rig);
+        let name = &rig.name;
+        let devices = match (&rig.lens.port, CameraPlan::of(&camera.source), &rig.subject) {
+            (
+                LensPort::Simulated,
+                CameraPlan::Simulated {
+                    instrument,
+                    appearance_seed,
+                },
+                Some(subject),
+            ) => DevicePlan::Simulated {
+                instrument: instrument.clone(),
+                appearance_seed,
+                subject: subject.clone(),
+                window,
+            },
+            (_, CameraPlan::Simulated { .. }, None) => {
+                return Err(SessionError::Unsupported(format!(
+                    "rig {name:?} films a simulated eye but has no [subject] table to simulate"
+                )));
+            }
+            (LensPort::Serial(port), CameraPlan::Simulated { .. }, Some(_)) => {
+                return Err(SessionError::Unsupported(format!(
+                    "rig {name:?} mixes a real lens ({port}) with a simulated camera and subject; use port = \"sim\""
+                )));
+            }
+            (LensPort::Simulated, CameraPlan::Live(_), _) => {
+                return Err(SessionError::Unsupported(format!(
+                    "rig {name:?} films a real eye but drives the simulated lens; set [lens] port to the Lens Driver's serial port"
+                )));
+            }
+            (LensPort::Serial(_), CameraPlan::Live(_), Some(_)) => {
+                return Err(SessionError::Unsupported(format!(
+                    "rig {name:?} has a real lens and camera and a [subject] table; the simulated subject only watches simulated devices, remove the table"
+                )));
+            }
+            (LensPort::Serial(port), CameraPlan::Live(camera), None) => {
+                let Some(window) = window else {
+                    return Err(SessionError::Unsupported(format!(
+                        "rig {name:?} has a real lens and camera but no stimulus window; set [display] presenter = \"window\""
+                    )));
+                };
+                camera.check_built_in()?;
+                DevicePlan::Real {
+                    port: port.clone(),
+                    camera,
+                    window,
+                }
+            }
+        };
+        Ok(SessionPlan {
+            devices,
+            fps: camera.fps,
+            compression: camera.compression,
+        })
+    }
+}
+
+/// The rig's stimulus window, if it has one. A window display always has a transfer
+/// function (the rig refuses one without).
+fn window_plan(rig: &Rig) -> Option<WindowPlan> {
+    let display = rig.display.as_ref()?;
+    let PresenterKind::Window {
+        monitor,
+        photodiode_px,
+    } = &display.presenter
+    else {
+        return None;
+    };
+    Some(WindowPlan {
+        display: display.clone(),
+        monitor: monitor.clone(),
+        photodiode_px: *photodiode_px,
+        encoding: display.encoding.clone()?,
+    })
+}
+
+fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
+    let hex = |b: &[u8]| b.iter().map(|v| format!("{v:02x}")).collect::<String>();
+    let now = clock.now_ns();
+    let command = Event::new(now, "lens_command")
+        .with("command", x.command)
+        .with("sent", hex(x.sent))
+        .with("attempt", x.attempt)
+        .with("drained", x.drained);
+    let mut reply = Event::new(now, "lens_reply")
+        .with("command", x.command)
+        .with("reply", hex(x.reply))
+        .with("round_trip_us", x.round_trip.as_micros() as u64);
+    if let Some(error) = &x.error {
+        reply = reply.with("error", error.clone());
+    }
+    [command, reply]
+}
+
+/// What shows a session's stimuli and reads its keys.
+pub(crate) enum SessionDisplay {
+    Headless(ObservedPresenter<HeadlessPresenter>, SimKeys),
+    #[cfg(feature = "window")]
+    Window(Box<ObservedPresenter<WindowPresenter>>, WindowKeys),
+}
+
+impl SessionDisplay {
+    /// Opens the planned window with every screen the schedule shows composed.
+    #[cfg(feature = "window")]
+    fn window(
+        inputs: &DeviceInputs<'_>,
+        plan: &WindowPlan,
+        journal: &Arc<Mutex<Journal>>,
+        clock: &Arc<dyn Clock>,
+        observer: ShowObserver,
+    ) -> Result<SessionDisplay, SessionError> {
+        let WindowPlan {
+            display,
+            monitor,
+            photodiode_px,
+            encoding,
+        } = plan;
+        let settings = WindowSettings {
+            monitor: monitor.clone(),
+            width_px: display.width_px,
+            height_px: display.height_px,
+            refresh_hz: display.refresh_hz,
+            title: format!("accom {}", inputs.protocol.name),
+        };
+        let scales: Vec<(String, f64)> = inputs
+            .schedule
+            .iter()
+            .map(|t| {
+                (
+                    t.stimulus.clone(),
+                    inputs
+                        .rig
+                        .chain
+                        .retinal_size_scale(t.fixation_lens_power_d, t.lens_power_d),
+                )
+            })
+            .collect();
+        let (late_journal, late_clock) = (journal.clone(), clock.clone());
+        let late_hook: LateHook = Box::new(move |late| {
+            let event = Event::new(late_clock.now_ns(), "frame_late")
+                .with("tick_ns", late.t_ns)
+                .with("interval_ms", late.interval_ns as f64 * 1e-6);
+            // A failing journal shows at the runner's next write, which stops.
+            let _ = late_journal
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .write(&event);
+        });
+        let question = inputs
+            .protocol
+            .comparison
+            .as_ref()
+            .map_or("Left arrow: the first. Right arrow: the second.", |c| {
+                c.question.as_str()
+            });
+        let (presenter, keys) = WindowPresenter::open(
+            &settings,
+            question,
+            |background| {
+                FrameComposer::new(
+                    display.width_px,
+                    display.height_px,
+                    encoding,
+                    background,
+                    *photodiode_px,
+                )
+            },
+            &stimulus_images(inputs.protocol, inputs.manifest, inputs.manifest_dir),
+            &scales,
+            clock.clone(),
+            Some(late_hook),
+        )?;
+        Ok(SessionDisplay::Window(
+            Box::new(ObservedPresenter::new(presenter, observer)),
+            keys,
+        ))
+    }
+
+    #[cfg(not(feature = "window"))]
+    fn window(
+        _: &DeviceInputs<'_>,
+        _: &WindowPlan,
+        _: &Arc<Mutex<Journal>>,
+        _: &Arc<dyn Clock>,
+        _: ShowObserver,
+    ) -> Result<SessionDisplay, SessionError> {
+        Err(SessionError::Unsupported(
+            "this accom was built without the `window` feature; rebuild with default \
+             features to show stimuli in a window"
+                .into(),
+        ))
+    }
+
+    pub(crate) fn parts(&mut self) -> (&mut dyn Presenter, &mut dyn Keys) {
+        match self {
+            SessionDisplay::Headless(p, k) => (p, k),
+            #[cfg(feature = "window")]
+            SessionDisplay::Window(p, k) => (p.as_mut(), k),
+        }
+    }
+
+    /// For a window, the frame-interval statistics journaled at the session's end.
+    pub(crate) fn timing_events<'a>(&self) -> Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>> {
+        match self {
+            SessionDisplay::Headless(..) => None,
+            #[cfg(feature = "window")]
+            SessionDisplay::Window(p, _) => {
+                let stats = p.inner.window().shared_stats();
+                let monitor = p.inner.window().monitor.name.clone();
+                Some(Box::new(move |now| {
+                    let s = stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                    vec![
+                        Event::new(now, "display_timing")
+                            .with("monitor", monitor.clone())
+                            .with("flips", s.flips)
+                            .with("intervals", s.intervals)
+                            .with("late", s.late)
+                            .with("period_ms", s.period_ms)
+                            .with("mean_ms", s.mean_ms)
+                            .with("sd_ms", s.sd_ms)
+                            .with("min_ms", s.min_ms)
+                            .with("max_ms", s.max_ms)
+                            .with("blit_mean_ms", s.blit_mean_ms)
+                            .with("blit_max_ms", s.blit_max_ms),
+                    ]
+                }))
+            }
+        }
+    }
+}
+
+/// Every image the protocol shows, with the digest the manifest recorded.
+fn stimulus_images(
+    protocol: &Protocol,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+) -> Vec<StimulusImage> {
+    protocol
+        .images()
+        .iter()
+        .filter_map(|id| manifest.images.get(id))
+        .map(|img| StimulusImage {
+            id: img.id.clone(),
+            path: manifest_dir.join(&img.file),
+            png_sha256: img.png_sha256.clone(),
+        })
+        .collect()
+}
+
+/// A headless presenter with every image the protocol shows, checked against the manifest.
+pub(crate) fn headless_presenter(
+    protocol: &Protocol,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+    refresh_hz: f64,
+) -> Result<HeadlessPresenter, SessionError> {
+    Ok(HeadlessPresenter::new(
+        &stimulus_images(protocol, manifest, manifest_dir),
+        refresh_hz,
+    )?)
+}
+
+/// The Lens Driver 4 emulator on a pseudo-terminal.
+pub(crate) fn spawn_emulator() -> Result<LensEmulator, SessionError> {
+    LensEmulator::spawn(EmulatorConfig::default()).map_err(|source| SessionError::Io {
+        path: PathBuf::from("lens emulator pseudo-terminal"),
+        source,
+    })
+}
+
+/// Opens the lens driver at `port` with every exchange journaled.
+pub(crate) fn open_driver(
+    port: &str,
+    rig: &Rig,
+    journal: &Arc<Mutex<Journal>>,
+    clock: &Arc<dyn Clock>,
+) -> Result<Optotune, SessionError> {
+    let mut driver = Optotune::open(port, rig.lens.driver.clone())?;
+    let (journal, clock) = (journal.clone(), clock.clone());
+    driver.set_exchange_hook(Box::new(move |x| {
+        let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        for e in exchange_event(clock.as_ref(), x) {
+            // A failing journal shows at the next write by the runner, which stops.
+            let _ = j.write(&e);
+        }
+    }));
+    Ok(driver)
+}
+
+/// What building a session's devices reads besides the plan.
+pub(crate) struct DeviceInputs<'a> {
+    pub dir: &'a Path,
+    pub protocol: &'a Protocol,
+    pub rig: &'a Rig,
+    pub manifest: &'a Manifest,
+    pub manifest_dir: &'a Path,
+    /// Every screen the window composes ahead (the `window` feature).
+    #[cfg_attr(not(feature = "window"), allow(dead_code))]
+    pub schedule: &'a [Trial],
+    /// Seeds the simulated subject (its noise, blinks, key presses).
+    pub subject_seed: u64,
+    /// Which run of the session this is (0 for the start, then one per resume).
+    pub run_index: usize,
+    pub clock_start_ns: u64,
+    /// Faults to inject into the emulated lens driver.
+    pub faults: &'a [ScheduledFault],
+    /// Write the simulated subject's hidden state beside the session.
+    pub sim_truth: bool,
+}
+
+/// The lens, display and camera of a session.
+pub(crate) type SessionDevices = (SessionDisplay, Box<dyn FocusLens>, Box<dyn Capture>);
+
+/// Builds the planned devices.
+pub(crate) fn build(
+    plan: &SessionPlan,
+    inputs: &DeviceInputs<'_>,
+    journal: &Arc<Mutex<Journal>>,
+    clock: &Arc<dyn Clock>,
+) -> Result<SessionDevices, SessionError> {
+    match &plan.devices {
+        DevicePlan::Simulated {
+            instrument,
+            appearance_seed,
+            subject,
+            window,
+        } => simulated_devices(
+            inputs,
+            SimulatedParts {
+                instrument,
+                appearance_seed: *appearance_seed,
+                subject,
+                window: window.as_ref(),
+                fps: plan.fps,
+                compression: plan.compression,
+            },
+            journal,
+            clock,
+        ),
+        DevicePlan::Real {
+            port,
+            camera,
+            window,
+        } => real_devices(inputs, port, camera, window, plan, journal, clock),
+    }
+}
+
+/// The simulated plan's parts, borrowed.
+struct SimulatedParts<'a> {
+    instrument: &'a Instrument,
+    appearance_seed: u64,
+    subject: &'a SubjectParams,
+    window: Option<&'a WindowPlan>,
+    fps: f64,
+    compression: FrameCompression,
+}
+
+/// The simulated rig: the Lens Driver 4 emulator through the real driver, the simulated
+/// subject watching the presenter, the simulated autorefractor filming it.
+fn simulated_devices(
+    inputs: &DeviceInputs<'_>,
+    parts: SimulatedParts<'_>,
+    journal: &Arc<Mutex<Journal>>,
+    dyn_clock: &Arc<dyn Clock>,
+) -> Result<SessionDevices, SessionError> {
+    let rig = inputs.rig;
+    let world = Arc::new(Mutex::new(World::default()));
+    let subject_params = parts.subject;
+    let pitch_arcmin = rig.display.as_ref().map_or(1.1, |d| d.pitch_arcmin);
+    let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
+
+    // Presenter: every image the protocol shows, verified against the manifest.
+    let display = match parts.window {
+        Some(window) => SessionDisplay::window(
+            inputs,
+            window,
+            journal,
+            dyn_clock,
+            screen_observer(world.clone()),
+        )?,
+        None => SessionDisplay::Headless(
+            ObservedPresenter::new(
+                headless_presenter(
+                    inputs.protocol,
+                    inputs.manifest,
+                    inputs.manifest_dir,
+                    refresh_hz,
+                )?,
+                screen_observer(world.clone()),
+            ),
+            SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401),
+        ),
+    };
+    let cues: BTreeMap<String, ImageCue> = inputs
+        .manifest
+        .images
+        .values()
+        .map(|img| {
+            (
+                img.id.clone(),
+                ImageCue {
+                    method: img.method,
+                    delta_d: img.delta_d,
+                    pixel_arcmin: img.pixel_block as f64 * pitch_arcmin,
+                },
+            )
+        })
+        .collect();
+
+    // Lens: the emulator on a pseudo-terminal, driven through the real driver.
+    let emulator = Arc::new(spawn_emulator()?);
+    let driver = open_driver(
+        &emulator.port_path().display().to_string(),
+        rig,
+        journal,
+        dyn_clock,
+    )?;
+    let lens = ObservedLens::new(
+        CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone()),
+        dyn_clock.clone(),
+        world.clone(),
+        emulator.clone(),
+        inputs.faults.to_vec(),
+    );
+
+    // Camera: the simulated autorefractor filming the simulated subject.
+    let appearance = Appearance::nominal(parts.appearance_seed);
+    let subject = SimSubject::new(
+        subject_params.clone(),
+        appearance.clone(),
+        inputs.subject_seed,
+    );
+    let truth_path = inputs.dir.file_name().map(|n| {
+        inputs
+            .dir
+            .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
+    });
+    let capture = SimCapture::new(
+        subject,
+        AutorefractorSim::new(parts.instrument.clone(), appearance),
+        rig.chain.clone(),
+        cues,
+        &inputs.dir.join(FRAMES_DIR),
+        parts.fps,
+        inputs.clock_start_ns,
+        world,
+        inputs.subject_seed ^ inputs.run_index as u64,
+        if inputs.sim_truth {
+            truth_path.as_deref()
+        } else {
+            None
+        },
+        parts.compression,
+    )?;
+    Ok((display, Box::new(lens), Box::new(capture)))
+}
+
+/// A real rig: the Lens Driver 4 on its serial port, the stimulus window, and the
+/// camera captured live on the machine's clock.
+fn real_devices(
+    inputs: &DeviceInputs<'_>,
+    port: &str,
+    camera: &LiveCamera,
+    window: &WindowPlan,
+    plan: &SessionPlan,
+    journal: &Arc<Mutex<Journal>>,
+    dyn_clock: &Arc<dyn Clock>,
+) -> Result<SessionDevices, SessionError> {
+    let rig = inputs.rig;
+    let (grabber, device, opened) = open_grabber(camera, plan.fps)?;
+    let mut event = Event::new(dyn_clock.now_ns(), "camera_open").with("device", device.clone());
+    for (key, value) in opened {
+        event = event.with(key, value);
+    }
+    journal
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .write(&event)?;
+    let capture = LiveCapture::start(
+        grabber,
+        &device,
+        &inputs.dir.join(FRAMES_DIR),
+        dyn_clock.clone(),
+        plan.compression,
+    )?;
+    let display = SessionDisplay::window(inputs, window, journal, dyn_clock, Box::new(|_, _| {}))?;
+    let driver = open_driver(port, rig, journal, dyn_clock)?;
+    let lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
+    Ok((display, Box::new(lens), Box::new(capture)))
+}
