@@ -3,6 +3,7 @@
 //! Units: dioptres (D) for powers and defocus, nm for wavelengths, mm for the pupil,
 //! arcmin for angles on the display.
 
+pub mod chain;
 pub mod lca;
 pub mod method;
 pub mod pillbox;

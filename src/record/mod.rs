@@ -112,7 +112,7 @@ impl SessionError {
                     RigError::Read { .. }
                         | RigError::Parse { .. }
                         | RigError::Invalid(_)
-                        | RigError::Unreachable { .. }
+                        | RigError::Unreachable(_)
                 )
                 | SessionError::Stimuli(_)
                 | SessionError::Unsupported(_)

@@ -14,7 +14,8 @@ use toml::Spanned;
 
 use super::SessionError;
 use crate::base::fields::FieldError;
-use crate::hardware::rig::{Rig, RigError};
+use crate::hardware::rig::Rig;
+use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
 use crate::render::stimulus_set::{Manifest, depth_image_id, image_id};
 
@@ -707,7 +708,7 @@ impl Protocol {
         let invalid = |line: usize, field: &str, problem: String| {
             SessionError::Invalid(FieldError::at(&self.path, line, field, problem))
         };
-        let unreachable = |line, field: &str, e: RigError| {
+        let unreachable = |line, field: &str, e: Unreachable| {
             invalid(line, field, format!("{e} (rig {})", rig.name))
         };
         if let Some(c) = &self.comparison {

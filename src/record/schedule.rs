@@ -10,7 +10,7 @@ use rand_core::{RngCore, SeedableRng};
 use super::SessionError;
 use super::protocol::{Comparison, Order, Protocol};
 use crate::base::fields::FieldError;
-use crate::hardware::rig::OpticalChain;
+use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
 
 /// One trial as scheduled.
@@ -131,7 +131,7 @@ pub fn draw(
     };
     let fixation_lens_power_d = chain
         .tunable_power_for("the fixation distance", protocol.fixation_d)
-        .map_err(SessionError::Rig)?;
+        .map_err(|e| SessionError::Rig(e.into()))?;
     let total = protocol.trials;
     let mut trials = Vec::with_capacity(total);
     for (bi, block) in blocks.iter().enumerate() {
@@ -141,7 +141,7 @@ pub fn draw(
             let demand = c.stimulus_demand_d(protocol.fixation_d, delta_d);
             let lens_power_d = chain
                 .tunable_power_for(&format!("trial {n}"), demand)
-                .map_err(SessionError::Rig)?;
+                .map_err(|e| SessionError::Rig(e.into()))?;
             let end_of_block = k + 1 == block.len();
             let break_after = n < total
                 && (protocol.break_every.is_some_and(|every| n % every == 0)
@@ -196,7 +196,7 @@ fn draw_comparison(
             let n = i + 1;
             let lens_power_d = chain
                 .tunable_power_for(&format!("trial {n}"), focus_d)
-                .map_err(SessionError::Rig)?;
+                .map_err(|e| SessionError::Rig(e.into()))?;
             let (first, second) = if swapped { (pair.1, pair.0) } else { pair };
             Ok(Trial {
                 trial: n,

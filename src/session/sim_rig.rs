@@ -23,12 +23,12 @@ use crate::hardware::camera::recorder::{
 use crate::hardware::clock::Clock;
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
-use crate::hardware::rig::OpticalChain;
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
 use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
+use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
 
 /// A change in what the subject sees.

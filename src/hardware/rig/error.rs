@@ -17,16 +17,8 @@ pub enum RigError {
     Parse { path: PathBuf, message: String },
     #[error("rig file {0}")]
     Invalid(#[from] FieldError),
-    #[error(
-        "{what} needs the stimulus at {demand_d:.2} D, but this rig reaches {min_d:.2} to \
-         {max_d:.2} D; change the protocol's distances or the rig's fixed lenses"
-    )]
-    Unreachable {
-        what: String,
-        demand_d: f64,
-        min_d: f64,
-        max_d: f64,
-    },
+    #[error(transparent)]
+    Unreachable(#[from] crate::optics::chain::Unreachable),
     #[error(
         "tunable lens power {power_d:.3} D is outside the current→power curve \
          ({min_d:.3} to {max_d:.3} D at {temperature_c:.1} °C); measure the curve over a wider range"
