@@ -1,8 +1,8 @@
 //! accom: a lab controller for accommodation studies.
 //!
 //! The folders are layers and imports only point down (docs/architecture.md, checked by
-//! `tests/layers.rs`): `session → analysis → record → {render, extract} → hardware →
-//! optics → base`. Nothing in the library prints or exits, and nothing in `optics` or
+//! `tests/layers.rs`): `session → analysis → record → stimuli → {render, extract} →
+//! hardware → optics → base`. Nothing in the library prints or exits, and nothing in `optics` or
 //! `base` knows about accom's other layers.
 
 pub mod analysis;
@@ -14,3 +14,4 @@ pub mod plot;
 pub mod record;
 pub mod render;
 pub mod session;
+pub mod stimuli;

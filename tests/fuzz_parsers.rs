@@ -158,7 +158,7 @@ fn stimulus_specs_never_panic() {
         .unwrap()
         .replace("../hardware/sim-rig.toml", rig.to_str().unwrap());
     fuzz_file(seed.as_bytes(), "spec.toml", |p| {
-        let _ = accom::render::stimulus_set::StimulusSpec::load(p);
+        let _ = accom::stimuli::StimulusSpec::load(p);
     });
 }
 

@@ -146,9 +146,10 @@ fn rank(module: &str) -> usize {
         "optics" | "plot" => 1,
         "hardware" => 2,
         "render" | "extract" => 3,
-        "record" => 4,
-        "analysis" => 5,
-        "session" => 6,
+        "stimuli" => 4,
+        "record" => 5,
+        "analysis" => 6,
+        "session" => 7,
         other => panic!("no layer for {other}"),
     }
 }

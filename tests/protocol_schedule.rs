@@ -8,7 +8,7 @@ use accom::optics::method::Method;
 use accom::record::SessionError;
 use accom::record::protocol::{Order, Protocol};
 use accom::record::schedule::{draw, read_csv, to_csv};
-use accom::render::stimulus_set::{Manifest, ManifestImage, image_id};
+use accom::stimuli::{Manifest, ManifestImage, image_id};
 
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
@@ -384,7 +384,7 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
     let comparison = protocol.comparison.clone().expect("a comparison protocol");
     assert_eq!(comparison.focus_d, [0.5, 1.25, 2.0, 2.75, 3.5]);
     // Its stimulus set names every image the protocol shows.
-    let spec = accom::render::stimulus_set::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
+    let spec = accom::stimuli::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
     let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
     assert_eq!(ids.len(), 30);
     for image in protocol.images() {

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::Output;
 
 use accom::render::npy::{Array2, read_npy, write_npy};
-use accom::render::stimulus_set::Manifest;
+use accom::stimuli::Manifest;
 
 mod common;
 use common::{csv_fields, ok};
@@ -474,7 +474,7 @@ fn an_rgbd_scene_blurs_what_is_out_of_focus_and_refuses_bad_depth() {
 #[test]
 fn target_retinal_images_from_another_renderer_give_the_same_stimulus_as_the_plane() {
     use accom::render::conv::Convolver;
-    use accom::render::stimulus_set::StimulusSpec;
+    use accom::stimuli::StimulusSpec;
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     small_rig(d);

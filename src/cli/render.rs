@@ -7,13 +7,13 @@ use clap::{Args, ValueEnum};
 use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
 use accom::render::admm::AdmmOptions;
-use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
-use accom::render::plane::Rgb;
-use accom::render::scene::{load_png, save_png16};
-use accom::render::stimulus_set::{
+use accom::render::defaults::{
     DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
     RHO_RANGE,
 };
+use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
+use accom::render::plane::Rgb;
+use accom::render::scene::{load_png, save_png16};
 use accom::render::tikhonov::Prior;
 
 use super::{BoundaryArg, CliError, TvArg, count_within, within};

@@ -5,13 +5,13 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use accom::render::admm::{AdmmOptions, admm};
-use accom::render::npy::{Array2, read_npy, write_npy};
-use accom::render::objective::Problem;
-use accom::render::plane::{Filter, Plane};
-use accom::render::stimulus_set::{
+use accom::render::defaults::{
     DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
     RHO_RANGE,
 };
+use accom::render::npy::{Array2, read_npy, write_npy};
+use accom::render::objective::Problem;
+use accom::render::plane::{Filter, Plane};
 use accom::render::tikhonov::{Prior, tikhonov};
 
 use super::{BoundaryArg, CliError, TvArg, count_within, within};

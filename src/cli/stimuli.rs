@@ -9,9 +9,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
 use accom::plot::{Panel, Series, line_panels};
+use accom::render::defaults::DEFAULT_PSI;
 use accom::render::methods::Viewing;
 use accom::render::report::{self, EdgeRow};
-use accom::render::stimulus_set::{DEFAULT_PSI, Progress, StimulusSpec, build};
+use accom::stimuli::{Progress, StimulusSpec, build};
 
 use super::CliError;
 

@@ -22,7 +22,7 @@ use crate::base::fields::FieldError;
 use crate::hardware::DeviceError;
 use crate::hardware::camera::FrameError;
 use crate::hardware::rig::RigError;
-use crate::render::stimulus_set::StimulusError;
+use crate::stimuli::StimulusError;
 
 pub const SESSION_TOML: &str = "session.toml";
 pub const SCHEDULE_CSV: &str = "schedule.csv";

@@ -17,7 +17,7 @@ use crate::base::fields::FieldError;
 use crate::hardware::rig::Rig;
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
-use crate::render::stimulus_set::{Manifest, depth_image_id, image_id};
+use crate::stimuli::{Manifest, depth_image_id, image_id};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -689,15 +689,14 @@ impl Protocol {
 
     /// Where `accom stimuli build` puts this protocol's stimulus set.
     pub fn manifest_path(&self) -> Result<PathBuf, SessionError> {
-        let spec =
-            crate::render::stimulus_set::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
-                SessionError::Invalid(FieldError::at(
-                    &self.path,
-                    self.stimuli_line,
-                    "stimuli",
-                    e.to_string(),
-                ))
-            })?;
+        let spec = crate::stimuli::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
+            SessionError::Invalid(FieldError::at(
+                &self.path,
+                self.stimuli_line,
+                "stimuli",
+                e.to_string(),
+            ))
+        })?;
         let dir = self.stimuli_spec.parent().unwrap_or(Path::new("."));
         Ok(dir.join(&spec.name).join("manifest.json"))
     }

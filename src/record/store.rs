@@ -104,10 +104,7 @@ impl SessionInfo {
     }
 
     /// The stimulus manifest as the session started with it.
-    pub fn stored_manifest(
-        &self,
-        dir: &Path,
-    ) -> Result<crate::render::stimulus_set::Manifest, SessionError> {
+    pub fn stored_manifest(&self, dir: &Path) -> Result<crate::stimuli::Manifest, SessionError> {
         serde_json::from_str(&self.stimulus_manifest.text).map_err(|e| SessionError::Parse {
             path: dir.join(SESSION_TOML),
             line: None,

@@ -2,6 +2,7 @@
 
 pub mod admm;
 pub mod conv;
+pub mod defaults;
 pub mod layered;
 pub mod methods;
 pub mod npy;
@@ -10,7 +11,6 @@ pub mod plane;
 pub mod reference;
 pub mod report;
 pub mod scene;
-pub mod stimulus_set;
 pub mod tikhonov;
 pub mod tv;
 

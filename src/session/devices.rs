@@ -34,7 +34,7 @@ use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::Trial;
 use crate::record::{FRAMES_DIR, SessionError};
-use crate::render::stimulus_set::Manifest;
+use crate::stimuli::Manifest;
 
 /// A stimulus window: where it goes and how images are encoded for it.
 // Read by the window presenter, which the `window` feature builds.

@@ -26,7 +26,7 @@ use crate::record::store::{
     utc_now,
 };
 use crate::record::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
-use crate::render::stimulus_set::Manifest;
+use crate::stimuli::Manifest;
 
 /// Everything a session needs, validated, before anything is written.
 pub struct Prepared {

@@ -1,194 +1,32 @@
-//! Stimulus sets: `stimuli/*.toml` specs → 16-bit linear PNGs and `manifest.json`.
+//! The validated stimulus spec: the display (from the rig the spec names), the eye, the
+//! scene, the solver and the jobs (method × change × pixel size); each image's id and
+//! key (the hash of everything that determines it).
 //!
-//! Each image has a key: the hash of everything that determines it (display, eye,
-//! scene and its input file, solver, method, distance, pixel size, algorithm version).
-//! A rebuild skips images whose key and file hash are unchanged. Images are built in
-//! parallel; the manifest is rewritten atomically after each image, so an interrupted
-//! build keeps what it finished.
-//!
-//! One file past 800 lines: spec parsing, keys, the build loop and the manifest are one
-//! contract (a key covers exactly what the spec and build read), so they change together.
+//! Past 600 lines because validating a spec is one pass over its sections whose results
+//! feed one another (the rig's display bounds the scene's size, the scene the jobs).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::time::Instant;
 
-use crate::base::hash::sha256_hex;
-use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use toml::Spanned;
 
-use super::RenderError;
-use super::admm::AdmmOptions;
-use super::conv::Boundary;
-use super::layered::{Layer, layers};
-use super::methods::{
-    PRIMARY_NAMES, PrimaryResult, RenderRequest, Solver, Viewing, render, render_layered,
-    render_targets,
-};
-use super::npy::read_npy;
-use super::plane::{Plane, Rgb};
-use super::scene::{Chessboard, ImageError, load_png, noise_texture, save_png16};
-use super::tikhonov::Prior;
-use super::tv::TvKind;
-use crate::base::fields::{FieldError, Fields};
-use crate::hardware::rig::{DisplaySpec, Rig, RigError};
+use super::raw::*;
+use super::targets::*;
+use super::*;
+use crate::base::fields::Fields;
+use crate::base::hash::sha256_hex;
+use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
-
-/// Bumped whenever a change to the optics or solvers changes the images.
-pub const ALGORITHM_VERSION: u32 = 1;
-
-/// Solver defaults, chosen by measurement (see docs/stimulus-solver.md).
-pub const DEFAULT_PSI: f64 = 1e-3;
-pub const DEFAULT_RHO: f64 = 0.01;
-pub const DEFAULT_ITERATIONS: usize = 100;
-/// Ranges of the solver's parameters, for specs and the command line alike: beyond them
-/// the f32 arithmetic overflows (ρ = 1e100 gives NaN) or the work never ends.
-pub const PSI_RANGE: (f64, f64) = (0.0, 1e4);
-pub const RHO_RANGE: (f64, f64) = (1e-6, 1e6);
-pub const MAX_ITERATIONS: usize = 1_000_000;
-pub const DEFAULT_RELAXATION: f64 = 1.6;
-
-#[derive(Debug, thiserror::Error)]
-pub enum StimulusError {
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("stimulus spec {}: {message}", path.display())]
-    Parse { path: PathBuf, message: String },
-    #[error("stimulus spec {0}")]
-    Invalid(#[from] FieldError),
-    #[error("the rig {} has no [display] section; stimuli need the display's pitch and primaries", path.display())]
-    NoDisplay { path: PathBuf },
-    #[error(transparent)]
-    Rig(#[from] RigError),
-    #[error("image {id}: {source}")]
-    Render { id: String, source: RenderError },
-    #[error(transparent)]
-    Image(#[from] ImageError),
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("manifest {} is unreadable ({message}); delete it to rebuild everything", path.display())]
-    Manifest { path: PathBuf, message: String },
-}
-
-// ---- raw spec -------------------------------------------------------------------------
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSpec {
-    name: Spanned<String>,
-    /// Rig file, relative to the spec file.
-    rig: Spanned<String>,
-    pupil_mm: Spanned<f64>,
-    /// Render at this size instead of the rig display's (a small set to try things out;
-    /// a presenter centres it on the mean grey).
-    #[serde(default)]
-    size_px: Option<Spanned<[usize; 2]>>,
-    #[serde(default)]
-    boundary: Option<Spanned<String>>,
-    scene: RawScene,
-    #[serde(default)]
-    solver: RawSolver,
-    /// What to build (a scene of target retinal images lists its targets instead).
-    #[serde(default)]
-    group: Vec<RawGroup>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawScene {
-    kind: Spanned<String>,
-    seed: Option<u64>,
-    mean: Option<Spanned<f64>>,
-    rms_contrast: Option<Spanned<f64>>,
-    slope: Option<Spanned<f64>>,
-    /// For `kind = "image"` and `"rgbd"`: a PNG the size of the display, relative to the spec.
-    image: Option<Spanned<String>>,
-    /// For `kind = "rgbd"`: the depth map (`.npy`, one value per pixel), relative to the spec.
-    depth: Option<Spanned<String>>,
-    /// "dioptres" (default) or "metres".
-    depth_unit: Option<Spanned<String>>,
-    /// Width of a depth layer, dioptres (default 0.05).
-    layer_step_d: Option<Spanned<f64>>,
-    /// For `kind = "retinal"`: the sidecar listing target retinal images rendered elsewhere.
-    targets: Option<Spanned<String>>,
-    /// For `kind = "chessboard"`: the floor's nearest and farthest rows, the ball, D.
-    near_d: Option<f64>,
-    far_d: Option<f64>,
-    ball_d: Option<f64>,
-    square_m: Option<f64>,
-    ball_radius_px: Option<f64>,
-}
-
-/// The sidecar of target retinal images rendered elsewhere (one wavelength per primary).
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawTargets {
-    /// The wavelength each primary was rendered at: [R, G, B], nm.
-    wavelengths_nm: Spanned<[f64; 3]>,
-    target: Vec<RawTarget>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(non_snake_case)]
-struct RawTarget {
-    /// What the render holds: "chromablur" (the eye's LCA), "conventional" (no LCA),
-    /// "reverse" (LCA reversed) or "real-change" (all in focus, shown as is).
-    method: Spanned<String>,
-    focus_d: Spanned<f64>,
-    #[serde(default)]
-    contrast: Option<f64>,
-    R: Spanned<String>,
-    G: Spanned<String>,
-    B: Spanned<String>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSolver {
-    method: Option<Spanned<String>>,
-    psi: Option<Spanned<f64>>,
-    rho: Option<Spanned<f64>>,
-    iterations: Option<Spanned<usize>>,
-    tv: Option<Spanned<String>>,
-    warm_start: Option<bool>,
-    adaptive_rho: Option<bool>,
-    relaxation: Option<Spanned<f64>>,
-    lambda: Option<Spanned<f64>>,
-    prior: Option<Spanned<String>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawGroup {
-    name: String,
-    methods: Vec<Spanned<String>>,
-    /// A plane scene: its distances from the screen.
-    #[serde(default)]
-    deltas_d: Option<Spanned<Vec<f64>>>,
-    /// A scene with depth: where the eye is focused (the lens puts the screen there), D.
-    #[serde(default)]
-    focus_d: Option<Spanned<Vec<f64>>>,
-    /// Contrast versions about the scene's mean (1 = as given; the perceived-depth
-    /// timeline shows a low-contrast scene between full-contrast stimuli).
-    #[serde(default)]
-    contrasts: Option<Spanned<Vec<f64>>>,
-    /// Also build the unblurred image (fixation, and the Real Change stimulus).
-    #[serde(default)]
-    fixation: bool,
-    /// Simulated pixel sizes in native pixels (the resolution experiment).
-    pixel_blocks: Option<Spanned<Vec<usize>>>,
-}
-
-// ---- validated spec -------------------------------------------------------------------
+use crate::render::admm::AdmmOptions;
+use crate::render::conv::Boundary;
+use crate::render::defaults::*;
+use crate::render::layered::{Layer, layers};
+use crate::render::methods::{RenderRequest, Solver, Viewing};
+use crate::render::npy::read_npy;
+use crate::render::plane::{Plane, Rgb};
+use crate::render::scene::{Chessboard, ImageError, load_png, noise_texture};
+use crate::render::tikhonov::Prior;
+use crate::render::tv::TvKind;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub enum Scene {
@@ -289,7 +127,7 @@ pub fn depth_image_id(method: Method, focus_d: f64, contrast: f64) -> String {
     with_contrast(format!("{name}_at{focus_d:.2}D"), contrast)
 }
 
-fn with_contrast(id: String, contrast: f64) -> String {
+pub(super) fn with_contrast(id: String, contrast: f64) -> String {
     if (contrast - 1.0).abs() < 1e-12 {
         id
     } else {
@@ -783,7 +621,7 @@ impl StimulusSpec {
         layered(&plane, *layer_step_d)
     }
 
-    fn key(&self, job: &Job) -> String {
+    pub(super) fn key(&self, job: &Job) -> String {
         let mut description = serde_json::json!({
             "algorithm_version": ALGORITHM_VERSION,
             "display": format!("{:?}", self.display),
@@ -807,7 +645,7 @@ impl StimulusSpec {
         sha256_hex(description.to_string().as_bytes())
     }
 
-    fn request(&self, job: &Job) -> RenderRequest {
+    pub(super) fn request(&self, job: &Job) -> RenderRequest {
         RenderRequest {
             method: job.method,
             delta_d: job.delta_d,
@@ -820,10 +658,10 @@ impl StimulusSpec {
     }
 }
 
-type Invalid<'a> = dyn Fn(std::ops::Range<usize>, &str, String) -> StimulusError + 'a;
+pub(super) type Invalid<'a> = dyn Fn(std::ops::Range<usize>, &str, String) -> StimulusError + 'a;
 
 /// An optional number of a spec: `default` when absent, else within `[lo, hi]`.
-fn ranged(
+pub(super) fn ranged(
     invalid: &Invalid<'_>,
     v: &Option<Spanned<f64>>,
     field: &str,
@@ -841,7 +679,7 @@ fn ranged(
     }
 }
 
-fn validate_solver(
+pub(super) fn validate_solver(
     raw: &RawSolver,
     invalid: &Invalid<'_>,
 ) -> Result<(Solver, f64, TvKind), StimulusError> {
@@ -934,85 +772,8 @@ fn validate_solver(
     Ok((solver, psi, tv))
 }
 
-// ---- manifest -------------------------------------------------------------------------
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct PrimaryStats {
-    pub primary: String,
-    pub objective: f64,
-    pub rms_vs_target: f64,
-    pub rms_vs_natural: f64,
-    pub iterations: usize,
-    pub seconds: f64,
-    #[serde(skip_serializing_if = "Option::is_none", default)]
-    pub induced_defocus_d: Option<f64>,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct ManifestImage {
-    pub id: String,
-    pub file: String,
-    pub method: Method,
-    pub delta_d: f64,
-    pub pixel_block: usize,
-    /// A scene with depth: where the eye is focused.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub focus_d: Option<f64>,
-    #[serde(default = "full_contrast", skip_serializing_if = "is_full_contrast")]
-    pub contrast: f64,
-    pub key: String,
-    pub png_sha256: String,
-    pub seconds: f64,
-    pub primaries: Vec<PrimaryStats>,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Manifest {
-    pub set: String,
-    pub accom_version: String,
-    pub algorithm_version: u32,
-    pub spec: String,
-    pub spec_sha256: String,
-    pub rig: String,
-    pub rig_sha256: String,
-    /// Every parameter, as resolved.
-    pub parameters: serde_json::Value,
-    pub images: BTreeMap<String, ManifestImage>,
-}
-
-impl Manifest {
-    pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
-        match crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES) {
-            Ok(text) => {
-                serde_json::from_str(&text)
-                    .map(Some)
-                    .map_err(|e| StimulusError::Manifest {
-                        path: path.to_path_buf(),
-                        message: e.to_string(),
-                    })
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(source) => Err(StimulusError::Read {
-                path: path.to_path_buf(),
-                source,
-            }),
-        }
-    }
-
-    fn save(&self, path: &Path) -> Result<(), StimulusError> {
-        let text = serde_json::to_string_pretty(self).expect("manifest serialises");
-        let tmp = path.with_extension("json.partial");
-        std::fs::write(&tmp, text)
-            .and_then(|()| std::fs::rename(&tmp, path))
-            .map_err(|source| StimulusError::Write {
-                path: path.to_path_buf(),
-                source,
-            })
-    }
-}
-
 /// The width of a scene's depth layers (default 0.05 D).
-fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusError> {
+pub(super) fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusError> {
     match &raw.layer_step_d {
         None => Ok(0.05),
         Some(v) if v.get_ref().is_finite() && (0.001..=1.0).contains(v.get_ref()) => {
@@ -1024,350 +785,4 @@ fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusErro
             format!("must be 0.001 to 1 D, got {}", v.get_ref()),
         )),
     }
-}
-
-/// A TOML file's text and its parse.
-fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<(String, T), StimulusError> {
-    let text = crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
-        .map_err(|source| StimulusError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let raw = toml::from_str(&text).map_err(|e| StimulusError::Parse {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    Ok((text, raw))
-}
-
-/// Reads a sidecar of target retinal images and checks its wavelengths against the rig's
-/// primaries (the inverse step uses the rig's; a render at other wavelengths has other LCA).
-fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, StimulusError> {
-    let (text, raw): (String, RawTargets) = read_toml(path)?;
-    let fields = Fields::<StimulusError>::new(path, &text);
-    let invalid = |span, field: &str, problem| fields.invalid(span, field, problem);
-    for (k, nm) in raw.wavelengths_nm.get_ref().iter().enumerate() {
-        let rig_nm = display.primaries[k].mean_nm();
-        if !(nm.is_finite() && (nm - rig_nm).abs() <= 10.0) {
-            return Err(invalid(
-                raw.wavelengths_nm.span(),
-                "wavelengths_nm",
-                format!(
-                    "{} was rendered at {nm} nm but the rig's {} primary is at {rig_nm:.1} nm; \
-                     render at the rig's wavelengths (within 10 nm)",
-                    PRIMARY_NAMES[k], PRIMARY_NAMES[k]
-                ),
-            ));
-        }
-    }
-    if raw.target.is_empty() {
-        return Err(invalid(
-            0..0,
-            "target",
-            "needs at least one [[target]]".into(),
-        ));
-    }
-    let base = path.parent().unwrap_or(Path::new("."));
-    let mut targets: Vec<RetinalTarget> = Vec::new();
-    for t in &raw.target {
-        let method = Method::parse(t.method.get_ref()).ok_or_else(|| {
-            invalid(
-                t.method.span(),
-                "target.method",
-                format!(
-                    "must be conventional, chromablur, reverse or real-change, got {:?}",
-                    t.method.get_ref()
-                ),
-            )
-        })?;
-        let focus_d = *t.focus_d.get_ref();
-        if !(focus_d.is_finite() && (0.0..=10.0).contains(&focus_d)) {
-            return Err(invalid(
-                t.focus_d.span(),
-                "target.focus_d",
-                format!("{focus_d} D is outside 0 to 10 D"),
-            ));
-        }
-        let contrast = t.contrast.unwrap_or(1.0);
-        let id = depth_image_id(method, focus_d, contrast);
-        if targets.iter().any(|o| o.id == id) {
-            return Err(invalid(
-                t.method.span(),
-                "target",
-                format!("two targets are {id}; each method, focus and contrast once"),
-            ));
-        }
-        let mut files: [PathBuf; 3] = Default::default();
-        let mut sha256: [String; 3] = Default::default();
-        for (k, file) in [&t.R, &t.G, &t.B].into_iter().enumerate() {
-            files[k] = base.join(file.get_ref());
-            let bytes = std::fs::read(&files[k]).map_err(|source| StimulusError::Read {
-                path: files[k].clone(),
-                source,
-            })?;
-            sha256[k] = sha256_hex(&bytes);
-        }
-        targets.push(RetinalTarget {
-            id,
-            method,
-            focus_d,
-            contrast,
-            files,
-            sha256,
-        });
-    }
-    Ok(Scene::Retinal {
-        sidecar: path.to_path_buf(),
-        sha256: sha256_hex(text.as_bytes()),
-        targets,
-    })
-}
-
-/// One target's three primaries, each linear light at the display's size: `.npy`
-/// (floats), 16-bit PNG or TIFF, or 32-bit float TIFF.
-fn load_target(target: &RetinalTarget, h: usize, w: usize) -> Result<Rgb, StimulusError> {
-    let mut planes: Vec<Plane> = Vec::with_capacity(3);
-    for path in &target.files {
-        let bad = |message: String| {
-            StimulusError::Image(ImageError::Read {
-                path: path.clone(),
-                message,
-            })
-        };
-        let is_npy = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("npy"));
-        let (rows, cols, data): (usize, usize, Vec<f32>) = if is_npy {
-            let a = read_npy(path).map_err(|e| bad(e.to_string()))?;
-            (a.rows, a.cols, a.data.iter().map(|&v| v as f32).collect())
-        } else {
-            let image = image::open(path).map_err(|e| bad(e.to_string()))?;
-            use image::ColorType::*;
-            match image.color() {
-                L16 | La16 | Rgb16 | Rgba16 | Rgb32F | Rgba32F => {}
-                other => {
-                    return Err(bad(format!(
-                        "it is {other:?}; a target must be linear light in 16-bit integers or \
-                         32-bit floats (8-bit images are display-encoded)"
-                    )));
-                }
-            }
-            let grey = image.to_luma32f();
-            (
-                grey.height() as usize,
-                grey.width() as usize,
-                grey.into_raw(),
-            )
-        };
-        if (rows, cols) != (h, w) {
-            return Err(bad(format!("it is {cols}×{rows}, the display is {w}×{h}")));
-        }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(bad(format!("pixel {i} is not a finite number")));
-        }
-        planes.push(Plane { h, w, data });
-    }
-    Ok(Rgb {
-        planes: planes.try_into().expect("three primaries"),
-    })
-}
-
-fn full_contrast() -> f64 {
-    1.0
-}
-
-fn is_full_contrast(c: &f64) -> bool {
-    (c - 1.0).abs() < 1e-12
-}
-
-/// The scene with its contrast about each primary's mean scaled by `contrast`.
-fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
-    if is_full_contrast(&contrast) {
-        return scene.clone();
-    }
-    Rgb {
-        planes: scene.planes.clone().map(|plane| {
-            let mean = plane.data.iter().map(|&v| f64::from(v)).sum::<f64>()
-                / plane.data.len().max(1) as f64;
-            Plane::from_fn(plane.h, plane.w, |r, c| {
-                (mean + contrast * (f64::from(plane.at(r, c)) - mean)) as f32
-            })
-        }),
-    }
-}
-
-/// Progress of a build, for a progress bar.
-#[derive(Debug, Clone)]
-pub enum Progress {
-    Planned { total: usize, up_to_date: usize },
-    Finished { id: String, seconds: f64 },
-}
-
-#[derive(Debug, Clone)]
-pub struct BuildSummary {
-    pub out_dir: PathBuf,
-    pub built: Vec<String>,
-    pub up_to_date: Vec<String>,
-    pub seconds: f64,
-}
-
-fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
-    results
-        .iter()
-        .zip(PRIMARY_NAMES)
-        .map(|(r, name)| PrimaryStats {
-            primary: name.to_string(),
-            objective: r.objective,
-            rms_vs_target: r.rms_vs_target,
-            rms_vs_natural: r.rms_vs_natural,
-            iterations: r.iterations,
-            seconds: r.seconds,
-            induced_defocus_d: r.induced_defocus_d,
-        })
-        .collect()
-}
-
-/// Builds what is missing or out of date into `out_dir` (default `stimuli/<name>/`).
-pub fn build(
-    spec: &StimulusSpec,
-    out_dir: &Path,
-    progress: &(dyn Fn(Progress) + Sync),
-) -> Result<BuildSummary, StimulusError> {
-    let started = Instant::now();
-    std::fs::create_dir_all(out_dir).map_err(|source| StimulusError::Write {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
-    let manifest_path = out_dir.join("manifest.json");
-    let old = Manifest::load(&manifest_path)?;
-    let mut manifest = Manifest {
-        set: spec.name.clone(),
-        accom_version: env!("CARGO_PKG_VERSION").to_string(),
-        algorithm_version: ALGORITHM_VERSION,
-        spec: spec.spec_path.display().to_string(),
-        spec_sha256: spec.spec_sha256.clone(),
-        rig: spec.rig_path.display().to_string(),
-        rig_sha256: spec.rig_sha256.clone(),
-        parameters: serde_json::json!({
-            "display": format!("{:?}", spec.display),
-            "pupil_mm": spec.pupil_mm,
-            "boundary": format!("{:?}", spec.boundary),
-            "scene": spec.scene,
-            "solver": format!("{:?}", spec.solver),
-            "psi": spec.psi,
-            "tv": format!("{:?}", spec.tv),
-        }),
-        images: BTreeMap::new(),
-    };
-    let mut todo = Vec::new();
-    let mut up_to_date = Vec::new();
-    for job in &spec.jobs {
-        let key = spec.key(job);
-        let cached = old
-            .as_ref()
-            .and_then(|m| m.images.get(&job.id))
-            .filter(|img| {
-                img.key == key
-                    && std::fs::read(out_dir.join(&img.file))
-                        .map(|bytes| sha256_hex(&bytes) == img.png_sha256)
-                        .unwrap_or(false)
-            });
-        match cached {
-            Some(img) => {
-                manifest.images.insert(job.id.clone(), img.clone());
-                up_to_date.push(job.id.clone());
-            }
-            None => todo.push((job.clone(), key)),
-        }
-    }
-    progress(Progress::Planned {
-        total: spec.jobs.len(),
-        up_to_date: up_to_date.len(),
-    });
-    let built = if todo.is_empty() {
-        Vec::new()
-    } else {
-        let texture = spec.texture()?;
-        let depth_layers = spec.depth_layers()?;
-        let viewing = spec.viewing();
-        let shared = Mutex::new(manifest);
-        let results: Vec<Result<String, StimulusError>> = todo
-            .par_iter()
-            .map(|(job, key)| {
-                let image_started = Instant::now();
-                let request = spec.request(job);
-                let results = match (&spec.scene, &depth_layers, job.focus_d) {
-                    (Scene::Retinal { targets, .. }, _, _) => {
-                        let target = targets
-                            .iter()
-                            .find(|t| t.id == job.id)
-                            .expect("a job per target");
-                        let planes =
-                            load_target(target, spec.display.height_px, spec.display.width_px)?;
-                        render_targets(&planes, &viewing, &request)
-                    }
-                    (_, Some(layers), Some(focus_d)) => render_layered(
-                        &with_scene_contrast(&texture, job.contrast),
-                        layers,
-                        focus_d,
-                        &viewing,
-                        &request,
-                    ),
-                    _ => render(
-                        &with_scene_contrast(&texture, job.contrast),
-                        &viewing,
-                        &request,
-                    ),
-                }
-                .map_err(|source| StimulusError::Render {
-                    id: job.id.clone(),
-                    source,
-                })?;
-                let file = format!("{}.png", job.id);
-                let path = out_dir.join(&file);
-                let [r, g, b] = results.clone().map(|r| r.display);
-                save_png16(&path, &Rgb { planes: [r, g, b] })?;
-                let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
-                    path: path.clone(),
-                    source,
-                })?;
-                let seconds = image_started.elapsed().as_secs_f64();
-                let entry = ManifestImage {
-                    id: job.id.clone(),
-                    file,
-                    method: job.method,
-                    delta_d: job.delta_d,
-                    pixel_block: job.pixel_block,
-                    focus_d: job.focus_d,
-                    contrast: job.contrast,
-                    key: key.clone(),
-                    png_sha256: sha256_hex(&bytes),
-                    seconds,
-                    primaries: primary_stats(&results),
-                };
-                let mut m = shared.lock().unwrap_or_else(|p| p.into_inner());
-                m.images.insert(job.id.clone(), entry);
-                m.save(&manifest_path)?;
-                drop(m);
-                progress(Progress::Finished {
-                    id: job.id.clone(),
-                    seconds,
-                });
-                Ok(job.id.clone())
-            })
-            .collect();
-        manifest = shared.into_inner().unwrap_or_else(|p| p.into_inner());
-        let mut built = Vec::new();
-        for r in results {
-            built.push(r?);
-        }
-        built
-    };
-    manifest.save(&manifest_path)?;
-    Ok(BuildSummary {
-        out_dir: out_dir.to_path_buf(),
-        built,
-        up_to_date,
-        seconds: started.elapsed().as_secs_f64(),
-    })
 }

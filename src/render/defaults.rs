@@ -1,0 +1,13 @@
+//! The solvers' defaults and ranges, one set for every caller: the command line
+//! (`accom solve`, `accom render`), stimulus-set specs and the stimulus report.
+
+/// Solver defaults, chosen by measurement (see docs/stimulus-solver.md).
+pub const DEFAULT_PSI: f64 = 1e-3;
+pub const DEFAULT_RHO: f64 = 0.01;
+pub const DEFAULT_ITERATIONS: usize = 100;
+/// Ranges of the solver's parameters, for specs and the command line alike: beyond them
+/// the f32 arithmetic overflows (ρ = 1e100 gives NaN) or the work never ends.
+pub const PSI_RANGE: (f64, f64) = (0.0, 1e4);
+pub const RHO_RANGE: (f64, f64) = (1e-6, 1e6);
+pub const MAX_ITERATIONS: usize = 1_000_000;
+pub const DEFAULT_RELAXATION: f64 = 1.6;

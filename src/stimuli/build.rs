@@ -1,0 +1,212 @@
+//! Building a stimulus set: plan what is missing or out of date, render it in parallel,
+//! write each image and the manifest as it finishes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::manifest::*;
+use super::spec::*;
+use super::targets::*;
+use super::*;
+use crate::base::hash::sha256_hex;
+use crate::render::methods::{
+    PRIMARY_NAMES, PrimaryResult, render, render_layered, render_targets,
+};
+use crate::render::plane::{Plane, Rgb};
+use crate::render::scene::save_png16;
+
+/// The scene with its contrast about each primary's mean scaled by `contrast`.
+pub(super) fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
+    if is_full_contrast(&contrast) {
+        return scene.clone();
+    }
+    Rgb {
+        planes: scene.planes.clone().map(|plane| {
+            let mean = plane.data.iter().map(|&v| f64::from(v)).sum::<f64>()
+                / plane.data.len().max(1) as f64;
+            Plane::from_fn(plane.h, plane.w, |r, c| {
+                (mean + contrast * (f64::from(plane.at(r, c)) - mean)) as f32
+            })
+        }),
+    }
+}
+
+/// Progress of a build, for a progress bar.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    Planned { total: usize, up_to_date: usize },
+    Finished { id: String, seconds: f64 },
+}
+
+#[derive(Debug, Clone)]
+pub struct BuildSummary {
+    pub out_dir: PathBuf,
+    pub built: Vec<String>,
+    pub up_to_date: Vec<String>,
+    pub seconds: f64,
+}
+
+pub(super) fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
+    results
+        .iter()
+        .zip(PRIMARY_NAMES)
+        .map(|(r, name)| PrimaryStats {
+            primary: name.to_string(),
+            objective: r.objective,
+            rms_vs_target: r.rms_vs_target,
+            rms_vs_natural: r.rms_vs_natural,
+            iterations: r.iterations,
+            seconds: r.seconds,
+            induced_defocus_d: r.induced_defocus_d,
+        })
+        .collect()
+}
+
+/// Builds what is missing or out of date into `out_dir` (default `stimuli/<name>/`).
+pub fn build(
+    spec: &StimulusSpec,
+    out_dir: &Path,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<BuildSummary, StimulusError> {
+    let started = Instant::now();
+    std::fs::create_dir_all(out_dir).map_err(|source| StimulusError::Write {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    let manifest_path = out_dir.join("manifest.json");
+    let old = Manifest::load(&manifest_path)?;
+    let mut manifest = Manifest {
+        set: spec.name.clone(),
+        accom_version: env!("CARGO_PKG_VERSION").to_string(),
+        algorithm_version: ALGORITHM_VERSION,
+        spec: spec.spec_path.display().to_string(),
+        spec_sha256: spec.spec_sha256.clone(),
+        rig: spec.rig_path.display().to_string(),
+        rig_sha256: spec.rig_sha256.clone(),
+        parameters: serde_json::json!({
+            "display": format!("{:?}", spec.display),
+            "pupil_mm": spec.pupil_mm,
+            "boundary": format!("{:?}", spec.boundary),
+            "scene": spec.scene,
+            "solver": format!("{:?}", spec.solver),
+            "psi": spec.psi,
+            "tv": format!("{:?}", spec.tv),
+        }),
+        images: BTreeMap::new(),
+    };
+    let mut todo = Vec::new();
+    let mut up_to_date = Vec::new();
+    for job in &spec.jobs {
+        let key = spec.key(job);
+        let cached = old
+            .as_ref()
+            .and_then(|m| m.images.get(&job.id))
+            .filter(|img| {
+                img.key == key
+                    && std::fs::read(out_dir.join(&img.file))
+                        .map(|bytes| sha256_hex(&bytes) == img.png_sha256)
+                        .unwrap_or(false)
+            });
+        match cached {
+            Some(img) => {
+                manifest.images.insert(job.id.clone(), img.clone());
+                up_to_date.push(job.id.clone());
+            }
+            None => todo.push((job.clone(), key)),
+        }
+    }
+    progress(Progress::Planned {
+        total: spec.jobs.len(),
+        up_to_date: up_to_date.len(),
+    });
+    let built = if todo.is_empty() {
+        Vec::new()
+    } else {
+        let texture = spec.texture()?;
+        let depth_layers = spec.depth_layers()?;
+        let viewing = spec.viewing();
+        let shared = Mutex::new(manifest);
+        let results: Vec<Result<String, StimulusError>> = todo
+            .par_iter()
+            .map(|(job, key)| {
+                let image_started = Instant::now();
+                let request = spec.request(job);
+                let results = match (&spec.scene, &depth_layers, job.focus_d) {
+                    (Scene::Retinal { targets, .. }, _, _) => {
+                        let target = targets
+                            .iter()
+                            .find(|t| t.id == job.id)
+                            .expect("a job per target");
+                        let planes =
+                            load_target(target, spec.display.height_px, spec.display.width_px)?;
+                        render_targets(&planes, &viewing, &request)
+                    }
+                    (_, Some(layers), Some(focus_d)) => render_layered(
+                        &with_scene_contrast(&texture, job.contrast),
+                        layers,
+                        focus_d,
+                        &viewing,
+                        &request,
+                    ),
+                    _ => render(
+                        &with_scene_contrast(&texture, job.contrast),
+                        &viewing,
+                        &request,
+                    ),
+                }
+                .map_err(|source| StimulusError::Render {
+                    id: job.id.clone(),
+                    source,
+                })?;
+                let file = format!("{}.png", job.id);
+                let path = out_dir.join(&file);
+                let [r, g, b] = results.clone().map(|r| r.display);
+                save_png16(&path, &Rgb { planes: [r, g, b] })?;
+                let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
+                    path: path.clone(),
+                    source,
+                })?;
+                let seconds = image_started.elapsed().as_secs_f64();
+                let entry = ManifestImage {
+                    id: job.id.clone(),
+                    file,
+                    method: job.method,
+                    delta_d: job.delta_d,
+                    pixel_block: job.pixel_block,
+                    focus_d: job.focus_d,
+                    contrast: job.contrast,
+                    key: key.clone(),
+                    png_sha256: sha256_hex(&bytes),
+                    seconds,
+                    primaries: primary_stats(&results),
+                };
+                let mut m = shared.lock().unwrap_or_else(|p| p.into_inner());
+                m.images.insert(job.id.clone(), entry);
+                m.save(&manifest_path)?;
+                drop(m);
+                progress(Progress::Finished {
+                    id: job.id.clone(),
+                    seconds,
+                });
+                Ok(job.id.clone())
+            })
+            .collect();
+        manifest = shared.into_inner().unwrap_or_else(|p| p.into_inner());
+        let mut built = Vec::new();
+        for r in results {
+            built.push(r?);
+        }
+        built
+    };
+    manifest.save(&manifest_path)?;
+    Ok(BuildSummary {
+        out_dir: out_dir.to_path_buf(),
+        built,
+        up_to_date,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,93 @@
+//! `manifest.json`: what a built stimulus set holds — each image's id, file, key, hash
+//! and per-primary solver statistics — written atomically after every image.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::*;
+use crate::optics::method::Method;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PrimaryStats {
+    pub primary: String,
+    pub objective: f64,
+    pub rms_vs_target: f64,
+    pub rms_vs_natural: f64,
+    pub iterations: usize,
+    pub seconds: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub induced_defocus_d: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ManifestImage {
+    pub id: String,
+    pub file: String,
+    pub method: Method,
+    pub delta_d: f64,
+    pub pixel_block: usize,
+    /// A scene with depth: where the eye is focused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus_d: Option<f64>,
+    #[serde(default = "full_contrast", skip_serializing_if = "is_full_contrast")]
+    pub contrast: f64,
+    pub key: String,
+    pub png_sha256: String,
+    pub seconds: f64,
+    pub primaries: Vec<PrimaryStats>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub set: String,
+    pub accom_version: String,
+    pub algorithm_version: u32,
+    pub spec: String,
+    pub spec_sha256: String,
+    pub rig: String,
+    pub rig_sha256: String,
+    /// Every parameter, as resolved.
+    pub parameters: serde_json::Value,
+    pub images: BTreeMap<String, ManifestImage>,
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
+        match crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES) {
+            Ok(text) => {
+                serde_json::from_str(&text)
+                    .map(Some)
+                    .map_err(|e| StimulusError::Manifest {
+                        path: path.to_path_buf(),
+                        message: e.to_string(),
+                    })
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(StimulusError::Read {
+                path: path.to_path_buf(),
+                source,
+            }),
+        }
+    }
+
+    pub(super) fn save(&self, path: &Path) -> Result<(), StimulusError> {
+        let text = serde_json::to_string_pretty(self).expect("manifest serialises");
+        let tmp = path.with_extension("json.partial");
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .map_err(|source| StimulusError::Write {
+                path: path.to_path_buf(),
+                source,
+            })
+    }
+}
+
+pub(super) fn full_contrast() -> f64 {
+    1.0
+}
+
+pub(super) fn is_full_contrast(c: &f64) -> bool {
+    (c - 1.0).abs() < 1e-12
+}
