@@ -87,15 +87,7 @@ pub fn build(
         spec_sha256: spec.spec_sha256.clone(),
         rig: spec.rig_path.display().to_string(),
         rig_sha256: spec.rig_sha256.clone(),
-        parameters: serde_json::json!({
-            "display": format!("{:?}", spec.display),
-            "pupil_mm": spec.pupil_mm,
-            "boundary": format!("{:?}", spec.boundary),
-            "scene": spec.scene,
-            "solver": format!("{:?}", spec.solver),
-            "psi": spec.psi,
-            "tv": format!("{:?}", spec.tv),
-        }),
+        parameters: spec.parameters(),
         images: BTreeMap::new(),
     };
     let mut todo = Vec::new();

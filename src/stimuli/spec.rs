@@ -621,9 +621,9 @@ impl StimulusSpec {
         layered(&plane, *layer_step_d)
     }
 
-    pub(super) fn key(&self, job: &Job) -> String {
-        let mut description = serde_json::json!({
-            "algorithm_version": ALGORITHM_VERSION,
+    /// What every image of the set shares, as the manifest records it.
+    pub(super) fn parameters(&self) -> serde_json::Value {
+        serde_json::json!({
             "display": format!("{:?}", self.display),
             "pupil_mm": self.pupil_mm,
             "boundary": format!("{:?}", self.boundary),
@@ -631,10 +631,17 @@ impl StimulusSpec {
             "solver": format!("{:?}", self.solver),
             "psi": self.psi,
             "tv": format!("{:?}", self.tv),
-            "method": job.method,
-            "delta_d": job.delta_d,
-            "pixel_block": job.pixel_block,
-        });
+        })
+    }
+
+    /// The image's key: the set's parameters, the algorithm version and the job. (JSON
+    /// objects serialize with sorted keys, so the key does not depend on insertion order.)
+    pub(super) fn key(&self, job: &Job) -> String {
+        let mut description = self.parameters();
+        description["algorithm_version"] = ALGORITHM_VERSION.into();
+        description["method"] = serde_json::to_value(job.method).unwrap_or_default();
+        description["delta_d"] = job.delta_d.into();
+        description["pixel_block"] = job.pixel_block.into();
         // Only where they apply, so plane images built before keep their keys.
         if let Some(focus_d) = job.focus_d {
             description["focus_d"] = focus_d.into();
