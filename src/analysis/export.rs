@@ -7,6 +7,10 @@
 //! on the session clock. Accommodation is `baseline − refraction`, the baseline being the
 //! mean valid refraction in the last `baseline_s` before onset, so a nearer stimulus gives
 //! a positive response.
+//!
+//! One file past 600 lines (with its tests): from extracted sessions to the export's tables
+//! and plots, which share the per-cell summaries. Aligning frames to trials is
+//! `traces.rs`, the statistics `report.rs` and `stats.rs`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -3,6 +3,9 @@
 //! comparisons of the conditions with Bonferroni correction, and (with two or more
 //! subjects) the within-subject repeated-measures ANOVA on per-subject cell means.
 //! Written as `anova.csv`, `pairwise.csv` and `statistics.md`.
+//!
+//! One file past 600 lines (with its tests): the statistics of one export, from the trials
+//! to the three files they are written to.
 
 use std::collections::BTreeMap;
 

@@ -2,6 +2,9 @@
 //! least squares with Type III sums of squares, and within-subject repeated measures with
 //! the Greenhouse–Geisser correction), t tests with Bonferroni correction, exact binomial
 //! tests for forced-choice data, and the distribution functions they need.
+//!
+//! One file past 800 lines (with its tests): the analyses share the least-squares fit and
+//! the distribution functions, tested here against closed forms and tabled values.
 
 /// What a statistical analysis could not do, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

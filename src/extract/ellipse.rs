@@ -2,6 +2,9 @@
 //! numerically stable form of Fitzgibbon's direct ellipse fit, on normalised coordinates),
 //! a geometric refinement of the circle, a three-point RANSAC circle for choosing among
 //! candidate samples, and iterative trimming for the final fits.
+//!
+//! One file past 600 lines (with its tests): conic fits to edge points, which share their
+//! normalisation and residuals.
 
 use crate::base::robust::median;
 

@@ -9,6 +9,9 @@
 //!   matches the natural one.
 //! - Reverse ChromaBlur: as ChromaBlur with the LCA term inverted.
 //! - Real Change: the unblurred texture (the lens does the change).
+//!
+//! One file past 600 lines (with its tests): the methods share the forward model and its
+//! per-primary loop, so they change together.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};

@@ -2,6 +2,10 @@
 //! delivers, puts it on the session clock, and hands it to the recorder without ever
 //! waiting for the disk. Gaps in the device's count and frames the recorder could not
 //! take are collected as drops, which the runner journals as `frame_drop`.
+//!
+//! One file past 600 lines (with its tests): the live camera's path from the grabber to
+//! the recorder — which camera, opening it, the capture thread, and `camera test`'s
+//! rehearsal of the same path.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -8,6 +8,9 @@
 //! lens set (commanded, done, settled) and every frame drop, and is synced at each trial
 //! boundary. Ctrl-C or a device error puts the lens in its safe state, journals why, and
 //! ends the session as incomplete.
+//!
+//! One file past 600 lines: a trial's timeline is decided here and nowhere else (docs/
+//! architecture.md), so its phases, lens sets, flips, frames and breaks stay together.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};

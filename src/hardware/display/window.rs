@@ -10,6 +10,9 @@
 //!
 //! Frames are composed before the session (every stimulus at every magnification the
 //! schedule needs), so showing one is a copy and a blit.
+//!
+//! One file past 600 lines (with its tests): the display thread and the window it owns;
+//! composing the frames is `frame.rs`.
 
 use std::collections::HashMap;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};

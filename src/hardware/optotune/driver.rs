@@ -7,6 +7,9 @@
 //! is dropped the lens goes to 0 mA if the port still answers, unless it was last put
 //! there already or the caller asked to leave it as it is
 //! ([`Optotune::leave_as_is_on_drop`]).
+//!
+//! One file past 600 lines: the serial exchange with the driver — deadlines, retries,
+//! verification, the safe state on drop. The bytes of each command are `protocol.rs`.
 
 use std::io::{Read, Write};
 use std::time::{Duration, Instant};
