@@ -192,3 +192,36 @@ fn layers_import_only_layers_below_them() {
         "imports that do not point down: {upward:#?}"
     );
 }
+
+#[test]
+fn a_file_past_600_lines_says_at_its_top_why_it_is_one_thing() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut stack = vec![root];
+    let mut silent = Vec::new();
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                let text = std::fs::read_to_string(&path).unwrap();
+                let header: String = text
+                    .lines()
+                    .take_while(|l| l.starts_with("//!"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+                    .to_lowercase();
+                let says_why = ["past 600", "past 800", "one file"]
+                    .iter()
+                    .any(|p| header.contains(p));
+                if text.lines().count() > 600 && !says_why {
+                    silent.push(path.display().to_string());
+                }
+            }
+        }
+    }
+    assert!(
+        silent.is_empty(),
+        "past 600 lines with no reason at the top: {silent:#?}"
+    );
+}
