@@ -23,6 +23,9 @@ use clap::{Parser, Subcommand};
 
 use accom::hardware::rig::RigError;
 use accom::hardware::{DeviceError, DeviceErrorKind};
+use accom::render::defaults::{
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE, RHO_RANGE,
+};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -87,6 +90,23 @@ impl From<BoundaryArg> for accom::render::conv::Boundary {
 pub enum TvArg {
     Anisotropic,
     Isotropic,
+}
+
+/// The solver's weights and limits, shared by `accom solve` and `accom render` (one set
+/// of defaults: `accom::render::defaults`).
+#[derive(Debug, clap::Args)]
+pub struct SolverParams {
+    /// TV weight ψ (Tikhonov: the weight of its gradient prior).
+    #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
+    pub psi: f64,
+    /// ADMM penalty ρ.
+    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
+    pub rho: f64,
+    /// Iteration cap; ADMM also stops earlier when its residuals are small.
+    #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
+    pub iters: usize,
+    #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
+    pub tv: TvArg,
 }
 
 impl From<TvArg> for accom::render::tv::TvKind {

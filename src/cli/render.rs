@@ -7,16 +7,13 @@ use clap::{Args, ValueEnum};
 use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
 use accom::render::admm::AdmmOptions;
-use accom::render::defaults::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
-    RHO_RANGE,
-};
+use accom::render::defaults::DEFAULT_RELAXATION;
 use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
 use accom::render::tikhonov::Prior;
 
-use super::{BoundaryArg, CliError, TvArg, count_within, within};
+use super::{BoundaryArg, CliError, SolverParams, count_within, within};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum MethodArg {
@@ -49,16 +46,10 @@ pub struct RenderArgs {
     pupil_mm: f64,
     #[arg(long, value_enum, default_value_t = SolverArg::Admm)]
     solver: SolverArg,
-    #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
-    psi: f64,
-    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
-    rho: f64,
-    #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
-    iters: usize,
+    #[command(flatten)]
+    solver_params: SolverParams,
     #[arg(long, value_enum, default_value_t = BoundaryArg::Replicate)]
     boundary: BoundaryArg,
-    #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
-    tv: TvArg,
     /// Simulated pixel size in native pixels.
     #[arg(long, default_value_t = 1, value_parser = count_within(1, 64))]
     pixel_block: usize,
@@ -81,19 +72,19 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         display.primaries.clone(),
         display.primaries[display.reference_primary].mean_nm(),
     );
-    let tv = args.tv.into();
+    let tv = args.solver_params.tv.into();
     let solver = match args.solver {
         SolverArg::Tikhonov => Solver::Tikhonov {
             prior: Prior::Gradient,
-            lambda: args.psi,
+            lambda: args.solver_params.psi,
         },
         SolverArg::WaveSearch => Solver::WaveSearch,
         SolverArg::Admm => Solver::Admm {
-            psi: args.psi,
+            psi: args.solver_params.psi,
             tv,
             options: AdmmOptions {
-                rho: args.rho,
-                max_iterations: args.iters,
+                rho: args.solver_params.rho,
+                max_iterations: args.solver_params.iters,
                 adaptive_rho: true,
                 relaxation: DEFAULT_RELAXATION,
                 ..AdmmOptions::default()
@@ -111,7 +102,7 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         solver,
         boundary: args.boundary.into(),
         pixel_block: args.pixel_block,
-        psi: args.psi,
+        psi: args.solver_params.psi,
         tv,
     };
     let results =

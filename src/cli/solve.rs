@@ -5,16 +5,13 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use accom::render::admm::{AdmmOptions, admm};
-use accom::render::defaults::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
-    RHO_RANGE,
-};
+use accom::render::defaults::DEFAULT_RELAXATION;
 use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::objective::Problem;
 use accom::render::plane::{Filter, Plane};
 use accom::render::tikhonov::{Prior, tikhonov};
 
-use super::{BoundaryArg, CliError, TvArg, count_within, within};
+use super::{BoundaryArg, CliError, SolverParams};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum SolveMethod {
@@ -30,21 +27,12 @@ pub struct SolveArgs {
     /// Kernel with odd sides, centred at (size−1)/2.
     #[arg(long)]
     kernel: PathBuf,
-    /// TV weight ψ (Tikhonov: the weight of its gradient prior).
-    #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
-    psi: f64,
-    /// ADMM penalty ρ.
-    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
-    rho: f64,
-    /// Iteration cap; ADMM also stops earlier when its residuals are small.
-    #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
-    iters: usize,
+    #[command(flatten)]
+    solver_params: SolverParams,
     #[arg(long, value_enum, default_value_t = SolveMethod::Admm)]
     method: SolveMethod,
     #[arg(long, value_enum, default_value_t = BoundaryArg::Circular)]
     boundary: BoundaryArg,
-    #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
-    tv: TvArg,
     /// Adapt ρ by residual balancing (with over-relaxation α = 1.6), as stimulus sets do.
     #[arg(long)]
     adaptive_rho: bool,
@@ -67,8 +55,8 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             data: kernel.data.clone(),
         },
         boundary: args.boundary.into(),
-        tv: args.tv.into(),
-        psi: args.psi,
+        tv: args.solver_params.tv.into(),
+        psi: args.solver_params.psi,
     };
     problem
         .validate()
@@ -80,14 +68,14 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
                 &problem.filter,
                 problem.boundary,
                 Prior::Gradient,
-                args.psi,
+                args.solver_params.psi,
             );
             (d, "tikhonov (gradient prior), clipped".to_string())
         }
         SolveMethod::Admm => {
             let options = AdmmOptions {
-                rho: args.rho,
-                max_iterations: args.iters,
+                rho: args.solver_params.rho,
+                max_iterations: args.solver_params.iters,
                 adaptive_rho: args.adaptive_rho,
                 relaxation: if args.adaptive_rho {
                     DEFAULT_RELAXATION
@@ -134,6 +122,6 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     .map_err(|e| CliError::failed(e.to_string()))?;
     eprintln!("{summary}; data term {data:.9}, TV {tv:.9}");
     // The objective alone on stdout, for scripts.
-    println!("{:.12e}", data + args.psi * tv);
+    println!("{:.12e}", data + args.solver_params.psi * tv);
     Ok(())
 }
