@@ -36,6 +36,25 @@ impl FieldError {
     }
 }
 
+/// A config file that does not parse into its schema (bad TOML, a missing or unknown
+/// field, a wrong type): the file, the line, and what the parser said.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}{}: {message}", path.display(), line.map(|l| format!(", line {l}")).unwrap_or_default())]
+pub struct TomlError {
+    pub path: PathBuf,
+    pub line: Option<usize>,
+    pub message: String,
+}
+
+/// Parses `text` (the contents of `path`) into the raw schema `T`.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, TomlError> {
+    toml::from_str(text).map_err(|e: toml::de::Error| TomlError {
+        path: path.to_path_buf(),
+        line: e.span().map(|s| line_at(text, s.start)),
+        message: e.message().trim().to_string(),
+    })
+}
+
 /// The fields of one file: its path and text (to turn spans into lines), and the error
 /// type the reader returns (any that a [`FieldError`] converts into).
 pub struct Fields<'a, E> {

@@ -137,10 +137,7 @@ impl Calibration {
     }
 
     pub fn parse(path: &Path, text: &str) -> Result<Calibration, ExtractError> {
-        let raw: RawCalibration = toml::from_str(text).map_err(|e| ExtractError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let raw: RawCalibration = crate::base::fields::parse_toml(path, text)?;
         let fields = Fields::new(path, text);
         let slope = fields.within(
             &raw.ring.slope_px_per_d,

@@ -256,8 +256,8 @@ pub enum ExtractError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{}: {message}", path.display())]
-    Parse { path: PathBuf, message: String },
+    #[error(transparent)]
+    Parse(#[from] crate::base::fields::TomlError),
     #[error(transparent)]
     Invalid(#[from] crate::base::fields::FieldError),
     #[error("{what}: {problem}")]

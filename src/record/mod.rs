@@ -18,7 +18,7 @@ pub mod store;
 
 use std::path::PathBuf;
 
-use crate::base::fields::FieldError;
+use crate::base::fields::{FieldError, TomlError};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::FrameError;
 use crate::hardware::rig::RigError;
@@ -89,6 +89,16 @@ pub enum SessionError {
     Incomplete(#[from] integrity::Incomplete),
 }
 
+impl From<TomlError> for SessionError {
+    fn from(e: TomlError) -> Self {
+        SessionError::Parse {
+            path: e.path,
+            line: e.line,
+            message: e.message,
+        }
+    }
+}
+
 impl SessionError {
     /// Bad input (a file, an argument) as opposed to the work failing.
     pub fn is_bad_input(&self) -> bool {
@@ -110,7 +120,7 @@ impl SessionError {
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::Rig(
                     RigError::Read { .. }
-                        | RigError::Parse { .. }
+                        | RigError::Parse(_)
                         | RigError::Invalid(_)
                         | RigError::Unreachable(_)
                 )

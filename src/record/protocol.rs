@@ -13,7 +13,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::SessionError;
-use crate::base::fields::FieldError;
+use crate::base::fields::{FieldError, parse_toml};
 use crate::hardware::rig::Rig;
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
@@ -344,18 +344,11 @@ impl Protocol {
     /// Parses and validates a protocol's text; `path` names it in errors and anchors the
     /// stimulus-set path.
     pub fn parse(path: &Path, text: &str) -> Result<Protocol, SessionError> {
-        let parse_error = |e: toml::de::Error| SessionError::Parse {
-            path: path.to_path_buf(),
-            line: e
-                .span()
-                .map(|s| crate::base::fields::line_at(text, s.start)),
-            message: e.message().to_string(),
-        };
         if toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("comparison")) {
-            let raw: RawComparisonProtocol = toml::from_str(text).map_err(parse_error)?;
+            let raw: RawComparisonProtocol = parse_toml(path, text)?;
             return Protocol::comparison(path, text, raw);
         }
-        let raw: RawProtocol = toml::from_str(text).map_err(parse_error)?;
+        let raw: RawProtocol = parse_toml(path, text)?;
         let f = Fields::new(path, text);
         let name = f.name(&raw.name)?;
         let seed = f.seed(&raw.seed)?;

@@ -82,13 +82,7 @@ impl SessionInfo {
                     path: path.clone(),
                     source,
                 })?;
-        let info: SessionInfo = toml::from_str(&text).map_err(|e| SessionError::Parse {
-            line: e
-                .span()
-                .map(|s| crate::base::fields::line_at(&text, s.start)),
-            path: path.clone(),
-            message: e.message().to_string(),
-        })?;
+        let info: SessionInfo = crate::base::fields::parse_toml(&path, &text)?;
         // The subject and protocol name fill table columns and name files on export.
         for (field, name) in [
             ("subject", &info.subject),

@@ -19,7 +19,7 @@ mod targets;
 
 use std::path::PathBuf;
 
-use crate::base::fields::FieldError;
+use crate::base::fields::{FieldError, TomlError};
 use crate::hardware::rig::RigError;
 use crate::render::RenderError;
 use crate::render::scene::ImageError;
@@ -38,8 +38,8 @@ pub enum StimulusError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("stimulus spec {}: {message}", path.display())]
-    Parse { path: PathBuf, message: String },
+    #[error("stimulus spec {0}")]
+    Parse(#[from] TomlError),
     #[error("stimulus spec {0}")]
     Invalid(#[from] FieldError),
     #[error("the rig {} has no [display] section; stimuli need the display's pitch and primaries", path.display())]

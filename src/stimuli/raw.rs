@@ -125,9 +125,6 @@ pub(super) fn read_toml<T: serde::de::DeserializeOwned>(
             path: path.to_path_buf(),
             source,
         })?;
-    let raw = toml::from_str(&text).map_err(|e| StimulusError::Parse {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let raw = crate::base::fields::parse_toml(path, &text)?;
     Ok((text, raw))
 }

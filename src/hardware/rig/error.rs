@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::base::fields::FieldError;
+use crate::base::fields::{FieldError, TomlError};
 use crate::hardware::DeviceError;
 
 /// What went wrong with a rig file or a request to the rig, and where.
@@ -13,8 +13,8 @@ pub enum RigError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("rig file {}: {message}", path.display())]
-    Parse { path: PathBuf, message: String },
+    #[error("rig file {0}")]
+    Parse(#[from] TomlError),
     #[error("rig file {0}")]
     Invalid(#[from] FieldError),
     #[error(transparent)]

@@ -147,10 +147,7 @@ impl Rig {
 
     /// Parses and validates rig text; `path` is used in messages.
     pub fn parse(path: &Path, text: &str) -> Result<Rig, RigError> {
-        let raw: RawRig = toml::from_str(text).map_err(|e| RigError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let raw: RawRig = crate::base::fields::parse_toml(path, text)?;
         let check = Checker::new(path, text);
         let lens = Self::validate_lens(&check, &raw.lens)?;
         let chain = Self::validate_optics(&check, &raw.optics)?;
