@@ -1,6 +1,7 @@
 //! The import picture of `src/` (docs/architecture.md): no circle between files, and each
 //! layer imports only the layers below it. Read from the `crate::`/`super::` paths in each
-//! file (comments and test modules left out), so a new upward import fails here.
+//! file (comments and test modules left out), so a new upward import fails here; a glob
+//! import of an accom module would hide an arrow, so there are none.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -191,6 +192,29 @@ fn layers_import_only_layers_below_them() {
         upward.is_empty(),
         "imports that do not point down: {upward:#?}"
     );
+}
+
+#[test]
+fn no_glob_imports_of_accom_modules_hide_an_arrow() {
+    // `use super::x::*` names no item, so an arrow (or a circle) behind it is invisible.
+    let modules = modules();
+    let ours = |name: &str, path: &str| {
+        let first = path.split("::").next().unwrap_or("");
+        ["crate", "super", "self"].contains(&first)
+            || modules.contains_key(&format!("{name}::{first}"))
+    };
+    let globs: Vec<String> = modules
+        .iter()
+        .flat_map(|(name, code)| {
+            code.lines()
+                .map(str::trim)
+                .filter_map(|l| l.strip_prefix("use "))
+                .filter(|p| p.ends_with("::*;") && ours(name, p))
+                .map(|p| format!("{name}: use {p}"))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    assert!(globs.is_empty(), "glob imports: {globs:#?}");
 }
 
 #[test]

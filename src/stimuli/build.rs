@@ -8,10 +8,12 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::manifest::*;
-use super::spec::*;
-use super::targets::*;
-use super::*;
+use super::ALGORITHM_VERSION;
+use super::StimulusError;
+use super::manifest::{Manifest, ManifestImage, PrimaryStats, is_full_contrast};
+use super::scene::Scene;
+use super::spec::StimulusSpec;
+use super::targets::load_target;
 use crate::base::hash::sha256_hex;
 use crate::render::methods::{
     PRIMARY_NAMES, PrimaryResult, render, render_layered, render_targets,

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::*;
+use super::StimulusError;
 use crate::optics::method::Method;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

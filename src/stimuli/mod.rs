@@ -14,6 +14,7 @@
 mod build;
 mod manifest;
 mod raw;
+mod scene;
 mod spec;
 mod targets;
 
@@ -26,7 +27,8 @@ use crate::render::scene::ImageError;
 
 pub use build::{BuildSummary, Progress, build};
 pub use manifest::{Manifest, ManifestImage, PrimaryStats};
-pub use spec::{Job, RetinalTarget, Scene, StimulusSpec, depth_image_id, image_id};
+pub use scene::{RetinalTarget, Scene, depth_image_id, image_id};
+pub use spec::{Job, StimulusSpec};
 
 /// Bumped whenever a change to the optics or solvers changes the images.
 pub const ALGORITHM_VERSION: u32 = 1;

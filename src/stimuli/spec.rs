@@ -1,5 +1,5 @@
 //! The validated stimulus spec: the display (from the rig the spec names), the eye, the
-//! scene, the solver and the jobs (method × change × pixel size); each image's id and
+//! scene, the solver and the jobs (method × change × pixel size); each image's
 //! key (the hash of everything that determines it).
 //!
 //! Past 600 lines because validating a spec is one pass over its sections whose results
@@ -7,19 +7,23 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
 use toml::Spanned;
 
-use super::raw::*;
-use super::targets::*;
-use super::*;
+use super::ALGORITHM_VERSION;
+use super::StimulusError;
+use super::raw::{RawScene, RawSolver, RawSpec, read_toml};
+use super::scene::{Scene, depth_image_id, image_id, with_contrast};
+use super::targets::{load_target, load_targets};
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
 use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
 use crate::render::admm::AdmmOptions;
 use crate::render::conv::Boundary;
-use crate::render::defaults::*;
+use crate::render::defaults::{
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
+    RHO_RANGE,
+};
 use crate::render::layered::{Layer, layers};
 use crate::render::methods::{RenderRequest, Solver, Viewing};
 use crate::render::npy::read_npy;
@@ -27,52 +31,6 @@ use crate::render::plane::{Plane, Rgb};
 use crate::render::scene::{Chessboard, ImageError, load_png, noise_texture};
 use crate::render::tikhonov::Prior;
 use crate::render::tv::TvKind;
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub enum Scene {
-    Texture {
-        seed: u64,
-        mean: f64,
-        rms_contrast: f64,
-        slope: f64,
-    },
-    Image {
-        path: PathBuf,
-        sha256: String,
-    },
-    /// Target retinal images rendered elsewhere, one job each.
-    Retinal {
-        sidecar: PathBuf,
-        sha256: String,
-        targets: Vec<RetinalTarget>,
-    },
-    /// The built-in chessboard with a ball (a scene with depth).
-    Chessboard {
-        board: Chessboard,
-        layer_step_d: f64,
-    },
-    /// An image in focus everywhere and its depth map (dioptres from the eye).
-    Rgbd {
-        path: PathBuf,
-        sha256: String,
-        depth: PathBuf,
-        depth_sha256: String,
-        depth_in_metres: bool,
-        layer_step_d: f64,
-    },
-}
-
-/// A target retinal image per primary, rendered elsewhere.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct RetinalTarget {
-    pub id: String,
-    pub method: Method,
-    pub focus_d: f64,
-    pub contrast: f64,
-    /// R, G, B, and their SHA-256.
-    pub files: [PathBuf; 3],
-    pub sha256: [String; 3],
-}
 
 /// One image to build.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,37 +60,6 @@ pub struct StimulusSpec {
     pub psi: f64,
     pub tv: TvKind,
     pub jobs: Vec<Job>,
-}
-
-/// The id of an image: `fixation`, `chromablur_+1.4D`, `chromablur_-1.0D_px8`.
-pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
-    if method == Method::RealChange {
-        return "fixation".into();
-    }
-    let mut id = format!("{}_{:+.1}D", method.name(), delta_d);
-    if pixel_block > 1 {
-        id.push_str(&format!("_px{pixel_block}"));
-    }
-    id
-}
-
-/// The id of an image of a scene with depth, focused at `focus_d`, at `contrast`:
-/// `chromablur_at2.00D`, `fixation_at0.50D_c0.25`.
-pub fn depth_image_id(method: Method, focus_d: f64, contrast: f64) -> String {
-    let name = if method == Method::RealChange {
-        "fixation"
-    } else {
-        method.name()
-    };
-    with_contrast(format!("{name}_at{focus_d:.2}D"), contrast)
-}
-
-pub(super) fn with_contrast(id: String, contrast: f64) -> String {
-    if (contrast - 1.0).abs() < 1e-12 {
-        id
-    } else {
-        format!("{id}_c{contrast:.2}")
-    }
 }
 
 impl StimulusSpec {

@@ -3,8 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use super::raw::*;
-use super::*;
+use super::StimulusError;
+use super::raw::{RawTargets, read_toml};
+use super::scene::{RetinalTarget, Scene, depth_image_id};
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
 use crate::hardware::rig::DisplaySpec;

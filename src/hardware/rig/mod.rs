@@ -14,7 +14,7 @@ mod lens;
 mod raw;
 pub mod subject;
 
-use raw::*;
+use raw::{RawCamera, RawDisplay, RawLens, RawMonitor, RawOptics, RawRig, RawSpectrum};
 
 pub use error::RigError;
 pub use lens::{CalibratedLens, CurrentCurve, LensDrive, LensSetting};
