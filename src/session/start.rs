@@ -184,6 +184,7 @@ pub fn start(
         dir,
         protocol,
         rig,
+        plan,
         manifest,
         manifest_dir: manifest_path
             .parent()
@@ -269,7 +270,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         let manifest = info.stored_manifest(dir)?;
         (protocol, rig, manifest)
     };
-    SessionPlan::of(&rig)?;
+    let plan = SessionPlan::of(&rig)?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a stray frame file.
@@ -356,6 +357,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         dir: dir.to_path_buf(),
         protocol,
         rig,
+        plan,
         manifest,
         manifest_dir,
         schedule,
@@ -374,6 +376,8 @@ struct RunContext {
     dir: PathBuf,
     protocol: Protocol,
     rig: Rig,
+    /// The devices the rig gives this session, decided when it was checked.
+    plan: SessionPlan,
     manifest: Manifest,
     manifest_dir: PathBuf,
     schedule: Vec<Trial>,
@@ -404,7 +408,7 @@ fn run_context(
 ) -> Result<SessionReport, SessionError> {
     let wall = Instant::now();
     let rig = &ctx.rig;
-    let plan = SessionPlan::of(rig)?;
+    let plan = &ctx.plan;
     let window = plan.window();
     if window && options.sim_speed.is_some() {
         return Err(SessionError::Unsupported(
@@ -435,8 +439,7 @@ fn run_context(
         faults: &options.faults,
         sim_truth: options.sim_truth,
     };
-    let (mut display, mut lens, mut capture) =
-        devices::build(&plan, &inputs, &journal, &dyn_clock)?;
+    let (mut display, mut lens, mut capture) = devices::build(plan, &inputs, &journal, &dyn_clock)?;
     let total = ctx.schedule.len();
     let already = ctx.completed.len();
     let progress = options.progress;

@@ -22,7 +22,7 @@ use crate::render::plane::{Plane, Rgb};
 use crate::render::scene::save_png16;
 
 /// The scene with its contrast about each primary's mean scaled by `contrast`.
-pub(super) fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
+fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
     if is_full_contrast(&contrast) {
         return scene.clone();
     }
@@ -52,7 +52,7 @@ pub struct BuildSummary {
     pub seconds: f64,
 }
 
-pub(super) fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
+fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
     results
         .iter()
         .zip(PRIMARY_NAMES)

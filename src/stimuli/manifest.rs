@@ -84,7 +84,7 @@ impl Manifest {
     }
 }
 
-pub(super) fn full_contrast() -> f64 {
+fn full_contrast() -> f64 {
     1.0
 }
 

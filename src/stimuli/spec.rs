@@ -595,7 +595,7 @@ impl StimulusSpec {
 pub(super) type Invalid<'a> = dyn Fn(std::ops::Range<usize>, &str, String) -> StimulusError + 'a;
 
 /// An optional number of a spec: `default` when absent, else within `[lo, hi]`.
-pub(super) fn ranged(
+fn ranged(
     invalid: &Invalid<'_>,
     v: &Option<Spanned<f64>>,
     field: &str,
@@ -613,7 +613,7 @@ pub(super) fn ranged(
     }
 }
 
-pub(super) fn validate_solver(
+fn validate_solver(
     raw: &RawSolver,
     invalid: &Invalid<'_>,
 ) -> Result<(Solver, f64, TvKind), StimulusError> {
@@ -707,7 +707,7 @@ pub(super) fn validate_solver(
 }
 
 /// The width of a scene's depth layers (default 0.05 D).
-pub(super) fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusError> {
+fn layer_step(raw: &RawScene, invalid: &Invalid<'_>) -> Result<f64, StimulusError> {
     match &raw.layer_step_d {
         None => Ok(0.05),
         Some(v) if v.get_ref().is_finite() && (0.001..=1.0).contains(v.get_ref()) => {

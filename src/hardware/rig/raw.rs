@@ -54,7 +54,7 @@ pub(super) struct RawCamera {
     pub(super) calibration: Option<String>,
 }
 
-pub(super) fn default_fps() -> Spanned<f64> {
+fn default_fps() -> Spanned<f64> {
     Spanned::new(0..0, 30.0)
 }
 
@@ -93,11 +93,11 @@ pub(super) enum RawMonitor {
     Name(String),
 }
 
-pub(super) fn default_refresh_hz() -> Spanned<f64> {
+fn default_refresh_hz() -> Spanned<f64> {
     Spanned::new(0..0, 60.0)
 }
 
-pub(super) fn default_reference() -> Spanned<String> {
+fn default_reference() -> Spanned<String> {
     Spanned::new(0..0, "G".to_string())
 }
 
@@ -140,16 +140,16 @@ pub(super) struct RawLens {
     pub(super) curve: Option<Spanned<RawCurve>>,
 }
 
-pub(super) fn default_settle_ms() -> Spanned<f64> {
+fn default_settle_ms() -> Spanned<f64> {
     // The EL-10-30 settles in about 15 ms after a step (reference/optotune §6); margin.
     Spanned::new(0..0, 25.0)
 }
 
-pub(super) fn default_timeout_ms() -> Spanned<f64> {
+fn default_timeout_ms() -> Spanned<f64> {
     Spanned::new(0..0, 200.0)
 }
 
-pub(super) fn default_temperature_limits() -> Spanned<[f64; 2]> {
+fn default_temperature_limits() -> Spanned<[f64; 2]> {
     Spanned::new(0..0, [45.0, 15.0])
 }
 
