@@ -7,6 +7,7 @@ use accom::render::admm::{AdmmOptions, admm};
 use accom::render::conv::{Boundary, Convolver};
 use accom::render::methods::Viewing;
 use accom::render::objective::Problem;
+use accom::render::plane::{clipped, rms_diff};
 use accom::render::scene::noise_texture;
 use accom::render::tikhonov::{Prior, tikhonov};
 use accom::render::tv::TvKind;
@@ -35,7 +36,7 @@ fn main() {
     println!("## The paper's parameters (ψ = 1, ρ = 0.001, 100 iterations), images in 0..1\n");
     println!("| display image | objective (ψ = 1) |\n|---|---|");
     let p1 = problem(1.0);
-    let shown_target = p1.objective(&natural.clipped(), &conv);
+    let shown_target = p1.objective(&clipped(&natural), &conv);
     let paper = admm(&p1, &options(0.001, 100, false, 1.0), None);
     let rho1 = admm(&p1, &options(1.0, 100, false, 1.0), None);
     let best1 = admm(&p1, &options(1.0, 3000, true, 1.6), None);
@@ -83,11 +84,10 @@ fn main() {
             psi.max(1e-4),
         );
         let r = admm(&pp, &options(1.0, 1500, true, 1.6), Some(&start));
-        let retinal = screen_conv.apply(&r.display).rms_diff(&natural);
+        let retinal = rms_diff(&screen_conv.apply(&r.display), &natural);
         let (_, tv) = pp.terms(&r.display, &conv);
         let (lo, hi) = r
             .display
-            .data
             .iter()
             .fold((1.0f32, 0.0f32), |(a, b), v| (a.min(*v), b.max(*v)));
         println!("| {psi} | {retinal:.5} | {tv:.1} | {lo:.3}–{hi:.3} |");

@@ -238,18 +238,16 @@ fn session_tables_and_journals_never_panic() {
 fn npy_headers_and_png_frames_never_panic() {
     let dir = tempfile::tempdir().unwrap();
     let npy = dir.path().join("seed.npy");
-    accom::render::npy::write_npy(
+    accom::base::npy::write_npy(
         &npy,
-        &accom::render::npy::Array2 {
-            rows: 3,
-            cols: 3,
-            data: vec![0.5; 9],
+        &accom::base::npy::NpyArray {
+            values: ndarray::Array2::from_elem((3, 3), 0.5),
             one_dimensional: false,
         },
     )
     .unwrap();
     fuzz_file(&std::fs::read(&npy).unwrap(), "k.npy", |p| {
-        let _ = accom::render::npy::read_npy(p);
+        let _ = accom::base::npy::read_npy(p);
     });
     let frames = recorded_session();
     let png = std::fs::read_dir(frames)

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use accom::render::npy::{Array2, write_npy};
+use accom::base::npy::{NpyArray, write_npy};
 use serde_json::Value;
 
 mod common;
@@ -47,10 +47,8 @@ fn chessboard(dir: &Path) {
     png.save(dir.join("scene.png")).unwrap();
     write_npy(
         &dir.join("depth.npy"),
-        &Array2 {
-            rows: H,
-            cols: W,
-            data: depth,
+        &NpyArray {
+            values: ndarray::Array2::from_shape_vec((H, W), depth).unwrap(),
             one_dimensional: false,
         },
     )

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::process::Output;
 
-use accom::render::npy::{Array2, read_npy, write_npy};
+use accom::base::npy::{NpyArray, read_npy, write_npy};
 use accom::stimuli::Manifest;
 
 mod common;
@@ -75,12 +75,10 @@ fn psf_then_solve_prints_the_objective() {
         d,
     ));
     let k = read_npy(&d.join("k.npy")).unwrap();
-    assert_eq!((k.rows, k.cols), (15, 15));
-    assert!((k.data.iter().sum::<f64>() - 1.0).abs() < 1e-9);
-    let target = Array2 {
-        rows: 1,
-        cols: 31,
-        data: (0..31).map(|i| if i < 15 { 0.2 } else { 0.8 }).collect(),
+    assert_eq!(k.values.dim(), (15, 15));
+    assert!((k.values.sum() - 1.0).abs() < 1e-9);
+    let target = NpyArray {
+        values: ndarray::Array2::from_shape_fn((1, 31), |(_, i)| if i < 15 { 0.2 } else { 0.8 }),
         one_dimensional: true,
     };
     write_npy(&d.join("t.npy"), &target).unwrap();
@@ -104,14 +102,12 @@ fn psf_then_solve_prints_the_objective() {
     assert!(objective.is_finite() && objective >= 0.0);
     let display = read_npy(&d.join("d.npy")).unwrap();
     assert!(display.one_dimensional);
-    assert!(display.data.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert!(display.values.iter().all(|v| (0.0..=1.0).contains(v)));
     // A kernel with an even side is refused with exit code 2.
     write_npy(
         &d.join("even.npy"),
-        &Array2 {
-            rows: 2,
-            cols: 2,
-            data: vec![0.25; 4],
+        &NpyArray {
+            values: ndarray::Array2::from_elem((2, 2), 0.25),
             one_dimensional: false,
         },
     )
@@ -302,17 +298,14 @@ fn rgbd_inputs(dir: &Path, depth: impl Fn(usize) -> f64) {
     let texture = accom::render::scene::noise_texture(64, 96, 5, 1.0, 0.5, 0.2);
     let mut png = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::new(96, 64);
     for (i, px) in png.pixels_mut().enumerate() {
-        let v = (texture.data[i].clamp(0.0, 1.0) * 65535.0).round() as u16;
+        let v = (texture[[i / 96, i % 96]].clamp(0.0, 1.0) * 65535.0).round() as u16;
         *px = image::Rgb([v, v, v]);
     }
     png.save(dir.join("stimuli/scene.png")).unwrap();
-    let data: Vec<f64> = (0..64 * 96).map(|i| depth(i % 96)).collect();
     write_npy(
         &dir.join("stimuli/depth.npy"),
-        &Array2 {
-            rows: 64,
-            cols: 96,
-            data,
+        &NpyArray {
+            values: ndarray::Array2::from_shape_fn((64, 96), |(_, c)| depth(c)),
             one_dimensional: false,
         },
     )
@@ -506,10 +499,8 @@ fn target_retinal_images_from_another_renderer_give_the_same_stimulus_as_the_pla
         let natural = Convolver::new(64, 96, &kernel, spec.boundary).apply(&scene.planes[p]);
         write_npy(
             &d.join(format!("stimuli/renders/{name}.npy")),
-            &Array2 {
-                rows: 64,
-                cols: 96,
-                data: natural.data.iter().map(|&v| f64::from(v)).collect(),
+            &NpyArray {
+                values: natural.mapv(f64::from),
                 one_dimensional: false,
             },
         )

@@ -7,6 +7,7 @@ pub mod fft;
 pub mod fields;
 pub mod hash;
 pub mod input_file;
+pub mod npy;
 pub mod rng;
 pub mod robust;
 pub mod table;

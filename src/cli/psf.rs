@@ -4,11 +4,11 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use accom::base::npy::{NpyArray, write_npy};
 use accom::optics::psf::{
     MAX_DEFOCUS_D, MAX_FIELD, MAX_PITCH_ARCMIN, MAX_PUPIL_MM, MIN_PITCH_ARCMIN, MIN_PUPIL_MM,
 };
 use accom::optics::{PsfRequest, wave_psf};
-use accom::render::npy::{Array2, write_npy};
 
 use super::{CliError, count_within, within};
 
@@ -46,10 +46,8 @@ pub fn run(args: PsfArgs) -> Result<(), CliError> {
     let kernel = wave_psf(&request).map_err(|e| CliError::bad_input(e.to_string()))?;
     write_npy(
         &args.out,
-        &Array2 {
-            rows: kernel.size,
-            cols: kernel.size,
-            data: kernel.data.clone(),
+        &NpyArray {
+            values: kernel.weights().clone(),
             one_dimensional: false,
         },
     )
@@ -58,9 +56,9 @@ pub fn run(args: PsfArgs) -> Result<(), CliError> {
     println!(
         "{}: {}×{} kernel, centre ({c}, {c}), sum {:.6}, peak {:.6}",
         args.out.display(),
-        kernel.size,
-        kernel.size,
-        kernel.data.iter().sum::<f64>(),
+        kernel.size(),
+        kernel.size(),
+        kernel.weights().iter().sum::<f64>(),
         kernel.at(c, c)
     );
     Ok(())

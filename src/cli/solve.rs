@@ -4,11 +4,11 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 
+use accom::base::npy::{NpyArray, read_npy, write_npy};
 use accom::render::admm::{AdmmOptions, admm};
 use accom::render::defaults::DEFAULT_RELAXATION;
-use accom::render::npy::{Array2, read_npy, write_npy};
 use accom::render::objective::Problem;
-use accom::render::plane::{Filter, Plane};
+use accom::render::plane::Filter;
 use accom::render::tikhonov::{Prior, tikhonov};
 
 use super::{BoundaryArg, CliError, SolverParams};
@@ -43,17 +43,11 @@ pub struct SolveArgs {
 pub fn run(args: SolveArgs) -> Result<(), CliError> {
     let target = read_npy(&args.target).map_err(|e| CliError::bad_input(e.to_string()))?;
     let kernel = read_npy(&args.kernel).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let filter = Filter::new(kernel.values)
+        .map_err(|e| CliError::bad_input(format!("{}: {e}", args.kernel.display())))?;
     let problem = Problem {
-        target: Plane {
-            h: target.rows,
-            w: target.cols,
-            data: target.data.iter().map(|&v| v as f32).collect(),
-        },
-        filter: Filter {
-            h: kernel.rows,
-            w: kernel.cols,
-            data: kernel.data.clone(),
-        },
+        target: target.values.mapv(|v| v as f32),
+        filter,
         boundary: args.boundary.into(),
         tv: args.solver_params.tv.into(),
         psi: args.solver_params.psi,
@@ -101,21 +95,18 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         }
     };
     // Never written as a result: a display image that is not finite everywhere.
-    if let Some(i) = display.data.iter().position(|v| !v.is_finite()) {
+    if let Some(((row, column), value)) = display.indexed_iter().find(|(_, v)| !v.is_finite()) {
         return Err(CliError::failed(format!(
-            "the solver diverged (pixel {i} is {}); {summary}. Nothing was written; try a \
-             smaller --rho or --adaptive-rho",
-            display.data[i]
+            "the solver diverged (pixel at row {row}, column {column} is {value}); {summary}. \
+             Nothing was written; try a smaller --rho or --adaptive-rho"
         )));
     }
     let conv = problem.convolver();
     let (data, tv) = problem.terms(&display, &conv);
     write_npy(
         &args.out,
-        &Array2 {
-            rows: display.h,
-            cols: display.w,
-            data: display.data.iter().map(|&v| f64::from(v)).collect(),
+        &NpyArray {
+            values: display.mapv(f64::from),
             one_dimensional: target.one_dimensional,
         },
     )

@@ -4,13 +4,15 @@
 //! arcmin for angles on the display.
 
 pub mod chain;
+pub mod kernel;
 pub mod lca;
 pub mod method;
 pub mod pillbox;
 pub mod psf;
 
+pub use kernel::Kernel;
 pub use lca::{lca_d, primary_defocus_d};
-pub use psf::{Kernel, PsfRequest, Spectrum, wave_psf};
+pub use psf::{PsfRequest, Spectrum, wave_psf};
 
 /// Radians per arcminute.
 pub const RAD_PER_ARCMIN: f64 = std::f64::consts::PI / (180.0 * 60.0);

@@ -1,7 +1,7 @@
 //! Geometric blur: the pillbox of diameter `A·|d|` (radians), area-weighted over display
 //! pixels so its edge is anti-aliased, and a slightly smoothed variant.
 
-use super::psf::Kernel;
+use super::kernel::Kernel;
 use super::{OpticsError, RAD_PER_ARCMIN, finite, positive};
 
 /// Sub-samples per pixel side when integrating the disk over an edge pixel.
@@ -52,9 +52,7 @@ pub fn disk(radius_px: f64) -> Kernel {
             };
         }
     }
-    let mut kernel = Kernel { size, data };
-    kernel.normalise();
-    kernel
+    Kernel::normalised(size, data)
 }
 
 /// The pillbox convolved with a Gaussian of `sigma_px` (e.g. 0.5 px), which softens the
@@ -71,10 +69,10 @@ pub fn smoothed_pillbox(
     let g: Vec<f64> = (0..=2 * reach)
         .map(|i| (-0.5 * ((i as f64 - reach as f64) / sigma_px).powi(2)).exp())
         .collect();
-    let size = base.size + 2 * reach;
+    let size = base.size() + 2 * reach;
     let mut data = vec![0.0; size * size];
-    for r in 0..base.size {
-        for c in 0..base.size {
+    for r in 0..base.size() {
+        for c in 0..base.size() {
             let v = base.at(r, c);
             if v == 0.0 {
                 continue;
@@ -86,9 +84,7 @@ pub fn smoothed_pillbox(
             }
         }
     }
-    let mut kernel = Kernel { size, data };
-    kernel.normalise();
-    Ok(kernel)
+    Ok(Kernel::normalised(size, data))
 }
 
 #[cfg(test)]
@@ -107,7 +103,7 @@ mod tests {
         let half = radius.ceil() as usize;
         let k = disk(radius);
         let peak = k.at(half, half);
-        let area: f64 = k.data.iter().sum::<f64>() / peak;
+        let area: f64 = k.weights().sum() / peak;
         assert!(
             (area - std::f64::consts::PI * radius * radius).abs() < 0.05 * radius,
             "{area}"
@@ -118,15 +114,15 @@ mod tests {
     fn diameter_is_pupil_times_defocus() {
         // 6 mm × 1 D = 6 mrad = 20.6 arcmin diameter: radius 9.4 px at 1.1 arcmin.
         let k = pillbox(6.0, 1.0, 1.1).unwrap();
-        assert_eq!(k.size, 2 * 10 + 1);
+        assert_eq!(k.size(), 2 * 10 + 1);
         assert!(k.at(10, 10 + 9) > 0.0 && k.at(10, 10 + 10) < k.at(10, 10));
     }
 
     #[test]
     fn smoothed_pillbox_sums_to_one_and_is_wider() {
         let k = smoothed_pillbox(6.0, 1.0, 1.1, 0.5).unwrap();
-        assert!((k.data.iter().sum::<f64>() - 1.0).abs() < 1e-12);
-        assert!(k.size > pillbox(6.0, 1.0, 1.1).unwrap().size);
+        assert!((k.weights().sum() - 1.0).abs() < 1e-12);
+        assert!(k.size() > pillbox(6.0, 1.0, 1.1).unwrap().size());
         assert!(smoothed_pillbox(6.0, 1.0, 1.1, 0.0).is_err());
     }
 }

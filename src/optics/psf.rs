@@ -11,6 +11,7 @@
 
 use rustfft::num_complex::Complex;
 
+use super::kernel::Kernel;
 use super::{OpticsError, RAD_PER_ARCMIN, lca_d, positive, within};
 use crate::base::fft::{Fft2, fast_size};
 
@@ -24,39 +25,6 @@ pub const MIN_PITCH_ARCMIN: f64 = 0.05;
 pub const MAX_PITCH_ARCMIN: f64 = 60.0;
 /// Defocus beyond this is no accommodation stimulus.
 pub const MAX_DEFOCUS_D: f64 = 50.0;
-
-/// An odd-sized square kernel, centred at `(size/2, size/2)`, summing to 1.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Kernel {
-    pub size: usize,
-    /// Row-major, `size × size`.
-    pub data: Vec<f64>,
-}
-
-impl Kernel {
-    pub fn delta() -> Kernel {
-        Kernel {
-            size: 1,
-            data: vec![1.0],
-        }
-    }
-
-    pub fn at(&self, row: usize, col: usize) -> f64 {
-        self.data[row * self.size + col]
-    }
-
-    pub fn centre(&self) -> usize {
-        self.size / 2
-    }
-
-    /// Scales the kernel to sum to 1.
-    pub fn normalise(&mut self) {
-        let sum: f64 = self.data.iter().sum();
-        if sum > 0.0 {
-            self.data.iter_mut().for_each(|v| *v /= sum);
-        }
-    }
-}
 
 /// The spectrum of a display primary: wavelengths with relative weights.
 #[derive(Debug, Clone, PartialEq)]
@@ -247,9 +215,7 @@ pub fn wave_psf(request: &PsfRequest) -> Result<Kernel, OpticsError> {
             *t += c.weight * v;
         }
     }
-    let mut kernel = Kernel { size, data: total };
-    kernel.normalise();
-    Ok(kernel)
+    Ok(Kernel::normalised(size, total))
 }
 
 /// The fine sampling for one wavelength: oversampling factor and FFT side.
@@ -459,7 +425,12 @@ mod tests {
     fn blur_diameter_approaches_geometric_at_large_defocus() {
         // 6 mm, 3 D: r50 of the wave PSF within ~1 % of the geometric r/√2 = 21.88'.
         let kernel = wave_psf(&PsfRequest::monochromatic(6.0, 3.0, 530.0, 0.5, None)).unwrap();
-        let r50 = encircled_radius(&kernel.data, kernel.size, 0.5, 0.5);
+        let r50 = encircled_radius(
+            kernel.weights().as_slice().unwrap(),
+            kernel.size(),
+            0.5,
+            0.5,
+        );
         let geometric = 6e-3 * 3.0 / 2.0 / RAD_PER_ARCMIN / 2f64.sqrt();
         assert!(
             (r50 - geometric).abs() / geometric < 0.03,
@@ -471,14 +442,15 @@ mod tests {
     fn kernels_conserve_energy_and_are_centred() {
         for (pupil, d) in [(6.0, 0.0), (6.0, 1.4), (2.0, 0.0), (2.0, 3.0), (6.0, -3.0)] {
             let k = wave_psf(&PsfRequest::monochromatic(pupil, d, 455.0, 1.1, None)).unwrap();
-            let sum: f64 = k.data.iter().sum();
+            let sum: f64 = k.weights().sum();
             assert!((sum - 1.0).abs() < 1e-12);
-            assert!(k.data.iter().all(|v| *v >= 0.0));
-            assert_eq!(k.size % 2, 1);
+            assert!(k.weights().iter().all(|v| *v >= 0.0));
+            assert_eq!(k.size() % 2, 1);
             // Symmetric under point reflection: the centre is at (size/2, size/2).
-            let n = k.size;
+            let n = k.size();
+            let data = k.weights().as_slice().unwrap();
             for i in 0..n * n {
-                assert!((k.data[i] - k.data[n * n - 1 - i]).abs() < 1e-9);
+                assert!((data[i] - data[n * n - 1 - i]).abs() < 1e-9);
             }
         }
     }
@@ -523,7 +495,7 @@ mod tests {
         let s: f64 = reference.iter().sum();
         reference.iter_mut().for_each(|v| *v /= s);
         let peak = reference.iter().cloned().fold(0.0, f64::max);
-        for (a, b) in kernel.data.iter().zip(&reference) {
+        for (a, b) in kernel.weights().iter().zip(&reference) {
             assert!((a - b).abs() < 3e-3 * peak, "{a} vs {b}");
         }
     }
@@ -547,9 +519,10 @@ mod tests {
                 .unwrap()
             })
             .collect();
-        for i in 0..combined.data.len() {
-            let expected = 0.25 * parts[0].data[i] + 0.75 * parts[1].data[i];
-            assert!((combined.data[i] - expected).abs() < 1e-12);
+        let (a, b) = (parts[0].weights(), parts[1].weights());
+        for ((combined, a), b) in combined.weights().iter().zip(a).zip(b) {
+            let expected = 0.25 * a + 0.75 * b;
+            assert!((combined - expected).abs() < 1e-12);
         }
         assert!((spectrum.mean_nm() - 535.0).abs() < 1e-12);
     }

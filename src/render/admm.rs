@@ -14,7 +14,7 @@ use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, Convolver, transfer_function};
 use super::objective::Problem;
-use super::plane::Plane;
+use super::plane::{Plane, clipped, row_major, row_major_mut};
 use super::tikhonov::gradient_symbol;
 use rayon::prelude::*;
 
@@ -102,10 +102,11 @@ enum Update {
 
 impl Update {
     fn circular(problem: &Problem) -> Update {
-        let plan = RealFft2::<f32>::new(problem.target.h, problem.target.w);
+        let (h, w) = problem.target.dim();
+        let plan = RealFft2::<f32>::new(h, w);
         let otf = transfer_function(&plan, &problem.filter);
         let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-        plan.forward(&problem.target.data, &mut spectrum);
+        plan.forward(&row_major(&problem.target), &mut spectrum);
         let data_rhs = spectrum
             .iter()
             .zip(&otf)
@@ -127,7 +128,7 @@ impl Update {
             Boundary::Replicate => {
                 let conv = problem.convolver();
                 let mut data_rhs = conv.adjoint(&problem.target);
-                data_rhs.data.iter_mut().for_each(|v| *v *= 2.0);
+                data_rhs *= 2.0;
                 Update::Replicate {
                     conv,
                     data_rhs,
@@ -147,24 +148,22 @@ impl Update {
                 g2,
             } => {
                 let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-                plan.forward(&v.data, &mut spectrum);
+                plan.forward(&row_major(v), &mut spectrum);
                 for i in 0..spectrum.len() {
                     spectrum[i] =
                         (data_rhs[i] + spectrum[i] * rho) / (2.0 * k2[i] + rho * g2[i] + rho);
                 }
-                plan.inverse(&mut spectrum, &mut x.data);
-                let scale = 1.0 / (plan.h * plan.w) as f32;
-                x.data.iter_mut().for_each(|d| *d *= scale);
+                plan.inverse(&mut spectrum, row_major_mut(x));
+                *x *= 1.0 / (plan.h * plan.w) as f32;
             }
             Update::Replicate {
                 conv,
                 data_rhs,
                 preconditioner,
             } => {
-                let b: Vec<f32> = data_rhs
-                    .data
+                let b: Vec<f32> = row_major(data_rhs)
                     .iter()
-                    .zip(&v.data)
+                    .zip(row_major(v).iter())
                     .map(|(d, v)| d + rho * v)
                     .collect();
                 conjugate_gradients(conv, preconditioner, rho, &b, x);
@@ -177,11 +176,12 @@ impl Update {
 fn apply_normal(conv: &Convolver, rho: f32, x: &Plane) -> Vec<f32> {
     let ktk = conv.adjoint(&conv.apply(x));
     let (dx, dy) = gradient(x, Boundary::Replicate);
-    let gtg = gradient_adjoint(&dx, &dy, x.h, x.w, Boundary::Replicate);
-    ktk.data
+    let gtg = gradient_adjoint(&dx, &dy, x.nrows(), x.ncols(), Boundary::Replicate);
+    // Slices, not array iterators: the zip vectorises.
+    row_major(&ktk)
         .iter()
-        .zip(&gtg.data)
-        .zip(&x.data)
+        .zip(row_major(&gtg).iter())
+        .zip(row_major(x).iter())
         .map(|((a, g), x)| 2.0 * a + rho * g + rho * x)
         .collect()
 }
@@ -202,8 +202,7 @@ fn conjugate_gradients(
     x: &mut Plane,
 ) {
     const MAX_STEPS: usize = 25;
-    let (h, w) = (x.h, x.w);
-    let zero = Plane::filled(h, w, 0.0);
+    let zero = Plane::zeros(x.dim());
     let precondition = |r: &[f32]| -> Plane {
         // M⁻¹ r: the circular system with rhs r (its data term removed).
         let mut out = zero.clone();
@@ -213,9 +212,8 @@ fn conjugate_gradients(
             for i in 0..spectrum.len() {
                 spectrum[i] /= 2.0 * k2[i] + rho * g2[i] + rho;
             }
-            plan.inverse(&mut spectrum, &mut out.data);
-            let scale = 1.0 / (plan.h * plan.w) as f32;
-            out.data.iter_mut().for_each(|d| *d *= scale);
+            plan.inverse(&mut spectrum, row_major_mut(&mut out));
+            out *= 1.0 / (plan.h * plan.w) as f32;
         }
         out
     };
@@ -224,30 +222,28 @@ fn conjugate_gradients(
     let b_norm = dot(b, b).sqrt().max(1e-30);
     let mut z = precondition(&r);
     let mut p = z.clone();
-    let mut rz = dot(&r, &z.data);
+    let mut rz = dot(&r, &row_major(&z));
     for _ in 0..MAX_STEPS {
         if dot(&r, &r).sqrt() < 1e-4 * b_norm {
             break;
         }
         let ap = apply_normal(conv, rho, &p);
-        let curvature = dot(&p.data, &ap);
+        let curvature = dot(&row_major(&p), &ap);
         // The system is positive definite; a zero or negative curvature means the
         // residual has vanished to rounding, and dividing by it would give NaN.
         if !(curvature > 1e-30 && rz > 1e-30) {
             break;
         }
         let alpha = (rz / curvature) as f32;
-        for i in 0..x.data.len() {
-            x.data[i] += alpha * p.data[i];
-            r[i] -= alpha * ap[i];
+        x.scaled_add(alpha, &p);
+        for (r, ap) in r.iter_mut().zip(&ap) {
+            *r -= alpha * ap;
         }
         z = precondition(&r);
-        let rz_new = dot(&r, &z.data);
+        let rz_new = dot(&r, &row_major(&z));
         let beta = (rz_new / rz) as f32;
         rz = rz_new;
-        for i in 0..p.data.len() {
-            p.data[i] = z.data[i] + beta * p.data[i];
-        }
+        p.zip_mut_with(&z, |p, z| *p = z + beta * *p);
     }
 }
 
@@ -354,28 +350,32 @@ fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usiz
 /// Solves one channel. `start` is the warm start (e.g. Tikhonov), else the clipped target.
 pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> SolveReport {
     let started = Instant::now();
-    let (h, w) = (problem.target.h, problem.target.w);
+    let (h, w) = problem.target.dim();
     let circular = problem.boundary == Boundary::Circular;
     let shape = Shape { h, w, circular };
     let update = Update::new(problem);
     let conv = problem.convolver();
-    let mut x = start.cloned().unwrap_or_else(|| problem.target.clipped());
+    // Standard order whatever the caller's start was: the passes below slice it by rows.
+    let mut x = match start {
+        Some(start) => start.as_standard_layout().into_owned(),
+        None => clipped(&problem.target),
+    };
     let (gx0, gy0) = gradient(&x, problem.boundary);
     let mut cells: Vec<Cell> = (0..h * w)
         .map(|i| Cell {
             z1x: gx0[i],
             z1y: gy0[i],
-            z2: x.data[i],
+            z2: row_major_mut(&mut x)[i],
             ..Cell::default()
         })
         .collect();
     // z − u, kept by the z-pass for the next D-update's right-hand side.
     let mut px = gx0;
     let mut py = gy0;
-    let mut q = x.data.clone();
+    let mut q = row_major_mut(&mut x).to_vec();
     // Changes of z on check iterations, for the dual residual.
     let mut dz = vec![[0.0f32; 3]; h * w];
-    let mut v = Plane::filled(h, w, 0.0);
+    let mut v = Plane::zeros((h, w));
     let mut rho = options.rho as f32;
     let alpha = options.relaxation as f32;
     let psi = problem.psi as f32;
@@ -388,14 +388,14 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
         iterations = iteration;
         let check = iteration % CHECK_EVERY == 0 || iteration == options.max_iterations;
         // v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
-        v.data
+        row_major_mut(&mut v)
             .par_chunks_mut(w)
             .enumerate()
             .for_each(|(r, out)| grad_t_row(out, shape, r, (&px, &py, &q)));
         update.solve(&v, rho, &mut x);
         // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
         let t = psi / rho;
-        let xs = &x.data;
+        let xs = &*row_major(&x);
         let sums = cells
             .par_chunks_mut(w)
             .zip(px.par_chunks_mut(w))
@@ -449,7 +449,7 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
             })
             .reduce(Sums::default, |a, b| a + b);
         if options.record_objective {
-            history.push(problem.objective(&x.clipped(), &conv));
+            history.push(problem.objective(&clipped(&x), &conv));
         }
         if !check {
             continue;
@@ -516,7 +516,7 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
         }
     }
     // The box-feasible iterate: D clipped (at convergence D = z₂).
-    let display = x.clipped();
+    let display = clipped(&x);
     let objective = problem.objective(&display, &conv);
     SolveReport {
         display,

@@ -3,7 +3,7 @@
 
 use rustfft::num_complex::Complex;
 
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, from_row_major, row_major};
 use crate::base::fft::{RealFft2, fast_size};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,18 +17,17 @@ pub enum Boundary {
 /// Direct convolution, the slow reference.
 pub fn convolve_direct(plane: &Plane, filter: &Filter, boundary: Boundary) -> Plane {
     let (cr, cc) = filter.centre();
-    Plane::from_fn(plane.h, plane.w, |r, c| {
+    let (h, w) = (plane.nrows() as isize, plane.ncols() as isize);
+    Plane::from_shape_fn(plane.dim(), |(r, c)| {
         let mut acc = 0.0f64;
-        for kr in 0..filter.h {
-            for kc in 0..filter.w {
-                let (mr, mc) = (kr as isize - cr as isize, kc as isize - cc as isize);
-                let (sr, sc) = (r as isize - mr, c as isize - mc);
-                let v = match boundary {
-                    Boundary::Circular => plane.at_wrapped(sr, sc),
-                    Boundary::Replicate => plane.at_clamped(sr, sc),
-                };
-                acc += filter.at(kr, kc) * f64::from(v);
-            }
+        for ((kr, kc), weight) in filter.weights().indexed_iter() {
+            let (mr, mc) = (kr as isize - cr as isize, kc as isize - cc as isize);
+            let (sr, sc) = (r as isize - mr, c as isize - mc);
+            let (sr, sc) = match boundary {
+                Boundary::Circular => (sr.rem_euclid(h), sc.rem_euclid(w)),
+                Boundary::Replicate => (sr.clamp(0, h - 1), sc.clamp(0, w - 1)),
+            };
+            acc += weight * f64::from(plane[[sr as usize, sc as usize]]);
         }
         acc as f32
     })
@@ -78,7 +77,7 @@ impl Convolver {
     /// The image on the FFT grid: itself (circular) or replicate-padded.
     fn expand(&self, plane: &Plane) -> Vec<f32> {
         match self.boundary {
-            Boundary::Circular => plane.data.clone(),
+            Boundary::Circular => row_major(plane).into_owned(),
             Boundary::Replicate => {
                 replicate_pad(plane, self.big_h, self.big_w, self.top, self.left)
             }
@@ -91,11 +90,7 @@ impl Convolver {
             let row = (r + self.top) * self.big_w + self.left;
             data.extend(big[row..row + self.w].iter().map(|v| v * scale));
         }
-        Plane {
-            h: self.h,
-            w: self.w,
-            data,
-        }
+        from_row_major(self.h, self.w, data)
     }
 
     fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
@@ -123,15 +118,15 @@ impl Convolver {
     pub fn adjoint(&self, plane: &Plane) -> Plane {
         match self.boundary {
             Boundary::Circular => {
-                let out = self.filter_big(&plane.data, true);
+                let out = self.filter_big(&row_major(plane), true);
                 self.crop(&out, self.scale())
             }
             Boundary::Replicate => {
+                let pixels = row_major(plane);
                 let mut big = vec![0.0; self.big_h * self.big_w];
                 for r in 0..self.h {
                     let row = (r + self.top) * self.big_w + self.left;
-                    big[row..row + self.w]
-                        .copy_from_slice(&plane.data[r * self.w..(r + 1) * self.w]);
+                    big[row..row + self.w].copy_from_slice(&pixels[r * self.w..(r + 1) * self.w]);
                 }
                 let out = self.filter_big(&big, true);
                 // Padding copied edge pixels outward; its transpose sums them back.
@@ -146,11 +141,7 @@ impl Convolver {
                         acc[sr * self.w + sc] += out[r * self.big_w + c] * scale;
                     }
                 }
-                Plane {
-                    h: self.h,
-                    w: self.w,
-                    data: acc,
-                }
+                from_row_major(self.h, self.w, acc)
             }
         }
     }
@@ -179,12 +170,14 @@ pub fn replicate_pad(
     top: usize,
     left: usize,
 ) -> Vec<f32> {
+    let (h, w) = plane.dim();
+    let pixels = row_major(plane);
     let mut out = Vec::with_capacity(big_h * big_w);
     for r in 0..big_h {
-        let sr = (r as isize - top as isize).clamp(0, plane.h as isize - 1) as usize;
-        let row = &plane.data[sr * plane.w..(sr + 1) * plane.w];
-        let (first, last) = (row[0], row[plane.w - 1]);
-        let right = big_w - left - plane.w;
+        let sr = (r as isize - top as isize).clamp(0, h as isize - 1) as usize;
+        let row = &pixels[sr * w..(sr + 1) * w];
+        let (first, last) = (row[0], row[w - 1]);
+        let right = big_w - left - w;
         out.extend(std::iter::repeat_n(first, left));
         out.extend_from_slice(row);
         out.extend(std::iter::repeat_n(last, right));
@@ -197,13 +190,11 @@ pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f
     let (big_h, big_w) = (plan.h, plan.w);
     let (cr, cc) = filter.centre();
     let mut embedded = vec![0.0f32; big_h * big_w];
-    for kr in 0..filter.h {
+    for ((kr, kc), weight) in filter.weights().indexed_iter() {
         let r = (kr as isize - cr as isize).rem_euclid(big_h as isize) as usize;
-        for kc in 0..filter.w {
-            let c = (kc as isize - cc as isize).rem_euclid(big_w as isize) as usize;
-            // Kernels larger than the grid wrap onto themselves, as circular convolution does.
-            embedded[r * big_w + c] += filter.at(kr, kc) as f32;
-        }
+        let c = (kc as isize - cc as isize).rem_euclid(big_w as isize) as usize;
+        // Kernels larger than the grid wrap onto themselves, as circular convolution does.
+        embedded[r * big_w + c] += *weight as f32;
     }
     let mut otf = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
     plan.forward(&embedded, &mut otf);
@@ -213,10 +204,11 @@ pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::plane::rms_diff;
 
     pub(crate) fn noise(h: usize, w: usize, seed: u64) -> Plane {
         let mut s = seed;
-        Plane::from_fn(h, w, |_, _| {
+        Plane::from_shape_fn((h, w), |_| {
             s = s
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
@@ -225,15 +217,12 @@ mod tests {
     }
 
     fn asymmetric_filter() -> Filter {
-        Filter {
-            h: 3,
-            w: 5,
-            data: vec![
-                0.0, 0.1, 0.0, 0.0, 0.0, //
-                0.05, 0.3, 0.1, 0.0, 0.2, //
-                0.0, 0.0, 0.15, 0.1, 0.0,
-            ],
-        }
+        Filter::new(ndarray::array![
+            [0.0, 0.1, 0.0, 0.0, 0.0],
+            [0.05, 0.3, 0.1, 0.0, 0.2],
+            [0.0, 0.0, 0.15, 0.1, 0.0],
+        ])
+        .unwrap()
     }
 
     #[test]
@@ -244,7 +233,7 @@ mod tests {
             for boundary in [Boundary::Circular, Boundary::Replicate] {
                 let direct = convolve_direct(&plane, &filter, boundary);
                 let fast = Convolver::new(h, w, &filter, boundary).apply(&plane);
-                assert!(direct.rms_diff(&fast) < 1e-6, "{h}x{w} {boundary:?}");
+                assert!(rms_diff(&direct, &fast) < 1e-6, "{h}x{w} {boundary:?}");
             }
         }
     }
@@ -252,14 +241,10 @@ mod tests {
     #[test]
     fn convolution_is_not_correlation() {
         // A kernel with its weight right of centre shifts the image right.
-        let filter = Filter {
-            h: 1,
-            w: 3,
-            data: vec![0.0, 0.0, 1.0],
-        };
-        let plane = Plane::from_fn(1, 5, |_, c| c as f32);
+        let filter = Filter::new(ndarray::array![[0.0, 0.0, 1.0]]).unwrap();
+        let plane = ndarray::array![[0.0f32, 1.0, 2.0, 3.0, 4.0]];
         let out = convolve_direct(&plane, &filter, Boundary::Circular);
-        assert_eq!(out.data, vec![4.0, 0.0, 1.0, 2.0, 3.0]);
+        assert_eq!(out, ndarray::array![[4.0, 0.0, 1.0, 2.0, 3.0]]);
     }
 
     #[test]
@@ -271,18 +256,8 @@ mod tests {
             let y = noise(9, 14, 2);
             let kx = conv.apply(&x);
             let kty = conv.adjoint(&y);
-            let lhs: f64 = kx
-                .data
-                .iter()
-                .zip(&y.data)
-                .map(|(a, b)| f64::from(a * b))
-                .sum();
-            let rhs: f64 = x
-                .data
-                .iter()
-                .zip(&kty.data)
-                .map(|(a, b)| f64::from(a * b))
-                .sum();
+            let lhs: f64 = kx.iter().zip(&y).map(|(a, b)| f64::from(a * b)).sum();
+            let rhs: f64 = x.iter().zip(&kty).map(|(a, b)| f64::from(a * b)).sum();
             assert!(
                 (lhs - rhs).abs() < 1e-4 * lhs.abs(),
                 "{boundary:?}: {lhs} vs {rhs}"

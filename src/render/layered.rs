@@ -13,7 +13,7 @@
 
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, first_non_finite};
 use crate::optics::RAD_PER_ARCMIN;
 
 /// A depth layer: its representative depth (dioptres from the eye) and its coverage (0..1).
@@ -33,23 +33,21 @@ pub fn layers(depth_d: &Plane, step_d: f64) -> Result<Vec<Layer>, RenderError> {
             need: "a positive number of dioptres",
         });
     }
-    if let Some(index) = depth_d.first_non_finite() {
+    if let Some(index) = first_non_finite(depth_d) {
         return Err(RenderError::NonFinite {
             what: "depth map",
             index,
         });
     }
     let bin = |d: f32| (f64::from(d) / step_d).round() as i64;
-    let mut bins: Vec<i64> = depth_d.data.iter().map(|&d| bin(d)).collect();
+    let mut bins: Vec<i64> = depth_d.iter().map(|&d| bin(d)).collect();
     bins.sort_unstable();
     bins.dedup();
     Ok(bins
         .into_iter()
         .map(|b| Layer {
             depth_d: b as f64 * step_d,
-            coverage: Plane::from_fn(depth_d.h, depth_d.w, |r, c| {
-                f32::from(u8::from(bin(depth_d.at(r, c)) == b))
-            }),
+            coverage: depth_d.mapv(|d| f32::from(u8::from(bin(d) == b))),
         })
         .collect())
 }
@@ -63,25 +61,28 @@ pub fn layered_blur(
     mut kernel: impl FnMut(f64) -> Result<Filter, RenderError>,
     boundary: Boundary,
 ) -> Result<Plane, RenderError> {
-    let (h, w) = (image.h, image.w);
-    let mut colour = Plane::filled(h, w, 0.0);
-    let mut alpha = Plane::filled(h, w, 0.0);
+    let (h, w) = image.dim();
+    let mut colour = Plane::zeros((h, w));
+    let mut alpha = Plane::zeros((h, w));
     for layer in layers {
         let filter = kernel(layer.depth_d)?;
         let conv = Convolver::new(h, w, &filter, boundary);
-        let premultiplied = Plane::from_fn(h, w, |r, c| image.at(r, c) * layer.coverage.at(r, c));
+        let premultiplied = image * &layer.coverage;
         let blurred = conv.apply(&premultiplied);
         let cover = conv.apply(&layer.coverage);
-        for i in 0..h * w {
-            let a = cover.data[i].clamp(0.0, 1.0);
-            colour.data[i] = blurred.data[i] + (1.0 - a) * colour.data[i];
-            alpha.data[i] = a + (1.0 - a) * alpha.data[i];
-        }
+        ndarray::Zip::from(&mut colour)
+            .and(&mut alpha)
+            .and(&blurred)
+            .and(&cover)
+            .for_each(|colour, alpha, blurred, cover| {
+                let a = cover.clamp(0.0, 1.0);
+                *colour = blurred + (1.0 - a) * *colour;
+                *alpha = a + (1.0 - a) * *alpha;
+            });
     }
-    Ok(Plane::from_fn(h, w, |r, c| {
-        let a = alpha.at(r, c);
-        if a > 1e-6 { colour.at(r, c) / a } else { 0.0 }
-    }))
+    Ok(ndarray::Zip::from(&colour)
+        .and(&alpha)
+        .map_collect(|&colour, &a| if a > 1e-6 { colour / a } else { 0.0 }))
 }
 
 /// A complete layer of a scene: what it looks like everywhere (also behind nearer layers),
@@ -103,10 +104,10 @@ pub fn pupil_sampled(
     samples: usize,
 ) -> Plane {
     let first = &layers_near_to_far[0].image;
-    let (h, w) = (first.h, first.w);
+    let (h, w) = first.dim();
     let radius_m = pupil_mm * 1e-3 / 2.0;
     let pitch_rad = pitch_arcmin * RAD_PER_ARCMIN;
-    let mut sum = Plane::filled(h, w, 0.0);
+    let mut sum = Plane::zeros((h, w));
     let mut views = 0usize;
     let n = samples.max(1);
     for i in 0..n {
@@ -135,23 +136,23 @@ pub fn pupil_sampled(
                             break;
                         }
                     }
-                    sum.data[r * w + c] += acc as f32;
+                    sum[[r, c]] += acc as f32;
                 }
             }
         }
     }
-    let views = views.max(1) as f32;
-    for v in &mut sum.data {
-        *v /= views;
-    }
-    sum
+    sum / views.max(1) as f32
 }
 
 /// Bilinear sample with edge replication.
 fn bilinear(plane: &Plane, x: f64, y: f64) -> f64 {
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
-    let at = |yy: f64, xx: f64| f64::from(plane.at_clamped(yy as isize, xx as isize));
+    let (h, w) = (plane.nrows() as isize, plane.ncols() as isize);
+    let at = |yy: f64, xx: f64| {
+        let (r, c) = ((yy as isize).clamp(0, h - 1), (xx as isize).clamp(0, w - 1));
+        f64::from(plane[[r as usize, c as usize]])
+    };
     let top = at(y0, x0) * (1.0 - fx) + at(y0, x0 + 1.0) * fx;
     let bottom = at(y0 + 1.0, x0) * (1.0 - fx) + at(y0 + 1.0, x0 + 1.0) * fx;
     top * (1.0 - fy) + bottom * fy
@@ -161,6 +162,7 @@ fn bilinear(plane: &Plane, x: f64, y: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::optics::pillbox::pillbox;
+    use crate::render::plane::rms_diff;
     use crate::render::scene::noise_texture;
 
     const PUPIL_MM: f64 = 4.0;
@@ -180,7 +182,7 @@ mod tests {
         // Odd and prime sizes, defocus 0 (delta kernel) and a large one.
         let image = noise_texture(37, 53, 3, 1.0, 0.5, 0.2);
         for depth in [1.5f32, 3.0] {
-            let depth_map = Plane::filled(37, 53, depth);
+            let depth_map = Plane::from_elem((37, 53), depth);
             let layers = layers(&depth_map, 0.1).unwrap();
             assert_eq!(layers.len(), 1);
             for boundary in [Boundary::Circular, Boundary::Replicate] {
@@ -194,20 +196,24 @@ mod tests {
                     boundary,
                 )
                 .apply(&image);
-                assert!(out.rms_diff(&single) < 1e-6, "{}", out.rms_diff(&single));
+                assert!(
+                    rms_diff(&out, &single) < 1e-6,
+                    "{}",
+                    rms_diff(&out, &single)
+                );
             }
         }
     }
 
     #[test]
     fn bad_depth_maps_are_refused() {
-        let mut depth = Plane::filled(8, 8, 1.0);
-        depth.data[9] = f32::NAN;
+        let mut depth = Plane::from_elem((8, 8), 1.0);
+        depth[[1, 1]] = f32::NAN;
         assert!(matches!(
             layers(&depth, 0.1),
             Err(RenderError::NonFinite { index: 9, .. })
         ));
-        assert!(layers(&Plane::filled(4, 4, 1.0), 0.0).is_err());
+        assert!(layers(&Plane::from_elem((4, 4), 1.0), 0.0).is_err());
     }
 
     /// A near surface (left of column `edge`) in front of a far one; both complete.
@@ -222,15 +228,15 @@ mod tests {
     fn two_planes(h: usize, w: usize, edge: usize, near_d: f32, far_d: f32) -> TwoPlanes {
         let near = noise_texture(h, w, 11, 1.0, 0.6, 0.2);
         let far = noise_texture(h, w, 12, 1.0, 0.4, 0.2);
-        let near_cover = Plane::from_fn(h, w, |_, c| f32::from(u8::from(c < edge)));
-        let depth = Plane::from_fn(h, w, |_, c| if c < edge { near_d } else { far_d });
-        let visible = Plane::from_fn(h, w, |r, c| {
-            if c < edge {
-                near.at(r, c)
-            } else {
-                far.at(r, c)
-            }
-        });
+        let near_cover = Plane::from_shape_fn((h, w), |(_, c)| f32::from(u8::from(c < edge)));
+        let depth = Plane::from_shape_fn((h, w), |(_, c)| if c < edge { near_d } else { far_d });
+        let visible =
+            Plane::from_shape_fn(
+                (h, w),
+                |(r, c)| {
+                    if c < edge { near[[r, c]] } else { far[[r, c]] }
+                },
+            );
         TwoPlanes {
             near,
             far,
@@ -243,9 +249,9 @@ mod tests {
     /// RMS of `a − b` over columns where `keep(column)`.
     fn rms_where(a: &Plane, b: &Plane, keep: impl Fn(usize) -> bool) -> f64 {
         let (mut s, mut n) = (0.0, 0usize);
-        for r in 0..a.h {
-            for c in (0..a.w).filter(|c| keep(*c)) {
-                s += (f64::from(a.at(r, c)) - f64::from(b.at(r, c))).powi(2);
+        for r in 0..a.nrows() {
+            for c in (0..a.ncols()).filter(|c| keep(*c)) {
+                s += (f64::from(a[[r, c]]) - f64::from(b[[r, c]])).powi(2);
                 n += 1;
             }
         }
@@ -273,7 +279,7 @@ mod tests {
                 .apply(&s.far);
         assert!(rms_where(&layered, &far_blurred, |c| c > edge + far_blur) < 1e-5);
         // Against the reference that knows the far surface behind the near one.
-        let full = Plane::filled(h, w, 1.0);
+        let full = Plane::from_elem((h, w), 1.0);
         let reference = pupil_sampled(
             &[
                 SceneLayer {
@@ -325,7 +331,7 @@ mod tests {
                 .contains(&c))
                 > 0.02
         );
-        let full = Plane::filled(h, w, 1.0);
+        let full = Plane::from_elem((h, w), 1.0);
         let reference = pupil_sampled(
             &[
                 SceneLayer {

@@ -24,7 +24,7 @@ use super::admm::{AdmmOptions, SolveReport, admm};
 use super::conv::{Boundary, Convolver};
 use super::layered::{Layer, layered_blur};
 use super::objective::Problem;
-use super::plane::{Filter, Plane, Rgb};
+use super::plane::{Filter, Plane, Rgb, clipped, first_non_finite, rms_diff};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 use crate::optics::method::Method;
@@ -187,14 +187,7 @@ pub fn render(
     viewing: &Viewing,
     request: &RenderRequest,
 ) -> Result<[PrimaryResult; 3], RenderError> {
-    for plane in &texture.planes {
-        if let Some(index) = plane.first_non_finite() {
-            return Err(RenderError::NonFinite {
-                what: "texture",
-                index,
-            });
-        }
-    }
+    all_finite(texture, "texture")?;
     if request.pixel_block == 0 {
         return Err(RenderError::Parameter {
             name: "pixel_block",
@@ -218,7 +211,7 @@ fn render_primary(
     let started = Instant::now();
     let blur = |lca_scale: f64| -> Result<Plane, RenderError> {
         let k = viewing.kernel(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
-        Ok(Convolver::new(texture.h, texture.w, &k, request.boundary).apply(texture))
+        Ok(Convolver::new(texture.nrows(), texture.ncols(), &k, request.boundary).apply(texture))
     };
     let natural = blur(1.0)?;
     let target = if request.method == Method::Chromablur {
@@ -240,14 +233,7 @@ pub fn render_layered(
     viewing: &Viewing,
     request: &RenderRequest,
 ) -> Result<[PrimaryResult; 3], RenderError> {
-    for plane in &image.planes {
-        if let Some(index) = plane.first_non_finite() {
-            return Err(RenderError::NonFinite {
-                what: "scene image",
-                index,
-            });
-        }
-    }
+    all_finite(image, "scene image")?;
     let results: Vec<Result<PrimaryResult, RenderError>> = (0..3)
         .into_par_iter()
         .map(|p| {
@@ -273,6 +259,14 @@ pub fn render_layered(
     three(results)
 }
 
+/// Refuses an image with a NaN or infinite value in any primary.
+fn all_finite(image: &Rgb, what: &'static str) -> Result<(), RenderError> {
+    match image.planes.iter().find_map(first_non_finite) {
+        Some(index) => Err(RenderError::NonFinite { what, index }),
+        None => Ok(()),
+    }
+}
+
 /// Renders target retinal images made elsewhere (one per primary): the target is both the
 /// method's and the natural one, and the display image is found as for a plane (shown as
 /// is for Conventional and Real Change, solved for ChromaBlur and Reverse).
@@ -281,16 +275,11 @@ pub fn render_targets(
     viewing: &Viewing,
     request: &RenderRequest,
 ) -> Result<[PrimaryResult; 3], RenderError> {
+    all_finite(targets, "target retinal image")?;
     let results = (0..3)
         .into_par_iter()
         .map(|p| {
             let target = &targets.planes[p];
-            if let Some(index) = target.first_non_finite() {
-                return Err(RenderError::NonFinite {
-                    what: "target retinal image",
-                    index,
-                });
-            }
             finish_primary(
                 target,
                 target.clone(),
@@ -328,8 +317,8 @@ fn finish_primary(
     let screen = viewing.screen_kernel(p, native)?;
     let boundary = request.boundary;
     let (display, objective_hint, iterations, induced) = match request.method {
-        Method::RealChange => (texture.clipped(), None, 0, None),
-        Method::Conventional => (target.clipped(), None, 0, None),
+        Method::RealChange => (clipped(texture), None, 0, None),
+        Method::Conventional => (clipped(&target), None, 0, None),
         Method::Chromablur | Method::Reverse => {
             if request.pixel_block > 1 {
                 let block = request.pixel_block;
@@ -344,7 +333,12 @@ fn finish_primary(
                     request,
                     native * block as f64,
                 )?;
-                (replicate_up(&d, block, texture.h, texture.w), obj, it, ind)
+                (
+                    replicate_up(&d, block, texture.nrows(), texture.ncols()),
+                    obj,
+                    it,
+                    ind,
+                )
             } else {
                 let (d, obj, it, ind) =
                     solve(&target, &screen, texture, viewing, p, request, native)?;
@@ -352,7 +346,7 @@ fn finish_primary(
             }
         }
     };
-    let screen_conv = Convolver::new(texture.h, texture.w, &screen, boundary);
+    let screen_conv = Convolver::new(texture.nrows(), texture.ncols(), &screen, boundary);
     let retinal = screen_conv.apply(&display);
     let problem = Problem {
         target: target.clone(),
@@ -365,8 +359,8 @@ fn finish_primary(
         .filter(|_| request.pixel_block == 1)
         .unwrap_or_else(|| problem.objective(&display, &screen_conv));
     Ok(PrimaryResult {
-        rms_vs_target: retinal.rms_diff(&target),
-        rms_vs_natural: retinal.rms_diff(&natural),
+        rms_vs_target: rms_diff(&retinal, &target),
+        rms_vs_natural: rms_diff(&retinal, &natural),
         display,
         objective,
         iterations,
@@ -461,16 +455,19 @@ fn wave_search(
     pitch: f64,
 ) -> Result<(Plane, f64), RenderError> {
     let crop = |plane: &Plane| -> Plane {
-        let (ch, cw) = (plane.h.min(SEARCH_CROP), plane.w.min(SEARCH_CROP));
-        let (r0, c0) = ((plane.h - ch) / 2, (plane.w - cw) / 2);
-        Plane::from_fn(ch, cw, |r, c| plane.at(r + r0, c + c0))
+        let (ch, cw) = (
+            plane.nrows().min(SEARCH_CROP),
+            plane.ncols().min(SEARCH_CROP),
+        );
+        let (r0, c0) = ((plane.nrows() - ch) / 2, (plane.ncols() - cw) / 2);
+        Plane::from_shape_fn((ch, cw), |(r, c)| plane[[r + r0, c + c0]])
     };
     let (t_small, target_small) = (crop(texture), crop(target));
-    let screen_small = Convolver::new(t_small.h, t_small.w, screen, boundary);
+    let screen_small = Convolver::new(t_small.nrows(), t_small.ncols(), screen, boundary);
     let error = |d: f64| -> Result<f64, RenderError> {
         let k = viewing.kernel(p, d, 0.0, pitch)?;
-        let shown = Convolver::new(t_small.h, t_small.w, &k, boundary).apply(&t_small);
-        Ok(screen_small.apply(&shown).rms_diff(&target_small))
+        let shown = Convolver::new(t_small.nrows(), t_small.ncols(), &k, boundary).apply(&t_small);
+        Ok(rms_diff(&screen_small.apply(&shown), &target_small))
     };
     // Coarse grid over ±3 D, then golden section around the best point.
     let grid: Vec<f64> = (-30..=30).map(|i| f64::from(i) * 0.1).collect();
@@ -502,21 +499,20 @@ fn wave_search(
     }
     let induced = 0.5 * (lo + hi);
     let k = viewing.kernel(p, induced, 0.0, pitch)?;
-    let display = Convolver::new(texture.h, texture.w, &k, boundary)
-        .apply(texture)
-        .clipped();
+    let display =
+        clipped(&Convolver::new(texture.nrows(), texture.ncols(), &k, boundary).apply(texture));
     Ok((display, induced))
 }
 
 /// Mean over `block × block` tiles (the last tiles may be partial).
 pub fn block_average(plane: &Plane, block: usize) -> Plane {
-    let (h, w) = (plane.h.div_ceil(block), plane.w.div_ceil(block));
-    Plane::from_fn(h, w, |r, c| {
+    let (h, w) = (plane.nrows().div_ceil(block), plane.ncols().div_ceil(block));
+    Plane::from_shape_fn((h, w), |(r, c)| {
         let mut sum = 0.0f64;
         let mut n = 0usize;
-        for rr in r * block..((r + 1) * block).min(plane.h) {
-            for cc in c * block..((c + 1) * block).min(plane.w) {
-                sum += f64::from(plane.at(rr, cc));
+        for rr in r * block..((r + 1) * block).min(plane.nrows()) {
+            for cc in c * block..((c + 1) * block).min(plane.ncols()) {
+                sum += f64::from(plane[[rr, cc]]);
                 n += 1;
             }
         }
@@ -526,12 +522,17 @@ pub fn block_average(plane: &Plane, block: usize) -> Plane {
 
 /// Each coarse pixel shown as a `block × block` tile, cropped to `h × w`.
 pub fn replicate_up(coarse: &Plane, block: usize, h: usize, w: usize) -> Plane {
-    Plane::from_fn(h, w, |r, c| coarse.at(r / block, c / block))
+    Plane::from_shape_fn((h, w), |(r, c)| coarse[[r / block, c / block]])
 }
 
 /// Simulated pixels of `block` native pixels (the resolution experiment).
 pub fn pixelate(plane: &Plane, block: usize) -> Plane {
-    replicate_up(&block_average(plane, block), block, plane.h, plane.w)
+    replicate_up(
+        &block_average(plane, block),
+        block,
+        plane.nrows(),
+        plane.ncols(),
+    )
 }
 
 #[cfg(test)]
@@ -594,13 +595,13 @@ mod tests {
     fn real_change_shows_the_texture_and_pixelation_makes_blocks() {
         let (t, v) = (texture(), viewing());
         let real = render(&t, &v, &request(Method::RealChange, admm_solver())).unwrap();
-        assert_eq!(real[1].display, t.planes[1].clipped());
+        assert_eq!(real[1].display, clipped(&t.planes[1]));
         let p = pixelate(&t.planes[0], 4);
-        assert_eq!(p.at(0, 0), p.at(3, 3));
+        assert_eq!(p[[0, 0]], p[[3, 3]]);
         let mut r = request(Method::Chromablur, admm_solver());
         r.pixel_block = 4;
         let blocky = render(&t, &v, &r).unwrap();
-        assert_eq!(blocky[2].display.at(4, 4), blocky[2].display.at(7, 7));
+        assert_eq!(blocky[2].display[[4, 4]], blocky[2].display[[7, 7]]);
     }
 
     #[test]

@@ -5,7 +5,6 @@ pub mod conv;
 pub mod defaults;
 pub mod layered;
 pub mod methods;
-pub mod npy;
 pub mod objective;
 pub mod plane;
 pub mod reference;

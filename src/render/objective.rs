@@ -2,7 +2,7 @@
 
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, first_non_finite};
 use super::tv::{TvKind, total_variation};
 
 /// One channel's problem.
@@ -16,27 +16,16 @@ pub struct Problem {
 }
 
 impl Problem {
-    /// Refuses what no solver can use: non-finite values, even-sized or empty filters.
+    /// Refuses what no solver can use: a non-finite or empty target, a bad ψ (the filter
+    /// was checked when it was made).
     pub fn validate(&self) -> Result<(), RenderError> {
-        if let Some(i) = self.target.first_non_finite() {
+        if let Some(i) = first_non_finite(&self.target) {
             return Err(RenderError::NonFinite {
                 what: "target",
                 index: i,
             });
         }
-        if let Some(i) = self.filter.data.iter().position(|v| !v.is_finite()) {
-            return Err(RenderError::NonFinite {
-                what: "kernel",
-                index: i,
-            });
-        }
-        if self.filter.h % 2 == 0 || self.filter.w % 2 == 0 || self.filter.data.is_empty() {
-            return Err(RenderError::KernelShape {
-                h: self.filter.h,
-                w: self.filter.w,
-            });
-        }
-        if self.target.data.is_empty() {
+        if self.target.is_empty() {
             return Err(RenderError::EmptyImage);
         }
         if !(self.psi.is_finite() && self.psi >= 0.0) {
@@ -50,16 +39,20 @@ impl Problem {
     }
 
     pub fn convolver(&self) -> Convolver {
-        Convolver::new(self.target.h, self.target.w, &self.filter, self.boundary)
+        Convolver::new(
+            self.target.nrows(),
+            self.target.ncols(),
+            &self.filter,
+            self.boundary,
+        )
     }
 
     /// Data term and TV term of `d`.
     pub fn terms(&self, d: &Plane, conv: &Convolver) -> (f64, f64) {
         let blurred = conv.apply(d);
         let data: f64 = blurred
-            .data
             .iter()
-            .zip(&self.target.data)
+            .zip(&self.target)
             .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
             .sum();
         (data, total_variation(d, self.boundary, self.tv))

@@ -5,18 +5,18 @@
 
 use super::conv::Boundary;
 use super::objective::Problem;
-use super::plane::Plane;
+use super::plane::{Plane, from_row_major};
 use super::tv::TvKind;
 
 fn convolve(x: &[f64], p: &Problem, adjoint: bool) -> Vec<f64> {
-    let (h, w) = (p.target.h, p.target.w);
+    let (h, w) = p.target.dim();
     let f = &p.filter;
     let (cr, cc) = f.centre();
     let mut out = vec![0.0; h * w];
     for r in 0..h {
         for c in 0..w {
-            for kr in 0..f.h {
-                for kc in 0..f.w {
+            for kr in 0..f.h() {
+                for kc in 0..f.w() {
                     let (mr, mc) = (kr as isize - cr as isize, kc as isize - cc as isize);
                     let (sr, sc) = (r as isize - mr, c as isize - mc);
                     let (sr, sc) = match p.boundary {
@@ -97,12 +97,12 @@ fn grad_adjoint(p: &[(f64, f64)], h: usize, w: usize, b: Boundary) -> Vec<f64> {
 
 /// Runs `iterations` primal–dual steps from the clipped target.
 pub fn reference_solve(problem: &Problem, iterations: usize) -> Plane {
-    let (h, w) = (problem.target.h, problem.target.w);
-    let target: Vec<f64> = problem.target.data.iter().map(|&v| f64::from(v)).collect();
+    let (h, w) = problem.target.dim();
+    let target: Vec<f64> = problem.target.iter().map(|&v| f64::from(v)).collect();
     let mut x: Vec<f64> = target.iter().map(|v| v.clamp(0.0, 1.0)).collect();
     let mut y = vec![(0.0, 0.0); h * w];
     // ∇f = 2Kᵀ(Kx − I) is Lipschitz with L = 2||K||² ≤ 2(Σ|k|)²; ||∇||² ≤ 8.
-    let k_l1: f64 = problem.filter.data.iter().map(|v| v.abs()).sum();
+    let k_l1: f64 = problem.filter.weights().iter().map(|v| v.abs()).sum();
     let lipschitz = 2.0 * k_l1 * k_l1;
     let sigma = 0.5 / 8.0;
     // Condat–Vũ: 1/τ − σ||∇||² ≥ L/2.
@@ -134,9 +134,5 @@ pub fn reference_solve(problem: &Problem, iterations: usize) -> Plane {
         }
         x = x_new;
     }
-    Plane {
-        h,
-        w,
-        data: x.iter().map(|&v| v as f32).collect(),
-    }
+    from_row_major(h, w, x.iter().map(|&v| v as f32).collect())
 }

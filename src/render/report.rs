@@ -11,7 +11,7 @@ use super::conv::{Boundary, Convolver};
 use super::defaults::{DEFAULT_RELAXATION, DEFAULT_RHO};
 use super::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use super::objective::Problem;
-use super::plane::{Filter, Rgb};
+use super::plane::{Filter, Rgb, rms_diff};
 use super::scene::{noise_texture, step_edge};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
@@ -30,10 +30,12 @@ pub struct EdgeRow {
 pub const EDGE_SAMPLES: usize = 65;
 
 fn line_filter(k: &Filter) -> Filter {
-    let data: Vec<f64> = (0..k.w)
-        .map(|c| (0..k.h).map(|r| k.at(r, c)).sum())
-        .collect();
-    Filter { h: 1, w: k.w, data }
+    // Column sums in row order, as the study's line spread functions always were.
+    let line = k
+        .weights()
+        .fold_axis(ndarray::Axis(0), 0.0, |sum, v| sum + v)
+        .insert_axis(ndarray::Axis(0));
+    Filter::new(line).expect("a column sum of an odd, finite kernel is odd and finite")
 }
 
 /// Fig. 5: for each defocus, primary and method, the RMS difference between the retinal
@@ -58,11 +60,11 @@ pub fn edge_error(
             let screen = line_filter(&viewing.screen_kernel(p, pitch)?);
             let natural_k = line_filter(&viewing.kernel(p, d, 1.0, pitch)?);
             let conventional_k = line_filter(&viewing.kernel(p, d, 0.0, pitch)?);
-            let n = edge.w;
+            let n = edge.ncols();
             let natural = Convolver::new(1, n, &natural_k, boundary).apply(&edge);
             let screen_conv = Convolver::new(1, n, &screen, boundary);
             let conventional = Convolver::new(1, n, &conventional_k, boundary).apply(&edge);
-            let conventional_error = screen_conv.apply(&conventional).rms_diff(&natural);
+            let conventional_error = rms_diff(&screen_conv.apply(&conventional), &natural);
             let problem = Problem {
                 target: natural.clone(),
                 filter: screen.clone(),
@@ -79,7 +81,7 @@ pub fn edge_error(
             };
             let start = tikhonov(&natural, &screen, boundary, Prior::Gradient, psi.max(1e-4));
             let solved = admm(&problem, &options, Some(&start));
-            let chromablur_error = screen_conv.apply(&solved.display).rms_diff(&natural);
+            let chromablur_error = rms_diff(&screen_conv.apply(&solved.display), &natural);
             Ok(vec![
                 EdgeRow {
                     method: Method::Conventional,

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use rustfft::num_complex::Complex;
 
-use super::plane::{Plane, Rgb};
+use super::plane::{Plane, Rgb, from_row_major};
 use crate::base::fft::RealFft2;
 use crate::base::rng::SplitMix64;
 
@@ -37,19 +37,16 @@ pub fn noise_texture(h: usize, w: usize, seed: u64, slope: f64, mean: f64, rms: 
     let sd = (out.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>() / n)
         .sqrt()
         .max(1e-30);
-    Plane {
-        h,
-        w,
-        data: out
-            .iter()
-            .map(|v| (mean + rms * f64::from(*v) / sd).clamp(0.0, 1.0) as f32)
-            .collect(),
-    }
+    let pixels = out
+        .iter()
+        .map(|v| (mean + rms * f64::from(*v) / sd).clamp(0.0, 1.0) as f32)
+        .collect();
+    from_row_major(h, w, pixels)
 }
 
 /// A 1-D step edge of `n` samples: `low` on the left half, `high` on the right.
 pub fn step_edge(n: usize, low: f32, high: f32) -> Plane {
-    Plane::from_fn(1, n, |_, c| if c < n / 2 { low } else { high })
+    Plane::from_shape_fn((1, n), |(_, c)| if c < n / 2 { low } else { high })
 }
 
 /// What went wrong reading or writing an image file.
@@ -85,20 +82,12 @@ pub fn load_png(path: &Path) -> Result<Rgb, ImageError> {
     );
     let rgb = img.to_rgb32f();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let mut planes = [
-        Plane::filled(h, w, 0.0),
-        Plane::filled(h, w, 0.0),
-        Plane::filled(h, w, 0.0),
-    ];
-    for (i, px) in rgb.pixels().enumerate() {
-        for (c, plane) in planes.iter_mut().enumerate() {
-            plane.data[i] = if sixteen {
-                px.0[c]
-            } else {
-                srgb_to_linear(px.0[c])
-            };
-        }
-    }
+    let planes = [0, 1, 2].map(|c| {
+        Plane::from_shape_fn((h, w), |(r, col)| {
+            let v = rgb.get_pixel(col as u32, r as u32).0[c];
+            if sixteen { v } else { srgb_to_linear(v) }
+        })
+    });
     Ok(Rgb { planes })
 }
 
@@ -106,9 +95,10 @@ pub fn load_png(path: &Path) -> Result<Rgb, ImageError> {
 pub fn save_png16(path: &Path, image: &Rgb) -> Result<(), ImageError> {
     let (h, w) = (image.h(), image.w());
     let mut buffer = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::new(w as u32, h as u32);
-    for (i, px) in buffer.pixels_mut().enumerate() {
+    for (x, y, px) in buffer.enumerate_pixels_mut() {
         for c in 0..3 {
-            px.0[c] = (image.planes[c].data[i].clamp(0.0, 1.0) * 65535.0).round() as u16;
+            let v = image.planes[c][[y as usize, x as usize]];
+            px.0[c] = (v.clamp(0.0, 1.0) * 65535.0).round() as u16;
         }
     }
     let tmp = path.with_extension("png.partial");
@@ -125,6 +115,7 @@ pub fn save_png16(path: &Path, image: &Rgb) -> Result<(), ImageError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::plane::rms_diff;
 
     #[test]
     fn texture_is_reproducible_and_has_the_asked_statistics() {
@@ -133,10 +124,9 @@ mod tests {
         let c = noise_texture(64, 96, 8, 1.0, 0.5, 0.15);
         assert_eq!(a, b);
         assert_ne!(a, c);
-        let n = a.data.len() as f64;
-        let mean = a.data.iter().map(|v| f64::from(*v)).sum::<f64>() / n;
+        let n = a.len() as f64;
+        let mean = a.iter().map(|v| f64::from(*v)).sum::<f64>() / n;
         let rms = (a
-            .data
             .iter()
             .map(|v| (f64::from(*v) - mean).powi(2))
             .sum::<f64>()
@@ -150,13 +140,13 @@ mod tests {
     fn png16_round_trips_linear_values() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("x.png");
-        let plane = Plane::from_fn(5, 7, |r, c| (r * 7 + c) as f32 / 34.0);
+        let plane = Plane::from_shape_fn((5, 7), |(r, c)| (r * 7 + c) as f32 / 34.0);
         let rgb = Rgb {
             planes: [plane.clone(), plane.clone(), plane.clone()],
         };
         save_png16(&p, &rgb).unwrap();
         let back = load_png(&p).unwrap();
-        assert!(back.planes[1].rms_diff(&plane) < 1e-5);
+        assert!(rms_diff(&back.planes[1], &plane) < 1e-5);
     }
 
     #[test]
@@ -197,7 +187,7 @@ impl Chessboard {
         };
         let row_d =
             |r: usize| self.far_d + (self.near_d - self.far_d) * r as f64 / (h.max(2) - 1) as f64;
-        let depth = Plane::from_fn(h, w, |r, c| {
+        let depth = Plane::from_shape_fn((h, w), |(r, c)| {
             (if in_ball(r, c) { self.ball_d } else { row_d(r) }) as f32
         });
         let colour = |r: usize, c: usize, k: usize| -> f32 {
@@ -228,7 +218,7 @@ impl Chessboard {
             (sum / (SUPERSAMPLES * SUPERSAMPLES) as f64) as f32
         };
         let image = Rgb {
-            planes: std::array::from_fn(|k| Plane::from_fn(h, w, |r, c| colour(r, c, k))),
+            planes: std::array::from_fn(|k| Plane::from_shape_fn((h, w), |(r, c)| colour(r, c, k))),
         };
         (image, depth)
     }

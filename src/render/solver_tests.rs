@@ -1,9 +1,10 @@
 //! The fast solvers against the slow reference, and the hard cases by name.
 
+use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, convolve_direct};
 use super::objective::Problem;
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, rms_diff};
 use super::reference::reference_solve;
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
@@ -11,7 +12,7 @@ use crate::optics::pillbox::disk;
 
 fn texture(h: usize, w: usize, seed: u64) -> Plane {
     let mut s = seed;
-    Plane::from_fn(h, w, |r, c| {
+    Plane::from_shape_fn((h, w), |(r, c)| {
         s = s
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
@@ -27,17 +28,13 @@ fn texture(h: usize, w: usize, seed: u64) -> Plane {
 }
 
 fn asymmetric() -> Filter {
-    let data = vec![
-        0.02, 0.10, 0.03, 0.00, 0.01, //
-        0.05, 0.20, 0.15, 0.08, 0.02, //
-        0.00, 0.09, 0.12, 0.10, 0.03,
+    let weights = ndarray::array![
+        [0.02, 0.10, 0.03, 0.00, 0.01],
+        [0.05, 0.20, 0.15, 0.08, 0.02],
+        [0.00, 0.09, 0.12, 0.10, 0.03],
     ];
-    let s: f64 = data.iter().sum();
-    Filter {
-        h: 3,
-        w: 5,
-        data: data.into_iter().map(|v| v / s).collect(),
-    }
+    let sum = weights.sum();
+    Filter::new(weights / sum).unwrap()
 }
 
 fn problem(target: Plane, filter: Filter, boundary: Boundary, tv: TvKind, psi: f64) -> Problem {
@@ -101,10 +98,14 @@ fn asymmetric_kernel_distinguishes_convolution_from_correlation() {
         TvKind::Anisotropic,
         0.01,
     );
-    let mirrored = Filter {
-        data: asymmetric().data.iter().rev().cloned().collect(),
-        ..asymmetric()
-    };
+    // Point reflection: both axes reversed.
+    let mirrored = Filter::new(
+        asymmetric()
+            .weights()
+            .slice(ndarray::s![..;-1, ..;-1])
+            .to_owned(),
+    )
+    .unwrap();
     let wrong = problem(
         p.target.clone(),
         mirrored,
@@ -124,7 +125,7 @@ fn asymmetric_kernel_distinguishes_convolution_from_correlation() {
 
 #[test]
 fn zero_defocus_delta_kernel_returns_the_target() {
-    let target = texture(9, 11, 5).clipped();
+    let target = super::plane::clipped(&texture(9, 11, 5));
     let p = problem(
         target.clone(),
         Filter::delta(),
@@ -140,7 +141,7 @@ fn zero_defocus_delta_kernel_returns_the_target() {
         },
         None,
     );
-    assert!(report.display.rms_diff(&target) < 1e-4);
+    assert!(rms_diff(&report.display, &target) < 1e-4);
     let t = tikhonov(
         &target,
         &Filter::delta(),
@@ -148,7 +149,7 @@ fn zero_defocus_delta_kernel_returns_the_target() {
         Prior::Identity,
         0.0,
     );
-    assert!(t.rms_diff(&target) < 1e-5);
+    assert!(rms_diff(&t, &target) < 1e-5);
 }
 
 #[test]
@@ -165,18 +166,13 @@ fn pillbox_with_spectral_zeros_is_stable() {
             Prior::Identity,
             lambda,
         );
-        assert!(
-            t.data
-                .iter()
-                .all(|v| v.is_finite() && (0.0..=1.0).contains(v))
-        );
+        assert!(t.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
     }
     let p = problem(target, filter, Boundary::Circular, TvKind::Isotropic, 0.01);
     let report = admm(&p, &AdmmOptions::default(), None);
     assert!(
         report
             .display
-            .data
             .iter()
             .all(|v| v.is_finite() && (0.0..=1.0).contains(v))
     );
@@ -192,7 +188,7 @@ fn saturated_flat_and_out_of_range_targets() {
         ("above 1", 1.3),
         ("below 0", -0.2),
     ] {
-        let target = Plane::filled(10, 12, value);
+        let target = Plane::from_elem((10, 12), value);
         let p = problem(
             target,
             filter.clone(),
@@ -202,7 +198,7 @@ fn saturated_flat_and_out_of_range_targets() {
         );
         let report = admm(&p, &AdmmOptions::default(), None);
         let expected = value.clamp(0.0, 1.0);
-        for v in &report.display.data {
+        for v in &report.display {
             assert!((v - expected).abs() < 1e-3, "{name}: {v}");
         }
     }
@@ -229,7 +225,7 @@ fn huge_defocus_kernel_larger_than_the_image() {
 #[test]
 fn non_finite_input_is_an_error() {
     let mut target = texture(5, 5, 1);
-    target.data[7] = f32::NAN;
+    target[[1, 2]] = f32::NAN;
     let p = problem(
         target,
         Filter::delta(),
@@ -237,32 +233,28 @@ fn non_finite_input_is_an_error() {
         TvKind::Isotropic,
         0.1,
     );
-    assert!(p.validate().is_err());
-    let mut p2 = problem(
-        texture(5, 5, 1),
-        Filter::delta(),
-        Boundary::Circular,
-        TvKind::Isotropic,
-        0.1,
-    );
-    p2.filter.data[0] = f64::INFINITY;
-    assert!(p2.validate().is_err());
-    p2.filter = Filter {
-        h: 2,
-        w: 1,
-        data: vec![0.5, 0.5],
-    };
-    assert!(p2.validate().is_err());
+    assert!(matches!(
+        p.validate(),
+        Err(RenderError::NonFinite {
+            what: "target",
+            index: 7
+        })
+    ));
+    // A kernel with an infinite weight or an even side cannot be made at all.
+    assert!(matches!(
+        Filter::new(ndarray::array![[f64::INFINITY]]),
+        Err(RenderError::NonFinite { what: "kernel", .. })
+    ));
+    assert!(matches!(
+        Filter::new(ndarray::array![[0.5], [0.5]]),
+        Err(RenderError::KernelShape { h: 2, w: 1 })
+    ));
 }
 
 #[test]
 fn one_dimensional_prime_length_signal() {
-    let target = Plane::from_fn(1, 61, |_, c| if c < 30 { 0.1 } else { 0.9 });
-    let filter = Filter {
-        h: 1,
-        w: 5,
-        data: vec![0.1, 0.2, 0.4, 0.2, 0.1],
-    };
+    let target = Plane::from_shape_fn((1, 61), |(_, c)| if c < 30 { 0.1 } else { 0.9 });
+    let filter = Filter::new(ndarray::array![[0.1, 0.2, 0.4, 0.2, 0.1]]).unwrap();
     let blurred = convolve_direct(&target, &filter, Boundary::Replicate);
     let p = problem(
         blurred,

@@ -5,7 +5,7 @@
 use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, transfer_function};
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, row_major};
 use crate::base::fft::RealFft2;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,12 +39,12 @@ pub fn tikhonov(
     prior: Prior,
     lambda: f64,
 ) -> Plane {
-    let (h, w) = (target.h, target.w);
+    let (h, w) = target.dim();
     let (big_h, big_w, top, left) = super::conv::fft_grid(h, w, filter, boundary);
     let plan = RealFft2::<f32>::new(big_h, big_w);
     let otf = transfer_function(&plan, filter);
     let mut big = match boundary {
-        Boundary::Circular => target.data.clone(),
+        Boundary::Circular => row_major(target).into_owned(),
         Boundary::Replicate => super::conv::replicate_pad(target, big_h, big_w, top, left),
     };
     let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
@@ -64,7 +64,7 @@ pub fn tikhonov(
     }
     plan.inverse(&mut spectrum, &mut big);
     let scale = 1.0 / (big_h * big_w) as f32;
-    Plane::from_fn(h, w, |r, c| {
+    Plane::from_shape_fn((h, w), |(r, c)| {
         (big[(r + top) * big_w + c + left] * scale).clamp(0.0, 1.0)
     })
 }

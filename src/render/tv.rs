@@ -4,7 +4,7 @@
 //! Anisotropic TV is `Σ |dx| + |dy|`, isotropic `Σ sqrt(dx² + dy²)`.
 
 use super::conv::Boundary;
-use super::plane::Plane;
+use super::plane::{Plane, from_row_major, row_major};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TvKind {
@@ -41,7 +41,8 @@ fn neighbours(
 
 /// (dx, dy) forward differences.
 pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
-    let (h, w) = (x.h, x.w);
+    let (h, w) = x.dim();
+    let x = row_major(x);
     let mut dx = vec![0.0; h * w];
     let mut dy = vec![0.0; h * w];
     for r in 0..h {
@@ -49,10 +50,10 @@ pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
             let i = r * w + c;
             let (right, down) = neighbours(r, c, h, w, boundary);
             if let Some(j) = right {
-                dx[i] = x.data[j] - x.data[i];
+                dx[i] = x[j] - x[i];
             }
             if let Some(j) = down {
-                dy[i] = x.data[j] - x.data[i];
+                dy[i] = x[j] - x[i];
             }
         }
     }
@@ -77,7 +78,7 @@ pub fn gradient_adjoint(px: &[f32], py: &[f32], h: usize, w: usize, boundary: Bo
             }
         }
     }
-    Plane { h, w, data: out }
+    from_row_major(h, w, out)
 }
 
 pub fn total_variation(x: &Plane, boundary: Boundary, kind: TvKind) -> f64 {
@@ -100,11 +101,7 @@ mod tests {
 
     #[test]
     fn one_dimensional_signals_have_one_difference_per_sample() {
-        let x = Plane {
-            h: 1,
-            w: 4,
-            data: vec![0.0, 1.0, 1.0, 0.5],
-        };
+        let x = ndarray::array![[0.0f32, 1.0, 1.0, 0.5]];
         // Circular: |1| + |0| + |−0.5| + |−0.5| (wrap) = 2; replicate: 1.5.
         assert_eq!(
             total_variation(&x, Boundary::Circular, TvKind::Anisotropic),
@@ -122,7 +119,7 @@ mod tests {
 
     #[test]
     fn isotropic_tv_of_a_diagonal_step() {
-        let x = Plane::from_fn(2, 2, |r, c| if r == 1 && c == 1 { 1.0 } else { 0.0 });
+        let x = Plane::from_shape_fn((2, 2), |(r, c)| if r == 1 && c == 1 { 1.0 } else { 0.0 });
         // Replicate: only (0,0) has both differences 0; (0,1) has dy = 1, (1,0) dx = 1.
         let iso = total_variation(&x, Boundary::Replicate, TvKind::Isotropic);
         assert!((iso - 2.0).abs() < 1e-12);
@@ -130,15 +127,15 @@ mod tests {
 
     #[test]
     fn gradient_adjoint_identity() {
-        let x = Plane::from_fn(5, 7, |r, c| ((r * 7 + c) as f32 * 0.37).sin());
-        let p = Plane::from_fn(5, 7, |r, c| ((r + 2 * c) as f32 * 0.11).cos());
-        let q = Plane::from_fn(5, 7, |r, c| ((3 * r + c) as f32 * 0.23).sin());
+        let x = Plane::from_shape_fn((5, 7), |(r, c)| ((r * 7 + c) as f32 * 0.37).sin());
+        let p = Plane::from_shape_fn((5, 7), |(r, c)| ((r + 2 * c) as f32 * 0.11).cos());
+        let q = Plane::from_shape_fn((5, 7), |(r, c)| ((3 * r + c) as f32 * 0.23).sin());
         for boundary in [Boundary::Circular, Boundary::Replicate] {
             let (dx, dy) = gradient(&x, boundary);
-            let lhs: f32 = dx.iter().zip(&p.data).map(|(a, b)| a * b).sum::<f32>()
-                + dy.iter().zip(&q.data).map(|(a, b)| a * b).sum::<f32>();
-            let gt = gradient_adjoint(&p.data, &q.data, 5, 7, boundary);
-            let rhs: f32 = x.data.iter().zip(&gt.data).map(|(a, b)| a * b).sum();
+            let lhs: f32 = dx.iter().zip(&p).map(|(a, b)| a * b).sum::<f32>()
+                + dy.iter().zip(&q).map(|(a, b)| a * b).sum::<f32>();
+            let gt = gradient_adjoint(&row_major(&p), &row_major(&q), 5, 7, boundary);
+            let rhs: f32 = x.iter().zip(&gt).map(|(a, b)| a * b).sum();
             assert!((lhs - rhs).abs() < 1e-4, "{boundary:?}");
         }
     }

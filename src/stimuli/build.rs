@@ -18,7 +18,7 @@ use crate::base::hash::sha256_hex;
 use crate::render::methods::{
     PRIMARY_NAMES, PrimaryResult, render, render_layered, render_targets,
 };
-use crate::render::plane::{Plane, Rgb};
+use crate::render::plane::Rgb;
 use crate::render::scene::save_png16;
 
 /// The scene with its contrast about each primary's mean scaled by `contrast`.
@@ -28,11 +28,8 @@ fn with_scene_contrast(scene: &Rgb, contrast: f64) -> Rgb {
     }
     Rgb {
         planes: scene.planes.clone().map(|plane| {
-            let mean = plane.data.iter().map(|&v| f64::from(v)).sum::<f64>()
-                / plane.data.len().max(1) as f64;
-            Plane::from_fn(plane.h, plane.w, |r, c| {
-                (mean + contrast * (f64::from(plane.at(r, c)) - mean)) as f32
-            })
+            let mean = plane.iter().map(|&v| f64::from(v)).sum::<f64>() / plane.len().max(1) as f64;
+            plane.mapv(|v| (mean + contrast * (f64::from(v) - mean)) as f32)
         }),
     }
 }

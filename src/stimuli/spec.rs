@@ -16,6 +16,7 @@ use super::scene::{Scene, depth_image_id, image_id, with_contrast};
 use super::targets::{load_target, load_targets};
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
+use crate::base::npy::read_npy;
 use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
 use crate::render::admm::AdmmOptions;
@@ -26,7 +27,6 @@ use crate::render::defaults::{
 };
 use crate::render::layered::{Layer, layers};
 use crate::render::methods::{RenderRequest, Solver, Viewing};
-use crate::render::npy::read_npy;
 use crate::render::plane::{Plane, Rgb};
 use crate::render::scene::{Chessboard, ImageError, load_png, noise_texture};
 use crate::render::tikhonov::Prior;
@@ -524,27 +524,28 @@ impl StimulusSpec {
         };
         let array = read_npy(depth).map_err(|e| bad(e.to_string()))?;
         let (h, w) = (self.display.height_px, self.display.width_px);
-        if (array.rows, array.cols) != (h, w) || array.one_dimensional {
+        if array.values.dim() != (h, w) || array.one_dimensional {
+            let (rows, cols) = array.values.dim();
             return Err(bad(format!(
-                "the depth map is {}×{} (rows × columns), the display is {h}×{w}",
-                array.rows, array.cols
+                "the depth map is {rows}×{cols} (rows × columns), the display is {h}×{w}"
             )));
         }
-        let mut values = Vec::with_capacity(h * w);
-        for (i, &v) in array.data.iter().enumerate() {
-            let dioptres = if *depth_in_metres { 1.0 / v } else { v };
-            if !(dioptres.is_finite() && (0.0..=20.0).contains(&dioptres)) {
-                return Err(bad(format!(
-                    "pixel {i} (row {}, column {}) is {v} {}: depths must be 0 to 20 D \
-                     (from 5 cm to infinity)",
-                    i / w,
-                    i % w,
-                    if *depth_in_metres { "m" } else { "D" }
-                )));
-            }
-            values.push(dioptres as f32);
+        let dioptres = array
+            .values
+            .mapv(|v| if *depth_in_metres { 1.0 / v } else { v });
+        if let Some(((row, column), _)) = dioptres
+            .indexed_iter()
+            .find(|(_, d)| !(d.is_finite() && (0.0..=20.0).contains(*d)))
+        {
+            let i = row * w + column;
+            return Err(bad(format!(
+                "pixel {i} (row {row}, column {column}) is {} {}: depths must be 0 to 20 D \
+                 (from 5 cm to infinity)",
+                array.values[[row, column]],
+                if *depth_in_metres { "m" } else { "D" }
+            )));
         }
-        let plane = Plane { h, w, data: values };
+        let plane: Plane = dioptres.mapv(|d| d as f32);
         layered(&plane, *layer_step_d)
     }
 

@@ -8,11 +8,11 @@ use super::raw::{RawTargets, read_toml};
 use super::scene::{RetinalTarget, Scene, depth_image_id};
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
+use crate::base::npy::read_npy;
 use crate::hardware::rig::DisplaySpec;
 use crate::optics::method::Method;
 use crate::render::methods::PRIMARY_NAMES;
-use crate::render::npy::read_npy;
-use crate::render::plane::{Plane, Rgb};
+use crate::render::plane::{Plane, Rgb, first_non_finite};
 use crate::render::scene::ImageError;
 
 /// Reads a sidecar of target retinal images and checks its wavelengths against the rig's
@@ -116,9 +116,9 @@ pub(super) fn load_target(
         let is_npy = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("npy"));
-        let (rows, cols, data): (usize, usize, Vec<f32>) = if is_npy {
+        let plane: Plane = if is_npy {
             let a = read_npy(path).map_err(|e| bad(e.to_string()))?;
-            (a.rows, a.cols, a.data.iter().map(|&v| v as f32).collect())
+            a.values.mapv(|v| v as f32)
         } else {
             let image = image::open(path).map_err(|e| bad(e.to_string()))?;
             use image::ColorType::*;
@@ -132,19 +132,18 @@ pub(super) fn load_target(
                 }
             }
             let grey = image.to_luma32f();
-            (
-                grey.height() as usize,
-                grey.width() as usize,
-                grey.into_raw(),
-            )
+            let (rows, cols) = (grey.height() as usize, grey.width() as usize);
+            Plane::from_shape_vec((rows, cols), grey.into_raw())
+                .map_err(|e| bad(format!("the decoded image has the wrong size: {e}")))?
         };
+        let (rows, cols) = plane.dim();
         if (rows, cols) != (h, w) {
             return Err(bad(format!("it is {cols}×{rows}, the display is {w}×{h}")));
         }
-        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = first_non_finite(&plane) {
             return Err(bad(format!("pixel {i} is not a finite number")));
         }
-        planes.push(Plane { h, w, data });
+        planes.push(plane);
     }
     Ok(Rgb {
         planes: planes.try_into().expect("three primaries"),
