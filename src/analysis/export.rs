@@ -21,7 +21,6 @@ use super::traces::{
     ExportOptions, SessionTraces, TrialTrace, condition_rank, mean, opt, read_frames_csv, title_of,
     trace_trial,
 };
-use crate::hardware::rig::Rig;
 use crate::plot::{Panel, Series, XScale, grid_panels};
 use crate::record::protocol::{ConditionKind, Protocol, Timing};
 use crate::record::schedule::read_csv;
@@ -85,10 +84,7 @@ pub fn load_session(
                 .map(|&onset| trace_trial(t, onset, &frames, &protocol.timing, options))
         })
         .collect();
-    let pitch_arcmin = Rig::parse(Path::new(&info.rig.path), &info.rig.text)
-        .ok()
-        .and_then(|rig| rig.display)
-        .map(|d| d.pitch_arcmin);
+    let pitch_arcmin = info.display_pitch_arcmin;
     let pixel_arcmin = protocol
         .conditions
         .iter()

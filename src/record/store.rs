@@ -66,6 +66,11 @@ pub struct SessionInfo {
     pub clock: String,
     pub simulated: bool,
     pub frames_fps: f64,
+    /// The display's pixel pitch (arcmin at the eye), which turns a rendered condition's
+    /// pixel block into its simulated pixel size; absent for a rig without a display and
+    /// in sessions recorded before accom stored it (their resolution figure is omitted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub display_pitch_arcmin: Option<f64>,
     pub protocol: StoredFile,
     pub rig: StoredFile,
     pub stimulus_spec: StoredFile,

@@ -144,6 +144,7 @@ pub fn start(
         clock: clock_name(plan.window()).into(),
         simulated: !plan.real(),
         frames_fps: plan.fps,
+        display_pitch_arcmin: rig.display.as_ref().map(|d| d.pitch_arcmin),
         protocol: StoredFile::read(&protocol.path)?,
         rig: rig_file,
         stimulus_spec: StoredFile::read(&protocol.stimuli_spec)?,
