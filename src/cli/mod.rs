@@ -225,6 +225,35 @@ pub fn check_clip_options(fps: Option<f64>, pixel_aspect: Option<f64>) -> Result
     Ok(())
 }
 
+/// The viewing geometry of a rig's display at `pupil_mm`: the rig file's, or the built-in
+/// study rig's when no file is named.
+pub fn rig_viewing(
+    rig_path: Option<&std::path::Path>,
+    pupil_mm: f64,
+) -> Result<accom::render::methods::Viewing, CliError> {
+    let (rig, name) = match rig_path {
+        Some(path) => (
+            accom::hardware::rig::Rig::load(path)?,
+            path.display().to_string(),
+        ),
+        None => (
+            accom::hardware::rig::Rig::study(),
+            "the study rig".to_string(),
+        ),
+    };
+    let display = rig.display.ok_or_else(|| {
+        CliError::bad_input(format!(
+            "{name} has no [display] section; add one (see docs/design.md §6)"
+        ))
+    })?;
+    Ok(accom::render::methods::Viewing::new(
+        display.pitch_arcmin,
+        pupil_mm,
+        display.primaries.clone(),
+        display.primaries[display.reference_primary].mean_nm(),
+    ))
+}
+
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("ACCOM_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));

@@ -4,11 +4,10 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 
-use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
 use accom::render::admm::AdmmOptions;
 use accom::render::defaults::DEFAULT_RELAXATION;
-use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
+use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, render};
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
 use accom::render::tikhonov::Prior;
@@ -39,9 +38,9 @@ pub struct RenderArgs {
     /// Simulated distance change; positive is nearer.
     #[arg(long, allow_negative_numbers = true, value_parser = within(-10.0, 10.0))]
     delta_d: f64,
-    /// Rig file with a [display] section (default: hardware/study-rig.toml).
-    #[arg(long, default_value = "hardware/study-rig.toml")]
-    rig: PathBuf,
+    /// Rig file with a [display] section (default: the study rig, built in).
+    #[arg(long)]
+    rig: Option<PathBuf>,
     #[arg(long, default_value_t = 6.0, value_parser = within(1.0, 10.0))]
     pupil_mm: f64,
     #[arg(long, value_enum, default_value_t = SolverArg::Admm)]
@@ -58,20 +57,8 @@ pub struct RenderArgs {
 }
 
 pub fn run(args: RenderArgs) -> Result<(), CliError> {
-    let rig = Rig::load(&args.rig)?;
-    let display = rig.display.ok_or_else(|| {
-        CliError::bad_input(format!(
-            "{} has no [display] section; add one (see README)",
-            args.rig.display()
-        ))
-    })?;
+    let viewing = super::rig_viewing(args.rig.as_deref(), args.pupil_mm)?;
     let texture = load_png(&args.image).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let viewing = Viewing::new(
-        display.pitch_arcmin,
-        args.pupil_mm,
-        display.primaries.clone(),
-        display.primaries[display.reference_primary].mean_nm(),
-    );
     let tv = args.solver_params.tv.into();
     let solver = match args.solver {
         SolverArg::Tikhonov => Solver::Tikhonov {

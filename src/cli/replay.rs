@@ -4,15 +4,18 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use accom::session::locate::simulated_rig_for_session;
 use accom::session::replay::replay;
 
 use super::CliError;
+use super::run::session_error;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
     /// The recorded session.
     session: PathBuf,
-    /// Replay on the simulated rig (hardware/sim-rig.toml), on a virtual clock.
+    /// Replay on the simulated rig, on a virtual clock: the one the session was recorded
+    /// with if it was simulated, else as `accom run --sim` finds one.
     #[arg(long, conflicts_with = "rig", required_unless_present = "rig")]
     sim: bool,
     /// Replay on this rig: its lens in real time, with a headless presenter.
@@ -25,10 +28,10 @@ pub struct ReplayArgs {
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), CliError> {
-    let rig = args
-        .rig
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(super::run::SIM_RIG));
+    let rig = match &args.rig {
+        Some(rig) => rig.clone(),
+        None => simulated_rig_for_session(&args.session).map_err(session_error)?,
+    };
     // The replay writes into SESSION/derived: one writer at a time.
     let _lock = if args.session.join(accom::record::SESSION_TOML).is_file() {
         Some(
@@ -44,13 +47,7 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
         args.allow_incomplete,
         super::interrupt_flag(),
     )
-    .map_err(|e| {
-        if e.is_bad_input() {
-            CliError::bad_input(e.to_string())
-        } else {
-            CliError::failed(e.to_string())
-        }
-    })?;
+    .map_err(session_error)?;
     println!("{}", report.out_dir.join("report.md").display());
     let summary = format!(
         "{} trials in the schedule, {} events replayed, {} mismatches, largest flip deviation {:.3} ms",

@@ -7,22 +7,22 @@ use clap::Args;
 
 use accom::hardware::sim::Fault;
 use accom::record::SessionError;
+use accom::session::locate::simulated_rig;
 use accom::session::runner::Outcome;
 use accom::session::sim_rig::ScheduledFault;
 use accom::session::start::{RunOptions, SessionReport, prepare, resume, start};
 
 use super::CliError;
 
-/// The simulated rig `--sim` uses.
-pub const SIM_RIG: &str = "hardware/sim-rig.toml";
-
 #[derive(Debug, Args)]
 pub struct RunArgs {
     /// The protocol (protocols/*.toml).
     #[arg(required_unless_present = "resume", conflicts_with = "resume")]
     protocol: Option<PathBuf>,
-    /// Run on the simulated rig (hardware/sim-rig.toml): lens emulator, headless
-    /// presenter, simulated autorefractor and subject, on a virtual clock.
+    /// Run on the simulated rig: lens emulator, headless presenter, simulated
+    /// autorefractor and subject, on a virtual clock. The rig file is
+    /// $ACCOM_HOME/hardware/sim-rig.toml, else the rig the protocol's stimulus set names
+    /// if it is simulated, else sim-rig.toml beside that rig.
     #[arg(long, conflicts_with = "rig")]
     sim: bool,
     /// The rig file.
@@ -118,15 +118,9 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         let protocol = args.protocol.as_ref().expect("clap requires it");
         let rig = match (&args.rig, args.sim) {
             (Some(rig), _) => rig.clone(),
-            (None, true) => PathBuf::from(SIM_RIG),
+            (None, true) => simulated_rig(protocol).map_err(session_error)?,
             (None, false) => return Err(CliError::bad_input("say which rig: --sim or --rig FILE")),
         };
-        if !rig.exists() {
-            return Err(CliError::bad_input(format!(
-                "rig file {} not found; run from the repository root or pass --rig FILE",
-                rig.display()
-            )));
-        }
         let subject = args.subject.as_deref().expect("clap requires it");
         let prepared = prepare(protocol, &rig, args.seed).map_err(session_error)?;
         bar.set_length(prepared.schedule.len() as u64);

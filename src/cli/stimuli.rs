@@ -6,11 +6,9 @@ use std::sync::Mutex;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
 use accom::plot::{Panel, Series, line_panels};
 use accom::render::defaults::DEFAULT_PSI;
-use accom::render::methods::Viewing;
 use accom::render::report::{self, EdgeRow};
 use accom::stimuli::{Progress, StimulusSpec, build};
 
@@ -35,9 +33,9 @@ enum StimuliAction {
     Report {
         #[arg(long, default_value = "stimuli/report")]
         out: PathBuf,
-        /// Rig whose display and primaries to use.
-        #[arg(long, default_value = "hardware/study-rig.toml")]
-        rig: PathBuf,
+        /// Rig whose display and primaries to use (default: the study rig, built in).
+        #[arg(long)]
+        rig: Option<PathBuf>,
         #[arg(long, default_value_t = 6.0, value_parser = super::within(1.0, 10.0))]
         pupil_mm: f64,
         /// Size of the textured plane of the speed table (the study's: 1920x1080).
@@ -68,7 +66,7 @@ pub fn run(args: StimuliArgs) -> Result<(), CliError> {
             skip_speed,
         } => run_report(
             &out,
-            &rig,
+            rig.as_deref(),
             pupil_mm,
             &size,
             converged_iterations,
@@ -145,7 +143,7 @@ fn write(path: &Path, text: &str) -> Result<(), CliError> {
 
 fn run_report(
     out: &Path,
-    rig_path: &Path,
+    rig_path: Option<&Path>,
     pupil_mm: f64,
     size: &str,
     converged_iterations: usize,
@@ -157,16 +155,7 @@ fn run_report(
         return Err(CliError::bad_input("--defocus-step must be in (0, 2] D"));
     }
     let steps = (2.0 / defocus_step).round() as i32;
-    let rig = Rig::load(rig_path)?;
-    let display = rig.display.ok_or_else(|| {
-        CliError::bad_input(format!("{} has no [display] section", rig_path.display()))
-    })?;
-    let viewing = Viewing::new(
-        display.pitch_arcmin,
-        pupil_mm,
-        display.primaries.clone(),
-        display.primaries[display.reference_primary].mean_nm(),
-    );
+    let viewing = super::rig_viewing(rig_path, pupil_mm)?;
     std::fs::create_dir_all(out)
         .map_err(|e| CliError::failed(format!("cannot create {}: {e}", out.display())))?;
     let spinner = ProgressBar::new_spinner();

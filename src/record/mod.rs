@@ -69,6 +69,12 @@ pub enum SessionError {
     Changed { what: String, path: PathBuf },
     #[error("session {} is already complete; nothing to resume", dir.display())]
     AlreadyComplete { dir: PathBuf },
+    #[error(
+        "no simulated rig found ({why}; looked for {}); pass --rig FILE, or set ACCOM_HOME \
+         to a folder with hardware/sim-rig.toml (the repository is one)",
+        looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    )]
+    NoSimulatedRig { looked: Vec<PathBuf>, why: String },
     #[error("{0}")]
     Rig(#[from] RigError),
     #[error("{0}")]
@@ -118,6 +124,7 @@ impl SessionError {
                 | SessionError::StimuliNotBuilt { .. }
                 | SessionError::Changed { .. }
                 | SessionError::AlreadyComplete { .. }
+                | SessionError::NoSimulatedRig { .. }
                 | SessionError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse(_)

@@ -5,6 +5,7 @@
 
 pub mod devices;
 pub mod live_rig;
+pub mod locate;
 pub mod replay;
 pub mod runner;
 pub mod sim_rig;

@@ -133,7 +133,20 @@ pub enum LensPort {
 
 // ---- loading and validation -----------------------------------------------------------
 
+/// The study rig's file (`hardware/study-rig.toml`), built into accom so that commands
+/// that only need its display (`render`, `stimuli report`) run from any folder.
+pub const STUDY_RIG_TOML: &str = include_str!("../../../hardware/study-rig.toml");
+
 impl Rig {
+    /// The built-in study rig ([`STUDY_RIG_TOML`]).
+    pub fn study() -> Rig {
+        Rig::parse(
+            Path::new("hardware/study-rig.toml (built in)"),
+            STUDY_RIG_TOML,
+        )
+        .expect("the shipped study rig is valid (tests/rig_files.rs loads it)")
+    }
+
     /// Reads and validates a rig file.
     pub fn load(path: &Path) -> Result<Rig, RigError> {
         let text =
