@@ -1,4 +1,5 @@
-//! Records the git revision the binary was built from (for session provenance).
+//! Records the git revision the binary was built from (for session provenance) and the
+//! cargo features built in (for `--version`).
 
 use std::process::Command;
 
@@ -24,4 +25,16 @@ fn main() {
         None => "unknown".to_string(),
     };
     println!("cargo:rustc-env=ACCOM_GIT_REVISION={revision}");
+    // The cargo features this build has (cargo runs the script again when they change).
+    let mut features: Vec<String> = std::env::vars()
+        .filter_map(|(k, _)| k.strip_prefix("CARGO_FEATURE_").map(|f| f.to_lowercase()))
+        .filter(|f| f != "default")
+        .collect();
+    features.sort();
+    let features = if features.is_empty() {
+        "none".to_string()
+    } else {
+        features.join(", ")
+    };
+    println!("cargo:rustc-env=ACCOM_FEATURES={features}");
 }

@@ -79,29 +79,30 @@ fn stored_rig(session: &Path) -> PathBuf {
     PathBuf::from(value["rig"]["path"].as_str().unwrap())
 }
 
-#[test]
-fn a_lab_elsewhere_runs_extracts_exports_and_replays_from_a_third_folder() {
-    let root = tempfile::tempdir().unwrap();
-    let elsewhere = tempfile::tempdir().unwrap();
-    let protocol = lab(root.path(), "sim-rig.toml");
-    ok(accom(elsewhere.path())
+/// Builds the lab's stimuli and runs `protocol --sim` from `elsewhere`; checks the session
+/// ran on the lab's own simulated rig and returns its folder.
+fn build_and_run_on_the_lab_sim_rig(root: &Path, elsewhere: &Path, protocol: &Path) -> PathBuf {
+    ok(accom(elsewhere)
         .args(["stimuli", "build"])
-        .arg(root.path().join("stimuli/tiny.toml")));
-    ok(accom(elsewhere.path()).arg("run").arg(&protocol).args([
+        .arg(root.join("stimuli/tiny.toml")));
+    ok(accom(elsewhere).arg("run").arg(protocol).args([
         "--sim",
         "--subject",
         "s",
         "--out",
         "sessions",
     ]));
-    let session = only_session(&elsewhere.path().join("sessions"));
-    assert_eq!(
-        stored_rig(&session),
-        root.path()
-            .join("hardware/sim-rig.toml")
-            .canonicalize()
-            .unwrap()
-    );
+    let session = only_session(&elsewhere.join("sessions"));
+    let lab_rig = root.join("hardware/sim-rig.toml").canonicalize().unwrap();
+    assert_eq!(stored_rig(&session), lab_rig);
+    session
+}
+
+#[test]
+fn a_lab_elsewhere_runs_extracts_exports_and_replays_from_a_third_folder() {
+    let (root, elsewhere) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let protocol = lab(root.path(), "sim-rig.toml");
+    let session = build_and_run_on_the_lab_sim_rig(root.path(), elsewhere.path(), &protocol);
     ok(accom(elsewhere.path()).arg("extract").arg(&session));
     ok(accom(elsewhere.path()).arg("export").arg(&session));
     let traces = std::fs::read_to_string(session.join("derived/traces.csv")).unwrap();
@@ -113,28 +114,10 @@ fn a_lab_elsewhere_runs_extracts_exports_and_replays_from_a_third_folder() {
 
 #[test]
 fn sim_finds_the_simulated_rig_beside_a_real_one_and_honours_accom_home() {
-    let root = tempfile::tempdir().unwrap();
-    let elsewhere = tempfile::tempdir().unwrap();
+    let (root, elsewhere) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     // The stimulus set was made for the study (real) rig: --sim takes sim-rig.toml beside it.
     let protocol = lab(root.path(), "study-rig.toml");
-    ok(accom(elsewhere.path())
-        .args(["stimuli", "build"])
-        .arg(root.path().join("stimuli/tiny.toml")));
-    ok(accom(elsewhere.path()).arg("run").arg(&protocol).args([
-        "--sim",
-        "--subject",
-        "s",
-        "--out",
-        "sessions",
-    ]));
-    let session = only_session(&elsewhere.path().join("sessions"));
-    assert_eq!(
-        stored_rig(&session),
-        root.path()
-            .join("hardware/sim-rig.toml")
-            .canonicalize()
-            .unwrap()
-    );
+    build_and_run_on_the_lab_sim_rig(root.path(), elsewhere.path(), &protocol);
     // ACCOM_HOME without hardware/sim-rig.toml: refused as bad input, naming where it looked.
     let empty = tempfile::tempdir().unwrap();
     let out = accom(elsewhere.path())

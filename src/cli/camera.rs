@@ -23,8 +23,10 @@ enum CameraAction {
     /// Record the rig's camera for a while as a session would, then print the frame
     /// rate, the interval statistics, drops and the disk a session would take.
     Test {
+        /// The rig whose [camera] to record from.
         #[arg(long)]
         rig: PathBuf,
+        /// How long to record.
         #[arg(long, default_value_t = 10.0, value_parser = super::within(0.1, 3600.0))]
         seconds: f64,
         /// Keep the frames here (default: a temporary directory, removed afterwards).

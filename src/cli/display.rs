@@ -34,6 +34,7 @@ enum DisplayAction {
     /// every second) and print the frame-interval statistics. Space: next pattern;
     /// Escape: stop.
     Test {
+        /// The rig whose [display] to open.
         #[arg(long)]
         rig: PathBuf,
         /// Seconds per pattern.
@@ -52,6 +53,7 @@ enum DisplayAction {
     /// Show full-field levels one by one (each primary alone at each code) and record
     /// the photometer readings typed in; write the table and fit a gamma per primary.
     Lut {
+        /// The rig whose [display] the table is for.
         #[arg(long)]
         rig: PathBuf,
         /// Codes measured per primary, evenly from 0 to 255.

@@ -32,11 +32,13 @@ enum LensAction {
     Temperature,
     /// Set focal power in D (with --rig: the stimulus distance in D). The lens stays there.
     SetPower {
+        /// Focal power (D), or the stimulus distance (D) with --rig.
         #[arg(allow_negative_numbers = true)]
         power_d: f64,
     },
     /// Drive a DC current in mA. The lens stays there.
     SetCurrent {
+        /// Current (mA), within the driver's limits.
         #[arg(allow_negative_numbers = true)]
         current_ma: f64,
     },

@@ -2,6 +2,7 @@
 
 mod calibrate;
 mod camera;
+mod completions;
 #[cfg(feature = "window")]
 mod display;
 mod export;
@@ -27,10 +28,21 @@ use accom::render::defaults::{
     DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE, RHO_RANGE,
 };
 
+/// `--version`: the package version, the git revision it was built from and the cargo
+/// features built in (a lab reports all three with its data).
+const LONG_VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (git ",
+    env!("ACCOM_GIT_REVISION"),
+    "; features: ",
+    env!("ACCOM_FEATURES"),
+    ")"
+);
+
 #[derive(Debug, Parser)]
 #[command(
     name = "accom",
-    version,
+    version = LONG_VERSION,
     about = "Lab controller for accommodation studies"
 )]
 pub struct Cli {
@@ -69,6 +81,8 @@ enum Command {
     /// Check and calibrate the stimulus display: monitors, test patterns, LUT.
     #[cfg(feature = "window")]
     Display(display::DisplayArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions(completions::CompletionsArgs),
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -105,6 +119,7 @@ pub struct SolverParams {
     /// Iteration cap; ADMM also stops earlier when its residuals are small.
     #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
     pub iters: usize,
+    /// Total variation: isotropic (√(dx²+dy²)) or anisotropic (|dx|+|dy|).
     #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
     pub tv: TvArg,
 }
@@ -201,6 +216,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Camera(args) => camera::run(args),
         #[cfg(feature = "window")]
         Command::Display(args) => display::run(args),
+        Command::Completions(args) => completions::run(args),
     }
 }
 
@@ -282,4 +298,52 @@ pub fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    /// Options and subcommands under `command` that `--help` would show without a word.
+    fn undocumented(command: &clap::Command, path: &str, found: &mut Vec<String>) {
+        for arg in command.get_arguments() {
+            let id = arg.get_id().as_str();
+            if arg.is_hide_set() || id == "help" || id == "version" {
+                continue;
+            }
+            if arg.get_help().is_none() && arg.get_long_help().is_none() {
+                found.push(format!("{path} {id}"));
+            }
+        }
+        for sub in command.get_subcommands() {
+            let sub_path = format!("{path} {}", sub.get_name());
+            if sub.get_about().is_none() && sub.get_name() != "help" {
+                found.push(format!("{sub_path} (the subcommand)"));
+            }
+            undocumented(sub, &sub_path, found);
+        }
+    }
+
+    #[test]
+    fn every_option_and_subcommand_has_help_text() {
+        let command = Cli::command();
+        command.clone().debug_assert();
+        let mut found = Vec::new();
+        undocumented(&command, "accom", &mut found);
+        assert!(found.is_empty(), "no help text: {found:#?}");
+    }
+
+    #[test]
+    fn version_names_the_revision_and_the_features() {
+        let version = Cli::command().render_version();
+        assert!(version.contains(env!("CARGO_PKG_VERSION")), "{version}");
+        assert!(version.contains("git "), "{version}");
+        // This test binary is built with the default features at least.
+        assert!(
+            version.contains("features: ")
+                && (cfg!(not(feature = "window")) || version.contains("window")),
+            "{version}"
+        );
+    }
 }

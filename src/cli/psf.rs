@@ -31,6 +31,7 @@ pub struct PsfArgs {
     /// Odd kernel size in pixels (default: large enough for the blur and its tails).
     #[arg(long, value_parser = count_within(1, MAX_FIELD - 1))]
     size: Option<usize>,
+    /// Where to write the kernel (.npy, float64, rows × columns).
     #[arg(long)]
     out: PathBuf,
 }

@@ -33,6 +33,7 @@ pub struct RenderArgs {
     /// PNG (8-bit: sRGB, decoded to linear; 16-bit: linear).
     #[arg(long)]
     image: PathBuf,
+    /// The blur to render: conventional (defocus only), chromablur (defocus with the eye's LCA) or reverse (LCA of the wrong sign).
     #[arg(long, value_enum)]
     method: MethodArg,
     /// Simulated distance change; positive is nearer.
@@ -41,17 +42,21 @@ pub struct RenderArgs {
     /// Rig file with a [display] section (default: the study rig, built in).
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// The eye's pupil diameter the blur is computed for.
     #[arg(long, default_value_t = 6.0, value_parser = within(1.0, 10.0))]
     pupil_mm: f64,
+    /// How the display image is found for chromablur and reverse: admm (TV-regularised, box-constrained) or tikhonov (closed form).
     #[arg(long, value_enum, default_value_t = SolverArg::Admm)]
     solver: SolverArg,
     #[command(flatten)]
     solver_params: SolverParams,
+    /// How the image continues past its edges: circular (wraps) or replicate (edge pixels repeat).
     #[arg(long, value_enum, default_value_t = BoundaryArg::Replicate)]
     boundary: BoundaryArg,
     /// Simulated pixel size in native pixels.
     #[arg(long, default_value_t = 1, value_parser = count_within(1, 64))]
     pixel_block: usize,
+    /// Where to write the stimulus (16-bit linear RGB PNG).
     #[arg(long)]
     out: PathBuf,
 }

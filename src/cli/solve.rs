@@ -29,13 +29,16 @@ pub struct SolveArgs {
     kernel: PathBuf,
     #[command(flatten)]
     solver_params: SolverParams,
+    /// admm (box-constrained TV, iterative) or tikhonov (closed form with a gradient prior, then clipped).
     #[arg(long, value_enum, default_value_t = SolveMethod::Admm)]
     method: SolveMethod,
+    /// How the image continues past its edges: circular (wraps) or replicate (edge pixels repeat).
     #[arg(long, value_enum, default_value_t = BoundaryArg::Circular)]
     boundary: BoundaryArg,
     /// Adapt ρ by residual balancing (with over-relaxation α = 1.6), as stimulus sets do.
     #[arg(long)]
     adaptive_rho: bool,
+    /// Where to write the display image (.npy, float64, the target's shape).
     #[arg(long)]
     out: PathBuf,
 }

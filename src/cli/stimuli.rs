@@ -24,6 +24,7 @@ pub struct StimuliArgs {
 enum StimuliAction {
     /// Build (or bring up to date) a stimulus set: 16-bit linear PNGs and manifest.json.
     Build {
+        /// The stimulus-set spec (stimuli/*.toml).
         spec: PathBuf,
         /// Output directory (default: stimuli/<set name>/ beside the spec).
         #[arg(long)]
@@ -31,11 +32,13 @@ enum StimuliAction {
     },
     /// Fig. 5 of the study (edge error against defocus) and the solvers' speed against error.
     Report {
+        /// Where to write the figures and tables.
         #[arg(long, default_value = "stimuli/report")]
         out: PathBuf,
         /// Rig whose display and primaries to use (default: the study rig, built in).
         #[arg(long)]
         rig: Option<PathBuf>,
+        /// The eye's pupil diameter.
         #[arg(long, default_value_t = 6.0, value_parser = super::within(1.0, 10.0))]
         pupil_mm: f64,
         /// Size of the textured plane of the speed table (the study's: 1920x1080).
