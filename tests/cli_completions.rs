@@ -26,7 +26,14 @@ fn the_bash_script_registers_completion_for_accom() {
     assert!(out.status.success() && said.contains("_accom"), "{said}");
     // Every subcommand is offered.
     let text = String::from_utf8_lossy(&script.stdout);
-    for sub in ["run", "extract", "export", "replay", "stimuli", "completions"] {
+    for sub in [
+        "run",
+        "extract",
+        "export",
+        "replay",
+        "stimuli",
+        "completions",
+    ] {
         assert!(text.contains(sub), "{sub}");
     }
 }

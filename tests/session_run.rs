@@ -863,3 +863,19 @@ fn a_start_that_fails_before_its_first_trial_leaves_nothing_behind() {
         std::fs::read_dir(lab.sessions()).map(|d| d.count())
     );
 }
+
+#[test]
+fn a_session_the_disk_cannot_hold_is_refused_before_anything_is_created() {
+    // 6,000 trials of 20 minutes at 30 Hz: about 80 TB of frames, more than any disk here.
+    let lab = Lab::with_fixation(1000, 600.0, 600.0);
+    let out = lab.run(&[]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("not enough disk")
+            && stderr.contains("GB are free")
+            && stderr.contains("640×480"),
+        "{stderr}"
+    );
+    assert!(!lab.sessions().exists(), "a session folder was created");
+}

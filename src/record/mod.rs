@@ -75,6 +75,12 @@ pub enum SessionError {
         looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
     )]
     NoSimulatedRig { looked: Vec<PathBuf>, why: String },
+    #[error(
+        "not enough disk under {} for this session: it {message}; free space or choose \
+         another --out",
+        out.display()
+    )]
+    NoDisk { out: PathBuf, message: String },
     #[error("{0}")]
     Rig(#[from] RigError),
     #[error("{0}")]

@@ -10,3 +10,4 @@ pub mod replay;
 pub mod runner;
 pub mod sim_rig;
 pub mod start;
+pub mod storage;

@@ -14,6 +14,7 @@ use std::time::Instant;
 use super::devices::{self, DeviceInputs, SessionPlan};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
+use super::storage;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
@@ -159,6 +160,7 @@ pub fn start(
             forced: false,
         }],
     };
+    check_disk(&rig, schedule.len(), &protocol, out)?;
     let parent = out.join(subject);
     std::fs::create_dir_all(&parent).map_err(|source| SessionError::Io {
         path: parent.clone(),
@@ -236,6 +238,32 @@ fn discard_if_unstarted(dir: &Path) -> bool {
     removed
 }
 
+/// Refuses to record `trials` trials of `protocol` under `out` without the disk for them.
+fn check_disk(
+    rig: &Rig,
+    trials: usize,
+    protocol: &Protocol,
+    out: &Path,
+) -> Result<(), SessionError> {
+    let Some(camera) = &rig.camera else {
+        return Ok(());
+    };
+    let need = storage::need(camera, trials as f64 * protocol.timing.trial_s());
+    let available = storage::available_bytes(out).map_err(|source| SessionError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    tracing::info!(
+        frames = need.frames,
+        bytes_per_frame = need.bytes_per_frame,
+        "disk: the session needs about {:.2} GB, {:.2} GB are free under {}",
+        need.bytes as f64 / 1e9,
+        available as f64 / 1e9,
+        out.display()
+    );
+    storage::check(&need, available, out)
+}
+
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
     // Before anything is read: another run of this session may still be writing it.
@@ -299,6 +327,11 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
             dir: dir.to_path_buf(),
         });
     }
+    let remaining = schedule
+        .iter()
+        .filter(|t| !completed.contains(&t.trial))
+        .count();
+    check_disk(&rig, remaining, &protocol, dir)?;
     let previous = events
         .iter()
         .rev()
