@@ -213,13 +213,23 @@ fn render_primary(
         let k = viewing.kernel(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
         Ok(Convolver::new(texture.nrows(), texture.ncols(), &k, request.boundary).apply(texture))
     };
+    let (natural, target) = natural_and_target(request.method, blur)?;
+    finish_primary(texture, natural, target, p, viewing, request, started)
+}
+
+/// The natural retinal image (the eye's own LCA) and the method's target, from `blur` at
+/// an LCA scale; ChromaBlur's target is the natural image itself, so it is blurred once.
+fn natural_and_target(
+    method: Method,
+    blur: impl Fn(f64) -> Result<Plane, RenderError>,
+) -> Result<(Plane, Plane), RenderError> {
     let natural = blur(1.0)?;
-    let target = if request.method == Method::Chromablur {
+    let target = if method == Method::Chromablur {
         natural.clone()
     } else {
-        blur(request.method.lca_scale())?
+        blur(method.lca_scale())?
     };
-    finish_primary(texture, natural, target, p, viewing, request, started)
+    Ok((natural, target))
 }
 
 /// Renders a scene with depth: `image` (all in focus) seen through depth `layers`, the eye
@@ -247,12 +257,7 @@ pub fn render_layered(
                     request.boundary,
                 )
             };
-            let natural = blur(1.0)?;
-            let target = if request.method == Method::Chromablur {
-                natural.clone()
-            } else {
-                blur(request.method.lca_scale())?
-            };
+            let (natural, target) = natural_and_target(request.method, blur)?;
             finish_primary(texture, natural, target, p, viewing, request, started)
         })
         .collect();
