@@ -26,8 +26,8 @@ pub fn simulated_rig(protocol_path: &Path) -> Result<PathBuf, SessionError> {
     simulated_rig_with_home(protocol_path, std::env::var_os(HOME_VAR).map(PathBuf::from))
 }
 
-/// [`simulated_rig`] with `ACCOM_HOME` given (tests set it without touching the process).
-pub fn simulated_rig_with_home(
+/// [`simulated_rig`] with `ACCOM_HOME`'s value given.
+fn simulated_rig_with_home(
     protocol_path: &Path,
     home: Option<PathBuf>,
 ) -> Result<PathBuf, SessionError> {
