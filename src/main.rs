@@ -7,7 +7,7 @@ use clap::Parser;
 
 fn main() {
     let args = cli::Cli::parse();
-    cli::init_logging();
+    cli::init_logging(&args);
     let code = match cli::run(args) {
         Ok(()) => 0,
         Err(error) => {

@@ -879,3 +879,30 @@ fn a_session_the_disk_cannot_hold_is_refused_before_anything_is_created() {
     );
     assert!(!lab.sessions().exists(), "a session folder was created");
 }
+
+#[test]
+fn verbosity_flags_choose_what_the_terminal_shows() {
+    let lab = Lab::new(1, 0.5);
+    let disk_note = "disk: the session needs about";
+    let stderr_of = |flags: &[&str], env: Option<&str>| {
+        let mut c = accom();
+        c.args(flags)
+            .arg("run")
+            .arg(lab.protocol())
+            .args(["--sim", "--subject", "s1", "--out"])
+            .arg(lab.sessions());
+        c.env_remove("ACCOM_LOG");
+        if let Some(level) = env {
+            c.env("ACCOM_LOG", level);
+        }
+        String::from_utf8_lossy(&run_ok(&mut c).stderr).into_owned()
+    };
+    // Warnings by default: the info note is not shown; -v and ACCOM_LOG=info show it; -q
+    // overrides ACCOM_LOG.
+    assert!(!stderr_of(&[], None).contains(disk_note));
+    assert!(stderr_of(&["-v"], None).contains(disk_note));
+    assert!(stderr_of(&[], Some("info")).contains(disk_note));
+    assert!(!stderr_of(&["-q"], Some("info")).contains(disk_note));
+    let out = accom().args(["-q", "-v", "completions", "bash"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "-q and -v together are refused");
+}

@@ -46,6 +46,13 @@ const LONG_VERSION: &str = concat!(
     about = "Lab controller for accommodation studies"
 )]
 pub struct Cli {
+    /// More messages on the terminal: -v shows progress notes (info), -vv every lens
+    /// exchange (debug). Overrides ACCOM_LOG.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
+    verbose: u8,
+    /// Only errors on the terminal (no warnings such as frame drops or slow lens sets).
+    #[arg(short, long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -220,7 +227,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
-/// Logs to stderr; `ACCOM_LOG=debug` shows every lens exchange.
 /// The frame-rate and pixel-aspect options that `calibrate` and `extract` share, checked
 /// before anything is read.
 pub fn check_clip_options(fps: Option<f64>, pixel_aspect: Option<f64>) -> Result<(), CliError> {
@@ -270,12 +276,49 @@ pub fn rig_viewing(
     ))
 }
 
-pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("ACCOM_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+/// The progress bar on the terminal, if one is drawn: log lines are written around it.
+static ACTIVE_BAR: std::sync::Mutex<Option<indicatif::ProgressBar>> = std::sync::Mutex::new(None);
+
+/// stderr for log lines: hides the progress bar while a line is written (otherwise the
+/// bar's redraw overwrites it), then draws it again.
+struct AroundTheBar;
+
+impl std::io::Write for AroundTheBar {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let bar = ACTIVE_BAR.lock().ok().and_then(|b| b.clone());
+        match bar {
+            Some(bar) => bar.suspend(|| std::io::stderr().write(buf)),
+            None => std::io::stderr().write(buf),
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        std::io::stderr().flush()
+    }
+}
+
+/// The log level: -q errors only, -v info, -vv debug; else `ACCOM_LOG` (a tracing filter,
+/// e.g. `debug`), else warnings.
+fn log_filter(cli: &Cli) -> tracing_subscriber::EnvFilter {
+    let level = match (cli.quiet, cli.verbose) {
+        (true, _) => Some("error"),
+        (false, 0) => None,
+        (false, 1) => Some("info"),
+        (false, _) => Some("debug"),
+    };
+    match level {
+        Some(level) => tracing_subscriber::EnvFilter::new(level),
+        None => tracing_subscriber::EnvFilter::try_from_env("ACCOM_LOG")
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+    }
+}
+
+/// Logs to stderr, around the progress bar; `-vv` or `ACCOM_LOG=debug` shows every lens
+/// exchange.
+pub fn init_logging(cli: &Cli) {
     let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_env_filter(log_filter(cli))
+        .with_writer(|| AroundTheBar)
         .try_init();
 }
 
@@ -297,6 +340,9 @@ pub fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
         ))
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    if let Ok(mut active) = ACTIVE_BAR.lock() {
+        *active = Some(bar.clone());
+    }
     bar
 }
 

@@ -220,6 +220,12 @@ impl<'a> Runner<'a> {
             let step = t_ns.min(now.saturating_add(self.clock.poll_interval_ns()));
             let drops = self.devices.capture.advance_to(step)?;
             for d in drops {
+                tracing::warn!(
+                    sequence = d.sequence,
+                    "camera: frame at {:.3} s dropped ({})",
+                    d.t_ns as f64 * 1e-9,
+                    d.reason
+                );
                 self.log(
                     // Journal time is when it was written; the frame's own time is a field.
                     Event::new(self.now(), "frame_drop")
@@ -244,6 +250,15 @@ impl<'a> Runner<'a> {
         let readback_d = self.devices.lens.set_power_d(power_d)?;
         let done_ns = self.now();
         let settled_ns = done_ns + self.lens_settle_ns;
+        // A set that takes longer than the lens takes to settle delays the trial's timeline.
+        if done_ns - commanded_ns > self.lens_settle_ns {
+            tracing::warn!(
+                trial,
+                "lens: setting {power_d:+.2} D took {:.1} ms, longer than its {:.1} ms settle time",
+                (done_ns - commanded_ns) as f64 * 1e-6,
+                self.lens_settle_ns as f64 * 1e-6
+            );
+        }
         self.lens_power_d = Some(power_d);
         let mut event = Event::new(commanded_ns, "lens_set");
         if let Some(trial) = trial {
