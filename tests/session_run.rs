@@ -903,6 +903,9 @@ fn verbosity_flags_choose_what_the_terminal_shows() {
     assert!(stderr_of(&["-v"], None).contains(disk_note));
     assert!(stderr_of(&[], Some("info")).contains(disk_note));
     assert!(!stderr_of(&["-q"], Some("info")).contains(disk_note));
-    let out = accom().args(["-q", "-v", "completions", "bash"]).output().unwrap();
+    let out = accom()
+        .args(["-q", "-v", "completions", "bash"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2), "-q and -v together are refused");
 }
