@@ -361,18 +361,18 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
         None => clipped(&problem.target),
     };
     let (gx0, gy0) = gradient(&x, problem.boundary);
+    // z − u, kept by the z-pass for the next D-update's right-hand side; z₂ starts at x.
+    let mut q = row_major(&x).into_owned();
     let mut cells: Vec<Cell> = (0..h * w)
         .map(|i| Cell {
             z1x: gx0[i],
             z1y: gy0[i],
-            z2: row_major_mut(&mut x)[i],
+            z2: q[i],
             ..Cell::default()
         })
         .collect();
-    // z − u, kept by the z-pass for the next D-update's right-hand side.
     let mut px = gx0;
     let mut py = gy0;
-    let mut q = row_major_mut(&mut x).to_vec();
     // Changes of z on check iterations, for the dual residual.
     let mut dz = vec![[0.0f32; 3]; h * w];
     let mut v = Plane::zeros((h, w));
