@@ -191,6 +191,19 @@ fn the_forced_choice_protocol_runs_exports_and_replays() {
     ] {
         assert!(files.contains(name), "{files}");
     }
+    // Every table in the session folder has its sidecar: schedule, trials (with each
+    // choice on its trial's row), the frame index and the two choice tables.
+    let tables = common::assert_sidecars(&session);
+    assert_eq!(tables.len(), 5, "{tables:?}");
+    let trials = std::fs::read_to_string(session.join("trials.csv")).unwrap();
+    let header = csv_fields(trials.lines().next().unwrap());
+    let chosen = header.iter().position(|h| h == "chosen_method").unwrap();
+    for row in trials.lines().skip(1).map(csv_fields) {
+        assert!(
+            ["chromablur", "conventional", "reverse"].contains(&row[chosen].as_str()),
+            "{row:?}"
+        );
+    }
     let summary = std::fs::read_to_string(session.join("derived/depth_choices.csv")).unwrap();
     let overall = |pairing: &str| -> (u64, u64, f64) {
         let row = summary

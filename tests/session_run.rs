@@ -269,10 +269,39 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
             "events.jsonl",
             "frames",
             "schedule.csv",
+            "schedule.json",
             "session.lock",
-            "session.toml"
+            "session.toml",
+            "trials.csv",
+            "trials.json"
         ]
     );
+    // The run's trial table, from the journal: one complete row per trial, its onset the
+    // journaled flip, every parameter on every row.
+    let trials = std::fs::read_to_string(dir.join("trials.csv")).unwrap();
+    let header = csv_fields(trials.lines().next().unwrap());
+    let column = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows: Vec<Vec<String>> = trials.lines().skip(1).map(csv_fields).collect();
+    assert_eq!(rows.len(), schedule_trials(&dir));
+    for row in &rows {
+        assert_eq!(row[column("outcome")], "complete");
+        assert_eq!(row[column("subject")], "s1");
+        assert_eq!(row[column("seed")], "9");
+        assert_eq!(row[column("accom_version")], env!("CARGO_PKG_VERSION"));
+        let trial: u64 = row[column("trial")].parse().unwrap();
+        let onset = of_kind(&events, "phase_onset")
+            .into_iter()
+            .find(|e| e["phase"] == "stimulus" && e["trial"] == trial)
+            .unwrap();
+        let onset_s: f64 = row[column("onset_s")].parse().unwrap();
+        assert!((onset_s - onset["visible_ns"].as_u64().unwrap() as f64 * 1e-9).abs() < 1e-6);
+        let real_change = row[column("condition")] == "real-change";
+        assert_eq!(
+            row[column("lens_set_ms")].is_empty(),
+            !real_change,
+            "{row:?}"
+        );
+    }
     let truth_path = dir.with_file_name(format!(
         "{}.sim-truth.csv",
         dir.file_name().unwrap().to_string_lossy()
@@ -281,6 +310,12 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
 
     // Extraction (with the rig's calibration) recovers the refraction the subject had.
     run_ok(accom().arg("extract").arg(&dir));
+    let tables = common::assert_sidecars(&dir);
+    assert_eq!(
+        tables.len(),
+        4,
+        "schedule, trials, frame index, frames: {tables:?}"
+    );
     let frames_csv = std::fs::read_to_string(dir.join("derived/frames.csv")).unwrap();
     let truth_csv = std::fs::read_to_string(&truth_path).unwrap();
     let measured: Vec<Vec<String>> = frames_csv.lines().skip(1).map(csv_fields).collect();
@@ -401,6 +436,26 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
                 .iter()
                 .any(|e| e["trial"] == r["trial"])
         );
+    }
+    // The trial table has a row per attempt: the cut-off ones say so.
+    let table = std::fs::read_to_string(dir.join("trials.csv")).unwrap();
+    let header = csv_fields(table.lines().next().unwrap());
+    let column = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows: Vec<Vec<String>> = table.lines().skip(1).map(csv_fields).collect();
+    assert_eq!(rows.len(), starts.len());
+    for r in &reruns {
+        let trial = r["trial"].to_string();
+        let outcomes: Vec<(&str, &str)> = rows
+            .iter()
+            .filter(|row| row[column("trial")] == trial)
+            .map(|row| {
+                (
+                    row[column("attempt")].as_str(),
+                    row[column("outcome")].as_str(),
+                )
+            })
+            .collect();
+        assert_eq!(outcomes, [("1", "cut_off"), ("2", "complete")], "{table}");
     }
     // Frames continue: indexed once each, sequence numbers increasing.
     let index = std::fs::read_to_string(dir.join("frames/timestamps.csv")).unwrap();
@@ -603,6 +658,8 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     let out = lab.dir.path().join("export");
     run_ok(accom().arg("export").args(&sessions).arg("--out").arg(&out));
     let read = |name: &str| std::fs::read_to_string(out.join(name)).unwrap();
+    let tables = common::assert_sidecars(&out);
+    assert_eq!(tables.len(), 6, "{tables:?}");
 
     let traces = read("traces.csv");
     assert!(traces.starts_with(

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use super::AnalysisError;
+use super::export::write_table;
 use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
 use crate::record::store::{SessionInfo, write_atomically};
@@ -200,8 +201,12 @@ pub fn export_choices(
     let all: Vec<Choice> = answers.iter().map(|a| a.choice.clone()).collect();
     let results = summarise(&all);
     let mut files = vec![
-        write(out.join("choices.csv"), &rows)?,
-        write(out.join("depth_choices.csv"), &choices_csv(&results))?,
+        write_table(&out.join("choices.csv"), &rows, super::columns::ANSWERS)?,
+        write_table(
+            &out.join("depth_choices.csv"),
+            &choices_csv(&results),
+            super::columns::CHOICES,
+        )?,
         write(
             out.join("depth_choices.md"),
             &choices_markdown("Perceived depth: forced choices", &results),

@@ -16,6 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::AnalysisError;
+use super::columns;
 use super::report::{analyse, anova_csv, pairwise_csv, statistics_markdown};
 use super::traces::{
     ExportOptions, SessionTraces, TrialTrace, condition_rank, mean, opt, read_frames_csv, title_of,
@@ -638,6 +639,17 @@ fn write(path: &Path, text: &str) -> Result<PathBuf, AnalysisError> {
     Ok(path.to_path_buf())
 }
 
+/// Writes a CSV table and its column sidecar beside it (`base::columns`).
+pub(crate) fn write_table(
+    path: &Path,
+    text: &str,
+    columns: &[crate::base::columns::Column],
+) -> Result<PathBuf, AnalysisError> {
+    let sidecar = crate::base::columns::sidecar_path(path);
+    write(&sidecar, &crate::base::columns::sidecar_json(text, columns))?;
+    write(path, text)
+}
+
 /// Exports sessions into `out`: the trace, trial and summary CSV files, the statistics
 /// (`anova.csv`, `pairwise.csv`, `statistics.md`) and, per subject and protocol, the
 /// figures in `out/plots/`.
@@ -658,16 +670,37 @@ pub fn export(
     })?;
     let cells = summarize(&sessions, options);
     let mut files = vec![
-        write(&out.join("traces.csv"), &traces_csv(&sessions))?,
-        write(&out.join("trials.csv"), &trials_csv(&sessions))?,
-        write(&out.join("summary.csv"), &summary_csv(&cells))?,
-        write(&out.join("median_traces.csv"), &median_traces_csv(&cells))?,
+        write_table(
+            &out.join("traces.csv"),
+            &traces_csv(&sessions),
+            columns::TRACES,
+        )?,
+        write_table(
+            &out.join("trials.csv"),
+            &trials_csv(&sessions),
+            columns::TRIALS,
+        )?,
+        write_table(
+            &out.join("summary.csv"),
+            &summary_csv(&cells),
+            columns::SUMMARY,
+        )?,
+        write_table(
+            &out.join("median_traces.csv"),
+            &median_traces_csv(&cells),
+            columns::MEDIAN_TRACES,
+        )?,
     ];
     let statistics = analyse(&sessions, options.measure, options.response_window_s);
-    files.push(write(&out.join("anova.csv"), &anova_csv(&statistics))?);
-    files.push(write(
+    files.push(write_table(
+        &out.join("anova.csv"),
+        &anova_csv(&statistics),
+        columns::ANOVA,
+    )?);
+    files.push(write_table(
         &out.join("pairwise.csv"),
         &pairwise_csv(&statistics),
+        columns::PAIRWISE,
     )?);
     files.push(write(
         &out.join("statistics.md"),

@@ -2,6 +2,7 @@
 //! onset, per-trial responses, per-condition median traces and summaries, plots.
 
 pub mod choices;
+pub mod columns;
 pub mod export;
 pub mod report;
 pub mod stats;

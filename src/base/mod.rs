@@ -1,8 +1,9 @@
 //! The base layer: helpers every other layer may use and that use nothing of accom's —
-//! FFT plans, atomic file writes, input files with limits, config-file field checks, CSV tables, content hashes and
+//! FFT plans, atomic file writes, column sidecars of tables, input files with limits, config-file field checks, CSV tables, content hashes and
 //! the seeded generator.
 
 pub mod atomic_file;
+pub mod columns;
 pub mod fft;
 pub mod fields;
 pub mod hash;

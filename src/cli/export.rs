@@ -10,7 +10,7 @@ use accom::analysis::export::{SessionSource, export};
 use accom::analysis::traces::ExportOptions;
 use accom::analysis::traces::Measure;
 use accom::extract::calibration::Calibration;
-use accom::extract::pipeline::{ExtractOptions, extract_dir, frames_csv, write_atomically};
+use accom::extract::pipeline::{ExtractOptions, extract_dir, write_atomically, write_frames_csv};
 use accom::hardware::camera::image_dir::ImageDir;
 
 use super::{CliError, count_bar};
@@ -188,8 +188,7 @@ fn reextract(
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default();
             let frames_csv_path = dir.join(format!("{k:02}_{name}_frames.csv"));
-            write_atomically(&frames_csv_path, frames_csv(&extraction.records).as_bytes())
-                .map_err(|e| failed(&e))?;
+            write_frames_csv(&frames_csv_path, &extraction.records).map_err(|e| failed(&e))?;
             eprintln!(
                 "re-extracted {} frames of {} in {:.1} s",
                 extraction.records.len(),

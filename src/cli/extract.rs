@@ -9,8 +9,8 @@ use accom::extract::explain::{ReportFrames, explain, write_report};
 use accom::extract::instrument::ClipAppearance;
 use accom::extract::overlay::{overlay_name, write_overlay};
 use accom::extract::pipeline::{
-    ExtractOptions, Extraction, aspect_for, extract_dir, extract_video, frames_csv, overlay_sample,
-    write_atomically,
+    ExtractOptions, Extraction, aspect_for, extract_dir, extract_video, overlay_sample,
+    write_frames_csv,
 };
 use accom::hardware::camera::FrameError;
 use accom::hardware::camera::image_dir::ImageDir;
@@ -161,7 +161,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
         (extraction, Some(frames), out)
     };
     let seconds = started.elapsed().as_secs_f64();
-    write_atomically(&out, frames_csv(&extraction.records).as_bytes()).map_err(bad)?;
+    write_frames_csv(&out, &extraction.records).map_err(bad)?;
     if let (Some(dir), Some(frames)) = (&args.overlay, &frames_dir) {
         write_overlays(
             dir,

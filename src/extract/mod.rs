@@ -8,6 +8,7 @@
 
 pub mod calibrate;
 pub mod calibration;
+pub mod columns;
 pub mod detect;
 pub mod ellipse;
 pub mod evaluate;

@@ -549,6 +549,18 @@ pub fn frames_csv(records: &[FrameRecord]) -> String {
     String::from_utf8(bytes).unwrap_or_default()
 }
 
+/// Writes FRAMES.csv at `path` and its column sidecar beside it (`frames.json` for
+/// `frames.csv`).
+pub fn write_frames_csv(path: &Path, records: &[FrameRecord]) -> Result<(), ExtractError> {
+    let csv = frames_csv(records);
+    let sidecar = crate::base::columns::sidecar_json(&csv, super::columns::FRAMES);
+    write_atomically(
+        &crate::base::columns::sidecar_path(path),
+        sidecar.as_bytes(),
+    )?;
+    write_atomically(path, csv.as_bytes())
+}
+
 /// Writes a file so that readers see the old or the new content, never half of it.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
     crate::base::atomic_file::write(path, bytes).map_err(|source| ExtractError::Write {

@@ -7,14 +7,18 @@
 //! A session directory holds `session.toml` (provenance), `schedule.csv` (written before
 //! trial 1), `events.jsonl` (the journal) and `frames/` (the autorefractor's frames). It
 //! is created complete under a temporary name and renamed into place, then only appended
-//! to, so whatever crashes it stays readable and resumable (docs/design.md §6).
+//! to, so whatever crashes it stays readable and resumable (docs/design.md §6). At the end
+//! of each run `trials.csv` is rebuilt from the journal (`trial_table`); each table has
+//! its column sidecar (`columns`).
 
+pub mod columns;
 pub mod integrity;
 pub mod journal;
 pub mod lock;
 pub mod protocol;
 pub mod schedule;
 pub mod store;
+pub mod trial_table;
 
 use std::path::PathBuf;
 

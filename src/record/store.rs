@@ -164,6 +164,10 @@ pub fn create_session_dir(
     std::fs::create_dir_all(partial.join(super::FRAMES_DIR)).map_err(io(&partial))?;
     info.save(&partial)?;
     write_atomically(&partial.join(SCHEDULE_CSV), schedule_csv.as_bytes())?;
+    write_atomically(
+        &crate::base::columns::sidecar_path(&partial.join(SCHEDULE_CSV)),
+        crate::base::columns::sidecar_json(schedule_csv, super::columns::SCHEDULE).as_bytes(),
+    )?;
     super::journal::Journal::create(&partial.join(super::EVENTS_JSONL))?;
     std::fs::rename(&partial, &dir).map_err(io(&dir))?;
     if let Ok(d) = std::fs::File::open(parent) {

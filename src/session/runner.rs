@@ -425,6 +425,10 @@ impl<'a> Runner<'a> {
                 .with("method", t.method.map(|m| m.name()))
                 .with("stimulus", t.stimulus.clone())
                 .with("lens_power_d", t.lens_power_d)
+                .with("fixation_lens_power_d", t.fixation_lens_power_d)
+                .with("stimulus_demand_d", t.stimulus_demand_d)
+                .with("block", t.block)
+                .with("repeat", t.repeat)
                 .with("attempt", attempt),
         ))?;
         Ok(start_ns)

@@ -382,7 +382,9 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .with("trials_complete", completed.len())
         .with("previous_end", previous)
         .with("forced", force)
-        .with("changed", changed_names);
+        .with("changed", changed_names)
+        .with("accom_version", ACCOM_VERSION)
+        .with("git_revision", GIT_REVISION);
     let manifest_dir = PathBuf::from(&info.stimulus_manifest.path)
         .parent()
         .unwrap_or(Path::new("."))
@@ -502,6 +504,7 @@ fn run_context(
     };
     drop(display);
     let frames_on_disk = capture.finish()?;
+    crate::record::trial_table::write(&ctx.dir)?;
     let trials_run = match &outcome {
         Outcome::Complete { trials_run } | Outcome::Incomplete { trials_run, .. } => *trials_run,
     };

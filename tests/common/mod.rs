@@ -76,3 +76,44 @@ pub fn csv_fields(line: &str) -> Vec<String> {
         .map(|r| r.unwrap().iter().map(str::to_string).collect())
         .unwrap_or_default()
 }
+
+/// Every CSV table under `dir` (not its frames) has a JSON sidecar beside it that
+/// describes exactly the table's columns, each with a description; returns the tables.
+pub fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
+    let mut tables = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                pending.push(path);
+            } else if path.extension().is_some_and(|e| e == "csv") {
+                tables.push(path);
+            }
+        }
+    }
+    for table in &tables {
+        let text = std::fs::read_to_string(table).unwrap();
+        let header = csv_fields(text.lines().next().unwrap_or_default());
+        let sidecar = table.with_extension("json");
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&sidecar)
+                .unwrap_or_else(|e| panic!("{}: {e}", sidecar.display())),
+        )
+        .unwrap();
+        let described: Vec<&String> = json.as_object().unwrap().keys().collect();
+        let mut want: Vec<&String> = header.iter().collect();
+        let mut got = described.clone();
+        want.sort();
+        got.sort();
+        assert_eq!(got, want, "{} against its header", sidecar.display());
+        for (name, entry) in json.as_object().unwrap() {
+            assert!(
+                entry["Description"].as_str().is_some_and(|d| d.len() > 5),
+                "{}: {name} has no description",
+                sidecar.display()
+            );
+        }
+    }
+    tables
+}

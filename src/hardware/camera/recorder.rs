@@ -19,6 +19,8 @@ use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use rayon::prelude::*;
 
+use crate::base::columns::{Column, sidecar_json, sidecar_path};
+
 use super::image_dir::{
     FrameEntry, TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, recorder_file_name,
 };
@@ -47,6 +49,20 @@ impl<'a> IndexRecord<'a> {
 }
 
 const INDEX_HEADER: &str = "frame,t_s,sequence,file\n";
+/// The index's columns, for its sidecar `timestamps.json`.
+const INDEX_COLUMNS: &[Column] = &[
+    Column::plain("frame", "Position of the frame in name order, from 0."),
+    Column::with_units(
+        "t_s",
+        "s",
+        "Capture time on the session clock (0 at session start).",
+    ),
+    Column::plain(
+        "sequence",
+        "The camera's frame counter; a gap is a frame the camera or the recorder dropped.",
+    ),
+    Column::plain("file", "The frame's file name in this folder."),
+];
 /// Frames encoded together on the worker (in parallel) when the queue has backed up.
 const MAX_BATCH: usize = 16;
 
@@ -116,12 +132,19 @@ pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
         });
     }
     let index = dir.join(TIMESTAMPS_FILE);
-    crate::base::atomic_file::write(&index, text.as_bytes()).map_err(|source| {
-        FrameError::Write {
-            path: index.clone(),
+    let sidecar = sidecar_path(&index);
+    for (path, bytes) in [
+        (&index, text.into_bytes()),
+        (
+            &sidecar,
+            sidecar_json(INDEX_HEADER, INDEX_COLUMNS).into_bytes(),
+        ),
+    ] {
+        crate::base::atomic_file::write(path, &bytes).map_err(|source| FrameError::Write {
+            path: path.clone(),
             source,
-        }
-    })?;
+        })?;
+    }
     sync_dir(dir)?;
     Ok(entries)
 }

@@ -1,0 +1,320 @@
+//! `trials.csv` in the session folder: one row per started trial attempt, every
+//! parameter on every row (as PsychoPy's trial handler writes), built from the journal
+//! alone, so it can be rebuilt from any session and never disagrees with the journal.
+//! Written at the end of every run and resume with its column sidecar `trials.json`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde_json::Value;
+
+use super::SessionError;
+use super::columns::{ABORTED, COMPLETE, CUT_OFF, TRIALS as COLUMNS};
+use super::journal::read_journal;
+use crate::base::columns::{sidecar_json, sidecar_path};
+
+pub const TRIALS_CSV: &str = "trials.csv";
+
+#[derive(Debug, Default, serde::Serialize)]
+struct TrialRow {
+    subject: String,
+    session: String,
+    protocol: String,
+    seed: String,
+    simulated: String,
+    trial: u64,
+    attempt: u64,
+    outcome: &'static str,
+    condition: String,
+    method: String,
+    delta_d: String,
+    stimulus: String,
+    lens_power_d: String,
+    fixation_lens_power_d: String,
+    stimulus_demand_d: String,
+    block: String,
+    repeat: String,
+    trial_start_s: String,
+    onset_requested_s: String,
+    onset_s: String,
+    onset_delay_ms: String,
+    onset_missed_refreshes: String,
+    lens_set_ms: String,
+    lens_settled_before_onset_ms: String,
+    trial_end_s: String,
+    frames_on_disk: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    second_method: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    second_stimulus: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chosen: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    chosen_method: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    response_s: Option<String>,
+    accom_version: String,
+    git_revision: String,
+}
+
+/// A journal field as table text: strings as they are, numbers as JSON writes them,
+/// booleans as 1/0, nothing for null or missing.
+fn text(value: &Value) -> String {
+    match value {
+        Value::Null => String::new(),
+        Value::String(s) => s.clone(),
+        Value::Bool(b) => u8::from(*b).to_string(),
+        other => other.to_string(),
+    }
+}
+
+fn ns_to_s(ns: u64) -> String {
+    format!("{:.6}", ns as f64 * 1e-9)
+}
+
+fn ns_diff_ms(a_ns: u64, b_ns: u64) -> String {
+    format!("{:.3}", (a_ns as f64 - b_ns as f64) * 1e-6)
+}
+
+/// The phase whose flip is the trial's stimulus onset (`first` in a comparison trial).
+fn is_onset_phase(phase: &str) -> bool {
+    phase == "stimulus" || phase == "first"
+}
+
+/// `trials.csv` text from a session's journal; `session` is the folder's name.
+pub fn trials_csv(events: &[Value], session: &str) -> String {
+    let comparison = events
+        .iter()
+        .any(|e| e["kind"] == "trial_start" && e.get("second_method").is_some());
+    let mut common = TrialRow {
+        session: session.to_string(),
+        ..TrialRow::default()
+    };
+    let mut rows: Vec<TrialRow> = Vec::new();
+    // The row of each trial's latest attempt, by trial.
+    let mut open: BTreeMap<u64, usize> = BTreeMap::new();
+    let mut lens_set: BTreeMap<u64, (u64, u64, u64)> = BTreeMap::new();
+    for e in events {
+        let trial = e["trial"].as_u64();
+        let row = trial.and_then(|t| open.get(&t).copied());
+        match e["kind"].as_str().unwrap_or_default() {
+            "session_start" => {
+                common.subject = text(&e["subject"]);
+                common.protocol = text(&e["protocol"]);
+                common.seed = text(&e["seed"]);
+                common.simulated = text(&e["simulated"]);
+                common.accom_version = text(&e["accom_version"]);
+                common.git_revision = text(&e["git_revision"]);
+            }
+            "session_resume" => {
+                // A resume by another build: its attempts carry its version.
+                if e.get("accom_version").is_some() {
+                    common.accom_version = text(&e["accom_version"]);
+                    common.git_revision = text(&e["git_revision"]);
+                }
+            }
+            "trial_start" => {
+                let Some(t) = trial else { continue };
+                let attempt = e["attempt"].as_u64().unwrap_or(1);
+                let t_ns = e["t_ns"].as_u64().unwrap_or(0);
+                let optional = |key: &str| comparison.then(|| text(&e[key]));
+                rows.push(TrialRow {
+                    subject: common.subject.clone(),
+                    session: common.session.clone(),
+                    protocol: common.protocol.clone(),
+                    seed: common.seed.clone(),
+                    simulated: common.simulated.clone(),
+                    trial: t,
+                    attempt,
+                    outcome: CUT_OFF,
+                    condition: text(&e["condition"]),
+                    method: text(&e["method"]),
+                    delta_d: text(&e["delta_d"]),
+                    stimulus: text(&e["stimulus"]),
+                    lens_power_d: text(&e["lens_power_d"]),
+                    fixation_lens_power_d: text(&e["fixation_lens_power_d"]),
+                    stimulus_demand_d: if e.get("stimulus_demand_d").is_some() {
+                        text(&e["stimulus_demand_d"])
+                    } else {
+                        text(&e["focus_d"])
+                    },
+                    block: text(&e["block"]),
+                    repeat: text(&e["repeat"]),
+                    trial_start_s: ns_to_s(t_ns),
+                    second_method: optional("second_method"),
+                    second_stimulus: optional("second_stimulus"),
+                    chosen: comparison.then(String::new),
+                    chosen_method: comparison.then(String::new),
+                    response_s: comparison.then(String::new),
+                    accom_version: common.accom_version.clone(),
+                    git_revision: common.git_revision.clone(),
+                    ..TrialRow::default()
+                });
+                open.insert(t, rows.len() - 1);
+                lens_set.remove(&t);
+            }
+            "lens_set" if e["purpose"] == "stimulus" => {
+                if let (Some(t), Some(c), Some(d), Some(s)) = (
+                    trial,
+                    e["commanded_ns"].as_u64(),
+                    e["done_ns"].as_u64(),
+                    e["settled_ns"].as_u64(),
+                ) {
+                    lens_set.insert(t, (c, d, s));
+                }
+            }
+            "phase_onset" if is_onset_phase(e["phase"].as_str().unwrap_or_default()) => {
+                let Some(r) = row else { continue };
+                let (Some(requested), Some(visible)) =
+                    (e["requested_ns"].as_u64(), e["visible_ns"].as_u64())
+                else {
+                    continue;
+                };
+                let row = &mut rows[r];
+                row.onset_requested_s = ns_to_s(requested);
+                row.onset_s = ns_to_s(visible);
+                row.onset_delay_ms = ns_diff_ms(visible, requested);
+                row.onset_missed_refreshes = text(&e["missed_refreshes"]);
+                if let Some((commanded, done, settled)) = trial.and_then(|t| lens_set.get(&t)) {
+                    row.lens_set_ms = ns_diff_ms(*done, *commanded);
+                    row.lens_settled_before_onset_ms = ns_diff_ms(visible, *settled);
+                }
+            }
+            "choice" => {
+                let Some(r) = row else { continue };
+                let row = &mut rows[r];
+                row.chosen = Some(text(&e["chosen"]));
+                row.chosen_method = Some(text(&e["chosen_method"]));
+                row.response_s = e["response_s"].as_f64().map(|s| format!("{s:.6}"));
+            }
+            "trial_end" => {
+                let Some(r) = row else { continue };
+                let row = &mut rows[r];
+                row.outcome = COMPLETE;
+                row.trial_end_s = ns_to_s(e["t_ns"].as_u64().unwrap_or(0));
+                row.frames_on_disk = text(&e["frames_on_disk"]);
+            }
+            "trial_aborted" => {
+                if let Some(r) = row
+                    && rows[r].outcome == CUT_OFF
+                {
+                    rows[r].outcome = ABORTED;
+                }
+            }
+            _ => {}
+        }
+    }
+    crate::base::table::write_rows(rows)
+}
+
+/// Writes `trials.csv` and `trials.json` into a session folder from its journal.
+pub fn write(dir: &Path) -> Result<(), SessionError> {
+    let events = read_journal(&dir.join(super::EVENTS_JSONL))?;
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let csv = trials_csv(&events, &name);
+    let path = dir.join(TRIALS_CSV);
+    super::store::write_atomically(&path, csv.as_bytes())?;
+    super::store::write_atomically(&sidecar_path(&path), sidecar_json(&csv, COLUMNS).as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::base::columns::undescribed;
+    use crate::base::table::{Row, read_rows};
+    use serde_json::json;
+
+    fn journal(lines: &[Value]) -> Vec<Value> {
+        lines.to_vec()
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    struct Back {
+        trial: u64,
+        attempt: u64,
+        outcome: String,
+        onset_s: Option<f64>,
+        onset_delay_ms: Option<f64>,
+        lens_settled_before_onset_ms: Option<f64>,
+        accom_version: String,
+    }
+
+    #[test]
+    fn a_cut_off_attempt_a_complete_rerun_and_an_aborted_trial_each_get_a_row() {
+        let events = journal(&[
+            json!({"seq":0,"t_ns":0,"kind":"session_start","subject":"s1","protocol":"p",
+                   "seed":7,"simulated":true,"accom_version":"0.1.0","git_revision":"abc"}),
+            json!({"seq":1,"t_ns":1_000_000_000u64,"kind":"trial_start","trial":1,
+                   "condition":"real-change","method":null,"stimulus":"sharp","lens_power_d":1.5,
+                   "attempt":1,"delta_d":1.0}),
+            json!({"seq":2,"t_ns":5_000_000_000u64,"kind":"session_resume"
+                   ,"accom_version":"0.2.0","git_revision":"def"}),
+            json!({"seq":3,"t_ns":5_000_000_000u64,"kind":"trial_start","trial":1,
+                   "condition":"real-change","method":null,"stimulus":"sharp","lens_power_d":1.5,
+                   "attempt":2,"delta_d":1.0}),
+            json!({"seq":4,"t_ns":6_000_000_000u64,"kind":"lens_set","trial":1,"purpose":"stimulus",
+                   "commanded_ns":6_000_000_000u64,"done_ns":6_002_000_000u64,
+                   "settled_ns":6_012_000_000u64}),
+            json!({"seq":5,"t_ns":6_100_000_000u64,"kind":"phase_onset","trial":1,
+                   "phase":"stimulus","requested_ns":6_020_000_000u64,
+                   "visible_ns":6_030_000_000u64}),
+            json!({"seq":6,"t_ns":9_000_000_000u64,"kind":"trial_end","trial":1,
+                   "frames_on_disk":120}),
+            json!({"seq":7,"t_ns":9_000_000_001u64,"kind":"trial_start","trial":2,
+                   "condition":"defocus-plus-lca","method":"chromablur","stimulus":"cb",
+                   "lens_power_d":0.5,"attempt":1,"delta_d":-1.0}),
+            json!({"seq":8,"t_ns":9_500_000_000u64,"kind":"trial_aborted","trial":2,
+                   "reason":"interrupted (Ctrl-C)"}),
+        ]);
+        let csv = trials_csv(&events, "2026_p");
+        assert!(undescribed(&csv, COLUMNS).is_empty(), "{csv}");
+        let rows: Vec<Row<Back>> = read_rows(Path::new("trials.csv"), &csv, &[]).unwrap();
+        let rows: Vec<Back> = rows.into_iter().map(|r| r.value).collect();
+        assert_eq!(rows.len(), 3, "{csv}");
+        assert_eq!((rows[0].trial, rows[0].attempt), (1, 1));
+        assert_eq!(rows[0].outcome, CUT_OFF);
+        assert_eq!(rows[0].accom_version, "0.1.0");
+        assert_eq!((rows[1].attempt, rows[1].outcome.as_str()), (2, COMPLETE));
+        assert_eq!(rows[1].accom_version, "0.2.0");
+        assert_eq!(rows[1].onset_s, Some(6.03));
+        assert_eq!(rows[1].onset_delay_ms, Some(10.0));
+        assert_eq!(rows[1].lens_settled_before_onset_ms, Some(18.0));
+        assert_eq!(rows[2].outcome, ABORTED);
+        assert_eq!(rows[2].onset_s, None);
+        assert!(
+            csv.lines()
+                .all(|l| l.starts_with("s1,2026_p,p,7,1,") || l.starts_with("subject"))
+        );
+        assert!(!csv.contains("chosen"), "not a comparison session: {csv}");
+    }
+
+    #[test]
+    fn a_comparison_session_has_the_choice_on_its_row() {
+        let events = journal(&[
+            json!({"seq":0,"t_ns":0,"kind":"session_start","subject":"s","protocol":"depth",
+                   "seed":1,"simulated":false,"accom_version":"0.1.0","git_revision":"abc"}),
+            json!({"seq":1,"t_ns":10,"kind":"trial_start","trial":1,"condition":"chromablur-vs-conventional",
+                   "method":"chromablur","stimulus":"a","lens_power_d":0.0,"attempt":1,
+                   "second_method":"conventional","focus_d":2.0,"second_stimulus":"b"}),
+            json!({"seq":2,"t_ns":20,"kind":"phase_onset","trial":1,"phase":"first",
+                   "requested_ns":15_000_000,"visible_ns":20_000_000,"missed_refreshes":0}),
+            json!({"seq":3,"t_ns":30,"kind":"choice","trial":1,"chosen":"second",
+                   "chosen_method":"conventional","response_s":0.75}),
+            json!({"seq":4,"t_ns":40,"kind":"trial_end","trial":1,"frames_on_disk":3}),
+        ]);
+        let csv = trials_csv(&events, "x");
+        assert!(undescribed(&csv, COLUMNS).is_empty(), "{csv}");
+        let header = csv.lines().next().unwrap();
+        assert!(header.contains("chosen_method"), "{header}");
+        let row = csv.lines().nth(1).unwrap();
+        assert!(
+            row.contains(",conventional,b,second,conventional,0.750000,"),
+            "{row}"
+        );
+        assert!(row.contains(",2.0,"), "focus distance as the demand: {row}");
+        assert!(row.contains(",0.015000,0.020000,5.000,0,"), "{row}");
+    }
+}
