@@ -4,9 +4,10 @@
 # - libclang1-14: bindgen, to build the live-capture feature (`v4l2`, the v4l crate);
 # - xvfb x11-apps imagemagick xdotool: the stimulus-window tests start their own X
 #   server, take screenshots with xwd and ImageMagick, and type with xdotool;
-# - libx11-6 libxcursor1 libxrandr2: what the window loads at run time.
+# - libx11-6 libxcursor1 libxrandr2 libxpresent1: what the window loads at run time
+#   (libXpresent: frame-locked flips through the X Present extension).
 set -euo pipefail
-packages=(libclang1-14 xvfb x11-apps imagemagick xdotool libx11-6 libxcursor1 libxrandr2)
+packages=(libclang1-14 xvfb x11-apps imagemagick xdotool libx11-6 libxcursor1 libxrandr2 libxpresent1)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -238,8 +238,8 @@ fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
     // The encoding is not the identity: a mid step is brighter than its linear level.
     let (_, k) = steps_cell(100, 10, WIDTH, HEIGHT, steps);
     assert!(f64::from(shot[10 * WIDTH + 100][0]) > 255.0 * step_level(k, steps) + 40.0);
-    // Escape stops the test; the statistics follow.
-    std::thread::sleep(Duration::from_millis(500));
+    // Escape stops the test; the statistics follow (after at least a second of ticks).
+    std::thread::sleep(Duration::from_millis(1000));
     x.key("Escape");
     let out = finished(child);
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -466,6 +466,108 @@ fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
     );
     let info = std::fs::read_to_string(session.join("session.toml")).unwrap();
     assert!(info.contains("clock = \"monotonic\""), "{info}");
+    // Frame-locked: every flip carries the refresh it was queued for and the one it
+    // reached, and its time is that refresh's, so times and counters agree.
+    assert_eq!(timing["sync"], "present", "{timing}");
+    let period_ms = timing["measured_period_ms"].as_f64().unwrap();
+    assert!((period_ms - 1000.0 / 60.0).abs() < 0.5, "{timing}");
+    let msc = |e: &Value| e["msc"].as_u64().unwrap();
+    for e in &onsets {
+        assert!(msc(e) >= e["target_msc"].as_u64().unwrap(), "{e}");
+        assert_eq!(
+            e["missed_refreshes"].as_u64(),
+            Some(msc(e) - e["target_msc"].as_u64().unwrap())
+        );
+    }
+    for w in onsets.windows(2) {
+        let by_counter_ms = (msc(w[1]) - msc(w[0])) as f64 * period_ms;
+        let by_time_ms = (w[1]["visible_ns"].as_u64().unwrap() as f64
+            - w[0]["visible_ns"].as_u64().unwrap() as f64)
+            * 1e-6;
+        assert!(
+            (by_counter_ms - by_time_ms).abs() < 0.02 * by_counter_ms + 3.0,
+            "{by_counter_ms} ms by the counter, {by_time_ms} ms by the times: {} {}",
+            w[0],
+            w[1]
+        );
+    }
+    let trials = std::fs::read_to_string(session.join("trials.csv")).unwrap();
+    let header: Vec<&str> = trials.lines().next().unwrap().split(',').collect();
+    let missed = header
+        .iter()
+        .position(|h| *h == "onset_missed_refreshes")
+        .unwrap();
+    for row in trials.lines().skip(1) {
+        let fields: Vec<&str> = row.split(',').collect();
+        assert!(fields[missed].parse::<u64>().is_ok(), "{row}");
+    }
+}
+
+#[test]
+fn the_photodiode_check_toggles_every_refresh_and_catches_a_slow_frame() {
+    let x = Xvfb::start();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = window_rig(dir.path());
+    let flips = dir.path().join("flips.csv");
+    let out = x
+        .accom()
+        .args(["display", "test", "--photodiode", "--seconds", "3"])
+        .args(["--slow-every", "40", "--rig"])
+        .arg(&rig)
+        .arg("--out")
+        .arg(&flips)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    #[derive(serde::Deserialize)]
+    struct Row {
+        patch: u8,
+        msc: u64,
+        target_msc: u64,
+        missed_refreshes: u64,
+        held_back: u8,
+        t_s: f64,
+    }
+    let mut reader = csv::Reader::from_path(&flips).unwrap();
+    let rows: Vec<Row> = reader.deserialize().map(Result::unwrap).collect();
+    assert!(rows.len() > 120, "{} frames in 3 s at 60 Hz", rows.len());
+    assert!(flips.with_extension("json").exists());
+    // Each frame toggles the patch and is queued for the refresh after the last one.
+    for (k, w) in rows.windows(2).enumerate() {
+        assert_ne!(w[0].patch, w[1].patch);
+        assert!(w[1].msc > w[0].msc, "frame {k}");
+        assert_eq!(w[1].missed_refreshes, w[1].msc - w[1].target_msc);
+        if w[1].held_back == 0 {
+            assert_eq!(w[1].target_msc, w[0].msc + 1, "frame {}", k + 1);
+        }
+    }
+    // Every deliberately slow frame is caught as late by at least two refreshes; the
+    // others are on time (a loaded machine may miss a few).
+    let held: Vec<&Row> = rows.iter().filter(|r| r.held_back == 1).collect();
+    assert!(held.len() >= 3);
+    assert!(held.iter().all(|r| r.missed_refreshes >= 2));
+    let others_missed = rows
+        .iter()
+        .filter(|r| r.held_back == 0 && r.missed_refreshes > 0)
+        .count();
+    assert!(others_missed * 10 < rows.len(), "{others_missed} missed");
+    // The reported times follow the counter: a refresh is 1/60 s.
+    let first = &rows[0];
+    let last = rows.last().unwrap();
+    let period_ms = (last.t_s - first.t_s) * 1e3 / (last.msc - first.msc) as f64;
+    assert!((period_ms - 1000.0 / 60.0).abs() < 0.3, "{period_ms} ms");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains(&format!(
+            "{} missed their refresh",
+            held.len() + others_missed
+        )),
+        "{stdout}"
+    );
 }
 
 #[test]

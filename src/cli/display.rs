@@ -49,6 +49,19 @@ enum DisplayAction {
         /// Side of the photodiode patch (default: the rig's, else 64).
         #[arg(long, value_parser = super::count_within(1, 2000))]
         patch_px: Option<usize>,
+        /// Photodiode timing check: a grey screen whose patch toggles at every refresh
+        /// (each frame queued for the next refresh), for --seconds; every flip's refresh
+        /// counter and display-system time go to --out, so a sensor on a scope or a sound
+        /// card can be lined up with them.
+        #[arg(long)]
+        photodiode: bool,
+        /// With --photodiode: hold every Nth frame back by 2.5 refreshes, to see that a
+        /// missed refresh is detected (0: never).
+        #[arg(long, default_value_t = 0, value_parser = super::count_within(0, 100000))]
+        slow_every: usize,
+        /// With --photodiode: the flip table to write (one row per frame).
+        #[arg(long, default_value = "photodiode-flips.csv")]
+        out: PathBuf,
     },
     /// Show full-field levels one by one (each primary alone at each code) and record
     /// the photometer readings typed in; write the table and fit a gamma per primary.
@@ -84,9 +97,19 @@ pub fn run(args: DisplayArgs) -> Result<(), CliError> {
         DisplayAction::Test {
             rig,
             seconds,
+            photodiode: true,
+            patch_px,
+            slow_every,
+            out,
+            ..
+        } => photodiode(&rig, seconds, patch_px, slow_every, &out),
+        DisplayAction::Test {
+            rig,
+            seconds,
             pattern,
             steps,
             patch_px,
+            ..
         } => test(&rig, seconds, pattern.as_deref(), steps, patch_px),
         DisplayAction::Lut { rig, levels, out } => lut(&rig, levels, out),
     }
@@ -135,7 +158,7 @@ fn print_stats(s: &FlipStats) {
     println!(
         "frame intervals: {} ticks, mean {:.3} ms, SD {:.3} ms, min {:.3} ms, max {:.3} ms \
          (refresh period {:.3} ms); {} late (> 1.5 periods); {} flips, blit mean {:.3} ms, \
-         max {:.3} ms",
+         max {:.3} ms; sync {} (measured period {:.3} ms), {} flips missed their refresh",
         s.intervals,
         s.mean_ms,
         s.sd_ms,
@@ -145,8 +168,175 @@ fn print_stats(s: &FlipStats) {
         s.late,
         s.flips,
         s.blit_mean_ms,
-        s.blit_max_ms
+        s.blit_max_ms,
+        s.sync,
+        s.measured_period_ms,
+        s.missed_flips
     );
+}
+
+/// One row of the photodiode check's flip table.
+#[derive(serde::Serialize)]
+struct FlipRow {
+    frame: usize,
+    patch: u8,
+    target_msc: u64,
+    msc: u64,
+    missed_refreshes: u64,
+    held_back: u8,
+    t_s: String,
+    interval_ms: String,
+}
+
+const FLIP_COLUMNS: &[accom::base::columns::Column] = {
+    use accom::base::columns::Column;
+    &[
+        Column::plain("frame", "Frame number, from 0."),
+        Column::levels(
+            "patch",
+            "The photodiode patch in this frame.",
+            &[("1", "white"), ("0", "black")],
+        ),
+        Column::plain(
+            "target_msc",
+            "The display's refresh counter the frame was queued for.",
+        ),
+        Column::plain("msc", "The refresh counter at which it reached the screen."),
+        Column::plain(
+            "missed_refreshes",
+            "msc minus target_msc: refreshes the frame was late by (0: on time).",
+        ),
+        Column::levels(
+            "held_back",
+            "Whether the frame was deliberately held back (--slow-every).",
+            &[("1", "held back 2.5 refreshes"), ("0", "queued at once")],
+        ),
+        Column::with_units(
+            "t_s",
+            "s",
+            "The refresh's time as the X server reported it (CLOCK_MONOTONIC, from the check's start).",
+        ),
+        Column::with_units("interval_ms", "ms", "t_s minus the previous frame's."),
+    ]
+};
+
+fn photodiode(
+    rig_path: &Path,
+    seconds: f64,
+    patch_px: Option<usize>,
+    slow_every: usize,
+    out: &Path,
+) -> Result<(), CliError> {
+    let (display, monitor, rig_patch) = display_of(rig_path)?;
+    let encoding = display
+        .encoding
+        .clone()
+        .unwrap_or(DisplayEncoding::Gamma([2.2; 3]));
+    let composer = FrameComposer::new(
+        display.width_px,
+        display.height_px,
+        &encoding,
+        0.5,
+        Some(patch_px.or(rig_patch).unwrap_or(64)),
+    );
+    let frames: Vec<Arc<Vec<u32>>> = [false, true]
+        .map(|on| {
+            let mut frame = composer.uniform(0.5, false);
+            composer.draw_patch(&mut frame, on);
+            Arc::new(frame)
+        })
+        .into();
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
+    let (mut window, mut keys) = open(&display, monitor, frames[0].to_vec(), clock.clone())?;
+    let stats = window.stats();
+    if stats.sync != "present" {
+        return Err(CliError::failed(format!(
+            "frames cannot be locked to the refresh on this X server ({}); the photodiode \
+             check needs the Present extension",
+            stats.sync
+        )));
+    }
+    let period_ns = (stats.measured_period_ms * 1e6).round() as u64;
+    eprintln!(
+        "photodiode check on monitor {}: refresh {:.3} ms measured ({:.3} ms in the rig), \
+         {seconds} s; escape: stop",
+        window.monitor.name, stats.measured_period_ms, stats.period_ms
+    );
+    let interrupt = super::interrupt_flag();
+    let end_ns = clock.now_ns() + (seconds * 1e9) as u64;
+    let mut rows: Vec<FlipRow> = Vec::new();
+    let mut last_ns: Option<u64> = None;
+    while clock.now_ns() < end_ns {
+        if interrupt.load(std::sync::atomic::Ordering::SeqCst)
+            || keys.poll(clock.now_ns(), Awaiting::Continue).map(|k| k.key)
+                == Some(SubjectKey::Abort)
+        {
+            break;
+        }
+        let frame = rows.len();
+        let held = slow_every > 0 && frame % slow_every == slow_every - 1;
+        let at_ns = last_ns.map_or(clock.now_ns(), |t| t + period_ns);
+        let flipped = window.present_held(
+            frames[frame % 2].clone(),
+            at_ns,
+            if held { period_ns * 5 / 2 } else { 0 },
+        )?;
+        let refresh = flipped.refresh.ok_or_else(|| {
+            CliError::failed("the window gave no refresh counter for a flip".to_string())
+        })?;
+        rows.push(FlipRow {
+            frame,
+            patch: (frame % 2) as u8,
+            target_msc: refresh.target_msc,
+            msc: refresh.msc,
+            missed_refreshes: refresh.missed(),
+            held_back: u8::from(held),
+            t_s: format!("{:.6}", flipped.visible_ns as f64 * 1e-9),
+            interval_ms: last_ns.map_or(String::new(), |t| {
+                format!("{:.3}", (flipped.visible_ns as f64 - t as f64) * 1e-6)
+            }),
+        });
+        last_ns = Some(flipped.visible_ns);
+    }
+    let stats = window.close();
+    let csv = accom::base::table::write_rows(&rows);
+    let write = |path: &Path, text: &str| {
+        accom::base::atomic_file::write(path, text.as_bytes())
+            .map_err(|e| CliError::failed(format!("writing {}: {e}", path.display())))
+    };
+    write(out, &csv)?;
+    write(
+        &accom::base::columns::sidecar_path(out),
+        &accom::base::columns::sidecar_json(&csv, FLIP_COLUMNS),
+    )?;
+    let intervals: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.missed_refreshes == 0)
+        .filter_map(|r| r.interval_ms.parse().ok())
+        .collect();
+    let n = intervals.len().max(1) as f64;
+    let mean = intervals.iter().sum::<f64>() / n;
+    let sd =
+        (intervals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    let missed: Vec<usize> = rows
+        .iter()
+        .filter(|r| r.missed_refreshes > 0)
+        .map(|r| r.frame)
+        .collect();
+    println!("{}", out.display());
+    println!(
+        "{} frames; on-time intervals mean {mean:.3} ms, SD {sd:.3} ms; {} missed their \
+         refresh{} ({} refreshes in all)",
+        rows.len(),
+        missed.len(),
+        if missed.is_empty() {
+            String::new()
+        } else {
+            format!(" (frames {missed:?})")
+        },
+        stats.missed_refreshes
+    );
+    Ok(())
 }
 
 fn test(

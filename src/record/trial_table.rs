@@ -106,12 +106,10 @@ pub fn trials_csv(events: &[Value], session: &str) -> String {
                 common.accom_version = text(&e["accom_version"]);
                 common.git_revision = text(&e["git_revision"]);
             }
-            "session_resume" => {
-                // A resume by another build: its attempts carry its version.
-                if e.get("accom_version").is_some() {
-                    common.accom_version = text(&e["accom_version"]);
-                    common.git_revision = text(&e["git_revision"]);
-                }
+            // A resume (maybe by another build): its attempts carry its version.
+            "session_resume" if e.get("accom_version").is_some() => {
+                common.accom_version = text(&e["accom_version"]);
+                common.git_revision = text(&e["git_revision"]);
             }
             "trial_start" => {
                 let Some(t) = trial else { continue };

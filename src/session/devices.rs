@@ -317,7 +317,11 @@ impl SessionDisplay {
                             .with("min_ms", s.min_ms)
                             .with("max_ms", s.max_ms)
                             .with("blit_mean_ms", s.blit_mean_ms)
-                            .with("blit_max_ms", s.blit_max_ms),
+                            .with("blit_max_ms", s.blit_max_ms)
+                            .with("sync", s.sync.clone())
+                            .with("measured_period_ms", s.measured_period_ms)
+                            .with("missed_flips", s.missed_flips)
+                            .with("missed_refreshes", s.missed_refreshes),
                     ]
                 }))
             }

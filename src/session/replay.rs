@@ -232,7 +232,7 @@ pub fn replay(
                 };
                 let result = presenter.show(shown, *requested_ns);
                 let (replayed, mismatch) = match result {
-                    Ok(v) => (Some(v as f64), None),
+                    Ok(v) => (Some(v.visible_ns as f64), None),
                     Err(e) => (None, Some(e.to_string())),
                 };
                 ReplayedEvent {

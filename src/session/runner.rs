@@ -283,25 +283,39 @@ impl<'a> Runner<'a> {
         screen: Screen<'_>,
         at_ns: u64,
     ) -> Result<u64, Stop> {
-        let visible_ns = self.devices.presenter.show(screen, at_ns)?;
+        let flipped = self.devices.presenter.show(screen, at_ns)?;
         // Journal time is when it was written (so the journal stays in time order); the
         // flip's own time is `visible_ns`.
-        self.log(
-            Event::new(self.now(), "phase_onset")
-                .trial(trial)
-                .with("phase", phase)
-                .with("screen", screen.describe())
-                .with(
-                    "retinal_scale",
-                    match screen {
-                        Screen::Image { scale, .. } => Some(scale),
-                        _ => None,
-                    },
-                )
-                .with("requested_ns", at_ns)
-                .with("visible_ns", visible_ns),
-        )?;
-        Ok(visible_ns)
+        let mut event = Event::new(self.now(), "phase_onset")
+            .trial(trial)
+            .with("phase", phase)
+            .with("screen", screen.describe())
+            .with(
+                "retinal_scale",
+                match screen {
+                    Screen::Image { scale, .. } => Some(scale),
+                    _ => None,
+                },
+            )
+            .with("requested_ns", at_ns)
+            .with("visible_ns", flipped.visible_ns);
+        if let Some(refresh) = flipped.refresh {
+            event = event
+                .with("target_msc", refresh.target_msc)
+                .with("msc", refresh.msc)
+                .with("missed_refreshes", refresh.missed());
+            if refresh.missed() > 0 {
+                tracing::warn!(
+                    trial,
+                    "display: the {phase} frame missed {} refresh(es) (queued for refresh {}, shown at {})",
+                    refresh.missed(),
+                    refresh.target_msc,
+                    refresh.msc
+                );
+            }
+        }
+        self.log(event)?;
+        Ok(flipped.visible_ns)
     }
 
     /// Waits until `at_ns`, then shows `screen` for phase `phase`.
@@ -534,7 +548,7 @@ impl<'a> Runner<'a> {
             if let Some(first) = schedule.iter().find(|t| !completed.contains(&t.trial)) {
                 self.set_lens(None, first.fixation_lens_power_d, "setup")?;
                 let now = self.now();
-                let visible_ns = self.devices.presenter.show(Screen::Blank, now)?;
+                let visible_ns = self.devices.presenter.show(Screen::Blank, now)?.visible_ns;
                 self.log(
                     Event::new(visible_ns, "phase_onset")
                         .with("phase", "setup")

@@ -7,6 +7,8 @@ pub mod encoding;
 pub mod frame;
 pub mod patterns;
 #[cfg(feature = "window")]
+pub mod present;
+#[cfg(feature = "window")]
 pub mod window;
 
 use std::collections::BTreeMap;
@@ -47,11 +49,44 @@ impl<'a> Screen<'a> {
     }
 }
 
+/// The display's refresh counter for one flip: the refresh the frame was queued for and
+/// the one it reached (they differ when the frame missed its refresh).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RefreshCount {
+    pub target_msc: u64,
+    pub msc: u64,
+}
+
+impl RefreshCount {
+    /// Refreshes the frame was late by (0: on time).
+    pub fn missed(&self) -> u64 {
+        self.msc.saturating_sub(self.target_msc)
+    }
+}
+
+/// When a flip reached the screen, and the refresh counter if the display system gives
+/// one (the window with X Present does; a presenter on a clock grid does not).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Flipped {
+    pub visible_ns: u64,
+    pub refresh: Option<RefreshCount>,
+}
+
+impl Flipped {
+    /// A flip timed by a clock, with no refresh counter.
+    pub fn at(visible_ns: u64) -> Self {
+        Flipped {
+            visible_ns,
+            refresh: None,
+        }
+    }
+}
+
 /// A display that shows a screen at its next refresh.
 pub trait Presenter {
     /// Shows `screen` at the first refresh at or after `at_ns` on the session clock and
     /// returns when it became visible.
-    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<u64, DeviceError>;
+    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<Flipped, DeviceError>;
 }
 
 /// An image to preload: its id, file and the SHA-256 the manifest recorded.
@@ -157,10 +192,10 @@ impl<P: Presenter> ObservedPresenter<P> {
 }
 
 impl<P: Presenter> Presenter for ObservedPresenter<P> {
-    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<u64, DeviceError> {
-        let visible_ns = self.inner.show(screen, at_ns)?;
-        (self.observer)(visible_ns, &screen);
-        Ok(visible_ns)
+    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<Flipped, DeviceError> {
+        let flipped = self.inner.show(screen, at_ns)?;
+        (self.observer)(flipped.visible_ns, &screen);
+        Ok(flipped)
     }
 }
 
@@ -196,7 +231,7 @@ impl HeadlessPresenter {
 }
 
 impl Presenter for HeadlessPresenter {
-    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<u64, DeviceError> {
+    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<Flipped, DeviceError> {
         if let Screen::Image { id, .. } = screen
             && !self.images.contains_key(id)
         {
@@ -206,6 +241,6 @@ impl Presenter for HeadlessPresenter {
                 problem: "it was not preloaded (not in the protocol's image list)".into(),
             });
         }
-        Ok(at_ns.div_ceil(self.period_ns) * self.period_ns)
+        Ok(Flipped::at(at_ns.div_ceil(self.period_ns) * self.period_ns))
     }
 }

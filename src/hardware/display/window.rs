@@ -1,18 +1,21 @@
-//! The full-screen stimulus window on X11 (minifb, with libX11 loaded at run time).
+//! The full-screen stimulus window on X11 (minifb for the window and the keys, libX11
+//! loaded at run time).
 //!
-//! A display thread owns the window. It puts a frame up as soon as its show is due, and
-//! between shows ticks at the rig's refresh rate to poll the keyboard. A flip's time is
-//! when the frame was handed to the X server (`XPutImage` and `XFlush` returned): minifb
-//! has no vertical-sync control, so the light follows by up to a refresh and a frame may
-//! tear — the photodiode patch is how a lab times onsets to the millisecond. Every tick's
-//! interval is measured (a tick later than 1.5 periods is a late frame, reported as it
-//! happens: the thread was held up), as is every blit; the run's statistics are kept.
+//! A display thread owns the window. Flips are frame-locked through the X Present
+//! extension (`present.rs`): a frame due at `at_ns` is queued for the first refresh at or
+//! after it, and its time is the refresh's time as the X server reports it, with the
+//! refresh counter it was queued for and the one it reached, so a missed refresh is seen
+//! and journaled. On a server without Present the thread falls back to putting the frame
+//! up when due (`XPutImage`, no vertical sync, the time when the call returned) and says
+//! so in the flip statistics. Between shows it ticks at the rig's refresh rate to poll the
+//! keyboard; every tick's interval is measured (a tick later than 1.5 periods is a late
+//! frame, reported as it happens: the thread was held up).
 //!
 //! Frames are composed before the session (every stimulus at every magnification the
 //! schedule needs), so showing one is a copy and a blit.
 //!
 //! One file past 600 lines (with its tests): the display thread and the window it owns;
-//! composing the frames is `frame.rs`.
+//! composing the frames is `frame.rs`, the Present protocol `present.rs`.
 
 use std::collections::HashMap;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
@@ -21,7 +24,10 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use super::frame::{FrameComposer, LinearImage};
-use super::{Awaiting, KeyPress, Keys, Presenter, Screen, StimulusImage, SubjectKey};
+use super::present::{PresentTarget, target_msc};
+use super::{
+    Awaiting, Flipped, KeyPress, Keys, Presenter, RefreshCount, Screen, StimulusImage, SubjectKey,
+};
 use crate::hardware::DeviceError;
 use crate::hardware::clock::Clock;
 use crate::hardware::rig::MonitorChoice;
@@ -194,6 +200,16 @@ pub struct FlipStats {
     /// Time to hand a frame to the X server (copy, `XPutImage`, `XFlush`).
     pub blit_mean_ms: f64,
     pub blit_max_ms: f64,
+    /// How flips are timed: `present` (frame-locked, the X server's refresh times) or
+    /// `none: <why>` (put up when due, timed when the call returned).
+    pub sync: String,
+    /// The refresh period the X server's counter showed when the window opened (0 when
+    /// unsynced).
+    pub measured_period_ms: f64,
+    /// Flips that reached a later refresh than the one they were queued for, and the
+    /// refreshes they missed in all.
+    pub missed_flips: u64,
+    pub missed_refreshes: u64,
     sum_sq_ms: f64,
 }
 
@@ -206,7 +222,11 @@ impl FlipStats {
         }
     }
 
-    fn record_flip(&mut self, blit_ms: f64) {
+    fn record_flip(&mut self, blit_ms: f64, refresh: Option<RefreshCount>) {
+        if let Some(missed) = refresh.map(|r| r.missed()).filter(|m| *m > 0) {
+            self.missed_flips += 1;
+            self.missed_refreshes += missed;
+        }
         let n = self.flips as f64;
         self.blit_mean_ms = (self.blit_mean_ms * n + blit_ms) / (n + 1.0);
         self.blit_max_ms = self.blit_max_ms.max(blit_ms);
@@ -257,7 +277,106 @@ pub struct WindowSettings {
 struct Flip {
     frame: Arc<Vec<u32>>,
     at_ns: u64,
-    reply: SyncSender<Result<u64, DeviceError>>,
+    /// Held back this long after its refresh was chosen (the photodiode check's
+    /// deliberately slow frame).
+    hold_ns: u64,
+    reply: SyncSender<Result<Flipped, DeviceError>>,
+}
+
+/// Frame-locked flipping: the Present connection, the refresh period, and the latest
+/// refresh the server reported (every flip's completion renews it). Asking the server
+/// for the current refresh costs a refresh (it answers at the next one), so the refresh a
+/// frame is due at is reckoned from the latest report instead.
+struct Locked {
+    target: PresentTarget,
+    period_ns: u64,
+    /// The first and the latest report, `(msc, host ns)`: the period is measured over
+    /// the span between them, so it sharpens as the run goes on.
+    first: (u64, u64),
+    latest: (u64, u64),
+}
+
+/// Refreshes waited over when measuring the period at open.
+const PERIOD_REFRESHES: u64 = 6;
+
+impl Locked {
+    /// Opens Present on `window` and measures the refresh period from the server's
+    /// counter over a few refreshes.
+    fn open(window: &minifb::Window, w: usize, h: usize, nominal_ns: u64) -> Result<Self, String> {
+        use raw_window_handle::{HasWindowHandle, RawWindowHandle};
+        let handle = window.window_handle().map_err(|e| e.to_string())?;
+        let RawWindowHandle::Xlib(xlib) = handle.as_raw() else {
+            return Err("not an Xlib window".into());
+        };
+        let mut target = PresentTarget::open(xlib.window, w, h)?;
+        let timeout = Duration::from_nanos(nominal_ns * 4) + Duration::from_millis(200);
+        let first = target.current(timeout)?;
+        std::thread::sleep(Duration::from_nanos(nominal_ns * PERIOD_REFRESHES));
+        let last = target.current(timeout)?;
+        let mut locked = Locked {
+            target,
+            period_ns: nominal_ns,
+            first: (first.msc, first.host_ns),
+            latest: (first.msc, first.host_ns),
+        };
+        if !locked.report(last.msc, last.host_ns) {
+            return Err(format!(
+                "the refresh counter did not advance (msc {} → {})",
+                first.msc, last.msc
+            ));
+        }
+        Ok(locked)
+    }
+
+    /// Takes a report of refresh `msc` at `host_ns`; false if it is not later than the
+    /// first.
+    fn report(&mut self, msc: u64, host_ns: u64) -> bool {
+        let (msc0, t0) = self.first;
+        if msc <= msc0 || host_ns <= t0 {
+            return false;
+        }
+        self.period_ns = (host_ns - t0) / (msc - msc0);
+        self.latest = (msc, host_ns);
+        true
+    }
+
+    /// Queues `flip` for the first refresh at or after its due time and waits for it to
+    /// reach the screen, calling `idle` (the keyboard) meanwhile.
+    fn flip(
+        &mut self,
+        clock: &dyn Clock,
+        flip: &Flip,
+        idle: &mut dyn FnMut(),
+    ) -> Result<(u64, RefreshCount), String> {
+        let session = |host_ns: u64| {
+            clock
+                .session_ns_of_host(host_ns)
+                .ok_or_else(|| "the session clock is not the host's monotonic clock".to_string())
+        };
+        // The refresh under way now, reckoned from the latest report.
+        let (msc, t_ns) = self.latest;
+        let since = crate::hardware::clock::host_monotonic_ns().saturating_sub(t_ns);
+        let passed = since / self.period_ns;
+        let now_msc = msc + passed;
+        let now_ns = session(t_ns + passed * self.period_ns)?;
+        let target = target_msc(now_msc, now_ns, flip.at_ns, self.period_ns);
+        if flip.hold_ns > 0 {
+            std::thread::sleep(Duration::from_nanos(flip.hold_ns));
+        }
+        let serial = self.target.queue(&flip.frame, target)?;
+        let wait = Duration::from_nanos(self.period_ns * (target - now_msc + 4))
+            + Duration::from_nanos(flip.hold_ns)
+            + Duration::from_millis(200);
+        let done = self.target.wait(serial, wait, idle)?;
+        self.report(done.msc, done.host_ns);
+        Ok((
+            session(done.host_ns)?,
+            RefreshCount {
+                target_msc: target,
+                msc: done.msc,
+            },
+        ))
+    }
 }
 
 /// An open full-screen window and its display thread.
@@ -385,6 +504,19 @@ impl StimulusWindow {
                     let _ = opened_tx.send(Err(e.to_string()));
                     return;
                 }
+                let mut locked = match Locked::open(&window, w, h, period_ns) {
+                    Ok(locked) => {
+                        let mut s = thread_stats.lock().unwrap_or_else(|p| p.into_inner());
+                        s.sync = "present".into();
+                        s.measured_period_ms = locked.period_ns as f64 * 1e-6;
+                        Some(locked)
+                    }
+                    Err(why) => {
+                        thread_stats.lock().unwrap_or_else(|p| p.into_inner()).sync =
+                            format!("none: {why}");
+                        None
+                    }
+                };
                 let _ = opened_tx.send(Ok(()));
                 let mut pending: Option<Flip> = None;
                 let mut last_tick = clock.now_ns();
@@ -392,10 +524,13 @@ impl StimulusWindow {
                 loop {
                     // Sleep until the next tick or the pending show, whichever is first;
                     // a show that arrives meanwhile wakes the thread at once.
+                    // Frame-locked, a frame is queued a refresh ahead of its due time
+                    // (Present holds it for its refresh); unsynced, it goes up when due.
+                    let lead_ns = locked.as_ref().map_or(0, |l| l.period_ns);
                     let now = clock.now_ns();
-                    let wake = pending
-                        .as_ref()
-                        .map_or(next_tick, |f| f.at_ns.min(next_tick));
+                    let wake = pending.as_ref().map_or(next_tick, |f| {
+                        f.at_ns.saturating_sub(lead_ns).min(next_tick)
+                    });
                     if wake > now {
                         match flips.recv_timeout(Duration::from_nanos(wake - now)) {
                             Ok(flip) => {
@@ -412,19 +547,34 @@ impl StimulusWindow {
                             Err(RecvTimeoutError::Disconnected) => return,
                         }
                     }
-                    // No vertical sync to wait for: a due frame goes up now.
                     let now = clock.now_ns();
-                    if let Some(flip) = pending.take_if(|f| f.at_ns <= now) {
-                        screen.copy_from_slice(&flip.frame);
-                        let result = window
-                            .update_with_buffer(&screen, w, h)
-                            .map(|()| clock.now_ns())
-                            .map_err(|e| no_display("putting up a frame", e.to_string()));
-                        if let Ok(flipped_ns) = result {
+                    if let Some(flip) = pending.take_if(|f| f.at_ns <= now + lead_ns) {
+                        let result = match locked.as_mut() {
+                            // Queued for its refresh; the keyboard is read while it waits.
+                            Some(locked) => locked
+                                .flip(clock.as_ref(), &flip, &mut || window.update())
+                                .map(|(visible_ns, refresh)| Flipped {
+                                    visible_ns,
+                                    refresh: Some(refresh),
+                                })
+                                .map_err(|e| no_display("presenting a frame", e)),
+                            // No vertical sync to wait for: a due frame goes up now.
+                            None => {
+                                screen.copy_from_slice(&flip.frame);
+                                window
+                                    .update_with_buffer(&screen, w, h)
+                                    .map(|()| Flipped::at(clock.now_ns()))
+                                    .map_err(|e| no_display("putting up a frame", e.to_string()))
+                            }
+                        };
+                        if let Ok(flipped) = result {
                             thread_stats
                                 .lock()
                                 .unwrap_or_else(|p| p.into_inner())
-                                .record_flip(flipped_ns.saturating_sub(now) as f64 * 1e-6);
+                                .record_flip(
+                                    clock.now_ns().saturating_sub(now) as f64 * 1e-6,
+                                    flipped.refresh,
+                                );
                         }
                         let _ = flip.reply.send(result);
                     }
@@ -487,9 +637,20 @@ impl StimulusWindow {
         ))
     }
 
-    /// Puts `frame` up as soon as `at_ns` has come (at once if it has); returns the time
-    /// the X server had it.
-    pub fn present(&mut self, frame: Arc<Vec<u32>>, at_ns: u64) -> Result<u64, DeviceError> {
+    /// Puts `frame` up at the first refresh at or after `at_ns` (the next one if that has
+    /// passed); returns when it reached the screen and, frame-locked, the refresh counter.
+    pub fn present(&mut self, frame: Arc<Vec<u32>>, at_ns: u64) -> Result<Flipped, DeviceError> {
+        self.present_held(frame, at_ns, 0)
+    }
+
+    /// As `present`, but holds the frame back `hold_ns` after its refresh was chosen:
+    /// a deliberately slow frame, to check that a missed refresh is seen.
+    pub fn present_held(
+        &mut self,
+        frame: Arc<Vec<u32>>,
+        at_ns: u64,
+        hold_ns: u64,
+    ) -> Result<Flipped, DeviceError> {
         let (reply, answer) = mpsc::sync_channel(1);
         self.commands
             .as_ref()
@@ -497,6 +658,7 @@ impl StimulusWindow {
             .send(Flip {
                 frame,
                 at_ns,
+                hold_ns,
                 reply,
             })
             .map_err(|_| closed())?;
@@ -657,7 +819,7 @@ pub fn message_frame(composer: &FrameComposer, background: f64, lines: &[&str]) 
 }
 
 impl Presenter for WindowPresenter {
-    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<u64, DeviceError> {
+    fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<Flipped, DeviceError> {
         let frame = match screen {
             Screen::Image { id, scale } => {
                 let key = (id.to_string(), scale_key(scale));
