@@ -100,7 +100,15 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         .map(|s| parse_fault(s))
         .collect::<Result<Vec<_>, _>>()?;
     let bar = super::count_bar(0, "trials");
+    // The status line (trial, condition, phase, frames, drops) under the bar.
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} trials, {elapsed} ({eta} left)\n{wide_msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let progress_bar = bar.clone();
+    let status_bar = bar.clone();
     let options = RunOptions {
         sim_speed: args.sim_speed,
         faults,
@@ -110,6 +118,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
             progress_bar.set_length(total as u64);
             progress_bar.set_position(done as u64);
         }),
+        status: Box::new(move |status| status_bar.set_message(status.line())),
     };
     let report = if let Some(dir) = &args.resume {
         eprintln!("resuming {}", dir.display());

@@ -229,6 +229,10 @@ pub fn gap_drops(last_sequence: u64, last_t_ns: u64, sequence: u64, t_ns: u64) -
 }
 
 impl Capture for LiveCapture {
+    fn captured(&self) -> u64 {
+        lock(&self.shared).captured
+    }
+
     fn advance_to(&mut self, _t_ns: u64) -> Result<Vec<FrameDrop>, DeviceError> {
         // The camera runs on its own clock; the runner's sleep is the waiting.
         self.take_drops()

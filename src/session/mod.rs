@@ -11,3 +11,4 @@ pub mod runner;
 pub mod sim_rig;
 pub mod start;
 pub mod storage;
+pub mod watch;

@@ -26,6 +26,7 @@ use crate::record::SessionError;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::{FIXATION_IMAGE, PairTiming, Timing};
 use crate::record::schedule::{Shown, Trial};
+use crate::session::watch::{CameraChange, CameraWatch, RunStatus};
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,6 +51,9 @@ pub trait Capture {
     fn finish(&mut self) -> Result<u64, DeviceError> {
         self.sync()
     }
+
+    /// Frames captured in this run so far (the camera watch sees a stall as no change).
+    fn captured(&self) -> u64;
 }
 
 /// The devices a session drives.
@@ -113,10 +117,17 @@ pub struct Runner<'a> {
     awaiting: Awaiting,
     answer: Option<KeyPress>,
     before_end: Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>>,
+    /// The experimenter's status line, and when it is next refreshed.
+    status: RunStatus,
+    on_status: Option<Box<dyn FnMut(&RunStatus) + 'a>>,
+    next_status_ns: u64,
+    camera: CameraWatch,
 }
 
 /// Grey screen before the first trial of a run.
 const SETUP_NS: u64 = 1_000_000_000;
+/// How often the status line is refreshed between phases (session time).
+const STATUS_NS: u64 = 250_000_000;
 
 fn s_to_ns(s: f64) -> u64 {
     (s * 1e9).round() as u64
@@ -144,7 +155,53 @@ impl<'a> Runner<'a> {
             awaiting: Awaiting::Nothing,
             answer: None,
             before_end: None,
+            status: RunStatus::default(),
+            on_status: None,
+            next_status_ns: 0,
+            camera: CameraWatch::default(),
         }
+    }
+
+    /// Called with the status at every phase and every quarter second of session time.
+    pub fn on_status(&mut self, callback: Box<dyn FnMut(&RunStatus) + 'a>) {
+        self.on_status = Some(callback);
+    }
+
+    fn publish_status(&mut self) {
+        self.status.frames = self.devices.capture.captured();
+        self.status.camera_stalled = self.camera.stalled();
+        self.next_status_ns = self.now() + STATUS_NS;
+        if let Some(callback) = self.on_status.as_mut() {
+            callback(&self.status);
+        }
+    }
+
+    /// Journals and warns when the camera stalls or comes back.
+    fn watch_camera(&mut self, now_ns: u64) -> Result<(), Stop> {
+        match self.camera.observe(now_ns, self.devices.capture.captured()) {
+            Some(CameraChange::Stalled { last_frame_ns }) => {
+                tracing::warn!(
+                    "camera: no frame for {:.1} s (stalled? check the cable and the capture card)",
+                    now_ns.saturating_sub(last_frame_ns) as f64 * 1e-9
+                );
+                self.log(
+                    Event::new(now_ns, "camera_stalled").with("last_frame_ns", last_frame_ns),
+                )?;
+                self.publish_status();
+            }
+            Some(CameraChange::Resumed { stalled_ns }) => {
+                tracing::warn!(
+                    "camera: frames again after {:.1} s without",
+                    stalled_ns as f64 * 1e-9
+                );
+                self.log(
+                    Event::new(now_ns, "camera_resumed")
+                        .with("stalled_ms", stalled_ns as f64 * 1e-6),
+                )?;
+            }
+            None => {}
+        }
+        Ok(())
     }
 
     /// Keeps the retinal size of Real Change stimuli constant: each is magnified by the
@@ -219,6 +276,7 @@ impl<'a> Runner<'a> {
             }
             let step = t_ns.min(now.saturating_add(self.clock.poll_interval_ns()));
             let drops = self.devices.capture.advance_to(step)?;
+            self.status.dropped += drops.len() as u64;
             for d in drops {
                 tracing::warn!(
                     sequence = d.sequence,
@@ -233,6 +291,10 @@ impl<'a> Runner<'a> {
                         .with("sequence", d.sequence)
                         .with("reason", d.reason),
                 )?;
+            }
+            self.watch_camera(now)?;
+            if now >= self.next_status_ns {
+                self.publish_status();
             }
             self.clock.sleep_until(step);
         }
@@ -260,6 +322,7 @@ impl<'a> Runner<'a> {
             );
         }
         self.lens_power_d = Some(power_d);
+        self.status.lens_power_d = Some(power_d);
         let mut event = Event::new(commanded_ns, "lens_set");
         if let Some(trial) = trial {
             event = event.trial(trial);
@@ -299,7 +362,9 @@ impl<'a> Runner<'a> {
             )
             .with("requested_ns", at_ns)
             .with("visible_ns", flipped.visible_ns);
+        self.status.phase = phase.to_string();
         if let Some(refresh) = flipped.refresh {
+            *self.status.missed_refreshes.get_or_insert(0) += refresh.missed();
             event = event
                 .with("target_msc", refresh.target_msc)
                 .with("msc", refresh.msc)
@@ -315,6 +380,7 @@ impl<'a> Runner<'a> {
             }
         }
         self.log(event)?;
+        self.publish_status();
         Ok(flipped.visible_ns)
     }
 
@@ -432,6 +498,8 @@ impl<'a> Runner<'a> {
         extra: impl FnOnce(Event) -> Event,
     ) -> Result<u64, Stop> {
         let start_ns = self.now();
+        self.status.trial = Some(t.trial);
+        self.status.condition = t.condition.clone();
         self.log(extra(
             Event::new(start_ns, "trial_start")
                 .trial(t.trial)
@@ -542,6 +610,7 @@ impl<'a> Runner<'a> {
     ) -> Result<Outcome, SessionError> {
         let mut trials_run = 0;
         let mut current: Option<usize> = None;
+        self.status.trials_total = schedule.len();
         let result = (|| -> Result<(), Stop> {
             // Before the first trial: the lens at the fixation distance, a grey screen,
             // and a second for both to settle.

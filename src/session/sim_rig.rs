@@ -373,6 +373,10 @@ impl SimCapture {
 }
 
 impl Capture for SimCapture {
+    fn captured(&self) -> u64 {
+        self.next_k
+    }
+
     fn advance_to(&mut self, t_ns: u64) -> Result<Vec<FrameDrop>, DeviceError> {
         // Devices record changes in time order; those after the last frame wait.
         self.pending.extend(lock(&self.world).changes.drain(..));

@@ -15,6 +15,7 @@ use super::devices::{self, DeviceInputs, SessionPlan};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
 use super::storage;
+use super::watch::RunStatus;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
@@ -86,6 +87,8 @@ pub struct RunOptions {
     pub interrupt: Arc<AtomicBool>,
     /// Called after each trial with (trials complete, trials in the schedule).
     pub progress: Box<dyn Fn(usize, usize)>,
+    /// Called with the one-line status at every phase and every quarter second.
+    pub status: Box<dyn Fn(&RunStatus)>,
 }
 
 /// What a run did.
@@ -496,6 +499,8 @@ fn run_context(
             options.interrupt,
         );
         runner.on_trial_end(Box::new(move |done| progress(already + done, total)));
+        let status = &options.status;
+        runner.on_status(Box::new(move |s| status(s)));
         runner.compensate_retinal_size(rig.chain.clone());
         if let Some(events) = display_timing {
             runner.before_end(events);
