@@ -119,10 +119,13 @@ pub struct Runner<'a> {
     before_end: Option<Box<dyn FnMut(u64) -> Vec<Event> + 'a>>,
     /// The experimenter's status line, and when it is next refreshed.
     status: RunStatus,
-    on_status: Option<Box<dyn FnMut(&RunStatus) + 'a>>,
+    on_status: Option<StatusCallback<'a>>,
     next_status_ns: u64,
     camera: CameraWatch,
 }
+
+/// Told the status line's contents (the terminal draws it).
+pub type StatusCallback<'a> = Box<dyn FnMut(&RunStatus) + 'a>;
 
 /// Grey screen before the first trial of a run.
 const SETUP_NS: u64 = 1_000_000_000;
@@ -163,7 +166,7 @@ impl<'a> Runner<'a> {
     }
 
     /// Called with the status at every phase and every quarter second of session time.
-    pub fn on_status(&mut self, callback: Box<dyn FnMut(&RunStatus) + 'a>) {
+    pub fn on_status(&mut self, callback: StatusCallback<'a>) {
         self.on_status = Some(callback);
     }
 
