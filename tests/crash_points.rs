@@ -4,7 +4,7 @@
 //!
 //! The demo protocol runs in every test run (about a minute). The study protocol (252
 //! trials) is the same test with `ACCOM_CRASH_PROTOCOL=protocols/chromablur-accommodation.toml`
-//! and `ACCOM_CRASH_SPEED=25` in a release build (see the README's "Crash safety"); its
+//! and `ACCOM_CRASH_SPEED=25` in a release build (see docs/guide.md, "Crash safety"); its
 //! stimulus set must be built first.
 
 use std::collections::BTreeMap;
