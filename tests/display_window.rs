@@ -426,7 +426,8 @@ fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
     assert_eq!(names, ["first", "second", "continue"]);
     let break_end = events.iter().find(|e| e["kind"] == "break_end").unwrap();
     assert_eq!(break_end["pressed_ns"], keys[2]["pressed_ns"]);
-    // Flips: one per phase, in order, each at or after its request and soon after it.
+    // Flips: one per phase, in order, each at the first refresh from a quarter period
+    // before its request (due times fall on the refresh grid), and soon after it.
     let onsets: Vec<&Value> = events
         .iter()
         .filter(|e| e["kind"] == "phase_onset" && e.get("requested_ns").is_some())
@@ -442,10 +443,26 @@ fn a_session_in_the_window_waits_for_the_space_bar_and_journals_its_flips() {
             - e["requested_ns"].as_u64().unwrap() as f64)
             * 1e-6;
         assert!(
-            (0.0..100.0).contains(&lag_ms),
+            (-1000.0 / 60.0 / 4.0..100.0).contains(&lag_ms),
             "flip {lag_ms} ms after its request: {e}"
         );
     }
+    // A phase due a while ahead (stimulus, blank) is asked for a refresh early, so it
+    // reaches the screen at the refresh it is due at, not the one after.
+    let on_time = onsets
+        .iter()
+        .filter(|e| e["phase"] == "stimulus" || e["phase"] == "blank")
+        .filter(|e| {
+            let lag_ms = (e["visible_ns"].as_u64().unwrap() as f64
+                - e["requested_ns"].as_u64().unwrap() as f64)
+                * 1e-6;
+            lag_ms.abs() < 1000.0 / 60.0 / 4.0
+        })
+        .count();
+    assert!(
+        on_time >= 10,
+        "{on_time} of 12 stimulus and blank flips on their refresh"
+    );
     // Real Change stimuli are magnified for constant retinal size.
     assert!(
         onsets

@@ -18,7 +18,9 @@ use std::sync::{Arc, Mutex};
 
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
-use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, Presenter, Screen, SubjectKey};
+use crate::hardware::display::{
+    Awaiting, ChoiceAsked, Flipped, KeyPress, Presenter, Screen, SubjectKey,
+};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
@@ -352,7 +354,7 @@ impl<'a> Runner<'a> {
         let flipped = self.devices.presenter.show(screen, at_ns)?;
         // Journal time is when it was written (so the journal stays in time order); the
         // flip's own time is `visible_ns`.
-        let mut event = Event::new(self.now(), "phase_onset")
+        let event = Event::new(self.now(), "phase_onset")
             .trial(trial)
             .with("phase", phase)
             .with("screen", screen.describe())
@@ -363,9 +365,18 @@ impl<'a> Runner<'a> {
                     _ => None,
                 },
             )
-            .with("requested_ns", at_ns)
-            .with("visible_ns", flipped.visible_ns);
+            .with("requested_ns", at_ns);
         self.status.phase = phase.to_string();
+        let event = self.flip_fields(event, phase, &flipped);
+        self.log(event)?;
+        self.publish_status();
+        Ok(flipped.visible_ns)
+    }
+
+    /// A flip's time and, frame-locked, its refresh counters on an onset event; counts
+    /// and warns about a missed refresh.
+    fn flip_fields(&mut self, event: Event, phase: &str, flipped: &Flipped) -> Event {
+        let mut event = event.with("visible_ns", flipped.visible_ns);
         if let Some(refresh) = flipped.refresh {
             *self.status.missed_refreshes.get_or_insert(0) += refresh.missed();
             event = event
@@ -374,7 +385,6 @@ impl<'a> Runner<'a> {
                 .with("missed_refreshes", refresh.missed());
             if refresh.missed() > 0 {
                 tracing::warn!(
-                    trial,
                     "display: the {phase} frame missed {} refresh(es) (queued for refresh {}, shown at {})",
                     refresh.missed(),
                     refresh.target_msc,
@@ -382,9 +392,7 @@ impl<'a> Runner<'a> {
                 );
             }
         }
-        self.log(event)?;
-        self.publish_status();
-        Ok(flipped.visible_ns)
+        event
     }
 
     /// Waits until `at_ns`, then shows `screen` for phase `phase`.
@@ -395,7 +403,7 @@ impl<'a> Runner<'a> {
         screen: Screen<'_>,
         at_ns: u64,
     ) -> Result<u64, Stop> {
-        self.wait_until(at_ns)?;
+        self.wait_until(at_ns.saturating_sub(self.devices.presenter.lead_ns()))?;
         self.show(trial, phase, screen, at_ns)
     }
 
@@ -555,7 +563,7 @@ impl<'a> Runner<'a> {
             self.wait_until(onset_ns.saturating_sub(self.lens_settle_ns))?;
             settled_ns = Some(self.set_lens(Some(t.trial), t.lens_power_d, "stimulus")?);
         }
-        self.wait_until(onset_ns)?;
+        self.wait_until(onset_ns.saturating_sub(self.devices.presenter.lead_ns()))?;
         // Real Change: the lens changes the screen's magnification; scaling the image by
         // the inverse keeps its retinal size what it was at the fixation power.
         let scale = match &self.chain {
@@ -579,8 +587,7 @@ impl<'a> Runner<'a> {
             ))?;
         }
         let blank_at = visible_ns + s_to_ns(self.timing.stimulus_s);
-        self.wait_until(blank_at)?;
-        let blank_ns = self.show(t.trial, "blank", Screen::Blank, blank_at)?;
+        let blank_ns = self.phase(t.trial, "blank", Screen::Blank, blank_at)?;
         if real_change {
             self.set_lens(Some(t.trial), t.fixation_lens_power_d, "blank")?;
         }
@@ -620,13 +627,13 @@ impl<'a> Runner<'a> {
             if let Some(first) = schedule.iter().find(|t| !completed.contains(&t.trial)) {
                 self.set_lens(None, first.fixation_lens_power_d, "setup")?;
                 let now = self.now();
-                let visible_ns = self.devices.presenter.show(Screen::Blank, now)?.visible_ns;
-                self.log(
-                    Event::new(visible_ns, "phase_onset")
-                        .with("phase", "setup")
-                        .with("screen", "blank"),
-                )?;
-                self.wait_until(visible_ns + SETUP_NS)?;
+                let flipped = self.devices.presenter.show(Screen::Blank, now)?;
+                let event = Event::new(flipped.visible_ns, "phase_onset")
+                    .with("phase", "setup")
+                    .with("screen", "blank");
+                let event = self.flip_fields(event, "setup", &flipped);
+                self.log(event)?;
+                self.wait_until(flipped.visible_ns + SETUP_NS)?;
             }
             for t in schedule.iter().filter(|t| !completed.contains(&t.trial)) {
                 current = Some(t.trial);

@@ -87,6 +87,12 @@ pub trait Presenter {
     /// Shows `screen` at the first refresh at or after `at_ns` on the session clock and
     /// returns when it became visible.
     fn show(&mut self, screen: Screen<'_>, at_ns: u64) -> Result<Flipped, DeviceError>;
+
+    /// How long before its due time a show should be asked for, so the frame can be
+    /// queued for the refresh it is due at (0: ask when due).
+    fn lead_ns(&self) -> u64 {
+        0
+    }
 }
 
 /// An image to preload: its id, file and the SHA-256 the manifest recorded.
@@ -196,6 +202,10 @@ impl<P: Presenter> Presenter for ObservedPresenter<P> {
         let flipped = self.inner.show(screen, at_ns)?;
         (self.observer)(flipped.visible_ns, &screen);
         Ok(flipped)
+    }
+
+    fn lead_ns(&self) -> u64 {
+        self.inner.lead_ns()
     }
 }
 

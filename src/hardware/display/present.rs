@@ -161,18 +161,6 @@ impl PresentTarget {
         self.serial
     }
 
-    /// The refresh counter now and when that refresh began (asks the server to notify at
-    /// refresh 0, which has passed, so it answers at once with the current one).
-    pub fn current(&mut self, timeout: Duration) -> Result<Completion, String> {
-        let serial = self.next_serial();
-        // SAFETY: the connection and window are live for self's lifetime.
-        unsafe {
-            (self.present.XPresentNotifyMSC)(self.display, self.window, serial, 0, 0, 0);
-            (self.xlib.XFlush)(self.display);
-        }
-        self.wait(serial, timeout, &mut || {})
-    }
-
     /// Copies `frame` into the next pixmap and queues it for refresh `target_msc` (the
     /// next refresh if that one has passed). Returns the serial its completion carries.
     pub fn queue(&mut self, frame: &[u32], target_msc: u64) -> Result<u32, String> {

@@ -21,7 +21,7 @@ use std::collections::HashMap;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::frame::{FrameComposer, LinearImage};
 use super::present::{PresentTarget, target_msc};
@@ -294,35 +294,48 @@ struct Locked {
     /// the span between them, so it sharpens as the run goes on.
     first: (u64, u64),
     latest: (u64, u64),
+    /// The longest recent upload of a frame (`XPutImage` into a pixmap and the request):
+    /// a refresh that begins sooner than twice that from now cannot be met.
+    upload_ns: u64,
 }
 
 /// Refreshes waited over when measuring the period at open.
-const PERIOD_REFRESHES: u64 = 6;
+const PERIOD_REFRESHES: u64 = 30;
 
 impl Locked {
-    /// Opens Present on `window` and measures the refresh period from the server's
-    /// counter over a few refreshes.
-    fn open(window: &minifb::Window, w: usize, h: usize, nominal_ns: u64) -> Result<Self, String> {
+    /// Opens Present on `window`, puts `first` up, and measures the refresh period from
+    /// two presentations of it a few refreshes apart. (Only a pixmap's completion pairs a
+    /// refresh counter with that refresh's time; a counter query's time is not the
+    /// refresh's.)
+    fn open(
+        window: &minifb::Window,
+        (w, h): (usize, usize),
+        first: &[u32],
+        nominal_ns: u64,
+    ) -> Result<Self, String> {
         use raw_window_handle::{HasWindowHandle, RawWindowHandle};
         let handle = window.window_handle().map_err(|e| e.to_string())?;
         let RawWindowHandle::Xlib(xlib) = handle.as_raw() else {
             return Err("not an Xlib window".into());
         };
         let mut target = PresentTarget::open(xlib.window, w, h)?;
-        let timeout = Duration::from_nanos(nominal_ns * 4) + Duration::from_millis(200);
-        let first = target.current(timeout)?;
-        std::thread::sleep(Duration::from_nanos(nominal_ns * PERIOD_REFRESHES));
-        let last = target.current(timeout)?;
+        let timeout =
+            Duration::from_nanos(nominal_ns * (PERIOD_REFRESHES + 4)) + Duration::from_millis(200);
+        let serial = target.queue(first, 0)?;
+        let start = target.wait(serial, timeout, &mut || {})?;
+        let serial = target.queue(first, start.msc + PERIOD_REFRESHES)?;
+        let end = target.wait(serial, timeout, &mut || {})?;
         let mut locked = Locked {
             target,
             period_ns: nominal_ns,
-            first: (first.msc, first.host_ns),
-            latest: (first.msc, first.host_ns),
+            first: (start.msc, start.host_ns),
+            latest: (start.msc, start.host_ns),
+            upload_ns: 0,
         };
-        if !locked.report(last.msc, last.host_ns) {
+        if !locked.report(end.msc, end.host_ns) {
             return Err(format!(
                 "the refresh counter did not advance (msc {} → {})",
-                first.msc, last.msc
+                start.msc, end.msc
             ));
         }
         Ok(locked)
@@ -359,11 +372,24 @@ impl Locked {
         let passed = since / self.period_ns;
         let now_msc = msc + passed;
         let now_ns = session(t_ns + passed * self.period_ns)?;
-        let target = target_msc(now_msc, now_ns, flip.at_ns, self.period_ns);
+        let mut target = target_msc(now_msc, now_ns, flip.at_ns, self.period_ns);
+        // A refresh too close to upload the frame for is not the one to aim at; nor one
+        // whose start is uncertain by more than the time left (the period's error grows
+        // with the refreshes reckoned over: allow a thousandth of a period for each).
+        let target_start = t_ns + (passed + (target - now_msc)) * self.period_ns;
+        let margin = (2 * self.upload_ns).max(1_000_000) + passed * self.period_ns / 1000;
+        let margin = margin.min(self.period_ns / 2);
+        if target_start < crate::hardware::clock::host_monotonic_ns() + margin {
+            target += 1;
+        }
         if flip.hold_ns > 0 {
             std::thread::sleep(Duration::from_nanos(flip.hold_ns));
         }
+        let upload_start = Instant::now();
         let serial = self.target.queue(&flip.frame, target)?;
+        let upload_ns = upload_start.elapsed().as_nanos() as u64;
+        // The longest recent upload, forgotten slowly (a hiccup does not last forever).
+        self.upload_ns = upload_ns.max(self.upload_ns - self.upload_ns / 8);
         let wait = Duration::from_nanos(self.period_ns * (target - now_msc + 4))
             + Duration::from_nanos(flip.hold_ns)
             + Duration::from_millis(200);
@@ -504,7 +530,7 @@ impl StimulusWindow {
                     let _ = opened_tx.send(Err(e.to_string()));
                     return;
                 }
-                let mut locked = match Locked::open(&window, w, h, period_ns) {
+                let mut locked = match Locked::open(&window, (w, h), &screen, period_ns) {
                     Ok(locked) => {
                         let mut s = thread_stats.lock().unwrap_or_else(|p| p.into_inner());
                         s.sync = "present".into();
@@ -577,6 +603,13 @@ impl StimulusWindow {
                                 );
                         }
                         let _ = flip.reply.send(result);
+                        if locked.is_some() {
+                            // Waiting for the refresh read the keyboard all along: the
+                            // tick grid starts again from here, not as a late tick.
+                            last_tick = clock.now_ns();
+                            next_tick = last_tick + period_ns;
+                            continue;
+                        }
                     }
                     if now < next_tick {
                         continue;
@@ -685,6 +718,17 @@ impl StimulusWindow {
 
     pub fn period_ns(&self) -> u64 {
         self.period_ns
+    }
+
+    /// Frame-locked, a show asked for a refresh ahead of its due time is queued for the
+    /// refresh it is due at (asked when due, it can only make the next one).
+    pub fn lead_ns(&self) -> u64 {
+        let s = self.stats.lock().unwrap_or_else(|p| p.into_inner());
+        if s.sync == "present" {
+            (s.measured_period_ms * 1e6) as u64
+        } else {
+            0
+        }
     }
 
     /// Closes the window and returns the run's statistics.
@@ -854,6 +898,10 @@ impl Presenter for WindowPresenter {
             frame
         };
         self.window.present(frame, at_ns)
+    }
+
+    fn lead_ns(&self) -> u64 {
+        self.window.lead_ns()
     }
 }
 
