@@ -1,35 +1,12 @@
 //! What each column of the tables `accom export` writes means, written beside each as its
-//! BIDS-style sidecar (`base::columns`). Columns that several tables share are defined once.
+//! BIDS-style sidecar (`base::columns`). Columns that several tables share are defined once
+//! (those the session folder's tables have too, in `record::columns`).
 
 use crate::base::columns::Column;
+use crate::record::columns::{
+    BLOCK, CONDITION, DELTA_D, LENS_POWER_D, METHOD, PROTOCOL, SESSION, STIMULUS, SUBJECT, TRIAL,
+};
 
-const SUBJECT: Column = Column::plain("subject", "Subject id.");
-const SESSION: Column = Column::plain("session", "Session folder name (<start>_<protocol>).");
-const PROTOCOL: Column = Column::plain("protocol", "Protocol name.");
-const TRIAL: Column = Column::plain("trial", "Trial number in the session's schedule, from 1.");
-const CONDITION: Column = Column::levels(
-    "condition",
-    "Experimental condition.",
-    &[
-        (
-            "real-change",
-            "the tunable lens changes power; the image is sharp",
-        ),
-        (
-            "defocus-only",
-            "rendered defocus without the eye's chromatic aberration",
-        ),
-        (
-            "defocus-plus-lca",
-            "rendered defocus with the eye's chromatic aberration",
-        ),
-    ],
-);
-const DELTA_D: Column = Column::with_units(
-    "delta_d",
-    "D",
-    "The stimulus's change in focal demand from fixation (positive: nearer).",
-);
 const T_S: Column = Column::with_units("t_s", "s", "Time from stimulus onset (the flip).");
 const MEASURE: Column = Column::levels(
     "measure",
@@ -76,18 +53,11 @@ pub const TRIALS: &[Column] = &[
     SESSION,
     TRIAL,
     CONDITION,
-    Column::plain(
-        "method",
-        "Rendering method: conventional, chromablur or reverse; empty for real-change.",
-    ),
+    METHOD,
     DELTA_D,
-    Column::plain("stimulus", "Image id in the stimulus manifest."),
-    Column::with_units(
-        "lens_power_d",
-        "D",
-        "Tunable-lens power in the stimulus phase.",
-    ),
-    Column::plain("block", "Block of the schedule, from 1."),
+    STIMULUS,
+    LENS_POWER_D,
+    BLOCK,
     Column::with_units(
         "onset_s",
         "s",

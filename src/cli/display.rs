@@ -154,6 +154,22 @@ fn open(
     )?)
 }
 
+/// Frames of the display's size on a 50 % background, with the photodiode patch
+/// (`patch_px`, else 64 pixels).
+fn composer(
+    display: &DisplaySpec,
+    encoding: &DisplayEncoding,
+    patch_px: Option<usize>,
+) -> FrameComposer {
+    FrameComposer::new(
+        display.width_px,
+        display.height_px,
+        encoding,
+        0.5,
+        Some(patch_px.unwrap_or(64)),
+    )
+}
+
 fn print_stats(s: &FlipStats) {
     println!(
         "frame intervals: {} ticks, mean {:.3} ms, SD {:.3} ms, min {:.3} ms, max {:.3} ms \
@@ -232,13 +248,7 @@ fn photodiode(
         .encoding
         .clone()
         .unwrap_or(DisplayEncoding::Gamma([2.2; 3]));
-    let composer = FrameComposer::new(
-        display.width_px,
-        display.height_px,
-        &encoding,
-        0.5,
-        Some(patch_px.or(rig_patch).unwrap_or(64)),
-    );
+    let composer = composer(&display, &encoding, patch_px.or(rig_patch));
     let frames: Vec<Arc<Vec<u32>>> = [false, true]
         .map(|on| {
             let mut frame = composer.uniform(0.5, false);
@@ -367,13 +377,7 @@ fn test(
             rig_path.display()
         ))
     })?;
-    let composer = FrameComposer::new(
-        display.width_px,
-        display.height_px,
-        &encoding,
-        0.5,
-        Some(patch_px.or(rig_patch).unwrap_or(64)),
-    );
+    let composer = composer(&display, &encoding, patch_px.or(rig_patch));
     let frames: Vec<(Pattern, Vec<u32>)> = patterns
         .iter()
         .map(|p| {
