@@ -191,7 +191,7 @@ fn resample(trace: &TrialTrace, times: &[f64], fps: f64, smoothing_s: f64) -> Ve
                 .and_then(|s| s.accommodation_d)
         })
         .collect();
-    let reach = (smoothing_s * fps / 2.0).round() as usize;
+    let reach = (smoothing_frames(smoothing_s, fps) - 1) / 2;
     (0..raw.len())
         .map(|k| {
             raw[k]?;
@@ -201,6 +201,19 @@ fn resample(trace: &TrialTrace, times: &[f64], fps: f64, smoothing_s: f64) -> Ve
             median(&mut window)
         })
         .collect()
+}
+
+/// The running median's window in frames: the odd count closest to `smoothing_s · fps`
+/// (the shorter on a tie), at least 1 — 15 frames for the study's 500 ms at 30 Hz.
+pub fn smoothing_frames(smoothing_s: f64, fps: f64) -> usize {
+    let frames = (smoothing_s * fps).max(1.0);
+    let below = (((frames - 1.0) / 2.0).floor() * 2.0 + 1.0).max(1.0);
+    let above = below + 2.0;
+    if above - frames < frames - below {
+        above as usize
+    } else {
+        below as usize
+    }
 }
 
 /// Per subject × protocol × condition × change: responses and the median trace.
@@ -632,6 +645,8 @@ pub struct ExportReport {
     pub sessions: usize,
     pub trials: usize,
     pub samples: usize,
+    /// The running median's window per frame rate: `(fps, frames)`.
+    pub smoothing: Vec<(f64, usize)>,
 }
 
 fn write(path: &Path, text: &str) -> Result<PathBuf, AnalysisError> {
@@ -755,6 +770,15 @@ pub fn export(
             .flat_map(|s| &s.trials)
             .map(|t| t.samples.len())
             .sum(),
+        smoothing: {
+            let mut rates: Vec<f64> = sessions.iter().map(|s| s.fps).collect();
+            rates.sort_by(f64::total_cmp);
+            rates.dedup();
+            rates
+                .into_iter()
+                .map(|fps| (fps, smoothing_frames(options.smoothing_s, fps)))
+                .collect()
+        },
     })
 }
 
@@ -892,5 +916,22 @@ mod tests {
         // Before onset the median is the baseline's zero.
         assert!(c.median_d[5].unwrap().abs() < 1e-9);
         assert_eq!(c.times_s.len(), 150);
+    }
+
+    #[test]
+    fn the_running_median_is_the_odd_window_closest_to_its_duration() {
+        assert_eq!(
+            smoothing_frames(0.5, 30.0),
+            15,
+            "the study's 500 ms at 30 Hz"
+        );
+        assert_eq!(
+            smoothing_frames(0.5, 60.0),
+            29,
+            "30 frames: the shorter of 29 and 31"
+        );
+        assert_eq!(smoothing_frames(0.5, 25.0), 13, "12.5 frames");
+        assert_eq!(smoothing_frames(0.0, 30.0), 1, "no smoothing");
+        assert_eq!(smoothing_frames(0.1, 30.0), 3);
     }
 }

@@ -147,12 +147,19 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
             eprintln!("  {p}");
         }
     }
+    let smoothing: Vec<String> = report
+        .smoothing
+        .iter()
+        .map(|(fps, frames)| format!("{frames} frames at {fps} Hz"))
+        .collect();
     eprintln!(
-        "{} sessions, {} trials, {} samples in {:.2} s",
+        "{} sessions, {} trials, {} samples in {:.2} s; median traces smoothed by a running \
+         median of {}",
         report.sessions,
         report.trials,
         report.samples,
-        started.elapsed().as_secs_f64()
+        started.elapsed().as_secs_f64(),
+        smoothing.join(", ")
     );
     Ok(())
 }
