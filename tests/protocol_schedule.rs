@@ -383,6 +383,16 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
     assert_eq!(protocol.trials, 120);
     let comparison = protocol.comparison.clone().expect("a comparison protocol");
     assert_eq!(comparison.focus_d, [0.5, 1.25, 2.0, 2.75, 3.5]);
+    // The pairings of the study's Fig. 13, each bar its first member's share.
+    use accom::optics::method::Method::{Chromablur, Conventional, Reverse};
+    assert_eq!(
+        comparison.pairs,
+        [
+            (Chromablur, Conventional),
+            (Chromablur, Reverse),
+            (Reverse, Conventional)
+        ]
+    );
     // Its stimulus set names every image the protocol shows.
     let spec = accom::stimuli::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
     let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
