@@ -10,10 +10,14 @@
 //! same path runs in CI without a monitor.
 //!
 //! This connection is separate from the window's (minifb's): X windows are server-side, so
-//! any client may present to one and ask for its events.
+//! any client may present to one and ask for its events. [`FrameLock`] schedules flips on
+//! it: the refresh period, the refresh a due time falls on, the upload margin.
 
 use std::os::raw::{c_int, c_uint};
 use std::time::{Duration, Instant};
+
+use super::RefreshCount;
+use crate::hardware::clock::{Clock, host_monotonic_ns};
 
 use x11_dl::xlib::{self, Xlib};
 use x11_dl::xpresent::{self, Xpresent};
@@ -289,6 +293,131 @@ impl Drop for PresentTarget {
             }
             (self.xlib.XCloseDisplay)(self.display);
         }
+    }
+}
+
+/// Frame-locked flipping: the Present connection, the refresh period, and the latest
+/// refresh the server reported (every flip's completion renews it). Asking the server
+/// for the current refresh costs a refresh (it answers at the next one), so the refresh a
+/// frame is due at is reckoned from the latest report instead.
+pub struct FrameLock {
+    target: PresentTarget,
+    period_ns: u64,
+    /// The first and the latest report, `(msc, host ns)`: the period is measured over
+    /// the span between them, so it sharpens as the run goes on.
+    first: (u64, u64),
+    latest: (u64, u64),
+    /// The longest recent upload of a frame (`XPutImage` into a pixmap and the request):
+    /// a refresh that begins sooner than twice that from now cannot be met.
+    upload_ns: u64,
+}
+
+/// Refreshes waited over when measuring the period at open.
+const PERIOD_REFRESHES: u64 = 30;
+
+impl FrameLock {
+    /// Opens Present on X window `window`, puts `first` up, and measures the refresh period from
+    /// two presentations of it a few refreshes apart. (Only a pixmap's completion pairs a
+    /// refresh counter with that refresh's time; a counter query's time is not the
+    /// refresh's.)
+    pub fn open(
+        window: u64,
+        (w, h): (usize, usize),
+        first: &[u32],
+        nominal_ns: u64,
+    ) -> Result<Self, String> {
+        let mut target = PresentTarget::open(window, w, h)?;
+        let timeout =
+            Duration::from_nanos(nominal_ns * (PERIOD_REFRESHES + 4)) + Duration::from_millis(200);
+        let serial = target.queue(first, 0)?;
+        let start = target.wait(serial, timeout, &mut || {})?;
+        let serial = target.queue(first, start.msc + PERIOD_REFRESHES)?;
+        let end = target.wait(serial, timeout, &mut || {})?;
+        let mut locked = FrameLock {
+            target,
+            period_ns: nominal_ns,
+            first: (start.msc, start.host_ns),
+            latest: (start.msc, start.host_ns),
+            upload_ns: 0,
+        };
+        if !locked.report(end.msc, end.host_ns) {
+            return Err(format!(
+                "the refresh counter did not advance (msc {} → {})",
+                start.msc, end.msc
+            ));
+        }
+        Ok(locked)
+    }
+
+    /// The refresh period, as measured so far.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// Takes a report of refresh `msc` at `host_ns`; false if it is not later than the
+    /// first.
+    fn report(&mut self, msc: u64, host_ns: u64) -> bool {
+        let (msc0, t0) = self.first;
+        if msc <= msc0 || host_ns <= t0 {
+            return false;
+        }
+        self.period_ns = (host_ns - t0) / (msc - msc0);
+        self.latest = (msc, host_ns);
+        true
+    }
+
+    /// Queues `frame` for the first refresh at or after its due time `at_ns` (session
+    /// clock), held back `hold_ns` first (a deliberately slow frame), and waits for it to
+    /// reach the screen, calling `idle` (the keyboard) meanwhile. Returns when it did, on
+    /// the session clock, and the refresh counters.
+    pub fn flip(
+        &mut self,
+        clock: &dyn Clock,
+        frame: &[u32],
+        (at_ns, hold_ns): (u64, u64),
+        idle: &mut dyn FnMut(),
+    ) -> Result<(u64, RefreshCount), String> {
+        let session = |host_ns: u64| {
+            clock
+                .session_ns_of_host(host_ns)
+                .ok_or_else(|| "the session clock is not the host's monotonic clock".to_string())
+        };
+        // The refresh under way now, reckoned from the latest report.
+        let (msc, t_ns) = self.latest;
+        let since = host_monotonic_ns().saturating_sub(t_ns);
+        let passed = since / self.period_ns;
+        let now_msc = msc + passed;
+        let now_ns = session(t_ns + passed * self.period_ns)?;
+        let mut target = target_msc(now_msc, now_ns, at_ns, self.period_ns);
+        // A refresh too close to upload the frame for is not the one to aim at; nor one
+        // whose start is uncertain by more than the time left (the period's error grows
+        // with the refreshes reckoned over: allow a thousandth of a period for each).
+        let target_start = t_ns + (passed + (target - now_msc)) * self.period_ns;
+        let margin = (2 * self.upload_ns).max(1_000_000) + passed * self.period_ns / 1000;
+        let margin = margin.min(self.period_ns / 2);
+        if target_start < host_monotonic_ns() + margin {
+            target += 1;
+        }
+        if hold_ns > 0 {
+            std::thread::sleep(Duration::from_nanos(hold_ns));
+        }
+        let upload_start = Instant::now();
+        let serial = self.target.queue(frame, target)?;
+        let upload_ns = upload_start.elapsed().as_nanos() as u64;
+        // The longest recent upload, forgotten slowly (a hiccup does not last forever).
+        self.upload_ns = upload_ns.max(self.upload_ns - self.upload_ns / 8);
+        let wait = Duration::from_nanos(self.period_ns * (target - now_msc + 4))
+            + Duration::from_nanos(hold_ns)
+            + Duration::from_millis(200);
+        let done = self.target.wait(serial, wait, idle)?;
+        self.report(done.msc, done.host_ns);
+        Ok((
+            session(done.host_ns)?,
+            RefreshCount {
+                target_msc: target,
+                msc: done.msc,
+            },
+        ))
     }
 }
 

@@ -15,16 +15,16 @@
 //! schedule needs), so showing one is a copy and a blit.
 //!
 //! One file past 600 lines (with its tests): the display thread and the window it owns;
-//! composing the frames is `frame.rs`, the Present protocol `present.rs`.
+//! composing the frames is `frame.rs`, the Present protocol and when to flip `present.rs`.
 
 use std::collections::HashMap;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use super::frame::{FrameComposer, LinearImage};
-use super::present::{PresentTarget, target_msc};
+use super::present::FrameLock;
 use super::{
     Awaiting, Flipped, KeyPress, Keys, Presenter, RefreshCount, Screen, StimulusImage, SubjectKey,
 };
@@ -274,6 +274,16 @@ pub struct WindowSettings {
     pub title: String,
 }
 
+/// The X window id of minifb's window, for presenting to it.
+fn xlib_window(window: &minifb::Window) -> Result<u64, String> {
+    use raw_window_handle::{HasWindowHandle, RawWindowHandle};
+    let handle = window.window_handle().map_err(|e| e.to_string())?;
+    match handle.as_raw() {
+        RawWindowHandle::Xlib(xlib) => Ok(xlib.window),
+        _ => Err("not an Xlib window".into()),
+    }
+}
+
 struct Flip {
     frame: Arc<Vec<u32>>,
     at_ns: u64,
@@ -281,128 +291,6 @@ struct Flip {
     /// deliberately slow frame).
     hold_ns: u64,
     reply: SyncSender<Result<Flipped, DeviceError>>,
-}
-
-/// Frame-locked flipping: the Present connection, the refresh period, and the latest
-/// refresh the server reported (every flip's completion renews it). Asking the server
-/// for the current refresh costs a refresh (it answers at the next one), so the refresh a
-/// frame is due at is reckoned from the latest report instead.
-struct Locked {
-    target: PresentTarget,
-    period_ns: u64,
-    /// The first and the latest report, `(msc, host ns)`: the period is measured over
-    /// the span between them, so it sharpens as the run goes on.
-    first: (u64, u64),
-    latest: (u64, u64),
-    /// The longest recent upload of a frame (`XPutImage` into a pixmap and the request):
-    /// a refresh that begins sooner than twice that from now cannot be met.
-    upload_ns: u64,
-}
-
-/// Refreshes waited over when measuring the period at open.
-const PERIOD_REFRESHES: u64 = 30;
-
-impl Locked {
-    /// Opens Present on `window`, puts `first` up, and measures the refresh period from
-    /// two presentations of it a few refreshes apart. (Only a pixmap's completion pairs a
-    /// refresh counter with that refresh's time; a counter query's time is not the
-    /// refresh's.)
-    fn open(
-        window: &minifb::Window,
-        (w, h): (usize, usize),
-        first: &[u32],
-        nominal_ns: u64,
-    ) -> Result<Self, String> {
-        use raw_window_handle::{HasWindowHandle, RawWindowHandle};
-        let handle = window.window_handle().map_err(|e| e.to_string())?;
-        let RawWindowHandle::Xlib(xlib) = handle.as_raw() else {
-            return Err("not an Xlib window".into());
-        };
-        let mut target = PresentTarget::open(xlib.window, w, h)?;
-        let timeout =
-            Duration::from_nanos(nominal_ns * (PERIOD_REFRESHES + 4)) + Duration::from_millis(200);
-        let serial = target.queue(first, 0)?;
-        let start = target.wait(serial, timeout, &mut || {})?;
-        let serial = target.queue(first, start.msc + PERIOD_REFRESHES)?;
-        let end = target.wait(serial, timeout, &mut || {})?;
-        let mut locked = Locked {
-            target,
-            period_ns: nominal_ns,
-            first: (start.msc, start.host_ns),
-            latest: (start.msc, start.host_ns),
-            upload_ns: 0,
-        };
-        if !locked.report(end.msc, end.host_ns) {
-            return Err(format!(
-                "the refresh counter did not advance (msc {} → {})",
-                start.msc, end.msc
-            ));
-        }
-        Ok(locked)
-    }
-
-    /// Takes a report of refresh `msc` at `host_ns`; false if it is not later than the
-    /// first.
-    fn report(&mut self, msc: u64, host_ns: u64) -> bool {
-        let (msc0, t0) = self.first;
-        if msc <= msc0 || host_ns <= t0 {
-            return false;
-        }
-        self.period_ns = (host_ns - t0) / (msc - msc0);
-        self.latest = (msc, host_ns);
-        true
-    }
-
-    /// Queues `flip` for the first refresh at or after its due time and waits for it to
-    /// reach the screen, calling `idle` (the keyboard) meanwhile.
-    fn flip(
-        &mut self,
-        clock: &dyn Clock,
-        flip: &Flip,
-        idle: &mut dyn FnMut(),
-    ) -> Result<(u64, RefreshCount), String> {
-        let session = |host_ns: u64| {
-            clock
-                .session_ns_of_host(host_ns)
-                .ok_or_else(|| "the session clock is not the host's monotonic clock".to_string())
-        };
-        // The refresh under way now, reckoned from the latest report.
-        let (msc, t_ns) = self.latest;
-        let since = crate::hardware::clock::host_monotonic_ns().saturating_sub(t_ns);
-        let passed = since / self.period_ns;
-        let now_msc = msc + passed;
-        let now_ns = session(t_ns + passed * self.period_ns)?;
-        let mut target = target_msc(now_msc, now_ns, flip.at_ns, self.period_ns);
-        // A refresh too close to upload the frame for is not the one to aim at; nor one
-        // whose start is uncertain by more than the time left (the period's error grows
-        // with the refreshes reckoned over: allow a thousandth of a period for each).
-        let target_start = t_ns + (passed + (target - now_msc)) * self.period_ns;
-        let margin = (2 * self.upload_ns).max(1_000_000) + passed * self.period_ns / 1000;
-        let margin = margin.min(self.period_ns / 2);
-        if target_start < crate::hardware::clock::host_monotonic_ns() + margin {
-            target += 1;
-        }
-        if flip.hold_ns > 0 {
-            std::thread::sleep(Duration::from_nanos(flip.hold_ns));
-        }
-        let upload_start = Instant::now();
-        let serial = self.target.queue(&flip.frame, target)?;
-        let upload_ns = upload_start.elapsed().as_nanos() as u64;
-        // The longest recent upload, forgotten slowly (a hiccup does not last forever).
-        self.upload_ns = upload_ns.max(self.upload_ns - self.upload_ns / 8);
-        let wait = Duration::from_nanos(self.period_ns * (target - now_msc + 4))
-            + Duration::from_nanos(flip.hold_ns)
-            + Duration::from_millis(200);
-        let done = self.target.wait(serial, wait, idle)?;
-        self.report(done.msc, done.host_ns);
-        Ok((
-            session(done.host_ns)?,
-            RefreshCount {
-                target_msc: target,
-                msc: done.msc,
-            },
-        ))
-    }
 }
 
 /// An open full-screen window and its display thread.
@@ -530,11 +418,13 @@ impl StimulusWindow {
                     let _ = opened_tx.send(Err(e.to_string()));
                     return;
                 }
-                let mut locked = match Locked::open(&window, (w, h), &screen, period_ns) {
+                let mut locked = match xlib_window(&window)
+                    .and_then(|id| FrameLock::open(id, (w, h), &screen, period_ns))
+                {
                     Ok(locked) => {
                         let mut s = thread_stats.lock().unwrap_or_else(|p| p.into_inner());
                         s.sync = "present".into();
-                        s.measured_period_ms = locked.period_ns as f64 * 1e-6;
+                        s.measured_period_ms = locked.period_ns() as f64 * 1e-6;
                         Some(locked)
                     }
                     Err(why) => {
@@ -552,7 +442,7 @@ impl StimulusWindow {
                     // a show that arrives meanwhile wakes the thread at once.
                     // Frame-locked, a frame is queued a refresh ahead of its due time
                     // (Present holds it for its refresh); unsynced, it goes up when due.
-                    let lead_ns = locked.as_ref().map_or(0, |l| l.period_ns);
+                    let lead_ns = locked.as_ref().map_or(0, FrameLock::period_ns);
                     let now = clock.now_ns();
                     let wake = pending.as_ref().map_or(next_tick, |f| {
                         f.at_ns.saturating_sub(lead_ns).min(next_tick)
@@ -578,7 +468,12 @@ impl StimulusWindow {
                         let result = match locked.as_mut() {
                             // Queued for its refresh; the keyboard is read while it waits.
                             Some(locked) => locked
-                                .flip(clock.as_ref(), &flip, &mut || window.update())
+                                .flip(
+                                    clock.as_ref(),
+                                    &flip.frame,
+                                    (flip.at_ns, flip.hold_ns),
+                                    &mut || window.update(),
+                                )
                                 .map(|(visible_ns, refresh)| Flipped {
                                     visible_ns,
                                     refresh: Some(refresh),
