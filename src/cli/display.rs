@@ -259,7 +259,7 @@ fn photodiode(
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
     let (mut window, mut keys) = open(&display, monitor, frames[0].to_vec(), clock.clone())?;
     let stats = window.stats();
-    if stats.sync != "present" {
+    if !stats.frame_locked() {
         return Err(CliError::failed(format!(
             "frames cannot be locked to the refresh on this X server ({}); the photodiode \
              check needs the Present extension",

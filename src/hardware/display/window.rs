@@ -197,7 +197,9 @@ pub struct FlipStats {
     pub sd_ms: f64,
     pub min_ms: f64,
     pub max_ms: f64,
-    /// Time to hand a frame to the X server (copy, `XPutImage`, `XFlush`).
+    /// Time from a due frame being taken up until its flip returned: unsynced, handing it
+    /// to the X server (copy, `XPutImage`, `XFlush`); frame-locked, also the wait for its
+    /// refresh.
     pub blit_mean_ms: f64,
     pub blit_max_ms: f64,
     /// How flips are timed: `present` (frame-locked, the X server's refresh times) or
@@ -213,7 +215,15 @@ pub struct FlipStats {
     sum_sq_ms: f64,
 }
 
+/// `FlipStats::sync` when flips are frame-locked.
+const SYNC_PRESENT: &str = "present";
+
 impl FlipStats {
+    /// Whether flips are frame-locked (queued for a refresh and timed by the X server).
+    pub fn frame_locked(&self) -> bool {
+        self.sync == SYNC_PRESENT
+    }
+
     fn new(period_ms: f64) -> Self {
         FlipStats {
             period_ms,
@@ -423,7 +433,7 @@ impl StimulusWindow {
                 {
                     Ok(locked) => {
                         let mut s = thread_stats.lock().unwrap_or_else(|p| p.into_inner());
-                        s.sync = "present".into();
+                        s.sync = SYNC_PRESENT.into();
                         s.measured_period_ms = locked.period_ns() as f64 * 1e-6;
                         Some(locked)
                     }
@@ -619,7 +629,7 @@ impl StimulusWindow {
     /// refresh it is due at (asked when due, it can only make the next one).
     pub fn lead_ns(&self) -> u64 {
         let s = self.stats.lock().unwrap_or_else(|p| p.into_inner());
-        if s.sync == "present" {
+        if s.frame_locked() {
             (s.measured_period_ms * 1e6) as u64
         } else {
             0
