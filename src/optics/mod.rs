@@ -7,6 +7,7 @@ pub mod chain;
 pub mod kernel;
 pub mod lca;
 pub mod method;
+pub mod mtf;
 pub mod pillbox;
 pub mod psf;
 

@@ -28,7 +28,8 @@ use crate::hardware::rig::{
     CalibratedLens, DisplaySpec, LensPort, MonitorChoice, PresenterKind, Rig,
 };
 use crate::hardware::sim::autorefractor::Instrument;
-use crate::hardware::sim::subject::{ImageCue, SimSubject};
+use crate::hardware::sim::retina::RetinalImage;
+use crate::hardware::sim::subject::SimSubject;
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
@@ -455,6 +456,34 @@ struct SimulatedParts<'a> {
     compression: FrameCompression,
 }
 
+/// Every image the protocol shows as the simulated subject sees it (its spectrum per
+/// primary at the display's pitch and primaries), reduced in parallel.
+fn retinal_images(
+    inputs: &DeviceInputs<'_>,
+) -> Result<BTreeMap<String, Arc<RetinalImage>>, SessionError> {
+    use rayon::prelude::*;
+    let display = inputs.rig.display.as_ref().ok_or_else(|| {
+        SessionError::Unsupported("the simulated subject needs the rig's [display]".into())
+    })?;
+    let primary_nm = [0, 1, 2].map(|c| display.primaries[c].mean_nm());
+    stimulus_images(inputs.protocol, inputs.manifest, inputs.manifest_dir)
+        .par_iter()
+        .map(|image| {
+            let failed = |reason: String| crate::hardware::DeviceError::NoDevice {
+                device: "simulated subject".into(),
+                attempted: format!("looking at {} ({})", image.id, image.path.display()),
+                reason,
+            };
+            let rgb =
+                crate::render::scene::load_png(&image.path).map_err(|e| failed(e.to_string()))?;
+            let [r, g, b] = &rgb.planes;
+            let retinal = RetinalImage::new([r, g, b], display.pitch_arcmin, primary_nm)
+                .map_err(|e| failed(e.to_string()))?;
+            Ok((image.id.clone(), Arc::new(retinal)))
+        })
+        .collect()
+}
+
 /// The simulated rig: the Lens Driver 4 emulator through the real driver, the simulated
 /// subject watching the presenter, the simulated autorefractor filming it.
 fn simulated_devices(
@@ -466,7 +495,6 @@ fn simulated_devices(
     let rig = inputs.rig;
     let world = Arc::new(Mutex::new(World::default()));
     let subject_params = parts.subject;
-    let pitch_arcmin = rig.display.as_ref().map_or(1.1, |d| d.pitch_arcmin);
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
 
     // Presenter: every image the protocol shows, verified against the manifest.
@@ -491,21 +519,7 @@ fn simulated_devices(
             SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401),
         ),
     };
-    let cues: BTreeMap<String, ImageCue> = inputs
-        .manifest
-        .images
-        .values()
-        .map(|img| {
-            (
-                img.id.clone(),
-                ImageCue {
-                    method: img.method,
-                    delta_d: img.delta_d,
-                    pixel_arcmin: img.pixel_block as f64 * pitch_arcmin,
-                },
-            )
-        })
-        .collect();
+    let images = retinal_images(inputs)?;
 
     // Lens: the emulator on a pseudo-terminal, driven through the real driver.
     let emulator = Arc::new(spawn_emulator()?);
@@ -539,7 +553,7 @@ fn simulated_devices(
         subject,
         AutorefractorSim::new(parts.instrument.clone(), appearance),
         rig.chain.clone(),
-        cues,
+        images,
         &inputs.dir.join(FRAMES_DIR),
         parts.fps,
         inputs.clock_start_ns,

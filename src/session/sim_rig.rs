@@ -25,7 +25,8 @@ use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
-use crate::hardware::sim::subject::{ImageCue, Sight, SimSubject};
+use crate::hardware::sim::retina::RetinalImage;
+use crate::hardware::sim::subject::{Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::chain::OpticalChain;
@@ -223,7 +224,7 @@ pub struct SimCapture {
     subject: SimSubject,
     camera: AutorefractorSim,
     chain: OpticalChain,
-    cues: BTreeMap<String, ImageCue>,
+    images: BTreeMap<String, Arc<RetinalImage>>,
     recorder: Option<FrameRecorder>,
     period_ns: f64,
     fps: f64,
@@ -249,7 +250,7 @@ impl SimCapture {
         subject: SimSubject,
         camera: AutorefractorSim,
         chain: OpticalChain,
-        cues: BTreeMap<String, ImageCue>,
+        images: BTreeMap<String, Arc<RetinalImage>>,
         frames_dir: &Path,
         fps: f64,
         origin_ns: u64,
@@ -295,7 +296,7 @@ impl SimCapture {
             subject,
             camera,
             chain,
-            cues,
+            images,
             recorder: Some(recorder),
             period_ns: 1e9 / fps,
             fps,
@@ -328,10 +329,10 @@ impl SimCapture {
                 Change::Screen(s) => self.screen = s,
             }
             let sight = match (&self.screen, self.lens_power_d) {
-                (Some(id), Some(power)) => match self.cues.get(id) {
-                    Some(cue) => Sight::Image {
+                (Some(id), Some(power)) => match self.images.get(id) {
+                    Some(image) => Sight::Image {
                         screen_demand_d: self.chain.demand_d(power),
-                        cue: *cue,
+                        image: image.clone(),
                     },
                     None => Sight::Blank,
                 },

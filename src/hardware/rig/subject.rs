@@ -17,10 +17,8 @@ pub struct RawSubject {
     gain: Spanned<f64>,
     latency_s: Spanned<[f64; 2]>,
     tau_s: Spanned<[f64; 2]>,
-    /// Weight of a rendered image's simulated change, per method.
-    cue_weight: RawCueWeights,
-    /// Simulated pixel size (arcmin) at which a rendered cue has half its weight.
-    cue_half_pixel_arcmin: Spanned<f64>,
+    /// Retinal RMS contrast at which the signal has half its weight.
+    contrast_threshold: Spanned<f64>,
     microfluctuation_rms_d: Spanned<f64>,
     /// Growth of the microfluctuation RMS per dioptre of accommodation.
     microfluctuation_per_d: Spanned<f64>,
@@ -70,10 +68,8 @@ pub struct SubjectParams {
     pub gain: f64,
     pub latency_s: (f64, f64),
     pub tau_s: (f64, f64),
-    pub cue_weight_conventional: f64,
-    pub cue_weight_chromablur: f64,
-    pub cue_weight_reverse: f64,
-    pub cue_half_pixel_arcmin: f64,
+    /// Retinal contrast at which the colour signal has half its weight.
+    pub contrast_threshold: f64,
     pub microfluctuation_rms_d: f64,
     pub microfluctuation_per_d: f64,
     pub pupil_mm: f64,
@@ -117,7 +113,6 @@ impl RawSubject {
                 ))
             }
         };
-        let w = &self.cue_weight;
         Ok(SubjectParams {
             refraction_d: within(&self.refraction_d, "refraction_d", -10.0, 10.0, "D")?,
             cylinder_d: within(&self.cylinder_d, "cylinder_d", -4.0, 0.0, "D")?,
@@ -126,21 +121,12 @@ impl RawSubject {
             gain: within(&self.gain, "gain", 0.0, 1.5, "")?,
             latency_s: range(&self.latency_s, "latency_s", 0.0, 2.0)?,
             tau_s: range(&self.tau_s, "tau_s", 0.01, 3.0)?,
-            cue_weight_conventional: within(
-                &w.conventional,
-                "cue_weight.conventional",
-                -1.5,
-                1.5,
+            contrast_threshold: within(
+                &self.contrast_threshold,
+                "contrast_threshold",
+                1e-4,
+                1.0,
                 "",
-            )?,
-            cue_weight_chromablur: within(&w.chromablur, "cue_weight.chromablur", -1.5, 1.5, "")?,
-            cue_weight_reverse: within(&w.reverse, "cue_weight.reverse", -1.5, 1.5, "")?,
-            cue_half_pixel_arcmin: within(
-                &self.cue_half_pixel_arcmin,
-                "cue_half_pixel_arcmin",
-                0.1,
-                1000.0,
-                "arcmin",
             )?,
             microfluctuation_rms_d: within(
                 &self.microfluctuation_rms_d,

@@ -6,6 +6,7 @@ pub mod eye_clip;
 pub mod family;
 pub mod lens_emulator;
 pub mod osd;
+pub mod retina;
 pub mod subject;
 
 pub use autorefractor::{Appearance, AutorefractorSim, EyeState, Instrument};

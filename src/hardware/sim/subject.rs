@@ -1,41 +1,46 @@
-//! The simulated subject: an eye that accommodates to what the rig shows it.
+//! The simulated subject: an eye that accommodates to the retinal image of what the rig
+//! shows it.
 //!
-//! The subject sees only optical cues: the screen's distance through the lenses (the lens
-//! power the rig set) and, for a rendered stimulus, the blur that image carries (its
-//! method, simulated change and simulated pixel size, as the stimulus manifest describes
-//! the image). It never sees the schedule. Numbers are from
-//! `shared/reference/autorefractor.md` §6: gain about 0.8, latency 0.3–0.4 s, time constant
-//! 0.2–0.35 s, microfluctuations of about 0.1 D RMS (a < 0.6 Hz and a 1–2.3 Hz component)
-//! growing with effort, a pupil that constricts by about 0.4 mm/D, hippus, blinks and
-//! fixational saccades.
+//! The subject sees only what the devices did: the screen's distance through the lenses
+//! (the lens power the rig set) and the image on the screen, reduced to its spectrum per
+//! primary (`retina`). It never reads the schedule, a method or a label. Every 10 ms it
+//! senses, through its latency, the colour signal of the retinal image at the focus it
+//! had then (`retina::RetinalImage::signal`: is the short- or the long-wavelength image
+//! sharper?), reads it as a focus error the way the signal of a sharp natural scene would
+//! mean (`retina::FocusEstimator`), infers the screen's demand as accommodation plus that
+//! error and heads for `tonic + gain·w·(demand − tonic)` with a first-order
+//! time constant, where `w = c/(c + threshold)` weighs the signal by the retinal contrast
+//! c: a uniform field (c = 0) or one blurred beyond use releases accommodation toward the
+//! tonic level with `blank_tau_s`. The image's sign of focus comes only from the colours
+//! of the retinal image, so a Defocus Only image (blur the same in every primary) leaves
+//! the eye where a sharp image would, ChromaBlur moves it, and Reverse ChromaBlur moves
+//! it the wrong way — results of the optics, not of weights.
+//!
+//! Dynamics and noise are from `shared/reference/autorefractor.md` §6: gain about 0.8,
+//! latency 0.3–0.4 s, time constant 0.2–0.35 s, microfluctuations of about 0.1 D RMS (a
+//! < 0.6 Hz and a 1–2.3 Hz component) growing with effort, a pupil that constricts by
+//! about 0.4 mm/D, hippus, blinks and fixational saccades.
 
+use std::collections::VecDeque;
 use std::f64::consts::TAU;
+use std::sync::Arc;
 
 use super::autorefractor::{Appearance, EyeState};
 use super::eye_clip::{blink_closure, lid_margin_mm};
+use super::retina::{FocusEstimator, RetinalImage};
 use crate::base::rng::SplitMix64;
 use crate::hardware::rig::subject::SubjectParams;
-use crate::optics::method::Method;
-
-// ---- parameters (the rig file's [subject] table) --------------------------------------
 
 // ---- what the subject sees ------------------------------------------------------------
 
-/// The cue an image carries, as the stimulus manifest describes it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ImageCue {
-    pub method: Method,
-    /// Simulated change of distance rendered into the image (0 for the fixation image).
-    pub delta_d: f64,
-    /// Simulated pixel size in arcmin (the display's pitch for native pixels).
-    pub pixel_arcmin: f64,
-}
-
 /// What is in front of the eye from `t_s` on.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Sight {
-    /// The screen at `screen_demand_d` (through the lenses) showing an image with a cue.
-    Image { screen_demand_d: f64, cue: ImageCue },
+    /// The screen at `screen_demand_d` (through the lenses) showing an image.
+    Image {
+        screen_demand_d: f64,
+        image: Arc<RetinalImage>,
+    },
     /// A uniform field: no cue to accommodation, the eye drifts to its tonic level.
     Blank,
 }
@@ -81,19 +86,38 @@ impl Band {
     }
 }
 
+/// How often the eye senses its retinal image and updates where it is heading.
+const SENSE_S: f64 = 0.01;
+/// Integration step of the response.
+const STEP_S: f64 = 0.002;
+
+/// A sight the eye has seen, from when its signal reaches the response.
+struct Sensed {
+    sight: Sight,
+    /// Latency and time constant drawn for this change.
+    latency_s: f64,
+    tau_s: f64,
+}
+
 /// The simulated subject, stepped forward frame by frame.
 pub struct SimSubject {
     params: SubjectParams,
     appearance: Appearance,
     rng: SplitMix64,
-    /// Accommodation (D) and the time it refers to.
+    /// Accommodation (D) without the microfluctuations, and the time it refers to.
     accommodation_d: f64,
     t_s: f64,
-    /// Steady-state target the response is heading to, and its time constant.
+    /// Where the response is heading and with what time constant (updated every sense).
     target_d: f64,
-    tau_s: f64,
-    /// Target changes that the eye has seen but not yet responded to: (start, target, τ).
-    pending: Vec<(f64, f64, f64)>,
+    tau_now_s: f64,
+    next_sense_s: f64,
+    /// The sight whose signal the eye responds to now, and those still in its latency.
+    sensed: Sensed,
+    pending: VecDeque<(f64, Sensed)>,
+    /// Accommodation at each sense (what the eye's delayed signal refers to).
+    history: VecDeque<(f64, f64)>,
+    /// How it reads its colour signal (made for the display's primaries at the first image).
+    estimator: Option<FocusEstimator>,
     low_band: Band,
     high_band: Band,
     hippus: Band,
@@ -114,14 +138,22 @@ impl SimSubject {
         let hippus = Band::new(&mut rng, 0.05, 0.3, params.hippus_mm / 2.0);
         let tonic = params.tonic_d;
         SimSubject {
-            tau_s: params.tau_s.0,
+            tau_now_s: params.blank_tau_s,
+            sensed: Sensed {
+                sight: Sight::Blank,
+                latency_s: params.latency_s.0,
+                tau_s: params.tau_s.0,
+            },
             params,
             appearance,
             rng,
             accommodation_d: tonic,
             t_s: 0.0,
             target_d: tonic,
-            pending: Vec::new(),
+            next_sense_s: 0.0,
+            pending: VecDeque::new(),
+            history: VecDeque::new(),
+            estimator: None,
             low_band,
             high_band,
             hippus,
@@ -136,64 +168,94 @@ impl SimSubject {
         &self.params
     }
 
-    /// The demand a sight drives accommodation toward, before the gain.
-    pub fn effective_demand_d(&self, sight: &Sight) -> Option<f64> {
-        match sight {
-            Sight::Blank => None,
-            Sight::Image {
-                screen_demand_d,
-                cue,
-            } => {
-                let p = &self.params;
-                let weight = match cue.method {
-                    Method::RealChange => 0.0,
-                    Method::Conventional => p.cue_weight_conventional,
-                    Method::Chromablur => p.cue_weight_chromablur,
-                    Method::Reverse => p.cue_weight_reverse,
-                };
-                // Coarser simulated pixels carry less of the cue.
-                let resolution = 1.0 / (1.0 + (cue.pixel_arcmin / p.cue_half_pixel_arcmin).powi(2));
-                Some(screen_demand_d + weight * resolution * cue.delta_d)
-            }
-        }
-    }
-
     /// Tells the subject what it sees from `t_s` on (call in time order).
     pub fn see(&mut self, t_s: f64, sight: &Sight) {
         let p = &self.params;
-        let target = match self.effective_demand_d(sight) {
-            Some(demand) => p.tonic_d + p.gain * (demand - p.tonic_d),
-            None => p.tonic_d,
+        let latency_s = p.latency_s.0 + (p.latency_s.1 - p.latency_s.0) * self.rng.uniform();
+        let tau_s = p.tau_s.0 + (p.tau_s.1 - p.tau_s.0) * self.rng.uniform();
+        self.pending.push_back((
+            t_s + latency_s,
+            Sensed {
+                sight: sight.clone(),
+                latency_s,
+                tau_s,
+            },
+        ));
+    }
+
+    /// The pupil at accommodation `accommodation_d` (hippus at `t_s`).
+    fn pupil_mm(&self, accommodation_d: f64, t_s: f64) -> f64 {
+        let p = &self.params;
+        (p.pupil_mm + p.pupil_mm_per_d * (accommodation_d - p.tonic_d) + self.hippus.at(t_s))
+            .clamp(2.0, 8.0)
+    }
+
+    /// Accommodation at `t_s` (from the senses' record; the oldest if earlier).
+    fn accommodation_at(&self, t_s: f64) -> f64 {
+        self.history
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= t_s)
+            .or(self.history.front())
+            .map_or(self.accommodation_d, |(_, a)| *a)
+    }
+
+    /// Senses the retinal image (as it was one latency ago) and sets where the response
+    /// heads and how fast.
+    fn sense(&mut self, now_s: f64) {
+        self.history.push_back((now_s, self.accommodation_d));
+        while self
+            .history
+            .front()
+            .is_some_and(|(t, _)| *t < now_s - self.params.latency_s.1 - 2.0 * SENSE_S)
+        {
+            self.history.pop_front();
+        }
+        let p = &self.params;
+        let Sight::Image {
+            screen_demand_d,
+            image,
+        } = &self.sensed.sight
+        else {
+            self.target_d = p.tonic_d;
+            self.tau_now_s = p.blank_tau_s;
+            return;
         };
-        let latency = p.latency_s.0 + (p.latency_s.1 - p.latency_s.0) * self.rng.uniform();
-        let tau = p.tau_s.0 + (p.tau_s.1 - p.tau_s.0) * self.rng.uniform();
-        // An uninformative field releases accommodation slowly (open loop).
-        let tau = if matches!(sight, Sight::Blank) {
-            tau * 3.0
-        } else {
-            tau
+        let seen_at = now_s - self.sensed.latency_s;
+        let accommodation_d = self.accommodation_at(seen_at);
+        let pupil_mm = self.pupil_mm(accommodation_d, seen_at);
+        let signal = image.signal(screen_demand_d - accommodation_d, pupil_mm);
+        let reliability = signal.contrast / (signal.contrast + p.contrast_threshold);
+        let primary_nm = image.primary_nm();
+        let estimator = match self.estimator.take() {
+            Some(e) if e.primary_nm() == primary_nm => e,
+            _ => FocusEstimator::new(primary_nm, p.pupil_mm),
         };
-        self.pending.push((t_s + latency, target, tau));
+        let demand_d = accommodation_d + estimator.error_d(signal.colour, pupil_mm);
+        self.estimator = Some(estimator);
+        self.target_d = p.tonic_d + p.gain * reliability * (demand_d - p.tonic_d);
+        self.tau_now_s = (self.sensed.tau_s / reliability.max(1e-9)).min(p.blank_tau_s);
     }
 
     /// Advances the eye to `t_s` (call with increasing times, e.g. every frame).
     pub fn frame_at(&mut self, t_s: f64, fps: f64) -> SubjectFrame {
-        // Integrate the first-order response in small steps, switching target when a
-        // pending change starts.
-        const STEP_S: f64 = 0.002;
+        // Integrate the first-order response in small steps, sensing every SENSE_S and
+        // switching to a newly seen sight when its latency has passed.
         while self.t_s < t_s {
             let step = STEP_S.min(t_s - self.t_s);
             let now = self.t_s + step;
-            while let Some(&(start, target, tau)) = self.pending.first() {
-                if start > now {
-                    break;
+            while self.pending.front().is_some_and(|(start, _)| *start <= now) {
+                if let Some((_, sensed)) = self.pending.pop_front() {
+                    self.sensed = sensed;
+                    self.next_sense_s = now;
                 }
-                self.target_d = target;
-                self.tau_s = tau;
-                self.pending.remove(0);
+            }
+            if now >= self.next_sense_s {
+                self.sense(now);
+                self.next_sense_s = now + SENSE_S;
             }
             self.accommodation_d +=
-                (self.target_d - self.accommodation_d) * (1.0 - (-step / self.tau_s).exp());
+                (self.target_d - self.accommodation_d) * (1.0 - (-step / self.tau_now_s).exp());
             self.t_s = now;
         }
         let p = self.params.clone();
@@ -201,10 +263,7 @@ impl SimSubject {
         let growth = 1.0 + p.microfluctuation_per_d * effort / p.microfluctuation_rms_d.max(1e-9);
         let fluctuation_d = (self.low_band.at(t_s) + self.high_band.at(t_s)) * growth;
         let accommodation_d = self.accommodation_d + fluctuation_d;
-        let pupil_mm = (p.pupil_mm
-            + p.pupil_mm_per_d * (self.accommodation_d - p.tonic_d)
-            + self.hippus.at(t_s))
-        .clamp(2.0, 8.0);
+        let pupil_mm = self.pupil_mm(self.accommodation_d, t_s);
         let refraction_d = p.refraction_d - accommodation_d;
         let mut eye = EyeState {
             pupil_mm,
@@ -275,6 +334,12 @@ impl SimSubject {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::optics::lca::lca_d;
+    use crate::optics::pillbox::pillbox;
+    use crate::render::conv::{Boundary, convolve_direct};
+    use crate::render::methods::pixelate;
+    use crate::render::plane::{Filter, Plane};
+    use crate::render::scene::noise_texture;
 
     pub(crate) fn params() -> SubjectParams {
         SubjectParams {
@@ -285,10 +350,7 @@ mod tests {
             gain: 0.8,
             latency_s: (0.3, 0.4),
             tau_s: (0.2, 0.35),
-            cue_weight_conventional: 0.0,
-            cue_weight_chromablur: 0.85,
-            cue_weight_reverse: -0.3,
-            cue_half_pixel_arcmin: 10.0,
+            contrast_threshold: 0.005,
             microfluctuation_rms_d: 0.0,
             microfluctuation_per_d: 0.0,
             pupil_mm: 5.5,
@@ -304,50 +366,192 @@ mod tests {
         }
     }
 
-    fn step_response(method: Method, delta_d: f64) -> Vec<SubjectFrame> {
-        let mut s = SimSubject::new(params(), Appearance::nominal(1), 7);
-        let image = |screen_demand_d, method, delta_d| Sight::Image {
-            screen_demand_d,
-            cue: ImageCue {
-                method,
-                delta_d,
-                pixel_arcmin: 1.1,
-            },
-        };
-        s.see(0.0, &image(1.5, Method::RealChange, 0.0));
-        let mut frames: Vec<SubjectFrame> =
-            (0..90).map(|i| s.frame_at(i as f64 / 30.0, 30.0)).collect();
-        match method {
-            Method::RealChange => s.see(3.0, &image(1.5 + delta_d, method, 0.0)),
-            _ => s.see(3.0, &image(1.5, method, delta_d)),
+    const PITCH_ARCMIN: f64 = 1.1;
+    const PRIMARY_NM: [f64; 3] = [620.0, 530.0, 455.0];
+    const SIZE: usize = 192;
+
+    fn texture(rms: f64) -> Plane {
+        noise_texture(SIZE, SIZE, 2017, 1.0, 0.5, rms)
+    }
+
+    /// The texture as the retina would get a surface `delta_d` nearer than the screen with
+    /// the reference primary (G) focused on the screen: each primary blurred by its own
+    /// defocus (`chromatic`) or all by `delta_d` (defocus only); `sign = -1` reverses the
+    /// LCA. What the ChromaBlur solvers aim the displayed image at.
+    fn rendered(delta_d: f64, chromatic: bool, sign: f64, block: usize) -> RetinalImage {
+        let sharp = texture(0.2);
+        let planes: Vec<Plane> = PRIMARY_NM
+            .iter()
+            .map(|nm| {
+                let lca = sign * (lca_d(*nm).unwrap() - lca_d(PRIMARY_NM[1]).unwrap());
+                let defocus = if chromatic { delta_d + lca } else { delta_d };
+                let kernel = pillbox(6.0, defocus, PITCH_ARCMIN).unwrap();
+                let filter = Filter::new(kernel.into_weights()).unwrap();
+                pixelate(&convolve_direct(&sharp, &filter, Boundary::Circular), block)
+            })
+            .collect();
+        RetinalImage::new(
+            [&planes[0], &planes[1], &planes[2]],
+            PITCH_ARCMIN,
+            PRIMARY_NM,
+        )
+        .unwrap()
+    }
+
+    fn sharp() -> RetinalImage {
+        let t = texture(0.2);
+        RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
+    }
+
+    fn null_d(image: &RetinalImage) -> f64 {
+        image
+            .null_focus_error_d(5.5, 3.0)
+            .expect("a null within ±3 D")
+    }
+
+    #[test]
+    fn a_uniform_field_has_no_contrast_and_no_signal() {
+        let flat = texture(0.0);
+        let image = RetinalImage::new([&flat, &flat, &flat], PITCH_ARCMIN, PRIMARY_NM).unwrap();
+        for e in [-1.0, 0.0, 0.5, 2.0] {
+            let s = image.signal(e, 5.5);
+            assert!(s.contrast < 1e-6 && s.colour == 0.0, "{e}: {s:?}");
         }
-        frames.extend((90..180).map(|i| s.frame_at(i as f64 / 30.0, 30.0)));
-        frames
     }
 
     #[test]
-    fn real_change_steps_with_gain_latency_and_time_constant() {
-        let frames = step_response(Method::RealChange, 1.0);
-        let before = frames[89].accommodation_d;
-        assert!((before - (0.75 + 0.8 * 0.75)).abs() < 0.01, "{before}");
-        // Nothing within the latency, 0.8 D of the 1 D step by the end.
-        assert!((frames[90 + 8].accommodation_d - before).abs() < 1e-3);
-        let end = frames[179].accommodation_d;
-        assert!((end - before - 0.8).abs() < 0.02, "{}", end - before);
-        // Pupil constricts with accommodation.
-        assert!(frames[179].eye.pupil_mm < frames[89].eye.pupil_mm - 0.25);
-        // Refraction falls as accommodation rises.
-        assert!((frames[179].eye.refraction_d() - (-0.25 - end)).abs() < 1e-9);
+    fn a_sharp_image_has_its_null_between_blue_and_red_focus_and_the_rigs_slope() {
+        // The blue primary focuses 0.67 D in front of 580 nm, red 0.26 D behind, green
+        // 0.28 D in front: the short and long images are equally sharp between them.
+        let image = sharp();
+        let null = null_d(&image);
+        assert!((0.3..0.6).contains(&null), "null at {null:+.3} D");
+        // The colour signal rises through the null, and the estimator (calibrated on the
+        // ideal 1/f spectrum) reads this texture's signal as about the true error.
+        let estimator = FocusEstimator::new(PRIMARY_NM, 5.5);
+        assert!(
+            (estimator.null_d() - null).abs() < 0.05,
+            "{}",
+            estimator.null_d()
+        );
+        for error in [-0.8, -0.4, -0.1, 0.1, 0.4, 0.8] {
+            let read = estimator.error_d(image.signal(null + error, 5.5).colour, 5.5);
+            assert!(
+                (read - error).abs() < 0.25 * error.abs() + 0.03,
+                "{error}: {read}"
+            );
+        }
+        // Saturated beyond about 1 D (a look gives the sign and part of the way); another
+        // pupil reads the same blur.
+        for error in [-2.5f64, 2.5] {
+            let far = estimator.error_d(image.signal(null + error, 5.5).colour, 5.5);
+            assert!(
+                far * error.signum() > 0.3 && far.abs() < 1.5,
+                "{error}: {far}"
+            );
+        }
+        for pupil_mm in [4.0, 7.0] {
+            let read = estimator.error_d(image.signal(null + 0.4, pupil_mm).colour, pupil_mm);
+            assert!((read - 0.4).abs() < 0.12, "{pupil_mm} mm: {read}");
+        }
     }
 
     #[test]
-    fn chromablur_drives_accommodation_and_defocus_only_does_not() {
-        let real = step_response(Method::RealChange, 1.0);
-        let chroma = step_response(Method::Chromablur, 1.0);
-        let conventional = step_response(Method::Conventional, 1.0);
-        let change = |f: &[SubjectFrame]| f[179].accommodation_d - f[89].accommodation_d;
-        assert!(change(&chroma) > 0.6 * change(&real));
-        assert!(change(&chroma) < change(&real));
-        assert!(change(&conventional).abs() < 0.05);
+    fn blur_the_same_in_every_primary_leaves_the_null_where_it_was() {
+        let sharp_null = null_d(&sharp());
+        for delta in [-1.0, 1.0] {
+            let null = null_d(&rendered(delta, false, 1.0, 1));
+            assert!(
+                (null - sharp_null).abs() < 0.1,
+                "{delta}: {null} vs {sharp_null}"
+            );
+        }
+    }
+
+    #[test]
+    fn chromatic_blur_moves_the_null_with_its_sign_reversed_lca_against_it() {
+        let sharp_null = null_d(&sharp());
+        // An eye nulling the signal accommodates by the shift of the null (focus error
+        // is demand − accommodation: a lower null means more accommodation).
+        let response = |image: &RetinalImage| sharp_null - null_d(image);
+        let near = response(&rendered(1.0, true, 1.0, 1));
+        let far = response(&rendered(-1.0, true, 1.0, 1));
+        assert!(near > 0.5, "+1 D: {near:+.3}");
+        assert!(far < -0.5, "−1 D: {far:+.3}");
+        let reversed = response(&rendered(1.0, true, -1.0, 1));
+        assert!(reversed < -0.3, "reversed +1 D: {reversed:+.3}");
+        // Coarse simulated pixels (16 × 1.1 arcmin) carry less of it.
+        let coarse = response(&rendered(1.0, true, 1.0, 16));
+        assert!(
+            coarse < 0.6 * near && coarse > -0.1,
+            "coarse {coarse:+.3} vs {near:+.3}"
+        );
+    }
+
+    /// 3 s on the screen at 1.5 D showing `before`, then 3 s of `after` at `after_d`.
+    fn step(before: &Arc<RetinalImage>, after: &Arc<RetinalImage>, after_d: f64) -> Vec<f64> {
+        let mut s = SimSubject::new(params(), Appearance::nominal(1), 7);
+        let sight = |screen_demand_d, image: &Arc<RetinalImage>| Sight::Image {
+            screen_demand_d,
+            image: image.clone(),
+        };
+        s.see(0.0, &sight(1.5, before));
+        let mut a: Vec<f64> = (0..90)
+            .map(|i| s.frame_at(i as f64 / 30.0, 30.0).accommodation_d)
+            .collect();
+        s.see(3.0, &sight(after_d, after));
+        a.extend((90..180).map(|i| s.frame_at(i as f64 / 30.0, 30.0).accommodation_d));
+        a
+    }
+
+    #[test]
+    fn a_real_change_steps_with_gain_latency_and_time_constant() {
+        let image = Arc::new(sharp());
+        let a = step(&image, &image, 2.5);
+        let before = a[89];
+        // Settled by 3 s at the gain around tonic, relative to where the null puts focus.
+        let null = null_d(&image);
+        let expected = 0.75 + 0.8 * 0.99 * (1.5 - null - 0.75);
+        assert!((before - expected).abs() < 0.1, "{before} vs {expected}");
+        // Nothing within the latency, about 0.8 D of the 1 D step by the end.
+        assert!((a[90 + 8] - before).abs() < 0.01);
+        let change = a[179] - before;
+        assert!((0.65..0.95).contains(&change), "{change}");
+        // Halfway within 0.3 s + 1.5 τ.
+        let half = a[90..]
+            .iter()
+            .position(|v| v - before > change / 2.0)
+            .unwrap();
+        assert!(half as f64 / 30.0 < 0.95, "half-way after {} frames", half);
+    }
+
+    #[test]
+    fn only_the_retinal_image_drives_the_eye() {
+        let fixation = Arc::new(sharp());
+        let baseline = step(&fixation, &fixation, 1.5);
+        let change = |a: &[f64]| a[179] - baseline[179];
+        // Defocus Only: none.
+        let conventional = change(&step(
+            &fixation,
+            &Arc::new(rendered(1.0, false, 1.0, 1)),
+            1.5,
+        ));
+        assert!(conventional.abs() < 0.1, "defocus only {conventional:+.3}");
+        // ChromaBlur: with the sign of the change.
+        let chroma = change(&step(
+            &fixation,
+            &Arc::new(rendered(1.0, true, 1.0, 1)),
+            1.5,
+        ));
+        assert!(chroma > 0.4, "chromablur {chroma:+.3}");
+        // A uniform field: a real change of the lens does nothing, the eye drifts to tonic.
+        let flat = Arc::new({
+            let t = texture(0.0);
+            RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
+        });
+        let still = step(&flat, &flat, 1.5);
+        let moved = step(&flat, &flat, 2.5);
+        assert!((still[179] - moved[179]).abs() < 1e-9);
+        assert!((still[179] - 0.75).abs() < (still[0] - 0.75).abs() + 1e-9);
     }
 }
