@@ -1,0 +1,132 @@
+//! The simulated subject looks at the screen: sessions on the simulated rig with a
+//! textured and a uniform stimulus set, measured as a lab would (`accom extract`, `accom
+//! export`). The eye is never told a method; what it does comes from the images.
+
+mod common;
+use common::{accom_in, csv_fields, ok};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Builds a 192×108 set (Tikhonov, fast) of the scene with `rms_contrast`, runs a 10-trial
+/// protocol of five conditions at ±1 D on the simulated rig, extracts and exports it, and
+/// returns the mean response per (condition, delta).
+fn responses(dir: &Path, rms_contrast: f64) -> BTreeMap<(String, String), f64> {
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+    std::fs::write(
+        dir.join("set.toml"),
+        format!(
+            "name = \"set\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [192, 108]\n\n\
+             [scene]\nkind = \"texture\"\nseed = 3\nrms_contrast = {rms_contrast}\n\n\
+             [solver]\nmethod = \"tikhonov\"\n\n\
+             [[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\", \"reverse\"]\n\
+             deltas_d = [-1.0, 1.0]\nfixation = true\n\n\
+             [[group]]\nname = \"coarse\"\nmethods = [\"chromablur\"]\ndeltas_d = [-1.0, 1.0]\n\
+             pixel_blocks = [16]\n",
+            rig.display()
+        ),
+    )
+    .unwrap();
+    ok(&accom_in(dir, &["stimuli", "build", "set.toml"]));
+    let rendered = |name: &str, method: &str, block: usize| {
+        format!(
+            "[[condition]]\nname = \"{name}\"\nkind = \"rendered\"\nmethod = \"{method}\"\n\
+             pixel_block = {block}\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n\n"
+        )
+    };
+    std::fs::write(
+        dir.join("protocol.toml"),
+        format!(
+            "name = \"observer\"\nstimuli = \"set.toml\"\nseed = 4\nfixation_d = 1.5\ntrials = 10\n\n\
+             [timing]\nfixation_s = 2.0\nstimulus_s = 3.0\nblank_s = 0.5\n\n\
+             [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n\n\
+             {}{}{}{}",
+            rendered("defocus-only", "conventional", 1),
+            rendered("chromablur", "chromablur", 1),
+            rendered("reverse", "reverse", 1),
+            rendered("chromablur-coarse", "chromablur", 16),
+        ),
+    )
+    .unwrap();
+    let session = ok(&accom_in(
+        dir,
+        &[
+            "run",
+            "protocol.toml",
+            "--sim",
+            "--no-sim-truth",
+            "--subject",
+            "s1",
+            "--out",
+            "sessions",
+            "-q",
+        ],
+    ));
+    let session = session.trim();
+    ok(&accom_in(dir, &["extract", session, "-q"]));
+    ok(&accom_in(
+        dir,
+        &["export", session, "--out", "export", "-q"],
+    ));
+    let trials = std::fs::read_to_string(dir.join("export/trials.csv")).unwrap();
+    let header = csv_fields(trials.lines().next().unwrap());
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    trials
+        .lines()
+        .skip(1)
+        .map(csv_fields)
+        .map(|f| {
+            (
+                (f[column("condition")].clone(), f[column("delta_d")].clone()),
+                f[column("response_d")].parse::<f64>().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_simulated_eye_follows_the_retinal_image_not_the_label() {
+    let textured = tempfile::tempdir().unwrap();
+    let r = responses(textured.path(), 0.2);
+    let at = |c: &str, d: &str| r[&(c.to_string(), d.to_string())];
+    eprintln!("textured: {r:?}");
+    // Real Change and ChromaBlur: the sign of the change.
+    for c in ["real-change", "chromablur"] {
+        assert!(at(c, "1") > 0.25, "{c} +1: {}", at(c, "1"));
+        assert!(at(c, "-1") < -0.25, "{c} -1: {}", at(c, "-1"));
+    }
+    // Defocus Only: none.
+    for d in ["1", "-1"] {
+        assert!(
+            at("defocus-only", d).abs() < 0.2,
+            "defocus only {d}: {}",
+            at("defocus-only", d)
+        );
+    }
+    // Reverse ChromaBlur: the wrong sign.
+    assert!(
+        at("reverse", "1") < -0.1,
+        "reverse +1: {}",
+        at("reverse", "1")
+    );
+    assert!(
+        at("reverse", "-1") > 0.1,
+        "reverse -1: {}",
+        at("reverse", "-1")
+    );
+    // Coarse simulated pixels (17.6 arcmin): weaker than native ChromaBlur.
+    let span = |c: &str| at(c, "1") - at(c, "-1");
+    assert!(
+        span("chromablur-coarse") < 0.8 * span("chromablur"),
+        "coarse {} vs native {}",
+        span("chromablur-coarse"),
+        span("chromablur")
+    );
+
+    // A uniform field: nothing to focus on, no response in any condition.
+    let flat = tempfile::tempdir().unwrap();
+    let r = responses(flat.path(), 0.0);
+    eprintln!("uniform: {r:?}");
+    for ((c, d), v) in &r {
+        assert!(v.abs() < 0.2, "uniform field, {c} {d}: {v}");
+    }
+}
