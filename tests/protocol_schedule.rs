@@ -321,27 +321,39 @@ const PINNED_STUDY_ORDER: [&str; 6] = [
 
 #[test]
 fn blocked_and_counterbalanced_orders_keep_conditions_together() {
-    let p = Protocol::load(&repo("protocols/resolution.toml")).unwrap();
+    // The resolution protocol's six conditions, blocked.
+    let text = std::fs::read_to_string(repo("protocols/resolution.toml"))
+        .unwrap()
+        .replace("order = \"full\"", "order = \"counterbalanced\"")
+        .replace("every_trials = 36", "between_blocks = true")
+        .replace(
+            "\"../stimuli/",
+            &format!("\"{}/", repo("stimuli").display()),
+        );
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("blocked.toml");
+    std::fs::write(&path, text).unwrap();
+    let p = Protocol::load(&path).unwrap();
     assert_eq!(p.order, Order::Counterbalanced);
     let chain = sim_rig().chain;
     let block_orders: Vec<Vec<String>> = (0..6)
         .map(|seed| {
             let trials = draw(&p, &chain, seed).unwrap();
-            assert_eq!(trials.len(), 72);
+            assert_eq!(trials.len(), 108);
             let mut order: Vec<String> = Vec::new();
             for t in &trials {
                 if order.last() != Some(&t.condition) {
                     order.push(t.condition.clone());
                 }
             }
-            // Each condition's 12 trials form one block, with a break after it.
+            // Each condition's 18 trials form one block, with a break after it.
             assert_eq!(order.len(), 6, "{order:?}");
             let breaks: Vec<usize> = trials
                 .iter()
                 .filter(|t| t.break_after)
                 .map(|t| t.trial)
                 .collect();
-            assert_eq!(breaks, vec![12, 24, 36, 48, 60]);
+            assert_eq!(breaks, vec![18, 36, 54, 72, 90]);
             order
         })
         .collect();

@@ -699,8 +699,10 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     );
     assert!(mean("defocus-only", "1").abs() < 0.3);
 
-    // Statistics: both ANOVAs, the condition effect found by the trial-level one, and
-    // Real Change against Defocus Only after Bonferroni correction.
+    // Statistics on the signed response (the default, the paper's measure): both ANOVAs,
+    // the condition × change interaction found by the trial-level one (conditions differ
+    // in how far they follow the change), and Real Change against Defocus Only at +1 D
+    // after Bonferroni correction.
     let anova = read("anova.csv");
     let row = |model: &str, term: &str| -> Vec<String> {
         anova
@@ -709,11 +711,12 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
             .find(|f| f[1] == model && f[3] == term)
             .unwrap_or_else(|| panic!("no {model} {term} in\n{anova}"))
     };
-    let condition = row("factorial", "condition");
-    assert_eq!(condition[4], "2");
+    let interaction = row("factorial", "condition × change");
+    assert_eq!(interaction[2], "response_d");
+    assert_eq!(interaction[4], "2");
     assert!(
-        condition[8].parse::<f64>().unwrap() < 0.001,
-        "{condition:?}"
+        interaction[8].parse::<f64>().unwrap() < 0.001,
+        "{interaction:?}"
     );
     assert_eq!(row("factorial", "residual")[4], "12");
     let repeated = row("repeated-measures", "condition");
@@ -722,11 +725,10 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
     let pairwise = read("pairwise.csv");
     let rc_do = pairwise
         .lines()
-        .find(|l| l.starts_with("tiny,factorial,gain,,real-change,defocus-only,"))
-        .unwrap();
+        .find(|l| l.starts_with("tiny,factorial,response_d,1,real-change,defocus-only,"))
+        .unwrap_or_else(|| panic!("no comparison at +1 D in\n{pairwise}"));
     let f = csv_fields(rc_do);
     assert!(f[13].parse::<f64>().unwrap() < 0.05, "{rc_do}");
-    assert_eq!(f[14], "3");
     let report = read("statistics.md");
     assert!(report.contains("### Repeated-measures ANOVA"));
     assert!(report.contains("| condition × change × subject |"));

@@ -50,7 +50,7 @@ impl Default for ExportOptions {
             response_window_s: (0.5, 3.0),
             smoothing_s: 0.5,
             allow_incomplete: false,
-            measure: Measure::Gain,
+            measure: Measure::Response,
         }
     }
 }

@@ -32,9 +32,10 @@ pub struct ExportArgs {
     /// Running-median window of each trace before the median across trials, seconds.
     #[arg(long, default_value_t = 0.5, value_name = "S", value_parser = super::within(0.0, 10.0))]
     smoothing_s: f64,
-    /// What the ANOVA and pairwise comparisons analyse per trial: `gain` (response over the
-    /// window / change, one scale for near and far) or `response` (dioptres, signed).
-    #[arg(long, value_enum, default_value_t = MeasureArg::Gain)]
+    /// What the ANOVA and pairwise comparisons analyse per trial: `response` (the mean
+    /// accommodation change over the window, dioptres, signed: the paper's measure) or
+    /// `gain` (that divided by the change, one scale for near and far).
+    #[arg(long, value_enum, default_value_t = MeasureArg::Response)]
     measure: MeasureArg,
     /// Re-extract every session's recorded frames with this calibration first (the
     /// sessions' own `derived/frames.csv` is left alone); the new per-frame files go to
@@ -50,8 +51,8 @@ pub struct ExportArgs {
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum MeasureArg {
-    Gain,
     Response,
+    Gain,
 }
 
 pub fn run(args: ExportArgs) -> Result<(), CliError> {
