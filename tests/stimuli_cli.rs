@@ -170,6 +170,67 @@ fn stimuli_build_is_complete_and_incremental() {
 }
 
 #[test]
+fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    small_rig(d);
+    std::fs::create_dir_all(d.join("stimuli")).unwrap();
+    std::fs::write(d.join("stimuli/small.toml"), SPEC).unwrap();
+    // Not built yet: refused with what to do.
+    let out = accom(
+        &[
+            "stimuli",
+            "report",
+            "--set",
+            "stimuli/small.toml",
+            "--out",
+            "sheets",
+        ],
+        d,
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("accom stimuli build"));
+    ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
+    let stdout = ok(&accom(
+        &[
+            "stimuli",
+            "report",
+            "--set",
+            "stimuli/small.toml",
+            "--out",
+            "sheets",
+        ],
+        d,
+    ));
+    assert!(stdout.contains("small: 6 images"), "{stdout}");
+    let sheet = image::open(d.join("sheets/small-contact-sheet.png"))
+        .unwrap()
+        .to_rgb8();
+    // Four columns of 320-px cells, two rows (96×64 images are shown at their size).
+    assert_eq!(sheet.width(), 8 + 4 * (320 + 8));
+    assert_eq!(sheet.height(), 8 + 2 * (64 + 62 + 8));
+    // Each cell shows its image (grey texture pixels) and black label text below it.
+    for i in 0..6u32 {
+        let (x0, y0) = (8 + (i % 4) * 328, 8 + (i / 4) * 134);
+        let image_px: Vec<_> = (0..64)
+            .map(|y| sheet.get_pixel(x0 + 40, y0 + y).0)
+            .collect();
+        assert!(
+            image_px.iter().any(|p| p[0] < 250),
+            "cell {i} shows no image"
+        );
+        let label_ink = (0..62)
+            .flat_map(|y| (0..320).map(move |x| (x, y)))
+            .filter(|(x, y)| sheet.get_pixel(x0 + x, y0 + 64 + y).0[0] < 128)
+            .count();
+        assert!(
+            label_ink > 200,
+            "cell {i}: label has {label_ink} dark pixels"
+        );
+    }
+}
+
+#[test]
 fn bad_spec_names_file_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

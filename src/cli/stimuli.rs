@@ -10,7 +10,7 @@ use accom::optics::method::Method;
 use accom::plot::{Panel, Series, line_panels};
 use accom::render::defaults::DEFAULT_PSI;
 use accom::render::report::{self, EdgeRow};
-use accom::stimuli::{Progress, StimulusSpec, build};
+use accom::stimuli::{Progress, StimulusSpec, build, contact_sheet};
 
 use super::CliError;
 
@@ -30,8 +30,14 @@ enum StimuliAction {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Fig. 5 of the study (edge error against defocus) and the solvers' speed against error.
+    /// Fig. 5 of the study (edge error against defocus) and the solvers' speed against
+    /// error; with --set, the contact sheet of each built set instead.
     Report {
+        /// A stimulus-set spec whose built set (beside it, or --set-dir) gets a contact
+        /// sheet: every image, labelled with what it renders and its retinal error, in
+        /// OUT/<set>-contact-sheet.png. Repeatable; only the sheets are written.
+        #[arg(long, value_name = "SPEC.toml")]
+        set: Vec<PathBuf>,
         /// Where to write the figures and tables.
         #[arg(long, default_value = "stimuli/report")]
         out: PathBuf,
@@ -59,8 +65,10 @@ enum StimuliAction {
 pub fn run(args: StimuliArgs) -> Result<(), CliError> {
     match args.action {
         StimuliAction::Build { spec, out } => run_build(&spec, out),
+        StimuliAction::Report { out, set, .. } if !set.is_empty() => run_sheets(&out, &set),
         StimuliAction::Report {
             out,
+            set: _,
             rig,
             pupil_mm,
             size,
@@ -79,14 +87,37 @@ pub fn run(args: StimuliArgs) -> Result<(), CliError> {
     }
 }
 
+/// Where `stimuli build SPEC` puts the set by default: `<set name>/` beside the spec.
+fn default_set_dir(spec_path: &Path, spec: &StimulusSpec) -> PathBuf {
+    spec_path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&spec.name)
+}
+
+fn run_sheets(out: &Path, specs: &[PathBuf]) -> Result<(), CliError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", out.display())))?;
+    for spec_path in specs {
+        let spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
+        let path = out.join(format!("{}-contact-sheet.png", spec.name));
+        let sheet = contact_sheet(&default_set_dir(spec_path, &spec), &path)
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        println!(
+            "{}: {} images on a {}×{} sheet, {}",
+            spec.name,
+            sheet.images,
+            sheet.width_px,
+            sheet.height_px,
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 fn run_build(spec_path: &Path, out: Option<PathBuf>) -> Result<(), CliError> {
     let spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let out = out.unwrap_or_else(|| {
-        spec_path
-            .parent()
-            .unwrap_or(Path::new("."))
-            .join(&spec.name)
-    });
+    let out = out.unwrap_or_else(|| default_set_dir(spec_path, &spec));
     let bar = Mutex::new(None::<ProgressBar>);
     let progress = |p: Progress| {
         let mut bar = bar.lock().unwrap_or_else(|e| e.into_inner());

@@ -7,7 +7,8 @@
 //! build keeps what it finished.
 //!
 //! The spec (`raw` as written, `spec` validated), the target sidecars (`targets`), the
-//! manifest (`manifest`) and the build loop (`build`) are one contract — a key covers
+//! manifest (`manifest`), the build loop (`build`) and the contact sheet of a built set
+//! (`sheet`) are one contract — a key covers
 //! exactly what the spec and the build read — kept in one folder. This layer sits above
 //! `render` (synthesis only) and reads the rig's display.
 
@@ -15,6 +16,7 @@ mod build;
 mod manifest;
 mod raw;
 mod scene;
+mod sheet;
 mod spec;
 mod targets;
 
@@ -28,6 +30,7 @@ use crate::render::scene::ImageError;
 pub use build::{BuildSummary, Progress, build};
 pub use manifest::{Manifest, ManifestImage, PrimaryStats};
 pub use scene::{RetinalTarget, Scene, depth_image_id, image_id};
+pub use sheet::{SheetSummary, contact_sheet};
 pub use spec::{Job, StimulusSpec};
 
 /// Bumped whenever a change to the optics or solvers changes the images.

@@ -1,0 +1,161 @@
+//! A contact sheet of a built stimulus set: every image of the manifest, shrunk, shown
+//! as a display would show it (sRGB), labelled with its id, what it renders and its
+//! retinal error per primary, so a scientist looks at a set before a subject does.
+
+use std::path::Path;
+
+use super::{Manifest, ManifestImage, StimulusError};
+use crate::render::scene::load_png;
+
+/// Width of one thumbnail, pixels.
+const THUMB_W: usize = 320;
+/// Height of the label under it, and the gap around cells.
+const LABEL_H: usize = 62;
+const GAP: usize = 8;
+const COLUMNS: usize = 4;
+const LABEL_PX: f64 = 15.0;
+
+/// What a written sheet holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SheetSummary {
+    pub images: usize,
+    pub width_px: usize,
+    pub height_px: usize,
+}
+
+fn linear_to_srgb(v: f32) -> u8 {
+    let v = v.clamp(0.0, 1.0);
+    let e = if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    };
+    (e * 255.0).round() as u8
+}
+
+/// The label lines of one image.
+fn label(image: &ManifestImage) -> [String; 3] {
+    let mut what = format!("{} {:+.2} D", image.method.name(), image.delta_d);
+    if image.pixel_block > 1 {
+        what.push_str(&format!(", {}-px blocks", image.pixel_block));
+    }
+    if let Some(focus) = image.focus_d {
+        what.push_str(&format!(", focus {focus:.2} D"));
+    }
+    if image.contrast < 1.0 {
+        what.push_str(&format!(", contrast {:.2}", image.contrast));
+    }
+    let errors: Vec<String> = image
+        .primaries
+        .iter()
+        .map(|p| format!("{} {:.4}", p.primary, p.rms_vs_target))
+        .collect();
+    [
+        image.id.clone(),
+        what,
+        format!("retinal RMS error {}", errors.join(" · ")),
+    ]
+}
+
+/// Writes the contact sheet of the set whose manifest is in `set_dir` to `out` (PNG,
+/// atomically). Images are in the manifest's order (by id).
+pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, StimulusError> {
+    let manifest_path = set_dir.join("manifest.json");
+    let manifest = Manifest::load(&manifest_path)?.ok_or_else(|| StimulusError::Manifest {
+        path: manifest_path.clone(),
+        message: "not found; build the set first (accom stimuli build SPEC.toml)".into(),
+    })?;
+    let images: Vec<&ManifestImage> = manifest.images.values().collect();
+    let mut thumbs = Vec::with_capacity(images.len());
+    for image in &images {
+        let rgb = load_png(&set_dir.join(&image.file))?;
+        let (h, w) = (rgb.h(), rgb.w());
+        let scale = (w as f64 / THUMB_W as f64).max(1.0);
+        let tw = ((w as f64 / scale).round() as usize).max(1);
+        let th = ((h as f64 / scale).round() as usize).max(1);
+        // Box average in linear light over the source pixels each thumbnail pixel covers.
+        let mut pixels = vec![[0u8; 3]; tw * th];
+        for ty in 0..th {
+            let (y0, y1) = (ty * h / th, ((ty + 1) * h / th).max(ty * h / th + 1));
+            for tx in 0..tw {
+                let (x0, x1) = (tx * w / tw, ((tx + 1) * w / tw).max(tx * w / tw + 1));
+                let n = ((y1 - y0) * (x1 - x0)) as f32;
+                for (c, plane) in rgb.planes.iter().enumerate() {
+                    let mut sum = 0.0f32;
+                    for y in y0..y1.min(h) {
+                        for x in x0..x1.min(w) {
+                            sum += plane[[y, x]];
+                        }
+                    }
+                    pixels[ty * tw + tx][c] = linear_to_srgb(sum / n);
+                }
+            }
+        }
+        thumbs.push((tw, th, pixels));
+    }
+    let cell_h = thumbs.iter().map(|t| t.1).max().unwrap_or(1) + LABEL_H;
+    let columns = COLUMNS.min(images.len().max(1));
+    let rows = images.len().div_ceil(columns).max(1);
+    let width = GAP + columns * (THUMB_W + GAP);
+    let height = GAP + rows * (cell_h + GAP);
+    let mut sheet = image::RgbImage::from_pixel(width as u32, height as u32, image::Rgb([255; 3]));
+    for (i, ((tw, th, pixels), image)) in thumbs.iter().zip(&images).enumerate() {
+        let (x0, y0) = (
+            GAP + (i % columns) * (THUMB_W + GAP),
+            GAP + (i / columns) * (cell_h + GAP),
+        );
+        for y in 0..*th {
+            for x in 0..*tw {
+                sheet.put_pixel(
+                    (x0 + x) as u32,
+                    (y0 + y) as u32,
+                    image::Rgb(pixels[y * tw + x]),
+                );
+            }
+        }
+        let lines = label(image);
+        let lines: Vec<&str> = lines.iter().map(String::as_str).collect();
+        let coverage = crate::plot::text_coverage(THUMB_W, LABEL_H, &lines, LABEL_PX);
+        let label_y = y0 + cell_h - LABEL_H;
+        for y in 0..LABEL_H {
+            for x in 0..THUMB_W {
+                let ink = 255 - coverage[y * THUMB_W + x];
+                sheet.put_pixel((x0 + x) as u32, (label_y + y) as u32, image::Rgb([ink; 3]));
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    sheet
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| StimulusError::Write {
+            path: out.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    crate::base::atomic_file::write(out, &bytes).map_err(|source| StimulusError::Write {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    Ok(SheetSummary {
+        images: images.len(),
+        width_px: width,
+        height_px: height,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_encoding_of_linear_light() {
+        assert_eq!(linear_to_srgb(0.0), 0);
+        assert_eq!(linear_to_srgb(1.0), 255);
+        // Mid grey in linear light is about 188 in sRGB.
+        assert_eq!(linear_to_srgb(0.5), 188);
+        assert_eq!(linear_to_srgb(2.0), 255);
+        assert_eq!(linear_to_srgb(-1.0), 0);
+    }
+}
