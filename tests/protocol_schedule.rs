@@ -321,11 +321,16 @@ const PINNED_STUDY_ORDER: [&str; 6] = [
 
 #[test]
 fn blocked_and_counterbalanced_orders_keep_conditions_together() {
-    // The resolution protocol's six conditions, blocked.
-    let text = std::fs::read_to_string(repo("protocols/resolution.toml"))
+    // The resolution protocol's first six conditions (native Real Change and ChromaBlur at
+    // five pixel sizes), blocked.
+    let whole = std::fs::read_to_string(repo("protocols/resolution.toml")).unwrap();
+    let text = whole
+        .split("\n[[condition]]\nname = \"real-change-px")
+        .next()
         .unwrap()
+        .replace("trials = 198", "trials = 108")
         .replace("order = \"full\"", "order = \"counterbalanced\"")
-        .replace("every_trials = 36", "between_blocks = true")
+        .replace("every_trials = 66", "between_blocks = true")
         .replace(
             "\"../stimuli/",
             &format!("\"{}/", repo("stimuli").display()),
@@ -443,4 +448,35 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
     std::fs::write(&path, to_csv(&schedule)).unwrap();
     // (lens powers are stored to a millionth of a dioptre)
     assert!(to_csv(&read_csv(&path).unwrap()) == to_csv(&schedule));
+}
+
+#[test]
+fn real_change_at_simulated_pixels_shows_the_pixelated_plane_and_the_set_builds_it() {
+    let p = Protocol::load(&repo("protocols/resolution.toml")).unwrap();
+    let native = p
+        .conditions
+        .iter()
+        .find(|c| c.name == "real-change")
+        .unwrap();
+    assert_eq!(native.stimulus_id(1.0), "fixation");
+    let coarse = p
+        .conditions
+        .iter()
+        .find(|c| c.name == "real-change-px8")
+        .unwrap();
+    assert_eq!(coarse.stimulus_id(-0.6), "fixation_px8");
+    assert_eq!(coarse.method(), None);
+    assert!((coarse.stimulus_demand_d(1.5, -0.6) - 0.9).abs() < 1e-12);
+    // Every image the protocol shows is one the shipped set builds, once.
+    let spec =
+        accom::stimuli::StimulusSpec::load(&repo("stimuli/chromablur-accommodation.toml")).unwrap();
+    let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
+    for id in p.images() {
+        assert_eq!(ids.iter().filter(|i| **i == id).count(), 1, "{id}");
+    }
+    let job = spec.jobs.iter().find(|j| j.id == "fixation_px32").unwrap();
+    assert_eq!(
+        (job.method, job.pixel_block, job.delta_d),
+        (Method::RealChange, 32, 0.0)
+    );
 }

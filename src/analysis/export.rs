@@ -93,6 +93,11 @@ pub fn load_session(
             (ConditionKind::Rendered { pixel_block, .. }, Some(pitch)) => {
                 Some((c.name.clone(), pixel_block as f64 * pitch))
             }
+            // Real Change at simulated pixels is a curve too; at native pixels it stays
+            // the dashed reference.
+            (ConditionKind::RealChange { pixel_block }, Some(pitch)) if pixel_block > 1 => {
+                Some((c.name.clone(), pixel_block as f64 * pitch))
+            }
             _ => None,
         })
         .collect();

@@ -197,8 +197,15 @@ impl Order {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ConditionKind {
-    RealChange,
-    Rendered { method: Method, pixel_block: usize },
+    /// The lens moves the screen; the plane is shown in focus, at simulated pixels of
+    /// `pixel_block` native pixels (1 = native).
+    RealChange {
+        pixel_block: usize,
+    },
+    Rendered {
+        method: Method,
+        pixel_block: usize,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -215,7 +222,9 @@ impl Condition {
     /// Stimulus image shown in the stimulus phase at `delta_d`.
     pub fn stimulus_id(&self, delta_d: f64) -> String {
         match self.kind {
-            ConditionKind::RealChange => FIXATION_IMAGE.to_string(),
+            ConditionKind::RealChange { pixel_block } => {
+                image_id(Method::RealChange, 0.0, pixel_block)
+            }
             ConditionKind::Rendered {
                 method,
                 pixel_block,
@@ -225,7 +234,7 @@ impl Condition {
 
     pub fn method(&self) -> Option<Method> {
         match self.kind {
-            ConditionKind::RealChange => None,
+            ConditionKind::RealChange { .. } => None,
             ConditionKind::Rendered { method, .. } => Some(method),
         }
     }
@@ -233,7 +242,7 @@ impl Condition {
     /// Stimulus distance (what the lens puts the screen at) in the stimulus phase.
     pub fn stimulus_demand_d(&self, fixation_d: f64, delta_d: f64) -> f64 {
         match self.kind {
-            ConditionKind::RealChange => fixation_d + delta_d,
+            ConditionKind::RealChange { .. } => fixation_d + delta_d,
             ConditionKind::Rendered { .. } => fixation_d,
         }
     }
@@ -406,7 +415,7 @@ impl Protocol {
                 Some(b) => f.count(b, "condition.pixel_block", (1, 64))?,
             };
             let kind = match (c.kind.get_ref().as_str(), &c.method) {
-                ("real-change", None) if pixel_block == 1 => ConditionKind::RealChange,
+                ("real-change", None) => ConditionKind::RealChange { pixel_block },
                 ("real-change", Some(m)) => {
                     return Err(f.invalid(
                         m.span(),
@@ -414,13 +423,6 @@ impl Protocol {
                         "a real-change condition moves the lens and shows the unblurred plane; \
                          it takes no method"
                             .into(),
-                    ));
-                }
-                ("real-change", None) => {
-                    return Err(f.invalid(
-                        c.kind.span(),
-                        "condition.pixel_block",
-                        "a real-change condition shows native pixels; pixel_block is for rendered ones".into(),
                     ));
                 }
                 ("rendered", Some(m)) => {

@@ -322,6 +322,14 @@ fn finish_primary(
     let screen = viewing.screen_kernel(p, native)?;
     let boundary = request.boundary;
     let (display, objective_hint, iterations, induced) = match request.method {
+        // Real Change at simulated pixels (the resolution experiment's reference): the
+        // scene in focus, block-averaged.
+        Method::RealChange if request.pixel_block > 1 => (
+            clipped(&pixelate(texture, request.pixel_block)),
+            None,
+            0,
+            None,
+        ),
         Method::RealChange => (clipped(texture), None, 0, None),
         Method::Conventional => (clipped(&target), None, 0, None),
         Method::Chromablur | Method::Reverse => {
@@ -607,6 +615,12 @@ mod tests {
         r.pixel_block = 4;
         let blocky = render(&t, &v, &r).unwrap();
         assert_eq!(blocky[2].display[[4, 4]], blocky[2].display[[7, 7]]);
+        // Real Change at simulated pixels: the texture in focus, block-averaged.
+        let mut r = request(Method::RealChange, admm_solver());
+        r.pixel_block = 8;
+        let coarse = render(&t, &v, &r).unwrap();
+        assert_eq!(coarse[0].display, clipped(&pixelate(&t.planes[0], 8)));
+        assert_ne!(coarse[0].display, real[0].display);
     }
 
     #[test]

@@ -54,12 +54,14 @@ pub struct RetinalTarget {
     pub sha256: [String; 3],
 }
 
-/// The id of an image: `fixation`, `chromablur_+1.4D`, `chromablur_-1.0D_px8`.
+/// The id of an image: `fixation`, `fixation_px8` (the plane in focus at simulated
+/// pixels, for Real Change), `chromablur_+1.4D`, `chromablur_-1.0D_px8`.
 pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
-    if method == Method::RealChange {
-        return "fixation".into();
-    }
-    let mut id = format!("{}_{:+.1}D", method.name(), delta_d);
+    let mut id = if method == Method::RealChange {
+        "fixation".to_string()
+    } else {
+        format!("{}_{:+.1}D", method.name(), delta_d)
+    };
     if pixel_block > 1 {
         id.push_str(&format!("_px{pixel_block}"));
     }
