@@ -256,7 +256,7 @@ fn a_comparison_protocol_is_validated_field_by_field() {
         (
             "low_contrast = 0.25",
             "low_contrast = 0.3",
-            "chromablur_at0.50D_c0.30",
+            "conventional_at0.50D_c0.30",
         ),
         ("gap_s = 0.1", "gap_s = 0.0", "timing.gap_s"),
         (

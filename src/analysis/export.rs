@@ -548,8 +548,8 @@ pub fn plot_conditions(path: &Path, cells: &[&CellSummary]) -> Result<(), Analys
 
 /// The study's Fig. 11 layout (the resolution experiment): per change, the mean gain
 /// (± its standard error over trials) of each rendered condition against its simulated
-/// pixel size on a log axis, with the conditions that have no pixel size (Real Change)
-/// drawn as dashed reference lines.
+/// pixel size on a log axis, with the conditions shown at native pixels only (Real
+/// Change) drawn as dashed reference lines; Real Change at simulated pixels is a curve.
 pub fn plot_resolution(
     path: &Path,
     cells: &[&CellSummary],
@@ -602,7 +602,7 @@ pub fn plot_resolution(
                     }
                     None => {
                         let mut line = Series::line(
-                            format!("{} {gain:.2}", title_of(cond)),
+                            format!("{} at native pixels {gain:.2}", title_of(cond)),
                             vec![(x0, gain), (x1, gain)],
                             colour_of(cond),
                         );

@@ -770,14 +770,15 @@ impl Protocol {
         if let Some(c) = &self.comparison {
             let mut ids = Vec::new();
             for &d in &c.focus_d {
-                for &(a, b) in &c.pairs {
-                    for m in [a, b] {
-                        for low in [false, true] {
-                            let id = c.image(m, d, low);
-                            if !ids.contains(&id) {
-                                ids.push(id);
-                            }
-                        }
+                let low = c.image(Method::Conventional, d, true);
+                let full = c
+                    .pairs
+                    .iter()
+                    .flat_map(|&(a, b)| [a, b])
+                    .map(|m| c.image(m, d, false));
+                for id in full.chain([low]) {
+                    if !ids.contains(&id) {
+                        ids.push(id);
                     }
                 }
             }

@@ -212,8 +212,10 @@ fn draw_comparison(
                 break_after: n < total && protocol.break_every.is_some_and(|every| n % every == 0),
                 comparison: Some(Shown {
                     second: c.image(second, focus_d, false),
-                    first_low: c.image(first, focus_d, true),
-                    second_low: c.image(second, focus_d, true),
+                    // Between stimuli the scene is rendered conventionally at low
+                    // contrast, whichever methods are compared (as the paper did).
+                    first_low: c.image(Method::Conventional, focus_d, true),
+                    second_low: c.image(Method::Conventional, focus_d, true),
                     second_method: second,
                 }),
             })

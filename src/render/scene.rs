@@ -157,6 +157,53 @@ mod tests {
         let e = load_png(&p).unwrap_err().to_string();
         assert!(e.contains("bad.png"), "{e}");
     }
+
+    #[test]
+    fn the_chessboard_ball_follows_focus_is_textured_and_stays_in_the_low_contrast_scene() {
+        let board = Chessboard {
+            near_d: 3.5,
+            far_d: 0.5,
+            ball_d: 2.0,
+            square_m: 0.01,
+            ball_radius_px: 12.0,
+            ball_at_focus: true,
+        };
+        let (h, w) = (64, 96);
+        let centre = (31, 47);
+        let (image, depth) = board.focused_at(Some(0.5)).render(h, w, 1.1);
+        assert_eq!(depth[centre], 0.5);
+        assert_eq!(depth[[0, 2]], 0.5, "the top row is the far end");
+        let (_, depth_near) = board.focused_at(Some(3.5)).render(h, w, 1.1);
+        assert_eq!(depth_near[centre], 3.5);
+        let fixed = Chessboard {
+            ball_at_focus: false,
+            ..board
+        };
+        assert_eq!(fixed.focused_at(Some(3.5)).render(h, w, 1.1).1[centre], 2.0);
+        // Checks on the ball: its red varies by more than the shading alone would.
+        let red: Vec<f32> = (25..38)
+            .flat_map(|r| (41..54).map(move |c| (r, c)))
+            .map(|p| image.planes[0][p])
+            .collect();
+        let (lo, hi) = red
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(hi > 2.5 * lo, "ball red from {lo} to {hi}");
+        // Low contrast: the floor flattens about its mean, the ball does not change.
+        let (low, _) = board
+            .focused_at(Some(0.5))
+            .render_at_contrast(h, w, 1.1, 0.25);
+        assert_eq!(low.planes[0][centre], image.planes[0][centre]);
+        let spread = |p: &Plane| {
+            let floor: Vec<f32> = (50..64)
+                .flat_map(|r| (0..96).map(move |c| p[[r, c]]))
+                .collect();
+            let mean = floor.iter().sum::<f32>() / floor.len() as f32;
+            (floor.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / floor.len() as f32).sqrt()
+        };
+        let ratio = spread(&low.planes[1]) / spread(&image.planes[1]);
+        assert!((ratio - 0.25).abs() < 0.02, "floor contrast ratio {ratio}");
+    }
 }
 
 /// Samples per pixel side of the chessboard's squares.
@@ -165,7 +212,10 @@ const SUPERSAMPLES: usize = 4;
 /// A built-in scene with depth for the perceived-depth experiment: a chessboard floor
 /// receding from `near_d` (bottom row) to `far_d` (top row), its squares `square_m` wide
 /// and drawn in perspective (lateral size shrinks with distance), and a red ball of
-/// `ball_radius_px` at the centre, at `ball_d`.
+/// `ball_radius_px` at the centre, at `ball_d` — or, with `ball_at_focus`, at whatever
+/// distance the eye is focused for the image (the paper's fixation ball, in focus at each
+/// of its distances). The ball carries a high-contrast checker of latitude and longitude
+/// so the eye has detail to focus on.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Chessboard {
     pub near_d: f64,
@@ -173,11 +223,37 @@ pub struct Chessboard {
     pub ball_d: f64,
     pub square_m: f64,
     pub ball_radius_px: f64,
+    pub ball_at_focus: bool,
 }
 
+/// Checks of the ball's texture: 16 around, 8 from pole to pole.
+const BALL_CHECK_RAD: f64 = std::f64::consts::PI / 8.0;
+
 impl Chessboard {
+    /// The board as an image focused at `focus_d` sees it: the ball moved there when it
+    /// follows focus.
+    pub fn focused_at(&self, focus_d: Option<f64>) -> Chessboard {
+        match focus_d {
+            Some(f) if self.ball_at_focus => Chessboard { ball_d: f, ..*self },
+            _ => *self,
+        }
+    }
+
     /// The image (linear light, in focus everywhere) and the depth map in dioptres.
     pub fn render(&self, h: usize, w: usize, pitch_arcmin: f64) -> (Rgb, Plane) {
+        self.render_at_contrast(h, w, pitch_arcmin, 1.0)
+    }
+
+    /// As `render`, with the floor's contrast about its mean scaled by `floor_contrast`
+    /// and the ball left at full contrast (the low-contrast scene between stimuli, in
+    /// which the fixation ball stays visible).
+    pub fn render_at_contrast(
+        &self,
+        h: usize,
+        w: usize,
+        pitch_arcmin: f64,
+        floor_contrast: f64,
+    ) -> (Rgb, Plane) {
         let pitch_rad = pitch_arcmin * crate::optics::RAD_PER_ARCMIN;
         let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
         let radius = self.ball_radius_px;
@@ -190,20 +266,34 @@ impl Chessboard {
         let depth = Plane::from_shape_fn((h, w), |(r, c)| {
             (if in_ball(r, c) { self.ball_d } else { row_d(r) }) as f32
         });
+        // The floor's squares average to this grey.
+        const LIGHT: f64 = 0.75;
+        const DARK: f64 = 0.08;
+        let floor_mean = (LIGHT + DARK) / 2.0;
         let colour = |r: usize, c: usize, k: usize| -> f32 {
-            if in_ball(r, c) {
-                // Lit from the upper left: a little shading gives the ball its roundness.
-                let (dy, dx) = (r as f64 - cy, c as f64 - cx);
-                let shade = (1.0 - 0.35 * ((dx + dy) / radius / 2.0 + 0.5)).clamp(0.4, 1.0);
-                return ([0.85, 0.12, 0.08][k] * shade) as f32;
-            }
             // Averaged over 4 × 4 points of the pixel: toward the horizon many squares fall
-            // in one pixel, and they should blend to grey, not alias.
+            // in one pixel, and they should blend to grey, not alias; the ball's checks
+            // are anti-aliased the same way.
             let mut sum = 0.0;
             for i in 0..SUPERSAMPLES {
                 for j in 0..SUPERSAMPLES {
                     let rr = r as f64 - 0.5 + (i as f64 + 0.5) / SUPERSAMPLES as f64;
                     let cc = c as f64 - 0.5 + (j as f64 + 0.5) / SUPERSAMPLES as f64;
+                    if in_ball(r, c) {
+                        // Lit from the upper left; the checks follow the sphere.
+                        let (y, x) = ((rr - cy) / radius, (cc - cx) / radius);
+                        let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+                        let shade = (1.0 - 0.35 * ((x + y) / 2.0 + 0.5)).clamp(0.4, 1.0);
+                        let longitude = x.atan2(z);
+                        let latitude = y.clamp(-1.0, 1.0).asin();
+                        let dark = ((longitude / BALL_CHECK_RAD).floor() as i64
+                            + (latitude / BALL_CHECK_RAD).floor() as i64)
+                            .rem_euclid(2)
+                            == 1;
+                        let albedo = if dark { 0.25 } else { 1.0 };
+                        sum += [0.85, 0.12, 0.08][k] * shade * albedo;
+                        continue;
+                    }
                     let d = self.far_d
                         + (self.near_d - self.far_d) * rr.max(0.0) / (h.max(2) - 1) as f64;
                     let z_m = 1.0 / d.max(1e-6);
@@ -212,7 +302,8 @@ impl Chessboard {
                         + (z_m / self.square_m).floor() as i64)
                         .rem_euclid(2)
                         == 1;
-                    sum += if dark { 0.08 } else { 0.75 };
+                    let v = if dark { DARK } else { LIGHT };
+                    sum += floor_mean + floor_contrast * (v - floor_mean);
                 }
             }
             (sum / (SUPERSAMPLES * SUPERSAMPLES) as f64) as f32

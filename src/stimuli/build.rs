@@ -126,8 +126,12 @@ pub fn build(
             .map(|(job, key)| {
                 let image_started = Instant::now();
                 let request = spec.request(job);
-                let results = match (&spec.scene, &depth_layers, job.focus_d) {
-                    (Scene::Retinal { targets, .. }, _, _) => {
+                let chessboard = spec.chessboard_for(job)?;
+                let results = match (&spec.scene, &depth_layers, job.focus_d, &chessboard) {
+                    (_, _, Some(focus_d), Some((image, layers))) => {
+                        render_layered(image, layers, focus_d, &viewing, &request)
+                    }
+                    (Scene::Retinal { targets, .. }, _, _, _) => {
                         let target = targets
                             .iter()
                             .find(|t| t.id == job.id)
@@ -136,7 +140,7 @@ pub fn build(
                             load_target(target, spec.display.height_px, spec.display.width_px)?;
                         render_targets(&planes, &viewing, &request)
                     }
-                    (_, Some(layers), Some(focus_d)) => render_layered(
+                    (_, Some(layers), Some(focus_d), _) => render_layered(
                         &with_scene_contrast(&texture, job.contrast),
                         layers,
                         focus_d,

@@ -53,6 +53,9 @@ pub(super) struct RawScene {
     pub(super) ball_d: Option<f64>,
     pub(super) square_m: Option<f64>,
     pub(super) ball_radius_px: Option<f64>,
+    /// The ball at each image's focus distance (in focus in every image) instead of
+    /// `ball_d`.
+    pub(super) ball_at_focus: Option<bool>,
 }
 
 /// The sidecar of target retinal images rendered elsewhere (one wavelength per primary).

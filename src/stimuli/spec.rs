@@ -208,6 +208,7 @@ impl StimulusSpec {
                     ball_d: sc.ball_d.unwrap_or(2.0),
                     square_m: sc.square_m.unwrap_or(0.01),
                     ball_radius_px: sc.ball_radius_px.unwrap_or(display.height_px as f64 / 12.0),
+                    ball_at_focus: sc.ball_at_focus.unwrap_or(false),
                 };
                 let in_range = |d: f64| d.is_finite() && (0.0..=20.0).contains(&d);
                 if !(in_range(board.near_d)
@@ -484,6 +485,31 @@ impl StimulusSpec {
                 Ok(image)
             }
         }
+    }
+
+    /// The chessboard as one job sees it — the ball at the job's focus when it follows
+    /// focus, the floor at the job's contrast with the ball left at full — with its depth
+    /// layers; None for other scenes (they share `texture` and `depth_layers`).
+    pub fn chessboard_for(&self, job: &Job) -> Result<Option<(Rgb, Vec<Layer>)>, StimulusError> {
+        let Scene::Chessboard {
+            board,
+            layer_step_d,
+        } = &self.scene
+        else {
+            return Ok(None);
+        };
+        let (h, w) = (self.display.height_px, self.display.width_px);
+        let (image, depth) = board.focused_at(job.focus_d).render_at_contrast(
+            h,
+            w,
+            self.display.pitch_arcmin,
+            job.contrast,
+        );
+        let layers = layers(&depth, *layer_step_d).map_err(|source| StimulusError::Render {
+            id: job.id.clone(),
+            source,
+        })?;
+        Ok(Some((image, layers)))
     }
 
     /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
