@@ -231,6 +231,42 @@ fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
 }
 
 #[test]
+fn the_papers_3d_admm_parameters_are_kept_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    small_rig(d);
+    std::fs::create_dir_all(d.join("stimuli")).unwrap();
+    let spec = SPEC.replace(
+        "iterations = 30",
+        "parameters = \"paper-3d\"\niterations = 5",
+    );
+    std::fs::write(d.join("stimuli/small.toml"), &spec).unwrap();
+    ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
+    let manifest: Manifest = serde_json::from_str(
+        &std::fs::read_to_string(d.join("stimuli/small/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let solver = manifest.parameters["solver"].as_str().unwrap();
+    assert!(
+        solver.contains("psi: 1.0") && solver.contains("rho: 0.001"),
+        "{solver}"
+    );
+    // A name and numbers at once is ambiguous: refused with the field.
+    std::fs::write(
+        d.join("stimuli/small.toml"),
+        spec.replace(
+            "parameters = \"paper-3d\"",
+            "parameters = \"paper-3d\"\npsi = 0.01",
+        ),
+    )
+    .unwrap();
+    let out = accom(&["stimuli", "build", "stimuli/small.toml"], d);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("solver.parameters"), "{err}");
+}
+
+#[test]
 fn bad_spec_names_file_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

@@ -5,6 +5,11 @@
 pub const DEFAULT_PSI: f64 = 1e-3;
 pub const DEFAULT_RHO: f64 = 0.01;
 pub const DEFAULT_ITERATIONS: usize = 100;
+/// The paper's ADMM parameters for scenes with depth (Cholewiak et al. 2017 §4.4), kept
+/// by name (`parameters = "paper-3d"`) beside the measured defaults: our measurements put
+/// ψ = 1 at a higher retinal error (docs/stimulus-solver.md), the paper chose it.
+pub const PAPER_3D_PSI: f64 = 1.0;
+pub const PAPER_3D_RHO: f64 = 1e-3;
 /// Ranges of the solver's parameters, for specs and the command line alike: beyond them
 /// the f32 arithmetic overflows (ρ = 1e100 gives NaN) or the work never ends.
 pub const PSI_RANGE: (f64, f64) = (0.0, 1e4);

@@ -86,6 +86,9 @@ pub(super) struct RawTarget {
 #[serde(deny_unknown_fields)]
 pub(super) struct RawSolver {
     pub(super) method: Option<Spanned<String>>,
+    /// A named set of ψ and ρ: "measured" (the defaults) or "paper-3d" (the paper's 3-D
+    /// ADMM values, ψ = 1, ρ = 0.001).
+    pub(super) parameters: Option<Spanned<String>>,
     pub(super) psi: Option<Spanned<f64>>,
     pub(super) rho: Option<Spanned<f64>>,
     pub(super) iterations: Option<Spanned<usize>>,

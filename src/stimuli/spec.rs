@@ -22,8 +22,8 @@ use crate::optics::method::Method;
 use crate::render::admm::AdmmOptions;
 use crate::render::conv::Boundary;
 use crate::render::defaults::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE,
-    RHO_RANGE,
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PAPER_3D_PSI,
+    PAPER_3D_RHO, PSI_RANGE, RHO_RANGE,
 };
 use crate::render::layered::{Layer, layers};
 use crate::render::methods::{RenderRequest, Solver, Viewing};
@@ -650,7 +650,28 @@ fn validate_solver(
     let number = |v: &Option<Spanned<f64>>, field: &str, default: f64, min: f64| {
         ranged(v, field, default, (min, f64::MAX))
     };
-    let psi = ranged(&raw.psi, "solver.psi", DEFAULT_PSI, PSI_RANGE)?;
+    let (default_psi, default_rho) = match &raw.parameters {
+        None => (DEFAULT_PSI, DEFAULT_RHO),
+        Some(name) if raw.psi.is_some() || raw.rho.is_some() => {
+            return Err(invalid(
+                name.span(),
+                "solver.parameters",
+                "names ψ and ρ; give either parameters or psi and rho, not both".into(),
+            ));
+        }
+        Some(name) => match name.get_ref().as_str() {
+            "measured" => (DEFAULT_PSI, DEFAULT_RHO),
+            "paper-3d" => (PAPER_3D_PSI, PAPER_3D_RHO),
+            other => {
+                return Err(invalid(
+                    name.span(),
+                    "solver.parameters",
+                    format!("must be \"measured\" or \"paper-3d\", got {other:?}"),
+                ));
+            }
+        },
+    };
+    let psi = ranged(&raw.psi, "solver.psi", default_psi, PSI_RANGE)?;
     let tv = match raw.tv.as_ref().map(|t| (t.get_ref().as_str(), t.span())) {
         None | Some(("isotropic", _)) => TvKind::Isotropic,
         Some(("anisotropic", _)) => TvKind::Anisotropic,
@@ -693,7 +714,7 @@ fn validate_solver(
                     "over-relaxation must be in [1, 1.95]".into(),
                 ));
             }
-            let rho = ranged(&raw.rho, "solver.rho", DEFAULT_RHO, RHO_RANGE)?;
+            let rho = ranged(&raw.rho, "solver.rho", default_rho, RHO_RANGE)?;
             Solver::Admm {
                 psi,
                 tv,
