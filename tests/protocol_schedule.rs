@@ -480,3 +480,16 @@ fn real_change_at_simulated_pixels_shows_the_pixelated_plane_and_the_set_builds_
         (Method::RealChange, 32, 0.0)
     );
 }
+
+#[test]
+fn the_papers_wave_search_set_has_the_accommodation_protocols_images() {
+    let p = Protocol::load(&repo("protocols/chromablur-accommodation.toml")).unwrap();
+    let spec = accom::stimuli::StimulusSpec::load(&repo(
+        "stimuli/chromablur-accommodation-wave-search.toml",
+    ))
+    .unwrap();
+    let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
+    for id in p.images() {
+        assert!(ids.contains(&id.as_str()), "{id}");
+    }
+}
