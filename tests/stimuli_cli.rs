@@ -27,6 +27,15 @@ fn small_rig(dir: &Path) {
     std::fs::write(dir.join("hardware/rig.toml"), small).unwrap();
 }
 
+/// A temporary lab with the small rig and `spec` as stimuli/small.toml.
+fn small_lab(spec: &str) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    small_rig(dir.path());
+    std::fs::create_dir_all(dir.path().join("stimuli")).unwrap();
+    std::fs::write(dir.path().join("stimuli/small.toml"), spec).unwrap();
+    dir
+}
+
 const SPEC: &str = r#"
 name = "small"
 rig = "../hardware/rig.toml"
@@ -123,11 +132,8 @@ fn psf_then_solve_prints_the_objective() {
 
 #[test]
 fn stimuli_build_is_complete_and_incremental() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = small_lab(SPEC);
     let d = dir.path();
-    small_rig(d);
-    std::fs::create_dir_all(d.join("stimuli")).unwrap();
-    std::fs::write(d.join("stimuli/small.toml"), SPEC).unwrap();
     let stdout = ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
     assert!(stdout.contains("built 6 images"), "{stdout}");
     let manifest_path = d.join("stimuli/small/manifest.json");
@@ -171,37 +177,22 @@ fn stimuli_build_is_complete_and_incremental() {
 
 #[test]
 fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = small_lab(SPEC);
     let d = dir.path();
-    small_rig(d);
-    std::fs::create_dir_all(d.join("stimuli")).unwrap();
-    std::fs::write(d.join("stimuli/small.toml"), SPEC).unwrap();
+    let report = [
+        "stimuli",
+        "report",
+        "--set",
+        "stimuli/small.toml",
+        "--out",
+        "sheets",
+    ];
     // Not built yet: refused with what to do.
-    let out = accom(
-        &[
-            "stimuli",
-            "report",
-            "--set",
-            "stimuli/small.toml",
-            "--out",
-            "sheets",
-        ],
-        d,
-    );
+    let out = accom(&report, d);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("accom stimuli build"));
     ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
-    let stdout = ok(&accom(
-        &[
-            "stimuli",
-            "report",
-            "--set",
-            "stimuli/small.toml",
-            "--out",
-            "sheets",
-        ],
-        d,
-    ));
+    let stdout = ok(&accom(&report, d));
     assert!(stdout.contains("small: 6 images"), "{stdout}");
     let sheet = image::open(d.join("sheets/small-contact-sheet.png"))
         .unwrap()
@@ -232,15 +223,12 @@ fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
 
 #[test]
 fn the_papers_3d_admm_parameters_are_kept_by_name() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    small_rig(d);
-    std::fs::create_dir_all(d.join("stimuli")).unwrap();
     let spec = SPEC.replace(
         "iterations = 30",
         "parameters = \"paper-3d\"\niterations = 5",
     );
-    std::fs::write(d.join("stimuli/small.toml"), &spec).unwrap();
+    let dir = small_lab(&spec);
+    let d = dir.path();
     ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
     let manifest: Manifest = serde_json::from_str(
         &std::fs::read_to_string(d.join("stimuli/small/manifest.json")).unwrap(),
