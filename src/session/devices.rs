@@ -2,6 +2,9 @@
 //! or the real one, with the window when there is one), and the building of each plan's
 //! lens, display and camera. Building needs no second look at the rig's options: what
 //! the plan holds is what the devices are made from.
+//!
+//! Just past 600 lines: the plan and its building (including what the simulated subject
+//! is given to look at) are one decision made once, kept where it can be read whole.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
