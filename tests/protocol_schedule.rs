@@ -413,7 +413,9 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
     // Its stimulus set names every image the protocol shows.
     let spec = accom::stimuli::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
     let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
-    assert_eq!(ids.len(), 30);
+    // 3 methods × 5 distances at full contrast, Conventional at low contrast at each.
+    assert_eq!(ids.len(), 20);
+    assert_eq!(protocol.images().len(), 20);
     for image in protocol.images() {
         assert!(
             ids.contains(&image.as_str()),
@@ -436,7 +438,9 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
             .or_insert(0) += 1;
         // Fixation ball and stimuli at one focus distance: the lens does not move.
         assert_eq!(t.lens_power_d, t.fixation_lens_power_d);
-        assert!(shown.first_low.ends_with("_c0.25") && shown.second_low.ends_with("_c0.25"));
+        // Between stimuli: the scene rendered conventionally at low contrast.
+        let low = format!("conventional_at{:.2}D_c0.25", t.stimulus_demand_d);
+        assert_eq!((&shown.first_low, &shown.second_low), (&low, &low));
     }
     // 5 distances × 3 pairs × 2 orders, 4 times each.
     assert_eq!(cells.len(), 30);
