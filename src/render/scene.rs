@@ -58,6 +58,17 @@ pub enum ImageError {
     Write { path: PathBuf, message: String },
 }
 
+/// Linear light (clipped to 0..1) as an 8-bit sRGB code, the inverse of `srgb_to_linear`.
+pub fn linear_to_srgb8(v: f32) -> u8 {
+    let v = v.clamp(0.0, 1.0);
+    let e = if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    };
+    (e * 255.0).round() as u8
+}
+
 fn srgb_to_linear(v: f32) -> f32 {
     if v <= 0.04045 {
         v / 12.92
@@ -147,6 +158,16 @@ mod tests {
         save_png16(&p, &rgb).unwrap();
         let back = load_png(&p).unwrap();
         assert!(rms_diff(&back.planes[1], &plane) < 1e-5);
+    }
+
+    #[test]
+    fn srgb_encoding_of_linear_light() {
+        assert_eq!(linear_to_srgb8(0.0), 0);
+        assert_eq!(linear_to_srgb8(1.0), 255);
+        // Mid grey in linear light is about 188 in sRGB.
+        assert_eq!(linear_to_srgb8(0.5), 188);
+        assert_eq!(linear_to_srgb8(2.0), 255);
+        assert_eq!(linear_to_srgb8(-1.0), 0);
     }
 
     #[test]

@@ -118,7 +118,12 @@ pub fn build(
         Vec::new()
     } else {
         let texture = spec.texture()?;
-        let depth_layers = spec.depth_layers()?;
+        // A chessboard's layers are made per job (`chessboard_for`: the ball moves with
+        // focus), so only other scenes share one set.
+        let depth_layers = match spec.scene {
+            Scene::Chessboard { .. } => None,
+            _ => spec.depth_layers()?,
+        };
         let viewing = spec.viewing();
         let shared = Mutex::new(manifest);
         let results: Vec<Result<String, StimulusError>> = todo

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use super::{Manifest, ManifestImage, StimulusError};
-use crate::render::scene::load_png;
+use crate::render::scene::{linear_to_srgb8, load_png};
 
 /// Width of one thumbnail, pixels.
 const THUMB_W: usize = 320;
@@ -21,16 +21,6 @@ pub struct SheetSummary {
     pub images: usize,
     pub width_px: usize,
     pub height_px: usize,
-}
-
-fn linear_to_srgb(v: f32) -> u8 {
-    let v = v.clamp(0.0, 1.0);
-    let e = if v <= 0.003_130_8 {
-        12.92 * v
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    };
-    (e * 255.0).round() as u8
 }
 
 /// The label lines of one image.
@@ -87,7 +77,7 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
                             sum += plane[[y, x]];
                         }
                     }
-                    pixels[ty * tw + tx][c] = linear_to_srgb(sum / n);
+                    pixels[ty * tw + tx][c] = linear_to_srgb8(sum / n);
                 }
             }
         }
@@ -143,19 +133,4 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
         width_px: width,
         height_px: height,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn srgb_encoding_of_linear_light() {
-        assert_eq!(linear_to_srgb(0.0), 0);
-        assert_eq!(linear_to_srgb(1.0), 255);
-        // Mid grey in linear light is about 188 in sRGB.
-        assert_eq!(linear_to_srgb(0.5), 188);
-        assert_eq!(linear_to_srgb(2.0), 255);
-        assert_eq!(linear_to_srgb(-1.0), 0);
-    }
 }

@@ -52,6 +52,21 @@ struct Band {
     power: [f64; 3],
 }
 
+/// The eye's refractive error at each primary relative to 580 nm, D.
+fn primary_lca_d(primary_nm: [f64; 3]) -> Result<[f64; 3], RetinaError> {
+    let lca_580 = lca_d(580.0)?;
+    let mut out = [0.0; 3];
+    for (lca, nm) in out.iter_mut().zip(primary_nm) {
+        *lca = lca_d(nm)? - lca_580;
+    }
+    Ok(out)
+}
+
+/// How many radial bands span LOWEST_CPD to HIGHEST_CPD.
+fn band_count() -> usize {
+    ((HIGHEST_CPD / LOWEST_CPD).log2() * BINS_PER_OCTAVE).ceil() as usize
+}
+
 /// Radial band `b`, with no power yet.
 fn band_at(b: usize) -> Band {
     let f_cpd = LOWEST_CPD * 2f64.powf((b as f64 + 0.5) / BINS_PER_OCTAVE);
@@ -113,12 +128,8 @@ impl RetinalImage {
         if !(pitch_arcmin.is_finite() && (0.1..=60.0).contains(&pitch_arcmin)) {
             return Err(RetinaError::Pitch(pitch_arcmin));
         }
-        let lca_580 = lca_d(580.0)?;
-        let mut primary_lca_d = [0.0; 3];
-        for (lca, nm) in primary_lca_d.iter_mut().zip(primary_nm) {
-            *lca = lca_d(nm)? - lca_580;
-        }
-        let n_bins = ((HIGHEST_CPD / LOWEST_CPD).log2() * BINS_PER_OCTAVE).ceil() as usize;
+        let primary_lca_d = primary_lca_d(primary_nm)?;
+        let n_bins = band_count();
         let bin_of = |f_cpd: f64| -> Option<usize> {
             if !(LOWEST_CPD..HIGHEST_CPD).contains(&f_cpd) {
                 return None;
@@ -173,14 +184,16 @@ impl RetinalImage {
     /// primary (equal power per octave), sharp on the screen: what the observer's sense of
     /// its own colour signal is calibrated on.
     pub fn natural(primary_nm: [f64; 3]) -> Result<RetinalImage, RetinaError> {
-        let flat = Array2::<f32>::zeros((1, 1));
-        let mut image = RetinalImage::new([&flat, &flat, &flat], 1.0, primary_nm)?;
-        let n_bins = ((HIGHEST_CPD / LOWEST_CPD).log2() * BINS_PER_OCTAVE).ceil() as usize;
-        image.bands = (0..n_bins).map(band_at).collect();
-        for band in &mut image.bands {
-            band.power = [1e-3; 3];
-        }
-        Ok(image)
+        Ok(RetinalImage {
+            bands: (0..band_count())
+                .map(|b| Band {
+                    power: [1e-3; 3],
+                    ..band_at(b)
+                })
+                .collect(),
+            primary_nm,
+            primary_lca_d: primary_lca_d(primary_nm)?,
+        })
     }
 
     /// The primaries' mean wavelengths this image was reduced for.
