@@ -62,8 +62,15 @@ fn bench(c: &mut Criterion) {
                     tv: TvKind::Isotropic,
                     psi: 1e-3,
                 };
-                let options = AdmmOptions::fixed(100, 0.01, true, 1.6);
-                admm(&problem, &options, None);
+                // The defaults' ρ (scaled: 0.01 at ψ = 0.001) and α, without early stops.
+                let defaults = AdmmOptions::default();
+                let options = AdmmOptions::fixed(
+                    100,
+                    defaults.rho,
+                    defaults.adaptive_rho,
+                    defaults.relaxation,
+                );
+                admm(&problem, &options, None).expect("a finite solve");
             })
         })
     });

@@ -3,14 +3,18 @@
 //! displaying the target; a ρ sweep; a ψ sweep by retinal error. Prints markdown tables.
 //! Run: `cargo run --release --example solver_parameters`.
 
-use accom::render::admm::{AdmmOptions, admm};
+use accom::render::admm::{AdmmOptions, SolveReport, admm};
 use accom::render::conv::{Boundary, Convolver};
 use accom::render::methods::Viewing;
 use accom::render::objective::Problem;
-use accom::render::plane::{clipped, rms_diff};
+use accom::render::plane::{Plane, clipped, rms_diff};
 use accom::render::scene::noise_texture;
 use accom::render::tikhonov::{Prior, tikhonov};
 use accom::render::tv::TvKind;
+
+fn solve(p: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> SolveReport {
+    admm(p, options, start).expect("a finite solve")
+}
 
 fn main() {
     let n = 256;
@@ -29,17 +33,18 @@ fn main() {
         psi,
     };
     let options = |rho: f64, iterations: usize, adaptive: bool, relaxation: f64| {
-        AdmmOptions::fixed(iterations, rho, adaptive, relaxation)
+        AdmmOptions::fixed(iterations, Some(rho), adaptive, relaxation)
     };
+
     let conv = problem(1.0).convolver();
 
     println!("## The paper's parameters (ψ = 1, ρ = 0.001, 100 iterations), images in 0..1\n");
     println!("| display image | objective (ψ = 1) |\n|---|---|");
     let p1 = problem(1.0);
     let shown_target = p1.objective(&clipped(&natural), &conv);
-    let paper = admm(&p1, &options(0.001, 100, false, 1.0), None);
-    let rho1 = admm(&p1, &options(1.0, 100, false, 1.0), None);
-    let best1 = admm(&p1, &options(1.0, 3000, true, 1.6), None);
+    let paper = solve(&p1, &options(0.001, 100, false, 1.0), None);
+    let rho1 = solve(&p1, &options(1.0, 100, false, 1.0), None);
+    let best1 = solve(&p1, &options(1.0, 3000, true, 1.6), None);
     println!("| the target itself (no solve) | {shown_target:.4} |");
     println!("| ADMM ψ=1, ρ=0.001, 100 it | {:.4} |", paper.objective);
     println!("| ADMM ψ=1, ρ=1, 100 it | {:.4} |", rho1.objective);
@@ -50,7 +55,7 @@ fn main() {
 
     println!("## ρ after 100 iterations (ψ = 0.001), gap to the converged objective\n");
     let p = problem(0.001);
-    let best = admm(&p, &options(1.0, 3000, true, 1.6), None).objective;
+    let best = solve(&p, &options(1.0, 3000, true, 1.6), None).objective;
     println!("| start | ρ | adaptive | α | objective | gap |\n|---|---|---|---|---|---|");
     let warm = tikhonov(
         &natural,
@@ -62,7 +67,7 @@ fn main() {
     for (start, label) in [(None, "clipped target"), (Some(&warm), "Tikhonov")] {
         for rho in [0.01, 0.1, 1.0, 10.0] {
             for (adaptive, alpha) in [(false, 1.0), (true, 1.6)] {
-                let r = admm(&p, &options(rho, 100, adaptive, alpha), start);
+                let r = solve(&p, &options(rho, 100, adaptive, alpha), start);
                 println!(
                     "| {label} | {rho} | {adaptive} | {alpha} | {:.5} | {:.2e} |",
                     r.objective,
@@ -83,7 +88,7 @@ fn main() {
             Prior::Gradient,
             psi.max(1e-4),
         );
-        let r = admm(&pp, &options(1.0, 1500, true, 1.6), Some(&start));
+        let r = solve(&pp, &options(1.0, 1500, true, 1.6), Some(&start));
         let retinal = rms_diff(&screen_conv.apply(&r.display), &natural);
         let (_, tv) = pp.terms(&r.display, &conv);
         let (lo, hi) = r

@@ -25,7 +25,8 @@ use clap::{Parser, Subcommand};
 use accom::hardware::rig::RigError;
 use accom::hardware::{DeviceError, DeviceErrorKind};
 use accom::render::defaults::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RHO, MAX_ITERATIONS, PSI_RANGE, RHO_RANGE,
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_TOLERANCE, MAX_ITERATIONS, PSI_RANGE, RHO_RANGE,
+    TOLERANCE_RANGE,
 };
 
 /// `--version`: the package version, the git revision it was built from and the cargo
@@ -120,15 +121,42 @@ pub struct SolverParams {
     /// TV weight ψ (Tikhonov: the weight of its gradient prior).
     #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
     pub psi: f64,
-    /// ADMM penalty ρ.
-    #[arg(long, default_value_t = DEFAULT_RHO, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
-    pub rho: f64,
-    /// Iteration cap; ADMM also stops earlier when its residuals are small.
+    /// ADMM's starting penalty ρ [default: 10·ψ, at least 0.002·max|K̂|²].
+    #[arg(long, value_parser = within(RHO_RANGE.0, RHO_RANGE.1))]
+    pub rho: Option<f64>,
+    /// Iteration cap; ADMM stops earlier when its certified gap meets --tolerance.
     #[arg(long, default_value_t = DEFAULT_ITERATIONS, value_parser = count_within(1, MAX_ITERATIONS))]
     pub iters: usize,
+    /// ADMM stops when its certified gap to the optimum is at most this fraction of the
+    /// optimum (and a tenth of the way from showing the target to the optimum).
+    #[arg(long, default_value_t = DEFAULT_TOLERANCE, value_parser = within(TOLERANCE_RANGE.0, TOLERANCE_RANGE.1))]
+    pub tolerance: f64,
+    /// Keep ρ fixed and do not over-relax (plain ADMM), instead of balancing ρ against the
+    /// residuals with α = 1.6.
+    #[arg(long)]
+    pub fixed_rho: bool,
     /// Total variation: isotropic (√(dx²+dy²)) or anisotropic (|dx|+|dy|).
     #[arg(long, value_enum, default_value_t = TvArg::Isotropic)]
     pub tv: TvArg,
+}
+
+impl SolverParams {
+    /// ADMM's options from the command line: the library's defaults unless given.
+    pub fn admm_options(&self) -> accom::render::admm::AdmmOptions {
+        let defaults = accom::render::admm::AdmmOptions::default();
+        accom::render::admm::AdmmOptions {
+            rho: self.rho,
+            max_iterations: self.iters,
+            tolerance: self.tolerance,
+            adaptive_rho: !self.fixed_rho,
+            relaxation: if self.fixed_rho {
+                1.0
+            } else {
+                defaults.relaxation
+            },
+            ..defaults
+        }
+    }
 }
 
 impl From<TvArg> for accom::render::tv::TvKind {

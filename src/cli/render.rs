@@ -5,8 +5,6 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use accom::optics::method::Method;
-use accom::render::admm::AdmmOptions;
-use accom::render::defaults::DEFAULT_RELAXATION;
 use accom::render::methods::{PRIMARY_NAMES, RenderRequest, Solver, render};
 use accom::render::plane::Rgb;
 use accom::render::scene::{load_png, save_png16};
@@ -74,13 +72,7 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         SolverArg::Admm => Solver::Admm {
             psi: args.solver_params.psi,
             tv,
-            options: AdmmOptions {
-                rho: args.solver_params.rho,
-                max_iterations: args.solver_params.iters,
-                adaptive_rho: true,
-                relaxation: DEFAULT_RELAXATION,
-                ..AdmmOptions::default()
-            },
+            options: args.solver_params.admm_options(),
             warm_start: false,
         },
     };

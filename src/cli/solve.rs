@@ -5,8 +5,7 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use accom::base::npy::{NpyArray, read_npy, write_npy};
-use accom::render::admm::{AdmmOptions, admm};
-use accom::render::defaults::DEFAULT_RELAXATION;
+use accom::render::admm::admm;
 use accom::render::objective::Problem;
 use accom::render::plane::Filter;
 use accom::render::tikhonov::{Prior, tikhonov};
@@ -35,9 +34,6 @@ pub struct SolveArgs {
     /// How the image continues past its edges: circular (wraps) or replicate (edge pixels repeat).
     #[arg(long, value_enum, default_value_t = BoundaryArg::Circular)]
     boundary: BoundaryArg,
-    /// Adapt ρ by residual balancing (with over-relaxation α = 1.6), as stimulus sets do.
-    #[arg(long)]
-    adaptive_rho: bool,
     /// Where to write the display image (.npy, float64, the target's shape).
     #[arg(long)]
     out: PathBuf,
@@ -70,28 +66,21 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             (d, "tikhonov (gradient prior), clipped".to_string())
         }
         SolveMethod::Admm => {
-            let options = AdmmOptions {
-                rho: args.solver_params.rho,
-                max_iterations: args.solver_params.iters,
-                adaptive_rho: args.adaptive_rho,
-                relaxation: if args.adaptive_rho {
-                    DEFAULT_RELAXATION
-                } else {
-                    1.0
-                },
-                ..AdmmOptions::default()
-            };
-            let r = admm(&problem, &options, None);
+            let r = admm(&problem, &args.solver_params.admm_options(), None)
+                .map_err(|e| CliError::failed(format!("{e}; nothing was written")))?;
             let summary = format!(
-                "admm: {} iterations ({}), primal residual {:.3e}, dual residual {:.3e}, {:.3} s",
+                "admm: {} iterations ({}), certified gap {:.3e} ({:.2e} of the optimum), \
+                 ρ {:.3e} → {:.3e}, {:.3} s",
                 r.iterations,
                 if r.converged {
                     "converged"
                 } else {
-                    "iteration cap"
+                    "iteration cap, not converged"
                 },
-                r.primal_residual,
-                r.dual_residual,
+                r.gap,
+                r.relative_gap,
+                r.initial_rho,
+                r.final_rho,
                 r.seconds
             );
             (r.display, summary)

@@ -4,15 +4,22 @@
 //! isotropic TV), `z₂ = D` (the box: clip). The D-update solves
 //! `(2KᵀK + ρ∇ᵀ∇ + ρI) D = 2KᵀI + ρ∇ᵀ(z₁ − u₁) + ρ(z₂ − u₂)`: diagonal under the FFT for
 //! circular boundaries; for replicate boundaries, conjugate gradients preconditioned by
-//! the circular solve. Stops when the primal and dual residuals fall below their
-//! tolerances (Boyd et al. 2011, §3.3) or at the iteration cap. Options: warm start from
-//! a given image, residual-balancing ρ, over-relaxation.
+//! the circular solve. ρ starts scaled to the problem (proportional to ψ, see
+//! [`scaled_rho`]) and is balanced against the residuals (Boyd et al. 2011, §3.3.1);
+//! iterates are over-relaxed. The stopping rule is tied to the objective: every
+//! [`GAP_EVERY`] iterations the TV dual `ρ·u₁` certifies a bound on `f(D) − f*`
+//! ([`Problem::certificate`]), and the solve stops when that bound is within the tolerance
+//! of the optimum and of the way from showing the target to the optimum. A non-finite
+//! iterate is [`RenderError::Diverged`], a certified gap that stops shrinking
+//! [`RenderError::Stalled`].
 
 use std::time::Instant;
 
 use rustfft::num_complex::Complex;
 
+use super::RenderError;
 use super::conv::{Boundary, Convolver, transfer_function};
+use super::defaults::{DEFAULT_ITERATIONS, DEFAULT_RELAXATION, DEFAULT_TOLERANCE};
 use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 use super::tikhonov::gradient_symbol;
@@ -23,41 +30,42 @@ use crate::base::fft::RealFft2;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
-    pub rho: f64,
+    /// The starting penalty ρ; `None` scales it to the problem ([`scaled_rho`]).
+    pub rho: Option<f64>,
     pub max_iterations: usize,
-    /// Absolute and relative tolerances of the residual stopping rule.
-    pub eps_abs: f64,
-    pub eps_rel: f64,
+    /// Stop when the certified gap is at most this fraction of the optimum and of the
+    /// way from showing the target to the optimum (ten times this); 0 never stops early
+    /// and skips the checks (timing runs).
+    pub tolerance: f64,
     /// Residual balancing: change ρ by `tau` when one residual exceeds `mu` times the other.
     pub adaptive_rho: bool,
-    /// Over-relaxation α in [1, 1.9]; 1 is plain ADMM.
+    /// Over-relaxation α in [1, 1.95]; 1 is plain ADMM.
     pub relaxation: f64,
     /// Record the objective at every iteration (costs one convolution each).
     pub record_objective: bool,
 }
 
+/// The defaults every caller shares (`accom solve`, `accom render`, stimulus sets).
 impl Default for AdmmOptions {
     fn default() -> Self {
         AdmmOptions {
-            rho: 1.0,
-            max_iterations: 100,
-            eps_abs: 1e-5,
-            eps_rel: 1e-4,
-            adaptive_rho: false,
-            relaxation: 1.0,
+            rho: None,
+            max_iterations: DEFAULT_ITERATIONS,
+            tolerance: DEFAULT_TOLERANCE,
+            adaptive_rho: true,
+            relaxation: DEFAULT_RELAXATION,
             record_objective: false,
         }
     }
 }
 
 impl AdmmOptions {
-    /// Exactly `iterations` iterations (no early stop), for timing and comparisons.
-    pub fn fixed(iterations: usize, rho: f64, adaptive_rho: bool, relaxation: f64) -> Self {
+    /// Exactly `iterations` iterations (no early stop, no checks), for timing.
+    pub fn fixed(iterations: usize, rho: Option<f64>, adaptive_rho: bool, relaxation: f64) -> Self {
         AdmmOptions {
             rho,
             max_iterations: iterations,
-            eps_abs: 0.0,
-            eps_rel: 0.0,
+            tolerance: 0.0,
             adaptive_rho,
             relaxation,
             record_objective: false,
@@ -71,13 +79,45 @@ pub struct SolveReport {
     pub display: Plane,
     pub objective: f64,
     pub iterations: usize,
+    /// The certified gap met the tolerance.
     pub converged: bool,
+    /// Certified bound on `f(display) − f*` (∞ when no check ran).
+    pub gap: f64,
+    /// `gap` over the certified lower bound on `f*` (∞ when that bound is not positive).
+    pub relative_gap: f64,
     pub primal_residual: f64,
     pub dual_residual: f64,
+    pub initial_rho: f64,
     pub final_rho: f64,
     pub seconds: f64,
     pub objective_history: Vec<f64>,
 }
+
+/// The starting ρ for a problem: proportional to ψ, so the TV threshold ψ/ρ starts at
+/// a fixed fraction of a grey level's gradient whatever the weight, with a floor tied
+/// to the data term's curvature `2·max|K̂|²` for ψ → 0 (docs/stimulus-solver.md).
+pub fn scaled_rho(psi: f64, kernel_gain_sq: f64) -> f64 {
+    (RHO_PER_PSI * psi).max(RHO_FLOOR * 2.0 * kernel_gain_sq)
+}
+
+const RHO_PER_PSI: f64 = 10.0;
+const RHO_FLOOR: f64 = 1e-3;
+
+/// The certificate is computed every this many iterations (it costs about two).
+pub const GAP_EVERY: usize = 20;
+/// The replicate D-update's CG tolerance follows the certified relative gap: loose while
+/// the solve is far from the optimum, near f32's limit close to it or when the gap stops
+/// closing, where a looser inner solve leaves a stationarity error the certificate sees as
+/// distance to the optimum.
+const CG_LOOSEST: f64 = 1e-4;
+const CG_TIGHTEST: f64 = 3e-7;
+const CG_PER_GAP: f64 = 1e-3;
+/// A gap below this per pixel counts as converged whatever the optimum: the certificate's
+/// own f32 rounding is about this large (an RMS error of 3e-4, a twelfth of a grey level).
+const GAP_FLOOR_PER_PIXEL: f64 = 1e-7;
+/// A solve whose certified gap has not shrunk by 1 % in this many iterations is stalled:
+/// converged if it is within the tolerance of the optimum, an error otherwise.
+const STALL_ITERATIONS: usize = 1000;
 
 const BALANCE_MU: f64 = 10.0;
 const BALANCE_TAU: f64 = 2.0;
@@ -139,7 +179,8 @@ impl Update {
     }
 
     /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x` (replicate).
-    fn solve(&self, v: &Plane, rho: f32, x: &mut Plane) {
+    /// `cg_tolerance`: the relative residual the replicate solve stops at.
+    fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
         match self {
             Update::Circular {
                 plan,
@@ -166,7 +207,7 @@ impl Update {
                     .zip(row_major(v).iter())
                     .map(|(d, v)| d + rho * v)
                     .collect();
-                conjugate_gradients(conv, preconditioner, rho, &b, x);
+                conjugate_gradients(conv, preconditioner, rho, cg_tolerance, &b, x);
             }
         }
     }
@@ -193,15 +234,16 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
         .sum()
 }
 
-/// Preconditioned CG, a few iterations from the previous D (warm), to relative 1e-4.
+/// Preconditioned CG from the previous D (warm), to relative `tolerance`.
 fn conjugate_gradients(
     conv: &Convolver,
     preconditioner: &Update,
     rho: f32,
+    tolerance: f64,
     b: &[f32],
     x: &mut Plane,
 ) {
-    const MAX_STEPS: usize = 25;
+    const MAX_STEPS: usize = 50;
     let zero = Plane::zeros(x.dim());
     let precondition = |r: &[f32]| -> Plane {
         // M⁻¹ r: the circular system with rhs r (its data term removed).
@@ -224,7 +266,7 @@ fn conjugate_gradients(
     let mut p = z.clone();
     let mut rz = dot(&r, &row_major(&z));
     for _ in 0..MAX_STEPS {
-        if dot(&r, &r).sqrt() < 1e-4 * b_norm {
+        if dot(&r, &r).sqrt() < tolerance * b_norm {
             break;
         }
         let ap = apply_normal(conv, rho, &p);
@@ -261,25 +303,6 @@ struct Cell {
 /// Residuals are checked (and ρ balanced) every this many iterations: the check costs
 /// an extra pass over the image.
 const CHECK_EVERY: usize = 5;
-
-/// Sums of squares gathered in the z-update pass on check iterations.
-#[derive(Debug, Clone, Copy, Default)]
-struct Sums {
-    primal: f64,
-    ax: f64,
-    z: f64,
-}
-
-impl std::ops::Add for Sums {
-    type Output = Sums;
-    fn add(self, o: Sums) -> Sums {
-        Sums {
-            primal: self.primal + o.primal,
-            ax: self.ax + o.ax,
-            z: self.z + o.z,
-        }
-    }
-}
 
 /// The grid's size and boundary, as the row kernels need them.
 #[derive(Clone, Copy)]
@@ -347,8 +370,22 @@ fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usiz
     }
 }
 
+impl Update {
+    /// `max|K̂|²` on the grid of the circular solve.
+    fn kernel_gain_sq(&self) -> f64 {
+        match self {
+            Update::Circular { k2, .. } => k2.iter().fold(0.0f32, |m, v| m.max(*v)).into(),
+            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
+        }
+    }
+}
+
 /// Solves one channel. `start` is the warm start (e.g. Tikhonov), else the clipped target.
-pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> SolveReport {
+pub fn admm(
+    problem: &Problem,
+    options: &AdmmOptions,
+    start: Option<&Plane>,
+) -> Result<SolveReport, RenderError> {
     let started = Instant::now();
     let (h, w) = problem.target.dim();
     let circular = problem.boundary == Boundary::Circular;
@@ -376,7 +413,23 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
     // Changes of z on check iterations, for the dual residual.
     let mut dz = vec![[0.0f32; 3]; h * w];
     let mut v = Plane::zeros((h, w));
-    let mut rho = options.rho as f32;
+    let initial_rho = options
+        .rho
+        .unwrap_or_else(|| scaled_rho(problem.psi, update.kernel_gain_sq()));
+    let mut rho = initial_rho as f32;
+    let checking = options.tolerance > 0.0;
+    // Showing the target as it is: the far end of the way to the optimum.
+    let target_objective = if checking {
+        problem.objective(&clipped(&problem.target), &conv)
+    } else {
+        f64::INFINITY
+    };
+    let mut best_lower = f64::NEG_INFINITY;
+    let mut cg_tolerance = CG_LOOSEST;
+    // The display the latest check certified (the output: checks run on the last iteration).
+    let mut checked_display = None;
+    let mut last_gap = (f64::INFINITY, f64::INFINITY);
+    let (mut best_gap, mut best_gap_iteration) = (f64::INFINITY, 0);
     let alpha = options.relaxation as f32;
     let psi = problem.psi as f32;
     let tv = problem.tv;
@@ -392,11 +445,11 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
             .par_chunks_mut(w)
             .enumerate()
             .for_each(|(r, out)| grad_t_row(out, shape, r, (&px, &py, &q)));
-        update.solve(&v, rho, &mut x);
+        update.solve(&v, rho, cg_tolerance, &mut x);
         // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
         let t = psi / rho;
         let xs = &*row_major(&x);
-        let sums = cells
+        let primal_sq = cells
             .par_chunks_mut(w)
             .zip(px.par_chunks_mut(w))
             .zip(py.par_chunks_mut(w))
@@ -408,7 +461,7 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
                 let mut gy = vec![0.0f32; w];
                 gradient_row(&mut gx, &mut gy, xs, shape, r);
                 let x_row = &xs[r * w..(r + 1) * w];
-                let mut sums = Sums::default();
+                let mut primal_sq = 0.0f64;
                 for c in 0..w {
                     let (xi, gxi, gyi) = (x_row[c], gx[c], gy[c]);
                     let old = row[c];
@@ -440,53 +493,100 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
                     if check {
                         dz_row[c] = [sx - old.z1x, sy - old.z1y, z2 - old.z2];
                         let sq = |v: f32| f64::from(v) * f64::from(v);
-                        sums.primal += sq(gxi - sx) + sq(gyi - sy) + sq(xi - z2);
-                        sums.ax += sq(gxi) + sq(gyi) + sq(xi);
-                        sums.z += sq(sx) + sq(sy) + sq(z2);
+                        primal_sq += sq(gxi - sx) + sq(gyi - sy) + sq(xi - z2);
                     }
                 }
-                sums
+                primal_sq
             })
-            .reduce(Sums::default, |a, b| a + b);
+            .sum::<f64>();
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
+        }
+        if checking && (iteration % GAP_EVERY == 0 || iteration == options.max_iterations) {
+            let (yx, yy): (Vec<f32>, Vec<f32>) =
+                cells.iter().map(|c| (rho * c.u1x, rho * c.u1y)).unzip();
+            let mut candidate = clipped(&x);
+            let mut certificate = problem.certificate(&candidate, &conv, &yx, &yy);
+            // Only where rounding could show: ψ·(an ulp step at every pixel) against the
+            // tolerance's share of the objective.
+            if problem.psi * (h * w) as f64 * 2.0 * f64::from(f32::EPSILON)
+                > 0.1 * options.tolerance * certificate.objective
+            {
+                let flat = flatten_plateaus(&x, &cells, shape);
+                let flat_certificate = problem.certificate(&flat, &conv, &yx, &yy);
+                if flat_certificate.objective < certificate.objective {
+                    (candidate, certificate) = (flat, flat_certificate);
+                }
+            }
+            if !certificate.objective.is_finite() {
+                return Err(RenderError::Diverged {
+                    iteration,
+                    rho: f64::from(rho),
+                });
+            }
+            best_lower = best_lower.max(certificate.lower_bound());
+            let gap = (certificate.objective - best_lower).max(0.0);
+            last_gap = (
+                gap,
+                if gap == 0.0 {
+                    0.0
+                } else if best_lower > 0.0 {
+                    gap / best_lower
+                } else {
+                    f64::INFINITY
+                },
+            );
+            let floor = GAP_FLOOR_PER_PIXEL * (h * w) as f64;
+            // Near the optimum, and (ten times the tolerance) near it on the way from
+            // showing the target: where that way is short, the second is the stricter.
+            let near_optimum = gap <= options.tolerance * best_lower || gap <= floor;
+            let near_on_the_way = gap
+                <= 10.0 * options.tolerance * (target_objective - certificate.objective)
+                || gap <= floor;
+            checked_display = Some(candidate);
+            // Tighter as the gap closes, and ten times tighter whenever it did not close.
+            cg_tolerance = cg_tolerance.min(CG_PER_GAP * last_gap.1);
+            if gap < 0.99 * best_gap {
+                (best_gap, best_gap_iteration) = (gap, iteration);
+            } else {
+                cg_tolerance /= 10.0;
+            }
+            cg_tolerance = cg_tolerance.clamp(CG_TIGHTEST, CG_LOOSEST);
+            let stalled = iteration - best_gap_iteration >= STALL_ITERATIONS;
+            if near_optimum && (near_on_the_way || stalled) {
+                converged = true;
+                break;
+            }
+            if stalled {
+                return Err(RenderError::Stalled {
+                    iterations: iteration,
+                    relative_gap: last_gap.1,
+                });
+            }
         }
         if !check {
             continue;
         }
-        // Dual residual ρ||∇ᵀΔz₁ + Δz₂|| and the scale ρ||∇ᵀu₁ + u₂|| (Boyd §3.3).
+        // Dual residual ρ||∇ᵀΔz₁ + Δz₂|| (Boyd §3.3), balanced against the primal one.
         let (dzx, dzy, dz2): (Vec<f32>, Vec<f32>, Vec<f32>) = (
             dz.iter().map(|d| d[0]).collect(),
             dz.iter().map(|d| d[1]).collect(),
             dz.iter().map(|d| d[2]).collect(),
         );
-        let (ux, uy, u2): (Vec<f32>, Vec<f32>, Vec<f32>) = (
-            cells.iter().map(|c| c.u1x).collect(),
-            cells.iter().map(|c| c.u1y).collect(),
-            cells.iter().map(|c| c.u2).collect(),
-        );
-        let (dual_sq, u_sq) = (0..h)
+        let dual_sq: f64 = (0..h)
             .into_par_iter()
             .map(|r| {
                 let mut d_row = vec![0.0f32; w];
-                let mut u_row = vec![0.0f32; w];
                 grad_t_row(&mut d_row, shape, r, (&dzx, &dzy, &dz2));
-                grad_t_row(&mut u_row, shape, r, (&ux, &uy, &u2));
-                let sq = |s: &[f32]| s.iter().map(|v| f64::from(*v) * f64::from(*v)).sum::<f64>();
-                (sq(&d_row), sq(&u_row))
+                d_row
+                    .iter()
+                    .map(|v| f64::from(*v) * f64::from(*v))
+                    .sum::<f64>()
             })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-        let n = (h * w) as f64;
-        let primal = sums.primal.sqrt();
+            .sum();
+        let primal = primal_sq.sqrt();
         let dual = f64::from(rho) * dual_sq.sqrt();
-        let eps_primal = (3.0 * n).sqrt() * options.eps_abs
-            + options.eps_rel * sums.ax.sqrt().max(sums.z.sqrt());
-        let eps_dual = n.sqrt() * options.eps_abs + options.eps_rel * f64::from(rho) * u_sq.sqrt();
         residuals = (primal, dual);
-        if primal < eps_primal && dual < eps_dual {
-            converged = true;
-            break;
-        }
         if options.adaptive_rho {
             let factor = if primal > BALANCE_MU * dual {
                 BALANCE_TAU
@@ -515,20 +615,78 @@ pub fn admm(problem: &Problem, options: &AdmmOptions, start: Option<&Plane>) -> 
             }
         }
     }
-    // The box-feasible iterate: D clipped (at convergence D = z₂).
-    let display = clipped(&x);
+    // The certified display, or (no checks) the box-feasible iterate, D clipped.
+    let display = checked_display.unwrap_or_else(|| clipped(&x));
     let objective = problem.objective(&display, &conv);
-    SolveReport {
+    if !objective.is_finite() {
+        return Err(RenderError::Diverged {
+            iteration: iterations,
+            rho: f64::from(rho),
+        });
+    }
+    Ok(SolveReport {
         display,
         objective,
         iterations,
         converged,
+        gap: last_gap.0,
+        relative_gap: last_gap.1,
         primal_residual: residuals.0,
         dual_residual: residuals.1,
+        initial_rho,
         final_rho: f64::from(rho),
         seconds: started.elapsed().as_secs_f64(),
         objective_history: history,
+    })
+}
+
+/// `x` with each plateau made exactly flat: pixels joined by differences that the TV
+/// split set to zero (`z₁ = 0`) take their plateau's mean. Where ψ is large, f32 rounding
+/// leaves ulp-sized steps on the plateaus of the optimum, and `ψ·TV` of those steps alone
+/// can exceed the tolerance (ψ = 100 on 200 pixels: about 1e-3 of the objective).
+fn flatten_plateaus(x: &Plane, cells: &[Cell], shape: Shape) -> Plane {
+    let Shape { h, w, circular } = shape;
+    let mut parent: Vec<usize> = (0..h * w).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
     }
+    let mut join = |a: usize, b: usize| {
+        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+        if ra != rb {
+            parent[ra.max(rb)] = ra.min(rb);
+        }
+    };
+    for r in 0..h {
+        for c in 0..w {
+            let i = r * w + c;
+            let right = (c + 1 < w || circular).then(|| r * w + (c + 1) % w);
+            let down = (r + 1 < h || circular).then(|| ((r + 1) % h) * w + c);
+            if let Some(j) = right.filter(|_| cells[i].z1x == 0.0) {
+                join(i, j);
+            }
+            if let Some(j) = down.filter(|_| cells[i].z1y == 0.0) {
+                join(i, j);
+            }
+        }
+    }
+    let pixels = row_major(x);
+    let mut sums = vec![(0.0f64, 0usize); h * w];
+    for i in 0..h * w {
+        let r = root(&mut parent, i);
+        sums[r].0 += f64::from(pixels[i]);
+        sums[r].1 += 1;
+    }
+    let flat = (0..h * w)
+        .map(|i| {
+            let (sum, count) = sums[root(&mut parent, i)];
+            ((sum / count as f64) as f32).clamp(0.0, 1.0)
+        })
+        .collect();
+    super::plane::from_row_major(h, w, flat)
 }
 
 fn soft(v: f32, t: f32) -> f32 {

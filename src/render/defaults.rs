@@ -3,7 +3,8 @@
 
 /// Solver defaults, chosen by measurement (see docs/stimulus-solver.md).
 pub const DEFAULT_PSI: f64 = 1e-3;
-pub const DEFAULT_RHO: f64 = 0.01;
+/// The certified relative gap at which ADMM stops (`AdmmOptions::tolerance`).
+pub const DEFAULT_TOLERANCE: f64 = 1e-3;
 pub const DEFAULT_ITERATIONS: usize = 100;
 /// The paper's ADMM parameters for scenes with depth (Cholewiak et al. 2017 §4.4), kept
 /// by name (`parameters = "paper-3d"`) beside the measured defaults: our measurements put
@@ -16,3 +17,6 @@ pub const PSI_RANGE: (f64, f64) = (0.0, 1e4);
 pub const RHO_RANGE: (f64, f64) = (1e-6, 1e6);
 pub const MAX_ITERATIONS: usize = 1_000_000;
 pub const DEFAULT_RELAXATION: f64 = 1.6;
+/// Tolerances a caller may ask for: below 1e-7 f32 rounding decides, above 0.5 it is no
+/// solve.
+pub const TOLERANCE_RANGE: (f64, f64) = (1e-7, 0.5);

@@ -162,6 +162,8 @@ pub struct PrimaryResult {
     pub rms_vs_natural: f64,
     pub objective: f64,
     pub iterations: usize,
+    /// ADMM's certified bound on `(f − f*)/f*` (None for other methods and solvers).
+    pub relative_gap: Option<f64>,
     pub seconds: f64,
     /// Induced defocus found by the wave-optics search.
     pub induced_defocus_d: Option<f64>,
@@ -321,23 +323,20 @@ fn finish_primary(
     let native = viewing.pitch_arcmin;
     let screen = viewing.screen_kernel(p, native)?;
     let boundary = request.boundary;
-    let (display, objective_hint, iterations, induced) = match request.method {
+    let solved = match request.method {
         // Real Change at simulated pixels (the resolution experiment's reference): the
         // scene in focus, block-averaged.
-        Method::RealChange if request.pixel_block > 1 => (
-            clipped(&pixelate(texture, request.pixel_block)),
-            None,
-            0,
-            None,
-        ),
-        Method::RealChange => (clipped(texture), None, 0, None),
-        Method::Conventional => (clipped(&target), None, 0, None),
+        Method::RealChange if request.pixel_block > 1 => {
+            Solved::shown(clipped(&pixelate(texture, request.pixel_block)))
+        }
+        Method::RealChange => Solved::shown(clipped(texture)),
+        Method::Conventional => Solved::shown(clipped(&target)),
         Method::Chromablur | Method::Reverse => {
             if request.pixel_block > 1 {
                 let block = request.pixel_block;
                 let coarse_target = block_average(&target, block);
                 let coarse_screen = viewing.screen_kernel(p, native * block as f64)?;
-                let (d, obj, it, ind) = solve(
+                let coarse = solve(
                     &coarse_target,
                     &coarse_screen,
                     texture,
@@ -346,19 +345,16 @@ fn finish_primary(
                     request,
                     native * block as f64,
                 )?;
-                (
-                    replicate_up(&d, block, texture.nrows(), texture.ncols()),
-                    obj,
-                    it,
-                    ind,
-                )
+                Solved {
+                    display: replicate_up(&coarse.display, block, texture.nrows(), texture.ncols()),
+                    ..coarse
+                }
             } else {
-                let (d, obj, it, ind) =
-                    solve(&target, &screen, texture, viewing, p, request, native)?;
-                (d, obj, it, ind)
+                solve(&target, &screen, texture, viewing, p, request, native)?
             }
         }
     };
+    let display = solved.display;
     let screen_conv = Convolver::new(texture.nrows(), texture.ncols(), &screen, boundary);
     let retinal = screen_conv.apply(&display);
     let problem = Problem {
@@ -368,7 +364,8 @@ fn finish_primary(
         tv: request.tv,
         psi: request.psi,
     };
-    let objective = objective_hint
+    let objective = solved
+        .objective
         .filter(|_| request.pixel_block == 1)
         .unwrap_or_else(|| problem.objective(&display, &screen_conv));
     Ok(PrimaryResult {
@@ -376,13 +373,36 @@ fn finish_primary(
         rms_vs_natural: rms_diff(&retinal, &natural),
         display,
         objective,
-        iterations,
+        iterations: solved.iterations,
+        relative_gap: solved.relative_gap,
         seconds: started.elapsed().as_secs_f64(),
-        induced_defocus_d: induced,
+        induced_defocus_d: solved.induced_defocus_d,
     })
 }
 
-type Solved = (Plane, Option<f64>, usize, Option<f64>);
+/// A primary's display image and how it was found.
+struct Solved {
+    display: Plane,
+    /// The solver's objective, where it is the request's.
+    objective: Option<f64>,
+    iterations: usize,
+    /// ADMM's certified relative gap to the optimum.
+    relative_gap: Option<f64>,
+    induced_defocus_d: Option<f64>,
+}
+
+impl Solved {
+    /// An image shown as it is, or a closed-form solve.
+    fn shown(display: Plane) -> Solved {
+        Solved {
+            display,
+            objective: None,
+            iterations: 0,
+            relative_gap: None,
+            induced_defocus_d: None,
+        }
+    }
+}
 
 fn solve(
     target: &Plane,
@@ -402,12 +422,9 @@ fn solve(
     };
     problem.validate()?;
     Ok(match &request.solver {
-        Solver::Tikhonov { prior, lambda } => (
-            tikhonov(target, screen, request.boundary, *prior, *lambda),
-            None,
-            0,
-            None,
-        ),
+        Solver::Tikhonov { prior, lambda } => {
+            Solved::shown(tikhonov(target, screen, request.boundary, *prior, *lambda))
+        }
         Solver::Admm {
             psi,
             tv,
@@ -428,9 +445,18 @@ fn solve(
                     psi.max(1e-4),
                 )
             });
-            let report: SolveReport = admm(&problem, options, start.as_ref());
+            let report: SolveReport = admm(&problem, options, start.as_ref())?;
             let objective = (*psi == request.psi && *tv == request.tv).then_some(report.objective);
-            (report.display, objective, report.iterations, None)
+            Solved {
+                display: report.display,
+                objective,
+                iterations: report.iterations,
+                relative_gap: report
+                    .relative_gap
+                    .is_finite()
+                    .then_some(report.relative_gap),
+                induced_defocus_d: None,
+            }
         }
         Solver::WaveSearch => {
             let texture = if request.pixel_block > 1 {
@@ -447,7 +473,10 @@ fn solve(
                 request.boundary,
                 pitch,
             )?;
-            (display, None, 0, Some(induced))
+            Solved {
+                induced_defocus_d: Some(induced),
+                ..Solved::shown(display)
+            }
         }
     })
 }

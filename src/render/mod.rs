@@ -3,6 +3,7 @@
 pub mod admm;
 pub mod conv;
 pub mod defaults;
+pub mod hard_cases;
 pub mod layered;
 pub mod methods;
 pub mod objective;
@@ -30,6 +31,19 @@ pub enum RenderError {
         name: &'static str,
         value: f64,
         need: &'static str,
+    },
+    #[error(
+        "the solver diverged (a non-finite image at iteration {iteration}, ρ = {rho:e}); \
+         leave ρ to its default scaling or give a smaller one"
+    )]
+    Diverged { iteration: usize, rho: f64 },
+    #[error(
+        "the solver stalled after {iterations} iterations: its certified gap ({relative_gap:.2e} \
+         of the optimum) stopped shrinking; loosen the tolerance or check the kernel and target"
+    )]
+    Stalled {
+        iterations: usize,
+        relative_gap: f64,
     },
     #[error(transparent)]
     Optics(#[from] crate::optics::OpticsError),

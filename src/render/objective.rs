@@ -2,8 +2,9 @@
 
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
+use super::plane::row_major;
 use super::plane::{Filter, Plane, first_non_finite};
-use super::tv::{TvKind, total_variation};
+use super::tv::{TvKind, gradient, gradient_adjoint, total_variation};
 
 /// One channel's problem.
 #[derive(Debug, Clone)]
@@ -61,5 +62,74 @@ impl Problem {
     pub fn objective(&self, d: &Plane, conv: &Convolver) -> f64 {
         let (data, tv) = self.terms(d, conv);
         data + self.psi * tv
+    }
+
+    /// The objective at `d` and a certified bound on how far it is from the optimum, given
+    /// a TV dual `(px, py)` (projected onto the ψ-ball here). By convexity of the data term
+    /// and `ψ·TV(D) ≥ ⟨∇D, y⟩`, `f(d) − f* ≤ [ψ·TV(d) − ⟨y, ∇d⟩] + Σᵢ (vᵢ > 0 ? vᵢ·dᵢ :
+    /// |vᵢ|·(1 − dᵢ))` with `v = 2Kᵀ(Kd − I) + ∇ᵀy`; every term is non-negative, so the
+    /// sum carries no cancellation. `d` must lie in the box.
+    pub fn certificate(&self, d: &Plane, conv: &Convolver, px: &[f32], py: &[f32]) -> Certificate {
+        let (h, w) = d.dim();
+        let psi = self.psi as f32;
+        let (yx, yy): (Vec<f32>, Vec<f32>) = px
+            .iter()
+            .zip(py)
+            .map(|(&x, &y)| match self.tv {
+                TvKind::Anisotropic => (x.clamp(-psi, psi), y.clamp(-psi, psi)),
+                TvKind::Isotropic => {
+                    let m = (x * x + y * y).sqrt();
+                    let s = if m > psi { psi / m } else { 1.0 };
+                    (x * s, y * s)
+                }
+            })
+            .unzip();
+        let mut residual = conv.apply(d);
+        residual -= &self.target;
+        let data: f64 = residual.iter().map(|r| f64::from(*r).powi(2)).sum();
+        let grad_data = conv.adjoint(&residual);
+        let gty = gradient_adjoint(&yx, &yy, h, w, self.boundary);
+        let (dx, dy) = gradient(d, self.boundary);
+        // TV(d) and ⟨y, ∇d⟩.
+        let (tv, inner) = (0..h * w).fold((0.0f64, 0.0f64), |(tv, inner), i| {
+            let (gx, gy) = (f64::from(dx[i]), f64::from(dy[i]));
+            let magnitude = match self.tv {
+                TvKind::Anisotropic => gx.abs() + gy.abs(),
+                TvKind::Isotropic => (gx * gx + gy * gy).sqrt(),
+            };
+            (
+                tv + magnitude,
+                inner + f64::from(yx[i]) * gx + f64::from(yy[i]) * gy,
+            )
+        });
+        let box_gap: f64 = row_major(&grad_data)
+            .iter()
+            .zip(row_major(&gty).iter())
+            .zip(row_major(d).iter())
+            .map(|((g, t), x)| {
+                let v = 2.0 * f64::from(*g) + f64::from(*t);
+                let x = f64::from(*x);
+                if v > 0.0 { v * x } else { -v * (1.0 - x) }
+            })
+            .sum();
+        Certificate {
+            objective: data + self.psi * tv,
+            gap: (self.psi * tv - inner).max(0.0) + box_gap,
+        }
+    }
+}
+
+/// An objective value with a certified bound on its distance to the optimum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Certificate {
+    pub objective: f64,
+    /// `f(d) − f* ≤ gap`.
+    pub gap: f64,
+}
+
+impl Certificate {
+    /// The lower bound on the optimum, `objective − gap`.
+    pub fn lower_bound(&self) -> f64 {
+        self.objective - self.gap
     }
 }

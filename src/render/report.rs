@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, Convolver};
-use super::defaults::{DEFAULT_RELAXATION, DEFAULT_RHO};
+use super::defaults::DEFAULT_RELAXATION;
 use super::methods::{PRIMARY_NAMES, RenderRequest, Solver, Viewing, render};
 use super::objective::Problem;
 use super::plane::{Filter, Rgb, rms_diff};
@@ -74,13 +74,11 @@ pub fn edge_error(
             };
             let options = AdmmOptions {
                 max_iterations: iterations,
-                eps_abs: 1e-7,
-                eps_rel: 1e-6,
-                adaptive_rho: true,
+                tolerance: 1e-5,
                 ..AdmmOptions::default()
             };
             let start = tikhonov(&natural, &screen, boundary, Prior::Gradient, psi.max(1e-4));
-            let solved = admm(&problem, &options, Some(&start));
+            let solved = admm(&problem, &options, Some(&start))?;
             let chromablur_error = rms_diff(&screen_conv.apply(&solved.display), &natural);
             Ok(vec![
                 EdgeRow {
@@ -142,7 +140,7 @@ pub struct SpeedRow {
 /// The solver variants of the table.
 fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
     let admm_variant =
-        |iterations: usize, rho: f64, adaptive: bool, relaxation: f64| Solver::Admm {
+        |iterations: usize, rho: Option<f64>, adaptive: bool, relaxation: f64| Solver::Admm {
             psi,
             tv,
             options: AdmmOptions::fixed(iterations, rho, adaptive, relaxation),
@@ -158,11 +156,11 @@ fn variants(psi: f64, tv: TvKind) -> Vec<(String, Solver)> {
     for iterations in [10, 25, 50, 100, 200] {
         out.push((
             format!("admm {iterations} it, ρ=1"),
-            admm_variant(iterations, 1.0, false, 1.0),
+            admm_variant(iterations, Some(1.0), false, 1.0),
         ));
         out.push((
-            format!("admm {iterations} it, ρ=0.01, adaptive ρ, α=1.6 (default)"),
-            admm_variant(iterations, DEFAULT_RHO, true, DEFAULT_RELAXATION),
+            format!("admm {iterations} it, scaled adaptive ρ, α=1.6 (default)"),
+            admm_variant(iterations, None, true, DEFAULT_RELAXATION),
         ));
     }
     out.push(("wave-optics search".to_string(), Solver::WaveSearch));
@@ -210,12 +208,7 @@ pub fn speed_table(
             &request(Solver::Admm {
                 psi,
                 tv,
-                options: AdmmOptions::fixed(
-                    converged_iterations,
-                    DEFAULT_RHO,
-                    true,
-                    DEFAULT_RELAXATION,
-                ),
+                options: AdmmOptions::fixed(converged_iterations, None, true, DEFAULT_RELAXATION),
                 warm_start: false,
             }),
         )?;

@@ -3,9 +3,11 @@
 use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, convolve_direct};
+use super::hard_cases::hard_cases;
 use super::objective::Problem;
+use super::plane::clipped;
 use super::plane::{Filter, Plane, rms_diff};
-use super::reference::reference_solve;
+use super::reference::reference_optimum;
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 use crate::optics::pillbox::disk;
@@ -68,15 +70,14 @@ fn admm_reaches_the_reference_optimum_for_both_boundaries_and_tv_kinds() {
                 0.01,
             );
             let conv = p.convolver();
-            let reference = p.objective(&reference_solve(&p, 40_000), &conv);
+            let reference = p.objective(&reference_optimum(&p, 1e-6, 200_000).display, &conv);
             let options = AdmmOptions {
-                rho: 0.1,
+                rho: Some(0.1),
                 max_iterations: 5000,
-                eps_abs: 1e-8,
-                eps_rel: 1e-7,
+                tolerance: 1e-5,
                 ..AdmmOptions::default()
             };
-            let report = admm(&p, &options, None);
+            let report = admm(&p, &options, None).unwrap();
             let g = gap(report.objective, reference);
             assert!(
                 g.abs() < 2e-3,
@@ -118,8 +119,8 @@ fn asymmetric_kernel_distinguishes_convolution_from_correlation() {
         ..AdmmOptions::default()
     };
     let conv = p.convolver();
-    let right_obj = p.objective(&admm(&p, &options, None).display, &conv);
-    let wrong_obj = p.objective(&admm(&wrong, &options, None).display, &conv);
+    let right_obj = p.objective(&admm(&p, &options, None).unwrap().display, &conv);
+    let wrong_obj = p.objective(&admm(&wrong, &options, None).unwrap().display, &conv);
     assert!(wrong_obj > 1.5 * right_obj, "{wrong_obj} vs {right_obj}");
 }
 
@@ -140,7 +141,8 @@ fn zero_defocus_delta_kernel_returns_the_target() {
             ..AdmmOptions::default()
         },
         None,
-    );
+    )
+    .unwrap();
     assert!(rms_diff(&report.display, &target) < 1e-4);
     let t = tikhonov(
         &target,
@@ -169,7 +171,7 @@ fn pillbox_with_spectral_zeros_is_stable() {
         assert!(t.iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
     }
     let p = problem(target, filter, Boundary::Circular, TvKind::Isotropic, 0.01);
-    let report = admm(&p, &AdmmOptions::default(), None);
+    let report = admm(&p, &AdmmOptions::default(), None).unwrap();
     assert!(
         report
             .display
@@ -196,7 +198,7 @@ fn saturated_flat_and_out_of_range_targets() {
             TvKind::Anisotropic,
             0.01,
         );
-        let report = admm(&p, &AdmmOptions::default(), None);
+        let report = admm(&p, &AdmmOptions::default(), None).unwrap();
         let expected = value.clamp(0.0, 1.0);
         for v in &report.display {
             assert!((v - expected).abs() < 1e-3, "{name}: {v}");
@@ -217,7 +219,7 @@ fn huge_defocus_kernel_larger_than_the_image() {
             TvKind::Isotropic,
             0.01,
         );
-        let report = admm(&p, &AdmmOptions::default(), None);
+        let report = admm(&p, &AdmmOptions::default(), None).unwrap();
         assert!(report.objective.is_finite(), "{boundary:?}");
     }
 }
@@ -264,17 +266,17 @@ fn one_dimensional_prime_length_signal() {
         0.001,
     );
     let conv = p.convolver();
-    let reference = p.objective(&reference_solve(&p, 40_000), &conv);
+    let reference = p.objective(&reference_optimum(&p, 1e-6, 200_000).display, &conv);
     let report = admm(
         &p,
         &AdmmOptions {
             max_iterations: 5000,
-            eps_abs: 1e-9,
-            eps_rel: 1e-8,
+            tolerance: 1e-5,
             ..AdmmOptions::default()
         },
         None,
-    );
+    )
+    .unwrap();
     assert!(
         gap(report.objective, reference).abs() < 5e-3
             || (report.objective - reference).abs() < 1e-6,
@@ -284,7 +286,7 @@ fn one_dimensional_prime_length_signal() {
 }
 
 #[test]
-fn adaptive_rho_and_relaxation_reach_the_same_optimum() {
+fn fixed_and_adaptive_rho_reach_the_same_optimum() {
     let boundary = Boundary::Circular;
     let p = problem(
         blurred_target(16, 16, boundary),
@@ -296,30 +298,166 @@ fn adaptive_rho_and_relaxation_reach_the_same_optimum() {
     let plain = admm(
         &p,
         &AdmmOptions {
+            rho: Some(1.0),
             max_iterations: 4000,
-            eps_abs: 1e-8,
-            eps_rel: 1e-7,
+            tolerance: 1e-5,
+            adaptive_rho: false,
+            relaxation: 1.0,
             ..AdmmOptions::default()
         },
         None,
-    );
+    )
+    .unwrap();
     let tuned = admm(
         &p,
         &AdmmOptions {
             max_iterations: 4000,
-            eps_abs: 1e-8,
-            eps_rel: 1e-7,
-            adaptive_rho: true,
-            relaxation: 1.6,
-            rho: 0.001,
+            tolerance: 1e-5,
             ..AdmmOptions::default()
         },
         None,
-    );
+    )
+    .unwrap();
     assert!(
         gap(tuned.objective, plain.objective).abs() < 2e-3,
         "{} vs {}",
         tuned.objective,
         plain.objective
     );
+}
+
+/// The distance `f − f*` and the share of the way from showing the target to the optimum.
+fn distance(p: &Problem, objective: f64, optimum: f64) -> (f64, Option<f64>) {
+    let conv = p.convolver();
+    let showing_target = p.objective(&clipped(&p.target), &conv);
+    let floor = 1e-9 * p.target.len() as f64;
+    let way = (showing_target - optimum > floor)
+        .then(|| (objective - optimum).max(0.0) / (showing_target - optimum));
+    (objective - optimum, way)
+}
+
+/// The hard cases by name (the bench `solver_hard_cases` runs all fifty): at the
+/// defaults with a 5000-iteration cap each ends within 1 % of the way from showing the
+/// target to the certified optimum, and where it says it converged, within 1e-3 of it.
+#[test]
+fn defaults_reach_the_certified_optimum_on_the_hard_cases() {
+    let names = [
+        "pillbox r3 (spectral zeros), ψ 0.001, replicate",
+        "Gaussian σ0.7, target outside [0,1], ψ 1, replicate",
+        "asymmetric, 13×17, ψ 100, circular",
+        "ChromaBlur B at +1.4 D, ψ 1, replicate",
+        "ChromaBlur G at −1.4 D, target outside [0,1], ψ 1, replicate",
+        "1.5 mm pupil near focus, ψ 0.001, replicate",
+        "pillbox r9 on 7×11, ψ 0.01, replicate",
+        "1-D, 127 px (prime), ψ 100, circular",
+        "flat 1.3 (above white), ψ 0.01, replicate",
+        "delta kernel, ψ 0, circular",
+        "pillbox r1.5, ψ 1000, replicate",
+    ];
+    let cases = hard_cases();
+    for name in names {
+        let case = cases
+            .iter()
+            .find(|c| c.name == name)
+            .unwrap_or_else(|| panic!("no hard case {name:?}"));
+        let p = &case.problem;
+        let reference = reference_optimum(p, 1e-6, 400_000);
+        assert!(
+            reference.gap()
+                <= 1e-6 * reference.lower_bound.max(0.0) + 1e-12 * p.target.len() as f64,
+            "{name}: the reference did not certify its optimum (gap {:e})",
+            reference.gap()
+        );
+        let optimum = reference.lower_bound.max(0.0);
+        let options = AdmmOptions {
+            max_iterations: 5000,
+            ..AdmmOptions::default()
+        };
+        let report = admm(p, &options, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let (excess, way) = distance(p, report.objective, optimum);
+        let floor = 1e-7 * p.target.len() as f64;
+        assert!(
+            way.is_none_or(|w| w <= 0.01) || excess <= floor,
+            "{name}: stopped {way:?} of the way from the target to the optimum"
+        );
+        if report.converged {
+            assert!(
+                excess <= 1e-3 * optimum || excess <= floor,
+                "{name}: claims convergence {:e} above the optimum {optimum:e}",
+                excess
+            );
+        }
+        // The certificate bounds the true distance.
+        // (Up to rounding: the objectives are sums of f32 residuals, 1e-6 relative.)
+        assert!(
+            report.gap >= excess - 1e-6 * optimum - 1e-9,
+            "{name}: certified gap {:e} below the true {excess:e}",
+            report.gap
+        );
+    }
+}
+
+#[test]
+fn the_certificate_bounds_the_distance_at_every_stage_and_closes_at_the_optimum() {
+    let p = problem(
+        blurred_target(14, 15, Boundary::Replicate),
+        asymmetric(),
+        Boundary::Replicate,
+        TvKind::Isotropic,
+        0.05,
+    );
+    let reference = reference_optimum(&p, 1e-8, 400_000);
+    let optimum = reference.lower_bound;
+    let conv = p.convolver();
+    for iterations in [1, 5, 20, 100, 1000] {
+        let options = AdmmOptions {
+            max_iterations: iterations,
+            tolerance: 1e-7,
+            ..AdmmOptions::default()
+        };
+        let report = admm(&p, &options, None).unwrap();
+        let excess = p.objective(&report.display, &conv) - optimum;
+        assert!(
+            report.gap >= excess - 1e-9,
+            "after {iterations}: gap {:e} < distance {excess:e}",
+            report.gap
+        );
+    }
+    // A certificate with no dual information at all is still an upper bound.
+    let zero = vec![0.0f32; p.target.len()];
+    let start = clipped(&p.target);
+    let cert = p.certificate(&start, &conv, &zero, &zero);
+    assert!(cert.gap >= cert.objective - optimum - 1e-9);
+    assert!(reference.gap() <= 1e-8 * optimum);
+}
+
+#[test]
+fn an_unreachable_tolerance_is_a_stall_not_an_output() {
+    // 1e-7 of the optimum (about 4e-6 here, far above the f32 floor of the certificate's
+    // absolute test) is below what the f32 iterates resolve: the solve must say it
+    // stalled rather than return a display as if it had converged.
+    let case = hard_cases()
+        .into_iter()
+        .find(|c| c.name == "Gaussian σ0.7, target outside [0,1], ψ 1, replicate")
+        .unwrap();
+    let options = AdmmOptions {
+        max_iterations: 20_000,
+        tolerance: 1e-7,
+        ..AdmmOptions::default()
+    };
+    match admm(&case.problem, &options, None) {
+        Err(RenderError::Stalled {
+            iterations,
+            relative_gap,
+        }) => {
+            assert!(
+                iterations < 20_000 && relative_gap > 1e-7,
+                "{iterations} {relative_gap}"
+            );
+        }
+        other => panic!(
+            "expected a stall, got {:?}",
+            other.map(|r| (r.iterations, r.relative_gap))
+        ),
+    }
 }

@@ -59,6 +59,7 @@ fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
             rms_vs_target: r.rms_vs_target,
             rms_vs_natural: r.rms_vs_natural,
             iterations: r.iterations,
+            relative_gap: r.relative_gap,
             seconds: r.seconds,
             induced_defocus_d: r.induced_defocus_d,
         })

@@ -16,6 +16,9 @@ pub struct PrimaryStats {
     pub rms_vs_target: f64,
     pub rms_vs_natural: f64,
     pub iterations: usize,
+    /// ADMM's certified bound on how far the objective is from the optimum, relative.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub relative_gap: Option<f64>,
     pub seconds: f64,
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub induced_defocus_d: Option<f64>,

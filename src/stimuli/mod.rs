@@ -34,7 +34,7 @@ pub use sheet::{SheetSummary, contact_sheet};
 pub use spec::{Job, StimulusSpec};
 
 /// Bumped whenever a change to the optics or solvers changes the images.
-pub const ALGORITHM_VERSION: u32 = 2;
+pub const ALGORITHM_VERSION: u32 = 3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StimulusError {

@@ -95,6 +95,7 @@ pub(super) struct RawSolver {
     pub(super) tv: Option<Spanned<String>>,
     pub(super) warm_start: Option<bool>,
     pub(super) adaptive_rho: Option<bool>,
+    pub(super) tolerance: Option<Spanned<f64>>,
     pub(super) relaxation: Option<Spanned<f64>>,
     pub(super) lambda: Option<Spanned<f64>>,
     pub(super) prior: Option<Spanned<String>>,

@@ -22,8 +22,8 @@ use crate::optics::method::Method;
 use crate::render::admm::AdmmOptions;
 use crate::render::conv::Boundary;
 use crate::render::defaults::{
-    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_RHO, MAX_ITERATIONS, PAPER_3D_PSI,
-    PAPER_3D_RHO, PSI_RANGE, RHO_RANGE,
+    DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_TOLERANCE, MAX_ITERATIONS,
+    PAPER_3D_PSI, PAPER_3D_RHO, PSI_RANGE, RHO_RANGE, TOLERANCE_RANGE,
 };
 use crate::render::layered::{Layer, layers};
 use crate::render::methods::{RenderRequest, Solver, Viewing};
@@ -651,7 +651,7 @@ fn validate_solver(
         ranged(v, field, default, (min, f64::MAX))
     };
     let (default_psi, default_rho) = match &raw.parameters {
-        None => (DEFAULT_PSI, DEFAULT_RHO),
+        None => (DEFAULT_PSI, None),
         Some(name) if raw.psi.is_some() || raw.rho.is_some() => {
             return Err(invalid(
                 name.span(),
@@ -660,8 +660,8 @@ fn validate_solver(
             ));
         }
         Some(name) => match name.get_ref().as_str() {
-            "measured" => (DEFAULT_PSI, DEFAULT_RHO),
-            "paper-3d" => (PAPER_3D_PSI, PAPER_3D_RHO),
+            "measured" => (DEFAULT_PSI, None),
+            "paper-3d" => (PAPER_3D_PSI, Some(PAPER_3D_RHO)),
             other => {
                 return Err(invalid(
                     name.span(),
@@ -714,13 +714,23 @@ fn validate_solver(
                     "over-relaxation must be in [1, 1.95]".into(),
                 ));
             }
-            let rho = ranged(&raw.rho, "solver.rho", default_rho, RHO_RANGE)?;
+            let rho = match &raw.rho {
+                None => default_rho,
+                given => Some(ranged(given, "solver.rho", 0.0, RHO_RANGE)?),
+            };
+            let tolerance = ranged(
+                &raw.tolerance,
+                "solver.tolerance",
+                DEFAULT_TOLERANCE,
+                TOLERANCE_RANGE,
+            )?;
             Solver::Admm {
                 psi,
                 tv,
                 options: AdmmOptions {
                     rho,
                     max_iterations: iterations,
+                    tolerance,
                     adaptive_rho: raw.adaptive_rho.unwrap_or(true),
                     relaxation,
                     ..AdmmOptions::default()
