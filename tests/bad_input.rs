@@ -125,6 +125,7 @@ fn numbers_outside_their_ranges_are_refused_with_the_range() {
         ("--rho=1e100", "from 0.000001 to 1000000"),
         ("--psi=-1", "from 0 to 10000"),
         ("--iters=0", "from 1 to 1000000"),
+        ("--tolerance=0", "from 0.0000001 to 0.5"),
     ] {
         refused(
             &[

@@ -91,7 +91,7 @@ fn psf_then_solve_prints_the_objective() {
         one_dimensional: true,
     };
     write_npy(&d.join("t.npy"), &target).unwrap();
-    let stdout = ok(&accom(
+    let solved = accom(
         &[
             "solve",
             "--target",
@@ -106,7 +106,14 @@ fn psf_then_solve_prints_the_objective() {
             "d.npy",
         ],
         d,
-    ));
+    );
+    let stdout = ok(&solved);
+    // At the defaults a 1-D edge is solved to the certified tolerance, and says so.
+    let stderr = String::from_utf8_lossy(&solved.stderr);
+    assert!(
+        stderr.contains("(converged)") && stderr.contains("certified gap"),
+        "{stderr}"
+    );
     let objective: f64 = stdout.trim().parse().unwrap();
     assert!(objective.is_finite() && objective >= 0.0);
     let display = read_npy(&d.join("d.npy")).unwrap();
@@ -236,7 +243,7 @@ fn the_papers_3d_admm_parameters_are_kept_by_name() {
     .unwrap();
     let solver = manifest.parameters["solver"].as_str().unwrap();
     assert!(
-        solver.contains("psi: 1.0") && solver.contains("rho: 0.001"),
+        solver.contains("psi: 1.0") && solver.contains("rho: Some(0.001)"),
         "{solver}"
     );
     // A name and numbers at once is ambiguous: refused with the field.

@@ -74,6 +74,8 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
                 r.iterations,
                 if r.converged {
                     "converged"
+                } else if r.stalled {
+                    "not converged: the gap stopped closing, below a grey level"
                 } else {
                     "iteration cap, not converged"
                 },

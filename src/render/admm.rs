@@ -4,7 +4,7 @@
 //! isotropic TV), `z₂ = D` (the box: clip). The D-update solves
 //! `(2KᵀK + ρ∇ᵀ∇ + ρI) D = 2KᵀI + ρ∇ᵀ(z₁ − u₁) + ρ(z₂ − u₂)`: diagonal under the FFT for
 //! circular boundaries; for replicate boundaries, conjugate gradients preconditioned by
-//! the circular solve. ρ starts scaled to the problem (proportional to ψ, see
+//! the circular solve (`d_update`). ρ starts scaled to the problem (proportional to ψ, see
 //! [`scaled_rho`]) and is balanced against the residuals (Boyd et al. 2011, §3.3.1);
 //! iterates are over-relaxed. The stopping rule is tied to the objective: every
 //! [`GAP_EVERY`] iterations the TV dual `ρ·u₁` certifies a bound on `f(D) − f*`
@@ -15,18 +15,14 @@
 
 use std::time::Instant;
 
-use rustfft::num_complex::Complex;
-
 use super::RenderError;
-use super::conv::{Boundary, Convolver, transfer_function};
+use super::d_update::Update;
 use super::defaults::{DEFAULT_ITERATIONS, DEFAULT_RELAXATION, DEFAULT_TOLERANCE};
 use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
-use super::tikhonov::gradient_symbol;
 use rayon::prelude::*;
 
-use super::tv::{TvKind, gradient, gradient_adjoint};
-use crate::base::fft::RealFft2;
+use super::tv::{Shape, TvKind, adjoint_row, gradient, gradient_row};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
@@ -81,6 +77,9 @@ pub struct SolveReport {
     pub iterations: usize,
     /// The certified gap met the tolerance.
     pub converged: bool,
+    /// The gap stopped closing short of the tolerance, below a grey level (see
+    /// [`RenderError::Stalled`] for the case above it).
+    pub stalled: bool,
     /// Certified bound on `f(display) − f*` (∞ when no check ran).
     pub gap: f64,
     /// `gap` over the certified lower bound on `f*` (∞ when that bound is not positive).
@@ -116,178 +115,14 @@ const CG_PER_GAP: f64 = 1e-3;
 /// own f32 rounding is about this large (an RMS error of 3e-4, a twelfth of a grey level).
 const GAP_FLOOR_PER_PIXEL: f64 = 1e-7;
 /// A solve whose certified gap has not shrunk by 1 % in this many iterations is stalled:
-/// converged if it is within the tolerance of the optimum, an error otherwise.
+/// converged if it is within the tolerance of the optimum; short of it, an output (not
+/// converged, `stalled`) if the gap is below one 8-bit grey level squared per pixel, an
+/// error otherwise.
 const STALL_ITERATIONS: usize = 1000;
+const GREY_LEVEL_SQ: f64 = 1.0 / (255.0 * 255.0);
 
 const BALANCE_MU: f64 = 10.0;
 const BALANCE_TAU: f64 = 2.0;
-
-/// The D-update, planned once per problem.
-enum Update {
-    Circular {
-        plan: RealFft2<f32>,
-        /// 2·conj(K)·FFT(I).
-        data_rhs: Vec<Complex<f32>>,
-        k2: Vec<f32>,
-        g2: Vec<f32>,
-    },
-    Replicate {
-        conv: Convolver,
-        /// 2·Kᵀ I.
-        data_rhs: Plane,
-        /// The circular solve used as preconditioner.
-        preconditioner: Box<Update>,
-    },
-}
-
-impl Update {
-    fn circular(problem: &Problem) -> Update {
-        let (h, w) = problem.target.dim();
-        let plan = RealFft2::<f32>::new(h, w);
-        let otf = transfer_function(&plan, &problem.filter);
-        let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-        plan.forward(&row_major(&problem.target), &mut spectrum);
-        let data_rhs = spectrum
-            .iter()
-            .zip(&otf)
-            .map(|(s, k)| k.conj() * *s * 2.0)
-            .collect();
-        let k2 = otf.iter().map(|k| k.norm_sqr()).collect();
-        let g2 = gradient_symbol(&plan);
-        Update::Circular {
-            plan,
-            data_rhs,
-            k2,
-            g2,
-        }
-    }
-
-    fn new(problem: &Problem) -> Update {
-        match problem.boundary {
-            Boundary::Circular => Update::circular(problem),
-            Boundary::Replicate => {
-                let conv = problem.convolver();
-                let mut data_rhs = conv.adjoint(&problem.target);
-                data_rhs *= 2.0;
-                Update::Replicate {
-                    conv,
-                    data_rhs,
-                    preconditioner: Box::new(Update::circular(problem)),
-                }
-            }
-        }
-    }
-
-    /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x` (replicate).
-    /// `cg_tolerance`: the relative residual the replicate solve stops at.
-    fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
-        match self {
-            Update::Circular {
-                plan,
-                data_rhs,
-                k2,
-                g2,
-            } => {
-                let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-                plan.forward(&row_major(v), &mut spectrum);
-                for i in 0..spectrum.len() {
-                    spectrum[i] =
-                        (data_rhs[i] + spectrum[i] * rho) / (2.0 * k2[i] + rho * g2[i] + rho);
-                }
-                plan.inverse(&mut spectrum, row_major_mut(x));
-                *x *= 1.0 / (plan.h * plan.w) as f32;
-            }
-            Update::Replicate {
-                conv,
-                data_rhs,
-                preconditioner,
-            } => {
-                let b: Vec<f32> = row_major(data_rhs)
-                    .iter()
-                    .zip(row_major(v).iter())
-                    .map(|(d, v)| d + rho * v)
-                    .collect();
-                conjugate_gradients(conv, preconditioner, rho, cg_tolerance, &b, x);
-            }
-        }
-    }
-}
-
-/// `A x = (2KᵀK + ρ∇ᵀ∇ + ρ) x` with replicate boundaries.
-fn apply_normal(conv: &Convolver, rho: f32, x: &Plane) -> Vec<f32> {
-    let ktk = conv.adjoint(&conv.apply(x));
-    let (dx, dy) = gradient(x, Boundary::Replicate);
-    let gtg = gradient_adjoint(&dx, &dy, x.nrows(), x.ncols(), Boundary::Replicate);
-    // Slices, not array iterators: the zip vectorises.
-    row_major(&ktk)
-        .iter()
-        .zip(row_major(&gtg).iter())
-        .zip(row_major(x).iter())
-        .map(|((a, g), x)| 2.0 * a + rho * g + rho * x)
-        .collect()
-}
-
-fn dot(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| f64::from(*x) * f64::from(*y))
-        .sum()
-}
-
-/// Preconditioned CG from the previous D (warm), to relative `tolerance`.
-fn conjugate_gradients(
-    conv: &Convolver,
-    preconditioner: &Update,
-    rho: f32,
-    tolerance: f64,
-    b: &[f32],
-    x: &mut Plane,
-) {
-    const MAX_STEPS: usize = 50;
-    let zero = Plane::zeros(x.dim());
-    let precondition = |r: &[f32]| -> Plane {
-        // M⁻¹ r: the circular system with rhs r (its data term removed).
-        let mut out = zero.clone();
-        if let Update::Circular { plan, k2, g2, .. } = preconditioner {
-            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-            plan.forward(r, &mut spectrum);
-            for i in 0..spectrum.len() {
-                spectrum[i] /= 2.0 * k2[i] + rho * g2[i] + rho;
-            }
-            plan.inverse(&mut spectrum, row_major_mut(&mut out));
-            out *= 1.0 / (plan.h * plan.w) as f32;
-        }
-        out
-    };
-    let ax = apply_normal(conv, rho, x);
-    let mut r: Vec<f32> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
-    let b_norm = dot(b, b).sqrt().max(1e-30);
-    let mut z = precondition(&r);
-    let mut p = z.clone();
-    let mut rz = dot(&r, &row_major(&z));
-    for _ in 0..MAX_STEPS {
-        if dot(&r, &r).sqrt() < tolerance * b_norm {
-            break;
-        }
-        let ap = apply_normal(conv, rho, &p);
-        let curvature = dot(&row_major(&p), &ap);
-        // The system is positive definite; a zero or negative curvature means the
-        // residual has vanished to rounding, and dividing by it would give NaN.
-        if !(curvature > 1e-30 && rz > 1e-30) {
-            break;
-        }
-        let alpha = (rz / curvature) as f32;
-        x.scaled_add(alpha, &p);
-        for (r, ap) in r.iter_mut().zip(&ap) {
-            *r -= alpha * ap;
-        }
-        z = precondition(&r);
-        let rz_new = dot(&r, &row_major(&z));
-        let beta = (rz_new / rz) as f32;
-        rz = rz_new;
-        p.zip_mut_with(&z, |p, z| *p = z + beta * *p);
-    }
-}
 
 /// Per-pixel ADMM state, interleaved so one row-parallel pass updates it all.
 #[derive(Debug, Clone, Copy, Default)]
@@ -304,82 +139,6 @@ struct Cell {
 /// an extra pass over the image.
 const CHECK_EVERY: usize = 5;
 
-/// The grid's size and boundary, as the row kernels need them.
-#[derive(Clone, Copy)]
-struct Shape {
-    h: usize,
-    w: usize,
-    circular: bool,
-}
-
-/// Three fields on the grid: `(px, py, q)`.
-type Fields<'a> = (&'a [f32], &'a [f32], &'a [f32]);
-
-/// `out = q + ∇ᵀ(px, py)` for row `r`, branch-free in the interior. Differences past the
-/// last pixel are zero for replicate boundaries, so `px`, `py` are zero there and the
-/// `−px[i]`, `−py[i]` terms need no mask; only the wrap terms depend on the boundary.
-fn grad_t_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): Fields<'_>) {
-    let Shape { h, w, circular } = shape;
-    let row = r * w..(r + 1) * w;
-    let (pxr, pyr, qr) = (&px[row.clone()], &py[row.clone()], &q[row]);
-    let up: Option<&[f32]> = if r > 0 {
-        Some(&py[(r - 1) * w..r * w])
-    } else if circular {
-        Some(&py[(h - 1) * w..h * w])
-    } else {
-        None
-    };
-    for c in 0..w {
-        out[c] = qr[c] - pxr[c] - pyr[c];
-    }
-    for c in 1..w {
-        out[c] += pxr[c - 1];
-    }
-    if circular {
-        out[0] += pxr[w - 1];
-    }
-    if let Some(up) = up {
-        for c in 0..w {
-            out[c] += up[c];
-        }
-    }
-}
-
-/// Forward differences of row `r` of `x` into `gx`, `gy`.
-fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usize) {
-    let Shape { h, w, circular } = shape;
-    let row = &x[r * w..(r + 1) * w];
-    for c in 0..w - 1 {
-        gx[c] = row[c + 1] - row[c];
-    }
-    gx[w - 1] = if circular { row[0] - row[w - 1] } else { 0.0 };
-    let below: Option<&[f32]> = if r + 1 < h {
-        Some(&x[(r + 1) * w..(r + 2) * w])
-    } else if circular {
-        Some(&x[..w])
-    } else {
-        None
-    };
-    match below {
-        Some(b) => {
-            for c in 0..w {
-                gy[c] = b[c] - row[c];
-            }
-        }
-        None => gy.iter_mut().for_each(|g| *g = 0.0),
-    }
-}
-
-impl Update {
-    /// `max|K̂|²` on the grid of the circular solve.
-    fn kernel_gain_sq(&self) -> f64 {
-        match self {
-            Update::Circular { k2, .. } => k2.iter().fold(0.0f32, |m, v| m.max(*v)).into(),
-            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
-        }
-    }
-}
-
 /// Solves one channel. `start` is the warm start (e.g. Tikhonov), else the clipped target.
 pub fn admm(
     problem: &Problem,
@@ -388,8 +147,7 @@ pub fn admm(
 ) -> Result<SolveReport, RenderError> {
     let started = Instant::now();
     let (h, w) = problem.target.dim();
-    let circular = problem.boundary == Boundary::Circular;
-    let shape = Shape { h, w, circular };
+    let shape = Shape::new(h, w, problem.boundary);
     let update = Update::new(problem);
     let conv = problem.convolver();
     // Standard order whatever the caller's start was: the passes below slice it by rows.
@@ -428,6 +186,7 @@ pub fn admm(
     let mut cg_tolerance = CG_LOOSEST;
     // The display the latest check certified (the output: checks run on the last iteration).
     let mut checked_display = None;
+    let mut stalled_short = false;
     let mut last_gap = (f64::INFINITY, f64::INFINITY);
     let (mut best_gap, mut best_gap_iteration) = (f64::INFINITY, 0);
     let alpha = options.relaxation as f32;
@@ -444,7 +203,7 @@ pub fn admm(
         row_major_mut(&mut v)
             .par_chunks_mut(w)
             .enumerate()
-            .for_each(|(r, out)| grad_t_row(out, shape, r, (&px, &py, &q)));
+            .for_each(|(r, out)| adjoint_row(out, shape, r, (&px, &py, &q)));
         update.solve(&v, rho, cg_tolerance, &mut x);
         // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
         let t = psi / rho;
@@ -543,7 +302,7 @@ pub fn admm(
             let near_on_the_way = gap
                 <= 10.0 * options.tolerance * (target_objective - certificate.objective)
                 || gap <= floor;
-            checked_display = Some(candidate);
+            checked_display = Some((candidate, certificate.objective));
             // Tighter as the gap closes, and ten times tighter whenever it did not close.
             cg_tolerance = cg_tolerance.min(CG_PER_GAP * last_gap.1);
             if gap < 0.99 * best_gap {
@@ -558,10 +317,9 @@ pub fn admm(
                 break;
             }
             if stalled {
-                return Err(RenderError::Stalled {
-                    iterations: iteration,
-                    relative_gap: last_gap.1,
-                });
+                stall_verdict(gap, h * w, iteration, last_gap.1)?;
+                stalled_short = true;
+                break;
             }
         }
         if !check {
@@ -577,7 +335,7 @@ pub fn admm(
             .into_par_iter()
             .map(|r| {
                 let mut d_row = vec![0.0f32; w];
-                grad_t_row(&mut d_row, shape, r, (&dzx, &dzy, &dz2));
+                adjoint_row(&mut d_row, shape, r, (&dzx, &dzy, &dz2));
                 d_row
                     .iter()
                     .map(|v| f64::from(*v) * f64::from(*v))
@@ -615,9 +373,16 @@ pub fn admm(
             }
         }
     }
-    // The certified display, or (no checks) the box-feasible iterate, D clipped.
-    let display = checked_display.unwrap_or_else(|| clipped(&x));
-    let objective = problem.objective(&display, &conv);
+    // The certified display (checks run on the last iteration), or with no checks the
+    // box-feasible iterate, D clipped.
+    let (display, objective) = match checked_display {
+        Some(checked) => checked,
+        None => {
+            let display = clipped(&x);
+            let objective = problem.objective(&display, &conv);
+            (display, objective)
+        }
+    };
     if !objective.is_finite() {
         return Err(RenderError::Diverged {
             iteration: iterations,
@@ -629,6 +394,7 @@ pub fn admm(
         objective,
         iterations,
         converged,
+        stalled: stalled_short,
         gap: last_gap.0,
         relative_gap: last_gap.1,
         primal_residual: residuals.0,
@@ -638,6 +404,24 @@ pub fn admm(
         seconds: started.elapsed().as_secs_f64(),
         objective_history: history,
     })
+}
+
+/// A stall short of the tolerance: an output only if the display is certified within a
+/// grey level (squared, per pixel) of the optimum, else [`RenderError::Stalled`].
+pub(super) fn stall_verdict(
+    gap: f64,
+    pixels: usize,
+    iterations: usize,
+    relative_gap: f64,
+) -> Result<(), RenderError> {
+    if gap <= GREY_LEVEL_SQ * pixels as f64 {
+        Ok(())
+    } else {
+        Err(RenderError::Stalled {
+            iterations,
+            relative_gap,
+        })
+    }
 }
 
 /// `x` with each plateau made exactly flat: pixels joined by differences that the TV

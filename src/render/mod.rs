@@ -2,6 +2,7 @@
 
 pub mod admm;
 pub mod conv;
+mod d_update;
 pub mod defaults;
 pub mod hard_cases;
 pub mod layered;
@@ -39,7 +40,8 @@ pub enum RenderError {
     Diverged { iteration: usize, rho: f64 },
     #[error(
         "the solver stalled after {iterations} iterations: its certified gap ({relative_gap:.2e} \
-         of the optimum) stopped shrinking; loosen the tolerance or check the kernel and target"
+         of the optimum, more than a grey level) stopped shrinking; loosen the tolerance or \
+         check the kernel and target"
     )]
     Stalled {
         iterations: usize,

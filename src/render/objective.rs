@@ -1,5 +1,7 @@
 //! The inverse problem `f(D) = Σ((k ∗ D) − I)² + ψ·TV(D)`, `0 ≤ D ≤ 1` (docs/design.md §7).
 
+use rayon::prelude::*;
+
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
 use super::plane::row_major;
@@ -73,7 +75,7 @@ impl Problem {
         let (h, w) = d.dim();
         let psi = self.psi as f32;
         let (yx, yy): (Vec<f32>, Vec<f32>) = px
-            .iter()
+            .par_iter()
             .zip(py)
             .map(|(&x, &y)| match self.tv {
                 TvKind::Anisotropic => (x.clamp(-psi, psi), y.clamp(-psi, psi)),
@@ -86,26 +88,29 @@ impl Problem {
             .unzip();
         let mut residual = conv.apply(d);
         residual -= &self.target;
-        let data: f64 = residual.iter().map(|r| f64::from(*r).powi(2)).sum();
+        let data: f64 = row_major(&residual)
+            .par_iter()
+            .map(|r| f64::from(*r).powi(2))
+            .sum();
         let grad_data = conv.adjoint(&residual);
         let gty = gradient_adjoint(&yx, &yy, h, w, self.boundary);
         let (dx, dy) = gradient(d, self.boundary);
         // TV(d) and ⟨y, ∇d⟩.
-        let (tv, inner) = (0..h * w).fold((0.0f64, 0.0f64), |(tv, inner), i| {
-            let (gx, gy) = (f64::from(dx[i]), f64::from(dy[i]));
-            let magnitude = match self.tv {
-                TvKind::Anisotropic => gx.abs() + gy.abs(),
-                TvKind::Isotropic => (gx * gx + gy * gy).sqrt(),
-            };
-            (
-                tv + magnitude,
-                inner + f64::from(yx[i]) * gx + f64::from(yy[i]) * gy,
-            )
-        });
+        let (tv, inner) = (0..h * w)
+            .into_par_iter()
+            .map(|i| {
+                let (gx, gy) = (f64::from(dx[i]), f64::from(dy[i]));
+                let magnitude = match self.tv {
+                    TvKind::Anisotropic => gx.abs() + gy.abs(),
+                    TvKind::Isotropic => (gx * gx + gy * gy).sqrt(),
+                };
+                (magnitude, f64::from(yx[i]) * gx + f64::from(yy[i]) * gy)
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         let box_gap: f64 = row_major(&grad_data)
-            .iter()
-            .zip(row_major(&gty).iter())
-            .zip(row_major(d).iter())
+            .par_iter()
+            .zip(row_major(&gty).par_iter())
+            .zip(row_major(d).par_iter())
             .map(|((g, t), x)| {
                 let v = 2.0 * f64::from(*g) + f64::from(*t);
                 let x = f64::from(*x);

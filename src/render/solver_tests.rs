@@ -432,10 +432,10 @@ fn the_certificate_bounds_the_distance_at_every_stage_and_closes_at_the_optimum(
 }
 
 #[test]
-fn an_unreachable_tolerance_is_a_stall_not_an_output() {
-    // 1e-7 of the optimum (about 4e-6 here, far above the f32 floor of the certificate's
-    // absolute test) is below what the f32 iterates resolve: the solve must say it
-    // stalled rather than return a display as if it had converged.
+fn an_unreachable_tolerance_ends_as_a_stall_not_as_converged() {
+    // 1e-7 of the optimum (about 4e-6 here, above the certificate's f32 floor) is below
+    // what the f32 iterates resolve: the solve must not say it converged. Its gap is far
+    // below a grey level, so it is an output, marked stalled.
     let case = hard_cases()
         .into_iter()
         .find(|c| c.name == "Gaussian σ0.7, target outside [0,1], ψ 1, replicate")
@@ -445,19 +445,26 @@ fn an_unreachable_tolerance_is_a_stall_not_an_output() {
         tolerance: 1e-7,
         ..AdmmOptions::default()
     };
-    match admm(&case.problem, &options, None) {
-        Err(RenderError::Stalled {
-            iterations,
-            relative_gap,
-        }) => {
-            assert!(
-                iterations < 20_000 && relative_gap > 1e-7,
-                "{iterations} {relative_gap}"
-            );
+    let report = admm(&case.problem, &options, None).unwrap();
+    assert!(
+        report.stalled && !report.converged && report.iterations < 20_000,
+        "{} iterations, converged {}, stalled {}",
+        report.iterations,
+        report.converged,
+        report.stalled
+    );
+    assert!(report.relative_gap > 1e-7 && report.gap < 256.0 / (255.0 * 255.0));
+    // Above a grey level a stall is an error that says so.
+    let pixels = case.problem.target.len();
+    assert!(super::admm::stall_verdict(1e-6, pixels, 3000, 1e-7).is_ok());
+    match super::admm::stall_verdict(0.01 * pixels as f64, pixels, 3000, 0.2) {
+        Err(
+            e @ RenderError::Stalled {
+                iterations: 3000, ..
+            },
+        ) => {
+            assert!(e.to_string().contains("more than a grey level"), "{e}");
         }
-        other => panic!(
-            "expected a stall, got {:?}",
-            other.map(|r| (r.iterations, r.relative_gap))
-        ),
+        other => panic!("{other:?}"),
     }
 }

@@ -4,6 +4,8 @@
 //! Anisotropic TV is `Σ |dx| + |dy|`, isotropic `Σ sqrt(dx² + dy²)`.
 
 use super::conv::Boundary;
+use rayon::prelude::*;
+
 use super::plane::{Plane, from_row_major, row_major};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -12,72 +14,111 @@ pub enum TvKind {
     Isotropic,
 }
 
-/// Indices of the right and lower neighbours of `(r, c)` whose differences exist.
-fn neighbours(
-    r: usize,
-    c: usize,
-    h: usize,
-    w: usize,
-    boundary: Boundary,
-) -> (Option<usize>, Option<usize>) {
-    let circular = boundary == Boundary::Circular;
-    let i = r * w + c;
-    let right = if c + 1 < w {
-        Some(i + 1)
+/// The grid's size and boundary, as the row kernels need them.
+#[derive(Clone, Copy)]
+pub(super) struct Shape {
+    pub h: usize,
+    pub w: usize,
+    pub circular: bool,
+}
+
+impl Shape {
+    pub fn new(h: usize, w: usize, boundary: Boundary) -> Shape {
+        Shape {
+            h,
+            w,
+            circular: boundary == Boundary::Circular,
+        }
+    }
+}
+
+/// Forward differences of row `r` of `x` (row-major) into `gx`, `gy`.
+pub(super) fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usize) {
+    let Shape { h, w, circular } = shape;
+    let row = &x[r * w..(r + 1) * w];
+    for c in 0..w - 1 {
+        gx[c] = row[c + 1] - row[c];
+    }
+    gx[w - 1] = if circular { row[0] - row[w - 1] } else { 0.0 };
+    let below: Option<&[f32]> = if r + 1 < h {
+        Some(&x[(r + 1) * w..(r + 2) * w])
     } else if circular {
-        Some(r * w)
+        Some(&x[..w])
     } else {
         None
     };
-    let down = if r + 1 < h {
-        Some(i + w)
+    match below {
+        Some(b) => {
+            for c in 0..w {
+                gy[c] = b[c] - row[c];
+            }
+        }
+        None => gy.iter_mut().for_each(|g| *g = 0.0),
+    }
+}
+
+/// Three fields on the grid: `(px, py, q)`.
+pub(super) type Fields<'a> = (&'a [f32], &'a [f32], &'a [f32]);
+
+/// `out = q + ∇ᵀ(px, py)` for row `r`, branch-free in the interior; with replicate
+/// boundaries the differences past the last pixel do not exist, so their `px`, `py` are
+/// ignored whatever they hold.
+pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): Fields<'_>) {
+    let Shape { h, w, circular } = shape;
+    let row = r * w..(r + 1) * w;
+    let (pxr, pyr, qr) = (&px[row.clone()], &py[row.clone()], &q[row]);
+    let up: Option<&[f32]> = if r > 0 {
+        Some(&py[(r - 1) * w..r * w])
     } else if circular {
-        Some(c)
+        Some(&py[(h - 1) * w..h * w])
     } else {
         None
     };
-    (right, down)
+    for c in 0..w {
+        out[c] = qr[c] - pxr[c] - pyr[c];
+    }
+    for c in 1..w {
+        out[c] += pxr[c - 1];
+    }
+    if circular {
+        out[0] += pxr[w - 1];
+    } else {
+        out[w - 1] += pxr[w - 1];
+        if r == h - 1 {
+            for c in 0..w {
+                out[c] += pyr[c];
+            }
+        }
+    }
+    if let Some(up) = up {
+        for c in 0..w {
+            out[c] += up[c];
+        }
+    }
 }
 
 /// (dx, dy) forward differences.
 pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
     let (h, w) = x.dim();
+    let shape = Shape::new(h, w, boundary);
     let x = row_major(x);
     let mut dx = vec![0.0; h * w];
     let mut dy = vec![0.0; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            let i = r * w + c;
-            let (right, down) = neighbours(r, c, h, w, boundary);
-            if let Some(j) = right {
-                dx[i] = x[j] - x[i];
-            }
-            if let Some(j) = down {
-                dy[i] = x[j] - x[i];
-            }
-        }
-    }
+    dx.par_chunks_mut(w)
+        .zip(dy.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(r, (gx, gy))| gradient_row(gx, gy, &x, shape, r));
     (dx, dy)
 }
 
 /// The adjoint of [`gradient`]: `∇ᵀ(px, py)`.
 pub fn gradient_adjoint(px: &[f32], py: &[f32], h: usize, w: usize, boundary: Boundary) -> Plane {
+    let shape = Shape::new(h, w, boundary);
+    let zero = vec![0.0f32; h * w];
     let mut out = vec![0.0f32; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            let i = r * w + c;
-            let (right, down) = neighbours(r, c, h, w, boundary);
-            // dx[i] = x[j] − x[i]: contributes +px[i] to j and −px[i] to i.
-            if let Some(j) = right {
-                out[j] += px[i];
-                out[i] -= px[i];
-            }
-            if let Some(j) = down {
-                out[j] += py[i];
-                out[i] -= py[i];
-            }
-        }
-    }
+    out.par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(r, o)| adjoint_row(o, shape, r, (px, py, &zero)));
     from_row_major(h, w, out)
 }
 

@@ -1,0 +1,187 @@
+//! ADMM's D-update `(2KᵀK + ρ∇ᵀ∇ + ρI) D = rhs`, planned once per problem: diagonal under
+//! the FFT for circular boundaries; for replicate boundaries, conjugate gradients
+//! preconditioned by the circular solve.
+
+use rustfft::num_complex::Complex;
+
+use super::conv::{Boundary, Convolver, transfer_function};
+use super::objective::Problem;
+use super::plane::{Plane, row_major, row_major_mut};
+use super::tikhonov::gradient_symbol;
+use super::tv::{gradient, gradient_adjoint};
+use crate::base::fft::RealFft2;
+
+/// The D-update, planned once per problem.
+pub(super) enum Update {
+    Circular {
+        plan: RealFft2<f32>,
+        /// 2·conj(K)·FFT(I).
+        data_rhs: Vec<Complex<f32>>,
+        k2: Vec<f32>,
+        g2: Vec<f32>,
+    },
+    Replicate {
+        conv: Convolver,
+        /// 2·Kᵀ I.
+        data_rhs: Plane,
+        /// The circular solve used as preconditioner.
+        preconditioner: Box<Update>,
+    },
+}
+
+impl Update {
+    /// `max|K̂|²` on the grid of the circular solve.
+    pub(super) fn kernel_gain_sq(&self) -> f64 {
+        match self {
+            Update::Circular { k2, .. } => k2.iter().fold(0.0f32, |m, v| m.max(*v)).into(),
+            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
+        }
+    }
+
+    fn circular(problem: &Problem) -> Update {
+        let (h, w) = problem.target.dim();
+        let plan = RealFft2::<f32>::new(h, w);
+        let otf = transfer_function(&plan, &problem.filter);
+        let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+        plan.forward(&row_major(&problem.target), &mut spectrum);
+        let data_rhs = spectrum
+            .iter()
+            .zip(&otf)
+            .map(|(s, k)| k.conj() * *s * 2.0)
+            .collect();
+        let k2 = otf.iter().map(|k| k.norm_sqr()).collect();
+        let g2 = gradient_symbol(&plan);
+        Update::Circular {
+            plan,
+            data_rhs,
+            k2,
+            g2,
+        }
+    }
+
+    pub(super) fn new(problem: &Problem) -> Update {
+        match problem.boundary {
+            Boundary::Circular => Update::circular(problem),
+            Boundary::Replicate => {
+                let conv = problem.convolver();
+                let mut data_rhs = conv.adjoint(&problem.target);
+                data_rhs *= 2.0;
+                Update::Replicate {
+                    conv,
+                    data_rhs,
+                    preconditioner: Box::new(Update::circular(problem)),
+                }
+            }
+        }
+    }
+
+    /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x` (replicate).
+    /// `cg_tolerance`: the relative residual the replicate solve stops at.
+    pub(super) fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
+        match self {
+            Update::Circular {
+                plan,
+                data_rhs,
+                k2,
+                g2,
+            } => {
+                let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+                plan.forward(&row_major(v), &mut spectrum);
+                for i in 0..spectrum.len() {
+                    spectrum[i] =
+                        (data_rhs[i] + spectrum[i] * rho) / (2.0 * k2[i] + rho * g2[i] + rho);
+                }
+                plan.inverse(&mut spectrum, row_major_mut(x));
+                *x *= 1.0 / (plan.h * plan.w) as f32;
+            }
+            Update::Replicate {
+                conv,
+                data_rhs,
+                preconditioner,
+            } => {
+                let b: Vec<f32> = row_major(data_rhs)
+                    .iter()
+                    .zip(row_major(v).iter())
+                    .map(|(d, v)| d + rho * v)
+                    .collect();
+                conjugate_gradients(conv, preconditioner, rho, cg_tolerance, &b, x);
+            }
+        }
+    }
+}
+
+/// `A x = (2KᵀK + ρ∇ᵀ∇ + ρ) x` with replicate boundaries.
+fn apply_normal(conv: &Convolver, rho: f32, x: &Plane) -> Vec<f32> {
+    let ktk = conv.adjoint(&conv.apply(x));
+    let (dx, dy) = gradient(x, Boundary::Replicate);
+    let gtg = gradient_adjoint(&dx, &dy, x.nrows(), x.ncols(), Boundary::Replicate);
+    // Slices, not array iterators: the zip vectorises.
+    row_major(&ktk)
+        .iter()
+        .zip(row_major(&gtg).iter())
+        .zip(row_major(x).iter())
+        .map(|((a, g), x)| 2.0 * a + rho * g + rho * x)
+        .collect()
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(*y))
+        .sum()
+}
+
+/// Preconditioned CG from the previous D (warm), to relative `tolerance`.
+fn conjugate_gradients(
+    conv: &Convolver,
+    preconditioner: &Update,
+    rho: f32,
+    tolerance: f64,
+    b: &[f32],
+    x: &mut Plane,
+) {
+    const MAX_STEPS: usize = 50;
+    let zero = Plane::zeros(x.dim());
+    let precondition = |r: &[f32]| -> Plane {
+        // M⁻¹ r: the circular system with rhs r (its data term removed).
+        let mut out = zero.clone();
+        if let Update::Circular { plan, k2, g2, .. } = preconditioner {
+            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+            plan.forward(r, &mut spectrum);
+            for i in 0..spectrum.len() {
+                spectrum[i] /= 2.0 * k2[i] + rho * g2[i] + rho;
+            }
+            plan.inverse(&mut spectrum, row_major_mut(&mut out));
+            out *= 1.0 / (plan.h * plan.w) as f32;
+        }
+        out
+    };
+    let ax = apply_normal(conv, rho, x);
+    let mut r: Vec<f32> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+    let b_norm = dot(b, b).sqrt().max(1e-30);
+    let mut z = precondition(&r);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &row_major(&z));
+    for _ in 0..MAX_STEPS {
+        if dot(&r, &r).sqrt() < tolerance * b_norm {
+            break;
+        }
+        let ap = apply_normal(conv, rho, &p);
+        let curvature = dot(&row_major(&p), &ap);
+        // The system is positive definite; a zero or negative curvature means the
+        // residual has vanished to rounding, and dividing by it would give NaN.
+        if !(curvature > 1e-30 && rz > 1e-30) {
+            break;
+        }
+        let alpha = (rz / curvature) as f32;
+        x.scaled_add(alpha, &p);
+        for (r, ap) in r.iter_mut().zip(&ap) {
+            *r -= alpha * ap;
+        }
+        z = precondition(&r);
+        let rz_new = dot(&r, &row_major(&z));
+        let beta = (rz_new / rz) as f32;
+        rz = rz_new;
+        p.zip_mut_with(&z, |p, z| *p = z + beta * *p);
+    }
+}
