@@ -19,7 +19,7 @@ pub struct HardCase {
 }
 
 /// A deterministic texture in [0.05, 0.95]: noise over a checkerboard.
-fn texture(h: usize, w: usize, seed: u64) -> Plane {
+pub(super) fn texture(h: usize, w: usize, seed: u64) -> Plane {
     let mut s = seed;
     Plane::from_shape_fn((h, w), |(r, c)| {
         s = s
@@ -60,7 +60,8 @@ fn gaussian(sigma_px: f64) -> Filter {
     Filter::new(weights / sum).expect("odd, finite")
 }
 
-fn asymmetric() -> Filter {
+/// A kernel with no symmetry: solving with its mirror image gives a worse objective.
+pub(super) fn asymmetric() -> Filter {
     let weights = ndarray::array![
         [0.02, 0.10, 0.03, 0.00, 0.01],
         [0.05, 0.20, 0.15, 0.08, 0.02],

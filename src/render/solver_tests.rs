@@ -3,7 +3,7 @@
 use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, convolve_direct};
-use super::hard_cases::hard_cases;
+use super::hard_cases::{asymmetric, hard_cases, texture};
 use super::objective::Problem;
 use super::plane::clipped;
 use super::plane::{Filter, Plane, rms_diff};
@@ -11,33 +11,6 @@ use super::reference::reference_optimum;
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 use crate::optics::pillbox::disk;
-
-fn texture(h: usize, w: usize, seed: u64) -> Plane {
-    let mut s = seed;
-    Plane::from_shape_fn((h, w), |(r, c)| {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let noise = ((s >> 40) as f32) / ((1u64 << 24) as f32);
-        0.6 * noise
-            + 0.2
-            + if (r / 4 + c / 5) % 2 == 0 {
-                0.15
-            } else {
-                -0.15
-            }
-    })
-}
-
-fn asymmetric() -> Filter {
-    let weights = ndarray::array![
-        [0.02, 0.10, 0.03, 0.00, 0.01],
-        [0.05, 0.20, 0.15, 0.08, 0.02],
-        [0.00, 0.09, 0.12, 0.10, 0.03],
-    ];
-    let sum = weights.sum();
-    Filter::new(weights / sum).unwrap()
-}
 
 fn problem(target: Plane, filter: Filter, boundary: Boundary, tv: TvKind, psi: f64) -> Problem {
     Problem {
