@@ -4,7 +4,9 @@
 use std::path::Path;
 use std::process::Output;
 
-use accom::base::npy::{NpyArray, read_npy, write_npy};
+use accom::base::npy::{
+    NpyArray, NpyPlanes, read_npy, read_npy_planes, write_npy, write_npy_stack,
+};
 use accom::stimuli::Manifest;
 
 mod common;
@@ -635,4 +637,75 @@ fn target_retinal_images_from_another_renderer_give_the_same_stimulus_as_the_pla
         !out.status.success() && stderr.contains("wavelengths_nm") && stderr.contains("700 nm"),
         "{stderr}"
     );
+}
+
+#[test]
+fn an_rgb_target_is_solved_with_one_kernel_per_plane() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (h, w) = (10, 13);
+    let planes: Vec<ndarray::Array2<f64>> = (0..3)
+        .map(|k| {
+            ndarray::Array2::from_shape_fn((h, w), |(r, c)| {
+                0.5 + 0.4 * ((r as f64 * 0.7 + c as f64 * (0.3 + 0.2 * k as f64)).sin())
+            })
+        })
+        .collect();
+    write_npy_stack(&d.join("rgb.npy"), &planes).unwrap();
+    let kernels = [
+        ndarray::array![[0.0, 0.2, 0.0], [0.2, 0.2, 0.2], [0.0, 0.2, 0.0]],
+        ndarray::array![[0.1, 0.1, 0.1], [0.1, 0.2, 0.1], [0.1, 0.1, 0.1]],
+        ndarray::Array2::from_elem((5, 5), 0.04),
+    ];
+    for (k, name) in kernels.iter().zip(["r.npy", "g.npy", "b.npy"]) {
+        write_npy(
+            &d.join(name),
+            &NpyArray {
+                values: k.clone(),
+                one_dimensional: false,
+            },
+        )
+        .unwrap();
+    }
+    let solve = |target: &str, kernels: &[&str], out: &str| {
+        let mut args = vec!["solve", "--target", target, "--out", out];
+        for k in kernels {
+            args.extend(["--kernel", k]);
+        }
+        accom(&args, d)
+    };
+    let all = ok(&solve("rgb.npy", &["r.npy", "g.npy", "b.npy"], "d.npy"));
+    let NpyPlanes::Stack(display) = read_npy_planes(&d.join("d.npy")).unwrap() else {
+        panic!("the display of an H×W×3 target is H×W×3");
+    };
+    assert_eq!(display.len(), 3);
+    // Each plane is what solving that plane alone with its kernel gives.
+    let mut sum = 0.0;
+    for (k, kernel) in ["r.npy", "g.npy", "b.npy"].iter().enumerate() {
+        write_npy(
+            &d.join("one.npy"),
+            &NpyArray {
+                values: planes[k].clone(),
+                one_dimensional: false,
+            },
+        )
+        .unwrap();
+        let objective: f64 = ok(&solve("one.npy", &[kernel], "one_d.npy"))
+            .trim()
+            .parse()
+            .unwrap();
+        sum += objective;
+        let alone = read_npy(&d.join("one_d.npy")).unwrap().values;
+        let worst = (&alone - &display[k])
+            .mapv(f64::abs)
+            .fold(0.0f64, |m, v| m.max(*v));
+        assert!(worst < 1e-4, "plane {k}: {worst}");
+    }
+    let total: f64 = all.trim().parse().unwrap();
+    assert!((total - sum).abs() <= 1e-4 * sum, "{total} vs {sum}");
+    // One kernel for three planes is refused before anything is solved.
+    let out = solve("rgb.npy", &["r.npy"], "x.npy");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("one kernel per plane"));
+    assert!(!d.join("x.npy").exists());
 }

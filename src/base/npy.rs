@@ -1,6 +1,7 @@
 //! NumPy `.npy` files (docs/design.md §6) through the maintained `ndarray-npy` crate:
-//! float64 or float32, either byte order, C or Fortran order, 1-D or 2-D. A 1-D array is
-//! read as one row and written back 1-D.
+//! float64 or float32, either byte order, C or Fortran order, 1-D or 2-D, and (for
+//! [`read_npy_planes`]) H×W×C stacks of planes such as an RGB image. A 1-D array is read
+//! as one row and written back 1-D.
 //!
 //! The file is read under a size cap and its header checked against the bytes that follow
 //! before anything the header declares is allocated, so a 200-byte file claiming a
@@ -8,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array2, ArrayD, Axis, Ix2};
+use ndarray::{Array2, Array3, ArrayD, Axis, Ix2, Ix3};
 use ndarray_npy::npy::header::Header;
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 
@@ -42,7 +43,26 @@ pub struct NpyArray {
     pub one_dimensional: bool,
 }
 
+/// A file's array: one plane (1-D or 2-D), or an H×W×C stack of C planes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NpyPlanes {
+    Plane(NpyArray),
+    Stack(Vec<Array2<f64>>),
+}
+
+/// Reads a 1-D or 2-D array.
 pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
+    match read_npy_planes(path)? {
+        NpyPlanes::Plane(array) => Ok(array),
+        NpyPlanes::Stack(_) => Err(NpyError::Format {
+            path: path.to_path_buf(),
+            problem: "a 3-D array is not supported here; use 1-D or 2-D".into(),
+        }),
+    }
+}
+
+/// Reads a 1-D, 2-D or H×W×C array.
+pub fn read_npy_planes(path: &Path) -> Result<NpyPlanes, NpyError> {
     let bytes = input_file::read(path, ARRAY_CAP_BYTES).map_err(|source| NpyError::Read {
         path: path.to_path_buf(),
         source,
@@ -53,7 +73,7 @@ pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
     })
 }
 
-fn parse_npy(bytes: &[u8]) -> Result<NpyArray, String> {
+fn parse_npy(bytes: &[u8]) -> Result<NpyPlanes, String> {
     let mut after_header = bytes;
     let header = Header::from_reader(&mut after_header).map_err(|e| e.to_string())?;
     let descriptor = header.type_descriptor.to_string();
@@ -66,11 +86,13 @@ fn parse_npy(bytes: &[u8]) -> Result<NpyArray, String> {
             ));
         }
     };
-    let one_dimensional = match header.shape.len() {
-        1 => true,
-        2 => false,
-        n => return Err(format!("{n}-D arrays are not supported; use 1-D or 2-D")),
-    };
+    let dimensions = header.shape.len();
+    if !(1..=3).contains(&dimensions) {
+        return Err(format!(
+            "{dimensions}-D arrays are not supported; use 1-D, 2-D or H×W×C"
+        ));
+    }
+    let one_dimensional = dimensions == 1;
     let expected = header
         .shape
         .iter()
@@ -90,6 +112,17 @@ fn parse_npy(bytes: &[u8]) -> Result<NpyArray, String> {
             .map_err(|e| e.to_string())?
             .mapv(f64::from)
     };
+    if dimensions == 3 {
+        let stack = values
+            .into_dimensionality::<Ix3>()
+            .map_err(|e| e.to_string())?;
+        return Ok(NpyPlanes::Stack(
+            stack
+                .axis_iter(Axis(2))
+                .map(|plane| plane.as_standard_layout().into_owned())
+                .collect(),
+        ));
+    }
     let values = if one_dimensional {
         values.insert_axis(Axis(0))
     } else {
@@ -100,31 +133,55 @@ fn parse_npy(bytes: &[u8]) -> Result<NpyArray, String> {
         .map_err(|e| e.to_string())?
         .as_standard_layout()
         .into_owned();
-    Ok(NpyArray {
+    Ok(NpyPlanes::Plane(NpyArray {
         values,
         one_dimensional,
-    })
+    }))
 }
 
-/// Writes little-endian float64, replacing `path` whole or not at all.
-pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
+/// Writes C planes of one shape as one H×W×C little-endian float64 array, atomically.
+pub fn write_npy_stack(path: &Path, planes: &[Array2<f64>]) -> Result<(), NpyError> {
+    let (h, w) = planes.first().map_or((0, 0), |p| p.dim());
+    let stack = Array3::from_shape_fn((h, w, planes.len()), |(r, c, k)| planes[k][[r, c]]);
+    write_encoded(path, stack.len(), |bytes| stack.write_npy(bytes))
+}
+
+/// Encodes into memory, then replaces `path` whole or not at all.
+fn write_encoded(
+    path: &Path,
+    elements: usize,
+    encode: impl FnOnce(&mut Vec<u8>) -> Result<(), ndarray_npy::WriteNpyError>,
+) -> Result<(), NpyError> {
     let write_error = |source| NpyError::Write {
         path: path.to_path_buf(),
         source,
     };
-    let mut bytes = Vec::with_capacity(128 + array.values.len() * 8);
-    let encoded = if array.one_dimensional && array.values.nrows() == 1 {
-        array.values.row(0).write_npy(&mut bytes)
-    } else {
-        array.values.write_npy(&mut bytes)
-    };
-    encoded.map_err(|e| write_error(std::io::Error::other(e.to_string())))?;
+    let mut bytes = Vec::with_capacity(128 + elements * 8);
+    encode(&mut bytes).map_err(|e| write_error(std::io::Error::other(e.to_string())))?;
     atomic_file::write(path, &bytes).map_err(write_error)
+}
+
+/// Writes little-endian float64, replacing `path` whole or not at all.
+pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
+    write_encoded(path, array.values.len(), |bytes| {
+        if array.one_dimensional && array.values.nrows() == 1 {
+            array.values.row(0).write_npy(bytes)
+        } else {
+            array.values.write_npy(bytes)
+        }
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn plane(planes: NpyPlanes) -> NpyArray {
+        match planes {
+            NpyPlanes::Plane(a) => a,
+            NpyPlanes::Stack(_) => panic!("a stack, not a plane"),
+        }
+    }
 
     fn numpy_file(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
         let mut header =
@@ -170,7 +227,7 @@ mod tests {
             .iter()
             .flat_map(|v| v.to_le_bytes())
             .collect();
-        let a = parse_npy(&numpy_file("<f4", "(2, 2)", &data)).unwrap();
+        let a = plane(parse_npy(&numpy_file("<f4", "(2, 2)", &data)).unwrap());
         assert_eq!(a.values, ndarray::array![[1.0, 2.0], [3.0, 4.0]]);
         assert!(!a.one_dimensional);
     }
@@ -183,8 +240,28 @@ mod tests {
             .flat_map(|v| v.to_be_bytes())
             .collect();
         let bytes = in_fortran_order(numpy_file(">f8", "(2, 2)", &data));
-        let a = parse_npy(&bytes).unwrap();
+        let a = plane(parse_npy(&bytes).unwrap());
         assert_eq!(a.values, ndarray::array![[1.0, 2.0], [3.0, 4.0]]);
+    }
+
+    #[test]
+    fn an_rgb_stack_is_read_as_planes_and_written_back_whole() {
+        // numpy.save of np.arange(12.).reshape(2, 2, 3): pixel (r, c) holds 6r + 3c + k.
+        let data: Vec<u8> = (0..12).flat_map(|v| f64::from(v).to_le_bytes()).collect();
+        let NpyPlanes::Stack(planes) = parse_npy(&numpy_file("<f8", "(2, 2, 3)", &data)).unwrap()
+        else {
+            panic!("a plane, not a stack")
+        };
+        assert_eq!(planes.len(), 3);
+        assert_eq!(planes[1], ndarray::array![[1.0, 4.0], [7.0, 10.0]]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rgb.npy");
+        write_npy_stack(&path, &planes).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(parse_npy(&bytes).unwrap(), NpyPlanes::Stack(planes));
+        // The plain reader refuses a stack with the reason.
+        let err = read_npy(&path).unwrap_err().to_string();
+        assert!(err.contains("3-D array is not supported here"), "{err}");
     }
 
     #[test]
@@ -192,8 +269,8 @@ mod tests {
         assert!(parse_npy(b"hello").is_err());
         let err = parse_npy(&numpy_file("<i8", "(2,)", &[0; 16])).unwrap_err();
         assert!(err.contains("not supported"), "{err}");
-        let err = parse_npy(&numpy_file("<f8", "(2, 2, 2)", &[0; 64])).unwrap_err();
-        assert!(err.contains("3-D"), "{err}");
+        let err = parse_npy(&numpy_file("<f8", "(2, 2, 2, 1)", &[0; 64])).unwrap_err();
+        assert!(err.contains("4-D"), "{err}");
         let err = parse_npy(&numpy_file("<f8", "(3,)", &[0; 16])).unwrap_err();
         assert!(err.contains("16 bytes follow"), "{err}");
         let err = parse_npy(&numpy_file("<f8", "(2, 2)", &[0; 40])).unwrap_err();

@@ -1,13 +1,18 @@
-//! `accom solve`: the inverse problem of docs/design.md §7 on `.npy` arrays; prints the objective.
+//! `accom solve`: the inverse problem of docs/design.md §7 on `.npy` arrays; prints the
+//! objective. A target of C planes (H×W×C, e.g. RGB) takes C kernels, one per plane in
+//! order, and is solved plane by plane in parallel into an H×W×C display image.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
+use rayon::prelude::*;
 
-use accom::base::npy::{NpyArray, read_npy, write_npy};
+use accom::base::npy::{
+    NpyArray, NpyPlanes, read_npy, read_npy_planes, write_npy, write_npy_stack,
+};
 use accom::render::admm::admm;
 use accom::render::objective::Problem;
-use accom::render::plane::Filter;
+use accom::render::plane::{Filter, Plane};
 use accom::render::tikhonov::{Prior, tikhonov};
 
 use super::{BoundaryArg, CliError, SolverParams};
@@ -20,12 +25,13 @@ enum SolveMethod {
 
 #[derive(Debug, Args)]
 pub struct SolveArgs {
-    /// Target retinal image (1-D or 2-D).
+    /// Target retinal image: 1-D, 2-D, or H×W×C planes (e.g. R, G, B).
     #[arg(long)]
     target: PathBuf,
-    /// Kernel with odd sides, centred at (size−1)/2.
-    #[arg(long)]
-    kernel: PathBuf,
+    /// Kernel with odd sides, centred at (size−1)/2; give it once per plane of an H×W×C
+    /// target, in the planes' order (R, G, B).
+    #[arg(long, required = true)]
+    kernel: Vec<PathBuf>,
     #[command(flatten)]
     solver_params: SolverParams,
     /// admm (box-constrained TV, iterative) or tikhonov (closed form with a gradient prior, then clipped).
@@ -39,13 +45,21 @@ pub struct SolveArgs {
     out: PathBuf,
 }
 
-pub fn run(args: SolveArgs) -> Result<(), CliError> {
-    let target = read_npy(&args.target).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let kernel = read_npy(&args.kernel).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let filter = Filter::new(kernel.values)
-        .map_err(|e| CliError::bad_input(format!("{}: {e}", args.kernel.display())))?;
+/// One plane's display image, its objective and how it was found.
+struct Solved {
+    display: Plane,
+    objective: f64,
+    summary: String,
+}
+
+fn kernel(path: &Path) -> Result<Filter, CliError> {
+    let kernel = read_npy(path).map_err(|e| CliError::bad_input(e.to_string()))?;
+    Filter::new(kernel.values).map_err(|e| CliError::bad_input(format!("{}: {e}", path.display())))
+}
+
+fn solve_plane(args: &SolveArgs, target: &Plane, filter: Filter) -> Result<Solved, CliError> {
     let problem = Problem {
-        target: target.values.mapv(|v| v as f32),
+        target: target.clone(),
         filter,
         boundary: args.boundary.into(),
         tv: args.solver_params.tv.into(),
@@ -92,21 +106,70 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     if let Some(((row, column), value)) = display.indexed_iter().find(|(_, v)| !v.is_finite()) {
         return Err(CliError::failed(format!(
             "the solver diverged (pixel at row {row}, column {column} is {value}); {summary}. \
-             Nothing was written; try a smaller --rho or --adaptive-rho"
+             Nothing was written; try a smaller --rho or leave ρ to its default"
         )));
     }
     let conv = problem.convolver();
     let (data, tv) = problem.terms(&display, &conv);
-    write_npy(
-        &args.out,
-        &NpyArray {
-            values: display.mapv(f64::from),
-            one_dimensional: target.one_dimensional,
-        },
-    )
-    .map_err(|e| CliError::failed(e.to_string()))?;
-    eprintln!("{summary}; data term {data:.9}, TV {tv:.9}");
-    // The objective alone on stdout, for scripts.
-    println!("{:.12e}", data + args.solver_params.psi * tv);
+    Ok(Solved {
+        display,
+        objective: data + args.solver_params.psi * tv,
+        summary: format!("{summary}; data term {data:.9}, TV {tv:.9}"),
+    })
+}
+
+pub fn run(args: SolveArgs) -> Result<(), CliError> {
+    let target = read_npy_planes(&args.target).map_err(|e| CliError::bad_input(e.to_string()))?;
+    let planes: Vec<Plane> = match &target {
+        NpyPlanes::Plane(array) => vec![array.values.mapv(|v| v as f32)],
+        NpyPlanes::Stack(stack) => stack.iter().map(|p| p.mapv(|v| v as f32)).collect(),
+    };
+    if args.kernel.len() != planes.len() {
+        return Err(CliError::bad_input(format!(
+            "{} has {} plane{} but --kernel was given {} time{}; give one kernel per plane, \
+             in the planes' order",
+            args.target.display(),
+            planes.len(),
+            if planes.len() == 1 { "" } else { "s" },
+            args.kernel.len(),
+            if args.kernel.len() == 1 { "" } else { "s" },
+        )));
+    }
+    let filters = args
+        .kernel
+        .iter()
+        .map(|path| kernel(path))
+        .collect::<Result<Vec<_>, _>>()?;
+    let solved = planes
+        .par_iter()
+        .zip(filters)
+        .map(|(plane, filter)| solve_plane(&args, plane, filter))
+        .collect::<Result<Vec<_>, _>>()?;
+    let written = match &target {
+        NpyPlanes::Plane(array) => write_npy(
+            &args.out,
+            &NpyArray {
+                values: solved[0].display.mapv(f64::from),
+                one_dimensional: array.one_dimensional,
+            },
+        ),
+        NpyPlanes::Stack(_) => write_npy_stack(
+            &args.out,
+            &solved
+                .iter()
+                .map(|s| s.display.mapv(f64::from))
+                .collect::<Vec<_>>(),
+        ),
+    };
+    written.map_err(|e| CliError::failed(e.to_string()))?;
+    for (i, s) in solved.iter().enumerate() {
+        if solved.len() == 1 {
+            eprintln!("{}", s.summary);
+        } else {
+            eprintln!("plane {i}: {}", s.summary);
+        }
+    }
+    // The objective alone on stdout (summed over planes), for scripts.
+    println!("{:.12e}", solved.iter().map(|s| s.objective).sum::<f64>());
     Ok(())
 }
