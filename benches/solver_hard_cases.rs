@@ -11,8 +11,7 @@
 use std::time::Instant;
 
 use accom::render::admm::{AdmmOptions, admm};
-use accom::render::hard_cases::hard_cases;
-use accom::render::plane::clipped;
+use accom::render::hard_cases::{hard_cases, way_to_optimum};
 use accom::render::reference::reference_optimum;
 
 const ITERATION_CAP: usize = 5000;
@@ -55,20 +54,13 @@ fn main() {
         let reference = reference_optimum(problem, 1e-6, 2_000_000);
         let reference_s = started.elapsed().as_secs_f64();
         let optimum = reference.lower_bound.max(0.0);
-        let conv = problem.convolver();
-        let showing_target = problem.objective(&clipped(&problem.target), &conv);
         let mut cells = Vec::new();
         for (k, (_, options)) in configurations.iter().enumerate() {
             let cell = match admm(problem, options, None) {
                 Ok(report) => {
                     let true_gap = (report.objective - optimum) / optimum.max(1e-300);
-                    // Where showing the target is itself optimal there is no way to go.
                     let floor = 1e-9 * problem.target.len() as f64;
-                    let way = if showing_target - optimum > floor {
-                        Some((report.objective - optimum).max(0.0) / (showing_target - optimum))
-                    } else {
-                        None
-                    };
+                    let way = way_to_optimum(problem, report.objective, optimum);
                     if way.is_none_or(|w| w <= 0.01) || report.objective - optimum <= floor {
                         within[k] += 1;
                     }

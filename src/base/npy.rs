@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array2, Array3, ArrayD, Axis, Ix2, Ix3};
+use ndarray::{Array2, ArrayD, Axis, Ix2, Ix3};
 use ndarray_npy::npy::header::Header;
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 
@@ -141,8 +141,11 @@ fn parse_npy(bytes: &[u8]) -> Result<NpyPlanes, String> {
 
 /// Writes C planes of one shape as one H×W×C little-endian float64 array, atomically.
 pub fn write_npy_stack(path: &Path, planes: &[Array2<f64>]) -> Result<(), NpyError> {
-    let (h, w) = planes.first().map_or((0, 0), |p| p.dim());
-    let stack = Array3::from_shape_fn((h, w, planes.len()), |(r, c, k)| planes[k][[r, c]]);
+    let views: Vec<_> = planes.iter().map(|p| p.view()).collect();
+    let stack = ndarray::stack(Axis(2), &views).map_err(|e| NpyError::Write {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(format!("planes of different shapes: {e}")),
+    })?;
     write_encoded(path, stack.len(), |bytes| stack.write_npy(bytes))
 }
 

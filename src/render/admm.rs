@@ -187,7 +187,7 @@ pub fn admm(
     // The display the latest check certified (the output: checks run on the last iteration).
     let mut checked_display = None;
     let mut stalled_short = false;
-    let mut last_gap = (f64::INFINITY, f64::INFINITY);
+    let mut last_gap = f64::INFINITY;
     let (mut best_gap, mut best_gap_iteration) = (f64::INFINITY, 0);
     let alpha = options.relaxation as f32;
     let psi = problem.psi as f32;
@@ -285,16 +285,7 @@ pub fn admm(
             }
             best_lower = best_lower.max(certificate.lower_bound());
             let gap = (certificate.objective - best_lower).max(0.0);
-            last_gap = (
-                gap,
-                if gap == 0.0 {
-                    0.0
-                } else if best_lower > 0.0 {
-                    gap / best_lower
-                } else {
-                    f64::INFINITY
-                },
-            );
+            last_gap = gap;
             let floor = GAP_FLOOR_PER_PIXEL * (h * w) as f64;
             // Near the optimum, and (ten times the tolerance) near it on the way from
             // showing the target: where that way is short, the second is the stricter.
@@ -304,7 +295,7 @@ pub fn admm(
                 || gap <= floor;
             checked_display = Some((candidate, certificate.objective));
             // Tighter as the gap closes, and ten times tighter whenever it did not close.
-            cg_tolerance = cg_tolerance.min(CG_PER_GAP * last_gap.1);
+            cg_tolerance = cg_tolerance.min(CG_PER_GAP * relative(gap, best_lower));
             if gap < 0.99 * best_gap {
                 (best_gap, best_gap_iteration) = (gap, iteration);
             } else {
@@ -317,7 +308,7 @@ pub fn admm(
                 break;
             }
             if stalled {
-                stall_verdict(gap, h * w, iteration, last_gap.1)?;
+                stall_verdict(gap, h * w, iteration, relative(gap, best_lower))?;
                 stalled_short = true;
                 break;
             }
@@ -395,8 +386,8 @@ pub fn admm(
         iterations,
         converged,
         stalled: stalled_short,
-        gap: last_gap.0,
-        relative_gap: last_gap.1,
+        gap: last_gap,
+        relative_gap: relative(last_gap, best_lower),
         primal_residual: residuals.0,
         dual_residual: residuals.1,
         initial_rho,
@@ -404,6 +395,18 @@ pub fn admm(
         seconds: started.elapsed().as_secs_f64(),
         objective_history: history,
     })
+}
+
+/// A gap relative to the lower bound on the optimum: 0 for no gap, ∞ (or no check yet)
+/// where the bound is not positive.
+fn relative(gap: f64, lower_bound: f64) -> f64 {
+    if gap == 0.0 {
+        0.0
+    } else if lower_bound > 0.0 {
+        gap / lower_bound
+    } else {
+        f64::INFINITY
+    }
 }
 
 /// A stall short of the tolerance: an output only if the display is certified within a

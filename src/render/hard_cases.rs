@@ -6,7 +6,7 @@
 
 use super::conv::{Boundary, convolve_direct};
 use super::objective::Problem;
-use super::plane::{Filter, Plane};
+use super::plane::{Filter, Plane, clipped};
 use super::tv::TvKind;
 use crate::optics::pillbox::{disk, pillbox};
 use crate::optics::psf::{PsfRequest, Spectrum, wave_psf};
@@ -16,6 +16,16 @@ use crate::optics::psf::{PsfRequest, Spectrum, wave_psf};
 pub struct HardCase {
     pub name: String,
     pub problem: Problem,
+}
+
+/// The share of the way from showing the target (clipped) to the optimum at which a
+/// solve with `objective` stopped; `None` where showing the target is itself optimal
+/// (within 1e-9 per pixel), so there is no way to go.
+pub fn way_to_optimum(problem: &Problem, objective: f64, optimum: f64) -> Option<f64> {
+    let showing_target = problem.objective(&clipped(&problem.target), &problem.convolver());
+    let floor = 1e-9 * problem.target.len() as f64;
+    (showing_target - optimum > floor)
+        .then(|| (objective - optimum).max(0.0) / (showing_target - optimum))
 }
 
 /// A deterministic texture in [0.05, 0.95]: noise over a checkerboard.

@@ -3,7 +3,7 @@
 use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, convolve_direct};
-use super::hard_cases::{asymmetric, hard_cases, texture};
+use super::hard_cases::{asymmetric, hard_cases, texture, way_to_optimum};
 use super::objective::Problem;
 use super::plane::clipped;
 use super::plane::{Filter, Plane, rms_diff};
@@ -299,16 +299,6 @@ fn fixed_and_adaptive_rho_reach_the_same_optimum() {
     );
 }
 
-/// The distance `f − f*` and the share of the way from showing the target to the optimum.
-fn distance(p: &Problem, objective: f64, optimum: f64) -> (f64, Option<f64>) {
-    let conv = p.convolver();
-    let showing_target = p.objective(&clipped(&p.target), &conv);
-    let floor = 1e-9 * p.target.len() as f64;
-    let way = (showing_target - optimum > floor)
-        .then(|| (objective - optimum).max(0.0) / (showing_target - optimum));
-    (objective - optimum, way)
-}
-
 /// The hard cases by name (the bench `solver_hard_cases` runs all fifty): at the
 /// defaults with a 5000-iteration cap each ends within 1 % of the way from showing the
 /// target to the certified optimum, and where it says it converged, within 1e-3 of it.
@@ -347,7 +337,10 @@ fn defaults_reach_the_certified_optimum_on_the_hard_cases() {
             ..AdmmOptions::default()
         };
         let report = admm(p, &options, None).unwrap_or_else(|e| panic!("{name}: {e}"));
-        let (excess, way) = distance(p, report.objective, optimum);
+        let (excess, way) = (
+            report.objective - optimum,
+            way_to_optimum(p, report.objective, optimum),
+        );
         let floor = 1e-7 * p.target.len() as f64;
         assert!(
             way.is_none_or(|w| w <= 0.01) || excess <= floor,
