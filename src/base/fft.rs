@@ -6,7 +6,8 @@
 //! [`Fft2`] is the complex transform in the ordinary layout, for PSF computation.
 //! Both are unnormalised forward and inverse; callers divide by `h·w` where needed.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
 use rayon::prelude::*;
 use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
@@ -102,6 +103,8 @@ fn batch_fft<T: FftNum>(data: &mut [Complex<T>], len: usize, fft: &Arc<dyn Fft<T
 }
 
 /// Real-to-complex 2-D FFT of an `h × w` image, spectrum in transposed half layout.
+/// The row-stage buffer is kept between calls: an ADMM solve transforms the same size
+/// twice per iteration, and a fresh 8 MB buffer each time costs its page faults.
 pub struct RealFft2<T: FftNum> {
     pub h: usize,
     pub w: usize,
@@ -109,6 +112,31 @@ pub struct RealFft2<T: FftNum> {
     c2r: Arc<dyn ComplexToReal<T>>,
     cols_fwd: Arc<dyn Fft<T>>,
     cols_inv: Arc<dyn Fft<T>>,
+    /// Spare `h × (w/2+1)` row-stage buffers, one per concurrent caller at most.
+    spare_rows: Mutex<Vec<Vec<Complex<T>>>>,
+}
+
+/// Row-stage buffers kept per plan (more concurrent callers allocate).
+const SPARE_ROWS: usize = 4;
+/// Plans kept by [`RealFft2::planned`]; past this many sizes the cache starts afresh.
+const PLANNED_SIZES: usize = 16;
+
+type PlanCache = Mutex<HashMap<(usize, usize), Arc<RealFft2<f32>>>>;
+static PLANS: LazyLock<PlanCache> = LazyLock::new(Mutex::default);
+
+impl RealFft2<f32> {
+    /// The f32 plan for `h × w`, planned once per process and shared by every caller
+    /// (convolvers, solvers, the simulated retina).
+    pub fn planned(h: usize, w: usize) -> Arc<RealFft2<f32>> {
+        let mut plans = PLANS.lock().unwrap_or_else(PoisonError::into_inner);
+        if plans.len() >= PLANNED_SIZES && !plans.contains_key(&(h, w)) {
+            plans.clear();
+        }
+        plans
+            .entry((h, w))
+            .or_insert_with(|| Arc::new(RealFft2::new(h, w)))
+            .clone()
+    }
 }
 
 impl<T: FftNum> RealFft2<T> {
@@ -122,6 +150,27 @@ impl<T: FftNum> RealFft2<T> {
             c2r: real.plan_fft_inverse(w),
             cols_fwd: complex.plan_fft_forward(h),
             cols_inv: complex.plan_fft_inverse(h),
+            spare_rows: Mutex::default(),
+        }
+    }
+
+    /// A row-stage buffer; every element is overwritten before it is read.
+    fn take_rows(&self) -> Vec<Complex<T>> {
+        let spare = self
+            .spare_rows
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .pop();
+        spare.unwrap_or_else(|| vec![Complex::new(T::zero(), T::zero()); self.h * self.half_w()])
+    }
+
+    fn give_rows(&self, rows: Vec<Complex<T>>) {
+        let mut spare = self
+            .spare_rows
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        if spare.len() < SPARE_ROWS {
+            spare.push(rows);
         }
     }
 
@@ -140,8 +189,7 @@ impl<T: FftNum> RealFft2<T> {
         let (h, w, hw) = (self.h, self.w, self.half_w());
         assert_eq!(image.len(), h * w);
         assert_eq!(spectrum.len(), hw * h);
-        let zero = Complex::new(T::zero(), T::zero());
-        let mut rows = vec![zero; h * hw];
+        let mut rows = self.take_rows();
         let r2c = &self.r2c;
         let body = |(input, scratch): (&mut Vec<T>, &mut Vec<Complex<T>>),
                     (src, dst): (&[T], &mut [Complex<T>])| {
@@ -164,6 +212,7 @@ impl<T: FftNum> RealFft2<T> {
             }
         }
         transpose(&rows, h, hw, spectrum);
+        self.give_rows(rows);
         batch_fft(spectrum, h, &self.cols_fwd);
     }
 
@@ -173,8 +222,7 @@ impl<T: FftNum> RealFft2<T> {
         let (h, w, hw) = (self.h, self.w, self.half_w());
         assert_eq!(image.len(), h * w);
         batch_fft(spectrum, h, &self.cols_inv);
-        let zero = Complex::new(T::zero(), T::zero());
-        let mut rows = vec![zero; h * hw];
+        let mut rows = self.take_rows();
         transpose(spectrum, hw, h, &mut rows);
         let c2r = &self.c2r;
         let w_even = w % 2 == 0;
@@ -198,6 +246,7 @@ impl<T: FftNum> RealFft2<T> {
                 body(&mut scratch, x);
             }
         }
+        self.give_rows(rows);
     }
 }
 
@@ -302,6 +351,29 @@ mod tests {
             for (a, b) in back.iter().zip(&image) {
                 assert!((a / (h * w) as f64 - b).abs() < 1e-12);
             }
+        }
+    }
+
+    #[test]
+    fn planned_plans_are_shared_and_reused_buffers_change_nothing() {
+        let (h, w) = (36, 50);
+        let plan = RealFft2::planned(h, w);
+        assert!(Arc::ptr_eq(&plan, &RealFft2::planned(h, w)));
+        let image: Vec<f32> = pseudo_random(h * w, 4).iter().map(|v| *v as f32).collect();
+        let other: Vec<f32> = pseudo_random(h * w, 5).iter().map(|v| *v as f32).collect();
+        let transform = |input: &[f32]| {
+            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+            plan.forward(input, &mut spectrum);
+            let mut back = vec![0.0f32; h * w];
+            plan.inverse(&mut spectrum.clone(), &mut back);
+            (spectrum, back)
+        };
+        let first = transform(&image);
+        // The second call runs on the buffers the first left behind (holding `other`'s).
+        transform(&other);
+        assert_eq!(transform(&image), first);
+        for (a, b) in first.1.iter().zip(&image) {
+            assert!((a / (h * w) as f32 - b).abs() < 1e-5);
         }
     }
 

@@ -22,7 +22,8 @@ use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 use rayon::prelude::*;
 
-use super::tv::{Shape, TvKind, adjoint_row, gradient, gradient_row};
+use super::splits::{State, z_row};
+use super::tv::{Shape, TvKind, adjoint_row, gradient_row};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
@@ -124,17 +125,6 @@ const GREY_LEVEL_SQ: f64 = 1.0 / (255.0 * 255.0);
 const BALANCE_MU: f64 = 10.0;
 const BALANCE_TAU: f64 = 2.0;
 
-/// Per-pixel ADMM state, interleaved so one row-parallel pass updates it all.
-#[derive(Debug, Clone, Copy, Default)]
-struct Cell {
-    z1x: f32,
-    z1y: f32,
-    u1x: f32,
-    u1y: f32,
-    z2: f32,
-    u2: f32,
-}
-
 /// Residuals are checked (and ρ balanced) every this many iterations: the check costs
 /// an extra pass over the image.
 const CHECK_EVERY: usize = 5;
@@ -155,21 +145,7 @@ pub fn admm(
         Some(start) => start.as_standard_layout().into_owned(),
         None => clipped(&problem.target),
     };
-    let (gx0, gy0) = gradient(&x, problem.boundary);
-    // z − u, kept by the z-pass for the next D-update's right-hand side; z₂ starts at x.
-    let mut q = row_major(&x).into_owned();
-    let mut cells: Vec<Cell> = (0..h * w)
-        .map(|i| Cell {
-            z1x: gx0[i],
-            z1y: gy0[i],
-            z2: q[i],
-            ..Cell::default()
-        })
-        .collect();
-    let mut px = gx0;
-    let mut py = gy0;
-    // Changes of z on check iterations, for the dual residual.
-    let mut dz = vec![[0.0f32; 3]; h * w];
+    let mut state = State::new(&x, problem.boundary);
     let mut v = Plane::zeros((h, w));
     let initial_rho = options
         .rho
@@ -200,70 +176,38 @@ pub fn admm(
         iterations = iteration;
         let check = iteration % CHECK_EVERY == 0 || iteration == options.max_iterations;
         // v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
+        let fields = (&state.px[..], &state.py[..], &state.q[..]);
         row_major_mut(&mut v)
             .par_chunks_mut(w)
             .enumerate()
-            .for_each(|(r, out)| adjoint_row(out, shape, r, (&px, &py, &q)));
+            .for_each(|(r, out)| adjoint_row(out, shape, r, fields));
         update.solve(&v, rho, cg_tolerance, &mut x);
         // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
         let t = psi / rho;
         let xs = &*row_major(&x);
-        let primal_sq = cells
-            .par_chunks_mut(w)
-            .zip(px.par_chunks_mut(w))
-            .zip(py.par_chunks_mut(w))
-            .zip(q.par_chunks_mut(w))
-            .zip(dz.par_chunks_mut(w))
+        let z_pass = match (tv, check) {
+            (TvKind::Isotropic, false) => z_row::<true, false>,
+            (TvKind::Isotropic, true) => z_row::<true, true>,
+            (TvKind::Anisotropic, false) => z_row::<false, false>,
+            (TvKind::Anisotropic, true) => z_row::<false, true>,
+        };
+        let primal_sq = state
+            .par_rows(w)
             .enumerate()
-            .map(|(r, ((((row, px_row), py_row), q_row), dz_row))| {
-                let mut gx = vec![0.0f32; w];
-                let mut gy = vec![0.0f32; w];
-                gradient_row(&mut gx, &mut gy, xs, shape, r);
-                let x_row = &xs[r * w..(r + 1) * w];
-                let mut primal_sq = 0.0f64;
-                for c in 0..w {
-                    let (xi, gxi, gyi) = (x_row[c], gx[c], gy[c]);
-                    let old = row[c];
-                    let ax = alpha * gxi + (1.0 - alpha) * old.z1x;
-                    let ay = alpha * gyi + (1.0 - alpha) * old.z1y;
-                    let (sx_in, sy_in) = (ax + old.u1x, ay + old.u1y);
-                    let (sx, sy) = match tv {
-                        TvKind::Anisotropic => (soft(sx_in, t), soft(sy_in, t)),
-                        TvKind::Isotropic => {
-                            let m = (sx_in * sx_in + sy_in * sy_in).sqrt();
-                            let k = if m > t { 1.0 - t / m } else { 0.0 };
-                            (k * sx_in, k * sy_in)
-                        }
-                    };
-                    let a2 = alpha * xi + (1.0 - alpha) * old.z2;
-                    let z2 = (a2 + old.u2).clamp(0.0, 1.0);
-                    let cell = Cell {
-                        z1x: sx,
-                        z1y: sy,
-                        u1x: old.u1x + ax - sx,
-                        u1y: old.u1y + ay - sy,
-                        z2,
-                        u2: old.u2 + a2 - z2,
-                    };
-                    row[c] = cell;
-                    px_row[c] = cell.z1x - cell.u1x;
-                    py_row[c] = cell.z1y - cell.u1y;
-                    q_row[c] = cell.z2 - cell.u2;
-                    if check {
-                        dz_row[c] = [sx - old.z1x, sy - old.z1y, z2 - old.z2];
-                        let sq = |v: f32| f64::from(v) * f64::from(v);
-                        primal_sq += sq(gxi - sx) + sq(gyi - sy) + sq(xi - z2);
-                    }
-                }
-                primal_sq
-            })
+            .map_init(
+                || (vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]),
+                |(gx, gy, residual), (r, row)| {
+                    gradient_row(gx, gy, xs, shape, r);
+                    z_pass(row, &xs[r * w..(r + 1) * w], gx, gy, residual, alpha, t)
+                },
+            )
             .sum::<f64>();
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
         }
         if checking && (iteration % GAP_EVERY == 0 || iteration == options.max_iterations) {
-            let (yx, yy): (Vec<f32>, Vec<f32>) =
-                cells.iter().map(|c| (rho * c.u1x, rho * c.u1y)).unzip();
+            let yx: Vec<f32> = state.u1x.iter().map(|u| rho * u).collect();
+            let yy: Vec<f32> = state.u1y.iter().map(|u| rho * u).collect();
             let mut candidate = clipped(&x);
             let mut certificate = problem.certificate(&candidate, &conv, &yx, &yy);
             // Only where rounding could show: ψ·(an ulp step at every pixel) against the
@@ -271,7 +215,7 @@ pub fn admm(
             if problem.psi * (h * w) as f64 * 2.0 * f64::from(f32::EPSILON)
                 > 0.1 * options.tolerance * certificate.objective
             {
-                let flat = flatten_plateaus(&x, &cells, shape);
+                let flat = flatten_plateaus(&x, (&state.z1x, &state.z1y), shape);
                 let flat_certificate = problem.certificate(&flat, &conv, &yx, &yy);
                 if flat_certificate.objective < certificate.objective {
                     (candidate, certificate) = (flat, flat_certificate);
@@ -317,16 +261,12 @@ pub fn admm(
             continue;
         }
         // Dual residual ρ||∇ᵀΔz₁ + Δz₂|| (Boyd §3.3), balanced against the primal one.
-        let (dzx, dzy, dz2): (Vec<f32>, Vec<f32>, Vec<f32>) = (
-            dz.iter().map(|d| d[0]).collect(),
-            dz.iter().map(|d| d[1]).collect(),
-            dz.iter().map(|d| d[2]).collect(),
-        );
+        let changes = (&state.dz1x[..], &state.dz1y[..], &state.dz2[..]);
         let dual_sq: f64 = (0..h)
             .into_par_iter()
             .map(|r| {
                 let mut d_row = vec![0.0f32; w];
-                adjoint_row(&mut d_row, shape, r, (&dzx, &dzy, &dz2));
+                adjoint_row(&mut d_row, shape, r, changes);
                 d_row
                     .iter()
                     .map(|v| f64::from(*v) * f64::from(*v))
@@ -346,21 +286,7 @@ pub fn admm(
             };
             if factor != 1.0 {
                 rho *= factor as f32;
-                // Scaled duals u = y/ρ change inversely with ρ; z − u changes with them.
-                let inv = 1.0 / factor as f32;
-                cells
-                    .par_iter_mut()
-                    .zip(px.par_iter_mut())
-                    .zip(py.par_iter_mut())
-                    .zip(q.par_iter_mut())
-                    .for_each(|(((c, px), py), q)| {
-                        c.u1x *= inv;
-                        c.u1y *= inv;
-                        c.u2 *= inv;
-                        *px = c.z1x - c.u1x;
-                        *py = c.z1y - c.u1y;
-                        *q = c.z2 - c.u2;
-                    });
+                state.rescale_duals(1.0 / factor as f32, w);
             }
         }
     }
@@ -431,7 +357,7 @@ pub(super) fn stall_verdict(
 /// split set to zero (`z₁ = 0`) take their plateau's mean. Where ψ is large, f32 rounding
 /// leaves ulp-sized steps on the plateaus of the optimum, and `ψ·TV` of those steps alone
 /// can exceed the tolerance (ψ = 100 on 200 pixels: about 1e-3 of the objective).
-fn flatten_plateaus(x: &Plane, cells: &[Cell], shape: Shape) -> Plane {
+fn flatten_plateaus(x: &Plane, (z1x, z1y): (&[f32], &[f32]), shape: Shape) -> Plane {
     let Shape { h, w, circular } = shape;
     let mut parent: Vec<usize> = (0..h * w).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
@@ -452,10 +378,10 @@ fn flatten_plateaus(x: &Plane, cells: &[Cell], shape: Shape) -> Plane {
             let i = r * w + c;
             let right = (c + 1 < w || circular).then(|| r * w + (c + 1) % w);
             let down = (r + 1 < h || circular).then(|| ((r + 1) % h) * w + c);
-            if let Some(j) = right.filter(|_| cells[i].z1x == 0.0) {
+            if let Some(j) = right.filter(|_| z1x[i] == 0.0) {
                 join(i, j);
             }
-            if let Some(j) = down.filter(|_| cells[i].z1y == 0.0) {
+            if let Some(j) = down.filter(|_| z1y[i] == 0.0) {
                 join(i, j);
             }
         }
@@ -474,14 +400,4 @@ fn flatten_plateaus(x: &Plane, cells: &[Cell], shape: Shape) -> Plane {
         })
         .collect();
     super::plane::from_row_major(h, w, flat)
-}
-
-fn soft(v: f32, t: f32) -> f32 {
-    if v > t {
-        v - t
-    } else if v < -t {
-        v + t
-    } else {
-        0.0
-    }
 }

@@ -1,6 +1,8 @@
 //! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (docs/design.md §7), with circular or
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
+use std::sync::Arc;
+
 use rustfft::num_complex::Complex;
 
 use super::plane::{Filter, Plane, from_row_major, row_major};
@@ -43,7 +45,7 @@ pub struct Convolver {
     big_w: usize,
     top: usize,
     left: usize,
-    plan: RealFft2<f32>,
+    plan: Arc<RealFft2<f32>>,
     /// Transfer function of the filter on the FFT grid (transposed half layout).
     otf: Vec<Complex<f32>>,
 }
@@ -51,7 +53,7 @@ pub struct Convolver {
 impl Convolver {
     pub fn new(h: usize, w: usize, filter: &Filter, boundary: Boundary) -> Convolver {
         let (big_h, big_w, top, left) = fft_grid(h, w, filter, boundary);
-        let plan = RealFft2::<f32>::new(big_h, big_w);
+        let plan = RealFft2::planned(big_h, big_w);
         let otf = transfer_function(&plan, filter);
         Convolver {
             h,

@@ -2,6 +2,8 @@
 //! the FFT for circular boundaries; for replicate boundaries, conjugate gradients
 //! preconditioned by the circular solve.
 
+use std::sync::{Arc, Mutex, PoisonError};
+
 use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, Convolver, transfer_function};
@@ -14,33 +16,34 @@ use crate::base::fft::RealFft2;
 /// The D-update, planned once per problem.
 pub(super) enum Update {
     Circular {
-        plan: RealFft2<f32>,
+        system: CircularSystem,
         /// 2·conj(K)·FFT(I).
         data_rhs: Vec<Complex<f32>>,
-        k2: Vec<f32>,
-        g2: Vec<f32>,
     },
     Replicate {
         conv: Convolver,
         /// 2·Kᵀ I.
         data_rhs: Plane,
         /// The circular solve used as preconditioner.
-        preconditioner: Box<Update>,
+        preconditioner: CircularSystem,
     },
 }
 
-impl Update {
-    /// `max|K̂|²` on the grid of the circular solve.
-    pub(super) fn kernel_gain_sq(&self) -> f64 {
-        match self {
-            Update::Circular { k2, .. } => k2.iter().fold(0.0f32, |m, v| m.max(*v)).into(),
-            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
-        }
-    }
+/// `(2KᵀK + ρ∇ᵀ∇ + ρ)` with circular boundaries: diagonal under the FFT. Its inverse
+/// symbol (with the FFT's `1/(h·w)` folded in) is kept for the ρ it was last used at —
+/// ρ changes only when the residuals are rebalanced — and so is the spectrum buffer.
+pub(super) struct CircularSystem {
+    plan: Arc<RealFft2<f32>>,
+    k2: Vec<f32>,
+    g2: Vec<f32>,
+    inverse: Mutex<(f32, Vec<f32>)>,
+    spectrum: Mutex<Vec<Complex<f32>>>,
+}
 
-    fn circular(problem: &Problem) -> Update {
+impl CircularSystem {
+    fn new(problem: &Problem) -> (CircularSystem, Vec<Complex<f32>>) {
         let (h, w) = problem.target.dim();
-        let plan = RealFft2::<f32>::new(h, w);
+        let plan = RealFft2::planned(h, w);
         let otf = transfer_function(&plan, &problem.filter);
         let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
         plan.forward(&row_major(&problem.target), &mut spectrum);
@@ -51,17 +54,72 @@ impl Update {
             .collect();
         let k2 = otf.iter().map(|k| k.norm_sqr()).collect();
         let g2 = gradient_symbol(&plan);
-        Update::Circular {
+        let system = CircularSystem {
             plan,
-            data_rhs,
             k2,
             g2,
+            inverse: Mutex::new((f32::NAN, Vec::new())),
+            spectrum: Mutex::new(spectrum),
+        };
+        (system, data_rhs)
+    }
+
+    /// `x = A⁻¹ (data_rhs + v_scale·v)`, `data_rhs` already in the spectrum.
+    fn solve(
+        &self,
+        data_rhs: Option<&[Complex<f32>]>,
+        v: &[f32],
+        v_scale: f32,
+        rho: f32,
+        x: &mut [f32],
+    ) {
+        let mut inverse = self.inverse.lock().unwrap_or_else(PoisonError::into_inner);
+        if inverse.0 != rho {
+            let scale = 1.0 / (self.plan.h * self.plan.w) as f32;
+            inverse.1 = self
+                .k2
+                .iter()
+                .zip(&self.g2)
+                .map(|(k2, g2)| scale / (2.0 * k2 + rho * g2 + rho))
+                .collect();
+            inverse.0 = rho;
+        }
+        let mut spectrum = self.spectrum.lock().unwrap_or_else(PoisonError::into_inner);
+        self.plan.forward(v, &mut spectrum);
+        let inverse = &inverse.1;
+        match data_rhs {
+            Some(data) => spectrum
+                .iter_mut()
+                .zip(data)
+                .zip(inverse)
+                .for_each(|((s, d), inv)| *s = (*d + *s * v_scale) * *inv),
+            None => spectrum
+                .iter_mut()
+                .zip(inverse)
+                .for_each(|(s, inv)| *s *= *inv * v_scale),
+        }
+        self.plan.inverse(&mut spectrum, x);
+    }
+
+    /// `max|K̂|²` on the FFT grid.
+    fn kernel_gain_sq(&self) -> f64 {
+        self.k2.iter().fold(0.0f32, |m, v| m.max(*v)).into()
+    }
+}
+
+impl Update {
+    /// `max|K̂|²` on the grid of the circular solve.
+    pub(super) fn kernel_gain_sq(&self) -> f64 {
+        match self {
+            Update::Circular { system, .. } => system.kernel_gain_sq(),
+            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
         }
     }
 
     pub(super) fn new(problem: &Problem) -> Update {
+        let (system, data_rhs) = CircularSystem::new(problem);
         match problem.boundary {
-            Boundary::Circular => Update::circular(problem),
+            Boundary::Circular => Update::Circular { system, data_rhs },
             Boundary::Replicate => {
                 let conv = problem.convolver();
                 let mut data_rhs = conv.adjoint(&problem.target);
@@ -69,7 +127,7 @@ impl Update {
                 Update::Replicate {
                     conv,
                     data_rhs,
-                    preconditioner: Box::new(Update::circular(problem)),
+                    preconditioner: system,
                 }
             }
         }
@@ -79,20 +137,8 @@ impl Update {
     /// `cg_tolerance`: the relative residual the replicate solve stops at.
     pub(super) fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
         match self {
-            Update::Circular {
-                plan,
-                data_rhs,
-                k2,
-                g2,
-            } => {
-                let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-                plan.forward(&row_major(v), &mut spectrum);
-                for i in 0..spectrum.len() {
-                    spectrum[i] =
-                        (data_rhs[i] + spectrum[i] * rho) / (2.0 * k2[i] + rho * g2[i] + rho);
-                }
-                plan.inverse(&mut spectrum, row_major_mut(x));
-                *x *= 1.0 / (plan.h * plan.w) as f32;
+            Update::Circular { system, data_rhs } => {
+                system.solve(Some(data_rhs), &row_major(v), rho, rho, row_major_mut(x));
             }
             Update::Replicate {
                 conv,
@@ -134,26 +180,18 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
 /// Preconditioned CG from the previous D (warm), to relative `tolerance`.
 fn conjugate_gradients(
     conv: &Convolver,
-    preconditioner: &Update,
+    preconditioner: &CircularSystem,
     rho: f32,
     tolerance: f64,
     b: &[f32],
     x: &mut Plane,
 ) {
     const MAX_STEPS: usize = 50;
-    let zero = Plane::zeros(x.dim());
+    let dim = x.dim();
     let precondition = |r: &[f32]| -> Plane {
         // M⁻¹ r: the circular system with rhs r (its data term removed).
-        let mut out = zero.clone();
-        if let Update::Circular { plan, k2, g2, .. } = preconditioner {
-            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-            plan.forward(r, &mut spectrum);
-            for i in 0..spectrum.len() {
-                spectrum[i] /= 2.0 * k2[i] + rho * g2[i] + rho;
-            }
-            plan.inverse(&mut spectrum, row_major_mut(&mut out));
-            out *= 1.0 / (plan.h * plan.w) as f32;
-        }
+        let mut out = Plane::zeros(dim);
+        preconditioner.solve(None, r, 1.0, rho, row_major_mut(&mut out));
         out
     };
     let ax = apply_normal(conv, rho, x);

@@ -12,6 +12,7 @@ pub mod plane;
 pub mod reference;
 pub mod report;
 pub mod scene;
+mod splits;
 pub mod tikhonov;
 pub mod tv;
 

@@ -15,7 +15,7 @@ use crate::base::rng::SplitMix64;
 pub fn noise_texture(h: usize, w: usize, seed: u64, slope: f64, mean: f64, rms: f64) -> Plane {
     let mut rng = SplitMix64::new(seed);
     let white: Vec<f32> = (0..h * w).map(|_| rng.normal() as f32).collect();
-    let plan = RealFft2::<f32>::new(h, w);
+    let plan = RealFft2::planned(h, w);
     let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
     plan.forward(&white, &mut spectrum);
     for kx in 0..plan.half_w() {

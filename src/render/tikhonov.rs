@@ -41,7 +41,7 @@ pub fn tikhonov(
 ) -> Plane {
     let (h, w) = target.dim();
     let (big_h, big_w, top, left) = super::conv::fft_grid(h, w, filter, boundary);
-    let plan = RealFft2::<f32>::new(big_h, big_w);
+    let plan = RealFft2::planned(big_h, big_w);
     let otf = transfer_function(&plan, filter);
     let mut big = match boundary {
         Boundary::Circular => row_major(target).into_owned(),

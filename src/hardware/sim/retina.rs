@@ -136,7 +136,7 @@ impl RetinalImage {
             }
             Some(((f_cpd / LOWEST_CPD).log2() * BINS_PER_OCTAVE) as usize).filter(|b| *b < n_bins)
         };
-        let fft = RealFft2::<f32>::new(h, w);
+        let fft = RealFft2::planned(h, w);
         let half_w = fft.half_w();
         let cpd_per_cycle_per_px = 60.0 / pitch_arcmin;
         let mut power = vec![[0.0f64; 3]; n_bins];
