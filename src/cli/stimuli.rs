@@ -7,10 +7,14 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use accom::optics::method::Method;
+use accom::optics::spectral::KernelBudget;
 use accom::plot::{Panel, Series, line_panels};
 use accom::render::defaults::DEFAULT_PSI;
 use accom::render::report::{self, EdgeRow};
-use accom::stimuli::{Progress, StimulusSpec, build, contact_sheet};
+use accom::stimuli::{
+    Manifest, Progress, StimulusSpec, build, contact_sheet, kernel_model_markdown,
+    kernel_model_table,
+};
 
 use super::CliError;
 
@@ -29,13 +33,19 @@ enum StimuliAction {
         /// Output directory (default: stimuli/<set name>/ beside the spec).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Compute the eye's kernels with the full model (the finest wavelength sampling)
+        /// instead of the fewest samples within the spec's `kernel_error_grey`.
+        #[arg(long)]
+        exact: bool,
     },
     /// Fig. 5 of the study (edge error against defocus) and the solvers' speed against
     /// error; with --set, the contact sheet of each built set instead.
     Report {
-        /// A stimulus-set spec whose built set (beside it, or --set-dir) gets a contact
-        /// sheet: every image, labelled with what it renders and its retinal error, in
-        /// OUT/<set>-contact-sheet.png. Repeatable; only the sheets are written.
+        /// A stimulus-set spec whose built set (beside it) gets a contact sheet (every
+        /// image, labelled with what it renders and its retinal error, in
+        /// OUT/<set>-contact-sheet.png) and the table of its kernel models against the
+        /// full model (OUT/<set>-kernel-models.csv and .md). Repeatable; only these are
+        /// written.
         #[arg(long, value_name = "SPEC.toml")]
         set: Vec<PathBuf>,
         /// Where to write the figures and tables.
@@ -64,7 +74,7 @@ enum StimuliAction {
 
 pub fn run(args: StimuliArgs) -> Result<(), CliError> {
     match args.action {
-        StimuliAction::Build { spec, out } => run_build(&spec, out),
+        StimuliAction::Build { spec, out, exact } => run_build(&spec, out, exact),
         StimuliAction::Report { out, set, .. } if !set.is_empty() => run_sheets(&out, &set),
         StimuliAction::Report {
             out,
@@ -101,8 +111,8 @@ fn run_sheets(out: &Path, specs: &[PathBuf]) -> Result<(), CliError> {
     for spec_path in specs {
         let spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
         let path = out.join(format!("{}-contact-sheet.png", spec.name));
-        let sheet = contact_sheet(&default_set_dir(spec_path, &spec), &path)
-            .map_err(|e| CliError::failed(e.to_string()))?;
+        let set_dir = default_set_dir(spec_path, &spec);
+        let sheet = contact_sheet(&set_dir, &path).map_err(|e| CliError::failed(e.to_string()))?;
         println!(
             "{}: {} images on a {}×{} sheet, {}",
             spec.name,
@@ -111,12 +121,40 @@ fn run_sheets(out: &Path, specs: &[PathBuf]) -> Result<(), CliError> {
             sheet.height_px,
             path.display()
         );
+        // The sheet has read the manifest, so it is there.
+        let manifest = Manifest::load(&set_dir.join("manifest.json"))
+            .map_err(|e| CliError::failed(e.to_string()))?
+            .ok_or_else(|| CliError::failed(format!("{} has no manifest", set_dir.display())))?;
+        let spinner = ProgressBar::new_spinner();
+        spinner.set_message(format!(
+            "{}: kernels with the chosen and the full model",
+            spec.name
+        ));
+        spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+        let rows =
+            kernel_model_table(&spec, &manifest).map_err(|e| CliError::failed(e.to_string()))?;
+        spinner.finish_and_clear();
+        let stem = out.join(format!("{}-kernel-models", spec.name));
+        write(
+            &stem.with_extension("csv"),
+            &accom::base::table::write_rows(&rows),
+        )?;
+        let markdown = kernel_model_markdown(&spec.name, &rows);
+        write(&stem.with_extension("md"), &markdown)?;
+        println!(
+            "{}: {}",
+            stem.with_extension("md").display(),
+            markdown.lines().last().unwrap_or_default()
+        );
     }
     Ok(())
 }
 
-fn run_build(spec_path: &Path, out: Option<PathBuf>) -> Result<(), CliError> {
-    let spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
+fn run_build(spec_path: &Path, out: Option<PathBuf>, exact: bool) -> Result<(), CliError> {
+    let mut spec = StimulusSpec::load(spec_path).map_err(|e| CliError::bad_input(e.to_string()))?;
+    if exact {
+        spec.kernel_budget = KernelBudget::Exact;
+    }
     let out = out.unwrap_or_else(|| default_set_dir(spec_path, &spec));
     let bar = Mutex::new(None::<ProgressBar>);
     let progress = |p: Progress| {

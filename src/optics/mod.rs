@@ -10,6 +10,7 @@ pub mod method;
 pub mod mtf;
 pub mod pillbox;
 pub mod psf;
+pub mod spectral;
 
 pub use kernel::Kernel;
 pub use lca::{lca_d, primary_defocus_d};

@@ -31,6 +31,9 @@ pub const MAX_DEFOCUS_D: f64 = 50.0;
 pub struct Spectrum {
     /// (wavelength_nm, weight), weights summing to 1.
     samples: Vec<(f64, f64)>,
+    /// (peak_nm, fwhm_nm) of a Gaussian emission line, which can be sampled more finely
+    /// or coarsely (`optics::spectral`); `None` for samples given as they are.
+    gaussian: Option<(f64, f64)>,
 }
 
 impl Spectrum {
@@ -48,6 +51,7 @@ impl Spectrum {
                 .filter(|s| s.1 > 0.0)
                 .map(|(nm, w)| (nm, w / total))
                 .collect(),
+            gaussian: None,
         })
     }
 
@@ -61,14 +65,21 @@ impl Spectrum {
         positive("step_nm", step_nm)?;
         let sigma = fwhm_nm / (8.0 * 2f64.ln()).sqrt();
         let n = (1.5 * fwhm_nm / step_nm).ceil() as i64;
-        Spectrum::new(
+        let mut spectrum = Spectrum::new(
             (-n..=n)
                 .map(|i| {
                     let nm = peak_nm + i as f64 * step_nm;
                     (nm, (-0.5 * ((nm - peak_nm) / sigma).powi(2)).exp())
                 })
                 .collect(),
-        )
+        )?;
+        spectrum.gaussian = Some((peak_nm, fwhm_nm));
+        Ok(spectrum)
+    }
+
+    /// `(peak_nm, fwhm_nm)` if this is a Gaussian line.
+    pub fn gaussian_shape(&self) -> Option<(f64, f64)> {
+        self.gaussian
     }
 
     pub fn samples(&self) -> &[(f64, f64)] {
@@ -171,6 +182,26 @@ fn blur_extent_rad(pupil_mm: f64, defocus_d: f64, wavelength_nm: f64) -> f64 {
 
 /// Computes the pixel-integrated PSF.
 pub fn wave_psf(request: &PsfRequest) -> Result<Kernel, OpticsError> {
+    let size = checked_size(request)?;
+    let mut total = vec![0.0; size * size];
+    for c in &request.components {
+        let k = monochromatic(
+            request.pupil_mm,
+            c.defocus_d,
+            c.wavelength_nm,
+            request.pitch_arcmin,
+            size,
+        )?;
+        for (t, v) in total.iter_mut().zip(&k) {
+            *t += c.weight * v;
+        }
+    }
+    Ok(Kernel::normalised(size, total))
+}
+
+/// The request's kernel size, once its ranges are checked and every component's field
+/// is known to fit (before anything is allocated).
+pub(super) fn checked_size(request: &PsfRequest) -> Result<usize, OpticsError> {
     // Ranges first: a kernel's size follows from them, and is allocated below.
     within("pupil_mm", request.pupil_mm, MIN_PUPIL_MM, MAX_PUPIL_MM)?;
     within(
@@ -202,20 +233,7 @@ pub fn wave_psf(request: &PsfRequest) -> Result<Kernel, OpticsError> {
             size,
         )?;
     }
-    let mut total = vec![0.0; size * size];
-    for c in &request.components {
-        let k = monochromatic(
-            request.pupil_mm,
-            c.defocus_d,
-            c.wavelength_nm,
-            request.pitch_arcmin,
-            size,
-        )?;
-        for (t, v) in total.iter_mut().zip(&k) {
-            *t += c.weight * v;
-        }
-    }
-    Ok(Kernel::normalised(size, total))
+    Ok(size)
 }
 
 /// The fine sampling for one wavelength: oversampling factor and FFT side.
@@ -249,8 +267,8 @@ fn fine_grid(
     Ok((oversample, n))
 }
 
-/// One wavelength's kernel (`size × size`, not normalised across components).
-fn monochromatic(
+/// One wavelength's kernel (`size × size`, row-major, summing to 1).
+pub(super) fn monochromatic(
     pupil_mm: f64,
     defocus_d: f64,
     wavelength_nm: f64,

@@ -28,7 +28,11 @@ use super::plane::{Filter, Plane, Rgb, clipped, first_non_finite, rms_diff};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 use crate::optics::method::Method;
-use crate::optics::psf::{PsfRequest, Spectrum, wave_psf};
+use crate::optics::psf::Spectrum;
+use crate::optics::spectral::{KernelBudget, KernelModel, primary_kernel};
+
+/// Kernels by (primary, defocus, LCA scale, pitch) bits, with the model each was computed with.
+type KernelCache = HashMap<[u64; 4], (Filter, KernelModel)>;
 
 /// A display and an eye, as far as the optics of a stimulus need them.
 #[derive(Debug, Clone)]
@@ -39,9 +43,11 @@ pub struct Viewing {
     pub primaries: [Spectrum; 3],
     /// The wavelength the eye is focused at (the reference primary's mean wavelength).
     pub reference_nm: f64,
-    /// Kernels already computed, shared by clones: a stimulus set asks for the same
-    /// screen and defocus kernels many times.
-    cache: Arc<Mutex<HashMap<[u64; 4], Filter>>>,
+    /// How finely each primary's spectrum is sampled (`optics::spectral`).
+    pub kernel_budget: KernelBudget,
+    /// Kernels already computed, with the model each was computed with, shared by clones:
+    /// a stimulus set asks for the same screen and defocus kernels many times.
+    cache: Arc<Mutex<KernelCache>>,
 }
 
 impl PartialEq for Viewing {
@@ -50,6 +56,7 @@ impl PartialEq for Viewing {
             && self.pupil_mm == other.pupil_mm
             && self.primaries == other.primaries
             && self.reference_nm == other.reference_nm
+            && self.kernel_budget == other.kernel_budget
     }
 }
 
@@ -67,7 +74,17 @@ impl Viewing {
             pupil_mm,
             primaries,
             reference_nm,
+            kernel_budget: KernelBudget::default(),
             cache: Arc::default(),
+        }
+    }
+
+    /// The same viewing with kernels computed to `budget` (a fresh kernel cache).
+    pub fn with_kernel_budget(self, budget: KernelBudget) -> Viewing {
+        Viewing {
+            kernel_budget: budget,
+            cache: Arc::default(),
+            ..self
         }
     }
 
@@ -96,6 +113,20 @@ impl Viewing {
         lca_scale: f64,
         pitch_arcmin: f64,
     ) -> Result<Filter, RenderError> {
+        Ok(self
+            .kernel_and_model(p, delta_d, lca_scale, pitch_arcmin)?
+            .0)
+    }
+
+    /// [`Viewing::kernel`] and the model it was computed with (the first time it was
+    /// asked for: its `seconds` are that computation's).
+    pub fn kernel_and_model(
+        &self,
+        p: usize,
+        delta_d: f64,
+        lca_scale: f64,
+        pitch_arcmin: f64,
+    ) -> Result<(Filter, KernelModel), RenderError> {
         let key = [
             p as u64,
             delta_d.to_bits(),
@@ -110,21 +141,21 @@ impl Viewing {
         {
             return Ok(k.clone());
         }
-        let request = PsfRequest::primary(
+        let (kernel, model) = primary_kernel(
             self.pupil_mm,
             delta_d,
             &self.primaries[p],
             self.reference_nm,
             lca_scale,
             pitch_arcmin,
-            None,
+            self.kernel_budget,
         )?;
-        let kernel = Filter::from(&wave_psf(&request)?);
+        let entry = (Filter::from(&kernel), model);
         self.cache
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .insert(key, kernel.clone());
-        Ok(kernel)
+            .insert(key, entry.clone());
+        Ok(entry)
     }
 
     /// What the eye adds when looking at the screen: its own LCA only.
@@ -167,6 +198,8 @@ pub struct PrimaryResult {
     pub seconds: f64,
     /// Induced defocus found by the wave-optics search.
     pub induced_defocus_d: Option<f64>,
+    /// The eye's kernels behind the target and the retinal image, with their models.
+    pub kernels: Vec<KernelModel>,
 }
 
 /// Everything `render` needs besides the texture.
@@ -211,19 +244,35 @@ fn render_primary(
     request: &RenderRequest,
 ) -> Result<PrimaryResult, RenderError> {
     let started = Instant::now();
-    let blur = |lca_scale: f64| -> Result<Plane, RenderError> {
-        let k = viewing.kernel(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
+    let mut kernels = Vec::new();
+    let mut blur = |lca_scale: f64| -> Result<Plane, RenderError> {
+        let (k, model) =
+            viewing.kernel_and_model(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
+        kernels.push(model);
         Ok(Convolver::new(texture.nrows(), texture.ncols(), &k, request.boundary).apply(texture))
     };
-    let (natural, target) = natural_and_target(request.method, blur)?;
-    finish_primary(texture, natural, target, p, viewing, request, started)
+    let (natural, target) = natural_and_target(request.method, &mut blur)?;
+    let targets = Targets {
+        natural,
+        target,
+        kernels,
+    };
+    finish_primary(texture, targets, p, viewing, request, started)
+}
+
+/// A primary's natural retinal image, the method's target and the models of the eye's
+/// kernels that made them.
+struct Targets {
+    natural: Plane,
+    target: Plane,
+    kernels: Vec<KernelModel>,
 }
 
 /// The natural retinal image (the eye's own LCA) and the method's target, from `blur` at
 /// an LCA scale; ChromaBlur's target is the natural image itself, so it is blurred once.
 fn natural_and_target(
     method: Method,
-    blur: impl Fn(f64) -> Result<Plane, RenderError>,
+    mut blur: impl FnMut(f64) -> Result<Plane, RenderError>,
 ) -> Result<(Plane, Plane), RenderError> {
     let natural = blur(1.0)?;
     let target = if method == Method::Chromablur {
@@ -251,16 +300,31 @@ pub fn render_layered(
         .map(|p| {
             let started = Instant::now();
             let texture = &image.planes[p];
+            let mut kernels = Vec::new();
             let blur = |lca_scale: f64| {
                 layered_blur(
                     texture,
                     layers,
-                    |depth_d| viewing.kernel(p, depth_d - focus_d, lca_scale, viewing.pitch_arcmin),
+                    |depth_d| {
+                        let (k, model) = viewing.kernel_and_model(
+                            p,
+                            depth_d - focus_d,
+                            lca_scale,
+                            viewing.pitch_arcmin,
+                        )?;
+                        kernels.push(model);
+                        Ok(k)
+                    },
                     request.boundary,
                 )
             };
             let (natural, target) = natural_and_target(request.method, blur)?;
-            finish_primary(texture, natural, target, p, viewing, request, started)
+            let targets = Targets {
+                natural,
+                target,
+                kernels,
+            };
+            finish_primary(texture, targets, p, viewing, request, started)
         })
         .collect();
     three(results)
@@ -287,15 +351,12 @@ pub fn render_targets(
         .into_par_iter()
         .map(|p| {
             let target = &targets.planes[p];
-            finish_primary(
-                target,
-                target.clone(),
-                target.clone(),
-                p,
-                viewing,
-                request,
-                Instant::now(),
-            )
+            let given = Targets {
+                natural: target.clone(),
+                target: target.clone(),
+                kernels: Vec::new(),
+            };
+            finish_primary(target, given, p, viewing, request, Instant::now())
         })
         .collect();
     three(results)
@@ -313,15 +374,20 @@ fn three(
 /// scene in focus (Real Change shows it; the wave-optics search blurs it).
 fn finish_primary(
     texture: &Plane,
-    natural: Plane,
-    target: Plane,
+    targets: Targets,
     p: usize,
     viewing: &Viewing,
     request: &RenderRequest,
     started: Instant,
 ) -> Result<PrimaryResult, RenderError> {
+    let Targets {
+        natural,
+        target,
+        mut kernels,
+    } = targets;
     let native = viewing.pitch_arcmin;
-    let screen = viewing.screen_kernel(p, native)?;
+    let (screen, screen_model) = viewing.kernel_and_model(p, 0.0, 1.0, native)?;
+    kernels.push(screen_model);
     let boundary = request.boundary;
     let solved = match request.method {
         // Real Change at simulated pixels (the resolution experiment's reference): the
@@ -335,7 +401,9 @@ fn finish_primary(
             if request.pixel_block > 1 {
                 let block = request.pixel_block;
                 let coarse_target = block_average(&target, block);
-                let coarse_screen = viewing.screen_kernel(p, native * block as f64)?;
+                let (coarse_screen, coarse_model) =
+                    viewing.kernel_and_model(p, 0.0, 1.0, native * block as f64)?;
+                kernels.push(coarse_model);
                 let coarse = solve(
                     &coarse_target,
                     &coarse_screen,
@@ -377,6 +445,7 @@ fn finish_primary(
         relative_gap: solved.relative_gap,
         seconds: started.elapsed().as_secs_f64(),
         induced_defocus_d: solved.induced_defocus_d,
+        kernels,
     })
 }
 

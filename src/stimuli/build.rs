@@ -62,6 +62,7 @@ fn primary_stats(results: &[PrimaryResult; 3]) -> Vec<PrimaryStats> {
             relative_gap: r.relative_gap,
             seconds: r.seconds,
             induced_defocus_d: r.induced_defocus_d,
+            kernels: r.kernels.clone(),
         })
         .collect()
 }

@@ -22,6 +22,10 @@ pub struct PrimaryStats {
     pub seconds: f64,
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub induced_defocus_d: Option<f64>,
+    /// The eye's kernels behind this primary: model, wavelength samples, estimated error
+    /// against the full model, time.
+    #[serde(default)]
+    pub kernels: Vec<crate::optics::spectral::KernelModel>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

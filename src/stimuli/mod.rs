@@ -7,13 +7,14 @@
 //! build keeps what it finished.
 //!
 //! The spec (`raw` as written, `spec` validated), the target sidecars (`targets`), the
-//! manifest (`manifest`), the build loop (`build`) and the contact sheet of a built set
-//! (`sheet`) are one contract — a key covers
+//! manifest (`manifest`), the build loop (`build`), the contact sheet of a built set
+//! (`sheet`) and its kernel models' table (`models`) are one contract — a key covers
 //! exactly what the spec and the build read — kept in one folder. This layer sits above
 //! `render` (synthesis only) and reads the rig's display.
 
 mod build;
 mod manifest;
+mod models;
 mod raw;
 mod scene;
 mod sheet;
@@ -29,12 +30,13 @@ use crate::render::scene::ImageError;
 
 pub use build::{BuildSummary, Progress, build};
 pub use manifest::{Manifest, ManifestImage, PrimaryStats};
+pub use models::{KernelModelRow, kernel_model_markdown, kernel_model_table};
 pub use scene::{RetinalTarget, Scene, depth_image_id, image_id};
 pub use sheet::{SheetSummary, contact_sheet};
 pub use spec::{Job, StimulusSpec};
 
 /// Bumped whenever a change to the optics or solvers changes the images.
-pub const ALGORITHM_VERSION: u32 = 3;
+pub const ALGORITHM_VERSION: u32 = 4;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StimulusError {

@@ -15,6 +15,9 @@ pub(super) struct RawSpec {
     /// Rig file, relative to the spec file.
     pub(super) rig: Spanned<String>,
     pub(super) pupil_mm: Spanned<f64>,
+    /// The error budget of the eye's kernels, in 8-bit grey levels of the retinal image.
+    #[serde(default)]
+    pub(super) kernel_error_grey: Option<Spanned<f64>>,
     /// Render at this size instead of the rig display's (a small set to try things out;
     /// a presenter centres it on the mean grey).
     #[serde(default)]

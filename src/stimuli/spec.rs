@@ -19,6 +19,7 @@ use crate::base::hash::sha256_hex;
 use crate::base::npy::read_npy;
 use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
+use crate::optics::spectral::{DEFAULT_KERNEL_ERROR_GREY, KERNEL_ERROR_RANGE_GREY, KernelBudget};
 use crate::render::admm::AdmmOptions;
 use crate::render::conv::Boundary;
 use crate::render::defaults::{
@@ -54,6 +55,9 @@ pub struct StimulusSpec {
     pub rig_sha256: String,
     pub display: DisplaySpec,
     pub pupil_mm: f64,
+    /// How finely the eye's kernels are computed (`optics::spectral`); `accom stimuli
+    /// build --exact` makes it the full model.
+    pub kernel_budget: KernelBudget,
     pub boundary: Boundary,
     pub scene: Scene,
     pub solver: Solver,
@@ -105,6 +109,13 @@ impl StimulusSpec {
                 format!("must be 0.5 to 10 mm, got {pupil_mm}"),
             ));
         }
+        let kernel_budget = KernelBudget::Grey(ranged(
+            &invalid,
+            &raw.kernel_error_grey,
+            "kernel_error_grey",
+            DEFAULT_KERNEL_ERROR_GREY,
+            KERNEL_ERROR_RANGE_GREY,
+        )?);
         let boundary = match raw
             .boundary
             .as_ref()
@@ -432,6 +443,7 @@ impl StimulusSpec {
             rig_sha256: sha256_hex(&rig_text),
             display,
             pupil_mm,
+            kernel_budget,
             boundary,
             scene,
             solver,
@@ -448,6 +460,7 @@ impl StimulusSpec {
             self.display.primaries.clone(),
             self.display.primaries[self.display.reference_primary].mean_nm(),
         )
+        .with_kernel_budget(self.kernel_budget)
     }
 
     /// The scene as an RGB texture of the display's size.
@@ -580,6 +593,7 @@ impl StimulusSpec {
         serde_json::json!({
             "display": format!("{:?}", self.display),
             "pupil_mm": self.pupil_mm,
+            "kernel_budget": format!("{:?}", self.kernel_budget),
             "boundary": format!("{:?}", self.boundary),
             "scene": self.scene,
             "solver": format!("{:?}", self.solver),
