@@ -166,6 +166,17 @@ fn stimuli_build_is_complete_and_incremental() {
         assert_eq!((png.width(), png.height()), (96, 64));
         assert_eq!(image.primaries.len(), 3);
     }
+    // Every primary of every image names the eye kernels behind it, each chosen within
+    // the default budget (a quarter of a grey level) or the full model.
+    for image in manifest.images.values() {
+        for stats in &image.primaries {
+            assert!(!stats.kernels.is_empty(), "{} {}", image.id, stats.primary);
+            for k in &stats.kernels {
+                assert!(k.error_grey <= 0.25 || k.exact, "{} {k:?}", image.id);
+                assert!(k.wavelength_samples < 49 || k.exact, "{k:?}");
+            }
+        }
+    }
     // ChromaBlur's retinal image is closer to the natural one than Conventional's.
     let chroma = &manifest.images["chromablur_+1.0D"].primaries;
     let conv = &manifest.images["conventional_+1.0D"].primaries;
@@ -182,6 +193,23 @@ fn stimuli_build_is_complete_and_incremental() {
     std::fs::remove_file(d.join("stimuli/small/fixation.png")).unwrap();
     let stdout = ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
     assert!(stdout.contains("built 2 images"), "{stdout}");
+    // The full model is a different build: everything again, every kernel exact.
+    let stdout = ok(&accom(
+        &["stimuli", "build", "stimuli/small.toml", "--exact"],
+        d,
+    ));
+    assert!(stdout.contains("built 6 images"), "{stdout}");
+    let manifest: Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
+    let kernels = manifest
+        .images
+        .values()
+        .flat_map(|i| &i.primaries)
+        .flat_map(|p| &p.kernels);
+    assert!(kernels.clone().count() > 0);
+    for k in kernels {
+        assert!(k.exact && k.wavelength_samples == 49, "{k:?}");
+    }
 }
 
 #[test]
@@ -203,6 +231,49 @@ fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
     ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
     let stdout = ok(&accom(&report, d));
     assert!(stdout.contains("small: 6 images"), "{stdout}");
+    // Beside the sheet, every kernel of the manifest with the chosen and the full model.
+    let manifest: Manifest = serde_json::from_str(
+        &std::fs::read_to_string(d.join("stimuli/small/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let mut listed = std::collections::BTreeMap::new();
+    for image in manifest.images.values() {
+        for stats in &image.primaries {
+            for k in &stats.kernels {
+                let key = (
+                    stats.primary.clone(),
+                    k.delta_d.to_bits(),
+                    k.lca_scale.to_bits(),
+                    k.pitch_arcmin.to_bits(),
+                );
+                listed.insert(key, k.wavelength_samples);
+            }
+        }
+    }
+    let mut table = csv::Reader::from_path(d.join("sheets/small-kernel-models.csv")).unwrap();
+    let mut rows = 0;
+    for row in table.deserialize::<std::collections::HashMap<String, String>>() {
+        let row = row.unwrap();
+        let number = |name: &str| row[name].parse::<f64>().unwrap();
+        let key = (
+            row["primary"].clone(),
+            number("delta_d").to_bits(),
+            number("lca_scale").to_bits(),
+            number("pitch_arcmin").to_bits(),
+        );
+        assert_eq!(
+            listed.get(&key).map(|&n| n as f64),
+            Some(number("selected_samples")),
+            "{row:?}"
+        );
+        assert_eq!(number("full_samples"), 49.0);
+        // The chosen model is within the budget of the full one, and cheaper.
+        assert!(number("true_error_grey") <= 0.25, "{row:?}");
+        assert!(number("selected_samples") < 49.0);
+        rows += 1;
+    }
+    assert_eq!(rows, listed.len());
+    assert!(d.join("sheets/small-kernel-models.md").exists());
     let sheet = image::open(d.join("sheets/small-contact-sheet.png"))
         .unwrap()
         .to_rgb8();
