@@ -70,7 +70,8 @@ def tikhonov(target, k, g2, lam):
     return np.clip(d, 0, 1).astype(np.float32)
 
 
-def admm(target, k, g2, psi, rho, iters):
+def admm_steps(target, k, g2, psi, rho):
+    """ADMM's iterates: yields x after each iteration (the display is x clipped)."""
     x = np.clip(target, 0, 1)
     z1x, z1y = grad(x)
     z2 = x.copy()
@@ -80,7 +81,7 @@ def admm(target, k, g2, psi, rho, iters):
     data = 2 * np.conj(k) * rfft2(target)
     denom = 2 * np.abs(k) ** 2 + rho * g2 + rho
     t = psi / rho
-    for _ in range(iters):
+    while True:
         v = grad_t(z1x - u1x, z1y - u1y) + z2 - u2
         x = irfft2((data + rho * rfft2(v)) / denom, s=target.shape).astype(np.float32)
         gx, gy = grad(x)
@@ -92,7 +93,14 @@ def admm(target, k, g2, psi, rho, iters):
         u1y += gy - z1y
         z2 = np.clip(x + u2, 0, 1)
         u2 += x - z2
-    return np.clip(x, 0, 1)
+        yield x
+
+
+def admm(target, k, g2, psi, rho, iters):
+    steps = admm_steps(target, k, g2, psi, rho)
+    for _ in range(iters - 1):
+        next(steps)
+    return np.clip(next(steps), 0, 1)
 
 
 def main():
