@@ -63,6 +63,63 @@ deltas_d = [1.0]
 pixel_blocks = [4]
 "#;
 
+/// The radius (in pixels) that holds `fraction` of a centred kernel's energy.
+fn encircled_radius_px(k: &ndarray::Array2<f64>, fraction: f64) -> f64 {
+    let c = (k.nrows() / 2) as f64;
+    let mut by_radius: Vec<(f64, f64)> = k
+        .indexed_iter()
+        .map(|((r, col), v)| {
+            (
+                ((r as f64 - c).powi(2) + (col as f64 - c).powi(2)).sqrt(),
+                *v,
+            )
+        })
+        .collect();
+    by_radius.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut energy = 0.0;
+    by_radius
+        .into_iter()
+        .find(|(_, v)| {
+            energy += v;
+            energy >= fraction
+        })
+        .map_or(f64::INFINITY, |(r, _)| r)
+}
+
+#[test]
+fn psf_at_8_mm_and_20_d_is_the_geometric_blur_disk() {
+    // 8 mm at 20 D: a 6400² field at 550 nm. Far from focus the wave PSF's energy lies
+    // as in the geometric disk of diameter A·d (550 arcmin, 500 pixels of 1.1 arcmin):
+    // half within R·√0.5, 95 % within R·√0.95.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = [
+        "psf",
+        "--pupil-mm",
+        "8",
+        "--defocus-d",
+        "20",
+        "--wavelength-nm",
+        "550",
+        "--pitch-arcmin",
+        "1.1",
+        "--out",
+        "k.npy",
+    ];
+    ok(&accom(&args, d));
+    let k = read_npy(&d.join("k.npy")).unwrap().values;
+    assert!((k.sum() - 1.0).abs() < 1e-9);
+    let radius_px = 8e-3 * 20.0 / (std::f64::consts::PI / 180.0 / 60.0) / 2.0 / 1.1;
+    for fraction in [0.5, 0.95] {
+        let wave = encircled_radius_px(&k, fraction);
+        let geometric = radius_px * fraction.sqrt();
+        assert!(
+            (wave - geometric).abs() < 0.01 * geometric,
+            "{fraction}: wave {wave:.1} px, geometric {geometric:.1} px"
+        );
+    }
+}
+
 #[test]
 fn psf_then_solve_prints_the_objective() {
     let dir = tempfile::tempdir().unwrap();

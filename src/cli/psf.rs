@@ -6,7 +6,7 @@ use clap::Args;
 
 use accom::base::npy::{NpyArray, write_npy};
 use accom::optics::psf::{
-    MAX_DEFOCUS_D, MAX_FIELD, MAX_PITCH_ARCMIN, MAX_PUPIL_MM, MIN_PITCH_ARCMIN, MIN_PUPIL_MM,
+    MAX_DEFOCUS_D, MAX_KERNEL_SIZE, MAX_PITCH_ARCMIN, MAX_PUPIL_MM, MIN_PITCH_ARCMIN, MIN_PUPIL_MM,
 };
 use accom::optics::{PsfRequest, wave_psf};
 
@@ -29,7 +29,7 @@ pub struct PsfArgs {
     #[arg(long, value_parser = within(MIN_PITCH_ARCMIN, MAX_PITCH_ARCMIN))]
     pitch_arcmin: f64,
     /// Odd kernel size in pixels (default: large enough for the blur and its tails).
-    #[arg(long, value_parser = count_within(1, MAX_FIELD - 1))]
+    #[arg(long, value_parser = count_within(1, MAX_KERNEL_SIZE))]
     size: Option<usize>,
     /// Where to write the kernel (.npy, float64, rows × columns).
     #[arg(long)]

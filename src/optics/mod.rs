@@ -31,12 +31,12 @@ pub enum OpticsError {
     NotPositive { what: &'static str, value: f64 },
     #[error("{what} must be finite, got {value}")]
     NotFinite { what: &'static str, value: f64 },
-    #[error("kernel size must be odd, 1 to 4095, got {0}")]
+    #[error("kernel size must be odd, 1 to {max}, got {0}", max = psf::MAX_KERNEL_SIZE)]
     KernelSize(usize),
     #[error(
         "the PSF would need a {needed}×{needed} FFT (defocus {defocus_d} D at {pupil_mm} mm \
          spans {blur_arcmin:.0} arcmin at {pitch_arcmin:.3} arcmin sampling); ask for less \
-         defocus or a coarser pitch"
+         defocus, a smaller pupil or a smaller kernel"
     )]
     TooLarge {
         needed: usize,

@@ -15,8 +15,11 @@ use super::kernel::Kernel;
 use super::{OpticsError, RAD_PER_ARCMIN, lca_d, positive, within};
 use crate::base::fft::{Fft2, fast_size};
 
-/// Largest FFT side the PSF code will use before refusing.
-pub const MAX_FIELD: usize = 4096;
+/// Largest FFT side the PSF code will use before refusing: 8 mm at 20 D needs 6400 at
+/// 550 nm and 9000 at 380 nm (a complex f64 field and its transpose, 2.6 GB at 9000).
+pub const MAX_FIELD: usize = 9216;
+/// Largest kernel side (odd) a request may ask for.
+pub const MAX_KERNEL_SIZE: usize = 4095;
 /// The pupils a PSF is computed for (the eye's range, with margin).
 pub const MIN_PUPIL_MM: f64 = 0.1;
 pub const MAX_PUPIL_MM: f64 = 12.0;
@@ -218,7 +221,7 @@ pub(super) fn checked_size(request: &PsfRequest) -> Result<usize, OpticsError> {
         within("defocus_d", c.defocus_d, -MAX_DEFOCUS_D, MAX_DEFOCUS_D)?;
     }
     if let Some(size) = request.size
-        && (size % 2 == 0 || size >= MAX_FIELD)
+        && (size % 2 == 0 || size > MAX_KERNEL_SIZE)
     {
         return Err(OpticsError::KernelSize(size));
     }
