@@ -1,7 +1,7 @@
 //! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (docs/design.md §7), with circular or
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
-use std::sync::Arc;
+use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
 use rustfft::num_complex::Complex;
 
@@ -47,7 +47,7 @@ pub struct Convolver {
     left: usize,
     plan: Arc<RealFft2<f32>>,
     /// Transfer function of the filter on the FFT grid (transposed half layout).
-    otf: Vec<Complex<f32>>,
+    otf: Arc<[Complex<f32>]>,
 }
 
 impl Convolver {
@@ -98,7 +98,7 @@ impl Convolver {
     fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
         let mut spectrum = vec![Complex::new(0.0, 0.0); self.plan.spectrum_len()];
         self.plan.forward(big, &mut spectrum);
-        for (s, k) in spectrum.iter_mut().zip(&self.otf) {
+        for (s, k) in spectrum.iter_mut().zip(self.otf.iter()) {
             *s *= if conjugate { k.conj() } else { *k };
         }
         let mut out = vec![0.0; big.len()];
@@ -187,8 +187,37 @@ pub fn replicate_pad(
     out
 }
 
+/// Transfer functions kept by [`transfer_function`]; past this many the cache starts
+/// afresh (8 MB each at 1920×1080).
+const KEPT_TRANSFER_FUNCTIONS: usize = 8;
+
+type TransferCache = Mutex<Vec<((usize, usize), Filter, Arc<[Complex<f32>]>)>>;
+static TRANSFER_FUNCTIONS: LazyLock<TransferCache> = LazyLock::new(Mutex::default);
+
 /// The filter's transfer function on `plan`'s grid: `k[c+m]` placed at index `m` (wrapped).
-pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f32>> {
+/// Computed once per filter and grid and shared: a stimulus set convolves and solves with
+/// the same screen kernel image after image, and a solver called again with one kernel
+/// (a bench, `accom solve` on many targets) would otherwise pay an FFT each time.
+pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Arc<[Complex<f32>]> {
+    let grid = (plan.h, plan.w);
+    let cache = || {
+        TRANSFER_FUNCTIONS
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+    };
+    if let Some((_, _, otf)) = cache().iter().find(|(g, f, _)| *g == grid && f == filter) {
+        return otf.clone();
+    }
+    let otf: Arc<[Complex<f32>]> = computed_transfer_function(plan, filter).into();
+    let mut kept = cache();
+    if kept.len() >= KEPT_TRANSFER_FUNCTIONS {
+        kept.clear();
+    }
+    kept.push((grid, filter.clone(), otf.clone()));
+    otf
+}
+
+fn computed_transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f32>> {
     let (big_h, big_w) = (plan.h, plan.w);
     let (cr, cc) = filter.centre();
     let mut embedded = vec![0.0f32; big_h * big_w];
@@ -225,6 +254,22 @@ mod tests {
             [0.0, 0.0, 0.15, 0.1, 0.0],
         ])
         .unwrap()
+    }
+
+    #[test]
+    fn shared_transfer_functions_are_never_mixed_up_between_filters_or_grids() {
+        let a = asymmetric_filter();
+        let b = Filter::new(ndarray::array![[0.25, 0.5, 0.25]]).unwrap();
+        let (small, large) = (RealFft2::planned(12, 10), RealFft2::planned(13, 17));
+        for (plan, filter) in [(&small, &a), (&small, &b), (&large, &a), (&large, &b)] {
+            // Asked twice (the second usually from the cache: other tests running in
+            // parallel may have cleared it), the filter's own spectrum on that grid.
+            for _ in 0..2 {
+                let shared = transfer_function(plan, filter);
+                assert_eq!(*shared, *computed_transfer_function(plan, filter));
+            }
+        }
+        assert_ne!(*transfer_function(&small, &a), *transfer_function(&small, &b));
     }
 
     #[test]

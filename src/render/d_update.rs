@@ -49,7 +49,7 @@ impl CircularSystem {
         plan.forward(&row_major(&problem.target), &mut spectrum);
         let data_rhs = spectrum
             .iter()
-            .zip(&otf)
+            .zip(otf.iter())
             .map(|(s, k)| k.conj() * *s * 2.0)
             .collect();
         let k2 = otf.iter().map(|k| k.norm_sqr()).collect();

@@ -2,6 +2,7 @@
 //! Circular: exact. Replicate: solved on a replicate-padded grid and cropped (the padding
 //! makes the periodic solution behave like the replicate one near the edges).
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 
 use super::conv::{Boundary, transfer_function};
@@ -14,15 +15,20 @@ pub enum Prior {
     Gradient,
 }
 
+/// `|Γ|²` of the forward difference along one axis of `n` samples, at its first `count`
+/// frequencies: the gradient symbol is the sum of the two axes'.
+fn axis_symbol(n: usize, count: usize) -> Vec<f32> {
+    (0..count)
+        .map(|k| (2.0 - 2.0 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos()) as f32)
+        .collect()
+}
+
 /// `|Γ|²` of the forward-difference gradient at each frequency of the transposed half layout.
 pub fn gradient_symbol(plan: &RealFft2<f32>) -> Vec<f32> {
-    let (h, w) = (plan.h, plan.w);
-    let axis = |n: usize, count: usize| -> Vec<f32> {
-        (0..count)
-            .map(|k| (2.0 - 2.0 * (2.0 * std::f64::consts::PI * k as f64 / n as f64).cos()) as f32)
-            .collect()
-    };
-    let (sx, sy) = (axis(w, plan.half_w()), axis(h, h));
+    let (sx, sy) = (
+        axis_symbol(plan.w, plan.half_w()),
+        axis_symbol(plan.h, plan.h),
+    );
     let mut out = Vec::with_capacity(plan.spectrum_len());
     for x in &sx {
         out.extend(sy.iter().map(|y| x + y));
@@ -49,22 +55,35 @@ pub fn tikhonov(
     };
     let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
     plan.forward(&big, &mut spectrum);
-    let symbol = match prior {
-        Prior::Identity => vec![1.0; plan.spectrum_len()],
-        Prior::Gradient => gradient_symbol(&plan),
+    // One parallel pass per spectrum column (transposed half layout: column x holds the
+    // h frequencies of x), the prior's symbol summed from its two axes on the fly.
+    let (sx, sy) = match prior {
+        Prior::Identity => (vec![1.0; plan.half_w()], vec![0.0; big_h]),
+        Prior::Gradient => (axis_symbol(big_w, plan.half_w()), axis_symbol(big_h, big_h)),
     };
     let lambda = lambda as f32;
-    for ((s, k), g) in spectrum.iter_mut().zip(&otf).zip(&symbol) {
-        let denominator = k.norm_sqr() + lambda * g;
-        *s = if denominator > 1e-12 {
-            k.conj() * *s / denominator
-        } else {
-            Complex::new(0.0, 0.0)
-        };
-    }
+    spectrum
+        .par_chunks_mut(big_h)
+        .zip(otf.par_chunks(big_h))
+        .zip(&sx)
+        .for_each(|((column, k_column), gx)| {
+            for ((s, k), gy) in column.iter_mut().zip(k_column).zip(&sy) {
+                let denominator = k.norm_sqr() + lambda * (gx + gy);
+                *s = if denominator > 1e-12 {
+                    k.conj() * *s / denominator
+                } else {
+                    Complex::new(0.0, 0.0)
+                };
+            }
+        });
     plan.inverse(&mut spectrum, &mut big);
     let scale = 1.0 / (big_h * big_w) as f32;
-    Plane::from_shape_fn((h, w), |(r, c)| {
-        (big[(r + top) * big_w + c + left] * scale).clamp(0.0, 1.0)
-    })
+    let mut display = vec![0.0f32; h * w];
+    display.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
+        let source = &big[(r + top) * big_w + left..][..w];
+        for (d, v) in row.iter_mut().zip(source) {
+            *d = (v * scale).clamp(0.0, 1.0);
+        }
+    });
+    Plane::from_shape_vec((h, w), display).expect("h × w pixels")
 }
