@@ -12,8 +12,8 @@ problem, with the ratios issue 19 asks for.
    against.
 4. Runs `accom solve` at 10, 20, ... iterations until its result is within 1 % of the way
    from showing the target to the optimum: accom's time to 1 % (its solver's seconds).
-5. Runs the peer: Tikhonov (given the kernels' spectra, as the peer was written, and
-   from the kernels, as accom's solver is timed), ADMM 100 iterations, and ADMM until it
+5. Runs the peer: Tikhonov (given the kernels' spectra; accom's solver keeps each
+   kernel's spectrum too, so neither pays it per call), ADMM 100 iterations, and ADMM until it
    is within 1 % of the way (its objective evaluated every 10 iterations, outside the
    timing), at rho = 1 (its own choice) and rho = 0.01 (accom's starting rho); the faster
    counts.
@@ -142,11 +142,6 @@ def main():
     for t, k in zip(targets, k_hats):
         peer.tikhonov(t, k, g2, peer.PSI)
     peer_tik = time.perf_counter() - started
-    # The same work as accom's tikhonov(), which takes the kernel, not its spectrum.
-    started = time.perf_counter()
-    for t, k in zip(targets, kernels):
-        peer.tikhonov(t, peer.otf(k, (peer.H, peer.W)), peer.gradient_symbol((peer.H, peer.W)), peer.PSI)
-    peer_tik_from_kernel = time.perf_counter() - started
     started = time.perf_counter()
     for t, k in zip(targets, k_hats):
         peer.admm(t, k, g2, peer.PSI, peer.RHO, peer.ITERS)
@@ -158,8 +153,7 @@ def main():
     print("| what, 1920x1080 RGB | NumPy/SciPy | accom | accom faster by |")
     print("|---|---|---|---|")
     if not options.skip_criterion:
-        print(f"| Tikhonov, bare solver (criterion mean); peer given the kernels' spectra | {peer_tik:.3f} s | {bench_tikhonov:.3f} s | {peer_tik / bench_tikhonov:.2f}x |")
-        print(f"| Tikhonov, bare solver (criterion mean); both from the kernels | {peer_tik_from_kernel:.3f} s | {bench_tikhonov:.3f} s | {peer_tik_from_kernel / bench_tikhonov:.2f}x |")
+        print(f"| Tikhonov, bare solver (criterion mean); both reuse the kernels' spectra | {peer_tik:.3f} s | {bench_tikhonov:.3f} s | {peer_tik / bench_tikhonov:.2f}x |")
     print(f"| Tikhonov, `accom solve` wall (reads and writes 50 MB of .npy) | {peer_tik:.3f} s | {tik_wall:.3f} s | {peer_tik / tik_wall:.2f}x |")
     if not options.skip_criterion:
         print(f"| ADMM 100 iterations (criterion mean) | {peer_admm:.2f} s | {bench_admm:.2f} s | {peer_admm / bench_admm:.2f}x |")
