@@ -9,6 +9,8 @@
 //! geometric blur disk plus diffraction tails (which is also the condition that the
 //! defocus phase changes by less than π per pupil sample). Kernels sum to 1.
 
+use std::collections::HashMap;
+
 use rustfft::num_complex::Complex;
 
 use super::kernel::Kernel;
@@ -186,20 +188,57 @@ fn blur_extent_rad(pupil_mm: f64, defocus_d: f64, wavelength_nm: f64) -> f64 {
 /// Computes the pixel-integrated PSF.
 pub fn wave_psf(request: &PsfRequest) -> Result<Kernel, OpticsError> {
     let size = checked_size(request)?;
-    let mut total = vec![0.0; size * size];
-    for c in &request.components {
-        let k = monochromatic(
-            request.pupil_mm,
-            c.defocus_d,
-            c.wavelength_nm,
-            request.pitch_arcmin,
+    Monochromatic::new(request.pupil_mm, request.pitch_arcmin, size, false).sum(request)
+}
+
+/// Monochromatic kernels summed by weight; with `keep`, each (wavelength, defocus) is
+/// computed once and kept for later sums (the nested samplings of `optics::spectral`).
+pub(super) struct Monochromatic {
+    pupil_mm: f64,
+    pitch_arcmin: f64,
+    size: usize,
+    keep: bool,
+    done: HashMap<(u64, u64), Vec<f64>>,
+}
+
+impl Monochromatic {
+    pub(super) fn new(pupil_mm: f64, pitch_arcmin: f64, size: usize, keep: bool) -> Monochromatic {
+        Monochromatic {
+            pupil_mm,
+            pitch_arcmin,
             size,
-        )?;
-        for (t, v) in total.iter_mut().zip(&k) {
-            *t += c.weight * v;
+            keep,
+            done: HashMap::new(),
         }
     }
-    Ok(Kernel::normalised(size, total))
+
+    pub(super) fn sum(&mut self, request: &PsfRequest) -> Result<Kernel, OpticsError> {
+        let mut total = vec![0.0; self.size * self.size];
+        for c in &request.components {
+            let key = (c.wavelength_nm.to_bits(), c.defocus_d.to_bits());
+            let add = |total: &mut [f64], k: &[f64]| {
+                for (t, v) in total.iter_mut().zip(k) {
+                    *t += c.weight * v;
+                }
+            };
+            if let Some(k) = self.done.get(&key) {
+                add(&mut total, k);
+                continue;
+            }
+            let k = monochromatic(
+                self.pupil_mm,
+                c.defocus_d,
+                c.wavelength_nm,
+                self.pitch_arcmin,
+                self.size,
+            )?;
+            add(&mut total, &k);
+            if self.keep {
+                self.done.insert(key, k);
+            }
+        }
+        Ok(Kernel::normalised(self.size, total))
+    }
 }
 
 /// The request's kernel size, once its ranges are checked and every component's field
@@ -271,7 +310,7 @@ fn fine_grid(
 }
 
 /// One wavelength's kernel (`size × size`, row-major, summing to 1).
-pub(super) fn monochromatic(
+fn monochromatic(
     pupil_mm: f64,
     defocus_d: f64,
     wavelength_nm: f64,

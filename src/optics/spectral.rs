@@ -12,12 +12,11 @@
 //! finest level, 49 samples; spectra given as samples, and single lines, are used as
 //! they are (they are their own full model).
 
-use std::collections::HashMap;
 use std::time::Instant;
 
 use super::OpticsError;
 use super::kernel::Kernel;
-use super::psf::{PsfRequest, Spectrum, checked_size, monochromatic};
+use super::psf::{Monochromatic, PsfRequest, Spectrum, checked_size};
 
 /// The default budget: a quarter of one 8-bit grey level in the retinal image.
 pub const DEFAULT_KERNEL_ERROR_GREY: f64 = 0.25;
@@ -107,7 +106,10 @@ pub fn primary_kernel(
     // Every level spans the same wavelengths, so the finest fixes the size, and its
     // check refuses a too-large field before any FFT runs.
     let size = checked_size(&request(&level_spectrum(FINEST_LEVEL)?, None)?)?;
-    let mut wavelengths = Monochromatic::new(pupil_mm, pitch_arcmin, size);
+    // Keeping every wavelength's kernel for the finer levels saves half the FFTs; past a
+    // GiB of kept kernels (huge kernels at fine pitches) they are recomputed instead.
+    let kept_bytes = size * size * std::mem::size_of::<f64>() * 49;
+    let mut wavelengths = Monochromatic::new(pupil_mm, pitch_arcmin, size, kept_bytes <= 1 << 30);
     let mut level = FIRST_LEVEL;
     let mut coarser = wavelengths.sum(&request(&level_spectrum(level)?, Some(size))?)?;
     loop {
@@ -160,46 +162,6 @@ pub fn worst_case_difference(a: &Kernel, b: &Kernel) -> f64 {
         .map(|(x, y)| (x - y).abs())
         .sum::<f64>()
         / 2.0
-}
-
-/// Monochromatic kernels computed once per (wavelength, defocus) and summed by weight.
-struct Monochromatic {
-    pupil_mm: f64,
-    pitch_arcmin: f64,
-    size: usize,
-    done: HashMap<(u64, u64), Vec<f64>>,
-}
-
-impl Monochromatic {
-    fn new(pupil_mm: f64, pitch_arcmin: f64, size: usize) -> Monochromatic {
-        Monochromatic {
-            pupil_mm,
-            pitch_arcmin,
-            size,
-            done: HashMap::new(),
-        }
-    }
-
-    fn sum(&mut self, request: &PsfRequest) -> Result<Kernel, OpticsError> {
-        let mut total = vec![0.0; self.size * self.size];
-        for c in &request.components {
-            let key = (c.wavelength_nm.to_bits(), c.defocus_d.to_bits());
-            if !self.done.contains_key(&key) {
-                let k = monochromatic(
-                    self.pupil_mm,
-                    c.defocus_d,
-                    c.wavelength_nm,
-                    self.pitch_arcmin,
-                    self.size,
-                )?;
-                self.done.insert(key, k);
-            }
-            for (t, v) in total.iter_mut().zip(&self.done[&key]) {
-                *t += c.weight * v;
-            }
-        }
-        Ok(Kernel::normalised(self.size, total))
-    }
 }
 
 #[cfg(test)]

@@ -269,7 +269,10 @@ mod tests {
                 assert_eq!(*shared, *computed_transfer_function(plan, filter));
             }
         }
-        assert_ne!(*transfer_function(&small, &a), *transfer_function(&small, &b));
+        assert_ne!(
+            *transfer_function(&small, &a),
+            *transfer_function(&small, &b)
+        );
     }
 
     #[test]
