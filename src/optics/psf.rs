@@ -8,6 +8,10 @@
 //! exactly rather than by a midpoint rule. The field is made large enough for the
 //! geometric blur disk plus diffraction tails (which is also the condition that the
 //! defocus phase changes by less than π per pupil sample). Kernels sum to 1.
+//!
+//! Past 600 lines with its tests: the pupil field, the pixel integration, the field sizing
+//! that refuses what cannot be sampled and the spectral sum are one computation, and its
+//! analytic checks (Airy zero, axial Strehl, geometric limit, brute-force box) belong beside it.
 
 use std::collections::HashMap;
 
