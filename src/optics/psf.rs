@@ -72,13 +72,26 @@ impl Spectrum {
     pub fn gaussian(peak_nm: f64, fwhm_nm: f64, step_nm: f64) -> Result<Spectrum, OpticsError> {
         positive("fwhm_nm", fwhm_nm)?;
         positive("step_nm", step_nm)?;
-        let sigma = fwhm_nm / (8.0 * 2f64.ln()).sqrt();
         let n = (1.5 * fwhm_nm / step_nm).ceil() as i64;
+        Spectrum::gaussian_samples(peak_nm, fwhm_nm, step_nm, n)
+    }
+
+    /// A Gaussian line at `peak_nm + i·step_nm` for `|i| ≤ half`, weighted by the line.
+    pub(super) fn gaussian_samples(
+        peak_nm: f64,
+        fwhm_nm: f64,
+        step_nm: f64,
+        half: i64,
+    ) -> Result<Spectrum, OpticsError> {
+        let sigma = fwhm_nm / (8.0 * 2f64.ln()).sqrt();
         let mut spectrum = Spectrum::new(
-            (-n..=n)
+            (-half..=half)
                 .map(|i| {
-                    let nm = peak_nm + i as f64 * step_nm;
-                    (nm, (-0.5 * ((nm - peak_nm) / sigma).powi(2)).exp())
+                    let offset_nm = i as f64 * step_nm;
+                    (
+                        peak_nm + offset_nm,
+                        (-0.5 * (offset_nm / sigma).powi(2)).exp(),
+                    )
                 })
                 .collect(),
         )?;

@@ -105,10 +105,11 @@ pub fn primary_kernel(
     let level_spectrum = |level: i32| nested_gaussian(peak_nm, fwhm_nm, level);
     // Every level spans the same wavelengths, so the finest fixes the size, and its
     // check refuses a too-large field before any FFT runs.
-    let size = checked_size(&request(&level_spectrum(FINEST_LEVEL)?, None)?)?;
+    let finest = level_spectrum(FINEST_LEVEL)?;
+    let size = checked_size(&request(&finest, None)?)?;
     // Keeping every wavelength's kernel for the finer levels saves half the FFTs; past a
     // GiB of kept kernels (huge kernels at fine pitches) they are recomputed instead.
-    let kept_bytes = size * size * std::mem::size_of::<f64>() * 49;
+    let kept_bytes = size * size * std::mem::size_of::<f64>() * finest.samples().len();
     let mut wavelengths = Monochromatic::new(pupil_mm, pitch_arcmin, size, kept_bytes <= 1 << 30);
     let mut level = FIRST_LEVEL;
     let mut coarser = wavelengths.sum(&request(&level_spectrum(level)?, Some(size))?)?;
@@ -136,20 +137,8 @@ fn step(fwhm_nm: f64, level: i32) -> f64 {
 /// l = 1…4), and at level 0 the peak and ±1 FWHM only (3 samples), so each level holds the
 /// one before.
 fn nested_gaussian(peak_nm: f64, fwhm_nm: f64, level: i32) -> Result<Spectrum, OpticsError> {
-    let step_nm = step(fwhm_nm, level);
     let half = if level == 0 { 1 } else { 3 << (level - 1) };
-    let sigma = fwhm_nm / (8.0 * 2f64.ln()).sqrt();
-    Spectrum::new(
-        (-half..=half)
-            .map(|i| {
-                let offset_nm = f64::from(i) * step_nm;
-                (
-                    peak_nm + offset_nm,
-                    (-0.5 * (offset_nm / sigma).powi(2)).exp(),
-                )
-            })
-            .collect(),
-    )
+    Spectrum::gaussian_samples(peak_nm, fwhm_nm, step(fwhm_nm, level), half)
 }
 
 /// `Σ|a − b| / 2` for kernels that each sum to 1: the largest change of a retinal-image

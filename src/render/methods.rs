@@ -160,7 +160,16 @@ impl Viewing {
 
     /// What the eye adds when looking at the screen: its own LCA only.
     pub fn screen_kernel(&self, p: usize, pitch_arcmin: f64) -> Result<Filter, RenderError> {
-        self.kernel(p, 0.0, 1.0, pitch_arcmin)
+        Ok(self.screen_kernel_and_model(p, pitch_arcmin)?.0)
+    }
+
+    /// [`Viewing::screen_kernel`] and the model it was computed with.
+    pub fn screen_kernel_and_model(
+        &self,
+        p: usize,
+        pitch_arcmin: f64,
+    ) -> Result<(Filter, KernelModel), RenderError> {
+        self.kernel_and_model(p, 0.0, 1.0, pitch_arcmin)
     }
 }
 
@@ -386,7 +395,7 @@ fn finish_primary(
         mut kernels,
     } = targets;
     let native = viewing.pitch_arcmin;
-    let (screen, screen_model) = viewing.kernel_and_model(p, 0.0, 1.0, native)?;
+    let (screen, screen_model) = viewing.screen_kernel_and_model(p, native)?;
     kernels.push(screen_model);
     let boundary = request.boundary;
     let solved = match request.method {
@@ -402,7 +411,7 @@ fn finish_primary(
                 let block = request.pixel_block;
                 let coarse_target = block_average(&target, block);
                 let (coarse_screen, coarse_model) =
-                    viewing.kernel_and_model(p, 0.0, 1.0, native * block as f64)?;
+                    viewing.screen_kernel_and_model(p, native * block as f64)?;
                 kernels.push(coarse_model);
                 let coarse = solve(
                     &coarse_target,
