@@ -9,6 +9,7 @@ pub mod analysis;
 pub mod base;
 pub mod extract;
 pub mod hardware;
+pub mod monitor;
 pub mod optics;
 pub mod plot;
 pub mod record;

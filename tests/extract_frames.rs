@@ -79,6 +79,7 @@ fn pupil_and_ring_match_the_rendered_truth_in_square_and_ntsc_pixels() {
                 pixel_aspect: None,
                 capture: None,
                 instrument: None,
+                calibrated_range_d: None,
             };
             let r = cal.refraction(&ring);
             assert!((r.cylinder_d + 0.75).abs() < 0.15, "{label}: {r:?}");

@@ -149,7 +149,7 @@ fn rank(module: &str) -> usize {
         "render" | "extract" => 3,
         "stimuli" => 4,
         "record" => 5,
-        "analysis" => 6,
+        "analysis" | "monitor" => 6,
         "session" => 7,
         other => panic!("no layer for {other}"),
     }

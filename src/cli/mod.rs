@@ -8,6 +8,7 @@ mod display;
 mod export;
 mod extract;
 mod lens;
+mod monitor;
 mod psf;
 mod render;
 mod replay;

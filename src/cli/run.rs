@@ -53,6 +53,14 @@ pub struct RunArgs {
     /// Do not write the simulated subject's hidden state beside the session.
     #[arg(long)]
     no_sim_truth: bool,
+    /// Measure frames live and serve the experimenter's page (trace, camera frame,
+    /// counters, alerts) at ADDR (default 127.0.0.1:8750; port 0 takes a free port).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8750")]
+    monitor: Option<String>,
+    /// Make live extraction this many times slower (1–10000): the overload drill, which
+    /// shows that capture and flips never wait for it. Needs --monitor.
+    #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(1.0, 10_000.0))]
+    live_slowdown: Option<f64>,
 }
 
 fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
@@ -119,6 +127,16 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
             progress_bar.set_position(done as u64);
         }),
         status: Box::new(move |status| status_bar.set_message(status.line())),
+        monitor: None,
+    };
+    let mut options = options;
+    let _server = match &args.monitor {
+        Some(addr) => {
+            let (live, server) = super::monitor::start(addr, args.live_slowdown)?;
+            options.monitor = Some(live);
+            Some(server)
+        }
+        None => None,
     };
     let report = if let Some(dir) = &args.resume {
         eprintln!("resuming {}", dir.display());

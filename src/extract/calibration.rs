@@ -74,6 +74,9 @@ pub struct Calibration {
     pub pixel_aspect: Option<f64>,
     pub capture: Option<Capture>,
     pub instrument: Option<InstrumentModel>,
+    /// The refractions the calibration was fitted over, D (`[fit] range_d`); outside it
+    /// the linear fit is an extrapolation.
+    pub calibrated_range_d: Option<(f64, f64)>,
 }
 
 /// Refraction from a ring ellipse, minus-cylinder form.
@@ -97,6 +100,7 @@ impl Calibration {
         pixel_aspect: None,
         capture: None,
         instrument: None,
+        calibrated_range_d: None,
     };
 
     pub fn refraction(&self, ring: &Ellipse) -> Refraction {
@@ -211,8 +215,40 @@ impl Calibration {
             pixel_aspect,
             capture,
             instrument,
+            calibrated_range_d: fitted_range_d(&fields, raw._fit.as_ref())?,
         })
     }
+}
+
+/// `[fit] range_d = [lo, hi]`, when the file has it.
+fn fitted_range_d(
+    fields: &Fields<'_>,
+    fit: Option<&toml::Table>,
+) -> Result<Option<(f64, f64)>, ExtractError> {
+    let Some(value) = fit.and_then(|f| f.get("range_d")) else {
+        return Ok(None);
+    };
+    let pair = value
+        .as_array()
+        .filter(|a| a.len() == 2)
+        .and_then(|a| Some((number(&a[0])?, number(&a[1])?)))
+        .filter(|(lo, hi)| lo.is_finite() && hi.is_finite() && lo <= hi && (hi - lo) <= 100.0);
+    match pair {
+        Some(range) => Ok(Some(range)),
+        None => {
+            // The record table keeps no spans: the field's line is found in the text.
+            let at = fields.text().find("range_d").unwrap_or(0);
+            Err(fields.invalid(
+                at..at,
+                "fit.range_d",
+                format!("must be [lowest, highest] refraction in D, got {value}"),
+            ))
+        }
+    }
+}
+
+fn number(v: &toml::Value) -> Option<f64> {
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
 }
 
 /// Field checks of one calibration file: each error names file, line and field, and the
@@ -803,6 +839,7 @@ pub fn fit_calibration(
             pixel_aspect: Some(pixel_aspect),
             capture: None,
             instrument: None,
+            calibrated_range_d: Some((lo, hi)),
         },
         ring_frames: ring_x.len(),
         ring_outliers,

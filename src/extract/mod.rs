@@ -14,6 +14,7 @@ pub mod ellipse;
 pub mod evaluate;
 pub mod explain;
 pub mod instrument;
+pub mod live;
 pub mod overlay;
 pub mod overlay_mask;
 pub mod pipeline;

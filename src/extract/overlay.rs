@@ -33,7 +33,6 @@ fn draw_ellipse(img: &mut image::RgbImage, e: &Ellipse, aspect: f64, colour: [u8
     }
 }
 
-/// Writes the overlay of one frame to `path` (PNG).
 /// `frame` with the pixels of `mask` in magenta, for a report.
 pub fn write_mask_overlay(
     path: &Path,
@@ -52,12 +51,18 @@ pub fn write_mask_overlay(
     img.save(path)
 }
 
+/// Writes the overlay of one frame to `path` (PNG).
 pub fn write_overlay(
     path: &Path,
     frame: &GrayFrame,
     record: &FrameRecord,
     aspect: f64,
 ) -> Result<(), image::ImageError> {
+    overlay_image(frame, record, aspect).save(path)
+}
+
+/// The frame with its record's fits drawn on it.
+pub fn overlay_image(frame: &GrayFrame, record: &FrameRecord, aspect: f64) -> image::RgbImage {
     let unit = frame.to_unit_f32();
     let mut img = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
         let v = (unit[y as usize * frame.width + x as usize] * 255.0) as u8;
@@ -92,7 +97,7 @@ pub fn write_overlay(
             draw_ellipse(&mut img, &r.ellipse, aspect, colour);
         }
     }
-    img.save(path)
+    img
 }
 
 /// The overlay's file name inside an overlay directory: `NNNNNN_REASON.png`.

@@ -38,21 +38,23 @@ impl Event {
         self
     }
 
-    /// The event as the journal's line `seq`.
-    fn line(&self, seq: u64) -> String {
+    /// The event as the journal's entry `seq`.
+    fn value(&self, seq: u64) -> Value {
         let mut fields = self.fields.clone();
         fields.insert("seq".into(), seq.into());
-        let mut line = Value::Object(fields).to_string();
-        line.push('\n');
-        line
+        Value::Object(fields)
     }
 }
+
+/// Told of every event written (the live monitor).
+pub type JournalObserver = Box<dyn FnMut(&Value) + Send>;
 
 /// The journal file, open for appending.
 pub struct Journal {
     file: File,
     path: PathBuf,
     events: u64,
+    observer: Option<JournalObserver>,
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SessionError + '_ {
@@ -74,6 +76,7 @@ impl Journal {
             file,
             path: path.to_path_buf(),
             events: 0,
+            observer: None,
         })
     }
 
@@ -104,17 +107,29 @@ impl Journal {
                 file,
                 path: path.to_path_buf(),
                 events: next_seq,
+                observer: None,
             },
             events,
         ))
     }
 
     pub fn write(&mut self, event: &Event) -> Result<(), SessionError> {
+        let value = event.value(self.events);
+        let mut line = value.to_string();
+        line.push('\n');
         self.file
-            .write_all(event.line(self.events).as_bytes())
+            .write_all(line.as_bytes())
             .map_err(io_error(&self.path))?;
         self.events += 1;
+        if let Some(observer) = self.observer.as_mut() {
+            observer(&value);
+        }
         Ok(())
+    }
+
+    /// Calls `observer` with every event written from now on, after it is written.
+    pub fn observe(&mut self, observer: JournalObserver) {
+        self.observer = Some(observer);
     }
 
     /// Makes everything written so far durable.

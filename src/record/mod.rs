@@ -103,6 +103,11 @@ pub enum SessionError {
     Locked { dir: PathBuf, holder: String },
     #[error("{0}")]
     Incomplete(#[from] integrity::Incomplete),
+    #[error(
+        "the live monitor could not read the rig's camera calibration: {0}; fix the rig's \
+         [camera] calibration, or run without --monitor"
+    )]
+    MonitorCalibration(crate::extract::ExtractError),
 }
 
 impl From<TomlError> for SessionError {
@@ -135,6 +140,7 @@ impl SessionError {
                 | SessionError::Changed { .. }
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::NoSimulatedRig { .. }
+                | SessionError::MonitorCalibration(_)
                 | SessionError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse(_)

@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use super::live_rig::{CameraPlan, LiveCamera, LiveCapture, open_grabber};
 use super::runner::Capture;
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
+use crate::extract::live::LiveExtractor;
 use crate::hardware::FocusLens;
 use crate::hardware::camera::recorder::FrameCompression;
 use crate::hardware::clock::Clock;
@@ -410,6 +411,8 @@ pub(crate) struct DeviceInputs<'a> {
     pub faults: &'a [ScheduledFault],
     /// Write the simulated subject's hidden state beside the session.
     pub sim_truth: bool,
+    /// The monitor's live extraction, offered every captured frame.
+    pub live: Option<Arc<LiveExtractor>>,
 }
 
 /// The lens, display and camera of a session.
@@ -552,7 +555,7 @@ fn simulated_devices(
             .dir
             .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
     });
-    let capture = SimCapture::new(
+    let mut capture = SimCapture::new(
         subject,
         AutorefractorSim::new(parts.instrument.clone(), appearance),
         rig.chain.clone(),
@@ -569,6 +572,9 @@ fn simulated_devices(
         },
         parts.compression,
     )?;
+    if let Some(live) = &inputs.live {
+        capture.offer_frames_to(live.clone());
+    }
     Ok((display, Box::new(lens), Box::new(capture)))
 }
 
@@ -599,6 +605,7 @@ fn real_devices(
         &inputs.dir.join(FRAMES_DIR),
         dyn_clock.clone(),
         plan.compression,
+        inputs.live.clone(),
     )?;
     let display = SessionDisplay::window(inputs, window, journal, dyn_clock, Box::new(|_, _| {}))?;
     let driver = open_driver(port, rig, journal, dyn_clock)?;

@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use super::runner::{Capture, FrameDrop};
+use crate::extract::live::{LiveExtractor, LiveFrame};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
 use crate::hardware::camera::live::{CaptureRequest, ClipGrabber, Grabber};
@@ -71,6 +72,7 @@ impl LiveCapture {
         frames_dir: &Path,
         clock: Arc<dyn Clock>,
         compression: FrameCompression,
+        live: Option<Arc<LiveExtractor>>,
     ) -> Result<Self, DeviceError> {
         let failed = |reason: String| DeviceError::NoDevice {
             device: "frame recorder".into(),
@@ -130,6 +132,14 @@ impl LiveCapture {
                         }
                         last = Some((sequence, t_ns));
                         drop(s);
+                        // The monitor's copy, offered without waiting.
+                        if let Some(live) = &live {
+                            live.offer(LiveFrame {
+                                sequence,
+                                t_ns,
+                                image: grabbed.image.clone(),
+                            });
+                        }
                         let frame = Frame {
                             sequence,
                             t_ns,
@@ -400,7 +410,14 @@ pub fn rehearse(
     progress: &mut dyn FnMut(f64),
 ) -> Result<CaptureReport, SessionError> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
-    let mut capture = LiveCapture::start(grabber, device, frames_dir, clock.clone(), compression)?;
+    let mut capture = LiveCapture::start(
+        grabber,
+        device,
+        frames_dir,
+        clock.clone(),
+        compression,
+        None,
+    )?;
     let end_ns = (seconds * 1e9) as u64;
     while clock.now_ns() < end_ns && !interrupt.load(Ordering::SeqCst) {
         capture.advance_to(end_ns)?;
@@ -523,6 +540,7 @@ mod tests {
             dir.path(),
             clock.clone(),
             FrameCompression::Fast,
+            None,
         )
         .unwrap();
         let mut drops = run_for(&mut capture, clock.as_ref(), 150);
@@ -566,6 +584,7 @@ mod tests {
             dir.path(),
             clock.clone(),
             FrameCompression::Fast,
+            None,
         )
         .unwrap();
         run_for(&mut first, clock.as_ref(), 40);
@@ -576,6 +595,7 @@ mod tests {
             dir.path(),
             clock.clone(),
             FrameCompression::Fast,
+            None,
         )
         .unwrap();
         run_for(&mut second, clock.as_ref(), 40);
@@ -606,6 +626,7 @@ mod tests {
             dir.path(),
             clock.clone(),
             FrameCompression::Fast,
+            None,
         )
         .unwrap();
         let end = clock.now_ns() + 500_000_000;

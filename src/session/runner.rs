@@ -22,13 +22,14 @@ use crate::hardware::display::{
     Awaiting, ChoiceAsked, Flipped, KeyPress, Presenter, Screen, SubjectKey,
 };
 use crate::hardware::{DeviceError, FocusLens};
+use crate::monitor::status::RunStatus;
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
 use crate::record::SessionError;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::{FIXATION_IMAGE, PairTiming, Timing};
 use crate::record::schedule::{Shown, Trial};
-use crate::session::watch::{CameraChange, CameraWatch, RunStatus};
+use crate::session::watch::{CameraChange, CameraWatch};
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]

@@ -17,6 +17,8 @@ use rayon::prelude::*;
 
 use super::runner::{Capture, FrameDrop, Keys};
 use crate::base::rng::SplitMix64;
+use crate::extract::live::{LiveExtractor, LiveFrame};
+use crate::hardware::camera::GrayFrame;
 use crate::hardware::camera::recorder::{
     FrameCompression, FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
@@ -214,6 +216,9 @@ impl Keys for SimKeys {
 /// Frames rendered together before they go to the recorder.
 const RENDER_CHUNK: usize = 32;
 
+/// A rendered frame: the picture (kept when the monitor wants it) and its PNG.
+type RenderedFrame = (Option<GrayFrame>, Result<Vec<u8>, String>);
+
 /// Header of the ground-truth file written beside a simulated session.
 pub const SIM_TRUTH_HEADER: &str =
     "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
@@ -242,6 +247,8 @@ pub struct SimCapture {
     /// What frames of the current gaze share (rebuilt after a saccade).
     cache: Option<RenderCache>,
     compression: FrameCompression,
+    /// Where each frame is offered as it is captured (the monitor's extraction).
+    live: Option<Arc<LiveExtractor>>,
 }
 
 impl SimCapture {
@@ -311,7 +318,13 @@ impl SimCapture {
             truth,
             cache: None,
             compression,
+            live: None,
         })
+    }
+
+    /// Offers every frame from now on to `live` as it is captured.
+    pub fn offer_frames_to(&mut self, live: Arc<LiveExtractor>) {
+        self.live = Some(live);
     }
 
     fn frame_time_ns(&self, k: u64) -> u64 {
@@ -408,7 +421,8 @@ impl Capture for SimCapture {
             let seed = self.noise_seed;
             let cache = self.cache.as_ref();
             let compression = self.compression;
-            let images: Vec<Result<Vec<u8>, String>> = chunk
+            let keep = self.live.is_some();
+            let images: Vec<RenderedFrame> = chunk
                 .par_iter()
                 .map(|(sequence, _, f)| {
                     let noise_seed = seed ^ sequence.wrapping_mul(0x9E37_79B9_7F4A_7C15);
@@ -416,10 +430,11 @@ impl Capture for SimCapture {
                         Some(c) => camera.render_cached(c, &f.eye, noise_seed),
                         None => camera.render(&f.eye, noise_seed),
                     };
-                    encode_png(&image, compression).map_err(|e| e.to_string())
+                    let png = encode_png(&image, compression).map_err(|e| e.to_string());
+                    (keep.then_some(image), png)
                 })
                 .collect();
-            for ((sequence, t_ns, f), image) in chunk.iter().zip(images) {
+            for ((sequence, t_ns, f), (frame, image)) in chunk.iter().zip(images) {
                 if let Some(truth) = self.truth.as_mut() {
                     let row = [
                         sequence.to_string(),
@@ -438,6 +453,13 @@ impl Capture for SimCapture {
                 self.recorder()
                     .push_encoded_wait(*sequence, *t_ns, png)
                     .map_err(|e| self.recorder_error(e))?;
+                if let (Some(live), Some(image)) = (&self.live, frame) {
+                    live.offer(LiveFrame {
+                        sequence: *sequence,
+                        t_ns: *t_ns,
+                        image,
+                    });
+                }
             }
         }
         Ok(Vec::new())

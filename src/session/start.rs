@@ -15,11 +15,16 @@ use super::devices::{self, DeviceInputs, SessionPlan};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
 use super::storage;
-use super::watch::RunStatus;
+use crate::extract::calibration::Calibration;
+use crate::extract::live::{LiveExtractor, LiveOptions};
+use crate::extract::pipeline::ExtractOptions;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::rig::Rig;
+use crate::monitor::alerts::AlertRules;
+use crate::monitor::live::{Monitor, MonitorSetup};
+use crate::monitor::status::RunStatus;
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{self, Trial};
@@ -89,6 +94,16 @@ pub struct RunOptions {
     pub progress: Box<dyn Fn(usize, usize)>,
     /// Called with the one-line status at every phase and every quarter second.
     pub status: Box<dyn Fn(&RunStatus)>,
+    /// Measure frames live and show them on this monitor.
+    pub monitor: Option<LiveMonitor>,
+}
+
+/// The live monitor a run feeds: frames measured as they arrive (on a worker capture never
+/// waits for), alerts, and per-trial summaries journaled as `live_trial`/`live_alert`.
+pub struct LiveMonitor {
+    pub monitor: Monitor,
+    pub live: LiveOptions,
+    pub rules: AlertRules,
 }
 
 /// What a run did.
@@ -439,6 +454,52 @@ fn fnv1a(text: &str) -> u64 {
     })
 }
 
+/// Starts live extraction for a run: the rig camera's calibration, the monitor told of
+/// the session and of every journal event, a worker feeding it.
+fn start_live(
+    ctx: &RunContext,
+    m: &LiveMonitor,
+    journal: &mut Journal,
+) -> Result<Arc<LiveExtractor>, SessionError> {
+    let calibration_path = ctx.rig.camera.as_ref().and_then(|c| c.calibration.as_ref());
+    let calibration = calibration_path
+        .map(|p| Calibration::load(p))
+        .transpose()
+        .map_err(SessionError::MonitorCalibration)?;
+    if calibration.is_none() {
+        tracing::warn!(
+            "monitor: the rig's camera has no calibration, so live refraction and pupil size \
+             are not available (set [camera] calibration in the rig file)"
+        );
+    }
+    let name = |p: Option<&Path>| {
+        p.and_then(|p| p.file_name())
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned())
+    };
+    m.monitor.begin(MonitorSetup {
+        subject: name(ctx.dir.parent()),
+        protocol: ctx.protocol.name.clone(),
+        session: name(Some(&ctx.dir)),
+        trials_total: ctx.schedule.len(),
+        fixation_d: ctx.protocol.fixation_d,
+        stimulus_s: ctx.protocol.timing.stimulus_s,
+        baseline_s: crate::analysis::traces::ExportOptions::default().baseline_s,
+        lens_settle_ms: ctx.rig.lens.settle_ms,
+        calibrated_range_d: calibration.as_ref().and_then(|c| c.calibrated_range_d),
+        trace_s: MonitorSetup::TRACE_S,
+        rules: m.rules,
+    });
+    let options = match calibration {
+        Some(c) => ExtractOptions::calibrated(c),
+        None => ExtractOptions::default(),
+    };
+    let sink = m.monitor.clone();
+    let live = LiveExtractor::start(options, m.live.clone(), Box::new(move |x| sink.measured(x)));
+    let observer = m.monitor.clone();
+    journal.observe(Box::new(move |event| observer.session_event(event)));
+    Ok(Arc::new(live))
+}
+
 fn run_context(
     ctx: RunContext,
     journal: Journal,
@@ -454,6 +515,11 @@ fn run_context(
             "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
         ));
     }
+    let mut journal = journal;
+    let live = match &options.monitor {
+        Some(m) => Some(start_live(&ctx, m, &mut journal)?),
+        None => None,
+    };
     let journal = Arc::new(Mutex::new(journal));
     let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
     log(first)?;
@@ -477,6 +543,7 @@ fn run_context(
         clock_start_ns: ctx.clock_start_ns,
         faults: &options.faults,
         sim_truth: options.sim_truth,
+        live: live.clone(),
     };
     let (mut display, mut lens, mut capture) = devices::build(plan, &inputs, &journal, &dyn_clock)?;
     let total = ctx.schedule.len();
@@ -500,15 +567,48 @@ fn run_context(
         );
         runner.on_trial_end(Box::new(move |done| progress(already + done, total)));
         let status = &options.status;
-        runner.on_status(Box::new(move |s| status(s)));
+        let feed = options.monitor.as_ref().map(|m| m.monitor.clone());
+        let (status_journal, status_clock, status_live) =
+            (journal.clone(), dyn_clock.clone(), live.clone());
+        runner.on_status(Box::new(move |s| {
+            status(s);
+            if let (Some(monitor), Some(live)) = (&feed, &status_live) {
+                monitor.status(s);
+                monitor.live_counts(live.counts());
+                let events = monitor.take_journal_events(status_clock.now_ns());
+                let mut journal = status_journal.lock().unwrap_or_else(|p| p.into_inner());
+                for e in events {
+                    // A journal that cannot be written fails the session's own next write.
+                    let _ = journal.write(&e);
+                }
+            }
+        }));
         runner.compensate_retinal_size(rig.chain.clone());
-        if let Some(events) = display_timing {
-            runner.before_end(events);
-        }
+        let mut display_timing = display_timing;
+        let end_monitor = options.monitor.as_ref().map(|m| m.monitor.clone());
+        let end_live = live.clone();
+        runner.before_end(Box::new(move |now_ns| {
+            let mut events = display_timing.as_mut().map_or_else(Vec::new, |f| f(now_ns));
+            if let (Some(monitor), Some(live)) = (&end_monitor, &end_live) {
+                monitor.live_counts(live.counts());
+                events.extend(monitor.take_journal_events(now_ns));
+                let c = live.counts();
+                events.push(
+                    Event::new(now_ns, "live_counts")
+                        .with("offered", c.offered)
+                        .with("measured", c.measured)
+                        .with("skipped", c.skipped),
+                );
+            }
+            events
+        }));
         runner.run(&ctx.schedule, &ctx.completed, &ctx.attempts)?
     };
     drop(display);
     let frames_on_disk = capture.finish()?;
+    if let (Some(live), Some(m)) = (&live, &options.monitor) {
+        m.monitor.live_counts(live.finish());
+    }
     crate::record::trial_table::write(&ctx.dir)?;
     let trials_run = match &outcome {
         Outcome::Complete { trials_run } | Outcome::Incomplete { trials_run, .. } => *trials_run,

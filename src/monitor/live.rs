@@ -1,0 +1,812 @@
+//! The monitor: live measurements put on the session's timeline.
+//!
+//! Session events (from the journal) say which trial and phase each moment belongs to and
+//! what the eye is asked to focus on (the demand). Each measured frame is placed on that
+//! timeline; its accommodation is the fixation demand plus the trial's baseline refraction
+//! minus the frame's refraction — the export's accommodation (baseline − refraction),
+//! anchored on the assumption that the eye is focused on the fixation plane during the
+//! baseline, so that demand and response share one axis. The baseline is the mean valid
+//! refraction in the `baseline_s` before stimulus onset; before a trial's onset the last
+//! trial's baseline stands in (in the first trial, this fixation's mean so far).
+//!
+//! Everything here is cheap per frame and holds a bounded amount: the page's trace, the
+//! stream's ring and the last frames of the current trials.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use serde::Serialize;
+use serde_json::{Value, json};
+
+use super::alerts::{Alert, AlertChange, AlertKind, AlertRules, AlertWatch};
+use super::status::RunStatus;
+use super::stream::{Batch, EventRing};
+use crate::extract::live::{LiveCounts, LiveMeasure};
+use crate::extract::overlay::overlay_image;
+use crate::extract::pipeline::FrameRecord;
+use crate::hardware::camera::GrayFrame;
+use crate::record::journal::Event;
+
+/// What the monitor knows of the session before it starts.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct MonitorSetup {
+    pub subject: String,
+    pub protocol: String,
+    /// The session directory's name.
+    pub session: String,
+    pub trials_total: usize,
+    /// The fixation plane's distance, D.
+    pub fixation_d: f64,
+    pub stimulus_s: f64,
+    /// How long before onset the baseline is averaged (the export's default).
+    pub baseline_s: f64,
+    /// A lens set taking longer than this is late.
+    pub lens_settle_ms: f64,
+    /// The camera calibration's fitted refraction range.
+    pub calibrated_range_d: Option<(f64, f64)>,
+    /// Seconds of trace `/api/state` carries.
+    pub trace_s: f64,
+    #[serde(skip)]
+    pub rules: AlertRules,
+}
+
+impl MonitorSetup {
+    /// The trace the state carries: the page's 30 s window with room to scroll.
+    pub const TRACE_S: f64 = 60.0;
+}
+
+/// One measured frame on the session's timeline (a stream `frame` event).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameSample {
+    pub sequence: u64,
+    pub t_s: f64,
+    pub trial: Option<usize>,
+    pub phase: String,
+    pub condition: String,
+    /// What the eye is asked to focus on, D.
+    pub demand_d: f64,
+    pub accommodation_d: Option<f64>,
+    pub refraction_d: Option<f64>,
+    pub pupil_mm: Option<f64>,
+    pub valid: bool,
+    pub reason: &'static str,
+}
+
+/// A trial's live summary (journaled as `live_trial`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrialSummary {
+    pub trial: usize,
+    pub condition: String,
+    pub frames_measured: u64,
+    pub frames_valid: u64,
+    pub baseline_refraction_d: Option<f64>,
+    /// Mean accommodation over the second half of the stimulus phase, D.
+    pub late_stimulus_accommodation_d: Option<f64>,
+    pub stimulus_demand_d: f64,
+}
+
+/// One trial as it is being measured.
+#[derive(Debug, Clone)]
+struct TrialLive {
+    condition: String,
+    stimulus_demand_d: f64,
+    onset_ns: Option<u64>,
+    /// Valid refractions before onset: (t_ns, D).
+    fixation: Vec<(u64, f64)>,
+    baseline_d: Option<f64>,
+    measured: u64,
+    valid: u64,
+    late_stimulus: Vec<f64>,
+}
+
+/// An alert's start or end, kept for the page.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+struct AlertEntry {
+    kind: AlertKind,
+    at_s: f64,
+    raised: bool,
+    message: String,
+}
+
+/// The last frame measured, to draw on request.
+struct LatestFrame {
+    image: GrayFrame,
+    record: FrameRecord,
+    aspect: f64,
+}
+
+const KEPT_TRIALS: usize = 4;
+const KEPT_PHASES: usize = 64;
+const KEPT_LATENCIES: usize = 1024;
+const KEPT_ALERTS: usize = 50;
+const KEPT_SUMMARIES: usize = 1000;
+
+struct State {
+    setup: MonitorSetup,
+    status: RunStatus,
+    counts: LiveCounts,
+    /// Phase onsets as shown: (visible_ns, trial, phase).
+    phases: VecDeque<(u64, usize, String)>,
+    trials: BTreeMap<usize, TrialLive>,
+    last_baseline_d: Option<f64>,
+    trace: VecDeque<FrameSample>,
+    latest: Option<LatestFrame>,
+    valid: u64,
+    rejected: BTreeMap<&'static str, u64>,
+    latencies_ms: VecDeque<f64>,
+    watch: AlertWatch,
+    active: BTreeMap<&'static str, Alert>,
+    alert_log: VecDeque<AlertEntry>,
+    summaries: VecDeque<TrialSummary>,
+    journal: Vec<(String, Value)>,
+    ring: EventRing,
+    ended: bool,
+}
+
+/// The live view of one session, shared by the session (which feeds it) and the server
+/// (which reads it).
+#[derive(Clone)]
+pub struct Monitor {
+    state: Arc<Mutex<State>>,
+}
+
+fn ns_to_s(t_ns: u64) -> f64 {
+    t_ns as f64 * 1e-9
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The `q` quantile of unsorted values (nearest rank).
+fn quantile(values: &VecDeque<f64>, q: f64) -> Option<f64> {
+    let mut sorted: Vec<f64> = values.iter().copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    (n > 0).then(|| sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1])
+}
+
+impl Monitor {
+    /// A monitor waiting for its session ([`Monitor::begin`]).
+    pub fn new() -> Self {
+        Monitor::with_setup(MonitorSetup::default())
+    }
+
+    pub fn with_setup(setup: MonitorSetup) -> Self {
+        Monitor {
+            state: Arc::new(Mutex::new(State::new(setup, EventRing::default()))),
+        }
+    }
+
+    /// A session (or a resumed run of one) begins: its state starts afresh, and the
+    /// stream goes on, so a page that is open keeps following.
+    pub fn begin(&self, setup: MonitorSetup) {
+        let mut s = self.lock();
+        let ring = std::mem::take(&mut s.ring);
+        *s = State::new(setup, ring);
+        let data = serde_json::to_value(&s.setup).unwrap_or(Value::Null);
+        s.ring.push("begin", &data);
+    }
+
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A journal event as written (with `seq`): places phases and trials on the
+    /// timeline, raises the event-based alerts, and streams it.
+    pub fn session_event(&self, event: &Value) {
+        let mut s = self.lock();
+        s.ring.push("session", event);
+        let kind = event["kind"].as_str().unwrap_or("");
+        let trial = event["trial"].as_u64().map(|t| t as usize);
+        let t_ns = event["t_ns"].as_u64().unwrap_or(0);
+        match (kind, trial) {
+            ("trial_start", Some(trial)) => {
+                let live = TrialLive {
+                    condition: event["condition"].as_str().unwrap_or("").to_string(),
+                    stimulus_demand_d: event["stimulus_demand_d"]
+                        .as_f64()
+                        .unwrap_or(s.setup.fixation_d),
+                    onset_ns: None,
+                    fixation: Vec::new(),
+                    baseline_d: None,
+                    measured: 0,
+                    valid: 0,
+                    late_stimulus: Vec::new(),
+                };
+                s.trials.insert(trial, live);
+                while s.trials.len() > KEPT_TRIALS {
+                    s.trials.pop_first();
+                }
+            }
+            ("phase_onset", Some(trial)) => {
+                let visible_ns = event["visible_ns"].as_u64().unwrap_or(t_ns);
+                let phase = event["phase"].as_str().unwrap_or("").to_string();
+                if phase == "stimulus" || phase == "first" {
+                    if let Some(live) = s.trials.get_mut(&trial) {
+                        live.onset_ns = Some(visible_ns);
+                    }
+                }
+                s.phases.push_back((visible_ns, trial, phase));
+                while s.phases.len() > KEPT_PHASES {
+                    s.phases.pop_front();
+                }
+            }
+            ("trial_end", Some(trial)) => s.summarise(trial),
+            ("camera_stalled", _) => {
+                let since_s = ns_to_s(event["last_frame_ns"].as_u64().unwrap_or(t_ns));
+                s.change(AlertChange::Raised(Alert {
+                    kind: AlertKind::CameraStalled,
+                    since_s,
+                    message: "the camera delivers no frames (check the cable and the capture card)"
+                        .into(),
+                }));
+            }
+            ("camera_resumed", _) => s.change(AlertChange::Cleared {
+                kind: AlertKind::CameraStalled,
+                at_s: ns_to_s(t_ns),
+            }),
+            ("lens_set", _) => {
+                let took_ms = event["done_ns"]
+                    .as_u64()
+                    .zip(event["commanded_ns"].as_u64())
+                    .map(|(d, c)| d.saturating_sub(c) as f64 * 1e-6);
+                if let Some(took_ms) = took_ms.filter(|ms| *ms > s.setup.lens_settle_ms) {
+                    let message = format!(
+                        "the lens took {took_ms:.1} ms to set {:+.2} D, longer than its {:.1} ms \
+                         settle time",
+                        event["power_d"].as_f64().unwrap_or(f64::NAN),
+                        s.setup.lens_settle_ms
+                    );
+                    // A late set is a moment, not a state: raised, never active.
+                    s.change(AlertChange::Raised(Alert {
+                        kind: AlertKind::LateLens,
+                        since_s: ns_to_s(t_ns),
+                        message,
+                    }));
+                }
+            }
+            ("session_end", _) => s.ended = true,
+            _ => {}
+        }
+    }
+
+    /// One frame the live extractor measured.
+    pub fn measured(&self, m: LiveMeasure) {
+        let mut s = self.lock();
+        let sample = s.place(&m);
+        s.latencies_ms.push_back(m.latency.as_secs_f64() * 1e3);
+        if s.latencies_ms.len() > KEPT_LATENCIES {
+            s.latencies_ms.pop_front();
+        }
+        if sample.valid {
+            s.valid += 1;
+        } else {
+            *s.rejected.entry(sample.reason).or_insert(0) += 1;
+        }
+        let pupil_found = m.record.detection.and_then(|d| d.pupil).is_some();
+        let refraction = sample.refraction_d.filter(|_| sample.valid);
+        for change in s.watch.frame(sample.t_s, pupil_found, refraction) {
+            s.change(change);
+        }
+        if let Ok(data) = serde_json::to_value(&sample) {
+            s.ring.push("frame", &data);
+        }
+        let keep_from = sample.t_s - s.setup.trace_s;
+        s.trace.push_back(sample);
+        while s.trace.front().is_some_and(|f| f.t_s < keep_from) {
+            s.trace.pop_front();
+        }
+        s.latest = Some(LatestFrame {
+            image: m.image,
+            record: m.record,
+            aspect: m.aspect,
+        });
+    }
+
+    /// The status line's state (trial, phase, counters, lens).
+    pub fn status(&self, status: &RunStatus) {
+        self.lock().status = status.clone();
+    }
+
+    /// The live extractor's counters.
+    pub fn live_counts(&self, counts: LiveCounts) {
+        self.lock().counts = counts;
+    }
+
+    /// Alerts and trial summaries for the journal since the last call, as events at
+    /// `t_ns` (the caller's clock, so the journal stays in time order).
+    pub fn take_journal_events(&self, t_ns: u64) -> Vec<Event> {
+        let pending = std::mem::take(&mut self.lock().journal);
+        pending
+            .into_iter()
+            .map(|(kind, fields)| {
+                let mut event = Event::new(t_ns, &kind);
+                if let Value::Object(map) = fields {
+                    for (k, v) in map {
+                        event = event.with(&k, v);
+                    }
+                }
+                event
+            })
+            .collect()
+    }
+
+    /// Stream events from `cursor` (see [`EventRing::after`]).
+    pub fn events_after(&self, cursor: u64, max: usize) -> Batch {
+        self.lock().ring.after(cursor, max)
+    }
+
+    /// Where a reader that last saw `last_event_id` goes on.
+    pub fn cursor_after(&self, last_event_id: Option<&str>) -> u64 {
+        self.lock().ring.cursor_after(last_event_id)
+    }
+
+    /// Whether the session has ended.
+    pub fn ended(&self) -> bool {
+        self.lock().ended
+    }
+
+    /// The latest frame with the fitted pupil and ring drawn, as PNG.
+    pub fn frame_png(&self) -> Option<Vec<u8>> {
+        let image = {
+            let s = self.lock();
+            let latest = s.latest.as_ref()?;
+            overlay_image(&latest.image, &latest.record, latest.aspect)
+        };
+        let mut png = Vec::new();
+        image::DynamicImage::ImageRgb8(image)
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .ok()?;
+        Some(png)
+    }
+
+    /// Everything the page shows, as JSON (`/api/state`; docs/monitor.md has the schema).
+    pub fn state_json(&self) -> Value {
+        let s = self.lock();
+        let c = s.counts;
+        json!({
+            "schema": "accom-monitor-state/1",
+            "session": s.setup,
+            "status": s.status,
+            "live": {
+                "offered": c.offered,
+                "measured": c.measured.max(s.valid + s.rejected.values().sum::<u64>()),
+                "skipped": c.skipped,
+                "valid": s.valid,
+                "rejected": s.rejected,
+                "latency_ms": {
+                    "p50": quantile(&s.latencies_ms, 0.5),
+                    "p99": quantile(&s.latencies_ms, 0.99),
+                },
+            },
+            "latest": s.trace.back(),
+            "trace": s.trace,
+            "trials": s.summaries,
+            "alerts": {
+                "active": s.active.values().collect::<Vec<_>>(),
+                "recent": s.alert_log,
+            },
+            "ended": s.ended,
+        })
+    }
+}
+
+impl Default for Monitor {
+    fn default() -> Self {
+        Monitor::new()
+    }
+}
+
+impl State {
+    fn new(setup: MonitorSetup, ring: EventRing) -> Self {
+        State {
+            watch: AlertWatch::new(setup.rules, setup.calibrated_range_d),
+            setup,
+            status: RunStatus::default(),
+            counts: LiveCounts::default(),
+            phases: VecDeque::new(),
+            trials: BTreeMap::new(),
+            last_baseline_d: None,
+            trace: VecDeque::new(),
+            latest: None,
+            valid: 0,
+            rejected: BTreeMap::new(),
+            latencies_ms: VecDeque::new(),
+            active: BTreeMap::new(),
+            alert_log: VecDeque::new(),
+            summaries: VecDeque::new(),
+            journal: Vec::new(),
+            ring,
+            ended: false,
+        }
+    }
+
+    /// The trial and phase shown at `t_ns`.
+    fn phase_at(&self, t_ns: u64) -> Option<(usize, &str)> {
+        self.phases
+            .iter()
+            .rev()
+            .find(|(at, _, _)| *at <= t_ns)
+            .map(|(_, trial, phase)| (*trial, phase.as_str()))
+    }
+
+    /// Places a measured frame on the timeline and updates its trial.
+    fn place(&mut self, m: &LiveMeasure) -> FrameSample {
+        let fixation_d = self.setup.fixation_d;
+        let baseline_s = self.setup.baseline_s;
+        let stimulus_ns = (self.setup.stimulus_s * 1e9) as u64;
+        let (trial, phase) = match self.phase_at(m.t_ns) {
+            Some((t, p)) => (Some(t), p.to_string()),
+            None => (None, "setup".to_string()),
+        };
+        let valid = m.record.valid();
+        let refraction_d = m.record.refraction.map(|r| r.m_d);
+        let last_baseline = self.last_baseline_d;
+        let mut sample = FrameSample {
+            sequence: m.sequence,
+            t_s: ns_to_s(m.t_ns),
+            trial,
+            phase,
+            condition: String::new(),
+            demand_d: fixation_d,
+            accommodation_d: None,
+            refraction_d,
+            pupil_mm: m.record.pupil_mm,
+            valid,
+            reason: m.record.reason().as_str(),
+        };
+        let Some(live) = trial.and_then(|t| self.trials.get_mut(&t)) else {
+            return sample;
+        };
+        sample.condition = live.condition.clone();
+        if sample.phase == "stimulus" {
+            sample.demand_d = live.stimulus_demand_d;
+        }
+        live.measured += 1;
+        live.valid += u64::from(valid);
+        let measured = refraction_d.filter(|_| valid);
+        let after_onset = live.onset_ns.is_some_and(|on| m.t_ns >= on);
+        let baseline = if after_onset {
+            if live.baseline_d.is_none() {
+                let from_ns = live
+                    .onset_ns
+                    .unwrap_or(0)
+                    .saturating_sub((baseline_s * 1e9) as u64);
+                live.baseline_d = mean(
+                    live.fixation
+                        .iter()
+                        .filter(|(t, _)| *t >= from_ns)
+                        .map(|(_, d)| *d),
+                );
+            }
+            live.baseline_d.or(last_baseline)
+        } else {
+            if let Some(d) = measured {
+                live.fixation.push((m.t_ns, d));
+            }
+            last_baseline.or_else(|| mean(live.fixation.iter().map(|(_, d)| *d)))
+        };
+        sample.accommodation_d = baseline.zip(measured).map(|(b, r)| fixation_d + b - r);
+        if let (Some(on), Some(a)) = (live.onset_ns, sample.accommodation_d)
+            && sample.phase == "stimulus"
+            && m.t_ns >= on + stimulus_ns / 2
+        {
+            live.late_stimulus.push(a);
+        }
+        if let Some(b) = live.baseline_d.filter(|_| after_onset) {
+            self.last_baseline_d = Some(b);
+        }
+        sample
+    }
+
+    /// Journals and keeps a finished trial's summary.
+    fn summarise(&mut self, trial: usize) {
+        let Some(live) = self.trials.get(&trial) else {
+            return;
+        };
+        let summary = TrialSummary {
+            trial,
+            condition: live.condition.clone(),
+            frames_measured: live.measured,
+            frames_valid: live.valid,
+            baseline_refraction_d: live.baseline_d,
+            late_stimulus_accommodation_d: mean(live.late_stimulus.iter().copied()),
+            stimulus_demand_d: live.stimulus_demand_d,
+        };
+        if let Ok(fields) = serde_json::to_value(&summary) {
+            self.journal.push(("live_trial".into(), fields));
+        }
+        self.summaries.push_back(summary);
+        while self.summaries.len() > KEPT_SUMMARIES {
+            self.summaries.pop_front();
+        }
+    }
+
+    /// Records an alert starting or ending: the page, the terminal, the journal.
+    fn change(&mut self, change: AlertChange) {
+        let entry = match change {
+            AlertChange::Raised(alert) => {
+                tracing::warn!("monitor: {} (since {:.1} s)", alert.message, alert.since_s);
+                let entry = AlertEntry {
+                    kind: alert.kind,
+                    at_s: alert.since_s,
+                    raised: true,
+                    message: alert.message.clone(),
+                };
+                if alert.kind != AlertKind::LateLens {
+                    self.active.insert(alert.kind.as_str(), alert);
+                }
+                entry
+            }
+            AlertChange::Cleared { kind, at_s } => {
+                let Some(alert) = self.active.remove(kind.as_str()) else {
+                    return;
+                };
+                tracing::warn!(
+                    "monitor: cleared after {:.1} s: {}",
+                    at_s - alert.since_s,
+                    alert.message
+                );
+                AlertEntry {
+                    kind,
+                    at_s,
+                    raised: false,
+                    message: alert.message,
+                }
+            }
+        };
+        self.journal.push((
+            "live_alert".into(),
+            json!({
+                "alert": entry.kind,
+                "raised": entry.raised,
+                "at_ns": (entry.at_s * 1e9).round() as u64,
+                "message": entry.message,
+            }),
+        ));
+        let data = json!({ "alert": entry.kind, "raised": entry.raised, "at_s": entry.at_s, "message": entry.message });
+        self.ring.push("alert", &data);
+        self.alert_log.push_back(entry);
+        while self.alert_log.len() > KEPT_ALERTS {
+            self.alert_log.pop_front();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::extract::calibration::Refraction;
+    use crate::extract::detect::Detection;
+    use crate::extract::ellipse::Ellipse;
+    use crate::extract::pupil::PupilFit;
+    use crate::extract::{Detail, Reason, Verdict};
+    use crate::hardware::camera::Pixels;
+
+    const MS: u64 = 1_000_000;
+
+    fn setup() -> MonitorSetup {
+        MonitorSetup {
+            fixation_d: 1.5,
+            stimulus_s: 2.0,
+            baseline_s: 0.5,
+            lens_settle_ms: 25.0,
+            calibrated_range_d: Some((-4.0, 2.0)),
+            trace_s: MonitorSetup::TRACE_S,
+            trials_total: 2,
+            ..MonitorSetup::default()
+        }
+    }
+
+    /// A measured frame with a pupil; `refraction_d` None is a frame without a ring.
+    fn frame(sequence: u64, t_ns: u64, refraction_d: Option<f64>) -> LiveMeasure {
+        let circle = Ellipse {
+            cx: 8.0,
+            cy: 8.0,
+            semi_major: 4.0,
+            semi_minor: 4.0,
+            angle_rad: 0.0,
+        };
+        let pupil = PupilFit {
+            ellipse: circle,
+            inlier_fraction: 1.0,
+            lid_margin_y: None,
+            pupil_level: 0.1,
+            rim_level: 0.2,
+            iris_level: 0.6,
+            height_over_width: None,
+        };
+        let verdict = match refraction_d {
+            Some(_) => Verdict::OK,
+            None => Verdict::new(
+                Reason::NoRing,
+                Detail::NoRing(crate::extract::ring::RingFailure::NoRidge),
+            ),
+        };
+        LiveMeasure {
+            sequence,
+            t_ns,
+            record: FrameRecord {
+                frame: sequence as usize,
+                t_s: ns_to_s(t_ns),
+                file: String::new(),
+                detection: Some(Detection {
+                    pupil: Some(pupil),
+                    ring: None,
+                    combing: 0.0,
+                    candidate: None,
+                    pupil_failure: None,
+                    ring_failure: None,
+                }),
+                verdict,
+                pupil_mm: Some(5.0),
+                refraction: refraction_d.map(|m_d| Refraction {
+                    m_d,
+                    sphere_d: m_d,
+                    cylinder_d: 0.0,
+                    axis_deg: 0.0,
+                }),
+            },
+            image: GrayFrame {
+                width: 16,
+                height: 16,
+                pixels: Pixels::U8(vec![128; 256]),
+            },
+            aspect: 1.0,
+            latency: std::time::Duration::from_millis(2),
+        }
+    }
+
+    fn event(t_ns: u64, kind: &str, fields: Value) -> Value {
+        let mut e = json!({ "t_ns": t_ns, "kind": kind, "seq": 0 });
+        if let (Value::Object(e), Value::Object(f)) = (&mut e, fields) {
+            e.extend(f);
+        }
+        e
+    }
+
+    #[test]
+    fn frames_get_their_phase_demand_and_accommodation_from_the_baseline() {
+        let m = Monitor::with_setup(setup());
+        m.session_event(&event(
+            0,
+            "trial_start",
+            json!({ "trial": 1, "condition": "real-change", "stimulus_demand_d": 2.5 }),
+        ));
+        m.session_event(&event(
+            0,
+            "phase_onset",
+            json!({ "trial": 1, "phase": "fixation", "visible_ns": 0 }),
+        ));
+        m.session_event(&event(
+            1000 * MS,
+            "phase_onset",
+            json!({ "trial": 1, "phase": "stimulus", "visible_ns": 1000 * MS }),
+        ));
+        m.session_event(&event(
+            3000 * MS,
+            "phase_onset",
+            json!({ "trial": 1, "phase": "blank", "visible_ns": 3000 * MS }),
+        ));
+        // Refraction −1 D while fixating (the baseline), −2 D from 1.5 s: 1 D more
+        // accommodation than at baseline, on the fixation plane's 1.5 D.
+        for k in 0..100u64 {
+            let t_ns = k * 33 * MS;
+            let r = if t_ns < 1500 * MS { -1.0 } else { -2.0 };
+            m.measured(frame(k, t_ns, Some(r)));
+        }
+        m.session_event(&event(3300 * MS, "trial_end", json!({ "trial": 1 })));
+        let state = m.state_json();
+        let trace = state["trace"].as_array().unwrap();
+        let at = |t_s: f64| {
+            trace
+                .iter()
+                .find(|f| (f["t_s"].as_f64().unwrap() - t_s).abs() < 0.017)
+                .unwrap()
+        };
+        assert_eq!(at(0.495)["phase"], "fixation");
+        assert_eq!(at(0.495)["demand_d"], 1.5);
+        assert_eq!(at(0.495)["accommodation_d"], 1.5);
+        assert_eq!(at(1.254)["phase"], "stimulus");
+        assert_eq!(at(1.254)["demand_d"], 2.5);
+        assert_eq!(at(1.254)["condition"], "real-change");
+        assert_eq!(at(2.508)["accommodation_d"], 2.5);
+        assert_eq!(at(3.003)["phase"], "blank");
+        assert_eq!(at(3.003)["demand_d"], 1.5);
+        assert_eq!(state["live"]["valid"], 100);
+        assert_eq!(state["latest"]["sequence"], 99);
+        // The summary: the baseline and the stimulus phase's second half (2–3 s).
+        let summary = &state["trials"][0];
+        assert_eq!(summary["baseline_refraction_d"], -1.0);
+        assert_eq!(summary["late_stimulus_accommodation_d"], 2.5);
+        assert_eq!(summary["frames_measured"], 100);
+        let journaled = m.take_journal_events(4000 * MS);
+        assert_eq!(journaled.len(), 1);
+        assert!(m.take_journal_events(4000 * MS).is_empty(), "taken once");
+        // The PNG is the latest frame, drawn.
+        let png = m.frame_png().unwrap();
+        let decoded = image::load_from_memory(&png).unwrap();
+        assert_eq!((decoded.width(), decoded.height()), (16, 16));
+        // Every frame and event reached the stream, in order.
+        let batch = m.events_after(0, 10_000);
+        let frames = batch
+            .events
+            .iter()
+            .filter(|e| e.text.contains("event: frame"))
+            .count();
+        assert_eq!((frames, batch.events.len()), (100, 105));
+    }
+
+    #[test]
+    fn the_second_trial_uses_the_first_baseline_until_its_own_onset() {
+        let m = Monitor::with_setup(setup());
+        for (trial, start) in [(1u64, 0u64), (2, 4000)] {
+            let fields = json!({ "trial": trial, "condition": "c", "stimulus_demand_d": 1.5 });
+            m.session_event(&event(start * MS, "trial_start", fields));
+            for (phase, at) in [("fixation", 0), ("stimulus", 1000), ("blank", 3000)] {
+                let f = json!({ "trial": trial, "phase": phase, "visible_ns": (start + at) * MS });
+                m.session_event(&event((start + at) * MS, "phase_onset", f));
+            }
+        }
+        m.measured(frame(0, 900 * MS, Some(-1.0)));
+        m.measured(frame(1, 1100 * MS, Some(-1.0)));
+        // Trial 2 fixates at −0.5 D: shown against trial 1's baseline until its onset.
+        m.measured(frame(2, 4500 * MS, Some(-0.5)));
+        m.measured(frame(3, 5100 * MS, Some(-0.5)));
+        let trace = m.state_json()["trace"].clone();
+        assert_eq!(trace[2]["accommodation_d"], 1.0);
+        assert_eq!(trace[3]["accommodation_d"], 1.5);
+    }
+
+    #[test]
+    fn session_events_raise_and_clear_alerts() {
+        let m = Monitor::with_setup(setup());
+        m.session_event(&event(
+            5000 * MS,
+            "camera_stalled",
+            json!({ "last_frame_ns": 3900 * MS }),
+        ));
+        let state = m.state_json();
+        assert_eq!(state["alerts"]["active"][0]["kind"], "camera_stalled");
+        let since_s = state["alerts"]["active"][0]["since_s"].as_f64().unwrap();
+        assert!((since_s - 3.9).abs() < 1e-9, "{since_s}");
+        m.session_event(&event(6000 * MS, "camera_resumed", json!({})));
+        let late = json!({ "power_d": 2.0, "commanded_ns": 7000 * MS, "done_ns": 7040 * MS });
+        m.session_event(&event(7000 * MS, "lens_set", late));
+        let on_time = json!({ "power_d": 2.0, "commanded_ns": 8000 * MS, "done_ns": 8010 * MS });
+        m.session_event(&event(8000 * MS, "lens_set", on_time));
+        let state = m.state_json();
+        assert!(state["alerts"]["active"].as_array().unwrap().is_empty());
+        let recent: Vec<(String, bool)> = state["alerts"]["recent"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| {
+                (
+                    a["kind"].as_str().unwrap().to_string(),
+                    a["raised"].as_bool().unwrap(),
+                )
+            })
+            .collect();
+        let expect = [
+            ("camera_stalled", true),
+            ("camera_stalled", false),
+            ("late_lens", true),
+        ];
+        assert_eq!(recent, expect.map(|(k, r)| (k.to_string(), r)));
+        let journaled = m.take_journal_events(9000 * MS);
+        assert_eq!(journaled.len(), 3);
+        // Frames without a ring for over a second are no eye-lost alert: the pupil is seen.
+        for k in 0..60u64 {
+            m.measured(frame(k, (10_000 + 33 * k) * MS, None));
+        }
+        assert!(
+            m.state_json()["alerts"]["active"]
+                .as_array()
+                .unwrap()
+                .is_empty()
+        );
+    }
+}

@@ -1,0 +1,15 @@
+//! The experimenter's live view of a session: the status line (`status`), what the live
+//! extractor measured put on the session's timeline (`live`: phase, demand, accommodation,
+//! per-trial summaries), the alerts raised from it (`alerts`), the stream of events a page
+//! follows (`stream`), and, with the `monitor` feature, the web server (`server`) and its
+//! page.
+//!
+//! The library never prints: alerts reach the terminal as `tracing` warnings and the
+//! journal through [`live::Monitor::take_journal_events`], which the session writes.
+
+pub mod alerts;
+pub mod live;
+#[cfg(feature = "monitor")]
+pub mod server;
+pub mod status;
+pub mod stream;

@@ -1,0 +1,213 @@
+//! The monitor's web server (feature `monitor`): the page at `/`, the state as JSON at
+//! `/api/state`, server-sent events at `/api/stream`, and the latest frame with its fit
+//! drawn at `/frame.png`. One thread runs a current-thread tokio runtime; nothing it does
+//! can hold up capture or presentation, which only ever take the monitor's lock for the
+//! time of a copy.
+//!
+//! The page (`page.html`) is one file with its script and style inline: it fetches nothing
+//! from elsewhere, so it works on a rig with no network.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use axum::Router;
+use axum::body::{Body, Bytes};
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::get;
+
+use super::live::Monitor;
+
+/// The address `--monitor` binds without one: loopback only.
+pub const DEFAULT_ADDR: &str = "127.0.0.1:8750";
+
+/// How often a stream looks for new events, and how long it stays silent before a
+/// keep-alive comment (proxies and browsers drop idle connections).
+const POLL: Duration = Duration::from_millis(20);
+const KEEP_ALIVE: Duration = Duration::from_secs(10);
+/// Most events one write carries (a page that reconnects catches up in chunks).
+const BATCH: usize = 512;
+
+/// Why the server could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(
+        "the monitor cannot listen on {addr}: {source}; give another address with \
+         --monitor ADDR (port 0 takes any free port)"
+    )]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("the monitor's server could not start: {0}")]
+    Runtime(std::io::Error),
+}
+
+#[derive(Clone)]
+struct App {
+    monitor: Monitor,
+    stopping: Arc<AtomicBool>,
+}
+
+/// The running server; dropping it stops it.
+pub struct MonitorServer {
+    addr: SocketAddr,
+    stopping: Arc<AtomicBool>,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl MonitorServer {
+    /// The address it listens on (the port chosen, for port 0).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+}
+
+impl Drop for MonitorServer {
+    fn drop(&mut self) {
+        self.stopping.store(true, Ordering::SeqCst);
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Serves `monitor` on `addr` until the returned server is dropped.
+pub fn serve(monitor: Monitor, addr: SocketAddr) -> Result<MonitorServer, ServeError> {
+    let listener =
+        std::net::TcpListener::bind(addr).map_err(|source| ServeError::Bind { addr, source })?;
+    let bound = listener
+        .local_addr()
+        .map_err(|source| ServeError::Bind { addr, source })?;
+    listener
+        .set_nonblocking(true)
+        .map_err(|source| ServeError::Bind { addr, source })?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(ServeError::Runtime)?;
+    let stopping = Arc::new(AtomicBool::new(false));
+    let app = App {
+        monitor,
+        stopping: stopping.clone(),
+    };
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let thread = std::thread::Builder::new()
+        .name("monitor server".into())
+        .spawn(move || {
+            runtime.block_on(async move {
+                let Ok(listener) = tokio::net::TcpListener::from_std(listener) else {
+                    tracing::warn!("monitor: the server could not take its socket");
+                    return;
+                };
+                let router = Router::new()
+                    .route("/", get(page))
+                    .route("/api/state", get(state))
+                    .route("/api/stream", get(stream))
+                    .route("/frame.png", get(frame))
+                    .with_state(app);
+                let served = axum::serve(listener, router)
+                    .with_graceful_shutdown(async {
+                        let _ = rx.await;
+                    })
+                    .await;
+                if let Err(e) = served {
+                    tracing::warn!("monitor: the server stopped: {e}");
+                }
+            });
+        })
+        .map_err(ServeError::Runtime)?;
+    Ok(MonitorServer {
+        addr: bound,
+        stopping,
+        shutdown: Some(tx),
+        thread: Some(thread),
+    })
+}
+
+async fn page() -> Html<&'static str> {
+    Html(include_str!("page.html"))
+}
+
+/// Responses the page polls are never cached.
+fn uncached(content_type: &'static str, body: impl Into<Body>) -> Response {
+    let mut response = Response::new(body.into());
+    let headers = response.headers_mut();
+    headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    response
+}
+
+async fn state(State(app): State<App>) -> Response {
+    uncached("application/json", app.monitor.state_json().to_string())
+}
+
+async fn frame(State(app): State<App>) -> Response {
+    match app.monitor.frame_png() {
+        Some(png) => uncached("image/png", png),
+        None => (StatusCode::NOT_FOUND, "no frame measured yet").into_response(),
+    }
+}
+
+/// Where one stream is.
+struct Reader {
+    app: App,
+    cursor: u64,
+    /// The first write tells the browser how soon to reconnect.
+    started: bool,
+    last_write: Instant,
+}
+
+async fn stream(State(app): State<App>, headers: HeaderMap) -> Response {
+    let last = headers
+        .get("last-event-id")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string);
+    let cursor = app.monitor.cursor_after(last.as_deref());
+    let reader = Reader {
+        app,
+        cursor,
+        started: false,
+        last_write: Instant::now(),
+    };
+    let events = futures_util::stream::unfold(reader, |mut r| async move {
+        loop {
+            if r.app.stopping.load(Ordering::SeqCst) {
+                return None;
+            }
+            let batch = r.app.monitor.events_after(r.cursor, BATCH);
+            let mut text = String::new();
+            if !r.started {
+                r.started = true;
+                text.push_str("retry: 1000\n\n");
+            }
+            if batch.missed > 0 {
+                text.push_str(&format!(
+                    "event: missed\ndata: {{\"events\":{}}}\n\n",
+                    batch.missed
+                ));
+            }
+            for e in &batch.events {
+                text.push_str(&e.text);
+            }
+            r.cursor = batch.next;
+            if text.is_empty() && r.last_write.elapsed() >= KEEP_ALIVE {
+                text.push_str(": keep-alive\n\n");
+            }
+            if !text.is_empty() {
+                r.last_write = Instant::now();
+                return Some((Ok::<_, std::convert::Infallible>(Bytes::from(text)), r));
+            }
+            tokio::time::sleep(POLL).await;
+        }
+    });
+    uncached("text/event-stream", Body::from_stream(events))
+}
