@@ -1,6 +1,7 @@
-//! Extractor speed per frame and the speed-vs-error table. Run: `cargo bench --bench extract`
-//! (the table is printed before the timings; `EXTRACT_TABLE=only cargo bench --bench extract`
-//! prints just the table, `EXTRACT_TABLE=skip` just the timings).
+//! Extractor speed per frame, the speed-vs-error table, and live extraction's latency.
+//! Run: `cargo bench --bench extract` (the table and the live latency are printed before
+//! the timings; `EXTRACT_TABLE=only cargo bench --bench extract` prints just those,
+//! `EXTRACT_TABLE=skip` just the timings).
 //!
 //! Frames come from simulated instruments the extractor was not tuned on
 //! (`hardware::sim::family`), each calibrated on its own trial-lens clip as `accom calibrate`
@@ -155,6 +156,49 @@ fn table(seeds: u64, frames: usize, all_settings: bool) {
     }
 }
 
+/// Live extraction as a session runs it: frames offered at the camera's 30 frames/s to
+/// the worker, each timed from the offer to the end of its measurement; p50 and p99.
+fn live_latency(frames: usize) {
+    use accom::extract::live::{LiveExtractor, LiveFrame, LiveOptions};
+    let Some(case) = case(3, frames) else {
+        return;
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let live = LiveExtractor::start(
+        case.options.clone(),
+        LiveOptions::default(),
+        Box::new(move |m| {
+            let _ = tx.send(m.latency.as_secs_f64() * 1e3);
+        }),
+    );
+    let period = std::time::Duration::from_secs_f64(1.0 / 30.0);
+    let start = Instant::now();
+    for (k, (t_s, image)) in case.frames.iter().enumerate() {
+        if let Some(wait) = (start + period * k as u32).checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        live.offer(LiveFrame {
+            sequence: k as u64,
+            t_ns: (t_s * 1e9) as u64,
+            image: image.clone(),
+        });
+    }
+    let counts = live.finish();
+    let mut ms: Vec<f64> = rx.iter().collect();
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((q * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
+    println!(
+        "live extraction, 640x480 at 30 frames/s: {} frames offered, {} measured, {} skipped; \
+         latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        counts.offered,
+        counts.measured,
+        counts.skipped,
+        at(0.5),
+        at(0.99),
+        at(1.0)
+    );
+}
+
 fn bench(c: &mut Criterion) {
     // A 640×480 and a 720×480 instrument of the family (seeds 3 and 1).
     for (label, seed) in [("640x480", 3), ("720x480", 1)] {
@@ -215,9 +259,11 @@ fn main() {
     if mode != "skip" {
         // Under `cargo test` (no --bench) one setting on one short clip keeps the check cheap.
         if benching {
-            table(6, 300, true)
+            table(6, 300, true);
+            live_latency(900);
         } else {
-            table(1, 30, false)
+            table(1, 30, false);
+            live_latency(30);
         }
     }
     if mode == "only" {

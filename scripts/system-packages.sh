@@ -5,9 +5,10 @@
 # - xvfb x11-apps imagemagick xdotool: the stimulus-window tests start their own X
 #   server, take screenshots with xwd and ImageMagick, and type with xdotool;
 # - libx11-6 libxcursor1 libxrandr2 libxpresent1: what the window loads at run time
-#   (libXpresent: frame-locked flips through the X Present extension).
+#   (libXpresent: frame-locked flips through the X Present extension);
+# - chromium: the monitor page's test takes a headless screenshot of it.
 set -euo pipefail
-packages=(libclang1-14 xvfb x11-apps imagemagick xdotool libx11-6 libxcursor1 libxrandr2 libxpresent1)
+packages=(libclang1-14 xvfb x11-apps imagemagick xdotool libx11-6 libxcursor1 libxrandr2 libxpresent1 chromium)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -81,6 +81,13 @@ pub struct LiveCounts {
     pub measured: u64,
 }
 
+impl LiveCounts {
+    /// Frames accepted and not yet measured (queued, or in the worker's hands).
+    pub fn pending(&self) -> u64 {
+        self.offered.saturating_sub(self.skipped + self.measured)
+    }
+}
+
 /// Where measured frames go (called on the worker thread).
 pub type LiveSink = Box<dyn FnMut(LiveMeasure) + Send>;
 

@@ -374,6 +374,7 @@ impl Monitor {
                 "offered": c.offered,
                 "measured": c.measured.max(s.valid + s.rejected.values().sum::<u64>()),
                 "skipped": c.skipped,
+                "pending": c.pending(),
                 "valid": s.valid,
                 "rejected": s.rejected,
                 "latency_ms": {

@@ -180,10 +180,12 @@ async fn stream(State(app): State<App>, headers: HeaderMap) -> Response {
     };
     let events = futures_util::stream::unfold(reader, |mut r| async move {
         loop {
-            if r.app.stopping.load(Ordering::SeqCst) {
+            // A stopping server still sends what is left (the session's last events).
+            let stopping = r.app.stopping.load(Ordering::SeqCst);
+            let batch = r.app.monitor.events_after(r.cursor, BATCH);
+            if stopping && batch.events.is_empty() {
                 return None;
             }
-            let batch = r.app.monitor.events_after(r.cursor, BATCH);
             let mut text = String::new();
             if !r.started {
                 r.started = true;

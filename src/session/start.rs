@@ -597,7 +597,8 @@ fn run_context(
                     Event::new(now_ns, "live_counts")
                         .with("offered", c.offered)
                         .with("measured", c.measured)
-                        .with("skipped", c.skipped),
+                        .with("skipped", c.skipped)
+                        .with("pending", c.pending()),
                 );
             }
             events

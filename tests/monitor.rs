@@ -1,0 +1,486 @@
+//! The live monitor under simulated sessions in real time (`--sim-speed 1`): the page,
+//! the JSON state, the event stream (every measured frame, ≥ 25 per second of session
+//! time), the frame with its fit, the overload drill (extraction slowed: capture and
+//! flips unaffected, skips counted), and the page as headless Chromium draws it.
+#![cfg(feature = "monitor")]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// A stimulus set and a two-trial Real Change protocol (6 s of session time).
+struct Lab {
+    dir: tempfile::TempDir,
+}
+
+impl Lab {
+    fn new() -> Lab {
+        let dir = tempfile::tempdir().unwrap();
+        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+        std::fs::write(
+            dir.path().join("tiny.toml"),
+            format!(
+                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
+                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\"]\n\
+                 deltas_d = [1.0]\nfixation = true\n",
+                rig.display()
+            ),
+        )
+        .unwrap();
+        let built = Command::new(env!("CARGO_BIN_EXE_accom"))
+            .args(["stimuli", "build"])
+            .arg(dir.path().join("tiny.toml"))
+            .output()
+            .unwrap();
+        assert!(built.status.success(), "{built:?}");
+        std::fs::write(
+            dir.path().join("protocol.toml"),
+            "name = \"live\"\nstimuli = \"tiny.toml\"\nseed = 3\nfixation_d = 1.5\ntrials = 2\n\n\
+             [timing]\nfixation_s = 1.0\nstimulus_s = 1.5\nblank_s = 0.5\n\n\
+             [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1\n",
+        )
+        .unwrap();
+        Lab { dir }
+    }
+
+    /// `accom run` in real time with the monitor on a free port, and its stderr lines.
+    fn run(&self, subject: &str, extra: &[&str]) -> Running {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_accom"))
+            .arg("run")
+            .arg(self.dir.path().join("protocol.toml"))
+            .args(["--sim", "--sim-speed", "1", "--subject", subject, "--out"])
+            .arg(self.dir.path().join("sessions"))
+            .args(["--monitor", "127.0.0.1:0"])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, lines) = channel();
+        let stderr = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut running = Running {
+            child,
+            lines,
+            stderr: Vec::new(),
+            addr: None,
+        };
+        running.addr = Some(running.wait_for_address());
+        running
+    }
+
+    fn session_dir(&self, subject: &str) -> PathBuf {
+        let parent = self.dir.path().join("sessions").join(subject);
+        let dirs: Vec<PathBuf> = std::fs::read_dir(&parent)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_dir())
+            .collect();
+        assert_eq!(dirs.len(), 1, "{dirs:?}");
+        dirs[0].clone()
+    }
+}
+
+struct Running {
+    child: Child,
+    lines: Receiver<String>,
+    stderr: Vec<String>,
+    addr: Option<SocketAddr>,
+}
+
+impl Running {
+    fn wait_for_address(&mut self) -> SocketAddr {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while Instant::now() < deadline {
+            if let Ok(line) = self.lines.recv_timeout(Duration::from_millis(100)) {
+                if let Some(rest) = line.strip_prefix("monitor: http://") {
+                    return rest.trim_end_matches('/').parse().unwrap();
+                }
+                self.stderr.push(line);
+            }
+        }
+        panic!("no monitor address; stderr: {:#?}", self.stderr);
+    }
+
+    fn addr(&self) -> SocketAddr {
+        self.addr.unwrap()
+    }
+
+    /// Waits for the session to end; returns the rest of stderr.
+    fn finish(mut self) -> Vec<String> {
+        let status = self.child.wait().unwrap();
+        self.stderr.extend(self.lines.iter());
+        assert!(status.success(), "{status}: {:#?}", self.stderr);
+        self.stderr
+    }
+}
+
+/// A GET over plain HTTP/1.1: status, content type and the (de-chunked) body.
+fn get(addr: SocketAddr, path: &str) -> (u16, String, Vec<u8>) {
+    let mut stream = TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    stream.read_to_end(&mut raw).unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    let mut body = raw[split + 4..].to_vec();
+    let status: u16 = head.split(' ').nth(1).unwrap().parse().unwrap();
+    let header = |name: &str| {
+        head.lines()
+            .find_map(|l| {
+                let (k, v) = l.split_once(':')?;
+                k.eq_ignore_ascii_case(name).then(|| v.trim().to_string())
+            })
+            .unwrap_or_default()
+    };
+    if header("transfer-encoding") == "chunked" {
+        body = dechunk(&body);
+    }
+    (status, header("content-type"), body)
+}
+
+fn dechunk(mut raw: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let line_end = raw.windows(2).position(|w| w == b"\r\n").unwrap();
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&raw[..line_end]).unwrap(), 16).unwrap();
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&raw[line_end + 2..line_end + 2 + size]);
+        raw = &raw[line_end + 4 + size..];
+    }
+}
+
+fn state(addr: SocketAddr) -> Value {
+    let (status, content_type, body) = get(addr, "/api/state");
+    assert_eq!((status, content_type.as_str()), (200, "application/json"));
+    serde_json::from_slice(&body).unwrap()
+}
+
+/// Reads the event stream until the server closes it (the session ended).
+fn read_stream(addr: SocketAddr) -> std::thread::JoinHandle<String> {
+    std::thread::spawn(move || {
+        let (status, content_type, body) = get(addr, "/api/stream");
+        assert_eq!((status, content_type.as_str()), (200, "text/event-stream"));
+        String::from_utf8(body).unwrap()
+    })
+}
+
+/// Server-sent events as (event, data) pairs.
+fn events(text: &str) -> Vec<(String, Value)> {
+    text.split("\n\n")
+        .filter_map(|block| {
+            let field = |name: &str| {
+                block
+                    .lines()
+                    .find_map(|l| l.strip_prefix(name).map(str::to_string))
+            };
+            Some((
+                field("event: ")?,
+                serde_json::from_str(&field("data: ")?).unwrap(),
+            ))
+        })
+        .collect()
+}
+
+fn journal(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn of_kind<'a>(journal: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    journal.iter().filter(|e| e["kind"] == kind).collect()
+}
+
+/// The type of each field of a JSON object, to hold the schema to.
+fn shape(v: &Value) -> Vec<(String, &'static str)> {
+    let kind = |v: &Value| match v {
+        Value::Null => "null",
+        Value::Bool(_) => "bool",
+        Value::Number(_) => "number",
+        Value::String(_) => "string",
+        Value::Array(_) => "array",
+        Value::Object(_) => "object",
+    };
+    v.as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), kind(v)))
+        .collect()
+}
+
+#[test]
+fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
+    let lab = Lab::new();
+    let run = lab.run("s1", &[]);
+    let addr = run.addr();
+    let stream = read_stream(addr);
+    // The page: one file, nothing fetched from elsewhere.
+    let (status, content_type, page) = get(addr, "/");
+    let page = String::from_utf8(page).unwrap();
+    assert_eq!(status, 200);
+    assert!(content_type.starts_with("text/html"), "{content_type}");
+    for part in [
+        "<canvas id=\"trace\"",
+        "EventSource(\"/api/stream\")",
+        "/frame.png",
+    ] {
+        assert!(page.contains(part), "{part}");
+    }
+    assert!(!page.contains("http://") && !page.contains("https://"));
+    // State during the stimulus of a trial.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let during = loop {
+        let s = state(addr);
+        if s["status"]["trial"].as_u64().is_some() && s["live"]["measured"].as_u64() > Some(40) {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "no live frames: {s}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(during["schema"], "accom-monitor-state/1");
+    let top: Vec<String> = shape(&during).into_iter().map(|(k, _)| k).collect();
+    let expected = [
+        "alerts", "ended", "latest", "live", "schema", "session", "status", "trace", "trials",
+    ];
+    assert_eq!(top, expected.map(String::from));
+    assert_eq!(
+        shape(&during["latest"]),
+        [
+            ("accommodation_d", "number"),
+            ("condition", "string"),
+            ("demand_d", "number"),
+            ("phase", "string"),
+            ("pupil_mm", "number"),
+            ("reason", "string"),
+            ("refraction_d", "number"),
+            ("sequence", "number"),
+            ("t_s", "number"),
+            ("trial", "number"),
+            ("valid", "bool"),
+        ]
+        .map(|(k, t)| (k.to_string(), t)),
+        "{}",
+        during["latest"]
+    );
+    assert_eq!(during["session"]["protocol"], "live");
+    assert_eq!(during["session"]["trials_total"], 2);
+    assert_eq!(
+        during["session"]["calibrated_range_d"],
+        serde_json::json!([-4.0, 2.0])
+    );
+    for key in [
+        "offered",
+        "measured",
+        "skipped",
+        "valid",
+        "rejected",
+        "latency_ms",
+    ] {
+        assert!(during["live"].get(key).is_some(), "live.{key}");
+    }
+    assert!(during["trace"].as_array().unwrap().len() > 40);
+    // The latest frame with its fit drawn: the camera's 640×480, in colour.
+    let (status, content_type, png) = get(addr, "/frame.png");
+    assert_eq!((status, content_type.as_str()), (200, "image/png"));
+    let frame = image::load_from_memory(&png).unwrap().to_rgb8();
+    assert_eq!(frame.dimensions(), (640, 480));
+    assert!(
+        frame.pixels().any(|p| p[1] > p[0].saturating_add(100)),
+        "the fitted pupil is drawn in green"
+    );
+
+    run.finish();
+    let text = stream.join().unwrap();
+    let dir = lab.session_dir("s1");
+    let journal = journal(&dir);
+    let counts = of_kind(&journal, "live_counts");
+    assert_eq!(counts.len(), 1);
+    let measured = counts[0]["measured"].as_u64().unwrap();
+    let skipped = counts[0]["skipped"].as_u64().unwrap();
+    let pending = counts[0]["pending"].as_u64().unwrap();
+    assert_eq!(
+        counts[0]["offered"].as_u64().unwrap(),
+        measured + skipped + pending
+    );
+    assert!(of_kind(&journal, "frame_drop").is_empty());
+    // Every measured frame reached the stream, in capture order, at the camera's rate.
+    let events = events(&text);
+    let frames: Vec<&Value> = events
+        .iter()
+        .filter(|(k, _)| k == "frame")
+        .map(|(_, d)| d)
+        .collect();
+    assert_eq!(frames.len() as u64, measured + pending, "skipped {skipped}");
+    let sequences: Vec<u64> = frames
+        .iter()
+        .map(|f| f["sequence"].as_u64().unwrap())
+        .collect();
+    assert!(sequences.windows(2).all(|w| w[0] < w[1]));
+    let span_s =
+        frames.last().unwrap()["t_s"].as_f64().unwrap() - frames[0]["t_s"].as_f64().unwrap();
+    let rate = (frames.len() - 1) as f64 / span_s;
+    assert!(
+        span_s > 5.0 && rate >= 25.0,
+        "{} frames over {span_s:.2} s",
+        frames.len()
+    );
+    // And every session event, ending with the session's end.
+    let session: Vec<&str> = events
+        .iter()
+        .filter(|(k, _)| k == "session")
+        .map(|(_, d)| d["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(session.len(), journal.len(), "{session:?}");
+    assert_eq!(session.last(), Some(&"session_end"));
+    // Sparse journaling: a summary per trial, never a line per frame.
+    let summaries = of_kind(&journal, "live_trial");
+    assert_eq!(summaries.len(), 2);
+    for s in &summaries {
+        assert!(s["frames_measured"].as_u64().unwrap() >= 80, "{s}");
+        assert!(s["late_stimulus_accommodation_d"].is_number(), "{s}");
+    }
+    assert!(journal.len() < 120, "{} journal lines", journal.len());
+}
+
+/// Every flip's lateness (visible − requested), ns.
+fn flip_lateness_ns(journal: &[Value]) -> Vec<u64> {
+    of_kind(journal, "phase_onset")
+        .iter()
+        .filter_map(|e| Some(e["visible_ns"].as_u64()? - e["requested_ns"].as_u64()?))
+        .collect()
+}
+
+#[test]
+fn slowed_extraction_skips_frames_but_capture_and_flips_never_wait() {
+    let lab = Lab::new();
+    for (subject, slowdown) in [("slow10", "10"), ("slow1000", "1000")] {
+        let run = lab.run(subject, &["--live-slowdown", slowdown]);
+        run.finish();
+        let dir = lab.session_dir(subject);
+        let journal = journal(&dir);
+        assert!(of_kind(&journal, "frame_drop").is_empty(), "{subject}");
+        // The recorder has every frame of the 6 s at 30 frames/s.
+        let end_ns = of_kind(&journal, "session_end")[0]["t_ns"]
+            .as_u64()
+            .unwrap();
+        let frames = std::fs::read_dir(dir.join("frames"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "png")
+            })
+            .count();
+        let expected = (end_ns as f64 * 1e-9 * 30.0).floor() as usize;
+        assert!(
+            frames.abs_diff(expected) <= 1,
+            "{subject}: {frames} frames, {expected} expected"
+        );
+        // Flips on time: within a refresh (60 Hz) of their request.
+        let lateness = flip_lateness_ns(&journal);
+        assert!(lateness.len() >= 6);
+        assert!(
+            lateness.iter().all(|ns| *ns < 16_666_667),
+            "{subject}: {lateness:?}"
+        );
+        let counts = of_kind(&journal, "live_counts")[0];
+        let count = |k: &str| counts[k].as_u64().unwrap();
+        let (offered, skipped, pending) = (count("offered"), count("skipped"), count("pending"));
+        assert_eq!(offered as usize, frames, "{subject}: every frame offered");
+        // At the end, what was accepted is measured or still queued (at most the queue
+        // and the frame in hand).
+        assert_eq!(offered, count("measured") + skipped + pending, "{subject}");
+        assert!(pending <= 5, "{subject}: {counts}");
+        if slowdown == "1000" {
+            assert!(skipped > offered / 2, "{subject}: {counts}");
+        }
+    }
+}
+
+/// The page as a browser draws it during a session: headless Chromium (Debian's
+/// `chromium`, installed by scripts/system-packages.sh) takes a screenshot, kept in
+/// target/monitor-page.png to look at.
+#[test]
+fn headless_chromium_draws_the_trace_and_the_frame() {
+    let chromium = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|c| Command::new(c).arg("--version").output().is_ok())
+        .expect("chromium is needed (scripts/system-packages.sh installs it)");
+    let lab = Lab::new();
+    let run = lab.run("shot", &[]);
+    let addr = run.addr();
+    // Wait for three seconds of trace.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while state(addr)["live"]["measured"].as_u64() < Some(90) {
+        assert!(Instant::now() < deadline);
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("monitor-page.png");
+    let _ = std::fs::remove_file(&shot);
+    let profile = tempfile::tempdir().unwrap();
+    // `--timeout` shoots after 3 s of loading: the stream never finishes loading, and
+    // `--virtual-time-budget` waits for it forever.
+    let mut browser = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--window-size=1400,1000",
+            "--timeout=3000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("http://{addr}/"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while browser.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = browser.kill();
+            panic!("chromium took over 90 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    run.finish();
+    assert!(shot.exists(), "chromium wrote no screenshot");
+    let image = image::open(&shot).unwrap().to_rgb8();
+    let count = |f: &dyn Fn(&image::Rgb<u8>) -> bool| image.pixels().filter(|p| f(p)).count();
+    // The accommodation trace's blue (#1f5fbf), the pupil's green (#2e9e5b), and the
+    // camera frame's greys with the fit drawn in it.
+    let near = |p: &image::Rgb<u8>, c: [u8; 3]| (0..3).all(|i| p[i].abs_diff(c[i]) < 40);
+    let blue = count(&|p| near(p, [0x1f, 0x5f, 0xbf]));
+    let green = count(&|p| near(p, [0x2e, 0x9e, 0x5b]));
+    let dark = count(&|p| p[0] < 40 && p[1] < 40 && p[2] < 40);
+    assert!(blue > 150, "{blue} trace pixels");
+    assert!(green > 150, "{green} pupil-trace pixels");
+    assert!(dark > 5000, "{dark} pupil pixels of the camera frame");
+}
