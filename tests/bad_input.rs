@@ -198,3 +198,40 @@ fn a_condition_name_that_would_break_a_table_is_refused_where_it_is_read() {
     assert!(text.contains("named.toml, line"), "{text}");
     assert!(!out.exists());
 }
+
+#[test]
+fn a_monitor_address_or_drill_out_of_range_is_refused_before_a_session_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let sessions = dir.path().join("sessions");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "protocols/demo.toml",
+            "--sim",
+            "--subject",
+            "s1",
+            "--out",
+            path(&sessions),
+        ];
+        args.extend(extra);
+        args.into_iter().map(str::to_string).collect::<Vec<_>>()
+    };
+    for (extra, expected) in [
+        (&["--monitor", "nonsense"][..], "give an address and port"),
+        (&["--monitor", "127.0.0.1:99999"], "give an address and port"),
+        (
+            &["--monitor", "127.0.0.1:0", "--live-slowdown", "0.5"],
+            "from 1 to 10000",
+        ),
+        (&["--live-slowdown", "10"], "--monitor"),
+    ] {
+        let args = run(extra);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        refused(&args, expected);
+    }
+    refused(
+        &["replay", path(dir.path()), "--monitor", "--speed", "0"],
+        "from 0.01 to 1000",
+    );
+    assert!(!sessions.exists(), "no session may be created");
+}

@@ -366,6 +366,81 @@ fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     assert!(journal.len() < 120, "{} journal lines", journal.len());
 }
 
+#[test]
+fn a_recorded_session_replays_into_the_monitor() {
+    let lab = Lab::new();
+    // Recorded as fast as the machine runs it, without a monitor.
+    let out = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .arg("run")
+        .arg(lab.dir.path().join("protocol.toml"))
+        .args(["--sim", "--subject", "rec", "--out"])
+        .arg(lab.dir.path().join("sessions"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let dir = lab.session_dir("rec");
+    let journal = journal(&dir);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_accom"))
+        .arg("replay")
+        .arg(&dir)
+        .args(["--monitor", "127.0.0.1:0", "--speed", "2"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, lines) = channel();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let mut running = Running {
+        child,
+        lines,
+        stderr: Vec::new(),
+        addr: None,
+    };
+    let addr = running.wait_for_address();
+    let stream = read_stream(addr);
+    let stderr = running.finish();
+    let events = events(&stream.join().unwrap());
+    // "monitor replay: E events and F frames over … ; M frames measured, S skipped"
+    let summary = stderr
+        .iter()
+        .find(|l| l.starts_with("monitor replay:"))
+        .unwrap();
+    let number_before = |phrase: &str| -> u64 {
+        let before = summary[..summary.find(phrase).unwrap()].trim_end();
+        before[before.rfind([' ', ';', ',']).unwrap() + 1..]
+            .parse()
+            .unwrap()
+    };
+    let on_disk = std::fs::read_dir(dir.join("frames"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "png")
+        })
+        .count() as u64;
+    assert_eq!(number_before(" events and"), journal.len() as u64);
+    assert_eq!(number_before(" frames over"), on_disk);
+    let measured = number_before(" frames measured");
+    assert_eq!(measured + number_before(" skipped"), on_disk, "{summary}");
+    let frames = events.iter().filter(|(k, _)| k == "frame").count() as u64;
+    let session = events.iter().filter(|(k, _)| k == "session").count();
+    assert_eq!((frames, session), (measured, journal.len()), "{summary}");
+    // The recording's trials, placed on its timeline.
+    let trials: std::collections::BTreeSet<u64> = events
+        .iter()
+        .filter(|(k, _)| k == "frame")
+        .filter_map(|(_, f)| f["trial"].as_u64())
+        .collect();
+    assert_eq!(trials.into_iter().collect::<Vec<_>>(), vec![1, 2]);
+}
+
 /// Every flip's lateness (visible − requested), ns.
 fn flip_lateness_ns(journal: &[Value]) -> Vec<u64> {
     of_kind(journal, "phase_onset")

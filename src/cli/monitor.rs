@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 use accom::extract::live::LiveOptions;
 use accom::monitor::alerts::AlertRules;
 use accom::monitor::live::Monitor;
-use accom::session::start::LiveMonitor;
+use accom::session::live_feed::LiveMonitor;
 
 use super::CliError;
 

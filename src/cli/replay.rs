@@ -1,9 +1,11 @@
-//! `accom replay SESSION_DIR (--sim | --rig FILE)`: check a recorded session against a rig.
+//! `accom replay SESSION_DIR (--sim | --rig FILE)`: check a recorded session against a rig;
+//! `accom replay SESSION_DIR --monitor [ADDR] [--speed X]`: show it on the live monitor.
 
 use std::path::PathBuf;
 
 use clap::Args;
 
+use accom::session::live_feed::replay_to_monitor;
 use accom::session::locate::simulated_rig_for_session;
 use accom::session::replay::replay;
 
@@ -16,7 +18,7 @@ pub struct ReplayArgs {
     session: PathBuf,
     /// Replay on the simulated rig, on a virtual clock: the one the session was recorded
     /// with if it was simulated, else as `accom run --sim` finds one.
-    #[arg(long, conflicts_with = "rig", required_unless_present = "rig")]
+    #[arg(long, conflicts_with = "rig", required_unless_present_any = ["rig", "monitor"])]
     sim: bool,
     /// Replay on this rig: its lens in real time, with a headless presenter.
     #[arg(long)]
@@ -25,9 +27,49 @@ pub struct ReplayArgs {
     /// index) instead of refusing it; each problem counts as a mismatch.
     #[arg(long)]
     allow_incomplete: bool,
+    /// Instead of driving a rig, play the recording (journal events and frames at their
+    /// times) into the live monitor's page at ADDR (default 127.0.0.1:8750).
+    #[arg(
+        long,
+        value_name = "ADDR",
+        num_args = 0..=1,
+        default_missing_value = "127.0.0.1:8750",
+        conflicts_with_all = ["sim", "rig", "allow_incomplete"]
+    )]
+    monitor: Option<String>,
+    /// The monitor replay's speed in × real time (default 1).
+    #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(0.01, 1000.0))]
+    speed: Option<f64>,
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), CliError> {
+    if let Some(addr) = &args.monitor {
+        let (live, _server) = super::monitor::start(addr, None)?;
+        let done = replay_to_monitor(
+            &args.session,
+            &live,
+            args.speed.unwrap_or(1.0),
+            super::interrupt_flag(),
+        )
+        .map_err(session_error)?;
+        let c = done.counts;
+        eprintln!(
+            "monitor replay: {} events and {} frames over {:.1} s of session time in {:.1} s; \
+             {} frames measured, {} skipped{}",
+            done.events,
+            done.frames,
+            done.session_s,
+            done.wall_s,
+            c.measured,
+            c.skipped,
+            if done.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            }
+        );
+        return Ok(());
+    }
     let rig = match &args.rig {
         Some(rig) => rig.clone(),
         None => simulated_rig_for_session(&args.session).map_err(session_error)?,

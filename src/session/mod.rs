@@ -4,6 +4,7 @@
 //! `crate::record`, one layer below.
 
 pub mod devices;
+pub mod live_feed;
 pub mod live_rig;
 pub mod locate;
 pub mod replay;

@@ -12,18 +12,15 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use super::devices::{self, DeviceInputs, SessionPlan};
+use super::live_feed::{LiveMonitor, begin_live};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
 use super::storage;
-use crate::extract::calibration::Calibration;
-use crate::extract::live::{LiveExtractor, LiveOptions};
-use crate::extract::pipeline::ExtractOptions;
+use crate::extract::live::LiveExtractor;
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::rig::Rig;
-use crate::monitor::alerts::AlertRules;
-use crate::monitor::live::{Monitor, MonitorSetup};
 use crate::monitor::status::RunStatus;
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
@@ -96,14 +93,6 @@ pub struct RunOptions {
     pub status: Box<dyn Fn(&RunStatus)>,
     /// Measure frames live and show them on this monitor.
     pub monitor: Option<LiveMonitor>,
-}
-
-/// The live monitor a run feeds: frames measured as they arrive (on a worker capture never
-/// waits for), alerts, and per-trial summaries journaled as `live_trial`/`live_alert`.
-pub struct LiveMonitor {
-    pub monitor: Monitor,
-    pub live: LiveOptions,
-    pub rules: AlertRules,
 }
 
 /// What a run did.
@@ -454,47 +443,13 @@ fn fnv1a(text: &str) -> u64 {
     })
 }
 
-/// Starts live extraction for a run: the rig camera's calibration, the monitor told of
-/// the session and of every journal event, a worker feeding it.
+/// Starts live extraction for a run, the monitor told of every journal event.
 fn start_live(
     ctx: &RunContext,
     m: &LiveMonitor,
     journal: &mut Journal,
 ) -> Result<Arc<LiveExtractor>, SessionError> {
-    let calibration_path = ctx.rig.camera.as_ref().and_then(|c| c.calibration.as_ref());
-    let calibration = calibration_path
-        .map(|p| Calibration::load(p))
-        .transpose()
-        .map_err(SessionError::MonitorCalibration)?;
-    if calibration.is_none() {
-        tracing::warn!(
-            "monitor: the rig's camera has no calibration, so live refraction and pupil size \
-             are not available (set [camera] calibration in the rig file)"
-        );
-    }
-    let name = |p: Option<&Path>| {
-        p.and_then(|p| p.file_name())
-            .map_or(String::new(), |n| n.to_string_lossy().into_owned())
-    };
-    m.monitor.begin(MonitorSetup {
-        subject: name(ctx.dir.parent()),
-        protocol: ctx.protocol.name.clone(),
-        session: name(Some(&ctx.dir)),
-        trials_total: ctx.schedule.len(),
-        fixation_d: ctx.protocol.fixation_d,
-        stimulus_s: ctx.protocol.timing.stimulus_s,
-        baseline_s: crate::analysis::traces::ExportOptions::default().baseline_s,
-        lens_settle_ms: ctx.rig.lens.settle_ms,
-        calibrated_range_d: calibration.as_ref().and_then(|c| c.calibrated_range_d),
-        trace_s: MonitorSetup::TRACE_S,
-        rules: m.rules,
-    });
-    let options = match calibration {
-        Some(c) => ExtractOptions::calibrated(c),
-        None => ExtractOptions::default(),
-    };
-    let sink = m.monitor.clone();
-    let live = LiveExtractor::start(options, m.live.clone(), Box::new(move |x| sink.measured(x)));
+    let live = begin_live(m, &ctx.dir, &ctx.protocol, &ctx.rig, ctx.schedule.len())?;
     let observer = m.monitor.clone();
     journal.observe(Box::new(move |event| observer.session_event(event)));
     Ok(Arc::new(live))

@@ -1,0 +1,199 @@
+//! What feeds the live monitor: a running session (`start` wires the journal and the
+//! capture to it), or a recorded one — `accom replay SESSION --monitor`, where the
+//! session's journal events and its frames drive the monitor at their recorded times, in
+//! real time or faster, through the same live extraction. Nothing is written.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::extract::calibration::Calibration;
+use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
+use crate::extract::pipeline::ExtractOptions;
+use crate::hardware::camera::image_dir::{ImageDir, load_gray};
+use crate::hardware::rig::Rig;
+use crate::monitor::alerts::AlertRules;
+use crate::monitor::live::{Monitor, MonitorSetup};
+use crate::monitor::status::RunStatus;
+use crate::record::journal::read_journal;
+use crate::record::protocol::Protocol;
+use crate::record::store::SessionInfo;
+use crate::record::{EVENTS_JSONL, FRAMES_DIR, SessionError};
+
+/// The live monitor a run feeds: frames measured as they arrive (on a worker capture never
+/// waits for), alerts, and per-trial summaries journaled as `live_trial`/`live_alert`.
+pub struct LiveMonitor {
+    pub monitor: Monitor,
+    pub live: LiveOptions,
+    pub rules: AlertRules,
+}
+
+/// Tells the monitor of a session (or a resumed run of one) and starts the worker that
+/// measures its frames with the rig camera's calibration.
+pub(crate) fn begin_live(
+    m: &LiveMonitor,
+    dir: &Path,
+    protocol: &Protocol,
+    rig: &Rig,
+    trials_total: usize,
+) -> Result<LiveExtractor, SessionError> {
+    let calibration_path = rig.camera.as_ref().and_then(|c| c.calibration.as_ref());
+    let calibration = calibration_path
+        .map(|p| Calibration::load(p))
+        .transpose()
+        .map_err(SessionError::MonitorCalibration)?;
+    if calibration.is_none() {
+        tracing::warn!(
+            "monitor: the rig's camera has no calibration, so live refraction and pupil size \
+             are not available (set [camera] calibration in the rig file)"
+        );
+    }
+    let name = |p: Option<&Path>| {
+        p.and_then(|p| p.file_name())
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned())
+    };
+    m.monitor.begin(MonitorSetup {
+        subject: name(dir.parent()),
+        protocol: protocol.name.clone(),
+        session: name(Some(dir)),
+        trials_total,
+        fixation_d: protocol.fixation_d,
+        stimulus_s: protocol.timing.stimulus_s,
+        baseline_s: crate::analysis::traces::ExportOptions::default().baseline_s,
+        lens_settle_ms: rig.lens.settle_ms,
+        calibrated_range_d: calibration.as_ref().and_then(|c| c.calibrated_range_d),
+        trace_s: MonitorSetup::TRACE_S,
+        rules: m.rules,
+    });
+    let options = match calibration {
+        Some(c) => ExtractOptions::calibrated(c),
+        None => ExtractOptions::default(),
+    };
+    let sink = m.monitor.clone();
+    Ok(LiveExtractor::start(
+        options,
+        m.live.clone(),
+        Box::new(move |x| sink.measured(x)),
+    ))
+}
+
+/// What a monitor replay did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonitorReplay {
+    pub events: usize,
+    pub frames: usize,
+    pub counts: LiveCounts,
+    /// Session time covered, and wall time taken.
+    pub session_s: f64,
+    pub wall_s: f64,
+    pub interrupted: bool,
+}
+
+/// One moment of the recording.
+enum Moment<'a> {
+    Event(&'a Value),
+    Frame(usize),
+}
+
+/// The status line as the journal tells it (the runner's own is not recorded).
+fn follow_status(status: &mut RunStatus, event: &Value) {
+    let text = |k: &str| event[k].as_str().unwrap_or("").to_string();
+    match event["kind"].as_str().unwrap_or("") {
+        "trial_start" => {
+            status.trial = event["trial"].as_u64().map(|t| t as usize);
+            status.condition = text("condition");
+        }
+        "phase_onset" => status.phase = text("phase"),
+        "lens_set" => status.lens_power_d = event["power_d"].as_f64(),
+        "frame_drop" => status.dropped += 1,
+        "camera_stalled" => status.camera_stalled = true,
+        "camera_resumed" => status.camera_stalled = false,
+        _ => {}
+    }
+}
+
+/// Drives `m` from the recorded session in `dir`: journal events and frames in time order,
+/// `speed` × real time, until the end or `interrupt`.
+pub fn replay_to_monitor(
+    dir: &Path,
+    m: &LiveMonitor,
+    speed: f64,
+    interrupt: Arc<AtomicBool>,
+) -> Result<MonitorReplay, SessionError> {
+    let info = SessionInfo::load(dir)?;
+    let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
+    let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
+    let events = read_journal(&dir.join(EVENTS_JSONL))?;
+    let frames = ImageDir::open(&dir.join(FRAMES_DIR), Some(info.frames_fps))?;
+    let trials_total = events
+        .iter()
+        .find(|e| e["kind"] == "session_start")
+        .and_then(|e| e["trials"].as_u64())
+        .unwrap_or(0) as usize;
+    let live = begin_live(m, dir, &protocol, &rig, trials_total)?;
+    // Events and frames merged by session time (events first at a tie, as they were
+    // written before the frames that followed them).
+    let mut moments: Vec<(u64, Moment<'_>)> = events
+        .iter()
+        .map(|e| (e["t_ns"].as_u64().unwrap_or(0), Moment::Event(e)))
+        .chain(
+            frames
+                .entries()
+                .iter()
+                .enumerate()
+                .map(|(i, f)| ((f.t_s * 1e9).round() as u64, Moment::Frame(i))),
+        )
+        .collect();
+    moments.sort_by_key(|(t, m)| (*t, matches!(m, Moment::Frame(_))));
+    let first_ns = moments.first().map_or(0, |(t, _)| *t);
+    let last_ns = moments.last().map_or(0, |(t, _)| *t);
+    let wall = Instant::now();
+    let mut status = RunStatus {
+        trials_total,
+        ..RunStatus::default()
+    };
+    let mut interrupted = false;
+    for (t_ns, moment) in &moments {
+        if interrupt.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        let due = Duration::from_secs_f64((t_ns - first_ns) as f64 * 1e-9 / speed);
+        if let Some(wait) = due.checked_sub(wall.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        match moment {
+            Moment::Event(e) => {
+                follow_status(&mut status, e);
+                m.monitor.session_event(e);
+            }
+            Moment::Frame(i) => {
+                let entry = &frames.entries()[*i];
+                status.frames += 1;
+                // An unreadable frame is what offline extraction reports; live skips it.
+                if let Ok(image) = load_gray(&entry.path) {
+                    live.offer(LiveFrame {
+                        sequence: entry.sequence,
+                        t_ns: *t_ns,
+                        image,
+                    });
+                }
+            }
+        }
+        m.monitor.status(&status);
+        m.monitor.live_counts(live.counts());
+    }
+    let counts = live.finish();
+    m.monitor.live_counts(counts);
+    Ok(MonitorReplay {
+        events: events.len(),
+        frames: frames.len(),
+        counts,
+        session_s: (last_ns - first_ns) as f64 * 1e-9,
+        wall_s: wall.elapsed().as_secs_f64(),
+        interrupted,
+    })
+}
