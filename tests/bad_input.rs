@@ -218,7 +218,10 @@ fn a_monitor_address_or_drill_out_of_range_is_refused_before_a_session_starts() 
     };
     for (extra, expected) in [
         (&["--monitor", "nonsense"][..], "give an address and port"),
-        (&["--monitor", "127.0.0.1:99999"], "give an address and port"),
+        (
+            &["--monitor", "127.0.0.1:99999"],
+            "give an address and port",
+        ),
         (
             &["--monitor", "127.0.0.1:0", "--live-slowdown", "0.5"],
             "from 1 to 10000",

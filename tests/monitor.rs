@@ -13,6 +13,9 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod common;
+use common::{frame_files, journal, only_session_dir};
+
 /// A stimulus set and a two-trial Real Change protocol (6 s of session time).
 struct Lab {
     dir: tempfile::TempDir,
@@ -50,13 +53,33 @@ impl Lab {
 
     /// `accom run` in real time with the monitor on a free port, and its stderr lines.
     fn run(&self, subject: &str, extra: &[&str]) -> Running {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_accom"))
+        let mut command = Command::new(env!("CARGO_BIN_EXE_accom"));
+        command
             .arg("run")
             .arg(self.dir.path().join("protocol.toml"))
             .args(["--sim", "--sim-speed", "1", "--subject", subject, "--out"])
             .arg(self.dir.path().join("sessions"))
             .args(["--monitor", "127.0.0.1:0"])
-            .args(extra)
+            .args(extra);
+        Running::spawn(command)
+    }
+
+    fn session_dir(&self, subject: &str) -> PathBuf {
+        only_session_dir(&self.dir.path().join("sessions").join(subject))
+    }
+}
+
+struct Running {
+    child: Child,
+    lines: Receiver<String>,
+    stderr: Vec<String>,
+    addr: Option<SocketAddr>,
+}
+
+impl Running {
+    /// Starts `command` (which serves a monitor) and waits for the address it prints.
+    fn spawn(mut command: Command) -> Running {
+        let mut child = command
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -80,26 +103,6 @@ impl Lab {
         running
     }
 
-    fn session_dir(&self, subject: &str) -> PathBuf {
-        let parent = self.dir.path().join("sessions").join(subject);
-        let dirs: Vec<PathBuf> = std::fs::read_dir(&parent)
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.is_dir())
-            .collect();
-        assert_eq!(dirs.len(), 1, "{dirs:?}");
-        dirs[0].clone()
-    }
-}
-
-struct Running {
-    child: Child,
-    lines: Receiver<String>,
-    stderr: Vec<String>,
-    addr: Option<SocketAddr>,
-}
-
-impl Running {
     fn wait_for_address(&mut self) -> SocketAddr {
         let deadline = Instant::now() + Duration::from_secs(120);
         while Instant::now() < deadline {
@@ -200,14 +203,6 @@ fn events(text: &str) -> Vec<(String, Value)> {
                 serde_json::from_str(&field("data: ")?).unwrap(),
             ))
         })
-        .collect()
-}
-
-fn journal(dir: &Path) -> Vec<Value> {
-    std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
         .collect()
 }
 
@@ -380,27 +375,13 @@ fn a_recorded_session_replays_into_the_monitor() {
     assert!(out.status.success(), "{out:?}");
     let dir = lab.session_dir("rec");
     let journal = journal(&dir);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_accom"))
+    let mut replay = Command::new(env!("CARGO_BIN_EXE_accom"));
+    replay
         .arg("replay")
         .arg(&dir)
-        .args(["--monitor", "127.0.0.1:0", "--speed", "2"])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, lines) = channel();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let mut running = Running {
-        child,
-        lines,
-        stderr: Vec::new(),
-        addr: None,
-    };
-    let addr = running.wait_for_address();
+        .args(["--monitor", "127.0.0.1:0", "--speed", "2"]);
+    let running = Running::spawn(replay);
+    let addr = running.addr();
     let stream = read_stream(addr);
     let stderr = running.finish();
     let events = events(&stream.join().unwrap());
@@ -415,16 +396,7 @@ fn a_recorded_session_replays_into_the_monitor() {
             .parse()
             .unwrap()
     };
-    let on_disk = std::fs::read_dir(dir.join("frames"))
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "png")
-        })
-        .count() as u64;
+    let on_disk = frame_files(&dir) as u64;
     assert_eq!(number_before(" events and"), journal.len() as u64);
     assert_eq!(number_before(" frames over"), on_disk);
     let measured = number_before(" frames measured");
@@ -462,16 +434,7 @@ fn slowed_extraction_skips_frames_but_capture_and_flips_never_wait() {
         let end_ns = of_kind(&journal, "session_end")[0]["t_ns"]
             .as_u64()
             .unwrap();
-        let frames = std::fs::read_dir(dir.join("frames"))
-            .unwrap()
-            .filter(|e| {
-                e.as_ref()
-                    .unwrap()
-                    .path()
-                    .extension()
-                    .is_some_and(|x| x == "png")
-            })
-            .count();
+        let frames = frame_files(&dir);
         let expected = (end_ns as f64 * 1e-9 * 30.0).floor() as usize;
         assert!(
             frames.abs_diff(expected) <= 1,

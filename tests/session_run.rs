@@ -2,7 +2,7 @@
 //! lens fault, refusal to resume after a change. Each test builds a tiny stimulus set.
 
 mod common;
-use common::csv_fields;
+use common::{csv_fields, frame_files, journal, only_session_dir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -89,23 +89,8 @@ impl Lab {
     }
 
     fn session_dir(&self) -> PathBuf {
-        let parent = self.sessions().join("s1");
-        let dirs: Vec<PathBuf> = std::fs::read_dir(&parent)
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.is_dir())
-            .collect();
-        assert_eq!(dirs.len(), 1, "{dirs:?}");
-        dirs[0].clone()
+        only_session_dir(&self.sessions().join("s1"))
     }
-}
-
-fn journal(dir: &Path) -> Vec<Value> {
-    std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad journal line {l:?}: {e}")))
-        .collect()
 }
 
 fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
@@ -139,19 +124,6 @@ fn assert_each_trial_once(dir: &Path) -> Vec<Value> {
         "journal time went backwards"
     );
     events
-}
-
-fn frame_files(dir: &Path) -> usize {
-    std::fs::read_dir(dir.join("frames"))
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "png")
-        })
-        .count()
 }
 
 /// Waits until the lab's running session has journaled `n` trial ends; returns its dir.

@@ -117,3 +117,37 @@ pub fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
     }
     tables
 }
+
+/// A session's journal, one JSON value per event.
+pub fn journal(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad journal line {l:?}: {e}")))
+        .collect()
+}
+
+/// The one session directory under `OUT/<subject>/`.
+pub fn only_session_dir(subject_dir: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(subject_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs[0].clone()
+}
+
+/// Frames a session recorded (its `frames/*.png`).
+pub fn frame_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir.join("frames"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "png")
+        })
+        .count()
+}
