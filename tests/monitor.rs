@@ -413,6 +413,80 @@ fn a_recorded_session_replays_into_the_monitor() {
     assert_eq!(trials.into_iter().collect::<Vec<_>>(), vec![1, 2]);
 }
 
+#[test]
+fn stimuli_start_on_steady_fixation_or_at_the_timeout() {
+    let lab = Lab::new();
+    let protocol = lab.dir.path().join("protocol.toml");
+    let text = std::fs::read_to_string(&protocol).unwrap();
+    let steady = |tolerance_d: f64| {
+        text.replace("fixation_s = 1.0", "fixation_s = 0.5")
+            .replace(
+                "blank_s = 0.5\n",
+                &format!(
+                    "blank_s = 0.5\n\n[timing.steady_fixation]\nsteady_s = 0.5\ntolerance_d = \
+                 {tolerance_d}\ntimeout_s = 2.0\n"
+                ),
+            )
+    };
+    // Without the monitor, or not in real time, it is refused before anything is made.
+    std::fs::write(&protocol, steady(0.25)).unwrap();
+    for extra in [&[][..], &["--monitor", "127.0.0.1:0"]] {
+        let out = Command::new(env!("CARGO_BIN_EXE_accom"))
+            .arg("run")
+            .arg(&protocol)
+            .args(["--sim", "--subject", "refused", "--out"])
+            .arg(lab.dir.path().join("sessions"))
+            .args(extra)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{text}");
+        assert!(text.contains("steady"), "{text}");
+    }
+    assert!(!lab.dir.path().join("sessions/refused").exists());
+    // A steady eye: each stimulus starts once 0.5 s of fixation stayed within 0.25 D —
+    // no sooner than fixation_s after the fixation flip, no later than the timeout.
+    for (subject, tolerance_d) in [("steady", 0.25), ("never", 0.01)] {
+        std::fs::write(&protocol, steady(tolerance_d)).unwrap();
+        lab.run(subject, &[]).finish();
+        let journal = journal(&lab.session_dir(subject));
+        let verdicts = of_kind(&journal, "fixation_steady");
+        assert_eq!(verdicts.len(), 2, "{subject}");
+        for v in &verdicts {
+            let trial = v["trial"].as_u64().unwrap();
+            let fixation = journal
+                .iter()
+                .find(|e| {
+                    e["kind"] == "phase_onset" && e["phase"] == "fixation" && e["trial"] == trial
+                })
+                .unwrap();
+            let stimulus = journal
+                .iter()
+                .find(|e| {
+                    e["kind"] == "phase_onset" && e["phase"] == "stimulus" && e["trial"] == trial
+                })
+                .unwrap();
+            let ns = |e: &Value| e["visible_ns"].as_u64().unwrap();
+            let waited_s = (ns(stimulus) - ns(fixation)) as f64 * 1e-9;
+            assert_eq!(stimulus["requested_ns"], v["onset_ns"], "{v}");
+            if tolerance_d > 0.1 {
+                assert_eq!(v["steady"], true, "{v}");
+                assert!(v["range_d"].as_f64().unwrap() <= tolerance_d, "{v}");
+                assert!(
+                    (0.5..2.0).contains(&waited_s),
+                    "{subject}: {waited_s} s: {v}"
+                );
+            } else {
+                assert_eq!(v["steady"], false, "{v}");
+                assert!(
+                    (waited_s - 2.0).abs() < 0.01,
+                    "{subject}: {waited_s} s: {v}"
+                );
+            }
+        }
+    }
+}
+
 /// Every flip's lateness (visible − requested), ns.
 fn flip_lateness_ns(journal: &[Value]) -> Vec<u64> {
     of_kind(journal, "phase_onset")

@@ -497,3 +497,42 @@ fn the_papers_wave_search_set_has_the_accommodation_protocols_images() {
         assert!(ids.contains(&id.as_str()), "{id}");
     }
 }
+
+#[test]
+fn a_steady_fixation_start_is_parsed_with_its_ranges_and_its_timeout_after_fixation() {
+    let steady = |body: &str| {
+        BASE.replace(
+            "blank_s = 1.5\n",
+            &format!("blank_s = 1.5\n\n[timing.steady_fixation]\n{body}"),
+        )
+    };
+    let p = parse(&steady(
+        "steady_s = 0.5\ntolerance_d = 0.2\ntimeout_s = 4.0\n",
+    ))
+    .unwrap();
+    let s = p.timing.steady.unwrap();
+    assert_eq!((s.steady_s, s.tolerance_d, s.timeout_s), (0.5, 0.2, 4.0));
+    assert!(parse(BASE).unwrap().timing.steady.is_none());
+    for (body, line, expected) in [
+        (
+            "steady_s = 0.5\ntolerance_d = 5.0\ntimeout_s = 4.0\n",
+            "line 14",
+            "tolerance_d",
+        ),
+        (
+            "steady_s = 0.0\ntolerance_d = 0.2\ntimeout_s = 4.0\n",
+            "line 13",
+            "steady_s",
+        ),
+        // No longer than the shortest fixation (0.5 s): it could never wait.
+        (
+            "steady_s = 0.5\ntolerance_d = 0.2\ntimeout_s = 0.5\n",
+            "line 15",
+            "longer than timing.fixation_s",
+        ),
+        ("steady_s = 0.5\ntolerance_d = 0.2\n", "", "timeout_s"),
+    ] {
+        let e = error_of(&steady(body));
+        assert!(e.contains(line) && e.contains(expected), "{body}: {e}");
+    }
+}

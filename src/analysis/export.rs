@@ -815,6 +815,7 @@ mod tests {
         stimulus_s: 3.0,
         blank_s: 1.0,
         pair: None,
+        steady: None,
     };
 
     /// Frames at 30 Hz of an eye at −0.5 D that accommodates `step` D at `onset + 0.4`.

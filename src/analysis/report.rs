@@ -560,6 +560,7 @@ mod tests {
                         stimulus_s: 3.0,
                         blank_s: 1.0,
                         pair: None,
+                        steady: None,
                     },
                     fps: 30.0,
                     trials,

@@ -11,6 +11,10 @@
 //!
 //! Everything here is cheap per frame and holds a bounded amount: the page's trace, the
 //! stream's ring and the last frames of the current trials.
+//!
+//! One file past 800 lines, a third of it tests: the timeline, the placement of frames on
+//! it, the summaries and the steadiness a trial waits for all read and write one state
+//! under one lock, and are tested through it.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -71,6 +75,21 @@ pub struct FrameSample {
     pub valid: bool,
     pub reason: &'static str,
 }
+
+/// Whether the eye has held its focus: the live refraction over the last stretch of a
+/// fixation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Steadiness {
+    pub steady: bool,
+    /// Highest minus lowest valid refraction in the window, D.
+    pub range_d: Option<f64>,
+    pub valid_fraction: f64,
+    /// The newest frame judged, session ns.
+    pub through_ns: u64,
+}
+
+/// Frames a steady window may miss (a blink) and still count as steady.
+const STEADY_VALID_FRACTION: f64 = 0.8;
 
 /// A trial's live summary (journaled as `live_trial`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -341,6 +360,54 @@ impl Monitor {
     /// Where a reader that last saw `last_event_id` goes on.
     pub fn cursor_after(&self, last_event_id: Option<&str>) -> u64 {
         self.lock().ring.cursor_after(last_event_id)
+    }
+
+    /// Whether the refraction measured since `since_ns` has stayed within `tolerance_d`
+    /// over the last `window_s` (measured frames cover the window, ≥ 80 % of them valid).
+    pub fn steadiness(&self, since_ns: u64, window_s: f64, tolerance_d: f64) -> Steadiness {
+        let s = self.lock();
+        let since_s = ns_to_s(since_ns);
+        let Some(newest) = s.trace.back().filter(|f| f.t_s >= since_s) else {
+            return Steadiness {
+                steady: false,
+                range_d: None,
+                valid_fraction: 0.0,
+                through_ns: since_ns,
+            };
+        };
+        let from_s = newest.t_s - window_s;
+        let window: Vec<&FrameSample> = s
+            .trace
+            .iter()
+            .filter(|f| f.t_s >= from_s.max(since_s))
+            .collect();
+        let valid: Vec<f64> = window
+            .iter()
+            .filter(|f| f.valid)
+            .filter_map(|f| f.refraction_d)
+            .collect();
+        let valid_fraction = valid.len() as f64 / window.len().max(1) as f64;
+        let range_d = (!valid.is_empty()).then(|| {
+            let (lo, hi) = valid
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                    (lo.min(*v), hi.max(*v))
+                });
+            hi - lo
+        });
+        // The window must lie within this fixation, its oldest frame near its start.
+        let covered = from_s >= since_s
+            && window
+                .first()
+                .is_some_and(|f| f.t_s - from_s <= 0.1 * window_s.max(0.5));
+        Steadiness {
+            steady: covered
+                && valid_fraction >= STEADY_VALID_FRACTION
+                && range_d.is_some_and(|r| r <= tolerance_d),
+            range_d,
+            valid_fraction,
+            through_ns: (newest.t_s * 1e9).round() as u64,
+        }
     }
 
     /// Whether the session has ended.

@@ -108,6 +108,8 @@ pub enum SessionError {
          [camera] calibration, or run without --monitor"
     )]
     MonitorCalibration(crate::extract::ExtractError),
+    #[error("{0}")]
+    NeedsMonitor(String),
 }
 
 impl From<TomlError> for SessionError {
@@ -141,6 +143,7 @@ impl SessionError {
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::NoSimulatedRig { .. }
                 | SessionError::MonitorCalibration(_)
+                | SessionError::NeedsMonitor(_)
                 | SessionError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse(_)

@@ -47,6 +47,15 @@ struct RawTiming {
     fixation_s: Spanned<f64>,
     stimulus_s: Spanned<f64>,
     blank_s: Spanned<f64>,
+    steady_fixation: Option<RawSteadyFixation>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSteadyFixation {
+    steady_s: Spanned<f64>,
+    tolerance_d: Spanned<f64>,
+    timeout_s: Spanned<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -85,6 +94,25 @@ pub struct Timing {
     pub blank_s: f64,
     /// A comparison protocol's phases (then the three above sum them up).
     pub pair: Option<PairTiming>,
+    /// Start each stimulus once the live accommodation is steady (then `fixation_s` is
+    /// the shortest fixation).
+    pub steady: Option<SteadyFixation>,
+}
+
+/// The steady-fixation start: the stimulus begins when the live refraction has stayed
+/// within `tolerance_d` (highest minus lowest valid value) for `steady_s`, or after
+/// `timeout_s` of fixation, journaled as started unsteady.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SteadyFixation {
+    pub steady_s: f64,
+    pub tolerance_d: f64,
+    pub timeout_s: f64,
+}
+
+impl SteadyFixation {
+    pub const STEADY_S: (f64, f64) = (0.1, 10.0);
+    pub const TOLERANCE_D: (f64, f64) = (0.01, 2.0);
+    pub const TIMEOUT_S: (f64, f64) = (0.5, 120.0);
 }
 
 impl Timing {
@@ -282,9 +310,55 @@ trait ProtocolFields {
     fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError>;
     fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError>;
     fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), SessionError>;
+    fn steady(
+        &self,
+        raw: &RawSteadyFixation,
+        fixation_s: f64,
+    ) -> Result<SteadyFixation, SessionError>;
 }
 
 impl ProtocolFields for Fields<'_> {
+    fn steady(
+        &self,
+        raw: &RawSteadyFixation,
+        fixation_s: f64,
+    ) -> Result<SteadyFixation, SessionError> {
+        let field = "timing.steady_fixation";
+        let steady_s = self.within(
+            &raw.steady_s,
+            &format!("{field}.steady_s"),
+            "s",
+            SteadyFixation::STEADY_S,
+        )?;
+        let tolerance_d = self.within(
+            &raw.tolerance_d,
+            &format!("{field}.tolerance_d"),
+            "D",
+            SteadyFixation::TOLERANCE_D,
+        )?;
+        let timeout_s = self.within(
+            &raw.timeout_s,
+            &format!("{field}.timeout_s"),
+            "s",
+            SteadyFixation::TIMEOUT_S,
+        )?;
+        if timeout_s <= fixation_s {
+            return Err(self.invalid(
+                raw.timeout_s.span(),
+                &format!("{field}.timeout_s"),
+                format!(
+                    "must be longer than timing.fixation_s ({fixation_s} s), the shortest \
+                     fixation, got {timeout_s}"
+                ),
+            ));
+        }
+        Ok(SteadyFixation {
+            steady_s,
+            tolerance_d,
+            timeout_s,
+        })
+    }
+
     fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError> {
         let s = *v.get_ref();
         if !(s.is_finite() && s > 0.0 && s <= 600.0) {
@@ -374,6 +448,12 @@ impl Protocol {
             stimulus_s: f.duration(&raw.timing.stimulus_s, "timing.stimulus_s")?,
             blank_s: f.duration(&raw.timing.blank_s, "timing.blank_s")?,
             pair: None,
+            steady: raw
+                .timing
+                .steady_fixation
+                .as_ref()
+                .map(|s| f.steady(s, *raw.timing.fixation_s.get_ref()))
+                .transpose()?,
         };
         let order = match raw
             .randomization
@@ -658,6 +738,7 @@ impl Protocol {
                 stimulus_s: pair.first_s + pair.gap_s + pair.second_s,
                 blank_s: pair.after_s,
                 pair: Some(pair),
+                steady: None,
             },
             order: Order::Full,
             break_every,

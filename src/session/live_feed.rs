@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+use super::devices::SessionPlan;
 use crate::extract::calibration::Calibration;
 use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
 use crate::extract::pipeline::ExtractOptions;
@@ -78,6 +79,36 @@ pub(crate) fn begin_live(
         m.live.clone(),
         Box::new(move |x| sink.measured(x)),
     ))
+}
+
+/// A protocol that starts stimuli on steady fixation needs the live monitor, measuring
+/// in real time (the live worker runs on the machine's clock, not the virtual one).
+pub(crate) fn check_live_needs(
+    protocol: &Protocol,
+    plan: &SessionPlan,
+    monitor: Option<&LiveMonitor>,
+    sim_speed: Option<f64>,
+) -> Result<(), SessionError> {
+    if protocol.timing.steady.is_none() {
+        return Ok(());
+    }
+    let why = format!(
+        "protocol {:?} starts each stimulus once the live accommodation is steady \
+         ([timing.steady_fixation])",
+        protocol.name
+    );
+    if monitor.is_none() {
+        return Err(SessionError::NeedsMonitor(format!(
+            "{why}, which the live monitor measures: add --monitor"
+        )));
+    }
+    if !plan.window() && sim_speed.is_none() {
+        return Err(SessionError::NeedsMonitor(format!(
+            "{why}, and live extraction keeps real time: run the simulated rig in real time \
+             with --sim-speed 1"
+        )));
+    }
+    Ok(())
 }
 
 /// What a monitor replay did.

@@ -22,12 +22,13 @@ use crate::hardware::display::{
     Awaiting, ChoiceAsked, Flipped, KeyPress, Presenter, Screen, SubjectKey,
 };
 use crate::hardware::{DeviceError, FocusLens};
+use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
 use crate::record::SessionError;
 use crate::record::journal::{Event, Journal};
-use crate::record::protocol::{FIXATION_IMAGE, PairTiming, Timing};
+use crate::record::protocol::{FIXATION_IMAGE, PairTiming, SteadyFixation, Timing};
 use crate::record::schedule::{Shown, Trial};
 use crate::session::watch::{CameraChange, CameraWatch};
 
@@ -116,6 +117,8 @@ pub struct Runner<'a> {
     on_trial_end: Option<Box<dyn FnMut(usize) + 'a>>,
     /// For retinal-size compensation (`None`: images shown as rendered).
     chain: Option<OpticalChain>,
+    /// The live monitor, for a steady-fixation start.
+    fixation_watch: Option<Monitor>,
     /// The key the session waits for, and the first such press since it began waiting.
     awaiting: Awaiting,
     answer: Option<KeyPress>,
@@ -134,6 +137,8 @@ pub type StatusCallback<'a> = Box<dyn FnMut(&RunStatus) + 'a>;
 const SETUP_NS: u64 = 1_000_000_000;
 /// How often the status line is refreshed between phases (session time).
 const STATUS_NS: u64 = 250_000_000;
+/// How often a steady-fixation start asks the monitor (a frame and a half at 30 Hz).
+const STEADY_POLL_NS: u64 = 50_000_000;
 
 fn s_to_ns(s: f64) -> u64 {
     (s * 1e9).round() as u64
@@ -158,6 +163,7 @@ impl<'a> Runner<'a> {
             lens_power_d: None,
             on_trial_end: None,
             chain: None,
+            fixation_watch: None,
             awaiting: Awaiting::Nothing,
             answer: None,
             before_end: None,
@@ -214,6 +220,57 @@ impl<'a> Runner<'a> {
     /// ratio of the chain's magnification at the fixation power to that at the trial's.
     pub fn compensate_retinal_size(&mut self, chain: OpticalChain) {
         self.chain = Some(chain);
+    }
+
+    /// Starts stimuli on steady fixation (when the protocol asks for it) as `monitor`
+    /// measures it.
+    pub fn watch_fixation(&mut self, monitor: Monitor) {
+        self.fixation_watch = Some(monitor);
+    }
+
+    /// When a steady-fixation trial's stimulus starts: once the monitor says the eye has
+    /// been steady since the fixation flip (at least `fixation_s` after it), or at the
+    /// timeout; `lead_ns` before onset is what the lens and presenter need. Journals
+    /// `fixation_steady` with the verdict.
+    fn steady_onset(
+        &mut self,
+        trial: usize,
+        fixation_ns: u64,
+        steady: SteadyFixation,
+        lead_ns: u64,
+    ) -> Result<u64, Stop> {
+        let Some(monitor) = self.fixation_watch.clone() else {
+            return Ok(fixation_ns + s_to_ns(self.timing.fixation_s));
+        };
+        let earliest = fixation_ns + s_to_ns(self.timing.fixation_s);
+        let latest = fixation_ns + s_to_ns(steady.timeout_s);
+        self.wait_until(earliest.saturating_sub(lead_ns))?;
+        loop {
+            let now = self.now();
+            let reading = monitor.steadiness(fixation_ns, steady.steady_s, steady.tolerance_d);
+            if reading.steady || now + lead_ns >= latest {
+                let onset_ns = (now + lead_ns).clamp(earliest, latest.max(earliest));
+                self.log(
+                    Event::new(now, "fixation_steady")
+                        .trial(trial)
+                        .with("steady", reading.steady)
+                        .with("onset_ns", onset_ns)
+                        .with("fixation_s", (onset_ns - fixation_ns) as f64 * 1e-9)
+                        .with("range_d", reading.range_d)
+                        .with("valid_fraction", reading.valid_fraction)
+                        .with("through_ns", reading.through_ns),
+                )?;
+                if !reading.steady {
+                    tracing::warn!(
+                        trial,
+                        "fixation: not steady after {:.1} s; the stimulus starts unsteady",
+                        steady.timeout_s
+                    );
+                }
+                return Ok(onset_ns);
+            }
+            self.wait_until(now + STEADY_POLL_NS)?;
+        }
     }
 
     /// Events to journal just before `session_end` (given the time), e.g. display timing.
@@ -557,8 +614,15 @@ impl<'a> Runner<'a> {
         self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
         let fixation_ns =
             self.show(t.trial, "fixation", Screen::image(FIXATION_IMAGE), start_ns)?;
-        let onset_ns = fixation_ns + s_to_ns(self.timing.fixation_s);
         let real_change = (t.lens_power_d - t.fixation_lens_power_d).abs() > 1e-9;
+        let onset_ns = match self.timing.steady {
+            Some(steady) => {
+                let lens_ns = if real_change { self.lens_settle_ns } else { 0 };
+                let lead_ns = lens_ns.max(self.devices.presenter.lead_ns()) + STEADY_POLL_NS;
+                self.steady_onset(t.trial, fixation_ns, steady, lead_ns)?
+            }
+            None => fixation_ns + s_to_ns(self.timing.fixation_s),
+        };
         let mut settled_ns = None;
         if real_change {
             self.wait_until(onset_ns.saturating_sub(self.lens_settle_ns))?;

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use super::devices::{self, DeviceInputs, SessionPlan};
-use super::live_feed::{LiveMonitor, begin_live};
+use super::live_feed::{LiveMonitor, begin_live, check_live_needs};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
 use super::storage;
@@ -143,6 +143,12 @@ pub fn start(
         schedule,
     } = prepared;
     let plan = SessionPlan::of(&rig)?;
+    check_live_needs(
+        &protocol,
+        &plan,
+        options.monitor.as_ref(),
+        options.sim_speed,
+    )?;
     let (stamp, started_utc) = utc_now();
     let seed = seed.unwrap_or(protocol.seed);
     let info = SessionInfo {
@@ -307,6 +313,12 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         (protocol, rig, manifest)
     };
     let plan = SessionPlan::of(&rig)?;
+    check_live_needs(
+        &protocol,
+        &plan,
+        options.monitor.as_ref(),
+        options.sim_speed,
+    )?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a stray frame file.
@@ -539,6 +551,9 @@ fn run_context(
             }
         }));
         runner.compensate_retinal_size(rig.chain.clone());
+        if let Some(m) = &options.monitor {
+            runner.watch_fixation(m.monitor.clone());
+        }
         let mut display_timing = display_timing;
         let end_monitor = options.monitor.as_ref().map(|m| m.monitor.clone());
         let end_live = live.clone();
