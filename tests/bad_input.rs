@@ -227,6 +227,11 @@ fn a_monitor_address_or_drill_out_of_range_is_refused_before_a_session_starts() 
             "from 1 to 10000",
         ),
         (&["--live-slowdown", "10"], "--monitor"),
+        (
+            &["--monitor", "127.0.0.1:0", "--alert-eye-lost-s", "0"],
+            "from 0.1 to 600",
+        ),
+        (&["--alert-out-of-range-s", "2"], "--monitor"),
     ] {
         let args = run(extra);
         let args: Vec<&str> = args.iter().map(String::as_str).collect();

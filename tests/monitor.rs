@@ -230,7 +230,7 @@ fn shape(v: &Value) -> Vec<(String, &'static str)> {
 #[test]
 fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     let lab = Lab::new();
-    let run = lab.run("s1", &[]);
+    let run = lab.run("s1", &["--alert-eye-lost-s", "2.5"]);
     let addr = run.addr();
     let stream = read_stream(addr);
     // The page: one file, nothing fetched from elsewhere.
@@ -283,6 +283,8 @@ fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     );
     assert_eq!(during["session"]["protocol"], "live");
     assert_eq!(during["session"]["trials_total"], 2);
+    assert_eq!(during["session"]["rules"]["eye_lost_s"], 2.5);
+    assert_eq!(during["session"]["rules"]["out_of_range_s"], 0.5);
     assert_eq!(
         during["session"]["calibrated_range_d"],
         serde_json::json!([-4.0, 2.0])

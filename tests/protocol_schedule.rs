@@ -536,3 +536,24 @@ fn a_steady_fixation_start_is_parsed_with_its_ranges_and_its_timeout_after_fixat
         assert!(e.contains(line) && e.contains(expected), "{body}: {e}");
     }
 }
+
+#[test]
+fn the_steady_start_study_protocol_runs_the_study_trials_in_the_study_order() {
+    let steady = Protocol::load(&repo("protocols/chromablur-accommodation-steady.toml")).unwrap();
+    let p = study();
+    let rig = sim_rig();
+    assert_eq!(
+        draw(&steady, &rig.chain, steady.seed).unwrap(),
+        draw(&p, &rig.chain, p.seed).unwrap()
+    );
+    let s = steady.timing.steady.unwrap();
+    assert_eq!((s.steady_s, s.tolerance_d, s.timeout_s), (0.5, 0.25, 3.0));
+    assert_eq!(
+        (
+            steady.timing.fixation_s,
+            steady.timing.stimulus_s,
+            steady.timing.blank_s
+        ),
+        (0.5, p.timing.stimulus_s, p.timing.blank_s)
+    );
+}

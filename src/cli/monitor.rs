@@ -4,12 +4,46 @@
 
 use std::net::SocketAddr;
 
+use clap::Args;
+
 use accom::extract::live::LiveOptions;
 use accom::monitor::alerts::AlertRules;
 use accom::monitor::live::Monitor;
 use accom::session::live_feed::LiveMonitor;
 
 use super::CliError;
+
+/// When the monitor raises its frame-based alerts (docs/monitor.md).
+#[derive(Debug, Args)]
+pub struct AlertArgs {
+    /// Alert when no pupil is found for longer than this, s (default 1; 0.1–600).
+    #[arg(
+        long,
+        value_name = "S",
+        requires = "monitor",
+        value_parser = super::within(AlertRules::RANGE_S.0, AlertRules::RANGE_S.1)
+    )]
+    alert_eye_lost_s: Option<f64>,
+    /// Alert when the refraction stays outside the calibrated range for longer than this,
+    /// s (default 0.5; 0.1–600).
+    #[arg(
+        long,
+        value_name = "S",
+        requires = "monitor",
+        value_parser = super::within(AlertRules::RANGE_S.0, AlertRules::RANGE_S.1)
+    )]
+    alert_out_of_range_s: Option<f64>,
+}
+
+impl AlertArgs {
+    fn rules(&self) -> AlertRules {
+        let d = AlertRules::default();
+        AlertRules {
+            eye_lost_s: self.alert_eye_lost_s.unwrap_or(d.eye_lost_s),
+            out_of_range_s: self.alert_out_of_range_s.unwrap_or(d.out_of_range_s),
+        }
+    }
+}
 
 /// The running page; dropping it stops the server.
 pub struct Served {
@@ -18,7 +52,11 @@ pub struct Served {
 }
 
 /// Parses `addr`, starts the server and says where it is.
-pub fn start(addr: &str, slowdown: Option<f64>) -> Result<(LiveMonitor, Served), CliError> {
+pub fn start(
+    addr: &str,
+    slowdown: Option<f64>,
+    alerts: &AlertArgs,
+) -> Result<(LiveMonitor, Served), CliError> {
     let addr: SocketAddr = addr.parse().map_err(|_| {
         CliError::bad_input(format!(
             "--monitor {addr:?}: give an address and port, e.g. 127.0.0.1:8750 (port 0 takes \
@@ -39,7 +77,7 @@ pub fn start(addr: &str, slowdown: Option<f64>) -> Result<(LiveMonitor, Served),
             slowdown: slowdown.unwrap_or(1.0),
             ..LiveOptions::default()
         },
-        rules: AlertRules::default(),
+        rules: alerts.rules(),
     };
     Ok((live, served))
 }

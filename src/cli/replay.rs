@@ -40,11 +40,13 @@ pub struct ReplayArgs {
     /// The monitor replay's speed in × real time (default 1).
     #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(0.01, 1000.0))]
     speed: Option<f64>,
+    #[command(flatten)]
+    alerts: super::monitor::AlertArgs,
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), CliError> {
     if let Some(addr) = &args.monitor {
-        let (live, _server) = super::monitor::start(addr, None)?;
+        let (live, _server) = super::monitor::start(addr, None, &args.alerts)?;
         let done = replay_to_monitor(
             &args.session,
             &live,

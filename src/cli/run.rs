@@ -61,6 +61,8 @@ pub struct RunArgs {
     /// shows that capture and flips never wait for it. Needs --monitor.
     #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(1.0, 10_000.0))]
     live_slowdown: Option<f64>,
+    #[command(flatten)]
+    alerts: super::monitor::AlertArgs,
 }
 
 fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
@@ -132,7 +134,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
     let mut options = options;
     let _server = match &args.monitor {
         Some(addr) => {
-            let (live, server) = super::monitor::start(addr, args.live_slowdown)?;
+            let (live, server) = super::monitor::start(addr, args.live_slowdown, &args.alerts)?;
             options.monitor = Some(live);
             Some(server)
         }

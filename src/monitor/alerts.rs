@@ -42,7 +42,7 @@ pub enum AlertChange {
 }
 
 /// How long a condition lasts before it is an alert.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct AlertRules {
     /// No pupil for longer than this (a blink closes the eye for 0.1–0.4 s).
     pub eye_lost_s: f64,

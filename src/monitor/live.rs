@@ -50,7 +50,6 @@ pub struct MonitorSetup {
     pub calibrated_range_d: Option<(f64, f64)>,
     /// Seconds of trace `/api/state` carries.
     pub trace_s: f64,
-    #[serde(skip)]
     pub rules: AlertRules,
 }
 
