@@ -68,6 +68,7 @@ fn manifest(ids: &[String]) -> Manifest {
                     pixel_block: 1,
                     focus_d: None,
                     contrast: 1.0,
+                    eye_focus_d: None,
                     key: String::new(),
                     png_sha256: String::new(),
                     seconds: 0.0,

@@ -90,9 +90,11 @@ pub fn load_session(
         .conditions
         .iter()
         .filter_map(|c| match (c.kind, pitch_arcmin) {
-            (ConditionKind::Rendered { pixel_block, .. }, Some(pitch)) => {
-                Some((c.name.clone(), pixel_block as f64 * pitch))
-            }
+            (
+                ConditionKind::Rendered { pixel_block, .. }
+                | ConditionKind::ClosedLoop { pixel_block, .. },
+                Some(pitch),
+            ) => Some((c.name.clone(), pixel_block as f64 * pitch)),
             // Real Change at simulated pixels is a curve too; at native pixels it stays
             // the dashed reference.
             (ConditionKind::RealChange { pixel_block }, Some(pitch)) if pixel_block > 1 => {

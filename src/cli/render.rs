@@ -37,6 +37,9 @@ pub struct RenderArgs {
     /// Simulated distance change; positive is nearer.
     #[arg(long, allow_negative_numbers = true, value_parser = within(-10.0, 10.0))]
     delta_d: f64,
+    /// Where the eye is focused relative to the screen (positive: nearer); 0 is the open-loop stimulus, others one image of a closed-loop set.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = within(-4.0, 4.0))]
+    eye_focus_d: f64,
     /// Rig file with a [display] section (default: the study rig, built in).
     #[arg(long)]
     rig: Option<PathBuf>,
@@ -88,6 +91,7 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         pixel_block: args.pixel_block,
         psi: args.solver_params.psi,
         tv,
+        eye_focus_d: args.eye_focus_d,
     };
     let results =
         render(&texture, &viewing, &request).map_err(|e| CliError::bad_input(e.to_string()))?;

@@ -96,6 +96,8 @@ struct Counters {
     offered: AtomicU64,
     skipped: AtomicU64,
     measured: AtomicU64,
+    /// Measured frames the sink has returned from.
+    delivered: AtomicU64,
 }
 
 /// The live extractor: a handle capture offers frames to.
@@ -145,6 +147,26 @@ impl LiveExtractor {
             offered: self.counters.offered.load(Ordering::Relaxed),
             skipped: self.counters.skipped.load(Ordering::Relaxed),
             measured: self.counters.measured.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Waits, up to `limit`, until every frame accepted so far has reached the sink; false
+    /// if the limit came first. A session on the virtual clock waits here, so that what it
+    /// decides from live measurements sees the frames its clock has passed; in real time
+    /// nothing waits for the worker.
+    pub fn wait_delivered(&self, limit: Duration) -> bool {
+        let started = Instant::now();
+        loop {
+            let offered = self.counters.offered.load(Ordering::Acquire);
+            let done = self.counters.delivered.load(Ordering::Acquire)
+                + self.counters.skipped.load(Ordering::Acquire);
+            if done >= offered {
+                return true;
+            }
+            if started.elapsed() >= limit {
+                return false;
+            }
+            std::thread::sleep(Duration::from_micros(100));
         }
     }
 
@@ -204,6 +226,7 @@ fn work(
             image: frame.image,
             latency: offered_at.elapsed(),
         });
+        counters.delivered.fetch_add(1, Ordering::Release);
     }
 }
 

@@ -87,6 +87,23 @@ pub struct Steadiness {
     pub through_ns: u64,
 }
 
+/// One measured frame as a closed loop reads it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopReading {
+    pub sequence: u64,
+    /// The frame's time stamp, session ns.
+    pub capture_ns: u64,
+    /// When its measurement was done: the capture time plus the time the live extractor
+    /// took from being offered the frame to its result (session ns).
+    pub ready_ns: u64,
+    /// The extractor's part of that, ms.
+    pub measure_ms: f64,
+    /// The accommodation, if the frame was valid, D.
+    pub accommodation_d: Option<f64>,
+    /// Why the frame was rejected (`""` when valid).
+    pub reason: &'static str,
+}
+
 /// Frames a steady window may miss (a blink) and still count as steady.
 const STEADY_VALID_FRACTION: f64 = 0.8;
 
@@ -138,6 +155,8 @@ const KEPT_PHASES: usize = 64;
 const KEPT_LATENCIES: usize = 1024;
 const KEPT_ALERTS: usize = 50;
 const KEPT_SUMMARIES: usize = 1000;
+/// Readings a closed loop has not yet taken (8 s at 30 frames/s).
+const KEPT_READINGS: usize = 256;
 
 struct State {
     setup: MonitorSetup,
@@ -156,6 +175,7 @@ struct State {
     active: BTreeMap<&'static str, Alert>,
     alert_log: VecDeque<AlertEntry>,
     summaries: VecDeque<TrialSummary>,
+    readings: VecDeque<LoopReading>,
     journal: Vec<(String, Value)>,
     ring: EventRing,
     ended: bool,
@@ -311,6 +331,17 @@ impl Monitor {
         if let Ok(data) = serde_json::to_value(&sample) {
             s.ring.push("frame", &data);
         }
+        s.readings.push_back(LoopReading {
+            sequence: sample.sequence,
+            capture_ns: m.t_ns,
+            ready_ns: m.t_ns.saturating_add(m.latency.as_nanos() as u64),
+            measure_ms: m.latency.as_secs_f64() * 1e3,
+            accommodation_d: sample.accommodation_d.filter(|_| sample.valid),
+            reason: sample.reason,
+        });
+        if s.readings.len() > KEPT_READINGS {
+            s.readings.pop_front();
+        }
         let keep_from = sample.t_s - s.setup.trace_s;
         s.trace.push_back(sample);
         while s.trace.front().is_some_and(|f| f.t_s < keep_from) {
@@ -409,6 +440,16 @@ impl Monitor {
         }
     }
 
+    /// Readings of frames after `after_sequence` (all kept, when `None`), oldest first.
+    pub fn readings_after(&self, after_sequence: Option<u64>) -> Vec<LoopReading> {
+        self.lock()
+            .readings
+            .iter()
+            .filter(|r| after_sequence.is_none_or(|s| r.sequence > s))
+            .copied()
+            .collect()
+    }
+
     /// Whether the session has ended.
     pub fn ended(&self) -> bool {
         self.lock().ended
@@ -484,6 +525,7 @@ impl State {
             active: BTreeMap::new(),
             alert_log: VecDeque::new(),
             summaries: VecDeque::new(),
+            readings: VecDeque::new(),
             journal: Vec::new(),
             ring,
             ended: false,

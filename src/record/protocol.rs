@@ -17,7 +17,7 @@ use crate::base::fields::{FieldError, parse_toml};
 use crate::hardware::rig::Rig;
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
-use crate::stimuli::{Manifest, depth_image_id, image_id};
+use crate::stimuli::{EyeFocusGrid, Manifest, closed_loop_image_id, depth_image_id, image_id};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -84,6 +84,8 @@ struct RawCondition {
     repeats: Spanned<i64>,
     /// Simulated pixel size in native pixels (the resolution experiment).
     pixel_block: Option<Spanned<i64>>,
+    /// A closed-loop condition: the eye's focus states it has images for.
+    eye_focus: Option<Spanned<EyeFocusGrid>>,
 }
 
 /// Durations of the phases of a trial.
@@ -234,6 +236,12 @@ pub enum ConditionKind {
         method: Method,
         pixel_block: usize,
     },
+    /// Rendered, and while the stimulus is up the image shown follows the eye's measured
+    /// focus (`Condition::eye_focus_d`: the states it has images for).
+    ClosedLoop {
+        method: Method,
+        pixel_block: usize,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -242,6 +250,9 @@ pub struct Condition {
     pub kind: ConditionKind,
     pub deltas_d: Vec<f64>,
     pub repeats: usize,
+    /// A closed-loop condition's focus states relative to the screen, ascending (D;
+    /// 0, the open-loop image, among them); empty otherwise.
+    pub eye_focus_d: Vec<f64>,
     /// Line of `deltas_d`, for errors found against the rig or the stimuli.
     deltas_line: usize,
 }
@@ -256,14 +267,30 @@ impl Condition {
             ConditionKind::Rendered {
                 method,
                 pixel_block,
+            }
+            | ConditionKind::ClosedLoop {
+                method,
+                pixel_block,
             } => image_id(method, delta_d, pixel_block),
         }
+    }
+
+    /// A closed-loop condition's images at `delta_d`: (eye focus relative to the screen,
+    /// image id), ascending; empty for other conditions.
+    pub fn focus_images(&self, delta_d: f64) -> Vec<(f64, String)> {
+        let open_loop = self.stimulus_id(delta_d);
+        self.eye_focus_d
+            .iter()
+            .map(|&e| (e, closed_loop_image_id(&open_loop, e)))
+            .collect()
     }
 
     pub fn method(&self) -> Option<Method> {
         match self.kind {
             ConditionKind::RealChange { .. } => None,
-            ConditionKind::Rendered { method, .. } => Some(method),
+            ConditionKind::Rendered { method, .. } | ConditionKind::ClosedLoop { method, .. } => {
+                Some(method)
+            }
         }
     }
 
@@ -271,7 +298,7 @@ impl Condition {
     pub fn stimulus_demand_d(&self, fixation_d: f64, delta_d: f64) -> f64 {
         match self.kind {
             ConditionKind::RealChange { .. } => fixation_d + delta_d,
-            ConditionKind::Rendered { .. } => fixation_d,
+            ConditionKind::Rendered { .. } | ConditionKind::ClosedLoop { .. } => fixation_d,
         }
     }
 }
@@ -505,7 +532,7 @@ impl Protocol {
                             .into(),
                     ));
                 }
-                ("rendered", Some(m)) => {
+                (kind @ ("rendered" | "closed-loop"), Some(m)) => {
                     let method = match m.get_ref().as_str() {
                         "conventional" => Method::Conventional,
                         "chromablur" => Method::Chromablur,
@@ -518,12 +545,19 @@ impl Protocol {
                             ));
                         }
                     };
-                    ConditionKind::Rendered {
-                        method,
-                        pixel_block,
+                    if kind == "closed-loop" {
+                        ConditionKind::ClosedLoop {
+                            method,
+                            pixel_block,
+                        }
+                    } else {
+                        ConditionKind::Rendered {
+                            method,
+                            pixel_block,
+                        }
                     }
                 }
-                ("rendered", None) => {
+                ("rendered" | "closed-loop", None) => {
                     return Err(f.invalid(
                         c.kind.span(),
                         "condition.method",
@@ -534,7 +568,9 @@ impl Protocol {
                     return Err(f.invalid(
                         c.kind.span(),
                         "condition.kind",
-                        format!("must be \"real-change\" or \"rendered\", got {other:?}"),
+                        format!(
+                            "must be \"real-change\", \"rendered\" or \"closed-loop\", got {other:?}"
+                        ),
                     ));
                 }
             };
@@ -562,10 +598,35 @@ impl Protocol {
                     ));
                 }
             }
+            let eye_focus_d = match (&kind, &c.eye_focus) {
+                (ConditionKind::ClosedLoop { .. }, Some(grid)) => grid
+                    .get_ref()
+                    .states()
+                    .map_err(|problem| f.invalid(grid.span(), "condition.eye_focus", problem))?,
+                (ConditionKind::ClosedLoop { .. }, None) => {
+                    return Err(f.invalid(
+                        c.kind.span(),
+                        "condition.eye_focus",
+                        "a closed-loop condition needs eye_focus = { from_d, to_d, step_d }, the \
+                         eye's focus states (relative to the screen) its stimulus set has images for"
+                            .into(),
+                    ));
+                }
+                (_, Some(grid)) => {
+                    return Err(f.invalid(
+                        grid.span(),
+                        "condition.eye_focus",
+                        "only a closed-loop condition (kind = \"closed-loop\") follows the eye's focus"
+                            .into(),
+                    ));
+                }
+                (_, None) => Vec::new(),
+            };
             conditions.push(Condition {
                 name: cname,
                 kind,
                 deltas_d: deltas.clone(),
+                eye_focus_d,
                 repeats: f.count(&c.repeats, "condition.repeats", (1, 10_000))?,
                 deltas_line: f.line(c.deltas_d.span()),
             });
@@ -841,6 +902,23 @@ impl Protocol {
                 if !manifest.images.contains_key(&id) {
                     return Err(missing(&id, c.deltas_line, "condition.deltas_d"));
                 }
+                if let Some((e, id)) = c
+                    .focus_images(delta_d)
+                    .into_iter()
+                    .find(|(_, id)| !manifest.images.contains_key(id))
+                {
+                    return Err(invalid(
+                        c.deltas_line,
+                        "condition.eye_focus",
+                        format!(
+                            "needs image {id:?} (the eye focused {e:+.2} D from the screen), which \
+                             stimulus set {:?} does not have; give its group an eye_focus grid \
+                             that holds this condition's and run `accom stimuli build {}`",
+                            manifest.set,
+                            self.stimuli_spec.display()
+                        ),
+                    ));
+                }
             }
         }
         Ok(())
@@ -868,9 +946,11 @@ impl Protocol {
         let mut ids = vec![FIXATION_IMAGE.to_string()];
         for c in &self.conditions {
             for &d in &c.deltas_d {
-                let id = c.stimulus_id(d);
-                if !ids.contains(&id) {
-                    ids.push(id);
+                let closed_loop = c.focus_images(d).into_iter().map(|(_, id)| id);
+                for id in std::iter::once(c.stimulus_id(d)).chain(closed_loop) {
+                    if !ids.contains(&id) {
+                        ids.push(id);
+                    }
                 }
             }
         }

@@ -158,18 +158,21 @@ impl Viewing {
         Ok(entry)
     }
 
-    /// What the eye adds when looking at the screen: its own LCA only.
+    /// What the eye adds when looking at the screen, focused on it: its own LCA only.
     pub fn screen_kernel(&self, p: usize, pitch_arcmin: f64) -> Result<Filter, RenderError> {
-        Ok(self.screen_kernel_and_model(p, pitch_arcmin)?.0)
+        Ok(self.screen_kernel_and_model(p, pitch_arcmin, 0.0)?.0)
     }
 
-    /// [`Viewing::screen_kernel`] and the model it was computed with.
+    /// What the eye adds looking at the screen while focused `eye_focus_d` nearer than it
+    /// (the screen is then `−eye_focus_d` out of focus, plus the LCA), and the model it
+    /// was computed with.
     pub fn screen_kernel_and_model(
         &self,
         p: usize,
         pitch_arcmin: f64,
+        eye_focus_d: f64,
     ) -> Result<(Filter, KernelModel), RenderError> {
-        self.kernel_and_model(p, 0.0, 1.0, pitch_arcmin)
+        self.kernel_and_model(p, -eye_focus_d, 1.0, pitch_arcmin)
     }
 }
 
@@ -223,6 +226,10 @@ pub struct RenderRequest {
     /// ψ and TV kind used to score any display image (the §7 objective).
     pub psi: f64,
     pub tv: TvKind,
+    /// Where the eye is focused, relative to the screen, D (positive: nearer). 0 is the
+    /// open-loop stimulus; a closed-loop stimulus set renders a grid of them, so that the
+    /// image shown can follow the eye's measured focus (docs/closed-loop.md).
+    pub eye_focus_d: f64,
 }
 
 /// Renders one stimulus: per primary, the display image and its quality figures.
@@ -255,8 +262,9 @@ fn render_primary(
     let started = Instant::now();
     let mut kernels = Vec::new();
     let mut blur = |lca_scale: f64| -> Result<Plane, RenderError> {
-        let (k, model) =
-            viewing.kernel_and_model(p, request.delta_d, lca_scale, viewing.pitch_arcmin)?;
+        // The surface's defocus from where the eye is focused.
+        let defocus_d = request.delta_d - request.eye_focus_d;
+        let (k, model) = viewing.kernel_and_model(p, defocus_d, lca_scale, viewing.pitch_arcmin)?;
         kernels.push(model);
         Ok(Convolver::new(texture.nrows(), texture.ncols(), &k, request.boundary).apply(texture))
     };
@@ -395,7 +403,7 @@ fn finish_primary(
         mut kernels,
     } = targets;
     let native = viewing.pitch_arcmin;
-    let (screen, screen_model) = viewing.screen_kernel_and_model(p, native)?;
+    let (screen, screen_model) = viewing.screen_kernel_and_model(p, native, request.eye_focus_d)?;
     kernels.push(screen_model);
     let boundary = request.boundary;
     let solved = match request.method {
@@ -410,8 +418,11 @@ fn finish_primary(
             if request.pixel_block > 1 {
                 let block = request.pixel_block;
                 let coarse_target = block_average(&target, block);
-                let (coarse_screen, coarse_model) =
-                    viewing.screen_kernel_and_model(p, native * block as f64)?;
+                let (coarse_screen, coarse_model) = viewing.screen_kernel_and_model(
+                    p,
+                    native * block as f64,
+                    request.eye_focus_d,
+                )?;
                 kernels.push(coarse_model);
                 let coarse = solve(
                     &coarse_target,
@@ -680,6 +691,7 @@ mod tests {
             pixel_block: 1,
             psi: 0.001,
             tv: TvKind::Isotropic,
+            eye_focus_d: 0.0,
         }
     }
 
@@ -709,6 +721,42 @@ mod tests {
                 conventional[p].rms_vs_natural
             );
         }
+    }
+
+    #[test]
+    fn a_closed_loop_image_matches_the_eye_focused_off_the_screen_better_than_the_open_loop_one() {
+        // The eye has accommodated 0.5 D towards a surface 1 D nearer than the screen.
+        let (t, v) = (texture(), viewing());
+        let eye_focus_d = 0.5;
+        let open = render(&t, &v, &request(Method::Chromablur, admm_solver())).unwrap();
+        let mut closed_request = request(Method::Chromablur, admm_solver());
+        closed_request.eye_focus_d = eye_focus_d;
+        let closed = render(&t, &v, &closed_request).unwrap();
+        for p in 0..3 {
+            // The open-loop image as this eye sees it, against this eye's natural image.
+            let (screen, _) = v.screen_kernel_and_model(p, 1.1, eye_focus_d).unwrap();
+            let (natural_k, _) = v.kernel_and_model(p, 1.0 - eye_focus_d, 1.0, 1.1).unwrap();
+            let conv = |k: &Filter, x: &Plane| {
+                Convolver::new(x.nrows(), x.ncols(), k, Boundary::Circular).apply(x)
+            };
+            let natural = conv(&natural_k, &t.planes[p]);
+            let open_seen = rms_diff(&conv(&screen, &open[p].display), &natural);
+            // Blue focuses in front: with the eye 0.5 D nearer, the screen is about 1.3 D
+            // out of focus in blue while the natural image is nearly sharp, and no display
+            // image can sharpen the retina past the eye's own blur (docs/stimulus-solver.md).
+            let factor = if p == 2 { 0.8 } else { 0.5 };
+            assert!(
+                closed[p].rms_vs_natural < factor * open_seen,
+                "{}: closed loop {} open loop {}",
+                PRIMARY_NAMES[p],
+                closed[p].rms_vs_natural,
+                open_seen
+            );
+        }
+        // At the screen's focus the closed-loop image is the open-loop one.
+        closed_request.eye_focus_d = 0.0;
+        let same = render(&t, &v, &closed_request).unwrap();
+        assert_eq!(same[0].display, open[0].display);
     }
 
     #[test]

@@ -192,6 +192,7 @@ pub fn speed_table(
             pixel_block: 1,
             psi,
             tv,
+            eye_focus_d: 0.0,
         };
         // Kernels are computed once and cached, so the timings are of the solvers.
         render(

@@ -82,13 +82,34 @@ pub(crate) fn begin_live(
 }
 
 /// A protocol that starts stimuli on steady fixation needs the live monitor, measuring
-/// in real time (the live worker runs on the machine's clock, not the virtual one).
+/// in real time (the live worker runs on the machine's clock, not the virtual one). A
+/// closed-loop protocol needs live refraction: the rig camera's calibration (the loop
+/// starts its own live extraction, and keeps the virtual clock in step with it).
 pub(crate) fn check_live_needs(
     protocol: &Protocol,
+    rig: &Rig,
     plan: &SessionPlan,
     monitor: Option<&LiveMonitor>,
     sim_speed: Option<f64>,
 ) -> Result<(), SessionError> {
+    let closed_loop = protocol
+        .conditions
+        .iter()
+        .find(|c| !c.eye_focus_d.is_empty());
+    if let Some(c) = closed_loop
+        && rig
+            .camera
+            .as_ref()
+            .and_then(|c| c.calibration.as_ref())
+            .is_none()
+    {
+        return Err(SessionError::NeedsMonitor(format!(
+            "protocol {:?} has the closed-loop condition {:?}, which follows the eye's live \
+             refraction; rig {:?} has no camera calibration to measure it with: run `accom \
+             calibrate` and set [camera] calibration in the rig file",
+            protocol.name, c.name, rig.name
+        )));
+    }
     if protocol.timing.steady.is_none() {
         return Ok(());
     }

@@ -3,6 +3,7 @@
 //! writes and analysis reads — protocol, schedule, journal, store, integrity, lock — is
 //! `crate::record`, one layer below.
 
+pub mod closed_loop;
 pub mod devices;
 pub mod live_feed;
 pub mod live_rig;

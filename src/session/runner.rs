@@ -30,6 +30,7 @@ use crate::record::SessionError;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::{FIXATION_IMAGE, PairTiming, SteadyFixation, Timing};
 use crate::record::schedule::{Shown, Trial};
+use crate::session::closed_loop::{ClosedLoopFeed, FocusTracker, LOCKSTEP_STEP_NS, LOCKSTEP_WAIT};
 use crate::session::watch::{CameraChange, CameraWatch};
 
 /// A frame the camera or the recorder lost.
@@ -119,6 +120,8 @@ pub struct Runner<'a> {
     chain: Option<OpticalChain>,
     /// The live monitor, for a steady-fixation start.
     fixation_watch: Option<Monitor>,
+    /// What closed-loop trials follow the eye with.
+    closed_loop: Option<ClosedLoopFeed>,
     /// The key the session waits for, and the first such press since it began waiting.
     awaiting: Awaiting,
     answer: Option<KeyPress>,
@@ -164,6 +167,7 @@ impl<'a> Runner<'a> {
             on_trial_end: None,
             chain: None,
             fixation_watch: None,
+            closed_loop: None,
             awaiting: Awaiting::Nothing,
             answer: None,
             before_end: None,
@@ -273,6 +277,12 @@ impl<'a> Runner<'a> {
         }
     }
 
+    /// Lets closed-loop trials follow the eye as `feed` measures it (and, on the virtual
+    /// clock, keeps the clock in step with its extractor).
+    pub fn close_loop(&mut self, feed: ClosedLoopFeed) {
+        self.closed_loop = Some(feed);
+    }
+
     /// Events to journal just before `session_end` (given the time), e.g. display timing.
     pub fn before_end(&mut self, events: Box<dyn FnMut(u64) -> Vec<Event> + 'a>) {
         self.before_end = Some(events);
@@ -337,8 +347,21 @@ impl<'a> Runner<'a> {
             if now >= t_ns {
                 break;
             }
-            let step = t_ns.min(now.saturating_add(self.clock.poll_interval_ns()));
+            let lockstep = self.closed_loop.as_ref().filter(|f| f.lockstep);
+            let poll_ns = match lockstep {
+                Some(_) => LOCKSTEP_STEP_NS.min(self.clock.poll_interval_ns()),
+                None => self.clock.poll_interval_ns(),
+            };
+            let step = t_ns.min(now.saturating_add(poll_ns));
             let drops = self.devices.capture.advance_to(step)?;
+            if let Some(feed) = lockstep
+                && !feed.live.wait_delivered(LOCKSTEP_WAIT)
+            {
+                tracing::warn!(
+                    "live extraction: frames not measured after {} s; the closed loop goes on without them",
+                    LOCKSTEP_WAIT.as_secs()
+                );
+            }
             self.status.dropped += drops.len() as u64;
             for d in drops {
                 tracing::warn!(
@@ -652,6 +675,11 @@ impl<'a> Runner<'a> {
             ))?;
         }
         let blank_at = visible_ns + s_to_ns(self.timing.stimulus_s);
+        if let Some(feed) = self.closed_loop.clone()
+            && let Some(states) = feed.states_by_condition.get(&t.condition)
+        {
+            self.follow_focus(t, &feed, states, visible_ns, blank_at)?;
+        }
         let blank_ns = self.phase(t.trial, "blank", Screen::Blank, blank_at)?;
         if real_change {
             self.set_lens(Some(t.trial), t.fixation_lens_power_d, "blank")?;
@@ -659,6 +687,45 @@ impl<'a> Runner<'a> {
         let end_ns = blank_ns + s_to_ns(self.timing.blank_s);
         self.wait_until(end_ns)?;
         self.end_trial(t.trial, visible_ns, |e| e)
+    }
+
+    /// A closed-loop stimulus from its onset flip (`visible_ns`, the open-loop image)
+    /// until `blank_at`: each refresh shows the image of the focus state nearest the eye's
+    /// as last measured (`session::closed_loop`).
+    fn follow_focus(
+        &mut self,
+        t: &Trial,
+        feed: &ClosedLoopFeed,
+        states: &[f64],
+        visible_ns: u64,
+        blank_at: u64,
+    ) -> Result<(), Stop> {
+        let mut tracker = FocusTracker::new(t, states, visible_ns);
+        let lead_ns = self.devices.presenter.lead_ns();
+        let mut refresh_ns = visible_ns + feed.refresh_ns;
+        // The last refresh before the blank's.
+        while refresh_ns + feed.refresh_ns <= blank_at {
+            self.wait_until(refresh_ns.saturating_sub(lead_ns))?;
+            let readings = feed.monitor.readings_after(tracker.cursor());
+            let turn_to = tracker.decide(readings, self.now());
+            let flipped = match &turn_to {
+                Some(id) => Some(self.devices.presenter.show(Screen::image(id), refresh_ns)?),
+                None => None,
+            };
+            let on_screen_ns = flipped.as_ref().map_or(refresh_ns, |f| f.visible_ns);
+            let mut events = tracker.on_screen(self.now(), on_screen_ns, flipped.is_some());
+            if let Some(flip) = &flipped
+                && let Some(last) = events.pop()
+            {
+                events.push(self.flip_fields(last, "closed-loop", flip));
+            }
+            for event in events {
+                self.log(event)?;
+            }
+            refresh_ns += feed.refresh_ns;
+        }
+        self.log(tracker.summary(self.now()))?;
+        Ok(())
     }
 
     fn take_break(&mut self, after_trial: usize) -> Result<(), Stop> {

@@ -1,9 +1,9 @@
 //! Starting and resuming sessions: validate everything, create the directory, assemble
 //! the devices, run the timeline, report.
 //!
-//! Start and resume share validation and the run loop's set-up; keeping them together
-//! keeps a resume from drifting from a start. The devices are planned and built in
-//! `devices`.
+//! One file past 600 lines: start and resume share validation and the run's set-up (the
+//! devices, live extraction, the closed loop); keeping them together keeps a resume from
+//! drifting from a start. The devices are planned and built in `devices`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -11,16 +11,19 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use super::closed_loop::ClosedLoopFeed;
 use super::devices::{self, DeviceInputs, SessionPlan};
 use super::live_feed::{LiveMonitor, begin_live, check_live_needs};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
 use super::storage;
-use crate::extract::live::LiveExtractor;
+use crate::extract::live::{LiveExtractor, LiveOptions};
 use crate::hardware::camera::image_dir::FrameEntry;
 use crate::hardware::camera::recorder::rebuild_index;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::rig::Rig;
+use crate::monitor::alerts::AlertRules;
+use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
@@ -145,6 +148,7 @@ pub fn start(
     let plan = SessionPlan::of(&rig)?;
     check_live_needs(
         &protocol,
+        &rig,
         &plan,
         options.monitor.as_ref(),
         options.sim_speed,
@@ -315,6 +319,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let plan = SessionPlan::of(&rig)?;
     check_live_needs(
         &protocol,
+        &rig,
         &plan,
         options.monitor.as_ref(),
         options.sim_speed,
@@ -483,6 +488,16 @@ fn run_context(
         ));
     }
     let mut journal = journal;
+    // A closed loop follows the live measurements, with the page or without it.
+    let closed_loop_states = ClosedLoopFeed::states_of(&ctx.protocol);
+    let mut options = options;
+    if !closed_loop_states.is_empty() && options.monitor.is_none() {
+        options.monitor = Some(LiveMonitor {
+            monitor: Monitor::new(),
+            live: LiveOptions::default(),
+            rules: AlertRules::default(),
+        });
+    }
     let live = match &options.monitor {
         Some(m) => Some(start_live(&ctx, m, &mut journal)?),
         None => None,
@@ -553,6 +568,16 @@ fn run_context(
         runner.compensate_retinal_size(rig.chain.clone());
         if let Some(m) = &options.monitor {
             runner.watch_fixation(m.monitor.clone());
+            if let Some(live) = live.clone().filter(|_| !closed_loop_states.is_empty()) {
+                let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
+                runner.close_loop(ClosedLoopFeed {
+                    monitor: m.monitor.clone(),
+                    live,
+                    refresh_ns: (1e9 / refresh_hz).round() as u64,
+                    lockstep: dyn_clock.is_virtual(),
+                    states_by_condition: closed_loop_states,
+                });
+            }
         }
         let mut display_timing = display_timing;
         let end_monitor = options.monitor.as_ref().map(|m| m.monitor.clone());

@@ -181,6 +181,7 @@ pub fn build(
                     pixel_block: job.pixel_block,
                     focus_d: job.focus_d,
                     contrast: job.contrast,
+                    eye_focus_d: job.eye_focus_d,
                     key: key.clone(),
                     png_sha256: sha256_hex(&bytes),
                     seconds,

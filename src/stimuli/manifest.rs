@@ -40,6 +40,9 @@ pub struct ManifestImage {
     pub focus_d: Option<f64>,
     #[serde(default = "full_contrast", skip_serializing_if = "is_full_contrast")]
     pub contrast: f64,
+    /// A closed-loop image: where the eye is focused relative to the screen, D.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eye_focus_d: Option<f64>,
     pub key: String,
     pub png_sha256: String,
     pub seconds: f64,

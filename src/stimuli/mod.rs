@@ -31,7 +31,9 @@ use crate::render::scene::ImageError;
 pub use build::{BuildSummary, Progress, build};
 pub use manifest::{Manifest, ManifestImage, PrimaryStats};
 pub use models::{KernelModelRow, kernel_model_markdown, kernel_model_table};
-pub use scene::{RetinalTarget, Scene, depth_image_id, image_id};
+pub use scene::{
+    EyeFocusGrid, RetinalTarget, Scene, closed_loop_image_id, depth_image_id, image_id,
+};
 pub use sheet::{SheetSummary, contact_sheet};
 pub use spec::{Job, StimulusSpec};
 

@@ -124,6 +124,8 @@ pub(super) struct RawGroup {
     pub(super) fixation: bool,
     /// Simulated pixel sizes in native pixels (the resolution experiment).
     pub(super) pixel_blocks: Option<Spanned<Vec<usize>>>,
+    /// A closed-loop set: each image also rendered for a grid of the eye's focus states.
+    pub(super) eye_focus: Option<Spanned<super::scene::EyeFocusGrid>>,
 }
 
 /// A TOML file's text and its parse.

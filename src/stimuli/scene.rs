@@ -68,6 +68,67 @@ pub fn image_id(method: Method, delta_d: f64, pixel_block: usize) -> String {
     id
 }
 
+/// The id of the closed-loop image of `open_loop_id` for the eye focused `eye_focus_d`
+/// from the screen: `chromablur_+1.0D_eye+0.35D`; at the screen's focus, the open-loop image.
+pub fn closed_loop_image_id(open_loop_id: &str, eye_focus_d: f64) -> String {
+    if eye_focus_d.abs() < 1e-9 {
+        open_loop_id.to_string()
+    } else {
+        format!("{open_loop_id}_eye{eye_focus_d:+.2}D")
+    }
+}
+
+/// The eye's focus states of a closed-loop set or protocol (`eye_focus = { from_d, to_d,
+/// step_d }`): where the eye may be focused relative to the screen, positive nearer.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EyeFocusGrid {
+    pub from_d: f64,
+    pub to_d: f64,
+    pub step_d: f64,
+}
+
+impl EyeFocusGrid {
+    /// Largest number of focus states a grid may have.
+    pub const STATES_MAX: usize = 401;
+
+    /// The states, ascending: whole multiples of `step_d` (0.01–1 D) from `from_d` (−4 to
+    /// 0 D) to `to_d` (0 to 4 D), so the screen's own focus (the open-loop image) is one.
+    pub fn states(&self) -> Result<Vec<f64>, String> {
+        let (from, to, step) = (self.from_d, self.to_d, self.step_d);
+        if !(step.is_finite() && (0.01..=1.0).contains(&step)) {
+            return Err(format!("step_d must be 0.01 to 1 D, got {step}"));
+        }
+        if !(from.is_finite()
+            && to.is_finite()
+            && (-4.0..=0.0).contains(&from)
+            && (0.0..=4.0).contains(&to))
+        {
+            return Err(format!(
+                "from_d must be −4 to 0 D and to_d 0 to 4 D (the grid holds the screen's \
+                 focus), got {from} to {to}"
+            ));
+        }
+        let whole = |v: f64| {
+            let k = (v / step).round();
+            ((v - k * step).abs() < 1e-9).then_some(k as i64)
+        };
+        let (Some(lo), Some(hi)) = (whole(from), whole(to)) else {
+            return Err(format!(
+                "from_d ({from}) and to_d ({to}) must be whole multiples of step_d ({step})"
+            ));
+        };
+        let states = (hi - lo + 1) as usize;
+        if states > Self::STATES_MAX {
+            return Err(format!(
+                "{states} focus states; at most {} (widen step_d or narrow the range)",
+                Self::STATES_MAX
+            ));
+        }
+        Ok((lo..=hi).map(|k| k as f64 * step).collect())
+    }
+}
+
 /// The id of an image of a scene with depth, focused at `focus_d`, at `contrast`:
 /// `chromablur_at2.00D`, `fixation_at0.50D_c0.25`.
 pub fn depth_image_id(method: Method, focus_d: f64, contrast: f64) -> String {

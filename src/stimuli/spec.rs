@@ -12,7 +12,7 @@ use toml::Spanned;
 use super::ALGORITHM_VERSION;
 use super::StimulusError;
 use super::raw::{RawScene, RawSolver, RawSpec, read_toml};
-use super::scene::{Scene, depth_image_id, image_id, with_contrast};
+use super::scene::{Scene, closed_loop_image_id, depth_image_id, image_id, with_contrast};
 use super::targets::{load_target, load_targets};
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
@@ -44,6 +44,9 @@ pub struct Job {
     pub focus_d: Option<f64>,
     /// Contrast about the scene's mean (1 = as given).
     pub contrast: f64,
+    /// A closed-loop image: where the eye is focused relative to the screen (`None`: on
+    /// it, the open-loop image).
+    pub eye_focus_d: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -287,6 +290,7 @@ impl StimulusSpec {
                 pixel_block: 1,
                 focus_d: Some(t.focus_d),
                 contrast: t.contrast,
+                eye_focus_d: None,
             }));
         }
         let mut push = |job: Job| {
@@ -375,6 +379,7 @@ impl StimulusSpec {
                         pixel_block,
                         focus_d: Some(d),
                         contrast,
+                        eye_focus_d: None,
                     }
                 } else {
                     Job {
@@ -384,6 +389,7 @@ impl StimulusSpec {
                         pixel_block,
                         focus_d: None,
                         contrast,
+                        eye_focus_d: None,
                     }
                 }
             };
@@ -414,6 +420,25 @@ impl StimulusSpec {
                     ));
                 }
             };
+            let eye_focus = match &group.eye_focus {
+                None => Vec::new(),
+                Some(grid) if focus => {
+                    return Err(invalid(
+                        grid.span(),
+                        "group.eye_focus",
+                        "a closed-loop grid is for plane scenes (deltas_d); a scene with depth \
+                         is rendered at each focus_d"
+                            .into(),
+                    ));
+                }
+                Some(grid) => grid
+                    .get_ref()
+                    .states()
+                    .map_err(|problem| invalid(grid.span(), "group.eye_focus", problem))?
+                    .into_iter()
+                    .filter(|e| e.abs() > 1e-9)
+                    .collect(),
+            };
             for m in &group.methods {
                 let method = Method::parse(m.get_ref()).ok_or_else(|| {
                     invalid(
@@ -429,7 +454,13 @@ impl StimulusSpec {
                 for &d in places.get_ref() {
                     for &pixel_block in &blocks {
                         for &contrast in &contrasts {
-                            push(job(method, d, pixel_block, contrast));
+                            let open_loop = job(method, d, pixel_block, contrast);
+                            push(open_loop.clone());
+                            if method != Method::RealChange {
+                                for &e in &eye_focus {
+                                    push(closed_loop_job(&open_loop, e));
+                                }
+                            }
                         }
                     }
                 }
@@ -617,6 +648,9 @@ impl StimulusSpec {
         if (job.contrast - 1.0).abs() > 1e-12 {
             description["contrast"] = job.contrast.into();
         }
+        if let Some(eye_focus_d) = job.eye_focus_d {
+            description["eye_focus_d"] = eye_focus_d.into();
+        }
         sha256_hex(description.to_string().as_bytes())
     }
 
@@ -629,7 +663,17 @@ impl StimulusSpec {
             pixel_block: job.pixel_block,
             psi: self.psi,
             tv: self.tv,
+            eye_focus_d: job.eye_focus_d.unwrap_or(0.0),
         }
+    }
+}
+
+/// The closed-loop image of `open_loop` for the eye focused `eye_focus_d` from the screen.
+fn closed_loop_job(open_loop: &Job, eye_focus_d: f64) -> Job {
+    Job {
+        id: closed_loop_image_id(&open_loop.id, eye_focus_d),
+        eye_focus_d: Some(eye_focus_d),
+        ..open_loop.clone()
     }
 }
 

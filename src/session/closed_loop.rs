@@ -1,0 +1,244 @@
+//! The closed loop (accommodation-contingent stimuli, Cholewiak et al. 2017 §8.2): while a
+//! closed-loop trial's stimulus is up, every refresh shows the image of the stimulus set's
+//! focus grid nearest the eye's focus as the live extraction last measured it.
+//!
+//! The eye's focus relative to the screen is the live accommodation (the fixation plane's
+//! demand plus the trial's baseline refraction minus the frame's, `monitor::live`) minus
+//! the screen's demand, so at onset, when the eye is on the fixation plane, it is about 0
+//! and the open-loop image is right. An invalid frame (a blink, a lost pupil) holds the
+//! image shown. Every measured frame of the phase is journaled as `closed_loop_frame`
+//! with its capture, measurement, decision and on-screen times; `closed_loop_summary`
+//! closes the phase. On the virtual clock the runner waits for the live extractor at
+//! every step (`lockstep`), and a measurement counts only from its capture time plus the
+//! time the extractor took, so the loop's latency there is the extractor's real one.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::extract::live::LiveExtractor;
+use crate::monitor::live::{LoopReading, Monitor};
+use crate::record::journal::Event;
+use crate::record::protocol::{ConditionKind, Protocol};
+use crate::record::schedule::Trial;
+use crate::stimuli::closed_loop_image_id;
+
+/// What a closed loop reads and where it turns.
+#[derive(Clone)]
+pub struct ClosedLoopFeed {
+    pub monitor: Monitor,
+    pub live: Arc<LiveExtractor>,
+    /// The display's refresh period, ns.
+    pub refresh_ns: u64,
+    /// Wait for the live extractor at every step of the clock (the virtual clock).
+    pub lockstep: bool,
+    /// The focus states (relative to the screen, ascending) of each closed-loop
+    /// condition, by name.
+    pub states_by_condition: BTreeMap<String, Vec<f64>>,
+}
+
+/// Longest a lockstep step waits for the live extractor (a stopped worker must not hang
+/// the session).
+pub const LOCKSTEP_WAIT: Duration = Duration::from_secs(5);
+/// Longest step of the virtual clock in lockstep: shorter than a camera frame, so the
+/// extractor is handed frames one at a time.
+pub const LOCKSTEP_STEP_NS: u64 = 10_000_000;
+
+impl ClosedLoopFeed {
+    /// The focus states of `protocol`'s closed-loop conditions, by name (empty if none).
+    pub fn states_of(protocol: &Protocol) -> BTreeMap<String, Vec<f64>> {
+        protocol
+            .conditions
+            .iter()
+            .filter(|c| matches!(c.kind, ConditionKind::ClosedLoop { .. }))
+            .map(|c| (c.name.clone(), c.eye_focus_d.clone()))
+            .collect()
+    }
+}
+
+/// The state of `states` (ascending) nearest `eye_focus_d`, and whether the eye was
+/// outside the grid.
+pub fn nearest_state(states: &[f64], eye_focus_d: f64) -> (usize, bool) {
+    let clamped = eye_focus_d < states[0] || eye_focus_d > states[states.len() - 1];
+    let index = states
+        .iter()
+        .enumerate()
+        .min_by(|(_, a), (_, b)| {
+            (*a - eye_focus_d)
+                .abs()
+                .total_cmp(&(*b - eye_focus_d).abs())
+        })
+        .map_or(0, |(i, _)| i);
+    (index, clamped)
+}
+
+/// One measured frame's turn through the loop, until its decision is on the screen.
+struct Decision {
+    reading: LoopReading,
+    decided_ns: u64,
+    eye_focus_d: Option<f64>,
+    state: usize,
+    clamped: bool,
+}
+
+/// One closed-loop stimulus phase: which image each refresh shows, and its journal.
+pub struct FocusTracker<'a> {
+    trial: usize,
+    states: &'a [f64],
+    open_loop_id: &'a str,
+    /// The screen's demand: the eye's focus is measured from it.
+    screen_demand_d: f64,
+    onset_ns: u64,
+    shown: usize,
+    cursor: Option<u64>,
+    decisions: Vec<Decision>,
+    latencies_ms: Vec<f64>,
+    frames: usize,
+    flips: usize,
+    held: usize,
+    clamped: usize,
+}
+
+impl<'a> FocusTracker<'a> {
+    /// `trial`'s stimulus phase, which began showing its open-loop image at `onset_ns`.
+    pub fn new(trial: &'a Trial, states: &'a [f64], onset_ns: u64) -> FocusTracker<'a> {
+        FocusTracker {
+            trial: trial.trial,
+            states,
+            open_loop_id: &trial.stimulus,
+            screen_demand_d: trial.stimulus_demand_d,
+            onset_ns,
+            shown: states
+                .iter()
+                .position(|e| e.abs() < 1e-9)
+                .unwrap_or_default(),
+            cursor: None,
+            decisions: Vec::new(),
+            latencies_ms: Vec::new(),
+            frames: 0,
+            flips: 0,
+            held: 0,
+            clamped: 0,
+        }
+    }
+
+    /// Where the reading of `monitor` goes on from.
+    pub fn cursor(&self) -> Option<u64> {
+        self.cursor
+    }
+
+    /// Takes the readings measured by `now_ns` (of frames since onset); returns the image
+    /// to turn to when the eye's focus has moved to another state.
+    pub fn decide(&mut self, readings: Vec<LoopReading>, now_ns: u64) -> Option<String> {
+        for reading in readings {
+            // Measured later than this moment of the session: not known yet.
+            if reading.ready_ns > now_ns {
+                break;
+            }
+            self.cursor = Some(reading.sequence);
+            if reading.capture_ns < self.onset_ns {
+                continue;
+            }
+            let eye_focus_d = reading.accommodation_d.map(|a| a - self.screen_demand_d);
+            let (state, clamped) = match eye_focus_d {
+                Some(e) => nearest_state(self.states, e),
+                // An invalid frame holds the image.
+                None => (self.decisions.last().map_or(self.shown, |d| d.state), false),
+            };
+            self.decisions.push(Decision {
+                reading,
+                decided_ns: now_ns,
+                eye_focus_d,
+                state,
+                clamped,
+            });
+        }
+        let target = self.decisions.last()?.state;
+        (target != self.shown).then(|| self.image(target))
+    }
+
+    fn image(&self, state: usize) -> String {
+        closed_loop_image_id(self.open_loop_id, self.states[state])
+    }
+
+    /// The refresh the decisions went to is on the screen at `on_screen_ns` (`flipped`:
+    /// it turned the image); one `closed_loop_frame` per decision, the last one carrying
+    /// the flip (the caller adds its refresh counters).
+    pub fn on_screen(&mut self, at_ns: u64, on_screen_ns: u64, flipped: bool) -> Vec<Event> {
+        let decisions = std::mem::take(&mut self.decisions);
+        let count = decisions.len();
+        if flipped && let Some(last) = decisions.last() {
+            self.shown = last.state;
+            self.flips += 1;
+        }
+        let mut events = Vec::with_capacity(count);
+        for (k, d) in decisions.into_iter().enumerate() {
+            self.frames += 1;
+            self.held += usize::from(d.eye_focus_d.is_none());
+            self.clamped += usize::from(d.clamped);
+            let latency_ms = on_screen_ns.saturating_sub(d.reading.capture_ns) as f64 * 1e-6;
+            self.latencies_ms.push(latency_ms);
+            let turned = flipped && k + 1 == count;
+            let mut event = Event::new(at_ns, "closed_loop_frame")
+                .trial(self.trial)
+                .with("sequence", d.reading.sequence)
+                .with("capture_ns", d.reading.capture_ns)
+                .with("measured_ns", d.reading.ready_ns)
+                .with("measure_ms", d.reading.measure_ms)
+                .with("decided_ns", d.decided_ns)
+                .with("on_screen_ns", on_screen_ns)
+                .with("latency_ms", latency_ms)
+                .with("accommodation_d", d.reading.accommodation_d)
+                .with("eye_focus_d", d.eye_focus_d)
+                .with("state_d", self.states[d.state])
+                .with("clamped", d.clamped)
+                .with("flipped", turned);
+            if d.eye_focus_d.is_none() {
+                event = event.with("held", d.reading.reason);
+            }
+            if turned {
+                event = event.with("image", self.image(d.state));
+            }
+            events.push(event);
+        }
+        events
+    }
+
+    /// `closed_loop_summary`: frames, flips, held and clamped frames, capture-to-screen
+    /// latency quantiles, the state last shown.
+    pub fn summary(&mut self, at_ns: u64) -> Event {
+        self.latencies_ms.sort_by(f64::total_cmp);
+        let sorted = &self.latencies_ms;
+        let quantile = |q: f64| {
+            (!sorted.is_empty()).then(|| {
+                let n = sorted.len();
+                sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1]
+            })
+        };
+        Event::new(at_ns, "closed_loop_summary")
+            .trial(self.trial)
+            .with("frames", self.frames)
+            .with("flips", self.flips)
+            .with("held", self.held)
+            .with("clamped", self.clamped)
+            .with("latency_p50_ms", quantile(0.5))
+            .with("latency_p99_ms", quantile(0.99))
+            .with("latency_max_ms", quantile(1.0))
+            .with("last_state_d", self.states[self.shown])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_nearest_state_and_the_edges_of_the_grid() {
+        let states = [-0.5, -0.25, 0.0, 0.25, 0.5];
+        assert_eq!(nearest_state(&states, 0.0), (2, false));
+        assert_eq!(nearest_state(&states, 0.13), (3, false));
+        assert_eq!(nearest_state(&states, -0.4), (0, false));
+        assert_eq!(nearest_state(&states, 0.9), (4, true));
+        assert_eq!(nearest_state(&states, -3.0), (0, true));
+    }
+}
