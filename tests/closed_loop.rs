@@ -198,6 +198,35 @@ fn the_image_follows_the_eye_and_every_frame_of_the_loop_is_journaled() {
         moved >= 1,
         "the eye followed the nearer stimulus in some closed-loop trial"
     );
+
+    // Replay drives the closed loop's flips with the phase onsets, each on its refresh.
+    let flips = frames.iter().filter(|e| e["flipped"] == true).count();
+    let onsets = of_kind(&events, "phase_onset").len();
+    ok(&accom_in(
+        dir.path(),
+        &["replay", session.to_str().unwrap(), "--sim"],
+    ));
+    let replay_dir = std::fs::read_dir(session.join("derived"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("replay-")
+        })
+        .unwrap();
+    let replayed = journal(&replay_dir);
+    let shown = of_kind(&replayed, "replay_phase_onset");
+    assert_eq!(shown.len(), onsets + flips);
+    assert!(
+        shown
+            .iter()
+            .any(|e| e["what"].as_str().unwrap().contains("_eye"))
+    );
+    for e in shown {
+        assert!(e.get("mismatch").is_none(), "{e}");
+    }
 }
 
 #[test]

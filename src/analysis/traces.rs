@@ -258,6 +258,9 @@ pub(crate) fn title_of(condition: &str) -> String {
         "real-change" => "Real Change".into(),
         "defocus-only" => "Defocus Only".into(),
         "defocus-plus-lca" => "Defocus plus LCA".into(),
+        // The closed-loop protocol's (protocols/chromablur-closed-loop.toml).
+        "closed-loop-lca" => "Closed-loop Defocus plus LCA".into(),
+        "closed-loop-defocus" => "Closed-loop Defocus Only".into(),
         other => other.to_string(),
     }
 }

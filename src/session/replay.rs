@@ -2,8 +2,8 @@
 //!
 //! 1. The schedule is drawn again from the stored protocol, rig and seed and compared with
 //!    `schedule.csv`.
-//! 2. The recorded timeline — every screen flip and every lens set, at its recorded time —
-//!    is driven on the given rig (the simulated one on a virtual clock, or a real lens in
+//! 2. The recorded timeline — every screen flip (the closed loop's too) and every lens
+//!    set, at its recorded time — is driven on the given rig (the simulated one on a virtual clock, or a real lens in
 //!    real time with a headless presenter), into a new journal, and each event is compared
 //!    with the recording: flip-time deviation, read-back lens power, errors.
 //!
@@ -160,6 +160,24 @@ pub fn replay(
                         visible_ns: e["visible_ns"].as_u64().unwrap_or(requested_ns),
                     },
                 ));
+            }
+            // A closed-loop flip: the image the eye's focus turned to, queued for the
+            // refresh it was shown at.
+            Some("closed_loop_frame") if e["flipped"] == true => {
+                if let (Some(image), Some(visible_ns)) =
+                    (e["image"].as_str(), e["visible_ns"].as_u64())
+                {
+                    actions.push((
+                        visible_ns,
+                        trial,
+                        Action::Show {
+                            screen: image.to_string(),
+                            scale: 1.0,
+                            requested_ns: visible_ns,
+                            visible_ns,
+                        },
+                    ));
+                }
             }
             Some("lens_set") => actions.push((
                 e["commanded_ns"].as_u64().unwrap_or(0),
