@@ -310,4 +310,14 @@ fn what_a_closed_loop_needs_is_checked_before_a_session_starts() {
     args.retain(|a| *a != "--sim");
     args.extend(["--rig", rig_arg.to_str().unwrap()]);
     refused(&args, "no camera calibration");
+    // A steady-fixation start reads the live refraction too.
+    write_protocol(dir.path(), "kind = \"rendered\"\nmethod = \"chromablur\"\n");
+    let text = std::fs::read_to_string(dir.path().join("protocol.toml")).unwrap();
+    let steady = text.replace(
+        "blank_s = 1.0\n",
+        "blank_s = 1.0\n\n[timing.steady_fixation]\nsteady_s = 0.5\ntolerance_d = 0.25\ntimeout_s = 3.0\n",
+    );
+    assert_ne!(steady, text);
+    std::fs::write(dir.path().join("protocol.toml"), steady).unwrap();
+    refused(&args, "steady-fixation start");
 }

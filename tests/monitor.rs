@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{frame_files, journal, only_session_dir};
+use common::{frame_files, journal, ok, only_session_dir};
 
 /// A stimulus set and a two-trial Real Change protocol (6 s of session time).
 struct Lab {
@@ -430,27 +430,27 @@ fn stimuli_start_on_steady_fixation_or_at_the_timeout() {
                 ),
             )
     };
-    // Without the monitor, or not in real time, it is refused before anything is made.
-    std::fs::write(&protocol, steady(0.25)).unwrap();
-    for extra in [&[][..], &["--monitor", "127.0.0.1:0"]] {
-        let out = Command::new(env!("CARGO_BIN_EXE_accom"))
-            .arg("run")
-            .arg(&protocol)
-            .args(["--sim", "--subject", "refused", "--out"])
-            .arg(lab.dir.path().join("sessions"))
-            .args(extra)
-            .output()
-            .unwrap();
-        let text = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{text}");
-        assert!(text.contains("steady"), "{text}");
-    }
-    assert!(!lab.dir.path().join("sessions/refused").exists());
     // A steady eye: each stimulus starts once 0.5 s of fixation stayed within 0.25 D —
-    // no sooner than fixation_s after the fixation flip, no later than the timeout.
-    for (subject, tolerance_d) in [("steady", 0.25), ("never", 0.01)] {
+    // no sooner than fixation_s after the fixation flip, no later than the timeout. In
+    // real time with the page, and on the virtual clock without it (the session measures
+    // live on its own and keeps its clock in step).
+    for (subject, tolerance_d, real_time) in [
+        ("steady", 0.25, true),
+        ("never", 0.01, true),
+        ("virtual", 0.25, false),
+    ] {
         std::fs::write(&protocol, steady(tolerance_d)).unwrap();
-        lab.run(subject, &[]).finish();
+        if real_time {
+            lab.run(subject, &[]).finish();
+        } else {
+            ok(&Command::new(env!("CARGO_BIN_EXE_accom"))
+                .arg("run")
+                .arg(&protocol)
+                .args(["--sim", "--subject", subject, "--out"])
+                .arg(lab.dir.path().join("sessions"))
+                .output()
+                .unwrap());
+        }
         let journal = journal(&lab.session_dir(subject));
         let verdicts = of_kind(&journal, "fixation_steady");
         assert_eq!(verdicts.len(), 2, "{subject}");

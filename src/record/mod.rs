@@ -104,12 +104,12 @@ pub enum SessionError {
     #[error("{0}")]
     Incomplete(#[from] integrity::Incomplete),
     #[error(
-        "the live monitor could not read the rig's camera calibration: {0}; fix the rig's \
-         [camera] calibration, or run without --monitor"
+        "live extraction could not read the rig's camera calibration: {0}; fix the rig's \
+         [camera] calibration (--monitor, a closed loop and a steady-fixation start read it)"
     )]
     MonitorCalibration(crate::extract::ExtractError),
     #[error("{0}")]
-    NeedsMonitor(String),
+    NeedsLiveRefraction(String),
 }
 
 impl From<TomlError> for SessionError {
@@ -143,7 +143,7 @@ impl SessionError {
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::NoSimulatedRig { .. }
                 | SessionError::MonitorCalibration(_)
-                | SessionError::NeedsMonitor(_)
+                | SessionError::NeedsLiveRefraction(_)
                 | SessionError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse(_)

@@ -9,14 +9,13 @@
 //! image shown. Every measured frame of the phase is journaled as `closed_loop_frame`
 //! with its capture, measurement, decision and on-screen times; `closed_loop_summary`
 //! closes the phase. On the virtual clock the runner waits for the live extractor at
-//! every step (`lockstep`), and a measurement counts only from its capture time plus the
-//! time the extractor took, so the loop's latency there is the extractor's real one.
+//! every step (`Runner::keep_in_step`), and a measurement counts only from its capture
+//! time plus the time the extractor took, so the loop's latency there is the extractor's
+//! real one.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
 use std::time::Duration;
 
-use crate::extract::live::LiveExtractor;
 use crate::monitor::live::{LoopReading, Monitor};
 use crate::record::journal::Event;
 use crate::record::protocol::{ConditionKind, Protocol};
@@ -27,11 +26,8 @@ use crate::stimuli::closed_loop_image_id;
 #[derive(Clone)]
 pub struct ClosedLoopFeed {
     pub monitor: Monitor,
-    pub live: Arc<LiveExtractor>,
     /// The display's refresh period, ns.
     pub refresh_ns: u64,
-    /// Wait for the live extractor at every step of the clock (the virtual clock).
-    pub lockstep: bool,
     /// The focus states (relative to the screen, ascending) of each closed-loop
     /// condition, by name.
     pub states_by_condition: BTreeMap<String, Vec<f64>>,
@@ -40,8 +36,9 @@ pub struct ClosedLoopFeed {
 /// Longest a lockstep step waits for the live extractor (a stopped worker must not hang
 /// the session).
 pub const LOCKSTEP_WAIT: Duration = Duration::from_secs(5);
-/// Longest step of the virtual clock in lockstep: shorter than a camera frame, so the
-/// extractor is handed frames one at a time.
+/// Longest step of the virtual clock in lockstep with live extraction (a closed loop, a
+/// steady-fixation start): shorter than a camera frame, so the extractor is handed frames
+/// one at a time.
 pub const LOCKSTEP_STEP_NS: u64 = 10_000_000;
 
 impl ClosedLoopFeed {

@@ -10,7 +10,6 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use super::devices::SessionPlan;
 use crate::extract::calibration::Calibration;
 use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
 use crate::extract::pipeline::ExtractOptions;
@@ -81,52 +80,33 @@ pub(crate) fn begin_live(
     ))
 }
 
-/// A protocol that starts stimuli on steady fixation needs the live monitor, measuring
-/// in real time (the live worker runs on the machine's clock, not the virtual one). A
-/// closed-loop protocol needs live refraction: the rig camera's calibration (the loop
-/// starts its own live extraction, and keeps the virtual clock in step with it).
-pub(crate) fn check_live_needs(
-    protocol: &Protocol,
-    rig: &Rig,
-    plan: &SessionPlan,
-    monitor: Option<&LiveMonitor>,
-    sim_speed: Option<f64>,
-) -> Result<(), SessionError> {
-    let closed_loop = protocol
+/// A closed-loop protocol, or one that starts stimuli on steady fixation, follows the
+/// eye's live refraction, so the rig's camera needs a calibration to measure it with. (The
+/// session starts its own live extraction when `--monitor` is not given, and on the
+/// virtual clock keeps the clock in step with it.)
+pub(crate) fn check_live_needs(protocol: &Protocol, rig: &Rig) -> Result<(), SessionError> {
+    let needs = match protocol
         .conditions
         .iter()
-        .find(|c| !c.eye_focus_d.is_empty());
-    if let Some(c) = closed_loop
-        && rig
-            .camera
-            .as_ref()
-            .and_then(|c| c.calibration.as_ref())
-            .is_none()
+        .find(|c| !c.eye_focus_d.is_empty())
     {
-        return Err(SessionError::NeedsMonitor(format!(
-            "protocol {:?} has the closed-loop condition {:?}, which follows the eye's live \
-             refraction; rig {:?} has no camera calibration to measure it with: run `accom \
-             calibrate` and set [camera] calibration in the rig file",
-            protocol.name, c.name, rig.name
-        )));
-    }
-    if protocol.timing.steady.is_none() {
-        return Ok(());
-    }
-    let why = format!(
-        "protocol {:?} starts each stimulus once the live accommodation is steady \
-         ([timing.steady_fixation])",
-        protocol.name
-    );
-    if monitor.is_none() {
-        return Err(SessionError::NeedsMonitor(format!(
-            "{why}, which the live monitor measures: add --monitor"
-        )));
-    }
-    if !plan.window() && sim_speed.is_none() {
-        return Err(SessionError::NeedsMonitor(format!(
-            "{why}, and live extraction keeps real time: run the simulated rig in real time \
-             with --sim-speed 1"
+        Some(c) => format!("the closed-loop condition {:?}", c.name),
+        None if protocol.timing.steady.is_some() => {
+            "a steady-fixation start ([timing.steady_fixation])".to_string()
+        }
+        None => return Ok(()),
+    };
+    if rig
+        .camera
+        .as_ref()
+        .and_then(|c| c.calibration.as_ref())
+        .is_none()
+    {
+        return Err(SessionError::NeedsLiveRefraction(format!(
+            "protocol {:?} has {needs}, which follows the eye's live refraction; rig {:?} has \
+             no camera calibration to measure it with: run `accom calibrate` and set [camera] \
+             calibration in the rig file",
+            protocol.name, rig.name
         )));
     }
     Ok(())

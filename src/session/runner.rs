@@ -16,6 +16,7 @@ use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
+use crate::extract::live::LiveExtractor;
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
 use crate::hardware::display::{
@@ -122,6 +123,8 @@ pub struct Runner<'a> {
     fixation_watch: Option<Monitor>,
     /// What closed-loop trials follow the eye with.
     closed_loop: Option<ClosedLoopFeed>,
+    /// On the virtual clock, the live extraction the clock waits for at every step.
+    lockstep: Option<Arc<LiveExtractor>>,
     /// The key the session waits for, and the first such press since it began waiting.
     awaiting: Awaiting,
     answer: Option<KeyPress>,
@@ -168,6 +171,7 @@ impl<'a> Runner<'a> {
             chain: None,
             fixation_watch: None,
             closed_loop: None,
+            lockstep: None,
             awaiting: Awaiting::Nothing,
             answer: None,
             before_end: None,
@@ -277,10 +281,16 @@ impl<'a> Runner<'a> {
         }
     }
 
-    /// Lets closed-loop trials follow the eye as `feed` measures it (and, on the virtual
-    /// clock, keeps the clock in step with its extractor).
+    /// Lets closed-loop trials follow the eye as `feed` measures it.
     pub fn close_loop(&mut self, feed: ClosedLoopFeed) {
         self.closed_loop = Some(feed);
+    }
+
+    /// Keeps a virtual clock in step with `live`: it advances at most a few ms at a time
+    /// and waits at each step until every frame offered is measured, so what the session
+    /// decides from live values (a closed loop, a steady start) sees what its clock passed.
+    pub fn keep_in_step(&mut self, live: Arc<LiveExtractor>) {
+        self.lockstep = Some(live);
     }
 
     /// Events to journal just before `session_end` (given the time), e.g. display timing.
@@ -347,18 +357,18 @@ impl<'a> Runner<'a> {
             if now >= t_ns {
                 break;
             }
-            let lockstep = self.closed_loop.as_ref().filter(|f| f.lockstep);
+            let lockstep = self.lockstep.as_ref();
             let poll_ns = match lockstep {
                 Some(_) => LOCKSTEP_STEP_NS.min(self.clock.poll_interval_ns()),
                 None => self.clock.poll_interval_ns(),
             };
             let step = t_ns.min(now.saturating_add(poll_ns));
             let drops = self.devices.capture.advance_to(step)?;
-            if let Some(feed) = lockstep
-                && !feed.live.wait_delivered(LOCKSTEP_WAIT)
+            if let Some(live) = lockstep
+                && !live.wait_delivered(LOCKSTEP_WAIT)
             {
                 tracing::warn!(
-                    "live extraction: frames not measured after {} s; the closed loop goes on without them",
+                    "live extraction: frames not measured after {} s; the session goes on without them",
                     LOCKSTEP_WAIT.as_secs()
                 );
             }

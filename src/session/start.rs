@@ -146,13 +146,7 @@ pub fn start(
         schedule,
     } = prepared;
     let plan = SessionPlan::of(&rig)?;
-    check_live_needs(
-        &protocol,
-        &rig,
-        &plan,
-        options.monitor.as_ref(),
-        options.sim_speed,
-    )?;
+    check_live_needs(&protocol, &rig)?;
     let (stamp, started_utc) = utc_now();
     let seed = seed.unwrap_or(protocol.seed);
     let info = SessionInfo {
@@ -317,13 +311,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         (protocol, rig, manifest)
     };
     let plan = SessionPlan::of(&rig)?;
-    check_live_needs(
-        &protocol,
-        &rig,
-        &plan,
-        options.monitor.as_ref(),
-        options.sim_speed,
-    )?;
+    check_live_needs(&protocol, &rig)?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a stray frame file.
@@ -488,10 +476,12 @@ fn run_context(
         ));
     }
     let mut journal = journal;
-    // A closed loop follows the live measurements, with the page or without it.
+    // A closed loop and a steady start follow the live measurements, with the page or
+    // without it.
     let closed_loop_states = ClosedLoopFeed::states_of(&ctx.protocol);
+    let needs_live = !closed_loop_states.is_empty() || ctx.protocol.timing.steady.is_some();
     let mut options = options;
-    if !closed_loop_states.is_empty() && options.monitor.is_none() {
+    if needs_live && options.monitor.is_none() {
         options.monitor = Some(LiveMonitor {
             monitor: Monitor::new(),
             live: LiveOptions::default(),
@@ -568,15 +558,19 @@ fn run_context(
         runner.compensate_retinal_size(rig.chain.clone());
         if let Some(m) = &options.monitor {
             runner.watch_fixation(m.monitor.clone());
-            if let Some(live) = live.clone().filter(|_| !closed_loop_states.is_empty()) {
+            if !closed_loop_states.is_empty() {
                 let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
                 runner.close_loop(ClosedLoopFeed {
                     monitor: m.monitor.clone(),
-                    live,
                     refresh_ns: (1e9 / refresh_hz).round() as u64,
-                    lockstep: dyn_clock.is_virtual(),
                     states_by_condition: closed_loop_states,
                 });
+            }
+            if let Some(live) = live
+                .clone()
+                .filter(|_| needs_live && dyn_clock.is_virtual())
+            {
+                runner.keep_in_step(live);
             }
         }
         let mut display_timing = display_timing;
