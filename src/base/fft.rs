@@ -16,6 +16,9 @@ use rustfft::{Fft, FftNum, FftPlanner};
 
 /// Below this many elements the work is done on one thread.
 const PARALLEL_MIN: usize = 1 << 14;
+/// Columns (rows) a filter gathers at once: 16 complex f32 are two cache lines, and a
+/// strip of 1080 such rows (138 KB) stays in L2 through its transforms.
+const STRIP: usize = 16;
 
 /// Blocked transpose of a `rows × cols` row-major matrix into `out` (`cols × rows`).
 pub fn transpose<T: Copy + Send + Sync>(input: &[T], rows: usize, cols: usize, out: &mut [T]) {
@@ -116,8 +119,9 @@ pub struct RealFft2<T: FftNum> {
     spare_rows: Mutex<Vec<Vec<Complex<T>>>>,
 }
 
-/// Row-stage buffers kept per plan (more concurrent callers allocate).
-const SPARE_ROWS: usize = 4;
+/// Row-stage buffers kept per plan (more concurrent callers allocate): a filter takes
+/// two, and the three primaries of one image are solved at once on one plan.
+const SPARE_ROWS: usize = 8;
 /// Plans kept by [`RealFft2::planned`]; past this many sizes the cache starts afresh.
 const PLANNED_SIZES: usize = 16;
 
@@ -186,10 +190,109 @@ impl<T: FftNum> RealFft2<T> {
 
     /// Forward transform of `image` (`h × w`) into `spectrum` (transposed half layout).
     pub fn forward(&self, image: &[T], spectrum: &mut [Complex<T>]) {
-        let (h, w, hw) = (self.h, self.w, self.half_w());
-        assert_eq!(image.len(), h * w);
-        assert_eq!(spectrum.len(), hw * h);
+        assert_eq!(spectrum.len(), self.spectrum_len());
         let mut rows = self.take_rows();
+        self.rows_forward(image, &mut rows);
+        transpose(&rows, self.h, self.half_w(), spectrum);
+        self.give_rows(rows);
+        batch_fft(spectrum, self.h, &self.cols_fwd);
+    }
+
+    /// Inverse transform (unnormalised: the result is `h·w` times the image).
+    /// `spectrum` is used as scratch and left modified.
+    pub fn inverse(&self, spectrum: &mut [Complex<T>], image: &mut [T]) {
+        assert_eq!(spectrum.len(), self.spectrum_len());
+        batch_fft(spectrum, self.h, &self.cols_inv);
+        let mut rows = self.take_rows();
+        transpose(spectrum, self.half_w(), self.h, &mut rows);
+        self.rows_inverse(&mut rows, image);
+        self.give_rows(rows);
+    }
+
+    /// `output = inverse(f(forward(input)))` (unnormalised, like [`RealFft2::inverse`]),
+    /// where `f(kx, column)` changes spectrum column `kx` (its `h` frequencies `ky`, the
+    /// transposed layout's `spectrum[kx * h ..][..h]`) in place. The spectrum is never
+    /// transposed as a whole: a strip of [`STRIP`] columns is gathered from the row stage
+    /// while its rows are in cache, transformed, changed by `f` and transformed back in
+    /// place, and the inverse row stage gathers its rows from the strips the same way.
+    /// One pass over the spectrum each way instead of five, for filters, solves and
+    /// anything else diagonal in it.
+    pub fn filter<F>(&self, input: &[T], output: &mut [T], f: F)
+    where
+        F: Fn(usize, &mut [Complex<T>]) + Sync,
+    {
+        let (h, w, hw) = (self.h, self.w, self.half_w());
+        assert_eq!(output.len(), h * w);
+        let mut rows = self.take_rows();
+        let mut columns = self.take_rows();
+        self.rows_forward(input, &mut rows);
+        let scratch_len = self
+            .cols_fwd
+            .get_inplace_scratch_len()
+            .max(self.cols_inv.get_inplace_scratch_len());
+        let zero = Complex::new(T::zero(), T::zero());
+        let rows_in = &rows[..];
+        let strip = |scratch: &mut Vec<Complex<T>>, (s, out): (usize, &mut [Complex<T>])| {
+            let (c0, count) = (s * STRIP, out.len() / h);
+            for r in 0..h {
+                let from = &rows_in[r * hw + c0..][..count];
+                for (dc, v) in from.iter().enumerate() {
+                    out[dc * h + r] = *v;
+                }
+            }
+            for (dc, column) in out.chunks_mut(h).enumerate() {
+                self.cols_fwd.process_with_scratch(column, scratch);
+                f(c0 + dc, column);
+                self.cols_inv.process_with_scratch(column, scratch);
+            }
+        };
+        let parallel = columns.len() >= PARALLEL_MIN;
+        if parallel {
+            columns
+                .par_chunks_mut(STRIP * h)
+                .enumerate()
+                .for_each_init(|| vec![zero; scratch_len], strip);
+        } else {
+            let mut scratch = vec![zero; scratch_len];
+            for chunk in columns.chunks_mut(STRIP * h).enumerate() {
+                strip(&mut scratch, chunk);
+            }
+        }
+        self.give_rows(rows);
+        // The inverse row stage, STRIP rows at a time gathered from the columns.
+        let columns_in = &columns[..];
+        let band = |(gathered, scratch): &mut (Vec<Complex<T>>, Vec<Complex<T>>),
+                    (b, out): (usize, &mut [T])| {
+            let (r0, count) = (b * STRIP, out.len() / w);
+            for kx in 0..hw {
+                let from = &columns_in[kx * h + r0..][..count];
+                for (dr, v) in from.iter().enumerate() {
+                    gathered[dr * hw + kx] = *v;
+                }
+            }
+            for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
+                self.inverse_row(src, dst, scratch);
+            }
+        };
+        let init = || (vec![zero; STRIP * hw], self.c2r.make_scratch_vec());
+        if parallel {
+            output
+                .par_chunks_mut(STRIP * w)
+                .enumerate()
+                .for_each_init(init, band);
+        } else {
+            let mut state = init();
+            for chunk in output.chunks_mut(STRIP * w).enumerate() {
+                band(&mut state, chunk);
+            }
+        }
+        self.give_rows(columns);
+    }
+
+    /// The row stage of the forward transform: each image row's half spectrum.
+    fn rows_forward(&self, image: &[T], rows: &mut [Complex<T>]) {
+        let (w, hw) = (self.w, self.half_w());
+        assert_eq!(image.len(), self.h * w);
         let r2c = &self.r2c;
         let body = |(input, scratch): (&mut Vec<T>, &mut Vec<Complex<T>>),
                     (src, dst): (&[T], &mut [Complex<T>])| {
@@ -211,42 +314,39 @@ impl<T: FftNum> RealFft2<T> {
                 body((&mut state.0, &mut state.1), x);
             }
         }
-        transpose(&rows, h, hw, spectrum);
-        self.give_rows(rows);
-        batch_fft(spectrum, h, &self.cols_fwd);
     }
 
-    /// Inverse transform (unnormalised: the result is `h·w` times the image).
-    /// `spectrum` is used as scratch and left modified.
-    pub fn inverse(&self, spectrum: &mut [Complex<T>], image: &mut [T]) {
-        let (h, w, hw) = (self.h, self.w, self.half_w());
-        assert_eq!(image.len(), h * w);
-        batch_fft(spectrum, h, &self.cols_inv);
-        let mut rows = self.take_rows();
-        transpose(spectrum, hw, h, &mut rows);
+    /// The row stage of the inverse transform; `rows` is used as scratch.
+    fn rows_inverse(&self, rows: &mut [Complex<T>], image: &mut [T]) {
+        let (w, hw) = (self.w, self.half_w());
+        assert_eq!(image.len(), self.h * w);
         let c2r = &self.c2r;
-        let w_even = w % 2 == 0;
-        let body = |scratch: &mut Vec<Complex<T>>, (src, dst): (&mut [Complex<T>], &mut [T])| {
-            // The DC term (and Nyquist for even widths) of a real row's spectrum is real;
-            // rounding leaves tiny imaginary parts that realfft rejects.
-            src[0].im = T::zero();
-            if w_even {
-                src[hw - 1].im = T::zero();
-            }
-            c2r.process_with_scratch(src, dst, scratch)
-                .expect("lengths are planned");
-        };
         if image.len() >= PARALLEL_MIN {
             rows.par_chunks_mut(hw)
                 .zip(image.par_chunks_mut(w))
-                .for_each_init(|| c2r.make_scratch_vec(), |s, x| body(s, x));
+                .for_each_init(
+                    || c2r.make_scratch_vec(),
+                    |scratch, (src, dst)| self.inverse_row(src, dst, scratch),
+                );
         } else {
             let mut scratch = c2r.make_scratch_vec();
-            for x in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
-                body(&mut scratch, x);
+            for (src, dst) in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
+                self.inverse_row(src, dst, &mut scratch);
             }
         }
-        self.give_rows(rows);
+    }
+
+    /// One row's inverse real transform; `src` is used as scratch.
+    fn inverse_row(&self, src: &mut [Complex<T>], dst: &mut [T], scratch: &mut [Complex<T>]) {
+        // The DC term (and Nyquist for even widths) of a real row's spectrum is real;
+        // rounding leaves tiny imaginary parts that realfft rejects.
+        src[0].im = T::zero();
+        if self.w % 2 == 0 {
+            src[self.half_w() - 1].im = T::zero();
+        }
+        self.c2r
+            .process_with_scratch(src, dst, scratch)
+            .expect("lengths are planned");
     }
 }
 
@@ -374,6 +474,36 @@ mod tests {
         assert_eq!(transform(&image), first);
         for (a, b) in first.1.iter().zip(&image) {
             assert!((a / (h * w) as f32 - b).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn filter_is_forward_then_the_column_change_then_inverse() {
+        // Odd, prime and large enough to run in parallel.
+        for (h, w) in [(7, 9), (13, 1), (1, 16), (131, 127)] {
+            let plan = RealFft2::<f64>::new(h, w);
+            let image = pseudo_random(h * w, 6);
+            let change = |kx: usize, column: &mut [Complex<f64>]| {
+                for (ky, v) in column.iter_mut().enumerate() {
+                    *v *= Complex::new(1.0 / (1.0 + (kx + ky) as f64), 0.25 * ky as f64);
+                }
+            };
+            let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+            plan.forward(&image, &mut spectrum);
+            spectrum
+                .chunks_mut(h)
+                .enumerate()
+                .for_each(|(kx, column)| change(kx, column));
+            let mut expected = vec![0.0; h * w];
+            plan.inverse(&mut spectrum, &mut expected);
+            let mut filtered = vec![0.0; h * w];
+            plan.filter(&image, &mut filtered, change);
+            for (a, b) in filtered.iter().zip(&expected) {
+                assert!(
+                    (a - b).abs() < 1e-9 * (h * w) as f64,
+                    "{h}x{w}: {a} against {b}"
+                );
+            }
         }
     }
 

@@ -22,8 +22,8 @@ use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 use rayon::prelude::*;
 
-use super::splits::{State, z_row};
-use super::tv::{Shape, TvKind, adjoint_row, gradient_row};
+use super::splits::State;
+use super::tv::{Shape, TvKind, adjoint_row};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
@@ -147,6 +147,7 @@ pub fn admm(
     };
     let mut state = State::new(&x, problem.boundary);
     let mut v = Plane::zeros((h, w));
+    state.right_hand_side(row_major_mut(&mut v), shape);
     let initial_rho = options
         .rho
         .unwrap_or_else(|| scaled_rho(problem.psi, update.kernel_gain_sq()));
@@ -175,33 +176,24 @@ pub fn admm(
     for iteration in 1..=options.max_iterations {
         iterations = iteration;
         let check = iteration % CHECK_EVERY == 0 || iteration == options.max_iterations;
-        // v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
-        let fields = (&state.px[..], &state.py[..], &state.q[..]);
-        row_major_mut(&mut v)
-            .par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(r, out)| adjoint_row(out, shape, r, fields));
         update.solve(&v, rho, cg_tolerance, &mut x);
-        // z- and u-updates at the relaxed point, fused with ∇x and the residual sums.
+        // z- and u-updates at the relaxed point, fused with ∇x, the residual sums and the
+        // next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
         let t = psi / rho;
-        let xs = &*row_major(&x);
-        let z_pass = match (tv, check) {
-            (TvKind::Isotropic, false) => z_row::<true, false>,
-            (TvKind::Isotropic, true) => z_row::<true, true>,
-            (TvKind::Anisotropic, false) => z_row::<false, false>,
-            (TvKind::Anisotropic, true) => z_row::<false, true>,
+        let pass = match (tv, check) {
+            (TvKind::Isotropic, false) => State::update::<true, false>,
+            (TvKind::Isotropic, true) => State::update::<true, true>,
+            (TvKind::Anisotropic, false) => State::update::<false, false>,
+            (TvKind::Anisotropic, true) => State::update::<false, true>,
         };
-        let primal_sq = state
-            .par_rows(w)
-            .enumerate()
-            .map_init(
-                || (vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]),
-                |(gx, gy, residual), (r, row)| {
-                    gradient_row(gx, gy, xs, shape, r);
-                    z_pass(row, &xs[r * w..(r + 1) * w], gx, gy, residual, alpha, t)
-                },
-            )
-            .sum::<f64>();
+        let primal_sq = pass(
+            &mut state,
+            &row_major(&x),
+            row_major_mut(&mut v),
+            shape,
+            alpha,
+            t,
+        );
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
         }
@@ -286,7 +278,7 @@ pub fn admm(
             };
             if factor != 1.0 {
                 rho *= factor as f32;
-                state.rescale_duals(1.0 / factor as f32, w);
+                state.rescale_duals(1.0 / factor as f32, row_major_mut(&mut v), shape);
             }
         }
     }

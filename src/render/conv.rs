@@ -96,13 +96,14 @@ impl Convolver {
     }
 
     fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
-        let mut spectrum = vec![Complex::new(0.0, 0.0); self.plan.spectrum_len()];
-        self.plan.forward(big, &mut spectrum);
-        for (s, k) in spectrum.iter_mut().zip(self.otf.iter()) {
-            *s *= if conjugate { k.conj() } else { *k };
-        }
         let mut out = vec![0.0; big.len()];
-        self.plan.inverse(&mut spectrum, &mut out);
+        let h = self.plan.h;
+        self.plan.filter(big, &mut out, |kx, column| {
+            let otf = &self.otf[kx * h..(kx + 1) * h];
+            for (s, k) in column.iter_mut().zip(otf) {
+                *s *= if conjugate { k.conj() } else { *k };
+            }
+        });
         out
     }
 

@@ -31,13 +31,12 @@ pub(super) enum Update {
 
 /// `(2KᵀK + ρ∇ᵀ∇ + ρ)` with circular boundaries: diagonal under the FFT. Its inverse
 /// symbol (with the FFT's `1/(h·w)` folded in) is kept for the ρ it was last used at —
-/// ρ changes only when the residuals are rebalanced — and so is the spectrum buffer.
+/// ρ changes only when the residuals are rebalanced.
 pub(super) struct CircularSystem {
     plan: Arc<RealFft2<f32>>,
     k2: Vec<f32>,
     g2: Vec<f32>,
     inverse: Mutex<(f32, Vec<f32>)>,
-    spectrum: Mutex<Vec<Complex<f32>>>,
 }
 
 impl CircularSystem {
@@ -59,7 +58,6 @@ impl CircularSystem {
             k2,
             g2,
             inverse: Mutex::new((f32::NAN, Vec::new())),
-            spectrum: Mutex::new(spectrum),
         };
         (system, data_rhs)
     }
@@ -84,21 +82,23 @@ impl CircularSystem {
                 .collect();
             inverse.0 = rho;
         }
-        let mut spectrum = self.spectrum.lock().unwrap_or_else(PoisonError::into_inner);
-        self.plan.forward(v, &mut spectrum);
         let inverse = &inverse.1;
-        match data_rhs {
-            Some(data) => spectrum
-                .iter_mut()
-                .zip(data)
-                .zip(inverse)
-                .for_each(|((s, d), inv)| *s = (*d + *s * v_scale) * *inv),
-            None => spectrum
-                .iter_mut()
-                .zip(inverse)
-                .for_each(|(s, inv)| *s *= *inv * v_scale),
-        }
-        self.plan.inverse(&mut spectrum, x);
+        let h = self.plan.h;
+        self.plan.filter(v, x, |kx, column| {
+            let at = kx * h..(kx + 1) * h;
+            let inverse = &inverse[at.clone()];
+            match data_rhs {
+                Some(data) => column
+                    .iter_mut()
+                    .zip(&data[at])
+                    .zip(inverse)
+                    .for_each(|((s, d), inv)| *s = (*d + *s * v_scale) * *inv),
+                None => column
+                    .iter_mut()
+                    .zip(inverse)
+                    .for_each(|(s, inv)| *s *= *inv * v_scale),
+            }
+        });
     }
 
     /// `max|K̂|²` on the FFT grid.

@@ -1,16 +1,25 @@
-//! ADMM's per-pixel state and the row pass that updates it: the splits `z₁ = ∇D` (TV)
-//! and `z₂ = D` (the box), their scaled duals, `z − u` for the next D-update, and the
-//! change of z that the dual residual needs. One plane per field, so the pass vectorises.
+//! ADMM's per-pixel state and the pass that updates it: the splits `z₁ = ∇D` (TV) and
+//! `z₂ = D` (the box), their scaled duals and the change of z that the dual residual
+//! needs, one plane per field so the pass vectorises. The pass is fused: each row's ∇x,
+//! its z- and u-updates and its share of the next right-hand side
+//! `v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂)` are computed while the row is in cache, so `z − u` is
+//! never stored and `v` needs no pass of its own.
+
+use std::ops::Range;
 
 use rayon::prelude::*;
 
 use super::conv::Boundary;
 use super::plane::{Plane, row_major};
-use super::tv::gradient;
+use super::tv::{Shape, adjoint_of_rows, gradient, gradient_row};
+
+/// Rows per band of the fused pass: a band runs top to bottom on one thread, handing each
+/// row's `py` to the next; the first row of each band gets the row above's afterwards.
+const BAND_ROWS: usize = 16;
 
 /// Per-pixel ADMM state, one plane per field (so the row pass vectorises): the splits
-/// `z₁ = ∇D`, `z₂ = D`, their scaled duals, `z − u` for the next right-hand side, and
-/// the change of `z` on check iterations (the dual residual).
+/// `z₁ = ∇D`, `z₂ = D`, their scaled duals, and the change of `z` on check iterations
+/// (the dual residual).
 pub(super) struct State {
     pub(super) z1x: Vec<f32>,
     pub(super) z1y: Vec<f32>,
@@ -18,28 +27,58 @@ pub(super) struct State {
     pub(super) u1x: Vec<f32>,
     pub(super) u1y: Vec<f32>,
     pub(super) u2: Vec<f32>,
-    pub(super) px: Vec<f32>,
-    pub(super) py: Vec<f32>,
-    pub(super) q: Vec<f32>,
     pub(super) dz1x: Vec<f32>,
     pub(super) dz1y: Vec<f32>,
     pub(super) dz2: Vec<f32>,
 }
 
-/// One row of [`State`].
-pub(super) struct Row<'a> {
-    pub(super) z1x: &'a mut [f32],
-    pub(super) z1y: &'a mut [f32],
-    pub(super) z2: &'a mut [f32],
-    pub(super) u1x: &'a mut [f32],
-    pub(super) u1y: &'a mut [f32],
-    pub(super) u2: &'a mut [f32],
-    pub(super) px: &'a mut [f32],
-    pub(super) py: &'a mut [f32],
-    pub(super) q: &'a mut [f32],
-    pub(super) dz1x: &'a mut [f32],
-    pub(super) dz1y: &'a mut [f32],
-    pub(super) dz2: &'a mut [f32],
+/// Some consecutive rows of [`State`]: z₁ₓ, z₁ᵧ, z₂; their duals; their changes.
+pub(super) struct Rows<'a> {
+    z: [&'a mut [f32]; 3],
+    u: [&'a mut [f32]; 3],
+    dz: [&'a mut [f32]; 3],
+}
+
+impl Rows<'_> {
+    /// Row `i` of these rows (`w` pixels each).
+    fn row(&mut self, i: usize, w: usize) -> Rows<'_> {
+        fn part<'a>(planes: &'a mut [&mut [f32]; 3], at: &Range<usize>) -> [&'a mut [f32]; 3] {
+            planes.each_mut().map(|p| &mut p[at.clone()])
+        }
+        let at = i * w..(i + 1) * w;
+        Rows {
+            z: part(&mut self.z, &at),
+            u: part(&mut self.u, &at),
+            dz: part(&mut self.dz, &at),
+        }
+    }
+}
+
+/// A row's scratch in the fused pass: `∇x`, the residual terms, `z − u` of this row and
+/// the row above's `py`.
+struct Scratch {
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    residual: Vec<f32>,
+    px: Vec<f32>,
+    py: Vec<f32>,
+    q: Vec<f32>,
+    py_above: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(w: usize) -> Scratch {
+        let row = vec![0.0f32; w];
+        Scratch {
+            gx: row.clone(),
+            gy: row.clone(),
+            residual: row.clone(),
+            px: row.clone(),
+            py: row.clone(),
+            q: row.clone(),
+            py_above: row,
+        }
+    }
 }
 
 impl State {
@@ -49,9 +88,6 @@ impl State {
         let z2 = row_major(x).into_owned();
         let zeros = vec![0.0f32; z2.len()];
         State {
-            px: z1x.clone(),
-            py: z1y.clone(),
-            q: z2.clone(),
             z1x,
             z1y,
             z2,
@@ -64,102 +100,150 @@ impl State {
         }
     }
 
-    pub(super) fn par_rows(&mut self, w: usize) -> impl IndexedParallelIterator<Item = Row<'_>> {
+    fn par_bands(&mut self, len: usize) -> impl IndexedParallelIterator<Item = Rows<'_>> {
         (
-            self.z1x.par_chunks_mut(w),
-            self.z1y.par_chunks_mut(w),
-            self.z2.par_chunks_mut(w),
-            self.u1x.par_chunks_mut(w),
-            self.u1y.par_chunks_mut(w),
-            self.u2.par_chunks_mut(w),
-            self.px.par_chunks_mut(w),
-            self.py.par_chunks_mut(w),
-            self.q.par_chunks_mut(w),
-            self.dz1x.par_chunks_mut(w),
-            self.dz1y.par_chunks_mut(w),
-            self.dz2.par_chunks_mut(w),
+            self.z1x.par_chunks_mut(len),
+            self.z1y.par_chunks_mut(len),
+            self.z2.par_chunks_mut(len),
+            self.u1x.par_chunks_mut(len),
+            self.u1y.par_chunks_mut(len),
+            self.u2.par_chunks_mut(len),
+            self.dz1x.par_chunks_mut(len),
+            self.dz1y.par_chunks_mut(len),
+            self.dz2.par_chunks_mut(len),
         )
             .into_par_iter()
-            .map(
-                |(z1x, z1y, z2, u1x, u1y, u2, px, py, q, dz1x, dz1y, dz2)| Row {
-                    z1x,
-                    z1y,
-                    z2,
-                    u1x,
-                    u1y,
-                    u2,
-                    px,
-                    py,
-                    q,
-                    dz1x,
-                    dz1y,
-                    dz2,
+            .map(|(z1x, z1y, z2, u1x, u1y, u2, dz1x, dz1y, dz2)| Rows {
+                z: [z1x, z1y, z2],
+                u: [u1x, u1y, u2],
+                dz: [dz1x, dz1y, dz2],
+            })
+    }
+
+    /// `v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂)`, the D-update's right-hand side (less its data term
+    /// and the factor ρ), from the state as it is.
+    pub(super) fn right_hand_side(&self, v: &mut [f32], shape: Shape) {
+        let w = shape.w;
+        let difference = |out: &mut [f32], z: &[f32], u: &[f32], r: usize| {
+            let at = r * w..(r + 1) * w;
+            for ((o, z), u) in out.iter_mut().zip(&z[at.clone()]).zip(&u[at]) {
+                *o = z - u;
+            }
+        };
+        v.par_chunks_mut(w).enumerate().for_each_init(
+            || Scratch::new(w),
+            |s, (r, out)| {
+                difference(&mut s.px, &self.z1x, &self.u1x, r);
+                difference(&mut s.py, &self.z1y, &self.u1y, r);
+                difference(&mut s.q, &self.z2, &self.u2, r);
+                let above = row_above(r, shape);
+                if let Some(a) = above {
+                    difference(&mut s.py_above, &self.z1y, &self.u1y, a);
+                }
+                adjoint_of_rows(
+                    out,
+                    shape,
+                    r,
+                    (&s.px, &s.py, &s.q),
+                    above.map(|_| &s.py_above[..]),
+                );
+            },
+        );
+    }
+
+    /// The z- and u-updates at the relaxed point (TV shrink, isotropic or a soft
+    /// threshold at `t = ψ/ρ`; the box clip) from `x`, fused with `∇x` and with the next
+    /// right-hand side, written to `v`. On `CHECK` iterations also the change of z, and
+    /// the squared primal residual is returned (0 otherwise).
+    pub(super) fn update<const ISOTROPIC: bool, const CHECK: bool>(
+        &mut self,
+        x: &[f32],
+        v: &mut [f32],
+        shape: Shape,
+        alpha: f32,
+        t: f32,
+    ) -> f64 {
+        let w = shape.w;
+        let primal_sq = self
+            .par_bands(BAND_ROWS * w)
+            .zip(v.par_chunks_mut(BAND_ROWS * w))
+            .enumerate()
+            .map_init(
+                || Scratch::new(w),
+                |s, (band, (mut rows, v_band))| {
+                    let mut sum = 0.0f64;
+                    for (i, out) in v_band.chunks_mut(w).enumerate() {
+                        let r = band * BAND_ROWS + i;
+                        gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
+                        let Rows { z, u, dz } = rows.row(i, w);
+                        sum += f64::from(z_kernel::<ISOTROPIC, CHECK>(
+                            z,
+                            u,
+                            dz,
+                            [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
+                            [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
+                            alpha,
+                            t,
+                        ));
+                        let above = (i > 0).then_some(&s.py_above[..]);
+                        adjoint_of_rows(out, shape, r, (&s.px, &s.py, &s.q), above);
+                        std::mem::swap(&mut s.py, &mut s.py_above);
+                    }
+                    sum
                 },
             )
+            .sum::<f64>();
+        // The first row of each band: the row above's `py` (z₁ᵧ − u₁ᵧ, now final).
+        v.par_chunks_mut(BAND_ROWS * w)
+            .enumerate()
+            .for_each(|(band, v_band)| {
+                if let Some(a) = row_above(band * BAND_ROWS, shape) {
+                    let at = a * w..(a + 1) * w;
+                    for ((o, z), u) in v_band[..w]
+                        .iter_mut()
+                        .zip(&self.z1y[at.clone()])
+                        .zip(&self.u1y[at])
+                    {
+                        *o += z - u;
+                    }
+                }
+            });
+        primal_sq
     }
 
-    /// Scaled duals `u = y/ρ` change inversely with ρ; `z − u` changes with them.
-    pub(super) fn rescale_duals(&mut self, inverse_factor: f32, w: usize) {
-        self.par_rows(w).for_each(|row| {
-            for i in 0..row.z1x.len() {
-                row.u1x[i] *= inverse_factor;
-                row.u1y[i] *= inverse_factor;
-                row.u2[i] *= inverse_factor;
-                row.px[i] = row.z1x[i] - row.u1x[i];
-                row.py[i] = row.z1y[i] - row.u1y[i];
-                row.q[i] = row.z2[i] - row.u2[i];
-            }
-        });
+    /// Scaled duals `u = y/ρ` change inversely with ρ, and the right-hand side `v` with
+    /// them.
+    pub(super) fn rescale_duals(&mut self, inverse_factor: f32, v: &mut [f32], shape: Shape) {
+        for u in [&mut self.u1x, &mut self.u1y, &mut self.u2] {
+            u.par_iter_mut().for_each(|u| *u *= inverse_factor);
+        }
+        self.right_hand_side(v, shape);
     }
 }
 
-/// The z- and u-updates of one row at the relaxed point, from the row's `x` and `∇x`:
-/// TV shrink (`ISOTROPIC` or soft threshold at `t = ψ/ρ`), the box clip, `z − u` for the
-/// next right-hand side; on `CHECK` iterations also the change of z and the squared
-/// primal residual (returned, summed from `residual`, a row of scratch; 0 otherwise).
-pub(super) fn z_row<const ISOTROPIC: bool, const CHECK: bool>(
-    row: Row<'_>,
-    x: &[f32],
-    gx: &[f32],
-    gy: &[f32],
-    residual: &mut [f32],
-    alpha: f32,
-    t: f32,
-) -> f64 {
-    let Row {
-        z1x,
-        z1y,
-        z2,
-        u1x,
-        u1y,
-        u2,
-        px,
-        py,
-        q,
-        dz1x,
-        dz1y,
-        dz2,
-    } = row;
-    f64::from(z_kernel::<ISOTROPIC, CHECK>(
-        [z1x, z1y, z2],
-        [u1x, u1y, u2],
-        [px, py, q],
-        [dz1x, dz1y, dz2, residual],
-        [x, gx, gy],
-        alpha,
-        t,
-    ))
+/// The row whose `py` enters row `r`'s adjoint: the one above, wrapping with circular
+/// boundaries; none for the top row otherwise.
+fn row_above(r: usize, shape: Shape) -> Option<usize> {
+    if r > 0 {
+        Some(r - 1)
+    } else if shape.circular {
+        Some(shape.h - 1)
+    } else {
+        None
+    }
 }
 
-/// [`z_row`]'s loop. Its slices arrive as parameters, which tells the compiler they do
-/// not overlap (fields of a struct would not), and the loop is branch-free (min/max, not
-/// `clamp` with a variable bound, which asserts), so it vectorises.
+/// One row of [`State::update`]: z, u and (on `CHECK`) dz in place, `z − u` into `px`,
+/// `py`, `q`, the squared residual terms into `residual` and their sum returned. Its
+/// slices arrive as parameters, which tells the compiler they do not overlap (fields of
+/// a struct would not), and the loop is branch-free (min/max, not `clamp` with a
+/// variable bound, which asserts), so it vectorises.
 #[inline]
 fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
     [z1x, z1y, z2]: [&mut [f32]; 3],
     [u1x, u1y, u2]: [&mut [f32]; 3],
-    [px, py, q]: [&mut [f32]; 3],
-    [dz1x, dz1y, dz2, residual]: [&mut [f32]; 4],
+    [dz1x, dz1y, dz2]: [&mut [f32]; 3],
+    [px, py, q, residual]: [&mut [f32]; 4],
     [x, gx, gy]: [&[f32]; 3],
     alpha: f32,
     t: f32,
@@ -216,4 +300,55 @@ fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
         }
     }
     lanes.iter().sum::<f32>() + tail
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::tv::adjoint_row;
+
+    /// The fused pass's `v` against the plain adjoint of `z − u` after it, on heights that
+    /// are not a multiple of the band, one row, and both boundaries.
+    #[test]
+    fn the_fused_right_hand_side_is_the_adjoint_of_z_minus_u() {
+        for (h, w) in [(1, 5), (2, 3), (17, 4), (33, 7), (16, 1)] {
+            for boundary in [Boundary::Circular, Boundary::Replicate] {
+                let shape = Shape::new(h, w, boundary);
+                let wave =
+                    |a: f32| Plane::from_shape_fn((h, w), |(r, c)| ((r * w + c) as f32 * a).sin());
+                let mut state = State::new(&wave(0.7).mapv(|v| 0.5 + 0.4 * v), boundary);
+                let x = wave(0.31);
+                let mut v = vec![f32::NAN; h * w];
+                // Twice, so the duals are not zero the second time.
+                for _ in 0..2 {
+                    state.update::<true, true>(&row_major(&x), &mut v, shape, 1.6, 0.05);
+                }
+                let minus = |z: &[f32], u: &[f32]| -> Vec<f32> {
+                    z.iter().zip(u).map(|(z, u)| z - u).collect()
+                };
+                let (px, py, q) = (
+                    minus(&state.z1x, &state.u1x),
+                    minus(&state.z1y, &state.u1y),
+                    minus(&state.z2, &state.u2),
+                );
+                let mut fresh = vec![0.0f32; h * w];
+                state.right_hand_side(&mut fresh, shape);
+                for r in 0..h {
+                    let mut expected = vec![0.0f32; w];
+                    adjoint_row(&mut expected, shape, r, (&px, &py, &q));
+                    for c in 0..w {
+                        let (fused, plain) = (v[r * w + c], expected[c]);
+                        assert!(
+                            (fused - plain).abs() < 1e-6,
+                            "{h}x{w} {boundary:?} at {r},{c}: {fused} against {plain}"
+                        );
+                        assert!(
+                            (fresh[r * w + c] - plain).abs() < 1e-6,
+                            "{h}x{w} {boundary:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 }

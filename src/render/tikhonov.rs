@@ -49,38 +49,35 @@ pub fn tikhonov(
     let (big_h, big_w, top, left) = super::conv::fft_grid(h, w, filter, boundary);
     let plan = RealFft2::planned(big_h, big_w);
     let otf = transfer_function(&plan, filter);
-    let mut big = match boundary {
-        Boundary::Circular => row_major(target).into_owned(),
-        Boundary::Replicate => super::conv::replicate_pad(target, big_h, big_w, top, left),
+    let big = match boundary {
+        Boundary::Circular => row_major(target),
+        Boundary::Replicate => super::conv::replicate_pad(target, big_h, big_w, top, left).into(),
     };
-    let mut spectrum = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-    plan.forward(&big, &mut spectrum);
-    // One parallel pass per spectrum column (transposed half layout: column x holds the
-    // h frequencies of x), the prior's symbol summed from its two axes on the fly.
+    // Each spectrum column (transposed half layout: column x holds the h frequencies of
+    // x) solved while the FFT has it in cache, the prior's symbol summed from its two
+    // axes on the fly.
     let (sx, sy) = match prior {
         Prior::Identity => (vec![1.0; plan.half_w()], vec![0.0; big_h]),
         Prior::Gradient => (axis_symbol(big_w, plan.half_w()), axis_symbol(big_h, big_h)),
     };
     let lambda = lambda as f32;
-    spectrum
-        .par_chunks_mut(big_h)
-        .zip(otf.par_chunks(big_h))
-        .zip(&sx)
-        .for_each(|((column, k_column), gx)| {
-            for ((s, k), gy) in column.iter_mut().zip(k_column).zip(&sy) {
-                let denominator = k.norm_sqr() + lambda * (gx + gy);
-                *s = if denominator > 1e-12 {
-                    k.conj() * *s / denominator
-                } else {
-                    Complex::new(0.0, 0.0)
-                };
-            }
-        });
-    plan.inverse(&mut spectrum, &mut big);
+    let mut solved = vec![0.0f32; big.len()];
+    plan.filter(&big, &mut solved, |kx, column| {
+        let k_column = &otf[kx * big_h..(kx + 1) * big_h];
+        let gx = sx[kx];
+        for ((s, k), gy) in column.iter_mut().zip(k_column).zip(&sy) {
+            let denominator = k.norm_sqr() + lambda * (gx + gy);
+            *s = if denominator > 1e-12 {
+                k.conj() * *s / denominator
+            } else {
+                Complex::new(0.0, 0.0)
+            };
+        }
+    });
     let scale = 1.0 / (big_h * big_w) as f32;
     let mut display = vec![0.0f32; h * w];
     display.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
-        let source = &big[(r + top) * big_w + left..][..w];
+        let source = &solved[(r + top) * big_w + left..][..w];
         for (d, v) in row.iter_mut().zip(source) {
             *d = (v * scale).clamp(0.0, 1.0);
         }

@@ -66,7 +66,6 @@ pub(super) type Fields<'a> = (&'a [f32], &'a [f32], &'a [f32]);
 pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): Fields<'_>) {
     let Shape { h, w, circular } = shape;
     let row = r * w..(r + 1) * w;
-    let (pxr, pyr, qr) = (&px[row.clone()], &py[row.clone()], &q[row]);
     let up: Option<&[f32]> = if r > 0 {
         Some(&py[(r - 1) * w..r * w])
     } else if circular {
@@ -74,6 +73,26 @@ pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): 
     } else {
         None
     };
+    adjoint_of_rows(
+        out,
+        shape,
+        r,
+        (&px[row.clone()], &py[row.clone()], &q[row]),
+        up,
+    );
+}
+
+/// [`adjoint_row`] from row `r`'s own fields and `up`, the row above's `py` (where the
+/// boundary has one): `None` leaves its term out, for a caller that adds it later.
+pub(super) fn adjoint_of_rows(
+    out: &mut [f32],
+    shape: Shape,
+    r: usize,
+    (pxr, pyr, qr): Fields<'_>,
+    up: Option<&[f32]>,
+) {
+    let Shape { h, w, circular } = shape;
+    let (out, pxr, pyr, qr) = (&mut out[..w], &pxr[..w], &pyr[..w], &qr[..w]);
     for c in 0..w {
         out[c] = qr[c] - pxr[c] - pyr[c];
     }
@@ -91,8 +110,8 @@ pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): 
         }
     }
     if let Some(up) = up {
-        for c in 0..w {
-            out[c] += up[c];
+        for (o, u) in out.iter_mut().zip(&up[..w]) {
+            *o += u;
         }
     }
 }
