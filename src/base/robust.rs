@@ -3,9 +3,17 @@
 //! [`median`] is the textbook one (the mean of the two middle values of an even count);
 //! [`high_median`] is the upper of the two, found in linear time without sorting, for
 //! the per-frame detector's hot paths where a half-sample difference does not matter.
-//! Both give NaN for no values.
+//! Both give NaN for no values. [`nearest_rank`] is the quantile of sorted values that
+//! latency summaries report (p50, p99, max).
 
 use std::cmp::Ordering;
+
+/// The `q` quantile (0 < q ≤ 1) of ascending `sorted` values by nearest rank: the
+/// smallest value with at least a fraction `q` of them at or below it; `None` for none.
+pub fn nearest_rank(sorted: &[f64], q: f64) -> Option<f64> {
+    let n = sorted.len();
+    (n > 0).then(|| sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1])
+}
 
 /// A float a median can be taken of.
 pub trait Sample: Copy {

@@ -8,8 +8,8 @@
 //! its size in mm. The file also carries the capture format and what calibration learned
 //! of the instrument's picture ([`InstrumentModel`]).
 //!
-//! One file: the file format (parse with ranges, write) and the fit that produces it change
-//! together; splitting them would split every field across two places.
+//! One file past 800 lines: the file format (parse with ranges, write) and the fit that
+//! produces it change together; splitting them would split every field across two places.
 
 use std::collections::BTreeMap;
 use std::path::Path;

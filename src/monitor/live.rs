@@ -201,8 +201,7 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
 fn quantile(values: &VecDeque<f64>, q: f64) -> Option<f64> {
     let mut sorted: Vec<f64> = values.iter().copied().collect();
     sorted.sort_by(f64::total_cmp);
-    let n = sorted.len();
-    (n > 0).then(|| sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1])
+    crate::base::robust::nearest_rank(&sorted, q)
 }
 
 impl Monitor {

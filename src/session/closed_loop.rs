@@ -16,6 +16,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
+use crate::base::robust::nearest_rank;
 use crate::monitor::live::{LoopReading, Monitor};
 use crate::record::journal::Event;
 use crate::record::protocol::{ConditionKind, Protocol};
@@ -205,13 +206,7 @@ impl<'a> FocusTracker<'a> {
     /// latency quantiles, the state last shown.
     pub fn summary(&mut self, at_ns: u64) -> Event {
         self.latencies_ms.sort_by(f64::total_cmp);
-        let sorted = &self.latencies_ms;
-        let quantile = |q: f64| {
-            (!sorted.is_empty()).then(|| {
-                let n = sorted.len();
-                sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1]
-            })
-        };
+        let quantile = |q: f64| nearest_rank(&self.latencies_ms, q);
         Event::new(at_ns, "closed_loop_summary")
             .trial(self.trial)
             .with("frames", self.frames)
