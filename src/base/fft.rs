@@ -235,6 +235,7 @@ impl<T: FftNum> RealFft2<T> {
         let strip = |scratch: &mut Vec<Complex<T>>, (s, out): (usize, &mut [Complex<T>])| {
             let (c0, count) = (s * STRIP, out.len() / h);
             for r in 0..h {
+                prefetch_lines(rows_in, (r + AHEAD) * hw + c0, count);
                 let from = &rows_in[r * hw + c0..][..count];
                 for (dc, v) in from.iter().enumerate() {
                     out[dc * h + r] = *v;
@@ -265,6 +266,7 @@ impl<T: FftNum> RealFft2<T> {
                     (b, out): (usize, &mut [T])| {
             let (r0, count) = (b * STRIP, out.len() / w);
             for kx in 0..hw {
+                prefetch_lines(columns_in, (kx + AHEAD) * h + r0, count);
                 let from = &columns_in[kx * h + r0..][..count];
                 for (dr, v) in from.iter().enumerate() {
                     gathered[dr * hw + kx] = *v;
@@ -347,6 +349,27 @@ impl<T: FftNum> RealFft2<T> {
         self.c2r
             .process_with_scratch(src, dst, scratch)
             .expect("lengths are planned");
+    }
+}
+
+/// Rows (columns) the gathers of [`RealFft2::filter`] prefetch ahead.
+const AHEAD: usize = 8;
+
+/// Asks the cache for the lines holding `data[at..at + count]` (those in bounds): the
+/// gathers read a few lines a page apart, which hardware prefetchers do not follow.
+#[inline(always)]
+fn prefetch_lines<T>(data: &[T], at: usize, count: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let end = (at + count).min(data.len());
+        let line = (64 / std::mem::size_of::<T>().max(1)).max(1);
+        // The first element of each line-sized step and the last one (the run need not
+        // start on a line).
+        for i in (at..end).step_by(line).chain((at < end).then_some(end - 1)) {
+            // SAFETY: a prefetch is a hint: it never faults and reads nothing into the program.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>((&raw const data[i]).cast()) };
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! The base layer: helpers every other layer may use and that use nothing of accom's —
-//! FFT plans, atomic file writes, column sidecars of tables, input files with limits, config-file field checks, CSV tables, content hashes and
-//! the seeded generator.
+//! FFT plans, atomic file writes, column sidecars of tables, input files with limits, config-file field checks, CSV tables, content hashes,
+//! the seeded generator and AVX2 dispatch.
 
 pub mod atomic_file;
 pub mod columns;
@@ -11,4 +11,5 @@ pub mod input_file;
 pub mod npy;
 pub mod rng;
 pub mod robust;
+pub mod simd;
 pub mod table;

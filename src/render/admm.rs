@@ -22,7 +22,7 @@ use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 use rayon::prelude::*;
 
-use super::splits::State;
+use super::splits::{PassKind, State};
 use super::tv::{Shape, TvKind, adjoint_row};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -103,8 +103,10 @@ pub fn scaled_rho(psi: f64, kernel_gain_sq: f64) -> f64 {
 const RHO_PER_PSI: f64 = 10.0;
 const RHO_FLOOR: f64 = 1e-3;
 
-/// The certificate is computed every this many iterations (it costs about two).
+/// The certificate is computed every this many iterations (it costs about two); on check
+/// iterations, where z and u are at hand.
 pub const GAP_EVERY: usize = 20;
+const _: () = assert!(GAP_EVERY % CHECK_EVERY == 0);
 /// The replicate D-update's CG tolerance follows the certified relative gap: loose while
 /// the solve is far from the optimum, near f32's limit close to it or when the gap stops
 /// closing, where a looser inner solve leaves a stationarity error the certificate sees as
@@ -145,7 +147,8 @@ pub fn admm(
         Some(start) => start.as_standard_layout().into_owned(),
         None => clipped(&problem.target),
     };
-    let mut state = State::new(&x, problem.boundary);
+    let alpha = options.relaxation as f32;
+    let mut state = State::new(&x, problem.boundary, alpha);
     let mut v = Plane::zeros((h, w));
     state.right_hand_side(row_major_mut(&mut v), shape);
     let initial_rho = options
@@ -166,7 +169,6 @@ pub fn admm(
     let mut stalled_short = false;
     let mut last_gap = f64::INFINITY;
     let (mut best_gap, mut best_gap_iteration) = (f64::INFINITY, 0);
-    let alpha = options.relaxation as f32;
     let psi = problem.psi as f32;
     let tv = problem.tv;
     let mut history = Vec::new();
@@ -176,30 +178,33 @@ pub fn admm(
     for iteration in 1..=options.max_iterations {
         iterations = iteration;
         let check = iteration % CHECK_EVERY == 0 || iteration == options.max_iterations;
+        // A check needs z as the pass before it left it.
+        let next_checks =
+            (iteration + 1) % CHECK_EVERY == 0 || iteration + 1 == options.max_iterations;
+        let kind = match (check, next_checks) {
+            (true, _) => PassKind::Check,
+            (false, true) => PassKind::KeepZ,
+            (false, false) => PassKind::Plain,
+        };
         update.solve(&v, rho, cg_tolerance, &mut x);
         // z- and u-updates at the relaxed point, fused with ∇x, the residual sums and the
         // next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
         let t = psi / rho;
-        let pass = match (tv, check) {
-            (TvKind::Isotropic, false) => State::update::<true, false>,
-            (TvKind::Isotropic, true) => State::update::<true, true>,
-            (TvKind::Anisotropic, false) => State::update::<false, false>,
-            (TvKind::Anisotropic, true) => State::update::<false, true>,
+        let pass = match (tv, kind) {
+            (TvKind::Isotropic, PassKind::Plain) => State::update::<true, false, false>,
+            (TvKind::Isotropic, PassKind::KeepZ) => State::update::<true, true, false>,
+            (TvKind::Isotropic, PassKind::Check) => State::update::<true, true, true>,
+            (TvKind::Anisotropic, PassKind::Plain) => State::update::<false, false, false>,
+            (TvKind::Anisotropic, PassKind::KeepZ) => State::update::<false, true, false>,
+            (TvKind::Anisotropic, PassKind::Check) => State::update::<false, true, true>,
         };
-        let primal_sq = pass(
-            &mut state,
-            &row_major(&x),
-            row_major_mut(&mut v),
-            shape,
-            alpha,
-            t,
-        );
+        let primal_sq = pass(&mut state, &row_major(&x), row_major_mut(&mut v), shape, t);
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
         }
         if checking && (iteration % GAP_EVERY == 0 || iteration == options.max_iterations) {
-            let yx: Vec<f32> = state.u1x.iter().map(|u| rho * u).collect();
-            let yy: Vec<f32> = state.u1y.iter().map(|u| rho * u).collect();
+            let (mut yx, mut yy) = state.tv_duals();
+            yx.iter_mut().chain(yy.iter_mut()).for_each(|u| *u *= rho);
             let mut candidate = clipped(&x);
             let mut certificate = problem.certificate(&candidate, &conv, &yx, &yy);
             // Only where rounding could show: ψ·(an ulp step at every pixel) against the

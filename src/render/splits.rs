@@ -1,9 +1,15 @@
 //! ADMM's per-pixel state and the pass that updates it: the splits `z₁ = ∇D` (TV) and
-//! `z₂ = D` (the box), their scaled duals and the change of z that the dual residual
-//! needs, one plane per field so the pass vectorises. The pass is fused: each row's ∇x,
-//! its z- and u-updates and its share of the next right-hand side
-//! `v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂)` are computed while the row is in cache, so `z − u` is
-//! never stored and `v` needs no pass of its own.
+//! `z₂ = D` (the box) with their scaled duals `u`, one plane per field so the pass
+//! vectorises. The pass is fused: each row's ∇x, its z- and u-updates and its share of the
+//! next right-hand side `v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂)` are computed while the row is in
+//! cache, so `z − u` is never stored and `v` needs no pass of its own.
+//!
+//! The solver is bound by memory traffic, so between checks the state is one plane per
+//! split, not two: with over-relaxation α the next z-update needs z and u only as
+//! `w = (1 − α)·z + u` (its input is `s = α·∇x + w`; then `z⁺ = prox(s)`, `u⁺ = s − z⁺`,
+//! `w⁺ = s − α·z⁺` and `z⁺ − u⁺ = 2·z⁺ − s`). z itself is written only on the iteration
+//! before a check and on the check (whose dual residual needs the change of z), so on a
+//! check iteration z, `u = w − (1 − α)·z` and Δz are all at hand.
 
 use std::ops::Range;
 
@@ -12,30 +18,43 @@ use rayon::prelude::*;
 use super::conv::Boundary;
 use super::plane::{Plane, row_major};
 use super::tv::{Shape, adjoint_of_rows, gradient, gradient_row};
+use crate::base::simd::{Kernel, wide};
 
 /// Rows per band of the fused pass: a band runs top to bottom on one thread, handing each
 /// row's `py` to the next; the first row of each band gets the row above's afterwards.
 const BAND_ROWS: usize = 16;
 
-/// Per-pixel ADMM state, one plane per field (so the row pass vectorises): the splits
-/// `z₁ = ∇D`, `z₂ = D`, their scaled duals, and the change of `z` on check iterations
-/// (the dual residual).
+/// Per-pixel ADMM state, one plane per field (so the row pass vectorises): `w = (1 − α)z + u`
+/// for the splits `z₁ = ∇D`, `z₂ = D`; z as of the last pass that kept it; and the change
+/// of z on check passes (the dual residual).
 pub(super) struct State {
+    pub(super) w1x: Vec<f32>,
+    pub(super) w1y: Vec<f32>,
+    pub(super) w2: Vec<f32>,
     pub(super) z1x: Vec<f32>,
     pub(super) z1y: Vec<f32>,
     pub(super) z2: Vec<f32>,
-    pub(super) u1x: Vec<f32>,
-    pub(super) u1y: Vec<f32>,
-    pub(super) u2: Vec<f32>,
     pub(super) dz1x: Vec<f32>,
     pub(super) dz1y: Vec<f32>,
     pub(super) dz2: Vec<f32>,
+    alpha: f32,
+    /// Each band's last `py = z₁ᵧ − u₁ᵧ`, for the next band's first row.
+    band_last_py: Vec<f32>,
 }
 
-/// Some consecutive rows of [`State`]: z₁ₓ, z₁ᵧ, z₂; their duals; their changes.
+/// What a pass of [`State::update`] does besides the update: nothing (the common pass),
+/// keep z (the pass before a check), or check (keep z, its change and the residuals).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) enum PassKind {
+    Plain,
+    KeepZ,
+    Check,
+}
+
+/// Some consecutive rows of [`State`]: w₁ₓ, w₁ᵧ, w₂; z; the change of z.
 pub(super) struct Rows<'a> {
+    w: [&'a mut [f32]; 3],
     z: [&'a mut [f32]; 3],
-    u: [&'a mut [f32]; 3],
     dz: [&'a mut [f32]; 3],
 }
 
@@ -47,8 +66,8 @@ impl Rows<'_> {
         }
         let at = i * w..(i + 1) * w;
         Rows {
+            w: part(&mut self.w, &at),
             z: part(&mut self.z, &at),
-            u: part(&mut self.u, &at),
             dz: part(&mut self.dz, &at),
         }
     }
@@ -82,63 +101,78 @@ impl Scratch {
 }
 
 impl State {
-    /// z₁ = ∇x, z₂ = x, u = 0.
-    pub(super) fn new(x: &Plane, boundary: Boundary) -> State {
+    /// z₁ = ∇x, z₂ = x, u = 0 for over-relaxation `alpha`.
+    pub(super) fn new(x: &Plane, boundary: Boundary, alpha: f32) -> State {
         let (z1x, z1y) = gradient(x, boundary);
         let z2 = row_major(x).into_owned();
+        let combined = |z: &[f32]| z.iter().map(|z| (1.0 - alpha) * z).collect::<Vec<f32>>();
         let zeros = vec![0.0f32; z2.len()];
+        let (h, w) = x.dim();
         State {
+            band_last_py: vec![0.0; h.div_ceil(BAND_ROWS) * w],
+            w1x: combined(&z1x),
+            w1y: combined(&z1y),
+            w2: combined(&z2),
             z1x,
             z1y,
             z2,
-            u1x: zeros.clone(),
-            u1y: zeros.clone(),
-            u2: zeros.clone(),
             dz1x: zeros.clone(),
             dz1y: zeros.clone(),
             dz2: zeros,
+            alpha,
         }
+    }
+
+    /// The scaled TV duals `u₁ = w₁ − (1 − α)·z₁`, valid after a pass that kept z.
+    pub(super) fn tv_duals(&self) -> (Vec<f32>, Vec<f32>) {
+        let beta = 1.0 - self.alpha;
+        let dual = |w: &[f32], z: &[f32]| -> Vec<f32> {
+            w.par_iter().zip(z).map(|(w, z)| w - beta * z).collect()
+        };
+        (dual(&self.w1x, &self.z1x), dual(&self.w1y, &self.z1y))
     }
 
     fn par_bands(&mut self, len: usize) -> impl IndexedParallelIterator<Item = Rows<'_>> {
         (
+            self.w1x.par_chunks_mut(len),
+            self.w1y.par_chunks_mut(len),
+            self.w2.par_chunks_mut(len),
             self.z1x.par_chunks_mut(len),
             self.z1y.par_chunks_mut(len),
             self.z2.par_chunks_mut(len),
-            self.u1x.par_chunks_mut(len),
-            self.u1y.par_chunks_mut(len),
-            self.u2.par_chunks_mut(len),
             self.dz1x.par_chunks_mut(len),
             self.dz1y.par_chunks_mut(len),
             self.dz2.par_chunks_mut(len),
         )
             .into_par_iter()
-            .map(|(z1x, z1y, z2, u1x, u1y, u2, dz1x, dz1y, dz2)| Rows {
+            .map(|(w1x, w1y, w2, z1x, z1y, z2, dz1x, dz1y, dz2)| Rows {
+                w: [w1x, w1y, w2],
                 z: [z1x, z1y, z2],
-                u: [u1x, u1y, u2],
                 dz: [dz1x, dz1y, dz2],
             })
     }
 
     /// `v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂)`, the D-update's right-hand side (less its data term
-    /// and the factor ρ), from the state as it is.
+    /// and the factor ρ), from the state as it is after a pass that kept z:
+    /// `z − u = (2 − α)·z − w`.
     pub(super) fn right_hand_side(&self, v: &mut [f32], shape: Shape) {
         let w = shape.w;
-        let difference = |out: &mut [f32], z: &[f32], u: &[f32], r: usize| {
+        let gamma = 2.0 - self.alpha;
+        let difference = |out: &mut [f32], z: &[f32], combined: &[f32], r: usize| {
             let at = r * w..(r + 1) * w;
-            for ((o, z), u) in out.iter_mut().zip(&z[at.clone()]).zip(&u[at]) {
-                *o = z - u;
+            for ((o, z), c) in out.iter_mut().zip(&z[at.clone()]).zip(&combined[at]) {
+                *o = gamma * z - c;
             }
         };
         v.par_chunks_mut(w).enumerate().for_each_init(
             || Scratch::new(w),
             |s, (r, out)| {
-                difference(&mut s.px, &self.z1x, &self.u1x, r);
-                difference(&mut s.py, &self.z1y, &self.u1y, r);
-                difference(&mut s.q, &self.z2, &self.u2, r);
+                difference(&mut s.px, &self.z1x, &self.w1x, r);
+                difference(&mut s.py, &self.z1y, &self.w1y, r);
+                difference(&mut s.q, &self.z2, &self.w2, r);
                 let above = row_above(r, shape);
                 if let Some(a) = above {
-                    difference(&mut s.py_above, &self.z1y, &self.u1y, a);
+                    difference(&mut s.py_above, &self.z1y, &self.w1y, a);
                 }
                 adjoint_of_rows(
                     out,
@@ -153,71 +187,126 @@ impl State {
 
     /// The z- and u-updates at the relaxed point (TV shrink, isotropic or a soft
     /// threshold at `t = ψ/ρ`; the box clip) from `x`, fused with `∇x` and with the next
-    /// right-hand side, written to `v`. On `CHECK` iterations also the change of z, and
-    /// the squared primal residual is returned (0 otherwise).
-    pub(super) fn update<const ISOTROPIC: bool, const CHECK: bool>(
+    /// right-hand side, written to `v`. `KEEP` writes z; `CHECK` (which needs the previous
+    /// pass to have kept z) also its change, and returns the squared primal residual
+    /// (0 otherwise).
+    pub(super) fn update<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
         &mut self,
         x: &[f32],
         v: &mut [f32],
         shape: Shape,
-        alpha: f32,
         t: f32,
     ) -> f64 {
         let w = shape.w;
+        let alpha = self.alpha;
+        let mut tails = std::mem::take(&mut self.band_last_py);
         let primal_sq = self
             .par_bands(BAND_ROWS * w)
             .zip(v.par_chunks_mut(BAND_ROWS * w))
+            .zip(tails.par_chunks_mut(w))
             .enumerate()
             .map_init(
                 || Scratch::new(w),
-                |s, (band, (mut rows, v_band))| {
-                    let mut sum = 0.0f64;
-                    for (i, out) in v_band.chunks_mut(w).enumerate() {
-                        let r = band * BAND_ROWS + i;
-                        gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
-                        let Rows { z, u, dz } = rows.row(i, w);
-                        sum += f64::from(z_kernel::<ISOTROPIC, CHECK>(
-                            z,
-                            u,
-                            dz,
-                            [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
-                            [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
-                            alpha,
-                            t,
-                        ));
-                        let above = (i > 0).then_some(&s.py_above[..]);
-                        adjoint_of_rows(out, shape, r, (&s.px, &s.py, &s.q), above);
-                        std::mem::swap(&mut s.py, &mut s.py_above);
-                    }
-                    sum
+                |s, (band, ((rows, v_band), tail))| {
+                    wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
+                        rows,
+                        v_band,
+                        tail,
+                        scratch: s,
+                        band,
+                        x,
+                        shape,
+                        alpha,
+                        t,
+                    })
                 },
             )
             .sum::<f64>();
-        // The first row of each band: the row above's `py` (z₁ᵧ − u₁ᵧ, now final).
+        // The first row of each band: the row above's `py`, the previous band's last.
+        let bands = tails.len() / w;
         v.par_chunks_mut(BAND_ROWS * w)
             .enumerate()
             .for_each(|(band, v_band)| {
-                if let Some(a) = row_above(band * BAND_ROWS, shape) {
-                    let at = a * w..(a + 1) * w;
-                    for ((o, z), u) in v_band[..w]
-                        .iter_mut()
-                        .zip(&self.z1y[at.clone()])
-                        .zip(&self.u1y[at])
-                    {
-                        *o += z - u;
+                if row_above(band * BAND_ROWS, shape).is_some() {
+                    let above = (band + bands - 1) % bands;
+                    for (o, py) in v_band[..w].iter_mut().zip(&tails[above * w..][..w]) {
+                        *o += py;
                     }
                 }
             });
+        self.band_last_py = tails;
         primal_sq
     }
 
-    /// Scaled duals `u = y/ρ` change inversely with ρ, and the right-hand side `v` with
-    /// them.
+    /// Scaled duals `u = y/ρ` change inversely with ρ, and `w` and the right-hand side
+    /// `v` with them; after a pass that kept z.
     pub(super) fn rescale_duals(&mut self, inverse_factor: f32, v: &mut [f32], shape: Shape) {
-        for u in [&mut self.u1x, &mut self.u1y, &mut self.u2] {
-            u.par_iter_mut().for_each(|u| *u *= inverse_factor);
+        let beta = 1.0 - self.alpha;
+        for (w, z) in [
+            (&mut self.w1x, &self.z1x),
+            (&mut self.w1y, &self.z1y),
+            (&mut self.w2, &self.z2),
+        ] {
+            w.par_iter_mut()
+                .zip(z)
+                .for_each(|(w, z)| *w = beta * z + (*w - beta * z) * inverse_factor);
         }
         self.right_hand_side(v, shape);
+    }
+}
+
+/// One band of [`State::update`], top to bottom: each row's ∇x, z-kernel and adjoint, and
+/// the last row's `py` into `tail`; the band's squared primal residual on `CHECK`.
+struct BandPass<'a, 'b, const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> {
+    rows: Rows<'a>,
+    v_band: &'a mut [f32],
+    tail: &'a mut [f32],
+    scratch: &'b mut Scratch,
+    band: usize,
+    x: &'b [f32],
+    shape: Shape,
+    alpha: f32,
+    t: f32,
+}
+
+impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
+    for BandPass<'_, '_, ISOTROPIC, KEEP, CHECK>
+{
+    type Output = f64;
+    #[inline(always)]
+    fn run(self) -> f64 {
+        let BandPass {
+            mut rows,
+            v_band,
+            tail,
+            scratch: s,
+            band,
+            x,
+            shape,
+            alpha,
+            t,
+        } = self;
+        let w = shape.w;
+        let mut sum = 0.0f64;
+        for (i, out) in v_band.chunks_mut(w).enumerate() {
+            let r = band * BAND_ROWS + i;
+            gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
+            let Rows { w: combined, z, dz } = rows.row(i, w);
+            sum += f64::from(z_kernel::<ISOTROPIC, KEEP, CHECK>(
+                combined,
+                z,
+                dz,
+                [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
+                [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
+                alpha,
+                t,
+            ));
+            let above = (i > 0).then_some(&s.py_above[..]);
+            adjoint_of_rows(out, shape, r, (&s.px, &s.py, &s.q), above);
+            std::mem::swap(&mut s.py, &mut s.py_above);
+        }
+        tail.copy_from_slice(&s.py_above);
+        sum
     }
 }
 
@@ -233,15 +322,16 @@ fn row_above(r: usize, shape: Shape) -> Option<usize> {
     }
 }
 
-/// One row of [`State::update`]: z, u and (on `CHECK`) dz in place, `z − u` into `px`,
-/// `py`, `q`, the squared residual terms into `residual` and their sum returned. Its
-/// slices arrive as parameters, which tells the compiler they do not overlap (fields of
-/// a struct would not), and the loop is branch-free (min/max, not `clamp` with a
-/// variable bound, which asserts), so it vectorises.
-#[inline]
-fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
+/// One row of [`State::update`]: w in place, z written on `KEEP` (on `CHECK` after its
+/// change went to dz), `z − u` into `px`, `py`, `q`, on `CHECK` the squared residual
+/// terms into `residual` and their sum returned. Its slices arrive as parameters, which
+/// tells the compiler they do not overlap (fields of a struct would not), and the loop is
+/// branch-free (min/max, not `clamp` with a variable bound, which asserts), so it
+/// vectorises.
+#[inline(always)]
+fn z_kernel<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
+    [w1x, w1y, w2]: [&mut [f32]; 3],
     [z1x, z1y, z2]: [&mut [f32]; 3],
-    [u1x, u1y, u2]: [&mut [f32]; 3],
     [dz1x, dz1y, dz2]: [&mut [f32]; 3],
     [px, py, q, residual]: [&mut [f32]; 4],
     [x, gx, gy]: [&[f32]; 3],
@@ -250,15 +340,14 @@ fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
 ) -> f32 {
     let n = x.len();
     let (gx, gy) = (&gx[..n], &gy[..n]);
+    let (w1x, w1y, w2) = (&mut w1x[..n], &mut w1y[..n], &mut w2[..n]);
     let (z1x, z1y, z2) = (&mut z1x[..n], &mut z1y[..n], &mut z2[..n]);
-    let (u1x, u1y, u2) = (&mut u1x[..n], &mut u1y[..n], &mut u2[..n]);
     let (px, py, q) = (&mut px[..n], &mut py[..n], &mut q[..n]);
     let (dz1x, dz1y, dz2) = (&mut dz1x[..n], &mut dz1y[..n], &mut dz2[..n]);
     let residual = &mut residual[..n];
     for c in 0..n {
-        let ax = alpha * gx[c] + (1.0 - alpha) * z1x[c];
-        let ay = alpha * gy[c] + (1.0 - alpha) * z1y[c];
-        let (sx_in, sy_in) = (ax + u1x[c], ay + u1y[c]);
+        // s = α·∇x + (1 − α)·z + u: the relaxed point plus the scaled dual.
+        let (sx_in, sy_in) = (alpha * gx[c] + w1x[c], alpha * gy[c] + w1y[c]);
         let (sx, sy) = if ISOTROPIC {
             let m = (sx_in * sx_in + sy_in * sy_in).sqrt();
             let k = (1.0 - t / m.max(f32::MIN_POSITIVE)).max(0.0);
@@ -266,9 +355,8 @@ fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
         } else {
             (sx_in - sx_in.max(-t).min(t), sy_in - sy_in.max(-t).min(t))
         };
-        let a2 = alpha * x[c] + (1.0 - alpha) * z2[c];
-        let new_z2 = (a2 + u2[c]).clamp(0.0, 1.0);
-        let (new_u1x, new_u1y, new_u2) = (u1x[c] + ax - sx, u1y[c] + ay - sy, u2[c] + a2 - new_z2);
+        let s2 = alpha * x[c] + w2[c];
+        let new_z2 = s2.clamp(0.0, 1.0);
         if CHECK {
             dz1x[c] = sx - z1x[c];
             dz1y[c] = sy - z1y[c];
@@ -276,15 +364,17 @@ fn z_kernel<const ISOTROPIC: bool, const CHECK: bool>(
             let (ex, ey, e2) = (gx[c] - sx, gy[c] - sy, x[c] - new_z2);
             residual[c] = ex * ex + ey * ey + e2 * e2;
         }
-        z1x[c] = sx;
-        z1y[c] = sy;
-        z2[c] = new_z2;
-        u1x[c] = new_u1x;
-        u1y[c] = new_u1y;
-        u2[c] = new_u2;
-        px[c] = sx - new_u1x;
-        py[c] = sy - new_u1y;
-        q[c] = new_z2 - new_u2;
+        if KEEP {
+            z1x[c] = sx;
+            z1y[c] = sy;
+            z2[c] = new_z2;
+        }
+        w1x[c] = sx_in - alpha * sx;
+        w1y[c] = sy_in - alpha * sy;
+        w2[c] = s2 - alpha * new_z2;
+        px[c] = 2.0 * sx - sx_in;
+        py[c] = 2.0 * sy - sy_in;
+        q[c] = 2.0 * new_z2 - s2;
     }
     if !CHECK {
         return 0.0;
@@ -307,29 +397,43 @@ mod tests {
     use super::*;
     use crate::render::tv::adjoint_row;
 
+    fn wave(h: usize, w: usize, a: f32) -> Plane {
+        Plane::from_shape_fn((h, w), |(r, c)| ((r * w + c) as f32 * a).sin())
+    }
+
     /// The fused pass's `v` against the plain adjoint of `z − u` after it, on heights that
-    /// are not a multiple of the band, one row, and both boundaries.
+    /// are not a multiple of the band, one row, and both boundaries; `right_hand_side`
+    /// from the kept state against the same.
     #[test]
     fn the_fused_right_hand_side_is_the_adjoint_of_z_minus_u() {
-        for (h, w) in [(1, 5), (2, 3), (17, 4), (33, 7), (16, 1)] {
+        for (h, w) in [(1, 5), (2, 3), (17, 4), (33, 7), (16, 1), (48, 3)] {
             for boundary in [Boundary::Circular, Boundary::Replicate] {
                 let shape = Shape::new(h, w, boundary);
-                let wave =
-                    |a: f32| Plane::from_shape_fn((h, w), |(r, c)| ((r * w + c) as f32 * a).sin());
-                let mut state = State::new(&wave(0.7).mapv(|v| 0.5 + 0.4 * v), boundary);
-                let x = wave(0.31);
+                let mut state = State::new(&wave(h, w, 0.7).mapv(|v| 0.5 + 0.4 * v), boundary, 1.6);
                 let mut v = vec![f32::NAN; h * w];
-                // Twice, so the duals are not zero the second time.
-                for _ in 0..2 {
-                    state.update::<true, true>(&row_major(&x), &mut v, shape, 1.6, 0.05);
+                // Three passes, so the duals are not zero; the last keeps z.
+                for (pass, a) in [0.31f32, 0.17, 0.23].into_iter().enumerate() {
+                    let x = wave(h, w, a);
+                    if pass < 2 {
+                        state.update::<true, false, false>(&row_major(&x), &mut v, shape, 0.05);
+                    } else {
+                        state.update::<true, true, false>(&row_major(&x), &mut v, shape, 0.05);
+                    }
                 }
+                let (u1x, u1y) = state.tv_duals();
+                let u2: Vec<f32> = state
+                    .w2
+                    .iter()
+                    .zip(&state.z2)
+                    .map(|(w, z)| w + 0.6 * z)
+                    .collect();
                 let minus = |z: &[f32], u: &[f32]| -> Vec<f32> {
                     z.iter().zip(u).map(|(z, u)| z - u).collect()
                 };
                 let (px, py, q) = (
-                    minus(&state.z1x, &state.u1x),
-                    minus(&state.z1y, &state.u1y),
-                    minus(&state.z2, &state.u2),
+                    minus(&state.z1x, &u1x),
+                    minus(&state.z1y, &u1y),
+                    minus(&state.z2, &u2),
                 );
                 let mut fresh = vec![0.0f32; h * w];
                 state.right_hand_side(&mut fresh, shape);
@@ -339,15 +443,109 @@ mod tests {
                     for c in 0..w {
                         let (fused, plain) = (v[r * w + c], expected[c]);
                         assert!(
-                            (fused - plain).abs() < 1e-6,
+                            (fused - plain).abs() < 1e-5,
                             "{h}x{w} {boundary:?} at {r},{c}: {fused} against {plain}"
                         );
                         assert!(
-                            (fresh[r * w + c] - plain).abs() < 1e-6,
+                            (fresh[r * w + c] - plain).abs() < 1e-5,
                             "{h}x{w} {boundary:?}"
                         );
                     }
                 }
+            }
+        }
+    }
+
+    /// One plane per split against the textbook over-relaxed updates with z and u kept
+    /// apart (Boyd et al. 2011, §3.4.3): z, u, the change of z and the primal residual
+    /// after plain passes, a pass that keeps z, and a check; isotropic and anisotropic.
+    #[test]
+    fn one_plane_per_split_follows_the_textbook_updates() {
+        let (h, w, alpha, t) = (19, 6, 1.6f32, 0.04f32);
+        for boundary in [Boundary::Circular, Boundary::Replicate] {
+            for isotropic in [true, false] {
+                let shape = Shape::new(h, w, boundary);
+                let start = wave(h, w, 0.7).mapv(|v| 0.5 + 0.6 * v);
+                let mut state = State::new(&start, boundary, alpha);
+                let (gx0, gy0) = gradient(&start, boundary);
+                let mut z = [gx0, gy0, row_major(&start).into_owned()];
+                let mut u = [vec![0.0f32; h * w], vec![0.0; h * w], vec![0.0; h * w]];
+                let (mut z_before, mut primal_sq) = (z.clone(), 0.0f64);
+                let mut v = vec![0.0f32; h * w];
+                let mut fused_sq = 0.0;
+                for (pass, a) in [0.31f32, 0.17, 0.23, 0.41].into_iter().enumerate() {
+                    let x = wave(h, w, a).mapv(|v| 0.5 + 0.7 * v);
+                    let (gx, gy) = gradient(&x, boundary);
+                    let g = [gx, gy, row_major(&x).into_owned()];
+                    z_before = z.clone();
+                    primal_sq = 0.0;
+                    for i in 0..h * w {
+                        let relaxed: Vec<f32> = (0..3)
+                            .map(|k| alpha * g[k][i] + (1.0 - alpha) * z[k][i])
+                            .collect();
+                        let s: Vec<f32> = (0..3).map(|k| relaxed[k] + u[k][i]).collect();
+                        let (sx, sy) = if isotropic {
+                            let m = (s[0] * s[0] + s[1] * s[1]).sqrt();
+                            let k = if m > 0.0 { (1.0 - t / m).max(0.0) } else { 0.0 };
+                            (k * s[0], k * s[1])
+                        } else {
+                            let soft = |v: f32| v.signum() * (v.abs() - t).max(0.0);
+                            (soft(s[0]), soft(s[1]))
+                        };
+                        let new = [sx, sy, s[2].clamp(0.0, 1.0)];
+                        for k in 0..3 {
+                            u[k][i] += relaxed[k] - new[k];
+                            z[k][i] = new[k];
+                            primal_sq += f64::from((g[k][i] - new[k]).powi(2));
+                        }
+                    }
+                    let x = row_major(&x);
+                    fused_sq = match (isotropic, pass) {
+                        (true, 0 | 1) => state.update::<true, false, false>(&x, &mut v, shape, t),
+                        (true, 2) => state.update::<true, true, false>(&x, &mut v, shape, t),
+                        (true, _) => state.update::<true, true, true>(&x, &mut v, shape, t),
+                        (false, 0 | 1) => state.update::<false, false, false>(&x, &mut v, shape, t),
+                        (false, 2) => state.update::<false, true, false>(&x, &mut v, shape, t),
+                        (false, _) => state.update::<false, true, true>(&x, &mut v, shape, t),
+                    };
+                }
+                let (u1x, u1y) = state.tv_duals();
+                let u2: Vec<f32> = state
+                    .w2
+                    .iter()
+                    .zip(&state.z2)
+                    .map(|(w, z)| w - (1.0 - alpha) * z)
+                    .collect();
+                let ours = [
+                    [&state.z1x, &state.z1y, &state.z2],
+                    [&u1x, &u1y, &u2],
+                    [&state.dz1x, &state.dz1y, &state.dz2],
+                ];
+                let changes: Vec<Vec<f32>> = (0..3)
+                    .map(|k| z[k].iter().zip(&z_before[k]).map(|(a, b)| a - b).collect())
+                    .collect();
+                let textbook = [
+                    [&z[0], &z[1], &z[2]],
+                    [&u[0], &u[1], &u[2]],
+                    [&changes[0], &changes[1], &changes[2]],
+                ];
+                for (field, (a, b)) in ["z", "u", "dz"].iter().zip(ours.iter().zip(&textbook)) {
+                    for k in 0..3 {
+                        let worst = a[k]
+                            .iter()
+                            .zip(b[k].iter())
+                            .map(|(a, b)| (a - b).abs())
+                            .fold(0.0f32, f32::max);
+                        assert!(
+                            worst < 1e-5,
+                            "{boundary:?} isotropic {isotropic}: {field}[{k}] off by {worst}"
+                        );
+                    }
+                }
+                assert!(
+                    (fused_sq - primal_sq).abs() < 1e-4 * primal_sq,
+                    "primal residual {fused_sq} against {primal_sq}"
+                );
             }
         }
     }

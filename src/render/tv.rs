@@ -33,6 +33,7 @@ impl Shape {
 }
 
 /// Forward differences of row `r` of `x` (row-major) into `gx`, `gy`.
+#[inline(always)]
 pub(super) fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usize) {
     let Shape { h, w, circular } = shape;
     let row = &x[r * w..(r + 1) * w];
@@ -84,6 +85,7 @@ pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): 
 
 /// [`adjoint_row`] from row `r`'s own fields and `up`, the row above's `py` (where the
 /// boundary has one): `None` leaves its term out, for a caller that adds it later.
+#[inline(always)]
 pub(super) fn adjoint_of_rows(
     out: &mut [f32],
     shape: Shape,
