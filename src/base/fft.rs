@@ -502,8 +502,9 @@ mod tests {
 
     #[test]
     fn filter_is_forward_then_the_column_change_then_inverse() {
-        // Odd, prime and large enough to run in parallel.
-        for (h, w) in [(7, 9), (13, 1), (1, 16), (131, 127)] {
+        // Odd, prime, one column or row, and (150 × 126) large enough to run in parallel,
+        // with partial bands and strips.
+        for (h, w) in [(7, 9), (13, 1), (1, 16), (131, 127), (150, 250), (33, 2)] {
             let plan = RealFft2::<f64>::new(h, w);
             let image = pseudo_random(h * w, 6);
             let change = |kx: usize, column: &mut [Complex<f64>]| {
