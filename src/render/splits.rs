@@ -275,21 +275,11 @@ impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
     type Output = f64;
     #[inline(always)]
     fn run(self) -> f64 {
-        let BandPass {
-            mut rows,
-            v_band,
-            tail,
-            scratch: s,
-            band,
-            x,
-            shape,
-            alpha,
-            t,
-        } = self;
+        let (mut rows, s, x, shape) = (self.rows, self.scratch, self.x, self.shape);
         let w = shape.w;
         let mut sum = 0.0f64;
-        for (i, out) in v_band.chunks_mut(w).enumerate() {
-            let r = band * BAND_ROWS + i;
+        for (i, out) in self.v_band.chunks_mut(w).enumerate() {
+            let r = self.band * BAND_ROWS + i;
             gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
             let Rows { w: combined, z, dz } = rows.row(i, w);
             sum += f64::from(z_kernel::<ISOTROPIC, KEEP, CHECK>(
@@ -298,14 +288,14 @@ impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
                 dz,
                 [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
                 [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
-                alpha,
-                t,
+                self.alpha,
+                self.t,
             ));
             let above = (i > 0).then_some(&s.py_above[..]);
             adjoint_of_rows(out, shape, r, (&s.px, &s.py, &s.q), above);
             std::mem::swap(&mut s.py, &mut s.py_above);
         }
-        tail.copy_from_slice(&s.py_above);
+        self.tail.copy_from_slice(&s.py_above);
         sum
     }
 }
