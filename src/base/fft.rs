@@ -234,13 +234,7 @@ impl<T: FftNum> RealFft2<T> {
         let rows_in = &rows[..];
         let strip = |scratch: &mut Vec<Complex<T>>, (s, out): (usize, &mut [Complex<T>])| {
             let (c0, count) = (s * STRIP, out.len() / h);
-            for r in 0..h {
-                prefetch_lines(rows_in, (r + AHEAD) * hw + c0, count);
-                let from = &rows_in[r * hw + c0..][..count];
-                for (dc, v) in from.iter().enumerate() {
-                    out[dc * h + r] = *v;
-                }
-            }
+            gather_transposed(rows_in, (hw, c0, count), out, h);
             for (dc, column) in out.chunks_mut(h).enumerate() {
                 self.cols_fwd.process_with_scratch(column, scratch);
                 f(c0 + dc, column);
@@ -265,13 +259,7 @@ impl<T: FftNum> RealFft2<T> {
         let band = |(gathered, scratch): &mut (Vec<Complex<T>>, Vec<Complex<T>>),
                     (b, out): (usize, &mut [T])| {
             let (r0, count) = (b * STRIP, out.len() / w);
-            for kx in 0..hw {
-                prefetch_lines(columns_in, (kx + AHEAD) * h + r0, count);
-                let from = &columns_in[kx * h + r0..][..count];
-                for (dr, v) in from.iter().enumerate() {
-                    gathered[dr * hw + kx] = *v;
-                }
-            }
+            gather_transposed(columns_in, (h, r0, count), gathered, hw);
             for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
                 self.inverse_row(src, dst, scratch);
             }
@@ -349,6 +337,24 @@ impl<T: FftNum> RealFft2<T> {
         self.c2r
             .process_with_scratch(src, dst, scratch)
             .expect("lengths are planned");
+    }
+}
+
+/// The gathers of [`RealFft2::filter`]: `count` values from `offset` in each of the `n`
+/// rows of `src` (row length `stride`), row `i`'s `j`-th value to `dst[j * n + i]`: a
+/// block of columns gathered as rows of `n`.
+fn gather_transposed<T: Copy>(
+    src: &[T],
+    (stride, offset, count): (usize, usize, usize),
+    dst: &mut [T],
+    n: usize,
+) {
+    for i in 0..n {
+        prefetch_lines(src, (i + AHEAD) * stride + offset, count);
+        let from = &src[i * stride + offset..][..count];
+        for (j, v) in from.iter().enumerate() {
+            dst[j * n + i] = *v;
+        }
     }
 }
 
