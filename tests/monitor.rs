@@ -556,44 +556,57 @@ fn headless_chromium_draws_the_trace_and_the_frame() {
         std::thread::sleep(Duration::from_millis(200));
     }
     let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("monitor-page.png");
-    let _ = std::fs::remove_file(&shot);
-    let profile = tempfile::tempdir().unwrap();
-    // `--timeout` shoots after 3 s of loading: the stream never finishes loading, and
-    // `--virtual-time-budget` waits for it forever.
-    let mut browser = Command::new(chromium)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--hide-scrollbars",
-            "--window-size=1400,1000",
-            "--timeout=3000",
-        ])
-        .arg(format!("--user-data-dir={}", profile.path().display()))
-        .arg(format!("--screenshot={}", shot.display()))
-        .arg(format!("http://{addr}/"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(90);
-    while browser.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = browser.kill();
-            panic!("chromium took over 90 s");
+    // The simulated subject blinks: a screenshot that caught a blink frame (no dark
+    // pupil) is taken again, up to three times.
+    let take = || {
+        let _ = std::fs::remove_file(&shot);
+        let profile = tempfile::tempdir().unwrap();
+        // `--timeout` shoots after 3 s of loading: the stream never finishes loading, and
+        // `--virtual-time-budget` waits for it forever.
+        let mut browser = Command::new(chromium)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--hide-scrollbars",
+                "--window-size=1400,1000",
+                "--timeout=3000",
+            ])
+            .arg(format!("--user-data-dir={}", profile.path().display()))
+            .arg(format!("--screenshot={}", shot.display()))
+            .arg(format!("http://{addr}/"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(90);
+        while browser.try_wait().unwrap().is_none() {
+            if Instant::now() > deadline {
+                let _ = browser.kill();
+                panic!("chromium took over 90 s");
+            }
+            std::thread::sleep(Duration::from_millis(100));
         }
-        std::thread::sleep(Duration::from_millis(100));
+        assert!(shot.exists(), "chromium wrote no screenshot");
+        let image = image::open(&shot).unwrap().to_rgb8();
+        let count = |f: &dyn Fn(&image::Rgb<u8>) -> bool| image.pixels().filter(|p| f(p)).count();
+        // The accommodation trace's blue (#1f5fbf), the pupil's green (#2e9e5b), and the
+        // camera frame's greys with the fit drawn in it.
+        let near = |p: &image::Rgb<u8>, c: [u8; 3]| (0..3).all(|i| p[i].abs_diff(c[i]) < 40);
+        let blue = count(&|p| near(p, [0x1f, 0x5f, 0xbf]));
+        let green = count(&|p| near(p, [0x2e, 0x9e, 0x5b]));
+        let dark = count(&|p| p[0] < 40 && p[1] < 40 && p[2] < 40);
+        (blue, green, dark)
+    };
+    let mut counts = take();
+    for _ in 1..3 {
+        if counts.2 > 5000 {
+            break;
+        }
+        counts = take();
     }
     run.finish();
-    assert!(shot.exists(), "chromium wrote no screenshot");
-    let image = image::open(&shot).unwrap().to_rgb8();
-    let count = |f: &dyn Fn(&image::Rgb<u8>) -> bool| image.pixels().filter(|p| f(p)).count();
-    // The accommodation trace's blue (#1f5fbf), the pupil's green (#2e9e5b), and the
-    // camera frame's greys with the fit drawn in it.
-    let near = |p: &image::Rgb<u8>, c: [u8; 3]| (0..3).all(|i| p[i].abs_diff(c[i]) < 40);
-    let blue = count(&|p| near(p, [0x1f, 0x5f, 0xbf]));
-    let green = count(&|p| near(p, [0x2e, 0x9e, 0x5b]));
-    let dark = count(&|p| p[0] < 40 && p[1] < 40 && p[2] < 40);
+    let (blue, green, dark) = counts;
     assert!(blue > 150, "{blue} trace pixels");
     assert!(green > 150, "{green} pupil-trace pixels");
     assert!(dark > 5000, "{dark} pupil pixels of the camera frame");
