@@ -20,10 +20,9 @@ use super::d_update::Update;
 use super::defaults::{DEFAULT_ITERATIONS, DEFAULT_RELAXATION, DEFAULT_TOLERANCE};
 use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
-use rayon::prelude::*;
 
 use super::splits::{PassKind, State};
-use super::tv::{Shape, TvKind, adjoint_row};
+use super::tv::{Shape, TvKind};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
@@ -198,7 +197,7 @@ pub fn admm(
             (TvKind::Anisotropic, PassKind::KeepZ) => State::update::<false, true, false>,
             (TvKind::Anisotropic, PassKind::Check) => State::update::<false, true, true>,
         };
-        let primal_sq = pass(&mut state, &row_major(&x), row_major_mut(&mut v), shape, t);
+        let squared = pass(&mut state, &row_major(&x), row_major_mut(&mut v), shape, t);
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
         }
@@ -258,20 +257,8 @@ pub fn admm(
             continue;
         }
         // Dual residual ρ||∇ᵀΔz₁ + Δz₂|| (Boyd §3.3), balanced against the primal one.
-        let changes = (&state.dz1x[..], &state.dz1y[..], &state.dz2[..]);
-        let dual_sq: f64 = (0..h)
-            .into_par_iter()
-            .map(|r| {
-                let mut d_row = vec![0.0f32; w];
-                adjoint_row(&mut d_row, shape, r, changes);
-                d_row
-                    .iter()
-                    .map(|v| f64::from(*v) * f64::from(*v))
-                    .sum::<f64>()
-            })
-            .sum();
-        let primal = primal_sq.sqrt();
-        let dual = f64::from(rho) * dual_sq.sqrt();
+        let primal = squared.primal_sq.sqrt();
+        let dual = f64::from(rho) * squared.dual_sq.sqrt();
         residuals = (primal, dual);
         if options.adaptive_rho {
             let factor = if primal > BALANCE_MU * dual {

@@ -34,16 +34,42 @@ pub(super) struct State {
     pub(super) z1x: Vec<f32>,
     pub(super) z1y: Vec<f32>,
     pub(super) z2: Vec<f32>,
-    pub(super) dz1x: Vec<f32>,
-    pub(super) dz1y: Vec<f32>,
-    pub(super) dz2: Vec<f32>,
     alpha: f32,
-    /// Each band's last `py = z₁ᵧ − u₁ᵧ`, for the next band's first row.
-    band_last_py: Vec<f32>,
+    /// Each band's seams with its neighbours, [`SEAM_ROWS`] rows of `w` per band.
+    seams: Vec<f32>,
+}
+
+/// The rows a band leaves for the fix-up after all bands ran: its last row's `py` (for
+/// the next band's first `v` row), and on checks its last row's change of `py` and its
+/// first row's dual-residual terms without the row above's share.
+const SEAM_ROWS: usize = 3;
+
+/// Squared residuals of a check pass: primal `||∇x − z₁||² + ||x − z₂||²` and dual
+/// `||∇ᵀΔz₁ + Δz₂||²` (Boyd et al. 2011, §3.3, before the factor ρ).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(super) struct Residuals {
+    pub(super) primal_sq: f64,
+    pub(super) dual_sq: f64,
+}
+
+impl std::ops::Add for Residuals {
+    type Output = Residuals;
+    fn add(self, other: Residuals) -> Residuals {
+        Residuals {
+            primal_sq: self.primal_sq + other.primal_sq,
+            dual_sq: self.dual_sq + other.dual_sq,
+        }
+    }
+}
+
+impl std::iter::Sum for Residuals {
+    fn sum<I: Iterator<Item = Residuals>>(iter: I) -> Residuals {
+        iter.fold(Residuals::default(), |a, b| a + b)
+    }
 }
 
 /// What a pass of [`State::update`] does besides the update: nothing (the common pass),
-/// keep z (the pass before a check), or check (keep z, its change and the residuals).
+/// keep z (the pass before a check), or check (keep z and compute the residuals).
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub(super) enum PassKind {
     Plain,
@@ -51,11 +77,10 @@ pub(super) enum PassKind {
     Check,
 }
 
-/// Some consecutive rows of [`State`]: w₁ₓ, w₁ᵧ, w₂; z; the change of z.
+/// Some consecutive rows of [`State`]: w₁ₓ, w₁ᵧ, w₂; z.
 pub(super) struct Rows<'a> {
     w: [&'a mut [f32]; 3],
     z: [&'a mut [f32]; 3],
-    dz: [&'a mut [f32]; 3],
 }
 
 impl Rows<'_> {
@@ -68,13 +93,13 @@ impl Rows<'_> {
         Rows {
             w: part(&mut self.w, &at),
             z: part(&mut self.z, &at),
-            dz: part(&mut self.dz, &at),
         }
     }
 }
 
-/// A row's scratch in the fused pass: `∇x`, the residual terms, `z − u` of this row and
-/// the row above's `py`.
+/// A row's scratch in the fused pass: `∇x`, the primal residual terms, `z − u` of this
+/// row and the row above's `py`; on checks the change of z, the row above's change of
+/// `py` and the dual residual terms.
 struct Scratch {
     gx: Vec<f32>,
     gy: Vec<f32>,
@@ -83,6 +108,11 @@ struct Scratch {
     py: Vec<f32>,
     q: Vec<f32>,
     py_above: Vec<f32>,
+    dpx: Vec<f32>,
+    dpy: Vec<f32>,
+    dq: Vec<f32>,
+    dpy_above: Vec<f32>,
+    dual: Vec<f32>,
 }
 
 impl Scratch {
@@ -95,7 +125,12 @@ impl Scratch {
             px: row.clone(),
             py: row.clone(),
             q: row.clone(),
-            py_above: row,
+            py_above: row.clone(),
+            dpx: row.clone(),
+            dpy: row.clone(),
+            dq: row.clone(),
+            dpy_above: row.clone(),
+            dual: row,
         }
     }
 }
@@ -106,19 +141,15 @@ impl State {
         let (z1x, z1y) = gradient(x, boundary);
         let z2 = row_major(x).into_owned();
         let combined = |z: &[f32]| z.iter().map(|z| (1.0 - alpha) * z).collect::<Vec<f32>>();
-        let zeros = vec![0.0f32; z2.len()];
         let (h, w) = x.dim();
         State {
-            band_last_py: vec![0.0; h.div_ceil(BAND_ROWS) * w],
+            seams: vec![0.0; h.div_ceil(BAND_ROWS) * SEAM_ROWS * w],
             w1x: combined(&z1x),
             w1y: combined(&z1y),
             w2: combined(&z2),
             z1x,
             z1y,
             z2,
-            dz1x: zeros.clone(),
-            dz1y: zeros.clone(),
-            dz2: zeros,
             alpha,
         }
     }
@@ -140,15 +171,11 @@ impl State {
             self.z1x.par_chunks_mut(len),
             self.z1y.par_chunks_mut(len),
             self.z2.par_chunks_mut(len),
-            self.dz1x.par_chunks_mut(len),
-            self.dz1y.par_chunks_mut(len),
-            self.dz2.par_chunks_mut(len),
         )
             .into_par_iter()
-            .map(|(w1x, w1y, w2, z1x, z1y, z2, dz1x, dz1y, dz2)| Rows {
+            .map(|(w1x, w1y, w2, z1x, z1y, z2)| Rows {
                 w: [w1x, w1y, w2],
                 z: [z1x, z1y, z2],
-                dz: [dz1x, dz1y, dz2],
             })
     }
 
@@ -188,30 +215,29 @@ impl State {
     /// The z- and u-updates at the relaxed point (TV shrink, isotropic or a soft
     /// threshold at `t = ψ/ρ`; the box clip) from `x`, fused with `∇x` and with the next
     /// right-hand side, written to `v`. `KEEP` writes z; `CHECK` (which needs the previous
-    /// pass to have kept z) also its change, and returns the squared primal residual
-    /// (0 otherwise).
+    /// pass to have kept z) also returns the squared residuals (zero otherwise).
     pub(super) fn update<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
         &mut self,
         x: &[f32],
         v: &mut [f32],
         shape: Shape,
         t: f32,
-    ) -> f64 {
+    ) -> Residuals {
         let w = shape.w;
         let alpha = self.alpha;
-        let mut tails = std::mem::take(&mut self.band_last_py);
-        let primal_sq = self
+        let mut seams = std::mem::take(&mut self.seams);
+        let mut residuals = self
             .par_bands(BAND_ROWS * w)
             .zip(v.par_chunks_mut(BAND_ROWS * w))
-            .zip(tails.par_chunks_mut(w))
+            .zip(seams.par_chunks_mut(SEAM_ROWS * w))
             .enumerate()
             .map_init(
                 || Scratch::new(w),
-                |s, (band, ((rows, v_band), tail))| {
+                |s, (band, ((rows, v_band), seam))| {
                     wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
                         rows,
                         v_band,
-                        tail,
+                        seam,
                         scratch: s,
                         band,
                         x,
@@ -221,21 +247,42 @@ impl State {
                     })
                 },
             )
-            .sum::<f64>();
-        // The first row of each band: the row above's `py`, the previous band's last.
-        let bands = tails.len() / w;
-        v.par_chunks_mut(BAND_ROWS * w)
+            .sum::<Residuals>();
+        // The first row of each band: the row above's `py` (and on checks its change of
+        // `py`), the previous band's last.
+        let bands = seams.len() / (SEAM_ROWS * w);
+        let seams_in = &seams[..];
+        residuals.dual_sq += v
+            .par_chunks_mut(BAND_ROWS * w)
             .enumerate()
-            .for_each(|(band, v_band)| {
-                if row_above(band * BAND_ROWS, shape).is_some() {
+            .map(|(band, v_band)| {
+                let own = &seams_in[band * SEAM_ROWS * w..][..SEAM_ROWS * w];
+                let above = row_above(band * BAND_ROWS, shape).map(|_| {
                     let above = (band + bands - 1) % bands;
-                    for (o, py) in v_band[..w].iter_mut().zip(&tails[above * w..][..w]) {
+                    &seams_in[above * SEAM_ROWS * w..][..SEAM_ROWS * w]
+                });
+                if let Some(above) = above {
+                    for (o, py) in v_band[..w].iter_mut().zip(&above[..w]) {
                         *o += py;
                     }
                 }
-            });
-        self.band_last_py = tails;
-        primal_sq
+                if !CHECK {
+                    return 0.0;
+                }
+                let first_dual = &own[2 * w..3 * w];
+                let dual_sq = match above {
+                    Some(above) => first_dual
+                        .iter()
+                        .zip(&above[w..2 * w])
+                        .map(|(d, dpy)| f64::from(d + dpy).powi(2))
+                        .sum(),
+                    None => first_dual.iter().map(|d| f64::from(*d).powi(2)).sum(),
+                };
+                dual_sq
+            })
+            .sum::<f64>();
+        self.seams = seams;
+        residuals
     }
 
     /// Scaled duals `u = y/ρ` change inversely with ρ, and `w` and the right-hand side
@@ -255,12 +302,13 @@ impl State {
     }
 }
 
-/// One band of [`State::update`], top to bottom: each row's ∇x, z-kernel and adjoint, and
-/// the last row's `py` into `tail`; the band's squared primal residual on `CHECK`.
+/// One band of [`State::update`], top to bottom: each row's ∇x, z-kernel and adjoint,
+/// the last row's `py` into `seam`; on `CHECK` the band's squared residuals, its first
+/// row's dual terms and its last row's change of `py` into `seam` for the fix-up.
 struct BandPass<'a, 'b, const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> {
     rows: Rows<'a>,
     v_band: &'a mut [f32],
-    tail: &'a mut [f32],
+    seam: &'a mut [f32],
     scratch: &'b mut Scratch,
     band: usize,
     x: &'b [f32],
@@ -272,20 +320,22 @@ struct BandPass<'a, 'b, const ISOTROPIC: bool, const KEEP: bool, const CHECK: bo
 impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
     for BandPass<'_, '_, ISOTROPIC, KEEP, CHECK>
 {
-    type Output = f64;
+    type Output = Residuals;
     #[inline(always)]
-    fn run(self) -> f64 {
+    fn run(self) -> Residuals {
         let (mut rows, s, x, shape) = (self.rows, self.scratch, self.x, self.shape);
         let w = shape.w;
-        let mut sum = 0.0f64;
+        let mut residuals = Residuals::default();
+        let (last_py, rest) = self.seam.split_at_mut(w);
+        let (last_dpy, first_dual) = rest.split_at_mut(w);
         for (i, out) in self.v_band.chunks_mut(w).enumerate() {
             let r = self.band * BAND_ROWS + i;
             gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
-            let Rows { w: combined, z, dz } = rows.row(i, w);
-            sum += f64::from(z_kernel::<ISOTROPIC, KEEP, CHECK>(
+            let Rows { w: combined, z } = rows.row(i, w);
+            residuals.primal_sq += f64::from(z_kernel::<ISOTROPIC, KEEP, CHECK>(
                 combined,
                 z,
-                dz,
+                [&mut s.dpx, &mut s.dpy, &mut s.dq],
                 [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
                 [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
                 self.alpha,
@@ -294,9 +344,23 @@ impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
             let above = (i > 0).then_some(&s.py_above[..]);
             adjoint_of_rows(out, shape, r, (&s.px, &s.py, &s.q), above);
             std::mem::swap(&mut s.py, &mut s.py_above);
+            if CHECK {
+                // ∇ᵀΔz₁ + Δz₂, the same adjoint; the first row's waits for the row above.
+                let above = (i > 0).then_some(&s.dpy_above[..]);
+                adjoint_of_rows(&mut s.dual, shape, r, (&s.dpx, &s.dpy, &s.dq), above);
+                if i == 0 {
+                    first_dual.copy_from_slice(&s.dual);
+                } else {
+                    residuals.dual_sq += f64::from(lane_sum(&s.dual, |d| d * d));
+                }
+                std::mem::swap(&mut s.dpy, &mut s.dpy_above);
+            }
         }
-        self.tail.copy_from_slice(&s.py_above);
-        sum
+        last_py.copy_from_slice(&s.py_above);
+        if CHECK {
+            last_dpy.copy_from_slice(&s.dpy_above);
+        }
+        residuals
     }
 }
 
@@ -313,8 +377,8 @@ fn row_above(r: usize, shape: Shape) -> Option<usize> {
 }
 
 /// One row of [`State::update`]: w in place, z written on `KEEP` (on `CHECK` after its
-/// change went to dz), `z − u` into `px`, `py`, `q`, on `CHECK` the squared residual
-/// terms into `residual` and their sum returned. Its slices arrive as parameters, which
+/// change went to `dz`), `z − u` into `px`, `py`, `q`, on `CHECK` the squared primal
+/// residual terms into `residual` and their sum returned. Its slices arrive as parameters, which
 /// tells the compiler they do not overlap (fields of a struct would not), and the loop is
 /// branch-free (min/max, not `clamp` with a variable bound, which asserts), so it
 /// vectorises.
@@ -369,14 +433,19 @@ fn z_kernel<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
     if !CHECK {
         return 0.0;
     }
-    // Lane-wise partial sums: one f32 accumulator is a serial dependency the compiler
-    // may not reorder, and would keep the loop above scalar.
+    lane_sum(residual, |v| v)
+}
+
+/// `Σ f(v)` in eight lane-wise partial sums: one f32 accumulator is a serial dependency
+/// the compiler may not reorder, and would keep the loop scalar.
+#[inline(always)]
+fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let mut lanes = [0.0f32; 8];
-    let chunks = residual.chunks_exact(8);
-    let tail: f32 = chunks.remainder().iter().sum();
+    let chunks = values.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().map(|v| f(*v)).sum();
     for chunk in chunks {
         for (lane, v) in lanes.iter_mut().zip(chunk) {
-            *lane += v;
+            *lane += f(*v);
         }
     }
     lanes.iter().sum::<f32>() + tail
@@ -447,11 +516,12 @@ mod tests {
     }
 
     /// One plane per split against the textbook over-relaxed updates with z and u kept
-    /// apart (Boyd et al. 2011, §3.4.3): z, u, the change of z and the primal residual
-    /// after plain passes, a pass that keeps z, and a check; isotropic and anisotropic.
+    /// apart (Boyd et al. 2011, §3.4.3): z, u and the primal and dual residuals after
+    /// plain passes, a pass that keeps z, and a check; both boundaries, isotropic and
+    /// anisotropic, heights over one band with a partial last band.
     #[test]
     fn one_plane_per_split_follows_the_textbook_updates() {
-        let (h, w, alpha, t) = (19, 6, 1.6f32, 0.04f32);
+        let (h, w, alpha, t) = (35, 6, 1.6f32, 0.04f32);
         for boundary in [Boundary::Circular, Boundary::Replicate] {
             for isotropic in [true, false] {
                 let shape = Shape::new(h, w, boundary);
@@ -462,7 +532,7 @@ mod tests {
                 let mut u = [vec![0.0f32; h * w], vec![0.0; h * w], vec![0.0; h * w]];
                 let (mut z_before, mut primal_sq) = (z.clone(), 0.0f64);
                 let mut v = vec![0.0f32; h * w];
-                let mut fused_sq = 0.0;
+                let mut fused = Residuals::default();
                 for (pass, a) in [0.31f32, 0.17, 0.23, 0.41].into_iter().enumerate() {
                     let x = wave(h, w, a).mapv(|v| 0.5 + 0.7 * v);
                     let (gx, gy) = gradient(&x, boundary);
@@ -490,7 +560,7 @@ mod tests {
                         }
                     }
                     let x = row_major(&x);
-                    fused_sq = match (isotropic, pass) {
+                    fused = match (isotropic, pass) {
                         (true, 0 | 1) => state.update::<true, false, false>(&x, &mut v, shape, t),
                         (true, 2) => state.update::<true, true, false>(&x, &mut v, shape, t),
                         (true, _) => state.update::<true, true, true>(&x, &mut v, shape, t),
@@ -506,20 +576,9 @@ mod tests {
                     .zip(&state.z2)
                     .map(|(w, z)| w - (1.0 - alpha) * z)
                     .collect();
-                let ours = [
-                    [&state.z1x, &state.z1y, &state.z2],
-                    [&u1x, &u1y, &u2],
-                    [&state.dz1x, &state.dz1y, &state.dz2],
-                ];
-                let changes: Vec<Vec<f32>> = (0..3)
-                    .map(|k| z[k].iter().zip(&z_before[k]).map(|(a, b)| a - b).collect())
-                    .collect();
-                let textbook = [
-                    [&z[0], &z[1], &z[2]],
-                    [&u[0], &u[1], &u[2]],
-                    [&changes[0], &changes[1], &changes[2]],
-                ];
-                for (field, (a, b)) in ["z", "u", "dz"].iter().zip(ours.iter().zip(&textbook)) {
+                let ours = [[&state.z1x, &state.z1y, &state.z2], [&u1x, &u1y, &u2]];
+                let textbook = [[&z[0], &z[1], &z[2]], [&u[0], &u[1], &u[2]]];
+                for (field, (a, b)) in ["z", "u"].iter().zip(ours.iter().zip(&textbook)) {
                     for k in 0..3 {
                         let worst = a[k]
                             .iter()
@@ -532,9 +591,24 @@ mod tests {
                         );
                     }
                 }
+                let changes: Vec<Vec<f32>> = (0..3)
+                    .map(|k| z[k].iter().zip(&z_before[k]).map(|(a, b)| a - b).collect())
+                    .collect();
+                let mut dual_sq = 0.0f64;
+                for r in 0..h {
+                    let mut row = vec![0.0f32; w];
+                    adjoint_row(&mut row, shape, r, (&changes[0], &changes[1], &changes[2]));
+                    dual_sq += row.iter().map(|d| f64::from(*d).powi(2)).sum::<f64>();
+                }
                 assert!(
-                    (fused_sq - primal_sq).abs() < 1e-4 * primal_sq,
-                    "primal residual {fused_sq} against {primal_sq}"
+                    (fused.primal_sq - primal_sq).abs() < 1e-4 * primal_sq,
+                    "primal residual {} against {primal_sq}",
+                    fused.primal_sq
+                );
+                assert!(
+                    dual_sq > 0.0 && (fused.dual_sq - dual_sq).abs() < 1e-4 * dual_sq,
+                    "{boundary:?} isotropic {isotropic}: dual residual {} against {dual_sq}",
+                    fused.dual_sq
                 );
             }
         }
