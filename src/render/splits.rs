@@ -270,15 +270,14 @@ impl State {
                     return 0.0;
                 }
                 let first_dual = &own[2 * w..3 * w];
-                let dual_sq = match above {
+                match above {
                     Some(above) => first_dual
                         .iter()
                         .zip(&above[w..2 * w])
                         .map(|(d, dpy)| f64::from(d + dpy).powi(2))
                         .sum(),
                     None => first_dual.iter().map(|d| f64::from(*d).powi(2)).sum(),
-                };
-                dual_sq
+                }
             })
             .sum::<f64>();
         self.seams = seams;
