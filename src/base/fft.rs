@@ -212,37 +212,64 @@ impl<T: FftNum> RealFft2<T> {
     /// `output = inverse(f(forward(input)))` (unnormalised, like [`RealFft2::inverse`]),
     /// where `f(kx, column)` changes spectrum column `kx` (its `h` frequencies `ky`, the
     /// transposed layout's `spectrum[kx * h ..][..h]`) in place. The spectrum is never
-    /// transposed as a whole: a strip of [`STRIP`] columns is gathered from the row stage
-    /// while its rows are in cache, transformed, changed by `f` and transformed back in
-    /// place, and the inverse row stage gathers its rows from the strips the same way.
-    /// One pass over the spectrum each way instead of five, for filters, solves and
-    /// anything else diagonal in it.
+    /// transposed as a whole: the forward row stage, [`RealFft2::columns`] and
+    /// [`RealFft2::inverse_rows`] band by band. One pass over the spectrum each way
+    /// instead of five, for filters, solves and anything else diagonal in it.
     pub fn filter<F>(&self, input: &[T], output: &mut [T], f: F)
     where
         F: Fn(usize, &mut [Complex<T>]) + Sync,
     {
-        let (h, w, hw) = (self.h, self.w, self.half_w());
+        let (h, w) = (self.h, self.w);
         assert_eq!(output.len(), h * w);
         let mut rows = self.take_rows();
         let mut columns = self.take_rows();
         self.rows_forward(input, &mut rows);
+        self.columns(&rows, &mut columns, f);
+        self.give_rows(rows);
+        let columns_in = &columns[..];
+        let band = |scratch: &mut RowScratch<T>, (b, out): (usize, &mut [T])| {
+            self.inverse_rows(columns_in, b * STRIP, out, scratch);
+        };
+        if output.len() >= PARALLEL_MIN {
+            output
+                .par_chunks_mut(STRIP * w)
+                .enumerate()
+                .for_each_init(|| self.row_scratch(), band);
+        } else {
+            let mut scratch = self.row_scratch();
+            for chunk in output.chunks_mut(STRIP * w).enumerate() {
+                band(&mut scratch, chunk);
+            }
+        }
+        self.give_rows(columns);
+    }
+
+    /// The middle of [`RealFft2::filter`]: from the forward row stage's output `rows`
+    /// (`h` rows of `w/2+1`), each spectrum column transformed, changed by `f`
+    /// and transformed back into `columns` (transposed layout), a strip of [`STRIP`]
+    /// columns at a time gathered from `rows` while its rows are in cache.
+    pub fn columns<F>(&self, rows: &[Complex<T>], columns: &mut [Complex<T>], f: F)
+    where
+        F: Fn(usize, &mut [Complex<T>]) + Sync,
+    {
+        let (h, hw) = (self.h, self.half_w());
+        assert_eq!(rows.len(), self.spectrum_len());
+        assert_eq!(columns.len(), self.spectrum_len());
         let scratch_len = self
             .cols_fwd
             .get_inplace_scratch_len()
             .max(self.cols_inv.get_inplace_scratch_len());
         let zero = Complex::new(T::zero(), T::zero());
-        let rows_in = &rows[..];
         let strip = |scratch: &mut Vec<Complex<T>>, (s, out): (usize, &mut [Complex<T>])| {
             let (c0, count) = (s * STRIP, out.len() / h);
-            gather_transposed(rows_in, (hw, c0, count), out, h);
+            gather_transposed(rows, (hw, c0, count), out, h);
             for (dc, column) in out.chunks_mut(h).enumerate() {
                 self.cols_fwd.process_with_scratch(column, scratch);
                 f(c0 + dc, column);
                 self.cols_inv.process_with_scratch(column, scratch);
             }
         };
-        let parallel = columns.len() >= PARALLEL_MIN;
-        if parallel {
+        if columns.len() >= PARALLEL_MIN {
             columns
                 .par_chunks_mut(STRIP * h)
                 .enumerate()
@@ -253,34 +280,51 @@ impl<T: FftNum> RealFft2<T> {
                 strip(&mut scratch, chunk);
             }
         }
-        self.give_rows(rows);
-        // The inverse row stage, STRIP rows at a time gathered from the columns.
-        let columns_in = &columns[..];
-        let band = |(gathered, scratch): &mut (Vec<Complex<T>>, Vec<Complex<T>>),
-                    (b, out): (usize, &mut [T])| {
-            let (r0, count) = (b * STRIP, out.len() / w);
-            gather_transposed(columns_in, (h, r0, count), gathered, hw);
-            for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
-                self.inverse_row(src, dst, scratch);
-            }
-        };
-        let init = || (vec![zero; STRIP * hw], self.c2r.make_scratch_vec());
-        if parallel {
-            output
-                .par_chunks_mut(STRIP * w)
-                .enumerate()
-                .for_each_init(init, band);
-        } else {
-            let mut state = init();
-            for chunk in output.chunks_mut(STRIP * w).enumerate() {
-                band(&mut state, chunk);
-            }
+    }
+
+    /// Scratch for [`RealFft2::inverse_rows`] and [`RealFft2::forward_row`], one per thread.
+    pub fn row_scratch(&self) -> RowScratch<T> {
+        RowScratch {
+            gathered: Vec::new(),
+            inverse: self.c2r.make_scratch_vec(),
+            forward: self.r2c.make_scratch_vec(),
         }
-        self.give_rows(columns);
+    }
+
+    /// The end of [`RealFft2::filter`] for image rows `first..first + out.len() / w`:
+    /// their half spectra gathered from `columns` (the output of [`RealFft2::columns`])
+    /// and transformed back to real rows in `out`.
+    pub fn inverse_rows(
+        &self,
+        columns: &[Complex<T>],
+        first: usize,
+        out: &mut [T],
+        scratch: &mut RowScratch<T>,
+    ) {
+        let (h, w, hw) = (self.h, self.w, self.half_w());
+        let count = out.len() / w;
+        assert!(out.len() == count * w && first + count <= h);
+        assert_eq!(columns.len(), self.spectrum_len());
+        let RowScratch {
+            gathered, inverse, ..
+        } = scratch;
+        gathered.resize(count * hw, Complex::new(T::zero(), T::zero()));
+        gather_transposed(columns, (h, first, count), gathered, hw);
+        for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
+            self.inverse_row(src, dst, inverse);
+        }
+    }
+
+    /// One row of the forward row stage: `row`'s half spectrum into `out` (`w/2+1`
+    /// values); `row` is used as scratch.
+    pub fn forward_row(&self, row: &mut [T], out: &mut [Complex<T>], scratch: &mut RowScratch<T>) {
+        self.r2c
+            .process_with_scratch(row, out, &mut scratch.forward)
+            .expect("lengths are planned");
     }
 
     /// The row stage of the forward transform: each image row's half spectrum.
-    fn rows_forward(&self, image: &[T], rows: &mut [Complex<T>]) {
+    pub fn rows_forward(&self, image: &[T], rows: &mut [Complex<T>]) {
         let (w, hw) = (self.w, self.half_w());
         assert_eq!(image.len(), self.h * w);
         let r2c = &self.r2c;
@@ -340,10 +384,50 @@ impl<T: FftNum> RealFft2<T> {
     }
 }
 
+/// Per-thread buffers of the row stages run one row or band at a time.
+pub struct RowScratch<T: FftNum> {
+    gathered: Vec<Complex<T>>,
+    inverse: Vec<Complex<T>>,
+    forward: Vec<Complex<T>>,
+}
+
 /// The gathers of [`RealFft2::filter`]: `count` values from `offset` in each of the `n`
 /// rows of `src` (row length `stride`), row `i`'s `j`-th value to `dst[j * n + i]`: a
-/// block of columns gathered as rows of `n`.
+/// block of columns gathered as rows of `n`. Eight-byte values (complex f32) go four by
+/// four through AVX registers where the CPU has them; the scalar loop's stores, one
+/// value to each of `count` rows, were a sixth of an ADMM solve's time.
 fn gather_transposed<T: Copy>(
+    src: &[T],
+    (stride, offset, count): (usize, usize, usize),
+    dst: &mut [T],
+    n: usize,
+) {
+    if n == 0 || count == 0 {
+        return;
+    }
+    assert!(offset + count <= stride && (n - 1) * stride + offset + count <= src.len());
+    assert!(count * n <= dst.len());
+    #[cfg(target_arch = "x86_64")]
+    if std::mem::size_of::<T>() == 8 && std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the bounds of every read and write were asserted above; eight-byte
+        // values are moved as bits (unaligned loads and stores, no arithmetic); the CPU
+        // was just found to have AVX.
+        unsafe {
+            gather_transposed_avx(
+                src.as_ptr().cast(),
+                (stride, offset, count),
+                dst.as_mut_ptr().cast(),
+                n,
+                src.len(),
+            );
+        }
+        return;
+    }
+    gather_transposed_scalar(src, (stride, offset, count), dst, n);
+}
+
+/// [`gather_transposed`] one value at a time.
+fn gather_transposed_scalar<T: Copy>(
     src: &[T],
     (stride, offset, count): (usize, usize, usize),
     dst: &mut [T],
@@ -354,6 +438,75 @@ fn gather_transposed<T: Copy>(
         let from = &src[i * stride + offset..][..count];
         for (j, v) in from.iter().enumerate() {
             dst[j * n + i] = *v;
+        }
+    }
+}
+
+/// [`gather_transposed`] for eight-byte values: 4 × 4 blocks loaded as four rows of four,
+/// transposed in registers, stored as four runs of four.
+///
+/// # Safety
+/// The CPU has AVX; `src` holds `src_len` values with `(n − 1)·stride + offset + count`
+/// of them in bounds, and `dst` holds at least `count·n`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn gather_transposed_avx(
+    src: *const f64,
+    (stride, offset, count): (usize, usize, usize),
+    dst: *mut f64,
+    n: usize,
+    src_len: usize,
+) {
+    use std::arch::x86_64::{
+        _MM_HINT_T0, _mm_prefetch, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd,
+        _mm256_unpackhi_pd, _mm256_unpacklo_pd,
+    };
+    // SAFETY: every offset below is within the bounds the caller guarantees.
+    unsafe {
+        let mut i = 0;
+        while i + 4 <= n {
+            // The lines of the four rows AHEAD rows on (a hint: it never faults).
+            for k in 0..4 {
+                let at = (i + k + AHEAD) * stride + offset;
+                if at + count <= src_len {
+                    let mut j = 0;
+                    while j < count {
+                        _mm_prefetch::<_MM_HINT_T0>(src.add(at + j).cast());
+                        j += 8;
+                    }
+                    _mm_prefetch::<_MM_HINT_T0>(src.add(at + count - 1).cast());
+                }
+            }
+            let row = |k: usize| src.add((i + k) * stride + offset);
+            let mut j = 0;
+            while j + 4 <= count {
+                let (a, b, c, d) = (
+                    _mm256_loadu_pd(row(0).add(j)),
+                    _mm256_loadu_pd(row(1).add(j)),
+                    _mm256_loadu_pd(row(2).add(j)),
+                    _mm256_loadu_pd(row(3).add(j)),
+                );
+                // [a0 b0 a2 b2], [a1 b1 a3 b3], [c0 d0 c2 d2], [c1 d1 c3 d3].
+                let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+                let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
+                let out = |jj: usize| dst.add((j + jj) * n + i);
+                _mm256_storeu_pd(out(0), _mm256_permute2f128_pd::<0x20>(ab_even, cd_even));
+                _mm256_storeu_pd(out(1), _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd));
+                _mm256_storeu_pd(out(2), _mm256_permute2f128_pd::<0x31>(ab_even, cd_even));
+                _mm256_storeu_pd(out(3), _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd));
+                j += 4;
+            }
+            for jj in j..count {
+                for k in 0..4 {
+                    *dst.add(jj * n + i + k) = *row(k).add(jj);
+                }
+            }
+            i += 4;
+        }
+        for i in i..n {
+            for j in 0..count {
+                *dst.add(j * n + i) = *src.add(i * stride + offset + j);
+            }
         }
     }
 }
@@ -534,6 +687,39 @@ mod tests {
                     "{h}x{w}: {a} against {b}"
                 );
             }
+        }
+    }
+
+    /// The four-by-four register path against the scalar loop, on sizes that are and are
+    /// not multiples of four, a block at the end of its rows, and one row or value.
+    #[test]
+    fn the_gathers_wide_path_moves_what_the_scalar_loop_moves() {
+        for (n, stride, offset, count) in [
+            (1080, 961, 16, 16),
+            (961, 1080, 1072, 8),
+            (17, 9, 3, 6),
+            (5, 7, 0, 7),
+            (3, 5, 4, 1),
+            (1, 4, 1, 3),
+            (13, 21, 2, 17),
+        ] {
+            let values = pseudo_random(n * stride * 2, 9);
+            let src: Vec<Complex<f32>> = values
+                .chunks(2)
+                .map(|p| Complex::new(p[0] as f32, p[1] as f32))
+                .collect();
+            let mut wide = vec![Complex::new(f32::NAN, 0.0); count * n];
+            let mut scalar = wide.clone();
+            gather_transposed(&src, (stride, offset, count), &mut wide, n);
+            gather_transposed_scalar(&src, (stride, offset, count), &mut scalar, n);
+            assert!(
+                wide == scalar,
+                "{n} rows of {stride}, {count} from {offset}"
+            );
+            assert_eq!(
+                scalar[(count - 1) * n + n - 1],
+                src[(n - 1) * stride + offset + count - 1]
+            );
         }
     }
 

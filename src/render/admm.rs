@@ -15,13 +15,15 @@
 
 use std::time::Instant;
 
+use rustfft::num_complex::Complex;
+
 use super::RenderError;
 use super::d_update::Update;
 use super::defaults::{DEFAULT_ITERATIONS, DEFAULT_RELAXATION, DEFAULT_TOLERANCE};
 use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 
-use super::splits::{PassKind, State};
+use super::splits::{Frame, PassKind, Spectrum, State};
 use super::tv::{Shape, TvKind};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -150,6 +152,9 @@ pub fn admm(
     let mut state = State::new(&x, problem.boundary, alpha);
     let mut v = Plane::zeros((h, w));
     state.right_hand_side(row_major_mut(&mut v), shape);
+    // With circular boundaries v lives as its row spectra between passes, and the pass
+    // takes x band by band from the D-update's column stage (`Frame::Spectrum`).
+    let mut spectra = None;
     let initial_rho = options
         .rho
         .unwrap_or_else(|| scaled_rho(problem.psi, update.kernel_gain_sq()));
@@ -185,9 +190,8 @@ pub fn admm(
             (false, true) => PassKind::KeepZ,
             (false, false) => PassKind::Plain,
         };
-        update.solve(&v, rho, cg_tolerance, &mut x);
-        // z- and u-updates at the relaxed point, fused with ∇x, the residual sums and the
-        // next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
+        // The D-update, then the z- and u-updates at the relaxed point, fused with ∇x, the
+        // residual sums and the next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
         let t = psi / rho;
         let pass = match (tv, kind) {
             (TvKind::Isotropic, PassKind::Plain) => State::update::<true, false, false>,
@@ -197,7 +201,33 @@ pub fn admm(
             (TvKind::Anisotropic, PassKind::KeepZ) => State::update::<false, true, false>,
             (TvKind::Anisotropic, PassKind::Check) => State::update::<false, true, true>,
         };
-        let squared = pass(&mut state, &row_major(&x), row_major_mut(&mut v), shape, t);
+        let squared = match (&update, &mut spectra) {
+            (Update::Circular(circular), spectra) => {
+                let plan = circular.plan();
+                let (rows, columns) = spectra.get_or_insert_with(|| {
+                    let mut rows = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+                    plan.rows_forward(&row_major(&v), &mut rows);
+                    (rows, vec![Complex::new(0.0, 0.0); plan.spectrum_len()])
+                });
+                circular.solve_columns(rows, rho, columns);
+                let spectrum = Spectrum {
+                    plan,
+                    columns,
+                    rows,
+                    x: row_major_mut(&mut x),
+                    write_x: check || options.record_objective,
+                };
+                pass(&mut state, Frame::Spectrum(spectrum), shape, t)
+            }
+            (Update::Replicate(replicate), _) => {
+                replicate.solve(&v, rho, cg_tolerance, &mut x);
+                let frame = Frame::Space {
+                    x: &row_major(&x),
+                    v: row_major_mut(&mut v),
+                };
+                pass(&mut state, frame, shape, t)
+            }
+        };
         if options.record_objective {
             history.push(problem.objective(&clipped(&x), &conv));
         }
@@ -271,6 +301,9 @@ pub fn admm(
             if factor != 1.0 {
                 rho *= factor as f32;
                 state.rescale_duals(1.0 / factor as f32, row_major_mut(&mut v), shape);
+                if let (Update::Circular(circular), Some((rows, _))) = (&update, &mut spectra) {
+                    circular.plan().rows_forward(&row_major(&v), rows);
+                }
             }
         }
     }

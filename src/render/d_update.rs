@@ -15,18 +15,25 @@ use crate::base::fft::RealFft2;
 
 /// The D-update, planned once per problem.
 pub(super) enum Update {
-    Circular {
-        system: CircularSystem,
-        /// 2·conj(K)·FFT(I).
-        data_rhs: Vec<Complex<f32>>,
-    },
-    Replicate {
-        conv: Convolver,
-        /// 2·Kᵀ I.
-        data_rhs: Plane,
-        /// The circular solve used as preconditioner.
-        preconditioner: CircularSystem,
-    },
+    Circular(CircularUpdate),
+    Replicate(ReplicateUpdate),
+}
+
+/// The D-update with circular boundaries, run on spectra: ADMM keeps its right-hand side
+/// as the row stage's output and takes x band by band from the column stage's.
+pub(super) struct CircularUpdate {
+    system: CircularSystem,
+    /// 2·conj(K)·FFT(I).
+    data_rhs: Vec<Complex<f32>>,
+}
+
+/// The D-update with replicate boundaries: conjugate gradients in space.
+pub(super) struct ReplicateUpdate {
+    conv: Convolver,
+    /// 2·Kᵀ I.
+    data_rhs: Plane,
+    /// The circular solve used as preconditioner.
+    preconditioner: CircularSystem,
 }
 
 /// `(2KᵀK + ρ∇ᵀ∇ + ρ)` with circular boundaries: diagonal under the FFT. Its inverse
@@ -62,14 +69,19 @@ impl CircularSystem {
         (system, data_rhs)
     }
 
-    /// `x = A⁻¹ (data_rhs + v_scale·v)`, `data_rhs` already in the spectrum.
-    fn solve(
+    /// `x = A⁻¹ v` (the preconditioner of conjugate gradients).
+    fn solve(&self, v: &[f32], rho: f32, x: &mut [f32]) {
+        self.diagonal(None, 1.0, rho, |f| self.plan.filter(v, x, f));
+    }
+
+    /// Runs `stage` with `A⁻¹ (data_rhs + v_scale·_)` on spectrum columns (the inverse
+    /// symbol recomputed when ρ changed).
+    fn diagonal(
         &self,
         data_rhs: Option<&[Complex<f32>]>,
-        v: &[f32],
         v_scale: f32,
         rho: f32,
-        x: &mut [f32],
+        stage: impl FnOnce(&(dyn Fn(usize, &mut [Complex<f32>]) + Sync)),
     ) {
         let mut inverse = self.inverse.lock().unwrap_or_else(PoisonError::into_inner);
         if inverse.0 != rho {
@@ -84,7 +96,7 @@ impl CircularSystem {
         }
         let inverse = &inverse.1;
         let h = self.plan.h;
-        self.plan.filter(v, x, |kx, column| {
+        stage(&|kx: usize, column: &mut [Complex<f32>]| {
             let at = kx * h..(kx + 1) * h;
             let inverse = &inverse[at.clone()];
             match data_rhs {
@@ -107,50 +119,61 @@ impl CircularSystem {
     }
 }
 
+impl CircularUpdate {
+    pub(super) fn plan(&self) -> &RealFft2<f32> {
+        &self.system.plan
+    }
+
+    /// From `rows`, the forward row stage of `v`, the column stage of
+    /// `x = A⁻¹ (data_rhs + ρ·v)` into `columns`: [`RealFft2::inverse_rows`] finishes x.
+    pub(super) fn solve_columns(
+        &self,
+        rows: &[Complex<f32>],
+        rho: f32,
+        columns: &mut [Complex<f32>],
+    ) {
+        let plan = &self.system.plan;
+        self.system.diagonal(Some(&self.data_rhs), rho, rho, |f| {
+            plan.columns(rows, columns, f)
+        });
+    }
+}
+
+impl ReplicateUpdate {
+    /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x`.
+    /// `cg_tolerance`: the relative residual the solve stops at.
+    pub(super) fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
+        let b: Vec<f32> = row_major(&self.data_rhs)
+            .iter()
+            .zip(row_major(v).iter())
+            .map(|(d, v)| d + rho * v)
+            .collect();
+        conjugate_gradients(&self.conv, &self.preconditioner, rho, cg_tolerance, &b, x);
+    }
+}
+
 impl Update {
     /// `max|K̂|²` on the grid of the circular solve.
     pub(super) fn kernel_gain_sq(&self) -> f64 {
         match self {
-            Update::Circular { system, .. } => system.kernel_gain_sq(),
-            Update::Replicate { preconditioner, .. } => preconditioner.kernel_gain_sq(),
+            Update::Circular(update) => update.system.kernel_gain_sq(),
+            Update::Replicate(update) => update.preconditioner.kernel_gain_sq(),
         }
     }
 
     pub(super) fn new(problem: &Problem) -> Update {
         let (system, data_rhs) = CircularSystem::new(problem);
         match problem.boundary {
-            Boundary::Circular => Update::Circular { system, data_rhs },
+            Boundary::Circular => Update::Circular(CircularUpdate { system, data_rhs }),
             Boundary::Replicate => {
                 let conv = problem.convolver();
                 let mut data_rhs = conv.adjoint(&problem.target);
                 data_rhs *= 2.0;
-                Update::Replicate {
+                Update::Replicate(ReplicateUpdate {
                     conv,
                     data_rhs,
                     preconditioner: system,
-                }
-            }
-        }
-    }
-
-    /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x` (replicate).
-    /// `cg_tolerance`: the relative residual the replicate solve stops at.
-    pub(super) fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
-        match self {
-            Update::Circular { system, data_rhs } => {
-                system.solve(Some(data_rhs), &row_major(v), rho, rho, row_major_mut(x));
-            }
-            Update::Replicate {
-                conv,
-                data_rhs,
-                preconditioner,
-            } => {
-                let b: Vec<f32> = row_major(data_rhs)
-                    .iter()
-                    .zip(row_major(v).iter())
-                    .map(|(d, v)| d + rho * v)
-                    .collect();
-                conjugate_gradients(conv, preconditioner, rho, cg_tolerance, &b, x);
+                })
             }
         }
     }
@@ -191,7 +214,7 @@ fn conjugate_gradients(
     let precondition = |r: &[f32]| -> Plane {
         // M⁻¹ r: the circular system with rhs r (its data term removed).
         let mut out = Plane::zeros(dim);
-        preconditioner.solve(None, r, 1.0, rho, row_major_mut(&mut out));
+        preconditioner.solve(r, rho, row_major_mut(&mut out));
         out
     };
     let ax = apply_normal(conv, rho, x);

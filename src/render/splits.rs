@@ -17,7 +17,10 @@ use rayon::prelude::*;
 
 use super::conv::Boundary;
 use super::plane::{Plane, row_major};
-use super::tv::{Shape, adjoint_of_rows, gradient, gradient_row};
+use rustfft::num_complex::Complex;
+
+use super::tv::{Shape, adjoint_of_rows, gradient, gradient_of_rows, row_below};
+use crate::base::fft::{RealFft2, RowScratch};
 use crate::base::simd::{Kernel, wide};
 
 /// Rows per band of the fused pass: a band runs top to bottom on one thread, handing each
@@ -40,9 +43,50 @@ pub(super) struct State {
 }
 
 /// The rows a band leaves for the fix-up after all bands ran: its last row's `py` (for
-/// the next band's first `v` row), and on checks its last row's change of `py` and its
-/// first row's dual-residual terms without the row above's share.
-const SEAM_ROWS: usize = 3;
+/// the next band's first `v` row); on checks its last row's change of `py` and its first
+/// row's dual-residual terms without the row above's share; in the spectrum its first
+/// `v` row without the row above's share.
+const SEAM_ROWS: usize = 4;
+const LAST_PY: usize = 0;
+const LAST_DPY: usize = 1;
+const FIRST_DUAL: usize = 2;
+const FIRST_V: usize = 3;
+
+/// Where [`State::update`] finds x and leaves v.
+pub(super) enum Frame<'a> {
+    /// x given, v written (the replicate boundary's conjugate gradients need v).
+    Space { x: &'a [f32], v: &'a mut [f32] },
+    /// x from the circular D-update's column stage, v to its row stage.
+    Spectrum(Spectrum<'a>),
+}
+
+/// x and v on spectra: the pass takes x band by band from `columns` (the output of
+/// [`RealFft2::columns`]) and leaves v's forward row stage in `rows`; x is written only
+/// where `write_x` asks for it (checks and the objective history read it).
+pub(super) struct Spectrum<'a> {
+    pub(super) plan: &'a RealFft2<f32>,
+    pub(super) columns: &'a [Complex<f32>],
+    pub(super) rows: &'a mut [Complex<f32>],
+    pub(super) x: &'a mut [f32],
+    pub(super) write_x: bool,
+}
+
+/// One thread's band of x (and the row below), v and row-transform scratch.
+struct BandBuffers {
+    x_band: Vec<f32>,
+    v_band: Vec<f32>,
+    fft: RowScratch<f32>,
+}
+
+impl BandBuffers {
+    fn new(plan: &RealFft2<f32>, w: usize) -> BandBuffers {
+        BandBuffers {
+            x_band: vec![0.0; (BAND_ROWS + 1) * w],
+            v_band: vec![0.0; BAND_ROWS * w],
+            fft: plan.row_scratch(),
+        }
+    }
+}
 
 /// Squared residuals of a check pass: primal `||∇x − z₁||² + ||x − z₂||²` and dual
 /// `||∇ᵀΔz₁ + Δz₂||²` (Boyd et al. 2011, §3.3, before the factor ρ).
@@ -213,10 +257,25 @@ impl State {
     }
 
     /// The z- and u-updates at the relaxed point (TV shrink, isotropic or a soft
-    /// threshold at `t = ψ/ρ`; the box clip) from `x`, fused with `∇x` and with the next
-    /// right-hand side, written to `v`. `KEEP` writes z; `CHECK` (which needs the previous
-    /// pass to have kept z) also returns the squared residuals (zero otherwise).
+    /// threshold at `t = ψ/ρ`; the box clip) from x, fused with `∇x` and with the next
+    /// right-hand side v, x and v as `frame` has them. `KEEP` writes z; `CHECK` (which
+    /// needs the previous pass to have kept z) also returns the squared residuals (zero
+    /// otherwise).
     pub(super) fn update<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
+        &mut self,
+        frame: Frame<'_>,
+        shape: Shape,
+        t: f32,
+    ) -> Residuals {
+        match frame {
+            Frame::Space { x, v } => self.update_in_space::<ISOTROPIC, KEEP, CHECK>(x, v, shape, t),
+            Frame::Spectrum(spectrum) => {
+                self.update_in_spectrum::<ISOTROPIC, KEEP, CHECK>(spectrum, shape, t)
+            }
+        }
+    }
+
+    fn update_in_space<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
         &mut self,
         x: &[f32],
         v: &mut [f32],
@@ -234,13 +293,16 @@ impl State {
             .map_init(
                 || Scratch::new(w),
                 |s, (band, ((rows, v_band), seam))| {
+                    let r0 = band * BAND_ROWS;
+                    let count = v_band.len() / w;
                     wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
                         rows,
                         v_band,
                         seam,
                         scratch: s,
                         band,
-                        x,
+                        x_rows: &x[r0 * w..(r0 + count) * w],
+                        x_below: row_below(x, shape, r0 + count - 1),
                         shape,
                         alpha,
                         t,
@@ -248,37 +310,124 @@ impl State {
                 },
             )
             .sum::<Residuals>();
-        // The first row of each band: the row above's `py` (and on checks its change of
-        // `py`), the previous band's last.
-        let bands = seams.len() / (SEAM_ROWS * w);
         let seams_in = &seams[..];
         residuals.dual_sq += v
             .par_chunks_mut(BAND_ROWS * w)
             .enumerate()
             .map(|(band, v_band)| {
-                let own = &seams_in[band * SEAM_ROWS * w..][..SEAM_ROWS * w];
-                let above = row_above(band * BAND_ROWS, shape).map(|_| {
-                    let above = (band + bands - 1) % bands;
-                    &seams_in[above * SEAM_ROWS * w..][..SEAM_ROWS * w]
-                });
+                let (own, above) = band_seams(seams_in, band, shape);
                 if let Some(above) = above {
-                    for (o, py) in v_band[..w].iter_mut().zip(&above[..w]) {
+                    for (o, py) in v_band[..w].iter_mut().zip(seam_row(above, LAST_PY, w)) {
                         *o += py;
                     }
                 }
-                if !CHECK {
-                    return 0.0;
-                }
-                let first_dual = &own[2 * w..3 * w];
-                match above {
-                    Some(above) => first_dual
-                        .iter()
-                        .zip(&above[w..2 * w])
-                        .map(|(d, dpy)| f64::from(d + dpy).powi(2))
-                        .sum(),
-                    None => first_dual.iter().map(|d| f64::from(*d).powi(2)).sum(),
+                if CHECK {
+                    first_row_dual_sq(own, above, w)
+                } else {
+                    0.0
                 }
             })
+            .sum::<f64>();
+        self.seams = seams;
+        residuals
+    }
+
+    /// [`State::update`] with x from the D-update's column stage, each band's rows (and
+    /// the row below) transformed back as the band starts, and v going straight to its
+    /// row transforms: neither x (unless asked for) nor v is written to memory.
+    fn update_in_spectrum<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
+        &mut self,
+        spectrum: Spectrum<'_>,
+        shape: Shape,
+        t: f32,
+    ) -> Residuals {
+        let Spectrum {
+            plan,
+            columns,
+            rows,
+            x,
+            write_x,
+        } = spectrum;
+        let (h, w, hw) = (shape.h, shape.w, plan.half_w());
+        let alpha = self.alpha;
+        let mut seams = std::mem::take(&mut self.seams);
+        let mut residuals = self
+            .par_bands(BAND_ROWS * w)
+            .zip(rows.par_chunks_mut(BAND_ROWS * hw))
+            .zip(x.par_chunks_mut(BAND_ROWS * w))
+            .zip(seams.par_chunks_mut(SEAM_ROWS * w))
+            .enumerate()
+            .map_init(
+                || (Scratch::new(w), BandBuffers::new(plan, w)),
+                |(s, buffers), (band, (((state_rows, spectra), x_out), seam))| {
+                    let r0 = band * BAND_ROWS;
+                    let count = x_out.len() / w;
+                    let BandBuffers {
+                        x_band,
+                        v_band,
+                        fft,
+                    } = buffers;
+                    let x_band = &mut x_band[..(count + 1) * w];
+                    // The band's rows, and in the same gather the row below where it follows.
+                    let below = row_below_index(r0 + count - 1, shape);
+                    if below == Some(r0 + count) {
+                        plan.inverse_rows(columns, r0, x_band, fft);
+                    } else {
+                        let (x_rows, x_below) = x_band.split_at_mut(count * w);
+                        plan.inverse_rows(columns, r0, x_rows, fft);
+                        if let Some(below) = below {
+                            plan.inverse_rows(columns, below, x_below, fft);
+                        }
+                    }
+                    let x_band = &x_band[..];
+                    if write_x {
+                        x_out.copy_from_slice(&x_band[..count * w]);
+                    }
+                    let v_band = &mut v_band[..count * w];
+                    let band_residuals = wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
+                        rows: state_rows,
+                        v_band,
+                        seam,
+                        scratch: s,
+                        band,
+                        x_rows: &x_band[..count * w],
+                        x_below: below.map(|_| &x_band[count * w..]),
+                        shape,
+                        alpha,
+                        t,
+                    });
+                    // The first row waits for the row above's `py`.
+                    seam_row_mut(seam, FIRST_V, w).copy_from_slice(&v_band[..w]);
+                    for (row, out) in v_band.chunks_mut(w).zip(spectra.chunks_mut(hw)).skip(1) {
+                        plan.forward_row(row, out, fft);
+                    }
+                    band_residuals
+                },
+            )
+            .sum::<Residuals>();
+        debug_assert_eq!(x.len(), h * w);
+        let seams_in = &seams[..];
+        residuals.dual_sq += rows
+            .par_chunks_mut(BAND_ROWS * hw)
+            .enumerate()
+            .map_init(
+                || (vec![0.0f32; w], plan.row_scratch()),
+                |(first, fft), (band, spectra)| {
+                    let (own, above) = band_seams(seams_in, band, shape);
+                    first.copy_from_slice(seam_row(own, FIRST_V, w));
+                    if let Some(above) = above {
+                        for (o, py) in first.iter_mut().zip(seam_row(above, LAST_PY, w)) {
+                            *o += py;
+                        }
+                    }
+                    plan.forward_row(first, &mut spectra[..hw], fft);
+                    if CHECK {
+                        first_row_dual_sq(own, above, w)
+                    } else {
+                        0.0
+                    }
+                },
+            )
             .sum::<f64>();
         self.seams = seams;
         residuals
@@ -310,7 +459,9 @@ struct BandPass<'a, 'b, const ISOTROPIC: bool, const KEEP: bool, const CHECK: bo
     seam: &'a mut [f32],
     scratch: &'b mut Scratch,
     band: usize,
-    x: &'b [f32],
+    /// x on the band's rows, and on the row below its last (where the boundary has one).
+    x_rows: &'b [f32],
+    x_below: Option<&'b [f32]>,
     shape: Shape,
     alpha: f32,
     t: f32,
@@ -322,21 +473,27 @@ impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
     type Output = Residuals;
     #[inline(always)]
     fn run(self) -> Residuals {
-        let (mut rows, s, x, shape) = (self.rows, self.scratch, self.x, self.shape);
-        let w = shape.w;
+        let (mut rows, s, shape) = (self.rows, self.scratch, self.shape);
+        let (x_rows, w) = (self.x_rows, shape.w);
+        let count = x_rows.len() / w;
         let mut residuals = Residuals::default();
-        let (last_py, rest) = self.seam.split_at_mut(w);
-        let (last_dpy, first_dual) = rest.split_at_mut(w);
+        let seam = self.seam;
         for (i, out) in self.v_band.chunks_mut(w).enumerate() {
             let r = self.band * BAND_ROWS + i;
-            gradient_row(&mut s.gx, &mut s.gy, x, shape, r);
+            let x_row = &x_rows[i * w..(i + 1) * w];
+            let below = if i + 1 < count {
+                Some(&x_rows[(i + 1) * w..(i + 2) * w])
+            } else {
+                self.x_below
+            };
+            gradient_of_rows(&mut s.gx, &mut s.gy, x_row, below, shape.circular);
             let Rows { w: combined, z } = rows.row(i, w);
             residuals.primal_sq += f64::from(z_kernel::<ISOTROPIC, KEEP, CHECK>(
                 combined,
                 z,
                 [&mut s.dpx, &mut s.dpy, &mut s.dq],
                 [&mut s.px, &mut s.py, &mut s.q, &mut s.residual],
-                [&x[r * w..(r + 1) * w], &s.gx, &s.gy],
+                [x_row, &s.gx, &s.gy],
                 self.alpha,
                 self.t,
             ));
@@ -348,18 +505,64 @@ impl<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool> Kernel
                 let above = (i > 0).then_some(&s.dpy_above[..]);
                 adjoint_of_rows(&mut s.dual, shape, r, (&s.dpx, &s.dpy, &s.dq), above);
                 if i == 0 {
-                    first_dual.copy_from_slice(&s.dual);
+                    seam_row_mut(seam, FIRST_DUAL, w).copy_from_slice(&s.dual);
                 } else {
                     residuals.dual_sq += f64::from(lane_sum(&s.dual, |d| d * d));
                 }
                 std::mem::swap(&mut s.dpy, &mut s.dpy_above);
             }
         }
-        last_py.copy_from_slice(&s.py_above);
+        seam_row_mut(seam, LAST_PY, w).copy_from_slice(&s.py_above);
         if CHECK {
-            last_dpy.copy_from_slice(&s.dpy_above);
+            seam_row_mut(seam, LAST_DPY, w).copy_from_slice(&s.dpy_above);
         }
         residuals
+    }
+}
+
+/// The seams of `band` and of the band above its first row (where the boundary has one).
+fn band_seams(seams: &[f32], band: usize, shape: Shape) -> (&[f32], Option<&[f32]>) {
+    let len = SEAM_ROWS * shape.w;
+    let bands = seams.len() / len;
+    let own = &seams[band * len..][..len];
+    let above = row_above(band * BAND_ROWS, shape).map(|_| {
+        let above = (band + bands - 1) % bands;
+        &seams[above * len..][..len]
+    });
+    (own, above)
+}
+
+/// A band's first row's share of the squared dual residual, with the row above's change
+/// of `py` from its seam.
+fn first_row_dual_sq(own: &[f32], above: Option<&[f32]>, w: usize) -> f64 {
+    let first_dual = seam_row(own, FIRST_DUAL, w);
+    match above {
+        Some(above) => first_dual
+            .iter()
+            .zip(seam_row(above, LAST_DPY, w))
+            .map(|(d, dpy)| f64::from(d + dpy).powi(2))
+            .sum(),
+        None => first_dual.iter().map(|d| f64::from(*d).powi(2)).sum(),
+    }
+}
+
+/// Row `k` of a band's seam.
+fn seam_row(seam: &[f32], k: usize, w: usize) -> &[f32] {
+    &seam[k * w..(k + 1) * w]
+}
+
+fn seam_row_mut(seam: &mut [f32], k: usize, w: usize) -> &mut [f32] {
+    &mut seam[k * w..(k + 1) * w]
+}
+
+/// The index of the row [`row_below`] gives.
+fn row_below_index(r: usize, shape: Shape) -> Option<usize> {
+    if r + 1 < shape.h {
+        Some(r + 1)
+    } else if shape.circular {
+        Some(0)
+    } else {
+        None
     }
 }
 
@@ -459,6 +662,124 @@ mod tests {
         Plane::from_shape_fn((h, w), |(r, c)| ((r * w + c) as f32 * a).sin())
     }
 
+    fn space<'a>(x: &'a Plane, v: &'a mut [f32]) -> Frame<'a> {
+        Frame::Space {
+            x: x.as_slice().expect("standard layout"),
+            v,
+        }
+    }
+
+    fn worst(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max)
+    }
+
+    /// The pass on spectra (x from a column stage, v to its row stage) against the pass
+    /// in space: the same state, residuals, x where asked for, and v's row spectra; both
+    /// boundaries, heights that are not a multiple of the band, one band, one row.
+    #[test]
+    fn the_pass_on_spectra_matches_the_pass_in_space() {
+        for (h, w) in [(35, 6), (16, 5), (17, 4), (1, 8), (48, 3), (33, 7)] {
+            for boundary in [Boundary::Circular, Boundary::Replicate] {
+                let shape = Shape::new(h, w, boundary);
+                let plan = RealFft2::<f32>::new(h, w);
+                let start = wave(h, w, 0.7).mapv(|v| 0.5 + 0.6 * v);
+                let (mut in_space, mut on_spectra) = (
+                    State::new(&start, boundary, 1.6),
+                    State::new(&start, boundary, 1.6),
+                );
+                let zero = Complex::new(0.0f32, 0.0);
+                let mut v = vec![0.0f32; h * w];
+                let mut rows = vec![zero; plan.spectrum_len()];
+                let mut columns = vec![zero; plan.spectrum_len()];
+                let mut x_out = vec![f32::NAN; h * w];
+                for (pass, a) in [0.31f32, 0.17, 0.23, 0.41].into_iter().enumerate() {
+                    let x = wave(h, w, a).mapv(|v| 0.5 + 0.7 * v);
+                    // Columns that transform back to x.
+                    let mut x_rows = vec![zero; plan.spectrum_len()];
+                    plan.rows_forward(x.as_slice().expect("standard layout"), &mut x_rows);
+                    let scale = 1.0 / (h * w) as f32;
+                    plan.columns(&x_rows, &mut columns, |_, column| {
+                        column.iter_mut().for_each(|s| *s *= scale)
+                    });
+                    let write_x = pass == 3;
+                    let spectrum = |rows, x_out| {
+                        Frame::Spectrum(Spectrum {
+                            plan: &plan,
+                            columns: &columns,
+                            rows,
+                            x: x_out,
+                            write_x,
+                        })
+                    };
+                    let (ours, theirs) = match pass {
+                        0 | 1 => (
+                            on_spectra.update::<true, false, false>(
+                                spectrum(&mut rows, &mut x_out),
+                                shape,
+                                0.05,
+                            ),
+                            in_space.update::<true, false, false>(space(&x, &mut v), shape, 0.05),
+                        ),
+                        2 => (
+                            on_spectra.update::<false, true, false>(
+                                spectrum(&mut rows, &mut x_out),
+                                shape,
+                                0.05,
+                            ),
+                            in_space.update::<false, true, false>(space(&x, &mut v), shape, 0.05),
+                        ),
+                        _ => (
+                            on_spectra.update::<true, true, true>(
+                                spectrum(&mut rows, &mut x_out),
+                                shape,
+                                0.05,
+                            ),
+                            in_space.update::<true, true, true>(space(&x, &mut v), shape, 0.05),
+                        ),
+                    };
+                    let case = format!("{h}x{w} {boundary:?} pass {pass}");
+                    let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * b.abs().max(1e-6);
+                    assert!(
+                        close(ours.primal_sq, theirs.primal_sq),
+                        "{case}: {ours:?} {theirs:?}"
+                    );
+                    assert!(
+                        close(ours.dual_sq, theirs.dual_sq),
+                        "{case}: {ours:?} {theirs:?}"
+                    );
+                    for (a, b) in [
+                        (&on_spectra.w1x, &in_space.w1x),
+                        (&on_spectra.w1y, &in_space.w1y),
+                        (&on_spectra.w2, &in_space.w2),
+                        (&on_spectra.z1x, &in_space.z1x),
+                        (&on_spectra.z1y, &in_space.z1y),
+                        (&on_spectra.z2, &in_space.z2),
+                    ] {
+                        assert!(worst(a, b) < 1e-4, "{case}: state off by {}", worst(a, b));
+                    }
+                    if write_x {
+                        let off = worst(&x_out, x.as_slice().expect("standard layout"));
+                        assert!(off < 1e-5, "{case}: x off by {off}");
+                    }
+                    let mut v_rows = vec![zero; plan.spectrum_len()];
+                    plan.rows_forward(&v, &mut v_rows);
+                    let off = rows
+                        .iter()
+                        .zip(&v_rows)
+                        .map(|(a, b)| (a - b).norm())
+                        .fold(0.0f32, f32::max);
+                    assert!(
+                        off < 1e-4 * w as f32,
+                        "{case}: v's row spectra off by {off}"
+                    );
+                }
+            }
+        }
+    }
+
     /// The fused pass's `v` against the plain adjoint of `z − u` after it, on heights that
     /// are not a multiple of the band, one row, and both boundaries; `right_hand_side`
     /// from the kept state against the same.
@@ -473,9 +794,9 @@ mod tests {
                 for (pass, a) in [0.31f32, 0.17, 0.23].into_iter().enumerate() {
                     let x = wave(h, w, a);
                     if pass < 2 {
-                        state.update::<true, false, false>(&row_major(&x), &mut v, shape, 0.05);
+                        state.update::<true, false, false>(space(&x, &mut v), shape, 0.05);
                     } else {
-                        state.update::<true, true, false>(&row_major(&x), &mut v, shape, 0.05);
+                        state.update::<true, true, false>(space(&x, &mut v), shape, 0.05);
                     }
                 }
                 let (u1x, u1y) = state.tv_duals();
@@ -560,12 +881,36 @@ mod tests {
                     }
                     let x = row_major(&x);
                     fused = match (isotropic, pass) {
-                        (true, 0 | 1) => state.update::<true, false, false>(&x, &mut v, shape, t),
-                        (true, 2) => state.update::<true, true, false>(&x, &mut v, shape, t),
-                        (true, _) => state.update::<true, true, true>(&x, &mut v, shape, t),
-                        (false, 0 | 1) => state.update::<false, false, false>(&x, &mut v, shape, t),
-                        (false, 2) => state.update::<false, true, false>(&x, &mut v, shape, t),
-                        (false, _) => state.update::<false, true, true>(&x, &mut v, shape, t),
+                        (true, 0 | 1) => state.update::<true, false, false>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
+                        (true, 2) => state.update::<true, true, false>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
+                        (true, _) => state.update::<true, true, true>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
+                        (false, 0 | 1) => state.update::<false, false, false>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
+                        (false, 2) => state.update::<false, true, false>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
+                        (false, _) => state.update::<false, true, true>(
+                            Frame::Space { x: &x, v: &mut v },
+                            shape,
+                            t,
+                        ),
                     };
                 }
                 let (u1x, u1y) = state.tv_duals();

@@ -35,19 +35,38 @@ impl Shape {
 /// Forward differences of row `r` of `x` (row-major) into `gx`, `gy`.
 #[inline(always)]
 pub(super) fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Shape, r: usize) {
-    let Shape { h, w, circular } = shape;
+    let w = shape.w;
     let row = &x[r * w..(r + 1) * w];
-    for c in 0..w - 1 {
-        gx[c] = row[c + 1] - row[c];
-    }
-    gx[w - 1] = if circular { row[0] - row[w - 1] } else { 0.0 };
-    let below: Option<&[f32]> = if r + 1 < h {
+    gradient_of_rows(gx, gy, row, row_below(x, shape, r), shape.circular);
+}
+
+/// The row whose difference with row `r` is row `r`'s `gy`: the next one, wrapping with
+/// circular boundaries; none for the bottom row otherwise.
+pub(super) fn row_below(x: &[f32], shape: Shape, r: usize) -> Option<&[f32]> {
+    let Shape { h, w, circular } = shape;
+    if r + 1 < h {
         Some(&x[(r + 1) * w..(r + 2) * w])
     } else if circular {
         Some(&x[..w])
     } else {
         None
-    };
+    }
+}
+
+/// [`gradient_row`] from the row itself and the row below it (see [`row_below`]).
+#[inline(always)]
+pub(super) fn gradient_of_rows(
+    gx: &mut [f32],
+    gy: &mut [f32],
+    row: &[f32],
+    below: Option<&[f32]>,
+    circular: bool,
+) {
+    let w = row.len();
+    for c in 0..w - 1 {
+        gx[c] = row[c + 1] - row[c];
+    }
+    gx[w - 1] = if circular { row[0] - row[w - 1] } else { 0.0 };
     match below {
         Some(b) => {
             for c in 0..w {
