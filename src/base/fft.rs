@@ -6,6 +6,7 @@
 //! [`Fft2`] is the complex transform in the ordinary layout, for PSF computation.
 //! Both are unnormalised forward and inverse; callers divide by `h·w` where needed.
 
+use std::any::TypeId;
 use std::collections::HashMap;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
@@ -13,6 +14,8 @@ use rayon::prelude::*;
 use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftNum, FftPlanner};
+
+use super::real_rows::EvenRows;
 
 /// Below this many elements the work is done on one thread.
 const PARALLEL_MIN: usize = 1 << 14;
@@ -115,6 +118,8 @@ pub struct RealFft2<T: FftNum> {
     c2r: Arc<dyn ComplexToReal<T>>,
     cols_fwd: Arc<dyn Fft<T>>,
     cols_inv: Arc<dyn Fft<T>>,
+    /// The row transforms with a vectorised split (f32, even widths, AVX), else realfft's.
+    even_rows: Option<EvenRows>,
     /// Spare `h × (w/2+1)` row-stage buffers, one per concurrent caller at most.
     spare_rows: Mutex<Vec<Vec<Complex<T>>>>,
 }
@@ -154,6 +159,7 @@ impl<T: FftNum> RealFft2<T> {
             c2r: real.plan_fft_inverse(w),
             cols_fwd: complex.plan_fft_forward(h),
             cols_inv: complex.plan_fft_inverse(h),
+            even_rows: EvenRows::new::<T>(w),
             spare_rows: Mutex::default(),
         }
     }
@@ -284,10 +290,13 @@ impl<T: FftNum> RealFft2<T> {
 
     /// Scratch for [`RealFft2::inverse_rows`] and [`RealFft2::forward_row`], one per thread.
     pub fn row_scratch(&self) -> RowScratch<T> {
+        let own = self.even_rows.as_ref().map_or(0, EvenRows::scratch_len);
+        let len = own
+            .max(self.c2r.get_scratch_len())
+            .max(self.r2c.get_scratch_len());
         RowScratch {
             gathered: Vec::new(),
-            inverse: self.c2r.make_scratch_vec(),
-            forward: self.r2c.make_scratch_vec(),
+            transform: vec![Complex::new(T::zero(), T::zero()); len],
         }
     }
 
@@ -306,20 +315,30 @@ impl<T: FftNum> RealFft2<T> {
         assert!(out.len() == count * w && first + count <= h);
         assert_eq!(columns.len(), self.spectrum_len());
         let RowScratch {
-            gathered, inverse, ..
+            gathered,
+            transform,
         } = scratch;
         gathered.resize(count * hw, Complex::new(T::zero(), T::zero()));
         gather_transposed(columns, (h, first, count), gathered, hw);
         for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
-            self.inverse_row(src, dst, inverse);
+            self.inverse_row(src, dst, transform);
         }
     }
 
     /// One row of the forward row stage: `row`'s half spectrum into `out` (`w/2+1`
     /// values); `row` is used as scratch.
     pub fn forward_row(&self, row: &mut [T], out: &mut [Complex<T>], scratch: &mut RowScratch<T>) {
+        let scratch = &mut scratch.transform;
+        if let (Some(rows), Some(row), Some(out), Some(scratch)) = (
+            &self.even_rows,
+            as_f32(row),
+            as_f32_complex(out),
+            as_f32_complex(scratch),
+        ) {
+            return rows.forward(row, out, scratch);
+        }
         self.r2c
-            .process_with_scratch(row, out, &mut scratch.forward)
+            .process_with_scratch(row, out, scratch)
             .expect("lengths are planned");
     }
 
@@ -327,25 +346,21 @@ impl<T: FftNum> RealFft2<T> {
     pub fn rows_forward(&self, image: &[T], rows: &mut [Complex<T>]) {
         let (w, hw) = (self.w, self.half_w());
         assert_eq!(image.len(), self.h * w);
-        let r2c = &self.r2c;
-        let body = |(input, scratch): (&mut Vec<T>, &mut Vec<Complex<T>>),
+        let init = || (vec![T::zero(); w], self.row_scratch());
+        let body = |(input, scratch): &mut (Vec<T>, RowScratch<T>),
                     (src, dst): (&[T], &mut [Complex<T>])| {
             input.copy_from_slice(src);
-            r2c.process_with_scratch(input, dst, scratch)
-                .expect("lengths are planned");
+            self.forward_row(input, dst, scratch);
         };
         if image.len() >= PARALLEL_MIN {
             image
                 .par_chunks(w)
                 .zip(rows.par_chunks_mut(hw))
-                .for_each_init(
-                    || (vec![T::zero(); w], r2c.make_scratch_vec()),
-                    |(a, b), x| body((a, b), x),
-                );
+                .for_each_init(init, body);
         } else {
-            let mut state = (vec![T::zero(); w], r2c.make_scratch_vec());
+            let mut state = init();
             for x in image.chunks(w).zip(rows.chunks_mut(hw)) {
-                body((&mut state.0, &mut state.1), x);
+                body(&mut state, x);
             }
         }
     }
@@ -354,18 +369,17 @@ impl<T: FftNum> RealFft2<T> {
     fn rows_inverse(&self, rows: &mut [Complex<T>], image: &mut [T]) {
         let (w, hw) = (self.w, self.half_w());
         assert_eq!(image.len(), self.h * w);
-        let c2r = &self.c2r;
+        let body = |scratch: &mut RowScratch<T>, (src, dst): (&mut [Complex<T>], &mut [T])| {
+            self.inverse_row(src, dst, &mut scratch.transform);
+        };
         if image.len() >= PARALLEL_MIN {
             rows.par_chunks_mut(hw)
                 .zip(image.par_chunks_mut(w))
-                .for_each_init(
-                    || c2r.make_scratch_vec(),
-                    |scratch, (src, dst)| self.inverse_row(src, dst, scratch),
-                );
+                .for_each_init(|| self.row_scratch(), body);
         } else {
-            let mut scratch = c2r.make_scratch_vec();
-            for (src, dst) in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
-                self.inverse_row(src, dst, &mut scratch);
+            let mut scratch = self.row_scratch();
+            for x in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
+                body(&mut scratch, x);
             }
         }
     }
@@ -378,17 +392,38 @@ impl<T: FftNum> RealFft2<T> {
         if self.w % 2 == 0 {
             src[self.half_w() - 1].im = T::zero();
         }
+        if let (Some(rows), Some(src), Some(dst), Some(scratch)) = (
+            &self.even_rows,
+            as_f32_complex(src),
+            as_f32(dst),
+            as_f32_complex(scratch),
+        ) {
+            return rows.inverse(src, dst, scratch);
+        }
         self.c2r
             .process_with_scratch(src, dst, scratch)
             .expect("lengths are planned");
     }
 }
 
+/// `values` as f32, where `T` is f32 ([`EvenRows`] exists only for f32 plans).
+fn as_f32<T: 'static>(values: &mut [T]) -> Option<&mut [f32]> {
+    // SAFETY: T is f32 (same type, same layout); the borrow is carried over.
+    (TypeId::of::<T>() == TypeId::of::<f32>())
+        .then(|| unsafe { &mut *(values as *mut [T] as *mut [f32]) })
+}
+
+/// `values` as complex f32, where `T` is f32.
+fn as_f32_complex<T: 'static>(values: &mut [Complex<T>]) -> Option<&mut [Complex<f32>]> {
+    // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
+    (TypeId::of::<T>() == TypeId::of::<f32>())
+        .then(|| unsafe { &mut *(values as *mut [Complex<T>] as *mut [Complex<f32>]) })
+}
+
 /// Per-thread buffers of the row stages run one row or band at a time.
 pub struct RowScratch<T: FftNum> {
     gathered: Vec<Complex<T>>,
-    inverse: Vec<Complex<T>>,
-    forward: Vec<Complex<T>>,
+    transform: Vec<Complex<T>>,
 }
 
 /// The gathers of [`RealFft2::filter`]: `count` values from `offset` in each of the `n`

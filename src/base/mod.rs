@@ -9,6 +9,7 @@ pub mod fields;
 pub mod hash;
 pub mod input_file;
 pub mod npy;
+mod real_rows;
 pub mod rng;
 pub mod robust;
 pub mod simd;
