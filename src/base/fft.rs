@@ -5,6 +5,10 @@
 //! spectra don't care about the layout, and skipping the transpose back saves a pass.
 //! [`Fft2`] is the complex transform in the ordinary layout, for PSF computation.
 //! Both are unnormalised forward and inverse; callers divide by `h·w` where needed.
+//!
+//! Past 600 lines as one file: the plans, the stages a filter is made of (the row stage,
+//! the column strips, the row bands) and the gathers between them share the transposed
+//! layout and change together; a fifth of the file is tests.
 
 use std::any::TypeId;
 use std::collections::HashMap;

@@ -24,7 +24,7 @@ use super::objective::Problem;
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 
 use super::splits::{Frame, PassKind, Spectrum, State};
-use super::tv::{Shape, TvKind};
+use super::tv::Shape;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdmmOptions {
@@ -193,14 +193,6 @@ pub fn admm(
         // The D-update, then the z- and u-updates at the relaxed point, fused with ∇x, the
         // residual sums and the next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
         let t = psi / rho;
-        let pass = match (tv, kind) {
-            (TvKind::Isotropic, PassKind::Plain) => State::update::<true, false, false>,
-            (TvKind::Isotropic, PassKind::KeepZ) => State::update::<true, true, false>,
-            (TvKind::Isotropic, PassKind::Check) => State::update::<true, true, true>,
-            (TvKind::Anisotropic, PassKind::Plain) => State::update::<false, false, false>,
-            (TvKind::Anisotropic, PassKind::KeepZ) => State::update::<false, true, false>,
-            (TvKind::Anisotropic, PassKind::Check) => State::update::<false, true, true>,
-        };
         let squared = match (&update, &mut spectra) {
             (Update::Circular(circular), spectra) => {
                 let plan = circular.plan();
@@ -217,7 +209,7 @@ pub fn admm(
                     x: row_major_mut(&mut x),
                     write_x: check || options.record_objective,
                 };
-                pass(&mut state, Frame::Spectrum(spectrum), shape, t)
+                state.pass(tv, kind, Frame::Spectrum(spectrum), shape, t)
             }
             (Update::Replicate(replicate), _) => {
                 replicate.solve(&v, rho, cg_tolerance, &mut x);
@@ -225,7 +217,7 @@ pub fn admm(
                     x: &row_major(&x),
                     v: row_major_mut(&mut v),
                 };
-                pass(&mut state, frame, shape, t)
+                state.pass(tv, kind, frame, shape, t)
             }
         };
         if options.record_objective {

@@ -8,8 +8,19 @@
 //! split, not two: with over-relaxation α the next z-update needs z and u only as
 //! `w = (1 − α)·z + u` (its input is `s = α·∇x + w`; then `z⁺ = prox(s)`, `u⁺ = s − z⁺`,
 //! `w⁺ = s − α·z⁺` and `z⁺ − u⁺ = 2·z⁺ − s`). z itself is written only on the iteration
-//! before a check and on the check (whose dual residual needs the change of z), so on a
-//! check iteration z, `u = w − (1 − α)·z` and Δz are all at hand.
+//! before a check and on the check, whose pass computes the change of z and the dual
+//! residual `∇ᵀΔz₁ + Δz₂` row by row (Δz is never stored); on a check iteration z and
+//! `u = w − (1 − α)·z` are at hand.
+//!
+//! With circular boundaries the pass also owns the ends of the D-update's transforms
+//! ([`Frame::Spectrum`]): each band's x comes back from the column stage as the band
+//! starts, and its v goes to the forward row transforms as it ends, so neither x nor v
+//! is a plane in memory between passes. Bands meet at seams (a band's first row needs
+//! the row above's `py`), finished after all bands ran.
+//!
+//! Past 600 lines as one file: the state, the pass in both frames and their seams change
+//! together (a row's fields, the band loop and the fix-up are one computation); about a
+//! third of the file is the tests that check it against the textbook updates.
 
 use std::ops::Range;
 
@@ -19,7 +30,7 @@ use super::conv::Boundary;
 use super::plane::{Plane, row_major};
 use rustfft::num_complex::Complex;
 
-use super::tv::{Shape, adjoint_of_rows, gradient, gradient_of_rows, row_below};
+use super::tv::{Shape, TvKind, adjoint_of_rows, gradient, gradient_of_rows, row_below};
 use crate::base::fft::{RealFft2, RowScratch};
 use crate::base::simd::{Kernel, wide};
 
@@ -256,12 +267,32 @@ impl State {
         );
     }
 
+    /// [`State::update`] for a TV kind and a pass kind.
+    pub(super) fn pass(
+        &mut self,
+        tv: TvKind,
+        kind: PassKind,
+        frame: Frame<'_>,
+        shape: Shape,
+        t: f32,
+    ) -> Residuals {
+        let isotropic = tv == TvKind::Isotropic;
+        match (isotropic, kind) {
+            (true, PassKind::Plain) => self.update::<true, false, false>(frame, shape, t),
+            (true, PassKind::KeepZ) => self.update::<true, true, false>(frame, shape, t),
+            (true, PassKind::Check) => self.update::<true, true, true>(frame, shape, t),
+            (false, PassKind::Plain) => self.update::<false, false, false>(frame, shape, t),
+            (false, PassKind::KeepZ) => self.update::<false, true, false>(frame, shape, t),
+            (false, PassKind::Check) => self.update::<false, true, true>(frame, shape, t),
+        }
+    }
+
     /// The z- and u-updates at the relaxed point (TV shrink, isotropic or a soft
     /// threshold at `t = ψ/ρ`; the box clip) from x, fused with `∇x` and with the next
     /// right-hand side v, x and v as `frame` has them. `KEEP` writes z; `CHECK` (which
     /// needs the previous pass to have kept z) also returns the squared residuals (zero
     /// otherwise).
-    pub(super) fn update<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
+    fn update<const ISOTROPIC: bool, const KEEP: bool, const CHECK: bool>(
         &mut self,
         frame: Frame<'_>,
         shape: Shape,
@@ -315,17 +346,7 @@ impl State {
             .par_chunks_mut(BAND_ROWS * w)
             .enumerate()
             .map(|(band, v_band)| {
-                let (own, above) = band_seams(seams_in, band, shape);
-                if let Some(above) = above {
-                    for (o, py) in v_band[..w].iter_mut().zip(seam_row(above, LAST_PY, w)) {
-                        *o += py;
-                    }
-                }
-                if CHECK {
-                    first_row_dual_sq(own, above, w)
-                } else {
-                    0.0
-                }
+                finish_first_row::<CHECK>(&mut v_band[..w], seams_in, band, shape)
             })
             .sum::<f64>();
         self.seams = seams;
@@ -413,19 +434,11 @@ impl State {
             .map_init(
                 || (vec![0.0f32; w], plan.row_scratch()),
                 |(first, fft), (band, spectra)| {
-                    let (own, above) = band_seams(seams_in, band, shape);
-                    first.copy_from_slice(seam_row(own, FIRST_V, w));
-                    if let Some(above) = above {
-                        for (o, py) in first.iter_mut().zip(seam_row(above, LAST_PY, w)) {
-                            *o += py;
-                        }
-                    }
+                    let len = SEAM_ROWS * w;
+                    first.copy_from_slice(seam_row(&seams_in[band * len..][..len], FIRST_V, w));
+                    let dual_sq = finish_first_row::<CHECK>(first, seams_in, band, shape);
                     plan.forward_row(first, &mut spectra[..hw], fft);
-                    if CHECK {
-                        first_row_dual_sq(own, above, w)
-                    } else {
-                        0.0
-                    }
+                    dual_sq
                 },
             )
             .sum::<f64>();
@@ -530,6 +543,28 @@ fn band_seams(seams: &[f32], band: usize, shape: Shape) -> (&[f32], Option<&[f32
         &seams[above * len..][..len]
     });
     (own, above)
+}
+
+/// Band `band`'s first `v` row finished with the row above's `py` from its seam; on
+/// `CHECK` returns the row's share of the squared dual residual.
+fn finish_first_row<const CHECK: bool>(
+    first_v: &mut [f32],
+    seams: &[f32],
+    band: usize,
+    shape: Shape,
+) -> f64 {
+    let w = shape.w;
+    let (own, above) = band_seams(seams, band, shape);
+    if let Some(above) = above {
+        for (o, py) in first_v.iter_mut().zip(seam_row(above, LAST_PY, w)) {
+            *o += py;
+        }
+    }
+    if CHECK {
+        first_row_dual_sq(own, above, w)
+    } else {
+        0.0
+    }
 }
 
 /// A band's first row's share of the squared dual residual, with the row above's change
@@ -669,6 +704,15 @@ mod tests {
         }
     }
 
+    /// Passes 0 and 1 plain, 2 keeps z, 3 on checks.
+    fn kind_of(pass: usize) -> PassKind {
+        match pass {
+            0 | 1 => PassKind::Plain,
+            2 => PassKind::KeepZ,
+            _ => PassKind::Check,
+        }
+    }
+
     fn worst(a: &[f32], b: &[f32]) -> f32 {
         a.iter()
             .zip(b)
@@ -714,32 +758,16 @@ mod tests {
                             write_x,
                         })
                     };
-                    let (ours, theirs) = match pass {
-                        0 | 1 => (
-                            on_spectra.update::<true, false, false>(
-                                spectrum(&mut rows, &mut x_out),
-                                shape,
-                                0.05,
-                            ),
-                            in_space.update::<true, false, false>(space(&x, &mut v), shape, 0.05),
-                        ),
-                        2 => (
-                            on_spectra.update::<false, true, false>(
-                                spectrum(&mut rows, &mut x_out),
-                                shape,
-                                0.05,
-                            ),
-                            in_space.update::<false, true, false>(space(&x, &mut v), shape, 0.05),
-                        ),
-                        _ => (
-                            on_spectra.update::<true, true, true>(
-                                spectrum(&mut rows, &mut x_out),
-                                shape,
-                                0.05,
-                            ),
-                            in_space.update::<true, true, true>(space(&x, &mut v), shape, 0.05),
-                        ),
+                    // Pass 2 is anisotropic, so both kinds meet the spectrum frame.
+                    let tv = if pass == 2 {
+                        TvKind::Anisotropic
+                    } else {
+                        TvKind::Isotropic
                     };
+                    let kind = kind_of(pass);
+                    let ours =
+                        on_spectra.pass(tv, kind, spectrum(&mut rows, &mut x_out), shape, 0.05);
+                    let theirs = in_space.pass(tv, kind, space(&x, &mut v), shape, 0.05);
                     let case = format!("{h}x{w} {boundary:?} pass {pass}");
                     let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * b.abs().max(1e-6);
                     assert!(
@@ -793,11 +821,12 @@ mod tests {
                 // Three passes, so the duals are not zero; the last keeps z.
                 for (pass, a) in [0.31f32, 0.17, 0.23].into_iter().enumerate() {
                     let x = wave(h, w, a);
-                    if pass < 2 {
-                        state.update::<true, false, false>(space(&x, &mut v), shape, 0.05);
+                    let kind = if pass < 2 {
+                        PassKind::Plain
                     } else {
-                        state.update::<true, true, false>(space(&x, &mut v), shape, 0.05);
-                    }
+                        PassKind::KeepZ
+                    };
+                    state.pass(TvKind::Isotropic, kind, space(&x, &mut v), shape, 0.05);
                 }
                 let (u1x, u1y) = state.tv_duals();
                 let u2: Vec<f32> = state
@@ -880,38 +909,13 @@ mod tests {
                         }
                     }
                     let x = row_major(&x);
-                    fused = match (isotropic, pass) {
-                        (true, 0 | 1) => state.update::<true, false, false>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
-                        (true, 2) => state.update::<true, true, false>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
-                        (true, _) => state.update::<true, true, true>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
-                        (false, 0 | 1) => state.update::<false, false, false>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
-                        (false, 2) => state.update::<false, true, false>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
-                        (false, _) => state.update::<false, true, true>(
-                            Frame::Space { x: &x, v: &mut v },
-                            shape,
-                            t,
-                        ),
+                    let tv = if isotropic {
+                        TvKind::Isotropic
+                    } else {
+                        TvKind::Anisotropic
                     };
+                    let frame = Frame::Space { x: &x, v: &mut v };
+                    fused = state.pass(tv, kind_of(pass), frame, shape, t);
                 }
                 let (u1x, u1y) = state.tv_duals();
                 let u2: Vec<f32> = state
