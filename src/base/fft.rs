@@ -12,6 +12,7 @@
 
 use std::any::TypeId;
 use std::collections::HashMap;
+use std::ops::Range;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
 use rayon::prelude::*;
@@ -446,33 +447,25 @@ fn gather_transposed<T: Copy>(
     }
     assert!(offset + count <= stride && (n - 1) * stride + offset + count <= src.len());
     assert!(count * n <= dst.len());
+    let mut first_left = 0;
     #[cfg(target_arch = "x86_64")]
     if std::mem::size_of::<T>() == 8 && std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the bounds of every read and write were asserted above; eight-byte
-        // values are moved as bits (unaligned loads and stores, no arithmetic); the CPU
-        // was just found to have AVX.
-        unsafe {
-            gather_transposed_avx(
-                src.as_ptr().cast(),
-                (stride, offset, count),
-                dst.as_mut_ptr().cast(),
-                n,
-                src.len(),
-            );
-        }
-        return;
+        // SAFETY: the CPU was just found to have AVX, T is eight bytes, and the bounds
+        // were asserted above.
+        first_left = unsafe { gather_transposed_avx(src, (stride, offset, count), dst, n) };
     }
-    gather_transposed_scalar(src, (stride, offset, count), dst, n);
+    gather_transposed_scalar(src, (stride, offset, count), dst, n, first_left..n);
 }
 
-/// [`gather_transposed`] one value at a time.
+/// [`gather_transposed`] one value at a time, for source rows `rows`.
 fn gather_transposed_scalar<T: Copy>(
     src: &[T],
     (stride, offset, count): (usize, usize, usize),
     dst: &mut [T],
     n: usize,
+    rows: Range<usize>,
 ) {
-    for i in 0..n {
+    for i in rows {
         prefetch_lines(src, (i + AHEAD) * stride + offset, count);
         let from = &src[i * stride + offset..][..count];
         for (j, v) in from.iter().enumerate() {
@@ -481,73 +474,62 @@ fn gather_transposed_scalar<T: Copy>(
     }
 }
 
-/// [`gather_transposed`] for eight-byte values: 4 × 4 blocks loaded as four rows of four,
-/// transposed in registers, stored as four runs of four.
+/// [`gather_transposed`] for eight-byte values, four source rows at a time while four
+/// are left: 4 × 4 blocks loaded as four rows of four, transposed in registers, stored as
+/// four runs of four. Returns the first source row left to do.
 ///
 /// # Safety
-/// The CPU has AVX; `src` holds `src_len` values with `(n − 1)·stride + offset + count`
-/// of them in bounds, and `dst` holds at least `count·n`.
+/// The CPU has AVX, `T` is eight bytes, and the bounds [`gather_transposed`] asserts hold.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-unsafe fn gather_transposed_avx(
-    src: *const f64,
+unsafe fn gather_transposed_avx<T: Copy>(
+    src: &[T],
     (stride, offset, count): (usize, usize, usize),
-    dst: *mut f64,
+    dst: &mut [T],
     n: usize,
-    src_len: usize,
-) {
+) -> usize {
     use std::arch::x86_64::{
-        _MM_HINT_T0, _mm_prefetch, _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd,
-        _mm256_unpackhi_pd, _mm256_unpacklo_pd,
+        _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
+        _mm256_unpacklo_pd,
     };
-    // SAFETY: every offset below is within the bounds the caller guarantees.
-    unsafe {
-        let mut i = 0;
-        while i + 4 <= n {
-            // The lines of the four rows AHEAD rows on (a hint: it never faults).
-            for k in 0..4 {
-                let at = (i + k + AHEAD) * stride + offset;
-                if at + count <= src_len {
-                    let mut j = 0;
-                    while j < count {
-                        _mm_prefetch::<_MM_HINT_T0>(src.add(at + j).cast());
-                        j += 8;
-                    }
-                    _mm_prefetch::<_MM_HINT_T0>(src.add(at + count - 1).cast());
-                }
-            }
-            let row = |k: usize| src.add((i + k) * stride + offset);
-            let mut j = 0;
-            while j + 4 <= count {
+    // Values moved as bits (unaligned loads and stores, no arithmetic).
+    let (from, to) = (src.as_ptr().cast::<f64>(), dst.as_mut_ptr().cast::<f64>());
+    let mut i = 0;
+    while i + 4 <= n {
+        for k in 0..4 {
+            prefetch_lines(src, (i + k + AHEAD) * stride + offset, count);
+        }
+        let row = |k: usize| (i + k) * stride + offset;
+        let mut j = 0;
+        while j + 4 <= count {
+            // SAFETY: rows i..i + 4 < n and values j..j + 4 ≤ count are within the
+            // asserted bounds of `src`, and their destinations within those of `dst`.
+            unsafe {
                 let (a, b, c, d) = (
-                    _mm256_loadu_pd(row(0).add(j)),
-                    _mm256_loadu_pd(row(1).add(j)),
-                    _mm256_loadu_pd(row(2).add(j)),
-                    _mm256_loadu_pd(row(3).add(j)),
+                    _mm256_loadu_pd(from.add(row(0) + j)),
+                    _mm256_loadu_pd(from.add(row(1) + j)),
+                    _mm256_loadu_pd(from.add(row(2) + j)),
+                    _mm256_loadu_pd(from.add(row(3) + j)),
                 );
                 // [a0 b0 a2 b2], [a1 b1 a3 b3], [c0 d0 c2 d2], [c1 d1 c3 d3].
                 let (ab_even, ab_odd) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
                 let (cd_even, cd_odd) = (_mm256_unpacklo_pd(c, d), _mm256_unpackhi_pd(c, d));
-                let out = |jj: usize| dst.add((j + jj) * n + i);
+                let out = |jj: usize| to.add((j + jj) * n + i);
                 _mm256_storeu_pd(out(0), _mm256_permute2f128_pd::<0x20>(ab_even, cd_even));
                 _mm256_storeu_pd(out(1), _mm256_permute2f128_pd::<0x20>(ab_odd, cd_odd));
                 _mm256_storeu_pd(out(2), _mm256_permute2f128_pd::<0x31>(ab_even, cd_even));
                 _mm256_storeu_pd(out(3), _mm256_permute2f128_pd::<0x31>(ab_odd, cd_odd));
-                j += 4;
             }
-            for jj in j..count {
-                for k in 0..4 {
-                    *dst.add(jj * n + i + k) = *row(k).add(jj);
-                }
-            }
-            i += 4;
+            j += 4;
         }
-        for i in i..n {
-            for j in 0..count {
-                *dst.add(j * n + i) = *src.add(i * stride + offset + j);
+        for jj in j..count {
+            for k in 0..4 {
+                dst[jj * n + i + k] = src[row(k) + jj];
             }
         }
+        i += 4;
     }
+    i
 }
 
 /// Rows (columns) the gathers of [`RealFft2::filter`] prefetch ahead.
@@ -750,7 +732,7 @@ mod tests {
             let mut wide = vec![Complex::new(f32::NAN, 0.0); count * n];
             let mut scalar = wide.clone();
             gather_transposed(&src, (stride, offset, count), &mut wide, n);
-            gather_transposed_scalar(&src, (stride, offset, count), &mut scalar, n);
+            gather_transposed_scalar(&src, (stride, offset, count), &mut scalar, n, 0..n);
             assert!(
                 wide == scalar,
                 "{n} rows of {stride}, {count} from {offset}"

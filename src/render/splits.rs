@@ -30,7 +30,10 @@ use super::conv::Boundary;
 use super::plane::{Plane, row_major};
 use rustfft::num_complex::Complex;
 
-use super::tv::{Shape, TvKind, adjoint_of_rows, gradient, gradient_of_rows, row_below};
+use super::tv::{
+    Shape, TvKind, adjoint_of_rows, gradient, gradient_of_rows, row_above, row_below,
+    row_below_index,
+};
 use crate::base::fft::{RealFft2, RowScratch};
 use crate::base::simd::{Kernel, wide};
 
@@ -39,8 +42,7 @@ use crate::base::simd::{Kernel, wide};
 const BAND_ROWS: usize = 16;
 
 /// Per-pixel ADMM state, one plane per field (so the row pass vectorises): `w = (1 − α)z + u`
-/// for the splits `z₁ = ∇D`, `z₂ = D`; z as of the last pass that kept it; and the change
-/// of z on check passes (the dual residual).
+/// for the splits `z₁ = ∇D`, `z₂ = D`, and z as of the last pass that kept it.
 pub(super) struct State {
     pub(super) w1x: Vec<f32>,
     pub(super) w1y: Vec<f32>,
@@ -370,6 +372,7 @@ impl State {
             write_x,
         } = spectrum;
         let (h, w, hw) = (shape.h, shape.w, plan.half_w());
+        assert!(x.len() == h * w && rows.len() == h * hw && columns.len() == h * hw);
         let alpha = self.alpha;
         let mut seams = std::mem::take(&mut self.seams);
         let mut residuals = self
@@ -426,7 +429,6 @@ impl State {
                 },
             )
             .sum::<Residuals>();
-        debug_assert_eq!(x.len(), h * w);
         let seams_in = &seams[..];
         residuals.dual_sq += rows
             .par_chunks_mut(BAND_ROWS * hw)
@@ -434,8 +436,8 @@ impl State {
             .map_init(
                 || (vec![0.0f32; w], plan.row_scratch()),
                 |(first, fft), (band, spectra)| {
-                    let len = SEAM_ROWS * w;
-                    first.copy_from_slice(seam_row(&seams_in[band * len..][..len], FIRST_V, w));
+                    let (own, _) = band_seams(seams_in, band, shape);
+                    first.copy_from_slice(seam_row(own, FIRST_V, w));
                     let dual_sq = finish_first_row::<CHECK>(first, seams_in, band, shape);
                     plan.forward_row(first, &mut spectra[..hw], fft);
                     dual_sq
@@ -588,29 +590,6 @@ fn seam_row(seam: &[f32], k: usize, w: usize) -> &[f32] {
 
 fn seam_row_mut(seam: &mut [f32], k: usize, w: usize) -> &mut [f32] {
     &mut seam[k * w..(k + 1) * w]
-}
-
-/// The index of the row [`row_below`] gives.
-fn row_below_index(r: usize, shape: Shape) -> Option<usize> {
-    if r + 1 < shape.h {
-        Some(r + 1)
-    } else if shape.circular {
-        Some(0)
-    } else {
-        None
-    }
-}
-
-/// The row whose `py` enters row `r`'s adjoint: the one above, wrapping with circular
-/// boundaries; none for the top row otherwise.
-fn row_above(r: usize, shape: Shape) -> Option<usize> {
-    if r > 0 {
-        Some(r - 1)
-    } else if shape.circular {
-        Some(shape.h - 1)
-    } else {
-        None
-    }
 }
 
 /// One row of [`State::update`]: w in place, z written on `KEEP` (on `CHECK` after its

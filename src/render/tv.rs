@@ -40,14 +40,31 @@ pub(super) fn gradient_row(gx: &mut [f32], gy: &mut [f32], x: &[f32], shape: Sha
     gradient_of_rows(gx, gy, row, row_below(x, shape, r), shape.circular);
 }
 
-/// The row whose difference with row `r` is row `r`'s `gy`: the next one, wrapping with
-/// circular boundaries; none for the bottom row otherwise.
+/// The row whose difference with row `r` is row `r`'s `gy` (see [`row_below_index`]).
 pub(super) fn row_below(x: &[f32], shape: Shape, r: usize) -> Option<&[f32]> {
-    let Shape { h, w, circular } = shape;
-    if r + 1 < h {
-        Some(&x[(r + 1) * w..(r + 2) * w])
-    } else if circular {
-        Some(&x[..w])
+    let w = shape.w;
+    row_below_index(r, shape).map(|b| &x[b * w..(b + 1) * w])
+}
+
+/// The index of the row below row `r`: the next one, wrapping with circular boundaries;
+/// none for the bottom row otherwise.
+pub(super) fn row_below_index(r: usize, shape: Shape) -> Option<usize> {
+    if r + 1 < shape.h {
+        Some(r + 1)
+    } else if shape.circular {
+        Some(0)
+    } else {
+        None
+    }
+}
+
+/// The row whose `py` enters row `r`'s adjoint: the one above, wrapping with circular
+/// boundaries; none for the top row otherwise.
+pub(super) fn row_above(r: usize, shape: Shape) -> Option<usize> {
+    if r > 0 {
+        Some(r - 1)
+    } else if shape.circular {
+        Some(shape.h - 1)
     } else {
         None
     }
@@ -84,15 +101,9 @@ pub(super) type Fields<'a> = (&'a [f32], &'a [f32], &'a [f32]);
 /// boundaries the differences past the last pixel do not exist, so their `px`, `py` are
 /// ignored whatever they hold.
 pub(super) fn adjoint_row(out: &mut [f32], shape: Shape, r: usize, (px, py, q): Fields<'_>) {
-    let Shape { h, w, circular } = shape;
+    let w = shape.w;
     let row = r * w..(r + 1) * w;
-    let up: Option<&[f32]> = if r > 0 {
-        Some(&py[(r - 1) * w..r * w])
-    } else if circular {
-        Some(&py[(h - 1) * w..h * w])
-    } else {
-        None
-    };
+    let up = row_above(r, shape).map(|a| &py[a * w..(a + 1) * w]);
     adjoint_of_rows(
         out,
         shape,
