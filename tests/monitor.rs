@@ -598,9 +598,11 @@ fn headless_chromium_draws_the_trace_and_the_frame() {
         let dark = count(&|p| p[0] < 40 && p[1] < 40 && p[2] < 40);
         (blue, green, dark)
     };
+    // The dark pixels of a camera frame that shows the pupil.
+    const PUPIL_PIXELS: usize = 5000;
     let mut counts = take();
     for _ in 1..3 {
-        if counts.2 > 5000 {
+        if counts.2 > PUPIL_PIXELS {
             break;
         }
         counts = take();
@@ -609,5 +611,8 @@ fn headless_chromium_draws_the_trace_and_the_frame() {
     let (blue, green, dark) = counts;
     assert!(blue > 150, "{blue} trace pixels");
     assert!(green > 150, "{green} pupil-trace pixels");
-    assert!(dark > 5000, "{dark} pupil pixels of the camera frame");
+    assert!(
+        dark > PUPIL_PIXELS,
+        "{dark} pupil pixels of the camera frame"
+    );
 }
