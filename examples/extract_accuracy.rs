@@ -1,13 +1,42 @@
 //! The extractor on simulated instruments it has not seen: each seed draws an instrument
 //! (`hardware::sim::family`), calibrates on one subject's trial-lens recording the way
 //! `accom calibrate` does, then measures other subjects on that instrument against their
-//! ground truth.
+//! ground truth: a usual session and a hard one (noisier, blurrier, more compressed, a
+//! dimmer ring, a small pupil, lids over the ring, lashes, frequent saccades) by default.
 //!
-//! cargo run --release --example extract_accuracy -- [--seeds A..B] [--frames N] [--subjects K]
-//!     [--write DIR]   (also write each instrument's clips as PNG frames with truth.csv)
+//! cargo run --release --example extract_accuracy -- [--seeds A..B] [--frames N]
+//!     [--sessions usual,hard,...] [--write DIR]   (also write each clip as PNG frames
+//!     with truth.csv)
 
-use accom::extract::evaluate::{Accuracy, RenderedClip, trial_instrument};
+use accom::extract::evaluate::{Accuracy, RenderedClip, SessionKind, trial_instrument};
 use accom::hardware::sim::eye_clip::write_clip;
+
+fn summary(label: &str, all: &[Accuracy]) {
+    let n = all.len().max(1) as f64;
+    let rms = |f: fn(&Accuracy) -> f64| (all.iter().map(|a| f(a).powi(2)).sum::<f64>() / n).sqrt();
+    let worst = |f: fn(&Accuracy) -> f64| all.iter().map(f).fold(0.0, f64::max);
+    let sum = |f: fn(&Accuracy) -> usize| all.iter().map(f).sum::<usize>();
+    let good_rejected: f64 = all
+        .iter()
+        .map(|a| a.good_rejected_fraction * a.good_frames as f64)
+        .sum();
+    println!(
+        "# {label}: {} clips: refraction RMS {:.4} D (worst clip {:.4}), pupil RMS {:.4} mm (worst {:.4}), \
+         blink frames kept {} of {}, saccade frames kept {} of {}, good frames rejected {:.2} % of {} (worst clip {:.2} %)",
+        all.len(),
+        rms(|a| a.refraction_rms_d),
+        worst(|a| a.refraction_rms_d),
+        rms(|a| a.pupil_rms_mm),
+        worst(|a| a.pupil_rms_mm),
+        sum(|a| a.blink_kept),
+        sum(|a| a.blink_frames),
+        sum(|a| a.saccade_kept),
+        sum(|a| a.saccade_frames),
+        100.0 * good_rejected / sum(|a| a.good_frames).max(1) as f64,
+        sum(|a| a.good_frames),
+        100.0 * worst(|a| a.good_rejected_fraction)
+    );
+}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -26,14 +55,20 @@ fn main() {
     let frames: usize = value("--frames")
         .and_then(|v| v.parse().ok())
         .unwrap_or(600);
-    let subjects: u64 = value("--subjects")
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2);
+    let sessions: Vec<SessionKind> = value("--sessions")
+        .unwrap_or_else(|| "usual,hard".into())
+        .split(',')
+        .filter_map(|k| match k.trim() {
+            "usual" => Some(SessionKind::Usual),
+            "hard" => Some(SessionKind::Hard),
+            _ => None,
+        })
+        .collect();
     let write = value("--write").map(std::path::PathBuf::from);
     println!(
-        "instrument,subject,frames,kept,refraction_rms_d,pupil_rms_mm,blink_frames,blink_kept,saccade_frames,saccade_kept,good_frames,good_rejected,cal_rms_d,aspect_used,description"
+        "instrument,session,kind,frames,kept,refraction_rms_d,pupil_rms_mm,blink_frames,blink_kept,saccade_frames,saccade_kept,good_frames,good_rejected,cal_rms_d,aspect_used,description"
     );
-    let mut all: Vec<Accuracy> = Vec::new();
+    let mut all: Vec<(SessionKind, Accuracy)> = Vec::new();
     let mut failed = 0;
     for seed in s0..s1 {
         let mut save = |c: &RenderedClip| {
@@ -46,17 +81,19 @@ fn main() {
                 );
             }
         };
-        let trial = match trial_instrument(seed, frames, subjects, &mut save) {
+        let trial = match trial_instrument(seed, frames, &sessions, &mut save) {
             Ok(t) => t,
             Err(e) => {
-                println!("{seed},,,,,,,,,,,,,,calibration failed: {e}");
+                println!("{seed},,,,,,,,,,,,,,,calibration failed: {e}");
                 failed += 1;
                 continue;
             }
         };
-        for (k, acc) in trial.subjects.iter().enumerate() {
+        for (k, s) in trial.sessions.iter().enumerate() {
+            let acc = &s.accuracy;
             println!(
-                "{seed},{k},{},{},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4} ({}),{}",
+                "{seed},{k},{},{},{},{:.4},{:.4},{},{},{},{},{},{:.4},{:.4},{:.4} ({}),{}",
+                s.kind.as_str(),
                 acc.frames,
                 acc.kept,
                 acc.refraction_rms_d,
@@ -72,31 +109,18 @@ fn main() {
                 trial.calibrated.aspect.source.as_str(),
                 trial.instrument.describe()
             );
-            all.push(*acc);
+            all.push((s.kind, *acc));
         }
     }
-    let n = all.len().max(1) as f64;
-    let rms = |f: fn(&Accuracy) -> f64| (all.iter().map(|a| f(a).powi(2)).sum::<f64>() / n).sqrt();
-    let worst = |f: fn(&Accuracy) -> f64| all.iter().map(f).fold(0.0, f64::max);
-    let sum = |f: fn(&Accuracy) -> usize| all.iter().map(f).sum::<usize>();
-    let good_rejected: f64 = all
-        .iter()
-        .map(|a| a.good_rejected_fraction * a.good_frames as f64)
-        .sum();
-    println!(
-        "# {} clips, {failed} calibrations failed: refraction RMS {:.4} D (worst clip {:.4}), pupil RMS {:.4} mm (worst {:.4}), \
-         blink frames kept {} of {}, saccade frames kept {} of {}, good frames rejected {:.2} % of {} (worst clip {:.2} %)",
-        all.len(),
-        rms(|a| a.refraction_rms_d),
-        worst(|a| a.refraction_rms_d),
-        rms(|a| a.pupil_rms_mm),
-        worst(|a| a.pupil_rms_mm),
-        sum(|a| a.blink_kept),
-        sum(|a| a.blink_frames),
-        sum(|a| a.saccade_kept),
-        sum(|a| a.saccade_frames),
-        100.0 * good_rejected / sum(|a| a.good_frames).max(1) as f64,
-        sum(|a| a.good_frames),
-        100.0 * worst(|a| a.good_rejected_fraction)
-    );
+    println!("# {failed} calibrations failed");
+    for kind in [SessionKind::Usual, SessionKind::Hard] {
+        let of_kind: Vec<Accuracy> = all
+            .iter()
+            .filter(|(k, _)| *k == kind)
+            .map(|(_, a)| *a)
+            .collect();
+        if !of_kind.is_empty() {
+            summary(kind.as_str(), &of_kind);
+        }
+    }
 }

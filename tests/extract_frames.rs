@@ -1,5 +1,5 @@
-//! The extractor on rendered frames with known truth, its verdicts on blinks, lids, combing
-//! and saccades, accuracy on a calibrated clip, and bad input (corrupt files, bad
+//! The extractor on rendered frames with known truth, its verdicts on blinks, lids and
+//! saccades, accuracy on a calibrated clip, and bad input (corrupt files, bad
 //! calibration, missing ffmpeg).
 
 mod common;
@@ -122,15 +122,48 @@ fn closed_lid_is_a_blink_and_a_lid_over_the_ring_is_a_lid() {
 }
 
 #[test]
-fn eye_moving_between_fields_is_combing() {
+fn the_eye_moving_between_the_fields_is_a_saccade_and_only_that_frame() {
     for seed in 0..3 {
         let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(seed));
+        let still = EyeState::steady(-0.5);
         let moving = EyeState {
             field_shift_x_mm: 0.2,
             field_shift_y_mm: 0.05,
-            ..EyeState::steady(-0.5)
+            ..still
         };
-        assert_eq!(verdict(&sim, &moving), Reason::Combing, "seed {seed}");
+        // The eye was moving during frame 6 only: its second field shows the new place,
+        // and so do the frames after it.
+        let after = EyeState {
+            gaze_x_mm: 0.3,
+            gaze_y_mm: 0.075,
+            ..still
+        };
+        let frames: Vec<(f64, GrayFrame)> = (0..12)
+            .map(|i| {
+                let eye = match i {
+                    0..6 => still,
+                    6 => moving,
+                    _ => after,
+                };
+                (i as f64 / 30.0, sim.render(&eye, i))
+            })
+            .collect();
+        let records = extract_frames(&frames, &ExtractOptions::default());
+        let reasons: Vec<(Reason, &str)> = records
+            .iter()
+            .map(|r| (r.reason(), r.verdict.detail.code()))
+            .collect();
+        assert_eq!(
+            reasons[6],
+            (Reason::Saccade, "eye_moved_between_fields"),
+            "seed {seed}: {reasons:?}"
+        );
+        // The jump to frame 7 rejects both sides of it; the rest are kept.
+        for (i, r) in reasons.iter().enumerate() {
+            if ![5, 6, 7].contains(&i) {
+                assert_eq!(r.0, Reason::Ok, "seed {seed} frame {i}: {reasons:?}");
+            }
+        }
     }
 }
 

@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use accom::extract::evaluate::{Accuracy, trial_instrument};
+use accom::extract::evaluate::{Accuracy, SessionKind, trial_instrument};
 
 const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 
@@ -22,10 +22,19 @@ const HELD_OUT_SEEDS: std::ops::Range<u64> = 100..122;
 fn unseen_simulated_instruments_meet_the_accuracy_goals_after_calibration() {
     let mut all: Vec<(u64, String, Accuracy)> = Vec::new();
     for seed in HELD_OUT_SEEDS {
-        let trial = trial_instrument(seed, 240, 1, &mut |_| {})
-            .unwrap_or_else(|e| panic!("instrument {seed} did not calibrate: {e}"));
-        for acc in trial.subjects {
-            all.push((seed, trial.instrument.describe(), acc));
+        let trial = trial_instrument(
+            seed,
+            240,
+            &[SessionKind::Usual, SessionKind::Hard],
+            &mut |_| {},
+        )
+        .unwrap_or_else(|e| panic!("instrument {seed} did not calibrate: {e}"));
+        for s in trial.sessions {
+            all.push((
+                seed,
+                format!("{}, {}", s.kind.as_str(), trial.instrument.describe()),
+                s.accuracy,
+            ));
         }
     }
     assert!(all.len() >= 20);

@@ -147,8 +147,10 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
             i.ring_search_diameter_px.0,
             i.ring_search_diameter_px.1,
             i.ring_prominence,
-            i.ghost_ring_diameter_px
-                .map_or(String::new(), |g| format!("; ghost ring {g:.1} px")),
+            i.ghost.map_or(String::new(), |g| format!(
+                "; ghost ring {:.1} px (± {:.2})",
+                g.diameter_px, g.scatter_px
+            )),
             i.field_stop.map_or(String::new(), |f| format!(
                 "; field stop r {:.0} px at ({:.0}, {:.0})",
                 f.r, f.cx, f.cy

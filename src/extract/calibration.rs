@@ -20,6 +20,7 @@ use toml::Spanned;
 use super::ellipse::{Circle, Ellipse};
 use super::instrument::InstrumentModel;
 use super::overlay_mask::OverlayMask;
+use super::ring::GhostRing;
 use super::{ExtractError, Reason};
 use crate::base::fields::FieldError;
 use crate::base::robust::high_median;
@@ -372,16 +373,31 @@ impl CalibrationFields for Fields<'_> {
                 "",
                 (0.0001, 1.0),
             )?,
-            ring_scatter_limit_px: self.within(
-                &raw.ring_scatter_limit_px,
-                "instrument.ring_scatter_limit_px",
-                "",
-                (0.01, 50.0),
-            )?,
-            ghost_ring_diameter_px: raw
+            ring_width_px: raw
+                .ring_width_px
+                .as_ref()
+                .map(|w| self.within(w, "instrument.ring_width_px", "", (0.05, size)))
+                .transpose()?,
+            ghost: raw
                 .ghost_ring_diameter_px
                 .as_ref()
-                .map(|g| self.within(g, "instrument.ghost_ring_diameter_px", "", (1.0, size)))
+                .map(|g| -> Result<GhostRing, ExtractError> {
+                    Ok(GhostRing {
+                        diameter_px: self.within(g, "instrument.ghost_ring_diameter_px", "", (1.0, size))?,
+                        // Calibrations from before the scatter was learned: a pixel.
+                        scatter_px: raw
+                            .ghost_ring_scatter_px
+                            .as_ref()
+                            .map(|s| self.within(s, "instrument.ghost_ring_scatter_px", "", (0.0, size)))
+                            .transpose()?
+                            .unwrap_or(1.0),
+                        prominence: raw
+                            .ghost_ring_prominence
+                            .as_ref()
+                            .map(|p| self.within(p, "instrument.ghost_ring_prominence", "", (0.0, 1.0)))
+                            .transpose()?,
+                    })
+                })
                 .transpose()?,
             pupil_level: self.within(&raw.pupil_level, "instrument.pupil_level", "", (0.0, 1.0))?,
             iris_level: self.within(&raw.iris_level, "instrument.iris_level", "", (0.0, 1.0))?,
@@ -435,8 +451,14 @@ struct RawInstrument {
     ring_search_diameter_px: Spanned<[f64; 2]>,
     ring_max_offset_px: Spanned<f64>,
     ring_prominence: Spanned<f64>,
-    ring_scatter_limit_px: Spanned<f64>,
+    ring_width_px: Option<Spanned<f64>>,
+    /// Written by accom before 2026-12 and no longer used (the ring's precision decides
+    /// instead); accepted so older calibrations still load.
+    #[serde(rename = "ring_scatter_limit_px")]
+    _ring_scatter_limit_px: Option<toml::Value>,
     ghost_ring_diameter_px: Option<Spanned<f64>>,
+    ghost_ring_scatter_px: Option<Spanned<f64>>,
+    ghost_ring_prominence: Option<Spanned<f64>>,
     pupil_level: Spanned<f64>,
     iris_level: Spanned<f64>,
     active_area_px: Spanned<[usize; 4]>,
@@ -892,16 +914,24 @@ impl CalibrationFit {
             );
             s.push_str(&format!(
                 "pupil_search_diameter_px = {}\npupil_min_score = {:.4}\nring_search_diameter_px = {}\n\
-                 ring_max_offset_px = {:.3}\nring_prominence = {:.4}\nring_scatter_limit_px = {:.3}\n",
+                 ring_max_offset_px = {:.3}\nring_prominence = {:.4}\n",
                 pair(i.pupil_search_diameter_px),
                 i.pupil_min_score,
                 pair(i.ring_search_diameter_px),
                 i.ring_max_offset_px,
                 i.ring_prominence,
-                i.ring_scatter_limit_px
             ));
-            if let Some(g) = i.ghost_ring_diameter_px {
-                s.push_str(&format!("ghost_ring_diameter_px = {g:.3}\n"));
+            if let Some(w) = i.ring_width_px {
+                s.push_str(&format!("ring_width_px = {w:.3}\n"));
+            }
+            if let Some(g) = i.ghost {
+                s.push_str(&format!(
+                    "ghost_ring_diameter_px = {:.3}\nghost_ring_scatter_px = {:.3}\n",
+                    g.diameter_px, g.scatter_px
+                ));
+                if let Some(p) = g.prominence {
+                    s.push_str(&format!("ghost_ring_prominence = {p:.4}\n"));
+                }
             }
             s.push_str(&format!(
                 "pupil_level = {:.4}\niris_level = {:.4}\nactive_area_px = [{}, {}, {}, {}]\n",

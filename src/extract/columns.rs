@@ -104,6 +104,24 @@ pub const FRAMES: &[Column] = &[
     Column::plain("file", "The frame's file name (empty for a video)."),
     Column::plain(
         "detail",
-        "A finer code for the reason (e.g. lid_over_ring, ring_arc_missing, refraction_off_running_median); empty when measured.",
+        "A finer code for the reason (e.g. lid_over_ring, ring_arc_short, refraction_off_running_median); empty when measured.",
+    ),
+    Column::plain(
+        "ring_used",
+        "Share of the ring's rays whose ridge the fit used (0–1); the rest hidden by the lid, beyond the pupil's edge, on a glint or off the fit.",
+    ),
+    Column::with_units(
+        "ring_se_d",
+        "D",
+        "Standard error of the refraction from how well the ring's points fix its mean diameter (frames above 0.1 D are rejected as ring_imprecise).",
+    ),
+    Column::with_units(
+        "ring_width_px",
+        "px",
+        "Width (standard deviation) of the ring's ridge.",
+    ),
+    Column::plain(
+        "lid_cover",
+        "Share of the pupil's height the upper lid covers at the pupil's centre (0 when it does not reach into the pupil).",
     ),
 ];

@@ -36,8 +36,9 @@ pub struct DetectorOptions {
     pub pupil_rays: usize,
     /// RANSAC hypotheses per circle.
     pub ransac_iterations: usize,
-    /// Combing index above which a frame is rejected.
-    pub comb_threshold: f64,
+    /// The largest standard error of a ring's refraction (from how well the points seen fix
+    /// its mean diameter, over the calibration's slope) a frame is kept with, D.
+    pub ring_precision_limit_d: f64,
     /// Pupil candidates fitted at most with a prior (half as many again without one: every
     /// size is searched, so more look-alikes compete). Fits, not scores, decide: lashes,
     /// a lid corner or the ring's interior can outscore a pupil of low contrast.
@@ -51,7 +52,7 @@ impl Default for DetectorOptions {
             ring_rays: 90,
             pupil_rays: 60,
             ransac_iterations: 60,
-            comb_threshold: 1.8,
+            ring_precision_limit_d: 0.1,
             max_candidates: 8,
             prior: None,
         }
@@ -107,7 +108,7 @@ fn tracked_fit_holds(fit: &PupilFit, previous: &PupilFit) -> bool {
         fit.ellipse.mean_diameter(),
         previous.ellipse.mean_diameter(),
     );
-    fit.inlier_fraction >= 0.7 && (d / p - 1.0).abs() < 0.15 && fit.lid_margin_y.is_none()
+    fit.inlier_fraction >= 0.7 && (d / p - 1.0).abs() < 0.15 && fit.lid.is_none()
 }
 
 /// Measures one frame, first around `previous` (the pupil of the frame before, when there

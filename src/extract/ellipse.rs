@@ -83,6 +83,35 @@ impl Ellipse {
         let (u, v) = (ux * c + uy * s, -ux * s + uy * c);
         1.0 / ((u / self.semi_major).powi(2) + (v / self.semi_minor).powi(2)).sqrt()
     }
+
+    /// Where the vertical line at `x` enters and leaves the ellipse (`y_top < y_bottom`,
+    /// image y pointing down); `None` beyond its sides.
+    pub fn y_range_at(&self, x: f64) -> Option<(f64, f64)> {
+        let (c, s) = (self.angle_rad.cos(), self.angle_rad.sin());
+        let (a2, b2) = (self.semi_major.powi(2), self.semi_minor.powi(2));
+        let dx = x - self.cx;
+        // ((dx c + dy s)/a)² + ((−dx s + dy c)/b)² = 1, a quadratic in dy.
+        let qa = s * s / a2 + c * c / b2;
+        let qb = 2.0 * dx * c * s * (1.0 / a2 - 1.0 / b2);
+        let qc = dx * dx * (c * c / a2 + s * s / b2) - 1.0;
+        let disc = qb * qb - 4.0 * qa * qc;
+        (disc >= 0.0 && qa > 0.0).then(|| {
+            let root = disc.sqrt();
+            (
+                self.cy + (-qb - root) / (2.0 * qa),
+                self.cy + (-qb + root) / (2.0 * qa),
+            )
+        })
+    }
+
+    /// Half the ellipse's extent across x and down y.
+    pub fn half_extent(&self) -> (f64, f64) {
+        let (a, b, t) = (self.semi_major, self.semi_minor, self.angle_rad);
+        (
+            (a * a * t.cos().powi(2) + b * b * t.sin().powi(2)).sqrt(),
+            (a * a * t.sin().powi(2) + b * b * t.cos().powi(2)).sqrt(),
+        )
+    }
 }
 
 /// Kåsa's algebraic circle fit (least squares on `x² + y² + Dx + Ey + F = 0`).

@@ -13,7 +13,7 @@ pub struct FrameTruthRow {
     pub blink: bool,
     /// The eye is moving.
     pub saccade: bool,
-    /// No blink, saccade, lid droop or combing within `guard` frames.
+    /// Neither a blink nor a saccade, nor next to one.
     pub good: bool,
 }
 
@@ -123,25 +123,54 @@ pub fn calibration_truth(
 pub struct InstrumentTrial {
     pub instrument: crate::hardware::sim::family::SimInstrument,
     pub calibrated: super::calibrate::Calibrated,
-    /// One entry per subject, in order.
-    pub subjects: Vec<Accuracy>,
+    /// One entry per subject's session, in order.
+    pub sessions: Vec<SessionAccuracy>,
+}
+
+/// What kind of session a simulated subject gives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SessionKind {
+    /// The instrument's usual picture, an accommodating subject.
+    Usual,
+    /// Noisier, blurrier, more compressed, a dimmer ring, a small pupil, lids over the
+    /// ring, lashes and frequent saccades ([`SimInstrument::hard_subject`]).
+    ///
+    /// [`SimInstrument::hard_subject`]: crate::hardware::sim::family::SimInstrument::hard_subject
+    Hard,
+}
+
+impl SessionKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SessionKind::Usual => "usual",
+            SessionKind::Hard => "hard",
+        }
+    }
+}
+
+/// One subject's session on a trial instrument.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SessionAccuracy {
+    pub kind: SessionKind,
+    pub accuracy: Accuracy,
 }
 
 /// A simulated clip as a lab would have it: frames with their times.
 pub struct RenderedClip<'a> {
-    /// `cal` or `subjectK`.
+    /// `cal`, `subjectK` or `hardK`.
     pub name: String,
     pub sim: &'a crate::hardware::sim::AutorefractorSim,
     pub clip: &'a [crate::hardware::sim::eye_clip::ClipFrame],
 }
 
 /// Draws instrument `seed` of the simulated family, calibrates it on its trial-lens
-/// recording (as `accom calibrate` does) and extracts `subjects` other subjects'
-/// `frames`-frame clips with that calibration. `on_clip` sees every clip (to write it).
+/// recording (as `accom calibrate` does) and extracts one `frames`-frame session per entry
+/// of `sessions`, each another subject, with that calibration. `on_clip` sees every clip
+/// (to write it).
 pub fn trial_instrument(
     seed: u64,
     frames: usize,
-    subjects: u64,
+    sessions: &[SessionKind],
     on_clip: &mut dyn FnMut(&RenderedClip),
 ) -> Result<InstrumentTrial, super::ExtractError> {
     use crate::hardware::sim::AutorefractorSim;
@@ -165,23 +194,35 @@ pub fn trial_instrument(
     )?;
     let options = super::pipeline::ExtractOptions::calibrated(calibrated.fit.calibration.clone());
     let mut accuracies = Vec::new();
-    for k in 0..subjects {
-        let subject_seed = seed * 1000 + 10 + k;
-        let eye = family.subject(subject_seed);
+    for (k, kind) in sessions.iter().enumerate() {
+        let subject_seed = seed * 1000 + 10 + k as u64;
+        let (eye, clip_options) = match kind {
+            SessionKind::Usual => (
+                family.subject(subject_seed),
+                family.subject_clip(frames, subject_seed),
+            ),
+            SessionKind::Hard => (
+                family.hard_subject(subject_seed),
+                family.hard_subject_clip(frames, subject_seed),
+            ),
+        };
         let sim = AutorefractorSim::new(family.instrument.clone(), eye.clone());
-        let clip = script_clip(&family.subject_clip(frames, subject_seed), &eye);
+        let clip = script_clip(&clip_options, &eye);
         on_clip(&RenderedClip {
-            name: format!("subject{k}"),
+            name: format!("{}{k}", kind.as_str()),
             sim: &sim,
             clip: &clip,
         });
         let records = super::pipeline::extract_frames(&render(&sim, &clip), &options);
-        accuracies.push(evaluate(&records, &clip_truth(&clip)));
+        accuracies.push(SessionAccuracy {
+            kind: *kind,
+            accuracy: evaluate(&records, &clip_truth(&clip)),
+        });
     }
     Ok(InstrumentTrial {
         instrument: family,
         calibrated,
-        subjects: accuracies,
+        sessions: accuracies,
     })
 }
 

@@ -4,15 +4,15 @@
 //!
 //! Learned: the pupil and ring sizes to search (the pupil from a physiological 1.6–9 mm at
 //! the calibrated scale, the ring from the diameters the trial lenses produced, widened by
-//! 3 D), how far the ring sits from the pupil's centre, how prominent its ridge is and how
-//! much its points scatter, a fixed-size ghost ring (a circle of ridges whose size stays
+//! 3 D), how far the ring sits from the pupil's centre, how prominent and how wide its
+//! ridge is, a fixed-size ghost ring (a circle of ridges whose size stays
 //! put while the trial lenses change the ring), the pupil and iris levels, the picture's
 //! active area and circular field stop, and the burned-in overlay.
 
 use super::detect::{Detection, SearchPrior};
 use super::ellipse::{Circle, RayCandidates, ransac_circle, strongest_on_circle};
 use super::overlay_mask::OverlayMask;
-use super::ring::RingPrior;
+use super::ring::{GhostRing, RingPrior};
 use crate::base::robust::median;
 use crate::hardware::camera::GrayFrame;
 
@@ -24,8 +24,12 @@ pub struct InstrumentModel {
     pub ring_search_diameter_px: (f64, f64),
     pub ring_max_offset_px: f64,
     pub ring_prominence: f64,
-    pub ring_scatter_limit_px: f64,
-    pub ghost_ring_diameter_px: Option<f64>,
+    /// The ring's ridge width (standard deviation) in the calibration recording: rings
+    /// blurrier than this are measured smaller, and are corrected to it (see
+    /// [`super::ring::RingPrior::width_px`]). `None` in calibrations from before it was
+    /// learned.
+    pub ring_width_px: Option<f64>,
+    pub ghost: Option<GhostRing>,
     pub pupil_level: f64,
     pub iris_level: f64,
     /// Columns `x0..x1` and rows `y0..y1` (raw pixels) that are not black.
@@ -68,7 +72,9 @@ impl InstrumentModel {
                 min_diameter_px: self.ring_search_diameter_px.0,
                 max_diameter_px: self.ring_search_diameter_px.1,
                 max_offset_px: self.ring_max_offset_px,
-                ghost_diameter_px: self.ghost_ring_diameter_px,
+                ghost: self.ghost,
+                prominence: Some(self.ring_prominence),
+                width_px: self.ring_width_px,
             },
         }
     }
@@ -123,9 +129,7 @@ impl InstrumentModel {
             .max(scales.px_per_mm.map_or(0.0, |ppm| 0.4 * ppm))
             .max(0.2 * median(&mut ring_d.clone()));
         let ring_prominence = median(&mut rings.iter().map(|r| r.prominence).collect::<Vec<f64>>());
-        let rms = median(&mut rings.iter().map(|r| r.rms_px).collect::<Vec<f64>>());
-        let width = median(&mut rings.iter().map(|r| r.width_px).collect::<Vec<f64>>());
-        let ring_scatter_limit_px = (3.0 * rms).max(0.3 + 0.15 * width);
+        let ring_width_px = median(&mut rings.iter().map(|r| r.width_px).collect::<Vec<f64>>());
         let (active_area_px, field_stop) = active_area(sample, scales.pixel_aspect);
         Some(InstrumentModel {
             pupil_search_diameter_px: pupil_search,
@@ -133,8 +137,8 @@ impl InstrumentModel {
             ring_search_diameter_px: ring_search,
             ring_max_offset_px,
             ring_prominence,
-            ring_scatter_limit_px,
-            ghost_ring_diameter_px: ghost_ring(frames),
+            ring_width_px: Some(ring_width_px),
+            ghost: ghost_ring(frames),
             pupil_level: median(&mut pupils.iter().map(|p| p.pupil_level).collect::<Vec<f64>>()),
             iris_level: median(&mut pupils.iter().map(|p| p.iris_level).collect::<Vec<f64>>()),
             active_area_px,
@@ -225,17 +229,19 @@ fn min_max(v: &[f64]) -> (f64, f64) {
 /// the second circle in at least a quarter of the frames, and near that size in 30 % of the
 /// frames with a ring, spread over at least two lenses 1.5 D or more apart. A reflection
 /// inside the instrument, not the ring.
-fn ghost_ring(frames: &[LearnFrame]) -> Option<f64> {
-    // (diameter, refraction, whether it was the second circle)
-    let circles: Vec<(f64, f64, bool)> = frames
+fn ghost_ring(frames: &[LearnFrame]) -> Option<GhostRing> {
+    // (diameter, refraction, the second circle's prominence when it was the second)
+    let circles: Vec<(f64, f64, Option<f64>)> = frames
         .iter()
         .filter(|f| f.detection.pupil.is_some())
         .filter_map(|f| {
             let ring = f.detection.ring?;
             let r = f.refraction_d?;
             Some(
-                std::iter::once((ring.ellipse.mean_diameter(), r, false))
-                    .chain(ring.other_circle_diameter_px.map(|d| (d, r, true))),
+                std::iter::once((ring.ellipse.mean_diameter(), r, None)).chain(
+                    ring.other_circle_diameter_px
+                        .map(|d| (d, r, Some(ring.other_circle_prominence.unwrap_or(0.0)))),
+                ),
             )
         })
         .flatten()
@@ -247,16 +253,16 @@ fn ghost_ring(frames: &[LearnFrame]) -> Option<f64> {
     if frames_with_ring < 6 {
         return None;
     }
-    let mut best: Option<(usize, f64)> = None;
+    let mut best: Option<(usize, GhostRing)> = None;
     for &(d, _, second) in &circles {
-        if !second {
+        if second.is_none() {
             continue;
         }
-        let near: Vec<&(f64, f64, bool)> = circles
+        let near: Vec<&(f64, f64, Option<f64>)> = circles
             .iter()
             .filter(|(e, _, _)| (e - d).abs() <= 1.5)
             .collect();
-        let as_second = near.iter().filter(|(_, _, s)| *s).count();
+        let as_second: Vec<f64> = near.iter().filter_map(|(_, _, p)| *p).collect();
         // Lenses (to the nearest 0.5 D) with at least two frames near this size.
         let mut lenses: Vec<i64> = near
             .iter()
@@ -273,20 +279,27 @@ fn ghost_ring(frames: &[LearnFrame]) -> Option<f64> {
             .last()
             .zip(counted.first())
             .map_or(0, |(hi, lo)| hi - lo);
-        if as_second >= 3
-            && as_second as f64 >= 0.25 * frames_with_ring as f64
+        if as_second.len() >= 3
+            && as_second.len() as f64 >= 0.25 * frames_with_ring as f64
             && counted.len() >= 2
             && spread >= 3
             && near.len() as f64 >= 0.3 * frames_with_ring as f64
-            && best.is_none_or(|(n, _)| near.len() > n)
+            && best.as_ref().is_none_or(|(n, _)| near.len() > *n)
         {
+            let mut diameters: Vec<f64> = near.iter().map(|(e, _, _)| *e).collect();
+            let centre = median(&mut diameters);
+            let mut deviations: Vec<f64> = diameters.iter().map(|e| (e - centre).abs()).collect();
             best = Some((
                 near.len(),
-                median(&mut near.iter().map(|(e, _, _)| *e).collect::<Vec<f64>>()),
+                GhostRing {
+                    diameter_px: centre,
+                    scatter_px: (1.4826 * median(&mut deviations)).max(0.1),
+                    prominence: Some(median(&mut as_second.clone())),
+                },
             ));
         }
     }
-    best.map(|(_, d)| d)
+    best.map(|(_, g)| g)
 }
 
 /// The picture's non-black area, and a circular field stop when its edge is a circle.

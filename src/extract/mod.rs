@@ -11,9 +11,11 @@ pub mod calibration;
 pub mod columns;
 pub mod detect;
 pub mod ellipse;
+pub mod ellipse_fit;
 pub mod evaluate;
 pub mod explain;
 pub mod instrument;
+pub mod lid;
 pub mod live;
 pub mod overlay;
 pub mod overlay_mask;
@@ -98,37 +100,37 @@ pub enum Detail {
     NoPupil(pupil::PupilFailure),
     /// The pupil was found, the ring not (`no_ring`).
     NoRing(ring::RingFailure),
-    /// The upper lid's margin is below the ring's top (`lid`).
-    LidOverRing,
-    /// No ring, and the lid covers the upper half of the pupil (`lid`).
-    LidOverPupil,
-    /// The two fields differ (`combing`).
-    Combed {
-        index: f64,
-        limit: f64,
+    /// The lid hides too much of the ring to fit it (`lid`).
+    LidOverRing(RingArc),
+    /// The upper lid covers this share of the pupil's height: a blink closing or opening,
+    /// or no ring left in view (`lid`).
+    LidOverPupil {
+        cover: f64,
     },
-    /// The ring reaches the pupil's edge, so the pupil clips it (`poor_fit`).
-    RingClipped {
-        clearance_px: f64,
+    /// The ring's size differs between the frame's two fields by this much beyond the
+    /// clip's typical difference, D (`combing`).
+    FieldsDiffer {
+        d: f64,
     },
-    /// The ring's points scatter about the fit (`poor_fit`).
-    RingScatter {
-        rms_px: f64,
-        limit_px: f64,
+    /// The ring's centre moved this far between the frame's two fields (`saccade`).
+    FieldShift {
+        mm: f64,
     },
-    /// Too few of the fine rays found the ring (`poor_fit`).
-    RingSupport {
-        fraction: f64,
+    /// Too little of the ring was seen to fix an ellipse (`poor_fit`).
+    RingArcShort(RingArc),
+    /// The points seen fix the ring's size only to this standard error (`poor_fit`).
+    RingImprecise {
+        se_d: f64,
+        limit_d: f64,
     },
-    /// A long arc of the ring is missing (`poor_fit`).
-    RingGap {
-        degrees: f64,
-    },
+    /// Measured, but the ring has the size of the instrument's ghost ring: taken for the
+    /// ring because it is as bright as one (`ok`).
+    RingAtGhostSize,
     /// The ring is far from round (`poor_fit`).
     RingShape {
         axis_ratio: f64,
     },
-    /// The eye's centre moved since the previous frame (`saccade`).
+    /// The eye's centre moved this far between this frame and a neighbour (`saccade`).
     CentreJump {
         mm: f64,
     },
@@ -158,13 +160,13 @@ impl Detail {
             Detail::None => "",
             Detail::NoPupil(f) => f.code(),
             Detail::NoRing(f) => f.code(),
-            Detail::LidOverRing => "lid_over_ring",
-            Detail::LidOverPupil => "lid_over_pupil",
-            Detail::Combed { .. } => "fields_differ",
-            Detail::RingClipped { .. } => "ring_clipped_by_pupil",
-            Detail::RingScatter { .. } => "ring_points_scatter",
-            Detail::RingSupport { .. } => "ring_seen_on_few_rays",
-            Detail::RingGap { .. } => "ring_arc_missing",
+            Detail::LidOverRing(_) => "lid_over_ring",
+            Detail::LidOverPupil { .. } => "lid_over_pupil",
+            Detail::FieldsDiffer { .. } => "fields_differ",
+            Detail::FieldShift { .. } => "eye_moved_between_fields",
+            Detail::RingArcShort(_) => "ring_arc_short",
+            Detail::RingImprecise { .. } => "ring_imprecise",
+            Detail::RingAtGhostSize => "ring_at_ghost_size",
             Detail::RingShape { .. } => "ring_not_round",
             Detail::CentreJump { .. } => "centre_jump",
             Detail::BlinkSpread => "lid_next_to_blink",
@@ -181,28 +183,29 @@ impl Detail {
             Detail::None => "measured".into(),
             Detail::NoPupil(f) => f.describe(),
             Detail::NoRing(f) => f.describe(),
-            Detail::LidOverRing => "the upper lid's margin is below the top of the ring".into(),
-            Detail::LidOverPupil => "the upper lid covers the pupil and no ring shows".into(),
-            Detail::Combed { index, limit } => {
-                format!("the two fields differ (combing index {index:.2} > {limit:.2})")
-            }
-            Detail::RingClipped { clearance_px } => format!(
-                "the ring reaches the pupil's edge (clearance {clearance_px:.1} px), so its size is clipped"
+            Detail::LidOverRing(arc) => format!("the upper lid hides the ring: {}", arc.describe()),
+            Detail::LidOverPupil { cover } => format!(
+                "the upper lid covers {:.0} % of the pupil's height (a blink, or no ring left in view)",
+                100.0 * cover
             ),
-            Detail::RingScatter { rms_px, limit_px } => {
-                format!(
-                    "the ring's points scatter {rms_px:.2} px about the fit (limit {limit_px:.2})"
-                )
+            Detail::FieldsDiffer { d } => format!(
+                "the ring's size differs by {d:+.2} D between the frame's two fields (a lens changed during the frame)"
+            ),
+            Detail::FieldShift { mm } => {
+                format!("the eye moved {mm:.3} mm between the frame's two fields")
             }
-            Detail::RingSupport { fraction } => {
-                format!("only {:.0} % of the rays found the ring", 100.0 * fraction)
+            Detail::RingArcShort(arc) => format!("too little of the ring is seen: {}", arc.describe()),
+            Detail::RingImprecise { se_d, limit_d } => format!(
+                "the ring's points fix its size only to ±{se_d:.3} D (limit {limit_d:.3} D): a faint or noisy ring"
+            ),
+            Detail::RingAtGhostSize => {
+                "measured; the ring has the size of the instrument's ghost ring and was taken for the ring by its brightness".into()
             }
-            Detail::RingGap { degrees } => format!("{degrees:.0}° of the ring are missing"),
             Detail::RingShape { axis_ratio } => {
                 format!("the ring's axes differ too much (ratio {axis_ratio:.2})")
             }
             Detail::CentreJump { mm } => {
-                format!("the eye moved {mm:.2} mm since the previous frame")
+                format!("the eye moved {mm:.3} mm between this frame and a neighbour")
             }
             Detail::BlinkSpread => "the lid is still in the pupil next to a blink".into(),
             Detail::NearBlink => "within the guard margin of a blink".into(),
@@ -217,6 +220,30 @@ impl Detail {
                 format!("the frame is {width}×{height}, unlike the clip's first frame")
             }
         }
+    }
+}
+
+/// What was seen of a ring that could not be fitted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RingArc {
+    /// Share of the ring's rays whose ridge the fit used.
+    pub used: f64,
+    /// The widest stretch of the ring without a point, degrees.
+    pub gap_deg: f64,
+    /// Shares of the rays hidden by the upper lid and beyond the pupil's edge.
+    pub hidden_by_lid: f64,
+    pub hidden_by_edge: f64,
+}
+
+impl RingArc {
+    fn describe(&self) -> String {
+        format!(
+            "{:.0} % of it used, a {:.0}° gap ({:.0} % hidden by the lid, {:.0} % beyond the pupil's edge)",
+            100.0 * self.used,
+            self.gap_deg,
+            100.0 * self.hidden_by_lid,
+            100.0 * self.hidden_by_edge
+        )
     }
 }
 

@@ -1,5 +1,5 @@
 //! Overlay images: the frame with the pupil candidate (yellow), the fitted pupil (green),
-//! the ring (red, or orange when the frame is rejected) and the lid margin (blue dashes)
+//! the ring (red, or orange when the frame is rejected) and the lid margin (blue dots)
 //! drawn on it, so a person can check the extractor by eye.
 
 use std::path::Path;
@@ -79,11 +79,14 @@ pub fn overlay_image(frame: &GrayFrame, record: &FrameRecord, aspect: f64) -> im
         }
         if let Some(p) = d.pupil {
             draw_ellipse(&mut img, &p.ellipse, aspect, [40, 220, 60]);
-            if let Some(y) = p.lid_margin_y {
-                let yi = y as u32;
-                for x in 0..img.width() {
-                    if yi < img.height() && x % 4 < 2 {
-                        img.put_pixel(x, yi, image::Rgb([60, 120, 255]));
+            if let Some(lid) = p.lid {
+                // The margin across the pupil, as dots where the columns found it.
+                for (x, y) in lid.points() {
+                    for d in -2i64..=2 {
+                        let (xi, yi) = ((x / aspect) as i64 + d, y as i64);
+                        if xi >= 0 && yi >= 0 && xi < img.width() as i64 && yi < img.height() as i64 {
+                            img.put_pixel(xi as u32, yi as u32, image::Rgb([60, 120, 255]));
+                        }
                     }
                 }
             }

@@ -9,9 +9,9 @@ use super::calibration::{Calibration, RawMeasure, Refraction};
 use super::detect::{Detection, DetectorOptions, detect_tracked};
 use super::overlay_mask::OverlayMask;
 use super::pupil::PupilFit;
-use super::quality::{QualityOptions, TemporalInput, apply};
+use super::quality::{Position, QualityOptions, TemporalInput, apply};
 use super::view::FrameView;
-use super::{Detail, ExtractError, Reason, Verdict, pixel_aspect_for};
+use super::{Detail, ExtractError, Reason, RingArc, Verdict, pixel_aspect_for};
 use crate::hardware::camera::image_dir::ImageDir;
 use crate::hardware::camera::video::VideoFile;
 use crate::hardware::camera::{FrameError, GrayFrame};
@@ -54,6 +54,9 @@ pub struct FrameRecord {
     pub verdict: Verdict,
     pub pupil_mm: Option<f64>,
     pub refraction: Option<Refraction>,
+    /// Standard error of the refraction, from the ring's fit (with the calibration's
+    /// slope, or the nominal one).
+    pub refraction_se_d: Option<f64>,
 }
 
 impl FrameRecord {
@@ -83,10 +86,23 @@ impl FrameRecord {
     }
 }
 
-/// The ring fit's scatter allowed without a learned instrument: a third of a pixel, more
-/// for wide (blurred) ridges, whose peaks are less sharp.
-fn default_ring_scatter_limit_px(width_px: f64) -> f64 {
-    0.3 + 0.15 * width_px
+/// A lid covering this share of the pupil's height is closing or opening in a blink, or
+/// droops further than a lid does outside one (a quarter of the pupil at most).
+pub const LID_BLINK_COVER: f64 = 0.3;
+
+/// The ring's visible arc must span this much of its circumference, with no gap wider
+/// than [`MAX_RING_GAP_DEG`], to fix an ellipse.
+const MIN_RING_USED: f64 = 0.3;
+const MAX_RING_GAP_DEG: f64 = 170.0;
+
+/// The ring's change of diameter per dioptre: the calibration's, else a nominal one.
+fn ring_slope_px_per_d(options: &ExtractOptions) -> f64 {
+    options
+        .calibration
+        .as_ref()
+        .map_or(Calibration::NOMINAL.ring_slope_px_per_d, |c| {
+            c.ring_slope_px_per_d
+        })
 }
 
 /// The verdict one frame allows on its own.
@@ -97,64 +113,47 @@ pub fn single_frame_verdict(d: &Detection, options: &ExtractOptions) -> Verdict 
             .unwrap_or(super::pupil::PupilFailure::NoCandidate { best_score: 0.0 });
         return Verdict::new(Reason::Blink, Detail::NoPupil(failure));
     };
-    let lid_cuts = |top_y: f64| pupil.lid_margin_y.is_some_and(|y| y > top_y - 2.0);
+    if let Some(lid) = pupil.lid
+        && (lid.cover_fraction >= LID_BLINK_COVER || d.ring.is_none())
+    {
+        return Verdict::new(
+            Reason::Lid,
+            Detail::LidOverPupil {
+                cover: lid.cover_fraction,
+            },
+        );
+    }
     let Some(ring) = d.ring else {
-        if lid_cuts(pupil.ellipse.cy) {
-            return Verdict::new(Reason::Lid, Detail::LidOverPupil);
-        }
         let failure = d.ring_failure.unwrap_or(super::ring::RingFailure::NoRidge);
         return Verdict::new(Reason::NoRing, Detail::NoRing(failure));
     };
     let e = &ring.ellipse;
-    if lid_cuts(e.cy - e.semi_major) {
-        return Verdict::new(Reason::Lid, Detail::LidOverRing);
+    // What was seen of the ring must fix an ellipse; the lid is named when it hid more of
+    // the ring than the pupil's edge did.
+    if ring.inlier_fraction < MIN_RING_USED || ring.max_gap_deg > MAX_RING_GAP_DEG {
+        let arc = RingArc {
+            used: ring.inlier_fraction,
+            gap_deg: ring.max_gap_deg,
+            hidden_by_lid: ring.hidden_by_lid,
+            hidden_by_edge: ring.hidden_by_edge,
+        };
+        return if ring.hidden_by_lid > ring.hidden_by_edge {
+            Verdict::new(Reason::Lid, Detail::LidOverRing(arc))
+        } else {
+            Verdict::new(Reason::PoorFit, Detail::RingArcShort(arc))
+        };
     }
-    let comb_limit = options.detector.comb_threshold;
-    if d.combing > comb_limit {
-        return Verdict::new(
-            Reason::Combing,
-            Detail::Combed {
-                index: d.combing,
-                limit: comb_limit,
-            },
-        );
-    }
-    // The ring must lie inside the pupil, or its size is clipped.
-    let offset = (e.cx - pupil.ellipse.cx).hypot(e.cy - pupil.ellipse.cy);
-    let clearance = pupil.ellipse.semi_minor - (offset + e.semi_major);
-    let scatter_limit = options
-        .calibration
-        .as_ref()
-        .and_then(|c| c.instrument.as_ref())
-        .map_or_else(
-            || default_ring_scatter_limit_px(ring.width_px),
-            |i| i.ring_scatter_limit_px,
-        );
-    let poor = |detail| Verdict::new(Reason::PoorFit, detail);
-    if clearance < 1.0 {
-        return poor(Detail::RingClipped {
-            clearance_px: clearance,
-        });
-    }
-    if ring.rms_px > scatter_limit {
-        return poor(Detail::RingScatter {
-            rms_px: ring.rms_px,
-            limit_px: scatter_limit,
-        });
-    }
-    if ring.inlier_fraction < 0.5 {
-        return poor(Detail::RingSupport {
-            fraction: ring.inlier_fraction,
-        });
-    }
-    if ring.max_gap_deg > 150.0 {
-        return poor(Detail::RingGap {
-            degrees: ring.max_gap_deg,
-        });
+    let se_d = ring.diameter_se_px / ring_slope_px_per_d(options).abs();
+    let limit_d = options.detector.ring_precision_limit_d;
+    if se_d.is_nan() || se_d > limit_d {
+        return Verdict::new(Reason::PoorFit, Detail::RingImprecise { se_d, limit_d });
     }
     let axis_ratio = e.semi_minor / e.semi_major;
     if axis_ratio < 0.7 {
-        return poor(Detail::RingShape { axis_ratio });
+        return Verdict::new(Reason::PoorFit, Detail::RingShape { axis_ratio });
+    }
+    if ring.at_ghost_size {
+        return Verdict::new(Reason::Ok, Detail::RingAtGhostSize);
     }
     Verdict::OK
 }
@@ -184,6 +183,7 @@ pub fn measure_frame(
             verdict: Verdict::new(Reason::Unreadable, Detail::Unreadable),
             pupil_mm: None,
             refraction: None,
+            refraction_se_d: None,
         };
     };
     let aspect = aspect_for(options, image);
@@ -201,6 +201,9 @@ pub fn measure_frame(
         refraction: cal
             .zip(detection.ring)
             .map(|(c, r)| c.refraction(&r.ellipse)),
+        refraction_se_d: detection
+            .ring
+            .map(|r| r.diameter_se_px / ring_slope_px_per_d(options).abs()),
         detection: Some(detection),
         verdict,
     }
@@ -221,20 +224,32 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
         .iter()
         .map(|r| {
             let pupil = r.detection.and_then(|d| d.pupil);
+            let fields = r.detection.and_then(|d| d.ring).and_then(|g| g.fields);
+            let mm = scale.px_per_mm;
             TemporalInput {
                 t_s: r.t_s,
                 verdict: r.verdict,
-                // The ring's centre is the more precise position when there is one.
-                centre_mm: r
-                    .detection
-                    .and_then(|d| d.ring.map(|g| g.ellipse).or(pupil.map(|p| p.ellipse)))
-                    .map(|e| (e.cx / scale.px_per_mm, e.cy / scale.px_per_mm)),
+                ring_centre: r.detection.and_then(|d| d.ring).map(|g| Position {
+                    xy_mm: (g.ellipse.cx / mm, g.ellipse.cy / mm),
+                    se_mm: g.centre_se_px / mm,
+                }),
+                pupil_centre_mm: pupil.map(|p| (p.ellipse.cx / mm, p.ellipse.cy / mm)),
+                field_shift: fields.map(|f| Position {
+                    xy_mm: (f.shift_px.0 / mm, f.shift_px.1 / mm),
+                    se_mm: f.shift_se_px / mm,
+                }),
+                field_change_d: fields.map(|f| {
+                    let slope = scale.ring_slope_px_per_d.abs();
+                    (
+                        f.diameter_change_px / scale.ring_slope_px_per_d,
+                        f.diameter_change_se_px / slope,
+                    )
+                }),
                 refraction_d: r
                     .detection
                     .and_then(|d| d.ring)
                     .map(|g| scale.refraction(&g.ellipse).m_d),
                 pupil_mm: pupil.map(|p| scale.pupil_mm(p.ellipse.mean_diameter())),
-                lid_in_pupil: pupil.is_some_and(|p| p.lid_margin_y.is_some()),
             }
         })
         .collect();
@@ -505,6 +520,10 @@ struct FramesRow<'a> {
     combing: String,
     file: &'a str,
     detail: &'static str,
+    ring_used: String,
+    ring_se_d: String,
+    ring_width_px: String,
+    lid_cover: String,
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -541,6 +560,15 @@ pub fn frames_csv(records: &[FrameRecord]) -> String {
             combing: opt(r.detection.map(|d| d.combing), 3),
             file: &r.file,
             detail: r.verdict.detail.code(),
+            ring_used: opt(ring.map(|g| g.inlier_fraction), 3),
+            ring_se_d: opt(r.refraction_se_d, 4),
+            ring_width_px: opt(ring.map(|g| g.width_px), 3),
+            lid_cover: opt(
+                r.detection
+                    .and_then(|d| d.pupil)
+                    .map(|p| p.lid.map_or(0.0, |l| l.cover_fraction)),
+                3,
+            ),
         };
         // Writing into memory cannot fail.
         let _ = writer.serialize(row);

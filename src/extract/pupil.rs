@@ -26,6 +26,7 @@ use super::ellipse::{
     Circle, Ellipse, Point, RayCandidates, fit_circle_algebraic, ransac_circle, refine_circle,
     strongest_on_circle, trimmed_ellipse,
 };
+use super::lid::{LidMargin, find_lid};
 use super::view::{BoxSums, FrameView};
 use crate::base::robust::high_median;
 
@@ -381,8 +382,11 @@ pub struct PupilFit {
     pub ellipse: Ellipse,
     /// Rays whose edge agreed with the fit.
     pub inlier_fraction: f64,
-    /// Height (square px, image y) of the upper lid's margin where it covers the pupil.
-    pub lid_margin_y: Option<f64>,
+    /// The upper lid's margin, where it reaches into the pupil.
+    pub lid: Option<LidMargin>,
+    /// How wide the edge's rise is (standard deviation of a blurred step), square px, when
+    /// enough of the edge was seen to tell.
+    pub edge_width_px: Option<f64>,
     /// Median levels inside the pupil, just inside its edge, and just outside it (0..1).
     pub pupil_level: f64,
     pub rim_level: f64,
@@ -546,14 +550,12 @@ pub fn fit_pupil(
     // A plateau a tenth of the radius long on each side of a step.
     let plateau = ((0.1 * c.r / step) as usize).max(3);
     let mut candidates_per_ray: Vec<RayCandidates> = Vec::with_capacity(rays);
-    let mut directions = Vec::with_capacity(rays);
     let (mut raw, mut s, mut grad) = (
         Vec::with_capacity(count),
         Vec::with_capacity(count),
         Vec::with_capacity(count),
     );
     for u in unit_rays(rays) {
-        directions.push(u);
         raw.clear();
         let mut last = candidate.inside_level;
         let mut present = 0usize;
@@ -625,8 +627,10 @@ pub fn fit_pupil(
     let needed = (0.45 * rays as f64).ceil() as usize;
     let few = |found| PupilFailure::FewEdges { found, needed };
     let circle = ransac_circle(&candidates_per_ray, tolerance, ransac_iterations).ok_or(few(0))?;
-    let mut chosen = strongest_on_circle(&candidates_per_ray, &circle, tolerance);
-    let points: Vec<Point> = chosen.iter().flatten().copied().collect();
+    let points: Vec<Point> = strongest_on_circle(&candidates_per_ray, &circle, tolerance)
+        .into_iter()
+        .flatten()
+        .collect();
     if points.len() < needed {
         return Err(few(points.len()));
     }
@@ -650,9 +654,9 @@ pub fn fit_pupil(
         && let Some(first) = trimmed_ellipse(&near_circle, 3.0, 0.5)
         && first.model.semi_minor / first.model.semi_major > 0.6
     {
-        let around: Vec<Option<Point>> = candidates_per_ray
+        let on: Vec<Point> = candidates_per_ray
             .iter()
-            .map(|cands| {
+            .filter_map(|cands| {
                 cands
                     .iter()
                     .filter(|(p, _)| first.model.radial_distance(*p).abs() <= tolerance)
@@ -660,19 +664,17 @@ pub fn fit_pupil(
                     .map(|(p, _)| *p)
             })
             .collect();
-        let on: Vec<Point> = around.iter().flatten().copied().collect();
         if on.len() >= needed
             && let Some(fit) = trimmed_ellipse(&on, 3.0, 0.5)
             && fit.model.semi_minor / fit.model.semi_major > 0.6
         {
             ellipse = fit.model;
             inliers = fit.inlier_count();
-            chosen = around;
         }
     }
     // The edge again at half-pixel steps across it, normal to the fit: the coarse rays'
     // step grows with the pupil, the accuracy must not.
-    let fine = fine_edge(view, &ellipse, rays);
+    let (fine, edge_width_px) = fine_edge(view, &ellipse, rays);
     if fine.len() >= needed
         && let Some(fit) = trimmed_ellipse(&fine, 3.0, 0.3)
         && fit.model.semi_minor / fit.model.semi_major > 0.6
@@ -682,9 +684,7 @@ pub fn fit_pupil(
         let kept = fine.iter().zip(&fit.inliers).filter(|(_, k)| **k);
         let gap = max_gap_deg(kept.map(|(p, _)| *p), (ellipse.cx, ellipse.cy));
         if fit.inlier_count() as f64 >= 0.75 * rays as f64 && gap <= 45.0 {
-            let (a, b, t) = (ellipse.semi_major, ellipse.semi_minor, ellipse.angle_rad);
-            let half_w = (a * a * t.cos().powi(2) + b * b * t.sin().powi(2)).sqrt();
-            let half_h = (a * a * t.sin().powi(2) + b * b * t.cos().powi(2)).sqrt();
+            let (half_w, half_h) = ellipse.half_extent();
             height_over_width = Some(half_h / half_w);
         }
     }
@@ -742,18 +742,12 @@ pub fn fit_pupil(
             beyond: f64::from(beyond_level - dark_inside),
         });
     }
-    let lid_margin_y = lid_margin(
-        view,
-        &candidates_per_ray,
-        &chosen,
-        &directions,
-        &ellipse,
-        (dark_inside, bright_outside),
-    );
+    let lid = find_lid(view, &ellipse, dark_inside);
     Ok(PupilFit {
         ellipse,
         inlier_fraction: inliers as f64 / rays as f64,
-        lid_margin_y,
+        lid,
+        edge_width_px,
         pupil_level: f64::from(dark_inside),
         rim_level: f64::from(rim_level),
         iris_level: f64::from(bright_outside),
@@ -762,13 +756,16 @@ pub fn fit_pupil(
 }
 
 /// The strongest dark-to-bright step within 4 px of `ellipse` on each of `rays` rays from
-/// its centre, sampled every half pixel (sub-pixel by a parabola through the gradient).
-fn fine_edge(view: &FrameView, ellipse: &Ellipse, rays: usize) -> Vec<Point> {
+/// its centre, sampled every half pixel (sub-pixel by a parabola through the gradient),
+/// and the median width of the step (the standard deviation of a blurred edge, from the
+/// distance between its quarter and three-quarter levels; `None` when few rays tell).
+fn fine_edge(view: &FrameView, ellipse: &Ellipse, rays: usize) -> (Vec<Point>, Option<f64>) {
     const STEP: f64 = 0.5;
     const REACH: f64 = 6.0;
     let samples = (2.0 * REACH / STEP) as usize + 1;
     let (mut raw, mut s) = (Vec::with_capacity(samples), Vec::with_capacity(samples));
     let mut points = Vec::with_capacity(rays);
+    let mut widths = Vec::with_capacity(rays);
     for u in unit_rays(rays) {
         let re = ellipse.radius_towards(u.0, u.1);
         raw.clear();
@@ -802,49 +799,24 @@ fn fine_edge(view: &FrameView, ellipse: &Ellipse, rays: usize) -> Vec<Point> {
         };
         let r = re - REACH + (best as f64 + off) * STEP;
         points.push((ellipse.cx + r * u.0, ellipse.cy + r * u.1));
+        // Quarter and three-quarter levels between the window's dark and bright ends: an
+        // erf edge of standard deviation σ rises between them over 1.349 σ.
+        let (dark, bright) = (mean(&s[..3]), mean(&s[samples - 3..]));
+        if bright - dark > 0.02 {
+            let level = |q: f32| dark + q * (bright - dark);
+            let crossing = |q: f32| {
+                let l = level(q);
+                (1..samples).find(|&j| s[j - 1] < l && s[j] >= l).map(|j| {
+                    (j - 1) as f64 + f64::from((l - s[j - 1]) / (s[j] - s[j - 1]))
+                })
+            };
+            if let (Some(a), Some(b)) = (crossing(0.25), crossing(0.75))
+                && b > a
+            {
+                widths.push((b - a) * STEP / 1.349);
+            }
+        }
     }
-    points
-}
-
-/// Upward rays without a pupil edge on the circle: the lid covers them, and their strongest
-/// step inside the circle is its margin; confirmed by the brightness just above it.
-fn lid_margin(
-    view: &FrameView,
-    rays: &[RayCandidates],
-    chosen: &[Option<Point>],
-    directions: &[Point],
-    ellipse: &Ellipse,
-    (dark_inside, bright_outside): (f32, f32),
-) -> Option<f64> {
-    let mut margin: Vec<f32> = rays
-        .iter()
-        .zip(chosen)
-        .zip(directions)
-        .filter(|((_, ch), u)| ch.is_none() && u.1 < -0.5)
-        .filter_map(|((cands, _), _)| {
-            cands
-                .iter()
-                .filter(|(p, _)| ellipse.radial_distance(*p) < -2.0)
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(p, _)| p.1 as f32)
-        })
-        .collect();
-    if margin.len() < 3 {
-        return None;
-    }
-    let y = f64::from(high_median(&mut margin));
-    let mut above: Vec<f32> = (-3..=3)
-        .filter_map(|k| {
-            let (x, ya) = (
-                ellipse.cx + f64::from(k) * 0.2 * ellipse.semi_major,
-                y - 0.06 * ellipse.semi_major - 2.0,
-            );
-            (ellipse.radial_distance((x, ya)) < -3.0)
-                .then(|| view.sample(x, ya))
-                .flatten()
-        })
-        .collect();
-    (above.len() >= 3
-        && high_median(&mut above) > dark_inside + 0.5 * (bright_outside - dark_inside))
-        .then_some(y)
+    let width = (widths.len() * 3 >= rays).then(|| high_median(&mut widths));
+    (points, width)
 }

@@ -1,6 +1,14 @@
-//! Temporal rules: what one frame cannot show. A pupil centre that jumps from the previous
-//! frame (saccade), frames within a guard margin of a blink, and refraction or pupil size
-//! far from the running median of the neighbouring valid frames.
+//! Temporal rules: what one frame cannot show. The eye moving during a frame (its two
+//! fields disagree on where the ring is) or between frames (the centre jumps: both frames
+//! of the jump are rejected, so a saccade is caught on both sides), a ring whose size
+//! changes between the fields (a lens swapped during the frame), frames within a guard
+//! margin of a blink, and refraction or pupil size far from the running median of the
+//! neighbouring valid frames.
+//!
+//! Movement is judged against what the measurements can tell: a ring centre's move must
+//! exceed four standard errors of the two fits and a floor; between fields, against the
+//! clip's median field offset (a capture card may offset its fields by a fraction of a
+//! line).
 
 use super::{Detail, Reason, Verdict};
 use crate::base::robust::median;
@@ -10,8 +18,14 @@ use crate::base::robust::median;
 pub struct QualityOptions {
     /// Frames within this time of a blink are rejected (`blink_margin`).
     pub blink_margin_s: f64,
-    /// A pupil centre moving more than this since the previous frame is a saccade.
+    /// A pupil centre moving more than this since the previous frame is a saccade (when
+    /// either frame has no ring to compare).
     pub saccade_mm: f64,
+    /// The least move of the ring's centre, between frames or between a frame's fields,
+    /// that counts as the eye moving (a move must also exceed four standard errors).
+    pub ring_saccade_mm: f64,
+    /// The least change of the ring's size between a frame's fields that rejects it.
+    pub field_change_d: f64,
     /// Rejection threshold against the running median of refraction.
     pub outlier_d: f64,
     /// Rejection threshold against the running median of pupil diameter.
@@ -25,6 +39,8 @@ impl Default for QualityOptions {
         QualityOptions {
             blink_margin_s: 0.05,
             saccade_mm: 0.12,
+            ring_saccade_mm: 0.03,
+            field_change_d: 0.3,
             outlier_d: 0.5,
             outlier_mm: 0.4,
             median_half_window_s: 0.25,
@@ -32,17 +48,111 @@ impl Default for QualityOptions {
     }
 }
 
+/// A measured position and its standard error (per axis), mm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Position {
+    pub xy_mm: (f64, f64),
+    pub se_mm: f64,
+}
+
 /// One frame as the temporal rules see it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TemporalInput {
     pub t_s: f64,
     pub verdict: Verdict,
-    /// Pupil centre in mm (square pixels over the pupil scale), when a pupil was found.
-    pub centre_mm: Option<(f64, f64)>,
+    /// The ring's centre, when the ring was measured.
+    pub ring_centre: Option<Position>,
+    /// The pupil's centre in mm, when a pupil was found.
+    pub pupil_centre_mm: Option<(f64, f64)>,
+    /// The ring's move from the first field to the second.
+    pub field_shift: Option<Position>,
+    /// The ring's change of size from the first field to the second, D, and its standard
+    /// error.
+    pub field_change_d: Option<(f64, f64)>,
     pub refraction_d: Option<f64>,
     pub pupil_mm: Option<f64>,
-    /// The upper lid reaches into the pupil.
-    pub lid_in_pupil: bool,
+}
+
+fn distance(a: (f64, f64), b: (f64, f64)) -> f64 {
+    (a.0 - b.0).hypot(a.1 - b.1)
+}
+
+/// Rejects, as saccades, frames whose fields disagree on where the ring is by more than
+/// their errors and the floor (against the clip's typical field offset), and as combing
+/// frames whose ring changes size between the fields.
+fn between_fields(frames: &[TemporalInput], options: &QualityOptions, verdicts: &mut [Verdict]) {
+    let shifts: Vec<(f64, f64)> = frames
+        .iter()
+        .filter_map(|f| f.field_shift.map(|s| s.xy_mm))
+        .collect();
+    if shifts.is_empty() {
+        return;
+    }
+    let typical = (
+        median(&mut shifts.iter().map(|s| s.0).collect::<Vec<_>>()),
+        median(&mut shifts.iter().map(|s| s.1).collect::<Vec<_>>()),
+    );
+    let mut changes: Vec<f64> = frames
+        .iter()
+        .filter_map(|f| f.field_change_d.map(|c| c.0))
+        .collect();
+    let typical_change = median(&mut changes);
+    for (f, v) in frames.iter().zip(verdicts.iter_mut()) {
+        if v.reason != Reason::Ok {
+            continue;
+        }
+        if let Some(s) = f.field_shift {
+            let mm = distance(s.xy_mm, typical);
+            if mm > options.ring_saccade_mm.max(4.0 * s.se_mm) {
+                *v = Verdict::new(Reason::Saccade, Detail::FieldShift { mm });
+                continue;
+            }
+        }
+        if let Some((change, se)) = f.field_change_d {
+            let d = change - typical_change;
+            if d.abs() > options.field_change_d.max(4.0 * se) {
+                *v = Verdict::new(Reason::Combing, Detail::FieldsDiffer { d });
+            }
+        }
+    }
+}
+
+/// Rejects both frames of every jump of the eye between consecutive frames: ring centre
+/// against ring centre where both frames have one, else pupil against pupil.
+fn between_frames(
+    frames: &[TemporalInput],
+    options: &QualityOptions,
+    frame_gap_s: f64,
+    verdicts: &mut [Verdict],
+) {
+    let mut jumps = Vec::new();
+    for i in 1..frames.len() {
+        let (a, b) = (&frames[i - 1], &frames[i]);
+        if b.t_s - a.t_s > 1.5 * frame_gap_s {
+            continue;
+        }
+        let jump = match (a.ring_centre, b.ring_centre) {
+            (Some(p), Some(q)) => {
+                let mm = distance(p.xy_mm, q.xy_mm);
+                (mm > options.ring_saccade_mm.max(4.0 * p.se_mm.hypot(q.se_mm))).then_some(mm)
+            }
+            _ => a
+                .pupil_centre_mm
+                .zip(b.pupil_centre_mm)
+                .map(|(p, q)| distance(p, q))
+                .filter(|mm| *mm > options.saccade_mm),
+        };
+        if let Some(mm) = jump {
+            jumps.push((i, mm));
+        }
+    }
+    for (i, mm) in jumps {
+        for j in [i - 1, i] {
+            if verdicts[j].reason == Reason::Ok {
+                verdicts[j] = Verdict::new(Reason::Saccade, Detail::CentreJump { mm });
+            }
+        }
+    }
 }
 
 /// Applies the temporal rules to frames in time order; returns the final verdicts. A frame
@@ -61,24 +171,13 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
             crate::base::robust::high_median(&mut dts)
         }
     };
-    // Saccades: a centre jump from the previous frame (consecutive frames only).
-    for i in 1..frames.len() {
-        let (a, b) = (&frames[i - 1], &frames[i]);
-        if b.t_s - a.t_s > 1.5 * frame_gap_s {
-            continue;
-        }
-        if let (Some(p), Some(q)) = (a.centre_mm, b.centre_mm)
-            && (p.0 - q.0).hypot(p.1 - q.1) > options.saccade_mm
-            && verdicts[i].reason == Reason::Ok
-        {
-            let mm = (p.0 - q.0).hypot(p.1 - q.1);
-            verdicts[i] = Verdict::new(Reason::Saccade, Detail::CentreJump { mm });
-        }
-    }
-    // A blink lasts as long as the lid reaches into the pupil: grow each run of blink
-    // frames over the neighbouring frames where the lid still covers part of the pupil,
-    // and over up to three where the ring cannot be measured (the lid closing and opening
-    // before its margin shows); not further, or a clipped ring would pass for a blink.
+    between_fields(frames, options, &mut verdicts);
+    between_frames(frames, options, frame_gap_s, &mut verdicts);
+    // A blink lasts as long as the lid hides the ring: grow each run of blink frames over
+    // the neighbouring frames the lid made unmeasurable (`lid`), and over up to three where
+    // the ring cannot be measured (the lid closing and opening before its margin shows);
+    // not over a frame measured below a lid, and not further, or a clipped ring would pass
+    // for a blink.
     for i in 0..frames.len() {
         if verdicts[i].reason != Reason::Blink || verdicts[i].detail == Detail::BlinkSpread {
             continue;
@@ -88,7 +187,7 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
             Box::new(i + 1..frames.len()),
         ] {
             for (step, j) in range.enumerate() {
-                let lid = frames[j].lid_in_pupil || verdicts[j].reason == Reason::Lid;
+                let lid = verdicts[j].reason == Reason::Lid;
                 let unmeasurable =
                     step < 3 && matches!(verdicts[j].reason, Reason::PoorFit | Reason::NoRing);
                 if verdicts[j].reason == Reason::Blink || !(lid || unmeasurable) {
@@ -170,10 +269,18 @@ mod tests {
             .map(|i| TemporalInput {
                 t_s: i as f64 / 30.0,
                 verdict: Verdict::OK,
-                centre_mm: Some((0.0, 0.0)),
+                ring_centre: Some(Position {
+                    xy_mm: (0.0, 0.0),
+                    se_mm: 0.003,
+                }),
+                pupil_centre_mm: Some((0.1, 0.0)),
+                field_shift: Some(Position {
+                    xy_mm: (0.0, 0.0),
+                    se_mm: 0.005,
+                }),
+                field_change_d: Some((0.0, 0.02)),
                 refraction_d: Some(-1.0),
                 pupil_mm: Some(5.0),
-                lid_in_pupil: false,
             })
             .collect()
     }
@@ -183,7 +290,8 @@ mod tests {
         let mut f = steady(40);
         for x in &mut f[15..20] {
             x.verdict = Verdict::new(Reason::Blink, Detail::None);
-            x.centre_mm = None;
+            x.ring_centre = None;
+            x.pupil_centre_mm = None;
         }
         let r: Vec<Reason> = apply(&f, &QualityOptions::default())
             .iter()
@@ -197,13 +305,14 @@ mod tests {
     }
 
     #[test]
-    fn a_blink_extends_over_frames_where_the_lid_still_covers_the_pupil() {
+    fn a_blink_extends_over_frames_where_the_lid_hides_the_ring_but_not_over_measured_ones() {
         let mut f = steady(40);
         f[15].verdict = Verdict::new(Reason::Blink, Detail::None);
+        let hidden = Verdict::new(Reason::Lid, Detail::LidOverPupil { cover: 0.4 });
         for i in [13, 14, 16, 17, 18] {
-            f[i].lid_in_pupil = true;
+            f[i].verdict = hidden;
         }
-        f[30].lid_in_pupil = true; // a lid droop far from any blink is no blink
+        f[30].verdict = hidden; // a lid droop far from any blink is no blink
         let r: Vec<Reason> = apply(&f, &QualityOptions::default())
             .iter()
             .map(|v| v.reason)
@@ -212,21 +321,58 @@ mod tests {
         assert_eq!(r[12], Reason::BlinkMargin);
         assert_eq!(r[19], Reason::BlinkMargin);
         assert_eq!(r[20], Reason::Ok);
-        assert_eq!(r[30], Reason::Ok);
+        assert_eq!(r[30], Reason::Lid);
     }
 
     #[test]
-    fn a_centre_jump_is_a_saccade_and_the_new_position_is_fine() {
+    fn a_jump_rejects_the_frames_on_both_sides_and_the_new_position_is_fine() {
         let mut f = steady(30);
         for x in f.iter_mut().skip(10) {
-            x.centre_mm = Some((0.5, 0.0));
+            x.ring_centre = Some(Position {
+                xy_mm: (0.05, 0.0),
+                se_mm: 0.003,
+            });
         }
         let r: Vec<Reason> = apply(&f, &QualityOptions::default())
             .iter()
             .map(|v| v.reason)
             .collect();
-        assert_eq!(r[10], Reason::Saccade);
-        assert!(r[9].is_valid() && r[11].is_valid());
+        assert_eq!((r[9], r[10]), (Reason::Saccade, Reason::Saccade));
+        assert!(r[8].is_valid() && r[11].is_valid());
+        assert_eq!(r.iter().filter(|x| !x.is_valid()).count(), 2);
+    }
+
+    #[test]
+    fn a_jump_within_the_fits_errors_is_no_saccade() {
+        let mut f = steady(30);
+        for (i, x) in f.iter_mut().enumerate() {
+            x.ring_centre = Some(Position {
+                xy_mm: (if i < 10 { 0.0 } else { 0.05 }, 0.0),
+                se_mm: 0.012,
+            });
+        }
+        assert!(apply(&f, &QualityOptions::default()).iter().all(Verdict::is_valid));
+    }
+
+    #[test]
+    fn the_eye_moving_between_the_fields_is_a_saccade_against_the_clips_own_offset() {
+        let mut f = steady(30);
+        // A card whose second field sits 0.04 mm to the right in every frame.
+        for x in &mut f {
+            x.field_shift = Some(Position {
+                xy_mm: (0.04, 0.0),
+                se_mm: 0.005,
+            });
+        }
+        f[12].field_shift = Some(Position {
+            xy_mm: (0.04, 0.06),
+            se_mm: 0.005,
+        });
+        f[20].field_change_d = Some((0.8, 0.05));
+        let v = apply(&f, &QualityOptions::default());
+        assert_eq!(v[12].reason, Reason::Saccade);
+        assert_eq!(v[20].reason, Reason::Combing);
+        assert_eq!(v.iter().filter(|x| !x.is_valid()).count(), 2, "{v:?}");
     }
 
     #[test]

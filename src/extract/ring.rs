@@ -16,8 +16,9 @@
 //!    of each by a least-squares parabola, and a trimmed refit.
 
 use super::ellipse::{
-    Circle, Ellipse, Point, RayCandidates, ransac_circle, strongest_on_circle, trimmed_ellipse,
+    Circle, Ellipse, Point, RayCandidates, ransac_circle, refine_circle, trimmed_ellipse,
 };
+use super::ellipse_fit::{Free, robust_ellipse};
 use super::pupil::{PupilFit, local_maxima, max_gap_deg, smooth3, unit_rays};
 use super::view::FrameView;
 use crate::base::robust::high_median;
@@ -31,7 +32,86 @@ pub struct RingPrior {
     /// Largest distance of the ring's centre from the pupil's, square px.
     pub max_offset_px: f64,
     /// The instrument's fixed-size ghost ring, if it has one.
-    pub ghost_diameter_px: Option<f64>,
+    pub ghost: Option<GhostRing>,
+    /// The ring's typical prominence at calibration.
+    pub prominence: Option<f64>,
+    /// The ridge's width (standard deviation) the calibration saw, square px. Blur moves a
+    /// ring's ridge inwards by σ²/2R (a circle convolved with a Gaussian peaks there), so
+    /// a ring blurrier than at calibration (a hard session, the head out of focus) is
+    /// measured smaller; its semi-axes are corrected by (σ² − σ_cal²)/2a.
+    pub width_px: Option<f64>,
+}
+
+/// A reflection inside the instrument that draws a faint ring of fixed size, learned by
+/// calibration (its size stays put while the trial lenses change the ring's).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GhostRing {
+    pub diameter_px: f64,
+    /// How much its measured diameter scattered over the calibration recording.
+    pub scatter_px: f64,
+    /// Its typical prominence, when calibration saw it often enough to tell.
+    pub prominence: Option<f64>,
+}
+
+impl GhostRing {
+    /// Whether a circle of this diameter is the ghost's size: within three times the
+    /// calibration's scatter (at least a pixel, what a coarse circle fit can tell).
+    pub fn matches(&self, diameter_px: f64) -> bool {
+        (diameter_px - self.diameter_px).abs() <= (3.0 * self.scatter_px).max(1.0)
+    }
+
+    /// Whether a ridge of this prominence is the ring rather than the ghost: nearer the
+    /// ring's typical prominence than the ghost's (on a log scale). Without both learned,
+    /// half the ring's prominence, or nothing, counts.
+    pub fn ring_like(&self, prominence: f64, ring: Option<f64>) -> bool {
+        match (ring, self.prominence) {
+            (Some(r), Some(g)) if r > 1.5 * g => prominence >= (r * g).sqrt(),
+            (Some(_), Some(_)) => false,
+            (Some(r), None) => prominence >= 0.5 * r,
+            (None, _) => false,
+        }
+    }
+}
+
+/// A circle of ridges: the strongest ridge of each ray near it, the circle refitted to
+/// them, and their median prominence.
+struct RidgeCircle {
+    circle: Circle,
+    points: Vec<Point>,
+    support: usize,
+    prominence: f64,
+}
+
+impl RidgeCircle {
+    fn of(rays: &[RayCandidates], around: Circle, tolerance: f64) -> Self {
+        let mut points = Vec::with_capacity(rays.len());
+        let mut prominences = Vec::with_capacity(rays.len());
+        for cands in rays {
+            if let Some((q, s)) = cands
+                .iter()
+                .filter(|(q, _)| around.distance(*q).abs() <= tolerance)
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+            {
+                points.push(*q);
+                prominences.push(*s);
+            }
+        }
+        let circle = if points.len() >= 3 {
+            refine_circle(&points, around)
+        } else {
+            around
+        };
+        RidgeCircle {
+            circle,
+            support: points.len(),
+            prominence: high_median(&mut prominences),
+            points,
+        }
+    }
+
+    fn diameter_px(&self) -> f64 {
+        2.0 * self.circle.r
+    }
 }
 
 /// The fitted ring reflex.
@@ -46,10 +126,41 @@ pub struct RingFit {
     pub prominence: f64,
     /// Median width (standard deviation) of the ridge, square px.
     pub width_px: f64,
-    /// Without a prior: the diameter of the best other circle of ridges, if one shows
-    /// (what calibration learns a fixed-size ghost ring from).
+    /// Without a prior: the diameter and prominence of the best other circle of ridges,
+    /// if one shows (what calibration learns a fixed-size ghost ring from).
     pub other_circle_diameter_px: Option<f64>,
+    pub other_circle_prominence: Option<f64>,
+    /// The ring has the instrument's ghost ring's size (the two cannot be told apart by
+    /// size; the ring was taken for being as bright as a ring).
+    pub at_ghost_size: bool,
+    /// Standard errors of the mean diameter and of the centre (along one axis), square px:
+    /// how well the points seen fix them.
+    pub diameter_se_px: f64,
+    pub centre_se_px: f64,
+    /// Shares of the fine rays whose view of the ring the upper lid hid, and the pupil's
+    /// edge (a ring reaching it).
+    pub hidden_by_lid: f64,
+    pub hidden_by_edge: f64,
+    /// The ring measured in each field on its own (interlaced video), when both fields
+    /// showed enough of it.
+    pub fields: Option<FieldFits>,
 }
+
+/// The ring in the frame's second field against its first: what moved or changed in the
+/// sixtieth of a second between them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldFits {
+    /// Where the ring's centre moved, square px, and the standard error of that (per axis).
+    pub shift_px: (f64, f64),
+    pub shift_se_px: f64,
+    /// How much its mean diameter changed, and the standard error of that, square px.
+    pub diameter_change_px: f64,
+    pub diameter_change_se_px: f64,
+}
+
+/// How precisely one ridge peak is located at best (sub-pixel parabola on 8-bit samples),
+/// px: the least residual scale the ring's fit assumes.
+const PEAK_PRECISION_PX: f64 = 0.05;
 
 /// Why no ring was measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -211,9 +322,11 @@ pub fn find_ring(
         // which every ray would otherwise see.
         None => (0.12 * mean_r, mean_r),
     };
-    // Stop short of the pupil's edge: its rise is no ridge, and a ring that touches the
-    // edge is clipped anyway.
-    let edge_margin = (0.04 * mean_r).max(3.0);
+    // Stop short of the pupil's edge: its rise is no ridge (two of its widths out, a
+    // blurred edge has all but risen), and a ring that touches the edge is clipped anyway.
+    let edge_margin = (0.04 * mean_r)
+        .max(3.0)
+        .max(1.0 + 2.0 * pupil.edge_width_px.unwrap_or(0.0));
     let r0 = r_min.max(0.05 * mean_r).max(2.0);
     let window = ((0.12 * mean_r / step) as usize).clamp(4, 40);
     let mut rays: Vec<RayCandidates> = Vec::with_capacity(n_coarse);
@@ -222,17 +335,17 @@ pub fn find_ring(
     let mut widths: Vec<f64> = Vec::new();
     let (mut raw, mut s) = (Vec::new(), Vec::new());
     for u in unit_rays(n_coarse) {
-        let mut r1 = (p.radius_towards(u.0, u.1) - edge_margin).min(r_max + 2.0 * step);
-        if let Some(lid) = pupil.lid_margin_y
-            && u.1 < 0.0
-        {
-            r1 = r1.min((centre.1 - lid - 2.0) / -u.1);
-        }
+        let r1 = (p.radius_towards(u.0, u.1) - edge_margin).min(r_max + 2.0 * step);
         raw.clear();
         let mut r = r0;
         let mut last = f32::NAN;
         while r <= r1 {
-            if let Some(v) = view.sample(centre.0 + r * u.0, centre.1 + r * u.1) {
+            let q = (centre.0 + r * u.0, centre.1 + r * u.1);
+            // Under the lid (and just below its margin) there is no ring to see.
+            if pupil.lid.is_some_and(|lid| lid.occludes(q, 2.0)) {
+                break;
+            }
+            if let Some(v) = view.sample(q.0, q.1) {
                 last = v;
             }
             raw.push(last);
@@ -304,62 +417,55 @@ pub fn find_ring(
         }
     }
     let tolerance = 2.5 + 0.02 * mean_r;
-    let agreeing = |c: &Circle, rays: &[RayCandidates]| {
-        strongest_on_circle(rays, c, tolerance)
-            .iter()
-            .filter(|p| p.is_some())
-            .count()
-    };
     let needed = (0.35 * n_coarse as f64).ceil() as usize;
-    let mut circle =
-        ransac_circle(&rays, tolerance, search.ransac_iterations).ok_or(RingFailure::NoCircle {
+    let best = ransac_circle(&rays, tolerance, search.ransac_iterations).ok_or(
+        RingFailure::NoCircle {
             agreeing: 0,
             rays: n_coarse,
-        })?;
-    let is_ghost = |c: &Circle| {
-        prior
-            .and_then(|pr| pr.ghost_diameter_px)
-            .is_some_and(|g| (2.0 * c.r - g).abs() <= 2.0 * tolerance.min(4.0))
-    };
-    if is_ghost(&circle) {
-        // The ghost is the best circle: look for the ring among the other ridges.
-        let rest = off_circle(&rays, &circle, tolerance);
-        match ransac_circle(&rest, tolerance, search.ransac_iterations) {
-            Some(other) if !is_ghost(&other) && agreeing(&other, &rest) >= needed => {
-                circle = other;
-            }
-            // A ring of the ghost's size cannot be told from it: the frame is not measured.
-            _ => return Err(RingFailure::OnlyGhost),
-        }
-    }
-    let other_circle_diameter_px = if prior.is_none() {
-        let rest = off_circle(&rays, &circle, tolerance);
-        // Half the rays: a circle of stray ridges is no ring.
+        },
+    )?;
+    let first_circle = RidgeCircle::of(&rays, best, tolerance);
+    // The best circle of the ridges that are not on `c`, if enough rays agree on it.
+    let other_than = |c: &RidgeCircle, least: usize| {
+        let rest = off_circle(&rays, &c.circle, tolerance);
         ransac_circle(&rest, tolerance, search.ransac_iterations)
-            .filter(|o| agreeing(o, &rest) >= n_coarse / 2)
-            .map(|o| 2.0 * o.r)
-    } else {
-        None
+            .map(|o| RidgeCircle::of(&rest, o, tolerance))
+            .filter(|o| o.support >= least)
     };
-    let on_circle = strongest_on_circle(&rays, &circle, tolerance);
-    let points: Vec<Point> = on_circle.iter().flatten().copied().collect();
-    if points.len() < needed {
+    let ghost = prior.and_then(|pr| pr.ghost);
+    let ring_prominence = prior.and_then(|pr| pr.prominence);
+    let (chosen, at_ghost_size) = match ghost {
+        Some(g) if g.matches(first_circle.diameter_px()) => match other_than(&first_circle, needed)
+        {
+            // The ghost is the best circle and the ring another.
+            Some(other)
+                if !g.matches(other.diameter_px())
+                    && g.ring_like(other.prominence, ring_prominence) =>
+            {
+                (other, false)
+            }
+            // The one circle has the ghost's size: the ring at that size when it is as
+            // bright as a ring, else the ghost alone.
+            _ if g.ring_like(first_circle.prominence, ring_prominence) => (first_circle, true),
+            _ => return Err(RingFailure::OnlyGhost),
+        },
+        _ => (first_circle, false),
+    };
+    let (other_circle_diameter_px, other_circle_prominence) = if prior.is_none() {
+        // Half the rays: a circle of stray ridges is no ring.
+        other_than(&chosen, n_coarse / 2)
+            .map_or((None, None), |o| (Some(o.diameter_px()), Some(o.prominence)))
+    } else {
+        (None, None)
+    };
+    if chosen.support < needed {
         return Err(RingFailure::NoCircle {
-            agreeing: points.len(),
+            agreeing: chosen.support,
             rays: n_coarse,
         });
     }
-    let mut prominences: Vec<f64> = rays
-        .iter()
-        .filter_map(|cands| {
-            cands
-                .iter()
-                .filter(|(q, _)| circle.distance(*q).abs() <= tolerance)
-                .map(|(_, s)| *s)
-                .reduce(f64::max)
-        })
-        .collect();
-    let prominence = high_median(&mut prominences);
+    let points = chosen.points;
+    let prominence = chosen.prominence;
     let width_px = {
         let mut w = widths;
         high_median(&mut w).clamp(0.5, 0.25 * mean_r)
@@ -367,83 +473,214 @@ pub fn find_ring(
     let first = trimmed_ellipse(&points, 3.0, 0.4)
         .ok_or(RingFailure::FitFailed)?
         .model;
-    // Second pass: rays normal to the ring from its own centre, finer steps across a window
-    // that covers the ridge.
-    // A quarter pixel across a sharp ridge, half a pixel across a blurred one (its parabola
-    // spans more samples either way).
-    let fine = (width_px / 6.0).clamp(0.25, 0.5);
-    let reach = 3.0 + 2.0 * width_px;
-    let samples = (2.0 * reach / fine) as usize + 1;
-    let peak_half = ((width_px.max(1.0) * 0.8 / fine) as usize).clamp(4, 24);
-    let mut fine_points = Vec::with_capacity(n);
-    for u in unit_rays(n) {
-        let re = first.radius_towards(u.0, u.1);
-        let lo = re - reach;
-        raw.clear();
-        let mut missing = false;
-        for i in 0..samples {
-            let r = lo + i as f64 * fine;
-            match view.sample(first.cx + r * u.0, first.cy + r * u.1) {
-                Some(v) => raw.push(v),
-                None => {
-                    missing = true;
-                    break;
-                }
-            }
-        }
-        if missing || raw.iter().any(|v| *v > glint_level) {
-            continue;
-        }
-        // Outside the pupil (towards the edge) or above the lid, a sample is no ring.
-        let far = (first.cx + (re + reach) * u.0, first.cy + (re + reach) * u.1);
-        if p.radial_distance(far) > -1.0 {
-            continue;
-        }
-        if let Some(lid) = pupil.lid_margin_y
-            && far.1 < lid + 1.0
-        {
-            continue;
-        }
-        smooth3(&raw, &mut s);
-        // The maximum nearest the first fit's ridge.
-        let mid = samples / 2;
-        let Some(&(i, v)) = local_maxima(&s, f32::MIN, 3)
-            .iter()
-            .min_by_key(|(i, _)| i.abs_diff(mid))
-        else {
-            continue;
-        };
-        let floor = s.iter().copied().fold(f32::MAX, f32::min);
-        if v - floor < 0.5 * min_prominence {
-            continue;
-        }
-        let (a, b) = (
-            i.saturating_sub(peak_half),
-            (i + peak_half + 1).min(raw.len()),
-        );
-        let r0 = lo + i as f64 * fine;
-        if let Some(r) =
-            parabola_peak(lo + a as f64 * fine, fine, &raw[a..b]).filter(|r| (r - r0).abs() <= 1.0)
-        {
-            fine_points.push((first.cx + r * u.0, first.cy + r * u.1));
-        }
+    let pass = FinePass::new(pupil, n, width_px, edge_margin, glint_level, min_prominence);
+    let mut seen = pass.points(&first, |x, y| view.sample(x, y));
+    // The fine profiles measure the width far better than the coarse steps.
+    let width_px = if seen.widths.len() >= 8 {
+        high_median(&mut seen.widths)
+    } else {
+        width_px
+    };
+    let start = trimmed_ellipse(&seen.points, 3.0, 0.3).ok_or(RingFailure::FitFailed)?;
+    let fit = robust_ellipse(&seen.points, &start.model, PEAK_PRECISION_PX, Free::All)
+        .ok_or(RingFailure::FitFailed)?;
+    let mut e = fit.model;
+    if let Some(reference) = prior.and_then(|pr| pr.width_px) {
+        let excess = width_px * width_px - reference * reference;
+        e.semi_major += excess / (2.0 * e.semi_major);
+        e.semi_minor += excess / (2.0 * e.semi_minor);
     }
-    let fit = trimmed_ellipse(&fine_points, 3.0, 0.3).ok_or(RingFailure::FitFailed)?;
-    let e = fit.model;
-    let kept = fine_points
+    let kept = seen
+        .points
         .iter()
-        .zip(&fit.inliers)
-        .filter(|(_, k)| **k)
+        .zip(&fit.weights)
+        .filter(|(_, w)| **w > 0.0)
         .map(|(q, _)| *q);
+    // Each field on its own, with the ellipse's shape: where the eye was at each field's
+    // moment, and how large the ring was then.
+    let field = |parity: usize| {
+        let points = pass.points(&e, |x, y| view.sample_field(x, y, parity)).points;
+        robust_ellipse(&points, &e, PEAK_PRECISION_PX, Free::CentreAndSize)
+    };
+    let fields = field(0).zip(field(1)).map(|(a, b)| FieldFits {
+        shift_px: (b.model.cx - a.model.cx, b.model.cy - a.model.cy),
+        shift_se_px: a.centre_se_px.hypot(b.centre_se_px),
+        diameter_change_px: b.model.mean_diameter() - a.model.mean_diameter(),
+        diameter_change_se_px: a.diameter_se_px.hypot(b.diameter_se_px),
+    });
     Ok(RingFit {
         ellipse: e,
-        rms_px: fit.rms_px,
+        rms_px: fit.scale_px,
         inlier_fraction: fit.inlier_count() as f64 / n as f64,
         max_gap_deg: max_gap_deg(kept, (e.cx, e.cy)),
         prominence,
         width_px,
         other_circle_diameter_px,
+        other_circle_prominence,
+        at_ghost_size,
+        diameter_se_px: fit.diameter_se_px,
+        centre_se_px: fit.centre_se_px,
+        hidden_by_lid: seen.hidden_by_lid as f64 / n as f64,
+        hidden_by_edge: seen.hidden_by_edge as f64 / n as f64,
+        fields,
     })
+}
+
+/// The fine pass: rays normal to a first fit from its own centre, sampled in fine steps
+/// across a window that covers the ridge, the peak of each by a least-squares parabola.
+struct FinePass<'a> {
+    pupil: &'a PupilFit,
+    rays: usize,
+    edge_margin: f64,
+    glint_level: f32,
+    min_prominence: f32,
+    /// Sample step across the ridge, how far either side of it, and the parabola's half
+    /// window (samples).
+    step: f64,
+    reach: f64,
+    samples: usize,
+    peak_half: usize,
+}
+
+/// What a fine pass saw.
+struct FinePoints {
+    points: Vec<Point>,
+    /// Each ridge's width (standard deviation from its full width at half height), px.
+    widths: Vec<f64>,
+    hidden_by_lid: usize,
+    hidden_by_edge: usize,
+}
+
+/// The full width at half height of the peak at `i` of a profile whose background is
+/// zero, in samples (linear interpolation at the crossings); `None` when a side does not
+/// fall to half within the profile.
+fn full_width_at_half(s: &[f32], i: usize) -> Option<f64> {
+    let half = 0.5 * s[i];
+    if half <= 0.0 {
+        return None;
+    }
+    // Where the profile falls below half between sample `j` and its inner neighbour.
+    let at = |j: usize, inner: usize| {
+        j as f64 + (inner as f64 - j as f64) * f64::from((half - s[j]) / (s[inner] - s[j]))
+    };
+    let left = (0..i).rev().find(|&j| s[j] < half).map(|j| at(j, j + 1))?;
+    let right = (i + 1..s.len()).find(|&j| s[j] < half).map(|j| at(j, j - 1))?;
+    Some(right - left)
+}
+
+impl<'a> FinePass<'a> {
+    fn new(
+        pupil: &'a PupilFit,
+        rays: usize,
+        width_px: f64,
+        edge_margin: f64,
+        glint_level: f32,
+        min_prominence: f32,
+    ) -> Self {
+        // A quarter pixel across a sharp ridge, half a pixel across a blurred one (its
+        // parabola spans more samples either way).
+        let step = (width_px / 6.0).clamp(0.25, 0.5);
+        let reach = 3.0 + 2.0 * width_px;
+        FinePass {
+            pupil,
+            rays,
+            edge_margin,
+            glint_level,
+            min_prominence,
+            step,
+            reach,
+            samples: (2.0 * reach / step) as usize + 1,
+            peak_half: ((width_px.max(1.0) * 0.8 / step) as usize).clamp(4, 24),
+        }
+    }
+
+    /// The ridge's peak on each ray around `around`, read through `sample`.
+    fn points(&self, around: &Ellipse, sample: impl Fn(f64, f64) -> Option<f32>) -> FinePoints {
+        let p = &self.pupil.ellipse;
+        let mut seen = FinePoints {
+            points: Vec::with_capacity(self.rays),
+            widths: Vec::with_capacity(self.rays),
+            hidden_by_lid: 0,
+            hidden_by_edge: 0,
+        };
+        let (mut raw, mut s) = (Vec::with_capacity(self.samples), Vec::new());
+        for u in unit_rays(self.rays) {
+            let re = around.radius_towards(u.0, u.1);
+            let lo = re - self.reach;
+            // The whole window across the ridge must be in view: inside the pupil, clear
+            // of its edge's rise, and below the lid.
+            let near = (around.cx + lo * u.0, around.cy + lo * u.1);
+            let far = (
+                around.cx + (re + self.reach) * u.0,
+                around.cy + (re + self.reach) * u.1,
+            );
+            if self
+                .pupil
+                .lid
+                .is_some_and(|lid| lid.occludes(far, 1.0) || lid.occludes(near, 1.0))
+            {
+                seen.hidden_by_lid += 1;
+                continue;
+            }
+            if p.radial_distance(far) > -self.edge_margin {
+                seen.hidden_by_edge += 1;
+                continue;
+            }
+            raw.clear();
+            for i in 0..self.samples {
+                let r = lo + i as f64 * self.step;
+                match sample(around.cx + r * u.0, around.cy + r * u.1) {
+                    Some(v) => raw.push(v),
+                    None => break,
+                }
+            }
+            if raw.len() < self.samples || raw.iter().any(|v| *v > self.glint_level) {
+                continue;
+            }
+            // The pupil's background is not flat (fundus glow, a crescent, the edge's
+            // rise): a ridge on a slope peaks off its centre, the more so the wider and
+            // fainter it is. The line through the window's two ends is taken away first.
+            let k = (self.samples / 8).max(2);
+            let (left, right) = (
+                raw[..k].iter().sum::<f32>() / k as f32,
+                raw[self.samples - k..].iter().sum::<f32>() / k as f32,
+            );
+            let slope = (right - left) / (self.samples - k) as f32;
+            for (i, v) in raw.iter_mut().enumerate() {
+                *v -= left + slope * (i as f32 - 0.5 * (k - 1) as f32);
+            }
+            smooth3(&raw, &mut s);
+            // The maximum nearest the first fit's ridge.
+            let mid = self.samples / 2;
+            let Some(&(i, v)) = local_maxima(&s, f32::MIN, 3)
+                .iter()
+                .min_by_key(|(i, _)| i.abs_diff(mid))
+            else {
+                continue;
+            };
+            let floor = s.iter().copied().fold(f32::MAX, f32::min);
+            if v - floor < 0.5 * self.min_prominence {
+                continue;
+            }
+            let (a, b) = (
+                i.saturating_sub(self.peak_half),
+                (i + self.peak_half + 1).min(raw.len()),
+            );
+            let r0 = lo + i as f64 * self.step;
+            if let Some(r) = parabola_peak(lo + a as f64 * self.step, self.step, &raw[a..b])
+                .filter(|r| (r - r0).abs() <= 1.0)
+            {
+                seen.points.push((around.cx + r * u.0, around.cy + r * u.1));
+                // The [1 2 1]/4 smoothing adds half a sample's variance.
+                if let Some(fwhm) = full_width_at_half(&s, i) {
+                    let sd = fwhm / 2.3548;
+                    seen.widths
+                        .push((sd * sd - 0.5).max(0.0).sqrt() * self.step);
+                }
+            }
+        }
+        seen
+    }
 }
 
 /// Each ray's ridges that are not on `circle`.

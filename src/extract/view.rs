@@ -79,6 +79,41 @@ impl<'a> FrameView<'a> {
         Some(top + (bottom - top) * fy)
     }
 
+    /// Bilinear sample of one field (the rows of `parity`, 0 or 1) at square-pixel
+    /// coordinates: what the frame showed at that field's moment. `None` outside the
+    /// field's rows or on a masked pixel.
+    #[inline(always)]
+    pub fn sample_field(&self, x_sq: f64, y: f64, parity: usize) -> Option<f32> {
+        let xr = x_sq * self.inverse_aspect - 0.5;
+        let yr = y - 0.5 - parity as f64;
+        if !(xr >= 0.0 && yr >= 0.0) {
+            return None;
+        }
+        let (x0, k) = (xr as usize, (yr / 2.0) as usize);
+        let y0 = 2 * k + parity;
+        if x0 + 1 >= self.width || y0 + 2 >= self.height {
+            return None;
+        }
+        let w = self.width;
+        let i = y0 * w + x0;
+        if self.mask.is_some_and(|m| m[i] || m[i + w]) {
+            return None;
+        }
+        let (fx, fy) = (
+            (xr - x0 as f64) as f32,
+            ((yr - 2.0 * k as f64) / 2.0) as f32,
+        );
+        let (a, b, c, d) = (
+            self.at(i),
+            self.at(i + 1),
+            self.at(i + 2 * w),
+            self.at(i + 2 * w + 1),
+        );
+        let top = a + (b - a) * fx;
+        let bottom = c + (d - c) * fx;
+        Some(top + (bottom - top) * fy)
+    }
+
     /// Whether a square-pixel position is inside the frame (masked or not).
     pub fn contains(&self, x_sq: f64, y: f64) -> bool {
         let xr = x_sq / self.pixel_aspect - 0.5;

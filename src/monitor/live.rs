@@ -720,7 +720,8 @@ mod tests {
         let pupil = PupilFit {
             ellipse: circle,
             inlier_fraction: 1.0,
-            lid_margin_y: None,
+            lid: None,
+            edge_width_px: None,
             pupil_level: 0.1,
             rim_level: 0.2,
             iris_level: 0.6,
@@ -756,6 +757,7 @@ mod tests {
                     cylinder_d: 0.0,
                     axis_deg: 0.0,
                 }),
+                refraction_se_d: None,
             },
             image: GrayFrame {
                 width: 16,

@@ -1,6 +1,6 @@
 //! The simulated autorefractor: renders the instrument's infrared view of the anterior eye
 //! from an eye state, as the digitised video of a Grand Seiko WV-500 class instrument
-//! looks (`../shared/reference/autorefractor.md` §2).
+//! looks (docs/extraction.md: the instruments and their video).
 //!
 //! A frame holds an IR-bright textured iris with a dark pupillary ruff, a pupil that is
 //! dark but not black (with an LED crescent), the measurement-ring reflex inside the pupil
@@ -85,6 +85,8 @@ pub struct EyeState {
     /// Movement of the eye between the two fields of the frame, mm (combing).
     pub field_shift_x_mm: f64,
     pub field_shift_y_mm: f64,
+    /// How much further the upper lid is closed in the second field (a lid moving).
+    pub field_lid_change: f64,
 }
 
 impl EyeState {
@@ -100,6 +102,7 @@ impl EyeState {
             lid_closure: 0.0,
             field_shift_x_mm: 0.0,
             field_shift_y_mm: 0.0,
+            field_lid_change: 0.0,
         }
     }
 
@@ -132,12 +135,16 @@ pub struct Appearance {
     pub ring_offset_y_mm: f64,
     pub ghost_level: f64,
     pub ghost_diameter_px: f64,
+    /// The ghost ring is centred on the pupil rather than on the ring.
+    pub ghost_on_pupil: bool,
     pub glints: usize,
     pub glint_radius_px: f64,
     pub iris_radius_mm: f64,
     pub upper_lid_mm: f64,
     pub lower_lid_mm: f64,
     pub lashes: usize,
+    /// The longest lash, mm (lashes are 0.4 mm up to this).
+    pub lash_length_mm: f64,
     pub misalign_x_mm: f64,
     pub misalign_y_mm: f64,
     pub vignetting: f64,
@@ -213,12 +220,14 @@ impl Appearance {
             ring_offset_y_mm: pick(r, (-0.25, 0.25), (-0.4, 0.4)),
             ghost_level: pick(r, (0.0, 0.06), (0.0, 0.12)),
             ghost_diameter_px: pick(r, (20.0, 40.0), (15.0, 45.0)),
+            ghost_on_pupil: false,
             glints: (lerp(r, 1.0, if w { 6.0 } else { 4.0 })) as usize,
             glint_radius_px: pick(r, (2.0, 4.0), (1.5, 6.0)),
             iris_radius_mm: lerp(r, 5.6, 6.2),
             upper_lid_mm: pick(r, (4.0, 5.5), (3.3, 5.8)),
             lower_lid_mm: lerp(r, 4.8, 6.0),
             lashes: (lerp(r, 0.0, if w { 40.0 } else { 25.0 })) as usize,
+            lash_length_mm: 2.0,
             misalign_x_mm: pick(r, (-0.8, 0.8), (-1.5, 1.5)),
             misalign_y_mm: pick(r, (-0.6, 0.6), (-1.2, 1.2)),
             vignetting: pick(r, (0.0, 0.4), (0.0, 0.6)),
@@ -307,9 +316,9 @@ fn value_noise(w: usize, h: usize, cell: f64, rng: &mut SplitMix64) -> Vec<f32> 
 /// Columns `x0..x1`, rows `y0..y1`.
 type Window = (usize, usize, usize, usize);
 
-/// What makes two frames share everything outside the pupil: gaze, lids, field shift.
+/// What makes two frames share everything outside the pupil: gaze, lids, field shifts.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CacheKey([u64; 5]);
+pub struct CacheKey([u64; 6]);
 
 impl CacheKey {
     pub fn of(eye: &EyeState) -> Self {
@@ -320,6 +329,7 @@ impl CacheKey {
                 eye.lid_closure,
                 eye.field_shift_x_mm,
                 eye.field_shift_y_mm,
+                eye.field_lid_change,
             ]
             .map(f64::to_bits),
         )
@@ -481,7 +491,7 @@ impl AutorefractorSim {
             .map(|_| {
                 (
                     lerp(&mut rng, -1.1, 1.1),
-                    lerp(&mut rng, 0.4, 2.0),
+                    lerp(&mut rng, 0.4, appearance.lash_length_mm.max(0.4)),
                     lerp(&mut rng, -0.5, 0.5),
                 )
             })
@@ -604,13 +614,15 @@ impl AutorefractorSim {
             let yy = y as f64 + 0.5;
             let upper_open = pcy - a.upper_lid_mm * ppm;
             let lower = pcy + a.lower_lid_mm * ppm;
-            let upper_base = upper_open + (lower - upper_open) * eye.lid_closure.clamp(0.0, 1.0);
+            let closure = (eye.lid_closure + if field { eye.field_lid_change } else { 0.0 })
+                .clamp(0.0, 1.0);
+            let upper_base = upper_open + (lower - upper_open) * closure;
             for x in x0..x1 {
                 let xx = (x as f64 + 0.5) * par;
                 let i = y * w + x;
                 let (dx, dy) = (xx - pcx, yy - pcy);
                 let across = (dx / iris_r).powi(2);
-                let lid_top = upper_base + 0.35 * iris_r * across * (1.0 - eye.lid_closure);
+                let lid_top = upper_base + 0.35 * iris_r * across * (1.0 - closure);
                 let lid_bottom = lower - 0.25 * iris_r * across;
                 let skin = self.skin_texture[i];
                 let value = if yy < lid_top || yy > lid_bottom {
@@ -683,7 +695,11 @@ impl AutorefractorSim {
                                     * gaps
                                     * (-dist * dist / (2.0 * ring_sigma * ring_sigma)).exp();
                             }
-                            let ghost = r - ghost_r;
+                            let ghost = if a.ghost_on_pupil {
+                                (dx * dx + dy * dy).sqrt() - ghost_r
+                            } else {
+                                r - ghost_r
+                            };
                             if ghost.abs() < 4.0 {
                                 inside += a.ghost_level * (-ghost * ghost / 2.0).exp();
                             }

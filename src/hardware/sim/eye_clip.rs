@@ -1,12 +1,15 @@
 //! Scripted eye behaviour for simulated autorefractor clips: a refraction programme (trial
 //! lenses for calibration, or accommodation steps with latency, lag and
-//! microfluctuations), pupil size, blinks, saccades with interlace combing, lid droops and
-//! astigmatism; and writing a clip as frames plus ground truth.
+//! microfluctuations), pupil size, blinks, saccades seen field by field, lid droops that
+//! move between the fields, and astigmatism; and writing a clip as frames plus ground
+//! truth.
 //!
-//! Numbers from `../shared/reference/autorefractor.md` §6: blink rate ~15/min lasting
-//! 150–400 ms, accommodation latency ~0.35 s and τ ~0.3 s, microfluctuations of a
-//! low-frequency (< 0.6 Hz) and a 1–2.3 Hz component, near-reflex pupil constriction
-//! ~0.4 mm/D, hippus ~0.1–0.3 mm.
+//! Numbers from the literature summarised in docs/extraction.md: blinks ~15/min lasting
+//! 150–400 ms (Bentivoglio et al. 1997), accommodation latency ~0.35 s and τ ~0.3 s
+//! (Campbell & Westheimer 1960), microfluctuations of a low-frequency (< 0.6 Hz) and a
+//! 1–2.3 Hz component (Winn & Gilmartin 1992), near-reflex pupil constriction ~0.4 mm/D,
+//! hippus ~0.1–0.3 mm; saccade durations from the main sequence (Bahill, Clark & Stark
+//! 1975).
 
 use std::path::Path;
 
@@ -91,15 +94,20 @@ impl ClipOptions {
 pub struct ClipFrame {
     pub t_s: f64,
     pub eye: EyeState,
-    /// The lid reaches into the pupil during a blink.
+    /// The lid covers at least [`BLINK_COVER`] of the pupil's height in either field (the
+    /// lid closing, closed or opening, or a droop that deep).
     pub blink: bool,
-    /// The eye is moving (a saccade).
+    /// The eye rotates during the frame (a saccade).
     pub saccade: bool,
-    /// A lid droop reaches into the pupil.
-    pub lid: bool,
-    /// No blink, saccade or lid event within 5 frames.
+    /// The share of the pupil's height the upper lid covers, the larger of the two fields.
+    pub lid_cover: f64,
+    /// Neither a blink nor a saccade, nor next to one.
     pub good: bool,
 }
+
+/// A lid covering this share of the pupil's height makes a frame a blink frame (lids
+/// outside a blink cover at most a quarter of the pupil).
+pub const BLINK_COVER: f64 = 0.3;
 
 /// Where the upper lid's margin is (mm below the pupil centre; negative is above).
 pub fn lid_margin_mm(a: &Appearance, closure: f64) -> f64 {
@@ -158,7 +166,6 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             let base_pupil = lo + (hi - lo) * rng.uniform();
             let (lf_phase, hf_phase) = (rng.uniform() * TAU, rng.uniform() * TAU);
             let (lf_hz, hf_hz) = (0.2 + 0.3 * rng.uniform(), 1.2 + 0.9 * rng.uniform());
-            let mut target = 0.0;
             let mut next_change = 0.5;
             let mut pending: Vec<(f64, f64)> = Vec::new(); // (time the eye starts, demand)
             let mut response: f64 = 0.0;
@@ -166,7 +173,7 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             for i in 0..n {
                 let t = i as f64 * dt;
                 if t >= next_change {
-                    target = [0.0, 0.6, 1.0, 1.4, 2.0][(rng.uniform() * 5.0) as usize % 5];
+                    let target = [0.0, 0.6, 1.0, 1.4, 2.0][(rng.uniform() * 5.0) as usize % 5];
                     pending.push((t + 0.3 + 0.1 * rng.uniform(), target));
                     next_change = t + 2.5 + 1.5 * rng.uniform();
                 }
@@ -187,7 +194,6 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
                 pupil[i] =
                     (base_pupil - 0.4 * response + 0.12 * (TAU * 0.25 * t).sin()).max(lo.min(3.2));
             }
-            let _ = target;
         }
     }
     let mut frames: Vec<ClipFrame> = (0..n)
@@ -202,97 +208,145 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
             },
             blink: false,
             saccade: false,
-            lid: false,
+            lid_cover: 0.0,
             good: true,
         })
         .collect();
-    // Saccades: the gaze moves to a new position over two frames (combing while moving).
+    script_saccades(&mut frames, options, &mut rng);
+    script_lids(&mut frames, options, appearance, &mut rng);
+    let events: Vec<bool> = frames.iter().map(|f| f.blink || f.saccade).collect();
+    for (i, f) in frames.iter_mut().enumerate() {
+        let (lo, hi) = (i.saturating_sub(1), (i + 2).min(n));
+        f.good = !events[lo..hi].iter().any(|e| *e);
+    }
+    frames
+}
+
+/// Saccades: onsets at the options' rate, amplitudes log-uniform from 0.05 to 1.2 mm of
+/// pupil travel (0.25–6°), lasting as the main sequence says (21 ms + 2.2 ms per degree),
+/// with a smooth velocity profile. Each field sees the eye where it is at its moment (the
+/// second field half a frame later), and a frame is a saccade frame while the eye moves
+/// during it.
+fn script_saccades(frames: &mut [ClipFrame], options: &ClipOptions, rng: &mut SplitMix64) {
+    const MM_PER_DEG: f64 = 0.21;
+    let dt = 1.0 / options.fps;
+    let n = frames.len();
+    // (start s, duration s, from, to)
+    let mut saccades: Vec<(f64, f64, (f64, f64), (f64, f64))> = Vec::new();
     let (mut gx, mut gy) = (0.0f64, 0.0f64);
-    let mut i = 0;
-    while i < n {
-        if rng.uniform() < options.saccades_per_min / 60.0 * dt {
-            let (tx, ty) = loop {
-                let (x, y) = (
-                    (rng.uniform() * 2.0 - 1.0) * 1.0,
-                    (rng.uniform() * 2.0 - 1.0) * 0.6,
-                );
-                if (x - gx).hypot(y - gy) > 0.25 {
-                    break (x, y);
-                }
-            };
-            for (k, f) in [0.35, 0.85].into_iter().enumerate() {
-                if i + k < n {
-                    let (x, y) = (gx + (tx - gx) * f, gy + (ty - gy) * f);
-                    let fr = &mut frames[i + k];
-                    fr.eye.gaze_x_mm = x;
-                    fr.eye.gaze_y_mm = y;
-                    // Half a frame of the movement between the fields.
-                    fr.eye.field_shift_x_mm = (tx - gx) * 0.25;
-                    fr.eye.field_shift_y_mm = (ty - gy) * 0.25;
-                    fr.saccade = true;
-                }
-            }
-            (gx, gy) = (tx, ty);
-            i += 2;
+    let mut free_from = 0.0;
+    for i in 0..n {
+        let t = i as f64 * dt;
+        if t < free_from || rng.uniform() >= options.saccades_per_min / 60.0 * dt {
             continue;
         }
-        frames[i].eye.gaze_x_mm = gx;
-        frames[i].eye.gaze_y_mm = gy;
-        i += 1;
+        let amplitude_mm = 0.05 * (1.2f64 / 0.05).powf(rng.uniform());
+        let (tx, ty) = loop {
+            let a = rng.uniform() * TAU;
+            let (x, y) = (gx + amplitude_mm * a.cos(), gy + amplitude_mm * a.sin());
+            if x.abs() <= 1.0 && y.abs() <= 0.6 {
+                break (x, y);
+            }
+            if gx.hypot(gy) > 0.0 && rng.uniform() < 0.2 {
+                // Towards the middle when the edge is near.
+                break (gx * 0.5, gy * 0.5);
+            }
+        };
+        let start = t + rng.uniform() * dt;
+        let duration = 0.021 + 0.0022 * (tx - gx).hypot(ty - gy) / MM_PER_DEG;
+        saccades.push((start, duration, (gx, gy), (tx, ty)));
+        (gx, gy) = (tx, ty);
+        free_from = start + duration + 0.15;
     }
-    // Lid droops: the upper lid lowers to cover 25–55 % of the pupil for 0.6–1.5 s.
+    let at = |t: f64| {
+        let mut position = (0.0, 0.0);
+        for &(start, duration, from, to) in &saccades {
+            if t < start {
+                break;
+            }
+            let u = ((t - start) / duration).min(1.0);
+            let s = 0.5 * (1.0 - (std::f64::consts::PI * u).cos());
+            position = (from.0 + (to.0 - from.0) * s, from.1 + (to.1 - from.1) * s);
+        }
+        position
+    };
+    for (i, f) in frames.iter_mut().enumerate() {
+        let t = i as f64 * dt;
+        let (a, b) = (at(t), at(t + 0.5 * dt));
+        f.eye.gaze_x_mm = a.0;
+        f.eye.gaze_y_mm = a.1;
+        f.eye.field_shift_x_mm = b.0 - a.0;
+        f.eye.field_shift_y_mm = b.1 - a.1;
+        f.saccade = saccades
+            .iter()
+            .any(|&(start, duration, _, _)| start < t + dt && start + duration > t);
+    }
+}
+
+/// Lid droops and blinks. A droop lowers the upper lid over 3 frames to cover a share of
+/// the pupil's height (three in four droops 5–27 %, as lids do outside blinks; the rest
+/// 32–50 %), holds it 0.6–1.5 s and raises it again; a blink closes the lid in 30 % of its
+/// 150–400 ms and reopens it. The second field sees the lid half a frame later.
+fn script_lids(
+    frames: &mut [ClipFrame],
+    options: &ClipOptions,
+    appearance: &Appearance,
+    rng: &mut SplitMix64,
+) {
+    let dt = 1.0 / options.fps;
+    let n = frames.len();
+    // The closure at every half frame: index 2i is frame i's first field, 2i+1 its second.
+    let mut closure = vec![0.0f64; 2 * n + 1];
     let mut i = 0;
     while i < n {
         if rng.uniform() < options.lid_droops_per_min / 60.0 * dt {
             let len = ((0.6 + 0.9 * rng.uniform()) * options.fps) as usize;
-            let cover = 0.25 + 0.3 * rng.uniform();
-            for k in 0..len.min(n - i) {
-                let f = &mut frames[i + k];
-                let ramp = ((k as f64 + 1.0) / 3.0)
-                    .min(((len - k) as f64) / 3.0)
-                    .min(1.0);
-                let r = f.eye.pupil_mm / 2.0;
-                let margin = -r + 2.0 * r * cover;
-                let target = closure_for_margin(appearance, margin);
-                f.eye.lid_closure = f.eye.lid_closure.max(target * ramp);
-                f.lid = lid_margin_mm(appearance, f.eye.lid_closure) > -r;
+            let cover = if rng.uniform() < 0.75 {
+                0.05 + 0.22 * rng.uniform()
+            } else {
+                0.32 + 0.18 * rng.uniform()
+            };
+            let r = frames[i].eye.pupil_mm / 2.0;
+            let target = closure_for_margin(appearance, -r + 2.0 * r * cover);
+            for h in 0..(2 * len).min(2 * (n - i)) {
+                let k = h as f64 / 2.0;
+                let ramp = ((k + 1.0) / 3.0).min((len as f64 - k) / 3.0).clamp(0.0, 1.0);
+                let c = &mut closure[2 * i + h];
+                *c = c.max(target * ramp);
             }
             i += len;
             continue;
         }
         i += 1;
     }
-    // Blinks.
     let mut i = 0;
     while i < n {
         if rng.uniform() < options.blinks_per_min / 60.0 * dt {
             let dur = 0.15 + 0.25 * rng.uniform();
             let len = (dur * options.fps).ceil() as usize;
-            for k in 0..len.min(n - i) {
-                let closure = blink_closure(k as f64 * dt / dur);
-                let f = &mut frames[i + k];
-                f.eye.lid_closure = f.eye.lid_closure.max(closure);
-                f.blink = lid_margin_mm(appearance, f.eye.lid_closure) > -f.eye.pupil_mm / 2.0;
+            for h in 0..(2 * len).min(2 * (n - i)) {
+                let c = &mut closure[2 * i + h];
+                *c = c.max(blink_closure(h as f64 * 0.5 * dt / dur));
             }
             i += len + 1;
             continue;
         }
         i += 1;
     }
-    let events: Vec<bool> = frames
-        .iter()
-        .map(|f| f.blink || f.saccade || f.lid)
-        .collect();
     for (i, f) in frames.iter_mut().enumerate() {
-        let (lo, hi) = (i.saturating_sub(5), (i + 6).min(n));
-        f.good = !events[lo..hi].iter().any(|e| *e);
+        let (a, b) = (closure[2 * i], closure[2 * i + 1]);
+        f.eye.lid_closure = a;
+        f.eye.field_lid_change = b - a;
+        let r = f.eye.pupil_mm / 2.0;
+        let cover = |c: f64| ((lid_margin_mm(appearance, c) + r) / (2.0 * r)).clamp(0.0, 1.0);
+        f.lid_cover = cover(a).max(cover(b));
+        f.blink = f.lid_cover >= BLINK_COVER;
     }
-    frames
 }
 
 /// Header of the simulated clip's `truth.csv`. Its first columns are TRUTH.csv's, so it
 /// can be given to `accom calibrate` directly.
-pub const TRUTH_HEADER: &str = "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid,good,lid_closure,gaze_x_mm,gaze_y_mm";
+pub const TRUTH_HEADER: &str = "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid_cover,good,lid_closure,gaze_x_mm,gaze_y_mm";
 
 /// Renders and writes a clip: `frame_NNNNNN.png`, `timestamps.csv` and `truth.csv`.
 /// `progress` is called with the count of frames written.
@@ -332,7 +386,7 @@ pub fn write_clip(
             format!("{:.2}", e.axis_deg),
             u8::from(f.blink).to_string(),
             u8::from(f.saccade).to_string(),
-            u8::from(f.lid).to_string(),
+            format!("{:.3}", f.lid_cover),
             u8::from(f.good).to_string(),
             format!("{:.4}", e.lid_closure),
             format!("{:.4}", e.gaze_x_mm),

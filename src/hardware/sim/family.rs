@@ -8,9 +8,12 @@
 //! pupils 2–8 mm at 30–100 px/mm anywhere in the frame; pupils that are not black (fundus
 //! glow, an LED crescent); field stops, black borders, letterboxing and vignetting; rings
 //! off the pupil's centre, elliptical, beaded or gapped, blurred by defocus, growing or
-//! shrinking with refraction; a faint fixed-size ghost ring; reticle, brackets, labels,
-//! readings and time codes; 2–4 glints, one possibly at the centre; AGC flicker, noise,
-//! line jitter, block compression; interlace combing; lids and lashes.
+//! shrinking with refraction; a faint fixed-size ghost ring (centred on the ring or on the
+//! pupil, from half the ring's size to beyond it); reticle, brackets, labels, readings and
+//! time codes; 2–4 glints, one possibly at the centre; AGC flicker, noise, line jitter,
+//! block compression; interlace combing; lids and lashes. A hard session
+//! ([`SimInstrument::hard_subject`]) is noisier, blurrier, more compressed, with a dimmer
+//! ring, a small pupil, long lashes and frequent lid droops over the ring and saccades.
 
 use super::autorefractor::{Appearance, Instrument};
 use super::capture_effects::CaptureEffects;
@@ -140,7 +143,10 @@ impl SimInstrument {
             ring_sigma_px: lerp(r, 0.8, 2.4) * scale.sqrt(),
             ring_gaps: lerp(r, 0.0, 0.6),
             ghost_level: if has_ghost { lerp(r, 0.02, 0.07) } else { 0.0 },
-            ghost_diameter_px: lerp(r, 0.45, 0.8) * ring_mm * px_per_mm,
+            // From half the ring's size to beyond it: some instruments' ghost meets the
+            // ring at some refraction.
+            ghost_diameter_px: lerp(r, 0.45, 1.15) * ring_mm * px_per_mm,
+            ghost_on_pupil: r.uniform() < 0.5,
             glints: lerp(r, 2.0, 5.0) as usize,
             glint_radius_px: lerp(r, 1.5, 5.0) * scale.sqrt(),
             glint_near_centre: r.uniform() < 0.6,
@@ -207,6 +213,7 @@ impl SimInstrument {
             upper_lid_mm: lerp(r, 3.3, 5.8),
             lower_lid_mm: lerp(r, 4.8, 6.0),
             lashes: lerp(r, 0.0, 50.0) as usize,
+            lash_length_mm: lerp(r, 1.2, 3.0),
             // Shifted from the picture's centre (borders move it).
             misalign_x_mm: lerp(r, -reach_x, reach_x)
                 + 0.5
@@ -218,6 +225,39 @@ impl SimInstrument {
             fundus_glow,
             seed: subject_seed,
             ..self.look.clone()
+        }
+    }
+
+    /// Subject `subject_seed` in a hard session on this instrument: the video noisier
+    /// (×1.8) and blurrier (2–3 px), compressed harder (quality 15–40), the ring dimmer
+    /// (0.4–0.7 of its level), longer and more lashes, and the lid lower at rest.
+    pub fn hard_subject(&self, subject_seed: u64) -> Appearance {
+        let easy = self.subject(subject_seed);
+        let mut rng = SplitMix64::new(subject_seed ^ 0x4A2D_5E55);
+        let r = &mut rng;
+        Appearance {
+            noise: 1.8 * easy.noise,
+            blur_px: lerp(r, 2.0, 3.0),
+            ring_level: easy.ring_level * lerp(r, 0.4, 0.7),
+            lashes: lerp(r, 30.0, 80.0) as usize,
+            lash_length_mm: lerp(r, 2.0, 3.5),
+            upper_lid_mm: lerp(r, 3.0, 4.0),
+            capture: CaptureEffects {
+                compression_quality: Some(lerp(r, 15.0, 40.0) as u8),
+                ..easy.capture.clone()
+            },
+            ..easy
+        }
+    }
+
+    /// A hard session: small pupils, frequent lid droops and saccades.
+    pub fn hard_subject_clip(&self, frames: usize, seed: u64) -> ClipOptions {
+        let (lo, _) = self.pupil_range_mm(SUBJECT_RANGE_D);
+        ClipOptions {
+            pupil_range_mm: (lo, lo + 0.8),
+            lid_droops_per_min: 12.0,
+            saccades_per_min: 40.0,
+            ..ClipOptions::accommodation(frames, seed)
         }
     }
 
