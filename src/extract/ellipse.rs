@@ -84,6 +84,20 @@ impl Ellipse {
         1.0 / ((u / self.semi_major).powi(2) + (v / self.semi_minor).powi(2)).sqrt()
     }
 
+    /// How far from `origin` (inside the ellipse) the ray along the unit vector `u` leaves
+    /// it; `None` when `origin` is outside.
+    pub fn ray_exit(&self, origin: Point, u: (f64, f64)) -> Option<f64> {
+        let (c, s) = (self.angle_rad.cos(), self.angle_rad.sin());
+        let (ox, oy) = (origin.0 - self.cx, origin.1 - self.cy);
+        let (px, py) = (ox * c + oy * s, -ox * s + oy * c);
+        let (dx, dy) = (u.0 * c + u.1 * s, -u.0 * s + u.1 * c);
+        let (ia2, ib2) = (1.0 / self.semi_major.powi(2), 1.0 / self.semi_minor.powi(2));
+        let qa = dx * dx * ia2 + dy * dy * ib2;
+        let qb = 2.0 * (px * dx * ia2 + py * dy * ib2);
+        let qc = px * px * ia2 + py * py * ib2 - 1.0;
+        (qc <= 0.0 && qa > 0.0).then(|| (-qb + (qb * qb - 4.0 * qa * qc).sqrt()) / (2.0 * qa))
+    }
+
     /// Where the vertical line at `x` enters and leaves the ellipse (`y_top < y_bottom`,
     /// image y pointing down); `None` beyond its sides.
     pub fn y_range_at(&self, x: f64) -> Option<(f64, f64)> {

@@ -23,6 +23,7 @@ pub mod pipeline;
 pub mod pupil;
 pub mod quality;
 pub mod ring;
+pub mod ring_profile;
 pub mod view;
 
 use std::path::PathBuf;
@@ -126,6 +127,11 @@ pub enum Detail {
     /// Measured, but the ring has the size of the instrument's ghost ring: taken for the
     /// ring because it is as bright as one (`ok`).
     RingAtGhostSize,
+    /// The ring's size is outside what the instrument produces over the calibrated
+    /// range and 3 D beyond it (`poor_fit`).
+    RingSizeOutOfRange {
+        diameter_px: f64,
+    },
     /// The ring is far from round (`poor_fit`).
     RingShape {
         axis_ratio: f64,
@@ -167,6 +173,7 @@ impl Detail {
             Detail::RingArcShort(_) => "ring_arc_short",
             Detail::RingImprecise { .. } => "ring_imprecise",
             Detail::RingAtGhostSize => "ring_at_ghost_size",
+            Detail::RingSizeOutOfRange { .. } => "ring_size_out_of_range",
             Detail::RingShape { .. } => "ring_not_round",
             Detail::CentreJump { .. } => "centre_jump",
             Detail::BlinkSpread => "lid_next_to_blink",
@@ -197,6 +204,9 @@ impl Detail {
             Detail::RingArcShort(arc) => format!("too little of the ring is seen: {}", arc.describe()),
             Detail::RingImprecise { se_d, limit_d } => format!(
                 "the ring's points fix its size only to ±{se_d:.3} D (limit {limit_d:.3} D): a faint or noisy ring"
+            ),
+            Detail::RingSizeOutOfRange { diameter_px } => format!(
+                "the ring is {diameter_px:.1} px across, outside the sizes this instrument makes"
             ),
             Detail::RingAtGhostSize => {
                 "measured; the ring has the size of the instrument's ghost ring and was taken for the ring by its brightness".into()

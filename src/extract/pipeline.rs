@@ -128,6 +128,21 @@ pub fn single_frame_verdict(d: &Detection, options: &ExtractOptions) -> Verdict 
         return Verdict::new(Reason::NoRing, Detail::NoRing(failure));
     };
     let e = &ring.ellipse;
+    // A ring the instrument cannot make (a look-alike inside a wrong pupil).
+    if let Some(range) = options
+        .calibration
+        .as_ref()
+        .and_then(|c| c.instrument.as_ref())
+        .map(|i| i.ring_search_diameter_px)
+        && !(range.0..=range.1).contains(&e.mean_diameter())
+    {
+        return Verdict::new(
+            Reason::PoorFit,
+            Detail::RingSizeOutOfRange {
+                diameter_px: e.mean_diameter(),
+            },
+        );
+    }
     // What was seen of the ring must fix an ellipse; the lid is named when it hid more of
     // the ring than the pupil's edge did.
     if ring.inlier_fraction < MIN_RING_USED || ring.max_gap_deg > MAX_RING_GAP_DEG {
@@ -234,15 +249,18 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
                     se_mm: g.centre_se_px / mm,
                 }),
                 pupil_centre_mm: pupil.map(|p| (p.ellipse.cx / mm, p.ellipse.cy / mm)),
-                field_shift: fields.map(|f| Position {
-                    xy_mm: (f.shift_px.0 / mm, f.shift_px.1 / mm),
-                    se_mm: f.shift_se_px / mm,
+                fields: fields.map(|f| {
+                    let at = |k: usize| Position {
+                        xy_mm: (f.centres[k].0 / mm, f.centres[k].1 / mm),
+                        se_mm: f.centre_se_px[k] / mm,
+                    };
+                    [at(0), at(1)]
                 }),
                 field_change_d: fields.map(|f| {
-                    let slope = scale.ring_slope_px_per_d.abs();
                     (
-                        f.diameter_change_px / scale.ring_slope_px_per_d,
-                        f.diameter_change_se_px / slope,
+                        (f.diameters[1] - f.diameters[0]) / scale.ring_slope_px_per_d,
+                        f.diameter_se_px[0].hypot(f.diameter_se_px[1])
+                            / scale.ring_slope_px_per_d.abs(),
                     )
                 }),
                 refraction_d: r

@@ -1,14 +1,15 @@
-//! Temporal rules: what one frame cannot show. The eye moving during a frame (its two
-//! fields disagree on where the ring is) or between frames (the centre jumps: both frames
-//! of the jump are rejected, so a saccade is caught on both sides), a ring whose size
-//! changes between the fields (a lens swapped during the frame), frames within a guard
-//! margin of a blink, and refraction or pupil size far from the running median of the
+//! Temporal rules: what one frame cannot show. The eye moving (a saccade): between the
+//! frame's two fields, or between two frames (then both go), judged field by field on the
+//! ring's centre against the local drift; a ring whose size
+//! changes between the fields (a lens swapped during the frame); frames within a guard
+//! margin of a blink; and refraction or pupil size far from the running median of the
 //! neighbouring valid frames.
 //!
-//! Movement is judged against what the measurements can tell: a ring centre's move must
-//! exceed four standard errors of the two fits and a floor; between fields, against the
-//! clip's median field offset (a capture card may offset its fields by a fraction of a
-//! line).
+//! Movement is judged against what the measurements can tell: a move must exceed four
+//! standard errors of the two fits and a floor, after taking away the clip's median field
+//! offset (a capture card may offset its fields by a fraction of a line). Which field is
+//! exposed first is not assumed: between frames the nearest pair of fields counts (in a
+//! movement the fields next to each other in time are the nearest).
 
 use super::{Detail, Reason, Verdict};
 use crate::base::robust::median;
@@ -18,11 +19,11 @@ use crate::base::robust::median;
 pub struct QualityOptions {
     /// Frames within this time of a blink are rejected (`blink_margin`).
     pub blink_margin_s: f64,
-    /// A pupil centre moving more than this since the previous frame is a saccade (when
-    /// either frame has no ring to compare).
+    /// A pupil centre moving more than this between frames is a saccade (when either
+    /// frame has no ring to compare).
     pub saccade_mm: f64,
-    /// The least move of the ring's centre, between frames or between a frame's fields,
-    /// that counts as the eye moving (a move must also exceed four standard errors).
+    /// The least move of the ring's centre, between fields or frames, that counts as the
+    /// eye moving (a move must also exceed four standard errors).
     pub ring_saccade_mm: f64,
     /// The least change of the ring's size between a frame's fields that rejects it.
     pub field_change_d: f64,
@@ -39,7 +40,7 @@ impl Default for QualityOptions {
         QualityOptions {
             blink_margin_s: 0.05,
             saccade_mm: 0.12,
-            ring_saccade_mm: 0.03,
+            ring_saccade_mm: 0.02,
             field_change_d: 0.3,
             outlier_d: 0.5,
             outlier_mm: 0.4,
@@ -55,6 +56,23 @@ pub struct Position {
     pub se_mm: f64,
 }
 
+impl Position {
+    fn minus(&self, d: (f64, f64)) -> Position {
+        Position {
+            xy_mm: (self.xy_mm.0 - d.0, self.xy_mm.1 - d.1),
+            se_mm: self.se_mm,
+        }
+    }
+
+    /// How far apart two positions are, and the standard error of that.
+    fn distance(&self, other: &Position) -> (f64, f64) {
+        (
+            distance(self.xy_mm, other.xy_mm),
+            self.se_mm.hypot(other.se_mm),
+        )
+    }
+}
+
 /// One frame as the temporal rules see it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TemporalInput {
@@ -64,10 +82,11 @@ pub struct TemporalInput {
     pub ring_centre: Option<Position>,
     /// The pupil's centre in mm, when a pupil was found.
     pub pupil_centre_mm: Option<(f64, f64)>,
-    /// The ring's move from the first field to the second.
-    pub field_shift: Option<Position>,
-    /// The ring's change of size from the first field to the second, D, and its standard
-    /// error.
+    /// The ring's centre in each field (the even rows', the odd rows'), when both showed
+    /// enough of it.
+    pub fields: Option<[Position; 2]>,
+    /// The ring's change of size from the even rows' field to the odd rows', D, and its
+    /// standard error.
     pub field_change_d: Option<(f64, f64)>,
     pub refraction_d: Option<f64>,
     pub pupil_mm: Option<f64>,
@@ -77,65 +96,104 @@ fn distance(a: (f64, f64), b: (f64, f64)) -> f64 {
     (a.0 - b.0).hypot(a.1 - b.1)
 }
 
-/// Rejects, as saccades, frames whose fields disagree on where the ring is by more than
-/// their errors and the floor (against the clip's typical field offset), and as combing
-/// frames whose ring changes size between the fields.
-fn between_fields(frames: &[TemporalInput], options: &QualityOptions, verdicts: &mut [Verdict]) {
-    let shifts: Vec<(f64, f64)> = frames
-        .iter()
-        .filter_map(|f| f.field_shift.map(|s| s.xy_mm))
-        .collect();
-    if shifts.is_empty() {
-        return;
-    }
-    let typical = (
-        median(&mut shifts.iter().map(|s| s.0).collect::<Vec<_>>()),
-        median(&mut shifts.iter().map(|s| s.1).collect::<Vec<_>>()),
-    );
-    let mut changes: Vec<f64> = frames
-        .iter()
-        .filter_map(|f| f.field_change_d.map(|c| c.0))
-        .collect();
-    let typical_change = median(&mut changes);
-    for (f, v) in frames.iter().zip(verdicts.iter_mut()) {
-        if v.reason != Reason::Ok {
-            continue;
-        }
-        if let Some(s) = f.field_shift {
-            let mm = distance(s.xy_mm, typical);
-            if mm > options.ring_saccade_mm.max(4.0 * s.se_mm) {
-                *v = Verdict::new(Reason::Saccade, Detail::FieldShift { mm });
-                continue;
-            }
-        }
-        if let Some((change, se)) = f.field_change_d {
-            let d = change - typical_change;
-            if d.abs() > options.field_change_d.max(4.0 * se) {
-                *v = Verdict::new(Reason::Combing, Detail::FieldsDiffer { d });
-            }
-        }
-    }
-}
-
-/// Rejects both frames of every jump of the eye between consecutive frames: ring centre
-/// against ring centre where both frames have one, else pupil against pupil.
-fn between_frames(
+/// The frames in which the eye moved, with how far: between the frame's fields; between
+/// the nearest fields of two frames (then both frames of the move); or, where a frame has
+/// no field fits, between the ring centres, else the pupil centres. A slow drift (the head
+/// settling, the eye drifting) is no saccade: moves are measured from the local drift, the
+/// median move between neighbouring frames. Then rings that change size between the
+/// fields.
+fn saccades(
     frames: &[TemporalInput],
     options: &QualityOptions,
     frame_gap_s: f64,
     verdicts: &mut [Verdict],
 ) {
-    let mut jumps = Vec::new();
+    let offsets: Vec<(f64, f64)> = frames
+        .iter()
+        .filter_map(|f| f.fields)
+        .map(|[a, b]| (b.xy_mm.0 - a.xy_mm.0, b.xy_mm.1 - a.xy_mm.1))
+        .collect();
+    let typical = if offsets.is_empty() {
+        (0.0, 0.0)
+    } else {
+        (
+            median(&mut offsets.iter().map(|s| s.0).collect::<Vec<_>>()),
+            median(&mut offsets.iter().map(|s| s.1).collect::<Vec<_>>()),
+        )
+    };
+    // The move from each frame to the next (frame i's entry is the move from i − 1), and
+    // the local drift: the median of the moves within five frames.
+    let consecutive = |i: usize| frames[i].t_s - frames[i - 1].t_s <= 1.5 * frame_gap_s;
+    let moves: Vec<Option<(f64, f64)>> = (0..frames.len())
+        .map(|i| {
+            (i > 0 && consecutive(i))
+                .then(|| frames[i - 1].ring_centre.zip(frames[i].ring_centre))
+                .flatten()
+                .map(|(p, q)| (q.xy_mm.0 - p.xy_mm.0, q.xy_mm.1 - p.xy_mm.1))
+        })
+        .collect();
+    let drift = |i: usize| {
+        let near: Vec<(f64, f64)> = moves[i.saturating_sub(5)..(i + 6).min(moves.len())]
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        if near.len() < 3 {
+            return (0.0, 0.0);
+        }
+        (
+            median(&mut near.iter().map(|m| m.0).collect::<Vec<_>>()),
+            median(&mut near.iter().map(|m| m.1).collect::<Vec<_>>()),
+        )
+    };
+    let scaled = |d: (f64, f64), k: f64| (k * d.0, k * d.1);
+    // Each field's centre on the even rows' footing.
+    let fields = |f: &TemporalInput| f.fields.map(|[a, b]| [a, b.minus(typical)]);
+    let moved = |(mm, se): (f64, f64)| mm > options.ring_saccade_mm.max(4.0 * se);
+    let mut moving: Vec<Option<Detail>> = vec![None; frames.len()];
+    for (i, f) in frames.iter().enumerate() {
+        // Half a frame of drift lies between the fields.
+        if let Some([a, b]) = fields(f) {
+            let d = a.distance(&b.minus(scaled(drift(i), 0.5)));
+            if moved(d) {
+                moving[i] = Some(Detail::FieldShift { mm: d.0 });
+            }
+        }
+    }
     for i in 1..frames.len() {
+        if !consecutive(i) {
+            continue;
+        }
         let (a, b) = (&frames[i - 1], &frames[i]);
-        if b.t_s - a.t_s > 1.5 * frame_gap_s {
+        let drifted = drift(i);
+        if let (Some(p), Some(q)) = (fields(a), fields(b)) {
+            // The fields half a frame apart are the nearest pair once the drift between
+            // them is allowed for (which is which depends on the field order).
+            let nearest = [
+                (0, 0, 1.0),
+                (1, 1, 1.0),
+                (1, 0, 0.5),
+                (1, 0, 1.5),
+                (0, 1, 0.5),
+                (0, 1, 1.5),
+            ]
+            .iter()
+            .map(|&(x, y, k)| p[x].distance(&q[y].minus(scaled(drifted, k))))
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .unwrap_or((0.0, 0.0));
+            // The move happened between the two frames' exposures; which frame a
+            // recording's clock gives it to depends on the field order, so both go.
+            if moved(nearest) {
+                for j in [i - 1, i] {
+                    moving[j] = moving[j].or(Some(Detail::CentreJump { mm: nearest.0 }));
+                }
+            }
             continue;
         }
         let jump = match (a.ring_centre, b.ring_centre) {
-            (Some(p), Some(q)) => {
-                let mm = distance(p.xy_mm, q.xy_mm);
-                (mm > options.ring_saccade_mm.max(4.0 * p.se_mm.hypot(q.se_mm))).then_some(mm)
-            }
+            (Some(p), Some(q)) => Some(p.distance(&q.minus(drifted)))
+                .filter(|d| moved(*d))
+                .map(|d| d.0),
             _ => a
                 .pupil_centre_mm
                 .zip(b.pupil_centre_mm)
@@ -143,13 +201,30 @@ fn between_frames(
                 .filter(|mm| *mm > options.saccade_mm),
         };
         if let Some(mm) = jump {
-            jumps.push((i, mm));
+            for j in [i - 1, i] {
+                moving[j] = moving[j].or(Some(Detail::CentreJump { mm }));
+            }
         }
     }
-    for (i, mm) in jumps {
-        for j in [i - 1, i] {
-            if verdicts[j].reason == Reason::Ok {
-                verdicts[j] = Verdict::new(Reason::Saccade, Detail::CentreJump { mm });
+    for (v, m) in verdicts.iter_mut().zip(moving) {
+        if let Some(detail) = m
+            && v.reason == Reason::Ok
+        {
+            *v = Verdict::new(Reason::Saccade, detail);
+        }
+    }
+    let mut changes: Vec<f64> = frames
+        .iter()
+        .filter_map(|f| f.field_change_d.map(|c| c.0))
+        .collect();
+    let typical_change = median(&mut changes);
+    for (f, v) in frames.iter().zip(verdicts.iter_mut()) {
+        if let Some((change, se)) = f.field_change_d
+            && v.reason == Reason::Ok
+        {
+            let d = change - typical_change;
+            if d.abs() > options.field_change_d.max(4.0 * se) {
+                *v = Verdict::new(Reason::Combing, Detail::FieldsDiffer { d });
             }
         }
     }
@@ -171,8 +246,7 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
             crate::base::robust::high_median(&mut dts)
         }
     };
-    between_fields(frames, options, &mut verdicts);
-    between_frames(frames, options, frame_gap_s, &mut verdicts);
+    saccades(frames, options, frame_gap_s, &mut verdicts);
     // A blink lasts as long as the lid hides the ring: grow each run of blink frames over
     // the neighbouring frames the lid made unmeasurable (`lid`), and over up to three where
     // the ring cannot be measured (the lid closing and opening before its margin shows);
@@ -265,6 +339,10 @@ mod tests {
     use super::*;
 
     fn steady(n: usize) -> Vec<TemporalInput> {
+        let still = Position {
+            xy_mm: (0.0, 0.0),
+            se_mm: 0.004,
+        };
         (0..n)
             .map(|i| TemporalInput {
                 t_s: i as f64 / 30.0,
@@ -274,10 +352,7 @@ mod tests {
                     se_mm: 0.003,
                 }),
                 pupil_centre_mm: Some((0.1, 0.0)),
-                field_shift: Some(Position {
-                    xy_mm: (0.0, 0.0),
-                    se_mm: 0.005,
-                }),
+                fields: Some([still, still]),
                 field_change_d: Some((0.0, 0.02)),
                 refraction_d: Some(-1.0),
                 pupil_mm: Some(5.0),
@@ -324,32 +399,65 @@ mod tests {
         assert_eq!(r[30], Reason::Lid);
     }
 
-    #[test]
-    fn a_jump_rejects_the_frames_on_both_sides_and_the_new_position_is_fine() {
-        let mut f = steady(30);
-        for x in f.iter_mut().skip(10) {
-            x.ring_centre = Some(Position {
-                xy_mm: (0.05, 0.0),
-                se_mm: 0.003,
-            });
+    fn at(x_mm: f64, se_mm: f64) -> Position {
+        Position {
+            xy_mm: (x_mm, 0.0),
+            se_mm,
         }
-        let r: Vec<Reason> = apply(&f, &QualityOptions::default())
+    }
+
+    fn reasons(f: &[TemporalInput]) -> Vec<Reason> {
+        apply(f, &QualityOptions::default())
             .iter()
             .map(|v| v.reason)
-            .collect();
-        assert_eq!((r[9], r[10]), (Reason::Saccade, Reason::Saccade));
-        assert!(r[8].is_valid() && r[11].is_valid());
-        assert_eq!(r.iter().filter(|x| !x.is_valid()).count(), 2);
+            .collect()
     }
 
     #[test]
-    fn a_jump_within_the_fits_errors_is_no_saccade() {
+    fn a_move_between_two_frames_rejects_both() {
+        let mut f = steady(30);
+        for x in f.iter_mut().skip(10) {
+            x.fields = Some([at(0.05, 0.003), at(0.05, 0.003)]);
+            x.ring_centre = Some(at(0.05, 0.003));
+        }
+        let r = reasons(&f);
+        // Frames 9 and 10, on either side of the move.
+        assert_eq!(&r[9..=10], &[Reason::Saccade; 2]);
+        assert_eq!(r.iter().filter(|x| !x.is_valid()).count(), 2, "{r:?}");
+    }
+
+    #[test]
+    fn a_slow_drift_is_no_saccade() {
+        // 0.012 mm a frame (0.36 mm/s, the head settling): above the floor frame to frame,
+        // but the same every frame.
+        let mut f = steady(40);
+        for (i, x) in f.iter_mut().enumerate() {
+            let p = at(0.012 * i as f64, 0.002);
+            x.fields = Some([p, at(0.012 * (i as f64 + 0.5), 0.002)]);
+            x.ring_centre = Some(p);
+        }
+        let r = reasons(&f);
+        assert!(r.iter().all(|x| x.is_valid()), "{r:?}");
+    }
+
+    #[test]
+    fn without_field_fits_a_ring_centre_jump_rejects_both_frames_of_it() {
         let mut f = steady(30);
         for (i, x) in f.iter_mut().enumerate() {
-            x.ring_centre = Some(Position {
-                xy_mm: (if i < 10 { 0.0 } else { 0.05 }, 0.0),
-                se_mm: 0.012,
-            });
+            x.fields = None;
+            x.ring_centre = Some(at(if i < 10 { 0.0 } else { 0.05 }, 0.003));
+        }
+        let r = reasons(&f);
+        assert_eq!(&r[9..=10], &[Reason::Saccade; 2]);
+        assert_eq!(r.iter().filter(|x| !x.is_valid()).count(), 2, "{r:?}");
+    }
+
+    #[test]
+    fn a_move_within_the_fits_errors_is_no_saccade() {
+        let mut f = steady(30);
+        for (i, x) in f.iter_mut().enumerate() {
+            let p = at(if i < 10 { 0.0 } else { 0.05 }, 0.012);
+            x.fields = Some([p, p]);
         }
         assert!(apply(&f, &QualityOptions::default()).iter().all(Verdict::is_valid));
     }
@@ -357,20 +465,22 @@ mod tests {
     #[test]
     fn the_eye_moving_between_the_fields_is_a_saccade_against_the_clips_own_offset() {
         let mut f = steady(30);
-        // A card whose second field sits 0.04 mm to the right in every frame.
+        // A card whose odd rows sit 0.04 mm to the right in every frame.
         for x in &mut f {
-            x.field_shift = Some(Position {
-                xy_mm: (0.04, 0.0),
-                se_mm: 0.005,
-            });
+            x.fields = Some([at(0.0, 0.004), at(0.04, 0.004)]);
         }
-        f[12].field_shift = Some(Position {
-            xy_mm: (0.04, 0.06),
-            se_mm: 0.005,
-        });
+        // The eye moving up by 0.06 mm between frame 12's fields; it stays there.
+        f[12].fields = Some([at(0.0, 0.004), Position { xy_mm: (0.04, 0.06), se_mm: 0.004 }]);
+        for x in f.iter_mut().skip(13) {
+            x.fields = Some([
+                Position { xy_mm: (0.0, 0.06), se_mm: 0.004 },
+                Position { xy_mm: (0.04, 0.06), se_mm: 0.004 },
+            ]);
+        }
         f[20].field_change_d = Some((0.8, 0.05));
         let v = apply(&f, &QualityOptions::default());
-        assert_eq!(v[12].reason, Reason::Saccade);
+        assert_eq!(v[12].detail.code(), "eye_moved_between_fields", "{v:?}");
+        // The frames after it stay where its second field was: no further move.
         assert_eq!(v[20].reason, Reason::Combing);
         assert_eq!(v.iter().filter(|x| !x.is_valid()).count(), 2, "{v:?}");
     }

@@ -19,6 +19,7 @@ use super::ellipse::{
     Circle, Ellipse, Point, RayCandidates, ransac_circle, refine_circle, trimmed_ellipse,
 };
 use super::ellipse_fit::{Free, robust_ellipse};
+use super::ring_profile::{FinePass, parabola_peak};
 use super::pupil::{PupilFit, local_maxima, max_gap_deg, smooth3, unit_rays};
 use super::view::FrameView;
 use crate::base::robust::high_median;
@@ -146,16 +147,17 @@ pub struct RingFit {
     pub fields: Option<FieldFits>,
 }
 
-/// The ring in the frame's second field against its first: what moved or changed in the
-/// sixtieth of a second between them.
+/// The ring in each of the frame's two fields (the rows of one parity each), fitted with
+/// the frame's ellipse shape: where the eye was at each field's moment, and how large the
+/// ring was then.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FieldFits {
-    /// Where the ring's centre moved, square px, and the standard error of that (per axis).
-    pub shift_px: (f64, f64),
-    pub shift_se_px: f64,
-    /// How much its mean diameter changed, and the standard error of that, square px.
-    pub diameter_change_px: f64,
-    pub diameter_change_se_px: f64,
+    /// Each field's ring centre, square px, and its standard error (per axis).
+    pub centres: [(f64, f64); 2],
+    pub centre_se_px: [f64; 2],
+    /// Each field's mean diameter and its standard error, square px.
+    pub diameters: [f64; 2],
+    pub diameter_se_px: [f64; 2],
 }
 
 /// How precisely one ridge peak is located at best (sub-pixel parabola on 8-bit samples),
@@ -205,45 +207,6 @@ pub struct RingSearch {
     /// Rays of the fine pass (the coarse pass uses half, at least 24).
     pub rays: usize,
     pub ransac_iterations: usize,
-}
-
-/// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
-/// is a maximum.
-pub(super) fn parabola_peak(x0: f64, step: f64, ys: &[f32]) -> Option<f64> {
-    let n = ys.len() as f64;
-    let mid = (n - 1.0) / 2.0;
-    let (mut s2, mut s3, mut s4, mut sy, mut sxy, mut sxxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for (j, y) in ys.iter().enumerate() {
-        let (u, y) = (j as f64 - mid, f64::from(*y));
-        let u2 = u * u;
-        s2 += u2;
-        s3 += u2 * u;
-        s4 += u2 * u2;
-        sy += y;
-        sxy += u * y;
-        sxxy += u2 * y;
-    }
-    // y = a u² + b u + c, u in steps from the window's middle.
-    let m = [[s4, s3, s2], [s3, s2, 0.0], [s2, 0.0, n]];
-    let rhs = [sxxy, sxy, sy];
-    let det = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(m);
-    if d.abs() < 1e-18 {
-        return None;
-    }
-    let col = |k: usize| {
-        let mut c = m;
-        for r in 0..3 {
-            c[r][k] = rhs[r];
-        }
-        det(c) / d
-    };
-    let (a, b) = (col(0), col(1));
-    (a < 0.0).then(|| x0 + (mid - b / (2.0 * a)) * step)
 }
 
 /// A ridge on a ray: where, how prominent, how wide (samples).
@@ -473,7 +436,7 @@ pub fn find_ring(
     let first = trimmed_ellipse(&points, 3.0, 0.4)
         .ok_or(RingFailure::FitFailed)?
         .model;
-    let pass = FinePass::new(pupil, n, width_px, edge_margin, glint_level, min_prominence);
+    let pass = FinePass::new(pupil, n, width_px, glint_level, min_prominence);
     let mut seen = pass.points(&first, |x, y| view.sample(x, y));
     // The fine profiles measure the width far better than the coarse steps.
     let width_px = if seen.widths.len() >= 8 {
@@ -503,10 +466,10 @@ pub fn find_ring(
         robust_ellipse(&points, &e, PEAK_PRECISION_PX, Free::CentreAndSize)
     };
     let fields = field(0).zip(field(1)).map(|(a, b)| FieldFits {
-        shift_px: (b.model.cx - a.model.cx, b.model.cy - a.model.cy),
-        shift_se_px: a.centre_se_px.hypot(b.centre_se_px),
-        diameter_change_px: b.model.mean_diameter() - a.model.mean_diameter(),
-        diameter_change_se_px: a.diameter_se_px.hypot(b.diameter_se_px),
+        centres: [(a.model.cx, a.model.cy), (b.model.cx, b.model.cy)],
+        centre_se_px: [a.centre_se_px, b.centre_se_px],
+        diameters: [a.model.mean_diameter(), b.model.mean_diameter()],
+        diameter_se_px: [a.diameter_se_px, b.diameter_se_px],
     });
     Ok(RingFit {
         ellipse: e,
@@ -524,163 +487,6 @@ pub fn find_ring(
         hidden_by_edge: seen.hidden_by_edge as f64 / n as f64,
         fields,
     })
-}
-
-/// The fine pass: rays normal to a first fit from its own centre, sampled in fine steps
-/// across a window that covers the ridge, the peak of each by a least-squares parabola.
-struct FinePass<'a> {
-    pupil: &'a PupilFit,
-    rays: usize,
-    edge_margin: f64,
-    glint_level: f32,
-    min_prominence: f32,
-    /// Sample step across the ridge, how far either side of it, and the parabola's half
-    /// window (samples).
-    step: f64,
-    reach: f64,
-    samples: usize,
-    peak_half: usize,
-}
-
-/// What a fine pass saw.
-struct FinePoints {
-    points: Vec<Point>,
-    /// Each ridge's width (standard deviation from its full width at half height), px.
-    widths: Vec<f64>,
-    hidden_by_lid: usize,
-    hidden_by_edge: usize,
-}
-
-/// The full width at half height of the peak at `i` of a profile whose background is
-/// zero, in samples (linear interpolation at the crossings); `None` when a side does not
-/// fall to half within the profile.
-fn full_width_at_half(s: &[f32], i: usize) -> Option<f64> {
-    let half = 0.5 * s[i];
-    if half <= 0.0 {
-        return None;
-    }
-    // Where the profile falls below half between sample `j` and its inner neighbour.
-    let at = |j: usize, inner: usize| {
-        j as f64 + (inner as f64 - j as f64) * f64::from((half - s[j]) / (s[inner] - s[j]))
-    };
-    let left = (0..i).rev().find(|&j| s[j] < half).map(|j| at(j, j + 1))?;
-    let right = (i + 1..s.len()).find(|&j| s[j] < half).map(|j| at(j, j - 1))?;
-    Some(right - left)
-}
-
-impl<'a> FinePass<'a> {
-    fn new(
-        pupil: &'a PupilFit,
-        rays: usize,
-        width_px: f64,
-        edge_margin: f64,
-        glint_level: f32,
-        min_prominence: f32,
-    ) -> Self {
-        // A quarter pixel across a sharp ridge, half a pixel across a blurred one (its
-        // parabola spans more samples either way).
-        let step = (width_px / 6.0).clamp(0.25, 0.5);
-        let reach = 3.0 + 2.0 * width_px;
-        FinePass {
-            pupil,
-            rays,
-            edge_margin,
-            glint_level,
-            min_prominence,
-            step,
-            reach,
-            samples: (2.0 * reach / step) as usize + 1,
-            peak_half: ((width_px.max(1.0) * 0.8 / step) as usize).clamp(4, 24),
-        }
-    }
-
-    /// The ridge's peak on each ray around `around`, read through `sample`.
-    fn points(&self, around: &Ellipse, sample: impl Fn(f64, f64) -> Option<f32>) -> FinePoints {
-        let p = &self.pupil.ellipse;
-        let mut seen = FinePoints {
-            points: Vec::with_capacity(self.rays),
-            widths: Vec::with_capacity(self.rays),
-            hidden_by_lid: 0,
-            hidden_by_edge: 0,
-        };
-        let (mut raw, mut s) = (Vec::with_capacity(self.samples), Vec::new());
-        for u in unit_rays(self.rays) {
-            let re = around.radius_towards(u.0, u.1);
-            let lo = re - self.reach;
-            // The whole window across the ridge must be in view: inside the pupil, clear
-            // of its edge's rise, and below the lid.
-            let near = (around.cx + lo * u.0, around.cy + lo * u.1);
-            let far = (
-                around.cx + (re + self.reach) * u.0,
-                around.cy + (re + self.reach) * u.1,
-            );
-            if self
-                .pupil
-                .lid
-                .is_some_and(|lid| lid.occludes(far, 1.0) || lid.occludes(near, 1.0))
-            {
-                seen.hidden_by_lid += 1;
-                continue;
-            }
-            if p.radial_distance(far) > -self.edge_margin {
-                seen.hidden_by_edge += 1;
-                continue;
-            }
-            raw.clear();
-            for i in 0..self.samples {
-                let r = lo + i as f64 * self.step;
-                match sample(around.cx + r * u.0, around.cy + r * u.1) {
-                    Some(v) => raw.push(v),
-                    None => break,
-                }
-            }
-            if raw.len() < self.samples || raw.iter().any(|v| *v > self.glint_level) {
-                continue;
-            }
-            // The pupil's background is not flat (fundus glow, a crescent, the edge's
-            // rise): a ridge on a slope peaks off its centre, the more so the wider and
-            // fainter it is. The line through the window's two ends is taken away first.
-            let k = (self.samples / 8).max(2);
-            let (left, right) = (
-                raw[..k].iter().sum::<f32>() / k as f32,
-                raw[self.samples - k..].iter().sum::<f32>() / k as f32,
-            );
-            let slope = (right - left) / (self.samples - k) as f32;
-            for (i, v) in raw.iter_mut().enumerate() {
-                *v -= left + slope * (i as f32 - 0.5 * (k - 1) as f32);
-            }
-            smooth3(&raw, &mut s);
-            // The maximum nearest the first fit's ridge.
-            let mid = self.samples / 2;
-            let Some(&(i, v)) = local_maxima(&s, f32::MIN, 3)
-                .iter()
-                .min_by_key(|(i, _)| i.abs_diff(mid))
-            else {
-                continue;
-            };
-            let floor = s.iter().copied().fold(f32::MAX, f32::min);
-            if v - floor < 0.5 * self.min_prominence {
-                continue;
-            }
-            let (a, b) = (
-                i.saturating_sub(self.peak_half),
-                (i + self.peak_half + 1).min(raw.len()),
-            );
-            let r0 = lo + i as f64 * self.step;
-            if let Some(r) = parabola_peak(lo + a as f64 * self.step, self.step, &raw[a..b])
-                .filter(|r| (r - r0).abs() <= 1.0)
-            {
-                seen.points.push((around.cx + r * u.0, around.cy + r * u.1));
-                // The [1 2 1]/4 smoothing adds half a sample's variance.
-                if let Some(fwhm) = full_width_at_half(&s, i) {
-                    let sd = fwhm / 2.3548;
-                    seen.widths
-                        .push((sd * sd - 0.5).max(0.0).sqrt() * self.step);
-                }
-            }
-        }
-        seen
-    }
 }
 
 /// Each ray's ridges that are not on `circle`.

@@ -222,11 +222,13 @@ pub fn script_clip(options: &ClipOptions, appearance: &Appearance) -> Vec<ClipFr
     frames
 }
 
-/// Saccades: onsets at the options' rate, amplitudes log-uniform from 0.05 to 1.2 mm of
-/// pupil travel (0.25–6°), lasting as the main sequence says (21 ms + 2.2 ms per degree),
-/// with a smooth velocity profile. Each field sees the eye where it is at its moment (the
-/// second field half a frame later), and a frame is a saccade frame while the eye moves
-/// during it.
+/// Saccades: onsets at the options' rate, amplitudes log-uniform from 0.1 to 1.2 mm of
+/// pupil travel (0.5–6°; smaller fixational movements shift the picture by under a
+/// tenth of a millimetre), lasting as the main sequence says (21 ms + 2.2 ms per degree),
+/// with a smooth velocity profile. Each field is exposed over the half frame before it
+/// is read out (the second half a frame after the first) and drawn where the eye was in
+/// the middle of its exposure; a frame is a saccade frame when the eye moves during
+/// either field's exposure.
 fn script_saccades(frames: &mut [ClipFrame], options: &ClipOptions, rng: &mut SplitMix64) {
     const MM_PER_DEG: f64 = 0.21;
     let dt = 1.0 / options.fps;
@@ -240,18 +242,21 @@ fn script_saccades(frames: &mut [ClipFrame], options: &ClipOptions, rng: &mut Sp
         if t < free_from || rng.uniform() >= options.saccades_per_min / 60.0 * dt {
             continue;
         }
-        let amplitude_mm = 0.05 * (1.2f64 / 0.05).powf(rng.uniform());
-        let (tx, ty) = loop {
-            let a = rng.uniform() * TAU;
-            let (x, y) = (gx + amplitude_mm * a.cos(), gy + amplitude_mm * a.sin());
-            if x.abs() <= 1.0 && y.abs() <= 0.6 {
-                break (x, y);
-            }
-            if gx.hypot(gy) > 0.0 && rng.uniform() < 0.2 {
-                // Towards the middle when the edge is near.
-                break (gx * 0.5, gy * 0.5);
-            }
-        };
+        let amplitude_mm = 0.1 * (1.2f64 / 0.1).powf(rng.uniform());
+        let (tx, ty) = (0..20)
+            .map(|_| rng.uniform() * TAU)
+            .map(|a| (gx + amplitude_mm * a.cos(), gy + amplitude_mm * a.sin()))
+            .find(|(x, y)| x.abs() <= 1.0 && y.abs() <= 0.6)
+            // Near the edge of the range: the same amplitude towards the middle (or, from
+            // the middle, sideways).
+            .unwrap_or_else(|| {
+                let d = gx.hypot(gy);
+                if d < 1e-9 {
+                    (amplitude_mm.min(1.0), 0.0)
+                } else {
+                    (gx - amplitude_mm * gx / d, gy - amplitude_mm * gy / d)
+                }
+            });
         let start = t + rng.uniform() * dt;
         let duration = 0.021 + 0.0022 * (tx - gx).hypot(ty - gy) / MM_PER_DEG;
         saccades.push((start, duration, (gx, gy), (tx, ty)));
@@ -272,14 +277,16 @@ fn script_saccades(frames: &mut [ClipFrame], options: &ClipOptions, rng: &mut Sp
     };
     for (i, f) in frames.iter_mut().enumerate() {
         let t = i as f64 * dt;
-        let (a, b) = (at(t), at(t + 0.5 * dt));
+        // Each field integrates the light of the half frame before its read-out; it is
+        // drawn where the eye was in the middle of that.
+        let (a, b) = (at(t - 0.25 * dt), at(t + 0.25 * dt));
         f.eye.gaze_x_mm = a.0;
         f.eye.gaze_y_mm = a.1;
         f.eye.field_shift_x_mm = b.0 - a.0;
         f.eye.field_shift_y_mm = b.1 - a.1;
-        f.saccade = saccades
-            .iter()
-            .any(|&(start, duration, _, _)| start < t + dt && start + duration > t);
+        f.saccade = saccades.iter().any(|&(start, duration, _, _)| {
+            start < t + 0.5 * dt && start + duration > t - 0.5 * dt
+        });
     }
 }
 

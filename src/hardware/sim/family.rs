@@ -229,21 +229,29 @@ impl SimInstrument {
     }
 
     /// Subject `subject_seed` in a hard session on this instrument: the video noisier
-    /// (×1.8) and blurrier (2–3 px), compressed harder (quality 15–40), the ring dimmer
-    /// (0.4–0.7 of its level), longer and more lashes, and the lid lower at rest.
+    /// (×1.8) and blurrier (2–2.8 px), compressed harder (quality 25–50, or lower than the
+    /// instrument's own), the ring dimmer (0.55–0.85 of its level), longer and more
+    /// lashes, and the lid lower at rest. The independent generator's hard sessions
+    /// (docs/extraction.md) are the anchor: per-frame ring precision of a few hundredths
+    /// of a dioptre.
     pub fn hard_subject(&self, subject_seed: u64) -> Appearance {
         let easy = self.subject(subject_seed);
         let mut rng = SplitMix64::new(subject_seed ^ 0x4A2D_5E55);
         let r = &mut rng;
+        let quality = lerp(r, 25.0, 50.0) as u8;
         Appearance {
             noise: 1.8 * easy.noise,
-            blur_px: lerp(r, 2.0, 3.0),
-            ring_level: easy.ring_level * lerp(r, 0.4, 0.7),
+            blur_px: lerp(r, 2.0, 2.8),
+            ring_level: easy.ring_level * lerp(r, 0.55, 0.85),
             lashes: lerp(r, 30.0, 80.0) as usize,
             lash_length_mm: lerp(r, 2.0, 3.5),
             upper_lid_mm: lerp(r, 3.0, 4.0),
             capture: CaptureEffects {
-                compression_quality: Some(lerp(r, 15.0, 40.0) as u8),
+                compression_quality: Some(
+                    easy.capture
+                        .compression_quality
+                        .map_or(quality, |q| q.saturating_sub(20).clamp(25, quality)),
+                ),
                 ..easy.capture.clone()
             },
             ..easy

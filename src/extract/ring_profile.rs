@@ -1,0 +1,416 @@
+//! The ring's ridge across its width, ray by ray: the fine pass of the ring's fit.
+//!
+//! Each ray runs normal to a first fit from its own centre, sampled in fine steps across a
+//! window that covers the ridge (each sample the mean of three across the ray, so every
+//! pixel of the ring's band is read). Away from the pupil's edge the line through the
+//! window's two ends is taken away (the background is not flat: fundus glow, a crescent)
+//! and a least-squares parabola finds the peak, and the width at half height the ridge's
+//! width. Where the pupil's edge rises inside the window (a ring close to the edge, a
+//! blurred edge), the window stops at the edge's middle and the profile is fitted as a
+//! constant, the edge's rise (an erf of the edge's measured width, at the pupil's fitted
+//! edge) and a Gaussian ridge of the ring's width, whose place is found by golden-section
+//! search: the edge then neither pulls the peak outwards nor hides the ring.
+
+use super::ellipse::{Ellipse, Point};
+use super::pupil::{PupilFit, local_maxima, smooth3, unit_rays};
+
+/// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
+/// is a maximum.
+pub(super) fn parabola_peak(x0: f64, step: f64, ys: &[f32]) -> Option<f64> {
+    let n = ys.len() as f64;
+    let mid = (n - 1.0) / 2.0;
+    let (mut s2, mut s3, mut s4, mut sy, mut sxy, mut sxxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for (j, y) in ys.iter().enumerate() {
+        let (u, y) = (j as f64 - mid, f64::from(*y));
+        let u2 = u * u;
+        s2 += u2;
+        s3 += u2 * u;
+        s4 += u2 * u2;
+        sy += y;
+        sxy += u * y;
+        sxxy += u2 * y;
+    }
+    // y = a u² + b u + c, u in steps from the window's middle.
+    let m = [[s4, s3, s2], [s3, s2, 0.0], [s2, 0.0, n]];
+    let rhs = [sxxy, sxy, sy];
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(m);
+    if d.abs() < 1e-18 {
+        return None;
+    }
+    let col = |k: usize| {
+        let mut c = m;
+        for r in 0..3 {
+            c[r][k] = rhs[r];
+        }
+        det(c) / d
+    };
+    let (a, b) = (col(0), col(1));
+    (a < 0.0).then(|| x0 + (mid - b / (2.0 * a)) * step)
+}
+
+/// The fine pass over one ring: its rays and how it samples and reads them.
+pub(super) struct FinePass<'a> {
+    pupil: &'a PupilFit,
+    rays: usize,
+    /// The pupil edge's width (standard deviation of its rise), square px.
+    edge_sd: f64,
+    glint_level: f32,
+    min_prominence: f32,
+    /// The ridge's width as first estimated, square px.
+    width_px: f64,
+    /// Sample step across the ridge, how far either side of it, and the parabola's half
+    /// window (samples).
+    step: f64,
+    reach: f64,
+    samples: usize,
+    peak_half: usize,
+}
+
+/// What a fine pass saw.
+pub(super) struct FinePoints {
+    pub(super) points: Vec<Point>,
+    /// Each ridge's width (standard deviation from its full width at half height), px,
+    /// where the ridge was read clear of the pupil's edge.
+    pub(super) widths: Vec<f64>,
+    pub(super) hidden_by_lid: usize,
+    pub(super) hidden_by_edge: usize,
+}
+
+/// The full width at half height of the peak at `i` of a profile whose background is
+/// zero, in samples (linear interpolation at the crossings); `None` when a side does not
+/// fall to half within the profile.
+fn full_width_at_half(s: &[f32], i: usize) -> Option<f64> {
+    let half = 0.5 * s[i];
+    if half <= 0.0 {
+        return None;
+    }
+    // Where the profile falls below half between sample `j` and its inner neighbour.
+    let at = |j: usize, inner: usize| {
+        j as f64 + (inner as f64 - j as f64) * f64::from((half - s[j]) / (s[inner] - s[j]))
+    };
+    let left = (0..i).rev().find(|&j| s[j] < half).map(|j| at(j, j + 1))?;
+    let right = (i + 1..s.len()).find(|&j| s[j] < half).map(|j| at(j, j - 1))?;
+    Some(right - left)
+}
+
+/// The standard normal distribution function (Abramowitz & Stegun 7.1.26 for erf, error
+/// below 1.5e-7).
+fn normal_cdf(z: f64) -> f64 {
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let erf = 1.0 - poly * (-x * x).exp();
+    0.5 * (1.0 + if z < 0.0 { -erf } else { erf })
+}
+
+/// Where a ridge of width `sigma` peaks on `profile` (samples at `r0 + j·step`) beside
+/// an edge that rises at `edge_r` with width `edge_sd`: least squares of a constant, the
+/// edge's rise and the ridge, the ridge's centre by golden-section search over
+/// `around ± reach`. `None` when the best ridge is fainter than `least` or at the search's
+/// end.
+fn ridge_beside_edge(
+    profile: &[f32],
+    (r0, step): (f64, f64),
+    sigma: f64,
+    (edge_r, edge_sd): (f64, f64),
+    (around, reach): (f64, f64),
+    least: f32,
+) -> Option<f64> {
+    let r: Vec<f64> = (0..profile.len()).map(|j| r0 + j as f64 * step).collect();
+    let edge: Vec<f64> = r
+        .iter()
+        .map(|x| normal_cdf((x - edge_r) / edge_sd.max(0.3)))
+        .collect();
+    let y: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
+    let yy: f64 = y.iter().map(|v| v * v).sum();
+    // The residual sum of squares and the ridge's amplitude with the ridge at `mu`.
+    let fit = |mu: f64| -> Option<(f64, f64)> {
+        let mut m = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        for ((x, e), v) in r.iter().zip(&edge).zip(&y) {
+            let g = (-(x - mu).powi(2) / (2.0 * sigma * sigma)).exp();
+            let basis = [1.0, *e, g];
+            for i in 0..3 {
+                b[i] += basis[i] * v;
+                for j in 0..3 {
+                    m[i][j] += basis[i] * basis[j];
+                }
+            }
+        }
+        let coef = solve_symmetric3(m, b)?;
+        let explained: f64 = coef.iter().zip(&b).map(|(c, v)| c * v).sum();
+        Some((yy - explained, coef[2]))
+    };
+    let ss = |mu: f64| fit(mu).map_or(f64::INFINITY, |f| f.0);
+    let (mut lo, mut hi) = (around - reach, around + reach);
+    let golden = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut a, mut b) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
+    let (mut fa, mut fb) = (ss(a), ss(b));
+    for _ in 0..24 {
+        if fa < fb {
+            hi = b;
+            (b, fb) = (a, fa);
+            a = hi - golden * (hi - lo);
+            fa = ss(a);
+        } else {
+            lo = a;
+            (a, fa) = (b, fb);
+            b = lo + golden * (hi - lo);
+            fb = ss(b);
+        }
+    }
+    let mu = 0.5 * (lo + hi);
+    let (_, amplitude) = fit(mu)?;
+    (amplitude >= f64::from(least) && (mu - around).abs() < 0.95 * reach).then_some(mu)
+}
+
+/// Solves a symmetric positive definite 3×3 system by Cholesky.
+fn solve_symmetric3(m: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    let mut l = [[0.0f64; 3]; 3];
+    for i in 0..3 {
+        for j in 0..=i {
+            let s: f64 = (0..j).map(|k| l[i][k] * l[j][k]).sum();
+            if i == j {
+                let d = m[i][i] - s;
+                if d <= 1e-12 {
+                    return None;
+                }
+                l[i][i] = d.sqrt();
+            } else {
+                l[i][j] = (m[i][j] - s) / l[j][j];
+            }
+        }
+    }
+    let mut z = [0.0; 3];
+    for i in 0..3 {
+        z[i] = (b[i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];
+    }
+    let mut x = [0.0; 3];
+    for i in (0..3).rev() {
+        x[i] = (z[i] - (i + 1..3).map(|k| l[k][i] * x[k]).sum::<f64>()) / l[i][i];
+    }
+    Some(x)
+}
+
+/// A ray whose window reaches the pupil's edge, read once the ridge's width is known.
+struct NearEdge {
+    u: (f64, f64),
+    /// The first fit's radius on this ray, and where the pupil's edge is on it.
+    re: f64,
+    edge_r: f64,
+}
+
+impl<'a> FinePass<'a> {
+    pub(super) fn new(
+        pupil: &'a PupilFit,
+        rays: usize,
+        width_px: f64,
+        glint_level: f32,
+        min_prominence: f32,
+    ) -> Self {
+        // A quarter pixel across a sharp ridge, half a pixel across a blurred one (its
+        // parabola spans more samples either way).
+        let step = (width_px / 6.0).clamp(0.25, 0.5);
+        let reach = 3.0 + 2.0 * width_px;
+        FinePass {
+            pupil,
+            rays,
+            edge_sd: pupil.edge_width_px.unwrap_or(1.0),
+            glint_level,
+            min_prominence,
+            width_px,
+            step,
+            reach,
+            samples: (2.0 * reach / step) as usize + 1,
+            peak_half: ((width_px.max(1.0) * 0.8 / step) as usize).clamp(4, 24),
+        }
+    }
+
+    /// Samples the profile of ray `u` from `around`'s centre at radii `lo + j·step` into
+    /// `raw`, `count` of them; false when one is missing (masked, outside the frame) or on
+    /// a glint.
+    fn profile(
+        &self,
+        around: &Ellipse,
+        u: (f64, f64),
+        (lo, count): (f64, usize),
+        sample: &impl Fn(f64, f64) -> Option<f32>,
+        raw: &mut Vec<f32>,
+    ) -> bool {
+        raw.clear();
+        // Each sample the mean of three across the ray, spread over the gap to the next
+        // ray: every pixel of the ring's band is read once, not one in two or three (the
+        // sensor's noise is independent from pixel to pixel).
+        let re = around.radius_towards(u.0, u.1);
+        let across = (std::f64::consts::TAU * re / self.rays as f64 / 3.0).min(1.5);
+        let (tx, ty) = (-u.1 * across, u.0 * across);
+        for i in 0..count {
+            let r = lo + i as f64 * self.step;
+            let (x, y) = (around.cx + r * u.0, around.cy + r * u.1);
+            match (sample(x - tx, y - ty), sample(x, y), sample(x + tx, y + ty)) {
+                (Some(a), Some(b), Some(c)) => raw.push((a + b + c) / 3.0),
+                _ => return false,
+            }
+        }
+        !raw.iter().any(|v| *v > self.glint_level)
+    }
+
+    /// The ridge's peak on each ray around `around`, read through `sample`.
+    pub(super) fn points(
+        &self,
+        around: &Ellipse,
+        sample: impl Fn(f64, f64) -> Option<f32>,
+    ) -> FinePoints {
+        let p = &self.pupil.ellipse;
+        let mut seen = FinePoints {
+            points: Vec::with_capacity(self.rays),
+            widths: Vec::with_capacity(self.rays),
+            hidden_by_lid: 0,
+            hidden_by_edge: 0,
+        };
+        let mut near_edge = Vec::new();
+        // Where the edge's rise begins before its middle: two of its widths and a pixel.
+        let rise = 1.0 + 2.0 * self.edge_sd;
+        let (mut raw, mut s) = (Vec::with_capacity(self.samples), Vec::new());
+        for u in unit_rays(self.rays) {
+            let re = around.radius_towards(u.0, u.1);
+            let lo = re - self.reach;
+            // The whole window across the ridge must be in view below the lid, and inside
+            // the pupil.
+            let near = (around.cx + lo * u.0, around.cy + lo * u.1);
+            let far = (
+                around.cx + (re + self.reach) * u.0,
+                around.cy + (re + self.reach) * u.1,
+            );
+            if self
+                .pupil
+                .lid
+                .is_some_and(|lid| lid.occludes(far, 1.0) || lid.occludes(near, 1.0))
+            {
+                seen.hidden_by_lid += 1;
+                continue;
+            }
+            let Some(edge_r) = p.ray_exit((around.cx, around.cy), u) else {
+                seen.hidden_by_edge += 1;
+                continue;
+            };
+            if re + self.reach > edge_r - rise {
+                if re + self.width_px <= edge_r {
+                    near_edge.push(NearEdge { u, re, edge_r });
+                } else {
+                    seen.hidden_by_edge += 1;
+                }
+                continue;
+            }
+            if !self.profile(around, u, (lo, self.samples), &sample, &mut raw) {
+                continue;
+            }
+            // The pupil's background is not flat (fundus glow, a crescent): a ridge on a
+            // slope peaks off its centre, the more so the wider and fainter it is. The
+            // line through the window's two ends is taken away first.
+            let k = (self.samples / 8).max(2);
+            let (left, right) = (
+                raw[..k].iter().sum::<f32>() / k as f32,
+                raw[self.samples - k..].iter().sum::<f32>() / k as f32,
+            );
+            let slope = (right - left) / (self.samples - k) as f32;
+            for (i, v) in raw.iter_mut().enumerate() {
+                *v -= left + slope * (i as f32 - 0.5 * (k - 1) as f32);
+            }
+            smooth3(&raw, &mut s);
+            // The maximum nearest the first fit's ridge.
+            let mid = self.samples / 2;
+            let Some(&(i, v)) = local_maxima(&s, f32::MIN, 3)
+                .iter()
+                .min_by_key(|(i, _)| i.abs_diff(mid))
+            else {
+                continue;
+            };
+            let floor = s.iter().copied().fold(f32::MAX, f32::min);
+            if v - floor < 0.5 * self.min_prominence {
+                continue;
+            }
+            let (a, b) = (
+                i.saturating_sub(self.peak_half),
+                (i + self.peak_half + 1).min(raw.len()),
+            );
+            let r0 = lo + i as f64 * self.step;
+            if let Some(r) = parabola_peak(lo + a as f64 * self.step, self.step, &raw[a..b])
+                .filter(|r| (r - r0).abs() <= 1.0)
+            {
+                seen.points.push((around.cx + r * u.0, around.cy + r * u.1));
+                // The [1 2 1]/4 smoothing adds half a sample's variance.
+                if let Some(fwhm) = full_width_at_half(&s, i) {
+                    let sd = fwhm / 2.3548;
+                    seen.widths
+                        .push((sd * sd - 0.5).max(0.0).sqrt() * self.step);
+                }
+            }
+        }
+        // The rays beside the edge, with the width the clear rays measured.
+        let sigma = if seen.widths.len() >= 8 {
+            crate::base::robust::high_median(&mut seen.widths.clone())
+        } else {
+            self.width_px
+        };
+        for ray in near_edge {
+            let lo = ray.re - self.reach;
+            let count = ((ray.edge_r - lo) / self.step) as usize + 1;
+            if !self.profile(around, ray.u, (lo, count), &sample, &mut raw) {
+                continue;
+            }
+            if let Some(r) = ridge_beside_edge(
+                &raw,
+                (lo, self.step),
+                sigma,
+                (ray.edge_r, self.edge_sd),
+                (ray.re, 1.5),
+                0.5 * self.min_prominence,
+            ) {
+                seen.points.push((around.cx + r * ray.u.0, around.cy + r * ray.u.1));
+            }
+        }
+        seen
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ridge_beside_an_edge_is_found_where_it_is_and_a_parabola_would_not() {
+        // A ridge of width 2.5 at 40 on a background of 0.15, the pupil's edge (width 2)
+        // rising by 0.3 at 44; the window ends at the edge's middle.
+        let (r0, step) = (30.0, 0.25);
+        let profile: Vec<f32> = (0..57)
+            .map(|j| {
+                let r = r0 + j as f64 * step;
+                (0.15 + 0.1 * (-(r - 40.0f64).powi(2) / (2.0 * 2.5 * 2.5)).exp()
+                    + 0.3 * normal_cdf((r - 44.0) / 2.0)) as f32
+            })
+            .collect();
+        let mu = ridge_beside_edge(&profile, (r0, step), 2.5, (44.0, 2.0), (40.5, 1.5), 0.01)
+            .expect("a ridge");
+        assert!((mu - 40.0).abs() < 0.02, "{mu}");
+        // The plain peak of the same profile is pulled outwards by the edge, or drowned.
+        let plain = (1..profile.len() - 1)
+            .find(|j| profile[*j] >= profile[j - 1] && profile[*j] > profile[j + 1])
+            .map(|i| r0 + i as f64 * step);
+        assert!(plain.is_none_or(|r| r > 40.3), "{plain:?}");
+    }
+
+    #[test]
+    fn the_normal_distribution_function_matches_known_values() {
+        for (z, p) in [(0.0, 0.5), (1.0, 0.841_344_75), (-1.96, 0.024_997_9), (3.0, 0.998_650_1)] {
+            assert!((normal_cdf(z) - p).abs() < 2e-7, "{z}: {}", normal_cdf(z));
+        }
+    }
+}
