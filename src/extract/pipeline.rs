@@ -9,7 +9,7 @@ use super::calibration::{Calibration, RawMeasure, Refraction};
 use super::detect::{Detection, DetectorOptions, detect_tracked};
 use super::overlay_mask::OverlayMask;
 use super::pupil::PupilFit;
-use super::quality::{Position, QualityOptions, TemporalInput, apply};
+use super::quality::{FieldCentres, Position, QualityOptions, TemporalInput, apply};
 use super::view::FrameView;
 use super::{Detail, ExtractError, Reason, RingArc, Verdict, pixel_aspect_for};
 use crate::hardware::camera::image_dir::ImageDir;
@@ -249,12 +249,16 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
                     se_mm: g.centre_se_px / mm,
                 }),
                 pupil_centre_mm: pupil.map(|p| (p.ellipse.cx / mm, p.ellipse.cy / mm)),
-                fields: fields.map(|f| {
+                fields: r.detection.and_then(|d| d.ring).and_then(|g| {
+                    let f = g.fields?;
                     let at = |k: usize| Position {
                         xy_mm: (f.centres[k].0 / mm, f.centres[k].1 / mm),
                         se_mm: f.centre_se_px[k] / mm,
                     };
-                    [at(0), at(1)]
+                    Some(FieldCentres {
+                        centres: [at(0), at(1)],
+                        shape_se_mm: g.centre_se_px / mm,
+                    })
                 }),
                 field_change_d: fields.map(|f| {
                     (
@@ -329,10 +333,10 @@ pub fn overlay_for(sample: &[GrayFrame], options: &ExtractOptions) -> Option<Ove
     }
 }
 
-/// Clears a learned overlay along the rings of up to three sampled frames: a still eye's
-/// ring is bright and constant like the overlay, and masked it could not be measured. (A
-/// reticle line crossing the ring stays masked elsewhere; where it crosses, the ring's
-/// fine rays that meet its brightness are left out, see `ring`.)
+/// Clears a learned overlay along the rings of up to three sampled frames that it hides
+/// in large part: a still eye's ring is bright and constant like the overlay, and masked
+/// it could not be measured. A ring the overlay merely crosses (a reticle line) keeps the
+/// mask: cleared there, the line would show wherever a moving eye later puts its ring.
 fn clear_rings(mask: &mut OverlayMask, sample: &[GrayFrame], options: &ExtractOptions) {
     let step = (sample.len() / 3).max(1);
     let rings: Vec<(super::ellipse::Ellipse, f64)> = sample
@@ -346,10 +350,24 @@ fn clear_rings(mask: &mut OverlayMask, sample: &[GrayFrame], options: &ExtractOp
                 .map(|r| (r.ellipse, 2.5 * r.width_px + 3.0))
         })
         .collect();
+    let aspect = sample.first().map_or(1.0, |f| aspect_for(options, f));
+    // The share of a ring's centre line under the mask.
+    let hidden = |e: &super::ellipse::Ellipse| {
+        let n = 360;
+        let under = (0..n)
+            .filter(|k| {
+                let t = std::f64::consts::TAU * *k as f64 / n as f64;
+                let r = e.radius_towards(t.cos(), t.sin());
+                let (x, y) = (e.cx + r * t.cos(), e.cy + r * t.sin());
+                x >= 0.0 && y >= 0.0 && mask.contains((x / aspect) as usize, y as usize)
+            })
+            .count();
+        under as f64 / n as f64
+    };
+    let rings: Vec<_> = rings.into_iter().filter(|(e, _)| hidden(e) >= 0.2).collect();
     if rings.is_empty() {
         return;
     }
-    let aspect = sample.first().map_or(1.0, |f| aspect_for(options, f));
     mask.clear_where(&|x, y| {
         let p = ((x as f64 + 0.5) * aspect, y as f64 + 0.5);
         rings

@@ -73,6 +73,17 @@ impl Position {
     }
 }
 
+/// The ring's centre in each field of a frame (the even rows', the odd rows'), each fitted
+/// with the frame's ellipse shape.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldCentres {
+    pub centres: [Position; 2],
+    /// The whole frame's centre error with its shape free: what the fields' shared shape
+    /// adds to their error when they are compared with another frame's (it cancels
+    /// between a frame's own two fields).
+    pub shape_se_mm: f64,
+}
+
 /// One frame as the temporal rules see it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TemporalInput {
@@ -82,9 +93,8 @@ pub struct TemporalInput {
     pub ring_centre: Option<Position>,
     /// The pupil's centre in mm, when a pupil was found.
     pub pupil_centre_mm: Option<(f64, f64)>,
-    /// The ring's centre in each field (the even rows', the odd rows'), when both showed
-    /// enough of it.
-    pub fields: Option<[Position; 2]>,
+    /// The ring's centre in each field, when both showed enough of it.
+    pub fields: Option<FieldCentres>,
     /// The ring's change of size from the even rows' field to the odd rows', D, and its
     /// standard error.
     pub field_change_d: Option<(f64, f64)>,
@@ -111,7 +121,10 @@ fn saccades(
     let offsets: Vec<(f64, f64)> = frames
         .iter()
         .filter_map(|f| f.fields)
-        .map(|[a, b]| (b.xy_mm.0 - a.xy_mm.0, b.xy_mm.1 - a.xy_mm.1))
+        .map(|f| {
+            let [a, b] = f.centres;
+            (b.xy_mm.0 - a.xy_mm.0, b.xy_mm.1 - a.xy_mm.1)
+        })
         .collect();
     let typical = if offsets.is_empty() {
         (0.0, 0.0)
@@ -148,7 +161,19 @@ fn saccades(
     };
     let scaled = |d: (f64, f64), k: f64| (k * d.0, k * d.1);
     // Each field's centre on the even rows' footing.
-    let fields = |f: &TemporalInput| f.fields.map(|[a, b]| [a, b.minus(typical)]);
+    let fields = |f: &TemporalInput| {
+        f.fields.map(|c| [c.centres[0], c.centres[1].minus(typical)])
+    };
+    // The same with the frame's shape error added, for comparing frames.
+    let across_frames = |f: &TemporalInput| {
+        f.fields.zip(fields(f)).map(|(c, [a, b])| {
+            let widen = |p: Position| Position {
+                se_mm: p.se_mm.hypot(c.shape_se_mm),
+                ..p
+            };
+            [widen(a), widen(b)]
+        })
+    };
     let moved = |(mm, se): (f64, f64)| mm > options.ring_saccade_mm.max(4.0 * se);
     let mut moving: Vec<Option<Detail>> = vec![None; frames.len()];
     for (i, f) in frames.iter().enumerate() {
@@ -166,7 +191,7 @@ fn saccades(
         }
         let (a, b) = (&frames[i - 1], &frames[i]);
         let drifted = drift(i);
-        if let (Some(p), Some(q)) = (fields(a), fields(b)) {
+        if let (Some(p), Some(q)) = (across_frames(a), across_frames(b)) {
             // The fields half a frame apart are the nearest pair once the drift between
             // them is allowed for (which is which depends on the field order).
             let nearest = [
@@ -352,7 +377,10 @@ mod tests {
                     se_mm: 0.003,
                 }),
                 pupil_centre_mm: Some((0.1, 0.0)),
-                fields: Some([still, still]),
+                fields: Some(FieldCentres {
+                    centres: [still, still],
+                    shape_se_mm: 0.003,
+                }),
                 field_change_d: Some((0.0, 0.02)),
                 refraction_d: Some(-1.0),
                 pupil_mm: Some(5.0),
@@ -417,7 +445,10 @@ mod tests {
     fn a_move_between_two_frames_rejects_both() {
         let mut f = steady(30);
         for x in f.iter_mut().skip(10) {
-            x.fields = Some([at(0.05, 0.003), at(0.05, 0.003)]);
+            x.fields = Some(FieldCentres {
+                centres: [at(0.05, 0.003), at(0.05, 0.003)],
+                shape_se_mm: 0.003,
+            });
             x.ring_centre = Some(at(0.05, 0.003));
         }
         let r = reasons(&f);
@@ -433,7 +464,10 @@ mod tests {
         let mut f = steady(40);
         for (i, x) in f.iter_mut().enumerate() {
             let p = at(0.012 * i as f64, 0.002);
-            x.fields = Some([p, at(0.012 * (i as f64 + 0.5), 0.002)]);
+            x.fields = Some(FieldCentres {
+                centres: [p, at(0.012 * (i as f64 + 0.5), 0.002)],
+                shape_se_mm: 0.003,
+            });
             x.ring_centre = Some(p);
         }
         let r = reasons(&f);
@@ -457,7 +491,10 @@ mod tests {
         let mut f = steady(30);
         for (i, x) in f.iter_mut().enumerate() {
             let p = at(if i < 10 { 0.0 } else { 0.05 }, 0.012);
-            x.fields = Some([p, p]);
+            x.fields = Some(FieldCentres {
+                centres: [p, p],
+                shape_se_mm: 0.003,
+            });
         }
         assert!(apply(&f, &QualityOptions::default()).iter().all(Verdict::is_valid));
     }
@@ -467,15 +504,24 @@ mod tests {
         let mut f = steady(30);
         // A card whose odd rows sit 0.04 mm to the right in every frame.
         for x in &mut f {
-            x.fields = Some([at(0.0, 0.004), at(0.04, 0.004)]);
+            x.fields = Some(FieldCentres {
+                centres: [at(0.0, 0.004), at(0.04, 0.004)],
+                shape_se_mm: 0.003,
+            });
         }
         // The eye moving up by 0.06 mm between frame 12's fields; it stays there.
-        f[12].fields = Some([at(0.0, 0.004), Position { xy_mm: (0.04, 0.06), se_mm: 0.004 }]);
+        f[12].fields = Some(FieldCentres {
+            centres: [at(0.0, 0.004), Position { xy_mm: (0.04, 0.06), se_mm: 0.004 }],
+            shape_se_mm: 0.003,
+        });
         for x in f.iter_mut().skip(13) {
-            x.fields = Some([
+            x.fields = Some(FieldCentres {
+                centres: [
                 Position { xy_mm: (0.0, 0.06), se_mm: 0.004 },
                 Position { xy_mm: (0.04, 0.06), se_mm: 0.004 },
-            ]);
+            ],
+                shape_se_mm: 0.003,
+            });
         }
         f[20].field_change_d = Some((0.8, 0.05));
         let v = apply(&f, &QualityOptions::default());

@@ -12,7 +12,7 @@
 //! search: the edge then neither pulls the peak outwards nor hides the ring.
 
 use super::ellipse::{Ellipse, Point};
-use super::pupil::{PupilFit, local_maxima, smooth3, unit_rays};
+use super::pupil::{PupilFit, local_maxima, unit_rays};
 
 /// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
 /// is a maximum.
@@ -69,6 +69,24 @@ pub(super) struct FinePass<'a> {
     reach: f64,
     samples: usize,
     peak_half: usize,
+    /// The matched filter's taps (a Gaussian of the ridge's first width, summing to one)
+    /// and its width, px.
+    kernel: Vec<f32>,
+    kernel_sd_px: f64,
+}
+
+/// `out` = `p` convolved with the symmetric `kernel` (ends repeated).
+fn matched(p: &[f32], kernel: &[f32], out: &mut Vec<f32>) {
+    let half = kernel.len() / 2;
+    let last = p.len().saturating_sub(1);
+    out.clear();
+    out.extend((0..p.len()).map(|i| {
+        kernel
+            .iter()
+            .enumerate()
+            .map(|(k, w)| w * p[(i + k).saturating_sub(half).min(last)])
+            .sum::<f32>()
+    }));
 }
 
 /// What a fine pass saw.
@@ -199,12 +217,12 @@ fn solve_symmetric3(m: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     Some(x)
 }
 
-/// A ray whose window reaches the pupil's edge, read once the ridge's width is known.
-struct NearEdge {
+/// One ray of the fine pass: its direction, the first fit's radius on it, and where the
+/// pupil's edge is on it when the edge rises inside the window.
+struct Ray {
     u: (f64, f64),
-    /// The first fit's radius on this ray, and where the pupil's edge is on it.
     re: f64,
-    edge_r: f64,
+    edge_r: Option<f64>,
 }
 
 impl<'a> FinePass<'a> {
@@ -219,7 +237,16 @@ impl<'a> FinePass<'a> {
         // parabola spans more samples either way).
         let step = (width_px / 6.0).clamp(0.25, 0.5);
         let reach = 3.0 + 2.0 * width_px;
+        let kernel_sd_px = 0.7 * width_px;
+        let taps = (2.0 * kernel_sd_px / step).ceil() as i64;
+        let mut kernel: Vec<f32> = (-taps..=taps)
+            .map(|k| (-(k as f64 * step).powi(2) / (2.0 * kernel_sd_px * kernel_sd_px)).exp() as f32)
+            .collect();
+        let total: f32 = kernel.iter().sum();
+        kernel.iter_mut().for_each(|w| *w /= total);
         FinePass {
+            kernel,
+            kernel_sd_px,
             pupil,
             rays,
             edge_sd: pupil.edge_width_px.unwrap_or(1.0),
@@ -233,33 +260,73 @@ impl<'a> FinePass<'a> {
         }
     }
 
-    /// Samples the profile of ray `u` from `around`'s centre at radii `lo + j·step` into
-    /// `raw`, `count` of them; false when one is missing (masked, outside the frame) or on
-    /// a glint.
+    /// Samples the profile of ray `u` from `around`'s centre at radii `lo + j·step`,
+    /// `count` of them; `None` when one is missing (masked, outside the frame).
     fn profile(
         &self,
         around: &Ellipse,
         u: (f64, f64),
         (lo, count): (f64, usize),
         sample: &impl Fn(f64, f64) -> Option<f32>,
-        raw: &mut Vec<f32>,
-    ) -> bool {
-        raw.clear();
+    ) -> Option<Vec<f32>> {
         // Each sample the mean of three across the ray, spread over the gap to the next
         // ray: every pixel of the ring's band is read once, not one in two or three (the
         // sensor's noise is independent from pixel to pixel).
         let re = around.radius_towards(u.0, u.1);
         let across = (std::f64::consts::TAU * re / self.rays as f64 / 3.0).min(1.5);
         let (tx, ty) = (-u.1 * across, u.0 * across);
-        for i in 0..count {
-            let r = lo + i as f64 * self.step;
-            let (x, y) = (around.cx + r * u.0, around.cy + r * u.1);
-            match (sample(x - tx, y - ty), sample(x, y), sample(x + tx, y + ty)) {
-                (Some(a), Some(b), Some(c)) => raw.push((a + b + c) / 3.0),
-                _ => return false,
-            }
+        (0..count)
+            .map(|i| {
+                let r = lo + i as f64 * self.step;
+                let (x, y) = (around.cx + r * u.0, around.cy + r * u.1);
+                match (sample(x - tx, y - ty), sample(x, y), sample(x + tx, y + ty)) {
+                    (Some(a), Some(b), Some(c)) => Some((a + b + c) / 3.0),
+                    _ => None,
+                }
+            })
+            .collect()
+    }
+
+    /// The ridge's peak on a clear ray's profile (the whole window inside the pupil, clear
+    /// of its edge), and the ridge's width there.
+    fn clear_peak(&self, raw: &mut [f32], lo: f64, s: &mut Vec<f32>) -> Option<(f64, Option<f64>)> {
+        // The pupil's background is not flat (fundus glow, a crescent): a ridge on a slope
+        // peaks off its centre, the more so the wider and fainter it is. The line through
+        // the window's two ends is taken away first.
+        let k = (self.samples / 8).max(2);
+        let (left, right) = (
+            raw[..k].iter().sum::<f32>() / k as f32,
+            raw[self.samples - k..].iter().sum::<f32>() / k as f32,
+        );
+        let slope = (right - left) / (self.samples - k) as f32;
+        for (i, v) in raw.iter_mut().enumerate() {
+            *v -= left + slope * (i as f32 - 0.5 * (k - 1) as f32);
         }
-        !raw.iter().any(|v| *v > self.glint_level)
+        // Matched to the ridge: smoothed by a Gaussian of its width, the profile has one
+        // clear peak even in heavy noise, and the vertex of a parabola through that peak
+        // is the ridge's centre (unlike the nearest of several noise peaks).
+        matched(raw, &self.kernel, s);
+        let mid = self.samples / 2;
+        let &(i, v) = local_maxima(s, f32::MIN, 3)
+            .iter()
+            .min_by_key(|(i, _)| i.abs_diff(mid))?;
+        let floor = s.iter().copied().fold(f32::MAX, f32::min);
+        if v - floor < 0.5 * self.min_prominence {
+            return None;
+        }
+        let (a, b) = (
+            i.saturating_sub(self.peak_half),
+            (i + self.peak_half + 1).min(s.len()),
+        );
+        let r0 = lo + i as f64 * self.step;
+        let r = parabola_peak(lo + a as f64 * self.step, self.step, &s[a..b])
+            .filter(|r| (r - r0).abs() <= 1.0)?;
+        // The smoothing added its own width in quadrature.
+        let width = full_width_at_half(s, i).map(|fwhm| {
+            let sd = fwhm / 2.3548 * self.step;
+            (sd * sd - self.kernel_sd_px.powi(2)).max(0.0).sqrt()
+        });
+        Some((r, width))
     }
 
     /// The ridge's peak on each ray around `around`, read through `sample`.
@@ -275,11 +342,12 @@ impl<'a> FinePass<'a> {
             hidden_by_lid: 0,
             hidden_by_edge: 0,
         };
-        let mut near_edge = Vec::new();
         // Where the edge's rise begins before its middle: two of its widths and a pixel.
         let rise = 1.0 + 2.0 * self.edge_sd;
-        let (mut raw, mut s) = (Vec::with_capacity(self.samples), Vec::new());
-        for u in unit_rays(self.rays) {
+        // First every ray's profile: clear, beside the edge, or not to be read.
+        let mut read: Vec<Option<(Ray, Vec<f32>)>> = Vec::with_capacity(self.rays);
+        let mut glint = vec![false; self.rays];
+        for (k, u) in unit_rays(self.rays).enumerate() {
             let re = around.radius_towards(u.0, u.1);
             let lo = re - self.reach;
             // The whole window across the ridge must be in view below the lid, and inside
@@ -295,63 +363,60 @@ impl<'a> FinePass<'a> {
                 .is_some_and(|lid| lid.occludes(far, 1.0) || lid.occludes(near, 1.0))
             {
                 seen.hidden_by_lid += 1;
+                read.push(None);
                 continue;
             }
             let Some(edge_r) = p.ray_exit((around.cx, around.cy), u) else {
                 seen.hidden_by_edge += 1;
+                read.push(None);
                 continue;
             };
-            if re + self.reach > edge_r - rise {
-                if re + self.width_px <= edge_r {
-                    near_edge.push(NearEdge { u, re, edge_r });
-                } else {
-                    seen.hidden_by_edge += 1;
+            let ray = if re + self.reach <= edge_r - rise {
+                Ray { u, re, edge_r: None }
+            } else if re + self.width_px <= edge_r {
+                Ray {
+                    u,
+                    re,
+                    edge_r: Some(edge_r),
                 }
-                continue;
-            }
-            if !self.profile(around, u, (lo, self.samples), &sample, &mut raw) {
-                continue;
-            }
-            // The pupil's background is not flat (fundus glow, a crescent): a ridge on a
-            // slope peaks off its centre, the more so the wider and fainter it is. The
-            // line through the window's two ends is taken away first.
-            let k = (self.samples / 8).max(2);
-            let (left, right) = (
-                raw[..k].iter().sum::<f32>() / k as f32,
-                raw[self.samples - k..].iter().sum::<f32>() / k as f32,
-            );
-            let slope = (right - left) / (self.samples - k) as f32;
-            for (i, v) in raw.iter_mut().enumerate() {
-                *v -= left + slope * (i as f32 - 0.5 * (k - 1) as f32);
-            }
-            smooth3(&raw, &mut s);
-            // The maximum nearest the first fit's ridge.
-            let mid = self.samples / 2;
-            let Some(&(i, v)) = local_maxima(&s, f32::MIN, 3)
-                .iter()
-                .min_by_key(|(i, _)| i.abs_diff(mid))
-            else {
+            } else {
+                seen.hidden_by_edge += 1;
+                read.push(None);
                 continue;
             };
-            let floor = s.iter().copied().fold(f32::MAX, f32::min);
-            if v - floor < 0.5 * self.min_prominence {
+            let count = ray.edge_r.map_or(self.samples, |e| ((e - lo) / self.step) as usize + 1);
+            let profile = self.profile(around, u, (lo, count), &sample);
+            glint[k] = profile
+                .as_ref()
+                .is_some_and(|v| v.iter().any(|x| *x > self.glint_level));
+            read.push(profile.map(|v| (ray, v)));
+        }
+        // A glint's blurred flank reaches past the rays that cross its core: the rays
+        // within the ridge's reach of a glint's ray are left out too.
+        let spacing = std::f64::consts::TAU * around.mean_diameter() / 2.0 / self.rays as f64;
+        let spread = ((self.reach / spacing.max(0.5)).ceil() as usize).min(self.rays / 4);
+        let near_glint = |k: usize| {
+            (0..=2 * spread).any(|d| glint[(k + self.rays + d - spread) % self.rays])
+        };
+        let mut s = Vec::new();
+        let mut beside_edge = Vec::new();
+        // (ray index, point): put back in order around the ring at the end.
+        let mut found: Vec<(usize, Point)> = Vec::with_capacity(self.rays);
+        for (k, entry) in read.into_iter().enumerate() {
+            let Some((ray, mut raw)) = entry else {
+                continue;
+            };
+            if near_glint(k) {
                 continue;
             }
-            let (a, b) = (
-                i.saturating_sub(self.peak_half),
-                (i + self.peak_half + 1).min(raw.len()),
-            );
-            let r0 = lo + i as f64 * self.step;
-            if let Some(r) = parabola_peak(lo + a as f64 * self.step, self.step, &raw[a..b])
-                .filter(|r| (r - r0).abs() <= 1.0)
-            {
-                seen.points.push((around.cx + r * u.0, around.cy + r * u.1));
-                // The [1 2 1]/4 smoothing adds half a sample's variance.
-                if let Some(fwhm) = full_width_at_half(&s, i) {
-                    let sd = fwhm / 2.3548;
-                    seen.widths
-                        .push((sd * sd - 0.5).max(0.0).sqrt() * self.step);
-                }
+            if ray.edge_r.is_some() {
+                beside_edge.push((k, ray, raw));
+                continue;
+            }
+            let lo = ray.re - self.reach;
+            if let Some((r, width)) = self.clear_peak(&mut raw, lo, &mut s) {
+                found.push((k, (around.cx + r * ray.u.0, around.cy + r * ray.u.1)));
+                seen.widths.extend(width);
             }
         }
         // The rays beside the edge, with the width the clear rays measured.
@@ -360,23 +425,23 @@ impl<'a> FinePass<'a> {
         } else {
             self.width_px
         };
-        for ray in near_edge {
+        for (k, ray, raw) in beside_edge {
             let lo = ray.re - self.reach;
-            let count = ((ray.edge_r - lo) / self.step) as usize + 1;
-            if !self.profile(around, ray.u, (lo, count), &sample, &mut raw) {
-                continue;
-            }
-            if let Some(r) = ridge_beside_edge(
-                &raw,
-                (lo, self.step),
-                sigma,
-                (ray.edge_r, self.edge_sd),
-                (ray.re, 1.5),
-                0.5 * self.min_prominence,
-            ) {
-                seen.points.push((around.cx + r * ray.u.0, around.cy + r * ray.u.1));
+            if let Some(r) = ray.edge_r.and_then(|edge_r| {
+                ridge_beside_edge(
+                    &raw,
+                    (lo, self.step),
+                    sigma,
+                    (edge_r, self.edge_sd),
+                    (ray.re, 1.5),
+                    0.5 * self.min_prominence,
+                )
+            }) {
+                found.push((k, (around.cx + r * ray.u.0, around.cy + r * ray.u.1)));
             }
         }
+        found.sort_by_key(|(k, _)| *k);
+        seen.points = found.into_iter().map(|(_, q)| q).collect();
         seen
     }
 }
