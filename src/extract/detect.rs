@@ -102,13 +102,14 @@ pub fn detect(view: &FrameView, opts: &DetectorOptions) -> Detection {
 }
 
 /// Whether a fit around the previous frame's pupil can stand for a full search: most of
-/// its edge seen, and about the previous size.
+/// the edge the lid leaves in view seen, and about the previous size.
 fn tracked_fit_holds(fit: &PupilFit, previous: &PupilFit) -> bool {
     let (d, p) = (
         fit.ellipse.mean_diameter(),
         previous.ellipse.mean_diameter(),
     );
-    fit.inlier_fraction >= 0.7 && (d / p - 1.0).abs() < 0.15 && fit.lid.is_none()
+    let in_view = 1.0 - fit.lid.map_or(0.0, |lid| lid.hidden_fraction(&fit.ellipse));
+    fit.inlier_fraction >= 0.7 * in_view && (d / p - 1.0).abs() < 0.15
 }
 
 /// Measures one frame, first around `previous` (the pupil of the frame before, when there

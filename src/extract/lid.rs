@@ -57,6 +57,18 @@ impl LidMargin {
         self.margin_y(p.0).is_some_and(|m| p.1 < m + guard_px)
     }
 
+    /// The share of `e`'s outline the lid hides.
+    pub fn hidden_fraction(&self, e: &Ellipse) -> f64 {
+        const N: usize = 72;
+        let hidden = super::pupil::unit_rays(N)
+            .filter(|u| {
+                let r = e.radius_towards(u.0, u.1);
+                self.occludes((e.cx + r * u.0, e.cy + r * u.1), 0.0)
+            })
+            .count();
+        hidden as f64 / N as f64
+    }
+
     /// The margin as points across the pupil (for drawing), where the lid reaches into it.
     pub fn points(&self) -> impl Iterator<Item = Point> + '_ {
         (0..COLUMNS)

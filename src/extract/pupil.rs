@@ -743,6 +743,23 @@ pub fn fit_pupil(
         });
     }
     let lid = find_lid(view, &ellipse, dark_inside);
+    // Under a lid the edge points near its margin are the margin's: the ellipse again from
+    // the edge the lid leaves in view.
+    if let Some(lid) = lid {
+        let in_view: Vec<Point> = fine
+            .iter()
+            .copied()
+            .filter(|q| !lid.occludes(*q, 2.0 + 2.0 * edge_width_px.unwrap_or(1.0)))
+            .collect();
+        if in_view.len() >= needed
+            && let Some(fit) = trimmed_ellipse(&in_view, 3.0, 0.3)
+            && fit.model.semi_minor / fit.model.semi_major > 0.6
+            && (fit.model.mean_diameter() / ellipse.mean_diameter() - 1.0).abs() < 0.05
+        {
+            ellipse = fit.model;
+            inliers = inliers.max(fit.inlier_count());
+        }
+    }
     Ok(PupilFit {
         ellipse,
         inlier_fraction: inliers as f64 / rays as f64,

@@ -116,6 +116,39 @@ fn full_width_at_half(s: &[f32], i: usize) -> Option<f64> {
     Some(right - left)
 }
 
+/// Fills runs of NaN no longer than `longest` samples by the line between their
+/// neighbours (a run at an end takes the nearest value); false when a longer run, or no
+/// value at all, is left.
+fn fill_short_gaps(v: &mut [f32], longest: usize) -> bool {
+    let n = v.len();
+    let mut i = 0;
+    while i < n {
+        if !v[i].is_nan() {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < n && v[i].is_nan() {
+            i += 1;
+        }
+        if i - start > longest {
+            return false;
+        }
+        match (start.checked_sub(1).map(|k| v[k]), v.get(i).copied()) {
+            (Some(a), Some(b)) => {
+                let len = (i - start + 1) as f32;
+                for (j, x) in v[start..i].iter_mut().enumerate() {
+                    *x = a + (b - a) * (j + 1) as f32 / len;
+                }
+            }
+            (Some(a), None) => v[start..i].fill(a),
+            (None, Some(b)) => v[start..i].fill(b),
+            (None, None) => return false,
+        }
+    }
+    true
+}
+
 /// The standard normal distribution function (Abramowitz & Stegun 7.1.26 for erf, error
 /// below 1.5e-7).
 fn normal_cdf(z: f64) -> f64 {
@@ -261,7 +294,9 @@ impl<'a> FinePass<'a> {
     }
 
     /// Samples the profile of ray `u` from `around`'s centre at radii `lo + j·step`,
-    /// `count` of them; `None` when one is missing (masked, outside the frame).
+    /// `count` of them. A sample the overlay hides (a reticle line crossing the ray) takes
+    /// the line between its neighbours when the gap is short, as outside the frame or
+    /// over a longer gap the ray is not read (`None`).
     fn profile(
         &self,
         around: &Ellipse,
@@ -275,16 +310,21 @@ impl<'a> FinePass<'a> {
         let re = around.radius_towards(u.0, u.1);
         let across = (std::f64::consts::TAU * re / self.rays as f64 / 3.0).min(1.5);
         let (tx, ty) = (-u.1 * across, u.0 * across);
-        (0..count)
+        let mut raw: Vec<f32> = (0..count)
             .map(|i| {
                 let r = lo + i as f64 * self.step;
                 let (x, y) = (around.cx + r * u.0, around.cy + r * u.1);
-                match (sample(x - tx, y - ty), sample(x, y), sample(x + tx, y + ty)) {
-                    (Some(a), Some(b), Some(c)) => Some((a + b + c) / 3.0),
-                    _ => None,
+                let taps = [sample(x - tx, y - ty), sample(x, y), sample(x + tx, y + ty)];
+                let n = taps.iter().flatten().count();
+                if n == 0 {
+                    f32::NAN
+                } else {
+                    taps.iter().flatten().sum::<f32>() / n as f32
                 }
             })
-            .collect()
+            .collect();
+        fill_short_gaps(&mut raw, ((2.0f64).max(0.5 * self.width_px) / self.step) as usize)
+            .then_some(raw)
     }
 
     /// The ridge's peak on a clear ray's profile (the whole window inside the pupil, clear
@@ -470,6 +510,17 @@ mod tests {
             .find(|j| profile[*j] >= profile[j - 1] && profile[*j] > profile[j + 1])
             .map(|i| r0 + i as f64 * step);
         assert!(plain.is_none_or(|r| r > 40.3), "{plain:?}");
+    }
+
+    #[test]
+    fn short_gaps_are_bridged_and_long_ones_refused() {
+        let nan = f32::NAN;
+        let mut v = [nan, 1.0, 2.0, nan, nan, 5.0, nan];
+        assert!(fill_short_gaps(&mut v, 2));
+        assert_eq!(v, [1.0, 1.0, 2.0, 3.0, 4.0, 5.0, 5.0]);
+        let mut w = [1.0, nan, nan, nan, 5.0];
+        assert!(!fill_short_gaps(&mut w, 2));
+        assert!(!fill_short_gaps(&mut [nan, nan], 4));
     }
 
     #[test]
