@@ -435,11 +435,62 @@ pub fn extract_dir(
         }
         records.push(record);
     }
+    retrack_gaps(&mut records, options, blocks.as_deref(), &|i| dir.load(i).ok());
     finish_records(&mut records, options);
     Extraction {
         records,
         unreadable,
         overlay,
+    }
+}
+
+/// Measures again, from a neighbour's pupil, the frames in which no pupil was found next
+/// to frames in which one was, outwards from each until one fails: a chunk's first frame
+/// has no frame before it to track from, and where the full search is fooled (a lid over
+/// part of a small pupil in a dark iris) tracking from either side still finds the pupil.
+/// `image(k)` is frame `k` of `records` again.
+fn retrack_gaps(
+    records: &mut [FrameRecord],
+    options: &ExtractOptions,
+    blocks: Option<&[bool]>,
+    image: &dyn Fn(usize) -> Option<GrayFrame>,
+) {
+    let lost = |r: &FrameRecord| {
+        r.verdict.reason == Reason::Blink && r.detection.is_some_and(|d| d.pupil.is_none())
+    };
+    let pupil = |r: &FrameRecord| r.detection.and_then(|d| d.pupil);
+    let n = records.len();
+    for forward in [true, false] {
+        let order: Vec<usize> = if forward {
+            (1..n).collect()
+        } else {
+            (0..n.saturating_sub(1)).rev().collect()
+        };
+        for i in order {
+            let from = if forward { i - 1 } else { i + 1 };
+            let Some(previous) = pupil(&records[from]) else {
+                continue;
+            };
+            if !lost(&records[i]) {
+                continue;
+            }
+            let Some(frame) = image(i) else {
+                continue;
+            };
+            let r = &records[i];
+            let again = measure_frame(
+                r.frame,
+                r.t_s,
+                r.file.clone(),
+                Ok(&frame),
+                options,
+                blocks,
+                Some(&previous),
+            );
+            if pupil(&again).is_some() {
+                records[i] = again;
+            }
+        }
     }
 }
 
@@ -453,7 +504,7 @@ fn measure_in_chunks(
     progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<FrameRecord> {
     let done = std::sync::atomic::AtomicUsize::new(base);
-    frames
+    let mut records: Vec<FrameRecord> = frames
         .par_chunks(TRACKING_CHUNK)
         .enumerate()
         .flat_map_iter(|(c, chunk)| {
@@ -474,7 +525,11 @@ fn measure_in_chunks(
                 record
             })
         })
-        .collect()
+        .collect();
+    retrack_gaps(&mut records, options, blocks, &|k| {
+        frames.get(k).map(|f| f.1.clone())
+    });
+    records
 }
 
 /// Extracts frames held in memory (`(t_s, frame)` in order), e.g. rendered by the simulator.
