@@ -20,7 +20,7 @@ use toml::Spanned;
 use super::ellipse::{Circle, Ellipse};
 use super::instrument::InstrumentModel;
 use super::overlay_mask::OverlayMask;
-use super::ring::GhostRing;
+use super::ring::{GhostCentre, GhostRing};
 use super::{ExtractError, Reason};
 use crate::base::fields::FieldError;
 use crate::base::robust::high_median;
@@ -396,6 +396,19 @@ impl CalibrationFields for Fields<'_> {
                             .as_ref()
                             .map(|p| self.within(p, "instrument.ghost_ring_prominence", "", (0.0, 1.0)))
                             .transpose()?,
+                        centre: raw
+                            .ghost_ring_centred_on
+                            .as_ref()
+                            .map(|c| match c.get_ref().as_str() {
+                                "ring" => Ok(GhostCentre::Ring),
+                                "pupil" => Ok(GhostCentre::Pupil),
+                                _ => Err(self.invalid(
+                                    c.span(),
+                                    "instrument.ghost_ring_centred_on",
+                                    "must be \"ring\" or \"pupil\"".into(),
+                                )),
+                            })
+                            .transpose()?,
                     })
                 })
                 .transpose()?,
@@ -459,6 +472,7 @@ struct RawInstrument {
     ghost_ring_diameter_px: Option<Spanned<f64>>,
     ghost_ring_scatter_px: Option<Spanned<f64>>,
     ghost_ring_prominence: Option<Spanned<f64>>,
+    ghost_ring_centred_on: Option<Spanned<String>>,
     pupil_level: Spanned<f64>,
     iris_level: Spanned<f64>,
     active_area_px: Spanned<[usize; 4]>,
@@ -931,6 +945,9 @@ impl CalibrationFit {
                 ));
                 if let Some(p) = g.prominence {
                     s.push_str(&format!("ghost_ring_prominence = {p:.4}\n"));
+                }
+                if let Some(c) = g.centre {
+                    s.push_str(&format!("ghost_ring_centred_on = \"{}\"\n", c.as_str()));
                 }
             }
             s.push_str(&format!(

@@ -124,7 +124,7 @@ fn tukey(r: f64, scale: f64) -> f64 {
 }
 
 /// Solves `a x = b` (5×5) by Gaussian elimination with partial pivoting.
-fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
+pub(super) fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
     for col in 0..5 {
         let pivot = (col..5).max_by(|i, j| a[*i][col].abs().total_cmp(&a[*j][col].abs()))?;
         if a[pivot][col].abs() < 1e-12 || !a[pivot][col].is_finite() {

@@ -12,7 +12,7 @@
 use super::detect::{Detection, SearchPrior};
 use super::ellipse::{Circle, RayCandidates, ransac_circle, strongest_on_circle};
 use super::overlay_mask::OverlayMask;
-use super::ring::{GhostRing, RingPrior};
+use super::ring::{GhostCentre, GhostRing, RingPrior};
 use crate::base::robust::median;
 use crate::hardware::camera::GrayFrame;
 
@@ -230,18 +230,35 @@ fn min_max(v: &[f64]) -> (f64, f64) {
 /// frames with a ring, spread over at least two lenses 1.5 D or more apart. A reflection
 /// inside the instrument, not the ring.
 fn ghost_ring(frames: &[LearnFrame]) -> Option<GhostRing> {
-    // (diameter, refraction, the second circle's prominence when it was the second)
-    let circles: Vec<(f64, f64, Option<f64>)> = frames
+    /// One circle of ridges in a calibration frame.
+    struct Seen {
+        diameter_px: f64,
+        refraction_d: f64,
+        /// As the second circle: its prominence, and how far its centre is from the ring's
+        /// and from the pupil's.
+        second: Option<(f64, f64, f64)>,
+    }
+    let circles: Vec<Seen> = frames
         .iter()
-        .filter(|f| f.detection.pupil.is_some())
         .filter_map(|f| {
-            let ring = f.detection.ring?;
+            let (pupil, ring) = (f.detection.pupil?, f.detection.ring?);
             let r = f.refraction_d?;
+            let (e, p) = (ring.ellipse, pupil.ellipse);
             Some(
-                std::iter::once((ring.ellipse.mean_diameter(), r, None)).chain(
-                    ring.other_circle_diameter_px
-                        .map(|d| (d, r, Some(ring.other_circle_prominence.unwrap_or(0.0)))),
-                ),
+                std::iter::once(Seen {
+                    diameter_px: e.mean_diameter(),
+                    refraction_d: r,
+                    second: None,
+                })
+                .chain(ring.other_circle.map(|o| Seen {
+                    diameter_px: 2.0 * o.circle.r,
+                    refraction_d: r,
+                    second: Some((
+                        o.prominence,
+                        (o.circle.cx - e.cx).hypot(o.circle.cy - e.cy),
+                        (o.circle.cx - p.cx).hypot(o.circle.cy - p.cy),
+                    )),
+                })),
             )
         })
         .flatten()
@@ -254,19 +271,20 @@ fn ghost_ring(frames: &[LearnFrame]) -> Option<GhostRing> {
         return None;
     }
     let mut best: Option<(usize, GhostRing)> = None;
-    for &(d, _, second) in &circles {
-        if second.is_none() {
+    for seen in &circles {
+        if seen.second.is_none() {
             continue;
         }
-        let near: Vec<&(f64, f64, Option<f64>)> = circles
+        let d = seen.diameter_px;
+        let near: Vec<&Seen> = circles
             .iter()
-            .filter(|(e, _, _)| (e - d).abs() <= 1.5)
+            .filter(|c| (c.diameter_px - d).abs() <= 1.5)
             .collect();
-        let as_second: Vec<f64> = near.iter().filter_map(|(_, _, p)| *p).collect();
+        let as_second: Vec<(f64, f64, f64)> = near.iter().filter_map(|c| c.second).collect();
         // Lenses (to the nearest 0.5 D) with at least two frames near this size.
         let mut lenses: Vec<i64> = near
             .iter()
-            .map(|(_, r, _)| (r * 2.0).round() as i64)
+            .map(|c| (c.refraction_d * 2.0).round() as i64)
             .collect();
         lenses.sort_unstable();
         let mut counted: Vec<i64> = Vec::new();
@@ -286,15 +304,36 @@ fn ghost_ring(frames: &[LearnFrame]) -> Option<GhostRing> {
             && near.len() as f64 >= 0.3 * frames_with_ring as f64
             && best.as_ref().is_none_or(|(n, _)| near.len() > *n)
         {
-            let mut diameters: Vec<f64> = near.iter().map(|(e, _, _)| *e).collect();
+            let mut diameters: Vec<f64> = near.iter().map(|c| c.diameter_px).collect();
             let centre = median(&mut diameters);
             let mut deviations: Vec<f64> = diameters.iter().map(|e| (e - centre).abs()).collect();
+            let column = |k: usize| {
+                median(
+                    &mut as_second
+                        .iter()
+                        .map(|s| [s.0, s.1, s.2][k])
+                        .collect::<Vec<f64>>(),
+                )
+            };
+            let (prominence, from_ring, from_pupil) = (column(0), column(1), column(2));
+            // Centred on whichever it keeps closer to (a pixel or two, where the other is
+            // off by the ring's offset from the pupil).
+            let on = if from_ring.min(from_pupil) < 3.0 && (from_ring - from_pupil).abs() > 1.0 {
+                Some(if from_ring < from_pupil {
+                    GhostCentre::Ring
+                } else {
+                    GhostCentre::Pupil
+                })
+            } else {
+                None
+            };
             best = Some((
                 near.len(),
                 GhostRing {
                     diameter_px: centre,
                     scatter_px: (1.4826 * median(&mut deviations)).max(0.1),
-                    prominence: Some(median(&mut as_second.clone())),
+                    prominence: Some(prominence),
+                    centre: on,
                 },
             ));
         }

@@ -52,6 +52,25 @@ pub struct GhostRing {
     pub scatter_px: f64,
     /// Its typical prominence, when calibration saw it often enough to tell.
     pub prominence: Option<f64>,
+    /// What it is centred on, when calibration could tell.
+    pub centre: Option<GhostCentre>,
+}
+
+/// What an instrument's ghost ring is centred on (the reflection that makes it follows the
+/// ring's optics or the pupil's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GhostCentre {
+    Ring,
+    Pupil,
+}
+
+impl GhostCentre {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GhostCentre::Ring => "ring",
+            GhostCentre::Pupil => "pupil",
+        }
+    }
 }
 
 impl GhostRing {
@@ -115,6 +134,13 @@ impl RidgeCircle {
     }
 }
 
+/// A second circle of ridges beside the ring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OtherCircle {
+    pub circle: Circle,
+    pub prominence: f64,
+}
+
 /// The fitted ring reflex.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RingFit {
@@ -127,10 +153,9 @@ pub struct RingFit {
     pub prominence: f64,
     /// Median width (standard deviation) of the ridge, square px.
     pub width_px: f64,
-    /// Without a prior: the diameter and prominence of the best other circle of ridges,
-    /// if one shows (what calibration learns a fixed-size ghost ring from).
-    pub other_circle_diameter_px: Option<f64>,
-    pub other_circle_prominence: Option<f64>,
+    /// Without a prior: the best other circle of ridges, if one shows (what calibration
+    /// learns a fixed-size ghost ring from).
+    pub other_circle: Option<OtherCircle>,
     /// The ring has the instrument's ghost ring's size (the two cannot be told apart by
     /// size; the ring was taken for being as bright as a ring).
     pub at_ghost_size: bool,
@@ -414,12 +439,14 @@ pub fn find_ring(
         },
         _ => (first_circle, false),
     };
-    let (other_circle_diameter_px, other_circle_prominence) = if prior.is_none() {
-        // Half the rays: a circle of stray ridges is no ring.
-        other_than(&chosen, n_coarse / 2)
-            .map_or((None, None), |o| (Some(o.diameter_px()), Some(o.prominence)))
+    // Half the rays: a circle of stray ridges is no ring.
+    let other_circle = if prior.is_none() {
+        other_than(&chosen, n_coarse / 2).map(|o| OtherCircle {
+            circle: o.circle,
+            prominence: o.prominence,
+        })
     } else {
-        (None, None)
+        None
     };
     if chosen.support < needed {
         return Err(RingFailure::NoCircle {
@@ -436,7 +463,24 @@ pub fn find_ring(
     let first = trimmed_ellipse(&points, 3.0, 0.4)
         .ok_or(RingFailure::FitFailed)?
         .model;
-    let pass = FinePass::new(pupil, n, width_px, glint_level, min_prominence);
+    // Where the ghost is in this frame, when calibration learned what it is centred on.
+    let ghost_circle = ghost.and_then(|g| {
+        let (cx, cy) = match g.centre? {
+            GhostCentre::Ring => (first.cx, first.cy),
+            GhostCentre::Pupil => (p.cx, p.cy),
+        };
+        Some(Circle {
+            cx,
+            cy,
+            r: 0.5 * g.diameter_px,
+        })
+    });
+    let pass = FinePass::new(
+        pupil,
+        (n, width_px),
+        (glint_level, min_prominence),
+        ghost_circle,
+    );
     let mut seen = pass.points(&first, |x, y| view.sample(x, y));
     // The fine profiles measure the width far better than the coarse steps.
     let width_px = if seen.widths.len() >= 8 {
@@ -478,8 +522,7 @@ pub fn find_ring(
         max_gap_deg: max_gap_deg(kept, (e.cx, e.cy)),
         prominence,
         width_px,
-        other_circle_diameter_px,
-        other_circle_prominence,
+        other_circle,
         at_ghost_size,
         diameter_se_px: fit.diameter_se_px,
         centre_se_px: fit.centre_se_px,

@@ -6,12 +6,14 @@
 //! window's two ends is taken away (the background is not flat: fundus glow, a crescent)
 //! and a least-squares parabola finds the peak, and the width at half height the ridge's
 //! width. Where the pupil's edge rises inside the window (a ring close to the edge, a
-//! blurred edge), the window stops at the edge's middle and the profile is fitted as a
-//! constant, the edge's rise (an erf of the edge's measured width, at the pupil's fitted
-//! edge) and a Gaussian ridge of the ring's width, whose place is found by golden-section
-//! search: the edge then neither pulls the peak outwards nor hides the ring.
+//! blurred edge), the window stops at the edge's middle; where the instrument's ghost ring
+//! runs beside the ring, its ridge is in the window. Those profiles are fitted as a
+//! constant, a slope or the edge's rise (an erf of the edge's measured width, at the
+//! pupil's fitted edge), the ghost's ridge and the ring's Gaussian ridge, whose place is
+//! found by golden-section search: the edge then neither pulls the peak outwards nor
+//! hides the ring, and the ghost does not pull it towards itself.
 
-use super::ellipse::{Ellipse, Point};
+use super::ellipse::{Circle, Ellipse, Point};
 use super::pupil::{PupilFit, local_maxima, unit_rays};
 
 /// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
@@ -73,6 +75,8 @@ pub(super) struct FinePass<'a> {
     /// and its width, px.
     kernel: Vec<f32>,
     kernel_sd_px: f64,
+    /// The ghost ring in this frame.
+    ghost: Option<Circle>,
 }
 
 /// `out` = `p` convolved with the symmetric `kernel` (ends repeated).
@@ -97,6 +101,20 @@ pub(super) struct FinePoints {
     pub(super) widths: Vec<f64>,
     pub(super) hidden_by_lid: usize,
     pub(super) hidden_by_edge: usize,
+}
+
+/// How far from `origin` the ray along the unit vector `u` meets circle `c` going out
+/// (the far crossing when `origin` is inside it, the near one when outside).
+fn circle_exit(c: &Circle, origin: Point, u: (f64, f64)) -> Option<f64> {
+    let (ox, oy) = (origin.0 - c.cx, origin.1 - c.cy);
+    let b = ox * u.0 + oy * u.1;
+    let q = ox * ox + oy * oy - c.r * c.r;
+    let disc = b * b - q;
+    if disc < 0.0 {
+        return None;
+    }
+    let root = disc.sqrt();
+    [-b - root, -b + root].into_iter().find(|t| *t > 0.0)
 }
 
 /// The full width at half height of the peak at `i` of a profile whose background is
@@ -161,43 +179,68 @@ fn normal_cdf(z: f64) -> f64 {
     0.5 * (1.0 + if z < 0.0 { -erf } else { erf })
 }
 
-/// Where a ridge of width `sigma` peaks on `profile` (samples at `r0 + j·step`) beside
-/// an edge that rises at `edge_r` with width `edge_sd`: least squares of a constant, the
-/// edge's rise and the ridge, the ridge's centre by golden-section search over
-/// `around ± reach`. `None` when the best ridge is fainter than `least` or at the search's
-/// end.
-fn ridge_beside_edge(
+/// What else shapes a ray's profile near the ridge, placed from the pupil's and the
+/// ghost's fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Neighbours {
+    /// The pupil's edge: where it rises (its middle) and its width.
+    edge: Option<(f64, f64)>,
+    /// The instrument's ghost ring: where its ridge is.
+    ghost_r: Option<f64>,
+}
+
+/// Where a ridge of width `sigma` peaks on `profile` (samples at `r0 + j·step`): least
+/// squares of a constant, a slope (when no edge is in the window), the pupil edge's rise
+/// (an erf), the ghost's ridge and the ring's ridge (Gaussians of width `sigma`), the
+/// ring's centre by golden-section search over `around ± reach`. `None` when the best
+/// ridge is fainter than `least` or at the search's end.
+fn ridge_in_model(
     profile: &[f32],
     (r0, step): (f64, f64),
     sigma: f64,
-    (edge_r, edge_sd): (f64, f64),
+    near: Neighbours,
     (around, reach): (f64, f64),
     least: f32,
 ) -> Option<f64> {
-    let r: Vec<f64> = (0..profile.len()).map(|j| r0 + j as f64 * step).collect();
-    let edge: Vec<f64> = r
-        .iter()
-        .map(|x| normal_cdf((x - edge_r) / edge_sd.max(0.3)))
-        .collect();
+    let n = profile.len();
+    let r: Vec<f64> = (0..n).map(|j| r0 + j as f64 * step).collect();
+    let middle = r0 + 0.5 * (n as f64 - 1.0) * step;
+    let gauss = |x: f64, at: f64| (-(x - at).powi(2) / (2.0 * sigma * sigma)).exp();
+    // The fixed basis functions: constant, then slope or edge, then the ghost.
+    let mut fixed: Vec<Vec<f64>> = vec![vec![1.0; n]];
+    match near.edge {
+        Some((edge_r, edge_sd)) => fixed.push(
+            r.iter()
+                .map(|x| normal_cdf((x - edge_r) / edge_sd.max(0.3)))
+                .collect(),
+        ),
+        None => fixed.push(r.iter().map(|x| (x - middle) / (n as f64 * step)).collect()),
+    }
+    if let Some(g) = near.ghost_r {
+        fixed.push(r.iter().map(|x| gauss(*x, g)).collect());
+    }
+    let k = fixed.len() + 1;
     let y: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
     let yy: f64 = y.iter().map(|v| v * v).sum();
-    // The residual sum of squares and the ridge's amplitude with the ridge at `mu`.
+    // The residual sum of squares and the ring ridge's amplitude with it at `mu`.
     let fit = |mu: f64| -> Option<(f64, f64)> {
-        let mut m = [[0.0f64; 3]; 3];
-        let mut b = [0.0f64; 3];
-        for ((x, e), v) in r.iter().zip(&edge).zip(&y) {
-            let g = (-(x - mu).powi(2) / (2.0 * sigma * sigma)).exp();
-            let basis = [1.0, *e, g];
-            for i in 0..3 {
-                b[i] += basis[i] * v;
-                for j in 0..3 {
-                    m[i][j] += basis[i] * basis[j];
-                }
+        let ridge: Vec<f64> = r.iter().map(|x| gauss(*x, mu)).collect();
+        let column = |i: usize| if i < k - 1 { &fixed[i] } else { &ridge };
+        let mut m = [[0.0f64; 5]; 5];
+        let mut b = [0.0f64; 5];
+        for i in 0..5 {
+            if i >= k {
+                m[i][i] = 1.0;
+                continue;
+            }
+            b[i] = column(i).iter().zip(&y).map(|(p, v)| p * v).sum();
+            for j in 0..k {
+                m[i][j] = column(i).iter().zip(column(j)).map(|(p, q)| p * q).sum();
             }
         }
-        let coef = solve_symmetric3(m, b)?;
-        let explained: f64 = coef.iter().zip(&b).map(|(c, v)| c * v).sum();
-        Some((yy - explained, coef[2]))
+        let coef = super::ellipse_fit::solve5(m, b)?;
+        let explained: f64 = coef.iter().zip(&b).take(k).map(|(c, v)| c * v).sum();
+        Some((yy - explained, coef[k - 1]))
     };
     let ss = |mu: f64| fit(mu).map_or(f64::INFINITY, |f| f.0);
     let (mut lo, mut hi) = (around - reach, around + reach);
@@ -222,49 +265,23 @@ fn ridge_beside_edge(
     (amplitude >= f64::from(least) && (mu - around).abs() < 0.95 * reach).then_some(mu)
 }
 
-/// Solves a symmetric positive definite 3×3 system by Cholesky.
-fn solve_symmetric3(m: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
-    let mut l = [[0.0f64; 3]; 3];
-    for i in 0..3 {
-        for j in 0..=i {
-            let s: f64 = (0..j).map(|k| l[i][k] * l[j][k]).sum();
-            if i == j {
-                let d = m[i][i] - s;
-                if d <= 1e-12 {
-                    return None;
-                }
-                l[i][i] = d.sqrt();
-            } else {
-                l[i][j] = (m[i][j] - s) / l[j][j];
-            }
-        }
-    }
-    let mut z = [0.0; 3];
-    for i in 0..3 {
-        z[i] = (b[i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];
-    }
-    let mut x = [0.0; 3];
-    for i in (0..3).rev() {
-        x[i] = (z[i] - (i + 1..3).map(|k| l[k][i] * x[k]).sum::<f64>()) / l[i][i];
-    }
-    Some(x)
-}
-
 /// One ray of the fine pass: its direction, the first fit's radius on it, and where the
-/// pupil's edge is on it when the edge rises inside the window.
+/// pupil's edge and the ghost's ridge are on it when inside the window.
 struct Ray {
     u: (f64, f64),
     re: f64,
-    edge_r: Option<f64>,
+    /// What the profile is modelled with, when either is within the window.
+    near: Neighbours,
 }
 
 impl<'a> FinePass<'a> {
+    /// The pass over `pupil`'s ring with ridges of about `width_px`; `ghost`, the
+    /// instrument's ghost ring as this frame shows it.
     pub(super) fn new(
         pupil: &'a PupilFit,
-        rays: usize,
-        width_px: f64,
-        glint_level: f32,
-        min_prominence: f32,
+        (rays, width_px): (usize, f64),
+        (glint_level, min_prominence): (f32, f32),
+        ghost: Option<Circle>,
     ) -> Self {
         // A quarter pixel across a sharp ridge, half a pixel across a blurred one (its
         // parabola spans more samples either way).
@@ -280,6 +297,7 @@ impl<'a> FinePass<'a> {
         FinePass {
             kernel,
             kernel_sd_px,
+            ghost,
             pupil,
             rays,
             edge_sd: pupil.edge_width_px.unwrap_or(1.0),
@@ -411,20 +429,31 @@ impl<'a> FinePass<'a> {
                 read.push(None);
                 continue;
             };
-            let ray = if re + self.reach <= edge_r - rise {
-                Ray { u, re, edge_r: None }
+            let edge = if re + self.reach <= edge_r - rise {
+                None
             } else if re + self.width_px <= edge_r {
-                Ray {
-                    u,
-                    re,
-                    edge_r: Some(edge_r),
-                }
+                Some((edge_r, self.edge_sd))
             } else {
                 seen.hidden_by_edge += 1;
                 read.push(None);
                 continue;
             };
-            let count = ray.edge_r.map_or(self.samples, |e| ((e - lo) / self.step) as usize + 1);
+            // The ghost's ridge when it is in the window but not on the ring's (a ghost
+            // within half a width of the ring shifts its peak by little, and the two could
+            // not be told apart).
+            let ghost_r = self
+                .ghost
+                .and_then(|g| circle_exit(&g, (around.cx, around.cy), u))
+                .filter(|g| {
+                    let apart = (g - re).abs();
+                    apart < self.reach && apart > 0.5 * self.width_px
+                });
+            let ray = Ray {
+                u,
+                re,
+                near: Neighbours { edge, ghost_r },
+            };
+            let count = edge.map_or(self.samples, |(e, _)| ((e - lo) / self.step) as usize + 1);
             let profile = self.profile(around, u, (lo, count), &sample);
             glint[k] = profile
                 .as_ref()
@@ -439,7 +468,7 @@ impl<'a> FinePass<'a> {
             (0..=2 * spread).any(|d| glint[(k + self.rays + d - spread) % self.rays])
         };
         let mut s = Vec::new();
-        let mut beside_edge = Vec::new();
+        let mut modelled = Vec::new();
         // (ray index, point): put back in order around the ring at the end.
         let mut found: Vec<(usize, Point)> = Vec::with_capacity(self.rays);
         for (k, entry) in read.into_iter().enumerate() {
@@ -449,8 +478,8 @@ impl<'a> FinePass<'a> {
             if near_glint(k) {
                 continue;
             }
-            if ray.edge_r.is_some() {
-                beside_edge.push((k, ray, raw));
+            if ray.near.edge.is_some() || ray.near.ghost_r.is_some() {
+                modelled.push((k, ray, raw));
                 continue;
             }
             let lo = ray.re - self.reach;
@@ -459,24 +488,22 @@ impl<'a> FinePass<'a> {
                 seen.widths.extend(width);
             }
         }
-        // The rays beside the edge, with the width the clear rays measured.
+        // The rays beside the edge or the ghost, with the width the clear rays measured.
         let sigma = if seen.widths.len() >= 8 {
             crate::base::robust::high_median(&mut seen.widths.clone())
         } else {
             self.width_px
         };
-        for (k, ray, raw) in beside_edge {
+        for (k, ray, raw) in modelled {
             let lo = ray.re - self.reach;
-            if let Some(r) = ray.edge_r.and_then(|edge_r| {
-                ridge_beside_edge(
-                    &raw,
-                    (lo, self.step),
-                    sigma,
-                    (edge_r, self.edge_sd),
-                    (ray.re, 1.5),
-                    0.5 * self.min_prominence,
-                )
-            }) {
+            if let Some(r) = ridge_in_model(
+                &raw,
+                (lo, self.step),
+                sigma,
+                ray.near,
+                (ray.re, 1.5),
+                0.5 * self.min_prominence,
+            ) {
                 found.push((k, (around.cx + r * ray.u.0, around.cy + r * ray.u.1)));
             }
         }
@@ -502,7 +529,11 @@ mod tests {
                     + 0.3 * normal_cdf((r - 44.0) / 2.0)) as f32
             })
             .collect();
-        let mu = ridge_beside_edge(&profile, (r0, step), 2.5, (44.0, 2.0), (40.5, 1.5), 0.01)
+        let near = Neighbours {
+            edge: Some((44.0, 2.0)),
+            ghost_r: None,
+        };
+        let mu = ridge_in_model(&profile, (r0, step), 2.5, near, (40.5, 1.5), 0.01)
             .expect("a ridge");
         assert!((mu - 40.0).abs() < 0.02, "{mu}");
         // The plain peak of the same profile is pulled outwards by the edge, or drowned.
@@ -510,6 +541,32 @@ mod tests {
             .find(|j| profile[*j] >= profile[j - 1] && profile[*j] > profile[j + 1])
             .map(|i| r0 + i as f64 * step);
         assert!(plain.is_none_or(|r| r > 40.3), "{plain:?}");
+    }
+
+    #[test]
+    fn a_ghost_beside_the_ring_is_modelled_away() {
+        // The ring's ridge (0.12) at 40 and a faint ghost (0.04) at 44, both of width 2.5,
+        // on a background with a slope.
+        let (r0, step) = (28.0, 0.25);
+        let gauss = |r: f64, at: f64| (-(r - at).powi(2) / (2.0 * 2.5 * 2.5)).exp();
+        let profile: Vec<f32> = (0..97)
+            .map(|j| {
+                let r = r0 + j as f64 * step;
+                (0.15 + 0.002 * (r - 40.0) + 0.12 * gauss(r, 40.0) + 0.04 * gauss(r, 44.0)) as f32
+            })
+            .collect();
+        let plain = Neighbours {
+            edge: None,
+            ghost_r: None,
+        };
+        let blended = ridge_in_model(&profile, (r0, step), 2.5, plain, (40.5, 1.5), 0.01).unwrap();
+        assert!(blended > 40.3, "the ghost pulls a plain fit: {blended}");
+        let with_ghost = Neighbours {
+            ghost_r: Some(44.0),
+            ..plain
+        };
+        let mu = ridge_in_model(&profile, (r0, step), 2.5, with_ghost, (40.5, 1.5), 0.01).unwrap();
+        assert!((mu - 40.0).abs() < 0.02, "{mu}");
     }
 
     #[test]
