@@ -230,8 +230,8 @@ impl SimInstrument {
 
     /// Subject `subject_seed` in a hard session on this instrument: the video noisier
     /// (×1.8) and blurrier (2–2.8 px), compressed harder (quality 25–50, or lower than the
-    /// instrument's own), the ring dimmer (0.55–0.85 of its level), longer and more
-    /// lashes, and the lid lower at rest. The independent generator's hard sessions
+    /// instrument's own), the ring dimmer (0.55–0.85 of its level, as long as it stays
+    /// plainly visible), longer and more lashes, and the lid lower at rest. The independent generator's hard sessions
     /// (docs/extraction.md) are the anchor: per-frame ring precision of a few hundredths
     /// of a dioptre.
     pub fn hard_subject(&self, subject_seed: u64) -> Appearance {
@@ -239,10 +239,15 @@ impl SimInstrument {
         let mut rng = SplitMix64::new(subject_seed ^ 0x4A2D_5E55);
         let r = &mut rng;
         let quality = lerp(r, 25.0, 50.0) as u8;
+        let (noise, blur_px) = (1.8 * easy.noise, lerp(r, 2.0, 2.8));
+        // Dimmer, but plainly visible still: the blurred ridge's peak at least five times
+        // the noise (a ring that is not is rightly not measured).
+        let sigma = easy.ring_sigma_px;
+        let visible = 5.0 * noise * (sigma * sigma + blur_px * blur_px).sqrt() / sigma;
         Appearance {
-            noise: 1.8 * easy.noise,
-            blur_px: lerp(r, 2.0, 2.8),
-            ring_level: easy.ring_level * lerp(r, 0.55, 0.85),
+            noise,
+            blur_px,
+            ring_level: (easy.ring_level * lerp(r, 0.55, 0.85)).max(visible),
             lashes: lerp(r, 30.0, 80.0) as usize,
             lash_length_mm: lerp(r, 2.0, 3.5),
             upper_lid_mm: lerp(r, 3.0, 4.0),
