@@ -75,7 +75,7 @@ struct Case {
     clip: Vec<ClipFrame>,
 }
 
-fn case(seed: u64, frames: usize) -> Option<Case> {
+fn case(seed: u64, frames: usize, hard: bool) -> Option<Case> {
     let family = SimInstrument::draw(seed);
     let eye = family.subject(seed * 1000 + 1);
     let sim = AutorefractorSim::new(family.instrument.clone(), eye.clone());
@@ -88,9 +88,19 @@ fn case(seed: u64, frames: usize) -> Option<Case> {
     )
     .ok()?
     .fit;
-    let subject = family.subject(seed * 1000 + 10);
+    let (subject, clip) = if hard {
+        (
+            family.hard_subject(seed * 1000 + 10),
+            family.hard_subject_clip(frames, seed * 1000 + 10),
+        )
+    } else {
+        (
+            family.subject(seed * 1000 + 10),
+            family.subject_clip(frames, seed * 1000 + 10),
+        )
+    };
     let sim = AutorefractorSim::new(family.instrument.clone(), subject.clone());
-    let clip = script_clip(&family.subject_clip(frames, seed * 1000 + 10), &subject);
+    let clip = script_clip(&clip, &subject);
     Some(Case {
         aspect: fit.calibration.pixel_aspect.unwrap_or(1.0),
         options: ExtractOptions::calibrated(fit.calibration),
@@ -115,7 +125,7 @@ fn detect_clip(frames: &[(f64, GrayFrame)], aspect: f64, detector: &DetectorOpti
 }
 
 fn table(seeds: u64, frames: usize, all_settings: bool) {
-    let cases: Vec<Case> = (0..seeds).filter_map(|s| case(s, frames)).collect();
+    let cases: Vec<Case> = (0..seeds).filter_map(|s| case(s, frames, false)).collect();
     println!(
         "| setting | refraction RMS (D) | pupil RMS (mm) | good frames rejected | frames/s, one core |"
     );
@@ -160,7 +170,7 @@ fn table(seeds: u64, frames: usize, all_settings: bool) {
 /// the worker, each timed from the offer to the end of its measurement; p50 and p99.
 fn live_latency(frames: usize) {
     use accom::extract::live::{LiveExtractor, LiveFrame, LiveOptions};
-    let Some(case) = case(3, frames) else {
+    let Some(case) = case(3, frames, false) else {
         return;
     };
     let (tx, rx) = std::sync::mpsc::channel();
@@ -200,9 +210,14 @@ fn live_latency(frames: usize) {
 }
 
 fn bench(c: &mut Criterion) {
-    // A 640×480 and a 720×480 instrument of the family (seeds 3 and 1).
-    for (label, seed) in [("640x480", 3), ("720x480", 1)] {
-        let Some(case) = case(seed, 120) else {
+    // A 640×480 and a 720×480 instrument of the family (seeds 3 and 1), and a hard session
+    // (lid droops, saccades, a dim blurred ring) on the first.
+    for (label, seed, hard) in [
+        ("640x480", 3, false),
+        ("720x480", 1, false),
+        ("640x480_hard", 3, true),
+    ] {
+        let Some(case) = case(seed, 120, hard) else {
             continue;
         };
         let detector = case.options.detector.clone();

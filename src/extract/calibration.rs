@@ -383,18 +383,27 @@ impl CalibrationFields for Fields<'_> {
                 .as_ref()
                 .map(|g| -> Result<GhostRing, ExtractError> {
                     Ok(GhostRing {
-                        diameter_px: self.within(g, "instrument.ghost_ring_diameter_px", "", (1.0, size))?,
+                        diameter_px: self.within(
+                            g,
+                            "instrument.ghost_ring_diameter_px",
+                            "",
+                            (1.0, size),
+                        )?,
                         // Calibrations from before the scatter was learned: a pixel.
                         scatter_px: raw
                             .ghost_ring_scatter_px
                             .as_ref()
-                            .map(|s| self.within(s, "instrument.ghost_ring_scatter_px", "", (0.0, size)))
+                            .map(|s| {
+                                self.within(s, "instrument.ghost_ring_scatter_px", "", (0.0, size))
+                            })
                             .transpose()?
                             .unwrap_or(1.0),
                         prominence: raw
                             .ghost_ring_prominence
                             .as_ref()
-                            .map(|p| self.within(p, "instrument.ghost_ring_prominence", "", (0.0, 1.0)))
+                            .map(|p| {
+                                self.within(p, "instrument.ghost_ring_prominence", "", (0.0, 1.0))
+                            })
                             .transpose()?,
                         centre: raw
                             .ghost_ring_centred_on

@@ -99,7 +99,7 @@ pub const FRAMES: &[Column] = &[
     ),
     Column::plain(
         "combing",
-        "Interlace combing index around the pupil (about 0.5–1 when still; above 1.8 is rejected).",
+        "Interlace combing index around the pupil (about 0.5–1 when still); informational: frames are rejected by the two fields' own fits (eye_moved_between_fields, fields_differ).",
     ),
     Column::plain("file", "The frame's file name (empty for a video)."),
     Column::plain(

@@ -106,7 +106,10 @@ impl Shape {
         if rho == 0.0 {
             return -1.0 / self.inv_b2.sqrt();
         }
-        let (u, v) = (dx * self.cos + dy * self.sin, -dx * self.sin + dy * self.cos);
+        let (u, v) = (
+            dx * self.cos + dy * self.sin,
+            -dx * self.sin + dy * self.cos,
+        );
         rho - rho / (u * u * self.inv_a2 + v * v * self.inv_b2).sqrt()
     }
 }
@@ -134,8 +137,9 @@ pub(super) fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> 
         b.swap(col, pivot);
         for row in col + 1..5 {
             let f = a[row][col] / a[col][col];
-            for k in col..5 {
-                a[row][k] -= f * a[col][k];
+            let pivot_row = a[col];
+            for (v, p) in a[row].iter_mut().zip(pivot_row).skip(col) {
+                *v -= f * p;
             }
             b[row] -= f * b[col];
         }
@@ -260,7 +264,11 @@ pub fn robust_ellipse(
         };
         let limit = 0.25 * p[2].abs().max(1.0);
         let largest = step.iter().fold(0.0f64, |m, s| m.max(s.abs()));
-        let shrink = if largest > limit { limit / largest } else { 1.0 };
+        let shrink = if largest > limit {
+            limit / largest
+        } else {
+            1.0
+        };
         for (v, s) in p.iter_mut().zip(step) {
             *v += shrink * s;
         }
@@ -312,7 +320,14 @@ mod tests {
     use super::*;
     use crate::base::rng::SplitMix64;
 
-    fn on_ellipse(e: &Ellipse, from_deg: f64, to_deg: f64, n: usize, noise: f64, seed: u64) -> Vec<Point> {
+    fn on_ellipse(
+        e: &Ellipse,
+        from_deg: f64,
+        to_deg: f64,
+        n: usize,
+        noise: f64,
+        seed: u64,
+    ) -> Vec<Point> {
         let mut rng = SplitMix64::new(seed);
         (0..n)
             .map(|k| {
@@ -338,7 +353,11 @@ mod tests {
             let (mut fitted, mut predicted) = (Vec::new(), Vec::new());
             for seed in 0..300 {
                 let pts = on_ellipse(&RING, from, to, 90, 0.5, seed);
-                let start = Ellipse { semi_major: 40.0, semi_minor: 40.0, ..RING };
+                let start = Ellipse {
+                    semi_major: 40.0,
+                    semi_minor: 40.0,
+                    ..RING
+                };
                 let fit = robust_ellipse(&pts, &start, 0.05, Free::All).unwrap();
                 fitted.push(fit.model.mean_diameter());
                 predicted.push(fit.diameter_se_px);
@@ -347,8 +366,14 @@ mod tests {
             let mean = fitted.iter().sum::<f64>() / n;
             let sd = (fitted.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
             let se = predicted.iter().sum::<f64>() / n;
-            assert!((mean - RING.mean_diameter()).abs() < 0.05, "arc {from}..{to}: mean {mean}");
-            assert!((sd / se - 1.0).abs() < 0.25, "arc {from}..{to}: sd {sd} predicted {se}");
+            assert!(
+                (mean - RING.mean_diameter()).abs() < 0.05,
+                "arc {from}..{to}: mean {mean}"
+            );
+            assert!(
+                (sd / se - 1.0).abs() < 0.25,
+                "arc {from}..{to}: sd {sd} predicted {se}"
+            );
         }
     }
 
@@ -358,19 +383,48 @@ mod tests {
         for k in [3, 4, 5, 40, 41] {
             pts[k].0 += 9.0;
         }
-        let fit = robust_ellipse(&pts, &Ellipse { semi_major: 40.0, semi_minor: 40.0, ..RING }, 0.05, Free::All).unwrap();
+        let fit = robust_ellipse(
+            &pts,
+            &Ellipse {
+                semi_major: 40.0,
+                semi_minor: 40.0,
+                ..RING
+            },
+            0.05,
+            Free::All,
+        )
+        .unwrap();
         for k in [3, 4, 5, 40, 41] {
             assert_eq!(fit.weights[k], 0.0, "point {k}");
         }
-        assert!((fit.model.mean_diameter() - RING.mean_diameter()).abs() < 0.2, "{:?}", fit.model);
+        assert!(
+            (fit.model.mean_diameter() - RING.mean_diameter()).abs() < 0.2,
+            "{:?}",
+            fit.model
+        );
     }
 
     #[test]
     fn a_short_arc_leaves_the_diameter_uncertain() {
-        let full = robust_ellipse(&on_ellipse(&RING, 0.0, 360.0, 90, 0.5, 1), &RING, 0.05, Free::All).unwrap();
-        let short = robust_ellipse(&on_ellipse(&RING, 200.0, 260.0, 30, 0.5, 1), &RING, 0.05, Free::All)
-            .map_or(f64::INFINITY, |f| f.diameter_se_px);
-        assert!(short > 20.0 * full.diameter_se_px, "{short} vs {}", full.diameter_se_px);
+        let full = robust_ellipse(
+            &on_ellipse(&RING, 0.0, 360.0, 90, 0.5, 1),
+            &RING,
+            0.05,
+            Free::All,
+        )
+        .unwrap();
+        let short = robust_ellipse(
+            &on_ellipse(&RING, 200.0, 260.0, 30, 0.5, 1),
+            &RING,
+            0.05,
+            Free::All,
+        )
+        .map_or(f64::INFINITY, |f| f.diameter_se_px);
+        assert!(
+            short > 20.0 * full.diameter_se_px,
+            "{short} vs {}",
+            full.diameter_se_px
+        );
     }
 
     #[test]
@@ -391,7 +445,11 @@ mod tests {
         }
         let fit = robust_ellipse(&pts, &RING, 0.05, Free::All).unwrap();
         let independent = 2.0 * 0.5 / 120.0f64.sqrt();
-        assert!(fit.diameter_se_px > 1.5 * independent, "{} vs {independent}", fit.diameter_se_px);
+        assert!(
+            fit.diameter_se_px > 1.5 * independent,
+            "{} vs {independent}",
+            fit.diameter_se_px
+        );
     }
 
     #[test]
@@ -400,7 +458,11 @@ mod tests {
         let mut predicted = Vec::new();
         for seed in 0..300 {
             let pts = on_ellipse(&RING, 0.0, 360.0, 45, 0.5, 100 + seed);
-            let start = Ellipse { cx: RING.cx + 1.0, cy: RING.cy - 0.5, ..RING };
+            let start = Ellipse {
+                cx: RING.cx + 1.0,
+                cy: RING.cy - 0.5,
+                ..RING
+            };
             let fit = robust_ellipse(&pts, &start, 0.05, Free::CentreAndSize).unwrap();
             assert!((fit.model.semi_major - fit.model.semi_minor - 2.5).abs() < 1e-9);
             assert!((fit.model.angle_rad - RING.angle_rad).abs() < 1e-9);
@@ -417,6 +479,14 @@ mod tests {
 
     #[test]
     fn too_few_points_give_none() {
-        assert!(robust_ellipse(&on_ellipse(&RING, 0.0, 360.0, 5, 0.1, 2), &RING, 0.05, Free::All).is_none());
+        assert!(
+            robust_ellipse(
+                &on_ellipse(&RING, 0.0, 360.0, 5, 0.1, 2),
+                &RING,
+                0.05,
+                Free::All
+            )
+            .is_none()
+        );
     }
 }

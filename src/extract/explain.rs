@@ -106,10 +106,23 @@ fn advice(reason: Reason, detail: &str) -> Option<&'static str> {
             "the ring is dim, outside the calibrated size range, or hidden: check focus and \
              alignment of the instrument, and that refraction stays within the calibration's range"
         }
-        (Reason::PoorFit, "ring_clipped_by_pupil") => {
-            "the pupil is too small for the ring: normal for constricted pupils"
+        (Reason::PoorFit, "ring_arc_short") => {
+            "too little of the ring is inside the pupil or clear of glints: normal for \
+             constricted pupils; a brighter room or a larger pupil helps"
         }
-        (Reason::Combing, _) => "the eye moved between the two fields: saccades, blinks",
+        (Reason::Lid, "lid_over_ring") => {
+            "the upper lid hides most of the ring: ask the subject to open wide, or raise \
+             the lid with tape"
+        }
+        (Reason::PoorFit, "ring_imprecise") => {
+            "the ring is too faint, blurred or noisy for its size to be measured to 0.1 D: \
+             check the instrument's focus and the capture's gain"
+        }
+        (Reason::Saccade, _) => {
+            "the eye moved during or between frames: normal during saccades; many of them \
+             mean the fixation target is not held"
+        }
+        (Reason::Combing, _) => "the ring's size changed between the two fields: a lens change",
         _ => return None,
     })
 }

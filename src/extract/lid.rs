@@ -60,7 +60,7 @@ impl LidMargin {
     /// The share of `e`'s outline the lid hides.
     pub fn hidden_fraction(&self, e: &Ellipse) -> f64 {
         const N: usize = 72;
-        let hidden = super::pupil::unit_rays(N)
+        let hidden = super::rays::unit_rays(N)
             .filter(|u| {
                 let r = e.radius_towards(u.0, u.1);
                 self.occludes((e.cx + r * u.0, e.cy + r * u.1), 0.0)
@@ -233,7 +233,11 @@ mod tests {
         let m = lid.margin_y(100.0).unwrap();
         assert!((m - 86.0).abs() < 2.0, "margin {m}");
         // 16 of the pupil's 80 px: a fifth.
-        assert!((lid.cover_fraction - 0.2).abs() < 0.04, "{}", lid.cover_fraction);
+        assert!(
+            (lid.cover_fraction - 0.2).abs() < 0.04,
+            "{}",
+            lid.cover_fraction
+        );
         // The ring's top (y 85) is hidden, its bottom (y 135) is not.
         assert!(lid.occludes((100.0, 85.0), 2.0));
         assert!(!lid.occludes((100.0, 135.0), 2.0));

@@ -22,6 +22,7 @@ pub mod overlay_mask;
 pub mod pipeline;
 pub mod pupil;
 pub mod quality;
+pub mod rays;
 pub mod ring;
 pub mod ring_profile;
 pub mod view;

@@ -84,7 +84,8 @@ pub fn overlay_image(frame: &GrayFrame, record: &FrameRecord, aspect: f64) -> im
                 for (x, y) in lid.points() {
                     for d in -2i64..=2 {
                         let (xi, yi) = ((x / aspect) as i64 + d, y as i64);
-                        if xi >= 0 && yi >= 0 && xi < img.width() as i64 && yi < img.height() as i64 {
+                        if xi >= 0 && yi >= 0 && xi < img.width() as i64 && yi < img.height() as i64
+                        {
                             img.put_pixel(xi as u32, yi as u32, image::Rgb([60, 120, 255]));
                         }
                     }

@@ -1,5 +1,8 @@
 //! Extraction over a clip: per-frame detection in parallel (rayon), the single-frame
 //! verdict, calibration, the temporal rules, and FRAMES.csv.
+//!
+//! Past 600 lines with its tests: one job, a clip's frames to its rows; each stage is
+//! small and lives elsewhere, this file orders them and carries each frame's record.
 
 use std::path::Path;
 
@@ -364,7 +367,10 @@ fn clear_rings(mask: &mut OverlayMask, sample: &[GrayFrame], options: &ExtractOp
             .count();
         under as f64 / n as f64
     };
-    let rings: Vec<_> = rings.into_iter().filter(|(e, _)| hidden(e) >= 0.2).collect();
+    let rings: Vec<_> = rings
+        .into_iter()
+        .filter(|(e, _)| hidden(e) >= 0.2)
+        .collect();
     if rings.is_empty() {
         return;
     }
@@ -435,7 +441,9 @@ pub fn extract_dir(
         }
         records.push(record);
     }
-    retrack_gaps(&mut records, options, blocks.as_deref(), &|i| dir.load(i).ok());
+    retrack_gaps(&mut records, options, blocks.as_deref(), &|i| {
+        dir.load(i).ok()
+    });
     finish_records(&mut records, options);
     Extraction {
         records,
@@ -444,10 +452,15 @@ pub fn extract_dir(
     }
 }
 
-/// Measures again, from a neighbour's pupil, the frames in which no pupil was found next
-/// to frames in which one was, outwards from each until one fails: a chunk's first frame
-/// has no frame before it to track from, and where the full search is fooled (a lid over
-/// part of a small pupil in a dark iris) tracking from either side still finds the pupil.
+/// How many frames back (or ahead) a lost frame looks for a pupil to track from: past a
+/// saccade's one or two frames whose fields disagree too much to fit.
+const RETRACK_REACH: usize = 3;
+
+/// Measures again, from a neighbour's pupil, the frames in which no pupil was found near
+/// frames in which one was (up to [`RETRACK_REACH`] frames away), outwards from each: a
+/// chunk's first frame has no frame before it to track from, and where the full search
+/// is fooled (a lid over part of a small pupil in a dark iris, a very large pupil whose
+/// ring interior looks like a pupil) tracking from either side still finds the pupil.
 /// `image(k)` is frame `k` of `records` again.
 fn retrack_gaps(
     records: &mut [FrameRecord],
@@ -467,13 +480,22 @@ fn retrack_gaps(
             (0..n.saturating_sub(1)).rev().collect()
         };
         for i in order {
-            let from = if forward { i - 1 } else { i + 1 };
-            let Some(previous) = pupil(&records[from]) else {
-                continue;
-            };
             if !lost(&records[i]) {
                 continue;
             }
+            let Some(previous) = (1..=RETRACK_REACH)
+                .filter_map(|d| {
+                    if forward {
+                        i.checked_sub(d)
+                    } else {
+                        Some(i + d)
+                    }
+                })
+                .filter(|&j| j < n)
+                .find_map(|j| pupil(&records[j]))
+            else {
+                continue;
+            };
             let Some(frame) = image(i) else {
                 continue;
             };

@@ -162,7 +162,8 @@ fn saccades(
     let scaled = |d: (f64, f64), k: f64| (k * d.0, k * d.1);
     // Each field's centre on the even rows' footing.
     let fields = |f: &TemporalInput| {
-        f.fields.map(|c| [c.centres[0], c.centres[1].minus(typical)])
+        f.fields
+            .map(|c| [c.centres[0], c.centres[1].minus(typical)])
     };
     // The same with the frame's shape error added, for comparing frames.
     let across_frames = |f: &TemporalInput| {
@@ -496,7 +497,11 @@ mod tests {
                 shape_se_mm: 0.003,
             });
         }
-        assert!(apply(&f, &QualityOptions::default()).iter().all(Verdict::is_valid));
+        assert!(
+            apply(&f, &QualityOptions::default())
+                .iter()
+                .all(Verdict::is_valid)
+        );
     }
 
     #[test]
@@ -511,15 +516,27 @@ mod tests {
         }
         // The eye moving up by 0.06 mm between frame 12's fields; it stays there.
         f[12].fields = Some(FieldCentres {
-            centres: [at(0.0, 0.004), Position { xy_mm: (0.04, 0.06), se_mm: 0.004 }],
+            centres: [
+                at(0.0, 0.004),
+                Position {
+                    xy_mm: (0.04, 0.06),
+                    se_mm: 0.004,
+                },
+            ],
             shape_se_mm: 0.003,
         });
         for x in f.iter_mut().skip(13) {
             x.fields = Some(FieldCentres {
                 centres: [
-                Position { xy_mm: (0.0, 0.06), se_mm: 0.004 },
-                Position { xy_mm: (0.04, 0.06), se_mm: 0.004 },
-            ],
+                    Position {
+                        xy_mm: (0.0, 0.06),
+                        se_mm: 0.004,
+                    },
+                    Position {
+                        xy_mm: (0.04, 0.06),
+                        se_mm: 0.004,
+                    },
+                ],
                 shape_se_mm: 0.003,
             });
         }

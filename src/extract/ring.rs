@@ -19,8 +19,9 @@ use super::ellipse::{
     Circle, Ellipse, Point, RayCandidates, ransac_circle, refine_circle, trimmed_ellipse,
 };
 use super::ellipse_fit::{Free, robust_ellipse};
+use super::pupil::PupilFit;
+use super::rays::{local_maxima, max_gap_deg, smooth3, unit_rays};
 use super::ring_profile::{FinePass, parabola_peak};
-use super::pupil::{PupilFit, local_maxima, max_gap_deg, smooth3, unit_rays};
 use super::view::FrameView;
 use crate::base::robust::high_median;
 
@@ -406,12 +407,11 @@ pub fn find_ring(
     }
     let tolerance = 2.5 + 0.02 * mean_r;
     let needed = (0.35 * n_coarse as f64).ceil() as usize;
-    let best = ransac_circle(&rays, tolerance, search.ransac_iterations).ok_or(
-        RingFailure::NoCircle {
+    let best =
+        ransac_circle(&rays, tolerance, search.ransac_iterations).ok_or(RingFailure::NoCircle {
             agreeing: 0,
             rays: n_coarse,
-        },
-    )?;
+        })?;
     let first_circle = RidgeCircle::of(&rays, best, tolerance);
     // The best circle of the ridges that are not on `c`, if enough rays agree on it.
     let other_than = |c: &RidgeCircle, least: usize| {
@@ -506,7 +506,9 @@ pub fn find_ring(
     // Each field on its own, with the ellipse's shape: where the eye was at each field's
     // moment, and how large the ring was then.
     let field = |parity: usize| {
-        let points = pass.points(&e, |x, y| view.sample_field(x, y, parity)).points;
+        let points = pass
+            .points(&e, |x, y| view.sample_field(x, y, parity))
+            .points;
         robust_ellipse(&points, &e, PEAK_PRECISION_PX, Free::CentreAndSize)
     };
     let fields = field(0).zip(field(1)).map(|(a, b)| FieldFits {

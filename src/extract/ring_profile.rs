@@ -12,9 +12,13 @@
 //! pupil's fitted edge), the ghost's ridge and the ring's Gaussian ridge, whose place is
 //! found by golden-section search: the edge then neither pulls the peak outwards nor
 //! hides the ring, and the ghost does not pull it towards itself.
+//!
+//! Past 600 lines with its tests: one job, reading one ridge's place and width off the
+//! profiles across it; the sampling, the plain peak and the modelled peak share the rays.
 
 use super::ellipse::{Circle, Ellipse, Point};
-use super::pupil::{PupilFit, local_maxima, unit_rays};
+use super::pupil::PupilFit;
+use super::rays::{local_maxima, unit_rays};
 
 /// The vertex of the least-squares parabola through samples `ys` at `x0 + j·step`, if it
 /// is a maximum.
@@ -130,7 +134,9 @@ fn full_width_at_half(s: &[f32], i: usize) -> Option<f64> {
         j as f64 + (inner as f64 - j as f64) * f64::from((half - s[j]) / (s[inner] - s[j]))
     };
     let left = (0..i).rev().find(|&j| s[j] < half).map(|j| at(j, j + 1))?;
-    let right = (i + 1..s.len()).find(|&j| s[j] < half).map(|j| at(j, j - 1))?;
+    let right = (i + 1..s.len())
+        .find(|&j| s[j] < half)
+        .map(|j| at(j, j - 1))?;
     Some(right - left)
 }
 
@@ -174,7 +180,8 @@ fn normal_cdf(z: f64) -> f64 {
     let t = 1.0 / (1.0 + 0.327_591_1 * x);
     let poly = t
         * (0.254_829_592
-            + t * (-0.284_496_736 + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
     let erf = 1.0 - poly * (-x * x).exp();
     0.5 * (1.0 + if z < 0.0 { -erf } else { erf })
 }
@@ -205,7 +212,6 @@ fn ridge_in_model(
     let n = profile.len();
     let r: Vec<f64> = (0..n).map(|j| r0 + j as f64 * step).collect();
     let middle = r0 + 0.5 * (n as f64 - 1.0) * step;
-    let gauss = |x: f64, at: f64| (-(x - at).powi(2) / (2.0 * sigma * sigma)).exp();
     // The fixed basis functions: constant, then slope or edge, then the ghost.
     let mut fixed: Vec<Vec<f64>> = vec![vec![1.0; n]];
     match near.edge {
@@ -217,37 +223,58 @@ fn ridge_in_model(
         None => fixed.push(r.iter().map(|x| (x - middle) / (n as f64 * step)).collect()),
     }
     if let Some(g) = near.ghost_r {
-        fixed.push(r.iter().map(|x| gauss(*x, g)).collect());
+        let inv = 1.0 / (2.0 * sigma * sigma);
+        fixed.push(r.iter().map(|x| (-(x - g).powi(2) * inv).exp()).collect());
     }
     let k = fixed.len() + 1;
     let y: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
     let yy: f64 = y.iter().map(|v| v * v).sum();
+    // The fixed part of the normal equations, once.
+    let mut base = [[0.0f64; 5]; 5];
+    let mut base_b = [0.0f64; 5];
+    for i in 0..k - 1 {
+        base_b[i] = fixed[i].iter().zip(&y).map(|(p, v)| p * v).sum();
+        for j in 0..k - 1 {
+            base[i][j] = fixed[i].iter().zip(&fixed[j]).map(|(p, q)| p * q).sum();
+        }
+    }
+    for (i, row) in base.iter_mut().enumerate().skip(k) {
+        row[i] = 1.0;
+    }
+    let mut ridge = vec![0.0f64; n];
     // The residual sum of squares and the ring ridge's amplitude with it at `mu`.
-    let fit = |mu: f64| -> Option<(f64, f64)> {
-        let ridge: Vec<f64> = r.iter().map(|x| gauss(*x, mu)).collect();
-        let column = |i: usize| if i < k - 1 { &fixed[i] } else { &ridge };
-        let mut m = [[0.0f64; 5]; 5];
-        let mut b = [0.0f64; 5];
-        for i in 0..5 {
-            if i >= k {
-                m[i][i] = 1.0;
-                continue;
-            }
-            b[i] = column(i).iter().zip(&y).map(|(p, v)| p * v).sum();
-            for j in 0..k {
-                m[i][j] = column(i).iter().zip(column(j)).map(|(p, q)| p * q).sum();
-            }
+    let mut fit = |mu: f64| -> Option<(f64, f64)> {
+        // The Gaussian along the samples by its ratio recurrence: three exponentials, not
+        // one a sample.
+        let inv = 1.0 / (2.0 * sigma * sigma);
+        let mut g = (-(r0 - mu).powi(2) * inv).exp();
+        let mut ratio = (-(2.0 * (r0 - mu) * step + step * step) * inv).exp();
+        let factor = (-2.0 * step * step * inv).exp();
+        for v in ridge.iter_mut() {
+            *v = g;
+            g *= ratio;
+            ratio *= factor;
+        }
+        let (mut m, mut b) = (base, base_b);
+        let last = k - 1;
+        b[last] = ridge.iter().zip(&y).map(|(p, v)| p * v).sum();
+        m[last][last] = ridge.iter().map(|p| p * p).sum();
+        for (j, column) in fixed.iter().enumerate() {
+            let cross: f64 = column.iter().zip(&ridge).map(|(p, q)| p * q).sum();
+            m[last][j] = cross;
+            m[j][last] = cross;
         }
         let coef = super::ellipse_fit::solve5(m, b)?;
         let explained: f64 = coef.iter().zip(&b).take(k).map(|(c, v)| c * v).sum();
-        Some((yy - explained, coef[k - 1]))
+        Some((yy - explained, coef[last]))
     };
-    let ss = |mu: f64| fit(mu).map_or(f64::INFINITY, |f| f.0);
+    let mut ss = |mu: f64| fit(mu).map_or(f64::INFINITY, |f| f.0);
     let (mut lo, mut hi) = (around - reach, around + reach);
     let golden = 0.5 * (5f64.sqrt() - 1.0);
     let (mut a, mut b) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
     let (mut fa, mut fb) = (ss(a), ss(b));
-    for _ in 0..24 {
+    // 18 steps: the bracket of 3 px narrowed to a few thousandths.
+    for _ in 0..18 {
         if fa < fb {
             hi = b;
             (b, fb) = (a, fa);
@@ -290,7 +317,9 @@ impl<'a> FinePass<'a> {
         let kernel_sd_px = 0.7 * width_px;
         let taps = (2.0 * kernel_sd_px / step).ceil() as i64;
         let mut kernel: Vec<f32> = (-taps..=taps)
-            .map(|k| (-(k as f64 * step).powi(2) / (2.0 * kernel_sd_px * kernel_sd_px)).exp() as f32)
+            .map(|k| {
+                (-(k as f64 * step).powi(2) / (2.0 * kernel_sd_px * kernel_sd_px)).exp() as f32
+            })
             .collect();
         let total: f32 = kernel.iter().sum();
         kernel.iter_mut().for_each(|w| *w /= total);
@@ -341,8 +370,11 @@ impl<'a> FinePass<'a> {
                 }
             })
             .collect();
-        fill_short_gaps(&mut raw, ((2.0f64).max(0.5 * self.width_px) / self.step) as usize)
-            .then_some(raw)
+        fill_short_gaps(
+            &mut raw,
+            ((2.0f64).max(0.5 * self.width_px) / self.step) as usize,
+        )
+        .then_some(raw)
     }
 
     /// The ridge's peak on a clear ray's profile (the whole window inside the pupil, clear
@@ -464,9 +496,8 @@ impl<'a> FinePass<'a> {
         // within the ridge's reach of a glint's ray are left out too.
         let spacing = std::f64::consts::TAU * around.mean_diameter() / 2.0 / self.rays as f64;
         let spread = ((self.reach / spacing.max(0.5)).ceil() as usize).min(self.rays / 4);
-        let near_glint = |k: usize| {
-            (0..=2 * spread).any(|d| glint[(k + self.rays + d - spread) % self.rays])
-        };
+        let near_glint =
+            |k: usize| (0..=2 * spread).any(|d| glint[(k + self.rays + d - spread) % self.rays]);
         let mut s = Vec::new();
         let mut modelled = Vec::new();
         // (ray index, point): put back in order around the ring at the end.
@@ -525,7 +556,8 @@ mod tests {
         let profile: Vec<f32> = (0..57)
             .map(|j| {
                 let r = r0 + j as f64 * step;
-                (0.15 + 0.1 * (-(r - 40.0f64).powi(2) / (2.0 * 2.5 * 2.5)).exp()
+                (0.15
+                    + 0.1 * (-(r - 40.0f64).powi(2) / (2.0 * 2.5 * 2.5)).exp()
                     + 0.3 * normal_cdf((r - 44.0) / 2.0)) as f32
             })
             .collect();
@@ -533,8 +565,8 @@ mod tests {
             edge: Some((44.0, 2.0)),
             ghost_r: None,
         };
-        let mu = ridge_in_model(&profile, (r0, step), 2.5, near, (40.5, 1.5), 0.01)
-            .expect("a ridge");
+        let mu =
+            ridge_in_model(&profile, (r0, step), 2.5, near, (40.5, 1.5), 0.01).expect("a ridge");
         assert!((mu - 40.0).abs() < 0.02, "{mu}");
         // The plain peak of the same profile is pulled outwards by the edge, or drowned.
         let plain = (1..profile.len() - 1)
@@ -582,7 +614,12 @@ mod tests {
 
     #[test]
     fn the_normal_distribution_function_matches_known_values() {
-        for (z, p) in [(0.0, 0.5), (1.0, 0.841_344_75), (-1.96, 0.024_997_9), (3.0, 0.998_650_1)] {
+        for (z, p) in [
+            (0.0, 0.5),
+            (1.0, 0.841_344_75),
+            (-1.96, 0.024_997_9),
+            (3.0, 0.998_650_1),
+        ] {
             assert!((normal_cdf(z) - p).abs() < 2e-7, "{z}: {}", normal_cdf(z));
         }
     }

@@ -614,8 +614,8 @@ impl AutorefractorSim {
             let yy = y as f64 + 0.5;
             let upper_open = pcy - a.upper_lid_mm * ppm;
             let lower = pcy + a.lower_lid_mm * ppm;
-            let closure = (eye.lid_closure + if field { eye.field_lid_change } else { 0.0 })
-                .clamp(0.0, 1.0);
+            let closure =
+                (eye.lid_closure + if field { eye.field_lid_change } else { 0.0 }).clamp(0.0, 1.0);
             let upper_base = upper_open + (lower - upper_open) * closure;
             for x in x0..x1 {
                 let xx = (x as f64 + 0.5) * par;

@@ -233,8 +233,9 @@ fn script_saccades(frames: &mut [ClipFrame], options: &ClipOptions, rng: &mut Sp
     const MM_PER_DEG: f64 = 0.21;
     let dt = 1.0 / options.fps;
     let n = frames.len();
-    // (start s, duration s, from, to)
-    let mut saccades: Vec<(f64, f64, (f64, f64), (f64, f64))> = Vec::new();
+    /// (start s, duration s, from, to): gaze in mm.
+    type Saccade = (f64, f64, (f64, f64), (f64, f64));
+    let mut saccades: Vec<Saccade> = Vec::new();
     let (mut gx, mut gy) = (0.0f64, 0.0f64);
     let mut free_from = 0.0;
     for i in 0..n {
@@ -317,7 +318,9 @@ fn script_lids(
             let target = closure_for_margin(appearance, -r + 2.0 * r * cover);
             for h in 0..(2 * len).min(2 * (n - i)) {
                 let k = h as f64 / 2.0;
-                let ramp = ((k + 1.0) / 3.0).min((len as f64 - k) / 3.0).clamp(0.0, 1.0);
+                let ramp = ((k + 1.0) / 3.0)
+                    .min((len as f64 - k) / 3.0)
+                    .clamp(0.0, 1.0);
                 let c = &mut closure[2 * i + h];
                 *c = c.max(target * ramp);
             }
