@@ -1,5 +1,6 @@
 //! `accom`: parse arguments, run the subcommand, map errors to exit codes
-//! (0 success, 1 the work failed, 2 bad invocation or bad input).
+//! (0 success, 1 the work failed, 2 bad invocation or bad input; 128 + the signal's number
+//! when a termination signal ended the work, after the devices were made safe).
 
 mod cli;
 
@@ -12,7 +13,13 @@ fn main() {
         Ok(()) => 0,
         Err(error) => {
             eprintln!("accom: {}", error.message);
-            error.code
+            match cli::interrupted_by() {
+                Some((code, signal)) => {
+                    eprintln!("accom: ended by {signal}");
+                    code
+                }
+                None => error.code,
+            }
         }
     };
     std::process::exit(code);

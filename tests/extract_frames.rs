@@ -158,7 +158,7 @@ fn the_eye_moving_between_the_fields_is_a_saccade_and_only_that_frame() {
             (Reason::Saccade, "eye_moved_between_fields"),
             "seed {seed}: {reasons:?}"
         );
-        // The jump to frame 7 rejects both sides of it; the rest are kept.
+        // Its neighbours may go either way (a move to or from them); the rest are kept.
         for (i, r) in reasons.iter().enumerate() {
             if ![5, 6, 7].contains(&i) {
                 assert_eq!(r.0, Reason::Ok, "seed {seed} frame {i}: {reasons:?}");

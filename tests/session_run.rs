@@ -553,36 +553,52 @@ fn bad_input_exits_2_before_anything_is_written() {
     );
 }
 
+/// Ctrl-C and the termination signals a service manager, a closed terminal or a user sends:
+/// each takes the safe path (lens safe, `lens_safe` and `session_end` journaled, the
+/// session resumable) and exits with 128 + the signal's number.
 #[test]
-fn ctrl_c_ends_the_session_with_the_lens_safe() {
-    let lab = Lab::new(2, 1.0);
-    let child = lab
-        .run(&["--sim-speed", "6"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let dir = wait_for_trial_ends(&lab, 1);
-    let status = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let out = child.wait_with_output().unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(1),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
-    let events = journal(&dir);
-    let end = of_kind(&events, "session_end");
-    assert_eq!(end.len(), 1);
-    assert_eq!(end[0]["status"], "incomplete");
-    assert_eq!(end[0]["reason"], "interrupted (Ctrl-C)");
-    assert_eq!(end[0]["lens_safe"], true);
-    assert_eq!(of_kind(&events, "lens_safe").len(), 1);
+fn every_termination_signal_ends_the_session_with_the_lens_safe() {
+    for (signal, code) in [("INT", 130), ("TERM", 143), ("HUP", 129), ("QUIT", 131)] {
+        let lab = Lab::new(2, 1.0);
+        let child = lab
+            .run(&["--sim-speed", "6"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let dir = wait_for_trial_ends(&lab, 1);
+        let status = Command::new("kill")
+            .args([&format!("-{signal}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(code), "SIG{signal}: {stderr}");
+        assert!(stderr.contains("interrupted"), "SIG{signal}: {stderr}");
+        assert!(stderr.contains(&format!("SIG{signal}")), "{stderr}");
+        let events = journal(&dir);
+        let end = of_kind(&events, "session_end");
+        assert_eq!(end.len(), 1, "SIG{signal}");
+        assert_eq!(end[0]["status"], "incomplete");
+        assert_eq!(
+            end[0]["reason"],
+            "interrupted (Ctrl-C or a termination signal)"
+        );
+        assert_eq!(end[0]["lens_safe"], true);
+        assert_eq!(of_kind(&events, "lens_safe").len(), 1, "SIG{signal}");
+        // And it resumes to the end.
+        let resumed = accom()
+            .args(["run", "--resume"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            resumed.status.success(),
+            "SIG{signal}: {}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
+    }
 }
 
 /// Share of a PNG's pixels that are not white, and how many distinct colours it has.
@@ -941,4 +957,107 @@ fn verbosity_flags_choose_what_the_terminal_shows() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2), "-q and -v together are refused");
+}
+
+/// Resume trusts only what a kill can leave: a journal cut short (frames on disk past
+/// several trial boundaries), a time near 2^64 ns and a `trial_end` the schedule does not
+/// have are refused with the line, and nothing is written.
+#[test]
+fn resume_refuses_damage_that_no_kill_leaves() {
+    let lab = Lab::new(1, 0.5);
+    run_ok(&mut lab.run(&[]));
+    let dir = lab.session_dir();
+    let text = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    let lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let events: Vec<Value> = lines
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // The journal up to (not including) the first trial_end: trial 1 is running.
+    let first_end = events
+        .iter()
+        .position(|e| e["kind"] == "trial_end")
+        .unwrap();
+    // Up to the last trial_end but one: a kill in the last trial.
+    let ends: Vec<usize> = (0..events.len())
+        .filter(|&i| events[i]["kind"] == "trial_end")
+        .collect();
+    let in_last_trial = ends[ends.len() - 2] + 1;
+    let event = |seq: usize, t_ns: u64, kind: &str, extra: &str| {
+        format!("{{\"seq\":{seq},\"t_ns\":{t_ns},\"kind\":\"{kind}\"{extra}}}")
+    };
+    let last_t = |n: usize| events[n - 1]["t_ns"].as_u64().unwrap();
+    let cases: Vec<(&str, Vec<String>, &str)> = vec![
+        (
+            "cut",
+            lines[..first_end].to_vec(),
+            "past the journal's last event",
+        ),
+        (
+            "time",
+            [
+                &lines[..in_last_trial],
+                &[event(
+                    in_last_trial,
+                    u64::MAX,
+                    "warning",
+                    ",\"message\":\"x\"",
+                )][..],
+            ]
+            .concat(),
+            "beyond 30 days of session clock",
+        ),
+        (
+            "trial",
+            [
+                &lines[..in_last_trial],
+                &[event(
+                    in_last_trial,
+                    last_t(in_last_trial) + 1,
+                    "trial_end",
+                    ",\"trial\":99,\"frames_on_disk\":0",
+                )][..],
+            ]
+            .concat(),
+            "which the schedule",
+        ),
+    ];
+    let with_journal = |name: &str, journal: &[String]| {
+        damaged_copy(&dir, name, |d| {
+            std::fs::write(d.join("events.jsonl"), journal.join("\n") + "\n").unwrap()
+        })
+    };
+    for (name, journal_lines, expected) in cases {
+        let copy = with_journal(name, &journal_lines);
+        let before = std::fs::read(copy.join("events.jsonl")).unwrap();
+        let out = accom()
+            .args(["run", "--resume"])
+            .arg(&copy)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: resumed\n{stderr}");
+        assert!(stderr.contains(expected), "{name}: {stderr}");
+        assert!(
+            stderr.contains("events.jsonl") || stderr.contains("frames"),
+            "{name}: {stderr}"
+        );
+        assert_eq!(
+            std::fs::read(copy.join("events.jsonl")).unwrap(),
+            before,
+            "{name}: the journal was written"
+        );
+    }
+    // What a kill leaves (the journal in the last trial) still resumes.
+    let copy = with_journal("kill", &lines[..in_last_trial]);
+    let out = accom()
+        .args(["run", "--resume"])
+        .arg(&copy)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -13,13 +13,14 @@ mod psf;
 mod render;
 mod replay;
 mod run;
+mod signals;
 mod sim_frames;
 mod sim_lens;
 mod solve;
 mod stimuli;
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
 use clap::{Parser, Subcommand};
 
@@ -351,13 +352,16 @@ pub fn init_logging(cli: &Cli) {
         .try_init();
 }
 
-/// Ctrl-C sets a flag instead of killing the process, so commands can leave devices safe.
+/// Ctrl-C and the termination signals set a flag instead of killing the process, so
+/// commands can leave devices safe.
 pub fn interrupt_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let handler_flag = Arc::clone(&flag);
-    // Only one handler per process; a second install (never done here) would fail.
-    let _ = ctrlc::set_handler(move || handler_flag.store(true, Ordering::SeqCst));
-    flag
+    signals::interrupt_flag()
+}
+
+/// The exit code of a command that failed after a termination signal (128 + its number),
+/// with the signal's name.
+pub fn interrupted_by() -> Option<(i32, &'static str)> {
+    signals::received()
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).

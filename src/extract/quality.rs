@@ -233,8 +233,12 @@ fn saccades(
         }
     }
     for (v, m) in verdicts.iter_mut().zip(moving) {
+        // A ring seen in two places by the two fields is imprecise as one ring: the eye
+        // moving is the reason.
+        let smeared = matches!(v.detail, Detail::RingImprecise { .. })
+            && matches!(m, Some(Detail::FieldShift { .. }));
         if let Some(detail) = m
-            && v.reason == Reason::Ok
+            && (v.reason == Reason::Ok || smeared)
         {
             *v = Verdict::new(Reason::Saccade, detail);
         }
@@ -546,6 +550,26 @@ mod tests {
         // The frames after it stay where its second field was: no further move.
         assert_eq!(v[20].reason, Reason::Combing);
         assert_eq!(v.iter().filter(|x| !x.is_valid()).count(), 2, "{v:?}");
+    }
+
+    #[test]
+    fn a_ring_imprecise_because_its_fields_disagree_is_a_saccade() {
+        let mut f = steady(30);
+        f[12].verdict = Verdict::new(
+            Reason::PoorFit,
+            Detail::RingImprecise {
+                se_d: 0.2,
+                limit_d: 0.1,
+            },
+        );
+        f[12].fields = Some(FieldCentres {
+            centres: [at(0.0, 0.004), at(0.08, 0.004)],
+            shape_se_mm: 0.003,
+        });
+        f[20].verdict = f[12].verdict; // imprecise with still fields stays as it is
+        let v = apply(&f, &QualityOptions::default());
+        assert_eq!(v[12].detail.code(), "eye_moved_between_fields", "{v:?}");
+        assert_eq!(v[20].detail.code(), "ring_imprecise", "{v:?}");
     }
 
     #[test]

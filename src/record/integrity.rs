@@ -5,8 +5,10 @@
 //! Some problems are what a killed run leaves and `accom run --resume` repairs (a partial
 //! last line, trials not yet run, frames written after the index's last row); the rest are
 //! damage that no resume can undo (a gap or a duplicate in the journal, a journal that
-//! does not begin with `session_start`, a stray or a missing frame file). Resume refuses
-//! damage; export and replay refuse both unless told `--allow-incomplete`.
+//! does not begin with `session_start`, a stray or a missing frame file, a `trial_end` the
+//! schedule does not have, times beyond any session's clock, frames more than a trial past
+//! the journal's end). Resume refuses damage; export and replay refuse both unless told
+//! `--allow-incomplete`.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
@@ -19,6 +21,12 @@ use super::{EVENTS_JSONL, FRAMES_DIR, SessionError};
 use crate::hardware::camera::image_dir::{
     TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, read_index,
 };
+
+const DAY_NS: u64 = 86_400_000_000_000;
+/// The latest session-clock time any run can write: 30 days (a session's clock runs only
+/// while accom runs it). Later times are damage, and every sum on the clock stays far
+/// from overflowing.
+pub const MAX_SESSION_CLOCK_NS: u64 = 30 * DAY_NS;
 
 /// One thing wrong with a session.
 #[derive(Debug, Clone, PartialEq)]
@@ -138,6 +146,17 @@ pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
             ));
         }
         let t_ns = event["t_ns"].as_u64().unwrap_or_default();
+        if t_ns > MAX_SESSION_CLOCK_NS {
+            scan.problems.push(problem(
+                line,
+                format!(
+                    "time {t_ns} ns is beyond {} days of session clock: no run writes it",
+                    MAX_SESSION_CLOCK_NS / DAY_NS
+                ),
+                false,
+            ));
+            continue;
+        }
         if t_ns < last_t_ns {
             scan.problems.push(problem(
                 line,
@@ -313,6 +332,68 @@ pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, SessionError> {
     Ok(problems)
 }
 
+/// Frames on disk later than the journal's last event by more than `one_trial_ns` (a kill
+/// leaves at most the running trial's frames after the journal; more means the journal
+/// lost events, such as a journal cut short), and frame times beyond the session clock.
+/// A journal that ends in a break is not judged by time: the break lasts as long as the
+/// subject rests, with frames recorded throughout.
+pub fn check_frames_against_journal(
+    frames_dir: &Path,
+    scan: &JournalScan,
+    one_trial_ns: u64,
+) -> Result<Vec<Problem>, SessionError> {
+    let journal_end_ns = scan
+        .events
+        .iter()
+        .filter_map(|(_, e)| e["t_ns"].as_u64())
+        .filter(|t| *t <= MAX_SESSION_CLOCK_NS)
+        .max()
+        .unwrap_or(0);
+    let mut problems = Vec::new();
+    let mut last_frame_ns = 0u64;
+    for path in list_frame_files(frames_dir)? {
+        let Some((_, t_ns)) = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(parse_recorder_name)
+        else {
+            continue;
+        };
+        if t_ns > MAX_SESSION_CLOCK_NS {
+            problems.push(Problem {
+                what: format!(
+                    "a frame at {t_ns} ns, beyond {} days of session clock",
+                    MAX_SESSION_CLOCK_NS / DAY_NS
+                ),
+                path,
+                line: None,
+                after_kill: false,
+            });
+            continue;
+        }
+        last_frame_ns = last_frame_ns.max(t_ns);
+    }
+    let in_break = scan
+        .events
+        .last()
+        .is_some_and(|(_, e)| e["kind"] == "break_start");
+    let past_ns = last_frame_ns.saturating_sub(journal_end_ns);
+    if past_ns > one_trial_ns && !in_break {
+        problems.push(Problem {
+            path: frames_dir.to_path_buf(),
+            line: None,
+            what: format!(
+                "frames run {:.1} s past the journal's last event, more than one trial \
+                 ({:.1} s): the journal lost events (cut short?), which no kill does",
+                past_ns as f64 * 1e-9,
+                one_trial_ns as f64 * 1e-9
+            ),
+            after_kill: false,
+        });
+    }
+    Ok(problems)
+}
+
 /// Everything wrong with the session in `dir`, whose schedule has `schedule_trials`
 /// trials (empty: the session is whole).
 pub fn check_session(
@@ -388,6 +469,52 @@ mod tests {
     const START: &str = r#"{"seq":0,"t_ns":0,"kind":"session_start"}"#;
     const A: &str = r#"{"seq":1,"t_ns":5,"kind":"trial_start","trial":1}"#;
     const B: &str = r#"{"seq":2,"t_ns":9,"kind":"trial_end","trial":1}"#;
+
+    #[test]
+    fn frames_far_past_the_journal_or_beyond_the_clock_are_damage_but_not_in_a_break() {
+        let (dir, path) = journal(&[START, A]);
+        let frames = dir.path().join(FRAMES_DIR);
+        std::fs::create_dir_all(&frames).unwrap();
+        let frame = |seq: u64, t_ns: u64| {
+            std::fs::write(frames.join(format!("{seq:09}_{t_ns:016}.png")), b"").unwrap()
+        };
+        frame(0, 4);
+        frame(1, 2_000_000_000);
+        let scan = scan_journal(&path).unwrap();
+        let within = check_frames_against_journal(&frames, &scan, 3_000_000_000).unwrap();
+        assert!(within.is_empty(), "{within:?}");
+        let past = check_frames_against_journal(&frames, &scan, 1_000_000_000).unwrap();
+        assert!(
+            past[0].what.contains("past the journal's last event"),
+            "{past:?}"
+        );
+        assert!(!past[0].after_kill);
+        // A journal that ends in a break: the subject rests as long as they like.
+        let (_break_dir, in_break) = journal(&[
+            START,
+            r#"{"seq":1,"t_ns":5,"kind":"break_start","trial":4}"#,
+        ]);
+        let scan = scan_journal(&in_break).unwrap();
+        assert!(
+            check_frames_against_journal(&frames, &scan, 1_000_000_000)
+                .unwrap()
+                .is_empty()
+        );
+        frame(2, 5_000_000_000_000_000); // 58 days
+        let wild = check_frames_against_journal(&frames, &scan, 1_000_000_000).unwrap();
+        assert!(wild[0].what.contains("beyond 30 days"), "{wild:?}");
+        // And in the journal.
+        let (_late_dir, late) = journal(&[
+            START,
+            r#"{"seq":1,"t_ns":18446744073709551615,"kind":"warning"}"#,
+        ]);
+        let scan = scan_journal(&late).unwrap();
+        assert!(
+            scan.problems
+                .iter()
+                .any(|p| p.what.contains("beyond 30 days") && p.line == Some(2))
+        );
+    }
 
     #[test]
     fn a_whole_journal_has_no_problems() {

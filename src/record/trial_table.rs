@@ -265,7 +265,7 @@ mod tests {
                    "condition":"defocus-plus-lca","method":"chromablur","stimulus":"cb",
                    "lens_power_d":0.5,"attempt":1,"delta_d":-1.0}),
             json!({"seq":8,"t_ns":9_500_000_000u64,"kind":"trial_aborted","trial":2,
-                   "reason":"interrupted (Ctrl-C)"}),
+                   "reason":"interrupted (Ctrl-C or a termination signal)"}),
         ]);
         let csv = trials_csv(&events, "2026_p");
         assert!(undescribed(&csv, COLUMNS).is_empty(), "{csv}");

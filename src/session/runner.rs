@@ -805,9 +805,11 @@ impl<'a> Runner<'a> {
         })();
         let (status, reason, interrupted) = match result {
             Ok(()) => ("complete", None, false),
-            Err(Stop::Interrupted) => {
-                ("incomplete", Some("interrupted (Ctrl-C)".to_string()), true)
-            }
+            Err(Stop::Interrupted) => (
+                "incomplete",
+                Some("interrupted (Ctrl-C or a termination signal)".to_string()),
+                true,
+            ),
             Err(Stop::Aborted) => (
                 "incomplete",
                 Some("aborted with the Escape key".to_string()),

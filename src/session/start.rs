@@ -275,6 +275,36 @@ fn check_disk(
     storage::check(&need, available, out)
 }
 
+/// A run of this session by a later accom than this one (its journal and files may hold
+/// what this version does not know): damage unless `force`.
+fn later_version(
+    dir: &Path,
+    info: &SessionInfo,
+    force: bool,
+) -> Option<crate::record::integrity::Problem> {
+    let number = |v: &str| -> Vec<u64> {
+        v.split(['.', '-', '+'])
+            .take(3)
+            .map(|p| p.parse().unwrap_or(0))
+            .collect()
+    };
+    let ours = number(ACCOM_VERSION);
+    let later = info
+        .runs
+        .iter()
+        .map(|r| r.accom_version.as_str())
+        .find(|v| number(v) > ours)?;
+    (!force).then(|| crate::record::integrity::Problem {
+        path: dir.join(crate::record::SESSION_TOML),
+        line: None,
+        what: format!(
+            "written by accom {later}, later than this accom {ACCOM_VERSION}: resume it with \
+             that version (or --force)"
+        ),
+        after_kill: false,
+    })
+}
+
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
     // Before anything is read: another run of this session may still be writing it.
@@ -314,13 +344,20 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     check_live_needs(&protocol, &rig)?;
     let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
-    // duplicate or no start, a stray frame file.
-    let damage: Vec<_> = crate::record::integrity::scan_journal(&dir.join(EVENTS_JSONL))?
-        .problems
+    // duplicate or no start, a trial the schedule does not have, a time beyond any
+    // session's clock, a stray frame file, frames more than a trial past the journal's
+    // end (a journal cut short), a session a later accom wrote.
+    let (scan, problems) = crate::record::integrity::check_session(dir, schedule.len())?;
+    // A trial's length, and the second the clock leaves between runs.
+    let one_trial_ns = ((protocol.timing.trial_s() + 1.0) * 1e9) as u64;
+    let damage: Vec<_> = problems
         .into_iter()
-        .chain(crate::record::integrity::check_frames(
+        .chain(crate::record::integrity::check_frames_against_journal(
             &dir.join(FRAMES_DIR),
+            &scan,
+            one_trial_ns,
         )?)
+        .chain(later_version(dir, &info, force))
         .filter(|p| !p.after_kill)
         .collect();
     crate::record::integrity::accept(
@@ -358,6 +395,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let journal_end_ns = last_t_ns(&events);
     let frame_ns = |f: &FrameEntry| (f.t_s * 1e9).round() as u64;
     let last_frame_ns = frames.iter().map(frame_ns).max().unwrap_or(0);
+    // Both are within the session clock's bound (checked above), so the sum cannot wrap.
     let clock_start_ns = journal_end_ns.max(last_frame_ns) + 1_000_000_000;
     let after: Vec<&FrameEntry> = frames
         .iter()
