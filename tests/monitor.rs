@@ -616,3 +616,68 @@ fn headless_chromium_draws_the_trace_and_the_frame() {
         "{dark} pupil pixels of the camera frame"
     );
 }
+
+/// Idle clients (half a request each) beyond what the process's open-file limit allows
+/// cannot stop the recorder: the session completes, its frames are all on disk, and the
+/// process exits soon after the session ends though the clients are still connected.
+#[test]
+fn idle_clients_beyond_the_open_file_limit_cannot_stop_the_session() {
+    use std::os::unix::process::CommandExt;
+    // 256 open files, soft and hard, for the session: it cannot raise them.
+    const LIMIT: libc::rlim_t = 256;
+    let lab = Lab::new();
+    let mut command = Command::new(env!("CARGO_BIN_EXE_accom"));
+    command
+        .arg("run")
+        .arg(lab.dir.path().join("protocol.toml"))
+        .args(["--sim", "--sim-speed", "1", "--subject", "s1", "--out"])
+        .arg(lab.dir.path().join("sessions"))
+        .args(["--monitor", "127.0.0.1:0"]);
+    // SAFETY: setrlimit between fork and exec, on a local struct.
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: LIMIT,
+                rlim_max: LIMIT,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+    let run = Running::spawn(command);
+    let addr = run.addr();
+    let mut idle = Vec::new();
+    for _ in 0..2 * LIMIT {
+        let Ok(mut stream) = TcpStream::connect(addr) else {
+            continue;
+        };
+        let _ = stream.write_all(b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\n");
+        idle.push(stream);
+    }
+    assert!(idle.len() as u64 >= LIMIT, "{} connections", idle.len());
+    let started = Instant::now();
+    let stderr = run.finish();
+    let waited = started.elapsed();
+    assert!(
+        !stderr.iter().any(|l| l.contains("Too many open files")),
+        "{stderr:#?}"
+    );
+    let journal = journal(&lab.session_dir("s1"));
+    let ends: Vec<&Value> = journal
+        .iter()
+        .filter(|e| e["kind"] == "trial_end")
+        .collect();
+    assert_eq!(ends.len(), 2, "{stderr:#?}");
+    let end = journal
+        .iter()
+        .rev()
+        .find(|e| e["kind"] == "session_end")
+        .unwrap();
+    assert_eq!(end["status"], "complete");
+    // The session takes about 6 s; the server's grace after it is 2 s.
+    assert!(waited < Duration::from_secs(40), "{waited:?}");
+    drop(idle);
+}

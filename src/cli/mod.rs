@@ -237,6 +237,7 @@ impl From<RigError> for CliError {
 }
 
 pub fn run(cli: Cli) -> Result<(), CliError> {
+    signals::raise_open_file_limit();
     match cli.command {
         Command::Lens(args) => lens::run(args),
         Command::SimLens(args) => sim_lens::run(args),

@@ -1,7 +1,8 @@
 //! Termination signals take the same path as Ctrl-C: SIGINT, SIGTERM, SIGHUP and SIGQUIT set
 //! the command's interrupt flag (so a session puts the lens in its safe state and journals
 //! why) instead of killing the process, and the exit code says which signal it was
-//! (128 + its number, as a shell reports a killed process).
+//! (128 + its number, as a shell reports a killed process). Also the other process limit
+//! a session leans on: open files.
 
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -56,4 +57,19 @@ pub fn received() -> Option<(i32, &'static str)> {
         _ => return None,
     };
     Some((128 + signal, name))
+}
+
+/// Raises the soft limit on open files to the hard limit: a session holds frames, the
+/// journal, the lens port and the monitor's clients at once, and the usual soft limit
+/// (1024) is far below what most systems allow.
+pub fn raise_open_file_limit() {
+    // SAFETY: getrlimit/setrlimit on a local struct.
+    unsafe {
+        let mut limit: libc::rlimit = std::mem::zeroed();
+        if libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit) == 0 && limit.rlim_cur < limit.rlim_max
+        {
+            limit.rlim_cur = limit.rlim_max;
+            libc::setrlimit(libc::RLIMIT_NOFILE, &limit);
+        }
+    }
 }

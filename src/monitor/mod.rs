@@ -2,12 +2,14 @@
 //! extractor measured put on the session's timeline (`live`: phase, demand, accommodation,
 //! per-trial summaries), the alerts raised from it (`alerts`), the stream of events a page
 //! follows (`stream`), and, with the `monitor` feature, the web server (`server`) and its
-//! page.
+//! page, and the limits that keep its clients from hurting the session (`guard`).
 //!
 //! The library never prints: alerts reach the terminal as `tracing` warnings and the
 //! journal through [`live::Monitor::take_journal_events`], which the session writes.
 
 pub mod alerts;
+#[cfg(feature = "monitor")]
+pub mod guard;
 pub mod live;
 #[cfg(feature = "monitor")]
 pub mod server;

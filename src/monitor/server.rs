@@ -20,6 +20,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
 
+use super::guard::{GuardedListener, ServeLimits};
 use super::live::Monitor;
 
 /// The address `--monitor` binds without one: loopback only.
@@ -80,8 +81,22 @@ impl Drop for MonitorServer {
     }
 }
 
-/// Serves `monitor` on `addr` until the returned server is dropped.
+/// How long the server waits, once the session ends, for clients still being answered.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
+/// Serves `monitor` on `addr` until the returned server is dropped, with the default
+/// limits on its clients.
 pub fn serve(monitor: Monitor, addr: SocketAddr) -> Result<MonitorServer, ServeError> {
+    serve_with(monitor, addr, ServeLimits::default())
+}
+
+/// Serves `monitor` on `addr` with `limits` on its clients until the returned server is
+/// dropped; dropping it waits at most [`SHUTDOWN_GRACE`] for clients still connected.
+pub fn serve_with(
+    monitor: Monitor,
+    addr: SocketAddr,
+    limits: ServeLimits,
+) -> Result<MonitorServer, ServeError> {
     let listener =
         std::net::TcpListener::bind(addr).map_err(|source| ServeError::Bind { addr, source })?;
     let bound = listener
@@ -114,12 +129,25 @@ pub fn serve(monitor: Monitor, addr: SocketAddr) -> Result<MonitorServer, ServeE
                     .route("/api/stream", get(stream))
                     .route("/frame.png", get(frame))
                     .with_state(app);
-                let served = axum::serve(listener, router)
-                    .with_graceful_shutdown(async {
-                        let _ = rx.await;
-                    })
-                    .await;
-                if let Err(e) = served {
+                let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+                let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+                    let _ = rx.wait_for(|s| *s).await;
+                };
+                let served = axum::serve(GuardedListener::new(listener, limits), router)
+                    .with_graceful_shutdown(stopped(stop_rx.clone()))
+                    .into_future();
+                // The end of the session starts a graceful shutdown; a client that keeps
+                // its connection open does not keep the process alive past the grace.
+                let signal = async move {
+                    let _ = rx.await;
+                    let _ = stop_tx.send(true);
+                    tokio::time::sleep(SHUTDOWN_GRACE).await;
+                };
+                futures_util::pin_mut!(served);
+                futures_util::pin_mut!(signal);
+                if let futures_util::future::Either::Left((Err(e), _)) =
+                    futures_util::future::select(served, signal).await
+                {
                     tracing::warn!("monitor: the server stopped: {e}");
                 }
             });
