@@ -27,6 +27,11 @@ fn run_ok(c: &mut Command) -> Output {
     out
 }
 
+/// `accom run --resume DIR`, which must succeed.
+fn resume_ok(dir: &Path) -> Output {
+    run_ok(accom().args(["run", "--resume"]).arg(dir))
+}
+
 /// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
 struct Lab {
     dir: tempfile::TempDir,
@@ -384,16 +389,7 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
     );
     assert!(of_kind(&before, "session_end").is_empty());
 
-    let out = accom()
-        .args(["run", "--resume"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    resume_ok(&dir);
     let events = assert_each_trial_once(&dir);
     assert_eq!(of_kind(&events, "session_resume").len(), 1);
     assert_eq!(
@@ -588,16 +584,7 @@ fn every_termination_signal_ends_the_session_with_the_lens_safe() {
         assert_eq!(end[0]["lens_safe"], true);
         assert_eq!(of_kind(&events, "lens_safe").len(), 1, "SIG{signal}");
         // And it resumes to the end.
-        let resumed = accom()
-            .args(["run", "--resume"])
-            .arg(&dir)
-            .output()
-            .unwrap();
-        assert!(
-            resumed.status.success(),
-            "SIG{signal}: {}",
-            String::from_utf8_lossy(&resumed.stderr)
-        );
+        resume_ok(&dir);
     }
 }
 
@@ -1049,15 +1036,5 @@ fn resume_refuses_damage_that_no_kill_leaves() {
         );
     }
     // What a kill leaves (the journal in the last trial) still resumes.
-    let copy = with_journal("kill", &lines[..in_last_trial]);
-    let out = accom()
-        .args(["run", "--resume"])
-        .arg(&copy)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    resume_ok(&with_journal("kill", &lines[..in_last_trial]));
 }

@@ -9,6 +9,9 @@
 //! schedule does not have, times beyond any session's clock, frames more than a trial past
 //! the journal's end). Resume refuses damage; export and replay refuse both unless told
 //! `--allow-incomplete`.
+//!
+//! Past 600 lines with its tests: one question, whether a session is whole, asked of the
+//! journal, the trials and the frames together (each check needs the others' findings).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
