@@ -47,7 +47,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
     super::check_clip_options(args.fps, args.pixel_aspect)?;
     let fps = args.fps.unwrap_or(30.0);
     let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;
-    let truth = read_truth(&args.truth).map_err(bad)?;
+    let truth = read_truth(&args.truth, Some(dir.len())).map_err(bad)?;
     eprintln!("reading {} frames…", dir.len());
     let frames = load_clip(&dir).map_err(bad)?;
     eprintln!("calibrating…");

@@ -510,8 +510,10 @@ struct RawTruthRow {
 const MAX_TRUTH_ROWS: usize = 6_000_000;
 
 /// Reads TRUTH.csv (`frame,refraction_d,pupil_mm`, either value may be empty; other
-/// columns are ignored by name; quoting, a byte-order mark and CRLF are fine).
-pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
+/// columns are ignored by name; quoting, a byte-order mark and CRLF are fine) for a clip
+/// of `frames` frames, when known: a frame listed twice, or one the clip does not have, is
+/// refused with its line.
+pub fn read_truth(path: &Path, frames: Option<usize>) -> Result<Vec<TruthRow>, ExtractError> {
     let invalid = |line: usize, field: &str, problem: String| {
         ExtractError::Invalid(FieldError::at(path, line, field, problem))
     };
@@ -552,6 +554,7 @@ pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
         .collect();
     reader.set_headers(cleaned);
     let mut rows = Vec::new();
+    let mut first_line: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
     for (i, record) in reader.deserialize::<RawTruthRow>().enumerate() {
         let line = i + 2;
         let raw = record.map_err(|e| invalid(line, "frame", format!("unreadable row: {e}")))?;
@@ -569,6 +572,25 @@ pub fn read_truth(path: &Path) -> Result<Vec<TruthRow>, ExtractError> {
                 format!("`{}` is not a whole number", raw.frame),
             )
         })?;
+        if let Some(first) = first_line.insert(frame, line) {
+            return Err(invalid(
+                line,
+                "frame",
+                format!("frame {frame} is listed again (first on line {first})"),
+            ));
+        }
+        if let Some(n) = frames
+            && frame >= n
+        {
+            return Err(invalid(
+                line,
+                "frame",
+                format!(
+                    "frame {frame} is not in the clip, whose frames are 0–{}",
+                    n.saturating_sub(1)
+                ),
+            ));
+        }
         let value = |v: &Option<String>, name: &str, lo: f64, hi: f64| match v
             .as_deref()
             .filter(|s| !s.is_empty())
@@ -1011,6 +1033,31 @@ mod tests {
 
     /// What `accom calibrate` writes, `accom extract` reads back the same (to the printed
     /// precision): the scales, the capture and the whole learned instrument with its mask.
+    #[test]
+    fn a_truth_file_listing_a_frame_twice_or_one_the_clip_lacks_is_refused_with_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("TRUTH.csv");
+        let refused = |text: &str, frames: Option<usize>| {
+            std::fs::write(&path, text).unwrap();
+            read_truth(&path, frames).unwrap_err().to_string()
+        };
+        let twice = refused(
+            "frame,refraction_d,pupil_mm\n0,-1,4\n1,-1,4\n0,-2,4\n",
+            None,
+        );
+        assert!(
+            twice.contains("line 4") && twice.contains("first on line 2"),
+            "{twice}"
+        );
+        let beyond = refused("frame,refraction_d,pupil_mm\n0,-1,4\n51,-1,4\n", Some(51));
+        assert!(
+            beyond.contains("line 3") && beyond.contains("0–50"),
+            "{beyond}"
+        );
+        std::fs::write(&path, "frame,refraction_d,pupil_mm\n0,-1,4\n50,-1,4\n").unwrap();
+        assert_eq!(read_truth(&path, Some(51)).unwrap().len(), 2);
+    }
+
     #[test]
     fn calibration_with_an_instrument_round_trips_through_its_toml() {
         let path = Path::new(concat!(
