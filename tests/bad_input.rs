@@ -60,6 +60,63 @@ fn a_device_is_no_protocol_rig_or_spec() {
 }
 
 #[test]
+fn a_pipe_is_refused_at_once_wherever_a_file_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sessions");
+    let fifo = dir.path().join("input.toml");
+    let c_path = std::ffi::CString::new(path(&fifo)).unwrap();
+    // SAFETY: a NUL-terminated path this test owns.
+    assert_eq!(unsafe { libc::mkfifo(c_path.as_ptr(), 0o600) }, 0);
+    // A command that blocked in open() would wait here forever; this writer lets it go
+    // after 30 s, so the test fails on its message instead of hanging.
+    let watchdog = fifo.clone();
+    std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_secs(30));
+        let _ = std::fs::OpenOptions::new().write(true).open(watchdog);
+    });
+    let fifo = path(&fifo);
+    let frames = "tests/data/autorefractor-samples/cal611/frames";
+    let calibration = dir.path().join("cal.toml");
+    for args in [
+        &["run", fifo, "--sim", "--subject", "s", "--out", path(&out)][..],
+        &[
+            "run",
+            "protocols/demo.toml",
+            "--rig",
+            fifo,
+            "--subject",
+            "s",
+            "--out",
+            path(&out),
+        ],
+        &["stimuli", "build", fifo],
+        &[
+            "calibrate",
+            "--frames",
+            frames,
+            "--truth",
+            fifo,
+            "--out",
+            path(&calibration),
+        ],
+        &[
+            "extract",
+            frames,
+            "--calibration",
+            fifo,
+            "--out",
+            path(&out),
+        ],
+    ] {
+        refused(args, "not a regular file");
+    }
+    assert!(
+        !out.exists() && !calibration.exists(),
+        "nothing may be created"
+    );
+}
+
+#[test]
 fn numbers_outside_their_ranges_are_refused_with_the_range() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.npy");

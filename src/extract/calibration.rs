@@ -517,7 +517,7 @@ pub fn read_truth(path: &Path, frames: Option<usize>) -> Result<Vec<TruthRow>, E
     let invalid = |line: usize, field: &str, problem: String| {
         ExtractError::Invalid(FieldError::at(path, line, field, problem))
     };
-    let file = std::fs::File::open(path).map_err(|source| ExtractError::Read {
+    let file = crate::base::input_file::open(path).map_err(|source| ExtractError::Read {
         path: path.to_path_buf(),
         source,
     })?;

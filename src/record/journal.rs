@@ -173,7 +173,8 @@ fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Value>, SessionError> {
 /// Reads a journal; a partial last line (a killed writer) is ignored, any other bad line
 /// is an error naming it.
 pub fn read_journal(path: &Path) -> Result<Vec<Value>, SessionError> {
-    let bytes = std::fs::read(path).map_err(io_error(path))?;
+    let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
+        .map_err(io_error(path))?;
     let complete = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
     parse_lines(path, &bytes[..complete])
 }

@@ -80,10 +80,14 @@ fn srgb_to_linear(v: f32) -> f32 {
 /// Reads a PNG as linear RGB. 8-bit images are taken as sRGB-encoded (as photographs and
 /// textures usually are) and decoded; 16-bit images as linear (as `stimuli build` writes).
 pub fn load_png(path: &Path) -> Result<Rgb, ImageError> {
-    let img = image::open(path).map_err(|e| ImageError::Read {
+    let unreadable = |message: String| ImageError::Read {
         path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+        message,
+    };
+    let img = crate::base::input_file::image_reader(path)
+        .map_err(|e| unreadable(e.to_string()))?
+        .decode()
+        .map_err(|e| unreadable(e.to_string()))?;
     let sixteen = matches!(
         img.color(),
         image::ColorType::L16

@@ -183,7 +183,11 @@ impl StimulusSpec {
                         )
                     })?;
                     let path = base.join(value.get_ref());
-                    let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
+                    let bytes = crate::base::input_file::read(
+                        &path,
+                        crate::base::input_file::IMAGE_CAP_BYTES,
+                    )
+                    .map_err(|source| StimulusError::Read {
                         path: path.clone(),
                         source,
                     })?;

@@ -76,10 +76,12 @@ pub(super) fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, 
         let mut sha256: [String; 3] = Default::default();
         for (k, file) in [&t.R, &t.G, &t.B].into_iter().enumerate() {
             files[k] = base.join(file.get_ref());
-            let bytes = std::fs::read(&files[k]).map_err(|source| StimulusError::Read {
-                path: files[k].clone(),
-                source,
-            })?;
+            let bytes =
+                crate::base::input_file::read(&files[k], crate::base::input_file::IMAGE_CAP_BYTES)
+                    .map_err(|source| StimulusError::Read {
+                        path: files[k].clone(),
+                        source,
+                    })?;
             sha256[k] = sha256_hex(&bytes);
         }
         targets.push(RetinalTarget {
@@ -120,7 +122,10 @@ pub(super) fn load_target(
             let a = read_npy(path).map_err(|e| bad(e.to_string()))?;
             a.values.mapv(|v| v as f32)
         } else {
-            let image = image::open(path).map_err(|e| bad(e.to_string()))?;
+            let image = crate::base::input_file::image_reader(path)
+                .map_err(|e| bad(e.to_string()))?
+                .decode()
+                .map_err(|e| bad(e.to_string()))?;
             use image::ColorType::*;
             match image.color() {
                 L16 | La16 | Rgb16 | Rgba16 | Rgb32F | Rgba32F => {}

@@ -195,13 +195,11 @@ pub fn load_gray(path: &Path) -> Result<GrayFrame, FrameError> {
         path: path.to_path_buf(),
         problem,
     };
-    let reader = image::ImageReader::open(path)
-        .map_err(|source| FrameError::Read {
+    let reader =
+        crate::base::input_file::image_reader(path).map_err(|source| FrameError::Read {
             path: path.to_path_buf(),
             source,
-        })?
-        .with_guessed_format()
-        .map_err(|e| decode(e.to_string()))?;
+        })?;
     let img = reader.decode().map_err(|e| decode(e.to_string()))?;
     let (width, height) = (img.width() as usize, img.height() as usize);
     if width == 0 || height == 0 {

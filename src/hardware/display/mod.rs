@@ -112,7 +112,9 @@ impl StimulusImage {
             attempted: format!("preloading {} ({})", self.id, self.path.display()),
             reason: problem,
         };
-        let bytes = std::fs::read(&self.path).map_err(|e| failed(e.to_string()))?;
+        let bytes =
+            crate::base::input_file::read(&self.path, crate::base::input_file::IMAGE_CAP_BYTES)
+                .map_err(|e| failed(e.to_string()))?;
         if crate::base::hash::sha256_hex(&bytes) != self.png_sha256 {
             return Err(failed(
                 "the file is not the one the manifest recorded; rebuild the stimulus set".into(),
