@@ -1037,4 +1037,61 @@ fn resume_refuses_damage_that_no_kill_leaves() {
     }
     // What a kill leaves (the journal in the last trial) still resumes.
     resume_ok(&with_journal("kill", &lines[..in_last_trial]));
+
+    // A kill after the last trial_end (no session_end, no trials.csv): the resume runs no
+    // trial, makes the lens safe, closes the session and writes its trial table.
+    let last_end = *ends.last().unwrap();
+    let after_last = with_journal("after_last", &lines[..=last_end]);
+    std::fs::remove_file(after_last.join("trials.csv")).unwrap();
+    resume_ok(&after_last);
+    let resumed = journal(&after_last);
+    assert_eq!(
+        of_kind(&resumed, "trial_start").len(),
+        ends.len(),
+        "a trial ran again"
+    );
+    let tail: Vec<&str> = resumed[last_end + 1..]
+        .iter()
+        .map(|e| e["kind"].as_str().unwrap())
+        .collect();
+    assert!(tail.contains(&"lens_safe"), "{tail:?}");
+    assert_eq!(resumed.last().unwrap()["kind"], "session_end");
+    assert_eq!(resumed.last().unwrap()["status"], "complete");
+    let table = std::fs::read_to_string(after_last.join("trials.csv")).unwrap();
+    assert_eq!(table.lines().count(), ends.len() + 1, "{table}");
+
+    // Runs by another accom version: an earlier one resumes and is named in the journal
+    // and on the terminal; a later one is refused unless forced.
+    let with_version = |name: &str, version: &str| {
+        damaged_copy(&dir, name, |d| {
+            let toml = std::fs::read_to_string(d.join("session.toml")).unwrap();
+            let ours = format!("accom_version = \"{}\"", env!("CARGO_PKG_VERSION"));
+            assert!(toml.contains(&ours), "{toml}");
+            let theirs = format!("accom_version = \"{version}\"");
+            std::fs::write(d.join("session.toml"), toml.replace(&ours, &theirs)).unwrap();
+            std::fs::write(
+                d.join("events.jsonl"),
+                lines[..in_last_trial].join("\n") + "\n",
+            )
+            .unwrap();
+        })
+    };
+    let older = with_version("older", "0.0.1");
+    let out = resume_ok(&older);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("by accom 0.0.1"), "{stderr}");
+    let resume = of_kind(&journal(&older), "session_resume")[0].clone();
+    assert_eq!(
+        resume["earlier_runs_by_other_versions"],
+        serde_json::json!(["0.0.1"])
+    );
+    let later = with_version("later", "99.0.0");
+    let out = accom()
+        .args(["run", "--resume"])
+        .arg(&later)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("later than this accom"));
+    run_ok(accom().args(["run", "--force", "--resume"]).arg(&later));
 }

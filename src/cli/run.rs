@@ -166,6 +166,14 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
 }
 
 fn print_report(r: &SessionReport) -> Result<(), CliError> {
+    if !r.other_versions.is_empty() {
+        eprintln!(
+            "note: earlier runs of this session were by accom {}; this run is accom {}, and \
+             the journal records each run's version",
+            r.other_versions.join(", "),
+            env!("CARGO_PKG_VERSION")
+        );
+    }
     let summary = format!(
         "{}/{} trials complete, {} frames on disk; {:.1} s of session time in {:.1} s",
         r.trials_complete, r.trials_total, r.frames_on_disk, r.session_s, r.wall_s

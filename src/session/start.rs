@@ -111,6 +111,8 @@ pub struct SessionReport {
     pub wall_s: f64,
     /// A new session that ended before its first trial: its directory was removed.
     pub discarded: bool,
+    /// Versions of accom other than this one that ran this session before (a resume).
+    pub other_versions: Vec<String>,
 }
 
 fn valid_subject(subject: &str) -> Result<(), SessionError> {
@@ -371,7 +373,15 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let _ = crate::base::atomic_file::remove_temporaries(dir);
     let (mut journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
     let completed = completed_trials(&events);
-    if schedule.iter().all(|t| completed.contains(&t.trial)) {
+    // Every trial done and the session closed (a `session_end` after the last trial, and
+    // its trials.csv written) is complete. A kill after the last `trial_end` left it open:
+    // the run below has no trial to run; it makes the lens safe and closes the session.
+    let closed = {
+        let last = |kind: &str| events.iter().rposition(|e| e["kind"] == kind);
+        last("session_end") > last("trial_end")
+            && dir.join(crate::record::trial_table::TRIALS_CSV).is_file()
+    };
+    if schedule.iter().all(|t| completed.contains(&t.trial)) && closed {
         return Err(SessionError::AlreadyComplete {
             dir: dir.to_path_buf(),
         });
@@ -416,6 +426,15 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .iter()
         .find(|t| !completed.contains(&t.trial))
         .map_or(1, |t| t.trial);
+    // Runs by other accom versions (a later one was refused above unless forced): the
+    // journal says which, and so does the report.
+    let mut other_versions: Vec<String> = info
+        .runs
+        .iter()
+        .map(|r| r.accom_version.clone())
+        .filter(|v| v != ACCOM_VERSION)
+        .collect();
+    other_versions.dedup();
     let (_, started_utc) = utc_now();
     info.runs.push(RunRecord {
         started_utc,
@@ -434,6 +453,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .with("forced", force)
         .with("changed", changed_names)
         .with("accom_version", ACCOM_VERSION)
+        .with("earlier_runs_by_other_versions", other_versions.clone())
         .with("git_revision", GIT_REVISION);
     let manifest_dir = PathBuf::from(&info.stimulus_manifest.path)
         .parent()
@@ -455,7 +475,9 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         completed,
         attempts: trial_attempts(&events),
     };
-    run_context(context, journal, first, options)
+    let mut report = run_context(context, journal, first, options)?;
+    report.other_versions = other_versions;
+    Ok(report)
 }
 
 struct RunContext {
@@ -650,5 +672,6 @@ fn run_context(
         session_s: (dyn_clock.now_ns() - ctx.clock_start_ns) as f64 * 1e-9,
         wall_s: wall.elapsed().as_secs_f64(),
         discarded: false,
+        other_versions: Vec::new(),
     })
 }
