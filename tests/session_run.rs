@@ -1095,3 +1095,100 @@ fn resume_refuses_damage_that_no_kill_leaves() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("later than this accom"));
     run_ok(accom().args(["run", "--force", "--resume"]).arg(&later));
 }
+
+/// A copy of `session` on a medium this process cannot write: a read-only tmpfs for root
+/// (which write permissions do not stop), a copy without write permission otherwise.
+struct ReadOnlyCopy {
+    dir: PathBuf,
+    mount: Option<PathBuf>,
+}
+
+impl ReadOnlyCopy {
+    fn of(session: &Path, at: &Path) -> ReadOnlyCopy {
+        std::fs::create_dir_all(at).unwrap();
+        let dir = at.join("archived");
+        let sh = |script: &str| {
+            let status = Command::new("sh").args(["-c", script]).status().unwrap();
+            assert!(status.success(), "{script}");
+        };
+        // SAFETY: geteuid has no preconditions.
+        let root = unsafe { libc::geteuid() } == 0;
+        let (s, a, d) = (session.display(), at.display(), dir.display());
+        if root {
+            sh(&format!(
+                "mount -t tmpfs none '{a}' && cp -r '{s}' '{d}' && mount -o remount,ro '{a}'"
+            ));
+        } else {
+            sh(&format!("cp -r '{s}' '{d}' && chmod -R a-w '{d}'"));
+        }
+        ReadOnlyCopy {
+            dir,
+            mount: root.then(|| at.to_path_buf()),
+        }
+    }
+}
+
+impl Drop for ReadOnlyCopy {
+    fn drop(&mut self) {
+        match &self.mount {
+            Some(at) => drop(Command::new("umount").arg(at).status()),
+            None => drop(
+                Command::new("chmod")
+                    .arg("-R")
+                    .arg("u+w")
+                    .arg(&self.dir)
+                    .status(),
+            ),
+        }
+    }
+}
+
+#[test]
+fn a_read_only_session_is_extracted_exported_and_replayed_to_out() {
+    let lab = Lab::new(1, 0.5);
+    run_ok(&mut lab.run(&[]));
+    let session = lab.session_dir();
+    run_ok(accom().arg("extract").arg(&session));
+    let archive = ReadOnlyCopy::of(&session, &lab.dir.path().join("archive"));
+    let copy = &archive.dir;
+    assert!(
+        std::fs::write(copy.join("probe"), "x").is_err(),
+        "the copy can be written"
+    );
+    let out = lab.dir.path().join("out");
+    let note = "is read without its lock";
+    let frames = out.join("frames.csv");
+    for (args, made) in [
+        (
+            vec!["extract", "--out", frames.to_str().unwrap()],
+            frames.clone(),
+        ),
+        (
+            vec!["export", "--out", out.join("export").to_str().unwrap()],
+            out.join("export/trials.csv"),
+        ),
+        (
+            vec![
+                "replay",
+                "--sim",
+                "--out",
+                out.join("replay").to_str().unwrap(),
+            ],
+            out.join("replay/report.md"),
+        ),
+    ] {
+        let done = run_ok(accom().args(&args).arg(copy));
+        let stderr = String::from_utf8_lossy(&done.stderr);
+        assert!(stderr.contains(note), "{args:?}: {stderr}");
+        assert!(made.is_file(), "{args:?}: no {}", made.display());
+    }
+    // The same rows as from the writable original.
+    let original = std::fs::read_to_string(session.join("derived/frames.csv")).unwrap();
+    assert_eq!(std::fs::read_to_string(&frames).unwrap(), original);
+    // Without --out the results would go inside the session: refused, saying so.
+    for command in ["extract", "export"] {
+        let refused = accom().arg(command).arg(copy).output().unwrap();
+        assert_eq!(refused.status.code(), Some(2), "{command}");
+        assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
+    }
+}

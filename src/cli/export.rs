@@ -97,9 +97,8 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
         .sessions
         .iter()
         .filter(|d| d.join(accom::record::SESSION_TOML).is_file())
-        .map(|d| accom::record::lock::SessionLock::acquire(d, "export"))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| CliError::failed(e.to_string()))?;
+        .map(|d| super::read_access(d, "export", args.out.as_deref()))
+        .collect::<Result<Vec<_>, _>>()?;
     // Forced-choice sessions have answers, not accommodation traces.
     let comparisons = args
         .sessions

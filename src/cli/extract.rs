@@ -120,10 +120,9 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     options.no_overlay_mask = args.no_overlay_mask;
     // Extracting a session writes into it: not while a run or another command does.
     let _lock = match (&args.session, &args.frames, &args.video) {
-        (Some(session), None, None) if session.join(accom::record::SESSION_TOML).is_file() => Some(
-            accom::record::lock::SessionLock::acquire(session, "extract")
-                .map_err(|e| CliError::failed(e.to_string()))?,
-        ),
+        (Some(session), None, None) if session.join(accom::record::SESSION_TOML).is_file() => {
+            Some(super::read_access(session, "extract", args.out.as_deref())?)
+        }
         _ => None,
     };
     let started = Instant::now();

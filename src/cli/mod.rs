@@ -355,6 +355,33 @@ pub fn init_logging(cli: &Cli) {
 
 /// Ctrl-C and the termination signals set a flag instead of killing the process, so
 /// commands can leave devices safe.
+/// The access a command that reads `session` (and writes only to `out`, when given) holds
+/// while it runs: the session's lock, or on a medium it cannot write, none (said on the
+/// terminal). On such a medium the command needs `out`: its default is inside the session.
+pub fn read_access(
+    session: &std::path::Path,
+    what: &str,
+    out: Option<&std::path::Path>,
+) -> Result<accom::record::lock::ReadAccess, CliError> {
+    use accom::record::lock::ReadAccess;
+    let access = ReadAccess::acquire(session, what).map_err(|e| CliError::failed(e.to_string()))?;
+    if let ReadAccess::ReadOnly { reason, .. } = &access {
+        if out.is_none() {
+            return Err(CliError::bad_input(format!(
+                "{} cannot be written ({reason}); its results would go inside it: say where \
+                 they go with --out",
+                session.display()
+            )));
+        }
+        eprintln!(
+            "note: {} cannot be written ({reason}); it is read without its lock (no run can \
+             be writing it)",
+            session.display()
+        );
+    }
+    Ok(access)
+}
+
 pub fn interrupt_flag() -> Arc<AtomicBool> {
     signals::interrupt_flag()
 }

@@ -1,4 +1,5 @@
-//! `accom replay SESSION_DIR (--sim | --rig FILE)`: check a recorded session against a rig;
+//! `accom replay SESSION_DIR (--sim | --rig FILE) [--out DIR]`: check a recorded session
+//! against a rig;
 //! `accom replay SESSION_DIR --monitor [ADDR] [--speed X]`: show it on the live monitor.
 
 use std::path::PathBuf;
@@ -27,6 +28,10 @@ pub struct ReplayArgs {
     /// index) instead of refusing it; each problem counts as a mismatch.
     #[arg(long)]
     allow_incomplete: bool,
+    /// Where the replay's results go (default SESSION/derived/replay-<UTC>); needed for a
+    /// session on a medium accom cannot write.
+    #[arg(long, value_name = "DIR", conflicts_with = "monitor")]
+    out: Option<PathBuf>,
     /// Instead of driving a rig, play the recording (journal events and frames at their
     /// times) into the live monitor's page at ADDR (default 127.0.0.1:8750).
     #[arg(
@@ -78,15 +83,17 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
     };
     // The replay writes into SESSION/derived: one writer at a time.
     let _lock = if args.session.join(accom::record::SESSION_TOML).is_file() {
-        Some(
-            accom::record::lock::SessionLock::acquire(&args.session, "replay")
-                .map_err(|e| CliError::failed(e.to_string()))?,
-        )
+        Some(super::read_access(
+            &args.session,
+            "replay",
+            args.out.as_deref(),
+        )?)
     } else {
         None
     };
     let report = replay(
         &args.session,
+        args.out.as_deref(),
         &rig,
         args.allow_incomplete,
         super::interrupt_flag(),

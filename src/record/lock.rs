@@ -2,6 +2,11 @@
 //! long as the [`SessionLock`] lives. The kernel releases it when the holder exits in any
 //! way (kill -9 included), so a stale lock file never blocks a resume; the file's text
 //! names the holder (pid, host, start time) for the one refused.
+//!
+//! A command that only reads a session (extract, export, replay writing to `--out`) also
+//! takes the lock, so it never reads a half-written session; on a medium it cannot write
+//! (a read-only mount, an archive it has no write permission on) it reads without it:
+//! nothing can be writing there, which a shared lock on an existing lock file confirms.
 
 use std::fs::File;
 use std::io::{Read, Seek, Write};
@@ -61,6 +66,61 @@ impl SessionLock {
         file.write_all(line.as_bytes()).map_err(io)?;
         file.sync_data().map_err(io)?;
         Ok(SessionLock { _file: file, path })
+    }
+}
+
+/// What a reader of a session holds while it reads.
+#[derive(Debug)]
+pub enum ReadAccess {
+    /// The session's lock: no writer runs while it is held.
+    Locked(SessionLock),
+    /// The session is on a medium this process cannot write; it is read without its
+    /// lock (`reason` says why the lock could not be taken), holding a shared lock on the
+    /// lock file when there is one, so no writer can start meanwhile.
+    ReadOnly {
+        reason: String,
+        shared: Option<File>,
+    },
+}
+
+impl ReadAccess {
+    /// Takes the lock of a session to be read by `what`; on a medium this process cannot
+    /// write, checks that no writer holds the lock and reads without it.
+    pub fn acquire(dir: &Path, what: &str) -> Result<ReadAccess, SessionError> {
+        let error = match SessionLock::acquire(dir, what) {
+            Ok(lock) => return Ok(ReadAccess::Locked(lock)),
+            Err(SessionError::Io { source, .. })
+                if matches!(
+                    source.raw_os_error(),
+                    Some(libc::EROFS | libc::EACCES | libc::EPERM)
+                ) =>
+            {
+                source
+            }
+            Err(other) => return Err(other),
+        };
+        let path = dir.join(LOCK_FILE);
+        // A writer on another mount of the same files would hold the lock: a shared lock
+        // on the existing file says whether one does, and keeps one from starting.
+        let shared = File::open(&path).ok();
+        if let Some(mut file) = shared.as_ref() {
+            // SAFETY: flock on a descriptor this function owns; no memory is passed.
+            let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
+            if taken != 0
+                && std::io::Error::last_os_error().raw_os_error() == Some(libc::EWOULDBLOCK)
+            {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                return Err(SessionError::Locked {
+                    dir: dir.to_path_buf(),
+                    holder: holder.trim().to_string(),
+                });
+            }
+        }
+        Ok(ReadAccess::ReadOnly {
+            reason: format!("{}: {error}", path.display()),
+            shared,
+        })
     }
 }
 

@@ -7,7 +7,7 @@
 //!    real time with a headless presenter), into a new journal, and each event is compared
 //!    with the recording: flip-time deviation, read-back lens power, errors.
 //!
-//! Results go to `SESSION/derived/replay-<UTC>/`: `events.jsonl`, `replay.csv` (one row per
+//! Results go to `SESSION/derived/replay-<UTC>/` (or `--out DIR`): `events.jsonl`, `replay.csv` (one row per
 //! event) and `report.md`.
 
 use std::path::{Path, PathBuf};
@@ -105,11 +105,13 @@ enum Action {
     },
 }
 
-/// Replays `dir` on the rig in `rig_path`.
+/// Replays `dir` on the rig in `rig_path`, its results into `out` (by default a new
+/// `derived/replay-<UTC>/` inside the session).
 /// A session that is not whole is refused unless `allow_incomplete`, and then each of its
 /// problems counts as a mismatch.
 pub fn replay(
     dir: &Path,
+    out: Option<&Path>,
     rig_path: &Path,
     allow_incomplete: bool,
     interrupt: Arc<AtomicBool>,
@@ -195,7 +197,10 @@ pub fn replay(
     actions.sort_by_key(|a| a.0);
 
     let (stamp, _) = utc_now();
-    let out_dir = dir.join("derived").join(format!("replay-{stamp}"));
+    let out_dir = out.map_or_else(
+        || dir.join("derived").join(format!("replay-{stamp}")),
+        Path::to_path_buf,
+    );
     std::fs::create_dir_all(&out_dir).map_err(|source| SessionError::Io {
         path: out_dir.clone(),
         source,
