@@ -131,13 +131,18 @@ impl Running {
 
 /// A GET over plain HTTP/1.1: status, content type and the (de-chunked) body.
 fn get(addr: SocketAddr, path: &str) -> (u16, String, Vec<u8>) {
+    get_for_host(addr, path, &addr.to_string())
+}
+
+/// The same GET, naming `host` in its `Host` header.
+fn get_for_host(addr: SocketAddr, path: &str, host: &str) -> (u16, String, Vec<u8>) {
     let mut stream = TcpStream::connect(addr).unwrap();
     stream
         .set_read_timeout(Some(Duration::from_secs(30)))
         .unwrap();
     write!(
         stream,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
     )
     .unwrap();
     let mut raw = Vec::new();
@@ -384,6 +389,15 @@ fn a_recorded_session_replays_into_the_monitor() {
         .args(["--monitor", "127.0.0.1:0", "--speed", "2"]);
     let running = Running::spawn(replay);
     let addr = running.addr();
+    // A page elsewhere whose name now points at 127.0.0.1 (DNS rebinding) is refused.
+    for path in ["/api/state", "/frame.png", "/api/stream", "/"] {
+        let port = addr.port();
+        let (status, _, body) = get_for_host(addr, path, &format!("evil.example:{port}"));
+        assert_eq!(status, 403, "{path}");
+        assert!(String::from_utf8_lossy(&body).contains("127.0.0.1"));
+    }
+    let by_name = get_for_host(addr, "/api/state", &format!("localhost:{}", addr.port()));
+    assert_eq!(by_name.0, 200);
     let stream = read_stream(addr);
     let stderr = running.finish();
     let events = events(&stream.join().unwrap());
@@ -680,4 +694,37 @@ fn idle_clients_beyond_the_open_file_limit_cannot_stop_the_session() {
     // The session takes about 6 s; the server's grace after it is 2 s.
     assert!(waited < Duration::from_secs(40), "{waited:?}");
     drop(idle);
+}
+
+/// With `--monitor-stay` the page keeps serving the finished session (both trials in its
+/// state) until Ctrl-C, and the process then exits 0: the session's outcome, not the
+/// signal that ended the wait.
+#[test]
+fn the_page_stays_up_with_the_final_state_until_ctrl_c() {
+    let lab = Lab::new();
+    let mut run = lab.run("s1", &["--monitor-stay"]);
+    let addr = run.addr();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        assert!(Instant::now() < deadline, "{:#?}", run.stderr);
+        if let Ok(line) = run.lines.recv_timeout(Duration::from_millis(100)) {
+            let staying = line.contains("serving the session's final state");
+            run.stderr.push(line);
+            if staying {
+                break;
+            }
+        }
+    }
+    // Well past the server's shutdown grace, it still answers.
+    std::thread::sleep(Duration::from_secs(3));
+    let state = state(addr);
+    assert_eq!(state["trials"].as_array().map(Vec::len), Some(2), "{state}");
+    // SAFETY: a signal to the child this test started.
+    assert_eq!(
+        unsafe { libc::kill(run.child.id() as i32, libc::SIGINT) },
+        0
+    );
+    let started = Instant::now();
+    run.finish();
+    assert!(started.elapsed() < Duration::from_secs(10));
 }

@@ -1,5 +1,5 @@
 //! `accom run PROTOCOL.toml (--sim | --rig FILE) --subject ID [--out DIR] [--seed N]`
-//! and `accom run --resume SESSION_DIR [--force]`.
+//! and `accom run --resume SESSION_DIR [--force]`; `--monitor [ADDR] [--monitor-stay]`.
 
 use std::path::PathBuf;
 
@@ -61,6 +61,10 @@ pub struct RunArgs {
     /// shows that capture and flips never wait for it. Needs --monitor.
     #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(1.0, 10_000.0))]
     live_slowdown: Option<f64>,
+    /// Keep serving the monitor's page, with the session's final state, after the session
+    /// ends, until Ctrl-C (or another termination signal). Needs --monitor.
+    #[arg(long, requires = "monitor")]
+    monitor_stay: bool,
     #[command(flatten)]
     alerts: super::monitor::AlertArgs,
 }
@@ -119,11 +123,12 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
     );
     let progress_bar = bar.clone();
     let status_bar = bar.clone();
+    let options_interrupt = super::interrupt_flag();
     let options = RunOptions {
         sim_speed: args.sim_speed,
         faults,
         sim_truth: !args.no_sim_truth,
-        interrupt: super::interrupt_flag(),
+        interrupt: options_interrupt.clone(),
         progress: Box::new(move |done, total| {
             progress_bar.set_length(total as u64);
             progress_bar.set_position(done as u64);
@@ -162,7 +167,19 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         start(prepared, subject, args.seed, &args.out, options).map_err(session_error)?
     };
     bar.finish_and_clear();
-    print_report(&report)
+    let printed = print_report(&report);
+    if args.monitor_stay
+        && _server.is_some()
+        && !options_interrupt.load(std::sync::atomic::Ordering::SeqCst)
+    {
+        eprintln!("monitor: serving the session's final state until Ctrl-C");
+        while !options_interrupt.load(std::sync::atomic::Ordering::SeqCst) {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        // Ending the page is what the user asked for: the session's own outcome stands.
+        super::signals::forget_received();
+    }
+    printed
 }
 
 fn print_report(r: &SessionReport) -> Result<(), CliError> {

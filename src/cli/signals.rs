@@ -59,6 +59,12 @@ pub fn received() -> Option<(i32, &'static str)> {
     Some((128 + signal, name))
 }
 
+/// Forgets a signal that ended only a wait the user asked for (the monitor serving a
+/// finished session), so the exit code is the work's own.
+pub fn forget_received() {
+    RECEIVED.store(0, Ordering::SeqCst);
+}
+
 /// Raises the soft limit on open files to the hard limit: a session holds frames, the
 /// journal, the lens port and the monitor's clients at once, and the usual soft limit
 /// (1024) is far below what most systems allow.

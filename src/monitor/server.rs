@@ -128,7 +128,12 @@ pub fn serve_with(
                     .route("/api/state", get(state))
                     .route("/api/stream", get(stream))
                     .route("/frame.png", get(frame))
-                    .with_state(app);
+                    .with_state(app)
+                    .layer(axum::middleware::from_fn(
+                        move |request: axum::extract::Request, next: axum::middleware::Next| {
+                            host_guard(bound, request, next)
+                        },
+                    ));
                 let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
                 let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
                     let _ = rx.wait_for(|s| *s).await;
@@ -159,6 +164,55 @@ pub fn serve_with(
         shutdown: Some(tx),
         thread: Some(thread),
     })
+}
+
+/// On a loopback address, a request must name this server in its `Host` header
+/// (`localhost`, a loopback address, the bound port): a page from elsewhere whose name
+/// was re-pointed at 127.0.0.1 (DNS rebinding) sends its own name and is refused. A bind to
+/// another address was asked for by the user and serves any name.
+pub fn host_allowed(host: Option<&str>, bound: SocketAddr) -> bool {
+    if !bound.ip().is_loopback() {
+        return true;
+    }
+    // HTTP/1.0 clients may send none; a browser always does.
+    let Some(host) = host else {
+        return true;
+    };
+    let (name, port) = match host.rsplit_once(':') {
+        // `[::1]:8750`, `localhost:8750`, `127.0.0.1:8750`.
+        Some((name, port)) if !name.is_empty() && !port.contains(']') => (name, Some(port)),
+        _ => (host, None),
+    };
+    if port.is_some_and(|p| p.parse::<u16>() != Ok(bound.port())) {
+        return false;
+    }
+    let name = name.trim_start_matches('[').trim_end_matches(']');
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+async fn host_guard(
+    bound: SocketAddr,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let host = request
+        .headers()
+        .get(header::HOST)
+        .map(|v| v.to_str().unwrap_or("\u{fffd}"));
+    if host_allowed(host, bound) {
+        return next.run(request).await;
+    }
+    (
+        StatusCode::FORBIDDEN,
+        format!(
+            "this monitor answers only requests addressed to it: open http://127.0.0.1:{}/",
+            bound.port()
+        ),
+    )
+        .into_response()
 }
 
 async fn page() -> Html<&'static str> {
@@ -240,4 +294,42 @@ async fn stream(State(app): State<App>, headers: HeaderMap) -> Response {
         }
     });
     uncached("text/event-stream", Body::from_stream(events))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_loopback_monitor_answers_only_requests_that_name_it() {
+        let bound: SocketAddr = "127.0.0.1:8750".parse().unwrap();
+        for host in [
+            "127.0.0.1:8750",
+            "localhost:8750",
+            "LOCALHOST",
+            "[::1]:8750",
+            "127.0.0.2:8750",
+        ] {
+            assert!(host_allowed(Some(host), bound), "{host}");
+        }
+        assert!(host_allowed(None, bound));
+        for host in [
+            "evil.example:8750",
+            "evil.example",
+            "127.0.0.1:8751",
+            "localhost.evil.example:8750",
+            "10.0.0.1:8750",
+            "127.0.0.1:x",
+            "",
+            "\u{fffd}",
+        ] {
+            assert!(!host_allowed(Some(host), bound), "{host}");
+        }
+        let v6: SocketAddr = "[::1]:9000".parse().unwrap();
+        assert!(host_allowed(Some("[::1]:9000"), v6));
+        assert!(!host_allowed(Some("[::1]:8750"), v6));
+        // A bind to every address was asked for: any name.
+        let open: SocketAddr = "0.0.0.0:8750".parse().unwrap();
+        assert!(host_allowed(Some("rig-pc.lab:8750"), open));
+    }
 }

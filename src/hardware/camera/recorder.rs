@@ -4,6 +4,10 @@
 //! temporary name and renamed when complete, then appended to `timestamps.csv`. A killed
 //! recording therefore loses at most the frame in flight, and because the names carry the
 //! sequence number and capture time, [`rebuild_index`] can restore the index by scanning.
+//! Durability: a batch of frames (what waited in the queue, up to 16) is written, made
+//! durable by one flush of the file system, then renamed; the index and the directory are
+//! synced at every [`FrameRecorder::sync`] (each trial's end), so a power cut loses at
+//! most the frames since the last trial boundary.
 //! Encoding runs on a worker thread behind a bounded queue, so the capture loop never
 //! blocks on the disk; a full queue drops the frame and counts it.
 
@@ -147,6 +151,16 @@ pub fn rebuild_index(dir: &Path) -> Result<Vec<FrameEntry>, FrameError> {
     }
     sync_dir(dir)?;
     Ok(entries)
+}
+
+/// Makes everything written to the file system holding `file` durable (`syncfs`).
+fn flush_file_system(file: &File) -> std::io::Result<()> {
+    // SAFETY: syncfs on a descriptor `file` owns; no memory is passed.
+    if unsafe { libc::syncfs(std::os::fd::AsRawFd::as_raw_fd(file)) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }
 
 fn sync_dir(dir: &Path) -> Result<(), FrameError> {
@@ -440,17 +454,33 @@ impl Writer {
                 ),
             })
             .collect();
+        // The batch's frames under temporary names, their data made durable by one flush
+        // of the file system (one journal commit for the batch, however large), then
+        // renamed: a name on disk never points at data a power cut could lose. The names
+        // are made durable with the index, at sync.
+        let mut written: Vec<(u64, u64, String, usize)> = Vec::with_capacity(encoded.len());
         for (sequence, t_ns, png) in encoded {
             let name = recorder_file_name(sequence, t_ns);
-            let path = self.dir.join(&name);
+            let tmp = self.dir.join(format!(".{name}.tmp"));
             let write = |source| FrameError::Write {
-                path: path.clone(),
+                path: tmp.clone(),
                 source,
             };
             let png = png.map_err(|e| write(std::io::Error::other(e.to_string())))?;
-            let tmp = self.dir.join(format!(".{name}.tmp"));
             std::fs::write(&tmp, &png).map_err(write)?;
-            std::fs::rename(&tmp, &path).map_err(write)?;
+            written.push((sequence, t_ns, name, png.len()));
+        }
+        flush_file_system(&self.index).map_err(|source| FrameError::Write {
+            path: self.dir.clone(),
+            source,
+        })?;
+        for (sequence, t_ns, name, bytes) in written {
+            let path = self.dir.join(&name);
+            let tmp = self.dir.join(format!(".{name}.tmp"));
+            std::fs::rename(&tmp, &path).map_err(|source| FrameError::Write {
+                path: path.clone(),
+                source,
+            })?;
             let position = self.counters.on_disk.load(Ordering::SeqCst);
             let line =
                 crate::base::table::record_line(&IndexRecord::new(position, t_ns, sequence, &name));
@@ -464,7 +494,7 @@ impl Writer {
             self.counters.written.fetch_add(1, Ordering::SeqCst);
             self.counters
                 .bytes
-                .fetch_add(png.len() as u64, Ordering::SeqCst);
+                .fetch_add(bytes as u64, Ordering::SeqCst);
         }
         Ok(())
     }
