@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use accom::extract::ExtractError;
 use accom::extract::calibrate::{calibrate, load_clip};
-use accom::extract::calibration::read_truth;
 use accom::extract::explain::{ReportFrames, explain, write_report};
+use accom::extract::truth::read_truth;
 use accom::hardware::camera::image_dir::ImageDir;
 
 use super::CliError;

@@ -13,10 +13,12 @@
 //! 4. Detect again with what was learned, as `accom extract` will, and fit again: the
 //!    calibration then describes the measurements extraction makes.
 
-use super::calibration::{AspectSource, CalibrationFit, Capture, TruthRow, fit_calibration};
+use super::calibration::{AspectSource, Capture};
+use super::calibration_fit::{CalibrationFit, fit_calibration};
 use super::instrument::{InstrumentModel, LearnFrame, Scales};
 use super::pipeline::{ExtractOptions, FrameRecord, extract_frames, overlay_sample};
 use super::quality::QualityOptions;
+use super::truth::TruthRow;
 use super::{ExtractError, pixel_aspect_for};
 use crate::base::robust::high_median;
 use crate::hardware::camera::GrayFrame;

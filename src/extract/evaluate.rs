@@ -106,10 +106,10 @@ pub fn clip_truth(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> Vec<Fra
 /// TRUTH.csv rows (known refraction and pupil size) of a scripted clip, for calibration.
 pub fn calibration_truth(
     clip: &[crate::hardware::sim::eye_clip::ClipFrame],
-) -> Vec<super::calibration::TruthRow> {
+) -> Vec<super::truth::TruthRow> {
     clip.iter()
         .enumerate()
-        .map(|(i, f)| super::calibration::TruthRow {
+        .map(|(i, f)| super::truth::TruthRow {
             frame: i,
             refraction_d: Some(f.eye.refraction_d()),
             pupil_mm: Some(f.eye.pupil_mm),

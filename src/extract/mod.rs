@@ -8,6 +8,7 @@
 
 pub mod calibrate;
 pub mod calibration;
+pub mod calibration_fit;
 pub mod columns;
 pub mod detect;
 pub mod ellipse;
@@ -25,6 +26,7 @@ pub mod quality;
 pub mod rays;
 pub mod ring;
 pub mod ring_profile;
+pub mod truth;
 pub mod view;
 
 use std::path::PathBuf;

@@ -8,7 +8,8 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::calibration::{Calibration, RawMeasure, Refraction};
+use super::calibration::{Calibration, Refraction};
+use super::calibration_fit::RawMeasure;
 use super::detect::{Detection, DetectorOptions, detect_tracked};
 use super::overlay_mask::OverlayMask;
 use super::pupil::PupilFit;
