@@ -116,6 +116,112 @@ fn a_pipe_is_refused_at_once_wherever_a_file_is_read() {
     );
 }
 
+/// docs/guide.md's exit-code table, subcommand by subcommand: 2 for bad invocation or
+/// input (a file that is not there, a folder that is no session, a value out of range), 1
+/// for work that failed (a device, the data), each with what to do.
+#[test]
+fn exit_codes_follow_the_design_for_every_subcommand() {
+    let dir = tempfile::tempdir().unwrap();
+    let nope = dir.path().join("nope");
+    let nope = path(&nope);
+    let not_a_session = "not a session folder";
+    let unwritable = "/proc/accom-cannot-write-here";
+    let report = dir.path().join("report");
+    let report = path(&report);
+    let cases: Vec<(Vec<&str>, i32, &str)> = vec![
+        (
+            vec!["run", nope, "--sim", "--subject", "s"],
+            2,
+            "No such file",
+        ),
+        (vec!["run", "--resume", nope], 2, not_a_session),
+        (vec!["run", "--resume", "docs"], 2, not_a_session),
+        (vec!["stimuli", "build", nope], 2, "No such file"),
+        (
+            vec!["stimuli", "report", "--set", nope, "--out", report],
+            2,
+            "No such file",
+        ),
+        (vec!["extract", nope], 2, not_a_session),
+        (vec!["extract", "docs"], 2, not_a_session),
+        (vec!["export", "docs"], 2, not_a_session),
+        (vec!["replay", "docs", "--sim"], 2, not_a_session),
+        (
+            vec!["replay", "docs", "--monitor", "127.0.0.1:0"],
+            2,
+            not_a_session,
+        ),
+        (
+            vec![
+                "calibrate",
+                "--frames",
+                nope,
+                "--truth",
+                nope,
+                "--out",
+                unwritable,
+            ],
+            2,
+            "No such file",
+        ),
+        (
+            vec![
+                "render",
+                "--image",
+                nope,
+                "--method",
+                "conventional",
+                "--delta-d",
+                "1",
+                "--out",
+                unwritable,
+            ],
+            2,
+            "No such file",
+        ),
+        (
+            vec![
+                "solve", "--target", nope, "--kernel", nope, "--out", unwritable,
+            ],
+            2,
+            "No such file",
+        ),
+        (vec!["display", "test", "--rig", nope], 2, "No such file"),
+        (vec!["camera", "test", "--rig", nope], 2, "No such file"),
+        (
+            vec![
+                "psf",
+                "--wavelength-nm",
+                "5",
+                "--pupil-mm",
+                "4",
+                "--defocus-d",
+                "1",
+                "--pitch-arcmin",
+                "1",
+                "--out",
+                unwritable,
+            ],
+            2,
+            "wavelength",
+        ),
+        (vec!["no-such-command"], 2, "unrecognized subcommand"),
+        (
+            vec!["lens", "--port", "/dev/accom-no-such-port", "info"],
+            1,
+            "no such port",
+        ),
+        (vec!["sim-frames", "--out", unwritable], 1, "cannot write"),
+    ];
+    for (args, code, expected) in cases {
+        let out = accom().args(&args).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(code), "{args:?}: {text}");
+        assert!(text.contains(expected), "{args:?}: {text}");
+        assert!(!text.contains("panicked"), "{args:?}: {text}");
+    }
+}
+
 #[test]
 fn numbers_outside_their_ranges_are_refused_with_the_range() {
     let dir = tempfile::tempdir().unwrap();

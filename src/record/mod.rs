@@ -74,6 +74,12 @@ pub enum SessionError {
     #[error("session {} is already complete; nothing to resume", dir.display())]
     AlreadyComplete { dir: PathBuf },
     #[error(
+        "not a session folder: {} (no session.toml); give the folder `accom run` printed, \
+         e.g. sessions/SUBJECT/DATE_PROTOCOL",
+        dir.display()
+    )]
+    NotASession { dir: PathBuf },
+    #[error(
         "no simulated rig found ({why}; looked for {}); pass --rig FILE, or set ACCOM_HOME \
          to a folder with hardware/sim-rig.toml (the repository is one)",
         looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
@@ -125,11 +131,14 @@ impl From<TomlError> for SessionError {
 impl SessionError {
     /// Bad input (a file, an argument) as opposed to the work failing.
     pub fn is_bad_input(&self) -> bool {
-        // A device, pipe, oversized or non-text file given as an input.
+        // A device, pipe, oversized or non-text file given as an input, or one that does
+        // not exist.
         if let SessionError::Io { source, .. } = self
             && matches!(
                 source.kind(),
-                std::io::ErrorKind::InvalidInput | std::io::ErrorKind::InvalidData
+                std::io::ErrorKind::InvalidInput
+                    | std::io::ErrorKind::InvalidData
+                    | std::io::ErrorKind::NotFound
             )
         {
             return true;
@@ -141,6 +150,7 @@ impl SessionError {
                 | SessionError::StimuliNotBuilt { .. }
                 | SessionError::Changed { .. }
                 | SessionError::AlreadyComplete { .. }
+                | SessionError::NotASession { .. }
                 | SessionError::NoSimulatedRig { .. }
                 | SessionError::MonitorCalibration(_)
                 | SessionError::NeedsLiveRefraction(_)
