@@ -939,6 +939,13 @@ fn verbosity_flags_choose_what_the_terminal_shows() {
     assert!(stderr_of(&["-v"], None).contains(disk_note));
     assert!(stderr_of(&[], Some("info")).contains(disk_note));
     assert!(!stderr_of(&["-q"], Some("info")).contains(disk_note));
+    // -q: errors only. The plan, "session complete" and "next:" are not errors; the
+    // session's folder is still the result on stdout.
+    assert_eq!(stderr_of(&["-q"], None), "");
+    let mut quiet = lab.run(&["-q"]);
+    let done = run_ok(&mut quiet);
+    assert!(String::from_utf8_lossy(&done.stdout).contains("s1"));
+    assert!(done.stderr.is_empty());
     let out = accom()
         .args(["-q", "-v", "completions", "bash"])
         .output()

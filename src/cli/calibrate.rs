@@ -48,9 +48,9 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
     let fps = args.fps.unwrap_or(30.0);
     let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;
     let truth = read_truth(&args.truth, Some(dir.len())).map_err(bad)?;
-    eprintln!("reading {} frames…", dir.len());
+    say!("reading {} frames…", dir.len());
     let frames = load_clip(&dir).map_err(bad)?;
-    eprintln!("calibrating…");
+    say!("calibrating…");
     let outcome = match calibrate(&frames, &truth, args.pixel_aspect, Some(fps)) {
         Ok(o) => o,
         Err(e @ ExtractError::NotEnough { .. }) => {
@@ -85,7 +85,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
                     },
                 )
                 .map_err(bad)?;
-                eprintln!("report: {}", report.display());
+                say!("report: {}", report.display());
             }
             return Err(CliError::failed(format!(
                 "{e}\nof the {} frames in {}: {}{}",
@@ -105,7 +105,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
     fit.save(&args.out).map_err(bad)?;
     let c = &fit.calibration;
     let a = &outcome.aspect;
-    eprintln!(
+    say!(
         "pixel aspect {:.4} ({}){}{}",
         a.used,
         a.source.as_str(),
@@ -115,7 +115,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
         a.from_pupils
             .map_or(String::new(), |p| format!("; round pupils at {p:.4}"))
     );
-    eprintln!(
+    say!(
         "ring diameter = {:.3} px {:+.4} px/D × refraction, from {} frames over {:+.2}..{:+.2} D; \
          residual RMS {:.4} D (max {:.4} D); non-linearity {:.3} D",
         c.ring_intercept_px,
@@ -127,19 +127,26 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
         fit.ring_max_residual_d,
         fit.nonlinearity_d
     );
-    eprintln!("refraction_d  frames  mean_diameter_px  sd_px  residual_d");
+    say!("refraction_d  frames  mean_diameter_px  sd_px  residual_d");
     for l in &fit.levels {
-        eprintln!(
+        say!(
             "{:>+12.3}  {:>6}  {:>16.3}  {:>5.3}  {:>+10.4}",
-            l.refraction_d, l.frames, l.mean_diameter_px, l.sd_diameter_px, l.residual_d
+            l.refraction_d,
+            l.frames,
+            l.mean_diameter_px,
+            l.sd_diameter_px,
+            l.residual_d
         );
     }
-    eprintln!(
+    say!(
         "pupil: {:.3} px/mm from {} frames (RMS {:.4} mm); {} frames rejected by the extractor",
-        c.px_per_mm, fit.pupil_frames, fit.pupil_rms_mm, fit.rejected_frames
+        c.px_per_mm,
+        fit.pupil_frames,
+        fit.pupil_rms_mm,
+        fit.rejected_frames
     );
     if let Some(i) = &c.instrument {
-        eprintln!(
+        say!(
             "instrument: pupils searched {:.0}–{:.0} px, rings {:.0}–{:.0} px (ridge {:.3} above the pupil){}{}; \
              overlay {} px",
             i.pupil_search_diameter_px.0,
@@ -159,9 +166,9 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
         );
     }
     let why = explain(&outcome.records, 6);
-    eprintln!("verdicts: {}", why.summary());
+    say!("verdicts: {}", why.summary());
     for w in outcome.warnings.iter().chain(&fit.warnings) {
-        eprintln!("warning: {w}");
+        say!("warning: {w}");
     }
     if let Some(report_dir) = &args.explain {
         let load = |i: usize| frames.get(i).map(|f| f.1.clone());
@@ -182,7 +189,7 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
             },
         )
         .map_err(bad)?;
-        eprintln!("report: {}", report.display());
+        say!("report: {}", report.display());
     }
     println!("{}", args.out.display());
     Ok(())

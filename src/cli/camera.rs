@@ -94,9 +94,9 @@ fn test(rig_path: &std::path::Path, seconds: f64, out: Option<PathBuf>) -> Resul
     };
     let (grabber, device, facts) =
         open_grabber(&live, camera.fps).map_err(super::run::session_error)?;
-    eprintln!("recording {device} for {seconds} s into {}", dir.display());
+    say!("recording {device} for {seconds} s into {}", dir.display());
     for (key, value) in &facts {
-        eprintln!("  {key}: {value}");
+        say!("  {key}: {value}");
     }
     let bar = indicatif::ProgressBar::new((seconds * 10.0) as u64);
     let interrupt = super::interrupt_flag();

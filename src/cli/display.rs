@@ -267,10 +267,12 @@ fn photodiode(
         )));
     }
     let period_ns = (stats.measured_period_ms * 1e6).round() as u64;
-    eprintln!(
+    say!(
         "photodiode check on monitor {}: refresh {:.3} ms measured ({:.3} ms in the rig), \
          {seconds} s; escape: stop",
-        window.monitor.name, stats.measured_period_ms, stats.period_ms
+        window.monitor.name,
+        stats.measured_period_ms,
+        stats.period_ms
     );
     let interrupt = super::interrupt_flag();
     let end_ns = clock.now_ns() + (seconds * 1e9) as u64;
@@ -387,13 +389,15 @@ fn test(
         .collect();
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
     let (mut window, mut keys) = open(&display, monitor, frames[0].1.clone(), clock.clone())?;
-    eprintln!(
+    say!(
         "on monitor {} ({}×{}); space: next pattern, escape: stop",
-        window.monitor.name, display.width_px, display.height_px
+        window.monitor.name,
+        display.width_px,
+        display.height_px
     );
     let interrupt = super::interrupt_flag();
     'patterns: for (pattern, frame) in &frames {
-        eprintln!("pattern {}", pattern.name());
+        say!("pattern {}", pattern.name());
         let start = clock.now_ns();
         let end = start + (seconds * 1e9) as u64;
         let mut second = 0u64;
@@ -438,7 +442,7 @@ fn lut(rig_path: &Path, levels: usize, out: Option<PathBuf>) -> Result<(), CliEr
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::starting_at(0));
     let (mut window, _keys) = open(&display, monitor, field(0, 0), clock.clone())?;
     let codes = lut_codes(levels);
-    eprintln!(
+    say!(
         "{} codes × 3 primaries on monitor {}: type the photometer's reading (any unit) \
          after each prompt and press Enter",
         codes.len(),
@@ -462,7 +466,7 @@ fn lut(rig_path: &Path, levels: usize, out: Option<PathBuf>) -> Result<(), CliEr
                 let line = line.map_err(|e| CliError::failed(format!("reading stdin: {e}")))?;
                 match line.trim().parse::<f64>() {
                     Ok(v) if v.is_finite() && v >= 0.0 => break v,
-                    _ => eprintln!("  {:?} is not a reading; type a number ≥ 0", line.trim()),
+                    _ => say!("  {:?} is not a reading; type a number ≥ 0", line.trim()),
                 }
             };
         }
@@ -488,7 +492,7 @@ fn lut(rig_path: &Path, levels: usize, out: Option<PathBuf>) -> Result<(), CliEr
         })
         .collect();
     println!("fitted gamma: {}", gammas.join(", "));
-    eprintln!(
+    say!(
         "use it: in {}'s [display] table, put lut = \"{}\" (and remove gamma)",
         rig_path.display(),
         out.file_name()

@@ -122,7 +122,7 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
         for file in &files {
             println!("{}", file.display());
         }
-        eprintln!("{} forced-choice sessions exported", args.sessions.len());
+        say!("{} forced-choice sessions exported", args.sessions.len());
         return Ok(());
     }
     let sources = match &args.reanalyse {
@@ -142,9 +142,9 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
         println!("{}", file.display());
     }
     for (session, problems) in &report.incomplete {
-        eprintln!("warning: {session} exported incomplete; left out or suspect:");
+        say!("warning: {session} exported incomplete; left out or suspect:");
         for p in problems {
-            eprintln!("  {p}");
+            say!("  {p}");
         }
     }
     let smoothing: Vec<String> = report
@@ -152,7 +152,7 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
         .iter()
         .map(|(fps, frames)| format!("{frames} frames at {fps} Hz"))
         .collect();
-    eprintln!(
+    say!(
         "{} sessions, {} trials, {} samples in {:.2} s; median traces smoothed by a running \
          median of {}",
         report.sessions,
@@ -196,7 +196,7 @@ fn reextract(
                 .unwrap_or_default();
             let frames_csv_path = dir.join(format!("{k:02}_{name}_frames.csv"));
             write_frames_csv(&frames_csv_path, &extraction.records).map_err(|e| failed(&e))?;
-            eprintln!(
+            say!(
                 "re-extracted {} frames of {} in {:.1} s",
                 extraction.records.len(),
                 session.display(),

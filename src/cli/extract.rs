@@ -77,7 +77,7 @@ fn open_dir(
                 .and_then(|c| c.frame_rate_hz);
             match rate {
                 Some(r) => {
-                    eprintln!("no timestamps.csv: frames at the calibration's {r} frames/s");
+                    say!("no timestamps.csv: frames at the calibration's {r} frames/s");
                     ImageDir::open(dir, Some(r)).map_err(|e| bad(e.into()))
                 }
                 None => ImageDir::open(dir, fps).map_err(|e| bad(e.into())),
@@ -95,7 +95,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
             let rig_calibration = accom::record::store::session_calibration(session)
                 .map_err(|e| CliError::bad_input(e.to_string()))?;
             if let Some(path) = &rig_calibration {
-                eprintln!("calibration: {} (the session's rig)", path.display());
+                say!("calibration: {} (the session's rig)", path.display());
             }
             rig_calibration
         }
@@ -107,7 +107,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
         .transpose()
         .map_err(bad)?;
     if calibration.is_none() {
-        eprintln!(
+        say!(
             "warning: no --calibration: pupil_mm and refraction_d are left empty and every pupil \
              and ring size is searched (run `accom calibrate` first)"
         );
@@ -173,7 +173,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     let notes = appearance_notes(&extraction, frames_dir.as_ref(), &options);
     report(&extraction, &out, seconds);
     for n in &notes {
-        eprintln!("warning: {n}");
+        say!("warning: {n}");
     }
     if let Some(dir) = &args.explain {
         let why = explain(&extraction.records, 6);
@@ -195,7 +195,7 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
             },
         )
         .map_err(bad)?;
-        eprintln!("report: {}", path.display());
+        say!("report: {}", path.display());
     }
     let mixed: Vec<String> = extraction
         .records
@@ -325,16 +325,16 @@ fn write_overlays(
 
 fn report(extraction: &Extraction, out: &Path, seconds: f64) {
     for (_, error) in &extraction.unreadable {
-        eprintln!("error: {error}");
+        say!("error: {error}");
     }
     let n = extraction.records.len();
     let valid = extraction.records.iter().filter(|r| r.valid()).count();
-    eprintln!(
+    say!(
         "{n} frames in {seconds:.1} s ({:.0} frames/s): {valid} valid ({:.1} %); static overlay mask {} px",
         n as f64 / seconds.max(1e-9),
         100.0 * valid as f64 / n.max(1) as f64,
         extraction.masked_pixels()
     );
-    eprintln!("verdicts: {}", explain(&extraction.records, 0).summary());
+    say!("verdicts: {}", explain(&extraction.records, 0).summary());
     println!("{}", out.display());
 }

@@ -1,5 +1,16 @@
 //! Command-line front end: one file per subcommand; arguments and printing only.
 
+/// A message for the person at the terminal (progress, a summary, a note, a warning), on
+/// stderr unless `-q` asked for errors only. Results stay on stdout; errors are printed
+/// by `main` whatever the flags.
+macro_rules! say {
+    ($($arg:tt)*) => {
+        if !$crate::cli::quiet() {
+            eprintln!($($arg)*);
+        }
+    };
+}
+
 mod calibrate;
 mod camera;
 mod completions;
@@ -236,7 +247,15 @@ impl From<RigError> for CliError {
     }
 }
 
+/// Whether `-q` was given: only errors on the terminal.
+static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+pub fn quiet() -> bool {
+    QUIET.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 pub fn run(cli: Cli) -> Result<(), CliError> {
+    QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     signals::raise_open_file_limit();
     match cli.command {
         Command::Lens(args) => lens::run(args),
@@ -373,7 +392,7 @@ pub fn read_access(
                 session.display()
             )));
         }
-        eprintln!(
+        say!(
             "note: {} cannot be written ({reason}); it is read without its lock (no run can \
              be writing it)",
             session.display()
@@ -394,7 +413,11 @@ pub fn interrupted_by() -> Option<(i32, &'static str)> {
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).
 pub fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(len);
+    let bar = if quiet() {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(len)
+    };
     bar.set_style(
         indicatif::ProgressStyle::with_template(&format!(
             "{{bar:40}} {{pos}}/{{len}} {unit}, {{elapsed}} ({{per_sec}}, {{eta}} left)"

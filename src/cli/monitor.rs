@@ -64,7 +64,7 @@ pub fn start(
         ))
     })?;
     if !addr.ip().is_loopback() {
-        eprintln!(
+        say!(
             "warning: the monitor listens on {addr}, reachable from other machines; it has no \
              password, and shows the subject's eye and the session's progress"
         );

@@ -60,7 +60,7 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
         )
         .map_err(session_error)?;
         let c = done.counts;
-        eprintln!(
+        say!(
             "monitor replay: {} events and {} frames over {:.1} s of session time in {:.1} s; \
              {} frames measured, {} skipped{}",
             done.events,
@@ -112,6 +112,6 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
             "replay found differences: {summary}; see the report"
         )));
     }
-    eprintln!("replay matches the recording: {summary}");
+    say!("replay matches the recording: {summary}");
     Ok(())
 }

@@ -146,7 +146,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         None => None,
     };
     let report = if let Some(dir) = &args.resume {
-        eprintln!("resuming {}", dir.display());
+        say!("resuming {}", dir.display());
         resume(dir, args.force, options).map_err(session_error)?
     } else {
         let protocol = args.protocol.as_ref().expect("clap requires it");
@@ -158,7 +158,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         let subject = args.subject.as_deref().expect("clap requires it");
         let prepared = prepare(protocol, &rig, args.seed).map_err(session_error)?;
         bar.set_length(prepared.schedule.len() as u64);
-        eprintln!(
+        say!(
             "{}: {} trials, about {:.0} s of session time; subject {subject}",
             prepared.protocol.name,
             prepared.schedule.len(),
@@ -172,7 +172,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         && _server.is_some()
         && !options_interrupt.load(std::sync::atomic::Ordering::SeqCst)
     {
-        eprintln!("monitor: serving the session's final state until Ctrl-C");
+        say!("monitor: serving the session's final state until Ctrl-C");
         while !options_interrupt.load(std::sync::atomic::Ordering::SeqCst) {
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
@@ -184,7 +184,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
 
 fn print_report(r: &SessionReport) -> Result<(), CliError> {
     if !r.other_versions.is_empty() {
-        eprintln!(
+        say!(
             "note: earlier runs of this session were by accom {}; this run is accom {}, and \
              the journal records each run's version",
             r.other_versions.join(", "),
@@ -198,8 +198,8 @@ fn print_report(r: &SessionReport) -> Result<(), CliError> {
     match &r.outcome {
         Outcome::Complete { .. } => {
             println!("{}", r.dir.display());
-            eprintln!("session complete: {summary}");
-            eprintln!("next: accom extract {}", r.dir.display());
+            say!("session complete: {summary}");
+            say!("next: accom extract {}", r.dir.display());
             Ok(())
         }
         Outcome::Incomplete {

@@ -54,7 +54,7 @@ pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
     write_clip(&args.out, &sim, &clip, &|n| bar.set_position(n as u64))
         .map_err(|e| CliError::failed(e.to_string()))?;
     bar.finish_and_clear();
-    eprintln!(
+    say!(
         "{} frames of a simulated WV-500 view ({}×{}); ground truth in truth.csv",
         clip.len(),
         sim.instrument.width,

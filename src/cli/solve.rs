@@ -164,9 +164,9 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     written.map_err(|e| CliError::failed(e.to_string()))?;
     for (i, s) in solved.iter().enumerate() {
         if solved.len() == 1 {
-            eprintln!("{}", s.summary);
+            say!("{}", s.summary);
         } else {
-            eprintln!("plane {i}: {}", s.summary);
+            say!("plane {i}: {}", s.summary);
         }
     }
     // The objective alone on stdout (summed over planes), for scripts.
