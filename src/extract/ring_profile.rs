@@ -87,14 +87,26 @@ pub(super) struct FinePass<'a> {
 fn matched(p: &[f32], kernel: &[f32], out: &mut Vec<f32>) {
     let half = kernel.len() / 2;
     let last = p.len().saturating_sub(1);
-    out.clear();
-    out.extend((0..p.len()).map(|i| {
+    let clamped = |i: usize| {
         kernel
             .iter()
             .enumerate()
             .map(|(k, w)| w * p[(i + k).saturating_sub(half).min(last)])
             .sum::<f32>()
+    };
+    // Where the kernel lies wholly inside the profile no index needs clamping: the same
+    // products summed in the same order, over a plain window (the hot loop of the pass).
+    let inner = half.min(p.len())..p.len().saturating_sub(half).max(half.min(p.len()));
+    out.clear();
+    out.extend((0..inner.start).map(clamped));
+    out.extend(inner.clone().map(|i| {
+        kernel
+            .iter()
+            .zip(&p[i - half..i - half + kernel.len()])
+            .map(|(w, v)| w * v)
+            .sum::<f32>()
     }));
+    out.extend((inner.end..p.len()).map(clamped));
 }
 
 /// What a fine pass saw.
@@ -547,6 +559,28 @@ impl<'a> FinePass<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_matched_filter_equals_the_clamped_convolution_at_every_length() {
+        let kernel = [0.1f32, 0.2, 0.4, 0.2, 0.1];
+        for len in 0usize..12 {
+            let p: Vec<f32> = (0..len).map(|i| ((i * 7) % 5) as f32 * 0.3 - 0.2).collect();
+            let mut out = Vec::new();
+            matched(&p, &kernel, &mut out);
+            // The reference: every tap's index clamped to the profile.
+            let last = len.saturating_sub(1);
+            let reference: Vec<f32> = (0..len)
+                .map(|i| {
+                    kernel
+                        .iter()
+                        .enumerate()
+                        .map(|(k, w)| w * p[(i + k).saturating_sub(2).min(last)])
+                        .sum::<f32>()
+                })
+                .collect();
+            assert_eq!(out, reference, "length {len}");
+        }
+    }
 
     #[test]
     fn the_ridge_beside_an_edge_is_found_where_it_is_and_a_parabola_would_not() {

@@ -103,12 +103,21 @@ impl<'a> FrameView<'a> {
             (xr - x0 as f64) as f32,
             ((yr - 2.0 * k as f64) / 2.0) as f32,
         );
-        let (a, b, c, d) = (
-            self.at(i),
-            self.at(i + 1),
-            self.at(i + 2 * w),
-            self.at(i + 2 * w + 1),
-        );
+        // One match on the pixel format for the four reads (as `sample` does).
+        let (a, b, c, d) = match self.pixels {
+            Pixels::U8(p) => (
+                f32::from(p[i]) * (1.0 / 255.0),
+                f32::from(p[i + 1]) * (1.0 / 255.0),
+                f32::from(p[i + 2 * w]) * (1.0 / 255.0),
+                f32::from(p[i + 2 * w + 1]) * (1.0 / 255.0),
+            ),
+            Pixels::U16(p) => (
+                f32::from(p[i]) * (1.0 / 65535.0),
+                f32::from(p[i + 1]) * (1.0 / 65535.0),
+                f32::from(p[i + 2 * w]) * (1.0 / 65535.0),
+                f32::from(p[i + 2 * w + 1]) * (1.0 / 65535.0),
+            ),
+        };
         let top = a + (b - a) * fx;
         let bottom = c + (d - c) * fx;
         Some(top + (bottom - top) * fy)
