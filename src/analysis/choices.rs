@@ -89,7 +89,11 @@ pub fn summarise(choices: &[Choice]) -> Vec<PairingResult> {
 
 /// Whether a session ran a comparison protocol (its schedule has the second stimulus).
 pub fn is_comparison_session(dir: &Path) -> bool {
-    std::fs::read_to_string(dir.join(SCHEDULE_CSV)).is_ok_and(|s| {
+    crate::base::input_file::read_text(
+        &dir.join(SCHEDULE_CSV),
+        crate::base::input_file::TABLE_CAP_BYTES,
+    )
+    .is_ok_and(|s| {
         s.lines()
             .next()
             .is_some_and(|h| h.contains("second_stimulus"))

@@ -176,8 +176,9 @@ fn reextract(
     let dir = out.join("reanalysis");
     let failed = |e: &dyn std::fmt::Display| CliError::failed(e.to_string());
     std::fs::create_dir_all(&dir).map_err(|e| failed(&format!("{}: {e}", dir.display())))?;
-    let copy = std::fs::read(calibration_path)
-        .map_err(|e| failed(&format!("{}: {e}", calibration_path.display())))?;
+    let copy =
+        accom::base::input_file::read(calibration_path, accom::base::input_file::CONFIG_CAP_BYTES)
+            .map_err(|e| failed(&format!("{}: {e}", calibration_path.display())))?;
     write_atomically(&dir.join("calibration.toml"), &copy).map_err(|e| failed(&e))?;
     let options = ExtractOptions::calibrated(calibration);
     sessions

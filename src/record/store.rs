@@ -35,7 +35,11 @@ impl StoredFile {
 
     /// Whether the file at its path still has the stored contents.
     pub fn unchanged(&self) -> bool {
-        std::fs::read(&self.path).is_ok_and(|bytes| sha256_hex(&bytes) == self.sha256)
+        crate::base::input_file::read(
+            Path::new(&self.path),
+            crate::base::input_file::TABLE_CAP_BYTES,
+        )
+        .is_ok_and(|bytes| sha256_hex(&bytes) == self.sha256)
     }
 }
 
