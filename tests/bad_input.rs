@@ -135,6 +135,19 @@ fn exit_codes_follow_the_design_for_every_subcommand() {
             "No such file",
         ),
         (vec!["run", "--resume", nope], 2, not_a_session),
+        (
+            vec![
+                "run",
+                "protocols/demo.toml",
+                "--sim",
+                "--subject",
+                "../x",
+                "--out",
+                nope,
+            ],
+            2,
+            "a subject id is",
+        ),
         (vec!["run", "--resume", "docs"], 2, not_a_session),
         (vec!["stimuli", "build", nope], 2, "No such file"),
         (
@@ -219,7 +232,10 @@ fn exit_codes_follow_the_design_for_every_subcommand() {
         assert_eq!(out.status.code(), Some(code), "{args:?}: {text}");
         assert!(text.contains(expected), "{args:?}: {text}");
         assert!(!text.contains("panicked"), "{args:?}: {text}");
+        // Refused before anything is planned, read or created.
+        assert!(!text.contains("trials, about"), "{args:?}: {text}");
     }
+    assert!(!Path::new(nope).exists());
 }
 
 #[test]

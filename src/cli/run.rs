@@ -10,7 +10,7 @@ use accom::record::SessionError;
 use accom::session::locate::simulated_rig;
 use accom::session::runner::Outcome;
 use accom::session::sim_rig::ScheduledFault;
-use accom::session::start::{RunOptions, SessionReport, prepare, resume, start};
+use accom::session::start::{RunOptions, SessionReport, check_subject, prepare, resume, start};
 
 use super::CliError;
 
@@ -150,12 +150,13 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         resume(dir, args.force, options).map_err(session_error)?
     } else {
         let protocol = args.protocol.as_ref().expect("clap requires it");
+        let subject = args.subject.as_deref().expect("clap requires it");
+        check_subject(subject).map_err(session_error)?;
         let rig = match (&args.rig, args.sim) {
             (Some(rig), _) => rig.clone(),
             (None, true) => simulated_rig(protocol).map_err(session_error)?,
             (None, false) => return Err(CliError::bad_input("say which rig: --sim or --rig FILE")),
         };
-        let subject = args.subject.as_deref().expect("clap requires it");
         let prepared = prepare(protocol, &rig, args.seed).map_err(session_error)?;
         bar.set_length(prepared.schedule.len() as u64);
         say!(

@@ -102,6 +102,11 @@ pub enum SessionError {
     #[error("the rig cannot run a session: {0}")]
     Unsupported(String),
     #[error(
+        "--subject {0:?}: a subject id is 1–64 letters, digits, '-', '_' or '.', not starting \
+         with '.' (it names the subject's folder)"
+    )]
+    BadSubject(String),
+    #[error(
         "session {} is in use by another accom ({holder}); wait for it to finish, or stop \
          it, then try again",
         dir.display()
@@ -151,6 +156,7 @@ impl SessionError {
                 | SessionError::Changed { .. }
                 | SessionError::AlreadyComplete { .. }
                 | SessionError::NotASession { .. }
+                | SessionError::BadSubject(_)
                 | SessionError::NoSimulatedRig { .. }
                 | SessionError::MonitorCalibration(_)
                 | SessionError::NeedsLiveRefraction(_)

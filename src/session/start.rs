@@ -115,7 +115,8 @@ pub struct SessionReport {
     pub other_versions: Vec<String>,
 }
 
-fn valid_subject(subject: &str) -> Result<(), SessionError> {
+/// Checks a subject id before anything is planned or created: it names a folder.
+pub fn check_subject(subject: &str) -> Result<(), SessionError> {
     if subject.is_empty()
         || subject.len() > 64
         || !subject
@@ -123,9 +124,7 @@ fn valid_subject(subject: &str) -> Result<(), SessionError> {
             .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
         || subject.starts_with('.')
     {
-        return Err(SessionError::Unsupported(format!(
-            "subject id {subject:?} must be 1–64 letters, digits, '-', '_' or '.' (it names a directory)"
-        )));
+        return Err(SessionError::BadSubject(subject.to_string()));
     }
     Ok(())
 }
@@ -138,7 +137,7 @@ pub fn start(
     out: &Path,
     options: RunOptions,
 ) -> Result<SessionReport, SessionError> {
-    valid_subject(subject)?;
+    check_subject(subject)?;
     let Prepared {
         protocol,
         rig,
