@@ -41,20 +41,7 @@ impl SessionLock {
             .truncate(false)
             .open(&path)
             .map_err(io)?;
-        // SAFETY: flock on a descriptor this function owns; no memory is passed.
-        let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        if taken != 0 {
-            let error = std::io::Error::last_os_error();
-            if error.raw_os_error() == Some(libc::EWOULDBLOCK) {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                return Err(SessionError::Locked {
-                    dir: dir.to_path_buf(),
-                    holder: holder.trim().to_string(),
-                });
-            }
-            return Err(io(error));
-        }
+        try_lock(&mut file, libc::LOCK_EX, dir)?.map_err(io)?;
         let (_, started_utc) = super::store::utc_now();
         let line = format!(
             "pid {} on {} since {started_utc}: accom {what}\n",
@@ -67,6 +54,30 @@ impl SessionLock {
         file.sync_data().map_err(io)?;
         Ok(SessionLock { _file: file, path })
     }
+}
+
+/// Takes `operation` (`LOCK_EX` or `LOCK_SH`) on `file` without waiting: `Err` naming the
+/// holder (the file's text) when another process holds it, `Ok(Err)` for any other
+/// failure of the call.
+fn try_lock(
+    file: &mut File,
+    operation: libc::c_int,
+    dir: &Path,
+) -> Result<std::io::Result<()>, SessionError> {
+    // SAFETY: flock on a descriptor the caller owns; no memory is passed.
+    if unsafe { libc::flock(file.as_raw_fd(), operation | libc::LOCK_NB) } == 0 {
+        return Ok(Ok(()));
+    }
+    let error = std::io::Error::last_os_error();
+    if error.raw_os_error() == Some(libc::EWOULDBLOCK) {
+        let mut holder = String::new();
+        let _ = file.read_to_string(&mut holder);
+        return Err(SessionError::Locked {
+            dir: dir.to_path_buf(),
+            holder: holder.trim().to_string(),
+        });
+    }
+    Ok(Err(error))
 }
 
 /// What a reader of a session holds while it reads.
@@ -102,20 +113,10 @@ impl ReadAccess {
         let path = dir.join(LOCK_FILE);
         // A writer on another mount of the same files would hold the lock: a shared lock
         // on the existing file says whether one does, and keeps one from starting.
-        let shared = File::open(&path).ok();
-        if let Some(mut file) = shared.as_ref() {
-            // SAFETY: flock on a descriptor this function owns; no memory is passed.
-            let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
-            if taken != 0
-                && std::io::Error::last_os_error().raw_os_error() == Some(libc::EWOULDBLOCK)
-            {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                return Err(SessionError::Locked {
-                    dir: dir.to_path_buf(),
-                    holder: holder.trim().to_string(),
-                });
-            }
+        let mut shared = File::open(&path).ok();
+        if let Some(file) = shared.as_mut() {
+            // Only a holder refuses; a lock the medium cannot take is no writer.
+            let _ = try_lock(file, libc::LOCK_SH, dir)?;
         }
         Ok(ReadAccess::ReadOnly {
             reason: format!("{}: {error}", path.display()),

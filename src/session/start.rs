@@ -438,6 +438,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .map(|r| r.accom_version.clone())
         .filter(|v| v != ACCOM_VERSION)
         .collect();
+    other_versions.sort_unstable();
     other_versions.dedup();
     let (_, started_utc) = utc_now();
     info.runs.push(RunRecord {

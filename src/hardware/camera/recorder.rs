@@ -458,7 +458,8 @@ impl Writer {
         // of the file system (one journal commit for the batch, however large), then
         // renamed: a name on disk never points at data a power cut could lose. The names
         // are made durable with the index, at sync.
-        let mut written: Vec<(u64, u64, String, usize)> = Vec::with_capacity(encoded.len());
+        let mut written: Vec<(u64, u64, String, PathBuf, usize)> =
+            Vec::with_capacity(encoded.len());
         for (sequence, t_ns, png) in encoded {
             let name = recorder_file_name(sequence, t_ns);
             let tmp = self.dir.join(format!(".{name}.tmp"));
@@ -468,15 +469,14 @@ impl Writer {
             };
             let png = png.map_err(|e| write(std::io::Error::other(e.to_string())))?;
             std::fs::write(&tmp, &png).map_err(write)?;
-            written.push((sequence, t_ns, name, png.len()));
+            written.push((sequence, t_ns, name, tmp, png.len()));
         }
         flush_file_system(&self.index).map_err(|source| FrameError::Write {
             path: self.dir.clone(),
             source,
         })?;
-        for (sequence, t_ns, name, bytes) in written {
+        for (sequence, t_ns, name, tmp, bytes) in written {
             let path = self.dir.join(&name);
-            let tmp = self.dir.join(format!(".{name}.tmp"));
             std::fs::rename(&tmp, &path).map_err(|source| FrameError::Write {
                 path: path.clone(),
                 source,
