@@ -981,7 +981,21 @@ fn resume_refuses_damage_that_no_kill_leaves() {
         format!("{{\"seq\":{seq},\"t_ns\":{t_ns},\"kind\":\"{kind}\"{extra}}}")
     };
     let last_t = |n: usize| events[n - 1]["t_ns"].as_u64().unwrap();
+    let newer_format = [
+        &[lines[0].replace("\"journal_format\":1,", "\"journal_format\":99,")][..],
+        &lines[1..],
+    ]
+    .concat();
+    assert_ne!(
+        newer_format[0], lines[0],
+        "session_start carries its format"
+    );
     let cases: Vec<(&str, Vec<String>, &str)> = vec![
+        (
+            "newer",
+            newer_format,
+            "the journal is format 99 and this accom reads format 1",
+        ),
         (
             "cut",
             lines[..first_end].to_vec(),
@@ -1009,7 +1023,7 @@ fn resume_refuses_damage_that_no_kill_leaves() {
                     in_last_trial,
                     last_t(in_last_trial) + 1,
                     "trial_end",
-                    ",\"trial\":99,\"frames_on_disk\":0",
+                    ",\"trial\":99,\"stimulus_onset_ns\":0,\"frames_on_disk\":0",
                 )][..],
             ]
             .concat(),

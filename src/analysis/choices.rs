@@ -9,6 +9,7 @@ use super::AnalysisError;
 use super::export::write_table;
 use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
+use crate::record::event::JournalEvent;
 use crate::record::store::{SessionInfo, write_atomically};
 use crate::record::{EVENTS_JSONL, SCHEDULE_CSV, integrity};
 
@@ -120,34 +121,31 @@ pub fn read_answers(dir: &Path) -> Result<Vec<AnsweredTrial>, AnalysisError> {
     let events = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))?;
     let mut answers: Vec<AnsweredTrial> = Vec::new();
     for (line, e) in events.iter().enumerate() {
-        if e["kind"] != "choice" {
+        let JournalEvent::Choice(c) = &e.event else {
             continue;
-        }
-        let bad = |problem: &str| AnalysisError::Bad {
-            path: dir.join(EVENTS_JSONL),
-            line: line + 1,
-            problem: problem.to_string(),
         };
-        let text = |k: &str| e[k].as_str().map(str::to_string).ok_or_else(|| bad(k));
-        let pairing = text("pairing")?;
-        let (first, second) = pairing
+        let (first, second) = c
+            .pairing
             .split_once("-vs-")
-            .ok_or_else(|| bad("the pairing is not FIRST-vs-SECOND"))?;
-        let chosen_method = text("chosen_method")?;
+            .ok_or_else(|| AnalysisError::Bad {
+                path: dir.join(EVENTS_JSONL),
+                line: line + 1,
+                problem: "the pairing is not FIRST-vs-SECOND".into(),
+            })?;
         let answer = AnsweredTrial {
             subject: info.subject.clone(),
             protocol: info.protocol_name.clone(),
-            trial: e["trial"].as_u64().ok_or_else(|| bad("trial"))?,
+            trial: c.trial as u64,
             choice: Choice {
                 first: first.to_string(),
                 second: second.to_string(),
-                focus_d: e["focus_d"].as_f64().ok_or_else(|| bad("focus_d"))?,
-                chose_first: chosen_method == first,
+                focus_d: c.focus_d,
+                chose_first: c.chosen_method == first,
             },
-            first_shown: text("first_method")?,
-            second_shown: text("second_method")?,
-            chosen_method,
-            response_s: e["response_s"].as_f64().unwrap_or(f64::NAN),
+            first_shown: c.first_method.clone(),
+            second_shown: c.second_method.clone(),
+            chosen_method: c.chosen_method.clone(),
+            response_s: c.response_s,
         };
         answers.retain(|a| a.trial != answer.trial);
         answers.push(answer);

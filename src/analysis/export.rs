@@ -23,6 +23,7 @@ use super::traces::{
     trace_trial,
 };
 use crate::plot::{Panel, Series, XScale, grid_panels};
+use crate::record::event::JournalEvent;
 use crate::record::protocol::{ConditionKind, Protocol, Timing};
 use crate::record::schedule::read_csv;
 use crate::record::store::SessionInfo;
@@ -61,7 +62,7 @@ pub fn load_session(
     let (scan, problems) = integrity::check_session(dir, schedule.len())?;
     let problems = integrity::accept(dir, problems, options.allow_incomplete, EXPORT_HINT)
         .map_err(SessionError::from)?;
-    let events = scan.values();
+    let events = scan.entries();
     let frames_path = &source.frames_csv;
     if !frames_path.exists() {
         return Err(AnalysisError::NotExtracted {
@@ -72,9 +73,9 @@ pub fn load_session(
     let frames = read_frames_csv(frames_path)?;
     // The last complete attempt of each trial (a re-run trial ended once).
     let mut onsets: BTreeMap<usize, f64> = BTreeMap::new();
-    for e in events.iter().filter(|e| e["kind"] == "trial_end") {
-        if let (Some(trial), Some(onset)) = (e["trial"].as_u64(), e["stimulus_onset_ns"].as_u64()) {
-            onsets.insert(trial as usize, onset as f64 * 1e-9);
+    for e in &events {
+        if let JournalEvent::TrialEnd(end) = &e.event {
+            onsets.insert(end.trial, end.stimulus_onset_ns as f64 * 1e-9);
         }
     }
     let trials = schedule

@@ -29,6 +29,7 @@ use crate::extract::live::{LiveCounts, LiveMeasure};
 use crate::extract::overlay::overlay_image;
 use crate::extract::pipeline::FrameRecord;
 use crate::hardware::camera::GrayFrame;
+use crate::record::event::{Entry, JournalEvent, LensSet, PhaseOnset, TrialSummary};
 use crate::record::journal::Event;
 
 /// What the monitor knows of the session before it starts.
@@ -107,19 +108,6 @@ pub struct LoopReading {
 /// Frames a steady window may miss (a blink) and still count as steady.
 const STEADY_VALID_FRACTION: f64 = 0.8;
 
-/// A trial's live summary (journaled as `live_trial`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct TrialSummary {
-    pub trial: usize,
-    pub condition: String,
-    pub frames_measured: u64,
-    pub frames_valid: u64,
-    pub baseline_refraction_d: Option<f64>,
-    /// Mean accommodation over the second half of the stimulus phase, D.
-    pub late_stimulus_accommodation_d: Option<f64>,
-    pub stimulus_demand_d: f64,
-}
-
 /// One trial as it is being measured.
 #[derive(Debug, Clone)]
 struct TrialLive {
@@ -176,7 +164,7 @@ struct State {
     alert_log: VecDeque<AlertEntry>,
     summaries: VecDeque<TrialSummary>,
     readings: VecDeque<LoopReading>,
-    journal: Vec<(String, Value)>,
+    journal: Vec<JournalEvent>,
     ring: EventRing,
     ended: bool,
 }
@@ -232,19 +220,17 @@ impl Monitor {
 
     /// A journal event as written (with `seq`): places phases and trials on the
     /// timeline, raises the event-based alerts, and streams it.
-    pub fn session_event(&self, event: &Value) {
+    pub fn session_event(&self, entry: &Entry) {
         let mut s = self.lock();
-        s.ring.push("session", event);
-        let kind = event["kind"].as_str().unwrap_or("");
-        let trial = event["trial"].as_u64().map(|t| t as usize);
-        let t_ns = event["t_ns"].as_u64().unwrap_or(0);
-        match (kind, trial) {
-            ("trial_start", Some(trial)) => {
+        if let Ok(data) = serde_json::to_value(entry) {
+            s.ring.push("session", &data);
+        }
+        let t_ns = entry.t_ns;
+        match &entry.event {
+            JournalEvent::TrialStart(start) => {
                 let live = TrialLive {
-                    condition: event["condition"].as_str().unwrap_or("").to_string(),
-                    stimulus_demand_d: event["stimulus_demand_d"]
-                        .as_f64()
-                        .unwrap_or(s.setup.fixation_d),
+                    condition: start.condition.clone(),
+                    stimulus_demand_d: start.stimulus_demand_d,
                     onset_ns: None,
                     fixation: Vec::new(),
                     baseline_d: None,
@@ -252,14 +238,18 @@ impl Monitor {
                     valid: 0,
                     late_stimulus: Vec::new(),
                 };
-                s.trials.insert(trial, live);
+                s.trials.insert(start.trial, live);
                 while s.trials.len() > KEPT_TRIALS {
                     s.trials.pop_first();
                 }
             }
-            ("phase_onset", Some(trial)) => {
-                let visible_ns = event["visible_ns"].as_u64().unwrap_or(t_ns);
-                let phase = event["phase"].as_str().unwrap_or("").to_string();
+            JournalEvent::PhaseOnset(PhaseOnset {
+                trial: Some(trial),
+                phase,
+                flip,
+                ..
+            }) => {
+                let (trial, visible_ns, phase) = (*trial, flip.visible_ns, phase.clone());
                 if phase == "stimulus" || phase == "first" {
                     if let Some(live) = s.trials.get_mut(&trial) {
                         live.onset_ns = Some(visible_ns);
@@ -270,9 +260,9 @@ impl Monitor {
                     s.phases.pop_front();
                 }
             }
-            ("trial_end", Some(trial)) => s.summarise(trial),
-            ("camera_stalled", _) => {
-                let since_s = ns_to_s(event["last_frame_ns"].as_u64().unwrap_or(t_ns));
+            JournalEvent::TrialEnd(end) => s.summarise(end.trial),
+            JournalEvent::CameraStalled { last_frame_ns } => {
+                let since_s = ns_to_s(*last_frame_ns);
                 s.change(AlertChange::Raised(Alert {
                     kind: AlertKind::CameraStalled,
                     since_s,
@@ -280,20 +270,21 @@ impl Monitor {
                         .into(),
                 }));
             }
-            ("camera_resumed", _) => s.change(AlertChange::Cleared {
+            JournalEvent::CameraResumed { .. } => s.change(AlertChange::Cleared {
                 kind: AlertKind::CameraStalled,
                 at_s: ns_to_s(t_ns),
             }),
-            ("lens_set", _) => {
-                let took_ms = event["done_ns"]
-                    .as_u64()
-                    .zip(event["commanded_ns"].as_u64())
-                    .map(|(d, c)| d.saturating_sub(c) as f64 * 1e-6);
-                if let Some(took_ms) = took_ms.filter(|ms| *ms > s.setup.lens_settle_ms) {
+            JournalEvent::LensSet(LensSet {
+                power_d,
+                commanded_ns,
+                done_ns,
+                ..
+            }) => {
+                let took_ms = done_ns.saturating_sub(*commanded_ns) as f64 * 1e-6;
+                if took_ms > s.setup.lens_settle_ms {
                     let message = format!(
-                        "the lens took {took_ms:.1} ms to set {:+.2} D, longer than its {:.1} ms \
-                         settle time",
-                        event["power_d"].as_f64().unwrap_or(f64::NAN),
+                        "the lens took {took_ms:.1} ms to set {power_d:+.2} D, longer than its \
+                         {:.1} ms settle time",
                         s.setup.lens_settle_ms
                     );
                     // A late set is a moment, not a state: raised, never active.
@@ -304,7 +295,7 @@ impl Monitor {
                     }));
                 }
             }
-            ("session_end", _) => s.ended = true,
+            JournalEvent::SessionEnd { .. } => s.ended = true,
             _ => {}
         }
     }
@@ -367,18 +358,7 @@ impl Monitor {
     /// `t_ns` (the caller's clock, so the journal stays in time order).
     pub fn take_journal_events(&self, t_ns: u64) -> Vec<Event> {
         let pending = std::mem::take(&mut self.lock().journal);
-        pending
-            .into_iter()
-            .map(|(kind, fields)| {
-                let mut event = Event::new(t_ns, &kind);
-                if let Value::Object(map) = fields {
-                    for (k, v) in map {
-                        event = event.with(&k, v);
-                    }
-                }
-                event
-            })
-            .collect()
+        pending.into_iter().map(|e| Event::at(t_ns, e)).collect()
     }
 
     /// Stream events from `cursor` (see [`EventRing::after`]).
@@ -623,9 +603,7 @@ impl State {
             late_stimulus_accommodation_d: mean(live.late_stimulus.iter().copied()),
             stimulus_demand_d: live.stimulus_demand_d,
         };
-        if let Ok(fields) = serde_json::to_value(&summary) {
-            self.journal.push(("live_trial".into(), fields));
-        }
+        self.journal.push(JournalEvent::LiveTrial(summary.clone()));
         self.summaries.push_back(summary);
         while self.summaries.len() > KEPT_SUMMARIES {
             self.summaries.pop_front();
@@ -665,15 +643,12 @@ impl State {
                 }
             }
         };
-        self.journal.push((
-            "live_alert".into(),
-            json!({
-                "alert": entry.kind,
-                "raised": entry.raised,
-                "at_ns": (entry.at_s * 1e9).round() as u64,
-                "message": entry.message,
-            }),
-        ));
+        self.journal.push(JournalEvent::LiveAlert {
+            alert: entry.kind.as_str().to_string(),
+            raised: entry.raised,
+            at_ns: (entry.at_s * 1e9).round() as u64,
+            message: entry.message.clone(),
+        });
         let data = json!({ "alert": entry.kind, "raised": entry.raised, "at_s": entry.at_s, "message": entry.message });
         self.ring.push("alert", &data);
         self.alert_log.push_back(entry);
@@ -769,37 +744,77 @@ mod tests {
         }
     }
 
-    fn event(t_ns: u64, kind: &str, fields: Value) -> Value {
-        let mut e = json!({ "t_ns": t_ns, "kind": kind, "seq": 0 });
-        if let (Value::Object(e), Value::Object(f)) = (&mut e, fields) {
-            e.extend(f);
+    fn event(t_ns: u64, event: JournalEvent) -> Entry {
+        Entry {
+            seq: 0,
+            t_ns,
+            event,
         }
-        e
+    }
+
+    fn trial_start(trial: usize, condition: &str, stimulus_demand_d: f64) -> JournalEvent {
+        JournalEvent::TrialStart(crate::record::event::TrialStart {
+            trial,
+            condition: condition.into(),
+            method: None,
+            stimulus: "sharp".into(),
+            lens_power_d: 1.5,
+            fixation_lens_power_d: 1.5,
+            stimulus_demand_d,
+            block: 1,
+            repeat: 1,
+            attempt: 1,
+            delta_d: Some(stimulus_demand_d - 1.5),
+            second_method: None,
+            focus_d: None,
+            second_stimulus: None,
+        })
+    }
+
+    fn onset(trial: usize, phase: &str, visible_ns: u64) -> JournalEvent {
+        JournalEvent::PhaseOnset(PhaseOnset {
+            trial: Some(trial),
+            phase: phase.into(),
+            screen: "sharp".into(),
+            retinal_scale: None,
+            requested_ns: Some(visible_ns),
+            flip: crate::record::event::FlipTiming {
+                visible_ns,
+                target_msc: None,
+                msc: None,
+                missed_refreshes: None,
+            },
+        })
+    }
+
+    fn lens_set(power_d: f64, commanded_ns: u64, done_ns: u64) -> JournalEvent {
+        JournalEvent::LensSet(LensSet {
+            trial: Some(1),
+            purpose: "stimulus".into(),
+            power_d,
+            readback_d: power_d,
+            commanded_ns,
+            done_ns,
+            settled_ns: done_ns,
+        })
+    }
+
+    fn trial_end(trial: usize) -> JournalEvent {
+        JournalEvent::TrialEnd(crate::record::event::TrialEnd {
+            trial,
+            stimulus_onset_ns: 0,
+            frames_on_disk: 0,
+            blank_ns: None,
+        })
     }
 
     #[test]
     fn frames_get_their_phase_demand_and_accommodation_from_the_baseline() {
         let m = Monitor::with_setup(setup());
-        m.session_event(&event(
-            0,
-            "trial_start",
-            json!({ "trial": 1, "condition": "real-change", "stimulus_demand_d": 2.5 }),
-        ));
-        m.session_event(&event(
-            0,
-            "phase_onset",
-            json!({ "trial": 1, "phase": "fixation", "visible_ns": 0 }),
-        ));
-        m.session_event(&event(
-            1000 * MS,
-            "phase_onset",
-            json!({ "trial": 1, "phase": "stimulus", "visible_ns": 1000 * MS }),
-        ));
-        m.session_event(&event(
-            3000 * MS,
-            "phase_onset",
-            json!({ "trial": 1, "phase": "blank", "visible_ns": 3000 * MS }),
-        ));
+        m.session_event(&event(0, trial_start(1, "real-change", 2.5)));
+        m.session_event(&event(0, onset(1, "fixation", 0)));
+        m.session_event(&event(1000 * MS, onset(1, "stimulus", 1000 * MS)));
+        m.session_event(&event(3000 * MS, onset(1, "blank", 3000 * MS)));
         // Refraction −1 D while fixating (the baseline), −2 D from 1.5 s: 1 D more
         // accommodation than at baseline, on the fixation plane's 1.5 D.
         for k in 0..100u64 {
@@ -807,7 +822,7 @@ mod tests {
             let r = if t_ns < 1500 * MS { -1.0 } else { -2.0 };
             m.measured(frame(k, t_ns, Some(r)));
         }
-        m.session_event(&event(3300 * MS, "trial_end", json!({ "trial": 1 })));
+        m.session_event(&event(3300 * MS, trial_end(1)));
         let state = m.state_json();
         let trace = state["trace"].as_array().unwrap();
         let at = |t_s: f64| {
@@ -852,12 +867,11 @@ mod tests {
     #[test]
     fn the_second_trial_uses_the_first_baseline_until_its_own_onset() {
         let m = Monitor::with_setup(setup());
-        for (trial, start) in [(1u64, 0u64), (2, 4000)] {
-            let fields = json!({ "trial": trial, "condition": "c", "stimulus_demand_d": 1.5 });
-            m.session_event(&event(start * MS, "trial_start", fields));
+        for (trial, start) in [(1, 0u64), (2, 4000)] {
+            m.session_event(&event(start * MS, trial_start(trial, "c", 1.5)));
             for (phase, at) in [("fixation", 0), ("stimulus", 1000), ("blank", 3000)] {
-                let f = json!({ "trial": trial, "phase": phase, "visible_ns": (start + at) * MS });
-                m.session_event(&event((start + at) * MS, "phase_onset", f));
+                let t_ns = (start + at) * MS;
+                m.session_event(&event(t_ns, onset(trial, phase, t_ns)));
             }
         }
         m.measured(frame(0, 900 * MS, Some(-1.0)));
@@ -873,20 +887,24 @@ mod tests {
     #[test]
     fn session_events_raise_and_clear_alerts() {
         let m = Monitor::with_setup(setup());
+        let last_frame_ns = 3900 * MS;
         m.session_event(&event(
             5000 * MS,
-            "camera_stalled",
-            json!({ "last_frame_ns": 3900 * MS }),
+            JournalEvent::CameraStalled { last_frame_ns },
         ));
         let state = m.state_json();
         assert_eq!(state["alerts"]["active"][0]["kind"], "camera_stalled");
         let since_s = state["alerts"]["active"][0]["since_s"].as_f64().unwrap();
         assert!((since_s - 3.9).abs() < 1e-9, "{since_s}");
-        m.session_event(&event(6000 * MS, "camera_resumed", json!({})));
-        let late = json!({ "power_d": 2.0, "commanded_ns": 7000 * MS, "done_ns": 7040 * MS });
-        m.session_event(&event(7000 * MS, "lens_set", late));
-        let on_time = json!({ "power_d": 2.0, "commanded_ns": 8000 * MS, "done_ns": 8010 * MS });
-        m.session_event(&event(8000 * MS, "lens_set", on_time));
+        let stalled_ms = 2100.0;
+        m.session_event(&event(
+            6000 * MS,
+            JournalEvent::CameraResumed { stalled_ms },
+        ));
+        let late = lens_set(2.0, 7000 * MS, 7040 * MS);
+        m.session_event(&event(7000 * MS, late));
+        let on_time = lens_set(2.0, 8000 * MS, 8010 * MS);
+        m.session_event(&event(8000 * MS, on_time));
         let state = m.state_json();
         assert!(state["alerts"]["active"].as_array().unwrap().is_empty());
         let recent: Vec<(String, bool)> = state["alerts"]["recent"]

@@ -17,9 +17,8 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use serde_json::Value;
-
-use super::journal::parse_event;
+use super::event::{Entry, JournalEvent};
+use super::journal::{check_format, parse_event};
 use super::{EVENTS_JSONL, FRAMES_DIR, SessionError};
 use crate::hardware::camera::image_dir::{
     TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, read_index,
@@ -55,12 +54,12 @@ impl fmt::Display for Problem {
 /// The events of a journal that could be read (each with its line) and what is wrong.
 #[derive(Debug, Clone, Default)]
 pub struct JournalScan {
-    pub events: Vec<(usize, Value)>,
+    pub events: Vec<(usize, Entry)>,
     pub problems: Vec<Problem>,
 }
 
 impl JournalScan {
-    pub fn values(&self) -> Vec<Value> {
+    pub fn entries(&self) -> Vec<Entry> {
         self.events.iter().map(|(_, e)| e.clone()).collect()
     }
 }
@@ -113,7 +112,7 @@ pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
                 continue;
             }
         };
-        let seq = event["seq"].as_u64().unwrap_or_default();
+        let seq = event.seq;
         if let Some(first) = seen.get(&seq) {
             scan.problems.push(problem(
                 line,
@@ -138,17 +137,23 @@ pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
                 false,
             ));
         }
-        if scan.events.is_empty() && (seq != 0 || event["kind"] != "session_start") {
-            scan.problems.push(problem(
-                line,
-                format!(
-                    "the journal begins with {} (seq {seq}), not session_start: its start is lost",
-                    event["kind"]
-                ),
-                false,
-            ));
+        if scan.events.is_empty() {
+            if seq != 0 || !matches!(event.event, JournalEvent::SessionStart(_)) {
+                scan.problems.push(problem(
+                    line,
+                    format!(
+                        "the journal begins with {} (seq {seq}), not session_start: its start \
+                         is lost",
+                        event.kind()
+                    ),
+                    false,
+                ));
+            }
+            if let Err(newer) = check_format(&event) {
+                scan.problems.push(problem(line, newer, false));
+            }
         }
-        let t_ns = event["t_ns"].as_u64().unwrap_or_default();
+        let t_ns = event.t_ns;
         if t_ns > MAX_SESSION_CLOCK_NS {
             scan.problems.push(problem(
                 line,
@@ -188,10 +193,11 @@ pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
 fn check_trials(path: &Path, schedule_trials: usize, scan: &JournalScan) -> Vec<Problem> {
     let mut problems = Vec::new();
     let mut ended: BTreeMap<usize, usize> = BTreeMap::new();
-    for (line, e) in scan.events.iter().filter(|(_, e)| e["kind"] == "trial_end") {
-        let Some(trial) = e["trial"].as_u64().map(|t| t as usize) else {
+    for (line, e) in &scan.events {
+        let JournalEvent::TrialEnd(end) = &e.event else {
             continue;
         };
+        let trial = end.trial;
         let what = if !(1..=schedule_trials).contains(&trial) {
             format!(
                 "trial_end of trial {trial}, which the schedule ({schedule_trials} trials) does not have"
@@ -348,7 +354,7 @@ pub fn check_frames_against_journal(
     let journal_end_ns = scan
         .events
         .iter()
-        .filter_map(|(_, e)| e["t_ns"].as_u64())
+        .map(|(_, e)| e.t_ns)
         .filter(|t| *t <= MAX_SESSION_CLOCK_NS)
         .max()
         .unwrap_or(0);
@@ -379,7 +385,7 @@ pub fn check_frames_against_journal(
     let in_break = scan
         .events
         .last()
-        .is_some_and(|(_, e)| e["kind"] == "break_start");
+        .is_some_and(|(_, e)| matches!(e.event, JournalEvent::BreakStart { .. }));
     let past_ns = last_frame_ns.saturating_sub(journal_end_ns);
     if past_ns > one_trial_ns && !in_break {
         problems.push(Problem {
@@ -469,9 +475,9 @@ mod tests {
         (dir, path)
     }
 
-    const START: &str = r#"{"seq":0,"t_ns":0,"kind":"session_start"}"#;
-    const A: &str = r#"{"seq":1,"t_ns":5,"kind":"trial_start","trial":1}"#;
-    const B: &str = r#"{"seq":2,"t_ns":9,"kind":"trial_end","trial":1}"#;
+    const START: &str = r#"{"seq":0,"t_ns":0,"kind":"session_start","journal_format":1,"subject":"s","protocol":"p","seed":1,"trials":1,"simulated":true,"accom_version":"0","git_revision":"x"}"#;
+    const A: &str = r#"{"seq":1,"t_ns":5,"kind":"trial_start","trial":1,"condition":"c","method":null,"stimulus":"i","lens_power_d":1.5,"fixation_lens_power_d":1.5,"stimulus_demand_d":1.5,"block":1,"repeat":1,"attempt":1}"#;
+    const B: &str = r#"{"seq":2,"t_ns":9,"kind":"trial_end","trial":1,"stimulus_onset_ns":6,"frames_on_disk":0}"#;
 
     #[test]
     fn frames_far_past_the_journal_or_beyond_the_clock_are_damage_but_not_in_a_break() {
@@ -509,7 +515,7 @@ mod tests {
         // And in the journal.
         let (_late_dir, late) = journal(&[
             START,
-            r#"{"seq":1,"t_ns":18446744073709551615,"kind":"warning"}"#,
+            r#"{"seq":1,"t_ns":18446744073709551615,"kind":"warning","message":"m"}"#,
         ]);
         let scan = scan_journal(&late).unwrap();
         assert!(

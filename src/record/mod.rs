@@ -12,6 +12,7 @@
 //! its column sidecar (`columns`).
 
 pub mod columns;
+pub mod event;
 pub mod integrity;
 pub mod journal;
 pub mod lock;

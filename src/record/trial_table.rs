@@ -10,6 +10,7 @@ use serde_json::Value;
 
 use super::SessionError;
 use super::columns::{ABORTED, COMPLETE, CUT_OFF, TRIALS as COLUMNS};
+use super::event::{Entry, JournalEvent, PhaseOnset};
 use super::journal::read_journal;
 use crate::base::columns::{sidecar_json, sidecar_path};
 
@@ -59,11 +60,11 @@ struct TrialRow {
 
 /// A journal field as table text: strings as they are, numbers as JSON writes them,
 /// booleans as 1/0, nothing for null or missing.
-fn text(value: &Value) -> String {
-    match value {
+fn text(value: impl Into<Value>) -> String {
+    match value.into() {
         Value::Null => String::new(),
-        Value::String(s) => s.clone(),
-        Value::Bool(b) => u8::from(*b).to_string(),
+        Value::String(s) => s,
+        Value::Bool(b) => u8::from(b).to_string(),
         other => other.to_string(),
     }
 }
@@ -82,10 +83,10 @@ fn is_onset_phase(phase: &str) -> bool {
 }
 
 /// `trials.csv` text from a session's journal; `session` is the folder's name.
-pub fn trials_csv(events: &[Value], session: &str) -> String {
-    let comparison = events
-        .iter()
-        .any(|e| e["kind"] == "trial_start" && e.get("second_method").is_some());
+pub fn trials_csv(events: &[Entry], session: &str) -> String {
+    let comparison = events.iter().any(
+        |e| matches!(&e.event, JournalEvent::TrialStart(start) if start.second_method.is_some()),
+    );
     let mut common = TrialRow {
         session: session.to_string(),
         ..TrialRow::default()
@@ -95,27 +96,24 @@ pub fn trials_csv(events: &[Value], session: &str) -> String {
     let mut open: BTreeMap<u64, usize> = BTreeMap::new();
     let mut lens_set: BTreeMap<u64, (u64, u64, u64)> = BTreeMap::new();
     for e in events {
-        let trial = e["trial"].as_u64();
+        let trial = e.trial().map(|t| t as u64);
         let row = trial.and_then(|t| open.get(&t).copied());
-        match e["kind"].as_str().unwrap_or_default() {
-            "session_start" => {
-                common.subject = text(&e["subject"]);
-                common.protocol = text(&e["protocol"]);
-                common.seed = text(&e["seed"]);
-                common.simulated = text(&e["simulated"]);
-                common.accom_version = text(&e["accom_version"]);
-                common.git_revision = text(&e["git_revision"]);
+        match &e.event {
+            JournalEvent::SessionStart(start) => {
+                common.subject = start.subject.clone();
+                common.protocol = start.protocol.clone();
+                common.seed = text(start.seed);
+                common.simulated = text(start.simulated);
+                common.accom_version = start.accom_version.clone();
+                common.git_revision = start.git_revision.clone();
             }
             // A resume (maybe by another build): its attempts carry its version.
-            "session_resume" if e.get("accom_version").is_some() => {
-                common.accom_version = text(&e["accom_version"]);
-                common.git_revision = text(&e["git_revision"]);
+            JournalEvent::SessionResume(resume) => {
+                common.accom_version = resume.accom_version.clone();
+                common.git_revision = resume.git_revision.clone();
             }
-            "trial_start" => {
-                let Some(t) = trial else { continue };
-                let attempt = e["attempt"].as_u64().unwrap_or(1);
-                let t_ns = e["t_ns"].as_u64().unwrap_or(0);
-                let optional = |key: &str| comparison.then(|| text(&e[key]));
+            JournalEvent::TrialStart(start) => {
+                let t = start.trial as u64;
                 rows.push(TrialRow {
                     subject: common.subject.clone(),
                     session: common.session.clone(),
@@ -123,24 +121,20 @@ pub fn trials_csv(events: &[Value], session: &str) -> String {
                     seed: common.seed.clone(),
                     simulated: common.simulated.clone(),
                     trial: t,
-                    attempt,
+                    attempt: start.attempt as u64,
                     outcome: CUT_OFF,
-                    condition: text(&e["condition"]),
-                    method: text(&e["method"]),
-                    delta_d: text(&e["delta_d"]),
-                    stimulus: text(&e["stimulus"]),
-                    lens_power_d: text(&e["lens_power_d"]),
-                    fixation_lens_power_d: text(&e["fixation_lens_power_d"]),
-                    stimulus_demand_d: if e.get("stimulus_demand_d").is_some() {
-                        text(&e["stimulus_demand_d"])
-                    } else {
-                        text(&e["focus_d"])
-                    },
-                    block: text(&e["block"]),
-                    repeat: text(&e["repeat"]),
-                    trial_start_s: ns_to_s(t_ns),
-                    second_method: optional("second_method"),
-                    second_stimulus: optional("second_stimulus"),
+                    condition: start.condition.clone(),
+                    method: text(start.method.clone()),
+                    delta_d: text(start.delta_d),
+                    stimulus: start.stimulus.clone(),
+                    lens_power_d: text(start.lens_power_d),
+                    fixation_lens_power_d: text(start.fixation_lens_power_d),
+                    stimulus_demand_d: text(start.stimulus_demand_d),
+                    block: text(start.block),
+                    repeat: text(start.repeat),
+                    trial_start_s: ns_to_s(e.t_ns),
+                    second_method: comparison.then(|| text(start.second_method.clone())),
+                    second_stimulus: comparison.then(|| text(start.second_stimulus.clone())),
                     chosen: comparison.then(String::new),
                     chosen_method: comparison.then(String::new),
                     response_s: comparison.then(String::new),
@@ -151,48 +145,44 @@ pub fn trials_csv(events: &[Value], session: &str) -> String {
                 open.insert(t, rows.len() - 1);
                 lens_set.remove(&t);
             }
-            "lens_set" if e["purpose"] == "stimulus" => {
-                if let (Some(t), Some(c), Some(d), Some(s)) = (
-                    trial,
-                    e["commanded_ns"].as_u64(),
-                    e["done_ns"].as_u64(),
-                    e["settled_ns"].as_u64(),
-                ) {
-                    lens_set.insert(t, (c, d, s));
+            JournalEvent::LensSet(set) if set.purpose == "stimulus" => {
+                if let Some(t) = trial {
+                    lens_set.insert(t, (set.commanded_ns, set.done_ns, set.settled_ns));
                 }
             }
-            "phase_onset" if is_onset_phase(e["phase"].as_str().unwrap_or_default()) => {
+            JournalEvent::PhaseOnset(PhaseOnset {
+                phase,
+                requested_ns: Some(requested),
+                flip,
+                ..
+            }) if is_onset_phase(phase) => {
                 let Some(r) = row else { continue };
-                let (Some(requested), Some(visible)) =
-                    (e["requested_ns"].as_u64(), e["visible_ns"].as_u64())
-                else {
-                    continue;
-                };
+                let (requested, visible) = (*requested, flip.visible_ns);
                 let row = &mut rows[r];
                 row.onset_requested_s = ns_to_s(requested);
                 row.onset_s = ns_to_s(visible);
                 row.onset_delay_ms = ns_diff_ms(visible, requested);
-                row.onset_missed_refreshes = text(&e["missed_refreshes"]);
+                row.onset_missed_refreshes = text(flip.missed_refreshes);
                 if let Some((commanded, done, settled)) = trial.and_then(|t| lens_set.get(&t)) {
                     row.lens_set_ms = ns_diff_ms(*done, *commanded);
                     row.lens_settled_before_onset_ms = ns_diff_ms(visible, *settled);
                 }
             }
-            "choice" => {
+            JournalEvent::Choice(choice) => {
                 let Some(r) = row else { continue };
                 let row = &mut rows[r];
-                row.chosen = Some(text(&e["chosen"]));
-                row.chosen_method = Some(text(&e["chosen_method"]));
-                row.response_s = e["response_s"].as_f64().map(|s| format!("{s:.6}"));
+                row.chosen = Some(choice.chosen.clone());
+                row.chosen_method = Some(choice.chosen_method.clone());
+                row.response_s = Some(format!("{:.6}", choice.response_s));
             }
-            "trial_end" => {
+            JournalEvent::TrialEnd(end) => {
                 let Some(r) = row else { continue };
                 let row = &mut rows[r];
                 row.outcome = COMPLETE;
-                row.trial_end_s = ns_to_s(e["t_ns"].as_u64().unwrap_or(0));
-                row.frames_on_disk = text(&e["frames_on_disk"]);
+                row.trial_end_s = ns_to_s(e.t_ns);
+                row.frames_on_disk = text(end.frames_on_disk);
             }
-            "trial_aborted" => {
+            JournalEvent::TrialAborted { .. } => {
                 if let Some(r) = row
                     && rows[r].outcome == CUT_OFF
                 {
@@ -225,8 +215,12 @@ mod tests {
     use crate::base::table::{Row, read_rows};
     use serde_json::json;
 
-    fn journal(lines: &[Value]) -> Vec<Value> {
-        lines.to_vec()
+    /// Journal lines as a reader gets them (each must be a whole event of its kind).
+    fn journal(lines: &[Value]) -> Vec<Entry> {
+        lines
+            .iter()
+            .map(|l| serde_json::from_value(l.clone()).unwrap_or_else(|e| panic!("{l}: {e}")))
+            .collect()
     }
 
     #[derive(Debug, serde::Deserialize)]
@@ -244,26 +238,30 @@ mod tests {
     fn a_cut_off_attempt_a_complete_rerun_and_an_aborted_trial_each_get_a_row() {
         let events = journal(&[
             json!({"seq":0,"t_ns":0,"kind":"session_start","subject":"s1","protocol":"p",
-                   "seed":7,"simulated":true,"accom_version":"0.1.0","git_revision":"abc"}),
+                   "seed":7,"trials":2,"simulated":true,"accom_version":"0.1.0","git_revision":"abc"}),
             json!({"seq":1,"t_ns":1_000_000_000u64,"kind":"trial_start","trial":1,
                    "condition":"real-change","method":null,"stimulus":"sharp","lens_power_d":1.5,
+                   "fixation_lens_power_d":0.5,"stimulus_demand_d":2.5,"block":1,"repeat":1,
                    "attempt":1,"delta_d":1.0}),
-            json!({"seq":2,"t_ns":5_000_000_000u64,"kind":"session_resume"
-                   ,"accom_version":"0.2.0","git_revision":"def"}),
+            json!({"seq":2,"t_ns":5_000_000_000u64,"kind":"session_resume","first_trial":1,
+                   "trials_complete":0,"previous_end":"killed","forced":false,"changed":[],
+                   "accom_version":"0.2.0","git_revision":"def"}),
             json!({"seq":3,"t_ns":5_000_000_000u64,"kind":"trial_start","trial":1,
                    "condition":"real-change","method":null,"stimulus":"sharp","lens_power_d":1.5,
+                   "fixation_lens_power_d":0.5,"stimulus_demand_d":2.5,"block":1,"repeat":1,
                    "attempt":2,"delta_d":1.0}),
             json!({"seq":4,"t_ns":6_000_000_000u64,"kind":"lens_set","trial":1,"purpose":"stimulus",
-                   "commanded_ns":6_000_000_000u64,"done_ns":6_002_000_000u64,
+                   "power_d":1.5,"readback_d":1.5,"commanded_ns":6_000_000_000u64,"done_ns":6_002_000_000u64,
                    "settled_ns":6_012_000_000u64}),
             json!({"seq":5,"t_ns":6_100_000_000u64,"kind":"phase_onset","trial":1,
-                   "phase":"stimulus","requested_ns":6_020_000_000u64,
+                   "phase":"stimulus","screen":"sharp","requested_ns":6_020_000_000u64,
                    "visible_ns":6_030_000_000u64}),
             json!({"seq":6,"t_ns":9_000_000_000u64,"kind":"trial_end","trial":1,
-                   "frames_on_disk":120}),
+                   "stimulus_onset_ns":6_030_000_000u64,"frames_on_disk":120}),
             json!({"seq":7,"t_ns":9_000_000_001u64,"kind":"trial_start","trial":2,
                    "condition":"defocus-plus-lca","method":"chromablur","stimulus":"cb",
-                   "lens_power_d":0.5,"attempt":1,"delta_d":-1.0}),
+                   "lens_power_d":0.5,"fixation_lens_power_d":1.5,"stimulus_demand_d":0.5,
+                   "block":1,"repeat":1,"attempt":1,"delta_d":-1.0}),
             json!({"seq":8,"t_ns":9_500_000_000u64,"kind":"trial_aborted","trial":2,
                    "reason":"interrupted (Ctrl-C or a termination signal)"}),
         ]);
@@ -293,15 +291,19 @@ mod tests {
     fn a_comparison_session_has_the_choice_on_its_row() {
         let events = journal(&[
             json!({"seq":0,"t_ns":0,"kind":"session_start","subject":"s","protocol":"depth",
-                   "seed":1,"simulated":false,"accom_version":"0.1.0","git_revision":"abc"}),
+                   "seed":1,"trials":1,"simulated":false,"accom_version":"0.1.0","git_revision":"abc"}),
             json!({"seq":1,"t_ns":10,"kind":"trial_start","trial":1,"condition":"chromablur-vs-conventional",
                    "method":"chromablur","stimulus":"a","lens_power_d":0.0,"attempt":1,
+                   "fixation_lens_power_d":0.0,"stimulus_demand_d":2.0,"block":1,"repeat":1,
                    "second_method":"conventional","focus_d":2.0,"second_stimulus":"b"}),
-            json!({"seq":2,"t_ns":20,"kind":"phase_onset","trial":1,"phase":"first",
+            json!({"seq":2,"t_ns":20,"kind":"phase_onset","trial":1,"phase":"first","screen":"a",
                    "requested_ns":15_000_000,"visible_ns":20_000_000,"missed_refreshes":0}),
             json!({"seq":3,"t_ns":30,"kind":"choice","trial":1,"chosen":"second",
+                   "pairing":"chromablur-vs-conventional","focus_d":2.0,"pressed_ns":29,
+                   "first_method":"chromablur","second_method":"conventional",
                    "chosen_method":"conventional","response_s":0.75}),
-            json!({"seq":4,"t_ns":40,"kind":"trial_end","trial":1,"frames_on_disk":3}),
+            json!({"seq":4,"t_ns":40,"kind":"trial_end","trial":1,"stimulus_onset_ns":20,
+                   "frames_on_disk":3}),
         ]);
         let csv = trials_csv(&events, "x");
         assert!(undescribed(&csv, COLUMNS).is_empty(), "{csv}");

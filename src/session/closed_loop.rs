@@ -18,6 +18,7 @@ use std::time::Duration;
 
 use crate::base::robust::nearest_rank;
 use crate::monitor::live::{LoopReading, Monitor};
+use crate::record::event::{ClosedLoopFrame, ClosedLoopSummary, JournalEvent};
 use crate::record::journal::Event;
 use crate::record::protocol::{ConditionKind, Protocol};
 use crate::record::schedule::Trial;
@@ -177,27 +178,28 @@ impl<'a> FocusTracker<'a> {
             let latency_ms = on_screen_ns.saturating_sub(d.reading.capture_ns) as f64 * 1e-6;
             self.latencies_ms.push(latency_ms);
             let turned = flipped && k + 1 == count;
-            let mut event = Event::new(at_ns, "closed_loop_frame")
-                .trial(self.trial)
-                .with("sequence", d.reading.sequence)
-                .with("capture_ns", d.reading.capture_ns)
-                .with("measured_ns", d.reading.ready_ns)
-                .with("measure_ms", d.reading.measure_ms)
-                .with("decided_ns", d.decided_ns)
-                .with("on_screen_ns", on_screen_ns)
-                .with("latency_ms", latency_ms)
-                .with("accommodation_d", d.reading.accommodation_d)
-                .with("eye_focus_d", d.eye_focus_d)
-                .with("state_d", self.states[d.state])
-                .with("clamped", d.clamped)
-                .with("flipped", turned);
-            if d.eye_focus_d.is_none() {
-                event = event.with("held", d.reading.reason);
-            }
-            if turned {
-                event = event.with("image", self.image(d.state));
-            }
-            events.push(event);
+            let frame = ClosedLoopFrame {
+                trial: self.trial,
+                sequence: d.reading.sequence,
+                capture_ns: d.reading.capture_ns,
+                measured_ns: d.reading.ready_ns,
+                measure_ms: d.reading.measure_ms,
+                decided_ns: d.decided_ns,
+                on_screen_ns,
+                latency_ms,
+                accommodation_d: d.reading.accommodation_d,
+                eye_focus_d: d.eye_focus_d,
+                state_d: self.states[d.state],
+                clamped: d.clamped,
+                flipped: turned,
+                held: d
+                    .eye_focus_d
+                    .is_none()
+                    .then(|| d.reading.reason.to_string()),
+                image: turned.then(|| self.image(d.state)),
+                flip: None,
+            };
+            events.push(Event::at(at_ns, JournalEvent::ClosedLoopFrame(frame)));
         }
         events
     }
@@ -207,16 +209,18 @@ impl<'a> FocusTracker<'a> {
     pub fn summary(&mut self, at_ns: u64) -> Event {
         self.latencies_ms.sort_by(f64::total_cmp);
         let quantile = |q: f64| nearest_rank(&self.latencies_ms, q);
-        Event::new(at_ns, "closed_loop_summary")
-            .trial(self.trial)
-            .with("frames", self.frames)
-            .with("flips", self.flips)
-            .with("held", self.held)
-            .with("clamped", self.clamped)
-            .with("latency_p50_ms", quantile(0.5))
-            .with("latency_p99_ms", quantile(0.99))
-            .with("latency_max_ms", quantile(1.0))
-            .with("last_state_d", self.states[self.shown])
+        let summary = ClosedLoopSummary {
+            trial: self.trial,
+            frames: self.frames,
+            flips: self.flips,
+            held: self.held,
+            clamped: self.clamped,
+            latency_p50_ms: quantile(0.5),
+            latency_p99_ms: quantile(0.99),
+            latency_max_ms: quantile(1.0),
+            last_state_d: self.states[self.shown],
+        };
+        Event::at(at_ns, JournalEvent::ClosedLoopSummary(summary))
     }
 }
 

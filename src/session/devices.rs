@@ -35,6 +35,7 @@ use crate::hardware::sim::autorefractor::Instrument;
 use crate::hardware::sim::retina::RetinalImage;
 use crate::hardware::sim::subject::SimSubject;
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::record::event::JournalEvent;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::Trial;
@@ -178,19 +179,19 @@ fn window_plan(rig: &Rig) -> Option<WindowPlan> {
 fn exchange_event(clock: &dyn Clock, x: &LensExchange<'_>) -> [Event; 2] {
     let hex = |b: &[u8]| b.iter().map(|v| format!("{v:02x}")).collect::<String>();
     let now = clock.now_ns();
-    let command = Event::new(now, "lens_command")
-        .with("command", x.command)
-        .with("sent", hex(x.sent))
-        .with("attempt", x.attempt)
-        .with("drained", x.drained);
-    let mut reply = Event::new(now, "lens_reply")
-        .with("command", x.command)
-        .with("reply", hex(x.reply))
-        .with("round_trip_us", x.round_trip.as_micros() as u64);
-    if let Some(error) = &x.error {
-        reply = reply.with("error", error.clone());
-    }
-    [command, reply]
+    let command = JournalEvent::LensCommand {
+        command: x.command.to_string(),
+        sent: hex(x.sent),
+        attempt: x.attempt as u64,
+        drained: x.drained as u64,
+    };
+    let reply = JournalEvent::LensReply {
+        command: x.command.to_string(),
+        reply: hex(x.reply),
+        round_trip_us: x.round_trip.as_micros() as u64,
+        error: x.error.clone(),
+    };
+    [Event::at(now, command), Event::at(now, reply)]
 }
 
 /// What shows a session's stimuli and reads its keys.
@@ -238,9 +239,11 @@ impl SessionDisplay {
             .collect();
         let (late_journal, late_clock) = (journal.clone(), clock.clone());
         let late_hook: LateHook = Box::new(move |late| {
-            let event = Event::new(late_clock.now_ns(), "frame_late")
-                .with("tick_ns", late.t_ns)
-                .with("interval_ms", late.interval_ns as f64 * 1e-6);
+            let late = JournalEvent::FrameLate {
+                tick_ns: late.t_ns,
+                interval_ms: late.interval_ns as f64 * 1e-6,
+            };
+            let event = Event::at(late_clock.now_ns(), late);
             // A failing journal shows at the runner's next write, which stops.
             let _ = late_journal
                 .lock()
@@ -310,24 +313,24 @@ impl SessionDisplay {
                 let monitor = p.inner.window().monitor.name.clone();
                 Some(Box::new(move |now| {
                     let s = stats.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                    vec![
-                        Event::new(now, "display_timing")
-                            .with("monitor", monitor.clone())
-                            .with("flips", s.flips)
-                            .with("intervals", s.intervals)
-                            .with("late", s.late)
-                            .with("period_ms", s.period_ms)
-                            .with("mean_ms", s.mean_ms)
-                            .with("sd_ms", s.sd_ms)
-                            .with("min_ms", s.min_ms)
-                            .with("max_ms", s.max_ms)
-                            .with("blit_mean_ms", s.blit_mean_ms)
-                            .with("blit_max_ms", s.blit_max_ms)
-                            .with("sync", s.sync.clone())
-                            .with("measured_period_ms", s.measured_period_ms)
-                            .with("missed_flips", s.missed_flips)
-                            .with("missed_refreshes", s.missed_refreshes),
-                    ]
+                    let timing = crate::record::event::DisplayTiming {
+                        monitor: monitor.clone(),
+                        flips: s.flips,
+                        intervals: s.intervals,
+                        late: s.late,
+                        period_ms: s.period_ms,
+                        mean_ms: s.mean_ms,
+                        sd_ms: s.sd_ms,
+                        min_ms: s.min_ms,
+                        max_ms: s.max_ms,
+                        blit_mean_ms: s.blit_mean_ms,
+                        blit_max_ms: s.blit_max_ms,
+                        sync: s.sync.clone(),
+                        measured_period_ms: s.measured_period_ms,
+                        missed_flips: s.missed_flips,
+                        missed_refreshes: s.missed_refreshes,
+                    };
+                    vec![Event::at(now, JournalEvent::DisplayTiming(timing))]
                 }))
             }
         }
@@ -591,10 +594,15 @@ fn real_devices(
 ) -> Result<SessionDevices, SessionError> {
     let rig = inputs.rig;
     let (grabber, device, opened) = open_grabber(camera, plan.fps)?;
-    let mut event = Event::new(dyn_clock.now_ns(), "camera_open").with("device", device.clone());
-    for (key, value) in opened {
-        event = event.with(key, value);
-    }
+    let details = opened
+        .into_iter()
+        .map(|(key, value)| (key.to_string(), value))
+        .collect();
+    let opened = JournalEvent::CameraOpen {
+        device: device.clone(),
+        details,
+    };
+    let event = Event::at(dyn_clock.now_ns(), opened);
     journal
         .lock()
         .unwrap_or_else(|p| p.into_inner())

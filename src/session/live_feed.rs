@@ -8,8 +8,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use serde_json::Value;
-
 use crate::extract::calibration::Calibration;
 use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
 use crate::extract::pipeline::ExtractOptions;
@@ -18,6 +16,7 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::{Monitor, MonitorSetup};
 use crate::monitor::status::RunStatus;
+use crate::record::event::{Entry, JournalEvent, LensSet, PhaseOnset, SessionStart};
 use crate::record::journal::read_journal;
 use crate::record::protocol::Protocol;
 use crate::record::store::SessionInfo;
@@ -126,23 +125,22 @@ pub struct MonitorReplay {
 
 /// One moment of the recording.
 enum Moment<'a> {
-    Event(&'a Value),
+    Event(&'a Entry),
     Frame(usize),
 }
 
 /// The status line as the journal tells it (the runner's own is not recorded).
-fn follow_status(status: &mut RunStatus, event: &Value) {
-    let text = |k: &str| event[k].as_str().unwrap_or("").to_string();
-    match event["kind"].as_str().unwrap_or("") {
-        "trial_start" => {
-            status.trial = event["trial"].as_u64().map(|t| t as usize);
-            status.condition = text("condition");
+fn follow_status(status: &mut RunStatus, entry: &Entry) {
+    match &entry.event {
+        JournalEvent::TrialStart(start) => {
+            status.trial = Some(start.trial);
+            status.condition = start.condition.clone();
         }
-        "phase_onset" => status.phase = text("phase"),
-        "lens_set" => status.lens_power_d = event["power_d"].as_f64(),
-        "frame_drop" => status.dropped += 1,
-        "camera_stalled" => status.camera_stalled = true,
-        "camera_resumed" => status.camera_stalled = false,
+        JournalEvent::PhaseOnset(PhaseOnset { phase, .. }) => status.phase = phase.clone(),
+        JournalEvent::LensSet(LensSet { power_d, .. }) => status.lens_power_d = Some(*power_d),
+        JournalEvent::FrameDrop { .. } => status.dropped += 1,
+        JournalEvent::CameraStalled { .. } => status.camera_stalled = true,
+        JournalEvent::CameraResumed { .. } => status.camera_stalled = false,
         _ => {}
     }
 }
@@ -162,15 +160,17 @@ pub fn replay_to_monitor(
     let frames = ImageDir::open(&dir.join(FRAMES_DIR), Some(info.frames_fps))?;
     let trials_total = events
         .iter()
-        .find(|e| e["kind"] == "session_start")
-        .and_then(|e| e["trials"].as_u64())
-        .unwrap_or(0) as usize;
+        .find_map(|e| match &e.event {
+            JournalEvent::SessionStart(SessionStart { trials, .. }) => Some(*trials),
+            _ => None,
+        })
+        .unwrap_or(0);
     let live = begin_live(m, dir, &protocol, &rig, trials_total)?;
     // Events and frames merged by session time (events first at a tie, as they were
     // written before the frames that followed them).
     let mut moments: Vec<(u64, Moment<'_>)> = events
         .iter()
-        .map(|e| (e["t_ns"].as_u64().unwrap_or(0), Moment::Event(e)))
+        .map(|e| (e.t_ns, Moment::Event(e)))
         .chain(
             frames
                 .entries()

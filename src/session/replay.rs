@@ -19,6 +19,7 @@ use crate::hardware::FocusLens;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
 use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
+use crate::record::event::{ClosedLoopFrame, JournalEvent, LensSet, PhaseOnset, ReplayedStep};
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{Trial, draw, read_csv};
@@ -33,13 +34,30 @@ const READBACK_TOLERANCE_D: f64 = 0.01;
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayedEvent {
     pub t_ns: u64,
-    pub kind: &'static str,
+    pub kind: Replayed,
     pub trial: Option<u64>,
     pub what: String,
     /// Flip time (presenter) or read-back power (lens), recorded and replayed.
     pub recorded: f64,
     pub replayed: Option<f64>,
     pub mismatch: Option<String>,
+}
+
+/// What a replayed event did again: a screen flip or a lens set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Replayed {
+    Flip,
+    LensSet,
+}
+
+impl Replayed {
+    /// The kind of the recorded event it replays (the `kind` column of `replay.csv`).
+    pub fn recorded_kind(self) -> &'static str {
+        match self {
+            Replayed::Flip => "phase_onset",
+            Replayed::LensSet => "lens_set",
+        }
+    }
 }
 
 /// What a replay found.
@@ -135,39 +153,41 @@ pub fn replay(
         .unwrap_or(Path::new("."))
         .to_path_buf();
     let rig = Rig::load(rig_path)?;
-    let recorded = scan.values();
+    let recorded = scan.entries();
     let mut actions: Vec<(u64, Option<u64>, Action)> = Vec::new();
     for e in &recorded {
-        let trial = e["trial"].as_u64();
-        match e["kind"].as_str() {
-            Some("phase_onset") => {
-                let requested_ns = e["requested_ns"]
-                    .as_u64()
-                    .or_else(|| e["t_ns"].as_u64())
-                    .unwrap_or(0);
+        let trial = e.trial().map(|t| t as u64);
+        match &e.event {
+            JournalEvent::PhaseOnset(PhaseOnset {
+                screen,
+                retinal_scale,
+                requested_ns,
+                flip,
+                ..
+            }) => {
+                let requested_ns = requested_ns.unwrap_or(e.t_ns);
                 actions.push((
                     requested_ns,
                     trial,
                     Action::Show {
                         // The image id: the description without its magnification.
-                        screen: e["screen"]
-                            .as_str()
-                            .unwrap_or("blank")
-                            .split(" ×")
-                            .next()
-                            .unwrap_or("blank")
-                            .to_string(),
-                        scale: e["retinal_scale"].as_f64().unwrap_or(1.0),
+                        screen: screen.split(" ×").next().unwrap_or("blank").to_string(),
+                        scale: retinal_scale.unwrap_or(1.0),
                         requested_ns,
-                        visible_ns: e["visible_ns"].as_u64().unwrap_or(requested_ns),
+                        visible_ns: flip.visible_ns,
                     },
                 ));
             }
             // A closed-loop flip: the image the eye's focus turned to, queued for the
             // refresh it was shown at.
-            Some("closed_loop_frame") if e["flipped"] == true => {
+            JournalEvent::ClosedLoopFrame(ClosedLoopFrame {
+                flipped: true,
+                image,
+                flip,
+                ..
+            }) => {
                 if let (Some(image), Some(visible_ns)) =
-                    (e["image"].as_str(), e["visible_ns"].as_u64())
+                    (image, flip.as_ref().map(|f| f.visible_ns))
                 {
                     actions.push((
                         visible_ns,
@@ -181,13 +201,19 @@ pub fn replay(
                     ));
                 }
             }
-            Some("lens_set") => actions.push((
-                e["commanded_ns"].as_u64().unwrap_or(0),
+            JournalEvent::LensSet(LensSet {
+                power_d,
+                readback_d,
+                purpose,
+                commanded_ns,
+                ..
+            }) => actions.push((
+                *commanded_ns,
                 trial,
                 Action::Lens {
-                    power_d: e["power_d"].as_f64().unwrap_or(f64::NAN),
-                    readback_d: e["readback_d"].as_f64().unwrap_or(f64::NAN),
-                    purpose: e["purpose"].as_str().unwrap_or("").to_string(),
+                    power_d: *power_d,
+                    readback_d: *readback_d,
+                    purpose: purpose.clone(),
                 },
             )),
             _ => {}
@@ -227,10 +253,12 @@ pub fn replay(
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
     let mut presenter = headless_presenter(&protocol, &manifest, &manifest_dir, refresh_hz)?;
     let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
-    log(Event::new(start_ns, "replay_start")
-        .with("session", dir.display().to_string())
-        .with("rig", rig_path.display().to_string())
-        .with("events", actions.len()))?;
+    let replay_start = JournalEvent::ReplayStart {
+        session: dir.display().to_string(),
+        rig: rig_path.display().to_string(),
+        events: actions.len(),
+    };
+    log(Event::at(start_ns, replay_start))?;
 
     let mut events = Vec::new();
     let mut interrupted = false;
@@ -260,7 +288,7 @@ pub fn replay(
                 };
                 ReplayedEvent {
                     t_ns: *t_ns,
-                    kind: "phase_onset",
+                    kind: Replayed::Flip,
                     trial: *trial,
                     what: screen.clone(),
                     recorded: *visible_ns as f64,
@@ -283,7 +311,7 @@ pub fn replay(
                 };
                 ReplayedEvent {
                     t_ns: *t_ns,
-                    kind: "lens_set",
+                    kind: Replayed::LensSet,
                     trial: *trial,
                     what: format!("{purpose} {power_d:.4} D"),
                     recorded: *readback_d,
@@ -293,7 +321,7 @@ pub fn replay(
             }
         };
         // A flip on a different refresh is a timing deviation, not a mismatch by itself.
-        if event.kind == "phase_onset"
+        if event.kind == Replayed::Flip
             && let Some(r) = event.replayed
             && event.mismatch.is_none()
             && (r - event.recorded).abs() > 1e9 / refresh_hz
@@ -303,29 +331,30 @@ pub fn replay(
                 (r - event.recorded) / 1e6
             ));
         }
-        let mut e = Event::new(clock.now_ns(), &format!("replay_{}", event.kind))
-            .with("what", event.what.clone())
-            .with("recorded", event.recorded);
-        if let Some(t) = event.trial {
-            e = e.with("trial", t);
-        }
-        if let Some(r) = event.replayed {
-            e = e.with("replayed", r);
-        }
-        if let Some(m) = &event.mismatch {
-            e = e.with("mismatch", m.clone());
-        }
-        log(e)?;
+        let step = ReplayedStep {
+            what: event.what.clone(),
+            recorded: event.recorded,
+            trial: event.trial.map(|t| t as usize),
+            replayed: event.replayed,
+            mismatch: event.mismatch.clone(),
+        };
+        let replayed = match event.kind {
+            Replayed::Flip => JournalEvent::ReplayPhaseOnset(step),
+            Replayed::LensSet => JournalEvent::ReplayLensSet(step),
+        };
+        log(Event::at(clock.now_ns(), replayed))?;
         events.push(event);
     }
     let safe = lens.go_safe().is_ok();
-    log(Event::new(clock.now_ns(), "replay_end")
-        .with("lens_safe", safe)
-        .with("interrupted", interrupted))?;
+    let replay_end = JournalEvent::ReplayEnd {
+        lens_safe: safe,
+        interrupted,
+    };
+    log(Event::at(clock.now_ns(), replay_end))?;
     journal.lock().unwrap_or_else(|p| p.into_inner()).sync()?;
     let max_flip_deviation_ms = events
         .iter()
-        .filter(|e| e.kind == "phase_onset")
+        .filter(|e| e.kind == Replayed::Flip)
         .filter_map(|e| e.replayed.map(|r| (r - e.recorded).abs() / 1e6))
         .fold(0.0, f64::max);
     let report = ReplayReport {
@@ -348,7 +377,7 @@ fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), Ses
         r.events.iter().map(|e| {
             [
                 e.t_ns.to_string(),
-                e.kind.to_string(),
+                e.kind.recorded_kind().to_string(),
                 e.trial.map(|t| t.to_string()).unwrap_or_default(),
                 e.what.clone(),
                 e.recorded.to_string(),
@@ -358,8 +387,8 @@ fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), Ses
         }),
     );
     write_atomically(&r.out_dir.join("replay.csv"), csv.as_bytes())?;
-    let count = |kind: &str| r.events.iter().filter(|e| e.kind == kind).count();
-    let bad = |kind: &str| {
+    let count = |kind: Replayed| r.events.iter().filter(|e| e.kind == kind).count();
+    let bad = |kind: Replayed| {
         r.events
             .iter()
             .filter(|e| e.kind == kind && e.mismatch.is_some())
@@ -374,10 +403,10 @@ fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), Ses
         rig.display(),
         r.schedule_trials,
         r.schedule_mismatches.len(),
-        count("phase_onset"),
-        bad("phase_onset"),
-        count("lens_set"),
-        bad("lens_set"),
+        count(Replayed::Flip),
+        bad(Replayed::Flip),
+        count(Replayed::LensSet),
+        bad(Replayed::LensSet),
         r.max_flip_deviation_ms,
         if r.interrupted {
             "\n\n**Interrupted before the end.**"
@@ -394,7 +423,7 @@ fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), Ses
                 format!(
                     "t = {:.3} s, {} {}: {m}",
                     e.t_ns as f64 * 1e-9,
-                    e.kind,
+                    e.kind.recorded_kind(),
                     e.what
                 )
             })

@@ -28,6 +28,9 @@ use crate::monitor::status::RunStatus;
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
 use crate::record::SessionError;
+use crate::record::event::{
+    Choice, FlipTiming, JournalEvent as J, LensSet, PhaseOnset, TrialEnd, TrialStart,
+};
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::{FIXATION_IMAGE, PairTiming, SteadyFixation, Timing};
 use crate::record::schedule::{Shown, Trial};
@@ -204,9 +207,7 @@ impl<'a> Runner<'a> {
                     "camera: no frame for {:.1} s (stalled? check the cable and the capture card)",
                     now_ns.saturating_sub(last_frame_ns) as f64 * 1e-9
                 );
-                self.log(
-                    Event::new(now_ns, "camera_stalled").with("last_frame_ns", last_frame_ns),
-                )?;
+                self.log(Event::at(now_ns, J::CameraStalled { last_frame_ns }))?;
                 self.publish_status();
             }
             Some(CameraChange::Resumed { stalled_ns }) => {
@@ -214,10 +215,8 @@ impl<'a> Runner<'a> {
                     "camera: frames again after {:.1} s without",
                     stalled_ns as f64 * 1e-9
                 );
-                self.log(
-                    Event::new(now_ns, "camera_resumed")
-                        .with("stalled_ms", stalled_ns as f64 * 1e-6),
-                )?;
+                let stalled_ms = stalled_ns as f64 * 1e-6;
+                self.log(Event::at(now_ns, J::CameraResumed { stalled_ms }))?;
             }
             None => {}
         }
@@ -258,16 +257,18 @@ impl<'a> Runner<'a> {
             let reading = monitor.steadiness(fixation_ns, steady.steady_s, steady.tolerance_d);
             if reading.steady || now + lead_ns >= latest {
                 let onset_ns = (now + lead_ns).clamp(earliest, latest.max(earliest));
-                self.log(
-                    Event::new(now, "fixation_steady")
-                        .trial(trial)
-                        .with("steady", reading.steady)
-                        .with("onset_ns", onset_ns)
-                        .with("fixation_s", (onset_ns - fixation_ns) as f64 * 1e-9)
-                        .with("range_d", reading.range_d)
-                        .with("valid_fraction", reading.valid_fraction)
-                        .with("through_ns", reading.through_ns),
-                )?;
+                self.log(Event::at(
+                    now,
+                    J::FixationSteady {
+                        trial,
+                        steady: reading.steady,
+                        onset_ns,
+                        fixation_s: (onset_ns - fixation_ns) as f64 * 1e-9,
+                        range_d: reading.range_d,
+                        valid_fraction: reading.valid_fraction,
+                        through_ns: reading.through_ns,
+                    },
+                ))?;
                 if !reading.steady {
                     tracing::warn!(
                         trial,
@@ -325,11 +326,9 @@ impl<'a> Runner<'a> {
     /// and the first press of the awaited kind becomes the answer.
     fn poll_keys(&mut self) -> Result<(), Stop> {
         while let Some(press) = self.devices.keys.poll(self.now(), self.awaiting) {
-            self.log(
-                Event::new(self.now(), "key")
-                    .with("key", press.key.name())
-                    .with("pressed_ns", press.t_ns),
-            )?;
+            let key = press.key.name().to_string();
+            let pressed_ns = press.t_ns;
+            self.log(Event::at(self.now(), J::Key { key, pressed_ns }))?;
             let wanted = match self.awaiting {
                 Awaiting::Nothing => false,
                 Awaiting::Continue => press.key == SubjectKey::Continue,
@@ -380,13 +379,13 @@ impl<'a> Runner<'a> {
                     d.t_ns as f64 * 1e-9,
                     d.reason
                 );
-                self.log(
-                    // Journal time is when it was written; the frame's own time is a field.
-                    Event::new(self.now(), "frame_drop")
-                        .with("frame_t_ns", d.t_ns)
-                        .with("sequence", d.sequence)
-                        .with("reason", d.reason),
-                )?;
+                // Journal time is when it was written; the frame's own time is a field.
+                let drop = J::FrameDrop {
+                    frame_t_ns: d.t_ns,
+                    sequence: d.sequence,
+                    reason: d.reason.to_string(),
+                };
+                self.log(Event::at(self.now(), drop))?;
             }
             self.watch_camera(now)?;
             if now >= self.next_status_ns {
@@ -419,19 +418,18 @@ impl<'a> Runner<'a> {
         }
         self.lens_power_d = Some(power_d);
         self.status.lens_power_d = Some(power_d);
-        let mut event = Event::new(commanded_ns, "lens_set");
-        if let Some(trial) = trial {
-            event = event.trial(trial);
-        }
-        self.log(
-            event
-                .with("purpose", purpose)
-                .with("power_d", power_d)
-                .with("readback_d", readback_d)
-                .with("commanded_ns", commanded_ns)
-                .with("done_ns", done_ns)
-                .with("settled_ns", settled_ns),
-        )?;
+        self.log(Event::at(
+            commanded_ns,
+            J::LensSet(LensSet {
+                trial,
+                purpose: purpose.to_string(),
+                power_d,
+                readback_d,
+                commanded_ns,
+                done_ns,
+                settled_ns,
+            }),
+        ))?;
         Ok(settled_ns)
     }
 
@@ -445,35 +443,37 @@ impl<'a> Runner<'a> {
         let flipped = self.devices.presenter.show(screen, at_ns)?;
         // Journal time is when it was written (so the journal stays in time order); the
         // flip's own time is `visible_ns`.
-        let event = Event::new(self.now(), "phase_onset")
-            .trial(trial)
-            .with("phase", phase)
-            .with("screen", screen.describe())
-            .with(
-                "retinal_scale",
-                match screen {
-                    Screen::Image { scale, .. } => Some(scale),
-                    _ => None,
-                },
-            )
-            .with("requested_ns", at_ns);
         self.status.phase = phase.to_string();
-        let event = self.flip_fields(event, phase, &flipped);
-        self.log(event)?;
+        let onset = PhaseOnset {
+            trial: Some(trial),
+            phase: phase.to_string(),
+            screen: screen.describe(),
+            retinal_scale: match screen {
+                Screen::Image { scale, .. } => Some(scale),
+                _ => None,
+            },
+            requested_ns: Some(at_ns),
+            flip: self.flip_timing(phase, &flipped),
+        };
+        self.log(Event::at(self.now(), J::PhaseOnset(onset)))?;
         self.publish_status();
         Ok(flipped.visible_ns)
     }
 
-    /// A flip's time and, frame-locked, its refresh counters on an onset event; counts
+    /// A flip's time and, frame-locked, its refresh counters for its onset event; counts
     /// and warns about a missed refresh.
-    fn flip_fields(&mut self, event: Event, phase: &str, flipped: &Flipped) -> Event {
-        let mut event = event.with("visible_ns", flipped.visible_ns);
+    fn flip_timing(&mut self, phase: &str, flipped: &Flipped) -> FlipTiming {
+        let mut timing = FlipTiming {
+            visible_ns: flipped.visible_ns,
+            target_msc: None,
+            msc: None,
+            missed_refreshes: None,
+        };
         if let Some(refresh) = flipped.refresh {
             *self.status.missed_refreshes.get_or_insert(0) += refresh.missed();
-            event = event
-                .with("target_msc", refresh.target_msc)
-                .with("msc", refresh.msc)
-                .with("missed_refreshes", refresh.missed());
+            timing.target_msc = Some(refresh.target_msc);
+            timing.msc = Some(refresh.msc);
+            timing.missed_refreshes = Some(refresh.missed());
             if refresh.missed() > 0 {
                 tracing::warn!(
                     "display: the {phase} frame missed {} refresh(es) (queued for refresh {}, shown at {})",
@@ -483,7 +483,7 @@ impl<'a> Runner<'a> {
                 );
             }
         }
-        event
+        timing
     }
 
     /// Waits until `at_ns`, then shows `screen` for phase `phase`.
@@ -523,11 +523,7 @@ impl<'a> Runner<'a> {
         pair: PairTiming,
         attempt: usize,
     ) -> Result<(), Stop> {
-        let start_ns = self.start_trial(t, attempt, |e| {
-            e.with("second_method", shown.second_method.name())
-                .with("focus_d", t.stimulus_demand_d)
-                .with("second_stimulus", shown.second.clone())
-        })?;
+        let start_ns = self.start_trial(t, attempt)?;
         self.set_lens(Some(t.trial), t.lens_power_d, "focus")?;
         let ball = self.show(t.trial, "ball", Screen::image(&shown.first_low), start_ns)?;
         let first = self.phase(
@@ -572,49 +568,46 @@ impl<'a> Runner<'a> {
         } else {
             ("second", shown.second_method)
         };
-        self.log(
-            Event::new(self.now(), "choice")
-                .trial(t.trial)
-                .with("pairing", t.condition.clone())
-                .with("focus_d", t.stimulus_demand_d)
-                .with("first_method", first_method.name())
-                .with("second_method", shown.second_method.name())
-                .with("chosen", chosen)
-                .with("chosen_method", method.name())
-                .with("pressed_ns", press.t_ns)
-                .with(
-                    "response_s",
-                    press.t_ns.saturating_sub(question) as f64 * 1e-9,
-                ),
-        )?;
+        let choice = Choice {
+            trial: t.trial,
+            pairing: t.condition.clone(),
+            focus_d: t.stimulus_demand_d,
+            first_method: first_method.name().to_string(),
+            second_method: shown.second_method.name().to_string(),
+            chosen: chosen.to_string(),
+            chosen_method: method.name().to_string(),
+            pressed_ns: press.t_ns,
+            response_s: press.t_ns.saturating_sub(question) as f64 * 1e-9,
+        };
+        self.log(Event::at(self.now(), J::Choice(choice)))?;
         let blank_ns = self.show(t.trial, "blank", Screen::Blank, self.now())?;
-        self.end_trial(t.trial, first, |e| e.with("blank_ns", blank_ns))
+        self.end_trial(t.trial, first, Some(blank_ns))
     }
 
-    /// Journals `trial_start` with what every trial has and what `extra` adds; returns
-    /// its time.
-    fn start_trial(
-        &mut self,
-        t: &Trial,
-        attempt: usize,
-        extra: impl FnOnce(Event) -> Event,
-    ) -> Result<u64, Stop> {
+    /// Journals `trial_start` with what every trial has and, for a forced choice, its
+    /// second interval; returns its time.
+    fn start_trial(&mut self, t: &Trial, attempt: usize) -> Result<u64, Stop> {
         let start_ns = self.now();
         self.status.trial = Some(t.trial);
         self.status.condition = t.condition.clone();
-        self.log(extra(
-            Event::new(start_ns, "trial_start")
-                .trial(t.trial)
-                .with("condition", t.condition.clone())
-                .with("method", t.method.map(|m| m.name()))
-                .with("stimulus", t.stimulus.clone())
-                .with("lens_power_d", t.lens_power_d)
-                .with("fixation_lens_power_d", t.fixation_lens_power_d)
-                .with("stimulus_demand_d", t.stimulus_demand_d)
-                .with("block", t.block)
-                .with("repeat", t.repeat)
-                .with("attempt", attempt),
-        ))?;
+        let shown = t.comparison.as_ref().filter(|_| self.timing.pair.is_some());
+        let start = TrialStart {
+            trial: t.trial,
+            condition: t.condition.clone(),
+            method: t.method.map(|m| m.name().to_string()),
+            stimulus: t.stimulus.clone(),
+            lens_power_d: t.lens_power_d,
+            fixation_lens_power_d: t.fixation_lens_power_d,
+            stimulus_demand_d: t.stimulus_demand_d,
+            block: t.block,
+            repeat: t.repeat,
+            attempt,
+            delta_d: shown.is_none().then_some(t.delta_d),
+            second_method: shown.map(|s| s.second_method.name().to_string()),
+            focus_d: shown.map(|_| t.stimulus_demand_d),
+            second_stimulus: shown.map(|s| s.second.clone()),
+        };
+        self.log(Event::at(start_ns, J::TrialStart(start)))?;
         Ok(start_ns)
     }
 
@@ -624,15 +617,16 @@ impl<'a> Runner<'a> {
         &mut self,
         trial: usize,
         stimulus_onset_ns: u64,
-        extra: impl FnOnce(Event) -> Event,
+        blank_ns: Option<u64>,
     ) -> Result<(), Stop> {
         let frames_on_disk = self.devices.capture.sync()?;
-        self.log(extra(
-            Event::new(self.now(), "trial_end")
-                .trial(trial)
-                .with("stimulus_onset_ns", stimulus_onset_ns)
-                .with("frames_on_disk", frames_on_disk),
-        ))?;
+        let end = TrialEnd {
+            trial,
+            stimulus_onset_ns,
+            frames_on_disk,
+            blank_ns,
+        };
+        self.log(Event::at(self.now(), J::TrialEnd(end)))?;
         self.sync_journal()?;
         Ok(())
     }
@@ -641,7 +635,7 @@ impl<'a> Runner<'a> {
         if let (Some(shown), Some(pair)) = (&t.comparison, self.timing.pair) {
             return self.run_comparison(t, shown, pair, attempt);
         }
-        let start_ns = self.start_trial(t, attempt, |e| e.with("delta_d", t.delta_d))?;
+        let start_ns = self.start_trial(t, attempt)?;
         // Fixation: the plane at the fixation distance (the lens is normally there from
         // the previous blank).
         self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
@@ -676,13 +670,12 @@ impl<'a> Runner<'a> {
         };
         let visible_ns = self.show(t.trial, "stimulus", screen, onset_ns)?;
         if let Some(settled) = settled_ns.filter(|s| *s > visible_ns) {
-            self.log(Event::new(visible_ns, "warning").trial(t.trial).with(
-                "message",
-                format!(
-                    "the lens settled {:.1} ms after stimulus onset",
-                    (settled - visible_ns) as f64 / 1e6
-                ),
-            ))?;
+            let message = format!(
+                "the lens settled {:.1} ms after stimulus onset",
+                (settled - visible_ns) as f64 / 1e6
+            );
+            let trial = Some(t.trial);
+            self.log(Event::at(visible_ns, J::Warning { trial, message }))?;
         }
         let blank_at = visible_ns + s_to_ns(self.timing.stimulus_s);
         if let Some(feed) = self.closed_loop.clone()
@@ -696,7 +689,7 @@ impl<'a> Runner<'a> {
         }
         let end_ns = blank_ns + s_to_ns(self.timing.blank_s);
         self.wait_until(end_ns)?;
-        self.end_trial(t.trial, visible_ns, |e| e)
+        self.end_trial(t.trial, visible_ns, None)
     }
 
     /// A closed-loop stimulus from its onset flip (`visible_ns`, the open-loop image)
@@ -725,9 +718,12 @@ impl<'a> Runner<'a> {
             let on_screen_ns = flipped.as_ref().map_or(refresh_ns, |f| f.visible_ns);
             let mut events = tracker.on_screen(self.now(), on_screen_ns, flipped.is_some());
             if let Some(flip) = &flipped
-                && let Some(last) = events.pop()
+                && let Some(Event {
+                    event: J::ClosedLoopFrame(last),
+                    ..
+                }) = events.last_mut()
             {
-                events.push(self.flip_fields(last, "closed-loop", flip));
+                last.flip = Some(self.flip_timing("closed-loop", flip));
             }
             for event in events {
                 self.log(event)?;
@@ -741,14 +737,11 @@ impl<'a> Runner<'a> {
     fn take_break(&mut self, after_trial: usize) -> Result<(), Stop> {
         let at = self.now();
         self.show(after_trial, "break", Screen::Break, at)?;
-        self.log(Event::new(self.now(), "break_start").trial(after_trial))?;
+        let trial = after_trial;
+        self.log(Event::at(self.now(), J::BreakStart { trial }))?;
         self.sync_journal()?;
         let pressed_ns = self.answer(Awaiting::Continue)?.t_ns;
-        self.log(
-            Event::new(self.now(), "break_end")
-                .trial(after_trial)
-                .with("pressed_ns", pressed_ns),
-        )?;
+        self.log(Event::at(self.now(), J::BreakEnd { trial, pressed_ns }))?;
         Ok(())
     }
 
@@ -770,26 +763,27 @@ impl<'a> Runner<'a> {
                 self.set_lens(None, first.fixation_lens_power_d, "setup")?;
                 let now = self.now();
                 let flipped = self.devices.presenter.show(Screen::Blank, now)?;
-                let event = Event::new(flipped.visible_ns, "phase_onset")
-                    .with("phase", "setup")
-                    .with("screen", "blank");
-                let event = self.flip_fields(event, "setup", &flipped);
-                self.log(event)?;
+                let onset = PhaseOnset {
+                    trial: None,
+                    phase: "setup".into(),
+                    screen: "blank".into(),
+                    retinal_scale: None,
+                    requested_ns: None,
+                    flip: self.flip_timing("setup", &flipped),
+                };
+                self.log(Event::at(flipped.visible_ns, J::PhaseOnset(onset)))?;
                 self.wait_until(flipped.visible_ns + SETUP_NS)?;
             }
             for t in schedule.iter().filter(|t| !completed.contains(&t.trial)) {
                 current = Some(t.trial);
                 let attempt = attempts_before.get(&t.trial).copied().unwrap_or(0) + 1;
                 if attempt > 1 {
-                    self.log(
-                        Event::new(self.now(), "trial_rerun")
-                            .trial(t.trial)
-                            .with("attempt", attempt)
-                            .with(
-                                "message",
-                                "this trial was cut off before it ended; it runs again",
-                            ),
-                    )?;
+                    let rerun = J::TrialRerun {
+                        trial: t.trial,
+                        attempt,
+                        message: "this trial was cut off before it ended; it runs again".into(),
+                    };
+                    self.log(Event::at(self.now(), rerun))?;
                 }
                 self.run_trial(t, attempt)?;
                 current = None;
@@ -823,16 +817,14 @@ impl<'a> Runner<'a> {
             }
         };
         if let (Some(trial), Some(reason)) = (current, &reason) {
-            self.log(
-                Event::new(self.now(), "trial_aborted")
-                    .trial(trial)
-                    .with("reason", reason.clone()),
-            )?;
+            let reason = reason.clone();
+            self.log(Event::at(self.now(), J::TrialAborted { trial, reason }))?;
         }
         if let Some(reason) = &reason
             && !interrupted
         {
-            self.log(Event::new(self.now(), "error").with("message", reason.clone()))?;
+            let message = reason.clone();
+            self.log(Event::at(self.now(), J::Error { message }))?;
         }
         // Safe state, retried: a lens that missed one reply may answer the next.
         let mut safe = Err(String::new());
@@ -845,11 +837,15 @@ impl<'a> Runner<'a> {
                 Err(e) => safe = Err(e.to_string()),
             }
         }
-        self.log(match &safe {
-            Ok(attempts) => Event::new(self.now(), "lens_safe").with("attempts", *attempts),
-            Err(e) => Event::new(self.now(), "error")
-                .with("message", format!("the lens could not be made safe: {e}")),
-        })?;
+        let outcome = match &safe {
+            Ok(attempts) => J::LensSafe {
+                attempts: *attempts,
+            },
+            Err(e) => J::Error {
+                message: format!("the lens could not be made safe: {e}"),
+            },
+        };
+        self.log(Event::at(self.now(), outcome))?;
         let _ = self.devices.capture.sync();
         if let Some(before_end) = self.before_end.as_mut() {
             let now = self.clock.now_ns();
@@ -857,14 +853,13 @@ impl<'a> Runner<'a> {
                 self.log(event)?;
             }
         }
-        let mut end = Event::new(self.now(), "session_end")
-            .with("status", status)
-            .with("trials_run", trials_run)
-            .with("lens_safe", safe.is_ok());
-        if let Some(reason) = &reason {
-            end = end.with("reason", reason.clone());
-        }
-        self.log(end)?;
+        let end = J::SessionEnd {
+            status: status.to_string(),
+            trials_run,
+            lens_safe: safe.is_ok(),
+            reason: reason.clone(),
+        };
+        self.log(Event::at(self.now(), end))?;
         self.sync_journal()?;
         Ok(match reason {
             None => Outcome::Complete { trials_run },

@@ -25,6 +25,7 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
+use crate::record::event::{JOURNAL_FORMAT, JournalEvent, SessionResume, SessionStart};
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{self, Trial};
@@ -187,14 +188,17 @@ pub fn start(
     // Held until the run ends: a resume of this session meanwhile is refused.
     let _lock = crate::record::lock::SessionLock::acquire(&dir, "run")?;
     let journal = Journal::append_to(&dir.join(EVENTS_JSONL))?.0;
-    let first = Event::new(0, "session_start")
-        .with("subject", subject)
-        .with("protocol", protocol.name.clone())
-        .with("seed", seed)
-        .with("trials", schedule.len())
-        .with("simulated", !plan.real())
-        .with("accom_version", ACCOM_VERSION)
-        .with("git_revision", GIT_REVISION);
+    let start = SessionStart {
+        journal_format: JOURNAL_FORMAT,
+        subject: subject.to_string(),
+        protocol: protocol.name.clone(),
+        seed,
+        trials: schedule.len(),
+        simulated: !plan.real(),
+        accom_version: ACCOM_VERSION.into(),
+        git_revision: GIT_REVISION.into(),
+    };
+    let first = Event::at(0, JournalEvent::SessionStart(start));
     let context = RunContext {
         dir,
         protocol,
@@ -233,7 +237,11 @@ pub fn start(
 /// whether it did; the reason reaches the user.
 fn discard_if_unstarted(dir: &Path) -> bool {
     let started = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))
-        .map(|events| events.iter().any(|e| e["kind"] == "trial_start"))
+        .map(|events| {
+            events
+                .iter()
+                .any(|e| matches!(e.event, JournalEvent::TrialStart(_)))
+        })
         .unwrap_or(true);
     if started {
         return false;
@@ -381,9 +389,13 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     // its trials.csv written) is complete. A kill after the last `trial_end` left it open:
     // the run below has no trial to run; it makes the lens safe and closes the session.
     let closed = {
-        let last = |kind: &str| events.iter().rposition(|e| e["kind"] == kind);
-        last("session_end") > last("trial_end")
-            && dir.join(crate::record::trial_table::TRIALS_CSV).is_file()
+        let last_end = events
+            .iter()
+            .rposition(|e| matches!(e.event, JournalEvent::SessionEnd { .. }));
+        let last_trial_end = events
+            .iter()
+            .rposition(|e| matches!(e.event, JournalEvent::TrialEnd(_)));
+        last_end > last_trial_end && dir.join(crate::record::trial_table::TRIALS_CSV).is_file()
     };
     if schedule.iter().all(|t| completed.contains(&t.trial)) && closed {
         return Err(SessionError::AlreadyComplete {
@@ -398,8 +410,11 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let previous = events
         .iter()
         .rev()
-        .find(|e| e["kind"] == "session_end")
-        .and_then(|e| e["reason"].as_str().map(str::to_string))
+        .find_map(|e| match &e.event {
+            JournalEvent::SessionEnd { reason, .. } => Some(reason.clone()),
+            _ => None,
+        })
+        .flatten()
         .unwrap_or_else(|| {
             "the process ended without closing the session (killed or crashed)".into()
         });
@@ -415,17 +430,15 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .iter()
         .filter(|f| frame_ns(f) > journal_end_ns)
         .collect();
-    let mut interruption = Event::new(clock_start_ns, "interruption")
-        .with("journal_end_ns", journal_end_ns)
-        .with("last_frame_ns", last_frame_ns)
-        .with("frames_after_journal", after.len())
-        .with("previous_end", previous.clone());
-    if let (Some(first), Some(last)) = (after.first(), after.last()) {
-        interruption = interruption
-            .with("first_sequence_after_journal", first.sequence)
-            .with("last_sequence_after_journal", last.sequence);
-    }
-    journal.write(&interruption)?;
+    let interruption = JournalEvent::Interruption {
+        journal_end_ns,
+        last_frame_ns,
+        frames_after_journal: after.len(),
+        previous_end: previous.clone(),
+        first_sequence_after_journal: after.first().map(|f| f.sequence),
+        last_sequence_after_journal: after.last().map(|f| f.sequence),
+    };
+    journal.write(&Event::at(clock_start_ns, interruption))?;
     let first_trial = schedule
         .iter()
         .find(|t| !completed.contains(&t.trial))
@@ -451,15 +464,17 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         forced: force && !changed.is_empty(),
     });
     info.save(dir)?;
-    let first = Event::new(clock_start_ns, "session_resume")
-        .with("first_trial", first_trial)
-        .with("trials_complete", completed.len())
-        .with("previous_end", previous)
-        .with("forced", force)
-        .with("changed", changed_names)
-        .with("accom_version", ACCOM_VERSION)
-        .with("earlier_runs_by_other_versions", other_versions.clone())
-        .with("git_revision", GIT_REVISION);
+    let resume = SessionResume {
+        first_trial,
+        trials_complete: completed.len(),
+        previous_end: previous,
+        forced: force,
+        changed: changed_names,
+        accom_version: ACCOM_VERSION.into(),
+        earlier_runs_by_other_versions: other_versions.clone(),
+        git_revision: GIT_REVISION.into(),
+    };
+    let first = Event::at(clock_start_ns, JournalEvent::SessionResume(resume));
     let manifest_dir = PathBuf::from(&info.stimulus_manifest.path)
         .parent()
         .unwrap_or(Path::new("."))
@@ -647,13 +662,13 @@ fn run_context(
                 monitor.live_counts(live.counts());
                 events.extend(monitor.take_journal_events(now_ns));
                 let c = live.counts();
-                events.push(
-                    Event::new(now_ns, "live_counts")
-                        .with("offered", c.offered)
-                        .with("measured", c.measured)
-                        .with("skipped", c.skipped)
-                        .with("pending", c.pending()),
-                );
+                let counts = JournalEvent::LiveCounts {
+                    offered: c.offered,
+                    measured: c.measured,
+                    skipped: c.skipped,
+                    pending: c.pending(),
+                };
+                events.push(Event::at(now_ns, counts));
             }
             events
         }));
