@@ -134,7 +134,7 @@ done
 C=$(copy trial99)
 head -n "$IN_LAST" "$BASE/events.jsonl" > "$C/events.jsonl"
 T=$(sed -n "${IN_LAST}p" "$BASE/events.jsonl" | grep -o '"t_ns":[0-9]*' | cut -d: -f2)
-echo "{\"seq\":$IN_LAST,\"t_ns\":$((T + 1)),\"kind\":\"trial_end\",\"trial\":99,\"frames_on_disk\":0}" >> "$C/events.jsonl"
+echo "{\"seq\":$IN_LAST,\"t_ns\":$((T + 1)),\"kind\":\"trial_end\",\"trial\":99,\"stimulus_onset_ns\":0,\"frames_on_disk\":0}" >> "$C/events.jsonl"
 refuses "trial_end of trial 99 (the schedule has 4)" "$C" "which the schedule"
 
 # 6. Termination signals mid-run: the lens safe, session_end journaled, 128 + signal.

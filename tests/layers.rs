@@ -83,7 +83,8 @@ fn resolve(modules: &BTreeMap<String, String>, from: &str, path: &[&str]) -> Opt
     Some(module)
 }
 
-/// Which modules each module imports (itself and its parents left out).
+/// Which modules each module imports (itself left out; a child's import of its parent
+/// counts, so a parent ↔ child circle shows).
 fn edges(modules: &BTreeMap<String, String>) -> BTreeMap<String, BTreeSet<String>> {
     let word = |c: char| c.is_alphanumeric() || c == '_';
     let mut graph = BTreeMap::new();
@@ -92,7 +93,6 @@ fn edges(modules: &BTreeMap<String, String>) -> BTreeMap<String, BTreeSet<String
         let mut add = |path: Vec<&str>| {
             if let Some(t) = resolve(modules, name, &path)
                 && t != *name
-                && !name.starts_with(&format!("{t}::"))
             {
                 to.insert(t);
             }
@@ -159,17 +159,45 @@ fn rank(module: &str) -> usize {
 fn no_file_imports_a_file_that_imports_it_back() {
     let modules = modules();
     let graph = edges(&modules);
-    // A circle exists if some module reaches itself.
+    // A circle exists if some module reaches itself; each is named by its shortest loop.
+    let mut circles = BTreeSet::new();
     for start in graph.keys() {
-        let mut seen = BTreeSet::new();
-        let mut todo: Vec<&String> = graph[start].iter().collect();
-        while let Some(m) = todo.pop() {
-            assert!(m != start, "{start} is in an import circle");
-            if seen.insert(m) {
-                todo.extend(graph.get(m).into_iter().flatten());
+        let mut came_from: BTreeMap<&String, &String> = BTreeMap::new();
+        let mut todo: std::collections::VecDeque<&String> = graph[start].iter().collect();
+        for m in &todo {
+            came_from.insert(m, start);
+        }
+        while let Some(m) = todo.pop_front() {
+            if m == start {
+                let mut path = vec![start.clone()];
+                let mut at = came_from[start];
+                while at != start {
+                    path.push(at.clone());
+                    at = came_from[at];
+                }
+                path.push(start.clone());
+                path.reverse();
+                // One name per circle: rotated to start at its smallest module.
+                let ring = &path[..path.len() - 1];
+                let first = (0..ring.len()).min_by_key(|&i| &ring[i]).unwrap_or(0);
+                let mut rotated: Vec<String> = ring[first..]
+                    .iter()
+                    .chain(&ring[..first])
+                    .cloned()
+                    .collect();
+                rotated.push(rotated[0].clone());
+                circles.insert(rotated.join(" → "));
+                break;
+            }
+            for next in graph.get(m).into_iter().flatten() {
+                if !came_from.contains_key(next) {
+                    came_from.insert(next, m);
+                    todo.push_back(next);
+                }
             }
         }
     }
+    assert!(circles.is_empty(), "import circles: {circles:#?}");
 }
 
 #[test]
@@ -191,6 +219,69 @@ fn layers_import_only_layers_below_them() {
     assert!(
         upward.is_empty(),
         "imports that do not point down: {upward:#?}"
+    );
+}
+
+/// docs/architecture.md's layer table: each top-level room and the rooms it may import
+/// (`everything below` is every room of a lower layer; `nothing of accom` is none).
+fn may_import() -> BTreeMap<String, BTreeSet<String>> {
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/architecture.md"))
+            .unwrap();
+    let rows: Vec<(usize, String, String)> = doc
+        .lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            let layer: usize = cells.get(1)?.parse().ok()?;
+            let room = cells.get(2)?.trim_matches('`').trim_end_matches('/');
+            let room = room.trim_end_matches(".rs").to_string();
+            Some((layer, room, cells.get(4)?.to_string()))
+        })
+        .collect();
+    rows.iter()
+        .filter(|(_, room, _)| room != "cli")
+        .map(|(layer, room, allowed)| {
+            let rooms: BTreeSet<String> = if allowed == "everything below" {
+                rows.iter()
+                    .filter(|(l, r, _)| l < layer && r != "cli")
+                    .map(|(_, r, _)| r.clone())
+                    .collect()
+            } else {
+                // Each room is in backticks; what follows it in parentheses is prose.
+                allowed
+                    .split(',')
+                    .filter_map(|r| r.split('`').nth(1))
+                    .map(str::to_string)
+                    .collect()
+            };
+            (room.clone(), rooms)
+        })
+        .collect()
+}
+
+#[test]
+fn each_room_imports_only_what_the_architecture_says_it_may() {
+    let allowed = may_import();
+    assert!(
+        allowed.contains_key("base") && allowed["hardware"].contains("optics"),
+        "the table was read: {allowed:?}"
+    );
+    let mut forbidden = BTreeSet::new();
+    for (from, to) in edges(&modules()) {
+        let room = from.split("::").next().unwrap();
+        let rooms = allowed
+            .get(room)
+            .unwrap_or_else(|| panic!("docs/architecture.md has no row for {room}"));
+        for t in to {
+            let target = t.split("::").next().unwrap();
+            if target != room && !rooms.contains(target) {
+                forbidden.insert(format!("{from} → {t} ({room} may import {rooms:?})"));
+            }
+        }
+    }
+    assert!(
+        forbidden.is_empty(),
+        "imports the architecture does not allow: {forbidden:#?}"
     );
 }
 

@@ -78,6 +78,7 @@ fn manifest(ids: &[String]) -> Manifest {
         })
         .collect::<BTreeMap<_, _>>();
     Manifest {
+        format: 1,
         set: "demo".into(),
         accom_version: "test".into(),
         algorithm_version: 1,

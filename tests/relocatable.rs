@@ -162,3 +162,78 @@ fn display_only_commands_use_the_built_in_study_rig() {
             .is_some()
     );
 }
+
+/// The first session folder under `out/s` once its journal has a `trial_end`.
+fn session_after_first_trial(out: &Path) -> PathBuf {
+    for _ in 0..600 {
+        if let Some(dir) = std::fs::read_dir(out.join("s"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| p.is_dir() && p.join("events.jsonl").is_file())
+            && std::fs::read_to_string(dir.join("events.jsonl"))
+                .is_ok_and(|j| j.contains("\"kind\":\"trial_end\""))
+        {
+            return dir;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    panic!("no trial ended under {}", out.display());
+}
+
+#[test]
+fn a_set_rebuilt_from_another_folder_leaves_the_manifest_and_a_resume_as_they_were() {
+    let (root, elsewhere) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let protocol = lab(root.path(), "sim-rig.toml");
+    ok(accom(elsewhere.path())
+        .args(["stimuli", "build"])
+        .arg(root.path().join("stimuli/tiny.toml")));
+    let manifest_path = root.path().join("stimuli/tiny/manifest.json");
+    let manifest = std::fs::read(&manifest_path).unwrap();
+    let parsed: serde_json::Value = serde_json::from_slice(&manifest).unwrap();
+    assert_eq!(parsed["format"], 1);
+    assert_eq!(parsed["spec"], "../tiny.toml", "relative to the manifest");
+    assert_eq!(parsed["rig"], "../../hardware/sim-rig.toml");
+    assert!(
+        parsed["parameters"]["display"]["width_px"].is_u64(),
+        "{parsed}"
+    );
+    // A session stopped after its first trial.
+    let child = accom(elsewhere.path())
+        .arg("run")
+        .arg(&protocol)
+        .args([
+            "--sim",
+            "--subject",
+            "s",
+            "--out",
+            "sessions",
+            "--sim-speed",
+            "4",
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let session = session_after_first_trial(&elsewhere.path().join("sessions"));
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(143));
+    // The same set built again from inside the lab, by a relative path.
+    let inside = root.path().join("protocols");
+    let rebuilt = ok(accom(&inside).args(["stimuli", "build", "../stimuli/tiny.toml"]));
+    let said = String::from_utf8_lossy(&rebuilt.stderr) + String::from_utf8_lossy(&rebuilt.stdout);
+    assert!(said.contains("built 0 images"), "{said}");
+    assert!(
+        std::fs::read(&manifest_path).unwrap() == manifest,
+        "the manifest changed: {}",
+        String::from_utf8_lossy(&std::fs::read(&manifest_path).unwrap())
+    );
+    ok(accom(root.path()).args(["run", "--resume"]).arg(&session));
+    let journal = std::fs::read_to_string(session.join("events.jsonl")).unwrap();
+    assert!(journal.contains("\"status\":\"complete\""), "{journal}");
+}

@@ -279,11 +279,15 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
             "{row:?}"
         );
     }
-    let truth_path = dir.with_file_name(format!(
-        "{}.sim-truth.csv",
-        dir.file_name().unwrap().to_string_lossy()
-    ));
-    assert!(truth_path.exists());
+    let truth_path = accom::session::sim_rig::sim_truth_path(&dir).unwrap();
+    assert!(truth_path.exists(), "{}", truth_path.display());
+    let subject_dir = dir.parent().unwrap();
+    assert!(
+        std::fs::read_dir(subject_dir)
+            .unwrap()
+            .all(|e| e.unwrap().path().is_dir()),
+        "only session folders beside the session"
+    );
 
     // Extraction (with the rig's calibration) recovers the refraction the subject had.
     run_ok(accom().arg("extract").arg(&dir));
@@ -633,7 +637,22 @@ fn two_subjects_export_to_traces_statistics_and_plots_and_replay_matches() {
         })
         .collect();
     let out = lab.dir.path().join("export");
-    run_ok(accom().arg("export").args(&sessions).arg("--out").arg(&out));
+    // A glob over the sessions meets a note beside them: skipped with a word.
+    let note = lab.sessions().join("s2").join("notes.txt");
+    std::fs::write(&note, "subject 2 wore contacts").unwrap();
+    let exported = run_ok(
+        accom()
+            .arg("export")
+            .args(&sessions)
+            .arg(&note)
+            .arg("--out")
+            .arg(&out),
+    );
+    let said = String::from_utf8_lossy(&exported.stderr);
+    assert!(
+        said.contains("skipping") && said.contains("not a session folder"),
+        "{said}"
+    );
     let read = |name: &str| std::fs::read_to_string(out.join(name)).unwrap();
     let tables = common::assert_sidecars(&out);
     assert_eq!(tables.len(), 6, "{tables:?}");

@@ -371,11 +371,9 @@ fn the_papers_3d_admm_parameters_are_kept_by_name() {
         &std::fs::read_to_string(d.join("stimuli/small/manifest.json")).unwrap(),
     )
     .unwrap();
-    let solver = manifest.parameters["solver"].as_str().unwrap();
-    assert!(
-        solver.contains("psi: 1.0") && solver.contains("rho: Some(0.001)"),
-        "{solver}"
-    );
+    let admm = &manifest.parameters["solver"]["admm"];
+    assert_eq!(admm["psi"], 1.0, "{admm}");
+    assert_eq!(admm["options"]["rho"], 0.001, "{admm}");
     // A name and numbers at once is ambiguous: refused with the field.
     std::fs::write(
         d.join("stimuli/small.toml"),

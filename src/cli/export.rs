@@ -55,7 +55,24 @@ enum MeasureArg {
     Gain,
 }
 
-pub fn run(args: ExportArgs) -> Result<(), CliError> {
+pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
+    // A glob over sessions may meet other things (a notes file, an export folder): with
+    // a session among them, those are skipped with a word; alone, one is an error.
+    let (sessions, others): (Vec<PathBuf>, Vec<PathBuf>) = args
+        .sessions
+        .iter()
+        .cloned()
+        .partition(|d| d.join(accom::record::SESSION_TOML).is_file());
+    if !sessions.is_empty() {
+        for other in &others {
+            say!(
+                "export: skipping {}: not a session folder (no {})",
+                other.display(),
+                accom::record::SESSION_TOML
+            );
+        }
+        args.sessions = sessions;
+    }
     let window: Vec<f64> = args
         .response_window_s
         .split(',')

@@ -1,6 +1,6 @@
 //! Longitudinal chromatic aberration of the eye (Thibos et al. 1992 as used by the study).
 
-use super::OpticsError;
+use super::error::{OpticsError, finite};
 
 /// Refractive error of the eye at `wavelength_nm` relative to 580 nm, in dioptres:
 /// `D(λ) = 1.731 − 633.46/(λ − 214.10)`. Negative (eye too strong) at short wavelengths.
@@ -19,7 +19,7 @@ pub fn primary_defocus_d(
     wavelength_nm: f64,
     reference_nm: f64,
 ) -> Result<f64, OpticsError> {
-    super::finite("delta_d", delta_d)?;
+    finite("delta_d", delta_d)?;
     Ok(delta_d + lca_d(wavelength_nm)? - lca_d(reference_nm)?)
 }
 

@@ -69,7 +69,7 @@ pub fn defocus_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64, wavelength_nm: f64
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::optics::RAD_PER_ARCMIN;
+    use crate::optics::error::RAD_PER_ARCMIN;
     use crate::optics::pillbox::pillbox;
 
     #[test]

@@ -1,8 +1,8 @@
 //! Geometric blur: the pillbox of diameter `A·|d|` (radians), area-weighted over display
 //! pixels so its edge is anti-aliased, and a slightly smoothed variant.
 
+use super::error::{OpticsError, RAD_PER_ARCMIN, finite, positive};
 use super::kernel::Kernel;
-use super::{OpticsError, RAD_PER_ARCMIN, finite, positive};
 
 /// Sub-samples per pixel side when integrating the disk over an edge pixel.
 const EDGE_SAMPLES: usize = 16;

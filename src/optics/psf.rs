@@ -17,8 +17,9 @@ use std::collections::HashMap;
 
 use rustfft::num_complex::Complex;
 
+use super::error::{OpticsError, RAD_PER_ARCMIN, positive, within};
 use super::kernel::Kernel;
-use super::{OpticsError, RAD_PER_ARCMIN, lca_d, positive, within};
+use super::lca::lca_d;
 use crate::base::fft::{Fft2, fast_size};
 
 /// Largest FFT side the PSF code will use before refusing: 8 mm at 20 D needs 6400 at
@@ -36,7 +37,7 @@ pub const MAX_PITCH_ARCMIN: f64 = 60.0;
 pub const MAX_DEFOCUS_D: f64 = 50.0;
 
 /// The spectrum of a display primary: wavelengths with relative weights.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Spectrum {
     /// (wavelength_nm, weight), weights summing to 1.
     samples: Vec<(f64, f64)>,
@@ -279,7 +280,10 @@ pub(super) fn checked_size(request: &PsfRequest) -> Result<usize, OpticsError> {
     if let Some(size) = request.size
         && (size % 2 == 0 || size > MAX_KERNEL_SIZE)
     {
-        return Err(OpticsError::KernelSize(size));
+        return Err(OpticsError::KernelSize {
+            size,
+            max: MAX_KERNEL_SIZE,
+        });
     }
     // A default size too large for the field is refused here as a too-large PSF.
     let size = request.size.unwrap_or_else(|| request.default_size());
@@ -624,7 +628,7 @@ mod tests {
             let request = PsfRequest::monochromatic(pupil_mm, defocus_d, 550.0, pitch_arcmin, size);
             assert!(matches!(
                 wave_psf(&request),
-                Err(OpticsError::OutOfRange { .. } | OpticsError::KernelSize(_))
+                Err(OpticsError::OutOfRange { .. } | OpticsError::KernelSize { .. })
             ));
         }
         assert!(Spectrum::new(vec![(530.0, 0.0)]).is_err());

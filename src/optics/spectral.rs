@@ -14,7 +14,7 @@
 
 use std::time::Instant;
 
-use super::OpticsError;
+use super::error::OpticsError;
 use super::kernel::Kernel;
 use super::psf::{Monochromatic, PsfRequest, Spectrum, checked_size};
 
@@ -27,7 +27,8 @@ const FINEST_LEVEL: i32 = 4;
 const FIRST_LEVEL: i32 = 0;
 
 /// How exactly a primary's PSF is computed.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum KernelBudget {
     /// The fewest nested samples whose estimated error is at most this many grey levels.
     Grey(f64),

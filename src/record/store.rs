@@ -59,10 +59,16 @@ pub struct RunRecord {
     pub forced: bool,
 }
 
+/// `session.toml`'s format version (`format`; a file without one is format 0, read the
+/// same).
+pub const SESSION_FORMAT: u32 = 1;
+
 /// `session.toml`: provenance of the session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionInfo {
+    #[serde(default)]
+    pub format: u32,
     pub subject: String,
     pub protocol_name: String,
     pub seed: u64,
@@ -96,6 +102,20 @@ impl SessionInfo {
                     path: path.clone(),
                     source,
                 })?;
+        // Before the fields: a newer format may have fields this accom does not know.
+        if let Ok(table) = text.parse::<toml::Table>()
+            && let Some(format) = table.get("format").and_then(toml::Value::as_integer)
+            && format > i64::from(SESSION_FORMAT)
+        {
+            return Err(SessionError::Parse {
+                path: path.clone(),
+                line: None,
+                message: format!(
+                    "`format` {format} is newer than this accom reads ({SESSION_FORMAT}); \
+                     open the session with the accom that wrote it (its `runs`) or a later one"
+                ),
+            });
+        }
         let info: SessionInfo = crate::base::fields::parse_toml(&path, &text)?;
         // The subject and protocol name fill table columns and name files on export.
         for (field, name) in [
@@ -256,5 +276,14 @@ mod tests {
         assert_eq!(utc_from_unix(0).1, "1970-01-01T00:00:00Z");
         assert_eq!(utc_from_unix(951_782_400).1, "2000-02-29T00:00:00Z");
         assert_eq!(utc_from_unix(1_797_290_730).0, "20261214T232530Z");
+    }
+
+    #[test]
+    fn a_session_file_of_a_newer_format_is_refused_before_its_fields() {
+        let dir = tempfile::tempdir().unwrap();
+        let newer = format!("format = {}\nsome_later_field = 1\n", SESSION_FORMAT + 1);
+        std::fs::write(dir.path().join(SESSION_TOML), newer).unwrap();
+        let err = SessionInfo::load(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("is newer than this accom reads"), "{err}");
     }
 }

@@ -26,7 +26,7 @@ use super::plane::{Plane, clipped, row_major, row_major_mut};
 use super::splits::{Frame, PassKind, Spectrum, State};
 use super::tv::Shape;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct AdmmOptions {
     /// The starting penalty ρ; `None` scales it to the problem ([`scaled_rho`]).
     pub rho: Option<f64>,

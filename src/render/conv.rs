@@ -8,7 +8,8 @@ use rustfft::num_complex::Complex;
 use super::plane::{Filter, Plane, from_row_major, row_major};
 use crate::base::fft::{RealFft2, fast_size};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Boundary {
     /// Indices wrap.
     Circular,

@@ -177,7 +177,8 @@ impl Viewing {
 }
 
 /// How to solve the inverse problem.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Solver {
     Tikhonov {
         prior: Prior,

@@ -9,7 +9,8 @@ use super::conv::{Boundary, transfer_function};
 use super::plane::{Filter, Plane, row_major};
 use crate::base::fft::RealFft2;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Prior {
     Identity,
     Gradient,

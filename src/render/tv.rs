@@ -8,7 +8,8 @@ use rayon::prelude::*;
 
 use super::plane::{Plane, from_row_major, row_major};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum TvKind {
     Anisotropic,
     Isotropic,

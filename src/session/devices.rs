@@ -553,11 +553,7 @@ fn simulated_devices(
         appearance.clone(),
         inputs.subject_seed,
     );
-    let truth_path = inputs.dir.file_name().map(|n| {
-        inputs
-            .dir
-            .with_file_name(format!("{}.sim-truth.csv", n.to_string_lossy()))
-    });
+    let truth_path = super::sim_rig::sim_truth_path(inputs.dir);
     let mut capture = SimCapture::new(
         subject,
         AutorefractorSim::new(parts.instrument.clone(), appearance),

@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
@@ -220,6 +220,21 @@ const RENDER_CHUNK: usize = 32;
 type RenderedFrame = (Option<GrayFrame>, Result<Vec<u8>, String>);
 
 /// Header of the ground-truth file written beside a simulated session.
+/// Where the simulated subject's hidden state for the session in `<out>/<subject>/<name>`
+/// goes: `<out>/.sim-truth/<subject>/<name>.csv`, a tree beside the sessions that a glob
+/// over them (`sessions/s1/*`) does not meet and that no command reads.
+pub fn sim_truth_path(session_dir: &Path) -> Option<PathBuf> {
+    let name = session_dir.file_name()?;
+    let subject_dir = session_dir.parent()?;
+    let subject = subject_dir.file_name()?;
+    let out = subject_dir.parent()?;
+    Some(
+        out.join(".sim-truth")
+            .join(subject)
+            .join(format!("{}.csv", name.to_string_lossy())),
+    )
+}
+
 pub const SIM_TRUTH_HEADER: &str =
     "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
 
@@ -287,6 +302,10 @@ impl SimCapture {
         let truth = match truth_path {
             None => None,
             Some(path) => {
+                if let Some(parent) = path.parent() {
+                    std::fs::create_dir_all(parent)
+                        .map_err(|e| failed(format!("{}: {e}", parent.display())))?;
+                }
                 let fresh = !path.exists();
                 let mut file = std::fs::OpenOptions::new()
                     .create(true)

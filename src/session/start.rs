@@ -152,6 +152,7 @@ pub fn start(
     let (stamp, started_utc) = utc_now();
     let seed = seed.unwrap_or(protocol.seed);
     let info = SessionInfo {
+        format: crate::record::store::SESSION_FORMAT,
         subject: subject.to_string(),
         protocol_name: protocol.name.clone(),
         seed,
@@ -246,9 +247,12 @@ fn discard_if_unstarted(dir: &Path) -> bool {
     if started {
         return false;
     }
-    if let Some(name) = dir.file_name() {
-        let truth = dir.with_file_name(format!("{}.sim-truth.csv", name.to_string_lossy()));
-        let _ = std::fs::remove_file(truth);
+    if let Some(truth) = super::sim_rig::sim_truth_path(dir) {
+        let _ = std::fs::remove_file(&truth);
+        // Its folders too, if this session's truth was all they held.
+        for folder in truth.ancestors().skip(1).take(2) {
+            let _ = std::fs::remove_dir(folder);
+        }
     }
     let removed = std::fs::remove_dir_all(dir).is_ok();
     // The subject's directory too, if this session was all it held.
@@ -314,6 +318,19 @@ fn later_version(
     })
 }
 
+/// Whether the manifest at `current`'s path still has every image of `stored`, with the
+/// same PNG hash (other images may have been added; no other field matters).
+fn same_images(stored: &Manifest, current: &StoredFile) -> bool {
+    let Ok(Some(now)) = Manifest::load(Path::new(&current.path)) else {
+        return false;
+    };
+    stored.images.iter().all(|(id, image)| {
+        now.images
+            .get(id)
+            .is_some_and(|i| i.png_sha256 == image.png_sha256)
+    })
+}
+
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
     if !dir.join(crate::record::SESSION_TOML).exists() {
@@ -324,14 +341,26 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     // Before anything is read: another run of this session may still be writing it.
     let _lock = crate::record::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
+    // The set is judged by its images: a rebuild that left every image the session
+    // recorded as it was (from another folder, say) is no change.
+    let images_unchanged = same_images(&info.stored_manifest(dir)?, &info.stimulus_manifest);
     let changed: Vec<(&str, &StoredFile)> = [
-        ("the protocol", &info.protocol),
-        ("the rig file", &info.rig),
-        ("the stimulus spec", &info.stimulus_spec),
-        ("the stimulus set", &info.stimulus_manifest),
+        ("the protocol", &info.protocol, info.protocol.unchanged()),
+        ("the rig file", &info.rig, info.rig.unchanged()),
+        (
+            "the stimulus spec",
+            &info.stimulus_spec,
+            info.stimulus_spec.unchanged(),
+        ),
+        (
+            "the stimulus set",
+            &info.stimulus_manifest,
+            images_unchanged,
+        ),
     ]
     .into_iter()
-    .filter(|(_, f)| !f.unchanged())
+    .filter(|(_, _, unchanged)| !unchanged)
+    .map(|(what, file, _)| (what, file))
     .collect();
     if let Some((what, file)) = changed.first()
         && !force

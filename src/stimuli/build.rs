@@ -8,9 +8,10 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::ALGORITHM_VERSION;
-use super::StimulusError;
-use super::manifest::{Manifest, ManifestImage, PrimaryStats, is_full_contrast};
+use super::error::{ALGORITHM_VERSION, StimulusError};
+use super::manifest::{
+    MANIFEST_FORMAT, Manifest, ManifestImage, PrimaryStats, is_full_contrast, relative_to,
+};
 use super::scene::Scene;
 use super::spec::StimulusSpec;
 use super::targets::load_target;
@@ -81,12 +82,13 @@ pub fn build(
     let manifest_path = out_dir.join("manifest.json");
     let old = Manifest::load(&manifest_path)?;
     let mut manifest = Manifest {
+        format: MANIFEST_FORMAT,
         set: spec.name.clone(),
         accom_version: env!("CARGO_PKG_VERSION").to_string(),
         algorithm_version: ALGORITHM_VERSION,
-        spec: spec.spec_path.display().to_string(),
+        spec: relative_to(&spec.spec_path, out_dir).display().to_string(),
         spec_sha256: spec.spec_sha256.clone(),
-        rig: spec.rig_path.display().to_string(),
+        rig: relative_to(&spec.rig_path, out_dir).display().to_string(),
         rig_sha256: spec.rig_sha256.clone(),
         parameters: spec.parameters(),
         images: BTreeMap::new(),

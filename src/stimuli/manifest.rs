@@ -1,12 +1,14 @@
 //! `manifest.json`: what a built stimulus set holds — each image's id, file, key, hash
-//! and per-primary solver statistics — written atomically after every image.
+//! and per-primary solver statistics — written atomically after every image. Paths in it
+//! are relative to the manifest's folder, so the same set built from another folder
+//! writes the same manifest.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Component, Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::StimulusError;
+use super::error::StimulusError;
 use crate::optics::method::Method;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -49,8 +51,14 @@ pub struct ManifestImage {
     pub primaries: Vec<PrimaryStats>,
 }
 
+/// The manifest's format version (`format`; a manifest without one is format 0, whose
+/// `spec` and `rig` paths were as given on the command line).
+pub const MANIFEST_FORMAT: u32 = 1;
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Manifest {
+    #[serde(default)]
+    pub format: u32,
     pub set: String,
     pub accom_version: String,
     pub algorithm_version: u32,
@@ -58,7 +66,7 @@ pub struct Manifest {
     pub spec_sha256: String,
     pub rig: String,
     pub rig_sha256: String,
-    /// Every parameter, as resolved.
+    /// Every parameter that determines the images, as resolved (`stimuli::parameters`).
     pub parameters: serde_json::Value,
     pub images: BTreeMap<String, ManifestImage>,
 }
@@ -67,12 +75,22 @@ impl Manifest {
     pub fn load(path: &Path) -> Result<Option<Manifest>, StimulusError> {
         match crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES) {
             Ok(text) => {
-                serde_json::from_str(&text)
-                    .map(Some)
-                    .map_err(|e| StimulusError::Manifest {
+                let manifest: Manifest =
+                    serde_json::from_str(&text).map_err(|e| StimulusError::Manifest {
                         path: path.to_path_buf(),
                         message: e.to_string(),
-                    })
+                    })?;
+                if manifest.format > MANIFEST_FORMAT {
+                    return Err(StimulusError::Manifest {
+                        path: path.to_path_buf(),
+                        message: format!(
+                            "format {} is newer than this accom reads ({MANIFEST_FORMAT}); use \
+                             accom {} or later",
+                            manifest.format, manifest.accom_version
+                        ),
+                    });
+                }
+                Ok(Some(manifest))
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(source) => Err(StimulusError::Read {
@@ -92,6 +110,33 @@ impl Manifest {
                 source,
             })
     }
+}
+
+/// `path` as seen from the folder `base` (both made absolute first; a path on another
+/// root stays absolute).
+pub(super) fn relative_to(path: &Path, base: &Path) -> PathBuf {
+    let absolute = |p: &Path| {
+        std::fs::canonicalize(p).unwrap_or_else(|_| {
+            std::env::current_dir()
+                .map(|cwd| cwd.join(p))
+                .unwrap_or_else(|_| p.to_path_buf())
+        })
+    };
+    let (path, base) = (absolute(path), absolute(base));
+    let (to, from): (Vec<Component<'_>>, Vec<Component<'_>>) =
+        (path.components().collect(), base.components().collect());
+    if to.first() != from.first() {
+        return path;
+    }
+    let common = to.iter().zip(&from).take_while(|(a, b)| a == b).count();
+    let mut relative = PathBuf::new();
+    for _ in common..from.len() {
+        relative.push("..");
+    }
+    for part in &to[common..] {
+        relative.push(part);
+    }
+    relative
 }
 
 fn full_contrast() -> f64 {

@@ -13,22 +13,18 @@
 //! `render` (synthesis only) and reads the rig's display.
 
 mod build;
+mod error;
 mod manifest;
 mod models;
+mod parameters;
 mod raw;
 mod scene;
 mod sheet;
 mod spec;
 mod targets;
 
-use std::path::PathBuf;
-
-use crate::base::fields::{FieldError, TomlError};
-use crate::hardware::rig::RigError;
-use crate::render::RenderError;
-use crate::render::scene::ImageError;
-
 pub use build::{BuildSummary, Progress, build};
+pub use error::{ALGORITHM_VERSION, StimulusError};
 pub use manifest::{Manifest, ManifestImage, PrimaryStats};
 pub use models::{KernelModelRow, kernel_model_markdown, kernel_model_table};
 pub use scene::{
@@ -36,34 +32,3 @@ pub use scene::{
 };
 pub use sheet::{SheetSummary, contact_sheet};
 pub use spec::{Job, StimulusSpec};
-
-/// Bumped whenever a change to the optics or solvers changes the images.
-pub const ALGORITHM_VERSION: u32 = 4;
-
-#[derive(Debug, thiserror::Error)]
-pub enum StimulusError {
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("stimulus spec {0}")]
-    Parse(#[from] TomlError),
-    #[error("stimulus spec {0}")]
-    Invalid(#[from] FieldError),
-    #[error("the rig {} has no [display] section; stimuli need the display's pitch and primaries", path.display())]
-    NoDisplay { path: PathBuf },
-    #[error(transparent)]
-    Rig(#[from] RigError),
-    #[error("image {id}: {source}")]
-    Render { id: String, source: RenderError },
-    #[error(transparent)]
-    Image(#[from] ImageError),
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("manifest {} is unreadable ({message}); delete it to rebuild everything", path.display())]
-    Manifest { path: PathBuf, message: String },
-}

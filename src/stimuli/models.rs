@@ -8,7 +8,9 @@ use std::collections::BTreeMap;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::{Manifest, StimulusError, StimulusSpec};
+use super::error::StimulusError;
+use super::manifest::Manifest;
+use super::spec::StimulusSpec;
 use crate::optics::spectral::{KernelBudget, primary_kernel, worst_case_difference};
 
 const PRIMARY_NAMES: [&str; 3] = ["R", "G", "B"];

@@ -6,7 +6,7 @@ use std::path::Path;
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::StimulusError;
+use super::error::StimulusError;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -4,7 +4,8 @@
 
 use std::path::Path;
 
-use super::{Manifest, ManifestImage, StimulusError};
+use super::error::StimulusError;
+use super::manifest::{Manifest, ManifestImage};
 use crate::render::scene::{linear_to_srgb8, load_png};
 
 /// Width of one thumbnail, pixels.

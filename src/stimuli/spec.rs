@@ -9,8 +9,7 @@ use std::path::{Path, PathBuf};
 
 use toml::Spanned;
 
-use super::ALGORITHM_VERSION;
-use super::StimulusError;
+use super::error::StimulusError;
 use super::raw::{RawScene, RawSolver, RawSpec, read_toml};
 use super::scene::{Scene, closed_loop_image_id, depth_image_id, image_id, with_contrast};
 use super::targets::{load_target, load_targets};
@@ -621,41 +620,6 @@ impl StimulusSpec {
         }
         let plane: Plane = dioptres.mapv(|d| d as f32);
         layered(&plane, *layer_step_d)
-    }
-
-    /// What every image of the set shares, as the manifest records it.
-    pub(super) fn parameters(&self) -> serde_json::Value {
-        serde_json::json!({
-            "display": format!("{:?}", self.display),
-            "pupil_mm": self.pupil_mm,
-            "kernel_budget": format!("{:?}", self.kernel_budget),
-            "boundary": format!("{:?}", self.boundary),
-            "scene": self.scene,
-            "solver": format!("{:?}", self.solver),
-            "psi": self.psi,
-            "tv": format!("{:?}", self.tv),
-        })
-    }
-
-    /// The image's key: the set's parameters, the algorithm version and the job. (JSON
-    /// objects serialize with sorted keys, so the key does not depend on insertion order.)
-    pub(super) fn key(&self, job: &Job) -> String {
-        let mut description = self.parameters();
-        description["algorithm_version"] = ALGORITHM_VERSION.into();
-        description["method"] = serde_json::to_value(job.method).unwrap_or_default();
-        description["delta_d"] = job.delta_d.into();
-        description["pixel_block"] = job.pixel_block.into();
-        // Only where they apply, so plane images built before keep their keys.
-        if let Some(focus_d) = job.focus_d {
-            description["focus_d"] = focus_d.into();
-        }
-        if (job.contrast - 1.0).abs() > 1e-12 {
-            description["contrast"] = job.contrast.into();
-        }
-        if let Some(eye_focus_d) = job.eye_focus_d {
-            description["eye_focus_d"] = eye_focus_d.into();
-        }
-        sha256_hex(description.to_string().as_bytes())
     }
 
     pub(super) fn request(&self, job: &Job) -> RenderRequest {

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::StimulusError;
+use super::error::StimulusError;
 use super::raw::{RawTargets, read_toml};
 use super::scene::{RetinalTarget, Scene, depth_image_id};
 use crate::base::fields::Fields;

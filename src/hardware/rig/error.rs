@@ -32,3 +32,6 @@ pub enum RigError {
     #[error(transparent)]
     Device(#[from] DeviceError),
 }
+
+/// The field checks of a rig file, reporting as `RigError`.
+pub(crate) type Checker<'a> = crate::base::fields::Fields<'a, RigError>;

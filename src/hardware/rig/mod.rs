@@ -16,11 +16,9 @@ pub mod subject;
 
 use raw::{RawCamera, RawDisplay, RawLens, RawMonitor, RawOptics, RawRig, RawSpectrum};
 
+use error::Checker;
 pub use error::RigError;
 pub use lens::{CalibratedLens, CurrentCurve, LensDrive, LensSetting};
-
-/// The rig file's field checks (shared with every config file's reader).
-pub(crate) type Checker<'a> = crate::base::fields::Fields<'a, RigError>;
 
 use std::path::{Path, PathBuf};
 

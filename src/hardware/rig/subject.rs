@@ -3,7 +3,7 @@
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::{Checker, RigError};
+use super::error::{Checker, RigError};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
