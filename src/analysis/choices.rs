@@ -6,8 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use super::AnalysisError;
+use super::distributions::{Tail, binomial_test};
 use super::export::write_table;
-use super::stats::{Tail, binomial_test};
 use crate::plot::{Bar, PlotError, bar_chart};
 use crate::record::event::JournalEvent;
 use crate::record::store::{SessionInfo, write_atomically};

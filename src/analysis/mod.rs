@@ -3,6 +3,8 @@
 
 pub mod choices;
 pub mod columns;
+pub mod comparisons;
+pub mod distributions;
 pub mod export;
 pub mod report;
 pub mod stats;

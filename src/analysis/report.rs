@@ -9,10 +9,8 @@
 
 use std::collections::BTreeMap;
 
-use super::stats::{
-    AnovaRow, Comparison, Factor, Observation, factorial_anova, marginal_comparisons,
-    paired_comparisons, repeated_measures_anova, sample_mean_sd,
-};
+use super::comparisons::{Comparison, marginal_comparisons, paired_comparisons, sample_mean_sd};
+use super::stats::{AnovaRow, Factor, Observation, factorial_anova, repeated_measures_anova};
 use super::traces::{Measure, SessionTraces, condition_rank, opt, title_of};
 
 /// Comparisons of the conditions, overall or at one change.
