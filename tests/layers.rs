@@ -18,7 +18,8 @@ fn modules() -> BTreeMap<String, String> {
                 stack.push(path);
                 continue;
             }
-            if path.extension().is_none_or(|e| e != "rs") {
+            // A module's tests in their own file (`foo/tests.rs`) are not in the picture.
+            if path.extension().is_none_or(|e| e != "rs") || path.ends_with("tests.rs") {
                 continue;
             }
             let rel = path.strip_prefix(&root).unwrap().with_extension("");

@@ -14,6 +14,7 @@
 
 mod build;
 mod error;
+mod inputs;
 mod manifest;
 mod models;
 mod parameters;

@@ -1,6 +1,6 @@
 //! The validated stimulus spec: the display (from the rig the spec names), the eye, the
-//! scene, the solver and the jobs (method × change × pixel size); each image's
-//! key (the hash of everything that determines it).
+//! scene, the solver and the jobs (method × change × pixel size). What the build reads
+//! through it is `inputs`; each image's key `parameters`.
 //!
 //! Past 600 lines because validating a spec is one pass over its sections whose results
 //! feed one another (the rig's display bounds the scene's size, the scene the jobs).
@@ -12,10 +12,9 @@ use toml::Spanned;
 use super::error::StimulusError;
 use super::raw::{RawScene, RawSolver, RawSpec, read_toml};
 use super::scene::{Scene, closed_loop_image_id, depth_image_id, image_id, with_contrast};
-use super::targets::{load_target, load_targets};
+use super::targets::load_targets;
 use crate::base::fields::Fields;
 use crate::base::hash::sha256_hex;
-use crate::base::npy::read_npy;
 use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
 use crate::optics::spectral::{DEFAULT_KERNEL_ERROR_GREY, KERNEL_ERROR_RANGE_GREY, KernelBudget};
@@ -25,10 +24,8 @@ use crate::render::defaults::{
     DEFAULT_ITERATIONS, DEFAULT_PSI, DEFAULT_RELAXATION, DEFAULT_TOLERANCE, MAX_ITERATIONS,
     PAPER_3D_PSI, PAPER_3D_RHO, PSI_RANGE, RHO_RANGE, TOLERANCE_RANGE,
 };
-use crate::render::layered::{Layer, layers};
-use crate::render::methods::{RenderRequest, Solver, Viewing};
-use crate::render::plane::{Plane, Rgb};
-use crate::render::scene::{Chessboard, ImageError, load_png, noise_texture};
+use crate::render::methods::Solver;
+use crate::render::scene::Chessboard;
 use crate::render::tikhonov::Prior;
 use crate::render::tv::TvKind;
 
@@ -485,154 +482,6 @@ impl StimulusSpec {
             tv,
             jobs,
         })
-    }
-
-    pub fn viewing(&self) -> Viewing {
-        Viewing::new(
-            self.display.pitch_arcmin,
-            self.pupil_mm,
-            self.display.primaries.clone(),
-            self.display.primaries[self.display.reference_primary].mean_nm(),
-        )
-        .with_kernel_budget(self.kernel_budget)
-    }
-
-    /// The scene as an RGB texture of the display's size.
-    pub fn texture(&self) -> Result<Rgb, StimulusError> {
-        let (h, w) = (self.display.height_px, self.display.width_px);
-        match &self.scene {
-            Scene::Texture {
-                seed,
-                mean,
-                rms_contrast,
-                slope,
-            } => {
-                let t = noise_texture(h, w, *seed, *slope, *mean, *rms_contrast);
-                Ok(Rgb {
-                    planes: [t.clone(), t.clone(), t],
-                })
-            }
-            Scene::Chessboard { board, .. } => Ok(board.render(h, w, self.display.pitch_arcmin).0),
-            Scene::Retinal { targets, .. } => {
-                // Each job loads its own target; the first one stands for the scene.
-                load_target(&targets[0], h, w)
-            }
-            Scene::Image { path, .. } | Scene::Rgbd { path, .. } => {
-                let image = load_png(path)?;
-                if image.h() != h || image.w() != w {
-                    return Err(StimulusError::Image(ImageError::Read {
-                        path: path.clone(),
-                        message: format!(
-                            "it is {}×{}, the display is {w}×{h}; resize it to the display",
-                            image.w(),
-                            image.h()
-                        ),
-                    }));
-                }
-                Ok(image)
-            }
-        }
-    }
-
-    /// The chessboard as one job sees it — the ball at the job's focus when it follows
-    /// focus, the floor at the job's contrast with the ball left at full — with its depth
-    /// layers; None for other scenes (they share `texture` and `depth_layers`).
-    pub fn chessboard_for(&self, job: &Job) -> Result<Option<(Rgb, Vec<Layer>)>, StimulusError> {
-        let Scene::Chessboard {
-            board,
-            layer_step_d,
-        } = &self.scene
-        else {
-            return Ok(None);
-        };
-        let (h, w) = (self.display.height_px, self.display.width_px);
-        let (image, depth) = board.focused_at(job.focus_d).render_at_contrast(
-            h,
-            w,
-            self.display.pitch_arcmin,
-            job.contrast,
-        );
-        let layers = layers(&depth, *layer_step_d).map_err(|source| StimulusError::Render {
-            id: job.id.clone(),
-            source,
-        })?;
-        Ok(Some((image, layers)))
-    }
-
-    /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
-    pub fn depth_layers(&self) -> Result<Option<Vec<Layer>>, StimulusError> {
-        let layered = |plane: &Plane, step: f64| {
-            layers(plane, step)
-                .map(Some)
-                .map_err(|source| StimulusError::Render {
-                    id: "scene depth".into(),
-                    source,
-                })
-        };
-        if let Scene::Chessboard {
-            board,
-            layer_step_d,
-        } = &self.scene
-        {
-            let (h, w) = (self.display.height_px, self.display.width_px);
-            return layered(
-                &board.render(h, w, self.display.pitch_arcmin).1,
-                *layer_step_d,
-            );
-        }
-        let Scene::Rgbd {
-            depth,
-            depth_in_metres,
-            layer_step_d,
-            ..
-        } = &self.scene
-        else {
-            return Ok(None);
-        };
-        let bad = |message: String| {
-            StimulusError::Image(ImageError::Read {
-                path: depth.clone(),
-                message,
-            })
-        };
-        let array = read_npy(depth).map_err(|e| bad(e.to_string()))?;
-        let (h, w) = (self.display.height_px, self.display.width_px);
-        if array.values.dim() != (h, w) || array.one_dimensional {
-            let (rows, cols) = array.values.dim();
-            return Err(bad(format!(
-                "the depth map is {rows}×{cols} (rows × columns), the display is {h}×{w}"
-            )));
-        }
-        let dioptres = array
-            .values
-            .mapv(|v| if *depth_in_metres { 1.0 / v } else { v });
-        if let Some(((row, column), _)) = dioptres
-            .indexed_iter()
-            .find(|(_, d)| !(d.is_finite() && (0.0..=20.0).contains(*d)))
-        {
-            let i = row * w + column;
-            return Err(bad(format!(
-                "pixel {i} (row {row}, column {column}) is {} {}: depths must be 0 to 20 D \
-                 (from 5 cm to infinity)",
-                array.values[[row, column]],
-                if *depth_in_metres { "m" } else { "D" }
-            )));
-        }
-        let plane: Plane = dioptres.mapv(|d| d as f32);
-        layered(&plane, *layer_step_d)
-    }
-
-    pub(super) fn request(&self, job: &Job) -> RenderRequest {
-        RenderRequest {
-            method: job.method,
-            delta_d: job.delta_d,
-            solver: self.solver.clone(),
-            boundary: self.boundary,
-            pixel_block: job.pixel_block,
-            psi: self.psi,
-            tv: self.tv,
-            eye_focus_d: job.eye_focus_d.unwrap_or(0.0),
-        }
     }
 }
 
