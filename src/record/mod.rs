@@ -17,6 +17,8 @@ pub mod integrity;
 pub mod journal;
 pub mod lock;
 pub mod protocol;
+mod protocol_comparison;
+mod protocol_raw;
 pub mod schedule;
 pub mod store;
 pub mod trial_table;

@@ -1,92 +1,24 @@
 //! Protocols (`protocols/*.toml`): conditions, distances, repeats, phase durations, the
 //! stimulus set, randomization, breaks and seed. Parsed into raw serde structs with
-//! `deny_unknown_fields`, then validated on their own ([`Protocol::parse`]) and against a
+//! `deny_unknown_fields` (`protocol_raw`), then validated on their own
+//! ([`Protocol::parse`]; a comparison protocol in `protocol_comparison`) and against a
 //! rig and a stimulus manifest ([`Protocol::check_against`]); every error names the file,
 //! the line and the field.
 //!
-//! One file past 800 lines: the raw serde structs, their validation and the checks
-//! against a rig and a stimulus manifest are one schema, and change together.
+//! Past 600 lines as one file: the typed protocol, the accommodation schema's validation
+//! and the checks against a rig and a manifest that both schemas share change together.
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
 use toml::Spanned;
 
 use super::SessionError;
+use super::protocol_raw::{RawBreaks, RawComparisonProtocol, RawProtocol, RawSteadyFixation};
 use crate::base::fields::{FieldError, parse_toml};
 use crate::hardware::rig::Rig;
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
-use crate::stimuli::{EyeFocusGrid, Manifest, closed_loop_image_id, depth_image_id, image_id};
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawProtocol {
-    name: Spanned<String>,
-    #[serde(default)]
-    description: String,
-    /// Stimulus-set spec, relative to the protocol file; its images are looked up in
-    /// `<spec dir>/<set name>/manifest.json` (where `accom stimuli build` puts them).
-    stimuli: Spanned<String>,
-    seed: Spanned<i64>,
-    /// Distance of the fixation plane (and of every rendered stimulus), D.
-    fixation_d: Spanned<f64>,
-    /// The number of trials the conditions must add up to.
-    trials: Option<Spanned<i64>>,
-    timing: RawTiming,
-    #[serde(default)]
-    randomization: Option<RawRandomization>,
-    #[serde(default)]
-    breaks: Option<RawBreaks>,
-    condition: Spanned<Vec<RawCondition>>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawTiming {
-    fixation_s: Spanned<f64>,
-    stimulus_s: Spanned<f64>,
-    blank_s: Spanned<f64>,
-    steady_fixation: Option<RawSteadyFixation>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSteadyFixation {
-    steady_s: Spanned<f64>,
-    tolerance_d: Spanned<f64>,
-    timeout_s: Spanned<f64>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRandomization {
-    /// `full`, `blocked` or `counterbalanced`.
-    order: Spanned<String>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawBreaks {
-    every_trials: Option<Spanned<i64>>,
-    #[serde(default)]
-    between_blocks: bool,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCondition {
-    name: Spanned<String>,
-    /// `real-change` (the lens moves the screen) or `rendered` (the image carries the blur).
-    kind: Spanned<String>,
-    method: Option<Spanned<String>>,
-    deltas_d: Spanned<Vec<f64>>,
-    repeats: Spanned<i64>,
-    /// Simulated pixel size in native pixels (the resolution experiment).
-    pixel_block: Option<Spanned<i64>>,
-    /// A closed-loop condition: the eye's focus states it has images for.
-    eye_focus: Option<Spanned<EyeFocusGrid>>,
-}
+use crate::stimuli::{Manifest, closed_loop_image_id, depth_image_id, image_id};
 
 /// Durations of the phases of a trial.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,7 +79,7 @@ pub struct Comparison {
     pub low_contrast: f64,
     /// Shown on the answer screen.
     pub question: String,
-    focus_line: usize,
+    pub(super) focus_line: usize,
 }
 
 impl Comparison {
@@ -160,48 +92,6 @@ impl Comparison {
     pub fn image(&self, method: Method, focus_d: f64, low: bool) -> String {
         depth_image_id(method, focus_d, if low { self.low_contrast } else { 1.0 })
     }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawComparisonProtocol {
-    name: Spanned<String>,
-    #[serde(default)]
-    description: String,
-    stimuli: Spanned<String>,
-    seed: Spanned<i64>,
-    trials: Option<Spanned<i64>>,
-    timing: RawPairTiming,
-    #[serde(default)]
-    breaks: Option<RawBreaks>,
-    comparison: RawComparison,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawPairTiming {
-    ball_s: Spanned<f64>,
-    first_s: Spanned<f64>,
-    gap_s: Spanned<f64>,
-    second_s: Spanned<f64>,
-    after_s: Spanned<f64>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawComparison {
-    focus_d: Spanned<Vec<f64>>,
-    pairs: Spanned<Vec<[String; 2]>>,
-    #[serde(default = "both_orders")]
-    both_orders: bool,
-    repeats: Spanned<i64>,
-    low_contrast: Spanned<f64>,
-    #[serde(default)]
-    question: Option<String>,
-}
-
-fn both_orders() -> bool {
-    true
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -325,14 +215,14 @@ pub struct Protocol {
     /// A two-alternative forced-choice protocol instead of conditions.
     pub comparison: Option<Comparison>,
     pub trials: usize,
-    fixation_line: usize,
-    stimuli_line: usize,
+    pub(super) fixation_line: usize,
+    pub(super) stimuli_line: usize,
 }
 
-type Fields<'a> = crate::base::fields::Fields<'a, SessionError>;
+pub(super) type Fields<'a> = crate::base::fields::Fields<'a, SessionError>;
 
 /// The protocol's own kinds of field (on top of the shared range checks).
-trait ProtocolFields {
+pub(super) trait ProtocolFields {
     fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError>;
     fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError>;
     fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError>;
@@ -685,141 +575,6 @@ impl Protocol {
             comparison: None,
             trials,
             fixation_line: f.line(raw.fixation_d.span()),
-            stimuli_line: f.line(raw.stimuli.span()),
-        })
-    }
-
-    fn comparison(
-        path: &Path,
-        text: &str,
-        raw: RawComparisonProtocol,
-    ) -> Result<Protocol, SessionError> {
-        let f = Fields::new(path, text);
-        let name = f.name(&raw.name)?;
-        let seed = f.seed(&raw.seed)?;
-        let t = &raw.timing;
-        let pair = PairTiming {
-            ball_s: f.duration(&t.ball_s, "timing.ball_s")?,
-            first_s: f.duration(&t.first_s, "timing.first_s")?,
-            gap_s: f.duration(&t.gap_s, "timing.gap_s")?,
-            second_s: f.duration(&t.second_s, "timing.second_s")?,
-            after_s: f.duration(&t.after_s, "timing.after_s")?,
-        };
-        let c = &raw.comparison;
-        let focus = c.focus_d.get_ref();
-        if focus.is_empty()
-            || focus
-                .iter()
-                .any(|d| !(d.is_finite() && (0.0..=10.0).contains(d)))
-        {
-            return Err(f.invalid(
-                c.focus_d.span(),
-                "comparison.focus_d",
-                "needs one or more distances of 0 to 10 D".into(),
-            ));
-        }
-        // The rendered methods (Real Change moves the lens; it is not rendered).
-        let method = |m: &str| Method::parse(m).filter(|m| *m != Method::RealChange);
-        let mut pairs = Vec::new();
-        for [a, b] in c.pairs.get_ref() {
-            let pair = match (method(a), method(b)) {
-                (Some(x), Some(y)) if x != y => (x, y),
-                _ => {
-                    return Err(f.invalid(
-                        c.pairs.span(),
-                        "comparison.pairs",
-                        format!(
-                            "[{a:?}, {b:?}] must be two different methods of conventional, \
-                             chromablur and reverse"
-                        ),
-                    ));
-                }
-            };
-            if pairs.iter().any(|&(x, y)| (x, y) == pair || (y, x) == pair) {
-                return Err(f.invalid(
-                    c.pairs.span(),
-                    "comparison.pairs",
-                    format!("lists {a} and {b} twice"),
-                ));
-            }
-            pairs.push(pair);
-        }
-        if pairs.is_empty() {
-            return Err(f.invalid(
-                c.pairs.span(),
-                "comparison.pairs",
-                "needs at least one pair".into(),
-            ));
-        }
-        let low_contrast = *c.low_contrast.get_ref();
-        if !(low_contrast.is_finite() && low_contrast > 0.0 && low_contrast < 1.0) {
-            return Err(f.invalid(
-                c.low_contrast.span(),
-                "comparison.low_contrast",
-                format!("must be above 0 and below 1, got {low_contrast}"),
-            ));
-        }
-        let repeats = f.count(&c.repeats, "comparison.repeats", (1, 10_000))?;
-        let orders = if c.both_orders { 2 } else { 1 };
-        let trials = focus.len() * pairs.len() * orders * repeats;
-        if let Some(expected) = &raw.trials
-            && *expected.get_ref() != trials as i64
-        {
-            return Err(f.invalid(
-                expected.span(),
-                "trials",
-                format!(
-                    "says {} trials, but {} distances × {} pairs × {orders} orders × {repeats} \
-                     repeats are {trials}",
-                    expected.get_ref(),
-                    focus.len(),
-                    pairs.len()
-                ),
-            ));
-        }
-        let (break_every, break_between_blocks) = f.breaks(&raw.breaks)?;
-        if break_between_blocks {
-            return Err(f.invalid(
-                c.focus_d.span(),
-                "breaks.between_blocks",
-                "a comparison protocol is one shuffled block".into(),
-            ));
-        }
-        let base = path.parent().unwrap_or(Path::new("."));
-        Ok(Protocol {
-            name,
-            description: raw.description,
-            path: path.to_path_buf(),
-            text: text.to_string(),
-            stimuli_spec: base.join(raw.stimuli.get_ref()),
-            seed,
-            fixation_d: focus[0],
-            timing: Timing {
-                fixation_s: pair.ball_s,
-                stimulus_s: pair.first_s + pair.gap_s + pair.second_s,
-                blank_s: pair.after_s,
-                pair: Some(pair),
-                steady: None,
-            },
-            order: Order::Full,
-            break_every,
-            break_between_blocks,
-            conditions: Vec::new(),
-            comparison: Some(Comparison {
-                focus_d: focus.clone(),
-                pairs,
-                both_orders: c.both_orders,
-                repeats,
-                low_contrast,
-                question: c.question.clone().unwrap_or_else(|| {
-                    "Which looked more realistically 3-D? Left arrow: the first. Right arrow: \
-                     the second."
-                        .into()
-                }),
-                focus_line: f.line(c.focus_d.span()),
-            }),
-            trials,
-            fixation_line: f.line(c.focus_d.span()),
             stimuli_line: f.line(raw.stimuli.span()),
         })
     }
