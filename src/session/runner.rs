@@ -9,8 +9,10 @@
 //! boundary. Ctrl-C or a device error puts the lens in its safe state, journals why, and
 //! ends the session as incomplete.
 //!
-//! One file past 600 lines: a trial's timeline is decided here and nowhere else (docs/
-//! architecture.md), so its phases, lens sets, flips, frames and breaks stay together.
+//! Past 600 lines as one file: a trial's timeline is decided here and nowhere else (docs/
+//! architecture.md), so its phases, lens sets, flips, frames and breaks stay together; the
+//! forced-choice trial (`runner/choice.rs`) and the closed-loop stimulus phase
+//! (`runner/follow_focus.rs`) are the runner's own children.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,23 +21,23 @@ use std::sync::{Arc, Mutex};
 use crate::extract::live::LiveExtractor;
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
-use crate::hardware::display::{
-    Awaiting, ChoiceAsked, Flipped, KeyPress, Presenter, Screen, SubjectKey,
-};
+use crate::hardware::display::{Awaiting, Flipped, KeyPress, Presenter, Screen, SubjectKey};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
 use crate::optics::chain::OpticalChain;
-use crate::optics::method::Method;
 use crate::record::SessionError;
 use crate::record::event::{
-    Choice, FlipTiming, JournalEvent as J, LensSet, PhaseOnset, TrialEnd, TrialStart,
+    FlipTiming, JournalEvent as J, LensSet, PhaseOnset, TrialEnd, TrialStart,
 };
 use crate::record::journal::{Event, Journal};
-use crate::record::protocol::{FIXATION_IMAGE, PairTiming, SteadyFixation, Timing};
-use crate::record::schedule::{Shown, Trial};
-use crate::session::closed_loop::{ClosedLoopFeed, FocusTracker, LOCKSTEP_STEP_NS, LOCKSTEP_WAIT};
+use crate::record::protocol::{FIXATION_IMAGE, SteadyFixation, Timing};
+use crate::record::schedule::Trial;
+use crate::session::closed_loop::{ClosedLoopFeed, LOCKSTEP_STEP_NS, LOCKSTEP_WAIT};
 use crate::session::watch::{CameraChange, CameraWatch};
+
+mod choice;
+mod follow_focus;
 
 /// A frame the camera or the recorder lost.
 #[derive(Debug, Clone, PartialEq)]
@@ -513,77 +515,6 @@ impl<'a> Runner<'a> {
         Ok(answered)
     }
 
-    /// A comparison trial: the fixation ball with the low-contrast scene, the first
-    /// stimulus, low contrast, the second, low contrast, then the question until a choice
-    /// key. The lens holds the focus distance throughout.
-    fn run_comparison(
-        &mut self,
-        t: &Trial,
-        shown: &Shown,
-        pair: PairTiming,
-        attempt: usize,
-    ) -> Result<(), Stop> {
-        let start_ns = self.start_trial(t, attempt)?;
-        self.set_lens(Some(t.trial), t.lens_power_d, "focus")?;
-        let ball = self.show(t.trial, "ball", Screen::image(&shown.first_low), start_ns)?;
-        let first = self.phase(
-            t.trial,
-            "first",
-            Screen::image(&t.stimulus),
-            ball + s_to_ns(pair.ball_s),
-        )?;
-        let gap = self.phase(
-            t.trial,
-            "gap",
-            Screen::image(&shown.second_low),
-            first + s_to_ns(pair.first_s),
-        )?;
-        let second = self.phase(
-            t.trial,
-            "second",
-            Screen::image(&shown.second),
-            gap + s_to_ns(pair.gap_s),
-        )?;
-        let after = self.phase(
-            t.trial,
-            "after",
-            Screen::image(&shown.second_low),
-            second + s_to_ns(pair.second_s),
-        )?;
-        let first_method = t.method.unwrap_or(Method::Conventional);
-        self.devices.keys.ask(&ChoiceAsked {
-            first: first_method,
-            second: shown.second_method,
-            focus_d: t.stimulus_demand_d,
-        });
-        let question = self.phase(
-            t.trial,
-            "choice",
-            Screen::Choice,
-            after + s_to_ns(pair.after_s),
-        )?;
-        let press = self.answer(Awaiting::Choice)?;
-        let (chosen, method) = if press.key == SubjectKey::First {
-            ("first", first_method)
-        } else {
-            ("second", shown.second_method)
-        };
-        let choice = Choice {
-            trial: t.trial,
-            pairing: t.condition.clone(),
-            focus_d: t.stimulus_demand_d,
-            first_method: first_method.name().to_string(),
-            second_method: shown.second_method.name().to_string(),
-            chosen: chosen.to_string(),
-            chosen_method: method.name().to_string(),
-            pressed_ns: press.t_ns,
-            response_s: press.t_ns.saturating_sub(question) as f64 * 1e-9,
-        };
-        self.log(Event::at(self.now(), J::Choice(choice)))?;
-        let blank_ns = self.show(t.trial, "blank", Screen::Blank, self.now())?;
-        self.end_trial(t.trial, first, Some(blank_ns))
-    }
-
     /// Journals `trial_start` with what every trial has and, for a forced choice, its
     /// second interval; returns its time.
     fn start_trial(&mut self, t: &Trial, attempt: usize) -> Result<u64, Stop> {
@@ -690,48 +621,6 @@ impl<'a> Runner<'a> {
         let end_ns = blank_ns + s_to_ns(self.timing.blank_s);
         self.wait_until(end_ns)?;
         self.end_trial(t.trial, visible_ns, None)
-    }
-
-    /// A closed-loop stimulus from its onset flip (`visible_ns`, the open-loop image)
-    /// until `blank_at`: each refresh shows the image of the focus state nearest the eye's
-    /// as last measured (`session::closed_loop`).
-    fn follow_focus(
-        &mut self,
-        t: &Trial,
-        feed: &ClosedLoopFeed,
-        states: &[f64],
-        visible_ns: u64,
-        blank_at: u64,
-    ) -> Result<(), Stop> {
-        let mut tracker = FocusTracker::new(t, states, visible_ns);
-        let lead_ns = self.devices.presenter.lead_ns();
-        let mut refresh_ns = visible_ns + feed.refresh_ns;
-        // The last refresh before the blank's.
-        while refresh_ns + feed.refresh_ns <= blank_at {
-            self.wait_until(refresh_ns.saturating_sub(lead_ns))?;
-            let readings = feed.monitor.readings_after(tracker.cursor());
-            let turn_to = tracker.decide(readings, self.now());
-            let flipped = match &turn_to {
-                Some(id) => Some(self.devices.presenter.show(Screen::image(id), refresh_ns)?),
-                None => None,
-            };
-            let on_screen_ns = flipped.as_ref().map_or(refresh_ns, |f| f.visible_ns);
-            let mut events = tracker.on_screen(self.now(), on_screen_ns, flipped.is_some());
-            if let Some(flip) = &flipped
-                && let Some(Event {
-                    event: J::ClosedLoopFrame(last),
-                    ..
-                }) = events.last_mut()
-            {
-                last.flip = Some(self.flip_timing("closed-loop", flip));
-            }
-            for event in events {
-                self.log(event)?;
-            }
-            refresh_ns += feed.refresh_ns;
-        }
-        self.log(tracker.summary(self.now()))?;
-        Ok(())
     }
 
     fn take_break(&mut self, after_trial: usize) -> Result<(), Stop> {
