@@ -26,7 +26,7 @@ use crate::hardware::clock::Clock;
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::subject::SubjectParams;
-use crate::hardware::sim::autorefractor::{CacheKey, RenderCache};
+use crate::hardware::sim::autorefractor::cache::{CacheKey, RenderCache};
 use crate::hardware::sim::retina::RetinalImage;
 use crate::hardware::sim::subject::{Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
