@@ -10,10 +10,9 @@ use clap::{Args, Subcommand};
 use accom::hardware::clock::{Clock, MonotonicClock};
 use accom::hardware::display::encoding::{DisplayEncoding, fit_gamma, table_csv};
 use accom::hardware::display::frame::FrameComposer;
+use accom::hardware::display::monitors::monitors;
 use accom::hardware::display::patterns::{Pattern, lut_codes};
-use accom::hardware::display::window::{
-    FlipStats, StimulusWindow, WindowKeys, WindowSettings, monitors,
-};
+use accom::hardware::display::window::{FlipStats, StimulusWindow, WindowKeys, WindowSettings};
 use accom::hardware::display::{Awaiting, Keys, SubjectKey};
 use accom::hardware::rig::{DisplaySpec, MonitorChoice, PresenterKind, Rig};
 

@@ -5,6 +5,8 @@
 
 pub mod encoding;
 pub mod frame;
+#[cfg(feature = "window")]
+pub mod monitors;
 pub mod patterns;
 #[cfg(feature = "window")]
 pub mod present;
