@@ -333,6 +333,9 @@ fn a_file_past_600_lines_says_at_its_top_why_it_is_one_thing() {
                 if text.lines().count() > 600 && !says_why {
                     silent.push(path.display().to_string());
                 }
+                if text.lines().count() > 800 {
+                    silent.push(format!("{} is past 800 lines: split it", path.display()));
+                }
             }
         }
     }
