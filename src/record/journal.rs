@@ -120,23 +120,30 @@ impl Journal {
 /// One journal line as an event, or what is wrong with it. A kind this accom does not
 /// know is named as such (a newer accom wrote it; see [`check_format`]).
 pub(crate) fn parse_event(line: &str) -> Result<Entry, String> {
-    let value: Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    serde_json::from_str(line).map_err(|e| what_is_wrong(line, e))
+}
+
+/// Why `line` is no event (read again only when it failed): a missing field of every
+/// event, a kind this accom does not know, or what its kind's fields lack.
+fn what_is_wrong(line: &str, error: serde_json::Error) -> String {
+    let Ok(value) = serde_json::from_str::<Value>(line) else {
+        return error.to_string();
+    };
     if value.get("t_ns").and_then(Value::as_u64).is_none()
         || value.get("seq").and_then(Value::as_u64).is_none()
     {
-        return Err("an event needs `t_ns` and `seq` (integers) and `kind` (a string)".into());
+        return "an event needs `t_ns` and `seq` (integers) and `kind` (a string)".into();
     }
     let Some(kind) = value.get("kind").and_then(Value::as_str) else {
-        return Err("an event needs `t_ns` and `seq` (integers) and `kind` (a string)".into());
+        return "an event needs `t_ns` and `seq` (integers) and `kind` (a string)".into();
     };
     if !KINDS.contains(&kind) {
-        return Err(format!(
+        return format!(
             "unknown event kind `{kind}` (this accom reads journal format {JOURNAL_FORMAT}; a \
              newer accom may have written it)"
-        ));
+        );
     }
-    let kind = kind.to_string();
-    serde_json::from_value(value).map_err(|e| format!("a `{kind}` event: {e}"))
+    format!("a `{kind}` event: {error}")
 }
 
 /// Refuses a journal whose `session_start` declares a format newer than this accom's.

@@ -343,7 +343,8 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let mut info = SessionInfo::load(dir)?;
     // The set is judged by its images: a rebuild that left every image the session
     // recorded as it was (from another folder, say) is no change.
-    let images_unchanged = same_images(&info.stored_manifest(dir)?, &info.stimulus_manifest);
+    let stored_manifest = info.stored_manifest(dir)?;
+    let images_unchanged = same_images(&stored_manifest, &info.stimulus_manifest);
     let changed: Vec<(&str, &StoredFile)> = [
         ("the protocol", &info.protocol, info.protocol.unchanged()),
         ("the rig file", &info.rig, info.rig.unchanged()),
@@ -380,7 +381,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     } else {
         let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
         let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
-        let manifest = info.stored_manifest(dir)?;
+        let manifest = stored_manifest;
         (protocol, rig, manifest)
     };
     let plan = SessionPlan::of(&rig)?;
