@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::Output;
 
 use accom::base::npy::{
-    NpyArray, NpyPlanes, read_npy, read_npy_planes, write_npy, write_npy_stack,
+    NpyArray, NpyPlanes, NpyShape, read_npy, read_npy_planes, write_npy, write_npy_planes,
 };
 use accom::stimuli::Manifest;
 
@@ -777,7 +777,7 @@ fn an_rgb_target_is_solved_with_one_kernel_per_plane() {
             })
         })
         .collect();
-    write_npy_stack(&d.join("rgb.npy"), &planes).unwrap();
+    write_npy_planes(&d.join("rgb.npy"), &planes, NpyShape::Stack).unwrap();
     let kernels = [
         ndarray::array![[0.0, 0.2, 0.0], [0.2, 0.2, 0.2], [0.0, 0.2, 0.0]],
         ndarray::array![[0.1, 0.1, 0.1], [0.1, 0.2, 0.1], [0.1, 0.1, 0.1]],
@@ -801,9 +801,15 @@ fn an_rgb_target_is_solved_with_one_kernel_per_plane() {
         accom(&args, d)
     };
     let all = ok(&solve("rgb.npy", &["r.npy", "g.npy", "b.npy"], "d.npy"));
-    let NpyPlanes::Stack(display) = read_npy_planes(&d.join("d.npy")).unwrap() else {
-        panic!("the display of an H×W×3 target is H×W×3");
-    };
+    let NpyPlanes {
+        planes: display,
+        shape,
+    } = read_npy_planes::<f64>(&d.join("d.npy")).unwrap();
+    assert_eq!(
+        shape,
+        NpyShape::Stack,
+        "the display of an H×W×3 target is H×W×3"
+    );
     assert_eq!(display.len(), 3);
     // Each plane is what solving that plane alone with its kernel gives.
     let mut sum = 0.0;

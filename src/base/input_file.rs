@@ -61,18 +61,25 @@ fn image_limits() -> image::Limits {
 
 /// The bytes of `path`, if it is a regular file of at most `cap_bytes`.
 pub fn read(path: &Path, cap_bytes: u64) -> Result<Vec<u8>, Error> {
-    let file = open(path)?;
-    let meta = file.metadata()?;
-    if meta.len() > cap_bytes {
-        return Err(too_large(meta.len(), cap_bytes));
-    }
+    let (file, len) = open_capped(path, cap_bytes)?;
     // The size can change while it is read: never read past the cap.
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    let mut bytes = Vec::with_capacity(len as usize);
     file.take(cap_bytes + 1).read_to_end(&mut bytes)?;
     if bytes.len() as u64 > cap_bytes {
         return Err(too_large(bytes.len() as u64, cap_bytes));
     }
     Ok(bytes)
+}
+
+/// `path` opened as [`open`] does, with its length, if that is at most `cap_bytes`: for
+/// a reader that decodes as it reads (and must itself stop at the length it was given).
+pub fn open_capped(path: &Path, cap_bytes: u64) -> Result<(File, u64), Error> {
+    let file = open(path)?;
+    let len = file.metadata()?.len();
+    if len > cap_bytes {
+        return Err(too_large(len, cap_bytes));
+    }
+    Ok((file, len))
 }
 
 /// The text of `path` under the same limits; invalid UTF-8 is an error.

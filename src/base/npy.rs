@@ -9,11 +9,15 @@
 
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array2, ArrayD, Axis, Ix2, Ix3};
-use ndarray_npy::npy::header::Header;
-use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use std::io::{Read, Write};
 
-use super::{atomic_file, input_file};
+use ndarray::Array2;
+use ndarray_npy::npy::header::{Header, Layout};
+use ndarray_npy::{WritableElement, WriteNpyExt};
+use rayon::prelude::*;
+
+use super::atomic_file::{self, Survives};
+use super::input_file;
 
 /// Largest `.npy` file read (an 8192 × 8192 float64 array).
 pub const ARRAY_CAP_BYTES: u64 = 512 << 20;
@@ -43,253 +47,405 @@ pub struct NpyArray {
     pub one_dimensional: bool,
 }
 
-/// A file's array: one plane (1-D or 2-D), or an H×W×C stack of C planes.
+/// How a file's planes sit in it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NpyShape {
+    /// A 1-D array: one plane of one row.
+    Row,
+    /// A 2-D array: one plane.
+    Matrix,
+    /// An H×W×C array: C planes, interleaved pixel by pixel.
+    Stack,
+}
+
+/// A file's planes in the element type the caller computes in, and how they sat in it.
 #[derive(Debug, Clone, PartialEq)]
-pub enum NpyPlanes {
-    Plane(NpyArray),
-    Stack(Vec<Array2<f64>>),
+pub struct NpyPlanes<T> {
+    pub planes: Vec<Array2<T>>,
+    pub shape: NpyShape,
+}
+
+/// An element type the planes are decoded into, straight from the file's bytes.
+pub trait NpyElement: Copy + Default + Send + Sync {
+    fn from_f64(value: f64) -> Self;
+    fn from_f32(value: f32) -> Self;
+}
+
+impl NpyElement for f64 {
+    fn from_f64(value: f64) -> f64 {
+        value
+    }
+    fn from_f32(value: f32) -> f64 {
+        f64::from(value)
+    }
+}
+
+impl NpyElement for f32 {
+    fn from_f64(value: f64) -> f32 {
+        value as f32
+    }
+    fn from_f32(value: f32) -> f32 {
+        value
+    }
+}
+
+/// The element encodings read.
+#[derive(Clone, Copy)]
+enum Dtype {
+    F8 { big_endian: bool },
+    F4 { big_endian: bool },
+}
+
+impl Dtype {
+    fn width(self) -> usize {
+        match self {
+            Dtype::F8 { .. } => 8,
+            Dtype::F4 { .. } => 4,
+        }
+    }
+
+    #[inline(always)]
+    fn element<T: NpyElement>(self, data: &[u8], index: usize) -> T {
+        match self {
+            Dtype::F8 { big_endian } => {
+                let b: [u8; 8] = data[index * 8..index * 8 + 8].try_into().expect("8 bytes");
+                T::from_f64(if big_endian {
+                    f64::from_be_bytes(b)
+                } else {
+                    f64::from_le_bytes(b)
+                })
+            }
+            Dtype::F4 { big_endian } => {
+                let b: [u8; 4] = data[index * 4..index * 4 + 4].try_into().expect("4 bytes");
+                T::from_f32(if big_endian {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                })
+            }
+        }
+    }
 }
 
 /// Reads a 1-D or 2-D array.
 pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
-    match read_npy_planes(path)? {
-        NpyPlanes::Plane(array) => Ok(array),
-        NpyPlanes::Stack(_) => Err(NpyError::Format {
+    let NpyPlanes { mut planes, shape } = read_npy_planes::<f64>(path)?;
+    match shape {
+        NpyShape::Stack => Err(NpyError::Format {
             path: path.to_path_buf(),
             problem: "a 3-D array is not supported here; use 1-D or 2-D".into(),
+        }),
+        NpyShape::Row | NpyShape::Matrix => Ok(NpyArray {
+            values: planes.remove(0),
+            one_dimensional: shape == NpyShape::Row,
         }),
     }
 }
 
-/// Reads a 1-D, 2-D or H×W×C array.
-pub fn read_npy_planes(path: &Path) -> Result<NpyPlanes, NpyError> {
-    let bytes = input_file::read(path, ARRAY_CAP_BYTES).map_err(|source| NpyError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    parse_npy(&bytes).map_err(|problem| NpyError::Format {
-        path: path.to_path_buf(),
-        problem,
-    })
+/// Reads a 1-D, 2-D or H×W×C array as planes of `T`, decoded straight from the file's
+/// bytes into each plane's row-major layout. A C-order file is read a band of rows at a
+/// time (never held whole), a Fortran-order one whole.
+pub fn read_npy_planes<T: NpyElement>(path: &Path) -> Result<NpyPlanes<T>, NpyError> {
+    let (file, len) =
+        input_file::open_capped(path, ARRAY_CAP_BYTES).map_err(|e| Decode::Io(e).at(path))?;
+    decode_npy(file.take(len + 1), len).map_err(|e| e.at(path))
 }
 
-fn parse_npy(bytes: &[u8]) -> Result<NpyPlanes, String> {
-    let mut after_header = bytes;
-    let header = Header::from_reader(&mut after_header).map_err(|e| e.to_string())?;
-    let descriptor = header.type_descriptor.to_string();
-    let width = match descriptor.as_str() {
-        "'<f8'" | "'>f8'" => 8,
-        "'<f4'" | "'>f4'" => 4,
+/// Why a decode failed: the reader, or what it read.
+enum Decode {
+    Io(std::io::Error),
+    Format(String),
+}
+
+impl Decode {
+    fn at(self, path: &Path) -> NpyError {
+        let path = path.to_path_buf();
+        match self {
+            Decode::Io(source) => NpyError::Read { path, source },
+            Decode::Format(problem) => NpyError::Format { path, problem },
+        }
+    }
+}
+
+impl From<std::io::Error> for Decode {
+    fn from(e: std::io::Error) -> Decode {
+        Decode::Io(e)
+    }
+}
+
+impl From<String> for Decode {
+    fn from(problem: String) -> Decode {
+        Decode::Format(problem)
+    }
+}
+
+/// Counts the bytes read through it (the header's length, which the header does not say).
+struct Counting<R> {
+    inner: R,
+    count: u64,
+}
+
+impl<R: Read> Read for Counting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.count += n as u64;
+        Ok(n)
+    }
+}
+
+/// What a file's header says, checked against the length of the data that follows it.
+struct FileLayout {
+    dtype: Dtype,
+    /// Rows, columns and planes.
+    size: PlanesSize,
+    shape: NpyShape,
+    fortran: bool,
+    data_bytes: u64,
+}
+
+/// Rows, columns and planes of an array.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlanesSize {
+    pub h: usize,
+    pub w: usize,
+    pub planes: usize,
+}
+
+/// The header of a file of `len` bytes from `reader`, which is left at its data.
+fn read_header<R: Read>(reader: &mut Counting<R>, len: u64) -> Result<FileLayout, Decode> {
+    let header = Header::from_reader(&mut *reader).map_err(|e| e.to_string())?;
+    let dtype = match header.type_descriptor.to_string().as_str() {
+        "'<f8'" => Dtype::F8 { big_endian: false },
+        "'>f8'" => Dtype::F8 { big_endian: true },
+        "'<f4'" => Dtype::F4 { big_endian: false },
+        "'>f4'" => Dtype::F4 { big_endian: true },
         other => {
-            return Err(format!(
-                "dtype {other} is not supported; use float64 or float32"
-            ));
+            return Err(format!("dtype {other} is not supported; use float64 or float32").into());
         }
     };
-    let dimensions = header.shape.len();
-    if !(1..=3).contains(&dimensions) {
-        return Err(format!(
-            "{dimensions}-D arrays are not supported; use 1-D, 2-D or H×W×C"
-        ));
-    }
-    let one_dimensional = dimensions == 1;
+    let (h, w, c, shape) = match header.shape[..] {
+        [n] => (1, n, 1, NpyShape::Row),
+        [h, w] => (h, w, 1, NpyShape::Matrix),
+        [h, w, c] => (h, w, c, NpyShape::Stack),
+        ref other => {
+            return Err(format!(
+                "{}-D arrays are not supported; use 1-D, 2-D or H×W×C",
+                other.len()
+            )
+            .into());
+        }
+    };
     let expected = header
         .shape
         .iter()
-        .try_fold(width, |acc: usize, &n| acc.checked_mul(n));
-    if expected != Some(after_header.len()) {
+        .try_fold(dtype.width(), |acc: usize, &n| acc.checked_mul(n));
+    let following = len.saturating_sub(reader.count);
+    if expected.map(|n| n as u64) != Some(following) {
         return Err(format!(
-            "the header declares shape {:?} ({} bytes of data) but {} bytes follow it",
+            "the header declares shape {:?} ({} bytes of data) but {following} bytes follow it",
             header.shape,
             expected.map_or("too many".to_string(), |n| n.to_string()),
-            after_header.len()
-        ));
+        )
+        .into());
     }
-    let values = if width == 8 {
-        ArrayD::<f64>::read_npy(bytes).map_err(|e| e.to_string())?
-    } else {
-        ArrayD::<f32>::read_npy(bytes)
-            .map_err(|e| e.to_string())?
-            .mapv(f64::from)
-    };
-    if dimensions == 3 {
-        let stack = values
-            .into_dimensionality::<Ix3>()
-            .map_err(|e| e.to_string())?;
-        return Ok(NpyPlanes::Stack(
-            stack
-                .axis_iter(Axis(2))
-                .map(|plane| plane.as_standard_layout().into_owned())
-                .collect(),
-        ));
-    }
-    let values = if one_dimensional {
-        values.insert_axis(Axis(0))
-    } else {
-        values
-    };
-    let values = values
-        .into_dimensionality::<Ix2>()
-        .map_err(|e| e.to_string())?
-        .as_standard_layout()
-        .into_owned();
-    Ok(NpyPlanes::Plane(NpyArray {
-        values,
-        one_dimensional,
-    }))
+    Ok(FileLayout {
+        dtype,
+        size: PlanesSize { h, w, planes: c },
+        shape,
+        fortran: header.layout.is_fortran(),
+        data_bytes: following,
+    })
 }
 
-/// Writes C planes of one shape as one H×W×C little-endian float64 array, atomically.
-pub fn write_npy_stack(path: &Path, planes: &[Array2<f64>]) -> Result<(), NpyError> {
-    let views: Vec<_> = planes.iter().map(|p| p.view()).collect();
-    let stack = ndarray::stack(Axis(2), &views).map_err(|e| NpyError::Write {
-        path: path.to_path_buf(),
-        source: std::io::Error::other(format!("planes of different shapes: {e}")),
-    })?;
-    write_encoded(path, stack.len(), |bytes| stack.write_npy(bytes))
+/// The size of the array in `path` from its header alone (checked against the file's
+/// length), for a caller that prepares its work while [`read_npy_planes`] reads.
+pub fn read_npy_size(path: &Path) -> Result<PlanesSize, NpyError> {
+    let (file, len) =
+        input_file::open_capped(path, ARRAY_CAP_BYTES).map_err(|e| Decode::Io(e).at(path))?;
+    let mut reader = Counting {
+        inner: std::io::BufReader::new(file),
+        count: 0,
+    };
+    read_header(&mut reader, len)
+        .map(|layout| layout.size)
+        .map_err(|e| e.at(path))
 }
 
-/// Encodes into memory, then replaces `path` whole or not at all.
-fn write_encoded(
+/// Decodes an `.npy` of `len` bytes from `reader`.
+fn decode_npy<T: NpyElement>(reader: impl Read, len: u64) -> Result<NpyPlanes<T>, Decode> {
+    let mut reader = Counting {
+        inner: reader,
+        count: 0,
+    };
+    let FileLayout {
+        dtype,
+        size: PlanesSize { h, w, planes: c },
+        shape,
+        fortran,
+        data_bytes,
+    } = read_header(&mut reader, len)?;
+    // Only now, with the data's size known to be the file's, is anything allocated.
+    let mut planes: Vec<Vec<T>> = (0..c).map(|_| vec![T::default(); h * w]).collect();
+    let row_bytes = w * c * dtype.width();
+    if fortran {
+        // Element (r, col, k) at r + col·h + k·h·w: r runs fastest, so no band of rows is
+        // contiguous; read whole.
+        let mut data = vec![0u8; data_bytes as usize];
+        reader.read_exact(&mut data)?;
+        for (k, plane) in planes.iter_mut().enumerate() {
+            plane
+                .par_chunks_mut(w.max(1))
+                .enumerate()
+                .for_each(|(r, row)| {
+                    for (col, value) in row.iter_mut().enumerate() {
+                        *value = dtype.element(&data, r + col * h + k * h * w);
+                    }
+                });
+        }
+    } else if let Some(band_rows) = BAND_BYTES.checked_div(row_bytes) {
+        // Element (r, col, k) at (r·w + col)·c + k: a band of rows is contiguous. (No
+        // band when rows are empty: nothing to read.)
+        let band_rows = band_rows.clamp(1, h.max(1));
+        let mut band = vec![0u8; band_rows.min(h) * row_bytes];
+        for r0 in (0..h).step_by(band_rows) {
+            let band = &mut band[..band_rows.min(h - r0) * row_bytes];
+            reader.read_exact(band)?;
+            decode_rows(&mut planes, dtype, (w, c), r0, band);
+        }
+    }
+    // The file must end where the header said: one that grew while it was read is not
+    // the file whose length was checked.
+    if reader.read(&mut [0u8; 1])? != 0 {
+        return Err(
+            "the file grew while it was read; read it again when it is complete"
+                .to_string()
+                .into(),
+        );
+    }
+    let planes = planes
+        .into_iter()
+        .map(|plane| Array2::from_shape_vec((h, w), plane).map_err(|e| e.to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(NpyPlanes { planes, shape })
+}
+
+/// Rows `r0..` of a C-order file's planes from `band`, the bytes of whole rows of `w`
+/// pixels of `c` elements.
+fn decode_rows<T: NpyElement>(
+    planes: &mut [Vec<T>],
+    dtype: Dtype,
+    (w, c): (usize, usize),
+    r0: usize,
+    band: &[u8],
+) {
+    let row_bytes = w * c * dtype.width();
+    let rows = band.len() / row_bytes;
+    let mut out: Vec<Vec<&mut [T]>> = (0..rows).map(|_| Vec::with_capacity(c)).collect();
+    for plane in planes.iter_mut() {
+        for (i, row) in plane[r0 * w..(r0 + rows) * w].chunks_mut(w).enumerate() {
+            out[i].push(row);
+        }
+    }
+    out.par_iter_mut()
+        .zip(band.par_chunks(row_bytes))
+        .for_each(|(row, bytes)| {
+            for col in 0..w {
+                for (k, plane_row) in row.iter_mut().enumerate() {
+                    plane_row[col] = dtype.element(bytes, col * c + k);
+                }
+            }
+        });
+}
+
+/// Writes planes of one shape as little-endian float64, replacing `path` whole or not at
+/// all (not synced: a result made again from its inputs, see [`Survives::KilledWriter`]):
+/// one plane as 1-D (`Row`, of one row) or 2-D, C planes as H×W×C. Encoded a band of
+/// rows at a time into the file, so the array is never held whole a second time.
+pub fn write_npy_planes<T: Copy + Into<f64> + Sync>(
     path: &Path,
-    elements: usize,
-    encode: impl FnOnce(&mut Vec<u8>) -> Result<(), ndarray_npy::WriteNpyError>,
+    planes: &[Array2<T>],
+    shape: NpyShape,
 ) -> Result<(), NpyError> {
+    let error = |source| NpyError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let first = planes
+        .first()
+        .ok_or_else(|| error(std::io::Error::other("no planes to write")))?;
+    let (h, w) = first.dim();
+    if let Some(other) = planes.iter().find(|p| p.dim() != (h, w)) {
+        return Err(error(std::io::Error::other(format!(
+            "planes of different shapes: {h}×{w} and {}×{}",
+            other.nrows(),
+            other.ncols()
+        ))));
+    }
+    let c = planes.len();
+    let dims = match shape {
+        NpyShape::Row if h == 1 && c == 1 => vec![w],
+        NpyShape::Row | NpyShape::Matrix if c == 1 => vec![h, w],
+        NpyShape::Stack => vec![h, w, c],
+        NpyShape::Row | NpyShape::Matrix => {
+            return Err(error(std::io::Error::other(format!(
+                "{c} planes cannot be written as one {shape:?}"
+            ))));
+        }
+    };
+    let header = Header {
+        type_descriptor: <f64 as WritableElement>::type_descriptor(),
+        layout: Layout::Standard,
+        shape: dims,
+    };
+    let planes: Vec<_> = planes.iter().map(|p| p.as_standard_layout()).collect();
+    let pixels: Vec<&[T]> = planes
+        .iter()
+        .map(|p| p.as_slice().expect("a standard-layout plane"))
+        .collect();
+    let row_bytes = w * c * 8;
+    let band_rows = (BAND_BYTES / row_bytes.max(1)).max(1);
+    atomic_file::write_with(path, Survives::KilledWriter, |file| {
+        header
+            .write(&mut *file)
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        let mut band = vec![0u8; band_rows.min(h) * row_bytes];
+        for r0 in (0..h).step_by(band_rows) {
+            let band = &mut band[..band_rows.min(h - r0) * row_bytes];
+            band.par_chunks_mut(row_bytes.max(1))
+                .enumerate()
+                .for_each(|(i, out)| {
+                    let r = r0 + i;
+                    for (pixel, out) in out.chunks_exact_mut(c * 8).enumerate() {
+                        for (plane, out) in pixels.iter().zip(out.chunks_exact_mut(8)) {
+                            out.copy_from_slice(&plane[r * w + pixel].into().to_le_bytes());
+                        }
+                    }
+                });
+            file.write_all(band)?;
+        }
+        Ok(())
+    })
+    .map_err(error)
+}
+
+/// Bytes decoded or encoded per read or write of a band of rows.
+const BAND_BYTES: usize = 4 << 20;
+
+/// Writes little-endian float64, replacing `path` whole or not at all.
+pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
     let write_error = |source| NpyError::Write {
         path: path.to_path_buf(),
         source,
     };
-    let mut bytes = Vec::with_capacity(128 + elements * 8);
-    encode(&mut bytes).map_err(|e| write_error(std::io::Error::other(e.to_string())))?;
+    let mut bytes = Vec::with_capacity(128 + array.values.len() * 8);
+    let encoded = if array.one_dimensional && array.values.nrows() == 1 {
+        array.values.row(0).write_npy(&mut bytes)
+    } else {
+        array.values.write_npy(&mut bytes)
+    };
+    encoded.map_err(|e| write_error(std::io::Error::other(e.to_string())))?;
     atomic_file::write(path, &bytes).map_err(write_error)
 }
 
-/// Writes little-endian float64, replacing `path` whole or not at all.
-pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
-    write_encoded(path, array.values.len(), |bytes| {
-        if array.one_dimensional && array.values.nrows() == 1 {
-            array.values.row(0).write_npy(bytes)
-        } else {
-            array.values.write_npy(bytes)
-        }
-    })
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn plane(planes: NpyPlanes) -> NpyArray {
-        match planes {
-            NpyPlanes::Plane(a) => a,
-            NpyPlanes::Stack(_) => panic!("a stack, not a plane"),
-        }
-    }
-
-    fn numpy_file(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
-        let mut header =
-            format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-        while (10 + header.len() + 1) % 64 != 0 {
-            header.push(' ');
-        }
-        header.push('\n');
-        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
-        bytes.extend_from_slice(header.as_bytes());
-        bytes.extend_from_slice(data);
-        bytes
-    }
-
-    /// The same file with `'fortran_order': True` (same length: "True " for "False").
-    fn in_fortran_order(mut bytes: Vec<u8>) -> Vec<u8> {
-        let at = bytes.windows(5).position(|w| w == b"False").unwrap();
-        bytes.splice(at..at + 5, *b"True ");
-        bytes
-    }
-
-    #[test]
-    fn round_trip_2d_and_1d() {
-        let dir = tempfile::tempdir().unwrap();
-        for (rows, cols, one) in [(3, 5, false), (1, 7, true), (1, 7, false)] {
-            let a = NpyArray {
-                values: Array2::from_shape_fn((rows, cols), |(r, c)| {
-                    (r * cols + c) as f64 * 0.5 - 1.0
-                }),
-                one_dimensional: one,
-            };
-            let p = dir.path().join("a.npy");
-            write_npy(&p, &a).unwrap();
-            assert_eq!(read_npy(&p).unwrap(), a);
-        }
-    }
-
-    #[test]
-    fn reads_numpy_written_f4() {
-        // numpy.save of np.array([[1, 2], [3, 4]], dtype='<f4').
-        let data: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
-        let a = plane(parse_npy(&numpy_file("<f4", "(2, 2)", &data)).unwrap());
-        assert_eq!(a.values, ndarray::array![[1.0, 2.0], [3.0, 4.0]]);
-        assert!(!a.one_dimensional);
-    }
-
-    #[test]
-    fn reads_big_endian_and_fortran_order() {
-        // Column-major [1, 3, 2, 4] is the matrix [[1, 2], [3, 4]].
-        let data: Vec<u8> = [1.0f64, 3.0, 2.0, 4.0]
-            .iter()
-            .flat_map(|v| v.to_be_bytes())
-            .collect();
-        let bytes = in_fortran_order(numpy_file(">f8", "(2, 2)", &data));
-        let a = plane(parse_npy(&bytes).unwrap());
-        assert_eq!(a.values, ndarray::array![[1.0, 2.0], [3.0, 4.0]]);
-    }
-
-    #[test]
-    fn an_rgb_stack_is_read_as_planes_and_written_back_whole() {
-        // numpy.save of np.arange(12.).reshape(2, 2, 3): pixel (r, c) holds 6r + 3c + k.
-        let data: Vec<u8> = (0..12).flat_map(|v| f64::from(v).to_le_bytes()).collect();
-        let NpyPlanes::Stack(planes) = parse_npy(&numpy_file("<f8", "(2, 2, 3)", &data)).unwrap()
-        else {
-            panic!("a plane, not a stack")
-        };
-        assert_eq!(planes.len(), 3);
-        assert_eq!(planes[1], ndarray::array![[1.0, 4.0], [7.0, 10.0]]);
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("rgb.npy");
-        write_npy_stack(&path, &planes).unwrap();
-        let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(parse_npy(&bytes).unwrap(), NpyPlanes::Stack(planes));
-        // The plain reader refuses a stack with the reason.
-        let err = read_npy(&path).unwrap_err().to_string();
-        assert!(err.contains("3-D array is not supported here"), "{err}");
-    }
-
-    #[test]
-    fn bad_files_say_why() {
-        assert!(parse_npy(b"hello").is_err());
-        let err = parse_npy(&numpy_file("<i8", "(2,)", &[0; 16])).unwrap_err();
-        assert!(err.contains("not supported"), "{err}");
-        let err = parse_npy(&numpy_file("<f8", "(2, 2, 2, 1)", &[0; 64])).unwrap_err();
-        assert!(err.contains("4-D"), "{err}");
-        let err = parse_npy(&numpy_file("<f8", "(3,)", &[0; 16])).unwrap_err();
-        assert!(err.contains("16 bytes follow"), "{err}");
-        let err = parse_npy(&numpy_file("<f8", "(2, 2)", &[0; 40])).unwrap_err();
-        assert!(err.contains("40 bytes follow"), "{err}");
-    }
-
-    #[test]
-    fn a_huge_declared_shape_is_refused_before_allocation() {
-        let err = parse_npy(&numpy_file("<f8", "(1000000, 1000000)", &[0; 8])).unwrap_err();
-        assert!(err.contains("8000000000000 bytes"), "{err}");
-        let err = parse_npy(&numpy_file(
-            "<f8",
-            "(18446744073709551615, 18446744073709551615)",
-            &[0; 8],
-        ))
-        .unwrap_err();
-        assert!(err.contains("too many"), "{err}");
-    }
-}
+mod tests;

@@ -7,12 +7,14 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 use rayon::prelude::*;
 
+use accom::base::fft::RealFft2;
 use accom::base::npy::{
-    NpyArray, NpyPlanes, read_npy, read_npy_planes, write_npy, write_npy_stack,
+    NpyError, NpyPlanes, read_npy, read_npy_planes, read_npy_size, write_npy_planes,
 };
 use accom::render::admm::admm;
+use accom::render::conv::{fft_grid, transfer_function};
 use accom::render::objective::Problem;
-use accom::render::plane::{Filter, Plane};
+use accom::render::plane::{Filter, Plane, first_non_finite};
 use accom::render::tikhonov::{Prior, tikhonov};
 
 use super::{BoundaryArg, CliError, SolverParams};
@@ -57,9 +59,9 @@ fn kernel(path: &Path) -> Result<Filter, CliError> {
     Filter::new(kernel.values).map_err(|e| CliError::bad_input(format!("{}: {e}", path.display())))
 }
 
-fn solve_plane(args: &SolveArgs, target: &Plane, filter: Filter) -> Result<Solved, CliError> {
+fn solve_plane(args: &SolveArgs, target: Plane, filter: Filter) -> Result<Solved, CliError> {
     let problem = Problem {
-        target: target.clone(),
+        target,
         filter,
         boundary: args.boundary.into(),
         tv: args.solver_params.tv.into(),
@@ -103,7 +105,9 @@ fn solve_plane(args: &SolveArgs, target: &Plane, filter: Filter) -> Result<Solve
         }
     };
     // Never written as a result: a display image that is not finite everywhere.
-    if let Some(((row, column), value)) = display.indexed_iter().find(|(_, v)| !v.is_finite()) {
+    if let Some(index) = first_non_finite(&display) {
+        let (row, column) = (index / display.ncols(), index % display.ncols());
+        let value = display[[row, column]];
         return Err(CliError::failed(format!(
             "the solver diverged (pixel at row {row}, column {column} is {value}); {summary}. \
              Nothing was written; try a smaller --rho or leave ρ to its default"
@@ -119,18 +123,15 @@ fn solve_plane(args: &SolveArgs, target: &Plane, filter: Filter) -> Result<Solve
 }
 
 pub fn run(args: SolveArgs) -> Result<(), CliError> {
-    let target = read_npy_planes(&args.target).map_err(|e| CliError::bad_input(e.to_string()))?;
-    let planes: Vec<Plane> = match &target {
-        NpyPlanes::Plane(array) => vec![array.values.mapv(|v| v as f32)],
-        NpyPlanes::Stack(stack) => stack.iter().map(|p| p.mapv(|v| v as f32)).collect(),
-    };
-    if args.kernel.len() != planes.len() {
+    let bad = |e: NpyError| CliError::bad_input(e.to_string());
+    let size = read_npy_size(&args.target).map_err(bad)?;
+    if args.kernel.len() != size.planes {
         return Err(CliError::bad_input(format!(
             "{} has {} plane{} but --kernel was given {} time{}; give one kernel per plane, \
              in the planes' order",
             args.target.display(),
-            planes.len(),
-            if planes.len() == 1 { "" } else { "s" },
+            size.planes,
+            if size.planes == 1 { "" } else { "s" },
             args.kernel.len(),
             if args.kernel.len() == 1 { "" } else { "s" },
         )));
@@ -140,36 +141,37 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         .iter()
         .map(|path| kernel(path))
         .collect::<Result<Vec<_>, _>>()?;
+    // The FFT plans and the kernels' transfer functions (shared, computed once) are made
+    // while the target is read; the target goes straight into the solver's f32 planes.
+    let (target, ()) = rayon::join(
+        || read_npy_planes::<f32>(&args.target),
+        || {
+            filters.par_iter().for_each(|filter| {
+                let (grid_h, grid_w, _, _) = fft_grid(size.h, size.w, filter, args.boundary.into());
+                transfer_function(&RealFft2::planned(grid_h, grid_w), filter);
+            })
+        },
+    );
+    let NpyPlanes { planes, shape } = target.map_err(bad)?;
     let solved = planes
-        .par_iter()
+        .into_par_iter()
         .zip(filters)
         .map(|(plane, filter)| solve_plane(&args, plane, filter))
         .collect::<Result<Vec<_>, _>>()?;
-    let written = match &target {
-        NpyPlanes::Plane(array) => write_npy(
-            &args.out,
-            &NpyArray {
-                values: solved[0].display.mapv(f64::from),
-                one_dimensional: array.one_dimensional,
-            },
-        ),
-        NpyPlanes::Stack(_) => write_npy_stack(
-            &args.out,
-            &solved
-                .iter()
-                .map(|s| s.display.mapv(f64::from))
-                .collect::<Vec<_>>(),
-        ),
-    };
+    let (displays, reports): (Vec<Plane>, Vec<(f64, String)>) = solved
+        .into_iter()
+        .map(|s| (s.display, (s.objective, s.summary)))
+        .unzip();
+    let written = write_npy_planes(&args.out, &displays, shape);
     written.map_err(|e| CliError::failed(e.to_string()))?;
-    for (i, s) in solved.iter().enumerate() {
-        if solved.len() == 1 {
-            say!("{}", s.summary);
+    for (i, (_, summary)) in reports.iter().enumerate() {
+        if reports.len() == 1 {
+            say!("{summary}");
         } else {
-            say!("plane {i}: {}", s.summary);
+            say!("plane {i}: {summary}");
         }
     }
     // The objective alone on stdout (summed over planes), for scripts.
-    println!("{:.12e}", solved.iter().map(|s| s.objective).sum::<f64>());
+    println!("{:.12e}", reports.iter().map(|(f, _)| f).sum::<f64>());
     Ok(())
 }
