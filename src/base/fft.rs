@@ -204,8 +204,16 @@ impl<T: FftNum> RealFft2<T> {
         assert_eq!(spectrum.len(), self.spectrum_len());
         let mut rows = self.take_rows();
         self.rows_forward(image, &mut rows);
-        transpose(&rows, self.h, self.half_w(), spectrum);
+        self.columns_forward(&rows, spectrum);
         self.give_rows(rows);
+    }
+
+    /// The column stage of [`RealFft2::forward`]: from the row stage's output `rows`
+    /// (`h` rows of `w/2+1`, e.g. made by [`RealFft2::forward_row`] for only the rows
+    /// that are not zero), the spectrum in the transposed half layout.
+    pub fn columns_forward(&self, rows: &[Complex<T>], spectrum: &mut [Complex<T>]) {
+        assert_eq!(spectrum.len(), self.spectrum_len());
+        transpose(rows, self.h, self.half_w(), spectrum);
         batch_fft(spectrum, self.h, &self.cols_fwd);
     }
 

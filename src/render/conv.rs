@@ -1,6 +1,7 @@
 //! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (docs/design.md §7), with circular or
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
+use std::borrow::Cow;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
 use rustfft::num_complex::Complex;
@@ -77,17 +78,22 @@ impl Convolver {
         &self.otf
     }
 
-    /// The image on the FFT grid: itself (circular) or replicate-padded.
-    fn expand(&self, plane: &Plane) -> Vec<f32> {
+    /// The image on the FFT grid: itself (circular, not copied) or replicate-padded.
+    fn expand<'a>(&self, plane: &'a Plane) -> Cow<'a, [f32]> {
         match self.boundary {
-            Boundary::Circular => row_major(plane).into_owned(),
+            Boundary::Circular => row_major(plane),
             Boundary::Replicate => {
-                replicate_pad(plane, self.big_h, self.big_w, self.top, self.left)
+                replicate_pad(plane, self.big_h, self.big_w, self.top, self.left).into()
             }
         }
     }
 
-    fn crop(&self, big: &[f32], scale: f32) -> Plane {
+    /// The image's part of the grid, scaled: in place when the grid is the image.
+    fn crop(&self, mut big: Vec<f32>, scale: f32) -> Plane {
+        if (self.big_h, self.big_w) == (self.h, self.w) {
+            big.iter_mut().for_each(|v| *v *= scale);
+            return from_row_major(self.h, self.w, big);
+        }
         let mut data = Vec::with_capacity(self.h * self.w);
         for r in 0..self.h {
             let row = (r + self.top) * self.big_w + self.left;
@@ -115,7 +121,7 @@ impl Convolver {
     /// `k ∗ D`.
     pub fn apply(&self, plane: &Plane) -> Plane {
         let out = self.filter_big(&self.expand(plane), false);
-        self.crop(&out, self.scale())
+        self.crop(out, self.scale())
     }
 
     /// The adjoint of [`Convolver::apply`] (correlation, then the transpose of padding).
@@ -123,7 +129,7 @@ impl Convolver {
         match self.boundary {
             Boundary::Circular => {
                 let out = self.filter_big(&row_major(plane), true);
-                self.crop(&out, self.scale())
+                self.crop(out, self.scale())
             }
             Boundary::Replicate => {
                 let pixels = row_major(plane);
@@ -220,17 +226,24 @@ pub fn transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Arc<[Complex<
 }
 
 fn computed_transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Complex<f32>> {
-    let (big_h, big_w) = (plan.h, plan.w);
+    let (big_h, big_w, half_w) = (plan.h, plan.w, plan.half_w());
     let (cr, cc) = filter.centre();
-    let mut embedded = vec![0.0f32; big_h * big_w];
+    // The kernel's rows on the grid (a kernel larger than the grid wraps onto itself, as
+    // circular convolution does); every other row is zero and so is its transform, so
+    // only these rows go through the row stage.
+    let mut embedded: std::collections::BTreeMap<usize, Vec<f32>> = Default::default();
     for ((kr, kc), weight) in filter.weights().indexed_iter() {
         let r = (kr as isize - cr as isize).rem_euclid(big_h as isize) as usize;
         let c = (kc as isize - cc as isize).rem_euclid(big_w as isize) as usize;
-        // Kernels larger than the grid wrap onto themselves, as circular convolution does.
-        embedded[r * big_w + c] += *weight as f32;
+        embedded.entry(r).or_insert_with(|| vec![0.0; big_w])[c] += *weight as f32;
+    }
+    let mut rows = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+    let mut scratch = plan.row_scratch();
+    for (r, mut row) in embedded {
+        plan.forward_row(&mut row, &mut rows[r * half_w..][..half_w], &mut scratch);
     }
     let mut otf = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
-    plan.forward(&embedded, &mut otf);
+    plan.columns_forward(&rows, &mut otf);
     otf
 }
 
@@ -238,6 +251,7 @@ fn computed_transfer_function(plan: &RealFft2<f32>, filter: &Filter) -> Vec<Comp
 mod tests {
     use super::*;
     use crate::render::plane::rms_diff;
+    use ndarray::Array2;
 
     pub(crate) fn noise(h: usize, w: usize, seed: u64) -> Plane {
         let mut s = seed;
@@ -275,6 +289,31 @@ mod tests {
             *transfer_function(&small, &a),
             *transfer_function(&small, &b)
         );
+    }
+
+    #[test]
+    fn the_transfer_function_from_the_kernels_rows_alone_is_the_full_transform() {
+        // Tall, wide and wrapping kernels on even, odd and prime grids: the same bits as
+        // the forward transform of the whole embedded image.
+        let tall = Filter::new(Array2::from_shape_fn((9, 3), |(r, c)| {
+            (r * 3 + c + 1) as f64
+        }))
+        .unwrap();
+        for filter in [asymmetric_filter(), tall] {
+            for (h, w) in [(12, 10), (13, 17), (5, 4), (7, 2)] {
+                let plan = RealFft2::planned(h, w);
+                let (cr, cc) = filter.centre();
+                let mut embedded = vec![0.0f32; h * w];
+                for ((kr, kc), weight) in filter.weights().indexed_iter() {
+                    let r = (kr as isize - cr as isize).rem_euclid(h as isize) as usize;
+                    let c = (kc as isize - cc as isize).rem_euclid(w as isize) as usize;
+                    embedded[r * w + c] += *weight as f32;
+                }
+                let mut full = vec![Complex::new(0.0, 0.0); plan.spectrum_len()];
+                plan.forward(&embedded, &mut full);
+                assert_eq!(computed_transfer_function(&plan, &filter), full, "{h}×{w}");
+            }
+        }
     }
 
     #[test]

@@ -53,12 +53,23 @@ impl Problem {
     /// Data term and TV term of `d`.
     pub fn terms(&self, d: &Plane, conv: &Convolver) -> (f64, f64) {
         let blurred = conv.apply(d);
-        let data: f64 = blurred
-            .iter()
-            .zip(&self.target)
-            .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
-            .sum();
-        (data, total_variation(d, self.boundary, self.tv))
+        let (blurred, target) = (row_major(&blurred), row_major(&self.target));
+        let w = self.target.ncols().max(1);
+        // Row sums in parallel, added in row order (the value does not depend on threads).
+        let rows: Vec<f64> = blurred
+            .par_chunks(w)
+            .zip(target.par_chunks(w))
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(b)
+                    .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
+                    .sum::<f64>()
+            })
+            .collect();
+        (
+            rows.iter().sum(),
+            total_variation(d, self.boundary, self.tv),
+        )
     }
 
     pub fn objective(&self, d: &Plane, conv: &Convolver) -> f64 {

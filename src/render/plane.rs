@@ -53,7 +53,19 @@ pub fn rms_diff(a: &Plane, b: &Plane) -> f64 {
 
 /// Row-major index of the first NaN or infinite pixel.
 pub fn first_non_finite(plane: &Plane) -> Option<usize> {
-    plane.iter().position(|v| !v.is_finite())
+    use rayon::prelude::*;
+    const CHUNK: usize = 16 << 10;
+    let pixels = row_major(plane);
+    // Chunks tested without an early exit (so the test vectorises), in parallel; the
+    // first bad chunk searched.
+    let chunk = pixels
+        .par_chunks(CHUNK)
+        .position_first(|chunk| chunk.iter().fold(false, |bad, v| bad | !v.is_finite()))?;
+    let start = chunk * CHUNK;
+    pixels[start..]
+        .iter()
+        .position(|v| !v.is_finite())
+        .map(|i| start + i)
 }
 
 /// A convolution kernel with odd sides, centred at `((h−1)/2, (w−1)/2)`, finite.

@@ -76,6 +76,13 @@ pub fn tikhonov(
         }
     });
     let scale = 1.0 / (big_h * big_w) as f32;
+    if (big_h, big_w) == (h, w) {
+        // Circular: the grid is the image, scaled and clipped in place.
+        solved
+            .par_iter_mut()
+            .for_each(|v| *v = (*v * scale).clamp(0.0, 1.0));
+        return Plane::from_shape_vec((h, w), solved).expect("h × w pixels");
+    }
     let mut display = vec![0.0f32; h * w];
     display.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
         let source = &solved[(r + top) * big_w + left..][..w];

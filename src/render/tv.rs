@@ -175,17 +175,31 @@ pub fn gradient_adjoint(px: &[f32], py: &[f32], h: usize, w: usize, boundary: Bo
 }
 
 pub fn total_variation(x: &Plane, boundary: Boundary, kind: TvKind) -> f64 {
-    let (dx, dy) = gradient(x, boundary);
-    dx.iter()
-        .zip(&dy)
-        .map(|(a, b)| {
-            let (a, b) = (f64::from(*a), f64::from(*b));
-            match kind {
-                TvKind::Anisotropic => a.abs() + b.abs(),
-                TvKind::Isotropic => (a * a + b * b).sqrt(),
-            }
-        })
-        .sum()
+    let (h, w) = x.dim();
+    let shape = Shape::new(h, w, boundary);
+    let x = row_major(x);
+    // Row by row, each row's differences in a scratch row (no full gradient planes); the
+    // rows' sums added in row order, so the value does not depend on the threads.
+    let rows: Vec<f64> = (0..h)
+        .into_par_iter()
+        .map_init(
+            || (vec![0.0f32; w], vec![0.0f32; w]),
+            |(gx, gy), r| {
+                gradient_row(gx, gy, &x, shape, r);
+                gx.iter()
+                    .zip(gy.iter())
+                    .map(|(a, b)| {
+                        let (a, b) = (f64::from(*a), f64::from(*b));
+                        match kind {
+                            TvKind::Anisotropic => a.abs() + b.abs(),
+                            TvKind::Isotropic => (a * a + b * b).sqrt(),
+                        }
+                    })
+                    .sum::<f64>()
+            },
+        )
+        .collect();
+    rows.iter().sum()
 }
 
 #[cfg(test)]
