@@ -18,6 +18,7 @@ mod completions;
 mod display;
 mod export;
 mod extract;
+mod huge_pages;
 mod lens;
 mod monitor;
 mod psf;
@@ -261,9 +262,18 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Lens(args) => lens::run(args),
         Command::SimLens(args) => sim_lens::run(args),
         Command::Psf(args) => psf::run(args),
-        Command::Solve(args) => solve::run(args),
-        Command::Render(args) => render::run(args),
-        Command::Stimuli(args) => stimuli::run(args),
+        Command::Solve(args) => {
+            huge_pages::enable();
+            solve::run(args)
+        }
+        Command::Render(args) => {
+            huge_pages::enable();
+            render::run(args)
+        }
+        Command::Stimuli(args) => {
+            huge_pages::enable();
+            stimuli::run(args)
+        }
         Command::Run(args) => run::run(args),
         Command::Export(args) => export::run(args),
         Command::Replay(args) => replay::run(args),
