@@ -6,7 +6,7 @@ use super::RenderError;
 use super::conv::{Boundary, Convolver};
 use super::plane::row_major;
 use super::plane::{Filter, Plane, first_non_finite};
-use super::tv::{TvKind, gradient, gradient_adjoint, total_variation};
+use super::tv::{TvKind, gradient, gradient_adjoint, sum_in_lanes, total_variation};
 
 /// One channel's problem.
 #[derive(Debug, Clone)]
@@ -60,10 +60,8 @@ impl Problem {
             .par_chunks(w)
             .zip(target.par_chunks(w))
             .map(|(a, b)| {
-                a.iter()
-                    .zip(b)
-                    .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
-                    .sum::<f64>()
+                let b = &b[..a.len()];
+                sum_in_lanes(a.len(), |c| (f64::from(a[c]) - f64::from(b[c])).powi(2))
             })
             .collect();
         (

@@ -186,20 +186,33 @@ pub fn total_variation(x: &Plane, boundary: Boundary, kind: TvKind) -> f64 {
             || (vec![0.0f32; w], vec![0.0f32; w]),
             |(gx, gy), r| {
                 gradient_row(gx, gy, &x, shape, r);
-                gx.iter()
-                    .zip(gy.iter())
-                    .map(|(a, b)| {
-                        let (a, b) = (f64::from(*a), f64::from(*b));
-                        match kind {
-                            TvKind::Anisotropic => a.abs() + b.abs(),
-                            TvKind::Isotropic => (a * a + b * b).sqrt(),
-                        }
-                    })
-                    .sum::<f64>()
+                let (gx, gy) = (&gx[..w], &gy[..w]);
+                let (a, b) = (|c: usize| f64::from(gx[c]), |c: usize| f64::from(gy[c]));
+                match kind {
+                    TvKind::Anisotropic => sum_in_lanes(w, |c| a(c).abs() + b(c).abs()),
+                    TvKind::Isotropic => sum_in_lanes(w, |c| (a(c) * a(c) + b(c) * b(c)).sqrt()),
+                }
             },
         )
         .collect();
     rows.iter().sum()
+}
+
+/// `Σ term(i)` for `i < n` in four interleaved partial sums, added at the end: the loop
+/// vectorises (one running sum cannot), and the order is fixed, so the value is too.
+#[inline(always)]
+pub(super) fn sum_in_lanes(n: usize, term: impl Fn(usize) -> f64) -> f64 {
+    let mut lanes = [0.0f64; 4];
+    let whole = n - n % 4;
+    for i in (0..whole).step_by(4) {
+        for (lane, sum) in lanes.iter_mut().enumerate() {
+            *sum += term(i + lane);
+        }
+    }
+    for (lane, i) in (whole..n).enumerate() {
+        lanes[lane] += term(i);
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
 }
 
 #[cfg(test)]
