@@ -270,6 +270,61 @@ fn stimuli_build_is_complete_and_incremental() {
 }
 
 #[test]
+fn a_contact_sheet_shows_a_shrunk_image_at_full_size_too() {
+    // 336 × 48: shrunk to a 320 × 46 thumbnail, with a 320 × 48 crop at full size under
+    // it. (The sheet's natural order of ids is `stimuli::sheet`'s unit test.)
+    let spec = r#"
+name = "small"
+rig = "../hardware/wide.toml"
+pupil_mm = 6.0
+
+[scene]
+kind = "texture"
+seed = 3
+
+[solver]
+iterations = 10
+
+[[group]]
+name = "resolution"
+methods = ["chromablur"]
+deltas_d = [1.0]
+pixel_blocks = [2, 8]
+"#;
+    let dir = small_lab(spec);
+    let d = dir.path();
+    let study = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/study-rig.toml"),
+    )
+    .unwrap();
+    let wide = study
+        .replace("width_px = 1920", "width_px = 336")
+        .replace("height_px = 1080", "height_px = 48");
+    std::fs::write(d.join("hardware/wide.toml"), wide).unwrap();
+    ok(&accom(&["stimuli", "build", "stimuli/small.toml"], d));
+    // The sheet alone (`stimuli report --set` also tabulates every kernel's models).
+    let summary =
+        accom::stimuli::contact_sheet(&d.join("stimuli/small"), &d.join("sheet.png")).unwrap();
+    assert_eq!(summary.images, 2);
+    let sheet = image::open(d.join("sheet.png")).unwrap().to_rgb8();
+    assert_eq!(sheet.width(), 8 + 2 * (320 + 8));
+    assert_eq!(sheet.height(), 8 + (46 + 48 + 62 + 8));
+    // The crop is the image's centre at full size: the 2-px blocks change value every 2
+    // columns at most, the 8-px ones every 8 (shrunk, both would blur alike).
+    let changes = |cell: u32| {
+        let (x0, y0) = (8 + cell * 328, 8 + 46 + 24);
+        (0..319)
+            .filter(|&x| sheet.get_pixel(x0 + x, y0).0 != sheet.get_pixel(x0 + x + 1, y0).0)
+            .count()
+    };
+    let (fine, coarse) = (changes(0), changes(1));
+    assert!(
+        fine > 2 * coarse && coarse <= 320 / 8,
+        "px2 crop {fine} changes, px8 crop {coarse}"
+    );
+}
+
+#[test]
 fn report_set_writes_a_labelled_contact_sheet_of_every_image() {
     let dir = small_lab(SPEC);
     let d = dir.path();

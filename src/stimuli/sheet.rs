@@ -1,6 +1,9 @@
 //! A contact sheet of a built stimulus set: every image of the manifest, shrunk, shown
-//! as a display would show it (sRGB), labelled with its id, what it renders and its
-//! retinal error per primary, so a scientist looks at a set before a subject does.
+//! as a display would show it (sRGB), with a crop of its centre at full size under the
+//! thumbnail when it was shrunk (pixel structure — simulated pixel blocks, speckle —
+//! is lost in a thumbnail), labelled with its id, what it renders and its retinal error
+//! per primary, so a scientist looks at a set before a subject does. Images are in
+//! natural order of their ids (`px2` before `px16`).
 
 use std::path::Path;
 
@@ -15,6 +18,32 @@ const LABEL_H: usize = 62;
 const GAP: usize = 8;
 const COLUMNS: usize = 4;
 const LABEL_PX: f64 = 15.0;
+/// Rows of the full-size centre crop shown under a shrunk thumbnail.
+const CROP_H: usize = 96;
+
+/// A key that orders ids naturally: runs of digits by their value, the rest as text.
+fn natural_key(id: &str) -> Vec<(String, u128)> {
+    let mut key = Vec::new();
+    let mut rest = id;
+    while !rest.is_empty() {
+        let digits = rest
+            .find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(rest.len());
+        if digits > 0 {
+            // Beyond u128 a run of digits orders as its text, which is still total.
+            let value = rest[..digits].parse().unwrap_or(u128::MAX);
+            key.push((String::new(), value));
+            rest = &rest[digits..];
+        } else {
+            let text = rest
+                .find(|c: char| c.is_ascii_digit())
+                .unwrap_or(rest.len());
+            key.push((rest[..text].to_string(), 0));
+            rest = &rest[text..];
+        }
+    }
+    key
+}
 
 /// What a written sheet holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,14 +78,15 @@ fn label(image: &ManifestImage) -> [String; 3] {
 }
 
 /// Writes the contact sheet of the set whose manifest is in `set_dir` to `out` (PNG,
-/// atomically). Images are in the manifest's order (by id).
+/// atomically). Images are in natural order of their ids.
 pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, StimulusError> {
     let manifest_path = set_dir.join("manifest.json");
     let manifest = Manifest::load(&manifest_path)?.ok_or_else(|| StimulusError::Manifest {
         path: manifest_path.clone(),
         message: "not found; build the set first (accom stimuli build SPEC.toml)".into(),
     })?;
-    let images: Vec<&ManifestImage> = manifest.images.values().collect();
+    let mut images: Vec<&ManifestImage> = manifest.images.values().collect();
+    images.sort_by_cached_key(|image| (natural_key(&image.id), image.id.clone()));
     let mut thumbs = Vec::with_capacity(images.len());
     for image in &images {
         let rgb = load_png(&set_dir.join(&image.file))?;
@@ -82,7 +112,27 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
                 }
             }
         }
-        thumbs.push((tw, th, pixels));
+        if scale > 1.0 {
+            // The centre at full size, as wide as a thumbnail.
+            let (cw, ch) = (THUMB_W.min(w), CROP_H.min(h));
+            let (cx, cy) = ((w - cw) / 2, (h - ch) / 2);
+            let mut rows = Vec::with_capacity(tw * ch);
+            for y in 0..ch {
+                for x in 0..tw {
+                    let mut rgb8 = [255u8; 3];
+                    if x < cw {
+                        for (c, plane) in rgb.planes.iter().enumerate() {
+                            rgb8[c] = linear_to_srgb8(plane[[cy + y, cx + x]]);
+                        }
+                    }
+                    rows.push(rgb8);
+                }
+            }
+            pixels.extend(rows);
+            thumbs.push((tw, th + ch, pixels));
+        } else {
+            thumbs.push((tw, th, pixels));
+        }
     }
     let cell_h = thumbs.iter().map(|t| t.1).max().unwrap_or(1) + LABEL_H;
     let columns = COLUMNS.min(images.len().max(1));
@@ -134,4 +184,33 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
         width_px: width,
         height_px: height,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_sort_naturally() {
+        let mut ids = vec![
+            "resolution_px16_+1.0D",
+            "resolution_px2_+1.0D",
+            "resolution_px4_-1.0D",
+            "chromablur_+1.0D",
+            "chromablur_+0.6D",
+            "resolution_px4_+1.0D",
+        ];
+        ids.sort_by_key(|id| (natural_key(id), id.to_string()));
+        assert_eq!(
+            ids,
+            [
+                "chromablur_+0.6D",
+                "chromablur_+1.0D",
+                "resolution_px2_+1.0D",
+                "resolution_px4_+1.0D",
+                "resolution_px4_-1.0D",
+                "resolution_px16_+1.0D",
+            ]
+        );
+    }
 }
