@@ -421,8 +421,10 @@ mod tests {
 
     #[test]
     fn a_sharp_image_has_its_null_between_blue_and_red_focus_and_the_rigs_slope() {
-        // The blue primary focuses 0.67 D in front of 580 nm, red 0.26 D behind, green
-        // 0.28 D in front: the short and long images are equally sharp between them.
+        // The eye's LCA (Eq. 2, relative to 580 nm): the blue primary focuses 0.899 D in
+        // front, green 0.274 D in front, red 0.170 D behind (relative to the 530 nm the
+        // stimuli assume: blue 0.625 D in front, red 0.444 D behind). The short and long
+        // images are equally sharp between blue's and red's focus.
         let image = sharp();
         let null = null_d(&image);
         assert!((0.3..0.6).contains(&null), "null at {null:+.3} D");
