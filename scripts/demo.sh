@@ -3,10 +3,17 @@
 # (12 trials) through the lens emulator, headless presenter and simulated
 # autorefractor, extract pupil and refraction from every recorded frame, and export
 # per-trial traces, summaries and plots.
+# ACCOM=/path/to/accom (e.g. ACCOM=accom for an installed one) uses that binary instead
+# of building this checkout.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --quiet
-accom=./target/release/accom
+if [[ -n "${ACCOM:-}" ]]; then
+    accom=$ACCOM
+    command -v "$accom" >/dev/null || { echo "ACCOM=$accom is not a command" >&2; exit 2; }
+else
+    cargo build --release --quiet
+    accom=./target/release/accom
+fi
 "$accom" stimuli build stimuli/demo.toml
 session=$("$accom" run protocols/demo.toml --sim --subject demo)
 "$accom" extract "$session"
