@@ -197,7 +197,7 @@ fn frame_index_and_truth_tables_never_panic() {
     let frames = recorded_session();
     let truth = std::fs::read(frames.join("truth.csv")).unwrap();
     fuzz_file(&truth, "truth.csv", |p| {
-        let _ = accom::extract::truth::read_truth(p, Some(100));
+        let _ = accom::extract::truth::read_truth(p, Some(100), None);
     });
     let index = std::fs::read(frames.join("timestamps.csv")).unwrap();
     fuzz_file(&index, "timestamps.csv", |p| {

@@ -6,19 +6,27 @@ use std::path::PathBuf;
 use accom::extract::ExtractError;
 use accom::extract::calibrate::{calibrate, load_clip};
 use accom::extract::explain::{ReportFrames, explain, write_report};
-use accom::extract::truth::read_truth;
+use accom::extract::truth::{TrialLenses, VERTEX_MM_RANGE, read_truth};
 use accom::hardware::camera::image_dir::ImageDir;
 
-use super::CliError;
+use super::{CliError, within};
 
 #[derive(Debug, clap::Args)]
 pub struct CalibrateArgs {
     /// Frames of a calibration recording (trial lenses or a model eye).
     #[arg(long)]
     frames: PathBuf,
-    /// TRUTH.csv: frame,refraction_d,pupil_mm (either value may be empty).
+    /// TRUTH.csv: frame,refraction_d,pupil_mm (either value may be empty); or
+    /// frame,trial_lens_d,pupil_mm with the trial lens's power, converted with --vertex-mm.
     #[arg(long)]
     truth: PathBuf,
+    /// Distance of the trial lens from the cornea, for a TRUTH.csv of `trial_lens_d`: the
+    /// ocular refraction is −F/(1 − d·F) plus --base-refraction-d (docs/extraction.md).
+    #[arg(long, value_parser = within(VERTEX_MM_RANGE.0, VERTEX_MM_RANGE.1))]
+    vertex_mm: Option<f64>,
+    /// The eye's own refraction with no trial lens (0 for a model eye or an emmetrope).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = within(-20.0, 20.0), requires = "vertex_mm")]
+    base_refraction_d: f64,
     /// Calibration TOML to write (what `accom extract --calibration` reads).
     #[arg(long)]
     out: PathBuf,
@@ -47,7 +55,11 @@ pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
     super::check_clip_options(args.fps, args.pixel_aspect)?;
     let fps = args.fps.unwrap_or(30.0);
     let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;
-    let truth = read_truth(&args.truth, Some(dir.len())).map_err(bad)?;
+    let lenses = args.vertex_mm.map(|vertex_mm| TrialLenses {
+        vertex_mm,
+        base_refraction_d: args.base_refraction_d,
+    });
+    let truth = read_truth(&args.truth, Some(dir.len()), lenses).map_err(bad)?;
     say!("reading {} frames…", dir.len());
     let frames = load_clip(&dir).map_err(bad)?;
     say!("calibrating…");

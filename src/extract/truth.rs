@@ -1,5 +1,6 @@
 //! TRUTH.csv, what `accom calibrate` is told of its clip: one row per frame with a known
-//! refraction and/or pupil size, read with the `csv` crate by column name; a frame listed
+//! refraction (ocular, or as the trial lens in front of the eye, converted at its vertex
+//! distance) and/or pupil size, read with the `csv` crate by column name; a frame listed
 //! twice, or one the clip does not have, is refused with its line.
 
 use std::path::Path;
@@ -23,7 +24,31 @@ struct RawTruthRow {
     #[serde(default)]
     refraction_d: Option<String>,
     #[serde(default)]
+    trial_lens_d: Option<String>,
+    #[serde(default)]
     pupil_mm: Option<String>,
+}
+
+/// How a `trial_lens_d` column becomes the eye's refraction: the lens's distance from the
+/// cornea and the eye's own refraction without it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialLenses {
+    pub vertex_mm: f64,
+    /// The eye's refraction with no lens (0 for a model eye or an emmetrope).
+    pub base_refraction_d: f64,
+}
+
+/// Vertex distances accepted (spectacle and trial frames sit at 10–14 mm).
+pub const VERTEX_MM_RANGE: (f64, f64) = (0.0, 30.0);
+/// Trial-lens powers accepted.
+pub const TRIAL_LENS_D_RANGE: (f64, f64) = (-25.0, 25.0);
+
+/// The ocular refraction (at the cornea) a trial lens of `trial_lens_d` at `vertex_mm` in
+/// front of an emmetropic eye gives it: the lens's effective power at the cornea,
+/// `F / (1 − d·F)`, with the sign of the refractive error it induces (a plus lens makes
+/// the eye myopic). A +2 D lens at 12 mm gives −2.049 D, a −4 D lens +3.817 D.
+pub fn ocular_refraction_d(trial_lens_d: f64, vertex_mm: f64) -> f64 {
+    -trial_lens_d / (1.0 - vertex_mm * 1e-3 * trial_lens_d)
 }
 
 /// Most rows a TRUTH.csv may have (a day of 60 Hz video).
@@ -32,8 +57,14 @@ const MAX_TRUTH_ROWS: usize = 6_000_000;
 /// Reads TRUTH.csv (`frame,refraction_d,pupil_mm`, either value may be empty; other
 /// columns are ignored by name; quoting, a byte-order mark and CRLF are fine) for a clip
 /// of `frames` frames, when known: a frame listed twice, or one the clip does not have, is
-/// refused with its line.
-pub fn read_truth(path: &Path, frames: Option<usize>) -> Result<Vec<TruthRow>, ExtractError> {
+/// refused with its line. A `trial_lens_d` column in place of `refraction_d` gives the
+/// power of the trial lens in front of the eye; with `lenses` it is converted to ocular
+/// refraction ([`ocular_refraction_d`], plus the eye's own), without them refused.
+pub fn read_truth(
+    path: &Path,
+    frames: Option<usize>,
+    lenses: Option<TrialLenses>,
+) -> Result<Vec<TruthRow>, ExtractError> {
     let invalid = |line: usize, field: &str, problem: String| {
         ExtractError::Invalid(FieldError::at(path, line, field, problem))
     };
@@ -60,11 +91,30 @@ pub fn read_truth(path: &Path, frames: Option<usize>) -> Result<Vec<TruthRow>, E
             "column is missing from the header (need `frame,refraction_d,pupil_mm`)".into(),
         ));
     }
-    if !has("refraction_d") && !has("pupil_mm") {
+    if !has("refraction_d") && !has("trial_lens_d") && !has("pupil_mm") {
         return Err(invalid(
             1,
             "refraction_d",
             "and `pupil_mm` are both missing: nothing to calibrate".into(),
+        ));
+    }
+    if has("refraction_d") && has("trial_lens_d") {
+        return Err(invalid(
+            1,
+            "trial_lens_d",
+            "and `refraction_d` are both given; give one: the ocular refraction, or the \
+             trial lens with --vertex-mm"
+                .into(),
+        ));
+    }
+    if has("trial_lens_d") && lenses.is_none() {
+        return Err(invalid(
+            1,
+            "trial_lens_d",
+            "gives trial-lens powers, which need the lens's distance from the cornea: \
+             give --vertex-mm (12 for most trial frames), or give the ocular refraction \
+             as `refraction_d`"
+                .into(),
         ));
     }
     // A byte-order mark stays on the first header unless it is taken off.
@@ -129,9 +179,16 @@ pub fn read_truth(path: &Path, frames: Option<usize>) -> Result<Vec<TruthRow>, E
                     )
                 }),
         };
+        let (lens_lo, lens_hi) = TRIAL_LENS_D_RANGE;
+        let from_lens = value(&raw.trial_lens_d, "trial_lens_d", lens_lo, lens_hi)?
+            .zip(lenses)
+            .map(|(f, l)| l.base_refraction_d + ocular_refraction_d(f, l.vertex_mm));
         rows.push(TruthRow {
             frame,
-            refraction_d: value(&raw.refraction_d, "refraction_d", -40.0, 40.0)?,
+            refraction_d: match from_lens {
+                Some(r) => Some(r),
+                None => value(&raw.refraction_d, "refraction_d", -40.0, 40.0)?,
+            },
             pupil_mm: value(&raw.pupil_mm, "pupil_mm", 0.1, 20.0)?,
         });
     }
@@ -148,7 +205,7 @@ mod tests {
         let path = dir.path().join("TRUTH.csv");
         let refused = |text: &str, frames: Option<usize>| {
             std::fs::write(&path, text).unwrap();
-            read_truth(&path, frames).unwrap_err().to_string()
+            read_truth(&path, frames, None).unwrap_err().to_string()
         };
         let twice = refused(
             "frame,refraction_d,pupil_mm\n0,-1,4\n1,-1,4\n0,-2,4\n",
@@ -164,6 +221,33 @@ mod tests {
             "{beyond}"
         );
         std::fs::write(&path, "frame,refraction_d,pupil_mm\n0,-1,4\n50,-1,4\n").unwrap();
-        assert_eq!(read_truth(&path, Some(51)).unwrap().len(), 2);
+        assert_eq!(read_truth(&path, Some(51), None).unwrap().len(), 2);
+    }
+
+    #[test]
+    fn trial_lenses_become_ocular_refraction_at_their_vertex_distance() {
+        // The vertex formula's values (issue 38): +2 D at 12 mm is −2.05 D, −4 D +3.82 D.
+        assert!((ocular_refraction_d(2.0, 12.0) + 2.049).abs() < 1e-3);
+        assert!((ocular_refraction_d(-4.0, 12.0) - 3.817).abs() < 1e-3);
+        assert_eq!(ocular_refraction_d(1.5, 0.0), -1.5);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("TRUTH.csv");
+        std::fs::write(&path, "frame,trial_lens_d,pupil_mm\n0,2,4\n1,-4,\n2,,4\n").unwrap();
+        let lenses = TrialLenses {
+            vertex_mm: 12.0,
+            base_refraction_d: -0.25,
+        };
+        let rows = read_truth(&path, None, Some(lenses)).unwrap();
+        assert!((rows[0].refraction_d.unwrap() + 2.299).abs() < 1e-3);
+        assert!((rows[1].refraction_d.unwrap() - 3.567).abs() < 1e-3);
+        assert_eq!((rows[2].refraction_d, rows[2].pupil_mm), (None, Some(4.0)));
+        // Without a vertex distance, or with both columns, refused with what to do.
+        let err = read_truth(&path, None, None).unwrap_err().to_string();
+        assert!(err.contains("--vertex-mm"), "{err}");
+        std::fs::write(&path, "frame,trial_lens_d,refraction_d\n0,2,-2\n").unwrap();
+        let err = read_truth(&path, None, Some(lenses))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("give one"), "{err}");
     }
 }
