@@ -113,6 +113,17 @@ pub enum BoundaryArg {
     Replicate,
 }
 
+impl BoundaryArg {
+    /// The library's default ([`accom::render::defaults::DEFAULT_BOUNDARY`]), for every
+    /// command that takes `--boundary`.
+    pub fn default_value() -> BoundaryArg {
+        match accom::render::defaults::DEFAULT_BOUNDARY {
+            accom::render::conv::Boundary::Circular => BoundaryArg::Circular,
+            accom::render::conv::Boundary::Replicate => BoundaryArg::Replicate,
+        }
+    }
+}
+
 impl From<BoundaryArg> for accom::render::conv::Boundary {
     fn from(b: BoundaryArg) -> Self {
         match b {

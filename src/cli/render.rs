@@ -52,7 +52,7 @@ pub struct RenderArgs {
     #[command(flatten)]
     solver_params: SolverParams,
     /// How the image continues past its edges: circular (wraps) or replicate (edge pixels repeat).
-    #[arg(long, value_enum, default_value_t = BoundaryArg::Replicate)]
+    #[arg(long, value_enum, default_value_t = BoundaryArg::default_value())]
     boundary: BoundaryArg,
     /// Simulated pixel size in native pixels.
     #[arg(long, default_value_t = 1, value_parser = count_within(1, 64))]

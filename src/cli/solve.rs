@@ -40,7 +40,7 @@ pub struct SolveArgs {
     #[arg(long, value_enum, default_value_t = SolveMethod::Admm)]
     method: SolveMethod,
     /// How the image continues past its edges: circular (wraps) or replicate (edge pixels repeat).
-    #[arg(long, value_enum, default_value_t = BoundaryArg::Circular)]
+    #[arg(long, value_enum, default_value_t = BoundaryArg::default_value())]
     boundary: BoundaryArg,
     /// Where to write the display image (.npy, float64, the target's shape).
     #[arg(long)]

@@ -6,6 +6,9 @@ pub const DEFAULT_PSI: f64 = 1e-3;
 /// The certified relative gap at which ADMM stops (`AdmmOptions::tolerance`).
 pub const DEFAULT_TOLERANCE: f64 = 1e-3;
 pub const DEFAULT_ITERATIONS: usize = 100;
+/// How images continue past their edges unless told: they wrap (the study's textures are
+/// periodic, and the FFT solves need no padding).
+pub const DEFAULT_BOUNDARY: crate::render::conv::Boundary = crate::render::conv::Boundary::Circular;
 /// The paper's ADMM parameters for scenes with depth (Cholewiak et al. 2017 §4.4), kept
 /// by name (`parameters = "paper-3d"`) beside the measured defaults: our measurements put
 /// ψ = 1 at a higher retinal error (docs/stimulus-solver.md), the paper chose it.

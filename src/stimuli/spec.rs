@@ -120,7 +120,8 @@ impl StimulusSpec {
             .as_ref()
             .map(|b| (b.get_ref().as_str(), b.span()))
         {
-            None | Some(("circular", _)) => Boundary::Circular,
+            None => crate::render::defaults::DEFAULT_BOUNDARY,
+            Some(("circular", _)) => Boundary::Circular,
             Some(("replicate", _)) => Boundary::Replicate,
             Some((other, span)) => {
                 return Err(invalid(
