@@ -12,9 +12,10 @@ pub struct SimFramesArgs {
     /// Directory to write frame_NNNNNN.png, timestamps.csv and truth.csv into.
     #[arg(long)]
     out: PathBuf,
-    /// Number of frames (30 per second). Ignored for --trial-lenses.
-    #[arg(long, default_value_t = 300, value_parser = super::count_within(1, 1_000_000))]
-    frames: usize,
+    /// Number of frames (30 per second). Ignored for --trial-lenses. (`--frames` names a
+    /// folder of frames elsewhere; here it is still accepted for this count.)
+    #[arg(long, alias = "frames", default_value_t = 300, value_parser = super::count_within(1, 1_000_000))]
+    count: usize,
     /// Seed of the eye's and instrument's appearance and of the behaviour.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -30,8 +31,8 @@ pub struct SimFramesArgs {
 }
 
 pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
-    if args.frames == 0 {
-        return Err(CliError::bad_input("--frames must be at least 1"));
+    if args.count == 0 {
+        return Err(CliError::bad_input("--count must be at least 1"));
     }
     let instrument = if args.ntsc {
         Instrument::ntsc()
@@ -47,7 +48,7 @@ pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
     let options = if args.trial_lenses {
         ClipOptions::trial_lenses(args.seed)
     } else {
-        ClipOptions::accommodation(args.frames, args.seed)
+        ClipOptions::accommodation(args.count, args.seed)
     };
     let clip = script_clip(&options, &appearance);
     let bar = count_bar(clip.len() as u64, "frames");
