@@ -35,6 +35,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy_baseline as peer  # noqa: E402
 import peer_solve  # noqa: E402
+from side_by_side import objective  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 ACCOM = ROOT / "target" / "release" / "accom"
@@ -44,17 +45,11 @@ WAVELENGTHS_NM = (620, 530, 455)
 LCA_D = (0.444, 0.0, -0.625)
 
 
-def objective(display, target, kernel):
-    """Sum((k*D - I)^2) + psi * TV_iso(D), circular, in float64, for either side."""
-    k_hat = peer.otf(kernel, target.shape).astype(np.complex128)
-    blurred = np.fft.irfft2(k_hat * np.fft.rfft2(display), s=display.shape)
-    gx, gy = peer.grad(display)
-    return float(np.sum((blurred - target) ** 2) + peer.PSI * np.sum(np.sqrt(gx * gx + gy * gy)))
-
-
 def total_objective(path, targets, kernels):
+    """The objective summed over planes, by side_by_side.py's one formula for both sides."""
     d = np.load(path)
-    return sum(objective(d[..., p], targets[p], kernels[p]) for p in range(3))
+    return sum(objective(d[..., p], targets[p], peer.otf(kernels[p], targets[p].shape))
+               for p in range(3))
 
 
 def accom_wall(args):

@@ -302,11 +302,11 @@ fn decode_npy<T: NpyElement>(reader: impl Read, len: u64) -> Result<NpyPlanes<T>
                     }
                 });
         }
-    } else if let Some(band_rows) = BAND_BYTES.checked_div(row_bytes) {
+    } else if row_bytes > 0 {
         // Element (r, col, k) at (r·w + col)·c + k: a band of rows is contiguous. (No
         // band when rows are empty: nothing to read.)
-        let band_rows = band_rows.clamp(1, h.max(1));
-        let mut band = vec![0u8; band_rows.min(h) * row_bytes];
+        let band_rows = band_rows(row_bytes, h);
+        let mut band = vec![0u8; band_rows * row_bytes];
         for r0 in (0..h).step_by(band_rows) {
             let band = &mut band[..band_rows.min(h - r0) * row_bytes];
             reader.read_exact(band)?;
@@ -403,12 +403,12 @@ pub fn write_npy_planes<T: Copy + Into<f64> + Sync>(
         .map(|p| p.as_slice().expect("a standard-layout plane"))
         .collect();
     let row_bytes = w * c * 8;
-    let band_rows = (BAND_BYTES / row_bytes.max(1)).max(1);
+    let band_rows = band_rows(row_bytes, h);
     atomic_file::write_with(path, Survives::KilledWriter, |file| {
         header
             .write(&mut *file)
             .map_err(|e| std::io::Error::other(e.to_string()))?;
-        let mut band = vec![0u8; band_rows.min(h) * row_bytes];
+        let mut band = vec![0u8; band_rows * row_bytes];
         for r0 in (0..h).step_by(band_rows) {
             let band = &mut band[..band_rows.min(h - r0) * row_bytes];
             band.par_chunks_mut(row_bytes.max(1))
@@ -430,6 +430,12 @@ pub fn write_npy_planes<T: Copy + Into<f64> + Sync>(
 
 /// Bytes decoded or encoded per read or write of a band of rows.
 const BAND_BYTES: usize = 4 << 20;
+
+/// Rows of `row_bytes` each in a band: as many as fit in [`BAND_BYTES`], at least one, at
+/// most the array's `h` (at least 1).
+fn band_rows(row_bytes: usize, h: usize) -> usize {
+    (BAND_BYTES / row_bytes.max(1)).clamp(1, h.max(1))
+}
 
 /// Writes little-endian float64, replacing `path` whole or not at all.
 pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {

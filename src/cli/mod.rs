@@ -269,22 +269,19 @@ pub fn quiet() -> bool {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     signals::raise_open_file_limit();
+    if matches!(
+        cli.command,
+        Command::Solve(_) | Command::Render(_) | Command::Stimuli(_)
+    ) {
+        huge_pages::enable();
+    }
     match cli.command {
         Command::Lens(args) => lens::run(args),
         Command::SimLens(args) => sim_lens::run(args),
         Command::Psf(args) => psf::run(args),
-        Command::Solve(args) => {
-            huge_pages::enable();
-            solve::run(args)
-        }
-        Command::Render(args) => {
-            huge_pages::enable();
-            render::run(args)
-        }
-        Command::Stimuli(args) => {
-            huge_pages::enable();
-            stimuli::run(args)
-        }
+        Command::Solve(args) => solve::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Stimuli(args) => stimuli::run(args),
         Command::Run(args) => run::run(args),
         Command::Export(args) => export::run(args),
         Command::Replay(args) => replay::run(args),

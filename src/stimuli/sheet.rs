@@ -113,10 +113,9 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
             }
         }
         if scale > 1.0 {
-            // The centre at full size, as wide as a thumbnail.
+            // The centre at full size under the thumbnail, as wide as it.
             let (cw, ch) = (THUMB_W.min(w), CROP_H.min(h));
             let (cx, cy) = ((w - cw) / 2, (h - ch) / 2);
-            let mut rows = Vec::with_capacity(tw * ch);
             for y in 0..ch {
                 for x in 0..tw {
                     let mut rgb8 = [255u8; 3];
@@ -125,14 +124,11 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
                             rgb8[c] = linear_to_srgb8(plane[[cy + y, cx + x]]);
                         }
                     }
-                    rows.push(rgb8);
+                    pixels.push(rgb8);
                 }
             }
-            pixels.extend(rows);
-            thumbs.push((tw, th + ch, pixels));
-        } else {
-            thumbs.push((tw, th, pixels));
         }
+        thumbs.push((tw, pixels.len() / tw, pixels));
     }
     let cell_h = thumbs.iter().map(|t| t.1).max().unwrap_or(1) + LABEL_H;
     let columns = COLUMNS.min(images.len().max(1));
