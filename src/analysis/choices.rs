@@ -227,13 +227,15 @@ pub fn export_choices(
             .map(|a| a.choice.clone())
             .collect();
         let path = plots.join(format!("{subject}_{protocol}_choices.png"));
-        plot_choices(&path, &format!("{subject}: {protocol}"), &summarise(&mine))?;
-        files.push(path);
+        files.extend(plot_choices(
+            &path,
+            &format!("{subject}: {protocol}"),
+            &summarise(&mine),
+        )?);
     }
     if groups.len() > 1 {
         let path = plots.join("all_choices.png");
-        plot_choices(&path, "all subjects", &results)?;
-        files.push(path);
+        files.extend(plot_choices(&path, "all subjects", &results)?);
     }
     Ok(files)
 }
@@ -285,7 +287,12 @@ pub fn choices_markdown(title: &str, results: &[PairingResult]) -> String {
 
 /// The overall result of each pairing as a bar (± one binomial standard error), with the
 /// 50 % chance level dashed.
-pub fn plot_choices(path: &Path, title: &str, results: &[PairingResult]) -> Result<(), PlotError> {
+/// Returns the files written (PNG and SVG).
+pub fn plot_choices(
+    path: &Path,
+    title: &str,
+    results: &[PairingResult],
+) -> Result<Vec<PathBuf>, PlotError> {
     let bars: Vec<Bar> = results
         .iter()
         .filter(|r| r.focus_d.is_none() && r.n > 0)
@@ -370,7 +377,13 @@ mod tests {
         let mut choices = answers("chromablur", "conventional", 1.0, 15, 5);
         choices.extend(answers("chromablur", "reverse", 1.0, 17, 3));
         choices.extend(answers("conventional", "reverse", 1.0, 9, 11));
-        plot_choices(&path, "perceived depth", &summarise(&choices)).unwrap();
+        let files = plot_choices(&path, "perceived depth", &summarise(&choices)).unwrap();
+        assert_eq!(files, [path.clone(), dir.path().join("choices.svg")]);
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.contains("chromablur vs reverse"),
+            "{svg}"
+        );
         let image = image::open(&path).unwrap().to_rgb8();
         let inked = image.pixels().filter(|p| p.0 != [255, 255, 255]).count();
         assert!(inked as f64 > 0.05 * (image.width() * image.height()) as f64);

@@ -1,11 +1,13 @@
 //! Analysis of recorded sessions: per-trial accommodation traces aligned to stimulus
 //! onset, per-trial responses, per-condition median traces and summaries, plots.
 
+pub mod cells;
 pub mod choices;
 pub mod columns;
 pub mod comparisons;
 pub mod distributions;
 pub mod export;
+pub mod figures;
 pub mod report;
 pub mod stats;
 pub mod traces;

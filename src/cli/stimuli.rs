@@ -265,6 +265,7 @@ fn run_report(
     for name in [
         "edge_error.csv",
         "edge_error.png",
+        "edge_error.svg",
         "speed_error.csv",
         "speed_error.md",
     ] {
@@ -312,5 +313,6 @@ fn plot_edge_error(path: &Path, rows: &[EdgeRow]) -> Result<(), CliError> {
         "RMS retinal error (0..1)",
         y_max.max(1e-3),
     )
+    .map(drop)
     .map_err(|e| CliError::failed(e.to_string()))
 }

@@ -1,7 +1,8 @@
 //! Tests of `export`.
 
 use super::*;
-use crate::analysis::traces::FrameSample;
+use crate::analysis::traces::{FrameSample, TrialTrace};
+use crate::record::protocol::Timing;
 use crate::record::schedule::Trial;
 
 fn trial(delta_d: f64) -> Trial {
