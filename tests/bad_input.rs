@@ -159,6 +159,8 @@ fn exit_codes_follow_the_design_for_every_subcommand() {
         (vec!["extract", "docs"], 2, not_a_session),
         (vec!["export", "docs"], 2, not_a_session),
         (vec!["replay", "docs", "--sim"], 2, not_a_session),
+        (vec!["archive", "docs"], 2, not_a_session),
+        (vec!["archive", nope], 2, not_a_session),
         (
             vec!["replay", "docs", "--monitor", "127.0.0.1:0"],
             2,

@@ -2,101 +2,14 @@
 //! lens fault, refusal to resume after a change. Each test builds a tiny stimulus set.
 
 mod common;
-use common::{csv_fields, frame_files, journal, only_session_dir};
+use common::lab::{Lab, accom, resume_ok, run_ok};
+use common::{csv_fields, frame_files, journal};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-
-fn accom() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_accom"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn run_ok(c: &mut Command) -> Output {
-    let out = c.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?} failed: {}",
-        c,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// `accom run --resume DIR`, which must succeed.
-fn resume_ok(dir: &Path) -> Output {
-    run_ok(accom().args(["run", "--resume"]).arg(dir))
-}
-
-/// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
-struct Lab {
-    dir: tempfile::TempDir,
-}
-
-impl Lab {
-    fn new(repeats: usize, stimulus_s: f64) -> Lab {
-        Lab::with_fixation(repeats, 0.5, stimulus_s)
-    }
-
-    fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
-        let dir = tempfile::tempdir().unwrap();
-        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-        std::fs::write(
-            dir.path().join("tiny.toml"),
-            format!(
-                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
-                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
-                 deltas_d = [-1.0, 1.0]\nfixation = true\n",
-                rig.display()
-            ),
-        )
-        .unwrap();
-        run_ok(
-            accom()
-                .args(["stimuli", "build"])
-                .arg(dir.path().join("tiny.toml")),
-        );
-        let trials = 6 * repeats;
-        std::fs::write(
-            dir.path().join("protocol.toml"),
-            format!(
-                "name = \"tiny\"\nstimuli = \"tiny.toml\"\nseed = 9\nfixation_d = 1.5\ntrials = {trials}\n\n\
-                 [timing]\nfixation_s = {fixation_s}\nstimulus_s = {stimulus_s}\nblank_s = 0.5\n\n[breaks]\nevery_trials = 4\n\n\
-                 [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
-                 [[condition]]\nname = \"defocus-plus-lca\"\nkind = \"rendered\"\nmethod = \"chromablur\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
-                 [[condition]]\nname = \"defocus-only\"\nkind = \"rendered\"\nmethod = \"conventional\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n"
-            ),
-        )
-        .unwrap();
-        Lab { dir }
-    }
-
-    fn protocol(&self) -> PathBuf {
-        self.dir.path().join("protocol.toml")
-    }
-
-    fn sessions(&self) -> PathBuf {
-        self.dir.path().join("sessions")
-    }
-
-    fn run(&self, extra: &[&str]) -> Command {
-        let mut c = accom();
-        c.arg("run")
-            .arg(self.protocol())
-            .args(["--sim", "--subject", "s1", "--out"])
-            .arg(self.sessions())
-            .args(extra);
-        c
-    }
-
-    fn session_dir(&self) -> PathBuf {
-        only_session_dir(&self.sessions().join("s1"))
-    }
-}
 
 fn of_kind<'a>(events: &'a [Value], kind: &str) -> Vec<&'a Value> {
     events.iter().filter(|e| e["kind"] == kind).collect()
@@ -1231,4 +1144,51 @@ fn a_read_only_session_is_extracted_exported_and_replayed_to_out() {
         assert_eq!(refused.status.code(), Some(2), "{command}");
         assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
     }
+    archived_sessions_read_as_before(&session, &original, &lab.dir.path().join("out"));
+}
+
+/// `accom archive`: a damaged archive is packed again and no frame file is removed
+/// until every page equals its file; the archived session (files removed) extracts to
+/// the same rows, exports and replays.
+fn archived_sessions_read_as_before(session: &Path, frames_csv: &str, out: &Path) {
+    let frames = frame_files(session);
+    let archive = session.join("frames.tiff");
+    run_ok(accom().arg("archive").arg(session));
+    assert!(archive.is_file());
+    assert_eq!(
+        frame_files(session),
+        frames,
+        "without --remove-frames the files stay"
+    );
+    // Damage a page's data in the middle of the file: the next run finds it, packs
+    // again from the files, and only then removes them.
+    let mut bytes = std::fs::read(&archive).unwrap();
+    let middle = bytes.len() / 2;
+    for b in &mut bytes[middle..middle + 64] {
+        *b ^= 0x5a;
+    }
+    std::fs::write(&archive, bytes).unwrap();
+    let done = run_ok(accom().args(["archive", "--remove-frames"]).arg(session));
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(
+        stderr.contains(&format!("packed {frames} frames")),
+        "{stderr}"
+    );
+    assert_eq!(frame_files(session), 0);
+    let again = run_ok(accom().args(["archive", "--remove-frames"]).arg(session));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds"));
+    run_ok(accom().arg("extract").arg(session));
+    let from_archive = std::fs::read_to_string(session.join("derived/frames.csv")).unwrap();
+    assert_eq!(from_archive, frames_csv, "the same rows from the archive");
+    run_ok(
+        accom()
+            .args(["export", "--out"])
+            .arg(out.join("archived"))
+            .arg(session),
+    );
+    run_ok(accom().args(["replay", "--sim"]).arg(session));
+    // Not a session: said so, exit 2.
+    let refused = accom().arg("archive").arg(out).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("not a session folder"));
 }

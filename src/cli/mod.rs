@@ -11,6 +11,7 @@ macro_rules! say {
     };
 }
 
+mod archive;
 mod calibrate;
 mod camera;
 mod completions;
@@ -94,6 +95,8 @@ enum Command {
     Export(export::ExportArgs),
     /// Per-frame pupil and refraction from autorefractor frames or video → FRAMES.csv.
     Extract(extract::ExtractArgs),
+    /// Pack a session's frames into one lossless file (SESSION/frames.tiff), verified.
+    Archive(archive::ArchiveArgs),
     /// Fit ring size → refraction and pixels → mm from frames with known values.
     Calibrate(calibrate::CalibrateArgs),
     /// Write a clip of the simulated autorefractor, with ground truth.
@@ -286,6 +289,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Export(args) => export::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Extract(args) => extract::run(args),
+        Command::Archive(args) => archive::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),
         Command::Camera(args) => camera::run(args),

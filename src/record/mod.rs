@@ -11,6 +11,7 @@
 //! of each run `trials.csv` is rebuilt from the journal (`trial_table`); each table has
 //! its column sidecar (`columns`).
 
+pub mod archive;
 pub mod columns;
 pub mod event;
 pub mod integrity;

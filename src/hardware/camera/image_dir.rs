@@ -1,10 +1,14 @@
 //! A directory of frame images (docs/design.md §6): PNG, PGM or TIFF, 8- or 16-bit grey, sorted by
 //! name; `frame` is the 0-based position in that order. Capture times come from
 //! `timestamps.csv` (`frame,t_s`, more columns allowed), from the recorder's file names,
-//! or from a frame rate.
+//! or from a frame rate. Frames packed into the directory's archive (`DIR.tiff`, see
+//! [`super::archive`]) whose files were removed are listed and read as if still there.
 
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use super::archive::{FrameArchive, archive_path};
 use super::{Frame, FrameError, FrameSource, GrayFrame, Pixels};
 use crate::hardware::DeviceError;
 
@@ -39,6 +43,9 @@ pub struct FrameEntry {
 pub struct ImageDir {
     dir: PathBuf,
     entries: Vec<FrameEntry>,
+    /// Per entry, its page in `archive` when its file is not on disk.
+    pages: Vec<Option<usize>>,
+    archive: Option<Arc<FrameArchive>>,
     next: usize,
 }
 
@@ -54,8 +61,16 @@ fn is_frame_file(path: &Path) -> bool {
     !hidden && matches!(ext.as_deref(), Some("png" | "pgm" | "tif" | "tiff"))
 }
 
-/// The frame files of `dir`, sorted by name.
-pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
+/// The frames of a directory: its frame files and, for frames packed into its archive
+/// whose files are gone, their would-be paths and pages.
+struct Listing {
+    /// Sorted by name.
+    files: Vec<PathBuf>,
+    archive: Option<Arc<FrameArchive>>,
+    pages: HashMap<String, usize>,
+}
+
+fn listing(dir: &Path) -> Result<Listing, FrameError> {
     let read = |source| FrameError::Read {
         path: dir.to_path_buf(),
         source,
@@ -67,8 +82,36 @@ pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
             files.push(path);
         }
     }
+    let mut pages = HashMap::new();
+    let packed = archive_path(dir);
+    let archive = match packed.is_file() {
+        true => FrameArchive::open(&packed)?.map(Arc::new),
+        false => None,
+    };
+    if let Some(archive) = &archive {
+        let on_disk: HashSet<&std::ffi::OsStr> =
+            files.iter().filter_map(|p| p.file_name()).collect();
+        let mut missing = Vec::new();
+        for (page, name) in archive.names().iter().enumerate() {
+            if !on_disk.contains(std::ffi::OsStr::new(name)) {
+                pages.insert(name.clone(), page);
+                missing.push(dir.join(name));
+            }
+        }
+        files.extend(missing);
+    }
     files.sort();
-    Ok(files)
+    Ok(Listing {
+        files,
+        archive,
+        pages,
+    })
+}
+
+/// The frames of `dir` by path, sorted by name: its frame files, and the frames of its
+/// archive whose files were removed after packing.
+pub fn list_frame_files(dir: &Path) -> Result<Vec<PathBuf>, FrameError> {
+    Ok(listing(dir)?.files)
 }
 
 /// One row of a `timestamps.csv`: the frame's position and time, and, in directories the
@@ -138,7 +181,11 @@ impl ImageDir {
     /// recorder wrote after the last complete row take their time from their names), else
     /// from the recorder's file names, else from `fps`.
     pub fn open(dir: &Path, fps: Option<f64>) -> Result<Self, FrameError> {
-        let files = list_frame_files(dir)?;
+        let Listing {
+            files,
+            archive,
+            pages,
+        } = listing(dir)?;
         if files.is_empty() {
             return Err(FrameError::Empty {
                 path: dir.to_path_buf(),
@@ -163,9 +210,18 @@ impl ImageDir {
         } else {
             by_position(&index_path, &rows, files, &from_names, fps)?
         };
+        let pages = entries
+            .iter()
+            .map(|e| {
+                let name = e.path.file_name()?.to_str()?;
+                pages.get(name).copied()
+            })
+            .collect();
         Ok(ImageDir {
             dir: dir.to_path_buf(),
             entries,
+            pages,
+            archive,
             next: 0,
         })
     }
@@ -182,9 +238,17 @@ impl ImageDir {
         self.entries.is_empty()
     }
 
-    /// Reads frame `index` (its position in name order).
+    /// Reads frame `index` (its position in name order), from its file or its page.
     pub fn load(&self, index: usize) -> Result<GrayFrame, FrameError> {
-        load_gray(&self.entries[index].path)
+        match (self.pages[index], &self.archive) {
+            (Some(page), Some(archive)) => archive.load(page),
+            _ => load_gray(&self.entries[index].path),
+        }
+    }
+
+    /// Whether frame `index` is read from the archive (its file was removed).
+    pub fn archived(&self, index: usize) -> bool {
+        self.pages[index].is_some()
     }
 }
 

@@ -5,6 +5,7 @@
 //! Every source yields [`Frame`]s with a sequence number and a capture time, so gaps in
 //! the sequence are counted as dropped frames.
 
+pub mod archive;
 pub mod image_dir;
 pub mod live;
 pub mod recorder;

@@ -1,0 +1,95 @@
+//! A temporary lab on the simulated rig: a tiny stimulus set, a protocol, and `accom`
+//! run from the repository.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use super::only_session_dir;
+
+pub fn accom() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_accom"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+pub fn run_ok(c: &mut Command) -> Output {
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        c,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// `accom run --resume DIR`, which must succeed.
+pub fn resume_ok(dir: &Path) -> Output {
+    run_ok(accom().args(["run", "--resume"]).arg(dir))
+}
+
+/// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
+pub struct Lab {
+    pub dir: tempfile::TempDir,
+}
+
+impl Lab {
+    pub fn new(repeats: usize, stimulus_s: f64) -> Lab {
+        Lab::with_fixation(repeats, 0.5, stimulus_s)
+    }
+
+    pub fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
+        let dir = tempfile::tempdir().unwrap();
+        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+        std::fs::write(
+            dir.path().join("tiny.toml"),
+            format!(
+                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
+                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
+                 deltas_d = [-1.0, 1.0]\nfixation = true\n",
+                rig.display()
+            ),
+        )
+        .unwrap();
+        run_ok(
+            accom()
+                .args(["stimuli", "build"])
+                .arg(dir.path().join("tiny.toml")),
+        );
+        let trials = 6 * repeats;
+        std::fs::write(
+            dir.path().join("protocol.toml"),
+            format!(
+                "name = \"tiny\"\nstimuli = \"tiny.toml\"\nseed = 9\nfixation_d = 1.5\ntrials = {trials}\n\n\
+                 [timing]\nfixation_s = {fixation_s}\nstimulus_s = {stimulus_s}\nblank_s = 0.5\n\n[breaks]\nevery_trials = 4\n\n\
+                 [[condition]]\nname = \"real-change\"\nkind = \"real-change\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
+                 [[condition]]\nname = \"defocus-plus-lca\"\nkind = \"rendered\"\nmethod = \"chromablur\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n\n\
+                 [[condition]]\nname = \"defocus-only\"\nkind = \"rendered\"\nmethod = \"conventional\"\ndeltas_d = [-1.0, 1.0]\nrepeats = {repeats}\n"
+            ),
+        )
+        .unwrap();
+        Lab { dir }
+    }
+
+    pub fn protocol(&self) -> PathBuf {
+        self.dir.path().join("protocol.toml")
+    }
+
+    pub fn sessions(&self) -> PathBuf {
+        self.dir.path().join("sessions")
+    }
+
+    pub fn run(&self, extra: &[&str]) -> Command {
+        let mut c = accom();
+        c.arg("run")
+            .arg(self.protocol())
+            .args(["--sim", "--subject", "s1", "--out"])
+            .arg(self.sessions())
+            .args(extra);
+        c
+    }
+
+    pub fn session_dir(&self) -> PathBuf {
+        only_session_dir(&self.sessions().join("s1"))
+    }
+}
