@@ -264,7 +264,8 @@ fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     assert_eq!(during["schema"], "accom-monitor-state/1");
     let top: Vec<String> = shape(&during).into_iter().map(|(k, _)| k).collect();
     let expected = [
-        "alerts", "ended", "latest", "live", "schema", "session", "status", "trace", "trials",
+        "alerts", "ended", "latest", "live", "schema", "session", "status", "time", "trace",
+        "trials",
     ];
     assert_eq!(top, expected.map(String::from));
     assert_eq!(
@@ -288,6 +289,19 @@ fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     );
     assert_eq!(during["session"]["protocol"], "live");
     assert_eq!(during["session"]["trials_total"], 2);
+    // An open-loop protocol: the page hides its closed-loop items.
+    assert_eq!(during["session"]["closed_loop"], false);
+    assert!(page.contains("$(\"loop-item\").hidden = !closed"));
+    // Time so far and left: two trials, so less than two trials' planned time is left.
+    let trial_s = during["session"]["trial_s"].as_f64().unwrap();
+    let elapsed_s = during["time"]["elapsed_s"].as_f64().unwrap();
+    let remaining_s = during["time"]["remaining_s"].as_f64().unwrap();
+    assert!(elapsed_s > 0.0, "{}", during["time"]);
+    assert!(
+        remaining_s > 0.0 && remaining_s < 2.0 * trial_s,
+        "{}",
+        during["time"]
+    );
     assert_eq!(during["session"]["rules"]["eye_lost_s"], 2.5);
     assert_eq!(during["session"]["rules"]["out_of_range_s"], 0.5);
     assert_eq!(
@@ -363,6 +377,8 @@ fn the_page_state_stream_and_frame_follow_a_session_in_real_time() {
     assert_eq!(summaries.len(), 2);
     for s in &summaries {
         assert!(s["frames_measured"].as_u64().unwrap() >= 80, "{s}");
+        // What the trials table shows besides the condition.
+        assert!(s["delta_d"].is_number() && s["stimulus"].is_string(), "{s}");
         assert!(s["late_stimulus_accommodation_d"].is_number(), "{s}");
     }
     assert!(journal.len() < 120, "{} journal lines", journal.len());

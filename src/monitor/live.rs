@@ -40,6 +40,10 @@ pub struct MonitorSetup {
     /// The session directory's name.
     pub session: String,
     pub trials_total: usize,
+    /// Seconds a trial is planned to take (fixation, stimulus, blank), for the time left.
+    pub trial_s: f64,
+    /// Whether any condition is closed-loop (else the page shows no closed-loop items).
+    pub closed_loop: bool,
     /// The fixation plane's distance, D.
     pub fixation_d: f64,
     pub stimulus_s: f64,
@@ -111,7 +115,12 @@ const STEADY_VALID_FRACTION: f64 = 0.8;
 /// One trial as it is being measured.
 #[derive(Debug, Clone)]
 struct TrialLive {
+    /// When the trial started, on the session clock.
+    start_ns: u64,
     condition: String,
+    method: Option<String>,
+    stimulus: String,
+    delta_d: Option<f64>,
     stimulus_demand_d: f64,
     onset_ns: Option<u64>,
     /// Valid refractions before onset: (t_ns, D).
@@ -229,7 +238,11 @@ impl Monitor {
         match &entry.event {
             JournalEvent::TrialStart(start) => {
                 let live = TrialLive {
+                    start_ns: t_ns,
                     condition: start.condition.clone(),
+                    method: start.method.clone(),
+                    stimulus: start.stimulus.clone(),
+                    delta_d: start.delta_d,
                     stimulus_demand_d: start.stimulus_demand_d,
                     onset_ns: None,
                     fixation: Vec::new(),
@@ -471,6 +484,7 @@ impl Monitor {
             "latest": s.trace.back(),
             "trace": s.trace,
             "trials": s.summaries,
+            "time": s.time(),
             "alerts": {
                 "active": s.active.values().collect::<Vec<_>>(),
                 "recent": s.alert_log,
@@ -487,6 +501,25 @@ impl Default for Monitor {
 }
 
 impl State {
+    /// Session time so far (the latest frame's) and an estimate of what is left: the
+    /// current trial's planned rest and the trials after it, breaks not counted.
+    fn time(&self) -> Value {
+        let now_s = self.trace.back().map(|f| f.t_s);
+        let trial = self.status.trial.filter(|_| !self.ended);
+        let remaining_s = match (trial, now_s) {
+            (Some(trial), Some(now_s)) => {
+                let into_s = self
+                    .trials
+                    .get(&trial)
+                    .map_or(0.0, |t| (now_s - t.start_ns as f64 * 1e-9).max(0.0));
+                let after = self.setup.trials_total.saturating_sub(trial) as f64;
+                Some(after * self.setup.trial_s + (self.setup.trial_s - into_s).max(0.0))
+            }
+            _ => None,
+        };
+        json!({ "elapsed_s": now_s, "remaining_s": remaining_s })
+    }
+
     fn new(setup: MonitorSetup, ring: EventRing) -> Self {
         State {
             watch: AlertWatch::new(setup.rules, setup.calibrated_range_d),
@@ -597,6 +630,9 @@ impl State {
         let summary = TrialSummary {
             trial,
             condition: live.condition.clone(),
+            method: live.method.clone(),
+            stimulus: live.stimulus.clone(),
+            delta_d: live.delta_d,
             frames_measured: live.measured,
             frames_valid: live.valid,
             baseline_refraction_d: live.baseline_d,

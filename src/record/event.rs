@@ -485,6 +485,14 @@ pub struct ClosedLoopSummary {
 pub struct TrialSummary {
     pub trial: usize,
     pub condition: String,
+    /// The rendering method (none for Real Change), the stimulus image, and the change
+    /// in demand of an accommodation trial (journals before these fields lack them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<String>,
+    #[serde(default)]
+    pub stimulus: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_d: Option<f64>,
     pub frames_measured: u64,
     pub frames_valid: u64,
     pub baseline_refraction_d: Option<f64>,

@@ -59,6 +59,13 @@ pub(crate) fn begin_live(
         protocol: protocol.name.clone(),
         session: name(Some(dir)),
         trials_total,
+        trial_s: protocol.timing.trial_s(),
+        closed_loop: protocol.conditions.iter().any(|c| {
+            matches!(
+                c.kind,
+                crate::record::protocol::ConditionKind::ClosedLoop { .. }
+            )
+        }),
         fixation_d: protocol.fixation_d,
         stimulus_s: protocol.timing.stimulus_s,
         baseline_s: crate::analysis::traces::ExportOptions::default().baseline_s,
