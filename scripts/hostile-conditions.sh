@@ -70,7 +70,7 @@ copy() { rm -rf "$WORK/$1"; cp -r "$BASE" "$WORK/$1"; echo "$WORK/$1"; }
 # 1. 1,100 idle monitor clients under a 1,024 open-file limit (hard and soft): each
 #    sends half a request, then a header every 5 s.
 port_of() { grep -m1 -o 'monitor: http://[0-9.:]*' "$1" | sed 's|.*:||'; }
-prlimit --nofile=1024:1024 "$ACCOM" run protocol.toml --sim --sim-speed 1 --subject c1 \
+prlimit --nofile=1024:1024 "$ACCOM" run protocol.toml --sim --speed 1 --subject c1 \
     --out sessions --monitor 127.0.0.1:0 2>c1.err >/dev/null &
 RUN=$!
 for _ in $(seq 100); do PORT=$(port_of c1.err); [ -n "$PORT" ] && break; sleep 0.1; done
@@ -99,7 +99,7 @@ verdict "1,100 idle monitor clients, 1,024-file limit" $? \
     "exit $CODE, $ENDS/4 trials, $(cat c1.opened) clients connected, process gone ${WAITED} s after the clients began"
 
 # 2. A client holding half a request when the session ends.
-"$ACCOM" run protocol.toml --sim --sim-speed 1 --subject c2 --out sessions \
+"$ACCOM" run protocol.toml --sim --speed 1 --subject c2 --out sessions \
     --monitor 127.0.0.1:0 2>c2.err >/dev/null &
 RUN=$!
 for _ in $(seq 100); do PORT=$(port_of c2.err); [ -n "$PORT" ] && break; sleep 0.1; done
@@ -139,7 +139,7 @@ refuses "trial_end of trial 99 (the schedule has 4)" "$C" "which the schedule"
 
 # 6. Termination signals mid-run: the lens safe, session_end journaled, 128 + signal.
 for sig in TERM HUP QUIT INT; do
-    "$ACCOM" run protocol.toml --sim --sim-speed 1 --subject "sig$sig" --out sessions \
+    "$ACCOM" run protocol.toml --sim --speed 1 --subject "sig$sig" --out sessions \
         >/dev/null 2>"sig$sig.err" &
     RUN=$!
     for _ in $(seq 200); do
@@ -219,7 +219,7 @@ for damage in twice missing; do
 done
 
 # The monitor's Host check (DNS rebinding).
-"$ACCOM" run protocol.toml --sim --sim-speed 1 --subject host --out sessions \
+"$ACCOM" run protocol.toml --sim --speed 1 --subject host --out sessions \
     --monitor 127.0.0.1:0 2>host.err >/dev/null &
 RUN=$!
 for _ in $(seq 100); do PORT=$(port_of host.err); [ -n "$PORT" ] && break; sleep 0.1; done

@@ -95,6 +95,14 @@ fn clear_messages_for_missing_port_and_bad_values() {
     assert!(text(&out).1.contains("outside the reachable range"));
     let out = Command::new(ACCOM).args(["lens", "info"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
+    // The port after the action, as global options go anywhere.
+    let out = Command::new(ACCOM)
+        .args(["lens", "info", "--port"])
+        .arg(&emu.link)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out).1);
+    assert!(text(&out).0.contains("firmware type"));
 }
 
 #[test]

@@ -199,7 +199,7 @@ fn kill_9_at_twelve_points_then_resume_extract_and_export_loses_nothing() {
     let paced = |c: &mut Command| {
         runs.set(runs.get() + 1);
         let log = std::fs::File::create(logs.join(format!("run-{:02}.log", runs.get()))).unwrap();
-        c.args(["--sim-speed", &speed])
+        c.args(["--speed", &speed])
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()

@@ -1,4 +1,4 @@
-//! The live monitor under simulated sessions in real time (`--sim-speed 1`): the page,
+//! The live monitor under simulated sessions in real time (`--speed 1`): the page,
 //! the JSON state, the event stream (every measured frame, ≥ 25 per second of session
 //! time), the frame with its fit, the overload drill (extraction slowed: capture and
 //! flips unaffected, skips counted), and the page as headless Chromium draws it.
@@ -57,7 +57,7 @@ impl Lab {
         command
             .arg("run")
             .arg(self.dir.path().join("protocol.toml"))
-            .args(["--sim", "--sim-speed", "1", "--subject", subject, "--out"])
+            .args(["--sim", "--speed", "1", "--subject", subject, "--out"])
             .arg(self.dir.path().join("sessions"))
             .args(["--monitor", "127.0.0.1:0"])
             .args(extra);
@@ -660,7 +660,7 @@ fn idle_clients_beyond_the_open_file_limit_cannot_stop_the_session() {
     command
         .arg("run")
         .arg(lab.dir.path().join("protocol.toml"))
-        .args(["--sim", "--sim-speed", "1", "--subject", "s1", "--out"])
+        .args(["--sim", "--speed", "1", "--subject", "s1", "--out"])
         .arg(lab.dir.path().join("sessions"))
         .args(["--monitor", "127.0.0.1:0"]);
     // SAFETY: setrlimit between fork and exec, on a local struct.

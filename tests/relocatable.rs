@@ -209,7 +209,7 @@ fn a_set_rebuilt_from_another_folder_leaves_the_manifest_and_a_resume_as_they_we
             "s",
             "--out",
             "sessions",
-            "--sim-speed",
+            "--speed",
             "4",
         ])
         .stderr(std::process::Stdio::null())

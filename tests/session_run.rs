@@ -78,6 +78,15 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
         String::from_utf8_lossy(&out.stdout).trim(),
         dir.display().to_string()
     );
+    // The plan's session time is the run's (the break counted at the subject's rest).
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let seconds_before = |marker: &str| -> f64 {
+        let head = &stderr[..stderr.find(marker).unwrap_or_else(|| panic!("{stderr}"))];
+        head.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    let planned_s = seconds_before(" s of session time (its break included)");
+    let ran_s = seconds_before(" s of session time in ");
+    assert!((planned_s - ran_s).abs() <= 1.0, "{stderr}");
     let events = assert_each_trial_once(&dir);
     let end = of_kind(&events, "session_end");
     assert_eq!(end.len(), 1);
@@ -288,7 +297,7 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
     let lab = Lab::new(2, 1.0);
     // Paced at 6× real time, so there is time to kill it mid-session.
     let mut child = lab
-        .run(&["--sim-speed", "6"])
+        .run(&["--speed", "6"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -367,7 +376,7 @@ fn a_killed_session_resumes_without_losing_or_repeating_a_trial() {
 fn a_second_writer_is_refused_while_the_first_runs() {
     let lab = Lab::new(2, 1.0);
     let mut child = lab
-        .run(&["--sim-speed", "4"])
+        .run(&["--speed", "4"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -474,7 +483,7 @@ fn every_termination_signal_ends_the_session_with_the_lens_safe() {
     for (signal, code) in [("INT", 130), ("TERM", 143), ("HUP", 129), ("QUIT", 131)] {
         let lab = Lab::new(2, 1.0);
         let child = lab
-            .run(&["--sim-speed", "6"])
+            .run(&["--speed", "6"])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()

@@ -12,11 +12,12 @@ use super::CliError;
 
 #[derive(Debug, Args)]
 pub struct LensArgs {
-    /// Serial port of the Lens Driver 4 (default: the rig file's port).
-    #[arg(long)]
+    /// Serial port of the Lens Driver 4 (default: the rig file's port). Before or after
+    /// the action (`lens --port P info` or `lens info --port P`).
+    #[arg(long, global = true)]
     port: Option<String>,
     /// Rig file: speak in stimulus distances through the rig's optical chain.
-    #[arg(long)]
+    #[arg(long, global = true)]
     rig: Option<PathBuf>,
     #[command(subcommand)]
     action: LensAction,

@@ -62,11 +62,12 @@ const LONG_VERSION: &str = concat!(
     about = "Lab controller for accommodation studies"
 )]
 pub struct Cli {
-    /// More messages on the terminal: -v shows progress notes (info), -vv every lens
-    /// exchange (debug). Overrides ACCOM_LOG.
+    /// More messages on the terminal: -v progress notes (info), -vv debug details (for a
+    /// session, every lens exchange). Overrides ACCOM_LOG.
     #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
     verbose: u8,
-    /// Only errors on the terminal (no warnings such as frame drops or slow lens sets).
+    /// Only errors on the terminal: no progress, notes, warnings or summaries (results a
+    /// command prints on stdout, such as a session's folder, stay).
     #[arg(short, long, global = true)]
     quiet: bool,
     #[command(subcommand)]

@@ -43,8 +43,9 @@ pub struct RunArgs {
     /// Resume although the protocol, rig or stimuli changed since the session started.
     #[arg(long, requires = "resume")]
     force: bool,
-    /// Simulated clock speed in × real time (default: as fast as possible).
-    #[arg(long, value_name = "X", value_parser = super::within(0.01, 1000.0))]
+    /// On the simulated rig, its clock's speed in × real time, as `replay --speed` (default:
+    /// as fast as possible). `--sim-speed` is the old name.
+    #[arg(long = "speed", alias = "sim-speed", value_name = "X", value_parser = super::within(0.01, 1000.0))]
     sim_speed: Option<f64>,
     /// Inject a lens fault at a session time: `lens-timeout@SECONDS` (the driver stops
     /// answering for a while) or `lens-disconnect@SECONDS`. For drills and tests.
@@ -103,11 +104,6 @@ pub(super) fn session_error(e: SessionError) -> CliError {
 }
 
 pub fn run(args: RunArgs) -> Result<(), CliError> {
-    if let Some(speed) = args.sim_speed
-        && !(speed.is_finite() && speed > 0.0)
-    {
-        return Err(CliError::bad_input("--sim-speed must be a positive factor"));
-    }
     let faults = args
         .sim_fault
         .iter()
@@ -159,11 +155,18 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         };
         let prepared = prepare(protocol, &rig, args.seed).map_err(session_error)?;
         bar.set_length(prepared.schedule.len() as u64);
+        let plan = prepared.plan();
+        let breaks = match (plan.breaks, plan.breaks_counted) {
+            (0, _) => String::new(),
+            (1, true) => " (its break included)".to_string(),
+            (n, true) => format!(" ({n} breaks included)"),
+            (n, false) => format!(" plus {n} breaks, as long as the subject rests"),
+        };
         say!(
-            "{}: {} trials, about {:.0} s of session time; subject {subject}",
+            "{}: {} trials, about {:.0} s of session time{breaks}; subject {subject}",
             prepared.protocol.name,
             prepared.schedule.len(),
-            prepared.schedule.len() as f64 * prepared.protocol.timing.trial_s()
+            plan.session_s
         );
         start(prepared, subject, args.seed, &args.out, options).map_err(session_error)?
     };

@@ -146,6 +146,8 @@ pub type StatusCallback<'a> = Box<dyn FnMut(&RunStatus) + 'a>;
 
 /// Grey screen before the first trial of a run.
 const SETUP_NS: u64 = 1_000_000_000;
+/// [`SETUP_NS`] in seconds, for a session's plan.
+pub(crate) const SETUP_S: f64 = SETUP_NS as f64 * 1e-9;
 /// How often the status line is refreshed between phases (session time).
 const STATUS_NS: u64 = 250_000_000;
 /// How often a steady-fixation start asks the monitor (a frame and a half at 30 Hz).

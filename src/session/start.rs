@@ -46,6 +46,32 @@ pub struct Prepared {
     pub schedule: Vec<Trial>,
 }
 
+/// How long a prepared session is planned to take: the setup second, every trial's
+/// phases, and its breaks, whose length is the simulated subject's rest on a simulated rig
+/// and unknown (as long as the subject rests) on a real one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    pub session_s: f64,
+    pub breaks: usize,
+    /// Whether `session_s` includes the breaks.
+    pub breaks_counted: bool,
+}
+
+impl Prepared {
+    pub fn plan(&self) -> Plan {
+        let breaks = self.schedule.iter().filter(|t| t.break_after).count();
+        let rest_s = self.rig.subject.as_ref().map(|s| s.break_rest_s);
+        let trials_s = self.schedule.len() as f64 * self.protocol.timing.trial_s();
+        Plan {
+            session_s: crate::session::runner::SETUP_S
+                + trials_s
+                + rest_s.unwrap_or(0.0) * breaks as f64,
+            breaks,
+            breaks_counted: rest_s.is_some() || breaks == 0,
+        }
+    }
+}
+
 /// Loads and cross-checks a protocol, a rig and the protocol's stimulus set, and draws
 /// the schedule.
 pub fn prepare(
@@ -582,7 +608,7 @@ fn run_context(
     let window = plan.window();
     if window && options.sim_speed.is_some() {
         return Err(SessionError::Unsupported(
-            "--sim-speed does not apply to a rig with a window: it runs in real time".into(),
+            "--speed does not apply to a rig with a window: it runs in real time".into(),
         ));
     }
     let mut journal = journal;
