@@ -44,3 +44,28 @@ fn an_unknown_shell_is_bad_input() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("possible values"));
 }
+
+#[test]
+fn the_manual_pages_cover_every_subcommand_with_its_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = accom(&["man", "--out", dir.path().to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for (page, option) in [
+        ("accom.1", "archive"),
+        ("accom-run.1", "resume"),
+        ("accom-stimuli-build.1", "exact"),
+        ("accom-lens-set-power.1", "POWER_D"),
+        ("accom-archive.1", "remove\\-frames"),
+    ] {
+        let text = std::fs::read_to_string(dir.path().join(page)).unwrap();
+        assert!(
+            text.starts_with(".ie") || text.contains(".TH"),
+            "{page}: not roff"
+        );
+        assert!(text.contains(option), "{page} lacks {option}");
+    }
+}

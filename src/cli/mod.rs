@@ -21,6 +21,7 @@ mod export;
 mod extract;
 mod huge_pages;
 mod lens;
+mod man;
 mod monitor;
 mod psf;
 mod render;
@@ -109,6 +110,8 @@ enum Command {
     Display(display::DisplayArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
     Completions(completions::CompletionsArgs),
+    /// Write the manual pages (accom.1 and one per subcommand).
+    Man(man::ManArgs),
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -297,6 +300,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         #[cfg(feature = "window")]
         Command::Display(args) => display::run(args),
         Command::Completions(args) => completions::run(args),
+        Command::Man(args) => man::run(args),
     }
 }
 
