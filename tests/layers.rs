@@ -344,3 +344,161 @@ fn a_file_past_600_lines_says_at_its_top_why_it_is_one_thing() {
         "past 600 lines with no reason at the top: {silent:#?}"
     );
 }
+
+// ── What the build pulls in: licences and duplicate crates ──────────────────────────
+//
+// cargo-deny's checks that work offline, done here: its advisory database is on GitHub,
+// which the CI machine cannot reach, and the cargo-deny reachable from it (PyPI's 0.14)
+// panics on this workspace's metadata.
+
+/// Licences a dependency of an MIT OR Apache-2.0 program may carry (MPL-2.0: file-level
+/// copyleft, `serialport`'s; changes to its files would be shared, linking is free).
+const ALLOWED_LICENCES: &[&str] = &[
+    "MIT",
+    "Apache-2.0",
+    "BSD-2-Clause",
+    "BSD-3-Clause",
+    "ISC",
+    "Zlib",
+    "Unlicense",
+    "0BSD",
+    "BSL-1.0",
+    "Unicode-3.0",
+    "MPL-2.0",
+];
+
+/// Whether the SPDX expression `text` (with crates.io's old `A/B` for `A OR B`) can be
+/// met with allowed licences: OR takes any side, AND needs both, WITH keeps the licence.
+fn licence_allowed(text: &str) -> bool {
+    let spaced = text
+        .replace('/', " OR ")
+        .replace('(', " ( ")
+        .replace(')', " ) ");
+    let tokens: Vec<&str> = spaced.split_whitespace().collect();
+    fn any(tokens: &[&str], at: &mut usize) -> bool {
+        let mut ok = all(tokens, at);
+        while tokens.get(*at) == Some(&"OR") {
+            *at += 1;
+            ok |= all(tokens, at);
+        }
+        ok
+    }
+    fn all(tokens: &[&str], at: &mut usize) -> bool {
+        let mut ok = one(tokens, at);
+        while tokens.get(*at) == Some(&"AND") {
+            *at += 1;
+            ok &= one(tokens, at);
+        }
+        ok
+    }
+    fn one(tokens: &[&str], at: &mut usize) -> bool {
+        let token = tokens.get(*at).copied().unwrap_or("");
+        *at += 1;
+        let ok = if token == "(" {
+            let ok = any(tokens, at);
+            *at += 1; // ")"
+            ok
+        } else {
+            ALLOWED_LICENCES.contains(&token)
+        };
+        if tokens.get(*at) == Some(&"WITH") {
+            *at += 2;
+        }
+        ok
+    }
+    let mut at = 0;
+    any(&tokens, &mut at) && at == tokens.len()
+}
+
+#[test]
+fn licence_expressions_are_read_as_spdx_says() {
+    assert!(licence_allowed("MIT OR Apache-2.0"));
+    assert!(licence_allowed("MIT/Apache-2.0"));
+    assert!(licence_allowed("(MIT OR Apache-2.0) AND Unicode-3.0"));
+    assert!(licence_allowed("Apache-2.0 WITH LLVM-exception OR MIT"));
+    assert!(licence_allowed("MIT OR GPL-3.0-only"));
+    assert!(!licence_allowed("GPL-3.0-only"));
+    assert!(!licence_allowed("MIT AND GPL-3.0-only"));
+    assert!(!licence_allowed("LGPL-2.1-or-later"));
+}
+
+fn cargo(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn every_dependency_has_a_licence_the_program_can_ship_with() {
+    let metadata: serde_json::Value = serde_json::from_str(&cargo(&[
+        "metadata",
+        "--format-version",
+        "1",
+        "--locked",
+        "--all-features",
+    ]))
+    .unwrap();
+    let refused: Vec<String> = metadata["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| !p["license"].as_str().is_some_and(licence_allowed))
+        .map(|p| format!("{} {}: {}", p["name"], p["version"], p["license"]))
+        .collect();
+    assert!(
+        refused.is_empty(),
+        "licences outside the allowed list: {refused:#?}"
+    );
+}
+
+/// Crates built twice on Linux, each because two of our dependencies ask for different
+/// major versions (none of them ours to change).
+const KNOWN_DUPLICATES: &[(&str, &str)] = &[
+    ("bitflags", "1.x by nix (serialport), 2.x by the rest"),
+    (
+        "miniz_oxide",
+        "0.8 by png directly, 0.9 by flate2 (png, tiff)",
+    ),
+    ("syn", "3.x by clap_derive, 2.x by the other derive macros"),
+];
+
+#[test]
+fn no_crate_is_built_twice_but_the_known_ones() {
+    let tree = cargo(&[
+        "tree",
+        "--locked",
+        "--duplicates",
+        "--edges",
+        "normal",
+        "--target",
+        "x86_64-unknown-linux-gnu",
+        "--all-features",
+        "--prefix",
+        "none",
+    ]);
+    let mut versions: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+    for line in tree.lines() {
+        let mut words = line.split_whitespace();
+        if let (Some(name), Some(version)) = (words.next(), words.next()) {
+            versions.entry(name).or_default().insert(version);
+        }
+    }
+    let twice: BTreeSet<&str> = versions
+        .iter()
+        .filter(|(_, v)| v.len() > 1)
+        .map(|(n, _)| *n)
+        .collect();
+    let known: BTreeSet<&str> = KNOWN_DUPLICATES.iter().map(|(n, _)| *n).collect();
+    assert_eq!(
+        twice, known,
+        "crates built in two versions (add one only with the reason it cannot be avoided)"
+    );
+}
