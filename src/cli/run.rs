@@ -66,6 +66,11 @@ pub struct RunArgs {
     /// ends, until Ctrl-C (or another termination signal). Needs --monitor.
     #[arg(long, requires = "monitor")]
     monitor_stay: bool,
+    /// Run on a window rig whose flips cannot be locked to the refresh (no X Present, a
+    /// compositor): refused without it, since onset times are then only when the flip
+    /// call returned; with it the session runs and journals a warning.
+    #[arg(long)]
+    allow_unsynced: bool,
     #[command(flatten)]
     alerts: super::monitor::AlertArgs,
 }
@@ -121,6 +126,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
     let status_bar = bar.clone();
     let options_interrupt = super::interrupt_flag();
     let options = RunOptions {
+        allow_unsynced: args.allow_unsynced,
         sim_speed: args.sim_speed,
         faults,
         sim_truth: !args.no_sim_truth,

@@ -95,6 +95,13 @@ pub enum SessionError {
         out.display()
     )]
     NoDisk { out: PathBuf, message: String },
+    #[error(
+        "the stimulus window's flips are not locked to the display's refresh ({why}), so \
+         onset times would be when the flip call returned, not when the image reached the \
+         screen; run on an X server with the Present extension and no compositor \
+         (docs/rig-bring-up.md), or pass --allow-unsynced to run anyway (journaled)"
+    )]
+    UnsyncedFlips { why: String },
     #[error("{0}")]
     Rig(#[from] RigError),
     #[error("{0}")]

@@ -201,6 +201,27 @@ pub(crate) enum SessionDisplay {
     Window(Box<ObservedPresenter<WindowPresenter>>, WindowKeys),
 }
 
+/// As Psychtoolbox's sync tests do: a window whose flips are not locked to the refresh
+/// is refused (onset times would be when the flip call returned), or with `allow` run
+/// with the warning this returns for the journal.
+#[cfg(feature = "window")]
+fn unsynced_warning(
+    stats: &crate::hardware::display::window::FlipStats,
+    allow: bool,
+) -> Result<Option<String>, SessionError> {
+    if stats.frame_locked() {
+        return Ok(None);
+    }
+    let why = stats.sync.trim_start_matches("none: ").to_string();
+    if !allow {
+        return Err(SessionError::UnsyncedFlips { why });
+    }
+    Ok(Some(format!(
+        "flips are not frame-locked ({why}); run with --allow-unsynced: onset times are when \
+         the flip call returned"
+    )))
+}
+
 impl SessionDisplay {
     /// Opens the planned window with every screen the schedule shows composed.
     #[cfg(feature = "window")]
@@ -274,6 +295,20 @@ impl SessionDisplay {
             clock.clone(),
             Some(late_hook),
         )?;
+        if let Some(message) = unsynced_warning(&presenter.window().stats(), inputs.allow_unsynced)?
+        {
+            let event = Event::at(
+                clock.now_ns(),
+                JournalEvent::Warning {
+                    trial: None,
+                    message,
+                },
+            );
+            journal
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .write(&event)?;
+        }
         Ok(SessionDisplay::Window(
             Box::new(ObservedPresenter::new(presenter, observer)),
             keys,
@@ -416,6 +451,9 @@ pub(crate) struct DeviceInputs<'a> {
     pub sim_truth: bool,
     /// The monitor's live extraction, offered every captured frame.
     pub live: Option<Arc<LiveExtractor>>,
+    /// Run a window whose flips are not frame-locked (journaled), instead of refusing.
+    #[cfg_attr(not(feature = "window"), allow(dead_code))]
+    pub allow_unsynced: bool,
 }
 
 /// The lens, display and camera of a session.
@@ -615,4 +653,28 @@ fn real_devices(
     let driver = open_driver(port, rig, journal, dyn_clock)?;
     let lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
     Ok((display, Box::new(lens), Box::new(capture)))
+}
+
+#[cfg(all(test, feature = "window"))]
+mod tests {
+    use super::*;
+    use crate::hardware::display::window::FlipStats;
+
+    #[test]
+    fn a_window_without_frame_locked_flips_is_refused_unless_allowed() {
+        let mut unsynced = FlipStats::default();
+        unsynced.sync = "none: the X server has no Present extension".into();
+        let refused = unsynced_warning(&unsynced, false).unwrap_err();
+        let message = refused.to_string();
+        assert!(message.contains("no Present extension") && message.contains("--allow-unsynced"));
+        assert!(
+            !refused.is_bad_input(),
+            "a rig that cannot lock flips is exit 1, not 2"
+        );
+        let warning = unsynced_warning(&unsynced, true).unwrap().unwrap();
+        assert!(warning.contains("not frame-locked (the X server has no Present extension)"));
+        let mut locked = FlipStats::default();
+        locked.sync = "present".into();
+        assert_eq!(unsynced_warning(&locked, false).unwrap(), None);
+    }
 }

@@ -123,6 +123,8 @@ pub struct RunOptions {
     pub status: Box<dyn Fn(&RunStatus)>,
     /// Measure frames live and show them on this monitor.
     pub monitor: Option<LiveMonitor>,
+    /// Run a window rig whose flips are not frame-locked (refused otherwise).
+    pub allow_unsynced: bool,
 }
 
 /// What a run did.
@@ -651,6 +653,7 @@ fn run_context(
         clock_start_ns: ctx.clock_start_ns,
         faults: &options.faults,
         sim_truth: options.sim_truth,
+        allow_unsynced: options.allow_unsynced,
         live: live.clone(),
     };
     let (mut display, mut lens, mut capture) = devices::build(plan, &inputs, &journal, &dyn_clock)?;
