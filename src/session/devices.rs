@@ -655,13 +655,13 @@ fn real_devices(
     Ok((display, Box::new(lens), Box::new(capture)))
 }
 
-#[cfg(all(test, feature = "window"))]
+#[cfg(test)]
 mod tests {
-    use super::*;
-    use crate::hardware::display::window::FlipStats;
-
+    #[cfg(feature = "window")]
     #[test]
     fn a_window_without_frame_locked_flips_is_refused_unless_allowed() {
+        use super::unsynced_warning;
+        use crate::hardware::display::window::FlipStats;
         let mut unsynced = FlipStats::default();
         unsynced.sync = "none: the X server has no Present extension".into();
         let refused = unsynced_warning(&unsynced, false).unwrap_err();
