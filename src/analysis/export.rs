@@ -289,7 +289,12 @@ pub fn export(
             columns::MEDIAN_TRACES,
         )?,
     ];
-    let statistics = analyse(&sessions, options.measure, options.response_window_s);
+    let statistics = analyse(
+        &sessions,
+        options.measure,
+        options.response_window_s,
+        options.family,
+    );
     files.push(write_table(
         &out.join("anova.csv"),
         &anova_csv(&statistics),

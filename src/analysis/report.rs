@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 
 use super::comparisons::{Comparison, marginal_comparisons, paired_comparisons, sample_mean_sd};
 use super::stats::{AnovaRow, Factor, Observation, factorial_anova, repeated_measures_anova};
-use super::traces::{Measure, SessionTraces, condition_rank, opt, title_of};
+use super::traces::{Measure, PairwiseFamily, SessionTraces, condition_rank, opt, title_of};
 
 /// Comparisons of the conditions, overall or at one change.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,6 +45,7 @@ pub struct ProtocolStatistics {
     pub protocol: String,
     pub measure: Measure,
     pub window_s: (f64, f64),
+    pub family: PairwiseFamily,
     pub subjects: Vec<String>,
     pub used: usize,
     pub excluded: usize,
@@ -65,6 +66,7 @@ pub fn analyse(
     sessions: &[SessionTraces],
     measure: Measure,
     window_s: (f64, f64),
+    family: PairwiseFamily,
 ) -> Vec<ProtocolStatistics> {
     let mut by_protocol: BTreeMap<&str, Vec<&SessionTraces>> = BTreeMap::new();
     for s in sessions {
@@ -72,8 +74,37 @@ pub fn analyse(
     }
     by_protocol
         .into_iter()
-        .map(|(protocol, sessions)| analyse_protocol(protocol, &sessions, measure, window_s))
+        .map(|(protocol, sessions)| {
+            let mut statistics = analyse_protocol(protocol, &sessions, measure, window_s);
+            statistics.family = family;
+            if family == PairwiseFamily::AcrossChanges {
+                for analysis in [&mut statistics.factorial, &mut statistics.repeated]
+                    .into_iter()
+                    .flatten()
+                {
+                    pool_changes(&mut analysis.families);
+                }
+            }
+            statistics
+        })
         .collect()
+}
+
+/// One Bonferroni family of every comparison at every change (the overall one apart).
+fn pool_changes(families: &mut [Family]) {
+    let m: usize = families
+        .iter()
+        .filter(|f| f.delta_d.is_some())
+        .map(|f| f.comparisons.len())
+        .sum();
+    for c in families
+        .iter_mut()
+        .filter(|f| f.delta_d.is_some())
+        .flat_map(|f| f.comparisons.iter_mut())
+    {
+        c.comparisons = m;
+        c.p_bonferroni = (c.p * m as f64).min(1.0);
+    }
 }
 
 fn analyse_protocol(
@@ -284,6 +315,7 @@ fn analyse_protocol(
         protocol: protocol.to_string(),
         measure,
         window_s,
+        family: PairwiseFamily::WithinChange,
         subjects,
         used: data.len(),
         excluded,
@@ -398,7 +430,7 @@ fn markdown_anova(out: &mut String, analysis: &Analysis) {
     out.push('\n');
 }
 
-fn markdown_families(out: &mut String, analysis: &Analysis) {
+fn markdown_families(out: &mut String, analysis: &Analysis, family: PairwiseFamily) {
     out.push_str(
         "| change | A | B | mean A | mean B | A − B | SE | t | df | p | p (Bonferroni) |\n\
          |---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
@@ -425,10 +457,10 @@ fn markdown_families(out: &mut String, analysis: &Analysis) {
             ));
         }
     }
-    out.push_str(
-        "\n`*`: p < 0.05 after Bonferroni correction within its family (each row group of \
-         one change, or `all`).\n\n",
-    );
+    out.push_str(&format!(
+        "\n`*`: p < 0.05 after Bonferroni correction {} (`--bonferroni`).\n\n",
+        family.describe()
+    ));
 }
 
 /// The markdown report: what was analysed, the cell table, each analysis's ANOVA table
@@ -479,7 +511,7 @@ pub fn statistics_markdown(all: &[ProtocolStatistics]) -> String {
         match &s.factorial {
             Ok(a) => {
                 markdown_anova(&mut out, a);
-                markdown_families(&mut out, a);
+                markdown_families(&mut out, a, s.family);
             }
             Err(why) => out.push_str(&format!("Not run: {why}.\n\n")),
         }
@@ -492,7 +524,7 @@ pub fn statistics_markdown(all: &[ProtocolStatistics]) -> String {
         match &s.repeated {
             Ok(a) => {
                 markdown_anova(&mut out, a);
-                markdown_families(&mut out, a);
+                markdown_families(&mut out, a, s.family);
             }
             Err(why) => out.push_str(&format!("Not run: {why}.\n\n")),
         }
@@ -571,7 +603,12 @@ mod tests {
 
     #[test]
     fn known_gains_give_known_cells_and_significant_condition_effects() {
-        let all = analyse(&sessions(4, 3), Measure::Gain, (0.5, 3.0));
+        let all = analyse(
+            &sessions(4, 3),
+            Measure::Gain,
+            (0.5, 3.0),
+            PairwiseFamily::WithinChange,
+        );
         assert_eq!(all.len(), 1);
         let s = &all[0];
         assert_eq!(s.used, 4 * 3 * 3 * 3 - 1);
@@ -628,11 +665,45 @@ mod tests {
         let md = statistics_markdown(&all);
         assert!(md.contains("Subjects: 4 (s0, s1, s2, s3)"));
         assert!(md.contains("| Real Change | Defocus Only |"));
+        assert!(
+            md.contains("the pairs at one change"),
+            "the family is stated"
+        );
+        // One family across the changes: each per-change p multiplied by every pair at
+        // every change; the overall family and the uncorrected p stay as they were.
+        let pooled = analyse(
+            &sessions(4, 3),
+            Measure::Gain,
+            (0.5, 3.0),
+            PairwiseFamily::AcrossChanges,
+        );
+        for (a, b) in [
+            (&all[0].factorial, &pooled[0].factorial),
+            (&all[0].repeated, &pooled[0].repeated),
+        ] {
+            let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+            let m: usize = a.families[1..].iter().map(|f| f.comparisons.len()).sum();
+            assert_eq!(m, 3 * 3);
+            assert_eq!(a.families[0], b.families[0]);
+            for (fa, fb) in a.families[1..].iter().zip(&b.families[1..]) {
+                for (ca, cb) in fa.comparisons.iter().zip(&fb.comparisons) {
+                    assert_eq!((ca.p, cb.comparisons), (cb.p, m));
+                    assert_eq!(cb.p_bonferroni, (ca.p * m as f64).min(1.0));
+                    assert!(cb.p_bonferroni >= ca.p_bonferroni);
+                }
+            }
+        }
+        assert!(statistics_markdown(&pooled).contains("every pair at every change"));
     }
 
     #[test]
     fn one_subject_runs_the_trial_level_analysis_and_says_why_not_the_other() {
-        let all = analyse(&sessions(1, 2), Measure::Response, (0.5, 3.0));
+        let all = analyse(
+            &sessions(1, 2),
+            Measure::Response,
+            (0.5, 3.0),
+            PairwiseFamily::WithinChange,
+        );
         let s = &all[0];
         let factorial = s.factorial.as_ref().unwrap();
         assert!(factorial.rows.iter().all(|r| !r.term.contains("subject")));
@@ -647,7 +718,12 @@ mod tests {
         assert!(change.p.unwrap() < 1e-6);
         // One repeat per cell: the trial without a response empties its cell, and the
         // analysis says which cell rather than fitting a rank-deficient model.
-        let none = analyse(&sessions(1, 1), Measure::Gain, (0.5, 3.0));
+        let none = analyse(
+            &sessions(1, 1),
+            Measure::Gain,
+            (0.5, 3.0),
+            PairwiseFamily::WithinChange,
+        );
         let why = none[0].factorial.as_ref().unwrap_err();
         assert!(
             why.contains("condition = real-change, change = -1.0 D"),

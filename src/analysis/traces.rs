@@ -8,6 +8,31 @@ use super::AnalysisError;
 use crate::record::protocol::Timing;
 use crate::record::schedule::Trial;
 
+/// Which comparisons one Bonferroni correction covers, per change.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PairwiseFamily {
+    /// The pairs of conditions at one change (the paper's: each change is a question of
+    /// its own); the comparison over all changes is its own family.
+    WithinChange,
+    /// Every pair at every change, one family (stricter: m = pairs × changes).
+    AcrossChanges,
+}
+
+impl PairwiseFamily {
+    pub fn describe(self) -> &'static str {
+        match self {
+            PairwiseFamily::WithinChange => {
+                "within its family (the pairs at one change; the overall row group `all` is \
+                 its own)"
+            }
+            PairwiseFamily::AcrossChanges => {
+                "across every pair at every change as one family (the overall row group `all` \
+                 is its own)"
+            }
+        }
+    }
+}
+
 /// What each trial contributes to the statistics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Measure {
@@ -38,6 +63,8 @@ pub struct ExportOptions {
     pub smoothing_s: f64,
     /// What the statistics analyse per trial.
     pub measure: Measure,
+    /// What the pairwise comparisons' Bonferroni correction covers.
+    pub family: PairwiseFamily,
     /// Export a session that is not whole (trials missing, a damaged journal or frame
     /// index) instead of refusing it; what was left out is in the report.
     pub allow_incomplete: bool,
@@ -51,6 +78,7 @@ impl Default for ExportOptions {
             smoothing_s: 0.5,
             allow_incomplete: false,
             measure: Measure::Response,
+            family: PairwiseFamily::WithinChange,
         }
     }
 }

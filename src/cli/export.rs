@@ -8,7 +8,7 @@ use clap::Args;
 use accom::analysis::AnalysisError;
 use accom::analysis::export::{SessionSource, export};
 use accom::analysis::traces::ExportOptions;
-use accom::analysis::traces::Measure;
+use accom::analysis::traces::{Measure, PairwiseFamily};
 use accom::extract::calibration::Calibration;
 use accom::extract::pipeline::{ExtractOptions, extract_dir, write_atomically, write_frames_csv};
 use accom::hardware::camera::image_dir::ImageDir;
@@ -37,6 +37,11 @@ pub struct ExportArgs {
     /// `gain` (that divided by the change, one scale for near and far).
     #[arg(long, value_enum, default_value_t = MeasureArg::Response)]
     measure: MeasureArg,
+    /// What each Bonferroni correction of the pairwise comparisons covers: `within-change`
+    /// (the pairs at one change, as the paper tests each change) or `across-changes`
+    /// (every pair at every change as one family, stricter).
+    #[arg(long, value_enum, default_value_t = FamilyArg::WithinChange)]
+    bonferroni: FamilyArg,
     /// Re-extract every session's recorded frames with this calibration first (the
     /// sessions' own `derived/frames.csv` is left alone); the new per-frame files go to
     /// OUT/reanalysis/, OUT defaulting to SESSION/derived/reanalysis-<UTC>/ for one session.
@@ -47,6 +52,12 @@ pub struct ExportArgs {
     /// out is printed.
     #[arg(long)]
     allow_incomplete: bool,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum FamilyArg {
+    WithinChange,
+    AcrossChanges,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -95,6 +106,10 @@ pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
             MeasureArg::Response => Measure::Response,
         },
         allow_incomplete: args.allow_incomplete,
+        family: match args.bonferroni {
+            FamilyArg::WithinChange => PairwiseFamily::WithinChange,
+            FamilyArg::AcrossChanges => PairwiseFamily::AcrossChanges,
+        },
     };
     let out = match (&args.out, args.sessions.as_slice()) {
         (Some(out), _) => out.clone(),
