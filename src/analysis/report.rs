@@ -75,17 +75,7 @@ pub fn analyse(
     by_protocol
         .into_iter()
         .map(|(protocol, sessions)| {
-            let mut statistics = analyse_protocol(protocol, &sessions, measure, window_s);
-            statistics.family = family;
-            if family == PairwiseFamily::AcrossChanges {
-                for analysis in [&mut statistics.factorial, &mut statistics.repeated]
-                    .into_iter()
-                    .flatten()
-                {
-                    pool_changes(&mut analysis.families);
-                }
-            }
-            statistics
+            analyse_protocol(protocol, &sessions, measure, window_s, family)
         })
         .collect()
 }
@@ -112,6 +102,7 @@ fn analyse_protocol(
     sessions: &[&SessionTraces],
     measure: Measure,
     window_s: (f64, f64),
+    family: PairwiseFamily,
 ) -> ProtocolStatistics {
     let mut subjects: Vec<String> = sessions.iter().map(|s| s.subject.clone()).collect();
     subjects.sort();
@@ -195,7 +186,7 @@ fn analyse_protocol(
             Observation { levels, y: *v }
         })
         .collect();
-    let factorial = if conditions.len() < 2 {
+    let mut factorial = if conditions.len() < 2 {
         Err("fewer than two conditions".to_string())
     } else {
         factorial_anova(&factors, &observations)
@@ -235,7 +226,7 @@ fn analyse_protocol(
             })
     };
 
-    let repeated = if !with_subject {
+    let mut repeated = if !with_subject {
         Err(format!(
             "needs two or more subjects (have {}); export several subjects' sessions together",
             subjects.len()
@@ -311,11 +302,16 @@ fn analyse_protocol(
         })
     };
 
+    if family == PairwiseFamily::AcrossChanges {
+        for analysis in [&mut factorial, &mut repeated].into_iter().flatten() {
+            pool_changes(&mut analysis.families);
+        }
+    }
     ProtocolStatistics {
         protocol: protocol.to_string(),
         measure,
         window_s,
-        family: PairwiseFamily::WithinChange,
+        family,
         subjects,
         used: data.len(),
         excluded,

@@ -6,7 +6,7 @@
 
 use std::sync::OnceLock;
 
-use ab_glyph::{Font, FontRef, PxScaleFont, ScaleFont, point};
+use ab_glyph::{Font, FontRef, ScaleFont, point};
 use plotters::prelude::DrawingBackend;
 use plotters_backend::text_anchor::{HPos, VPos};
 use plotters_backend::{
@@ -22,17 +22,16 @@ fn font() -> &'static FontRef<'static> {
     })
 }
 
-/// A line of text placed at the origin: each glyph's outline and where its pen starts,
-/// and the line's advance width and height (ascent − descent) in pixels.
-struct Line<'f> {
+/// A line of text placed at the origin: each glyph's outline, and the line's advance
+/// width and height (ascent − descent) in pixels.
+struct Line {
     glyphs: Vec<ab_glyph::OutlinedGlyph>,
     width_px: f32,
     height_px: f32,
-    font: PxScaleFont<&'f FontRef<'static>>,
 }
 
 /// Lays `text` out at `size_px` (plotters' size: the line height), baseline at the ascent.
-fn lay_out(text: &str, size_px: f64) -> Line<'static> {
+fn lay_out(text: &str, size_px: f64) -> Line {
     let font = font().as_scaled(size_px as f32);
     let mut caret = 0.0f32;
     let mut previous = None;
@@ -51,14 +50,12 @@ fn lay_out(text: &str, size_px: f64) -> Line<'static> {
         glyphs,
         width_px: caret,
         height_px: font.ascent() - font.descent(),
-        font,
     }
 }
 
 /// The advance width and height in pixels of `text` at `size_px`, as [`Glyphs`] draws it.
 pub(crate) fn text_size_px(text: &str, size_px: f64) -> (f32, f32) {
     let line = lay_out(text, size_px);
-    debug_assert!(line.font.height() > 0.0);
     (line.width_px, line.height_px)
 }
 

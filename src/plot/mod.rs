@@ -7,7 +7,9 @@ mod glyphs;
 
 use std::path::{Path, PathBuf};
 
+use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::Ranged;
 use plotters::data::float::pretty_print_float;
 use plotters::element::{Drawable, PointCollection};
 use plotters::prelude::*;
@@ -233,6 +235,25 @@ struct Grid<'a> {
 const MAJOR_GRID: RGBColor = RGBColor(215, 215, 215);
 const MINOR_GRID: RGBColor = RGBColor(242, 242, 242);
 
+/// What every figure's axes share: the y label and its ticks with minus signs, the grid,
+/// the tick font.
+fn house_mesh<'m, 'a, 'b, X, Y, DB>(
+    mesh: &'m mut MeshStyle<'a, 'b, X, Y, DB>,
+    y_label: &str,
+    format_y: &'b dyn Fn(&f64) -> String,
+) -> &'m mut MeshStyle<'a, 'b, X, Y, DB>
+where
+    X: Ranged,
+    Y: Ranged<ValueType = f64>,
+    DB: DrawingBackend,
+{
+    mesh.y_desc(with_minus_signs(y_label))
+        .y_label_formatter(format_y)
+        .bold_line_style(MAJOR_GRID)
+        .light_line_style(MINOR_GRID)
+        .label_style(("sans-serif", 15))
+}
+
 impl Grid<'_> {
     fn to_x(&self, x: f64) -> f64 {
         match self.x_scale {
@@ -388,16 +409,10 @@ impl Figure for Grid<'_> {
                 .y_label_area_size(60)
                 .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)
                 .map_err(message)?;
-            chart
-                .configure_mesh()
+            house_mesh(&mut chart.configure_mesh(), self.y_label, &format_y)
                 .x_desc(with_minus_signs(self.x_label))
                 .x_labels(x_ticks)
                 .x_label_formatter(&format_x)
-                .y_desc(with_minus_signs(self.y_label))
-                .y_label_formatter(&format_y)
-                .bold_line_style(MAJOR_GRID)
-                .light_line_style(MINOR_GRID)
-                .label_style(("sans-serif", 15))
                 .draw()
                 .map_err(message)?;
             let mut labelled = false;
@@ -529,16 +544,10 @@ impl Figure for BarChart<'_> {
             }
         };
         let format_y = |v: &f64| tick_label(*v);
-        chart
-            .configure_mesh()
+        house_mesh(&mut chart.configure_mesh(), self.y_label, &format_y)
             .disable_x_mesh()
             .x_labels(bars.len().max(1))
             .x_label_formatter(&label_of)
-            .y_desc(with_minus_signs(self.y_label))
-            .y_label_formatter(&format_y)
-            .bold_line_style(MAJOR_GRID)
-            .light_line_style(MINOR_GRID)
-            .label_style(("sans-serif", 15))
             .draw()
             .map_err(message)?;
         let colour = RGBColor(70, 110, 170);
