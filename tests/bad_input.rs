@@ -236,8 +236,13 @@ fn exit_codes_follow_the_design_for_every_subcommand() {
         assert!(!text.contains("panicked"), "{args:?}: {text}");
         // Refused before anything is planned, read or created.
         assert!(!text.contains("trials, about"), "{args:?}: {text}");
+        assert!(!text.contains("resuming"), "{args:?}: {text}");
     }
     assert!(!Path::new(nope).exists());
+    assert!(
+        !Path::new("docs/session.lock").exists(),
+        "no lock left in a folder that is no session"
+    );
 }
 
 #[test]

@@ -25,11 +25,7 @@ fn megabytes(bytes: u64) -> f64 {
 }
 
 pub fn run(args: ArchiveArgs) -> Result<(), CliError> {
-    if !args.session.join(accom::record::SESSION_TOML).is_file() {
-        return Err(session_error(accom::record::SessionError::NotASession {
-            dir: args.session.clone(),
-        }));
-    }
+    accom::record::require_session(&args.session).map_err(session_error)?;
     let _lock = SessionLock::acquire(&args.session, "archive")
         .map_err(|e| CliError::failed(e.to_string()))?;
     let bar = super::count_bar(0, "frames");

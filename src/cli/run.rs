@@ -148,6 +148,7 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         None => None,
     };
     let report = if let Some(dir) = &args.resume {
+        accom::record::require_session(dir).map_err(session_error)?;
         say!("resuming {}", dir.display());
         resume(dir, args.force, options).map_err(session_error)?
     } else {

@@ -24,7 +24,7 @@ pub mod schedule;
 pub mod store;
 pub mod trial_table;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::base::fields::{FieldError, TomlError};
 use crate::hardware::DeviceError;
@@ -36,6 +36,18 @@ pub const SESSION_TOML: &str = "session.toml";
 pub const SCHEDULE_CSV: &str = "schedule.csv";
 pub const EVENTS_JSONL: &str = "events.jsonl";
 pub const FRAMES_DIR: &str = "frames";
+
+/// Refuses a folder that holds no session (no `session.toml`), before anything is locked,
+/// read or written in it.
+pub fn require_session(dir: &Path) -> Result<(), SessionError> {
+    if dir.join(SESSION_TOML).is_file() {
+        Ok(())
+    } else {
+        Err(SessionError::NotASession {
+            dir: dir.to_path_buf(),
+        })
+    }
+}
 
 /// What went wrong with a session, and what to do about it.
 #[derive(Debug, thiserror::Error)]

@@ -90,12 +90,8 @@ pub struct SessionInfo {
 
 impl SessionInfo {
     pub fn load(dir: &Path) -> Result<Self, SessionError> {
+        super::require_session(dir)?;
         let path = dir.join(SESSION_TOML);
-        if !path.exists() {
-            return Err(SessionError::NotASession {
-                dir: dir.to_path_buf(),
-            });
-        }
         let text =
             crate::base::input_file::read_text(&path, crate::base::input_file::TABLE_CAP_BYTES)
                 .map_err(|source| SessionError::Io {

@@ -361,11 +361,7 @@ fn same_images(stored: &Manifest, current: &StoredFile) -> bool {
 
 /// Resumes a session at its first trial not completed.
 pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
-    if !dir.join(crate::record::SESSION_TOML).exists() {
-        return Err(SessionError::NotASession {
-            dir: dir.to_path_buf(),
-        });
-    }
+    crate::record::require_session(dir)?;
     // Before anything is read: another run of this session may still be writing it.
     let _lock = crate::record::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
