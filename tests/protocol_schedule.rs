@@ -488,15 +488,26 @@ fn real_change_at_simulated_pixels_shows_the_pixelated_plane_and_the_set_builds_
 }
 
 #[test]
-fn the_papers_wave_search_set_has_the_accommodation_protocols_images() {
-    let p = Protocol::load(&repo("protocols/chromablur-accommodation.toml")).unwrap();
-    let spec = accom::stimuli::StimulusSpec::load(&repo(
-        "stimuli/chromablur-accommodation-wave-search.toml",
-    ))
-    .unwrap();
-    let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
-    for id in p.images() {
-        assert!(ids.contains(&id.as_str()), "{id}");
+fn the_study_set_is_the_papers_search_and_the_admm_alternative_shows_the_same_images() {
+    let study =
+        accom::stimuli::StimulusSpec::load(&repo("stimuli/chromablur-accommodation.toml")).unwrap();
+    assert_eq!(study.solver, accom::render::methods::Solver::WaveSearch);
+    let admm =
+        accom::stimuli::StimulusSpec::load(&repo("stimuli/chromablur-accommodation-admm.toml"))
+            .unwrap();
+    assert!(matches!(
+        admm.solver,
+        accom::render::methods::Solver::Admm { .. }
+    ));
+    let ids = |spec: &accom::stimuli::StimulusSpec| -> Vec<String> {
+        spec.jobs.iter().map(|j| j.id.clone()).collect()
+    };
+    assert_eq!(ids(&study), ids(&admm));
+    for protocol in ["chromablur-accommodation", "resolution"] {
+        let p = Protocol::load(&repo(&format!("protocols/{protocol}.toml"))).unwrap();
+        for id in p.images() {
+            assert!(ids(&admm).contains(&id), "{protocol}: {id}");
+        }
     }
 }
 

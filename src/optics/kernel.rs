@@ -47,4 +47,25 @@ impl Kernel {
     pub fn centre(&self) -> usize {
         self.size() / 2
     }
+
+    /// The kernel at `m` times the pitch (`m` odd): each coarse pixel sums the `m × m` fine
+    /// pixels it covers. A pixel-integrated kernel so summed is the one integrated over the
+    /// coarse pixels, since an odd `m` puts every coarse pixel's centre on a fine one's.
+    pub fn block_sums(&self, m: usize) -> Kernel {
+        debug_assert!(m % 2 == 1, "odd blocks share the kernel's centre");
+        let (fine_half, block_half) = (self.centre(), m / 2);
+        // Coarse pixels out to the one holding the outermost fine pixel.
+        let half = fine_half.saturating_sub(block_half).div_ceil(m);
+        let size = 2 * half + 1;
+        let mut weights = Array2::zeros((size, size));
+        for ((r, c), &w) in self.weights.indexed_iter() {
+            // Offsets from the centre, rounded to the nearest coarse pixel.
+            let coarse = |i: usize| {
+                let offset = i as isize - fine_half as isize;
+                (offset + block_half as isize).div_euclid(m as isize) + half as isize
+            };
+            weights[[coarse(r) as usize, coarse(c) as usize]] += w;
+        }
+        Kernel { weights }
+    }
 }

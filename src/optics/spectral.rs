@@ -16,7 +16,9 @@ use std::time::Instant;
 
 use super::error::OpticsError;
 use super::kernel::Kernel;
-use super::psf::{Monochromatic, PsfRequest, Spectrum, checked_size};
+use super::psf::{
+    MAX_PITCH_ARCMIN, MIN_PITCH_ARCMIN, Monochromatic, PsfRequest, Spectrum, checked_size,
+};
 
 /// The default budget: a quarter of one 8-bit grey level in the retinal image.
 pub const DEFAULT_KERNEL_ERROR_GREY: f64 = 0.25;
@@ -61,12 +63,69 @@ pub struct KernelModel {
     /// Computed with the full model.
     pub exact: bool,
     pub seconds: f64,
+    /// A coarse kernel's fine twin: the pitch it was computed at and summed from in odd
+    /// blocks (none for a kernel computed at its own pitch).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub summed_from_pitch_arcmin: Option<f64>,
 }
+
+/// The coarsest pitch computed directly. A coarser kernel (simulated pixels of the
+/// resolution experiment, up to 35 arcmin) is the block sums of one at a pitch of at most
+/// this: the direct field holds four whole coarse pixels of padding, which made the
+/// wave search at 35.2 arcmin take 245 s an image (10 s so). The far tail past the fine
+/// kernel's window is cut, as at the native pitch (docs/stimulus-solver.md).
+pub const DIRECT_PITCH_MAX_ARCMIN: f64 = 2.5;
 
 /// The kernel of primary `spectrum` for a surface at `delta_d` (eye focused on the screen
 /// at `reference_nm`, LCA scaled by `lca_scale`), sampled in wavelength as `budget` says.
 #[allow(clippy::too_many_arguments)] // the optics of one kernel; a struct would only rename them
 pub fn primary_kernel(
+    pupil_mm: f64,
+    delta_d: f64,
+    spectrum: &Spectrum,
+    reference_nm: f64,
+    lca_scale: f64,
+    pitch_arcmin: f64,
+    budget: KernelBudget,
+) -> Result<(Kernel, KernelModel), OpticsError> {
+    // The smallest odd number of fine pixels per coarse one that brings the pitch down to
+    // the direct range (range checks on the pitch itself come first).
+    let per_side = (pitch_arcmin / DIRECT_PITCH_MAX_ARCMIN).ceil().max(1.0) as usize | 1;
+    if per_side == 1 || !(MIN_PITCH_ARCMIN..=MAX_PITCH_ARCMIN).contains(&pitch_arcmin) {
+        return direct_kernel(
+            pupil_mm,
+            delta_d,
+            spectrum,
+            reference_nm,
+            lca_scale,
+            pitch_arcmin,
+            budget,
+        );
+    }
+    let (fine, model) = direct_kernel(
+        pupil_mm,
+        delta_d,
+        spectrum,
+        reference_nm,
+        lca_scale,
+        pitch_arcmin / per_side as f64,
+        budget,
+    )?;
+    // The fine kernel's budget bounds the coarse one's: a block sum changes no retinal
+    // pixel by more than the fine kernels' difference does.
+    Ok((
+        fine.block_sums(per_side),
+        KernelModel {
+            pitch_arcmin,
+            summed_from_pitch_arcmin: Some(model.pitch_arcmin),
+            ..model
+        },
+    ))
+}
+
+/// [`primary_kernel`] computed at `pitch_arcmin` itself.
+#[allow(clippy::too_many_arguments)] // as primary_kernel
+fn direct_kernel(
     pupil_mm: f64,
     delta_d: f64,
     spectrum: &Spectrum,
@@ -97,6 +156,7 @@ pub fn primary_kernel(
         error_grey,
         exact,
         seconds: started.elapsed().as_secs_f64(),
+        summed_from_pitch_arcmin: None,
     };
     let Some((peak_nm, fwhm_nm)) = spectrum.gaussian_shape() else {
         let kernel = super::psf::wave_psf(&request(spectrum, None)?)?;
@@ -145,11 +205,21 @@ fn nested_gaussian(peak_nm: f64, fwhm_nm: f64, level: i32) -> Result<Spectrum, O
 /// `Σ|a − b| / 2` for kernels that each sum to 1: the largest change of a retinal-image
 /// pixel over display images in [0, 1] (a fraction of full scale).
 pub fn worst_case_difference(a: &Kernel, b: &Kernel) -> f64 {
-    assert_eq!(a.size(), b.size(), "kernels compared on one grid");
-    a.weights()
-        .iter()
-        .zip(b.weights())
-        .map(|(x, y)| (x - y).abs())
+    // Centred kernels of different sizes: the smaller one is zero outside its window.
+    let (large, small) = if a.size() >= b.size() { (a, b) } else { (b, a) };
+    let offset = large.centre() - small.centre();
+    let inside = |i: usize| (offset..offset + small.size()).contains(&i);
+    large
+        .weights()
+        .indexed_iter()
+        .map(|((r, c), x)| {
+            let y = if inside(r) && inside(c) {
+                small.at(r - offset, c - offset)
+            } else {
+                0.0
+            };
+            (x - y).abs()
+        })
         .sum::<f64>()
         / 2.0
 }
@@ -165,6 +235,62 @@ mod tests {
 
     fn kernel(delta_d: f64, spectrum: &Spectrum, budget: KernelBudget) -> (Kernel, KernelModel) {
         primary_kernel(6.0, delta_d, spectrum, 530.0, 1.0, 1.1, budget).unwrap()
+    }
+
+    #[test]
+    fn a_coarse_kernel_from_fine_block_sums_is_the_direct_one() {
+        // The resolution experiment's simulated pixels, even and odd blocks, in and out of
+        // focus, against the wave PSF integrated over the coarse pixel directly.
+        let blue = Spectrum::line(455.0).unwrap();
+        for (pitch_arcmin, delta_d) in [(4.4, 0.0), (6.6, 1.4), (8.8, -1.4), (35.2, 3.0)] {
+            let (derived, model) = primary_kernel(
+                6.0,
+                delta_d,
+                &blue,
+                530.0,
+                1.0,
+                pitch_arcmin,
+                KernelBudget::Exact,
+            )
+            .unwrap();
+            assert_eq!(model.pitch_arcmin, pitch_arcmin);
+            assert!(model.summed_from_pitch_arcmin.unwrap() <= DIRECT_PITCH_MAX_ARCMIN);
+            let direct = wave_psf(
+                &PsfRequest::primary(6.0, delta_d, &blue, 530.0, 1.0, pitch_arcmin, None).unwrap(),
+            )
+            .unwrap();
+            // Summed from a fine kernel over the direct one's window, it is the direct one.
+            let per_side = (pitch_arcmin / model.summed_from_pitch_arcmin.unwrap()).round();
+            let fine_pitch = pitch_arcmin / per_side;
+            let per_side = per_side as usize;
+            let same_window = wave_psf(
+                &PsfRequest::primary(
+                    6.0,
+                    delta_d,
+                    &blue,
+                    530.0,
+                    1.0,
+                    fine_pitch,
+                    Some(per_side * direct.size()),
+                )
+                .unwrap(),
+            )
+            .unwrap()
+            .block_sums(per_side);
+            let identity_grey = worst_case_difference(&same_window, &direct) * 255.0;
+            assert!(
+                identity_grey < 0.05,
+                "{pitch_arcmin}′ at {delta_d} D: {identity_grey} grey levels"
+            );
+            // The default window is the fine pitch's (blur, six Airy radii and four fine
+            // pixels, as for every native kernel), so the far tail past it is cut: the
+            // cost of the cheaper kernel, stated in docs/stimulus-solver.md.
+            let tail_grey = worst_case_difference(&derived, &direct) * 255.0;
+            assert!(
+                tail_grey < 1.0,
+                "{pitch_arcmin}′ at {delta_d} D: the cut tail, {tail_grey} grey levels"
+            );
+        }
     }
 
     #[test]

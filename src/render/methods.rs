@@ -416,31 +416,7 @@ fn finish_primary(
         Method::RealChange => Solved::shown(clipped(texture)),
         Method::Conventional => Solved::shown(clipped(&target)),
         Method::Chromablur | Method::Reverse => {
-            if request.pixel_block > 1 {
-                let block = request.pixel_block;
-                let coarse_target = block_average(&target, block);
-                let (coarse_screen, coarse_model) = viewing.screen_kernel_and_model(
-                    p,
-                    native * block as f64,
-                    request.eye_focus_d,
-                )?;
-                kernels.push(coarse_model);
-                let coarse = solve(
-                    &coarse_target,
-                    &coarse_screen,
-                    texture,
-                    viewing,
-                    p,
-                    request,
-                    native * block as f64,
-                )?;
-                Solved {
-                    display: replicate_up(&coarse.display, block, texture.nrows(), texture.ncols()),
-                    ..coarse
-                }
-            } else {
-                solve(&target, &screen, texture, viewing, p, request, native)?
-            }
+            solve_display(texture, &target, &screen, viewing, p, request, &mut kernels)?
         }
     };
     let display = solved.display;
@@ -494,50 +470,54 @@ impl Solved {
     }
 }
 
-fn solve(
+/// A display image for ChromaBlur or Reverse: the search at the native pitch, or an
+/// optimiser run on the target, at the simulated pixels' pitch when they are coarser.
+fn solve_display(
+    texture: &Plane,
     target: &Plane,
     screen: &Filter,
-    texture: &Plane,
     viewing: &Viewing,
     p: usize,
     request: &RenderRequest,
-    pitch: f64,
+    kernels: &mut Vec<KernelModel>,
 ) -> Result<Solved, RenderError> {
-    let problem = Problem {
-        target: target.clone(),
-        filter: screen.clone(),
-        boundary: request.boundary,
-        tv: request.tv,
-        psi: request.psi,
-    };
-    problem.validate()?;
-    Ok(match &request.solver {
-        Solver::Tikhonov { prior, lambda } => {
-            Solved::shown(tikhonov(target, screen, request.boundary, *prior, *lambda))
-        }
+    let boundary = request.boundary;
+    // A display image from the texture, the target and the screen's kernel at one pitch.
+    type Optimiser<'a> =
+        Box<dyn Fn(&Plane, &Plane, &Filter, f64) -> Result<Solved, RenderError> + 'a>;
+    let optimise: Optimiser = match &request.solver {
+        Solver::WaveSearch => Box::new(move |texture, target, screen, pitch| {
+            let (display, induced) =
+                wave_search(texture, target, screen, viewing, p, boundary, pitch)?;
+            Ok(Solved {
+                induced_defocus_d: Some(induced),
+                ..Solved::shown(display)
+            })
+        }),
+        Solver::Tikhonov { prior, lambda } => Box::new(move |_, target, screen, _| {
+            Ok(Solved::shown(tikhonov(
+                target, screen, boundary, *prior, *lambda,
+            )))
+        }),
         Solver::Admm {
             psi,
             tv,
             options,
             warm_start,
-        } => {
+        } => Box::new(move |_, target, screen, _| {
             let problem = Problem {
-                psi: *psi,
+                target: target.clone(),
+                filter: screen.clone(),
+                boundary,
                 tv: *tv,
-                ..problem
+                psi: *psi,
             };
-            let start = warm_start.then(|| {
-                tikhonov(
-                    target,
-                    screen,
-                    request.boundary,
-                    Prior::Gradient,
-                    psi.max(1e-4),
-                )
-            });
+            problem.validate()?;
+            let start = warm_start
+                .then(|| tikhonov(target, screen, boundary, Prior::Gradient, psi.max(1e-4)));
             let report: SolveReport = admm(&problem, options, start.as_ref())?;
             let objective = (*psi == request.psi && *tv == request.tv).then_some(report.objective);
-            Solved {
+            Ok(Solved {
                 display: report.display,
                 objective,
                 iterations: report.iterations,
@@ -546,28 +526,27 @@ fn solve(
                     .is_finite()
                     .then_some(report.relative_gap),
                 induced_defocus_d: None,
-            }
-        }
-        Solver::WaveSearch => {
-            let texture = if request.pixel_block > 1 {
-                block_average(texture, request.pixel_block)
-            } else {
-                texture.clone()
-            };
-            let (display, induced) = wave_search(
-                &texture,
-                target,
-                screen,
-                viewing,
-                p,
-                request.boundary,
-                pitch,
-            )?;
-            Solved {
-                induced_defocus_d: Some(induced),
-                ..Solved::shown(display)
-            }
-        }
+            })
+        }),
+    };
+    let block = request.pixel_block;
+    if block == 1 {
+        return optimise(texture, target, screen, viewing.pitch_arcmin);
+    }
+    // Simulated pixels: the problem posed and solved at their pitch, shown in blocks.
+    let coarse_pitch = viewing.pitch_arcmin * block as f64;
+    let (coarse_screen, coarse_model) =
+        viewing.screen_kernel_and_model(p, coarse_pitch, request.eye_focus_d)?;
+    kernels.push(coarse_model);
+    let coarse = optimise(
+        &block_average(texture, block),
+        &block_average(target, block),
+        &coarse_screen,
+        coarse_pitch,
+    )?;
+    Ok(Solved {
+        display: replicate_up(&coarse.display, block, texture.nrows(), texture.ncols()),
+        ..coarse
     })
 }
 
@@ -576,7 +555,8 @@ fn solve(
 const SEARCH_CROP: usize = 256;
 
 /// The paper's wave-optics method: per primary, `D = k(d_ind) ∗ T` with the `d_ind` whose
-/// retinal image `k_screen ∗ D` is closest to the target (grid, then golden section).
+/// retinal image `k_screen ∗ D` is closest to the target (grid, then golden section), all
+/// at `pitch` (for simulated pixels: the texture, target and kernels at their pitch).
 fn wave_search(
     texture: &Plane,
     target: &Plane,
@@ -786,5 +766,29 @@ mod tests {
         // Green (reference) sees no screen LCA: the induced defocus is the scene's ±1 D.
         let green = out[1].induced_defocus_d.unwrap();
         assert!((green.abs() - 1.0).abs() < 0.15, "green induced {green}");
+    }
+
+    #[test]
+    fn wave_search_with_simulated_pixels_shows_blocks_at_the_same_defocus() {
+        // Blocks of 4 are 4.4 arcmin: their kernels are summed from fine ones.
+        let (t, v) = (texture(), viewing());
+        let coarse = RenderRequest {
+            pixel_block: 4,
+            ..request(Method::Chromablur, Solver::WaveSearch)
+        };
+        let out = render(&t, &v, &coarse).unwrap();
+        let green = out[1].induced_defocus_d.unwrap();
+        assert!((green.abs() - 1.0).abs() < 0.25, "green induced {green}");
+        let display = &out[1].display;
+        for ((r, c), &value) in display.indexed_iter() {
+            assert_eq!(
+                value,
+                display[[r / 4 * 4, c / 4 * 4]],
+                "({r}, {c}) in its block"
+            );
+        }
+        let screen = &out[1].kernels.last().unwrap();
+        assert_eq!(screen.pitch_arcmin, 4.4);
+        assert!(screen.summed_from_pitch_arcmin.is_some());
     }
 }
