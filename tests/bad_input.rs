@@ -429,3 +429,57 @@ fn a_monitor_address_or_drill_out_of_range_is_refused_before_a_session_starts() 
     );
     assert!(!sessions.exists(), "no session may be created");
 }
+
+/// A rig whose pitch was measured at the screen renders for the lenses' magnification at
+/// one demand: a protocol fixating elsewhere is refused before anything is created.
+#[test]
+fn a_protocol_fixating_away_from_the_rigs_viewed_at_d_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let hardware = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware");
+    let rig = std::fs::read_to_string(hardware.join("sim-rig.toml"))
+        .unwrap()
+        .replacen(
+            "pitch_arcmin = 1.1\n",
+            "pitch_arcmin = 1.1\npitch_measured = \"at-screen\"\nviewed_at_d = 2.0\n",
+            1,
+        );
+    let rig_path = dir.path().join("sim-rig.toml");
+    std::fs::write(&rig_path, rig).unwrap();
+    std::fs::copy(
+        hardware.join("sim-autorefractor-calibration.toml"),
+        dir.path().join("sim-autorefractor-calibration.toml"),
+    )
+    .unwrap();
+    let out = dir.path().join("sessions");
+    let run = accom()
+        .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
+        .arg(&rig_path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("fixation_d") && text.contains("viewed_at_d = 2 D"),
+        "{text}"
+    );
+    assert!(!out.exists());
+    // At the fixation distance the pitch is right for the protocol, but the demo set was
+    // rendered for 1.1 arcmin at the eye: refused until it is built with this rig.
+    let rig = std::fs::read_to_string(&rig_path)
+        .unwrap()
+        .replace("viewed_at_d = 2.0", "viewed_at_d = 1.5");
+    std::fs::write(&rig_path, rig).unwrap();
+    let run = accom()
+        .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
+        .arg(&rig_path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(2), "{text}");
+    assert!(text.contains("rendered for pixels of 1.1 arcmin"), "{text}");
+    assert!(!out.exists());
+}

@@ -391,3 +391,55 @@ fn device_rates_outside_what_a_device_can_do_are_refused_with_their_range() {
     let pitch = rig.replace("pitch_arcmin = 1.1", "pitch_arcmin = 1e-9");
     assert!(error(&pitch).contains("display.pitch_arcmin"));
 }
+
+/// The study rig with lines added to its `[display]` section.
+fn study_rig_with_display(lines: &str) -> Result<Rig, RigError> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/study-rig.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = text.replacen(
+        "pitch_arcmin = 1.1\n",
+        &format!("pitch_arcmin = 1.1\n{lines}"),
+        1,
+    );
+    Rig::parse(&path, &text)
+}
+
+#[test]
+fn a_pitch_measured_at_the_screen_is_seen_through_the_lenses_magnification() {
+    use accom::hardware::rig::PitchGeometry;
+    let through = study_rig_with_display("").unwrap().display.unwrap();
+    assert_eq!(through.pitch_arcmin, 1.1);
+    assert_eq!(through.pitch_geometry, PitchGeometry::ThroughLenses);
+    let screen = study_rig_with_display("pitch_measured = \"at-screen\"\nviewed_at_d = 1.5\n")
+        .unwrap()
+        .display
+        .unwrap();
+    let PitchGeometry::AtScreen { magnification, .. } = screen.pitch_geometry else {
+        panic!("{:?}", screen.pitch_geometry)
+    };
+    // An independent ABCD trace of the study chain (issue 38's audit) gives 0.899 at the
+    // 1.5 D fixation.
+    assert!((magnification - 0.899).abs() < 0.002, "{magnification}");
+    assert!((screen.pitch_arcmin - 1.1 * magnification).abs() < 1e-12);
+    for (lines, expected) in [
+        ("pitch_measured = \"at-screen\"\n", "needs viewed_at_d"),
+        (
+            "viewed_at_d = 1.5\n",
+            "applies only to a pitch measured at the screen",
+        ),
+        (
+            "pitch_measured = \"screen\"\n",
+            "\"through-lenses\" or \"at-screen\"",
+        ),
+        (
+            "pitch_measured = \"at-screen\"\nviewed_at_d = 40.0\n",
+            "this rig reaches",
+        ),
+    ] {
+        let e = study_rig_with_display(lines).unwrap_err().to_string();
+        assert!(
+            e.contains("study-rig.toml, line 3") && e.contains(expected),
+            "{lines}: {e}"
+        );
+    }
+}

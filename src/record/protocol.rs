@@ -15,7 +15,7 @@ use toml::Spanned;
 use super::SessionError;
 use super::protocol_raw::{RawBreaks, RawComparisonProtocol, RawProtocol, RawSteadyFixation};
 use crate::base::fields::{FieldError, parse_toml};
-use crate::hardware::rig::Rig;
+use crate::hardware::rig::{PitchGeometry, Rig};
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
 use crate::stimuli::{Manifest, closed_loop_image_id, depth_image_id, image_id};
@@ -602,7 +602,35 @@ impl Protocol {
         let unreachable = |line, field: &str, e: Unreachable| {
             invalid(line, field, format!("{e} (rig {})", rig.name))
         };
+        // Images are rendered for the angle a pixel subtends at the eye; another rig's angle
+        // would put every blur and LCA offset at the wrong scale.
+        let same_pitch = || -> Result<(), SessionError> {
+            match (
+                &rig.display,
+                manifest.parameters["display"]["pitch_arcmin"].as_f64(),
+            ) {
+                (Some(display), Some(rendered))
+                    if (display.pitch_arcmin - rendered).abs() > 1e-9 =>
+                {
+                    Err(invalid(
+                        self.stimuli_line,
+                        "stimuli",
+                        format!(
+                            "stimulus set {:?} was rendered for pixels of {rendered} arcmin at the \
+                             eye, but rig {} shows them at {} arcmin; build the set with this rig \
+                             (`rig =` in {}) and run `accom stimuli build` again",
+                            manifest.set,
+                            rig.name,
+                            display.pitch_arcmin,
+                            self.stimuli_spec.display()
+                        ),
+                    ))
+                }
+                _ => Ok(()),
+            }
+        };
         if let Some(c) = &self.comparison {
+            same_pitch()?;
             for &d in &c.focus_d {
                 rig.chain
                     .tunable_power_for(&format!("the focus distance {d} D"), d)
@@ -631,6 +659,24 @@ impl Protocol {
         rig.chain
             .tunable_power_for("the fixation distance", self.fixation_d)
             .map_err(|e| unreachable(self.fixation_line, "fixation_d", e))?;
+        // Images rendered for the lenses' magnification at one demand are seen at another
+        // pixel angle if the eye fixates elsewhere.
+        if let Some(PitchGeometry::AtScreen { viewed_at_d, .. }) =
+            rig.display.as_ref().map(|d| &d.pitch_geometry)
+            && (viewed_at_d - self.fixation_d).abs() > 1e-9
+        {
+            return Err(invalid(
+                self.fixation_line,
+                "fixation_d",
+                format!(
+                    "fixates at {} D, but rig {} measures its pixel pitch at the screen and \
+                     renders for the lenses' magnification at viewed_at_d = {viewed_at_d} D; \
+                     set viewed_at_d = {} in the rig and rebuild the stimuli",
+                    self.fixation_d, rig.name, self.fixation_d
+                ),
+            ));
+        }
+        same_pitch()?;
         let missing = |id: &str, line, field: &str| {
             invalid(
                 line,

@@ -10,6 +10,7 @@ use super::error::ALGORITHM_VERSION;
 use super::scene::Scene;
 use super::spec::{Job, StimulusSpec};
 use crate::base::hash::sha256_hex;
+use crate::hardware::rig::PitchGeometry;
 use crate::optics::psf::Spectrum;
 use crate::optics::spectral::KernelBudget;
 use crate::render::conv::Boundary;
@@ -22,8 +23,16 @@ struct DisplayParameters<'a> {
     width_px: usize,
     height_px: usize,
     pitch_arcmin: f64,
+    /// Recorded for a pitch measured at the screen; absent for one measured through the
+    /// lenses, so the keys of every set built before it existed stay as they were.
+    #[serde(skip_serializing_if = "through_lenses")]
+    pitch_geometry: &'a PitchGeometry,
     primaries: &'a [Spectrum; 3],
     reference_primary: usize,
+}
+
+fn through_lenses(geometry: &&PitchGeometry) -> bool {
+    **geometry == PitchGeometry::ThroughLenses
 }
 
 #[derive(Serialize)]
@@ -66,6 +75,7 @@ impl StimulusSpec {
                 width_px: d.width_px,
                 height_px: d.height_px,
                 pitch_arcmin: d.pitch_arcmin,
+                pitch_geometry: &d.pitch_geometry,
                 primaries: &d.primaries,
                 reference_primary: d.reference_primary,
             },

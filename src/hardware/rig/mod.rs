@@ -11,6 +11,7 @@
 
 mod error;
 mod lens;
+mod pitch;
 mod raw;
 pub mod subject;
 
@@ -19,6 +20,7 @@ use raw::{RawCamera, RawDisplay, RawLens, RawMonitor, RawOptics, RawRig, RawSpec
 use error::Checker;
 pub use error::RigError;
 pub use lens::{CalibratedLens, CurrentCurve, LensDrive, LensSetting};
+pub use pitch::{PITCH_RANGE_ARCMIN, PitchGeometry};
 
 use std::path::{Path, PathBuf};
 
@@ -76,7 +78,11 @@ pub enum CameraSource {
 pub struct DisplaySpec {
     pub width_px: usize,
     pub height_px: usize,
+    /// The angle one pixel subtends at the eye, through the lenses: what every kernel and
+    /// simulated eye uses.
     pub pitch_arcmin: f64,
+    /// How `pitch_arcmin` follows from the rig file.
+    pub pitch_geometry: PitchGeometry,
     /// R, G, B.
     pub primaries: [Spectrum; 3],
     /// Index of the primary the eye focuses at.
@@ -165,7 +171,7 @@ impl Rig {
         let display = raw
             .display
             .as_ref()
-            .map(|d| Self::validate_display(&check, d))
+            .map(|d| Self::validate_display(&check, d, &chain))
             .transpose()?;
         let camera = raw
             .camera
@@ -354,7 +360,11 @@ impl Rig {
         })
     }
 
-    fn validate_display(check: &Checker<'_>, raw: &RawDisplay) -> Result<DisplaySpec, RigError> {
+    fn validate_display(
+        check: &Checker<'_>,
+        raw: &RawDisplay,
+        chain: &OpticalChain,
+    ) -> Result<DisplaySpec, RigError> {
         for (value, field) in [
             (&raw.width_px, "display.width_px"),
             (&raw.height_px, "display.height_px"),
@@ -367,12 +377,7 @@ impl Rig {
                 ));
             }
         }
-        let pitch = check.within(
-            &raw.pitch_arcmin,
-            "display.pitch_arcmin",
-            "arcmin",
-            (0.05, 60.0),
-        )?;
+        let (pitch, pitch_geometry) = pitch::validate_pitch(check, raw, chain)?;
         let refresh_hz = check.within(
             &raw.refresh_hz,
             "display.refresh_hz",
@@ -452,6 +457,7 @@ impl Rig {
             width_px: *raw.width_px.get_ref(),
             height_px: *raw.height_px.get_ref(),
             pitch_arcmin: pitch,
+            pitch_geometry,
             primaries: [
                 spectrum(&raw.primaries.R, "R")?,
                 spectrum(&raw.primaries.G, "G")?,

@@ -64,6 +64,12 @@ pub(super) struct RawDisplay {
     pub(super) width_px: Spanned<usize>,
     pub(super) height_px: Spanned<usize>,
     pub(super) pitch_arcmin: Spanned<f64>,
+    /// Where `pitch_arcmin` was measured: "through-lenses" (the angle the eye sees; the
+    /// default) or "at-screen" (then `viewed_at_d` is needed: `pitch.rs`).
+    #[serde(default)]
+    pub(super) pitch_measured: Option<Spanned<String>>,
+    #[serde(default)]
+    pub(super) viewed_at_d: Option<Spanned<f64>>,
     /// The primary the eye focuses at ("R", "G" or "B").
     #[serde(default = "default_reference")]
     pub(super) reference_primary: Spanned<String>,
