@@ -32,6 +32,8 @@ fn write_spec(dir: &Path, grid: &str) {
     .unwrap();
 }
 
+/// The protocol's default (`record::protocol::DEFAULT_HYSTERESIS_D`).
+const HYSTERESIS_D: f64 = accom::record::protocol::DEFAULT_HYSTERESIS_D;
 const GRID: &str = "eye_focus = { from_d = -0.5, to_d = 1.5, step_d = 0.25 }\n";
 
 fn write_protocol(dir: &Path, closed_loop: &str) {
@@ -157,8 +159,12 @@ fn the_image_follows_the_eye_and_every_frame_of_the_loop_is_journaled() {
             assert!(ns(&e["measure_ms"]) > 0.0 && ns(&e["measure_ms"]) <= latency_ms);
             let state = ns(&e["state_d"]);
             match e["eye_focus_d"].as_f64() {
+                // Within the shown state's band widened by the default hysteresis.
                 Some(focus) if e["clamped"] == false => {
-                    assert!((state - focus).abs() <= STEP_D / 2.0 + 1e-9, "{e}");
+                    assert!(
+                        (state - focus).abs() <= STEP_D / 2.0 + HYSTERESIS_D + 1e-9,
+                        "{e}"
+                    );
                 }
                 Some(focus) => assert!(!(-0.5..=1.5).contains(&focus), "{e}"),
                 None => assert!(e["held"].is_string(), "{e}"),
@@ -176,6 +182,13 @@ fn the_image_follows_the_eye_and_every_frame_of_the_loop_is_journaled() {
             }
         }
         assert_eq!(summary[0]["flips"], flips);
+        assert_eq!(summary[0]["hysteresis_d"], HYSTERESIS_D);
+        let flips_per_s = ns(&summary[0]["flips_per_s"]);
+        assert!(
+            (flips_per_s * 3.0 - flips as f64).abs() <= 0.1 * flips as f64 + 1e-9,
+            "{}: {flips} flips in a 3-s stimulus",
+            summary[0]
+        );
         assert!(
             flips >= 1,
             "trial {trial}: the eye moved 1 D and the image never turned"
@@ -293,6 +306,13 @@ fn what_a_closed_loop_needs_is_checked_before_a_session_starts() {
          eye_focus = { from_d = -0.5, to_d = 1.5, step_d = 0.25 }\n",
     );
     refused(&run, "only a closed-loop condition");
+    write_protocol(
+        dir.path(),
+        "kind = \"rendered\"\nmethod = \"chromablur\"\nhysteresis_d = 0.1\n",
+    );
+    refused(&run, "condition.hysteresis_d");
+    write_protocol(dir.path(), &format!("{CLOSED}hysteresis_d = 2.0\n"));
+    refused(&run, "0 to 1 D");
     // A rig whose camera cannot measure refraction live.
     write_spec(dir.path(), GRID);
     ok(&accom_in(dir.path(), &["stimuli", "build", "tiny.toml"]));

@@ -402,7 +402,7 @@ impl<T: FftNum> RealFft2<T> {
         // The DC term (and Nyquist for even widths) of a real row's spectrum is real;
         // rounding leaves tiny imaginary parts that realfft rejects.
         src[0].im = T::zero();
-        if self.w % 2 == 0 {
+        if self.w.is_multiple_of(2) {
             src[self.half_w() - 1].im = T::zero();
         }
         if let (Some(rows), Some(src), Some(dst), Some(scratch)) = (
@@ -567,7 +567,7 @@ pub fn fast_size(n: usize) -> usize {
     loop {
         let mut r = m;
         for p in [2, 3, 5] {
-            while r % p == 0 {
+            while r.is_multiple_of(p) {
                 r /= p;
             }
         }

@@ -34,7 +34,7 @@ impl EvenRows {
         let avx = std::arch::is_x86_feature_detected!("avx");
         #[cfg(not(target_arch = "x86_64"))]
         let avx = false;
-        if TypeId::of::<T>() != TypeId::of::<f32>() || w % 2 != 0 || w < 4 || !avx {
+        if TypeId::of::<T>() != TypeId::of::<f32>() || !w.is_multiple_of(2) || w < 4 || !avx {
             return None;
         }
         let m = w / 2;
@@ -82,7 +82,7 @@ impl EvenRows {
         out[0] = Complex::new(z0.re + z0.im, 0.0);
         out[m] = Complex::new(z0.re - z0.im, 0.0);
         split(out, m, &self.forward_twiddles, 0.5);
-        if m % 2 == 0 {
+        if m.is_multiple_of(2) {
             out[m / 2] = out[m / 2].conj();
         }
     }
@@ -100,7 +100,7 @@ impl EvenRows {
         let (first, last) = (spectrum[0].re, spectrum[m].re);
         spectrum[0] = Complex::new(first + last, first - last);
         split(spectrum, m, &self.inverse_twiddles, 1.0);
-        if m % 2 == 0 {
+        if m.is_multiple_of(2) {
             spectrum[m / 2] = (spectrum[m / 2] * 2.0).conj();
         }
         self.inverse

@@ -263,10 +263,10 @@ impl Monitor {
                 ..
             }) => {
                 let (trial, visible_ns, phase) = (*trial, flip.visible_ns, phase.clone());
-                if phase == "stimulus" || phase == "first" {
-                    if let Some(live) = s.trials.get_mut(&trial) {
-                        live.onset_ns = Some(visible_ns);
-                    }
+                if (phase == "stimulus" || phase == "first")
+                    && let Some(live) = s.trials.get_mut(&trial)
+                {
+                    live.onset_ns = Some(visible_ns);
                 }
                 s.phases.push_back((visible_ns, trial, phase));
                 while s.phases.len() > KEPT_PHASES {

@@ -413,7 +413,7 @@ pub fn fine_psf(
     n: usize,
 ) -> Vec<f64> {
     assert!(
-        n % 2 == 0,
+        n.is_multiple_of(2),
         "fine_psf centres by (−1)^(x+y), which needs an even n"
     );
     let lambda = wavelength_nm * 1e-9;

@@ -471,6 +471,12 @@ pub struct ClosedLoopSummary {
     pub trial: usize,
     pub frames: usize,
     pub flips: usize,
+    /// Flips per second of the stimulus phase (absent in journals before 2026-12-24).
+    #[serde(default)]
+    pub flips_per_s: f64,
+    /// The condition's hysteresis, D (absent before 2026-12-24: there was none).
+    #[serde(default)]
+    pub hysteresis_d: f64,
     pub held: usize,
     pub clamped: usize,
     /// Capture-to-screen latency quantiles (none: no frame).
@@ -558,6 +564,8 @@ mod tests {
                 trial: 1,
                 frames: 0,
                 flips: 0,
+                flips_per_s: 0.0,
+                hysteresis_d: 0.15,
                 held: 0,
                 clamped: 0,
                 latency_p50_ms: None,

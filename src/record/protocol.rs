@@ -131,8 +131,18 @@ pub enum ConditionKind {
     ClosedLoop {
         method: Method,
         pixel_block: usize,
+        /// How far past the shown state's band (half a grid step each side) the measured
+        /// focus must go before the image turns (`session::closed_loop`), D.
+        hysteresis_d: f64,
     },
 }
+
+/// A closed loop's hysteresis unless a condition gives one: the excursion of
+/// microfluctuations (RMS 0.1–0.2 D, shared/reference/autorefractor.md), so that their
+/// ripple does not turn the image at every measured frame (docs/closed-loop.md).
+pub const DEFAULT_HYSTERESIS_D: f64 = 0.15;
+/// The hysteresis a condition may ask for, D.
+pub const HYSTERESIS_RANGE_D: (f64, f64) = (0.0, 1.0);
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Condition {
@@ -161,6 +171,7 @@ impl Condition {
             | ConditionKind::ClosedLoop {
                 method,
                 pixel_block,
+                ..
             } => image_id(method, delta_d, pixel_block),
         }
     }
@@ -436,9 +447,16 @@ impl Protocol {
                         }
                     };
                     if kind == "closed-loop" {
+                        let hysteresis_d = match &c.hysteresis_d {
+                            Some(h) => {
+                                f.within(h, "condition.hysteresis_d", "D", HYSTERESIS_RANGE_D)?
+                            }
+                            None => DEFAULT_HYSTERESIS_D,
+                        };
                         ConditionKind::ClosedLoop {
                             method,
                             pixel_block,
+                            hysteresis_d,
                         }
                     } else {
                         ConditionKind::Rendered {
@@ -512,6 +530,16 @@ impl Protocol {
                 }
                 (_, None) => Vec::new(),
             };
+            if let (Some(h), false) = (
+                &c.hysteresis_d,
+                matches!(kind, ConditionKind::ClosedLoop { .. }),
+            ) {
+                return Err(f.invalid(
+                    h.span(),
+                    "condition.hysteresis_d",
+                    "only a closed-loop condition (kind = \"closed-loop\") turns its image".into(),
+                ));
+            }
             conditions.push(Condition {
                 name: cname,
                 kind,

@@ -74,6 +74,9 @@ pub(super) struct RawCondition {
     pub(super) pixel_block: Option<Spanned<i64>>,
     /// A closed-loop condition: the eye's focus states it has images for.
     pub(super) eye_focus: Option<Spanned<EyeFocusGrid>>,
+    /// A closed-loop condition: how far past the shown state's band the measured focus
+    /// must go before the image turns, D.
+    pub(super) hysteresis_d: Option<Spanned<f64>>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -107,7 +107,7 @@ const RHO_FLOOR: f64 = 1e-3;
 /// The certificate is computed every this many iterations (it costs about two); on check
 /// iterations, where z and u are at hand.
 pub const GAP_EVERY: usize = 20;
-const _: () = assert!(GAP_EVERY % CHECK_EVERY == 0);
+const _: () = assert!(GAP_EVERY.is_multiple_of(CHECK_EVERY));
 /// The replicate D-update's CG tolerance follows the certified relative gap: loose while
 /// the solve is far from the optimum, near f32's limit close to it or when the gap stops
 /// closing, where a looser inner solve leaves a stationarity error the certificate sees as

@@ -292,12 +292,11 @@ pub fn check_fig5_shape(rows: &[EdgeRow]) -> Vec<String> {
             if let (Some(c), Some(b)) = (
                 err(Method::Conventional, p, d),
                 err(Method::Chromablur, p, d),
-            ) {
-                if b >= 0.5 * c {
-                    problems.push(format!(
-                        "{p} at {d:+} D: chromablur {b:.4} is not well below conventional {c:.4}"
-                    ));
-                }
+            ) && b >= 0.5 * c
+            {
+                problems.push(format!(
+                    "{p} at {d:+} D: chromablur {b:.4} is not well below conventional {c:.4}"
+                ));
             }
         }
     }

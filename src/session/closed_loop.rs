@@ -30,9 +30,17 @@ pub struct ClosedLoopFeed {
     pub monitor: Monitor,
     /// The display's refresh period, ns.
     pub refresh_ns: u64,
-    /// The focus states (relative to the screen, ascending) of each closed-loop
-    /// condition, by name.
-    pub states_by_condition: BTreeMap<String, Vec<f64>>,
+    /// The focus grid of each closed-loop condition, by name.
+    pub grids_by_condition: BTreeMap<String, FocusGrid>,
+}
+
+/// A closed-loop condition's focus states and when the loop turns between them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FocusGrid {
+    /// Relative to the screen, ascending, D.
+    pub states_d: Vec<f64>,
+    /// How far past the shown state's band the measured focus must go to turn, D.
+    pub hysteresis_d: f64,
 }
 
 /// Longest a lockstep step waits for the live extractor (a stopped worker must not hang
@@ -44,15 +52,52 @@ pub const LOCKSTEP_WAIT: Duration = Duration::from_secs(5);
 pub const LOCKSTEP_STEP_NS: u64 = 10_000_000;
 
 impl ClosedLoopFeed {
-    /// The focus states of `protocol`'s closed-loop conditions, by name (empty if none).
-    pub fn states_of(protocol: &Protocol) -> BTreeMap<String, Vec<f64>> {
+    /// The focus grids of `protocol`'s closed-loop conditions, by name (empty if none).
+    pub fn grids_of(protocol: &Protocol) -> BTreeMap<String, FocusGrid> {
         protocol
             .conditions
             .iter()
-            .filter(|c| matches!(c.kind, ConditionKind::ClosedLoop { .. }))
-            .map(|c| (c.name.clone(), c.eye_focus_d.clone()))
+            .filter_map(|c| match c.kind {
+                ConditionKind::ClosedLoop { hysteresis_d, .. } => Some((
+                    c.name.clone(),
+                    FocusGrid {
+                        states_d: c.eye_focus_d.clone(),
+                        hysteresis_d,
+                    },
+                )),
+                _ => None,
+            })
             .collect()
     }
+}
+
+/// The state to show for `eye_focus_d` while `shown` is up: `shown` while the focus is
+/// within its band (half a step to each neighbour) widened by `hysteresis_d`, otherwise
+/// the first state toward the focus whose widened band holds it (the least move, so the
+/// focus ends inside the new band, not at its edge). Microfluctuations and measurement
+/// noise ripple the focus by a tenth of a dioptre or more from frame to frame; without
+/// the margin the image turned at nearly every frame on a 0.05-D grid (526 flips in
+/// 1,760 frames).
+pub fn next_state(states: &[f64], shown: usize, eye_focus_d: f64, hysteresis_d: f64) -> usize {
+    let holds = |i: usize| {
+        let offset = eye_focus_d - states[i];
+        let neighbour = if offset >= 0.0 {
+            states.get(i + 1)
+        } else {
+            i.checked_sub(1).and_then(|j| states.get(j))
+        };
+        let band = neighbour.map_or(f64::INFINITY, |n| (n - states[i]).abs() / 2.0);
+        offset.abs() <= band + hysteresis_d
+    };
+    let mut state = shown;
+    while !holds(state) {
+        state = if eye_focus_d > states[state] {
+            state + 1
+        } else {
+            state - 1
+        };
+    }
+    state
 }
 
 /// The state of `states` (ascending) nearest `eye_focus_d`, and whether the eye was
@@ -84,6 +129,7 @@ struct Decision {
 pub struct FocusTracker<'a> {
     trial: usize,
     states: &'a [f64],
+    hysteresis_d: f64,
     open_loop_id: &'a str,
     /// The screen's demand: the eye's focus is measured from it.
     screen_demand_d: f64,
@@ -100,10 +146,12 @@ pub struct FocusTracker<'a> {
 
 impl<'a> FocusTracker<'a> {
     /// `trial`'s stimulus phase, which began showing its open-loop image at `onset_ns`.
-    pub fn new(trial: &'a Trial, states: &'a [f64], onset_ns: u64) -> FocusTracker<'a> {
+    pub fn new(trial: &'a Trial, grid: &'a FocusGrid, onset_ns: u64) -> FocusTracker<'a> {
+        let states = &grid.states_d;
         FocusTracker {
             trial: trial.trial,
             states,
+            hysteresis_d: grid.hysteresis_d,
             open_loop_id: &trial.stimulus,
             screen_demand_d: trial.stimulus_demand_d,
             onset_ns,
@@ -139,10 +187,14 @@ impl<'a> FocusTracker<'a> {
                 continue;
             }
             let eye_focus_d = reading.accommodation_d.map(|a| a - self.screen_demand_d);
+            let current = self.decisions.last().map_or(self.shown, |d| d.state);
             let (state, clamped) = match eye_focus_d {
-                Some(e) => nearest_state(self.states, e),
+                Some(e) => (
+                    next_state(self.states, current, e, self.hysteresis_d),
+                    nearest_state(self.states, e).1,
+                ),
                 // An invalid frame holds the image.
-                None => (self.decisions.last().map_or(self.shown, |d| d.state), false),
+                None => (current, false),
             };
             self.decisions.push(Decision {
                 reading,
@@ -204,15 +256,23 @@ impl<'a> FocusTracker<'a> {
         events
     }
 
-    /// `closed_loop_summary`: frames, flips, held and clamped frames, capture-to-screen
-    /// latency quantiles, the state last shown.
+    /// `closed_loop_summary`: frames, flips (and per second of the phase from onset to
+    /// `at_ns`), held and clamped frames, capture-to-screen latency quantiles, the state
+    /// last shown.
     pub fn summary(&mut self, at_ns: u64) -> Event {
+        let phase_s = at_ns.saturating_sub(self.onset_ns) as f64 * 1e-9;
         self.latencies_ms.sort_by(f64::total_cmp);
         let quantile = |q: f64| nearest_rank(&self.latencies_ms, q);
         let summary = ClosedLoopSummary {
             trial: self.trial,
             frames: self.frames,
             flips: self.flips,
+            flips_per_s: if phase_s > 0.0 {
+                self.flips as f64 / phase_s
+            } else {
+                0.0
+            },
+            hysteresis_d: self.hysteresis_d,
             held: self.held,
             clamped: self.clamped,
             latency_p50_ms: quantile(0.5),
@@ -227,6 +287,45 @@ impl<'a> FocusTracker<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_image_turns_only_when_the_focus_leaves_the_shown_band_by_the_hysteresis() {
+        let states = [-0.5, -0.25, 0.0, 0.25, 0.5];
+        // Shown 0: its band reaches ±0.125; with 0.1 D of hysteresis ±0.225. Past it, the
+        // least move: 0.45 D is within 0.25 D's widened band.
+        for (focus, expected) in [
+            (0.0, 2),
+            (0.2, 2),
+            (-0.22, 2),
+            (0.23, 3),
+            (-0.3, 1),
+            (0.45, 3),
+            (0.6, 4),
+        ] {
+            assert_eq!(next_state(&states, 2, focus, 0.1), expected, "{focus}");
+        }
+        // No hysteresis is the nearest state; the grid's ends hold past them.
+        assert_eq!(next_state(&states, 2, 0.13, 0.0), 3);
+        assert_eq!(next_state(&states, 4, 3.0, 0.1), 4);
+        assert_eq!(next_state(&states, 0, -3.0, 0.1), 0);
+        // A ripple of ±0.08 D around +0.1 D turns a 0.05-D grid's image at every frame
+        // without hysteresis and once (to the ripple's first peak) with 0.15 D of it: a
+        // ripple holds while its swing, 0.16 D, is within half a step plus the hysteresis.
+        let fine: Vec<f64> = (-25..=25).map(|i| f64::from(i) * 0.05).collect();
+        let turns = |hysteresis_d: f64| {
+            let mut shown = 25;
+            let mut turns = 0;
+            for k in 0..40 {
+                let focus = 0.1 + if k % 2 == 0 { 0.08 } else { -0.08 };
+                let next = next_state(&fine, shown, focus, hysteresis_d);
+                turns += usize::from(next != shown);
+                shown = next;
+            }
+            turns
+        };
+        assert_eq!(turns(0.0), 40);
+        assert!(turns(0.15) <= 1, "{}", turns(0.15));
+    }
 
     #[test]
     fn the_nearest_state_and_the_edges_of_the_grid() {

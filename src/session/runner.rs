@@ -612,9 +612,9 @@ impl<'a> Runner<'a> {
         }
         let blank_at = visible_ns + s_to_ns(self.timing.stimulus_s);
         if let Some(feed) = self.closed_loop.clone()
-            && let Some(states) = feed.states_by_condition.get(&t.condition)
+            && let Some(grid) = feed.grids_by_condition.get(&t.condition)
         {
-            self.follow_focus(t, &feed, states, visible_ns, blank_at)?;
+            self.follow_focus(t, &feed, grid, visible_ns, blank_at)?;
         }
         let blank_ns = self.phase(t.trial, "blank", Screen::Blank, blank_at)?;
         if real_change {

@@ -612,7 +612,7 @@ fn run_context(
     let mut journal = journal;
     // A closed loop and a steady start follow the live measurements, with the page or
     // without it.
-    let closed_loop_states = ClosedLoopFeed::states_of(&ctx.protocol);
+    let closed_loop_states = ClosedLoopFeed::grids_of(&ctx.protocol);
     let needs_live = !closed_loop_states.is_empty() || ctx.protocol.timing.steady.is_some();
     let mut options = options;
     if needs_live && options.monitor.is_none() {
@@ -698,7 +698,7 @@ fn run_context(
                 runner.close_loop(ClosedLoopFeed {
                     monitor: m.monitor.clone(),
                     refresh_ns: (1e9 / refresh_hz).round() as u64,
-                    states_by_condition: closed_loop_states,
+                    grids_by_condition: closed_loop_states,
                 });
             }
             if let Some(live) = live

@@ -668,10 +668,12 @@ impl FocusLens for Optotune {
 
 impl Drop for Optotune {
     fn drop(&mut self) {
-        if self.safe_on_drop && !self.known_safe && self.port.is_some() {
-            if let Err(e) = self.go_to_safe_state() {
-                tracing::warn!(error = %e, "could not put the lens in its safe state");
-            }
+        if self.safe_on_drop
+            && !self.known_safe
+            && self.port.is_some()
+            && let Err(e) = self.go_to_safe_state()
+        {
+            tracing::warn!(error = %e, "could not put the lens in its safe state");
         }
     }
 }

@@ -7,21 +7,21 @@ use crate::hardware::display::Screen;
 use crate::record::event::JournalEvent as J;
 use crate::record::journal::Event;
 use crate::record::schedule::Trial;
-use crate::session::closed_loop::{ClosedLoopFeed, FocusTracker};
+use crate::session::closed_loop::{ClosedLoopFeed, FocusGrid, FocusTracker};
 
 impl Runner<'_> {
     /// A closed-loop stimulus from its onset flip (`visible_ns`, the open-loop image)
-    /// until `blank_at`: each refresh shows the image of the focus state nearest the eye's
-    /// as last measured (`session::closed_loop`).
+    /// until `blank_at`: each refresh shows the image of the focus state the eye's, as last
+    /// measured, calls for (`session::closed_loop`: nearest, with hysteresis).
     pub(super) fn follow_focus(
         &mut self,
         t: &Trial,
         feed: &ClosedLoopFeed,
-        states: &[f64],
+        grid: &FocusGrid,
         visible_ns: u64,
         blank_at: u64,
     ) -> Result<(), Stop> {
-        let mut tracker = FocusTracker::new(t, states, visible_ns);
+        let mut tracker = FocusTracker::new(t, grid, visible_ns);
         let lead_ns = self.devices.presenter.lead_ns();
         let mut refresh_ns = visible_ns + feed.refresh_ns;
         // The last refresh before the blank's.
