@@ -198,8 +198,15 @@ mod tests {
     /// fill the four-wide loop and pairs left to the scalar one.
     #[test]
     fn the_rows_match_realfft() {
+        #[cfg(target_arch = "x86_64")]
+        let avx = std::arch::is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx = false;
         let Some(_) = EvenRows::new::<f32>(8) else {
-            // No AVX: RealFft2 uses realfft itself.
+            // No AVX: the even-row path must not be chosen (RealFft2 uses realfft itself),
+            // and the run says that only this was checked.
+            assert!(!avx, "the CPU has AVX but the even-row path was not chosen");
+            eprintln!("the_rows_match_realfft: no AVX on this CPU; checked only the fallback");
             return;
         };
         assert!(EvenRows::new::<f64>(8).is_none() && EvenRows::new::<f32>(9).is_none());

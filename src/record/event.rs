@@ -5,6 +5,9 @@
 //! event by a string key. A kind this accom does not know is refused with the format
 //! version that explains it (`JOURNAL_FORMAT`, carried by `session_start`). A field that
 //! may be non-finite is written `null` (JSON has no NaN) and read back as NaN.
+//!
+//! Past 600 lines because the journal's contract is one thing: the event enum, the payload
+//! type of each kind and the serde that writes and reads them change together.
 
 use serde::{Deserialize, Deserializer, Serialize};
 use serde_json::{Map, Value};

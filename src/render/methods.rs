@@ -722,9 +722,10 @@ mod tests {
             };
             let natural = conv(&natural_k, &t.planes[p]);
             let open_seen = rms_diff(&conv(&screen, &open[p].display), &natural);
-            // Blue focuses in front: with the eye 0.5 D nearer, the screen is about 1.3 D
-            // out of focus in blue while the natural image is nearly sharp, and no display
-            // image can sharpen the retina past the eye's own blur (docs/stimulus-solver.md).
+            // Blue focuses in front: with the eye 0.5 D nearer, the screen is about 1.1 D
+            // out of focus in blue (0.5 D plus blue's 0.625 D of LCA against 530 nm) while
+            // the natural image is nearly sharp, and no display image can sharpen the
+            // retina past the eye's own blur (docs/stimulus-solver.md).
             let factor = if p == 2 { 0.8 } else { 0.5 };
             assert!(
                 closed[p].rms_vs_natural < factor * open_seen,
