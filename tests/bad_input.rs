@@ -451,35 +451,30 @@ fn a_protocol_fixating_away_from_the_rigs_viewed_at_d_is_refused() {
     )
     .unwrap();
     let out = dir.path().join("sessions");
-    let run = accom()
-        .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
-        .arg(&rig_path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(2), "{text}");
+    let refused_run = || {
+        let run = accom()
+            .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
+            .arg(&rig_path)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&run.stderr).into_owned();
+        assert_eq!(run.status.code(), Some(2), "{text}");
+        assert!(!out.exists());
+        text
+    };
+    let text = refused_run();
     assert!(
         text.contains("fixation_d") && text.contains("viewed_at_d = 2 D"),
         "{text}"
     );
-    assert!(!out.exists());
     // At the fixation distance the pitch is right for the protocol, but the demo set was
     // rendered for 1.1 arcmin at the eye: refused until it is built with this rig.
     let rig = std::fs::read_to_string(&rig_path)
         .unwrap()
         .replace("viewed_at_d = 2.0", "viewed_at_d = 1.5");
     std::fs::write(&rig_path, rig).unwrap();
-    let run = accom()
-        .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
-        .arg(&rig_path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(2), "{text}");
+    let text = refused_run();
     assert!(text.contains("rendered for pixels of 1.1 arcmin"), "{text}");
-    assert!(!out.exists());
 }

@@ -89,20 +89,13 @@ pub fn primary_kernel(
     budget: KernelBudget,
 ) -> Result<(Kernel, KernelModel), OpticsError> {
     // The smallest odd number of fine pixels per coarse one that brings the pitch down to
-    // the direct range (range checks on the pitch itself come first).
-    let per_side = (pitch_arcmin / DIRECT_PITCH_MAX_ARCMIN).ceil().max(1.0) as usize | 1;
-    if per_side == 1 || !(MIN_PITCH_ARCMIN..=MAX_PITCH_ARCMIN).contains(&pitch_arcmin) {
-        return direct_kernel(
-            pupil_mm,
-            delta_d,
-            spectrum,
-            reference_nm,
-            lca_scale,
-            pitch_arcmin,
-            budget,
-        );
-    }
-    let (fine, model) = direct_kernel(
+    // the direct range (a pitch out of range goes to the direct path, whose checks refuse it).
+    let per_side = if (MIN_PITCH_ARCMIN..=MAX_PITCH_ARCMIN).contains(&pitch_arcmin) {
+        (pitch_arcmin / DIRECT_PITCH_MAX_ARCMIN).ceil().max(1.0) as usize | 1
+    } else {
+        1
+    };
+    let (kernel, model) = direct_kernel(
         pupil_mm,
         delta_d,
         spectrum,
@@ -111,10 +104,13 @@ pub fn primary_kernel(
         pitch_arcmin / per_side as f64,
         budget,
     )?;
+    if per_side == 1 {
+        return Ok((kernel, model));
+    }
     // The fine kernel's budget bounds the coarse one's: a block sum changes no retinal
     // pixel by more than the fine kernels' difference does.
     Ok((
-        fine.block_sums(per_side),
+        kernel.block_sums(per_side),
         KernelModel {
             pitch_arcmin,
             summed_from_pitch_arcmin: Some(model.pitch_arcmin),

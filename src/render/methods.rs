@@ -24,6 +24,7 @@ use super::admm::{AdmmOptions, SolveReport, admm};
 use super::conv::{Boundary, Convolver};
 use super::layered::{Layer, layered_blur};
 use super::objective::Problem;
+use super::pixels::{block_average, pixelate, replicate_up};
 use super::plane::{Filter, Plane, Rgb, clipped, first_non_finite, rms_diff};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
@@ -416,7 +417,31 @@ fn finish_primary(
         Method::RealChange => Solved::shown(clipped(texture)),
         Method::Conventional => Solved::shown(clipped(&target)),
         Method::Chromablur | Method::Reverse => {
-            solve_display(texture, &target, &screen, viewing, p, request, &mut kernels)?
+            if request.pixel_block > 1 {
+                let block = request.pixel_block;
+                let coarse_target = block_average(&target, block);
+                let (coarse_screen, coarse_model) = viewing.screen_kernel_and_model(
+                    p,
+                    native * block as f64,
+                    request.eye_focus_d,
+                )?;
+                kernels.push(coarse_model);
+                let coarse = solve(
+                    &coarse_target,
+                    &coarse_screen,
+                    texture,
+                    viewing,
+                    p,
+                    request,
+                    native * block as f64,
+                )?;
+                Solved {
+                    display: replicate_up(&coarse.display, block, texture.nrows(), texture.ncols()),
+                    ..coarse
+                }
+            } else {
+                solve(&target, &screen, texture, viewing, p, request, native)?
+            }
         }
     };
     let display = solved.display;
@@ -470,54 +495,50 @@ impl Solved {
     }
 }
 
-/// A display image for ChromaBlur or Reverse: the search at the native pitch, or an
-/// optimiser run on the target, at the simulated pixels' pitch when they are coarser.
-fn solve_display(
-    texture: &Plane,
+fn solve(
     target: &Plane,
     screen: &Filter,
+    texture: &Plane,
     viewing: &Viewing,
     p: usize,
     request: &RenderRequest,
-    kernels: &mut Vec<KernelModel>,
+    pitch: f64,
 ) -> Result<Solved, RenderError> {
-    let boundary = request.boundary;
-    // A display image from the texture, the target and the screen's kernel at one pitch.
-    type Optimiser<'a> =
-        Box<dyn Fn(&Plane, &Plane, &Filter, f64) -> Result<Solved, RenderError> + 'a>;
-    let optimise: Optimiser = match &request.solver {
-        Solver::WaveSearch => Box::new(move |texture, target, screen, pitch| {
-            let (display, induced) =
-                wave_search(texture, target, screen, viewing, p, boundary, pitch)?;
-            Ok(Solved {
-                induced_defocus_d: Some(induced),
-                ..Solved::shown(display)
-            })
-        }),
-        Solver::Tikhonov { prior, lambda } => Box::new(move |_, target, screen, _| {
-            Ok(Solved::shown(tikhonov(
-                target, screen, boundary, *prior, *lambda,
-            )))
-        }),
+    let problem = Problem {
+        target: target.clone(),
+        filter: screen.clone(),
+        boundary: request.boundary,
+        tv: request.tv,
+        psi: request.psi,
+    };
+    problem.validate()?;
+    Ok(match &request.solver {
+        Solver::Tikhonov { prior, lambda } => {
+            Solved::shown(tikhonov(target, screen, request.boundary, *prior, *lambda))
+        }
         Solver::Admm {
             psi,
             tv,
             options,
             warm_start,
-        } => Box::new(move |_, target, screen, _| {
+        } => {
             let problem = Problem {
-                target: target.clone(),
-                filter: screen.clone(),
-                boundary,
-                tv: *tv,
                 psi: *psi,
+                tv: *tv,
+                ..problem
             };
-            problem.validate()?;
-            let start = warm_start
-                .then(|| tikhonov(target, screen, boundary, Prior::Gradient, psi.max(1e-4)));
+            let start = warm_start.then(|| {
+                tikhonov(
+                    target,
+                    screen,
+                    request.boundary,
+                    Prior::Gradient,
+                    psi.max(1e-4),
+                )
+            });
             let report: SolveReport = admm(&problem, options, start.as_ref())?;
             let objective = (*psi == request.psi && *tv == request.tv).then_some(report.objective);
-            Ok(Solved {
+            Solved {
                 display: report.display,
                 objective,
                 iterations: report.iterations,
@@ -526,27 +547,28 @@ fn solve_display(
                     .is_finite()
                     .then_some(report.relative_gap),
                 induced_defocus_d: None,
-            })
-        }),
-    };
-    let block = request.pixel_block;
-    if block == 1 {
-        return optimise(texture, target, screen, viewing.pitch_arcmin);
-    }
-    // Simulated pixels: the problem posed and solved at their pitch, shown in blocks.
-    let coarse_pitch = viewing.pitch_arcmin * block as f64;
-    let (coarse_screen, coarse_model) =
-        viewing.screen_kernel_and_model(p, coarse_pitch, request.eye_focus_d)?;
-    kernels.push(coarse_model);
-    let coarse = optimise(
-        &block_average(texture, block),
-        &block_average(target, block),
-        &coarse_screen,
-        coarse_pitch,
-    )?;
-    Ok(Solved {
-        display: replicate_up(&coarse.display, block, texture.nrows(), texture.ncols()),
-        ..coarse
+            }
+        }
+        Solver::WaveSearch => {
+            let texture = if request.pixel_block > 1 {
+                block_average(texture, request.pixel_block)
+            } else {
+                texture.clone()
+            };
+            let (display, induced) = wave_search(
+                &texture,
+                target,
+                screen,
+                viewing,
+                p,
+                request.boundary,
+                pitch,
+            )?;
+            Solved {
+                induced_defocus_d: Some(induced),
+                ..Solved::shown(display)
+            }
+        }
     })
 }
 
@@ -555,8 +577,7 @@ fn solve_display(
 const SEARCH_CROP: usize = 256;
 
 /// The paper's wave-optics method: per primary, `D = k(d_ind) ∗ T` with the `d_ind` whose
-/// retinal image `k_screen ∗ D` is closest to the target (grid, then golden section), all
-/// at `pitch` (for simulated pixels: the texture, target and kernels at their pitch).
+/// retinal image `k_screen ∗ D` is closest to the target (grid, then golden section).
 fn wave_search(
     texture: &Plane,
     target: &Plane,
@@ -614,37 +635,6 @@ fn wave_search(
     let display =
         clipped(&Convolver::new(texture.nrows(), texture.ncols(), &k, boundary).apply(texture));
     Ok((display, induced))
-}
-
-/// Mean over `block × block` tiles (the last tiles may be partial).
-pub fn block_average(plane: &Plane, block: usize) -> Plane {
-    let (h, w) = (plane.nrows().div_ceil(block), plane.ncols().div_ceil(block));
-    Plane::from_shape_fn((h, w), |(r, c)| {
-        let mut sum = 0.0f64;
-        let mut n = 0usize;
-        for rr in r * block..((r + 1) * block).min(plane.nrows()) {
-            for cc in c * block..((c + 1) * block).min(plane.ncols()) {
-                sum += f64::from(plane[[rr, cc]]);
-                n += 1;
-            }
-        }
-        (sum / n as f64) as f32
-    })
-}
-
-/// Each coarse pixel shown as a `block × block` tile, cropped to `h × w`.
-pub fn replicate_up(coarse: &Plane, block: usize, h: usize, w: usize) -> Plane {
-    Plane::from_shape_fn((h, w), |(r, c)| coarse[[r / block, c / block]])
-}
-
-/// Simulated pixels of `block` native pixels (the resolution experiment).
-pub fn pixelate(plane: &Plane, block: usize) -> Plane {
-    replicate_up(
-        &block_average(plane, block),
-        block,
-        plane.nrows(),
-        plane.ncols(),
-    )
 }
 
 #[cfg(test)]

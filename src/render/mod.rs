@@ -8,6 +8,7 @@ pub mod hard_cases;
 pub mod layered;
 pub mod methods;
 pub mod objective;
+pub mod pixels;
 pub mod plane;
 pub mod reference;
 pub mod report;

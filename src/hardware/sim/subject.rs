@@ -337,7 +337,7 @@ mod tests {
     use crate::optics::lca::lca_d;
     use crate::optics::pillbox::pillbox;
     use crate::render::conv::{Boundary, convolve_direct};
-    use crate::render::methods::pixelate;
+    use crate::render::pixels::pixelate;
     use crate::render::plane::{Filter, Plane};
     use crate::render::scene::noise_texture;
 
