@@ -431,11 +431,36 @@ fn a_monitor_address_or_drill_out_of_range_is_refused_before_a_session_starts() 
 }
 
 /// A rig whose pitch was measured at the screen renders for the lenses' magnification at
-/// one demand: a protocol fixating elsewhere is refused before anything is created.
+/// one demand: a protocol fixating elsewhere is refused before anything is created. The
+/// test builds its own tiny set (a clean clone has none built).
 #[test]
 fn a_protocol_fixating_away_from_the_rigs_viewed_at_d_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let hardware = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware");
+    std::fs::write(
+        dir.path().join("tiny.toml"),
+        format!(
+            "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n\
+             [scene]\nkind = \"texture\"\nseed = 1\n\n[solver]\nmethod = \"admm\"\niterations = 5\n\n\
+             [[group]]\nname = \"g\"\nmethods = [\"chromablur\"]\ndeltas_d = [1.0]\n",
+            hardware.join("sim-rig.toml").display()
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("protocol.toml"),
+        "name = \"p\"\nstimuli = \"tiny.toml\"\nseed = 5\nfixation_d = 1.5\ntrials = 1\n\n\
+         [timing]\nfixation_s = 1.0\nstimulus_s = 1.0\nblank_s = 1.0\n\n\
+         [[condition]]\nname = \"open\"\nkind = \"rendered\"\nmethod = \"chromablur\"\n\
+         deltas_d = [1.0]\nrepeats = 1\n",
+    )
+    .unwrap();
+    let built = accom()
+        .current_dir(dir.path())
+        .args(["stimuli", "build", "tiny.toml"])
+        .output()
+        .unwrap();
+    assert!(built.status.success(), "{built:?}");
     let rig = std::fs::read_to_string(hardware.join("sim-rig.toml"))
         .unwrap()
         .replacen(
@@ -453,7 +478,8 @@ fn a_protocol_fixating_away_from_the_rigs_viewed_at_d_is_refused() {
     let out = dir.path().join("sessions");
     let refused_run = || {
         let run = accom()
-            .args(["run", "protocols/demo.toml", "--subject", "s", "--rig"])
+            .current_dir(dir.path())
+            .args(["run", "protocol.toml", "--subject", "s", "--rig"])
             .arg(&rig_path)
             .arg("--out")
             .arg(&out)
@@ -469,7 +495,7 @@ fn a_protocol_fixating_away_from_the_rigs_viewed_at_d_is_refused() {
         text.contains("fixation_d") && text.contains("viewed_at_d = 2 D"),
         "{text}"
     );
-    // At the fixation distance the pitch is right for the protocol, but the demo set was
+    // At the fixation distance the pitch is right for the protocol, but the set was
     // rendered for 1.1 arcmin at the eye: refused until it is built with this rig.
     let rig = std::fs::read_to_string(&rig_path)
         .unwrap()
