@@ -288,21 +288,25 @@ fn combing_index(view: &FrameView, roi: &Circle) -> f64 {
     // Rows of one field (every other row) against both fields' neighbours: the ratio is
     // the same at half the cost; large pupils take every fourth row (still one field).
     let row_step = if y1.saturating_sub(y0) > 160 { 4 } else { 2 };
+    if x1 <= x0 || y1 <= y0 {
+        return 1.0;
+    }
+    // The region and the two pixels around it that the differences reach, read once.
+    let (xs, ys) = (x0 - 2..x1 + 2, y0 - 2..y1 + 2);
+    let stride = xs.len();
+    let mut region = Vec::with_capacity(stride * ys.len());
+    view.window(xs, ys, &mut region);
+    let pixel = |x: usize, y: usize| region[(y + 2 - y0) * stride + x + 2 - x0];
     let row_mean = |x: usize, y: usize| {
-        (view.pixel(x - 2, y)
-            + view.pixel(x - 1, y)
-            + view.pixel(x, y)
-            + view.pixel(x + 1, y)
-            + view.pixel(x + 2, y))
-            / 5.0
+        (pixel(x - 2, y) + pixel(x - 1, y) + pixel(x, y) + pixel(x + 1, y) + pixel(x + 2, y)) / 5.0
     };
     for y in (y0..y1).step_by(row_step) {
         for x in (x0..x1).step_by(2) {
-            let v = view.pixel(x, y);
-            let edge = (view.pixel(x + 1, y) - view.pixel(x - 1, y)).abs();
+            let v = pixel(x, y);
+            let edge = (pixel(x + 1, y) - pixel(x - 1, y)).abs();
             if edge >= 0.08 {
-                cross += f64::from((v - 0.5 * (view.pixel(x, y - 1) + view.pixel(x, y + 1))).abs());
-                same += f64::from((v - 0.5 * (view.pixel(x, y - 2) + view.pixel(x, y + 2))).abs());
+                cross += f64::from((v - 0.5 * (pixel(x, y - 1) + pixel(x, y + 1))).abs());
+                same += f64::from((v - 0.5 * (pixel(x, y - 2) + pixel(x, y + 2))).abs());
             }
             if x % 6 == x0 % 6 {
                 let m = row_mean(x, y);

@@ -208,23 +208,11 @@ struct Neighbours {
     ghost_r: Option<f64>,
 }
 
-/// Where a ridge of width `sigma` peaks on `profile` (samples at `r0 + j·step`): least
-/// squares of a constant, a slope (when no edge is in the window), the pupil edge's rise
-/// (an erf), the ghost's ridge and the ring's ridge (Gaussians of width `sigma`), the
-/// ring's centre by golden-section search over `around ± reach`. `None` when the best
-/// ridge is fainter than `least` or at the search's end.
-fn ridge_in_model(
-    profile: &[f32],
-    (r0, step): (f64, f64),
-    sigma: f64,
-    near: Neighbours,
-    (around, reach): (f64, f64),
-    least: f32,
-) -> Option<f64> {
-    let n = profile.len();
-    let r: Vec<f64> = (0..n).map(|j| r0 + j as f64 * step).collect();
-    let middle = r0 + 0.5 * (n as f64 - 1.0) * step;
-    // The fixed basis functions: constant, then slope or edge, then the ghost.
+/// The fixed basis functions of [`ridge_in_model`] on the samples `r`: a constant, then a
+/// slope or the edge's rise, then the ghost's ridge.
+fn fixed_basis(r: &[f64], step: f64, sigma: f64, near: Neighbours) -> Vec<Vec<f64>> {
+    let n = r.len();
+    let middle = 0.5 * (r[0] + r[n - 1]);
     let mut fixed: Vec<Vec<f64>> = vec![vec![1.0; n]];
     match near.edge {
         Some((edge_r, edge_sd)) => fixed.push(
@@ -238,48 +226,106 @@ fn ridge_in_model(
         let inv = 1.0 / (2.0 * sigma * sigma);
         fixed.push(r.iter().map(|x| (-(x - g).powi(2) * inv).exp()).collect());
     }
-    let k = fixed.len() + 1;
-    let y: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
-    let yy: f64 = y.iter().map(|v| v * v).sum();
-    // The fixed part of the normal equations, once.
-    let mut base = [[0.0f64; 5]; 5];
-    let mut base_b = [0.0f64; 5];
-    for i in 0..k - 1 {
-        base_b[i] = fixed[i].iter().zip(&y).map(|(p, v)| p * v).sum();
-        for j in 0..k - 1 {
-            base[i][j] = fixed[i].iter().zip(&fixed[j]).map(|(p, q)| p * q).sum();
+    fixed
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| p * q).sum()
+}
+
+/// The ring's ridge on a profile, its place free: the least-squares fit of the fixed basis
+/// and a Gaussian ridge at `mu`. The fixed columns are made orthonormal once (modified
+/// Gram–Schmidt) and the profile's fixed part taken away, so each trial place costs the
+/// ridge's projections rather than a 5×5 solve (the golden section tries 20 of them).
+struct RidgeModel {
+    r0: f64,
+    step: f64,
+    sigma: f64,
+    basis: Vec<Vec<f64>>,
+    /// The profile less its fixed part, and its sum of squares.
+    rest: Vec<f64>,
+    rest_ss: f64,
+    ridge: Vec<f64>,
+}
+
+impl RidgeModel {
+    /// `None` when the fixed basis is degenerate on these samples.
+    fn new(profile: &[f32], (r0, step): (f64, f64), sigma: f64, near: Neighbours) -> Option<Self> {
+        let n = profile.len();
+        if n < 2 {
+            return None;
         }
+        let r: Vec<f64> = (0..n).map(|j| r0 + j as f64 * step).collect();
+        let mut basis: Vec<Vec<f64>> = Vec::new();
+        for mut column in fixed_basis(&r, step, sigma, near) {
+            for q in &basis {
+                let d = dot(&column, q);
+                column.iter_mut().zip(q).for_each(|(c, q)| *c -= d * q);
+            }
+            let norm2 = dot(&column, &column);
+            if !(norm2 > 1e-12) {
+                return None;
+            }
+            let inv = norm2.sqrt().recip();
+            column.iter_mut().for_each(|c| *c *= inv);
+            basis.push(column);
+        }
+        let mut rest: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
+        for q in &basis {
+            let d = dot(&rest, q);
+            rest.iter_mut().zip(q).for_each(|(c, q)| *c -= d * q);
+        }
+        Some(RidgeModel {
+            r0,
+            step,
+            sigma,
+            rest_ss: dot(&rest, &rest),
+            rest,
+            basis,
+            ridge: vec![0.0; n],
+        })
     }
-    for (i, row) in base.iter_mut().enumerate().skip(k) {
-        row[i] = 1.0;
-    }
-    let mut ridge = vec![0.0f64; n];
-    // The residual sum of squares and the ring ridge's amplitude with it at `mu`.
-    let mut fit = |mu: f64| -> Option<(f64, f64)> {
+
+    /// The residual sum of squares and the ridge's amplitude with the ridge at `mu`.
+    fn fit(&mut self, mu: f64) -> Option<(f64, f64)> {
         // The Gaussian along the samples by its ratio recurrence: three exponentials, not
         // one a sample.
-        let inv = 1.0 / (2.0 * sigma * sigma);
+        let (r0, step) = (self.r0, self.step);
+        let inv = 1.0 / (2.0 * self.sigma * self.sigma);
         let mut g = (-(r0 - mu).powi(2) * inv).exp();
         let mut ratio = (-(2.0 * (r0 - mu) * step + step * step) * inv).exp();
         let factor = (-2.0 * step * step * inv).exp();
-        for v in ridge.iter_mut() {
+        for v in self.ridge.iter_mut() {
             *v = g;
             g *= ratio;
             ratio *= factor;
         }
-        let (mut m, mut b) = (base, base_b);
-        let last = k - 1;
-        b[last] = ridge.iter().zip(&y).map(|(p, v)| p * v).sum();
-        m[last][last] = ridge.iter().map(|p| p * p).sum();
-        for (j, column) in fixed.iter().enumerate() {
-            let cross: f64 = column.iter().zip(&ridge).map(|(p, q)| p * q).sum();
-            m[last][j] = cross;
-            m[j][last] = cross;
+        // The ridge's part outside the fixed span, and its projection on the profile's.
+        let along: f64 = self.basis.iter().map(|q| dot(&self.ridge, q).powi(2)).sum();
+        let apart = dot(&self.ridge, &self.ridge) - along;
+        if !(apart > 1e-12) {
+            return None;
         }
-        let coef = super::ellipse_fit::solve5(m, b)?;
-        let explained: f64 = coef.iter().zip(&b).take(k).map(|(c, v)| c * v).sum();
-        Some((yy - explained, coef[last]))
-    };
+        let shared = dot(&self.ridge, &self.rest);
+        Some((self.rest_ss - shared * shared / apart, shared / apart))
+    }
+}
+
+/// Where a ridge of width `sigma` peaks on `profile` (samples at `r0 + j·step`): least
+/// squares of a constant, a slope (when no edge is in the window), the pupil edge's rise
+/// (an erf), the ghost's ridge and the ring's ridge (Gaussians of width `sigma`), the
+/// ring's centre by golden-section search over `around ± reach`. `None` when the best
+/// ridge is fainter than `least` or at the search's end.
+fn ridge_in_model(
+    profile: &[f32],
+    samples_at: (f64, f64),
+    sigma: f64,
+    near: Neighbours,
+    (around, reach): (f64, f64),
+    least: f32,
+) -> Option<f64> {
+    let mut model = RidgeModel::new(profile, samples_at, sigma, near)?;
+    let mut fit = |mu: f64| model.fit(mu);
     let mut ss = |mu: f64| fit(mu).map_or(f64::INFINITY, |f| f.0);
     let (mut lo, mut hi) = (around - reach, around + reach);
     let golden = 0.5 * (5f64.sqrt() - 1.0);
@@ -633,6 +679,89 @@ mod tests {
         };
         let mu = ridge_in_model(&profile, (r0, step), 2.5, with_ghost, (40.5, 1.5), 0.01).unwrap();
         assert!((mu - 40.0).abs() < 0.02, "{mu}");
+    }
+
+    /// The reference of [`RidgeModel::fit`]: the full normal equations solved at `mu`.
+    fn ridge_fit_by_solve(
+        profile: &[f32],
+        (r0, step): (f64, f64),
+        sigma: f64,
+        near: Neighbours,
+        mu: f64,
+    ) -> Option<(f64, f64)> {
+        let r: Vec<f64> = (0..profile.len()).map(|j| r0 + j as f64 * step).collect();
+        let mut columns = fixed_basis(&r, step, sigma, near);
+        columns.push(
+            r.iter()
+                .map(|x| (-(x - mu).powi(2) / (2.0 * sigma * sigma)).exp())
+                .collect(),
+        );
+        let y: Vec<f64> = profile.iter().map(|v| f64::from(*v)).collect();
+        let k = columns.len();
+        let (mut m, mut b) = ([[0.0f64; 5]; 5], [0.0f64; 5]);
+        for i in 0..5 {
+            if i >= k {
+                m[i][i] = 1.0;
+                continue;
+            }
+            b[i] = dot(&columns[i], &y);
+            for j in 0..k {
+                m[i][j] = dot(&columns[i], &columns[j]);
+            }
+        }
+        let coef = super::super::ellipse_fit::solve5(m, b)?;
+        let explained: f64 = coef.iter().zip(&b).take(k).map(|(c, v)| c * v).sum();
+        Some((dot(&y, &y) - explained, coef[k - 1]))
+    }
+
+    #[test]
+    fn the_projected_ridge_fit_equals_the_full_solve() {
+        // Noisy profiles with a ridge, a slope or an edge, with and without a ghost, and
+        // trial places across the window and beyond it.
+        let (r0, step) = (30.0, 0.25);
+        for (case, near) in [
+            (None, None),
+            (Some((44.0, 2.0)), None),
+            (None, Some(43.0)),
+            (Some((45.0, 0.5)), Some(36.0)),
+        ]
+        .into_iter()
+        .map(|(edge, ghost_r)| Neighbours { edge, ghost_r })
+        .enumerate()
+        {
+            let profile: Vec<f32> = (0..61)
+                .map(|j| {
+                    let r = r0 + j as f64 * step;
+                    let noise = ((j * 7919 + case * 104_729) % 101) as f64 / 101.0 - 0.5;
+                    (0.2 + 0.08 * (-(r - 39.0f64).powi(2) / 12.5).exp() + 0.01 * noise) as f32
+                })
+                .collect();
+            let mut model = RidgeModel::new(&profile, (r0, step), 2.5, near).expect("a basis");
+            for mu in [25.0, 33.3, 38.0, 39.0, 40.7, 44.0, 52.0] {
+                let (ss, amplitude) = model.fit(mu).expect("a fit");
+                let (ss_ref, amplitude_ref) =
+                    ridge_fit_by_solve(&profile, (r0, step), 2.5, near, mu).expect("a solve");
+                assert!(
+                    (ss - ss_ref).abs() < 1e-9 * (1.0 + ss_ref),
+                    "case {case} mu {mu}: {ss} vs {ss_ref}"
+                );
+                assert!(
+                    (amplitude - amplitude_ref).abs() < 1e-7 * (1.0 + amplitude_ref.abs()),
+                    "case {case} mu {mu}: {amplitude} vs {amplitude_ref}"
+                );
+            }
+        }
+        // A ridge far outside the window is no ridge: both refuse, or agree on nothing seen.
+        let flat = vec![0.2f32; 20];
+        let plain = Neighbours {
+            edge: None,
+            ghost_r: None,
+        };
+        assert!(
+            RidgeModel::new(&flat, (r0, step), 2.5, plain)
+                .and_then(|mut m| m.fit(400.0))
+                .is_none()
+        );
     }
 
     #[test]

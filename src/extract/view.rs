@@ -28,11 +28,30 @@ impl<'a> FrameView<'a> {
         }
     }
 
-    #[inline(always)]
-    fn at(&self, i: usize) -> f32 {
-        match self.pixels {
-            Pixels::U8(p) => f32::from(p[i]) * (1.0 / 255.0),
-            Pixels::U16(p) => f32::from(p[i]) * (1.0 / 65535.0),
+    /// Raw pixels (0..1) of columns `xs` and rows `ys`, row by row, into `out`: for loops
+    /// that read most pixels of a region several times (one dispatch on the format per
+    /// row, not per read).
+    pub fn window(
+        &self,
+        xs: std::ops::Range<usize>,
+        ys: std::ops::Range<usize>,
+        out: &mut Vec<f32>,
+    ) {
+        out.clear();
+        for y in ys {
+            let row = y * self.width;
+            match self.pixels {
+                Pixels::U8(p) => out.extend(
+                    p[row + xs.start..row + xs.end]
+                        .iter()
+                        .map(|v| f32::from(*v) * (1.0 / 255.0)),
+                ),
+                Pixels::U16(p) => out.extend(
+                    p[row + xs.start..row + xs.end]
+                        .iter()
+                        .map(|v| f32::from(*v) * (1.0 / 65535.0)),
+                ),
+            }
         }
     }
 
@@ -128,11 +147,6 @@ impl<'a> FrameView<'a> {
         let xr = x_sq / self.pixel_aspect - 0.5;
         let yr = y - 0.5;
         xr >= 0.0 && yr >= 0.0 && (xr as usize) + 1 < self.width && (yr as usize) + 1 < self.height
-    }
-
-    /// One raw pixel, 0..1.
-    pub fn pixel(&self, x: usize, y: usize) -> f32 {
-        self.at(y * self.width + x)
     }
 
     fn masked(&self, x: usize, y: usize) -> bool {
