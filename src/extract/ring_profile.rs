@@ -263,7 +263,7 @@ impl RidgeModel {
                 column.iter_mut().zip(q).for_each(|(c, q)| *c -= d * q);
             }
             let norm2 = dot(&column, &column);
-            if !(norm2 > 1e-12) {
+            if norm2.is_nan() || norm2 <= 1e-12 {
                 return None;
             }
             let inv = norm2.sqrt().recip();
@@ -303,7 +303,7 @@ impl RidgeModel {
         // The ridge's part outside the fixed span, and its projection on the profile's.
         let along: f64 = self.basis.iter().map(|q| dot(&self.ridge, q).powi(2)).sum();
         let apart = dot(&self.ridge, &self.ridge) - along;
-        if !(apart > 1e-12) {
+        if apart.is_nan() || apart <= 1e-12 {
             return None;
         }
         let shared = dot(&self.ridge, &self.rest);
