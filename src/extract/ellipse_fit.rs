@@ -84,11 +84,24 @@ struct Shape {
     sin: f64,
     inv_a2: f64,
     inv_b2: f64,
+    /// Semi-axes, mean radius, and the direction of the elongation `(e₁, e₂) / |e|`
+    /// (`(1, 0)` at a circle, where the angle is 0): for the gradient.
+    semi_major: f64,
+    semi_minor: f64,
+    mean_r: f64,
+    cos2: f64,
+    sin2: f64,
 }
 
 impl Shape {
     fn of(p: &Params) -> Self {
         let e = to_ellipse(p);
+        let m = p[3].hypot(p[4]);
+        let (cos2, sin2) = if m > 0.0 {
+            (p[3] / m, p[4] / m)
+        } else {
+            (1.0, 0.0)
+        };
         Shape {
             cx: e.cx,
             cy: e.cy,
@@ -96,7 +109,57 @@ impl Shape {
             sin: e.angle_rad.sin(),
             inv_a2: 1.0 / (e.semi_major * e.semi_major),
             inv_b2: 1.0 / (e.semi_minor * e.semi_minor),
+            semi_major: e.semi_major,
+            semi_minor: e.semi_minor,
+            mean_r: p[2],
+            cos2,
+            sin2,
         }
+    }
+
+    /// The residual and its gradient over the five parameters, by the chain rule through
+    /// the semi-axes and the angle (`r = ρ − ρ/√Q`, `Q = u²/a² + v²/b²`). The angle's
+    /// derivative over `e` has a `1/|e|` that the `a² − b²` of `∂Q/∂θ` cancels, so the
+    /// gradient stays regular at a circle (where it is `−cos 2φ`, `−sin 2φ`). Zero at the
+    /// centre itself, which says nothing of the ellipse.
+    fn residual_and_gradient(&self, q: Point) -> (f64, [f64; 5]) {
+        let (dx, dy) = (q.0 - self.cx, q.1 - self.cy);
+        let rho = (dx * dx + dy * dy).sqrt();
+        if rho == 0.0 {
+            return (self.residual(q), [0.0; 5]);
+        }
+        let (u, v) = (
+            dx * self.cos + dy * self.sin,
+            -dx * self.sin + dy * self.cos,
+        );
+        let big_q = u * u * self.inv_a2 + v * v * self.inv_b2;
+        let inv_sqrt_q = 1.0 / big_q.sqrt();
+        let residual = rho - rho * inv_sqrt_q;
+        // ∂r/∂Q, and the radial part ∂r/∂ρ.
+        let by_q = 0.5 * rho * inv_sqrt_q * inv_sqrt_q * inv_sqrt_q;
+        let by_rho = 1.0 - inv_sqrt_q;
+        let (ua, vb) = (u * self.inv_a2, v * self.inv_b2);
+        let dq_dx = 2.0 * (ua * self.cos - vb * self.sin);
+        let dq_dy = 2.0 * (ua * self.sin + vb * self.cos);
+        let d_cx = -(by_rho * dx / rho + by_q * dq_dx);
+        let d_cy = -(by_rho * dy / rho + by_q * dq_dy);
+        let (a, b) = (self.semi_major, self.semi_minor);
+        let d_a = -2.0 * by_q * u * ua / a;
+        let d_b = -2.0 * by_q * v * vb / b;
+        let d_m = d_a - d_b;
+        // ∂r/∂θ · ∂θ/∂e with the 1/|e| cancelled: ∂Q/∂θ = 2uv(1/a² − 1/b²) and
+        // 1/a² − 1/b² = −4R|e|/(a²b²), ∂θ/∂e = (−sin 2θ, cos 2θ) / (2|e|).
+        let turn = by_q * 2.0 * u * v * 2.0 * self.mean_r * self.inv_a2 * self.inv_b2;
+        (
+            residual,
+            [
+                d_cx,
+                d_cy,
+                d_a + d_b,
+                d_m * self.cos2 + turn * self.sin2,
+                d_m * self.sin2 - turn * self.cos2,
+            ],
+        )
     }
 
     /// [`Ellipse::radial_distance`].
@@ -152,7 +215,7 @@ pub(super) fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> 
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
-/// The weighted normal matrix `JᵀWJ` and `JᵀWr` at `p` (central differences), over the
+/// The weighted normal matrix `JᵀWJ` and `JᵀWr` at `p` (the analytic gradient), over the
 /// free parameters; a fixed parameter's row and column are the identity's.
 fn normal_equations(
     points: &[Point],
@@ -160,7 +223,6 @@ fn normal_equations(
     p: &Params,
     free: Free,
 ) -> ([[f64; 5]; 5], [f64; 5]) {
-    const H: f64 = 1e-4;
     let n_free = match free {
         Free::All => 5,
         Free::CentreAndSize => 3,
@@ -168,23 +230,11 @@ fn normal_equations(
     let mut jtj = [[0.0; 5]; 5];
     let mut jtr = [0.0; 5];
     let at = Shape::of(p);
-    let shifted: Vec<(Shape, Shape)> = (0..n_free)
-        .map(|k| {
-            let (mut up, mut down) = (*p, *p);
-            up[k] += H;
-            down[k] -= H;
-            (Shape::of(&up), Shape::of(&down))
-        })
-        .collect();
-    let mut j = [0.0; 5];
     for (q, w) in points.iter().zip(weights) {
         if *w <= 0.0 {
             continue;
         }
-        let r = at.residual(*q);
-        for (k, (up, down)) in shifted.iter().enumerate() {
-            j[k] = (up.residual(*q) - down.residual(*q)) / (2.0 * H);
-        }
+        let (r, j) = at.residual_and_gradient(*q);
         for a in 0..n_free {
             jtr[a] += w * j[a] * r;
             for b in 0..n_free {
@@ -475,6 +525,42 @@ mod tests {
         let se = predicted.iter().sum::<f64>() / n;
         assert!((mean - RING.cx).abs() < 0.02, "{mean}");
         assert!((sd / se - 1.0).abs() < 0.25, "sd {sd} predicted {se}");
+    }
+
+    #[test]
+    fn the_gradient_equals_central_differences_from_circles_to_long_ellipses() {
+        const H: f64 = 1e-5;
+        let mut rng = SplitMix64::new(7);
+        // Exact circles, ellipses a hair from one, and elongated ones at any angle; points
+        // on, inside and outside them, on every side.
+        for p in [
+            [40.0, 30.0, 20.0, 0.0, 0.0],
+            [40.0, 30.0, 20.0, 1e-7, -1e-7],
+            [12.0, -5.0, 35.0, 2.0, 0.5],
+            [0.0, 0.0, 8.0, -1.5, 2.5],
+            [100.0, 80.0, 60.0, 0.3, -9.0],
+        ] {
+            let shape = Shape::of(&p);
+            for _ in 0..40 {
+                let phi = rng.uniform() * std::f64::consts::TAU;
+                let rho = p[2] * (0.5 + rng.uniform());
+                let q = (p[0] + rho * phi.cos(), p[1] + rho * phi.sin());
+                let (r, j) = shape.residual_and_gradient(q);
+                assert!((r - shape.residual(q)).abs() < 1e-12);
+                for k in 0..5 {
+                    let (mut up, mut down) = (p, p);
+                    up[k] += H;
+                    down[k] -= H;
+                    let numeric =
+                        (Shape::of(&up).residual(q) - Shape::of(&down).residual(q)) / (2.0 * H);
+                    assert!(
+                        (j[k] - numeric).abs() < 1e-5,
+                        "{p:?} at {q:?}, parameter {k}: {} vs {numeric}",
+                        j[k]
+                    );
+                }
+            }
+        }
     }
 
     #[test]
