@@ -14,9 +14,8 @@
 //! calibrate` does before it knows the instrument); with one, only the sizes the instrument
 //! produces, which is faster and rejects look-alikes.
 
-use super::candidates::{Candidate, SearchRange, candidates};
 use super::ellipse::Circle;
-use super::pupil::{PupilFailure, PupilFit, Reach, fit_pupil};
+use super::pupil::{Candidate, PupilFailure, PupilFit, Reach, SearchRange, candidates, fit_pupil};
 use super::ring::{RingFailure, RingFit, RingPrior, RingSearch, find_ring};
 use super::view::{BoxSums, FrameView};
 

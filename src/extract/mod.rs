@@ -9,7 +9,6 @@
 pub mod calibrate;
 pub mod calibration;
 pub mod calibration_fit;
-pub mod candidates;
 pub mod columns;
 pub mod detect;
 pub mod ellipse;
