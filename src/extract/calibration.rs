@@ -85,6 +85,19 @@ pub struct Refraction {
     pub axis_deg: f64,
 }
 
+impl Refraction {
+    /// The cylinder as a vector, `C·(cos 2α, sin 2α)`, D: two cylinders differ by the
+    /// distance between their vectors whatever their axes (minus twice the power vector's
+    /// J0 and J45).
+    pub fn cylinder_vector_d(&self) -> (f64, f64) {
+        let twice_axis = 2.0 * self.axis_deg.to_radians();
+        (
+            self.cylinder_d * twice_axis.cos(),
+            self.cylinder_d * twice_axis.sin(),
+        )
+    }
+}
+
 impl Calibration {
     /// Scales used by the temporal rules when no calibration is given (typical of
     /// WV-500 video digitised at 640×480: 38 px/mm, 5 px per dioptre).

@@ -154,6 +154,12 @@ pub enum Detail {
     PupilOutlier {
         mm: f64,
     },
+    /// The cylinder (as a vector) this far from the clip's median, beyond the limit
+    /// (`outlier`).
+    CylinderOutlier {
+        d: f64,
+        limit_d: f64,
+    },
     /// The file could not be read (`unreadable`).
     Unreadable,
     /// The frame's size differs from the clip's first frame (`unreadable`).
@@ -183,6 +189,7 @@ impl Detail {
             Detail::NearBlink => "within_blink_margin",
             Detail::RefractionOutlier { .. } => "refraction_off_running_median",
             Detail::PupilOutlier { .. } => "pupil_off_running_median",
+            Detail::CylinderOutlier { .. } => "cylinder_off_clip_median",
             Detail::Unreadable => "unreadable_file",
             Detail::OtherSize { .. } => "frame_size_differs",
         }
@@ -228,6 +235,9 @@ impl Detail {
             Detail::PupilOutlier { mm } => {
                 format!("pupil {mm:+.2} mm from the running median of its neighbours")
             }
+            Detail::CylinderOutlier { d, limit_d } => format!(
+                "cylinder {d:.2} D from the clip's median (limit {limit_d:.2} D): an eye's astigmatism does not change like that within a session"
+            ),
             Detail::Unreadable => "the file could not be read".into(),
             Detail::OtherSize { width, height } => {
                 format!("the frame is {width}×{height}, unlike the clip's first frame")

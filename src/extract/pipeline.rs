@@ -275,6 +275,10 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
                     .detection
                     .and_then(|d| d.ring)
                     .map(|g| scale.refraction(&g.ellipse).m_d),
+                cylinder_vector_d: r
+                    .detection
+                    .and_then(|d| d.ring)
+                    .map(|g| scale.refraction(&g.ellipse).cylinder_vector_d()),
                 pupil_mm: pupil.map(|p| scale.pupil_mm(p.ellipse.mean_diameter())),
             }
         })

@@ -2,8 +2,10 @@
 //! frame's two fields, or between two frames (then both go), judged field by field on the
 //! ring's centre against the local drift; a ring whose size
 //! changes between the fields (a lens swapped during the frame); frames within a guard
-//! margin of a blink; and refraction or pupil size far from the running median of the
-//! neighbouring valid frames.
+//! margin of a blink; a cylinder far from the clip's (an eye's astigmatism hardly changes
+//! within a session; a ring fit that took part of a lid's margin for the ring changes it
+//! by a dioptre or more, and a run of such frames fools a running median); and refraction
+//! or pupil size far from the running median of the neighbouring valid frames.
 //!
 //! Movement is judged against what the measurements can tell: a move must exceed four
 //! standard errors of the two fits and a floor, after taking away the clip's median field
@@ -33,6 +35,9 @@ pub struct QualityOptions {
     pub outlier_mm: f64,
     /// Half-width of the running median window.
     pub median_half_window_s: f64,
+    /// The least distance of a frame's cylinder vector from the clip's median that
+    /// rejects it, D (the limit grows to five standard deviations of the clip's scatter).
+    pub cylinder_change_d: f64,
 }
 
 impl Default for QualityOptions {
@@ -45,6 +50,7 @@ impl Default for QualityOptions {
             outlier_d: 0.5,
             outlier_mm: 0.4,
             median_half_window_s: 0.25,
+            cylinder_change_d: 1.0,
         }
     }
 }
@@ -99,6 +105,8 @@ pub struct TemporalInput {
     /// standard error.
     pub field_change_d: Option<(f64, f64)>,
     pub refraction_d: Option<f64>,
+    /// The cylinder as a vector (see `Refraction::cylinder_vector_d`), D.
+    pub cylinder_vector_d: Option<(f64, f64)>,
     pub pupil_mm: Option<f64>,
 }
 
@@ -323,6 +331,7 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
             }
         }
     }
+    cylinder_outliers(frames, options, &mut verdicts);
     // Outliers against the running median of the still-valid neighbours.
     let valid: Vec<usize> = (0..frames.len())
         .filter(|i| verdicts[*i].reason == Reason::Ok)
@@ -364,6 +373,34 @@ pub fn apply(frames: &[TemporalInput], options: &QualityOptions) -> Vec<Verdict>
     verdicts
 }
 
+/// Valid frames whose cylinder vector is far from the median of the clip's valid frames:
+/// further than `cylinder_change_d` and than five standard deviations of the clip's
+/// scatter (from the median distance: for a round 2-D normal scatter it is 1.18 σ).
+fn cylinder_outliers(frames: &[TemporalInput], options: &QualityOptions, verdicts: &mut [Verdict]) {
+    let valid: Vec<(usize, (f64, f64))> = frames
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| verdicts[*i].reason == Reason::Ok)
+        .filter_map(|(i, f)| Some((i, f.cylinder_vector_d?)))
+        .collect();
+    if valid.len() < 10 {
+        return;
+    }
+    let centre = (
+        median(&mut valid.iter().map(|(_, c)| c.0).collect::<Vec<_>>()),
+        median(&mut valid.iter().map(|(_, c)| c.1).collect::<Vec<_>>()),
+    );
+    let mut distances: Vec<f64> = valid.iter().map(|(_, c)| distance(*c, centre)).collect();
+    let sigma_d = median(&mut distances) / 1.1774;
+    let limit_d = options.cylinder_change_d.max(5.0 * sigma_d);
+    for (i, c) in valid {
+        let d = distance(c, centre);
+        if d > limit_d {
+            verdicts[i] = Verdict::new(Reason::Outlier, Detail::CylinderOutlier { d, limit_d });
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,9 +425,40 @@ mod tests {
                 }),
                 field_change_d: Some((0.0, 0.02)),
                 refraction_d: Some(-1.0),
+                // An astigmatic eye's cylinder, measured with a little noise.
+                cylinder_vector_d: Some((-0.8 + 0.03 * ((i * 7) % 5) as f64, 0.3)),
                 pupil_mm: Some(5.0),
             })
             .collect()
+    }
+
+    #[test]
+    fn a_run_of_frames_whose_cylinder_turned_is_rejected_and_only_those() {
+        let mut f = steady(60);
+        // Eight frames in a row whose ring fit took a lid's margin for part of the ring:
+        // the cylinder turned by 90° (a run a running median would follow).
+        for x in &mut f[30..38] {
+            x.cylinder_vector_d = Some((0.8, -0.2));
+        }
+        let v = apply(&f, &QualityOptions::default());
+        for (i, v) in v.iter().enumerate() {
+            let expected = if (30..38).contains(&i) {
+                "cylinder_off_clip_median"
+            } else {
+                ""
+            };
+            assert_eq!(v.detail.code(), expected, "frame {i}: {v:?}");
+        }
+        // A noisy clip (0.3 D of scatter) widens the limit past the floor: a frame 1.2 D
+        // off is within five standard deviations.
+        let mut noisy = steady(60);
+        for (i, x) in noisy.iter_mut().enumerate() {
+            let (c, s) = ((i as f64 * 2.4).cos(), (i as f64 * 2.4).sin());
+            x.cylinder_vector_d = Some((-0.8 + 0.35 * c, 0.3 + 0.35 * s));
+        }
+        noisy[20].cylinder_vector_d = Some((-0.8 + 1.2, 0.3));
+        let v = apply(&noisy, &QualityOptions::default());
+        assert!(v.iter().all(|v| v.reason == Reason::Ok), "{v:?}");
     }
 
     #[test]
