@@ -12,6 +12,9 @@
 //! offset (a capture card may offset its fields by a fraction of a line). Which field is
 //! exposed first is not assumed: between frames the nearest pair of fields counts (in a
 //! movement the fields next to each other in time are the nearest).
+//!
+//! Past 600 lines with its tests: one job, the verdicts only a clip's sequence can give;
+//! the rules share the frames' timeline and each one's test builds the same steady clip.
 
 use super::{Detail, Reason, Verdict};
 use crate::base::robust::median;
