@@ -244,6 +244,10 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
         .map(|r| {
             let pupil = r.detection.and_then(|d| d.pupil);
             let fields = r.detection.and_then(|d| d.ring).and_then(|g| g.fields);
+            let refraction = r
+                .detection
+                .and_then(|d| d.ring)
+                .map(|g| scale.refraction(&g.ellipse));
             let mm = scale.px_per_mm;
             TemporalInput {
                 t_s: r.t_s,
@@ -271,14 +275,8 @@ pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
                             / scale.ring_slope_px_per_d.abs(),
                     )
                 }),
-                refraction_d: r
-                    .detection
-                    .and_then(|d| d.ring)
-                    .map(|g| scale.refraction(&g.ellipse).m_d),
-                cylinder_vector_d: r
-                    .detection
-                    .and_then(|d| d.ring)
-                    .map(|g| scale.refraction(&g.ellipse).cylinder_vector_d()),
+                refraction_d: refraction.map(|f| f.m_d),
+                cylinder_vector_d: refraction.map(|f| f.cylinder_vector_d()),
                 pupil_mm: pupil.map(|p| scale.pupil_mm(p.ellipse.mean_diameter())),
             }
         })

@@ -393,11 +393,10 @@ fn cylinder_outliers(frames: &[TemporalInput], options: &QualityOptions, verdict
         median(&mut valid.iter().map(|(_, c)| c.0).collect::<Vec<_>>()),
         median(&mut valid.iter().map(|(_, c)| c.1).collect::<Vec<_>>()),
     );
-    let mut distances: Vec<f64> = valid.iter().map(|(_, c)| distance(*c, centre)).collect();
-    let sigma_d = median(&mut distances) / 1.1774;
+    let distances: Vec<f64> = valid.iter().map(|(_, c)| distance(*c, centre)).collect();
+    let sigma_d = median(&mut distances.clone()) / 1.1774;
     let limit_d = options.cylinder_change_d.max(5.0 * sigma_d);
-    for (i, c) in valid {
-        let d = distance(c, centre);
+    for ((i, _), d) in valid.into_iter().zip(distances) {
         if d > limit_d {
             verdicts[i] = Verdict::new(Reason::Outlier, Detail::CylinderOutlier { d, limit_d });
         }

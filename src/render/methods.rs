@@ -23,7 +23,7 @@ use super::RenderError;
 use super::admm::{AdmmOptions, SolveReport, admm};
 use super::conv::{Boundary, Convolver};
 use super::layered::{Layer, layered_blur};
-use super::objective::Problem;
+use super::objective::{Problem, validate_target};
 use super::pixels::{block_average, pixelate, replicate_up};
 use super::plane::{Filter, Plane, Rgb, clipped, first_non_finite, rms_diff};
 use super::tikhonov::{Prior, tikhonov};
@@ -504,14 +504,7 @@ fn solve(
     request: &RenderRequest,
     pitch: f64,
 ) -> Result<Solved, RenderError> {
-    let problem = Problem {
-        target: target.clone(),
-        filter: screen.clone(),
-        boundary: request.boundary,
-        tv: request.tv,
-        psi: request.psi,
-    };
-    problem.validate()?;
+    validate_target(target, request.psi)?;
     Ok(match &request.solver {
         Solver::Tikhonov { prior, lambda } => {
             Solved::shown(tikhonov(target, screen, request.boundary, *prior, *lambda))
@@ -523,9 +516,11 @@ fn solve(
             warm_start,
         } => {
             let problem = Problem {
-                psi: *psi,
+                target: target.clone(),
+                filter: screen.clone(),
+                boundary: request.boundary,
                 tv: *tv,
-                ..problem
+                psi: *psi,
             };
             let start = warm_start.then(|| {
                 tikhonov(
@@ -550,20 +545,15 @@ fn solve(
             }
         }
         Solver::WaveSearch => {
+            let coarse_texture;
             let texture = if request.pixel_block > 1 {
-                block_average(texture, request.pixel_block)
+                coarse_texture = block_average(texture, request.pixel_block);
+                &coarse_texture
             } else {
-                texture.clone()
+                texture
             };
-            let (display, induced) = wave_search(
-                &texture,
-                target,
-                screen,
-                viewing,
-                p,
-                request.boundary,
-                pitch,
-            )?;
+            let (display, induced) =
+                wave_search(texture, target, screen, viewing, p, request.boundary, pitch)?;
             Solved {
                 induced_defocus_d: Some(induced),
                 ..Solved::shown(display)

@@ -18,27 +18,33 @@ pub struct Problem {
     pub psi: f64,
 }
 
+/// Refuses what no solver can use: a non-finite or empty target, a bad ψ. A function of
+/// the parts, so a solver that needs no [`Problem`] checks them without building one.
+pub fn validate_target(target: &Plane, psi: f64) -> Result<(), RenderError> {
+    if let Some(i) = first_non_finite(target) {
+        return Err(RenderError::NonFinite {
+            what: "target",
+            index: i,
+        });
+    }
+    if target.is_empty() {
+        return Err(RenderError::EmptyImage);
+    }
+    if !(psi.is_finite() && psi >= 0.0) {
+        return Err(RenderError::Parameter {
+            name: "psi",
+            value: psi,
+            need: "a finite number ≥ 0",
+        });
+    }
+    Ok(())
+}
+
 impl Problem {
-    /// Refuses what no solver can use: a non-finite or empty target, a bad ψ (the filter
-    /// was checked when it was made).
+    /// Refuses what no solver can use (see [`validate_target`]; the filter was checked
+    /// when it was made).
     pub fn validate(&self) -> Result<(), RenderError> {
-        if let Some(i) = first_non_finite(&self.target) {
-            return Err(RenderError::NonFinite {
-                what: "target",
-                index: i,
-            });
-        }
-        if self.target.is_empty() {
-            return Err(RenderError::EmptyImage);
-        }
-        if !(self.psi.is_finite() && self.psi >= 0.0) {
-            return Err(RenderError::Parameter {
-                name: "psi",
-                value: self.psi,
-                need: "a finite number ≥ 0",
-            });
-        }
-        Ok(())
+        validate_target(&self.target, self.psi)
     }
 
     pub fn convolver(&self) -> Convolver {

@@ -128,8 +128,7 @@ struct Decision {
 /// One closed-loop stimulus phase: which image each refresh shows, and its journal.
 pub struct FocusTracker<'a> {
     trial: usize,
-    states: &'a [f64],
-    hysteresis_d: f64,
+    grid: &'a FocusGrid,
     open_loop_id: &'a str,
     /// The screen's demand: the eye's focus is measured from it.
     screen_demand_d: f64,
@@ -147,15 +146,14 @@ pub struct FocusTracker<'a> {
 impl<'a> FocusTracker<'a> {
     /// `trial`'s stimulus phase, which began showing its open-loop image at `onset_ns`.
     pub fn new(trial: &'a Trial, grid: &'a FocusGrid, onset_ns: u64) -> FocusTracker<'a> {
-        let states = &grid.states_d;
         FocusTracker {
             trial: trial.trial,
-            states,
-            hysteresis_d: grid.hysteresis_d,
+            grid,
             open_loop_id: &trial.stimulus,
             screen_demand_d: trial.stimulus_demand_d,
             onset_ns,
-            shown: states
+            shown: grid
+                .states_d
                 .iter()
                 .position(|e| e.abs() < 1e-9)
                 .unwrap_or_default(),
@@ -190,8 +188,8 @@ impl<'a> FocusTracker<'a> {
             let current = self.decisions.last().map_or(self.shown, |d| d.state);
             let (state, clamped) = match eye_focus_d {
                 Some(e) => (
-                    next_state(self.states, current, e, self.hysteresis_d),
-                    nearest_state(self.states, e).1,
+                    next_state(&self.grid.states_d, current, e, self.grid.hysteresis_d),
+                    nearest_state(&self.grid.states_d, e).1,
                 ),
                 // An invalid frame holds the image.
                 None => (current, false),
@@ -209,7 +207,7 @@ impl<'a> FocusTracker<'a> {
     }
 
     fn image(&self, state: usize) -> String {
-        closed_loop_image_id(self.open_loop_id, self.states[state])
+        closed_loop_image_id(self.open_loop_id, self.grid.states_d[state])
     }
 
     /// The refresh the decisions went to is on the screen at `on_screen_ns` (`flipped`:
@@ -241,7 +239,7 @@ impl<'a> FocusTracker<'a> {
                 latency_ms,
                 accommodation_d: d.reading.accommodation_d,
                 eye_focus_d: d.eye_focus_d,
-                state_d: self.states[d.state],
+                state_d: self.grid.states_d[d.state],
                 clamped: d.clamped,
                 flipped: turned,
                 held: d
@@ -272,13 +270,13 @@ impl<'a> FocusTracker<'a> {
             } else {
                 0.0
             },
-            hysteresis_d: self.hysteresis_d,
+            hysteresis_d: self.grid.hysteresis_d,
             held: self.held,
             clamped: self.clamped,
             latency_p50_ms: quantile(0.5),
             latency_p99_ms: quantile(0.99),
             latency_max_ms: quantile(1.0),
-            last_state_d: self.states[self.shown],
+            last_state_d: self.grid.states_d[self.shown],
         };
         Event::at(at_ns, JournalEvent::ClosedLoopSummary(summary))
     }

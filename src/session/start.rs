@@ -612,8 +612,8 @@ fn run_context(
     let mut journal = journal;
     // A closed loop and a steady start follow the live measurements, with the page or
     // without it.
-    let closed_loop_states = ClosedLoopFeed::grids_of(&ctx.protocol);
-    let needs_live = !closed_loop_states.is_empty() || ctx.protocol.timing.steady.is_some();
+    let closed_loop_grids = ClosedLoopFeed::grids_of(&ctx.protocol);
+    let needs_live = !closed_loop_grids.is_empty() || ctx.protocol.timing.steady.is_some();
     let mut options = options;
     if needs_live && options.monitor.is_none() {
         options.monitor = Some(LiveMonitor {
@@ -693,12 +693,12 @@ fn run_context(
         runner.compensate_retinal_size(rig.chain.clone());
         if let Some(m) = &options.monitor {
             runner.watch_fixation(m.monitor.clone());
-            if !closed_loop_states.is_empty() {
+            if !closed_loop_grids.is_empty() {
                 let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
                 runner.close_loop(ClosedLoopFeed {
                     monitor: m.monitor.clone(),
                     refresh_ns: (1e9 / refresh_hz).round() as u64,
-                    grids_by_condition: closed_loop_states,
+                    grids_by_condition: closed_loop_grids,
                 });
             }
             if let Some(live) = live
