@@ -1,6 +1,6 @@
 //! ADMM at its defaults on the fifty hard instances (`accom::render::hard_cases`), against
 //! optima certified by the slow direct-convolution reference. Run:
-//! `cargo bench --bench solver_hard_cases` (about ten minutes on two cores). Under
+//! `cargo bench --features oracles --bench solver_hard_cases` (about ten minutes on two cores). Under
 //! `cargo test` it only checks that the catalogue builds.
 //!
 //! Columns: the reference's objective and certified relative gap; then per solver

@@ -220,6 +220,27 @@ fn disconnect_while_waiting_for_a_reply_is_no_device_before_the_deadline() {
     assert!(driver.lens_temperature_c().unwrap().is_some());
 }
 
+/// Firmware without `TCA` answers it "not recognised" (the driver's typed E3): the driver
+/// asks the older `TA` instead; any other failure is not taken for that answer.
+#[test]
+fn firmware_without_tca_is_read_through_ta() {
+    let emu = LensEmulator::spawn(EmulatorConfig {
+        legacy_temperature_only: true,
+        ..EmulatorConfig::default()
+    })
+    .unwrap();
+    let mut driver = open(&emu);
+    let t = driver.lens_temperature_c().unwrap().unwrap();
+    assert!((20.0..40.0).contains(&t), "temperature {t}");
+    let emu = LensEmulator::spawn(EmulatorConfig {
+        legacy_temperature_only: true,
+        has_temperature_sensor: false,
+        ..EmulatorConfig::default()
+    })
+    .unwrap();
+    assert_eq!(open(&emu).lens_temperature_c().unwrap(), None);
+}
+
 #[test]
 fn lens_without_eeprom_refuses_focal_power_mode_with_advice() {
     let emu = LensEmulator::spawn(EmulatorConfig {

@@ -201,7 +201,9 @@ fn a_simulated_session_runs_and_extraction_sees_the_responses() {
             "{row:?}"
         );
     }
-    let truth_path = accom::session::sim_rig::sim_truth_path(&dir).unwrap();
+    let truth_path = accom::record::session_dir::SessionDir::at(&dir)
+        .sim_truth_csv()
+        .unwrap();
     assert!(truth_path.exists(), "{}", truth_path.display());
     let subject_dir = dir.parent().unwrap();
     assert!(

@@ -10,8 +10,9 @@ use super::distributions::{Tail, binomial_test};
 use super::export::write_table;
 use crate::plot::{Bar, PlotError, bar_chart};
 use crate::record::event::JournalEvent;
+use crate::record::integrity;
+use crate::record::session_dir::SessionDir;
 use crate::record::store::{SessionInfo, write_atomically};
-use crate::record::{EVENTS_JSONL, SCHEDULE_CSV, integrity};
 
 /// One answer: which pairing (its members in the protocol's order), at which distance,
 /// and whether the pairing's first member was chosen (whatever order they were shown in).
@@ -89,9 +90,9 @@ pub fn summarise(choices: &[Choice]) -> Vec<PairingResult> {
 }
 
 /// Whether a session ran a comparison protocol (its schedule has the second stimulus).
-pub fn is_comparison_session(dir: &Path) -> bool {
+pub fn is_comparison_session(dir: &SessionDir) -> bool {
     crate::base::input_file::read_text(
-        &dir.join(SCHEDULE_CSV),
+        &dir.schedule_csv(),
         crate::base::input_file::TABLE_CAP_BYTES,
     )
     .is_ok_and(|s| {
@@ -116,9 +117,9 @@ pub struct AnsweredTrial {
 
 /// The answers a session's journal holds (`choice` events; a trial run twice counts its
 /// last answer).
-pub fn read_answers(dir: &Path) -> Result<Vec<AnsweredTrial>, AnalysisError> {
+pub fn read_answers(dir: &SessionDir) -> Result<Vec<AnsweredTrial>, AnalysisError> {
     let info = SessionInfo::load(dir)?;
-    let events = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))?;
+    let events = crate::record::journal::read_journal(&dir.events_jsonl())?;
     let mut answers: Vec<AnsweredTrial> = Vec::new();
     for (line, e) in events.iter().enumerate() {
         let JournalEvent::Choice(c) = &e.event else {
@@ -128,7 +129,7 @@ pub fn read_answers(dir: &Path) -> Result<Vec<AnsweredTrial>, AnalysisError> {
             .pairing
             .split_once("-vs-")
             .ok_or_else(|| AnalysisError::Bad {
-                path: dir.join(EVENTS_JSONL),
+                path: dir.events_jsonl(),
                 line: line + 1,
                 problem: "the pairing is not FIRST-vs-SECOND".into(),
             })?;
@@ -161,13 +162,13 @@ pub const ANSWERS_HEADER: &str = "subject,protocol,trial,pairing,focus_d,first_s
 /// (`plots/<subject>_<protocol>_choices.png`), plus all subjects together when several.
 /// A session that is not whole is refused unless `allow_incomplete`.
 pub fn export_choices(
-    dirs: &[PathBuf],
+    dirs: &[SessionDir],
     out: &Path,
     allow_incomplete: bool,
 ) -> Result<Vec<PathBuf>, AnalysisError> {
     let mut answers = Vec::new();
     for dir in dirs {
-        let trials = crate::record::schedule::read_csv(&dir.join(SCHEDULE_CSV))?.len();
+        let trials = crate::record::schedule::read_csv(&dir.schedule_csv())?.len();
         let (_, problems) = integrity::check_session(dir, trials)?;
         integrity::accept(dir, problems, allow_incomplete, super::export::EXPORT_HINT)
             .map_err(crate::record::SessionError::from)?;

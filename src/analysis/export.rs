@@ -24,22 +24,23 @@ use super::traces::{ExportOptions, SessionTraces, opt, read_frames_csv, trace_tr
 use crate::record::event::JournalEvent;
 use crate::record::protocol::{ConditionKind, Protocol};
 use crate::record::schedule::read_csv;
+use crate::record::session_dir::SessionDir;
 use crate::record::store::SessionInfo;
-use crate::record::{SCHEDULE_CSV, SessionError, integrity};
+use crate::record::{SessionError, integrity};
 
 /// A session to export and the per-frame measurements to use.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionSource {
-    pub dir: PathBuf,
+    pub dir: SessionDir,
     pub frames_csv: PathBuf,
 }
 
 impl SessionSource {
     /// The session with what `accom extract SESSION` wrote (`derived/frames.csv`).
-    pub fn extracted(dir: &Path) -> Self {
+    pub fn extracted(dir: SessionDir) -> Self {
         SessionSource {
-            dir: dir.to_path_buf(),
-            frames_csv: dir.join("derived").join("frames.csv"),
+            frames_csv: dir.extracted_frames_csv(),
+            dir,
         }
     }
 }
@@ -53,10 +54,10 @@ pub fn load_session(
     source: &SessionSource,
     options: &ExportOptions,
 ) -> Result<SessionTraces, AnalysisError> {
-    let dir = source.dir.as_path();
+    let dir = &source.dir;
     let info = SessionInfo::load(dir)?;
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
-    let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let schedule = read_csv(&dir.schedule_csv())?;
     let (scan, problems) = integrity::check_session(dir, schedule.len())?;
     let problems = integrity::accept(dir, problems, options.allow_incomplete, EXPORT_HINT)
         .map_err(SessionError::from)?;
@@ -65,7 +66,7 @@ pub fn load_session(
     if !frames_path.exists() {
         return Err(AnalysisError::NotExtracted {
             path: frames_path.clone(),
-            session: dir.to_path_buf(),
+            session: dir.root().to_path_buf(),
         });
     }
     let frames = read_frames_csv(frames_path)?;
@@ -106,10 +107,7 @@ pub fn load_session(
         problems: problems.iter().map(|p| p.to_string()).collect(),
         pixel_arcmin,
         subject: info.subject,
-        session: dir
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default(),
+        session: dir.name(),
         protocol: info.protocol_name,
         timing: protocol.timing,
         fps: info.frames_fps,

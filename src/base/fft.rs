@@ -21,6 +21,7 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftNum, FftPlanner};
 
 use super::real_rows::EvenRows;
+use super::simd::Avx;
 
 /// Below this many elements the work is done on one thread.
 const PARALLEL_MIN: usize = 1 << 14;
@@ -125,6 +126,8 @@ pub struct RealFft2<T: FftNum> {
     cols_inv: Arc<dyn Fft<T>>,
     /// The row transforms with a vectorised split (f32, even widths, AVX), else realfft's.
     even_rows: Option<EvenRows>,
+    /// The gathers' vector path, where the CPU has it (found once, at planning).
+    avx: Option<Avx>,
     /// Spare `h × (w/2+1)` row-stage buffers, one per concurrent caller at most.
     spare_rows: Mutex<Vec<Vec<Complex<T>>>>,
 }
@@ -155,6 +158,7 @@ impl RealFft2<f32> {
 
 impl<T: FftNum> RealFft2<T> {
     pub fn new(h: usize, w: usize) -> Self {
+        let avx = Avx::detect();
         let mut real = RealFftPlanner::<T>::new();
         let mut complex = FftPlanner::<T>::new();
         RealFft2 {
@@ -164,7 +168,8 @@ impl<T: FftNum> RealFft2<T> {
             c2r: real.plan_fft_inverse(w),
             cols_fwd: complex.plan_fft_forward(h),
             cols_inv: complex.plan_fft_inverse(h),
-            even_rows: EvenRows::new::<T>(w),
+            even_rows: EvenRows::new::<T>(w, avx),
+            avx,
             spare_rows: Mutex::default(),
         }
     }
@@ -281,7 +286,7 @@ impl<T: FftNum> RealFft2<T> {
         let zero = Complex::new(T::zero(), T::zero());
         let strip = |scratch: &mut Vec<Complex<T>>, (s, out): (usize, &mut [Complex<T>])| {
             let (c0, count) = (s * STRIP, out.len() / h);
-            gather_transposed(rows, (hw, c0, count), out, h);
+            gather_transposed(self.avx, rows, (hw, c0, count), out, h);
             for (dc, column) in out.chunks_mut(h).enumerate() {
                 self.cols_fwd.process_with_scratch(column, scratch);
                 f(c0 + dc, column);
@@ -332,7 +337,7 @@ impl<T: FftNum> RealFft2<T> {
             transform,
         } = scratch;
         gathered.resize(count * hw, Complex::new(T::zero(), T::zero()));
-        gather_transposed(columns, (h, first, count), gathered, hw);
+        gather_transposed(self.avx, columns, (h, first, count), gathered, hw);
         for (src, dst) in gathered.chunks_mut(hw).zip(out.chunks_mut(w)) {
             self.inverse_row(src, dst, transform);
         }
@@ -426,6 +431,13 @@ fn as_f32<T: 'static>(values: &mut [T]) -> Option<&mut [f32]> {
         .then(|| unsafe { &mut *(values as *mut [T] as *mut [f32]) })
 }
 
+/// `values` as complex f32, where `T` is f32 (to read).
+fn as_f32_complex_ref<T: 'static>(values: &[Complex<T>]) -> Option<&[Complex<f32>]> {
+    // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
+    (TypeId::of::<T>() == TypeId::of::<f32>())
+        .then(|| unsafe { &*(values as *const [Complex<T>] as *const [Complex<f32>]) })
+}
+
 /// `values` as complex f32, where `T` is f32.
 fn as_f32_complex<T: 'static>(values: &mut [Complex<T>]) -> Option<&mut [Complex<f32>]> {
     // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
@@ -441,13 +453,14 @@ pub struct RowScratch<T: FftNum> {
 
 /// The gathers of [`RealFft2::filter`]: `count` values from `offset` in each of the `n`
 /// rows of `src` (row length `stride`), row `i`'s `j`-th value to `dst[j * n + i]`: a
-/// block of columns gathered as rows of `n`. Eight-byte values (complex f32) go four by
-/// four through AVX registers where the CPU has them; the scalar loop's stores, one
+/// block of columns gathered as rows of `n`. Complex f32 values go four by four through
+/// AVX registers given the proof that the CPU has them; the scalar loop's stores, one
 /// value to each of `count` rows, were a sixth of an ADMM solve's time.
-fn gather_transposed<T: Copy>(
-    src: &[T],
+fn gather_transposed<T: FftNum>(
+    avx: Option<Avx>,
+    src: &[Complex<T>],
     (stride, offset, count): (usize, usize, usize),
-    dst: &mut [T],
+    dst: &mut [Complex<T>],
     n: usize,
 ) {
     if n == 0 || count == 0 {
@@ -457,11 +470,12 @@ fn gather_transposed<T: Copy>(
     assert!(count * n <= dst.len());
     let mut first_left = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::mem::size_of::<T>() == 8 && std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU was just found to have AVX, T is eight bytes, and the bounds
-        // were asserted above.
+    if let (Some(_), Some(src), Some(dst)) = (avx, as_f32_complex_ref(src), as_f32_complex(dst)) {
+        // SAFETY: the token proves the CPU has AVX, and the bounds were asserted above.
         first_left = unsafe { gather_transposed_avx(src, (stride, offset, count), dst, n) };
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = avx;
     gather_transposed_scalar(src, (stride, offset, count), dst, n, first_left..n);
 }
 
@@ -482,25 +496,26 @@ fn gather_transposed_scalar<T: Copy>(
     }
 }
 
-/// [`gather_transposed`] for eight-byte values, four source rows at a time while four
-/// are left: 4 × 4 blocks loaded as four rows of four, transposed in registers, stored as
-/// four runs of four. Returns the first source row left to do.
+/// [`gather_transposed`] for complex f32, four source rows at a time while four are
+/// left: 4 × 4 blocks loaded as four rows of four, transposed in registers, stored as four
+/// runs of four. Returns the first source row left to do.
 ///
 /// # Safety
-/// The CPU has AVX, `T` is eight bytes, and the bounds [`gather_transposed`] asserts hold.
+/// The CPU has AVX, and the bounds [`gather_transposed`] asserts hold.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-unsafe fn gather_transposed_avx<T: Copy>(
-    src: &[T],
+unsafe fn gather_transposed_avx(
+    src: &[Complex<f32>],
     (stride, offset, count): (usize, usize, usize),
-    dst: &mut [T],
+    dst: &mut [Complex<f32>],
     n: usize,
 ) -> usize {
     use std::arch::x86_64::{
         _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd,
         _mm256_unpacklo_pd,
     };
-    // Values moved as bits (unaligned loads and stores, no arithmetic).
+    // Values moved as bits, one complex f32 as one f64 lane (unaligned loads and stores,
+    // no arithmetic).
     let (from, to) = (src.as_ptr().cast::<f64>(), dst.as_mut_ptr().cast::<f64>());
     let mut i = 0;
     while i + 4 <= n {
@@ -579,7 +594,8 @@ pub fn fast_size(n: usize) -> usize {
 }
 
 /// Naive 2-D DFT, the reference the fast paths are tested against.
-pub fn naive_dft2(data: &[Complex<f64>], h: usize, w: usize, inverse: bool) -> Vec<Complex<f64>> {
+#[cfg(test)]
+fn naive_dft2(data: &[Complex<f64>], h: usize, w: usize, inverse: bool) -> Vec<Complex<f64>> {
     let sign = if inverse { 1.0 } else { -1.0 };
     let mut out = vec![Complex::new(0.0, 0.0); h * w];
     for ky in 0..h {
@@ -739,10 +755,12 @@ mod tests {
                 .collect();
             let mut wide = vec![Complex::new(f32::NAN, 0.0); count * n];
             let mut scalar = wide.clone();
-            gather_transposed(&src, (stride, offset, count), &mut wide, n);
+            let mut unproven = wide.clone();
+            gather_transposed(Avx::detect(), &src, (stride, offset, count), &mut wide, n);
+            gather_transposed(None, &src, (stride, offset, count), &mut unproven, n);
             gather_transposed_scalar(&src, (stride, offset, count), &mut scalar, n, 0..n);
             assert!(
-                wide == scalar,
+                wide == scalar && unproven == scalar,
                 "{n} rows of {stride}, {count} from {offset}"
             );
             assert_eq!(

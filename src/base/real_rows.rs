@@ -16,6 +16,8 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
+use super::simd::Avx;
+
 /// The row transforms of one even width.
 pub(super) struct EvenRows {
     /// Half the width: the length of the complex transforms.
@@ -24,17 +26,16 @@ pub(super) struct EvenRows {
     inverse: Arc<dyn Fft<f32>>,
     forward_twiddles: Vec<Complex<f32>>,
     inverse_twiddles: Vec<Complex<f32>>,
+    /// What makes the vector split sound, found when the plan was made.
+    avx: Avx,
 }
 
 impl EvenRows {
     /// The transforms for rows of `w` values of type `T`: only for f32, even `w ≥ 4`,
     /// and a CPU with AVX (else realfft's own).
-    pub(super) fn new<T: 'static>(w: usize) -> Option<EvenRows> {
-        #[cfg(target_arch = "x86_64")]
-        let avx = std::arch::is_x86_feature_detected!("avx");
-        #[cfg(not(target_arch = "x86_64"))]
-        let avx = false;
-        if TypeId::of::<T>() != TypeId::of::<f32>() || !w.is_multiple_of(2) || w < 4 || !avx {
+    pub(super) fn new<T: 'static>(w: usize, avx: Option<Avx>) -> Option<EvenRows> {
+        let avx = avx?;
+        if TypeId::of::<T>() != TypeId::of::<f32>() || !w.is_multiple_of(2) || w < 4 {
             return None;
         }
         let m = w / 2;
@@ -57,6 +58,7 @@ impl EvenRows {
             inverse: planner.plan_fft_inverse(m),
             forward_twiddles: twiddles(-1.0, 0.5),
             inverse_twiddles: twiddles(1.0, 1.0),
+            avx,
         })
     }
 
@@ -81,7 +83,7 @@ impl EvenRows {
         let z0 = out[0];
         out[0] = Complex::new(z0.re + z0.im, 0.0);
         out[m] = Complex::new(z0.re - z0.im, 0.0);
-        split(out, m, &self.forward_twiddles, 0.5);
+        split(self.avx, out, m, &self.forward_twiddles, 0.5);
         if m.is_multiple_of(2) {
             out[m / 2] = out[m / 2].conj();
         }
@@ -99,7 +101,7 @@ impl EvenRows {
         assert!(row.len() == 2 * m && spectrum.len() == m + 1);
         let (first, last) = (spectrum[0].re, spectrum[m].re);
         spectrum[0] = Complex::new(first + last, first - last);
-        split(spectrum, m, &self.inverse_twiddles, 1.0);
+        split(self.avx, spectrum, m, &self.inverse_twiddles, 1.0);
         if m.is_multiple_of(2) {
             spectrum[m / 2] = (spectrum[m / 2] * 2.0).conj();
         }
@@ -116,15 +118,15 @@ fn as_complex(row: &mut [f32]) -> &mut [Complex<f32>] {
 }
 
 /// The split for pairs `k = 1..=twiddles.len()` of `data` (see the module header).
-fn split(data: &mut [Complex<f32>], m: usize, twiddles: &[Complex<f32>], scale: f32) {
+/// `_avx` is the proof that makes the vector loop sound: only a plan holding one calls this.
+fn split(_avx: Avx, data: &mut [Complex<f32>], m: usize, twiddles: &[Complex<f32>], scale: f32) {
     assert!(2 * twiddles.len() < m && data.len() >= m);
-    let mut k = 1;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX; the pointers cover `data[..m]` and `twiddles`, asserted
-        // above, and the loop stays within them.
-        k = unsafe { split_avx(data.as_mut_ptr(), m, twiddles, scale) };
-    }
+    // SAFETY: the token proves the CPU has AVX; the pointers cover `data[..m]` and
+    // `twiddles`, asserted above, and the loop stays within them.
+    let k = unsafe { split_avx(data.as_mut_ptr(), m, twiddles, scale) };
+    #[cfg(not(target_arch = "x86_64"))]
+    let k = 1;
     for k in k..=twiddles.len() {
         let (a, b) = (data[k], data[m - k]);
         let (sum, diff) = (a + b, a - b);
@@ -198,20 +200,20 @@ mod tests {
     /// fill the four-wide loop and pairs left to the scalar one.
     #[test]
     fn the_rows_match_realfft() {
-        #[cfg(target_arch = "x86_64")]
-        let avx = std::arch::is_x86_feature_detected!("avx");
-        #[cfg(not(target_arch = "x86_64"))]
-        let avx = false;
-        let Some(_) = EvenRows::new::<f32>(8) else {
-            // No AVX: the even-row path must not be chosen (RealFft2 uses realfft itself),
-            // and the run says that only this was checked.
-            assert!(!avx, "the CPU has AVX but the even-row path was not chosen");
-            eprintln!("the_rows_match_realfft: no AVX on this CPU; checked only the fallback");
+        assert!(
+            EvenRows::new::<f32>(8, None).is_none(),
+            "no proof of AVX, no vector path"
+        );
+        let Some(avx) = Avx::detect() else {
+            // No AVX: the even-row path cannot be chosen (RealFft2 uses realfft itself);
+            // the run says that this test checked nothing else.
+            eprintln!("SKIPPED the_rows_match_realfft: no AVX on this CPU");
             return;
         };
-        assert!(EvenRows::new::<f64>(8).is_none() && EvenRows::new::<f32>(9).is_none());
+        let avx = Some(avx);
+        assert!(EvenRows::new::<f64>(8, avx).is_none() && EvenRows::new::<f32>(9, avx).is_none());
         for w in [4, 6, 10, 16, 18, 30, 64, 126, 1920] {
-            let rows = EvenRows::new::<f32>(w).expect("even width, AVX");
+            let rows = EvenRows::new::<f32>(w, avx).expect("even width, AVX");
             let mut planner = RealFftPlanner::<f32>::new();
             let (r2c, c2r) = (planner.plan_fft_forward(w), planner.plan_fft_inverse(w));
             let signal: Vec<f32> = (0..w)

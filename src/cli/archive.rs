@@ -6,12 +6,13 @@ use std::time::Instant;
 
 use accom::record::archive::{ArchiveStage, archive_session};
 use accom::record::lock::SessionLock;
+use accom::record::session_dir::SessionDir;
 
 use super::CliError;
 use super::run::session_error;
 
 #[derive(Debug, clap::Args)]
-pub struct ArchiveArgs {
+pub(super) struct ArchiveArgs {
     /// A whole session (as `accom run` left it).
     session: PathBuf,
     /// After every page matched its file, remove the frame files (frames/timestamps.csv
@@ -24,13 +25,13 @@ fn megabytes(bytes: u64) -> f64 {
     bytes as f64 / 1e6
 }
 
-pub fn run(args: ArchiveArgs) -> Result<(), CliError> {
-    accom::record::require_session(&args.session).map_err(session_error)?;
-    let _lock = SessionLock::acquire(&args.session, "archive")
-        .map_err(|e| CliError::failed(e.to_string()))?;
+pub(super) fn run(args: ArchiveArgs) -> Result<(), CliError> {
+    let session = SessionDir::open(&args.session).map_err(session_error)?;
+    let _lock =
+        SessionLock::acquire(&session, "archive").map_err(|e| CliError::failed(e.to_string()))?;
     let bar = super::count_bar(0, "frames");
     let started = Instant::now();
-    let report = archive_session(&args.session, args.remove_frames, &|stage, done, of| {
+    let report = archive_session(&session, args.remove_frames, &|stage, done, of| {
         let message = match stage {
             ArchiveStage::Packing => "packing",
             ArchiveStage::Verifying => "verifying",

@@ -12,7 +12,7 @@ use accom::hardware::camera::image_dir::ImageDir;
 use super::{CliError, within};
 
 #[derive(Debug, clap::Args)]
-pub struct CalibrateArgs {
+pub(super) struct CalibrateArgs {
     /// Frames of a calibration recording (trial lenses or a model eye).
     #[arg(long)]
     frames: PathBuf,
@@ -51,7 +51,7 @@ fn bad(e: ExtractError) -> CliError {
     }
 }
 
-pub fn run(args: CalibrateArgs) -> Result<(), CliError> {
+pub(super) fn run(args: CalibrateArgs) -> Result<(), CliError> {
     super::check_clip_options(args.fps, args.pixel_aspect)?;
     let fps = args.fps.unwrap_or(30.0);
     let dir = ImageDir::open(&args.frames, Some(fps)).map_err(|e| bad(e.into()))?;

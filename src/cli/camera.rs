@@ -11,7 +11,7 @@ use accom::session::live_rig::{CameraPlan, open_grabber, rehearse};
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct CameraArgs {
+pub(super) struct CameraArgs {
     #[command(subcommand)]
     action: CameraAction,
 }
@@ -35,7 +35,7 @@ enum CameraAction {
     },
 }
 
-pub fn run(args: CameraArgs) -> Result<(), CliError> {
+pub(super) fn run(args: CameraArgs) -> Result<(), CliError> {
     match args.action {
         CameraAction::List => list(),
         CameraAction::Test { rig, seconds, out } => test(&rig, seconds, out),

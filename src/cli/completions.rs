@@ -6,13 +6,13 @@ use clap_complete::Shell;
 use super::{Cli, CliError};
 
 #[derive(Debug, Args)]
-pub struct CompletionsArgs {
+pub(super) struct CompletionsArgs {
     /// The shell: bash, zsh, fish, elvish or powershell. Install, e.g. for bash:
     /// `accom completions bash > ~/.local/share/bash-completion/completions/accom`.
     shell: Shell,
 }
 
-pub fn run(args: CompletionsArgs) -> Result<(), CliError> {
+pub(super) fn run(args: CompletionsArgs) -> Result<(), CliError> {
     let mut command = Cli::command();
     clap_complete::generate(args.shell, &mut command, "accom", &mut std::io::stdout());
     Ok(())

@@ -19,7 +19,7 @@ use accom::hardware::rig::{DisplaySpec, MonitorChoice, PresenterKind, Rig};
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct DisplayArgs {
+pub(super) struct DisplayArgs {
     #[command(subcommand)]
     action: DisplayAction,
 }
@@ -77,7 +77,7 @@ enum DisplayAction {
     },
 }
 
-pub fn run(args: DisplayArgs) -> Result<(), CliError> {
+pub(super) fn run(args: DisplayArgs) -> Result<(), CliError> {
     match args.action {
         DisplayAction::Monitors => {
             for (i, m) in monitors()?.iter().enumerate() {

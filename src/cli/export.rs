@@ -12,11 +12,12 @@ use accom::analysis::traces::{Measure, PairwiseFamily};
 use accom::extract::calibration::Calibration;
 use accom::extract::pipeline::{ExtractOptions, extract_dir, write_atomically, write_frames_csv};
 use accom::hardware::camera::image_dir::ImageDir;
+use accom::record::session_dir::SessionDir;
 
 use super::{CliError, count_bar};
 
 #[derive(Debug, Args)]
-pub struct ExportArgs {
+pub(super) struct ExportArgs {
     /// Session directories (each extracted with `accom extract` first).
     #[arg(required = true)]
     sessions: Vec<PathBuf>,
@@ -66,23 +67,29 @@ enum MeasureArg {
     Gain,
 }
 
-pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
+pub(super) fn run(args: ExportArgs) -> Result<(), CliError> {
     // A glob over sessions may meet other things (a notes file, an export folder): with
     // a session among them, those are skipped with a word; alone, one is an error.
-    let (sessions, others): (Vec<PathBuf>, Vec<PathBuf>) = args
+    let (mut sessions, others): (Vec<SessionDir>, Vec<SessionDir>) = args
         .sessions
         .iter()
-        .cloned()
-        .partition(|d| d.join(accom::record::SESSION_TOML).is_file());
-    if !sessions.is_empty() {
+        .map(SessionDir::at)
+        .partition(SessionDir::holds_session);
+    if sessions.is_empty() {
+        // Export's own message names what is missing.
+        sessions = others;
+    } else {
         for other in &others {
             say!(
                 "export: skipping {}: not a session folder (no {})",
-                other.display(),
-                accom::record::SESSION_TOML
+                other.root().display(),
+                other
+                    .session_toml()
+                    .file_name()
+                    .unwrap_or_default()
+                    .display()
             );
         }
-        args.sessions = sessions;
     }
     let window: Vec<f64> = args
         .response_window_s
@@ -111,12 +118,12 @@ pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
             FamilyArg::AcrossChanges => PairwiseFamily::AcrossChanges,
         },
     };
-    let out = match (&args.out, args.sessions.as_slice()) {
+    let out = match (&args.out, sessions.as_slice()) {
         (Some(out), _) => out.clone(),
-        (None, [one]) if args.reanalyse.is_some() => one
-            .join("derived")
-            .join(format!("reanalysis-{}", accom::record::store::utc_now().0)),
-        (None, [one]) => one.join("derived"),
+        (None, [one]) if args.reanalyse.is_some() => {
+            one.reanalysis_dir(&accom::record::store::utc_now().0)
+        }
+        (None, [one]) => one.derived(),
         (None, _) => {
             return Err(CliError::bad_input(
                 "several sessions: say where the export goes with --out DIR",
@@ -125,45 +132,39 @@ pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
     };
     // A session still being run or extracted would be exported half-written. (A directory
     // that is no session gets export's own message, and no lock file.)
-    let _locks = args
-        .sessions
+    let _locks = sessions
         .iter()
-        .filter(|d| d.join(accom::record::SESSION_TOML).is_file())
+        .filter(|d| d.holds_session())
         .map(|d| super::read_access(d, "export", args.out.as_deref()))
         .collect::<Result<Vec<_>, _>>()?;
     // Forced-choice sessions have answers, not accommodation traces.
-    let comparisons = args
-        .sessions
+    let comparisons = sessions
         .iter()
         .filter(|d| accom::analysis::choices::is_comparison_session(d))
         .count();
     if comparisons > 0 {
-        if comparisons < args.sessions.len() {
+        if comparisons < sessions.len() {
             return Err(CliError::bad_input(
                 "some sessions ran a forced-choice protocol and some did not; export them separately",
             ));
         }
         let files =
-            accom::analysis::choices::export_choices(&args.sessions, &out, args.allow_incomplete)
+            accom::analysis::choices::export_choices(&sessions, &out, args.allow_incomplete)
                 .map_err(|e| match e {
-                AnalysisError::Io { .. } | AnalysisError::Plot(_) => {
-                    CliError::failed(e.to_string())
-                }
-                _ => CliError::bad_input(e.to_string()),
-            })?;
+                    AnalysisError::Io { .. } | AnalysisError::Plot(_) => {
+                        CliError::failed(e.to_string())
+                    }
+                    _ => CliError::bad_input(e.to_string()),
+                })?;
         for file in &files {
             println!("{}", file.display());
         }
-        say!("{} forced-choice sessions exported", args.sessions.len());
+        say!("{} forced-choice sessions exported", sessions.len());
         return Ok(());
     }
     let sources = match &args.reanalyse {
-        None => args
-            .sessions
-            .iter()
-            .map(|d| SessionSource::extracted(d))
-            .collect(),
-        Some(calibration) => reextract(&args.sessions, calibration, &out)?,
+        None => sessions.into_iter().map(SessionSource::extracted).collect(),
+        Some(calibration) => reextract(&sessions, calibration, &out)?,
     };
     let started = Instant::now();
     let report = export(&sources, &out, &options).map_err(|e| match e {
@@ -199,7 +200,7 @@ pub fn run(mut args: ExportArgs) -> Result<(), CliError> {
 /// Extracts each session's frames with `calibration` into `out/reanalysis/`, keeping a
 /// copy of the calibration there, and returns the sources to export from.
 fn reextract(
-    sessions: &[PathBuf],
+    sessions: &[SessionDir],
     calibration_path: &Path,
     out: &Path,
 ) -> Result<Vec<SessionSource>, CliError> {
@@ -217,22 +218,18 @@ fn reextract(
         .iter()
         .enumerate()
         .map(|(k, session)| {
-            let frames = ImageDir::open(&session.join("frames"), None)
+            let frames = ImageDir::open(&session.frames(), None)
                 .map_err(|e| CliError::bad_input(e.to_string()))?;
             let bar = count_bar(frames.len() as u64, "frames");
             let started = Instant::now();
             let extraction = extract_dir(&frames, &options, &|n| bar.set_position(n as u64));
             bar.finish_and_clear();
-            let name = session
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            let frames_csv_path = dir.join(format!("{k:02}_{name}_frames.csv"));
+            let frames_csv_path = dir.join(format!("{k:02}_{}_frames.csv", session.name()));
             write_frames_csv(&frames_csv_path, &extraction.records).map_err(|e| failed(&e))?;
             say!(
                 "re-extracted {} frames of {} in {:.1} s",
                 extraction.records.len(),
-                session.display(),
+                session.root().display(),
                 started.elapsed().as_secs_f64()
             );
             Ok(SessionSource {

@@ -15,11 +15,12 @@ use accom::extract::pipeline::{
 use accom::hardware::camera::FrameError;
 use accom::hardware::camera::image_dir::ImageDir;
 use accom::hardware::camera::video::VideoFile;
+use accom::record::session_dir::SessionDir;
 
 use super::{CliError, count_bar};
 
 #[derive(Debug, clap::Args)]
-pub struct ExtractArgs {
+pub(super) struct ExtractArgs {
     /// A session directory (reads SESSION/frames, writes SESSION/derived/frames.csv by default).
     session: Option<PathBuf>,
     /// A directory of frames (PNG, PGM or TIFF, sorted by name).
@@ -87,9 +88,10 @@ fn open_dir(
     }
 }
 
-pub fn run(args: ExtractArgs) -> Result<(), CliError> {
+pub(super) fn run(args: ExtractArgs) -> Result<(), CliError> {
     super::check_clip_options(args.fps, args.pixel_aspect)?;
-    let calibration_path = match (&args.calibration, &args.session) {
+    let session = args.session.as_ref().map(SessionDir::at);
+    let calibration_path = match (&args.calibration, &session) {
         (Some(path), _) => Some(path.clone()),
         (None, Some(session)) => {
             let rig_calibration = accom::record::store::session_calibration(session)
@@ -119,8 +121,8 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
     options.pixel_aspect = args.pixel_aspect;
     options.no_overlay_mask = args.no_overlay_mask;
     // Extracting a session writes into it: not while a run or another command does.
-    let _lock = match (&args.session, &args.frames, &args.video) {
-        (Some(session), None, None) if session.join(accom::record::SESSION_TOML).is_file() => {
+    let _lock = match (&session, &args.frames, &args.video) {
+        (Some(session), None, None) if session.holds_session() => {
             Some(super::read_access(session, "extract", args.out.as_deref())?)
         }
         _ => None,
@@ -138,9 +140,9 @@ pub fn run(args: ExtractArgs) -> Result<(), CliError> {
         bar.finish_and_clear();
         (extraction, None, out)
     } else {
-        let (dir, default_out) = match (&args.frames, &args.session) {
+        let (dir, default_out) = match (&args.frames, &session) {
             (Some(f), _) => (f.clone(), None),
-            (None, Some(s)) => (s.join("frames"), Some(s.join("derived").join("frames.csv"))),
+            (None, Some(s)) => (s.frames(), Some(s.extracted_frames_csv())),
             (None, None) => {
                 return Err(CliError::bad_input(
                     "give a SESSION_DIR, --frames DIR or --video FILE to extract from",

@@ -32,7 +32,7 @@ static LARGE_BLOCKS: AtomicU8 = AtomicU8::new(UNDECIDED);
 
 /// Maps large blocks on huge pages from now on, if no large block has been allocated
 /// yet (call it first thing in a command; later it changes nothing).
-pub fn enable() {
+pub(super) fn enable() {
     let _ = LARGE_BLOCKS.compare_exchange(UNDECIDED, MAPPED, Ordering::AcqRel, Ordering::Acquire);
 }
 
@@ -44,7 +44,7 @@ fn large_blocks_mapped() -> bool {
     }
 }
 
-pub struct LargeBlocksMapped;
+pub(super) struct LargeBlocksMapped;
 
 #[global_allocator]
 static ALLOCATOR: LargeBlocksMapped = LargeBlocksMapped;

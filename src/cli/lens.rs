@@ -11,7 +11,7 @@ use accom::hardware::rig::{CalibratedLens, LensDrive, LensPort, Rig};
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct LensArgs {
+pub(super) struct LensArgs {
     /// Serial port of the Lens Driver 4 (default: the rig file's port). Before or after
     /// the action (`lens --port P info` or `lens info --port P`).
     #[arg(long, global = true)]
@@ -47,7 +47,7 @@ enum LensAction {
     Safe,
 }
 
-pub fn run(args: LensArgs) -> Result<(), CliError> {
+pub(super) fn run(args: LensArgs) -> Result<(), CliError> {
     let rig = args.rig.as_deref().map(Rig::load).transpose()?;
     let port = match (&args.port, &rig) {
         (Some(port), _) => port.clone(),

@@ -8,7 +8,7 @@ use clap::{Args, CommandFactory};
 use super::{Cli, CliError};
 
 #[derive(Debug, Args)]
-pub struct ManArgs {
+pub(super) struct ManArgs {
     /// The folder the pages go to (`accom.1`, `accom-run.1`, `accom-stimuli-build.1`, …).
     /// Install, e.g.: `accom man --out ~/.local/share/man/man1`, then `man accom-run`.
     #[arg(long, value_name = "DIR", default_value = ".")]
@@ -31,7 +31,7 @@ fn pages(
     Ok(())
 }
 
-pub fn run(args: ManArgs) -> Result<(), CliError> {
+pub(super) fn run(args: ManArgs) -> Result<(), CliError> {
     let mut made = Vec::new();
     let mut command = Cli::command();
     command.build();

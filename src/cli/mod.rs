@@ -62,7 +62,7 @@ const LONG_VERSION: &str = concat!(
     version = LONG_VERSION,
     about = "Lab controller for accommodation studies"
 )]
-pub struct Cli {
+pub(crate) struct Cli {
     /// More messages on the terminal: -v progress notes (info), -vv debug details (for a
     /// session, every lens exchange). Overrides ACCOM_LOG.
     #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
@@ -149,7 +149,7 @@ pub enum TvArg {
 /// The solver's weights and limits, shared by `accom solve` and `accom render` (one set
 /// of defaults: `accom::render::defaults`).
 #[derive(Debug, clap::Args)]
-pub struct SolverParams {
+pub(crate) struct SolverParams {
     /// TV weight ψ (Tikhonov: the weight of its gradient prior).
     #[arg(long, default_value_t = DEFAULT_PSI, value_parser = within(PSI_RANGE.0, PSI_RANGE.1))]
     pub psi: f64,
@@ -174,7 +174,7 @@ pub struct SolverParams {
 
 impl SolverParams {
     /// ADMM's options from the command line: the library's defaults unless given.
-    pub fn admm_options(&self) -> accom::render::admm::AdmmOptions {
+    pub(crate) fn admm_options(&self) -> accom::render::admm::AdmmOptions {
         let defaults = accom::render::admm::AdmmOptions::default();
         accom::render::admm::AdmmOptions {
             rho: self.rho,
@@ -202,7 +202,10 @@ impl From<TvArg> for accom::render::tv::TvKind {
 
 /// A clap parser for a number in `[lo, hi]`: anything else (NaN included) is refused with
 /// the range, exit code 2, before the command starts.
-pub fn within(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
+pub(crate) fn within(
+    lo: f64,
+    hi: f64,
+) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
     move |text| match text.trim().parse::<f64>() {
         Ok(v) if (lo..=hi).contains(&v) => Ok(v),
         _ => Err(format!("must be a number from {lo} to {hi}")),
@@ -210,7 +213,7 @@ pub fn within(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone 
 }
 
 /// A clap parser for a whole number in `[lo, hi]`.
-pub fn count_within(
+pub(crate) fn count_within(
     lo: usize,
     hi: usize,
 ) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync {
@@ -221,20 +224,20 @@ pub fn count_within(
 }
 
 /// A failed command: its message and exit code.
-pub struct CliError {
+pub(crate) struct CliError {
     pub code: i32,
     pub message: String,
 }
 
 impl CliError {
-    pub fn bad_input(message: impl Into<String>) -> Self {
+    pub(crate) fn bad_input(message: impl Into<String>) -> Self {
         CliError {
             code: 2,
             message: message.into(),
         }
     }
 
-    pub fn failed(message: impl Into<String>) -> Self {
+    pub(crate) fn failed(message: impl Into<String>) -> Self {
         CliError {
             code: 1,
             message: message.into(),
@@ -269,11 +272,11 @@ impl From<RigError> for CliError {
 /// Whether `-q` was given: only errors on the terminal.
 static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-pub fn quiet() -> bool {
+pub(crate) fn quiet() -> bool {
     QUIET.load(std::sync::atomic::Ordering::Relaxed)
 }
 
-pub fn run(cli: Cli) -> Result<(), CliError> {
+pub(crate) fn run(cli: Cli) -> Result<(), CliError> {
     QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     signals::raise_open_file_limit();
     if matches!(
@@ -306,7 +309,10 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
 
 /// The frame-rate and pixel-aspect options that `calibrate` and `extract` share, checked
 /// before anything is read.
-pub fn check_clip_options(fps: Option<f64>, pixel_aspect: Option<f64>) -> Result<(), CliError> {
+pub(crate) fn check_clip_options(
+    fps: Option<f64>,
+    pixel_aspect: Option<f64>,
+) -> Result<(), CliError> {
     if let Some(f) = fps
         && !(f.is_finite() && (1.0..=1000.0).contains(&f))
     {
@@ -326,7 +332,7 @@ pub fn check_clip_options(fps: Option<f64>, pixel_aspect: Option<f64>) -> Result
 
 /// The viewing geometry of a rig's display at `pupil_mm`: the rig file's, or the built-in
 /// study rig's when no file is named.
-pub fn rig_viewing(
+pub(crate) fn rig_viewing(
     rig_path: Option<&std::path::Path>,
     pupil_mm: f64,
 ) -> Result<accom::render::methods::Viewing, CliError> {
@@ -392,20 +398,18 @@ fn log_filter(cli: &Cli) -> tracing_subscriber::EnvFilter {
 
 /// Logs to stderr, around the progress bar; `-vv` or `ACCOM_LOG=debug` shows every lens
 /// exchange.
-pub fn init_logging(cli: &Cli) {
+pub(crate) fn init_logging(cli: &Cli) {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(log_filter(cli))
         .with_writer(|| AroundTheBar)
         .try_init();
 }
 
-/// Ctrl-C and the termination signals set a flag instead of killing the process, so
-/// commands can leave devices safe.
 /// The access a command that reads `session` (and writes only to `out`, when given) holds
 /// while it runs: the session's lock, or on a medium it cannot write, none (said on the
 /// terminal). On such a medium the command needs `out`: its default is inside the session.
-pub fn read_access(
-    session: &std::path::Path,
+pub(crate) fn read_access(
+    session: &accom::record::session_dir::SessionDir,
     what: &str,
     out: Option<&std::path::Path>,
 ) -> Result<accom::record::lock::ReadAccess, CliError> {
@@ -416,30 +420,30 @@ pub fn read_access(
             return Err(CliError::bad_input(format!(
                 "{} cannot be written ({reason}); its results would go inside it: say where \
                  they go with --out",
-                session.display()
+                session.root().display()
             )));
         }
         say!(
             "note: {} cannot be written ({reason}); it is read without its lock (no run can \
              be writing it)",
-            session.display()
+            session.root().display()
         );
     }
     Ok(access)
 }
 
-pub fn interrupt_flag() -> Arc<AtomicBool> {
+pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     signals::interrupt_flag()
 }
 
 /// The exit code of a command that failed after a termination signal (128 + its number),
 /// with the signal's name.
-pub fn interrupted_by() -> Option<(i32, &'static str)> {
+pub(crate) fn interrupted_by() -> Option<(i32, &'static str)> {
     signals::received()
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).
-pub fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
+pub(crate) fn count_bar(len: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = if quiet() {
         indicatif::ProgressBar::hidden()
     } else {

@@ -15,7 +15,7 @@ use super::CliError;
 
 /// When the monitor raises its frame-based alerts (docs/monitor.md).
 #[derive(Debug, Args)]
-pub struct AlertArgs {
+pub(super) struct AlertArgs {
     /// Alert when no pupil is found for longer than this, s (default 1; 0.1–600).
     #[arg(
         long,
@@ -46,13 +46,13 @@ impl AlertArgs {
 }
 
 /// The running page; dropping it stops the server.
-pub struct Served {
+pub(super) struct Served {
     #[cfg(feature = "monitor")]
     _server: accom::monitor::server::MonitorServer,
 }
 
 /// Parses `addr`, starts the server and says where it is.
-pub fn start(
+pub(super) fn start(
     addr: &str,
     slowdown: Option<f64>,
     alerts: &AlertArgs,

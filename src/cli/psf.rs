@@ -15,7 +15,7 @@ use super::{CliError, count_within, within};
 /// The ranges are the library's ([`accom::optics::psf`]), so `accom psf` and a stimulus set
 /// refuse the same requests.
 #[derive(Debug, Args)]
-pub struct PsfArgs {
+pub(super) struct PsfArgs {
     /// Pupil diameter.
     #[arg(long, allow_negative_numbers = true, value_parser = within(MIN_PUPIL_MM, MAX_PUPIL_MM))]
     pupil_mm: f64,
@@ -36,7 +36,7 @@ pub struct PsfArgs {
     out: PathBuf,
 }
 
-pub fn run(args: PsfArgs) -> Result<(), CliError> {
+pub(super) fn run(args: PsfArgs) -> Result<(), CliError> {
     let request = PsfRequest::monochromatic(
         args.pupil_mm,
         args.defocus_d,

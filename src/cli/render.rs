@@ -27,7 +27,7 @@ enum SolverArg {
 }
 
 #[derive(Debug, Args)]
-pub struct RenderArgs {
+pub(super) struct RenderArgs {
     /// PNG (8-bit: sRGB, decoded to linear; 16-bit: linear).
     #[arg(long)]
     image: PathBuf,
@@ -62,7 +62,7 @@ pub struct RenderArgs {
     out: PathBuf,
 }
 
-pub fn run(args: RenderArgs) -> Result<(), CliError> {
+pub(super) fn run(args: RenderArgs) -> Result<(), CliError> {
     let viewing = super::rig_viewing(args.rig.as_deref(), args.pupil_mm)?;
     let texture = load_png(&args.image).map_err(|e| CliError::bad_input(e.to_string()))?;
     let tv = args.solver_params.tv.into();

@@ -14,7 +14,7 @@ use super::CliError;
 use super::run::session_error;
 
 #[derive(Debug, Args)]
-pub struct ReplayArgs {
+pub(super) struct ReplayArgs {
     /// The recorded session.
     session: PathBuf,
     /// Replay on the simulated rig, on a virtual clock: the one the session was recorded
@@ -49,11 +49,12 @@ pub struct ReplayArgs {
     alerts: super::monitor::AlertArgs,
 }
 
-pub fn run(args: ReplayArgs) -> Result<(), CliError> {
+pub(super) fn run(args: ReplayArgs) -> Result<(), CliError> {
+    let session = accom::record::session_dir::SessionDir::at(&args.session);
     if let Some(addr) = &args.monitor {
         let (live, _server) = super::monitor::start(addr, None, &args.alerts)?;
         let done = replay_to_monitor(
-            &args.session,
+            &session,
             &live,
             args.speed.unwrap_or(1.0),
             super::interrupt_flag(),
@@ -79,20 +80,16 @@ pub fn run(args: ReplayArgs) -> Result<(), CliError> {
     }
     let rig = match &args.rig {
         Some(rig) => rig.clone(),
-        None => simulated_rig_for_session(&args.session).map_err(session_error)?,
+        None => simulated_rig_for_session(&session).map_err(session_error)?,
     };
     // The replay writes into SESSION/derived: one writer at a time.
-    let _lock = if args.session.join(accom::record::SESSION_TOML).is_file() {
-        Some(super::read_access(
-            &args.session,
-            "replay",
-            args.out.as_deref(),
-        )?)
+    let _lock = if session.holds_session() {
+        Some(super::read_access(&session, "replay", args.out.as_deref())?)
     } else {
         None
     };
     let report = replay(
-        &args.session,
+        &session,
         args.out.as_deref(),
         &rig,
         args.allow_incomplete,

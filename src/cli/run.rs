@@ -7,6 +7,7 @@ use clap::Args;
 
 use accom::hardware::sim::Fault;
 use accom::record::SessionError;
+use accom::record::session_dir::SessionDir;
 use accom::session::locate::simulated_rig;
 use accom::session::runner::Outcome;
 use accom::session::sim_rig::ScheduledFault;
@@ -15,7 +16,7 @@ use accom::session::start::{RunOptions, SessionReport, check_subject, prepare, r
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct RunArgs {
+pub(super) struct RunArgs {
     /// The protocol (protocols/*.toml).
     #[arg(required_unless_present = "resume", conflicts_with = "resume")]
     protocol: Option<PathBuf>,
@@ -108,7 +109,7 @@ pub(super) fn session_error(e: SessionError) -> CliError {
     }
 }
 
-pub fn run(args: RunArgs) -> Result<(), CliError> {
+pub(super) fn run(args: RunArgs) -> Result<(), CliError> {
     let faults = args
         .sim_fault
         .iter()
@@ -148,9 +149,9 @@ pub fn run(args: RunArgs) -> Result<(), CliError> {
         None => None,
     };
     let report = if let Some(dir) = &args.resume {
-        accom::record::require_session(dir).map_err(session_error)?;
-        say!("resuming {}", dir.display());
-        resume(dir, args.force, options).map_err(session_error)?
+        let dir = SessionDir::open(dir).map_err(session_error)?;
+        say!("resuming {}", dir.root().display());
+        resume(&dir, args.force, options).map_err(session_error)?
     } else {
         let protocol = args.protocol.as_ref().expect("clap requires it");
         let subject = args.subject.as_deref().expect("clap requires it");
@@ -208,9 +209,9 @@ fn print_report(r: &SessionReport) -> Result<(), CliError> {
     );
     match &r.outcome {
         Outcome::Complete { .. } => {
-            println!("{}", r.dir.display());
+            println!("{}", r.dir.root().display());
             say!("session complete: {summary}");
-            say!("next: accom extract {}", r.dir.display());
+            say!("next: accom extract {}", r.dir.root().display());
             Ok(())
         }
         Outcome::Incomplete {
@@ -225,15 +226,15 @@ fn print_report(r: &SessionReport) -> Result<(), CliError> {
                 return Err(CliError::failed(format!(
                     "the session could not start: {reason}; {lens}. Nothing was recorded, so \
                      {} was removed; fix the cause and run the same command again",
-                    r.dir.display()
+                    r.dir.root().display()
                 )));
             }
-            println!("{}", r.dir.display());
+            println!("{}", r.dir.root().display());
             Err(CliError::failed(format!(
                 "session {} is incomplete: {reason}; {summary}; {lens}. Continue with: accom \
                  run --resume {}",
-                r.dir.display(),
-                r.dir.display()
+                r.dir.root().display(),
+                r.dir.root().display()
             )))
         }
     }

@@ -23,7 +23,7 @@ extern "C" fn on_signal(signal: libc::c_int) {
 }
 
 /// The process's interrupt flag, with the handlers installed on first use.
-pub fn interrupt_flag() -> Arc<AtomicBool> {
+pub(super) fn interrupt_flag() -> Arc<AtomicBool> {
     let mut first = false;
     let flag = FLAG.get_or_init(|| {
         first = true;
@@ -47,7 +47,7 @@ pub fn interrupt_flag() -> Arc<AtomicBool> {
 
 /// The signal that interrupted the command, if one did: its exit code (128 + its number)
 /// and its name.
-pub fn received() -> Option<(i32, &'static str)> {
+pub(super) fn received() -> Option<(i32, &'static str)> {
     let signal = RECEIVED.load(Ordering::SeqCst);
     let name = match signal {
         libc::SIGINT => "SIGINT (Ctrl-C)",
@@ -61,14 +61,14 @@ pub fn received() -> Option<(i32, &'static str)> {
 
 /// Forgets a signal that ended only a wait the user asked for (the monitor serving a
 /// finished session), so the exit code is the work's own.
-pub fn forget_received() {
+pub(super) fn forget_received() {
     RECEIVED.store(0, Ordering::SeqCst);
 }
 
 /// Raises the soft limit on open files to the hard limit: a session holds frames, the
 /// journal, the lens port and the monitor's clients at once, and the usual soft limit
 /// (1024) is far below what most systems allow.
-pub fn raise_open_file_limit() {
+pub(super) fn raise_open_file_limit() {
     // SAFETY: getrlimit/setrlimit on a local struct.
     unsafe {
         let mut limit: libc::rlimit = std::mem::zeroed();

@@ -8,7 +8,7 @@ use accom::hardware::sim::{Appearance, AutorefractorSim, Instrument};
 use super::{CliError, count_bar};
 
 #[derive(Debug, clap::Args)]
-pub struct SimFramesArgs {
+pub(super) struct SimFramesArgs {
     /// Directory to write frame_NNNNNN.png, timestamps.csv and truth.csv into.
     #[arg(long)]
     out: PathBuf,
@@ -30,7 +30,7 @@ pub struct SimFramesArgs {
     extended: bool,
 }
 
-pub fn run(args: SimFramesArgs) -> Result<(), CliError> {
+pub(super) fn run(args: SimFramesArgs) -> Result<(), CliError> {
     if args.count == 0 {
         return Err(CliError::bad_input("--count must be at least 1"));
     }

@@ -12,7 +12,7 @@ use accom::hardware::sim::{EmulatorConfig, LensEmulator};
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct SimLensArgs {
+pub(super) struct SimLensArgs {
     /// Where the emulated port appears (a symlink to the pseudo-terminal).
     #[arg(long, default_value = "/tmp/accom-lens")]
     link: PathBuf,
@@ -24,7 +24,7 @@ pub struct SimLensArgs {
     no_sensor: bool,
 }
 
-pub fn run(args: SimLensArgs) -> Result<(), CliError> {
+pub(super) fn run(args: SimLensArgs) -> Result<(), CliError> {
     if !args.firmware_type.is_ascii_uppercase() {
         return Err(CliError::bad_input(format!(
             "--firmware-type must be one letter A–Z, got {:?}",

@@ -26,7 +26,7 @@ enum SolveMethod {
 }
 
 #[derive(Debug, Args)]
-pub struct SolveArgs {
+pub(super) struct SolveArgs {
     /// Target retinal image: 1-D, 2-D, or H×W×C planes (e.g. R, G, B).
     #[arg(long)]
     target: PathBuf,
@@ -122,7 +122,7 @@ fn solve_plane(args: &SolveArgs, target: Plane, filter: Filter) -> Result<Solved
     })
 }
 
-pub fn run(args: SolveArgs) -> Result<(), CliError> {
+pub(super) fn run(args: SolveArgs) -> Result<(), CliError> {
     let bad = |e: NpyError| CliError::bad_input(e.to_string());
     let size = read_npy_size(&args.target).map_err(bad)?;
     if args.kernel.len() != size.planes {

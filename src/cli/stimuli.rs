@@ -19,7 +19,7 @@ use accom::stimuli::{
 use super::CliError;
 
 #[derive(Debug, Args)]
-pub struct StimuliArgs {
+pub(super) struct StimuliArgs {
     #[command(subcommand)]
     action: StimuliAction,
 }
@@ -72,7 +72,7 @@ enum StimuliAction {
     },
 }
 
-pub fn run(args: StimuliArgs) -> Result<(), CliError> {
+pub(super) fn run(args: StimuliArgs) -> Result<(), CliError> {
     match args.action {
         StimuliAction::Build { spec, out, exact } => run_build(&spec, out, exact),
         StimuliAction::Report { out, set, .. } if !set.is_empty() => run_sheets(&out, &set),

@@ -26,6 +26,9 @@ pub enum DeviceErrorKind {
     Protocol,
     /// A requested value is outside what the device or the rig can do.
     OutOfRange,
+    /// A file the device reads or writes failed, or is not the one recorded (a frames
+    /// folder, a stimulus image, a ground-truth file): the disk, not the device.
+    File,
 }
 
 /// A device failure, with what was attempted and what to do about it.
@@ -67,6 +70,13 @@ pub enum DeviceError {
         max: f64,
         unit: &'static str,
     },
+    #[error("{device}: {attempted}: {}: {reason}", path.display())]
+    File {
+        device: String,
+        attempted: String,
+        path: std::path::PathBuf,
+        reason: String,
+    },
 }
 
 impl DeviceError {
@@ -76,6 +86,7 @@ impl DeviceError {
             DeviceError::NoDevice { .. } => DeviceErrorKind::NoDevice,
             DeviceError::Protocol { .. } => DeviceErrorKind::Protocol,
             DeviceError::OutOfRange { .. } => DeviceErrorKind::OutOfRange,
+            DeviceError::File { .. } => DeviceErrorKind::File,
         }
     }
 }

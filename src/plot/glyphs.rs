@@ -61,7 +61,7 @@ pub(crate) fn text_size_px(text: &str, size_px: f64) -> (f32, f32) {
 
 /// A drawing backend whose text is laid out from glyph bounds; everything else goes to
 /// the wrapped backend unchanged.
-pub struct Glyphs<B>(pub B);
+pub(super) struct Glyphs<B>(pub B);
 
 impl<B: DrawingBackend> DrawingBackend for Glyphs<B> {
     type ErrorType = B::ErrorType;

@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
+use super::SessionError;
 use super::integrity::{Incomplete, check_session};
 use super::schedule::read_csv;
+use super::session_dir::SessionDir;
 use super::store::SessionInfo;
-use super::{FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::hardware::camera::archive::{FrameArchive, archive_path, write_archive};
 use crate::hardware::camera::image_dir::ImageDir;
 use crate::hardware::camera::{FrameError, Pixels};
@@ -54,22 +55,22 @@ fn name_of(path: &Path) -> String {
 /// already holds them all, in order), verifies every page against its frame file, and with
 /// `remove_files` removes the files then. The caller holds the session's lock.
 pub fn archive_session(
-    dir: &Path,
+    dir: &SessionDir,
     remove_files: bool,
     progress: &(dyn Fn(ArchiveStage, usize, usize) + Sync),
 ) -> Result<ArchiveReport, SessionError> {
     SessionInfo::load(dir)?;
-    let schedule = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let schedule = read_csv(&dir.schedule_csv())?;
     let (_, problems) = check_session(dir, schedule.len())?;
     if !problems.is_empty() {
         return Err(Incomplete {
-            dir: dir.to_path_buf(),
+            dir: dir.root().to_path_buf(),
             problems,
             hint: HINT.into(),
         }
         .into());
     }
-    let frames_dir = dir.join(FRAMES_DIR);
+    let frames_dir = dir.frames();
     let frames = ImageDir::open(&frames_dir, None)?;
     let n = frames.len();
     let names: Vec<String> = frames.entries().iter().map(|e| name_of(&e.path)).collect();

@@ -17,9 +17,10 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use super::SessionError;
 use super::event::{Entry, JournalEvent};
 use super::journal::{check_format, parse_event};
-use super::{EVENTS_JSONL, FRAMES_DIR, SessionError};
+use super::session_dir::SessionDir;
 use crate::hardware::camera::image_dir::{
     TIMESTAMPS_FILE, list_frame_files, parse_recorder_name, read_index,
 };
@@ -406,21 +407,21 @@ pub fn check_frames_against_journal(
 /// Everything wrong with the session in `dir`, whose schedule has `schedule_trials`
 /// trials (empty: the session is whole).
 pub fn check_session(
-    dir: &Path,
+    dir: &SessionDir,
     schedule_trials: usize,
 ) -> Result<(JournalScan, Vec<Problem>), SessionError> {
-    let journal_path = dir.join(EVENTS_JSONL);
+    let journal_path = dir.events_jsonl();
     let scan = scan_journal(&journal_path)?;
     let mut problems = scan.problems.clone();
     problems.extend(check_trials(&journal_path, schedule_trials, &scan));
-    problems.extend(check_frames(&dir.join(FRAMES_DIR))?);
+    problems.extend(check_frames(&dir.frames())?);
     Ok((scan, problems))
 }
 
 /// What a reader of a session that is not whole answers: the problems back when it was
 /// told to `allow` them (to report what it left out), else the refusal with `hint`.
 pub fn accept(
-    dir: &Path,
+    dir: &SessionDir,
     problems: Vec<Problem>,
     allow: bool,
     hint: &str,
@@ -429,7 +430,7 @@ pub fn accept(
         return Ok(problems);
     }
     Err(Incomplete {
-        dir: dir.to_path_buf(),
+        dir: dir.root().to_path_buf(),
         problems,
         hint: hint.into(),
     })
@@ -470,7 +471,7 @@ mod tests {
 
     fn journal(lines: &[&str]) -> (tempfile::TempDir, PathBuf) {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join(EVENTS_JSONL);
+        let path = SessionDir::at(dir.path()).events_jsonl();
         std::fs::write(&path, lines.join("\n") + "\n").unwrap();
         (dir, path)
     }
@@ -482,7 +483,7 @@ mod tests {
     #[test]
     fn frames_far_past_the_journal_or_beyond_the_clock_are_damage_but_not_in_a_break() {
         let (dir, path) = journal(&[START, A]);
-        let frames = dir.path().join(FRAMES_DIR);
+        let frames = SessionDir::at(dir.path()).frames();
         std::fs::create_dir_all(&frames).unwrap();
         let frame = |seq: u64, t_ns: u64| {
             std::fs::write(frames.join(format!("{seq:09}_{t_ns:016}.png")), b"").unwrap()
@@ -559,7 +560,7 @@ mod tests {
         assert!(p.iter().any(|p| p.what.contains("not session_start")));
 
         let dir = tempfile::tempdir().unwrap();
-        let empty = dir.path().join(EVENTS_JSONL);
+        let empty = SessionDir::at(dir.path()).events_jsonl();
         std::fs::write(&empty, "").unwrap();
         let p = scan_journal(&empty).unwrap().problems;
         assert!(p[0].what.contains("empty"), "{p:?}");
@@ -568,7 +569,7 @@ mod tests {
     #[test]
     fn a_partial_last_line_and_missing_trials_are_what_a_kill_leaves() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join(EVENTS_JSONL);
+        let path = SessionDir::at(dir.path()).events_jsonl();
         std::fs::write(&path, format!("{START}\n{A}\n{{\"seq\":2,\"t_")).unwrap();
         let scan = scan_journal(&path).unwrap();
         assert_eq!(scan.problems.len(), 1);

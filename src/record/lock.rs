@@ -14,9 +14,7 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use super::SessionError;
-
-/// The lock file inside a session directory.
-pub const LOCK_FILE: &str = "session.lock";
+use super::session_dir::SessionDir;
 
 /// Holds a session's write lock until dropped.
 #[derive(Debug)]
@@ -28,8 +26,8 @@ pub struct SessionLock {
 impl SessionLock {
     /// Takes the session's lock for `what` (the command, for the holder line), or says who
     /// holds it.
-    pub fn acquire(dir: &Path, what: &str) -> Result<SessionLock, SessionError> {
-        let path = dir.join(LOCK_FILE);
+    pub fn acquire(dir: &SessionDir, what: &str) -> Result<SessionLock, SessionError> {
+        let path = dir.lock_file();
         let io = |source| SessionError::Io {
             path: path.clone(),
             source,
@@ -41,7 +39,7 @@ impl SessionLock {
             .truncate(false)
             .open(&path)
             .map_err(io)?;
-        try_lock(&mut file, libc::LOCK_EX, dir)?.map_err(io)?;
+        try_lock(&mut file, libc::LOCK_EX, dir.root())?.map_err(io)?;
         let (_, started_utc) = super::store::utc_now();
         let line = format!(
             "pid {} on {} since {started_utc}: accom {what}\n",
@@ -97,7 +95,7 @@ pub enum ReadAccess {
 impl ReadAccess {
     /// Takes the lock of a session to be read by `what`; on a medium this process cannot
     /// write, checks that no writer holds the lock and reads without it.
-    pub fn acquire(dir: &Path, what: &str) -> Result<ReadAccess, SessionError> {
+    pub fn acquire(dir: &SessionDir, what: &str) -> Result<ReadAccess, SessionError> {
         let error = match SessionLock::acquire(dir, what) {
             Ok(lock) => return Ok(ReadAccess::Locked(lock)),
             Err(SessionError::Io { source, .. })
@@ -110,13 +108,13 @@ impl ReadAccess {
             }
             Err(other) => return Err(other),
         };
-        let path = dir.join(LOCK_FILE);
+        let path = dir.lock_file();
         // A writer on another mount of the same files would hold the lock: a shared lock
         // on the existing file says whether one does, and keeps one from starting.
         let mut shared = File::open(&path).ok();
         if let Some(file) = shared.as_mut() {
             // Only a holder refuses; a lock the medium cannot take is no writer.
-            let _ = try_lock(file, libc::LOCK_SH, dir)?;
+            let _ = try_lock(file, libc::LOCK_SH, dir.root())?;
         }
         Ok(ReadAccess::ReadOnly {
             reason: format!("{}: {error}", path.display()),
@@ -131,9 +129,10 @@ mod tests {
 
     #[test]
     fn a_second_writer_is_refused_with_the_holder_and_the_lock_dies_with_its_holder() {
-        let dir = tempfile::tempdir().unwrap();
-        let first = SessionLock::acquire(dir.path(), "run --resume").unwrap();
-        let refused = SessionLock::acquire(dir.path(), "export").unwrap_err();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = SessionDir::at(tmp.path());
+        let first = SessionLock::acquire(&dir, "run --resume").unwrap();
+        let refused = SessionLock::acquire(&dir, "export").unwrap_err();
         let text = refused.to_string();
         assert!(
             text.contains(&format!("pid {}", std::process::id())) && text.contains("run --resume"),
@@ -141,7 +140,7 @@ mod tests {
         );
         drop(first);
         // The file stays; the lock went with its holder.
-        assert!(dir.path().join(LOCK_FILE).exists());
-        SessionLock::acquire(dir.path(), "export").unwrap();
+        assert!(dir.lock_file().exists());
+        SessionLock::acquire(&dir, "export").unwrap();
     }
 }

@@ -21,33 +21,17 @@ pub mod protocol;
 mod protocol_comparison;
 mod protocol_raw;
 pub mod schedule;
+pub mod session_dir;
 pub mod store;
 pub mod trial_table;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::base::fields::{FieldError, TomlError};
 use crate::hardware::DeviceError;
 use crate::hardware::camera::FrameError;
 use crate::hardware::rig::RigError;
 use crate::stimuli::StimulusError;
-
-pub const SESSION_TOML: &str = "session.toml";
-pub const SCHEDULE_CSV: &str = "schedule.csv";
-pub const EVENTS_JSONL: &str = "events.jsonl";
-pub const FRAMES_DIR: &str = "frames";
-
-/// Refuses a folder that holds no session (no `session.toml`), before anything is locked,
-/// read or written in it.
-pub fn require_session(dir: &Path) -> Result<(), SessionError> {
-    if dir.join(SESSION_TOML).is_file() {
-        Ok(())
-    } else {
-        Err(SessionError::NotASession {
-            dir: dir.to_path_buf(),
-        })
-    }
-}
 
 /// What went wrong with a session, and what to do about it.
 #[derive(Debug, thiserror::Error)]

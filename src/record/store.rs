@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use crate::base::hash::sha256_hex;
 use serde::{Deserialize, Serialize};
 
-use super::{SCHEDULE_CSV, SESSION_TOML, SessionError};
+use super::SessionError;
+use super::session_dir::SessionDir;
 
 /// A file as the session used it: where it was, its hash, and its contents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,9 +90,8 @@ pub struct SessionInfo {
 }
 
 impl SessionInfo {
-    pub fn load(dir: &Path) -> Result<Self, SessionError> {
-        super::require_session(dir)?;
-        let path = dir.join(SESSION_TOML);
+    pub fn load(dir: &SessionDir) -> Result<Self, SessionError> {
+        let path = SessionDir::open(dir.root())?.session_toml();
         let text =
             crate::base::input_file::read_text(&path, crate::base::input_file::TABLE_CAP_BYTES)
                 .map_err(|source| SessionError::Io {
@@ -128,23 +128,26 @@ impl SessionInfo {
     }
 
     /// The stimulus manifest as the session started with it.
-    pub fn stored_manifest(&self, dir: &Path) -> Result<crate::stimuli::Manifest, SessionError> {
+    pub fn stored_manifest(
+        &self,
+        dir: &SessionDir,
+    ) -> Result<crate::stimuli::Manifest, SessionError> {
         serde_json::from_str(&self.stimulus_manifest.text).map_err(|e| SessionError::Parse {
-            path: dir.join(SESSION_TOML),
+            path: dir.session_toml(),
             line: None,
             message: format!("stored stimulus manifest: {e}"),
         })
     }
 
-    pub fn save(&self, dir: &Path) -> Result<(), SessionError> {
+    pub fn save(&self, dir: &SessionDir) -> Result<(), SessionError> {
         let text = toml::to_string(self).map_err(|e| SessionError::Unsupported(e.to_string()))?;
-        write_atomically(&dir.join(SESSION_TOML), text.as_bytes())
+        write_atomically(&dir.session_toml(), text.as_bytes())
     }
 }
 
 /// The calibration file of the camera a session was recorded with (from the rig stored
 /// in its `session.toml`), if the rig names one.
-pub fn session_calibration(dir: &Path) -> Result<Option<PathBuf>, SessionError> {
+pub fn session_calibration(dir: &SessionDir) -> Result<Option<PathBuf>, SessionError> {
     let info = SessionInfo::load(dir)?;
     let rig = crate::hardware::rig::Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
     Ok(rig.camera.and_then(|c| c.calibration))
@@ -165,15 +168,15 @@ pub fn create_session_dir(
     name: &str,
     info: &SessionInfo,
     schedule_csv: &str,
-) -> Result<PathBuf, SessionError> {
-    let dir = parent.join(name);
+) -> Result<SessionDir, SessionError> {
+    let dir = SessionDir::at(parent.join(name));
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| SessionError::Io { path, source }
     };
-    if dir.exists() {
+    if dir.root().exists() {
         return Err(SessionError::Io {
-            path: dir.clone(),
+            path: dir.root().to_path_buf(),
             source: std::io::Error::new(
                 std::io::ErrorKind::AlreadyExists,
                 "a session directory of that name exists; it is never overwritten",
@@ -181,20 +184,20 @@ pub fn create_session_dir(
         });
     }
     remove_stale_partials(parent);
-    let partial = parent.join(format!("{name}.partial"));
-    if partial.exists() {
+    let partial = SessionDir::at(parent.join(format!("{name}.partial")));
+    if partial.root().exists() {
         // Left by a crash before the rename: it never held a trial.
-        std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
+        std::fs::remove_dir_all(partial.root()).map_err(io(partial.root()))?;
     }
-    std::fs::create_dir_all(partial.join(super::FRAMES_DIR)).map_err(io(&partial))?;
+    std::fs::create_dir_all(partial.frames()).map_err(io(partial.root()))?;
     info.save(&partial)?;
-    write_atomically(&partial.join(SCHEDULE_CSV), schedule_csv.as_bytes())?;
+    write_atomically(&partial.schedule_csv(), schedule_csv.as_bytes())?;
     write_atomically(
-        &crate::base::columns::sidecar_path(&partial.join(SCHEDULE_CSV)),
+        &crate::base::columns::sidecar_path(&partial.schedule_csv()),
         crate::base::columns::sidecar_json(schedule_csv, super::columns::SCHEDULE).as_bytes(),
     )?;
-    super::journal::Journal::create(&partial.join(super::EVENTS_JSONL))?;
-    std::fs::rename(&partial, &dir).map_err(io(&dir))?;
+    super::journal::Journal::create(&partial.events_jsonl())?;
+    std::fs::rename(partial.root(), dir.root()).map_err(io(dir.root()))?;
     if let Ok(d) = std::fs::File::open(parent) {
         let _ = d.sync_all();
     }
@@ -278,8 +281,9 @@ mod tests {
     fn a_session_file_of_a_newer_format_is_refused_before_its_fields() {
         let dir = tempfile::tempdir().unwrap();
         let newer = format!("format = {}\nsome_later_field = 1\n", SESSION_FORMAT + 1);
-        std::fs::write(dir.path().join(SESSION_TOML), newer).unwrap();
-        let err = SessionInfo::load(dir.path()).unwrap_err().to_string();
+        let session = SessionDir::at(dir.path());
+        std::fs::write(session.session_toml(), newer).unwrap();
+        let err = SessionInfo::load(&session).unwrap_err().to_string();
         assert!(err.contains("is newer than this accom reads"), "{err}");
     }
 }

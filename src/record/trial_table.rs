@@ -4,7 +4,6 @@
 //! Written at the end of every run and resume with its column sidecar `trials.json`.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use serde_json::Value;
 
@@ -13,8 +12,6 @@ use super::columns::{ABORTED, COMPLETE, CUT_OFF, TRIALS as COLUMNS};
 use super::event::{Entry, JournalEvent, PhaseOnset};
 use super::journal::read_journal;
 use crate::base::columns::{sidecar_json, sidecar_path};
-
-pub const TRIALS_CSV: &str = "trials.csv";
 
 #[derive(Debug, Default, serde::Serialize)]
 struct TrialRow {
@@ -196,14 +193,10 @@ pub fn trials_csv(events: &[Entry], session: &str) -> String {
 }
 
 /// Writes `trials.csv` and `trials.json` into a session folder from its journal.
-pub fn write(dir: &Path) -> Result<(), SessionError> {
-    let events = read_journal(&dir.join(super::EVENTS_JSONL))?;
-    let name = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let csv = trials_csv(&events, &name);
-    let path = dir.join(TRIALS_CSV);
+pub fn write(dir: &super::session_dir::SessionDir) -> Result<(), SessionError> {
+    let events = read_journal(&dir.events_jsonl())?;
+    let csv = trials_csv(&events, &dir.name());
+    let path = dir.trials_csv();
     super::store::write_atomically(&path, csv.as_bytes())?;
     super::store::write_atomically(&sidecar_path(&path), sidecar_json(&csv, COLUMNS).as_bytes())
 }
@@ -267,7 +260,8 @@ mod tests {
         ]);
         let csv = trials_csv(&events, "2026_p");
         assert!(undescribed(&csv, COLUMNS).is_empty(), "{csv}");
-        let rows: Vec<Row<Back>> = read_rows(Path::new("trials.csv"), &csv, &[]).unwrap();
+        let rows: Vec<Row<Back>> =
+            read_rows(std::path::Path::new("trials.csv"), &csv, &[]).unwrap();
         let rows: Vec<Back> = rows.into_iter().map(|r| r.value).collect();
         assert_eq!(rows.len(), 3, "{csv}");
         assert_eq!((rows[0].trial, rows[0].attempt), (1, 1));

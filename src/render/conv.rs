@@ -19,6 +19,7 @@ pub enum Boundary {
 }
 
 /// Direct convolution, the slow reference.
+#[cfg(any(test, feature = "oracles"))]
 pub fn convolve_direct(plane: &Plane, filter: &Filter, boundary: Boundary) -> Plane {
     let (cr, cc) = filter.centre();
     let (h, w) = (plane.nrows() as isize, plane.ncols() as isize);

@@ -4,12 +4,14 @@ pub mod admm;
 pub mod conv;
 mod d_update;
 pub mod defaults;
+#[cfg(any(test, feature = "oracles"))]
 pub mod hard_cases;
 pub mod layered;
 pub mod methods;
 pub mod objective;
 pub mod pixels;
 pub mod plane;
+#[cfg(any(test, feature = "oracles"))]
 pub mod reference;
 pub mod report;
 pub mod scene;

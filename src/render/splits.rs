@@ -35,7 +35,7 @@ use super::tv::{
     row_below_index,
 };
 use crate::base::fft::{RealFft2, RowScratch};
-use crate::base::simd::{Kernel, wide};
+use crate::base::simd::{Avx2, Kernel, wide};
 
 /// Rows per band of the fused pass: a band runs top to bottom on one thread, handing each
 /// row's `py` to the next; the first row of each band gets the row above's afterwards.
@@ -53,6 +53,8 @@ pub(super) struct State {
     alpha: f32,
     /// Each band's seams with its neighbours, [`SEAM_ROWS`] rows of `w` per band.
     seams: Vec<f32>,
+    /// The row pass's vector width, chosen when the state is made.
+    avx2: Option<Avx2>,
 }
 
 /// The rows a band leaves for the fix-up after all bands ran: its last row's `py` (for
@@ -208,6 +210,7 @@ impl State {
             z1y,
             z2,
             alpha,
+            avx2: Avx2::detect(),
         }
     }
 
@@ -316,7 +319,7 @@ impl State {
         t: f32,
     ) -> Residuals {
         let w = shape.w;
-        let alpha = self.alpha;
+        let (alpha, avx2) = (self.alpha, self.avx2);
         let mut seams = std::mem::take(&mut self.seams);
         let mut residuals = self
             .par_bands(BAND_ROWS * w)
@@ -328,18 +331,21 @@ impl State {
                 |s, (band, ((rows, v_band), seam))| {
                     let r0 = band * BAND_ROWS;
                     let count = v_band.len() / w;
-                    wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
-                        rows,
-                        v_band,
-                        seam,
-                        scratch: s,
-                        band,
-                        x_rows: &x[r0 * w..(r0 + count) * w],
-                        x_below: row_below(x, shape, r0 + count - 1),
-                        shape,
-                        alpha,
-                        t,
-                    })
+                    wide(
+                        avx2,
+                        BandPass::<ISOTROPIC, KEEP, CHECK> {
+                            rows,
+                            v_band,
+                            seam,
+                            scratch: s,
+                            band,
+                            x_rows: &x[r0 * w..(r0 + count) * w],
+                            x_below: row_below(x, shape, r0 + count - 1),
+                            shape,
+                            alpha,
+                            t,
+                        },
+                    )
                 },
             )
             .sum::<Residuals>();
@@ -373,7 +379,7 @@ impl State {
         } = spectrum;
         let (h, w, hw) = (shape.h, shape.w, plan.half_w());
         assert!(x.len() == h * w && rows.len() == h * hw && columns.len() == h * hw);
-        let alpha = self.alpha;
+        let (alpha, avx2) = (self.alpha, self.avx2);
         let mut seams = std::mem::take(&mut self.seams);
         let mut residuals = self
             .par_bands(BAND_ROWS * w)
@@ -408,18 +414,21 @@ impl State {
                         x_out.copy_from_slice(&x_band[..count * w]);
                     }
                     let v_band = &mut v_band[..count * w];
-                    let band_residuals = wide(BandPass::<ISOTROPIC, KEEP, CHECK> {
-                        rows: state_rows,
-                        v_band,
-                        seam,
-                        scratch: s,
-                        band,
-                        x_rows: &x_band[..count * w],
-                        x_below: below.map(|_| &x_band[count * w..]),
-                        shape,
-                        alpha,
-                        t,
-                    });
+                    let band_residuals = wide(
+                        avx2,
+                        BandPass::<ISOTROPIC, KEEP, CHECK> {
+                            rows: state_rows,
+                            v_band,
+                            seam,
+                            scratch: s,
+                            band,
+                            x_rows: &x_band[..count * w],
+                            x_below: below.map(|_| &x_band[count * w..]),
+                            shape,
+                            alpha,
+                            t,
+                        },
+                    );
                     // The first row waits for the row above's `py`.
                     seam_row_mut(seam, FIRST_V, w).copy_from_slice(&v_band[..w]);
                     for (row, out) in v_band.chunks_mut(w).zip(spectra.chunks_mut(hw)).skip(1) {

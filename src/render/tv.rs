@@ -24,7 +24,7 @@ pub(super) struct Shape {
 }
 
 impl Shape {
-    pub fn new(h: usize, w: usize, boundary: Boundary) -> Shape {
+    pub(super) fn new(h: usize, w: usize, boundary: Boundary) -> Shape {
         Shape {
             h,
             w,

@@ -35,11 +35,12 @@ use crate::hardware::sim::autorefractor::Instrument;
 use crate::hardware::sim::retina::RetinalImage;
 use crate::hardware::sim::subject::SimSubject;
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
+use crate::record::SessionError;
 use crate::record::event::JournalEvent;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::Trial;
-use crate::record::{FRAMES_DIR, SessionError};
+use crate::record::session_dir::SessionDir;
 use crate::stimuli::Manifest;
 
 /// A stimulus window: where it goes and how images are encoded for it.
@@ -79,7 +80,7 @@ pub(crate) struct SessionPlan {
 
 impl SessionPlan {
     /// A real window (and so the machine's clock) instead of the headless presenter.
-    pub fn window(&self) -> bool {
+    pub(crate) fn window(&self) -> bool {
         match &self.devices {
             DevicePlan::Simulated { window, .. } => window.is_some(),
             DevicePlan::Real { .. } => true,
@@ -87,12 +88,12 @@ impl SessionPlan {
     }
 
     /// A real lens and camera (no simulated subject).
-    pub fn real(&self) -> bool {
+    pub(crate) fn real(&self) -> bool {
         matches!(self.devices, DevicePlan::Real { .. })
     }
 
     /// The plan for `rig`, or why a session cannot run on it.
-    pub fn of(rig: &Rig) -> Result<SessionPlan, SessionError> {
+    pub(crate) fn of(rig: &Rig) -> Result<SessionPlan, SessionError> {
         let camera = rig.camera.as_ref().ok_or_else(|| {
             SessionError::Unsupported(format!(
                 "rig {:?} has no [camera] table; add one (source = \"sim\" or a device)",
@@ -432,7 +433,7 @@ pub(crate) fn open_driver(
 
 /// What building a session's devices reads besides the plan.
 pub(crate) struct DeviceInputs<'a> {
-    pub dir: &'a Path,
+    pub dir: &'a SessionDir,
     pub protocol: &'a Protocol,
     pub rig: &'a Rig,
     pub manifest: &'a Manifest,
@@ -516,9 +517,10 @@ fn retinal_images(
     stimulus_images(inputs.protocol, inputs.manifest, inputs.manifest_dir)
         .par_iter()
         .map(|image| {
-            let failed = |reason: String| crate::hardware::DeviceError::NoDevice {
+            let failed = |reason: String| crate::hardware::DeviceError::File {
                 device: "simulated subject".into(),
-                attempted: format!("looking at {} ({})", image.id, image.path.display()),
+                attempted: format!("looking at {}", image.id),
+                path: image.path.clone(),
                 reason,
             };
             let rgb =
@@ -591,13 +593,13 @@ fn simulated_devices(
         appearance.clone(),
         inputs.subject_seed,
     );
-    let truth_path = super::sim_rig::sim_truth_path(inputs.dir);
+    let truth_path = inputs.dir.sim_truth_csv();
     let mut capture = SimCapture::new(
         subject,
         AutorefractorSim::new(parts.instrument.clone(), appearance),
         rig.chain.clone(),
         images,
-        &inputs.dir.join(FRAMES_DIR),
+        &inputs.dir.frames(),
         parts.fps,
         inputs.clock_start_ns,
         world,
@@ -644,7 +646,7 @@ fn real_devices(
     let capture = LiveCapture::start(
         grabber,
         &device,
-        &inputs.dir.join(FRAMES_DIR),
+        &inputs.dir.frames(),
         dyn_clock.clone(),
         plan.compression,
         inputs.live.clone(),

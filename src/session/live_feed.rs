@@ -16,11 +16,12 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::{Monitor, MonitorSetup};
 use crate::monitor::status::RunStatus;
+use crate::record::SessionError;
 use crate::record::event::{Entry, JournalEvent, LensSet, PhaseOnset, SessionStart};
 use crate::record::journal::read_journal;
 use crate::record::protocol::Protocol;
+use crate::record::session_dir::SessionDir;
 use crate::record::store::SessionInfo;
-use crate::record::{EVENTS_JSONL, FRAMES_DIR, SessionError};
 
 /// The live monitor a run feeds: frames measured as they arrive (on a worker capture never
 /// waits for), alerts, and per-trial summaries journaled as `live_trial`/`live_alert`.
@@ -34,7 +35,7 @@ pub struct LiveMonitor {
 /// measures its frames with the rig camera's calibration.
 pub(crate) fn begin_live(
     m: &LiveMonitor,
-    dir: &Path,
+    dir: &SessionDir,
     protocol: &Protocol,
     rig: &Rig,
     trials_total: usize,
@@ -55,9 +56,9 @@ pub(crate) fn begin_live(
             .map_or(String::new(), |n| n.to_string_lossy().into_owned())
     };
     m.monitor.begin(MonitorSetup {
-        subject: name(dir.parent()),
+        subject: name(dir.root().parent()),
         protocol: protocol.name.clone(),
-        session: name(Some(dir)),
+        session: dir.name(),
         trials_total,
         trial_s: protocol.timing.trial_s(),
         closed_loop: protocol.conditions.iter().any(|c| {
@@ -155,7 +156,7 @@ fn follow_status(status: &mut RunStatus, entry: &Entry) {
 /// Drives `m` from the recorded session in `dir`: journal events and frames in time order,
 /// `speed` × real time, until the end or `interrupt`.
 pub fn replay_to_monitor(
-    dir: &Path,
+    dir: &SessionDir,
     m: &LiveMonitor,
     speed: f64,
     interrupt: Arc<AtomicBool>,
@@ -163,8 +164,8 @@ pub fn replay_to_monitor(
     let info = SessionInfo::load(dir)?;
     let protocol = Protocol::parse(Path::new(&info.protocol.path), &info.protocol.text)?;
     let rig = Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
-    let events = read_journal(&dir.join(EVENTS_JSONL))?;
-    let frames = ImageDir::open(&dir.join(FRAMES_DIR), Some(info.frames_fps))?;
+    let events = read_journal(&dir.events_jsonl())?;
+    let frames = ImageDir::open(&dir.frames(), Some(info.frames_fps))?;
     let trials_total = events
         .iter()
         .find_map(|e| match &e.event {

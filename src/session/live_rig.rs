@@ -46,6 +46,7 @@ pub struct LiveCapture {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     device: String,
+    frames_dir: PathBuf,
     /// Frames on disk when the recorder finished.
     finished_on_disk: Option<u64>,
 }
@@ -74,9 +75,10 @@ impl LiveCapture {
         compression: FrameCompression,
         live: Option<Arc<LiveExtractor>>,
     ) -> Result<Self, DeviceError> {
-        let failed = |reason: String| DeviceError::NoDevice {
+        let failed = |reason: String| DeviceError::File {
             device: "frame recorder".into(),
-            attempted: format!("recording into {}", frames_dir.display()),
+            attempted: "recording".into(),
+            path: frames_dir.to_path_buf(),
             reason,
         };
         std::fs::create_dir_all(frames_dir).map_err(|e| failed(e.to_string()))?;
@@ -100,6 +102,7 @@ impl LiveCapture {
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (recorder, shared, stop) = (recorder.clone(), shared.clone(), stop.clone());
+            let dir = frames_dir.to_path_buf();
             std::thread::Builder::new()
                 .name("frame-capture".into())
                 .spawn(move || {
@@ -159,7 +162,7 @@ impl LiveCapture {
                                 });
                             }
                             Err(e) => {
-                                lock(&shared).failure = Some(failed_write(e));
+                                lock(&shared).failure = Some(failed_write(&dir, e));
                                 return;
                             }
                         }
@@ -173,6 +176,7 @@ impl LiveCapture {
             stop,
             thread: Some(thread),
             device: device.to_string(),
+            frames_dir: frames_dir.to_path_buf(),
             finished_on_disk: None,
         })
     }
@@ -217,10 +221,11 @@ fn size_changed(first: Option<(usize, usize)>, now: (usize, usize)) -> DeviceErr
     }
 }
 
-fn failed_write(e: impl std::fmt::Display) -> DeviceError {
-    DeviceError::NoDevice {
+fn failed_write(frames_dir: &Path, e: impl std::fmt::Display) -> DeviceError {
+    DeviceError::File {
         device: "frame recorder".into(),
         attempted: "writing frames".into(),
+        path: frames_dir.to_path_buf(),
         reason: e.to_string(),
     }
 }
@@ -250,7 +255,7 @@ impl Capture for LiveCapture {
 
     fn sync(&mut self) -> Result<u64, DeviceError> {
         let r = self.recorder.as_ref().expect("recorder lives until finish");
-        r.sync().map_err(failed_write)?;
+        r.sync().map_err(|e| failed_write(&self.frames_dir, e))?;
         Ok(r.stats().frames_on_disk)
     }
 
@@ -264,7 +269,9 @@ impl Capture for LiveCapture {
             attempted: "stopping capture".into(),
             problem: "the capture thread still holds the recorder".into(),
         })?;
-        let stats = recorder.finish().map_err(failed_write)?;
+        let stats = recorder
+            .finish()
+            .map_err(|e| failed_write(&self.frames_dir, e))?;
         self.finished_on_disk = Some(stats.frames_on_disk);
         Ok(stats.frames_on_disk)
     }
@@ -427,7 +434,7 @@ pub fn rehearse(
     let run_s = clock.now_ns() as f64 * 1e-9;
     capture.finish()?;
     let counts = capture.counts();
-    let entries = rebuild_index(frames_dir).map_err(failed_write)?;
+    let entries = rebuild_index(frames_dir).map_err(|e| failed_write(frames_dir, e))?;
     let intervals: Vec<f64> = entries
         .windows(2)
         .map(|w| (w[1].t_s - w[0].t_s) * 1e3)

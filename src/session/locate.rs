@@ -13,6 +13,7 @@ use super::devices::SessionPlan;
 use crate::hardware::rig::Rig;
 use crate::record::SessionError;
 use crate::record::protocol::Protocol;
+use crate::record::session_dir::SessionDir;
 use crate::record::store::SessionInfo;
 use crate::stimuli::StimulusSpec;
 
@@ -64,7 +65,7 @@ fn simulated_rig_with_home(
 /// The simulated rig to replay the session in `dir` on: the rig it was recorded with when
 /// that was simulated and is still there, else the one [`simulated_rig`] finds for its
 /// protocol.
-pub fn simulated_rig_for_session(dir: &Path) -> Result<PathBuf, SessionError> {
+pub fn simulated_rig_for_session(dir: &SessionDir) -> Result<PathBuf, SessionError> {
     let info = SessionInfo::load(dir)?;
     let recorded = PathBuf::from(&info.rig.path);
     if info.simulated && recorded.is_file() {

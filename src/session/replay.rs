@@ -19,12 +19,13 @@ use crate::hardware::FocusLens;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
 use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
+use crate::record::SessionError;
 use crate::record::event::{ClosedLoopFrame, JournalEvent, LensSet, PhaseOnset, ReplayedStep};
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{Trial, draw, read_csv};
+use crate::record::session_dir::SessionDir;
 use crate::record::store::{SessionInfo, utc_now, write_atomically};
-use crate::record::{EVENTS_JSONL, SCHEDULE_CSV, SessionError};
 
 /// Read-back powers further apart than this are a mismatch (the driver's resolution is
 /// 1/200 D).
@@ -128,14 +129,14 @@ enum Action {
 /// A session that is not whole is refused unless `allow_incomplete`, and then each of its
 /// problems counts as a mismatch.
 pub fn replay(
-    dir: &Path,
+    dir: &SessionDir,
     out: Option<&Path>,
     rig_path: &Path,
     allow_incomplete: bool,
     interrupt: Arc<AtomicBool>,
 ) -> Result<ReplayReport, SessionError> {
     let info = SessionInfo::load(dir)?;
-    let stored = read_csv(&dir.join(SCHEDULE_CSV))?;
+    let stored = read_csv(&dir.schedule_csv())?;
     let (scan, problems) = crate::record::integrity::check_session(dir, stored.len())?;
     let problems = crate::record::integrity::accept(
         dir,
@@ -223,15 +224,15 @@ pub fn replay(
     actions.sort_by_key(|a| a.0);
 
     let (stamp, _) = utc_now();
-    let out_dir = out.map_or_else(
-        || dir.join("derived").join(format!("replay-{stamp}")),
-        Path::to_path_buf,
-    );
+    let out_dir = out.map_or_else(|| dir.replay_dir(&stamp), Path::to_path_buf);
     std::fs::create_dir_all(&out_dir).map_err(|source| SessionError::Io {
         path: out_dir.clone(),
         source,
     })?;
-    let journal = Arc::new(Mutex::new(Journal::create(&out_dir.join(EVENTS_JSONL))?));
+    // The replay's own journal, named as a session's so the same readers read it.
+    let journal = Arc::new(Mutex::new(Journal::create(
+        &SessionDir::at(&out_dir).events_jsonl(),
+    )?));
     let start_ns = actions.first().map_or(0, |a| a.0);
     // The simulated lens is the emulator, on the virtual clock; a real one on its port in
     // real time. The emulator lives until the replay ends.
@@ -254,7 +255,7 @@ pub fn replay(
     let mut presenter = headless_presenter(&protocol, &manifest, &manifest_dir, refresh_hz)?;
     let log = |e: Event| journal.lock().unwrap_or_else(|p| p.into_inner()).write(&e);
     let replay_start = JournalEvent::ReplayStart {
-        session: dir.display().to_string(),
+        session: dir.root().display().to_string(),
         rig: rig_path.display().to_string(),
         events: actions.len(),
     };
@@ -369,7 +370,7 @@ pub fn replay(
     Ok(report)
 }
 
-fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), SessionError> {
+fn write_outputs(r: &ReplayReport, session: &SessionDir, rig: &Path) -> Result<(), SessionError> {
     let csv = crate::base::table::write_records(
         &[
             "t_ns", "kind", "trial", "what", "recorded", "replayed", "mismatch",
@@ -399,7 +400,7 @@ fn write_outputs(r: &ReplayReport, session: &Path, rig: &Path) -> Result<(), Ses
          | schedule drawn again from the stored protocol, rig and seed | {} trials | {} |\n\
          | screen flips | {} | {} |\n| lens sets (read-back within {READBACK_TOLERANCE_D} D) | {} | {} |\n\n\
          Largest flip-time deviation: {:.3} ms.{}\n",
-        session.display(),
+        session.root().display(),
         rig.display(),
         r.schedule_trials,
         r.schedule_mismatches.len(),

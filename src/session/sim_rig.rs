@@ -219,22 +219,8 @@ const RENDER_CHUNK: usize = 32;
 /// A rendered frame: the picture (kept when the monitor wants it) and its PNG.
 type RenderedFrame = (Option<GrayFrame>, Result<Vec<u8>, String>);
 
-/// Header of the ground-truth file written beside a simulated session.
-/// Where the simulated subject's hidden state for the session in `<out>/<subject>/<name>`
-/// goes: `<out>/.sim-truth/<subject>/<name>.csv`, a tree beside the sessions that a glob
-/// over them (`sessions/s1/*`) does not meet and that no command reads.
-pub fn sim_truth_path(session_dir: &Path) -> Option<PathBuf> {
-    let name = session_dir.file_name()?;
-    let subject_dir = session_dir.parent()?;
-    let subject = subject_dir.file_name()?;
-    let out = subject_dir.parent()?;
-    Some(
-        out.join(".sim-truth")
-            .join(subject)
-            .join(format!("{}.csv", name.to_string_lossy())),
-    )
-}
-
+/// Header of the ground-truth file written beside a simulated session
+/// (`SessionDir::sim_truth_csv`).
 pub const SIM_TRUTH_HEADER: &str =
     "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
 
@@ -258,7 +244,9 @@ pub struct SimCapture {
     lens_power_d: Option<f64>,
     screen: Option<String>,
     noise_seed: u64,
-    truth: Option<std::io::BufWriter<std::fs::File>>,
+    /// The ground-truth file and where it is.
+    truth: Option<(std::io::BufWriter<std::fs::File>, PathBuf)>,
+    frames_dir: PathBuf,
     /// What frames of the current gaze share (rebuilt after a saccade).
     cache: Option<RenderCache>,
     compression: FrameCompression,
@@ -281,14 +269,15 @@ impl SimCapture {
         truth_path: Option<&Path>,
         compression: FrameCompression,
     ) -> Result<Self, DeviceError> {
-        let failed = |e: String| DeviceError::NoDevice {
+        let failed = |path: &Path, e: String| DeviceError::File {
             device: "simulated autorefractor".into(),
-            attempted: format!("recording into {}", frames_dir.display()),
+            attempted: "recording".into(),
+            path: path.to_path_buf(),
             reason: e,
         };
         // Continue the sequence of an earlier run (resume).
         let next_sequence = rebuild_index(frames_dir)
-            .map_err(|e| failed(e.to_string()))?
+            .map_err(|e| failed(frames_dir, e.to_string()))?
             .iter()
             .map(|e| e.sequence + 1)
             .max()
@@ -297,25 +286,25 @@ impl SimCapture {
             compression,
             ..RecorderOptions::default()
         };
-        let recorder =
-            FrameRecorder::create(frames_dir, options).map_err(|e| failed(e.to_string()))?;
+        let recorder = FrameRecorder::create(frames_dir, options)
+            .map_err(|e| failed(frames_dir, e.to_string()))?;
         let truth = match truth_path {
             None => None,
             Some(path) => {
                 if let Some(parent) = path.parent() {
-                    std::fs::create_dir_all(parent)
-                        .map_err(|e| failed(format!("{}: {e}", parent.display())))?;
+                    std::fs::create_dir_all(parent).map_err(|e| failed(parent, e.to_string()))?;
                 }
                 let fresh = !path.exists();
                 let mut file = std::fs::OpenOptions::new()
                     .create(true)
                     .append(true)
                     .open(path)
-                    .map_err(|e| failed(format!("{}: {e}", path.display())))?;
+                    .map_err(|e| failed(path, e.to_string()))?;
                 if fresh {
-                    writeln!(file, "{SIM_TRUTH_HEADER}").map_err(|e| failed(e.to_string()))?;
+                    writeln!(file, "{SIM_TRUTH_HEADER}")
+                        .map_err(|e| failed(path, e.to_string()))?;
                 }
-                Some(std::io::BufWriter::new(file))
+                Some((std::io::BufWriter::new(file), path.to_path_buf()))
             }
         };
         Ok(SimCapture {
@@ -324,6 +313,7 @@ impl SimCapture {
             chain,
             images,
             recorder: Some(recorder),
+            frames_dir: frames_dir.to_path_buf(),
             period_ns: 1e9 / fps,
             fps,
             origin_ns,
@@ -379,19 +369,21 @@ impl SimCapture {
     }
 
     fn recorder_error(&self, e: impl std::fmt::Display) -> DeviceError {
-        DeviceError::NoDevice {
+        DeviceError::File {
             device: "frame recorder".into(),
             attempted: "writing frames".into(),
+            path: self.frames_dir.clone(),
             reason: e.to_string(),
         }
     }
 
     /// Writes what is queued and stops the recorder.
     fn finish_recording(&mut self) -> Result<u64, DeviceError> {
-        if let Some(truth) = self.truth.as_mut() {
-            truth.flush().map_err(|e| DeviceError::NoDevice {
+        if let Some((truth, path)) = self.truth.as_mut() {
+            truth.flush().map_err(|e| DeviceError::File {
                 device: "simulated autorefractor".into(),
                 attempted: "writing the ground truth".into(),
+                path: path.clone(),
                 reason: e.to_string(),
             })?;
         }
@@ -454,7 +446,7 @@ impl Capture for SimCapture {
                 })
                 .collect();
             for ((sequence, t_ns, f), (frame, image)) in chunk.iter().zip(images) {
-                if let Some(truth) = self.truth.as_mut() {
+                if let Some((truth, path)) = self.truth.as_mut() {
                     let row = [
                         sequence.to_string(),
                         format!("{:.6}", *t_ns as f64 * 1e-9),
@@ -466,7 +458,12 @@ impl Capture for SimCapture {
                     ];
                     truth
                         .write_all(crate::base::table::record_line(&row).as_bytes())
-                        .map_err(|e| self.recorder_error(e))?;
+                        .map_err(|e| DeviceError::File {
+                            device: "simulated autorefractor".into(),
+                            attempted: "writing the ground truth".into(),
+                            path: path.clone(),
+                            reason: e.to_string(),
+                        })?;
                 }
                 let png = image.map_err(|e| self.recorder_error(e))?;
                 self.recorder()

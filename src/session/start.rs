@@ -25,15 +25,16 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
+use crate::record::SessionError;
 use crate::record::event::{JOURNAL_FORMAT, JournalEvent, SessionResume, SessionStart};
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::{self, Trial};
+use crate::record::session_dir::SessionDir;
 use crate::record::store::{
     ACCOM_VERSION, GIT_REVISION, RunRecord, SessionInfo, StoredFile, create_session_dir, host_name,
     utc_now,
 };
-use crate::record::{EVENTS_JSONL, FRAMES_DIR, SCHEDULE_CSV, SessionError};
 use crate::stimuli::Manifest;
 
 /// Everything a session needs, validated, before anything is written.
@@ -130,7 +131,7 @@ pub struct RunOptions {
 /// What a run did.
 #[derive(Debug, Clone)]
 pub struct SessionReport {
-    pub dir: PathBuf,
+    pub dir: SessionDir,
     pub outcome: Outcome,
     pub trials_total: usize,
     pub trials_complete: usize,
@@ -216,7 +217,7 @@ pub fn start(
     )?;
     // Held until the run ends: a resume of this session meanwhile is refused.
     let _lock = crate::record::lock::SessionLock::acquire(&dir, "run")?;
-    let journal = Journal::append_to(&dir.join(EVENTS_JSONL))?.0;
+    let journal = Journal::append_to(&dir.events_jsonl())?.0;
     let start = SessionStart {
         journal_format: JOURNAL_FORMAT,
         subject: subject.to_string(),
@@ -264,8 +265,8 @@ pub fn start(
 /// its start failed before any trial began (a device failed as it was opened, say): it
 /// holds nothing but its inputs, and left behind it would look like a session. Returns
 /// whether it did; the reason reaches the user.
-fn discard_if_unstarted(dir: &Path) -> bool {
-    let started = crate::record::journal::read_journal(&dir.join(EVENTS_JSONL))
+fn discard_if_unstarted(dir: &SessionDir) -> bool {
+    let started = crate::record::journal::read_journal(&dir.events_jsonl())
         .map(|events| {
             events
                 .iter()
@@ -275,16 +276,16 @@ fn discard_if_unstarted(dir: &Path) -> bool {
     if started {
         return false;
     }
-    if let Some(truth) = super::sim_rig::sim_truth_path(dir) {
+    if let Some(truth) = dir.sim_truth_csv() {
         let _ = std::fs::remove_file(&truth);
         // Its folders too, if this session's truth was all they held.
         for folder in truth.ancestors().skip(1).take(2) {
             let _ = std::fs::remove_dir(folder);
         }
     }
-    let removed = std::fs::remove_dir_all(dir).is_ok();
+    let removed = std::fs::remove_dir_all(dir.root()).is_ok();
     // The subject's directory too, if this session was all it held.
-    if let Some(parent) = dir.parent() {
+    if let Some(parent) = dir.root().parent() {
         let _ = std::fs::remove_dir(parent);
     }
     removed
@@ -319,7 +320,7 @@ fn check_disk(
 /// A run of this session by a later accom than this one (its journal and files may hold
 /// what this version does not know): damage unless `force`.
 fn later_version(
-    dir: &Path,
+    dir: &SessionDir,
     info: &SessionInfo,
     force: bool,
 ) -> Option<crate::record::integrity::Problem> {
@@ -336,7 +337,7 @@ fn later_version(
         .map(|r| r.accom_version.as_str())
         .find(|v| number(v) > ours)?;
     (!force).then(|| crate::record::integrity::Problem {
-        path: dir.join(crate::record::SESSION_TOML),
+        path: dir.session_toml(),
         line: None,
         what: format!(
             "written by accom {later}, later than this accom {ACCOM_VERSION}: resume it with \
@@ -360,8 +361,12 @@ fn same_images(stored: &Manifest, current: &StoredFile) -> bool {
 }
 
 /// Resumes a session at its first trial not completed.
-pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionReport, SessionError> {
-    crate::record::require_session(dir)?;
+pub fn resume(
+    dir: &SessionDir,
+    force: bool,
+    options: RunOptions,
+) -> Result<SessionReport, SessionError> {
+    let dir = &SessionDir::open(dir.root())?;
     // Before anything is read: another run of this session may still be writing it.
     let _lock = crate::record::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
@@ -410,7 +415,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     };
     let plan = SessionPlan::of(&rig)?;
     check_live_needs(&protocol, &rig)?;
-    let schedule = schedule::read_csv(&dir.join(SCHEDULE_CSV))?;
+    let schedule = schedule::read_csv(&dir.schedule_csv())?;
     // A resume repairs what a kill leaves, never damage: a journal with a gap, a
     // duplicate or no start, a trial the schedule does not have, a time beyond any
     // session's clock, a stray frame file, frames more than a trial past the journal's
@@ -421,7 +426,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
     let damage: Vec<_> = problems
         .into_iter()
         .chain(crate::record::integrity::check_frames_against_journal(
-            &dir.join(FRAMES_DIR),
+            &dir.frames(),
             &scan,
             one_trial_ns,
         )?)
@@ -436,8 +441,8 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
          there with `accom export --allow-incomplete`",
     )?;
     // Half-written files a killed run left (the lock is held: nobody else writes).
-    let _ = crate::base::atomic_file::remove_temporaries(dir);
-    let (mut journal, events) = Journal::append_to(&dir.join(EVENTS_JSONL))?;
+    let _ = crate::base::atomic_file::remove_temporaries(dir.root());
+    let (mut journal, events) = Journal::append_to(&dir.events_jsonl())?;
     let completed = completed_trials(&events);
     // Every trial done and the session closed (a `session_end` after the last trial, and
     // its trials.csv written) is complete. A kill after the last `trial_end` left it open:
@@ -449,18 +454,18 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         let last_trial_end = events
             .iter()
             .rposition(|e| matches!(e.event, JournalEvent::TrialEnd(_)));
-        last_end > last_trial_end && dir.join(crate::record::trial_table::TRIALS_CSV).is_file()
+        last_end > last_trial_end && dir.trials_csv().is_file()
     };
     if schedule.iter().all(|t| completed.contains(&t.trial)) && closed {
         return Err(SessionError::AlreadyComplete {
-            dir: dir.to_path_buf(),
+            dir: dir.root().to_path_buf(),
         });
     }
     let remaining = schedule
         .iter()
         .filter(|t| !completed.contains(&t.trial))
         .count();
-    check_disk(&rig, remaining, &protocol, dir)?;
+    check_disk(&rig, remaining, &protocol, dir.root())?;
     let previous = events
         .iter()
         .rev()
@@ -474,7 +479,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         });
     // The clock continues a second after the last datum recorded anywhere: the camera
     // may have written frames after the journal's last event.
-    let frames = rebuild_index(&dir.join(FRAMES_DIR))?;
+    let frames = rebuild_index(&dir.frames())?;
     let journal_end_ns = last_t_ns(&events);
     let frame_ns = |f: &FrameEntry| (f.t_s * 1e9).round() as u64;
     let last_frame_ns = frames.iter().map(frame_ns).max().unwrap_or(0);
@@ -534,7 +539,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
         .unwrap_or(Path::new("."))
         .to_path_buf();
     let context = RunContext {
-        dir: dir.to_path_buf(),
+        dir: dir.clone(),
         protocol,
         rig,
         plan,
@@ -555,7 +560,7 @@ pub fn resume(dir: &Path, force: bool, options: RunOptions) -> Result<SessionRep
 }
 
 struct RunContext {
-    dir: PathBuf,
+    dir: SessionDir,
     protocol: Protocol,
     rig: Rig,
     /// The devices the rig gives this session, decided when it was checked.

@@ -53,7 +53,7 @@ pub struct ManifestImage {
 
 /// The manifest's format version (`format`; a manifest without one is format 0, whose
 /// `spec` and `rig` paths were as given on the command line).
-pub const MANIFEST_FORMAT: u32 = 1;
+pub(super) const MANIFEST_FORMAT: u32 = 1;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Manifest {

@@ -6,13 +6,13 @@ use std::process::{Command, Output};
 
 use super::only_session_dir;
 
-pub fn accom() -> Command {
+pub(crate) fn accom() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_accom"));
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
     c
 }
 
-pub fn run_ok(c: &mut Command) -> Output {
+pub(crate) fn run_ok(c: &mut Command) -> Output {
     let out = c.output().unwrap();
     assert!(
         out.status.success(),
@@ -24,21 +24,21 @@ pub fn run_ok(c: &mut Command) -> Output {
 }
 
 /// `accom run --resume DIR`, which must succeed.
-pub fn resume_ok(dir: &Path) -> Output {
+pub(crate) fn resume_ok(dir: &Path) -> Output {
     run_ok(accom().args(["run", "--resume"]).arg(dir))
 }
 
 /// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
-pub struct Lab {
+pub(crate) struct Lab {
     pub dir: tempfile::TempDir,
 }
 
 impl Lab {
-    pub fn new(repeats: usize, stimulus_s: f64) -> Lab {
+    pub(crate) fn new(repeats: usize, stimulus_s: f64) -> Lab {
         Lab::with_fixation(repeats, 0.5, stimulus_s)
     }
 
-    pub fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
+    pub(crate) fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
         let dir = tempfile::tempdir().unwrap();
         let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
         std::fs::write(
@@ -71,15 +71,15 @@ impl Lab {
         Lab { dir }
     }
 
-    pub fn protocol(&self) -> PathBuf {
+    pub(crate) fn protocol(&self) -> PathBuf {
         self.dir.path().join("protocol.toml")
     }
 
-    pub fn sessions(&self) -> PathBuf {
+    pub(crate) fn sessions(&self) -> PathBuf {
         self.dir.path().join("sessions")
     }
 
-    pub fn run(&self, extra: &[&str]) -> Command {
+    pub(crate) fn run(&self, extra: &[&str]) -> Command {
         let mut c = accom();
         c.arg("run")
             .arg(self.protocol())
@@ -89,7 +89,7 @@ impl Lab {
         c
     }
 
-    pub fn session_dir(&self) -> PathBuf {
+    pub(crate) fn session_dir(&self) -> PathBuf {
         only_session_dir(&self.sessions().join("s1"))
     }
 }

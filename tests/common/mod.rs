@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests (each test crate uses some of them).
 #![allow(dead_code)]
 
-pub mod lab;
+pub(crate) mod lab;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -9,14 +9,14 @@ use std::time::{Duration, Instant};
 
 /// `accom sim-lens` on a pseudo-terminal, killed on drop: a Lens Driver 4 to talk to
 /// exactly as to hardware.
-pub struct Emulator {
+pub(crate) struct Emulator {
     child: Child,
     pub link: PathBuf,
     _dir: tempfile::TempDir,
 }
 
 impl Emulator {
-    pub fn start() -> Emulator {
+    pub(crate) fn start() -> Emulator {
         let dir = tempfile::tempdir().unwrap();
         let link = dir.path().join("lens");
         let child = Command::new(env!("CARGO_BIN_EXE_accom"))
@@ -49,7 +49,7 @@ impl Drop for Emulator {
 }
 
 /// `accom ARGS` run in `dir`.
-pub fn accom_in(dir: &Path, args: &[&str]) -> Output {
+pub(crate) fn accom_in(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_accom"))
         .args(args)
         .current_dir(dir)
@@ -58,7 +58,7 @@ pub fn accom_in(dir: &Path, args: &[&str]) -> Output {
 }
 
 /// The stdout of a command that must have succeeded (else both streams in the failure).
-pub fn ok(out: &Output) -> String {
+pub(crate) fn ok(out: &Output) -> String {
     assert!(
         out.status.success(),
         "stdout:\n{}\nstderr:\n{}",
@@ -69,7 +69,7 @@ pub fn ok(out: &Output) -> String {
 }
 
 /// The fields of one CSV line, read with the `csv` crate (quotes and all).
-pub fn csv_fields(line: &str) -> Vec<String> {
+pub(crate) fn csv_fields(line: &str) -> Vec<String> {
     csv::ReaderBuilder::new()
         .has_headers(false)
         .from_reader(line.as_bytes())
@@ -81,7 +81,7 @@ pub fn csv_fields(line: &str) -> Vec<String> {
 
 /// Every CSV table under `dir` (not its frames) has a JSON sidecar beside it that
 /// describes exactly the table's columns, each with a description; returns the tables.
-pub fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
+pub(crate) fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
     let mut tables = Vec::new();
     let mut pending = vec![dir.to_path_buf()];
     while let Some(d) = pending.pop() {
@@ -121,7 +121,7 @@ pub fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// A session's journal, one JSON value per event.
-pub fn journal(dir: &Path) -> Vec<serde_json::Value> {
+pub(crate) fn journal(dir: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
@@ -130,7 +130,7 @@ pub fn journal(dir: &Path) -> Vec<serde_json::Value> {
 }
 
 /// The one session directory under `OUT/<subject>/`.
-pub fn only_session_dir(subject_dir: &Path) -> PathBuf {
+pub(crate) fn only_session_dir(subject_dir: &Path) -> PathBuf {
     let dirs: Vec<PathBuf> = std::fs::read_dir(subject_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -141,7 +141,7 @@ pub fn only_session_dir(subject_dir: &Path) -> PathBuf {
 }
 
 /// Frames a session recorded (its `frames/*.png`).
-pub fn frame_files(dir: &Path) -> usize {
+pub(crate) fn frame_files(dir: &Path) -> usize {
     std::fs::read_dir(dir.join("frames"))
         .unwrap()
         .filter(|e| {

@@ -208,9 +208,10 @@ pub struct ClipGrabber {
 impl ClipGrabber {
     /// Opens `dir`; frames are delivered on `now_ns` (the machine's monotonic clock).
     pub fn open(dir: &Path, fps: f64, now_ns: fn() -> u64) -> Result<Self, DeviceError> {
-        let failed = |reason: String| DeviceError::NoDevice {
-            device: format!("clip camera {}", dir.display()),
+        let failed = |reason: String| DeviceError::File {
+            device: "clip camera".into(),
             attempted: "opening the clip".into(),
+            path: dir.to_path_buf(),
             reason,
         };
         let images = ImageDir::open(dir, Some(fps)).map_err(|e| failed(e.to_string()))?;

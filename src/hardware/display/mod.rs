@@ -107,11 +107,12 @@ pub struct StimulusImage {
 
 impl StimulusImage {
     /// Reads the file, checks it is the one the manifest recorded, and decodes it; any
-    /// failure is a `NoDevice` error of `device` naming the image.
+    /// failure is a `File` error of `device` naming the image.
     pub fn load_verified(&self, device: &str) -> Result<image::DynamicImage, DeviceError> {
-        let failed = |problem: String| DeviceError::NoDevice {
+        let failed = |problem: String| DeviceError::File {
             device: device.into(),
-            attempted: format!("preloading {} ({})", self.id, self.path.display()),
+            attempted: format!("preloading {}", self.id),
+            path: self.path.clone(),
             reason: problem,
         };
         let bytes =

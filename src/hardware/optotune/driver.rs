@@ -290,6 +290,13 @@ impl Optotune {
 
     /// Sends a command and returns its decoded reply; repeatable reads are retried once.
     pub fn exchange(&mut self, command: Command) -> Result<Reply, DeviceError> {
+        self.try_exchange(command)
+            .map_err(|(failure, started)| self.device_error(command, failure, started))
+    }
+
+    /// [`LensDriver::exchange`] with the failure still typed (and when its last attempt
+    /// started), for a caller that handles one of the driver's error replies.
+    fn try_exchange(&mut self, command: Command) -> Result<Reply, (Failure, Instant)> {
         let attempts = if command.is_repeatable_read() { 2 } else { 1 };
         let mut attempt = 1;
         loop {
@@ -300,7 +307,7 @@ impl Optotune {
                     self.wait_for_quiet_line();
                     attempt += 1;
                 }
-                Err(failure) => return Err(self.device_error(command, failure, started)),
+                Err(failure) => return Err((failure, started)),
             }
         }
     }
@@ -608,22 +615,23 @@ impl Optotune {
     /// Lens temperature in °C, `None` when no sensor is attached. Falls back to the older
     /// `TA` command on firmware without `TCA`.
     pub fn lens_temperature_c(&mut self) -> Result<Option<f64>, DeviceError> {
-        match self.exchange(Command::Temperature) {
+        match self.try_exchange(Command::Temperature) {
             Ok(Reply::Temperature(super::protocol::NO_SENSOR_RAW)) => Ok(None),
             Ok(Reply::Temperature(raw)) => Ok(Some(raw_to_celsius(raw))),
             Ok(other) => Err(self.protocol_error("reading the temperature", format!("{other:?}"))),
-            Err(DeviceError::Protocol { problem, .. })
-                if problem.contains("E2,") || problem.contains("E3,") =>
-            {
-                match self.exchange(Command::TemperatureLegacy)? {
-                    Reply::TemperatureLegacy { status: 0, raw } => Ok(Some(raw_to_celsius(raw))),
-                    Reply::TemperatureLegacy { .. } => Ok(None),
-                    other => {
-                        Err(self.protocol_error("reading the temperature", format!("{other:?}")))
-                    }
-                }
+            Err((
+                Failure::Protocol(ProtocolError::Driver(
+                    DriverErrorId::NotInThisFirmware | DriverErrorId::NotRecognised,
+                )),
+                _,
+            )) => match self.exchange(Command::TemperatureLegacy)? {
+                Reply::TemperatureLegacy { status: 0, raw } => Ok(Some(raw_to_celsius(raw))),
+                Reply::TemperatureLegacy { .. } => Ok(None),
+                other => Err(self.protocol_error("reading the temperature", format!("{other:?}"))),
+            },
+            Err((failure, started)) => {
+                Err(self.device_error(Command::Temperature, failure, started))
             }
-            Err(e) => Err(e),
         }
     }
 

@@ -90,6 +90,9 @@ pub struct EmulatorConfig {
     pub has_temperature_sensor: bool,
     /// Answer a bad CRC with the older `N\r\n` instead of `E`+1.
     pub legacy_nack: bool,
+    /// Firmware older than `TCA`: it answers that command `E`+3 (not recognised) and
+    /// reports the temperature only through `TA`.
+    pub legacy_temperature_only: bool,
     pub lens: LensModel,
     pub ambient_c: f64,
     /// Steady-state heating per mA² of drive.
@@ -113,6 +116,7 @@ impl Default for EmulatorConfig {
             lower_limit_code: -4095,
             has_temperature_sensor: true,
             legacy_nack: false,
+            legacy_temperature_only: false,
             // A bipolar EL-10-30 measured from −210 to +240 mA spans about −11 to +12 D;
             // this one reaches about ±14 D over its guaranteed range.
             lens: LensModel {
@@ -339,6 +343,9 @@ impl Lens {
             Command::GetMaxCurrent => Reply::MaxCurrent(c.max_current_raw),
             Command::GetUpperCurrentLimit => Reply::UpperCurrentLimit(c.upper_limit_code),
             Command::GetLowerCurrentLimit => Reply::LowerCurrentLimit(c.lower_limit_code),
+            Command::Temperature if c.legacy_temperature_only => {
+                return self.error_reply(3);
+            }
             Command::Temperature => Reply::Temperature(if c.has_temperature_sensor {
                 celsius_to_raw(self.temperature_c(now)).unwrap_or(i16::MAX)
             } else {
