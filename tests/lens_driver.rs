@@ -360,3 +360,28 @@ fn missing_port_is_no_device_with_advice() {
     assert_eq!(err.kind(), DeviceErrorKind::NoDevice);
     assert!(err.to_string().contains("no such port"), "{err}");
 }
+
+/// A power the rig's measured current curve cannot reach is refused with that curve's
+/// range (at the lens's temperature), not the optical chain's wider one.
+#[test]
+fn an_off_curve_power_is_refused_with_the_curves_range() {
+    use accom::hardware::DeviceError;
+    use accom::hardware::rig::{CalibratedLens, CurrentCurve, LensDrive};
+    use accom::optics::chain::OpticalChain;
+    let emu = emulator();
+    let curve = CurrentCurve::new(vec![(0.0, 0.0), (100.0, 5.0)], 30.0, 0.0).unwrap();
+    let chain = OpticalChain {
+        screen_distance_m: 1.0,
+        tunable_distance_m: 0.0,
+        tunable_range_d: (-10.0, 10.0),
+        fixed_lenses: vec![],
+    };
+    let mut lens = CalibratedLens::new(open(&emu), LensDrive::CurrentCurve(curve), chain);
+    assert!((lens.set_power_d(2.5).unwrap() - 2.5).abs() < 0.01);
+    match lens.set_power_d(8.0).unwrap_err() {
+        DeviceError::OutOfRange {
+            value, min, max, ..
+        } => assert_eq!((value, min, max), (8.0, 0.0, 5.0)),
+        other => panic!("{other}"),
+    }
+}

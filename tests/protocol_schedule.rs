@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use accom::hardware::rig::Rig;
 use accom::optics::method::Method;
-use accom::record::SessionError;
+use accom::record::RecordError;
 use accom::record::protocol::{Order, Protocol};
 use accom::record::schedule::{draw, read_csv, to_csv};
 use accom::stimuli::{Manifest, ManifestImage, image_id};
@@ -43,7 +43,7 @@ deltas_d = [-1.0, 1.0]
 repeats = 1
 "#;
 
-fn parse(text: &str) -> Result<Protocol, SessionError> {
+fn parse(text: &str) -> Result<Protocol, RecordError> {
     Protocol::parse(&repo("protocols/t.toml"), text)
 }
 
@@ -568,5 +568,18 @@ fn the_steady_start_study_protocol_runs_the_study_trials_in_the_study_order() {
             steady.timing.blank_s
         ),
         (0.5, p.timing.stimulus_s, p.timing.blank_s)
+    );
+}
+
+/// Both schemas come from one parse of the text: a comparison protocol's unknown field
+/// names its line as an accommodation protocol's does.
+#[test]
+fn a_comparison_protocols_unknown_field_names_its_line() {
+    let text = std::fs::read_to_string(repo("protocols/perceived-depth.toml")).unwrap();
+    let line = text.lines().position(|l| l.starts_with("seed =")).unwrap() + 1;
+    let e = error_of(&text.replace("seed = 2017\n", "seed = 2017\nsede = 4\n"));
+    assert!(
+        e.contains(&format!("line {}", line + 1)) && e.contains("sede"),
+        "{e}"
     );
 }

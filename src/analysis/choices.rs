@@ -171,7 +171,7 @@ pub fn export_choices(
         let trials = crate::record::schedule::read_csv(&dir.schedule_csv())?.len();
         let (_, problems) = integrity::check_session(dir, trials)?;
         integrity::accept(dir, problems, allow_incomplete, super::export::EXPORT_HINT)
-            .map_err(crate::record::SessionError::from)?;
+            .map_err(crate::record::RecordError::from)?;
         answers.extend(read_answers(dir)?);
     }
     let plots = out.join("plots");

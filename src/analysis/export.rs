@@ -26,7 +26,7 @@ use crate::record::protocol::{ConditionKind, Protocol};
 use crate::record::schedule::read_csv;
 use crate::record::session_dir::SessionDir;
 use crate::record::store::SessionInfo;
-use crate::record::{SessionError, integrity};
+use crate::record::{RecordError, integrity};
 
 /// A session to export and the per-frame measurements to use.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,7 +60,7 @@ pub fn load_session(
     let schedule = read_csv(&dir.schedule_csv())?;
     let (scan, problems) = integrity::check_session(dir, schedule.len())?;
     let problems = integrity::accept(dir, problems, options.allow_incomplete, EXPORT_HINT)
-        .map_err(SessionError::from)?;
+        .map_err(RecordError::from)?;
     let events = scan.entries();
     let frames_path = &source.frames_csv;
     if !frames_path.exists() {

@@ -15,7 +15,7 @@ pub mod traces;
 use std::path::PathBuf;
 
 use crate::plot::PlotError;
-use crate::record::SessionError;
+use crate::record::RecordError;
 
 /// What went wrong reading or exporting a session, and what to do about it.
 #[derive(Debug, thiserror::Error)]
@@ -34,7 +34,7 @@ pub enum AnalysisError {
     #[error("{}: no per-frame data; run `accom extract {}` first", path.display(), session.display())]
     NotExtracted { path: PathBuf, session: PathBuf },
     #[error("{0}")]
-    Session(#[from] SessionError),
+    Session(#[from] RecordError),
     #[error("{0}")]
     Plot(#[from] PlotError),
     #[error("{0}")]

@@ -48,11 +48,16 @@ pub struct TomlError {
 
 /// Parses `text` (the contents of `path`) into the raw schema `T`.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, TomlError> {
-    toml::from_str(text).map_err(|e: toml::de::Error| TomlError {
+    toml::from_str(text).map_err(|e| toml_error(path, text, &e))
+}
+
+/// The parser's error `e` on `text` (the contents of `path`), with its line.
+pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> TomlError {
+    TomlError {
         path: path.to_path_buf(),
         line: e.span().map(|s| line_at(text, s.start)),
         message: e.message().trim().to_string(),
-    })
+    }
 }
 
 /// The fields of one file: its path and text (to turn spans into lines), and the error

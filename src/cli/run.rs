@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use clap::Args;
 
 use accom::hardware::sim::Fault;
-use accom::record::SessionError;
 use accom::record::session_dir::SessionDir;
+use accom::session::error::SessionError;
 use accom::session::locate::simulated_rig;
 use accom::session::runner::Outcome;
 use accom::session::sim_rig::ScheduledFault;
@@ -101,7 +101,8 @@ fn parse_fault(spec: &str) -> Result<ScheduledFault, CliError> {
     })
 }
 
-pub(super) fn session_error(e: SessionError) -> CliError {
+pub(super) fn session_error(e: impl Into<SessionError>) -> CliError {
+    let e: SessionError = e.into();
     if e.is_bad_input() {
         CliError::bad_input(e.to_string())
     } else {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
-use super::SessionError;
+use super::RecordError;
 use super::integrity::{Incomplete, check_session};
 use super::schedule::read_csv;
 use super::session_dir::SessionDir;
@@ -58,7 +58,7 @@ pub fn archive_session(
     dir: &SessionDir,
     remove_files: bool,
     progress: &(dyn Fn(ArchiveStage, usize, usize) + Sync),
-) -> Result<ArchiveReport, SessionError> {
+) -> Result<ArchiveReport, RecordError> {
     SessionInfo::load(dir)?;
     let schedule = read_csv(&dir.schedule_csv())?;
     let (_, problems) = check_session(dir, schedule.len())?;
@@ -83,7 +83,7 @@ pub fn archive_session(
         .map(|(e, _)| std::fs::metadata(&e.path).map_or(0, |m| m.len()))
         .sum();
     let path = archive_path(&frames_dir);
-    let pack = || -> Result<(), SessionError> {
+    let pack = || -> Result<(), RecordError> {
         let first = frames.load(0)?;
         let sample_bytes = match first.pixels {
             Pixels::U8(_) => 1,
@@ -152,7 +152,7 @@ pub fn archive_session(
     let mut removed = 0;
     if remove_files {
         for (entry, _) in frames.entries().iter().zip(&on_disk).filter(|(_, d)| **d) {
-            std::fs::remove_file(&entry.path).map_err(|source| SessionError::Io {
+            std::fs::remove_file(&entry.path).map_err(|source| RecordError::Io {
                 path: entry.path.clone(),
                 source,
             })?;

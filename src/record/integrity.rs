@@ -17,7 +17,7 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use super::SessionError;
+use super::RecordError;
 use super::event::{Entry, JournalEvent};
 use super::journal::{check_format, parse_event};
 use super::session_dir::SessionDir;
@@ -68,9 +68,9 @@ impl JournalScan {
 /// Reads `events.jsonl` line by line: unparseable lines, a partial last line, gaps and
 /// duplicates in `seq`, a first event other than `session_start` and time running
 /// backwards are problems; events with a duplicate `seq` are left out of the events.
-pub fn scan_journal(path: &Path) -> Result<JournalScan, SessionError> {
+pub fn scan_journal(path: &Path) -> Result<JournalScan, RecordError> {
     let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
-        .map_err(|source| SessionError::Io {
+        .map_err(|source| RecordError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -254,7 +254,7 @@ fn ranges(values: &[usize]) -> String {
 }
 
 /// The frame files of a recorded `frames/` against `timestamps.csv`.
-pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, SessionError> {
+pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, RecordError> {
     let index_path = frames_dir.join(TIMESTAMPS_FILE);
     let files = list_frame_files(frames_dir)?;
     if !index_path.exists() {
@@ -351,7 +351,7 @@ pub fn check_frames_against_journal(
     frames_dir: &Path,
     scan: &JournalScan,
     one_trial_ns: u64,
-) -> Result<Vec<Problem>, SessionError> {
+) -> Result<Vec<Problem>, RecordError> {
     let journal_end_ns = scan
         .events
         .iter()
@@ -409,7 +409,7 @@ pub fn check_frames_against_journal(
 pub fn check_session(
     dir: &SessionDir,
     schedule_trials: usize,
-) -> Result<(JournalScan, Vec<Problem>), SessionError> {
+) -> Result<(JournalScan, Vec<Problem>), RecordError> {
     let journal_path = dir.events_jsonl();
     let scan = scan_journal(&journal_path)?;
     let mut problems = scan.problems.clone();

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use super::SessionError;
+use super::RecordError;
 pub use super::event::{Entry, Event, JournalEvent};
 use super::event::{JOURNAL_FORMAT, KINDS};
 
@@ -28,8 +28,8 @@ pub struct Journal {
     observer: Option<JournalObserver>,
 }
 
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SessionError + '_ {
-    move |source| SessionError::Io {
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
+    move |source| RecordError::Io {
         path: path.to_path_buf(),
         source,
     }
@@ -37,7 +37,7 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SessionError + '_ {
 
 impl Journal {
     /// Creates an empty journal (fails if one exists: a session is never overwritten).
-    pub fn create(path: &Path) -> Result<Self, SessionError> {
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
         let file = OpenOptions::new()
             .create_new(true)
             .append(true)
@@ -54,7 +54,7 @@ impl Journal {
     /// Opens an existing journal for appending, first cutting off a partial last line
     /// (the one a killed process may have left). Returns the journal and the events; new
     /// events continue the sequence after the last one.
-    pub fn append_to(path: &Path) -> Result<(Self, Vec<Entry>), SessionError> {
+    pub fn append_to(path: &Path) -> Result<(Self, Vec<Entry>), RecordError> {
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -80,13 +80,13 @@ impl Journal {
         ))
     }
 
-    pub fn write(&mut self, event: &Event) -> Result<(), SessionError> {
+    pub fn write(&mut self, event: &Event) -> Result<(), RecordError> {
         let entry = Entry {
             seq: self.events,
             t_ns: event.t_ns,
             event: event.event.clone(),
         };
-        let mut line = serde_json::to_string(&entry).map_err(|e| SessionError::Io {
+        let mut line = serde_json::to_string(&entry).map_err(|e| RecordError::Io {
             path: self.path.clone(),
             source: std::io::Error::other(e),
         })?;
@@ -107,7 +107,7 @@ impl Journal {
     }
 
     /// Makes everything written so far durable.
-    pub fn sync(&mut self) -> Result<(), SessionError> {
+    pub fn sync(&mut self) -> Result<(), RecordError> {
         self.file.sync_data().map_err(io_error(&self.path))
     }
 
@@ -158,14 +158,14 @@ pub(crate) fn check_format(first: &Entry) -> Result<(), String> {
     }
 }
 
-fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Entry>, SessionError> {
+fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Entry>, RecordError> {
     let text = String::from_utf8_lossy(bytes);
     let mut events = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
         }
-        let problem = |problem| SessionError::Journal {
+        let problem = |problem| RecordError::Journal {
             path: path.to_path_buf(),
             line: i + 1,
             problem,
@@ -181,7 +181,7 @@ fn parse_lines(path: &Path, bytes: &[u8]) -> Result<Vec<Entry>, SessionError> {
 
 /// Reads a journal; a partial last line (a killed writer) is ignored, any other bad line
 /// is an error naming it.
-pub fn read_journal(path: &Path) -> Result<Vec<Entry>, SessionError> {
+pub fn read_journal(path: &Path) -> Result<Vec<Entry>, RecordError> {
     let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
         .map_err(io_error(path))?;
     let complete = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);

@@ -13,7 +13,7 @@ use std::io::{Read, Seek, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
-use super::SessionError;
+use super::RecordError;
 use super::session_dir::SessionDir;
 
 /// Holds a session's write lock until dropped.
@@ -26,9 +26,9 @@ pub struct SessionLock {
 impl SessionLock {
     /// Takes the session's lock for `what` (the command, for the holder line), or says who
     /// holds it.
-    pub fn acquire(dir: &SessionDir, what: &str) -> Result<SessionLock, SessionError> {
+    pub fn acquire(dir: &SessionDir, what: &str) -> Result<SessionLock, RecordError> {
         let path = dir.lock_file();
-        let io = |source| SessionError::Io {
+        let io = |source| RecordError::Io {
             path: path.clone(),
             source,
         };
@@ -61,7 +61,7 @@ fn try_lock(
     file: &mut File,
     operation: libc::c_int,
     dir: &Path,
-) -> Result<std::io::Result<()>, SessionError> {
+) -> Result<std::io::Result<()>, RecordError> {
     // SAFETY: flock on a descriptor the caller owns; no memory is passed.
     if unsafe { libc::flock(file.as_raw_fd(), operation | libc::LOCK_NB) } == 0 {
         return Ok(Ok(()));
@@ -70,7 +70,7 @@ fn try_lock(
     if error.raw_os_error() == Some(libc::EWOULDBLOCK) {
         let mut holder = String::new();
         let _ = file.read_to_string(&mut holder);
-        return Err(SessionError::Locked {
+        return Err(RecordError::Locked {
             dir: dir.to_path_buf(),
             holder: holder.trim().to_string(),
         });
@@ -95,10 +95,10 @@ pub enum ReadAccess {
 impl ReadAccess {
     /// Takes the lock of a session to be read by `what`; on a medium this process cannot
     /// write, checks that no writer holds the lock and reads without it.
-    pub fn acquire(dir: &SessionDir, what: &str) -> Result<ReadAccess, SessionError> {
+    pub fn acquire(dir: &SessionDir, what: &str) -> Result<ReadAccess, RecordError> {
         let error = match SessionLock::acquire(dir, what) {
             Ok(lock) => return Ok(ReadAccess::Locked(lock)),
-            Err(SessionError::Io { source, .. })
+            Err(RecordError::Io { source, .. })
                 if matches!(
                     source.raw_os_error(),
                     Some(libc::EROFS | libc::EACCES | libc::EPERM)

@@ -33,9 +33,12 @@ use crate::hardware::camera::FrameError;
 use crate::hardware::rig::RigError;
 use crate::stimuli::StimulusError;
 
-/// What went wrong with a session, and what to do about it.
+/// What went wrong reading, writing or checking a session's record, and what to do about
+/// it.
 #[derive(Debug, thiserror::Error)]
-pub enum SessionError {
+pub enum RecordError {
+    #[error("{}: could not write: {message}", path.display())]
+    Write { path: PathBuf, message: String },
     #[error("{}: {source}", path.display())]
     Io {
         path: PathBuf,
@@ -56,48 +59,11 @@ pub enum SessionError {
         problem: String,
     },
     #[error(
-        "stimulus set {set:?} is not built ({} is missing); run `accom stimuli build {}`",
-        manifest.display(),
-        spec.display()
-    )]
-    StimuliNotBuilt {
-        set: String,
-        manifest: PathBuf,
-        spec: PathBuf,
-    },
-    #[error(
-        "{what} changed since the session started ({}); resume with --force to run the \
-         remaining trials with the new version (the change is journaled)",
-        path.display()
-    )]
-    Changed { what: String, path: PathBuf },
-    #[error("session {} is already complete; nothing to resume", dir.display())]
-    AlreadyComplete { dir: PathBuf },
-    #[error(
         "not a session folder: {} (no session.toml); give the folder `accom run` printed, \
          e.g. sessions/SUBJECT/DATE_PROTOCOL",
         dir.display()
     )]
     NotASession { dir: PathBuf },
-    #[error(
-        "no simulated rig found ({why}; looked for {}); pass --rig FILE, or set ACCOM_HOME \
-         to a folder with hardware/sim-rig.toml (the repository is one)",
-        looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
-    )]
-    NoSimulatedRig { looked: Vec<PathBuf>, why: String },
-    #[error(
-        "not enough disk under {} for this session: it {message}; free space or choose \
-         another --out",
-        out.display()
-    )]
-    NoDisk { out: PathBuf, message: String },
-    #[error(
-        "the stimulus window's flips are not locked to the display's refresh ({why}), so \
-         onset times would be when the flip call returned, not when the image reached the \
-         screen; run on an X server with the Present extension and no compositor \
-         (docs/rig-bring-up.md), or pass --allow-unsynced to run anyway (journaled)"
-    )]
-    UnsyncedFlips { why: String },
     #[error("{0}")]
     Rig(#[from] RigError),
     #[error("{0}")]
@@ -106,13 +72,6 @@ pub enum SessionError {
     Device(#[from] DeviceError),
     #[error("{0}")]
     Frames(#[from] FrameError),
-    #[error("the rig cannot run a session: {0}")]
-    Unsupported(String),
-    #[error(
-        "--subject {0:?}: a subject id is 1–64 letters, digits, '-', '_' or '.', not starting \
-         with '.' (it names the subject's folder)"
-    )]
-    BadSubject(String),
     #[error(
         "session {} is in use by another accom ({holder}); wait for it to finish, or stop \
          it, then try again",
@@ -121,18 +80,11 @@ pub enum SessionError {
     Locked { dir: PathBuf, holder: String },
     #[error("{0}")]
     Incomplete(#[from] integrity::Incomplete),
-    #[error(
-        "live extraction could not read the rig's camera calibration: {0}; fix the rig's \
-         [camera] calibration (--monitor, a closed loop and a steady-fixation start read it)"
-    )]
-    MonitorCalibration(crate::extract::ExtractError),
-    #[error("{0}")]
-    NeedsLiveRefraction(String),
 }
 
-impl From<TomlError> for SessionError {
+impl From<TomlError> for RecordError {
     fn from(e: TomlError) -> Self {
-        SessionError::Parse {
+        RecordError::Parse {
             path: e.path,
             line: e.line,
             message: e.message,
@@ -140,42 +92,38 @@ impl From<TomlError> for SessionError {
     }
 }
 
-impl SessionError {
+impl RecordError {
     /// Bad input (a file, an argument) as opposed to the work failing.
     pub fn is_bad_input(&self) -> bool {
-        // A device, pipe, oversized or non-text file given as an input, or one that does
-        // not exist.
-        if let SessionError::Io { source, .. } = self
-            && matches!(
-                source.kind(),
-                std::io::ErrorKind::InvalidInput
-                    | std::io::ErrorKind::InvalidData
-                    | std::io::ErrorKind::NotFound
-            )
+        if let RecordError::Io { source, .. } = self
+            && io_is_bad_input(source)
         {
             return true;
         }
         matches!(
             self,
-            SessionError::Parse { .. }
-                | SessionError::Invalid(_)
-                | SessionError::StimuliNotBuilt { .. }
-                | SessionError::Changed { .. }
-                | SessionError::AlreadyComplete { .. }
-                | SessionError::NotASession { .. }
-                | SessionError::BadSubject(_)
-                | SessionError::NoSimulatedRig { .. }
-                | SessionError::MonitorCalibration(_)
-                | SessionError::NeedsLiveRefraction(_)
-                | SessionError::Rig(
+            RecordError::Parse { .. }
+                | RecordError::Invalid(_)
+                | RecordError::NotASession { .. }
+                | RecordError::Rig(
                     RigError::Read { .. }
                         | RigError::Parse(_)
                         | RigError::Invalid(_)
                         | RigError::Unreachable(_)
                 )
-                | SessionError::Stimuli(_)
-                | SessionError::Unsupported(_)
-                | SessionError::Incomplete(_)
+                | RecordError::Stimuli(_)
+                | RecordError::Incomplete(_)
         )
     }
+}
+
+/// Whether a file failure is the input's fault: a device, pipe, oversized or non-text
+/// file given as an input, or one that does not exist.
+pub fn io_is_bad_input(source: &std::io::Error) -> bool {
+    matches!(
+        source.kind(),
+        std::io::ErrorKind::InvalidInput
+            | std::io::ErrorKind::InvalidData
+            | std::io::ErrorKind::NotFound
+    )
 }

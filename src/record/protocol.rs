@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 
 use toml::Spanned;
 
-use super::SessionError;
-use super::protocol_raw::{RawBreaks, RawComparisonProtocol, RawProtocol, RawSteadyFixation};
-use crate::base::fields::{FieldError, parse_toml};
+use super::RecordError;
+use super::protocol_raw::{RawBreaks, RawProtocolFile, RawSteadyFixation};
+use crate::base::fields::FieldError;
 use crate::hardware::rig::{PitchGeometry, Rig};
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
@@ -230,19 +230,19 @@ pub struct Protocol {
     pub(super) stimuli_line: usize,
 }
 
-pub(super) type Fields<'a> = crate::base::fields::Fields<'a, SessionError>;
+pub(super) type Fields<'a> = crate::base::fields::Fields<'a, RecordError>;
 
 /// The protocol's own kinds of field (on top of the shared range checks).
 pub(super) trait ProtocolFields {
-    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError>;
-    fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError>;
-    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError>;
-    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), SessionError>;
+    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, RecordError>;
+    fn name(&self, raw: &Spanned<String>) -> Result<String, RecordError>;
+    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, RecordError>;
+    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), RecordError>;
     fn steady(
         &self,
         raw: &RawSteadyFixation,
         fixation_s: f64,
-    ) -> Result<SteadyFixation, SessionError>;
+    ) -> Result<SteadyFixation, RecordError>;
 }
 
 impl ProtocolFields for Fields<'_> {
@@ -250,7 +250,7 @@ impl ProtocolFields for Fields<'_> {
         &self,
         raw: &RawSteadyFixation,
         fixation_s: f64,
-    ) -> Result<SteadyFixation, SessionError> {
+    ) -> Result<SteadyFixation, RecordError> {
         let field = "timing.steady_fixation";
         let steady_s = self.within(
             &raw.steady_s,
@@ -287,7 +287,7 @@ impl ProtocolFields for Fields<'_> {
         })
     }
 
-    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, SessionError> {
+    fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, RecordError> {
         let s = *v.get_ref();
         if !(s.is_finite() && s > 0.0 && s <= 600.0) {
             return Err(self.invalid(
@@ -299,13 +299,13 @@ impl ProtocolFields for Fields<'_> {
         Ok(s)
     }
 
-    fn name(&self, raw: &Spanned<String>) -> Result<String, SessionError> {
+    fn name(&self, raw: &Spanned<String>) -> Result<String, RecordError> {
         let name = raw.get_ref().trim().to_string();
         check_name(&name).map_err(|problem| self.invalid(raw.span(), "name", problem))?;
         Ok(name)
     }
 
-    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, SessionError> {
+    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, RecordError> {
         let seed = *raw.get_ref();
         if seed < 0 {
             return Err(self.invalid(raw.span(), "seed", format!("must be 0 or more, got {seed}")));
@@ -313,7 +313,7 @@ impl ProtocolFields for Fields<'_> {
         Ok(seed as u64)
     }
 
-    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), SessionError> {
+    fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), RecordError> {
         Ok(match raw {
             None => (None, false),
             Some(b) => (
@@ -342,10 +342,10 @@ pub fn check_name(name: &str) -> Result<(), String> {
 }
 
 impl Protocol {
-    pub fn load(path: &Path) -> Result<Protocol, SessionError> {
+    pub fn load(path: &Path) -> Result<Protocol, RecordError> {
         let text =
             crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
-                .map_err(|source| SessionError::Io {
+                .map_err(|source| RecordError::Io {
                     path: path.to_path_buf(),
                     source,
                 })?;
@@ -354,12 +354,11 @@ impl Protocol {
 
     /// Parses and validates a protocol's text; `path` names it in errors and anchors the
     /// stimulus-set path.
-    pub fn parse(path: &Path, text: &str) -> Result<Protocol, SessionError> {
-        if toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("comparison")) {
-            let raw: RawComparisonProtocol = parse_toml(path, text)?;
-            return Protocol::comparison(path, text, raw);
-        }
-        let raw: RawProtocol = parse_toml(path, text)?;
+    pub fn parse(path: &Path, text: &str) -> Result<Protocol, RecordError> {
+        let raw = match RawProtocolFile::parse(path, text)? {
+            RawProtocolFile::Comparison(raw) => return Protocol::comparison(path, text, *raw),
+            RawProtocolFile::Accommodation(raw) => *raw,
+        };
         let f = Fields::new(path, text);
         let name = f.name(&raw.name)?;
         let seed = f.seed(&raw.seed)?;
@@ -608,9 +607,9 @@ impl Protocol {
     }
 
     /// Where `accom stimuli build` puts this protocol's stimulus set.
-    pub fn manifest_path(&self) -> Result<PathBuf, SessionError> {
+    pub fn manifest_path(&self) -> Result<PathBuf, RecordError> {
         let spec = crate::stimuli::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
-            SessionError::Invalid(FieldError::at(
+            RecordError::Invalid(FieldError::at(
                 &self.path,
                 self.stimuli_line,
                 "stimuli",
@@ -623,16 +622,16 @@ impl Protocol {
 
     /// Checks what needs the rig and the stimuli: every lens power reachable, every image
     /// in the manifest.
-    pub fn check_against(&self, rig: &Rig, manifest: &Manifest) -> Result<(), SessionError> {
+    pub fn check_against(&self, rig: &Rig, manifest: &Manifest) -> Result<(), RecordError> {
         let invalid = |line: usize, field: &str, problem: String| {
-            SessionError::Invalid(FieldError::at(&self.path, line, field, problem))
+            RecordError::Invalid(FieldError::at(&self.path, line, field, problem))
         };
         let unreachable = |line, field: &str, e: Unreachable| {
             invalid(line, field, format!("{e} (rig {})", rig.name))
         };
         // Images are rendered for the angle a pixel subtends at the eye; another rig's angle
         // would put every blur and LCA offset at the wrong scale.
-        let same_pitch = || -> Result<(), SessionError> {
+        let same_pitch = || -> Result<(), RecordError> {
             match (
                 &rig.display,
                 manifest.parameters["display"]["pitch_arcmin"].as_f64(),

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use super::SessionError;
+use super::RecordError;
 use super::protocol::{Comparison, Fields, Order, PairTiming, Protocol, ProtocolFields, Timing};
 use super::protocol_raw::RawComparisonProtocol;
 use crate::optics::method::Method;
@@ -14,7 +14,7 @@ impl Protocol {
         path: &Path,
         text: &str,
         raw: RawComparisonProtocol,
-    ) -> Result<Protocol, SessionError> {
+    ) -> Result<Protocol, RecordError> {
         let f = Fields::new(path, text);
         let name = f.name(&raw.name)?;
         let seed = f.seed(&raw.seed)?;

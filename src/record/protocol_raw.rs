@@ -2,10 +2,41 @@
 //! with `[[condition]]`, forced-choice comparisons with `[comparison]`), every field with
 //! its span so a problem names its line. Validated in `protocol`.
 
+use std::path::Path;
+
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::base::fields::{TomlError, toml_error};
 use crate::stimuli::EyeFocusGrid;
+
+/// A protocol file as written, of either schema: a `[comparison]` table makes it a
+/// forced-choice protocol. The text is parsed once; the schema is read from that tree.
+#[derive(Debug)]
+pub(super) enum RawProtocolFile {
+    Accommodation(Box<RawProtocol>),
+    Comparison(Box<RawComparisonProtocol>),
+}
+
+impl RawProtocolFile {
+    /// Parses `text` (the contents of `path`); a problem names its line.
+    pub(super) fn parse(path: &Path, text: &str) -> Result<RawProtocolFile, TomlError> {
+        let error = |e: toml::de::Error| toml_error(path, text, &e);
+        let document = toml::de::DeTable::parse(text).map_err(error)?;
+        let comparison = document
+            .get_ref()
+            .keys()
+            .any(|key| key.get_ref() == "comparison");
+        let tree = toml::de::Deserializer::from(document);
+        Ok(if comparison {
+            RawProtocolFile::Comparison(Box::new(
+                RawComparisonProtocol::deserialize(tree).map_err(error)?,
+            ))
+        } else {
+            RawProtocolFile::Accommodation(Box::new(RawProtocol::deserialize(tree).map_err(error)?))
+        })
+    }
+}
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]

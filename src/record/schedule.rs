@@ -7,7 +7,7 @@ use std::path::Path;
 use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
-use super::SessionError;
+use super::RecordError;
 use super::protocol::{Comparison, Order, Protocol};
 use crate::base::fields::FieldError;
 use crate::optics::chain::OpticalChain;
@@ -88,7 +88,7 @@ pub fn draw(
     protocol: &Protocol,
     chain: &OpticalChain,
     seed: u64,
-) -> Result<Vec<Trial>, SessionError> {
+) -> Result<Vec<Trial>, RecordError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     if let Some(c) = &protocol.comparison {
         return draw_comparison(protocol, c, chain, &mut rng);
@@ -131,7 +131,7 @@ pub fn draw(
     };
     let fixation_lens_power_d = chain
         .tunable_power_for("the fixation distance", protocol.fixation_d)
-        .map_err(|e| SessionError::Rig(e.into()))?;
+        .map_err(|e| RecordError::Rig(e.into()))?;
     let total = protocol.trials;
     let mut trials = Vec::with_capacity(total);
     for (bi, block) in blocks.iter().enumerate() {
@@ -141,7 +141,7 @@ pub fn draw(
             let demand = c.stimulus_demand_d(protocol.fixation_d, delta_d);
             let lens_power_d = chain
                 .tunable_power_for(&format!("trial {n}"), demand)
-                .map_err(|e| SessionError::Rig(e.into()))?;
+                .map_err(|e| RecordError::Rig(e.into()))?;
             let end_of_block = k + 1 == block.len();
             let break_after = n < total
                 && (protocol.break_every.is_some_and(|every| n % every == 0)
@@ -171,7 +171,7 @@ fn draw_comparison(
     c: &Comparison,
     chain: &OpticalChain,
     rng: &mut ChaCha8Rng,
-) -> Result<Vec<Trial>, SessionError> {
+) -> Result<Vec<Trial>, RecordError> {
     let mut cells = Vec::new();
     for &focus_d in &c.focus_d {
         for &pair in &c.pairs {
@@ -196,7 +196,7 @@ fn draw_comparison(
             let n = i + 1;
             let lens_power_d = chain
                 .tunable_power_for(&format!("trial {n}"), focus_d)
-                .map_err(|e| SessionError::Rig(e.into()))?;
+                .map_err(|e| RecordError::Rig(e.into()))?;
             let (first, second) = if swapped { (pair.1, pair.0) } else { pair };
             Ok(Trial {
                 trial: n,
@@ -275,14 +275,14 @@ pub fn to_csv(trials: &[Trial]) -> String {
 }
 
 /// Reads `schedule.csv` back (what a resumed session runs).
-pub fn read_csv(path: &Path) -> Result<Vec<Trial>, SessionError> {
+pub fn read_csv(path: &Path) -> Result<Vec<Trial>, RecordError> {
     let text = crate::base::input_file::read_text(path, crate::base::input_file::TABLE_CAP_BYTES)
-        .map_err(|source| SessionError::Io {
+        .map_err(|source| RecordError::Io {
         path: path.to_path_buf(),
         source,
     })?;
     let bad = |line: usize, field: &str, problem: String| {
-        SessionError::Invalid(FieldError::at(path, line, field, problem))
+        RecordError::Invalid(FieldError::at(path, line, field, problem))
     };
     let required: Vec<&str> = SCHEDULE_HEADER.split(',').collect();
     let rows = crate::base::table::read_rows::<ScheduleRow>(path, &text, &required)

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::SessionError;
+use super::RecordError;
 
 const SESSION_TOML: &str = "session.toml";
 const SCHEDULE_CSV: &str = "schedule.csv";
@@ -29,12 +29,12 @@ impl SessionDir {
 
     /// The session at `root`; refuses a folder that holds none (no `session.toml`) before
     /// anything in it is locked, read or written.
-    pub fn open(root: impl Into<PathBuf>) -> Result<Self, SessionError> {
+    pub fn open(root: impl Into<PathBuf>) -> Result<Self, RecordError> {
         let dir = SessionDir::at(root);
         if dir.holds_session() {
             Ok(dir)
         } else {
-            Err(SessionError::NotASession { dir: dir.root })
+            Err(RecordError::NotASession { dir: dir.root })
         }
     }
 
@@ -135,7 +135,7 @@ mod tests {
     fn a_folder_without_provenance_is_not_a_session() {
         let tmp = tempfile::tempdir().unwrap();
         let err = SessionDir::open(tmp.path()).unwrap_err();
-        assert!(matches!(err, SessionError::NotASession { .. }), "{err}");
+        assert!(matches!(err, RecordError::NotASession { .. }), "{err}");
         std::fs::write(SessionDir::at(tmp.path()).session_toml(), "").unwrap();
         let dir = SessionDir::open(tmp.path()).unwrap();
         assert_eq!(dir.events_jsonl(), tmp.path().join("events.jsonl"));

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::base::hash::sha256_hex;
 use serde::{Deserialize, Serialize};
 
-use super::SessionError;
+use super::RecordError;
 use super::session_dir::SessionDir;
 
 /// A file as the session used it: where it was, its hash, and its contents.
@@ -19,9 +19,9 @@ pub struct StoredFile {
 }
 
 impl StoredFile {
-    pub fn read(path: &Path) -> Result<Self, SessionError> {
+    pub fn read(path: &Path) -> Result<Self, RecordError> {
         let bytes = crate::base::input_file::read(path, crate::base::input_file::TABLE_CAP_BYTES)
-            .map_err(|source| SessionError::Io {
+            .map_err(|source| RecordError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -90,11 +90,11 @@ pub struct SessionInfo {
 }
 
 impl SessionInfo {
-    pub fn load(dir: &SessionDir) -> Result<Self, SessionError> {
+    pub fn load(dir: &SessionDir) -> Result<Self, RecordError> {
         let path = SessionDir::open(dir.root())?.session_toml();
         let text =
             crate::base::input_file::read_text(&path, crate::base::input_file::TABLE_CAP_BYTES)
-                .map_err(|source| SessionError::Io {
+                .map_err(|source| RecordError::Io {
                     path: path.clone(),
                     source,
                 })?;
@@ -103,7 +103,7 @@ impl SessionInfo {
             && let Some(format) = table.get("format").and_then(toml::Value::as_integer)
             && format > i64::from(SESSION_FORMAT)
         {
-            return Err(SessionError::Parse {
+            return Err(RecordError::Parse {
                 path: path.clone(),
                 line: None,
                 message: format!(
@@ -118,7 +118,7 @@ impl SessionInfo {
             ("subject", &info.subject),
             ("protocol_name", &info.protocol_name),
         ] {
-            super::protocol::check_name(name).map_err(|problem| SessionError::Parse {
+            super::protocol::check_name(name).map_err(|problem| RecordError::Parse {
                 path: path.clone(),
                 line: None,
                 message: format!("`{field}`: {problem}"),
@@ -131,31 +131,34 @@ impl SessionInfo {
     pub fn stored_manifest(
         &self,
         dir: &SessionDir,
-    ) -> Result<crate::stimuli::Manifest, SessionError> {
-        serde_json::from_str(&self.stimulus_manifest.text).map_err(|e| SessionError::Parse {
+    ) -> Result<crate::stimuli::Manifest, RecordError> {
+        serde_json::from_str(&self.stimulus_manifest.text).map_err(|e| RecordError::Parse {
             path: dir.session_toml(),
             line: None,
             message: format!("stored stimulus manifest: {e}"),
         })
     }
 
-    pub fn save(&self, dir: &SessionDir) -> Result<(), SessionError> {
-        let text = toml::to_string(self).map_err(|e| SessionError::Unsupported(e.to_string()))?;
+    pub fn save(&self, dir: &SessionDir) -> Result<(), RecordError> {
+        let text = toml::to_string(self).map_err(|e| RecordError::Write {
+            path: dir.session_toml(),
+            message: e.to_string(),
+        })?;
         write_atomically(&dir.session_toml(), text.as_bytes())
     }
 }
 
 /// The calibration file of the camera a session was recorded with (from the rig stored
 /// in its `session.toml`), if the rig names one.
-pub fn session_calibration(dir: &SessionDir) -> Result<Option<PathBuf>, SessionError> {
+pub fn session_calibration(dir: &SessionDir) -> Result<Option<PathBuf>, RecordError> {
     let info = SessionInfo::load(dir)?;
     let rig = crate::hardware::rig::Rig::parse(Path::new(&info.rig.path), &info.rig.text)?;
     Ok(rig.camera.and_then(|c| c.calibration))
 }
 
 /// Writes a file under a temporary name, syncs it and renames it into place.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), SessionError> {
-    crate::base::atomic_file::write(path, bytes).map_err(|source| SessionError::Io {
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), RecordError> {
+    crate::base::atomic_file::write(path, bytes).map_err(|source| RecordError::Io {
         path: path.to_path_buf(),
         source,
     })
@@ -168,14 +171,14 @@ pub fn create_session_dir(
     name: &str,
     info: &SessionInfo,
     schedule_csv: &str,
-) -> Result<SessionDir, SessionError> {
+) -> Result<SessionDir, RecordError> {
     let dir = SessionDir::at(parent.join(name));
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |source| SessionError::Io { path, source }
+        move |source| RecordError::Io { path, source }
     };
     if dir.root().exists() {
-        return Err(SessionError::Io {
+        return Err(RecordError::Io {
             path: dir.root().to_path_buf(),
             source: std::io::Error::new(
                 std::io::ErrorKind::AlreadyExists,

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use serde_json::Value;
 
-use super::SessionError;
+use super::RecordError;
 use super::columns::{ABORTED, COMPLETE, CUT_OFF, TRIALS as COLUMNS};
 use super::event::{Entry, JournalEvent, PhaseOnset};
 use super::journal::read_journal;
@@ -193,7 +193,7 @@ pub fn trials_csv(events: &[Entry], session: &str) -> String {
 }
 
 /// Writes `trials.csv` and `trials.json` into a session folder from its journal.
-pub fn write(dir: &super::session_dir::SessionDir) -> Result<(), SessionError> {
+pub fn write(dir: &super::session_dir::SessionDir) -> Result<(), RecordError> {
     let events = read_journal(&dir.events_jsonl())?;
     let csv = trials_csv(&events, &dir.name());
     let path = dir.trials_csv();

@@ -258,10 +258,10 @@ mod tests {
         (s / n.max(1) as f64).sqrt()
     }
 
-    #[test]
-    fn a_focused_near_surface_covers_a_blurred_far_one() {
+    /// The two-plane scene (near at 2 D, far at 0.5 D, the edge at column 48 of 96)
+    /// blurred in 0.1 D layers for an eye focused at `focus` D.
+    fn two_planes_seen_at(focus: f64) -> ((usize, usize, usize), TwoPlanes, Plane) {
         let (h, w, edge) = (40, 96, 48);
-        let focus = 2.0;
         let s = two_planes(h, w, edge, 2.0, 0.5);
         let layered = layered_blur(
             &s.visible,
@@ -270,6 +270,33 @@ mod tests {
             Boundary::Replicate,
         )
         .unwrap();
+        ((h, w, edge), s, layered)
+    }
+
+    /// What an eye focused at `focus` D sees of the two planes, the far one whole behind
+    /// the near one (pupil-sampled).
+    fn reference_seen_at(s: &TwoPlanes, focus: f64) -> Plane {
+        let full = Plane::from_elem(s.far.dim(), 1.0);
+        let layer = |image, coverage, depth_d: f64| SceneLayer {
+            image,
+            coverage,
+            defocus_d: depth_d - focus,
+        };
+        pupil_sampled(
+            &[
+                layer(&s.near, &s.near_cover, 2.0),
+                layer(&s.far, &full, 0.5),
+            ],
+            PUPIL_MM,
+            PITCH,
+            24,
+        )
+    }
+
+    #[test]
+    fn a_focused_near_surface_covers_a_blurred_far_one() {
+        let focus = 2.0;
+        let ((h, w, edge), s, layered) = two_planes_seen_at(focus);
         let far_blur = radius_px(0.5 - focus).ceil() as usize;
         // The near surface is in focus and opaque: exactly itself left of the edge.
         assert!(rms_where(&layered, &s.near, |c| c < edge) < 1e-6);
@@ -279,24 +306,7 @@ mod tests {
                 .apply(&s.far);
         assert!(rms_where(&layered, &far_blurred, |c| c > edge + far_blur) < 1e-5);
         // Against the reference that knows the far surface behind the near one.
-        let full = Plane::from_elem((h, w), 1.0);
-        let reference = pupil_sampled(
-            &[
-                SceneLayer {
-                    image: &s.near,
-                    coverage: &s.near_cover,
-                    defocus_d: 0.0,
-                },
-                SceneLayer {
-                    image: &s.far,
-                    coverage: &full,
-                    defocus_d: 0.5 - focus,
-                },
-            ],
-            PUPIL_MM,
-            PITCH,
-            24,
-        );
+        let reference = reference_seen_at(&s, focus);
         let away = rms_where(&layered, &reference, |c| {
             c < edge || c > edge + far_blur + 1
         });
@@ -311,16 +321,8 @@ mod tests {
 
     #[test]
     fn a_blurred_near_edge_spreads_over_the_far_surface() {
-        let (h, w, edge) = (40, 96, 48);
         let focus = 0.5;
-        let s = two_planes(h, w, edge, 2.0, 0.5);
-        let layered = layered_blur(
-            &s.visible,
-            &layers(&s.depth, 0.1).unwrap(),
-            |d| geometric(d - focus),
-            Boundary::Replicate,
-        )
-        .unwrap();
+        let ((_, w, edge), s, layered) = two_planes_seen_at(focus);
         let near_blur = radius_px(2.0 - focus).ceil() as usize;
         // The far surface is in focus: itself beyond the near surface's blur.
         assert!(rms_where(&layered, &s.far, |c| c > edge + near_blur) < 1e-6);
@@ -331,24 +333,7 @@ mod tests {
                 .contains(&c))
                 > 0.02
         );
-        let full = Plane::from_elem((h, w), 1.0);
-        let reference = pupil_sampled(
-            &[
-                SceneLayer {
-                    image: &s.near,
-                    coverage: &s.near_cover,
-                    defocus_d: 2.0 - focus,
-                },
-                SceneLayer {
-                    image: &s.far,
-                    coverage: &full,
-                    defocus_d: 0.0,
-                },
-            ],
-            PUPIL_MM,
-            PITCH,
-            24,
-        );
+        let reference = reference_seen_at(&s, focus);
         let band = |c: usize| c + near_blur >= edge && c <= edge + near_blur;
         let away = rms_where(&layered, &reference, |c| !band(c) && c + 2 * near_blur < w);
         let at_edge = rms_where(&layered, &reference, band);

@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use super::error::SessionError;
 use super::live_rig::{CameraPlan, LiveCamera, LiveCapture, open_grabber};
 use super::runner::Capture;
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
@@ -35,7 +36,6 @@ use crate::hardware::sim::autorefractor::Instrument;
 use crate::hardware::sim::retina::RetinalImage;
 use crate::hardware::sim::subject::SimSubject;
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
-use crate::record::SessionError;
 use crate::record::event::JournalEvent;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;

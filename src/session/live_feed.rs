@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use super::error::SessionError;
 use crate::extract::calibration::Calibration;
 use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
 use crate::extract::pipeline::ExtractOptions;
@@ -16,7 +17,6 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::{Monitor, MonitorSetup};
 use crate::monitor::status::RunStatus;
-use crate::record::SessionError;
 use crate::record::event::{Entry, JournalEvent, LensSet, PhaseOnset, SessionStart};
 use crate::record::journal::read_journal;
 use crate::record::protocol::Protocol;

@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+use super::error::SessionError;
 use super::runner::{Capture, FrameDrop};
 use crate::extract::live::{LiveExtractor, LiveFrame};
 use crate::hardware::DeviceError;
@@ -23,7 +24,6 @@ use crate::hardware::camera::recorder::{
 use crate::hardware::clock::{Clock, MonotonicClock, host_monotonic_ns};
 use crate::hardware::rig::CameraSource;
 use crate::hardware::sim::autorefractor::Instrument;
-use crate::record::SessionError;
 
 /// What the capture thread tells the session.
 #[derive(Default)]

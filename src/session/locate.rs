@@ -10,8 +10,8 @@
 use std::path::{Path, PathBuf};
 
 use super::devices::SessionPlan;
+use super::error::SessionError;
 use crate::hardware::rig::Rig;
-use crate::record::SessionError;
 use crate::record::protocol::Protocol;
 use crate::record::session_dir::SessionDir;
 use crate::record::store::SessionInfo;

@@ -5,6 +5,7 @@
 
 pub mod closed_loop;
 pub mod devices;
+pub mod error;
 pub mod live_feed;
 pub mod live_rig;
 pub mod locate;

@@ -15,11 +15,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use super::devices::{headless_presenter, open_driver, spawn_emulator};
+use super::error::SessionError;
 use crate::hardware::FocusLens;
 use crate::hardware::clock::{Clock, MonotonicClock, VirtualClock};
 use crate::hardware::display::{Presenter, Screen};
 use crate::hardware::rig::{CalibratedLens, LensPort, Rig};
-use crate::record::SessionError;
 use crate::record::event::{ClosedLoopFrame, JournalEvent, LensSet, PhaseOnset, ReplayedStep};
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
@@ -437,5 +437,8 @@ fn write_outputs(r: &ReplayReport, session: &SessionDir, rig: &Path) -> Result<(
             md.push_str(&format!("- {line}\n"));
         }
     }
-    write_atomically(&r.out_dir.join("report.md"), md.as_bytes())
+    Ok(write_atomically(
+        &r.out_dir.join("report.md"),
+        md.as_bytes(),
+    )?)
 }

@@ -18,6 +18,7 @@ use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
+use super::error::SessionError;
 use crate::extract::live::LiveExtractor;
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
@@ -26,7 +27,6 @@ use crate::hardware::{DeviceError, FocusLens};
 use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
 use crate::optics::chain::OpticalChain;
-use crate::record::SessionError;
 use crate::record::event::{
     FlipTiming, JournalEvent as J, LensSet, PhaseOnset, TrialEnd, TrialStart,
 };
@@ -309,17 +309,19 @@ impl<'a> Runner<'a> {
     }
 
     fn log(&self, event: Event) -> Result<(), SessionError> {
-        self.journal
+        Ok(self
+            .journal
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .write(&event)
+            .write(&event)?)
     }
 
     fn sync_journal(&self) -> Result<(), SessionError> {
-        self.journal
+        Ok(self
+            .journal
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .sync()
+            .sync()?)
     }
 
     fn now(&self) -> u64 {

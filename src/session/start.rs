@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use super::closed_loop::ClosedLoopFeed;
 use super::devices::{self, DeviceInputs, SessionPlan};
+use super::error::SessionError;
 use super::live_feed::{LiveMonitor, begin_live, check_live_needs};
 use super::runner::{Devices, Outcome, Runner};
 use super::sim_rig::ScheduledFault;
@@ -25,7 +26,6 @@ use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
 use crate::monitor::live::Monitor;
 use crate::monitor::status::RunStatus;
-use crate::record::SessionError;
 use crate::record::event::{JOURNAL_FORMAT, JournalEvent, SessionResume, SessionStart};
 use crate::record::journal::{Event, Journal, completed_trials, last_t_ns, trial_attempts};
 use crate::record::protocol::Protocol;

@@ -8,9 +8,9 @@
 
 use std::path::{Path, PathBuf};
 
+use super::error::SessionError;
 use crate::hardware::camera::live::PixelLayout;
 use crate::hardware::rig::{CameraSettings, CameraSource};
-use crate::record::SessionError;
 
 /// Breaks and re-run trials, on top of the trials' own time.
 pub const TIME_MARGIN: f64 = 1.25;

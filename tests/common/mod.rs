@@ -121,6 +121,14 @@ pub(crate) fn assert_sidecars(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// A session's journal, one JSON value per event.
+/// The journal's events of `kind`.
+pub(crate) fn of_kind<'a>(
+    events: &'a [serde_json::Value],
+    kind: &str,
+) -> Vec<&'a serde_json::Value> {
+    events.iter().filter(|e| e["kind"] == kind).collect()
+}
+
 pub(crate) fn journal(dir: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()

@@ -166,14 +166,22 @@ impl<D: BorrowMut<Optotune>> FocusLens for CalibratedLens<D> {
         match self.drive_tunable(power_d) {
             Ok((reading, _)) => Ok(reading.power_d.unwrap_or(power_d)),
             Err(RigError::Device(e)) => Err(e),
-            Err(other) => Err(DeviceError::OutOfRange {
-                device: "tunable lens".into(),
-                attempted: other.to_string(),
-                value: power_d,
-                min: self.chain.tunable_range_d.0,
-                max: self.chain.tunable_range_d.1,
-                unit: "D",
-            }),
+            Err(other) => {
+                // The range that refused it: the measured curve's at this temperature, else
+                // the chain's.
+                let (min, max) = match &other {
+                    RigError::OffCurve { min_d, max_d, .. } => (*min_d, *max_d),
+                    _ => self.chain.tunable_range_d,
+                };
+                Err(DeviceError::OutOfRange {
+                    device: "tunable lens".into(),
+                    attempted: other.to_string(),
+                    value: power_d,
+                    min,
+                    max,
+                    unit: "D",
+                })
+            }
         }
     }
 
