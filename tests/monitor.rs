@@ -24,23 +24,7 @@ struct Lab {
 impl Lab {
     fn new() -> Lab {
         let dir = tempfile::tempdir().unwrap();
-        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-        std::fs::write(
-            dir.path().join("tiny.toml"),
-            format!(
-                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
-                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\"]\n\
-                 deltas_d = [1.0]\nfixation = true\n",
-                rig.display()
-            ),
-        )
-        .unwrap();
-        let built = Command::new(env!("CARGO_BIN_EXE_accom"))
-            .args(["stimuli", "build"])
-            .arg(dir.path().join("tiny.toml"))
-            .output()
-            .unwrap();
-        assert!(built.status.success(), "{built:?}");
+        common::lab::build_tiny_set(dir.path(), r#"["conventional"]"#, "[1.0]");
         std::fs::write(
             dir.path().join("protocol.toml"),
             "name = \"live\"\nstimuli = \"tiny.toml\"\nseed = 3\nfixation_d = 1.5\ntrials = 2\n\n\

@@ -28,6 +28,27 @@ pub(crate) fn resume_ok(dir: &Path) -> Output {
     run_ok(accom().args(["run", "--resume"]).arg(dir))
 }
 
+/// Builds `DIR/tiny.toml`, a 64×36 set for the simulated rig of `methods` at `deltas_d`
+/// (TOML arrays), solved by Tikhonov so it builds in a second.
+pub(crate) fn build_tiny_set(dir: &Path, methods: &str, deltas_d: &str) {
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+    std::fs::write(
+        dir.join("tiny.toml"),
+        format!(
+            "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
+             [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = {methods}\n\
+             deltas_d = {deltas_d}\nfixation = true\n",
+            rig.display()
+        ),
+    )
+    .unwrap();
+    run_ok(
+        accom()
+            .args(["stimuli", "build"])
+            .arg(dir.join("tiny.toml")),
+    );
+}
+
 /// A temporary lab: a 64×36 stimulus set and a protocol of `repeats` per cell.
 pub(crate) struct Lab {
     pub dir: tempfile::TempDir,
@@ -40,21 +61,10 @@ impl Lab {
 
     pub(crate) fn with_fixation(repeats: usize, fixation_s: f64, stimulus_s: f64) -> Lab {
         let dir = tempfile::tempdir().unwrap();
-        let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-        std::fs::write(
-            dir.path().join("tiny.toml"),
-            format!(
-                "name = \"tiny\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [64, 36]\n\n[scene]\nkind = \"texture\"\nseed = 1\n\n\
-                 [solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
-                 deltas_d = [-1.0, 1.0]\nfixation = true\n",
-                rig.display()
-            ),
-        )
-        .unwrap();
-        run_ok(
-            accom()
-                .args(["stimuli", "build"])
-                .arg(dir.path().join("tiny.toml")),
+        build_tiny_set(
+            dir.path(),
+            r#"["conventional", "chromablur"]"#,
+            "[-1.0, 1.0]",
         );
         let trials = 6 * repeats;
         std::fs::write(

@@ -2,6 +2,9 @@
 #![allow(dead_code)]
 
 pub(crate) mod lab;
+pub(crate) mod small_lab;
+#[cfg(feature = "window")]
+pub(crate) mod xvfb;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
