@@ -19,8 +19,8 @@ use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::extract::pupil::PupilFit;
 use accom::extract::view::FrameView;
-use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::FrameCompression;
+use accom::hardware::camera::{Frame, GrayFrame};
 use accom::hardware::sim::eye_clip::{ClipFrame, script_clip};
 use accom::hardware::sim::family::SimInstrument;
 use accom::hardware::sim::{AutorefractorSim, EyeState};
@@ -169,7 +169,7 @@ fn table(seeds: u64, frames: usize, all_settings: bool) {
 /// Live extraction as a session runs it: frames offered at the camera's 30 frames/s to
 /// the worker, each timed from the offer to the end of its measurement; p50 and p99.
 fn live_latency(frames: usize) {
-    use accom::extract::live::{LiveExtractor, LiveFrame, LiveOptions};
+    use accom::extract::live::{LiveExtractor, LiveOptions};
     let Some(case) = case(3, frames, false) else {
         return;
     };
@@ -187,11 +187,11 @@ fn live_latency(frames: usize) {
         if let Some(wait) = (start + period * k as u32).checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        live.offer(LiveFrame {
+        live.offer(std::sync::Arc::new(Frame {
             sequence: k as u64,
             t_ns: (t_s * 1e9) as u64,
             image: image.clone(),
-        });
+        }));
     }
     let counts = live.finish();
     let mut ms: Vec<f64> = rx.iter().collect();

@@ -41,11 +41,11 @@ fn main() {
                 std::thread::sleep(wait);
             }
         }
-        let frame = Frame {
+        let frame = std::sync::Arc::new(Frame {
             sequence: seq,
             t_ns: seq * 33_366_667,
             image: images[seq as usize % images.len()].clone(),
-        };
+        });
         if paced {
             if recorder.push(frame).expect("push") == Pushed::Dropped {
                 dropped += 1;

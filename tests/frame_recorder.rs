@@ -9,12 +9,12 @@ use accom::hardware::camera::recorder::{FrameRecorder, RecorderOptions, rebuild_
 use accom::hardware::camera::{Frame, FrameSource};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 
-fn frame(sim: &AutorefractorSim, sequence: u64) -> Frame {
-    Frame {
+fn frame(sim: &AutorefractorSim, sequence: u64) -> std::sync::Arc<Frame> {
+    std::sync::Arc::new(Frame {
         sequence,
         t_ns: sequence * 33_366_667,
         image: sim.render(&EyeState::steady(-1.0), sequence),
-    }
+    })
 }
 
 /// Run by `recording_killed_mid_write_is_read_back`: records until killed.
@@ -139,9 +139,11 @@ fn a_full_queue_drops_and_counts_instead_of_blocking() {
     let started = Instant::now();
     let mut dropped = 0;
     for seq in 0..200 {
-        let mut f = f.clone();
+        let mut f = Frame::clone(&f);
         f.sequence = seq;
-        if recorder.push(f).unwrap() == accom::hardware::camera::recorder::Pushed::Dropped {
+        if recorder.push(std::sync::Arc::new(f)).unwrap()
+            == accom::hardware::camera::recorder::Pushed::Dropped
+        {
             dropped += 1;
         }
     }
@@ -163,9 +165,8 @@ fn a_timestamps_csv_written_by_another_tool_is_read_by_column_name() {
     let dir = tmp.path();
     let sim = AutorefractorSim::new(Instrument::vga(), Appearance::nominal(1));
     for k in 0..3u64 {
-        let image = frame(&sim, k).image;
-        let png =
-            accom::hardware::camera::recorder::encode_png(&image, Default::default()).unwrap();
+        let image = &frame(&sim, k).image;
+        let png = accom::hardware::camera::recorder::encode_png(image, Default::default()).unwrap();
         std::fs::write(dir.join(format!("eye_{k:03}.png")), png).unwrap();
     }
     std::fs::write(

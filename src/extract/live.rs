@@ -17,26 +17,14 @@ use std::time::{Duration, Instant};
 
 use super::pipeline::{ExtractOptions, FrameRecord, aspect_for, measure_frame};
 use super::pupil::PupilFit;
-use crate::hardware::camera::GrayFrame;
-
-/// One captured frame offered to the worker.
-#[derive(Debug, Clone)]
-pub struct LiveFrame {
-    /// The device's frame count (the recorder's sequence).
-    pub sequence: u64,
-    /// When it was taken, on the session clock.
-    pub t_ns: u64,
-    pub image: GrayFrame,
-}
+use crate::hardware::camera::Frame;
 
 /// One measured frame, as the worker hands it on.
 #[derive(Debug, Clone)]
 pub struct LiveMeasure {
-    pub sequence: u64,
-    pub t_ns: u64,
+    /// The frame itself, shared with the recorder (never copied).
+    pub frame: Arc<Frame>,
     pub record: FrameRecord,
-    /// The frame itself (handed on, not copied).
-    pub image: GrayFrame,
     /// The pixel aspect the frame was measured with (to draw the fit on it).
     pub aspect: f64,
     /// Wall time from the offer to the end of the measurement.
@@ -100,9 +88,12 @@ struct Counters {
     delivered: AtomicU64,
 }
 
+/// A frame as the worker's queue holds it, with when it was offered.
+type Offered = (Arc<Frame>, Instant);
+
 /// The live extractor: a handle capture offers frames to.
 pub struct LiveExtractor {
-    sender: Mutex<Option<SyncSender<(LiveFrame, Instant)>>>,
+    sender: Mutex<Option<SyncSender<Offered>>>,
     counters: Arc<Counters>,
     worker: Mutex<Option<JoinHandle<()>>>,
 }
@@ -124,9 +115,9 @@ impl LiveExtractor {
         }
     }
 
-    /// Hands a frame to the worker without waiting; false when it was skipped (the
-    /// worker is behind, or stopped).
-    pub fn offer(&self, frame: LiveFrame) -> bool {
+    /// Hands a frame to the worker without waiting (the recorder holds the same frame);
+    /// false when it was skipped (the worker is behind, or stopped).
+    pub fn offer(&self, frame: Arc<Frame>) -> bool {
         self.counters.offered.fetch_add(1, Ordering::Relaxed);
         let sender = self.sender.lock().unwrap_or_else(|p| p.into_inner());
         let accepted = match sender.as_ref() {
@@ -188,7 +179,7 @@ impl Drop for LiveExtractor {
 }
 
 fn work(
-    receiver: Receiver<(LiveFrame, Instant)>,
+    receiver: Receiver<Offered>,
     options: &ExtractOptions,
     slowdown: f64,
     mut sink: LiveSink,
@@ -219,11 +210,9 @@ fn work(
             .map(|p| (frame.sequence, p));
         counters.measured.fetch_add(1, Ordering::Relaxed);
         sink(LiveMeasure {
-            sequence: frame.sequence,
-            t_ns: frame.t_ns,
             aspect: aspect_for(options, &frame.image),
+            frame,
             record,
-            image: frame.image,
             latency: offered_at.elapsed(),
         });
         counters.delivered.fetch_add(1, Ordering::Release);
@@ -234,6 +223,7 @@ fn work(
 mod tests {
     use super::*;
     use crate::extract::calibration::Calibration;
+    use crate::hardware::camera::GrayFrame;
     use crate::hardware::sim::autorefractor::{Appearance, AutorefractorSim, Instrument};
     use crate::hardware::sim::eye_clip::{ClipFrame, ClipOptions, script_clip};
 
@@ -279,11 +269,11 @@ mod tests {
             Box::new(move |m| tx.send(m).unwrap()),
         );
         for (k, (t_s, image)) in frames.iter().enumerate() {
-            assert!(live.offer(LiveFrame {
+            assert!(live.offer(Arc::new(Frame {
                 sequence: k as u64,
                 t_ns: (t_s * 1e9).round() as u64,
                 image: image.clone(),
-            }));
+            })));
         }
         let counts = live.finish();
         assert_eq!(
@@ -298,7 +288,7 @@ mod tests {
         // Offline, one chunk tracks the same way from frame to frame.
         let mut previous: Option<PupilFit> = None;
         for (k, m) in measured.iter().enumerate() {
-            assert_eq!(m.sequence, k as u64);
+            assert_eq!(m.frame.sequence, k as u64);
             let offline = measure_frame(
                 k,
                 m.record.t_s,
@@ -325,12 +315,12 @@ mod tests {
                 assert!(
                     m.record.valid(),
                     "frame {}: {:?}",
-                    m.sequence,
+                    m.frame.sequence,
                     m.record.verdict
                 );
             }
             if f.blink {
-                assert!(!m.record.valid(), "frame {} is a blink", m.sequence);
+                assert!(!m.record.valid(), "frame {} is a blink", m.frame.sequence);
             }
         }
     }
@@ -346,15 +336,15 @@ mod tests {
                 queue: 2,
                 slowdown: 200.0,
             },
-            Box::new(move |m| tx.send(m.sequence).unwrap()),
+            Box::new(move |m| tx.send(m.frame.sequence).unwrap()),
         );
         let accepted: Vec<u64> = (0..40u64)
             .filter(|&k| {
-                live.offer(LiveFrame {
+                live.offer(Arc::new(Frame {
                     sequence: k,
                     t_ns: k * 33_333_333,
                     image: frames[k as usize % 4].1.clone(),
-                })
+                }))
             })
             .collect();
         let counts = live.finish();
@@ -375,11 +365,11 @@ mod tests {
             Box::new(|_| {}),
         );
         live.finish();
-        assert!(!live.offer(LiveFrame {
+        assert!(!live.offer(Arc::new(Frame {
             sequence: 0,
             t_ns: 0,
             image: clip(1).remove(0).1,
-        }));
+        })));
         assert_eq!(live.counts().skipped, 1);
     }
 }

@@ -28,7 +28,7 @@ use super::stream::{Batch, EventRing};
 use crate::extract::live::{LiveCounts, LiveMeasure};
 use crate::extract::overlay::overlay_image;
 use crate::extract::pipeline::FrameRecord;
-use crate::hardware::camera::GrayFrame;
+use crate::hardware::camera::Frame;
 use crate::record::event::{Entry, JournalEvent, LensSet, PhaseOnset, TrialSummary};
 use crate::record::journal::Event;
 
@@ -142,7 +142,7 @@ struct AlertEntry {
 
 /// The last frame measured, to draw on request.
 struct LatestFrame {
-    image: GrayFrame,
+    frame: Arc<Frame>,
     record: FrameRecord,
     aspect: f64,
 }
@@ -336,8 +336,8 @@ impl Monitor {
         }
         s.readings.push_back(LoopReading {
             sequence: sample.sequence,
-            capture_ns: m.t_ns,
-            ready_ns: m.t_ns.saturating_add(m.latency.as_nanos() as u64),
+            capture_ns: m.frame.t_ns,
+            ready_ns: m.frame.t_ns.saturating_add(m.latency.as_nanos() as u64),
             measure_ms: m.latency.as_secs_f64() * 1e3,
             accommodation_d: sample.accommodation_d.filter(|_| sample.valid),
             reason: sample.reason,
@@ -351,7 +351,7 @@ impl Monitor {
             s.trace.pop_front();
         }
         s.latest = Some(LatestFrame {
-            image: m.image,
+            frame: m.frame,
             record: m.record,
             aspect: m.aspect,
         });
@@ -452,7 +452,7 @@ impl Monitor {
         let image = {
             let s = self.lock();
             let latest = s.latest.as_ref()?;
-            overlay_image(&latest.image, &latest.record, latest.aspect)
+            overlay_image(&latest.frame.image, &latest.record, latest.aspect)
         };
         let mut png = Vec::new();
         image::DynamicImage::ImageRgb8(image)
@@ -558,7 +558,7 @@ impl State {
         let fixation_d = self.setup.fixation_d;
         let baseline_s = self.setup.baseline_s;
         let stimulus_ns = (self.setup.stimulus_s * 1e9) as u64;
-        let (trial, phase) = match self.phase_at(m.t_ns) {
+        let (trial, phase) = match self.phase_at(m.frame.t_ns) {
             Some((t, p)) => (Some(t), p.to_string()),
             None => (None, "setup".to_string()),
         };
@@ -566,8 +566,8 @@ impl State {
         let refraction_d = m.record.refraction.map(|r| r.m_d);
         let last_baseline = self.last_baseline_d;
         let mut sample = FrameSample {
-            sequence: m.sequence,
-            t_s: ns_to_s(m.t_ns),
+            sequence: m.frame.sequence,
+            t_s: ns_to_s(m.frame.t_ns),
             trial,
             phase,
             condition: String::new(),
@@ -588,7 +588,7 @@ impl State {
         live.measured += 1;
         live.valid += u64::from(valid);
         let measured = refraction_d.filter(|_| valid);
-        let after_onset = live.onset_ns.is_some_and(|on| m.t_ns >= on);
+        let after_onset = live.onset_ns.is_some_and(|on| m.frame.t_ns >= on);
         let baseline = if after_onset {
             if live.baseline_d.is_none() {
                 let from_ns = live
@@ -605,14 +605,14 @@ impl State {
             live.baseline_d.or(last_baseline)
         } else {
             if let Some(d) = measured {
-                live.fixation.push((m.t_ns, d));
+                live.fixation.push((m.frame.t_ns, d));
             }
             last_baseline.or_else(|| mean(live.fixation.iter().map(|(_, d)| *d)))
         };
         sample.accommodation_d = baseline.zip(measured).map(|(b, r)| fixation_d + b - r);
         if let (Some(on), Some(a)) = (live.onset_ns, sample.accommodation_d)
             && sample.phase == "stimulus"
-            && m.t_ns >= on + stimulus_ns / 2
+            && m.frame.t_ns >= on + stimulus_ns / 2
         {
             live.late_stimulus.push(a);
         }

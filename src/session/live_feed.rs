@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 
 use super::error::SessionError;
 use crate::extract::calibration::Calibration;
-use crate::extract::live::{LiveCounts, LiveExtractor, LiveFrame, LiveOptions};
+use crate::extract::live::{LiveCounts, LiveExtractor, LiveOptions};
 use crate::extract::pipeline::ExtractOptions;
+use crate::hardware::camera::Frame;
 use crate::hardware::camera::image_dir::{ImageDir, load_gray};
 use crate::hardware::rig::Rig;
 use crate::monitor::alerts::AlertRules;
@@ -215,11 +216,11 @@ pub fn replay_to_monitor(
                 status.frames += 1;
                 // An unreadable frame is what offline extraction reports; live skips it.
                 if let Ok(image) = load_gray(&entry.path) {
-                    live.offer(LiveFrame {
+                    live.offer(Arc::new(Frame {
                         sequence: entry.sequence,
                         t_ns: *t_ns,
                         image,
-                    });
+                    }));
                 }
             }
         }

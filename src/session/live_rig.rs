@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 
 use super::error::SessionError;
 use super::runner::{Capture, FrameDrop};
-use crate::extract::live::{LiveExtractor, LiveFrame};
+use crate::extract::live::LiveExtractor;
 use crate::hardware::DeviceError;
 use crate::hardware::camera::Frame;
 use crate::hardware::camera::live::{CaptureRequest, ClipGrabber, Grabber};
@@ -135,19 +135,15 @@ impl LiveCapture {
                         }
                         last = Some((sequence, t_ns));
                         drop(s);
-                        // The monitor's copy, offered without waiting.
-                        if let Some(live) = &live {
-                            live.offer(LiveFrame {
-                                sequence,
-                                t_ns,
-                                image: grabbed.image.clone(),
-                            });
-                        }
-                        let frame = Frame {
+                        let frame = Arc::new(Frame {
                             sequence,
                             t_ns,
                             image: grabbed.image,
-                        };
+                        });
+                        // The monitor shares the frame, offered without waiting.
+                        if let Some(live) = &live {
+                            live.offer(frame.clone());
+                        }
                         match recorder.push(frame) {
                             Ok(Pushed::Queued) => {}
                             Ok(Pushed::Dropped) => {

@@ -17,11 +17,11 @@ use rayon::prelude::*;
 
 use super::runner::{Capture, FrameDrop, Keys};
 use crate::base::rng::SplitMix64;
-use crate::extract::live::{LiveExtractor, LiveFrame};
-use crate::hardware::camera::GrayFrame;
+use crate::extract::live::LiveExtractor;
 use crate::hardware::camera::recorder::{
     FrameCompression, FrameRecorder, RecorderOptions, encode_png, rebuild_index,
 };
+use crate::hardware::camera::{Frame, GrayFrame};
 use crate::hardware::clock::Clock;
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
@@ -470,11 +470,11 @@ impl Capture for SimCapture {
                     .push_encoded_wait(*sequence, *t_ns, png)
                     .map_err(|e| self.recorder_error(e))?;
                 if let (Some(live), Some(image)) = (&self.live, frame) {
-                    live.offer(LiveFrame {
+                    live.offer(Arc::new(Frame {
                         sequence: *sequence,
                         t_ns: *t_ns,
                         image,
-                    });
+                    }));
                 }
             }
         }

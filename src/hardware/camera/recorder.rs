@@ -212,7 +212,7 @@ pub enum Pushed {
 
 /// A frame to write: still to be encoded, or already encoded by the caller.
 enum Queued {
-    Image(Frame),
+    Image(Arc<Frame>),
     Png {
         sequence: u64,
         t_ns: u64,
@@ -307,7 +307,7 @@ impl FrameRecorder {
     }
 
     /// Queues a frame without blocking; a full queue drops it (counted in the stats).
-    pub fn push(&self, frame: Frame) -> Result<Pushed, FrameError> {
+    pub fn push(&self, frame: Arc<Frame>) -> Result<Pushed, FrameError> {
         let tx = self.tx.as_ref().expect("sender lives until finish");
         match tx.try_send(Message::Frame(Queued::Image(frame))) {
             Ok(()) => Ok(Pushed::Queued),
@@ -321,7 +321,7 @@ impl FrameRecorder {
 
     /// Queues a frame, waiting for room: a simulated camera on a virtual clock waits for
     /// the disk instead of losing frames.
-    pub fn push_wait(&self, frame: Frame) -> Result<(), FrameError> {
+    pub fn push_wait(&self, frame: Arc<Frame>) -> Result<(), FrameError> {
         let tx = self.tx.as_ref().expect("sender lives until finish");
         tx.send(Message::Frame(Queued::Image(frame)))
             .map_err(|_| self.stopped_error())

@@ -6,7 +6,7 @@ use crate::extract::detect::Detection;
 use crate::extract::ellipse::Ellipse;
 use crate::extract::pupil::PupilFit;
 use crate::extract::{Detail, Reason, Verdict};
-use crate::hardware::camera::Pixels;
+use crate::hardware::camera::{GrayFrame, Pixels};
 
 const MS: u64 = 1_000_000;
 
@@ -50,8 +50,15 @@ fn frame(sequence: u64, t_ns: u64, refraction_d: Option<f64>) -> LiveMeasure {
         ),
     };
     LiveMeasure {
-        sequence,
-        t_ns,
+        frame: Arc::new(Frame {
+            sequence,
+            t_ns,
+            image: GrayFrame {
+                width: 16,
+                height: 16,
+                pixels: Pixels::U8(vec![128; 256]),
+            },
+        }),
         record: FrameRecord {
             frame: sequence as usize,
             t_s: ns_to_s(t_ns),
@@ -73,11 +80,6 @@ fn frame(sequence: u64, t_ns: u64, refraction_d: Option<f64>) -> LiveMeasure {
                 axis_deg: 0.0,
             }),
             refraction_se_d: None,
-        },
-        image: GrayFrame {
-            width: 16,
-            height: 16,
-            pixels: Pixels::U8(vec![128; 256]),
         },
         aspect: 1.0,
         latency: std::time::Duration::from_millis(2),
