@@ -5,6 +5,7 @@
 
 pub mod encoding;
 pub mod frame;
+pub mod monitor_choice;
 #[cfg(feature = "window")]
 pub mod monitors;
 pub mod patterns;

@@ -3,8 +3,8 @@
 
 use std::time::Duration;
 
+use super::monitor_choice::MonitorChoice;
 use crate::hardware::DeviceError;
-use crate::hardware::rig::MonitorChoice;
 
 /// Tries at connecting to the X server before an error.
 pub(super) const OPEN_ATTEMPTS: usize = 8;

@@ -25,6 +25,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use super::frame::{FrameComposer, LinearImage};
+use super::monitor_choice::MonitorChoice;
 use super::monitors::{DEVICE, Monitor, OPEN_ATTEMPTS, choose_monitor, monitors, no_display};
 use super::present::FrameLock;
 use super::{
@@ -32,7 +33,6 @@ use super::{
 };
 use crate::hardware::DeviceError;
 use crate::hardware::clock::Clock;
-use crate::hardware::rig::MonitorChoice;
 
 /// Frame-interval statistics of a window's run.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use toml::Spanned;
 
 use crate::hardware::display::encoding::DisplayEncoding;
+pub use crate::hardware::display::monitor_choice::MonitorChoice;
 use crate::hardware::optotune::DriverConfig;
 use crate::optics::Spectrum;
 use crate::optics::chain::OpticalChain;
@@ -105,15 +106,6 @@ pub enum PresenterKind {
         /// Side of the photodiode patch, pixels.
         photodiode_px: Option<usize>,
     },
-}
-
-/// Which monitor a window goes on.
-#[derive(Debug, Clone, PartialEq)]
-pub enum MonitorChoice {
-    /// The X server's primary monitor (or its first).
-    Primary,
-    Index(usize),
-    Name(String),
 }
 
 /// Sampling step of Gaussian primaries.

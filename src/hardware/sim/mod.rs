@@ -8,6 +8,7 @@ pub mod lens_emulator;
 pub mod osd;
 pub mod retina;
 pub mod subject;
+pub mod subject_params;
 
 pub use autorefractor::{Appearance, AutorefractorSim, EyeState, Instrument};
 pub use lens_emulator::{EmulatorConfig, Fault, LensEmulator, LensModel, LensState};

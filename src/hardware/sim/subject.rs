@@ -28,8 +28,8 @@ use std::sync::Arc;
 use super::autorefractor::{Appearance, EyeState};
 use super::eye_clip::{blink_closure, lid_margin_mm};
 use super::retina::{FocusEstimator, RetinalImage};
+use super::subject_params::SubjectParams;
 use crate::base::rng::SplitMix64;
-use crate::hardware::rig::subject::SubjectParams;
 
 // ---- what the subject sees ------------------------------------------------------------
 
