@@ -81,13 +81,8 @@ pub(super) fn run(args: ExportArgs) -> Result<(), CliError> {
     } else {
         for other in &others {
             say!(
-                "export: skipping {}: not a session folder (no {})",
-                other.root().display(),
-                other
-                    .session_toml()
-                    .file_name()
-                    .unwrap_or_default()
-                    .display()
+                "export: skipping {}: not a session folder (no session.toml)",
+                other.root().display()
             );
         }
     }

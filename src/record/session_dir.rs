@@ -31,10 +31,18 @@ impl SessionDir {
     /// anything in it is locked, read or written.
     pub fn open(root: impl Into<PathBuf>) -> Result<Self, RecordError> {
         let dir = SessionDir::at(root);
-        if dir.holds_session() {
-            Ok(dir)
+        dir.require_session()?;
+        Ok(dir)
+    }
+
+    /// Refuses a folder that holds no session, before anything in it is read or written.
+    pub fn require_session(&self) -> Result<(), RecordError> {
+        if self.holds_session() {
+            Ok(())
         } else {
-            Err(RecordError::NotASession { dir: dir.root })
+            Err(RecordError::NotASession {
+                dir: self.root.clone(),
+            })
         }
     }
 

@@ -91,7 +91,8 @@ pub struct SessionInfo {
 
 impl SessionInfo {
     pub fn load(dir: &SessionDir) -> Result<Self, RecordError> {
-        let path = SessionDir::open(dir.root())?.session_toml();
+        dir.require_session()?;
+        let path = dir.session_toml();
         let text =
             crate::base::input_file::read_text(&path, crate::base::input_file::TABLE_CAP_BYTES)
                 .map_err(|source| RecordError::Io {

@@ -219,6 +219,16 @@ const RENDER_CHUNK: usize = 32;
 /// A rendered frame: the picture (kept when the monitor wants it) and its PNG.
 type RenderedFrame = (Option<GrayFrame>, Result<Vec<u8>, String>);
 
+/// A failed write of the simulated subject's ground truth at `path`.
+fn truth_write_error(path: &Path, e: std::io::Error) -> DeviceError {
+    DeviceError::File {
+        device: "simulated autorefractor".into(),
+        attempted: "writing the ground truth".into(),
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
 /// Header of the ground-truth file written beside a simulated session
 /// (`SessionDir::sim_truth_csv`).
 pub const SIM_TRUTH_HEADER: &str =
@@ -380,12 +390,7 @@ impl SimCapture {
     /// Writes what is queued and stops the recorder.
     fn finish_recording(&mut self) -> Result<u64, DeviceError> {
         if let Some((truth, path)) = self.truth.as_mut() {
-            truth.flush().map_err(|e| DeviceError::File {
-                device: "simulated autorefractor".into(),
-                attempted: "writing the ground truth".into(),
-                path: path.clone(),
-                reason: e.to_string(),
-            })?;
+            truth.flush().map_err(|e| truth_write_error(path, e))?;
         }
         match self.recorder.take() {
             Some(r) => r
@@ -458,12 +463,7 @@ impl Capture for SimCapture {
                     ];
                     truth
                         .write_all(crate::base::table::record_line(&row).as_bytes())
-                        .map_err(|e| DeviceError::File {
-                            device: "simulated autorefractor".into(),
-                            attempted: "writing the ground truth".into(),
-                            path: path.clone(),
-                            reason: e.to_string(),
-                        })?;
+                        .map_err(|e| truth_write_error(path, e))?;
                 }
                 let png = image.map_err(|e| self.recorder_error(e))?;
                 self.recorder()

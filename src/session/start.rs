@@ -366,7 +366,7 @@ pub fn resume(
     force: bool,
     options: RunOptions,
 ) -> Result<SessionReport, SessionError> {
-    let dir = &SessionDir::open(dir.root())?;
+    dir.require_session()?;
     // Before anything is read: another run of this session may still be writing it.
     let _lock = crate::record::lock::SessionLock::acquire(dir, "run --resume")?;
     let mut info = SessionInfo::load(dir)?;
