@@ -4,9 +4,9 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use accom::hardware::camera::Frame;
 use accom::hardware::camera::image_dir::{ImageDir, read_timestamps};
 use accom::hardware::camera::recorder::{FrameRecorder, RecorderOptions, rebuild_index};
-use accom::hardware::camera::{Frame, FrameSource};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 
 fn frame(sim: &AutorefractorSim, sequence: u64) -> std::sync::Arc<Frame> {
@@ -96,14 +96,13 @@ fn half_written_index_and_temporary_files_are_recovered_and_recording_continues(
         "the cut row is ignored"
     );
     // Reading copes (the 10th frame takes its time from its name) ...
-    let mut frames = ImageDir::open(&dir, None).unwrap();
+    let frames = ImageDir::open(&dir, None).unwrap();
     assert_eq!(frames.len(), 10);
-    let mut count = 0;
-    while let Some(f) = frames.next_frame().unwrap() {
-        assert_eq!(f.t_ns, f.sequence * 33_366_667);
-        count += 1;
+    for (index, entry) in frames.entries().iter().enumerate() {
+        let t_ns = (entry.t_s * 1e9).round() as u64;
+        assert_eq!(t_ns, entry.sequence * 33_366_667);
+        frames.load(index).unwrap();
     }
-    assert_eq!(count, 10);
     // ... and reopening the recorder rebuilds the index and appends after it.
     let recorder = FrameRecorder::create(&dir, RecorderOptions::default()).unwrap();
     for seq in 12..15 {

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 
+use accom::hardware::camera::capture::rehearse;
 use accom::hardware::rig::Rig;
-use accom::session::live_rig::{CameraPlan, open_grabber, rehearse};
+use accom::session::live_rig::{CameraPlan, open_grabber};
 
 use super::CliError;
 

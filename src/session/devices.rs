@@ -11,11 +11,12 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use super::error::SessionError;
-use super::live_rig::{CameraPlan, LiveCamera, LiveCapture, open_grabber};
+use super::live_rig::{CameraPlan, LiveCamera, open_grabber};
 use super::runner::Capture;
 use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
 use crate::extract::live::LiveExtractor;
 use crate::hardware::FocusLens;
+use crate::hardware::camera::capture::{FrameTap, LiveCapture};
 use crate::hardware::camera::recorder::FrameCompression;
 use crate::hardware::clock::Clock;
 use crate::hardware::display::encoding::DisplayEncoding;
@@ -649,7 +650,12 @@ fn real_devices(
         &inputs.dir.frames(),
         dyn_clock.clone(),
         plan.compression,
-        inputs.live.clone(),
+        inputs.live.clone().map(|live| -> FrameTap {
+            // The monitor shares the frame, offered without waiting.
+            Box::new(move |frame| {
+                live.offer(frame);
+            })
+        }),
     )?;
     let display = SessionDisplay::window(inputs, window, journal, dyn_clock, Box::new(|_, _| {}))?;
     let driver = open_driver(port, rig, journal, dyn_clock)?;

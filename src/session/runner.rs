@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex};
 
 use super::error::SessionError;
 use crate::extract::live::LiveExtractor;
+pub use crate::hardware::camera::capture::FrameDrop;
 use crate::hardware::clock::Clock;
 pub use crate::hardware::display::Keys;
 use crate::hardware::display::{Awaiting, Flipped, KeyPress, Presenter, Screen, SubjectKey};
@@ -38,14 +39,6 @@ use crate::session::watch::{CameraChange, CameraWatch};
 
 mod choice;
 mod follow_focus;
-
-/// A frame the camera or the recorder lost.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FrameDrop {
-    pub t_ns: u64,
-    pub sequence: u64,
-    pub reason: String,
-}
 
 /// Frame capture as the runner sees it: the camera records on its own; the runner lets
 /// it catch up to a time (a simulated camera renders up to it) and collects drops.

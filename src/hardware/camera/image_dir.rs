@@ -9,8 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::archive::{FrameArchive, archive_path};
-use super::{Frame, FrameError, FrameSource, GrayFrame, Pixels};
-use crate::hardware::DeviceError;
+use super::{FrameError, GrayFrame, Pixels};
 
 pub const TIMESTAMPS_FILE: &str = "timestamps.csv";
 
@@ -41,12 +40,10 @@ pub struct FrameEntry {
 /// Frame files of one directory, in name order, readable in any order.
 #[derive(Debug, Clone)]
 pub struct ImageDir {
-    dir: PathBuf,
     entries: Vec<FrameEntry>,
     /// Per entry, its page in `archive` when its file is not on disk.
     pages: Vec<Option<usize>>,
     archive: Option<Arc<FrameArchive>>,
-    next: usize,
 }
 
 fn is_frame_file(path: &Path) -> bool {
@@ -218,11 +215,9 @@ impl ImageDir {
             })
             .collect();
         Ok(ImageDir {
-            dir: dir.to_path_buf(),
             entries,
             pages,
             archive,
-            next: 0,
         })
     }
 
@@ -404,24 +399,4 @@ fn by_position(
         });
     }
     Ok(entries)
-}
-
-impl FrameSource for ImageDir {
-    fn next_frame(&mut self) -> Result<Option<Frame>, DeviceError> {
-        let Some(entry) = self.entries.get(self.next) else {
-            return Ok(None);
-        };
-        let index = self.next;
-        self.next += 1;
-        let image = self.load(index).map_err(|e| DeviceError::Protocol {
-            device: format!("frames {}", self.dir.display()),
-            attempted: format!("read frame {index}"),
-            problem: e.to_string(),
-        })?;
-        Ok(Some(Frame {
-            sequence: entry.sequence,
-            t_ns: (entry.t_s.max(0.0) * 1e9).round() as u64,
-            image,
-        }))
-    }
 }

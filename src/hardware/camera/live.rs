@@ -1,7 +1,7 @@
 //! Live cameras: a [`Grabber`] waits for the device's next frame and says when the device
-//! took it and where it is in the device's count. The session's capture thread
-//! (`session::live_rig`) puts each frame on the session clock, records it and journals
-//! the gaps.
+//! took it and where it is in the device's count. The capture thread
+//! ([`capture`](super::capture)) puts each frame on the session clock, records it and
+//! collects the gaps.
 //!
 //! Implementations: [`V4l2Grabber`](super::v4l2::V4l2Grabber) (feature `v4l2`), and
 //! [`ClipGrabber`], which plays a directory of recorded frames at the camera's rate — a

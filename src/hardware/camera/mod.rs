@@ -2,10 +2,13 @@
 //! ffmpeg, live V4L2 capture (feature `v4l2`), and the recorder that writes a session's
 //! `frames/` directory.
 //!
-//! Every source yields [`Frame`]s with a sequence number and a capture time, so gaps in
+//! Recorded frames are read by index ([`image_dir::ImageDir`], [`video::VideoFile`]); a
+//! live camera is the one frame trait, [`live::Grabber`], run by the capture loop
+//! ([`capture`]). Every [`Frame`] has a sequence number and a capture time, so gaps in
 //! the sequence are counted as dropped frames.
 
 pub mod archive;
+pub mod capture;
 pub mod image_dir;
 pub mod live;
 pub mod recorder;
@@ -14,8 +17,6 @@ pub mod v4l2;
 pub mod video;
 
 use std::path::PathBuf;
-
-use super::DeviceError;
 
 /// A grey image as captured: 8 or 16 bits per pixel, row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,13 +65,6 @@ pub struct Frame {
     /// Capture time on the session's monotonic clock, in ns.
     pub t_ns: u64,
     pub image: GrayFrame,
-}
-
-/// Anything that yields frames one after the other: `Ok(None)` at the end of a finite
-/// source. An error concerns one frame; sources that can go on after it (a corrupt file
-/// in a directory) do so on the next call.
-pub trait FrameSource {
-    fn next_frame(&mut self) -> Result<Option<Frame>, DeviceError>;
 }
 
 /// What went wrong with frame files, indexes or video import.

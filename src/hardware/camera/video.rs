@@ -6,8 +6,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
 
-use super::{Frame, FrameError, FrameSource, GrayFrame, Pixels};
-use crate::hardware::DeviceError;
+use super::{FrameError, GrayFrame, Pixels};
 
 /// A video being decoded, frame by frame.
 pub struct VideoFile {
@@ -170,25 +169,6 @@ impl VideoFile {
                 pixels: Pixels::U8(buf),
             },
         )))
-    }
-}
-
-impl FrameSource for VideoFile {
-    fn next_frame(&mut self) -> Result<Option<Frame>, DeviceError> {
-        let sequence = self.next;
-        match self.read_frame() {
-            Ok(Some((t_s, image))) => Ok(Some(Frame {
-                sequence,
-                t_ns: (t_s * 1e9).round() as u64,
-                image,
-            })),
-            Ok(None) => Ok(None),
-            Err(e) => Err(DeviceError::Protocol {
-                device: format!("video {}", self.path.display()),
-                attempted: format!("decode frame {sequence}"),
-                problem: e.to_string(),
-            }),
-        }
     }
 }
 
