@@ -4,7 +4,7 @@
 //! `EXTRACT_TABLE=skip` just the timings).
 //!
 //! Frames come from simulated instruments the extractor was not tuned on
-//! (`hardware::sim::family`), each calibrated on its own trial-lens clip as `accom calibrate`
+//! (`simulation::family`), each calibrated on its own trial-lens clip as `accom calibrate`
 //! does. Timings are per frame of what extraction does: detection from the previous frame's
 //! pupil (`detect_tracked`, the usual case) and the full search (a clip's first frame, and
 //! after a blink or a failed fit).
@@ -15,15 +15,15 @@ use criterion::Criterion;
 
 use accom::extract::calibrate::calibrate;
 use accom::extract::detect::{DetectorOptions, detect, detect_tracked};
-use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames};
 use accom::extract::pupil::PupilFit;
 use accom::extract::view::FrameView;
 use accom::hardware::camera::recorder::FrameCompression;
 use accom::hardware::camera::{Frame, GrayFrame};
-use accom::hardware::sim::eye_clip::{ClipFrame, script_clip};
-use accom::hardware::sim::family::SimInstrument;
 use accom::hardware::sim::{AutorefractorSim, EyeState};
+use accom::simulation::evaluate::{calibration_truth, clip_truth, evaluate};
+use accom::simulation::eye_clip::{ClipFrame, script_clip};
+use accom::simulation::family::SimInstrument;
 
 fn settings() -> Vec<(&'static str, DetectorOptions)> {
     let d = DetectorOptions::default();

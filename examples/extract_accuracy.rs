@@ -1,5 +1,5 @@
 //! The extractor on simulated instruments it has not seen: each seed draws an instrument
-//! (`hardware::sim::family`), calibrates on one subject's trial-lens recording the way
+//! (`simulation::family`), calibrates on one subject's trial-lens recording the way
 //! `accom calibrate` does, then measures other subjects on that instrument against their
 //! ground truth: a usual session and a hard one (noisier, blurrier, more compressed, a
 //! dimmer ring, a small pupil, lids over the ring, lashes, frequent saccades) by default.
@@ -8,8 +8,8 @@
 //!     [--sessions usual,hard,...] [--write DIR]   (also write each clip as PNG frames
 //!     with truth.csv)
 
-use accom::extract::evaluate::{Accuracy, RenderedClip, SessionKind, trial_instrument};
-use accom::hardware::sim::eye_clip::write_clip;
+use accom::simulation::evaluate::{Accuracy, RenderedClip, SessionKind, trial_instrument};
+use accom::simulation::eye_clip::write_clip;
 
 fn summary(label: &str, all: &[Accuracy]) {
     let n = all.len().max(1) as f64;

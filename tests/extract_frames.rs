@@ -11,13 +11,13 @@ use accom::extract::Reason;
 use accom::extract::calibrate::calibrate;
 use accom::extract::calibration::Calibration;
 use accom::extract::detect::detect;
-use accom::extract::evaluate::{calibration_truth, clip_truth, evaluate};
 use accom::extract::pipeline::{ExtractOptions, extract_frames, single_frame_verdict};
 use accom::extract::view::FrameView;
 use accom::hardware::camera::GrayFrame;
 use accom::hardware::camera::recorder::{FrameCompression, encode_png};
-use accom::hardware::sim::eye_clip::{ClipOptions, RefractionProgram, script_clip};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
+use accom::simulation::evaluate::{calibration_truth, clip_truth, evaluate};
+use accom::simulation::eye_clip::{ClipOptions, RefractionProgram, script_clip};
 
 const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 
@@ -169,7 +169,7 @@ fn the_eye_moving_between_the_fields_is_a_saccade_and_only_that_frame() {
 
 fn render(
     sim: &AutorefractorSim,
-    clip: &[accom::hardware::sim::eye_clip::ClipFrame],
+    clip: &[accom::simulation::eye_clip::ClipFrame],
 ) -> Vec<(f64, GrayFrame)> {
     clip.iter()
         .enumerate()

@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use accom::extract::evaluate::{Accuracy, SessionKind, trial_instrument};
+use accom::simulation::evaluate::{Accuracy, SessionKind, trial_instrument};
 
 const ACCOM: &str = env!("CARGO_BIN_EXE_accom");
 

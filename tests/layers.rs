@@ -148,7 +148,7 @@ fn rank(module: &str) -> usize {
         "optics" | "plot" => 1,
         "hardware" => 2,
         "render" | "extract" => 3,
-        "stimuli" => 4,
+        "stimuli" | "simulation" => 4,
         "record" => 5,
         "analysis" | "monitor" => 6,
         "session" => 7,

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use accom::hardware::sim::eye_clip::{ClipOptions, script_clip, write_clip};
 use accom::hardware::sim::{Appearance, AutorefractorSim, Instrument};
+use accom::simulation::eye_clip::{ClipOptions, script_clip, write_clip};
 
 use super::{CliError, count_bar};
 

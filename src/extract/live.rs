@@ -225,7 +225,7 @@ mod tests {
     use crate::extract::calibration::Calibration;
     use crate::hardware::camera::GrayFrame;
     use crate::hardware::sim::autorefractor::{Appearance, AutorefractorSim, Instrument};
-    use crate::hardware::sim::eye_clip::{ClipFrame, ClipOptions, script_clip};
+    use crate::simulation::eye_clip::{ClipFrame, ClipOptions, script_clip};
 
     /// The simulated rig's calibration (of the VGA instrument).
     fn sim_calibration() -> Calibration {

@@ -13,7 +13,6 @@ pub mod columns;
 pub mod detect;
 pub mod ellipse;
 pub mod ellipse_fit;
-pub mod evaluate;
 pub mod explain;
 pub mod instrument;
 pub mod lid;

@@ -34,14 +34,14 @@ use crate::hardware::rig::{
     CalibratedLens, DisplaySpec, LensPort, MonitorChoice, PresenterKind, Rig,
 };
 use crate::hardware::sim::autorefractor::Instrument;
-use crate::hardware::sim::retina::RetinalImage;
-use crate::hardware::sim::subject::SimSubject;
 use crate::hardware::sim::{Appearance, AutorefractorSim, EmulatorConfig, LensEmulator};
 use crate::record::event::JournalEvent;
 use crate::record::journal::{Event, Journal};
 use crate::record::protocol::Protocol;
 use crate::record::schedule::Trial;
 use crate::record::session_dir::SessionDir;
+use crate::simulation::retina::RetinalImage;
+use crate::simulation::subject::SimSubject;
 use crate::stimuli::Manifest;
 
 /// A stimulus window: where it goes and how images are encoded for it.

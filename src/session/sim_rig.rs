@@ -27,12 +27,12 @@ use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::autorefractor::cache::{CacheKey, RenderCache};
-use crate::hardware::sim::retina::RetinalImage;
-use crate::hardware::sim::subject::{Sight, SimSubject};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
+use crate::simulation::retina::RetinalImage;
+use crate::simulation::subject::{Sight, SimSubject};
 
 /// A change in what the subject sees.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,7 +1,7 @@
 //! Accuracy against ground truth (simulated clips): refraction and pupil errors on frames
 //! kept, and the rejection rates of blink frames and of good frames.
 
-use super::pipeline::FrameRecord;
+use crate::extract::pipeline::FrameRecord;
 
 /// The truth of one frame as the evaluation needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,7 +89,7 @@ pub fn evaluate(records: &[FrameRecord], truth: &[FrameTruthRow]) -> Accuracy {
 }
 
 /// The evaluation truth of a scripted (simulated) clip, frame by frame.
-pub fn clip_truth(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> Vec<FrameTruthRow> {
+pub fn clip_truth(clip: &[crate::simulation::eye_clip::ClipFrame]) -> Vec<FrameTruthRow> {
     clip.iter()
         .enumerate()
         .map(|(i, f)| FrameTruthRow {
@@ -105,11 +105,11 @@ pub fn clip_truth(clip: &[crate::hardware::sim::eye_clip::ClipFrame]) -> Vec<Fra
 
 /// TRUTH.csv rows (known refraction and pupil size) of a scripted clip, for calibration.
 pub fn calibration_truth(
-    clip: &[crate::hardware::sim::eye_clip::ClipFrame],
-) -> Vec<super::truth::TruthRow> {
+    clip: &[crate::simulation::eye_clip::ClipFrame],
+) -> Vec<crate::extract::truth::TruthRow> {
     clip.iter()
         .enumerate()
-        .map(|(i, f)| super::truth::TruthRow {
+        .map(|(i, f)| crate::extract::truth::TruthRow {
             frame: i,
             refraction_d: Some(f.eye.refraction_d()),
             pupil_mm: Some(f.eye.pupil_mm),
@@ -121,8 +121,8 @@ pub fn calibration_truth(
 /// own trial-lens recording, then used on other subjects.
 #[derive(Debug)]
 pub struct InstrumentTrial {
-    pub instrument: crate::hardware::sim::family::SimInstrument,
-    pub calibrated: super::calibrate::Calibrated,
+    pub instrument: crate::simulation::family::SimInstrument,
+    pub calibrated: crate::extract::calibrate::Calibrated,
     /// One entry per subject's session, in order.
     pub sessions: Vec<SessionAccuracy>,
 }
@@ -135,7 +135,7 @@ pub enum SessionKind {
     /// Noisier, blurrier, more compressed, a dimmer ring, a small pupil, lids over the
     /// ring, lashes and frequent saccades ([`SimInstrument::hard_subject`]).
     ///
-    /// [`SimInstrument::hard_subject`]: crate::hardware::sim::family::SimInstrument::hard_subject
+    /// [`SimInstrument::hard_subject`]: crate::simulation::family::SimInstrument::hard_subject
     Hard,
 }
 
@@ -160,7 +160,7 @@ pub struct RenderedClip<'a> {
     /// `cal`, `subjectK` or `hardK`.
     pub name: String,
     pub sim: &'a crate::hardware::sim::AutorefractorSim,
-    pub clip: &'a [crate::hardware::sim::eye_clip::ClipFrame],
+    pub clip: &'a [crate::simulation::eye_clip::ClipFrame],
 }
 
 /// Draws instrument `seed` of the simulated family, calibrates it on its trial-lens
@@ -172,10 +172,10 @@ pub fn trial_instrument(
     frames: usize,
     sessions: &[SessionKind],
     on_clip: &mut dyn FnMut(&RenderedClip),
-) -> Result<InstrumentTrial, super::ExtractError> {
+) -> Result<InstrumentTrial, crate::extract::ExtractError> {
     use crate::hardware::sim::AutorefractorSim;
-    use crate::hardware::sim::eye_clip::script_clip;
-    use crate::hardware::sim::family::SimInstrument;
+    use crate::simulation::eye_clip::script_clip;
+    use crate::simulation::family::SimInstrument;
     let family = SimInstrument::draw(seed);
     let cal_eye = family.subject(seed * 1000 + 1);
     let cal_sim = AutorefractorSim::new(family.instrument.clone(), cal_eye.clone());
@@ -186,13 +186,14 @@ pub fn trial_instrument(
         sim: &cal_sim,
         clip: &cal_clip,
     });
-    let calibrated = super::calibrate::calibrate(
+    let calibrated = crate::extract::calibrate::calibrate(
         &render(&cal_sim, &cal_clip),
         &calibration_truth(&cal_clip),
         None,
         Some(cal_options.fps),
     )?;
-    let options = super::pipeline::ExtractOptions::calibrated(calibrated.fit.calibration.clone());
+    let options =
+        crate::extract::pipeline::ExtractOptions::calibrated(calibrated.fit.calibration.clone());
     let mut accuracies = Vec::new();
     for (k, kind) in sessions.iter().enumerate() {
         let subject_seed = seed * 1000 + 10 + k as u64;
@@ -213,7 +214,7 @@ pub fn trial_instrument(
             sim: &sim,
             clip: &clip,
         });
-        let records = super::pipeline::extract_frames(&render(&sim, &clip), &options);
+        let records = crate::extract::pipeline::extract_frames(&render(&sim, &clip), &options);
         accuracies.push(SessionAccuracy {
             kind: *kind,
             accuracy: evaluate(&records, &clip_truth(&clip)),
@@ -228,7 +229,7 @@ pub fn trial_instrument(
 
 fn render(
     sim: &crate::hardware::sim::AutorefractorSim,
-    clip: &[crate::hardware::sim::eye_clip::ClipFrame],
+    clip: &[crate::simulation::eye_clip::ClipFrame],
 ) -> Vec<(f64, crate::hardware::camera::GrayFrame)> {
     use rayon::prelude::*;
     clip.par_iter()

@@ -17,11 +17,11 @@ use std::f64::consts::TAU;
 
 use rayon::prelude::*;
 
-use super::autorefractor::{Appearance, AutorefractorSim, EyeState};
 use crate::base::rng::SplitMix64;
 use crate::hardware::camera::FrameError;
 use crate::hardware::camera::image_dir::TIMESTAMPS_FILE;
 use crate::hardware::camera::recorder::{FrameCompression, encode_png};
+use crate::hardware::sim::autorefractor::{Appearance, AutorefractorSim, EyeState};
 
 /// What the refraction does over the clip.
 #[derive(Debug, Clone, PartialEq)]

@@ -15,10 +15,10 @@
 //! ([`SimInstrument::hard_subject`]) is noisier, blurrier, more compressed, with a dimmer
 //! ring, a small pupil, long lashes and frequent lid droops over the ring and saccades.
 
-use super::autorefractor::{Appearance, Instrument};
-use super::capture_effects::CaptureEffects;
 use super::eye_clip::{ClipOptions, RefractionProgram};
 use crate::base::rng::SplitMix64;
+use crate::hardware::sim::autorefractor::{Appearance, Instrument};
+use crate::hardware::sim::capture_effects::CaptureEffects;
 
 /// One simulated instrument: what a subject's appearance inherits from it.
 #[derive(Debug, Clone, PartialEq)]

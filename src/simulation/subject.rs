@@ -25,11 +25,11 @@ use std::collections::VecDeque;
 use std::f64::consts::TAU;
 use std::sync::Arc;
 
-use super::autorefractor::{Appearance, EyeState};
 use super::eye_clip::{blink_closure, lid_margin_mm};
 use super::retina::{FocusEstimator, RetinalImage};
-use super::subject_params::SubjectParams;
 use crate::base::rng::SplitMix64;
+use crate::hardware::rig::subject::SubjectParams;
+use crate::hardware::sim::autorefractor::{Appearance, EyeState};
 
 // ---- what the subject sees ------------------------------------------------------------
 
