@@ -16,4 +16,4 @@ pub mod spectral;
 pub use error::{OpticsError, RAD_PER_ARCMIN};
 pub use kernel::Kernel;
 pub use lca::{lca_d, primary_defocus_d};
-pub use psf::{PsfRequest, Spectrum, wave_psf};
+pub use psf::{PrimaryBlur, PsfRequest, Spectrum, wave_psf};

@@ -133,6 +133,19 @@ pub struct PsfRequest {
     pub components: Vec<Component>,
 }
 
+/// What fixes a display primary's blur on the retina besides its spectrum: a surface at
+/// `delta_d` from the screen seen through a `pupil_mm` pupil, the eye focused on the screen
+/// at `reference_nm`, its LCA scaled by `lca_scale` (1 the eye's, −1 reversed, 0 none),
+/// sampled at `pitch_arcmin`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrimaryBlur {
+    pub pupil_mm: f64,
+    pub delta_d: f64,
+    pub reference_nm: f64,
+    pub lca_scale: f64,
+    pub pitch_arcmin: f64,
+}
+
 impl PsfRequest {
     pub fn monochromatic(
         pupil_mm: f64,
@@ -153,17 +166,19 @@ impl PsfRequest {
         }
     }
 
-    /// A primary's PSF for a surface at `delta_d` with the eye focused on the screen at
-    /// `reference_nm`; `lca_scale` is 1 for the eye's LCA, −1 for reversed, 0 for none.
+    /// The PSF of a primary emitting `spectrum`, blurred as `blur` says.
     pub fn primary(
-        pupil_mm: f64,
-        delta_d: f64,
+        blur: &PrimaryBlur,
         spectrum: &Spectrum,
-        reference_nm: f64,
-        lca_scale: f64,
-        pitch_arcmin: f64,
         size: Option<usize>,
     ) -> Result<Self, OpticsError> {
+        let PrimaryBlur {
+            pupil_mm,
+            delta_d,
+            reference_nm,
+            lca_scale,
+            pitch_arcmin,
+        } = *blur;
         let reference = lca_d(reference_nm)?;
         let components = spectrum
             .samples()
@@ -584,7 +599,14 @@ mod tests {
     #[test]
     fn spectral_primary_is_the_weighted_sum() {
         let spectrum = Spectrum::new(vec![(520.0, 1.0), (540.0, 3.0)]).unwrap();
-        let request = PsfRequest::primary(6.0, 0.5, &spectrum, 530.0, 1.0, 1.1, Some(21)).unwrap();
+        let blur = PrimaryBlur {
+            pupil_mm: 6.0,
+            delta_d: 0.5,
+            reference_nm: 530.0,
+            lca_scale: 1.0,
+            pitch_arcmin: 1.1,
+        };
+        let request = PsfRequest::primary(&blur, &spectrum, Some(21)).unwrap();
         let combined = wave_psf(&request).unwrap();
         let parts: Vec<Kernel> = request
             .components

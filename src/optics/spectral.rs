@@ -17,7 +17,8 @@ use std::time::Instant;
 use super::error::OpticsError;
 use super::kernel::Kernel;
 use super::psf::{
-    MAX_PITCH_ARCMIN, MIN_PITCH_ARCMIN, Monochromatic, PsfRequest, Spectrum, checked_size,
+    MAX_PITCH_ARCMIN, MIN_PITCH_ARCMIN, Monochromatic, PrimaryBlur, PsfRequest, Spectrum,
+    checked_size,
 };
 
 /// The default budget: a quarter of one 8-bit grey level in the retinal image.
@@ -76,18 +77,14 @@ pub struct KernelModel {
 /// kernel's window is cut, as at the native pitch (docs/stimulus-solver.md).
 pub const DIRECT_PITCH_MAX_ARCMIN: f64 = 2.5;
 
-/// The kernel of primary `spectrum` for a surface at `delta_d` (eye focused on the screen
-/// at `reference_nm`, LCA scaled by `lca_scale`), sampled in wavelength as `budget` says.
-#[allow(clippy::too_many_arguments)] // the optics of one kernel; a struct would only rename them
+/// The kernel of a primary emitting `spectrum`, blurred as `blur` says, sampled in
+/// wavelength as `budget` says.
 pub fn primary_kernel(
-    pupil_mm: f64,
-    delta_d: f64,
+    blur: PrimaryBlur,
     spectrum: &Spectrum,
-    reference_nm: f64,
-    lca_scale: f64,
-    pitch_arcmin: f64,
     budget: KernelBudget,
 ) -> Result<(Kernel, KernelModel), OpticsError> {
+    let pitch_arcmin = blur.pitch_arcmin;
     // The smallest odd number of fine pixels per coarse one that brings the pitch down to
     // the direct range (a pitch out of range goes to the direct path, whose checks refuse it).
     let per_side = if (MIN_PITCH_ARCMIN..=MAX_PITCH_ARCMIN).contains(&pitch_arcmin) {
@@ -95,15 +92,11 @@ pub fn primary_kernel(
     } else {
         1
     };
-    let (kernel, model) = direct_kernel(
-        pupil_mm,
-        delta_d,
-        spectrum,
-        reference_nm,
-        lca_scale,
-        pitch_arcmin / per_side as f64,
-        budget,
-    )?;
+    let fine = PrimaryBlur {
+        pitch_arcmin: pitch_arcmin / per_side as f64,
+        ..blur
+    };
+    let (kernel, model) = direct_kernel(fine, spectrum, budget)?;
     if per_side == 1 {
         return Ok((kernel, model));
     }
@@ -119,29 +112,21 @@ pub fn primary_kernel(
     ))
 }
 
-/// [`primary_kernel`] computed at `pitch_arcmin` itself.
-#[allow(clippy::too_many_arguments)] // as primary_kernel
+/// [`primary_kernel`] computed at `blur.pitch_arcmin` itself.
 fn direct_kernel(
-    pupil_mm: f64,
-    delta_d: f64,
+    blur: PrimaryBlur,
     spectrum: &Spectrum,
-    reference_nm: f64,
-    lca_scale: f64,
-    pitch_arcmin: f64,
     budget: KernelBudget,
 ) -> Result<(Kernel, KernelModel), OpticsError> {
     let started = Instant::now();
-    let request = |spectrum: &Spectrum, size| {
-        PsfRequest::primary(
-            pupil_mm,
-            delta_d,
-            spectrum,
-            reference_nm,
-            lca_scale,
-            pitch_arcmin,
-            size,
-        )
-    };
+    let PrimaryBlur {
+        pupil_mm,
+        delta_d,
+        lca_scale,
+        pitch_arcmin,
+        ..
+    } = blur;
+    let request = |spectrum: &Spectrum, size| PsfRequest::primary(&blur, spectrum, size);
     let model = |samples, step_nm, error_grey, exact, started: Instant| KernelModel {
         delta_d,
         lca_scale,
@@ -229,8 +214,19 @@ mod tests {
         Spectrum::gaussian(530.0, 35.0, 7.0).unwrap()
     }
 
+    /// The study's eye: a 6 mm pupil focused at 530 nm, on 1.1-arcmin pixels.
+    fn eye(delta_d: f64, pitch_arcmin: f64) -> PrimaryBlur {
+        PrimaryBlur {
+            pupil_mm: 6.0,
+            delta_d,
+            reference_nm: 530.0,
+            lca_scale: 1.0,
+            pitch_arcmin,
+        }
+    }
+
     fn kernel(delta_d: f64, spectrum: &Spectrum, budget: KernelBudget) -> (Kernel, KernelModel) {
-        primary_kernel(6.0, delta_d, spectrum, 530.0, 1.0, 1.1, budget).unwrap()
+        primary_kernel(eye(delta_d, 1.1), spectrum, budget).unwrap()
     }
 
     #[test]
@@ -239,34 +235,21 @@ mod tests {
         // focus, against the wave PSF integrated over the coarse pixel directly.
         let blue = Spectrum::line(455.0).unwrap();
         for (pitch_arcmin, delta_d) in [(4.4, 0.0), (6.6, 1.4), (8.8, -1.4), (35.2, 3.0)] {
-            let (derived, model) = primary_kernel(
-                6.0,
-                delta_d,
-                &blue,
-                530.0,
-                1.0,
-                pitch_arcmin,
-                KernelBudget::Exact,
-            )
-            .unwrap();
+            let (derived, model) =
+                primary_kernel(eye(delta_d, pitch_arcmin), &blue, KernelBudget::Exact).unwrap();
             assert_eq!(model.pitch_arcmin, pitch_arcmin);
             assert!(model.summed_from_pitch_arcmin.unwrap() <= DIRECT_PITCH_MAX_ARCMIN);
-            let direct = wave_psf(
-                &PsfRequest::primary(6.0, delta_d, &blue, 530.0, 1.0, pitch_arcmin, None).unwrap(),
-            )
-            .unwrap();
+            let direct =
+                wave_psf(&PsfRequest::primary(&eye(delta_d, pitch_arcmin), &blue, None).unwrap())
+                    .unwrap();
             // Summed from a fine kernel over the direct one's window, it is the direct one.
             let per_side = (pitch_arcmin / model.summed_from_pitch_arcmin.unwrap()).round();
             let fine_pitch = pitch_arcmin / per_side;
             let per_side = per_side as usize;
             let same_window = wave_psf(
                 &PsfRequest::primary(
-                    6.0,
-                    delta_d,
+                    &eye(delta_d, fine_pitch),
                     &blue,
-                    530.0,
-                    1.0,
-                    fine_pitch,
                     Some(per_side * direct.size()),
                 )
                 .unwrap(),
@@ -320,7 +303,11 @@ mod tests {
         ] {
             for delta_d in [0.0, -1.4] {
                 let run = |budget| {
-                    primary_kernel(6.0, delta_d, &spectrum, reference, 1.0, 1.1, budget).unwrap()
+                    let blur = PrimaryBlur {
+                        reference_nm: reference,
+                        ..eye(delta_d, 1.1)
+                    };
+                    primary_kernel(blur, &spectrum, budget).unwrap()
                 };
                 let (full, full_model) = run(KernelBudget::Exact);
                 assert!(full_model.exact && full_model.wavelength_samples == 49);
@@ -361,7 +348,7 @@ mod tests {
     fn a_spectrum_given_as_samples_is_its_own_full_model() {
         let spectrum = Spectrum::new(vec![(520.0, 1.0), (540.0, 3.0)]).unwrap();
         let (k, model) = kernel(0.5, &spectrum, KernelBudget::default());
-        let request = PsfRequest::primary(6.0, 0.5, &spectrum, 530.0, 1.0, 1.1, None).unwrap();
+        let request = PsfRequest::primary(&eye(0.5, 1.1), &spectrum, None).unwrap();
         assert_eq!(k, wave_psf(&request).unwrap());
         assert_eq!(
             (model.wavelength_samples, model.error_grey, model.exact),
@@ -372,7 +359,11 @@ mod tests {
     #[test]
     fn a_field_too_large_is_refused() {
         let spectrum = Spectrum::gaussian(530.0, 35.0, 7.0).unwrap();
-        let result = primary_kernel(8.0, 40.0, &spectrum, 530.0, 1.0, 0.1, KernelBudget::Exact);
+        let blur = PrimaryBlur {
+            pupil_mm: 8.0,
+            ..eye(40.0, 0.1)
+        };
+        let result = primary_kernel(blur, &spectrum, KernelBudget::Exact);
         assert!(matches!(result, Err(OpticsError::TooLarge { .. })));
     }
 }

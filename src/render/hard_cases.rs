@@ -9,7 +9,7 @@ use super::objective::Problem;
 use super::plane::{Filter, Plane, clipped};
 use super::tv::TvKind;
 use crate::optics::pillbox::{disk, pillbox};
-use crate::optics::psf::{PsfRequest, Spectrum, wave_psf};
+use crate::optics::psf::{PrimaryBlur, PsfRequest, Spectrum, wave_psf};
 
 /// One instance and what makes it hard.
 #[derive(Debug, Clone)]
@@ -86,8 +86,14 @@ pub(super) fn asymmetric() -> Filter {
 /// stays fast (at the study's 1.1 arcmin a 6 mm kernel is about 50 pixels wide).
 fn primary(peak_nm: f64, delta_d: f64, pupil_mm: f64) -> Filter {
     let spectrum = Spectrum::gaussian(peak_nm, 25.0, 10.0).expect("visible line");
-    let request =
-        PsfRequest::primary(pupil_mm, delta_d, &spectrum, 555.0, 1.0, 4.0, None).expect("in range");
+    let blur = PrimaryBlur {
+        pupil_mm,
+        delta_d,
+        reference_nm: 555.0,
+        lca_scale: 1.0,
+        pitch_arcmin: 4.0,
+    };
+    let request = PsfRequest::primary(&blur, &spectrum, None).expect("in range");
     Filter::from(&wave_psf(&request).expect("in range"))
 }
 

@@ -29,7 +29,7 @@ use super::plane::{Filter, Plane, Rgb, clipped, first_non_finite, rms_diff};
 use super::tikhonov::{Prior, tikhonov};
 use super::tv::TvKind;
 use crate::optics::method::Method;
-use crate::optics::psf::Spectrum;
+use crate::optics::psf::{PrimaryBlur, Spectrum};
 use crate::optics::spectral::{KernelBudget, KernelModel, primary_kernel};
 
 /// Kernels by (primary, defocus, LCA scale, pitch) bits, with the model each was computed with.
@@ -142,15 +142,14 @@ impl Viewing {
         {
             return Ok(k.clone());
         }
-        let (kernel, model) = primary_kernel(
-            self.pupil_mm,
+        let blur = PrimaryBlur {
+            pupil_mm: self.pupil_mm,
             delta_d,
-            &self.primaries[p],
-            self.reference_nm,
+            reference_nm: self.reference_nm,
             lca_scale,
             pitch_arcmin,
-            self.kernel_budget,
-        )?;
+        };
+        let (kernel, model) = primary_kernel(blur, &self.primaries[p], self.kernel_budget)?;
         let entry = (Filter::from(&kernel), model);
         self.cache
             .lock()

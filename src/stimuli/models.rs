@@ -11,6 +11,7 @@ use serde::Serialize;
 use super::error::StimulusError;
 use super::manifest::Manifest;
 use super::spec::StimulusSpec;
+use crate::optics::psf::PrimaryBlur;
 use crate::optics::spectral::{KernelBudget, primary_kernel, worst_case_difference};
 
 const PRIMARY_NAMES: [&str; 3] = ["R", "G", "B"];
@@ -86,17 +87,14 @@ pub fn kernel_model_table(
                 pitch_arcmin,
                 uses,
             } = wanted;
-            let compute = |budget| {
-                primary_kernel(
-                    viewing.pupil_mm,
-                    delta_d,
-                    &viewing.primaries[p],
-                    reference_nm,
-                    lca_scale,
-                    pitch_arcmin,
-                    budget,
-                )
+            let blur = PrimaryBlur {
+                pupil_mm: viewing.pupil_mm,
+                delta_d,
+                reference_nm,
+                lca_scale,
+                pitch_arcmin,
             };
+            let compute = |budget| primary_kernel(blur, &viewing.primaries[p], budget);
             let render_error = |source: crate::optics::OpticsError| StimulusError::Render {
                 id: format!("{} kernel at {delta_d} D", PRIMARY_NAMES[p]),
                 source: crate::render::RenderError::from(source),
