@@ -38,33 +38,49 @@ fn summary(label: &str, all: &[Accuracy]) {
     );
 }
 
+/// What to measure: which instruments, how long a session, which kinds of session.
+#[derive(clap::Parser)]
+struct Args {
+    /// Instrument seeds, `A..B` (B excluded).
+    #[arg(long, default_value = "0..20", value_parser = seed_range)]
+    seeds: (u64, u64),
+    /// Frames per session.
+    #[arg(long, default_value_t = 600)]
+    frames: usize,
+    /// Session kinds, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "usual,hard")]
+    sessions: Vec<Kind>,
+    /// Also write each clip here as PNG frames with truth.csv.
+    #[arg(long)]
+    write: Option<std::path::PathBuf>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Kind {
+    Usual,
+    Hard,
+}
+
+fn seed_range(text: &str) -> Result<(u64, u64), String> {
+    let (a, b) = text.split_once("..").ok_or("give the seeds as A..B")?;
+    let parse = |v: &str| v.parse::<u64>().map_err(|e| format!("{v}: {e}"));
+    Ok((parse(a)?, parse(b)?))
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let (s0, s1) = value("--seeds")
-        .and_then(|s| {
-            s.split_once("..")
-                .map(|(a, b)| (a.parse().unwrap_or(0), b.parse().unwrap_or(20)))
-        })
-        .unwrap_or((0u64, 20u64));
-    let frames: usize = value("--frames")
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(600);
-    let sessions: Vec<SessionKind> = value("--sessions")
-        .unwrap_or_else(|| "usual,hard".into())
-        .split(',')
-        .filter_map(|k| match k.trim() {
-            "usual" => Some(SessionKind::Usual),
-            "hard" => Some(SessionKind::Hard),
-            _ => None,
+    let Args {
+        seeds: (s0, s1),
+        frames,
+        sessions,
+        write,
+    } = clap::Parser::parse();
+    let sessions: Vec<SessionKind> = sessions
+        .into_iter()
+        .map(|k| match k {
+            Kind::Usual => SessionKind::Usual,
+            Kind::Hard => SessionKind::Hard,
         })
         .collect();
-    let write = value("--write").map(std::path::PathBuf::from);
     println!(
         "instrument,session,kind,frames,kept,refraction_rms_d,pupil_rms_mm,blink_frames,blink_kept,saccade_frames,saccade_kept,good_frames,good_rejected,cal_rms_d,aspect_used,description"
     );

@@ -10,20 +10,27 @@ use accom::hardware::camera::Frame;
 use accom::hardware::camera::recorder::{FrameRecorder, Pushed, RecorderOptions};
 use accom::hardware::sim::{Appearance, AutorefractorSim, EyeState, Instrument};
 
+/// How many frames, how fast, where.
+#[derive(clap::Parser)]
+struct Args {
+    /// Frames to record.
+    #[arg(long, default_value_t = 3000)]
+    frames: u64,
+    /// Push at the camera's 29.97 Hz instead of as fast as the recorder takes them.
+    #[arg(long)]
+    paced: bool,
+    /// Where the temporary `frames/` goes (the disk under test).
+    #[arg(long, default_value = ".")]
+    dir: std::path::PathBuf,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let n: u64 = value("--frames")
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3000);
-    let paced = args.iter().any(|a| a == "--paced");
-    let tmp = tempfile::tempdir_in(value("--dir").unwrap_or_else(|| ".".into()))
-        .expect("temporary directory");
+    let Args {
+        frames: n,
+        paced,
+        dir,
+    } = clap::Parser::parse();
+    let tmp = tempfile::tempdir_in(dir).expect("temporary directory");
     let dir = tmp.path().join("frames");
     let sim = AutorefractorSim::new(Instrument::ntsc(), Appearance::nominal(5));
     // A few frames with different noise, cycled: encoding cost is that of real content.
