@@ -16,22 +16,28 @@ use serde_json::Value;
 mod common;
 use common::xvfb::*;
 
+/// `accom display test` showing one pattern until Escape (a loaded machine may take
+/// seconds to start the window), its output piped.
+fn show_pattern(x: &Xvfb, rig: &Path, pattern: &[&str]) -> std::process::Child {
+    x.accom()
+        .args(["display", "test", "--seconds", "300"])
+        .args(pattern)
+        .arg("--rig")
+        .arg(rig)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn the_steps_pattern_reaches_the_screen_gamma_encoded() {
     let x = Xvfb::start();
     let dir = tempfile::tempdir().unwrap();
     let rig = window_rig(dir.path());
     let steps = 8;
-    // Shown until Escape (a loaded machine may take seconds to start the window).
-    let mut child = x
-        .accom()
-        .args(["display", "test", "--pattern", "steps", "--seconds", "300"])
-        .args(["--steps", &steps.to_string(), "--rig"])
-        .arg(&rig)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let steps_arg = steps.to_string();
+    let mut child = show_pattern(&x, &rig, &["--pattern", "steps", "--steps", &steps_arg]);
     let enc = encoding();
     let expected = |px: usize, py: usize| {
         let (band, k) = steps_cell(px, py, WIDTH, HEIGHT, steps);
@@ -90,22 +96,7 @@ fn the_grating_alternates_full_codes_beside_the_encoded_half_grey() {
     let x = Xvfb::start();
     let dir = tempfile::tempdir().unwrap();
     let rig = window_rig(dir.path());
-    let mut child = x
-        .accom()
-        .args([
-            "display",
-            "test",
-            "--pattern",
-            "grating",
-            "--seconds",
-            "300",
-            "--rig",
-        ])
-        .arg(&rig)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = show_pattern(&x, &rig, &["--pattern", "grating"]);
     let enc = encoding();
     let grey = [0, 1, 2].map(|p| enc.code_for(p, 0.5));
     // Half grey through γ 2.2, 2.0 and 2.4.
@@ -283,11 +274,7 @@ fn the_photodiode_check_toggles_every_refresh_and_catches_a_slow_frame() {
         .arg(&flips)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out);
     #[derive(serde::Deserialize)]
     struct Row {
         patch: u8,

@@ -361,19 +361,20 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
         format!("#!/bin/sh\ncat '{}'\n", raw_path.display()),
     );
     let out = tmp.path().join("FRAMES.csv");
-    let run = Command::new(ACCOM)
-        .env("PATH", format!("{}:/usr/bin:/bin", bin.display()))
-        .args(["extract", "--video"])
-        .arg(&video)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    // `accom extract --video` with only `path_env` on PATH.
+    let extract = |path_env: &std::ffi::OsStr| {
+        Command::new(ACCOM)
+            .env("PATH", path_env)
+            .args(["extract", "--video"])
+            .arg(&video)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    common::ok(&extract(
+        format!("{}:/usr/bin:/bin", bin.display()).as_ref(),
+    ));
     let csv = std::fs::read_to_string(&out).unwrap();
     assert_eq!(csv.lines().count(), 6, "{csv}");
     let last = csv_fields(csv.lines().last().unwrap());
@@ -382,14 +383,7 @@ fn video_through_ffmpeg_and_a_clear_error_without_it() {
 
     let empty = tmp.path().join("empty-bin");
     std::fs::create_dir_all(&empty).unwrap();
-    let run = Command::new(ACCOM)
-        .env("PATH", &empty)
-        .args(["extract", "--video"])
-        .arg(&video)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = extract(empty.as_os_str());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(run.status.code(), Some(2), "{stderr}");
     assert!(
