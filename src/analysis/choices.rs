@@ -104,7 +104,7 @@ pub fn is_comparison_session(dir: &SessionDir) -> bool {
 
 /// One answered trial as the journal has it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct AnsweredTrial {
+struct AnsweredTrial {
     pub subject: String,
     pub protocol: String,
     pub trial: u64,
@@ -117,7 +117,7 @@ pub struct AnsweredTrial {
 
 /// The answers a session's journal holds (`choice` events; a trial run twice counts its
 /// last answer).
-pub fn read_answers(dir: &SessionDir) -> Result<Vec<AnsweredTrial>, AnalysisError> {
+fn read_answers(dir: &SessionDir) -> Result<Vec<AnsweredTrial>, AnalysisError> {
     let info = SessionInfo::load(dir)?;
     let events = crate::record::journal::read_journal(&dir.events_jsonl())?;
     let mut answers: Vec<AnsweredTrial> = Vec::new();
@@ -289,7 +289,7 @@ pub fn choices_markdown(title: &str, results: &[PairingResult]) -> String {
 /// The overall result of each pairing as a bar (± one binomial standard error), with the
 /// 50 % chance level dashed.
 /// Returns the files written (PNG and SVG).
-pub fn plot_choices(
+fn plot_choices(
     path: &Path,
     title: &str,
     results: &[PairingResult],

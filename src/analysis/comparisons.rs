@@ -34,7 +34,7 @@ pub(crate) fn sample_mean_sd(values: &[f64]) -> (f64, f64) {
 }
 
 /// A paired t test of `a` against `b` (same subjects, same order).
-pub fn paired_t(a: &[f64], b: &[f64]) -> Result<(f64, f64, f64), StatsError> {
+fn paired_t(a: &[f64], b: &[f64]) -> Result<(f64, f64, f64), StatsError> {
     if a.len() < 2 || a.len() != b.len() {
         return Err(StatsError::TooFew {
             what: "paired t test: pairs".into(),

@@ -3,7 +3,7 @@
 //! forced-choice data; tested against closed forms and tabled values.
 
 /// `ln Γ(x)` for `x > 0` (Lanczos, g = 7, nine terms; relative error below 1e-14).
-pub fn ln_gamma(x: f64) -> f64 {
+fn ln_gamma(x: f64) -> f64 {
     const COEFFICIENTS: [f64; 9] = [
         0.999_999_999_999_809_9,
         676.520_368_121_885_1,
@@ -32,7 +32,7 @@ pub fn ln_gamma(x: f64) -> f64 {
 /// The regularized incomplete beta function `I_x(a, b)`, by its continued fraction
 /// (modified Lentz), using the symmetry `I_x(a,b) = 1 − I_{1−x}(b,a)` where that converges
 /// faster.
-pub fn regularized_beta(x: f64, a: f64, b: f64) -> f64 {
+fn regularized_beta(x: f64, a: f64, b: f64) -> f64 {
     if x.is_nan() || a.is_nan() || b.is_nan() {
         return f64::NAN;
     }

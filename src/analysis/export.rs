@@ -50,7 +50,7 @@ pub(crate) const EXPORT_HINT: &str = "resume it (`accom run --resume DIR`) if tr
     missing, or export what is there with --allow-incomplete";
 
 /// Reads a session's schedule, journal, provenance and per-frame measurements.
-pub fn load_session(
+fn load_session(
     source: &SessionSource,
     options: &ExportOptions,
 ) -> Result<SessionTraces, AnalysisError> {
@@ -116,7 +116,7 @@ pub fn load_session(
 }
 
 /// Header of `traces.csv` (binding, docs/design.md §6).
-pub const TRACES_HEADER: &str =
+const TRACES_HEADER: &str =
     "subject,session,trial,condition,delta_d,t_s,accommodation_d,pupil_mm,valid";
 
 pub fn traces_csv(sessions: &[SessionTraces]) -> String {

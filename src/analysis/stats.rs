@@ -308,7 +308,7 @@ fn marginal_means(sizes: &[usize], values: &[f64], mask: u32) -> Vec<f64> {
 /// (`values` in row-major order of `factors`), weighted by `replicates` per cell: the
 /// inclusion–exclusion of marginal means. The simple reference for `factorial_anova` on
 /// balanced data, and the engine of `repeated_measures_anova`.
-pub fn balanced_sums_of_squares(
+fn balanced_sums_of_squares(
     factors: &[Factor],
     values: &[f64],
     replicates: usize,

@@ -49,7 +49,7 @@ pub enum Survives {
     KilledWriter,
 }
 
-/// [`write`] for contents made as they are written (a large array encoded a band at a
+/// [`write()`] for contents made as they are written (a large array encoded a band at a
 /// time rather than held whole in memory a second time): `fill` writes them into the
 /// temporary file; an error from it leaves `path` as it was.
 pub fn write_with(

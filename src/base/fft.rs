@@ -270,7 +270,7 @@ impl<T: FftNum> RealFft2<T> {
 
     /// The middle of [`RealFft2::filter`]: from the forward row stage's output `rows`
     /// (`h` rows of `w/2+1`), each spectrum column transformed, changed by `f`
-    /// and transformed back into `columns` (transposed layout), a strip of [`STRIP`]
+    /// and transformed back into `columns` (transposed layout), a strip of `STRIP`
     /// columns at a time gathered from `rows` while its rows are in cache.
     pub fn columns<F>(&self, rows: &[Complex<T>], columns: &mut [Complex<T>], f: F)
     where

@@ -20,7 +20,7 @@ use super::atomic_file::{self, Survives};
 use super::input_file;
 
 /// Largest `.npy` file read (an 8192 × 8192 float64 array).
-pub const ARRAY_CAP_BYTES: u64 = 512 << 20;
+const ARRAY_CAP_BYTES: u64 = 512 << 20;
 
 /// What is wrong with an `.npy` file.
 #[derive(Debug, thiserror::Error)]

@@ -38,7 +38,7 @@ pub(super) struct ReplayArgs {
         long,
         value_name = "ADDR",
         num_args = 0..=1,
-        default_missing_value = "127.0.0.1:8750",
+        default_missing_value = accom::monitor::DEFAULT_ADDR,
         conflicts_with_all = ["sim", "rig", "allow_incomplete"]
     )]
     monitor: Option<String>,

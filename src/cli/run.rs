@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use accom::extract::live::LiveOptions;
 use accom::hardware::sim::Fault;
 use accom::record::session_dir::SessionDir;
 use accom::session::error::SessionError;
@@ -57,11 +58,16 @@ pub(super) struct RunArgs {
     no_sim_truth: bool,
     /// Measure frames live and serve the experimenter's page (trace, camera frame,
     /// counters, alerts) at ADDR (default 127.0.0.1:8750; port 0 takes a free port).
-    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8750")]
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = accom::monitor::DEFAULT_ADDR)]
     monitor: Option<String>,
     /// Make live extraction this many times slower (1–10000): the overload drill, which
     /// shows that capture and flips never wait for it. Needs --monitor.
-    #[arg(long, value_name = "X", requires = "monitor", value_parser = super::within(1.0, 10_000.0))]
+    #[arg(
+        long,
+        value_name = "X",
+        requires = "monitor",
+        value_parser = super::within(LiveOptions::SLOWDOWN_RANGE.0, LiveOptions::SLOWDOWN_RANGE.1)
+    )]
     live_slowdown: Option<f64>,
     /// Keep serving the monitor's page, with the session's final state, after the session
     /// ends, until Ctrl-C (or another termination signal). Needs --monitor.

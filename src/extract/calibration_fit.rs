@@ -321,7 +321,7 @@ fn pair(v: (f64, f64)) -> String {
 impl CalibrationFit {
     /// The calibration TOML (what `accom extract --calibration` reads), with the fit's
     /// statistics in a `[fit]` table for the record.
-    pub fn to_toml(&self) -> String {
+    fn to_toml(&self) -> String {
         let c = &self.calibration;
         let mut s = String::from(
             "# accom calibrate: ring diameter (square px) = intercept_px + slope_px_per_d × refraction (D)\n",

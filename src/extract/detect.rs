@@ -61,7 +61,7 @@ impl Default for DetectorOptions {
 
 /// Least candidate score searched for without a prior: about eight grey levels of
 /// iris-over-pupil contrast.
-pub const DEFAULT_MIN_PUPIL_SCORE: f32 = 0.03;
+const DEFAULT_MIN_PUPIL_SCORE: f32 = 0.03;
 
 /// What one frame shows, before calibration and temporal rules.
 #[derive(Debug, Clone, Copy, PartialEq)]

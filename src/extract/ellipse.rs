@@ -223,7 +223,7 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
 /// Direct least-squares ellipse fit (Halír & Flusser 1998), on coordinates centred and
 /// scaled to unit RMS radius so the scatter matrices stay well conditioned. `None` when the
 /// points do not determine an ellipse (fewer than 6, collinear, or a hyperbola fits best).
-pub fn fit_ellipse_direct(points: &[Point]) -> Option<Ellipse> {
+fn fit_ellipse_direct(points: &[Point]) -> Option<Ellipse> {
     if points.len() < 6 {
         return None;
     }

@@ -47,7 +47,7 @@ impl LidMargin {
     }
 
     /// The margin's height at `x`, where the lid reaches into the pupil there.
-    pub fn margin_y(&self, x: f64) -> Option<f64> {
+    fn margin_y(&self, x: f64) -> Option<f64> {
         let (top, depth) = self.at(x);
         (depth > 0.0).then_some(top + depth)
     }

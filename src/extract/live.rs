@@ -44,7 +44,7 @@ pub struct LiveOptions {
 impl LiveOptions {
     /// Two frames of slack at 30 frames/s: a live value more than ~0.1 s old is skipped
     /// rather than shown late.
-    pub const DEFAULT_QUEUE: usize = 4;
+    const DEFAULT_QUEUE: usize = 4;
     /// The slowdown's range (1 = none).
     pub const SLOWDOWN_RANGE: (f64, f64) = (1.0, 10_000.0);
 }
@@ -77,7 +77,7 @@ impl LiveCounts {
 }
 
 /// Where measured frames go (called on the worker thread).
-pub type LiveSink = Box<dyn FnMut(LiveMeasure) + Send>;
+type LiveSink = Box<dyn FnMut(LiveMeasure) + Send>;
 
 #[derive(Default)]
 struct Counters {

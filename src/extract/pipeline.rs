@@ -92,7 +92,7 @@ impl FrameRecord {
 
 /// A lid covering this share of the pupil's height is closing or opening in a blink, or
 /// droops further than a lid does outside one (a quarter of the pupil at most).
-pub const LID_BLINK_COVER: f64 = 0.3;
+const LID_BLINK_COVER: f64 = 0.3;
 
 /// The ring's visible arc must span this much of its circumference, with no gap wider
 /// than [`MAX_RING_GAP_DEG`], to fix an ellipse.
@@ -180,7 +180,7 @@ pub fn single_frame_verdict(d: &Detection, options: &ExtractOptions) -> Verdict 
 /// Frames measured one after the other, each from the pupil of the frame before (see
 /// [`detect_tracked`]); chunks of this many are measured in parallel, so a result does not
 /// depend on how many threads there are.
-pub const TRACKING_CHUNK: usize = 32;
+const TRACKING_CHUNK: usize = 32;
 
 /// Detects, judges and calibrates one frame (the temporal rules come later); `previous`
 /// is the pupil of the frame before, when it had one.
@@ -237,7 +237,7 @@ pub fn aspect_for(options: &ExtractOptions, image: &GrayFrame) -> f64 {
 }
 
 /// Applies the temporal rules to records in frame order.
-pub fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
+fn finish_records(records: &mut [FrameRecord], options: &ExtractOptions) {
     let scale = options.calibration.clone().unwrap_or(Calibration::NOMINAL);
     let inputs: Vec<TemporalInput> = records
         .iter()
@@ -318,7 +318,7 @@ pub fn overlay_sample(n: usize) -> Vec<usize> {
 /// instrument's) where this clip is bright and still too, unless masking is off. The
 /// calibration's is not taken whole: a still model eye's glints and lashes look like
 /// overlay there, and are elsewhere in a subject's clip.
-pub fn overlay_for(sample: &[GrayFrame], options: &ExtractOptions) -> Option<OverlayMask> {
+fn overlay_for(sample: &[GrayFrame], options: &ExtractOptions) -> Option<OverlayMask> {
     if options.no_overlay_mask {
         return None;
     }
@@ -711,13 +711,4 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
         path: path.to_path_buf(),
         source,
     })
-}
-
-/// Counts of each reason.
-pub fn reason_counts(records: &[FrameRecord]) -> Vec<(Reason, usize)> {
-    Reason::ALL
-        .into_iter()
-        .map(|r| (r, records.iter().filter(|x| x.verdict.reason == r).count()))
-        .filter(|(_, n)| *n > 0)
-        .collect()
 }

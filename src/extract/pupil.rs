@@ -76,7 +76,7 @@ const DIRECTIONS: [(f64, f64); SECTORS] = [
 ];
 
 /// The score of a disc at `(cx, cy)` of radius `r`.
-pub fn score_disc(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<Candidate> {
+fn score_disc(sums: &BoxSums, cx: f64, cy: f64, r: f64) -> Option<Candidate> {
     let centre = sums.square(cx, cy, 0.3 * r)?;
     let mut diffs = [0f32; SECTORS];
     let mut inside = [0f32; SECTORS];

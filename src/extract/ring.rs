@@ -84,7 +84,7 @@ impl GhostRing {
     /// Whether a ridge of this prominence is the ring rather than the ghost: nearer the
     /// ring's typical prominence than the ghost's (on a log scale). Without both learned,
     /// half the ring's prominence, or nothing, counts.
-    pub fn ring_like(&self, prominence: f64, ring: Option<f64>) -> bool {
+    fn ring_like(&self, prominence: f64, ring: Option<f64>) -> bool {
         match (ring, self.prominence) {
             (Some(r), Some(g)) if r > 1.5 * g => prominence >= (r * g).sqrt(),
             (Some(_), Some(_)) => false,

@@ -41,13 +41,13 @@ pub struct TrialLenses {
 /// Vertex distances accepted (spectacle and trial frames sit at 10–14 mm).
 pub const VERTEX_MM_RANGE: (f64, f64) = (0.0, 30.0);
 /// Trial-lens powers accepted.
-pub const TRIAL_LENS_D_RANGE: (f64, f64) = (-25.0, 25.0);
+const TRIAL_LENS_D_RANGE: (f64, f64) = (-25.0, 25.0);
 
 /// The ocular refraction (at the cornea) a trial lens of `trial_lens_d` at `vertex_mm` in
 /// front of an emmetropic eye gives it: the lens's effective power at the cornea,
 /// `F / (1 − d·F)`, with the sign of the refractive error it induces (a plus lens makes
 /// the eye myopic). A +2 D lens at 12 mm gives −2.049 D, a −4 D lens +3.817 D.
-pub fn ocular_refraction_d(trial_lens_d: f64, vertex_mm: f64) -> f64 {
+fn ocular_refraction_d(trial_lens_d: f64, vertex_mm: f64) -> f64 {
     -trial_lens_d / (1.0 - vertex_mm * 1e-3 * trial_lens_d)
 }
 
@@ -59,7 +59,7 @@ const MAX_TRUTH_ROWS: usize = 6_000_000;
 /// of `frames` frames, when known: a frame listed twice, or one the clip does not have, is
 /// refused with its line. A `trial_lens_d` column in place of `refraction_d` gives the
 /// power of the trial lens in front of the eye; with `lenses` it is converted to ocular
-/// refraction ([`ocular_refraction_d`], plus the eye's own), without them refused.
+/// refraction (`ocular_refraction_d`, plus the eye's own), without them refused.
 pub fn read_truth(
     path: &Path,
     frames: Option<usize>,

@@ -91,11 +91,6 @@ impl VirtualClock {
             speed: speed.filter(|s| s.is_finite() && *s > 0.0),
         }
     }
-
-    /// Lets simulated time pass while a device call takes real time.
-    pub fn advance_by(&self, ns: u64) {
-        self.now_ns.fetch_add(ns, Ordering::SeqCst);
-    }
 }
 
 impl Clock for VirtualClock {

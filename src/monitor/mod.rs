@@ -7,6 +7,9 @@
 //! The library never prints: alerts reach the terminal as `tracing` warnings and the
 //! journal through [`live::Monitor::take_journal_events`], which the session writes.
 
+/// The address `--monitor` binds without one: loopback only.
+pub const DEFAULT_ADDR: &str = "127.0.0.1:8750";
+
 pub mod alerts;
 #[cfg(feature = "monitor")]
 pub mod guard;

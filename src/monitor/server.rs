@@ -23,9 +23,6 @@ use axum::routing::get;
 use super::guard::{GuardedListener, ServeLimits};
 use super::live::Monitor;
 
-/// The address `--monitor` binds without one: loopback only.
-pub const DEFAULT_ADDR: &str = "127.0.0.1:8750";
-
 /// How often a stream looks for new events, and how long it stays silent before a
 /// keep-alive comment (proxies and browsers drop idle connections).
 const POLL: Duration = Duration::from_millis(20);
@@ -92,7 +89,7 @@ pub fn serve(monitor: Monitor, addr: SocketAddr) -> Result<MonitorServer, ServeE
 
 /// Serves `monitor` on `addr` with `limits` on its clients until the returned server is
 /// dropped; dropping it waits at most [`SHUTDOWN_GRACE`] for clients still connected.
-pub fn serve_with(
+fn serve_with(
     monitor: Monitor,
     addr: SocketAddr,
     limits: ServeLimits,
@@ -170,7 +167,7 @@ pub fn serve_with(
 /// (`localhost`, a loopback address, the bound port): a page from elsewhere whose name
 /// was re-pointed at 127.0.0.1 (DNS rebinding) sends its own name and is refused. A bind to
 /// another address was asked for by the user and serves any name.
-pub fn host_allowed(host: Option<&str>, bound: SocketAddr) -> bool {
+fn host_allowed(host: Option<&str>, bound: SocketAddr) -> bool {
     if !bound.ip().is_loopback() {
         return true;
     }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 /// Events kept for readers that fall behind or reconnect: over two minutes of frames at
 /// 60 frames/s with their session events.
-pub const KEPT_EVENTS: usize = 8192;
+const KEPT_EVENTS: usize = 8192;
 
 /// One event, formatted as a server-sent event (`id`, `event`, `data`, blank line).
 #[derive(Debug, Clone, PartialEq)]
@@ -70,8 +70,9 @@ impl EventRing {
         });
     }
 
+    #[cfg(test)]
     /// The id the next event gets (a new reader starts here to see only new events).
-    pub fn next_id(&self) -> u64 {
+    fn next_id(&self) -> u64 {
         self.next_id
     }
 

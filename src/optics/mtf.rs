@@ -10,7 +10,7 @@ use std::f64::consts::PI;
 
 /// Bessel function of the first kind, order 1: the polynomial approximations of
 /// Abramowitz & Stegun 9.4.4 (|x| ≤ 3, error < 1.3·10⁻⁸ in J₁(x)/x) and 9.4.6 (|x| > 3).
-pub fn bessel_j1(x: f64) -> f64 {
+fn bessel_j1(x: f64) -> f64 {
     let ax = x.abs();
     let value = if ax <= 3.0 {
         let y = (ax / 3.0).powi(2);
@@ -43,7 +43,7 @@ const CPR_PER_CPD: f64 = 180.0 / PI;
 /// Transfer of a geometric blur disc: `2 J₁(z)/z` with `z = π β f`, where the disc's
 /// angular diameter is `β = pupil · |defocus|` (1 mm × 1 D = 1 mrad). Negative between
 /// the first and second zeros (contrast reversal).
-pub fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
+fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
     let beta_rad = pupil_mm * 1e-3 * defocus_d.abs();
     let z = PI * beta_rad * f_cpd * CPR_PER_CPD;
     if z < 1e-6 {
@@ -55,7 +55,7 @@ pub fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
 
 /// Diffraction-limited transfer of a circular pupil at `wavelength_nm`, zero from the
 /// cut-off `pupil/λ` (cycles per radian) on.
-pub fn diffraction_mtf(f_cpd: f64, pupil_mm: f64, wavelength_nm: f64) -> f64 {
+fn diffraction_mtf(f_cpd: f64, pupil_mm: f64, wavelength_nm: f64) -> f64 {
     let cutoff_cpr = pupil_mm * 1e-3 / (wavelength_nm * 1e-9);
     let s = (f_cpd * CPR_PER_CPD / cutoff_cpr).clamp(0.0, 1.0);
     2.0 / PI * (s.acos() - s * (1.0 - s * s).sqrt())

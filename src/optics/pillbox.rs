@@ -55,38 +55,6 @@ pub fn disk(radius_px: f64) -> Kernel {
     Kernel::normalised(size, data)
 }
 
-/// The pillbox convolved with a Gaussian of `sigma_px` (e.g. 0.5 px), which softens the
-/// hard edge the way diffraction and aberrations do.
-pub fn smoothed_pillbox(
-    pupil_mm: f64,
-    defocus_d: f64,
-    pitch_arcmin: f64,
-    sigma_px: f64,
-) -> Result<Kernel, OpticsError> {
-    positive("sigma_px", sigma_px)?;
-    let base = pillbox(pupil_mm, defocus_d, pitch_arcmin)?;
-    let reach = (3.0 * sigma_px).ceil() as usize;
-    let g: Vec<f64> = (0..=2 * reach)
-        .map(|i| (-0.5 * ((i as f64 - reach as f64) / sigma_px).powi(2)).exp())
-        .collect();
-    let size = base.size() + 2 * reach;
-    let mut data = vec![0.0; size * size];
-    for r in 0..base.size() {
-        for c in 0..base.size() {
-            let v = base.at(r, c);
-            if v == 0.0 {
-                continue;
-            }
-            for (i, gi) in g.iter().enumerate() {
-                for (j, gj) in g.iter().enumerate() {
-                    data[(r + i) * size + c + j] += v * gi * gj;
-                }
-            }
-        }
-    }
-    Ok(Kernel::normalised(size, data))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,13 +84,5 @@ mod tests {
         let k = pillbox(6.0, 1.0, 1.1).unwrap();
         assert_eq!(k.size(), 2 * 10 + 1);
         assert!(k.at(10, 10 + 9) > 0.0 && k.at(10, 10 + 10) < k.at(10, 10));
-    }
-
-    #[test]
-    fn smoothed_pillbox_sums_to_one_and_is_wider() {
-        let k = smoothed_pillbox(6.0, 1.0, 1.1, 0.5).unwrap();
-        assert!((k.weights().sum() - 1.0).abs() < 1e-12);
-        assert!(k.size() > pillbox(6.0, 1.0, 1.1).unwrap().size());
-        assert!(smoothed_pillbox(6.0, 1.0, 1.1, 0.0).is_err());
     }
 }

@@ -24,7 +24,7 @@ use crate::base::fft::{Fft2, fast_size};
 
 /// Largest FFT side the PSF code will use before refusing: 8 mm at 20 D needs 6400 at
 /// 550 nm and 9000 at 380 nm (a complex f64 field and its transpose, 2.6 GB at 9000).
-pub const MAX_FIELD: usize = 9216;
+const MAX_FIELD: usize = 9216;
 /// Largest kernel side (odd) a request may ask for.
 pub const MAX_KERNEL_SIZE: usize = 4095;
 /// The pupils a PSF is computed for (the eye's range, with margin).
@@ -200,7 +200,7 @@ impl PsfRequest {
     }
 
     /// Kernel size that holds the widest component's geometric disk plus tails.
-    pub fn default_size(&self) -> usize {
+    fn default_size(&self) -> usize {
         let widest = self
             .components
             .iter()
@@ -418,9 +418,10 @@ fn monochromatic(
     Ok(kernel)
 }
 
+#[cfg(test)]
 /// The intensity PSF at a fine pitch (no pixel integration), centred at `(n/2, n/2)`,
 /// normalised to sum 1; for tests against analytic results. `n` must be even.
-pub fn fine_psf(
+fn fine_psf(
     pupil_mm: f64,
     defocus_d: f64,
     wavelength_nm: f64,

@@ -75,7 +75,7 @@ pub struct KernelModel {
 /// this: the direct field holds four whole coarse pixels of padding, which made the
 /// wave search at 35.2 arcmin take 245 s an image (10 s so). The far tail past the fine
 /// kernel's window is cut, as at the native pitch (docs/stimulus-solver.md).
-pub const DIRECT_PITCH_MAX_ARCMIN: f64 = 2.5;
+const DIRECT_PITCH_MAX_ARCMIN: f64 = 2.5;
 
 /// The kernel of a primary emitting `spectrum`, blurred as `blur` says, sampled in
 /// wavelength as `budget` says.

@@ -1,7 +1,7 @@
 //! Figures with an embedded font (no system fonts), each written twice: a PNG for a quick
 //! look and an SVG for a paper (vector lines, real text a journal's tools can restyle).
 //!
-//! plotters draws both from one description; the PNG's text goes through [`glyphs`].
+//! plotters draws both from one description; the PNG's text goes through `glyphs`.
 
 mod glyphs;
 

@@ -12,21 +12,21 @@ pub const CUT_OFF: &str = "cut_off";
 pub const SUBJECT: Column = Column::plain("subject", "Subject id the session was run for.");
 pub const SESSION: Column = Column::plain("session", "Session folder name (<start>_<protocol>).");
 pub const PROTOCOL: Column = Column::plain("protocol", "Protocol name.");
-pub const SEED: Column = Column::plain(
+const SEED: Column = Column::plain(
     "seed",
     "Seed of the randomized schedule (the same seed gives the same trial order).",
 );
-pub const SIMULATED: Column = Column::levels(
+const SIMULATED: Column = Column::levels(
     "simulated",
     "Whether the session ran on the simulated rig.",
     &[("1", "simulated rig"), ("0", "real devices")],
 );
 pub const TRIAL: Column = Column::plain("trial", "Trial number in the schedule, from 1.");
-pub const ATTEMPT: Column = Column::plain(
+const ATTEMPT: Column = Column::plain(
     "attempt",
     "Attempt of this trial, from 1; a trial cut off (a kill, a crash) runs again as the next attempt.",
 );
-pub const OUTCOME: Column = Column::levels(
+const OUTCOME: Column = Column::levels(
     "outcome",
     "How this attempt ended.",
     &[
@@ -91,83 +91,83 @@ pub const LENS_POWER_D: Column = Column::with_units(
     "D",
     "Tunable-lens power in the stimulus phase.",
 );
-pub const FIXATION_LENS_POWER_D: Column = Column::with_units(
+const FIXATION_LENS_POWER_D: Column = Column::with_units(
     "fixation_lens_power_d",
     "D",
     "Tunable-lens power in the fixation and blank phases.",
 );
-pub const STIMULUS_DEMAND_D: Column = Column::with_units(
+const STIMULUS_DEMAND_D: Column = Column::with_units(
     "stimulus_demand_d",
     "D",
     "Focal distance of the stimulus through the lenses (a comparison's focus distance).",
 );
 pub const BLOCK: Column = Column::plain("block", "Block of the schedule, from 1.");
-pub const REPEAT: Column = Column::plain("repeat", "Repeat of this condition and change, from 1.");
-pub const BREAK_AFTER: Column = Column::levels(
+const REPEAT: Column = Column::plain("repeat", "Repeat of this condition and change, from 1.");
+const BREAK_AFTER: Column = Column::levels(
     "break_after",
     "Whether the subject gets a break after this trial.",
     &[("1", "a break follows"), ("0", "no break")],
 );
-pub const TRIAL_START_S: Column = Column::with_units(
+const TRIAL_START_S: Column = Column::with_units(
     "trial_start_s",
     "s",
     "When the trial began, on the session clock (0 at session start; resumes continue it).",
 );
-pub const ONSET_REQUESTED_S: Column = Column::with_units(
+const ONSET_REQUESTED_S: Column = Column::with_units(
     "onset_requested_s",
     "s",
     "When the stimulus was due on the screen, on the session clock.",
 );
-pub const ONSET_S: Column = Column::with_units(
+const ONSET_S: Column = Column::with_units(
     "onset_s",
     "s",
     "When the stimulus frame reached the screen (the flip's time), on the session clock; traces are timed from it.",
 );
-pub const ONSET_DELAY_MS: Column = Column::with_units(
+const ONSET_DELAY_MS: Column = Column::with_units(
     "onset_delay_ms",
     "ms",
     "onset_s minus onset_requested_s: how late the stimulus frame was.",
 );
-pub const ONSET_MISSED_REFRESHES: Column = Column::plain(
+const ONSET_MISSED_REFRESHES: Column = Column::plain(
     "onset_missed_refreshes",
     "Refreshes between the one the stimulus frame was queued for and the one it reached (0: on time; empty: the display gives no frame counter).",
 );
-pub const LENS_SET_MS: Column = Column::with_units(
+const LENS_SET_MS: Column = Column::with_units(
     "lens_set_ms",
     "ms",
     "How long the stimulus's lens command took to be acknowledged (empty: the lens did not change).",
 );
-pub const LENS_SETTLED_BEFORE_ONSET_MS: Column = Column::with_units(
+const LENS_SETTLED_BEFORE_ONSET_MS: Column = Column::with_units(
     "lens_settled_before_onset_ms",
     "ms",
     "Stimulus onset minus the time the lens had settled (negative: it settled after onset; empty: the lens did not change).",
 );
-pub const TRIAL_END_S: Column = Column::with_units(
+const TRIAL_END_S: Column = Column::with_units(
     "trial_end_s",
     "s",
     "When the trial ended, on the session clock (empty unless the outcome is complete).",
 );
-pub const FRAMES_ON_DISK: Column = Column::plain(
+const FRAMES_ON_DISK: Column = Column::plain(
     "frames_on_disk",
     "Autorefractor frames stored when the trial ended, counted from session start.",
 );
-pub const SECOND_METHOD: Column = Column::plain(
+const SECOND_METHOD: Column = Column::plain(
     "second_method",
     "Comparison trials: rendering method of the second stimulus.",
 );
-pub const SECOND_STIMULUS: Column = Column::plain(
+const SECOND_STIMULUS: Column = Column::plain(
     "second_stimulus",
     "Comparison trials: image id of the second stimulus.",
 );
-pub const FIRST_LOW: Column = Column::plain(
+const FIRST_LOW: Column = Column::plain(
     "first_low",
     "Comparison trials: image id of the low-contrast scene around the first stimulus.",
 );
-pub const SECOND_LOW: Column = Column::plain(
+const SECOND_LOW: Column = Column::plain(
     "second_low",
     "Comparison trials: image id of the low-contrast scene after the second stimulus.",
 );
-pub const CHOSEN: Column = Column::levels(
+const CHOSEN: Column = Column::levels(
     "chosen",
     "Comparison trials: the interval the subject chose.",
     &[
@@ -175,11 +175,11 @@ pub const CHOSEN: Column = Column::levels(
         ("second", "the second stimulus"),
     ],
 );
-pub const CHOSEN_METHOD: Column = Column::plain(
+const CHOSEN_METHOD: Column = Column::plain(
     "chosen_method",
     "Comparison trials: the rendering method of the chosen stimulus.",
 );
-pub const RESPONSE_S: Column = Column::with_units(
+const RESPONSE_S: Column = Column::with_units(
     "response_s",
     "s",
     "Comparison trials: time from the question to the key press.",

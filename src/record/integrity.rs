@@ -29,7 +29,7 @@ const DAY_NS: u64 = 86_400_000_000_000;
 /// The latest session-clock time any run can write: 30 days (a session's clock runs only
 /// while accom runs it). Later times are damage, and every sum on the clock stays far
 /// from overflowing.
-pub const MAX_SESSION_CLOCK_NS: u64 = 30 * DAY_NS;
+const MAX_SESSION_CLOCK_NS: u64 = 30 * DAY_NS;
 
 /// One thing wrong with a session.
 #[derive(Debug, Clone, PartialEq)]
@@ -254,7 +254,7 @@ fn ranges(values: &[usize]) -> String {
 }
 
 /// The frame files of a recorded `frames/` against `timestamps.csv`.
-pub fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, RecordError> {
+fn check_frames(frames_dir: &Path) -> Result<Vec<Problem>, RecordError> {
     let index_path = frames_dir.join(TIMESTAMPS_FILE);
     let files = list_frame_files(frames_dir)?;
     if !index_path.exists() {

@@ -18,7 +18,7 @@ pub use super::event::{Entry, Event, JournalEvent};
 use super::event::{JOURNAL_FORMAT, KINDS};
 
 /// Told of every event written (the live monitor).
-pub type JournalObserver = Box<dyn FnMut(&Entry) + Send>;
+type JournalObserver = Box<dyn FnMut(&Entry) + Send>;
 
 /// The journal file, open for appending.
 pub struct Journal {
@@ -109,11 +109,6 @@ impl Journal {
     /// Makes everything written so far durable.
     pub fn sync(&mut self) -> Result<(), RecordError> {
         self.file.sync_data().map_err(io_error(&self.path))
-    }
-
-    /// Events in the journal (the next event's `seq`).
-    pub fn events_written(&self) -> u64 {
-        self.events
     }
 }
 

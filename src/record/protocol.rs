@@ -44,9 +44,9 @@ pub struct SteadyFixation {
 }
 
 impl SteadyFixation {
-    pub const STEADY_S: (f64, f64) = (0.1, 10.0);
-    pub const TOLERANCE_D: (f64, f64) = (0.01, 2.0);
-    pub const TIMEOUT_S: (f64, f64) = (0.5, 120.0);
+    const STEADY_S: (f64, f64) = (0.1, 10.0);
+    const TOLERANCE_D: (f64, f64) = (0.01, 2.0);
+    const TIMEOUT_S: (f64, f64) = (0.5, 120.0);
 }
 
 impl Timing {
@@ -142,7 +142,7 @@ pub enum ConditionKind {
 /// ripple does not turn the image at every measured frame (docs/closed-loop.md).
 pub const DEFAULT_HYSTERESIS_D: f64 = 0.15;
 /// The hysteresis a condition may ask for, D.
-pub const HYSTERESIS_RANGE_D: (f64, f64) = (0.0, 1.0);
+const HYSTERESIS_RANGE_D: (f64, f64) = (0.0, 1.0);
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Condition {
@@ -178,7 +178,7 @@ impl Condition {
 
     /// A closed-loop condition's images at `delta_d`: (eye focus relative to the screen,
     /// image id), ascending; empty for other conditions.
-    pub fn focus_images(&self, delta_d: f64) -> Vec<(f64, String)> {
+    fn focus_images(&self, delta_d: f64) -> Vec<(f64, String)> {
         let open_loop = self.stimulus_id(delta_d);
         self.eye_focus_d
             .iter()

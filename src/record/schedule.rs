@@ -51,7 +51,7 @@ pub struct Shown {
 }
 
 /// Header of `schedule.csv`; the first six columns are binding (docs/design.md §6).
-pub const SCHEDULE_HEADER: &str = "trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after";
+const SCHEDULE_HEADER: &str = "trial,condition,method,delta_d,stimulus,lens_power_d,stimulus_demand_d,fixation_lens_power_d,block,repeat,break_after";
 
 /// Uniform integer in `0..n` from 64 random bits (multiply-shift; the tiny bias is fixed
 /// and identical everywhere, which is what reproducibility needs).
@@ -70,7 +70,7 @@ fn shuffle<T>(items: &mut [T], rng: &mut ChaCha8Rng) {
 /// Row `row` of a balanced Latin square (Williams design) of `n` conditions: every
 /// condition appears once in each position, and (for even `n`) follows every other
 /// condition equally often across rows.
-pub fn latin_square_row(n: usize, row: usize) -> Vec<usize> {
+fn latin_square_row(n: usize, row: usize) -> Vec<usize> {
     let first: Vec<usize> = (0..n)
         .map(|k| {
             if k % 2 == 1 {

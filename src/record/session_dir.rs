@@ -83,11 +83,6 @@ impl SessionDir {
         self.root.join(FRAMES_DIR)
     }
 
-    /// The frames packed by `accom archive`.
-    pub fn frame_archive(&self) -> PathBuf {
-        crate::hardware::camera::archive::archive_path(&self.frames())
-    }
-
     /// The per-trial table rebuilt from the journal at the end of each run.
     pub fn trials_csv(&self) -> PathBuf {
         self.root.join(TRIALS_CSV)
@@ -151,7 +146,10 @@ mod tests {
             dir.extracted_frames_csv(),
             tmp.path().join("derived/frames.csv")
         );
-        assert_eq!(dir.frame_archive(), tmp.path().join("frames.tiff"));
+        assert_eq!(
+            crate::hardware::camera::archive::archive_path(&dir.frames()),
+            tmp.path().join("frames.tiff")
+        );
         let session = SessionDir::at("/data/sessions/s1/20261224T120000Z_demo");
         assert_eq!(
             session.sim_truth_csv().unwrap(),

@@ -5,9 +5,9 @@
 //! `(2KᵀK + ρ∇ᵀ∇ + ρI) D = 2KᵀI + ρ∇ᵀ(z₁ − u₁) + ρ(z₂ − u₂)`: diagonal under the FFT for
 //! circular boundaries; for replicate boundaries, conjugate gradients preconditioned by
 //! the circular solve (`d_update`). ρ starts scaled to the problem (proportional to ψ, see
-//! [`scaled_rho`]) and is balanced against the residuals (Boyd et al. 2011, §3.3.1);
+//! `scaled_rho`) and is balanced against the residuals (Boyd et al. 2011, §3.3.1);
 //! iterates are over-relaxed. The stopping rule is tied to the objective: every
-//! [`GAP_EVERY`] iterations the TV dual `ρ·u₁` certifies a bound on `f(D) − f*`
+//! `GAP_EVERY` iterations the TV dual `ρ·u₁` certifies a bound on `f(D) − f*`
 //! ([`Problem::certificate`]), and the solve stops when that bound is within the tolerance
 //! of the optimum and of the way from showing the target to the optimum. A non-finite
 //! iterate is [`RenderError::Diverged`], a certified gap that stops shrinking
@@ -28,7 +28,7 @@ use super::tv::Shape;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct AdmmOptions {
-    /// The starting penalty ρ; `None` scales it to the problem ([`scaled_rho`]).
+    /// The starting penalty ρ; `None` scales it to the problem (`scaled_rho`).
     pub rho: Option<f64>,
     pub max_iterations: usize,
     /// Stop when the certified gap is at most this fraction of the optimum and of the
@@ -97,7 +97,7 @@ pub struct SolveReport {
 /// The starting ρ for a problem: proportional to ψ, so the TV threshold ψ/ρ starts at
 /// a fixed fraction of a grey level's gradient whatever the weight, with a floor tied
 /// to the data term's curvature `2·max|K̂|²` for ψ → 0 (docs/stimulus-solver.md).
-pub fn scaled_rho(psi: f64, kernel_gain_sq: f64) -> f64 {
+fn scaled_rho(psi: f64, kernel_gain_sq: f64) -> f64 {
     (RHO_PER_PSI * psi).max(RHO_FLOOR * 2.0 * kernel_gain_sq)
 }
 
@@ -106,7 +106,7 @@ const RHO_FLOOR: f64 = 1e-3;
 
 /// The certificate is computed every this many iterations (it costs about two); on check
 /// iterations, where z and u are at hand.
-pub const GAP_EVERY: usize = 20;
+const GAP_EVERY: usize = 20;
 const _: () = assert!(GAP_EVERY.is_multiple_of(CHECK_EVERY));
 /// The replicate D-update's CG tolerance follows the certified relative gap: loose while
 /// the solve is far from the optimum, near f32's limit close to it or when the gap stops

@@ -8,13 +8,12 @@
 //! depth jumps: an image with a depth map does not know what the near surface hides, so a
 //! blurred far surface is missing the light that comes from behind the near edge, and a
 //! blurred near edge spreads over a background that layering can only dim, not reveal.
-//! [`pupil_sampled`] is the reference that knows the whole scene (each layer complete):
+//! `pupil_sampled` (built for the tests) is the reference that knows the whole scene (each layer complete):
 //! the average of pinhole views through points of the pupil, composited front to back.
 
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
 use super::plane::{Filter, Plane, first_non_finite};
-use crate::optics::RAD_PER_ARCMIN;
 
 /// A depth layer: its representative depth (dioptres from the eye) and its coverage (0..1).
 #[derive(Debug, Clone, PartialEq)]
@@ -85,19 +84,21 @@ pub fn layered_blur(
         .map_collect(|&colour, &a| if a > 1e-6 { colour / a } else { 0.0 }))
 }
 
+#[cfg(test)]
 /// A complete layer of a scene: what it looks like everywhere (also behind nearer layers),
 /// where it is opaque, and its defocus relative to the eye's focus (dioptres, + nearer).
-pub struct SceneLayer<'a> {
+struct SceneLayer<'a> {
     pub image: &'a Plane,
     pub coverage: &'a Plane,
     pub defocus_d: f64,
 }
 
+#[cfg(test)]
 /// The geometric-optics retinal image of a layered scene: the mean over `samples` × `samples`
 /// grid points inside a pupil of `pupil_mm` of the pinhole view through each, in which a layer
 /// at defocus Δ appears shifted by (pupil position × Δ) radians and nearer layers (given
 /// near to far) cover farther ones. Slow; the reference the layered model is measured by.
-pub fn pupil_sampled(
+fn pupil_sampled(
     layers_near_to_far: &[SceneLayer<'_>],
     pupil_mm: f64,
     pitch_arcmin: f64,
@@ -106,7 +107,7 @@ pub fn pupil_sampled(
     let first = &layers_near_to_far[0].image;
     let (h, w) = first.dim();
     let radius_m = pupil_mm * 1e-3 / 2.0;
-    let pitch_rad = pitch_arcmin * RAD_PER_ARCMIN;
+    let pitch_rad = pitch_arcmin * crate::optics::RAD_PER_ARCMIN;
     let mut sum = Plane::zeros((h, w));
     let mut views = 0usize;
     let n = samples.max(1);
@@ -144,6 +145,7 @@ pub fn pupil_sampled(
     sum / views.max(1) as f32
 }
 
+#[cfg(test)]
 /// Bilinear sample with edge replication.
 fn bilinear(plane: &Plane, x: f64, y: f64) -> f64 {
     let (x0, y0) = (x.floor(), y.floor());
@@ -161,6 +163,7 @@ fn bilinear(plane: &Plane, x: f64, y: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::optics::RAD_PER_ARCMIN;
     use crate::optics::pillbox::pillbox;
     use crate::render::plane::rms_diff;
     use crate::render::scene::noise_texture;

@@ -121,7 +121,7 @@ impl Viewing {
 
     /// [`Viewing::kernel`] and the model it was computed with (the first time it was
     /// asked for: its `seconds` are that computation's).
-    pub fn kernel_and_model(
+    fn kernel_and_model(
         &self,
         p: usize,
         delta_d: f64,
@@ -166,7 +166,7 @@ impl Viewing {
     /// What the eye adds looking at the screen while focused `eye_focus_d` nearer than it
     /// (the screen is then `−eye_focus_d` out of focus, plus the LCA), and the model it
     /// was computed with.
-    pub fn screen_kernel_and_model(
+    fn screen_kernel_and_model(
         &self,
         p: usize,
         pitch_arcmin: f64,

@@ -78,7 +78,7 @@ impl ClosedLoopFeed {
 /// noise ripple the focus by a tenth of a dioptre or more from frame to frame; without
 /// the margin the image turned at nearly every frame on a 0.05-D grid (526 flips in
 /// 1,760 frames).
-pub fn next_state(states: &[f64], shown: usize, eye_focus_d: f64, hysteresis_d: f64) -> usize {
+fn next_state(states: &[f64], shown: usize, eye_focus_d: f64, hysteresis_d: f64) -> usize {
     let holds = |i: usize| {
         let offset = eye_focus_d - states[i];
         let neighbour = if offset >= 0.0 {
@@ -102,7 +102,7 @@ pub fn next_state(states: &[f64], shown: usize, eye_focus_d: f64, hysteresis_d: 
 
 /// The state of `states` (ascending) nearest `eye_focus_d`, and whether the eye was
 /// outside the grid.
-pub fn nearest_state(states: &[f64], eye_focus_d: f64) -> (usize, bool) {
+fn nearest_state(states: &[f64], eye_focus_d: f64) -> (usize, bool) {
     let clamped = eye_focus_d < states[0] || eye_focus_d > states[states.len() - 1];
     let index = states
         .iter()

@@ -18,9 +18,9 @@ use crate::record::store::SessionInfo;
 use crate::stimuli::StimulusSpec;
 
 /// The environment variable naming a folder laid out like the repository (`hardware/`).
-pub const HOME_VAR: &str = "ACCOM_HOME";
+const HOME_VAR: &str = "ACCOM_HOME";
 /// The simulated rig's file name.
-pub const SIM_RIG_FILE: &str = "sim-rig.toml";
+const SIM_RIG_FILE: &str = "sim-rig.toml";
 
 /// The simulated rig for the protocol at `protocol_path`.
 pub fn simulated_rig(protocol_path: &Path) -> Result<PathBuf, SessionError> {

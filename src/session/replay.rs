@@ -53,7 +53,7 @@ pub enum Replayed {
 
 impl Replayed {
     /// The kind of the recorded event it replays (the `kind` column of `replay.csv`).
-    pub fn recorded_kind(self) -> &'static str {
+    fn recorded_kind(self) -> &'static str {
         match self {
             Replayed::Flip => "phase_onset",
             Replayed::LensSet => "lens_set",

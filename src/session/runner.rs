@@ -135,7 +135,7 @@ pub struct Runner<'a> {
 }
 
 /// Told the status line's contents (the terminal draws it).
-pub type StatusCallback<'a> = Box<dyn FnMut(&RunStatus) + 'a>;
+type StatusCallback<'a> = Box<dyn FnMut(&RunStatus) + 'a>;
 
 /// Grey screen before the first trial of a run.
 const SETUP_NS: u64 = 1_000_000_000;

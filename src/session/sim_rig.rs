@@ -231,8 +231,7 @@ fn truth_write_error(path: &Path, e: std::io::Error) -> DeviceError {
 
 /// Header of the ground-truth file written beside a simulated session
 /// (`SessionDir::sim_truth_csv`).
-pub const SIM_TRUTH_HEADER: &str =
-    "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
+const SIM_TRUTH_HEADER: &str = "sequence,t_s,refraction_d,pupil_mm,accommodation_d,blink,saccade";
 
 /// The simulated autorefractor: renders the subject at the camera's frame times and
 /// records the frames as the real recorder would.

@@ -13,10 +13,10 @@ use crate::hardware::camera::live::PixelLayout;
 use crate::hardware::rig::{CameraSettings, CameraSource};
 
 /// Breaks and re-run trials, on top of the trials' own time.
-pub const TIME_MARGIN: f64 = 1.25;
+const TIME_MARGIN: f64 = 1.25;
 /// A capture device with no size in the rig file is counted at NTSC's 720×480, the largest
 /// an autorefractor's analog video gives.
-pub const ASSUMED_DEVICE_SIZE: (usize, usize) = (720, 480);
+const ASSUMED_DEVICE_SIZE: (usize, usize) = (720, 480);
 /// The frame index's row per frame, and the journal, tables and derived files besides.
 const INDEX_BYTES_PER_FRAME: u64 = 64;
 const FIXED_BYTES: u64 = 64 << 20;
@@ -35,7 +35,7 @@ pub struct DiskNeed {
 /// Bytes of a stored PNG of a `width × height` grey frame with `bytes_per_pixel` samples:
 /// one filter byte per row, 5 bytes per 65,535-byte stored deflate block, and the PNG and
 /// zlib framing (signature, IHDR, one IDAT, IEND, zlib header and checksum).
-pub fn stored_png_bytes(width: usize, height: usize, bytes_per_pixel: usize) -> u64 {
+fn stored_png_bytes(width: usize, height: usize, bytes_per_pixel: usize) -> u64 {
     let raw = (height * (1 + width * bytes_per_pixel)) as u64;
     raw + 5 * raw.div_ceil(65_535).max(1) + 8 + 25 + 12 + 12 + 6
 }

@@ -3,7 +3,7 @@
 //! shows is `monitor::status`.)
 
 /// A camera with no new frame for this long is stalled (30 frames at 30 Hz).
-pub const STALL_NS: u64 = 1_000_000_000;
+const STALL_NS: u64 = 1_000_000_000;
 
 /// What changed in the camera's health.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

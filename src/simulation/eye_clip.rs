@@ -94,7 +94,7 @@ impl ClipOptions {
 pub struct ClipFrame {
     pub t_s: f64,
     pub eye: EyeState,
-    /// The lid covers at least [`BLINK_COVER`] of the pupil's height in either field (the
+    /// The lid covers at least `BLINK_COVER` of the pupil's height in either field (the
     /// lid closing, closed or opening, or a droop that deep).
     pub blink: bool,
     /// The eye rotates during the frame (a saccade).
@@ -107,7 +107,7 @@ pub struct ClipFrame {
 
 /// A lid covering this share of the pupil's height makes a frame a blink frame (lids
 /// outside a blink cover at most a quarter of the pupil).
-pub const BLINK_COVER: f64 = 0.3;
+const BLINK_COVER: f64 = 0.3;
 
 /// Where the upper lid's margin is (mm below the pupil centre; negative is above).
 pub fn lid_margin_mm(a: &Appearance, closure: f64) -> f64 {
@@ -356,7 +356,7 @@ fn script_lids(
 
 /// Header of the simulated clip's `truth.csv`. Its first columns are TRUTH.csv's, so it
 /// can be given to `accom calibrate` directly.
-pub const TRUTH_HEADER: &str = "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid_cover,good,lid_closure,gaze_x_mm,gaze_y_mm";
+const TRUTH_HEADER: &str = "frame,refraction_d,pupil_mm,t_s,sphere_d,cylinder_d,axis_deg,blink,saccade,lid_cover,good,lid_closure,gaze_x_mm,gaze_y_mm";
 
 /// Renders and writes a clip: `frame_NNNNNN.png`, `timestamps.csv` and `truth.csv`.
 /// `progress` is called with the count of frames written.

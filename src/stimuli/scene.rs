@@ -90,7 +90,7 @@ pub struct EyeFocusGrid {
 
 impl EyeFocusGrid {
     /// Largest number of focus states a grid may have.
-    pub const STATES_MAX: usize = 401;
+    const STATES_MAX: usize = 401;
 
     /// The states, ascending: whole multiples of `step_d` (0.01–1 D) from `from_d` (−4 to
     /// 0 D) to `to_d` (0 to 4 D), so the screen's own focus (the open-loop image) is one.

@@ -260,7 +260,7 @@ fn failed_write(frames_dir: &Path, e: impl std::fmt::Display) -> DeviceError {
 }
 
 /// The frames missing between two captured ones, at times interpolated between theirs.
-pub fn gap_drops(last_sequence: u64, last_t_ns: u64, sequence: u64, t_ns: u64) -> Vec<FrameDrop> {
+fn gap_drops(last_sequence: u64, last_t_ns: u64, sequence: u64, t_ns: u64) -> Vec<FrameDrop> {
     let missing = sequence.saturating_sub(last_sequence + 1);
     let step = t_ns.saturating_sub(last_t_ns) as f64 / (missing + 1) as f64;
     (1..=missing)

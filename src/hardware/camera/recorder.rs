@@ -319,17 +319,9 @@ impl FrameRecorder {
         }
     }
 
-    /// Queues a frame, waiting for room: a simulated camera on a virtual clock waits for
-    /// the disk instead of losing frames.
-    pub fn push_wait(&self, frame: Arc<Frame>) -> Result<(), FrameError> {
-        let tx = self.tx.as_ref().expect("sender lives until finish");
-        tx.send(Message::Frame(Queued::Image(frame)))
-            .map_err(|_| self.stopped_error())
-    }
-
-    /// Like [`Self::push_wait`] for a frame the caller already encoded with
-    /// [`encode_png`] (a simulated camera encodes where it renders, while the frame is
-    /// in cache).
+    /// Queues a frame the caller already encoded with [`encode_png`], waiting for room: a
+    /// simulated camera on a virtual clock waits for the disk instead of losing frames, and
+    /// encodes where it renders, while the frame is in cache.
     pub fn push_encoded_wait(
         &self,
         sequence: u64,

@@ -239,11 +239,6 @@ impl HeadlessPresenter {
             images: loaded,
         })
     }
-
-    /// Width and height of a preloaded image.
-    pub fn image_size(&self, id: &str) -> Option<(usize, usize)> {
-        self.images.get(id).copied()
-    }
 }
 
 impl Presenter for HeadlessPresenter {

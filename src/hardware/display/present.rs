@@ -24,7 +24,7 @@ use x11_dl::xpresent::{self, Xpresent};
 
 /// What the server reported for one presented frame (or one counter query).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Completion {
+struct Completion {
     /// The refresh counter at which the frame reached the screen.
     pub msc: u64,
     /// That refresh's time on the host's `CLOCK_MONOTONIC`, in ns.
@@ -34,7 +34,7 @@ pub struct Completion {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CompletionMode {
+enum CompletionMode {
     Copy,
     Flip,
     Skip,
@@ -50,22 +50,13 @@ impl CompletionMode {
             _ => CompletionMode::Other(mode),
         }
     }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            CompletionMode::Copy => "copy",
-            CompletionMode::Flip => "flip",
-            CompletionMode::Skip => "skip",
-            CompletionMode::Other(_) => "other",
-        }
-    }
 }
 
 /// Pixmaps cycled through: one on screen, one queued, one being filled.
 const PIXMAPS: usize = 3;
 
 /// A Present connection to one window.
-pub struct PresentTarget {
+struct PresentTarget {
     xlib: Xlib,
     present: Xpresent,
     display: *mut xlib::Display,
@@ -86,7 +77,7 @@ unsafe impl Send for PresentTarget {}
 impl PresentTarget {
     /// Opens a connection to the X server of `$DISPLAY` for presenting to `window`
     /// (`width × height`, the default visual, 0x00RRGGBB pixels).
-    pub fn open(window: u64, width: usize, height: usize) -> Result<Self, String> {
+    fn open(window: u64, width: usize, height: usize) -> Result<Self, String> {
         let xlib = Xlib::open().map_err(|e| format!("libX11: {e}"))?;
         let present = Xpresent::open()
             .map_err(|e| format!("libXpresent: {e} (Debian: apt-get install libxpresent1)"))?;
@@ -167,7 +158,7 @@ impl PresentTarget {
 
     /// Copies `frame` into the next pixmap and queues it for refresh `target_msc` (the
     /// next refresh if that one has passed). Returns the serial its completion carries.
-    pub fn queue(&mut self, frame: &[u32], target_msc: u64) -> Result<u32, String> {
+    fn queue(&mut self, frame: &[u32], target_msc: u64) -> Result<u32, String> {
         if frame.len() != self.buffer.len() {
             return Err(format!(
                 "a frame of {} pixels for a {}-pixel window",
@@ -213,7 +204,7 @@ impl PresentTarget {
 
     /// Waits for the completion of `serial`, reading (and dropping) older ones and
     /// calling `idle` every couple of milliseconds meanwhile.
-    pub fn wait(
+    fn wait(
         &mut self,
         serial: u32,
         timeout: Duration,

@@ -604,7 +604,7 @@ impl WindowPresenter {
 
 /// A uniform screen at `background` with lines of text at 90 % white, antialiased in
 /// linear light.
-pub fn message_frame(composer: &FrameComposer, background: f64, lines: &[&str]) -> Vec<u32> {
+fn message_frame(composer: &FrameComposer, background: f64, lines: &[&str]) -> Vec<u32> {
     let (w, h) = (composer.width, composer.height);
     let coverage = crate::plot::text_coverage(w, h, lines, (h as f64 / 20.0).clamp(12.0, 64.0));
     let mut frame = composer.uniform(background, false);

@@ -170,7 +170,7 @@ impl Optotune {
     }
 
     /// Uses an already open port (tests, or ports opened by other means).
-    pub fn with_port(
+    fn with_port(
         port: Box<dyn SerialPort>,
         path: Option<String>,
         config: DriverConfig,

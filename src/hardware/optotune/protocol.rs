@@ -12,13 +12,13 @@
 use std::fmt;
 
 /// Full scale of the 12-bit signed current code.
-pub const CURRENT_CODE_FULL_SCALE: i16 = 4095;
+const CURRENT_CODE_FULL_SCALE: i16 = 4095;
 /// Temperatures are sent and received in 1/16 °C.
-pub const TEMPERATURE_LSB_C: f64 = 0.0625;
+const TEMPERATURE_LSB_C: f64 = 0.0625;
 /// `TCA` returns this raw value when no temperature sensor is attached.
 pub const NO_SENSOR_RAW: i16 = 4095;
 /// Length of an error reply `E` + id + CRC + `\r\n`.
-pub const ERROR_REPLY_LEN: usize = 6;
+const ERROR_REPLY_LEN: usize = 6;
 /// The older firmware's negative acknowledgement `N\r\n`.
 pub const LEGACY_NACK: &[u8] = b"N\r\n";
 /// Reply to the `Start` handshake.
@@ -41,7 +41,7 @@ pub fn crc16_arc(bytes: &[u8]) -> u16 {
 }
 
 /// Appends the CRC of `frame` to it, low byte first.
-pub fn append_crc(frame: &mut Vec<u8>) {
+fn append_crc(frame: &mut Vec<u8>) {
     let crc = crc16_arc(frame);
     frame.extend_from_slice(&crc.to_le_bytes());
 }

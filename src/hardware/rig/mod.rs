@@ -131,10 +131,10 @@ pub enum LensPort {
 
 /// The study rig's file (`hardware/study-rig.toml`), built into accom so that commands
 /// that only need its display (`render`, `stimuli report`) run from any folder.
-pub const STUDY_RIG_TOML: &str = include_str!("../../../hardware/study-rig.toml");
+const STUDY_RIG_TOML: &str = include_str!("../../../hardware/study-rig.toml");
 
 impl Rig {
-    /// The built-in study rig ([`STUDY_RIG_TOML`]).
+    /// The built-in study rig (`STUDY_RIG_TOML`).
     pub fn study() -> Rig {
         Rig::parse(
             Path::new("hardware/study-rig.toml (built in)"),

@@ -105,7 +105,7 @@ fn dct_basis() -> [[f32; 8]; 8] {
 }
 
 /// Each whole 8×8 block through a forward DCT, quantisation at `quality`, and back.
-pub fn compress_blocks(frame: &mut [f32], w: usize, h: usize, quality: u8) {
+fn compress_blocks(frame: &mut [f32], w: usize, h: usize, quality: u8) {
     let q = f32::from(quality.clamp(1, 100));
     // libjpeg's scaling of the table with quality.
     let scale = if q < 50.0 {

@@ -59,7 +59,7 @@ impl LensModel {
     }
 
     /// Current that gives `power_d` at `temperature_c` (Newton on the monotonic cubic).
-    pub fn current_for_power_ma(&self, power_d: f64, temperature_c: f64) -> f64 {
+    fn current_for_power_ma(&self, power_d: f64, temperature_c: f64) -> f64 {
         let mut current_ma = (power_d - self.power_d(0.0, temperature_c)) / self.d_per_ma;
         for _ in 0..20 {
             let slope = self.d_per_ma + 3.0 * self.d_per_ma3 * current_ma * current_ma;

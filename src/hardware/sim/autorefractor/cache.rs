@@ -70,11 +70,12 @@ impl AutorefractorSim {
         }
     }
 
+    #[cfg(test)]
     /// Renders one frame like [`Self::render_unit`], but when the eye has the cache's
     /// gaze, lids and field shift only the pupil's neighbourhood is drawn and blurred
     /// again (blur is linear: the frame is the cached blurred frame plus the blurred
     /// change). Agrees with the reference path to float rounding.
-    pub fn render_unit_cached(
+    fn render_unit_cached(
         &self,
         cache: &RenderCache,
         eye: &EyeState,
@@ -86,7 +87,7 @@ impl AutorefractorSim {
         out
     }
 
-    /// [`Self::render_unit_cached`] as an 8-bit frame.
+    /// `Self::render_unit_cached` as an 8-bit frame.
     pub fn render_cached(
         &self,
         cache: &RenderCache,
