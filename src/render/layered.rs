@@ -11,9 +11,12 @@
 //! `pupil_sampled` (built for the tests) is the reference that knows the whole scene (each layer complete):
 //! the average of pinhole views through points of the pupil, composited front to back.
 
+use std::ops::Range;
+
 use super::RenderError;
 use super::conv::{Boundary, Convolver};
 use super::plane::{Filter, Plane, first_non_finite};
+use crate::base::fft::fast_size;
 
 /// A depth layer: its representative depth (dioptres from the eye) and its coverage (0..1).
 #[derive(Debug, Clone, PartialEq)]
@@ -65,12 +68,19 @@ pub fn layered_blur(
     let mut alpha = Plane::zeros((h, w));
     for layer in layers {
         let filter = kernel(layer.depth_d)?;
-        let conv = Convolver::new(h, w, &filter, boundary);
-        let premultiplied = image * &layer.coverage;
+        // Outside the rows and columns the layer's blur reaches it adds nothing and covers
+        // nothing, so only that window is convolved and composited.
+        let Some((rows, cols)) = reach(&layer.coverage, filter.reach(), boundary) else {
+            continue;
+        };
+        let window = ndarray::s![rows.clone(), cols.clone()];
+        let coverage = layer.coverage.slice(window).to_owned();
+        let conv = Convolver::new(rows.len(), cols.len(), &filter, boundary);
+        let premultiplied = &image.slice(window) * &coverage;
         let blurred = conv.apply(&premultiplied);
-        let cover = conv.apply(&layer.coverage);
-        ndarray::Zip::from(&mut colour)
-            .and(&mut alpha)
+        let cover = conv.apply(&coverage);
+        ndarray::Zip::from(colour.slice_mut(window))
+            .and(alpha.slice_mut(window))
             .and(&blurred)
             .and(&cover)
             .for_each(|colour, alpha, blurred, cover| {
@@ -82,6 +92,45 @@ pub fn layered_blur(
     Ok(ndarray::Zip::from(&colour)
         .and(&alpha)
         .map_collect(|&colour, &a| if a > 1e-6 { colour / a } else { 0.0 }))
+}
+
+/// The rows and columns of the image a layer's blur reaches: its coverage's bounding box
+/// grown by the kernel's reach, or `None` for a layer that covers nothing. Convolving only
+/// that window is exact: everything outside the box is zero, so the window's own padding
+/// (zeros replicated, or wrapped round from zeros) is what the whole image has there, and
+/// where the window meets the image's edge it is padded as the image is. A circular
+/// boundary wraps the blur round to the far side, so an axis that growth would carry past
+/// an edge is taken whole; otherwise the window is its own FFT grid, grown to a fast size.
+fn reach(
+    coverage: &Plane,
+    (reach_rows, reach_cols): (usize, usize),
+    boundary: Boundary,
+) -> Option<(Range<usize>, Range<usize>)> {
+    let (h, w) = coverage.dim();
+    let (mut rows, mut cols) = ((usize::MAX, 0), (usize::MAX, 0));
+    for ((r, c), &a) in coverage.indexed_iter() {
+        if a != 0.0 {
+            rows = (rows.0.min(r), rows.1.max(r + 1));
+            cols = (cols.0.min(c), cols.1.max(c + 1));
+        }
+    }
+    if rows.0 == usize::MAX {
+        return None;
+    }
+    let grow = |(first, end): (usize, usize), by: usize, len: usize| {
+        let wraps = first < by || end + by > len;
+        match boundary {
+            Boundary::Circular if wraps => 0..len,
+            // The window is its own FFT grid: grown (with more zeros) to a fast size.
+            Boundary::Circular => {
+                let size = fast_size(end - first + 2 * by).min(len);
+                let end = (first - by + size).min(len);
+                end - size..end
+            }
+            Boundary::Replicate => first.saturating_sub(by)..(end + by).min(len),
+        }
+    };
+    Some((grow(rows, reach_rows, h), grow(cols, reach_cols, w)))
 }
 
 #[cfg(test)]
@@ -204,6 +253,65 @@ mod tests {
                     "{}",
                     rms_diff(&out, &single)
                 );
+            }
+        }
+    }
+
+    /// `layered_blur` composited over whole frames convolved directly: what the windows
+    /// must reproduce.
+    fn whole_frame_reference(
+        image: &Plane,
+        layers: &[Layer],
+        focus: f64,
+        boundary: Boundary,
+    ) -> Plane {
+        use crate::render::conv::convolve_direct;
+        let mut colour = Plane::zeros(image.dim());
+        let mut alpha = Plane::zeros(image.dim());
+        for layer in layers {
+            let filter = geometric(layer.depth_d - focus).unwrap();
+            let blurred = convolve_direct(&(image * &layer.coverage), &filter, boundary);
+            let cover = convolve_direct(&layer.coverage, &filter, boundary);
+            ndarray::Zip::from(&mut colour)
+                .and(&mut alpha)
+                .and(&blurred)
+                .and(&cover)
+                .for_each(|colour, alpha, blurred, cover| {
+                    let a = cover.clamp(0.0, 1.0);
+                    *colour = blurred + (1.0 - a) * *colour;
+                    *alpha = a + (1.0 - a) * *alpha;
+                });
+        }
+        ndarray::Zip::from(&colour)
+            .and(&alpha)
+            .map_collect(|&colour, &a| if a > 1e-6 { colour / a } else { 0.0 })
+    }
+
+    #[test]
+    fn convolving_each_layer_in_its_window_is_the_whole_frame_blur() {
+        // A receding floor (bands of rows, as the chessboard), a blob in the middle, a
+        // layer at the image's edge and corner, and a layer within its blur of both edges
+        // (the circular boundary takes that axis whole); a prime size.
+        let (h, w) = (61, 47);
+        let image = noise_texture(h, w, 5, 1.0, 0.5, 0.2);
+        let depth = Plane::from_shape_fn((h, w), |(r, c)| {
+            if (25..32).contains(&r) && (20..28).contains(&c) {
+                3.0
+            } else if r < 4 && c < 6 {
+                2.6
+            } else {
+                0.5 + 0.1 * (r / 6) as f32
+            }
+        });
+        let layers = layers(&depth, 0.1).unwrap();
+        assert!(layers.len() >= 10, "{}", layers.len());
+        for boundary in [Boundary::Circular, Boundary::Replicate] {
+            for focus in [0.5, 1.5, 3.0] {
+                let out =
+                    layered_blur(&image, &layers, |d| geometric(d - focus), boundary).unwrap();
+                let whole = whole_frame_reference(&image, &layers, focus, boundary);
+                let worst = (&out - &whole).iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                assert!(worst < 1e-5, "{boundary:?} focus {focus}: {worst}");
             }
         }
     }
