@@ -28,6 +28,27 @@ pub struct Layer {
 /// Splits a depth map (dioptres, larger = nearer) into layers `step_d` wide, far to near;
 /// each pixel belongs to the layer whose centre is nearest its depth.
 pub fn layers(depth_d: &Plane, step_d: f64) -> Result<Vec<Layer>, RenderError> {
+    let bin = |d: f32| (f64::from(d) / step_d).round() as i64;
+    Ok(bins(depth_d, step_d)?
+        .into_iter()
+        .map(|b| Layer {
+            depth_d: b as f64 * step_d,
+            coverage: depth_d.mapv(|d| f32::from(u8::from(bin(d) == b))),
+        })
+        .collect())
+}
+
+/// The depths of the layers [`layers`] makes of `depth_d`, far to near, without their
+/// coverage (what a build needs to know which kernels a scene will ask for).
+pub fn layer_depths(depth_d: &Plane, step_d: f64) -> Result<Vec<f64>, RenderError> {
+    Ok(bins(depth_d, step_d)?
+        .into_iter()
+        .map(|b| b as f64 * step_d)
+        .collect())
+}
+
+/// The layer numbers present in `depth_d` (depth / `step_d`, rounded), ascending.
+fn bins(depth_d: &Plane, step_d: f64) -> Result<Vec<i64>, RenderError> {
     if !(step_d.is_finite() && step_d > 0.0) {
         return Err(RenderError::Parameter {
             name: "layer step (D)",
@@ -41,17 +62,13 @@ pub fn layers(depth_d: &Plane, step_d: f64) -> Result<Vec<Layer>, RenderError> {
             index,
         });
     }
-    let bin = |d: f32| (f64::from(d) / step_d).round() as i64;
-    let mut bins: Vec<i64> = depth_d.iter().map(|&d| bin(d)).collect();
+    let mut bins: Vec<i64> = depth_d
+        .iter()
+        .map(|&d| (f64::from(d) / step_d).round() as i64)
+        .collect();
     bins.sort_unstable();
     bins.dedup();
-    Ok(bins
-        .into_iter()
-        .map(|b| Layer {
-            depth_d: b as f64 * step_d,
-            coverage: depth_d.mapv(|d| f32::from(u8::from(bin(d) == b))),
-        })
-        .collect())
+    Ok(bins)
 }
 
 /// The retinal image of `image` seen through `layers` (far to near), each blurred with
@@ -305,6 +322,8 @@ mod tests {
         });
         let layers = layers(&depth, 0.1).unwrap();
         assert!(layers.len() >= 10, "{}", layers.len());
+        let depths: Vec<f64> = layers.iter().map(|l| l.depth_d).collect();
+        assert_eq!(layer_depths(&depth, 0.1).unwrap(), depths);
         for boundary in [Boundary::Circular, Boundary::Replicate] {
             for focus in [0.5, 1.5, 3.0] {
                 let out =

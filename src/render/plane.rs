@@ -122,6 +122,17 @@ impl Filter {
     pub fn reach(&self) -> (usize, usize) {
         self.centre()
     }
+
+    /// The kernel turned by 180° about its centre.
+    pub fn point_reflected(&self) -> Filter {
+        Filter {
+            weights: self
+                .weights
+                .slice(ndarray::s![..;-1, ..;-1])
+                .as_standard_layout()
+                .into_owned(),
+        }
+    }
 }
 
 impl From<&Kernel> for Filter {

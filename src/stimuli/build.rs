@@ -13,11 +13,12 @@ use super::manifest::{
     MANIFEST_FORMAT, Manifest, ManifestImage, PrimaryStats, is_full_contrast, relative_to,
 };
 use super::scene::Scene;
-use super::spec::StimulusSpec;
+use super::spec::{Job, StimulusSpec};
 use super::targets::load_target;
 use crate::base::hash::sha256_hex;
+use crate::render::layered::Layer;
 use crate::render::methods::{
-    PRIMARY_NAMES, PrimaryResult, render, render_layered, render_targets,
+    PRIMARY_NAMES, PrimaryResult, Viewing, mirror, render, render_layered, render_targets,
 };
 use crate::render::plane::Rgb;
 use crate::render::scene::save_png16;
@@ -129,6 +130,7 @@ pub fn build(
             _ => spec.depth_layers()?,
         };
         let viewing = spec.viewing();
+        layer_kernels_first(spec, &todo, depth_layers.as_deref(), &viewing)?;
         let shared = Mutex::new(manifest);
         let results: Vec<Result<String, StimulusError>> = todo
             .par_iter()
@@ -214,4 +216,48 @@ pub fn build(
         up_to_date,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Computes the kernels the layered images ask for (each primary at each layer's defocus
+/// from the focus, with the eye's LCA and with the method's), each once, before the images:
+/// the images share most of them (a Reverse kernel is a natural one turned, see
+/// [`mirror`]), and images built side by side would each compute the ones they share at
+/// the same time. A kernel that cannot be made is left for the image that needs it to
+/// report.
+fn layer_kernels_first(
+    spec: &StimulusSpec,
+    todo: &[(Job, String)],
+    shared_layers: Option<&[Layer]>,
+    viewing: &Viewing,
+) -> Result<(), StimulusError> {
+    let mut wanted = std::collections::BTreeSet::new();
+    for (job, _) in todo {
+        let Some(focus_d) = job.focus_d else {
+            continue;
+        };
+        let depths = match spec.chessboard_depths(job)? {
+            Some(depths) => depths,
+            None => shared_layers
+                .map(|layers| layers.iter().map(|l| l.depth_d).collect())
+                .unwrap_or_default(),
+        };
+        for depth_d in depths {
+            for lca_scale in [1.0, job.method.lca_scale()] {
+                // As `render_layered` asks: the layer's depth less the focus.
+                let delta_d = depth_d - focus_d;
+                let (delta_d, lca_scale) =
+                    mirror(delta_d, lca_scale).unwrap_or((delta_d, lca_scale));
+                for p in 0..3 {
+                    wanted.insert((p, delta_d.to_bits(), lca_scale.to_bits()));
+                }
+            }
+        }
+    }
+    wanted
+        .into_par_iter()
+        .for_each(|(p, delta_bits, lca_bits)| {
+            let (delta_d, lca_scale) = (f64::from_bits(delta_bits), f64::from_bits(lca_bits));
+            let _ = viewing.kernel(p, delta_d, lca_scale, viewing.pitch_arcmin);
+        });
+    Ok(())
 }

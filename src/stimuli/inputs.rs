@@ -7,7 +7,7 @@ use super::scene::Scene;
 use super::spec::{Job, StimulusSpec};
 use super::targets::load_target;
 use crate::base::npy::read_npy;
-use crate::render::layered::{Layer, layers};
+use crate::render::layered::{Layer, layer_depths, layers};
 use crate::render::methods::{RenderRequest, Viewing};
 use crate::render::plane::{Plane, Rgb};
 use crate::render::scene::{ImageError, load_png, noise_texture};
@@ -64,12 +64,38 @@ impl StimulusSpec {
     /// focus, the floor at the job's contrast with the ball left at full — with its depth
     /// layers; None for other scenes (they share `texture` and `depth_layers`).
     pub fn chessboard_for(&self, job: &Job) -> Result<Option<(Rgb, Vec<Layer>)>, StimulusError> {
+        let Some((image, depth, step_d)) = self.chessboard_seen_by(job) else {
+            return Ok(None);
+        };
+        let layers = layers(&depth, step_d).map_err(|source| StimulusError::Render {
+            id: job.id.clone(),
+            source,
+        })?;
+        Ok(Some((image, layers)))
+    }
+
+    /// The depths of a chessboard job's layers (none for other scenes), as
+    /// [`Self::chessboard_for`] makes them.
+    pub fn chessboard_depths(&self, job: &Job) -> Result<Option<Vec<f64>>, StimulusError> {
+        let Some((_, depth, step_d)) = self.chessboard_seen_by(job) else {
+            return Ok(None);
+        };
+        layer_depths(&depth, step_d)
+            .map(Some)
+            .map_err(|source| StimulusError::Render {
+                id: job.id.clone(),
+                source,
+            })
+    }
+
+    /// A chessboard job's image, depth map and layer step; None for other scenes.
+    fn chessboard_seen_by(&self, job: &Job) -> Option<(Rgb, Plane, f64)> {
         let Scene::Chessboard {
             board,
             layer_step_d,
         } = &self.scene
         else {
-            return Ok(None);
+            return None;
         };
         let (h, w) = (self.display.height_px, self.display.width_px);
         let (image, depth) = board.focused_at(job.focus_d).render_at_contrast(
@@ -78,11 +104,7 @@ impl StimulusSpec {
             self.display.pitch_arcmin,
             job.contrast,
         );
-        let layers = layers(&depth, *layer_step_d).map_err(|source| StimulusError::Render {
-            id: job.id.clone(),
-            source,
-        })?;
-        Ok(Some((image, layers)))
+        Some((image, depth, *layer_step_d))
     }
 
     /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
