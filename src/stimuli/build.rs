@@ -231,17 +231,25 @@ fn layer_kernels_first(
     viewing: &Viewing,
 ) -> Result<(), StimulusError> {
     let mut wanted = std::collections::BTreeSet::new();
+    // A chessboard's layers depend on the focus alone (the ball follows it; contrast and
+    // method do not move a layer), so each focus renders it once.
+    let mut depths_at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
     for (job, _) in todo {
         let Some(focus_d) = job.focus_d else {
             continue;
         };
-        let depths = match spec.chessboard_depths(job)? {
-            Some(depths) => depths,
-            None => shared_layers
-                .map(|layers| layers.iter().map(|l| l.depth_d).collect())
-                .unwrap_or_default(),
+        let depths = match depths_at.entry(focus_d.to_bits()) {
+            std::collections::btree_map::Entry::Occupied(known) => known.into_mut(),
+            std::collections::btree_map::Entry::Vacant(new) => {
+                new.insert(match spec.chessboard_depths(job)? {
+                    Some(depths) => depths,
+                    None => shared_layers
+                        .map(|layers| layers.iter().map(|l| l.depth_d).collect())
+                        .unwrap_or_default(),
+                })
+            }
         };
-        for depth_d in depths {
+        for &depth_d in depths.iter() {
             for lca_scale in [1.0, job.method.lca_scale()] {
                 // As `render_layered` asks: the layer's depth less the focus.
                 let delta_d = depth_d - focus_d;
