@@ -141,7 +141,7 @@ pub fn admm(
     let started = Instant::now();
     let (h, w) = problem.target.dim();
     let shape = Shape::new(h, w, problem.boundary);
-    let update = Update::new(problem);
+    let mut update = Update::new(problem);
     let conv = problem.convolver();
     // Standard order whatever the caller's start was: the passes below slice it by rows.
     let mut x = match start {
@@ -193,7 +193,7 @@ pub fn admm(
         // The D-update, then the z- and u-updates at the relaxed point, fused with ∇x, the
         // residual sums and the next iteration's v = ∇ᵀ(z₁ − u₁) + (z₂ − u₂).
         let t = psi / rho;
-        let squared = match (&update, &mut spectra) {
+        let squared = match (&mut update, &mut spectra) {
             (Update::Circular(circular), spectra) => {
                 let plan = circular.plan();
                 let (rows, columns) = spectra.get_or_insert_with(|| {

@@ -2,8 +2,10 @@
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
 use std::borrow::Cow;
+use std::ops::Range;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 
 use super::plane::{Filter, Plane, from_row_major, row_major};
@@ -89,6 +91,14 @@ impl Convolver {
         }
     }
 
+    /// Each image row's pixels and the part of the grid they sit on.
+    fn image_rows(&self) -> impl Iterator<Item = (Range<usize>, Range<usize>)> + '_ {
+        (0..self.h).map(|r| {
+            let at = (r + self.top) * self.big_w + self.left;
+            (r * self.w..(r + 1) * self.w, at..at + self.w)
+        })
+    }
+
     /// The image's part of the grid, scaled: in place when the grid is the image.
     fn crop(&self, mut big: Vec<f32>, scale: f32) -> Plane {
         if (self.big_h, self.big_w) == (self.h, self.w) {
@@ -96,22 +106,54 @@ impl Convolver {
             return from_row_major(self.h, self.w, big);
         }
         let mut data = Vec::with_capacity(self.h * self.w);
-        for r in 0..self.h {
-            let row = (r + self.top) * self.big_w + self.left;
-            data.extend(big[row..row + self.w].iter().map(|v| v * scale));
+        for (_, on_grid) in self.image_rows() {
+            data.extend(big[on_grid].iter().map(|v| v * scale));
         }
         from_row_major(self.h, self.w, data)
     }
 
-    fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
-        let mut out = vec![0.0; big.len()];
+    /// The transpose of padding, scaled: every grid value summed into the image pixel it
+    /// was copied from (in grid order, so the sums do not depend on the threads).
+    fn fold(&self, big: &[f32], scale: f32, out: &mut [f32]) {
+        let (h, w, big_w) = (self.h, self.w, self.big_w);
+        let (left, right) = (self.left, self.left + w);
+        out.par_chunks_mut(w).enumerate().for_each(|(r, acc)| {
+            acc.fill(0.0);
+            // The grid rows that replicate image row r: the padding above the first row
+            // and below the last are copies of them.
+            let first = if r == 0 { 0 } else { r + self.top };
+            let last = if r + 1 == h {
+                self.big_h
+            } else {
+                r + self.top + 1
+            };
+            for grid_row in big[first * big_w..last * big_w].chunks_exact(big_w) {
+                for v in &grid_row[..left] {
+                    acc[0] += v * scale;
+                }
+                for (a, v) in acc.iter_mut().zip(&grid_row[left..right]) {
+                    *a += v * scale;
+                }
+                for v in &grid_row[right..] {
+                    acc[w - 1] += v * scale;
+                }
+            }
+        });
+    }
+
+    fn filter_into(&self, big: &[f32], out: &mut [f32], conjugate: bool) {
         let h = self.plan.h;
-        self.plan.filter(big, &mut out, |kx, column| {
+        self.plan.filter(big, out, |kx, column| {
             let otf = &self.otf[kx * h..(kx + 1) * h];
             for (s, k) in column.iter_mut().zip(otf) {
                 *s *= if conjugate { k.conj() } else { *k };
             }
         });
+    }
+
+    fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
+        let mut out = vec![0.0; big.len()];
+        self.filter_into(big, &mut out, conjugate);
         out
     }
 
@@ -135,27 +177,62 @@ impl Convolver {
             Boundary::Replicate => {
                 let pixels = row_major(plane);
                 let mut big = vec![0.0; self.big_h * self.big_w];
-                for r in 0..self.h {
-                    let row = (r + self.top) * self.big_w + self.left;
-                    big[row..row + self.w].copy_from_slice(&pixels[r * self.w..(r + 1) * self.w]);
+                for (in_image, on_grid) in self.image_rows() {
+                    big[on_grid].copy_from_slice(&pixels[in_image]);
                 }
                 let out = self.filter_big(&big, true);
-                // Padding copied edge pixels outward; its transpose sums them back.
                 let mut acc = vec![0.0f32; self.h * self.w];
-                let scale = self.scale();
-                for r in 0..self.big_h {
-                    let sr =
-                        (r as isize - self.top as isize).clamp(0, self.h as isize - 1) as usize;
-                    for c in 0..self.big_w {
-                        let sc = (c as isize - self.left as isize).clamp(0, self.w as isize - 1)
-                            as usize;
-                        acc[sr * self.w + sc] += out[r * self.big_w + c] * scale;
-                    }
-                }
+                self.fold(&out, self.scale(), &mut acc);
                 from_row_major(self.h, self.w, acc)
             }
         }
     }
+
+    /// Two planes on the FFT grid for [`Convolver::normal_into`].
+    pub fn grid_scratch(&self) -> GridScratch {
+        let len = self.big_h * self.big_w;
+        GridScratch {
+            input: vec![0.0; len],
+            output: vec![0.0; len],
+        }
+    }
+
+    /// `out = Kᵀ K x` (a row-major image), [`Convolver::adjoint`] of
+    /// [`Convolver::apply`] value for value, in `scratch` instead of fresh planes: an
+    /// iterative solver applies it every step.
+    pub fn normal_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
+        let GridScratch { input, output } = scratch;
+        let scale = self.scale();
+        match self.boundary {
+            Boundary::Circular => input.copy_from_slice(x),
+            Boundary::Replicate => {
+                replicate_pad_into(x, self.w, self.big_w, self.top, self.left, input)
+            }
+        }
+        self.filter_into(input, output, false);
+        // Cropped to the image and scaled, then put back on a grid of zeros.
+        input.fill(0.0);
+        for (_, on_grid) in self.image_rows() {
+            input[on_grid.clone()]
+                .iter_mut()
+                .zip(&output[on_grid])
+                .for_each(|(i, o)| *i = o * scale);
+        }
+        self.filter_into(input, output, true);
+        match self.boundary {
+            Boundary::Circular => out
+                .iter_mut()
+                .zip(output.iter())
+                .for_each(|(o, v)| *o = v * scale),
+            Boundary::Replicate => self.fold(output, scale, out),
+        }
+    }
+}
+
+/// Planes on a [`Convolver`]'s FFT grid, kept between calls.
+pub struct GridScratch {
+    input: Vec<f32>,
+    output: Vec<f32>,
 }
 
 /// The FFT grid for an `h × w` image: itself (circular), or padded by the kernel's reach
@@ -181,19 +258,31 @@ pub fn replicate_pad(
     top: usize,
     left: usize,
 ) -> Vec<f32> {
-    let (h, w) = plane.dim();
-    let pixels = row_major(plane);
-    let mut out = Vec::with_capacity(big_h * big_w);
-    for r in 0..big_h {
+    let mut out = vec![0.0; big_h * big_w];
+    replicate_pad_into(&row_major(plane), plane.ncols(), big_w, top, left, &mut out);
+    out
+}
+
+/// [`replicate_pad`] of the row-major image `pixels` (rows of `w`) into `out`, a grid of
+/// rows of `big_w`.
+fn replicate_pad_into(
+    pixels: &[f32],
+    w: usize,
+    big_w: usize,
+    top: usize,
+    left: usize,
+    out: &mut [f32],
+) {
+    let h = pixels.len() / w;
+    let right = big_w - left - w;
+    for (r, grid_row) in out.chunks_exact_mut(big_w).enumerate() {
         let sr = (r as isize - top as isize).clamp(0, h as isize - 1) as usize;
         let row = &pixels[sr * w..(sr + 1) * w];
         let (first, last) = (row[0], row[w - 1]);
-        let right = big_w - left - w;
-        out.extend(std::iter::repeat_n(first, left));
-        out.extend_from_slice(row);
-        out.extend(std::iter::repeat_n(last, right));
+        grid_row[..left].fill(first);
+        grid_row[left..left + w].copy_from_slice(row);
+        grid_row[left + w..left + w + right].fill(last);
     }
-    out
 }
 
 /// Transfer functions kept by [`transfer_function`]; past this many the cache starts
@@ -337,6 +426,30 @@ mod tests {
         let plane = ndarray::array![[0.0f32, 1.0, 2.0, 3.0, 4.0]];
         let out = convolve_direct(&plane, &filter, Boundary::Circular);
         assert_eq!(out, ndarray::array![[4.0, 0.0, 1.0, 2.0, 3.0]]);
+    }
+
+    #[test]
+    fn the_normal_operator_in_scratch_is_adjoint_after_apply_bit_for_bit() {
+        // One row, one column, prime sides, and a grid past the FFT's parallel threshold;
+        // the scratch reused across calls and planes.
+        let filter = asymmetric_filter();
+        for boundary in [Boundary::Circular, Boundary::Replicate] {
+            for (h, w) in [(1, 9), (9, 1), (13, 17), (131, 137)] {
+                let conv = Convolver::new(h, w, &filter, boundary);
+                let mut scratch = conv.grid_scratch();
+                for seed in [3, 4] {
+                    let x = noise(h, w, seed);
+                    let expected = conv.adjoint(&conv.apply(&x));
+                    let mut out = vec![f32::NAN; h * w];
+                    conv.normal_into(&row_major(&x), &mut scratch, &mut out);
+                    let same = expected
+                        .iter()
+                        .zip(&out)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{boundary:?} {h}×{w} seed {seed}");
+                }
+            }
+        }
     }
 
     #[test]

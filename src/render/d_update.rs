@@ -4,13 +4,14 @@
 
 use std::sync::{Arc, Mutex, PoisonError};
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 
-use super::conv::{Boundary, Convolver, transfer_function};
+use super::conv::{Boundary, Convolver, GridScratch, transfer_function};
 use super::objective::Problem;
 use super::plane::{Plane, row_major, row_major_mut};
 use super::tikhonov::gradient_symbol;
-use super::tv::{gradient, gradient_adjoint};
+use super::tv::{NormalRows, Shape, normal_row, sum_in_lanes};
 use crate::base::fft::RealFft2;
 
 /// The D-update, planned once per problem.
@@ -34,6 +35,35 @@ pub(super) struct ReplicateUpdate {
     data_rhs: Plane,
     /// The circular solve used as preconditioner.
     preconditioner: CircularSystem,
+    /// Conjugate gradients' vectors, kept from solve to solve: image-sized buffers
+    /// allocated afresh every step cost more in page faults than the arithmetic.
+    work: Box<Work>,
+}
+
+/// The vectors of conjugate gradients (row-major images) and the convolution's grid.
+struct Work {
+    b: Vec<f32>,
+    r: Vec<f32>,
+    z: Vec<f32>,
+    p: Vec<f32>,
+    ap: Vec<f32>,
+    ktk: Vec<f32>,
+    grid: GridScratch,
+}
+
+impl Work {
+    fn new(conv: &Convolver) -> Work {
+        let len = conv.h * conv.w;
+        Work {
+            b: vec![0.0; len],
+            r: vec![0.0; len],
+            z: vec![0.0; len],
+            p: vec![0.0; len],
+            ap: vec![0.0; len],
+            ktk: vec![0.0; len],
+            grid: conv.grid_scratch(),
+        }
+    }
 }
 
 /// `(2KᵀK + ρ∇ᵀ∇ + ρ)` with circular boundaries: diagonal under the FFT. Its inverse
@@ -142,13 +172,18 @@ impl CircularUpdate {
 impl ReplicateUpdate {
     /// Solves `(2KᵀK + ρ∇ᵀ∇ + ρ) x = data_rhs + ρ·v`, starting from `x`.
     /// `cg_tolerance`: the relative residual the solve stops at.
-    pub(super) fn solve(&self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
-        let b: Vec<f32> = row_major(&self.data_rhs)
-            .iter()
+    pub(super) fn solve(&mut self, v: &Plane, rho: f32, cg_tolerance: f64, x: &mut Plane) {
+        let b = &mut self.work.b;
+        b.iter_mut()
+            .zip(row_major(&self.data_rhs).iter())
             .zip(row_major(v).iter())
-            .map(|(d, v)| d + rho * v)
-            .collect();
-        conjugate_gradients(&self.conv, &self.preconditioner, rho, cg_tolerance, &b, x);
+            .for_each(|((b, d), v)| *b = d + rho * v);
+        let system = System {
+            conv: &self.conv,
+            preconditioner: &self.preconditioner,
+            rho,
+        };
+        system.conjugate_gradients(cg_tolerance, &mut self.work, row_major_mut(x));
     }
 }
 
@@ -169,80 +204,109 @@ impl Update {
                 let conv = problem.convolver();
                 let mut data_rhs = conv.adjoint(&problem.target);
                 data_rhs *= 2.0;
+                let work = Box::new(Work::new(&conv));
                 Update::Replicate(ReplicateUpdate {
                     conv,
                     data_rhs,
                     preconditioner: system,
+                    work,
                 })
             }
         }
     }
 }
 
-/// `A x = (2KᵀK + ρ∇ᵀ∇ + ρ) x` with replicate boundaries.
-fn apply_normal(conv: &Convolver, rho: f32, x: &Plane) -> Vec<f32> {
-    let ktk = conv.adjoint(&conv.apply(x));
-    let (dx, dy) = gradient(x, Boundary::Replicate);
-    let gtg = gradient_adjoint(&dx, &dy, x.nrows(), x.ncols(), Boundary::Replicate);
-    // Slices, not array iterators: the zip vectorises.
-    row_major(&ktk)
-        .iter()
-        .zip(row_major(&gtg).iter())
-        .zip(row_major(x).iter())
-        .map(|((a, g), x)| 2.0 * a + rho * g + rho * x)
-        .collect()
-}
-
-fn dot(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| f64::from(*x) * f64::from(*y))
-        .sum()
-}
-
-/// Preconditioned CG from the previous D (warm), to relative `tolerance`.
-fn conjugate_gradients(
-    conv: &Convolver,
-    preconditioner: &CircularSystem,
+/// `A = 2KᵀK + ρ∇ᵀ∇ + ρ` with replicate boundaries and its preconditioner.
+struct System<'a> {
+    conv: &'a Convolver,
+    preconditioner: &'a CircularSystem,
     rho: f32,
-    tolerance: f64,
-    b: &[f32],
-    x: &mut Plane,
-) {
-    const MAX_STEPS: usize = 50;
-    let dim = x.dim();
-    let precondition = |r: &[f32]| -> Plane {
-        // M⁻¹ r: the circular system with rhs r (its data term removed).
-        let mut out = Plane::zeros(dim);
-        preconditioner.solve(r, rho, row_major_mut(&mut out));
-        out
-    };
-    let ax = apply_normal(conv, rho, x);
-    let mut r: Vec<f32> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
-    let b_norm = dot(b, b).sqrt().max(1e-30);
-    let mut z = precondition(&r);
-    let mut p = z.clone();
-    let mut rz = dot(&r, &row_major(&z));
-    for _ in 0..MAX_STEPS {
-        if dot(&r, &r).sqrt() < tolerance * b_norm {
-            break;
-        }
-        let ap = apply_normal(conv, rho, &p);
-        let curvature = dot(&row_major(&p), &ap);
-        // The system is positive definite; a zero or negative curvature means the
-        // residual has vanished to rounding, and dividing by it would give NaN.
-        if !(curvature > 1e-30 && rz > 1e-30) {
-            break;
-        }
-        let alpha = (rz / curvature) as f32;
-        x.scaled_add(alpha, &p);
-        for (r, ap) in r.iter_mut().zip(&ap) {
-            *r -= alpha * ap;
-        }
-        z = precondition(&r);
-        let rz_new = dot(&r, &row_major(&z));
-        let beta = (rz_new / rz) as f32;
-        rz = rz_new;
-        p.zip_mut_with(&z, |p, z| *p = z + beta * *p);
+}
+
+impl System<'_> {
+    /// `out = A x`, with `ktk` and `grid` as scratch.
+    fn apply(&self, x: &[f32], ktk: &mut [f32], grid: &mut GridScratch, out: &mut [f32]) {
+        let (rho, w) = (self.rho, self.conv.w);
+        let shape = Shape::new(self.conv.h, w, Boundary::Replicate);
+        self.conv.normal_into(x, grid, ktk);
+        out.par_chunks_mut(w)
+            .zip(ktk.par_chunks(w))
+            .enumerate()
+            .for_each_init(
+                || NormalRows::new(w),
+                |rows, (r, (out, ktk))| {
+                    normal_row(out, x, shape, r, rows);
+                    let x = &x[r * w..(r + 1) * w];
+                    for ((o, a), x) in out.iter_mut().zip(ktk).zip(x) {
+                        *o = 2.0 * a + rho * *o + rho * x;
+                    }
+                },
+            );
     }
+
+    /// Preconditioned CG from the previous D (warm) in `x`, to relative `tolerance` of
+    /// `work.b`.
+    fn conjugate_gradients(&self, tolerance: f64, work: &mut Work, x: &mut [f32]) {
+        const MAX_STEPS: usize = 50;
+        let Work {
+            b,
+            r,
+            z,
+            p,
+            ap,
+            ktk,
+            grid,
+        } = work;
+        self.apply(x, ktk, grid, ap);
+        r.iter_mut()
+            .zip(b.iter())
+            .zip(ap.iter())
+            .for_each(|((r, b), a)| *r = b - a);
+        let b_norm = dot(b, b).sqrt().max(1e-30);
+        let mut rz = f64::NAN;
+        for step in 0..MAX_STEPS {
+            // Checked before the preconditioner, which a converged residual does not need.
+            if dot(r, r).sqrt() < tolerance * b_norm {
+                break;
+            }
+            // z = M⁻¹ r: the circular system with rhs r (its data term removed).
+            self.preconditioner.solve(r, self.rho, z);
+            let rz_new = dot(r, z);
+            if step == 0 {
+                p.copy_from_slice(z);
+            } else {
+                let beta = (rz_new / rz) as f32;
+                p.iter_mut()
+                    .zip(z.iter())
+                    .for_each(|(p, z)| *p = z + beta * *p);
+            }
+            rz = rz_new;
+            self.apply(p, ktk, grid, ap);
+            let curvature = dot(p, ap);
+            // The system is positive definite; a zero or negative curvature means the
+            // residual has vanished to rounding, and dividing by it would give NaN.
+            if !(curvature > 1e-30 && rz > 1e-30) {
+                break;
+            }
+            let alpha = (rz / curvature) as f32;
+            x.iter_mut()
+                .zip(p.iter())
+                .for_each(|(x, p)| *x += alpha * p);
+            r.iter_mut()
+                .zip(ap.iter())
+                .for_each(|(r, ap)| *r -= alpha * ap);
+        }
+    }
+}
+
+/// `a·b` in f64, in fixed chunks (run in parallel) of interleaved partial sums, added in
+/// order: the value does not depend on the threads, and the sums vectorise.
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    const CHUNK: usize = 1 << 16;
+    let chunks: Vec<f64> = a
+        .par_chunks(CHUNK)
+        .zip(b.par_chunks(CHUNK))
+        .map(|(a, b)| sum_in_lanes(a.len(), |i| f64::from(a[i]) * f64::from(b[i])))
+        .collect();
+    chunks.iter().sum()
 }

@@ -77,6 +77,21 @@ pub fn mirror(delta_d: f64, lca_scale: f64) -> Option<(f64, f64)> {
     }
 }
 
+/// A depth layer's defocus, its depth less the focus, to the nearest 10⁻⁹ D: layers on a
+/// grid of depths give the same difference with different last bits (1.3 − 1.25 and
+/// 0.55 − 0.5 in floating point), and each bit pattern would be its own kernel.
+pub fn layer_defocus_d(depth_d: f64, focus_d: f64) -> f64 {
+    const PER_D: f64 = 1e9;
+    let delta_d = depth_d - focus_d;
+    // Depths and focus are range-checked dioptres; far outside, leave the value alone.
+    // `+ 0.0` makes −0 the same kernel as 0.
+    if delta_d.abs() < 1e6 {
+        (delta_d * PER_D).round() / PER_D + 0.0
+    } else {
+        delta_d
+    }
+}
+
 impl Viewing {
     pub fn new(
         pitch_arcmin: f64,
@@ -350,7 +365,7 @@ pub fn render_layered(
                     |depth_d| {
                         let (k, model) = viewing.kernel_and_model(
                             p,
-                            depth_d - focus_d,
+                            layer_defocus_d(depth_d, focus_d),
                             lca_scale,
                             viewing.pitch_arcmin,
                         )?;

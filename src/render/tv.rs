@@ -149,6 +149,51 @@ pub(super) fn adjoint_of_rows(
     }
 }
 
+/// Scratch rows for [`normal_row`]: each of the image's width.
+pub(super) struct NormalRows {
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    gx_above: Vec<f32>,
+    gy_above: Vec<f32>,
+    zero: Vec<f32>,
+}
+
+impl NormalRows {
+    pub(super) fn new(w: usize) -> NormalRows {
+        NormalRows {
+            gx: vec![0.0; w],
+            gy: vec![0.0; w],
+            gx_above: vec![0.0; w],
+            gy_above: vec![0.0; w],
+            zero: vec![0.0; w],
+        }
+    }
+}
+
+/// Row `r` of `∇ᵀ∇x`, value for value what [`gradient`] then [`gradient_adjoint`] give,
+/// from the row, its neighbours and `rows` instead of two gradient planes.
+pub(super) fn normal_row(
+    out: &mut [f32],
+    x: &[f32],
+    shape: Shape,
+    r: usize,
+    rows: &mut NormalRows,
+) {
+    let NormalRows {
+        gx,
+        gy,
+        gx_above,
+        gy_above,
+        zero,
+    } = rows;
+    gradient_row(gx, gy, x, shape, r);
+    let up = row_above(r, shape).map(|a| {
+        gradient_row(gx_above, gy_above, x, shape, a);
+        &gy_above[..]
+    });
+    adjoint_of_rows(out, shape, r, (gx, gy, zero), up);
+}
+
 /// (dx, dy) forward differences.
 pub fn gradient(x: &Plane, boundary: Boundary) -> (Vec<f32>, Vec<f32>) {
     let (h, w) = x.dim();
@@ -257,6 +302,29 @@ mod tests {
             let gt = gradient_adjoint(&row_major(&p), &row_major(&q), 5, 7, boundary);
             let rhs: f32 = x.iter().zip(&gt).map(|(a, b)| a * b).sum();
             assert!((lhs - rhs).abs() < 1e-4, "{boundary:?}");
+        }
+    }
+
+    #[test]
+    fn the_row_by_row_normal_operator_is_the_gradients_adjoint_of_the_gradient() {
+        for boundary in [Boundary::Circular, Boundary::Replicate] {
+            for (h, w) in [(1, 6), (6, 1), (2, 2), (7, 11)] {
+                let x = Plane::from_shape_fn((h, w), |(r, c)| ((r * w + c) as f32 * 0.37).sin());
+                let (dx, dy) = gradient(&x, boundary);
+                let expected = gradient_adjoint(&dx, &dy, h, w, boundary);
+                let shape = Shape::new(h, w, boundary);
+                let mut rows = NormalRows::new(w);
+                let mut out = vec![f32::NAN; w];
+                for r in 0..h {
+                    normal_row(&mut out, &row_major(&x), shape, r, &mut rows);
+                    let want = expected.row(r);
+                    let same = want
+                        .iter()
+                        .zip(&out)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{boundary:?} {h}×{w} row {r}: {want} vs {out:?}");
+                }
+            }
         }
     }
 }

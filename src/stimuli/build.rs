@@ -18,7 +18,8 @@ use super::targets::load_target;
 use crate::base::hash::sha256_hex;
 use crate::render::layered::Layer;
 use crate::render::methods::{
-    PRIMARY_NAMES, PrimaryResult, Viewing, mirror, render, render_layered, render_targets,
+    PRIMARY_NAMES, PrimaryResult, Viewing, layer_defocus_d, mirror, render, render_layered,
+    render_targets,
 };
 use crate::render::plane::Rgb;
 use crate::render::scene::save_png16;
@@ -251,8 +252,8 @@ fn layer_kernels_first(
         };
         for &depth_d in depths.iter() {
             for lca_scale in [1.0, job.method.lca_scale()] {
-                // As `render_layered` asks: the layer's depth less the focus.
-                let delta_d = depth_d - focus_d;
+                // As `render_layered` asks.
+                let delta_d = layer_defocus_d(depth_d, focus_d);
                 let (delta_d, lca_scale) =
                     mirror(delta_d, lca_scale).unwrap_or((delta_d, lca_scale));
                 for p in 0..3 {

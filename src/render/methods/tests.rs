@@ -176,3 +176,20 @@ fn wave_search_with_simulated_pixels_shows_blocks_at_the_same_defocus() {
     assert_eq!(screen.pitch_arcmin, 4.4);
     assert!(screen.summed_from_pitch_arcmin.is_some());
 }
+
+#[test]
+fn layers_on_a_grid_of_depths_share_one_kernel_per_defocus() {
+    // Layers 11 and 41 of a 0.05-D grid seen focused at 0.5 and 2 D: the raw differences
+    // differ in their last bits; the layer's defocus does not.
+    let (near, far): ((f64, f64), (f64, f64)) = ((41.0 * 0.05, 2.0), (11.0 * 0.05, 0.5));
+    assert_ne!((near.0 - near.1).to_bits(), (far.0 - far.1).to_bits());
+    assert_eq!(
+        layer_defocus_d(near.0, near.1).to_bits(),
+        layer_defocus_d(far.0, far.1).to_bits()
+    );
+    // Decimal defocus is kept as written; −0 is 0; far outside the range, untouched.
+    assert_eq!(layer_defocus_d(2.0, 1.4).to_bits(), 0.6f64.to_bits());
+    assert_eq!(layer_defocus_d(0.5, 0.5).to_bits(), 0.0f64.to_bits());
+    assert_eq!(layer_defocus_d(-0.0, 0.0).to_bits(), 0.0f64.to_bits());
+    assert_eq!(layer_defocus_d(1e300, 0.0), 1e300);
+}
