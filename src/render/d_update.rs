@@ -49,7 +49,17 @@ struct Work {
     ap: Vec<f32>,
     ktk: Vec<f32>,
     grid: GridScratch,
+    /// `KᵀK x` of the `x` the last solve left (`solved_x`), carried along its steps in
+    /// f64: the next solve starts there, and its first residual then needs no
+    /// convolution. Recomputed every [`EXACT_EVERY`] solves, or when `x` is not that one.
+    ktk_x: Vec<f64>,
+    solved_x: Vec<f32>,
+    solves_since_exact: Option<usize>,
 }
+
+/// Solves between recomputations of the carried `KᵀK x` (its rounding stays that of one
+/// convolution of `x`: each step adds one of a correction).
+const EXACT_EVERY: usize = 20;
 
 impl Work {
     fn new(conv: &Convolver) -> Work {
@@ -62,6 +72,9 @@ impl Work {
             ap: vec![0.0; len],
             ktk: vec![0.0; len],
             grid: conv.grid_scratch(),
+            ktk_x: vec![0.0; len],
+            solved_x: vec![0.0; len],
+            solves_since_exact: None,
         }
     }
 }
@@ -224,11 +237,16 @@ struct System<'a> {
 }
 
 impl System<'_> {
-    /// `out = A x`, with `ktk` and `grid` as scratch.
+    /// `out = A x`, and `KᵀK x` in `ktk`; `grid` is scratch.
     fn apply(&self, x: &[f32], ktk: &mut [f32], grid: &mut GridScratch, out: &mut [f32]) {
+        self.conv.normal_into(x, grid, ktk);
+        self.apply_given(x, ktk, out);
+    }
+
+    /// `out = A x` from `ktk = KᵀK x`.
+    fn apply_given(&self, x: &[f32], ktk: &[f32], out: &mut [f32]) {
         let (rho, w) = (self.rho, self.conv.w);
         let shape = Shape::new(self.conv.h, w, Boundary::Replicate);
-        self.conv.normal_into(x, grid, ktk);
         out.par_chunks_mut(w)
             .zip(ktk.par_chunks(w))
             .enumerate()
@@ -256,8 +274,27 @@ impl System<'_> {
             ap,
             ktk,
             grid,
+            ktk_x,
+            solved_x,
+            solves_since_exact,
         } = work;
-        self.apply(x, ktk, grid, ap);
+        match solves_since_exact {
+            Some(solves) if *solves < EXACT_EVERY && solved_x[..] == x[..] => {
+                *solves += 1;
+                ktk.par_iter_mut()
+                    .zip(ktk_x.par_iter())
+                    .for_each(|(k, carried)| *k = *carried as f32);
+                self.apply_given(x, ktk, ap);
+            }
+            _ => {
+                *solves_since_exact = Some(1);
+                self.apply(x, ktk, grid, ap);
+                ktk_x
+                    .par_iter_mut()
+                    .zip(ktk.par_iter())
+                    .for_each(|(carried, k)| *carried = f64::from(*k));
+            }
+        }
         r.iter_mut()
             .zip(b.iter())
             .zip(ap.iter())
@@ -295,7 +332,12 @@ impl System<'_> {
             r.iter_mut()
                 .zip(ap.iter())
                 .for_each(|(r, ap)| *r -= alpha * ap);
+            ktk_x
+                .par_iter_mut()
+                .zip(ktk.par_iter())
+                .for_each(|(carried, k)| *carried += f64::from(alpha) * f64::from(*k));
         }
+        solved_x.copy_from_slice(x);
     }
 }
 
@@ -309,4 +351,66 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
         .map(|(a, b)| sum_in_lanes(a.len(), |i| f64::from(a[i]) * f64::from(b[i])))
         .collect();
     chunks.iter().sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::hard_cases::{asymmetric, texture};
+    use crate::render::tv::TvKind;
+
+    /// `‖b − A x‖ / ‖b‖`, with `A x` convolved afresh.
+    fn relative_residual(update: &ReplicateUpdate, v: &Plane, rho: f32, x: &Plane) -> f64 {
+        let system = System {
+            conv: &update.conv,
+            preconditioner: &update.preconditioner,
+            rho,
+        };
+        let n = x.len();
+        let (mut ktk, mut ax) = (vec![0.0; n], vec![0.0; n]);
+        system.apply(
+            &row_major(x),
+            &mut ktk,
+            &mut update.conv.grid_scratch(),
+            &mut ax,
+        );
+        let b: Vec<f32> = row_major(&update.data_rhs)
+            .iter()
+            .zip(row_major(v).iter())
+            .map(|(d, v)| d + rho * v)
+            .collect();
+        let r: Vec<f32> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+        (dot(&r, &r) / dot(&b, &b)).sqrt()
+    }
+
+    #[test]
+    fn solves_from_the_carried_product_meet_their_tolerance_and_a_changed_x_is_noticed() {
+        let (h, w) = (31, 37);
+        let problem = Problem {
+            target: texture(h, w, 1),
+            filter: asymmetric(),
+            boundary: Boundary::Replicate,
+            tv: TvKind::Isotropic,
+            psi: 0.01,
+        };
+        let Update::Replicate(mut update) = Update::new(&problem) else {
+            panic!("a replicate problem has the replicate update");
+        };
+        let mut x = Plane::zeros((h, w));
+        // More solves than between two exact products; a new right-hand side and ρ each
+        // time, as ADMM gives; once, x changed between solves.
+        for solve in 0..2 * EXACT_EVERY + 3 {
+            let v = texture(h, w, solve as u64 + 2);
+            let rho = 0.2 + 0.01 * solve as f32;
+            if solve == 7 {
+                x.mapv_inplace(|v| 0.5 * v + 0.1);
+            }
+            update.solve(&v, rho, 1e-6, &mut x);
+            let residual = relative_residual(&update, &v, rho, &x);
+            assert!(
+                residual < 1e-5,
+                "solve {solve}: relative residual {residual:e}"
+            );
+        }
+    }
 }
