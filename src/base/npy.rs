@@ -7,9 +7,9 @@
 //! before anything the header declares is allocated, so a 200-byte file claiming a
 //! 10¹²-element shape is an error, not an allocation abort.
 
-use std::path::{Path, PathBuf};
-
+use std::borrow::Borrow;
 use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
 
 use ndarray::Array2;
 use ndarray_npy::npy::header::{Header, Layout};
@@ -361,15 +361,16 @@ fn decode_rows<T: NpyElement>(
 /// all (not synced: a result made again from its inputs, see [`Survives::KilledWriter`]):
 /// one plane as 1-D (`Row`, of one row) or 2-D, C planes as H×W×C. Encoded a band of
 /// rows at a time into the file, so the array is never held whole a second time.
-pub fn write_npy_planes<T: Copy + Into<f64> + Sync>(
+pub fn write_npy_planes<T: Copy + Into<f64> + Sync, P: Borrow<Array2<T>>>(
     path: &Path,
-    planes: &[Array2<T>],
+    planes: &[P],
     shape: NpyShape,
 ) -> Result<(), NpyError> {
     let error = |source| NpyError::Write {
         path: path.to_path_buf(),
         source,
     };
+    let planes: Vec<&Array2<T>> = planes.iter().map(Borrow::borrow).collect();
     let first = planes
         .first()
         .ok_or_else(|| error(std::io::Error::other("no planes to write")))?;

@@ -47,11 +47,20 @@ pub(super) struct SolveArgs {
     out: PathBuf,
 }
 
-/// One plane's display image, its objective and how it was found.
+/// One plane's display image, its problem and how it was found.
 struct Solved {
     display: Plane,
-    objective: f64,
+    problem: Problem,
     summary: String,
+}
+
+impl Solved {
+    /// The objective at the display image, and the summary with its two terms.
+    fn objective(&self, psi: f64) -> (f64, String) {
+        let (data, tv) = self.problem.terms(&self.display, &self.problem.convolver());
+        let summary = format!("{}; data term {data:.9}, TV {tv:.9}", self.summary);
+        (data + psi * tv, summary)
+    }
 }
 
 fn kernel(path: &Path) -> Result<Filter, CliError> {
@@ -113,12 +122,10 @@ fn solve_plane(args: &SolveArgs, target: Plane, filter: Filter) -> Result<Solved
              Nothing was written; try a smaller --rho or leave ρ to its default"
         )));
     }
-    let conv = problem.convolver();
-    let (data, tv) = problem.terms(&display, &conv);
     Ok(Solved {
         display,
-        objective: data + args.solver_params.psi * tv,
-        summary: format!("{summary}; data term {data:.9}, TV {tv:.9}"),
+        problem,
+        summary,
     })
 }
 
@@ -158,11 +165,15 @@ pub(super) fn run(args: SolveArgs) -> Result<(), CliError> {
         .zip(filters)
         .map(|(plane, filter)| solve_plane(&args, plane, filter))
         .collect::<Result<Vec<_>, _>>()?;
-    let (displays, reports): (Vec<Plane>, Vec<(f64, String)>) = solved
-        .into_iter()
-        .map(|s| (s.display, (s.objective, s.summary)))
-        .unzip();
-    let written = write_npy_planes(&args.out, &displays, shape);
+    // The file is written while the objective it reports is computed.
+    let psi = args.solver_params.psi;
+    let (written, reports): (_, Vec<(f64, String)>) = rayon::join(
+        || {
+            let displays: Vec<&Plane> = solved.iter().map(|s| &s.display).collect();
+            write_npy_planes(&args.out, &displays, shape)
+        },
+        || solved.par_iter().map(|s| s.objective(psi)).collect(),
+    );
     written.map_err(|e| CliError::failed(e.to_string()))?;
     for (i, (_, summary)) in reports.iter().enumerate() {
         if reports.len() == 1 {
