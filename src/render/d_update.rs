@@ -63,17 +63,17 @@ const EXACT_EVERY: usize = 20;
 
 impl Work {
     fn new(conv: &Convolver) -> Work {
-        let len = conv.h * conv.w;
+        let image = || vec![0.0f32; conv.h * conv.w];
         Work {
-            b: vec![0.0; len],
-            r: vec![0.0; len],
-            z: vec![0.0; len],
-            p: vec![0.0; len],
-            ap: vec![0.0; len],
-            ktk: vec![0.0; len],
+            b: image(),
+            r: image(),
+            z: image(),
+            p: image(),
+            ap: image(),
+            ktk: image(),
             grid: conv.grid_scratch(),
-            ktk_x: vec![0.0; len],
-            solved_x: vec![0.0; len],
+            ktk_x: vec![0.0; conv.h * conv.w],
+            solved_x: image(),
             solves_since_exact: None,
         }
     }

@@ -160,12 +160,13 @@ pub(super) struct NormalRows {
 
 impl NormalRows {
     pub(super) fn new(w: usize) -> NormalRows {
+        let row = || vec![0.0; w];
         NormalRows {
-            gx: vec![0.0; w],
-            gy: vec![0.0; w],
-            gx_above: vec![0.0; w],
-            gy_above: vec![0.0; w],
-            zero: vec![0.0; w],
+            gx: row(),
+            gy: row(),
+            gx_above: row(),
+            gy_above: row(),
+            zero: row(),
         }
     }
 }
