@@ -54,7 +54,9 @@ struct Work {
     /// convolution. Recomputed every [`EXACT_EVERY`] solves, or when `x` is not that one.
     ktk_x: Vec<f64>,
     solved_x: Vec<f32>,
-    solves_since_exact: Option<usize>,
+    /// Solves since `ktk_x` was last computed exactly (starting at [`EXACT_EVERY`]: the
+    /// first solve computes it).
+    solves_since_exact: usize,
 }
 
 /// Solves between recomputations of the carried `KᵀK x` (its rounding stays that of one
@@ -74,7 +76,7 @@ impl Work {
             grid: conv.grid_scratch(),
             ktk_x: vec![0.0; conv.h * conv.w],
             solved_x: image(),
-            solves_since_exact: None,
+            solves_since_exact: EXACT_EVERY,
         }
     }
 }
@@ -278,22 +280,19 @@ impl System<'_> {
             solved_x,
             solves_since_exact,
         } = work;
-        match solves_since_exact {
-            Some(solves) if *solves < EXACT_EVERY && solved_x[..] == x[..] => {
-                *solves += 1;
-                ktk.par_iter_mut()
-                    .zip(ktk_x.par_iter())
-                    .for_each(|(k, carried)| *k = *carried as f32);
-                self.apply_given(x, ktk, ap);
-            }
-            _ => {
-                *solves_since_exact = Some(1);
-                self.apply(x, ktk, grid, ap);
-                ktk_x
-                    .par_iter_mut()
-                    .zip(ktk.par_iter())
-                    .for_each(|(carried, k)| *carried = f64::from(*k));
-            }
+        if *solves_since_exact < EXACT_EVERY && solved_x[..] == x[..] {
+            *solves_since_exact += 1;
+            ktk.par_iter_mut()
+                .zip(ktk_x.par_iter())
+                .for_each(|(k, carried)| *k = *carried as f32);
+            self.apply_given(x, ktk, ap);
+        } else {
+            *solves_since_exact = 1;
+            self.apply(x, ktk, grid, ap);
+            ktk_x
+                .par_iter_mut()
+                .zip(ktk.par_iter())
+                .for_each(|(carried, k)| *carried = f64::from(*k));
         }
         r.iter_mut()
             .zip(b.iter())

@@ -28,12 +28,11 @@ pub struct Layer {
 /// Splits a depth map (dioptres, larger = nearer) into layers `step_d` wide, far to near;
 /// each pixel belongs to the layer whose centre is nearest its depth.
 pub fn layers(depth_d: &Plane, step_d: f64) -> Result<Vec<Layer>, RenderError> {
-    let bin = |d: f32| (f64::from(d) / step_d).round() as i64;
     Ok(bins(depth_d, step_d)?
         .into_iter()
         .map(|b| Layer {
             depth_d: b as f64 * step_d,
-            coverage: depth_d.mapv(|d| f32::from(u8::from(bin(d) == b))),
+            coverage: depth_d.mapv(|d| f32::from(u8::from(bin(d, step_d) == b))),
         })
         .collect())
 }
@@ -62,13 +61,15 @@ fn bins(depth_d: &Plane, step_d: f64) -> Result<Vec<i64>, RenderError> {
             index,
         });
     }
-    let mut bins: Vec<i64> = depth_d
-        .iter()
-        .map(|&d| (f64::from(d) / step_d).round() as i64)
-        .collect();
+    let mut bins: Vec<i64> = depth_d.iter().map(|&d| bin(d, step_d)).collect();
     bins.sort_unstable();
     bins.dedup();
     Ok(bins)
+}
+
+/// The layer a depth falls in: its number of steps, rounded.
+fn bin(depth_d: f32, step_d: f64) -> i64 {
+    (f64::from(depth_d) / step_d).round() as i64
 }
 
 /// The retinal image of `image` seen through `layers` (far to near), each blurred with

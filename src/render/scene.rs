@@ -265,6 +265,27 @@ impl Chessboard {
     }
 
     /// The image (linear light, in focus everywhere) and the depth map in dioptres.
+    /// Whether pixel (r, c) of an `h × w` image shows the ball (a disc at the centre).
+    fn in_ball(&self, h: usize, w: usize, r: usize, c: usize) -> bool {
+        let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
+        let (dy, dx) = (r as f64 - cy, c as f64 - cx);
+        dx * dx + dy * dy <= self.ball_radius_px * self.ball_radius_px
+    }
+
+    /// The scene's depth map (dioptres) alone, as [`Chessboard::render`] gives it: the
+    /// ball's distance on the ball, the floor's row by row elsewhere (no colour rendered).
+    pub fn depth(&self, h: usize, w: usize) -> Plane {
+        let row_d =
+            |r: usize| self.far_d + (self.near_d - self.far_d) * r as f64 / (h.max(2) - 1) as f64;
+        Plane::from_shape_fn((h, w), |(r, c)| {
+            (if self.in_ball(h, w, r, c) {
+                self.ball_d
+            } else {
+                row_d(r)
+            }) as f32
+        })
+    }
+
     pub fn render(&self, h: usize, w: usize, pitch_arcmin: f64) -> (Rgb, Plane) {
         self.render_at_contrast(h, w, pitch_arcmin, 1.0)
     }
@@ -282,15 +303,8 @@ impl Chessboard {
         let pitch_rad = pitch_arcmin * crate::optics::RAD_PER_ARCMIN;
         let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
         let radius = self.ball_radius_px;
-        let in_ball = |r: usize, c: usize| {
-            let (dy, dx) = (r as f64 - cy, c as f64 - cx);
-            dx * dx + dy * dy <= radius * radius
-        };
-        let row_d =
-            |r: usize| self.far_d + (self.near_d - self.far_d) * r as f64 / (h.max(2) - 1) as f64;
-        let depth = Plane::from_shape_fn((h, w), |(r, c)| {
-            (if in_ball(r, c) { self.ball_d } else { row_d(r) }) as f32
-        });
+        let in_ball = |r: usize, c: usize| self.in_ball(h, w, r, c);
+        let depth = self.depth(h, w);
         // The floor's squares average to this grey.
         const LIGHT: f64 = 0.75;
         const DARK: f64 = 0.08;

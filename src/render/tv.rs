@@ -153,7 +153,6 @@ pub(super) fn adjoint_of_rows(
 pub(super) struct NormalRows {
     gx: Vec<f32>,
     gy: Vec<f32>,
-    gx_above: Vec<f32>,
     gy_above: Vec<f32>,
     zero: Vec<f32>,
 }
@@ -164,7 +163,6 @@ impl NormalRows {
         NormalRows {
             gx: row(),
             gy: row(),
-            gx_above: row(),
             gy_above: row(),
             zero: row(),
         }
@@ -183,13 +181,17 @@ pub(super) fn normal_row(
     let NormalRows {
         gx,
         gy,
-        gx_above,
         gy_above,
         zero,
     } = rows;
     gradient_row(gx, gy, x, shape, r);
+    // The row above's `gy` is this row less that one, as `gradient_row` takes it.
+    let w = shape.w;
     let up = row_above(r, shape).map(|a| {
-        gradient_row(gx_above, gy_above, x, shape, a);
+        let (this, above) = (&x[r * w..(r + 1) * w], &x[a * w..(a + 1) * w]);
+        for ((g, t), u) in gy_above.iter_mut().zip(this).zip(above) {
+            *g = t - u;
+        }
         &gy_above[..]
     });
     adjoint_of_rows(out, shape, r, (gx, gy, zero), up);

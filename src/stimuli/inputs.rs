@@ -10,7 +10,7 @@ use crate::base::npy::read_npy;
 use crate::render::layered::{Layer, layer_depths, layers};
 use crate::render::methods::{RenderRequest, Viewing};
 use crate::render::plane::{Plane, Rgb};
-use crate::render::scene::{ImageError, load_png, noise_texture};
+use crate::render::scene::{Chessboard, ImageError, load_png, noise_texture};
 
 impl StimulusSpec {
     pub fn viewing(&self) -> Viewing {
@@ -64,9 +64,12 @@ impl StimulusSpec {
     /// focus, the floor at the job's contrast with the ball left at full — with its depth
     /// layers; None for other scenes (they share `texture` and `depth_layers`).
     pub fn chessboard_for(&self, job: &Job) -> Result<Option<(Rgb, Vec<Layer>)>, StimulusError> {
-        let Some((image, depth, step_d)) = self.chessboard_seen_by(job) else {
+        let Some((board, step_d)) = self.chessboard_seen_by(job) else {
             return Ok(None);
         };
+        let (h, w) = (self.display.height_px, self.display.width_px);
+        let (image, depth) =
+            board.render_at_contrast(h, w, self.display.pitch_arcmin, job.contrast);
         let layers = layers(&depth, step_d).map_err(|source| StimulusError::Render {
             id: job.id.clone(),
             source,
@@ -75,11 +78,12 @@ impl StimulusSpec {
     }
 
     /// The depths of a chessboard job's layers (none for other scenes), as
-    /// [`Self::chessboard_for`] makes them.
+    /// [`Self::chessboard_for`] makes them, from the depth map alone.
     pub fn chessboard_depths(&self, job: &Job) -> Result<Option<Vec<f64>>, StimulusError> {
-        let Some((_, depth, step_d)) = self.chessboard_seen_by(job) else {
+        let Some((board, step_d)) = self.chessboard_seen_by(job) else {
             return Ok(None);
         };
+        let depth = board.depth(self.display.height_px, self.display.width_px);
         layer_depths(&depth, step_d)
             .map(Some)
             .map_err(|source| StimulusError::Render {
@@ -88,8 +92,9 @@ impl StimulusSpec {
             })
     }
 
-    /// A chessboard job's image, depth map and layer step; None for other scenes.
-    fn chessboard_seen_by(&self, job: &Job) -> Option<(Rgb, Plane, f64)> {
+    /// The chessboard as a job sees it (the ball at its focus when it follows focus) and
+    /// its layer step; None for other scenes.
+    fn chessboard_seen_by(&self, job: &Job) -> Option<(Chessboard, f64)> {
         let Scene::Chessboard {
             board,
             layer_step_d,
@@ -97,14 +102,7 @@ impl StimulusSpec {
         else {
             return None;
         };
-        let (h, w) = (self.display.height_px, self.display.width_px);
-        let (image, depth) = board.focused_at(job.focus_d).render_at_contrast(
-            h,
-            w,
-            self.display.pitch_arcmin,
-            job.contrast,
-        );
-        Some((image, depth, *layer_step_d))
+        Some((board.focused_at(job.focus_d), *layer_step_d))
     }
 
     /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
