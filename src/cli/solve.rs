@@ -56,10 +56,10 @@ struct Solved {
 
 impl Solved {
     /// The objective at the display image, and the summary with its two terms.
-    fn objective(&self, psi: f64) -> (f64, String) {
+    fn objective(&self) -> (f64, String) {
         let (data, tv) = self.problem.terms(&self.display, &self.problem.convolver());
         let summary = format!("{}; data term {data:.9}, TV {tv:.9}", self.summary);
-        (data + psi * tv, summary)
+        (data + self.problem.psi * tv, summary)
     }
 }
 
@@ -166,13 +166,12 @@ pub(super) fn run(args: SolveArgs) -> Result<(), CliError> {
         .map(|(plane, filter)| solve_plane(&args, plane, filter))
         .collect::<Result<Vec<_>, _>>()?;
     // The file is written while the objective it reports is computed.
-    let psi = args.solver_params.psi;
     let (written, reports): (_, Vec<(f64, String)>) = rayon::join(
         || {
             let displays: Vec<&Plane> = solved.iter().map(|s| &s.display).collect();
             write_npy_planes(&args.out, &displays, shape)
         },
-        || solved.par_iter().map(|s| s.objective(psi)).collect(),
+        || solved.par_iter().map(Solved::objective).collect(),
     );
     written.map_err(|e| CliError::failed(e.to_string()))?;
     for (i, (_, summary)) in reports.iter().enumerate() {

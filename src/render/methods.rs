@@ -78,8 +78,8 @@ pub fn mirror(delta_d: f64, lca_scale: f64) -> Option<(f64, f64)> {
 }
 
 /// A depth layer's defocus, its depth less the focus, to the nearest 10⁻⁹ D: layers on a
-/// grid of depths give the same difference with different last bits (1.3 − 1.25 and
-/// 0.55 − 0.5 in floating point), and each bit pattern would be its own kernel.
+/// grid of depths give the same difference with different last bits (41·0.05 − 2 and
+/// 11·0.05 − 0.5 in floating point), and each bit pattern would be its own kernel.
 pub fn layer_defocus_d(depth_d: f64, focus_d: f64) -> f64 {
     const PER_D: f64 = 1e9;
     let delta_d = depth_d - focus_d;
