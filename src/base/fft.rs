@@ -25,6 +25,25 @@ use super::simd::Avx;
 
 /// Below this many elements the work is done on one thread.
 const PARALLEL_MIN: usize = 1 << 14;
+
+/// `pieces.for_each_init(init, body)` over `elements` values: split across threads when
+/// there are at least [`PARALLEL_MIN`], else left whole, so a small transform runs on
+/// the calling thread with one `init`.
+fn each_piece<P, S>(
+    elements: usize,
+    pieces: P,
+    init: impl Fn() -> S + Send + Sync,
+    body: impl Fn(&mut S, P::Item) + Send + Sync,
+) where
+    P: IndexedParallelIterator,
+{
+    let whole = if elements >= PARALLEL_MIN {
+        1
+    } else {
+        pieces.len().max(1)
+    };
+    pieces.with_min_len(whole).for_each_init(init, body);
+}
 /// Columns (rows) a filter gathers at once: 16 complex f32 are two cache lines, and a
 /// strip of 1080 such rows (138 KB) stays in L2 through its transforms.
 const STRIP: usize = 16;
@@ -48,11 +67,8 @@ pub fn transpose<T: Copy + Send + Sync>(input: &[T], rows: usize, cols: usize, o
             }
         }
     };
-    if rows * cols >= PARALLEL_MIN {
-        out.par_chunks_mut(BLOCK * rows).enumerate().for_each(body);
-    } else {
-        out.chunks_mut(BLOCK * rows).enumerate().for_each(body);
-    }
+    let blocks = out.par_chunks_mut(BLOCK * rows).enumerate();
+    each_piece(rows * cols, blocks, || (), |(), block| body(block));
 }
 
 /// Complex 2-D FFT of an `h × w` row-major array, in place.
@@ -101,17 +117,12 @@ impl<T: FftNum> Fft2<T> {
 fn batch_fft<T: FftNum>(data: &mut [Complex<T>], len: usize, fft: &Arc<dyn Fft<T>>) {
     let scratch_len = fft.get_inplace_scratch_len();
     let zero = Complex::new(T::zero(), T::zero());
-    if data.len() >= PARALLEL_MIN {
-        data.par_chunks_mut(len).for_each_init(
-            || vec![zero; scratch_len],
-            |scratch, row| fft.process_with_scratch(row, scratch),
-        );
-    } else {
-        let mut scratch = vec![zero; scratch_len];
-        for row in data.chunks_mut(len) {
-            fft.process_with_scratch(row, &mut scratch);
-        }
-    }
+    each_piece(
+        data.len(),
+        data.par_chunks_mut(len),
+        || vec![zero; scratch_len],
+        |scratch, row| fft.process_with_scratch(row, scratch),
+    );
 }
 
 /// Real-to-complex 2-D FFT of an `h × w` image, spectrum in transposed half layout.
@@ -254,17 +265,8 @@ impl<T: FftNum> RealFft2<T> {
         let band = |scratch: &mut RowScratch<T>, (b, out): (usize, &mut [T])| {
             self.inverse_rows(columns_in, b * STRIP, out, scratch);
         };
-        if output.len() >= PARALLEL_MIN {
-            output
-                .par_chunks_mut(STRIP * w)
-                .enumerate()
-                .for_each_init(|| self.row_scratch(), band);
-        } else {
-            let mut scratch = self.row_scratch();
-            for chunk in output.chunks_mut(STRIP * w).enumerate() {
-                band(&mut scratch, chunk);
-            }
-        }
+        let bands = output.par_chunks_mut(STRIP * w).enumerate();
+        each_piece(h * w, bands, || self.row_scratch(), band);
         self.give_rows(columns);
     }
 
@@ -293,17 +295,8 @@ impl<T: FftNum> RealFft2<T> {
                 self.cols_inv.process_with_scratch(column, scratch);
             }
         };
-        if columns.len() >= PARALLEL_MIN {
-            columns
-                .par_chunks_mut(STRIP * h)
-                .enumerate()
-                .for_each_init(|| vec![zero; scratch_len], strip);
-        } else {
-            let mut scratch = vec![zero; scratch_len];
-            for chunk in columns.chunks_mut(STRIP * h).enumerate() {
-                strip(&mut scratch, chunk);
-            }
-        }
+        let strips = columns.par_chunks_mut(STRIP * h).enumerate();
+        each_piece(hw * h, strips, || vec![zero; scratch_len], strip);
     }
 
     /// Scratch for [`RealFft2::inverse_rows`] and [`RealFft2::forward_row`], one per thread.
@@ -347,12 +340,7 @@ impl<T: FftNum> RealFft2<T> {
     /// values); `row` is used as scratch.
     pub fn forward_row(&self, row: &mut [T], out: &mut [Complex<T>], scratch: &mut RowScratch<T>) {
         let scratch = &mut scratch.transform;
-        if let (Some(rows), Some(row), Some(out), Some(scratch)) = (
-            &self.even_rows,
-            as_f32(row),
-            as_f32_complex(out),
-            as_f32_complex(scratch),
-        ) {
+        if let Some((rows, row, out, scratch)) = self.even_rows_f32(row, out, scratch) {
             return rows.forward(row, out, scratch);
         }
         self.r2c
@@ -364,42 +352,27 @@ impl<T: FftNum> RealFft2<T> {
     pub fn rows_forward(&self, image: &[T], rows: &mut [Complex<T>]) {
         let (w, hw) = (self.w, self.half_w());
         assert_eq!(image.len(), self.h * w);
-        let init = || (vec![T::zero(); w], self.row_scratch());
-        let body = |(input, scratch): &mut (Vec<T>, RowScratch<T>),
-                    (src, dst): (&[T], &mut [Complex<T>])| {
-            input.copy_from_slice(src);
-            self.forward_row(input, dst, scratch);
-        };
-        if image.len() >= PARALLEL_MIN {
-            image
-                .par_chunks(w)
-                .zip(rows.par_chunks_mut(hw))
-                .for_each_init(init, body);
-        } else {
-            let mut state = init();
-            for x in image.chunks(w).zip(rows.chunks_mut(hw)) {
-                body(&mut state, x);
-            }
-        }
+        each_piece(
+            image.len(),
+            image.par_chunks(w).zip(rows.par_chunks_mut(hw)),
+            || (vec![T::zero(); w], self.row_scratch()),
+            |(input, scratch), (src, dst)| {
+                input.copy_from_slice(src);
+                self.forward_row(input, dst, scratch);
+            },
+        );
     }
 
     /// The row stage of the inverse transform; `rows` is used as scratch.
     fn rows_inverse(&self, rows: &mut [Complex<T>], image: &mut [T]) {
         let (w, hw) = (self.w, self.half_w());
         assert_eq!(image.len(), self.h * w);
-        let body = |scratch: &mut RowScratch<T>, (src, dst): (&mut [Complex<T>], &mut [T])| {
-            self.inverse_row(src, dst, &mut scratch.transform);
-        };
-        if image.len() >= PARALLEL_MIN {
-            rows.par_chunks_mut(hw)
-                .zip(image.par_chunks_mut(w))
-                .for_each_init(|| self.row_scratch(), body);
-        } else {
-            let mut scratch = self.row_scratch();
-            for x in rows.chunks_mut(hw).zip(image.chunks_mut(w)) {
-                body(&mut scratch, x);
-            }
-        }
+        each_piece(
+            image.len(),
+            rows.par_chunks_mut(hw).zip(image.par_chunks_mut(w)),
+            || self.row_scratch(),
+            |scratch, (src, dst)| self.inverse_row(src, dst, &mut scratch.transform),
+        );
     }
 
     /// One row's inverse real transform; `src` is used as scratch.
@@ -410,25 +383,36 @@ impl<T: FftNum> RealFft2<T> {
         if self.w.is_multiple_of(2) {
             src[self.half_w() - 1].im = T::zero();
         }
-        if let (Some(rows), Some(src), Some(dst), Some(scratch)) = (
-            &self.even_rows,
-            as_f32_complex(src),
-            as_f32(dst),
-            as_f32_complex(scratch),
-        ) {
+        if let Some((rows, src, dst, scratch)) = self.even_rows_f32(src, dst, scratch) {
             return rows.inverse(src, dst, scratch);
         }
         self.c2r
             .process_with_scratch(src, dst, scratch)
             .expect("lengths are planned");
     }
+
+    /// The vectorised row transforms with a row's input, output and scratch as f32, where
+    /// this plan has them (an f32 plan of even width on a CPU with AVX).
+    fn even_rows_f32<'a, A: 'static, B: 'static, F: 'static, G: 'static>(
+        &'a self,
+        input: &'a mut [A],
+        output: &'a mut [B],
+        scratch: &'a mut [Complex<T>],
+    ) -> Option<EvenRowsF32<'a, F, G>> {
+        let rows = self.even_rows.as_ref()?;
+        Some((rows, downcast(input)?, downcast(output)?, downcast(scratch)?))
+    }
 }
 
-/// `values` as f32, where `T` is f32 ([`EvenRows`] exists only for f32 plans).
-fn as_f32<T: 'static>(values: &mut [T]) -> Option<&mut [f32]> {
-    // SAFETY: T is f32 (same type, same layout); the borrow is carried over.
-    (TypeId::of::<T>() == TypeId::of::<f32>())
-        .then(|| unsafe { &mut *(values as *mut [T] as *mut [f32]) })
+/// The vectorised row transforms with a row's input, output and scratch as f32.
+type EvenRowsF32<'a, F, G> = (&'a EvenRows, &'a mut [F], &'a mut [G], &'a mut [Complex<f32>]);
+
+/// `values` as a slice of `F`, where `A` is `F` (a generic plan's f32 paths: [`EvenRows`]
+/// exists only for f32 plans).
+fn downcast<A: 'static, F: 'static>(values: &mut [A]) -> Option<&mut [F]> {
+    // SAFETY: A and F are one type (same layout); the borrow is carried over.
+    (TypeId::of::<A>() == TypeId::of::<F>())
+        .then(|| unsafe { &mut *(values as *mut [A] as *mut [F]) })
 }
 
 /// `values` as complex f32, where `T` is f32 (to read).
@@ -436,13 +420,6 @@ fn as_f32_complex_ref<T: 'static>(values: &[Complex<T>]) -> Option<&[Complex<f32
     // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
     (TypeId::of::<T>() == TypeId::of::<f32>())
         .then(|| unsafe { &*(values as *const [Complex<T>] as *const [Complex<f32>]) })
-}
-
-/// `values` as complex f32, where `T` is f32.
-fn as_f32_complex<T: 'static>(values: &mut [Complex<T>]) -> Option<&mut [Complex<f32>]> {
-    // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
-    (TypeId::of::<T>() == TypeId::of::<f32>())
-        .then(|| unsafe { &mut *(values as *mut [Complex<T>] as *mut [Complex<f32>]) })
 }
 
 /// Per-thread buffers of the row stages run one row or band at a time.
@@ -470,7 +447,7 @@ fn gather_transposed<T: FftNum>(
     assert!(count * n <= dst.len());
     let mut first_left = 0;
     #[cfg(target_arch = "x86_64")]
-    if let (Some(_), Some(src), Some(dst)) = (avx, as_f32_complex_ref(src), as_f32_complex(dst)) {
+    if let (Some(_), Some(src), Some(dst)) = (avx, as_f32_complex_ref(src), downcast(dst)) {
         // SAFETY: the token proves the CPU has AVX, and the bounds were asserted above.
         first_left = unsafe { gather_transposed_avx(src, (stride, offset, count), dst, n) };
     }
