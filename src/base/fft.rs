@@ -400,12 +400,22 @@ impl<T: FftNum> RealFft2<T> {
         scratch: &'a mut [Complex<T>],
     ) -> Option<EvenRowsF32<'a, F, G>> {
         let rows = self.even_rows.as_ref()?;
-        Some((rows, downcast(input)?, downcast(output)?, downcast(scratch)?))
+        Some((
+            rows,
+            downcast(input)?,
+            downcast(output)?,
+            downcast(scratch)?,
+        ))
     }
 }
 
 /// The vectorised row transforms with a row's input, output and scratch as f32.
-type EvenRowsF32<'a, F, G> = (&'a EvenRows, &'a mut [F], &'a mut [G], &'a mut [Complex<f32>]);
+type EvenRowsF32<'a, F, G> = (
+    &'a EvenRows,
+    &'a mut [F],
+    &'a mut [G],
+    &'a mut [Complex<f32>],
+);
 
 /// `values` as a slice of `F`, where `A` is `F` (a generic plan's f32 paths: [`EvenRows`]
 /// exists only for f32 plans).

@@ -17,6 +17,7 @@ use ndarray_npy::{WritableElement, WriteNpyExt};
 use rayon::prelude::*;
 
 use super::atomic_file::{self, Survives};
+use super::file_error::FileError;
 use super::input_file;
 
 /// Largest `.npy` file read (an 8192 × 8192 float64 array).
@@ -25,16 +26,8 @@ const ARRAY_CAP_BYTES: u64 = 512 << 20;
 /// What is wrong with an `.npy` file.
 #[derive(Debug, thiserror::Error)]
 pub enum NpyError {
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("{}: {problem}; write it with numpy.save(path, array.astype('<f8'))", path.display())]
     Format { path: PathBuf, problem: String },
 }
@@ -161,7 +154,7 @@ impl Decode {
     fn at(self, path: &Path) -> NpyError {
         let path = path.to_path_buf();
         match self {
-            Decode::Io(source) => NpyError::Read { path, source },
+            Decode::Io(source) => NpyError::File(FileError::read(&path, source)),
             Decode::Format(problem) => NpyError::Format { path, problem },
         }
     }
@@ -366,10 +359,7 @@ pub fn write_npy_planes<T: Copy + Into<f64> + Sync, P: Borrow<Array2<T>>>(
     planes: &[P],
     shape: NpyShape,
 ) -> Result<(), NpyError> {
-    let error = |source| NpyError::Write {
-        path: path.to_path_buf(),
-        source,
-    };
+    let error = |source| NpyError::File(FileError::write(path, source));
     let planes: Vec<&Array2<T>> = planes.iter().map(Borrow::borrow).collect();
     let first = planes
         .first()
@@ -440,10 +430,7 @@ fn band_rows(row_bytes: usize, h: usize) -> usize {
 
 /// Writes little-endian float64, replacing `path` whole or not at all.
 pub fn write_npy(path: &Path, array: &NpyArray) -> Result<(), NpyError> {
-    let write_error = |source| NpyError::Write {
-        path: path.to_path_buf(),
-        source,
-    };
+    let write_error = |source| NpyError::File(FileError::write(path, source));
     let mut bytes = Vec::with_capacity(128 + array.values.len() * 8);
     let encoded = if array.one_dimensional && array.values.nrows() == 1 {
         array.values.row(0).write_npy(&mut bytes)

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use accom::base::file_error::FileError;
 use accom::extract::ExtractError;
 use accom::extract::calibrate::{calibrate, load_clip};
 use accom::extract::explain::{ReportFrames, explain, write_report};
@@ -44,7 +45,7 @@ pub(super) struct CalibrateArgs {
 
 fn bad(e: ExtractError) -> CliError {
     match e {
-        ExtractError::Write { .. } | ExtractError::NotEnough { .. } => {
+        ExtractError::File(FileError::Write { .. }) | ExtractError::NotEnough { .. } => {
             CliError::failed(e.to_string())
         }
         other => CliError::bad_input(other.to_string()),

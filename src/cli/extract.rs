@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use accom::base::file_error::FileError;
 use accom::extract::ExtractError;
 use accom::extract::calibration::Calibration;
 use accom::extract::explain::{ReportFrames, explain, write_report};
@@ -60,7 +61,7 @@ pub(super) struct ExtractArgs {
 fn bad(e: ExtractError) -> CliError {
     match e {
         ExtractError::Frames(f) => CliError::bad_input(f.to_string()),
-        ExtractError::Write { .. } => CliError::failed(e.to_string()),
+        ExtractError::File(FileError::Write { .. }) => CliError::failed(e.to_string()),
         other => CliError::bad_input(other.to_string()),
     }
 }

@@ -18,6 +18,7 @@ use super::ellipse::{Circle, Ellipse};
 use super::instrument::InstrumentModel;
 use super::overlay_mask::OverlayMask;
 use super::ring::{GhostCentre, GhostRing};
+use crate::base::file_error::FileError;
 
 /// How the calibration's pixel aspect was decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -139,12 +140,8 @@ impl Calibration {
     /// Reads and validates a calibration TOML (at most 16 MiB).
     pub fn load(path: &Path) -> Result<Calibration, ExtractError> {
         // The overlay mask makes a calibration larger than other configuration files.
-        let text = crate::base::input_file::read_text(path, 16 << 20).map_err(|source| {
-            ExtractError::Read {
-                path: path.to_path_buf(),
-                source,
-            }
-        })?;
+        let text = crate::base::input_file::read_text(path, 16 << 20)
+            .map_err(|source| ExtractError::File(FileError::read(path, source)))?;
         Self::parse(path, &text)
     }
 

@@ -8,6 +8,7 @@ use std::path::Path;
 use super::calibration::Calibration;
 use super::truth::TruthRow;
 use super::{ExtractError, Reason};
+use crate::base::file_error::FileError;
 use crate::base::robust::high_median;
 
 /// The measured ring and pupil of one frame, in square pixels, as calibration needs them.
@@ -410,12 +411,8 @@ impl CalibrationFit {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), ExtractError> {
-        crate::base::atomic_file::write(path, self.to_toml().as_bytes()).map_err(|source| {
-            ExtractError::Write {
-                path: path.to_path_buf(),
-                source,
-            }
-        })
+        crate::base::atomic_file::write(path, self.to_toml().as_bytes())
+            .map_err(|source| ExtractError::File(FileError::write(path, source)))
     }
 }
 

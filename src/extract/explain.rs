@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 
 use super::Reason;
 use super::pipeline::FrameRecord;
+use crate::base::file_error::FileError;
 
 /// Frames that passed each stage of the extractor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -241,9 +242,8 @@ pub fn write_report(
     frames: &ReportFrames,
 ) -> Result<std::path::PathBuf, super::ExtractError> {
     use rayon::prelude::*;
-    let write_error = |path: &std::path::Path, e: std::io::Error| super::ExtractError::Write {
-        path: path.to_path_buf(),
-        source: e,
+    let write_error = |path: &std::path::Path, e: std::io::Error| {
+        super::ExtractError::File(FileError::write(path, e))
     };
     let jobs: Vec<(std::path::PathBuf, usize)> = explanation
         .groups
@@ -269,10 +269,10 @@ pub fn write_report(
         };
         let path = folder.join(format!("{frame:06}.png"));
         super::overlay::write_overlay(&path, &image, record, frames.aspect).map_err(|e| {
-            super::ExtractError::Write {
-                path: path.clone(),
-                source: std::io::Error::other(e.to_string()),
-            }
+            super::ExtractError::File(FileError::write(
+                &path,
+                std::io::Error::other(e.to_string()),
+            ))
         })
     })?;
     let mut text = explanation.markdown(title, Some(&dir.display().to_string()), notes);
@@ -280,10 +280,10 @@ pub fn write_report(
     if let (Some(mask), Some(first)) = (frames.overlay, (frames.load)(0)) {
         let path = dir.join("overlay_mask.png");
         super::overlay::write_mask_overlay(&path, &first, mask).map_err(|e| {
-            super::ExtractError::Write {
-                path: path.clone(),
-                source: std::io::Error::other(e.to_string()),
-            }
+            super::ExtractError::File(FileError::write(
+                &path,
+                std::io::Error::other(e.to_string()),
+            ))
         })?;
         text.push_str(&format!(
             "\n## Static overlay mask\n\n{} pixels were ignored as burned-in overlay (magenta in \

@@ -30,6 +30,7 @@ pub mod view;
 
 use std::path::PathBuf;
 
+use crate::base::file_error::FileError;
 use crate::hardware::camera::FrameError;
 
 /// Why a frame is kept or rejected (the `reason` column of FRAMES.csv).
@@ -297,16 +298,8 @@ impl Verdict {
 pub enum ExtractError {
     #[error(transparent)]
     Frames(#[from] FrameError),
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error(transparent)]
     Parse(#[from] crate::base::fields::TomlError),
     #[error(transparent)]

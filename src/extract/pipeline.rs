@@ -16,6 +16,7 @@ use super::pupil::PupilFit;
 use super::quality::{FieldCentres, Position, QualityOptions, TemporalInput, apply};
 use super::view::FrameView;
 use super::{Detail, ExtractError, Reason, RingArc, Verdict, pixel_aspect_for};
+use crate::base::file_error::FileError;
 use crate::hardware::camera::image_dir::ImageDir;
 use crate::hardware::camera::video::VideoFile;
 use crate::hardware::camera::{FrameError, GrayFrame};
@@ -707,8 +708,6 @@ pub fn write_frames_csv(path: &Path, records: &[FrameRecord]) -> Result<(), Extr
 
 /// Writes a file so that readers see the old or the new content, never half of it.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExtractError> {
-    crate::base::atomic_file::write(path, bytes).map_err(|source| ExtractError::Write {
-        path: path.to_path_buf(),
-        source,
-    })
+    crate::base::atomic_file::write(path, bytes)
+        .map_err(|source| ExtractError::File(FileError::write(path, source)))
 }

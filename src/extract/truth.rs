@@ -9,6 +9,7 @@ use serde::Deserialize;
 
 use super::ExtractError;
 use crate::base::fields::FieldError;
+use crate::base::file_error::FileError;
 
 /// One row of TRUTH.csv: known refraction and/or pupil size of a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -68,10 +69,8 @@ pub fn read_truth(
     let invalid = |line: usize, field: &str, problem: String| {
         ExtractError::Invalid(FieldError::at(path, line, field, problem))
     };
-    let file = crate::base::input_file::open(path).map_err(|source| ExtractError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let file = crate::base::input_file::open(path)
+        .map_err(|source| ExtractError::File(FileError::read(path, source)))?;
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(file);

@@ -15,6 +15,7 @@ use super::manifest::{
 use super::scene::Scene;
 use super::spec::{Job, StimulusSpec};
 use super::targets::load_target;
+use crate::base::file_error::FileError;
 use crate::base::hash::sha256_hex;
 use crate::render::layered::Layer;
 use crate::render::methods::{
@@ -77,10 +78,8 @@ pub fn build(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<BuildSummary, StimulusError> {
     let started = Instant::now();
-    std::fs::create_dir_all(out_dir).map_err(|source| StimulusError::Write {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
+    std::fs::create_dir_all(out_dir)
+        .map_err(|source| StimulusError::File(FileError::write(out_dir, source)))?;
     let manifest_path = out_dir.join("manifest.json");
     let old = Manifest::load(&manifest_path)?;
     let mut manifest = Manifest {
@@ -173,10 +172,8 @@ pub fn build(
                 let path = out_dir.join(&file);
                 let [r, g, b] = results.clone().map(|r| r.display);
                 save_png16(&path, &Rgb { planes: [r, g, b] })?;
-                let bytes = std::fs::read(&path).map_err(|source| StimulusError::Read {
-                    path: path.clone(),
-                    source,
-                })?;
+                let bytes = std::fs::read(&path)
+                    .map_err(|source| StimulusError::File(FileError::read(&path, source)))?;
                 let seconds = image_started.elapsed().as_secs_f64();
                 let entry = ManifestImage {
                     id: job.id.clone(),

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use crate::base::fields::{FieldError, TomlError};
+use crate::base::file_error::FileError;
 use crate::hardware::rig::RigError;
 use crate::render::RenderError;
 use crate::render::scene::ImageError;
@@ -13,11 +14,8 @@ pub const ALGORITHM_VERSION: u32 = 4;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StimulusError {
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("stimulus spec {0}")]
     Parse(#[from] TomlError),
     #[error("stimulus spec {0}")]
@@ -30,11 +28,6 @@ pub enum StimulusError {
     Render { id: String, source: RenderError },
     #[error(transparent)]
     Image(#[from] ImageError),
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
     #[error("manifest {} is unreadable ({message}); delete it to rebuild everything", path.display())]
     Manifest { path: PathBuf, message: String },
 }

@@ -9,6 +9,7 @@ use std::path::{Component, Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::error::StimulusError;
+use crate::base::file_error::FileError;
 use crate::optics::method::Method;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -93,10 +94,7 @@ impl Manifest {
                 Ok(Some(manifest))
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(source) => Err(StimulusError::Read {
-                path: path.to_path_buf(),
-                source,
-            }),
+            Err(source) => Err(StimulusError::File(FileError::read(path, source))),
         }
     }
 
@@ -105,10 +103,7 @@ impl Manifest {
         let tmp = path.with_extension("json.partial");
         std::fs::write(&tmp, text)
             .and_then(|()| std::fs::rename(&tmp, path))
-            .map_err(|source| StimulusError::Write {
-                path: path.to_path_buf(),
-                source,
-            })
+            .map_err(|source| StimulusError::File(FileError::write(path, source)))
     }
 }
 

@@ -7,6 +7,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::error::StimulusError;
+use crate::base::file_error::FileError;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -133,10 +134,7 @@ pub(super) fn read_toml<T: serde::de::DeserializeOwned>(
     path: &Path,
 ) -> Result<(String, T), StimulusError> {
     let text = crate::base::input_file::read_text(path, crate::base::input_file::CONFIG_CAP_BYTES)
-        .map_err(|source| StimulusError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        .map_err(|source| StimulusError::File(FileError::read(path, source)))?;
     let raw = crate::base::fields::parse_toml(path, &text)?;
     Ok((text, raw))
 }

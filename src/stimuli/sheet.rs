@@ -9,6 +9,7 @@ use std::path::Path;
 
 use super::error::StimulusError;
 use super::manifest::{Manifest, ManifestImage};
+use crate::base::file_error::FileError;
 use crate::render::scene::{linear_to_srgb8, load_png};
 
 /// Width of one thumbnail, pixels.
@@ -167,14 +168,11 @@ pub fn contact_sheet(set_dir: &Path, out: &Path) -> Result<SheetSummary, Stimulu
             &mut std::io::Cursor::new(&mut bytes),
             image::ImageFormat::Png,
         )
-        .map_err(|e| StimulusError::Write {
-            path: out.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
+        .map_err(|e| {
+            StimulusError::File(FileError::write(out, std::io::Error::other(e.to_string())))
         })?;
-    crate::base::atomic_file::write(out, &bytes).map_err(|source| StimulusError::Write {
-        path: out.to_path_buf(),
-        source,
-    })?;
+    crate::base::atomic_file::write(out, &bytes)
+        .map_err(|source| StimulusError::File(FileError::write(out, source)))?;
     Ok(SheetSummary {
         images: images.len(),
         width_px: width,

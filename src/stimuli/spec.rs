@@ -14,6 +14,7 @@ use super::raw::{RawScene, RawSolver, RawSpec, read_toml};
 use super::scene::{Scene, closed_loop_image_id, depth_image_id, image_id, with_contrast};
 use super::targets::load_targets;
 use crate::base::fields::Fields;
+use crate::base::file_error::FileError;
 use crate::base::hash::sha256_hex;
 use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::optics::method::Method;
@@ -74,10 +75,7 @@ impl StimulusSpec {
         let rig_path = base.join(raw.rig.get_ref());
         let rig_text =
             crate::base::input_file::read(&rig_path, crate::base::input_file::CONFIG_CAP_BYTES)
-                .map_err(|source| StimulusError::Read {
-                    path: rig_path.clone(),
-                    source,
-                })?;
+                .map_err(|source| StimulusError::File(FileError::read(&rig_path, source)))?;
         let rig = Rig::load(&rig_path)?;
         let mut display = rig
             .display
@@ -161,10 +159,7 @@ impl StimulusSpec {
                     &image_path,
                     crate::base::input_file::TABLE_CAP_BYTES,
                 )
-                .map_err(|source| StimulusError::Read {
-                    path: image_path.clone(),
-                    source,
-                })?;
+                .map_err(|source| StimulusError::File(FileError::read(&image_path, source)))?;
                 Scene::Image {
                     path: image_path,
                     sha256: sha256_hex(&bytes),
@@ -184,10 +179,7 @@ impl StimulusSpec {
                         &path,
                         crate::base::input_file::IMAGE_CAP_BYTES,
                     )
-                    .map_err(|source| StimulusError::Read {
-                        path: path.clone(),
-                        source,
-                    })?;
+                    .map_err(|source| StimulusError::File(FileError::read(&path, source)))?;
                     Ok::<_, StimulusError>((path, sha256_hex(&bytes)))
                 };
                 let (path, sha256) = file("scene.image", &raw.scene.image)?;

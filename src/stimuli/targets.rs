@@ -7,6 +7,7 @@ use super::error::StimulusError;
 use super::raw::{RawTargets, read_toml};
 use super::scene::{RetinalTarget, Scene, depth_image_id};
 use crate::base::fields::Fields;
+use crate::base::file_error::FileError;
 use crate::base::hash::sha256_hex;
 use crate::base::npy::read_npy;
 use crate::hardware::rig::DisplaySpec;
@@ -78,10 +79,7 @@ pub(super) fn load_targets(path: &Path, display: &DisplaySpec) -> Result<Scene, 
             files[k] = base.join(file.get_ref());
             let bytes =
                 crate::base::input_file::read(&files[k], crate::base::input_file::IMAGE_CAP_BYTES)
-                    .map_err(|source| StimulusError::Read {
-                        path: files[k].clone(),
-                        source,
-                    })?;
+                    .map_err(|source| StimulusError::File(FileError::read(&files[k], source)))?;
             sha256[k] = sha256_hex(&bytes);
         }
         targets.push(RetinalTarget {
