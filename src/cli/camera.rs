@@ -24,12 +24,8 @@ enum CameraAction {
     /// Record the rig's camera for a while as a session would, then print the frame
     /// rate, the interval statistics, drops and the disk a session would take.
     Test {
-        /// The rig whose [camera] to record from.
-        #[arg(long)]
-        rig: PathBuf,
-        /// How long to record.
-        #[arg(long, default_value_t = 10.0, value_parser = super::within(0.1, 3600.0))]
-        seconds: f64,
+        #[command(flatten)]
+        check: super::DeviceCheck,
         /// Keep the frames here (default: a temporary directory, removed afterwards).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -39,7 +35,7 @@ enum CameraAction {
 pub(super) fn run(args: CameraArgs) -> Result<(), CliError> {
     match args.action {
         CameraAction::List => list(),
-        CameraAction::Test { rig, seconds, out } => test(&rig, seconds, out),
+        CameraAction::Test { check, out } => test(&check.rig, check.seconds, out),
     }
 }
 

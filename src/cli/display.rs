@@ -33,12 +33,8 @@ enum DisplayAction {
     /// every second) and print the frame-interval statistics. Space: next pattern;
     /// Escape: stop.
     Test {
-        /// The rig whose [display] to open.
-        #[arg(long)]
-        rig: PathBuf,
-        /// Seconds per pattern.
-        #[arg(long, default_value_t = 10.0, value_parser = super::within(0.1, 3600.0))]
-        seconds: f64,
+        #[command(flatten)]
+        check: super::DeviceCheck,
         /// Only this pattern: steps or grating.
         #[arg(long)]
         pattern: Option<String>,
@@ -94,22 +90,26 @@ pub(super) fn run(args: DisplayArgs) -> Result<(), CliError> {
             Ok(())
         }
         DisplayAction::Test {
-            rig,
-            seconds,
+            check,
             photodiode: true,
             patch_px,
             slow_every,
             out,
             ..
-        } => photodiode(&rig, seconds, patch_px, slow_every, &out),
+        } => photodiode(&check.rig, check.seconds, patch_px, slow_every, &out),
         DisplayAction::Test {
-            rig,
-            seconds,
+            check,
             pattern,
             steps,
             patch_px,
             ..
-        } => test(&rig, seconds, pattern.as_deref(), steps, patch_px),
+        } => test(
+            &check.rig,
+            check.seconds,
+            pattern.as_deref(),
+            steps,
+            patch_px,
+        ),
         DisplayAction::Lut { rig, levels, out } => lut(&rig, levels, out),
     }
 }

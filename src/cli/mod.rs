@@ -200,6 +200,18 @@ impl From<TvArg> for accom::render::tv::TvKind {
     }
 }
 
+/// What a device check (`accom camera test`, `accom display test`) opens and how long it
+/// runs.
+#[derive(Debug, clap::Args)]
+pub(crate) struct DeviceCheck {
+    /// The rig file whose device to check.
+    #[arg(long)]
+    pub rig: std::path::PathBuf,
+    /// How long the check runs, s (the display's patterns: each pattern).
+    #[arg(long, default_value_t = 10.0, value_parser = within(0.1, 3600.0))]
+    pub seconds: f64,
+}
+
 /// A clap parser for a number in `[lo, hi]`: anything else (NaN included) is refused with
 /// the range, exit code 2, before the command starts.
 pub(crate) fn within(

@@ -17,22 +17,22 @@ use super::CliError;
 #[derive(Debug, Args)]
 pub(super) struct AlertArgs {
     /// Alert when no pupil is found for longer than this, s (default 1; 0.1–600).
-    #[arg(
-        long,
-        value_name = "S",
-        requires = "monitor",
-        value_parser = super::within(AlertRules::RANGE_S.0, AlertRules::RANGE_S.1)
-    )]
+    #[arg(long, value_name = "S", requires = "monitor", value_parser = alert_s)]
     alert_eye_lost_s: Option<f64>,
     /// Alert when the refraction stays outside the calibrated range for longer than this,
     /// s (default 0.5; 0.1–600).
-    #[arg(
-        long,
-        value_name = "S",
-        requires = "monitor",
-        value_parser = super::within(AlertRules::RANGE_S.0, AlertRules::RANGE_S.1)
-    )]
+    #[arg(long, value_name = "S", requires = "monitor", value_parser = alert_s)]
     alert_out_of_range_s: Option<f64>,
+}
+
+/// An alert's delay: within [`AlertRules::RANGE_S`].
+fn alert_s(text: &str) -> Result<f64, String> {
+    super::within(AlertRules::RANGE_S.0, AlertRules::RANGE_S.1)(text)
+}
+
+/// `--live-slowdown`: within [`LiveOptions::SLOWDOWN_RANGE`].
+pub(super) fn slowdown(text: &str) -> Result<f64, String> {
+    super::within(LiveOptions::SLOWDOWN_RANGE.0, LiveOptions::SLOWDOWN_RANGE.1)(text)
 }
 
 impl AlertArgs {

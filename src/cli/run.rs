@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use accom::extract::live::LiveOptions;
 use accom::hardware::sim::Fault;
 use accom::record::session_dir::SessionDir;
 use accom::session::error::SessionError;
@@ -62,12 +61,7 @@ pub(super) struct RunArgs {
     monitor: Option<String>,
     /// Make live extraction this many times slower (1–10000): the overload drill, which
     /// shows that capture and flips never wait for it. Needs --monitor.
-    #[arg(
-        long,
-        value_name = "X",
-        requires = "monitor",
-        value_parser = super::within(LiveOptions::SLOWDOWN_RANGE.0, LiveOptions::SLOWDOWN_RANGE.1)
-    )]
+    #[arg(long, value_name = "X", requires = "monitor", value_parser = super::monitor::slowdown)]
     live_slowdown: Option<f64>,
     /// Keep serving the monitor's page, with the session's final state, after the session
     /// ends, until Ctrl-C (or another termination signal). Needs --monitor.
