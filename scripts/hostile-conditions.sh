@@ -26,38 +26,8 @@ last_kind() { tail -n 1 "$1" | grep -o '"kind":"[a-z_]*"' | cut -d'"' -f4; }
 
 # A tiny lab: a 64×36 stimulus set and four 2.5-s trials.
 cd "$WORK"
-cat > tiny.toml <<EOF
-name = "tiny"
-rig = "$ROOT/hardware/sim-rig.toml"
-pupil_mm = 6.0
-size_px = [64, 36]
-[scene]
-kind = "texture"
-seed = 1
-[solver]
-method = "tikhonov"
-[[group]]
-name = "g"
-methods = ["conventional"]
-deltas_d = [-1.0, 1.0]
-fixation = true
-EOF
-cat > protocol.toml <<EOF
-name = "tiny"
-stimuli = "tiny.toml"
-seed = 3
-fixation_d = 1.5
-trials = 4
-[timing]
-fixation_s = 1.0
-stimulus_s = 1.0
-blank_s = 0.5
-[[condition]]
-name = "real-change"
-kind = "real-change"
-deltas_d = [-1.0, 1.0]
-repeats = 2
-EOF
+cp "$ROOT"/scripts/hostile-lab/{tiny,protocol}.toml .
+sed -i "s|^rig = .*|rig = \"$ROOT/hardware/sim-rig.toml\"|" tiny.toml
 "$ACCOM" -q stimuli build tiny.toml >/dev/null 2>&1 || { echo "stimuli build failed" >&2; exit 1; }
 session_of() { ls -d "$1"/*/ | head -n 1 | sed 's|/$||'; }
 # A complete session to damage copies of.

@@ -59,6 +59,19 @@ contrasts = [1.0, 0.25]
 fixation = true
 "#;
 
+/// The same image as a plane scene 1 D in front of the screen (the flat RGB-D scene's
+/// focus at 1 D): the spec the RGB-D images are compared with.
+fn plane_spec() -> String {
+    RGBD_SPEC
+        .replace("name = \"scene\"", "name = \"plane\"")
+        .replace("kind = \"rgbd\"", "kind = \"image\"")
+        .replace("depth = \"depth.npy\"\n", "")
+        .replace(
+            "focus_d = [1.0]\ncontrasts = [1.0, 0.25]",
+            "deltas_d = [1.0]",
+        )
+}
+
 fn pixels(path: &Path) -> Vec<u16> {
     image::open(path).unwrap().to_rgb16().into_raw()
 }
@@ -92,18 +105,7 @@ fn an_rgbd_scene_builds_the_three_methods_and_a_flat_one_equals_the_plane() {
     assert_eq!(manifest.images["chromablur_at1.00D"].focus_d, Some(1.0));
     assert_eq!(manifest.images["reverse_at1.00D_c0.25"].contrast, 0.25);
     // The same image as a plane 1 D in front of the screen gives the same stimuli.
-    std::fs::write(
-        d.join("stimuli/plane.toml"),
-        RGBD_SPEC
-            .replace("name = \"scene\"", "name = \"plane\"")
-            .replace("kind = \"rgbd\"", "kind = \"image\"")
-            .replace("depth = \"depth.npy\"\n", "")
-            .replace(
-                "focus_d = [1.0]\ncontrasts = [1.0, 0.25]",
-                "deltas_d = [1.0]",
-            ),
-    )
-    .unwrap();
+    std::fs::write(d.join("stimuli/plane.toml"), plane_spec()).unwrap();
     ok(&accom(&["stimuli", "build", "stimuli/plane.toml"], d));
     for (depth_id, plane_id) in [
         ("conventional_at1.00D", "conventional_+1.0D"),
@@ -192,14 +194,7 @@ fn target_retinal_images_from_another_renderer_give_the_same_stimulus_as_the_pla
     let dir = rgbd_lab(|_| 2.0);
     let d = dir.path();
     std::fs::create_dir_all(d.join("stimuli/renders")).unwrap();
-    let plane_spec = RGBD_SPEC
-        .replace("name = \"scene\"", "name = \"plane\"")
-        .replace("kind = \"rgbd\"", "kind = \"image\"")
-        .replace("depth = \"depth.npy\"\n", "")
-        .replace(
-            "focus_d = [1.0]\ncontrasts = [1.0, 0.25]",
-            "deltas_d = [1.0]",
-        );
+    let plane_spec = plane_spec();
     std::fs::write(d.join("stimuli/plane.toml"), &plane_spec).unwrap();
     ok(&accom(&["stimuli", "build", "stimuli/plane.toml"], d));
     // "Another renderer": the natural retinal image of the plane 1 D in front, per primary
