@@ -230,10 +230,9 @@ impl SessionDisplay {
     fn window(
         inputs: &DeviceInputs<'_>,
         plan: &WindowPlan,
-        journal: &Arc<Mutex<Journal>>,
-        clock: &Arc<dyn Clock>,
         observer: ShowObserver,
     ) -> Result<SessionDisplay, SessionError> {
+        let (journal, clock) = (inputs.journal, inputs.clock);
         let WindowPlan {
             display,
             monitor,
@@ -321,8 +320,6 @@ impl SessionDisplay {
     fn window(
         _: &DeviceInputs<'_>,
         _: &WindowPlan,
-        _: &Arc<Mutex<Journal>>,
-        _: &Arc<dyn Clock>,
         _: ShowObserver,
     ) -> Result<SessionDisplay, SessionError> {
         Err(SessionError::Unsupported(
@@ -456,6 +453,9 @@ pub(crate) struct DeviceInputs<'a> {
     /// Run a window whose flips are not frame-locked (journaled), instead of refusing.
     #[cfg_attr(not(feature = "window"), allow(dead_code))]
     pub allow_unsynced: bool,
+    /// The session's journal (device events) and clock.
+    pub journal: &'a Arc<Mutex<Journal>>,
+    pub clock: &'a Arc<dyn Clock>,
 }
 
 /// The lens, display and camera of a session.
@@ -465,8 +465,6 @@ pub(crate) type SessionDevices = (SessionDisplay, Box<dyn FocusLens>, Box<dyn Ca
 pub(crate) fn build(
     plan: &SessionPlan,
     inputs: &DeviceInputs<'_>,
-    journal: &Arc<Mutex<Journal>>,
-    clock: &Arc<dyn Clock>,
 ) -> Result<SessionDevices, SessionError> {
     match &plan.devices {
         DevicePlan::Simulated {
@@ -484,14 +482,12 @@ pub(crate) fn build(
                 fps: plan.fps,
                 compression: plan.compression,
             },
-            journal,
-            clock,
         ),
         DevicePlan::Real {
             port,
             camera,
             window,
-        } => real_devices(inputs, port, camera, window, plan, journal, clock),
+        } => real_devices(inputs, port, camera, window, plan),
     }
 }
 
@@ -539,9 +535,8 @@ fn retinal_images(
 fn simulated_devices(
     inputs: &DeviceInputs<'_>,
     parts: SimulatedParts<'_>,
-    journal: &Arc<Mutex<Journal>>,
-    dyn_clock: &Arc<dyn Clock>,
 ) -> Result<SessionDevices, SessionError> {
+    let (journal, dyn_clock) = (inputs.journal, inputs.clock);
     let rig = inputs.rig;
     let world = Arc::new(Mutex::new(World::default()));
     let subject_params = parts.subject;
@@ -549,13 +544,7 @@ fn simulated_devices(
 
     // Presenter: every image the protocol shows, verified against the manifest.
     let display = match parts.window {
-        Some(window) => SessionDisplay::window(
-            inputs,
-            window,
-            journal,
-            dyn_clock,
-            screen_observer(world.clone()),
-        )?,
+        Some(window) => SessionDisplay::window(inputs, window, screen_observer(world.clone()))?,
         None => SessionDisplay::Headless(
             ObservedPresenter::new(
                 headless_presenter(
@@ -626,9 +615,8 @@ fn real_devices(
     camera: &LiveCamera,
     window: &WindowPlan,
     plan: &SessionPlan,
-    journal: &Arc<Mutex<Journal>>,
-    dyn_clock: &Arc<dyn Clock>,
 ) -> Result<SessionDevices, SessionError> {
+    let (journal, dyn_clock) = (inputs.journal, inputs.clock);
     let rig = inputs.rig;
     let (grabber, device, opened) = open_grabber(camera, plan.fps)?;
     let details = opened
@@ -657,7 +645,7 @@ fn real_devices(
             })
         }),
     )?;
-    let display = SessionDisplay::window(inputs, window, journal, dyn_clock, Box::new(|_, _| {}))?;
+    let display = SessionDisplay::window(inputs, window, Box::new(|_, _| {}))?;
     let driver = open_driver(port, rig, journal, dyn_clock)?;
     let lens = CalibratedLens::new(driver, rig.lens.drive.clone(), rig.chain.clone());
     Ok((display, Box::new(lens), Box::new(capture)))

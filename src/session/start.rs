@@ -656,8 +656,10 @@ fn run_context(
         sim_truth: options.sim_truth,
         allow_unsynced: options.allow_unsynced,
         live: live.clone(),
+        journal: &journal,
+        clock: &dyn_clock,
     };
-    let (mut display, mut lens, mut capture) = devices::build(plan, &inputs, &journal, &dyn_clock)?;
+    let (mut display, mut lens, mut capture) = devices::build(plan, &inputs)?;
     let total = ctx.schedule.len();
     let already = ctx.completed.len();
     let progress = options.progress;
