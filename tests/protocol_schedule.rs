@@ -223,7 +223,7 @@ fn study() -> Protocol {
 fn the_study_schedule_has_every_cell_its_number_of_times() {
     let p = study();
     let rig = sim_rig();
-    let trials = draw(&p, &rig.chain, p.seed).unwrap();
+    let trials = draw(&p, &rig.chain, p.header.seed).unwrap();
     assert_eq!(trials.len(), 252);
     let mut cells: BTreeMap<(String, String), usize> = BTreeMap::new();
     for t in &trials {
@@ -302,7 +302,7 @@ fn the_realized_order_is_pinned_across_releases() {
     // New sessions with the same seed must get the same order on every machine and
     // release; this pins the first trials of the study's order for its seed.
     let p = study();
-    let trials = draw(&p, &sim_rig().chain, p.seed).unwrap();
+    let trials = draw(&p, &sim_rig().chain, p.header.seed).unwrap();
     let first: Vec<String> = trials
         .iter()
         .take(6)
@@ -413,7 +413,7 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
         ]
     );
     // Its stimulus set names every image the protocol shows.
-    let spec = accom::stimuli::StimulusSpec::load(&protocol.stimuli_spec).unwrap();
+    let spec = accom::stimuli::StimulusSpec::load(&protocol.header.stimuli_spec).unwrap();
     let ids: Vec<&str> = spec.jobs.iter().map(|j| j.id.as_str()).collect();
     // 3 methods × 5 distances at full contrast, Conventional at low contrast at each.
     assert_eq!(ids.len(), 20);
@@ -426,7 +426,7 @@ fn the_perceived_depth_protocol_has_every_pairing_order_and_distance_four_times(
     }
     let layers = spec.depth_layers().unwrap().expect("a scene with depth");
     assert!(layers.len() > 50, "{} layers", layers.len());
-    let schedule = draw(&protocol, &sim_rig().chain, protocol.seed).unwrap();
+    let schedule = draw(&protocol, &sim_rig().chain, protocol.header.seed).unwrap();
     assert_eq!(schedule.len(), 120);
     let mut cells = std::collections::BTreeMap::new();
     for t in &schedule {
@@ -556,8 +556,8 @@ fn the_steady_start_study_protocol_runs_the_study_trials_in_the_study_order() {
     let p = study();
     let rig = sim_rig();
     assert_eq!(
-        draw(&steady, &rig.chain, steady.seed).unwrap(),
-        draw(&p, &rig.chain, p.seed).unwrap()
+        draw(&steady, &rig.chain, steady.header.seed).unwrap(),
+        draw(&p, &rig.chain, p.header.seed).unwrap()
     );
     let s = steady.timing.steady.unwrap();
     assert_eq!((s.steady_s, s.tolerance_d, s.timeout_s), (0.5, 0.25, 3.0));

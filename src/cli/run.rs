@@ -173,7 +173,7 @@ pub(super) fn run(args: RunArgs) -> Result<(), CliError> {
         };
         say!(
             "{}: {} trials, about {:.0} s of session time{breaks}; subject {subject}",
-            prepared.protocol.name,
+            prepared.protocol.header.name,
             prepared.schedule.len(),
             plan.session_s
         );

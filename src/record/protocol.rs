@@ -207,16 +207,56 @@ impl Condition {
 /// The image of the fixation plane (also the Real Change stimulus).
 pub const FIXATION_IMAGE: &str = "fixation";
 
-/// A validated protocol.
+/// What every protocol file has, whichever its schema.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Protocol {
+pub struct ProtocolHeader {
     pub name: String,
     pub description: String,
     pub path: PathBuf,
     /// The file's text, stored in the session for provenance and resume.
     pub text: String,
+    /// The stimulus set's spec, from the file's folder.
     pub stimuli_spec: PathBuf,
     pub seed: u64,
+    pub(super) stimuli_line: usize,
+}
+
+impl ProtocolHeader {
+    /// The header from its raw fields, the name and seed checked.
+    pub(super) fn parse(
+        f: &Fields<'_>,
+        name: &Spanned<String>,
+        description: String,
+        stimuli: &Spanned<String>,
+        seed: &Spanned<i64>,
+    ) -> Result<ProtocolHeader, RecordError> {
+        let checked_name = name.get_ref().trim().to_string();
+        check_name(&checked_name).map_err(|problem| f.invalid(name.span(), "name", problem))?;
+        let seed_value = *seed.get_ref();
+        if seed_value < 0 {
+            return Err(f.invalid(
+                seed.span(),
+                "seed",
+                format!("must be 0 or more, got {seed_value}"),
+            ));
+        }
+        let base = f.path().parent().unwrap_or(Path::new("."));
+        Ok(ProtocolHeader {
+            name: checked_name,
+            description,
+            path: f.path().to_path_buf(),
+            text: f.text().to_string(),
+            stimuli_spec: base.join(stimuli.get_ref()),
+            seed: seed_value as u64,
+            stimuli_line: f.line(stimuli.span()),
+        })
+    }
+}
+
+/// A validated protocol.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Protocol {
+    pub header: ProtocolHeader,
     pub fixation_d: f64,
     pub timing: Timing,
     pub order: Order,
@@ -227,7 +267,6 @@ pub struct Protocol {
     pub comparison: Option<Comparison>,
     pub trials: usize,
     pub(super) fixation_line: usize,
-    pub(super) stimuli_line: usize,
 }
 
 pub(super) type Fields<'a> = crate::base::fields::Fields<'a, RecordError>;
@@ -235,8 +274,6 @@ pub(super) type Fields<'a> = crate::base::fields::Fields<'a, RecordError>;
 /// The protocol's own kinds of field (on top of the shared range checks).
 pub(super) trait ProtocolFields {
     fn duration(&self, v: &Spanned<f64>, field: &str) -> Result<f64, RecordError>;
-    fn name(&self, raw: &Spanned<String>) -> Result<String, RecordError>;
-    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, RecordError>;
     fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), RecordError>;
     fn steady(
         &self,
@@ -299,20 +336,6 @@ impl ProtocolFields for Fields<'_> {
         Ok(s)
     }
 
-    fn name(&self, raw: &Spanned<String>) -> Result<String, RecordError> {
-        let name = raw.get_ref().trim().to_string();
-        check_name(&name).map_err(|problem| self.invalid(raw.span(), "name", problem))?;
-        Ok(name)
-    }
-
-    fn seed(&self, raw: &Spanned<i64>) -> Result<u64, RecordError> {
-        let seed = *raw.get_ref();
-        if seed < 0 {
-            return Err(self.invalid(raw.span(), "seed", format!("must be 0 or more, got {seed}")));
-        }
-        Ok(seed as u64)
-    }
-
     fn breaks(&self, raw: &Option<RawBreaks>) -> Result<(Option<usize>, bool), RecordError> {
         Ok(match raw {
             None => (None, false),
@@ -360,8 +383,8 @@ impl Protocol {
             RawProtocolFile::Accommodation(raw) => *raw,
         };
         let f = Fields::new(path, text);
-        let name = f.name(&raw.name)?;
-        let seed = f.seed(&raw.seed)?;
+        let header =
+            ProtocolHeader::parse(&f, &raw.name, raw.description, &raw.stimuli, &raw.seed)?;
         let fixation_d = *raw.fixation_d.get_ref();
         if !(fixation_d.is_finite() && (-10.0..=20.0).contains(&fixation_d)) {
             return Err(f.invalid(
@@ -585,14 +608,8 @@ impl Protocol {
                     .into(),
             ));
         }
-        let base = path.parent().unwrap_or(Path::new("."));
         Ok(Protocol {
-            name,
-            description: raw.description,
-            path: path.to_path_buf(),
-            text: text.to_string(),
-            stimuli_spec: base.join(raw.stimuli.get_ref()),
-            seed,
+            header,
             fixation_d,
             timing,
             order,
@@ -602,21 +619,20 @@ impl Protocol {
             comparison: None,
             trials,
             fixation_line: f.line(raw.fixation_d.span()),
-            stimuli_line: f.line(raw.stimuli.span()),
         })
     }
 
     /// Where `accom stimuli build` puts this protocol's stimulus set.
     pub fn manifest_path(&self) -> Result<PathBuf, RecordError> {
-        let spec = crate::stimuli::StimulusSpec::load(&self.stimuli_spec).map_err(|e| {
+        let spec = crate::stimuli::StimulusSpec::load(&self.header.stimuli_spec).map_err(|e| {
             RecordError::Invalid(FieldError::at(
-                &self.path,
-                self.stimuli_line,
+                &self.header.path,
+                self.header.stimuli_line,
                 "stimuli",
                 e.to_string(),
             ))
         })?;
-        let dir = self.stimuli_spec.parent().unwrap_or(Path::new("."));
+        let dir = self.header.stimuli_spec.parent().unwrap_or(Path::new("."));
         Ok(dir.join(&spec.name).join("manifest.json"))
     }
 
@@ -624,7 +640,7 @@ impl Protocol {
     /// in the manifest.
     pub fn check_against(&self, rig: &Rig, manifest: &Manifest) -> Result<(), RecordError> {
         let invalid = |line: usize, field: &str, problem: String| {
-            RecordError::Invalid(FieldError::at(&self.path, line, field, problem))
+            RecordError::Invalid(FieldError::at(&self.header.path, line, field, problem))
         };
         let unreachable = |line, field: &str, e: Unreachable| {
             invalid(line, field, format!("{e} (rig {})", rig.name))
@@ -640,7 +656,7 @@ impl Protocol {
                     if (display.pitch_arcmin - rendered).abs() > 1e-9 =>
                 {
                     Err(invalid(
-                        self.stimuli_line,
+                        self.header.stimuli_line,
                         "stimuli",
                         format!(
                             "stimulus set {:?} was rendered for pixels of {rendered} arcmin at the \
@@ -649,7 +665,7 @@ impl Protocol {
                             manifest.set,
                             rig.name,
                             display.pitch_arcmin,
-                            self.stimuli_spec.display()
+                            self.header.stimuli_spec.display()
                         ),
                     ))
                 }
@@ -677,7 +693,7 @@ impl Protocol {
                          {}], and run `accom stimuli build {}`",
                         manifest.set,
                         c.low_contrast,
-                        self.stimuli_spec.display()
+                        self.header.stimuli_spec.display()
                     ),
                 ));
             }
@@ -712,13 +728,13 @@ impl Protocol {
                     "needs image {id:?}, which stimulus set {:?} does not have; add it to {} and run \
                      `accom stimuli build {}`",
                     manifest.set,
-                    self.stimuli_spec.display(),
-                    self.stimuli_spec.display()
+                    self.header.stimuli_spec.display(),
+                    self.header.stimuli_spec.display()
                 ),
             )
         };
         if !manifest.images.contains_key(FIXATION_IMAGE) {
-            return Err(missing(FIXATION_IMAGE, self.stimuli_line, "stimuli"));
+            return Err(missing(FIXATION_IMAGE, self.header.stimuli_line, "stimuli"));
         }
         for c in &self.conditions {
             for &delta_d in &c.deltas_d {
@@ -743,7 +759,7 @@ impl Protocol {
                              stimulus set {:?} does not have; give its group an eye_focus grid \
                              that holds this condition's and run `accom stimuli build {}`",
                             manifest.set,
-                            self.stimuli_spec.display()
+                            self.header.stimuli_spec.display()
                         ),
                     ));
                 }

@@ -5,7 +5,9 @@
 use std::path::Path;
 
 use super::RecordError;
-use super::protocol::{Comparison, Fields, Order, PairTiming, Protocol, ProtocolFields, Timing};
+use super::protocol::{
+    Comparison, Fields, Order, PairTiming, Protocol, ProtocolFields, ProtocolHeader, Timing,
+};
 use super::protocol_raw::RawComparisonProtocol;
 use crate::optics::method::Method;
 
@@ -16,8 +18,8 @@ impl Protocol {
         raw: RawComparisonProtocol,
     ) -> Result<Protocol, RecordError> {
         let f = Fields::new(path, text);
-        let name = f.name(&raw.name)?;
-        let seed = f.seed(&raw.seed)?;
+        let header =
+            ProtocolHeader::parse(&f, &raw.name, raw.description, &raw.stimuli, &raw.seed)?;
         let t = &raw.timing;
         let pair = PairTiming {
             ball_s: f.duration(&t.ball_s, "timing.ball_s")?,
@@ -106,14 +108,8 @@ impl Protocol {
                 "a comparison protocol is one shuffled block".into(),
             ));
         }
-        let base = path.parent().unwrap_or(Path::new("."));
         Ok(Protocol {
-            name,
-            description: raw.description,
-            path: path.to_path_buf(),
-            text: text.to_string(),
-            stimuli_spec: base.join(raw.stimuli.get_ref()),
-            seed,
+            header,
             fixation_d: focus[0],
             timing: Timing {
                 fixation_s: pair.ball_s,
@@ -141,7 +137,6 @@ impl Protocol {
             }),
             trials,
             fixation_line: f.line(c.focus_d.span()),
-            stimuli_line: f.line(raw.stimuli.span()),
         })
     }
 }

@@ -244,7 +244,7 @@ impl SessionDisplay {
             width_px: display.width_px,
             height_px: display.height_px,
             refresh_hz: display.refresh_hz,
-            title: format!("accom {}", inputs.protocol.name),
+            title: format!("accom {}", inputs.protocol.header.name),
         };
         let scales: Vec<(String, f64)> = inputs
             .schedule

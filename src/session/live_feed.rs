@@ -58,7 +58,7 @@ pub(crate) fn begin_live(
     };
     m.monitor.begin(MonitorSetup {
         subject: name(dir.root().parent()),
-        protocol: protocol.name.clone(),
+        protocol: protocol.header.name.clone(),
         session: dir.name(),
         trials_total,
         trial_s: protocol.timing.trial_s(),
@@ -114,7 +114,7 @@ pub(crate) fn check_live_needs(protocol: &Protocol, rig: &Rig) -> Result<(), Ses
             "protocol {:?} has {needs}, which follows the eye's live refraction; rig {:?} has \
              no camera calibration to measure it with: run `accom calibrate` and set [camera] \
              calibration in the rig file",
-            protocol.name, rig.name
+            protocol.header.name, rig.name
         )));
     }
     Ok(())

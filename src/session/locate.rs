@@ -44,7 +44,7 @@ fn simulated_rig_with_home(
         };
     }
     let protocol = Protocol::load(protocol_path)?;
-    let spec = StimulusSpec::load(&protocol.stimuli_spec)?;
+    let spec = StimulusSpec::load(&protocol.header.stimuli_spec)?;
     let named = spec.rig_path;
     if is_simulated(&named) {
         return Ok(named);
@@ -57,7 +57,7 @@ fn simulated_rig_with_home(
         looked: vec![named, beside],
         why: format!(
             "the stimulus set {} names a rig that is not simulated",
-            protocol.stimuli_spec.display()
+            protocol.header.stimuli_spec.display()
         ),
     })
 }

@@ -86,7 +86,7 @@ pub fn prepare(
     let manifest_path = protocol.manifest_path()?;
     let manifest = load_manifest(&protocol, &manifest_path)?;
     protocol.check_against(&rig, &manifest)?;
-    let schedule = schedule::draw(&protocol, &rig.chain, seed.unwrap_or(protocol.seed))?;
+    let schedule = schedule::draw(&protocol, &rig.chain, seed.unwrap_or(protocol.header.seed))?;
     Ok(Prepared {
         protocol,
         rig,
@@ -105,7 +105,7 @@ fn load_manifest(protocol: &Protocol, path: &Path) -> Result<Manifest, SessionEr
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
         manifest: path.to_path_buf(),
-        spec: protocol.stimuli_spec.clone(),
+        spec: protocol.header.stimuli_spec.clone(),
     })
 }
 
@@ -179,19 +179,19 @@ pub fn start(
     let plan = SessionPlan::of(&rig)?;
     check_live_needs(&protocol, &rig)?;
     let (stamp, started_utc) = utc_now();
-    let seed = seed.unwrap_or(protocol.seed);
+    let seed = seed.unwrap_or(protocol.header.seed);
     let info = SessionInfo {
         format: crate::record::store::SESSION_FORMAT,
         subject: subject.to_string(),
-        protocol_name: protocol.name.clone(),
+        protocol_name: protocol.header.name.clone(),
         seed,
         clock: clock_name(plan.window()).into(),
         simulated: !plan.real(),
         frames_fps: plan.fps,
         display_pitch_arcmin: rig.display.as_ref().map(|d| d.pitch_arcmin),
-        protocol: StoredFile::read(&protocol.path)?,
+        protocol: StoredFile::read(&protocol.header.path)?,
         rig: rig_file,
-        stimulus_spec: StoredFile::read(&protocol.stimuli_spec)?,
+        stimulus_spec: StoredFile::read(&protocol.header.stimuli_spec)?,
         stimulus_manifest: StoredFile::read(&manifest_path)?,
         runs: vec![RunRecord {
             started_utc,
@@ -211,7 +211,7 @@ pub fn start(
     })?;
     let dir = create_session_dir(
         &parent,
-        &format!("{stamp}_{}", protocol.name),
+        &format!("{stamp}_{}", protocol.header.name),
         &info,
         &schedule::to_csv(&schedule),
     )?;
@@ -221,7 +221,7 @@ pub fn start(
     let start = SessionStart {
         journal_format: JOURNAL_FORMAT,
         subject: subject.to_string(),
-        protocol: protocol.name.clone(),
+        protocol: protocol.header.name.clone(),
         seed,
         trials: schedule.len(),
         simulated: !plan.real(),
