@@ -17,6 +17,8 @@
 //! are tested through it (`live/tests.rs`).
 
 use std::collections::{BTreeMap, VecDeque};
+
+use super::recent::Recent;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use serde::Serialize;
@@ -147,32 +149,31 @@ struct LatestFrame {
     aspect: f64,
 }
 
+/// Trials whose frames are still being placed.
 const KEPT_TRIALS: usize = 4;
-const KEPT_PHASES: usize = 64;
-const KEPT_LATENCIES: usize = 1024;
-const KEPT_ALERTS: usize = 50;
-const KEPT_SUMMARIES: usize = 1000;
-/// Readings a closed loop has not yet taken (8 s at 30 frames/s).
-const KEPT_READINGS: usize = 256;
 
 struct State {
     setup: MonitorSetup,
     status: RunStatus,
     counts: LiveCounts,
-    /// Phase onsets as shown: (visible_ns, trial, phase).
-    phases: VecDeque<(u64, usize, String)>,
+    /// Phase onsets as shown: (visible_ns, trial, phase), the last 64.
+    phases: Recent<(u64, usize, String)>,
     trials: BTreeMap<usize, TrialLive>,
     last_baseline_d: Option<f64>,
     trace: VecDeque<FrameSample>,
     latest: Option<LatestFrame>,
     valid: u64,
     rejected: BTreeMap<&'static str, u64>,
-    latencies_ms: VecDeque<f64>,
+    /// Measuring latencies of the last 1024 frames.
+    latencies_ms: Recent<f64>,
     watch: AlertWatch,
     active: BTreeMap<&'static str, Alert>,
-    alert_log: VecDeque<AlertEntry>,
-    summaries: VecDeque<TrialSummary>,
-    readings: VecDeque<LoopReading>,
+    /// The last 50 alerts raised or cleared.
+    alert_log: Recent<AlertEntry>,
+    /// The last 1000 trials' summaries.
+    summaries: Recent<TrialSummary>,
+    /// Readings a closed loop has not yet taken (the last 256: 8 s at 30 frames/s).
+    readings: Recent<LoopReading>,
     journal: Vec<JournalEvent>,
     ring: EventRing,
     ended: bool,
@@ -268,10 +269,7 @@ impl Monitor {
                 {
                     live.onset_ns = Some(visible_ns);
                 }
-                s.phases.push_back((visible_ns, trial, phase));
-                while s.phases.len() > KEPT_PHASES {
-                    s.phases.pop_front();
-                }
+                s.phases.push((visible_ns, trial, phase));
             }
             JournalEvent::TrialEnd(end) => s.summarise(end.trial),
             JournalEvent::CameraStalled { last_frame_ns } => {
@@ -317,10 +315,7 @@ impl Monitor {
     pub fn measured(&self, m: LiveMeasure) {
         let mut s = self.lock();
         let sample = s.place(&m);
-        s.latencies_ms.push_back(m.latency.as_secs_f64() * 1e3);
-        if s.latencies_ms.len() > KEPT_LATENCIES {
-            s.latencies_ms.pop_front();
-        }
+        s.latencies_ms.push(m.latency.as_secs_f64() * 1e3);
         if sample.valid {
             s.valid += 1;
         } else {
@@ -334,7 +329,7 @@ impl Monitor {
         if let Ok(data) = serde_json::to_value(&sample) {
             s.ring.push("frame", &data);
         }
-        s.readings.push_back(LoopReading {
+        s.readings.push(LoopReading {
             sequence: sample.sequence,
             capture_ns: m.frame.t_ns,
             ready_ns: m.frame.t_ns.saturating_add(m.latency.as_nanos() as u64),
@@ -342,9 +337,6 @@ impl Monitor {
             accommodation_d: sample.accommodation_d.filter(|_| sample.valid),
             reason: sample.reason,
         });
-        if s.readings.len() > KEPT_READINGS {
-            s.readings.pop_front();
-        }
         let keep_from = sample.t_s - s.setup.trace_s;
         s.trace.push_back(sample);
         while s.trace.front().is_some_and(|f| f.t_s < keep_from) {
@@ -526,18 +518,18 @@ impl State {
             setup,
             status: RunStatus::default(),
             counts: LiveCounts::default(),
-            phases: VecDeque::new(),
+            phases: Recent::new(64),
             trials: BTreeMap::new(),
             last_baseline_d: None,
             trace: VecDeque::new(),
             latest: None,
             valid: 0,
             rejected: BTreeMap::new(),
-            latencies_ms: VecDeque::new(),
+            latencies_ms: Recent::new(1024),
             active: BTreeMap::new(),
-            alert_log: VecDeque::new(),
-            summaries: VecDeque::new(),
-            readings: VecDeque::new(),
+            alert_log: Recent::new(50),
+            summaries: Recent::new(1000),
+            readings: Recent::new(256),
             journal: Vec::new(),
             ring,
             ended: false,
@@ -640,10 +632,7 @@ impl State {
             stimulus_demand_d: live.stimulus_demand_d,
         };
         self.journal.push(JournalEvent::LiveTrial(summary.clone()));
-        self.summaries.push_back(summary);
-        while self.summaries.len() > KEPT_SUMMARIES {
-            self.summaries.pop_front();
-        }
+        self.summaries.push(summary);
     }
 
     /// Records an alert starting or ending: the page, the terminal, the journal.
@@ -687,10 +676,7 @@ impl State {
         });
         let data = json!({ "alert": entry.kind, "raised": entry.raised, "at_s": entry.at_s, "message": entry.message });
         self.ring.push("alert", &data);
-        self.alert_log.push_back(entry);
-        while self.alert_log.len() > KEPT_ALERTS {
-            self.alert_log.pop_front();
-        }
+        self.alert_log.push(entry);
     }
 }
 

@@ -1,6 +1,6 @@
 //! The experimenter's live view of a session: the status line (`status`), what the live
 //! extractor measured put on the session's timeline (`live`: phase, demand, accommodation,
-//! per-trial summaries), the alerts raised from it (`alerts`), the stream of events a page
+//! per-trial summaries, kept in bounded histories: `recent`), the alerts raised from it (`alerts`), the stream of events a page
 //! follows (`stream`), and, with the `monitor` feature, the web server (`server`) and its
 //! page, and the limits that keep its clients from hurting the session (`guard`).
 //!
@@ -14,6 +14,7 @@ pub mod alerts;
 #[cfg(feature = "monitor")]
 pub mod guard;
 pub mod live;
+mod recent;
 #[cfg(feature = "monitor")]
 pub mod server;
 pub mod status;
