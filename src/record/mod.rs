@@ -19,6 +19,7 @@ pub mod journal;
 pub mod lock;
 pub mod protocol;
 mod protocol_comparison;
+pub mod protocol_header;
 mod protocol_raw;
 pub mod schedule;
 pub mod session_dir;

@@ -5,9 +5,8 @@
 use std::path::Path;
 
 use super::RecordError;
-use super::protocol::{
-    Comparison, Fields, Order, PairTiming, Protocol, ProtocolFields, ProtocolHeader, Timing,
-};
+use super::protocol::{Comparison, Fields, Order, PairTiming, Protocol, ProtocolFields, Timing};
+use super::protocol_header::ProtocolHeader;
 use super::protocol_raw::RawComparisonProtocol;
 use crate::optics::method::Method;
 

@@ -303,7 +303,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, RecordError> {
                 .ok_or_else(|| bad(line, field, format!("unknown method {other:?}"))),
         };
         for (field, name) in [("condition", &r.condition), ("stimulus", &r.stimulus)] {
-            super::protocol::check_name(name).map_err(|p| bad(line, field, p))?;
+            super::protocol_header::check_name(name).map_err(|p| bad(line, field, p))?;
         }
         let comparison = match r.second_method.as_deref() {
             Some(second) if !second.is_empty() => Some(Shown {

@@ -119,7 +119,7 @@ impl SessionInfo {
             ("subject", &info.subject),
             ("protocol_name", &info.protocol_name),
         ] {
-            super::protocol::check_name(name).map_err(|problem| RecordError::Parse {
+            super::protocol_header::check_name(name).map_err(|problem| RecordError::Parse {
                 path: path.clone(),
                 line: None,
                 message: format!("`{field}`: {problem}"),
