@@ -20,7 +20,7 @@ use rustfft::num_complex::Complex;
 use super::RenderError;
 use super::d_update::Update;
 use super::defaults::{DEFAULT_ITERATIONS, DEFAULT_RELAXATION, DEFAULT_TOLERANCE};
-use super::objective::Problem;
+use super::objective::{CertificateWork, Problem};
 use super::plane::{Plane, clipped, row_major, row_major_mut};
 
 use super::splits::{Frame, PassKind, Spectrum, State};
@@ -169,7 +169,9 @@ pub fn admm(
     let mut best_lower = f64::NEG_INFINITY;
     let mut cg_tolerance = CG_LOOSEST;
     // The display the latest check certified (the output: checks run on the last iteration).
-    let mut checked_display = None;
+    let mut checked_display: Option<(Plane, f64)> = None;
+    // The certificate's planes and the TV dual, made at the first certificate.
+    let mut certifying = None;
     let mut stalled_short = false;
     let mut last_gap = f64::INFINITY;
     let (mut best_gap, mut best_gap_iteration) = (f64::INFINITY, 0);
@@ -224,17 +226,29 @@ pub fn admm(
             history.push(problem.objective(&clipped(&x), &conv));
         }
         if checking && (iteration % GAP_EVERY == 0 || iteration == options.max_iterations) {
-            let (mut yx, mut yy) = state.tv_duals();
-            yx.iter_mut().chain(yy.iter_mut()).for_each(|u| *u *= rho);
-            let mut candidate = clipped(&x);
-            let mut certificate = problem.certificate(&candidate, &conv, &yx, &yy);
+            let (work, (yx, yy)) = certifying.get_or_insert_with(|| {
+                let plane = || vec![0.0f32; h * w];
+                (CertificateWork::new(&conv), (plane(), plane()))
+            });
+            // The TV dual ρ·u₁.
+            state.tv_duals_into(rho, yx, yy);
+            let duals = (&yx[..], &yy[..]);
+            // The last candidate's plane, written over (it is replaced below in any case).
+            let mut candidate = match checked_display.take() {
+                Some((mut kept, _)) => {
+                    kept.zip_mut_with(&x, |c, v| *c = v.clamp(0.0, 1.0));
+                    kept
+                }
+                None => clipped(&x),
+            };
+            let mut certificate = problem.certificate(&candidate, &conv, duals, work);
             // Only where rounding could show: ψ·(an ulp step at every pixel) against the
             // tolerance's share of the objective.
             if problem.psi * (h * w) as f64 * 2.0 * f64::from(f32::EPSILON)
                 > 0.1 * options.tolerance * certificate.objective
             {
                 let flat = flatten_plateaus(&x, (&state.z1x, &state.z1y), shape);
-                let flat_certificate = problem.certificate(&flat, &conv, &yx, &yy);
+                let flat_certificate = problem.certificate(&flat, &conv, duals, work);
                 if flat_certificate.objective < certificate.objective {
                     (candidate, certificate) = (flat, flat_certificate);
                 }

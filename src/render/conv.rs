@@ -1,7 +1,6 @@
 //! True convolution `(k ∗ D)[i] = Σ_m k[c+m]·D[i−m]` (docs/design.md §7), with circular or
 //! replicate boundaries: a direct reference and an FFT fast path, tested against each other.
 
-use std::borrow::Cow;
 use std::ops::Range;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 
@@ -81,35 +80,12 @@ impl Convolver {
         &self.otf
     }
 
-    /// The image on the FFT grid: itself (circular, not copied) or replicate-padded.
-    fn expand<'a>(&self, plane: &'a Plane) -> Cow<'a, [f32]> {
-        match self.boundary {
-            Boundary::Circular => row_major(plane),
-            Boundary::Replicate => {
-                replicate_pad(plane, self.big_h, self.big_w, self.top, self.left).into()
-            }
-        }
-    }
-
     /// Each image row's pixels and the part of the grid they sit on.
     fn image_rows(&self) -> impl Iterator<Item = (Range<usize>, Range<usize>)> + '_ {
         (0..self.h).map(|r| {
             let at = (r + self.top) * self.big_w + self.left;
             (r * self.w..(r + 1) * self.w, at..at + self.w)
         })
-    }
-
-    /// The image's part of the grid, scaled: in place when the grid is the image.
-    fn crop(&self, mut big: Vec<f32>, scale: f32) -> Plane {
-        if (self.big_h, self.big_w) == (self.h, self.w) {
-            big.iter_mut().for_each(|v| *v *= scale);
-            return from_row_major(self.h, self.w, big);
-        }
-        let mut data = Vec::with_capacity(self.h * self.w);
-        for (_, on_grid) in self.image_rows() {
-            data.extend(big[on_grid].iter().map(|v| v * scale));
-        }
-        from_row_major(self.h, self.w, data)
     }
 
     /// The transpose of padding, scaled: every grid value summed into the image pixel it
@@ -151,40 +127,81 @@ impl Convolver {
         });
     }
 
-    fn filter_big(&self, big: &[f32], conjugate: bool) -> Vec<f32> {
-        let mut out = vec![0.0; big.len()];
-        self.filter_into(big, &mut out, conjugate);
-        out
-    }
-
     fn scale(&self) -> f32 {
         1.0 / (self.big_h * self.big_w) as f32
     }
 
     /// `k ∗ D`.
     pub fn apply(&self, plane: &Plane) -> Plane {
-        let out = self.filter_big(&self.expand(plane), false);
-        self.crop(out, self.scale())
+        let mut out = vec![0.0; self.h * self.w];
+        self.apply_into(&row_major(plane), &mut self.one_use_scratch(), &mut out);
+        from_row_major(self.h, self.w, out)
     }
 
     /// The adjoint of [`Convolver::apply`] (correlation, then the transpose of padding).
     pub fn adjoint(&self, plane: &Plane) -> Plane {
-        match self.boundary {
-            Boundary::Circular => {
-                let out = self.filter_big(&row_major(plane), true);
-                self.crop(out, self.scale())
-            }
+        let mut out = vec![0.0; self.h * self.w];
+        self.adjoint_into(&row_major(plane), &mut self.one_use_scratch(), &mut out);
+        from_row_major(self.h, self.w, out)
+    }
+
+    /// Scratch for one [`Convolver::apply_into`] or [`Convolver::adjoint_into`]: on a
+    /// circular grid, which is the image itself, the input plane goes unused.
+    fn one_use_scratch(&self) -> GridScratch {
+        let len = self.big_h * self.big_w;
+        GridScratch {
+            input: match self.boundary {
+                Boundary::Circular => Vec::new(),
+                Boundary::Replicate => vec![0.0; len],
+            },
+            output: vec![0.0; len],
+            image: Vec::new(),
+        }
+    }
+
+    /// [`Convolver::apply`] of the row-major image `x` into `out`, value for value, in
+    /// `scratch` instead of fresh planes.
+    pub fn apply_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
+        let GridScratch { input, output, .. } = scratch;
+        let grid_input: &[f32] = match self.boundary {
+            Boundary::Circular => x,
             Boundary::Replicate => {
-                let pixels = row_major(plane);
-                let mut big = vec![0.0; self.big_h * self.big_w];
-                for (in_image, on_grid) in self.image_rows() {
-                    big[on_grid].copy_from_slice(&pixels[in_image]);
-                }
-                let out = self.filter_big(&big, true);
-                let mut acc = vec![0.0f32; self.h * self.w];
-                self.fold(&out, self.scale(), &mut acc);
-                from_row_major(self.h, self.w, acc)
+                replicate_pad_into(x, self.w, self.big_w, self.top, self.left, input);
+                input
             }
+        };
+        self.filter_into(grid_input, output, false);
+        let scale = self.scale();
+        for (in_image, on_grid) in self.image_rows() {
+            out[in_image]
+                .iter_mut()
+                .zip(&output[on_grid])
+                .for_each(|(o, v)| *o = v * scale);
+        }
+    }
+
+    /// [`Convolver::adjoint`] of the row-major image `x` into `out`, value for value, in
+    /// `scratch` instead of fresh planes.
+    pub fn adjoint_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
+        let GridScratch { input, output, .. } = scratch;
+        let grid_input: &[f32] = match self.boundary {
+            Boundary::Circular => x,
+            Boundary::Replicate => {
+                input.fill(0.0);
+                for (in_image, on_grid) in self.image_rows() {
+                    input[on_grid].copy_from_slice(&x[in_image]);
+                }
+                input
+            }
+        };
+        self.filter_into(grid_input, output, true);
+        let scale = self.scale();
+        match self.boundary {
+            Boundary::Circular => out
+                .iter_mut()
+                .zip(output.iter())
+                .for_each(|(o, v)| *o = v * scale),
+            Boundary::Replicate => self.fold(output, scale, out),
         }
     }
 
@@ -194,6 +211,7 @@ impl Convolver {
         GridScratch {
             input: vec![0.0; len],
             output: vec![0.0; len],
+            image: vec![0.0; self.h * self.w],
         }
     }
 
@@ -201,38 +219,18 @@ impl Convolver {
     /// [`Convolver::apply`] value for value, in `scratch` instead of fresh planes: an
     /// iterative solver applies it every step.
     pub fn normal_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
-        let GridScratch { input, output } = scratch;
-        let scale = self.scale();
-        match self.boundary {
-            Boundary::Circular => input.copy_from_slice(x),
-            Boundary::Replicate => {
-                replicate_pad_into(x, self.w, self.big_w, self.top, self.left, input)
-            }
-        }
-        self.filter_into(input, output, false);
-        // Cropped to the image and scaled, then put back on a grid of zeros.
-        input.fill(0.0);
-        for (_, on_grid) in self.image_rows() {
-            input[on_grid.clone()]
-                .iter_mut()
-                .zip(&output[on_grid])
-                .for_each(|(i, o)| *i = o * scale);
-        }
-        self.filter_into(input, output, true);
-        match self.boundary {
-            Boundary::Circular => out
-                .iter_mut()
-                .zip(output.iter())
-                .for_each(|(o, v)| *o = v * scale),
-            Boundary::Replicate => self.fold(output, scale, out),
-        }
+        let mut blurred = std::mem::take(&mut scratch.image);
+        self.apply_into(x, scratch, &mut blurred);
+        self.adjoint_into(&blurred, scratch, out);
+        scratch.image = blurred;
     }
 }
 
-/// Planes on a [`Convolver`]'s FFT grid, kept between calls.
+/// Planes on a [`Convolver`]'s FFT grid and one of the image's size, kept between calls.
 pub struct GridScratch {
     input: Vec<f32>,
     output: Vec<f32>,
+    image: Vec<f32>,
 }
 
 /// The FFT grid for an `h × w` image: itself (circular), or padded by the kernel's reach

@@ -3,10 +3,12 @@
 use rayon::prelude::*;
 
 use super::RenderError;
-use super::conv::{Boundary, Convolver};
+use super::conv::{Boundary, Convolver, GridScratch};
 use super::plane::row_major;
 use super::plane::{Filter, Plane, first_non_finite};
-use super::tv::{TvKind, gradient, gradient_adjoint, sum_in_lanes, total_variation};
+use super::tv::{
+    Shape, TvKind, adjoint_of_rows, gradient_row, row_above, sum_in_lanes, total_variation,
+};
 
 /// One channel's problem.
 #[derive(Debug, Clone)]
@@ -85,56 +87,112 @@ impl Problem {
     /// a TV dual `(px, py)` (projected onto the ψ-ball here). By convexity of the data term
     /// and `ψ·TV(D) ≥ ⟨∇D, y⟩`, `f(d) − f* ≤ [ψ·TV(d) − ⟨y, ∇d⟩] + Σᵢ (vᵢ > 0 ? vᵢ·dᵢ :
     /// |vᵢ|·(1 − dᵢ))` with `v = 2Kᵀ(Kd − I) + ∇ᵀy`; every term is non-negative, so the
-    /// sum carries no cancellation. `d` must lie in the box.
-    pub fn certificate(&self, d: &Plane, conv: &Convolver, px: &[f32], py: &[f32]) -> Certificate {
+    /// sum carries no cancellation. `d` must lie in the box. Works in `work`'s planes
+    /// (made by [`CertificateWork::new`] for this problem's convolver).
+    pub fn certificate(
+        &self,
+        d: &Plane,
+        conv: &Convolver,
+        (px, py): (&[f32], &[f32]),
+        work: &mut CertificateWork,
+    ) -> Certificate {
         let (h, w) = d.dim();
         let psi = self.psi as f32;
-        let (yx, yy): (Vec<f32>, Vec<f32>) = px
-            .par_iter()
-            .zip(py)
-            .map(|(&x, &y)| match self.tv {
-                TvKind::Anisotropic => (x.clamp(-psi, psi), y.clamp(-psi, psi)),
-                TvKind::Isotropic => {
-                    let m = (x * x + y * y).sqrt();
-                    let s = if m > psi { psi / m } else { 1.0 };
-                    (x * s, y * s)
+        let CertificateWork {
+            yx,
+            yy,
+            residual,
+            grad_data,
+            grid,
+        } = work;
+        let kind = self.tv;
+        yx.par_iter_mut()
+            .zip(yy.par_iter_mut())
+            .zip(px.par_iter().zip(py))
+            .for_each(|((yx, yy), (&x, &y))| {
+                (*yx, *yy) = match kind {
+                    TvKind::Anisotropic => (x.clamp(-psi, psi), y.clamp(-psi, psi)),
+                    TvKind::Isotropic => {
+                        let m = (x * x + y * y).sqrt();
+                        let s = if m > psi { psi / m } else { 1.0 };
+                        (x * s, y * s)
+                    }
                 }
-            })
-            .unzip();
-        let mut residual = conv.apply(d);
-        residual -= &self.target;
-        let data: f64 = row_major(&residual)
-            .par_iter()
-            .map(|r| f64::from(*r).powi(2))
-            .sum();
-        let grad_data = conv.adjoint(&residual);
-        let gty = gradient_adjoint(&yx, &yy, h, w, self.boundary);
-        let (dx, dy) = gradient(d, self.boundary);
-        // TV(d) and ⟨y, ∇d⟩.
-        let (tv, inner) = (0..h * w)
+            });
+        let pixels = row_major(d);
+        conv.apply_into(&pixels, grid, residual);
+        residual
+            .par_iter_mut()
+            .zip(row_major(&self.target).par_iter())
+            .for_each(|(r, t)| *r -= t);
+        let data: f64 = residual.par_iter().map(|r| f64::from(*r).powi(2)).sum();
+        conv.adjoint_into(residual, grid, grad_data);
+        // Row by row: ∇d and ∇ᵀy in scratch rows, then TV(d), ⟨y, ∇d⟩ and the box term.
+        let shape = Shape::new(h, w, self.boundary);
+        let (yx, yy, grad_data) = (&yx[..], &yy[..], &grad_data[..]);
+        let (tv, inner, box_gap) = (0..h)
             .into_par_iter()
-            .map(|i| {
-                let (gx, gy) = (f64::from(dx[i]), f64::from(dy[i]));
-                let magnitude = match self.tv {
-                    TvKind::Anisotropic => gx.abs() + gy.abs(),
-                    TvKind::Isotropic => (gx * gx + gy * gy).sqrt(),
-                };
-                (magnitude, f64::from(yx[i]) * gx + f64::from(yy[i]) * gy)
-            })
-            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-        let box_gap: f64 = row_major(&grad_data)
-            .par_iter()
-            .zip(row_major(&gty).par_iter())
-            .zip(row_major(d).par_iter())
-            .map(|((g, t), x)| {
-                let v = 2.0 * f64::from(*g) + f64::from(*t);
-                let x = f64::from(*x);
-                if v > 0.0 { v * x } else { -v * (1.0 - x) }
-            })
-            .sum();
+            .map_init(
+                || {
+                    [
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                        vec![0.0f32; w],
+                    ]
+                },
+                |[gx, gy, gty, zero], r| {
+                    gradient_row(gx, gy, &pixels, shape, r);
+                    let row = r * w..(r + 1) * w;
+                    let (yxr, yyr) = (&yx[row.clone()], &yy[row.clone()]);
+                    let up = row_above(r, shape).map(|a| &yy[a * w..(a + 1) * w]);
+                    adjoint_of_rows(gty, shape, r, (yxr, yyr, zero), up);
+                    let (gd, x) = (&grad_data[row.clone()], &pixels[row]);
+                    let (mut tv, mut inner, mut box_gap) = (0.0, 0.0, 0.0);
+                    for c in 0..w {
+                        let (gx, gy) = (f64::from(gx[c]), f64::from(gy[c]));
+                        tv += match kind {
+                            TvKind::Anisotropic => gx.abs() + gy.abs(),
+                            TvKind::Isotropic => (gx * gx + gy * gy).sqrt(),
+                        };
+                        inner += f64::from(yxr[c]) * gx + f64::from(yyr[c]) * gy;
+                        let v = 2.0 * f64::from(gd[c]) + f64::from(gty[c]);
+                        let x = f64::from(x[c]);
+                        box_gap += if v > 0.0 { v * x } else { -v * (1.0 - x) };
+                    }
+                    (tv, inner, box_gap)
+                },
+            )
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold((0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
         Certificate {
             objective: data + self.psi * tv,
             gap: (self.psi * tv - inner).max(0.0) + box_gap,
+        }
+    }
+}
+
+/// The planes [`Problem::certificate`] works in, kept between the certificates of one
+/// solve: planes made fresh each time cost their page faults and the kernel's zeroing
+/// (a fifth of an ADMM command's time when they were).
+pub struct CertificateWork {
+    yx: Vec<f32>,
+    yy: Vec<f32>,
+    residual: Vec<f32>,
+    grad_data: Vec<f32>,
+    grid: GridScratch,
+}
+
+impl CertificateWork {
+    pub fn new(conv: &Convolver) -> CertificateWork {
+        let plane = || vec![0.0f32; conv.h * conv.w];
+        CertificateWork {
+            yx: plane(),
+            yy: plane(),
+            residual: plane(),
+            grad_data: plane(),
+            grid: conv.grid_scratch(),
         }
     }
 }

@@ -4,7 +4,7 @@ use super::RenderError;
 use super::admm::{AdmmOptions, admm};
 use super::conv::{Boundary, convolve_direct};
 use super::hard_cases::{asymmetric, hard_cases, texture, way_to_optimum};
-use super::objective::Problem;
+use super::objective::{CertificateWork, Problem};
 use super::plane::clipped;
 use super::plane::{Filter, Plane, rms_diff};
 use super::reference::reference_optimum;
@@ -392,7 +392,12 @@ fn the_certificate_bounds_the_distance_at_every_stage_and_closes_at_the_optimum(
     // A certificate with no dual information at all is still an upper bound.
     let zero = vec![0.0f32; p.target.len()];
     let start = clipped(&p.target);
-    let cert = p.certificate(&start, &conv, &zero, &zero);
+    let cert = p.certificate(
+        &start,
+        &conv,
+        (&zero, &zero),
+        &mut CertificateWork::new(&conv),
+    );
     assert!(cert.gap >= cert.objective - optimum - 1e-9);
     assert!(reference.gap() <= 1e-8 * optimum);
 }
@@ -432,5 +437,80 @@ fn an_unreachable_tolerance_ends_as_a_stall_not_as_converged() {
             assert!(e.to_string().contains("more than a grey level"), "{e}");
         }
         other => panic!("{other:?}"),
+    }
+}
+
+/// The certificate, computed row by row in kept planes, against its formula evaluated
+/// plainly on whole planes in f64: the dual projected pixel by pixel, the gradient and
+/// its adjoint as whole planes, `Kᵀ` from the convolver's adjoint (checked against
+/// `⟨Kx, y⟩ = ⟨x, Kᵀy⟩` in `conv`'s tests). A dual partly outside the ψ-ball makes the
+/// projection matter; a second call in the same planes must give the same bits.
+#[test]
+fn the_certificate_is_its_formula_evaluated_plainly() {
+    use super::objective::CertificateWork;
+    use super::tv::{gradient, gradient_adjoint};
+    let (h, w) = (13, 17);
+    for boundary in [Boundary::Circular, Boundary::Replicate] {
+        for tv in [TvKind::Anisotropic, TvKind::Isotropic] {
+            let psi = 0.05;
+            let p = problem(
+                blurred_target(h, w, boundary),
+                asymmetric(),
+                boundary,
+                tv,
+                psi,
+            );
+            let conv = p.convolver();
+            let d = clipped(&texture(h, w, 5).mapv(|v| 1.4 * v - 0.2));
+            let dual = |seed| -> Vec<f32> {
+                texture(h, w, seed)
+                    .iter()
+                    .map(|v| (v - 0.5) * 0.4)
+                    .collect()
+            };
+            let (px, py) = (dual(6), dual(7));
+            let mut work = CertificateWork::new(&conv);
+            let fast = p.certificate(&d, &conv, (&px, &py), &mut work);
+            assert_eq!(fast, p.certificate(&d, &conv, (&px, &py), &mut work));
+
+            let (mut yx, mut yy) = (px.clone(), py.clone());
+            for (x, y) in yx.iter_mut().zip(yy.iter_mut()) {
+                let psi = psi as f32;
+                match tv {
+                    TvKind::Anisotropic => (*x, *y) = (x.clamp(-psi, psi), y.clamp(-psi, psi)),
+                    TvKind::Isotropic => {
+                        let m = (*x * *x + *y * *y).sqrt();
+                        if m > psi {
+                            (*x, *y) = (*x * psi / m, *y * psi / m);
+                        }
+                    }
+                }
+            }
+            let residual = conv.apply(&d) - &p.target;
+            let data: f64 = residual.iter().map(|r| f64::from(*r).powi(2)).sum();
+            let grad_data = conv.adjoint(&residual);
+            let gty = gradient_adjoint(&yx, &yy, h, w, boundary);
+            let (dx, dy) = gradient(&d, boundary);
+            let (mut tv_sum, mut inner, mut box_gap) = (0.0, 0.0, 0.0);
+            for (i, x) in d.iter().enumerate() {
+                let (gx, gy) = (f64::from(dx[i]), f64::from(dy[i]));
+                tv_sum += match tv {
+                    TvKind::Anisotropic => gx.abs() + gy.abs(),
+                    TvKind::Isotropic => gx.hypot(gy),
+                };
+                inner += f64::from(yx[i]) * gx + f64::from(yy[i]) * gy;
+                let (r, c) = (i / w, i % w);
+                let v = 2.0 * f64::from(grad_data[[r, c]]) + f64::from(gty[[r, c]]);
+                let x = f64::from(*x);
+                box_gap += if v > 0.0 { v * x } else { -v * (1.0 - x) };
+            }
+            let objective = data + psi * tv_sum;
+            let gap = (psi * tv_sum - inner).max(0.0) + box_gap;
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1e-3);
+            assert!(
+                close(fast.objective, objective) && close(fast.gap, gap),
+                "{boundary:?} {tv:?}: {fast:?} against objective {objective}, gap {gap}"
+            );
+        }
     }
 }

@@ -215,12 +215,23 @@ impl State {
     }
 
     /// The scaled TV duals `u₁ = w₁ − (1 − α)·z₁`, valid after a pass that kept z.
+    #[cfg(test)]
     pub(super) fn tv_duals(&self) -> (Vec<f32>, Vec<f32>) {
+        let mut duals = (vec![0.0; self.w1x.len()], vec![0.0; self.w1y.len()]);
+        self.tv_duals_into(1.0, &mut duals.0, &mut duals.1);
+        duals
+    }
+
+    /// `scale·u₁` into `yx`, `yy` (see [`State::tv_duals`]).
+    pub(super) fn tv_duals_into(&self, scale: f32, yx: &mut [f32], yy: &mut [f32]) {
         let beta = 1.0 - self.alpha;
-        let dual = |w: &[f32], z: &[f32]| -> Vec<f32> {
-            w.par_iter().zip(z).map(|(w, z)| w - beta * z).collect()
+        let dual = |out: &mut [f32], w: &[f32], z: &[f32]| {
+            out.par_iter_mut()
+                .zip(w.par_iter().zip(z))
+                .for_each(|(o, (w, z))| *o = (w - beta * z) * scale);
         };
-        (dual(&self.w1x, &self.z1x), dual(&self.w1y, &self.z1y))
+        dual(yx, &self.w1x, &self.z1x);
+        dual(yy, &self.w1y, &self.z1y);
     }
 
     fn par_bands(&mut self, len: usize) -> impl IndexedParallelIterator<Item = Rows<'_>> {
