@@ -26,6 +26,10 @@ use super::simd::Avx;
 /// Below this many elements the work is done on one thread.
 const PARALLEL_MIN: usize = 1 << 14;
 
+/// Columns (rows) a filter gathers at once: 16 complex f32 are two cache lines, and a
+/// strip of 1080 such rows (138 KB) stays in L2 through its transforms.
+const STRIP: usize = 16;
+
 /// `pieces.for_each_init(init, body)` over `elements` values: split across threads when
 /// there are at least [`PARALLEL_MIN`], else left whole, so a small transform runs on
 /// the calling thread with one `init`.
@@ -44,9 +48,6 @@ fn each_piece<P, S>(
     };
     pieces.with_min_len(whole).for_each_init(init, body);
 }
-/// Columns (rows) a filter gathers at once: 16 complex f32 are two cache lines, and a
-/// strip of 1080 such rows (138 KB) stays in L2 through its transforms.
-const STRIP: usize = 16;
 
 /// Blocked transpose of a `rows × cols` row-major matrix into `out` (`cols × rows`).
 pub fn transpose<T: Copy + Send + Sync>(input: &[T], rows: usize, cols: usize, out: &mut [T]) {
@@ -425,11 +426,11 @@ fn downcast<A: 'static, F: 'static>(values: &mut [A]) -> Option<&mut [F]> {
         .then(|| unsafe { &mut *(values as *mut [A] as *mut [F]) })
 }
 
-/// `values` as complex f32, where `T` is f32 (to read).
-fn as_f32_complex_ref<T: 'static>(values: &[Complex<T>]) -> Option<&[Complex<f32>]> {
-    // SAFETY: T is f32, so Complex<T> is Complex<f32>; the borrow is carried over.
-    (TypeId::of::<T>() == TypeId::of::<f32>())
-        .then(|| unsafe { &*(values as *const [Complex<T>] as *const [Complex<f32>]) })
+/// [`downcast`], to read.
+fn downcast_ref<A: 'static, F: 'static>(values: &[A]) -> Option<&[F]> {
+    // SAFETY: A and F are one type (same layout); the borrow is carried over.
+    (TypeId::of::<A>() == TypeId::of::<F>())
+        .then(|| unsafe { &*(values as *const [A] as *const [F]) })
 }
 
 /// Per-thread buffers of the row stages run one row or band at a time.
@@ -457,7 +458,7 @@ fn gather_transposed<T: FftNum>(
     assert!(count * n <= dst.len());
     let mut first_left = 0;
     #[cfg(target_arch = "x86_64")]
-    if let (Some(_), Some(src), Some(dst)) = (avx, as_f32_complex_ref(src), downcast(dst)) {
+    if let (Some(_), Some(src), Some(dst)) = (avx, downcast_ref(src), downcast(dst)) {
         // SAFETY: the token proves the CPU has AVX, and the bounds were asserted above.
         first_left = unsafe { gather_transposed_avx(src, (stride, offset, count), dst, n) };
     }

@@ -134,84 +134,75 @@ impl Convolver {
     /// `k ∗ D`.
     pub fn apply(&self, plane: &Plane) -> Plane {
         let mut out = vec![0.0; self.h * self.w];
-        self.apply_into(&row_major(plane), &mut self.one_use_scratch(), &mut out);
+        self.apply_into(&row_major(plane), &mut self.grid_scratch(), &mut out);
         from_row_major(self.h, self.w, out)
     }
 
     /// The adjoint of [`Convolver::apply`] (correlation, then the transpose of padding).
     pub fn adjoint(&self, plane: &Plane) -> Plane {
         let mut out = vec![0.0; self.h * self.w];
-        self.adjoint_into(&row_major(plane), &mut self.one_use_scratch(), &mut out);
+        self.adjoint_into(&row_major(plane), &mut self.grid_scratch(), &mut out);
         from_row_major(self.h, self.w, out)
-    }
-
-    /// Scratch for one [`Convolver::apply_into`] or [`Convolver::adjoint_into`]: on a
-    /// circular grid, which is the image itself, the input plane goes unused.
-    fn one_use_scratch(&self) -> GridScratch {
-        let len = self.big_h * self.big_w;
-        GridScratch {
-            input: match self.boundary {
-                Boundary::Circular => Vec::new(),
-                Boundary::Replicate => vec![0.0; len],
-            },
-            output: vec![0.0; len],
-            image: Vec::new(),
-        }
     }
 
     /// [`Convolver::apply`] of the row-major image `x` into `out`, value for value, in
     /// `scratch` instead of fresh planes.
     pub fn apply_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
-        let GridScratch { input, output, .. } = scratch;
-        let grid_input: &[f32] = match self.boundary {
-            Boundary::Circular => x,
-            Boundary::Replicate => {
-                replicate_pad_into(x, self.w, self.big_w, self.top, self.left, input);
-                input
-            }
-        };
-        self.filter_into(grid_input, output, false);
         let scale = self.scale();
-        for (in_image, on_grid) in self.image_rows() {
-            out[in_image]
-                .iter_mut()
-                .zip(&output[on_grid])
-                .for_each(|(o, v)| *o = v * scale);
+        match self.boundary {
+            // The grid is the image: filtered straight into `out`.
+            Boundary::Circular => {
+                self.filter_into(x, out, false);
+                out.iter_mut().for_each(|v| *v *= scale);
+            }
+            Boundary::Replicate => {
+                let GridScratch { input, output, .. } = scratch;
+                replicate_pad_into(x, self.w, self.big_w, self.top, self.left, input);
+                self.filter_into(input, output, false);
+                for (in_image, on_grid) in self.image_rows() {
+                    out[in_image]
+                        .iter_mut()
+                        .zip(&output[on_grid])
+                        .for_each(|(o, v)| *o = v * scale);
+                }
+            }
         }
     }
 
     /// [`Convolver::adjoint`] of the row-major image `x` into `out`, value for value, in
     /// `scratch` instead of fresh planes.
     pub fn adjoint_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
-        let GridScratch { input, output, .. } = scratch;
-        let grid_input: &[f32] = match self.boundary {
-            Boundary::Circular => x,
+        let scale = self.scale();
+        match self.boundary {
+            Boundary::Circular => {
+                self.filter_into(x, out, true);
+                out.iter_mut().for_each(|v| *v *= scale);
+            }
             Boundary::Replicate => {
+                let GridScratch { input, output, .. } = scratch;
                 input.fill(0.0);
                 for (in_image, on_grid) in self.image_rows() {
                     input[on_grid].copy_from_slice(&x[in_image]);
                 }
-                input
+                self.filter_into(input, output, true);
+                self.fold(output, scale, out);
             }
-        };
-        self.filter_into(grid_input, output, true);
-        let scale = self.scale();
-        match self.boundary {
-            Boundary::Circular => out
-                .iter_mut()
-                .zip(output.iter())
-                .for_each(|(o, v)| *o = v * scale),
-            Boundary::Replicate => self.fold(output, scale, out),
         }
     }
 
-    /// Two planes on the FFT grid for [`Convolver::normal_into`].
+    /// Scratch for [`Convolver::apply_into`], [`Convolver::adjoint_into`] and
+    /// [`Convolver::normal_into`]: two planes on the FFT grid where it is padded (a
+    /// circular grid is the image, filtered in place), and the image's plane
+    /// `normal_into` passes between its halves, sized at its first use.
     pub fn grid_scratch(&self) -> GridScratch {
-        let len = self.big_h * self.big_w;
+        let len = match self.boundary {
+            Boundary::Circular => 0,
+            Boundary::Replicate => self.big_h * self.big_w,
+        };
         GridScratch {
             input: vec![0.0; len],
             output: vec![0.0; len],
-            image: vec![0.0; self.h * self.w],
+            image: Vec::new(),
         }
     }
 
@@ -220,13 +211,15 @@ impl Convolver {
     /// iterative solver applies it every step.
     pub fn normal_into(&self, x: &[f32], scratch: &mut GridScratch, out: &mut [f32]) {
         let mut blurred = std::mem::take(&mut scratch.image);
+        blurred.resize(self.h * self.w, 0.0);
         self.apply_into(x, scratch, &mut blurred);
         self.adjoint_into(&blurred, scratch, out);
         scratch.image = blurred;
     }
 }
 
-/// Planes on a [`Convolver`]'s FFT grid and one of the image's size, kept between calls.
+/// Planes on a [`Convolver`]'s FFT grid and one of the image's size, kept between calls
+/// (see [`Convolver::grid_scratch`]).
 pub struct GridScratch {
     input: Vec<f32>,
     output: Vec<f32>,

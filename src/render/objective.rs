@@ -125,12 +125,12 @@ impl Problem {
             .par_iter_mut()
             .zip(row_major(&self.target).par_iter())
             .for_each(|(r, t)| *r -= t);
-        let data: f64 = residual.par_iter().map(|r| f64::from(*r).powi(2)).sum();
         conv.adjoint_into(residual, grid, grad_data);
-        // Row by row: ∇d and ∇ᵀy in scratch rows, then TV(d), ⟨y, ∇d⟩ and the box term.
+        // Row by row: ∇d and ∇ᵀy in scratch rows, then the data term, TV(d), ⟨y, ∇d⟩ and
+        // the box term, the rows' sums added in row order (fixed whatever the threads do).
         let shape = Shape::new(h, w, self.boundary);
-        let (yx, yy, grad_data) = (&yx[..], &yy[..], &grad_data[..]);
-        let (tv, inner, box_gap) = (0..h)
+        let (yx, yy, residual, grad_data) = (&yx[..], &yy[..], &residual[..], &grad_data[..]);
+        let (data, tv, inner, box_gap) = (0..h)
             .into_par_iter()
             .map_init(
                 || {
@@ -147,9 +147,14 @@ impl Problem {
                     let (yxr, yyr) = (&yx[row.clone()], &yy[row.clone()]);
                     let up = row_above(r, shape).map(|a| &yy[a * w..(a + 1) * w]);
                     adjoint_of_rows(gty, shape, r, (yxr, yyr, zero), up);
-                    let (gd, x) = (&grad_data[row.clone()], &pixels[row]);
-                    let (mut tv, mut inner, mut box_gap) = (0.0, 0.0, 0.0);
+                    let (res, gd, x) = (
+                        &residual[row.clone()],
+                        &grad_data[row.clone()],
+                        &pixels[row],
+                    );
+                    let (mut data, mut tv, mut inner, mut box_gap) = (0.0, 0.0, 0.0, 0.0);
                     for c in 0..w {
+                        data += f64::from(res[c]).powi(2);
                         let (gx, gy) = (f64::from(gx[c]), f64::from(gy[c]));
                         tv += match kind {
                             TvKind::Anisotropic => gx.abs() + gy.abs(),
@@ -160,12 +165,14 @@ impl Problem {
                         let x = f64::from(x[c]);
                         box_gap += if v > 0.0 { v * x } else { -v * (1.0 - x) };
                     }
-                    (tv, inner, box_gap)
+                    (data, tv, inner, box_gap)
                 },
             )
             .collect::<Vec<_>>()
             .into_iter()
-            .fold((0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+            .fold((0.0, 0.0, 0.0, 0.0), |a, b| {
+                (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3)
+            });
         Certificate {
             objective: data + self.psi * tv,
             gap: (self.psi * tv - inner).max(0.0) + box_gap,

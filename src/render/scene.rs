@@ -264,7 +264,6 @@ impl Chessboard {
         }
     }
 
-    /// The image (linear light, in focus everywhere) and the depth map in dioptres.
     /// Whether pixel (r, c) of an `h × w` image shows the ball (a disc at the centre).
     fn in_ball(&self, h: usize, w: usize, r: usize, c: usize) -> bool {
         let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
@@ -286,6 +285,7 @@ impl Chessboard {
         })
     }
 
+    /// The image (linear light, in focus everywhere) and the depth map in dioptres.
     pub fn render(&self, h: usize, w: usize, pitch_arcmin: f64) -> (Rgb, Plane) {
         self.render_at_contrast(h, w, pitch_arcmin, 1.0)
     }
