@@ -443,3 +443,35 @@ fn a_pitch_measured_at_the_screen_is_seen_through_the_lenses_magnification() {
         );
     }
 }
+
+#[test]
+fn the_simulated_eyes_cues_are_shares_that_sum_to_one() {
+    let rig = shipped("sim-rig.toml");
+    let cues = rig.subject.expect("the sim rig has a subject").cues;
+    assert_eq!(cues, accom::hardware::rig::subject::DEFAULT_CUE_WEIGHTS);
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/hardware/sim-rig.toml"
+    ))
+    .unwrap();
+    let with = |from: &str, to: &str| {
+        assert!(text.contains(from), "{from}");
+        Rig::parse(Path::new("hardware/sim-rig.toml"), &text.replace(from, to))
+            .unwrap_err()
+            .to_string()
+    };
+    let e = with("blur = 0.15", "blur = 0.5");
+    assert!(e.contains("subject.cues") && e.contains("sum to 1"), "{e}");
+    let e = with("blur = 0.15", "blur = -0.15");
+    assert!(
+        e.contains("subject.cues.blur") && e.contains("0 to 1"),
+        "{e}"
+    );
+    let e = with("[0.2126, 0.7152, 0.0722]", "[0.5, 0.7152, 0.0722]");
+    assert!(e.contains("subject.cues.luminance"), "{e}");
+    let e = with("blur = 0.15", "blurr = 0.15");
+    assert!(
+        e.contains("blurr") && e.contains("sim-rig.toml, line "),
+        "{e}"
+    );
+}

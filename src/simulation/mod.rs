@@ -1,5 +1,5 @@
 //! The simulated rig's world beyond its devices: the subject whose eye responds to the
-//! images (`subject`, what its retina sees in `retina`), the eye's motion as the
+//! images (`subject`, what its retina sees in `retina`, how it reads that in `observer`), the eye's motion as the
 //! autorefractor films it (`eye_clip`), the family of instruments and subjects that stands
 //! for labs we have not seen (`family`), and extraction scored against them (`evaluate`).
 //! It sits above `render` and `extract` because it drives both: it films what the subject
@@ -8,5 +8,8 @@
 pub mod evaluate;
 pub mod eye_clip;
 pub mod family;
+pub mod observer;
+#[cfg(test)]
+mod observer_tests;
 pub mod retina;
 pub mod subject;

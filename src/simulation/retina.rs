@@ -1,29 +1,36 @@
 //! What the simulated observer sees of an image: its contrast on the retina per display
-//! primary, through the eye's chromatic aberration, pupil and current focus, and the colour
-//! signal that tells the eye which way to focus.
+//! primary, through the eye's chromatic aberration, pupil and current focus, and the
+//! signals its cues to focus read from it (`observer` turns them into a focus error).
 //!
 //! An image is reduced once, when a session starts, to its power spectrum per primary in
 //! radial frequency bands (1/8 octave, 0.25–27 cycles/degree at the display's pitch), as
-//! contrast² relative to that primary's mean. The retinal contrast of a band at a focus
-//! state is then that power times the squared MTF of the eye (`optics::mtf`: pillbox ×
-//! diffraction) at the primary's own defocus, `d = (screen demand − accommodation) +
-//! LCA(λ)` (Thibos et al. 1992, `optics::lca`; accommodation is referred to 580 nm, where
-//! the LCA is zero).
+//! contrast² relative to that primary's mean, and the primary's mean. The retinal contrast
+//! of a band at a focus state is then that power times the squared MTF of the eye
+//! (`optics::mtf`: pillbox × diffraction) at the primary's own defocus, `d = (screen
+//! demand − accommodation) + LCA(λ)` (Thibos et al. 1992, `optics::lca`; accommodation is
+//! referred to 580 nm, where the LCA is zero). The primaries' images are taken as in phase
+//! on the screen (the same scene in each): a band's luminance amplitude is their signed
+//! amplitudes weighted by their shares of the image's luminance.
 //!
-//! The colour signal follows the idea of Fincham (1951) and Kruger et al. (1993, Vision
-//! Res. 33:1397): with the eye's LCA, short wavelengths focus in front of long ones, so
-//! which of the two retinal images is sharper says on which side of the retina the image
-//! lies — an odd-error cue that blur alone does not give. Here the short image is the
-//! blue primary's (S cones) and the long image the mean of red and green (L and M cones);
-//! in each band the signal is half the log ratio of short to long contrast², clamped at
-//! ±1.5 (a band near an MTF zero says little), and the bands are averaged weighted by a
-//! log-Gaussian sensitivity centred on 3 cycles/degree with a one-octave σ (accommodation
-//! is driven best by middle spatial frequencies, about 3–5 c/deg: Owens 1980, Vision Res.
-//! 20:159; the exact centre is assumed) times the band's geometric-mean contrast. The log
-//! ratio makes the signal independent of blur that is the same in every primary: an
-//! image blurred without colour (Defocus Only) has its null where a sharp one has it.
-//! Positive: the short image is sharper, the image lies behind the retina, accommodate
-//! more.
+//! Three signals (Fincham 1951; Kruger et al. 1993, Vision Res. 33:1397; Rucker & Kruger
+//! 2004, Vision Res. 44:2931, who found both chromatic and luminance pathways drive
+//! accommodation):
+//! - **luminance contrast** (the even-error cue's input): the sensitivity-weighted RMS of
+//!   the luminance amplitude; blur lowers it whichever side of the retina the image lies;
+//! - **S against L+M**: with the eye's LCA short wavelengths focus in front of long ones, so
+//!   which of the blue image and the luminance-weighted red-and-green image is sharper says
+//!   on which side of the retina the image lies (an odd-error cue blur alone does not give);
+//! - **L against M**: the same between the red and the green image (red focuses behind).
+//!
+//! The cone images are approximated by the primaries (S by B, M by G, L by R): each cone
+//! class's mixture of primaries is not modelled. In each band a chromatic signal is half
+//! the log ratio of the two contrast², clamped at ±1.5 (a band near an MTF zero says
+//! little), and the bands are averaged weighted by a log-Gaussian sensitivity centred on
+//! 3 cycles/degree with a one-octave σ (accommodation is driven best by middle spatial
+//! frequencies, about 3–5 c/deg: Owens 1980, Vision Res. 20:159; the exact centre is
+//! assumed) times the band's geometric-mean contrast. The log ratio makes a chromatic
+//! signal independent of blur that is the same in every primary. Positive: the shorter
+//! image is sharper, the image lies behind the retina, accommodate more.
 
 use ndarray::Array2;
 use rustfft::num_complex::Complex;
@@ -86,16 +93,59 @@ pub struct RetinalImage {
     primary_nm: [f64; 3],
     /// The eye's refractive error at each primary relative to 580 nm, D.
     primary_lca_d: [f64; 3],
+    /// Each primary's mean linear level (0 for a black primary).
+    mean: [f64; 3],
+}
+
+/// One chromatic comparison's signal.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Comparison {
+    /// Sensitivity-weighted mean of the bands' half log ratio of the shorter to the longer
+    /// wavelength's contrast² (positive: accommodate more).
+    pub signal: f64,
+    /// Its usable contrast: the root of the summed weights (sensitivity × geometric-mean
+    /// contrast²); 0 when either image has none.
+    pub contrast: f64,
 }
 
 /// What the retina gets of an image at one focus state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RetinalSignal {
-    /// Sensitivity-weighted mean of the bands' half log ratio of short- to
-    /// long-wavelength contrast² (positive: accommodate more).
-    pub colour: f64,
-    /// Sensitivity-weighted RMS contrast on the retina, mean of the primaries.
+    /// Sensitivity-weighted RMS luminance contrast on the retina.
     pub contrast: f64,
+    /// The blue image against the luminance-weighted red and green.
+    pub s_vs_lm: Comparison,
+    /// The green image against the red.
+    pub l_vs_m: Comparison,
+}
+
+/// Accumulates one chromatic comparison over the bands.
+#[derive(Default)]
+struct ComparisonSum {
+    weighted: f64,
+    weights: f64,
+}
+
+impl ComparisonSum {
+    fn add(&mut self, sensitivity: f64, shorter2: f64, longer2: f64) {
+        let weight = sensitivity * (shorter2 * longer2).sqrt();
+        if weight > 0.0 {
+            let ratio = 0.5 * (shorter2 / longer2).ln();
+            self.weighted += weight * ratio.clamp(-BAND_SIGNAL_CLAMP, BAND_SIGNAL_CLAMP);
+            self.weights += weight;
+        }
+    }
+
+    fn comparison(&self) -> Comparison {
+        Comparison {
+            signal: if self.weights > 0.0 {
+                self.weighted / self.weights
+            } else {
+                0.0
+            },
+            contrast: self.weights.sqrt(),
+        }
+    }
 }
 
 /// What made an image unusable for the observer.
@@ -140,6 +190,7 @@ impl RetinalImage {
         let half_w = fft.half_w();
         let cpd_per_cycle_per_px = 60.0 / pitch_arcmin;
         let mut power = vec![[0.0f64; 3]; n_bins];
+        let mut means = [0.0f64; 3];
         let mut spectrum = vec![Complex::new(0.0f32, 0.0); fft.spectrum_len()];
         for (c, plane) in planes.iter().enumerate() {
             let pixels: Vec<f32> = plane.iter().copied().collect();
@@ -147,6 +198,7 @@ impl RetinalImage {
             if mean <= 1e-9 {
                 continue; // a black primary carries no contrast
             }
+            means[c] = mean;
             fft.forward(&pixels, &mut spectrum);
             // Parseval: Σ|F|²/(h·w)² over the full spectrum is the variance; the half
             // spectrum counts its conjugate columns twice.
@@ -177,6 +229,7 @@ impl RetinalImage {
             bands,
             primary_nm,
             primary_lca_d,
+            mean: means,
         })
     }
 
@@ -193,7 +246,17 @@ impl RetinalImage {
                 .collect(),
             primary_nm,
             primary_lca_d: primary_lca_d(primary_nm)?,
+            mean: [1.0; 3],
         })
+    }
+
+    /// The same image seen through a lens that scales the eye's LCA by `scale` (0: an
+    /// achromatizing lens, −1: LCA reversed, 2: doubled), as in Kruger et al. 1993.
+    pub fn with_lca_scale(mut self, scale: f64) -> RetinalImage {
+        for lca in &mut self.primary_lca_d {
+            *lca *= scale;
+        }
+        self
     }
 
     /// The primaries' mean wavelengths this image was reduced for.
@@ -202,152 +265,75 @@ impl RetinalImage {
     }
 
     /// The retinal signal with the screen `focus_error_d` dioptres nearer than the eye's
-    /// focus (screen demand − accommodation) through a `pupil_mm` pupil.
-    pub fn signal(&self, focus_error_d: f64, pupil_mm: f64) -> RetinalSignal {
-        let (mut weighted, mut weights, mut contrast2) = (0.0, 0.0, 0.0);
-        for band in &self.bands {
-            let retinal = [0, 1, 2].map(|c| {
-                let mtf = defocus_mtf(
-                    band.f_cpd,
-                    focus_error_d + self.primary_lca_d[c],
-                    pupil_mm,
-                    self.primary_nm[c],
-                );
-                band.power[c] * mtf * mtf
-            });
-            let long = (retinal[0] + retinal[1]) / 2.0;
-            let short = retinal[2];
-            contrast2 += band.sensitivity * (retinal[0] + retinal[1] + retinal[2]) / 3.0;
-            let weight = band.sensitivity * (long * short).sqrt();
-            if weight > 0.0 {
-                let ratio = 0.5 * (short / long).ln();
-                weighted += weight * ratio.clamp(-BAND_SIGNAL_CLAMP, BAND_SIGNAL_CLAMP);
-                weights += weight;
-            }
-        }
-        RetinalSignal {
-            colour: if weights > 0.0 {
-                weighted / weights
+    /// focus (screen demand − accommodation) through a `pupil_mm` pupil, the primaries
+    /// weighted into luminance by `luminance` (their shares of the display's white).
+    pub fn signal(&self, focus_error_d: f64, pupil_mm: f64, luminance: [f64; 3]) -> RetinalSignal {
+        // Each primary's share of this image's luminance, and of its red-and-green part.
+        let level = [0, 1, 2].map(|c| luminance[c] * self.mean[c]);
+        let total: f64 = level.iter().sum();
+        let share = level.map(|l| if total > 0.0 { l / total } else { 0.0 });
+        let long_total = level[0] + level[1];
+        let long_share = [0, 1].map(|c| {
+            if long_total > 0.0 {
+                level[c] / long_total
             } else {
                 0.0
-            },
+            }
+        });
+        let (mut contrast2, mut s_vs_lm, mut l_vs_m) =
+            (0.0, ComparisonSum::default(), ComparisonSum::default());
+        for band in &self.bands {
+            let amplitude = [0, 1, 2].map(|c| {
+                band.power[c].sqrt()
+                    * defocus_mtf(
+                        band.f_cpd,
+                        focus_error_d + self.primary_lca_d[c],
+                        pupil_mm,
+                        self.primary_nm[c],
+                    )
+            });
+            let luminance_amplitude: f64 = (0..3).map(|c| share[c] * amplitude[c]).sum();
+            contrast2 += band.sensitivity * luminance_amplitude * luminance_amplitude;
+            let long = long_share[0] * amplitude[0] + long_share[1] * amplitude[1];
+            let [red2, green2, blue2] = amplitude.map(|a| a * a);
+            s_vs_lm.add(band.sensitivity, blue2, long * long);
+            l_vs_m.add(band.sensitivity, green2, red2);
+        }
+        RetinalSignal {
             contrast: contrast2.sqrt(),
+            s_vs_lm: s_vs_lm.comparison(),
+            l_vs_m: l_vs_m.comparison(),
         }
     }
 
-    /// The focus error at which the colour signal is zero, searched over ±`range_d`
-    /// (None if it keeps one sign): where an eye that nulls the signal settles.
-    pub fn null_focus_error_d(&self, pupil_mm: f64, range_d: f64) -> Option<f64> {
-        let step = 0.01;
-        let n = (2.0 * range_d / step).ceil() as usize;
-        let at = |i: usize| -range_d + i as f64 * step;
-        let mut previous = self.signal(at(0), pupil_mm).colour;
-        // The crossing from negative to positive nearest 0 (the signal rises with the error
-        // through its null; sidelobes can add far crossings).
-        let mut best: Option<f64> = None;
-        for i in 1..=n {
-            let s = self.signal(at(i), pupil_mm).colour;
-            if previous < 0.0 && s >= 0.0 {
-                let e = at(i - 1) + step * (-previous) / (s - previous);
-                if best.is_none_or(|b| e.abs() < b.abs()) {
-                    best = Some(e);
-                }
-            }
-            previous = s;
-        }
-        best
+    /// The focus error at which `signal` of this image is zero, searched over ±`range_d`
+    /// (None if it keeps one sign): where an eye that nulls that signal settles.
+    pub fn null_focus_error_d(
+        &self,
+        range_d: f64,
+        signal: impl Fn(&RetinalImage, f64) -> f64,
+    ) -> Option<f64> {
+        null_of(range_d, |e| signal(self, e))
     }
 }
 
-/// How the observer reads its colour signal as a focus error: the inverse of the signal
-/// against focus error for a sharp natural scene (`RetinalImage::natural`) at a reference
-/// pupil, over the signal's monotonic range around its null. Beyond that range the signal
-/// saturates (about ±0.55, 1 D either side of the null at 5.5 mm), so one look gives at
-/// most that much and a larger error is closed in several. Near the null the signal grows
-/// in proportion to the pupil (blur is pupil × defocus), so a signal at another pupil is
-/// scaled to the reference pupil before it is read.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FocusEstimator {
-    primary_nm: [f64; 3],
-    pupil_mm: f64,
-    /// Focus error of the null (where a sharp scene is best focused for this eye).
-    null_d: f64,
-    /// (signal, focus error − null), signal strictly increasing.
-    table: Vec<(f64, f64)>,
-}
-
-impl FocusEstimator {
-    /// Primaries with no colour null (all alike, or outside the LCA formula's range) give
-    /// an estimator that reads every signal as no error: such an eye gets no sign of focus.
-    pub fn new(primary_nm: [f64; 3], pupil_mm: f64) -> FocusEstimator {
-        let natural = RetinalImage::natural(primary_nm).ok();
-        let null = natural
-            .as_ref()
-            .and_then(|n| n.null_focus_error_d(pupil_mm, 3.0).map(|null| (n, null)));
-        let Some((natural, null_d)) = null else {
-            return FocusEstimator {
-                primary_nm,
-                pupil_mm,
-                null_d: 0.0,
-                table: vec![(0.0, 0.0)],
-            };
-        };
-        let step = 0.02;
-        let signal = |e: f64| natural.signal(null_d + e, pupil_mm).colour;
-        let mut above = vec![(0.0, 0.0)];
-        let mut e = step;
-        while e < 3.0 {
-            let s = signal(e);
-            if s <= above.last().map_or(0.0, |p| p.0) {
-                break;
+/// The crossing of `signal(e)` from negative to positive nearest 0 within ±`range_d` (the
+/// signals rise with the error through their null; sidelobes can add far crossings).
+pub fn null_of(range_d: f64, signal: impl Fn(f64) -> f64) -> Option<f64> {
+    let step = 0.01;
+    let n = (2.0 * range_d / step).ceil() as usize;
+    let at = |i: usize| -range_d + i as f64 * step;
+    let mut previous = signal(at(0));
+    let mut best: Option<f64> = None;
+    for i in 1..=n {
+        let s = signal(at(i));
+        if previous < 0.0 && s >= 0.0 {
+            let e = at(i - 1) + step * (-previous) / (s - previous);
+            if best.is_none_or(|b| e.abs() < b.abs()) {
+                best = Some(e);
             }
-            above.push((s, e));
-            e += step;
         }
-        let mut below = Vec::new();
-        let mut e = -step;
-        while e > -3.0 {
-            let s = signal(e);
-            if s >= below.last().map_or(0.0, |p: &(f64, f64)| p.0) {
-                break;
-            }
-            below.push((s, e));
-            e -= step;
-        }
-        below.reverse();
-        below.extend(above);
-        FocusEstimator {
-            primary_nm,
-            pupil_mm,
-            null_d,
-            table: below,
-        }
+        previous = s;
     }
-
-    /// The primaries it was made for.
-    pub fn primary_nm(&self) -> [f64; 3] {
-        self.primary_nm
-    }
-
-    /// Where a sharp scene's colour signal is zero (focus error, D).
-    pub fn null_d(&self) -> f64 {
-        self.null_d
-    }
-
-    /// The focus error beyond the null that `colour` signals at `pupil_mm` (clamped to the
-    /// table's range).
-    pub fn error_d(&self, colour: f64, pupil_mm: f64) -> f64 {
-        let colour = colour * self.pupil_mm / pupil_mm.max(0.5);
-        let t = &self.table;
-        let (first, last) = (t[0], t[t.len() - 1]);
-        if t.len() == 1 || colour <= first.0 {
-            first.1
-        } else if colour >= last.0 {
-            last.1
-        } else {
-            let i = t.partition_point(|p| p.0 < colour);
-            let (a, b) = (t[i - 1], t[i]);
-            a.1 + (b.1 - a.1) * (colour - a.0) / (b.0 - a.0)
-        }
-    }
+    best
 }

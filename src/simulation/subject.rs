@@ -4,17 +4,17 @@
 //! The subject sees only what the devices did: the screen's distance through the lenses
 //! (the lens power the rig set) and the image on the screen, reduced to its spectrum per
 //! primary (`retina`). It never reads the schedule, a method or a label. Every 10 ms it
-//! senses, through its latency, the colour signal of the retinal image at the focus it
-//! had then (`retina::RetinalImage::signal`: is the short- or the long-wavelength image
-//! sharper?), reads it as a focus error the way the signal of a sharp natural scene would
-//! mean (`retina::FocusEstimator`), infers the screen's demand as accommodation plus that
-//! error and heads for `tonic + gain·w·(demand − tonic)` with a first-order
-//! time constant, where `w = c/(c + threshold)` weighs the signal by the retinal contrast
-//! c: a uniform field (c = 0) or one blurred beyond use releases accommodation toward the
-//! tonic level with `blank_tau_s`. The image's sign of focus comes only from the colours
-//! of the retinal image, so a Defocus Only image (blur the same in every primary) leaves
-//! the eye where a sharp image would, ChromaBlur moves it, and Reverse ChromaBlur moves
-//! it the wrong way — results of the optics, not of weights.
+//! senses, through its latency, the retinal image at the focus it had then and reads it
+//! with its three cues (`observer`: blur by hill-climbing on its own microfluctuations,
+//! S against L+M, L against M), infers the screen's demand as accommodation plus the error
+//! they signal together, and heads for `tonic + gain·w·(demand − tonic)` with a
+//! first-order time constant divided by `w` and by the look's evidence (1 when every cue
+//! is fully reliable), where `w = c/(c + threshold)` weighs the image by its retinal
+//! luminance contrast c: a uniform field (c = 0) or one blurred beyond use releases
+//! accommodation toward the tonic level with `blank_tau_s`. Blur the same in every primary
+//! (Defocus Only) gives no chromatic signal and a blur cue that peaks where the screen is
+//! focused; ChromaBlur moves the chromatic cues, Reverse ChromaBlur moves them the wrong
+//! way; how far each moves the eye comes from the optics and the cues' shares.
 //!
 //! Dynamics and noise are from `shared/reference/autorefractor.md` §6: gain about 0.8,
 //! latency 0.3–0.4 s, time constant 0.2–0.35 s, microfluctuations of about 0.1 D RMS (a
@@ -26,7 +26,8 @@ use std::f64::consts::TAU;
 use std::sync::Arc;
 
 use super::eye_clip::{blink_closure, lid_margin_mm};
-use super::retina::{FocusEstimator, RetinalImage};
+use super::observer::Observer;
+use super::retina::RetinalImage;
 use crate::base::rng::SplitMix64;
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::autorefractor::{Appearance, EyeState};
@@ -116,8 +117,8 @@ pub struct SimSubject {
     pending: VecDeque<(f64, Sensed)>,
     /// Accommodation at each sense (what the eye's delayed signal refers to).
     history: VecDeque<(f64, f64)>,
-    /// How it reads its colour signal (made for the display's primaries at the first image).
-    estimator: Option<FocusEstimator>,
+    /// How it reads its retinal images (made for the display's primaries at the first image).
+    observer: Option<Observer>,
     low_band: Band,
     high_band: Band,
     hippus: Band,
@@ -153,7 +154,7 @@ impl SimSubject {
             next_sense_s: 0.0,
             pending: VecDeque::new(),
             history: VecDeque::new(),
-            estimator: None,
+            observer: None,
             low_band,
             high_band,
             hippus,
@@ -224,17 +225,22 @@ impl SimSubject {
         let seen_at = now_s - self.sensed.latency_s;
         let accommodation_d = self.accommodation_at(seen_at);
         let pupil_mm = self.pupil_mm(accommodation_d, seen_at);
-        let signal = image.signal(screen_demand_d - accommodation_d, pupil_mm);
-        let reliability = signal.contrast / (signal.contrast + p.contrast_threshold);
         let primary_nm = image.primary_nm();
-        let estimator = match self.estimator.take() {
-            Some(e) if e.primary_nm() == primary_nm => e,
-            _ => FocusEstimator::new(primary_nm, p.pupil_mm),
+        let mut observer = match self.observer.take() {
+            Some(o) if o.primary_nm() == primary_nm => o,
+            _ => Observer::new(
+                primary_nm,
+                p.cues,
+                p.microfluctuation_rms_d,
+                p.contrast_threshold,
+            ),
         };
-        let demand_d = accommodation_d + estimator.error_d(signal.colour, pupil_mm);
-        self.estimator = Some(estimator);
-        self.target_d = p.tonic_d + p.gain * reliability * (demand_d - p.tonic_d);
-        self.tau_now_s = (self.sensed.tau_s / reliability.max(1e-9)).min(p.blank_tau_s);
+        let reading = observer.read(image, screen_demand_d - accommodation_d, pupil_mm);
+        self.observer = Some(observer);
+        let demand_d = accommodation_d + reading.error_d;
+        self.target_d = p.tonic_d + p.gain * reading.confidence * (demand_d - p.tonic_d);
+        let speed = reading.confidence * reading.evidence;
+        self.tau_now_s = (self.sensed.tau_s / speed.max(1e-9)).min(p.blank_tau_s);
     }
 
     /// Advances the eye to `t_s` (call with increasing times, e.g. every frame).
@@ -328,232 +334,5 @@ impl SimSubject {
             blink,
             saccade,
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::optics::lca::lca_d;
-    use crate::optics::pillbox::pillbox;
-    use crate::render::conv::{Boundary, convolve_direct};
-    use crate::render::pixels::pixelate;
-    use crate::render::plane::{Filter, Plane};
-    use crate::render::scene::noise_texture;
-
-    pub(crate) fn params() -> SubjectParams {
-        SubjectParams {
-            refraction_d: -0.25,
-            cylinder_d: 0.0,
-            axis_deg: 0.0,
-            tonic_d: 0.75,
-            gain: 0.8,
-            latency_s: (0.3, 0.4),
-            tau_s: (0.2, 0.35),
-            contrast_threshold: 0.005,
-            microfluctuation_rms_d: 0.0,
-            microfluctuation_per_d: 0.0,
-            pupil_mm: 5.5,
-            pupil_mm_per_d: -0.4,
-            hippus_mm: 0.0,
-            blinks_per_min: 0.0,
-            blink_s: (0.15, 0.4),
-            saccades_per_min: 0.0,
-            blank_tau_s: 5.0,
-            break_rest_s: 10.0,
-            depth_strength: [1.0; 3],
-            choice_s: 0.8,
-        }
-    }
-
-    const PITCH_ARCMIN: f64 = 1.1;
-    const PRIMARY_NM: [f64; 3] = [620.0, 530.0, 455.0];
-    const SIZE: usize = 192;
-
-    fn texture(rms: f64) -> Plane {
-        noise_texture(SIZE, SIZE, 2017, 1.0, 0.5, rms)
-    }
-
-    /// The texture as the retina would get a surface `delta_d` nearer than the screen with
-    /// the reference primary (G) focused on the screen: each primary blurred by its own
-    /// defocus (`chromatic`) or all by `delta_d` (defocus only); `sign = -1` reverses the
-    /// LCA. What the ChromaBlur solvers aim the displayed image at.
-    fn rendered(delta_d: f64, chromatic: bool, sign: f64, block: usize) -> RetinalImage {
-        let sharp = texture(0.2);
-        let planes: Vec<Plane> = PRIMARY_NM
-            .iter()
-            .map(|nm| {
-                let lca = sign * (lca_d(*nm).unwrap() - lca_d(PRIMARY_NM[1]).unwrap());
-                let defocus = if chromatic { delta_d + lca } else { delta_d };
-                let kernel = pillbox(6.0, defocus, PITCH_ARCMIN).unwrap();
-                let filter = Filter::new(kernel.into_weights()).unwrap();
-                pixelate(&convolve_direct(&sharp, &filter, Boundary::Circular), block)
-            })
-            .collect();
-        RetinalImage::new(
-            [&planes[0], &planes[1], &planes[2]],
-            PITCH_ARCMIN,
-            PRIMARY_NM,
-        )
-        .unwrap()
-    }
-
-    fn sharp() -> RetinalImage {
-        let t = texture(0.2);
-        RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
-    }
-
-    fn null_d(image: &RetinalImage) -> f64 {
-        image
-            .null_focus_error_d(5.5, 3.0)
-            .expect("a null within ±3 D")
-    }
-
-    #[test]
-    fn a_uniform_field_has_no_contrast_and_no_signal() {
-        let flat = texture(0.0);
-        let image = RetinalImage::new([&flat, &flat, &flat], PITCH_ARCMIN, PRIMARY_NM).unwrap();
-        for e in [-1.0, 0.0, 0.5, 2.0] {
-            let s = image.signal(e, 5.5);
-            assert!(s.contrast < 1e-6 && s.colour == 0.0, "{e}: {s:?}");
-        }
-    }
-
-    #[test]
-    fn a_sharp_image_has_its_null_between_blue_and_red_focus_and_the_rigs_slope() {
-        // The eye's LCA (Eq. 2, relative to 580 nm): the blue primary focuses 0.899 D in
-        // front, green 0.274 D in front, red 0.170 D behind (relative to the 530 nm the
-        // stimuli assume: blue 0.625 D in front, red 0.444 D behind). The short and long
-        // images are equally sharp between blue's and red's focus.
-        let image = sharp();
-        let null = null_d(&image);
-        assert!((0.3..0.6).contains(&null), "null at {null:+.3} D");
-        // The colour signal rises through the null, and the estimator (calibrated on the
-        // ideal 1/f spectrum) reads this texture's signal as about the true error.
-        let estimator = FocusEstimator::new(PRIMARY_NM, 5.5);
-        assert!(
-            (estimator.null_d() - null).abs() < 0.05,
-            "{}",
-            estimator.null_d()
-        );
-        for error in [-0.8, -0.4, -0.1, 0.1, 0.4, 0.8] {
-            let read = estimator.error_d(image.signal(null + error, 5.5).colour, 5.5);
-            assert!(
-                (read - error).abs() < 0.25 * error.abs() + 0.03,
-                "{error}: {read}"
-            );
-        }
-        // Saturated beyond about 1 D (a look gives the sign and part of the way); another
-        // pupil reads the same blur.
-        for error in [-2.5f64, 2.5] {
-            let far = estimator.error_d(image.signal(null + error, 5.5).colour, 5.5);
-            assert!(
-                far * error.signum() > 0.3 && far.abs() < 1.5,
-                "{error}: {far}"
-            );
-        }
-        for pupil_mm in [4.0, 7.0] {
-            let read = estimator.error_d(image.signal(null + 0.4, pupil_mm).colour, pupil_mm);
-            assert!((read - 0.4).abs() < 0.12, "{pupil_mm} mm: {read}");
-        }
-    }
-
-    #[test]
-    fn blur_the_same_in_every_primary_leaves_the_null_where_it_was() {
-        let sharp_null = null_d(&sharp());
-        for delta in [-1.0, 1.0] {
-            let null = null_d(&rendered(delta, false, 1.0, 1));
-            assert!(
-                (null - sharp_null).abs() < 0.1,
-                "{delta}: {null} vs {sharp_null}"
-            );
-        }
-    }
-
-    #[test]
-    fn chromatic_blur_moves_the_null_with_its_sign_reversed_lca_against_it() {
-        let sharp_null = null_d(&sharp());
-        // An eye nulling the signal accommodates by the shift of the null (focus error
-        // is demand − accommodation: a lower null means more accommodation).
-        let response = |image: &RetinalImage| sharp_null - null_d(image);
-        let near = response(&rendered(1.0, true, 1.0, 1));
-        let far = response(&rendered(-1.0, true, 1.0, 1));
-        assert!(near > 0.5, "+1 D: {near:+.3}");
-        assert!(far < -0.5, "−1 D: {far:+.3}");
-        let reversed = response(&rendered(1.0, true, -1.0, 1));
-        assert!(reversed < -0.3, "reversed +1 D: {reversed:+.3}");
-        // Coarse simulated pixels (16 × 1.1 arcmin) carry less of it.
-        let coarse = response(&rendered(1.0, true, 1.0, 16));
-        assert!(
-            coarse < 0.6 * near && coarse > -0.1,
-            "coarse {coarse:+.3} vs {near:+.3}"
-        );
-    }
-
-    /// 3 s on the screen at 1.5 D showing `before`, then 3 s of `after` at `after_d`.
-    fn step(before: &Arc<RetinalImage>, after: &Arc<RetinalImage>, after_d: f64) -> Vec<f64> {
-        let mut s = SimSubject::new(params(), Appearance::nominal(1), 7);
-        let sight = |screen_demand_d, image: &Arc<RetinalImage>| Sight::Image {
-            screen_demand_d,
-            image: image.clone(),
-        };
-        s.see(0.0, &sight(1.5, before));
-        let mut a: Vec<f64> = (0..90)
-            .map(|i| s.frame_at(i as f64 / 30.0, 30.0).accommodation_d)
-            .collect();
-        s.see(3.0, &sight(after_d, after));
-        a.extend((90..180).map(|i| s.frame_at(i as f64 / 30.0, 30.0).accommodation_d));
-        a
-    }
-
-    #[test]
-    fn a_real_change_steps_with_gain_latency_and_time_constant() {
-        let image = Arc::new(sharp());
-        let a = step(&image, &image, 2.5);
-        let before = a[89];
-        // Settled by 3 s at the gain around tonic, relative to where the null puts focus.
-        let null = null_d(&image);
-        let expected = 0.75 + 0.8 * 0.99 * (1.5 - null - 0.75);
-        assert!((before - expected).abs() < 0.1, "{before} vs {expected}");
-        // Nothing within the latency, about 0.8 D of the 1 D step by the end.
-        assert!((a[90 + 8] - before).abs() < 0.01);
-        let change = a[179] - before;
-        assert!((0.65..0.95).contains(&change), "{change}");
-        // Halfway within 0.3 s + 1.5 τ.
-        let half = a[90..]
-            .iter()
-            .position(|v| v - before > change / 2.0)
-            .unwrap();
-        assert!(half as f64 / 30.0 < 0.95, "half-way after {} frames", half);
-    }
-
-    #[test]
-    fn only_the_retinal_image_drives_the_eye() {
-        let fixation = Arc::new(sharp());
-        let baseline = step(&fixation, &fixation, 1.5);
-        let change = |a: &[f64]| a[179] - baseline[179];
-        // Defocus Only: none.
-        let conventional = change(&step(
-            &fixation,
-            &Arc::new(rendered(1.0, false, 1.0, 1)),
-            1.5,
-        ));
-        assert!(conventional.abs() < 0.1, "defocus only {conventional:+.3}");
-        // ChromaBlur: with the sign of the change.
-        let chroma = change(&step(
-            &fixation,
-            &Arc::new(rendered(1.0, true, 1.0, 1)),
-            1.5,
-        ));
-        assert!(chroma > 0.4, "chromablur {chroma:+.3}");
-        // A uniform field: a real change of the lens does nothing, the eye drifts to tonic.
-        let flat = Arc::new({
-            let t = texture(0.0);
-            RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
-        });
-        let still = step(&flat, &flat, 1.5);
-        let moved = step(&flat, &flat, 2.5);
-        assert!((still[179] - moved[179]).abs() < 1e-9);
-        assert!((still[179] - 0.75).abs() < (still[0] - 0.75).abs() + 1e-9);
     }
 }

@@ -32,7 +32,34 @@ pub struct SubjectParams {
     /// Forced-choice strengths of conventional, chromablur and reverse.
     pub depth_strength: [f64; 3],
     pub choice_s: f64,
+    /// How the eye weighs its cues to focus.
+    pub cues: CueWeights,
 }
+
+/// The simulated eye's cues to focus (`[subject.cues]`): each cue's share of the drive
+/// when it is fully reliable (the shares sum to 1), and how the eye weighs the display's
+/// primaries into luminance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CueWeights {
+    /// Even-error cue: the luminance contrast change the eye's own microfluctuations
+    /// produce (hill-climbing).
+    pub blur: f64,
+    /// Odd-error cue from the S cones against L+M (blue primary against red and green).
+    pub s_vs_lm: f64,
+    /// Odd-error cue from the L cones against M (red primary against green).
+    pub l_vs_m: f64,
+    /// The primaries' (R, G, B) shares of the display's white luminance, summing to 1.
+    pub luminance: [f64; 3],
+}
+
+/// The shares an eye with these cue weights starts from (see `hardware/sim-rig.toml` for
+/// their sources).
+pub const DEFAULT_CUE_WEIGHTS: CueWeights = CueWeights {
+    blur: 0.15,
+    s_vs_lm: 0.5,
+    l_vs_m: 0.35,
+    luminance: [0.2126, 0.7152, 0.0722],
+};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -68,6 +95,18 @@ pub struct RawSubject {
     /// How long the subject takes to answer a choice.
     #[serde(default = "default_choice_s")]
     choice_s: Spanned<f64>,
+    /// The cues to focus and their weights (default `DEFAULT_CUE_WEIGHTS`).
+    #[serde(default)]
+    cues: Option<Spanned<RawCues>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCues {
+    blur: Spanned<f64>,
+    s_vs_lm: Spanned<f64>,
+    l_vs_m: Spanned<f64>,
+    luminance: Spanned<[f64; 3]>,
 }
 
 fn default_choice_s() -> Spanned<f64> {
@@ -184,6 +223,65 @@ impl RawSubject {
                 ],
             },
             choice_s: within(&self.choice_s, "choice_s", 0.0, 60.0, "s")?,
+            cues: match &self.cues {
+                None => DEFAULT_CUE_WEIGHTS,
+                Some(raw) => raw.get_ref().validate(raw.span(), check)?,
+            },
         })
+    }
+}
+
+impl RawCues {
+    fn validate(
+        &self,
+        span: std::ops::Range<usize>,
+        check: &Checker<'_>,
+    ) -> Result<CueWeights, RigError> {
+        let share = |v: &Spanned<f64>, field: &str| {
+            let x = *v.get_ref();
+            if x.is_finite() && (0.0..=1.0).contains(&x) {
+                Ok(x)
+            } else {
+                Err(check.invalid(
+                    v.span(),
+                    &format!("subject.cues.{field}"),
+                    format!("must be a share from 0 to 1, got {x}"),
+                ))
+            }
+        };
+        let weights = CueWeights {
+            blur: share(&self.blur, "blur")?,
+            s_vs_lm: share(&self.s_vs_lm, "s_vs_lm")?,
+            l_vs_m: share(&self.l_vs_m, "l_vs_m")?,
+            luminance: *self.luminance.get_ref(),
+        };
+        let total = weights.blur + weights.s_vs_lm + weights.l_vs_m;
+        if (total - 1.0).abs() > 1e-6 {
+            return Err(check.invalid(
+                span,
+                "subject.cues",
+                format!(
+                    "blur + s_vs_lm + l_vs_m must sum to 1 (each is a cue's share of the \
+                     drive), got {total}"
+                ),
+            ));
+        }
+        let y = weights.luminance;
+        let sum: f64 = y.iter().sum();
+        if y.iter()
+            .any(|v| !(v.is_finite() && (0.0..=1.0).contains(v)))
+            || (sum - 1.0).abs() > 1e-3
+            || y[0] + y[1] <= 0.0
+        {
+            return Err(check.invalid(
+                self.luminance.span(),
+                "subject.cues.luminance",
+                format!(
+                    "must be the R, G, B shares of the white luminance, each 0 to 1, summing \
+                     to 1 with R or G above 0, got {y:?}"
+                ),
+            ));
+        }
+        Ok(weights)
     }
 }
