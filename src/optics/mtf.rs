@@ -3,8 +3,9 @@
 //!
 //! The product is the usual cheap approximation to the defocused-pupil MTF (Hopkins'
 //! exact form differs near the first zero of the pillbox, where both are small). What
-//! reads it, the simulated observer's colour signal, uses ratios of contrast between
-//! primaries at one frequency, so the error cancels to first order.
+//! reads it, the simulated observer's cues, uses ratios of contrast — between primaries
+//! at one frequency (its chromatic cues), between two focus states (its blur cue) — so
+//! the error largely cancels.
 
 use std::f64::consts::PI;
 

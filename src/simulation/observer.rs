@@ -16,17 +16,19 @@
 //!   white-light focus is its luminance peak (near the green primary, by the primaries'
 //!   luminance shares), not where blue and red are equally sharp. Each is as reliable as
 //!   its usable contrast against the threshold (none when one of its images is black, as
-//!   in monochromatic light).
+//!   in monochromatic light) times how informative it is: how much it changes as the
+//!   eye's focus fluctuates, against a natural scene's change (none with the LCA
+//!   neutralised, where the comparison is the same at every focus).
 //!
 //! The error the eye acts on is the cues' readings averaged with weights share ×
-//! reliability; the evidence of a look is the sum of those weights (the shares sum to 1,
-//! so it is 1 when every cue is fully reliable), and the response is as much slower than
-//! its time constant: a missing or unreliable cue leaves the eye slower to follow, so that
-//! accommodation in monochromatic light or with the LCA neutralised is reduced, not
-//! abolished, at the frequencies a moving target asks for (Kruger et al. 1993; Aggarwala
-//! et al. 1995, IOVS 36:2695), and reversed LCA pulls against the blur cue. The luminance
-//! contrast's reliability `c/(c + threshold)` scales the response toward the tonic level,
-//! so a uniform field leaves the eye at rest.
+//! reliability. The look's evidence is the cues' shares × how informative each is, against
+//! the same for a sharp natural scene at that error (1 at most), and the response is as
+//! much slower than its time constant: a missing or uninformative cue leaves the eye slower
+//! to follow, so that accommodation in monochromatic light or with the LCA neutralised is
+//! reduced, not abolished, at the frequencies a moving target asks for (Kruger et al.
+//! 1993; Aggarwala et al. 1995, IOVS 36:2695), and reversed LCA pulls against the blur
+//! cue. The luminance contrast's reliability `c/(c + threshold)` scales the response toward
+//! the tonic level, so a uniform field leaves the eye at rest.
 
 use std::collections::BTreeMap;
 

@@ -365,9 +365,10 @@ fn accommodation_without_its_lca_is_reduced_not_abolished_and_reversed_lca_disru
         "0.2 Hz gain: normal {normal:.3}, doubled {doubled:.3}, neutralised {neutralised:.3}, \
          monochromatic {mono:.3}, reversed {reversed:.3}"
     );
-    // Doubled LCA is not asserted: Kruger et al. 1997 found it as good as normal (0.94),
-    // this eye reads the doubled signal as twice the error and follows worse
-    // (docs/reproducing-the-paper.md lists it as a disagreement).
+    // Doubled LCA is not asserted: Kruger et al. 1997 found it as good as normal (0.94);
+    // this eye, reading the doubled signals as a normal eye's, settles about 0.25 D
+    // farther and its chromatic readings saturate within half the error, so it follows
+    // worse (docs/reproducing-the-paper.md lists it as a disagreement).
     for (name, g) in [("neutralised", neutralised), ("monochromatic", mono)] {
         assert!(
             g < 0.8 * normal && g > 0.2 * normal,

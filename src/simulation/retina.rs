@@ -234,8 +234,8 @@ impl RetinalImage {
     }
 
     /// A scene with the 1/f amplitude spectrum of natural images, the same in every
-    /// primary (equal power per octave), sharp on the screen: what the observer's sense of
-    /// its own colour signal is calibrated on.
+    /// primary (equal power per octave), sharp on the screen: what the observer's reading
+    /// of its cues is calibrated on.
     pub fn natural(primary_nm: [f64; 3]) -> Result<RetinalImage, RetinaError> {
         Ok(RetinalImage {
             bands: (0..band_count())

@@ -17,7 +17,7 @@ pub struct SubjectParams {
     pub gain: f64,
     pub latency_s: (f64, f64),
     pub tau_s: (f64, f64),
-    /// Retinal contrast at which the colour signal has half its weight.
+    /// Retinal contrast at which a cue has half its weight.
     pub contrast_threshold: f64,
     pub microfluctuation_rms_d: f64,
     pub microfluctuation_per_d: f64,
