@@ -403,4 +403,3 @@ fn accommodation_without_its_lca_is_reduced_not_abolished_and_reversed_lca_disru
         "{mono_without_blur} vs {mono}"
     );
 }
-
