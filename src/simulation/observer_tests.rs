@@ -318,10 +318,10 @@ fn only_the_retinal_image_drives_the_eye() {
     assert!((still[179] - 0.75).abs() < (still[0] - 0.75).abs() + 1e-9);
 }
 
-/// Kruger et al.'s closed-loop stimulus (1993): a sharp target moving sinusoidally between
-/// 1.5 and 2.5 D at 0.2 Hz, 40 s. The gain at 0.2 Hz (response amplitude over the 0.5 D
-/// stimulus amplitude, from the last 30 s), mean over six runs (six trials, as theirs).
-fn sinusoid_gain(p: &SubjectParams, image: &Arc<RetinalImage>) -> f64 {
+/// The gain at 0.2 Hz of accommodation to a stimulus of `amplitude_d` that `sight_at`
+/// shows at each phase value sin(2π·0.2·t) (response amplitude over `amplitude_d`, from
+/// the last 30 s of 40), mean over six runs (six trials, as Kruger et al.'s).
+fn sinusoid_gain(p: &SubjectParams, amplitude_d: f64, sight_at: impl Fn(f64) -> Sight) -> f64 {
     let (fps, hz, seconds) = (30.0, 0.2, 40.0);
     let runs = 6;
     let mut total = 0.0;
@@ -331,7 +331,7 @@ fn sinusoid_gain(p: &SubjectParams, image: &Arc<RetinalImage>) -> f64 {
         let (mut re, mut im, mut n) = (0.0, 0.0, 0.0);
         for i in 0..frames {
             let t = i as f64 / fps;
-            s.see(t, &sight(2.0 + 0.5 * (TAU * hz * t).sin(), image));
+            s.see(t, &sight_at((TAU * hz * t).sin()));
             let a = s.frame_at(t, fps).accommodation_d;
             if t >= seconds - 30.0 {
                 re += a * (TAU * hz * t).sin();
@@ -339,9 +339,46 @@ fn sinusoid_gain(p: &SubjectParams, image: &Arc<RetinalImage>) -> f64 {
                 n += 1.0;
             }
         }
-        total += 2.0 * (re * re + im * im).sqrt() / n / 0.5;
+        total += 2.0 * (re * re + im * im).sqrt() / n / amplitude_d;
     }
     total / runs as f64
+}
+
+/// Kruger et al.'s closed-loop stimulus (1993): a sharp target moving sinusoidally between
+/// 1.5 and 2.5 D at 0.2 Hz.
+fn kruger_gain(p: &SubjectParams, image: &Arc<RetinalImage>) -> f64 {
+    sinusoid_gain(p, 0.5, |phase| sight(2.0 + 0.5 * phase, image))
+}
+
+/// The subject of `params(0.1)` with the middle of its latency and time-constant ranges
+/// (a moving target asks for a change every frame).
+fn tracking_params() -> SubjectParams {
+    SubjectParams {
+        latency_s: (0.35, 0.35),
+        tau_s: (0.275, 0.275),
+        ..params(0.1)
+    }
+}
+
+#[test]
+fn blur_swung_in_the_image_alone_barely_drives_the_eye() {
+    // Del Águila-Carrasco et al. 2017 (IOVS 58:1758, 9 subjects): defocus blur swung ±1 D at
+    // 0.2 Hz in the target, the retina's own focus unchanged, drove a gain of 0.07 ± 0.03,
+    // the same swing in real defocus 0.50 ± 0.28. Here: the screen fixed at 2 D showing the
+    // texture blurred alike in every primary by |swing| (nearest of 0, 0.25 … 1 D).
+    let p = tracking_params();
+    let levels: Vec<Arc<RetinalImage>> = (0..5)
+        .map(|i| Arc::new(rendered(0.25 * i as f64, false, 1.0, 1)))
+        .collect();
+    let blur_only = sinusoid_gain(&p, 1.0, |phase| {
+        sight(2.0, &levels[(phase.abs() * 4.0).round() as usize])
+    });
+    let real = sinusoid_gain(&p, 1.0, |phase| sight(2.0 + phase, &levels[0]));
+    eprintln!("0.2 Hz gain: blur in the image {blur_only:.3}, real defocus {real:.3}");
+    assert!(
+        blur_only < 0.15 && blur_only < 0.25 * real,
+        "{blur_only} vs {real}"
+    );
 }
 
 #[test]
@@ -351,11 +388,9 @@ fn accommodation_without_its_lca_is_reduced_not_abolished_and_reversed_lca_disru
     // "severely disrupts" accommodation; Kruger et al. 1997 (open loop, 12 subjects) give
     // mean gains 0.85 normal, 0.94 doubled, 0.54 neutralised, 0.43 monochromatic and
     // 0.30 reversed; Aggarwala et al. 1995: achromatised white ≈ monochromatic.
-    let mut p = params(0.1);
-    p.latency_s = (0.35, 0.35);
-    p.tau_s = (0.275, 0.275);
+    let p = tracking_params();
     let white = sharp();
-    let gain = |image: RetinalImage| sinusoid_gain(&p, &Arc::new(image));
+    let gain = |image: RetinalImage| kruger_gain(&p, &Arc::new(image));
     let normal = gain(white.clone());
     let doubled = gain(white.clone().with_lca_scale(2.0));
     let neutralised = gain(white.clone().with_lca_scale(0.0));
@@ -396,7 +431,7 @@ fn accommodation_without_its_lca_is_reduced_not_abolished_and_reversed_lca_disru
         },
         ..p.clone()
     };
-    let mono_without_blur = sinusoid_gain(&without_blur, &Arc::new(monochromatic()));
+    let mono_without_blur = kruger_gain(&without_blur, &Arc::new(monochromatic()));
     eprintln!("monochromatic without the blur cue {mono_without_blur:.3}");
     assert!(
         mono_without_blur < 0.25 * mono,
