@@ -100,13 +100,24 @@ impl Table {
 struct Grid(Vec<f64>);
 
 impl Grid {
-    fn sample(f: impl Fn(f64) -> f64) -> Grid {
+    /// The natural scene's looks at each grid point, taken once for every quantity.
+    fn looks(
+        natural: &RetinalImage,
+        pupil_mm: f64,
+        luminance: [f64; 3],
+        probe_d: f64,
+    ) -> Vec<Look> {
         let n = (2.0 * SEARCH_D / GRID_STEP_D).round() as usize;
-        Grid(
-            (0..=n)
-                .map(|i| f(-SEARCH_D + i as f64 * GRID_STEP_D))
-                .collect(),
-        )
+        (0..=n)
+            .map(|i| {
+                let e = -SEARCH_D + i as f64 * GRID_STEP_D;
+                Look::new(natural, e, pupil_mm, luminance, probe_d)
+            })
+            .collect()
+    }
+
+    fn of(looks: &[Look], f: impl Fn(&Look) -> f64) -> Grid {
+        Grid(looks.iter().map(f).collect())
     }
 
     fn at(&self, focus_error_d: f64) -> f64 {
@@ -191,21 +202,18 @@ struct Chromatic {
 }
 
 impl Chromatic {
+    /// `looks`: the natural scene's on the grid (none without microfluctuations).
     fn new(
         natural: &RetinalImage,
         pupil_mm: f64,
         luminance: [f64; 3],
-        probe_d: f64,
+        looks: Option<&[Look]>,
         focus_d: f64,
         pick: fn(&RetinalSignal) -> f64,
     ) -> Option<Chromatic> {
         let table = Table::new(|e| pick(&natural.signal(e, pupil_mm, luminance)))?;
-        let natural_change = (probe_d > 0.0).then(|| {
-            Grid::sample(|e| {
-                let look = Look::new(natural, e, pupil_mm, luminance, probe_d);
-                look.change(pick).unwrap_or(0.0)
-            })
-        });
+        let natural_change =
+            looks.map(|looks| Grid::of(looks, |look| look.change(pick).unwrap_or(0.0)));
         let focus_change = natural_change.as_ref().map_or(0.0, |g| g.at(focus_d));
         Some(Chromatic {
             pick,
@@ -277,15 +285,23 @@ impl Readers {
             };
         };
         let focus_d = peak_d(|e| natural.signal(e, pupil_mm, luminance).contrast);
-        let look = |e: f64| Look::new(&natural, e, pupil_mm, luminance, probe_d);
-        let blur = (probe_d > 0.0)
-            .then(|| {
-                let table = Table::new(|e| look(e).blur_slope(probe_d))?;
-                Some((table, Grid::sample(|e| look(e).relative_contrast_change())))
-            })
-            .flatten();
-        let chromatic =
-            |pick| Chromatic::new(&natural, pupil_mm, luminance, probe_d, focus_d, pick);
+        let looks = (probe_d > 0.0).then(|| Grid::looks(&natural, pupil_mm, luminance, probe_d));
+        let blur = looks.as_deref().and_then(|looks| {
+            let table = Table::new(|e| {
+                Look::new(&natural, e, pupil_mm, luminance, probe_d).blur_slope(probe_d)
+            })?;
+            Some((table, Grid::of(looks, Look::relative_contrast_change)))
+        });
+        let chromatic = |pick| {
+            Chromatic::new(
+                &natural,
+                pupil_mm,
+                luminance,
+                looks.as_deref(),
+                focus_d,
+                pick,
+            )
+        };
         Readers {
             focus_d,
             blur,
@@ -381,7 +397,8 @@ impl Observer {
 
     /// Where a sharp natural scene is best focused through a `pupil_mm` pupil (focus error
     /// of the luminance peak, D): the eye's white-light focus.
-    pub fn white_light_focus_d(&mut self, pupil_mm: f64) -> f64 {
+    #[cfg(test)]
+    pub(crate) fn white_light_focus_d(&mut self, pupil_mm: f64) -> f64 {
         self.readers(pupil_mm).focus_d
     }
 

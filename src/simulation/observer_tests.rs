@@ -7,7 +7,7 @@ use std::f64::consts::TAU;
 use std::sync::Arc;
 
 use super::observer::Observer;
-use super::retina::RetinalImage;
+use super::retina::{RetinalImage, null_of};
 use super::subject::{Sight, SimSubject};
 use crate::hardware::rig::subject::{CueWeights, DEFAULT_CUE_WEIGHTS, SubjectParams};
 use crate::hardware::sim::autorefractor::Appearance;
@@ -91,9 +91,7 @@ fn monochromatic() -> RetinalImage {
 }
 
 fn s_null_d(image: &RetinalImage) -> f64 {
-    image
-        .null_focus_error_d(3.0, |i, e| i.signal(e, 5.5, LUMINANCE).s_vs_lm.signal)
-        .expect("a null within ±3 D")
+    null_of(3.0, |e| image.signal(e, 5.5, LUMINANCE).s_vs_lm.signal).expect("a null within ±3 D")
 }
 
 fn observer(weights: CueWeights, probe_d: f64, threshold: f64) -> Observer {
@@ -196,12 +194,11 @@ fn blur_the_same_in_every_primary_moves_no_cue() {
             (null - sharp_null).abs() < 0.1,
             "{delta}: {null} vs {sharp_null}"
         );
-        let peak = image
-            .null_focus_error_d(2.0, |i, e| {
-                i.signal(e - 0.05, 5.5, LUMINANCE).contrast
-                    - i.signal(e + 0.05, 5.5, LUMINANCE).contrast
-            })
-            .unwrap();
+        let peak = null_of(2.0, |e| {
+            image.signal(e - 0.05, 5.5, LUMINANCE).contrast
+                - image.signal(e + 0.05, 5.5, LUMINANCE).contrast
+        })
+        .unwrap();
         assert!(
             (peak - sharp_focus).abs() < 0.15,
             "{delta}: peak {peak} vs {sharp_focus}"

@@ -252,7 +252,8 @@ impl RetinalImage {
 
     /// The same image seen through a lens that scales the eye's LCA by `scale` (0: an
     /// achromatizing lens, −1: LCA reversed, 2: doubled), as in Kruger et al. 1993.
-    pub fn with_lca_scale(mut self, scale: f64) -> RetinalImage {
+    #[cfg(test)]
+    pub(crate) fn with_lca_scale(mut self, scale: f64) -> RetinalImage {
         for lca in &mut self.primary_lca_d {
             *lca *= scale;
         }
@@ -304,16 +305,6 @@ impl RetinalImage {
             s_vs_lm: s_vs_lm.comparison(),
             l_vs_m: l_vs_m.comparison(),
         }
-    }
-
-    /// The focus error at which `signal` of this image is zero, searched over ±`range_d`
-    /// (None if it keeps one sign): where an eye that nulls that signal settles.
-    pub fn null_focus_error_d(
-        &self,
-        range_d: f64,
-        signal: impl Fn(&RetinalImage, f64) -> f64,
-    ) -> Option<f64> {
-        null_of(range_d, |e| signal(self, e))
     }
 }
 
