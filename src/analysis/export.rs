@@ -85,8 +85,23 @@ fn load_session(
                 .map(|&onset| trace_trial(t, onset, &frames, &protocol.timing, options))
         })
         .collect();
-    let pitch_arcmin = info.display_pitch_arcmin;
-    let pixel_arcmin = protocol
+    let pixel_arcmin = pixel_arcmin(&protocol, info.display_pitch_arcmin);
+    Ok(SessionTraces {
+        problems: problems.iter().map(|p| p.to_string()).collect(),
+        pixel_arcmin,
+        subject: info.subject,
+        session: dir.name(),
+        protocol: info.protocol_name,
+        timing: protocol.timing,
+        fps: info.frames_fps,
+        trials,
+    })
+}
+
+/// Simulated pixel size of each rendered condition (and of Real Change at simulated
+/// pixels), arcmin: the pixel block × the display's pitch.
+pub fn pixel_arcmin(protocol: &Protocol, pitch_arcmin: Option<f64>) -> BTreeMap<String, f64> {
+    protocol
         .conditions
         .iter()
         .filter_map(|c| match (c.kind, pitch_arcmin) {
@@ -102,17 +117,7 @@ fn load_session(
             }
             _ => None,
         })
-        .collect();
-    Ok(SessionTraces {
-        problems: problems.iter().map(|p| p.to_string()).collect(),
-        pixel_arcmin,
-        subject: info.subject,
-        session: dir.name(),
-        protocol: info.protocol_name,
-        timing: protocol.timing,
-        fps: info.frames_fps,
-        trials,
-    })
+        .collect()
 }
 
 /// Header of `traces.csv` (binding, docs/design.md §6).
@@ -259,6 +264,15 @@ pub fn export(
         .iter()
         .map(|d| load_session(d, options))
         .collect::<Result<Vec<_>, _>>()?;
+    export_traces(&sessions, out, options)
+}
+
+/// Writes the export of sessions already aligned to their trials (what `export` writes).
+pub fn export_traces(
+    sessions: &[SessionTraces],
+    out: &Path,
+    options: &ExportOptions,
+) -> Result<ExportReport, AnalysisError> {
     let plots = out.join("plots");
     std::fs::create_dir_all(&plots).map_err(|source| AnalysisError::Io {
         path: plots.clone(),

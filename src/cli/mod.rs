@@ -30,6 +30,7 @@ mod run;
 mod signals;
 mod sim_frames;
 mod sim_lens;
+mod simulate_study;
 mod solve;
 mod stimuli;
 
@@ -103,6 +104,9 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Write a clip of the simulated autorefractor, with ground truth.
     SimFrames(sim_frames::SimFramesArgs),
+    /// A study of simulated subjects drawn from a population, exported, and the power of
+    /// studies of other sizes (no devices, no video: minutes, not hours).
+    SimulateStudy(simulate_study::SimulateStudyArgs),
     /// Find the capture device and check that it records at its rate without drops.
     Camera(camera::CameraArgs),
     /// Check and calibrate the stimulus display: monitors, test patterns, LUT.
@@ -311,6 +315,7 @@ pub(crate) fn run(cli: Cli) -> Result<(), CliError> {
         Command::Archive(args) => archive::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::SimFrames(args) => sim_frames::run(args),
+        Command::SimulateStudy(args) => simulate_study::run(args),
         Command::Camera(args) => camera::run(args),
         #[cfg(feature = "window")]
         Command::Display(args) => display::run(args),

@@ -1,5 +1,6 @@
 //! The defocused eye's modulation transfer: a geometric pillbox times the diffraction limit
-//! of its pupil, as a function of spatial frequency in cycles per degree.
+//! of its pupil, as a function of spatial frequency in cycles per degree (apart, so that a
+//! caller reading several focus states through one pupil computes the limit once).
 //!
 //! The product is the usual cheap approximation to the defocused-pupil MTF (Hopkins'
 //! exact form differs near the first zero of the pillbox, where both are small). What
@@ -44,7 +45,7 @@ const CPR_PER_CPD: f64 = 180.0 / PI;
 /// Transfer of a geometric blur disc: `2 J₁(z)/z` with `z = π β f`, where the disc's
 /// angular diameter is `β = pupil · |defocus|` (1 mm × 1 D = 1 mrad). Negative between
 /// the first and second zeros (contrast reversal).
-fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
+pub fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
     let beta_rad = pupil_mm * 1e-3 * defocus_d.abs();
     let z = PI * beta_rad * f_cpd * CPR_PER_CPD;
     if z < 1e-6 {
@@ -56,15 +57,10 @@ fn pillbox_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64) -> f64 {
 
 /// Diffraction-limited transfer of a circular pupil at `wavelength_nm`, zero from the
 /// cut-off `pupil/λ` (cycles per radian) on.
-fn diffraction_mtf(f_cpd: f64, pupil_mm: f64, wavelength_nm: f64) -> f64 {
+pub fn diffraction_mtf(f_cpd: f64, pupil_mm: f64, wavelength_nm: f64) -> f64 {
     let cutoff_cpr = pupil_mm * 1e-3 / (wavelength_nm * 1e-9);
     let s = (f_cpd * CPR_PER_CPD / cutoff_cpr).clamp(0.0, 1.0);
     2.0 / PI * (s.acos() - s * (1.0 - s * s).sqrt())
-}
-
-/// The defocused eye's MTF at one wavelength (pillbox × diffraction).
-pub fn defocus_mtf(f_cpd: f64, defocus_d: f64, pupil_mm: f64, wavelength_nm: f64) -> f64 {
-    pillbox_mtf(f_cpd, defocus_d, pupil_mm) * diffraction_mtf(f_cpd, pupil_mm, wavelength_nm)
 }
 
 #[cfg(test)]
@@ -131,6 +127,7 @@ mod tests {
         // Cut-off of a 3 mm pupil at 555 nm: 94.4 cycles per degree.
         assert!(diffraction_mtf(94.0, 3.0, 555.0) < 1e-3);
         assert_eq!(diffraction_mtf(95.0, 3.0, 555.0), 0.0);
-        assert!(defocus_mtf(3.0, 0.5, 6.0, 455.0) < defocus_mtf(3.0, 0.2, 6.0, 455.0));
+        let defocused = |d: f64| pillbox_mtf(3.0, d, 6.0) * diffraction_mtf(3.0, 6.0, 455.0);
+        assert!(defocused(0.5) < defocused(0.2));
     }
 }

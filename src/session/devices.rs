@@ -506,12 +506,27 @@ struct SimulatedParts<'a> {
 fn retinal_images(
     inputs: &DeviceInputs<'_>,
 ) -> Result<BTreeMap<String, Arc<RetinalImage>>, SessionError> {
+    retinal_images_of(
+        inputs.protocol,
+        inputs.rig,
+        inputs.manifest,
+        inputs.manifest_dir,
+    )
+}
+
+/// Every image `protocol` shows, as a simulated subject on `rig` sees it.
+pub fn retinal_images_of(
+    protocol: &Protocol,
+    rig: &Rig,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+) -> Result<BTreeMap<String, Arc<RetinalImage>>, SessionError> {
     use rayon::prelude::*;
-    let display = inputs.rig.display.as_ref().ok_or_else(|| {
+    let display = rig.display.as_ref().ok_or_else(|| {
         SessionError::Unsupported("the simulated subject needs the rig's [display]".into())
     })?;
     let primary_nm = [0, 1, 2].map(|c| display.primaries[c].mean_nm());
-    stimulus_images(inputs.protocol, inputs.manifest, inputs.manifest_dir)
+    stimulus_images(protocol, manifest, manifest_dir)
         .par_iter()
         .map(|image| {
             let failed = |reason: String| crate::hardware::DeviceError::File {

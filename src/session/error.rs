@@ -60,6 +60,10 @@ pub enum SessionError {
     UnsyncedFlips { why: String },
     #[error("the rig cannot run a session: {0}")]
     Unsupported(String),
+    #[error("simulated study: {0}")]
+    Study(String),
+    #[error("writing the simulated study: {0}")]
+    Export(Box<crate::analysis::AnalysisError>),
     #[error(
         "--subject {0:?}: a subject id is 1–64 letters, digits, '-', '_' or '.', not starting \
          with '.' (it names the subject's folder)"
@@ -108,8 +112,11 @@ impl SessionError {
             | SessionError::NoSimulatedRig { .. }
             | SessionError::MonitorCalibration(_)
             | SessionError::NeedsLiveRefraction(_)
-            | SessionError::Unsupported(_) => true,
-            SessionError::NoDisk { .. } | SessionError::UnsyncedFlips { .. } => false,
+            | SessionError::Unsupported(_)
+            | SessionError::Study(_) => true,
+            SessionError::NoDisk { .. }
+            | SessionError::UnsyncedFlips { .. }
+            | SessionError::Export(_) => false,
         }
     }
 }

@@ -141,15 +141,19 @@ impl Look {
         luminance: [f64; 3],
         probe_d: f64,
     ) -> Look {
-        let signal = |e: f64| image.signal(e, pupil_mm, luminance);
-        Look {
-            at: signal(focus_error_d),
-            probes: (probe_d > 0.0).then(|| {
-                (
-                    signal(focus_error_d - probe_d),
-                    signal(focus_error_d + probe_d),
-                )
-            }),
+        if probe_d > 0.0 {
+            let e = focus_error_d;
+            let [nearer, at, farther] =
+                image.signals([e - probe_d, e, e + probe_d], pupil_mm, luminance);
+            Look {
+                at,
+                probes: Some((nearer, farther)),
+            }
+        } else {
+            Look {
+                at: image.signal(focus_error_d, pupil_mm, luminance),
+                probes: None,
+            }
         }
     }
 

@@ -37,7 +37,7 @@ use rustfft::num_complex::Complex;
 
 use crate::base::fft::RealFft2;
 use crate::optics::lca::lca_d;
-use crate::optics::mtf::defocus_mtf;
+use crate::optics::mtf::{diffraction_mtf, pillbox_mtf};
 
 /// Centre of the observer's spatial-frequency sensitivity, cycles/degree.
 const BAND_CENTRE_CPD: f64 = 3.0;
@@ -120,7 +120,7 @@ pub struct RetinalSignal {
 }
 
 /// Accumulates one chromatic comparison over the bands.
-#[derive(Default)]
+#[derive(Default, Clone, Copy)]
 struct ComparisonSum {
     weighted: f64,
     weights: f64,
@@ -269,6 +269,18 @@ impl RetinalImage {
     /// focus (screen demand − accommodation) through a `pupil_mm` pupil, the primaries
     /// weighted into luminance by `luminance` (their shares of the display's white).
     pub fn signal(&self, focus_error_d: f64, pupil_mm: f64, luminance: [f64; 3]) -> RetinalSignal {
+        let [signal] = self.signals([focus_error_d], pupil_mm, luminance);
+        signal
+    }
+
+    /// `signal` at several focus errors through one pupil (the pupil's diffraction
+    /// limit computed once for all of them).
+    pub fn signals<const N: usize>(
+        &self,
+        focus_errors_d: [f64; N],
+        pupil_mm: f64,
+        luminance: [f64; 3],
+    ) -> [RetinalSignal; N] {
         // Each primary's share of this image's luminance, and of its red-and-green part.
         let level = [0, 1, 2].map(|c| luminance[c] * self.mean[c]);
         let total: f64 = level.iter().sum();
@@ -281,30 +293,30 @@ impl RetinalImage {
                 0.0
             }
         });
-        let (mut contrast2, mut s_vs_lm, mut l_vs_m) =
-            (0.0, ComparisonSum::default(), ComparisonSum::default());
+        let mut sums = [(0.0, ComparisonSum::default(), ComparisonSum::default()); N];
         for band in &self.bands {
-            let amplitude = [0, 1, 2].map(|c| {
-                band.power[c].sqrt()
-                    * defocus_mtf(
-                        band.f_cpd,
-                        focus_error_d + self.primary_lca_d[c],
-                        pupil_mm,
-                        self.primary_nm[c],
-                    )
-            });
-            let luminance_amplitude: f64 = (0..3).map(|c| share[c] * amplitude[c]).sum();
-            contrast2 += band.sensitivity * luminance_amplitude * luminance_amplitude;
-            let long = long_share[0] * amplitude[0] + long_share[1] * amplitude[1];
-            let [red2, green2, blue2] = amplitude.map(|a| a * a);
-            s_vs_lm.add(band.sensitivity, blue2, long * long);
-            l_vs_m.add(band.sensitivity, green2, red2);
+            let diffraction =
+                [0, 1, 2].map(|c| diffraction_mtf(band.f_cpd, pupil_mm, self.primary_nm[c]));
+            for (sum, &focus_error_d) in sums.iter_mut().zip(&focus_errors_d) {
+                let (contrast2, s_vs_lm, l_vs_m) = sum;
+                let amplitude = [0, 1, 2].map(|c| {
+                    band.power[c].sqrt()
+                        * (pillbox_mtf(band.f_cpd, focus_error_d + self.primary_lca_d[c], pupil_mm)
+                            * diffraction[c])
+                });
+                let luminance_amplitude: f64 = (0..3).map(|c| share[c] * amplitude[c]).sum();
+                *contrast2 += band.sensitivity * luminance_amplitude * luminance_amplitude;
+                let long = long_share[0] * amplitude[0] + long_share[1] * amplitude[1];
+                let [red2, green2, blue2] = amplitude.map(|a| a * a);
+                s_vs_lm.add(band.sensitivity, blue2, long * long);
+                l_vs_m.add(band.sensitivity, green2, red2);
+            }
         }
-        RetinalSignal {
+        sums.map(|(contrast2, s_vs_lm, l_vs_m)| RetinalSignal {
             contrast: contrast2.sqrt(),
             s_vs_lm: s_vs_lm.comparison(),
             l_vs_m: l_vs_m.comparison(),
-        }
+        })
     }
 }
 
