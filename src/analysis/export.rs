@@ -278,16 +278,16 @@ pub fn export_traces(
         path: plots.clone(),
         source,
     })?;
-    let cells = summarize(&sessions, options);
+    let cells = summarize(sessions, options);
     let mut files = vec![
         write_table(
             &out.join("traces.csv"),
-            &traces_csv(&sessions),
+            &traces_csv(sessions),
             columns::TRACES,
         )?,
         write_table(
             &out.join("trials.csv"),
-            &trials_csv(&sessions),
+            &trials_csv(sessions),
             columns::TRIALS,
         )?,
         write_table(
@@ -302,7 +302,7 @@ pub fn export_traces(
         )?,
     ];
     let statistics = analyse(
-        &sessions,
+        sessions,
         options.measure,
         options.response_window_s,
         options.family,
