@@ -98,6 +98,10 @@ fn load_session(
     })
 }
 
+/// The name of the figures of every subject's trials pooled (as `plots/all_choices.png`
+/// of a forced choice).
+const ALL_SUBJECTS: &str = "all";
+
 /// Simulated pixel size of each rendered condition (and of Real Change at simulated
 /// pixels), arcmin: the pixel block × the display's pitch.
 pub fn pixel_arcmin(protocol: &Protocol, pitch_arcmin: Option<f64>) -> BTreeMap<String, f64> {
@@ -252,8 +256,8 @@ pub(crate) fn write_table(
 }
 
 /// Exports sessions into `out`: the trace, trial and summary CSV files, the statistics
-/// (`anova.csv`, `pairwise.csv`, `statistics.md`) and, per subject and protocol, the
-/// figures in `out/plots/`.
+/// (`anova.csv`, `pairwise.csv`, `statistics.md`) and, per subject and protocol (and
+/// pooled over several subjects of one protocol), the figures in `out/plots/`.
 pub fn export(
     sources: &[SessionSource],
     out: &Path,
@@ -352,6 +356,32 @@ pub fn export_traces(
             let path = plots.join(format!("{subject}_{protocol}_resolution.png"));
             files.extend(plot_resolution(&path, &group, &pixel_arcmin)?);
         }
+    }
+    // Several subjects of one protocol: their trials pooled into one figure of each kind.
+    let mut protocols: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for s in sessions {
+        protocols.entry(&s.protocol).or_default().push(&s.subject);
+    }
+    for (protocol, mut subjects) in protocols {
+        subjects.sort_unstable();
+        subjects.dedup();
+        if subjects.len() < 2 {
+            continue;
+        }
+        let pooled: Vec<SessionTraces> = sessions
+            .iter()
+            .filter(|s| s.protocol == protocol)
+            .map(|s| SessionTraces {
+                subject: ALL_SUBJECTS.into(),
+                ..s.clone()
+            })
+            .collect();
+        let cells = summarize(&pooled, options);
+        let group: Vec<&CellSummary> = cells.iter().collect();
+        let path = plots.join(format!("{ALL_SUBJECTS}_{protocol}_median.png"));
+        files.extend(plot_grid(&path, &group, false)?);
+        let path = plots.join(format!("{ALL_SUBJECTS}_{protocol}_conditions.png"));
+        files.extend(plot_conditions(&path, &group)?);
     }
     Ok(ExportReport {
         files,
