@@ -177,6 +177,18 @@ fn simulate_study_writes_the_group_export_the_subjects_and_the_power() {
         "{statistics}"
     );
     assert!(!statistics.contains("needs two or more subjects"));
+    // Each subject's figures, and all three pooled.
+    for figure in [
+        "P1_study_median",
+        "P3_study_trials",
+        "all_study_median",
+        "all_study_conditions",
+    ] {
+        for ext in ["png", "svg"] {
+            let path = out.join(format!("plots/{figure}.{ext}"));
+            assert!(path.is_file(), "{}", path.display());
+        }
+    }
     let pairwise = std::fs::read_to_string(out.join("pairwise.csv")).unwrap();
     assert!(pairwise.lines().any(|l| l.contains("repeated-measures")));
     // Real Change against Defocus Only at ±1 D: a large difference, found by nearly every
