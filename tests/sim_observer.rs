@@ -3,7 +3,7 @@
 //! export`). The eye is never told a method; what it does comes from the images.
 
 mod common;
-use common::{accom_in, csv_fields, ok};
+use common::{accom_in, csv_fields, ok, run_sim_session};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -47,25 +47,11 @@ fn responses(dir: &Path, rms_contrast: f64) -> BTreeMap<(String, String), f64> {
         ),
     )
     .unwrap();
-    let session = ok(&accom_in(
-        dir,
-        &[
-            "run",
-            "protocol.toml",
-            "--sim",
-            "--no-sim-truth",
-            "--subject",
-            "s1",
-            "--out",
-            "sessions",
-            "-q",
-        ],
-    ));
-    let session = session.trim();
-    ok(&accom_in(dir, &["extract", session, "-q"]));
+    let session = run_sim_session(dir, "protocol.toml", "s1");
+    ok(&accom_in(dir, &["extract", &session, "-q"]));
     ok(&accom_in(
         dir,
-        &["export", session, "--out", "export", "-q"],
+        &["export", &session, "--out", "export", "-q"],
     ));
     let trials = std::fs::read_to_string(dir.join("export/trials.csv")).unwrap();
     let header = csv_fields(trials.lines().next().unwrap());

@@ -3,7 +3,7 @@
 //! writes.
 
 mod common;
-use common::{accom_in, assert_sidecars, csv_fields, ok};
+use common::{accom_in, assert_sidecars, csv_fields, ok, run_sim_session};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -73,24 +73,11 @@ fn the_fast_path_agrees_with_a_session_on_the_simulated_rig() {
     let dir = tmp.path();
     set_and_protocol(dir);
     // The session as a lab runs it: devices, video, extraction, export.
-    let session = ok(&accom_in(
-        dir,
-        &[
-            "run",
-            "protocol.toml",
-            "--sim",
-            "--no-sim-truth",
-            "--subject",
-            "s1",
-            "--out",
-            "sessions",
-            "-q",
-        ],
-    ));
-    ok(&accom_in(dir, &["extract", session.trim(), "-q"]));
+    let session = run_sim_session(dir, "protocol.toml", "s1");
+    ok(&accom_in(dir, &["extract", &session, "-q"]));
     ok(&accom_in(
         dir,
-        &["export", session.trim(), "--out", "export", "-q"],
+        &["export", &session, "--out", "export", "-q"],
     ));
     let full = cell_means(
         &std::fs::read_to_string(dir.join("export/trials.csv")).unwrap(),

@@ -295,6 +295,7 @@ impl SimulatedStudy {
                 .sum();
             for &n in subjects {
                 let per_study = (0..studies)
+                    .into_par_iter()
                     .map(|s| {
                         let study_seed = seed ^ (s as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03);
                         let study = self.study_of(&protocol, n, study_seed)?;

@@ -20,7 +20,7 @@ use crate::render::scene::noise_texture;
 
 /// The simulated rig's subject (`hardware/sim-rig.toml`) without blinks, saccades and
 /// hippus, with microfluctuations of `microfluctuation_rms_d` (the blur cue's probe).
-fn params(microfluctuation_rms_d: f64) -> SubjectParams {
+pub(crate) fn params(microfluctuation_rms_d: f64) -> SubjectParams {
     SubjectParams {
         refraction_d: -0.25,
         cylinder_d: 0.0,

@@ -143,37 +143,11 @@ pub fn draw_subject(base: &SubjectParams, seed: u64, index: usize) -> SubjectPar
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hardware::rig::subject::DEFAULT_CUE_WEIGHTS;
-
-    fn base() -> SubjectParams {
-        SubjectParams {
-            refraction_d: -0.25,
-            cylinder_d: 0.0,
-            axis_deg: 0.0,
-            tonic_d: 0.75,
-            gain: 0.8,
-            latency_s: (0.3, 0.4),
-            tau_s: (0.2, 0.35),
-            contrast_threshold: 0.005,
-            microfluctuation_rms_d: 0.1,
-            microfluctuation_per_d: 0.02,
-            pupil_mm: 5.5,
-            pupil_mm_per_d: -0.4,
-            hippus_mm: 0.2,
-            blinks_per_min: 12.0,
-            blink_s: (0.15, 0.4),
-            saccades_per_min: 6.0,
-            blank_tau_s: 5.0,
-            break_rest_s: 15.0,
-            depth_strength: [1.0; 3],
-            choice_s: 0.8,
-            cues: DEFAULT_CUE_WEIGHTS,
-        }
-    }
+    use crate::simulation::observer_tests::params;
 
     #[test]
     fn drawn_subjects_differ_stay_in_their_ranges_and_repeat_with_the_seed() {
-        let base = base();
+        let base = params(0.1);
         let subjects: Vec<SubjectParams> = (0..50).map(|i| draw_subject(&base, 7, i)).collect();
         assert_eq!(subjects[3], draw_subject(&base, 7, 3));
         assert_ne!(subjects[3], draw_subject(&base, 8, 3));

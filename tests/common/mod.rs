@@ -71,6 +71,26 @@ pub(crate) fn ok(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Runs `protocol` (in `dir`) on the simulated rig for `subject` into `dir/sessions`,
+/// without the ground truth, and returns the session's folder.
+pub(crate) fn run_sim_session(dir: &Path, protocol: &str, subject: &str) -> String {
+    let printed = ok(&accom_in(
+        dir,
+        &[
+            "run",
+            protocol,
+            "--sim",
+            "--no-sim-truth",
+            "--subject",
+            subject,
+            "--out",
+            "sessions",
+            "-q",
+        ],
+    ));
+    printed.trim().to_string()
+}
+
 /// The fields of one CSV line, read with the `csv` crate (quotes and all).
 pub(crate) fn csv_fields(line: &str) -> Vec<String> {
     csv::ReaderBuilder::new()
