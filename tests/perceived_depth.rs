@@ -1,7 +1,8 @@
 //! The perceived-depth experiment end to end on the simulated rig: a scene with depth
 //! built with the three methods at two contrasts, the forced-choice protocol run with a
-//! simulated subject who prefers ChromaBlur, answers journaled, exported with binomial
-//! tests and the Fig. 13 plot, and replayed.
+//! simulated subject who judges each image's depth from its colours (and so prefers
+//! ChromaBlur, whose chromatic defocus agrees with the depicted depth), answers journaled,
+//! exported with binomial tests and the Fig. 13 plot, and replayed.
 
 use std::path::{Path, PathBuf};
 
@@ -11,14 +12,14 @@ use serde_json::Value;
 mod common;
 use common::{accom_in as accom, csv_fields, ok};
 
-const W: usize = 96;
-const H: usize = 64;
+const W: usize = 384;
+const H: usize = 256;
 
 /// A chessboard receding from 3.5 D (bottom) to 0.5 D (top) with a ball at 2 D.
 fn chessboard(dir: &Path) {
     let ball = |r: usize, c: usize| {
-        let (dy, dx) = (r as f64 - 30.0, c as f64 - 48.0);
-        dx * dx + dy * dy < 64.0
+        let (dy, dx) = (r as f64 - 120.0, c as f64 - 192.0);
+        dx * dx + dy * dy < 256.0
     };
     let mut png = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::new(W as u32, H as u32);
     let mut depth = Vec::with_capacity(W * H);
@@ -60,21 +61,16 @@ fn lab(dir: &Path) -> (PathBuf, PathBuf) {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml"),
     )
     .unwrap();
-    assert!(sim.contains("chromablur = 3.0\nreverse = 0.7"));
     let rig = dir.join("rig.toml");
     std::fs::write(
         &rig,
-        sim.replace("calibration = \"sim-autorefractor-calibration.toml\"", "")
-            .replace(
-                "chromablur = 3.0\nreverse = 0.7",
-                "chromablur = 4.0\nreverse = 0.5",
-            ),
+        sim.replace("calibration = \"sim-autorefractor-calibration.toml\"", ""),
     )
     .unwrap();
     chessboard(dir);
     std::fs::write(
         dir.join("scene.toml"),
-        "name = \"chess\"\nrig = \"rig.toml\"\npupil_mm = 4.0\nsize_px = [96, 64]\n\n[scene]\nkind = \"rgbd\"\n\
+        "name = \"chess\"\nrig = \"rig.toml\"\npupil_mm = 4.0\nsize_px = [384, 256]\n\n[scene]\nkind = \"rgbd\"\n\
          image = \"scene.png\"\ndepth = \"depth.npy\"\n\n[solver]\nmethod = \"tikhonov\"\n\n[[group]]\nname = \"all\"\n\
          methods = [\"conventional\", \"chromablur\", \"reverse\"]\nfocus_d = [0.5, 2.0]\ncontrasts = [1.0, 0.25]\n",
     )
@@ -180,7 +176,8 @@ fn the_forced_choice_protocol_runs_exports_and_replays() {
         .filter(|e| e["kind"] == "lens_set" && e["purpose"] == "focus")
         .collect();
     assert!(!focus_sets.is_empty());
-    // Export: the simulated subject prefers ChromaBlur (strength 4 against 1 and 0.5).
+    // Export: the simulated subject prefers ChromaBlur, judged from the images (no label
+    // reaches it: the rig's file has no per-method strength).
     let session_arg = session.display().to_string();
     let files = ok(&accom(d, &["export", &session_arg]));
     for name in [
@@ -223,6 +220,10 @@ fn the_forced_choice_protocol_runs_exports_and_replays() {
     let (n, first, _) = overall("chromablur,reverse");
     assert_eq!(n, 16);
     assert!(first >= 12, "{summary}");
+    // Reverse ChromaBlur reads the depth the wrong way: worse than none.
+    let (n, first, _) = overall("conventional,reverse");
+    assert_eq!(n, 16);
+    assert!(first >= 10, "{summary}");
     let answers = std::fs::read_to_string(session.join("derived/choices.csv")).unwrap();
     assert_eq!(answers.lines().count(), 49);
     // Replay reproduces the lens sets and flips.

@@ -447,7 +447,8 @@ fn a_pitch_measured_at_the_screen_is_seen_through_the_lenses_magnification() {
 #[test]
 fn the_simulated_eyes_cues_are_shares_that_sum_to_one() {
     let rig = shipped("sim-rig.toml");
-    let cues = rig.subject.expect("the sim rig has a subject").cues;
+    let subject = rig.subject.expect("the sim rig has a subject");
+    let cues = subject.cues;
     assert_eq!(cues, accom::hardware::rig::subject::DEFAULT_CUE_WEIGHTS);
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -474,4 +475,17 @@ fn the_simulated_eyes_cues_are_shares_that_sum_to_one() {
         e.contains("blurr") && e.contains("sim-rig.toml, line "),
         "{e}"
     );
+    // Depth choices come from the images, with one sensitivity; the per-method strengths
+    // of earlier rig files are refused by name.
+    assert_eq!(
+        subject.depth_sensitivity,
+        accom::hardware::rig::subject::DEFAULT_DEPTH_SENSITIVITY
+    );
+    let e = with("depth_sensitivity = 4.0", "depth_sensitivity = -1.0");
+    assert!(e.contains("subject.depth_sensitivity"), "{e}");
+    let e = with(
+        "depth_sensitivity = 4.0",
+        "[subject.depth_preference]\nchromablur = 3.0",
+    );
+    assert!(e.contains("depth_preference"), "{e}");
 }

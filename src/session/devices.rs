@@ -13,7 +13,10 @@ use std::sync::{Arc, Mutex};
 use super::error::SessionError;
 use super::live_rig::{CameraPlan, LiveCamera, open_grabber};
 use super::runner::Capture;
-use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, SimKeys, World, screen_observer};
+use super::sim_rig::{
+    ObservedLens, ScheduledFault, SimCapture, SimKeys, World, depth_judgements_of, screen_observer,
+    watched_display,
+};
 use crate::extract::live::LiveExtractor;
 use crate::hardware::FocusLens;
 use crate::hardware::camera::capture::{FrameTap, LiveCapture};
@@ -436,8 +439,8 @@ pub(crate) struct DeviceInputs<'a> {
     pub rig: &'a Rig,
     pub manifest: &'a Manifest,
     pub manifest_dir: &'a Path,
-    /// Every screen the window composes ahead (the `window` feature).
-    #[cfg_attr(not(feature = "window"), allow(dead_code))]
+    /// Every screen the window composes ahead (the `window` feature), every image the
+    /// simulated subject compares.
     pub schedule: &'a [Trial],
     /// Seeds the simulated subject (its noise, blinks, key presses).
     pub subject_seed: u64,
@@ -522,10 +525,7 @@ pub fn retinal_images_of(
     manifest_dir: &Path,
 ) -> Result<BTreeMap<String, Arc<RetinalImage>>, SessionError> {
     use rayon::prelude::*;
-    let display = rig.display.as_ref().ok_or_else(|| {
-        SessionError::Unsupported("the simulated subject needs the rig's [display]".into())
-    })?;
-    let primary_nm = [0, 1, 2].map(|c| display.primaries[c].mean_nm());
+    let (display, primary_nm) = watched_display(rig)?;
     stimulus_images(protocol, manifest, manifest_dir)
         .par_iter()
         .map(|image| {
@@ -570,7 +570,16 @@ fn simulated_devices(
                 )?,
                 screen_observer(world.clone()),
             ),
-            SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401),
+            SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401).with_judgements(
+                depth_judgements_of(
+                    inputs.schedule,
+                    inputs.protocol,
+                    rig,
+                    subject_params,
+                    inputs.manifest,
+                    inputs.manifest_dir,
+                )?,
+            ),
         ),
     };
     let images = retinal_images(inputs)?;

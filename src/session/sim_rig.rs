@@ -8,13 +8,14 @@
 //! state reaches the session directory only as rendered frames; a copy may be written
 //! beside the directory as ground truth for tests.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
 
+use super::error::SessionError;
 use super::runner::{Capture, FrameDrop, Keys};
 use crate::base::rng::SplitMix64;
 use crate::extract::live::LiveExtractor;
@@ -26,13 +27,19 @@ use crate::hardware::clock::Clock;
 use crate::hardware::display::Screen;
 use crate::hardware::display::{Awaiting, ChoiceAsked, KeyPress, SubjectKey};
 use crate::hardware::rig::subject::SubjectParams;
+use crate::hardware::rig::{DisplaySpec, Rig};
 use crate::hardware::sim::autorefractor::cache::{CacheKey, RenderCache};
 use crate::hardware::sim::{AutorefractorSim, Fault, LensEmulator};
 use crate::hardware::{DeviceError, FocusLens};
 use crate::optics::chain::OpticalChain;
-use crate::optics::method::Method;
+use crate::record::protocol::Protocol;
+use crate::record::schedule::Trial;
+use crate::render::scene::load_png;
+use crate::simulation::depth_judgement::{DepthJudgement, chance_first_chosen, judge_depth};
+use crate::simulation::observer::Observer;
 use crate::simulation::retina::RetinalImage;
-use crate::simulation::subject::{Sight, SimSubject};
+use crate::simulation::subject::{Sight, SimSubject, pupil_mm_at};
+use crate::stimuli::{Manifest, StimulusSpec};
 
 /// A change in what the subject sees.
 #[derive(Debug, Clone, PartialEq)]
@@ -131,8 +138,9 @@ impl<L: FocusLens> FocusLens for ObservedLens<L> {
 }
 
 /// The simulated subject's keys: it presses the continue key after resting `rest_ns` at a
-/// break, and answers a choice after `choice_ns`, preferring methods by their strengths
-/// (Bradley–Terry: A over B with probability s_A / (s_A + s_B)).
+/// break, and answers a choice after `choice_ns`, choosing the image whose colours read as
+/// the depth it depicts (`simulation::depth_judgement`: each image's agreement, judged once
+/// when the session starts; the first with the logistic chance of their difference).
 pub struct SimKeys {
     pub rest_ns: u64,
     /// What it has been asked for, and since when.
@@ -140,8 +148,10 @@ pub struct SimKeys {
     /// When it last answered (a second poll at that instant is not a new question).
     answered_ns: Option<u64>,
     choice_ns: u64,
-    /// Strength of conventional, chromablur, reverse.
-    strengths: [f64; 3],
+    /// How strongly a difference in agreement moves the choice.
+    depth_sensitivity: f64,
+    /// What the subject made of each image's depth, by image id.
+    judged: BTreeMap<String, Option<DepthJudgement>>,
     asked: Option<ChoiceAsked>,
     rng: SplitMix64,
 }
@@ -153,18 +163,20 @@ impl SimKeys {
             since: None,
             answered_ns: None,
             choice_ns: (params.choice_s * 1e9) as u64,
-            strengths: params.depth_strength,
+            depth_sensitivity: params.depth_sensitivity,
+            judged: BTreeMap::new(),
             asked: None,
             rng: SplitMix64::new(seed),
         }
     }
 
-    fn strength(&self, method: Method) -> f64 {
-        match method {
-            Method::Conventional | Method::RealChange => self.strengths[0],
-            Method::Chromablur => self.strengths[1],
-            Method::Reverse => self.strengths[2],
-        }
+    /// The subject's judgement of each image it may be asked to compare.
+    pub fn with_judgements(self, judged: BTreeMap<String, Option<DepthJudgement>>) -> Self {
+        SimKeys { judged, ..self }
+    }
+
+    fn judgement(&self, image: &str) -> Option<DepthJudgement> {
+        self.judged.get(image).copied().flatten()
     }
 }
 
@@ -195,8 +207,12 @@ impl Keys for SimKeys {
         self.answered_ns = Some(now_ns);
         let key = match (awaiting, self.asked.take()) {
             (Awaiting::Choice, Some(asked)) => {
-                let (a, b) = (self.strength(asked.first), self.strength(asked.second));
-                if self.rng.uniform() < a / (a + b) {
+                let chance = chance_first_chosen(
+                    self.judgement(&asked.first_image),
+                    self.judgement(&asked.second_image),
+                    self.depth_sensitivity,
+                );
+                if self.rng.uniform() < chance {
                     SubjectKey::First
                 } else {
                     SubjectKey::Second
@@ -209,8 +225,77 @@ impl Keys for SimKeys {
     }
 
     fn ask(&mut self, choice: &ChoiceAsked) {
-        self.asked = Some(*choice);
+        self.asked = Some(choice.clone());
     }
+}
+
+/// The display a simulated subject watches, and its primaries' mean wavelengths.
+pub(crate) fn watched_display(rig: &Rig) -> Result<(&DisplaySpec, [f64; 3]), SessionError> {
+    let display = rig.display.as_ref().ok_or_else(|| {
+        SessionError::Unsupported("the simulated subject needs the rig's [display]".into())
+    })?;
+    Ok((display, [0, 1, 2].map(|c| display.primaries[c].mean_nm())))
+}
+
+/// What a simulated subject with `params` makes of the depth of every image the comparison
+/// trials of `schedule` show (`simulation::depth_judgement`): each image fixated at its
+/// focus distance, through the pupil it has there, against the depth its scene depicts
+/// (`protocol`'s stimulus spec). Empty when no trial compares images; None for an image
+/// of a scene without depth.
+pub fn depth_judgements_of(
+    schedule: &[Trial],
+    protocol: &Protocol,
+    rig: &Rig,
+    params: &SubjectParams,
+    manifest: &Manifest,
+    manifest_dir: &Path,
+) -> Result<BTreeMap<String, Option<DepthJudgement>>, SessionError> {
+    let compared: BTreeSet<&str> = schedule
+        .iter()
+        .filter_map(|t| t.comparison.as_ref().map(|c| [&t.stimulus, &c.second]))
+        .flatten()
+        .map(String::as_str)
+        .collect();
+    if compared.is_empty() {
+        return Ok(BTreeMap::new());
+    }
+    let (display, primary_nm) = watched_display(rig)?;
+    let spec = StimulusSpec::load(&protocol.header.stimuli_spec)?;
+    compared
+        .into_par_iter()
+        .filter_map(|id| manifest.images.get(id))
+        .map(|image| {
+            let path = manifest_dir.join(&image.file);
+            let failed = |reason: String| DeviceError::File {
+                device: "simulated subject".into(),
+                attempted: format!("judging the depth of {}", image.id),
+                path: path.clone(),
+                reason,
+            };
+            let (Some(focus_d), Some(depth)) = (image.focus_d, spec.depth_map(image.focus_d)?)
+            else {
+                return Ok((image.id.clone(), None));
+            };
+            let rgb = load_png(&path).map_err(|e| failed(e.to_string()))?;
+            let [r, g, b] = &rgb.planes;
+            let depicted_defocus_d = depth.mapv(|d| (f64::from(d) - focus_d) as f32);
+            let mut observer = Observer::new(
+                primary_nm,
+                params.cues,
+                params.microfluctuation_rms_d,
+                params.contrast_threshold,
+            );
+            let judged = judge_depth(
+                &mut observer,
+                [r, g, b],
+                &depicted_defocus_d,
+                display.pitch_arcmin,
+                pupil_mm_at(params, focus_d, 0.0),
+            )
+            .map_err(|e| failed(e.to_string()))?;
+            Ok((image.id.clone(), judged))
+        })
+        .collect()
 }
 
 /// Frames rendered together before they go to the recorder.

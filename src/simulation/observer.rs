@@ -401,8 +401,7 @@ impl Observer {
 
     /// Where a sharp natural scene is best focused through a `pupil_mm` pupil (focus error
     /// of the luminance peak, D): the eye's white-light focus.
-    #[cfg(test)]
-    pub(crate) fn white_light_focus_d(&mut self, pupil_mm: f64) -> f64 {
+    pub fn white_light_focus_d(&mut self, pupil_mm: f64) -> f64 {
         self.readers(pupil_mm).focus_d
     }
 

@@ -40,7 +40,7 @@ pub(crate) fn params(microfluctuation_rms_d: f64) -> SubjectParams {
         saccades_per_min: 0.0,
         blank_tau_s: 5.0,
         break_rest_s: 10.0,
-        depth_strength: [1.0; 3],
+        depth_sensitivity: crate::hardware::rig::subject::DEFAULT_DEPTH_SENSITIVITY,
         choice_s: 0.8,
         cues: DEFAULT_CUE_WEIGHTS,
     }

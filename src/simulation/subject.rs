@@ -34,6 +34,13 @@ use crate::hardware::sim::autorefractor::{Appearance, EyeState};
 
 // ---- what the subject sees ------------------------------------------------------------
 
+/// The pupil of a subject with `params` at accommodation `accommodation_d`, with
+/// `hippus_mm` of pupillary unrest at that moment.
+pub fn pupil_mm_at(params: &SubjectParams, accommodation_d: f64, hippus_mm: f64) -> f64 {
+    (params.pupil_mm + params.pupil_mm_per_d * (accommodation_d - params.tonic_d) + hippus_mm)
+        .clamp(2.0, 8.0)
+}
+
 /// What is in front of the eye from `t_s` on.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Sight {
@@ -186,9 +193,7 @@ impl SimSubject {
 
     /// The pupil at accommodation `accommodation_d` (hippus at `t_s`).
     fn pupil_mm(&self, accommodation_d: f64, t_s: f64) -> f64 {
-        let p = &self.params;
-        (p.pupil_mm + p.pupil_mm_per_d * (accommodation_d - p.tonic_d) + self.hippus.at(t_s))
-            .clamp(2.0, 8.0)
+        pupil_mm_at(&self.params, accommodation_d, self.hippus.at(t_s))
     }
 
     /// Accommodation at `t_s` (from the senses' record; the oldest if earlier).

@@ -107,33 +107,38 @@ impl StimulusSpec {
 
     /// A scene with depth: its depth map in layers (dioptres from the eye, far to near).
     pub fn depth_layers(&self) -> Result<Option<Vec<Layer>>, StimulusError> {
-        let layered = |plane: &Plane, step: f64| {
-            layers(plane, step)
-                .map(Some)
-                .map_err(|source| StimulusError::Render {
-                    id: "scene depth".into(),
-                    source,
-                })
+        let step_d = match &self.scene {
+            Scene::Chessboard { layer_step_d, .. } | Scene::Rgbd { layer_step_d, .. } => {
+                *layer_step_d
+            }
+            _ => return Ok(None),
         };
-        if let Scene::Chessboard {
-            board,
-            layer_step_d,
-        } = &self.scene
-        {
-            let (h, w) = (self.display.height_px, self.display.width_px);
-            return layered(
-                &board.render(h, w, self.display.pitch_arcmin).1,
-                *layer_step_d,
-            );
-        }
-        let Scene::Rgbd {
-            depth,
-            depth_in_metres,
-            layer_step_d,
-            ..
-        } = &self.scene
-        else {
+        let Some(depth) = self.depth_map(None)? else {
             return Ok(None);
+        };
+        layers(&depth, step_d)
+            .map(Some)
+            .map_err(|source| StimulusError::Render {
+                id: "scene depth".into(),
+                source,
+            })
+    }
+
+    /// A scene with depth: its depth map (dioptres from the eye, the display's size) as an
+    /// image focused at `focus_d` depicts it (a chessboard's ball moved there when it
+    /// follows focus). None for scenes without depth.
+    pub fn depth_map(&self, focus_d: Option<f64>) -> Result<Option<Plane>, StimulusError> {
+        let (h, w) = (self.display.height_px, self.display.width_px);
+        let (depth, depth_in_metres) = match &self.scene {
+            Scene::Chessboard { board, .. } => {
+                return Ok(Some(board.focused_at(focus_d).depth(h, w)));
+            }
+            Scene::Rgbd {
+                depth,
+                depth_in_metres,
+                ..
+            } => (depth, *depth_in_metres),
+            _ => return Ok(None),
         };
         let bad = |message: String| {
             StimulusError::Image(ImageError::Read {
@@ -142,7 +147,6 @@ impl StimulusSpec {
             })
         };
         let array = read_npy(depth).map_err(|e| bad(e.to_string()))?;
-        let (h, w) = (self.display.height_px, self.display.width_px);
         if array.values.dim() != (h, w) || array.one_dimensional {
             let (rows, cols) = array.values.dim();
             return Err(bad(format!(
@@ -151,7 +155,7 @@ impl StimulusSpec {
         }
         let dioptres = array
             .values
-            .mapv(|v| if *depth_in_metres { 1.0 / v } else { v });
+            .mapv(|v| if depth_in_metres { 1.0 / v } else { v });
         if let Some(((row, column), _)) = dioptres
             .indexed_iter()
             .find(|(_, d)| !(d.is_finite() && (0.0..=20.0).contains(*d)))
@@ -161,11 +165,10 @@ impl StimulusSpec {
                 "pixel {i} (row {row}, column {column}) is {} {}: depths must be 0 to 20 D \
                  (from 5 cm to infinity)",
                 array.values[[row, column]],
-                if *depth_in_metres { "m" } else { "D" }
+                if depth_in_metres { "m" } else { "D" }
             )));
         }
-        let plane: Plane = dioptres.mapv(|d| d as f32);
-        layered(&plane, *layer_step_d)
+        Ok(Some(dioptres.mapv(|d| d as f32)))
     }
 
     pub(super) fn request(&self, job: &Job) -> RenderRequest {

@@ -170,11 +170,12 @@ pub enum Awaiting {
     Choice,
 }
 
-/// What a two-alternative question compares: the two methods, in the order shown.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What a two-alternative question compares: the two images, in the order shown (ids of
+/// the stimulus set), at the screen's distance through the lenses.
+#[derive(Debug, Clone, PartialEq)]
 pub struct ChoiceAsked {
-    pub first: crate::optics::method::Method,
-    pub second: crate::optics::method::Method,
+    pub first_image: String,
+    pub second_image: String,
     pub focus_d: f64,
 }
 

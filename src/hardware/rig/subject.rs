@@ -29,8 +29,9 @@ pub struct SubjectParams {
     pub saccades_per_min: f64,
     pub blank_tau_s: f64,
     pub break_rest_s: f64,
-    /// Forced-choice strengths of conventional, chromablur and reverse.
-    pub depth_strength: [f64; 3],
+    /// In a forced choice between two images, the logistic slope of the chance of choosing
+    /// the first in the difference of their depth agreements (`simulation::depth_judgement`).
+    pub depth_sensitivity: f64,
     pub choice_s: f64,
     /// How the eye weighs its cues to focus.
     pub cues: CueWeights,
@@ -88,10 +89,10 @@ pub struct RawSubject {
     blank_tau_s: Spanned<f64>,
     /// How long the subject rests at a break before pressing the key.
     break_rest_s: Spanned<f64>,
-    /// In a forced choice, how strongly each method looks realistically deep (Bradley–Terry
-    /// strengths; default equal: answers at chance).
-    #[serde(default)]
-    depth_preference: Option<RawCueWeights>,
+    /// In a forced choice, how strongly a difference in two images' depth agreement moves
+    /// the answer (default `DEFAULT_DEPTH_SENSITIVITY`).
+    #[serde(default = "default_depth_sensitivity")]
+    depth_sensitivity: Spanned<f64>,
     /// How long the subject takes to answer a choice.
     #[serde(default = "default_choice_s")]
     choice_s: Spanned<f64>,
@@ -109,20 +110,20 @@ struct RawCues {
     luminance: Spanned<[f64; 3]>,
 }
 
+/// The depth sensitivity a subject starts from (assumed: it makes a difference in agreement
+/// of 0.27, ln 3 / 4, a 75 % choice; no published measure of it was found).
+pub const DEFAULT_DEPTH_SENSITIVITY: f64 = 4.0;
+
+fn default_depth_sensitivity() -> Spanned<f64> {
+    Spanned::new(0..0, DEFAULT_DEPTH_SENSITIVITY)
+}
+
 fn default_choice_s() -> Spanned<f64> {
     Spanned::new(0..0, 0.8)
 }
 
 fn zero() -> Spanned<f64> {
     Spanned::new(0..0, 0.0)
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCueWeights {
-    conventional: Spanned<f64>,
-    chromablur: Spanned<f64>,
-    reverse: Spanned<f64>,
 }
 
 impl RawSubject {
@@ -202,26 +203,13 @@ impl RawSubject {
             )?,
             blank_tau_s: within(&self.blank_tau_s, "blank_tau_s", 0.01, 100.0, "s")?,
             break_rest_s: within(&self.break_rest_s, "break_rest_s", 0.0, 3600.0, "s")?,
-            depth_strength: match &self.depth_preference {
-                None => [1.0; 3],
-                Some(p) => [
-                    within(
-                        &p.conventional,
-                        "depth_preference.conventional",
-                        0.01,
-                        100.0,
-                        "",
-                    )?,
-                    within(
-                        &p.chromablur,
-                        "depth_preference.chromablur",
-                        0.01,
-                        100.0,
-                        "",
-                    )?,
-                    within(&p.reverse, "depth_preference.reverse", 0.01, 100.0, "")?,
-                ],
-            },
+            depth_sensitivity: within(
+                &self.depth_sensitivity,
+                "depth_sensitivity",
+                0.0,
+                100.0,
+                "per unit of agreement",
+            )?,
             choice_s: within(&self.choice_s, "choice_s", 0.0, 60.0, "s")?,
             cues: match &self.cues {
                 None => DEFAULT_CUE_WEIGHTS,

@@ -49,8 +49,8 @@ impl Runner<'_> {
         )?;
         let first_method = t.method.unwrap_or(Method::Conventional);
         self.devices.keys.ask(&ChoiceAsked {
-            first: first_method,
-            second: shown.second_method,
+            first_image: t.stimulus.clone(),
+            second_image: shown.second.clone(),
             focus_d: t.stimulus_demand_d,
         });
         let question = self.phase(
