@@ -226,6 +226,24 @@ fn the_forced_choice_protocol_runs_exports_and_replays() {
     assert!(first >= 10, "{summary}");
     let answers = std::fs::read_to_string(session.join("derived/choices.csv")).unwrap();
     assert_eq!(answers.lines().count(), 49);
+    // Why: beside the frame truth, what the subject made of each compared image's depth.
+    // At both distances ChromaBlur's colours agree with the depicted depth best, Reverse's
+    // worst.
+    let name = session.file_name().unwrap().to_string_lossy().into_owned();
+    let truth = d.join(format!("sessions/.sim-truth/s1/{name}-depth.csv"));
+    let mut agreement = std::collections::BTreeMap::new();
+    for row in csv::Reader::from_path(&truth).unwrap().records() {
+        let row = row.unwrap();
+        agreement.insert(row[0].to_string(), row[1].parse::<f64>().unwrap());
+    }
+    assert_eq!(agreement.len(), 6, "{agreement:?}");
+    for focus in ["0.50", "2.00"] {
+        let of = |method: &str| agreement[&format!("{method}_at{focus}D")];
+        assert!(
+            of("chromablur") > of("conventional") && of("conventional") > of("reverse"),
+            "{agreement:?}"
+        );
+    }
     // Replay reproduces the lens sets and flips.
     let replay = accom(d, &["replay", &session_arg, "--rig", &rig_arg]);
     ok(&replay);

@@ -128,6 +128,14 @@ impl SessionDir {
                 .join(format!("{}.csv", name.to_string_lossy())),
         )
     }
+
+    /// Beside [`SessionDir::sim_truth_csv`], `<name>-depth.csv`: what the simulated subject
+    /// made of the depth of each image it compared.
+    pub fn sim_depth_truth_csv(&self) -> Option<PathBuf> {
+        let truth = self.sim_truth_csv()?;
+        let name = truth.file_stem()?.to_string_lossy().into_owned();
+        Some(truth.with_file_name(format!("{name}-depth.csv")))
+    }
 }
 
 #[cfg(test)]
@@ -154,6 +162,10 @@ mod tests {
         assert_eq!(
             session.sim_truth_csv().unwrap(),
             Path::new("/data/sessions/.sim-truth/s1/20261224T120000Z_demo.csv")
+        );
+        assert_eq!(
+            session.sim_depth_truth_csv().unwrap(),
+            Path::new("/data/sessions/.sim-truth/s1/20261224T120000Z_demo-depth.csv")
         );
     }
 }

@@ -15,7 +15,7 @@ use super::live_rig::{CameraPlan, LiveCamera, open_grabber};
 use super::runner::Capture;
 use super::sim_rig::{
     ObservedLens, ScheduledFault, SimCapture, SimKeys, World, depth_judgements_of, screen_observer,
-    watched_display,
+    watched_display, write_depth_truth,
 };
 use crate::extract::live::LiveExtractor;
 use crate::hardware::FocusLens;
@@ -557,6 +557,22 @@ fn simulated_devices(
     let subject_params = parts.subject;
     let refresh_hz = rig.display.as_ref().map_or(60.0, |d| d.refresh_hz);
 
+    // What the subject makes of the depth of every image it will compare.
+    let judged = depth_judgements_of(
+        inputs.schedule,
+        inputs.protocol,
+        rig,
+        subject_params,
+        inputs.manifest,
+        inputs.manifest_dir,
+    )?;
+    if let Some(path) = inputs.dir.sim_depth_truth_csv()
+        && inputs.sim_truth
+        && !judged.is_empty()
+    {
+        write_depth_truth(&path, &judged)?;
+    }
+
     // Presenter: every image the protocol shows, verified against the manifest.
     let display = match parts.window {
         Some(window) => SessionDisplay::window(inputs, window, screen_observer(world.clone()))?,
@@ -570,16 +586,7 @@ fn simulated_devices(
                 )?,
                 screen_observer(world.clone()),
             ),
-            SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401).with_judgements(
-                depth_judgements_of(
-                    inputs.schedule,
-                    inputs.protocol,
-                    rig,
-                    subject_params,
-                    inputs.manifest,
-                    inputs.manifest_dir,
-                )?,
-            ),
+            SimKeys::new(subject_params, inputs.subject_seed ^ 0x5eed_c401).with_judgements(judged),
         ),
     };
     let images = retinal_images(inputs)?;

@@ -298,6 +298,31 @@ pub fn depth_judgements_of(
         .collect()
 }
 
+/// One row of the simulated subject's depth truth (`SessionDir::sim_depth_truth_csv`).
+#[derive(serde::Serialize)]
+struct DepthTruthRow<'a> {
+    image: &'a str,
+    agreement: Option<f64>,
+    slope: Option<f64>,
+    tiles: Option<usize>,
+}
+
+/// Writes what the subject made of each compared image's depth to `path` (atomically;
+/// empty fields for an image of a scene without depth).
+pub fn write_depth_truth(
+    path: &Path,
+    judged: &BTreeMap<String, Option<DepthJudgement>>,
+) -> Result<(), DeviceError> {
+    let rows = judged.iter().map(|(image, j)| DepthTruthRow {
+        image,
+        agreement: j.map(|j| j.agreement),
+        slope: j.map(|j| j.slope),
+        tiles: j.map(|j| j.tiles),
+    });
+    crate::base::atomic_file::write(path, crate::base::table::write_rows(rows).as_bytes())
+        .map_err(|e| truth_write_error(path, e))
+}
+
 /// Frames rendered together before they go to the recorder.
 const RENDER_CHUNK: usize = 32;
 

@@ -276,6 +276,9 @@ fn discard_if_unstarted(dir: &SessionDir) -> bool {
     if started {
         return false;
     }
+    if let Some(depth) = dir.sim_depth_truth_csv() {
+        let _ = std::fs::remove_file(depth);
+    }
     if let Some(truth) = dir.sim_truth_csv() {
         let _ = std::fs::remove_file(&truth);
         // Its folders too, if this session's truth was all they held.
