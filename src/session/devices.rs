@@ -13,10 +13,8 @@ use std::sync::{Arc, Mutex};
 use super::error::SessionError;
 use super::live_rig::{CameraPlan, LiveCamera, open_grabber};
 use super::runner::Capture;
-use super::sim_rig::{
-    ObservedLens, ScheduledFault, SimCapture, SimKeys, World, depth_judgements_of, screen_observer,
-    watched_display, write_depth_truth,
-};
+use super::sim_keys::{SimKeys, depth_judgements_of, watched_display, write_depth_truth};
+use super::sim_rig::{ObservedLens, ScheduledFault, SimCapture, World, screen_observer};
 use crate::extract::live::LiveExtractor;
 use crate::hardware::FocusLens;
 use crate::hardware::camera::capture::{FrameTap, LiveCapture};

@@ -11,6 +11,7 @@ pub mod live_rig;
 pub mod locate;
 pub mod replay;
 pub mod runner;
+pub mod sim_keys;
 pub mod sim_rig;
 pub mod simulated_study;
 pub mod start;
