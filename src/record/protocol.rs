@@ -159,6 +159,11 @@ pub struct Condition {
 }
 
 impl Condition {
+    /// How many trials it contributes: every change, `repeats` times.
+    pub fn trials(&self) -> usize {
+        self.deltas_d.len() * self.repeats
+    }
+
     /// Stimulus image shown in the stimulus phase at `delta_d`.
     pub fn stimulus_id(&self, delta_d: f64) -> String {
         match self.kind {
@@ -512,10 +517,7 @@ impl Protocol {
                 deltas_line: f.line(c.deltas_d.span()),
             });
         }
-        let trials: usize = conditions
-            .iter()
-            .map(|c| c.deltas_d.len() * c.repeats)
-            .sum();
+        let trials: usize = conditions.iter().map(Condition::trials).sum();
         if let Some(expected) = &raw.trials
             && *expected.get_ref() != trials as i64
         {

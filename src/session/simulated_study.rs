@@ -34,7 +34,7 @@ use crate::base::table::write_rows;
 use crate::hardware::rig::Rig;
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::Appearance;
-use crate::record::protocol::{ConditionKind, FIXATION_IMAGE, Protocol};
+use crate::record::protocol::{Condition, ConditionKind, FIXATION_IMAGE, Protocol};
 use crate::record::schedule::{self, Trial};
 use crate::simulation::population::draw_subject;
 use crate::simulation::retina::RetinalImage;
@@ -200,8 +200,7 @@ impl SimulatedStudy {
             }
             let f = subject.frame_at(frame_s, fps);
             let rejected = noise.uniform() < GOOD_FRAMES_REJECTED;
-            let measured_d =
-                f.eye.sphere_d + f.eye.cylinder_d / 2.0 + MEASUREMENT_SD_D * noise.normal();
+            let measured_d = f.eye.refraction_d() + MEASUREMENT_SD_D * noise.normal();
             frames.push(FrameSample {
                 t_s: frame_s,
                 pupil_mm: Some(f.eye.pupil_mm),
@@ -288,11 +287,7 @@ impl SimulatedStudy {
             for c in &mut protocol.conditions {
                 c.repeats = trials;
             }
-            protocol.trials = protocol
-                .conditions
-                .iter()
-                .map(|c| c.repeats * c.deltas_d.len())
-                .sum();
+            protocol.trials = protocol.conditions.iter().map(Condition::trials).sum();
             for &n in subjects {
                 let per_study = (0..studies)
                     .into_par_iter()
