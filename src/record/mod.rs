@@ -19,6 +19,7 @@ pub mod journal;
 pub mod lock;
 pub mod protocol;
 mod protocol_comparison;
+mod protocol_condition;
 pub mod protocol_header;
 mod protocol_raw;
 pub mod schedule;

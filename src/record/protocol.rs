@@ -3,23 +3,23 @@
 //! `deny_unknown_fields` (`protocol_raw`), then validated on their own
 //! ([`Protocol::parse`]; a comparison protocol in `protocol_comparison`) and against a
 //! rig and a stimulus manifest ([`Protocol::check_against`]); every error names the file,
-//! the line and the field.
-//!
-//! Past 600 lines as one file: the typed protocol, the accommodation schema's validation
-//! and the checks against a rig and a manifest that both schemas share change together.
+//! the line and the field. One condition's own parsing is in `protocol_condition`.
 
 use std::path::{Path, PathBuf};
 
 use toml::Spanned;
 
 use super::RecordError;
+pub use super::protocol_condition::{
+    Condition, ConditionKind, DEFAULT_HYSTERESIS_D, FIXATION_IMAGE,
+};
 use super::protocol_header::{ProtocolHeader, check_name};
 use super::protocol_raw::{RawBreaks, RawProtocolFile, RawSteadyFixation};
 use crate::base::fields::FieldError;
 use crate::hardware::rig::{PitchGeometry, Rig};
 use crate::optics::chain::Unreachable;
 use crate::optics::method::Method;
-use crate::stimuli::{Manifest, closed_loop_image_id, depth_image_id, image_id};
+use crate::stimuli::{Manifest, depth_image_id};
 
 /// Durations of the phases of a trial.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -115,103 +115,6 @@ impl Order {
         }
     }
 }
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ConditionKind {
-    /// The lens moves the screen; the plane is shown in focus, at simulated pixels of
-    /// `pixel_block` native pixels (1 = native).
-    RealChange {
-        pixel_block: usize,
-    },
-    Rendered {
-        method: Method,
-        pixel_block: usize,
-    },
-    /// Rendered, and while the stimulus is up the image shown follows the eye's measured
-    /// focus (`Condition::eye_focus_d`: the states it has images for).
-    ClosedLoop {
-        method: Method,
-        pixel_block: usize,
-        /// How far past the shown state's band (half a grid step each side) the measured
-        /// focus must go before the image turns (`session::closed_loop`), D.
-        hysteresis_d: f64,
-    },
-}
-
-/// A closed loop's hysteresis unless a condition gives one: the excursion of
-/// microfluctuations (RMS 0.1–0.2 D, shared/reference/autorefractor.md), so that their
-/// ripple does not turn the image at every measured frame (docs/closed-loop.md).
-pub const DEFAULT_HYSTERESIS_D: f64 = 0.15;
-/// The hysteresis a condition may ask for, D.
-const HYSTERESIS_RANGE_D: (f64, f64) = (0.0, 1.0);
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct Condition {
-    pub name: String,
-    pub kind: ConditionKind,
-    pub deltas_d: Vec<f64>,
-    pub repeats: usize,
-    /// A closed-loop condition's focus states relative to the screen, ascending (D;
-    /// 0, the open-loop image, among them); empty otherwise.
-    pub eye_focus_d: Vec<f64>,
-    /// Line of `deltas_d`, for errors found against the rig or the stimuli.
-    deltas_line: usize,
-}
-
-impl Condition {
-    /// How many trials it contributes: every change, `repeats` times.
-    pub fn trials(&self) -> usize {
-        self.deltas_d.len() * self.repeats
-    }
-
-    /// Stimulus image shown in the stimulus phase at `delta_d`.
-    pub fn stimulus_id(&self, delta_d: f64) -> String {
-        match self.kind {
-            ConditionKind::RealChange { pixel_block } => {
-                image_id(Method::RealChange, 0.0, pixel_block)
-            }
-            ConditionKind::Rendered {
-                method,
-                pixel_block,
-            }
-            | ConditionKind::ClosedLoop {
-                method,
-                pixel_block,
-                ..
-            } => image_id(method, delta_d, pixel_block),
-        }
-    }
-
-    /// A closed-loop condition's images at `delta_d`: (eye focus relative to the screen,
-    /// image id), ascending; empty for other conditions.
-    fn focus_images(&self, delta_d: f64) -> Vec<(f64, String)> {
-        let open_loop = self.stimulus_id(delta_d);
-        self.eye_focus_d
-            .iter()
-            .map(|&e| (e, closed_loop_image_id(&open_loop, e)))
-            .collect()
-    }
-
-    pub fn method(&self) -> Option<Method> {
-        match self.kind {
-            ConditionKind::RealChange { .. } => None,
-            ConditionKind::Rendered { method, .. } | ConditionKind::ClosedLoop { method, .. } => {
-                Some(method)
-            }
-        }
-    }
-
-    /// Stimulus distance (what the lens puts the screen at) in the stimulus phase.
-    pub fn stimulus_demand_d(&self, fixation_d: f64, delta_d: f64) -> f64 {
-        match self.kind {
-            ConditionKind::RealChange { .. } => fixation_d + delta_d,
-            ConditionKind::Rendered { .. } | ConditionKind::ClosedLoop { .. } => fixation_d,
-        }
-    }
-}
-
-/// The image of the fixation plane (also the Real Change stimulus).
-pub const FIXATION_IMAGE: &str = "fixation";
 
 /// A validated protocol.
 #[derive(Debug, Clone, PartialEq)]
@@ -386,136 +289,7 @@ impl Protocol {
                     format!("must be unique; {cname:?} is used twice"),
                 ));
             }
-            let pixel_block = match &c.pixel_block {
-                None => 1,
-                Some(b) => f.count(b, "condition.pixel_block", (1, 64))?,
-            };
-            let kind = match (c.kind.get_ref().as_str(), &c.method) {
-                ("real-change", None) => ConditionKind::RealChange { pixel_block },
-                ("real-change", Some(m)) => {
-                    return Err(f.invalid(
-                        m.span(),
-                        "condition.method",
-                        "a real-change condition moves the lens and shows the unblurred plane; \
-                         it takes no method"
-                            .into(),
-                    ));
-                }
-                (kind @ ("rendered" | "closed-loop"), Some(m)) => {
-                    let method = match m.get_ref().as_str() {
-                        "conventional" => Method::Conventional,
-                        "chromablur" => Method::Chromablur,
-                        "reverse" => Method::Reverse,
-                        other => {
-                            return Err(f.invalid(
-                                m.span(),
-                                "condition.method",
-                                format!("must be \"conventional\", \"chromablur\" or \"reverse\", got {other:?}"),
-                            ));
-                        }
-                    };
-                    if kind == "closed-loop" {
-                        let hysteresis_d = match &c.hysteresis_d {
-                            Some(h) => {
-                                f.within(h, "condition.hysteresis_d", "D", HYSTERESIS_RANGE_D)?
-                            }
-                            None => DEFAULT_HYSTERESIS_D,
-                        };
-                        ConditionKind::ClosedLoop {
-                            method,
-                            pixel_block,
-                            hysteresis_d,
-                        }
-                    } else {
-                        ConditionKind::Rendered {
-                            method,
-                            pixel_block,
-                        }
-                    }
-                }
-                ("rendered" | "closed-loop", None) => {
-                    return Err(f.invalid(
-                        c.kind.span(),
-                        "condition.method",
-                        "a rendered condition needs method = \"conventional\", \"chromablur\" or \"reverse\"".into(),
-                    ));
-                }
-                (other, _) => {
-                    return Err(f.invalid(
-                        c.kind.span(),
-                        "condition.kind",
-                        format!(
-                            "must be \"real-change\", \"rendered\" or \"closed-loop\", got {other:?}"
-                        ),
-                    ));
-                }
-            };
-            let deltas = c.deltas_d.get_ref();
-            if deltas.is_empty() {
-                return Err(f.invalid(
-                    c.deltas_d.span(),
-                    "condition.deltas_d",
-                    "needs at least one change of distance".into(),
-                ));
-            }
-            for (i, d) in deltas.iter().enumerate() {
-                if !(d.is_finite() && d.abs() <= 10.0) {
-                    return Err(f.invalid(
-                        c.deltas_d.span(),
-                        "condition.deltas_d",
-                        format!("must be changes of −10 to 10 D, got {d}"),
-                    ));
-                }
-                if deltas[..i].iter().any(|o| (o - d).abs() < 1e-9) {
-                    return Err(f.invalid(
-                        c.deltas_d.span(),
-                        "condition.deltas_d",
-                        format!("lists {d} D twice; use repeats for more trials"),
-                    ));
-                }
-            }
-            let eye_focus_d = match (&kind, &c.eye_focus) {
-                (ConditionKind::ClosedLoop { .. }, Some(grid)) => grid
-                    .get_ref()
-                    .states()
-                    .map_err(|problem| f.invalid(grid.span(), "condition.eye_focus", problem))?,
-                (ConditionKind::ClosedLoop { .. }, None) => {
-                    return Err(f.invalid(
-                        c.kind.span(),
-                        "condition.eye_focus",
-                        "a closed-loop condition needs eye_focus = { from_d, to_d, step_d }, the \
-                         eye's focus states (relative to the screen) its stimulus set has images for"
-                            .into(),
-                    ));
-                }
-                (_, Some(grid)) => {
-                    return Err(f.invalid(
-                        grid.span(),
-                        "condition.eye_focus",
-                        "only a closed-loop condition (kind = \"closed-loop\") follows the eye's focus"
-                            .into(),
-                    ));
-                }
-                (_, None) => Vec::new(),
-            };
-            if let (Some(h), false) = (
-                &c.hysteresis_d,
-                matches!(kind, ConditionKind::ClosedLoop { .. }),
-            ) {
-                return Err(f.invalid(
-                    h.span(),
-                    "condition.hysteresis_d",
-                    "only a closed-loop condition (kind = \"closed-loop\") turns its image".into(),
-                ));
-            }
-            conditions.push(Condition {
-                name: cname,
-                kind,
-                deltas_d: deltas.clone(),
-                eye_focus_d,
-                repeats: f.count(&c.repeats, "condition.repeats", (1, 10_000))?,
-                deltas_line: f.line(c.deltas_d.span()),
-            });
+            conditions.push(Condition::parse(&f, c, cname)?);
         }
         let trials: usize = conditions.iter().map(Condition::trials).sum();
         if let Some(expected) = &raw.trials
