@@ -464,13 +464,13 @@ fn real_change_at_simulated_pixels_shows_the_pixelated_plane_and_the_set_builds_
         .iter()
         .find(|c| c.name == "real-change")
         .unwrap();
-    assert_eq!(native.stimulus_id(1.0), "fixation");
+    assert_eq!(native.stimulus_id(1.5, 1.0), "fixation");
     let coarse = p
         .conditions
         .iter()
         .find(|c| c.name == "real-change-px8")
         .unwrap();
-    assert_eq!(coarse.stimulus_id(-0.6), "fixation_px8");
+    assert_eq!(coarse.stimulus_id(1.5, -0.6), "fixation_px8");
     assert_eq!(coarse.method(), None);
     assert!((coarse.stimulus_demand_d(1.5, -0.6) - 0.9).abs() < 1e-12);
     // Every image the protocol shows is one the shipped set builds, once.
@@ -580,6 +580,100 @@ fn a_comparison_protocols_unknown_field_names_its_line() {
     let e = error_of(&text.replace("seed = 2017\n", "seed = 2017\nsede = 4\n"));
     assert!(
         e.contains(&format!("line {}", line + 1)) && e.contains("sede"),
+        "{e}"
+    );
+}
+
+/// The perceived-depth scene's parameters as its manifest records them (the ball at each
+/// image's focus, or not).
+fn chessboard_parameters(ball_at_focus: bool) -> serde_json::Value {
+    serde_json::json!({"scene": {"Chessboard": {"board": {"ball_at_focus": ball_at_focus}}}})
+}
+
+#[test]
+fn a_follow_fixation_condition_moves_the_lens_with_the_ball_and_shows_the_scene_for_it() {
+    let p = Protocol::load(&repo("protocols/follow-fixation.toml")).unwrap();
+    let c = &p.conditions[0];
+    assert_eq!(c.method(), Some(Method::Chromablur));
+    assert_eq!(c.fixation_id(p.fixation_d), "chromablur_at2.00D");
+    assert_eq!(c.stimulus_id(p.fixation_d, -0.75), "chromablur_at1.25D");
+    assert_eq!(c.stimulus_demand_d(p.fixation_d, 1.5), 3.5);
+    let ids = p.images();
+    assert_eq!(
+        &ids[..3],
+        [
+            "chromablur_at2.00D",
+            "conventional_at2.00D",
+            "reverse_at2.00D"
+        ],
+        "fixation images first"
+    );
+    assert!(!ids.iter().any(|id| id == "fixation"), "{ids:?}");
+    let mut m = manifest(&ids);
+    m.parameters = chessboard_parameters(true);
+    p.check_against(&sim_rig(), &m).unwrap();
+
+    // The schedule: the lens at the ball in both phases, the scene in both, and
+    // schedule.csv keeps the fixation image through a resume.
+    let schedule = draw(&p, &sim_rig().chain, 7).unwrap();
+    let chain = sim_rig().chain;
+    for t in &schedule {
+        let focus_d = 2.0 + t.delta_d;
+        let method = t.method.unwrap().name();
+        assert_eq!(t.fixation_image(), format!("{method}_at2.00D"));
+        assert_eq!(t.stimulus, format!("{method}_at{focus_d:.2}D"));
+        assert!((chain.demand_d(t.lens_power_d) - focus_d).abs() < 1e-6);
+        assert!((chain.demand_d(t.fixation_lens_power_d) - 2.0).abs() < 1e-6);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("schedule.csv");
+    std::fs::write(&path, to_csv(&schedule)).unwrap();
+    let back = read_csv(&path).unwrap();
+    let images = |s: &[accom::record::schedule::Trial]| -> Vec<(String, String)> {
+        s.iter()
+            .map(|t| (t.fixation_image().to_string(), t.stimulus.clone()))
+            .collect()
+    };
+    assert_eq!(images(&back), images(&schedule));
+}
+
+#[test]
+fn a_follow_fixation_condition_needs_a_ball_at_focus_and_every_image_it_shows() {
+    let p = Protocol::load(&repo("protocols/follow-fixation.toml")).unwrap();
+    let ids = p.images();
+    let refused = |m: &Manifest| p.check_against(&sim_rig(), m).unwrap_err().to_string();
+    let mut no_ball = manifest(&ids);
+    no_ball.parameters = chessboard_parameters(false);
+    let e = refused(&no_ball);
+    assert!(
+        e.contains("ball_at_focus = true") && e.contains("condition.kind"),
+        "{e}"
+    );
+    let mut missing = manifest(
+        &ids.iter()
+            .filter(|id| *id != "reverse_at3.50D")
+            .cloned()
+            .collect::<Vec<_>>(),
+    );
+    missing.parameters = chessboard_parameters(true);
+    let e = refused(&missing);
+    assert!(
+        e.contains("\"reverse_at3.50D\"") && e.contains("3.50"),
+        "{e}"
+    );
+
+    let condition = |extra: &str| {
+        BASE.replace("trials = 4", "trials = 3").replace(
+            "kind = \"rendered\"\nmethod = \"chromablur\"\ndeltas_d = [-1.0, 1.0]\nrepeats = 1",
+            &format!("kind = \"follow-fixation\"\n{extra}deltas_d = [1.0]\nrepeats = 1"),
+        )
+    };
+    assert!(parse(&condition("method = \"chromablur\"\n")).is_ok());
+    let e = error_of(&condition(""));
+    assert!(e.contains("follow-fixation condition needs method"), "{e}");
+    let e = error_of(&condition("method = \"chromablur\"\npixel_block = 4\n"));
+    assert!(
+        e.contains("condition.pixel_block") && e.contains("native pixels"),
         "{e}"
     );
 }

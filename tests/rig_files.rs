@@ -488,4 +488,23 @@ fn the_simulated_eyes_cues_are_shares_that_sum_to_one() {
         "[subject.depth_preference]\nchromablur = 3.0",
     );
     assert!(e.contains("depth_preference"), "{e}");
+    // The visual field is weighed alike unless the rig gives a central weighting's E2.
+    assert_eq!(subject.central_field_e2_deg, None);
+    let weighted = Rig::parse(
+        Path::new("hardware/sim-rig.toml"),
+        &text.replace(
+            "depth_sensitivity = 4.0",
+            "depth_sensitivity = 4.0\ncentral_field_e2_deg = 0.75",
+        ),
+    )
+    .unwrap();
+    assert_eq!(weighted.subject.unwrap().central_field_e2_deg, Some(0.75));
+    let e = with(
+        "depth_sensitivity = 4.0",
+        "depth_sensitivity = 4.0\ncentral_field_e2_deg = 0.0",
+    );
+    assert!(
+        e.contains("subject.central_field_e2_deg") && e.contains("0.1"),
+        "{e}"
+    );
 }

@@ -566,6 +566,7 @@ mod tests {
                                     repeat: r + 1,
                                     break_after: false,
                                     comparison: None,
+                                    fixation_scene: None,
                                 },
                                 onset_s: 0.0,
                                 baseline_d: Some(0.0),

@@ -450,21 +450,23 @@ impl Protocol {
                 ),
             )
         };
-        if !manifest.images.contains_key(FIXATION_IMAGE) {
-            return Err(missing(FIXATION_IMAGE, self.header.stimuli_line, "stimuli"));
-        }
         for c in &self.conditions {
+            if let ConditionKind::FollowFixation { method } = c.kind {
+                self.check_follows_fixation(c, method, manifest)?;
+            } else if !manifest.images.contains_key(FIXATION_IMAGE) {
+                return Err(missing(FIXATION_IMAGE, self.header.stimuli_line, "stimuli"));
+            }
             for &delta_d in &c.deltas_d {
                 let what = format!("condition {} at {delta_d:+} D", c.name);
                 rig.chain
                     .tunable_power_for(&what, c.stimulus_demand_d(self.fixation_d, delta_d))
                     .map_err(|e| unreachable(c.deltas_line, "condition.deltas_d", e))?;
-                let id = c.stimulus_id(delta_d);
+                let id = c.stimulus_id(self.fixation_d, delta_d);
                 if !manifest.images.contains_key(&id) {
                     return Err(missing(&id, c.deltas_line, "condition.deltas_d"));
                 }
                 if let Some((e, id)) = c
-                    .focus_images(delta_d)
+                    .focus_images(self.fixation_d, delta_d)
                     .into_iter()
                     .find(|(_, id)| !manifest.images.contains_key(id))
                 {
@@ -485,7 +487,58 @@ impl Protocol {
         Ok(())
     }
 
-    /// Images the session shows (the fixation image first).
+    /// A follow-fixation condition needs a scene whose fixation ball is at each image's
+    /// focus (so the lens puts the screen at the fixated object) and that scene rendered by
+    /// its method for the ball at the fixation distance and at every change.
+    fn check_follows_fixation(
+        &self,
+        c: &Condition,
+        method: Method,
+        manifest: &Manifest,
+    ) -> Result<(), RecordError> {
+        let invalid = |problem: String| {
+            RecordError::Invalid(FieldError::at(
+                &self.header.path,
+                c.deltas_line,
+                "condition.kind",
+                problem,
+            ))
+        };
+        let ball_at_focus = manifest.parameters["scene"]["Chessboard"]["board"]["ball_at_focus"]
+            .as_bool()
+            .unwrap_or(false);
+        if !ball_at_focus {
+            return Err(invalid(format!(
+                "condition {} follows the fixation ball, but stimulus set {:?} has no scene \
+                 whose ball is at each image's focus; give {} a [scene] kind = \"chessboard\" \
+                 with ball_at_focus = true",
+                c.name,
+                manifest.set,
+                self.header.stimuli_spec.display()
+            )));
+        }
+        let foci =
+            std::iter::once(self.fixation_d).chain(c.deltas_d.iter().map(|d| self.fixation_d + d));
+        for focus_d in foci {
+            let id = depth_image_id(method, focus_d, 1.0);
+            if !manifest.images.contains_key(&id) {
+                return Err(invalid(format!(
+                    "condition {} needs image {id:?} (the scene rendered by {} for the ball at \
+                     {focus_d:.2} D), which stimulus set {:?} does not have; add {focus_d:.2} to \
+                     the focus_d of a group with method {:?} in {} and run `accom stimuli build {}`",
+                    c.name,
+                    method.name(),
+                    manifest.set,
+                    method.name(),
+                    self.header.stimuli_spec.display(),
+                    self.header.stimuli_spec.display()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Images the session shows (the fixation images first).
     pub fn images(&self) -> Vec<String> {
         if let Some(c) = &self.comparison {
             let mut ids = Vec::new();
@@ -504,11 +557,20 @@ impl Protocol {
             }
             return ids;
         }
-        let mut ids = vec![FIXATION_IMAGE.to_string()];
+        let mut ids: Vec<String> = Vec::new();
+        for c in &self.conditions {
+            let fixation = c.fixation_id(self.fixation_d);
+            if !ids.contains(&fixation) {
+                ids.push(fixation);
+            }
+        }
         for c in &self.conditions {
             for &d in &c.deltas_d {
-                let closed_loop = c.focus_images(d).into_iter().map(|(_, id)| id);
-                for id in std::iter::once(c.stimulus_id(d)).chain(closed_loop) {
+                let closed_loop = c
+                    .focus_images(self.fixation_d, d)
+                    .into_iter()
+                    .map(|(_, id)| id);
+                for id in std::iter::once(c.stimulus_id(self.fixation_d, d)).chain(closed_loop) {
                     if !ids.contains(&id) {
                         ids.push(id);
                     }

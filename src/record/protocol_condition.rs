@@ -6,7 +6,7 @@ use super::RecordError;
 use super::protocol_raw::RawCondition;
 use crate::base::fields::Fields;
 use crate::optics::method::Method;
-use crate::stimuli::{closed_loop_image_id, image_id};
+use crate::stimuli::{closed_loop_image_id, depth_image_id, image_id};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ConditionKind {
@@ -27,6 +27,14 @@ pub enum ConditionKind {
         /// How far past the shown state's band (half a grid step each side) the measured
         /// focus must go before the image turns (`session::closed_loop`), D.
         hysteresis_d: f64,
+    },
+    /// The paper's §8.2 display for a fixation that moves: a scene with depth whose
+    /// fixation ball is at `fixation_d` in the fixation phase and at `fixation_d + delta_d`
+    /// in the stimulus phase; the lens puts the screen at the ball's distance in each
+    /// phase and the image is the scene rendered by `method` for the eye focused on the
+    /// ball (the stimulus set's depth images with the ball at their focus).
+    FollowFixation {
+        method: Method,
     },
 }
 
@@ -56,9 +64,12 @@ impl Condition {
         self.deltas_d.len() * self.repeats
     }
 
-    /// Stimulus image shown in the stimulus phase at `delta_d`.
-    pub fn stimulus_id(&self, delta_d: f64) -> String {
+    /// Stimulus image shown in the stimulus phase at `delta_d` from `fixation_d`.
+    pub fn stimulus_id(&self, fixation_d: f64, delta_d: f64) -> String {
         match self.kind {
+            ConditionKind::FollowFixation { method } => {
+                depth_image_id(method, fixation_d + delta_d, 1.0)
+            }
             ConditionKind::RealChange { pixel_block } => {
                 image_id(Method::RealChange, 0.0, pixel_block)
             }
@@ -74,10 +85,19 @@ impl Condition {
         }
     }
 
+    /// Image shown in the fixation phase: the fixation plane, or for a condition that
+    /// follows the fixation the scene rendered for the ball at `fixation_d`.
+    pub fn fixation_id(&self, fixation_d: f64) -> String {
+        match self.kind {
+            ConditionKind::FollowFixation { method } => depth_image_id(method, fixation_d, 1.0),
+            _ => FIXATION_IMAGE.to_string(),
+        }
+    }
+
     /// A closed-loop condition's images at `delta_d`: (eye focus relative to the screen,
     /// image id), ascending; empty for other conditions.
-    pub(super) fn focus_images(&self, delta_d: f64) -> Vec<(f64, String)> {
-        let open_loop = self.stimulus_id(delta_d);
+    pub(super) fn focus_images(&self, fixation_d: f64, delta_d: f64) -> Vec<(f64, String)> {
+        let open_loop = self.stimulus_id(fixation_d, delta_d);
         self.eye_focus_d
             .iter()
             .map(|&e| (e, closed_loop_image_id(&open_loop, e)))
@@ -87,16 +107,18 @@ impl Condition {
     pub fn method(&self) -> Option<Method> {
         match self.kind {
             ConditionKind::RealChange { .. } => None,
-            ConditionKind::Rendered { method, .. } | ConditionKind::ClosedLoop { method, .. } => {
-                Some(method)
-            }
+            ConditionKind::Rendered { method, .. }
+            | ConditionKind::ClosedLoop { method, .. }
+            | ConditionKind::FollowFixation { method } => Some(method),
         }
     }
 
     /// Stimulus distance (what the lens puts the screen at) in the stimulus phase.
     pub fn stimulus_demand_d(&self, fixation_d: f64, delta_d: f64) -> f64 {
         match self.kind {
-            ConditionKind::RealChange { .. } => fixation_d + delta_d,
+            ConditionKind::RealChange { .. } | ConditionKind::FollowFixation { .. } => {
+                fixation_d + delta_d
+            }
             ConditionKind::Rendered { .. } | ConditionKind::ClosedLoop { .. } => fixation_d,
         }
     }
@@ -104,6 +126,7 @@ impl Condition {
 
 /// The image of the fixation plane (also the Real Change stimulus).
 pub const FIXATION_IMAGE: &str = "fixation";
+
 impl Condition {
     /// One `[[condition]]` of an accommodation protocol, typed and checked on its own
     /// (its name's uniqueness and its images are the protocol's to check).
@@ -127,7 +150,7 @@ impl Condition {
                         .into(),
                 ));
             }
-            (kind @ ("rendered" | "closed-loop"), Some(m)) => {
+            (kind @ ("rendered" | "closed-loop" | "follow-fixation"), Some(m)) => {
                 let method = match m.get_ref().as_str() {
                     "conventional" => Method::Conventional,
                     "chromablur" => Method::Chromablur,
@@ -140,7 +163,18 @@ impl Condition {
                     ));
                     }
                 };
-                if kind == "closed-loop" {
+                if kind == "follow-fixation" {
+                    if let Some(b) = &c.pixel_block {
+                        return Err(f.invalid(
+                            b.span(),
+                            "condition.pixel_block",
+                            "a follow-fixation condition shows the scene's depth images, which \
+                             have native pixels only"
+                                .into(),
+                        ));
+                    }
+                    ConditionKind::FollowFixation { method }
+                } else if kind == "closed-loop" {
                     let hysteresis_d = match &c.hysteresis_d {
                         Some(h) => {
                             f.within(h, "condition.hysteresis_d", "D", HYSTERESIS_RANGE_D)?
@@ -159,11 +193,11 @@ impl Condition {
                     }
                 }
             }
-            ("rendered" | "closed-loop", None) => {
+            ("rendered" | "closed-loop" | "follow-fixation", None) => {
                 return Err(f.invalid(
                 c.kind.span(),
                 "condition.method",
-                "a rendered condition needs method = \"conventional\", \"chromablur\" or \"reverse\"".into(),
+                format!("a {} condition needs method = \"conventional\", \"chromablur\" or \"reverse\"", c.kind.get_ref()),
             ));
             }
             (other, _) => {
@@ -171,7 +205,7 @@ impl Condition {
                     c.kind.span(),
                     "condition.kind",
                     format!(
-                        "must be \"real-change\", \"rendered\" or \"closed-loop\", got {other:?}"
+                        "must be \"real-change\", \"rendered\", \"closed-loop\" or \"follow-fixation\", got {other:?}"
                     ),
                 ));
             }

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
 use super::RecordError;
-use super::protocol::{Comparison, Order, Protocol};
+use super::protocol::{Comparison, FIXATION_IMAGE, Order, Protocol};
 use crate::base::fields::FieldError;
 use crate::optics::chain::OpticalChain;
 use crate::optics::method::Method;
@@ -37,6 +37,16 @@ pub struct Trial {
     pub break_after: bool,
     /// A comparison trial: what else it shows (`stimulus` is the first stimulus).
     pub comparison: Option<Shown>,
+    /// The fixation phase's image when it is not the fixation plane: a follow-fixation
+    /// condition's scene rendered for the ball at the fixation distance.
+    pub fixation_scene: Option<String>,
+}
+
+impl Trial {
+    /// The image of the fixation phase.
+    pub fn fixation_image(&self) -> &str {
+        self.fixation_scene.as_deref().unwrap_or(FIXATION_IMAGE)
+    }
 }
 
 /// The other images of a comparison trial.
@@ -151,7 +161,7 @@ pub fn draw(
                 condition: c.name.clone(),
                 method: c.method(),
                 delta_d,
-                stimulus: c.stimulus_id(delta_d),
+                stimulus: c.stimulus_id(protocol.fixation_d, delta_d),
                 lens_power_d,
                 stimulus_demand_d: demand,
                 fixation_lens_power_d,
@@ -159,6 +169,8 @@ pub fn draw(
                 repeat,
                 break_after,
                 comparison: None,
+                fixation_scene: Some(c.fixation_id(protocol.fixation_d))
+                    .filter(|id| id != FIXATION_IMAGE),
             });
         }
     }
@@ -218,6 +230,7 @@ fn draw_comparison(
                     second_low: c.image(Method::Conventional, focus_d, true),
                     second_method: second,
                 }),
+                fixation_scene: None,
             })
         })
         .collect()
@@ -246,12 +259,16 @@ struct ScheduleRow {
     first_low: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     second_low: Option<String>,
+    /// Only in a schedule with a follow-fixation condition (empty: the fixation plane).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    fixation_image: Option<String>,
 }
 
 /// `schedule.csv` text.
 pub fn to_csv(trials: &[Trial]) -> String {
     let comparison = trials.iter().any(|t| t.comparison.is_some());
     let text = |v: Option<&str>| comparison.then(|| v.unwrap_or_default().to_string());
+    let follows = trials.iter().any(|t| t.fixation_scene.is_some());
     crate::base::table::write_rows(trials.iter().map(|t| {
         let shown = t.comparison.as_ref();
         ScheduleRow {
@@ -270,6 +287,7 @@ pub fn to_csv(trials: &[Trial]) -> String {
             second_stimulus: text(shown.map(|s| s.second.as_str())),
             first_low: text(shown.map(|s| s.first_low.as_str())),
             second_low: text(shown.map(|s| s.second_low.as_str())),
+            fixation_image: follows.then(|| t.fixation_scene.clone().unwrap_or_default()),
         }
     }))
 }
@@ -302,7 +320,12 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, RecordError> {
                 .map(Some)
                 .ok_or_else(|| bad(line, field, format!("unknown method {other:?}"))),
         };
-        for (field, name) in [("condition", &r.condition), ("stimulus", &r.stimulus)] {
+        let fixation_scene = r.fixation_image.filter(|id| !id.is_empty());
+        let named = [("condition", &r.condition), ("stimulus", &r.stimulus)];
+        for (field, name) in named
+            .into_iter()
+            .chain(fixation_scene.as_ref().map(|id| ("fixation_image", id)))
+        {
             super::protocol_header::check_name(name).map_err(|p| bad(line, field, p))?;
         }
         let comparison = match r.second_method.as_deref() {
@@ -338,6 +361,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<Trial>, RecordError> {
             repeat: r.repeat,
             break_after: r.break_after == 1,
             comparison,
+            fixation_scene,
         });
     }
     Ok(trials)

@@ -524,6 +524,7 @@ pub fn retinal_images_of(
 ) -> Result<BTreeMap<String, Arc<RetinalImage>>, SessionError> {
     use rayon::prelude::*;
     let (display, primary_nm) = watched_display(rig)?;
+    let central_field_e2_deg = rig.subject.as_ref().and_then(|s| s.central_field_e2_deg);
     stimulus_images(protocol, manifest, manifest_dir)
         .par_iter()
         .map(|image| {
@@ -536,8 +537,13 @@ pub fn retinal_images_of(
             let rgb =
                 crate::render::scene::load_png(&image.path).map_err(|e| failed(e.to_string()))?;
             let [r, g, b] = &rgb.planes;
-            let retinal = RetinalImage::new([r, g, b], display.pitch_arcmin, primary_nm)
-                .map_err(|e| failed(e.to_string()))?;
+            let retinal = RetinalImage::new(
+                [r, g, b],
+                display.pitch_arcmin,
+                primary_nm,
+                central_field_e2_deg,
+            )
+            .map_err(|e| failed(e.to_string()))?;
             Ok((image.id.clone(), Arc::new(retinal)))
         })
         .collect()

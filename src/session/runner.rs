@@ -32,7 +32,7 @@ use crate::record::event::{
     FlipTiming, JournalEvent as J, LensSet, PhaseOnset, TrialEnd, TrialStart,
 };
 use crate::record::journal::{Event, Journal};
-use crate::record::protocol::{FIXATION_IMAGE, SteadyFixation, Timing};
+use crate::record::protocol::{SteadyFixation, Timing};
 use crate::record::schedule::Trial;
 use crate::session::closed_loop::{ClosedLoopFeed, LOCKSTEP_STEP_NS, LOCKSTEP_WAIT};
 use crate::session::watch::{CameraChange, CameraWatch};
@@ -567,8 +567,12 @@ impl<'a> Runner<'a> {
         // Fixation: the plane at the fixation distance (the lens is normally there from
         // the previous blank).
         self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
-        let fixation_ns =
-            self.show(t.trial, "fixation", Screen::image(FIXATION_IMAGE), start_ns)?;
+        let fixation_ns = self.show(
+            t.trial,
+            "fixation",
+            Screen::image(t.fixation_image()),
+            start_ns,
+        )?;
         let real_change = (t.lens_power_d - t.fixation_lens_power_d).abs() > 1e-9;
         let onset_ns = match self.timing.steady {
             Some(steady) => {

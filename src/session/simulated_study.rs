@@ -34,7 +34,7 @@ use crate::base::table::write_rows;
 use crate::hardware::rig::Rig;
 use crate::hardware::rig::subject::SubjectParams;
 use crate::hardware::sim::Appearance;
-use crate::record::protocol::{Condition, ConditionKind, FIXATION_IMAGE, Protocol};
+use crate::record::protocol::{Condition, ConditionKind, Protocol};
 use crate::record::schedule::{self, Trial};
 use crate::simulation::population::draw_subject;
 use crate::simulation::retina::RetinalImage;
@@ -173,7 +173,10 @@ impl SimulatedStudy {
         let mut onsets = Vec::with_capacity(schedule.len());
         let mut t_s = SETUP_S;
         for trial in schedule {
-            sights.push((t_s, image(FIXATION_IMAGE, trial.fixation_lens_power_d)));
+            sights.push((
+                t_s,
+                image(trial.fixation_image(), trial.fixation_lens_power_d),
+            ));
             t_s += timing.fixation_s;
             onsets.push(t_s);
             sights.push((t_s, image(&trial.stimulus, trial.lens_power_d)));

@@ -81,7 +81,7 @@ pub fn judge_depth(
                 continue;
             }
             let [r, g, b] = planes.map(|p| p.slice(window).to_owned());
-            let image = RetinalImage::new([&r, &g, &b], pitch_arcmin, observer.primary_nm())?;
+            let image = RetinalImage::new([&r, &g, &b], pitch_arcmin, observer.primary_nm(), None)?;
             let reading = observer.read(&image, focus_d, pupil_mm);
             tiles.push((reading.confidence, reading.error_d, mean));
         }

@@ -43,6 +43,7 @@ pub(crate) fn params(microfluctuation_rms_d: f64) -> SubjectParams {
         depth_sensitivity: crate::hardware::rig::subject::DEFAULT_DEPTH_SENSITIVITY,
         choice_s: 0.8,
         cues: DEFAULT_CUE_WEIGHTS,
+        central_field_e2_deg: None,
     }
 }
 
@@ -75,19 +76,20 @@ fn rendered(delta_d: f64, chromatic: bool, sign: f64, block: usize) -> RetinalIm
         [&planes[0], &planes[1], &planes[2]],
         PITCH_ARCMIN,
         PRIMARY_NM,
+        None,
     )
     .unwrap()
 }
 
 fn sharp() -> RetinalImage {
     let t = texture(0.2);
-    RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
+    RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM, None).unwrap()
 }
 
 /// The texture in the green primary alone (red and blue black): monochromatic light.
 fn monochromatic() -> RetinalImage {
     let (t, black) = (texture(0.2), Plane::zeros((SIZE, SIZE)));
-    RetinalImage::new([&black, &t, &black], PITCH_ARCMIN, PRIMARY_NM).unwrap()
+    RetinalImage::new([&black, &t, &black], PITCH_ARCMIN, PRIMARY_NM, None).unwrap()
 }
 
 fn s_null_d(image: &RetinalImage) -> f64 {
@@ -114,7 +116,7 @@ fn wavelength_in_focus_nm(focus_error_d: f64) -> f64 {
 #[test]
 fn a_uniform_field_has_no_contrast_no_signal_and_holds_nothing() {
     let flat = texture(0.0);
-    let image = RetinalImage::new([&flat, &flat, &flat], PITCH_ARCMIN, PRIMARY_NM).unwrap();
+    let image = RetinalImage::new([&flat, &flat, &flat], PITCH_ARCMIN, PRIMARY_NM, None).unwrap();
     let mut eye = observer(DEFAULT_CUE_WEIGHTS, 0.1, 0.005);
     for e in [-1.0, 0.0, 0.5, 2.0] {
         let s = image.signal(e, 5.5, LUMINANCE);
@@ -306,7 +308,7 @@ fn only_the_retinal_image_drives_the_eye() {
     // (without microfluctuations, so the drift is the whole trace).
     let flat = Arc::new({
         let t = texture(0.0);
-        RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM).unwrap()
+        RetinalImage::new([&t, &t, &t], PITCH_ARCMIN, PRIMARY_NM, None).unwrap()
     });
     let p = params(0.0);
     let still = step(&p, &flat, &flat, 1.5);
@@ -434,4 +436,40 @@ fn accommodation_without_its_lca_is_reduced_not_abolished_and_reversed_lca_disru
         mono_without_blur < 0.25 * mono,
         "{mono_without_blur} vs {mono}"
     );
+}
+
+#[test]
+fn the_central_field_weighting_counts_the_fixated_centre_more_and_keeps_a_uniform_textures_contrast()
+ {
+    // 192 px at 1.1 arcmin: ±1.76° around the fixated centre; E2 0.75° (Horton & Hoyt).
+    const E2_DEG: f64 = 0.75;
+    let t = texture(0.2);
+    let grey = Plane::from_elem((SIZE, SIZE), t.mean().unwrap());
+    let c = (SIZE as f64 - 1.0) / 2.0;
+    let deg_at = |r: usize, k: usize| (r as f64 - c).hypot(k as f64 - c) * PITCH_ARCMIN / 60.0;
+    let only = |inside: &dyn Fn(f64) -> bool| {
+        Plane::from_shape_fn((SIZE, SIZE), |(r, k)| {
+            if inside(deg_at(r, k)) {
+                t[[r, k]]
+            } else {
+                grey[[r, k]]
+            }
+        })
+    };
+    let contrast = |plane: &Plane, e2: Option<f64>| {
+        RetinalImage::new([plane, plane, plane], PITCH_ARCMIN, PRIMARY_NM, e2)
+            .unwrap()
+            .signal(0.0, 5.5, LUMINANCE)
+            .contrast
+    };
+    let ratio = |plane: &Plane| contrast(plane, Some(E2_DEG)) / contrast(plane, None);
+    let uniform = ratio(&t);
+    assert!(
+        (0.8..1.25).contains(&uniform),
+        "a texture everywhere: {uniform}"
+    );
+    let centre = ratio(&only(&|deg| deg < 0.5));
+    let periphery = ratio(&only(&|deg| deg > 1.0));
+    assert!(centre > 1.5, "texture within 0.5° of fixation: {centre}");
+    assert!(periphery < 0.7, "texture beyond 1°: {periphery}");
 }

@@ -148,6 +148,25 @@ impl ComparisonSum {
     }
 }
 
+/// Each pixel's weight in the observer's view of a `h`×`w` image whose centre is fixated:
+/// the cortical area given to its eccentricity E, (1 + E/E2)⁻² (cortical magnification
+/// M ∝ 1/(1 + E/E2): Rovamo & Virsu 1979, Exp. Brain Res. 37:495; Horton & Hoyt 1991,
+/// Arch. Ophthalmol. 109:816, E2 = 0.75°), scaled so that their mean square is 1 (a
+/// texture the same everywhere keeps its contrast; a fixated centre counts for more than
+/// the periphery). Row-major, as the planes.
+fn field_weights(h: usize, w: usize, pitch_arcmin: f64, e2_deg: f64) -> Vec<f32> {
+    let (cy, cx) = ((h as f64 - 1.0) / 2.0, (w as f64 - 1.0) / 2.0);
+    let deg_per_px = pitch_arcmin / 60.0;
+    let raw: Vec<f64> = (0..h * w)
+        .map(|i| {
+            let (y, x) = ((i / w) as f64 - cy, (i % w) as f64 - cx);
+            (1.0 + x.hypot(y) * deg_per_px / e2_deg).powi(-2)
+        })
+        .collect();
+    let rms = (raw.iter().map(|v| v * v).sum::<f64>() / raw.len() as f64).sqrt();
+    raw.iter().map(|v| (v / rms) as f32).collect()
+}
+
 /// What made an image unusable for the observer.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RetinaError {
@@ -164,11 +183,14 @@ pub enum RetinaError {
 
 impl RetinalImage {
     /// Reduces linear R, G, B planes shown at `pitch_arcmin` per pixel; `primary_nm` are the
-    /// primaries' mean wavelengths.
+    /// primaries' mean wavelengths. With `central_field_e2_deg`, each pixel's contrast is
+    /// weighed by its eccentricity from the image's centre (`field_weights`); without, the
+    /// whole image alike.
     pub fn new(
         planes: [&Array2<f32>; 3],
         pitch_arcmin: f64,
         primary_nm: [f64; 3],
+        central_field_e2_deg: Option<f64>,
     ) -> Result<RetinalImage, RetinaError> {
         let (h, w) = planes[0].dim();
         if h == 0 || w == 0 || planes.iter().any(|p| p.dim() != (h, w)) {
@@ -192,13 +214,19 @@ impl RetinalImage {
         let mut power = vec![[0.0f64; 3]; n_bins];
         let mut means = [0.0f64; 3];
         let mut spectrum = vec![Complex::new(0.0f32, 0.0); fft.spectrum_len()];
+        let weights = central_field_e2_deg.map(|e2| field_weights(h, w, pitch_arcmin, e2));
         for (c, plane) in planes.iter().enumerate() {
-            let pixels: Vec<f32> = plane.iter().copied().collect();
+            let mut pixels: Vec<f32> = plane.iter().copied().collect();
             let mean = pixels.iter().map(|v| f64::from(*v)).sum::<f64>() / (h * w) as f64;
             if mean <= 1e-9 {
                 continue; // a black primary carries no contrast
             }
             means[c] = mean;
+            if let Some(weights) = &weights {
+                for (p, wt) in pixels.iter_mut().zip(weights) {
+                    *p = (mean + f64::from(*wt) * (f64::from(*p) - mean)) as f32;
+                }
+            }
             fft.forward(&pixels, &mut spectrum);
             // Parseval: Σ|F|²/(h·w)² over the full spectrum is the variance; the half
             // spectrum counts its conjugate columns twice.

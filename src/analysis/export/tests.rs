@@ -19,6 +19,7 @@ fn trial(delta_d: f64) -> Trial {
         repeat: 1,
         break_after: false,
         comparison: None,
+        fixation_scene: None,
     }
 }
 

@@ -35,6 +35,10 @@ pub struct SubjectParams {
     pub choice_s: f64,
     /// How the eye weighs its cues to focus.
     pub cues: CueWeights,
+    /// How the eye weighs its visual field: `None`, the whole image alike; `Some(e2_deg)`,
+    /// each point by the cortical area given to it, (1 + eccentricity / e2)⁻² from the
+    /// image's centre, where the fixation is (`simulation::retina`).
+    pub central_field_e2_deg: Option<f64>,
 }
 
 /// The simulated eye's cues to focus (`[subject.cues]`): each cue's share of the drive
@@ -99,6 +103,10 @@ pub struct RawSubject {
     /// The cues to focus and their weights (default `DEFAULT_CUE_WEIGHTS`).
     #[serde(default)]
     cues: Option<Spanned<RawCues>>,
+    /// Weigh the visual field by cortical magnification with this E2, degrees (default:
+    /// the whole image alike).
+    #[serde(default)]
+    central_field_e2_deg: Option<Spanned<f64>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -215,6 +223,11 @@ impl RawSubject {
                 None => DEFAULT_CUE_WEIGHTS,
                 Some(raw) => raw.get_ref().validate(raw.span(), check)?,
             },
+            central_field_e2_deg: self
+                .central_field_e2_deg
+                .as_ref()
+                .map(|e2| within(e2, "central_field_e2_deg", 0.1, 60.0, "degrees"))
+                .transpose()?,
         })
     }
 }
