@@ -4,7 +4,7 @@
 //! the ball in each phase with the lens at the ball, and the simulated eye following.
 
 mod common;
-use common::{accom_in, csv_fields, ok, run_sim_session};
+use common::{accom_in, assert_sidecars, csv_fields, ok, run_sim_session};
 use std::path::Path;
 
 use accom::hardware::rig::Rig;
@@ -50,6 +50,15 @@ fn the_lens_follows_the_ball_the_scene_is_rendered_for_it_and_the_eye_follows() 
     set_and_protocol(dir);
     let session = run_sim_session(dir, "protocol.toml", "s1");
     let session_dir = dir.join(&session);
+    let schedule = std::fs::read_to_string(session_dir.join("schedule.csv")).unwrap();
+    assert!(
+        schedule
+            .lines()
+            .next()
+            .unwrap()
+            .ends_with(",fixation_image")
+    );
+    assert_sidecars(&session_dir);
 
     // Each trial: the scene for the ball at 2 D with the lens there, then the scene for
     // the ball at 1 D with the lens there (scaled to keep the retinal size).

@@ -191,8 +191,13 @@ pub const GIT_REVISION: Column = Column::plain(
     "Git revision of the accom build that ran this attempt.",
 );
 
+const FIXATION_IMAGE: Column = Column::plain(
+    "fixation_image",
+    "Follow-fixation trials: image id of the scene shown in the fixation phase, rendered for the ball at the fixation distance (empty: the fixation plane).",
+);
+
 /// Every column `schedule.csv` can have (the comparison columns only in a comparison
-/// protocol's schedule).
+/// protocol's schedule, `fixation_image` only in one with a follow-fixation condition).
 pub const SCHEDULE: &[Column] = &[
     TRIAL,
     CONDITION,
@@ -209,6 +214,7 @@ pub const SCHEDULE: &[Column] = &[
     SECOND_STIMULUS,
     FIRST_LOW,
     SECOND_LOW,
+    FIXATION_IMAGE,
 ];
 
 /// Every column `trials.csv` can have (the comparison columns only in a comparison
