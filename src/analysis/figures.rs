@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use super::AnalysisError;
 use super::cells::CellSummary;
-use super::traces::{condition_rank, title_of};
+use super::traces::{change_label, condition_rank, title_of};
 use crate::plot::{Panel, Series, XScale, grid_panels};
 
 fn colour_of(condition: &str) -> plotters::style::RGBColor {
@@ -162,7 +162,7 @@ pub fn plot_grid(
                 } else {
                     let mut median = median_series(
                         c,
-                        format!("{delta:+.1} D: median of {} ± MAD", c.trials),
+                        format!("{}: median of {} ± MAD", change_label(delta), c.trials),
                         true,
                     );
                     if delta < 0.0 {
@@ -178,8 +178,8 @@ pub fn plot_grid(
             }
             series.extend(stimuli);
             let change = match row.as_slice() {
-                [d] => format!("{d:+.1} D"),
-                _ => format!("±{:.1} D", row[0].abs()),
+                [d] => change_label(*d),
+                _ => format!("±{}", change_label(row[0].abs()).trim_start_matches('+')),
             };
             panels.push(Panel {
                 title: format!("{} {change}", title_of(condition)),
@@ -227,7 +227,7 @@ pub fn plot_conditions(path: &Path, cells: &[&CellSummary]) -> Result<Vec<PathBu
                 .collect();
             series.extend(at.first().map(|c| stimulus_series(c)));
             Panel {
-                title: format!("change {delta:+.1} D: median and MAD"),
+                title: format!("change {}: median and MAD", change_label(delta)),
                 series,
             }
         })
@@ -321,7 +321,7 @@ pub fn plot_resolution(
                 series.push(s);
             }
             Panel {
-                title: format!("change {delta:+.1} D: gain ± SE"),
+                title: format!("change {}: gain ± SE", change_label(delta)),
                 series,
             }
         })

@@ -11,7 +11,9 @@ use std::collections::BTreeMap;
 
 use super::comparisons::{Comparison, marginal_comparisons, paired_comparisons, sample_mean_sd};
 use super::stats::{AnovaRow, Factor, Observation, factorial_anova, repeated_measures_anova};
-use super::traces::{Measure, PairwiseFamily, SessionTraces, condition_rank, opt, title_of};
+use super::traces::{
+    Measure, PairwiseFamily, SessionTraces, change_label, condition_rank, opt, title_of,
+};
 
 /// Comparisons of the conditions, overall or at one change.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,10 +58,6 @@ pub struct ProtocolStatistics {
 
 const FACTORIAL: &str = "factorial";
 const REPEATED: &str = "repeated-measures";
-
-fn format_delta(d: f64) -> String {
-    format!("{d:+.1} D")
-}
 
 /// Runs the statistics for every protocol among `sessions`.
 pub fn analyse(
@@ -165,7 +163,7 @@ fn analyse_protocol(
     }
 
     let condition_factor = Factor::new("condition", conditions.clone());
-    let delta_factor = Factor::new("change", deltas.iter().map(|&d| format_delta(d)).collect());
+    let delta_factor = Factor::new("change", deltas.iter().map(|&d| change_label(d)).collect());
     let with_subject = subjects.len() > 1;
     let mut factors = Vec::new();
     if with_subject {
@@ -434,7 +432,7 @@ fn markdown_families(out: &mut String, analysis: &Analysis, family: PairwiseFami
     for family in &analysis.families {
         let at = family
             .delta_d
-            .map(format_delta)
+            .map(change_label)
             .unwrap_or_else(|| "all".into());
         for c in &family.comparisons {
             let flag = if c.p_bonferroni < 0.05 { " *" } else { "" };
@@ -487,7 +485,7 @@ pub fn statistics_markdown(all: &[ProtocolStatistics]) -> String {
             out.push_str(&format!(
                 "| {} | {} | {} | {:.3} | {} |\n",
                 title_of(&c.condition),
-                format_delta(c.delta_d),
+                change_label(c.delta_d),
                 c.n,
                 c.mean,
                 opt(Some(c.sd), 3)
@@ -534,6 +532,14 @@ mod tests {
     use crate::analysis::traces::TrialTrace;
     use crate::record::protocol::Timing;
     use crate::record::schedule::Trial;
+
+    #[test]
+    fn a_change_is_named_with_the_decimals_it_needs() {
+        assert_eq!(change_label(0.6), "+0.6 D");
+        assert_eq!(change_label(-1.4), "-1.4 D");
+        assert_eq!(change_label(-0.75), "-0.75 D");
+        assert_eq!(change_label(1.5), "+1.5 D");
+    }
 
     /// Sessions of `subjects` whose trials respond with known gains per condition, plus a
     /// subject offset and a deterministic ±0.05 wobble; one trial lacks a response.

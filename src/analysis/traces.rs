@@ -281,6 +281,16 @@ pub(crate) fn condition_rank(name: &str) -> (usize, String) {
     (rank, name.to_string())
 }
 
+/// A change of distance as tables and figures name it: one decimal, as the study's
+/// (`+0.6 D`), or two where one would round it (`-0.75 D`, not `-0.8 D`).
+pub(crate) fn change_label(delta_d: f64) -> String {
+    if ((delta_d * 10.0).round() - delta_d * 10.0).abs() < 1e-6 {
+        format!("{delta_d:+.1} D")
+    } else {
+        format!("{delta_d:+.2} D")
+    }
+}
+
 pub(crate) fn title_of(condition: &str) -> String {
     match condition {
         "real-change" => "Real Change".into(),
