@@ -4,7 +4,7 @@
 //! the ball in each phase with the lens at the ball, and the simulated eye following.
 
 mod common;
-use common::{accom_in, assert_sidecars, csv_fields, ok, run_sim_session};
+use common::{accom_in, assert_sidecars, measured_responses, ok, run_sim_session};
 use std::path::Path;
 
 use accom::hardware::rig::Rig;
@@ -95,25 +95,10 @@ fn the_lens_follows_the_ball_the_scene_is_rendered_for_it_and_the_eye_follows() 
     }
     assert_eq!(starts, 8);
 
-    // The eye follows the ball 1 D farther away in both renderings.
-    ok(&accom_in(dir, &["extract", &session, "-q"]));
-    ok(&accom_in(
-        dir,
-        &["export", &session, "--out", "export", "-q"],
-    ));
-    let trials = std::fs::read_to_string(dir.join("export/trials.csv")).unwrap();
-    let header = csv_fields(trials.lines().next().unwrap());
-    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    // The eye follows the ball 1 D farther away in both renderings (4 trials each).
+    let responses = measured_responses(dir, &session);
     for condition in ["follow-conventional", "follow-chromablur"] {
-        let responses: Vec<f64> = trials
-            .lines()
-            .skip(1)
-            .map(csv_fields)
-            .filter(|f| f[column("condition")] == condition)
-            .filter_map(|f| f[column("response_d")].parse().ok())
-            .collect();
-        assert_eq!(responses.len(), 4, "{condition}");
-        let mean = responses.iter().sum::<f64>() / 4.0;
+        let mean = responses[&(condition.to_string(), "-1".to_string())];
         assert!(
             mean < -0.15,
             "{condition}: mean response {mean:.3} D to the ball 1 D farther"

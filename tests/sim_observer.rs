@@ -3,7 +3,7 @@
 //! export`). The eye is never told a method; what it does comes from the images.
 
 mod common;
-use common::{accom_in, csv_fields, ok, run_sim_session};
+use common::{accom_in, measured_responses, ok, run_sim_session};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -48,25 +48,7 @@ fn responses(dir: &Path, rms_contrast: f64) -> BTreeMap<(String, String), f64> {
     )
     .unwrap();
     let session = run_sim_session(dir, "protocol.toml", "s1");
-    ok(&accom_in(dir, &["extract", &session, "-q"]));
-    ok(&accom_in(
-        dir,
-        &["export", &session, "--out", "export", "-q"],
-    ));
-    let trials = std::fs::read_to_string(dir.join("export/trials.csv")).unwrap();
-    let header = csv_fields(trials.lines().next().unwrap());
-    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    trials
-        .lines()
-        .skip(1)
-        .map(csv_fields)
-        .map(|f| {
-            (
-                (f[column("condition")].clone(), f[column("delta_d")].clone()),
-                f[column("response_d")].parse::<f64>().unwrap(),
-            )
-        })
-        .collect()
+    measured_responses(dir, &session)
 }
 
 #[test]

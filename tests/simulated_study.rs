@@ -3,7 +3,7 @@
 //! writes.
 
 mod common;
-use common::{accom_in, assert_sidecars, csv_fields, ok, run_sim_session};
+use common::{accom_in, assert_sidecars, csv_fields, measured_responses, ok, run_sim_session};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -48,25 +48,6 @@ fn set_and_protocol(dir: &Path) {
     .unwrap();
 }
 
-/// Mean of a table's `value` column per (condition, delta_d).
-fn cell_means(csv: &str, value: &str) -> BTreeMap<(String, String), f64> {
-    let header = csv_fields(csv.lines().next().unwrap());
-    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let mut sums: BTreeMap<(String, String), (f64, usize)> = BTreeMap::new();
-    for f in csv.lines().skip(1).map(csv_fields) {
-        if let Ok(v) = f[column(value)].parse::<f64>() {
-            let e = sums
-                .entry((f[column("condition")].clone(), f[column("delta_d")].clone()))
-                .or_default();
-            e.0 += v;
-            e.1 += 1;
-        }
-    }
-    sums.into_iter()
-        .map(|(k, (s, n))| (k, s / n as f64))
-        .collect()
-}
-
 #[test]
 fn the_fast_path_agrees_with_a_session_on_the_simulated_rig() {
     let tmp = tempfile::tempdir().unwrap();
@@ -74,15 +55,7 @@ fn the_fast_path_agrees_with_a_session_on_the_simulated_rig() {
     set_and_protocol(dir);
     // The session as a lab runs it: devices, video, extraction, export.
     let session = run_sim_session(dir, "protocol.toml", "s1");
-    ok(&accom_in(dir, &["extract", &session, "-q"]));
-    ok(&accom_in(
-        dir,
-        &["export", &session, "--out", "export", "-q"],
-    ));
-    let full = cell_means(
-        &std::fs::read_to_string(dir.join("export/trials.csv")).unwrap(),
-        "response_d",
-    );
+    let full = measured_responses(dir, &session);
     // The same schedule and subject on the fast path.
     let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
     let prepared = prepare(&dir.join("protocol.toml"), &rig, None).unwrap();

@@ -91,6 +91,45 @@ pub(crate) fn run_sim_session(dir: &Path, protocol: &str, subject: &str) -> Stri
     printed.trim().to_string()
 }
 
+/// Mean of a CSV table's `value` column per (condition, delta_d).
+pub(crate) fn cell_means(
+    csv: &str,
+    value: &str,
+) -> std::collections::BTreeMap<(String, String), f64> {
+    let header = csv_fields(csv.lines().next().unwrap());
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let mut sums: std::collections::BTreeMap<(String, String), (f64, usize)> = Default::default();
+    for f in csv.lines().skip(1).map(csv_fields) {
+        if let Ok(v) = f[column(value)].parse::<f64>() {
+            let e = sums
+                .entry((f[column("condition")].clone(), f[column("delta_d")].clone()))
+                .or_default();
+            e.0 += v;
+            e.1 += 1;
+        }
+    }
+    sums.into_iter()
+        .map(|(k, (s, n))| (k, s / n as f64))
+        .collect()
+}
+
+/// `session` (under `dir`) measured as a lab would: `accom extract`, `accom export` into
+/// `dir/export`; the mean response per (condition, delta_d) of its trials.
+pub(crate) fn measured_responses(
+    dir: &Path,
+    session: &str,
+) -> std::collections::BTreeMap<(String, String), f64> {
+    ok(&accom_in(dir, &["extract", session, "-q"]));
+    ok(&accom_in(
+        dir,
+        &["export", session, "--out", "export", "-q"],
+    ));
+    cell_means(
+        &std::fs::read_to_string(dir.join("export/trials.csv")).unwrap(),
+        "response_d",
+    )
+}
+
 /// The fields of one CSV line, read with the `csv` crate (quotes and all).
 pub(crate) fn csv_fields(line: &str) -> Vec<String> {
     csv::ReaderBuilder::new()
