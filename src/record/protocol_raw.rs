@@ -96,7 +96,9 @@ pub(super) struct RawBreaks {
 #[serde(deny_unknown_fields)]
 pub(super) struct RawCondition {
     pub(super) name: Spanned<String>,
-    /// `real-change` (the lens moves the screen) or `rendered` (the image carries the blur).
+    /// `real-change` (the lens moves the screen), `rendered` (the image carries the blur),
+    /// `closed-loop` (the image follows the eye's focus) or `follow-fixation` (the lens
+    /// follows a scene's fixation ball, the scene rendered for it).
     pub(super) kind: Spanned<String>,
     pub(super) method: Option<Spanned<String>>,
     pub(super) deltas_d: Spanned<Vec<f64>>,

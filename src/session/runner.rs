@@ -564,8 +564,8 @@ impl<'a> Runner<'a> {
             return self.run_comparison(t, shown, pair, attempt);
         }
         let start_ns = self.start_trial(t, attempt)?;
-        // Fixation: the plane at the fixation distance (the lens is normally there from
-        // the previous blank).
+        // Fixation: the plane (or a follow-fixation condition's scene, its ball there) at
+        // the fixation distance; the lens is normally there from the previous blank.
         self.set_lens(Some(t.trial), t.fixation_lens_power_d, "fixation")?;
         let fixation_ns = self.show(
             t.trial,

@@ -8,9 +8,12 @@
 //! of a band at a focus state is then that power times the squared MTF of the eye
 //! (`optics::mtf`: pillbox × diffraction) at the primary's own defocus, `d = (screen
 //! demand − accommodation) + LCA(λ)` (Thibos et al. 1992, `optics::lca`; accommodation is
-//! referred to 580 nm, where the LCA is zero). The primaries' images are taken as in phase
-//! on the screen (the same scene in each): a band's luminance amplitude is their signed
-//! amplitudes weighted by their shares of the image's luminance.
+//! referred to 580 nm, where the LCA is zero). The eye fixates the image's centre (a
+//! scene's ball is there); the rig's `[subject] central_field_e2_deg` weighs each pixel's
+//! contrast by its eccentricity first (`field_weights`), else the whole image counts alike.
+//! The primaries' images are taken as in phase on the screen (the same scene in each): a
+//! band's luminance amplitude is their signed amplitudes weighted by their shares of the
+//! image's luminance.
 //!
 //! Three signals (Fincham 1951; Kruger et al. 1993, Vision Res. 33:1397; Rucker & Kruger
 //! 2004, Vision Res. 44:2931, who found both chromatic and luminance pathways drive
