@@ -4,27 +4,19 @@
 //! the ball in each phase with the lens at the ball, and the simulated eye following.
 
 mod common;
-use common::{accom_in, assert_sidecars, measured_responses, ok, run_sim_session};
+use common::{accom_in, assert_sidecars, build_small_set, measured_responses, ok, run_sim_session};
 use std::path::Path;
 
 use accom::hardware::rig::Rig;
 
 fn set_and_protocol(dir: &Path) {
-    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-    std::fs::write(
-        dir.join("set.toml"),
-        format!(
-            "name = \"set\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [192, 108]\n\n\
-             [scene]\nkind = \"chessboard\"\nnear_d = 3.0\nfar_d = 0.5\nball_at_focus = true\n\
-             square_m = 0.01\nlayer_step_d = 0.1\n\n\
-             [solver]\nmethod = \"tikhonov\"\n\n\
-             [[group]]\nname = \"scene\"\nmethods = [\"conventional\", \"chromablur\"]\n\
-             focus_d = [1.0, 2.0]\n",
-            rig.display()
-        ),
-    )
-    .unwrap();
-    ok(&accom_in(dir, &["stimuli", "build", "set.toml", "-q"]));
+    build_small_set(
+        dir,
+        "kind = \"chessboard\"\nnear_d = 3.0\nfar_d = 0.5\nball_at_focus = true\n\
+         square_m = 0.01\nlayer_step_d = 0.1\n",
+        "[[group]]\nname = \"scene\"\nmethods = [\"conventional\", \"chromablur\"]\n\
+         focus_d = [1.0, 2.0]\n",
+    );
     let follow = |method: &str| {
         format!(
             "[[condition]]\nname = \"follow-{method}\"\nkind = \"follow-fixation\"\n\

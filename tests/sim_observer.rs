@@ -3,7 +3,7 @@
 //! export`). The eye is never told a method; what it does comes from the images.
 
 mod common;
-use common::{accom_in, measured_responses, ok, run_sim_session};
+use common::{build_small_set, measured_responses, run_sim_session};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -11,22 +11,14 @@ use std::path::Path;
 /// protocol of five conditions at ±1 D on the simulated rig, extracts and exports it, and
 /// returns the mean response per (condition, delta).
 fn responses(dir: &Path, rms_contrast: f64) -> BTreeMap<(String, String), f64> {
-    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-    std::fs::write(
-        dir.join("set.toml"),
-        format!(
-            "name = \"set\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [192, 108]\n\n\
-             [scene]\nkind = \"texture\"\nseed = 3\nrms_contrast = {rms_contrast}\n\n\
-             [solver]\nmethod = \"tikhonov\"\n\n\
-             [[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\", \"reverse\"]\n\
-             deltas_d = [-1.0, 1.0]\nfixation = true\n\n\
-             [[group]]\nname = \"coarse\"\nmethods = [\"chromablur\"]\ndeltas_d = [-1.0, 1.0]\n\
-             pixel_blocks = [16]\n",
-            rig.display()
-        ),
-    )
-    .unwrap();
-    ok(&accom_in(dir, &["stimuli", "build", "set.toml"]));
+    build_small_set(
+        dir,
+        &format!("kind = \"texture\"\nseed = 3\nrms_contrast = {rms_contrast}\n"),
+        "[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\", \"reverse\"]\n\
+         deltas_d = [-1.0, 1.0]\nfixation = true\n\n\
+         [[group]]\nname = \"coarse\"\nmethods = [\"chromablur\"]\ndeltas_d = [-1.0, 1.0]\n\
+         pixel_blocks = [16]\n",
+    );
     let rendered = |name: &str, method: &str, block: usize| {
         format!(
             "[[condition]]\nname = \"{name}\"\nkind = \"rendered\"\nmethod = \"{method}\"\n\

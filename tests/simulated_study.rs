@@ -3,7 +3,9 @@
 //! writes.
 
 mod common;
-use common::{accom_in, assert_sidecars, csv_fields, measured_responses, ok, run_sim_session};
+use common::{
+    accom_in, assert_sidecars, build_small_set, csv_fields, measured_responses, ok, run_sim_session,
+};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -14,20 +16,12 @@ use accom::session::start::prepare;
 /// A 192×108 set (Tikhonov, fast) and an 18-trial protocol: Real Change, Defocus Only and
 /// ChromaBlur at ±1 D, three trials each.
 fn set_and_protocol(dir: &Path) {
-    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
-    std::fs::write(
-        dir.join("set.toml"),
-        format!(
-            "name = \"set\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [192, 108]\n\n\
-             [scene]\nkind = \"texture\"\nseed = 3\nrms_contrast = 0.2\n\n\
-             [solver]\nmethod = \"tikhonov\"\n\n\
-             [[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
-             deltas_d = [-1.0, 1.0]\nfixation = true\n",
-            rig.display()
-        ),
-    )
-    .unwrap();
-    ok(&accom_in(dir, &["stimuli", "build", "set.toml", "-q"]));
+    build_small_set(
+        dir,
+        "kind = \"texture\"\nseed = 3\nrms_contrast = 0.2\n",
+        "[[group]]\nname = \"g\"\nmethods = [\"conventional\", \"chromablur\"]\n\
+         deltas_d = [-1.0, 1.0]\nfixation = true\n",
+    );
     let rendered = |name: &str, method: &str| {
         format!(
             "[[condition]]\nname = \"{name}\"\nkind = \"rendered\"\nmethod = \"{method}\"\n\

@@ -91,6 +91,22 @@ pub(crate) fn run_sim_session(dir: &Path, protocol: &str, subject: &str) -> Stri
     printed.trim().to_string()
 }
 
+/// Builds `dir/set.toml`, a 192×108 stimulus set for the simulated rig solved by Tikhonov
+/// (fast), from its `[scene]` table and its `[[group]]`s.
+pub(crate) fn build_small_set(dir: &Path, scene: &str, groups: &str) {
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("hardware/sim-rig.toml");
+    std::fs::write(
+        dir.join("set.toml"),
+        format!(
+            "name = \"set\"\nrig = \"{}\"\npupil_mm = 6.0\nsize_px = [192, 108]\n\n\
+             [scene]\n{scene}\n[solver]\nmethod = \"tikhonov\"\n\n{groups}",
+            rig.display()
+        ),
+    )
+    .unwrap();
+    ok(&accom_in(dir, &["stimuli", "build", "set.toml", "-q"]));
+}
+
 /// Mean of a CSV table's `value` column per (condition, delta_d).
 pub(crate) fn cell_means(
     csv: &str,
