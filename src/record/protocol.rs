@@ -517,10 +517,13 @@ impl Protocol {
                 self.header.stimuli_spec.display()
             )));
         }
-        let foci =
-            std::iter::once(self.fixation_d).chain(c.deltas_d.iter().map(|d| self.fixation_d + d));
-        for focus_d in foci {
-            let id = depth_image_id(method, focus_d, 1.0);
+        // Each image with the ball's distance in it: the fixation's, then every change's.
+        let shown = std::iter::once((self.fixation_d, c.fixation_id(self.fixation_d))).chain(
+            c.deltas_d
+                .iter()
+                .map(|&d| (self.fixation_d + d, c.stimulus_id(self.fixation_d, d))),
+        );
+        for (focus_d, id) in shown {
             if !manifest.images.contains_key(&id) {
                 return Err(invalid(format!(
                     "condition {} needs image {id:?} (the scene rendered by {} for the ball at \

@@ -85,13 +85,21 @@ impl Condition {
         }
     }
 
-    /// Image shown in the fixation phase: the fixation plane, or for a condition that
-    /// follows the fixation the scene rendered for the ball at `fixation_d`.
-    pub fn fixation_id(&self, fixation_d: f64) -> String {
+    /// A condition that follows the fixation: the scene rendered for the ball at
+    /// `fixation_d`, shown in the fixation phase; None for the others.
+    pub fn fixation_scene(&self, fixation_d: f64) -> Option<String> {
         match self.kind {
-            ConditionKind::FollowFixation { method } => depth_image_id(method, fixation_d, 1.0),
-            _ => FIXATION_IMAGE.to_string(),
+            ConditionKind::FollowFixation { method } => {
+                Some(depth_image_id(method, fixation_d, 1.0))
+            }
+            _ => None,
         }
+    }
+
+    /// Image shown in the fixation phase: the fixation plane or the fixation scene.
+    pub fn fixation_id(&self, fixation_d: f64) -> String {
+        self.fixation_scene(fixation_d)
+            .unwrap_or_else(|| FIXATION_IMAGE.to_string())
     }
 
     /// A closed-loop condition's images at `delta_d`: (eye focus relative to the screen,

@@ -169,8 +169,7 @@ pub fn draw(
                 repeat,
                 break_after,
                 comparison: None,
-                fixation_scene: Some(c.fixation_id(protocol.fixation_d))
-                    .filter(|id| id != FIXATION_IMAGE),
+                fixation_scene: c.fixation_scene(protocol.fixation_d),
             });
         }
     }
